@@ -1,0 +1,15 @@
+.PHONY: setup run test bench
+
+setup:
+	bash scripts/setup.sh
+
+# The main job: the web app (API + viewer) with the demo structures.
+run: setup
+	.venv/bin/inspection-planner serve
+
+# The whole test suite.
+test: setup
+	.venv/bin/python -m pytest -q
+
+bench: setup
+	for b in bench/*.py; do .venv/bin/python $$b || exit 1; done

@@ -1,0 +1,268 @@
+"""The ``inspection-planner`` command.
+
+Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`build_parser`):
+
+- ``info FILE`` -- structure report;
+- ``landmarks FILE --count N | --spacing S --out landmarks.ply|.npz``;
+- ``plan SCENARIO.json --out DIR [--plots]`` -- run a planner, write result.json + trajectories;
+- ``export DIR --format FMT --home LAT,LON,ALT [--out OUT] [--firmware px4|ardupilot]``;
+- ``serve [--host H] [--port P] [--viewer-port V] [--data-dir D]`` -- the web app;
+
+Bad input exits non-zero with one line on stderr (``error: ...``); never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["main", "build_parser", "UserError"]
+
+
+class UserError(Exception):
+    """A problem with the user's input, reported as one line."""
+
+
+# Exceptions that are the user's fault (bad file, bad scenario): one line, exit 2.
+def _user_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
+    try:
+        from planner.scenario import ScenarioError
+
+        errors.append(ScenarioError)
+    except ImportError:
+        pass
+    try:
+        from planner.structure import StructureError
+
+        errors.append(StructureError)
+    except ImportError:
+        pass
+    try:
+        from planner.trajectory import MissionError
+
+        errors.append(MissionError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+# ------------------------------------------------------------------------------ info
+
+
+def _add_info(sub) -> None:
+    p = sub.add_parser("info", help="print a structure report (kind, counts, bounds, area, warnings)")
+    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF) or point cloud (PLY, PCD, XYZ, PTS)")
+    p.add_argument("--scale", type=float, default=1.0, help="unit scale (e.g. 0.001 for mm)")
+    p.add_argument("--up-axis", choices=["z", "y"], default="z")
+    p.add_argument("--recentre", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_cmd_info)
+
+
+def _cmd_info(args) -> int:
+    from planner.structure import load_structure
+
+    structure = load_structure(args.file, scale=args.scale, up_axis=args.up_axis, recentre=args.recentre)
+    report = structure.report()
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        for key, value in report.items():
+            print(f"{key:>14}: {value}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ landmarks
+
+
+def _add_landmarks(sub) -> None:
+    p = sub.add_parser("landmarks", help="sample oriented landmarks on a structure")
+    p.add_argument("file")
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--count", type=int, help="number of landmarks")
+    group.add_argument("--spacing", type=float, help="spacing between landmarks, m")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scale", type=float, default=1.0)
+    p.add_argument("--up-axis", choices=["z", "y"], default="z")
+    p.add_argument("--height-band", type=float, nargs=2, metavar=("LO", "HI"))
+    p.add_argument("--out", required=True, help="landmarks.ply or landmarks.npz")
+    p.set_defaults(func=_cmd_landmarks)
+
+
+def _cmd_landmarks(args) -> int:
+    from planner.landmarks import sample_landmarks, save_landmarks
+    from planner.structure import load_structure
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".ply", ".npz"):
+        raise UserError(f"--out must end in .ply or .npz, got {out.name}")
+    if args.count is not None and args.count < 1:
+        raise UserError(f"--count must be >= 1, got {args.count}")
+    if args.spacing is not None and not args.spacing > 0:
+        raise UserError(f"--spacing must be > 0, got {args.spacing}")
+    structure = load_structure(args.file, scale=args.scale, up_axis=args.up_axis)
+    lm = sample_landmarks(structure, count=args.count, spacing=args.spacing, seed=args.seed,
+                          height_band=tuple(args.height_band) if args.height_band else None)
+    save_landmarks(lm, out)
+    print(f"{len(lm.q)} landmarks -> {out}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ plan
+
+
+def _add_plan(sub) -> None:
+    p = sub.add_parser("plan", help="run a planner on a scenario; writes DIR/result.json and trajectories")
+    p.add_argument("scenario", help="scenario JSON file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--plots", action="store_true", help="also write the thesis-style figures as PNG")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_plan)
+
+
+def _cmd_plan(args) -> int:
+    from planner.plan import run_plan
+    from planner.scenario import load_scenario, write_result
+
+    scenario = load_scenario(args.scenario)
+    bar = _ProgressBar(enabled=not args.quiet and sys.stderr.isatty())
+    result = run_plan(scenario, progress=bar.update)
+    bar.close()
+    path = write_result(result, args.out)
+    if args.plots:
+        from planner.plots import write_plots
+
+        write_plots(result, args.out)
+    status = "completed" if result.completed else "NOT completed"
+    t = "" if result.t_complete is None else f" at t = {result.t_complete:.1f} s"
+    print(f"{scenario.planner}: {status}{t}, coverage {100 * result.coverage_fraction:.1f} % of "
+          f"{result.n_landmarks} landmarks, wall time {result.wall_time_s:.2f} s -> {path}")
+    return 0
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr (simulated time and coverage)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._last = 0.0
+
+    def update(self, event: dict) -> None:
+        if not self.enabled:
+            return
+        import time
+
+        now = time.monotonic()
+        if now - self._last < 0.1:
+            return
+        self._last = now
+        frac = float(event.get("coverage_fraction") or 0.0)
+        width = 30
+        filled = int(round(width * frac))
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * frac:5.1f} %  "
+                         f"t = {float(event.get('t', 0.0)):7.1f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+# ------------------------------------------------------------------------------ export
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser("export", help="write autopilot missions from a plan folder")
+    p.add_argument("dir", help="folder written by `plan`")
+    p.add_argument("--format", required=True, help="plan | waypoints | kmz | litchi | csv | json")
+    p.add_argument("--home", required=True, help="LAT,LON,ALT of the local origin (degrees, metres)")
+    p.add_argument("--out", help="output file or folder (default: DIR/export)")
+    p.add_argument("--firmware", choices=["px4", "ardupilot"], default="px4")
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args) -> int:
+    from planner.export import export_plan_dir
+
+    written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home), out=args.out,
+                              firmware=args.firmware)
+    for path in written:
+        print(path)
+    return 0
+
+
+def _parse_home(text: str) -> tuple[float, float, float]:
+    import math
+
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise UserError(f"--home must be LAT,LON,ALT, got {text!r}")
+    try:
+        lat, lon, alt = (float(v) for v in parts)
+    except ValueError:
+        raise UserError(f"--home must be three numbers LAT,LON,ALT, got {text!r}") from None
+    if not all(math.isfinite(v) for v in (lat, lon, alt)) or not -90 <= lat <= 90 or not -180 <= lon <= 180:
+        raise UserError(f"--home latitude must be in [-90, 90] and longitude in [-180, 180], got {text!r}")
+    return lat, lon, alt
+
+
+# ------------------------------------------------------------------------------ serve
+
+
+def _add_serve(sub) -> None:
+    p = sub.add_parser("serve", help="start the web app (REST API + live viewer)")
+    p.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="API port (default 8000)")
+    p.add_argument("--viewer-port", type=int, default=None, help="viewer port (default 8080)")
+    p.add_argument("--data-dir", default=None, help="data folder (or INSPECTION_PLANNER_DATA_DIR)")
+    p.set_defaults(func=_cmd_serve)
+
+
+def _cmd_serve(args) -> int:
+    try:
+        from app.main import serve
+    except ImportError as exc:
+        raise UserError(f"the web app is not available: {exc}") from None
+    serve(host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir)
+    return 0
+
+
+# ------------------------------------------------------------------------------ main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="inspection-planner",
+        description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_serve):
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its one-line usage error
+        return int(exc.code or 0)
+    user_errors = _user_errors()
+    try:
+        return int(args.func(args) or 0)
+    except user_errors as exc:
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("error: out of memory", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

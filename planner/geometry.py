@@ -1,0 +1,202 @@
+"""Distance, clearance and visibility queries against a structure's surface.
+
+One :class:`SurfaceQuery` wraps either a triangle mesh (open3d ``RaycastingScene``) or a
+point cloud (scipy ``cKDTree``; the surface is the points, so distances are to the nearest
+point). Every planner and the mission validator use it for clearance, and the camera
+perception model for occlusion.
+
+Coordinates are shifted by ``origin`` (the centre of the bounding box) before they reach
+open3d, which works in float32, so that structures far from the origin keep millimetre
+precision.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["SurfaceQuery"]
+
+
+class SurfaceQuery:
+    """Nearest-surface and ray queries.
+
+    Build with :meth:`from_mesh` (``vertices: (V, 3) float``, ``faces: (F, 3) int``) or
+    :meth:`from_points` (``points: (P, 3) float``). All query methods take and return
+    float64 arrays in the structure's frame.
+    """
+
+    def __init__(self, *, vertices: np.ndarray | None = None, faces: np.ndarray | None = None,
+                 points: np.ndarray | None = None, point_radius: float = 0.0):
+        import open3d as o3d
+
+        self._o3d = o3d
+        if vertices is not None:
+            vertices = np.asarray(vertices, dtype=np.float64)
+            self.faces = np.asarray(faces, dtype=np.int64)
+            self.vertices = vertices
+            self.origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+            self.kind = "mesh"
+            scene = o3d.t.geometry.RaycastingScene()
+            mesh = o3d.t.geometry.TriangleMesh()
+            mesh.vertex.positions = o3d.core.Tensor((vertices - self.origin).astype(np.float32))
+            mesh.triangle.indices = o3d.core.Tensor(self.faces.astype(np.int32))
+            scene.add_triangles(mesh)
+            self._scene = scene
+            self._tree = None
+        elif points is not None:
+            points = np.asarray(points, dtype=np.float64)
+            self.points = points
+            self.origin = 0.5 * (points.min(axis=0) + points.max(axis=0))
+            self.kind = "points"
+            self._tree = cKDTree(points - self.origin)
+            self._scene = None
+            # A point cloud has no surface between its points; treat each point as a ball of
+            # this radius for ray blocking (about the sampling spacing).
+            if point_radius <= 0:
+                d, _ = self._tree.query(points[: min(len(points), 2000)] - self.origin, k=2)
+                point_radius = float(np.median(d[:, 1])) if len(points) > 1 else 0.05
+            self.point_radius = point_radius
+        else:
+            raise ValueError("SurfaceQuery needs vertices+faces or points")
+
+    @classmethod
+    def from_mesh(cls, vertices: np.ndarray, faces: np.ndarray) -> "SurfaceQuery":
+        return cls(vertices=vertices, faces=faces)
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, point_radius: float = 0.0) -> "SurfaceQuery":
+        return cls(points=points, point_radius=point_radius)
+
+    # ------------------------------------------------------------------ distances
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest surface points of ``p: (N, 3)``.
+
+        Returns ``(distance (N,), closest (N, 3), normal (N, 3))``; for meshes the normal is
+        the face normal of the closest triangle (its sign follows the face winding), for
+        point clouds the unit vector from the closest point to the query.
+        """
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        if len(p) == 0:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+        local = p - self.origin
+        if self._scene is not None:
+            ans = self._scene.compute_closest_points(self._o3d.core.Tensor(local.astype(np.float32)))
+            c = ans["points"].numpy().astype(np.float64)
+            normal = ans["primitive_normals"].numpy().astype(np.float64)
+            dist = np.linalg.norm(local - c, axis=1)
+            return dist, c + self.origin, normal
+        dist, idx = self._tree.query(local)
+        c = self._tree.data[idx]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = (local - c) / dist[:, None]
+        normal[~np.isfinite(normal)] = 0.0
+        return dist, c + self.origin, normal
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(N,)`` from ``p: (N, 3)`` to the surface."""
+        return self.closest(p)[0]
+
+    def inside(self, p: np.ndarray) -> np.ndarray:
+        """``(N,) bool``: inside a closed mesh (parity of ray crossings); always False for
+        point clouds and open meshes give a best effort answer."""
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        if self._scene is None or len(p) == 0:
+            return np.zeros(len(p), dtype=bool)
+        occ = self._scene.compute_occupancy(self._o3d.core.Tensor((p - self.origin).astype(np.float32)))
+        return occ.numpy().astype(bool)
+
+    def segment_min_distance(self, a: np.ndarray, b: np.ndarray, *, step: float = 0.25) -> np.ndarray:
+        """Minimum distance to the surface along each segment ``a[k] -> b[k]``.
+
+        ``a, b: (S, 3)``; returns ``(S,)``. Samples each segment every ``step`` metres and
+        then refines: between two samples at distances d0, d1 and spacing h, the true
+        minimum is at least ``(d0 + d1 - h) / 2`` (the distance is 1-Lipschitz), which the
+        result never exceeds, so it is conservative. A segment that crosses the surface
+        returns 0.
+        """
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        if len(a) == 0:
+            return np.zeros(0)
+        length = np.linalg.norm(b - a, axis=1)
+        n_sub = np.maximum(1, np.ceil(length / step).astype(int))
+        seg_id = np.repeat(np.arange(len(a)), n_sub + 1)
+        starts = np.concatenate([[0], np.cumsum(n_sub + 1)[:-1]])
+        local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
+        frac = local_k / np.repeat(n_sub, n_sub + 1)
+        pts = a[seg_id] + frac[:, None] * (b - a)[seg_id]
+        d = self.distance(pts)
+        h = np.repeat(length / n_sub, n_sub + 1)
+        # Lipschitz lower bound between consecutive samples of the same segment.
+        same = seg_id[1:] == seg_id[:-1]
+        lower = np.where(same, 0.5 * (d[1:] + d[:-1] - h[1:]), np.inf)
+        out = np.full(len(a), np.inf)
+        np.minimum.at(out, seg_id, d)
+        np.minimum.at(out, seg_id[1:], lower)
+        crosses = self.segments_cross(a, b)
+        out[crosses] = 0.0
+        return np.maximum(out, 0.0)
+
+    # ------------------------------------------------------------------ rays
+
+    def segments_cross(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``(S,) bool``: the open segment ``a[k] -> b[k]`` hits the surface."""
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        return self.first_hit_fraction(a, b) < 1.0
+
+    def first_hit_fraction(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Fraction in [0, 1] along ``a -> b`` of the first surface hit; ``inf`` if none.
+
+        ``a, b: (S, 3)`` (``a`` may broadcast as ``(1, 3)``).
+        """
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        a, b = np.broadcast_arrays(a, b)
+        d = b - a
+        length = np.linalg.norm(d, axis=1)
+        out = np.full(len(a), np.inf)
+        ok = length > 1e-12
+        if not ok.any():
+            return out
+        if self._scene is not None:
+            rays = np.concatenate([a[ok] - self.origin, d[ok] / length[ok, None]], axis=1).astype(np.float32)
+            t_hit = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+            frac = t_hit / length[ok]
+            frac[~np.isfinite(frac) | (frac >= 1.0)] = np.inf
+            out[ok] = frac
+            return out
+        return self._points_first_hit(a[ok], b[ok], length[ok], out, ok)
+
+    def _points_first_hit(self, a, b, length, out, ok):
+        # March along each ray with the KD-tree: a ray is blocked where it passes within
+        # point_radius of a point. Steps of point_radius keep this exact enough.
+        r = self.point_radius
+        n_steps = np.maximum(2, np.ceil(length / r).astype(int) + 1)
+        frac_res = np.full(len(a), np.inf)
+        idx = np.repeat(np.arange(len(a)), n_steps)
+        starts = np.concatenate([[0], np.cumsum(n_steps)[:-1]])
+        k = np.arange(len(idx)) - np.repeat(starts, n_steps)
+        frac = k / np.repeat(n_steps - 1, n_steps)
+        pts = a[idx] + frac[:, None] * (b - a)[idx] - self.origin
+        dist, _ = self._tree.query(pts, distance_upper_bound=r)
+        hit = np.isfinite(dist) & (frac > 1e-9) & (frac < 1 - 1e-9)
+        np.minimum.at(frac_res, idx[hit], frac[hit])
+        out[ok] = frac_res
+        return out
+
+    def visible(self, origins: np.ndarray, targets: np.ndarray, *, target_margin: float = 1e-3) -> np.ndarray:
+        """``(S,) bool``: nothing blocks the straight line from ``origins[k]`` to ``targets[k]``.
+
+        Hits within ``target_margin`` metres of the target (the target's own surface) do
+        not count, so a landmark on the surface is visible from outside.
+        """
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+        origins, targets = np.broadcast_arrays(origins, targets)
+        length = np.linalg.norm(targets - origins, axis=1)
+        frac = self.first_hit_fraction(origins, targets)
+        margin = target_margin if self._scene is not None else max(target_margin, 1.5 * self.point_radius)
+        return ~(frac * length < length - margin)

@@ -1,0 +1,563 @@
+"""Scenario (input) and result (output) of a planning run, with their JSON round trip.
+
+A scenario file (the CLI's ``SCENARIO.json`` and the body of ``POST /api/plans``) is::
+
+    {
+      "planner": "inspection",                 # required: a name in planner.plan.PLANNERS
+      "structure": {"path": "assets/wind_turbine.glb"},   # CLI; the API uses {"id": ...}
+      "agents": {"count": 4},                  # or {"starts": [[x, y, z], ...]}
+      "landmarks": {"count": 5000, "seed": 0},
+      "vehicle": {"v_max": 3.0, "min_clearance": 5.0},
+      "perception": {"model": "camera", ...},  # model name + its parameters
+      "inspection": {...}                      # the section named after the planner
+    }
+
+Every field but ``planner`` and ``structure`` has a default. Unknown fields, wrong types,
+non-finite numbers and out-of-range values raise :class:`ScenarioError` naming the field
+(``agents.count: must be >= 1, got 0``).
+
+The planner-specific section is kept as a raw dict in :attr:`Scenario.sections` and parsed
+by the planner's own config dataclass with :func:`config_from_dict`, so that each planner
+owns its parameters and their docstrings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+__all__ = [
+    "ScenarioError",
+    "StructureRef",
+    "AgentsSpec",
+    "LandmarkSpec",
+    "VehicleLimits",
+    "Scenario",
+    "AgentTrajectory",
+    "PlanResult",
+    "config_from_dict",
+    "config_to_dict",
+    "load_scenario",
+    "write_result",
+    "read_result",
+]
+
+# Hard caps on sizes a scenario may ask for; they protect the machine from absurd requests.
+MAX_AGENTS = 64
+MAX_LANDMARKS = 500_000
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid; the message names the offending field."""
+
+
+# --------------------------------------------------------------------------------------
+# Generic dataclass <-> dict with field-named errors
+# --------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check and convert ``value`` to the annotated type ``tp``; raise naming ``where``."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except ScenarioError as exc:
+                errors.append(str(exc))
+        raise ScenarioError(errors[0] if len(errors) == 1 else f"{where}: invalid value {value!r}")
+    if origin is Literal:
+        if value not in args:
+            raise ScenarioError(f"{where}: must be one of {list(args)}, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(f"{where}: must be a list, got {type(value).__name__}")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ScenarioError(f"{where}: must have {len(args)} items, got {len(value)}")
+            return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        item_tp = args[0] if args else Any
+        out = [_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: must be an object, got {type(value).__name__}")
+        return dict(value)
+    if dataclasses.is_dataclass(tp):
+        return config_from_dict(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ScenarioError(f"{where}: must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where}: must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{where}: must be a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: must be a string, got {value!r}")
+        return value
+    raise ScenarioError(f"{where}: unsupported field type {_type_name(tp)}")
+
+
+def config_from_dict(cls: type, data: Any, where: str = "") -> Any:
+    """Build dataclass ``cls`` from a JSON object, rejecting unknown fields and bad types.
+
+    Missing fields take the dataclass defaults. After construction, a ``validate()``
+    method of ``cls`` (if any) runs and may raise :class:`ScenarioError`; its messages are
+    prefixed with ``where``.
+    """
+    prefix = f"{where}." if where else ""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where or 'scenario'}: must be an object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ScenarioError(f"{prefix}{unknown[0]}: unknown field (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = _coerce(data[name], hints[name], f"{prefix}{name}")
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ScenarioError(f"{prefix}{name}: missing required field")
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ScenarioError as exc:
+            raise ScenarioError(f"{prefix}{exc}") from None
+    return obj
+
+
+def config_to_dict(obj: Any) -> Any:
+    """Inverse of :func:`config_from_dict` (tuples become lists)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: config_to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [config_to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: config_to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def check(condition: bool, message: str) -> None:
+    """Raise :class:`ScenarioError` with ``message`` unless ``condition`` holds."""
+    if not condition:
+        raise ScenarioError(message)
+
+
+# --------------------------------------------------------------------------------------
+# Common scenario sections
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class StructureRef:
+    """Which structure to plan on and how to read it."""
+
+    path: str | None = None
+    """File path (CLI). Relative paths resolve against the scenario file's folder, then the
+    current directory."""
+    id: str | None = None
+    """Structure id (API): an uploaded structure or a built-in demo name."""
+    scale: float = 1.0
+    """Unit scale applied to the file's coordinates (e.g. 0.001 for millimetres)."""
+    up_axis: Literal["z", "y"] = "z"
+    """Up axis of the file; y-up files are rotated to z-up."""
+    recentre: bool = False
+    """Translate the structure so that its footprint centre is at the origin and its lowest
+    point at z = 0."""
+
+    def validate(self) -> None:
+        check((self.path is None) != (self.id is None), "exactly one of path or id is required")
+        check(self.scale > 0, f"scale: must be > 0, got {self.scale}")
+
+
+@dataclass
+class AgentsSpec:
+    """The UAV team: a count with automatic starts, or explicit starts."""
+
+    count: int | None = None
+    """Number of UAVs; starts are placed automatically on a ring around the structure at a
+    safe distance. Ignored when ``starts`` is given."""
+    starts: list[tuple[float, float, float]] | None = None
+    """Explicit start (and home) positions in the local ENU frame, metres."""
+    start_directions: list[tuple[float, float, float]] | None = None
+    """Initial camera axes (unit vectors); default: horizontal, towards the structure."""
+
+    def validate(self) -> None:
+        if self.starts is None and self.count is None:
+            self.count = 3
+        if self.starts is not None:
+            check(len(self.starts) >= 1, "starts: at least one start is required")
+            check(len(self.starts) <= MAX_AGENTS, f"starts: at most {MAX_AGENTS} UAVs, got {len(self.starts)}")
+            self.count = len(self.starts)
+        check(self.count >= 1, f"count: must be >= 1, got {self.count}")
+        check(self.count <= MAX_AGENTS, f"count: at most {MAX_AGENTS} UAVs, got {self.count}")
+        if self.start_directions is not None:
+            check(len(self.start_directions) == self.count,
+                  f"start_directions: need {self.count} directions, got {len(self.start_directions)}")
+            for i, d in enumerate(self.start_directions):
+                check(math.hypot(*d) > 1e-9, f"start_directions[{i}]: must be non-zero")
+
+
+@dataclass
+class LandmarkSpec:
+    """How oriented landmarks are sampled on the structure (see planner.landmarks)."""
+
+    count: int | None = 2000
+    """Target number of landmarks (Poisson-disk on meshes). Ignored when ``spacing`` is set."""
+    spacing: float | None = None
+    """Target spacing between landmarks, metres."""
+    seed: int = 0
+    """Random seed of the sampling."""
+    height_band: tuple[float, float] | None = None
+    """Keep only landmarks with z in [lo, hi] (the thesis experiment keeps 0.5-1.1 m)."""
+    drop_downward_below: float | None = None
+    """Drop landmarks whose normal points down (ground contact) below this height."""
+    region_min: tuple[float, float, float] | None = None
+    """Keep only landmarks inside the box [region_min, region_max]."""
+    region_max: tuple[float, float, float] | None = None
+    """Upper corner of the region box."""
+    grid: tuple[int, int] | None = None
+    """Instead of random sampling, a regular grid of landmarks over the structure's
+    footprint (used by the thesis planar scenario)."""
+
+    def validate(self) -> None:
+        if self.spacing is not None:
+            check(self.spacing > 0, f"spacing: must be > 0, got {self.spacing}")
+        elif self.grid is None:
+            check(self.count is not None and self.count >= 1, f"count: must be >= 1, got {self.count}")
+            check(self.count <= MAX_LANDMARKS, f"count: at most {MAX_LANDMARKS}, got {self.count}")
+        if self.height_band is not None:
+            check(self.height_band[0] < self.height_band[1], "height_band: lo must be < hi")
+        check((self.region_min is None) == (self.region_max is None),
+              "region_min and region_max go together")
+        if self.grid is not None:
+            check(self.grid[0] >= 1 and self.grid[1] >= 1, "grid: both counts must be >= 1")
+            check(self.grid[0] * self.grid[1] <= MAX_LANDMARKS, f"grid: at most {MAX_LANDMARKS} landmarks")
+
+
+@dataclass
+class VehicleLimits:
+    """Limits of the real vehicles that every planner must respect."""
+
+    v_max: float = 3.0
+    """Maximum speed, m/s."""
+    omega_max: float = 0.8
+    """Maximum turn rate of the camera axis, rad/s."""
+    a_max: float = 2.0
+    """Maximum acceleration, m/s^2 (used by the time parametrisation of missions)."""
+    min_clearance: float = 2.0
+    """Minimum distance of every trajectory sample and segment from the structure, m."""
+    min_separation: float = 2.0
+    """Minimum distance between any two UAVs at all times, m."""
+
+    def validate(self) -> None:
+        for name in ("v_max", "omega_max", "a_max"):
+            check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("min_clearance", "min_separation"):
+            check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class Scenario:
+    """A parsed scenario; see the module docstring for the JSON layout."""
+
+    planner: str
+    """Planner name, e.g. "inspection", "coverage", "circumnavigation", "orbit"."""
+    structure: StructureRef
+    """The structure to plan on."""
+    agents: AgentsSpec = field(default_factory=AgentsSpec)
+    """The UAV team."""
+    landmarks: LandmarkSpec = field(default_factory=LandmarkSpec)
+    """Landmark sampling."""
+    vehicle: VehicleLimits = field(default_factory=VehicleLimits)
+    """Vehicle limits."""
+    perception: dict = field(default_factory=dict)
+    """Perception model: ``{"model": NAME, ...parameters}``; parsed by planner.perception."""
+    sections: dict = field(default_factory=dict)
+    """Planner-specific sections by name (raw JSON objects)."""
+    name: str = ""
+    """Free-form scenario name."""
+    description: str = ""
+    """Free-form description."""
+    base_dir: str = "."
+    """Folder that relative structure paths resolve against (the scenario file's folder)."""
+
+    def section(self, name: str) -> dict:
+        """The raw planner section ``name`` (empty dict when absent)."""
+        return self.sections.get(name) or {}
+
+    def to_dict(self) -> dict:
+        """JSON object that :func:`load_scenario` reads back to an equal scenario."""
+        out = {
+            "planner": self.planner,
+            "structure": config_to_dict(self.structure),
+            "agents": config_to_dict(self.agents),
+            "landmarks": config_to_dict(self.landmarks),
+            "vehicle": config_to_dict(self.vehicle),
+            "perception": dict(self.perception),
+        }
+        if self.name:
+            out["name"] = self.name
+        if self.description:
+            out["description"] = self.description
+        out.update({k: v for k, v in self.sections.items()})
+        return out
+
+
+_COMMON_KEYS = {"planner", "structure", "agents", "landmarks", "vehicle", "perception", "name",
+                "description", "$schema", "comment", "notes"}
+
+
+def known_planners() -> tuple[str, ...]:
+    """Names of the planners this installation provides."""
+    from planner.plan import PLANNERS
+
+    return tuple(PLANNERS)
+
+
+def load_scenario(source: str | os.PathLike | dict, *, base_dir: str | None = None) -> Scenario:
+    """Parse a scenario from a JSON file path or an already-decoded dict.
+
+    Raises :class:`ScenarioError` with a message naming the field on any problem.
+    """
+    if isinstance(source, dict):
+        data = source
+        base = base_dir or "."
+    else:
+        path = Path(source)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError(f"scenario file not found: {path}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
+        try:
+            data = json.loads(text, parse_constant=_reject_constant)
+        except ScenarioError:
+            raise
+        except json.JSONDecodeError as exc:
+            raise ScenarioError(f"scenario file {path} is not valid JSON: {exc.msg} at line {exc.lineno}") from None
+        base = base_dir or str(path.parent)
+    if not isinstance(data, dict):
+        raise ScenarioError("scenario: must be a JSON object")
+    if "planner" not in data:
+        raise ScenarioError("planner: missing required field")
+    planner = data["planner"]
+    planners = known_planners()
+    if not isinstance(planner, str) or planner not in planners:
+        raise ScenarioError(f"planner: unknown planner {planner!r} (known: {', '.join(planners)})")
+    if "structure" not in data:
+        raise ScenarioError("structure: missing required field")
+    unknown = sorted(set(data) - _COMMON_KEYS - set(planners))
+    if unknown:
+        raise ScenarioError(f"{unknown[0]}: unknown field")
+    perception = data.get("perception") or {}
+    if not isinstance(perception, dict):
+        raise ScenarioError("perception: must be an object")
+    sections = {}
+    for name in planners:
+        if name in data:
+            if not isinstance(data[name], dict):
+                raise ScenarioError(f"{name}: must be an object")
+            sections[name] = data[name]
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise ScenarioError(f"{key}: must be a string")
+    return Scenario(
+        planner=planner,
+        structure=config_from_dict(StructureRef, data["structure"], "structure"),
+        agents=config_from_dict(AgentsSpec, data.get("agents"), "agents"),
+        landmarks=config_from_dict(LandmarkSpec, data.get("landmarks"), "landmarks"),
+        vehicle=config_from_dict(VehicleLimits, data.get("vehicle"), "vehicle"),
+        perception=dict(perception),
+        sections=sections,
+        name=data.get("name", ""),
+        description=data.get("description", ""),
+        base_dir=base,
+    )
+
+
+def _reject_constant(name: str) -> Any:
+    raise ScenarioError(f"scenario: {name} is not a valid JSON number")
+
+
+# --------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------
+
+MODE_NAMES = ("gradient", "pose", "done", "transit", "hold")
+"""Mode codes used in trajectories: index into this tuple."""
+
+
+@dataclass
+class AgentTrajectory:
+    """Dense simulated samples of one UAV.
+
+    ``t: (T,) float`` seconds, ``p: (T, 3) float`` positions (ENU, m), ``n: (T, 3) float``
+    unit camera axes, ``mode: (T,) int`` indices into :data:`MODE_NAMES`, and optionally
+    ``contributing: (T,) bool`` -- whether the camera adds coverage at that sample (photo
+    trigger candidates).
+    """
+
+    t: np.ndarray
+    p: np.ndarray
+    n: np.ndarray
+    mode: np.ndarray
+    contributing: np.ndarray | None = None
+
+    @property
+    def path_length(self) -> float:
+        """Length of the polyline through the samples, m."""
+        if len(self.p) < 2:
+            return 0.0
+        return float(np.linalg.norm(np.diff(self.p, axis=0), axis=1).sum())
+
+
+@dataclass
+class PlanResult:
+    """Everything a planning run produces. ``summary`` is what goes to result.json (besides
+    ``history`` and ``agents``); trajectories go to per-UAV CSV/NPZ files."""
+
+    planner: str
+    completed: bool
+    t_complete: float | None
+    n_landmarks: int
+    coverage_fraction: float
+    wall_time_s: float
+    agents: list[dict]
+    """Per UAV: id, cloud_accesses, path_length_m, flight_time_s, min_clearance_m, ..."""
+    min_separation_m: float | None
+    history: dict
+    """Time series: ``t`` plus planner-specific series (E_true, E_cloud / gamma, ...)."""
+    trajectories: list[AgentTrajectory] = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+    """Planner-specific fields merged into result.json (events, partition, residuals, ...)."""
+    scenario: dict = field(default_factory=dict)
+    """The scenario that produced this result (for reproducibility and export)."""
+
+    def to_json_dict(self) -> dict:
+        out = {
+            "planner": self.planner,
+            "completed": bool(self.completed),
+            "t_complete": None if self.t_complete is None else float(self.t_complete),
+            "n_landmarks": int(self.n_landmarks),
+            "coverage_fraction": float(self.coverage_fraction),
+            "wall_time_s": float(self.wall_time_s),
+            "agents": config_to_dict(self.agents),
+            "min_separation_m": None if self.min_separation_m is None else float(self.min_separation_m),
+            "history": config_to_dict(self.history),
+            "trajectory_files": [
+                {"agent": i, "csv": f"agent_{i}.csv", "npz": f"agent_{i}.npz"}
+                for i in range(len(self.trajectories))
+            ],
+        }
+        for key, value in self.extra.items():
+            out[key] = config_to_dict(value)
+        out["scenario"] = self.scenario
+        return _json_safe(out)
+
+
+def _json_safe(obj: Any) -> Any:
+    """Replace non-finite floats by None so the file is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_result(result: PlanResult, out_dir: str | os.PathLike) -> Path:
+    """Write ``result.json`` and ``agent_<i>.csv`` / ``agent_<i>.npz`` into ``out_dir``.
+
+    Every file is written to a temporary name and renamed, so a crash never leaves a
+    half-written result; result.json is written last.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, traj in enumerate(result.trajectories):
+        arrays = {"t": traj.t, "p": traj.p, "n": traj.n, "mode": traj.mode}
+        if traj.contributing is not None:
+            arrays["contributing"] = traj.contributing
+        _atomic_write(out / f"agent_{i}.npz", lambda fh, a=arrays: np.savez_compressed(fh, **a))
+        _atomic_write(out / f"agent_{i}.csv", lambda fh, tr=traj: fh.write(_trajectory_csv(tr).encode()))
+    text = json.dumps(result.to_json_dict(), indent=1, allow_nan=False)
+    _atomic_write(out / "result.json", lambda fh: fh.write(text.encode()))
+    return out / "result.json"
+
+
+def _trajectory_csv(traj: AgentTrajectory) -> str:
+    lines = ["t,x,y,z,nx,ny,nz,mode" + (",contributing" if traj.contributing is not None else "")]
+    for k in range(len(traj.t)):
+        row = [f"{traj.t[k]:.6f}", *(f"{v:.6f}" for v in traj.p[k]), *(f"{v:.6f}" for v in traj.n[k]),
+               MODE_NAMES[int(traj.mode[k])]]
+        if traj.contributing is not None:
+            row.append("1" if traj.contributing[k] else "0")
+        lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def read_result(out_dir: str | os.PathLike) -> tuple[dict, list[AgentTrajectory]]:
+    """Read ``result.json`` and the per-UAV NPZ trajectories written by :func:`write_result`."""
+    out = Path(out_dir)
+    with open(out / "result.json", encoding="utf-8") as fh:
+        summary = json.load(fh)
+    trajectories = []
+    for entry in summary.get("trajectory_files", []):
+        with np.load(out / entry["npz"]) as z:
+            trajectories.append(AgentTrajectory(
+                t=z["t"], p=z["p"], n=z["n"], mode=z["mode"],
+                contributing=z["contributing"] if "contributing" in z else None,
+            ))
+    return summary, trajectories
