@@ -157,8 +157,11 @@ def run_plan(scenario: Scenario, *, structure_path: Path | None = None,
     """Run ``scenario`` to completion (or until ``should_stop()``) and return the result."""
     module = planner_module(scenario.planner)
     t0 = time.perf_counter()
-    problem = build_problem(scenario, structure_path=structure_path)
+    path = structure_path or resolve_structure_path(scenario)
+    problem = build_problem(scenario, structure_path=path)
     result = module.plan(problem, progress=progress, should_stop=should_stop)
     result.wall_time_s = time.perf_counter() - t0
     result.scenario = scenario.to_dict()
+    # Exports and the viewer reload the structure from here (clearance checks, scene).
+    result.extra.setdefault("structure_file", str(Path(path).resolve()))
     return result
