@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 
 # System packages: open3d's libusb; later issues add redis-server and chromium here.
 SYSTEM_PACKAGES=(libusb-1.0-0)
+# chromium: headless browser for the viewer's Playwright test (tests/browser/).
+SYSTEM_PACKAGES+=(chromium)
 missing=()
 for pkg in "${SYSTEM_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
