@@ -1,0 +1,152 @@
+"""The anisotropic camera footprint of the coverage chapter (thesis eq. 6.10).
+
+For an agent at ``p`` with camera axis ``x`` and a landmark at ``q`` whose *inward* normal
+is ``phi = -m``::
+
+    g(p, u, q) = |w|^2 (alpha + beta u.w / |w|),   w = p + D u - q     (g = 0 at w = 0)
+    f          = -g(p, x, q) - gamma g(p, phi, q)
+
+The first term is smallest when the landmark sits on the line of sight at distance ``D``
+(the factor ``alpha + beta u.w/|w|`` is ``alpha - beta`` in front of the camera and
+``alpha + beta`` behind it); the second rewards standing on the landmark's outward normal,
+so that the surface is seen frontally. ``f <= 0`` everywhere and ``f == 0`` exactly at
+``p = q + D m`` with ``x = -m`` (with ``gamma = 0`` the orientation of the landmark is
+ignored and every ``p = q - D x`` is optimal). ``f`` is C^1: ``|w| u.w`` has a zero
+gradient at ``w = 0``.
+
+Unlike the chapter 7 models, the footprint is negative and has unbounded support (it is
+radially unbounded from below, as the coverage convergence proof needs), so
+``sensing_radius`` is ``inf`` and callers cannot cull landmarks by distance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.scenario import check
+
+__all__ = ["Footprint6Config", "Footprint6"]
+
+
+@dataclass
+class Footprint6Config:
+    """Parameters of the chapter 6 footprint (eq. 6.10)."""
+
+    D: float = 1.0
+    """Preferred viewing distance along the camera axis, m."""
+    alpha: float = 2.1
+    """Isotropic weight of the squared offset from the focal point (> beta). The seed's
+    contour plot (Fig. 6.2) uses 2.1."""
+    beta: float = 1.9
+    """Anisotropic weight (0 < beta < alpha): penalty difference between a landmark behind
+    the focal point and one in front of it. The seed's Fig. 6.2 uses 1.9."""
+    gamma: float = 1.0
+    """Weight of the frontal-view term (>= 0); 0 ignores landmark orientation (planar
+    scenes, points without normals)."""
+
+    def validate(self) -> None:
+        check(math.isfinite(self.D) and self.D > 0, f"D: must be > 0, got {self.D}")
+        check(self.beta > 0, f"beta: must be > 0, got {self.beta}")
+        check(self.alpha > self.beta, f"alpha: must be > beta = {self.beta}, got {self.alpha}")
+        check(self.gamma >= 0, f"gamma: must be >= 0, got {self.gamma}")
+
+
+def _as_points(a: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (K, 3), got {a.shape}")
+    return a
+
+
+def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad: bool):
+    """Anisotropic penalty ``g`` of offsets ``w: (..., 3)`` along directions ``u`` (broadcast).
+
+    Returns ``g (...)`` and, with ``grad``, ``dg_dw (..., 3)`` (``u`` held fixed) and the
+    explicit derivative with respect to ``u``, ``dg_du (..., 3)``.
+    """
+    sq = np.einsum("...k,...k->...", w, w)
+    r = np.sqrt(sq)
+    uw = np.einsum("...k,...k->...", np.broadcast_to(u, w.shape), w)
+    g = alpha * sq + beta * r * uw
+    if not grad:
+        return g, None, None
+    # d(|w| u.w)/dw = (u.w) w/|w| + |w| u; the first part -> 0 as w -> 0 (|u.w|/|w| <= 1).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_part = np.where(r > 0, uw / np.where(r > 0, r, 1.0), 0.0)
+    dg_dw = (2 * alpha + beta * cos_part)[..., None] * w + (beta * r)[..., None] * u
+    dg_du = (beta * r)[..., None] * w
+    return g, dg_dw, dg_du
+
+
+class Footprint6:
+    """Chapter 6 footprint ``f(p, x; q, m) <= 0`` with the common perception interface.
+
+    ``evaluate(p, n, q, m)`` takes ``p: (N, 3)`` positions, ``n: (N, 3)`` unit camera axes
+    (the seed's ``x_i``), ``q: (K, 3)`` landmark positions and ``m: (K, 3)`` OUTWARD unit
+    normals, and returns ``f (N, K)``, ``df_dp (N, K, 3)`` and the Euclidean
+    ``df_dn (N, K, 3)`` (not projected onto the sphere's tangent plane).
+    """
+
+    name = "footprint6"
+    sensing_radius = math.inf
+    """Unbounded support: the footprint is negative everywhere and decays without limit."""
+    occludes = False
+
+    def __init__(self, config: Footprint6Config | None = None, *, surface=None, **params):
+        if config is None:
+            config = Footprint6Config(**params)
+        elif params:
+            raise TypeError("pass either a Footprint6Config or keyword parameters, not both")
+        config.validate()
+        self.config = config
+        self.D = float(config.D)
+        self.alpha = float(config.alpha)
+        self.beta = float(config.beta)
+        self.gamma = float(config.gamma)
+
+    def __repr__(self) -> str:
+        return f"Footprint6(D={self.D}, alpha={self.alpha}, beta={self.beta}, gamma={self.gamma})"
+
+    def _offsets(self, p, n, q, m):
+        p, n, q, m = (_as_points(a, k) for a, k in ((p, "p"), (n, "n"), (q, "q"), (m, "m")))
+        if len(p) != len(n):
+            raise ValueError(f"p and n must have the same length, got {len(p)} and {len(n)}")
+        if len(q) != len(m):
+            raise ValueError(f"q and m must have the same length, got {len(q)} and {len(m)}")
+        # w1: focal point minus landmark; w2: the landmark's own frontal point offset.
+        w1 = (p + self.D * n)[:, None, :] - q[None, :, :]
+        w2 = p[:, None, :] - (q + self.D * m)[None, :, :]
+        return n, m, w1, w2
+
+    def evaluate(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
+                 visible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(f (N, K), df_dp (N, K, 3), df_dn (N, K, 3))``; ``visible`` is ignored (no
+        occlusion in this model)."""
+        n, m, w1, w2 = self._offsets(p, n, q, m)
+        g1, dg1_dw, dg1_du = _g_and_grad(w1, n[:, None, :], self.alpha, self.beta, grad=True)
+        df_dp = -dg1_dw
+        df_dn = -(self.D * dg1_dw + dg1_du)
+        f = -g1
+        if self.gamma > 0:
+            g2, dg2_dw, _ = _g_and_grad(w2, -m[None, :, :], self.alpha, self.beta, grad=True)
+            f = f - self.gamma * g2
+            df_dp = df_dp - self.gamma * dg2_dw
+        return f, df_dp, df_dn
+
+    def value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
+              visible: np.ndarray | None = None) -> np.ndarray:
+        """Footprint only, ``(N, K)``."""
+        n, m, w1, w2 = self._offsets(p, n, q, m)
+        f = -_g_and_grad(w1, n[:, None, :], self.alpha, self.beta, grad=False)[0]
+        if self.gamma > 0:
+            f = f - self.gamma * _g_and_grad(w2, -m[None, :, :], self.alpha, self.beta, grad=False)[0]
+        return f
+
+    def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best pose per landmark: ``p* = q + D m`` (``(K, 3)``), ``n* = -m`` (``(K, 3)``)."""
+        q = _as_points(q, "q")
+        m = _as_points(m, "m")
+        return q + self.D * m, -m

@@ -1,0 +1,133 @@
+"""The chapter 6 footprint (eq. 6.10): properties, gradients, bad parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.perception.footprint6 import Footprint6, Footprint6Config
+from planner.scenario import ScenarioError, config_from_dict
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _random_setup(rng, n_agents=3, n_landmarks=7):
+    p = rng.normal(size=(n_agents, 3)) * 2
+    n = _unit(rng.normal(size=(n_agents, 3)))
+    q = rng.normal(size=(n_landmarks, 3)) * 2
+    m = _unit(rng.normal(size=(n_landmarks, 3)))
+    return p, n, q, m
+
+
+def _central_difference(fun, x, h=1e-6):
+    """Jacobian (N, K, 3) of ``fun: (N, 3) -> (N, K)`` by central differences, where
+    row i of the output depends only on row i of ``x``."""
+    out = []
+    for k in range(3):
+        e = np.zeros_like(x)
+        e[:, k] = h
+        out.append((fun(x + e) - fun(x - e)) / (2 * h))
+    return np.stack(out, axis=-1)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
+def test_gradients_match_finite_differences(gamma):
+    rng = np.random.default_rng(3)
+    model = Footprint6(Footprint6Config(D=1.3, alpha=2.1, beta=1.9, gamma=gamma))
+    p, n, q, m = _random_setup(rng)
+    f, df_dp, df_dn = model.evaluate(p, n, q, m)
+    assert f.shape == (3, 7) and df_dp.shape == (3, 7, 3) and df_dn.shape == (3, 7, 3)
+    num_p = _central_difference(lambda x: model.value(x, n, q, m), p)
+    num_n = _central_difference(lambda x: model.value(p, x, q, m), n)  # Euclidean, n off the sphere
+    scale = 1 + np.abs(f)[..., None]
+    assert np.max(np.abs(num_p - df_dp) / scale) < 1e-6
+    assert np.max(np.abs(num_n - df_dn) / scale) < 1e-6
+    np.testing.assert_allclose(model.value(p, n, q, m), f)
+
+
+def test_gradient_is_continuous_and_zero_at_the_focal_point():
+    model = Footprint6(Footprint6Config(D=1.0, gamma=0.0))
+    q = np.array([[1.0, 2.0, 0.5]])
+    m = np.array([[0.0, 0.0, 1.0]])
+    n = np.array([[1.0, 0.0, 0.0]])
+    p = q - model.D * n  # landmark exactly at the focal point
+    f, df_dp, df_dn = model.evaluate(p, n, q, m)
+    assert f[0, 0] == 0.0
+    assert np.all(np.isfinite(df_dp)) and np.all(np.isfinite(df_dn))
+    np.testing.assert_allclose(df_dp, 0.0, atol=1e-15)
+    # Near the focal point the gradient is small (C^1: it tends to the value at the point).
+    eps = 1e-7
+    _, g_near, _ = model.evaluate(p + eps * np.array([[0.3, -0.4, 0.5]]), n, q, m)
+    assert np.linalg.norm(g_near) < 1e-5
+
+
+def test_nonpositive_and_zero_only_at_the_optimal_pose():
+    rng = np.random.default_rng(0)
+    model = Footprint6(Footprint6Config(D=1.0, alpha=2.1, beta=1.9, gamma=1.0))
+    p, n, q, m = _random_setup(rng, 50, 40)
+    assert np.all(model.value(p, n, q, m) <= 0)
+    p_star, n_star = model.optimal_pose(q, m)
+    np.testing.assert_allclose(n_star, -m)
+    np.testing.assert_allclose(p_star, q + m)
+    f_star = model.value(p_star, n_star, q, m)
+    np.testing.assert_allclose(np.diag(f_star), 0.0, atol=1e-12)
+    # Perturbing the optimal pose in position or orientation makes it strictly worse.
+    dp = p_star + 0.05 * rng.normal(size=p_star.shape)
+    dn = _unit(n_star + 0.05 * rng.normal(size=n_star.shape))
+    assert np.all(np.diag(model.value(dp, n_star, q, m)) < 0)
+    assert np.all(np.diag(model.value(p_star, dn, q, m)) < 0)
+
+
+def test_anisotropy_front_is_better_than_behind():
+    # Same distance to the focal point: a landmark in front of the camera scores better
+    # (alpha - beta) than one behind it (alpha + beta).
+    model = Footprint6(Footprint6Config(D=1.0, alpha=2.1, beta=1.9, gamma=0.0))
+    p = np.zeros((1, 3))
+    n = np.array([[1.0, 0, 0]])
+    q = np.array([[2.0, 0, 0], [0.0, 0, 0]])  # 1 m beyond vs 1 m short of the focal point
+    m = np.array([[0, 0, 1.0], [0, 0, 1.0]])
+    f = model.value(p, n, q, m)[0]
+    np.testing.assert_allclose(f, [-(2.1 - 1.9), -(2.1 + 1.9)])
+
+
+def test_gamma_zero_ignores_landmark_orientation():
+    rng = np.random.default_rng(1)
+    model = Footprint6(Footprint6Config(gamma=0.0))
+    p, n, q, m = _random_setup(rng)
+    np.testing.assert_allclose(model.value(p, n, q, m), model.value(p, n, q, -m))
+
+
+def test_radially_unbounded_from_below():
+    model = Footprint6(Footprint6Config())
+    q = np.zeros((1, 3))
+    m = np.array([[0, 0, 1.0]])
+    n = np.array([[1.0, 0, 0]])
+    vals = [model.value(np.array([[r, r, r]]), n, q, m)[0, 0] for r in (1, 10, 100)]
+    assert vals[0] > vals[1] > vals[2] and vals[2] < -1e4
+
+
+def test_interface_attributes():
+    model = Footprint6(Footprint6Config())
+    assert model.name == "footprint6" and model.occludes is False
+    assert model.sensing_radius == np.inf
+    assert Footprint6(D=2.0).D == 2.0
+
+
+@pytest.mark.parametrize("params, field", [
+    ({"D": 0.0}, "perception.D"),
+    ({"alpha": 1.0, "beta": 1.9}, "perception.alpha"),
+    ({"beta": -1.0}, "perception.beta"),
+    ({"gamma": -0.1}, "perception.gamma"),
+    ({"delta": 1.0}, "perception.delta"),
+])
+def test_bad_parameters_name_the_field(params, field):
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
+        config_from_dict(Footprint6Config, params, "perception")
+
+
+def test_bad_shapes_raise_value_error():
+    model = Footprint6(Footprint6Config())
+    with pytest.raises(ValueError, match="q"):
+        model.value(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.zeros((3, 2)), np.zeros((3, 3)))
