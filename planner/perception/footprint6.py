@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.perception._common import as_points, as_pose_arrays
 from planner.scenario import check
 
 __all__ = ["Footprint6Config", "Footprint6"]
@@ -52,13 +53,6 @@ class Footprint6Config:
         check(self.beta > 0, f"beta: must be > 0, got {self.beta}")
         check(self.alpha > self.beta, f"alpha: must be > beta = {self.beta}, got {self.alpha}")
         check(self.gamma >= 0, f"gamma: must be >= 0, got {self.gamma}")
-
-
-def _as_points(a: np.ndarray, name: str) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (K, 3), got {a.shape}")
-    return a
 
 
 def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad: bool):
@@ -111,11 +105,7 @@ class Footprint6:
         return f"Footprint6(D={self.D}, alpha={self.alpha}, beta={self.beta}, gamma={self.gamma})"
 
     def _offsets(self, p, n, q, m):
-        p, n, q, m = (_as_points(a, k) for a, k in ((p, "p"), (n, "n"), (q, "q"), (m, "m")))
-        if len(p) != len(n):
-            raise ValueError(f"p and n must have the same length, got {len(p)} and {len(n)}")
-        if len(q) != len(m):
-            raise ValueError(f"q and m must have the same length, got {len(q)} and {len(m)}")
+        p, n, q, m = as_pose_arrays(p, n, q, m)
         # w1: focal point minus landmark; w2: the landmark's own frontal point offset.
         w1 = (p + self.D * n)[:, None, :] - q[None, :, :]
         w2 = p[:, None, :] - (q + self.D * m)[None, :, :]
@@ -147,6 +137,6 @@ class Footprint6:
 
     def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Best pose per landmark: ``p* = q + D m`` (``(K, 3)``), ``n* = -m`` (``(K, 3)``)."""
-        q = _as_points(q, "q")
-        m = _as_points(m, "m")
+        q = as_points(q, "q")
+        m = as_points(m, "m")
         return q + self.D * m, -m

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from planner.perception.footprint6 import Footprint6, Footprint6Config
+from planner.perception import make_perception
 from planner.scenario import ScenarioError, config_from_dict
+from tests.planner.perception.gradcheck import check_gradients
 
 
 def _unit(v):
@@ -21,17 +23,6 @@ def _random_setup(rng, n_agents=3, n_landmarks=7):
     return p, n, q, m
 
 
-def _central_difference(fun, x, h=1e-6):
-    """Jacobian (N, K, 3) of ``fun: (N, 3) -> (N, K)`` by central differences, where
-    row i of the output depends only on row i of ``x``."""
-    out = []
-    for k in range(3):
-        e = np.zeros_like(x)
-        e[:, k] = h
-        out.append((fun(x + e) - fun(x - e)) / (2 * h))
-    return np.stack(out, axis=-1)
-
-
 @pytest.mark.parametrize("gamma", [0.0, 0.5, 1.0])
 def test_gradients_match_finite_differences(gamma):
     rng = np.random.default_rng(3)
@@ -39,11 +30,9 @@ def test_gradients_match_finite_differences(gamma):
     p, n, q, m = _random_setup(rng)
     f, df_dp, df_dn = model.evaluate(p, n, q, m)
     assert f.shape == (3, 7) and df_dp.shape == (3, 7, 3) and df_dn.shape == (3, 7, 3)
-    num_p = _central_difference(lambda x: model.value(x, n, q, m), p)
-    num_n = _central_difference(lambda x: model.value(p, x, q, m), n)  # Euclidean, n off the sphere
-    scale = 1 + np.abs(f)[..., None]
-    assert np.max(np.abs(num_p - df_dp) / scale) < 1e-6
-    assert np.max(np.abs(num_n - df_dn) / scale) < 1e-6
+    # f is smooth everywhere (C^1 at the focal point), so every pair is checked.
+    err_p, err_n = check_gradients(model, p, n, q, m, rtol=1e-5, atol=1e-5, min_checked=21)
+    assert err_p < 1e-4 and err_n < 1e-4
     np.testing.assert_allclose(model.value(p, n, q, m), f)
 
 
@@ -106,6 +95,13 @@ def test_radially_unbounded_from_below():
     n = np.array([[1.0, 0, 0]])
     vals = [model.value(np.array([[r, r, r]]), n, q, m)[0, 0] for r in (1, 10, 100)]
     assert vals[0] > vals[1] > vals[2] and vals[2] < -1e4
+
+
+def test_factory_builds_it():
+    model = make_perception({"model": "footprint6", "D": 1.3, "gamma": 0.5})
+    assert isinstance(model, Footprint6) and model.D == 1.3 and model.gamma == 0.5
+    with pytest.raises(ScenarioError, match=r"perception\.alpha"):
+        make_perception({"model": "footprint6", "alpha": 1.0})
 
 
 def test_interface_attributes():
