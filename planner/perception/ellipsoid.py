@@ -37,6 +37,10 @@ from planner.scenario import check
 
 __all__ = ["EllipsoidConfig", "Ellipsoid"]
 
+# Below this fraction of non-zero pairs the gradients are assembled on those pairs only
+# (gather/scatter); above it on the full (N, K) grid. Measured cross-over: about 0.2.
+_SPARSE_FRACTION = 0.2
+
 
 @dataclass
 class EllipsoidConfig:
@@ -72,28 +76,33 @@ class Ellipsoid:
     # ------------------------------------------------------------------ fields
 
     def _fields(self, p, n, q, m):
-        """The (N, K) scalar fields shared by value and evaluate."""
-        # Shift to a local origin so |q - p|^2 from dot products keeps its precision far
-        # from the frame origin.
+        """The ``(N, K)`` scalar fields shared by value and evaluate.
+
+        Returns ``focal (N, 3)`` and ``q (K, 3)`` in a local frame, ``f``, the clamped
+        incidence ``inc`` and ``s_neg = min(s, 0)``.
+        """
+        # d = q - focal with focal = p + r n, so |d|^2 and s = d.n come from matrix
+        # products. Shifting to a local origin keeps |d|^2 = |q|^2 - 2 q.focal + |focal|^2
+        # precise far from the frame origin.
         origin = p.mean(axis=0) if len(p) else np.zeros(3)
-        p = p - origin
+        focal = p + self.r * n - origin
         q = q - origin
-        nn = np.einsum("ij,ij->i", n, n)                            # (N,)
-        pn = np.einsum("ij,ij->i", p, n)                            # (N,)
-        wn = n @ q.T
-        wn -= pn[:, None]                                           # (q - p) . n
-        ww = -2.0 * (p @ q.T)
-        ww += np.einsum("ij,ij->i", q, q)[None, :]
-        ww += np.einsum("ij,ij->i", p, p)[:, None]                  # |q - p|^2
-        np.maximum(ww, 0.0, out=ww)
-        s = wn - self.r * nn[:, None]                               # d . n
-        dd = ww - 2.0 * self.r * wn + (self.r**2) * nn[:, None]     # |d|^2
-        s_neg = np.minimum(s, 0.0)
-        f = 1.0 - dd / self.R**2 - self._c * s_neg * s_neg
+        dd = focal @ q.T
+        dd *= -2.0
+        dd += np.einsum("ij,ij->i", q, q)[None, :]
+        dd += np.einsum("ij,ij->i", focal, focal)[:, None]         # |d|^2
+        s_neg = n @ q.T
+        s_neg -= np.einsum("ij,ij->i", focal, n)[:, None]           # s = d . n
+        np.minimum(s_neg, 0.0, out=s_neg)
+        f = dd
+        f *= -1.0 / self.R**2
+        f += 1.0
+        f -= self._c * (s_neg * s_neg)
         np.maximum(f, 0.0, out=f)
-        inc = -(n @ m.T)
+        inc = n @ m.T
+        np.negative(inc, out=inc)
         np.maximum(inc, 0.0, out=inc)
-        return p, q, f, inc, s_neg
+        return focal, q, f, inc, s_neg
 
     def value(self, p, n, q, m, *, visible=None) -> np.ndarray:
         """Perception ``(N, K)`` of landmarks ``q, m: (K, 3)`` from poses ``p, n: (N, 3)``."""
@@ -111,31 +120,67 @@ class Ellipsoid:
         occlude by itself.
         """
         p, n, q, m = as_pose_arrays(p, n, q, m)
-        p_loc, q_loc, f, inc, s_neg = self._fields(p, n, q, m)
-        per = f * inc
-        active = f > 0.0
+        focal, q_loc, f, inc, s_neg = self._fields(p, n, q, m)
         if visible is not None:
-            vis = np.asarray(visible, dtype=bool)
-            per *= vis
-            inc = inc * vis
-            active &= vis
-        # f = 1 - |d|^2/R^2 - c min(s,0)^2 with d = q - p - r n, s = d.n:
-        #   df/dp = (2/R^2) d + 2 c s_ n
-        #   df/dn = (2r/R^2) d - 2 c s_ (d - r n)
-        # Written as coefficient fields times (q - p) and n, expanded to q, p and n.
-        g = np.where(active, inc, 0.0)
-        alpha = g * (2.0 / self.R**2)
-        beta = g * (2.0 * self._c) * s_neg
-        gamma = g * (2.0 * self.r / self.R**2) - beta
-        # dper_dp = alpha (q - p) + (beta - alpha r) n
-        # dper_dn = gamma (q - p) + (beta r - gamma r) n - f [inc > 0] m
-        f_inc = np.where(inc > 0.0, f, 0.0)
-        coef_n_p = beta - self.r * alpha
-        coef_n_n = self.r * (beta - gamma)
-        dper_dp = _combine(alpha, q_loc, p_loc, coef_n_p, n)
-        dper_dn = _combine(gamma, q_loc, p_loc, coef_n_n, n)
-        dper_dn -= f_inc[:, :, None] * m[None, :, :]
+            inc = inc * np.asarray(visible, dtype=bool)
+        per = f * inc
+        # f = 1 - |d|^2/R^2 - c min(s,0)^2 with d = q - p - r n, s = d.n, so
+        #   df/dp = (2/R^2) d + 2 c s_ n,   df/dn = (2r/R^2) d - 2 c s_ (d - r n),
+        # and d max(0, -n.m)/dn = -m. Gradients vanish wherever per does (both clamps sit
+        # at zero there), so after culling only part of the pairs needs work.
+        idx = np.flatnonzero(per)
+        if len(idx) < _SPARSE_FRACTION * per.size:
+            dper_dp, dper_dn = self._gradients_sparse(idx, per.shape, focal, n, q_loc, m, f, inc, s_neg)
+        else:
+            dper_dp, dper_dn = self._gradients_dense(focal, n, q_loc, m, f, inc, s_neg)
         return per, dper_dp, dper_dn
+
+    def _gradients_sparse(self, idx, shape, focal, n, q, m, f, inc, s_neg):
+        """Gradients on the listed flat pair indices ``idx``; zero elsewhere."""
+        n_agents, n_landmarks = shape
+        dper_dp = np.zeros((n_agents * n_landmarks, 3))
+        dper_dn = np.zeros((n_agents * n_landmarks, 3))
+        if len(idx):
+            i, k = np.divmod(idx, n_landmarks)
+            f_a, inc_a, s_a = f.ravel()[idx], inc.ravel()[idx], s_neg.ravel()[idx]
+            n_a = n[i]
+            d = q[k] - focal[i]
+            alpha = (2.0 / self.R**2) * inc_a[:, None]
+            beta = (2.0 * self._c * inc_a * s_a)[:, None]
+            dper_dp[idx] = alpha * d + beta * n_a
+            dper_dn[idx] = (self.r * alpha - beta) * d + (self.r * beta) * n_a - f_a[:, None] * m[k]
+        return dper_dp.reshape(n_agents, n_landmarks, 3), dper_dn.reshape(n_agents, n_landmarks, 3)
+
+    def _gradients_dense(self, focal, n, q, m, f, inc, s_neg):
+        """Gradients on every pair, one coordinate at a time ((N, K) temporaries only).
+
+        With alpha = (2/R^2) inc, beta = 2 c s_ inc and d = q - focal::
+
+            dper_dp = alpha d + beta n
+            dper_dn = r dper_dp - beta d - f m
+        """
+        inc_live = np.where(f > 0.0, inc, 0.0)
+        f_live = np.where(inc > 0.0, f, 0.0)
+        beta = inc_live * s_neg
+        beta *= 2.0 * self._c
+        alpha = 2.0 / self.R**2
+        dper_dp = np.empty(f.shape + (3,))
+        dper_dn = np.empty(f.shape + (3,))
+        tmp = np.empty(f.shape)
+        for c in range(3):
+            d_c = q[:, c] - focal[:, c, None]
+            out_p = dper_dp[:, :, c]
+            np.multiply(inc_live, d_c, out=tmp)
+            np.multiply(tmp, alpha, out=out_p)
+            np.multiply(beta, n[:, c, None], out=tmp)
+            out_p += tmp
+            out_n = dper_dn[:, :, c]
+            np.multiply(out_p, self.r, out=out_n)
+            np.multiply(beta, d_c, out=d_c)
+            out_n -= d_c
+            np.multiply(f_live, m[:, c], out=tmp)
+            out_n -= tmp
+        return dper_dp, dper_dn
 
     def optimal_pose(self, q, m) -> tuple[np.ndarray, np.ndarray]:
         """Best pose for each landmark: ``p* = q + r m``, ``n* = -m`` (both ``(K, 3)``)."""
@@ -143,14 +188,3 @@ class Ellipsoid:
         m = as_points(m, "m")
         return q + self.r * m, -m
 
-
-def _combine(a: np.ndarray, q: np.ndarray, p: np.ndarray, b: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """``a[i,k] (q[k] - p[i]) + b[i,k] n[i]`` as ``(N, K, 3)`` with few temporaries.
-
-    ``a, b: (N, K)``, ``q: (K, 3)``, ``p, n: (N, 3)``.
-    """
-    out = a[:, :, None] * q[None, :, :]
-    # a p_i + ... varies with k only through a and b: a (-p_i) + b n_i, per component.
-    for c in range(3):
-        out[:, :, c] += b * n[:, c, None] - a * p[:, c, None]
-    return out

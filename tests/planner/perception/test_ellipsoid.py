@@ -177,3 +177,20 @@ def test_visible_mask_zeroes_hidden_pairs(model):
     np.testing.assert_array_equal(gn_v, np.where(visible[..., None], gn, 0.0))
     np.testing.assert_array_equal(model.value(p, n, q, m, visible=visible), per_v)
     assert model.occludes is False
+
+
+@pytest.mark.parametrize("fraction", [0.0, 2.0])
+def test_dense_and_sparse_gradient_paths_agree(model, monkeypatch, fraction):
+    import planner.perception.ellipsoid as ellipsoid_module
+
+    rng = np.random.default_rng(8)
+    q, m = random_landmarks(rng, 50, spread=1.5)
+    p, n = poses_near(rng, model, q, m, 6)
+    visible = rng.random((6, 50)) > 0.2
+    expected = model.evaluate(p, n, q, m, visible=visible)
+    monkeypatch.setattr(ellipsoid_module, "_SPARSE_FRACTION", fraction)   # force one path
+    got = model.evaluate(p, n, q, m, visible=visible)
+    for a, b in zip(got, expected):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+    mask = smooth_mask(model, p, n, q, m, visible=visible)
+    check_gradients(model, p, n, q, m, mask=mask, min_checked=30, visible=visible)
