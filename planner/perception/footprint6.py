@@ -63,15 +63,15 @@ def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad
     """
     sq = np.einsum("...k,...k->...", w, w)
     r = np.sqrt(sq)
-    uw = np.einsum("...k,...k->...", np.broadcast_to(u, w.shape), w)
+    uw = (w * u).sum(axis=-1)
     g = alpha * sq + beta * r * uw
     if not grad:
         return g, None, None
     # d(|w| u.w)/dw = (u.w) w/|w| + |w| u; the first part -> 0 as w -> 0 (|u.w|/|w| <= 1).
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos_part = np.where(r > 0, uw / np.where(r > 0, r, 1.0), 0.0)
-    dg_dw = (2 * alpha + beta * cos_part)[..., None] * w + (beta * r)[..., None] * u
-    dg_du = (beta * r)[..., None] * w
+    cos_part = uw / np.where(r > 0, r, 1.0)
+    br = (beta * r)[..., None]
+    dg_dw = (2 * alpha + beta * cos_part)[..., None] * w + br * u
+    dg_du = br * w
     return g, dg_dw, dg_du
 
 
@@ -104,36 +104,52 @@ class Footprint6:
     def __repr__(self) -> str:
         return f"Footprint6(D={self.D}, alpha={self.alpha}, beta={self.beta}, gamma={self.gamma})"
 
-    def _offsets(self, p, n, q, m):
+    def _footprint(self, w1, n, w2, m, *, grad: bool):
+        """Footprint of broadcast offsets: ``w1`` focal point minus landmark, ``n`` camera
+        axes, ``w2`` position minus the landmark's frontal point, ``m`` outward normals."""
+        g1, dg1_dw, dg1_du = _g_and_grad(w1, n, self.alpha, self.beta, grad=grad)
+        f = -g1
+        if grad:
+            df_dp = -dg1_dw
+            df_dn = -(self.D * dg1_dw + dg1_du)
+        if self.gamma > 0:
+            g2, dg2_dw, _ = _g_and_grad(w2, -m, self.alpha, self.beta, grad=grad)
+            f = f - self.gamma * g2
+            if grad:
+                df_dp = df_dp - self.gamma * dg2_dw
+        return (f, df_dp, df_dn) if grad else f
+
+    def _dense(self, p, n, q, m, *, grad: bool):
         p, n, q, m = as_pose_arrays(p, n, q, m)
-        # w1: focal point minus landmark; w2: the landmark's own frontal point offset.
         w1 = (p + self.D * n)[:, None, :] - q[None, :, :]
-        w2 = p[:, None, :] - (q + self.D * m)[None, :, :]
-        return n, m, w1, w2
+        w2 = p[:, None, :] - (q + self.D * m)[None, :, :] if self.gamma > 0 else None
+        return self._footprint(w1, n[:, None, :], w2, m[None, :, :], grad=grad)
 
     def evaluate(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
                  visible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(f (N, K), df_dp (N, K, 3), df_dn (N, K, 3))``; ``visible`` is ignored (no
         occlusion in this model)."""
-        n, m, w1, w2 = self._offsets(p, n, q, m)
-        g1, dg1_dw, dg1_du = _g_and_grad(w1, n[:, None, :], self.alpha, self.beta, grad=True)
-        df_dp = -dg1_dw
-        df_dn = -(self.D * dg1_dw + dg1_du)
-        f = -g1
-        if self.gamma > 0:
-            g2, dg2_dw, _ = _g_and_grad(w2, -m[None, :, :], self.alpha, self.beta, grad=True)
-            f = f - self.gamma * g2
-            df_dp = df_dp - self.gamma * dg2_dw
-        return f, df_dp, df_dn
+        return self._dense(p, n, q, m, grad=True)
 
     def value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
               visible: np.ndarray | None = None) -> np.ndarray:
         """Footprint only, ``(N, K)``."""
-        n, m, w1, w2 = self._offsets(p, n, q, m)
-        f = -_g_and_grad(w1, n[:, None, :], self.alpha, self.beta, grad=False)[0]
-        if self.gamma > 0:
-            f = f - self.gamma * _g_and_grad(w2, -m[None, :, :], self.alpha, self.beta, grad=False)[0]
-        return f
+        return self._dense(p, n, q, m, grad=False)
+
+    def evaluate_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Footprint of aligned pairs: ``p, n, q, m: (P, 3)`` (row k = agent pose k with
+        landmark k). Returns ``f (P,)``, ``df_dp (P, 3)``, ``df_dn (P, 3)`` -- what a
+        controller needs when each landmark is scored only by its owner."""
+        w1 = p + self.D * n - q
+        w2 = p - (q + self.D * m) if self.gamma > 0 else None
+        return self._footprint(w1, n, w2, m, grad=True)
+
+    def value_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """Footprint of aligned pairs, ``(P,)``."""
+        w1 = p + self.D * n - q
+        w2 = p - (q + self.D * m) if self.gamma > 0 else None
+        return self._footprint(w1, n, w2, m, grad=False)
 
     def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Best pose per landmark: ``p* = q + D m`` (``(K, 3)``), ``n* = -m`` (``(K, 3)``)."""

@@ -127,3 +127,17 @@ def test_bad_shapes_raise_value_error():
     model = Footprint6(Footprint6Config())
     with pytest.raises(ValueError, match="q"):
         model.value(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.zeros((3, 2)), np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0])
+def test_pairwise_evaluation_matches_the_dense_diagonal(gamma):
+    rng = np.random.default_rng(5)
+    model = Footprint6(Footprint6Config(gamma=gamma))
+    p, n, q, m = _random_setup(rng, 6, 6)
+    f, gp, gn = model.evaluate(p, n, q, m)
+    fp, gpp, gnp = model.evaluate_pairs(p, n, q, m)
+    k = np.arange(6)
+    np.testing.assert_allclose(fp, f[k, k])
+    np.testing.assert_allclose(gpp, gp[k, k])
+    np.testing.assert_allclose(gnp, gn[k, k])
+    np.testing.assert_allclose(model.value_pairs(p, n, q, m), f[k, k])
