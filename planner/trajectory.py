@@ -1,0 +1,994 @@
+"""From dense simulated samples to flyable, validated missions.
+
+A planner produces dense samples per UAV (:class:`planner.scenario.AgentTrajectory`: time,
+position, unit camera axis, mode, whether the camera contributes coverage). An autopilot
+needs a short list of waypoints with heading, gimbal pitch, speed and photo triggers,
+wrapped in a complete flight: take-off from home, a safe transit, the inspection, a safe
+return and a landing, split into sorties that each fit in one battery. This module does
+that and refuses to hand out anything unsafe:
+
+- :func:`thin_samples` -- keep the fewest samples such that the straight legs between them
+  stay within a position tolerance of every dropped sample and the linearly interpolated
+  camera axis within a direction tolerance (Douglas-Peucker on the combined error,
+  processed level by level so that each level is one vectorised pass), never shortening
+  the clearance to the structure;
+- :func:`time_parametrise` -- arrival times under the speed, acceleration and yaw-rate
+  limits (trapezoidal speed profile per leg, junction speeds limited by the turn angle);
+- :func:`build_missions` -- complete missions with photo triggers and battery sorties;
+- :func:`validate_missions` -- the safety rules (clearance along every segment, separation
+  between UAVs over time, altitude band, geofence, leg length, speed range, gimbal range,
+  sortie time, per-format item caps). A violation raises :class:`MissionError` naming the
+  UAV, the waypoint index and the rule.
+
+Conventions (DESIGN.md section 3): local ENU frame in metres, radians inside the code.
+``heading`` is the ENU yaw ``atan2(n_y, n_x)`` (counter-clockwise from east); exporters
+convert it to the compass heading their format wants (:func:`compass_heading_deg`). The
+gimbal pitch is ``asin(n_z)`` (negative looking down). Altitudes are "above home": the
+height above ``ground_z``, the local height of the take-off points (flat ground around
+the site is assumed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError, check, config_from_dict
+
+__all__ = [
+    "MissionError",
+    "MissionConfig",
+    "FormatLimits",
+    "Mission",
+    "WAYPOINT_KINDS",
+    "thin_samples",
+    "time_parametrise",
+    "select_photos",
+    "camera_heading",
+    "gimbal_pitch",
+    "compass_heading_deg",
+    "build_missions",
+    "validate_missions",
+    "mission_config_for",
+]
+
+WAYPOINT_KINDS = ("home", "takeoff", "transit", "inspect", "return", "land")
+"""Waypoint kind codes of :attr:`Mission.kind` (index into this tuple). ``home`` and
+``land`` are the take-off point on the ground; ``takeoff`` is straight above it."""
+HOME, TAKEOFF, TRANSIT, INSPECT, RETURN, LAND = range(len(WAYPOINT_KINDS))
+
+_EPS_LEG = 0.05
+"""Legs shorter than this (m) are treated as rotations on the spot."""
+
+
+class MissionError(ValueError):
+    """A mission breaks a safety or format rule.
+
+    ``uav`` and ``waypoint`` (index into the mission's waypoint arrays) name where, ``rule``
+    names which rule (``clearance``, ``separation``, ``altitude``, ``geofence``,
+    ``leg_length``, ``speed``, ``gimbal``, ``battery``, ``waypoint_count``).
+    """
+
+    def __init__(self, uav: int | None, waypoint: int | None, rule: str, detail: str):
+        self.uav, self.waypoint, self.rule, self.detail = uav, waypoint, rule, detail
+        where = []
+        if uav is not None:
+            where.append(f"UAV {uav}")
+        if waypoint is not None:
+            where.append(f"waypoint {waypoint}")
+        prefix = ", ".join(where)
+        super().__init__(f"{prefix + ': ' if prefix else ''}{rule}: {detail}")
+
+
+# --------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class MissionConfig:
+    """How missions are built and which safety limits they must respect.
+
+    Fields left ``None`` are filled from the scenario's ``vehicle`` section by
+    :func:`mission_config_for` (speed, acceleration, turn rate, clearance, separation).
+    Radians and SI units throughout.
+    """
+
+    position_tolerance: float = 0.5
+    """Largest distance (m) of a dropped sample from the straight leg that replaces it."""
+    direction_tolerance: float = math.radians(5.0)
+    """Largest angle (rad) between a dropped sample's camera axis and the axis interpolated
+    along the leg."""
+    v_max: float | None = None
+    """Maximum speed (m/s); default: the scenario's ``vehicle.v_max``."""
+    a_max: float | None = None
+    """Maximum acceleration (m/s^2); default: ``vehicle.a_max``."""
+    omega_max: float | None = None
+    """Maximum turn rate of the camera axis (rad/s); default: ``vehicle.omega_max``."""
+    yaw_rate_max: float = math.radians(30.0)
+    """Maximum yaw rate of the vehicle heading (rad/s)."""
+    min_clearance: float | None = None
+    """Minimum distance (m) of every leg from the structure; default: ``vehicle.min_clearance``."""
+    clearance_tolerance: float = 0.05
+    """Slack (m) accepted below ``min_clearance``: the segment check is a conservative lower
+    bound that can undershoot the true distance by up to half of ``clearance_step``."""
+    clearance_step: float = 0.1
+    """Sampling step (m) of the clearance check along each leg."""
+    min_separation: float | None = None
+    """Minimum distance (m) between two UAVs while at least one is airborne; default:
+    ``vehicle.min_separation``."""
+    separation_dt: float = 0.1
+    """Time step (s) of the common grid on which UAV separations are checked."""
+    ground_z: float | None = None
+    """Local height (m) of the ground at the take-off points. Default: the lowest point of
+    the structure, lowered if needed so that every trajectory sample is at least
+    ``altitude_min`` above it."""
+    takeoff_altitude: float = 5.0
+    """Height above home (m) of the vertical take-off and of the final approach."""
+    transit_altitude: float | None = None
+    """Height above home (m) of the transit legs. None: fly straight when that keeps the
+    clearance, else climb to the lowest altitude (in ``transit_altitude_step`` steps) at
+    which up-over-down keeps it. When set, transits always go via this altitude."""
+    transit_altitude_step: float = 5.0
+    """Step (m) of the transit altitude search."""
+    altitude_min: float = 1.0
+    """Lowest height above home (m) of every airborne waypoint."""
+    altitude_max: float = 120.0
+    """Highest height above home (m) of every waypoint (120 m is the usual legal ceiling)."""
+    geofence: list[tuple[float, float]] | None = None
+    """Optional inclusion polygon in the local frame, ``[[x, y], ...]`` (m, >= 3 vertices);
+    every leg must stay inside."""
+    geofence_ceiling: float | None = None
+    """Optional ceiling (m above home) of the geofence."""
+    max_leg_length: float = 500.0
+    """Longest leg (m); longer legs are subdivided when building and rejected when
+    validating."""
+    speed_min: float = 0.05
+    """Slowest commanded leg speed (m/s) of a moving leg (rotations on the spot excepted)."""
+    speed_max: float | None = None
+    """Fastest commanded leg speed (m/s); default: ``v_max``."""
+    max_sortie_time: float = 1200.0
+    """Battery limit: longest flight time (s) of one sortie, take-off to touchdown. Keep your
+    reserve out of this number."""
+    sortie_turnaround: float = 300.0
+    """Time (s) on the ground between two sorties of one UAV (battery swap)."""
+    photo_spacing: float = 1.0
+    """Smallest distance (m) along the path between two photos, unless the camera turned by
+    ``photo_angle``."""
+    photo_angle: float = math.radians(10.0)
+    """Camera turn (rad) after which a new photo is taken even if ``photo_spacing`` is not
+    reached."""
+    photo_min_interval: float = 1.0
+    """Smallest time (s) between two photos (camera cycle time); the UAV waits if needed."""
+    stop_for_photos: bool = True
+    """Come to a stop at photo waypoints (no motion blur)."""
+    acceptance_radius: float = 0.5
+    """Waypoint acceptance radius (m) written to MAVLink missions."""
+    gimbal_pitch_min: float = -math.pi / 2
+    """Lowest gimbal pitch (rad)."""
+    gimbal_pitch_max: float = math.radians(30.0)
+    """Highest gimbal pitch (rad)."""
+
+    def validate(self) -> None:
+        for name in ("position_tolerance", "direction_tolerance", "yaw_rate_max", "clearance_step",
+                     "separation_dt", "takeoff_altitude", "transit_altitude_step", "max_leg_length",
+                     "max_sortie_time", "photo_spacing", "photo_angle", "acceptance_radius"):
+            check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude"):
+            value = getattr(self, name)
+            check(value is None or value > 0, f"{name}: must be > 0, got {value}")
+        for name in ("min_clearance", "min_separation", "clearance_tolerance", "speed_min",
+                     "sortie_turnaround", "photo_min_interval"):
+            value = getattr(self, name)
+            check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
+        check(self.altitude_min < self.altitude_max,
+              f"altitude_min: must be < altitude_max ({self.altitude_max}), got {self.altitude_min}")
+        check(self.gimbal_pitch_min < self.gimbal_pitch_max, "gimbal_pitch_min: must be < gimbal_pitch_max")
+        if self.geofence is not None:
+            check(len(self.geofence) >= 3, f"geofence: needs at least 3 vertices, got {len(self.geofence)}")
+
+    def resolved(self, vehicle: dict | None = None) -> "MissionConfig":
+        """A copy with the ``None`` vehicle limits taken from ``vehicle`` (a scenario's
+        ``vehicle`` section) or the :class:`planner.scenario.VehicleLimits` defaults."""
+        from planner.scenario import VehicleLimits
+
+        limits = config_from_dict(VehicleLimits, dict(vehicle or {}), "vehicle")
+        out = dataclasses.replace(self)
+        for name in ("v_max", "a_max", "omega_max", "min_clearance", "min_separation"):
+            if getattr(out, name) is None:
+                setattr(out, name, float(getattr(limits, name)))
+        if out.speed_max is None:
+            out.speed_max = out.v_max
+        return out
+
+
+def mission_config_for(scenario: dict | None, overrides: dict | MissionConfig | None = None) -> MissionConfig:
+    """Resolved :class:`MissionConfig` for a scenario dict (as stored in result.json), with
+    optional overrides (a JSON object, parsed with field-named errors, or a config)."""
+    if isinstance(overrides, MissionConfig):
+        cfg = overrides
+        try:
+            cfg.validate()
+        except ScenarioError as exc:
+            raise ScenarioError(f"mission.{exc}") from None
+    else:
+        cfg = config_from_dict(MissionConfig, overrides or {}, "mission")
+    return cfg.resolved((scenario or {}).get("vehicle"))
+
+
+@dataclass
+class FormatLimits:
+    """What one export format (or autopilot) accepts."""
+
+    name: str
+    """Format name used in messages."""
+    max_items: int | None = None
+    """Most mission items per file (see the exporter for what counts as an item)."""
+    max_leg_length: float | None = None
+    """Longest leg the format accepts (m)."""
+    max_speed: float | None = None
+    """Fastest speed the format accepts (m/s)."""
+    altitude_range: tuple[float, float] | None = None
+    """Accepted waypoint altitudes relative to the take-off point (m)."""
+
+
+# --------------------------------------------------------------------------------------
+# Mission
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class Mission:
+    """The time-parametrised mission of one UAV (all its sorties, in flight order).
+
+    Waypoint arrays (``W`` waypoints): ``p: (W, 3)`` positions (local ENU, m), ``n: (W, 3)``
+    unit camera axes, ``kind: (W,) int`` (index into :data:`WAYPOINT_KINDS`), ``sortie: (W,)
+    int``, ``photo: (W,) bool`` (take one photo on arrival), ``t: (W,)`` arrival times (s
+    from the first take-off), ``hold: (W,)`` waiting time after arrival (s), ``speed: (W,)``
+    cruise speed of the leg that ends at the waypoint (``speed[0] = 0``), ``v_junction: (W,)``
+    speed when passing the waypoint. ``home: (3,)`` is the take-off point on the ground.
+    """
+
+    uav: int
+    p: np.ndarray
+    n: np.ndarray
+    kind: np.ndarray
+    sortie: np.ndarray
+    photo: np.ndarray
+    t: np.ndarray
+    hold: np.ndarray
+    speed: np.ndarray
+    v_junction: np.ndarray
+    home: np.ndarray
+    ground_z: float
+    a_max: float
+    extra: dict = field(default_factory=dict)
+    """Free-form information (source sample indices, ...)."""
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+    # ---------------------------------------------------------------- derived arrays
+
+    @property
+    def heading(self) -> np.ndarray:
+        """``(W,)`` ENU yaw of the camera axis (rad, counter-clockwise from east)."""
+        return camera_heading(self.n)
+
+    @property
+    def pitch(self) -> np.ndarray:
+        """``(W,)`` gimbal pitch (rad, negative looking down)."""
+        return gimbal_pitch(self.n)
+
+    @property
+    def altitude(self) -> np.ndarray:
+        """``(W,)`` height above home (m)."""
+        return self.p[:, 2] - self.ground_z
+
+    @property
+    def leg_length(self) -> np.ndarray:
+        """``(W,)`` length of the leg ending at each waypoint (``[0] = 0``)."""
+        out = np.zeros(len(self.p))
+        out[1:] = np.linalg.norm(np.diff(self.p, axis=0), axis=1)
+        return out
+
+    @property
+    def path_length(self) -> float:
+        """Flown distance (m)."""
+        return float(self.leg_length.sum())
+
+    @property
+    def n_sorties(self) -> int:
+        return int(self.sortie.max()) + 1 if len(self.sortie) else 0
+
+    def sortie_slice(self, k: int) -> slice:
+        """Index range of sortie ``k`` in the waypoint arrays."""
+        idx = np.flatnonzero(self.sortie == k)
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+
+    def sortie_times(self) -> np.ndarray:
+        """``(S,)`` flight time (s) of each sortie, take-off to touchdown."""
+        out = []
+        for k in range(self.n_sorties):
+            sl = self.sortie_slice(k)
+            out.append(self.t[sl.stop - 1] - (self.t[sl.start] + self.hold[sl.start]))
+        return np.asarray(out)
+
+    @property
+    def flight_time(self) -> float:
+        """Airborne time (s), all sorties."""
+        return float(self.sortie_times().sum())
+
+    @property
+    def duration(self) -> float:
+        """Time (s) from the first take-off to the last touchdown (turnarounds included)."""
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+    def sortie_mission(self, k: int) -> "Mission":
+        """Sortie ``k`` alone (indices restart at 0, times keep the mission clock)."""
+        return self.subset(self.sortie_slice(k))
+
+    def subset(self, sl: slice) -> "Mission":
+        arrays = {f.name: getattr(self, f.name)[sl] for f in dataclasses.fields(self)
+                  if isinstance(getattr(self, f.name), np.ndarray) and f.name != "home"}
+        return dataclasses.replace(self, **arrays)
+
+    def airborne_leg(self) -> np.ndarray:
+        """``(W,) bool``: the leg ending at each waypoint is flown (not a ground wait)."""
+        out = np.ones(len(self.p), dtype=bool)
+        out[0] = False
+        out[1:] &= ~((self.kind[:-1] == LAND) & (self.kind[1:] == HOME))
+        return out
+
+    # ---------------------------------------------------------------- motion
+
+    def state_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position ``(G, 3)``, airborne flag ``(G,)`` and index of the current (or next)
+        waypoint ``(G,)`` at times ``t: (G,)``, following each leg's trapezoidal profile.
+
+        Leg ``k`` (waypoint ``k-1`` to ``k``) runs from ``t[k-1] + hold[k-1]`` to ``t[k]``;
+        before the first and after the last waypoint the UAV is on the ground at home.
+        """
+        t = np.asarray(t, dtype=np.float64)
+        W = len(self.t)
+        if W == 1:
+            return np.repeat(self.p[:1], len(t), 0), np.zeros(len(t), dtype=bool), np.zeros(len(t), dtype=int)
+        depart = self.t + self.hold
+        k = np.clip(np.searchsorted(self.t, t, side="right"), 1, W - 1)
+        waiting = t < depart[k - 1]
+        tau = np.clip(t - depart[k - 1], 0.0, None)
+        T = np.maximum(self.t[k] - depart[k - 1], 1e-12)
+        L = np.linalg.norm(self.p[k] - self.p[k - 1], axis=1)
+        s = _trapezoid_distance(np.minimum(tau, T), T, L, self.v_junction[k - 1], self.v_junction[k],
+                                self.speed[k], self.a_max)
+        frac = np.where(L > 1e-12, np.clip(s / np.maximum(L, 1e-12), 0.0, 1.0), 1.0)
+        frac = np.where(waiting, 0.0, frac)
+        pos = self.p[k - 1] + frac[:, None] * (self.p[k] - self.p[k - 1])
+        ground_wp = np.isin(self.kind, (HOME, LAND))
+        airborne = np.where(waiting, ~ground_wp[k - 1], self.airborne_leg()[k])
+        before, after = t < self.t[0], t >= self.t[-1]
+        pos[before], pos[after] = self.p[0], self.p[-1]
+        airborne &= ~before & ~after
+        return pos, airborne, k
+
+
+def _trapezoid_distance(tau, T, L, v0, v1, vc, a):
+    """Distance travelled after ``tau`` s on a leg of length ``L`` flown in ``T`` s with
+    entry/exit speeds ``v0``/``v1``, cruise ``vc`` and acceleration ``a`` (all arrays)."""
+    vc = np.maximum(vc, np.maximum(v0, v1))
+    t1 = np.maximum(vc - v0, 0) / a
+    t3 = np.maximum(vc - v1, 0) / a
+    t2 = np.maximum(T - t1 - t3, 0)
+    s1 = v0 * np.minimum(tau, t1) + 0.5 * a * np.minimum(tau, t1) ** 2
+    tb = np.clip(tau - t1, 0, t2)
+    s2 = vc * tb
+    tc = np.clip(tau - t1 - t2, 0, t3)
+    s3 = vc * tc - 0.5 * a * tc ** 2
+    s = s1 + s2 + s3
+    # Rounding of the closed forms: rescale so that the leg ends exactly at L.
+    total = v0 * t1 + 0.5 * a * t1 ** 2 + vc * t2 + vc * t3 - 0.5 * a * t3 ** 2
+    return np.where(total > 1e-12, s * L / np.maximum(total, 1e-12), np.where(tau >= T, L, 0.0))
+
+
+# --------------------------------------------------------------------------------------
+# Angles
+# --------------------------------------------------------------------------------------
+
+
+def camera_heading(n: np.ndarray) -> np.ndarray:
+    """ENU yaw ``atan2(n_y, n_x)`` of camera axes ``n: (W, 3)`` -> ``(W,)`` rad.
+
+    Where the axis is (nearly) vertical the heading is undefined; it is carried over from
+    the previous waypoint (or the next one at the start).
+    """
+    n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
+    horizontal = np.hypot(n[:, 0], n[:, 1])
+    yaw = np.arctan2(n[:, 1], n[:, 0])
+    ok = horizontal > 1e-3
+    if not ok.any():
+        return np.zeros(len(n))
+    idx = np.where(ok, np.arange(len(n)), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.argmax(ok))
+    idx[idx < 0] = first
+    return yaw[idx]
+
+
+def gimbal_pitch(n: np.ndarray) -> np.ndarray:
+    """Gimbal pitch ``asin(n_z)`` of unit axes ``n: (W, 3)`` -> ``(W,)`` rad."""
+    n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
+    return np.arcsin(np.clip(n[:, 2], -1.0, 1.0))
+
+
+def compass_heading_deg(yaw_enu: np.ndarray) -> np.ndarray:
+    """Compass heading in degrees [0, 360) (clockwise from north) of ENU yaws (rad)."""
+    return np.mod(90.0 - np.degrees(np.asarray(yaw_enu, dtype=np.float64)), 360.0)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(norm, 1e-12)
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(np.sum(_unit(a) * _unit(b), axis=-1), -1.0, 1.0))
+
+
+# --------------------------------------------------------------------------------------
+# Thinning
+# --------------------------------------------------------------------------------------
+
+
+def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, direction_tolerance: float,
+                 keep: np.ndarray | None = None, surface=None, min_clearance: float = 0.0,
+                 clearance_step: float = 0.1) -> np.ndarray:
+    """Indices of the samples to keep as waypoints.
+
+    ``p, n: (T, 3)`` positions and unit camera axes. Every dropped sample lies within
+    ``position_tolerance`` of the leg between the kept samples around it, and its camera
+    axis within ``direction_tolerance`` of the axis interpolated linearly (by distance
+    along the path, or by sample index on the spot) between theirs. Samples in ``keep``
+    (indices) are always kept. With a ``surface`` (:class:`planner.geometry.SurfaceQuery`),
+    a leg is also split until it keeps ``min_clearance`` (or joins adjacent samples).
+
+    Douglas-Peucker on the combined normalised error, all open legs of one level at once;
+    about ``log T`` vectorised passes over the samples. Returns sorted ``(W,) int``.
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    n = _unit(np.asarray(n, dtype=np.float64).reshape(-1, 3))
+    T = len(p)
+    if T <= 2:
+        return np.arange(T)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    kept = np.zeros(T, dtype=bool)
+    kept[[0, T - 1]] = True
+    if keep is not None and len(keep):
+        kept[np.asarray(keep, dtype=int)] = True
+    marks = np.flatnonzero(kept)
+    i, j = marks[:-1], marks[1:]
+    open_ = j - i > 1
+    i, j = i[open_], j[open_]
+    while len(i):
+        counts = j - i - 1
+        chord = np.repeat(np.arange(len(i)), counts)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        k = np.arange(counts.sum()) - np.repeat(starts, counts) + np.repeat(i + 1, counts)
+        a, b = p[i][chord], p[j][chord]
+        ab = b - a
+        ab2 = np.sum(ab * ab, axis=1)
+        u_pos = np.clip(np.sum((p[k] - a) * ab, axis=1) / np.maximum(ab2, 1e-24), 0.0, 1.0)
+        d_pos = np.linalg.norm(p[k] - (a + u_pos[:, None] * ab), axis=1)
+        span = (arc[j] - arc[i])[chord]
+        u_dir = np.where(span > 1e-9, (arc[k] - arc[i][chord]) / np.maximum(span, 1e-12),
+                         (k - i[chord]) / (j - i)[chord])
+        interp = (1 - u_dir)[:, None] * n[i][chord] + u_dir[:, None] * n[j][chord]
+        good = np.linalg.norm(interp, axis=1) > 1e-6
+        d_dir = np.where(good, _angle_between(n[k], interp), np.pi)
+        err = np.maximum(d_pos / position_tolerance, d_dir / direction_tolerance)
+        worst = np.maximum.reduceat(err, starts)
+        # First sample of each chord that attains its maximum error.
+        at_max = err >= worst[chord]
+        first = np.full(len(i), -1)
+        hit = np.flatnonzero(at_max)
+        first_pos = np.unique(chord[hit], return_index=True)
+        first[first_pos[0]] = k[hit[first_pos[1]]]
+        split = worst > 1.0
+        if surface is not None and min_clearance > 0:
+            ok = ~split
+            if ok.any():
+                clear = surface.segment_min_distance(p[i[ok]], p[j[ok]], step=clearance_step)
+                bad = np.zeros(len(i), dtype=bool)
+                bad[np.flatnonzero(ok)] = clear < min_clearance
+                # Split clearance-limited chords in the middle (their error may be ~0).
+                first = np.where(bad & ~split, (i + j) // 2, first)
+                split |= bad
+        kept[first[split]] = True
+        mid = first[split]
+        ni = np.concatenate([i[split], mid])
+        nj = np.concatenate([mid, j[split]])
+        open_ = nj - ni > 1
+        i, j = ni[open_], nj[open_]
+    return np.flatnonzero(kept)
+
+
+# --------------------------------------------------------------------------------------
+# Photos
+# --------------------------------------------------------------------------------------
+
+
+def select_photos(p: np.ndarray, n: np.ndarray, contributing: np.ndarray, *, spacing: float,
+                  angle: float) -> np.ndarray:
+    """Indices of photo samples: contributing samples at least ``spacing`` metres along the
+    path or ``angle`` radians of camera turn after the previous photo (one linear pass).
+
+    ``p, n: (T, 3)``, ``contributing: (T,) bool``. Returns sorted ``(P,) int``.
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    cand = np.flatnonzero(np.asarray(contributing, dtype=bool))
+    out = []
+    last_s, last_n = -np.inf, None
+    cos_limit = math.cos(angle)
+    for k in cand:
+        if arc[k] - last_s >= spacing or float(np.dot(n[k], last_n)) <= cos_limit:
+            out.append(k)
+            last_s, last_n = arc[k], n[k]
+    return np.asarray(out, dtype=int)
+
+
+# --------------------------------------------------------------------------------------
+# Time parametrisation
+# --------------------------------------------------------------------------------------
+
+
+def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float, yaw_rate_max: float,
+                     omega_max: float, stop: np.ndarray | None = None,
+                     hold: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
+
+    Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
+    between junction speeds; the junction speed at a waypoint is ``v_max`` times the cosine
+    of the turn angle (0 for turns of 90 degrees or more, at ``stop`` waypoints and at both
+    ends), lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
+    heading change (at ``yaw_rate_max``) or camera-axis turn (at ``omega_max``) needs more
+    time is flown from and to a stop with a lower cruise speed. ``hold: (W,)`` waits after
+    arrival. Returns arrival times ``t (W,)`` (``t[0] = 0``), ``v_junction (W,)``
+    and ``speed (W,)`` (cruise of the leg ending at each waypoint, ``speed[0] = 0``).
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    W = len(p)
+    hold = np.zeros(W) if hold is None else np.asarray(hold, dtype=np.float64)
+    stop = np.zeros(W, dtype=bool) if stop is None else np.asarray(stop, dtype=bool).copy()
+    if W == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    stop[[0, -1]] = True
+    stop |= hold > 0
+    d = np.diff(p, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    moving = L > _EPS_LEG
+    yaw = camera_heading(n)
+    t_turn = np.maximum(np.abs(_wrap(np.diff(yaw))) / yaw_rate_max,
+                        _angle_between(n[:-1], n[1:]) / omega_max) if W > 1 else np.zeros(0)
+    limited = np.zeros(W - 1, dtype=bool)
+    for _ in range(4):
+        v_j = np.zeros(W)
+        if W > 2:
+            cos_turn = np.sum(_unit(d[:-1]) * _unit(d[1:]), axis=1)
+            v_j[1:-1] = v_max * np.clip(cos_turn, 0.0, 1.0)
+            v_j[1:-1][~(moving[:-1] & moving[1:])] = 0.0
+        v_j[stop] = 0.0
+        v_j[:-1][limited] = 0.0
+        v_j[1:][limited] = 0.0
+        for k in range(1, W):  # forward pass
+            v_j[k] = min(v_j[k], math.sqrt(v_j[k - 1] ** 2 + 2 * a_max * L[k - 1]))
+        for k in range(W - 2, -1, -1):  # backward pass
+            v_j[k] = min(v_j[k], math.sqrt(v_j[k + 1] ** 2 + 2 * a_max * L[k]))
+        v0, v1 = v_j[:-1], v_j[1:]
+        vc = np.minimum(v_max, np.sqrt((2 * a_max * L + v0 ** 2 + v1 ** 2) / 2))
+        vc = np.maximum(vc, np.maximum(v0, v1))
+        d_acc = (vc ** 2 - v0 ** 2 + vc ** 2 - v1 ** 2) / (2 * a_max)
+        t_leg = (vc - v0) / a_max + (vc - v1) / a_max + np.maximum(L - d_acc, 0) / np.maximum(vc, 1e-12)
+        t_leg = np.where(L > 1e-12, t_leg, 0.0)
+        new = (t_leg < t_turn - 1e-9) & ~limited
+        if not new.any():
+            break
+        limited |= new
+    # Legs limited by turning: from stop to stop in t_turn, cruise solving the trapezoid.
+    T = np.maximum(t_leg, t_turn)
+    slow = T > t_leg + 1e-9
+    if slow.any():
+        Ts, Ls = T[slow], L[slow]
+        disc = np.maximum((a_max * Ts) ** 2 - 4 * a_max * Ls, 0.0)
+        vc[slow] = (a_max * Ts - np.sqrt(disc)) / 2
+    speed = np.concatenate([[0.0], vc])
+    depart = np.concatenate([[0.0], T])
+    t = np.zeros(W)
+    for k in range(1, W):
+        t[k] = t[k - 1] + hold[k - 1] + depart[k]
+    return t, v_j, speed
+
+
+# --------------------------------------------------------------------------------------
+# Building
+# --------------------------------------------------------------------------------------
+
+
+def _inspection_samples(traj: AgentTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples worth flying: trailing done/hold samples (waiting after the work) dropped."""
+    p = np.asarray(traj.p, dtype=np.float64)
+    n = _unit(np.asarray(traj.n, dtype=np.float64))
+    mode = np.asarray(traj.mode, dtype=int)
+    idle = np.isin(mode, [MODE_NAMES.index("done"), MODE_NAMES.index("hold")])
+    last = int(np.flatnonzero(~idle)[-1]) + 1 if (~idle).any() else 1
+    last = min(len(p), last + 1)  # include the sample where the work ended
+    if traj.contributing is not None:
+        contributing = np.asarray(traj.contributing, dtype=bool)
+    else:
+        contributing = np.isin(mode, [MODE_NAMES.index("gradient"), MODE_NAMES.index("pose")])
+    return p[:last], n[:last], contributing[:last]
+
+
+def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_len: float):
+    """Insert points so that no leg is longer than ``max_len`` (flags of inserted points False)."""
+    L = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    pieces = np.maximum(1, np.ceil(L / max_len - 1e-9).astype(int))
+    if (pieces == 1).all():
+        return p, n, flags
+    rows, nrows, out_flags = [p[:1]], [n[:1]], {k: [v[:1]] for k, v in flags.items()}
+    for k in range(len(L)):
+        f = (np.arange(1, pieces[k] + 1) / pieces[k])[:, None]
+        rows.append(p[k] + f * (p[k + 1] - p[k]))
+        nrows.append(_unit(n[k] + f * (n[k + 1] - n[k])))
+        for name, v in flags.items():
+            extra = np.zeros(pieces[k], dtype=v.dtype)
+            extra[-1] = v[k + 1]
+            out_flags[name].append(extra)
+    return np.concatenate(rows), np.concatenate(nrows), {k: np.concatenate(v) for k, v in out_flags.items()}
+
+
+def _ground_z(cfg: MissionConfig, surface, trajectories) -> float:
+    if cfg.ground_z is not None:
+        return float(cfg.ground_z)
+    lows = []
+    if surface is not None:
+        pts = getattr(surface, "vertices", None) if getattr(surface, "kind", "") == "mesh" else getattr(surface, "points", None)
+        if pts is not None and len(pts):
+            lows.append(float(np.min(pts[:, 2])))
+    sample_low = min(float(np.min(np.asarray(tr.p)[:, 2])) for tr in trajectories if len(tr.p))
+    lows.append(sample_low - cfg.altitude_min)
+    return min(lows)
+
+
+def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndarray:
+    if surface is None:
+        return np.ones(len(a), dtype=bool)
+    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
+
+
+def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
+             waypoint: int) -> np.ndarray:
+    """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
+    straight leg keeps the clearance, else up-over-down at the lowest safe altitude."""
+    if cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
+        return np.zeros((0, 3))
+    if cfg.transit_altitude is not None:
+        levels = np.array([ground_z + cfg.transit_altitude])
+    else:
+        lo = max(a[2], b[2], ground_z + cfg.takeoff_altitude)
+        hi = ground_z + cfg.altitude_max
+        levels = np.arange(lo, hi + 1e-9, cfg.transit_altitude_step)
+        if len(levels) == 0 or levels[-1] < hi - 1e-9:
+            levels = np.append(levels, hi)
+    up = np.column_stack([np.full(len(levels), a[0]), np.full(len(levels), a[1]), levels])
+    over = np.column_stack([np.full(len(levels), b[0]), np.full(len(levels), b[1]), levels])
+    starts = np.concatenate([np.repeat(a[None], len(levels), 0), up, over])
+    ends = np.concatenate([up, over, np.repeat(b[None], len(levels), 0)])
+    ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
+    if not ok.any():
+        raise MissionError(uav, waypoint, "clearance",
+                           f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
+                           f"{cfg.min_clearance} m from the structure below {cfg.altitude_max} m above home")
+    first = int(np.argmax(ok))
+    pts = np.array([up[first], over[first]])
+    # Drop the vertical parts that are degenerate (already at that altitude).
+    keep = np.array([abs(up[first][2] - a[2]) > 1e-6, np.linalg.norm(over[first] - b) > 1e-6])
+    return pts[keep]
+
+
+def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav):
+    """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive)."""
+    top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
+    ground = np.array([home[0], home[1], ground_z])
+    inp = insp_p[entry:exit_ + 1]
+    inn = insp_n[entry:exit_ + 1]
+    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=entry)
+    back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=exit_)
+    first_n = inn[0].copy()
+    last_n = inn[-1].copy()
+    horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
+    rows = lambda v, k: np.repeat(np.asarray(v, dtype=np.float64)[None], k, axis=0)
+    p = np.concatenate([[ground, top], go, inp, back, [top, ground]])
+    n = np.concatenate([rows(horizontal(first_n), 2), rows(first_n, len(go)), inn, rows(last_n, len(back)),
+                        rows(horizontal(last_n), 2)])
+    kind = np.concatenate([[HOME, TAKEOFF], [TRANSIT] * len(go), [INSPECT] * len(inp), [RETURN] * (len(back) + 1),
+                           [LAND]]).astype(int)
+    photo = np.concatenate([[False, False], [False] * len(go), insp_photo[entry:exit_ + 1],
+                            [False] * (len(back) + 2)]).astype(bool)
+    return p, n, kind, photo
+
+
+def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
+    hold = np.zeros(len(p))
+    stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos)
+    t, v_j, speed = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                     omega_max=cfg.omega_max, stop=stop, hold=hold)
+    if cfg.photo_min_interval > 0 and photo.sum() > 1:
+        # Wait after a photo when the next one would come before the camera is ready.
+        shots = np.flatnonzero(photo)
+        gaps = t[shots[1:]] - t[shots[:-1]]
+        extra = np.zeros(len(p))
+        extra[shots[:-1]] = np.maximum(cfg.photo_min_interval - gaps, 0.0)
+        if extra.any():
+            hold = extra
+            stop |= hold > 0
+            t, v_j, speed = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                             omega_max=cfg.omega_max, stop=stop, hold=hold)
+    return t, v_j, speed, hold
+
+
+def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, config: MissionConfig | None = None
+                   ) -> list["Mission"]:
+    """Complete, time-parametrised missions, one per UAV, from a plan's samples.
+
+    ``summary`` is the result.json dict (its ``scenario.vehicle`` fills unset limits of
+    ``config``); ``surface`` a :class:`planner.geometry.SurfaceQuery` of the structure (or
+    None to skip clearance-aware routing). Per UAV: photo samples (:func:`select_photos`),
+    thinning (:func:`thin_samples`, photos kept), long legs subdivided, then sorties
+    ``home -> take-off -> transit -> inspection -> return -> land`` cut so that each fits
+    ``max_sortie_time`` (the next sortie resumes where the previous one left off), with
+    ``sortie_turnaround`` on the ground between them. Does not validate; see
+    :func:`validate_missions`.
+    """
+    cfg = mission_config_for(summary.get("scenario"), config)
+    if not trajectories:
+        raise MissionError(None, None, "input", "the plan has no trajectories")
+    ground_z = _ground_z(cfg, surface, trajectories)
+    missions = []
+    for uav, traj in enumerate(trajectories):
+        if len(traj.p) == 0:
+            raise MissionError(uav, None, "input", "empty trajectory")
+        sp, sn, contributing = _inspection_samples(traj)
+        photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
+        idx = thin_samples(sp, sn, position_tolerance=cfg.position_tolerance,
+                           direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
+                           min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
+                           clearance_step=cfg.clearance_step)
+        is_photo = np.isin(idx, photos)
+        ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
+        source = flags["source"] - 1  # -1 for inserted points
+        home = np.array([sp[0, 0], sp[0, 1], ground_z])
+        missions.append(_split_sorties(uav, ip, in_, flags["photo"], home=home, surface=surface, cfg=cfg,
+                                       ground_z=ground_z, source=source))
+    return missions
+
+
+def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source) -> Mission:
+    K = len(ip)
+    limit = cfg.max_sortie_time
+    chain_t, _, _ = time_parametrise(ip, in_, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                     omega_max=cfg.omega_max, stop=iphoto & cfg.stop_for_photos)
+    top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
+    # Cheap estimate of getting there and back: straight line at v_max plus a stop.
+    dist = np.linalg.norm(ip - top, axis=1) + cfg.takeoff_altitude
+    est = dist / cfg.v_max + 2 * cfg.v_max / cfg.a_max
+    pieces = []
+    entry = 0
+    sortie = 0
+    while True:
+        budget = limit - est[entry] - est[entry:] - (chain_t[entry:] - chain_t[entry])
+        over = np.flatnonzero(budget < 0)
+        exit_ = entry + (int(over[0]) - 1 if len(over) else len(budget) - 1)
+        exit_ = min(max(exit_, entry + 1 if K > 1 else entry), K - 1)
+        while True:
+            photo = iphoto.copy()
+            if sortie > 0:
+                photo[entry] = False  # taken at the end of the previous sortie
+            p, n, kind, ph = _sortie_points(entry, exit_, ip, in_, photo, home=home, surface=surface, cfg=cfg,
+                                            ground_z=ground_z, uav=uav)
+            t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
+            if t[-1] <= limit or exit_ <= entry + 1:
+                break
+            exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
+        if t[-1] > limit:
+            raise MissionError(uav, sum(len(x[0]) for x in pieces), "battery",
+                               f"a sortie to inspection waypoint {exit_} and back needs {t[-1]:.0f} s, more than "
+                               f"max_sortie_time = {limit:.0f} s")
+        src = np.concatenate([[-1] * int(np.sum(kind < INSPECT)), source[entry:exit_ + 1],
+                              [-1] * int(np.sum(kind > INSPECT))])
+        pieces.append((p, n, kind, ph, t, v_j, speed, hold, src))
+        if exit_ >= K - 1:
+            break
+        entry = exit_
+        sortie += 1
+    # Concatenate on one clock: each sortie starts after the previous landing + turnaround.
+    out = {k: [] for k in ("p", "n", "kind", "sortie", "photo", "t", "hold", "speed", "v_junction", "source")}
+    clock = 0.0
+    for s, (p, n, kind, ph, t, v_j, speed, hold, src) in enumerate(pieces):
+        if s > 0:
+            clock += cfg.sortie_turnaround
+        out["p"].append(p)
+        out["n"].append(n)
+        out["kind"].append(kind)
+        out["sortie"].append(np.full(len(p), s))
+        out["photo"].append(ph)
+        out["t"].append(t + clock)
+        out["hold"].append(hold)
+        out["speed"].append(speed)
+        out["v_junction"].append(v_j)
+        out["source"].append(src)
+        clock += t[-1]
+    arr = {k: np.concatenate(v) for k, v in out.items()}
+    source_idx = arr.pop("source")
+    return Mission(uav=uav, home=home, ground_z=ground_z, a_max=cfg.a_max, extra={"source_sample": source_idx},
+                   **arr)
+
+
+# --------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------
+
+
+def _points_in_polygon(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """``(N,) bool``: points ``xy: (N, 2)`` inside polygon ``poly: (V, 2)`` (even-odd rule)."""
+    x, y = xy[:, 0:1], xy[:, 1:2]
+    x0, y0 = poly[:, 0][None], poly[:, 1][None]
+    x1, y1 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
+    straddle = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return (np.sum(straddle & (x < x_cross), axis=1) % 2) == 1
+
+
+def _segments_cross_polygon(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """``(S,) bool``: segment ``a[k] -> b[k]`` (2-D) properly crosses an edge of ``poly``."""
+    c, d = poly[None, :, :], np.roll(poly, -1, axis=0)[None, :, :]
+    a, b = a[:, None, :], b[:, None, :]
+
+    def orient(p, q, r):
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+    o1, o2 = orient(a, b, c), orient(a, b, d)
+    o3, o4 = orient(c, d, a), orient(c, d, b)
+    return np.any((o1 * o2 < 0) & (o3 * o4 < 0), axis=1)
+
+
+def _fail(mission: Mission, waypoint: int, rule: str, detail: str):
+    raise MissionError(mission.uav, int(waypoint), rule, detail)
+
+
+def validate_missions(missions: list[Mission], surface, config: MissionConfig, *,
+                      limits: FormatLimits | None = None, item_count=None) -> None:
+    """Check every safety rule; raise :class:`MissionError` on the first violation.
+
+    Rules, per UAV and waypoint: ``altitude`` (airborne waypoints within [altitude_min,
+    altitude_max] above home), ``geofence`` (legs inside the polygon and under the ceiling),
+    ``leg_length``, ``speed`` (commanded speeds of moving legs within [speed_min,
+    speed_max]), ``gimbal`` (pitch within the gimbal range), ``battery`` (sortie times),
+    ``clearance`` (the minimum distance from ``surface`` along every airborne leg, checked
+    conservatively on samples ``clearance_step`` apart; the vertical take-off and landing
+    legs only must not cross the surface), ``separation`` (between every pair of UAVs on a
+    common time grid, following each leg's speed profile, while at least one of the two
+    is airborne), and with ``limits`` the format's caps: ``waypoint_count`` (per sortie,
+    ``item_count(Mission.sortie_mission(s)) -> int`` counting the format's items), leg length, speed,
+    altitude range.
+    """
+    cfg = config
+    for m in missions:
+        alt = m.altitude
+        airborne_wp = ~np.isin(m.kind, (HOME, LAND))
+        legs = m.leg_length
+        flown = m.airborne_leg()
+        bad = np.flatnonzero(airborne_wp & ((alt < cfg.altitude_min - 1e-9) | (alt > cfg.altitude_max + 1e-9)))
+        if len(bad):
+            k = bad[0]
+            _fail(m, k, "altitude", f"{alt[k]:.2f} m above home is outside [{cfg.altitude_min}, {cfg.altitude_max}] m")
+        if limits is not None and limits.altitude_range is not None:
+            lo, hi = limits.altitude_range
+            bad = np.flatnonzero(airborne_wp & ((alt < lo) | (alt > hi)))
+            if len(bad):
+                _fail(m, bad[0], "altitude", f"{alt[bad[0]]:.2f} m above home is outside the {limits.name} "
+                                             f"range [{lo}, {hi}] m")
+        if cfg.geofence is not None or cfg.geofence_ceiling is not None:
+            if cfg.geofence_ceiling is not None:
+                bad = np.flatnonzero(alt > cfg.geofence_ceiling + 1e-9)
+                if len(bad):
+                    _fail(m, bad[0], "geofence", f"{alt[bad[0]]:.2f} m above home is above the ceiling "
+                                                 f"{cfg.geofence_ceiling} m")
+            if cfg.geofence is not None:
+                poly = np.asarray(cfg.geofence, dtype=np.float64)
+                outside = ~_points_in_polygon(m.p[:, :2], poly)
+                crossing = np.zeros(len(m.p), dtype=bool)
+                crossing[1:] = _segments_cross_polygon(m.p[:-1, :2], m.p[1:, :2], poly)
+                bad = np.flatnonzero(outside | crossing)
+                if len(bad):
+                    k = bad[0]
+                    what = "is outside" if outside[k] else "leaves"
+                    _fail(m, k, "geofence", f"the leg to this waypoint {what} the geofence polygon")
+        max_leg = cfg.max_leg_length if limits is None or limits.max_leg_length is None else min(
+            cfg.max_leg_length, limits.max_leg_length)
+        bad = np.flatnonzero(legs > max_leg + 1e-9)
+        if len(bad):
+            _fail(m, bad[0], "leg_length", f"leg of {legs[bad[0]]:.1f} m is longer than {max_leg} m")
+        v_hi = cfg.speed_max if limits is None or limits.max_speed is None else min(cfg.speed_max, limits.max_speed)
+        moving = flown & (legs > _EPS_LEG)
+        bad = np.flatnonzero(moving & ((m.speed < cfg.speed_min - 1e-9) | (m.speed > v_hi + 1e-9)))
+        if len(bad):
+            k = bad[0]
+            _fail(m, k, "speed", f"commanded speed {m.speed[k]:.3f} m/s is outside [{cfg.speed_min}, {v_hi}] m/s")
+        pitch = m.pitch
+        bad = np.flatnonzero(airborne_wp & ((pitch < cfg.gimbal_pitch_min - 1e-9) | (pitch > cfg.gimbal_pitch_max + 1e-9)))
+        if len(bad):
+            k = bad[0]
+            _fail(m, k, "gimbal", f"pitch {math.degrees(pitch[k]):.1f} deg is outside "
+                                  f"[{math.degrees(cfg.gimbal_pitch_min):.1f}, {math.degrees(cfg.gimbal_pitch_max):.1f}] deg")
+        times = m.sortie_times()
+        for s, ts in enumerate(times):
+            if ts > cfg.max_sortie_time + 1e-6:
+                _fail(m, m.sortie_slice(s).stop - 1, "battery",
+                      f"sortie {s} lasts {ts:.0f} s, more than max_sortie_time = {cfg.max_sortie_time:.0f} s")
+        if limits is not None and limits.max_items is not None and item_count is not None:
+            for s in range(m.n_sorties):
+                count = int(item_count(m.sortie_mission(s)))
+                if count > limits.max_items:
+                    sl = m.sortie_slice(s)
+                    # The first waypoint that no longer fits (items are roughly proportional).
+                    k = sl.start + min(sl.stop - sl.start - 1, int(limits.max_items * (sl.stop - sl.start) / count))
+                    _fail(m, k, "waypoint_count", f"sortie {s} needs {count} {limits.name} items, more than the "
+                                                  f"limit of {limits.max_items}")
+        if surface is not None and len(m.p) > 1:
+            a, b = m.p[:-1], m.p[1:]
+            vertical = np.isin(m.kind[1:], (TAKEOFF, LAND)) | (m.kind[1:] == HOME)
+            cross = surface.segments_cross(a, b)
+            bad = np.flatnonzero(cross & flown[1:])
+            if len(bad):
+                _fail(m, bad[0] + 1, "clearance", "the leg to this waypoint passes through the structure")
+            check_legs = np.flatnonzero(flown[1:] & ~vertical)
+            if len(check_legs):
+                dmin = surface.segment_min_distance(a[check_legs], b[check_legs], step=cfg.clearance_step)
+                low = dmin < cfg.min_clearance - cfg.clearance_tolerance
+                if low.any():
+                    j = int(np.argmax(low))
+                    k = check_legs[j] + 1
+                    _fail(m, k, "clearance", f"the leg to this waypoint comes within {dmin[j]:.2f} m of the structure "
+                                             f"(min_clearance {cfg.min_clearance} m)")
+    _check_separation(missions, cfg)
+
+
+def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
+    if len(missions) < 2 or not cfg.min_separation:
+        return
+    end = max(m.t[-1] for m in missions)
+    grid = np.arange(0.0, end + cfg.separation_dt, cfg.separation_dt)
+    states = [m.state_at(grid) for m in missions]
+    for i in range(len(missions)):
+        for j in range(i + 1, len(missions)):
+            pi, ai, ki = states[i]
+            pj, aj, kj = states[j]
+            dist = np.linalg.norm(pi - pj, axis=1)
+            bad = np.flatnonzero((dist < cfg.min_separation - 1e-9) & (ai | aj))
+            if len(bad):
+                g = bad[0]
+                m = missions[i] if ai[g] else missions[j]
+                other = missions[j] if m is missions[i] else missions[i]
+                k = ki[g] if m is missions[i] else kj[g]
+                raise MissionError(m.uav, int(k), "separation",
+                                   f"{dist[g]:.2f} m from UAV {other.uav} at t = {grid[g]:.1f} s "
+                                   f"(min_separation {cfg.min_separation} m)")
+
