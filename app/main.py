@@ -1,0 +1,184 @@
+"""The web app: :func:`create_app` (FastAPI, routers under ``/api``) and :func:`serve`.
+
+The lifespan owns every resource: the job store (SQLite), start-up recovery of jobs that
+were running when the server died, the built-in structures, the planning worker pool and
+its supervisor task, the upload-parsing slots, and (hook) the live viewer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.jobs import JobStore, WorkerPool
+from app.routers import exports, health, plans, structures
+from app.settings import Settings
+
+__all__ = ["create_app", "serve"]
+
+log = logging.getLogger("app")
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+
+
+def _start_viewer(settings: Settings):
+    """Viewer hook: start the live 3D viewer (:mod:`app.viewer`) beside the API.
+
+    The viewer runs in this process on ``settings.viewer_port`` and follows the same events
+    the API streams, over HTTP (``GET /api/plans/{id}/events``), so it shows exactly what
+    any client sees. Returns an object with ``stop()``, or None (disabled, not installed,
+    or it failed to start -- the API keeps serving either way).
+    """
+    if not settings.viewer:
+        return None
+    try:
+        from app.viewer import start_viewer
+    except ImportError as exc:
+        log.warning("live viewer not available: %s", exc)
+        return None
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
+    try:
+        return start_viewer(api_url=f"http://{host}:{settings.port}", host=settings.host, port=settings.viewer_port,
+                            token=settings.api_token, structure_dirs=[settings.structures_dir])
+    except Exception:
+        log.exception("the live viewer failed to start; the API keeps serving")
+        return None
+
+
+def create_app(settings: Settings | None = None, *, start_workers: bool = True) -> FastAPI:
+    """Build the app. ``start_workers=False`` runs the API without planning workers (jobs then
+    stay queued); tests of the HTTP layer use it."""
+    settings = settings or Settings()
+    settings = settings.model_copy(update={"data_dir": Path(settings.data_dir).resolve()})
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        for folder in (settings.data_dir, settings.structures_dir, settings.results_dir, settings.tmp_dir):
+            folder.mkdir(parents=True, exist_ok=True)
+        store = JobStore(settings.db_path)
+        recovered = store.recover(settings.results_dir)
+        if recovered:
+            log.warning("recovered %d job(s) interrupted by the previous stop: %s", len(recovered), recovered)
+        structures.register_builtin_structures(store)
+        app.state.settings = settings
+        app.state.store = store
+        app.state.parse_slots = asyncio.Semaphore(settings.parse_concurrency)
+        app.state.shutting_down = False
+        app.state.pool = WorkerPool(settings, store) if start_workers else None
+        supervisor = None
+        if app.state.pool is not None:
+            app.state.pool.start()
+            supervisor = asyncio.create_task(_supervise(app.state.pool))
+        app.state.viewer = _start_viewer(settings)
+        try:
+            yield
+        finally:
+            app.state.shutting_down = True
+            if app.state.viewer is not None:
+                app.state.viewer.stop()
+            if supervisor is not None:
+                supervisor.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await supervisor
+            if app.state.pool is not None:
+                await asyncio.to_thread(app.state.pool.stop)
+            store.close()
+
+    app = FastAPI(
+        title="UAV inspection planner",
+        version=_version(),
+        summary="Plan multi-UAV inspections of 3D structures: upload a structure, queue a plan, "
+                "follow it live, download missions.",
+        lifespan=lifespan,
+        docs_url="/docs",
+        redoc_url=None,
+    )
+    app.state.settings = settings
+    for router in (health.router, structures.router, plans.router, exports.router):
+        app.include_router(router, prefix="/api")
+    _install_error_handlers(app)
+
+    @app.get("/", include_in_schema=False)
+    def landing() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    @app.get("/config.json", include_in_schema=False)
+    def public_config(request: Request) -> dict:
+        """What the landing page needs: the viewer port and whether a token is required."""
+        s = request.app.state.settings
+        return {"viewer_port": s.viewer_port, "token_required": bool(s.api_token)}
+
+    return app
+
+
+async def _supervise(pool: WorkerPool, period_s: float = 0.5) -> None:
+    while True:
+        try:
+            pool.check()
+        except Exception:  # never let supervision die silently
+            log.exception("worker supervision failed")
+        await asyncio.sleep(period_s)
+
+
+def _version() -> str:
+    from planner import __version__
+
+    return __version__
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    """Every error is JSON ``{"detail": "one sentence"}``."""
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": format_validation_errors(exc.errors())}, status_code=422)
+
+    @app.exception_handler(Exception)
+    async def internal_error(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": f"internal error ({type(exc).__name__}); see the server log"},
+                            status_code=500)
+
+
+def format_validation_errors(errors) -> str:
+    """pydantic errors -> ``"agents.count: Input should be a valid integer; ..."``."""
+    parts = []
+    for err in list(errors)[:5]:
+        loc = [str(x) for x in err.get("loc", ())]
+        if loc and loc[0] in ("body", "query", "path", "header", "cookie"):
+            loc = loc[1:]
+        where = ".".join(loc) or "body"
+        parts.append(f"{where}: {err.get('msg', 'invalid value')}")
+    more = len(list(errors)) - 5
+    return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
+
+
+def serve(host: str | None = None, port: int | None = None, viewer_port: int | None = None,
+          data_dir: str | None = None) -> None:
+    """Run the web app with uvicorn (``inspection-planner serve``); prints the URLs.
+
+    Arguments left as None come from the environment (``INSPECTION_PLANNER_*``) or defaults.
+    """
+    import uvicorn
+
+    overrides = {k: v for k, v in {"host": host, "port": port, "viewer_port": viewer_port,
+                                   "data_dir": data_dir}.items() if v is not None}
+    settings = Settings(**overrides)
+    app = create_app(settings)
+    shown = "localhost" if settings.host in ("127.0.0.1", "0.0.0.0", "::") else settings.host
+    print(f"inspection-planner: API and landing page  http://{shown}:{settings.port}/", flush=True)
+    print(f"inspection-planner: API docs              http://{shown}:{settings.port}/docs", flush=True)
+    print(f"inspection-planner: live viewer           http://{shown}:{settings.viewer_port}/", flush=True)
+    print(f"inspection-planner: data directory        {Path(settings.data_dir).resolve()}", flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", timeout_graceful_shutdown=3)

@@ -1,0 +1,234 @@
+"""Pydantic request/response models of the REST API.
+
+The scenario sections are generated from the planner's own dataclasses
+(:mod:`planner.scenario`) by :func:`model_from_dataclass`, field docstrings included, so the
+OpenAPI schema documents exactly the parameters the planner reads and cannot drift from it.
+Request bodies are still validated by :func:`planner.scenario.load_scenario` (range checks,
+field-named messages); the pydantic layer documents and type-checks.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import textwrap
+import typing
+from datetime import datetime, timezone
+from enum import Enum
+from functools import lru_cache
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
+
+__all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "PlanStatus", "PlanList", "PlanAccepted",
+           "StructureInfo", "StructureList", "HealthResponse", "ExportFormat", "ExportFormats",
+           "model_from_dataclass", "timestamp"]
+
+
+@lru_cache(maxsize=None)
+def _attribute_docstrings(cls: type) -> dict[str, str]:
+    """Docstrings written under dataclass fields (``x: int = 0`` then ``\"\"\"doc\"\"\"``)."""
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    body = ast.parse(source).body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)):
+            docs[node.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+def model_from_dataclass(cls: type, *, name: str, exclude: tuple[str, ...] = (),
+                         required: tuple[str, ...] = ()) -> type[BaseModel]:
+    """A pydantic model with the fields, types, defaults and docstrings of dataclass ``cls``.
+
+    Unknown fields are rejected (as :func:`planner.scenario.config_from_dict` does).
+    """
+    hints = typing.get_type_hints(cls)
+    docs = _attribute_docstrings(cls)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name in exclude:
+            continue
+        if f.name in required:
+            default = ...
+        elif f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = ...
+        fields[f.name] = (hints[f.name], Field(default, description=docs.get(f.name)))
+    return create_model(name, __config__=ConfigDict(extra="forbid"), __doc__=(cls.__doc__ or "").strip(),
+                        **fields)
+
+
+def timestamp(value: float | None) -> datetime | None:
+    """Unix time (the store's format) to an aware UTC datetime."""
+    return None if value is None else datetime.fromtimestamp(value, tz=timezone.utc)
+
+
+# ------------------------------------------------------------------------------ errors
+
+
+class ErrorResponse(BaseModel):
+    """Every error: a status code and one clear sentence."""
+
+    detail: str = Field(description="What went wrong, naming the offending field or resource.")
+
+
+# ------------------------------------------------------------------------------ scenario
+
+StructureRefModel = model_from_dataclass(StructureRef, name="StructureRef", exclude=("path",), required=("id",))
+AgentsModel = model_from_dataclass(AgentsSpec, name="Agents")
+LandmarksModel = model_from_dataclass(LandmarkSpec, name="Landmarks")
+VehicleModel = model_from_dataclass(VehicleLimits, name="VehicleLimits")
+
+
+class ScenarioRequest(BaseModel):
+    """A planning scenario -- the same schema as the CLI's scenario file, except that the
+    structure is referenced by ``id`` (an uploaded structure or a built-in demo name).
+
+    Planner-specific parameters go in a section named after the planner (``"inspection":
+    {...}``, ``"coverage": {...}``); they are validated by the planner itself."""
+
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={"examples": [
+            {"planner": "inspection", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 3}}]},
+    )
+
+    planner: str = Field(description="Planner name, e.g. inspection, coverage, circumnavigation, orbit.")
+    structure: StructureRefModel = Field(description="Structure to plan on.")  # type: ignore[valid-type]
+    agents: AgentsModel | None = Field(None, description="The UAV team.")  # type: ignore[valid-type]
+    landmarks: LandmarksModel | None = Field(None, description="Landmark sampling.")  # type: ignore[valid-type]
+    vehicle: VehicleModel | None = Field(None, description="Vehicle limits.")  # type: ignore[valid-type]
+    perception: dict[str, Any] | None = Field(
+        None, description='Perception model: {"model": NAME, ...parameters}.')
+    name: str | None = Field(None, description="Free-form scenario name.")
+    description: str | None = Field(None, description="Free-form description.")
+
+    def to_scenario_dict(self) -> dict:
+        """The JSON object for :func:`planner.scenario.load_scenario` (only what was sent)."""
+        return self.model_dump(mode="json", exclude_unset=True, exclude_none=True)
+
+
+# ------------------------------------------------------------------------------ plans
+
+
+class JobState(str, Enum):
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+
+
+class PlanLinks(BaseModel):
+    self: str
+    events: str
+    result: str
+    cancel: str
+
+
+class PlanStatus(BaseModel):
+    """A planning job: state, latest progress and, once finished, its summary."""
+
+    id: str
+    state: JobState
+    planner: str
+    structure_id: str
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    cancel_requested: bool = False
+    progress: dict[str, Any] | None = Field(
+        None, description="Latest progress event (simulated time t, coverage_fraction, E_true, E_cloud, agents).")
+    summary: dict[str, Any] | None = Field(
+        None, description="result.json without history: completed, t_complete, coverage_fraction, agents, ...")
+    error: str | None = Field(None, description="Why the job failed or was cancelled.")
+    links: PlanLinks
+
+    @classmethod
+    def from_job(cls, job: dict, *, prefix: str = "/api") -> "PlanStatus":
+        base = f"{prefix}/plans/{job['id']}"
+        return cls(
+            id=job["id"], state=job["state"], planner=job["planner"], structure_id=job["structure_id"],
+            created_at=timestamp(job["created_at"]), started_at=timestamp(job["started_at"]),
+            finished_at=timestamp(job["finished_at"]), cancel_requested=job["cancel_requested_at"] is not None,
+            progress=job["progress"], summary=job["summary"], error=job["error"],
+            links=PlanLinks(self=base, events=f"{base}/events", result=f"{base}/result", cancel=f"{base}/cancel"),
+        )
+
+
+class PlanAccepted(BaseModel):
+    """Answer to a plan submission (202): the job id and where to follow it."""
+
+    id: str
+    state: JobState
+    links: PlanLinks
+
+
+class PlanList(BaseModel):
+    items: list[PlanStatus]
+    total: int = Field(description="Number of jobs matching the filter (for paging).")
+
+
+# ------------------------------------------------------------------------------ structures
+
+
+class StructureInfo(BaseModel):
+    """An uploaded or built-in structure."""
+
+    id: str = Field(description="Server-generated id (uploads) or demo name (built-ins).")
+    builtin: bool
+    name: str | None = Field(None, description="Demo description, or the upload's name.")
+    filename: str | None = Field(None, description="Sanitised client filename (metadata only).")
+    size_bytes: int | None = None
+    sha256: str | None = None
+    created_at: datetime | None = None
+    report: dict[str, Any] | None = Field(
+        None, description="planner.structure report: kind, counts, bounds, surface area, watertight, warnings.")
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> "StructureInfo":
+        return cls(id=meta["id"], builtin=meta["builtin"], name=meta.get("name"), filename=meta.get("filename"),
+                   size_bytes=meta.get("size_bytes"), sha256=meta.get("sha256"),
+                   created_at=timestamp(meta.get("created_at")), report=meta.get("report"))
+
+
+class StructureList(BaseModel):
+    items: list[StructureInfo]
+
+
+# ------------------------------------------------------------------------------ exports
+
+
+class ExportFormat(str, Enum):
+    plan = "plan"
+    waypoints = "waypoints"
+    kmz = "kmz"
+    litchi = "litchi"
+    csv = "csv"
+    json = "json"
+
+
+class ExportFormats(BaseModel):
+    formats: dict[str, str] = Field(description="Format name -> what it is for.")
+
+
+# ------------------------------------------------------------------------------ health
+
+
+class HealthResponse(BaseModel):
+    status: Literal["ok", "degraded"]
+    version: str
+    workers: int = Field(description="Planning worker processes alive.")
+    jobs: dict[str, int] = Field(description="Number of jobs per state.")

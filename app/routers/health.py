@@ -1,0 +1,19 @@
+"""``GET /api/health``: liveness and queue figures (never needs the API token)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from app.models import HealthResponse
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=HealthResponse, summary="Liveness, worker count and jobs per state")
+def health(request: Request) -> HealthResponse:
+    from planner import __version__
+
+    state = request.app.state
+    workers = len(state.pool.pids) if state.pool is not None else 0
+    status = "ok" if workers == state.settings.workers else "degraded"
+    return HealthResponse(status=status, version=__version__, workers=workers, jobs=state.store.counts())

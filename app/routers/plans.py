@@ -1,0 +1,220 @@
+"""Plans: submit a scenario as a durable job, follow it (status, server-sent events), cancel
+it, download its result."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import re
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Header, Query, Request, Response
+from fastapi import Path as PathParam
+from fastapi.responses import FileResponse, StreamingResponse
+
+from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
+from app.jobs import FINAL_STATES, JobConflict, JobStore, QueueFull
+from app.models import JobState, PlanAccepted, PlanList, PlanStatus, ScenarioRequest
+from app.settings import Settings
+
+router = APIRouter(prefix="/plans", tags=["plans"], dependencies=[Depends(require_token)])
+
+_HEARTBEAT_S = 15.0
+_RESULT_FILES = re.compile(r"^(result\.json|agent_\d{1,3}\.(csv|npz))$")
+
+
+def prevalidate(scenario, settings: Settings) -> None:
+    """Checks that would otherwise only fail inside the worker: API limits, the planner's own
+    section and the perception parameters (raise ScenarioError naming the field)."""
+    from planner.plan import planner_module
+    from planner.scenario import ScenarioError, config_from_dict
+
+    spec = scenario.landmarks
+    count = spec.grid[0] * spec.grid[1] if spec.grid is not None else spec.count
+    if spec.spacing is None and count is not None and count > settings.max_landmarks:
+        raise ScenarioError(f"landmarks.count: at most {settings.max_landmarks} on this server, got {count}")
+    module = planner_module(scenario.planner)
+    config_cls = getattr(module, scenario.planner.capitalize() + "Config", None)
+    if config_cls is not None and dataclasses.is_dataclass(config_cls):
+        config_from_dict(config_cls, scenario.section(scenario.planner), scenario.planner)
+    params = dict(scenario.perception)
+    name = params.pop("model", None)
+    if name is not None:
+        from planner.perception import MODELS
+
+        if not isinstance(name, str) or name not in MODELS:
+            raise ScenarioError(f"perception.model: unknown model {name!r} (known: {', '.join(MODELS)})")
+        try:
+            config_cls = MODELS[name][0]
+        except (ImportError, AttributeError):
+            return  # the worker reports it
+        config_from_dict(config_cls, params, "perception")
+
+
+def _job_or_404(store: JobStore, job_id: str) -> dict:
+    job = store.get_job(job_id)
+    if job is None:
+        raise api_error(404, f"plan {job_id!r} not found")
+    return job
+
+
+@router.post("", status_code=202, response_model=PlanAccepted, summary="Queue a planning job",
+             description="The body is a scenario (the CLI's scenario file with `structure: {\"id\": ...}`). "
+                         "It is validated at once (422 naming the field); planning runs in a worker process. "
+                         "Follow the job with `GET /plans/{id}` or `GET /plans/{id}/events`.",
+             responses=errors(404, 422, 429))
+def submit_plan(body: ScenarioRequest, response: Response, settings: Settings = Depends(get_settings),
+                store: JobStore = Depends(get_store)) -> PlanAccepted:
+    from planner.scenario import ScenarioError, load_scenario
+
+    data = body.to_scenario_dict()
+    try:
+        scenario = load_scenario(data)
+        structure = store.get_structure(scenario.structure.id)
+        if structure is None:
+            known = ", ".join(m["id"] for m in store.list_structures(builtin=True)) or "none"
+            raise ScenarioError(f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
+                                f"POST /api/structures; built-in: {known})")
+        prevalidate(scenario, settings)
+    except ScenarioError as exc:
+        raise api_error(422, str(exc)) from None
+    try:
+        job = store.create_job(scenario=scenario.to_dict(), planner=scenario.planner,
+                               structure_id=structure["id"], structure_path=structure["path"],
+                               max_queued=settings.max_queued_jobs)
+    except QueueFull as exc:
+        raise api_error(429, str(exc)) from None
+    status = PlanStatus.from_job(job)
+    response.headers["Location"] = status.links.self
+    return PlanAccepted(id=job["id"], state=job["state"], links=status.links)
+
+
+@router.get("", response_model=PlanList, summary="List plans, newest first", responses=errors(422))
+def list_plans(store: JobStore = Depends(get_store),
+               state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
+               limit: Annotated[int, Query(ge=1, le=500)] = 50,
+               offset: Annotated[int, Query(ge=0, le=10**9)] = 0) -> PlanList:
+    jobs, total = store.list_jobs(state=state.value if state else None, limit=limit, offset=offset)
+    return PlanList(items=[PlanStatus.from_job(j) for j in jobs], total=total)
+
+
+@router.get("/{plan_id}", response_model=PlanStatus, summary="State, progress and summary of a plan",
+            responses=errors(404, 422))
+def get_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
+    return PlanStatus.from_job(_job_or_404(store, plan_id))
+
+
+@router.post("/{plan_id}/cancel", response_model=PlanStatus, summary="Cancel a queued or running plan",
+             description="A queued plan is cancelled at once; a running plan stops at the planner's next "
+                         "check (its state becomes `cancelled` shortly after; follow the events).",
+             responses=errors(404, 409, 422))
+def cancel_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
+    try:
+        store.request_cancel(plan_id)
+    except KeyError:
+        raise api_error(404, f"plan {plan_id!r} not found") from None
+    except JobConflict as exc:
+        raise api_error(409, str(exc)) from None
+    return PlanStatus.from_job(_job_or_404(store, plan_id))
+
+
+def _result_dir(settings: Settings, store: JobStore, plan_id: str) -> Path:
+    job = _job_or_404(store, plan_id)
+    if job["state"] != "succeeded":
+        detail = f"plan {plan_id!r} is {job['state']}; results exist only for succeeded plans"
+        if job["error"]:
+            detail += f" ({job['error']})"
+        raise api_error(409, detail)
+    folder = settings.results_dir / plan_id
+    if not (folder / "result.json").is_file():
+        raise api_error(404, f"plan {plan_id!r}: its result files are missing on the server")
+    return folder
+
+
+@router.get("/{plan_id}/result", summary="result.json of a succeeded plan",
+            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
+                             "description": "The planner's result.json (DESIGN §8)."},
+                       **errors(404, 409, 422)})
+def get_result(plan_id: ResourceId, settings: Settings = Depends(get_settings),
+               store: JobStore = Depends(get_store)) -> FileResponse:
+    folder = _result_dir(settings, store, plan_id)
+    return FileResponse(folder / "result.json", media_type="application/json")
+
+
+@router.get("/{plan_id}/files/{name}", summary="A file of the result (result.json, agent_<i>.csv / .npz)",
+            responses={200: {"content": {"application/octet-stream": {}, "text/csv": {},
+                                         "application/json": {}}},
+                       **errors(404, 409, 422)})
+def get_result_file(plan_id: ResourceId,
+                    name: Annotated[str, PathParam(pattern=_RESULT_FILES.pattern,
+                                                   description="result.json, agent_<i>.csv or agent_<i>.npz")],
+                    settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
+    path = _result_dir(settings, store, plan_id) / name
+    if not path.is_file():
+        raise api_error(404, f"plan {plan_id!r} has no file {name!r}")
+    media = {".json": "application/json", ".csv": "text/csv"}.get(path.suffix, "application/octet-stream")
+    return FileResponse(path, media_type=media, filename=name)
+
+
+@router.get("/{plan_id}/events", summary="Server-sent events of a plan until it ends",
+            description="`text/event-stream`. Events: `state` ({state}), `progress` (the payload of "
+                        "planner.plan: t, coverage_fraction, E_true, E_cloud, agents[{id, mode, p, n}], "
+                        "cloud_accesses since the previous event, sometimes landmark_coverage; plus "
+                        "wall_time_s) and one final `end` ({state, error, summary}), after which the "
+                        "stream closes. Each event has an id (1, 2, ...); reconnect with `Last-Event-ID` "
+                        "(or `?last_event_id=`) to resume without loss or duplicates.",
+            response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
+                             "description": "The event stream."},
+                       **errors(400, 404, 422)})
+async def plan_events(plan_id: ResourceId, request: Request,
+                      last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
+                      resume_after: Annotated[int | None, Query(alias="last_event_id", ge=0, le=2**62,
+                                                                description="Same as the header.")] = None,
+                      store: JobStore = Depends(get_store), settings: Settings = Depends(get_settings)):
+    after = resume_after or 0
+    if last_event_id is not None and last_event_id.strip():
+        if not last_event_id.strip().isdigit() or len(last_event_id.strip()) > 18:
+            raise api_error(400, f"Last-Event-ID must be a non-negative integer, got {last_event_id[:40]!r}")
+        after = int(last_event_id.strip())
+    if await asyncio.to_thread(store.job_state, plan_id) is None:
+        raise api_error(404, f"plan {plan_id!r} not found")
+    return StreamingResponse(_event_stream(request, store, plan_id, after, settings.poll_interval_s),
+                             media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+async def _event_stream(request: Request, store: JobStore, plan_id: str, after: int, poll_s: float):
+    loop = asyncio.get_running_loop()
+    yield "retry: 2000\n\n"
+    last_sent = loop.time()
+    while True:
+        rows = await asyncio.to_thread(store.events_after, plan_id, after)
+        for seq, kind, data in rows:
+            yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n"
+            after = seq
+            if kind == "end":
+                return
+        if rows:
+            last_sent = loop.time()
+            continue
+        state = await asyncio.to_thread(store.job_state, plan_id)
+        if state is None or state in FINAL_STATES:
+            # The end event is written with the final state; anything left is already sent.
+            if not await asyncio.to_thread(store.events_after, plan_id, after):
+                return
+            continue
+        if getattr(request.app.state, "shutting_down", False):
+            return
+        if loop.time() - last_sent > _HEARTBEAT_S:
+            yield ": keep-alive\n\n"
+            last_sent = loop.time()
+        await asyncio.sleep(poll_s)
+
+
+def result_json(settings: Settings, store: JobStore, plan_id: str) -> dict:
+    """The parsed result.json of a succeeded plan (for other routers)."""
+    folder = _result_dir(settings, store, plan_id)
+    return json.loads((folder / "result.json").read_text(encoding="utf-8"))

@@ -1,0 +1,100 @@
+"""Configuration of the web app (pydantic-settings).
+
+Every field can be set from the environment with the prefix ``INSPECTION_PLANNER_``
+(``INSPECTION_PLANNER_DATA_DIR=/data``, ``INSPECTION_PLANNER_API_TOKEN=...``) or passed to
+:func:`app.main.create_app` as a :class:`Settings` object.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Settings", "DEFAULT_EXTENSIONS"]
+
+DEFAULT_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".pcd", ".xyz", ".pts", ".las", ".laz")
+"""Structure file types accepted for upload (what planner.structure can read)."""
+
+
+class Settings(BaseSettings):
+    """Web app settings; the defaults suit one engineer on a laptop."""
+
+    model_config = SettingsConfigDict(env_prefix="INSPECTION_PLANNER_", extra="ignore",
+                                      use_attribute_docstrings=True)
+
+    data_dir: Path = Path("./data")
+    """Folder holding the job database, uploaded structures and plan results."""
+    host: str = "127.0.0.1"
+    """Bind address of the API (and the viewer). Loopback by default: set 0.0.0.0 on purpose."""
+    port: int = Field(8000, ge=0, le=65535)
+    """Port of the REST API and the landing page."""
+    viewer_port: int = Field(8080, ge=0, le=65535)
+    """Port of the live 3D viewer."""
+    viewer: bool = True
+    """Start the live viewer with the API (``serve``); tests and headless servers turn it off."""
+    api_token: str | None = None
+    """If set, every route except /api/health requires ``Authorization: Bearer <token>``."""
+
+    max_upload_bytes: int = Field(200 * 1024 * 1024, ge=1)
+    """Largest structure file accepted; enforced while the upload streams in (413)."""
+    allowed_extensions: Annotated[tuple[str, ...], NoDecode] = DEFAULT_EXTENSIONS
+    """File extensions accepted for structure uploads (415 otherwise)."""
+    parse_timeout_s: float = Field(120.0, gt=0)
+    """Wall-clock limit for parsing one uploaded structure in its child process."""
+    parse_cpu_s: int = Field(120, ge=1)
+    """CPU-time limit (RLIMIT_CPU) of the parsing child process."""
+    parse_memory_mb: int = Field(4096, ge=16)
+    """Address-space budget (RLIMIT_AS) of the parsing child beyond what its libraries use."""
+    parse_concurrency: int = Field(2, ge=1)
+    """How many uploads are parsed at the same time; further uploads wait."""
+
+    workers: int = Field(1, ge=1, le=64)
+    """Number of planning worker processes (each runs one job at a time)."""
+    max_queued_jobs: int = Field(100, ge=1)
+    """Queued jobs beyond this are refused with 429."""
+    job_timeout_s: float = Field(3600.0, gt=0)
+    """Wall-clock limit of one planning job; it then ends failed."""
+    job_memory_mb: int | None = Field(None, ge=64)
+    """Optional address-space limit (RLIMIT_AS) of each planning worker, MB."""
+    max_landmarks: int = Field(200_000, ge=1)
+    """Largest landmark count a plan request may ask for."""
+    cancel_grace_s: float = Field(10.0, gt=0)
+    """A cancelled or timed-out job whose planner does not stop within this time has its
+    worker process killed (and replaced)."""
+    event_interval_s: float = Field(0.2, ge=0)
+    """Minimum wall time between two stored progress events of a job (cloud accesses in
+    between are merged, nothing is lost)."""
+    coverage_interval_s: float = Field(1.0, ge=0)
+    """Minimum wall time between two progress events carrying per-landmark coverage."""
+    poll_interval_s: float = Field(0.1, gt=0)
+    """How often idle workers look for queued jobs and event streams look for new events."""
+
+    @field_validator("allowed_extensions", mode="before")
+    @classmethod
+    def _split_extensions(cls, value):
+        if isinstance(value, str):
+            value = [v for v in value.replace(";", ",").split(",") if v.strip()]
+        out = []
+        for ext in value:
+            ext = str(ext).strip().lower()
+            out.append(ext if ext.startswith(".") else "." + ext)
+        return tuple(out)
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "jobs.sqlite3"
+
+    @property
+    def structures_dir(self) -> Path:
+        return self.data_dir / "structures"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.data_dir / "results"
+
+    @property
+    def tmp_dir(self) -> Path:
+        return self.data_dir / "tmp"
