@@ -1,0 +1,949 @@
+"""Cloud-supported effective coverage (seed chapter 7): hybrid controllers and simulation.
+
+Every agent ``i`` has a pose ``(p_i, n_i)`` (position, unit camera axis), a discrete mode,
+local estimates ``e_hat[i, j]`` of the remaining coverage error of every landmark ``j``
+(start ``C*``), its contributions ``contrib[i, j]`` since its previous cloud access and their
+sum ``C_i``. With ``rate_i = sum_{j: e_hat_ij > 0} per_ij`` (the decay of its estimated error):
+
+- *gradient* (seed 7.18, ascent form of DESIGN §5): ``v = k_p sum dper/dp``,
+  ``n' = k_n (I - n n^T) sum dper/dn`` over the landmarks it still thinks unfinished, so
+  ``rate_i`` is nondecreasing along the flow (seed 7.10);
+- *pose* (controller 7.1): go to the optimal pose ``(p*, n*)`` of one unfinished landmark
+  (the nearest one), ``v = k (p* - p)``, ``n' = (I - n n^T) n*``, after an initial rotation
+  about a fixed axis when ``n^T n* < -varsigma``; when the straight segment to ``p*`` is not
+  clear of the structure the agent first follows a roadmap path around it (*transit*);
+- *done*: its estimated total error is 0 (hence the true one, seed 7.17b); it flies home
+  (*transit*) and holds there.
+
+Switching (seed 7.11, 7.12): gradient -> pose when ``rate_i < epsilon``; pose -> gradient when
+the target is finished or ``rate_i >= epsilon_prime``. A cloud access (seed 7.19) happens when
+``C_i >= varsigma_prime (M_i + 1)`` (``M_i`` = landmarks it thinks unfinished) or when its
+estimated error reaches 0; accesses go through a :class:`planner.cloud.CloudRepository`, one
+at a time.
+
+Vehicle limits the seed leaves out: speed and turn-rate saturation (a positive rescaling of
+the ascent direction, so 7.10 still holds), a barrier of the seed §6.8 kind near the
+structure and near other UAVs, and a safety projection that keeps every sample at least
+``min_clearance + v_max dt`` from the surface and ``min_separation + v_max dt`` from the
+other UAVs, so that by the 1-Lipschitz distance every straight segment between samples
+keeps ``min_clearance`` / ``min_separation``.
+
+Landmarks beyond the perception support are culled per agent with a cKDTree query,
+refreshed when the agent has moved more than ``cull_margin``; pairs the agent believes
+finished or cannot see (occluding models, refreshed every ``occlusion_refresh`` s) are
+dropped before the perception is evaluated.
+
+Entry points: :func:`plan` (a :class:`planner.plan.PlanningProblem` to a
+:class:`planner.scenario.PlanResult`), :func:`simulate` (arrays in, :class:`InspectionRun`
+out; no structure file needed) and :class:`InspectionTeam` (the steppable controllers of
+one or more agents; a team of one is one agent process talking to a remote repository).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.cloud import CloudRepository, InMemoryRepository
+from planner.scenario import MODE_NAMES, PlanResult, AgentTrajectory, VehicleLimits, check, config_from_dict
+
+__all__ = ["InspectionConfig", "InspectionTeam", "InspectionRun", "AccessEvent", "simulate", "plan",
+           "GRADIENT", "POSE", "DONE", "TRANSIT", "HOLD"]
+
+GRADIENT, POSE, DONE, TRANSIT, HOLD = (MODE_NAMES.index(k) for k in ("gradient", "pose", "done", "transit", "hold"))
+
+# Relative tolerance under which a landmark counts as finished (sums in different orders).
+_DONE_RTOL = 1e-9
+
+
+@dataclass
+class InspectionConfig:
+    """Parameters of the chapter 7 planner (the scenario's ``inspection`` section)."""
+
+    C_star: float = 100.0
+    """Required cumulated coverage C* of every landmark (perception x seconds)."""
+    epsilon: float = 0.1
+    """epsilon: gradient -> pose when the agent's perception rate drops below it (seed 7.11)."""
+    epsilon_prime: float = 0.5
+    """epsilon': pose -> gradient when the rate reaches it (seed 7.12); epsilon < epsilon' < 1."""
+    varsigma: float = 0.5
+    """varsigma in (0, 1): the pose controller first rotates about a fixed axis while
+    n . n* < -varsigma (seed 7.6d)."""
+    varsigma_prime: float = 1.0
+    """varsigma' > 0: cloud access when C_i >= varsigma' (M_i + 1) (seed 7.19)."""
+    dt: float = 0.1
+    """Simulation step, s."""
+    t_max: float = 600.0
+    """Simulated time limit, s; the run stops there, complete or not."""
+    gain_p: float = 1.0
+    """Gain of the position gradient ascent (then saturated at v_max)."""
+    gain_n: float = 1.0
+    """Gain of the orientation gradient ascent (then saturated at omega_max)."""
+    pose_gain: float = 1.0
+    """Gain of the pose controller: v = pose_gain (p* - p), 1/s (seed: 1)."""
+    pose_timeout: float = 60.0
+    """Give up a pose target after this long in pose mode without finishing it, s."""
+    return_home: bool = True
+    """Finished agents fly back to their start and hold there."""
+    home_tolerance: float = 0.5
+    """Distance to home at which a returning agent counts as landed, m."""
+    cull_margin: float = 2.0
+    """Landmarks within sensing radius + margin are kept per agent; the list is refreshed
+    when the agent has moved more than the margin, m."""
+    occlusion_refresh: float = 0.5
+    """Period of the line-of-sight refresh of occluding perception models, s."""
+    barrier_width: float = 1.0
+    """The collision barrier acts within this distance beyond the safety distances, m."""
+    barrier_gain: float = 1.0
+    """Barrier strength in units of v_max (speed of the push at half the width is ~7x this)."""
+    z_min: float | None = None
+    """Lowest allowed altitude (ENU z), m; default: the structure's lowest point (its
+    ground). Use a very negative value for structures floating in the air."""
+    progress_interval: float = 1.0
+    """Simulated time between progress events, s."""
+    history_interval: float = 0.5
+    """Simulated time between history samples (E_true, E_cloud, ...), s."""
+    landmark_coverage_every: int = 5
+    """Attach the per-landmark coverage to every k-th progress event (0: never)."""
+    roadmap_spacing: float | None = None
+    """Grid spacing of the transit roadmap, m; default max(clearance, structure diagonal / 40)."""
+
+    def validate(self) -> None:
+        check(self.C_star > 0, f"C_star: must be > 0, got {self.C_star}")
+        check(0 < self.epsilon < 1, f"epsilon: must be in (0, 1), got {self.epsilon}")
+        check(self.epsilon < self.epsilon_prime < 1,
+              f"epsilon_prime: must be in (epsilon, 1) = ({self.epsilon}, 1), got {self.epsilon_prime}")
+        check(0 < self.varsigma < 1, f"varsigma: must be in (0, 1), got {self.varsigma}")
+        check(self.varsigma_prime > 0, f"varsigma_prime: must be > 0, got {self.varsigma_prime}")
+        check(self.dt > 0, f"dt: must be > 0, got {self.dt}")
+        check(self.t_max > self.dt, f"t_max: must be > dt, got {self.t_max}")
+        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance", "occlusion_refresh",
+                     "progress_interval", "history_interval"):
+            check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("cull_margin", "barrier_width", "barrier_gain"):
+            check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+        check(self.landmark_coverage_every >= 0, "landmark_coverage_every: must be >= 0")
+        if self.roadmap_spacing is not None:
+            check(self.roadmap_spacing > 0, f"roadmap_spacing: must be > 0, got {self.roadmap_spacing}")
+
+
+@dataclass(frozen=True)
+class AccessEvent:
+    """One cloud access of one agent."""
+
+    t: float
+    agent: int
+    reason: str
+    """"threshold" (C_i >= varsigma'(M_i + 1)) or "done" (estimated error reached 0)."""
+    uploaded: float
+    """Sum of the uploaded contributions."""
+    remaining: float
+    """The agent's estimated total error after the access."""
+
+    def to_dict(self) -> dict:
+        return {"t": self.t, "agent": self.agent, "reason": self.reason, "uploaded": self.uploaded,
+                "remaining": self.remaining}
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """``(N,)`` Euclidean norms of ``v: (N, 3)``."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _saturate(v: np.ndarray, limit: float) -> np.ndarray:
+    """Scale the rows of ``v: (N, 3)`` down to norm <= ``limit`` (direction kept)."""
+    nv = _norm(v)
+    scale = np.where(nv > limit, limit / np.maximum(nv, 1e-300), 1.0)
+    return v * scale[:, None]
+
+
+def _tangent(n: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Projection ``(I - n n^T) g`` of ``g: (N, 3)`` on the tangent planes at ``n: (N, 3)``."""
+    return g - np.einsum("ij,ij->i", n, g)[:, None] * n
+
+
+def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
+    """Exact step on the sphere: rotate ``n`` towards the tangent ``ndot`` by |ndot| dt."""
+    speed = _norm(ndot)
+    moving = speed > 1e-12
+    out = n.copy()
+    if moving.any():
+        u = ndot[moving] / speed[moving, None]
+        ang = speed[moving] * dt
+        out[moving] = n[moving] * np.cos(ang)[:, None] + u * np.sin(ang)[:, None]
+    return out / _norm(out)[:, None]
+
+
+def _any_orthogonal(n: np.ndarray) -> np.ndarray:
+    """A unit vector orthogonal to the unit vector ``n: (3,)``."""
+    other = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    z = np.cross(n, other)
+    return z / np.linalg.norm(z)
+
+
+def _barrier_speed(excess: np.ndarray, width: float, gain: float, v_max: float) -> np.ndarray:
+    """Push speed of the collision barrier at ``excess`` metres beyond the safety distance.
+
+    The gradient of the seed's 6.32 barrier grows like 1/e^3 near the body; shifted to
+    vanish at the edge of its band: ``gain v_max ((w/e)^3 - 1)`` for 0 < e < w.
+    """
+    if width <= 0:
+        return np.zeros_like(excess)
+    e = np.maximum(excess, 1e-3 * width)
+    return np.where(excess < width, gain * v_max * ((width / e) ** 3 - 1.0), 0.0)
+
+
+# ------------------------------------------------------------------------------ controllers
+
+
+class InspectionTeam:
+    """The hybrid controllers of a group of agents, stepped together (vectorised).
+
+    ``q, m: (M, 3)`` landmarks; ``starts, dirs: (N, 3)`` initial positions and camera axes;
+    ``model`` a perception model (planner.perception interface); ``surface`` an optional
+    planner.geometry.SurfaceQuery of the structure (clearance, routing); ``repository`` any
+    :class:`planner.cloud.CloudRepository` (default: a new in-memory one at C*);
+    ``agent_ids`` the ids used at the repository (default 0..N-1); ``homes`` where finished
+    agents return (default: the starts).
+
+    A team of one agent with a networked repository is one agent of a distributed
+    deployment: call :meth:`step` with ``others`` (positions of the other UAVs, as known)
+    to keep separation from them.
+    """
+
+    def __init__(self, q, m, model, config: InspectionConfig, vehicle: VehicleLimits, *, starts, dirs,
+                 surface=None, repository: CloudRepository | None = None, agent_ids=None, homes=None,
+                 floor: float | None = None, roadmap=None, track_truth: bool = True):
+        self.q = np.ascontiguousarray(q, dtype=np.float64)
+        self.m = np.ascontiguousarray(m, dtype=np.float64)
+        self.model = model
+        self.config = config
+        self.vehicle = vehicle
+        self.surface = surface
+        self.p = np.array(starts, dtype=np.float64).reshape(-1, 3)
+        n = np.array(dirs, dtype=np.float64).reshape(-1, 3)
+        self.n = n / _norm(n)[:, None]
+        N, M = len(self.p), len(self.q)
+        if N < 1 or M < 1:
+            raise ValueError(f"need at least one agent and one landmark, got N={N}, M={M}")
+        if len(self.n) != N:
+            raise ValueError(f"dirs: need {N} directions, got {len(self.n)}")
+        self.N, self.M = N, M
+        self.homes = self.p.copy() if homes is None else np.array(homes, dtype=np.float64).reshape(N, 3)
+        self.agent_ids = list(range(N)) if agent_ids is None else [int(a) for a in agent_ids]
+        self.repository = repository if repository is not None else InMemoryRepository(
+            np.full(M, float(config.C_star)))
+        if self.repository.n_landmarks != M:
+            raise ValueError(f"repository holds {self.repository.n_landmarks} landmarks, expected {M}")
+        self.floor = floor
+        self.t = 0.0
+        dt = config.dt
+        # Safety distances of the samples: segments between samples then keep the limits.
+        self.buffer = vehicle.v_max * dt + 1e-6
+        self.d_safe = vehicle.min_clearance + self.buffer if surface is not None else None
+        self.sep_safe = vehicle.min_separation + self.buffer if vehicle.min_separation > 0 else 0.0
+
+        # Discrete and estimation state.
+        self.mode = np.full(N, GRADIENT, dtype=np.int64)
+        self.e_hat = np.full((N, M), float(config.C_star))
+        self.contrib = np.zeros((N, M))
+        self.C = np.zeros(N)
+        self.n_unfinished = np.full(N, M, dtype=np.int64)  # M_i
+        self.rate = np.zeros(N)
+        self.contributing = np.zeros(N, dtype=bool)
+        self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
+        self.target = np.full(N, -1, dtype=np.int64)
+        self.rotating = np.zeros(N, dtype=bool)
+        self.rot_axis = np.zeros((N, 3))
+        self.routes: list[np.ndarray | None] = [None] * N
+        self.route_k = np.zeros(N, dtype=np.int64)
+        self.homing = np.zeros(N, dtype=bool)
+        self.pose_since = np.zeros(N)
+        self.excluded: list[set[int]] = [set() for _ in range(N)]
+        self.done_t = np.full(N, np.nan)     # when the agent knew the inspection was done
+        self.landed_t = np.full(N, np.nan)   # when it reached home
+        self.access_times: list[list[float]] = [[] for _ in range(N)]
+        self.warnings: list[str] = []
+        # True coverage (an observer of the simulation; agents never read it).
+        self.gamma = np.zeros(M) if track_truth else None
+
+        # Landmark culling and visibility caches.
+        self._tree = cKDTree(self.q)
+        self._view_radius = float(model.sensing_radius) + config.cull_margin
+        self._cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
+        self._cand_ref = np.full((N, 3), np.inf)
+        self._occludes = bool(getattr(model, "occludes", False)) and hasattr(model, "visibility")
+        self._vis_t = np.full(N, -np.inf)
+        self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
+
+        # Optimal poses, pushed out of the structure (and above the floor) where needed.
+        p_star, n_star = model.optimal_pose(self.q, self.m)
+        self.p_star = self._safe_points(np.asarray(p_star, dtype=np.float64))
+        self.n_star = np.asarray(n_star, dtype=np.float64)
+        self._star_tree = cKDTree(self.p_star)
+        self._roadmap = roadmap
+        self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
+        self._project(np.ones(N, dtype=bool))
+
+    # ------------------------------------------------------------------ public state
+
+    @property
+    def estimated_errors(self) -> np.ndarray:
+        """``(N,)`` each agent's estimated total error."""
+        return self.e_hat.sum(axis=1)
+
+    def true_error(self) -> float:
+        """Total true coverage error E (needs ``track_truth``)."""
+        return float(np.maximum(self.config.C_star - self.gamma, 0.0).sum())
+
+    def finished(self) -> np.ndarray:
+        """``(M,) bool``: landmarks whose true coverage reached C*."""
+        return self.gamma >= self.config.C_star * (1 - _DONE_RTOL)
+
+    @property
+    def all_landed(self) -> bool:
+        return bool(np.all(self.mode == DONE))
+
+    # ------------------------------------------------------------------ one step
+
+    def step(self, others: np.ndarray | None = None) -> list[AccessEvent]:
+        """Advance the team by ``config.dt``; returns the cloud accesses made at the end of
+        the step. ``others: (K, 3)`` positions of UAVs outside this team to keep away from."""
+        cfg = self.config
+        dt = cfg.dt
+        self._refresh_views()
+        a, lm, per, dp, dn = self._evaluate()
+        N = self.N
+        rate = np.bincount(a, per, minlength=N)
+        gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
+        gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
+        self.rate = rate
+        self.contributing = rate > 0
+        self._switch(rate)
+        self.step_mode = self.mode.copy()
+        v, ndot = self._controls(gp, gn)
+
+        # Coverage over [t, t + dt] at the pose of time t (explicit Euler, as the controls).
+        w = per * dt
+        old = self.e_hat[a, lm]
+        new = np.maximum(old - w, 0.0)
+        self.e_hat[a, lm] = new
+        self.contrib[a, lm] += w
+        self.C += rate * dt
+        self.contributed_total += rate * dt
+        crossed = (old > 0) & (new <= 0)
+        if crossed.any():
+            self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+        if self.gamma is not None and len(lm):
+            self.gamma += np.bincount(lm, w, minlength=self.M)
+
+        self._move(v, ndot, others)
+        self.t += dt
+        return self._accesses()
+
+    # ------------------------------------------------------------------ culling + perception
+
+    def _refresh_views(self) -> None:
+        active = self.mode != DONE
+        active &= ~self.homing
+        moved = _norm(self.p - self._cand_ref) > self.config.cull_margin
+        need = np.flatnonzero(active & moved)
+        if len(need):
+            lists = self._tree.query_ball_point(self.p[need], r=self._view_radius)
+            for i, idx in zip(need, lists):
+                idx = np.asarray(idx, dtype=np.int64)
+                self._cand[i] = idx[self.e_hat[i, idx] > 0]
+            self._cand_ref[need] = self.p[need]
+            self._vis_t[need] = -np.inf
+        if self._occludes:
+            stale = np.flatnonzero(active & (self.t - self._vis_t >= self.config.occlusion_refresh - 1e-9))
+            for i in stale:
+                cand = self._cand[i]
+                cand = cand[self.e_hat[i, cand] > 0]
+                if len(cand):
+                    vis = np.asarray(self.model.visibility(self.p[i:i + 1], self.q[cand]), dtype=bool).reshape(-1)
+                    cand = cand[vis]
+                self._visible_cand[i] = cand
+                self._vis_t[i] = self.t
+
+    def _pairs(self) -> list[np.ndarray]:
+        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished."""
+        out = []
+        for i in range(self.N):
+            if self.mode[i] == DONE or self.homing[i]:
+                out.append(np.zeros(0, dtype=np.int64))
+                continue
+            cand = self._visible_cand[i] if self._occludes else self._cand[i]
+            out.append(cand[self.e_hat[i, cand] > 0])
+        return out
+
+    def _evaluate(self):
+        """Perception of every (agent, landmark) pair that matters, flattened:
+        ``agent (P,), landmark (P,), per (P,), dper_dp (P, 3), dper_dn (P, 3)``."""
+        pairs = self._pairs()
+        sizes = np.array([len(x) for x in pairs])
+        P = int(sizes.sum())
+        if P == 0:
+            z = np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
+        a = np.repeat(np.arange(self.N), sizes)
+        lm = np.concatenate(pairs)
+        union = np.unique(lm)
+        # One dense (N, |U|) evaluation beats N small calls unless the agents look at
+        # mostly different landmarks.
+        if self.N * len(union) <= 2 * P + 1500 * self.N:
+            per_u, dp_u, dn_u = self.model.evaluate(self.p, self.n, self.q[union], self.m[union])
+            col = np.searchsorted(union, lm)
+            return a, lm, per_u[a, col], dp_u[a, col], dn_u[a, col]
+        per, dp, dn = [], [], []
+        for i in np.flatnonzero(sizes):
+            r = self.model.evaluate(self.p[i:i + 1], self.n[i:i + 1], self.q[pairs[i]], self.m[pairs[i]])
+            per.append(r[0][0])
+            dp.append(r[1][0])
+            dn.append(r[2][0])
+        return a, lm, np.concatenate(per), np.concatenate(dp), np.concatenate(dn)
+
+    # ------------------------------------------------------------------ switching
+
+    def _switch(self, rate: np.ndarray) -> None:
+        cfg = self.config
+        for i in range(self.N):
+            mode = self.mode[i]
+            if mode == DONE or self.homing[i]:
+                continue
+            if mode == GRADIENT:
+                if rate[i] < cfg.epsilon and self.n_unfinished[i] > 0:
+                    self._enter_pose(i)
+            else:  # POSE or TRANSIT towards a landmark
+                j = self.target[i]
+                if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
+                    self._leave_pose(i)
+                elif self.t - self.pose_since[i] > cfg.pose_timeout:
+                    self.excluded[i].add(int(j))
+                    self._leave_pose(i)
+                    if rate[i] < cfg.epsilon:
+                        self._enter_pose(i)
+
+    def _leave_pose(self, i: int) -> None:
+        self.mode[i] = GRADIENT
+        self.target[i] = -1
+        self.routes[i] = None
+        self.rotating[i] = False
+
+    def _choose_target(self, i: int) -> int:
+        """Nearest optimal pose among the landmarks agent ``i`` thinks unfinished."""
+        open_ = self.e_hat[i] > 0
+        k = min(64, self.M)
+        _, idx = self._star_tree.query(self.p[i], k=k)
+        idx = np.atleast_1d(idx)
+        ok = [j for j in idx[open_[idx]] if int(j) not in self.excluded[i]]
+        if ok:
+            return int(ok[0])
+        cand = np.flatnonzero(open_)
+        if self.excluded[i]:
+            keep = ~np.isin(cand, np.fromiter(self.excluded[i], dtype=np.int64))
+            cand = cand[keep] if keep.any() else cand
+        d = _norm(self.p_star[cand] - self.p[i])
+        return int(cand[np.argmin(d)])
+
+    def _enter_pose(self, i: int) -> None:
+        j = self._choose_target(i)
+        self.target[i] = j
+        self.mode[i] = POSE
+        self.pose_since[i] = self.t
+        n_star = self.n_star[j]
+        if self.n[i] @ n_star < -self.config.varsigma:
+            # Initial rotation about a fixed axis orthogonal to n (seed 7.6b); the one in
+            # the plane of n and n* is the shortest way round.
+            z = np.cross(self.n[i], n_star)
+            nz = np.linalg.norm(z)
+            self.rot_axis[i] = z / nz if nz > 1e-9 else _any_orthogonal(self.n[i])
+            self.rotating[i] = True
+        else:
+            self.rotating[i] = False
+        self._set_route(i, self.p_star[j])
+
+    def _set_route(self, i: int, goal: np.ndarray) -> None:
+        """Direct flight if the segment is clear, else a roadmap path (transit)."""
+        self.routes[i] = None
+        self.route_k[i] = 0
+        if self.surface is None or self._segment_clear(self.p[i], goal):
+            return
+        try:
+            path = self.roadmap().path(self.p[i], goal)
+        except ValueError as exc:  # RoadmapError: fly direct, the projection keeps it safe
+            self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: {exc}")
+            return
+        if len(path) > 2:
+            self.routes[i] = path[1:]
+            if not self.homing[i]:
+                self.mode[i] = TRANSIT
+
+    def _segment_clear(self, a: np.ndarray, b: np.ndarray) -> bool:
+        d = self.surface.segment_min_distance(a[None], b[None], step=max(self.buffer, 0.05))[0]
+        return bool(d >= self.vehicle.min_clearance)
+
+    def roadmap(self):
+        """The transit roadmap around the structure (built on first use)."""
+        if self._roadmap is None:
+            from planner.roadmap import Roadmap
+
+            self._roadmap = Roadmap.build(self.surface, clearance=self.d_safe,
+                                          spacing=self.config.roadmap_spacing, floor=self.floor)
+        return self._roadmap
+
+    # ------------------------------------------------------------------ continuous controls
+
+    def _controls(self, gp: np.ndarray, gn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg, veh = self.config, self.vehicle
+        N = self.N
+        v = np.zeros((N, 3))
+        ndot = np.zeros((N, 3))
+        grad = self.mode == GRADIENT
+        if grad.any():
+            v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
+            ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
+        for i in np.flatnonzero(~grad):
+            if self.mode[i] == DONE:
+                continue
+            if self.homing[i]:
+                goal, n_goal = self.homes[i], None
+            else:
+                j = self.target[i]
+                goal, n_goal = self.p_star[j], self.n_star[j]
+            route = self.routes[i]
+            if route is not None:
+                tol = max(1.5 * veh.v_max * cfg.dt, 1e-3)
+                while self.route_k[i] < len(route) - 1 and np.linalg.norm(route[self.route_k[i]] - self.p[i]) < tol:
+                    self.route_k[i] += 1
+                w = route[self.route_k[i]]
+                if self.route_k[i] == len(route) - 1:  # last leg: the ordinary controller
+                    self.routes[i] = None
+                    if not self.homing[i]:
+                        self.mode[i] = POSE
+                    v[i] = cfg.pose_gain * (goal - self.p[i])
+                else:
+                    d = w - self.p[i]
+                    v[i] = veh.v_max * d / max(np.linalg.norm(d), 1e-12)
+            elif self.homing[i]:
+                v[i] = veh.v_max * (goal - self.p[i]) / max(np.linalg.norm(goal - self.p[i]), 1e-12)
+            else:
+                v[i] = cfg.pose_gain * (goal - self.p[i])
+            if n_goal is not None:
+                if self.rotating[i] and self.n[i] @ n_goal >= -cfg.varsigma:
+                    self.rotating[i] = False
+                if self.rotating[i]:
+                    ndot[i] = veh.omega_max * np.cross(self.rot_axis[i], self.n[i])
+                else:
+                    ndot[i] = _tangent(self.n[i][None], n_goal[None])[0]
+        moving = self.mode != GRADIENT
+        v[moving] = _saturate(v[moving], veh.v_max)
+        ndot[moving] = _saturate(ndot[moving], veh.omega_max)
+        return v, ndot
+
+    # ------------------------------------------------------------------ motion + safety
+
+    def _move(self, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+        cfg, veh = self.config, self.vehicle
+        v = v + self._barriers(others)
+        v = _saturate(v, veh.v_max)
+        v[self.mode == DONE] = 0.0
+        step = v * cfg.dt
+        self.p = self.p + step
+        self._d_lb -= _norm(step)
+        self.n = _rotate(self.n, ndot, cfg.dt)
+        self._project(np.ones(self.N, dtype=bool), others)
+        # Returning agents land when close to home.
+        for i in np.flatnonzero(self.homing & (self.mode != DONE)):
+            if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
+                self.mode[i] = DONE
+                self.landed_t[i] = self.t + cfg.dt
+
+    def _barriers(self, others: np.ndarray | None) -> np.ndarray:
+        cfg, veh = self.config, self.vehicle
+        push = np.zeros((self.N, 3))
+        if self.surface is not None and cfg.barrier_width > 0:
+            near = np.flatnonzero(self._d_lb < self.d_safe + cfg.barrier_width)
+            if len(near):
+                d, c, _ = self.surface.closest(self.p[near])
+                self._d_lb[near] = d
+                speed = _barrier_speed(d - self.d_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
+                u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+                push[near] += speed[:, None] * u
+        if self.sep_safe > 0 and cfg.barrier_width > 0:
+            pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
+            diff = self.p[:, None, :] - pts[None, :, :]
+            dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+            dist[np.arange(self.N), np.arange(self.N)] = np.inf
+            speed = _barrier_speed(dist - self.sep_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
+            speed[~np.isfinite(dist)] = 0.0
+            push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
+        return push
+
+    def _safe_points(self, pts: np.ndarray) -> np.ndarray:
+        """Push points ``(K, 3)`` out to the sample safety distance and above the floor."""
+        pts = pts.copy()
+        if self.floor is not None:
+            pts[:, 2] = np.maximum(pts[:, 2], self.floor)
+        if self.surface is None:
+            return pts
+        for _ in range(4):
+            d, c, normal = self.surface.closest(pts)
+            bad = d < self.d_safe
+            if not bad.any():
+                break
+            u = pts[bad] - c[bad]
+            nu = _norm(u)
+            u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
+            pts[bad] = c[bad] + u * (self.d_safe * (1 + 1e-6))
+            if self.floor is not None:
+                pts[:, 2] = np.maximum(pts[:, 2], self.floor)
+        return pts
+
+    def _project(self, which: np.ndarray, others: np.ndarray | None = None) -> None:
+        """Safety projection: clearance from the surface, floor, separation."""
+        for _ in range(3):
+            changed = False
+            if self.floor is not None:
+                low = self.p[:, 2] < self.floor
+                if low.any():
+                    self.p[low, 2] = self.floor
+                    changed = True
+            if self.surface is not None:
+                check_ = np.flatnonzero(which & (self._d_lb < self.d_safe))
+                if len(check_):
+                    d, c, normal = self.surface.closest(self.p[check_])
+                    self._d_lb[check_] = d
+                    bad = d < self.d_safe
+                    if bad.any():
+                        idx = check_[bad]
+                        u = self.p[idx] - c[bad]
+                        nu = _norm(u)
+                        u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
+                        self.p[idx] = c[bad] + u * (self.d_safe * (1 + 1e-6))
+                        self._d_lb[idx] = -np.inf  # re-check: another part may now be nearer
+                        changed = True
+            if self.sep_safe > 0 and self.N + (0 if others is None else len(others)) > 1:
+                changed |= self._separate(others)
+            if not changed:
+                break
+
+    def _separate(self, others: np.ndarray | None) -> bool:
+        """Move pairs closer than the safety separation apart (half each; all of it when
+        the other UAV is outside the team)."""
+        n_in = self.N
+        pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
+        diff = self.p[:, None, :] - pts[None, :, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        dist[np.arange(n_in), np.arange(n_in)] = np.inf
+        deficit = np.where(dist < self.sep_safe, self.sep_safe * (1 + 1e-6) - dist, 0.0)
+        if not deficit.any():
+            return False
+        share = np.ones_like(dist)
+        share[:, :n_in] = 0.5
+        share[:, :n_in][self.mode == DONE, :] = 0.0                 # landed agents do not move ...
+        share[:, :n_in][:, self.mode == DONE] = 1.0                 # ... the other one moves all the way
+        share[np.ix_(self.mode == DONE, self.mode == DONE)] = 0.5
+        safe_dist = np.maximum(dist, 1e-9)
+        u = diff / safe_dist[:, :, None]
+        coincident = dist < 1e-9
+        if coincident.any():
+            u[coincident] = np.array([1.0, 0, 0])
+        moved = np.einsum("ij,ijk->ik", deficit * share, u)
+        self.p = self.p + moved
+        self._d_lb -= _norm(moved)
+        return True
+
+    # ------------------------------------------------------------------ cloud
+
+    def _accesses(self) -> list[AccessEvent]:
+        cfg = self.config
+        events = []
+        trig_done = self.n_unfinished == 0
+        trig_threshold = self.C >= cfg.varsigma_prime * (self.n_unfinished + 1)
+        candidates = np.flatnonzero((trig_done | trig_threshold) & ~self.homing & (self.mode != DONE))
+        for i in candidates:  # serialised, in agent order
+            reason = "done" if trig_done[i] else "threshold"
+            uploaded = float(self.contrib[i].sum())
+            est = self.repository.access(self.agent_ids[i], self.contrib[i], self.t)
+            self.e_hat[i] = est
+            self.contrib[i] = 0.0
+            self.C[i] = 0.0
+            self.n_unfinished[i] = int(np.count_nonzero(est > 0))
+            self.excluded[i].clear()
+            self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
+            self._vis_t[i] = -np.inf
+            self.access_times[i].append(self.t)
+            events.append(AccessEvent(t=self.t, agent=self.agent_ids[i], reason=reason, uploaded=uploaded,
+                                      remaining=float(est.sum())))
+            if self.n_unfinished[i] == 0:
+                self._finish(i)
+            elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
+                self._leave_pose(i)
+        return events
+
+    def _finish(self, i: int) -> None:
+        """Agent ``i`` knows the inspection is complete: go home (or hover)."""
+        self.done_t[i] = self.t
+        self.target[i] = -1
+        self.rotating[i] = False
+        self.routes[i] = None
+        if self.config.return_home and np.linalg.norm(self.p[i] - self.homes[i]) > self.config.home_tolerance:
+            self.homing[i] = True
+            self.mode[i] = TRANSIT
+            self._set_route(i, self.homes[i])
+        else:
+            self.mode[i] = DONE
+            self.landed_t[i] = self.t
+
+
+# ------------------------------------------------------------------------------ simulation
+
+
+@dataclass
+class InspectionRun:
+    """Everything :func:`simulate` records. Samples are per step ``k`` (``T`` samples)."""
+
+    t: np.ndarray
+    """``(T,)`` sample times, s."""
+    p: np.ndarray
+    """``(T, N, 3)`` positions."""
+    n: np.ndarray
+    """``(T, N, 3)`` camera axes."""
+    mode: np.ndarray
+    """``(T, N)`` mode codes (indices into planner.scenario.MODE_NAMES)."""
+    contributing: np.ndarray
+    """``(T, N) bool``: the agent adds coverage to a landmark it thinks unfinished."""
+    rate: np.ndarray
+    """``(T, N)`` perception rate of the agent over the landmarks it thinks unfinished
+    (the rate that drove the step starting at that sample)."""
+    events: list[AccessEvent]
+    history: dict
+    """``t``, ``E_true``, ``E_cloud``, ``coverage_fraction``, ``E_agents`` (per agent),
+    ``coverage_per_agent`` (cumulated contribution of each agent)."""
+    team: InspectionTeam
+    completed: bool
+    t_complete: float | None
+    """When the repository's estimated total error reached 0, s."""
+    t_true_complete: float | None
+    """When the true total error reached 0, s."""
+    stopped: bool = False
+    """True when ``should_stop`` ended the run early."""
+    extra: dict = field(default_factory=dict)
+
+
+def _agents_payload(team: InspectionTeam) -> list[dict]:
+    return [{"id": team.agent_ids[i], "mode": MODE_NAMES[int(team.mode[i])], "p": team.p[i].tolist(),
+             "n": team.n[i].tolist()} for i in range(team.N)]
+
+
+def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: VehicleLimits | None = None,
+             surface=None, *, repository: CloudRepository | None = None, homes=None, floor: float | None = None,
+             roadmap=None, progress: Callable[[dict], None] | None = None,
+             should_stop: Callable[[], bool] | None = None) -> InspectionRun:
+    """Run the chapter 7 controllers of ``N`` agents until every agent is done (and home)
+    or ``config.t_max``.
+
+    ``q, m: (M, 3)`` landmarks, ``starts, dirs: (N, 3)``; see :class:`InspectionTeam` for
+    the other arguments. ``progress`` receives the planner.plan event payload every
+    ``config.progress_interval`` simulated seconds and at the end.
+    """
+    vehicle = vehicle if vehicle is not None else VehicleLimits(min_clearance=0.0, min_separation=0.0)
+    team = InspectionTeam(q, m, model, config, vehicle, starts=starts, dirs=dirs, surface=surface,
+                          repository=repository, homes=homes, floor=floor, roadmap=roadmap)
+    dt = config.dt
+    n_max = int(math.ceil(config.t_max / dt))
+    hist_every = max(1, int(round(config.history_interval / dt)))
+    prog_every = max(1, int(round(config.progress_interval / dt)))
+    ts, ps, ns, modes, contributing, rates = [], [], [], [], [], []
+    hist = {"t": [], "E_true": [], "E_cloud": [], "coverage_fraction": [], "E_agents": [], "coverage_per_agent": []}
+    events: list[AccessEvent] = []
+    pending: list[AccessEvent] = []
+    t_complete = t_true_complete = None
+    n_progress = 0
+    stopped = False
+
+    def record_history():
+        e_cloud = float(team.repository.estimates().sum())
+        hist["t"].append(team.t)
+        hist["E_true"].append(team.true_error())
+        hist["E_cloud"].append(e_cloud)
+        hist["coverage_fraction"].append(float(team.finished().mean()))
+        hist["E_agents"].append(team.estimated_errors.tolist())
+        hist["coverage_per_agent"].append(team.contributed_total.tolist())
+
+    def emit():
+        nonlocal n_progress, pending
+        if progress is None:
+            return
+        payload = {"t": team.t, "coverage_fraction": float(team.finished().mean()), "E_true": team.true_error(),
+                   "E_cloud": float(team.repository.estimates().sum()), "agents": _agents_payload(team),
+                   "cloud_accesses": [{"t": e.t, "agent": e.agent, "reason": e.reason} for e in pending]}
+        every = config.landmark_coverage_every
+        if every and n_progress % every == 0:
+            payload["landmark_coverage"] = np.minimum(team.gamma / config.C_star, 1.0).astype(np.float32).tolist()
+        progress(payload)
+        pending = []
+        n_progress += 1
+
+    record_history()
+    for k in range(n_max):
+        if should_stop is not None and should_stop():
+            stopped = True
+            break
+        ts.append(team.t)
+        ps.append(team.p.copy())
+        ns.append(team.n.copy())
+        new = team.step()
+        # The mode / rate that drove step k, recorded with its starting sample.
+        modes.append(team.step_mode)
+        contributing.append(team.contributing.copy())
+        rates.append(team.rate.copy())
+        events.extend(new)
+        pending.extend(new)
+        if t_true_complete is None and team.finished().all():
+            t_true_complete = team.t
+        if t_complete is None and new and not team.repository.estimates().any():
+            t_complete = team.t
+        if (k + 1) % hist_every == 0 or new:
+            record_history()
+        if (k + 1) % prog_every == 0:
+            emit()
+        if team.all_landed:
+            break
+    # Final sample.
+    ts.append(team.t)
+    ps.append(team.p.copy())
+    ns.append(team.n.copy())
+    modes.append(team.mode.copy())
+    contributing.append(np.zeros(team.N, dtype=bool))
+    rates.append(np.zeros(team.N))
+    if not hist["t"] or hist["t"][-1] != team.t:
+        record_history()
+    emit()
+    completed = t_complete is not None
+    return InspectionRun(t=np.asarray(ts), p=np.asarray(ps), n=np.asarray(ns), mode=np.asarray(modes),
+                         contributing=np.asarray(contributing), rate=np.asarray(rates), events=events,
+                         history=hist, team=team, completed=completed, t_complete=t_complete,
+                         t_true_complete=t_true_complete, stopped=stopped,
+                         extra={"warnings": list(team.warnings)})
+
+
+# ------------------------------------------------------------------------------ metrics
+
+
+def min_pairwise_distance(p: np.ndarray) -> float:
+    """Smallest distance between two agents over straight segments between samples.
+
+    ``p: (T, N, 3)``; the relative position of each pair is linear along a step, so the
+    minimum over the step is found in closed form.
+    """
+    T, N, _ = p.shape
+    if N < 2:
+        return math.inf
+    ii, jj = np.triu_indices(N, 1)
+    rel = p[:, ii, :] - p[:, jj, :]                        # (T, P, 3)
+    if T < 2:
+        return float(_norm(rel.reshape(-1, 3)).min())
+    r0, r1 = rel[:-1], rel[1:]
+    d = r1 - r0
+    dd = np.einsum("tpk,tpk->tp", d, d)
+    s = np.clip(-np.einsum("tpk,tpk->tp", r0, d) / np.maximum(dd, 1e-300), 0.0, 1.0)
+    closest = r0 + s[..., None] * d
+    return float(np.sqrt(np.einsum("tpk,tpk->tp", closest, closest)).min())
+
+
+def trajectory_clearance(surface, p: np.ndarray, *, step: float = 0.25) -> float:
+    """Minimum distance to ``surface`` over the polyline ``p: (T, 3)`` (samples and segments)."""
+    if surface is None or len(p) == 0:
+        return math.inf
+    if len(p) == 1:
+        return float(surface.distance(p)[0])
+    # Skip zero-length segments (hovering) -- their samples are checked by the others.
+    a, b = p[:-1], p[1:]
+    moving = _norm(b - a) > 1e-9
+    vals = [surface.distance(p).min()]
+    if moving.any():
+        vals.append(surface.segment_min_distance(a[moving], b[moving], step=step).min())
+    return float(min(vals))
+
+
+# ------------------------------------------------------------------------------ planner entry
+
+
+def plan(problem, *, progress=None, should_stop=None, repository: CloudRepository | None = None) -> PlanResult:
+    """Run the inspection planner on a :class:`planner.plan.PlanningProblem`."""
+    from planner.perception import make_perception
+
+    t0 = time.perf_counter()
+    scenario = problem.scenario
+    config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
+    vehicle = scenario.vehicle
+    model = make_perception(scenario.perception, surface=problem.surface, default_model="ellipsoid")
+    floor = config.z_min
+    if floor is None and problem.structure is not None:
+        floor = float(np.asarray(problem.structure.bounds[0])[2])
+    q, m = problem.q, problem.m
+    if repository is None:
+        repository = InMemoryRepository(np.full(len(q), config.C_star))
+    run = simulate(q, m, problem.starts, problem.start_directions, model, config, vehicle, problem.surface,
+                   repository=repository, floor=floor, progress=progress, should_stop=should_stop)
+    return run_to_result(run, surface=problem.surface, wall_time=time.perf_counter() - t0)
+
+
+def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -> PlanResult:
+    """Summarise an :class:`InspectionRun` as a :class:`PlanResult` (DESIGN §8 fields)."""
+    team = run.team
+    cfg = team.config
+    trajectories = []
+    agents = []
+    min_intervals = []
+    for i in range(team.N):
+        traj = AgentTrajectory(t=run.t.copy(), p=run.p[:, i].copy(), n=run.n[:, i].copy(),
+                               mode=run.mode[:, i].astype(np.int64), contributing=run.contributing[:, i].copy())
+        trajectories.append(traj)
+        times = np.asarray(team.access_times[i])
+        interval = float(np.diff(times).min()) if len(times) > 1 else None
+        if interval is not None:
+            min_intervals.append(interval)
+        landed = team.landed_t[i]
+        flight = float(landed) if np.isfinite(landed) else float(run.t[-1])
+        clearance = trajectory_clearance(surface, traj.p)
+        agents.append({
+            "id": team.agent_ids[i],
+            "cloud_accesses": len(times),
+            "path_length_m": traj.path_length,
+            "flight_time_s": flight,
+            "min_clearance_m": None if not math.isfinite(clearance) else clearance,
+            "min_access_interval_s": interval,
+            "t_done": None if not np.isfinite(team.done_t[i]) else float(team.done_t[i]),
+            "final_mode": MODE_NAMES[int(team.mode[i])],
+            "estimated_error_final": float(team.e_hat[i].sum()),
+        })
+    sep = min_pairwise_distance(run.p)
+    finished = team.finished()
+    extra = {
+        "cloud_access_events": [e.to_dict() for e in run.events],
+        "min_access_interval_s": min(min_intervals) if min_intervals else None,
+        "t_true_complete": run.t_true_complete,
+        "t_all_landed": float(np.nanmax(team.landed_t)) if np.all(np.isfinite(team.landed_t)) else None,
+        "E_true_final": team.true_error(),
+        "E_cloud_final": float(team.repository.estimates().sum()),
+        "landmark_final_coverage": np.round(team.gamma / cfg.C_star, 4).tolist(),
+        "stopped": run.stopped,
+    }
+    if run.extra.get("warnings"):
+        extra["warnings"] = run.extra["warnings"][:50]
+    return PlanResult(
+        planner="inspection", completed=run.completed and not run.stopped, t_complete=run.t_complete,
+        n_landmarks=team.M, coverage_fraction=float(finished.mean()), wall_time_s=wall_time, agents=agents,
+        min_separation_m=None if not math.isfinite(sep) else sep, history=run.history,
+        trajectories=trajectories, extra=extra)
