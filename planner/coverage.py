@@ -1,0 +1,908 @@
+"""Event-triggered anisotropic coverage with landmark handover (thesis chapter 6).
+
+Every UAV ``i`` owns a set ``L_i`` of landmarks (the sets partition all landmarks) and
+climbs the gradient of its own share of the coverage (eq. 6.16)::
+
+    Gamma_i = sum_{j in L_i} f(p_i, n_i; q_j, m_j) + sum_{b in B_i} phi(p_i, b)     (6.33)
+    Gamma   = sum_i Gamma_i + sum_{i<k} phi(p_i, p_k)                             (6.36)
+
+    v_i   = s_i dGamma/dp_i                     (6.16a, 6.37)
+    ndot_i = s'_i (I - n_i n_i^T) dGamma/dn_i   (6.16b; omega_i = n_i x dGamma/dn_i)
+
+where ``s_i, s'_i > 0`` are per-agent gains (optionally divided by ``|L_i|``, see
+:class:`CoverageConfig`) and the result is saturated at the vehicle's speed and turn-rate
+limits -- a positive rescaling of an ascent direction, so ``Gamma`` stays nondecreasing
+along the flow. ``phi(p, b) = 1/rho^2 - 1/|p - b|^2`` inside the radius ``rho`` (6.32) is
+the collision barrier; its bodies are the landmarks themselves (as in the seed's cylinder
+simulation), the structure's surface inflated by ``vehicle.min_clearance`` (through
+:class:`planner.geometry.SurfaceQuery`) and the other UAVs inflated by
+``vehicle.min_separation``.
+
+At a communication instant agent ``i`` hands every landmark it owns that the recipient
+``k`` perceives strictly better over to ``k`` (6.20), so ``Gamma`` never decreases (lemma
+6.2). Agent ``i`` initiates when at least ``eps_t`` has passed since its previous
+initiation and it has nearly stopped, ``|v_i| < eps_v`` and ``|omega_i| < eps_omega``
+(6.23-6.24); recipients cycle through the other agents. The run converges to a generalized
+Voronoi tessellation (definition 6.1); :func:`voronoi_residuals` measures the distance.
+
+The final poses are surveillance stations: :func:`plan` turns each UAV's simulated path
+into a mission (fly to the station, hold, fly back along the same collision-free path).
+
+Perception is ``footprint6`` (eq. 6.10) by default; any model of :mod:`planner.perception`
+(e.g. the real ``camera``) can replace it. Models with a bounded support are culled with a
+KD-tree refreshed with a motion margin; occluding models get a visibility matrix refreshed
+at a coarser rate than the control step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.scenario import (
+    MODE_NAMES,
+    AgentTrajectory,
+    PlanResult,
+    ScenarioError,
+    VehicleLimits,
+    check,
+    config_from_dict,
+)
+
+__all__ = [
+    "CoverageConfig",
+    "CoverageObjective",
+    "CoverageRun",
+    "VoronoiResiduals",
+    "barrier",
+    "handover",
+    "voronoi_residuals",
+    "simulate",
+    "plan",
+]
+
+MODE_TRANSIT = MODE_NAMES.index("transit")
+MODE_HOLD = MODE_NAMES.index("hold")
+
+# Cap on the number of control steps of one run (t_final / dt), protecting the machine.
+MAX_STEPS = 2_000_000
+
+
+@dataclass
+class CoverageConfig:
+    """Parameters of the coverage planner (scenario section ``"coverage"``)."""
+
+    t_final: float = 100.0
+    """Simulated duration, s (the run may stop earlier, see ``stop_when_converged``)."""
+    dt: float = 0.02
+    """Control / integration step, s (explicit Euler in position, exact rotation of the
+    camera axis)."""
+    gain_position: float = 1.0
+    """Gain of the position gradient climb (6.16a), 1/s per unit gradient."""
+    gain_orientation: float = 1.0
+    """Gain of the orientation gradient climb (6.16b)."""
+    normalise_gain: bool = True
+    """Divide both gains of agent i by max(1, |L_i|): the agent climbs its MEAN footprint.
+    A positive per-agent rescaling keeps every property of the seed's flow (Gamma
+    nondecreasing, same equilibria) while keeping the step well conditioned whatever the
+    number of landmarks an agent owns."""
+    eps_t: float = 1.0
+    """Minimum time between two communications initiated by the same agent, s (6.23)."""
+    eps_v: float = 0.05
+    """An agent may initiate a communication only when its speed is below this, m/s."""
+    eps_omega: float = 0.05
+    """... and its camera turn rate below this, rad/s."""
+    initial_assignment: Literal["best", "nearest", "single"] = "best"
+    """Initial partition: each landmark to the agent that perceives it best, to the
+    nearest agent, or all landmarks to ``initial_agent`` (the seed's planar simulation)."""
+    initial_agent: int = 0
+    """Owner of all landmarks when ``initial_assignment`` is "single"."""
+    landmark_barrier: bool = False
+    """Treat every landmark as a body to avoid (the seed's cylinder simulation, B_i = all
+    landmarks)."""
+    landmark_barrier_radius: float = 0.5
+    """Safety radius rho of the landmark bodies, m."""
+    surface_barrier: bool = True
+    """Avoid the structure's surface, inflated by ``vehicle.min_clearance``."""
+    surface_barrier_radius: float = 1.0
+    """Width rho of the surface barrier beyond ``vehicle.min_clearance``, m."""
+    agent_barrier: bool = True
+    """Avoid the other UAVs, inflated by ``vehicle.min_separation`` (6.36-6.37)."""
+    agent_barrier_radius: float = 1.0
+    """Width rho of the inter-UAV barrier beyond ``vehicle.min_separation``, m."""
+    barrier_weight: float = 1.0
+    """Weight of every barrier term relative to the footprint sum."""
+    stop_when_converged: bool = True
+    """End the run as soon as the state is a generalized Voronoi tessellation within the
+    tolerances below (checked at every record instant)."""
+    tol_grad_position: float = 1e-3
+    """Voronoi tolerance on |dGamma/dp_i| / max(1, |L_i|) (def. 6.1 a)."""
+    tol_grad_orientation: float = 1e-3
+    """Voronoi tolerance on |n_i x dGamma/dn_i| / max(1, |L_i|) (def. 6.1 b)."""
+    record_every_s: float = 0.1
+    """Sampling interval of the history and of the trajectories, s."""
+    progress_every_s: float = 1.0
+    """Interval between progress events, simulated s."""
+    cull_margin: float = 1.0
+    """Motion margin of the landmark culling for models with bounded support, m."""
+    occlusion_refresh_s: float = 1.0
+    """Refresh interval of the visibility matrix for occluding models, s."""
+    hold_s: float = 60.0
+    """Time each UAV holds its surveillance station in the mission, s."""
+
+    def validate(self) -> None:
+        for name in ("t_final", "dt", "gain_position", "gain_orientation", "eps_t", "eps_v",
+                     "eps_omega", "landmark_barrier_radius", "surface_barrier_radius",
+                     "agent_barrier_radius", "tol_grad_position", "tol_grad_orientation",
+                     "record_every_s", "progress_every_s", "cull_margin", "occlusion_refresh_s"):
+            value = getattr(self, name)
+            check(value > 0, f"{name}: must be > 0, got {value}")
+        for name in ("barrier_weight", "hold_s"):
+            check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+        check(self.t_final / self.dt <= MAX_STEPS,
+              f"dt: t_final / dt must be <= {MAX_STEPS} steps, got {self.t_final / self.dt:.0f}")
+        check(self.initial_agent >= 0, f"initial_agent: must be >= 0, got {self.initial_agent}")
+
+
+# --------------------------------------------------------------------------------------
+# Barriers and the objective
+# --------------------------------------------------------------------------------------
+
+
+def barrier(d: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
+    """Collision barrier (6.32) of distances ``d: (...)`` and its slope.
+
+    Returns ``phi = 1/rho^2 - 1/d^2`` for ``d <= rho`` (0 beyond; ``-> -inf`` as ``d -> 0``)
+    and ``dphi/dd = 2/d^3`` (0 beyond). Distances are clamped at 1e-9 so a degenerate
+    contact gives a huge finite penalty instead of a division by zero.
+    """
+    d = np.maximum(np.asarray(d, dtype=np.float64), 1e-9)
+    inside = d <= rho
+    inv2 = np.where(inside, 1.0 / (d * d), 0.0)
+    phi = np.where(inside, 1.0 / (rho * rho) - inv2, 0.0)
+    slope = np.where(inside, 2.0 * inv2 / d, 0.0)
+    return phi, slope
+
+
+@dataclass
+class BarrierTerms:
+    """Collision-barrier part of the objective at one set of positions."""
+
+    static_phi: np.ndarray
+    """(N,) barrier terms of the static bodies (landmarks, surface) per agent."""
+    static_grad: np.ndarray
+    """(N, 3) their gradient w.r.t. p_i."""
+    pair_phi: float
+    """Sum over unordered UAV pairs of the inter-UAV barrier."""
+    pair_grad: np.ndarray
+    """(N, 3) gradient of that sum w.r.t. p_i."""
+    step_room: np.ndarray
+    """(N,) gap to the nearest active barrier body (inf when none is within its radius), m."""
+    min_pair_distance: float
+    """Smallest distance between two UAVs (inf for one UAV), m."""
+
+
+@dataclass
+class Ascent:
+    """Partition-dependent quantities: shares of the objective and its gradients."""
+
+    gamma_i: np.ndarray
+    """(N,) Gamma_i (6.33): own footprint sum + static barriers."""
+    coverage_i: np.ndarray
+    """(N,) own footprint sum only."""
+    gamma: float
+    """Gamma (6.36)."""
+    grad_p: np.ndarray
+    """(N, 3) dGamma/dp_i."""
+    grad_n: np.ndarray
+    """(N, 3) tangent part of dGamma/dn_i, (I - n n^T) dGamma/dn_i (|.| = |omega_i|)."""
+    counts: np.ndarray
+    """(N,) |L_i|."""
+
+
+def _rownorm(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
+
+
+class CoverageObjective:
+    """The coverage objective (6.36) of a fixed landmark set, bodies and limits.
+
+    ``q, m: (M, 3)`` landmarks (outward normals), ``model`` a perception model. Barriers:
+    landmarks as bodies within ``landmark_radius`` (None: off), the ``surface``
+    (:class:`planner.geometry.SurfaceQuery`, None: off) inflated by ``clearance`` with width
+    ``surface_radius``, and the UAVs inflated by ``separation`` with width ``agent_radius``
+    (None: off). All barrier terms are multiplied by ``weight``.
+
+    Each landmark is scored only by its owner, so a step costs O(M) model evaluations when
+    the model offers aligned-pair evaluation (``evaluate_pairs``, e.g. ``footprint6``) and
+    O(N K) on the culled landmarks otherwise; the full ``(N, M)`` perception is computed
+    only at communication instants and convergence checks (:meth:`dense`).
+    """
+
+    def __init__(self, q: np.ndarray, m: np.ndarray, model, *, landmark_radius: float | None = None,
+                 surface=None, clearance: float = 0.0, surface_radius: float = 1.0,
+                 separation: float = 0.0, agent_radius: float | None = None, weight: float = 1.0,
+                 cull_margin: float = 1.0):
+        self.q = np.asarray(q, dtype=np.float64)
+        self.m = np.asarray(m, dtype=np.float64)
+        self.model = model
+        self.landmark_radius = landmark_radius
+        self.surface = surface
+        self.clearance = float(clearance)
+        self.surface_radius = float(surface_radius)
+        self.separation = float(separation)
+        self.agent_radius = agent_radius
+        self.weight = float(weight)
+        self.cull_margin = float(cull_margin)
+        radius = float(getattr(model, "sensing_radius", math.inf))
+        self.culled = math.isfinite(radius)
+        self.cull_radius = radius + self.cull_margin
+        self.pairwise = hasattr(model, "evaluate_pairs") and not self.culled
+        self.occludes = bool(getattr(model, "occludes", False))
+        self.tree = cKDTree(self.q)
+        self._cull_at: np.ndarray | None = None
+        self._cols: np.ndarray | None = None
+        self.visible: np.ndarray | None = None
+        """(N, K) cached visibility of the culled landmarks (occluding models)."""
+        self._onehot_matrix = None
+        self._onehot_key = None
+
+    @property
+    def n_landmarks(self) -> int:
+        return len(self.q)
+
+    # ------------------------------------------------------------------ perception
+
+    def columns(self, p: np.ndarray) -> np.ndarray | None:
+        """Landmarks that any agent may perceive before it moves ``cull_margin`` (None: all).
+        Refreshed when an agent has moved that far since the last cull."""
+        if not self.culled:
+            return None
+        if self._cull_at is None or len(self._cull_at) != len(p) or \
+                np.max(_rownorm(p - self._cull_at)) >= self.cull_margin:
+            hits = self.tree.query_ball_point(p, self.cull_radius, return_sorted=False)
+            self._cols = np.unique(np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]))
+            self._cull_at = p.copy()
+            self.visible = None
+        return self._cols
+
+    def refresh_visibility(self, p: np.ndarray) -> None:
+        """Recompute the cached visibility of the culled landmarks (occluding models)."""
+        if self.occludes:
+            cols = self.columns(p)
+            self.visible = self.model.visibility(p, self.q if cols is None else self.q[cols])
+
+    def _model_kwargs(self, p: np.ndarray, n_cols: int) -> dict:
+        if not self.occludes:
+            return {}
+        if self.visible is None or self.visible.shape != (len(p), n_cols):
+            self.refresh_visibility(p)
+        return {"visible": self.visible}
+
+    def _subset(self, cols):
+        return (self.q, self.m) if cols is None else (self.q[cols], self.m[cols])
+
+    def dense(self, p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """``(cols, F (N, K))``: perception of the culled landmarks ``cols`` (None: all) by
+        every agent. Landmarks outside ``cols`` are perceived by nobody (bounded models)."""
+        cols = self.columns(p)
+        q, m = self._subset(cols)
+        return cols, self.model.value(p, n, q, m, **self._model_kwargs(p, len(q)))
+
+    def owned(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray):
+        """Perception of each landmark by its owner: ``(agent (K,), f (K,), df_dp (K, 3),
+        df_dn (K, 3))`` over the culled landmarks."""
+        cols = self.columns(p)
+        q, m = self._subset(cols)
+        agent = owner if cols is None else owner[cols]
+        if self.pairwise:
+            f, gp, gn = self.model.evaluate_pairs(p[agent], n[agent], q, m)
+            return agent, f, gp, gn
+        F, dF_dp, dF_dn = self.model.evaluate(p, n, q, m, **self._model_kwargs(p, len(q)))
+        k = np.arange(len(q))
+        return agent, F[agent, k], dF_dp[agent, k], dF_dn[agent, k]
+
+    # ------------------------------------------------------------------ barriers
+
+    def barriers(self, p: np.ndarray, *, surface_distance: tuple | None = None) -> BarrierTerms:
+        """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass a cached
+        ``SurfaceQuery.closest(p)`` answer."""
+        n_agents = len(p)
+        static_phi = np.zeros(n_agents)
+        static_grad = np.zeros((n_agents, 3))
+        room = np.full(n_agents, np.inf)
+        w = self.weight
+        if self.landmark_radius is not None:
+            rho = self.landmark_radius
+            hits = self.tree.query_ball_point(p, rho, return_sorted=False)
+            counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=n_agents)
+            if counts.sum():
+                agent = np.repeat(np.arange(n_agents), counts)
+                body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+                diff = p[agent] - self.q[body]
+                d = _rownorm(diff)
+                phi, slope = barrier(d, rho)
+                static_phi += w * np.bincount(agent, phi, minlength=n_agents)
+                g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
+                for c in range(3):
+                    static_grad[:, c] += np.bincount(agent, g[:, c], minlength=n_agents)
+                np.minimum.at(room, agent, d)
+        if self.surface is not None:
+            d, closest, normal = surface_distance if surface_distance is not None else self.surface.closest(p)
+            gap = d - self.clearance
+            phi, slope = barrier(gap, self.surface_radius)
+            direction = np.where((d > 1e-9)[:, None], (p - closest) / np.maximum(d, 1e-12)[:, None], normal)
+            static_phi += w * phi
+            static_grad += (w * slope)[:, None] * direction
+            room = np.where(gap <= self.surface_radius, np.minimum(room, gap), room)
+        pair_phi = 0.0
+        pair_grad = np.zeros((n_agents, 3))
+        min_pair = math.inf
+        if n_agents > 1:
+            diff = p[:, None, :] - p[None, :, :]
+            d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+            np.fill_diagonal(d, np.inf)
+            min_pair = float(d.min())
+            if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
+                gap_ij = d - self.separation
+                phi, slope = barrier(gap_ij, self.agent_radius)
+                pair_phi = float(w * np.triu(phi, 1).sum())
+                pair_grad = np.einsum("ij,ijk->ik", w * slope / d, diff)
+                near = np.where(gap_ij > self.agent_radius, np.inf, gap_ij)
+                # Both agents of a pair may move towards each other: each gets half the gap.
+                room = np.minimum(room, 0.5 * near.min(axis=1))
+        return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
+                            pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair)
+
+    # ------------------------------------------------------------------ objective
+
+    def _onehot(self, owner: np.ndarray, agent: np.ndarray, n_agents: int) -> np.ndarray:
+        """(N, K) 0/1 ownership matrix of the evaluated landmarks, cached on the identity of
+        the partition and of the culled set (partitions are replaced, never edited)."""
+        key = self._onehot_key
+        if key is None or key[0] is not owner or key[1] is not self._cols or key[2] != n_agents:
+            self._onehot_matrix = (agent[None, :] == np.arange(n_agents)[:, None]).astype(np.float64)
+            self._onehot_key = (owner, self._cols, n_agents)
+        return self._onehot_matrix
+
+    def ascent(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, bars: BarrierTerms) -> Ascent:
+        """Shares of Gamma and its gradients at poses ``p, n: (N, 3)`` for the partition
+        ``owner: (M,) int`` and the barrier terms ``bars`` of the same positions.
+
+        ``owner`` must not be modified in place between calls (pass a new array instead,
+        as :func:`handover` does): the ownership matrix is cached on its identity."""
+        n_agents = len(p)
+        agent, f, gp, gn = self.owned(p, n, owner)
+        sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp, gn])      # (N, 7)
+        coverage_i = sums[:, 0]
+        grad_p = sums[:, 1:4] + bars.static_grad + bars.pair_grad
+        g_n = sums[:, 4:7]
+        grad_n = g_n - np.einsum("id,id->i", g_n, n)[:, None] * n
+        gamma_i = coverage_i + bars.static_phi
+        return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
+                      grad_p=grad_p, grad_n=grad_n, counts=np.bincount(owner, minlength=n_agents))
+
+
+def handover(owner: np.ndarray, F: np.ndarray, cols: np.ndarray | None, giver: int,
+             recipient: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Landmark transfer (6.20) when ``giver`` initiates a communication with ``recipient``.
+
+    ``owner: (M,) int`` partition, ``F: (N, K)`` perception of the landmarks ``cols`` (None:
+    all). Every landmark of ``giver`` that ``recipient`` perceives strictly better moves.
+    Returns the new partition (a copy), the indices of the moved landmarks and the change
+    of Gamma, ``sum(F[recipient, moved] - F[giver, moved]) >= 0`` (lemma 6.2).
+    """
+    cols_idx = np.arange(len(owner)) if cols is None else cols
+    better = (owner[cols_idx] == giver) & (F[recipient] > F[giver])
+    moved = cols_idx[better]
+    new_owner = owner.copy()
+    new_owner[moved] = recipient
+    return new_owner, moved, float(np.sum(F[recipient, better] - F[giver, better]))
+
+
+# --------------------------------------------------------------------------------------
+# Voronoi residuals (definition 6.1)
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class VoronoiResiduals:
+    """How far a configuration is from a generalized Voronoi tessellation (def. 6.1)."""
+
+    grad_position: np.ndarray
+    """(N,) |dGamma/dp_i| (6.11a)."""
+    grad_orientation: np.ndarray
+    """(N,) |n_i x dGamma/dn_i| = |omega_i| of the unit-gain flow (6.11b)."""
+    misassigned: int
+    """Number of landmarks whose owner is not (one of) their best perceiver(s) (6.11c)."""
+    counts: np.ndarray
+    """(N,) |L_i|, to normalise the gradient residuals."""
+
+    @property
+    def grad_position_per_landmark(self) -> float:
+        """max_i |dGamma/dp_i| / max(1, |L_i|)."""
+        return float(np.max(self.grad_position / np.maximum(self.counts, 1)))
+
+    @property
+    def grad_orientation_per_landmark(self) -> float:
+        """max_i |n_i x dGamma/dn_i| / max(1, |L_i|)."""
+        return float(np.max(self.grad_orientation / np.maximum(self.counts, 1)))
+
+    def gradients_within(self, *, tol_position: float, tol_orientation: float) -> bool:
+        return (self.grad_position_per_landmark <= tol_position
+                and self.grad_orientation_per_landmark <= tol_orientation)
+
+    def is_tessellation(self, *, tol_position: float, tol_orientation: float) -> bool:
+        """All three conditions of def. 6.1 hold within the (per-landmark) tolerances."""
+        return self.misassigned == 0 and self.gradients_within(tol_position=tol_position,
+                                                               tol_orientation=tol_orientation)
+
+    def to_dict(self) -> dict:
+        return {
+            "grad_position": self.grad_position.tolist(),
+            "grad_orientation": self.grad_orientation.tolist(),
+            "grad_position_per_landmark": self.grad_position_per_landmark,
+            "grad_orientation_per_landmark": self.grad_orientation_per_landmark,
+            "misassigned": int(self.misassigned),
+        }
+
+
+def count_misassigned(F: np.ndarray, cols: np.ndarray | None, owner: np.ndarray) -> int:
+    """Landmarks some agent perceives strictly better than their owner (6.11c violations);
+    ``F: (N, K)`` perception of the landmarks ``cols`` (None: all), ``owner: (M,)``."""
+    own_cols = owner if cols is None else owner[cols]
+    best = F.max(axis=0)
+    mine = F[own_cols, np.arange(F.shape[1])]
+    # Relative slack so that ties up to rounding are not counted.
+    return int(np.count_nonzero(best > mine + 1e-12 * (1.0 + np.abs(best))))
+
+
+def _residuals(objective: CoverageObjective, p, n, owner, asc: Ascent, *,
+               dense: tuple | None = None) -> VoronoiResiduals:
+    cols, F = dense if dense is not None else objective.dense(p, n)
+    return VoronoiResiduals(grad_position=_rownorm(asc.grad_p), grad_orientation=_rownorm(asc.grad_n),
+                            misassigned=count_misassigned(F, cols, owner), counts=asc.counts)
+
+
+def voronoi_residuals(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, owner: np.ndarray,
+                      model, *, objective: CoverageObjective | None = None) -> VoronoiResiduals:
+    """Residuals of definition 6.1 for poses ``p, n: (N, 3)``, landmarks ``q, m: (M, 3)`` and
+    partition ``owner: (M,) int`` under ``model``.
+
+    Gradients are those of the full objective (6.36) of ``objective`` (barriers included)
+    when given, else of the footprint sum alone.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    owner = np.asarray(owner, dtype=np.int64)
+    if objective is None:
+        objective = CoverageObjective(q, m, model)
+    asc = objective.ascent(p, n, owner, objective.barriers(p))
+    return _residuals(objective, p, n, owner, asc)
+
+
+# --------------------------------------------------------------------------------------
+# Simulation
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class CoverageRun:
+    """What :func:`simulate` returns."""
+
+    t: np.ndarray
+    """(T,) record instants, s."""
+    gamma: np.ndarray
+    """(T,) Gamma (6.36) at the record instants."""
+    gamma_per_agent: np.ndarray
+    """(T, N) Gamma_i (6.33)."""
+    gamma_coverage: np.ndarray
+    """(T,) footprint part of Gamma (no barriers)."""
+    p: np.ndarray
+    """(T, N, 3) positions at the record instants."""
+    n: np.ndarray
+    """(T, N, 3) camera axes."""
+    owner: np.ndarray
+    """(M,) final partition."""
+    owner_initial: np.ndarray
+    """(M,) initial partition."""
+    handovers: list[dict]
+    """Landmark transfers: {"t", "from", "to", "count", "gain"} (gain = jump of Gamma)."""
+    communications: list[dict]
+    """Every communication instant: {"t", "from", "to", "count"}."""
+    residuals: VoronoiResiduals
+    """Voronoi residuals of the final state."""
+    converged: bool
+    """The final state is a Voronoi tessellation within the configured tolerances."""
+    t_converged: float | None
+    """First record instant at which it was (None if never)."""
+    stopped: bool
+    """``should_stop`` ended the run early."""
+    step_gamma_before: np.ndarray
+    """(S,) Gamma at every control step before its communications."""
+    step_gamma_after: np.ndarray
+    """(S,) Gamma at every control step after its communications (before the flow)."""
+    min_separation: float
+    """Smallest distance between two UAVs over all steps (inf for one UAV), m."""
+    min_surface_distance: float
+    """Smallest distance to the surface over all steps (inf without a surface), m."""
+    min_landmark_distance: float
+    """Smallest distance to a landmark over all steps, m."""
+
+    @property
+    def max_flow_drop(self) -> float:
+        """Largest decrease of Gamma over one flow step, relative to |Gamma| (0 if none)."""
+        if len(self.step_gamma_before) < 2:
+            return 0.0
+        drop = self.step_gamma_after[:-1] - self.step_gamma_before[1:]
+        rel = drop / np.maximum(np.abs(self.step_gamma_after[:-1]), 1e-300)
+        return float(max(rel.max(), 0.0))
+
+    @property
+    def min_jump(self) -> float:
+        """Smallest change of Gamma across the communications of one step (>= 0 by lemma 6.2)."""
+        return float((self.step_gamma_after - self.step_gamma_before).min()) if len(self.step_gamma_after) else 0.0
+
+
+def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.ndarray,
+                   n: np.ndarray) -> np.ndarray:
+    n_agents = len(p)
+    q = objective.q
+    if config.initial_assignment == "single":
+        if config.initial_agent >= n_agents:
+            raise ScenarioError(f"coverage.initial_agent: must be < the number of UAVs ({n_agents}), "
+                                f"got {config.initial_agent}")
+        return np.full(len(q), config.initial_agent, dtype=np.int64)
+    nearest = cKDTree(p).query(q)[1].astype(np.int64)
+    if config.initial_assignment == "nearest":
+        return nearest
+    cols, F = objective.dense(p, n)
+    cols_idx = np.arange(len(q)) if cols is None else cols
+    owner = nearest.copy()
+    tie = F.max(axis=0) <= F.min(axis=0)          # nobody perceives it (bounded models): nearest
+    owner[cols_idx] = np.where(tie, nearest[cols_idx], np.argmax(F, axis=0))
+    return owner
+
+
+def _controls(asc: Ascent, config: CoverageConfig, vehicle: VehicleLimits, room: np.ndarray, dt: float):
+    """Commanded ``v (N, 3)`` and ``ndot (N, 3)``: gains, saturation, barrier step cap."""
+    scale = 1.0 / np.maximum(asc.counts, 1) if config.normalise_gain else np.ones(len(asc.counts))
+    v = (config.gain_position * scale)[:, None] * asc.grad_p
+    ndot = (config.gain_orientation * scale)[:, None] * asc.grad_n
+    speed = _rownorm(v)
+    # Speed limit, and at most a quarter of the gap to the nearest barrier body per step
+    # (the barrier is stiff near contact; this keeps explicit Euler an ascent step).
+    limit = np.minimum(vehicle.v_max, 0.25 * room / dt)
+    v *= np.where(speed > limit, limit / np.maximum(speed, 1e-300), 1.0)[:, None]
+    rate = _rownorm(ndot)
+    ndot *= np.where(rate > vehicle.omega_max, vehicle.omega_max / np.maximum(rate, 1e-300), 1.0)[:, None]
+    return v, ndot
+
+
+def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
+    """Rotate unit vectors ``n: (N, 3)`` along tangent velocities ``ndot`` for ``dt``."""
+    rate = _rownorm(ndot)
+    theta = rate * dt
+    axis = ndot / np.maximum(rate, 1e-300)[:, None]
+    out = n * np.cos(theta)[:, None] + axis * np.sin(theta)[:, None]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
+    a = np.asarray(rotations_or_dirs, dtype=np.float64)
+    if a.shape == (n_agents, 3, 3):
+        a = a[:, :, 0]                            # the seed's x_i: first column of R_i
+    if a.shape != (n_agents, 3):
+        raise ValueError(f"directions: expected ({n_agents}, 3) or ({n_agents}, 3, 3), got {a.shape}")
+    norm = np.linalg.norm(a, axis=1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("directions: camera axes must be non-zero")
+    return a / norm
+
+
+def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
+               vehicle: VehicleLimits) -> tuple[np.ndarray, tuple | None]:
+    """Safety projection: an agent whose step would enter the inflated structure or come
+    closer than ``min_separation`` to another UAV stays where it is (its barrier then
+    turns it away at the next step). Only active barriers are enforced. Returns the
+    positions and the surface's ``closest`` answer at them (None without surface)."""
+    out = p_new.copy()
+    surf = None
+    while True:                           # each pass freezes at least one moving offender
+        bad = np.zeros(len(p), dtype=bool)
+        if objective.surface is not None:
+            surf = objective.surface.closest(out)
+            bad |= surf[0] < vehicle.min_clearance
+        if objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0:
+            d = np.linalg.norm(out[:, None, :] - out[None, :, :], axis=2)
+            np.fill_diagonal(d, np.inf)
+            close = d < vehicle.min_separation
+            moved = np.any(out != p, axis=1)
+            bad |= close.any(axis=1) & moved
+        bad &= np.any(out != p, axis=1)
+        if not bad.any():
+            break
+        out[bad] = p[bad]
+    return out, surf
+
+
+def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs: np.ndarray, model,
+             config: CoverageConfig | None = None, *, vehicle: VehicleLimits | None = None, surface=None,
+             owner: np.ndarray | None = None, progress: Callable[[dict], None] | None = None,
+             should_stop: Callable[[], bool] | None = None) -> CoverageRun:
+    """Run the event-triggered coverage controller.
+
+    ``q, m: (M, 3)`` landmarks (outward unit normals), ``starts: (N, 3)`` initial positions,
+    ``rotations_or_dirs``: ``(N, 3)`` camera axes or ``(N, 3, 3)`` rotation matrices (the
+    first column is the camera axis), ``model`` a perception model, ``surface`` an optional
+    :class:`planner.geometry.SurfaceQuery` (used when ``config.surface_barrier``),
+    ``owner: (M,) int`` an optional initial partition (else ``config.initial_assignment``).
+    """
+    config = config or CoverageConfig()
+    config.validate()
+    vehicle = vehicle or VehicleLimits()
+    q = np.asarray(q, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    p = np.array(starts, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"starts: expected (N, 3) with N >= 1, got {p.shape}")
+    if q.ndim != 2 or q.shape[1] != 3 or q.shape != m.shape or len(q) == 0:
+        raise ValueError(f"q, m: expected two (M, 3) arrays with M >= 1, got {q.shape} and {m.shape}")
+    n = _directions(rotations_or_dirs, len(p))
+    n_agents = len(p)
+    dt = config.dt
+    use_surface = surface if config.surface_barrier else None
+    objective = CoverageObjective(
+        q, m, model, landmark_radius=config.landmark_barrier_radius if config.landmark_barrier else None,
+        surface=use_surface, clearance=vehicle.min_clearance, surface_radius=config.surface_barrier_radius,
+        separation=vehicle.min_separation, agent_radius=config.agent_barrier_radius if config.agent_barrier else None,
+        weight=config.barrier_weight, cull_margin=config.cull_margin)
+
+    surf = use_surface.closest(p) if use_surface is not None else None
+    bars = objective.barriers(p, surface_distance=surf)
+    if owner is None:
+        owner = _initial_owner(config, objective, p, n)
+    else:
+        owner = np.asarray(owner, dtype=np.int64).copy()
+        if owner.shape != (len(q),) or owner.min() < 0 or owner.max() >= n_agents:
+            raise ValueError(f"owner: expected ({len(q)},) ints in [0, {n_agents}), got shape {owner.shape}")
+    owner_initial = owner.copy()
+    asc = objective.ascent(p, n, owner, bars)
+
+    n_steps = int(math.ceil(config.t_final / dt - 1e-9))
+    record_every = max(1, int(round(config.record_every_s / dt)))
+    progress_every = max(1, int(round(config.progress_every_s / dt)))
+    occlusion_every = max(1, int(round(config.occlusion_refresh_s / dt)))
+    tol = {"tol_position": config.tol_grad_position, "tol_orientation": config.tol_grad_orientation}
+    last_comm = np.zeros(n_agents)            # t_i^(0) = 0
+    cycle = np.zeros(n_agents, dtype=np.int64)
+    rec_t, rec_gamma, rec_gi, rec_cov, rec_p, rec_n = [], [], [], [], [], []
+    step_before = np.empty(n_steps + 1)
+    step_after = np.empty(n_steps + 1)
+    handovers: list[dict] = []
+    communications: list[dict] = []
+    pending_events: list[dict] = []
+    min_sep = bars.min_pair_distance
+    min_surf = float(surf[0].min()) if surf is not None else math.inf
+    min_lm = float(objective.tree.query(p)[0].min())
+    converged_at = None
+    stopped = False
+    k = 0
+    t = 0.0
+
+    def record():
+        rec_t.append(t)
+        rec_gamma.append(asc.gamma)
+        rec_gi.append(asc.gamma_i.copy())
+        rec_cov.append(float(asc.coverage_i.sum()))
+        rec_p.append(p.copy())
+        rec_n.append(n.copy())
+
+    while True:
+        v, ndot = _controls(asc, config, vehicle, bars.step_room, dt)
+        step_before[k] = asc.gamma
+        # Communication instants (6.23-6.24), serialised in agent order within a step.
+        if n_agents > 1:
+            ready = ((t - last_comm > config.eps_t - 1e-9) & (_rownorm(v) < config.eps_v)
+                     & (_rownorm(ndot) < config.eps_omega))
+            if ready.any():
+                cols, F = objective.dense(p, n)
+                changed = False
+                for i in np.flatnonzero(ready):
+                    j = int((i + 1 + cycle[i] % (n_agents - 1)) % n_agents)
+                    cycle[i] += 1
+                    last_comm[i] = t
+                    owner, moved, gain = handover(owner, F, cols, int(i), j)
+                    event = {"t": t, "from": int(i), "to": j, "count": int(len(moved))}
+                    communications.append(event)
+                    pending_events.append(event)
+                    if len(moved):
+                        handovers.append({**event, "gain": gain})
+                        changed = True
+                if changed:
+                    asc = objective.ascent(p, n, owner, bars)
+                    v, ndot = _controls(asc, config, vehicle, bars.step_room, dt)
+        step_after[k] = asc.gamma
+        if k % record_every == 0:
+            record()
+            # The partition test needs the full perception: only when the gradients pass.
+            grads_ok = (float(np.max(_rownorm(asc.grad_p) / np.maximum(asc.counts, 1))) <= config.tol_grad_position
+                        and float(np.max(_rownorm(asc.grad_n) / np.maximum(asc.counts, 1))) <= config.tol_grad_orientation)
+            done = grads_ok and _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
+            converged_at = (t if converged_at is None else converged_at) if done else None
+            if done and config.stop_when_converged:
+                break
+        if progress is not None and k % progress_every == 0:
+            progress(_progress_payload(t, asc, objective, owner, p, n, pending_events, config))
+            pending_events = []
+        if should_stop is not None and k % record_every == 0 and should_stop():
+            stopped = True
+            break
+        if k >= n_steps:
+            break
+        # Flow: Euler in position, exact rotation of the camera axis.
+        n = _rotate(n, ndot, dt)
+        p, surf = _safe_step(p, p + v * dt, objective, vehicle)
+        t = (k + 1) * dt
+        k += 1
+        if objective.visible is not None and k % occlusion_every == 0:
+            objective.refresh_visibility(p)
+        bars = objective.barriers(p, surface_distance=surf)
+        asc = objective.ascent(p, n, owner, bars)
+        min_sep = min(min_sep, bars.min_pair_distance)
+        if surf is not None:
+            min_surf = min(min_surf, float(surf[0].min()))
+        if np.isfinite(bars.step_room).any() and objective.landmark_radius is not None:
+            min_lm = min(min_lm, float(objective.tree.query(p)[0].min()))
+    if rec_t[-1] != t:
+        record()
+    if objective.landmark_radius is None:
+        min_lm = min(min_lm, float(objective.tree.query(np.concatenate(rec_p))[0].min()))
+    residuals = _residuals(objective, p, n, owner, asc)
+    converged = residuals.is_tessellation(**tol)
+    if progress is not None:
+        progress(_progress_payload(t, asc, objective, owner, p, n, pending_events, config))
+    return CoverageRun(
+        t=np.asarray(rec_t), gamma=np.asarray(rec_gamma), gamma_per_agent=np.asarray(rec_gi),
+        gamma_coverage=np.asarray(rec_cov), p=np.asarray(rec_p), n=np.asarray(rec_n), owner=owner,
+        owner_initial=owner_initial, handovers=handovers, communications=communications,
+        residuals=residuals, converged=converged, t_converged=converged_at if converged else None,
+        stopped=stopped, step_gamma_before=step_before[: k + 1], step_gamma_after=step_after[: k + 1],
+        min_separation=min_sep, min_surface_distance=min_surf, min_landmark_distance=min_lm)
+
+
+def _progress_payload(t, asc: Ascent, objective: CoverageObjective, owner, p, n, events, config) -> dict:
+    cols, F = objective.dense(p, n)
+    return {
+        "t": float(t),
+        "t_final": float(config.t_final),
+        "coverage_fraction": 1.0 - count_misassigned(F, cols, owner) / max(len(owner), 1),
+        "E_true": None,
+        "E_cloud": None,
+        "gamma": asc.gamma,
+        "gamma_per_agent": asc.gamma_i.tolist(),
+        "agents": [{"id": i, "mode": "transit", "p": p[i].tolist(), "n": n[i].tolist()} for i in range(len(p))],
+        "cloud_accesses": [{"t": e["t"], "agent": e["from"], "reason": f"handover to {e['to']} ({e['count']} landmarks)"}
+                           for e in events],
+        "landmark_owner": owner.tolist(),
+    }
+
+
+# --------------------------------------------------------------------------------------
+# Planner entry point
+# --------------------------------------------------------------------------------------
+
+
+def make_model(spec: dict | None, *, surface=None):
+    """The perception model of a coverage scenario (default ``footprint6``)."""
+    from planner.perception import make_perception
+
+    return make_perception(spec or {}, surface=surface, default_model="footprint6")
+
+
+def surveillance_missions(run: CoverageRun, *, hold_s: float) -> list[AgentTrajectory]:
+    """One mission per UAV from a run: the simulated path to the final station (transit),
+    a hold of ``hold_s`` at the station, and the way back along the same path with the
+    stationary samples removed (transit; the path is collision-free by construction and
+    is flown back at the outbound speeds)."""
+    missions = []
+    t_end = float(run.t[-1])
+    for i in range(run.p.shape[1]):
+        p_out, n_out, t_out = run.p[:, i], run.n[:, i], run.t
+        moving = np.concatenate([[True], np.linalg.norm(np.diff(p_out, axis=0), axis=1) > 1e-4])
+        kept = np.flatnonzero(moving)
+        if kept[-1] != len(t_out) - 1:
+            kept = np.append(kept, len(t_out) - 1)
+        back_dur = np.diff(t_out[kept])[::-1]
+        t_back = t_end + hold_s + np.concatenate([[0.0], np.cumsum(back_dur)])
+        p_back, n_back = p_out[kept][::-1], n_out[kept][::-1]
+        hold = [t_end + hold_s] if hold_s > 0 else []
+        t_all = np.concatenate([t_out, hold, t_back[1:]])
+        p_all = np.concatenate([p_out, p_out[-1:][: len(hold)], p_back[1:]])
+        n_all = np.concatenate([n_out, n_out[-1:][: len(hold)], n_back[1:]])
+        mode = np.full(len(t_all), MODE_TRANSIT, dtype=np.int64)
+        if hold:
+            mode[len(t_out) - 1: len(t_out) + 1] = MODE_HOLD
+        missions.append(AgentTrajectory(t=t_all, p=p_all, n=n_all, mode=mode, contributing=mode == MODE_HOLD))
+    return missions
+
+
+def plan(problem, *, progress: Callable[[dict], None] | None = None,
+         should_stop: Callable[[], bool] | None = None) -> PlanResult:
+    """Run the coverage planner on a :class:`planner.plan.PlanningProblem`."""
+    scenario = problem.scenario
+    config = config_from_dict(CoverageConfig, scenario.section("coverage"), "coverage")
+    model = make_model(scenario.perception, surface=problem.surface)
+    run = simulate(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
+                   vehicle=scenario.vehicle, surface=problem.surface, progress=progress, should_stop=should_stop)
+    return result_from_run(run, config, problem.surface, n_landmarks=len(problem.q))
+
+
+def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_landmarks: int) -> PlanResult:
+    """Package a :class:`CoverageRun` as a :class:`PlanResult` (result.json contract)."""
+    missions = surveillance_missions(run, hold_s=config.hold_s)
+    if surface is not None:
+        sizes = [len(tr.p) for tr in missions]
+        dist = surface.distance(np.concatenate([tr.p for tr in missions]))
+        clearances = [float(c.min()) for c in np.split(dist, np.cumsum(sizes)[:-1])]
+    else:
+        clearances = [None] * len(missions)
+    n_agents = run.p.shape[1]
+    initiated = np.bincount([c["from"] for c in run.communications], minlength=n_agents)
+    agents = []
+    for i, tr in enumerate(missions):
+        given = sum(h["count"] for h in run.handovers if h["from"] == i)
+        taken = sum(h["count"] for h in run.handovers if h["to"] == i)
+        agents.append({
+            "id": i,
+            "cloud_accesses": int(initiated[i]),
+            "communications_initiated": int(initiated[i]),
+            "landmarks_given": int(given),
+            "landmarks_received": int(taken),
+            "landmarks_owned": int(np.count_nonzero(run.owner == i)),
+            "gamma_final": float(run.gamma_per_agent[-1, i]),
+            "station": {"p": run.p[-1, i].tolist(), "n": run.n[-1, i].tolist()},
+            "path_length_m": tr.path_length,
+            "flight_time_s": float(tr.t[-1] - tr.t[0]),
+            "min_clearance_m": clearances[i],
+        })
+    comm_gaps = []
+    for i in range(n_agents):
+        times = np.array([c["t"] for c in run.communications if c["from"] == i])
+        comm_gaps.append(float(np.diff(times).min()) if len(times) > 1 else None)
+    well = 1.0 - run.residuals.misassigned / max(n_landmarks, 1)
+    history = {
+        "t": run.t.tolist(),
+        "gamma": run.gamma.tolist(),
+        "gamma_per_agent": run.gamma_per_agent.tolist(),
+        "gamma_coverage": run.gamma_coverage.tolist(),
+    }
+    extra = {
+        "converged": run.converged,
+        "stopped": run.stopped,
+        "handovers": run.handovers,
+        "communications": len(run.communications),
+        "min_communication_interval_s": comm_gaps,
+        "partition": run.owner.tolist(),
+        "initial_partition_counts": np.bincount(run.owner_initial, minlength=n_agents).tolist(),
+        "voronoi_residuals": run.residuals.to_dict(),
+        "voronoi_tolerances": {"grad_position_per_landmark": config.tol_grad_position,
+                               "grad_orientation_per_landmark": config.tol_grad_orientation,
+                               "misassigned": 0},
+        "stations": [{"agent": i, "p": run.p[-1, i].tolist(), "n": run.n[-1, i].tolist()} for i in range(n_agents)],
+        "gamma_final": float(run.gamma[-1]),
+        "max_flow_drop_relative": run.max_flow_drop,
+        "min_handover_gain": min((h["gain"] for h in run.handovers), default=None),
+        "min_landmark_distance_m": run.min_landmark_distance,
+        "simulated_s": float(run.t[-1]),
+    }
+    return PlanResult(
+        planner="coverage", completed=bool(run.converged and not run.stopped),
+        t_complete=run.t_converged if run.converged else None, n_landmarks=n_landmarks,
+        coverage_fraction=well, wall_time_s=0.0, agents=agents,
+        min_separation_m=run.min_separation if math.isfinite(run.min_separation) else None,
+        history=history, trajectories=missions, extra=extra)
