@@ -4,10 +4,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# System packages: open3d's libusb; later issues add redis-server and chromium here.
+# System packages: open3d's libusb.
 SYSTEM_PACKAGES=(libusb-1.0-0)
 # chromium: headless browser for the viewer's Playwright test (tests/browser/).
 SYSTEM_PACKAGES+=(chromium)
+# redis-server: the networked cloud repository and the distributed task engine (tests start
+# their own server on a free loopback port; nothing is started system-wide).
+SYSTEM_PACKAGES+=(redis-server)
 missing=()
 for pkg in "${SYSTEM_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
