@@ -6,6 +6,7 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``landmarks FILE --count N | --spacing S --out landmarks.ply|.npz``;
 - ``plan SCENARIO.json --out DIR [--plots]`` -- run a planner, write result.json + trajectories;
 - ``export DIR --format FMT --home LAT,LON,ALT [--out OUT] [--firmware px4|ardupilot]``;
+- ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
 - ``serve [--host H] [--port P] [--viewer-port V] [--data-dir D]`` -- the web app;
 
 Bad input exits non-zero with one line on stderr (``error: ...``); never a traceback.
@@ -209,6 +210,32 @@ def _parse_home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
+# ------------------------------------------------------------------------------ compare
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="run the orbit baseline and the planners on one scenario; write a report")
+    p.add_argument("scenario", help="scenario JSON file (structure, UAVs, camera, planner sections)")
+    p.add_argument("--out", required=True, help="output folder (compare.json, report.md, PNG charts)")
+    p.add_argument("--planners", default=None,
+                   help="comma-separated planners (default: orbit,inspection,coverage,circumnavigation)")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(args) -> int:
+    from planner.compare import DEFAULT_PLANNERS, compare_planners, markdown_table, write_report
+    from planner.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    planners = DEFAULT_PLANNERS if not args.planners else tuple(p.strip() for p in args.planners.split(","))
+    comparison = compare_planners(scenario, planners=planners)
+    write_report(comparison, args.out)
+    print(markdown_table(comparison["planners"]))
+    for name, reason in comparison["skipped"].items():
+        print(f"skipped {name}: {reason}")
+    return 0
+
+
 # ------------------------------------------------------------------------------ serve
 
 
@@ -238,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="inspection-planner",
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_serve):
+    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_serve):
         add(sub)
     return parser
 

@@ -1,0 +1,219 @@
+"""Side-by-side comparison of the planners on one structure, team and camera.
+
+``compare_planners(scenario)`` builds the planning problem once (same landmarks, same
+starts), runs every requested planner on it, and scores every result with the SAME
+perception model (occlusion included) through :func:`planner.evaluation.cumulated_coverage`,
+so coverage is measured the same way for all, never taken from a planner's own claim.
+
+``write_report(comparison, out_dir)`` writes ``compare.json``, ``report.md`` and PNG charts
+(the metrics, and the structure coloured by which landmarks each planner missed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner.evaluation import cumulated_coverage
+from planner.plan import build_problem, planner_module, resolve_structure_path
+from planner.scenario import Scenario, ScenarioError
+
+__all__ = ["DEFAULT_PLANNERS", "compare_planners", "write_report"]
+
+DEFAULT_PLANNERS = ("orbit", "inspection", "coverage", "circumnavigation")
+
+# Metric keys in the order of the report's table, with their headings.
+METRICS = (
+    ("coverage_fraction", "coverage (landmarks >= C*)"),
+    ("mission_time_s", "mission time, slowest UAV (s)"),
+    ("total_path_length_m", "total path (m)"),
+    ("photos", "photos"),
+    ("min_clearance_m", "min clearance (m)"),
+    ("min_separation_m", "min separation (m)"),
+    ("compute_time_s", "compute time (s)"),
+)
+
+
+def _photos(result, photo_interval_s: float) -> int:
+    """Photos of a plan: the planner's own count, else one per ``photo_interval_s`` of
+    flight during which the camera contributes to coverage."""
+    if "photos" in result.extra:
+        return int(result.extra["photos"])
+    total = 0
+    for tr in result.trajectories:
+        if tr.contributing is None or len(tr.t) == 0:
+            continue
+        times = tr.t[np.asarray(tr.contributing, dtype=bool)]
+        last = -np.inf
+        for t in times:
+            if t - last >= photo_interval_s:
+                total += 1
+                last = t
+    return total
+
+
+def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: float | None = None,
+                     photo_interval_s: float = 2.0, structure_path: Path | None = None,
+                     progress=None) -> dict:
+    """Run ``planners`` on ``scenario``'s structure, team and camera; return the comparison.
+
+    Planners not installed are reported as skipped; a planner that fails is reported with
+    its error instead of aborting the whole comparison. ``C_star`` defaults to the
+    scenario's ``inspection.C_star`` (else 2.0).
+    """
+    from planner.perception import make_perception
+
+    path = structure_path or resolve_structure_path(scenario)
+    problem = build_problem(scenario, structure_path=path)
+    model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
+    if C_star is None:
+        C_star = float(scenario.section("inspection").get("C_star", 2.0))
+    rows, missed, skipped = [], {}, {}
+    for name in planners:
+        try:
+            module = planner_module(name)
+        except ScenarioError as exc:
+            skipped[name] = str(exc)
+            continue
+        sub = dataclasses.replace(scenario, planner=name)
+        sub_problem = dataclasses.replace(problem, scenario=sub)
+        t0 = time.perf_counter()
+        try:
+            result = module.plan(sub_problem, progress=None)
+        except ScenarioError as exc:
+            skipped[name] = str(exc)
+            continue
+        compute = time.perf_counter() - t0
+        coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model, max_step=0.5)
+        done = coverage >= C_star
+        missed[name] = ~done
+        rows.append({
+            "planner": name,
+            "coverage_fraction": float(done.mean()),
+            "planner_reported_coverage_fraction": float(result.coverage_fraction),
+            "mission_time_s": max((a.get("flight_time_s") or 0.0) for a in result.agents) if result.agents else 0.0,
+            "total_path_length_m": float(sum(a.get("path_length_m") or 0.0 for a in result.agents)),
+            "photos": _photos(result, photo_interval_s),
+            "min_clearance_m": min((a.get("min_clearance_m") for a in result.agents
+                                    if a.get("min_clearance_m") is not None), default=None),
+            "min_separation_m": result.min_separation_m,
+            "compute_time_s": compute,
+            "completed": bool(result.completed),
+        })
+        if progress is not None:
+            progress({"planner": name, "done": len(rows), "of": len(planners)})
+    return {
+        "scenario": scenario.to_dict(),
+        "structure_file": str(Path(path).resolve()),
+        "n_landmarks": int(len(problem.q)),
+        "n_agents": int(len(problem.starts)),
+        "C_star": C_star,
+        "perception": getattr(model, "name", "?"),
+        "planners": rows,
+        "skipped": skipped,
+        "_missed": missed,
+        "_q": problem.q,
+    }
+
+
+def write_report(comparison: dict, out_dir: str | Path) -> list[Path]:
+    """Write compare.json, report.md, metrics.png and missed.png into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    public = {k: v for k, v in comparison.items() if not k.startswith("_")}
+    public["missed_landmarks"] = {k: np.flatnonzero(v).tolist() for k, v in comparison["_missed"].items()}
+    (out / "compare.json").write_text(json.dumps(public, indent=1, allow_nan=False, default=_none))
+    written = [out / "compare.json"]
+    written += _charts(comparison, out)
+    (out / "report.md").write_text(_markdown(public))
+    written.append(out / "report.md")
+    return written
+
+
+def _none(obj):
+    return None
+
+
+def _fmt(value, key) -> str:
+    if value is None:
+        return "—"
+    if key == "coverage_fraction":
+        return f"{100 * value:.1f} %"
+    if key == "photos":
+        return str(int(value))
+    return f"{value:.1f}" if abs(value) >= 10 else f"{value:.2f}"
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The metrics table in Markdown (also used for the closing notes)."""
+    head = "| planner | " + " | ".join(h for _, h in METRICS) + " |"
+    sep = "|---|" + "---|" * len(METRICS)
+    body = ["| " + r["planner"] + " | " + " | ".join(_fmt(r.get(k), k) for k, _ in METRICS) + " |" for r in rows]
+    return "\n".join([head, sep, *body])
+
+
+def _markdown(public: dict) -> str:
+    lines = [
+        "# Planner comparison",
+        "",
+        f"Structure: `{Path(public['structure_file']).name}` — {public['n_landmarks']} landmarks, "
+        f"{public['n_agents']} UAVs, perception model `{public['perception']}`, a landmark counts as "
+        f"covered when its cumulated coverage reaches C* = {public['C_star']:g}.",
+        "",
+        "Every plan is scored with the same perception model (occlusion included), not by the "
+        "planner's own bookkeeping.",
+        "",
+        markdown_table(public["planners"]),
+        "",
+        "![metrics](metrics.png)",
+        "",
+        "Landmarks each planner missed (red) and covered (green):",
+        "",
+        "![missed landmarks](missed.png)",
+    ]
+    if public["skipped"]:
+        lines += ["", "Skipped:", ""] + [f"- `{k}`: {v}" for k, v in public["skipped"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _charts(comparison: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = comparison["planners"]
+    if not rows:
+        return []
+    names = [r["planner"] for r in rows]
+    keys = [("coverage_fraction", "coverage"), ("mission_time_s", "mission time (s)"),
+            ("total_path_length_m", "total path (m)"), ("photos", "photos")]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
+    for ax, (key, label) in zip(axes, keys):
+        values = [r.get(key) or 0.0 for r in rows]
+        ax.bar(names, values, color=["#888888", "#2a7fff", "#ff9f1a", "#2ca02c"][: len(names)])
+        ax.set_title(label)
+        ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(out / "metrics.png", dpi=110)
+    plt.close(fig)
+
+    q = comparison["_q"]
+    n = len(rows)
+    fig = plt.figure(figsize=(4.2 * n, 4.6))
+    for k, name in enumerate(names):
+        ax = fig.add_subplot(1, n, k + 1, projection="3d")
+        miss = comparison["_missed"][name]
+        ax.scatter(*q[~miss].T, s=1.5, c="#2ca02c", depthshade=False)
+        ax.scatter(*q[miss].T, s=3, c="#d62728", depthshade=False)
+        ax.set_title(f"{name}: {100 * (1 - miss.mean()):.1f} % covered")
+        ax.set_box_aspect(np.ptp(q, axis=0) + 1e-9)
+        ax.set_axis_off()
+    fig.tight_layout()
+    fig.savefig(out / "missed.png", dpi=110)
+    plt.close(fig)
+    return [out / "metrics.png", out / "missed.png"]
