@@ -1,0 +1,611 @@
+"""Oriented landmarks on a structure: positions ``q (M, 3)``, outward unit normals ``m (M, 3)``
+and area weights ``area (M,)`` (the surface each landmark stands for, m^2).
+
+Meshes: Poisson-disk sampling (dart throwing among area-uniform candidates, resolved in
+parallel rounds: a candidate is kept when no undecided candidate within the spacing has a
+smaller random priority, which gives the same set as sequential dart throwing in priority
+order) with face normals made outward first: the winding is made consistent across shared
+edges, closed components are flipped to positive volume, and open components are flipped
+when most of their surface is visible from outside only on the other side. Samples inside
+another closed part (a blade root inside the hub) can never be seen and are dropped.
+
+Point clouds: voxel down-sampling, PCA normals (open3d), and outward orientation from an
+exterior flood fill of a voxel grid (the normal must point into free space connected to
+the outside), falling back to "away from the local centroid" on parts thinner than a voxel.
+
+Filters: a height band, downward-facing landmarks below a height (ground contact), a box.
+Everything is deterministic for a given ``seed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+__all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "save_landmarks",
+           "load_landmarks", "outward_face_normals"]
+
+# Candidates per landmark slot: MIS of 4x oversampled uniform candidates keeps about
+# _YIELD * area / r^2 points (measured; random sequential adsorption would reach ~0.55).
+_CANDIDATE_DENSITY = 2.8
+_YIELD = 0.50
+MAX_CANDIDATES = 6_000_000
+DOWNWARD_NZ = -0.7
+"""A normal with z component below this (within ~45 deg of straight down) faces downward."""
+
+
+class LandmarkError(ValueError):
+    """Landmark sampling cannot do what was asked (the message says which option)."""
+
+
+@dataclass
+class Landmarks:
+    """Oriented landmarks."""
+
+    q: np.ndarray
+    """(M, 3) float positions on the surface, m."""
+    m: np.ndarray
+    """(M, 3) float outward unit normals."""
+    area: np.ndarray
+    """(M,) float surface area each landmark stands for, m^2."""
+    spacing: float | None = None
+    """Poisson-disk radius used (every pair of landmarks is at least this far apart), m."""
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def subset(self, keep: np.ndarray) -> "Landmarks":
+        """The landmarks selected by a boolean mask or index array."""
+        return Landmarks(self.q[keep], self.m[keep], self.area[keep], self.spacing)
+
+
+# ======================================================================================
+# Public API
+# ======================================================================================
+
+
+def sample_landmarks(structure, *, count: int | None = None, spacing: float | None = None,
+                     seed: int = 0, height_band: tuple[float, float] | None = None,
+                     drop_downward_below: float | None = None,
+                     region: tuple | None = None, drop_hidden: bool = True) -> Landmarks:
+    """Poisson-disk landmarks on ``structure`` (a :class:`planner.structure.Structure`).
+
+    Give ``count`` (about that many landmarks, exactly that many when reachable) or
+    ``spacing`` (minimum distance between landmarks, m). Filters: ``height_band = (lo, hi)``
+    keeps lo <= z <= hi; ``drop_downward_below = h`` drops downward-facing landmarks
+    (normal z < -0.7) with z < h; ``region = (lo (3,), hi (3,))`` keeps a box.
+    ``drop_hidden`` drops samples lying inside another closed part of a mesh.
+    """
+    if (count is None) == (spacing is None):
+        raise LandmarkError("give exactly one of count or spacing")
+    if count is not None and (int(count) != count or count < 1):
+        raise LandmarkError(f"count must be a positive integer, got {count!r}")
+    if spacing is not None and not (np.isfinite(spacing) and spacing > 0):
+        raise LandmarkError(f"spacing must be a positive number, got {spacing!r}")
+    keep_fn = _filter(height_band, drop_downward_below, region)
+    rng = np.random.default_rng(seed)
+    if structure.kind == "mesh":
+        return _sample_mesh(structure, count=count, spacing=spacing, rng=rng, keep_fn=keep_fn,
+                            drop_hidden=drop_hidden)
+    return _sample_points(structure, count=count, spacing=spacing, rng=rng, keep_fn=keep_fn)
+
+
+def grid_landmarks(structure, *, shape: tuple[int, int] = (25, 25)) -> Landmarks:
+    """A regular ``nx x ny`` grid of landmarks over the structure's footprint, on its top
+    surface, with normals +z (the thesis' planar room: 25 x 25 tiles on a 6 x 6 m square).
+
+    Grid points are tile centres of the bounding box footprint; each is dropped onto the
+    highest surface below it (points without surface below are left out).
+    """
+    nx, ny = int(shape[0]), int(shape[1])
+    if nx < 1 or ny < 1:
+        raise LandmarkError(f"grid shape must be two positive integers, got {shape!r}")
+    lo, hi = structure.bounds
+    dx, dy = (hi[0] - lo[0]) / nx, (hi[1] - lo[1]) / ny
+    x = lo[0] + (np.arange(nx) + 0.5) * dx
+    y = lo[1] + (np.arange(ny) + 0.5) * dy
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    height = float(hi[2] - lo[2])
+    if structure.kind == "mesh":
+        top = hi[2] + 1.0 + height
+        a = np.column_stack([xy, np.full(len(xy), top)])
+        b = np.column_stack([xy, np.full(len(xy), lo[2] - 1.0)])
+        frac = structure.surface_query().first_hit_fraction(a, b)
+        ok = np.isfinite(frac)
+        z = top + frac * (b[:, 2] - top)
+        if height == 0:  # flat plate: ray hits in float32 are exact enough, snap anyway
+            z = np.full(len(xy), lo[2])
+    else:
+        pts = structure.points
+        tree = cKDTree(pts[:, :2])
+        r = 0.75 * max(dx, dy)
+        near = tree.query_ball_point(xy, r)
+        ok = np.array([len(n) > 0 for n in near])
+        z = np.array([pts[n, 2].max() if n else np.nan for n in near])
+    q = np.column_stack([xy, z])[ok]
+    m = np.tile([0.0, 0.0, 1.0], (len(q), 1))
+    return Landmarks(q, m, np.full(len(q), dx * dy), None)
+
+
+def save_landmarks(lm: Landmarks, path) -> Path:
+    """Write landmarks to ``.npz`` (q, m, area) or ``.ply`` (binary point cloud with normals
+    and an ``area`` property)."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".npz":
+        np.savez_compressed(path, q=lm.q, m=lm.m, area=lm.area,
+                            spacing=np.nan if lm.spacing is None else lm.spacing)
+    elif ext == ".ply":
+        rec = np.zeros(len(lm.q), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("nx", "<f4"),
+                                         ("ny", "<f4"), ("nz", "<f4"), ("area", "<f4")])
+        for i, c in enumerate("xyz"):
+            rec[c] = lm.q[:, i]
+            rec["n" + c] = lm.m[:, i]
+        rec["area"] = lm.area
+        header = ("ply\nformat binary_little_endian 1.0\ncomment oriented landmarks (inspection-planner)\n"
+                  + (f"comment spacing {lm.spacing}\n" if lm.spacing else "")
+                  + f"element vertex {len(lm.q)}\nproperty double x\nproperty double y\nproperty double z\n"
+                  "property float nx\nproperty float ny\nproperty float nz\nproperty float area\nend_header\n")
+        with open(path, "wb") as fh:
+            fh.write(header.encode("ascii"))
+            fh.write(rec.tobytes())
+    else:
+        raise LandmarkError(f"landmark file must end in .ply or .npz, got {path.name}")
+    return path
+
+
+def load_landmarks(path) -> Landmarks:
+    """Read landmarks written by :func:`save_landmarks` (or any PLY/NPZ with positions
+    and normals)."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".npz":
+        with np.load(path) as z:
+            q, m = np.asarray(z["q"], float), np.asarray(z["m"], float)
+            area = np.asarray(z["area"], float) if "area" in z else np.ones(len(q))
+            sp = float(z["spacing"]) if "spacing" in z else np.nan
+        spacing = None if not np.isfinite(sp) else sp
+    elif ext == ".ply":
+        from planner.structure import StructureError, _read_ply, StructureLimits
+
+        data = path.read_bytes()
+        try:
+            raw = _read_ply(data, limits=StructureLimits(), path=path)
+        except StructureError as exc:
+            raise LandmarkError(f"{path.name}: {exc}") from None
+        if raw.normals is None:
+            raise LandmarkError(f"{path.name}: landmark PLY needs nx, ny, nz normals")
+        q, m = raw.points, raw.normals
+        area = _ply_property(data, "area", len(q))
+        spacing = None
+        for line in data[:data.find(b"end_header")].decode("ascii", "replace").splitlines():
+            if line.startswith("comment spacing "):
+                spacing = float(line.split()[2])
+    else:
+        raise LandmarkError(f"landmark file must end in .ply or .npz, got {path.name}")
+    norm = np.linalg.norm(m, axis=1, keepdims=True)
+    if len(q) and not (np.isfinite(q).all() and (norm > 0).all()):
+        raise LandmarkError(f"{path.name}: landmark positions must be finite and normals non-zero")
+    return Landmarks(q, m / np.where(norm > 0, norm, 1.0), area, spacing)
+
+
+def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
+    from planner.structure import _ply_binary
+
+    end = data.find(b"end_header")
+    header = data[:end].decode("ascii", "replace")
+    if f"property float {name}" not in header or "binary_little_endian" not in header:
+        return np.ones(n)
+    props = [ln.split() for ln in header.splitlines() if ln.startswith("property ")]
+    from planner.structure import _PLY_TYPES
+
+    el = {"name": "vertex", "count": n, "props": [(p[2], _PLY_TYPES[p[1]], None) for p in props]}
+    body = data[data.find(b"\n", end) + 1:]
+    return np.asarray(_ply_binary(body, [el], "<")["vertex"][name], dtype=np.float64)
+
+
+# ======================================================================================
+# Meshes
+# ======================================================================================
+
+
+def outward_face_normals(structure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Outward unit face normals of a mesh structure (cached on the structure).
+
+    Returns ``(normals (F, 3), component (F,) int, closed (C,) bool)``: the winding is made
+    consistent within each edge-connected component; closed components point away from
+    their enclosed volume, open ones towards the side from which they are visible.
+    """
+    cache = structure._cache
+    if "outward" in cache:
+        return cache["outward"]
+    v, f = structure.vertices, structure.faces
+    flip, comp, closed = _consistent_winding(f)
+    ff = np.where(flip[:, None], f[:, ::-1], f)
+    cross = np.cross(v[ff[:, 1]] - v[ff[:, 0]], v[ff[:, 2]] - v[ff[:, 0]])
+    n_comp = int(comp.max()) + 1 if len(comp) else 0
+    # Signed volume of each component (divergence theorem), about its own centroid.
+    centre = v.mean(axis=0)
+    vol_f = np.einsum("ij,ij->i", v[ff[:, 0]] - centre, cross) / 6.0
+    vol = np.bincount(comp, weights=vol_f, minlength=n_comp)
+    sign = np.where(vol < 0, -1.0, 1.0)
+    sign[~closed] = _open_component_sign(structure, ff, cross, comp, ~closed)[~closed]
+    normals = cross * sign[comp][:, None]
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = normals / np.where(norm > 0, norm, 1.0)
+    cache["outward"] = (normals, comp, closed)
+    return cache["outward"]
+
+
+def _consistent_winding(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which faces to flip so that neighbours across every manifold edge agree.
+
+    Returns ``(flip (F,) bool, component (F,) int, closed (C,) bool)``; a component is
+    closed when each of its edges is shared by exactly two faces.
+    """
+    n_f = len(f)
+    directed = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    face_of = np.repeat(np.arange(n_f), 3)
+    lo = directed.min(axis=1)
+    hi = directed.max(axis=1)
+    forward = directed[:, 0] < directed[:, 1]
+    key = lo * (int(f.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    uniq_start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    counts = np.diff(np.r_[uniq_start, len(ks)])
+    # Manifold edges: exactly two faces.
+    two = uniq_start[counts == 2]
+    a, b = order[two], order[two + 1]
+    fa, fb = face_of[a], face_of[b]
+    parity = (forward[a] == forward[b]).astype(np.int8)  # same direction -> inconsistent
+    ok = fa != fb
+    fa, fb, parity = fa[ok], fb[ok], parity[ok]
+    # Union of edge-sharing faces (any edge count) gives the components.
+    g = sparse.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)).tocsr()
+    n_comp, comp = csgraph.connected_components(g, directed=False)
+    # Spanning forest from a virtual root (index n_f) linked to one face per component.
+    first = np.unique(comp, return_index=True)[1]
+    rows = np.r_[fa, fb, np.full(len(first), n_f)]
+    cols = np.r_[fb, fa, first]
+    vals = np.r_[parity, parity, np.zeros(len(first), np.int8)].astype(np.float64) + 1.0
+    w = sparse.coo_matrix((vals, (rows, cols)), shape=(n_f + 1, n_f + 1)).tocsr()
+    w.sum_duplicates()
+    w.data = np.minimum(w.data, 2.0)  # duplicate pairs (two shared edges) -> keep a flag
+    _, pred = csgraph.breadth_first_order(w, n_f, directed=True, return_predecessors=True)
+    ptr = pred.copy()
+    ptr[n_f] = n_f
+    ptr[ptr < 0] = np.flatnonzero(ptr < 0)
+    nodes = np.arange(n_f + 1)
+    edge_par = np.zeros(n_f + 1, np.int8)
+    has = nodes != ptr
+    edge_par[has] = (np.asarray(w[ptr[has], nodes[has]]).ravel() - 1.0).astype(np.int8)
+    acc = edge_par.copy()
+    # Pointer jumping: acc[n] becomes the parity of the whole path from n to the root.
+    while True:
+        nxt = ptr[ptr]
+        if np.array_equal(nxt, ptr):
+            break
+        acc = acc ^ acc[ptr]
+        ptr = nxt
+    flip = acc[:n_f].astype(bool)
+    # Closedness per component: every edge of the component used exactly twice.
+    edge_comp = comp[face_of[order[uniq_start]]]
+    bad = np.bincount(edge_comp[counts != 2], minlength=n_comp) > 0
+    return flip, comp, ~bad
+
+
+def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
+    """+1/-1 per component: the side of the (consistently wound) surface that is visible
+    from outside. Votes with rays cast from sample points along both normal directions;
+    when the votes tie (a plate or sheet seen from both sides) the file's winding wins."""
+    n_comp = len(open_mask)
+    sign = np.ones(n_comp)
+    if not open_mask.any():
+        return sign
+    rng = np.random.default_rng(12345)
+    v = structure.vertices
+    area2 = np.linalg.norm(cross, axis=1)
+    picks = []
+    for c in np.flatnonzero(open_mask):
+        idx = np.flatnonzero(comp == c)
+        w = area2[idx]
+        k = min(400, len(idx))
+        picks.append(rng.choice(idx, size=k, replace=True, p=w / w.sum()) if w.sum() > 0 else idx[:k])
+    faces = np.concatenate(picks)
+    bary = rng.dirichlet([1, 1, 1], size=len(faces))
+    tri = v[ff[faces]]
+    q = np.einsum("ij,ijk->ik", bary, tri)
+    n = cross[faces] / np.maximum(area2[faces], 1e-300)[:, None]
+    diag = float(np.linalg.norm(structure.extent))
+    eps = 1e-4 * diag
+    far = 3.0 * diag
+    sq = structure.surface_query()
+    esc_plus = ~np.isfinite(sq.first_hit_fraction(q + eps * n, q + far * n))
+    esc_minus = ~np.isfinite(sq.first_hit_fraction(q - eps * n, q - far * n))
+    vote = esc_plus.astype(int) - esc_minus.astype(int)
+    tally = np.bincount(comp[faces], weights=vote, minlength=n_comp)
+    sign[tally < 0] = -1.0
+    return sign
+
+
+def _sample_surface(v, f, areas, normals, n, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` area-uniform random points on the mesh: ``(q (n, 3), normals (n, 3), face (n,))``."""
+    cdf = np.cumsum(areas)
+    faces = np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right")
+    faces = np.minimum(faces, len(f) - 1)
+    u = rng.random((n, 2))
+    flip = u.sum(axis=1) > 1
+    u[flip] = 1 - u[flip]
+    a = v[f[faces, 0]]
+    q = a + u[:, :1] * (v[f[faces, 1]] - a) + u[:, 1:] * (v[f[faces, 2]] - a)
+    return q, normals[faces], faces
+
+
+def _hidden(structure, q, m, comp_of_point) -> np.ndarray:
+    """``(K,) bool``: sample lies (just outside its own surface) inside another closed part."""
+    normals, comp, closed = outward_face_normals(structure)
+    hidden = np.zeros(len(q), dtype=bool)
+    closed_ids = np.flatnonzero(closed)
+    if len(closed_ids) < 1 or (len(closed_ids) == 1 and len(closed) == 1) or len(closed_ids) > 5000:
+        return hidden
+    import open3d as o3d
+
+    v, f = structure.vertices, structure.faces
+    eps = 1e-5 * float(np.linalg.norm(structure.extent)) + 1e-6
+    probe = q + eps * m
+    order = np.argsort(comp, kind="stable")
+    starts = np.searchsorted(comp[order], np.arange(len(closed) + 1))
+    for c in closed_ids:
+        fc = f[order[starts[c]:starts[c + 1]]]
+        vc = v[np.unique(fc)]
+        lo, hi = vc.min(axis=0) - eps, vc.max(axis=0) + eps
+        cand = np.flatnonzero((comp_of_point != c) & np.all((probe >= lo) & (probe <= hi), axis=1))
+        if len(cand) == 0:
+            continue
+        origin = 0.5 * (lo + hi)
+        scene = o3d.t.geometry.RaycastingScene()
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor((v - origin).astype(np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(fc.astype(np.int32))
+        scene.add_triangles(mesh)
+        occ = scene.compute_occupancy(o3d.core.Tensor((probe[cand] - origin).astype(np.float32)))
+        hidden[cand[occ.numpy().astype(bool)]] = True
+    return hidden
+
+
+def _sample_mesh(structure, *, count, spacing, rng, keep_fn, drop_hidden) -> Landmarks:
+    v, f = structure.vertices, structure.faces
+    normals, comp, _ = outward_face_normals(structure)
+    areas = structure.face_areas()
+    total = float(areas.sum())
+
+    def candidates(n):
+        q, m, faces = _sample_surface(v, f, areas, normals, n, rng)
+        ok = keep_fn(q, m)
+        if drop_hidden:
+            ok &= ~_hidden(structure, q, m, comp[faces])
+        return q, m, ok
+
+    if spacing is not None:
+        r = float(spacing)
+        frac = 1.0
+    else:
+        pq, pm, pok = candidates(min(20_000, max(2000, 20 * count)))
+        frac = float(pok.mean())
+        if frac == 0:
+            raise LandmarkError("no part of the surface passes the landmark filters "
+                                "(height band / region / downward / hidden)")
+        r = np.sqrt(_YIELD * total * frac / (1.05 * count))
+    for _attempt in range(5):
+        n_cand = int(np.ceil(_CANDIDATE_DENSITY * total / r ** 2)) + 16
+        if n_cand > MAX_CANDIDATES:
+            what = f"spacing {r:.3g} m" if spacing is not None else f"count {count}"
+            raise LandmarkError(f"{what} on {total:.4g} m^2 needs {n_cand} candidate samples, more than "
+                                f"{MAX_CANDIDATES}; use a larger spacing or fewer landmarks")
+        q, m, ok = candidates(n_cand)
+        q, m = q[ok], m[ok]
+        kept = _poisson_select(q, r, rng)
+        if count is None or len(kept) >= count:
+            break
+        r *= np.sqrt(len(kept) / count) * 0.97 if len(kept) else 0.5
+    if count is not None:
+        kept = kept[:count]
+    if len(kept) == 0:
+        return Landmarks(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), r)
+    # Each landmark stands for the candidates nearest to it (the surface is uniformly
+    # sampled by the candidates, so their share of the area is the count share).
+    _, owner = cKDTree(q[kept]).query(q)
+    area = np.bincount(owner, minlength=len(kept)) * (total / n_cand)
+    return Landmarks(q[kept], m[kept], area, float(r))
+
+
+def _poisson_select(q: np.ndarray, r: float, rng) -> np.ndarray:
+    """Indices of a maximal subset of ``q: (K, 3)`` with pairwise distance >= r, in
+    increasing random priority (so any prefix is spread over the whole surface)."""
+    k = len(q)
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    priority = rng.permutation(k)
+    pairs = cKDTree(q).query_pairs(r * (1 - 1e-9), output_type="ndarray")
+    first = priority[pairs[:, 0]] < priority[pairs[:, 1]]
+    lo = np.where(first, pairs[:, 0], pairs[:, 1])
+    hi = np.where(first, pairs[:, 1], pairs[:, 0])
+    state = np.zeros(k, dtype=np.int8)  # 0 undecided, 1 kept, 2 removed
+    while True:
+        und = state == 0
+        if not und.any():
+            break
+        active = und[lo] & und[hi]
+        lo, hi = lo[active], hi[active]
+        blocked = np.zeros(k, dtype=bool)
+        blocked[hi] = True
+        new = und & ~blocked
+        state[new] = 1
+        removed = np.zeros(k, dtype=bool)
+        removed[hi[new[lo]]] = True
+        removed[lo[new[hi]]] = True
+        state[removed & (state == 0)] = 2
+    kept = np.flatnonzero(state == 1)
+    return kept[np.argsort(priority[kept], kind="stable")]
+
+
+def _filter(height_band, drop_downward_below, region):
+    if height_band is not None:
+        lo_h, hi_h = float(height_band[0]), float(height_band[1])
+        if not lo_h < hi_h:
+            raise LandmarkError(f"height_band must be (lo, hi) with lo < hi, got {height_band!r}")
+    if region is not None:
+        r_lo, r_hi = np.asarray(region[0], float).reshape(3), np.asarray(region[1], float).reshape(3)
+        if not np.all(r_lo < r_hi):
+            raise LandmarkError(f"region must be (lo, hi) boxes with lo < hi on every axis, got {region!r}")
+
+    def keep(q: np.ndarray, m: np.ndarray) -> np.ndarray:
+        ok = np.ones(len(q), dtype=bool)
+        if height_band is not None:
+            ok &= (q[:, 2] >= lo_h) & (q[:, 2] <= hi_h)
+        if drop_downward_below is not None:
+            ok &= ~((m[:, 2] < DOWNWARD_NZ) & (q[:, 2] < float(drop_downward_below)))
+        if region is not None:
+            ok &= np.all((q >= r_lo) & (q <= r_hi), axis=1)
+        return ok
+
+    return keep
+
+
+# ======================================================================================
+# Point clouds
+# ======================================================================================
+
+
+def _voxel_down(p: np.ndarray, size: float, normals: np.ndarray | None = None):
+    """Centroid of the points in each occupied voxel (deterministic order)."""
+    key = np.floor((p - p.min(axis=0)) / size).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out = np.stack([np.bincount(inv, weights=p[:, i]) for i in range(3)], axis=1) / cnt[:, None]
+    if normals is None:
+        return out, None
+    n = np.stack([np.bincount(inv, weights=normals[:, i]) for i in range(3)], axis=1)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    # Opposite normals in one voxel (a thin part) cancel; keep the first point's then.
+    first = np.zeros(len(cnt), dtype=np.int64)
+    first[inv[::-1]] = np.arange(len(inv))[::-1]
+    n = np.where(norm > 1e-6 * cnt[:, None], n / np.maximum(norm, 1e-300), normals[first])
+    return out, n
+
+
+def estimate_normals(points: np.ndarray, radius: float, *, max_nn: int = 30) -> np.ndarray:
+    """Unoriented PCA normals ``(P, 3)`` of ``points: (P, 3)`` (open3d, hybrid KNN)."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud()
+    origin = points.mean(axis=0)
+    pc.points = o3d.utility.Vector3dVector(points - origin)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=max_nn))
+    return np.asarray(pc.normals, dtype=np.float64).copy()
+
+
+def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
+                   max_cells: int = 8_000_000) -> np.ndarray:
+    """Flip ``normals (P, 3)`` of ``points (P, 3)`` (point spacing about ``spacing``) so that
+    they point out of the scanned object.
+
+    At a few voxel sizes (fine to coarse), the occupied voxels, dilated once to close
+    sampling gaps, split free space into the exterior (flood-filled from the border) and
+    enclosed cells. A normal is outward when a step along it lands in the exterior and a
+    step against it lands in an enclosed cell (never in the occupied shell, whose cells say
+    nothing). Points no scale decides (parts thinner than the shell, open sheets) point
+    away from the centroid of their wider neighbourhood, and failing that keep a
+    non-negative z.
+    """
+    p, n = points, normals.copy()
+    lo = p.min(axis=0)
+    extent = p.max(axis=0) - lo
+    decided = np.zeros(len(p), dtype=bool)
+    pad = 3
+    for factor in (2.0, 3.5, 6.0, 10.0):
+        size = factor * float(spacing)
+        shape = np.ceil(extent / size).astype(int) + 2 * pad + 1
+        if np.prod(shape.astype(float)) > max_cells:
+            continue
+        idx = np.floor((p - lo) / size).astype(int) + pad
+        occ = np.zeros(shape, dtype=bool)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        occ = ndimage.binary_dilation(occ, iterations=1)
+        labels, _ = ndimage.label(~occ)
+        # 0 = occupied shell, 1 = exterior, 2 = enclosed
+        state = np.where(occ, 0, np.where(labels == labels[0, 0, 0], 1, 2)).astype(np.int8)
+        if not (state == 2).any():
+            continue
+        rest = np.flatnonzero(~decided)
+
+        def state_at(x):
+            j = np.clip(np.floor((x - lo) / size).astype(int) + pad, 0, shape - 1)
+            return state[j[:, 0], j[:, 1], j[:, 2]]
+
+        for step in (2.5, 4.0, 6.0):
+            if not len(rest):
+                break
+            plus = state_at(p[rest] + step * size * n[rest])
+            minus = state_at(p[rest] - step * size * n[rest])
+            out_ = (plus == 1) & (minus == 2)
+            in_ = (plus == 2) & (minus == 1)
+            n[rest[in_]] *= -1
+            decided[rest[out_ | in_]] = True
+            rest = rest[~(out_ | in_)]
+        if decided.all():
+            break
+    rest = np.flatnonzero(~decided)
+    if len(rest):
+        tree = cKDTree(p)
+        k = min(len(p), 40)
+        _, nb = tree.query(p[rest], k=k)
+        centroid = p[nb].mean(axis=1)
+        side = np.einsum("ij,ij->i", p[rest] - centroid, n[rest])
+        spread = np.linalg.norm(p[nb] - centroid[:, None], axis=2).mean(axis=1)
+        clear = np.abs(side) > 0.02 * spread
+        flip = np.where(clear, side < 0, n[rest, 2] < 0)
+        n[rest[flip]] *= -1
+    return n
+
+
+def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
+    p = structure.points
+    d, _ = cKDTree(p).query(p[rng.choice(len(p), size=min(len(p), 5000), replace=False)], k=2)
+    base = float(np.median(d[:, 1])) or 1e-3
+    # Surface area estimate from the occupied voxels (a surface crosses ~1.5 cells per
+    # cell area on average over orientations).
+    vox = 2.0 * base
+    n_vox = len(np.unique(np.floor((p - p.min(axis=0)) / vox).astype(np.int64), axis=0))
+    area_est = n_vox * vox ** 2 / 1.5
+    if spacing is not None:
+        r = float(spacing)
+    else:
+        r = np.sqrt(_YIELD * area_est / (1.05 * count))
+    r = max(r, base)
+    for _attempt in range(5):
+        cand, cand_n = _voxel_down(p, r / 2.5, structure.normals)
+        cand_spacing = max(r / 2.5, base)
+        if cand_n is None:
+            cand_n = estimate_normals(cand, radius=3.0 * cand_spacing)
+        cand_n = orient_outward(cand, cand_n, spacing=cand_spacing)
+        ok = keep_fn(cand, cand_n)
+        q, m = cand[ok], cand_n[ok]
+        kept = _poisson_select(q, r, rng)
+        if count is None or len(kept) >= count or r <= base * 1.0001:
+            break
+        r = max(base, r * (np.sqrt(len(kept) / count) * 0.97 if len(kept) else 0.5))
+    if count is not None:
+        kept = kept[:count]
+    if len(kept) == 0:
+        return Landmarks(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), r)
+    _, owner = cKDTree(q[kept]).query(q)
+    area = np.bincount(owner, minlength=len(kept)) * (area_est / max(len(cand), 1))
+    return Landmarks(q[kept], m[kept], area, float(r))
