@@ -183,13 +183,14 @@ class ApiClient:
         last_id: str | None = None
         failures = 0
         while not stop.is_set():
+            got = 0
             try:
                 for ev in self.events(plan_id, last_event_id=last_id):
                     if stop.is_set():
                         return "stopped"
                     if ev.id is not None:
                         last_id = ev.id
-                    failures = 0
+                    failures, got = 0, got + 1
                     on_event(ev)
                     if is_terminal(ev):
                         return self._final_state(plan_id, ev)
@@ -199,12 +200,14 @@ class ApiClient:
                 failures += 1
                 if failures > retries:
                     raise
-            # The stream ended without a final event: ask for the state, else reconnect.
+            if got:
+                continue  # dropped mid-stream: resume at once after the last id
+            # Nothing new on this connection: an ended plan whose stream has no end event.
             try:
                 state = str(self.get_plan(plan_id).get("state", ""))
             except (httpx.HTTPError, ApiError):
                 state = ""
-            if state in TERMINAL_STATES and failures == 0 and last_id is not None:
+            if state in TERMINAL_STATES:
                 return state
             stop.wait(min(0.2 * 2 ** failures, 3.0))
         return "stopped"

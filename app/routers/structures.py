@@ -101,10 +101,19 @@ async def upload_structure(request: Request, response: Response,
     name = (received.fields.get("name") or "").strip()[:200] or received.filename
     meta = {"id": structure_id, "builtin": False, "filename": received.filename, "name": name, "path": str(path),
             "size_bytes": received.size_bytes, "sha256": received.sha256, "created_at": time.time(),
-            "report": outcome.report}
+            "report": _public_report(outcome.report, received.filename)}
     await asyncio.to_thread(store.add_structure, meta)
     response.headers["Location"] = f"/api/structures/{structure_id}"
     return StructureInfo.from_meta(meta)
+
+
+def _public_report(report: dict | None, filename: str) -> dict | None:
+    """The parser's report without server paths."""
+    if report is None:
+        return None
+    report = {k: v for k, v in report.items() if k not in ("source", "path")}
+    report["name"] = filename
+    return report
 
 
 def _get_or_404(store: JobStore, structure_id: str) -> dict:
@@ -122,7 +131,7 @@ async def get_structure(structure_id: ResourceId, request: Request,
     if meta["report"] is None and meta["builtin"]:  # built-ins are parsed on first request
         outcome = await _parse(request, Path(meta["path"]))
         if outcome.ok:
-            meta["report"] = outcome.report
+            meta["report"] = _public_report(outcome.report, meta["filename"] or structure_id)
             await asyncio.to_thread(store.add_structure, meta)
     return StructureInfo.from_meta(meta)
 

@@ -60,8 +60,10 @@ def synthetic_events(n_agents: int, n_landmarks: int, steps: int = 60):
         yield ev
 
 
-def create_stub_app(*, event_dt: float = 0.05, steps: int = 60):
-    from fastapi import FastAPI, HTTPException
+def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int | None = None):
+    """``drop_every``: close each event stream after that many events (tests resumption
+    with Last-Event-ID)."""
+    from fastapi import FastAPI, Header, HTTPException
     from fastapi.responses import Response, StreamingResponse
 
     app = FastAPI()
@@ -146,19 +148,24 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60):
         return Response(json.dumps(doc), media_type="application/json")
 
     @app.get("/api/plans/{job_id}/events")
-    async def events(job_id: str):
+    async def events(job_id: str, last_event_id: str | None = Header(None)):
         j = get_job(job_id)
 
         async def gen():
-            k = 0
+            k = 0 if last_event_id is None else int(last_event_id) + 1
+            sent = 0
+            yield ": hello\n\n"
             while True:
                 with lock:
                     batch = j["events"][k:]
                 for ev in batch:
                     yield f"id: {k}\nevent: progress\ndata: {json.dumps(ev)}\n\n"
                     k += 1
+                    sent += 1
+                    if drop_every and sent >= drop_every:
+                        return
                 if j["state"] in ("succeeded", "cancelled", "failed") and k >= len(j["events"]):
-                    yield f"id: {k}\nevent: final\ndata: {json.dumps({'state': j['state']})}\n\n"
+                    yield f"id: {k}\nevent: end\ndata: {json.dumps({'state': j['state']})}\n\n"
                     return
                 await asyncio.sleep(0.02)
 

@@ -81,3 +81,21 @@ def test_footprint6_builds_or_reports_unavailable():
         assert model.name == "footprint6"
         config_cls, model_cls = MODELS["footprint6"]
         assert isinstance(model, model_cls) and config_cls.__name__ == "Footprint6Config"
+
+
+def test_builds_camera_and_passes_the_surface():
+    import trimesh
+
+    from planner.geometry import SurfaceQuery
+    from planner.perception.camera import Camera
+
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    surface = SurfaceQuery.from_mesh(box.vertices, box.faces)
+    model = make_perception({"model": "camera", "target_gsd_mm": 1.0, "image_width_px": 6000},
+                            surface=surface)
+    assert isinstance(model, Camera) and model.surface is surface and model.occludes
+    assert model.gsd_mm(model.standoff) == pytest.approx(1.0)
+    # The camera's construction-time check gets the same field-named prefix.
+    with pytest.raises(ScenarioError, match=r"^perception\.occlusion:"):
+        make_perception({"model": "camera", "target_gsd_mm": 1.0})
+    assert make_perception({"model": "camera", "occlusion": False}).occludes is False

@@ -1,0 +1,132 @@
+"""MAVLink mission items of one sortie, shared by the ``.plan`` and ``.waypoints`` writers.
+
+Item order for waypoint ``k`` (commands placed before a NAV item run when the previous
+NAV item is reached, i.e. during the leg, so the camera is ready on arrival):
+
+1. ``DO_CHANGE_SPEED`` (178) when the leg's cruise speed changes;
+2. ArduPilot only: ``CONDITION_YAW`` (115) to the camera heading (ArduCopter ignores the
+   yaw of NAV_WAYPOINT; set ``WP_YAW_BEHAVIOR = 0`` so that it keeps the commanded yaw);
+3. gimbal pitch when it changes: ``DO_GIMBAL_MANAGER_PITCHYAW`` (1000) for PX4 (gimbal
+   protocol v2, ``MNT_MODE_IN`` set accordingly), ``DO_MOUNT_CONTROL`` (205, MAVLink
+   targeting) for ArduPilot;
+4. ``NAV_WAYPOINT`` (16): hold time, acceptance radius, and for PX4 the yaw in param 4;
+5. ``IMAGE_START_CAPTURE`` (2000, one image) at photo waypoints.
+
+The sortie starts with ``NAV_TAKEOFF`` (22) straight above home and ends with ``NAV_LAND``
+(21) at home after the validated return legs (not RTL: RTL would fly a path of the
+autopilot's choosing that nobody checked against the structure).
+
+Positions use ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (3): altitude relative to the home (arming)
+position, computed as the difference of the WGS84 heights of the point and of home.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.trajectory import HOME, LAND, TAKEOFF, FormatLimits, Mission, MissionConfig, compass_heading_deg
+
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+
+NAV_WAYPOINT = 16
+NAV_LAND = 21
+NAV_TAKEOFF = 22
+CONDITION_YAW = 115
+DO_CHANGE_SPEED = 178
+DO_MOUNT_CONTROL = 205
+IMAGE_START_CAPTURE = 2000
+DO_GIMBAL_MANAGER_PITCHYAW = 1000
+
+MAV_AUTOPILOT = {"px4": 12, "ardupilot": 3}
+"""MAV_AUTOPILOT codes: PX4 = 12, ArduPilotMega = 3."""
+MAV_TYPE_QUADROTOR = 2
+MAV_MOUNT_MODE_MAVLINK_TARGETING = 2
+
+FIRMWARE_LIMITS = {
+    # PX4 navigation.h: NUM_MISSIONS_SUPPORTED = 500 on flight controllers since PX4 PR
+    # #18827 (Dec 2021; 2000 before, 50 on memory-constrained boards).
+    "px4": FormatLimits(name="PX4", max_items=500),
+    # ArduPilot keeps missions in the board's parameter storage: about 700 commands on a
+    # Pixhawk-class FRAM (ArduPilot issue #2391 "on pixhawk if I have more than 700
+    # waypoints I might drop some"); boards with BRD_SD_MISSION can hold more. The home
+    # position is stored as item 0 and counts.
+    "ardupilot": FormatLimits(name="ArduPilot", max_items=700),
+}
+
+
+@dataclass
+class Item:
+    """One MAVLink mission item (``params``: the seven MISSION_ITEM params, x/y/z last)."""
+
+    command: int
+    frame: int
+    params: tuple[float, float, float, float, float, float, float]
+
+
+def check_firmware(firmware: str) -> str:
+    if firmware not in MAV_AUTOPILOT:
+        from planner.scenario import ScenarioError
+
+        raise ScenarioError(f"firmware: must be one of {sorted(MAV_AUTOPILOT)}, got {firmware!r}")
+    return firmware
+
+
+def mission_items(sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np.ndarray, *, firmware: str,
+                  config: MissionConfig) -> list[Item]:
+    """Items of one sortie. ``lat, lon: (W,)`` degrees and ``rel_alt: (W,)`` m above home
+    of the sortie's waypoints."""
+    check_firmware(firmware)
+    px4 = firmware == "px4"
+    heading = compass_heading_deg(sortie.heading)
+    pitch = np.degrees(sortie.pitch)
+    yaw_rate = math.degrees(config.yaw_rate_max)
+    items: list[Item] = []
+    speed_now = None
+    yaw_now = None
+    pitch_now = None
+    nan = float("nan")
+    for k in range(len(sortie)):
+        kind = int(sortie.kind[k])
+        if kind == HOME:
+            continue
+        if kind == TAKEOFF:
+            items.append(Item(NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                              (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], rel_alt[k])))
+            continue
+        if kind == LAND:
+            items.append(Item(NAV_LAND, MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                              (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], 0.0)))
+            continue
+        speed = float(max(sortie.speed[k], 0.1))
+        if speed_now is None or abs(speed - speed_now) > 0.05:
+            items.append(Item(DO_CHANGE_SPEED, MAV_FRAME_MISSION, (1.0, speed, -1.0, 0.0, 0.0, 0.0, 0.0)))
+            speed_now = speed
+        if not px4 and (yaw_now is None or abs(((heading[k] - yaw_now) + 180) % 360 - 180) > 0.1):
+            items.append(Item(CONDITION_YAW, MAV_FRAME_MISSION, (float(heading[k]), yaw_rate, 0.0, 0.0, 0.0, 0.0, 0.0)))
+            yaw_now = heading[k]
+        if pitch_now is None or abs(pitch[k] - pitch_now) > 0.1:
+            if px4:
+                items.append(Item(DO_GIMBAL_MANAGER_PITCHYAW, MAV_FRAME_MISSION,
+                                  (float(pitch[k]), 0.0, nan, nan, 0.0, 0.0, 0.0)))
+            else:
+                items.append(Item(DO_MOUNT_CONTROL, MAV_FRAME_MISSION,
+                                  (float(pitch[k]), 0.0, 0.0, 0.0, 0.0, 0.0, float(MAV_MOUNT_MODE_MAVLINK_TARGETING))))
+            pitch_now = pitch[k]
+        items.append(Item(NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                          (float(sortie.hold[k]), config.acceptance_radius, 0.0, float(heading[k]) if px4 else 0.0,
+                           lat[k], lon[k], rel_alt[k])))
+        if sortie.photo[k]:
+            items.append(Item(IMAGE_START_CAPTURE, MAV_FRAME_MISSION, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)))
+    return items
+
+
+def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+    """Number of items the autopilot stores for ``sortie`` (ArduPilot also stores home)."""
+    zeros = np.zeros(len(sortie))
+    n = len(mission_items(sortie, zeros, zeros, zeros, firmware=firmware, config=config))
+    return n + (1 if firmware == "ardupilot" else 0)

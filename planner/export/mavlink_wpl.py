@@ -1,0 +1,51 @@
+"""MAVLink ``QGC WPL 110`` ``.waypoints`` text missions (Mission Planner, MAVProxy,
+QGroundControl), one sortie per file.
+
+First line ``QGC WPL 110``; then one tab-separated row of 12 columns per item::
+
+    INDEX  CURRENT  FRAME  COMMAND  P1  P2  P3  P4  LAT  LON  ALT  AUTOCONTINUE
+
+Row 0 is the home position (``FRAME`` 0 = global, ``ALT`` absolute: the ``--home``
+altitude of the local origin shifted by the home's local height, same datum as the
+``--home`` value). The other rows are the items of :mod:`planner.export._mavlink` with
+altitudes relative to home (``FRAME`` 3). Coordinates are written with 10 decimals (about
+10 micrometres; pymavlink's own writer keeps 6, i.e. 0.1 m); NaN ("no change") as ``nan``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from planner.export import _mavlink
+from planner.trajectory import FormatLimits, Mission, MissionConfig
+
+EXTENSION = "waypoints"
+PER_SORTIE = True
+
+
+def limits(firmware: str) -> FormatLimits:
+    return _mavlink.FIRMWARE_LIMITS[_mavlink.check_firmware(firmware)]
+
+
+def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+    return _mavlink.item_count(sortie, firmware=firmware, config=config)
+
+
+def _num(x: float, decimals: int) -> str:
+    x = float(x)
+    return "nan" if math.isnan(x) else f"{x:.{decimals}f}"
+
+
+def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+    lat, lon, h = geo.geodetic(sortie.p)
+    hlat, hlon, hh = geo.geodetic(sortie.home[None])
+    rel = h - hh[0]
+    items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)
+    rows = ["QGC WPL 110",
+            "\t".join(["0", "1", str(_mavlink.MAV_FRAME_GLOBAL), str(_mavlink.NAV_WAYPOINT), "0", "0", "0", "0",
+                       _num(hlat[0], 10), _num(hlon[0], 10), _num(hh[0], 4), "1"])]
+    for seq, item in enumerate(items, start=1):
+        p = item.params
+        rows.append("\t".join([str(seq), "0", str(item.frame), str(item.command),
+                               *(_num(v, 6) for v in p[:4]), _num(p[4], 10), _num(p[5], 10), _num(p[6], 4), "1"]))
+    return ("\n".join(rows) + "\n").encode("ascii")
