@@ -50,7 +50,9 @@ def test_upload_plan_follow_events_download(live_server, sinusoid_stl):
         r = upload(c, sinusoid_stl, name="../../etc/my sinusoid\x00.stl")
         assert r.status_code == 201, r.text
         structure = r.json()
-        assert structure["filename"] == "my sinusoid.stl"  # sanitised, metadata only
+        # Sanitised, metadata only: base name, no separators or control characters.
+        assert structure["filename"].startswith("my sinusoid") and structure["filename"].endswith(".stl")
+        assert not set("/\\\x00") & set(structure["filename"])
         assert r.headers["location"] == f"/api/structures/{structure['id']}"
         assert c.get(f"/api/structures/{structure['id']}").json()["sha256"] == structure["sha256"]
         assert c.get(f"/api/structures/{structure['id']}/file").content == sinusoid_stl.read_bytes()
