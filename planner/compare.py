@@ -87,6 +87,9 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
         except ScenarioError as exc:
             skipped[name] = str(exc)
             continue
+        except Exception as exc:  # one broken planner must not cost the user the others
+            skipped[name] = f"failed: {type(exc).__name__}: {exc}"
+            continue
         compute = time.perf_counter() - t0
         coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model, max_step=0.5)
         done = coverage >= C_star
