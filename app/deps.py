@@ -16,11 +16,11 @@ from app.settings import Settings
 __all__ = ["get_settings", "get_store", "require_token", "errors", "ResourceId", "api_error"]
 
 _ERROR_TEXT = {
-    400: "Malformed request (e.g. a bad Last-Event-ID header).",
+    400: "Malformed request (a body that is not JSON, a bad Last-Event-ID header, a broken multipart body).",
     401: "Missing or wrong API token (only when the server has one configured).",
     404: "No such resource.",
     409: "The resource is not in a state that allows this (e.g. the plan has not succeeded).",
-    413: "The upload exceeds the size limit.",
+    413: "The request body or upload exceeds the size limit.",
     415: "Unsupported file type or content type.",
     422: "Invalid input; the message names the field.",
     429: "Too many queued jobs; retry later.",

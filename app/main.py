@@ -18,6 +18,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.jobs import JobStore, WorkerPool
+from app.limits import BodySizeLimit
 from app.routers import exports, health, plans, structures
 from app.settings import Settings
 
@@ -27,13 +28,14 @@ log = logging.getLogger("app")
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
-def _start_viewer(settings: Settings):
+def _start_viewer(settings: Settings, store: JobStore | None = None):
     """Viewer hook: start the live 3D viewer (:mod:`app.viewer`) beside the API.
 
     The viewer runs in this process on ``settings.viewer_port`` and follows the same events
     the API streams, over HTTP (``GET /api/plans/{id}/events``), so it shows exactly what
     any client sees. Returns an object with ``stop()``, or None (disabled, not installed,
-    or it failed to start -- the API keeps serving either way).
+    or it failed to start -- the API keeps serving either way). ``store`` lets the viewer read
+    the scenario of a plan submitted by another client (the REST status does not carry it).
     """
     if not settings.viewer:
         return None
@@ -45,7 +47,8 @@ def _start_viewer(settings: Settings):
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     try:
         return start_viewer(api_url=f"http://{host}:{settings.port}", host=settings.host, port=settings.viewer_port,
-                            token=settings.api_token, structure_dirs=[settings.structures_dir])
+                            token=settings.api_token, structure_dirs=[settings.structures_dir],
+                            store=store)
     except Exception:
         log.exception("the live viewer failed to start; the API keeps serving")
         return None
@@ -75,7 +78,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         if app.state.pool is not None:
             app.state.pool.start()
             supervisor = asyncio.create_task(_supervise(app.state.pool))
-        app.state.viewer = _start_viewer(settings)
+        app.state.viewer = _start_viewer(settings, store)
         try:
             yield
         finally:
@@ -103,6 +106,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     for router in (health.router, structures.router, plans.router, exports.router):
         app.include_router(router, prefix="/api")
     _install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes, exempt=("/api/structures",))
 
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:
@@ -138,6 +142,8 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 400 and detail == "There was an error parsing the body":
+            detail = "the request body is not valid JSON"
         return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)

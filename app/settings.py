@@ -40,6 +40,8 @@ class Settings(BaseSettings):
 
     max_upload_bytes: int = Field(200 * 1024 * 1024, ge=1)
     """Largest structure file accepted; enforced while the upload streams in (413)."""
+    max_request_bytes: int = Field(1024 * 1024, ge=1024)
+    """Largest JSON request body (plan submissions); 413 beyond. Uploads have their own limit."""
     allowed_extensions: Annotated[tuple[str, ...], NoDecode] = DEFAULT_EXTENSIONS
     """File extensions accepted for structure uploads (415 otherwise)."""
     parse_timeout_s: float = Field(120.0, gt=0)

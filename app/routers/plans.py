@@ -64,7 +64,7 @@ def _job_or_404(store: JobStore, job_id: str) -> dict:
              description="The body is a scenario (the CLI's scenario file with `structure: {\"id\": ...}`). "
                          "It is validated at once (422 naming the field); planning runs in a worker process. "
                          "Follow the job with `GET /plans/{id}` or `GET /plans/{id}/events`.",
-             responses=errors(404, 422, 429))
+             responses=errors(400, 404, 413, 422, 429))
 def submit_plan(body: ScenarioRequest, response: Response, settings: Settings = Depends(get_settings),
                 store: JobStore = Depends(get_store)) -> PlanAccepted:
     from planner.scenario import ScenarioError, load_scenario
