@@ -234,6 +234,9 @@ class InspectionViewer:
         """Render ticks that sent at least one update (for the bench)."""
         self._stop = threading.Event()
         self._follow_stop = threading.Event()
+        self._preview_wanted = threading.Event()
+        self._plan_generation = 0
+        """Bumped whenever a plan is opened; a preview that started before it is dropped."""
         self._lock = threading.RLock()
         self._threads: list[threading.Thread] = []
         self._structures: dict[str, dict] = {}
@@ -262,7 +265,8 @@ class InspectionViewer:
                                         show_share_button=False)
         self.server.on_client_connect(self._on_connect)
         self._build_gui()
-        for target, name in ((self._render_loop, "viewer-render"), (self._connect_loop, "viewer-connect")):
+        for target, name in ((self._render_loop, "viewer-render"), (self._connect_loop, "viewer-connect"),
+                             (self._preview_loop, "viewer-preview")):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
@@ -343,7 +347,7 @@ class InspectionViewer:
         with tabs.add_tab("Plan", icon="rocket"):
             self._structure_dd = gui.add_dropdown("Structure", ("(loading)",),
                                                   hint="Demo structures and uploaded ones")
-            self._structure_dd.on_update(lambda _: self._spawn(self._preview, name="preview"))
+            self._structure_dd.on_update(lambda _: self._preview_wanted.set())
             self._upload = gui.add_upload_button(
                 "Upload structure", icon="upload",
                 hint="Mesh (STL, OBJ, PLY, OFF, GLB) or point cloud (PLY, PCD, XYZ, PTS)")
@@ -360,6 +364,8 @@ class InspectionViewer:
                                                  "empty = automatic ring around the structure")
             self._n_landmarks = gui.add_number("Landmarks", 2000, min=10, max=500_000, step=10,
                                                hint="Number of oriented landmarks sampled on the surface")
+            for handle in (self._n_agents, self._starts_txt, self._n_landmarks):
+                handle.on_update(lambda _: self._preview_wanted.set())
             with gui.add_folder("Vehicle limits", expand_by_default=False):
                 from planner.scenario import VehicleLimits
 
@@ -486,7 +492,7 @@ class InspectionViewer:
                     self._refresh_structures()
                     self._refresh_plans()
                     self._status_md.content = "Choose a structure and a planner, then **Run plan**."
-                    self._preview()
+                    self._preview_wanted.set()
                     return
                 except Exception as exc:  # noqa: BLE001 - keep trying while the API warms up
                     log.warning("viewer: API not ready: %s", exc)
@@ -555,19 +561,41 @@ class InspectionViewer:
             scenario[scenario["planner"]] = section
         return scenario
 
+    def _preview_loop(self) -> None:
+        """One preview at a time, always of the latest choice: GUI changes only raise a flag,
+        so a burst of them (options replaced, then a value chosen) loads one structure."""
+        while not self._stop.is_set():
+            if not self._preview_wanted.wait(0.2):
+                continue
+            self._preview_wanted.clear()
+            try:
+                self._preview()
+            except Exception as exc:  # noqa: BLE001 - report in the panel, keep serving
+                log.exception("viewer preview failed")
+                self._notify("Preview failed", str(exc))
+
     def _preview(self) -> None:
         """Show the chosen structure (and its landmarks and starts) before any plan runs."""
-        if self._structure_id() is None or (self.state.status == "running"):
+        if self._structure_id() is None or self.state.status in ("running", "loading", "queued"):
             return
+        generation = self._plan_generation
         self._status_md.content = "Loading structure ..."
         scenario = self.scenario_from_gui()
+
+        def stale() -> bool:  # another choice or a plan came in meanwhile
+            return self._preview_wanted.is_set() or generation != self._plan_generation
+
         prob = self.problem_provider(scenario, False)
+        if stale():
+            return
         self._show_problem(prob, reset_camera=True)
         prob = self.problem_provider(scenario, True)
         with self._lock:
+            if stale():
+                return
             self.state = PlanState(origin=self._origin.copy(), trail_step=self._extent / 200)
             self.state.set_landmarks(prob.q)
-        self._show_problem(prob, reset_camera=False)
+            self._show_problem(prob, reset_camera=False)
         self._status_md.content = (f"**{len(prob.q)}** landmarks on the structure, "
                                    f"{len(prob.starts)} UAV start(s). Press **Run plan**.")
 
@@ -598,6 +626,7 @@ class InspectionViewer:
         beginning, so a plan opened mid-run or after it finished is caught up)."""
         self._follow_stop.set()
         self._follow_stop = threading.Event()
+        self._plan_generation += 1
         stop = self._follow_stop
         return self._spawn(self._follow, plan_id, scenario, stop, name=f"follow-{plan_id[:8]}")
 

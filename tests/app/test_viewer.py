@@ -130,7 +130,7 @@ def test_config_fields_read_defaults_and_docstrings():
     assert fields["v_max"].default == 3.0 and fields["v_max"].kind is float
     assert "speed" in fields["v_max"].doc.lower()
     assert _unit_of(fields["v_max"].doc) == "m/s"
-    assert _unit_of(fields["min_clearance"].doc) == ""  # "...from the structure, m." is ambiguous text
+    assert _unit_of(fields["min_clearance"].doc) == "m"
     assert set(fields) == {"v_max", "omega_max", "a_max", "min_clearance", "min_separation"}
 
 
