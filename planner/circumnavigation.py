@@ -63,6 +63,8 @@ __all__ = [
     "CircumnavigationRun",
     "simulate",
     "ring_gaps",
+    "ring_winding",
+    "gap_target",
     "random_circle_starts",
     "plan",
 ]
@@ -124,14 +126,16 @@ class CircumnavigationConfig:
     """Vertical speed between levels, m/s. Default 0.4 * vehicle.v_max."""
     gimbal_pitch_deg: float = 0.0
     """Camera pitch, degrees (negative looks down). The camera yaw faces the target."""
-    camera_half_fov_deg: float = 35.0
-    """Half field of view used to count landmarks as seen (coverage_fraction), degrees."""
-    view_range: float | None = None
-    """Largest distance at which a landmark counts as seen, m. Default 2 * D_star."""
+    C_star: float | None = None
+    """Coverage a landmark needs to count as seen when the trajectories are scored with
+    the scenario's perception model (coverage_fraction). Default: inspection.C_star, else 2."""
     radius_tolerance: float = 0.01
     """Converged when every | |y_i - x| - D* | <= radius_tolerance * D* ..."""
     spacing_tolerance: float = 0.01
-    """... and every |beta_i - 2 pi / N| <= spacing_tolerance * 2 pi / N (seed: 1 %)."""
+    """... and every |beta_i - 2 pi w / N| <= spacing_tolerance * 2 pi / N (seed: 1 %), w
+    the winding number of the ring (1 when the starts are in counterclockwise order of
+    their index; the seed's ROS starts wind twice and end as a regular pentagram, whose
+    vertices are still a regular pentagon)."""
     t_max: float = 600.0
     """Simulated time limit, s."""
     sample_dt: float | None = None
@@ -139,17 +143,16 @@ class CircumnavigationConfig:
 
     def validate(self) -> None:
         for name in ("kappa", "alpha", "varsigma0", "lambda_varsigma", "t_max", "laps",
-                     "radius_tolerance", "spacing_tolerance", "camera_half_fov_deg"):
+                     "radius_tolerance", "spacing_tolerance"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.alpha < TWO_PI, f"alpha: must be < 2 pi, got {self.alpha}")
         check(0 <= self.varsigma_inf < self.varsigma0,
               f"varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0, got {self.varsigma_inf}")
         check(self.min_access_interval >= 0,
               f"min_access_interval: must be >= 0, got {self.min_access_interval}")
-        check(self.camera_half_fov_deg < 90, f"camera_half_fov_deg: must be < 90, got {self.camera_half_fov_deg}")
         check(-90 <= self.gimbal_pitch_deg <= 90,
               f"gimbal_pitch_deg: must be in [-90, 90], got {self.gimbal_pitch_deg}")
-        for name in ("D_star", "y0_bound", "layer_spacing", "climb_speed", "view_range", "sample_dt"):
+        for name in ("D_star", "y0_bound", "layer_spacing", "climb_speed", "sample_dt", "C_star"):
             v = getattr(self, name)
             check(v is None or v > 0, f"{name}: must be > 0, got {v}")
         check(self.target is None or len(self.target) == 2,
@@ -177,7 +180,7 @@ class CircumnavigationRun:
     radius_error: np.ndarray
     """(T,) max over UAVs of | |y_i - x| - D* |, m"""
     spacing_error: np.ndarray
-    """(T,) max over UAVs of |beta_i - 2 pi / N|, rad"""
+    """(T,) max over UAVs of |beta_i - 2 pi w / N|, rad (w = :func:`ring_winding`)"""
     level: np.ndarray
     """(T,) index of the altitude level being flown (0 for a planar run)"""
     access_times: list[np.ndarray]
@@ -215,6 +218,17 @@ def ring_gaps(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     d = np.asarray(y, dtype=np.float64)[:, :2] - np.asarray(x, dtype=np.float64)[:2]
     ang = np.arctan2(d[:, 1], d[:, 0])
     return np.mod(np.roll(ang, -1) - ang, TWO_PI)
+
+
+def ring_winding(gaps: np.ndarray) -> int:
+    """How many times the ring 1 -> 2 -> ... -> N -> 1 winds around the target: ``gaps:
+    (N,)`` counterclockwise gaps (:func:`ring_gaps`), which sum to 2 pi times it."""
+    return max(1, int(round(float(np.sum(gaps)) / TWO_PI)))
+
+
+def gap_target(gaps: np.ndarray) -> float:
+    """Common value the gaps converge to (eq. 5.4b): ``2 pi w / N`` for winding ``w``."""
+    return TWO_PI * ring_winding(gaps) / len(gaps)
 
 
 def random_circle_starts(n: int, *, radius: float = 1.0, centre=(0.0, 0.0),
@@ -426,7 +440,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
         y = positions(t)
         gaps = ring_gaps(y, x) if N > 1 else np.array([TWO_PI])
         r_err = float(np.max(np.abs(np.linalg.norm(y - x, axis=1) - D)))
-        s_err = float(np.max(np.abs(gaps - gap_star)))
+        s_err = float(np.max(np.abs(gaps - gap_target(gaps))))
         return y, r_err, s_err, gaps
 
     def converged(r_err: float, s_err: float) -> bool:
@@ -588,3 +602,118 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
         t_converged=t_conv, accesses_before_convergence=acc_conv, level_done_times=level_done,
         t_end=t_now, completed=completed, stopped=stopped,
     )
+
+
+# --------------------------------------------------------------------------------------
+# Planner entry point
+# --------------------------------------------------------------------------------------
+
+
+def default_geometry(points: np.ndarray, cfg: CircumnavigationConfig, *, min_clearance: float,
+                     standoff: float | None = None) -> tuple[np.ndarray, float, list[float]]:
+    """Target axis, orbit radius and altitude levels for a structure.
+
+    ``points: (P, 3)`` structure vertices or points. Returns ``(target (2,), D_star,
+    altitudes)``; fields set in ``cfg`` win over the defaults documented there.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    target = np.asarray(cfg.target if cfg.target is not None else 0.5 * (lo[:2] + hi[:2]), dtype=np.float64)
+    r_max = float(np.max(np.linalg.norm(pts[:, :2] - target, axis=1)))
+    margin = max(standoff or 0.0, 2.0 * min_clearance, 1.0)
+    D = float(cfg.D_star) if cfg.D_star is not None else r_max + margin
+    if cfg.altitudes is not None:
+        levels = [float(z) for z in cfg.altitudes]
+    elif cfg.altitude is not None:
+        levels = [float(cfg.altitude)]
+    else:
+        spacing = cfg.layer_spacing or 0.5 * D
+        bottom = float(lo[2]) + max(min_clearance, 0.5 * spacing)
+        top = float(hi[2])
+        count = max(1, int(math.ceil((top - bottom) / spacing)) + 1) if top > bottom else 1
+        levels = [bottom + k * spacing for k in range(count)] if count > 1 else [max(bottom, 0.5 * (lo[2] + hi[2]))]
+    return target, D, levels
+
+
+def _thin(n: int, cap: int) -> np.ndarray:
+    """Indices of at most ``cap`` evenly spread samples out of ``n`` (first and last kept)."""
+    if n <= cap:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, cap).round().astype(int))
+
+
+def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
+    """Plan a circumnavigation of ``problem`` (a :class:`planner.plan.PlanningProblem`).
+
+    The UAVs take off from their starts, spiral out to the orbit of radius ``D_star``
+    about the target axis, spread into a balanced polygon and fly the altitude levels in
+    order. The trajectories are scored with the scenario's perception model like every
+    other planner's (:func:`planner.evaluation.cumulated_coverage`).
+    """
+    from planner.evaluation import cumulated_coverage
+    from planner.orbit import min_separation
+    from planner.perception import make_perception
+
+    t0 = time.perf_counter()
+    scenario = problem.scenario
+    cfg = config_from_dict(CircumnavigationConfig, scenario.section("circumnavigation"), "circumnavigation")
+    vehicle = scenario.vehicle
+    model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
+    standoff = getattr(model, "standoff", None) or getattr(getattr(model, "config", None), "standoff_m", None)
+    target, D, levels = default_geometry(problem.structure.coordinates, cfg,
+                                         min_clearance=vehicle.min_clearance, standoff=standoff)
+    r_struct = float(np.max(np.linalg.norm(problem.structure.coordinates[:, :2] - target, axis=1)))
+    if D < r_struct + vehicle.min_clearance - 1e-9:
+        raise ScenarioError(f"circumnavigation.D_star: {D:.2f} m is within vehicle.min_clearance = "
+                            f"{vehicle.min_clearance} m of the structure (its radius about the target is "
+                            f"{r_struct:.2f} m)")
+    cfg.D_star = D
+    climb = cfg.climb_speed or 0.4 * vehicle.v_max
+    check(climb < vehicle.v_max, f"circumnavigation.climb_speed: must be < vehicle.v_max = {vehicle.v_max}")
+    # horizontal speed D * omega and climb speed together stay within v_max
+    omega_max = math.sqrt(vehicle.v_max ** 2 - climb ** 2) / D
+    run = simulate(problem.starts, config=cfg, target=target, altitudes=levels, climb_speed=climb,
+                   omega_max=omega_max, progress=progress, should_stop=should_stop)
+    trajectories = [AgentTrajectory(t=run.t.copy(), p=run.p[i], n=run.n[i], mode=run.mode[i])
+                    for i in range(len(run.p))]
+    C_star = cfg.C_star or float(scenario.section("inspection").get("C_star", 2.0))
+    coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
+    surface = problem.surface
+    agents = []
+    for i, tr in enumerate(trajectories):
+        clear = float(surface.segment_min_distance(tr.p[:-1], tr.p[1:]).min()) if len(tr.p) > 1 else \
+            float(surface.distance(tr.p).min())
+        agents.append({"id": i, "cloud_accesses": int(len(run.access_times[i])),
+                       "bearing_measurements": int(len(run.measurement_times[i])),
+                       "path_length_m": tr.path_length, "flight_time_s": float(tr.t[-1] - tr.t[0]),
+                       "min_clearance_m": clear})
+    keep = _thin(len(run.t), 4000)
+    history = {"t": run.t[keep], "radius_error": run.radius_error[keep],
+               "spacing_error": run.spacing_error[keep], "beta": run.beta[keep], "level": run.level[keep]}
+    completed = bool(run.completed and not run.stopped)
+    min_sep = min_separation(trajectories)
+    warnings = []
+    if min_sep is not None and min_sep < vehicle.min_separation:
+        # the seed's controller has no collision avoidance (its ch. 5 names it future work)
+        warnings.append(f"UAVs come {min_sep:.2f} m close, below vehicle.min_separation = "
+                        f"{vehicle.min_separation} m, while converging to the orbit")
+    return PlanResult(
+        planner="circumnavigation", completed=completed,
+        t_complete=float(run.t_end) if completed else None, n_landmarks=len(problem.q),
+        coverage_fraction=float(np.mean(coverage >= C_star)), wall_time_s=time.perf_counter() - t0,
+        agents=agents, min_separation_m=min_sep, history=history,
+        trajectories=trajectories,
+        extra={
+            "circumnavigation": {
+                "rule": cfg.rule, "D_star_m": D, "target_xy_m": target.tolist(), "altitudes_m": levels,
+                "kappa": cfg.kappa, "alpha": cfg.alpha, "omega_max_rad_s": omega_max,
+                "t_converged_s": run.t_converged, "accesses_before_convergence": run.accesses_before_convergence,
+                "level_done_times_s": run.level_done_times, "C_star": C_star,
+                "final_radius_error_m": float(run.radius_error[-1]),
+                "final_spacing_error_rad": float(run.spacing_error[-1]),
+            },
+            "cloud_access_events": [{"t": e["t"], "agent": e["agent"], "reason": e["reason"]}
+                                    for e in run.access_log[:20000]],
+            "landmark_coverage": coverage.tolist(),
+            "warnings": warnings,
+        })
