@@ -176,20 +176,35 @@ class _ProgressBar:
 
 
 def _add_export(sub) -> None:
-    p = sub.add_parser("export", help="write autopilot missions from a plan folder")
+    p = sub.add_parser("export", help="validate and write autopilot missions from a plan folder")
     p.add_argument("dir", help="folder written by `plan`")
-    p.add_argument("--format", required=True, help="plan | waypoints | kmz | litchi | csv | json")
-    p.add_argument("--home", required=True, help="LAT,LON,ALT of the local origin (degrees, metres)")
-    p.add_argument("--out", help="output file or folder (default: DIR/export)")
-    p.add_argument("--firmware", choices=["px4", "ardupilot"], default="px4")
+    p.add_argument("--format", required=True, choices=["plan", "waypoints", "kmz", "litchi", "csv", "json"],
+                   help="QGroundControl .plan | MAVLink .waypoints | DJI WPML .kmz | Litchi CSV | local csv | json")
+    p.add_argument("--home", help="LAT,LON,ALT of the local origin (degrees, metres; not needed for csv/json)")
+    p.add_argument("--out", help="output file or folder (default: DIR/export); a zip when there are several files")
+    p.add_argument("--firmware", choices=["px4", "ardupilot"], default="px4", help="target of .plan / .waypoints")
+    p.add_argument("--mission", help="JSON file with MissionConfig overrides (tolerances, altitudes, geofence, "
+                                     "max_sortie_time, ...)")
     p.set_defaults(func=_cmd_export)
 
 
 def _cmd_export(args) -> int:
     from planner.export import export_plan_dir
 
-    written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home), out=args.out,
-                              firmware=args.firmware)
+    overrides = None
+    if args.mission:
+        try:
+            overrides = json.loads(Path(args.mission).read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise UserError(f"--mission {args.mission}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        if not isinstance(overrides, dict):
+            raise UserError(f"--mission {args.mission}: must be a JSON object")
+    figures: list = []
+    written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home) if args.home else None,
+                              out=args.out, firmware=args.firmware, mission=overrides, figures=figures)
+    for f in figures:
+        sys.stderr.write(f"UAV {f['uav']}: {f['waypoints']} waypoints, {f['photos']} photos, {f['sorties']} "
+                         f"sortie(s), flight time {f['flight_time_s']:.0f} s, path {f['path_length_m']:.0f} m\n")
     for path in written:
         print(path)
     return 0

@@ -336,6 +336,11 @@ class Mission:
                   if isinstance(getattr(self, f.name), np.ndarray) and f.name != "home"}
         return dataclasses.replace(self, **arrays)
 
+    def flown_waypoints(self) -> np.ndarray:
+        """Indices of the airborne waypoints (all but the ``home`` / ``land`` ground points):
+        what formats that take off and land by themselves (DJI, Litchi) are given."""
+        return np.flatnonzero(~np.isin(self.kind, (HOME, LAND)))
+
     def airborne_leg(self) -> np.ndarray:
         """``(W,) bool``: the leg ending at each waypoint is flown (not a ground wait)."""
         out = np.ones(len(self.p), dtype=bool)

@@ -125,6 +125,11 @@ def mission_items(sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np
     return items
 
 
+def limits(firmware: str) -> FormatLimits:
+    """The firmware's mission limits (:data:`FIRMWARE_LIMITS`)."""
+    return FIRMWARE_LIMITS[check_firmware(firmware)]
+
+
 def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
     """Number of items the autopilot stores for ``sortie`` (ArduPilot also stores home)."""
     zeros = np.zeros(len(sortie))

@@ -17,18 +17,11 @@ from __future__ import annotations
 import math
 
 from planner.export import _mavlink
-from planner.trajectory import FormatLimits, Mission, MissionConfig
+from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
+from planner.trajectory import Mission, MissionConfig
 
 EXTENSION = "waypoints"
 PER_SORTIE = True
-
-
-def limits(firmware: str) -> FormatLimits:
-    return _mavlink.FIRMWARE_LIMITS[_mavlink.check_firmware(firmware)]
-
-
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
-    return _mavlink.item_count(sortie, firmware=firmware, config=config)
 
 
 def _num(x: float, decimals: int) -> str:
@@ -37,13 +30,11 @@ def _num(x: float, decimals: int) -> str:
 
 
 def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
-    lat, lon, h = geo.geodetic(sortie.p)
-    hlat, hlon, hh = geo.geodetic(sortie.home[None])
-    rel = h - hh[0]
+    lat, lon, rel, home = geo.relative(sortie)
     items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)
     rows = ["QGC WPL 110",
             "\t".join(["0", "1", str(_mavlink.MAV_FRAME_GLOBAL), str(_mavlink.NAV_WAYPOINT), "0", "0", "0", "0",
-                       _num(hlat[0], 10), _num(hlon[0], 10), _num(hh[0], 4), "1"])]
+                       _num(home[0], 10), _num(home[1], 10), _num(home[2], 4), "1"])]
     for seq, item in enumerate(items, start=1):
         p = item.params
         rows.append("\t".join([str(seq), "0", str(item.frame), str(item.command),

@@ -30,18 +30,11 @@ import math
 import numpy as np
 
 from planner.export import _mavlink
-from planner.trajectory import FormatLimits, Mission, MissionConfig
+from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
+from planner.trajectory import Mission, MissionConfig
 
 EXTENSION = "plan"
 PER_SORTIE = True
-
-
-def limits(firmware: str) -> FormatLimits:
-    return _mavlink.FIRMWARE_LIMITS[_mavlink.check_firmware(firmware)]
-
-
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
-    return _mavlink.item_count(sortie, firmware=firmware, config=config)
 
 
 def _null_nan(x: float):
@@ -51,9 +44,7 @@ def _null_nan(x: float):
 
 def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
     """The ``.plan`` file of one sortie; ``geo`` is a :class:`planner.export.GeoReference`."""
-    lat, lon, h = geo.geodetic(sortie.p)
-    _, _, h_home = geo.geodetic(sortie.home[None])
-    rel = h - h_home[0]
+    lat, lon, rel, home = geo.relative(sortie)
     items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)
     out_items = []
     for seq, item in enumerate(items, start=1):
@@ -70,7 +61,6 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
             entry["Altitude"] = float(item.params[6])
             entry["AMSLAltAboveTerrain"] = None
         out_items.append(entry)
-    home_lat, home_lon, _ = geo.geodetic(sortie.home[None])
     speed = float(np.max(sortie.speed)) if len(sortie.speed) else 1.0
     polygons = []
     if config.geofence is not None:
@@ -89,7 +79,7 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
             "cruiseSpeed": speed,
             "hoverSpeed": speed,
             "globalPlanAltitudeMode": 1,
-            "plannedHomePosition": [float(home_lat[0]), float(home_lon[0]), float(h_home[0])],
+            "plannedHomePosition": [float(home[0]), float(home[1]), float(home[2])],
             "items": out_items,
         },
         "geoFence": {"circles": [], "polygons": polygons, "version": 2},

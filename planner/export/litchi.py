@@ -1,0 +1,67 @@
+"""Litchi mission CSV (Litchi Mission Hub "Import CSV"), one file per sortie.
+
+Header and columns as Litchi documents them::
+
+    latitude,longitude,altitude(m),heading(deg),curvesize(m),rotationdir,gimbalmode,
+    gimbalpitchangle,actiontype1,actionparam1,...,actiontype15,actionparam15,altitudemode,
+    speed(m/s),poi_latitude,poi_longitude,poi_altitude(m),poi_altitudemode,
+    photo_timeinterval,photo_distinterval
+
+One row per airborne waypoint (the point above home after take-off ... the return above
+home; Litchi takes off and lands itself). ``altitude`` is relative to the take-off point
+(``altitudemode`` 0), ``heading`` the compass heading in [0, 360), ``curvesize`` 0 (straight
+legs, as validated), ``gimbalmode`` 2 (interpolate the pitch between waypoints),
+``speed`` the cruise speed of the leg that leaves the waypoint. Actions: ``0`` stay
+(milliseconds) when the mission holds, ``1`` take a photo. No POI, no interval photos.
+
+Limits (DJI waypoint missions that Litchi flies): at most 99 waypoints, legs of at most
+2000 m, speeds up to 15 m/s, altitudes in [-200, 500] m.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.trajectory import FormatLimits, Mission, MissionConfig, compass_heading_deg
+
+EXTENSION = "csv"
+PER_SORTIE = True
+N_ACTIONS = 15
+HEADER = ",".join(
+    ["latitude", "longitude", "altitude(m)", "heading(deg)", "curvesize(m)", "rotationdir", "gimbalmode",
+     "gimbalpitchangle"]
+    + [f"action{kind}{i}" for i in range(1, N_ACTIONS + 1) for kind in ("type", "param")]
+    + ["altitudemode", "speed(m/s)", "poi_latitude", "poi_longitude", "poi_altitude(m)", "poi_altitudemode",
+       "photo_timeinterval", "photo_distinterval"])
+ACTION_STAY, ACTION_PHOTO = 0, 1
+LIMITS = FormatLimits(name="Litchi", max_items=99, max_leg_length=2000.0, max_speed=15.0,
+                      altitude_range=(-200.0, 500.0))
+
+
+def limits(firmware: str) -> FormatLimits:
+    return LIMITS
+
+
+def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+    return len(sortie.flown_waypoints())
+
+
+def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+    lat, lon, rel, _ = geo.relative(sortie)
+    idx = sortie.flown_waypoints()
+    heading = compass_heading_deg(sortie.heading)
+    pitch = np.clip(np.degrees(sortie.pitch), -90.0, 30.0)
+    rows = [HEADER]
+    for j, k in enumerate(idx):
+        nxt = idx[j + 1] if j + 1 < len(idx) else k
+        speed = float(np.clip(sortie.speed[nxt], 0.1, LIMITS.max_speed)) if nxt != k else 0.0
+        actions = []
+        if sortie.hold[k] > 0:
+            actions.append((ACTION_STAY, int(round(min(sortie.hold[k], 32.767) * 1000))))
+        if sortie.photo[k]:
+            actions.append((ACTION_PHOTO, 0))
+        actions += [(-1, 0)] * (N_ACTIONS - len(actions))
+        rows.append(",".join([f"{lat[k]:.10f}", f"{lon[k]:.10f}", f"{rel[k]:.3f}", f"{heading[k]:.2f}", "0", "0",
+                              "2", f"{pitch[k]:.2f}", *(f"{a},{p}" for a, p in actions), "0", f"{speed:.3f}",
+                              "0", "0", "0", "0", "-1", "-1"]))
+    return ("\n".join(rows) + "\n").encode("ascii")
