@@ -182,6 +182,11 @@ def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
     return out / _norm(out)[:, None]
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v: (N, 3)`` scaled to unit length."""
+    return v / np.maximum(_norm(v), 1e-12)[:, None]
+
+
 def _any_orthogonal(n: np.ndarray) -> np.ndarray:
     """A unit vector orthogonal to the unit vector ``n: (3,)``."""
     other = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
@@ -284,10 +289,12 @@ class InspectionTeam:
         self._vis_t = np.full(N, -np.inf)
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
-        # Optimal poses, pushed out of the structure (and above the floor) where needed.
-        p_star, n_star = model.optimal_pose(self.q, self.m)
-        self.p_star = self._safe_points(np.asarray(p_star, dtype=np.float64))
-        self.n_star = np.asarray(n_star, dtype=np.float64)
+        # Target poses of the pose mode: the model's optimal poses, made safe and visible.
+        self.p_star, self.n_star, self.star_value = self._target_poses()
+        unreachable = np.flatnonzero(self.star_value <= 0)
+        if len(unreachable):
+            self.warnings.append(f"{len(unreachable)} landmarks have no safe pose that perceives them "
+                                 f"(e.g. {unreachable[:5].tolist()}); the inspection cannot complete")
         self._star_tree = cKDTree(self.p_star)
         self._roadmap = roadmap
         self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
@@ -496,7 +503,9 @@ class InspectionTeam:
         if self._roadmap is None:
             from planner.roadmap import Roadmap
 
-            self._roadmap = Roadmap.build(self.surface, clearance=self.d_safe,
+            # Edges keep min_clearance (plus half the sample buffer); path ends sit at the
+            # full sample safety distance, so their first legs can pass the check.
+            self._roadmap = Roadmap.build(self.surface, clearance=self.vehicle.min_clearance + 0.5 * self.buffer,
                                           spacing=self.config.roadmap_spacing, floor=self.floor)
         return self._roadmap
 
@@ -587,6 +596,68 @@ class InspectionTeam:
             speed[~np.isfinite(dist)] = 0.0
             push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
         return push
+
+    def _target_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose-mode targets ``p*, n*: (M, 3)`` and their perception ``(M,)``.
+
+        Start from the model's optimal pose (seed P3: perception 1). Where the safety
+        distance or the floor moves it, the camera is re-aimed at the landmark. Where the
+        result perceives the landmark poorly (the pose is hidden behind another part of
+        the structure, or pushed too far), poses on a cone of tilted viewing directions at
+        the same standoff are tried and the best safe one is kept, so that every landmark
+        the vehicles can see at all has a reachable target (Theorem 7.2 needs one).
+        """
+        q, m = self.q, self.m
+        p0, n0 = self.model.optimal_pose(q, m)
+        p0 = np.asarray(p0, dtype=np.float64)
+        n0 = np.asarray(n0, dtype=np.float64)
+        standoff = _norm(p0 - q)
+        p_star = self._safe_points(p0)
+        moved = _norm(p_star - p0) > 1e-9
+        n_star = n0.copy()
+        if moved.any():
+            n_star[moved] = _unit(q[moved] - p_star[moved])
+        value = self._pair_value(p_star, n_star, q, m)
+        poor = np.flatnonzero(value < 0.9)
+        if len(poor):
+            # Tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w).
+            u = np.cross(m[poor], np.where(np.abs(m[poor, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+            u = _unit(u)
+            w = np.cross(m[poor], u)
+            tilt = np.radians(np.repeat([15.0, 30.0, 45.0, 60.0, 75.0], 8))
+            azim = np.tile(np.arange(8) * np.pi / 4, 5)
+            ct, st = np.cos(tilt)[None, :, None], np.sin(tilt)[None, :, None]
+            dirs = ct * m[poor, None, :] + st * (np.cos(azim)[None, :, None] * u[:, None, :]
+                                                 + np.sin(azim)[None, :, None] * w[:, None, :])
+            K = dirs.shape[1]
+            qq = np.repeat(q[poor], K, axis=0)
+            mm = np.repeat(m[poor], K, axis=0)
+            cand = self._safe_points(qq + np.repeat(standoff[poor], K)[:, None] * dirs.reshape(-1, 3))
+            cand_n = _unit(qq - cand)
+            val = self._pair_value(cand, cand_n, qq, mm).reshape(len(poor), K)
+            best = np.argmax(val, axis=1)
+            better = val[np.arange(len(poor)), best] > value[poor]
+            pick = poor[better]
+            flat = np.flatnonzero(better) * K + best[better]
+            p_star[pick], n_star[pick], value[pick] = cand[flat], cand_n[flat], val[better, best[better]]
+        return p_star, n_star, value
+
+    def _pair_value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, chunk: int = 128) -> np.ndarray:
+        """Perception of aligned pairs ``(p[k], n[k]) -> (q[k], m[k])``, ``(K,)``, with
+        line of sight for occluding models (one batch of rays)."""
+        visible = None
+        if self._occludes_model():
+            visible = np.asarray(self.surface.visible(p, q, target_margin=getattr(
+                getattr(self.model, "config", None), "occlusion_margin_m", 1e-3)), dtype=bool)
+        out = np.empty(len(p))
+        for s in range(0, len(p), chunk):
+            e = min(s + chunk, len(p))
+            kw = {} if visible is None else {"visible": np.diag(visible[s:e])}
+            out[s:e] = np.diagonal(self.model.value(p[s:e], n[s:e], q[s:e], m[s:e], **kw))
+        return out
+
+    def _occludes_model(self) -> bool:
+        return bool(getattr(self.model, "occludes", False)) and self.surface is not None
 
     def _safe_points(self, pts: np.ndarray) -> np.ndarray:
         """Push points ``(K, 3)`` out to the sample safety distance and above the floor."""

@@ -126,10 +126,14 @@ class Roadmap:
         k = min(k_connect, K)
         ends = []
         for end in (a, b):
-            dist, idx = tree.query(end, k=k)
-            idx = np.atleast_1d(idx)
-            dist = np.atleast_1d(dist)
-            ok = self.segments_clear(end[None], self.nodes[idx])
+            # Nearest nodes first; in a recess of the structure look further out.
+            for kk in (k, min(8 * k, K)):
+                dist, idx = tree.query(end, k=kk)
+                idx = np.atleast_1d(idx)
+                dist = np.atleast_1d(dist)
+                ok = self.segments_clear(end[None], self.nodes[idx])
+                if ok.any() or kk == K:
+                    break
             if not ok.any():
                 raise RoadmapError(f"roadmap: no clear connection from {np.round(end, 2).tolist()} to the roadmap")
             ends.append((idx[ok], dist[ok]))
