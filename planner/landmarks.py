@@ -485,8 +485,18 @@ def _filter(height_band, drop_downward_below, region):
 
 
 def _voxel_down(p: np.ndarray, size: float, normals: np.ndarray | None = None):
-    """Centroid of the points in each occupied voxel (deterministic order)."""
+    """Centroids of ``p: (P, 3)`` per occupied voxel of side ``size`` (deterministic order).
+
+    With ``normals: (P, 3)`` (oriented), points are also grouped by the signed axis their
+    normal is closest to, so the two faces of a part thinner than a voxel (a blade tip)
+    stay two samples with opposite normals instead of one centroid in the middle.
+    Returns ``(centroids (K, 3), mean unit normals (K, 3) or None)``.
+    """
     key = np.floor((p - p.min(axis=0)) / size).astype(np.int64)
+    if normals is not None:
+        axis = np.argmax(np.abs(normals), axis=1)
+        side = 2 * axis + (normals[np.arange(len(p)), axis] < 0)
+        key = np.column_stack([key, side])
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     out = np.stack([np.bincount(inv, weights=p[:, i]) for i in range(3)], axis=1) / cnt[:, None]
@@ -494,11 +504,7 @@ def _voxel_down(p: np.ndarray, size: float, normals: np.ndarray | None = None):
         return out, None
     n = np.stack([np.bincount(inv, weights=normals[:, i]) for i in range(3)], axis=1)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
-    # Opposite normals in one voxel (a thin part) cancel; keep the first point's then.
-    first = np.zeros(len(cnt), dtype=np.int64)
-    first[inv[::-1]] = np.arange(len(inv))[::-1]
-    n = np.where(norm > 1e-6 * cnt[:, None], n / np.maximum(norm, 1e-300), normals[first])
-    return out, n
+    return out, n / np.maximum(norm, 1e-300)
 
 
 def estimate_normals(points: np.ndarray, radius: float, *, max_nn: int = 30) -> np.ndarray:
@@ -517,20 +523,25 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
     """Flip ``normals (P, 3)`` of ``points (P, 3)`` (point spacing about ``spacing``) so that
     they point out of the scanned object.
 
-    At a few voxel sizes (fine to coarse), the occupied voxels, dilated once to close
-    sampling gaps, split free space into the exterior (flood-filled from the border) and
-    enclosed cells. A normal is outward when a step along it lands in the exterior and a
-    step against it lands in an enclosed cell (never in the occupied shell, whose cells say
-    nothing). Points no scale decides (parts thinner than the shell, open sheets) point
-    away from the centroid of their wider neighbourhood, and failing that keep a
-    non-negative z.
+    At a few voxel sizes (fine to coarse), the occupied voxels (dilated once at the coarser
+    sizes to close sampling gaps) split free space into the exterior (flood-filled from the
+    border) and enclosed cells. From each point a ray is marched both ways along its normal
+    to the first free cell: the normal is outward when that cell is exterior ahead and
+    enclosed behind. A leaking shell only joins enclosed cells to the exterior, which leaves
+    points undecided rather than wrong. Points no scale decides (parts thinner than a cell,
+    open sheets) point away from the centroid of their neighbourhood, and failing that keep
+    a non-negative z.
     """
     p, n = points, normals.copy()
     lo = p.min(axis=0)
     extent = p.max(axis=0) - lo
     decided = np.zeros(len(p), dtype=bool)
     pad = 3
-    for factor in (2.0, 3.5, 6.0, 10.0):
+    march = np.arange(0.75, 8.01, 0.5)  # ray steps, in cells
+    for factor, dilate in ((1.5, False), (2.0, False), (2.0, True), (3.5, True), (6.0, True), (10.0, True)):
+        rest = np.flatnonzero(~decided)
+        if not len(rest):
+            break
         size = factor * float(spacing)
         shape = np.ceil(extent / size).astype(int) + 2 * pad + 1
         if np.prod(shape.astype(float)) > max_cells:
@@ -538,30 +549,31 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
         idx = np.floor((p - lo) / size).astype(int) + pad
         occ = np.zeros(shape, dtype=bool)
         occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        occ = ndimage.binary_dilation(occ, iterations=1)
+        if dilate:
+            occ = ndimage.binary_dilation(occ, iterations=1)
         labels, _ = ndimage.label(~occ)
         # 0 = occupied shell, 1 = exterior, 2 = enclosed
         state = np.where(occ, 0, np.where(labels == labels[0, 0, 0], 1, 2)).astype(np.int8)
         if not (state == 2).any():
             continue
-        rest = np.flatnonzero(~decided)
 
-        def state_at(x):
-            j = np.clip(np.floor((x - lo) / size).astype(int) + pad, 0, shape - 1)
-            return state[j[:, 0], j[:, 1], j[:, 2]]
+        def first_free(x, d):
+            """State of the first free cell along ``x + t d`` (t in cells), 0 if none."""
+            xs = (x[:, None, :] - lo + march[None, :, None] * size * d[:, None, :]) / size
+            j = np.clip(np.floor(xs).astype(int) + pad, 0, shape - 1)
+            st = state[j[..., 0], j[..., 1], j[..., 2]]
+            hit = st != 0
+            return np.where(hit.any(axis=1), st[np.arange(len(st)), np.argmax(hit, axis=1)], 0)
 
-        for step in (2.5, 4.0, 6.0):
-            if not len(rest):
-                break
-            plus = state_at(p[rest] + step * size * n[rest])
-            minus = state_at(p[rest] - step * size * n[rest])
+        for chunk in np.array_split(rest, max(1, len(rest) // 200_000)):
+            plus = first_free(p[chunk], n[chunk])
+            minus = first_free(p[chunk], -n[chunk])
             out_ = (plus == 1) & (minus == 2)
             in_ = (plus == 2) & (minus == 1)
-            n[rest[in_]] *= -1
-            decided[rest[out_ | in_]] = True
-            rest = rest[~(out_ | in_)]
-        if decided.all():
-            break
+            n[chunk[in_]] *= -1
+            decided[chunk[out_ | in_]] = True
+    if not decided.all():
+        decided = _orient_by_rays(p, n, decided, spacing=float(spacing))
     rest = np.flatnonzero(~decided)
     if len(rest):
         tree = cKDTree(p)
@@ -574,6 +586,38 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
         flip = np.where(clear, side < 0, n[rest, 2] < 0)
         n[rest[flip]] *= -1
     return n
+
+
+def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacing: float,
+                    max_steps: int = 60) -> np.ndarray:
+    """Orient the undecided normals of ``p: (P, 3)`` by looking along them: a ray marched
+    from the point (points act as balls of radius 1.5 ``spacing``) reaches the far face of its
+    own part soon when it goes inward and escapes, or meets something farther away, when it
+    goes outward. Flips ``n (P, 3)`` in place; returns the new ``decided (P,)`` mask.
+    Faces closer together than half the spacing stay undecided."""
+    decided = decided.copy()
+    rest = np.flatnonzero(~decided)
+    if not len(rest):
+        return decided
+    tree = cKDTree(p)
+    rho = 1.5 * float(spacing)  # Poisson-like samples leave gaps up to ~spacing
+    steps = np.arange(1.5, 1.5 + 0.5 * max_steps, 0.5) * rho
+    first = {}
+    for sign in (1.0, -1.0):
+        t_hit = np.full(len(rest), np.inf)
+        for t in steps:
+            open_ = np.flatnonzero(~np.isfinite(t_hit))
+            if not len(open_):
+                break
+            x = p[rest[open_]] + (sign * t) * n[rest[open_]]
+            d, _ = tree.query(x, distance_upper_bound=rho)
+            t_hit[open_[np.isfinite(d)]] = t
+        first[sign] = t_hit
+    out_ = np.isfinite(first[-1.0]) & (first[-1.0] * 2.0 <= first[1.0])
+    in_ = np.isfinite(first[1.0]) & (first[1.0] * 2.0 <= first[-1.0])
+    n[rest[in_]] *= -1
+    decided[rest[out_ | in_]] = True
+    return decided
 
 
 def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
@@ -590,12 +634,20 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
     else:
         r = np.sqrt(_YIELD * area_est / (1.05 * count))
     r = max(r, base)
+    # Normals are estimated and oriented on a fine copy of the cloud (finer than the
+    # candidates, so thin parts still show two faces), once for every attempt.
+    fine_size = max(base, r / 6.0)
+    fine, fine_n = _voxel_down(p, fine_size) if fine_size > base * 1.0001 else (p, None)
+    if fine_n is None and structure.normals is not None and fine is p:
+        fine_n = structure.normals
+    elif structure.normals is not None:
+        _, j = cKDTree(p).query(fine)
+        fine_n = structure.normals[j]
+    if fine_n is None:
+        fine_n = estimate_normals(fine, radius=3.0 * fine_size)
+    fine_n = orient_outward(fine, fine_n, spacing=fine_size)
     for _attempt in range(5):
-        cand, cand_n = _voxel_down(p, r / 2.5, structure.normals)
-        cand_spacing = max(r / 2.5, base)
-        if cand_n is None:
-            cand_n = estimate_normals(cand, radius=3.0 * cand_spacing)
-        cand_n = orient_outward(cand, cand_n, spacing=cand_spacing)
+        cand, cand_n = _voxel_down(fine, max(r / 2.5, fine_size), fine_n)
         ok = keep_fn(cand, cand_n)
         q, m = cand[ok], cand_n[ok]
         kept = _poisson_select(q, r, rng)
