@@ -8,6 +8,10 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``export DIR --format FMT --home LAT,LON,ALT [--out OUT] [--firmware px4|ardupilot]``;
 - ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
 - ``serve [--host H] [--port P] [--viewer-port V] [--data-dir D]`` -- the web app;
+- ``agent --repository redis://H:P/N --mission ID --agent I SCENARIO.json`` -- one UAV of a
+  distributed chapter 7 inspection as its own process (planner.agent);
+- ``observe --repository redis://H:P/N --mission ID SCENARIO.json`` -- rebuild the true
+  coverage of a distributed inspection from the published poses (planner.observer);
 
 Bad input exits non-zero with one line on stderr (``error: ...``); never a traceback.
 """
@@ -272,6 +276,114 @@ def _cmd_serve(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ agent / observe
+
+
+def _add_distributed_args(p) -> None:
+    p.add_argument("scenario", help="inspection scenario JSON file (every process of a mission uses the same)")
+    p.add_argument("--repository", required=True, help="Redis URL of the shared repository, redis://HOST:PORT/DB")
+    p.add_argument("--mission", required=True, help="mission id (several missions can share one server)")
+
+
+def _add_agent(sub) -> None:
+    p = sub.add_parser("agent", help="run one UAV of a distributed chapter 7 inspection as this process")
+    _add_distributed_args(p)
+    p.add_argument("--agent", type=int, required=True, help="index of the agent in the scenario's starts (0-based)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1 = real time; 'inf' = flat out)")
+    p.add_argument("--start-delay", type=float, default=0.0, help="wall seconds to wait before starting")
+    p.add_argument("--publish-interval", type=float, default=0.5, help="simulated s between pose batches")
+    p.add_argument("--report", default=None, help="write this agent's report (JSON) to this file")
+    p.set_defaults(func=_cmd_agent)
+
+
+def _distributed_errors():
+    import redis
+
+    from planner.cloud import CloudError
+
+    return (CloudError, redis.RedisError)
+
+
+def _cmd_agent(args) -> int:
+    import signal
+
+    from planner.agent import AgentOptions, load_problem, open_mission, run_agent
+
+    problem, config, model, floor = load_problem(args.scenario)
+    options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay,
+                           publish_interval=args.publish_interval)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        options.validate()
+        repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
+                            n_agents=len(problem.starts), dt=config.dt)
+        report = run_agent(problem, config, model, repo, args.agent, options, floor=floor,
+                           should_stop=lambda: bool(stop))
+    except _distributed_errors() as exc:
+        raise UserError(str(exc)) from None
+    if args.report:
+        Path(args.report).write_text(json.dumps(report.to_dict(), indent=1))
+    print(f"agent {report.agent}: {report.state} at local t = {report.t_local:.1f} s, "
+          f"{len(report.accesses)} cloud accesses, wall {report.wall_time_s:.2f} s")
+    return 0 if report.state == "done" else 1
+
+
+def _add_observe(sub) -> None:
+    p = sub.add_parser("observe", help="follow a distributed inspection: true coverage, invariant, progress events")
+    _add_distributed_args(p)
+    p.add_argument("--timeout", type=float, default=3600.0, help="give up after this many wall seconds")
+    p.add_argument("--events", default=None,
+                   help="write the progress events as JSON lines to this file ('-' = stdout)")
+    p.add_argument("--publish", action="store_true",
+                   help="also append the progress events to the Redis stream inspection:{ID}:progress")
+    p.add_argument("--interval", type=float, default=0.5, help="wall seconds between progress events")
+    p.add_argument("--lost-after", type=float, default=5.0, help="heartbeat age (s) after which an agent is lost")
+    p.add_argument("--out", default=None, help="write the mission summary (JSON) to this file")
+    p.set_defaults(func=_cmd_observe)
+
+
+def _cmd_observe(args) -> int:
+    from planner.agent import load_problem, open_mission
+    from planner.observer import MissionObserver
+
+    problem, config, model, _ = load_problem(args.scenario)
+    try:
+        repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
+                            n_agents=len(problem.starts), dt=config.dt)
+        observer = MissionObserver(repo, problem.q, problem.m, model, config.C_star,
+                                   n_agents=len(problem.starts), lost_after=args.lost_after)
+        sink = None
+        if args.events == "-":
+            sink = sys.stdout
+        elif args.events:
+            sink = open(args.events, "w")
+
+        def on_event(event: dict) -> None:
+            line = json.dumps(event)
+            if sink is not None:
+                sink.write(line + "\n")
+                sink.flush()
+            if args.publish:
+                repo.publish_progress(line)
+
+        summary = observer.follow(timeout=args.timeout, on_event=on_event, event_interval=args.interval)
+        if sink is not None and sink is not sys.stdout:
+            sink.close()
+    except _distributed_errors() as exc:
+        raise UserError(str(exc)) from None
+    if args.out:
+        Path(args.out).write_text(json.dumps(summary, indent=1))
+    accesses = ", ".join(f"{a['id']}:{a['cloud_accesses']}" for a in summary["agents"])
+    t = "" if summary["t_complete"] is None else f" after {summary['t_complete']:.1f} s"
+    print(f"mission {args.mission}: {'completed' if summary['completed'] else 'NOT completed'}{t}, "
+          f"true coverage {100 * summary['coverage_fraction']:.1f} %, invariant "
+          f"{'held' if summary['invariant_holds'] else 'VIOLATED'} over {summary['invariant_checks']} checks, "
+          f"accesses per agent {accesses}", file=sys.stdout if args.events != "-" else sys.stderr)
+    return 0 if summary["completed"] and summary["invariant_holds"] else 1
+
+
 # ------------------------------------------------------------------------------ main
 
 
@@ -280,7 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="inspection-planner",
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_serve):
+    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_serve,
+                _add_agent, _add_observe):
         add(sub)
     return parser
 

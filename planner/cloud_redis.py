@@ -10,7 +10,15 @@ Storage per mission ``ID`` (several missions share one server), all under the pr
 - ``est``       the ``M`` estimates as ONE binary string of little-endian float64;
 - ``accesses``  a list of access records ``"t agent uploaded remaining"``;
 - ``meta``      a hash with ``n_landmarks`` and ``created``;
-- ``poses:{I}`` a stream of pose samples published by agent I (see :meth:`publish_pose`).
+- ``poses:{I}`` a stream of pose samples published by agent I (see :meth:`publish_pose`);
+- ``events``    ONE stream per mission, in service order, of what the agent processes did:
+  their pose batches (:meth:`publish_event`, see :mod:`planner.agent`) and every access
+  (written by the access script itself, with the estimates right after it). Because Redis
+  orders the stream, an observer replaying it sees each access after the poses whose
+  coverage it uploads, which is what checking "true error <= every estimate" needs;
+- ``status``    a hash agent id -> JSON status (heartbeat, mode, pid), :meth:`set_status`;
+- ``progress``  progress events an observer re-publishes for the API/viewer (optional);
+- ``stop``      present when the mission was asked to stop (:meth:`request_stop`).
 
 One access is a single Lua script, so Redis runs it atomically: no lost update however
 many processes access at once, and no retry loop. Lua numbers are IEEE doubles, so the
@@ -29,7 +37,8 @@ from planner.cloud import CloudAccess, CloudError, _check_contributions
 
 __all__ = ["RedisRepository"]
 
-# KEYS[1] = est, KEYS[2] = accesses; ARGV[1] = contributions blob, ARGV[2] = t, ARGV[3] = agent.
+# KEYS[1] = est, KEYS[2] = accesses, KEYS[3] = events stream;
+# ARGV[1] = contributions blob, ARGV[2] = t, ARGV[3] = agent.
 _ACCESS_LUA = """
 local est = redis.call('GET', KEYS[1])
 if not est then return redis.error_reply('mission not initialised') end
@@ -52,6 +61,11 @@ local blob = table.concat(out)
 redis.call('SET', KEYS[1], blob)
 redis.call('RPUSH', KEYS[2], ARGV[2] .. ' ' .. ARGV[3] .. ' ' .. string.format('%.17g', uploaded)
            .. ' ' .. string.format('%.17g', remaining))
+if KEYS[3] then
+  redis.call('XADD', KEYS[3], '*', 'kind', 'access', 'agent', ARGV[3], 't', ARGV[2],
+             'uploaded', string.format('%.17g', uploaded), 'remaining', string.format('%.17g', remaining),
+             'est', blob)
+end
 return blob
 """
 
@@ -118,7 +132,7 @@ class RedisRepository:
         import redis
 
         try:
-            blob = self._script(keys=[self._key("est"), self._key("accesses")],
+            blob = self._script(keys=[self._key("est"), self._key("accesses"), self._key("events")],
                                 args=[c.astype("<f8").tobytes(), repr(float(t)), int(agent_id)])
         except redis.ResponseError as exc:
             raise CloudError(f"repository: {exc}") from None
@@ -156,6 +170,45 @@ class RedisRepository:
         entries = self._redis.xrange(self._key(f"poses:{int(agent_id)}"), min=f"({after}" if after != "0-0" else "-",
                                      count=count)
         return [(eid.decode(), json.loads(fields[b"s"])) for eid, fields in entries]
+
+    def publish_event(self, kind: str, agent_id: int, fields: dict) -> str:
+        """Append an entry ``{"kind": kind, "agent": agent_id, **fields}`` (values: str,
+        bytes or numbers) to the mission's event stream; returns its stream id."""
+        entry = {"kind": kind, "agent": int(agent_id), **fields}
+        return self._redis.xadd(self._key("events"), entry).decode()
+
+    def read_events(self, *, after: str = "0-0", count: int = 500, block_ms: int | None = None
+                    ) -> list[tuple[str, dict]]:
+        """Entries of the event stream after stream id ``after``, oldest first:
+        ``[(id, {field: bytes})]`` (field names decoded). ``block_ms`` waits that long for
+        new entries when there are none."""
+        if block_ms is None:
+            entries = self._redis.xrange(self._key("events"), min=f"({after}" if after != "0-0" else "-",
+                                         count=count)
+        else:
+            reply = self._redis.xread({self._key("events"): after}, count=count, block=block_ms)
+            entries = reply[0][1] if reply else []
+        return [(eid.decode(), {k.decode(): v for k, v in fields.items()}) for eid, fields in entries]
+
+    def publish_progress(self, payload: str, *, maxlen: int = 10_000) -> str:
+        """Append one JSON progress event (planner.plan payload) to the mission's
+        ``progress`` stream (capped at about ``maxlen`` entries), for a relay to SSE."""
+        return self._redis.xadd(self._key("progress"), {"event": payload}, maxlen=maxlen,
+                                approximate=True).decode()
+
+    def request_stop(self) -> None:
+        """Ask every agent process of this mission to stop (they poll it)."""
+        self._redis.set(self._key("stop"), b"1")
+
+    def stop_requested(self) -> bool:
+        return bool(self._redis.exists(self._key("stop")))
+
+    def meta(self) -> dict[str, str]:
+        """The mission's meta hash (``n_landmarks``, ``created``, and what :meth:`set_meta` added)."""
+        return {k.decode(): v.decode() for k, v in self._redis.hgetall(self._key("meta")).items()}
+
+    def set_meta(self, **fields) -> None:
+        self._redis.hset(self._key("meta"), mapping={k: str(v) for k, v in fields.items()})
 
     def set_status(self, agent_id: int, status: dict) -> None:
         """Record an agent's status (mode, finished, pid, ...) in the mission's status hash."""
