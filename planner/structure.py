@@ -20,7 +20,8 @@ or ``data:`` URI) or a plain file name next to the ``.gltf`` file; ``http://``,
 meshopt compression.
 
 Coordinates are converted to the project frame at load time: unit ``scale``, ``up_axis``
-("y" rotates a y-up file to z-up; glTF is y-up by specification) and optional recentring
+("y" rotates a y-up file to z-up; glTF is y-up by specification, but exporters such as
+trimesh write z-up data, so the axis is never guessed) and optional recentring
 (footprint centre to x = y = 0, lowest point to z = 0).
 """
 
@@ -1016,8 +1017,9 @@ def _gltf_geometry(doc: dict, binary: bytes | None, *, path: Path, limits: Struc
     required = doc.get("extensionsRequired", []) or []
     for ext in required:
         if "draco" in ext.lower() or "meshopt" in ext.lower():
-            raise StructureError(f"the file requires {ext} compression, which is not supported; "
-                                 "export it without mesh compression")
+            kind = "Draco" if "draco" in ext.lower() else "meshopt"
+            raise StructureError(f"the file requires {kind} mesh compression ({ext}), which is not "
+                                 "supported; export it without mesh compression")
         if not ext.startswith(_GLTF_ALLOWED_REQUIRED):
             raise StructureError(f"the file requires the unsupported glTF extension {ext}")
     buffers = [_gltf_buffer(b, i, binary, path) for i, b in enumerate(doc.get("buffers", []))]
