@@ -764,11 +764,14 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     cfg = mission_config_for(summary.get("scenario"), config)
     if not trajectories:
         raise MissionError(None, None, "input", "the plan has no trajectories")
-    ground_z = _ground_z(cfg, surface, trajectories)
-    missions = []
     for uav, traj in enumerate(trajectories):
         if len(traj.p) == 0:
             raise MissionError(uav, None, "input", "empty trajectory")
+        if not (np.isfinite(traj.p).all() and np.isfinite(traj.n).all()):
+            raise MissionError(uav, None, "input", "trajectory with non-finite samples")
+    ground_z = _ground_z(cfg, surface, trajectories)
+    missions = []
+    for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
         idx = thin_samples(sp, sn, position_tolerance=cfg.position_tolerance,
@@ -960,19 +963,18 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
         if surface is not None and len(m.p) > 1:
             a, b = m.p[:-1], m.p[1:]
             vertical = np.isin(m.kind[1:], (TAKEOFF, LAND)) | (m.kind[1:] == HOME)
-            cross = surface.segments_cross(a, b)
-            bad = np.flatnonzero(cross & flown[1:])
-            if len(bad):
-                _fail(m, bad[0] + 1, "clearance", "the leg to this waypoint passes through the structure")
+            cross = surface.segments_cross(a, b) & flown[1:]
+            dist = np.full(len(a), np.inf)
             check_legs = np.flatnonzero(flown[1:] & ~vertical)
             if len(check_legs):
-                dmin = surface.segment_min_distance(a[check_legs], b[check_legs], step=cfg.clearance_step)
-                low = dmin < cfg.min_clearance - cfg.clearance_tolerance
-                if low.any():
-                    j = int(np.argmax(low))
-                    k = check_legs[j] + 1
-                    _fail(m, k, "clearance", f"the leg to this waypoint comes within {dmin[j]:.2f} m of the structure "
-                                             f"(min_clearance {cfg.min_clearance} m)")
+                dist[check_legs] = surface.segment_min_distance(a[check_legs], b[check_legs], step=cfg.clearance_step)
+            bad = np.flatnonzero(cross | (dist < cfg.min_clearance - cfg.clearance_tolerance))
+            if len(bad):  # the first offending leg, whichever way it offends
+                j = int(bad[0])
+                detail = ("the leg to this waypoint passes through the structure" if cross[j] else
+                          f"the leg to this waypoint comes within {dist[j]:.2f} m of the structure "
+                          f"(min_clearance {cfg.min_clearance} m)")
+                _fail(m, j + 1, "clearance", detail)
     _check_separation(missions, cfg)
 
 

@@ -1,0 +1,327 @@
+"""Trajectory post-processing: thinning, time parametrisation, angles, photos, complete
+missions with battery sorties, and every safety rule of the validator."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from planner.scenario import MODE_NAMES, AgentTrajectory
+from planner.trajectory import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
+                                MissionError, build_missions, camera_heading, compass_heading_deg, gimbal_pitch,
+                                mission_config_for, select_photos, thin_samples, time_parametrise,
+                                validate_missions)
+from tests.planner.export.synthetic import BOX_HALF, box_surface, circling_trajectory
+
+VEHICLE = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0}
+SUMMARY = {"scenario": {"vehicle": VEHICLE}}
+
+
+@pytest.fixture(scope="module")
+def surface():
+    return box_surface()
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _build(trajs, surface, **overrides):
+    cfg = mission_config_for(SUMMARY["scenario"], overrides)
+    return build_missions(SUMMARY, trajs, surface, cfg), cfg
+
+
+# ------------------------------------------------------------------------------ thinning
+
+
+def test_thinning_keeps_every_dropped_sample_within_both_tolerances():
+    rng = np.random.default_rng(3)
+    s = np.linspace(0, 30, 600)
+    p = np.column_stack([s, 3 * np.sin(s / 4), 0.5 * np.cos(s / 3)]) + rng.normal(0, 0.02, (len(s), 3))
+    n = _unit(np.column_stack([np.cos(s / 5), np.sin(s / 5), -0.3 + 0.1 * np.sin(s)]))
+    tol_p, tol_a = 0.5, math.radians(5)
+    idx = thin_samples(p, n, position_tolerance=tol_p, direction_tolerance=tol_a)
+    assert idx[0] == 0 and idx[-1] == len(p) - 1 and np.all(np.diff(idx) > 0)
+    assert len(idx) < len(p) / 4  # it does thin
+    arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    for a, b in zip(idx[:-1], idx[1:]):
+        for k in range(a + 1, b):
+            ab = p[b] - p[a]
+            u = np.clip(np.dot(p[k] - p[a], ab) / np.dot(ab, ab), 0, 1)
+            assert np.linalg.norm(p[k] - (p[a] + u * ab)) <= tol_p + 1e-9
+            w = (arc[k] - arc[a]) / (arc[b] - arc[a])
+            interp = _unit((1 - w) * n[a] + w * n[b])
+            assert math.acos(np.clip(np.dot(interp, n[k]), -1, 1)) <= tol_a + 1e-9
+
+
+def test_thinning_keeps_forced_samples_and_a_straight_line_collapses():
+    p = np.column_stack([np.linspace(0, 10, 101), np.zeros(101), np.zeros(101)])
+    n = np.tile([0.0, 1.0, 0.0], (101, 1))
+    assert thin_samples(p, n, position_tolerance=0.1, direction_tolerance=0.01).tolist() == [0, 100]
+    assert thin_samples(p, n, position_tolerance=0.1, direction_tolerance=0.01, keep=np.array([37])).tolist() == [
+        0, 37, 100]
+
+
+def test_thinning_splits_legs_that_would_cut_the_clearance(surface):
+    # A quarter circle of radius 2.5 m around a vertical box edge: the chord between its
+    # ends passes 1.77 m from the edge, so the clearance must force intermediate waypoints.
+    ang = np.linspace(0, np.pi / 2, 50)
+    corner = np.array([BOX_HALF, BOX_HALF, 3.0])
+    p = corner + 2.5 * np.column_stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)])
+    n = np.tile([0.0, 0.0, -1.0], (50, 1))
+    loose = thin_samples(p, n, position_tolerance=10.0, direction_tolerance=1.0)
+    assert loose.tolist() == [0, 49]
+    idx = thin_samples(p, n, position_tolerance=10.0, direction_tolerance=1.0, surface=surface, min_clearance=2.0,
+                       clearance_step=0.05)
+    assert len(idx) > 2
+    d = surface.segment_min_distance(p[idx[:-1]], p[idx[1:]], step=0.05)
+    assert d.min() >= 2.0 - 1e-9
+
+
+# ------------------------------------------------------------------------------ timing
+
+
+def test_time_of_a_straight_leg_is_the_trapezoid():
+    p = np.array([[0, 0, 0], [10, 0, 0]], dtype=float)
+    n = np.tile([1.0, 0, 0], (2, 1))
+    t, vj, speed = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
+    # 1.5 s up to 3 m/s (2.25 m), 5.5 m at 3 m/s, 1.5 s down.
+    assert t[-1] == pytest.approx(1.5 + 5.5 / 3 + 1.5)
+    assert speed[1] == pytest.approx(3) and vj.tolist() == [0, 0]
+    # Too short to reach v_max: triangle profile, peak sqrt(a L).
+    t, _, speed = time_parametrise(p * 0.1, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
+    assert speed[1] == pytest.approx(math.sqrt(2 * 1.0)) and t[-1] == pytest.approx(2 * math.sqrt(1.0 / 2))
+
+
+def test_time_respects_yaw_rate_and_camera_turn_rate():
+    p = np.array([[0, 0, 0], [1, 0, 0]], dtype=float)
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0]])  # half a turn over a 1 m leg
+    t, _, speed = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=math.radians(30), omega_max=10)
+    assert t[-1] == pytest.approx(6.0)  # 180 deg at 30 deg/s
+    assert speed[1] < 3
+    t, _, _ = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=10, omega_max=0.5)
+    assert t[-1] == pytest.approx(math.pi / 0.5)
+
+
+def test_motion_model_never_exceeds_v_max(surface):
+    (m,), cfg = _build([circling_trajectory()], surface)
+    grid = np.arange(0, m.t[-1], 0.01)
+    pos, airborne, _ = m.state_at(grid)
+    v = np.linalg.norm(np.diff(pos, axis=0), axis=1) / 0.01
+    assert v.max() <= cfg.v_max * 1.02
+    assert airborne[len(grid) // 2] and not m.state_at(np.array([-1.0, m.t[-1] + 1]))[1].any()
+
+
+# ------------------------------------------------------------------------------ angles, photos
+
+
+def test_heading_pitch_and_compass_conventions():
+    n = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0], [-1.0, 0, 0]])
+    assert np.degrees(camera_heading(n)).tolist() == pytest.approx([0, 90, 90, 180])  # vertical: carried over
+    assert compass_heading_deg(camera_heading(n)).tolist() == pytest.approx([90, 0, 0, 270])  # east, north, ..
+    assert np.degrees(gimbal_pitch(n)).tolist() == pytest.approx([0, 0, -90, 0])
+
+
+def test_photos_only_where_contributing_and_spaced():
+    p = np.column_stack([np.linspace(0, 10, 101), np.zeros(101), np.zeros(101)])
+    n = np.tile([0.0, 1.0, 0.0], (101, 1))
+    contributing = np.zeros(101, dtype=bool)
+    contributing[20:80] = True
+    idx = select_photos(p, n, contributing, spacing=1.0, angle=math.radians(10))
+    assert contributing[idx].all() and idx[0] == 20
+    assert np.all(np.diff(p[idx, 0]) >= 1.0 - 1e-9) and len(idx) == 6
+
+
+# ------------------------------------------------------------------------------ complete missions
+
+
+def test_complete_mission_structure(surface):
+    (m,), cfg = _build([circling_trajectory()], surface)
+    assert m.kind[0] == HOME and m.kind[1] == TAKEOFF and m.kind[-1] == LAND and m.kind[-2] == RETURN
+    assert np.allclose(m.p[0], m.home) and np.allclose(m.p[-1], m.home)
+    assert m.p[1][2] - m.ground_z == pytest.approx(cfg.takeoff_altitude)
+    assert np.allclose(m.p[1][:2], m.home[:2])
+    assert (m.kind[m.photo] == INSPECT).all() and m.photo.sum() > 20
+    assert np.all(np.diff(m.t) >= 0) and m.n_sorties == 1
+    assert m.path_length == pytest.approx(np.linalg.norm(np.diff(m.p, axis=0), axis=1).sum())
+    validate_missions([m], surface, cfg)
+
+
+def test_transit_climbs_over_the_structure(surface):
+    # Half a circle: the work ends on the far side of the box, and the straight way home
+    # at 3-5 m would cross the 6 m box; the return must go up, over and down.
+    (m,), cfg = _build([circling_trajectory(turns=0.5)], surface)
+    validate_missions([m], surface, cfg)
+    back = m.kind == RETURN
+    assert back.sum() >= 3
+    assert m.p[back, 2].max() - m.ground_z >= 6.0 + cfg.min_clearance - cfg.clearance_tolerance
+    a, b = m.p[np.flatnonzero(m.kind == INSPECT)[-1]], m.p[-2]
+    assert surface.segments_cross(a[None], b[None])[0]  # the direct leg was not an option
+
+
+def test_battery_limit_splits_into_sorties_that_each_fit(surface):
+    traj = circling_trajectory(turns=2.0)
+    (whole,), _ = _build([traj], surface)
+    limit = 0.45 * whole.flight_time
+    (m,), cfg = _build([traj], surface, max_sortie_time=limit, sortie_turnaround=120.0)
+    assert m.n_sorties >= 3
+    assert np.all(m.sortie_times() <= limit + 1e-6)
+    for s in range(m.n_sorties):
+        kinds = m.kind[m.sortie_slice(s)]
+        assert kinds[0] == HOME and kinds[1] == TAKEOFF and kinds[-1] == LAND
+        if s:  # the ground wait between sorties
+            prev_end = m.t[m.sortie_slice(s - 1).stop - 1]
+            assert m.t[m.sortie_slice(s).start] == pytest.approx(prev_end + 120.0)
+    assert m.photo.sum() == whole.photo.sum()  # no photo lost or taken twice
+    validate_missions([m], surface, cfg)
+    with pytest.raises(MissionError) as err:
+        _build([traj], surface, max_sortie_time=5.0)
+    assert err.value.rule == "battery" and err.value.uav == 0
+
+
+# ------------------------------------------------------------------------------ safety rules
+
+
+def _expect(rule, uav, missions, surface, cfg, limits=None, item_count=None, waypoint=None):
+    with pytest.raises(MissionError) as err:
+        validate_missions(missions, surface, cfg, limits=limits, item_count=item_count)
+    e = err.value
+    assert e.rule == rule and e.uav == uav and e.waypoint is not None
+    assert f"UAV {uav}" in str(e) and f"waypoint {e.waypoint}" in str(e) and rule in str(e)
+    if waypoint is not None:
+        assert e.waypoint == waypoint
+    return e
+
+
+@pytest.fixture(scope="module")
+def pair(surface):
+    trajs = [circling_trajectory(phase=0.0, z=3.0), circling_trajectory(phase=np.pi, z=5.0)]
+    missions, cfg = _build(trajs, surface, takeoff_altitude=3.0)
+    validate_missions(missions, surface, cfg)
+    return missions, cfg
+
+
+def test_rule_clearance_is_checked_along_segments_not_only_at_waypoints(surface, pair):
+    missions, cfg = pair
+    m = missions[1]
+    k = int(np.flatnonzero(m.kind == INSPECT)[5])
+    bad = dataclasses.replace(m, p=m.p.copy())
+    # Both ends of the new leg are > 4 m from the box, the leg passes 1.5 m from its face.
+    bad.p[k - 1] = [-6.0, BOX_HALF + 1.5, 4.0]
+    bad.p[k] = [6.0, BOX_HALF + 1.5, 4.0]
+    assert surface.distance(bad.p[[k - 1, k]]).min() > 2.0
+    _expect("clearance", 1, [missions[0], bad], surface, cfg, waypoint=k)
+
+
+def test_rule_separation_over_time(surface):
+    trajs = [circling_trajectory(phase=0.0), circling_trajectory(phase=0.15)]  # ~0.9 m apart, same height
+    missions, cfg = _build(trajs, surface)
+    e = _expect("separation", 0, missions, surface, cfg)
+    assert "UAV 1" in e.detail
+    # Same paths, one UAV much higher: passes.
+    ok, cfg = _build([circling_trajectory(phase=0.0), circling_trajectory(phase=0.15, z=8.0)], surface,
+                     takeoff_altitude=3.0)
+    with pytest.raises(MissionError) as err:
+        validate_missions(ok, surface, cfg)
+    # Homes are 0.9 m apart too: the climb-out of one next to the other is caught.
+    assert err.value.rule == "separation"
+    apart = [circling_trajectory(phase=0.0), circling_trajectory(phase=np.pi / 2, z=8.0)]
+    ok, cfg = _build(apart, surface, takeoff_altitude=3.0)
+    validate_missions(ok, surface, cfg)
+
+
+def test_rule_altitude_band(surface, pair):
+    missions, cfg = pair
+    _expect("altitude", 1, missions, surface, dataclasses.replace(cfg, altitude_max=4.0),
+            waypoint=int(np.flatnonzero(missions[1].kind == INSPECT)[0]))
+    _expect("altitude", 0, missions, surface, dataclasses.replace(cfg, altitude_min=3.5))
+
+
+def test_rule_geofence_polygon_and_ceiling(surface, pair):
+    missions, cfg = pair
+    fence = [(-10.0, -10.0), (10.0, -10.0), (10.0, 5.0), (-10.0, 5.0)]  # cuts the circles' north side
+    e = _expect("geofence", 0, missions, surface, dataclasses.replace(cfg, geofence=fence))
+    assert missions[0].p[e.waypoint, 1] > 5.0 or missions[0].p[e.waypoint - 1, 1] > 5.0
+    _expect("geofence", 1, missions, surface, dataclasses.replace(cfg, geofence_ceiling=4.0))
+    validate_missions(missions, surface, dataclasses.replace(cfg, geofence=[(-20, -20), (20, -20), (20, 20),
+                                                                            (-20, 20)], geofence_ceiling=10.0))
+
+
+def test_rule_leg_length(surface, pair):
+    missions, cfg = pair
+    legs = missions[0].leg_length
+    _expect("leg_length", 0, missions, surface, dataclasses.replace(cfg, max_leg_length=legs.max() - 0.01),
+            waypoint=int(np.argmax(legs > legs.max() - 0.01)))
+    _expect("leg_length", 0, missions, surface, cfg, limits=FormatLimits(name="tiny", max_leg_length=1.0))
+
+
+def test_rule_speed_range(surface, pair):
+    missions, cfg = pair
+    _expect("speed", 0, missions, surface, dataclasses.replace(cfg, speed_max=1.0))
+    _expect("speed", 0, missions, surface, dataclasses.replace(cfg, speed_min=2.5))
+    _expect("speed", 0, missions, surface, cfg, limits=FormatLimits(name="slow", max_speed=0.5))
+
+
+def test_rule_gimbal_range_and_battery(surface, pair):
+    missions, cfg = pair
+    _expect("gimbal", 0, missions, surface, dataclasses.replace(cfg, gimbal_pitch_max=-0.2))
+    e = _expect("battery", 0, missions, surface, dataclasses.replace(cfg, max_sortie_time=10.0))
+    assert missions[0].kind[e.waypoint] == LAND
+
+
+def test_rule_waypoint_count_per_format(surface, pair):
+    missions, cfg = pair
+    count = lambda s: len(s.flown_waypoints())  # noqa: E731
+    n = count(missions[0].sortie_mission(0))
+    _expect("waypoint_count", 0, missions, surface, cfg, limits=FormatLimits(name="cap", max_items=n - 1),
+            item_count=count)
+    validate_missions(missions, surface, cfg, limits=FormatLimits(name="cap", max_items=n + 100), item_count=count)
+
+
+def test_rule_dji_wpml_limit_on_a_huge_mission():
+    from planner.export import dji_wpml
+
+    W = 65536 + 3  # home + 65537 airborne + land
+    x = np.linspace(0, 60000, W)
+    p = np.column_stack([x, np.zeros(W), np.full(W, 10.0)])
+    p[0, 2] = p[-1, 2] = 0.0
+    p[-1, 0] = 0.0
+    kind = np.full(W, INSPECT)
+    kind[0], kind[1], kind[-1] = HOME, TAKEOFF, LAND
+    m = Mission(uav=3, p=p, n=np.tile([0.0, 1.0, 0.0], (W, 1)), kind=kind, sortie=np.zeros(W, dtype=int),
+                photo=np.zeros(W, dtype=bool), t=np.arange(W, dtype=float), hold=np.zeros(W),
+                speed=np.r_[0.0, np.ones(W - 1)], v_junction=np.zeros(W), home=p[0].copy(), ground_z=0.0, a_max=2.0)
+    cfg = MissionConfig(v_max=3, a_max=2, omega_max=1, min_clearance=0, min_separation=0, speed_max=3,
+                        max_leg_length=1e9, max_sortie_time=1e9)
+    e = _expect("waypoint_count", 3, [m], None, cfg, limits=dji_wpml.LIMITS,
+                item_count=lambda s: dji_wpml.item_count(s, firmware="px4", config=cfg))
+    assert "65536" in e.detail
+
+
+def test_bad_input_is_a_mission_error():
+    empty = AgentTrajectory(t=np.zeros(0), p=np.zeros((0, 3)), n=np.zeros((0, 3)), mode=np.zeros(0, dtype=int))
+    with pytest.raises(MissionError, match="UAV 0.*empty trajectory"):
+        build_missions(SUMMARY, [empty], None, MissionConfig())
+    with pytest.raises(MissionError, match="no trajectories"):
+        build_missions(SUMMARY, [], None, MissionConfig())
+    from planner.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="position_tolerance"):
+        mission_config_for(SUMMARY["scenario"], {"position_tolerance": -1})
+    with pytest.raises(ScenarioError, match="nonsense"):
+        mission_config_for(SUMMARY["scenario"], {"nonsense": 1})
+
+
+def test_idle_tail_is_not_flown():
+    traj = circling_trajectory(turns=0.5)
+    tail = 50
+    traj = AgentTrajectory(t=np.r_[traj.t, traj.t[-1] + 0.2 * np.arange(1, tail + 1)],
+                           p=np.r_[traj.p, np.repeat(traj.p[-1:], tail, 0)],
+                           n=np.r_[traj.n, np.repeat(traj.n[-1:], tail, 0)],
+                           mode=np.r_[traj.mode, np.full(tail, MODE_NAMES.index("done"))],
+                           contributing=np.r_[traj.contributing, np.zeros(tail, dtype=bool)])
+    (m,), _ = _build([traj], None)
+    assert m.kind[-1] == LAND and int(np.sum(m.kind == INSPECT)) < 40

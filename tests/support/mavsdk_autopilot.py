@@ -1,0 +1,41 @@
+"""An offline MAVSDK link for the mission importer tests: a fake autopilot over loopback UDP.
+
+MAVSDK's ``MissionRaw`` plugin (and with it ``import_qgroundcontrol_mission`` /
+``import_mission_planner_mission``) needs a connected ``System``. A second MAVSDK instance
+configured as an autopilot component sends heartbeats to the ground-station instance over
+a free loopback UDP port, which is all that discovery needs; nothing leaves the machine.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def mission_raw_link(timeout_s: float = 10.0):
+    """Yield a ``mavsdk.plugins.mission_raw.MissionRaw`` bound to a fake autopilot."""
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.mission_raw import MissionRaw
+
+    port = _free_udp_port()
+    autopilot = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
+    gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        if gcs.add_any_connection(f"udpin://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+            raise RuntimeError("MAVSDK: cannot listen on loopback UDP")
+        if autopilot.add_any_connection(f"udpout://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+            raise RuntimeError("MAVSDK: cannot open the fake autopilot's UDP link")
+        system = gcs.first_autopilot(timeout_s)
+        if system is None:
+            raise RuntimeError(f"MAVSDK: the fake autopilot was not discovered within {timeout_s} s")
+        yield MissionRaw(system)
+    finally:
+        gcs.destroy()
+        autopilot.destroy()
