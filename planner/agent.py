@@ -154,6 +154,8 @@ def open_mission(url: str, mission: str, q: np.ndarray, m: np.ndarray, C_star: f
 
     from planner.cloud_redis import RedisRepository
 
+    if not str(url).startswith(("redis://", "rediss://", "unix://")):
+        raise CloudError(f"repository: expected a redis:// URL, got {url!r}")
     fp = landmark_fingerprint(q, m, C_star)
     M = len(q)
     prefix = f"inspection:{mission}:"
