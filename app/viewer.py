@@ -152,11 +152,14 @@ class ConfigField:
     kind: type
     """float, int or bool"""
     doc: str
+    optional: bool = False
+    """The field accepts None ("automatic"); the GUI shows a text box left empty for it."""
 
 
 def config_fields(cls: type) -> list[ConfigField]:
     """Scalar (float/int/bool) fields of a dataclass with their defaults and attribute
-    docstrings (the string literal right after each field), in declaration order."""
+    docstrings (the string literal right after each field), in declaration order. Fields
+    typed ``float | None`` / ``int | None`` with a None default come out ``optional``."""
     docs: dict[str, str] = {}
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
@@ -173,10 +176,13 @@ def config_fields(cls: type) -> list[ConfigField]:
         if not f.init or f.default is dataclasses.MISSING:
             continue
         tp = hints.get(f.name)
-        kind = next((k for k in (bool, int, float) if tp is k), None)
-        if kind is None or f.default is None:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        optional = f.default is None and len(args) == 1 and len(typing.get_args(tp)) == 2
+        base = args[0] if optional else tp
+        kind = next((k for k in (bool, int, float) if base is k), None)
+        if kind is None or (f.default is None and not optional) or (optional and kind is bool):
             continue
-        out.append(ConfigField(f.name, f.default, kind, docs.get(f.name, "")))
+        out.append(ConfigField(f.name, f.default, kind, docs.get(f.name, ""), optional))
     return out
 
 
@@ -194,9 +200,16 @@ def planner_config_class(planner_name: str) -> type | None:
     return None
 
 
-def _unit_of(doc: str) -> str:
-    """The unit a docstring states after its last comma in the first sentence (", m/s")."""
-    first = doc.split(". ")[0].rstrip(".")
+_UNIT_SUFFIXES = {"_m": "m", "_s": "s", "_deg": "deg", "_mm": "mm", "_px": "px", "_hz": "Hz"}
+
+
+def _unit_of(doc: str, name: str = "") -> str:
+    """The unit of a field: from its name's suffix (``standoff_m``), else what its docstring
+    states after the last comma of the first sentence (``"Maximum speed, m/s."``)."""
+    for suffix, unit in _UNIT_SUFFIXES.items():
+        if name.endswith(suffix):
+            return unit
+    first = doc.split(". ")[0].rstrip(".").split(" (")[0]
     if "," in first:
         tail = first.rsplit(",", 1)[1].strip()
         if 0 < len(tail) <= 8 and " " not in tail:
@@ -366,6 +379,16 @@ class InspectionViewer:
                                                hint="Number of oriented landmarks sampled on the surface")
             for handle in (self._n_agents, self._starts_txt, self._n_landmarks):
                 handle.on_update(lambda _: self._preview_wanted.set())
+            with gui.add_folder("Perception (camera model)", expand_by_default=False) as self._perception_folder:
+                from planner.perception import MODELS
+
+                self._perception_dd = gui.add_dropdown(
+                    "Model", ("(planner default)", *MODELS), initial_value="(planner default)",
+                    hint="ellipsoid: thesis ch. 7 model (focal distance r, range R); camera: FOV, standoff "
+                         "and occlusion; footprint6: thesis ch. 6 anisotropic footprint")
+                self._perception_dd.on_update(lambda _: self._rebuild_perception())
+            self._perception_inputs: dict[str, tuple[Any, ConfigField]] = {}
+            self._perception_group = None
             with gui.add_folder("Vehicle limits", expand_by_default=False):
                 from planner.scenario import VehicleLimits
 
@@ -413,8 +436,10 @@ class InspectionViewer:
 
     def _add_field_input(self, f: ConfigField):
         gui = self.server.gui
-        unit = _unit_of(f.doc)
+        unit = _unit_of(f.doc, f.name)
         label = f"{f.name} ({unit})" if unit else f.name
+        if f.optional:
+            return gui.add_text(label, "", hint=f"Empty = automatic. {f.doc}".strip())
         if f.kind is bool:
             return gui.add_checkbox(label, f.default, hint=f.doc or None)
         step = 1 if f.kind is int else _nice_step(f.default)
@@ -434,6 +459,22 @@ class InspectionViewer:
                 return
             for f in config_fields(cls):
                 self._param_inputs[f.name] = (self._add_field_input(f), f)
+
+    def _rebuild_perception(self) -> None:
+        """Parameter inputs of the chosen perception model (none for the planner default)."""
+        if self._perception_group is not None:
+            self._perception_group.remove()
+            self._perception_group = None
+        self._perception_inputs = {}
+        name = self._perception_dd.value
+        if name not in _perception_models():
+            return
+        cls = _perception_models()[name][0]
+        with self._perception_folder:
+            self._perception_group = self.server.gui.add_folder(f"{name} parameters", expand_by_default=True)
+        with self._perception_group:
+            for f in config_fields(cls):
+                self._perception_inputs[f.name] = (self._add_field_input(f), f)
 
     def _add_series_plot(self, title: str, names: list[str], colors: list[tuple]):
         from viser import uplot
@@ -553,10 +594,13 @@ class InspectionViewer:
                           "landmarks": {"count": int(self._n_landmarks.value)}}
         starts = _parse_starts(self._starts_txt.value)
         scenario["agents"] = {"starts": starts} if starts else {"count": int(self._n_agents.value)}
-        vehicle = {k: h.value for k, (h, f) in self._vehicle_inputs.items() if h.value != f.default}
+        if self._perception_dd.value in _perception_models():
+            scenario["perception"] = {"model": self._perception_dd.value,
+                                      **changed_values(self._perception_inputs, "perception")}
+        vehicle = changed_values(self._vehicle_inputs, "vehicle")
         if vehicle:
             scenario["vehicle"] = vehicle
-        section = {k: h.value for k, (h, f) in self._param_inputs.items() if h.value != f.default}
+        section = changed_values(self._param_inputs, scenario["planner"])
         if section:
             scenario[scenario["planner"]] = section
         return scenario
@@ -803,7 +847,7 @@ class InspectionViewer:
     def _camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self._problem.bounds - self._origin
         look = (lo + hi) / 2
-        d = self._extent * 1.1
+        d = self._extent * 0.85
         pos = look + np.array([0.75 * d, -0.95 * d, 0.55 * d])
         return pos, look
 
@@ -826,7 +870,7 @@ class InspectionViewer:
         if len(q) < 2:
             return self._extent / 100
         d, _ = cKDTree(q).query(sample, k=2)
-        return float(np.clip(np.median(d[:, 1]) * 0.9, self._extent / 800, self._extent / 30))
+        return float(np.clip(np.median(d[:, 1]) * 0.55, self._extent / 800, self._extent / 30))
 
     def _render_loop(self) -> None:
         period = 1.0 / self.render_hz
@@ -1110,6 +1154,33 @@ def _json_documents(content: bytes) -> list:
         with zipfile.ZipFile(io.BytesIO(content)) as zf:
             return [json.loads(zf.read(n)) for n in sorted(zf.namelist()) if n.lower().endswith(".json")]
     return [json.loads(content)]
+
+
+def changed_values(inputs: dict[str, tuple[Any, ConfigField]], section: str) -> dict:
+    """``{name: value}`` of the GUI inputs that differ from their field's default (optional
+    fields: the non-empty ones, parsed). Raises :class:`ApiError` (422) naming the field for
+    text that is not a number."""
+    out = {}
+    for name, (handle, f) in inputs.items():
+        value = handle.value
+        if f.optional:
+            text = str(value).strip()
+            if not text:
+                continue
+            try:
+                value = f.kind(float(text)) if f.kind is int else float(text)
+            except ValueError:
+                raise ApiError(422, f"{section}.{name}: expected a number or nothing, got {text!r}") from None
+        elif value == f.default:
+            continue
+        out[name] = value
+    return out
+
+
+def _perception_models():
+    from planner.perception import MODELS
+
+    return MODELS
 
 
 def _parse_starts(text: str) -> list[list[float]] | None:

@@ -1,0 +1,163 @@
+"""The live viewer in a real headless Chromium against the real app.
+
+The app (API + worker + viser viewer) runs under uvicorn in a subprocess; Playwright drives
+Debian's ``/usr/bin/chromium`` (Playwright's own browser download is not used). The test
+opens the landing page, follows its link to the viewer, chooses a demo structure and small
+parameters in the GUI, presses **Run plan**, opens a second tab mid-plan, waits for the plan
+to finish, and judges the screenshots: the 3D scene is not blank and the landmarks turned
+from mostly red (unseen) to mostly green (done) in both tabs.
+
+Screenshots are written to ``test-artifacts/browser/`` (git-ignored; override with
+``INSPECTION_PLANNER_ARTIFACTS``) and their paths printed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.app.conftest import ROOT, LiveServer, free_port
+
+CHROMIUM = Path("/usr/bin/chromium")
+playwright_api = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed")
+
+ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-artifacts")) / "browser"
+RED = np.array([215, 38, 38])
+GREEN = np.array([30, 170, 70])
+CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--ignore-gpu-blocklist"]
+
+
+def landmark_colour_shares(png: bytes) -> dict:
+    """Share of the scene's pixels near the unseen red and the done green (of the pixels that
+    are either), and how varied the picture is (distinct coarse colours)."""
+    from PIL import Image
+    import io
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3).astype(np.int32)
+    near_red = np.linalg.norm(img - RED, axis=1) < 45
+    near_green = np.linalg.norm(img - GREEN, axis=1) < 45
+    both = max(int(near_red.sum() + near_green.sum()), 1)
+    coarse = np.unique(img // 32, axis=0)
+    background = np.all(img > 245, axis=1)
+    return {"red": near_red.sum() / both, "green": near_green.sum() / both,
+            "landmark_pixels": both, "colours": len(coarse), "non_background": 1 - background.mean()}
+
+
+def scene_shot(page, name: str) -> bytes:
+    """Screenshot of the 3D scene left of the control panel (the panel has its own red and
+    green buttons); also saves the full page for people to look at."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=ARTIFACTS / f"{name}-full.png")
+    panel = page.get_by_role("button", name="Run plan").bounding_box()
+    width = page.viewport_size["width"]
+    clip_w = int(panel["x"] - 20) if panel else width
+    png = page.screenshot(clip={"x": 0, "y": 0, "width": clip_w, "height": page.viewport_size["height"]})
+    (ARTIFACTS / f"{name}-scene.png").write_bytes(png)
+    print(f"screenshot: {ARTIFACTS / f'{name}-full.png'}")
+    return png
+
+
+def set_number(page, label: str, value) -> None:
+    box = page.get_by_label(label, exact=True)
+    box.fill(str(value))
+    box.press("Tab")
+
+
+def choose(page, label: str, option: str) -> None:
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def open_folder(page, title: str) -> None:
+    page.get_by_text(title, exact=True).first.click()
+
+
+def dismiss_notifications(page) -> None:
+    """Close viser's 'software WebGL' notice (it covers a corner of the scene)."""
+    for button in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            button.click(timeout=1000)
+        except Exception:  # noqa: BLE001 - it may have closed itself
+            pass
+
+
+@pytest.fixture
+def app_with_viewer(tmp_path):
+    server = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(free_port()))
+    server.settings["port"] = str(server.port)  # the viewer reaches the API on this port
+    server.viewer_url = f"http://127.0.0.1:{server.settings['viewer_port']}/"
+    try:
+        yield server.start()
+    finally:
+        server.stop()
+
+
+@pytest.mark.timeout(300)
+def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer):
+    server = app_with_viewer
+    with playwright_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            # Landing page: what the product is, links to the viewer, the API docs, recent plans.
+            page.goto(server.url + "/")
+            assert "inspection planner" in page.title().lower()
+            page.get_by_text("No plans yet").wait_for(timeout=15000)
+            viewer_link = page.get_by_role("link", name="Open the live 3D viewer")
+            page.wait_for_function("() => !document.getElementById('viewer-link').href.endsWith('#')")
+            assert viewer_link.get_attribute("href") == server.viewer_url
+            assert page.get_by_role("link", name="REST API documentation").get_attribute("href") == "/docs"
+            page.screenshot(path=_artifact("landing.png"))
+
+            # The viewer, reached through the landing page's link.
+            viewer_link.click()
+            page.wait_for_url(server.viewer_url)
+            page.get_by_text("Press Run plan", exact=False).wait_for(timeout=60000)
+            choose(page, "Structure", "thesis_sinusoid (demo)")
+            set_number(page, "UAVs", 2)
+            set_number(page, "Landmarks", 80)
+            open_folder(page, "Perception (camera model)")
+            choose(page, "Model", "ellipsoid")
+            open_folder(page, "Vehicle limits")
+            set_number(page, "min_clearance (m)", 0.5)
+            set_number(page, "min_separation (m)", 0.5)
+            open_folder(page, "inspection parameters")
+            set_number(page, "C_star", 3)
+            page.get_by_text("**80**", exact=False).or_(page.get_by_text("80 landmarks on")).wait_for(timeout=60000)
+            time.sleep(1.0)
+            dismiss_notifications(page)
+            before = landmark_colour_shares(scene_shot(page, "1-before"))
+            assert before["non_background"] > 0.05 and before["colours"] > 8, before
+            assert before["landmark_pixels"] > 500 and before["red"] > 0.9, before
+
+            page.get_by_role("button", name="Run plan").click()
+            page.get_by_text("running", exact=False).first.wait_for(timeout=60000)
+            # A second tab opened mid-plan catches up with the same scene.
+            late = browser.new_page(viewport={"width": 1400, "height": 850})
+            late.goto(server.viewer_url)
+            page.get_by_text("finished", exact=False).first.wait_for(timeout=180000)
+            time.sleep(1.5)  # a few render ticks
+            dismiss_notifications(page)
+            dismiss_notifications(late)
+            after = landmark_colour_shares(scene_shot(page, "2-after"))
+            after_late = landmark_colour_shares(scene_shot(late, "3-after-second-tab"))
+            print("colour shares before", before, "after", after, "second tab", after_late)
+            assert after["non_background"] > 0.05 and after["colours"] > 8, after
+            assert after["landmark_pixels"] > 500 and after["green"] > 0.8, after
+            assert after_late["landmark_pixels"] > 500 and after_late["green"] > 0.8, after_late
+            # The final state is on the landing page too.
+            page.goto(server.url + "/")
+            page.locator("td.state.succeeded").first.wait_for(timeout=15000)
+        finally:
+            browser.close()
+
+
+def _artifact(name: str) -> str:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return str(ARTIFACTS / name)
