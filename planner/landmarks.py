@@ -469,7 +469,8 @@ def _filter(height_band, drop_downward_below, region):
     def keep(q: np.ndarray, m: np.ndarray) -> np.ndarray:
         ok = np.ones(len(q), dtype=bool)
         if height_band is not None:
-            ok &= (q[:, 2] >= lo_h) & (q[:, 2] <= hi_h)
+            # Inclusive, with float32 slack: a cap at z = 1.1 in an STL is stored as 1.1000000238.
+            ok &= (q[:, 2] >= lo_h - 1e-6 * max(1.0, abs(lo_h))) & (q[:, 2] <= hi_h + 1e-6 * max(1.0, abs(hi_h)))
         if drop_downward_below is not None:
             ok &= ~((m[:, 2] < DOWNWARD_NZ) & (q[:, 2] < float(drop_downward_below)))
         if region is not None:
