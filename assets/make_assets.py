@@ -1,6 +1,6 @@
 """Generate the demo structures in this folder (deterministic; run from anywhere).
 
-    .venv/bin/python assets/make_assets.py
+    .venv/bin/python assets/make_assets.py [--out DIR]
 
 Every structure is in metres, z up (ENU), and is described in ``assets/README.md``.
 Composite structures are unions of closed (watertight) parts that may touch or overlap;
@@ -79,8 +79,8 @@ def loft(sections: list[np.ndarray]) -> trimesh.Trimesh:
     return outward(trimesh.Trimesh(v, np.concatenate(faces), process=False))
 
 
-def write(mesh: trimesh.Trimesh, name: str) -> None:
-    path = HERE / name
+def write(mesh: trimesh.Trimesh, name: str, out: Path = HERE) -> None:
+    path = out / name
     if name.endswith(".ply"):
         data = trimesh.exchange.ply.export_ply(mesh, encoding="binary", include_attributes=False)
     elif name.endswith(".stl"):
@@ -255,14 +255,27 @@ def lattice_tower() -> trimesh.Trimesh:
     return union([outward(p) for p in parts])
 
 
-def main() -> int:
-    write(thesis_sinusoid(), "thesis_sinusoid.ply")
-    write(thesis_room(), "thesis_room.obj")
-    write(cylinder(0.5, 1.0, 0.0), "thesis_cylinder.stl")
-    write(cylinder(0.165, 1.0, 0.1), "thesis_cylinder_experiment.stl")
-    write(wind_turbine(), "wind_turbine.ply")
-    write(bridge_pier(), "bridge_pier.ply")
-    write(lattice_tower(), "lattice_tower.ply")
+ASSETS = {
+    "thesis_sinusoid.ply": thesis_sinusoid,
+    "thesis_room.obj": thesis_room,
+    "thesis_cylinder.stl": lambda: cylinder(0.5, 1.0, 0.0),
+    "thesis_cylinder_experiment.stl": lambda: cylinder(0.165, 1.0, 0.1),
+    "wind_turbine.ply": wind_turbine,
+    "bridge_pier.ply": bridge_pier,
+    "lattice_tower.ply": lattice_tower,
+}
+"""File name -> function building the structure (metres, z up)."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Write the demo structures.")
+    parser.add_argument("--out", type=Path, default=HERE, help="output folder (default: this folder)")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, build in ASSETS.items():
+        write(build(), name, args.out)
     return 0
 
 
