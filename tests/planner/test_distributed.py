@@ -13,7 +13,9 @@ import pytest
 
 from planner.agent import load_problem
 from planner.observer import MissionObserver
-from tests.planner.agent_fixtures import write_scenario
+from tests.planner.agent_fixtures import ASSETS, write_scenario
+
+THESIS_CH7 = ASSETS / "scenarios" / "thesis_ch7_sinusoid.json"
 
 
 @pytest.fixture(scope="module")
@@ -54,13 +56,16 @@ def _finish(procs, timeout=60):
     return out
 
 
-def test_four_agent_processes_with_own_clocks_complete_the_inspection(redis_url, scenario_path, loaded, tmp_path):
+def test_four_agent_processes_with_own_clocks_complete_the_thesis_ch7_scenario(redis_url, tmp_path):
+    """Seed sec. 7.6 (N = 4, M = 100, C* = 100), each agent its own process and clock."""
     mission = f"d-{uuid.uuid4().hex[:8]}"
     rng = np.random.default_rng(7)
-    speedups = [8.0, 12.0, 16.0, 24.0]
-    delays = rng.uniform(0.0, 1.5, size=4)
+    speedups = [10.0, 15.0, 20.0, 30.0]
+    delays = rng.uniform(0.0, 2.0, size=4)
+    loaded = load_problem(THESIS_CH7)
+    assert len(loaded[0].q) == 100 and loaded[1].C_star == 100.0
     repo, obs = _observer(redis_url, mission, loaded)
-    procs = [_spawn(redis_url, mission, scenario_path, i, speedups[i], delays[i], tmp_path) for i in range(4)]
+    procs = [_spawn(redis_url, mission, THESIS_CH7, i, speedups[i], delays[i], tmp_path) for i in range(4)]
     try:
         events = []
         summary = obs.follow(timeout=120, on_event=events.append, event_interval=0.25)
