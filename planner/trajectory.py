@@ -134,6 +134,10 @@ class MissionConfig:
     which up-over-down keeps it. When set, transits always go via this altitude."""
     transit_altitude_step: float = 5.0
     """Step (m) of the transit altitude search."""
+    transit_layer_spacing: float | None = None
+    """Vertical spacing (m) of the UAVs' transit layers: UAV ``i`` starts its transit altitude
+    search ``i`` layers up, so that simultaneous transits over the structure do not meet.
+    Default: ``1.5 * min_separation`` (at least 1 m)."""
     altitude_min: float = 1.0
     """Lowest height above home (m) of every airborne waypoint."""
     altitude_max: float = 120.0
@@ -177,7 +181,7 @@ class MissionConfig:
                      "separation_dt", "takeoff_altitude", "transit_altitude_step", "max_leg_length",
                      "max_sortie_time", "photo_spacing", "photo_angle", "acceptance_radius"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude"):
+        for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
         for name in ("min_clearance", "min_separation", "clearance_tolerance", "speed_min",
@@ -686,8 +690,10 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     if cfg.transit_altitude is not None:
         levels = np.array([ground_z + cfg.transit_altitude])
     else:
-        lo = max(a[2], b[2], ground_z + cfg.takeoff_altitude)
+        layer = cfg.transit_layer_spacing if cfg.transit_layer_spacing is not None else max(
+            1.5 * (cfg.min_separation or 0.0), 1.0)
         hi = ground_z + cfg.altitude_max
+        lo = min(max(a[2], b[2], ground_z + cfg.takeoff_altitude) + uav * layer, hi)
         levels = np.arange(lo, hi + 1e-9, cfg.transit_altitude_step)
         if len(levels) == 0 or levels[-1] < hi - 1e-9:
             levels = np.append(levels, hi)

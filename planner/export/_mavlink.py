@@ -41,6 +41,8 @@ DO_CHANGE_SPEED = 178
 DO_MOUNT_CONTROL = 205
 IMAGE_START_CAPTURE = 2000
 DO_GIMBAL_MANAGER_PITCHYAW = 1000
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF)
+"""Commands with a position (params 5-7: latitude, longitude, altitude)."""
 
 MAV_AUTOPILOT = {"px4": 12, "ardupilot": 3}
 """MAV_AUTOPILOT codes: PX4 = 12, ArduPilotMega = 3."""
