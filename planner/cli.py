@@ -46,6 +46,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     try:
+        from planner.landmarks import LandmarkError
+
+        errors.append(LandmarkError)
+    except ImportError:
+        pass
+    try:
         from planner.trajectory import MissionError
 
         errors.append(MissionError)
@@ -59,19 +65,33 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="print a structure report (kind, counts, bounds, area, warnings)")
-    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF) or point cloud (PLY, PCD, XYZ, PTS)")
-    p.add_argument("--scale", type=float, default=1.0, help="unit scale (e.g. 0.001 for mm)")
-    p.add_argument("--up-axis", choices=["z", "y"], default="z")
-    p.add_argument("--recentre", action="store_true")
+    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF), point cloud (PLY, PCD, XYZ, PTS) "
+                                "or a demo structure id (e.g. wind_turbine)")
+    _add_structure_options(p)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_info)
 
 
-def _cmd_info(args) -> int:
+def _add_structure_options(p) -> None:
+    p.add_argument("--scale", type=float, default=1.0, help="unit scale (e.g. 0.001 for a file in mm)")
+    p.add_argument("--up-axis", choices=["z", "y"], default="z", help="the file's up axis (y: y-up file)")
+    p.add_argument("--recentre", action="store_true",
+                   help="move the footprint centre to x = y = 0 and the lowest point to z = 0")
+
+
+def _load_structure_arg(args):
+    """The structure named by ``args.file`` (a path, or a demo id when no such file exists)."""
+    from planner.assets import find_structure
     from planner.structure import load_structure
 
-    structure = load_structure(args.file, scale=args.scale, up_axis=args.up_axis, recentre=args.recentre)
-    report = structure.report()
+    path = Path(args.file)
+    if not path.exists():
+        path = find_structure(args.file) or path
+    return load_structure(path, scale=args.scale, up_axis=args.up_axis, recentre=args.recentre)
+
+
+def _cmd_info(args) -> int:
+    report = _load_structure_arg(args).report()
     if args.json:
         print(json.dumps(report, indent=1))
     else:
@@ -85,21 +105,24 @@ def _cmd_info(args) -> int:
 
 def _add_landmarks(sub) -> None:
     p = sub.add_parser("landmarks", help="sample oriented landmarks on a structure")
-    p.add_argument("file")
+    p.add_argument("file", help="structure file or demo structure id")
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--count", type=int, help="number of landmarks")
-    group.add_argument("--spacing", type=float, help="spacing between landmarks, m")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scale", type=float, default=1.0)
-    p.add_argument("--up-axis", choices=["z", "y"], default="z")
-    p.add_argument("--height-band", type=float, nargs=2, metavar=("LO", "HI"))
+    group.add_argument("--spacing", type=float, help="minimum distance between landmarks, m")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same landmarks)")
+    _add_structure_options(p)
+    p.add_argument("--height-band", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="keep landmarks with LO <= z <= HI (m)")
+    p.add_argument("--drop-downward-below", type=float, metavar="H",
+                   help="drop downward-facing landmarks below height H (ground contact)")
+    p.add_argument("--region", type=float, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="keep landmarks inside this box (m)")
     p.add_argument("--out", required=True, help="landmarks.ply or landmarks.npz")
     p.set_defaults(func=_cmd_landmarks)
 
 
 def _cmd_landmarks(args) -> int:
     from planner.landmarks import sample_landmarks, save_landmarks
-    from planner.structure import load_structure
 
     out = Path(args.out)
     if out.suffix.lower() not in (".ply", ".npz"):
@@ -108,9 +131,11 @@ def _cmd_landmarks(args) -> int:
         raise UserError(f"--count must be >= 1, got {args.count}")
     if args.spacing is not None and not args.spacing > 0:
         raise UserError(f"--spacing must be > 0, got {args.spacing}")
-    structure = load_structure(args.file, scale=args.scale, up_axis=args.up_axis)
+    structure = _load_structure_arg(args)
+    region = (args.region[:3], args.region[3:]) if args.region else None
     lm = sample_landmarks(structure, count=args.count, spacing=args.spacing, seed=args.seed,
-                          height_band=tuple(args.height_band) if args.height_band else None)
+                          height_band=tuple(args.height_band) if args.height_band else None,
+                          drop_downward_below=args.drop_downward_below, region=region)
     save_landmarks(lm, out)
     print(f"{len(lm.q)} landmarks -> {out}")
     return 0
