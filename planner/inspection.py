@@ -291,7 +291,8 @@ class InspectionTeam:
 
         # Target poses of the pose mode: the model's optimal poses, made safe and visible.
         self.p_star, self.n_star, self.star_value = self._target_poses()
-        unreachable = np.flatnonzero(self.star_value <= 0)
+        self._reachable = self.star_value > 0
+        unreachable = np.flatnonzero(~self._reachable)
         if len(unreachable):
             self.warnings.append(f"{len(unreachable)} landmarks have no safe pose that perceives them "
                                  f"(e.g. {unreachable[:5].tolist()}); the inspection cannot complete")
@@ -446,8 +447,11 @@ class InspectionTeam:
         self.rotating[i] = False
 
     def _choose_target(self, i: int) -> int:
-        """Nearest optimal pose among the landmarks agent ``i`` thinks unfinished."""
+        """Nearest target pose among the landmarks agent ``i`` thinks unfinished (those
+        no safe pose perceives only when nothing else is left)."""
         open_ = self.e_hat[i] > 0
+        if (open_ & self._reachable).any():
+            open_ &= self._reachable
         k = min(64, self.M)
         _, idx = self._star_tree.query(self.p[i], k=k)
         idx = np.atleast_1d(idx)
@@ -566,21 +570,45 @@ class InspectionTeam:
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
         step = v * cfg.dt
+        p_old = self.p.copy()
         self.p = self.p + step
         self._d_lb -= _norm(step)
         self.n = _rotate(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
+        self._limit_displacement(p_old)
         # Returning agents land when close to home.
         for i in np.flatnonzero(self.homing & (self.mode != DONE)):
             if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
 
+    def _limit_displacement(self, p_old: np.ndarray) -> None:
+        """Keep the speed limit after the safety projection: a projected step longer than
+        ``v_max dt`` is shortened along itself; if the shortened point is not safe the agent
+        holds its (safe) previous position for this step."""
+        lim = self.vehicle.v_max * self.config.dt
+        disp = self.p - p_old
+        length = _norm(disp)
+        over = np.flatnonzero(length > lim)
+        if not len(over):
+            return
+        cand = p_old[over] + disp[over] * (lim / length[over])[:, None]
+        ok = np.ones(len(over), dtype=bool)
+        if self.floor is not None:
+            ok &= cand[:, 2] >= self.floor - 1e-12
+        if self.surface is not None:
+            ok &= self.surface.distance(cand) >= self.d_safe
+        self.p[over] = np.where(ok[:, None], cand, p_old[over])
+        self._d_lb[over] = -np.inf
+
     def _barriers(self, others: np.ndarray | None) -> np.ndarray:
         cfg, veh = self.config, self.vehicle
         push = np.zeros((self.N, 3))
         if self.surface is not None and cfg.barrier_width > 0:
-            near = np.flatnonzero(self._d_lb < self.d_safe + cfg.barrier_width)
+            # Only the gradient flow needs it: pose targets and roadmap routes are safe by
+            # construction (and the projection guards every sample), while a barrier there
+            # would hold the agent off targets that sit at the safety distance.
+            near = np.flatnonzero((self._d_lb < self.d_safe + cfg.barrier_width) & (self.mode == GRADIENT))
             if len(near):
                 d, c, _ = self.surface.closest(self.p[near])
                 self._d_lb[near] = d
