@@ -12,8 +12,8 @@ climbs the gradient of its own share of the coverage (eq. 6.16)::
 where ``s_i, s'_i > 0`` are per-agent gains (optionally divided by ``|L_i|``, see
 :class:`CoverageConfig`) and the result is saturated at the vehicle's speed and turn-rate
 limits -- a positive rescaling of an ascent direction, so ``Gamma`` stays nondecreasing
-along the flow. ``phi(p, b) = 1/rho^2 - 1/|p - b|^2`` inside the radius ``rho`` (6.32) is
-the collision barrier; its bodies are the landmarks themselves (as in the seed's cylinder
+along the flow. ``phi(p, b) = 1/rho^2 - 1/|p - b|^2`` inside the radius ``rho`` (6.32),
+made C^1 by default (see :func:`barrier`), is the collision barrier; its bodies are the landmarks themselves (as in the seed's cylinder
 simulation), the structure's surface inflated by ``vehicle.min_clearance`` (through
 :class:`planner.geometry.SurfaceQuery`) and the other UAVs inflated by
 ``vehicle.min_separation``.
@@ -116,6 +116,10 @@ class CoverageConfig:
     """Width rho of the inter-UAV barrier beyond ``vehicle.min_separation``, m."""
     barrier_weight: float = 1.0
     """Weight of every barrier term relative to the footprint sum."""
+    barrier_shape: Literal["c1", "seed"] = "c1"
+    """"seed": the barrier of eq. 6.32, whose slope jumps at the safety radius (an Euler
+    step entering a zone can then lower Gamma slightly); "c1": the same barrier plus a
+    linear term that makes it continuously differentiable (see :func:`barrier`)."""
     stop_when_converged: bool = True
     """End the run as soon as the state is a generalized Voronoi tessellation within the
     tolerances below (checked at every record instant)."""
@@ -153,18 +157,30 @@ class CoverageConfig:
 # --------------------------------------------------------------------------------------
 
 
-def barrier(d: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
-    """Collision barrier (6.32) of distances ``d: (...)`` and its slope.
+def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Collision barrier of distances ``d: (...)`` within the radius ``rho``, and its slope.
 
-    Returns ``phi = 1/rho^2 - 1/d^2`` for ``d <= rho`` (0 beyond; ``-> -inf`` as ``d -> 0``)
-    and ``dphi/dd = 2/d^3`` (0 beyond). Distances are clamped at 1e-9 so a degenerate
-    contact gives a huge finite penalty instead of a division by zero.
+    ``smooth=False`` is the seed's (6.32): ``phi = 1/rho^2 - 1/d^2`` for ``d <= rho`` and 0
+    beyond, slope ``2/d^3``. It is continuous but its slope jumps from 0 to ``2/rho^3`` at
+    ``d = rho``, so an explicit step that enters the zone can lower Gamma by up to about
+    ``2/rho^3`` times the step length. ``smooth=True`` (default) adds the linear term
+    ``2 (rho - d) / rho^3``, giving the C^1 barrier
+
+        phi = 1/rho^2 - 1/d^2 + 2 (rho - d) / rho^3,   dphi/dd = 2/d^3 - 2/rho^3,
+
+    which has every property the seed asks of a barrier (``phi <= 0``, 0 at and beyond
+    ``rho``, increasing in ``d``, ``-> -inf`` as ``d -> 0``) and keeps the Euler flow an
+    ascent up to O(dt^2). Distances are clamped at 1e-9 so a degenerate contact gives a
+    huge finite penalty instead of a division by zero.
     """
     d = np.maximum(np.asarray(d, dtype=np.float64), 1e-9)
     inside = d <= rho
     inv2 = np.where(inside, 1.0 / (d * d), 0.0)
     phi = np.where(inside, 1.0 / (rho * rho) - inv2, 0.0)
     slope = np.where(inside, 2.0 * inv2 / d, 0.0)
+    if smooth:
+        phi = phi + np.where(inside, 2.0 * (rho - d) / rho**3, 0.0)
+        slope = slope - np.where(inside, 2.0 / rho**3, 0.0)
     return phi, slope
 
 
@@ -215,7 +231,8 @@ class CoverageObjective:
     landmarks as bodies within ``landmark_radius`` (None: off), the ``surface``
     (:class:`planner.geometry.SurfaceQuery`, None: off) inflated by ``clearance`` with width
     ``surface_radius``, and the UAVs inflated by ``separation`` with width ``agent_radius``
-    (None: off). All barrier terms are multiplied by ``weight``.
+    (None: off). All barrier terms are multiplied by ``weight``; ``smooth_barrier`` selects
+    the C^1 barrier or the seed's (6.32), see :func:`barrier`.
 
     Each landmark is scored only by its owner, so a step costs O(M) model evaluations when
     the model offers aligned-pair evaluation (``evaluate_pairs``, e.g. ``footprint6``) and
@@ -226,7 +243,7 @@ class CoverageObjective:
     def __init__(self, q: np.ndarray, m: np.ndarray, model, *, landmark_radius: float | None = None,
                  surface=None, clearance: float = 0.0, surface_radius: float = 1.0,
                  separation: float = 0.0, agent_radius: float | None = None, weight: float = 1.0,
-                 cull_margin: float = 1.0):
+                 smooth_barrier: bool = True, cull_margin: float = 1.0):
         self.q = np.asarray(q, dtype=np.float64)
         self.m = np.asarray(m, dtype=np.float64)
         self.model = model
@@ -237,6 +254,7 @@ class CoverageObjective:
         self.separation = float(separation)
         self.agent_radius = agent_radius
         self.weight = float(weight)
+        self.smooth_barrier = bool(smooth_barrier)
         self.cull_margin = float(cull_margin)
         radius = float(getattr(model, "sensing_radius", math.inf))
         self.culled = math.isfinite(radius)
@@ -325,7 +343,7 @@ class CoverageObjective:
                 body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)
-                phi, slope = barrier(d, rho)
+                phi, slope = barrier(d, rho, smooth=self.smooth_barrier)
                 static_phi += w * np.bincount(agent, phi, minlength=n_agents)
                 g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
                 for c in range(3):
@@ -334,11 +352,14 @@ class CoverageObjective:
         if self.surface is not None:
             d, closest, normal = surface_distance if surface_distance is not None else self.surface.closest(p)
             gap = d - self.clearance
-            phi, slope = barrier(gap, self.surface_radius)
+            phi, slope = barrier(gap, self.surface_radius, smooth=self.smooth_barrier)
             direction = np.where((d > 1e-9)[:, None], (p - closest) / np.maximum(d, 1e-12)[:, None], normal)
             static_phi += w * phi
             static_grad += (w * slope)[:, None] * direction
-            room = np.where(gap <= self.surface_radius, np.minimum(room, gap), room)
+            # An agent already inside the inflated zone gets no cap: its (huge) barrier
+            # gradient points out and it leaves at full speed.
+            active = (gap > 0) & (gap <= self.surface_radius)
+            room = np.where(active, np.minimum(room, gap), room)
         pair_phi = 0.0
         pair_grad = np.zeros((n_agents, 3))
         min_pair = math.inf
@@ -349,10 +370,10 @@ class CoverageObjective:
             min_pair = float(d.min())
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
                 gap_ij = d - self.separation
-                phi, slope = barrier(gap_ij, self.agent_radius)
+                phi, slope = barrier(gap_ij, self.agent_radius, smooth=self.smooth_barrier)
                 pair_phi = float(w * np.triu(phi, 1).sum())
-                pair_grad = np.einsum("ij,ijk->ik", w * slope / d, diff)
-                near = np.where(gap_ij > self.agent_radius, np.inf, gap_ij)
+                pair_grad = np.einsum("ij,ijk->ik", w * slope / np.maximum(d, 1e-12), diff)
+                near = np.where((gap_ij > self.agent_radius) | (gap_ij <= 0), np.inf, gap_ij)
                 # Both agents of a pair may move towards each other: each gets half the gap.
                 room = np.minimum(room, 0.5 * near.min(axis=1))
         return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
@@ -605,25 +626,32 @@ def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
 
 
 def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
-               vehicle: VehicleLimits) -> tuple[np.ndarray, tuple | None]:
-    """Safety projection: an agent whose step would enter the inflated structure or come
-    closer than ``min_separation`` to another UAV stays where it is (its barrier then
-    turns it away at the next step). Only active barriers are enforced. Returns the
-    positions and the surface's ``closest`` answer at them (None without surface)."""
+               vehicle: VehicleLimits, surf_old: tuple | None) -> tuple[np.ndarray, tuple | None]:
+    """Safety projection of one Euler step ``p -> p_new`` (both ``(N, 3)``): an agent whose
+    step would bring it closer than ``min_clearance`` to the structure, or closer than
+    ``min_separation`` to another UAV, and *closer than it was*, stays where it is (its
+    barrier turns it away at the next step; an agent that starts inside a zone may still
+    leave it). Only the active barriers are enforced. ``surf_old`` is the surface's
+    ``closest`` answer at ``p`` (None without surface). Returns the positions and the
+    ``closest`` answer at them."""
     out = p_new.copy()
     surf = None
+    d_old = None
+    check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
+    if check_pairs:
+        d_old = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+        np.fill_diagonal(d_old, np.inf)
     while True:                           # each pass freezes at least one moving offender
+        moved = np.any(out != p, axis=1)
         bad = np.zeros(len(p), dtype=bool)
         if objective.surface is not None:
             surf = objective.surface.closest(out)
-            bad |= surf[0] < vehicle.min_clearance
-        if objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0:
+            bad |= (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
+        if check_pairs:
             d = np.linalg.norm(out[:, None, :] - out[None, :, :], axis=2)
             np.fill_diagonal(d, np.inf)
-            close = d < vehicle.min_separation
-            moved = np.any(out != p, axis=1)
-            bad |= close.any(axis=1) & moved
-        bad &= np.any(out != p, axis=1)
+            bad |= ((d < vehicle.min_separation) & (d < d_old)).any(axis=1)
+        bad &= moved
         if not bad.any():
             break
         out[bad] = p[bad]
@@ -660,7 +688,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         q, m, model, landmark_radius=config.landmark_barrier_radius if config.landmark_barrier else None,
         surface=use_surface, clearance=vehicle.min_clearance, surface_radius=config.surface_barrier_radius,
         separation=vehicle.min_separation, agent_radius=config.agent_barrier_radius if config.agent_barrier else None,
-        weight=config.barrier_weight, cull_margin=config.cull_margin)
+        weight=config.barrier_weight, smooth_barrier=config.barrier_shape == "c1", cull_margin=config.cull_margin)
 
     surf = use_surface.closest(p) if use_surface is not None else None
     bars = objective.barriers(p, surface_distance=surf)
@@ -746,7 +774,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
             break
         # Flow: Euler in position, exact rotation of the camera axis.
         n = _rotate(n, ndot, dt)
-        p, surf = _safe_step(p, p + v * dt, objective, vehicle)
+        p, surf = _safe_step(p, p + v * dt, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1
         if objective.visible is not None and k % occlusion_every == 0:
@@ -760,8 +788,9 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
             min_lm = min(min_lm, float(objective.tree.query(p)[0].min()))
     if rec_t[-1] != t:
         record()
-    if objective.landmark_radius is None:
-        min_lm = min(min_lm, float(objective.tree.query(np.concatenate(rec_p))[0].min()))
+    # Steps inside a landmark's barrier radius were tracked above; the record instants
+    # cover the rest of the path.
+    min_lm = min(min_lm, float(objective.tree.query(np.concatenate(rec_p))[0].min()))
     residuals = _residuals(objective, p, n, owner, asc)
     converged = residuals.is_tessellation(**tol)
     if progress is not None:
