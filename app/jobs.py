@@ -53,8 +53,8 @@ from typing import Any, Callable, Iterator
 
 from app.settings import Settings
 
-__all__ = ["JobStore", "WorkerPool", "QueueFull", "JobConflict", "FINAL_STATES", "STATES",
-           "summary_of", "run_job", "worker_main"]
+__all__ = ["JobStore", "WorkerPool", "QueueFull", "JobConflict", "FINAL_STATES", "STATES", "COMPARE",
+           "summary_of", "result_file_name", "run_job", "worker_main"]
 
 log = logging.getLogger("app.jobs")
 
@@ -103,9 +103,15 @@ CREATE TABLE IF NOT EXISTS structures (
 );
 """
 
-# Summary fields copied from result.json into the job row (the rest stays in the file).
+COMPARE = "compare"
+"""Planner column of a comparison job (:func:`planner.compare.compare_planners`); its
+scenario column holds ``{"scenario": {...}, "planners": [...] | None, "C_star": float | None}``
+and its result folder ``compare.json``, ``report.md`` and charts instead of ``result.json``."""
+
+# Summary fields copied from result.json (compare.json) into the job row; the rest stays in the file.
 _SUMMARY_KEYS = ("planner", "completed", "t_complete", "n_landmarks", "coverage_fraction",
                  "wall_time_s", "min_separation_m", "agents")
+_COMPARE_SUMMARY_KEYS = ("n_landmarks", "n_agents", "C_star", "perception", "planners", "skipped")
 
 
 class QueueFull(Exception):
@@ -116,9 +122,16 @@ class JobConflict(Exception):
     """The job is not in a state that allows the operation."""
 
 
-def summary_of(result_json: dict) -> dict:
-    """The small summary kept in the job row: ``result.json`` without history and scenario."""
-    return {k: result_json.get(k) for k in _SUMMARY_KEYS if k in result_json}
+def summary_of(result_json: dict, *, compare: bool = False) -> dict:
+    """The small summary kept in the job row: ``result.json`` without history and scenario
+    (``compare=True``: the metrics table and skipped planners of ``compare.json``)."""
+    keys = _COMPARE_SUMMARY_KEYS if compare else _SUMMARY_KEYS
+    return {k: result_json.get(k) for k in keys if k in result_json}
+
+
+def result_file_name(planner: str) -> str:
+    """The file whose presence marks a finished result folder of a job of ``planner``."""
+    return "compare.json" if planner == COMPARE else "result.json"
 
 
 def _json_safe(obj: Any) -> Any:
@@ -340,10 +353,12 @@ class JobStore:
         with self.transaction() as conn:
             for row in conn.execute(sql, args).fetchall():
                 job = self._job_dict(row)
-                result_file = None if results_dir is None else results_dir / job["id"] / "result.json"
+                name = result_file_name(job["planner"])
+                result_file = None if results_dir is None else results_dir / job["id"] / name
                 if result_file is not None and result_file.is_file():
                     try:
-                        summary = summary_of(json.loads(result_file.read_text(encoding="utf-8")))
+                        summary = summary_of(json.loads(result_file.read_text(encoding="utf-8")),
+                                             compare=job["planner"] == COMPARE)
                     except (OSError, ValueError):
                         summary = None
                     if summary is not None:
@@ -479,9 +494,12 @@ class _ProgressRecorder:
             self._store(time.monotonic())
 
 
+class _CPULimitExceeded(Exception):
+    """Raised in the worker's main thread by SIGXCPU (the job's CPU-time budget is spent)."""
+
+
 def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable[[], bool] = lambda: False) -> str:
-    """Plan one claimed job to its final state; returns that state."""
-    from planner.plan import run_plan
+    """Plan (or compare) one claimed job to its final state; returns that state."""
     from planner.scenario import ScenarioError, load_scenario
 
     user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
@@ -508,15 +526,24 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
             flags["cancel"] = cancel
         return exiting() or flags["timeout"] or flags["lost"] or flags["cancel"]
 
-    error, result = None, None
+    error, write = None, None
     try:
-        scenario = load_scenario(job["scenario"])
-        result = run_plan(scenario, structure_path=Path(job["structure_path"]), progress=recorder,
-                          should_stop=should_stop)
+        with _job_limits(settings):
+            if job["planner"] == COMPARE:
+                write = _run_compare(job, recorder)
+            else:
+                from planner.plan import run_plan
+
+                result = run_plan(load_scenario(job["scenario"]), structure_path=Path(job["structure_path"]),
+                                  progress=recorder, should_stop=should_stop)
+                write = _plan_writer(result)
     except user_errors as exc:
         error = str(exc) or type(exc).__name__
+    except _CPULimitExceeded:
+        error = f"exceeded the CPU-time limit of {settings.job_cpu_s} s"
     except MemoryError:
-        error = "the planner ran out of memory; use fewer landmarks or UAVs"
+        error = (f"exceeded the memory limit of {settings.job_memory_mb} MB" if settings.job_memory_mb else
+                 "the planner ran out of memory") + "; use fewer landmarks or UAVs"
     except Exception as exc:  # a planner bug must fail this job, not the worker
         traceback.print_exc(file=sys.stderr)
         error = f"planner error: {type(exc).__name__}: {exc}"
@@ -533,22 +560,89 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
     elif flags["timeout"]:
         state, error = "failed", f"exceeded the time limit of {settings.job_timeout_s:g} s"
     else:
-        return _store_result(store, settings, job_id, token, result)
+        return _store_result(store, settings, job_id, token, write)
     store.finish(job_id, token, state, error=error)
     return state
 
 
-def _store_result(store: JobStore, settings: Settings, job_id: str, token: str, result) -> str:
-    """Write the result under a temporary name and rename it when the job is marked done."""
+@contextlib.contextmanager
+def _job_limits(settings: Settings):
+    """CPU-time (RLIMIT_CPU soft limit, SIGXCPU -> :class:`_CPULimitExceeded`) and memory
+    (RLIMIT_AS soft limit: what the worker already maps + ``job_memory_mb``) for one job.
+
+    Only soft limits are lowered, so they are raised again for the next job."""
+    import resource
+
+    old_cpu = resource.getrlimit(resource.RLIMIT_CPU)
+    old_as = resource.getrlimit(resource.RLIMIT_AS)
+    old_handler = None
+    if settings.job_cpu_s:
+        used = resource.getrusage(resource.RUSAGE_SELF)
+        soft = int(used.ru_utime + used.ru_stime) + 1 + settings.job_cpu_s
+        if old_cpu[1] != resource.RLIM_INFINITY:
+            soft = min(soft, old_cpu[1])
+
+        def on_xcpu(signum, frame):
+            resource.setrlimit(resource.RLIMIT_CPU, old_cpu)  # room to unwind and report
+            raise _CPULimitExceeded()
+
+        old_handler = signal.signal(signal.SIGXCPU, on_xcpu)
+        resource.setrlimit(resource.RLIMIT_CPU, (soft, old_cpu[1]))
+    if settings.job_memory_mb:
+        from app.parse_worker import vm_bytes
+
+        soft = vm_bytes() + settings.job_memory_mb * 1024 * 1024
+        if old_as[1] != resource.RLIM_INFINITY:
+            soft = min(soft, old_as[1])
+        resource.setrlimit(resource.RLIMIT_AS, (soft, old_as[1]))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, old_as)
+        resource.setrlimit(resource.RLIMIT_CPU, old_cpu)
+        if old_handler is not None:
+            signal.signal(signal.SIGXCPU, old_handler)
+
+
+def _plan_writer(result) -> Callable[[Path], dict]:
+    """Writes a plan result into a folder and returns the job summary."""
     from planner.scenario import write_result
 
+    def write(folder: Path) -> dict:
+        write_result(result, folder)
+        return summary_of(json.loads((folder / "result.json").read_text(encoding="utf-8")))
+
+    return write
+
+
+def _run_compare(job: dict, progress: Callable[[dict], None]) -> Callable[[Path], dict]:
+    """Run a comparison job; returns the writer of its report (compare.json, report.md, charts)."""
+    from planner.compare import DEFAULT_PLANNERS, compare_planners, write_report
+    from planner.scenario import load_scenario
+
+    options = job["scenario"]
+    scenario = load_scenario(options["scenario"])
+    comparison = compare_planners(scenario, planners=tuple(options.get("planners") or DEFAULT_PLANNERS),
+                                  C_star=options.get("C_star"), structure_path=Path(job["structure_path"]),
+                                  progress=progress)
+
+    def write(folder: Path) -> dict:
+        write_report(comparison, folder)
+        return summary_of(json.loads((folder / "compare.json").read_text(encoding="utf-8")), compare=True)
+
+    return write
+
+
+def _store_result(store: JobStore, settings: Settings, job_id: str, token: str,
+                  write: Callable[[Path], dict]) -> str:
+    """Write the result under a temporary name and rename it when the job is marked done."""
     results = settings.results_dir
     results.mkdir(parents=True, exist_ok=True)
     tmp = results / f"{TMP_PREFIX}{job_id}-{token}"
     final = results / job_id
     try:
-        write_result(result, tmp)
-        summary = summary_of(json.loads((tmp / "result.json").read_text(encoding="utf-8")))
+        summary = write(tmp)
+        _fsync_tree(tmp)
     except Exception as exc:
         traceback.print_exc(file=sys.stderr)
         shutil.rmtree(tmp, ignore_errors=True)
@@ -565,6 +659,18 @@ def _store_result(store: JobStore, settings: Settings, job_id: str, token: str, 
         return "succeeded"
     shutil.rmtree(tmp, ignore_errors=True)
     return store.job_state(job_id) or "failed"
+
+
+def _fsync_tree(folder: Path) -> None:
+    """Flush every file of ``folder`` (and the folder) to disk before it is renamed into place."""
+    for path in folder.iterdir():
+        if path.is_file():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    _fsync_dir(folder)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -596,11 +702,6 @@ def worker_main(settings: Settings, parent_pid: int) -> None:
     _die_with_parent()
     if os.getppid() != parent_pid:
         return
-    if settings.job_memory_mb:
-        import resource
-
-        limit = settings.job_memory_mb * 1024 * 1024
-        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

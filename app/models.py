@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
 
-__all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "PlanStatus", "PlanList", "PlanAccepted",
+__all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "CompareRequest", "PlanStatus", "PlanList", "PlanAccepted",
            "StructureInfo", "StructureList", "HealthResponse", "ExportFormat", "ExportFormats",
            "model_from_dataclass", "timestamp"]
 
@@ -158,13 +158,14 @@ class PlanStatus(BaseModel):
 
     @classmethod
     def from_job(cls, job: dict, *, prefix: str = "/api") -> "PlanStatus":
-        base = f"{prefix}/plans/{job['id']}"
+        base = f"{prefix}/{'compares' if job['planner'] == 'compare' else 'plans'}/{job['id']}"
         return cls(
             id=job["id"], state=job["state"], planner=job["planner"], structure_id=job["structure_id"],
             created_at=timestamp(job["created_at"]), started_at=timestamp(job["started_at"]),
             finished_at=timestamp(job["finished_at"]), cancel_requested=job["cancel_requested_at"] is not None,
             progress=job["progress"], summary=job["summary"], error=job["error"],
-            links=PlanLinks(self=base, events=f"{base}/events", result=f"{base}/result", cancel=f"{base}/cancel"),
+            links=PlanLinks(self=base, events=f"{prefix}/plans/{job['id']}/events", result=f"{base}/result",
+                            cancel=f"{base}/cancel"),
         )
 
 
@@ -174,6 +175,30 @@ class PlanAccepted(BaseModel):
     id: str
     state: JobState
     links: PlanLinks
+
+
+PlannerName = Literal["inspection", "coverage", "circumnavigation", "orbit"]
+
+
+class CompareRequest(BaseModel):
+    """Run several planners on one scenario's structure, team and camera and score them all
+    with the same perception model (``inspection-planner compare``)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [
+            {"scenario": {"planner": "orbit", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 2}},
+             "planners": ["orbit", "inspection"]}]},
+    )
+
+    scenario: ScenarioRequest = Field(description="The shared scenario (its planner sections are used by "
+                                                  "each planner; its `planner` field is ignored).")
+    planners: list[PlannerName] | None = Field(
+        None, min_length=1, max_length=4, description="Planners to run (default: orbit, inspection, coverage, "
+                                                      "circumnavigation).")
+    C_star: float | None = Field(None, gt=0, le=1e9, allow_inf_nan=False,
+                                 description="Coverage each landmark needs to count as done (default: the "
+                                             "scenario's inspection.C_star, else 2).")
 
 
 class PlanList(BaseModel):

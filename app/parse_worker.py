@@ -25,7 +25,7 @@ from pathlib import Path
 
 from app.jobs import _dumps  # the job store's strict-JSON encoder
 
-__all__ = ["ParseOutcome", "parse_structure", "describe_exit"]
+__all__ = ["ParseOutcome", "parse_structure", "describe_exit", "vm_bytes"]
 
 
 @dataclass
@@ -98,7 +98,7 @@ async def parse_structure(path: str | os.PathLike, *, timeout_s: float, memory_m
 # ----------------------------------------------------------------------------- child side
 
 
-def _vm_bytes() -> int:
+def vm_bytes() -> int:
     """Current virtual memory size of this process."""
     with open("/proc/self/status", encoding="ascii") as fh:
         for line in fh:
@@ -111,7 +111,7 @@ def _limit_self(memory_mb: int, cpu_s: int) -> None:
     used_cpu = resource.getrusage(resource.RUSAGE_SELF)
     cpu_now = int(used_cpu.ru_utime + used_cpu.ru_stime) + 1
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_now + cpu_s, cpu_now + cpu_s + 5))
-    mem = _vm_bytes() + memory_mb * 1024 * 1024
+    mem = vm_bytes() + memory_mb * 1024 * 1024
     resource.setrlimit(resource.RLIMIT_AS, (mem, mem))
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024 * 1024, 64 * 1024 * 1024))

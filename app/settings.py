@@ -59,8 +59,11 @@ class Settings(BaseSettings):
     """Queued jobs beyond this are refused with 429."""
     job_timeout_s: float = Field(3600.0, gt=0)
     """Wall-clock limit of one planning job; it then ends failed."""
-    job_memory_mb: int | None = Field(None, ge=64)
-    """Optional address-space limit (RLIMIT_AS) of each planning worker, MB."""
+    job_memory_mb: int | None = Field(None, ge=16)
+    """Optional memory budget of one planning job, MB: the worker's address-space limit
+    (RLIMIT_AS) is set to what it already maps plus this; a job that exceeds it fails."""
+    job_cpu_s: int | None = Field(None, ge=1)
+    """Optional CPU-time budget of one planning job, s (RLIMIT_CPU); a job that exceeds it fails."""
     max_landmarks: int = Field(200_000, ge=1)
     """Largest landmark count a plan request may ask for."""
     cancel_grace_s: float = Field(10.0, gt=0)

@@ -115,7 +115,7 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
     tmp = folder.parent / f".tmp-{folder.name}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        written = export_plan_dir(result_dir, fmt=fmt, home=home if home is not None else (0.0, 0.0, 0.0),
+        written = export_plan_dir(result_dir, fmt=fmt, home=home,
                                   out=tmp, firmware=firmware)
         for path in written:  # the exporter may write elsewhere when out is a file name
             path = Path(path)

@@ -15,7 +15,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, StreamingResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
-from app.jobs import FINAL_STATES, JobConflict, JobStore, QueueFull
+from app.jobs import COMPARE, FINAL_STATES, JobConflict, JobStore, QueueFull, result_file_name
 from app.models import JobState, PlanAccepted, PlanList, PlanStatus, ScenarioRequest
 from app.settings import Settings
 
@@ -53,6 +53,25 @@ def prevalidate(scenario, settings: Settings) -> None:
         config_from_dict(config_cls, params, "perception")
 
 
+def validated_scenario(data: dict, settings: Settings, store: JobStore, *, planners=None):
+    """Parse and check a scenario request: ``(Scenario, structure meta)``; 422 naming the
+    field otherwise. ``planners`` (a comparison) checks each planner's section too."""
+    from planner.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(data)
+        structure = store.get_structure(scenario.structure.id)
+        if structure is None:
+            known = ", ".join(m["id"] for m in store.list_structures(builtin=True)) or "none"
+            raise ScenarioError(f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
+                                f"POST /api/structures; built-in: {known})")
+        for name in planners or (scenario.planner,):
+            prevalidate(dataclasses.replace(scenario, planner=name), settings)
+    except ScenarioError as exc:
+        raise api_error(422, str(exc)) from None
+    return scenario, structure
+
+
 def _job_or_404(store: JobStore, job_id: str) -> dict:
     job = store.get_job(job_id)
     if job is None:
@@ -67,19 +86,7 @@ def _job_or_404(store: JobStore, job_id: str) -> dict:
              responses=errors(400, 404, 413, 422, 429))
 def submit_plan(body: ScenarioRequest, response: Response, settings: Settings = Depends(get_settings),
                 store: JobStore = Depends(get_store)) -> PlanAccepted:
-    from planner.scenario import ScenarioError, load_scenario
-
-    data = body.to_scenario_dict()
-    try:
-        scenario = load_scenario(data)
-        structure = store.get_structure(scenario.structure.id)
-        if structure is None:
-            known = ", ".join(m["id"] for m in store.list_structures(builtin=True)) or "none"
-            raise ScenarioError(f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
-                                f"POST /api/structures; built-in: {known})")
-        prevalidate(scenario, settings)
-    except ScenarioError as exc:
-        raise api_error(422, str(exc)) from None
+    scenario, structure = validated_scenario(body.to_scenario_dict(), settings, store)
     try:
         job = store.create_job(scenario=scenario.to_dict(), planner=scenario.planner,
                                structure_id=structure["id"], structure_path=structure["path"],
@@ -120,15 +127,19 @@ def cancel_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> Pl
     return PlanStatus.from_job(_job_or_404(store, plan_id))
 
 
-def _result_dir(settings: Settings, store: JobStore, plan_id: str) -> Path:
+def _result_dir(settings: Settings, store: JobStore, plan_id: str, *, compare: bool = False) -> Path:
+    """Result folder of a succeeded plan (``compare``: of a succeeded comparison); 404/409 otherwise."""
     job = _job_or_404(store, plan_id)
+    if (job["planner"] == COMPARE) != compare:
+        other = "comparison (see /api/compares/{id})" if job["planner"] == COMPARE else "plan (see /api/plans/{id})"
+        raise api_error(409, f"job {plan_id!r} is a {other}")
     if job["state"] != "succeeded":
         detail = f"plan {plan_id!r} is {job['state']}; results exist only for succeeded plans"
         if job["error"]:
             detail += f" ({job['error']})"
         raise api_error(409, detail)
     folder = settings.results_dir / plan_id
-    if not (folder / "result.json").is_file():
+    if not (folder / result_file_name(job["planner"])).is_file():
         raise api_error(404, f"plan {plan_id!r}: its result files are missing on the server")
     return folder
 
