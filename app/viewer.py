@@ -400,6 +400,10 @@ class InspectionViewer:
             self._run_btn.on_click(lambda e: self._spawn(self._run_from_gui, name="run"))
             self._cancel_btn = gui.add_button("Cancel", icon="player-stop", color="red", disabled=True)
             self._cancel_btn.on_click(lambda e: self._spawn(self._cancel, name="cancel"))
+            self._auto_follow = gui.add_checkbox(
+                "Show plans from other clients", True,
+                hint="When no plan is running here, switch to the newest plan submitted through the "
+                     "REST API or another tool as soon as it starts")
 
         self._plots_tab = tabs.add_tab("Plots", icon="chart-line")
         with self._plots_tab:
@@ -534,11 +538,35 @@ class InspectionViewer:
                     self._refresh_plans()
                     self._status_md.content = "Choose a structure and a planner, then **Run plan**."
                     self._preview_wanted.set()
-                    return
+                    break
                 except Exception as exc:  # noqa: BLE001 - keep trying while the API warms up
                     log.warning("viewer: API not ready: %s", exc)
             self._stop.wait(delay)
             delay = min(delay * 1.5, 2.0)
+        self._watch_plans()
+
+    def _watch_plans(self, period_s: float = 1.5) -> None:
+        """Follow the newest running plan of another client while this viewer is idle."""
+        seen: set[str] = set(self._plans.values())
+        while not self._stop.wait(period_s):
+            try:
+                plans = self.api.list_plans(limit=5)
+            except Exception:  # noqa: BLE001 - the API may be restarting
+                continue
+            for info in plans[:5]:
+                pid = str(info.get("id"))
+                if pid in seen or info.get("state") not in ("queued", "running"):
+                    continue
+                seen.add(pid)
+                busy = self.state.status in ("running", "loading", "queued")
+                if self._auto_follow.value and not busy and pid not in self._scenarios:
+                    try:
+                        self._scenario_of(pid)
+                    except Exception:  # noqa: BLE001 - its scenario is unknown here: leave it
+                        continue
+                    self._notify("New plan", f"showing plan {pid[:8]} submitted by another client")
+                    self.follow(pid)
+                break
 
     def _refresh_structures(self) -> None:
         items = self.api.list_structures()
@@ -646,9 +674,12 @@ class InspectionViewer:
     def _run_from_gui(self) -> None:
         scenario = self.scenario_from_gui()
         self._status_md.content = "Submitting plan ..."
+        previous = self.state.status
+        self.state.status = "queued"  # busy: the plan watcher must not switch to it meanwhile
         try:
             plan_id = self.api.create_plan(scenario)
         except ApiError as exc:
+            self.state.status = previous
             self._notify("Plan refused", str(exc))
             return
         self._scenarios[plan_id] = scenario

@@ -130,8 +130,9 @@ class ApiClient:
         body = self._check(self._http.post("/api/plans", json=scenario)).json()
         return str(body.get("id") or body.get("job_id") or body.get("plan_id"))
 
-    def list_plans(self) -> list[dict]:
-        return self._items(self._check(self._http.get("/api/plans")).json())
+    def list_plans(self, limit: int = 50) -> list[dict]:
+        """Plans, newest first."""
+        return self._items(self._check(self._http.get("/api/plans", params={"limit": limit})).json())
 
     def get_plan(self, plan_id: str) -> dict:
         return self._check(self._http.get(f"/api/plans/{plan_id}")).json()
