@@ -50,3 +50,50 @@ def formation_figure(run, path: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def pinning_figures(run, free, out: Path) -> list[Path]:
+    """Seed Figs 3.2-3.4: second state of every oscillator and of the reference (over the
+    whole run and over [0, 1]), the same without control, and the update raster on [0, 1]."""
+    paths = []
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6))
+    for k, (lo, hi) in enumerate(((0.0, run.t[-1]), (0.0, 1.0))):
+        sel = (run.t >= lo) & (run.t <= hi)
+        for i in range(run.x.shape[1]):
+            ax[k].plot(run.t[sel], run.x[sel, i, 1], lw=1, label=f"x_{i + 1}")
+        ax[k].plot(run.t[sel], run.r[sel, 1], "k--", lw=1.2, label="r")
+        ax[k].set_ylabel("second state")
+    ax[0].legend(ncol=6, fontsize=7)
+    ax[1].set_xlabel("t")
+    fig.suptitle("Event-triggered pinning control (seed Fig. 3.2)")
+    fig.tight_layout()
+    paths.append(out / "fig3_2_pinning_states.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i in range(free.x.shape[1]):
+        ax.plot(free.t, free.x[:, i, 1], lw=1, label=f"x_{i + 1}")
+    ax.plot(free.t, free.r[:, 1], "k--", lw=1.2, label="r")
+    ax.set_xlabel("t")
+    ax.set_ylabel("second state")
+    ax.legend(ncol=6, fontsize=7)
+    ax.set_title("No control input (seed Fig. 3.3)")
+    fig.tight_layout()
+    paths.append(out / "fig3_3_no_control.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    for i, times in enumerate(run.update_times):
+        sel = times[times <= 1.0]
+        ax.scatter(sel, np.full(len(sel), i + 1), marker="|", s=80)
+    ax.set_yticks(range(1, len(run.update_times) + 1))
+    ax.set_ylabel("node")
+    ax.set_xlabel("t")
+    ax.set_title("Control updates on [0, 1] (seed Fig. 3.4)")
+    fig.tight_layout()
+    paths.append(out / "fig3_4_updates.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,276 @@
+"""Event-triggered, model-based pinning control of a switching network (seed ch. 3).
+
+``N`` agents ``x_i' = f(t, x_i) + u_i`` (eq. 3.1) must synchronise onto a reference
+``r' = f(t, r)`` (eq. 3.3). Each agent holds its control constant (eq. 3.5) at
+
+    u_i,k = sum_j w_ij C (x_j - x_i) + p_i K (r - x_i)        (eq. 3.6, at t_i,k)
+
+and recomputes it only when the mismatch with the continuously updated value ``z_i(t)``
+(eq. 3.7) reaches the threshold ``varsigma(t) = varsigma_0 exp(-lambda_varsigma t)``
+(eq. 3.8), or when its own couplings ``w_ij(t)`` / pin ``p_i(t)`` switch (eq. 3.9).
+
+Model-based implementation (Algorithm 1): an agent never streams its state. When it
+updates its control it broadcasts the new value to its neighbours; a neighbour's state is
+acquired only when a coupling to it appears (and the reference's when the agent becomes
+pinned); in between every agent predicts its neighbours (and the reference) by integrating
+the known dynamics with the broadcast controls. With an exact model these predictions
+coincide with the true states, so :func:`simulate_pinning` integrates the true network
+once and counts the messages Algorithm 1 would send.
+
+Guarantees (Theorem 3.1, checked by the tests): if the time average of ``lambda(t) = min
+eig(L(t) kron C + P(t) kron K)`` exceeds ``lambda_f + lambda_varsigma``, the error decays
+at least like ``exp(-lambda_varsigma t)`` (eq. 3.18) and the updates are not Zeno.
+
+Integration: classical RK4 with step ``dt``, never stepping over a topology switch; an
+update instant inside a step is located by bisection on the step length (to ``event_tol``)
+so that the event times are not quantised to the grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from planner.scenario import check
+
+__all__ = [
+    "ChuaParams",
+    "chua",
+    "PinningConfig",
+    "PinningRun",
+    "seed_pin_schedule",
+    "connectivity",
+    "simulate_pinning",
+    "SEED_TABLE_3_1",
+]
+
+SEED_TABLE_3_1 = (0.061, 0.054, 0.115, 0.123, 0.115)
+"""Average inter-event times per node printed in the seed's Table 3.1, s."""
+
+
+@dataclass(frozen=True)
+class ChuaParams:
+    """Chua oscillator of seed eq. 3.64-3.65 (defaults: §3.9)."""
+
+    a: float = 0.9
+    b: float = 0.9
+    m0: float = -1.34
+    m1: float = -0.73
+
+
+def chua(x: np.ndarray, params: ChuaParams = ChuaParams()) -> np.ndarray:
+    """Chua vector field: ``x: (..., 3)`` -> ``(..., 3)`` (eq. 3.64)."""
+    x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
+    g = params.m1 * x1 + 0.5 * (params.m0 - params.m1) * (np.abs(x1 + 1) - np.abs(x1 - 1))
+    return np.stack([params.a * (x2 - x1 - g), x1 - x2 + x3, -params.b * x2], axis=-1)
+
+
+def seed_pin_schedule(t: float, n_agents: int = 5) -> np.ndarray:
+    """Pins of §3.9: ``p_1 = p_2 = 1`` on [0, 0.75), ``p_2 = 1`` on [0.75, 0.9), none on
+    [0.9, 1), repeated every time unit. Returns ``(N,)``."""
+    phase = t - math.floor(t + 1e-12)
+    p = np.zeros(n_agents)
+    if phase < 0.75 - 1e-12:
+        p[:2] = 1.0
+    elif phase < 0.9 - 1e-12:
+        p[1] = 1.0
+    return p
+
+
+def seed_switch_times(t_final: float) -> np.ndarray:
+    """Instants at which :func:`seed_pin_schedule` changes, in (0, t_final]."""
+    k = np.arange(0, math.ceil(t_final) + 1)
+    times = np.concatenate([k + 0.75, k + 0.9, k + 1.0])
+    return np.unique(times[(times > 0) & (times <= t_final + 1e-12)])
+
+
+def connectivity(W: np.ndarray, p: np.ndarray, C: np.ndarray, K: np.ndarray) -> float:
+    """``lambda = min eig(L kron C + P kron K)`` (eq. 3.16): ``W: (N, N)`` symmetric
+    couplings, ``p: (N,)`` pins, ``C, K: (n, n)``."""
+    L = np.diag(W.sum(axis=1)) - W
+    A = np.kron(L, C) + np.kron(np.diag(p), K)
+    return float(np.linalg.eigvalsh(0.5 * (A + A.T)).min())
+
+
+@dataclass
+class PinningConfig:
+    """Parameters of the §3.9 experiment (defaults are the seed's)."""
+
+    n_agents: int = 5
+    """Number of agents N."""
+    c_gain: float = 5.0
+    """Coupling matrix C = c_gain * I [C = 5 I]."""
+    k_gain: float = 30.0
+    """Pinning matrix K = k_gain * I [K = 30 I]."""
+    varsigma0: float = 1.0
+    """Threshold at t = 0 [varsigma_0]."""
+    lambda_varsigma: float = 0.3
+    """Decay rate of the threshold, 1/s [lambda_varsigma]."""
+    t_final: float = 30.0
+    """Simulated time, s."""
+    dt: float = 1e-3
+    """RK4 step, s."""
+    event_tol: float = 1e-9
+    """Bisection tolerance on update instants, s."""
+
+    def validate(self) -> None:
+        check(self.n_agents >= 1, f"n_agents: must be >= 1, got {self.n_agents}")
+        for name in ("c_gain", "k_gain", "varsigma0", "lambda_varsigma", "t_final", "dt", "event_tol"):
+            check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
+        check(self.dt < self.t_final, "dt: must be < t_final")
+
+    def varsigma(self, t):
+        """Threshold function (eq. 3.8)."""
+        return self.varsigma0 * np.exp(-self.lambda_varsigma * np.asarray(t))
+
+
+@dataclass
+class PinningRun:
+    """What :func:`simulate_pinning` returns (``T`` output samples)."""
+
+    t: np.ndarray
+    """(T,) sample times, s"""
+    x: np.ndarray
+    """(T, N, n) agent states"""
+    r: np.ndarray
+    """(T, n) reference"""
+    error_norm: np.ndarray
+    """(T,) ||e(t)|| = ||1 kron r - x|| (eq. 3.14)"""
+    lam: np.ndarray
+    """(T,) connectivity lambda(t) (eq. 3.16d)"""
+    update_times: list[np.ndarray]
+    """per agent, (K_i,) control update instants (t = 0 included)"""
+    update_reasons: list[list[str]]
+    """per agent, "threshold" or "topology" for each update after t = 0"""
+    broadcasts: int = 0
+    """control values broadcast (one per update, Algorithm 1)"""
+    acquisitions: int = 0
+    """state measurements acquired from a neighbour or the reference (new connections)"""
+    max_mismatch_ratio: float = 0.0
+    """max over samples of ||u_i - z_i|| / varsigma(t); <= 1 by construction"""
+    extra: dict = field(default_factory=dict)
+
+    def mean_inter_event(self) -> np.ndarray:
+        """(N,) average time between consecutive updates of each agent (Table 3.1)."""
+        return np.array([np.diff(u).mean() if len(u) > 1 else np.nan for u in self.update_times])
+
+
+def _rk4(fun, y, h):
+    k1 = fun(y)
+    k2 = fun(y + 0.5 * h * k1)
+    k3 = fun(y + 0.5 * h * k2)
+    k4 = fun(y + h * k3)
+    return y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | None = None,
+                     f: Callable[[np.ndarray], np.ndarray] = chua,
+                     couplings: Callable[[float], np.ndarray] | None = None,
+                     pins: Callable[[float], np.ndarray] | None = None,
+                     switch_times: np.ndarray | None = None, sample_every: int = 10) -> PinningRun:
+    """Simulate the closed loop of seed ch. 3.
+
+    ``x0: (N, n)`` agent initial states, ``r0: (n,)`` reference initial state, ``f``:
+    autonomous vector field on ``(..., n)`` arrays. ``couplings(t) -> (N, N)`` symmetric
+    ``w_ij`` (default all-to-all 1) and ``pins(t) -> (N,)`` (default the §3.9 schedule) are
+    piecewise constant and switch only at ``switch_times`` (default those of the seed
+    schedule). States are recorded every ``sample_every`` steps and at every update.
+    """
+    cfg = config or PinningConfig()
+    cfg.validate()
+    x0 = np.asarray(x0, dtype=np.float64)
+    r0 = np.asarray(r0, dtype=np.float64)
+    N, n = x0.shape
+    check(N == cfg.n_agents, f"x0: expected {cfg.n_agents} agents, got {N}")
+    check(r0.shape == (n,), f"r0: must have shape ({n},), got {r0.shape}")
+    C = cfg.c_gain * np.eye(n)
+    K = cfg.k_gain * np.eye(n)
+    if couplings is None:
+        W_all = np.ones((N, N)) - np.eye(N)
+        couplings = lambda t: W_all  # noqa: E731
+    if pins is None:
+        pins = lambda t: seed_pin_schedule(t, N)  # noqa: E731
+        if switch_times is None:
+            switch_times = seed_switch_times(cfg.t_final)
+    switches = list(np.asarray(switch_times if switch_times is not None else [], dtype=np.float64))
+    switches = [s for s in sorted(switches) if 0 < s <= cfg.t_final] + [math.inf]
+
+    def z_of(y: np.ndarray, W: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """(N, n) continuously updated controls (eq. 3.7) for the stacked state y."""
+        x, r = y[:N], y[N]
+        return (W @ x - W.sum(axis=1)[:, None] * x) @ C.T + p[:, None] * ((r - x) @ K.T)
+
+    def mismatch(y, u, W, p, t) -> np.ndarray:
+        return np.linalg.norm(u - z_of(y, W, p), axis=1) - cfg.varsigma(t)
+
+    y = np.vstack([x0, r0[None]])             # agents then the reference
+    t = 0.0
+    W, p = couplings(0.0), pins(0.0)
+    u = z_of(y, W, p)                          # every agent updates at t = 0
+    updates: list[list[float]] = [[0.0] for _ in range(N)]
+    reasons: list[list[str]] = [[] for _ in range(N)]
+    broadcasts = N
+    acquisitions = int(np.count_nonzero(W)) + int(np.count_nonzero(p))
+    out_t, out_y, out_lam = [0.0], [y.copy()], [connectivity(W, p, C, K)]
+    worst = 0.0
+    step = 0
+    si = 0
+
+    def rhs_factory(u_hold):
+        def rhs(yy):
+            dy = f(yy)
+            dy[:N] += u_hold
+            return dy
+        return rhs
+
+    while t < cfg.t_final - 1e-12:
+        rhs = rhs_factory(u)
+        h = min(cfg.dt, switches[si] - t, cfg.t_final - t)
+        y_new = _rk4(rhs, y, h)
+        g = mismatch(y_new, u, W, p, t + h)
+        if np.any(g >= 0):
+            lo, hi = 0.0, h                   # first instant in the step where a trigger fires
+            while hi - lo > cfg.event_tol:
+                mid = 0.5 * (lo + hi)
+                if np.any(mismatch(_rk4(rhs, y, mid), u, W, p, t + mid) >= 0):
+                    hi = mid
+                else:
+                    lo = mid
+            h = hi
+            y_new = _rk4(rhs, y, h)
+            g = mismatch(y_new, u, W, p, t + h)
+            fired = np.flatnonzero(g >= -1e-12 * cfg.varsigma0)
+            if len(fired) == 0:
+                fired = np.array([int(np.argmax(g))])
+        else:
+            fired = np.array([], dtype=np.int64)
+        worst = max(worst, float(np.max((g + cfg.varsigma(t + h)) / cfg.varsigma(t + h))))
+        y, t = y_new, t + h
+        step += 1
+        changed = np.zeros(N, dtype=bool)
+        if abs(t - switches[si]) <= 1e-12:   # topology switch: the affected agents update
+            W_new, p_new = couplings(t), pins(t)
+            changed = np.any(W_new != W, axis=1) | (p_new != p)
+            acquisitions += int(np.count_nonzero((W_new != 0) & (W == 0)) + np.count_nonzero((p_new != 0) & (p == 0)))
+            W, p = W_new, p_new
+            si += 1
+        z = z_of(y, W, p)
+        for i in range(N):
+            if changed[i] or i in fired:
+                u[i] = z[i]
+                updates[i].append(t)
+                reasons[i].append("topology" if changed[i] else "threshold")
+                broadcasts += 1
+        if len(fired) or changed.any() or step % sample_every == 0:
+            out_t.append(t)
+            out_y.append(y.copy())
+            out_lam.append(connectivity(W, p, C, K))
+    Y = np.asarray(out_y)
+    X, R = Y[:, :N], Y[:, N]
+    err = np.linalg.norm((R[:, None, :] - X).reshape(len(Y), -1), axis=1)
+    return PinningRun(t=np.asarray(out_t), x=X, r=R, error_norm=err, lam=np.asarray(out_lam),
+                      update_times=[np.asarray(u_) for u_ in updates], update_reasons=reasons,
+                      broadcasts=broadcasts, acquisitions=acquisitions, max_mismatch_ratio=worst)
