@@ -412,8 +412,15 @@ def _cmd_observe(args) -> int:
 # ------------------------------------------------------------------------------ main
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (the full usage stays in ``--help``)."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="inspection-planner",
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
