@@ -105,6 +105,9 @@ class MissionObserver:
         self.t_complete: float | None = None
         """Wall seconds from mission creation to the access that zeroed the repository."""
         self.t_true_complete: float | None = None
+        self.t_first_pose: float | None = None
+        """Wall seconds from mission creation to the first published pose (the first
+        agent running: process start-up and start delays come before)."""
         meta = repository.meta()
         self.created = float(meta.get("created", self._wall()))
         self._tree = cKDTree(self.q)
@@ -158,6 +161,8 @@ class MissionObserver:
         view = self.agents.setdefault(agent, AgentView(id=agent))
         self.entries += 1
         if kind == "poses":
+            if self.t_first_pose is None:
+                self.t_first_pose = self._stream_seconds(eid)
             data = json.loads(fields["data"])
             self._integrate(np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
                             np.asarray(data["n"], dtype=np.float64).reshape(-1, 3), float(data["dt"]))
@@ -254,7 +259,7 @@ class MissionObserver:
         """Mission summary (result.json-like field names where they exist)."""
         return {
             "completed": self.complete, "t_complete": self.t_complete, "t_true_complete": self.t_true_complete,
-            "n_landmarks": self.M, "coverage_fraction": float(self.finished().mean()),
+            "t_first_pose": self.t_first_pose, "n_landmarks": self.M, "coverage_fraction": float(self.finished().mean()),
             "E_true_final": self.true_error(), "E_cloud_final": float(self.cloud.sum()),
             "invariant_holds": self.invariant_holds, "invariant_checks": self.checks,
             "invariant_min_slack": None if not math.isfinite(self.min_slack) else self.min_slack,
