@@ -687,6 +687,10 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     straight leg keeps the clearance, else up-over-down at the lowest safe altitude."""
     if cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
         return np.zeros((0, 3))
+    if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:
+        # An end point is itself too close (a planner sample): no transit can fix that; the
+        # validator reports the offending leg.
+        return np.zeros((0, 3))
     if cfg.transit_altitude is not None:
         levels = np.array([ground_z + cfg.transit_altitude])
     else:
@@ -713,14 +717,17 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     return pts[keep]
 
 
-def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav):
-    """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive)."""
+def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav,
+                   offset: int = 0):
+    """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive);
+    ``offset`` is the mission index of the sortie's first waypoint (for error messages)."""
     top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
     ground = np.array([home[0], home[1], ground_z])
     inp = insp_p[entry:exit_ + 1]
     inn = insp_n[entry:exit_ + 1]
-    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=entry)
-    back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=exit_)
+    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2)
+    back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav,
+                    waypoint=offset + 2 + len(go) + len(inp))
     first_n = inn[0].copy()
     last_n = inn[-1].copy()
     horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
@@ -815,7 +822,7 @@ def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source
             if sortie > 0:
                 photo[entry] = False  # taken at the end of the previous sortie
             p, n, kind, ph = _sortie_points(entry, exit_, ip, in_, photo, home=home, surface=surface, cfg=cfg,
-                                            ground_z=ground_z, uav=uav)
+                                            ground_z=ground_z, uav=uav, offset=sum(len(x[0]) for x in pieces))
             t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
             if t[-1] <= limit or exit_ <= entry + 1:
                 break

@@ -59,7 +59,7 @@ import numpy as np
 from planner.scenario import ScenarioError
 
 __all__ = ["FORMATS", "LOCAL_FORMATS", "GeoReference", "format_module", "render_missions", "write_export",
-           "export_plan_dir", "load_plan_dir", "mission_figures"]
+           "export_missions", "export_plan_dir", "load_plan_dir", "mission_figures", "file_names", "zip_bytes"]
 
 FORMATS: dict[str, str] = {
     "plan": "planner.export.qgc_plan",
@@ -254,7 +254,7 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
     (JSON object). When ``figures`` is a list, :func:`mission_figures` are appended to it.
     Nothing is written when a rule is violated.
     """
-    module = format_module(fmt)
+    format_module(fmt)
     from planner.export import _mavlink
 
     _mavlink.check_firmware(firmware)
@@ -264,9 +264,16 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
     elif fmt not in LOCAL_FORMATS:
         raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
     summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission)
-    files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
+    out = Path(plan_dir) / "export" if out is None else Path(out)
+    target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
     if figures is not None:
         figures.extend(mission_figures(missions))
-    out = Path(plan_dir) / "export" if out is None else Path(out)
-    target = write_export(files, out, zip_name=f"missions_{module.EXTENSION}.zip")
     return [target]
+
+
+def export_missions(missions, fmt: str, out: str | os.PathLike, *, geo: GeoReference | None, config, surface,
+                    firmware: str = "px4") -> Path:
+    """:func:`render_missions` then :func:`write_export`: validated, then one atomic write
+    (``uav_<i>[_sortie_<s>].<ext>`` or ``missions_<ext>.zip``); nothing written on error."""
+    files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
+    return write_export(files, out, zip_name=f"missions_{format_module(fmt).EXTENSION}.zip")
