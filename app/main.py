@@ -73,7 +73,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         app.state.store = store
         app.state.parse_slots = asyncio.Semaphore(settings.parse_concurrency)
         app.state.shutting_down = False
-        app.state.pool = WorkerPool(settings, store) if start_workers else None
+        app.state.pool = _worker_pool(settings, store) if start_workers else None
         supervisor = None
         if app.state.pool is not None:
             app.state.pool.start()
@@ -119,6 +119,15 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         return {"viewer_port": s.viewer_port, "token_required": bool(s.api_token)}
 
     return app
+
+
+def _worker_pool(settings: Settings, store: JobStore):
+    """Task engine selection: embedded worker processes, or RQ workers (app/taskqueue.py)."""
+    if settings.task_engine == "rq":
+        from app.taskqueue import RqDispatcher
+
+        return RqDispatcher(settings, store)
+    return WorkerPool(settings, store)
 
 
 async def _supervise(pool: WorkerPool, period_s: float = 0.5) -> None:

@@ -8,7 +8,7 @@ Every field can be set from the environment with the prefix ``INSPECTION_PLANNER
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -76,6 +76,15 @@ class Settings(BaseSettings):
     """Minimum wall time between two progress events carrying per-landmark coverage."""
     poll_interval_s: float = Field(0.1, gt=0)
     """How often idle workers look for queued jobs and event streams look for new events."""
+
+    # -- distributed task engine (app/taskqueue.py); the default needs no Redis.
+    task_engine: Literal["embedded", "rq"] = "embedded"
+    """Who runs plan jobs: ``embedded`` worker processes of the API (default) or ``rq``
+    workers on any host sharing ``redis_url`` (``rq worker --url URL inspection-plans``)."""
+    redis_url: str | None = None
+    """Redis of the ``rq`` task engine, ``redis://HOST:PORT/DB``."""
+    rq_queue: str = "inspection-plans"
+    """RQ queue name of the plan jobs."""
 
     @field_validator("allowed_extensions", mode="before")
     @classmethod
