@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import shutil
@@ -77,15 +78,20 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
                                                   "(WGS84 degrees, metres); required except for csv/json.")] = None,
                 firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware "
                                                                        "(QGC .plan / waypoints).")] = "px4",
+                mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
+                                                     "overrides (planner.trajectory.MissionConfig fields, e.g. "
+                                                     '{"altitude_max": 60}), as the CLI\'s --mission.')] = None,
                 settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
     fmt_name = fmt.value
     home_point = parse_home(home, fmt_name)
+    overrides = parse_mission(mission)
     result_dir = _result_dir(settings, store, plan_id)
-    key = hashlib.sha256(repr((fmt_name, firmware, home_point)).encode()).hexdigest()[:16]
+    key = hashlib.sha256(repr((fmt_name, firmware, home_point, json.dumps(overrides, sort_keys=True))).encode()
+                         ).hexdigest()[:16]
     folder = settings.data_dir / "exports" / plan_id / f"{fmt_name}-{key}"
     with _lock_for(str(folder)):
         if not folder.is_dir():
-            _write_export(result_dir, folder, fmt=fmt_name, home=home_point, firmware=firmware)
+            _write_export(result_dir, folder, fmt=fmt_name, home=home_point, firmware=firmware, mission=overrides)
     files = sorted(p for p in folder.iterdir() if p.is_file())
     if not files:
         raise api_error(409, f"plan {plan_id!r}: the export produced no file")
@@ -98,7 +104,24 @@ def _lock_for(key: str) -> threading.Lock:
         return _locks.setdefault(key, threading.Lock())
 
 
-def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: str) -> None:
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed")
+
+
+def parse_mission(text: str | None) -> dict | None:
+    """The ``mission`` query parameter (a JSON object) -> dict; raises 422 naming ``mission``."""
+    if text is None or not text.strip():
+        return None
+    try:
+        value = json.loads(text, parse_constant=_reject_constant)
+    except ValueError as exc:
+        raise api_error(422, f"mission: must be a JSON object ({exc})") from None
+    if not isinstance(value, dict):
+        raise api_error(422, "mission: must be a JSON object of MissionConfig fields")
+    return value
+
+
+def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None) -> None:
     """Run planner.export into a temporary folder and rename it into place (no partial export)."""
     try:
         from planner.export import export_plan_dir
@@ -116,7 +139,7 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
     tmp.mkdir()
     try:
         written = export_plan_dir(result_dir, fmt=fmt, home=home,
-                                  out=tmp, firmware=firmware)
+                                  out=tmp, firmware=firmware, mission=mission)
         for path in written:  # the exporter may write elsewhere when out is a file name
             path = Path(path)
             if path.is_file() and path.parent.resolve() != tmp.resolve():
