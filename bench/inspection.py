@@ -1,0 +1,201 @@
+"""Wall-clock figures of the chapter 7 inspection planner.
+
+Run: ``.venv/bin/python bench/inspection.py [--quick] [--skip-turbine] [--skip-scaling]``
+
+Prints
+
+1. the thesis scenario (``assets/scenarios/thesis_ch7_sinusoid.json``) end to end through
+   ``run_plan`` (structure loading, landmark sampling, simulation, result), best of 3
+   (target <= 0.5 s);
+2. the wind turbine scenario at 20,000 landmarks x 6 UAVs run to completion (target
+   <= 60 s on a 2-core machine);
+3. a scaling table: M = 1k, 10k, 100k landmarks on the turbine x N = 1, 4, 16 UAVs, camera
+   with occlusion, agents placed at the standoff around the tower and blades; each cell
+   runs a FIXED number of steps (``--steps``, default 25) after a warm-up step, so every
+   cell is bounded in time; reported as ms per simulated step and pairs evaluated per step;
+4. the speed-up of :class:`planner.inspection.InspectionTeam` over the straightforward
+   per-agent, per-landmark loop of ``bench/inspection_reference.py`` on the same problem
+   (ellipsoid model, no structure), a fixed number of steps (target >= 50x).
+
+The machine is shared: every section prints ``os.getloadavg()``; figures measured under
+load are inflated accordingly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import importlib.util
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.inspection import InspectionConfig, InspectionTeam  # noqa: E402
+from planner.perception import make_perception  # noqa: E402
+from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig  # noqa: E402
+from planner.plan import run_plan  # noqa: E402
+from planner.scenario import VehicleLimits, load_scenario  # noqa: E402
+from planner.structure import load_structure  # noqa: E402
+
+SCENARIOS = ROOT / "assets" / "scenarios"
+
+
+def load() -> str:
+    return "load average %.2f %.2f %.2f" % os.getloadavg()
+
+
+def _reference_module():
+    spec = importlib.util.spec_from_file_location("inspection_reference", ROOT / "bench" / "inspection_reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# ------------------------------------------------------------------------------ 1. thesis
+
+
+def bench_thesis(repeats: int = 3) -> None:
+    scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
+    best, result = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = run_plan(scenario)
+        best = min(best, time.perf_counter() - t0)
+    acc = [a["cloud_accesses"] for a in result.agents]
+    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s (best of {repeats}; target <= 0.5 s); "
+          f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
+          f"{load()}", flush=True)
+
+
+# ------------------------------------------------------------------------------ 2. turbine
+
+
+def bench_turbine(count: int = 20000) -> None:
+    data = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
+    data = copy.deepcopy(data)
+    data["landmarks"]["count"] = count
+    scenario = load_scenario(data, base_dir=str(SCENARIOS))
+    t0 = time.perf_counter()
+    result = run_plan(scenario)
+    wall = time.perf_counter() - t0
+    clear = min(a["min_clearance_m"] for a in result.agents)
+    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s "
+          f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
+          f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
+          f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
+          f"min separation {result.min_separation_m:.2f} m; {load()}", flush=True)
+
+
+# ------------------------------------------------------------------------------ 3. scaling
+
+
+def _turbine_problem(M: int, N: int, seed: int = 0):
+    structure = load_structure(ROOT / "assets" / "wind_turbine.ply")
+    surface = structure.surface_query()
+    mesh = trimesh.Trimesh(structure.vertices, structure.faces, process=False)
+    q, face = trimesh.sample.sample_surface(mesh, M, seed=seed)
+    m = mesh.face_normals[face]
+    # Agents at 10 m from random landmarks (standoff), looking at them: mid-mission poses.
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(M, N, replace=False)
+    starts = q[pick] + 10.0 * m[pick]
+    dirs = -m[pick]
+    return surface, np.asarray(q), np.asarray(m), starts, dirs
+
+
+def bench_scaling(sizes=(1000, 10000, 100000), teams=(1, 4, 16), steps: int = 25) -> None:
+    print(f"[scaling] camera + occlusion on the turbine, {steps} steps per cell after one warm-up step "
+          f"(dt 0.2 s; visibility refreshed every 1 s); {load()}")
+    print(f"{'M':>8} {'N':>4} {'ms/step':>9} {'pairs/step':>11} {'build s':>8}")
+    spec = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
+    vehicle = VehicleLimits(**spec["vehicle"])
+    for M in sizes:
+        for N in teams:
+            surface, q, m, starts, dirs = _turbine_problem(M, N)
+            model = make_perception(spec["perception"], surface=surface)
+            cfg = InspectionConfig(C_star=1e6, dt=0.2, varsigma_prime=0.05, return_home=False)
+            t0 = time.perf_counter()
+            team = InspectionTeam(q, m, model, cfg, vehicle, starts=starts, dirs=dirs, surface=surface, floor=0.0)
+            build = time.perf_counter() - t0
+            team.step()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                team.step()
+            per_step = (time.perf_counter() - t0) / steps
+            n_pairs = sum(len(c) for c in team._pairs())
+            print(f"{M:>8} {N:>4} {1e3 * per_step:>9.2f} {n_pairs:>11} {build:>8.2f}", flush=True)
+    print(f"[scaling] done; {load()}")
+
+
+# ------------------------------------------------------------------------------ 4. speed-up
+
+
+def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: int = 20) -> None:
+    """Both implementations from the same state for ``steps`` steps (each cell bounded)."""
+    ref_mod = _reference_module()
+    print(f"[speed-up] ellipsoid model on an extruded sinusoid (thesis r=2, R=10 at M=100; r=1, R=3 on the "
+          f"larger sheets, same landmark density), {steps} steps per cell, no structure; {load()}")
+    for M, n_agents in cells:
+        rng = np.random.default_rng(0)
+        side = np.sqrt(M / 100.0)
+        x = rng.uniform(-5 * side, 5 * side, M)
+        y = rng.uniform(-2 * side, 2 * side, M)
+        q = np.column_stack([x, y, 1 + np.sin(2 * np.pi * x / 5)])
+        slope = (2 * np.pi / 5) * np.cos(2 * np.pi * x / 5)
+        m = np.column_stack([-slope, np.zeros(M), np.ones(M)])
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        starts = np.column_stack([rng.uniform(-5 * side, 5 * side, n_agents), rng.uniform(-2 * side, 2 * side, n_agents),
+                                  np.full(n_agents, 3.0)])
+        dirs = np.tile([0.0, 0.0, -1.0], (n_agents, 1))
+        r, R = (2.0, 10.0) if M <= 100 else (1.0, 3.0)
+        cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0)
+        veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
+        team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            team.step()
+        fast = (time.perf_counter() - t0) / steps
+        ref = ref_mod.ReferenceInspection(q, m, starts, dirs, r=r, R=R, config=cfg, v_max=1.0, omega_max=1.0)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            ref.step()
+        slow = (time.perf_counter() - t0) / steps
+        drift = float(np.abs(team.p - np.asarray(ref.p)).max())
+        print(f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.2f} ms/step, loop reference {1e3 * slow:9.1f} "
+              f"ms/step, speed-up {slow / fast:6.1f}x (target >= 50x); same trajectories to {drift:.0e} m; {load()}",
+              flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller scaling table and turbine (for a smoke run)")
+    ap.add_argument("--skip-turbine", action="store_true")
+    ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--steps", type=int, default=25, help="steps per scaling cell")
+    args = ap.parse_args()
+    print(load())
+    bench_thesis()
+    bench_speedup()
+    if not args.skip_turbine:
+        bench_turbine(5000 if args.quick else 20000)
+    if not args.skip_scaling:
+        if args.quick:
+            bench_scaling(sizes=(1000, 10000), teams=(1, 4), steps=5)
+        else:
+            bench_scaling(steps=args.steps)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
