@@ -351,7 +351,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
     ``target: (2,)`` target position. ``config.D_star`` must be set. With ``altitudes``
     the team flies the levels in order (climbing at ``climb_speed``) and the run ends when
     the last level is finished; ``stop_at_convergence`` ends it at the first access at which
-    the formation has converged (the seed's Monte Carlo). ``omega_max`` caps the angular
+    the formation has converged (the seed's Monte Carlo). ``omega_max`` clips the angular
     speed (vehicle speed limit). ``progress`` receives ``{"t", "agents": [{"id", "mode",
     "p", "n"}], "cloud_accesses": [...], "radius_error", "spacing_error", "level"}`` every
     ``progress_every`` simulated seconds.
@@ -672,6 +672,14 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     check(climb < vehicle.v_max, f"circumnavigation.climb_speed: must be < vehicle.v_max = {vehicle.v_max}")
     # horizontal speed D * omega and climb speed together stay within v_max
     omega_max = math.sqrt(vehicle.v_max ** 2 - climb ** 2) / D
+    notes = []
+    if cfg.kappa * (cfg.alpha + TWO_PI) > omega_max:
+        # Clipping omega would stall the consensus (all UAVs with a large gap ahead would
+        # fly at the same capped speed); a smaller gain keeps the law linear instead.
+        kappa = omega_max / (cfg.alpha + TWO_PI)
+        notes.append(f"kappa lowered from {cfg.kappa:g} to {kappa:.4g} 1/s so that D* omega stays within "
+                     f"vehicle.v_max")
+        cfg.kappa = kappa
     run = simulate(problem.starts, config=cfg, target=target, altitudes=levels, climb_speed=climb,
                    omega_max=omega_max, progress=progress, should_stop=should_stop)
     trajectories = [AgentTrajectory(t=run.t.copy(), p=run.p[i], n=run.n[i], mode=run.mode[i])
@@ -692,7 +700,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
                "spacing_error": run.spacing_error[keep], "beta": run.beta[keep], "level": run.level[keep]}
     completed = bool(run.completed and not run.stopped)
     min_sep = min_separation(trajectories)
-    warnings = []
+    warnings = list(notes)
     if min_sep is not None and min_sep < vehicle.min_separation:
         # the seed's controller has no collision avoidance (its ch. 5 names it future work)
         warnings.append(f"UAVs come {min_sep:.2f} m close, below vehicle.min_separation = "
@@ -707,6 +715,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
             "circumnavigation": {
                 "rule": cfg.rule, "D_star_m": D, "target_xy_m": target.tolist(), "altitudes_m": levels,
                 "kappa": cfg.kappa, "alpha": cfg.alpha, "omega_max_rad_s": omega_max,
+                "kappa_requested": float(scenario.section("circumnavigation").get("kappa", 1.0)),
                 "t_converged_s": run.t_converged, "accesses_before_convergence": run.accesses_before_convergence,
                 "level_done_times_s": run.level_done_times, "C_star": C_star,
                 "final_radius_error_m": float(run.radius_error[-1]),
