@@ -402,8 +402,8 @@ class InspectionViewer:
             self._cancel_btn.on_click(lambda e: self._spawn(self._cancel, name="cancel"))
             self._auto_follow = gui.add_checkbox(
                 "Show plans from other clients", True,
-                hint="When no plan is running here, switch to the newest plan submitted through the "
-                     "REST API or another tool as soon as it starts")
+                hint="When no plan is running here, switch to each new plan submitted through the "
+                     "REST API or another tool, live while it runs")
 
         self._plots_tab = tabs.add_tab("Plots", icon="chart-line")
         with self._plots_tab:
@@ -546,7 +546,8 @@ class InspectionViewer:
         self._watch_plans()
 
     def _watch_plans(self, period_s: float = 1.5) -> None:
-        """Follow the newest running plan of another client while this viewer is idle."""
+        """Show the newest plan another client submitted since this viewer started (live if
+        it is still running) while this viewer is idle."""
         seen: set[str] = set(self._plans.values())
         while not self._stop.wait(period_s):
             try:
@@ -555,7 +556,7 @@ class InspectionViewer:
                 continue
             for info in plans[:5]:
                 pid = str(info.get("id"))
-                if pid in seen or info.get("state") not in ("queued", "running"):
+                if pid in seen or info.get("state") not in ("queued", "running", "succeeded"):
                     continue
                 seen.add(pid)
                 busy = self.state.status in ("running", "loading", "queued")

@@ -121,7 +121,7 @@ def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, ren
         stub.stop()
 
 
-def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool) -> dict:
+def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool, browser: bool = True) -> dict:
     import httpx
 
     from app.viewer import InspectionViewer
@@ -137,23 +137,24 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool)
                     "inspection": {"t_max": t_max, "progress_interval": 0.1, "landmark_coverage_every": 1}}
         if watch:
             viewer = InspectionViewer(server.url, port=0, structure_dirs=[data_dir / "structures"]).start()
-            tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
-            tab.pump(2.0)
+            if browser:
+                tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
+                tab.pump(2.0)
         with server.client() as client:
             plan_id = client.post("/api/plans", json=scenario).json()["id"]
             if viewer is not None:
                 viewer.follow(plan_id, scenario=scenario)
-                t0 = time.monotonic()
-                m0 = tab.counts()
+                t0, cpu0 = time.monotonic(), time.process_time()
+                m0 = tab.counts() if tab else (0, 0, 0)
                 while client.get(f"/api/plans/{plan_id}").json()["state"] not in ("succeeded", "failed", "cancelled"):
-                    tab.pump(0.5)
-                dt = time.monotonic() - t0
-                m1 = tab.counts()
+                    tab.pump(0.5) if tab else time.sleep(0.5)
+                dt, cpu = time.monotonic() - t0, time.process_time() - cpu0
+                m1 = tab.counts() if tab else (0, 0, 0)
             job = wait_state(client, plan_id, ("succeeded", "failed", "cancelled"), timeout=1800)
             result = client.get(f"/api/plans/{plan_id}/result").json() if job["state"] == "succeeded" else {}
         out = {"state": job["state"], "wall_time_s": result.get("wall_time_s"), "load": load()}
         if viewer is not None:
-            out.update(events=viewer.state.events_seen, ticks=viewer.frames_rendered,
+            out.update(events=viewer.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
                        messages_per_s=(m1[0] - m0[0]) / dt, colour_updates_per_s=(m1[2] - m0[2]) / dt, followed_s=dt)
         return out
     except httpx.HTTPError as exc:
@@ -166,19 +167,27 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool)
         server.stop()
 
 
-def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path) -> None:
+def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: int = 1) -> None:
+    """Modes alternate within each repeat so that a change of the machine's load hits all."""
     print(f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated")
+    for k in range(repeats):
+        _planner_modes(n_landmarks, t_max, work / f"run{k}")
+
+
+def _planner_modes(n_landmarks: int, t_max: float, work: Path) -> None:
     alone = _planner_run(n_landmarks, t_max, work / "alone", watch=False)
-    print(f"  nobody watching : planner wall time {alone['wall_time_s']} s ({alone['state']}; {alone['load']})")
-    watched = _planner_run(n_landmarks, t_max, work / "watched", watch=True)
-    print(f"  viewer + browser: planner wall time {watched['wall_time_s']} s ({watched['state']}; {watched['load']})")
-    if "messages_per_s" in watched:
-        print(f"    while following: {watched['messages_per_s']:.1f} websocket messages/s, "
-              f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the browser, "
-              f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s")
-    if alone.get("wall_time_s") and watched.get("wall_time_s"):
-        print(f"  slow-down: {100 * (watched['wall_time_s'] / alone['wall_time_s'] - 1):+.1f} % "
-              "(noise on a shared machine is of the same order; repeat to judge)")
+    print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s ({alone['state']}; {alone['load']})")
+    for label, browser in (("viewer, no tab   ", False), ("viewer + browser ", True)):
+        watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser)
+        print(f"  {label}: planner wall time {watched['wall_time_s']} s ({watched['state']}; {watched['load']})")
+        if "messages_per_s" in watched:
+            print(f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
+                  f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
+                  + (f", {watched['messages_per_s']:.1f} websocket messages/s and "
+                     f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the browser" if browser else ""))
+        if alone.get("wall_time_s") and watched.get("wall_time_s"):
+            print(f"    slow-down: {100 * (watched['wall_time_s'] / alone['wall_time_s'] - 1):+.1f} % "
+                  "(noise on a shared machine is of the same order; repeat to judge)")
 
 
 def main(argv=None) -> None:
@@ -188,6 +197,7 @@ def main(argv=None) -> None:
     ap.add_argument("--event-hz", type=float, default=20.0, help="synthetic event rate of the stub API")
     ap.add_argument("--render-hz", type=float, default=15.0)
     ap.add_argument("--t-max", type=float, default=30.0, help="simulated seconds of the planner run")
+    ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench-viewer"))
@@ -202,7 +212,7 @@ def main(argv=None) -> None:
         import shutil
 
         shutil.rmtree(args.work, ignore_errors=True)
-        bench_planner_slowdown(args.landmarks, args.t_max, args.work)
+        bench_planner_slowdown(args.landmarks, args.t_max, args.work, args.repeats)
 
 
 if __name__ == "__main__":

@@ -243,3 +243,59 @@ def test_start_viewer_reads_the_app_settings():
         assert viewer.port > 0
     finally:
         viewer.stop()
+
+
+def test_optional_fields_are_text_boxes_and_parse_to_numbers():
+    from app.viewer import _unit_of, changed_values, config_fields
+    from app.viewer_stream import ApiError
+    from planner.perception.camera import CameraConfig
+
+    fields = {f.name: f for f in config_fields(CameraConfig)}
+    assert fields["standoff_m"].optional and fields["standoff_m"].kind is float
+    assert not fields["hfov_deg"].optional and fields["image_width_px"].kind is int
+    assert "occlusion" in fields and fields["occlusion"].kind is bool
+    assert _unit_of(fields["standoff_m"].doc, "standoff_m") == "m"
+    assert _unit_of(fields["hfov_deg"].doc, "hfov_deg") == "deg"
+
+    class Box:
+        def __init__(self, value):
+            self.value = value
+
+    inputs = {"standoff_m": (Box(" 6.5 "), fields["standoff_m"]), "min_distance_m": (Box(""), fields["min_distance_m"]),
+              "hfov_deg": (Box(70.0), fields["hfov_deg"]), "vfov_deg": (Box(40.0), fields["vfov_deg"])}
+    assert changed_values(inputs, "perception") == {"standoff_m": 6.5, "vfov_deg": 40.0}
+    inputs["standoff_m"][0].value = "six"
+    with pytest.raises(ApiError, match=r"perception\.standoff_m"):
+        changed_values(inputs, "perception")
+
+
+def test_viewer_shows_a_plan_submitted_by_another_client(stub_api):
+    from app.viewer import InspectionViewer
+    from tests.browser.stub_api import stub_problem_provider
+
+    viewer = InspectionViewer(stub_api.url, port=0, problem_provider=stub_problem_provider, render_hz=30).start()
+    other = ApiClient(stub_api.url)
+    try:
+        deadline = time.monotonic() + 20
+        while viewer._structure_id() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        viewer._perception_dd.value = "ellipsoid"
+        viewer._perception_inputs["R"][0].value = 3.0
+        assert viewer.scenario_from_gui()["perception"] == {"model": "ellipsoid", "R": 3.0}
+        plan_id = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
+                                     "agents": {"count": 3}, "landmarks": {"count": 120}})
+        while not (viewer.state.plan_id == plan_id and viewer.state.finished) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        st = viewer.state
+        assert st.plan_id == plan_id and st.status == "succeeded"
+        assert st.n_agents == 3 and len(st.q) == 120 and st.events_seen == 40
+        # Unticked, a further plan of another client is left alone.
+        viewer._auto_follow.value = False
+        second = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
+                                    "agents": {"count": 2}, "landmarks": {"count": 50}})
+        time.sleep(2.0)
+        assert viewer.state.plan_id == plan_id
+        other.follow(second, lambda ev: None)
+    finally:
+        other.close()
+        viewer.stop()

@@ -54,9 +54,8 @@ def scene_shot(page, name: str) -> bytes:
     green buttons); also saves the full page for people to look at."""
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=ARTIFACTS / f"{name}-full.png")
-    panel = page.get_by_role("button", name="Run plan").bounding_box()
-    width = page.viewport_size["width"]
-    clip_w = int(panel["x"] - 20) if panel else width
+    title = page.get_by_text("Inspection planner", exact=True).first.bounding_box()
+    clip_w = int(title["x"] - 50) if title else page.viewport_size["width"]
     png = page.screenshot(clip={"x": 0, "y": 0, "width": clip_w, "height": page.viewport_size["height"]})
     (ARTIFACTS / f"{name}-scene.png").write_bytes(png)
     print(f"screenshot: {ARTIFACTS / f'{name}-full.png'}")
@@ -136,12 +135,14 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             assert before["non_background"] > 0.05 and before["colours"] > 8, before
             assert before["landmark_pixels"] > 500 and before["red"] > 0.9, before
 
+            t_run = time.monotonic()
             page.get_by_role("button", name="Run plan").click()
             page.get_by_text("running", exact=False).first.wait_for(timeout=60000)
             # A second tab opened mid-plan catches up with the same scene.
             late = browser.new_page(viewport={"width": 1400, "height": 850})
             late.goto(server.viewer_url)
             page.get_by_text("finished", exact=False).first.wait_for(timeout=180000)
+            print(f"plan run from the GUI to 'finished' in {time.monotonic() - t_run:.1f} s wall")
             time.sleep(1.5)  # a few render ticks
             dismiss_notifications(page)
             dismiss_notifications(late)
@@ -151,6 +152,22 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             assert after["non_background"] > 0.05 and after["colours"] > 8, after
             assert after["landmark_pixels"] > 500 and after["green"] > 0.8, after
             assert after_late["landmark_pixels"] > 500 and after_late["green"] > 0.8, after_late
+            # Plots of the thesis kind, and the replay slider: back at t = 0 the landmarks are red.
+            page.get_by_role("tab", name="Plots").click()
+            time.sleep(1.0)
+            page.screenshot(path=_artifact("4-plots.png"))
+            page.get_by_role("tab", name="Replay").click()
+            slider = page.get_by_role("slider").first
+            slider.focus()
+            slider.press("Home")
+            time.sleep(1.5)
+            replay_start = landmark_colour_shares(scene_shot(page, "5-replay-start"))
+            slider.press("End")
+            time.sleep(1.5)
+            replay_end = landmark_colour_shares(scene_shot(page, "6-replay-end"))
+            print("replay start", replay_start, "end", replay_end)
+            assert replay_start["red"] > 0.9, replay_start
+            assert replay_end["green"] > 0.8, replay_end
             # The final state is on the landing page too.
             page.goto(server.url + "/")
             page.locator("td.state.succeeded").first.wait_for(timeout=15000)
