@@ -45,6 +45,7 @@ __all__ = [
     "Mission",
     "WAYPOINT_KINDS",
     "thin_samples",
+    "smooth_directions",
     "time_parametrise",
     "select_photos",
     "camera_heading",
@@ -102,6 +103,10 @@ class MissionConfig:
     direction_tolerance: float = math.radians(5.0)
     """Largest angle (rad) between a dropped sample's camera axis and the axis interpolated
     along the leg."""
+    direction_smoothing: float = 0.5
+    """Width (s) of the moving average applied to the simulated camera axes before thinning
+    (0: none). Saturated controllers can chatter at the turn-rate limit from one step to the
+    next; a gimbal should not follow that, and unfiltered it costs a waypoint per step."""
     v_max: float | None = None
     """Maximum speed (m/s); default: the scenario's ``vehicle.v_max``."""
     a_max: float | None = None
@@ -184,7 +189,7 @@ class MissionConfig:
         for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
-        for name in ("min_clearance", "min_separation", "clearance_tolerance", "speed_min",
+        for name in ("min_clearance", "min_separation", "clearance_tolerance", "speed_min", "direction_smoothing",
                      "sortie_turnaround", "photo_min_interval"):
             value = getattr(self, name)
             check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
@@ -558,8 +563,8 @@ def select_photos(p: np.ndarray, n: np.ndarray, contributing: np.ndarray, *, spa
 
 
 def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float, yaw_rate_max: float,
-                     omega_max: float, stop: np.ndarray | None = None,
-                     hold: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     omega_max: float, stop: np.ndarray | None = None, hold: np.ndarray | None = None,
+                     speed_min: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
 
     Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
@@ -567,16 +572,19 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
     of the turn angle (0 for turns of 90 degrees or more, at ``stop`` waypoints and at both
     ends), lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
     heading change (at ``yaw_rate_max``) or camera-axis turn (at ``omega_max``) needs more
-    time is flown from and to a stop with a lower cruise speed. ``hold: (W,)`` waits after
-    arrival. Returns arrival times ``t (W,)`` (``t[0] = 0``), ``v_junction (W,)``
-    and ``speed (W,)`` (cruise of the leg ending at each waypoint, ``speed[0] = 0``).
+    time is flown from and to a stop with a lower cruise speed, but never slower than
+    ``speed_min`` (autopilots reject or ignore crawling speeds): the rest of the turn then
+    happens on arrival, as extra hold time. ``hold: (W,)`` waits after arrival. Returns
+    arrival times ``t (W,)`` (``t[0] = 0``), ``v_junction (W,)``, ``speed (W,)`` (cruise of
+    the leg ending at each waypoint, ``speed[0] = 0``) and the holds ``(W,)`` including
+    those turn waits.
     """
     p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
     W = len(p)
-    hold = np.zeros(W) if hold is None else np.asarray(hold, dtype=np.float64)
+    hold = np.zeros(W) if hold is None else np.asarray(hold, dtype=np.float64).copy()
     stop = np.zeros(W, dtype=bool) if stop is None else np.asarray(stop, dtype=bool).copy()
     if W == 0:
-        return np.zeros(0), np.zeros(0), np.zeros(0)
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
     stop[[0, -1]] = True
     stop |= hold > 0
     d = np.diff(p, axis=0)
@@ -616,12 +624,21 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
         Ts, Ls = T[slow], L[slow]
         disc = np.maximum((a_max * Ts) ** 2 - 4 * a_max * Ls, 0.0)
         vc[slow] = (a_max * Ts - np.sqrt(disc)) / 2
+        crawl = slow & moving & (vc < speed_min)
+        if crawl.any():
+            # Fly stop-to-stop at speed_min (legs > _EPS_LEG reach it for any sane a_max)
+            # and finish the turn hovering at the arrival waypoint.
+            Lc = L[crawl]
+            peak = np.minimum(speed_min, np.sqrt(a_max * Lc))
+            t_fly = Lc / np.maximum(peak, 1e-12) + peak / a_max
+            hold[1:][crawl] += np.maximum(T[crawl] - t_fly, 0.0)
+            vc[crawl], T[crawl] = peak, t_fly
     speed = np.concatenate([[0.0], vc])
     depart = np.concatenate([[0.0], T])
     t = np.zeros(W)
     for k in range(1, W):
         t[k] = t[k - 1] + hold[k - 1] + depart[k]
-    return t, v_j, speed
+    return t, v_j, speed, hold
 
 
 # --------------------------------------------------------------------------------------
@@ -629,10 +646,27 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
 # --------------------------------------------------------------------------------------
 
 
-def _inspection_samples(traj: AgentTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Samples worth flying: trailing done/hold samples (waiting after the work) dropped."""
+def smooth_directions(t: np.ndarray, n: np.ndarray, window: float) -> np.ndarray:
+    """Centred moving average of unit axes ``n: (T, 3)`` sampled at times ``t: (T,)`` over
+    ``window`` seconds, renormalised; ``(T, 3)``. Averages that nearly cancel (an axis
+    reversing inside the window) keep the raw axis. One pass with cumulative sums."""
+    n = _unit(np.asarray(n, dtype=np.float64).reshape(-1, 3))
+    t = np.asarray(t, dtype=np.float64)
+    if window <= 0 or len(n) < 3:
+        return n
+    lo = np.searchsorted(t, t - window / 2, side="left")
+    hi = np.searchsorted(t, t + window / 2, side="right")
+    csum = np.concatenate([np.zeros((1, 3)), np.cumsum(n, axis=0)])
+    mean = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+    good = np.linalg.norm(mean, axis=1) > 0.5
+    return np.where(good[:, None], _unit(mean), n)
+
+
+def _inspection_samples(traj: AgentTrajectory, smoothing: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples worth flying: trailing done/hold samples (waiting after the work) dropped,
+    camera axes smoothed over ``smoothing`` seconds (:func:`smooth_directions`)."""
     p = np.asarray(traj.p, dtype=np.float64)
-    n = _unit(np.asarray(traj.n, dtype=np.float64))
+    n = smooth_directions(traj.t, traj.n, smoothing)
     mode = np.asarray(traj.mode, dtype=int)
     idle = np.isin(mode, [MODE_NAMES.index("done"), MODE_NAMES.index("hold")])
     last = int(np.flatnonzero(~idle)[-1]) + 1 if (~idle).any() else 1
@@ -745,8 +779,8 @@ def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, 
 def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
     hold = np.zeros(len(p))
     stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos)
-    t, v_j, speed = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                     omega_max=cfg.omega_max, stop=stop, hold=hold)
+    t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                           omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min)
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
         # Wait after a photo when the next one would come before the camera is ready.
         shots = np.flatnonzero(photo)
@@ -756,8 +790,9 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
         if extra.any():
             hold = extra
             stop |= hold > 0
-            t, v_j, speed = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                             omega_max=cfg.omega_max, stop=stop, hold=hold)
+            t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max,
+                                                   yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
+                                                   stop=stop, hold=hold, speed_min=cfg.speed_min)
     return t, v_j, speed, hold
 
 
@@ -785,7 +820,7 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     ground_z = _ground_z(cfg, surface, trajectories)
     missions = []
     for uav, traj in enumerate(trajectories):
-        sp, sn, contributing = _inspection_samples(traj)
+        sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
         idx = thin_samples(sp, sn, position_tolerance=cfg.position_tolerance,
                            direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
@@ -803,8 +838,9 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
 def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source) -> Mission:
     K = len(ip)
     limit = cfg.max_sortie_time
-    chain_t, _, _ = time_parametrise(ip, in_, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                     omega_max=cfg.omega_max, stop=iphoto & cfg.stop_for_photos)
+    chain_t, _, _, _ = time_parametrise(ip, in_, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                        omega_max=cfg.omega_max, stop=iphoto & cfg.stop_for_photos,
+                                        speed_min=cfg.speed_min)
     top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
     # Cheap estimate of getting there and back: straight line at v_max plus a stop.
     dist = np.linalg.norm(ip - top, axis=1) + cfg.takeoff_altitude

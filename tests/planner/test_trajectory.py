@@ -12,7 +12,7 @@ import pytest
 from planner.scenario import MODE_NAMES, AgentTrajectory
 from planner.trajectory import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
                                 MissionError, build_missions, camera_heading, compass_heading_deg, gimbal_pitch,
-                                mission_config_for, select_photos, thin_samples, time_parametrise,
+                                mission_config_for, select_photos, smooth_directions, thin_samples, time_parametrise,
                                 validate_missions)
 from tests.planner.export.synthetic import BOX_HALF, box_surface, circling_trajectory
 
@@ -81,29 +81,61 @@ def test_thinning_splits_legs_that_would_cut_the_clearance(surface):
     assert d.min() >= 2.0 - 1e-9
 
 
+def test_smoothing_removes_turn_rate_chatter_but_keeps_a_steady_turn():
+    t = np.arange(0, 20, 0.1)
+    yaw = 0.3 * t  # a steady turn ...
+    wobble = np.radians(3.0) * (-1.0) ** np.arange(len(t))  # ... with +-3 deg step-to-step chatter
+    n = np.column_stack([np.cos(yaw + wobble), np.sin(yaw + wobble), np.zeros_like(t)])
+    sm = smooth_directions(t, n, 0.5)
+    got = np.unwrap(np.arctan2(sm[:, 1], sm[:, 0]))
+    inner = slice(5, -5)
+    assert np.abs(got[inner] - yaw[inner]).max() < np.radians(0.7)
+    assert np.allclose(np.linalg.norm(sm, axis=1), 1.0)
+    np.testing.assert_allclose(smooth_directions(t, n, 0.0), n, atol=1e-12)
+    # With the chatter the thinning keeps about every other sample; smoothed, a few per turn.
+    p = np.column_stack([t, np.zeros_like(t), np.zeros_like(t)])
+    raw = thin_samples(p, n, position_tolerance=0.5, direction_tolerance=np.radians(5))
+    smooth = thin_samples(p, sm, position_tolerance=0.5, direction_tolerance=np.radians(5))
+    assert len(raw) > 0.4 * len(t) and len(smooth) < 0.1 * len(t)
+
+
 # ------------------------------------------------------------------------------ timing
 
 
 def test_time_of_a_straight_leg_is_the_trapezoid():
     p = np.array([[0, 0, 0], [10, 0, 0]], dtype=float)
     n = np.tile([1.0, 0, 0], (2, 1))
-    t, vj, speed = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
+    t, vj, speed, hold = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
     # 1.5 s up to 3 m/s (2.25 m), 5.5 m at 3 m/s, 1.5 s down.
     assert t[-1] == pytest.approx(1.5 + 5.5 / 3 + 1.5)
     assert speed[1] == pytest.approx(3) and vj.tolist() == [0, 0]
     # Too short to reach v_max: triangle profile, peak sqrt(a L).
-    t, _, speed = time_parametrise(p * 0.1, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
+    t, _, speed, _ = time_parametrise(p * 0.1, n, v_max=3, a_max=2, yaw_rate_max=1, omega_max=1)
     assert speed[1] == pytest.approx(math.sqrt(2 * 1.0)) and t[-1] == pytest.approx(2 * math.sqrt(1.0 / 2))
 
 
 def test_time_respects_yaw_rate_and_camera_turn_rate():
     p = np.array([[0, 0, 0], [1, 0, 0]], dtype=float)
     n = np.array([[1.0, 0, 0], [-1.0, 0, 0]])  # half a turn over a 1 m leg
-    t, _, speed = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=math.radians(30), omega_max=10)
+    t, _, speed, hold = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=math.radians(30), omega_max=10)
     assert t[-1] == pytest.approx(6.0)  # 180 deg at 30 deg/s
     assert speed[1] < 3
-    t, _, _ = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=10, omega_max=0.5)
+    t, _, _, _ = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=10, omega_max=0.5)
     assert t[-1] == pytest.approx(math.pi / 0.5)
+    assert hold.tolist() == [0, 0]
+
+
+def test_turn_limited_legs_never_crawl_below_speed_min():
+    p = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=float)
+    n = np.array([[1.0, 0, 0], [-1.0, 0, 0], [-1.0, 0, 0]])  # half a turn at 1 deg/s on a 1 m leg
+    rate = math.radians(1)
+    t, _, speed, _ = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=rate, omega_max=10)
+    assert speed[1] < 0.01  # what the turn alone would ask for
+    t2, _, speed2, hold2 = time_parametrise(p, n, v_max=3, a_max=2, yaw_rate_max=rate, omega_max=10, speed_min=0.3)
+    assert speed2[1] == pytest.approx(0.3) and speed2[2] == pytest.approx(speed[2])
+    t_fly = 1 / 0.3 + 0.3 / 2
+    assert hold2[1] == pytest.approx(180 - t_fly) and hold2[0] == hold2[2] == 0
+    assert t2[1] == pytest.approx(t_fly) and t2[2] == pytest.approx(t[2])  # same total: the turn takes 180 s
 
 
 def test_motion_model_never_exceeds_v_max(surface):
