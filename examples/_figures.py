@@ -97,3 +97,51 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def gaps_figure(run, path: Path, title: str, target: float) -> None:
+    """Seed Figs 5.2/5.3/5.5: counterclockwise gaps beta_i(t) and their target value."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i in range(run.beta.shape[1]):
+        ax.plot(run.t, run.beta[:, i], lw=1, label=f"beta_{i + 1}")
+    ax.axhline(target, color="k", ls="--", lw=1)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("gap [rad]")
+    ax.legend(ncol=5, fontsize=7)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def trajectories_figure(run, target, path: Path, title: str) -> None:
+    """Seed Fig. 5.4: planar trajectories, starts (circles) and final positions (dots)."""
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    for i in range(run.p.shape[0]):
+        line, = ax.plot(run.p[i, :, 0], run.p[i, :, 1], lw=0.8, label=f"UAV {i + 1}")
+        ax.plot(*run.p[i, 0, :2], "o", mfc="none", color=line.get_color())
+        ax.plot(*run.p[i, -1, :2], "o", color=line.get_color())
+    ax.plot(*target, "k*", ms=10, label="target")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=7)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def access_raster(run, path: Path, title: str) -> None:
+    """Cloud accesses (x) and bearing measurements (|) of every UAV over time."""
+    fig, ax = plt.subplots(figsize=(8, 3))
+    for i, (acc, meas) in enumerate(zip(run.access_times, run.measurement_times)):
+        ax.scatter(acc, np.full(len(acc), i + 1.1), marker="x", s=12, color="tab:red")
+        ax.scatter(meas, np.full(len(meas), i + 0.9), marker="|", s=30, color="tab:blue")
+    ax.set_yticks(range(1, len(run.access_times) + 1))
+    ax.set_ylabel("UAV")
+    ax.set_xlabel("t [s]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
