@@ -28,6 +28,37 @@ def load_note() -> str:
     return "load average %.2f %.2f %.2f" % os.getloadavg()
 
 
+def formation_example(cfg, out: Path, name: str, title: str) -> None:
+    """Shared body of examples 01/02: simulate seed §4.8 with ``cfg``, print the checks of
+    Theorem 4.1 and write ``out/name``."""
+    import time
+
+    from planner.formation import practical_radius, seed_graph, simulate_formation
+
+    rng = np.random.default_rng(0)
+    p0, v0 = rng.uniform(-5, 5, (4, 2)), rng.uniform(-1, 1, (4, 2))
+    t0 = time.perf_counter()
+    run = simulate_formation(p0, v0, config=cfg)
+    wall = time.perf_counter() - t0
+    eps = practical_radius(cfg, seed_graph())
+    print(f"lambda = {run.lam:.3f}, ||B_T|| = {run.norm_B_T:.3f}, c_F = {run.c_F:.2f}")
+    print(f"||xi(0)|| = {run.xi_norm[0]:.3f}, max ||xi|| over the last 10 s = "
+          f"{run.xi_norm[run.t >= cfg.t_final - 10].max():.3g} (epsilon of eq. 4.17 = {eps:.3f})")
+    for i, g in enumerate(np.diff(a) for a in run.access_times):
+        print(f"agent {i + 1}: {len(g) + 1} accesses, interval min {g.min():.3f} s, mean {g.mean():.3f} s")
+    print(f"max ||u_tilde|| / varsigma = {(run.u_tilde / cfg.varsigma(run.t)[:, None]).max():.3f} (<= 1)")
+    print(f"wall time {wall:.2f} s ({load_note()})")
+    formation_figure(run, out / name, title)
+    print(f"wrote {out / name}")
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def formation_figure(run, path: Path, title: str) -> None:
     """Seed Figs 4.3/4.4: tree-edge position mismatches, access raster (green = Omega
     trigger, red = sigma trigger), norm of the disagreement vector."""
@@ -47,9 +78,7 @@ def formation_figure(run, path: Path, title: str) -> None:
     ax[2].set_ylabel("||xi(t)||")
     ax[2].set_xlabel("t [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def pinning_figures(run, free, out: Path) -> list[Path]:
@@ -66,10 +95,7 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     ax[0].legend(ncol=6, fontsize=7)
     ax[1].set_xlabel("t")
     fig.suptitle("Event-triggered pinning control (seed Fig. 3.2)")
-    fig.tight_layout()
-    paths.append(out / "fig3_2_pinning_states.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out / "fig3_2_pinning_states.png"))
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for i in range(free.x.shape[1]):
@@ -79,10 +105,7 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     ax.set_ylabel("second state")
     ax.legend(ncol=6, fontsize=7)
     ax.set_title("No control input (seed Fig. 3.3)")
-    fig.tight_layout()
-    paths.append(out / "fig3_3_no_control.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out / "fig3_3_no_control.png"))
 
     fig, ax = plt.subplots(figsize=(8, 3))
     for i, times in enumerate(run.update_times):
@@ -92,10 +115,7 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     ax.set_ylabel("node")
     ax.set_xlabel("t")
     ax.set_title("Control updates on [0, 1] (seed Fig. 3.4)")
-    fig.tight_layout()
-    paths.append(out / "fig3_4_updates.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_save(fig, out / "fig3_4_updates.png"))
     return paths
 
 
@@ -109,9 +129,7 @@ def gaps_figure(run, path: Path, title: str, target: float) -> None:
     ax.set_ylabel("gap [rad]")
     ax.legend(ncol=5, fontsize=7)
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def trajectories_figure(run, target, path: Path, title: str) -> None:
@@ -127,9 +145,7 @@ def trajectories_figure(run, target, path: Path, title: str) -> None:
     ax.set_ylabel("y [m]")
     ax.legend(fontsize=7)
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def access_raster(run, path: Path, title: str) -> None:
@@ -142,6 +158,4 @@ def access_raster(run, path: Path, title: str) -> None:
     ax.set_ylabel("UAV")
     ax.set_xlabel("t [s]")
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
