@@ -603,17 +603,21 @@ def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacin
     tree = cKDTree(p)
     rho = 1.5 * float(spacing)  # Poisson-like samples leave gaps up to ~spacing
     steps = np.arange(1.5, 1.5 + 0.5 * max_steps, 0.5) * rho
-    first = {}
-    for sign in (1.0, -1.0):
-        t_hit = np.full(len(rest), np.inf)
-        for t in steps:
-            open_ = np.flatnonzero(~np.isfinite(t_hit))
-            if not len(open_):
-                break
-            x = p[rest[open_]] + (sign * t) * n[rest[open_]]
-            d, _ = tree.query(x, distance_upper_bound=rho)
-            t_hit[open_[np.isfinite(d)]] = t
-        first[sign] = t_hit
+    first = {1.0: np.full(len(rest), np.inf), -1.0: np.full(len(rest), np.inf)}
+    active = np.ones(len(rest), dtype=bool)
+    for t in steps:
+        for sign, t_hit in first.items():
+            open_ = np.flatnonzero(active & ~np.isfinite(t_hit))
+            if len(open_):
+                x = p[rest[open_]] + (sign * t) * n[rest[open_]]
+                d, _ = tree.query(x, distance_upper_bound=rho)
+                t_hit[open_[np.isfinite(d)]] = t
+        # Decided once one side has hit and the other is clear for twice that distance.
+        tp, tm = first[1.0], first[-1.0]
+        active &= ~((np.isfinite(tp) & (t >= 2 * tp)) | (np.isfinite(tm) & (t >= 2 * tm))
+                    | (np.isfinite(tp) & np.isfinite(tm)))
+        if not active.any():
+            break
     out_ = np.isfinite(first[-1.0]) & (first[-1.0] * 2.0 <= first[1.0])
     in_ = np.isfinite(first[1.0]) & (first[1.0] * 2.0 <= first[-1.0])
     n[rest[in_]] *= -1
