@@ -1,0 +1,103 @@
+"""Plan jobs through the API on the RQ task engine: two real ``rq worker`` processes, a real
+redis-server, the API under uvicorn."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+import redis
+
+from app.jobs import JobStore, WorkerPool
+from app.main import _worker_pool
+from app.settings import Settings
+from app.taskqueue import RqDispatcher, runs_of
+from tests.app.conftest import ROOT, long_scenario, read_sse, small_scenario, upload, wait_state
+
+
+@pytest.fixture
+def rq_workers(redis_url, tmp_path):
+    """Start ``rq worker`` processes on a fresh queue: ``rq_workers(n) -> queue name``."""
+    procs = []
+    queue = f"plans-{uuid.uuid4().hex[:6]}"
+
+    def start(n: int) -> str:
+        exe = Path(sys.executable).parent / "rq"
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        for i in range(n):
+            log = open(tmp_path / f"rq-{i}.log", "wb")
+            procs.append(subprocess.Popen([str(exe), "worker", "--url", redis_url, "--name", f"{queue}-w{i}",
+                                           queue],
+                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+        return queue
+
+    yield start
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_default_engine_is_embedded_and_rq_needs_a_url(tmp_path):
+    store = JobStore(tmp_path / "jobs.sqlite3")
+    assert Settings().task_engine == "embedded"
+    assert isinstance(_worker_pool(Settings(data_dir=tmp_path), store), WorkerPool)
+    with pytest.raises(ValueError, match="redis_url"):
+        RqDispatcher(Settings(data_dir=tmp_path, task_engine="rq"), store)
+
+
+def test_plan_jobs_run_on_two_rq_workers_exactly_once(live_server, rq_workers, redis_url, sinusoid_stl):
+    queue = rq_workers(2)
+    server = live_server(task_engine="rq", redis_url=redis_url, rq_queue=queue, workers="2")
+    r = redis.Redis.from_url(redis_url)
+    with server.client() as c:
+        assert c.get("/api/health").json()["workers"] == 2
+        sid = upload(c, sinusoid_stl).json()["id"]
+        ids = [c.post("/api/plans", json=small_scenario(sid, landmarks=12 + i)).json()["id"] for i in range(4)]
+        jobs = [wait_state(c, pid, {"succeeded", "failed", "cancelled"}, timeout=180) for pid in ids]
+        assert [j["state"] for j in jobs] == ["succeeded"] * 4, [j.get("error") for j in jobs]
+        workers_used = set()
+        for i, pid in enumerate(ids):
+            runs, workers = runs_of(r, pid)
+            assert runs == 1 and len(workers) == 1
+            workers_used.update(workers)
+            result = c.get(f"/api/plans/{pid}/result")  # each job's own result, once
+            assert result.status_code == 200 and result.json()["n_landmarks"] == 12 + i
+        assert workers_used == {f"{queue}-w0", f"{queue}-w1"}
+        # The event log went through Redis: progress events, then one end event.
+        with c.stream("GET", f"/api/plans/{ids[0]}/events") as resp:
+            events = list(read_sse(resp))
+        kinds = [e[1] for e in events]
+        assert "progress" in kinds and kinds[-1] == "end" and kinds.count("end") == 1
+        assert events[-1][2]["state"] == "succeeded"
+        # The whole result folder came back from the worker: its trajectory files are served.
+        files = c.get(f"/api/plans/{ids[0]}/result").json()["trajectory_files"]
+        assert files
+        for entry in files:
+            for name in (entry["csv"], entry["npz"]):
+                got = c.get(f"/api/plans/{ids[0]}/files/{name}")
+                assert got.status_code == 200 and len(got.content) > 0
+
+
+def test_cancel_reaches_the_rq_worker(live_server, rq_workers, redis_url, sinusoid_stl):
+    queue = rq_workers(1)
+    server = live_server(task_engine="rq", redis_url=redis_url, rq_queue=queue, workers="1")
+    r = redis.Redis.from_url(redis_url)
+    with server.client() as c:
+        sid = upload(c, sinusoid_stl).json()["id"]
+        pid = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
+        queued = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
+        wait_state(c, pid, "running", timeout=60)
+        assert c.post(f"/api/plans/{pid}/cancel").status_code < 300
+        job = wait_state(c, pid, {"cancelled", "failed", "succeeded"}, timeout=60)
+        assert job["state"] == "cancelled"
+        # The worker is free again and runs the next job.
+        assert wait_state(c, queued, {"succeeded", "failed"}, timeout=120)["state"] == "succeeded"
+        assert runs_of(r, pid)[0] == 1 and runs_of(r, queued)[0] == 1
