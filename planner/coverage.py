@@ -262,12 +262,18 @@ class CoverageObjective:
         self.pairwise = hasattr(model, "evaluate_pairs") and not self.culled
         self.occludes = bool(getattr(model, "occludes", False))
         self.tree = cKDTree(self.q)
+        self._qT = np.ascontiguousarray(self.q.T)
+        self._mT = np.ascontiguousarray(self.m.T)
         self._cull_at: np.ndarray | None = None
         self._cols: np.ndarray | None = None
         self.visible: np.ndarray | None = None
         """(N, K) cached visibility of the culled landmarks (occluding models)."""
         self._onehot_matrix = None
         self._onehot_key = None
+        self._bounds: dict[str, tuple] = {}
+        self.min_landmark_distance = math.inf
+        """Smallest agent-landmark distance measured by :meth:`barriers` (only agents within
+        the landmark barrier radius are measured), m."""
 
     @property
     def n_landmarks(self) -> int:
@@ -312,23 +318,57 @@ class CoverageObjective:
         return cols, self.model.value(p, n, q, m, **self._model_kwargs(p, len(q)))
 
     def owned(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray):
-        """Perception of each landmark by its owner: ``(agent (K,), f (K,), df_dp (K, 3),
-        df_dn (K, 3))`` over the culled landmarks."""
+        """Perception of each landmark by its owner over the culled landmarks: ``agent
+        (K,)``, ``f (K,)`` and the gradients ``df_dp, df_dn`` as ``(3, K)`` (coordinates
+        first, the layout of the per-agent sums)."""
         cols = self.columns(p)
-        q, m = self._subset(cols)
         agent = owner if cols is None else owner[cols]
-        if self.pairwise:
-            f, gp, gn = self.model.evaluate_pairs(p[agent], n[agent], q, m)
+        if self.pairwise:                          # never culled: all landmarks
+            f, gp, gn = self.model.evaluate_pairs(p.T[:, agent], n.T[:, agent], self._qT, self._mT,
+                                                  coords_first=True)
             return agent, f, gp, gn
+        q, m = self._subset(cols)
         F, dF_dp, dF_dn = self.model.evaluate(p, n, q, m, **self._model_kwargs(p, len(q)))
         k = np.arange(len(q))
-        return agent, F[agent, k], dF_dp[agent, k], dF_dn[agent, k]
+        return agent, F[agent, k], dF_dp[agent, k].T, dF_dn[agent, k].T
 
     # ------------------------------------------------------------------ barriers
 
+    def _lower_bound(self, body: str, p: np.ndarray) -> np.ndarray:
+        """``(N,)`` lower bounds of the distances from ``p`` to a static ``body`` ("surface"
+        or "landmark"): the last known distances minus how far each agent has moved since
+        (a distance is 1-Lipschitz). Callers overwrite entries they compute exactly in
+        ``self._bounds[body][1]``; unknown ones start at 0 (compute)."""
+        at, lb = self._bounds.get(body, (None, None))
+        if at is None or at.shape != p.shape:
+            lb = np.zeros(len(p))
+        else:
+            lb = np.maximum(lb - _rownorm(p - at), 0.0)
+        self._bounds[body] = (p.copy(), lb)
+        return lb
+
+    def surface_distance(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Distances of ``p: (N, 3)`` to the surface, computed only where they matter.
+
+        Returns ``(d (N,), closest (N, 3), normal (N, 3), exact (N,) bool)``: exact
+        answers of :meth:`planner.geometry.SurfaceQuery.closest` for the agents that may be
+        within the barrier zone (``clearance + surface_radius``), lower bounds (and NaN
+        closest points) for the others, whose barrier is then zero anyway. Saves most ray
+        queries while the UAVs are away from the structure."""
+        lb = self._lower_bound("surface", p)
+        exact = lb <= self.clearance + self.surface_radius
+        d = lb.copy()
+        closest = np.full((len(p), 3), np.nan)
+        normal = np.full((len(p), 3), np.nan)
+        if exact.any():
+            d[exact], closest[exact], normal[exact] = self.surface.closest(p[exact])
+            self._bounds["surface"][1][exact] = d[exact]
+        return d, closest, normal, exact
+
     def barriers(self, p: np.ndarray, *, surface_distance: tuple | None = None) -> BarrierTerms:
-        """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass a cached
-        ``SurfaceQuery.closest(p)`` answer."""
+        """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass the
+        :meth:`surface_distance` answer at ``p``. Bodies are looked up only for the agents
+        that may be within their radius (distance lower bounds, see :meth:`_lower_bound`)."""
         n_agents = len(p)
         static_phi = np.zeros(n_agents)
         static_grad = np.zeros((n_agents, 3))
@@ -336,10 +376,16 @@ class CoverageObjective:
         w = self.weight
         if self.landmark_radius is not None:
             rho = self.landmark_radius
-            hits = self.tree.query_ball_point(p, rho, return_sorted=False)
-            counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=n_agents)
+            near = np.flatnonzero(self._lower_bound("landmark", p) <= rho)
+            if len(near):
+                exact = self.tree.query(p[near])[0]
+                self._bounds["landmark"][1][near] = exact
+                self.min_landmark_distance = min(self.min_landmark_distance, float(exact.min()))
+                near = near[exact <= rho]
+            hits = self.tree.query_ball_point(p[near], rho, return_sorted=False) if len(near) else []
+            counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(near))
             if counts.sum():
-                agent = np.repeat(np.arange(n_agents), counts)
+                agent = np.repeat(near, counts)
                 body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)
@@ -350,25 +396,28 @@ class CoverageObjective:
                     static_grad[:, c] += np.bincount(agent, g[:, c], minlength=n_agents)
                 np.minimum.at(room, agent, d)
         if self.surface is not None:
-            d, closest, normal = surface_distance if surface_distance is not None else self.surface.closest(p)
-            gap = d - self.clearance
-            phi, slope = barrier(gap, self.surface_radius, smooth=self.smooth_barrier)
-            direction = np.where((d > 1e-9)[:, None], (p - closest) / np.maximum(d, 1e-12)[:, None], normal)
-            static_phi += w * phi
-            static_grad += (w * slope)[:, None] * direction
-            # An agent already inside the inflated zone gets no cap: its (huge) barrier
-            # gradient points out and it leaves at full speed.
-            active = (gap > 0) & (gap <= self.surface_radius)
-            room = np.where(active, np.minimum(room, gap), room)
+            d, closest, normal, exact = surface_distance if surface_distance is not None else \
+                self.surface_distance(p)
+            i = np.flatnonzero(exact)                   # the others are beyond the zone
+            if len(i):
+                gap = d[i] - self.clearance
+                phi, slope = barrier(gap, self.surface_radius, smooth=self.smooth_barrier)
+                direction = np.where((d[i] > 1e-9)[:, None],
+                                     (p[i] - closest[i]) / np.maximum(d[i], 1e-12)[:, None], normal[i])
+                static_phi[i] += w * phi
+                static_grad[i] += (w * slope)[:, None] * direction
+                # An agent already inside the inflated zone gets no cap: its (huge) barrier
+                # gradient points out and it leaves at full speed.
+                active = (gap > 0) & (gap <= self.surface_radius)
+                room[i] = np.where(active, np.minimum(room[i], gap), room[i])
         pair_phi = 0.0
         pair_grad = np.zeros((n_agents, 3))
         min_pair = math.inf
         if n_agents > 1:
-            diff = p[:, None, :] - p[None, :, :]
-            d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-            np.fill_diagonal(d, np.inf)
+            d = _pair_distances(p)
             min_pair = float(d.min())
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
+                diff = p[:, None, :] - p[None, :, :]
                 gap_ij = d - self.separation
                 phi, slope = barrier(gap_ij, self.agent_radius, smooth=self.smooth_barrier)
                 pair_phi = float(w * np.triu(phi, 1).sum())
@@ -398,10 +447,10 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         agent, f, gp, gn = self.owned(p, n, owner)
-        sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp, gn])      # (N, 7)
-        coverage_i = sums[:, 0]
-        grad_p = sums[:, 1:4] + bars.static_grad + bars.pair_grad
-        g_n = sums[:, 4:7]
+        sums = np.vstack([f[None], gp, gn]) @ self._onehot(owner, agent, n_agents).T     # (7, N)
+        coverage_i = sums[0]
+        grad_p = sums[1:4].T + bars.static_grad + bars.pair_grad
+        g_n = sums[4:7].T
         grad_n = g_n - np.einsum("id,id->i", g_n, n)[:, None] * n
         gamma_i = coverage_i + bars.static_phi
         return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
@@ -631,31 +680,41 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
     step would bring it closer than ``min_clearance`` to the structure, or closer than
     ``min_separation`` to another UAV, and *closer than it was*, stays where it is (its
     barrier turns it away at the next step; an agent that starts inside a zone may still
-    leave it). Only the active barriers are enforced. ``surf_old`` is the surface's
-    ``closest`` answer at ``p`` (None without surface). Returns the positions and the
-    ``closest`` answer at them."""
+    leave it). Only the active barriers are enforced. ``surf_old`` is
+    ``objective.surface_distance(p)`` (None without surface). Returns the positions and
+    the ``surface_distance`` answer at them."""
     out = p_new.copy()
     surf = None
     d_old = None
     check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
-    if check_pairs:
-        d_old = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-        np.fill_diagonal(d_old, np.inf)
+    moving = np.any(out != p, axis=1)
     while True:                           # each pass freezes at least one moving offender
-        moved = np.any(out != p, axis=1)
         bad = np.zeros(len(p), dtype=bool)
         if objective.surface is not None:
-            surf = objective.surface.closest(out)
-            bad |= (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
+            surf = objective.surface_distance(out)
+            # A violating agent is within the barrier zone, so its distance is exact.
+            if surf[3].any():
+                bad |= surf[3] & (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
         if check_pairs:
-            d = np.linalg.norm(out[:, None, :] - out[None, :, :], axis=2)
-            np.fill_diagonal(d, np.inf)
-            bad |= ((d < vehicle.min_separation) & (d < d_old)).any(axis=1)
-        bad &= moved
+            d = _pair_distances(out)
+            close = d < vehicle.min_separation
+            if close.any():
+                d_old = _pair_distances(p) if d_old is None else d_old
+                bad |= (close & (d < d_old)).any(axis=1)
+        bad &= moving
         if not bad.any():
             break
         out[bad] = p[bad]
+        moving &= ~bad
     return out, surf
+
+
+def _pair_distances(p: np.ndarray) -> np.ndarray:
+    """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal."""
+    diff = p[:, None, :] - p[None, :, :]
+    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    np.fill_diagonal(d, np.inf)
+    return d
 
 
 def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs: np.ndarray, model,
@@ -690,7 +749,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         separation=vehicle.min_separation, agent_radius=config.agent_barrier_radius if config.agent_barrier else None,
         weight=config.barrier_weight, smooth_barrier=config.barrier_shape == "c1", cull_margin=config.cull_margin)
 
-    surf = use_surface.closest(p) if use_surface is not None else None
+    surf = objective.surface_distance(p) if use_surface is not None else None
     bars = objective.barriers(p, surface_distance=surf)
     if owner is None:
         owner = _initial_owner(config, objective, p, n)
@@ -715,8 +774,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     communications: list[dict] = []
     pending_events: list[dict] = []
     min_sep = bars.min_pair_distance
-    min_surf = float(surf[0].min()) if surf is not None else math.inf
-    min_lm = float(objective.tree.query(p)[0].min())
+    min_surf = math.inf
     converged_at = None
     stopped = False
     k = 0
@@ -782,15 +840,16 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         bars = objective.barriers(p, surface_distance=surf)
         asc = objective.ascent(p, n, owner, bars)
         min_sep = min(min_sep, bars.min_pair_distance)
-        if surf is not None:
-            min_surf = min(min_surf, float(surf[0].min()))
-        if np.isfinite(bars.step_room).any() and objective.landmark_radius is not None:
-            min_lm = min(min_lm, float(objective.tree.query(p)[0].min()))
+        if surf is not None and surf[3].any():
+            min_surf = min(min_surf, float(surf[0][surf[3]].min()))
     if rec_t[-1] != t:
         record()
-    # Steps inside a landmark's barrier radius were tracked above; the record instants
-    # cover the rest of the path.
-    min_lm = min(min_lm, float(objective.tree.query(np.concatenate(rec_p))[0].min()))
+    # Steps near a body were measured exactly above (distances within the barrier zones);
+    # the record instants cover the rest of the path.
+    path = np.concatenate(rec_p)
+    min_lm = min(objective.min_landmark_distance, float(objective.tree.query(path)[0].min()))
+    if use_surface is not None:
+        min_surf = min(min_surf, float(use_surface.distance(path).min()))
     residuals = _residuals(objective, p, n, owner, asc)
     converged = residuals.is_tessellation(**tol)
     if progress is not None:

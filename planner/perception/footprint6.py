@@ -56,21 +56,23 @@ class Footprint6Config:
 
 
 def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad: bool):
-    """Anisotropic penalty ``g`` of offsets ``w: (..., 3)`` along directions ``u`` (broadcast).
+    """Anisotropic penalty ``g`` of offsets ``w: (3, ...)`` along directions ``u: (3, ...)``
+    (broadcast; coordinates on the FIRST axis, which keeps every operation on contiguous
+    rows and is about twice as fast for the small arrays of a control step).
 
-    Returns ``g (...)`` and, with ``grad``, ``dg_dw (..., 3)`` (``u`` held fixed) and the
-    explicit derivative with respect to ``u``, ``dg_du (..., 3)``.
+    Returns ``g (...)`` and, with ``grad``, ``dg_dw (3, ...)`` (``u`` held fixed) and the
+    explicit derivative with respect to ``u``, ``dg_du (3, ...)``.
     """
-    sq = np.einsum("...k,...k->...", w, w)
+    sq = (w * w).sum(axis=0)
     r = np.sqrt(sq)
-    uw = (w * u).sum(axis=-1)
+    uw = (w * u).sum(axis=0)
     g = alpha * sq + beta * r * uw
     if not grad:
         return g, None, None
     # d(|w| u.w)/dw = (u.w) w/|w| + |w| u; the first part -> 0 as w -> 0 (|u.w|/|w| <= 1).
-    cos_part = uw / np.where(r > 0, r, 1.0)
-    br = (beta * r)[..., None]
-    dg_dw = (2 * alpha + beta * cos_part)[..., None] * w + br * u
+    coef = 2 * alpha + beta * (uw / np.where(r > 0, r, 1.0))
+    br = beta * r
+    dg_dw = coef * w + br * u
     dg_du = br * w
     return g, dg_dw, dg_du
 
@@ -105,8 +107,9 @@ class Footprint6:
         return f"Footprint6(D={self.D}, alpha={self.alpha}, beta={self.beta}, gamma={self.gamma})"
 
     def _footprint(self, w1, n, w2, m, *, grad: bool):
-        """Footprint of broadcast offsets: ``w1`` focal point minus landmark, ``n`` camera
-        axes, ``w2`` position minus the landmark's frontal point, ``m`` outward normals."""
+        """Footprint of broadcast offsets, coordinates first (``(3, ...)``): ``w1`` focal
+        point minus landmark, ``n`` camera axes, ``w2`` position minus the landmark's
+        frontal point, ``m`` outward normals. Gradients are ``(3, ...)``."""
         g1, dg1_dw, dg1_du = _g_and_grad(w1, n, self.alpha, self.beta, grad=grad)
         f = -g1
         if grad:
@@ -121,9 +124,14 @@ class Footprint6:
 
     def _dense(self, p, n, q, m, *, grad: bool):
         p, n, q, m = as_pose_arrays(p, n, q, m)
-        w1 = (p + self.D * n)[:, None, :] - q[None, :, :]
-        w2 = p[:, None, :] - (q + self.D * m)[None, :, :] if self.gamma > 0 else None
-        return self._footprint(w1, n[:, None, :], w2, m[None, :, :], grad=grad)
+        pt, nt, qt, mt = p.T[:, :, None], n.T[:, :, None], q.T[:, None, :], m.T[:, None, :]
+        w1 = (pt + self.D * nt) - qt
+        w2 = pt - (qt + self.D * mt) if self.gamma > 0 else None
+        out = self._footprint(w1, nt, w2, mt, grad=grad)
+        if not grad:
+            return out
+        f, df_dp, df_dn = out
+        return f, np.moveaxis(df_dp, 0, -1), np.moveaxis(df_dn, 0, -1)
 
     def evaluate(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
                  visible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -136,20 +144,28 @@ class Footprint6:
         """Footprint only, ``(N, K)``."""
         return self._dense(p, n, q, m, grad=False)
 
-    def evaluate_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _pairs(self, p, n, q, m, *, grad: bool, coords_first: bool):
+        if not coords_first:
+            p, n, q, m = p.T, n.T, q.T, m.T
+        w1 = p + self.D * n - q
+        w2 = p - (q + self.D * m) if self.gamma > 0 else None
+        out = self._footprint(w1, n, w2, m, grad=grad)
+        if not grad or coords_first:
+            return out
+        return out[0], out[1].T, out[2].T
+
+    def evaluate_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
+                       coords_first: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Footprint of aligned pairs: ``p, n, q, m: (P, 3)`` (row k = agent pose k with
         landmark k). Returns ``f (P,)``, ``df_dp (P, 3)``, ``df_dn (P, 3)`` -- what a
-        controller needs when each landmark is scored only by its owner."""
-        w1 = p + self.D * n - q
-        w2 = p - (q + self.D * m) if self.gamma > 0 else None
-        return self._footprint(w1, n, w2, m, grad=True)
+        controller needs when each landmark is scored only by its owner. With
+        ``coords_first`` every input and gradient is ``(3, P)`` instead (the fast layout)."""
+        return self._pairs(p, n, q, m, grad=True, coords_first=coords_first)
 
-    def value_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray) -> np.ndarray:
-        """Footprint of aligned pairs, ``(P,)``."""
-        w1 = p + self.D * n - q
-        w2 = p - (q + self.D * m) if self.gamma > 0 else None
-        return self._footprint(w1, n, w2, m, grad=False)
+    def value_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
+                    coords_first: bool = False) -> np.ndarray:
+        """Footprint of aligned pairs, ``(P,)`` (inputs ``(3, P)`` with ``coords_first``)."""
+        return self._pairs(p, n, q, m, grad=False, coords_first=coords_first)
 
     def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Best pose per landmark: ``p* = q + D m`` (``(K, 3)``), ``n* = -m`` (``(K, 3)``)."""
