@@ -101,3 +101,40 @@ def test_cancel_reaches_the_rq_worker(live_server, rq_workers, redis_url, sinuso
         # The worker is free again and runs the next job.
         assert wait_state(c, queued, {"succeeded", "failed"}, timeout=120)["state"] == "succeeded"
         assert runs_of(r, pid)[0] == 1 and runs_of(r, queued)[0] == 1
+
+
+def test_docker_compose_file_is_consistent():
+    """docker-compose.yml (no docker compose here: parsed with PyYAML, merge keys resolved):
+    the services exist, build the Dockerfile, their commands parse with the real CLI, and
+    every INSPECTION_PLANNER_* variable is a Settings field with a valid value."""
+    import yaml
+
+    from planner.cli import build_parser
+
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    services = compose["services"]
+    assert {"api", "viewer", "worker", "redis"} <= set(services)
+    assert services["worker"]["deploy"]["replicas"] >= 2
+    parser = build_parser()
+    for name, svc in services.items():
+        if name == "redis":
+            continue
+        assert svc["build"]["dockerfile"] == "Dockerfile" and (ROOT / svc["build"]["dockerfile"]).is_file()
+        assert "data:/data" in svc["volumes"]
+        env = {k[len("INSPECTION_PLANNER_"):].lower(): v for k, v in svc["environment"].items()}
+        Settings(**env)  # raises on an unknown or invalid value (extra fields are ignored, so:)
+        assert set(env) <= set(Settings.model_fields), set(env) - set(Settings.model_fields)
+        cmd = svc["command"]
+        if cmd[0].endswith("/inspection-planner"):
+            args = parser.parse_args(cmd[1:])
+            if args.command in ("agent", "observe"):
+                assert (ROOT / args.scenario).is_file()
+                assert args.repository.startswith("redis://redis:6379/")
+        elif cmd[0].endswith("/rq"):
+            assert cmd[1] == "worker" and cmd[-1] == svc["environment"]["INSPECTION_PLANNER_RQ_QUEUE"]
+            assert cmd[cmd.index("--url") + 1] == svc["environment"]["INSPECTION_PLANNER_REDIS_URL"]
+        else:
+            compile(cmd[-1], "viewer", "exec")
+    api_env = services["api"]["environment"]
+    assert int(api_env["INSPECTION_PLANNER_WORKERS"]) == services["worker"]["deploy"]["replicas"]
+    assert api_env["INSPECTION_PLANNER_TASK_ENGINE"] == "rq"
