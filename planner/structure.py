@@ -15,9 +15,8 @@ raises one :class:`StructureError` whose message says what is wrong in the user'
     face 12 refers to vertex 999999 but the file has 3 vertices
 
 glTF files never resolve external references: buffers must be embedded (GLB binary chunk
-or ``data:`` URI) or a plain file name next to the ``.gltf`` file; ``http://``,
-``file://`` and absolute or ``..`` paths are refused, as are files that require Draco or
-meshopt compression.
+or base64 ``data:`` URI); any other URI (``http://``, ``file://``, a relative file name) is
+refused, as are files that require Draco or meshopt compression.
 
 Coordinates are converted to the project frame at load time: unit ``scale``, ``up_axis``
 ("y" rotates a y-up file to z-up; glTF is y-up by specification, but exporters such as
@@ -440,9 +439,10 @@ def _read_obj(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
     faces: list[list[int]] = []
     n_poly = 0
     for lineno, line in enumerate(text.splitlines(), start=1):
-        if line.startswith("v "):
+        line = line.lstrip()
+        if line.startswith(("v ", "v\t")):
             vlines.append(line)
-        elif line.startswith("f "):
+        elif line.startswith(("f ", "f\t")):
             tokens = line.split()[1:]
             if len(tokens) < 3:
                 raise StructureError(f"line {lineno}: a face needs at least 3 vertices: {line.strip()!r}")
@@ -462,7 +462,7 @@ def _read_obj(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
             _check_count(len(vlines), limits.max_vertices, "vertices")
     if not vlines:
         raise StructureError("no vertex ('v x y z') lines; not an OBJ mesh")
-    rows = [ln.split()[1:4] for ln in vlines]
+    rows = [ln.split()[1:4] for ln in vlines]  # (an optional 4th w coordinate is ignored)
     if any(len(r) < 3 for r in rows):
         k = next(i for i, r in enumerate(rows) if len(r) < 3)
         raise StructureError(f"vertex {k + 1} has fewer than 3 coordinates: {vlines[k].strip()!r}")
@@ -529,6 +529,9 @@ def _read_off(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
             n_poly += 1
         faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, n - 1))
     f = np.array(faces, dtype=np.int64).reshape(-1, 3)
+    if len(lines) - pos > nv + nf:
+        raise StructureError(f"the header declares {nv} vertices and {nf} faces but the file has "
+                             f"{len(lines) - pos} data lines; the counts are wrong")
     return _Raw(vertices=v, faces=f, warnings=[f"{n_poly} polygons triangulated"] if n_poly else [])
 
 
@@ -666,6 +669,10 @@ def _ply_ascii(body: bytes, elements: list[dict]) -> dict:
                     pos += 1 + k
         out[e["name"]] = {name: (np.array(v) if props[i][2] is None else _maybe_rect(v))
                           for i, (name, v) in enumerate(cols.items())}
+    if pos < len(tokens):
+        counts = ", ".join(f"{e['count']} {e['name']}" for e in elements)
+        raise StructureError(f"the header declares {counts} elements but the body holds "
+                             f"{len(tokens) - pos} more values; the counts are wrong")
     return out
 
 
@@ -933,14 +940,9 @@ def _gltf_buffer(buf: dict, index: int, binary: bytes | None, path: Path) -> byt
             raise StructureError(f"buffer {index}: only base64 data URIs are supported")
         data = base64.b64decode(payload, validate=False)
     else:
-        # Refuse anything that could reach outside the file's own folder.
-        if re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*:", uri) or uri.startswith(("/", "\\")) or ".." in uri.replace("\\", "/").split("/"):
-            raise StructureError(f"buffer {index} refers to an external resource {uri[:80]!r}; only embedded "
-                                 "buffers or files next to the .gltf are read")
-        target = (path.parent / uri).resolve()
-        if target.parent != path.parent.resolve() or not target.is_file():
-            raise StructureError(f"buffer {index}: file {uri!r} not found next to {path.name}")
-        data = target.read_bytes()
+        # External references are never followed (no network, no file system look-ups).
+        raise StructureError(f"buffer {index} refers to an external resource {uri[:80]!r}; external "
+                             "references are never followed: export a .glb or a glTF with embedded buffers")
     need = int(buf.get("byteLength", len(data)))
     if need > len(data):
         raise StructureError(f"buffer {index} declares {need} bytes but holds {len(data)}; truncated")

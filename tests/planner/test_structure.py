@@ -60,16 +60,26 @@ def test_mesh_round_trip(tmp_path, ext, kwargs):
     assert s.name == "sphere"
 
 
-def test_gltf_with_embedded_and_sidecar_buffers(tmp_path):
+def test_gltf_embedded_loads_and_sidecar_buffer_is_refused(tmp_path):
     ref = _sphere()
     files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(ref), embed_buffers=True)
     (tmp_path / "embedded.gltf").write_bytes(files["model.gltf"])
     _same_mesh(load_structure(tmp_path / "embedded.gltf"), ref)
-    # A buffer file next to the .gltf is allowed (plain name, same folder).
+    # Even a buffer file next to the .gltf is an external reference: never read.
     files = trimesh.exchange.gltf.export_gltf(trimesh.Scene(ref), embed_buffers=False)
     for name, blob in files.items():
         (tmp_path / name).write_bytes(blob)
-    _same_mesh(load_structure(tmp_path / "model.gltf"), ref)
+    with pytest.raises(StructureError, match="external resource 'gltf_buffer_.*never followed"):
+        load_structure(tmp_path / "model.gltf")
+
+
+def test_obj_with_tabs_quads_and_negative_indices(tmp_path):
+    path = tmp_path / "quad.obj"
+    path.write_text("# a unit square as one quad\n  v\t0 0 0\nv 1 0 0\nv 1 1 0 1.0\nv 0 1 0\n"
+                    "vn 0 0 1\nf\t-4//1 -3//1 -2//1 -1//1\n")
+    s = load_structure(path)
+    assert len(s.faces) == 2 and s.area == pytest.approx(1.0)
+    assert any("1 polygons triangulated" in w for w in s.warnings)
 
 
 def test_gltf_node_transform_is_applied(tmp_path):
@@ -271,9 +281,11 @@ BROKEN = {
                        + struct.pack("<Biii", 3, 0, 2, 7), "face 1 refers to vertex 7 but the file has 3 vertices"),
     "face_range.obj": (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 12\n",
                        "face 1 refers to vertex 12 but the file has 3 vertices"),
+    "too_long.ply": (_ply_header(3, 1, "ascii") + b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 1 2\n", "4 more values"),
     "truncated.ply": (_ply_header(1000, 10) + _TRI, "declares 1000 vertex elements but the body ends early"),
     "truncated.stl": (b"\0" * 80 + struct.pack("<I", 500) + bytes(50 * 3), "declares 500 triangles"),
     "truncated.off": (b"OFF\n8 12 0\n0 0 0\n1 0 0\n", "declares 8 vertices and 12 faces"),
+    "too_long.off": (b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n1 1 1\n", "the counts are wrong"),
     "truncated.pcd": (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100\nHEIGHT 1\n"
                       b"POINTS 100\nDATA binary\n" + bytes(12 * 10), "declares 100 points"),
     "count_mismatch.pts": (b"10\n0 0 0\n1 1 1\n", "declares 10 points but the file has 2 rows"),
