@@ -162,6 +162,9 @@ class MissionConfig:
     max_sortie_time: float = 1200.0
     """Battery limit: longest flight time (s) of one sortie, take-off to touchdown. Keep your
     reserve out of this number."""
+    fit_format_limits: bool = True
+    """When exporting, cut sorties so that each also fits the format's mission-item cap
+    (PX4 500, ArduPilot 700, Litchi 99, DJI WPML 65536) instead of rejecting the mission."""
     sortie_turnaround: float = 300.0
     """Time (s) on the ground between two sorties of one UAV (battery swap)."""
     photo_spacing: float = 1.0
@@ -715,10 +718,30 @@ def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndar
     return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
 
 
+def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav: int, waypoint: int,
+                     cache: dict | None) -> np.ndarray:
+    """Intermediate points of a clear path around the structure (:class:`planner.roadmap.Roadmap`,
+    built once per :func:`build_missions` call and kept in ``cache``)."""
+    from planner.roadmap import Roadmap, RoadmapError
+
+    cache = {} if cache is None else cache
+    try:
+        if "roadmap" not in cache:
+            cache["roadmap"] = Roadmap.build(surface, clearance=cfg.min_clearance,
+                                             floor=ground_z + max(cfg.altitude_min, cfg.min_clearance / 2))
+        path = cache["roadmap"].path(a, b)
+    except RoadmapError as exc:
+        raise MissionError(uav, waypoint, "clearance",
+                           f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
+                           f"{cfg.min_clearance} m from the structure ({exc})") from None
+    return path[1:-1]
+
+
 def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
-             waypoint: int) -> np.ndarray:
+             waypoint: int, cache: dict | None = None) -> np.ndarray:
     """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
-    straight leg keeps the clearance, else up-over-down at the lowest safe altitude."""
+    straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
+    path around the structure on the free-space roadmap."""
     if cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
         return np.zeros((0, 3))
     if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:
@@ -741,9 +764,9 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     ends = np.concatenate([up, over, np.repeat(b[None], len(levels), 0)])
     ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
     if not ok.any():
-        raise MissionError(uav, waypoint, "clearance",
-                           f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
-                           f"{cfg.min_clearance} m from the structure below {cfg.altitude_max} m above home")
+        # Overhangs (blades, decks) block every vertical climb: go around on the roadmap.
+        return _roadmap_transit(a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint,
+                                cache=cache)
     first = int(np.argmax(ok))
     pts = np.array([up[first], over[first]])
     # Drop the vertical parts that are degenerate (already at that altitude).
@@ -752,16 +775,17 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
 
 
 def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav,
-                   offset: int = 0):
+                   offset: int = 0, cache: dict | None = None):
     """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive);
     ``offset`` is the mission index of the sortie's first waypoint (for error messages)."""
     top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
     ground = np.array([home[0], home[1], ground_z])
     inp = insp_p[entry:exit_ + 1]
     inn = insp_n[entry:exit_ + 1]
-    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2)
+    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2,
+                  cache=cache)
     back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav,
-                    waypoint=offset + 2 + len(go) + len(inp))
+                    waypoint=offset + 2 + len(go) + len(inp), cache=cache)
     first_n = inn[0].copy()
     last_n = inn[-1].copy()
     horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
@@ -796,8 +820,8 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
     return t, v_j, speed, hold
 
 
-def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, config: MissionConfig | None = None
-                   ) -> list["Mission"]:
+def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, config: MissionConfig | None = None,
+                   *, max_items: int | None = None, item_count=None) -> list["Mission"]:
     """Complete, time-parametrised missions, one per UAV, from a plan's samples.
 
     ``summary`` is the result.json dict (its ``scenario.vehicle`` fills unset limits of
@@ -806,8 +830,9 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     thinning (:func:`thin_samples`, photos kept), long legs subdivided, then sorties
     ``home -> take-off -> transit -> inspection -> return -> land`` cut so that each fits
     ``max_sortie_time`` (the next sortie resumes where the previous one left off), with
-    ``sortie_turnaround`` on the ground between them. Does not validate; see
-    :func:`validate_missions`.
+    ``sortie_turnaround`` on the ground between them, and, with ``max_items`` and
+    ``item_count(sortie Mission) -> int`` (a format's cap and its way of counting), so that
+    each sortie fits the format too. Does not validate; see :func:`validate_missions`.
     """
     cfg = mission_config_for(summary.get("scenario"), config)
     if not trajectories:
@@ -819,6 +844,7 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
             raise MissionError(uav, None, "input", "trajectory with non-finite samples")
     ground_z = _ground_z(cfg, surface, trajectories)
     missions = []
+    cache: dict = {}  # the roadmap, built only if some transit needs it
     for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
@@ -831,11 +857,13 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
         source = flags["source"] - 1  # -1 for inserted points
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
         missions.append(_split_sorties(uav, ip, in_, flags["photo"], home=home, surface=surface, cfg=cfg,
-                                       ground_z=ground_z, source=source))
+                                       ground_z=ground_z, source=source, max_items=max_items, item_count=item_count,
+                                       cache=cache))
     return missions
 
 
-def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source) -> Mission:
+def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source, max_items=None,
+                   item_count=None, cache=None) -> Mission:
     K = len(ip)
     limit = cfg.max_sortie_time
     chain_t, _, _, _ = time_parametrise(ip, in_, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
@@ -858,11 +886,25 @@ def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source
             if sortie > 0:
                 photo[entry] = False  # taken at the end of the previous sortie
             p, n, kind, ph = _sortie_points(entry, exit_, ip, in_, photo, home=home, surface=surface, cfg=cfg,
-                                            ground_z=ground_z, uav=uav, offset=sum(len(x[0]) for x in pieces))
+                                            ground_z=ground_z, uav=uav, offset=sum(len(x[0]) for x in pieces),
+                                            cache=cache)
             t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
-            if t[-1] <= limit or exit_ <= entry + 1:
+            count = 0
+            if max_items is not None and item_count is not None:
+                count = int(item_count(Mission(uav=uav, p=p, n=n, kind=kind, sortie=np.zeros(len(p), dtype=int),
+                                               photo=ph, t=t, hold=hold, speed=speed, v_junction=v_j, home=home,
+                                               ground_z=ground_z, a_max=cfg.a_max)))
+            fits = max_items is None or count <= max_items
+            if (t[-1] <= limit and fits) or exit_ <= entry + 1:
                 break
-            exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
+            if not fits:  # items grow about linearly with the inspection waypoints
+                exit_ = max(entry + 1, min(exit_ - 1, entry + int((exit_ - entry) * max_items / count * 0.97)))
+            else:
+                exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
+        if max_items is not None and count > max_items:
+            raise MissionError(uav, sum(len(x[0]) for x in pieces), "waypoint_count",
+                               f"even a sortie to the next inspection waypoint needs {count} items, more than "
+                               f"the format's limit of {max_items}")
         if t[-1] > limit:
             raise MissionError(uav, sum(len(x[0]) for x in pieces), "battery",
                                f"a sortie to inspection waypoint {exit_} and back needs {t[-1]:.0f} s, more than "

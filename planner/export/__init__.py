@@ -200,14 +200,16 @@ def write_export(files: dict[str, bytes], out: str | os.PathLike, *, zip_name: s
     return target
 
 
-def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None):
+def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, fmt: str | None = None,
+                  firmware: str = "px4"):
     """Read a plan folder and build its missions.
 
     Returns ``(summary, missions, config, surface)``: the result.json dict, the
     :class:`planner.trajectory.Mission` list, the resolved
     :class:`planner.trajectory.MissionConfig` (scenario vehicle limits + ``mission``
     overrides) and the structure's :class:`planner.geometry.SurfaceQuery` (from the
-    ``structure_file`` recorded in result.json).
+    ``structure_file`` recorded in result.json). With ``fmt`` (and
+    ``MissionConfig.fit_format_limits``), sorties are also cut to fit the format's item cap.
     """
     from planner.scenario import read_result
     from planner.structure import load_structure
@@ -233,7 +235,14 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None):
                                recentre=bool(ref.get("recentre", False)))
     surface = structure.surface_query()
     config = mission_config_for(summary.get("scenario"), mission)
-    missions = build_missions(summary, trajectories, surface, config)
+    cap = {}
+    if fmt is not None and config.fit_format_limits:
+        module = format_module(fmt)
+        limits = module.limits(firmware)
+        if limits.max_items is not None:
+            cap = {"max_items": limits.max_items,
+                   "item_count": lambda s: module.item_count(s, firmware=firmware, config=config)}
+    missions = build_missions(summary, trajectories, surface, config, **cap)
     return summary, missions, config, surface
 
 
@@ -263,7 +272,7 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
         geo = GeoReference(*(float(v) for v in home))
     elif fmt not in LOCAL_FORMATS:
         raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
-    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission)
+    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware)
     out = Path(plan_dir) / "export" if out is None else Path(out)
     target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
     if figures is not None:
@@ -276,4 +285,4 @@ def export_missions(missions, fmt: str, out: str | os.PathLike, *, geo: GeoRefer
     """:func:`render_missions` then :func:`write_export`: validated, then one atomic write
     (``uav_<i>[_sortie_<s>].<ext>`` or ``missions_<ext>.zip``); nothing written on error."""
     files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
-    return write_export(files, out, zip_name=f"missions_{format_module(fmt).EXTENSION}.zip")
+    return write_export(files, out, zip_name=f"missions_{fmt}.zip")

@@ -194,6 +194,26 @@ def test_transit_climbs_over_the_structure(surface):
     assert surface.segments_cross(a[None], b[None])[0]  # the direct leg was not an option
 
 
+def test_transit_goes_around_when_an_overhang_blocks_every_climb():
+    # A pillar under a 20 m x 20 m roof slab (z 6-7): the way home from the far side can
+    # neither go straight (pillar) nor up-over-down (roof); it must go around the pillar.
+    import trimesh
+
+    from planner.geometry import SurfaceQuery
+
+    pillar = trimesh.creation.box(extents=(4, 4, 6))
+    pillar.apply_translation((0, 0, 3))
+    slab = trimesh.creation.box(extents=(20, 20, 1))
+    slab.apply_translation((0, 0, 6.5))
+    mesh = trimesh.util.concatenate([pillar, slab])
+    surface = SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    (m,), cfg = _build([circling_trajectory(turns=0.5, z=3.0)], surface, takeoff_altitude=3.0)
+    validate_missions([m], surface, cfg)
+    back = m.p[m.kind == RETURN]
+    assert len(back) >= 2 and back[:, 2].max() < 6.0 - cfg.min_clearance + 1e-6  # stayed under the roof
+    assert np.abs(back[:, 1]).max() > BOX_HALF + cfg.min_clearance - 0.1  # went round the pillar
+
+
 def test_battery_limit_splits_into_sorties_that_each_fit(surface):
     traj = circling_trajectory(turns=2.0)
     (whole,), _ = _build([traj], surface)

@@ -40,8 +40,8 @@ def test_every_format_from_the_cli_is_a_zip_of_one_file_per_uav(plan_dir, tmp_pa
     args = [plan_dir, "--format", fmt, "--out", out] + (["--home", HOME] if fmt not in ("csv", "json") else [])
     code, stdout, stderr = _run(capsys, *args)
     assert code == 0, stderr
-    assert _files(out) == [f"missions_{ext}.zip"] and stdout.strip() == str(out / f"missions_{ext}.zip")
-    with zipfile.ZipFile(out / f"missions_{ext}.zip") as zf:
+    assert _files(out) == [f"missions_{fmt}.zip"] and stdout.strip() == str(out / f"missions_{fmt}.zip")
+    with zipfile.ZipFile(out / f"missions_{fmt}.zip") as zf:
         assert zf.namelist() == [f"uav_0.{ext}", f"uav_1.{ext}"] and zf.testzip() is None
     assert "UAV 0:" in stderr and "UAV 1:" in stderr and "sortie" in stderr
 
@@ -106,7 +106,7 @@ RULES = [
     ("speed", None, {"speed_max": 1.0}, "json", 0),
     ("gimbal", None, {"gimbal_pitch_max": -0.2}, "csv", 0),
     ("battery", None, {"max_sortie_time": 5.0}, "plan", 0),
-    ("waypoint_count", [circling_trajectory(turns=4.0)], {}, "litchi", 0),
+    ("waypoint_count", [circling_trajectory(turns=4.0)], {"fit_format_limits": False}, "litchi", 0),
 ]
 
 

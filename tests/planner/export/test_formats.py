@@ -302,6 +302,22 @@ def test_litchi_rejects_more_than_99_waypoints_naming_uav_and_waypoint(tmp_path)
     assert err.value.waypoint is not None and 0 < err.value.waypoint < len(missions[0])
 
 
+def test_sorties_are_cut_to_fit_the_format_cap_when_asked(tmp_path):
+    from tests.planner.export.synthetic import circling_trajectory, write_plan_dir
+
+    d = write_plan_dir(tmp_path / "p", [circling_trajectory(turns=4.0)])
+    _, missions, config, surface = load_plan_dir(d, fmt="litchi")
+    m = missions[0]
+    assert m.n_sorties >= 2
+    assert all(len(m.sortie_mission(s).flown_waypoints()) <= 99 for s in range(m.n_sorties))
+    files = render_missions(missions, "litchi", geo=GeoReference(*HOME_LLA), config=config, surface=surface)
+    assert len(files) == m.n_sorties
+    _, single, _, _ = load_plan_dir(d)  # no format: one sortie (fits the battery)
+    assert single[0].n_sorties == 1 and single[0].photo.sum() == m.photo.sum()
+    _, px4, _, _ = load_plan_dir(d, fmt="plan", firmware="px4")
+    assert px4[0].n_sorties == 1  # 500 items are enough here
+
+
 # ------------------------------------------------------------------------------ local frame
 
 
