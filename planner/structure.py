@@ -859,8 +859,11 @@ def _read_pcd(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
             raise StructureError(f"compressed PCD declares {comp} bytes but the body has {len(body) - 8}; truncated")
         import open3d as o3d  # sizes checked: safe to let open3d decompress
 
-        pcd = o3d.io.read_point_cloud(str(path), format="pcd")
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            pcd = o3d.io.read_point_cloud(str(path), format="pcd")  # its warnings would break "one line"
         pts = np.asarray(pcd.points, dtype=np.float64)
+        if len(pts) == 0 and n > 0:
+            raise StructureError("the compressed PCD body is corrupt (decompression failed)")
         if len(pts) != n:
             raise StructureError(f"compressed PCD declares {n} points but {len(pts)} could be read")
         normals = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
@@ -93,6 +94,16 @@ def test_bad_input_gives_one_line(tmp_path):
     empty.write_bytes(b"")
     _one_line_error(run("info", empty), "file is empty")
     _one_line_error(run("info", tmp_path / "missing.stl"), "file not found")
+    # A corrupt compressed PCD goes through open3d (after the size checks): its warnings stay quiet.
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.random.default_rng(0).random((500, 3)))
+    pcd = tmp_path / "scan.pcd"
+    o3d.io.write_point_cloud(str(pcd), pc, compressed=True)
+    data = bytearray(pcd.read_bytes())
+    body = data.find(b"binary_compressed\n") + len(b"binary_compressed\n") + 8
+    data[body:body + 40] = bytes(range(200, 240))
+    pcd.write_bytes(bytes(data))
+    _one_line_error(run("info", pcd), "scan.pcd: the compressed PCD body is corrupt")
     _one_line_error(run("info", "no_such_demo"), "file not found")
     cyl = find_structure("thesis_cylinder")
     _one_line_error(run("landmarks", cyl, "--count", 10, "--out", tmp_path / "x.csv"), ".ply or .npz")
