@@ -73,27 +73,27 @@ services:
     profiles: ["mission"]
     restart: "no"
     command: ["/opt/inspection-planner/.venv/bin/inspection-planner", "agent",
-              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/1",
+              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/0",
               "--mission", "compose-demo", "--agent", "0", "--speedup", "1"]
   agent1:
     <<: *agent
     command: ["/opt/inspection-planner/.venv/bin/inspection-planner", "agent",
-              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/1",
+              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/0",
               "--mission", "compose-demo", "--agent", "1", "--speedup", "1", "--start-delay", "2"]
   agent2:
     <<: *agent
     command: ["/opt/inspection-planner/.venv/bin/inspection-planner", "agent",
-              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/1",
+              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/0",
               "--mission", "compose-demo", "--agent", "2", "--speedup", "1", "--start-delay", "4"]
   agent3:
     <<: *agent
     command: ["/opt/inspection-planner/.venv/bin/inspection-planner", "agent",
-              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/1",
+              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/0",
               "--mission", "compose-demo", "--agent", "3", "--speedup", "1", "--start-delay", "6"]
   observer:
     <<: *agent
     command: ["/opt/inspection-planner/.venv/bin/inspection-planner", "observe",
-              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/1",
+              "assets/scenarios/thesis_ch7_sinusoid.json", "--repository", "redis://redis:6379/0",
               "--mission", "compose-demo", "--publish", "--events", "/data/compose-demo-events.jsonl",
               "--out", "/data/compose-demo-summary.json"]
 

@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.jobs import JobStore, WorkerPool
 from app.limits import BodySizeLimit
-from app.routers import compares, exports, health, plans, structures
+from app.routers import compares, exports, health, missions, plans, structures
 from app.settings import Settings
 
 __all__ = ["create_app", "serve"]
@@ -103,7 +103,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         redoc_url=None,
     )
     app.state.settings = settings
-    for router in (health.router, structures.router, plans.router, compares.router, exports.router):
+    for router in (health.router, structures.router, plans.router, compares.router, exports.router,
+                   missions.router):
         app.include_router(router, prefix="/api")
     _install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes, exempt=("/api/structures",))

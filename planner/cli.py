@@ -394,6 +394,12 @@ def _cmd_observe(args) -> int:
                 repo.publish_progress(line)
 
         summary = observer.follow(timeout=args.timeout, on_event=on_event, event_interval=args.interval)
+        if args.publish:
+            outcome = {"state": "succeeded" if summary["completed"] else "failed",
+                       "summary": {k: summary[k] for k in ("completed", "t_complete", "coverage_fraction",
+                                                           "E_true_final", "E_cloud_final", "invariant_holds",
+                                                           "invariant_checks", "agents")}}
+            repo.publish_progress(json.dumps(outcome), kind="end")
         if sink is not None and sink is not sys.stdout:
             sink.close()
     except _distributed_errors() as exc:

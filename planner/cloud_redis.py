@@ -190,11 +190,21 @@ class RedisRepository:
             entries = reply[0][1] if reply else []
         return [(eid.decode(), {k.decode(): v for k, v in fields.items()}) for eid, fields in entries]
 
-    def publish_progress(self, payload: str, *, maxlen: int = 10_000) -> str:
-        """Append one JSON progress event (planner.plan payload) to the mission's
-        ``progress`` stream (capped at about ``maxlen`` entries), for a relay to SSE."""
-        return self._redis.xadd(self._key("progress"), {"event": payload}, maxlen=maxlen,
+    def publish_progress(self, payload: str, *, kind: str = "progress", maxlen: int = 10_000) -> str:
+        """Append one JSON event to the mission's ``progress`` stream (capped at about
+        ``maxlen`` entries) for a relay to server-sent events: ``kind`` ``progress``
+        (planner.plan payload) or ``end`` (the last one, with the outcome)."""
+        return self._redis.xadd(self._key("progress"), {"kind": kind, "data": payload}, maxlen=maxlen,
                                 approximate=True).decode()
+
+    def read_progress(self, *, after: str = "0-0", count: int = 200) -> list[tuple[str, str, str]]:
+        """Entries of the ``progress`` stream after stream id ``after``: ``[(id, kind, json)]``."""
+        entries = self._redis.xrange(self._key("progress"), min=f"({after}" if after != "0-0" else "-", count=count)
+        return [(eid.decode(), f[b"kind"].decode(), f[b"data"].decode()) for eid, f in entries]
+
+    def exists(self) -> bool:
+        """The mission has been created on the server."""
+        return bool(self._redis.exists(self._key("est")))
 
     def request_stop(self) -> None:
         """Ask every agent process of this mission to stop (they poll it)."""

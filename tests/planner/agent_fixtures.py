@@ -9,14 +9,15 @@ from pathlib import Path
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
 
-def small_scenario(**inspection) -> dict:
-    """The scenario dict; ``inspection`` overrides fields of its ``inspection`` section."""
+def small_scenario(n_agents: int = 4, **inspection) -> dict:
+    """The scenario dict (the first ``n_agents`` of 4 starts); ``inspection`` overrides
+    fields of its ``inspection`` section."""
     section = {"C_star": 3.0, "dt": 0.1, "t_max": 200.0, "varsigma_prime": 1.0, "return_home": False}
     section.update(inspection)
     return {
         "planner": "inspection", "name": "small ch7 sinusoid (distributed tests)",
         "structure": {"path": str(ASSETS / "thesis_sinusoid.ply")},
-        "agents": {"starts": [[-6, -3, 3], [-6, 3, 3], [6, -3, 3], [6, 3, 3]]},
+        "agents": {"starts": [[-6, -3, 3], [-6, 3, 3], [6, -3, 3], [6, 3, 3]][:n_agents]},
         "landmarks": {"count": 24, "seed": 1, "drop_downward_below": 0.0},
         "vehicle": {"v_max": 2.0, "omega_max": 1.0, "min_clearance": 0.3, "min_separation": 0.5},
         "perception": {"model": "ellipsoid", "r": 1.0, "R": 2.0},
@@ -24,7 +25,7 @@ def small_scenario(**inspection) -> dict:
     }
 
 
-def write_scenario(folder: Path, name: str = "scenario.json", **inspection) -> Path:
+def write_scenario(folder: Path, name: str = "scenario.json", n_agents: int = 4, **inspection) -> Path:
     path = Path(folder) / name
-    path.write_text(json.dumps(small_scenario(**inspection)))
+    path.write_text(json.dumps(small_scenario(n_agents, **inspection)))
     return path

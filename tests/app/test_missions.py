@@ -1,0 +1,64 @@
+"""The API's relay of a distributed inspection: an agent ran against a real redis-server,
+the ``observe --publish`` CLI republished its progress, the API streams it as SSE."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import uuid
+
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+from planner.agent import AgentOptions, load_problem, open_mission, run_agent
+from app.viewer_stream import parse_sse
+from tests.app.conftest import ROOT
+from tests.planner.agent_fixtures import write_scenario
+
+
+def test_missions_need_redis(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path, viewer=False), start_workers=False)
+    with TestClient(app) as c:
+        r = c.get("/api/missions/demo")
+        assert r.status_code == 409 and "REDIS_URL" in r.json()["detail"]
+
+
+def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_server):
+    path = write_scenario(tmp_path, n_agents=1)
+    problem, config, model, floor = load_problem(path)
+    mission = f"m-{uuid.uuid4().hex[:8]}"
+    repo = open_mission(redis_url, mission, problem.q, problem.m, config.C_star, n_agents=1, dt=config.dt)
+    report = run_agent(problem, config, model, repo, 0, AgentOptions(speedup=math.inf), floor=floor)
+    assert report.state == "done"
+    proc = subprocess.run([sys.executable, "-m", "planner.cli", "observe", str(path), "--repository", redis_url,
+                           "--mission", mission, "--publish", "--timeout", "60"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    assert "completed" in proc.stdout and "invariant held" in proc.stdout
+
+    server = live_server(redis_url=redis_url)
+    with server.client() as c:
+        assert c.get("/api/missions/nope").status_code == 404
+        status = c.get(f"/api/missions/{mission}").json()
+        assert status["completed"] and status["agents"]["0"]["state"] == "done"
+        assert status["cloud_accesses"] == len(report.accesses)
+        with c.stream("GET", f"/api/missions/{mission}/events") as resp:
+            assert resp.headers["content-type"].startswith("text/event-stream")
+            events = [(e.id, e.event, e.data) for e in parse_sse(resp.iter_lines())]
+        kinds = [k for _, k, _ in events]
+        assert kinds[-1] == "end" and kinds.count("end") == 1 and "progress" in kinds
+        assert events[-1][2]["state"] == "succeeded" and events[-1][2]["summary"]["invariant_holds"]
+        progress = [d for _, k, d in events if k == "progress"]
+        assert {"t", "coverage_fraction", "E_true", "E_cloud", "agents", "cloud_accesses"} <= set(progress[0])
+        assert progress[-1]["coverage_fraction"] == 1.0
+        assert sum(len(p["cloud_accesses"]) for p in progress) == len(report.accesses)
+        # Resuming after the first event replays the rest only.
+        with c.stream("GET", f"/api/missions/{mission}/events", headers={"Last-Event-ID": events[0][0]}) as resp:
+            rest = [(e.id, e.event, e.data) for e in parse_sse(resp.iter_lines())]
+        assert [e[0] for e in rest] == [e[0] for e in events[1:]]
+        assert c.get(f"/api/missions/{mission}/events", headers={"Last-Event-ID": "x"}).status_code == 400
+
