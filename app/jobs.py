@@ -697,6 +697,25 @@ def _die_with_parent() -> None:
         pass
 
 
+_WARM_MODULES = ("numpy", "scipy.linalg", "scipy.spatial", "trimesh", "open3d", "planner.structure",
+                 "planner.geometry", "planner.landmarks", "planner.trajectory", "planner.compare",
+                 "planner.perception.ellipsoid", "planner.perception.footprint6", "planner.perception.camera")
+
+
+def _warm_up() -> None:
+    """Import the planning stack once per worker, not once per job -- and before a job's
+    memory budget applies, so the budget measures planning, not loading shared libraries."""
+    import importlib
+
+    from planner.plan import PLANNERS
+
+    for name in (*_WARM_MODULES, *PLANNERS.values()):
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # a planner that does not import fails its own jobs later
+            log.warning("worker %d: cannot import %s: %s", os.getpid(), name, exc)
+
+
 def worker_main(settings: Settings, parent_pid: int) -> None:
     """Loop of one worker process: claim a queued job, plan it, repeat."""
     _die_with_parent()
@@ -709,12 +728,7 @@ def worker_main(settings: Settings, parent_pid: int) -> None:
     def exiting() -> bool:
         return stop.is_set() or os.getppid() != parent_pid
 
-    # Import the planning stack once per worker, not once per job.
-    try:
-        import planner.plan  # noqa: F401
-        import planner.structure  # noqa: F401
-    except ImportError:
-        pass
+    _warm_up()
     store = JobStore(settings.db_path)
     while not exiting():
         try:
@@ -740,7 +754,8 @@ class WorkerPool:
         env = dict(os.environ)
         env["INSPECTION_PLANNER_WORKER_SETTINGS"] = self.settings.model_dump_json()
         env["INSPECTION_PLANNER_WORKER_PARENT"] = str(os.getpid())
-        env.setdefault("OMP_NUM_THREADS", "1")
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one job, one core
+            env.setdefault(var, "1")
         root = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         return subprocess.Popen([sys.executable, "-m", "app.jobs"], env=env, stdin=subprocess.DEVNULL,
@@ -763,8 +778,10 @@ class WorkerPool:
             if proc is not None and proc.poll() is not None:
                 code = proc.returncode
                 how = f"signal {-code}" if code < 0 else f"exit code {code}"
-                failed = self.store.fail_running(worker_pid=proc.pid,
-                                                 reason=f"the planning worker process died ({how})")
+                reason = f"the planning worker process died ({how})"
+                if self.settings.job_memory_mb:  # native code aborts instead of raising MemoryError
+                    reason += f"; the job may have exceeded its memory limit of {self.settings.job_memory_mb} MB"
+                failed = self.store.fail_running(worker_pid=proc.pid, reason=reason)
                 if failed:
                     log.warning("worker %d died (%s); failed jobs %s", proc.pid, how, failed)
                 self.procs[i] = self._spawn()
