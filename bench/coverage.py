@@ -7,10 +7,15 @@ For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
 
 1. the vectorised planner (:func:`planner.coverage.simulate`) over the scenario's whole
    horizon, without stopping at convergence: wall time per simulated second;
-2. both implementations over the first ``--reference-s`` simulated seconds (the reference
-   is slow): wall time per simulated second of each, the speed-up, and a check that they
-   computed the same thing (largest relative difference of the Gamma history, same final
-   partition, same communication instants).
+2. the reference over the first ``--reference-s`` simulated seconds (it is slow): wall
+   time per simulated second and the speed-up (ratio of the two per-second figures), plus
+   a check that both implementations computed the same thing over that interval (largest
+   relative difference of the Gamma history, same partition, same communications);
+3. scaling with the number of landmarks: the same on the planar room with ``--grids``
+   finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; vectorised
+   over ``--grid-vectorised-s``). The vectorised
+   step has a fixed Python cost of a few hundred microseconds, so the speed-up grows
+   with M.
 
 The machine is shared: the load average is printed with the figures, which are inflated
 when it is high. Timings are one run each on one thread.
@@ -19,6 +24,8 @@ when it is high. Timings are one run each on one thread.
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import sys
 import time
@@ -38,8 +45,14 @@ from planner.plan import build_problem  # noqa: E402
 from planner.scenario import config_from_dict, config_to_dict, load_scenario  # noqa: E402
 
 
-def _load(name: str):
-    scenario = load_scenario(ROOT / "assets" / "scenarios" / f"thesis_ch6_{name}.json")
+def _load(name: str, grid: int | None = None):
+    path = ROOT / "assets" / "scenarios" / f"thesis_ch6_{name}.json"
+    if grid is None:
+        scenario = load_scenario(path)
+    else:                                       # the same room, a finer landmark grid
+        data = json.loads(path.read_text())
+        data["landmarks"] = {"grid": [grid, grid]}
+        scenario = load_scenario(data, base_dir=str(path.parent))
     problem = build_problem(scenario)
     config = config_from_dict(CoverageConfig, scenario.section("coverage"), "coverage")
     return scenario, problem, config, make_model(scenario.perception)
@@ -52,14 +65,17 @@ def _vectorised(problem, scenario, config, model):
     return run, time.perf_counter() - t0
 
 
-def bench(name: str, reference_s: float) -> dict:
-    scenario, problem, config, model = _load(name)
-    full = CoverageConfig(**{**config_to_dict(config), "stop_when_converged": False})
+def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: float | None = None) -> dict:
+    """Figures of one scenario; ``vectorised_s`` limits the vectorised timing run (default:
+    the scenario's whole horizon)."""
+    scenario, problem, config, model = _load(name, grid)
+    full = CoverageConfig(**{**config_to_dict(config), "stop_when_converged": False,
+                             **({} if vectorised_s is None else {"t_final": vectorised_s})})
     run, wall = _vectorised(problem, scenario, full, model)
     sim_s = float(run.t[-1])
 
     short = CoverageConfig(**{**config_to_dict(full), "t_final": reference_s, "record_every_s": full.dt})
-    vec, vec_wall = _vectorised(problem, scenario, short, model)
+    vec, _ = _vectorised(problem, scenario, short, model)
     t0 = time.perf_counter()
     ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, short,
                              vehicle=scenario.vehicle, surface=problem.surface)
@@ -68,34 +84,42 @@ def bench(name: str, reference_s: float) -> dict:
     same_comms = [(c["t"], c["from"], c["to"], c["count"]) for c in vec.communications] == \
         [(c["t"], c["from"], c["to"], c["count"]) for c in ref["communications"]]
     return {
-        "scenario": name, "agents": len(problem.starts), "landmarks": len(problem.q), "dt": full.dt,
-        "simulated_s": sim_s, "wall_s": wall, "wall_per_sim_s": wall / sim_s,
-        "max_flow_drop_relative": run.max_flow_drop, "converged": run.converged,
-        "reference_sim_s": reference_s, "vec_wall_per_sim_s": vec_wall / reference_s,
-        "ref_wall_per_sim_s": ref_wall / reference_s, "speedup": ref_wall / vec_wall,
+        "scenario": name if grid is None else f"{name}, {grid} x {grid} grid", "agents": len(problem.starts),
+        "landmarks": len(problem.q), "dt": full.dt, "simulated_s": sim_s, "wall_s": wall,
+        "wall_per_sim_s": wall / sim_s, "max_flow_drop_relative": run.max_flow_drop, "converged": run.converged,
+        "communications": len(run.communications), "reference_sim_s": reference_s,
+        "ref_wall_per_sim_s": ref_wall / reference_s, "speedup": (ref_wall / reference_s) / (wall / sim_s),
         "gamma_rel_diff": float(rel), "same_partition": bool(np.array_equal(vec.owner, ref["owner"])),
-        "same_communications": same_comms, "communications": len(vec.communications),
+        "same_communications": same_comms, "short_communications": len(vec.communications),
     }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", nargs="+", default=["planar", "cylinder"])
+    parser.add_argument("--scenarios", nargs="*", default=["planar", "cylinder"])
     parser.add_argument("--reference-s", type=float, default=2.0,
                         help="simulated seconds run by both implementations (the reference is slow)")
+    parser.add_argument("--grids", nargs="*", type=int, default=[50, 100],
+                        help="also the planar room with a G x G landmark grid (scaling with M)")
+    parser.add_argument("--grid-reference-s", type=float, default=0.2,
+                        help="simulated seconds of the reference in the scaling runs")
+    parser.add_argument("--grid-vectorised-s", type=float, default=5.0,
+                        help="simulated seconds of the vectorised timing in the scaling runs")
     args = parser.parse_args(argv)
     print(f"load average before: {tuple(round(x, 2) for x in os.getloadavg())}  (2 cores shared; figures "
           "are inflated by contention)")
-    for name in args.scenarios:
-        r = bench(name, args.reference_s)
+    runs = [(name, args.reference_s, None) for name in args.scenarios]
+    runs += [("planar", args.grid_reference_s, g) for g in args.grids]
+    for name, reference_s, grid in runs:
+        r = bench(name, reference_s, grid, vectorised_s=None if grid is None else args.grid_vectorised_s)
         print(f"\n[{r['scenario']}] N = {r['agents']}, M = {r['landmarks']}, dt = {r['dt']} s")
-        print(f"  vectorised, whole run: {r['simulated_s']:.1f} simulated s in {r['wall_s']:.2f} s wall "
-              f"-> {1e3 * r['wall_per_sim_s']:.1f} ms per simulated s "
-              f"(converged: {r['converged']}, largest flow drop of Gamma {r['max_flow_drop_relative']:.1e} rel.)")
-        print(f"  first {r['reference_sim_s']:g} simulated s, {r['communications']} communications: "
-              f"vectorised {1e3 * r['vec_wall_per_sim_s']:.1f} ms/sim s, per-landmark loops "
-              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms/sim s -> speed-up {r['speedup']:.0f}x")
-        print(f"  same result: Gamma history max rel. diff {r['gamma_rel_diff']:.1e}, partition "
+        print(f"  vectorised: {r['simulated_s']:.1f} simulated s ({r['communications']} communications) in "
+              f"{r['wall_s']:.2f} s wall -> {1e3 * r['wall_per_sim_s']:.1f} ms per simulated s "
+              f"(Voronoi reached: {r['converged']}, largest flow drop of Gamma {r['max_flow_drop_relative']:.1e} rel.)")
+        print(f"  per-landmark loops: first {r['reference_sim_s']:g} simulated s -> "
+              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms per simulated s -> speed-up {r['speedup']:.0f}x")
+        print(f"  same result over those {r['reference_sim_s']:g} s ({r['short_communications']} communications): "
+              f"Gamma history max rel. diff {r['gamma_rel_diff']:.1e}, partition "
               f"{'equal' if r['same_partition'] else 'DIFFERENT'}, communications "
               f"{'equal' if r['same_communications'] else 'DIFFERENT'}")
         print(f"  load average now: {tuple(round(x, 2) for x in os.getloadavg())}")

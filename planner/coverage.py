@@ -324,7 +324,10 @@ class CoverageObjective:
         cols = self.columns(p)
         agent = owner if cols is None else owner[cols]
         if self.pairwise:                          # never culled: all landmarks
-            f, gp, gn = self.model.evaluate_pairs(p.T[:, agent], n.T[:, agent], self._qT, self._mT,
+            # Owner poses per landmark, (3, K): a product with the 0/1 ownership matrix is
+            # exact and several times faster than fancy indexing.
+            onehot = self._onehot(owner, agent, len(p))
+            f, gp, gn = self.model.evaluate_pairs(p.T @ onehot, n.T @ onehot, self._qT, self._mT,
                                                   coords_first=True)
             return agent, f, gp, gn
         q, m = self._subset(cols)

@@ -521,3 +521,26 @@ def test_cli_plan_runs_a_scenario_and_rejects_bad_input(tmp_path):
         assert done.returncode != 0
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and field in lines[0] and "Traceback" not in done.stderr
+
+
+def test_progress_events_and_cancellation():
+    q, m = _grid(4)
+    model = Footprint6(D=0.5, gamma=0.0)
+    events = []
+    calls = {"n": 0}
+
+    def stop():
+        calls["n"] += 1
+        return calls["n"] > 20                     # cancel after 20 record instants
+
+    config = CoverageConfig(t_final=30.0, progress_every_s=0.5, stop_when_converged=False)
+    run = simulate(q, m, np.array([[0.0, 0.2, 0.0], [0.0, -0.2, 0.0]]), np.tile([1.0, 0, 0], (2, 1)), model,
+                   config, vehicle=VehicleLimits(min_clearance=0.0, min_separation=0.0), progress=events.append,
+                   should_stop=stop)
+    assert run.stopped and run.t[-1] < 30.0
+    assert len(events) >= 3
+    e = events[-1]
+    assert {"t", "coverage_fraction", "gamma", "gamma_per_agent", "agents", "cloud_accesses", "landmark_owner"} <= set(e)
+    assert len(e["agents"]) == 2 and len(e["landmark_owner"]) == len(q)
+    assert all(e1["t"] <= e2["t"] for e1, e2 in zip(events, events[1:]))
+    json.dumps(events)                               # plain JSON for the event stream
