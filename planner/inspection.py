@@ -95,8 +95,9 @@ class InspectionConfig:
     cull_margin: float = 2.0
     """Landmarks within sensing radius + margin are kept per agent; the list is refreshed
     when the agent has moved more than the margin, m."""
-    occlusion_refresh: float = 0.5
-    """Period of the line-of-sight refresh of occluding perception models, s."""
+    occlusion_refresh: float | None = None
+    """Period of the line-of-sight refresh of occluding perception models, s; default: the
+    model's own ``occlusion_refresh_s`` (camera) or 0.5 s."""
     barrier_width: float = 1.0
     """The collision barrier acts within this distance beyond the safety distances, m."""
     barrier_gain: float = 1.0
@@ -122,7 +123,9 @@ class InspectionConfig:
         check(self.varsigma_prime > 0, f"varsigma_prime: must be > 0, got {self.varsigma_prime}")
         check(self.dt > 0, f"dt: must be > 0, got {self.dt}")
         check(self.t_max > self.dt, f"t_max: must be > dt, got {self.t_max}")
-        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance", "occlusion_refresh",
+        if self.occlusion_refresh is not None:
+            check(self.occlusion_refresh > 0, f"occlusion_refresh: must be > 0, got {self.occlusion_refresh}")
+        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance",
                      "progress_interval", "history_interval"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
@@ -286,6 +289,8 @@ class InspectionTeam:
         self._cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
         self._cand_ref = np.full((N, 3), np.inf)
         self._occludes = bool(getattr(model, "occludes", False)) and hasattr(model, "visibility")
+        self._vis_period = (config.occlusion_refresh if config.occlusion_refresh is not None
+                            else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5)))
         self._vis_t = np.full(N, -np.inf)
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
@@ -372,10 +377,15 @@ class InspectionTeam:
             self._cand_ref[need] = self.p[need]
             self._vis_t[need] = -np.inf
         if self._occludes:
-            stale = np.flatnonzero(active & (self.t - self._vis_t >= self.config.occlusion_refresh - 1e-9))
+            stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
+            reach = self.vehicle.v_max * self._vis_period
             for i in stale:
                 cand = self._cand[i]
                 cand = cand[self.e_hat[i, cand] > 0]
+                # A camera sees a landmark only from the front of its tangent plane; skip
+                # the rays of those the agent cannot get in front of before the next refresh.
+                front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
+                cand = cand[front]
                 if len(cand):
                     vis = np.asarray(self.model.visibility(self.p[i:i + 1], self.q[cand]), dtype=bool).reshape(-1)
                     cand = cand[vis]
@@ -404,16 +414,21 @@ class InspectionTeam:
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
         a = np.repeat(np.arange(self.N), sizes)
         lm = np.concatenate(pairs)
-        union = np.unique(lm)
+        union = np.flatnonzero(np.bincount(lm, minlength=self.M))   # sorted, no hashing
         # One dense (N, |U|) evaluation beats N small calls unless the agents look at
         # mostly different landmarks.
-        if self.N * len(union) <= 2 * P + 1500 * self.N:
-            per_u, dp_u, dn_u = self.model.evaluate(self.p, self.n, self.q[union], self.m[union])
+        # Occluding models: the pairs were already filtered by the cached line of sight.
+        dense = self.N * len(union) <= 2 * P + 1500 * self.N
+        kw = {"visible": np.ones((self.N, len(union)) if dense else (1, sizes.max()), dtype=bool)} \
+            if self._occludes else {}
+        if dense:
+            per_u, dp_u, dn_u = self.model.evaluate(self.p, self.n, self.q[union], self.m[union], **kw)
             col = np.searchsorted(union, lm)
             return a, lm, per_u[a, col], dp_u[a, col], dn_u[a, col]
         per, dp, dn = [], [], []
         for i in np.flatnonzero(sizes):
-            r = self.model.evaluate(self.p[i:i + 1], self.n[i:i + 1], self.q[pairs[i]], self.m[pairs[i]])
+            kw_i = {"visible": kw["visible"][:, :sizes[i]]} if kw else {}
+            r = self.model.evaluate(self.p[i:i + 1], self.n[i:i + 1], self.q[pairs[i]], self.m[pairs[i]], **kw_i)
             per.append(r[0][0])
             dp.append(r[1][0])
             dn.append(r[2][0])
@@ -569,6 +584,7 @@ class InspectionTeam:
         v = v + self._barriers(others)
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
+        v = self._slide(v)
         step = v * cfg.dt
         p_old = self.p.copy()
         self.p = self.p + step
@@ -582,6 +598,27 @@ class InspectionTeam:
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
 
+    def _slide(self, v: np.ndarray) -> np.ndarray:
+        """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample
+        safety distance within this step (it slides along the safety shell instead of
+        being pushed back by the projection). Removing a component never lengthens v."""
+        if self.surface is None:
+            return v
+        dt = self.config.dt
+        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max * dt)
+        if not len(near):
+            return v
+        d, c, _ = self.surface.closest(self.p[near])
+        self._d_lb[near] = d
+        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+        vu = np.einsum("ij,ij->i", v[near], u)
+        # Allowed approach speed: what keeps d >= d_safe to first order.
+        allowed = -np.maximum(d - self.d_safe, 0.0) / dt
+        cut = np.minimum(vu - allowed, 0.0)
+        v = v.copy()
+        v[near] -= cut[:, None] * u
+        return v
+
     def _limit_displacement(self, p_old: np.ndarray) -> None:
         """Keep the speed limit after the safety projection: a projected step longer than
         ``v_max dt`` is shortened along itself; if the shortened point is not safe the agent
@@ -593,12 +630,27 @@ class InspectionTeam:
         if not len(over):
             return
         cand = p_old[over] + disp[over] * (lim / length[over])[:, None]
-        ok = np.ones(len(over), dtype=bool)
-        if self.floor is not None:
-            ok &= cand[:, 2] >= self.floor - 1e-12
-        if self.surface is not None:
-            ok &= self.surface.distance(cand) >= self.d_safe
-        self.p[over] = np.where(ok[:, None], cand, p_old[over])
+        for _ in range(3):
+            # Shortened points may dip under the safety distance (curved surface): push
+            # them out again and re-shorten, slightly more each time.
+            ok = np.ones(len(over), dtype=bool)
+            if self.floor is not None:
+                ok &= cand[:, 2] >= self.floor - 1e-12
+            if self.surface is not None:
+                ok &= self.surface.distance(cand) >= self.d_safe
+            if ok.all():
+                break
+            bad = ~ok
+            cand[bad] = self._safe_points(cand[bad])
+            step = cand[bad] - p_old[over][bad]
+            cand[bad] = p_old[over][bad] + _saturate(step, lim * (1 - 1e-3))
+        else:
+            ok = np.ones(len(over), dtype=bool)
+            if self.floor is not None:
+                ok &= cand[:, 2] >= self.floor - 1e-12
+            if self.surface is not None:
+                ok &= self.surface.distance(cand) >= self.d_safe
+        self.p[over] = np.where(ok[:, None], cand, p_old[over])   # last resort: hold this step
         self._d_lb[over] = -np.inf
 
     def _barriers(self, others: np.ndarray | None) -> np.ndarray:
@@ -646,18 +698,18 @@ class InspectionTeam:
         if moved.any():
             n_star[moved] = _unit(q[moved] - p_star[moved])
         value = self._pair_value(p_star, n_star, q, m)
-        poor = np.flatnonzero(value < 0.9)
-        if len(poor):
-            # Tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w).
-            u = np.cross(m[poor], np.where(np.abs(m[poor, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-            u = _unit(u)
-            w = np.cross(m[poor], u)
-            tilt = np.radians(np.repeat([15.0, 30.0, 45.0, 60.0, 75.0], 8))
-            azim = np.tile(np.arange(8) * np.pi / 4, 5)
-            ct, st = np.cos(tilt)[None, :, None], np.sin(tilt)[None, :, None]
-            dirs = ct * m[poor, None, :] + st * (np.cos(azim)[None, :, None] * u[:, None, :]
-                                                 + np.sin(azim)[None, :, None] * w[:, None, :])
-            K = dirs.shape[1]
+        # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
+        # ring first, each only for the landmarks still poorly seen.
+        u_all = _unit(np.cross(m, np.where(np.abs(m[:, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])))
+        w_all = np.cross(m, u_all)
+        azim = np.arange(8) * np.pi / 4
+        for tilt in np.radians([15.0, 30.0, 45.0, 60.0, 75.0]):
+            poor = np.flatnonzero(value < 0.9)
+            if not len(poor):
+                break
+            K = len(azim)
+            dirs = np.cos(tilt) * m[poor, None, :] + np.sin(tilt) * (
+                np.cos(azim)[None, :, None] * u_all[poor, None, :] + np.sin(azim)[None, :, None] * w_all[poor, None, :])
             qq = np.repeat(q[poor], K, axis=0)
             mm = np.repeat(m[poor], K, axis=0)
             cand = self._safe_points(qq + np.repeat(standoff[poor], K)[:, None] * dirs.reshape(-1, 3))
