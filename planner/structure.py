@@ -14,6 +14,11 @@ raises one :class:`StructureError` whose message says what is wrong in the user'
 
     face 12 refers to vertex 999999 but the file has 3 vertices
 
+The parsers are this module's own rather than trimesh's loaders (trimesh builds the
+``Trimesh`` afterwards): those loaders accept header counts that disagree with the body,
+may resolve OBJ ``mtllib`` and glTF URIs through a file resolver, and leave nothing to check
+between reading and use.
+
 glTF files never resolve external references: buffers must be embedded (GLB binary chunk
 or base64 ``data:`` URI); any other URI (``http://``, ``file://``, a relative file name) is
 refused, as are files that require Draco or meshopt compression.

@@ -346,3 +346,43 @@ def test_pcd_nan_returns_are_dropped(tmp_path):
     s = load_structure(path)
     assert len(s.points) == 3
     assert any("1 NaN points" in w for w in s.warnings)
+
+
+def test_mutated_files_load_or_fail_cleanly(tmp_path):
+    """Random byte flips, truncations and insertions of valid files of every format (fixed
+    seed): each one loads or raises StructureError; nothing else, and open3d is never used."""
+    rng = np.random.default_rng(0)
+    ref = trimesh.creation.icosphere(subdivisions=1)
+    seeds = {"stl": ref.export(file_type="stl"), "ascii.stl": ref.export(file_type="stl_ascii").encode(),
+             "obj": ref.export(file_type="obj").encode(), "ply": ref.export(file_type="ply"),
+             "ascii.ply": ref.export(file_type="ply", encoding="ascii"), "off": ref.export(file_type="off").encode(),
+             "glb": ref.export(file_type="glb"),
+             "gltf": trimesh.exchange.gltf.export_gltf(trimesh.Scene(ref), embed_buffers=True)["model.gltf"]}
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(rng.random((100, 3)))
+    for ext, opts in (("pcd", {}), ("ascii.pcd", {"write_ascii": True}), ("xyz", {}), ("pts", {})):
+        o3d.io.write_point_cloud(str(tmp_path / f"seed.{ext}"), pc, **opts)
+        seeds[ext] = (tmp_path / f"seed.{ext}").read_bytes()
+    paths = []
+    for ext, data in seeds.items():
+        for trial in range(30):
+            b = bytearray(data)
+            if trial % 3 == 0:
+                for p in rng.integers(0, len(b), size=rng.integers(1, 10)):
+                    b[p] = rng.integers(0, 256)
+            elif trial % 3 == 1:
+                b = b[:rng.integers(0, len(b))]
+            else:
+                p = rng.integers(0, len(b))
+                b = b[:p] + rng.integers(0, 256, size=rng.integers(1, 50)).astype(np.uint8).tobytes() + b[p:]
+            path = tmp_path / f"m{trial}.{ext}"
+            path.write_bytes(bytes(b))
+            paths.append(str(path))
+    proc = subprocess.run([sys.executable, "-W", "ignore", "-c", _BAD_FILES_SCRIPT, *paths], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout)
+    assert len(results) == len(paths) == 360
+    other = {p: r for p, r in results.items() if r[0] not in ("loaded", "StructureError")}
+    assert not other
+    assert sum(r[0] == "StructureError" for r in results.values()) > 100  # the mutations do break files
