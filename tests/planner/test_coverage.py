@@ -331,7 +331,7 @@ def test_landmark_bodies_keep_the_agent_off_the_structure():
     assert run.max_flow_drop <= 1e-9
 
 
-def _two_agents_one_spot(agent_barrier: bool):
+def _two_agents_one_spot(agent_barrier: bool, shape: str = "c1"):
     """Two agents without communication (eps_t beyond the horizon) each owning half of a
     landmark cluster: their optimal poses coincide."""
     q, m = _face_landmarks(4, span=0.2)
@@ -339,7 +339,7 @@ def _two_agents_one_spot(agent_barrier: bool):
     vehicle = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
     owner = np.arange(len(q)) % 2
     config = CoverageConfig(t_final=12.0, dt=0.02, eps_t=100.0, surface_barrier=False, agent_barrier=agent_barrier,
-                            agent_barrier_radius=0.5, stop_when_converged=False)
+                            agent_barrier_radius=0.5, barrier_shape=shape, stop_when_converged=False)
     starts = np.array([[2.0, 1.5, 0.0], [2.0, -1.5, 0.0]])
     return simulate(q, m, starts, np.tile([-1.0, 0, 0], (2, 1)), model, config, vehicle=vehicle, owner=owner), vehicle
 
@@ -353,6 +353,19 @@ def test_agent_barrier_keeps_uavs_apart():
     assert d.min() >= vehicle.min_separation - 1e-9
     # Gamma of (6.36), pair barrier included, is still nondecreasing along the flow.
     assert run.max_flow_drop <= 1e-9
+
+
+def test_seed_barrier_kink_gives_a_bounded_integration_error():
+    # The seed's barrier (6.32) has a slope jump 2/rho^3 at the radius: a step entering the
+    # zone can lower Gamma by at most weight * 2/rho^3 * (the distance the pair closes in
+    # one step, <= 2 v_max dt). The C^1 default has no such drop.
+    seed, vehicle = _two_agents_one_spot(True, shape="seed")
+    drop = np.max(seed.step_gamma_after[:-1] - seed.step_gamma_before[1:])
+    rho, dt = 0.5, 0.02
+    assert 0 < drop <= 2 / rho**3 * 2 * vehicle.v_max * dt
+    assert seed.min_separation >= vehicle.min_separation - 1e-9
+    smooth, _ = _two_agents_one_spot(True)
+    assert np.max(smooth.step_gamma_after[:-1] - smooth.step_gamma_before[1:]) <= 1e-12 * abs(smooth.gamma[-1])
 
 
 def test_agent_inside_a_zone_can_leave_it():
