@@ -90,3 +90,22 @@ def test_invalid_scenarios_are_rejected_with_the_field(tmp_path, capsys, patch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "out" / "result.json").exists()
+
+
+def test_common_evaluation_confirms_the_thesis_coverage():
+    """The planner-independent scorer (planner.evaluation, used by compare and orbit)
+    integrates the perception along the written trajectories: every landmark reaches C*
+    up to the quadrature difference (the planner counts left sums, only on landmarks the
+    agent still thinks unfinished, so it can only under-count)."""
+    from planner.evaluation import cumulated_coverage
+    from planner.perception import make_perception
+    from planner.plan import build_problem
+
+    scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
+    result = run_plan(scenario)
+    problem = build_problem(scenario)
+    model = make_perception(scenario.perception)
+    coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model)
+    planner_coverage = np.asarray(result.extra["landmark_final_coverage"]) * 100.0
+    assert coverage.min() >= 0.97 * 100.0
+    assert np.all(coverage >= 0.97 * planner_coverage)
