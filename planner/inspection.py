@@ -8,10 +8,13 @@ sum ``C_i``. With ``rate_i = sum_{j: e_hat_ij > 0} per_ij`` (the decay of its es
 - *gradient* (seed 7.18, ascent form of DESIGN §5): ``v = k_p sum dper/dp``,
   ``n' = k_n (I - n n^T) sum dper/dn`` over the landmarks it still thinks unfinished, so
   ``rate_i`` is nondecreasing along the flow (seed 7.10);
-- *pose* (controller 7.1): go to the optimal pose ``(p*, n*)`` of one unfinished landmark
+- *pose* (controller 7.1): go to the target pose ``(p*, n*)`` of one unfinished landmark
   (the nearest one), ``v = k (p* - p)``, ``n' = (I - n n^T) n*``, after an initial rotation
   about a fixed axis when ``n^T n* < -varsigma``; when the straight segment to ``p*`` is not
-  clear of the structure the agent first follows a roadmap path around it (*transit*);
+  clear of the structure the agent first follows a roadmap path around it (*transit*).
+  Targets are the model's optimal poses (P3), pushed out to the safety distance and
+  re-aimed where needed, or, where that pose is occluded or poor, the best safe pose on
+  rings of tilted viewing directions at the same standoff;
 - *done*: its estimated total error is 0 (hence the true one, seed 7.17b); it flies home
   (*transit*) and holds there.
 
@@ -23,15 +26,19 @@ at a time.
 
 Vehicle limits the seed leaves out: speed and turn-rate saturation (a positive rescaling of
 the ascent direction, so 7.10 still holds), a barrier of the seed §6.8 kind near the
-structure and near other UAVs, and a safety projection that keeps every sample at least
+structure (gradient mode only: pose targets and routes are safe by construction) and near
+other UAVs, removal of the velocity component that would cross the safety shell (agents
+slide along it), and a safety projection that keeps every sample at least
 ``min_clearance + v_max dt`` from the surface and ``min_separation + v_max dt`` from the
 other UAVs, so that by the 1-Lipschitz distance every straight segment between samples
-keeps ``min_clearance`` / ``min_separation``.
+keeps ``min_clearance`` / ``min_separation``; a projected step longer than ``v_max dt`` is
+shortened again, so the speed limit holds on every step.
 
 Landmarks beyond the perception support are culled per agent with a cKDTree query,
 refreshed when the agent has moved more than ``cull_margin``; pairs the agent believes
-finished or cannot see (occluding models, refreshed every ``occlusion_refresh`` s) are
-dropped before the perception is evaluated.
+finished or cannot see (occluding models: line of sight cast for front-facing candidates
+every ``occlusion_refresh`` s and held in between) are dropped before the perception is
+evaluated.
 
 Entry points: :func:`plan` (a :class:`planner.plan.PlanningProblem` to a
 :class:`planner.scenario.PlanResult`), :func:`simulate` (arrays in, :class:`InspectionRun`
