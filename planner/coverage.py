@@ -13,10 +13,11 @@ where ``s_i, s'_i > 0`` are per-agent gains (optionally divided by ``|L_i|``, se
 :class:`CoverageConfig`) and the result is saturated at the vehicle's speed and turn-rate
 limits -- a positive rescaling of an ascent direction, so ``Gamma`` stays nondecreasing
 along the flow. ``phi(p, b) = 1/rho^2 - 1/|p - b|^2`` inside the radius ``rho`` (6.32),
-made C^1 by default (see :func:`barrier`), is the collision barrier; its bodies are the landmarks themselves (as in the seed's cylinder
-simulation), the structure's surface inflated by ``vehicle.min_clearance`` (through
-:class:`planner.geometry.SurfaceQuery`) and the other UAVs inflated by
-``vehicle.min_separation``.
+made C^1 by default (see :func:`barrier`), is the collision barrier; its bodies are the
+landmarks themselves (as in the seed's cylinder simulation), the structure's surface
+inflated by ``vehicle.min_clearance`` (through :class:`planner.geometry.SurfaceQuery`)
+and the other UAVs inflated by ``vehicle.min_separation``. A safety projection keeps every
+step out of the inflated zones even when the explicit step would overshoot.
 
 At a communication instant agent ``i`` hands every landmark it owns that the recipient
 ``k`` perceives strictly better over to ``k`` (6.20), so ``Gamma`` never decreases (lemma
@@ -37,7 +38,7 @@ at a coarser rate than the control step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Literal
 
 import numpy as np
