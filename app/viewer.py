@@ -407,11 +407,10 @@ class InspectionViewer:
 
         self._plots_tab = tabs.add_tab("Plots", icon="chart-line")
         with self._plots_tab:
-            self._plot_error = self._add_series_plot("Cloud-estimated total error", ["E cloud", "E true"],
-                                                     [(31, 119, 180), (150, 150, 150)])
-            self._plot_gamma = None
-            self._gamma_slot = gui.add_markdown("")
-            self._raster_md = gui.add_markdown("**Cloud accesses** (one row per UAV)")
+            # Plotly, not uPlot: a uPlot created inside a hidden tab keeps a zero width.
+            self._plot_error = gui.add_plotly(series_figure("Cloud-estimated total error", np.zeros(0), [], [], []),
+                                              aspect=1.5)
+            self._plot_gamma = gui.add_plotly(series_figure("Per-UAV coverage", np.zeros(0), [], [], []), aspect=1.5)
             self._plot_raster = gui.add_plotly(self._raster_figure([], 0), aspect=2.0)
 
         with tabs.add_tab("Replay", icon="history"):
@@ -480,17 +479,6 @@ class InspectionViewer:
             for f in config_fields(cls):
                 self._perception_inputs[f.name] = (self._add_field_input(f), f)
 
-    def _add_series_plot(self, title: str, names: list[str], colors: list[tuple]):
-        from viser import uplot
-
-        series = [uplot.Series(label="t (s)")]
-        for i, (nm, rgb) in enumerate(zip(names, colors)):
-            series.append(uplot.Series(label=nm, stroke=f"rgb{tuple(rgb)}", width=2,
-                                       dash=[6, 4] if i == 1 and len(names) == 2 else None))
-        data = tuple(np.zeros(2) for _ in range(len(names) + 1))
-        return self.server.gui.add_uplot(data, tuple(series), title=title, aspect=1.6,
-                                         scales={"x": uplot.Scale(time=False, auto=True)})
-
     @staticmethod
     def _raster_figure(accesses: list, n_agents: int):
         import plotly.graph_objects as go
@@ -502,7 +490,8 @@ class InspectionViewer:
             fig.add_trace(go.Scatter(x=ts, y=[i] * len(ts), mode="markers", name=f"UAV {i}",
                                      marker=dict(symbol="line-ns-open", size=14, line=dict(width=2),
                                                  color=f"rgb{tuple(int(c) for c in pal[i])}")))
-        fig.update_layout(margin=dict(l=40, r=10, t=10, b=35), showlegend=False,
+        fig.update_layout(margin=dict(l=40, r=10, t=30, b=35), showlegend=False, title=dict(
+                              text="Cloud accesses", font=dict(size=13), x=0.5),
                           xaxis_title="t (s)", yaxis=dict(title="UAV", dtick=1, range=[-0.6, max(n_agents, 1) - 0.4]),
                           plot_bgcolor="white")
         fig.update_xaxes(gridcolor="#ddd")
@@ -1010,7 +999,7 @@ class InspectionViewer:
                 self._progress.value = float(np.clip(100 * st.coverage_fraction, 0, 100))
                 sent["metrics_v"] = (v["history"], v["status"])
                 sent["metrics_at"] = now
-            if now - sent.get("plots_at", 0.0) > 0.5 and sent.get("plots_v") != v["history"]:
+            if now - sent.get("plots_at", 0.0) > 1.0 and sent.get("plots_v") != v["history"]:
                 self._update_plots(st)
                 sent["plots_v"] = v["history"]
                 sent["plots_at"] = now
@@ -1086,53 +1075,88 @@ class InspectionViewer:
             self._replay.value = self._replay.max
 
     def _update_plots(self, st: PlanState) -> None:
-        s = st.series
-        t = np.asarray(s["t"], dtype=np.float64)
-        if len(t) < 2:
-            return
-        e_cloud = np.asarray(s["E_cloud"], dtype=np.float64)
-        e_true = np.asarray(s["E_true"], dtype=np.float64)
-        if np.all(np.isnan(e_cloud)):  # planners without a cloud error: coverage instead
-            e_cloud = 1.0 - np.asarray(s["coverage"], dtype=np.float64)
-        self._plot_error.data = (t, np.nan_to_num(e_cloud, nan=0.0), np.nan_to_num(e_true, nan=0.0))
-        self._plot_gamma_update(st, t)
-        self._plot_raster.figure = self._raster_figure(list(st.accesses), st.n_agents)
-
-    def _plot_gamma_update(self, st: PlanState, t: np.ndarray) -> None:
-        n = st.n_agents
-        if n == 0:
-            return
-        g = st.gamma_per_agent
-        have_gamma = g and all(len(gi) == len(t) for gi in g) and len(g[0]) > 0
-        if have_gamma:
-            title, ys = "Per-UAV coverage Γ_i", [np.asarray(gi, dtype=np.float64) for gi in g]
-        else:
-            # Inspection events carry no Γ_i: plot cumulative cloud accesses per UAV, which
-            # is the per-UAV progress the thesis figures report for chapter 7.
-            title = "Cloud accesses per UAV (cumulative)"
-            ys = []
-            acc = np.array([(a[0], a[1]) for a in st.accesses]) if st.accesses else np.zeros((0, 2))
-            for i in range(n):
-                ti = np.sort(acc[acc[:, 1] == i, 0]) if len(acc) else np.zeros(0)
-                ys.append(np.searchsorted(ti, t, side="right").astype(np.float64))
-        key = (n, title)
-        if self._plot_gamma is None or getattr(self, "_gamma_key", None) != key:
-            if self._plot_gamma is not None:
-                self._plot_gamma.remove()
-            pal = agent_palette(n)
-            self._plot_gamma = self._add_series_plot_at(title, [f"UAV {i}" for i in range(n)],
-                                                        [tuple(int(c) for c in pal[i]) for i in range(n)])
-            self._gamma_key = key
-        self._plot_gamma.data = (t, *[np.nan_to_num(y, nan=0.0) for y in ys])
-
-    def _add_series_plot_at(self, title, names, colors):
-        with self._plots_tab:
-            plot = self._add_series_plot(title, names, colors)
-        plot.order = self._gamma_slot.order
-        return plot
+        """Thesis-style plots: total error (cloud estimate and truth), per-UAV coverage, and
+        the cloud-access raster. Live from the events; from the result's history once the
+        plan has finished (finer, and with the per-UAV coverage the events do not carry)."""
+        with st.lock:
+            s = st.series
+            t = np.asarray(s["t"], dtype=np.float64)
+            e_cloud = np.asarray(s["E_cloud"], dtype=np.float64)
+            e_true = np.asarray(s["E_true"], dtype=np.float64)
+            coverage = np.asarray(s["coverage"], dtype=np.float64)
+            accesses = list(st.accesses)
+            n = st.n_agents
+            hist = (st.result or {}).get("history") or {}
+            per_agent = [list(g) for g in st.gamma_per_agent]
+        pal = [tuple(int(c) for c in rgb) for rgb in agent_palette(max(n, 1))]
+        if hist.get("t") and (hist.get("E_cloud") or hist.get("E_true")):
+            t_h = np.asarray(hist["t"], dtype=np.float64)
+            ys = [np.asarray(hist[k], dtype=np.float64) for k in ("E_cloud", "E_true") if hist.get(k)]
+            names = [k.replace("_", " ") for k in ("E_cloud", "E_true") if hist.get(k)]
+            self._plot_error.figure = series_figure("Total error", t_h, ys, names,
+                                                    [(31, 119, 180), (120, 120, 120)], dashed={1})
+        elif len(t) >= 2:
+            if np.all(np.isnan(e_cloud)):  # planners without a cloud error: uncovered share instead
+                self._plot_error.figure = series_figure("Landmarks not done (share)", t, [1.0 - coverage],
+                                                        ["not done"], [(31, 119, 180)])
+            else:
+                self._plot_error.figure = series_figure("Cloud-estimated total error", t, [e_cloud, e_true],
+                                                        ["E cloud", "E true"], [(31, 119, 180), (120, 120, 120)],
+                                                        dashed={1})
+        if n:
+            title, t_g, ys = per_uav_series(t, per_agent, accesses, n, hist)
+            self._plot_gamma.figure = series_figure(title, t_g, ys, [f"UAV {i}" for i in range(len(ys))], pal,
+                                                    step=title.startswith("Cloud accesses"))
+        self._plot_raster.figure = self._raster_figure(accesses, n)
 
 
 # ----------------------------------------------------------------------------- helpers
+
+
+def series_figure(title: str, t: np.ndarray, ys: list[np.ndarray], names: list[str], colors: list[tuple],
+                  *, dashed: frozenset | set = frozenset(), step: bool = False, max_points: int = 400):
+    """A small plotly line chart of ``ys[k]: (T,)`` over ``t: (T,)`` (thinned to
+    ``max_points`` samples; NaN samples are gaps)."""
+    import plotly.graph_objects as go
+
+    t = np.asarray(t, dtype=np.float64)
+    keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_points)).astype(int)) if len(t) else np.zeros(0, int)
+    fig = go.Figure()
+    for k, (y, name) in enumerate(zip(ys, names)):
+        y = np.asarray(y, dtype=np.float64)
+        if len(y) != len(t):
+            continue
+        fig.add_trace(go.Scatter(
+            x=np.round(t[keep], 3).tolist(), y=[None if not np.isfinite(v) else round(float(v), 4) for v in y[keep]],
+            mode="lines", name=name, line=dict(color=f"rgb{tuple(colors[k % len(colors)])}", width=2,
+                                               dash="dash" if k in dashed else None,
+                                               shape="hv" if step else "linear")))
+    fig.update_layout(margin=dict(l=45, r=10, t=30, b=35), plot_bgcolor="white",
+                      title=dict(text=title, font=dict(size=13), x=0.5), xaxis_title="t (s)",
+                      legend=dict(orientation="h", y=-0.3, font=dict(size=10)), showlegend=len(ys) > 1)
+    fig.update_xaxes(gridcolor="#ddd")
+    fig.update_yaxes(gridcolor="#ddd", rangemode="tozero")
+    return fig
+
+
+def per_uav_series(t: np.ndarray, gamma_per_agent: list[list[float]], accesses: list, n: int,
+                   history: dict) -> tuple[str, np.ndarray, list[np.ndarray]]:
+    """What the per-UAV plot shows: the result history's per-agent coverage
+    (``coverage_per_agent`` or ``gamma_per_agent``, (T, N)) once known; live, the events'
+    per-agent Γ_i when they carry it, else each UAV's cumulative cloud accesses."""
+    for key, title in (("gamma_per_agent", "Per-UAV coverage Γ_i"),
+                       ("coverage_per_agent", "Per-UAV cumulated coverage")):
+        values = history.get(key)
+        if history.get("t") and values:
+            arr = np.asarray(values, dtype=np.float64)
+            th = np.asarray(history["t"], dtype=np.float64)
+            if arr.ndim == 2 and len(arr) == len(th):
+                return title, th, [arr[:, i] for i in range(arr.shape[1])]
+    if gamma_per_agent and all(len(g) == len(t) and len(g) for g in gamma_per_agent):
+        return "Per-UAV coverage Γ_i", t, [np.asarray(g, dtype=np.float64) for g in gamma_per_agent]
+    acc = np.array([(a[0], a[1]) for a in accesses], dtype=np.float64).reshape(-1, 2)
+    ys = [np.searchsorted(np.sort(acc[acc[:, 1] == i, 0]), t, side="right").astype(np.float64) for i in range(n)]
+    return "Cloud accesses per UAV (cumulative)", t, ys
 
 
 def missions_from_export(doc: Any) -> tuple[list[np.ndarray], np.ndarray | None]:
