@@ -119,6 +119,12 @@ class CircumnavigationConfig:
     covering the structure's height (at least vehicle.min_clearance above its base)."""
     layer_spacing: float | None = None
     """Vertical spacing of the default altitude layers, m. Default 0.5 * D_star."""
+    stagger: float = 0.0
+    """Vertical offset between UAVs of consecutive index, m: UAV i flies each level at
+    ``altitude + (i - (N - 1) / 2) * stagger``. The seed's controller has no collision
+    avoidance (its ch. 5 leaves it to future work) and UAVs converging from arbitrary
+    starts cross each other's paths; ``stagger > vehicle.min_separation`` keeps them apart
+    whatever the horizontal paths do (starts should then be staggered the same way)."""
     laps: float = 1.0
     """Per level, after convergence each UAV sweeps laps * 2 pi / N (1 = the team covers the
     full circle once) before the team climbs to the next level."""
@@ -148,6 +154,7 @@ class CircumnavigationConfig:
         check(self.alpha < TWO_PI, f"alpha: must be < 2 pi, got {self.alpha}")
         check(0 <= self.varsigma_inf < self.varsigma0,
               f"varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0, got {self.varsigma_inf}")
+        check(self.stagger >= 0, f"stagger: must be >= 0, got {self.stagger}")
         check(self.min_access_interval >= 0,
               f"min_access_interval: must be >= 0, got {self.min_access_interval}")
         check(-90 <= self.gimbal_pitch_deg <= 90,
@@ -396,6 +403,8 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
     planar = altitudes is None
     levels = [0.0] if planar else [float(z) for z in altitudes]
     z_ref = np.zeros(N) if planar or starts.shape[1] == 2 else starts[:, 2].copy()
+    # vertical deconfliction (product addition): UAV i flies its level + offset_i
+    z_offsets = np.zeros(N) if planar else (np.arange(N) - 0.5 * (N - 1)) * cfg.stagger
     t_zref = np.zeros(N)
     climbing = np.zeros(N, dtype=bool)
     level = 0
@@ -412,7 +421,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
     def altitudes_at(t: float) -> np.ndarray:
         if planar:
             return np.zeros(N)
-        goal = levels[level]
+        goal = levels[level] + z_offsets
         dz = goal - z_ref
         step = np.where(climbing, climb_speed * np.maximum(t - t_zref, 0.0), 0.0)
         return z_ref + np.sign(dz) * np.minimum(np.abs(dz), step)
@@ -508,7 +517,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
                 z_ref[start] = z[start]
                 t_zref[start] = t
                 climbing[start] = True
-            at_level = np.all(np.abs(z - levels[level]) <= 1e-6 + 1e-3 * D)
+            at_level = np.all(np.abs(z - levels[level] - z_offsets) <= 1e-6 + 1e-3 * D)
             conv = converged(r_err, s_err) and at_level
             if level_converged_at is None and conv:
                 level_converged_at = cum + om * (t - t_ref)
@@ -714,6 +723,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
         extra={
             "circumnavigation": {
                 "rule": cfg.rule, "D_star_m": D, "target_xy_m": target.tolist(), "altitudes_m": levels,
+                "stagger_m": cfg.stagger,
                 "kappa": cfg.kappa, "alpha": cfg.alpha, "omega_max_rad_s": omega_max,
                 "kappa_requested": float(scenario.section("circumnavigation").get("kappa", 1.0)),
                 "t_converged_s": run.t_converged, "accesses_before_convergence": run.accesses_before_convergence,

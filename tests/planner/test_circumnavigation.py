@@ -158,3 +158,26 @@ def test_cli_plan_and_bad_input(tmp_path, capsys):
     bad.write_text(json.dumps(data))
     assert main(["plan", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) != 0
     assert "circumnavigation.rule" in capsys.readouterr().err
+
+
+def test_speed_limit_lowers_kappa_and_stagger_keeps_uavs_apart(planned):
+    scenario, result, _ = planned
+    info = result.extra["circumnavigation"]
+    assert info["kappa_requested"] == 1.0 and info["kappa"] < 1.0           # D* kappa (alpha + 2 pi) > v_max
+    assert info["kappa"] * (0.5 + 2 * math.pi) == pytest.approx(info["omega_max_rad_s"])
+    assert any("kappa lowered" in w for w in result.extra["warnings"])
+    assert result.min_separation_m >= scenario.vehicle.min_separation       # 0.35 m stagger > 0.3 m
+
+
+def test_trajectories_export_like_the_others(planned):
+    import zipfile
+
+    from planner.export import export_plan_dir
+
+    _, _, out = planned
+    paths = export_plan_dir(out, fmt="plan", home=(59.35, 18.07, 10.0), out=out / "export")
+    assert len(paths) == 1 and paths[0].is_file()
+    with zipfile.ZipFile(paths[0]) as zf:
+        plans = [json.loads(zf.read(n)) for n in zf.namelist() if n.endswith(".plan")]
+    assert len(plans) == 5
+    assert all(p["fileType"] == "Plan" and len(p["mission"]["items"]) > 10 for p in plans)
