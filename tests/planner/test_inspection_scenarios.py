@@ -92,6 +92,16 @@ def test_invalid_scenarios_are_rejected_with_the_field(tmp_path, capsys, patch, 
     assert not (tmp_path / "out" / "result.json").exists()
 
 
+def test_start_inside_the_turbine_is_rejected(tmp_path, capsys):
+    data = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
+    data["structure"] = {"path": str(SCENARIOS.parent / "wind_turbine.ply")}
+    data["agents"] = {"starts": [[30.0, 0.0, 5.0], [0.0, 0.0, 10.0]]}      # the second is in the tower
+    bad = tmp_path / "inside.json"
+    bad.write_text(json.dumps(data))
+    assert main(["plan", str(bad), "--out", str(tmp_path / "out"), "--quiet"]) != 0
+    assert "agents.starts[1]: start is inside the structure" in capsys.readouterr().err
+
+
 def test_common_evaluation_confirms_the_thesis_coverage():
     """The planner-independent scorer (planner.evaluation, used by compare and orbit)
     integrates the perception along the written trajectories: every landmark reaches C*
