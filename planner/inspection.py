@@ -301,14 +301,14 @@ class InspectionTeam:
         self._vis_t = np.full(N, -np.inf)
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
-        # Target poses of the pose mode: the model's optimal poses, made safe and visible.
-        self.p_star, self.n_star, self.star_value = self._target_poses()
-        self._reachable = self.star_value > 0
-        unreachable = np.flatnonzero(~self._reachable)
-        if len(unreachable):
-            self.warnings.append(f"{len(unreachable)} landmarks have no safe pose that perceives them "
-                                 f"(e.g. {unreachable[:5].tolist()}); the inspection cannot complete")
-        self._star_tree = cKDTree(self.p_star)
+        # Target poses of the pose mode: the model's optimal poses, made safe and visible
+        # lazily (refine_targets) when a landmark is first considered as a target.
+        p0, n0 = model.optimal_pose(self.q, self.m)
+        self.p_star = np.array(p0, dtype=np.float64)
+        self.n_star = np.array(n0, dtype=np.float64)
+        self._standoff = _norm(self.p_star - self.q)
+        self.star_value = np.full(M, np.nan)   # perception at the target pose; nan: not refined yet
+        self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
         self._roadmap = roadmap
         self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
         self._project(np.ones(N, dtype=bool))
@@ -469,23 +469,48 @@ class InspectionTeam:
         self.rotating[i] = False
 
     def _choose_target(self, i: int) -> int:
-        """Nearest target pose among the landmarks agent ``i`` thinks unfinished (those
-        no safe pose perceives only when nothing else is left)."""
+        """Nearest target pose among the landmarks agent ``i`` thinks unfinished; landmarks
+        no safe pose perceives are chosen only when nothing else is left."""
         open_ = self.e_hat[i] > 0
-        if (open_ & self._reachable).any():
-            open_ &= self._reachable
+        if self.excluded[i]:
+            ex = np.fromiter(self.excluded[i], dtype=np.int64)
+            if open_.sum() > open_[ex].sum():        # skip them while something else is open
+                open_[ex] = False
         k = min(64, self.M)
         _, idx = self._star_tree.query(self.p[i], k=k)
-        idx = np.atleast_1d(idx)
-        ok = [j for j in idx[open_[idx]] if int(j) not in self.excluded[i]]
-        if ok:
-            return int(ok[0])
-        cand = np.flatnonzero(open_)
-        if self.excluded[i]:
-            keep = ~np.isin(cand, np.fromiter(self.excluded[i], dtype=np.int64))
-            cand = cand[keep] if keep.any() else cand
-        d = _norm(self.p_star[cand] - self.p[i])
-        return int(cand[np.argmin(d)])
+        near = np.atleast_1d(idx)
+        order = near[open_[near]]
+        if not len(order):
+            cand = np.flatnonzero(open_)
+            order = cand[np.argsort(_norm(self.p_star[cand] - self.p[i]), kind="stable")]
+        for s in range(0, len(order), 8):
+            batch = order[s:s + 8]
+            self.refine_targets(batch)
+            good = batch[self.star_value[batch] > 0]
+            if len(good):
+                return int(good[0])
+            if s + 8 >= len(order) and len(order) < open_.sum():
+                # Everything near is unreachable: look at every open landmark once.
+                cand = np.flatnonzero(open_)
+                self.refine_targets(cand)
+                good = cand[self.star_value[cand] > 0]
+                if len(good):
+                    return int(good[np.argmin(_norm(self.p_star[good] - self.p[i]))])
+        return int(order[0])
+
+    def refine_targets(self, idx=None) -> None:
+        """Make the target poses of landmarks ``idx`` (default: all) safe and visible (see
+        :meth:`_target_poses`); each landmark is refined once."""
+        idx = np.arange(self.M) if idx is None else np.asarray(idx, dtype=np.int64).reshape(-1)
+        idx = idx[np.isnan(self.star_value[idx])]
+        if not len(idx):
+            return
+        p, n, value = self._target_poses(idx)
+        self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
+        bad = idx[value <= 0]
+        if len(bad):
+            self.warnings.append(f"t={self.t:.1f}: {len(bad)} landmarks have no safe pose that perceives them "
+                                 f"(e.g. {bad[:5].tolist()}); the inspection cannot complete")
 
     def _enter_pose(self, i: int) -> None:
         j = self._choose_target(i)
@@ -684,8 +709,9 @@ class InspectionTeam:
             push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
         return push
 
-    def _target_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pose-mode targets ``p*, n*: (M, 3)`` and their perception ``(M,)``.
+    def _target_poses(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose-mode targets ``p*, n*: (K, 3)`` of landmarks ``idx: (K,)`` and their
+        perception ``(K,)``.
 
         Start from the model's optimal pose (seed P3: perception 1). Where the safety
         distance or the floor moves it, the camera is re-aimed at the landmark. Where the
@@ -694,11 +720,11 @@ class InspectionTeam:
         the same standoff are tried and the best safe one is kept, so that every landmark
         the vehicles can see at all has a reachable target (Theorem 7.2 needs one).
         """
-        q, m = self.q, self.m
+        q, m = self.q[idx], self.m[idx]
         p0, n0 = self.model.optimal_pose(q, m)
         p0 = np.asarray(p0, dtype=np.float64)
         n0 = np.asarray(n0, dtype=np.float64)
-        standoff = _norm(p0 - q)
+        standoff = self._standoff[idx]
         p_star = self._safe_points(p0)
         moved = _norm(p_star - p0) > 1e-9
         n_star = n0.copy()

@@ -300,6 +300,8 @@ def test_pose_targets_are_safe_and_see_their_landmark():
     cfg = InspectionConfig(C_star=1.0, dt=0.1)
     team = InspectionTeam(q, m, model, cfg, veh, starts=[[-6.0, 0, 1.5]], dirs=[[1.0, 0, 0]], surface=surface,
                           floor=0.0)
+    assert np.isnan(team.star_value).all()                # refined lazily, when first targeted
+    team.refine_targets()
     reachable = m[:, 2] > -0.5                            # bottom-face landmarks cannot be seen from z >= 0
     assert np.all(team.star_value[reachable] > 0.5)
     assert np.all(team.star_value[~reachable] == 0)
