@@ -23,19 +23,27 @@ When to access next is decided at the access itself (self-triggered):
   (Lemmas 5.2-5.3).
 * **Rule B** (heuristic, eq. 5.29): access again after sweeping an angle ``beta_hat``.
 
-Two deviations from the printed seed, both for soundness:
+Deviations from the printed seed, all on the safe side:
 
 * eq. 5.9 rotates the downloaded bearing *clockwise*; bearings turn counterclockwise under
   eq. 5.7, so the prediction here rotates it counterclockwise (by ``omega_j * age``).
-* the Rule A bound uses ``|omega_i,k - omega_j,h|`` for the known part of eq. 5.27 and, for
-  the unknown part after the neighbour's next access, ``|omega_i - omega_j| <=
-  kappa (gamma_i eta + varsigma_i + varsigma_j)`` where ``eta`` is eq. 5.23 (with the
-  constant of ``||exp(-kappa R t)|| <= c_R exp(-kappa lambda t)`` computed, not assumed 1)
-  and ``gamma_i = 1``, except ``sqrt(N-1)`` for the UAV whose gap difference is not an
-  edge of the spanning tree (the seed's ``gamma_5 = 2`` for N = 5).
+* the unknown part of the Rule A bound (after the neighbour's next access) integrates
+  ``|omega_i - omega_j| <= kappa (gamma_i eta + varsigma_i + varsigma_j)``, capped by
+  ``kappa 2 pi`` (gaps live in [0, 2 pi)), where ``eta`` is eq. 5.23 with the constant of
+  ``||exp(-kappa R t)|| <= c_R exp(-kappa lambda t)`` computed rather than assumed 1, and
+  ``gamma_i = 1`` except ``sqrt(N - 1)`` for the UAV whose gap difference is not an edge of
+  the spanning tree (the seed's ``gamma_5 = 2`` for N = 5). The seed's eq. 5.26 bounds
+  ``omega_j`` by ``kappa (eta + varsigma_j)``, which misses ``alpha`` and the gap itself.
+* the known part is eq. 5.27 as printed by default (``rule_a_bound="seed"``: the sum of both
+  angular speeds, conservative); ``"tight"`` uses ``|omega_i,k - omega_j,h|``.
 
-Real-vehicle additions: the angular speed is capped so that the horizontal speed plus the
-climb speed never exceed ``vehicle.v_max``; UAVs orbit at one altitude or climb through a
+Both rules reproduce the seed's §5.5 comparison qualitatively (``bench/
+circumnavigation_rules.py``): Rule B's figures closely, Rule A converges about as fast
+but accesses the cloud more often than the seed reports (its constants are not printed).
+
+Real-vehicle additions: :func:`plan` lowers ``kappa`` (rather than clipping omega, which
+would stall the consensus) so that the horizontal speed plus the climb speed never exceed
+``vehicle.v_max``; optional altitude stagger between UAVs (vertical deconfliction); UAVs orbit at one altitude or climb through a
 list of altitudes (each level is finished when the formation has converged there and every
 UAV has swept its ``laps * 2 pi / N`` sector); the camera looks at the UAV's own target
 estimate. Between events the motion is an exact circular arc, so :func:`simulate` is
@@ -94,9 +102,11 @@ class CircumnavigationConfig:
     lambda_varsigma: float = 0.68
     """Rule A: decay rate of the threshold, 1/s [lambda_varsigma]. Should stay below
     kappa * lambda (lambda = smallest real part of the ring's reduced edge Laplacian)."""
-    varsigma_inf: float = 0.0
-    """Rule A: floor of the threshold, rad. 0 is the seed (asymptotic, access rate does not
-    drop after convergence); > 0 gives practical convergence with bounded access rate."""
+    varsigma_inf: float | None = None
+    """Rule A: floor of the threshold, rad. 0 is the seed (asymptotic: the access rate
+    grows without bound after convergence); > 0 gives practical convergence with a bounded
+    access rate. Default (None): 0 in :func:`simulate`, and spacing_tolerance * 2 pi / N in
+    :func:`plan`, whose missions go on after convergence."""
     rule_a_bound: Literal["seed", "tight"] = "seed"
     """Rule A: which bound sigma(t) on the gap-estimate error is kept below the threshold.
     "seed": eq. 5.27 as printed, (t - tau) omega_i + (min(t, tau_j') - tau) omega_j + integral
@@ -152,7 +162,7 @@ class CircumnavigationConfig:
                      "radius_tolerance", "spacing_tolerance"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.alpha < TWO_PI, f"alpha: must be < 2 pi, got {self.alpha}")
-        check(0 <= self.varsigma_inf < self.varsigma0,
+        check(self.varsigma_inf is None or 0 <= self.varsigma_inf < self.varsigma0,
               f"varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0, got {self.varsigma_inf}")
         check(self.stagger >= 0, f"stagger: must be >= 0, got {self.stagger}")
         check(self.min_access_interval >= 0,
@@ -286,7 +296,7 @@ class _RuleABound:
         ls = cfg.lambda_varsigma
         if abs(k - ls) < 1e-9:           # avoid the t exp(-k t) special case
             ls = k * (1 - 1e-6)
-        s0, sinf = cfg.varsigma0, cfg.varsigma_inf
+        s0, sinf = cfg.varsigma0, cfg.varsigma_inf or 0.0
         y0 = cfg.y0_bound if cfg.y0_bound is not None else TWO_PI * math.sqrt(max(n - 1, 1))
         K2 = cfg.kappa * norm_S * math.sqrt(n)
         # eta(t) = c_R (y0 e^{-kt} + K2 int_0^t e^{-k(t-s)} varsigma(s) ds)  (eq. 5.23)
@@ -317,8 +327,8 @@ class _RuleABound:
         return min(self.kappa * val, self.span * (b - a))
 
     def next_access(self, i: int, t: float, omega_i: float, omega_j: float, t_neigh_next: float) -> float:
-        known_rate = abs(omega_i - omega_j)
         """Earliest s > t with sigma(s) >= varsigma(s) (eq. 5.28)."""
+        known_rate = abs(omega_i - omega_j)
         b = max(t_neigh_next, t)
 
         def g(s: float) -> float:
@@ -689,6 +699,14 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
         notes.append(f"kappa lowered from {cfg.kappa:g} to {kappa:.4g} 1/s so that D* omega stays within "
                      f"vehicle.v_max")
         cfg.kappa = kappa
+    if cfg.varsigma_inf is None:
+        cfg.varsigma_inf = cfg.spacing_tolerance * TWO_PI / len(problem.starts)
+    if cfg.rule == "A" and len(problem.starts) > 1:
+        lam_ring = _ring_bound_terms(len(problem.starts), cfg.kappa)[0]
+        if cfg.lambda_varsigma >= cfg.kappa * lam_ring:   # Lemma 5.2 needs a slower threshold
+            notes.append(f"lambda_varsigma lowered from {cfg.lambda_varsigma:g} to "
+                         f"{0.98 * cfg.kappa * lam_ring:.4g} 1/s (must stay below kappa lambda)")
+            cfg.lambda_varsigma = 0.98 * cfg.kappa * lam_ring
     run = simulate(problem.starts, config=cfg, target=target, altitudes=levels, climb_speed=climb,
                    omega_max=omega_max, progress=progress, should_stop=should_stop)
     trajectories = [AgentTrajectory(t=run.t.copy(), p=run.p[i], n=run.n[i], mode=run.mode[i])

@@ -69,7 +69,8 @@ def test_rule_a_keeps_the_gap_estimate_error_below_threshold(pair_runs):
         est = np.array([e["beta_hat"] for e in log if e["agent"] == i])
         k = np.searchsorted(times, run.t, side="right") - 1
         e = est[k] - run.beta[:, i]
-        vs = cfg.varsigma_inf + (cfg.varsigma0 - cfg.varsigma_inf) * np.exp(-cfg.lambda_varsigma * run.t)
+        sinf = cfg.varsigma_inf or 0.0
+        vs = sinf + (cfg.varsigma0 - sinf) * np.exp(-cfg.lambda_varsigma * run.t)
         assert np.all(np.abs(e) <= vs + 1e-9)
 
 
