@@ -25,12 +25,14 @@ from planner.structure import load_structure  # noqa: E402
 
 
 def best_of(repeat: int, fn):
-    """``(best wall time s, last result)`` of ``repeat`` calls of ``fn()``."""
-    best, out = np.inf, None
+    """``((best wall s, its CPU s), last result)`` of ``repeat`` calls of ``fn()``. CPU time
+    counts every thread of the process, so it is less sensitive to other load than wall
+    time (and can exceed it when open3d runs in parallel)."""
+    best, out = (np.inf, np.inf), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
     return best, out
 
 
@@ -63,9 +65,10 @@ def main(argv=None) -> int:
             rows.append(("cloud", "turbine_scan.ply", f"{len(cloud.points)} points", "landmarks", len(lm), t,
                          f"{lm.spacing:.3f}"))
 
-    print(f"{'input':6} {'file':18} {'size':>16} {'step':10} {'landmarks':>9} {'time s':>8} {'spacing m':>9}")
-    for kind, name, size, step, n, t, sp in rows:
-        print(f"{kind:6} {name:18} {size:>16} {step:10} {n!s:>9} {t:8.3f} {sp:>9}")
+    print(f"{'input':6} {'file':18} {'size':>16} {'step':10} {'landmarks':>9} {'wall s':>8} {'cpu s':>8} "
+          f"{'spacing m':>9}")
+    for kind, name, size, step, n, (t, cpu), sp in rows:
+        print(f"{kind:6} {name:18} {size:>16} {step:10} {n!s:>9} {t:8.3f} {cpu:8.3f} {sp:>9}")
     print(f"load average after: {os.getloadavg()[0]:.2f} (best of {args.repeat}; shared machine)")
     return 0
 
