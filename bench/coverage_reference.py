@@ -117,7 +117,7 @@ def simulate_reference(q, m, starts, directions, model, config: CoverageConfig, 
                     total += f
                     gp += df_dp
                     gn += df_dn
-                    count += 1
+                    count += f != 0               # perceived landmarks normalise the gains
             if lm_rho is not None:
                 for j in range(M):
                     diff = p[i] - q[j]

@@ -87,10 +87,11 @@ class CoverageConfig:
     gain_orientation: float = 1.0
     """Gain of the orientation gradient climb (6.16b)."""
     normalise_gain: bool = True
-    """Divide both gains of agent i by max(1, |L_i|): the agent climbs its MEAN footprint.
-    A positive per-agent rescaling keeps every property of the seed's flow (Gamma
-    nondecreasing, same equilibria) while keeping the step well conditioned whatever the
-    number of landmarks an agent owns."""
+    """Divide both gains of agent i by the number of its landmarks it perceives (f != 0;
+    |L_i| for footprint6, at least 1): the agent climbs its MEAN footprint. A positive
+    per-agent rescaling keeps every property of the seed's flow (Gamma nondecreasing, same
+    equilibria) while keeping the step well conditioned whatever the number of landmarks an
+    agent owns."""
     eps_t: float = 1.0
     """Minimum time between two communications initiated by the same agent, s (6.23)."""
     eps_v: float = 0.05
@@ -125,9 +126,10 @@ class CoverageConfig:
     """End the run as soon as the state is a generalized Voronoi tessellation within the
     tolerances below (checked at every record instant)."""
     tol_grad_position: float = 1e-3
-    """Voronoi tolerance on |dGamma/dp_i| / max(1, |L_i|) (def. 6.1 a)."""
+    """Voronoi tolerance on |dGamma/dp_i| per perceived landmark (def. 6.1 a; the divisor
+    is |L_i| for footprint6, see ``normalise_gain``)."""
     tol_grad_orientation: float = 1e-3
-    """Voronoi tolerance on |n_i x dGamma/dn_i| / max(1, |L_i|) (def. 6.1 b)."""
+    """Voronoi tolerance on |n_i x dGamma/dn_i| per perceived landmark (def. 6.1 b)."""
     record_every_s: float = 0.1
     """Sampling interval of the history and of the trajectories, s."""
     progress_every_s: float = 1.0
@@ -219,6 +221,10 @@ class Ascent:
     """(N, 3) tangent part of dGamma/dn_i, (I - n n^T) dGamma/dn_i (|.| = |omega_i|)."""
     counts: np.ndarray
     """(N,) |L_i|."""
+    perceived: np.ndarray
+    """(N,) owned landmarks the agent perceives at all (f != 0): the normaliser of the gains
+    and of the Voronoi tolerances (= |L_i| for footprint6, which is negative everywhere;
+    only those in range for bounded models such as the camera)."""
 
 
 def _rownorm(a: np.ndarray) -> np.ndarray:
@@ -451,14 +457,15 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         agent, f, gp, gn = self.owned(p, n, owner)
-        sums = np.vstack([f[None], gp, gn]) @ self._onehot(owner, agent, n_agents).T     # (7, N)
+        sums = np.vstack([f[None], gp, gn, (f != 0)[None]]) @ self._onehot(owner, agent, n_agents).T  # (8, N)
         coverage_i = sums[0]
         grad_p = sums[1:4].T + bars.static_grad + bars.pair_grad
         g_n = sums[4:7].T
         grad_n = g_n - np.einsum("id,id->i", g_n, n)[:, None] * n
         gamma_i = coverage_i + bars.static_phi
         return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
-                      grad_p=grad_p, grad_n=grad_n, counts=np.bincount(owner, minlength=n_agents))
+                      grad_p=grad_p, grad_n=grad_n, counts=np.bincount(owner, minlength=n_agents),
+                      perceived=np.rint(sums[7]).astype(np.int64))
 
 
 def handover(owner: np.ndarray, F: np.ndarray, cols: np.ndarray | None, giver: int,
@@ -493,18 +500,19 @@ class VoronoiResiduals:
     """(N,) |n_i x dGamma/dn_i| = |omega_i| of the unit-gain flow (6.11b)."""
     misassigned: int
     """Number of landmarks whose owner is not (one of) their best perceiver(s) (6.11c)."""
-    counts: np.ndarray
-    """(N,) |L_i|, to normalise the gradient residuals."""
+    perceived: np.ndarray
+    """(N,) owned landmarks each agent perceives (f != 0), to normalise the gradient
+    residuals (see :attr:`Ascent.perceived`)."""
 
     @property
     def grad_position_per_landmark(self) -> float:
-        """max_i |dGamma/dp_i| / max(1, |L_i|)."""
-        return float(np.max(self.grad_position / np.maximum(self.counts, 1)))
+        """max_i |dGamma/dp_i| / max(1, perceived_i)."""
+        return float(np.max(self.grad_position / np.maximum(self.perceived, 1)))
 
     @property
     def grad_orientation_per_landmark(self) -> float:
-        """max_i |n_i x dGamma/dn_i| / max(1, |L_i|)."""
-        return float(np.max(self.grad_orientation / np.maximum(self.counts, 1)))
+        """max_i |n_i x dGamma/dn_i| / max(1, perceived_i)."""
+        return float(np.max(self.grad_orientation / np.maximum(self.perceived, 1)))
 
     def gradients_within(self, *, tol_position: float, tol_orientation: float) -> bool:
         return (self.grad_position_per_landmark <= tol_position
@@ -539,7 +547,7 @@ def _residuals(objective: CoverageObjective, p, n, owner, asc: Ascent, *,
                dense: tuple | None = None) -> VoronoiResiduals:
     cols, F = dense if dense is not None else objective.dense(p, n)
     return VoronoiResiduals(grad_position=_rownorm(asc.grad_p), grad_orientation=_rownorm(asc.grad_n),
-                            misassigned=count_misassigned(F, cols, owner), counts=asc.counts)
+                            misassigned=count_misassigned(F, cols, owner), perceived=asc.perceived)
 
 
 def voronoi_residuals(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, owner: np.ndarray,
@@ -644,7 +652,7 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
 
 def _controls(asc: Ascent, config: CoverageConfig, vehicle: VehicleLimits, room: np.ndarray, dt: float):
     """Commanded ``v (N, 3)`` and ``ndot (N, 3)``: gains, saturation, barrier step cap."""
-    scale = 1.0 / np.maximum(asc.counts, 1) if config.normalise_gain else np.ones(len(asc.counts))
+    scale = 1.0 / np.maximum(asc.perceived, 1) if config.normalise_gain else np.ones(len(asc.counts))
     v = (config.gain_position * scale)[:, None] * asc.grad_p
     ndot = (config.gain_orientation * scale)[:, None] * asc.grad_n
     speed = _rownorm(v)
@@ -820,8 +828,9 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         if k % record_every == 0:
             record()
             # The partition test needs the full perception: only when the gradients pass.
-            grads_ok = (float(np.max(_rownorm(asc.grad_p) / np.maximum(asc.counts, 1))) <= config.tol_grad_position
-                        and float(np.max(_rownorm(asc.grad_n) / np.maximum(asc.counts, 1))) <= config.tol_grad_orientation)
+            grads_ok = (float(np.max(_rownorm(asc.grad_p) / np.maximum(asc.perceived, 1))) <= config.tol_grad_position
+                        and float(np.max(_rownorm(asc.grad_n) / np.maximum(asc.perceived, 1)))
+                        <= config.tol_grad_orientation)
             done = grads_ok and _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
             converged_at = (t if converged_at is None else converged_at) if done else None
             if done and config.stop_when_converged:
@@ -931,7 +940,17 @@ def plan(problem, *, progress: Callable[[dict], None] | None = None,
     model = make_model(scenario.perception, surface=problem.surface)
     run = simulate(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
                    vehicle=scenario.vehicle, surface=problem.surface, progress=progress, should_stop=should_stop)
-    return result_from_run(run, config, problem.surface, n_landmarks=len(problem.q))
+    result = result_from_run(run, config, problem.surface, n_landmarks=len(problem.q))
+    if math.isfinite(float(getattr(model, "sensing_radius", math.inf))) and run.gamma_coverage.max() <= 0:
+        # A bounded-range model (camera) gives no gradient when no landmark is in range:
+        # the agents stay put at a trivial tessellation. Not a useful plan.
+        result.completed = False
+        result.t_complete = None
+        result.extra["warnings"] = [
+            f"no UAV perceives any landmark along the run: with the {getattr(model, 'name', 'chosen')} model "
+            f"(range {model.sensing_radius:g} m) the starts must be within range of the structure, or use "
+            "footprint6"]
+    return result
 
 
 def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_landmarks: int) -> PlanResult:

@@ -557,3 +557,15 @@ def test_progress_events_and_cancellation():
     assert len(e["agents"]) == 2 and len(e["landmark_owner"]) == len(q)
     assert all(e1["t"] <= e2["t"] for e1, e2 in zip(events, events[1:]))
     json.dumps(events)                               # plain JSON for the event stream
+
+
+def test_bounded_model_out_of_range_is_not_reported_complete():
+    scenario = load_scenario({
+        "planner": "coverage", "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
+        "agents": {"starts": [[10.0, 0.0, 0.5], [-10.0, 0.0, 0.5]]}, "landmarks": {"count": 100},
+        "vehicle": {"min_clearance": 0.3, "min_separation": 0.5},
+        "perception": {"model": "camera", "standoff_m": 1.0, "occlusion": False},
+        "coverage": {"t_final": 2.0}})
+    r = run_plan(scenario)
+    assert r.completed is False and r.t_complete is None
+    assert "within range" in r.extra["warnings"][0]
