@@ -98,3 +98,22 @@ def test_bad_inputs():
         simulate_pinning(x0[:3], r0)
     with pytest.raises(ScenarioError, match="lambda_varsigma"):
         simulate_pinning(x0, r0, config=PinningConfig(lambda_varsigma=0.0))
+
+
+def test_switching_couplings_force_updates_and_still_converge():
+    x0, r0 = _ics(2)
+    full = np.ones((5, 5)) - np.eye(5)
+    ring = np.roll(np.eye(5), 1, axis=1) + np.roll(np.eye(5), -1, axis=1)
+
+    def couplings(t):        # all-to-all on the first half of every second, a ring on the second
+        return full if (t % 1.0) < 0.5 - 1e-12 else ring
+
+    switches = np.arange(0.5, 3.0 + 1e-9, 0.5)
+    run = simulate_pinning(x0, r0, config=PinningConfig(t_final=3.0, event_tol=1e-8), couplings=couplings,
+                           pins=lambda t: np.array([1.0, 1.0, 0, 0, 0]), switch_times=switches)
+    for reasons in run.update_reasons:
+        assert reasons.count("topology") == len(switches)      # every agent's couplings change
+    assert run.error_norm[-1] < 0.05 * run.error_norm[0]
+    # a ring edge that reappears is a new connection: its state is acquired (Algorithm 1)
+    new_edges = int(np.count_nonzero((full != 0) & (ring == 0)))
+    assert run.acquisitions == 20 + 2 + new_edges * 3
