@@ -101,6 +101,7 @@ CREATE TABLE IF NOT EXISTS structures (
     created_at REAL,
     report TEXT
 );
+CREATE INDEX IF NOT EXISTS structures_by_sha256 ON structures (sha256);
 """
 
 COMPARE = "compare"
@@ -412,6 +413,12 @@ class JobStore:
 
     def get_structure(self, structure_id: str) -> dict | None:
         row = self._conn().execute("SELECT * FROM structures WHERE id = ?", (structure_id,)).fetchone()
+        return None if row is None else self._structure_dict(row)
+
+    def structure_by_sha256(self, sha256: str) -> dict | None:
+        """An uploaded structure with these exact bytes that parsed (has a report), or None."""
+        row = self._conn().execute("SELECT * FROM structures WHERE sha256 = ? AND report IS NOT NULL "
+                                   "ORDER BY created_at LIMIT 1", (sha256,)).fetchone()
         return None if row is None else self._structure_dict(row)
 
     def list_structures(self, *, builtin: bool | None = None) -> list[dict]:

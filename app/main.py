@@ -72,6 +72,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         app.state.settings = settings
         app.state.store = store
         app.state.parse_slots = asyncio.Semaphore(settings.parse_concurrency)
+        app.state.parse_inflight = {}
+        warm = asyncio.get_running_loop().run_in_executor(None, _warm_imports)  # first submission stays fast
         app.state.shutting_down = False
         app.state.pool = _worker_pool(settings, store) if start_workers else None
         supervisor = None
@@ -83,6 +85,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
             yield
         finally:
             app.state.shutting_down = True
+            with contextlib.suppress(Exception):
+                await warm
             if app.state.viewer is not None:
                 app.state.viewer.stop()
             if supervisor is not None:
@@ -129,6 +133,19 @@ def _worker_pool(settings: Settings, store: JobStore):
 
         return RqDispatcher(settings, store)
     return WorkerPool(settings, store)
+
+
+def _warm_imports() -> None:
+    """Import what validating a plan request needs (planner modules, perception models)."""
+    import importlib
+
+    from planner.plan import PLANNERS
+
+    for name in (*PLANNERS.values(), "planner.perception", "planner.export"):
+        try:
+            importlib.import_module(name)
+        except Exception:  # reported when a request needs it
+            pass
 
 
 async def _supervise(pool: WorkerPool, period_s: float = 0.5) -> None:

@@ -14,7 +14,7 @@ from fastapi.responses import FileResponse
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
 from app.jobs import JobStore
 from app.models import StructureInfo, StructureList
-from app.parse_worker import parse_structure
+from app.parse_worker import ParseOutcome, parse_structure
 from app.settings import Settings
 from app.upload import UploadError, receive_upload
 
@@ -55,11 +55,22 @@ def register_builtin_structures(store: JobStore) -> int:
     return count
 
 
-async def _parse(request: Request, path: Path) -> "ParseOutcome":  # noqa: F821
+async def _parse(request: Request, path: Path) -> ParseOutcome:
     settings: Settings = request.app.state.settings
     async with request.app.state.parse_slots:
         return await parse_structure(path, timeout_s=settings.parse_timeout_s, memory_mb=settings.parse_memory_mb,
                                      cpu_s=settings.parse_cpu_s)
+
+
+async def _parse_once(request: Request, path: Path, sha256: str) -> ParseOutcome:
+    """Parse ``path``, sharing one child process among concurrent uploads of the same bytes."""
+    inflight: dict[str, asyncio.Future] = request.app.state.parse_inflight
+    task = inflight.get(sha256)
+    if task is None:
+        task = asyncio.ensure_future(_parse(request, path))
+        inflight[sha256] = task
+        task.add_done_callback(lambda _: inflight.pop(sha256, None))
+    return await asyncio.shield(task)
 
 
 @router.get("", response_model=StructureList, summary="List built-in and uploaded structures",
@@ -88,8 +99,11 @@ async def upload_structure(request: Request, response: Response,
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"structure{received.extension}"
     shutil.move(str(received.path), path)
+    same = await asyncio.to_thread(store.structure_by_sha256, received.sha256)
     try:
-        outcome = await _parse(request, path)
+        # The same bytes parsed before (the parser is deterministic): reuse that report.
+        outcome = ParseOutcome(True, report=same["report"]) if same is not None else \
+            await _parse_once(request, path, received.sha256)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise

@@ -1,0 +1,199 @@
+"""Load test on loopback: concurrent clients uploading, submitting, polling and streaming.
+
+    .venv/bin/python bench/load.py [--clients 20] [--duration 60] [--url URL]
+
+Without ``--url`` it starts the real app under uvicorn (default settings: one worker) in a
+temporary data folder. Each client loops until the deadline over: upload a small
+structure, submit a small orbit plan on it, poll the plan, list plans, and follow the
+plan's server-sent events to its end. At the end it waits for every accepted job to
+finish and checks consistency: no 5xx, every accepted job listed exactly once, each in a
+final state, one result folder per succeeded job and none for the others. It prints
+p50/p95 latency per operation and the load average (the machine may be shared).
+
+:func:`run_load` is also the bounded load test of the suite (tests/app/test_load.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.support.live_server import LiveServer, read_sse, small_scenario  # noqa: E402
+
+FINAL = {"succeeded", "failed", "cancelled"}
+
+
+@dataclass
+class LoadReport:
+    """What a load run measured."""
+
+    latencies: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    """Operation -> wall seconds per request."""
+    statuses: dict[str, dict[int, int]] = field(default_factory=lambda: defaultdict(lambda: defaultdict(int)))
+    """Operation -> status code -> count."""
+    accepted: list[str] = field(default_factory=list)
+    """Ids of the plans the server accepted (202)."""
+    errors: list[str] = field(default_factory=list)
+    """Consistency violations and transport errors."""
+    duration_s: float = 0.0
+
+    @property
+    def server_errors(self) -> int:
+        return sum(n for codes in self.statuses.values() for code, n in codes.items() if code >= 500)
+
+    def table(self) -> str:
+        rows = [f"{'operation':<10} {'n':>6} {'p50 ms':>9} {'p95 ms':>9}  statuses"]
+        for op in sorted(self.latencies):
+            lat = np.asarray(self.latencies[op]) * 1e3
+            codes = ", ".join(f"{c}:{n}" for c, n in sorted(self.statuses[op].items()))
+            rows.append(f"{op:<10} {len(lat):>6} {np.percentile(lat, 50):>9.1f} {np.percentile(lat, 95):>9.1f}  {codes}")
+        return "\n".join(rows)
+
+
+def _tetra_ply(scale: float) -> bytes:
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float) * scale
+    faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+    head = ["ply", "format ascii 1.0", "element vertex 4", "property float x", "property float y",
+            "property float z", "element face 4", "property list uchar int vertex_indices", "end_header"]
+    rows = [" ".join(f"{c:g}" for c in p) for p in v] + ["3 " + " ".join(map(str, f)) for f in faces]
+    return ("\n".join(head + rows) + "\n").encode()
+
+
+async def _timed(report: LoadReport, op: str, coro):
+    t0 = time.perf_counter()
+    try:
+        response = await coro
+    except httpx.HTTPError as exc:
+        report.errors.append(f"{op}: {type(exc).__name__}: {exc}")
+        return None
+    report.latencies[op].append(time.perf_counter() - t0)
+    report.statuses[op][response.status_code] += 1
+    return response
+
+
+async def _client(c: httpx.AsyncClient, k: int, deadline: float, report: LoadReport, *,
+                  max_plans: int | None, stream_timeout: float) -> None:
+    structure_id, plans = None, []
+    # With max_plans (the suite's bounded run) each client finishes its plans even past the
+    # deadline, so the amount of work does not depend on how loaded the machine is.
+    while time.monotonic() < deadline or (max_plans is not None and len(plans) < max_plans):
+        if structure_id is None or (max_plans is None and len(plans) % 3 == 2):
+            files = {"file": (f"client{k}.ply", _tetra_ply(3.0 + k % 5))}
+            r = await _timed(report, "upload", c.post("/api/structures", files=files))
+            if r is None or r.status_code != 201:  # a valid small file: anything else is a defect
+                report.errors.append(f"upload: {r.status_code if r is not None else 'no answer'}")
+                return
+            structure_id = r.json()["id"]
+            continue
+        if max_plans is None or len(plans) < max_plans:
+            body = {**small_scenario(structure_id, landmarks=8), "planner": "orbit"}
+            body.pop("inspection")
+            r = await _timed(report, "submit", c.post("/api/plans", json=body))
+            if r is not None and r.status_code == 202:
+                plans.append(r.json()["id"])
+                report.accepted.append(plans[-1])
+            elif r is not None and r.status_code == 429:
+                await asyncio.sleep(0.5)  # queue full: documented back-pressure
+        if plans:
+            await _timed(report, "poll", c.get(f"/api/plans/{plans[-1]}"))
+        await _timed(report, "list", c.get("/api/plans", params={"limit": 20}))
+        if plans and k % 2 == 0:  # half of the clients also stream their last plan
+            t0 = time.perf_counter()
+            try:
+                async with c.stream("GET", f"/api/plans/{plans[-1]}/events", timeout=stream_timeout) as resp:
+                    report.statuses["events"][resp.status_code] += 1
+                    async for line in resp.aiter_lines():
+                        if line.startswith("event: end") or time.monotonic() > deadline:
+                            break
+                report.latencies["events"].append(time.perf_counter() - t0)
+            except httpx.HTTPError as exc:
+                report.errors.append(f"events: {type(exc).__name__}: {exc}")
+        await asyncio.sleep(0.05)
+
+
+async def run_load(url: str, *, clients: int = 20, duration_s: float = 60.0, max_plans: int | None = None,
+                   data_dir: Path | None = None, settle_s: float = 300.0, token: str | None = None) -> LoadReport:
+    """Drive ``clients`` concurrent clients against ``url`` for ``duration_s``, then wait up
+    to ``settle_s`` for every accepted plan to finish and check consistency (results in
+    ``data_dir`` when given). ``max_plans`` bounds the plans per client (tests)."""
+    report = LoadReport()
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
+    t0 = time.monotonic()
+    async with httpx.AsyncClient(base_url=url, timeout=60.0, limits=limits, headers=headers) as c:
+        deadline = t0 + duration_s
+        await asyncio.gather(*(_client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30)
+                               for k in range(clients)))
+        report.duration_s = time.monotonic() - t0
+        settle = time.monotonic() + settle_s
+        while True:
+            listing = (await c.get("/api/plans", params={"limit": 500})).json()
+            states = {j["id"]: j["state"] for j in listing["items"]}
+            if all(states.get(i) in FINAL for i in report.accepted) or time.monotonic() > settle:
+                break
+            await asyncio.sleep(0.5)
+        ids = [j["id"] for j in listing["items"]]
+        if len(ids) != len(set(ids)):
+            report.errors.append("a job is listed twice")
+        missing = set(report.accepted) - set(ids)
+        if missing:
+            report.errors.append(f"{len(missing)} accepted job(s) not listed: {sorted(missing)[:3]}")
+        if len(report.accepted) != len(set(report.accepted)):
+            report.errors.append("the server returned one id for two submissions")
+        unfinished = [i for i in report.accepted if states.get(i) not in FINAL]
+        if unfinished:
+            report.errors.append(f"{len(unfinished)} job(s) not finished after {settle_s} s")
+        if data_dir is not None:
+            results = {p.name for p in (Path(data_dir) / "results").iterdir()}
+            succeeded = {i for i, s in states.items() if s == "succeeded"}
+            if results != succeeded:
+                report.errors.append(f"result folders {len(results)} != succeeded jobs {len(succeeded)}")
+        report.final_states = {s: sum(1 for i in report.accepted if states.get(i) == s) for s in FINAL}
+    return report
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--clients", type=int, default=20)
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--url", help="an already running server (default: start one)")
+    p.add_argument("--token", default=os.environ.get("INSPECTION_PLANNER_API_TOKEN"))
+    args = p.parse_args(argv)
+    server = None
+    data_dir = None
+    if args.url is None:
+        data_dir = Path(tempfile.mkdtemp(prefix="load-")) / "data"
+        server = LiveServer(data_dir, poll_interval_s="0.1").start()
+        args.url = server.url
+    try:
+        report = asyncio.run(run_load(args.url, clients=args.clients, duration_s=args.duration, data_dir=data_dir,
+                                      token=args.token))
+    finally:
+        if server is not None:
+            server.stop()
+    accepted = len(report.accepted)
+    print(f"load: {args.clients} clients for {report.duration_s:.0f} s against {args.url} "
+          f"(load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}; the machine may be shared)")
+    print(report.table())
+    print(f"plans accepted {accepted}, final states {json.dumps(report.final_states)}; "
+          f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}")
+    for err in report.errors[:10]:
+        print("  error:", err)
+    return 1 if report.server_errors or report.errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
