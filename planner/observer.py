@@ -58,6 +58,11 @@ class AgentView:
     """Its estimated total error at its last pose batch."""
     cloud_accesses: int = 0
     pose_samples: int = 0
+    coverage: float = 0.0
+    """Perception x time it delivered (all landmarks, as seen by the camera)."""
+    coverage_since_access: float = 0.0
+    """Of which since its last access: what the repository does not know of yet (all of
+    it is lost to the mission if the agent dies now, and will be redone by others)."""
     wall: float | None = None
     """Wall-clock time (epoch s) of its last heartbeat."""
     pid: int | None = None
@@ -65,7 +70,8 @@ class AgentView:
     def to_dict(self) -> dict:
         return {"id": self.id, "state": self.state, "mode": self.mode, "p": self.p, "n": self.n,
                 "t_local": self.t_local, "E_hat": self.E_hat, "cloud_accesses": self.cloud_accesses,
-                "pose_samples": self.pose_samples}
+                "pose_samples": self.pose_samples, "coverage": self.coverage,
+                "coverage_since_access": self.coverage_since_access}
 
 
 class MissionObserver:
@@ -164,8 +170,10 @@ class MissionObserver:
             if self.t_first_pose is None:
                 self.t_first_pose = self._stream_seconds(eid)
             data = json.loads(fields["data"])
-            self._integrate(np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
-                            np.asarray(data["n"], dtype=np.float64).reshape(-1, 3), float(data["dt"]))
+            delivered = self._integrate(np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
+                                        np.asarray(data["n"], dtype=np.float64).reshape(-1, 3), float(data["dt"]))
+            view.coverage += delivered
+            view.coverage_since_access += delivered
             view.p, view.n = data["p"][-1], data["n"][-1]
             view.mode = data["mode"][-1]
             view.t_local = float(data["t"][-1])
@@ -177,6 +185,7 @@ class MissionObserver:
             est = np.frombuffer(fields["est"], dtype="<f8").astype(np.float64)
             self.cloud = est
             view.cloud_accesses += 1
+            view.coverage_since_access = 0.0
             rec = {"t": float(fields["t"]), "agent": agent, "reason": "access",
                    "uploaded": float(fields["uploaded"]), "remaining": float(fields["remaining"]),
                    "wall": self._stream_seconds(eid)}
@@ -192,13 +201,16 @@ class MissionObserver:
         """Seconds from the mission's creation to the server time of stream entry ``eid``."""
         return int(eid.split("-")[0]) / 1000.0 - self.created
 
-    def _integrate(self, p: np.ndarray, n: np.ndarray, dt: float) -> None:
+    def _integrate(self, p: np.ndarray, n: np.ndarray, dt: float) -> float:
+        """Add the coverage of the samples ``p, n: (B, 3)``; returns its total."""
         lists = self._tree.query_ball_point(p, r=self._radius)
         union = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]))
         if len(union) == 0:
-            return
+            return 0.0
         per = np.asarray(self.model.value(p, n, self.q[union], self.m[union]), dtype=np.float64)
-        self.gamma[union] += per.sum(axis=0) * dt
+        added = per.sum(axis=0) * dt
+        self.gamma[union] += added
+        return float(added.sum())
 
     def _check(self, est: np.ndarray, eid: str, who: str) -> None:
         if len(est) != self.M:

@@ -120,8 +120,8 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     finally:
         results = _finish(procs)
     assert results[0][0] == -signal.SIGKILL
-    for code, _, stderr in results[1:]:
-        assert code == 0, stderr
+    for code, stdout, stderr in results[1:]:
+        assert code == 0, stdout + stderr
     assert summary["completed"] and summary["invariant_holds"] and summary["coverage_fraction"] == 1.0
     states = {a["id"]: a["state"] for a in summary["agents"]}
     assert states == {0: "lost", 1: "done", 2: "done", 3: "done"}
@@ -132,3 +132,7 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     # The lost agent's last known pose is still reported (where it went down).
     lost = next(a for a in summary["agents"] if a["id"] == 0)
     assert lost["p"] is not None and lost["cloud_accesses"] >= 1
+    # What it saw after its last access never reached the repository (redone by others).
+    assert lost["coverage_since_access"] >= 0.0 and lost["coverage"] > lost["coverage_since_access"]
+    print(f"killed agent: {lost['cloud_accesses']} accesses, coverage {lost['coverage']:.2f}, "
+          f"lost with it {lost['coverage_since_access']:.2f}; {len(left)} landmarks open at the kill")
