@@ -3,7 +3,8 @@
 Supported files:
 
 - meshes: STL (binary and ASCII), OBJ, PLY (with faces), OFF, GLB / glTF 2.0;
-- point clouds: PLY (without faces), PCD, XYZ / PTS / TXT (``x y z [nx ny nz]`` rows).
+- point clouds: PLY (without faces), PCD, XYZ / PTS / TXT (``x y z [nx ny nz]`` rows),
+  uncompressed LAS 1.0-1.4 (LAZ is refused with a hint: decompress it first).
 
 Every file is parsed by a small reader in this module that checks what the file declares
 against what it contains (binary STL triangle count against the file size, PLY element
@@ -53,7 +54,7 @@ __all__ = [
 ]
 
 MESH_TYPES = ("stl", "obj", "ply", "off", "glb", "gltf")
-POINT_TYPES = ("ply", "pcd", "xyz", "pts", "txt")
+POINT_TYPES = ("ply", "pcd", "xyz", "pts", "txt", "las", "laz")
 SUPPORTED_TYPES = tuple(dict.fromkeys(MESH_TYPES + POINT_TYPES))
 
 
@@ -1097,6 +1098,49 @@ def _gltf_geometry(doc: dict, binary: bytes | None, *, path: Path, limits: Struc
     return _Raw(vertices=np.concatenate(all_v), faces=np.concatenate(all_f), warnings=warnings)
 
 
+# ------------------------------------------------------------------------------ LAS
+
+# Smallest record length of each LAS point data format (X, Y, Z are the first 12 bytes of all).
+_LAS_RECORD = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
+
+
+def _read_las(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
+    if data[:4] != b"LASF":
+        raise StructureError("not a LAS file (missing the 'LASF' signature)")
+    if len(data) < 227:
+        raise StructureError(f"LAS header needs 227 bytes but the file has {len(data)}")
+    major, minor = data[24], data[25]
+    header_size, offset = struct.unpack_from("<HI", data, 94)
+    fmt_id, rec_len, n = struct.unpack_from("<BHI", data, 104)
+    if major != 1 or minor > 4:
+        raise StructureError(f"LAS version {major}.{minor} is not supported (1.0-1.4)")
+    if fmt_id & 0xC0 or path.suffix.lower() == ".laz":
+        raise StructureError("compressed LAS (LAZ) is not supported; decompress it to .las first "
+                             "(e.g. laszip -i in.laz -o out.las)")
+    if fmt_id not in _LAS_RECORD:
+        raise StructureError(f"unknown LAS point data format {fmt_id}")
+    if rec_len < _LAS_RECORD[fmt_id]:
+        raise StructureError(f"LAS point format {fmt_id} needs records of {_LAS_RECORD[fmt_id]} bytes, "
+                             f"the header says {rec_len}")
+    if minor >= 4 and header_size >= 255 and len(data) >= 255:
+        n = struct.unpack_from("<Q", data, 247)[0] or n
+    if header_size < 227 or offset < header_size:
+        raise StructureError(f"LAS header size {header_size} / point data offset {offset} are inconsistent")
+    _check_count(n, limits.max_points, "points (declared in the header)")
+    if n == 0:
+        raise StructureError("the LAS header declares 0 points")
+    if offset + n * rec_len > len(data):
+        raise StructureError(f"the header declares {n} points ({n * rec_len} bytes from byte {offset}) but "
+                             f"the file has {len(data)} bytes; truncated")
+    scale = np.array(struct.unpack_from("<3d", data, 131))
+    shift = np.array(struct.unpack_from("<3d", data, 155))
+    if not (np.isfinite(scale).all() and np.isfinite(shift).all() and (scale != 0).all()):
+        raise StructureError(f"LAS scale {scale.tolist()} / offset {shift.tolist()} are not usable")
+    rec = np.dtype({"names": ["xyz"], "formats": [("<i4", 3)], "offsets": [0], "itemsize": rec_len})
+    ijk = np.frombuffer(data, dtype=rec, count=n, offset=offset)["xyz"]
+    return _Raw(points=ijk * scale + shift)
+
+
 _READERS = {
     "stl": _read_stl,
     "obj": _read_obj,
@@ -1108,4 +1152,6 @@ _READERS = {
     "xyz": _read_xyz,
     "pts": _read_xyz,
     "txt": _read_xyz,
+    "las": _read_las,
+    "laz": _read_las,
 }

@@ -115,6 +115,38 @@ def test_point_cloud_round_trip(tmp_path, ext, opts):
     assert any("no normals" in w for w in s.warnings)
 
 
+def _las(points: np.ndarray, *, minor: int = 2, fmt: int = 1, scale: float = 0.001,
+         offset=(1000.0, 2000.0, 0.0), truncate: int = 0) -> bytes:
+    """A minimal uncompressed LAS file (public header, no VLRs) as the specification lays it out."""
+    rec_len = {1: 28, 6: 30}[fmt]
+    header_size = 375 if minor >= 4 else 227
+    head = bytearray(header_size)
+    head[0:4] = b"LASF"
+    head[24], head[25] = 1, minor
+    struct.pack_into("<HI", head, 94, header_size, header_size)
+    struct.pack_into("<BHI", head, 104, fmt, rec_len, 0 if minor >= 4 else len(points))
+    struct.pack_into("<3d", head, 131, scale, scale, scale)
+    struct.pack_into("<3d", head, 155, *offset)
+    if minor >= 4:
+        struct.pack_into("<Q", head, 247, len(points))
+    ijk = np.round((points - np.asarray(offset)) / scale).astype("<i4")
+    rec = np.zeros((len(points), rec_len), dtype=np.uint8)
+    rec[:, :12] = ijk.view(np.uint8).reshape(len(points), 12)
+    body = rec.tobytes()
+    return bytes(head) + (body[:-truncate] if truncate else body)
+
+
+@pytest.mark.parametrize("minor,fmt", [(2, 1), (4, 6)])
+def test_las_point_cloud(tmp_path, minor, fmt):
+    pts = _cloud(200) + [1000.0, 2000.0, 0.0]
+    path = tmp_path / "scan.las"
+    path.write_bytes(_las(pts, minor=minor, fmt=fmt))
+    s = load_structure(path, recentre=True)
+    assert s.kind == "points" and len(s.points) == 200
+    want = pts - [0.5 * (pts[:, 0].min() + pts[:, 0].max()), 0.5 * (pts[:, 1].min() + pts[:, 1].max()), pts[:, 2].min()]
+    np.testing.assert_allclose(s.points, want, atol=1.01e-3)  # millimetre quantisation (point and shift)
+
+
 def test_point_cloud_normals_are_read(tmp_path):
     pts = _cloud(300)
     nrm = pts / np.linalg.norm(pts, axis=1, keepdims=True)
@@ -294,6 +326,8 @@ BROKEN = {
     "huge.off": (b"OFF\n99999999999 1 0\n0 0 0\n", "more than the limit"),
     "huge.pcd": (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 4000000000\nHEIGHT 1\nPOINTS 4000000000\n"
                  b"DATA binary\n" + bytes(12), "more than the limit"),
+    "truncated.las": (_las(np.ones((10, 3)) * [1, 2, 3], truncate=5), "declares 10 points"),
+    "scan.laz": (_las(np.ones((10, 3))), "decompress it to .las first"),
     "model.fbx": (b"Kaydara FBX Binary", "unsupported file type .fbx"),
     "far_away.xyz": (b"0 0 0\n1e12 0 0\n", "beyond the"),
     "glb_accessor_too_long.glb": (_glb(_triangle_doc(10_000), _TRI), "accessor 0 needs 120000 bytes"),
