@@ -125,6 +125,9 @@ class MissionConfig:
     min_separation: float | None = None
     """Minimum distance (m) between two UAVs while at least one is airborne; default:
     ``vehicle.min_separation``."""
+    separation_tolerance: float = 0.05
+    """Slack (m) accepted below ``min_separation``, as ``clearance_tolerance`` for the
+    clearance: the motion model and the time grid are approximations at this level."""
     separation_dt: float = 0.1
     """Time step (s) of the common grid on which UAV separations are checked."""
     ground_z: float | None = None
@@ -165,6 +168,11 @@ class MissionConfig:
     fit_format_limits: bool = True
     """When exporting, cut sorties so that each also fits the format's mission-item cap
     (PX4 500, ArduPilot 700, Litchi 99, DJI WPML 65536) instead of rejecting the mission."""
+    synchronise: bool = True
+    """Fly the fleet on the plan's clock: sorties of all UAVs end at the same simulated time
+    and start together, and within a sortie UAVs ahead of the schedule hover until the
+    slowest catches up. The re-timed missions then keep the separations the planner
+    ensured in simulation; without it each UAV runs at its own pace."""
     sortie_turnaround: float = 300.0
     """Time (s) on the ground between two sorties of one UAV (battery swap)."""
     photo_spacing: float = 1.0
@@ -192,7 +200,8 @@ class MissionConfig:
         for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
-        for name in ("min_clearance", "min_separation", "clearance_tolerance", "speed_min", "direction_smoothing",
+        for name in ("min_clearance", "min_separation", "clearance_tolerance", "separation_tolerance", "speed_min",
+                     "direction_smoothing",
                      "sortie_turnaround", "photo_min_interval"):
             value = getattr(self, name)
             check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
@@ -800,9 +809,11 @@ def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, 
     return p, n, kind, photo
 
 
-def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
-    hold = np.zeros(len(p))
-    stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos)
+def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None):
+    """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation)."""
+    base = np.zeros(len(p)) if base_hold is None else np.asarray(base_hold, dtype=np.float64)
+    hold = base.copy()
+    stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
     t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
                                            omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min)
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
@@ -812,7 +823,7 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig):
         extra = np.zeros(len(p))
         extra[shots[:-1]] = np.maximum(cfg.photo_min_interval - gaps, 0.0)
         if extra.any():
-            hold = extra
+            hold = base + extra
             stop |= hold > 0
             t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max,
                                                    yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
@@ -845,6 +856,7 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     ground_z = _ground_z(cfg, surface, trajectories)
     missions = []
     cache: dict = {}  # the roadmap, built only if some transit needs it
+    routes = []
     for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
@@ -855,88 +867,207 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
         source = flags["source"] - 1  # -1 for inserted points
+        known = np.flatnonzero(source >= 0)
+        sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
-        missions.append(_split_sorties(uav, ip, in_, flags["photo"], home=home, surface=surface, cfg=cfg,
-                                       ground_z=ground_z, source=source, max_items=max_items, item_count=item_count,
-                                       cache=cache))
-    return missions
+        routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
+    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
+    if cfg.synchronise and len(routes) > 1:
+        return _fleet_missions(routes, **ctx)
+    return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in routes]
 
 
-def _split_sorties(uav, ip, in_, iphoto, *, home, surface, cfg, ground_z, source, max_items=None,
-                   item_count=None, cache=None) -> Mission:
-    K = len(ip)
+@dataclass
+class _Route:
+    """One UAV's inspection waypoints before they are cut into sorties: ``p, n: (K, 3)``,
+    ``photo: (K,) bool``, ``source: (K,)`` sample index (-1 inserted), ``sim: (K,)``
+    simulated time of each waypoint, ``home: (3,)``."""
+
+    uav: int
+    p: np.ndarray
+    n: np.ndarray
+    photo: np.ndarray
+    source: np.ndarray
+    sim: np.ndarray
+    home: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+
+@dataclass
+class _Piece:
+    """One sortie of one UAV on its own clock (take-off at t = 0); ``sim`` is NaN except at
+    inspection waypoints."""
+
+    entry: int
+    exit: int
+    p: np.ndarray
+    n: np.ndarray
+    kind: np.ndarray
+    photo: np.ndarray
+    t: np.ndarray
+    v_j: np.ndarray
+    speed: np.ndarray
+    hold: np.ndarray
+    source: np.ndarray
+    sim: np.ndarray
+    count: int = 0
+    sync_hold: np.ndarray | None = None
+
+
+def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
+           max_items=None, item_count=None) -> _Piece:
+    photo = r.photo.copy()
+    if sortie > 0:
+        photo[entry] = False  # taken at the end of the previous sortie
+    p, n, kind, ph = _sortie_points(entry, exit_, r.p, r.n, photo, home=r.home, surface=surface, cfg=cfg,
+                                    ground_z=ground_z, uav=r.uav, offset=offset, cache=cache)
+    t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
+    before, after = int(np.sum(kind < INSPECT)), int(np.sum(kind > INSPECT))
+    pad = lambda v, fill: np.concatenate([np.full(before, fill), v, np.full(after, fill)])  # noqa: E731
+    out = _Piece(entry=entry, exit=exit_, p=p, n=n, kind=kind, photo=ph, t=t, v_j=v_j, speed=speed, hold=hold,
+                 source=pad(r.source[entry:exit_ + 1], -1).astype(int), sim=pad(r.sim[entry:exit_ + 1], np.nan))
+    if max_items is not None and item_count is not None:
+        out.count = int(item_count(_piece_mission(r, out, ground_z, cfg)))
+    return out
+
+
+def _piece_mission(r: _Route, pc: _Piece, ground_z: float, cfg) -> "Mission":
+    return Mission(uav=r.uav, p=pc.p, n=pc.n, kind=pc.kind, sortie=np.zeros(len(pc.p), dtype=int), photo=pc.photo,
+                   t=pc.t, hold=pc.hold, speed=pc.speed, v_junction=pc.v_j, home=r.home, ground_z=ground_z,
+                   a_max=cfg.a_max)
+
+
+def _fit(r: _Route, entry: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache, max_items=None,
+         item_count=None, last: int | None = None) -> _Piece:
+    """The longest sortie from inspection waypoint ``entry`` (up to ``last``) that fits the
+    battery and the item cap."""
+    K = len(r)
     limit = cfg.max_sortie_time
-    chain_t, _, _, _ = time_parametrise(ip, in_, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                        omega_max=cfg.omega_max, stop=iphoto & cfg.stop_for_photos,
-                                        speed_min=cfg.speed_min)
-    top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
-    # Cheap estimate of getting there and back: straight line at v_max plus a stop.
-    dist = np.linalg.norm(ip - top, axis=1) + cfg.takeoff_altitude
-    est = dist / cfg.v_max + 2 * cfg.v_max / cfg.a_max
-    pieces = []
-    entry = 0
-    sortie = 0
+    top = np.array([r.home[0], r.home[1], ground_z + cfg.takeoff_altitude])
+    # Cheap first guess: the chain's own time plus straight lines home at v_max and a stop.
+    chain_t, _, _, _ = time_parametrise(r.p[entry:], r.n[entry:], v_max=cfg.v_max, a_max=cfg.a_max,
+                                        yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
+                                        stop=r.photo[entry:] & cfg.stop_for_photos, speed_min=cfg.speed_min)
+    est = (np.linalg.norm(r.p[entry:] - top, axis=1) + cfg.takeoff_altitude) / cfg.v_max + 2 * cfg.v_max / cfg.a_max
+    budget = limit - est[0] - est - chain_t
+    over = np.flatnonzero(budget < 0)
+    exit_ = entry + (int(over[0]) - 1 if len(over) else len(budget) - 1)
+    exit_ = min(max(exit_, entry + 1 if K > 1 else entry), K - 1 if last is None else last)
+    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     while True:
-        budget = limit - est[entry] - est[entry:] - (chain_t[entry:] - chain_t[entry])
-        over = np.flatnonzero(budget < 0)
-        exit_ = entry + (int(over[0]) - 1 if len(over) else len(budget) - 1)
-        exit_ = min(max(exit_, entry + 1 if K > 1 else entry), K - 1)
-        while True:
-            photo = iphoto.copy()
-            if sortie > 0:
-                photo[entry] = False  # taken at the end of the previous sortie
-            p, n, kind, ph = _sortie_points(entry, exit_, ip, in_, photo, home=home, surface=surface, cfg=cfg,
-                                            ground_z=ground_z, uav=uav, offset=sum(len(x[0]) for x in pieces),
-                                            cache=cache)
-            t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
-            count = 0
-            if max_items is not None and item_count is not None:
-                count = int(item_count(Mission(uav=uav, p=p, n=n, kind=kind, sortie=np.zeros(len(p), dtype=int),
-                                               photo=ph, t=t, hold=hold, speed=speed, v_junction=v_j, home=home,
-                                               ground_z=ground_z, a_max=cfg.a_max)))
-            fits = max_items is None or count <= max_items
-            if (t[-1] <= limit and fits) or exit_ <= entry + 1:
-                break
-            if not fits:  # items grow about linearly with the inspection waypoints
-                exit_ = max(entry + 1, min(exit_ - 1, entry + int((exit_ - entry) * max_items / count * 0.97)))
-            else:
-                exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
-        if max_items is not None and count > max_items:
-            raise MissionError(uav, sum(len(x[0]) for x in pieces), "waypoint_count",
-                               f"even a sortie to the next inspection waypoint needs {count} items, more than "
-                               f"the format's limit of {max_items}")
-        if t[-1] > limit:
-            raise MissionError(uav, sum(len(x[0]) for x in pieces), "battery",
-                               f"a sortie to inspection waypoint {exit_} and back needs {t[-1]:.0f} s, more than "
-                               f"max_sortie_time = {limit:.0f} s")
-        src = np.concatenate([[-1] * int(np.sum(kind < INSPECT)), source[entry:exit_ + 1],
-                              [-1] * int(np.sum(kind > INSPECT))])
-        pieces.append((p, n, kind, ph, t, v_j, speed, hold, src))
-        if exit_ >= K - 1:
+        pc = _piece(r, entry, exit_, sortie, offset, **ctx)
+        fits = max_items is None or pc.count <= max_items
+        if (pc.t[-1] <= limit and fits) or exit_ <= entry + 1:
             break
-        entry = exit_
+        if not fits:  # items grow about linearly with the inspection waypoints
+            exit_ = max(entry + 1, min(exit_ - 1, entry + int((exit_ - entry) * max_items / pc.count * 0.97)))
+        else:
+            exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
+    if max_items is not None and pc.count > max_items:
+        raise MissionError(r.uav, offset, "waypoint_count",
+                           f"even a sortie to the next inspection waypoint needs {pc.count} items, more than "
+                           f"the format's limit of {max_items}")
+    if pc.t[-1] > limit:
+        raise MissionError(r.uav, offset, "battery",
+                           f"a sortie to inspection waypoint {exit_} and back needs {pc.t[-1]:.0f} s, more than "
+                           f"max_sortie_time = {limit:.0f} s")
+    return pc
+
+
+def _own_sorties(r: _Route, **ctx) -> list[tuple[float, _Piece]]:
+    """Sorties of one UAV on its own: ``[(start time, piece)]``, turnaround between them."""
+    cfg = ctx["cfg"]
+    out, entry, clock = [], 0, 0.0
+    while True:
+        pc = _fit(r, entry, len(out), sum(len(x.p) for _, x in out), **ctx)
+        out.append((clock, pc))
+        clock += pc.t[-1] + cfg.sortie_turnaround
+        if pc.exit >= len(r) - 1:
+            return out
+        entry = pc.exit
+
+
+def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
+    """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
+    time, all take off together after the turnaround, and within a sortie no UAV runs ahead
+    of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over."""
+    cfg = ctx["cfg"]
+    entries = {r.uav: 0 for r in routes}
+    active = [r for r in routes]
+    done: dict[int, list] = {r.uav: [] for r in routes}
+    clock, sortie = 0.0, 0
+    while active:
+        offsets = {r.uav: sum(len(x.p) for _, x in done[r.uav]) for r in active}
+        own = {r.uav: _fit(r, entries[r.uav], sortie, offsets[r.uav], **ctx) for r in active}
+        cut = min((r.sim[own[r.uav].exit] for r in active if own[r.uav].exit < len(r) - 1), default=np.inf)
+        pieces = {}
+        for r in active:
+            pc = own[r.uav]
+            if np.isfinite(cut) and r.sim[pc.exit] > cut:
+                exit_ = max(entries[r.uav] + 1, int(np.searchsorted(r.sim, cut, side="right")) - 1)
+                pc = _piece(r, entries[r.uav], min(exit_, pc.exit), sortie, offsets[r.uav], **ctx)
+            pieces[r.uav] = pc
+        synced = _synchronise([pieces[r.uav] for r in active], cfg)
+        if max(pc.t[-1] for pc in synced) <= cfg.max_sortie_time + 1e-6:
+            pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
+        for r in active:
+            done[r.uav].append((clock, pieces[r.uav]))
+        clock += max(pc.t[-1] for pc in pieces.values()) + cfg.sortie_turnaround
+        entries = {r.uav: pieces[r.uav].exit for r in active}
+        active = [r for r in active if pieces[r.uav].exit < len(r) - 1]
         sortie += 1
-    # Concatenate on one clock: each sortie starts after the previous landing + turnaround.
-    out = {k: [] for k in ("p", "n", "kind", "sortie", "photo", "t", "hold", "speed", "v_junction", "source")}
-    clock = 0.0
-    for s, (p, n, kind, ph, t, v_j, speed, hold, src) in enumerate(pieces):
-        if s > 0:
-            clock += cfg.sortie_turnaround
-        out["p"].append(p)
-        out["n"].append(n)
-        out["kind"].append(kind)
-        out["sortie"].append(np.full(len(p), s))
-        out["photo"].append(ph)
-        out["t"].append(t + clock)
-        out["hold"].append(hold)
-        out["speed"].append(speed)
-        out["v_junction"].append(v_j)
-        out["source"].append(src)
-        clock += t[-1]
-    arr = {k: np.concatenate(v) for k, v in out.items()}
-    source_idx = arr.pop("source")
-    return Mission(uav=uav, home=home, ground_z=ground_z, a_max=cfg.a_max, extra={"source_sample": source_idx},
-                   **arr)
+    return [_assemble(r, done[r.uav], cfg) for r in routes]
+
+
+def _synchronise(pieces: list[_Piece], cfg, tol: float = 0.05, iterations: int = 12) -> list[_Piece]:
+    """Copies of one fleet sortie's pieces with waits added so that no UAV reaches a waypoint
+    of simulated time ``s`` before any other UAV reaches its own waypoint of time ``s`` (the
+    slowest UAV sets the pace). Waits go on the waypoint before, the UAV hovering there."""
+    pieces = [dataclasses.replace(pc, sync_hold=np.zeros(len(pc.t))) for pc in pieces]
+    for _ in range(iterations):
+        curves = []
+        for pc in pieces:
+            m = np.isfinite(pc.sim)
+            curves.append((pc.sim[m], pc.t[m]))
+        changed = False
+        for i, pc in enumerate(pieces):
+            idx = np.flatnonzero(np.isfinite(pc.sim))
+            if len(idx) == 0:
+                continue
+            target = np.full(len(idx), -np.inf)
+            for s, t in curves:
+                if len(s):
+                    inside = (pc.sim[idx] >= s[0]) & (pc.sim[idx] <= s[-1])
+                    target = np.where(inside, np.maximum(target, np.interp(pc.sim[idx], s, t)), target)
+            need = target - pc.t[idx]
+            if need.max() <= tol:
+                continue
+            # Delays accumulate along the sortie: each wait also postpones what follows.
+            extra = np.zeros(len(pc.t))
+            shift = np.maximum.accumulate(np.maximum(need, 0.0))
+            inc = np.diff(np.concatenate([[0.0], shift]))
+            extra[idx - 1] = np.where(inc > tol, inc, 0.0)
+            if not extra.any():
+                continue
+            sync_hold = pc.sync_hold + extra
+            t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=sync_hold)
+            pieces[i] = dataclasses.replace(pc, t=t, v_j=v_j, speed=speed, hold=hold, sync_hold=sync_hold)
+            changed = True
+        if not changed:
+            break
+    return pieces
+
+
+def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
+    """One UAV's mission from its sorties ``[(start time, piece)]`` on the mission clock."""
+    cat = lambda name: np.concatenate([getattr(pc, name) for _, pc in sorties])  # noqa: E731
+    return Mission(uav=r.uav, p=cat("p"), n=cat("n"), kind=cat("kind"),
+                   sortie=np.concatenate([np.full(len(pc.p), k) for k, (_, pc) in enumerate(sorties)]),
+                   photo=cat("photo"), t=np.concatenate([pc.t + start for start, pc in sorties]), hold=cat("hold"),
+                   speed=cat("speed"), v_junction=cat("v_j"), home=r.home, ground_z=r.home[2], a_max=cfg.a_max,
+                   extra={"source_sample": cat("source"), "sim_time": cat("sim")})
 
 
 # --------------------------------------------------------------------------------------
@@ -1080,7 +1211,7 @@ def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
             pi, ai, ki = states[i]
             pj, aj, kj = states[j]
             dist = np.linalg.norm(pi - pj, axis=1)
-            bad = np.flatnonzero((dist < cfg.min_separation - 1e-9) & (ai | aj))
+            bad = np.flatnonzero((dist < cfg.min_separation - cfg.separation_tolerance) & (ai | aj))
             if len(bad):
                 g = bad[0]
                 m = missions[i] if ai[g] else missions[j]

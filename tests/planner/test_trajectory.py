@@ -234,6 +234,44 @@ def test_battery_limit_splits_into_sorties_that_each_fit(surface):
     assert err.value.rule == "battery" and err.value.uav == 0
 
 
+def _wobbly(phase, z):
+    """A circling UAV whose camera also nods +-20 deg every second: many more waypoints
+    and slower legs in the mission than in the simulation."""
+    tr = circling_trajectory(phase=phase, z=z)
+    nod = np.radians(20) * np.sin(2 * np.pi * tr.t)
+    n = tr.n * np.cos(nod)[:, None]
+    n[:, 2] = np.sin(nod)
+    return AgentTrajectory(t=tr.t, p=tr.p, n=n, mode=tr.mode, contributing=tr.contributing)
+
+
+def test_fleet_is_synchronised_on_the_plan_clock(surface):
+    trajs = [circling_trajectory(phase=0.0, z=3.0), _wobbly(np.pi, 5.0)]
+    free, _ = _build(trajs, surface, synchronise=False)
+    assert free[1].duration > free[0].duration + 5  # the nodding UAV is much slower on its own
+    synced, cfg = _build(trajs, surface)
+    validate_missions(synced, surface, cfg)
+    for a, b in ((0, 1), (1, 0)):
+        ma, mb = synced[a], synced[b]
+        ia, ib = (np.flatnonzero(np.isfinite(m.extra["sim_time"])) for m in (ma, mb))
+        sa, sb = ma.extra["sim_time"][ia], mb.extra["sim_time"][ib]
+        inside = (sa >= sb[0]) & (sa <= sb[-1])
+        # Nobody reaches a point of the plan's schedule before the other got there.
+        assert np.all(ma.t[ia][inside] >= np.interp(sa[inside], sb, mb.t[ib]) - 0.2)
+    assert abs(synced[0].duration - synced[1].duration) < 3
+    assert synced[0].duration > free[0].duration + 5  # the fast one waited
+
+
+def test_fleet_sorties_start_together(surface):
+    trajs = [circling_trajectory(phase=0.0, z=3.0, turns=1.5), _wobbly(np.pi, 5.0)]
+    missions, cfg = _build(trajs, surface, max_sortie_time=60.0, sortie_turnaround=100.0)
+    validate_missions(missions, surface, cfg)
+    assert min(m.n_sorties for m in missions) >= 2
+    for s in range(min(m.n_sorties for m in missions)):
+        starts = [m.t[m.sortie_slice(s).start] for m in missions]
+        assert max(starts) - min(starts) < 1e-9
+        assert all(t <= 60.0 + 1e-6 for m in missions for t in m.sortie_times())
+
+
 # ------------------------------------------------------------------------------ safety rules
 
 
