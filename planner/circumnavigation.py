@@ -58,10 +58,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Literal
 
 import numpy as np
-from scipy.linalg import expm
 from scipy.optimize import brentq
-from scipy.spatial import cKDTree
 
+from planner.formation import decay_constant
 from planner.packet_repository import PacketRepository
 from planner.scenario import (AgentTrajectory, MODE_NAMES, PlanResult, ScenarioError, check,
                               config_from_dict)
@@ -273,9 +272,8 @@ def _ring_bound_terms(n: int, kappa: float) -> tuple[float, float, float]:
     R = B_T.T @ L @ B_T @ np.linalg.inv(B_T.T @ B_T)
     S = B_T.T @ L
     lam = float(np.min(np.linalg.eigvals(R).real))
-    ts = np.linspace(0.0, 12.0 / (kappa * lam), 400)
-    c_R = max(float(np.linalg.norm(expm(-kappa * R * t), 2) * math.exp(kappa * lam * t)) for t in ts)
-    return lam, max(c_R, 1.0), float(np.linalg.norm(S, 2))
+    c_R = decay_constant(-kappa * R, kappa * lam)
+    return lam, c_R, float(np.linalg.norm(S, 2))
 
 
 def _exp_integral(rate: float, a: float, b: float) -> float:

@@ -41,6 +41,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 from scipy.linalg import expm
 
 from planner.packet_repository import PacketRepository
@@ -54,6 +55,7 @@ __all__ = [
     "seed_disturbance",
     "simulate_formation",
     "practical_radius",
+    "decay_constant",
 ]
 
 
@@ -213,13 +215,13 @@ def seed_disturbance(t: np.ndarray, n_agents: int, cfg: FormationConfig) -> np.n
 
 def _cumtrapz(f: np.ndarray, dt: float) -> np.ndarray:
     """Running trapezoidal integral along axis 0 starting at 0."""
-    out = np.zeros_like(f)
-    out[1:] = np.cumsum(0.5 * dt * (f[1:] + f[:-1]), axis=0)
-    return out
+    return cumulative_trapezoid(f, dx=dt, axis=0, initial=0.0)
 
 
-def _decay_constant(F: np.ndarray, lam: float) -> float:
-    """``c`` with ``||exp(F t)|| <= c exp(-lam t)`` for t >= 0 (sampled sup, + 1 %)."""
+def decay_constant(F: np.ndarray, lam: float) -> float:
+    """``c`` with ``||exp(F t)|| <= c exp(-lam t)`` for t >= 0 (sampled sup, + 1 %).
+
+    ``F: (n, n)`` Hurwitz with spectral abscissa ``-lam`` (not defective there)."""
     ts = np.linspace(0.0, 30.0 / lam, 600)
     c = max(float(np.linalg.norm(expm(F * t), 2)) * math.exp(lam * t) for t in ts)
     return 1.01 * max(c, 1.0)
@@ -230,7 +232,7 @@ def practical_radius(cfg: FormationConfig, graph: FormationGraph, *, with_c_F: b
     delta_inf) / lambda`` (times c_F if ``with_c_F``)."""
     F, lam = _error_matrix(cfg, graph)
     eps = math.sqrt(graph.n_agents) * np.linalg.norm(graph.B_T) * (cfg.varsigma_inf + cfg.delta_inf) / lam
-    return eps * (_decay_constant(F, lam) if with_c_F else 1.0)
+    return eps * (decay_constant(F, lam) if with_c_F else 1.0)
 
 
 def _error_matrix(cfg: FormationConfig, graph: FormationGraph) -> tuple[np.ndarray, float]:
@@ -265,7 +267,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
         raise ValueError(f"p0, v0: must be ({N}, 2), got {p0.shape} and {v0.shape}")
     kp, kv = cfg.kp, cfg.kv
     F, lam = _error_matrix(cfg, graph)
-    c_F = _decay_constant(F, lam)
+    c_F = decay_constant(F, lam)
     norm_BT = float(np.linalg.norm(graph.B_T))
     beta = math.hypot(kp, kv) * np.linalg.norm(graph.W_eff, axis=1)           # (N,) eq. 4.14a
     in_weight = graph.w.sum(axis=1)                                           # sum_{j in N_i} w_ij
