@@ -96,7 +96,7 @@ def test_four_agent_processes_with_own_clocks_complete_the_thesis_ch7_scenario(r
 
 
 def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, scenario_path, loaded, tmp_path):
-    """Agent 0 is killed (SIGKILL) right after its first access. Its coverage since then
+    """Agent 0 is killed (SIGKILL) soon after its first access. Its coverage since then
     never reaches the repository; the landmarks it left unfinished stay > 0 in the cloud
     until the survivors cover them; the mission still completes, agent 0 reported lost."""
     mission = f"k-{uuid.uuid4().hex[:8]}"
@@ -106,7 +106,9 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     procs = [_spawn(redis_url, mission, scenario_path, i, speedups[i], delays[i], tmp_path) for i in range(4)]
     try:
         deadline = time.monotonic() + 60
-        while obs.agents[0].cloud_accesses == 0 and time.monotonic() < deadline:
+        # After its first access, and once it has seen something the cloud does not know yet.
+        while ((obs.agents[0].cloud_accesses == 0 or obs.agents[0].coverage_since_access <= 0)
+               and time.monotonic() < deadline):
             obs.poll(block_ms=50)
         procs[0].send_signal(signal.SIGKILL)
         procs[0].wait(10)
