@@ -524,16 +524,27 @@ def test_cli_plan_runs_a_scenario_and_rejects_bad_input(tmp_path):
 
     data = json.loads((SCENARIOS / "thesis_ch6_experiment.json").read_text())
     data["structure"]["path"] = str(SCENARIOS.parent / "thesis_cylinder_experiment.stl")
-    for bad, field in [({"dt": -1.0}, "coverage.dt"), ({"speed": 1}, "coverage.speed"),
-                       ({"initial_assignment": "random"}, "coverage.initial_assignment")]:
-        data["coverage"] = bad
-        path = tmp_path / "bad.json"
-        path.write_text(json.dumps(data))
-        done = subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(path), "--out", str(tmp_path / "x")],
-                              capture_output=True, text=True, cwd=REPO, timeout=120)
-        assert done.returncode != 0
-        lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and field in lines[0] and "Traceback" not in done.stderr
+    data["coverage"] = {"dt": -1.0}
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    done = subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(path), "--out", str(tmp_path / "x")],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert done.returncode != 0
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "coverage.dt" in lines[0] and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("bad, field", [({"speed": 1}, "coverage.speed"),
+                                        ({"initial_assignment": "random"}, "coverage.initial_assignment"),
+                                        ({"initial_assignment": "single", "initial_agent": 5}, "coverage.initial_agent"),
+                                        ({"eps_t": 0}, "coverage.eps_t")])
+def test_bad_coverage_sections_name_the_field(bad, field):
+    data = json.loads((SCENARIOS / "thesis_ch6_experiment.json").read_text())
+    data["structure"]["path"] = str(SCENARIOS.parent / "thesis_cylinder_experiment.stl")
+    data["coverage"] = bad
+    data["landmarks"] = {"count": 20}
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
+        run_plan(load_scenario(data))
 
 
 def test_progress_events_and_cancellation():
