@@ -17,8 +17,9 @@ Prints
    per-agent, per-landmark loop of ``bench/inspection_reference.py`` on the same problem
    (ellipsoid model, no structure), a fixed number of steps (target >= 50x).
 
-The machine is shared: every section prints ``os.getloadavg()``; figures measured under
-load are inflated accordingly.
+The machine is shared: every section prints ``os.getloadavg()``, and the end-to-end runs
+also their CPU time (closer to the idle wall time when other processes compete); figures
+measured under load are inflated accordingly.
 """
 
 from __future__ import annotations
@@ -67,13 +68,14 @@ def _reference_module():
 
 def bench_thesis(repeats: int = 3) -> None:
     scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
-    best, result = np.inf, None
+    best, best_cpu, result = np.inf, np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = run_plan(scenario)
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
     acc = [a["cloud_accesses"] for a in result.agents]
-    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s (best of {repeats}; target <= 0.5 s); "
+    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; target <= 0.5 s); "
           f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
           f"{load()}", flush=True)
 
@@ -86,11 +88,11 @@ def bench_turbine(count: int = 20000) -> None:
     data = copy.deepcopy(data)
     data["landmarks"]["count"] = count
     scenario = load_scenario(data, base_dir=str(SCENARIOS))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = run_plan(scenario)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     clear = min(a["min_clearance_m"] for a in result.agents)
-    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s "
+    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, CPU {cpu:.1f} s "
           f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
           f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
           f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
