@@ -12,9 +12,17 @@ that and refuses to hand out anything unsafe:
   camera axis within a direction tolerance (Douglas-Peucker on the combined error,
   processed level by level so that each level is one vectorised pass), never shortening
   the clearance to the structure;
+- :func:`smooth_directions` -- a short moving average of the camera axes first, so that
+  turn-rate chatter of the simulated controllers does not become one waypoint per step;
 - :func:`time_parametrise` -- arrival times under the speed, acceleration and yaw-rate
-  limits (trapezoidal speed profile per leg, junction speeds limited by the turn angle);
-- :func:`build_missions` -- complete missions with photo triggers and battery sorties;
+  limits (trapezoidal speed profile per leg, junction speeds limited by the turn angle,
+  never slower than ``speed_min``: a long turn finishes hovering at the waypoint);
+- :func:`build_missions` -- complete missions with photo triggers and battery sorties
+  (also cut to a format's item cap); transits fly straight when that keeps the clearance,
+  else up-over-down (each UAV on its own altitude layer), else around the structure on the
+  free-space roadmap (:mod:`planner.roadmap`); by default the fleet keeps the plan's clock
+  (sorties cut at the same simulated time, UAVs ahead of the schedule hover) so that the
+  separations of the plan carry over to the re-timed missions;
 - :func:`validate_missions` -- the safety rules (clearance along every segment, separation
   between UAVs over time, altitude band, geofence, leg length, speed range, gimbal range,
   sortie time, per-format item caps). A violation raises :class:`MissionError` naming the

@@ -187,6 +187,21 @@ def test_plan_files_pass_the_strict_qgc_rules(plan, firmware):
         assert b"NaN" not in content and (firmware != "px4" or b"null" in content)
 
 
+def test_plan_carries_the_geofence_polygon(plan):
+    import dataclasses
+
+    fence = [(-30.0, -30.0), (30.0, -30.0), (30.0, 30.0), (-30.0, 30.0)]
+    cfg = dataclasses.replace(plan["config"], geofence=fence, geofence_ceiling=50.0)
+    files = render_missions(plan["missions"], "plan", geo=plan["geo"], config=cfg, surface=plan["surface"])
+    for content in files.values():
+        doc = check_plan(content)
+        (poly,) = doc["geoFence"]["polygons"]
+        assert poly["inclusion"] is True
+        lat, lon, _ = pymap3d.enu2geodetic(np.array([v[0] for v in fence]), np.array([v[1] for v in fence]),
+                                           np.zeros(4), *HOME_LLA)
+        np.testing.assert_allclose(np.array(poly["polygon"]), np.column_stack([lat, lon]), atol=DEG_TOL)
+
+
 def test_strict_qgc_checker_rejects_what_qgc_rejects(plan):
     content = next(iter(_render(plan, "plan").values()))
     good = json.loads(content)
