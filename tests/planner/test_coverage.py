@@ -451,7 +451,9 @@ def test_cylinder_scenario_converges_without_collisions(scenario_results):
     assert r.extra["converged"] and r.extra["voronoi_residuals"]["misassigned"] == 0
     assert r.min_separation_m >= sc.vehicle.min_separation
     assert min(a["min_clearance_m"] for a in r.agents) >= sc.vehicle.min_clearance
-    assert r.extra["min_landmark_distance_m"] > 0
+    # The landmark bodies (B_i = all landmarks) were engaged on the way and kept it off.
+    rho = sc.section("coverage")["landmark_barrier_radius"]
+    assert sc.vehicle.min_clearance < r.extra["min_landmark_distance_m"] < rho
     g = np.asarray(r.history["gamma"])
     assert np.all(np.diff(g) >= -1e-9 * np.abs(g[1:]))
     assert r.extra["max_flow_drop_relative"] <= 1e-9
