@@ -65,7 +65,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="print a structure report (kind, counts, bounds, area, warnings)")
-    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF), point cloud (PLY, PCD, XYZ, PTS) "
+    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF), point cloud (PLY, PCD, XYZ, PTS, LAS) "
                                 "or a demo structure id (e.g. wind_turbine)")
     _add_structure_options(p)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
