@@ -98,13 +98,16 @@ class Roadmap:
 
     # ------------------------------------------------------------------ queries
 
-    def segments_clear(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def segments_clear(self, a: np.ndarray, b: np.ndarray, *, fine: bool = False) -> np.ndarray:
         """``(S,) bool``: segment ``a[k] -> b[k]`` keeps ``clearance`` from the surface
-        (and stays above the floor). ``a`` may broadcast as ``(1, 3)``."""
+        (and stays above the floor). ``a`` may broadcast as ``(1, 3)``. ``fine``: sample
+        4x more densely (the check is conservative by about half a step, which matters
+        for end points that sit just outside the clearance, e.g. in a narrow gap)."""
         a = np.atleast_2d(np.asarray(a, dtype=np.float64))
         b = np.atleast_2d(np.asarray(b, dtype=np.float64))
         a, b = np.broadcast_arrays(a, b)
-        ok = self.surface.segment_min_distance(a, b, step=self._check_step()) >= self.clearance - 1e-9
+        step = self._check_step() / (4.0 if fine else 1.0)
+        ok = self.surface.segment_min_distance(a, b, step=step) >= self.clearance - 1e-9
         if self.floor is not None:
             ok &= (a[:, 2] >= self.floor - 1e-9) & (b[:, 2] >= self.floor - 1e-9)
         return ok
@@ -119,7 +122,7 @@ class Roadmap:
         """
         a = np.asarray(a, dtype=np.float64).reshape(3)
         b = np.asarray(b, dtype=np.float64).reshape(3)
-        if self.segments_clear(a[None], b[None])[0]:
+        if self.segments_clear(a[None], b[None], fine=True)[0]:
             return np.stack([a, b])
         K = len(self.nodes)
         tree = cKDTree(self.nodes)
@@ -131,7 +134,7 @@ class Roadmap:
                 dist, idx = tree.query(end, k=kk)
                 idx = np.atleast_1d(idx)
                 dist = np.atleast_1d(dist)
-                ok = self.segments_clear(end[None], self.nodes[idx])
+                ok = self.segments_clear(end[None], self.nodes[idx], fine=True)
                 if ok.any() or kk == K:
                     break
             if not ok.any():
