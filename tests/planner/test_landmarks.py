@@ -238,6 +238,13 @@ def test_area_weights_sum_to_surface_area():
     lm = sample_landmarks(s, count=400, seed=0)
     assert lm.area.sum() == pytest.approx(s.area, rel=1e-9)
     assert (lm.area > 0).all()
+    # A cloud only gives an estimate (nearest-neighbour discs): within 10 % on the sphere.
+    pts, _ = trimesh.sample.sample_surface_even(_sphere(), 6000, seed=0)
+    cl = sample_landmarks(_cloud(pts), count=400, seed=0)
+    assert cl.area.sum() == pytest.approx(s.area, rel=0.1)
+    # Filters keep the area of what they keep: the upper half of the sphere.
+    upper = sample_landmarks(s, count=200, seed=0, height_band=(0.0, 3.0))
+    assert upper.area.sum() == pytest.approx(s.area / 2, rel=0.05)
 
 
 # ------------------------------------------------------------------------------ filters
