@@ -8,9 +8,10 @@ For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
 1. the vectorised planner (:func:`planner.coverage.simulate`) over the scenario's whole
    horizon, without stopping at convergence: wall time per simulated second;
 2. the reference over the first ``--reference-s`` simulated seconds (it is slow): wall
-   time per simulated second and the speed-up (ratio of the two per-second figures), plus
-   a check that both implementations computed the same thing over that interval (largest
-   relative difference of the Gamma history, same partition, same communications);
+   time per simulated second and the speed-up, both over the vectorised whole-run figure
+   and over the vectorised run of the same interval (set-up included), plus a check that
+   both implementations computed the same thing over that interval (largest relative
+   difference of the Gamma history, same partition, same communications);
 3. scaling with the number of landmarks: the same on the planar room with ``--grids``
    finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; vectorised
    over ``--grid-vectorised-s``). The vectorised
@@ -74,7 +75,7 @@ def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: 
     sim_s = float(run.t[-1])
 
     short = CoverageConfig(**{**config_to_dict(full), "t_final": reference_s, "record_every_s": full.dt})
-    vec, _ = _vectorised(problem, scenario, short, model)
+    vec, vec_wall = _vectorised(problem, scenario, short, model)
     t0 = time.perf_counter()
     ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, short,
                              vehicle=scenario.vehicle, surface=problem.surface)
@@ -88,6 +89,7 @@ def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: 
         "wall_per_sim_s": wall / sim_s, "max_flow_drop_relative": run.max_flow_drop, "converged": run.converged,
         "communications": len(run.communications), "reference_sim_s": reference_s,
         "ref_wall_per_sim_s": ref_wall / reference_s, "speedup": (ref_wall / reference_s) / (wall / sim_s),
+        "vec_short_wall_per_sim_s": vec_wall / reference_s, "speedup_same_interval": ref_wall / vec_wall,
         "gamma_rel_diff": float(rel), "same_partition": bool(np.array_equal(vec.owner, ref["owner"])),
         "same_communications": same_comms, "short_communications": len(vec.communications),
     }
@@ -116,7 +118,10 @@ def main(argv=None) -> int:
               f"{r['wall_s']:.2f} s wall -> {1e3 * r['wall_per_sim_s']:.1f} ms per simulated s "
               f"(Voronoi reached: {r['converged']}, largest flow drop of Gamma {r['max_flow_drop_relative']:.1e} rel.)")
         print(f"  per-landmark loops: first {r['reference_sim_s']:g} simulated s -> "
-              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms per simulated s -> speed-up {r['speedup']:.0f}x")
+              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms per simulated s -> speed-up {r['speedup']:.0f}x over the "
+              f"vectorised whole-run figure, {r['speedup_same_interval']:.0f}x over the same "
+              f"{r['reference_sim_s']:g} s ({1e3 * r['vec_short_wall_per_sim_s']:.1f} ms per simulated s, "
+              "set-up included)")
         print(f"  same result over those {r['reference_sim_s']:g} s ({r['short_communications']} communications): "
               f"Gamma history max rel. diff {r['gamma_rel_diff']:.1e}, partition "
               f"{'equal' if r['same_partition'] else 'DIFFERENT'}, communications "

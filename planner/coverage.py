@@ -788,6 +788,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     min_sep = bars.min_pair_distance
     min_surf = math.inf
     converged_at = None
+    handed_over = False
     stopped = False
     k = 0
     t = 0.0
@@ -820,18 +821,23 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
                     pending_events.append(event)
                     if len(moved):
                         handovers.append({**event, "gain": gain})
-                        changed = True
+                        changed = handed_over = True
                 if changed:
                     asc = objective.ascent(p, n, owner, bars)
                     v, ndot = _controls(asc, config, vehicle, bars.step_room, dt)
         step_after[k] = asc.gamma
         if k % record_every == 0:
             record()
-            # The partition test needs the full perception: only when the gradients pass.
             grads_ok = (float(np.max(_rownorm(asc.grad_p) / np.maximum(asc.perceived, 1))) <= config.tol_grad_position
                         and float(np.max(_rownorm(asc.grad_n) / np.maximum(asc.perceived, 1)))
                         <= config.tol_grad_orientation)
-            done = grads_ok and _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
+            # The partition test needs the full perception: only when the gradients pass,
+            # and once passed again only at progress ticks (a handover since resets it).
+            if grads_ok and (converged_at is None or handed_over or k % progress_every == 0):
+                done = _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
+            else:
+                done = grads_ok and converged_at is not None
+            handed_over = False
             converged_at = (t if converged_at is None else converged_at) if done else None
             if done and config.stop_when_converged:
                 break
