@@ -63,9 +63,9 @@ def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad
     Returns ``g (...)`` and, with ``grad``, ``dg_dw (3, ...)`` (``u`` held fixed) and the
     explicit derivative with respect to ``u``, ``dg_du (3, ...)``.
     """
-    sq = (w * w).sum(axis=0)
+    sq = np.einsum("i...,i...->...", w, w)
     r = np.sqrt(sq)
-    uw = (w * u).sum(axis=0)
+    uw = np.einsum("i...,i...->...", w, u) if u.shape == w.shape else (w * u).sum(axis=0)
     g = alpha * sq + beta * r * uw
     if not grad:
         return g, None, None
