@@ -192,12 +192,10 @@ def wind_turbine() -> trimesh.Trimesh:
 
 def stadium_column(half_length: float, radius: float, z0: float, z1: float, n_arc: int = 24) -> trimesh.Trimesh:
     """Oblong column: two semicircular ends joined by flat faces (long axis along y)."""
-    a = np.linspace(-np.pi / 2, np.pi / 2, n_arc + 1)
-    end1 = np.c_[radius * np.cos(a), half_length + radius * np.sin(a)]  # +y end
-    end2 = -end1
-    ring = np.concatenate([end1, end2])[::-1]  # counter-clockwise seen from +z
-    ang = np.arctan2(ring[:, 1], ring[:, 0])
-    ring = ring[np.argsort(ang, kind="stable")]
+    a = np.linspace(0.0, np.pi, n_arc + 1)
+    end1 = np.c_[radius * np.cos(a), half_length + radius * np.sin(a)]  # +y end, from +x to -x
+    end2 = -end1  # -y end, from -x back to +x
+    ring = np.concatenate([end1, end2])  # a convex loop, counter-clockwise seen from +z
     bottom = np.c_[ring, np.full(len(ring), z0)]
     top = np.c_[ring, np.full(len(ring), z1)]
     return loft([bottom, top])

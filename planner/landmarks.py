@@ -573,8 +573,9 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
             in_ = (plus == 2) & (minus == 1)
             n[chunk[in_]] *= -1
             decided[chunk[out_ | in_]] = True
+    open_sheet = np.zeros(len(p), dtype=bool)
     if not decided.all():
-        decided = _orient_by_rays(p, n, decided, spacing=float(spacing))
+        decided, open_sheet = _orient_by_rays(p, n, decided, spacing=float(spacing))
     rest = np.flatnonzero(~decided)
     if len(rest):
         tree = cKDTree(p)
@@ -584,22 +585,27 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
         side = np.einsum("ij,ij->i", p[rest] - centroid, n[rest])
         spread = np.linalg.norm(p[nb] - centroid[:, None], axis=2).mean(axis=1)
         clear = np.abs(side) > 0.02 * spread
-        flip = np.where(clear, side < 0, n[rest, 2] < 0)
+        # Free on both sides and mostly horizontal: a sheet (terrain, roof, the thesis'
+        # sinusoid) whose convex side changes along it; it faces the sky.
+        sheet = open_sheet[rest] & (np.abs(n[rest, 2]) > 0.5)
+        flip = np.where(clear & ~sheet, side < 0, n[rest, 2] < 0)
         n[rest[flip]] *= -1
     return n
 
 
 def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacing: float,
-                    max_steps: int = 60) -> np.ndarray:
+                    max_steps: int = 60) -> tuple[np.ndarray, np.ndarray]:
     """Orient the undecided normals of ``p: (P, 3)`` by looking along them: a ray marched
     from the point (points act as balls of radius 1.5 ``spacing``) reaches the far face of its
     own part soon when it goes inward and escapes, or meets something farther away, when it
-    goes outward. Flips ``n (P, 3)`` in place; returns the new ``decided (P,)`` mask.
-    Faces closer together than half the spacing stay undecided."""
+    goes outward. Flips ``n (P, 3)`` in place; returns the new ``decided (P,)`` mask and
+    ``open (P,)``: undecided points whose rays escaped both ways (sheets, and faces closer
+    together than half the spacing)."""
     decided = decided.copy()
+    both_open = np.zeros(len(p), dtype=bool)
     rest = np.flatnonzero(~decided)
     if not len(rest):
-        return decided
+        return decided, both_open
     tree = cKDTree(p)
     rho = 1.5 * float(spacing)  # Poisson-like samples leave gaps up to ~spacing
     steps = np.arange(1.5, 1.5 + 0.5 * max_steps, 0.5) * rho
@@ -622,7 +628,8 @@ def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacin
     in_ = np.isfinite(first[1.0]) & (first[1.0] * 2.0 <= first[-1.0])
     n[rest[in_]] *= -1
     decided[rest[out_ | in_]] = True
-    return decided
+    both_open[rest[~np.isfinite(first[1.0]) & ~np.isfinite(first[-1.0])]] = True
+    return decided, both_open
 
 
 def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:

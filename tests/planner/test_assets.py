@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
+import open3d as o3d
 import pytest
 
 from planner.assets import ASSETS_DIR, DEMO_STRUCTURES, find_structure, list_demo_structures
@@ -75,6 +76,38 @@ def test_industrial_structures():
     tower = load_structure(find_structure("lattice_tower"))
     assert 33.0 <= tower.bounds[1, 2] <= 35.0
     assert len(tower.trimesh().split(only_watertight=False)) > 100  # many members
+
+
+@pytest.mark.parametrize("structure_id", ["wind_turbine", "bridge_pier", "lattice_tower",
+                                          "thesis_cylinder_experiment"])
+def test_composite_parts_are_sound(structure_id):
+    """Every part is closed and wound outwards, and a step of 5 mm along any landmark's
+    normal leaves every part (no faces inside a part, e.g. a self-intersecting section)."""
+    s = load_structure(find_structure(structure_id))
+    parts = s.trimesh().split(only_watertight=False)
+    assert all(p.is_watertight and p.volume > 0 for p in parts)
+    if structure_id in ("bridge_pier", "lattice_tower"):
+        assert all(p.is_convex for p in parts)  # boxes, frusta, hulls and the oblong column
+    lm = sample_landmarks(s, count=500, seed=0)
+    probe = o3d.core.Tensor((lm.q + 0.005 * lm.m).astype(np.float32))
+    inside = np.zeros(len(lm), dtype=bool)
+    for part in parts:
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(np.asarray(part.vertices, np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(np.asarray(part.faces, np.int32))
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(mesh)
+        inside |= scene.compute_occupancy(probe).numpy().astype(bool)
+    assert not inside.any()
+
+
+def test_bridge_pier_column_is_oblong():
+    s = load_structure(find_structure("bridge_pier"))
+    column = [p for p in s.trimesh().split(only_watertight=False) if p.bounds[0, 2] == pytest.approx(1.2)]
+    assert len(column) == 1
+    np.testing.assert_allclose(column[0].bounds, [[-1, -3, 1.2], [1, 3, 11]], atol=1e-5)
+    # 2 m x 4 m rectangle plus two half discs of radius 1 m, 9.8 m high (24-segment arcs).
+    assert column[0].volume == pytest.approx((2 * 4 + np.pi) * 9.8, rel=2e-3)
 
 
 def test_find_structure_by_id(tmp_path):
