@@ -817,11 +817,16 @@ def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, 
     return p, n, kind, photo
 
 
-def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None):
-    """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation)."""
+def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None,
+                        stop_inspection: bool = False):
+    """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation),
+    ``stop_inspection`` stops at every inspection waypoint (so that waits added there do not
+    change the flying times)."""
     base = np.zeros(len(p)) if base_hold is None else np.asarray(base_hold, dtype=np.float64)
     hold = base.copy()
     stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
+    if stop_inspection:
+        stop |= kind == INSPECT
     t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
                                            omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min)
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
@@ -1029,43 +1034,60 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
     return [_assemble(r, done[r.uav], cfg) for r in routes]
 
 
-def _synchronise(pieces: list[_Piece], cfg, tol: float = 0.05, iterations: int = 12) -> list[_Piece]:
+def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     """Copies of one fleet sortie's pieces with waits added so that no UAV reaches a waypoint
-    of simulated time ``s`` before any other UAV reaches its own waypoint of time ``s`` (the
-    slowest UAV sets the pace). Waits go on the waypoint before, the UAV hovering there."""
-    pieces = [dataclasses.replace(pc, sync_hold=np.zeros(len(pc.t))) for pc in pieces]
-    for _ in range(iterations):
-        curves = []
-        for pc in pieces:
-            m = np.isfinite(pc.sim)
-            curves.append((pc.sim[m], pc.t[m]))
-        changed = False
-        for i, pc in enumerate(pieces):
-            idx = np.flatnonzero(np.isfinite(pc.sim))
-            if len(idx) == 0:
-                continue
-            target = np.full(len(idx), -np.inf)
-            for s, t in curves:
-                if len(s):
-                    inside = (pc.sim[idx] >= s[0]) & (pc.sim[idx] <= s[-1])
-                    target = np.where(inside, np.maximum(target, np.interp(pc.sim[idx], s, t)), target)
-            need = target - pc.t[idx]
-            if need.max() <= tol:
-                continue
-            # Delays accumulate along the sortie: each wait also postpones what follows.
-            extra = np.zeros(len(pc.t))
-            shift = np.maximum.accumulate(np.maximum(need, 0.0))
-            inc = np.diff(np.concatenate([[0.0], shift]))
-            extra[idx - 1] = np.where(inc > tol, inc, 0.0)
-            if not extra.any():
-                continue
-            sync_hold = pc.sync_hold + extra
-            t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=sync_hold)
-            pieces[i] = dataclasses.replace(pc, t=t, v_j=v_j, speed=speed, hold=hold, sync_hold=sync_hold)
-            changed = True
-        if not changed:
-            break
-    return pieces
+    of simulated time ``s`` before every other UAV has reached all its waypoints of time
+    ``<= s`` (the slowest sets the pace). One sweep over all inspection waypoints in order of
+    simulated time. A late leg is flown more slowly (as the plan flew it), and what
+    ``speed_min`` leaves over is a wait on the waypoint before. Every inspection waypoint
+    becomes a stop, so that the other legs keep their flying times."""
+    out, arrive, legs, holds, extra = [], [], [], [], []
+    for pc in pieces:
+        t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, stop_inspection=True)
+        out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
+        legs.append(t[1:] - (t[:-1] + hold[:-1]))
+        holds.append(hold)
+        extra.append(np.zeros(len(t)))
+        arrive.append(t.copy())
+    events = sorted((float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim)))
+    last = [0] * len(out)  # index up to which arrive[i] is final
+    clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
+    for _, i, k in events:
+        t = arrive[i]
+        for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
+            t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
+        earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
+        if earliest < clock:
+            _stretch_leg(out[i], k, clock - earliest, legs[i], extra[i], cfg)
+        t[k] = max(earliest, clock)
+        clock = max(clock, t[k])
+        last[i] = k
+    result = []
+    for i, pc in enumerate(out):
+        hold = holds[i] + extra[i]
+        t = np.zeros(len(pc.t))
+        t[1:] = np.cumsum(hold[:-1] + legs[i])
+        result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
+    return result
+
+
+def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> None:
+    """Make leg ``k`` (waypoint ``k-1`` to ``k``) of ``pc`` arrive ``delay`` s later: lower its
+    cruise speed (stop-to-stop trapezoid, not below ``speed_min``), wait for the rest."""
+    T = legs[k - 1] + delay
+    L = float(np.linalg.norm(pc.p[k] - pc.p[k - 1]))
+    a = cfg.a_max
+    if L > _EPS_LEG and pc.v_j[k - 1] == 0 and pc.v_j[k] == 0:
+        vc = (a * T - math.sqrt(max((a * T) ** 2 - 4 * a * L, 0.0))) / 2
+        if vc < cfg.speed_min:
+            vc = min(cfg.speed_min, math.sqrt(a * L))
+        t_fly = L / vc + vc / a
+        if t_fly <= T + 1e-9:
+            pc.speed[k] = vc
+            legs[k - 1] = t_fly
+            extra[k - 1] += T - t_fly
+            return
+    extra[k - 1] += delay
 
 
 def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":

@@ -254,9 +254,11 @@ def test_fleet_is_synchronised_on_the_plan_clock(surface):
         ma, mb = synced[a], synced[b]
         ia, ib = (np.flatnonzero(np.isfinite(m.extra["sim_time"])) for m in (ma, mb))
         sa, sb = ma.extra["sim_time"][ia], mb.extra["sim_time"][ib]
-        inside = (sa >= sb[0]) & (sa <= sb[-1])
-        # Nobody reaches a point of the plan's schedule before the other got there.
-        assert np.all(ma.t[ia][inside] >= np.interp(sa[inside], sb, mb.t[ib]) - 0.2)
+        # Nobody reaches a point of the plan's schedule before the other has reached every
+        # point of its own that comes earlier in the plan.
+        before = np.searchsorted(sb, sa - 1e-9, side="right") - 1
+        ok = before >= 0
+        assert np.all(ma.t[ia][ok] >= mb.t[ib][before[ok]] - 1e-9)
     assert abs(synced[0].duration - synced[1].duration) < 3
     assert synced[0].duration > free[0].duration + 5  # the fast one waited
 
