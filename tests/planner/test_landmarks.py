@@ -183,6 +183,16 @@ def test_wind_turbine_point_cloud_normals_outward(turbine):
     assert turbine.outward_fraction(lm) >= 0.99
 
 
+def test_open_sheet_point_cloud_faces_the_sky():
+    """The thesis' sinusoid as a scan: both sides are free, so no side is 'inside'; crests
+    and troughs alike must face up (a centroid rule would turn the troughs down)."""
+    scan = sample_landmarks(load_structure(find_structure("thesis_sinusoid")), spacing=0.05, seed=0)
+    lm = sample_landmarks(_cloud(scan.q), count=500, seed=0)
+    assert (lm.m[:, 2] > 0).mean() >= 0.99
+    trough = lm.q[:, 2] < 0.3
+    assert trough.sum() > 20 and (lm.m[trough, 2] > 0).all()
+
+
 def test_point_cloud_file_normals_are_used_and_oriented():
     pts, fid = trimesh.sample.sample_surface_even(_sphere(), 4000, seed=2)
     sphere = _sphere()
