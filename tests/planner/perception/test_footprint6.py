@@ -141,17 +141,11 @@ def test_pairwise_evaluation_matches_the_dense_diagonal(gamma):
     np.testing.assert_allclose(gpp, gp[k, k])
     np.testing.assert_allclose(gnp, gn[k, k])
     np.testing.assert_allclose(model.value_pairs(p, n, q, m), f[k, k])
-
-
-@pytest.mark.parametrize("gamma", [0.0, 1.0])
-def test_coordinates_first_pairs_match(gamma):
-    rng = np.random.default_rng(8)
-    model = Footprint6(Footprint6Config(gamma=gamma))
-    p, n, q, m = _random_setup(rng, 9, 9)
-    f, gp, gn = model.evaluate_pairs(p, n, q, m)
+    # The coordinates-first layout ((3, P) in and out) gives the same numbers.
     ft, gpt, gnt = model.evaluate_pairs(p.T.copy(), n.T.copy(), q.T.copy(), m.T.copy(), coords_first=True)
-    assert gpt.shape == (3, 9) and gnt.shape == (3, 9)
-    np.testing.assert_allclose(ft, f, rtol=1e-14)
-    np.testing.assert_allclose(gpt.T, gp, rtol=1e-14)
-    np.testing.assert_allclose(gnt.T, gn, rtol=1e-14)
-    np.testing.assert_allclose(model.value_pairs(p.T, n.T, q.T, m.T, coords_first=True), f, rtol=1e-14)
+    assert gpt.shape == (3, 6) and gnt.shape == (3, 6)
+    np.testing.assert_allclose(ft, fp, rtol=1e-14)
+    np.testing.assert_allclose(gpt.T, gpp, rtol=1e-14)
+    np.testing.assert_allclose(gnt.T, gnp, rtol=1e-14)
+    np.testing.assert_allclose(model.value_pairs(p.T, n.T, q.T, m.T, coords_first=True), fp, rtol=1e-14)
+
