@@ -35,6 +35,8 @@ __all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "
 _CANDIDATE_DENSITY = 2.8
 _YIELD = 0.50
 MAX_CANDIDATES = 6_000_000
+FINE_POINTS = 1_000_000
+"""Point clouds larger than about this are thinned before their normals are estimated."""
 DOWNWARD_NZ = -0.7
 """A normal with z component below this (within ~45 deg of straight down) faces downward."""
 
@@ -647,9 +649,10 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
     else:
         r = np.sqrt(_YIELD * area_est / (1.05 * count))
     r = max(r, base)
-    # Normals are estimated and oriented on a fine copy of the cloud (finer than the
-    # candidates, so thin parts still show two faces), once for every attempt.
-    fine_size = max(base, r / 6.0)
+    # Normals are estimated and oriented once, on the cloud itself or, for big clouds, a
+    # copy thinned to about FINE_POINTS points: thin members (lattice bars) need normals
+    # from neighbourhoods much smaller than the landmark spacing.
+    fine_size = max(base, min(r / 3.0, np.sqrt(area_est / FINE_POINTS)))
     fine, fine_n = _voxel_down(p, fine_size) if fine_size > base * 1.0001 else (p, None)
     if fine_n is None and structure.normals is not None and fine is p:
         fine_n = structure.normals
