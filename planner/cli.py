@@ -95,8 +95,9 @@ def _cmd_info(args) -> int:
     if args.json:
         print(json.dumps(report, indent=1))
     else:
+        width = max(map(len, report))
         for key, value in report.items():
-            print(f"{key:>14}: {value}")
+            print(f"{key:>{width}}: {value}")
     return 0
 
 
