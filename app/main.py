@@ -111,6 +111,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
                    missions.router):
         app.include_router(router, prefix="/api")
     _install_error_handlers(app)
+    _document_errors_as_json(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes, exempt=("/api/structures",))
 
     @app.get("/", include_in_schema=False)
@@ -161,6 +162,35 @@ def _version() -> str:
     from planner import __version__
 
     return __version__
+
+
+def _document_errors_as_json(app: FastAPI) -> None:
+    """Make the schema say what the handlers send: FastAPI documents 422 as its own
+    ``HTTPValidationError`` list, but every error here is ``ErrorResponse`` (``{"detail":
+    str}``). Rewriting the generated schema covers every router, including one that forgets
+    ``errors(422)``."""
+    from fastapi.openapi.utils import get_openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+            for ops in schema.get("paths", {}).values():
+                for op in ops.values():
+                    answer = op.get("responses", {}).get("422")
+                    content = (answer or {}).get("content", {}).get("application/json", {})
+                    if content.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                        answer["description"] = "Invalid input; the message names the field."
+                        content["schema"] = {"$ref": "#/components/schemas/ErrorResponse"}
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name in ("HTTPValidationError", "ValidationError"):
+                components.pop(name, None)
+            from app.models import ErrorResponse
+
+            components.setdefault("ErrorResponse", ErrorResponse.model_json_schema())
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
 
 
 def _install_error_handlers(app: FastAPI) -> None:

@@ -89,8 +89,10 @@ async def _client(c: httpx.AsyncClient, k: int, deadline: float, report: LoadRep
     structure_id, plans = None, []
     # With max_plans (the suite's bounded run) each client finishes its plans even past the
     # deadline, so the amount of work does not depend on how loaded the machine is.
+    step = 0
     while time.monotonic() < deadline or (max_plans is not None and len(plans) < max_plans):
-        if structure_id is None or (max_plans is None and len(plans) % 3 == 2):
+        step += 1
+        if structure_id is None or (max_plans is None and step % 4 == 0):  # a new upload now and then
             files = {"file": (f"client{k}.ply", _tetra_ply(3.0 + k % 5))}
             r = await _timed(report, "upload", c.post("/api/structures", files=files))
             if r is None or r.status_code != 201:  # a valid small file: anything else is a defect

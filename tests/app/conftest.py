@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.support.live_server import (LiveServer, free_port, long_scenario, read_sse,  # noqa: F401 (re-exported)
-                                       sinusoid_mesh_bytes, small_scenario, upload, wait_state)
+                                       sinusoid_mesh_bytes, small_scenario, upload, wait_progress, wait_state)
 
 
 @pytest.fixture

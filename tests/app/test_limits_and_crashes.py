@@ -16,7 +16,7 @@ import trimesh
 
 from app.parse_worker import parse_structure
 from app.settings import Settings
-from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_state
+from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_progress, wait_state
 
 
 @pytest.fixture(scope="module")
@@ -76,10 +76,7 @@ def test_sigkill_of_a_worker_fails_only_its_job(live_server, sinusoid_stl):
         sid = upload(c, sinusoid_stl).json()["id"]
         victim = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
         queued = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
-        with c.stream("GET", f"/api/plans/{victim}/events", timeout=60) as resp:
-            for _, kind, _ in read_sse(resp):
-                if kind == "progress":
-                    break
+        wait_progress(c, victim)
         pid = _worker_pid(server.data_dir, victim)
         os.kill(pid, signal.SIGKILL)
         job = wait_state(c, victim, ("failed", "succeeded", "cancelled"), timeout=30)

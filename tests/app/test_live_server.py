@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_state
+from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_progress, wait_state
 
 
 def _demo_files() -> list[tuple[str, Path]]:
@@ -172,10 +172,7 @@ def test_sigkill_mid_plan_then_restart_keeps_every_job_consistent(live_server, s
         interrupted = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
         waiting = c.post("/api/plans", json=small_scenario(sid, landmarks=15)).json()["id"]
         # Kill while the long plan is really running (it has reported progress).
-        with c.stream("GET", f"/api/plans/{interrupted}/events", timeout=60) as resp:
-            for _, kind, _ in read_sse(resp):
-                if kind == "progress":
-                    break
+        wait_progress(c, interrupted)
         before = {j["id"]: j for j in c.get("/api/plans").json()["items"]}
     server.kill()
     assert before[interrupted]["state"] == "running" and before[waiting]["state"] == "queued"

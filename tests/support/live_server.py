@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 
 __all__ = ["ROOT", "LiveServer", "free_port", "sinusoid_mesh_bytes", "small_scenario", "long_scenario", "read_sse",
-           "wait_state", "upload"]
+           "wait_state", "wait_progress", "upload"]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -158,6 +158,15 @@ def wait_state(client: httpx.Client, plan_id: str, states, *, timeout: float = 1
             return job
         time.sleep(0.1)
     raise AssertionError(f"plan {plan_id} did not reach {states}: {job}")
+
+
+def wait_progress(client: httpx.Client, plan_id: str, *, timeout: float = 60.0) -> None:
+    """Follow the plan's events until its first progress event (it is really planning)."""
+    with client.stream("GET", f"/api/plans/{plan_id}/events", timeout=timeout) as resp:
+        for _, kind, _ in read_sse(resp):
+            if kind == "progress":
+                return
+    raise AssertionError(f"plan {plan_id} ended without a progress event")
 
 
 def upload(client: httpx.Client, path: Path | None = None, *, name: str | None = None,
