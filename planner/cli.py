@@ -5,7 +5,7 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``info FILE`` -- structure report;
 - ``landmarks FILE --count N | --spacing S --out landmarks.ply|.npz``;
 - ``plan SCENARIO.json --out DIR [--plots]`` -- run a planner, write result.json + trajectories;
-- ``export DIR --format FMT --home LAT,LON,ALT [--out OUT] [--firmware px4|ardupilot]``;
+- ``export DIR --format FMT [--home LAT,LON,ALT] [--out OUT] [--firmware px4|ardupilot] [--mission FILE]``;
 - ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
 - ``serve [--host H] [--port P] [--viewer-port V] [--data-dir D]`` -- the web app;
 - ``agent --repository redis://H:P/N --mission ID --agent I SCENARIO.json`` -- one UAV of a

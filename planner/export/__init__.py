@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import importlib
 import io
-import json
 import math
 import os
 import uuid
