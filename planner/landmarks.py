@@ -229,6 +229,22 @@ def outward_face_normals(structure) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         return cache["outward"]
     v, f = structure.vertices, structure.faces
     flip, comp, closed = _consistent_winding(f)
+    loose = ~closed[comp]
+    if loose.any():
+        # Open parts again with connectivity through positions: files that repeat a vertex
+        # for every face (triangle soups) then still form closable surfaces. Parts already
+        # closed are left alone (touching parts must not merge into one non-manifold one).
+        _, same = np.unique(v, axis=0, return_inverse=True)
+        flip2, comp2, closed2 = _consistent_winding(same.ravel()[f[loose]])
+        flip = flip.copy()
+        flip[loose] = flip2
+        label = comp.copy()
+        label[loose] = comp.max() + 1 + comp2
+        _, comp = np.unique(label, return_inverse=True)
+        comp = comp.ravel()
+        closed = np.zeros(int(comp.max()) + 1, dtype=bool)
+        closed[comp[~loose]] = True
+        closed[comp[loose]] = closed2[comp2]
     ff = np.where(flip[:, None], f[:, ::-1], f)
     cross = np.cross(v[ff[:, 1]] - v[ff[:, 0]], v[ff[:, 2]] - v[ff[:, 0]])
     n_comp = int(comp.max()) + 1 if len(comp) else 0
@@ -314,13 +330,18 @@ def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
     rng = np.random.default_rng(12345)
     v = structure.vertices
     area2 = np.linalg.norm(cross, axis=1)
-    picks = []
-    for c in np.flatnonzero(open_mask):
-        idx = np.flatnonzero(comp == c)
-        w = area2[idx]
-        k = min(400, len(idx))
-        picks.append(rng.choice(idx, size=k, replace=True, p=w / w.sum()) if w.sum() > 0 else idx[:k])
-    faces = np.concatenate(picks)
+    # Up to k area-weighted faces per open component, all components at once (weighted
+    # sampling without replacement: the k largest keys log(u) / w of each component).
+    idx = np.flatnonzero(open_mask[comp])
+    key = np.log(rng.random(len(idx))) / np.maximum(area2[idx], 1e-300)
+    order = np.lexsort((-key, comp[idx]))
+    grouped = comp[idx][order]
+    rank = np.arange(len(order)) - np.searchsorted(grouped, grouped, side="left")
+    sizes = np.bincount(grouped)
+    k = 400
+    while k > 1 and np.minimum(sizes, k).sum() > 200_000:
+        k //= 2
+    faces = idx[order[rank < k]]
     bary = rng.dirichlet([1, 1, 1], size=len(faces))
     tri = v[ff[faces]]
     q = np.einsum("ij,ijk->ik", bary, tri)

@@ -150,6 +150,18 @@ def test_wind_turbine_mesh_normals_outward(turbine):
     assert turbine.inside_any_part(every.q + 0.01 * every.m).sum() >= 5
 
 
+def test_triangle_soup_is_oriented_like_the_shared_mesh(turbine):
+    """The turbine with a private copy of each vertex per face (how some exporters write
+    meshes) and 30 % of the faces flipped: connectivity comes from positions."""
+    s = turbine.structure
+    v = s.vertices[s.faces].reshape(-1, 3)
+    soup = _scramble(Structure(kind="mesh", vertices=v, faces=np.arange(len(v)).reshape(-1, 3)), 0.3, seed=2)
+    _, comp, closed = outward_face_normals(soup)
+    assert comp.max() + 1 == 6 and closed.all()
+    lm = sample_landmarks(soup, count=1000, seed=0)
+    assert turbine.outward_fraction(lm) >= 0.99
+
+
 def test_outward_face_normals_agree_with_turbine_file(turbine):
     normals, comp, closed = outward_face_normals(_scramble(turbine.structure, 0.5, seed=9))
     assert closed.all() and comp.max() + 1 == 6
