@@ -243,7 +243,8 @@ class ReferenceInspection:
             if self.homing[i] or self.mode[i] == DONE:
                 continue
             done = self.n_unfinished[i] == 0
-            if not (done or self.C[i] >= cfg.varsigma_prime * (self.n_unfinished[i] + 1)):
+            varsigma_prime = cfg.varsigma_prime if cfg.varsigma_prime is not None else 0.1 * cfg.C_star
+            if not (done or self.C[i] >= varsigma_prime * (self.n_unfinished[i] + 1)):
                 continue
             for j in range(self.M):
                 self.cloud[j] = max(0.0, self.cloud[j] - self.contrib[i][j])

@@ -60,9 +60,13 @@ from planner.cloud import CloudRepository, InMemoryRepository
 from planner.scenario import MODE_NAMES, PlanResult, AgentTrajectory, VehicleLimits, check, config_from_dict
 
 __all__ = ["InspectionConfig", "InspectionTeam", "InspectionRun", "AccessEvent", "simulate", "plan",
-           "GRADIENT", "POSE", "DONE", "TRANSIT", "HOLD"]
+           "DEFAULT_PERCEPTION", "GRADIENT", "POSE", "DONE", "TRANSIT", "HOLD"]
 
 GRADIENT, POSE, DONE, TRANSIT, HOLD = (MODE_NAMES.index(k) for k in ("gradient", "pose", "done", "transit", "hold"))
+
+DEFAULT_PERCEPTION = "camera"
+"""Perception model of a scenario that names none: the real camera, as the scorer of
+planner.compare and the other planners assume (the thesis scenario names "ellipsoid")."""
 
 # Relative tolerance under which a landmark counts as finished (sums in different orders).
 _DONE_RTOL = 1e-9
@@ -72,8 +76,9 @@ _DONE_RTOL = 1e-9
 class InspectionConfig:
     """Parameters of the chapter 7 planner (the scenario's ``inspection`` section)."""
 
-    C_star: float = 100.0
-    """Required cumulated coverage C* of every landmark (perception x seconds)."""
+    C_star: float = 2.0
+    """Required cumulated coverage C* of every landmark (perception x seconds): the
+    default asks for two seconds of perfect view (the thesis scenario uses 100)."""
     epsilon: float = 0.1
     """epsilon: gradient -> pose when the agent's perception rate drops below it (seed 7.11)."""
     epsilon_prime: float = 0.5
@@ -81,11 +86,12 @@ class InspectionConfig:
     varsigma: float = 0.5
     """varsigma in (0, 1): the pose controller first rotates about a fixed axis while
     n . n* < -varsigma (seed 7.6d)."""
-    varsigma_prime: float = 1.0
-    """varsigma' > 0: cloud access when C_i >= varsigma' (M_i + 1) (seed 7.19)."""
+    varsigma_prime: float | None = None
+    """varsigma' > 0: cloud access when C_i >= varsigma' (M_i + 1) (seed 7.19); default
+    C* / 10 (the trigger then scales with the work asked per landmark)."""
     dt: float = 0.1
     """Simulation step, s."""
-    t_max: float = 600.0
+    t_max: float = 1800.0
     """Simulated time limit, s; the run stops there, complete or not."""
     gain_p: float = 1.0
     """Gain of the position gradient ascent (then saturated at v_max)."""
@@ -127,7 +133,8 @@ class InspectionConfig:
         check(self.epsilon < self.epsilon_prime < 1,
               f"epsilon_prime: must be in (epsilon, 1) = ({self.epsilon}, 1), got {self.epsilon_prime}")
         check(0 < self.varsigma < 1, f"varsigma: must be in (0, 1), got {self.varsigma}")
-        check(self.varsigma_prime > 0, f"varsigma_prime: must be > 0, got {self.varsigma_prime}")
+        if self.varsigma_prime is not None:
+            check(self.varsigma_prime > 0, f"varsigma_prime: must be > 0, got {self.varsigma_prime}")
         check(self.dt > 0, f"dt: must be > 0, got {self.dt}")
         check(self.t_max > self.dt, f"t_max: must be > dt, got {self.t_max}")
         if self.occlusion_refresh is not None:
@@ -259,6 +266,9 @@ class InspectionTeam:
         if self.repository.n_landmarks != M:
             raise ValueError(f"repository holds {self.repository.n_landmarks} landmarks, expected {M}")
         self.floor = floor
+        self.varsigma_prime = float(config.varsigma_prime if config.varsigma_prime is not None
+                                    else 0.1 * config.C_star)
+        """The access trigger's varsigma' in use (the config's, or C* / 10)."""
         self.t = 0.0
         dt = config.dt
         # Safety distances of the samples: segments between samples then keep the limits.
@@ -852,7 +862,7 @@ class InspectionTeam:
         cfg = self.config
         events = []
         trig_done = self.n_unfinished == 0
-        trig_threshold = self.C >= cfg.varsigma_prime * (self.n_unfinished + 1)
+        trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)
         candidates = np.flatnonzero((trig_done | trig_threshold) & ~self.homing & (self.mode != DONE))
         for i in candidates:  # serialised, in agent order
             reason = "done" if trig_done[i] else "threshold"
@@ -1071,7 +1081,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     scenario = problem.scenario
     config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
     vehicle = scenario.vehicle
-    model = make_perception(scenario.perception, surface=problem.surface, default_model="ellipsoid")
+    model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
     floor = config.z_min
     if floor is None and problem.structure is not None:
         floor = float(np.asarray(problem.structure.bounds[0])[2])
