@@ -346,7 +346,8 @@ def _check_finite(xyz: np.ndarray, what: str) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         raise StructureError(f"{what} {i} has a non-finite coordinate ({', '.join(str(c) for c in xyz[i])}); "
-                             f"{int(bad.sum())} {what}s are NaN or infinite")
+                             f"{int(bad.sum())} of {len(xyz)} {'vertices' if what == 'vertex' else what + 's'} "
+                             "are NaN or infinite")
 
 
 def _check_face_indices(f: np.ndarray, n_vertices: int, *, one_based: bool) -> None:
