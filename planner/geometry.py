@@ -44,6 +44,7 @@ class SurfaceQuery:
             scene.add_triangles(mesh)
             self._scene = scene
             self._tree = None
+            self.closed = _is_closed(vertices, self.faces)
         elif points is not None:
             points = np.asarray(points, dtype=np.float64)
             self.points = points
@@ -51,6 +52,7 @@ class SurfaceQuery:
             self.kind = "points"
             self._tree = cKDTree(points - self.origin)
             self._scene = None
+            self.closed = False
             # A point cloud has no surface between its points; treat each point as a ball of
             # this radius for ray blocking (about the sampling spacing).
             if point_radius <= 0:
@@ -99,10 +101,11 @@ class SurfaceQuery:
         return self.closest(p)[0]
 
     def inside(self, p: np.ndarray) -> np.ndarray:
-        """``(N,) bool``: inside a closed mesh (parity of ray crossings); always False for
-        point clouds and open meshes give a best effort answer."""
+        """``(N,) bool``: inside a closed mesh (parity of ray crossings). Always False for
+        point clouds and open meshes (a floor plate, a facade), which have no inside: the
+        parity test would call points beside them "inside" at random."""
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        if self._scene is None or len(p) == 0:
+        if self._scene is None or not self.closed or len(p) == 0:
             return np.zeros(len(p), dtype=bool)
         occ = self._scene.compute_occupancy(self._o3d.core.Tensor((p - self.origin).astype(np.float32)))
         return occ.numpy().astype(bool)
@@ -200,3 +203,19 @@ class SurfaceQuery:
         frac = self.first_hit_fraction(origins, targets)
         margin = target_margin if self._scene is not None else max(target_margin, 1.5 * self.point_radius)
         return ~(frac * length < length - margin)
+
+
+def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether every edge of the mesh is shared by exactly two faces, after merging
+    vertices at equal positions (STL files repeat them per face).
+
+    ``vertices: (V, 3) float``, ``faces: (F, 3) int``.
+    """
+    if len(faces) == 0:
+        return False
+    _, merged = np.unique(np.round(vertices, 9), axis=0, return_inverse=True)
+    f = merged.reshape(-1)[faces]
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return bool(len(counts)) and bool(np.all(counts == 2))

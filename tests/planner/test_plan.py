@@ -1,0 +1,56 @@
+"""Building a planning problem: structure, landmarks and agent placement."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from planner.plan import build_problem
+from planner.scenario import ScenarioError, load_scenario
+
+
+def _scenario(tmp_path, mesh, **fields):
+    mesh.export(tmp_path / "s.stl")
+    doc = {"planner": "orbit", "structure": {"path": "s.stl"}, "landmarks": {"count": 50, "seed": 0}, **fields}
+    (tmp_path / "s.json").write_text(json.dumps(doc))
+    return load_scenario(tmp_path / "s.json")
+
+
+def _box():
+    box = trimesh.creation.box(extents=(4, 4, 6))
+    box.apply_translation([0, 0, 3])
+    return box
+
+
+def test_default_ring_keeps_clearance_and_separation(tmp_path):
+    sc = _scenario(tmp_path, _box(), agents={"count": 6}, vehicle={"min_clearance": 3.0, "min_separation": 4.0})
+    problem = build_problem(sc)
+    assert problem.starts.shape == (6, 3)
+    assert problem.surface.distance(problem.starts).min() >= 3.0
+    gaps = np.linalg.norm(problem.starts[:, None] - problem.starts[None], axis=2) + np.eye(6) * 1e9
+    assert gaps.min() >= 4.0
+    # Cameras look at the structure, horizontally.
+    to_centre = -problem.starts[:, :2] / np.linalg.norm(problem.starts[:, :2], axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", problem.start_directions[:, :2], to_centre), 1.0)
+
+
+@pytest.mark.parametrize("start, message", [
+    ([0, 0, 3], "agents.starts[1]: start is inside the structure"),
+    ([2.5, 0, 3], "agents.starts[1]: start is 0.50 m from the structure, closer than vehicle.min_clearance"),
+])
+def test_bad_starts_are_rejected_naming_the_entry(tmp_path, start, message):
+    sc = _scenario(tmp_path, _box(), agents={"starts": [[10, 0, 1], start]}, vehicle={"min_clearance": 1.0})
+    with pytest.raises(ScenarioError) as err:
+        build_problem(sc)
+    assert str(err.value).startswith(message)
+
+
+def test_starts_just_above_an_open_plate_are_accepted(tmp_path):
+    # The thesis' planar scenario: a floor plate with no inside; starts a millimetre above
+    # it (or below it) used to be called "inside" by the ray-parity test.
+    plate = trimesh.Trimesh(vertices=[[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], faces=[[0, 1, 2], [0, 2, 3]])
+    sc = _scenario(tmp_path, plate, agents={"starts": [[1, 1, 0.5], [-1, 2, -0.5]]},
+                   vehicle={"min_clearance": 0.1, "min_separation": 0.1})
+    problem = build_problem(sc)
+    np.testing.assert_allclose(problem.starts, [[1, 1, 0.5], [-1, 2, -0.5]])
