@@ -28,6 +28,20 @@ log = logging.getLogger("app")
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
+_API_DESCRIPTION = """\
+Jobs are durable: plans and comparisons are queued in an embedded SQLite store and run by
+worker processes; after a restart every finished job and its result are still there.
+A job that was **running** when the server stopped ends `failed` with an error starting
+with `interrupted:` (it is not re-run: resubmit it); queued jobs stay queued and run.
+Each job runs within the server's wall-clock, CPU-time and memory budgets and fails with
+the reason when it exceeds one.
+
+Every error is JSON `{"detail": "one sentence"}` with a 4xx status. When the server has an
+API token (`INSPECTION_PLANNER_API_TOKEN`), every route except `/api/health` needs
+`Authorization: Bearer <token>`.
+"""
+
+
 def _start_viewer(settings: Settings, store: JobStore | None = None):
     """Viewer hook: start the live 3D viewer (:mod:`app.viewer`) beside the API.
 
@@ -102,6 +116,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         version=_version(),
         summary="Plan multi-UAV inspections of 3D structures: upload a structure, queue a plan, "
                 "follow it live, download missions.",
+        description=_API_DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
         redoc_url=None,
@@ -173,7 +188,8 @@ def _document_errors_as_json(app: FastAPI) -> None:
 
     def openapi() -> dict:
         if app.openapi_schema is None:
-            schema = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+            schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                                 description=app.description, routes=app.routes)
             for ops in schema.get("paths", {}).values():
                 for op in ops.values():
                     answer = op.get("responses", {}).get("422")

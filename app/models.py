@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from planner.plan import PLANNERS
 from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
 
 __all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "CompareRequest", "PlanStatus", "PlanList", "PlanAccepted",
@@ -177,7 +178,8 @@ class PlanAccepted(BaseModel):
     links: PlanLinks
 
 
-PlannerName = Literal["inspection", "coverage", "circumnavigation", "orbit"]
+PlannerName = Literal[tuple(PLANNERS)]  # type: ignore[valid-type]
+"""A planner of :data:`planner.plan.PLANNERS` (the schema lists them)."""
 
 
 class CompareRequest(BaseModel):
@@ -194,7 +196,7 @@ class CompareRequest(BaseModel):
     scenario: ScenarioRequest = Field(description="The shared scenario (its planner sections are used by "
                                                   "each planner; its `planner` field is ignored).")
     planners: list[PlannerName] | None = Field(
-        None, min_length=1, max_length=4, description="Planners to run (default: orbit, inspection, coverage, "
+        None, min_length=1, max_length=len(PLANNERS), description="Planners to run (default: orbit, inspection, coverage, "
                                                       "circumnavigation).")
     C_star: float | None = Field(None, gt=0, le=1e9, allow_inf_nan=False,
                                  description="Coverage each landmark needs to count as done (default: the "

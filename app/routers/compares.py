@@ -30,9 +30,9 @@ _MEDIA = {".json": "application/json", ".md": "text/markdown", ".png": "image/pn
              responses=errors(400, 413, 422, 429))
 def submit_compare(body: CompareRequest, response: Response, settings: Settings = Depends(get_settings),
                    store: JobStore = Depends(get_store)) -> PlanAccepted:
-    planners = tuple(body.planners) if body.planners else None
     from planner.compare import DEFAULT_PLANNERS
 
+    planners = tuple(body.planners) if body.planners else None
     scenario, structure = validated_scenario(body.scenario.to_scenario_dict(), settings, store,
                                              planners=planners or DEFAULT_PLANNERS)
     options = {"scenario": scenario.to_dict(), "planners": list(planners) if planners else None,
