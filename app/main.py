@@ -243,6 +243,20 @@ def format_validation_errors(errors) -> str:
     return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
 
 
+def exposure_warnings(settings: Settings) -> list[str]:
+    """What is reachable from other machines when the server binds beyond loopback."""
+    if settings.host in ("127.0.0.1", "localhost", "::1"):
+        return []
+    out = []
+    if not settings.api_token:
+        out.append(f"the API on {settings.host}:{settings.port} is reachable from the network without a token; "
+                   "set INSPECTION_PLANNER_API_TOKEN")
+    if settings.viewer:
+        out.append(f"the live viewer on {settings.host}:{settings.viewer_port} has no authentication and does "
+                   "not check the websocket Origin; expose it only behind a reverse proxy that does")
+    return out
+
+
 def serve(host: str | None = None, port: int | None = None, viewer_port: int | None = None,
           data_dir: str | None = None) -> None:
     """Run the web app with uvicorn (``inspection-planner serve``); prints the URLs.
@@ -260,4 +274,6 @@ def serve(host: str | None = None, port: int | None = None, viewer_port: int | N
     print(f"inspection-planner: API docs              http://{shown}:{settings.port}/docs", flush=True)
     print(f"inspection-planner: live viewer           http://{shown}:{settings.viewer_port}/", flush=True)
     print(f"inspection-planner: data directory        {Path(settings.data_dir).resolve()}", flush=True)
+    for line in exposure_warnings(settings):
+        print(f"inspection-planner: warning: {line}", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info", timeout_graceful_shutdown=3)

@@ -55,3 +55,13 @@ def test_the_token_opens_the_routes(client):
     assert client.get("/api/structures", headers={"Authorization": f"Basic {TOKEN}"}).status_code == 401
     # The landing page and its config are public and reveal only whether a token is needed.
     assert client.get("/config.json").json()["token_required"] is True
+
+
+def test_serving_beyond_loopback_warns_about_what_is_exposed(tmp_path):
+    from app.main import exposure_warnings
+
+    assert exposure_warnings(Settings(data_dir=tmp_path)) == []  # loopback: nothing exposed
+    lines = exposure_warnings(Settings(data_dir=tmp_path, host="0.0.0.0"))
+    assert len(lines) == 2 and "without a token" in lines[0] and "viewer" in lines[1]
+    lines = exposure_warnings(Settings(data_dir=tmp_path, host="0.0.0.0", api_token="x", viewer=False))
+    assert lines == []
