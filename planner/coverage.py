@@ -267,6 +267,9 @@ class CoverageObjective:
         self.culled = math.isfinite(radius)
         self.cull_radius = radius + self.cull_margin
         self.pairwise = hasattr(model, "evaluate_pairs") and not self.culled
+        # Fastest path: the model sums its footprint per owner itself (footprint6).
+        self._owner_sums = model.owner_sums(self.q, self.m) if self.pairwise and hasattr(model, "owner_sums") \
+            else None
         self.occludes = bool(getattr(model, "occludes", False))
         self.tree = cKDTree(self.q)
         self._qT = np.ascontiguousarray(self.q.T)
@@ -456,8 +459,11 @@ class CoverageObjective:
         ``owner`` must not be modified in place between calls (pass a new array instead,
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
-        agent, f, gp, gn = self.owned(p, n, owner)
-        sums = np.vstack([f[None], gp, gn, (f != 0)[None]]) @ self._onehot(owner, agent, n_agents).T  # (8, N)
+        if self._owner_sums is not None:
+            sums = self._owner_sums(p, n, self._onehot(owner, owner, n_agents))       # (8, N)
+        else:
+            agent, f, gp, gn = self.owned(p, n, owner)
+            sums = np.vstack([f[None], gp, gn, (f != 0)[None]]) @ self._onehot(owner, agent, n_agents).T
         coverage_i = sums[0]
         grad_p = sums[1:4].T + bars.static_grad + bars.pair_grad
         g_n = sums[4:7].T

@@ -29,7 +29,7 @@ import numpy as np
 from planner.perception._common import as_points, as_pose_arrays
 from planner.scenario import check
 
-__all__ = ["Footprint6Config", "Footprint6"]
+__all__ = ["Footprint6Config", "Footprint6", "OwnerSums"]
 
 
 @dataclass
@@ -167,8 +167,113 @@ class Footprint6:
         """Footprint of aligned pairs, ``(P,)`` (inputs ``(3, P)`` with ``coords_first``)."""
         return self._pairs(p, n, q, m, grad=False, coords_first=coords_first)
 
+    def owner_sums(self, q: np.ndarray, m: np.ndarray) -> "OwnerSums":
+        """A prepared evaluator of per-owner sums over the landmarks ``q, m: (M, 3)``
+        (see :class:`OwnerSums`), the fast path of the coverage controller."""
+        return OwnerSums(self, q, m)
+
     def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Best pose per landmark: ``p* = q + D m`` (``(K, 3)``), ``n* = -m`` (``(K, 3)``)."""
         q = as_points(q, "q")
         m = as_points(m, "m")
         return q + self.D * m, -m
+
+
+class OwnerSums:
+    """Per-agent sums of the footprint and its gradients over the landmarks each agent
+    owns, for a fixed landmark set -- the inner loop of the coverage controller.
+
+    ``OwnerSums(model, q, m)`` with ``q, m: (M, 3)`` landmarks (outward normals); calling
+    it with poses ``p, n: (N, 3)`` and the 0/1 ownership matrix ``onehot: (N, M)`` returns
+    ``(8, N)``: row 0 the footprint sum of agent i, rows 1-3 its gradient w.r.t. ``p_i``,
+    rows 4-6 the Euclidean gradient w.r.t. ``n_i``, row 7 the number of owned landmarks
+    with ``f != 0`` (those not exactly at the optimum, see below).
+
+    Same numbers as summing :meth:`Footprint6.evaluate_pairs` per owner, computed with a
+    fixed number of numpy calls per step whatever M: the owner poses are gathered by one
+    product with ``onehot``, every per-landmark quantity is written into one preallocated
+    ``(R, M)`` block, one product with ``onehot.T`` sums the block per agent, and a
+    constant ``(9, R)`` matrix combines the sums. The identities used: with
+    ``w_j = c_i - q_j`` and ``u = n_i`` for every landmark j of agent i, ``sum_j
+    dg/dw_j = 2 alpha sum w_j + beta sum (u.w_j / |w_j|) w_j + beta (sum |w_j|) u``.
+    ``f == 0`` exactly iff both offsets are zero (``g >= (alpha - beta) |w|^2``), which is
+    what row 7 tests. The instance holds work buffers: one per simulation, not
+    thread-safe.
+    """
+
+    def __init__(self, model: "Footprint6", q: np.ndarray, m: np.ndarray):
+        q = as_points(q, "q")
+        m = as_points(m, "m")
+        a, b, g, D = model.alpha, model.beta, model.gamma, model.D
+        self.D = D
+        self.frontal = g > 0
+        n_lm = len(q)
+        self._q = np.ascontiguousarray(q.T)
+        # Rows of the per-landmark block H (summed per agent):
+        #   0-2 w1, 3 |w1|^2, 4 |w1|, 5 |w1| u.w1, 6-8 (u.w1/|w1|) w1, 9-11 |w1| w1, 12 f != 0,
+        # and with the frontal term (gamma > 0), w2 = p - (q + D m), u2 = -m:
+        #   13-15 w2, 16 |w2|^2, 17 |w2| m.w2, 18-20 (m.w2/|w2|) w2, 21-23 |w2| m.
+        rows = 24 if self.frontal else 13
+        self._H = np.empty((rows, n_lm))
+        self._T = np.empty((3, n_lm))              # scratch: u.w1, cosines, m.w2
+        self._X = np.empty((12, n_lm))             # owner's [c; p; n; D n] per landmark
+        self._PN = np.empty((0, 12))
+        if self.frontal:
+            self._qf = np.ascontiguousarray((q + D * m).T)
+            self._m = np.ascontiguousarray(m.T)
+        # out = L @ sums; then rows 1-6 get -(beta sum|w1|) [u; D u] (the only product of
+        # a sum with the pose), row 8 carries beta sum|w1| for that.
+        L = np.zeros((9, rows))
+        L[0, 3], L[0, 5] = -a, -b
+        for c in range(3):
+            L[1 + c, c] = -2 * a                   # -sum dg1/dw ...
+            L[1 + c, 6 + c] = -b
+            L[4 + c, c] = -2 * a * D               # -(D sum dg1/dw + sum dg1/du)
+            L[4 + c, 6 + c] = -b * D
+            L[4 + c, 9 + c] = -b
+        L[7, 12] = 1.0
+        L[8, 4] = b
+        if self.frontal:
+            L[0, 16], L[0, 17] = -g * a, g * b     # -gamma (alpha |w2|^2 + beta |w2| u2.w2)
+            for c in range(3):                     # -gamma sum dg2/dw
+                L[1 + c, 13 + c] = -2 * g * a
+                L[1 + c, 18 + c] = g * b
+                L[1 + c, 21 + c] = g * b
+        self._L = L
+
+    def __call__(self, p: np.ndarray, n: np.ndarray, onehot: np.ndarray) -> np.ndarray:
+        H, T, X = self._H, self._T, self._X
+        if self._PN.shape[0] != len(p):
+            self._PN = np.empty((len(p), 12))
+        PN = self._PN
+        PN[:, 3:6] = p
+        PN[:, 6:9] = n
+        np.multiply(n, self.D, out=PN[:, 9:12])
+        np.add(p, PN[:, 9:12], out=PN[:, 0:3])         # focal points c = p + D n
+        np.matmul(PN.T, onehot, out=X)                 # exact: one 1 per column
+        w1 = H[0:3]
+        np.subtract(X[0:3], self._q, out=w1)
+        np.einsum("ij,ij->j", w1, w1, out=H[3])
+        np.sqrt(H[3], out=H[4])
+        np.einsum("ij,ij->j", w1, X[6:9], out=T[0])
+        np.multiply(H[4], T[0], out=H[5])
+        np.maximum(H[4], 1e-300, out=T[1])             # |w| > 0 unless w == 0 (then u.w == 0)
+        np.divide(T[0], T[1], out=T[1])
+        np.multiply(T[1], w1, out=H[6:9])
+        np.multiply(H[4], w1, out=H[9:12])
+        np.greater(H[3], 0.0, out=H[12])
+        if self.frontal:
+            w2 = H[13:16]
+            np.subtract(X[3:6], self._qf, out=w2)
+            np.einsum("ij,ij->j", w2, w2, out=H[16])
+            np.sqrt(H[16], out=T[2])
+            np.multiply(T[2], self._m, out=H[21:24])
+            np.einsum("ij,ij->j", w2, self._m, out=T[0])
+            np.multiply(T[2], T[0], out=H[17])
+            np.maximum(T[2], 1e-300, out=T[1])
+            np.divide(T[0], T[1], out=T[1])
+            np.multiply(T[1], w2, out=H[18:21])
+            np.logical_or(H[12], H[16], out=H[12])     # f != 0 iff some offset is non-zero
+        out = self._L @ (H @ onehot.T)
+        out[1:7] -= out[8] * PN.T[6:12]
+        return out[:8]

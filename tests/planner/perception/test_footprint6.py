@@ -149,3 +149,31 @@ def test_pairwise_evaluation_matches_the_dense_diagonal(gamma):
     np.testing.assert_allclose(gnt.T, gnp, rtol=1e-14)
     np.testing.assert_allclose(model.value_pairs(p.T, n.T, q.T, m.T, coords_first=True), fp, rtol=1e-14)
 
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0])
+def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma):
+    rng = np.random.default_rng(11)
+    model = Footprint6(Footprint6Config(D=1.25, gamma=gamma))
+    p, n, q, m = _random_setup(rng, 3, 40)
+    owner = rng.integers(0, 3, size=40)
+    owner[owner == 2] = 0                              # agent 2 owns nothing: zero sums
+    p[0], n[0] = [0.5, -0.25, 2.0], [0.0, 1.0, 0.0]    # binary-exact, so the optimum below is exact
+    q[5] = p[owner[5]] + model.D * n[owner[5]]         # a landmark exactly at its owner's focal point
+    if gamma > 0:                                      # ... and one at its owner's optimum (f == 0)
+        m[7] = -n[owner[7]]
+        q[7] = p[owner[7]] - model.D * m[7]
+    onehot = (owner[None, :] == np.arange(3)[:, None]).astype(float)
+    sums = model.owner_sums(q, m)
+    for _ in range(2):                                 # the work buffers are reused
+        out = sums(p, n, onehot)
+        f, gp, gn = model.evaluate_pairs(p[owner], n[owner], q, m)
+        assert out.shape == (8, 3)
+        expected = np.stack([np.bincount(owner, col, minlength=3)
+                             for col in [f, *gp.T, *gn.T, (f != 0).astype(float)]])
+        np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
+        if _ == 0:                                     # the landmark at the optimum is not perceived
+            exact = 7 if gamma > 0 else 5
+            assert out[7, owner[exact]] == np.count_nonzero(owner == owner[exact]) - 1
+        assert np.all(out[:, 2] == 0)
+        p = p + 0.1
