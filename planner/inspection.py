@@ -156,7 +156,8 @@ class AccessEvent:
     t: float
     agent: int
     reason: str
-    """"threshold" (C_i >= varsigma'(M_i + 1)) or "done" (estimated error reached 0)."""
+    """"threshold" (C_i >= varsigma'(M_i + 1)), "done" (estimated error reached 0) or
+    "unreachable" (only landmarks no safe pose perceives seem left: a last sync)."""
     uploaded: float
     """Sum of the uploaded contributions."""
     remaining: float
@@ -291,6 +292,8 @@ class InspectionTeam:
         self.routes: list[np.ndarray | None] = [None] * N
         self.route_k = np.zeros(N, dtype=np.int64)
         self.homing = np.zeros(N, dtype=bool)
+        self.stuck = np.zeros(N, dtype=bool)   # only landmarks no safe pose perceives are left
+        self.gave_up = np.zeros(N, dtype=bool)
         self.pose_since = np.zeros(N)
         self.excluded: list[set[int]] = [set() for _ in range(N)]
         self.done_t = np.full(N, np.nan)     # when the agent knew the inspection was done
@@ -524,6 +527,10 @@ class InspectionTeam:
 
     def _enter_pose(self, i: int) -> None:
         j = self._choose_target(i)
+        if self.star_value[j] <= 0:
+            # Everything it still thinks open is out of reach: sync with the cloud at the
+            # end of this step, then go home if that is still so.
+            self.stuck[i] = True
         self.target[i] = j
         self.mode[i] = POSE
         self.pose_since[i] = self.t
@@ -863,9 +870,9 @@ class InspectionTeam:
         events = []
         trig_done = self.n_unfinished == 0
         trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)
-        candidates = np.flatnonzero((trig_done | trig_threshold) & ~self.homing & (self.mode != DONE))
+        candidates = np.flatnonzero((trig_done | trig_threshold | self.stuck) & ~self.homing & (self.mode != DONE))
         for i in candidates:  # serialised, in agent order
-            reason = "done" if trig_done[i] else "threshold"
+            reason = "done" if trig_done[i] else "threshold" if trig_threshold[i] else "unreachable"
             uploaded = float(self.contrib[i].sum())
             est = self.repository.access(self.agent_ids[i], self.contrib[i], self.t)
             self.e_hat[i] = est
@@ -880,13 +887,26 @@ class InspectionTeam:
                                       remaining=float(est.sum())))
             if self.n_unfinished[i] == 0:
                 self._finish(i)
+            elif self.stuck[i] and self._only_unreachable_left(i):
+                self.gave_up[i] = True
+                self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: the {self.n_unfinished[i]} landmarks "
+                                     "left have no safe pose that perceives them; giving up, flying home")
+                self._finish(i, complete=False)
             elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
                 self._leave_pose(i)
+            self.stuck[i] = False
         return events
 
-    def _finish(self, i: int) -> None:
-        """Agent ``i`` knows the inspection is complete: go home (or hover)."""
-        self.done_t[i] = self.t
+    def _only_unreachable_left(self, i: int) -> bool:
+        open_ = np.flatnonzero(self.e_hat[i] > 0)
+        self.refine_targets(open_)
+        return bool(np.all(self.star_value[open_] <= 0))
+
+    def _finish(self, i: int, complete: bool = True) -> None:
+        """Agent ``i`` knows the inspection is complete (or that what is left is out of
+        reach, ``complete=False``): go home (or hover)."""
+        if complete:
+            self.done_t[i] = self.t
         self.target[i] = -1
         self.rotating[i] = False
         self.routes[i] = None
@@ -1121,6 +1141,7 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
             "t_done": None if not np.isfinite(team.done_t[i]) else float(team.done_t[i]),
             "final_mode": MODE_NAMES[int(team.mode[i])],
             "estimated_error_final": float(team.e_hat[i].sum()),
+            "gave_up": bool(team.gave_up[i]),
         })
     sep = min_pairwise_distance(run.p)
     finished = team.finished()
@@ -1133,6 +1154,7 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
         "E_cloud_final": float(team.repository.estimates().sum()),
         "landmark_final_coverage": np.round(team.gamma / cfg.C_star, 4).tolist(),
         "stopped": run.stopped,
+        "unreachable_landmarks": np.flatnonzero(team.star_value <= 0).tolist(),
     }
     if run.extra.get("warnings"):
         extra["warnings"] = run.extra["warnings"][:50]

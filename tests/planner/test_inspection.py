@@ -392,3 +392,27 @@ def test_bad_team_inputs_raise_value_error():
                        repository=InMemoryRepository(1.0, n_landmarks=len(q) + 1))
     with pytest.raises(ValueError, match="at least one"):
         InspectionTeam(q[:0], m[:0], model, InspectionConfig(), NO_LIMITS, starts=starts, dirs=dirs)
+
+
+def test_unreachable_landmarks_end_the_mission_without_completing_it():
+    """Landmarks on the ground face of a box cannot be seen from above the ground: the
+    agents finish everything else, sync with the cloud, give up and fly home, long before
+    t_max; the run is reported not complete."""
+    mesh, surface, q, m = box_structure(extents=(3.0, 3.0, 3.0), count=80, seed=3)
+    model = Ellipsoid(EllipsoidConfig(r=1.5, R=2.5))
+    veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.5, min_separation=0.5)
+    cfg = InspectionConfig(C_star=1.0, dt=0.1, varsigma_prime=0.1, t_max=900.0)
+    starts = np.array([[-6.0, 0, 1.5], [6.0, 0, 1.5]])
+    run = simulate(q, m, starts, -starts * [1, 1, 0], model, cfg, veh, surface, floor=0.0)
+    team = run.team
+    assert not run.completed and run.t_complete is None
+    assert team.all_landed and team.gave_up.all() and team.t < 300.0
+    assert any(e.reason == "unreachable" for e in run.events)
+    assert np.isnan(team.done_t).all()
+    # Out of reach: no safe pose perceives them (the ellipsoid sees through the box, so a
+    # few ground-face landmarks near the edges are still perceived from the side).
+    unreachable = team.star_value <= 0
+    assert unreachable.any() and np.all(m[unreachable, 2] < -0.5)
+    left = ~team.finished()
+    assert left.any() and np.all(unreachable[left])         # nothing reachable was left
+    _assert_safe(run, surface, veh, floor=0.0)
