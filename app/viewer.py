@@ -629,7 +629,9 @@ class InspectionViewer:
         while not self._stop.is_set():
             if not self._preview_wanted.wait(0.2):
                 continue
-            self._preview_wanted.clear()
+            while self._preview_wanted.is_set():  # let a burst of edits settle first
+                self._preview_wanted.clear()
+                self._stop.wait(0.3)
             try:
                 self._preview()
             except Exception as exc:  # noqa: BLE001 - report in the panel, keep serving

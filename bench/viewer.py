@@ -125,7 +125,7 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
     import httpx
 
     from app.viewer import InspectionViewer
-    from tests.app.conftest import LiveServer, wait_state
+    from tests.support.live_server import LiveServer, wait_state
 
     data_dir.mkdir(parents=True, exist_ok=True)
     server = LiveServer(data_dir, event_interval_s="0.05", coverage_interval_s="0.1").start(timeout=120)

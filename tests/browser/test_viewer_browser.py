@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.app.conftest import ROOT, LiveServer, free_port
+from tests.support.live_server import ROOT, LiveServer, free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -29,6 +29,7 @@ pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium
 ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-artifacts")) / "browser"
 RED = np.array([215, 38, 38])
 GREEN = np.array([30, 170, 70])
+VIEWPORT = {"width": 1150, "height": 720}
 CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                  "--ignore-gpu-blocklist"]
 
@@ -50,16 +51,26 @@ def landmark_colour_shares(png: bytes) -> dict:
 
 
 def scene_shot(page, name: str) -> bytes:
-    """Screenshot of the 3D scene left of the control panel (the panel has its own red and
-    green buttons); also saves the full page for people to look at."""
+    """Save a screenshot of the page (for people to look at) and return the part showing the
+    3D scene left of the control panel (the panel has its own red and green buttons)."""
+    import io
+
+    from PIL import Image
+
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=ARTIFACTS / f"{name}-full.png")
+    page.bring_to_front()  # a background tab gets no animation frames to capture ...
+    page.wait_for_timeout(2500)  # ... and then fades newly shown objects in
+    path = ARTIFACTS / f"{name}.png"
+    png = page.screenshot(path=path, timeout=120_000)  # software WebGL on a busy machine is slow
+    print(f"screenshot: {path}")
     title = page.get_by_text("Inspection planner", exact=True).first.bounding_box()
-    clip_w = int(title["x"] - 50) if title else page.viewport_size["width"]
-    png = page.screenshot(clip={"x": 0, "y": 0, "width": clip_w, "height": page.viewport_size["height"]})
-    (ARTIFACTS / f"{name}-scene.png").write_bytes(png)
-    print(f"screenshot: {ARTIFACTS / f'{name}-full.png'}")
-    return png
+    img = Image.open(io.BytesIO(png))
+    scale = img.width / page.viewport_size["width"]
+    if title:
+        img = img.crop((0, 0, int((title["x"] - 50) * scale), img.height))
+    out = io.BytesIO()
+    img.save(out, format="PNG")
+    return out.getvalue()
 
 
 def set_number(page, label: str, value) -> None:
@@ -100,10 +111,15 @@ def app_with_viewer(tmp_path):
 @pytest.mark.timeout(300)
 def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer):
     server = app_with_viewer
+    t0 = time.monotonic()
+
+    def phase(name: str) -> None:
+        print(f"[{time.monotonic() - t0:6.1f} s, load {os.getloadavg()[0]:.1f}] {name}")
+
     with playwright_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            page = browser.new_page(viewport=VIEWPORT)
             # Landing page: what the product is, links to the viewer, the API docs, recent plans.
             page.goto(server.url + "/")
             assert "inspection planner" in page.title().lower()
@@ -114,10 +130,12 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             assert page.get_by_role("link", name="REST API documentation").get_attribute("href") == "/docs"
             page.screenshot(path=_artifact("landing.png"))
 
+            phase("landing page checked")
             # The viewer, reached through the landing page's link.
             viewer_link.click()
             page.wait_for_url(server.viewer_url)
             page.get_by_text("Press Run plan", exact=False).wait_for(timeout=60000)
+            phase("viewer ready")
             choose(page, "Structure", "thesis_sinusoid (demo)")
             set_number(page, "UAVs", 2)
             set_number(page, "Landmarks", 80)
@@ -129,6 +147,7 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             open_folder(page, "inspection parameters")
             set_number(page, "C_star", 3)
             page.get_by_text("**80**", exact=False).or_(page.get_by_text("80 landmarks on")).wait_for(timeout=60000)
+            phase("parameters set, preview shown")
             time.sleep(1.0)
             dismiss_notifications(page)
             before = landmark_colour_shares(scene_shot(page, "1-before"))
@@ -139,7 +158,7 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             page.get_by_role("button", name="Run plan").click()
             page.get_by_text("running", exact=False).first.wait_for(timeout=60000)
             # A second tab opened mid-plan catches up with the same scene.
-            late = browser.new_page(viewport={"width": 1400, "height": 850})
+            late = browser.new_page(viewport=VIEWPORT)
             late.goto(server.viewer_url)
             page.get_by_text("finished", exact=False).first.wait_for(timeout=180000)
             print(f"plan run from the GUI to 'finished' in {time.monotonic() - t_run:.1f} s wall")
@@ -152,10 +171,12 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             assert after["non_background"] > 0.05 and after["colours"] > 8, after
             assert after["landmark_pixels"] > 500 and after["green"] > 0.8, after
             assert after_late["landmark_pixels"] > 500 and after_late["green"] > 0.8, after_late
+            late.close()  # one tab less to render in software
+            phase("plan finished and judged in both tabs")
             # Plots of the thesis kind, and the replay slider: back at t = 0 the landmarks are red.
             page.get_by_role("tab", name="Plots").click()
             time.sleep(1.0)
-            page.screenshot(path=_artifact("4-plots.png"))
+            page.screenshot(path=_artifact("4-plots.png"), timeout=120_000)
             page.get_by_role("tab", name="Replay").click()
             slider = page.get_by_role("slider").first
             slider.focus()
@@ -168,6 +189,7 @@ def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer
             print("replay start", replay_start, "end", replay_end)
             assert replay_start["red"] > 0.9, replay_start
             assert replay_end["green"] > 0.8, replay_end
+            phase("plots and replay checked")
             # The final state is on the landing page too.
             page.goto(server.url + "/")
             page.locator("td.state.succeeded").first.wait_for(timeout=15000)
