@@ -68,6 +68,8 @@ class AgentOptions:
     cloud access)."""
     neighbour_interval: float = 0.25
     """Wall-clock seconds between two reads of the other agents' positions (separation)."""
+    neighbour_stale_after: float = 5.0
+    """Other agents whose heartbeat is older than this (wall s) are not avoided any more."""
     stop_poll_interval: float = 0.5
     """Wall-clock seconds between two checks of the mission's stop flag."""
     t_max: float | None = None
@@ -80,7 +82,8 @@ class AgentOptions:
     def validate(self) -> None:
         if not (self.speedup > 0):
             raise CloudError(f"speedup: must be > 0, got {self.speedup}")
-        for name in ("start_delay", "publish_interval", "neighbour_interval", "stop_poll_interval", "home_timeout"):
+        for name in ("start_delay", "publish_interval", "neighbour_interval", "stop_poll_interval", "home_timeout",
+                     "neighbour_stale_after"):
             if not (getattr(self, name) >= 0) or not math.isfinite(getattr(self, name)):
                 raise CloudError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
 
@@ -201,9 +204,16 @@ class _FlushingRepository:
         return self._repo.estimates()
 
 
-def _others(repo, agent: int) -> np.ndarray | None:
-    """``(K, 3)`` last published positions of the other agents."""
-    pts = [s["p"] for a, s in repo.statuses().items() if a != agent and s.get("p") is not None]
+def _others(repo, agent: int, stale_after: float) -> np.ndarray | None:
+    """``(K, 3)`` last published positions of the other agents still in the air: running
+    (or about to start) with a heartbeat younger than ``stale_after`` wall seconds. An agent
+    whose process ended has landed (home, or where it finished) and a silent one is down;
+    neither is kept as an obstacle -- a finished UAV hovering for ever where it stopped
+    could otherwise block another one's approach to its last landmarks."""
+    now = time.time()
+    pts = [s["p"] for a, s in repo.statuses().items()
+           if a != agent and s.get("p") is not None and s.get("state") in ("running", "waiting")
+           and now - float(s.get("wall", 0.0)) <= stale_after]
     return np.asarray(pts, dtype=np.float64).reshape(-1, 3) if pts else None
 
 
@@ -240,7 +250,11 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
             "mode": None if team is None else MODE_NAMES[int(team.mode[0])],
             "p": (problem.starts[agent] if team is None else team.p[0]).tolist(),
             "n": (problem.start_directions[agent] if team is None else team.n[0]).tolist(),
-            "speedup": options.speedup})
+            "speedup": options.speedup,
+            "target": None if team is None or team.target[0] < 0 else int(team.target[0]),
+            "E_hat": None if team is None else float(team.e_hat[0].sum()),
+            "C": None if team is None else float(team.C[0]),
+            "n_unfinished": None if team is None else int(team.n_unfinished[0])})
 
     def flush() -> None:
         if not buffer["t"]:
@@ -263,7 +277,7 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
     status("running")
     wall0 = clock()
     next_pub = options.publish_interval
-    next_neighbours = next_stop = wall0
+    next_neighbours = next_stop = last_status = wall0
     others = None
     accesses: list[dict] = []
     state = "stopped"
@@ -281,7 +295,7 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
                     break
                 next_stop = now + options.stop_poll_interval
             if now >= next_neighbours:
-                others = _others(repository, agent)
+                others = _others(repository, agent, options.neighbour_stale_after)
                 next_neighbours = now + options.neighbour_interval
             buffer["t"].append(team.t)
             buffer["p"].append(team.p[0].tolist())
@@ -295,6 +309,10 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
                 flush()
                 status("running")
                 next_pub = team.t + options.publish_interval
+                last_status = clock()
+            elif clock() - last_status >= 1.0:  # heartbeat at slow speed-ups
+                status("running")
+                last_status = clock()
             if math.isfinite(options.speedup):
                 wait = wall0 + team.t / options.speedup - clock()
                 if wait > 0:

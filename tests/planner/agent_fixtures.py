@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
 
@@ -29,3 +31,17 @@ def write_scenario(folder: Path, name: str = "scenario.json", n_agents: int = 4,
     path = Path(folder) / name
     path.write_text(json.dumps(small_scenario(n_agents, **inspection)))
     return path
+
+
+@pytest.fixture(scope="module")
+def scenario_path(tmp_path_factory):
+    """The small scenario written to a temporary file (one per test module)."""
+    return write_scenario(tmp_path_factory.mktemp("scenario"))
+
+
+@pytest.fixture(scope="module")
+def loaded(scenario_path):
+    """``planner.agent.load_problem`` of :func:`scenario_path`."""
+    from planner.agent import load_problem
+
+    return load_problem(scenario_path)

@@ -9,21 +9,11 @@ import uuid
 import numpy as np
 import pytest
 
-from planner.agent import AgentOptions, landmark_fingerprint, load_problem, open_mission, run_agent
+from planner.agent import AgentOptions, landmark_fingerprint, open_mission, run_agent
 from planner.cloud import CloudError, InMemoryRepository
 from planner.inspection import InspectionTeam
 from planner.observer import MissionObserver
-from tests.planner.agent_fixtures import write_scenario
-
-
-@pytest.fixture(scope="module")
-def scenario_path(tmp_path_factory):
-    return write_scenario(tmp_path_factory.mktemp("agent"))
-
-
-@pytest.fixture(scope="module")
-def loaded(scenario_path):
-    return load_problem(scenario_path)
+from tests.planner.agent_fixtures import loaded, scenario_path  # noqa: F401 (fixtures)
 
 
 def _open(redis_url, loaded, mission=None):
@@ -168,3 +158,19 @@ def test_agent_cli_bad_input_is_one_line(scenario_path, extra, message):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
+
+
+def test_only_airborne_agents_are_avoided(redis_url, loaded):
+    """Separation is kept from running agents with a fresh heartbeat; finished ones have
+    landed and silent ones are down (a hovering finished UAV could block an approach)."""
+    import time
+
+    from planner.agent import _others
+
+    repo = _open(redis_url, loaded)
+    now = time.time()
+    for agent, state, age in [(0, "running", 0.0), (1, "running", 0.5), (2, "done", 0.0), (3, "running", 60.0),
+                              (4, "waiting", 0.0), (5, "failed", 0.0)]:
+        repo.set_status(agent, {"state": state, "wall": now - age, "p": [float(agent), 0.0, 0.0]})
+    np.testing.assert_array_equal(_others(repo, 0, 5.0)[:, 0], [1.0, 4.0])
+    assert _others(repo, 1, 0.1)[:, 0].tolist() == [0.0, 4.0]

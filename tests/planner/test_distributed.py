@@ -9,23 +9,12 @@ import time
 import uuid
 
 import numpy as np
-import pytest
 
 from planner.agent import load_problem
 from planner.observer import MissionObserver
-from tests.planner.agent_fixtures import ASSETS, write_scenario
+from tests.planner.agent_fixtures import ASSETS, loaded, scenario_path  # noqa: F401 (fixtures)
 
 THESIS_CH7 = ASSETS / "scenarios" / "thesis_ch7_sinusoid.json"
-
-
-@pytest.fixture(scope="module")
-def scenario_path(tmp_path_factory):
-    return write_scenario(tmp_path_factory.mktemp("distributed"))
-
-
-@pytest.fixture(scope="module")
-def loaded(scenario_path):
-    return load_problem(scenario_path)
 
 
 def _spawn(url, mission, scenario, agent, speedup, delay, folder):
