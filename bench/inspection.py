@@ -92,7 +92,8 @@ def bench_turbine(count: int = 20000) -> None:
     result = run_plan(scenario)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     clear = min(a["min_clearance_m"] for a in result.agents)
-    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, CPU {cpu:.1f} s "
+    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, "
+          f"CPU {cpu:.1f} s "
           f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
           f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
           f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
@@ -157,8 +158,8 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
         slope = (2 * np.pi / 5) * np.cos(2 * np.pi * x / 5)
         m = np.column_stack([-slope, np.zeros(M), np.ones(M)])
         m /= np.linalg.norm(m, axis=1, keepdims=True)
-        starts = np.column_stack([rng.uniform(-5 * side, 5 * side, n_agents), rng.uniform(-2 * side, 2 * side, n_agents),
-                                  np.full(n_agents, 3.0)])
+        starts = np.column_stack([rng.uniform(-5 * side, 5 * side, n_agents),
+                                  rng.uniform(-2 * side, 2 * side, n_agents), np.full(n_agents, 3.0)])
         dirs = np.tile([0.0, 0.0, -1.0], (n_agents, 1))
         r, R = (2.0, 10.0) if M <= 100 else (1.0, 3.0)
         cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0)

@@ -3,13 +3,11 @@ cloud invariants and the vehicle limits, on small synthetic problems (fixed seed
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from planner.cloud import InMemoryRepository
-from planner.inspection import (DONE, GRADIENT, POSE, TRANSIT, InspectionConfig, InspectionTeam, min_pairwise_distance,
+from planner.inspection import (DONE, GRADIENT, TRANSIT, InspectionConfig, InspectionTeam, min_pairwise_distance,
                                 simulate, trajectory_clearance)
 from planner.perception.camera import Camera, CameraConfig
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
