@@ -172,5 +172,5 @@ def test_only_airborne_agents_are_avoided(redis_url, loaded):
     for agent, state, age in [(0, "running", 0.0), (1, "running", 0.5), (2, "done", 0.0), (3, "running", 60.0),
                               (4, "waiting", 0.0), (5, "failed", 0.0)]:
         repo.set_status(agent, {"state": state, "wall": now - age, "p": [float(agent), 0.0, 0.0]})
-    np.testing.assert_array_equal(_others(repo, 0, 5.0)[:, 0], [1.0, 4.0])
-    assert _others(repo, 1, 0.1)[:, 0].tolist() == [0.0, 4.0]
+    assert sorted(_others(repo, 0, 5.0)[:, 0]) == [1.0, 4.0]
+    assert sorted(_others(repo, 1, 0.1)[:, 0]) == [0.0, 4.0]
