@@ -868,11 +868,16 @@ class InspectionViewer:
             cam.near = self._extent * 1e-3
 
     def _camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera position and target: an oblique view of the whole structure, panned so
+        that the structure sits left of centre, clear of the control panel on the right."""
         lo, hi = self._problem.bounds - self._origin
-        look = (lo + hi) / 2
-        d = self._extent * 0.85
-        pos = look + np.array([0.75 * d, -0.95 * d, 0.55 * d])
-        return pos, look
+        centre = (lo + hi) / 2
+        d = self._extent * 0.95
+        offset = np.array([0.75 * d, -0.95 * d, 0.55 * d])
+        right = np.cross(-offset, [0.0, 0.0, 1.0])
+        right /= max(np.linalg.norm(right), 1e-9)
+        look = centre + right * 0.22 * self._extent
+        return look + offset, look
 
     def _aim_camera(self, client) -> None:
         pos, look = self._camera_pose()
@@ -893,7 +898,7 @@ class InspectionViewer:
         if len(q) < 2:
             return self._extent / 100
         d, _ = cKDTree(q).query(sample, k=2)
-        return float(np.clip(np.median(d[:, 1]) * 0.55, self._extent / 800, self._extent / 30))
+        return float(np.clip(np.median(d[:, 1]) * 0.4, self._extent / 800, self._extent / 30))
 
     def _render_loop(self) -> None:
         period = 1.0 / self.render_hz

@@ -299,3 +299,75 @@ def test_viewer_shows_a_plan_submitted_by_another_client(stub_api):
     finally:
         other.close()
         viewer.stop()
+
+
+# ----------------------------------------------------------------------------- with the real API
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def test_viewer_on_the_real_api_uploads_plans_and_downloads_every_format(live_server, sinusoid_stl):
+    """The GUI's handlers against the real app: upload a structure, run a small plan, show
+    its missions, and the download buttons return every export format."""
+    from app.viewer import EXPORT_FORMATS, InspectionViewer
+
+    server = live_server()
+    viewer = InspectionViewer(server.url, port=0, structure_dirs=[server.data_dir / "structures"],
+                              render_hz=10).start()
+    try:
+        _wait(lambda: viewer._structure_id() is not None, 60, "the structure list")
+        assert any(label.endswith("(demo)") for label in viewer._structures)
+
+        class Upload:
+            name = "my_sinusoid.stl"
+            content = sinusoid_stl.read_bytes()
+
+        viewer._do_upload(Upload())
+        sid = viewer._structure_id()
+        assert not viewer._structures[viewer._structure_dd.value]["builtin"]
+        assert viewer._structure_dd.value.startswith("my_sinusoid.stl")
+        _wait(lambda: viewer.state.q is not None and viewer._problem is not None
+              and abs(viewer._problem.bounds[1, 0] - 10.0) < 1e-6, 60, "the preview of the upload")
+        # The slab's underside cannot be photographed within the gimbal's limits: plan on
+        # the open demo sheet, whose landmarks all face up.
+        viewer._structure_dd.value = "thesis_sinusoid (demo)"
+        sid = viewer._structure_id()
+        viewer._n_agents.value = 2
+        viewer._n_landmarks.value = 20
+        viewer._perception_dd.value = "ellipsoid"
+        viewer._vehicle_inputs["min_clearance"][0].value = 0.5
+        viewer._vehicle_inputs["min_separation"][0].value = 0.5
+        viewer._param_inputs["C_star"][0].value = 3.0
+        viewer._param_inputs["t_max"][0].value = 60.0
+        sc = viewer.scenario_from_gui()
+        assert sc["structure"] == {"id": sid} and sc["perception"] == {"model": "ellipsoid"}
+        viewer._run_from_gui()
+        _wait(lambda: viewer.state.finished and viewer.state.missions is not None, 120, "the plan to finish")
+        st = viewer.state
+        assert st.status == "succeeded", server.log()
+        assert st.n_agents == 2 and len(st.q) == 20 and st.coverage_fraction == 1.0
+        assert np.all(st.landmark_colors() == GREEN)
+        assert len(st.missions["paths"]) == 2 and st.result["history"]["t"]
+        assert not any(b.disabled for b in viewer._export_btns)
+
+        class Tab:
+            def __init__(self):
+                self.files = []
+
+            def send_file_download(self, name, content, save_immediately=False):
+                self.files.append((name, content))
+
+        tab = Tab()
+        for fmt in EXPORT_FORMATS:
+            viewer._download(fmt, tab)
+        assert len(tab.files) == len(EXPORT_FORMATS), viewer._status_md.content
+        assert all(len(content) > 50 for _, content in tab.files)
+        assert tab.files[EXPORT_FORMATS.index("plan")][0].endswith((".plan", ".zip"))
+    finally:
+        viewer.stop()
