@@ -203,6 +203,9 @@ class BarrierTerms:
     """(N,) gap to the nearest active barrier body (inf when none is within its radius), m."""
     min_pair_distance: float
     """Smallest distance between two UAVs (inf for one UAV), m."""
+    active: bool = True
+    """Some barrier term or step cap is non-zero (False: every term above is zero and
+    ``step_room`` is all inf, so callers may skip them)."""
 
 
 @dataclass
@@ -215,16 +218,25 @@ class Ascent:
     """(N,) own footprint sum only."""
     gamma: float
     """Gamma (6.36)."""
-    grad_p: np.ndarray
-    """(N, 3) dGamma/dp_i."""
-    grad_n: np.ndarray
-    """(N, 3) tangent part of dGamma/dn_i, (I - n n^T) dGamma/dn_i (|.| = |omega_i|)."""
+    grad: np.ndarray
+    """(N, 2, 3) ``[dGamma/dp_i, (I - n_i n_i^T) dGamma/dn_i]`` (one block, so the controls
+    treat both with the same few calls); see :attr:`grad_p`, :attr:`grad_n`."""
     counts: np.ndarray
     """(N,) |L_i|."""
     perceived: np.ndarray
     """(N,) owned landmarks the agent perceives at all (f != 0): the normaliser of the gains
     and of the Voronoi tolerances (= |L_i| for footprint6, which is negative everywhere;
     only those in range for bounded models such as the camera)."""
+
+    @property
+    def grad_p(self) -> np.ndarray:
+        """(N, 3) dGamma/dp_i."""
+        return self.grad[:, 0]
+
+    @property
+    def grad_n(self) -> np.ndarray:
+        """(N, 3) tangent part of dGamma/dn_i, (I - n n^T) dGamma/dn_i (|.| = |omega_i|)."""
+        return self.grad[:, 1]
 
 
 def _rownorm(a: np.ndarray) -> np.ndarray:
@@ -280,6 +292,9 @@ class CoverageObjective:
         """(N, K) cached visibility of the culled landmarks (occluding models)."""
         self._onehot_matrix = None
         self._onehot_key = None
+        self._counts_key = None
+        self._zero_bars: BarrierTerms | None = None
+        self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
         self.min_landmark_distance = math.inf
         """Smallest agent-landmark distance measured by :meth:`barriers` (only agents within
@@ -383,9 +398,12 @@ class CoverageObjective:
         :meth:`surface_distance` answer at ``p``. Bodies are looked up only for the agents
         that may be within their radius (distance lower bounds, see :meth:`_lower_bound`)."""
         n_agents = len(p)
+        if self.landmark_radius is None and self.surface is None and self.agent_radius is None:
+            return self._no_barriers(p)
         static_phi = np.zeros(n_agents)
         static_grad = np.zeros((n_agents, 3))
         room = np.full(n_agents, np.inf)
+        active = False
         w = self.weight
         if self.landmark_radius is not None:
             rho = self.landmark_radius
@@ -408,6 +426,7 @@ class CoverageObjective:
                 for c in range(3):
                     static_grad[:, c] += np.bincount(agent, g[:, c], minlength=n_agents)
                 np.minimum.at(room, agent, d)
+                active = True
         if self.surface is not None:
             d, closest, normal, exact = surface_distance if surface_distance is not None else \
                 self.surface_distance(p)
@@ -421,8 +440,9 @@ class CoverageObjective:
                 static_grad[i] += (w * slope)[:, None] * direction
                 # An agent already inside the inflated zone gets no cap: its (huge) barrier
                 # gradient points out and it leaves at full speed.
-                active = (gap > 0) & (gap <= self.surface_radius)
-                room[i] = np.where(active, np.minimum(room[i], gap), room[i])
+                zone = (gap > 0) & (gap <= self.surface_radius)
+                room[i] = np.where(zone, np.minimum(room[i], gap), room[i])
+                active = True
         pair_phi = 0.0
         pair_grad = np.zeros((n_agents, 3))
         min_pair = math.inf
@@ -438,8 +458,32 @@ class CoverageObjective:
                 near = np.where((gap_ij > self.agent_radius) | (gap_ij <= 0), np.inf, gap_ij)
                 # Both agents of a pair may move towards each other: each gets half the gap.
                 room = np.minimum(room, 0.5 * near.min(axis=1))
+                active = True
         return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
-                            pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair)
+                            pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair, active=active)
+
+    def _no_barriers(self, p: np.ndarray) -> BarrierTerms:
+        """Barrier terms when every barrier is off: shared read-only zeros, and only the
+        smallest UAV distance is measured (pairs from cached index arrays)."""
+        n_agents = len(p)
+        zero = self._zero_bars
+        if zero is None or len(zero.static_phi) != n_agents:
+            arrays = [np.zeros(n_agents), np.zeros((n_agents, 3)), np.zeros((n_agents, 3)),
+                      np.full(n_agents, np.inf)]
+            for a in arrays:
+                a.flags.writeable = False
+            zero = self._zero_bars = BarrierTerms(
+                static_phi=arrays[0], static_grad=arrays[1], pair_phi=0.0, pair_grad=arrays[2],
+                step_room=arrays[3], min_pair_distance=math.inf, active=False)
+            self._pairs_idx = np.triu_indices(n_agents, 1)
+        if n_agents == 1:
+            return zero
+        i, k = self._pairs_idx
+        diff = p[i] - p[k]
+        min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
+        return BarrierTerms(static_phi=zero.static_phi, static_grad=zero.static_grad, pair_phi=0.0,
+                            pair_grad=zero.pair_grad, step_room=zero.step_room, min_pair_distance=min_pair,
+                            active=False)
 
     # ------------------------------------------------------------------ objective
 
@@ -464,14 +508,27 @@ class CoverageObjective:
         else:
             agent, f, gp, gn = self.owned(p, n, owner)
             sums = np.vstack([f[None], gp, gn, (f != 0)[None]]) @ self._onehot(owner, agent, n_agents).T
-        coverage_i = sums[0]
-        grad_p = sums[1:4].T + bars.static_grad + bars.pair_grad
+        grad = np.empty((n_agents, 2, 3))
+        grad[:, 0] = sums[1:4].T
         g_n = sums[4:7].T
-        grad_n = g_n - np.einsum("id,id->i", g_n, n)[:, None] * n
+        np.subtract(g_n, np.einsum("id,id->i", g_n, n)[:, None] * n, out=grad[:, 1])
+        if not bars.active:
+            gamma_i = sums[0]
+            return Ascent(gamma_i=gamma_i, coverage_i=gamma_i, gamma=float(gamma_i.sum()), grad=grad,
+                          counts=self._counts(owner, n_agents), perceived=np.rint(sums[7]).astype(np.int64))
+        grad[:, 0] += bars.static_grad
+        grad[:, 0] += bars.pair_grad
+        coverage_i = sums[0]
         gamma_i = coverage_i + bars.static_phi
         return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
-                      grad_p=grad_p, grad_n=grad_n, counts=np.bincount(owner, minlength=n_agents),
-                      perceived=np.rint(sums[7]).astype(np.int64))
+                      grad=grad, counts=self._counts(owner, n_agents), perceived=np.rint(sums[7]).astype(np.int64))
+
+    def _counts(self, owner: np.ndarray, n_agents: int) -> np.ndarray:
+        """(N,) |L_i|, cached on the identity of the partition (see :meth:`_onehot`)."""
+        if self._counts_key is not owner or len(self._counts_value) != n_agents:
+            self._counts_value = np.bincount(owner, minlength=n_agents)
+            self._counts_key = owner
+        return self._counts_value
 
 
 def handover(owner: np.ndarray, F: np.ndarray, cols: np.ndarray | None, giver: int,
@@ -656,28 +713,31 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
     return owner
 
 
-def _controls(asc: Ascent, config: CoverageConfig, vehicle: VehicleLimits, room: np.ndarray, dt: float):
-    """Commanded ``v (N, 3)`` and ``ndot (N, 3)``: gains, saturation, barrier step cap."""
-    scale = 1.0 / np.maximum(asc.perceived, 1) if config.normalise_gain else np.ones(len(asc.counts))
-    v = (config.gain_position * scale)[:, None] * asc.grad_p
-    ndot = (config.gain_orientation * scale)[:, None] * asc.grad_n
-    speed = _rownorm(v)
+def _controls(asc: Ascent, config: CoverageConfig, vehicle: VehicleLimits, bars: BarrierTerms, dt: float):
+    """Commanded ``v (N, 3)``, ``ndot (N, 3)`` and their norms ``(N, 2)`` (``[|v|, |ndot|]``):
+    gains, saturation at the vehicle limits, barrier step cap."""
+    gains = np.array([config.gain_position, config.gain_orientation])
+    if config.normalise_gain:
+        gains = gains / np.maximum(asc.perceived, 1)[:, None]          # (N, 2)
+    norm = np.sqrt(np.einsum("ijk,ijk->ij", asc.grad, asc.grad)) * gains
+    limit = np.empty(norm.shape)
+    limit[:, 1] = vehicle.omega_max
     # Speed limit, and at most a quarter of the gap to the nearest barrier body per step
     # (the barrier is stiff near contact; this keeps explicit Euler an ascent step).
-    limit = np.minimum(vehicle.v_max, 0.25 * room / dt)
-    v *= np.where(speed > limit, limit / np.maximum(speed, 1e-300), 1.0)[:, None]
-    rate = _rownorm(ndot)
-    ndot *= np.where(rate > vehicle.omega_max, vehicle.omega_max / np.maximum(rate, 1e-300), 1.0)[:, None]
-    return v, ndot
+    limit[:, 0] = np.minimum(vehicle.v_max, 0.25 * bars.step_room / dt) if bars.active else vehicle.v_max
+    scale = np.minimum(limit / np.maximum(norm, 1e-300), 1.0)           # 1 below the limits
+    vn = asc.grad * (gains * scale)[:, :, None]
+    return vn[:, 0], vn[:, 1], norm * scale
 
 
-def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
-    """Rotate unit vectors ``n: (N, 3)`` along tangent velocities ``ndot`` for ``dt``."""
-    rate = _rownorm(ndot)
+def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None = None) -> np.ndarray:
+    """Rotate unit vectors ``n: (N, 3)`` along tangent velocities ``ndot`` for ``dt``
+    (``rate``: ``|ndot|`` if known)."""
+    rate = _rownorm(ndot) if rate is None else rate
     theta = rate * dt
-    axis = ndot / np.maximum(rate, 1e-300)[:, None]
-    out = n * np.cos(theta)[:, None] + axis * np.sin(theta)[:, None]
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    out = n * np.cos(theta)[:, None]
+    out += ndot * (np.sin(theta) / np.maximum(rate, 1e-300))[:, None]
+    return out / _rownorm(out)[:, None]
 
 
 def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
@@ -701,10 +761,12 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
     leave it). Only the active barriers are enforced. ``surf_old`` is
     ``objective.surface_distance(p)`` (None without surface). Returns the positions and
     the ``surface_distance`` answer at them."""
+    check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
+    if objective.surface is None and not check_pairs:
+        return p_new, None
     out = p_new.copy()
     surf = None
     d_old = None
-    check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
     moving = np.any(out != p, axis=1)
     while True:                           # each pass freezes at least one moving offender
         bad = np.zeros(len(p), dtype=bool)
@@ -731,7 +793,7 @@ def _pair_distances(p: np.ndarray) -> np.ndarray:
     """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal."""
     diff = p[:, None, :] - p[None, :, :]
     d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    np.fill_diagonal(d, np.inf)
+    d.flat[:: len(p) + 1] = np.inf
     return d
 
 
@@ -807,13 +869,15 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         rec_p.append(p.copy())
         rec_n.append(n.copy())
 
+    # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
+    first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
     while True:
-        v, ndot = _controls(asc, config, vehicle, bars.step_room, dt)
+        v, ndot, rates = _controls(asc, config, vehicle, bars, dt)
         step_before[k] = asc.gamma
         # Communication instants (6.23-6.24), serialised in agent order within a step.
-        if n_agents > 1:
-            ready = ((t - last_comm > config.eps_t - 1e-9) & (_rownorm(v) < config.eps_v)
-                     & (_rownorm(ndot) < config.eps_omega))
+        if t - first_comm > 0:
+            ready = ((t - last_comm > config.eps_t - 1e-9) & (rates[:, 0] < config.eps_v)
+                     & (rates[:, 1] < config.eps_omega))
             if ready.any():
                 cols, F = objective.dense(p, n)
                 changed = False
@@ -828,9 +892,10 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
                     if len(moved):
                         handovers.append({**event, "gain": gain})
                         changed = handed_over = True
+                first_comm = float(last_comm.min()) + config.eps_t - 1e-9
                 if changed:
                     asc = objective.ascent(p, n, owner, bars)
-                    v, ndot = _controls(asc, config, vehicle, bars.step_room, dt)
+                    v, ndot, rates = _controls(asc, config, vehicle, bars, dt)
         step_after[k] = asc.gamma
         if k % record_every == 0:
             record()
@@ -856,7 +921,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         if k >= n_steps:
             break
         # Flow: Euler in position, exact rotation of the camera axis.
-        n = _rotate(n, ndot, dt)
+        n = _rotate(n, ndot, dt, rates[:, 1])
         p, surf = _safe_step(p, p + v * dt, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1
