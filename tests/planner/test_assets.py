@@ -6,12 +6,12 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from planner.assets import ASSETS_DIR, DEMO_STRUCTURES, find_structure, list_demo_structures
 from planner.landmarks import sample_landmarks
 from planner.structure import load_structure
+from tests.planner.test_landmarks import inside_any_part
 
 
 def _generator():
@@ -89,16 +89,7 @@ def test_composite_parts_are_sound(structure_id):
     if structure_id in ("bridge_pier", "lattice_tower"):
         assert all(p.is_convex for p in parts)  # boxes, frusta, hulls and the oblong column
     lm = sample_landmarks(s, count=500, seed=0)
-    probe = o3d.core.Tensor((lm.q + 0.005 * lm.m).astype(np.float32))
-    inside = np.zeros(len(lm), dtype=bool)
-    for part in parts:
-        mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(np.asarray(part.vertices, np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(np.asarray(part.faces, np.int32))
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(mesh)
-        inside |= scene.compute_occupancy(probe).numpy().astype(bool)
-    assert not inside.any()
+    assert not inside_any_part(parts, lm.q + 0.005 * lm.m).any()
 
 
 def test_bridge_pier_column_is_oblong():

@@ -94,6 +94,25 @@ def test_open_sheet_keeps_file_winding():
     assert (lm.m[:, 2] > 0).all()
 
 
+def raycasting_scene(tm: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
+    """An open3d ray-casting scene of one trimesh mesh (ground truth for the tests)."""
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(np.asarray(tm.vertices, np.float32))
+    mesh.triangle.indices = o3d.core.Tensor(np.asarray(tm.faces, np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(mesh)
+    return scene
+
+
+def inside_any_part(parts: list[trimesh.Trimesh], x: np.ndarray) -> np.ndarray:
+    """(K,) bool: ``x (K, 3)`` lies inside at least one of the closed ``parts`` (one scene
+    a part: occupancy by ray parity would be wrong where parts overlap)."""
+    out = np.zeros(len(x), dtype=bool)
+    for part in parts:
+        out |= raycasting_scene(part).compute_occupancy(o3d.core.Tensor(x.astype(np.float32))).numpy().astype(bool)
+    return out
+
+
 class _TurbineTruth:
     """Ground truth for the demo wind turbine: each part is closed and wound outwards in the
     file (checked: positive volume), so the outward normal at a surface point is the normal
@@ -105,26 +124,11 @@ class _TurbineTruth:
         parts = tm.split(only_watertight=False)
         assert len(parts) == 6 and all(p.is_watertight and p.volume > 0 for p in parts)
         self.face_normals = tm.face_normals
-        mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(tm.vertices.astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(tm.faces.astype(np.int32))
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(mesh)
-        self.parts = []
-        for part in parts:
-            pm = o3d.t.geometry.TriangleMesh()
-            pm.vertex.positions = o3d.core.Tensor(np.asarray(part.vertices, np.float32))
-            pm.triangle.indices = o3d.core.Tensor(np.asarray(part.faces, np.int32))
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(pm)
-            self.parts.append(scene)
+        self.scene = raycasting_scene(tm)
+        self.parts = parts
 
     def inside_any_part(self, x: np.ndarray) -> np.ndarray:
-        """(K,) bool: point inside at least one closed part."""
-        out = np.zeros(len(x), dtype=bool)
-        for scene in self.parts:
-            out |= scene.compute_occupancy(o3d.core.Tensor(x.astype(np.float32))).numpy().astype(bool)
-        return out
+        return inside_any_part(self.parts, x)
 
     def outward_fraction(self, lm: Landmarks) -> float:
         hit = self.scene.compute_closest_points(o3d.core.Tensor(lm.q.astype(np.float32)))
