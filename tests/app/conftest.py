@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.live_server import (LiveServer, free_port, long_scenario, read_sse,  # noqa: F401 (re-exported)
-                                       sinusoid_mesh_bytes, small_scenario, upload, wait_progress, wait_state)
+from tests.support.live_server import (ROOT, LiveServer, free_port, long_scenario, read_sse,  # noqa: F401 (re-exported)
+                                       sinusoid_mesh_bytes, small_scenario, submit_long_and_small, upload,
+                                       wait_progress, wait_state)
 
 
 @pytest.fixture

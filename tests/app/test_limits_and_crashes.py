@@ -16,7 +16,8 @@ import trimesh
 
 from app.parse_worker import parse_structure
 from app.settings import Settings
-from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_progress, wait_state
+from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
+                                wait_progress, wait_state)
 
 
 @pytest.fixture(scope="module")
@@ -73,9 +74,7 @@ def _worker_pid(data_dir, plan_id) -> int:
 def test_sigkill_of_a_worker_fails_only_its_job(live_server, sinusoid_stl):
     server = live_server()
     with server.client() as c:
-        sid = upload(c, sinusoid_stl).json()["id"]
-        victim = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
-        queued = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
+        _, victim, queued = submit_long_and_small(c, sinusoid_stl)
         wait_progress(c, victim)
         pid = _worker_pid(server.data_dir, victim)
         os.kill(pid, signal.SIGKILL)

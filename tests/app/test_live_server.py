@@ -10,7 +10,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.app.conftest import long_scenario, read_sse, small_scenario, upload, wait_progress, wait_state
+from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
+                                wait_progress, wait_state)
 
 
 def _demo_files() -> list[tuple[str, Path]]:
@@ -143,9 +144,7 @@ def test_invalid_plans_rejected_with_field_named_errors(live_server, sinusoid_st
 def test_cancel_running_and_queued(live_server, sinusoid_stl):
     server = live_server()
     with server.client() as c:
-        sid = upload(c, sinusoid_stl).json()["id"]
-        running = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
-        queued = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
+        _, running, queued = submit_long_and_small(c, sinusoid_stl)
         wait_state(c, running, "running")
         r = c.post(f"/api/plans/{queued}/cancel")
         assert r.status_code == 200 and r.json()["state"] == "cancelled"

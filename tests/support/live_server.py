@@ -17,7 +17,8 @@ import httpx
 import numpy as np
 
 __all__ = ["ROOT", "LiveServer", "free_port", "sinusoid_mesh_bytes", "small_scenario", "long_scenario", "read_sse",
-           "wait_state", "wait_progress", "upload"]
+           "wait_state", "wait_progress", "upload",
+           "submit_long_and_small"]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -173,3 +174,13 @@ def upload(client: httpx.Client, path: Path | None = None, *, name: str | None =
            data: bytes | None = None) -> httpx.Response:
     content = data if data is not None else Path(path).read_bytes()
     return client.post("/api/structures", files={"file": (name or Path(path).name, content)})
+
+
+def submit_long_and_small(client: httpx.Client, structure: Path) -> tuple[str, str, str]:
+    """Upload ``structure``, then queue a long plan and a small one behind it:
+    ``(structure id, long plan id, small plan id)``."""
+    sid = upload(client, structure).json()["id"]
+    long_id = client.post("/api/plans", json=long_scenario(sid)).json()["id"]
+    small_id = client.post("/api/plans", json=small_scenario(sid)).json()["id"]
+    return sid, long_id, small_id
+
