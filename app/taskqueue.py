@@ -28,7 +28,7 @@ place of the embedded worker pool in the API process:
    against :class:`_RedisJobChannel` instead of the SQLite store: progress events go to a
    Redis stream ``{prefix}{id}:events``, the cancel / lost flags come from Redis keys, and
    the result folder is returned (as bytes) as the RQ job's return value;
-3. the dispatcher (``check()``, called by the API's supervisor twice a second) copies the
+3. the dispatcher (a thread of the API process, every ``poll_interval_s``) copies the
    stream's events into the store, forwards cancellations, and on completion writes the
    returned files as the job's result with the store's own atomic rename.
 
@@ -43,6 +43,7 @@ import logging
 import os
 import socket
 import tempfile
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -137,7 +138,10 @@ def execute_plan_job(job: dict, settings: dict) -> dict:
 
 class RqDispatcher:
     """Drop-in for :class:`app.jobs.WorkerPool` (``start``, ``check``, ``stop``, ``pids``)
-    that runs the store's jobs on RQ workers (``rq worker --url URL QUEUE``)."""
+    that runs the store's jobs on RQ workers (``rq worker --url URL QUEUE``).
+
+    Jobs are handed to RQ only while a listening worker is free, so a job waits in the
+    store as ``queued`` (and can be cancelled there) rather than in RQ's queue."""
 
     def __init__(self, settings: Settings, store: JobStore):
         from rq import Queue
@@ -151,6 +155,8 @@ class RqDispatcher:
         self.in_flight: dict[str, dict] = {}
         """Store job id -> {"token", "rq_id", "last_event"} of the jobs handed to RQ."""
         self._workers: list[str] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     @property
     def pids(self) -> list[str]:
@@ -158,11 +164,33 @@ class RqDispatcher:
         return self._workers
 
     def start(self) -> None:
+        """Run the dispatch loop in a thread (Redis calls and result writes stay off the
+        API's event loop)."""
         self._refresh_workers()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="rq-dispatcher", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        period = max(self.settings.poll_interval_s, 0.05)
+        while not self._stop.wait(period):
+            try:
+                self.tick()
+            except Exception:  # Redis briefly down, a store hiccup: retry next period
+                log.exception("RQ dispatch failed")
+
+    def check(self) -> None:
+        """Supervisor hook (WorkerPool's interface): restart the loop if it died."""
+        if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
+            self.start()
 
     def stop(self, *, timeout: float = 5.0) -> None:
-        """Jobs in flight are left to their workers; the API's next start-up recovery marks
-        them interrupted, and their late results are ignored (flag ``lost``)."""
+        """Stop dispatching. Jobs in flight are left to their workers; the API's next
+        start-up recovery marks them interrupted, and their late results are ignored (flag
+        ``lost``)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
         for job_id in list(self.in_flight):
             self.redis.set(f"{KEY_PREFIX}{job_id}:lost", b"1", ex=86400)
         self.in_flight.clear()
@@ -176,7 +204,7 @@ class RqDispatcher:
             log.exception("cannot list the RQ workers")
             self._workers = []
 
-    def check(self) -> None:
+    def tick(self) -> None:
         """Dispatch queued jobs to free workers and collect progress and outcomes."""
         self._refresh_workers()
         for job_id in list(self.in_flight):
