@@ -617,7 +617,7 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
 
 
 def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacing: float,
-                    max_steps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+                    max_steps: int = 34) -> tuple[np.ndarray, np.ndarray]:
     """Orient the undecided normals of ``p: (P, 3)`` by looking along them: a ray marched
     from the point (points act as balls of radius 1.5 ``spacing``) reaches the far face of its
     own part soon when it goes inward and escapes, or meets something farther away, when it
@@ -631,7 +631,9 @@ def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacin
         return decided, both_open
     tree = cKDTree(p)
     rho = 1.5 * float(spacing)  # Poisson-like samples leave gaps up to ~spacing
-    steps = np.arange(1.5, 1.5 + 0.5 * max_steps, 0.5) * rho
+    # Steps of 0.9 rho: a surface the ray crosses has a sample within ~0.7 spacing of the
+    # crossing, so a ball of radius rho (1.5 spacing) around a ray point finds it.
+    steps = (1.5 + 0.9 * np.arange(max_steps)) * rho
     first = {1.0: np.full(len(rest), np.inf), -1.0: np.full(len(rest), np.inf)}
     active = np.ones(len(rest), dtype=bool)
     for t in steps:
