@@ -125,12 +125,15 @@ def test_consecutive_accesses_are_separated_by_a_positive_interval():
 # ------------------------------------------------------------------------------ controllers
 
 
-def test_perception_rate_is_nondecreasing_in_gradient_mode():
+@pytest.mark.parametrize("model_name", ["ellipsoid", "camera"])
+def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name):
     """Seed 7.10: along the gradient flow the rate over a fixed set of landmarks the agent
     thinks unfinished does not decrease. Checked step by step against an independent
     evaluation over the same set (Euler steps: up to O(dt^2))."""
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=4)
-    model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
+    model = (Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)) if model_name == "ellipsoid" else
+             Camera(CameraConfig(standoff_m=1.5, min_distance_m=0.5, max_distance_m=3.5, hfov_deg=90, vfov_deg=90,
+                                 occlusion=False)))
     cfg = InspectionConfig(C_star=5.0, dt=0.02, varsigma_prime=0.5, epsilon=0.05, epsilon_prime=0.5,
                            return_home=False)
     team = InspectionTeam(q, m, model, cfg, NO_LIMITS, starts=starts, dirs=dirs)
