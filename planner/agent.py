@@ -47,7 +47,7 @@ import numpy as np
 
 from planner.cloud import CloudError
 
-__all__ = ["AgentOptions", "AgentReport", "load_problem", "landmark_fingerprint", "open_mission",
+__all__ = ["AgentOptions", "AgentReport", "load_problem", "landmark_fingerprint", "mission_scenario", "open_mission",
            "run_agent", "FINAL_STATES"]
 
 FINAL_STATES = frozenset({"done", "stopped", "failed"})
@@ -147,12 +147,24 @@ def landmark_fingerprint(q: np.ndarray, m: np.ndarray, C_star: float) -> str:
     return h.hexdigest()[:16]
 
 
+def mission_scenario(problem) -> dict:
+    """The scenario of ``problem`` as JSON, with its structure file made absolute, as stored
+    in the mission's meta (``scenario``) so that a viewer can rebuild the scene."""
+    from planner.plan import resolve_structure_path
+
+    out = problem.scenario.to_dict()
+    out["structure"] = dict(out["structure"], path=str(resolve_structure_path(problem.scenario).resolve()))
+    out["structure"].pop("id", None)
+    return out
+
+
 def open_mission(url: str, mission: str, q: np.ndarray, m: np.ndarray, C_star: float, *, n_agents: int,
-                 dt: float):
+                 dt: float, scenario: dict | None = None):
     """Open mission ``mission`` on ``url``, creating it (estimates ``C*`` per landmark) if
     nobody did yet. Safe when several processes start at once: the creation is one
     transaction that only writes what is absent. Raises :class:`CloudError` when the
-    mission exists with other landmarks."""
+    mission exists with other landmarks. ``scenario`` (JSON-able, see
+    :func:`mission_scenario`) is kept in the meta for viewers."""
     import redis
 
     from planner.cloud_redis import RedisRepository
@@ -170,7 +182,8 @@ def open_mission(url: str, mission: str, q: np.ndarray, m: np.ndarray, C_star: f
     pipe = client.pipeline(transaction=True)
     pipe.set(prefix + "est", np.full(M, float(C_star), dtype="<f8").tobytes(), nx=True)
     for key, value in (("n_landmarks", M), ("created", time.time()), ("fingerprint", fp),
-                       ("C_star", repr(float(C_star))), ("n_agents", n_agents), ("dt", repr(float(dt)))):
+                       ("C_star", repr(float(C_star))), ("n_agents", n_agents), ("dt", repr(float(dt))),
+                       ("scenario", json.dumps(scenario) if scenario is not None else "")):
         pipe.hsetnx(prefix + "meta", key, value)
     pipe.execute()
     repo = RedisRepository(url, mission, client=client)

@@ -334,7 +334,7 @@ def _distributed_errors():
 def _cmd_agent(args) -> int:
     import signal
 
-    from planner.agent import AgentOptions, load_problem, open_mission, run_agent
+    from planner.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
 
     problem, config, model, floor = load_problem(args.scenario)
     options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay,
@@ -344,7 +344,7 @@ def _cmd_agent(args) -> int:
     try:
         options.validate()
         repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
-                            n_agents=len(problem.starts), dt=config.dt)
+                            n_agents=len(problem.starts), dt=config.dt, scenario=mission_scenario(problem))
         report = run_agent(problem, config, model, repo, args.agent, options, floor=floor,
                            should_stop=lambda: bool(stop))
     except _distributed_errors() as exc:
@@ -371,13 +371,13 @@ def _add_observe(sub) -> None:
 
 
 def _cmd_observe(args) -> int:
-    from planner.agent import load_problem, open_mission
+    from planner.agent import load_problem, mission_scenario, open_mission
     from planner.observer import MissionObserver
 
     problem, config, model, _ = load_problem(args.scenario)
     try:
         repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
-                            n_agents=len(problem.starts), dt=config.dt)
+                            n_agents=len(problem.starts), dt=config.dt, scenario=mission_scenario(problem))
         observer = MissionObserver(repo, problem.q, problem.m, model, config.C_star,
                                    n_agents=len(problem.starts), lost_after=args.lost_after)
         sink = None

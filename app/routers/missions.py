@@ -14,6 +14,7 @@ Needs ``INSPECTION_PLANNER_REDIS_URL``; without it these routes answer 409.
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 from typing import Annotated
 
@@ -46,7 +47,9 @@ def mission_status(mission: ResourceId, settings: Settings = Depends(get_setting
     repo = _repository(settings, mission)
     est = repo.estimates()
     meta = repo.meta()
+    scenario = json.loads(meta["scenario"]) if meta.get("scenario") else None
     return {"id": mission, "n_landmarks": repo.n_landmarks, "n_agents": int(meta.get("n_agents", 0)),
+            "scenario": scenario,
             "E_cloud": float(est.sum()), "unfinished_in_cloud": int((est > 0).sum()),
             "completed": not est.any(), "cloud_accesses": len(repo.access_log),
             "agents": {str(k): v for k, v in sorted(repo.statuses().items())}}

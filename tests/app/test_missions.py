@@ -8,12 +8,14 @@ import os
 import subprocess
 import sys
 import uuid
+from pathlib import Path
 
 from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
-from planner.agent import AgentOptions, load_problem, open_mission, run_agent
+from planner.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
+from planner.scenario import load_scenario
 from app.viewer_stream import parse_sse
 from tests.app.conftest import ROOT
 from tests.planner.agent_fixtures import write_scenario
@@ -30,7 +32,8 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
     path = write_scenario(tmp_path, n_agents=1)
     problem, config, model, floor = load_problem(path)
     mission = f"m-{uuid.uuid4().hex[:8]}"
-    repo = open_mission(redis_url, mission, problem.q, problem.m, config.C_star, n_agents=1, dt=config.dt)
+    repo = open_mission(redis_url, mission, problem.q, problem.m, config.C_star, n_agents=1, dt=config.dt,
+                        scenario=mission_scenario(problem))
     report = run_agent(problem, config, model, repo, 0, AgentOptions(speedup=math.inf), floor=floor)
     assert report.state == "done"
     proc = subprocess.run([sys.executable, "-m", "planner.cli", "observe", str(path), "--repository", redis_url,
@@ -46,6 +49,9 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
         status = c.get(f"/api/missions/{mission}").json()
         assert status["completed"] and status["agents"]["0"]["state"] == "done"
         assert status["cloud_accesses"] == len(report.accesses)
+        # The scenario is there for a viewer to rebuild the scene (absolute structure path).
+        again = load_scenario(status["scenario"])
+        assert Path(again.structure.path).is_file() and again.landmarks == problem.scenario.landmarks
         with c.stream("GET", f"/api/missions/{mission}/events") as resp:
             assert resp.headers["content-type"].startswith("text/event-stream")
             events = [(e.id, e.event, e.data) for e in parse_sse(resp.iter_lines())]
