@@ -178,7 +178,10 @@ def _norm(v: np.ndarray) -> np.ndarray:
 
 def _saturate(v: np.ndarray, limit: float) -> np.ndarray:
     """Scale the rows of ``v: (N, 3)`` down to norm <= ``limit`` (direction kept)."""
-    nv = _norm(v)
+    nv2 = np.einsum("ij,ij->i", v, v)
+    if not len(v) or nv2.max() <= limit * limit:   # the common case: nothing to scale
+        return v
+    nv = np.sqrt(nv2)
     scale = np.where(nv > limit, limit / np.maximum(nv, 1e-300), 1.0)
     return v * scale[:, None]
 
