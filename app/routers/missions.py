@@ -42,7 +42,7 @@ def _repository(settings: Settings, mission: str):
 
 
 @router.get("/{mission}", summary="Status of a distributed inspection (agents, repository estimate)",
-            responses=errors(404, 409))
+            responses=errors(404, 409, 422))
 def mission_status(mission: ResourceId, settings: Settings = Depends(get_settings)) -> dict:
     repo = _repository(settings, mission)
     est = repo.estimates()
@@ -56,7 +56,7 @@ def mission_status(mission: ResourceId, settings: Settings = Depends(get_setting
 
 
 @router.get("/{mission}/events", summary="Server-sent events of a distributed inspection (observer relay)",
-            responses=errors(400, 404, 409))
+            responses=errors(400, 404, 409, 422))
 async def mission_events(mission: ResourceId, request: Request,
                          last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
                          settings: Settings = Depends(get_settings)):
