@@ -209,7 +209,7 @@ def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
 
     el = {"name": "vertex", "count": n, "props": [(p[2], _PLY_TYPES[p[1]], None) for p in props]}
     body = data[data.find(b"\n", end) + 1:]
-    return np.asarray(_ply_binary(body, [el], "<")["vertex"][name], dtype=np.float64)
+    return np.asarray(_ply_binary(body, [el], "<")[0]["vertex"][name], dtype=np.float64)
 
 
 # ======================================================================================

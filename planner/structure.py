@@ -597,10 +597,13 @@ def _read_ply(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
     if face is not None:
         _check_count(face["count"], limits.max_faces, "faces (declared in the header)")
     body = data[body_start:]
+    warnings = []
     if fmt == "ascii":
         values = _ply_ascii(body, elements)
     else:
-        values = _ply_binary(body, elements, "<" if fmt == "binary_little_endian" else ">")
+        values, used = _ply_binary(body, elements, "<" if fmt == "binary_little_endian" else ">")
+        if len(body) - used > 2:  # more than a trailing line break
+            warnings.append(f"{len(body) - used} bytes after the elements the header declares were ignored")
     vv = values["vertex"]
     for c in ("x", "y", "z"):
         if c not in vv:
@@ -615,8 +618,9 @@ def _read_ply(data: bytes, *, limits: StructureLimits, path: Path) -> _Raw:
         if key is None:
             raise StructureError("PLY face element has no 'vertex_indices' list")
         f, n_poly = _triangulate_lists(fv[key])
-        return _Raw(vertices=xyz, faces=f, warnings=[f"{n_poly} polygons triangulated"] if n_poly else [])
-    return _Raw(points=xyz, normals=normals)
+        warnings += [f"{n_poly} polygons triangulated"] if n_poly else []
+        return _Raw(vertices=xyz, faces=f, warnings=warnings)
+    return _Raw(points=xyz, normals=normals, warnings=warnings)
 
 
 def _triangulate_lists(lists) -> tuple[np.ndarray, int]:
@@ -689,7 +693,8 @@ def _maybe_rect(lists: list) -> Any:
     return lists
 
 
-def _ply_binary(body: bytes, elements: list[dict], endian: str) -> dict:
+def _ply_binary(body: bytes, elements: list[dict], endian: str) -> tuple[dict, int]:
+    """Element columns of a binary PLY body and how many bytes they took."""
     pos = 0
     out = {}
     for e in elements:
@@ -754,7 +759,7 @@ def _ply_binary(body: bytes, elements: list[dict], endian: str) -> dict:
                     cols[name].append(np.frombuffer(body, dtype=endian + item, count=k, offset=pos).astype(np.int64))
                     pos += k * isz
         out[e["name"]] = {name: (np.array(v) if props[i][2] is None else v) for i, (name, v) in enumerate(cols.items())}
-    return out
+    return out, pos
 
 
 # ------------------------------------------------------------------------------ point clouds

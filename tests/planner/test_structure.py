@@ -372,6 +372,14 @@ def test_limits_are_enforced(tmp_path):
         load_structure(path, scale=1e-5)
 
 
+def test_binary_ply_with_trailing_bytes_warns(tmp_path):
+    path = tmp_path / "tail.ply"
+    path.write_bytes(_sphere().export(file_type="ply") + b"\0" * 40)
+    s = load_structure(path)
+    assert len(s.faces) == len(_sphere().faces)
+    assert any("40 bytes after the elements" in w for w in s.warnings)
+
+
 def test_pcd_nan_returns_are_dropped(tmp_path):
     rows = "\n".join(["0 0 0", "nan nan nan", "1 0 0", "0 1 0"])
     path = tmp_path / "scan.pcd"
