@@ -233,8 +233,10 @@ def _cmd_export(args) -> int:
     written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home) if args.home else None,
                               out=args.out, firmware=args.firmware, mission=overrides, figures=figures)
     for f in figures:
+        takeoffs = ", ".join(f"{t:.0f}" for t in f["takeoff_times_s"])
         sys.stderr.write(f"UAV {f['uav']}: {f['waypoints']} waypoints, {f['photos']} photos, {f['sorties']} "
-                         f"sortie(s), flight time {f['flight_time_s']:.0f} s, path {f['path_length_m']:.0f} m\n")
+                         f"sortie(s), flight time {f['flight_time_s']:.0f} s, path {f['path_length_m']:.0f} m, "
+                         f"take-off at t = {takeoffs} s\n")
     for path in written:
         print(path)
     return 0

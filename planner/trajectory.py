@@ -927,6 +927,8 @@ class _Piece:
     sim: np.ndarray
     count: int = 0
     sync_hold: np.ndarray | None = None
+    base_hold: np.ndarray | None = None
+    """Waits imposed before synchronisation (a delayed take-off)."""
 
 
 def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
@@ -1019,11 +1021,19 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
         for r in active:
             pc = own[r.uav]
             if np.isfinite(cut) and r.sim[pc.exit] > cut:
-                exit_ = max(entries[r.uav] + 1, int(np.searchsorted(r.sim, cut, side="right")) - 1)
-                pc = _piece(r, entries[r.uav], min(exit_, pc.exit), sortie, offsets[r.uav], **ctx)
+                # End exactly at the cut (a point inserted on the leg that spans it), so that the
+                # next sortie of every UAV resumes from where the plan had it at that time.
+                exit_ = max(entries[r.uav] + 1, _split_route_at(r, cut))
+                pc = _piece(r, entries[r.uav], exit_, sortie, offsets[r.uav], **ctx)
             pieces[r.uav] = pc
         synced = _synchronise([pieces[r.uav] for r in active], cfg)
-        if max(pc.t[-1] for pc in synced) <= cfg.max_sortie_time + 1e-6:
+        for _ in range(3):  # staggering moves the clock, which can move the conflicts: a few rounds
+            before = [pc.hold[0] for pc in synced]
+            synced = _synchronise(_stagger_takeoffs(active, synced, cfg, ctx["ground_z"]), cfg)
+            if np.allclose(before, [pc.hold[0] for pc in synced]):
+                break
+        if max(pc.t[-1] - pc.hold[0] for pc in synced) <= cfg.max_sortie_time + 1e-6:
+            synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
             pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
@@ -1032,6 +1042,21 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
         active = [r for r in active if pieces[r.uav].exit < len(r) - 1]
         sortie += 1
     return [_assemble(r, done[r.uav], cfg) for r in routes]
+
+
+def _split_route_at(r: _Route, cut: float) -> int:
+    """Index of the waypoint of ``r`` at simulated time ``cut``, inserted (linearly between
+    its neighbours, no photo) when ``cut`` falls inside a leg; modifies ``r``."""
+    k = int(np.searchsorted(r.sim, cut, side="right")) - 1
+    if k < 0 or k >= len(r) - 1 or r.sim[k] >= cut - 1e-9:
+        return max(k, 0)
+    f = (cut - r.sim[k]) / (r.sim[k + 1] - r.sim[k])
+    r.p = np.insert(r.p, k + 1, r.p[k] + f * (r.p[k + 1] - r.p[k]), axis=0)
+    r.n = np.insert(r.n, k + 1, _unit(r.n[k] + f * (r.n[k + 1] - r.n[k])), axis=0)
+    r.photo = np.insert(r.photo, k + 1, False)
+    r.source = np.insert(r.source, k + 1, -1)
+    r.sim = np.insert(r.sim, k + 1, cut)
+    return k + 1
 
 
 def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
@@ -1043,7 +1068,8 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     becomes a stop, so that the other legs keep their flying times."""
     out, arrive, legs, holds, extra = [], [], [], [], []
     for pc in pieces:
-        t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, stop_inspection=True)
+        t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold,
+                                                  stop_inspection=True)
         out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
         legs.append(t[1:] - (t[:-1] + hold[:-1]))
         holds.append(hold)
@@ -1058,7 +1084,12 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
             t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
         earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
         if earliest < clock:
-            _stretch_leg(out[i], k, clock - earliest, legs[i], extra[i], cfg)
+            if last[i] == 0:  # the first inspection waypoint: wait on the ground, not in transit
+                extra[i][0] += clock - earliest
+                for j in range(1, k):
+                    t[j] += clock - earliest
+            else:
+                _stretch_leg(out[i], k, clock - earliest, legs[i], extra[i], cfg)
         t[k] = max(earliest, clock)
         clock = max(clock, t[k])
         last[i] = k
@@ -1069,6 +1100,74 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
         t[1:] = np.cumsum(hold[:-1] + legs[i])
         result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
     return result
+
+
+def _conflict(a: "Mission", b: "Mission", cfg, t0: float, t1: float) -> bool:
+    """Whether ``a`` and ``b`` come closer than the separation limit during ``[t0, t1]``."""
+    if t1 <= t0 or not cfg.min_separation:
+        return False
+    grid = np.arange(t0, t1 + cfg.separation_dt, cfg.separation_dt)
+    pa, aa, _ = a.state_at(grid)
+    pb, ab, _ = b.state_at(grid)
+    close = np.linalg.norm(pa - pb, axis=1) < cfg.min_separation - cfg.separation_tolerance
+    return bool(np.any(close & (aa | ab)))
+
+
+def _ground_wait(pc: _Piece) -> np.ndarray:
+    """``(W,)`` the piece's wait on the ground before take-off, as a base hold."""
+    out = np.zeros(len(pc.t))
+    out[0] = pc.hold[0]
+    return out
+
+
+def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, step: float = 3.0,
+                      max_delay: float = 600.0) -> list[_Piece]:
+    """Delay take-offs (on the ground, no battery spent), one UAV after the other, until no
+    UAV's way out to its first inspection waypoint crosses another UAV."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+    pieces = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy(), base_hold=_ground_wait(pc)) for pc in pieces]
+    missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, pieces)]
+    first = [int(np.flatnonzero(pc.kind == INSPECT)[0]) for pc in pieces]
+    for i in sorted(range(len(pieces)), key=lambda i: pieces[i].t[first[i]]):
+        pc = pieces[i]
+        others = [m for j, m in enumerate(missions) if j != i]
+        while pc.base_hold[0] < max_delay and any(
+                _conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others):
+            pc.base_hold[0] += step
+            pc.hold[0] += step
+            pc.t[1:] += step
+            missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+    return pieces
+
+
+def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float,
+                     step: float = 3.0) -> list[_Piece]:
+    """Delay the flights home of a synchronised fleet sortie, one UAV after the other, until
+    no return crosses another UAV: the UAV hovers at its last inspection waypoint (a stop)
+    ``step`` s at a time, as long as the battery allows. Returns start together after a
+    synchronised sortie, and their straight or up-over-down paths often cross."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+    pieces = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy()) for pc in pieces]
+    missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, pieces)]
+    last = [int(np.flatnonzero(pc.kind == INSPECT)[-1]) for pc in pieces]
+    for i in sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]]):
+        pc, k = pieces[i], last[i]
+        start = pc.t[k]
+        others = [m for j, m in enumerate(missions) if j != i]
+        delay = 0.0
+        while any(_conflict(missions[i], m, cfg, start, pc.t[-1]) for m in others):
+            if pc.t[-1] - pc.hold[0] + step > cfg.max_sortie_time:  # cannot wait longer: the validator decides
+                pc.hold[k] -= delay
+                pc.t[k + 1:] -= delay
+                break
+            pc.hold[k] += step
+            pc.t[k + 1:] += step
+            delay += step
+            missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+        missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+    return pieces
 
 
 def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> None:

@@ -246,10 +246,14 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
 
 
 def mission_figures(missions) -> list[dict]:
-    """Per UAV: waypoints, photos, sorties, flight time (s), duration (s), path length (m)."""
+    """Per UAV: waypoints, photos, sorties, flight time (s), duration (s), path length (m) and
+    the take-off time of each sortie on the fleet clock (start the UAVs' missions then: the
+    synchronisation assumes it; the MAVLink/DJI/Litchi files cannot express a ground wait)."""
     return [{"uav": m.uav, "waypoints": len(m), "photos": int(m.photo.sum()), "sorties": m.n_sorties,
              "flight_time_s": round(m.flight_time, 1), "duration_s": round(m.duration, 1),
-             "path_length_m": round(m.path_length, 1)} for m in missions]
+             "path_length_m": round(m.path_length, 1),
+             "takeoff_times_s": [round(float(m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start]), 1)
+                                 for s in range(m.n_sorties)]} for m in missions]
 
 
 def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float, float, float] | None,

@@ -11,8 +11,9 @@ One row per airborne waypoint (the point above home after take-off ... the retur
 home; Litchi takes off and lands itself). ``altitude`` is relative to the take-off point
 (``altitudemode`` 0), ``heading`` the compass heading in [0, 360), ``curvesize`` 0 (straight
 legs, as validated), ``gimbalmode`` 2 (interpolate the pitch between waypoints),
-``speed`` the cruise speed of the leg that leaves the waypoint. Actions: ``0`` stay
-(milliseconds) when the mission holds, ``1`` take a photo. No POI, no interval photos.
+``speed`` the cruise speed of the leg that leaves the waypoint. Actions: ``1`` take a
+photo, then ``0`` stay (milliseconds, at most 32767 each, repeated for longer waits) when
+the mission holds there. No POI, no interval photos.
 
 Limits (DJI waypoint missions that Litchi flies): at most 99 waypoints, legs of at most
 2000 m, speeds up to 15 m/s, altitudes in [-200, 500] m.
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.trajectory import FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.trajectory import FormatLimits, Mission, MissionConfig, MissionError, compass_heading_deg
 
 EXTENSION = "csv"
 PER_SORTIE = True
@@ -56,10 +57,15 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
         nxt = idx[j + 1] if j + 1 < len(idx) else k
         speed = float(np.clip(sortie.speed[nxt], 0.1, LIMITS.max_speed)) if nxt != k else 0.0
         actions = []
-        if sortie.hold[k] > 0:
-            actions.append((ACTION_STAY, int(round(min(sortie.hold[k], 32.767) * 1000))))
         if sortie.photo[k]:
             actions.append((ACTION_PHOTO, 0))
+        wait_ms = int(round(sortie.hold[k] * 1000))
+        while wait_ms > 0:  # one stay action holds at most 32767 ms
+            if len(actions) == N_ACTIONS:
+                raise MissionError(sortie.uav, int(k), "hold", f"a wait of {sortie.hold[k]:.0f} s does not fit "
+                                   f"in Litchi's {N_ACTIONS} actions of at most 32.767 s")
+            actions.append((ACTION_STAY, min(wait_ms, 32767)))
+            wait_ms -= 32767
         actions += [(-1, 0)] * (N_ACTIONS - len(actions))
         rows.append(",".join([f"{lat[k]:.10f}", f"{lon[k]:.10f}", f"{rel[k]:.3f}", f"{heading[k]:.2f}", "0", "0",
                               "2", f"{pitch[k]:.2f}", *(f"{a},{p}" for a, p in actions), "0", f"{speed:.3f}",

@@ -272,6 +272,10 @@ def test_fleet_sorties_start_together(surface):
         starts = [m.t[m.sortie_slice(s).start] for m in missions]
         assert max(starts) - min(starts) < 1e-9
         assert all(t <= 60.0 + 1e-6 for m in missions for t in m.sortie_times())
+        if s:  # every UAV resumes from where the plan had it at the same (cut) time
+            resume = [m.extra["sim_time"][m.sortie_slice(s)] for m in missions]
+            firsts = [r[np.isfinite(r)][0] for r in resume]
+            assert max(firsts) - min(firsts) < 1e-9
 
 
 # ------------------------------------------------------------------------------ safety rules
