@@ -87,12 +87,15 @@ def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> 
     ref = scenario.structure
     structure = load_structure(path, scale=ref.scale, up_axis=ref.up_axis, recentre=ref.recentre)
     spec = scenario.landmarks
+    drop_below = spec.drop_downward_below
+    if drop_below is None and spec.ground_contact_margin is not None:
+        drop_below = float(structure.bounds[0][2]) + spec.ground_contact_margin
     if spec.grid is not None:
         lm = grid_landmarks(structure, shape=spec.grid)
     else:
         lm = sample_landmarks(
             structure, count=None if spec.spacing is not None else spec.count, spacing=spec.spacing,
-            seed=spec.seed, height_band=spec.height_band, drop_downward_below=spec.drop_downward_below,
+            seed=spec.seed, height_band=spec.height_band, drop_downward_below=drop_below,
             region=None if spec.region_min is None else (spec.region_min, spec.region_max),
         )
     if len(lm.q) == 0:

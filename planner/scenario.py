@@ -252,7 +252,11 @@ class LandmarkSpec:
     height_band: tuple[float, float] | None = None
     """Keep only landmarks with z in [lo, hi] (the thesis experiment keeps 0.5-1.1 m)."""
     drop_downward_below: float | None = None
-    """Drop landmarks whose normal points down (ground contact) below this height."""
+    """Drop landmarks whose normal points down (ground contact) below this height, metres."""
+    ground_contact_margin: float | None = 0.25
+    """When ``drop_downward_below`` is not set: drop downward-facing landmarks less than this
+    many metres above the structure's lowest point -- faces resting on the ground (a pile
+    cap's underside, a base plate) that no camera can see. ``null`` keeps them."""
     region_min: tuple[float, float, float] | None = None
     """Keep only landmarks inside the box [region_min, region_max]."""
     region_max: tuple[float, float, float] | None = None
@@ -269,6 +273,8 @@ class LandmarkSpec:
             check(self.count <= MAX_LANDMARKS, f"count: at most {MAX_LANDMARKS}, got {self.count}")
         if self.height_band is not None:
             check(self.height_band[0] < self.height_band[1], "height_band: lo must be < hi")
+        if self.ground_contact_margin is not None:
+            check(self.ground_contact_margin >= 0, f"ground_contact_margin: must be >= 0, got {self.ground_contact_margin}")
         check((self.region_min is None) == (self.region_max is None),
               "region_min and region_max go together")
         if self.grid is not None:

@@ -54,3 +54,13 @@ def test_starts_just_above_an_open_plate_are_accepted(tmp_path):
                    vehicle={"min_clearance": 0.1, "min_separation": 0.1})
     problem = build_problem(sc)
     np.testing.assert_allclose(problem.starts, [[1, 1, 0.5], [-1, 2, -0.5]])
+
+
+def test_ground_contact_faces_are_dropped_by_default(tmp_path):
+    box = _box()  # bottom face at z = 0 rests on the ground
+    default = build_problem(_scenario(tmp_path, box, landmarks={"count": 400, "seed": 0}))
+    kept = build_problem(_scenario(tmp_path, box, landmarks={"count": 400, "seed": 0, "ground_contact_margin": None}))
+    assert not (default.m[:, 2] < -0.9).any()
+    assert (kept.m[:, 2] < -0.9).sum() >= 5
+    with pytest.raises(ScenarioError, match="landmarks.ground_contact_margin: must be >= 0"):
+        _scenario(tmp_path, box, landmarks={"ground_contact_margin": -1})
