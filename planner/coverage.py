@@ -178,13 +178,14 @@ def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarr
     """
     d = np.maximum(np.asarray(d, dtype=np.float64), 1e-9)
     inside = d <= rho
-    inv2 = np.where(inside, 1.0 / (d * d), 0.0)
-    phi = np.where(inside, 1.0 / (rho * rho) - inv2, 0.0)
-    slope = np.where(inside, 2.0 * inv2 / d, 0.0)
+    inv2 = 1.0 / (d * d)                       # finite: d >= 1e-9
+    phi = 1.0 / (rho * rho) - inv2
+    slope = 2.0 * inv2 / d
     if smooth:
-        phi = phi + np.where(inside, 2.0 * (rho - d) / rho**3, 0.0)
-        slope = slope - np.where(inside, 2.0 / rho**3, 0.0)
-    return phi, slope
+        phi += 2.0 * (rho - d) / rho**3
+        slope -= 2.0 / rho**3
+    # 0 beyond rho (np.where, not a product: d may be inf, e.g. a UAV with itself).
+    return np.where(inside, phi, 0.0), np.where(inside, slope, 0.0)
 
 
 @dataclass
@@ -293,7 +294,8 @@ class CoverageObjective:
         self._onehot_matrix = None
         self._onehot_key = None
         self._counts_key = None
-        self._zero_bars: BarrierTerms | None = None
+        self._constants: dict[tuple, np.ndarray] = {}
+        self._pairs_idx: tuple | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
         self.min_landmark_distance = math.inf
@@ -365,15 +367,25 @@ class CoverageObjective:
     def _lower_bound(self, body: str, p: np.ndarray) -> np.ndarray:
         """``(N,)`` lower bounds of the distances from ``p`` to a static ``body`` ("surface"
         or "landmark"): the last known distances minus how far each agent has moved since
-        (a distance is 1-Lipschitz). Callers overwrite entries they compute exactly in
-        ``self._bounds[body][1]``; unknown ones start at 0 (compute)."""
+        (a distance is 1-Lipschitz; a bound may go negative). Callers overwrite entries
+        they compute exactly in ``self._bounds[body][1]``; unknown ones start at 0."""
         at, lb = self._bounds.get(body, (None, None))
         if at is None or at.shape != p.shape:
             lb = np.zeros(len(p))
         else:
-            lb = np.maximum(lb - _rownorm(p - at), 0.0)
+            diff = p - at
+            lb = lb - np.sqrt(np.einsum("ij,ij->i", diff, diff))
         self._bounds[body] = (p.copy(), lb)
         return lb
+
+    def _read_only(self, key: str, n_agents: int, shape: tuple, value: float) -> np.ndarray:
+        """A cached read-only array filled with ``value`` (shared zero / inf / NaN terms)."""
+        a = self._constants.get((key, n_agents))
+        if a is None:
+            a = np.full(shape, value)
+            a.flags.writeable = False
+            self._constants[(key, n_agents)] = a
+        return a
 
     def surface_distance(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Distances of ``p: (N, 3)`` to the surface, computed only where they matter.
@@ -382,56 +394,64 @@ class CoverageObjective:
         answers of :meth:`planner.geometry.SurfaceQuery.closest` for the agents that may be
         within the barrier zone (``clearance + surface_radius``), lower bounds (and NaN
         closest points) for the others, whose barrier is then zero anyway. Saves most ray
-        queries while the UAVs are away from the structure."""
+        queries while the UAVs are away from the structure. Treat the arrays as read-only."""
         lb = self._lower_bound("surface", p)
         exact = lb <= self.clearance + self.surface_radius
+        if not exact.any():
+            nan = self._read_only("nan3", len(p), (len(p), 3), np.nan)
+            return lb, nan, nan, exact
         d = lb.copy()
         closest = np.full((len(p), 3), np.nan)
         normal = np.full((len(p), 3), np.nan)
-        if exact.any():
-            d[exact], closest[exact], normal[exact] = self.surface.closest(p[exact])
-            self._bounds["surface"][1][exact] = d[exact]
+        d[exact], closest[exact], normal[exact] = self.surface.closest(p[exact])
+        lb[exact] = d[exact]
         return d, closest, normal, exact
 
-    def barriers(self, p: np.ndarray, *, surface_distance: tuple | None = None) -> BarrierTerms:
+    def barriers(self, p: np.ndarray, *, surface_distance: tuple | None = None,
+                 pair_distance: np.ndarray | None = None) -> BarrierTerms:
         """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass the
-        :meth:`surface_distance` answer at ``p``. Bodies are looked up only for the agents
-        that may be within their radius (distance lower bounds, see :meth:`_lower_bound`)."""
+        :meth:`surface_distance` answer at ``p`` and ``pair_distance`` the ``(N, N)`` UAV
+        distances (:func:`_pair_distances`). Bodies are looked up only for the agents that
+        may be within their radius (distance lower bounds, see :meth:`_lower_bound`); when
+        no term is active the arrays are shared read-only zeros (``active`` False)."""
         n_agents = len(p)
         if self.landmark_radius is None and self.surface is None and self.agent_radius is None:
             return self._no_barriers(p)
-        static_phi = np.zeros(n_agents)
-        static_grad = np.zeros((n_agents, 3))
-        room = np.full(n_agents, np.inf)
+        static_phi = self._read_only("zero", n_agents, (n_agents,), 0.0)
+        static_grad = pair_grad = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
+        room = self._read_only("inf", n_agents, (n_agents,), np.inf)
         active = False
         w = self.weight
         if self.landmark_radius is not None:
             rho = self.landmark_radius
-            near = np.flatnonzero(self._lower_bound("landmark", p) <= rho)
+            lb = self._lower_bound("landmark", p)
+            near = np.flatnonzero(lb <= rho) if lb.min() <= rho else ()
             if len(near):
                 exact = self.tree.query(p[near])[0]
-                self._bounds["landmark"][1][near] = exact
+                lb[near] = exact
                 self.min_landmark_distance = min(self.min_landmark_distance, float(exact.min()))
                 near = near[exact <= rho]
-            hits = self.tree.query_ball_point(p[near], rho, return_sorted=False) if len(near) else []
-            counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(near))
-            if counts.sum():
+            if len(near):
+                hits = self.tree.query_ball_point(p[near], rho, return_sorted=False)
+                counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(near))
                 agent = np.repeat(near, counts)
                 body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)
                 phi, slope = barrier(d, rho, smooth=self.smooth_barrier)
-                static_phi += w * np.bincount(agent, phi, minlength=n_agents)
+                static_phi = w * np.bincount(agent, phi, minlength=n_agents)
                 g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
-                for c in range(3):
-                    static_grad[:, c] += np.bincount(agent, g[:, c], minlength=n_agents)
+                static_grad = np.stack([np.bincount(agent, g[:, c], minlength=n_agents) for c in range(3)], axis=1)
+                room = np.full(n_agents, np.inf)
                 np.minimum.at(room, agent, d)
                 active = True
         if self.surface is not None:
             d, closest, normal, exact = surface_distance if surface_distance is not None else \
                 self.surface_distance(p)
-            i = np.flatnonzero(exact)                   # the others are beyond the zone
-            if len(i):
+            if exact.any():                             # the others are beyond the zone
+                i = np.flatnonzero(exact)
+                if not active:
+                    static_phi, static_grad, room = np.zeros(n_agents), np.zeros((n_agents, 3)), room.copy()
                 gap = d[i] - self.clearance
                 phi, slope = barrier(gap, self.surface_radius, smooth=self.smooth_barrier)
                 direction = np.where((d[i] > 1e-9)[:, None],
@@ -444,10 +464,9 @@ class CoverageObjective:
                 room[i] = np.where(zone, np.minimum(room[i], gap), room[i])
                 active = True
         pair_phi = 0.0
-        pair_grad = np.zeros((n_agents, 3))
         min_pair = math.inf
         if n_agents > 1:
-            d = _pair_distances(p)
+            d = _pair_distances(p) if pair_distance is None else pair_distance
             min_pair = float(d.min())
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
                 diff = p[:, None, :] - p[None, :, :]
@@ -466,24 +485,16 @@ class CoverageObjective:
         """Barrier terms when every barrier is off: shared read-only zeros, and only the
         smallest UAV distance is measured (pairs from cached index arrays)."""
         n_agents = len(p)
-        zero = self._zero_bars
-        if zero is None or len(zero.static_phi) != n_agents:
-            arrays = [np.zeros(n_agents), np.zeros((n_agents, 3)), np.zeros((n_agents, 3)),
-                      np.full(n_agents, np.inf)]
-            for a in arrays:
-                a.flags.writeable = False
-            zero = self._zero_bars = BarrierTerms(
-                static_phi=arrays[0], static_grad=arrays[1], pair_phi=0.0, pair_grad=arrays[2],
-                step_room=arrays[3], min_pair_distance=math.inf, active=False)
-            self._pairs_idx = np.triu_indices(n_agents, 1)
-        if n_agents == 1:
-            return zero
-        i, k = self._pairs_idx
-        diff = p[i] - p[k]
-        min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
-        return BarrierTerms(static_phi=zero.static_phi, static_grad=zero.static_grad, pair_phi=0.0,
-                            pair_grad=zero.pair_grad, step_room=zero.step_room, min_pair_distance=min_pair,
-                            active=False)
+        min_pair = math.inf
+        if n_agents > 1:
+            if self._pairs_idx is None or len(self._pairs_idx[0]) != n_agents * (n_agents - 1) // 2:
+                self._pairs_idx = np.triu_indices(n_agents, 1)
+            diff = p[self._pairs_idx[0]] - p[self._pairs_idx[1]]
+            min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
+        zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
+        return BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0), static_grad=zero3,
+                            pair_phi=0.0, pair_grad=zero3, step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
+                            min_pair_distance=min_pair, active=False)
 
     # ------------------------------------------------------------------ objective
 
@@ -504,24 +515,23 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         if self._owner_sums is not None:
-            sums = self._owner_sums(p, n, self._onehot(owner, owner, n_agents))       # (8, N)
+            sums = self._owner_sums(p, n, self._onehot(owner, owner, n_agents))       # (N, 8)
         else:
             agent, f, gp, gn = self.owned(p, n, owner)
-            sums = np.vstack([f[None], gp, gn, (f != 0)[None]]) @ self._onehot(owner, agent, n_agents).T
-        grad = np.empty((n_agents, 2, 3))
-        grad[:, 0] = sums[1:4].T
-        g_n = sums[4:7].T
-        np.subtract(g_n, np.einsum("id,id->i", g_n, n)[:, None] * n, out=grad[:, 1])
+            sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp.T, gn.T, f != 0])
+        grad = sums[:, 1:7].reshape(n_agents, 2, 3)          # a view: edited in place below
+        g_n = grad[:, 1]
+        g_n -= np.einsum("id,id->i", g_n, n)[:, None] * n   # tangent part
+        coverage_i = sums[:, 0]
+        perceived = sums[:, 7].astype(np.int64)             # exact: sums of zeros and ones
         if not bars.active:
-            gamma_i = sums[0]
-            return Ascent(gamma_i=gamma_i, coverage_i=gamma_i, gamma=float(gamma_i.sum()), grad=grad,
-                          counts=self._counts(owner, n_agents), perceived=np.rint(sums[7]).astype(np.int64))
+            return Ascent(gamma_i=coverage_i, coverage_i=coverage_i, gamma=sum(coverage_i.tolist()), grad=grad,
+                          counts=self._counts(owner, n_agents), perceived=perceived)
         grad[:, 0] += bars.static_grad
         grad[:, 0] += bars.pair_grad
-        coverage_i = sums[0]
         gamma_i = coverage_i + bars.static_phi
         return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
-                      grad=grad, counts=self._counts(owner, n_agents), perceived=np.rint(sums[7]).astype(np.int64))
+                      grad=grad, counts=self._counts(owner, n_agents), perceived=perceived)
 
     def _counts(self, owner: np.ndarray, n_agents: int) -> np.ndarray:
         """(N,) |L_i|, cached on the identity of the partition (see :meth:`_onehot`)."""
@@ -753,40 +763,39 @@ def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
 
 
 def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
-               vehicle: VehicleLimits, surf_old: tuple | None) -> tuple[np.ndarray, tuple | None]:
+               vehicle: VehicleLimits, surf_old: tuple | None) -> tuple[np.ndarray, tuple | None, np.ndarray | None]:
     """Safety projection of one Euler step ``p -> p_new`` (both ``(N, 3)``): an agent whose
     step would bring it closer than ``min_clearance`` to the structure, or closer than
     ``min_separation`` to another UAV, and *closer than it was*, stays where it is (its
     barrier turns it away at the next step; an agent that starts inside a zone may still
     leave it). Only the active barriers are enforced. ``surf_old`` is
-    ``objective.surface_distance(p)`` (None without surface). Returns the positions and
-    the ``surface_distance`` answer at them."""
+    ``objective.surface_distance(p)`` (None without surface). Returns the positions, the
+    ``surface_distance`` answer and the UAV distances (:func:`_pair_distances`, None when
+    separation is not enforced) at them. ``p_new`` may be edited in place."""
     check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
-    if objective.surface is None and not check_pairs:
-        return p_new, None
-    out = p_new.copy()
-    surf = None
-    d_old = None
-    moving = np.any(out != p, axis=1)
+    out, surf, d, d_old, moving = p_new, None, None, None, None
     while True:                           # each pass freezes at least one moving offender
-        bad = np.zeros(len(p), dtype=bool)
+        bad = None
         if objective.surface is not None:
             surf = objective.surface_distance(out)
             # A violating agent is within the barrier zone, so its distance is exact.
             if surf[3].any():
-                bad |= surf[3] & (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
+                bad = surf[3] & (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
         if check_pairs:
             d = _pair_distances(out)
-            close = d < vehicle.min_separation
-            if close.any():
+            if float(d.min()) < vehicle.min_separation:
                 d_old = _pair_distances(p) if d_old is None else d_old
-                bad |= (close & (d < d_old)).any(axis=1)
+                worse = ((d < vehicle.min_separation) & (d < d_old)).any(axis=1)
+                bad = worse if bad is None else bad | worse
+        if bad is None or not bad.any():
+            break
+        moving = np.any(out != p, axis=1) if moving is None else moving
         bad &= moving
         if not bad.any():
             break
         out[bad] = p[bad]
         moving &= ~bad
-    return out, surf
+    return out, surf, d
 
 
 def _pair_distances(p: np.ndarray) -> np.ndarray:
@@ -922,12 +931,12 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
             break
         # Flow: Euler in position, exact rotation of the camera axis.
         n = _rotate(n, ndot, dt, rates[:, 1])
-        p, surf = _safe_step(p, p + v * dt, objective, vehicle, surf)
+        p, surf, pair_d = _safe_step(p, p + v * dt, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1
         if objective.visible is not None and k % occlusion_every == 0:
             objective.refresh_visibility(p)
-        bars = objective.barriers(p, surface_distance=surf)
+        bars = objective.barriers(p, surface_distance=surf, pair_distance=pair_d)
         asc = objective.ascent(p, n, owner, bars)
         min_sep = min(min_sep, bars.min_pair_distance)
         if surf is not None and surf[3].any():

@@ -185,20 +185,21 @@ class OwnerSums:
 
     ``OwnerSums(model, q, m)`` with ``q, m: (M, 3)`` landmarks (outward normals); calling
     it with poses ``p, n: (N, 3)`` and the 0/1 ownership matrix ``onehot: (N, M)`` returns
-    ``(8, N)``: row 0 the footprint sum of agent i, rows 1-3 its gradient w.r.t. ``p_i``,
-    rows 4-6 the Euclidean gradient w.r.t. ``n_i``, row 7 the number of owned landmarks
+    ``(N, 8)``: column 0 the footprint sum of agent i, columns 1-3 its gradient w.r.t.
+    ``p_i``, 4-6 the Euclidean gradient w.r.t. ``n_i``, 7 the number of owned landmarks
     with ``f != 0`` (those not exactly at the optimum, see below).
 
     Same numbers as summing :meth:`Footprint6.evaluate_pairs` per owner, computed with a
-    fixed number of numpy calls per step whatever M: the owner poses are gathered by one
-    product with ``onehot``, every per-landmark quantity is written into one preallocated
-    ``(R, M)`` block, one product with ``onehot.T`` sums the block per agent, and a
-    constant ``(9, R)`` matrix combines the sums. The identities used: with
-    ``w_j = c_i - q_j`` and ``u = n_i`` for every landmark j of agent i, ``sum_j
-    dg/dw_j = 2 alpha sum w_j + beta sum (u.w_j / |w_j|) w_j + beta (sum |w_j|) u``.
-    ``f == 0`` exactly iff both offsets are zero (``g >= (alpha - beta) |w|^2``), which is
-    what row 7 tests. The instance holds work buffers: one per simulation, not
-    thread-safe.
+    fixed, small number of numpy calls whatever M (a control step is dominated by call
+    overhead at the thesis sizes): one product with ``onehot`` gathers each landmark's
+    owner pose into a preallocated ``(R, M)`` block, every per-landmark quantity is
+    written into that block in place (two dot products per einsum, two scaled offsets per
+    multiply), one product with ``onehot.T`` sums the block per agent and a constant
+    ``(R, 8)`` matrix combines the sums. It uses that every landmark j of agent i has the
+    same ``u = n_i``: ``sum_j dg/dw_j = 2 alpha sum w_j + beta sum (u.w_j/|w_j|) w_j + beta
+    sum |w_j| u``. ``f == 0`` exactly iff both offsets are zero (``g >= (alpha - beta)
+    |w|^2``), which is what row 7 counts. The instance holds work buffers: one per
+    simulation, not thread-safe.
     """
 
     def __init__(self, model: "Footprint6", q: np.ndarray, m: np.ndarray):
@@ -208,72 +209,83 @@ class OwnerSums:
         self.D = D
         self.frontal = g > 0
         n_lm = len(q)
+        # Block rows: 0-2 u (gathered n), 3-5 w1 = c - q (gathered focal point c = p + D n,
+        # minus q in place); with the frontal term also 6-8 w2 = p - (q + D m) and 9-11 m.
+        # Then scalar rows from s0: u.w1, |w1|^2, |w1| u.w1, cos1 = u.w1/|w1|, |w1|,
+        # cos1 w1 (3), |w1| w1 (3), f != 0, |w1| u (3); frontal: |w2|^2, m.w2, |w2| m.w2,
+        # cos2 = m.w2/|w2|, |w2|, cos2 w2 (3), |w2| m (3). Rows from 3 on are summed.
+        s0 = 12 if self.frontal else 6
+        rows = s0 + (26 if self.frontal else 15)
+        H = self._H = np.zeros((rows, n_lm))
         self._q = np.ascontiguousarray(q.T)
-        # Rows of the per-landmark block H (summed per agent):
-        #   0-2 w1, 3 |w1|^2, 4 |w1|, 5 |w1| u.w1, 6-8 (u.w1/|w1|) w1, 9-11 |w1| w1, 12 f != 0,
-        # and with the frontal term (gamma > 0), w2 = p - (q + D m), u2 = -m:
-        #   13-15 w2, 16 |w2|^2, 17 |w2| m.w2, 18-20 (m.w2/|w2|) w2, 21-23 |w2| m.
-        rows = 24 if self.frontal else 13
-        self._H = np.empty((rows, n_lm))
-        self._T = np.empty((3, n_lm))              # scratch: u.w1, cosines, m.w2
-        self._X = np.empty((12, n_lm))             # owner's [c; p; n; D n] per landmark
-        self._PN = np.empty((0, 12))
+        self._gather = H[0:9] if self.frontal else H[0:6]
+        self._PN = np.empty((0, 9 if self.frontal else 6))
+        v = {}
+        v["w1"], v["uw1_block"] = H[3:6], H[0:6].reshape(2, 3, n_lm)
+        v["dots1"], v["uw1"], v["sq1"], v["ruw1"] = H[s0:s0 + 2], H[s0], H[s0 + 1], H[s0 + 2]
+        v["cos1"], v["r1"], v["cr1"] = H[s0 + 3], H[s0 + 4], H[s0 + 3:s0 + 5, None, :]
+        v["cw1_rw1"] = H[s0 + 5:s0 + 11].reshape(2, 3, n_lm)
+        v["perc"], v["ru"] = H[s0 + 11], H[s0 + 12:s0 + 15]
         if self.frontal:
+            H[9:12] = m.T
             self._qf = np.ascontiguousarray((q + D * m).T)
-            self._m = np.ascontiguousarray(m.T)
-        # out = L @ sums; then rows 1-6 get -(beta sum|w1|) [u; D u] (the only product of
-        # a sum with the pose), row 8 carries beta sum|w1| for that.
-        L = np.zeros((9, rows))
-        L[0, 3], L[0, 5] = -a, -b
-        for c in range(3):
-            L[1 + c, c] = -2 * a                   # -sum dg1/dw ...
-            L[1 + c, 6 + c] = -b
-            L[4 + c, c] = -2 * a * D               # -(D sum dg1/dw + sum dg1/du)
-            L[4 + c, 6 + c] = -b * D
-            L[4 + c, 9 + c] = -b
-        L[7, 12] = 1.0
-        L[8, 4] = b
+            v["w2"], v["m"], v["w2m_block"] = H[6:9], H[9:12], H[6:12].reshape(2, 3, n_lm)
+            f0 = s0 + 15
+            v["dots2"], v["sq2"], v["mw2"], v["rmw2"] = H[f0:f0 + 2], H[f0], H[f0 + 1], H[f0 + 2]
+            v["cos2"], v["r2"], v["cw2"], v["rm"] = H[f0 + 3], H[f0 + 4], H[f0 + 5:f0 + 8], H[f0 + 8:f0 + 11]
+        self._v = v
+        self._summed = H[3:]
+        # out = L @ (per-agent sums of rows 3..): columns are block rows minus 3.
+        L = np.zeros((8, rows - 3))
+        c = lambda row: row - 3                                       # noqa: E731
+        L[0, c(s0 + 1)], L[0, c(s0 + 2)] = -a, -b                     # -(alpha |w1|^2 + beta |w1| u.w1)
+        for k in range(3):
+            for row, (kp, kn) in {3 + k: (-2 * a, -2 * a * D),       # -sum dg1/dw, -(D sum dg1/dw + sum dg1/du)
+                                  s0 + 5 + k: (-b, -b * D),
+                                  s0 + 12 + k: (-b, -b * D),
+                                  s0 + 8 + k: (0.0, -b)}.items():
+                L[1 + k, c(row)] += kp
+                L[4 + k, c(row)] += kn
+        L[7, c(s0 + 11)] = 1.0
         if self.frontal:
-            L[0, 16], L[0, 17] = -g * a, g * b     # -gamma (alpha |w2|^2 + beta |w2| u2.w2)
-            for c in range(3):                     # -gamma sum dg2/dw
-                L[1 + c, 13 + c] = -2 * g * a
-                L[1 + c, 18 + c] = g * b
-                L[1 + c, 21 + c] = g * b
-        self._L = L
+            f0 = s0 + 15
+            L[0, c(f0)], L[0, c(f0 + 2)] = -g * a, g * b              # -gamma (alpha |w2|^2 + beta |w2| u2.w2)
+            for k in range(3):                                        # -gamma sum dg2/dw, u2 = -m
+                L[1 + k, c(6 + k)] = -2 * g * a
+                L[1 + k, c(f0 + 5 + k)] = g * b
+                L[1 + k, c(f0 + 8 + k)] = g * b
+        self._LT = np.ascontiguousarray(L.T)
 
     def __call__(self, p: np.ndarray, n: np.ndarray, onehot: np.ndarray) -> np.ndarray:
-        H, T, X = self._H, self._T, self._X
+        v = self._v
         if self._PN.shape[0] != len(p):
-            self._PN = np.empty((len(p), 12))
+            self._PN = np.empty((len(p), self._PN.shape[1]))
         PN = self._PN
-        PN[:, 3:6] = p
-        PN[:, 6:9] = n
-        np.multiply(n, self.D, out=PN[:, 9:12])
-        np.add(p, PN[:, 9:12], out=PN[:, 0:3])         # focal points c = p + D n
-        np.matmul(PN.T, onehot, out=X)                 # exact: one 1 per column
-        w1 = H[0:3]
-        np.subtract(X[0:3], self._q, out=w1)
-        np.einsum("ij,ij->j", w1, w1, out=H[3])
-        np.sqrt(H[3], out=H[4])
-        np.einsum("ij,ij->j", w1, X[6:9], out=T[0])
-        np.multiply(H[4], T[0], out=H[5])
-        np.maximum(H[4], 1e-300, out=T[1])             # |w| > 0 unless w == 0 (then u.w == 0)
-        np.divide(T[0], T[1], out=T[1])
-        np.multiply(T[1], w1, out=H[6:9])
-        np.multiply(H[4], w1, out=H[9:12])
-        np.greater(H[3], 0.0, out=H[12])
+        np.multiply(n, self.D, out=PN[:, 3:6])
+        PN[:, 3:6] += p                                 # focal points c = p + D n
+        PN[:, 0:3] = n
         if self.frontal:
-            w2 = H[13:16]
-            np.subtract(X[3:6], self._qf, out=w2)
-            np.einsum("ij,ij->j", w2, w2, out=H[16])
-            np.sqrt(H[16], out=T[2])
-            np.multiply(T[2], self._m, out=H[21:24])
-            np.einsum("ij,ij->j", w2, self._m, out=T[0])
-            np.multiply(T[2], T[0], out=H[17])
-            np.maximum(T[2], 1e-300, out=T[1])
-            np.divide(T[0], T[1], out=T[1])
-            np.multiply(T[1], w2, out=H[18:21])
-            np.logical_or(H[12], H[16], out=H[12])     # f != 0 iff some offset is non-zero
-        out = self._L @ (H @ onehot.T)
-        out[1:7] -= out[8] * PN.T[6:12]
-        return out[:8]
+            PN[:, 6:9] = p
+        np.matmul(PN.T, onehot, out=self._gather)       # exact: one 1 per column
+        w1 = v["w1"]
+        w1 -= self._q
+        np.einsum("kij,ij->kj", v["uw1_block"], w1, out=v["dots1"])
+        np.sqrt(v["sq1"], out=v["r1"])
+        np.multiply(v["r1"], v["uw1"], out=v["ruw1"])
+        np.maximum(v["r1"], 1e-300, out=v["cos1"])      # |w| > 0 unless w == 0 (then u.w == 0)
+        np.divide(v["uw1"], v["cos1"], out=v["cos1"])
+        np.multiply(v["cr1"], w1, out=v["cw1_rw1"])     # cos1 w1 and |w1| w1
+        np.multiply(v["r1"], v["uw1_block"][0], out=v["ru"])
+        np.greater(v["sq1"], 0.0, out=v["perc"])
+        if self.frontal:
+            w2 = v["w2"]
+            w2 -= self._qf
+            np.einsum("kij,ij->kj", v["w2m_block"], w2, out=v["dots2"])
+            np.sqrt(v["sq2"], out=v["r2"])
+            np.multiply(v["r2"], v["mw2"], out=v["rmw2"])
+            np.multiply(v["r2"], v["m"], out=v["rm"])
+            np.maximum(v["r2"], 1e-300, out=v["cos2"])
+            np.divide(v["mw2"], v["cos2"], out=v["cos2"])
+            np.multiply(v["cos2"], w2, out=v["cw2"])
+            np.logical_or(v["perc"], v["sq2"], out=v["perc"])   # f != 0 iff some offset is non-zero
+        return (onehot @ self._summed.T) @ self._LT

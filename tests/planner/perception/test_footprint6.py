@@ -168,12 +168,12 @@ def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma):
     for _ in range(2):                                 # the work buffers are reused
         out = sums(p, n, onehot)
         f, gp, gn = model.evaluate_pairs(p[owner], n[owner], q, m)
-        assert out.shape == (8, 3)
-        expected = np.stack([np.bincount(owner, col, minlength=3)
+        assert out.shape == (3, 8)
+        expected = np.column_stack([np.bincount(owner, col, minlength=3)
                              for col in [f, *gp.T, *gn.T, (f != 0).astype(float)]])
         np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
         if _ == 0:                                     # the landmark at the optimum is not perceived
             exact = 7 if gamma > 0 else 5
-            assert out[7, owner[exact]] == np.count_nonzero(owner == owner[exact]) - 1
-        assert np.all(out[:, 2] == 0)
+            assert out[owner[exact], 7] == np.count_nonzero(owner == owner[exact]) - 1
+        assert np.all(out[2] == 0)
         p = p + 0.1
