@@ -114,3 +114,11 @@ def test_bad_input_gives_one_line(tmp_path):
     _one_line_error(run("info", cyl, "--scale", -1), "scale must be a positive")
     _one_line_error(run("landmarks", cyl, "--out", tmp_path / "x.ply"), "one of the arguments --count --spacing")
     assert not (tmp_path / "x.ply").exists()
+
+
+def test_closed_pipe_stops_quietly():
+    # ``inspection-planner info ... | true``: the reader is gone before anything is written.
+    proc = subprocess.run(f"'{EXE}' info wind_turbine | true; echo ${{PIPESTATUS[0]}}", shell=True,
+                          capture_output=True, text=True, timeout=120, executable="/bin/bash")
+    assert proc.stdout.strip() == "141"
+    assert proc.stderr == ""
