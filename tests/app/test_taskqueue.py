@@ -26,6 +26,7 @@ def rq_workers(redis_url, tmp_path):
     queue = f"plans-{uuid.uuid4().hex[:6]}"
 
     def start(n: int) -> str:
+        start.procs = procs
         exe = Path(sys.executable).parent / "rq"
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         for i in range(n):
@@ -101,6 +102,45 @@ def test_cancel_reaches_the_rq_worker(live_server, rq_workers, redis_url, sinuso
         # The worker is free again and runs the next job.
         assert wait_state(c, queued, {"succeeded", "failed"}, timeout=120)["state"] == "succeeded"
         assert runs_of(r, pid)[0] == 1 and runs_of(r, queued)[0] == 1
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_a_job_whose_work_horse_dies_fails_once_and_the_worker_goes_on(live_server, rq_workers, redis_url,
+                                                                       sinusoid_stl):
+    import signal
+    import time
+
+    queue = rq_workers(1)
+    worker = rq_workers.procs[0]
+    server = live_server(task_engine="rq", redis_url=redis_url, rq_queue=queue, workers="1")
+    r = redis.Redis.from_url(redis_url)
+    with server.client() as c:
+        sid = upload(c, sinusoid_stl).json()["id"]
+        pid = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
+        wait_state(c, pid, "running", timeout=60)
+        deadline = time.monotonic() + 30
+        while runs_of(r, pid)[0] == 0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        horses = _children(worker.pid)
+        assert horses, "no work horse found"
+        for h in horses:
+            os.kill(h, signal.SIGKILL)
+        job = wait_state(c, pid, {"failed", "succeeded", "cancelled"}, timeout=60)
+        assert job["state"] == "failed" and "worker failed" in job["error"]
+        assert runs_of(r, pid)[0] == 1  # not retried behind the user's back
+        nxt = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
+        assert wait_state(c, nxt, {"succeeded", "failed"}, timeout=120)["state"] == "succeeded"
 
 
 def test_docker_compose_file_is_consistent():
