@@ -280,8 +280,11 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
             v.clear()
 
     status("waiting")
-    if options.start_delay > 0:
-        sleep(options.start_delay)
+    delay = options.start_delay
+    while delay > 0:  # in steps of at most 1 s, with a heartbeat: waiting is not lost
+        sleep(min(delay, 1.0))
+        delay -= min(delay, 1.0)
+        status("waiting")
     team = InspectionTeam(problem.q, problem.m, model, config, problem.scenario.vehicle,
                           starts=problem.starts[agent:agent + 1], dirs=problem.start_directions[agent:agent + 1],
                           surface=problem.surface, repository=_FlushingRepository(repository, flush),

@@ -106,7 +106,7 @@ def test_own_clock_paces_steps_by_the_speedup_after_the_start_delay(redis_url, l
     report = run_agent(problem, config, model, repo, 1, AgentOptions(speedup=4.0, start_delay=1.5, t_max=5.0),
                        floor=floor, clock=fake.clock, sleep=fake.sleep)
     assert report.state == "stopped" and report.t_local == pytest.approx(5.0)
-    assert fake.sleeps[0] == 1.5
+    assert fake.sleeps[:2] == [1.0, 0.5]  # the start delay, with a heartbeat each second
     assert fake.now == pytest.approx(1.5 + 5.0 / 4.0)
     assert report.wall_time_s == pytest.approx(5.0 / 4.0)
     assert repo.statuses()[1]["state"] == "stopped"
