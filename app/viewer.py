@@ -249,6 +249,7 @@ class InspectionViewer:
         self._follow_stop = threading.Event()
         self._preview_wanted = threading.Event()
         self._plan_generation = 0
+        self._submitting = False
         """Bumped whenever a plan is opened; a preview that started before it is dropped."""
         self._lock = threading.RLock()
         self._threads: list[threading.Thread] = []
@@ -548,8 +549,7 @@ class InspectionViewer:
                 if pid in seen or info.get("state") not in ("queued", "running", "succeeded"):
                     continue
                 seen.add(pid)
-                busy = self.state.status in ("running", "loading", "queued")
-                if self._auto_follow.value and not busy and pid not in self._scenarios:
+                if self._auto_follow.value and not self._busy() and pid not in self._scenarios:
                     try:
                         self._scenario_of(pid)
                     except Exception:  # noqa: BLE001 - its scenario is unknown here: leave it
@@ -623,36 +623,43 @@ class InspectionViewer:
             scenario[scenario["planner"]] = section
         return scenario
 
+    def _busy(self) -> bool:
+        """A plan is being submitted or is shown while it runs: the scene is its."""
+        return self._submitting or self.state.status in ("running", "loading", "queued")
+
     def _preview_loop(self) -> None:
         """One preview at a time, always of the latest choice: GUI changes only raise a flag,
         so a burst of them (options replaced, then a value chosen) loads one structure."""
         while not self._stop.is_set():
             if not self._preview_wanted.wait(0.2):
                 continue
+            generation = self._plan_generation  # a plan opened after this request wins
             while self._preview_wanted.is_set():  # let a burst of edits settle first
                 self._preview_wanted.clear()
                 self._stop.wait(0.3)
             try:
-                self._preview()
+                self._preview(generation)
             except Exception as exc:  # noqa: BLE001 - report in the panel, keep serving
                 log.exception("viewer preview failed")
                 self._notify("Preview failed", str(exc))
 
-    def _preview(self) -> None:
-        """Show the chosen structure (and its landmarks and starts) before any plan runs."""
-        if self._structure_id() is None or self.state.status in ("running", "loading", "queued"):
+    def _preview(self, generation: int | None = None) -> None:
+        """Show the chosen structure (and its landmarks and starts) before any plan runs;
+        dropped when a plan was opened since the request (``generation``)."""
+        generation = self._plan_generation if generation is None else generation
+        if self._structure_id() is None or self._busy() or generation != self._plan_generation:
             return
-        generation = self._plan_generation
         self._status_md.content = "Loading structure ..."
         scenario = self.scenario_from_gui()
 
         def stale() -> bool:  # another choice or a plan came in meanwhile
-            return self._preview_wanted.is_set() or generation != self._plan_generation
+            return self._preview_wanted.is_set() or generation != self._plan_generation or self._busy()
 
         prob = self.problem_provider(scenario, False)
-        if stale():
-            return
-        self._show_problem(prob, reset_camera=True)
+        with self._lock:
+            if stale():
+                return
+            self._show_problem(prob, reset_camera=True)
         prob = self.problem_provider(scenario, True)
         with self._lock:
             if stale():
@@ -666,12 +673,12 @@ class InspectionViewer:
     def _run_from_gui(self) -> None:
         scenario = self.scenario_from_gui()
         self._status_md.content = "Submitting plan ..."
-        previous = self.state.status
-        self.state.status = "queued"  # busy: the plan watcher must not switch to it meanwhile
+        with self._lock:
+            self._submitting = True  # busy: no preview or other plan may take the scene meanwhile
         try:
             plan_id = self.api.create_plan(scenario)
         except ApiError as exc:
-            self.state.status = previous
+            self._submitting = False
             self._notify("Plan refused", str(exc))
             return
         self._scenarios[plan_id] = scenario
@@ -693,19 +700,26 @@ class InspectionViewer:
         beginning, so a plan opened mid-run or after it finished is caught up)."""
         self._follow_stop.set()
         self._follow_stop = threading.Event()
-        self._plan_generation += 1
+        with self._lock:
+            self._plan_generation += 1
+            self._submitting = True
         stop = self._follow_stop
         return self._spawn(self._follow, plan_id, scenario, stop, name=f"follow-{plan_id[:8]}")
 
     def _follow(self, plan_id: str, scenario: dict | None, stop: threading.Event) -> None:
         if scenario is None:
-            scenario = self._scenario_of(plan_id)
+            try:
+                scenario = self._scenario_of(plan_id)
+            except Exception:
+                self._submitting = False
+                raise
         state = PlanState(plan_id=plan_id, planner=str(scenario.get("planner", "")))
         state.status = "loading"
         with self._lock:
             self._end_replay_silent()
             self.state = state
             self._sent = {}
+            self._submitting = False
         self._status_md.content = f"Plan `{plan_id[:8]}`: loading geometry ..."
         prob = self.problem_provider(scenario, True)
         self._show_problem(prob, reset_camera=False)
