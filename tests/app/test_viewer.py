@@ -371,3 +371,38 @@ def test_viewer_on_the_real_api_uploads_plans_and_downloads_every_format(live_se
         assert tab.files[EXPORT_FORMATS.index("plan")][0].endswith((".plan", ".zip"))
     finally:
         viewer.stop()
+
+
+def test_render_sends_only_what_changed_and_flashes_cloud_accesses():
+    """Throttling contract: a render tick with nothing new sends nothing; a new pose moves
+    the UAV batch without touching the landmark colours; an access draws a link to the
+    cloud node that disappears after the flash."""
+    from app.viewer import InspectionViewer, SceneProblem
+    from tests.browser.stub_api import cylinder_problem
+
+    v, f, q, m, starts = cylinder_problem(200, 2)
+    viewer = InspectionViewer("http://127.0.0.1:9", port=0, render_hz=1e-3).start()  # no API, no render thread work
+    try:
+        viewer._show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
+        st = PlanState(plan_id="x", origin=viewer._origin.copy(), trail_step=0.1)
+        st.set_landmarks(q)
+        viewer.state = st
+        assert viewer.render_once()                      # first tick: landmarks drawn
+        assert not viewer.render_once()                  # nothing new: nothing sent
+        colours = viewer._nodes["landmarks"].colors.copy()
+        st.apply(_event(1.0, starts + [0, 0, 1.0]))
+        assert viewer.render_once()
+        np.testing.assert_allclose(viewer._nodes["uav_axes"].batched_positions, st.p, atol=1e-5)
+        np.testing.assert_array_equal(viewer._nodes["landmarks"].colors, colours)   # untouched
+        st.apply(_event(2.0, starts + [0, 0, 2.0], accesses=[1], coverage=np.ones(200)))
+        viewer.render_once()
+        assert np.all(viewer._nodes["landmarks"].colors == GREEN)
+        link = viewer._nodes["links"].points                  # (1, 2, 3): UAV 1 -> cloud
+        assert link.shape == (1, 2, 3)
+        np.testing.assert_allclose(link[0, 0], st.p[1], atol=1e-5)
+        np.testing.assert_allclose(link[0, 1], viewer._cloud_pos, atol=1e-5)
+        st.access_wall[:] -= 10.0                              # the flash is over
+        viewer.render_once()
+        assert "links" not in viewer._nodes
+    finally:
+        viewer.stop()
