@@ -489,7 +489,7 @@ class CoverageObjective:
         if n_agents > 1:
             if self._pairs_idx is None or len(self._pairs_idx[0]) != n_agents * (n_agents - 1) // 2:
                 self._pairs_idx = np.triu_indices(n_agents, 1)
-            diff = p[self._pairs_idx[0]] - p[self._pairs_idx[1]]
+            diff = p.take(self._pairs_idx[0], axis=0) - p.take(self._pairs_idx[1], axis=0)
             min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
         zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
         return BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0), static_grad=zero3,
@@ -723,21 +723,31 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
     return owner
 
 
-def _controls(asc: Ascent, config: CoverageConfig, vehicle: VehicleLimits, bars: BarrierTerms, dt: float):
-    """Commanded ``v (N, 3)``, ``ndot (N, 3)`` and their norms ``(N, 2)`` (``[|v|, |ndot|]``):
-    gains, saturation at the vehicle limits, barrier step cap."""
-    gains = np.array([config.gain_position, config.gain_orientation])
-    if config.normalise_gain:
-        gains = gains / np.maximum(asc.perceived, 1)[:, None]          # (N, 2)
-    norm = np.sqrt(np.einsum("ijk,ijk->ij", asc.grad, asc.grad)) * gains
-    limit = np.empty(norm.shape)
-    limit[:, 1] = vehicle.omega_max
-    # Speed limit, and at most a quarter of the gap to the nearest barrier body per step
-    # (the barrier is stiff near contact; this keeps explicit Euler an ascent step).
-    limit[:, 0] = np.minimum(vehicle.v_max, 0.25 * bars.step_room / dt) if bars.active else vehicle.v_max
-    scale = np.minimum(limit / np.maximum(norm, 1e-300), 1.0)           # 1 below the limits
-    vn = asc.grad * (gains * scale)[:, :, None]
-    return vn[:, 0], vn[:, 1], norm * scale
+class _Controls:
+    """Commanded velocities of a run: ``controls(asc, bars)`` gives ``v (N, 3)``, ``ndot
+    (N, 3)`` and their norms ``(N, 2)`` (``[|v|, |ndot|]``) -- gains, saturation at the
+    vehicle limits, barrier step cap. Constants are prepared once per run."""
+
+    def __init__(self, config: CoverageConfig, vehicle: VehicleLimits, n_agents: int):
+        self.gains = np.array([config.gain_position, config.gain_orientation])
+        self.normalise = config.normalise_gain
+        self.v_max = vehicle.v_max
+        self.cap = 0.25 / config.dt
+        self.limits = np.array([[vehicle.v_max, vehicle.omega_max]] * n_agents)
+        self.limits.flags.writeable = False
+
+    def __call__(self, asc: Ascent, bars: BarrierTerms):
+        gains = self.gains / np.maximum(asc.perceived, 1)[:, None] if self.normalise else self.gains
+        norm = np.sqrt(np.einsum("ijk,ijk->ij", asc.grad, asc.grad)) * gains
+        limit = self.limits
+        if bars.active:
+            # Speed limit, and at most a quarter of the gap to the nearest barrier body per
+            # step (the barrier is stiff near contact; this keeps explicit Euler an ascent).
+            limit = limit.copy()
+            limit[:, 0] = np.minimum(self.v_max, bars.step_room * self.cap)
+        scale = np.minimum(limit / np.maximum(norm, 1e-300), 1.0)           # 1 below the limits
+        vn = asc.grad * (gains * scale)[:, :, None]
+        return vn[:, 0], vn[:, 1], norm * scale
 
 
 def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None = None) -> np.ndarray:
@@ -878,10 +888,11 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         rec_p.append(p.copy())
         rec_n.append(n.copy())
 
+    controls = _Controls(config, vehicle, n_agents)
     # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
     first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
     while True:
-        v, ndot, rates = _controls(asc, config, vehicle, bars, dt)
+        v, ndot, rates = controls(asc, bars)
         step_before[k] = asc.gamma
         # Communication instants (6.23-6.24), serialised in agent order within a step.
         if t - first_comm > 0:
@@ -904,7 +915,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
                 first_comm = float(last_comm.min()) + config.eps_t - 1e-9
                 if changed:
                     asc = objective.ascent(p, n, owner, bars)
-                    v, ndot, rates = _controls(asc, config, vehicle, bars, dt)
+                    v, ndot, rates = controls(asc, bars)
         step_after[k] = asc.gamma
         if k % record_every == 0:
             record()
