@@ -70,7 +70,11 @@ async def _parse_once(request: Request, path: Path, sha256: str) -> ParseOutcome
         task = asyncio.ensure_future(_parse(request, path))
         inflight[sha256] = task
         task.add_done_callback(lambda _: inflight.pop(sha256, None))
-    return await asyncio.shield(task)
+        return await asyncio.shield(task)
+    outcome = await asyncio.shield(task)
+    # The shared parse read the first uploader's copy; if it failed (that upload may have
+    # been abandoned and its file removed), this upload's own copy gets its own parse.
+    return outcome if outcome.ok else await _parse(request, path)
 
 
 @router.get("", response_model=StructureList, summary="List built-in and uploaded structures",

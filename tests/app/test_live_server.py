@@ -209,3 +209,17 @@ def test_api_token_required_when_configured(live_server):
         assert c.get("/api/plans", headers={"Authorization": "Bearer s3cret"}).status_code == 200
         assert c.get("/").status_code == 200  # landing page is public
         assert c.get("/config.json").json()["token_required"] is True
+
+
+def test_same_bytes_uploaded_twice_are_two_structures_with_one_report(live_server, sinusoid_stl):
+    server = live_server()
+    with server.client() as c:
+        first = upload(c, sinusoid_stl, name="a.stl").json()
+        second = upload(c, sinusoid_stl, name="b.stl").json()
+        assert first["id"] != second["id"] and first["sha256"] == second["sha256"]
+        assert second["filename"] == "b.stl" and second["report"]["name"] == "b.stl"
+        strip = lambda r: {k: v for k, v in r.items() if k != "name"}  # noqa: E731
+        assert strip(second["report"]) == strip(first["report"])
+        # Deleting one keeps the other and its file.
+        assert c.delete(f"/api/structures/{first['id']}").status_code == 204
+        assert c.get(f"/api/structures/{second['id']}/file").content == sinusoid_stl.read_bytes()
