@@ -16,7 +16,8 @@ from app.jobs import JobStore, WorkerPool
 from app.main import _worker_pool
 from app.settings import Settings
 from app.taskqueue import RqDispatcher, runs_of
-from tests.app.conftest import ROOT, long_scenario, read_sse, small_scenario, upload, wait_state
+from tests.app.conftest import ROOT, read_sse, small_scenario, upload, wait_state
+from tests.support.live_server import submit_long_and_small
 
 
 @pytest.fixture
@@ -92,9 +93,7 @@ def test_cancel_reaches_the_rq_worker(live_server, rq_workers, redis_url, sinuso
     server = live_server(task_engine="rq", redis_url=redis_url, rq_queue=queue, workers="1")
     r = redis.Redis.from_url(redis_url)
     with server.client() as c:
-        sid = upload(c, sinusoid_stl).json()["id"]
-        pid = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
-        queued = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
+        _, pid, queued = submit_long_and_small(c, sinusoid_stl)
         wait_state(c, pid, "running", timeout=60)
         assert c.post(f"/api/plans/{pid}/cancel").status_code < 300
         job = wait_state(c, pid, {"cancelled", "failed", "succeeded"}, timeout=60)
@@ -126,8 +125,7 @@ def test_a_job_whose_work_horse_dies_fails_once_and_the_worker_goes_on(live_serv
     server = live_server(task_engine="rq", redis_url=redis_url, rq_queue=queue, workers="1")
     r = redis.Redis.from_url(redis_url)
     with server.client() as c:
-        sid = upload(c, sinusoid_stl).json()["id"]
-        pid = c.post("/api/plans", json=long_scenario(sid)).json()["id"]
+        _, pid, nxt = submit_long_and_small(c, sinusoid_stl)
         wait_state(c, pid, "running", timeout=60)
         deadline = time.monotonic() + 30
         while runs_of(r, pid)[0] == 0 and time.monotonic() < deadline:
@@ -139,7 +137,6 @@ def test_a_job_whose_work_horse_dies_fails_once_and_the_worker_goes_on(live_serv
         job = wait_state(c, pid, {"failed", "succeeded", "cancelled"}, timeout=60)
         assert job["state"] == "failed" and "worker failed" in job["error"]
         assert runs_of(r, pid)[0] == 1  # not retried behind the user's back
-        nxt = c.post("/api/plans", json=small_scenario(sid)).json()["id"]
         assert wait_state(c, nxt, {"succeeded", "failed"}, timeout=120)["state"] == "succeeded"
 
 
