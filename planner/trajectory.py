@@ -1078,6 +1078,12 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     events = sorted((float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim)))
     last = [0] * len(out)  # index up to which arrive[i] is final
     clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
+    # Every sortie starts where the plan had the UAVs at one time (the cut): all reach their
+    # first inspection waypoint together, the early ones waiting on the ground rather than
+    # hovering at their entry in the way of the others coming in.
+    firsts = [int(np.flatnonzero(np.isfinite(pc.sim))[0]) for pc in out]
+    if len({round(float(pc.sim[k]), 6) for pc, k in zip(out, firsts)}) == 1:
+        clock = max(float(arrive[i][k]) for i, k in enumerate(firsts))
     for _, i, k in events:
         t = arrive[i]
         for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
@@ -1146,27 +1152,40 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
     """Delay the flights home of a synchronised fleet sortie, one UAV after the other, until
     no return crosses another UAV: the UAV hovers at its last inspection waypoint (a stop)
     ``step`` s at a time, as long as the battery allows. Returns start together after a
-    synchronised sortie, and their straight or up-over-down paths often cross."""
+    synchronised sortie, and their paths often cross. UAVs go in order of their return;
+    one that cannot wait long enough (it hovers in the way of an earlier one) is moved to
+    the front and the staggering starts again."""
     if len(pieces) < 2 or not cfg.min_separation:
         return pieces
-    pieces = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy()) for pc in pieces]
-    missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, pieces)]
     last = [int(np.flatnonzero(pc.kind == INSPECT)[-1]) for pc in pieces]
-    for i in sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]]):
-        pc, k = pieces[i], last[i]
-        start = pc.t[k]
-        others = [m for j, m in enumerate(missions) if j != i]
-        delay = 0.0
-        while any(_conflict(missions[i], m, cfg, start, pc.t[-1]) for m in others):
-            if pc.t[-1] - pc.hold[0] + step > cfg.max_sortie_time:  # cannot wait longer: the validator decides
-                pc.hold[k] -= delay
-                pc.t[k + 1:] -= delay
+    order = sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]])
+    for _ in range(len(pieces)):
+        out = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy()) for pc in pieces]
+        missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, out)]
+        stuck = None
+        for rank, i in enumerate(order):
+            pc, k = out[i], last[i]
+            start = pc.t[k]
+            fixed, later = order[:rank], order[rank + 1:]
+
+            def conflicts() -> bool:
+                # The UAVs already scheduled home in full, the others until they leave.
+                return (any(_conflict(missions[i], missions[j], cfg, start, pc.t[-1]) for j in fixed) or
+                        any(_conflict(missions[i], missions[j], cfg, start, min(pc.t[-1], out[j].t[last[j]]))
+                            for j in later))
+
+            while conflicts():
+                if pc.t[-1] - pc.hold[0] + step > cfg.max_sortie_time:
+                    stuck = i
+                    break
+                pc.hold[k] += step
+                pc.t[k + 1:] += step
+                missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+            if stuck is not None:
                 break
-            pc.hold[k] += step
-            pc.t[k + 1:] += step
-            delay += step
-            missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
-        missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+        if stuck is None or order[0] == stuck:
+            return out if stuck is None else pieces  # no order found: the validator decides
+        order = [stuck] + [j for j in order if j != stuck]
     return pieces
 
 
