@@ -204,10 +204,7 @@ class ApiClient:
             if got:
                 continue  # dropped mid-stream: resume at once after the last id
             # Nothing new on this connection: an ended plan whose stream has no end event.
-            try:
-                state = str(self.get_plan(plan_id).get("state", ""))
-            except (httpx.HTTPError, ApiError):
-                state = ""
+            state = self._plan_state(plan_id)
             if state in TERMINAL_STATES:
                 return state
             stop.wait(min(0.2 * 2 ** failures, 3.0))
@@ -217,14 +214,18 @@ class ApiClient:
         if isinstance(ev.data, dict) and ev.data.get("state") in TERMINAL_STATES:
             return str(ev.data["state"])
         for _ in range(50):  # the job store may lag the stream by a moment
-            try:
-                state = str(self.get_plan(plan_id).get("state", ""))
-            except (httpx.HTTPError, ApiError):
-                state = ""
+            state = self._plan_state(plan_id)
             if state in TERMINAL_STATES:
                 return state
             time.sleep(0.1)
         return "succeeded"
+
+    def _plan_state(self, plan_id: str) -> str:
+        """The plan's state, or "" when the API cannot say right now."""
+        try:
+            return str(self.get_plan(plan_id).get("state", ""))
+        except (httpx.HTTPError, ApiError):
+            return ""
 
 
 def _filename_from_disposition(header: str) -> str | None:

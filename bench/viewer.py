@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -44,51 +43,155 @@ def load() -> str:
 
 
 class BrowserTab:
-    """A Chromium tab on ``url`` that counts the websocket messages it receives."""
+    """A Chromium tab on ``url``, driven by a child process (``--tab`` mode of this script)
+    that counts the websocket messages the tab receives; the counting (Playwright hands
+    every frame to Python) stays out of the measured viewer's process and GIL."""
 
     def __init__(self, url: str, colour_bytes: int):
-        from playwright.sync_api import sync_playwright
+        import json
+        import subprocess
+        import tempfile
 
-        self.colour_bytes = colour_bytes
-        self.lock = threading.Lock()
-        self.messages = 0
-        self.bytes = 0
-        self.big = 0
-        self._pw = sync_playwright().start()
-        self.browser = self._pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        self.page = self.browser.new_page(viewport={"width": 1200, "height": 800})
-        self.page.on("websocket", self._on_socket)
-        self.page.goto(url)
-
-    def _on_socket(self, ws) -> None:
-        ws.on("framereceived", self._on_frame)
-
-    def _on_frame(self, payload) -> None:
-        size = len(payload)
-        with self.lock:
-            self.messages += 1
-            self.bytes += size
-            self.big += size >= self.colour_bytes
+        self._json = json
+        fd, self.path = tempfile.mkstemp(suffix=".json", prefix="bench-tab-")
+        os.close(fd)
+        self.proc = subprocess.Popen([sys.executable, __file__, "--tab", url, str(colour_bytes), self.path])
+        deadline = time.monotonic() + 60
+        while self.counts() == (0, 0, 0) and time.monotonic() < deadline:
+            time.sleep(0.2)  # connected once the first messages arrived
 
     def counts(self) -> tuple[int, int, int]:
-        with self.lock:
-            return self.messages, self.bytes, self.big
+        """(messages, bytes, messages >= colour_bytes) received so far."""
+        try:
+            c = self._json.loads(Path(self.path).read_text() or "{}")
+        except ValueError:
+            return getattr(self, "_last", (0, 0, 0))
+        self._last = (c.get("messages", 0), c.get("bytes", 0), c.get("big", 0))
+        return self._last
 
-    def pump(self, seconds: float) -> None:
-        """Let the page run (Playwright delivers events while it waits)."""
-        self.page.wait_for_timeout(seconds * 1000)
+    @staticmethod
+    def pump(seconds: float) -> None:
+        time.sleep(seconds)
 
     def close(self) -> None:
-        self.browser.close()
-        self._pw.stop()
+        self.proc.terminate()
+        self.proc.wait(30)
+        Path(self.path).unlink(missing_ok=True)
+
+
+def run_tab(url: str, colour_bytes: int, out: str) -> None:
+    """Child process: open ``url`` in Chromium and keep writing the message counts to ``out``."""
+    import json
+    import signal
+
+    from playwright.sync_api import sync_playwright
+
+    counts = {"messages": 0, "bytes": 0, "big": 0}
+
+    def on_frame(payload) -> None:
+        size = len(payload)
+        counts["messages"] += 1
+        counts["bytes"] += size
+        counts["big"] += size >= colour_bytes
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        page.on("websocket", lambda ws: ws.on("framereceived", on_frame))
+        page.goto(url)
+        while not stop:
+            page.wait_for_timeout(250)
+            tmp = out + ".tmp"
+            Path(tmp).write_text(json.dumps(counts))
+            os.replace(tmp, out)
+        browser.close()
+
+
+class StubApiProcess:
+    """The stub API (tests/browser/stub_api.py) under uvicorn in a child process."""
+
+    def __init__(self, event_dt: float, steps: int):
+        import subprocess
+
+        import httpx
+
+        from tests.support.live_server import free_port
+
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc = subprocess.Popen([sys.executable, __file__, "--stub", str(self.port), str(event_dt), str(steps)])
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.url + "/api/health", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise RuntimeError("stub API did not start")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(30)
+
+
+def run_stub(port: int, event_dt: float, steps: int) -> None:
+    import uvicorn
+
+    from tests.browser.stub_api import create_stub_app
+
+    uvicorn.run(create_stub_app(event_dt=event_dt, steps=steps), host="127.0.0.1", port=port, log_level="warning")
+
+
+def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
+    """CPU cost of one live update in the viewer process: decode the SSE payload, fold it
+    into the plan state, and one render tick that re-colours every landmark and moves the
+    UAVs (sent to a viser server with no tab attached)."""
+    import json
+
+    import numpy as np
+
+    from app.viewer import InspectionViewer, SceneProblem
+    from app.viewer_state import PlanState
+    from tests.browser.stub_api import cylinder_problem, synthetic_events
+
+    v, f, q, m, starts = cylinder_problem(n_landmarks, 4)
+    texts = [json.dumps(ev) for _, ev in zip(range(repeats), synthetic_events(4, n_landmarks, repeats))]
+    viewer = InspectionViewer("http://127.0.0.1:9", port=0, render_hz=1e-3).start()
+    try:
+        viewer._show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
+        st = PlanState(plan_id="bench", origin=viewer._origin.copy(), trail_step=0.1)
+        st.set_landmarks(q)
+        viewer.state = st
+        viewer.render_once()
+        cost = {"decode": 0.0, "apply": 0.0, "render": 0.0}
+        for text in texts:
+            t0 = time.process_time()
+            ev = json.loads(text)
+            t1 = time.process_time()
+            st.apply(ev)
+            t2 = time.process_time()
+            viewer.render_once()
+            t3 = time.process_time()
+            cost["decode"] += t1 - t0
+            cost["apply"] += t2 - t1
+            cost["render"] += t3 - t2
+    finally:
+        viewer.stop()
+    per = {k: 1e3 * c / len(texts) for k, c in cost.items()}
+    total = sum(per.values())
+    print(f"[cost] one live update at {n_landmarks} landmarks ({load()}): decode {per['decode']:.1f} ms, "
+          f"fold {per['apply']:.1f} ms, render+send {per['render']:.1f} ms = {total:.1f} ms CPU "
+          f"-> 15 updates/s take {15 * total / 10:.0f} % of one core")
 
 
 def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, render_hz: float) -> None:
     from app.viewer import InspectionViewer
-    from tests.browser.stub_api import ServerThread, create_stub_app, stub_problem_provider
+    from tests.browser.stub_api import stub_problem_provider
 
     steps = int(seconds * event_hz) + 20
-    stub = ServerThread(create_stub_app(event_dt=1.0 / event_hz, steps=steps))
+    stub = StubApiProcess(1.0 / event_hz, steps)
     viewer = InspectionViewer(stub.url, port=0, problem_provider=stub_problem_provider,
                               render_hz=render_hz).start()
     tab = None
@@ -137,6 +240,9 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
                     "inspection": {"t_max": t_max, "progress_interval": 0.1, "landmark_coverage_every": 1}}
         if watch:
             viewer = InspectionViewer(server.url, port=0, structure_dirs=[data_dir / "structures"]).start()
+            # The geometry is loaded once before the plan (as the GUI's preview does), so
+            # that what is measured is the steady cost of following, not a one-off load.
+            viewer.problem_provider(scenario, True)
             if browser:
                 tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
                 tab.pump(2.0)
@@ -191,12 +297,17 @@ def _planner_modes(n_landmarks: int, t_max: float, work: Path) -> None:
 
 
 def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--tab"]:
+        return run_tab(argv[1], int(argv[2]), argv[3])
+    if argv[:1] == ["--stub"]:
+        return run_stub(int(argv[1]), float(argv[2]), int(argv[3]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--landmarks", type=int, default=20_000)
     ap.add_argument("--seconds", type=float, default=10.0, help="measurement window of the capacity run")
     ap.add_argument("--event-hz", type=float, default=20.0, help="synthetic event rate of the stub API")
     ap.add_argument("--render-hz", type=float, default=15.0)
-    ap.add_argument("--t-max", type=float, default=30.0, help="simulated seconds of the planner run")
+    ap.add_argument("--t-max", type=float, default=90.0, help="simulated seconds of the planner run")
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
@@ -207,6 +318,7 @@ def main(argv=None) -> None:
     logging.basicConfig(level=logging.WARNING)
     print(f"bench/viewer.py ({load()}, {os.cpu_count()} CPUs)")
     if not args.skip_capacity:
+        bench_update_cost(args.landmarks)
         bench_viewer_capacity(args.landmarks, args.seconds, args.event_hz, args.render_hz)
     if not args.skip_planner:
         import shutil
