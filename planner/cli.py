@@ -266,6 +266,8 @@ def _add_compare(sub) -> None:
     p.add_argument("--out", required=True, help="output folder (compare.json, report.md, PNG charts)")
     p.add_argument("--planners", default=None,
                    help="comma-separated planners (default: orbit,inspection,coverage,circumnavigation)")
+    p.add_argument("--c-star", type=float, default=None,
+                   help="required coverage C* every planner is scored against (default: inspection.C_star)")
     p.set_defaults(func=_cmd_compare)
 
 
@@ -275,7 +277,9 @@ def _cmd_compare(args) -> int:
 
     scenario = load_scenario(args.scenario)
     planners = DEFAULT_PLANNERS if not args.planners else tuple(p.strip() for p in args.planners.split(","))
-    comparison = compare_planners(scenario, planners=planners)
+    if args.c_star is not None and not args.c_star > 0:
+        raise UserError(f"--c-star: must be > 0, got {args.c_star}")
+    comparison = compare_planners(scenario, planners=planners, C_star=args.c_star)
     write_report(comparison, args.out)
     print(markdown_table(comparison["planners"]))
     for name, reason in comparison["skipped"].items():

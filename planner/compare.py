@@ -72,6 +72,11 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     if C_star is None:
         C_star = float(scenario.section("inspection").get("C_star", 2.0))
+    else:
+        # The inspection planner flies until every landmark reaches the same C* it is scored on.
+        sections = dict(scenario.sections)
+        sections["inspection"] = {**scenario.section("inspection"), "C_star": float(C_star)}
+        scenario = dataclasses.replace(scenario, sections=sections)
     rows, missed, skipped = [], {}, {}
     for name in planners:
         try:
