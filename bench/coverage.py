@@ -15,11 +15,12 @@ For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
 3. scaling with the number of landmarks: the same on the planar room with ``--grids``
    finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; vectorised
    over ``--grid-vectorised-s``). The vectorised
-   step has a fixed Python cost of a few hundred microseconds, so the speed-up grows
+   step has a fixed cost of a few dozen numpy calls (tens of microseconds), so the speed-up grows
    with M.
 
 The machine is shared: the load average is printed with the figures, which are inflated
-when it is high. Timings are one run each on one thread.
+when it is high; CPU time (``time.process_time``) is printed next to wall time, as it is
+less sensitive to other processes. Timings are one run each on one thread.
 """
 
 from __future__ import annotations
@@ -58,11 +59,23 @@ def _load(name: str, grid: int | None = None):
     return scenario, problem, config, make_model(scenario.perception)
 
 
+class _Clock:
+    """Wall time and CPU time (``time.process_time``, less sensitive to other processes on
+    a shared machine) of a block."""
+
+    def __enter__(self):
+        self._w, self._c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self._w, time.process_time() - self._c
+
+
 def _vectorised(problem, scenario, config, model):
-    t0 = time.perf_counter()
-    run = simulate(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
-                   vehicle=scenario.vehicle, surface=problem.surface)
-    return run, time.perf_counter() - t0
+    with _Clock() as clock:
+        run = simulate(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
+                       vehicle=scenario.vehicle, surface=problem.surface)
+    return run, clock
 
 
 def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: float | None = None) -> dict:
@@ -71,15 +84,15 @@ def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: 
     scenario, problem, config, model = _load(name, grid)
     full = CoverageConfig(**{**config_to_dict(config), "stop_when_converged": False,
                              **({} if vectorised_s is None else {"t_final": vectorised_s})})
-    run, wall = _vectorised(problem, scenario, full, model)
+    run, whole = _vectorised(problem, scenario, full, model)
     sim_s = float(run.t[-1])
 
     short = CoverageConfig(**{**config_to_dict(full), "t_final": reference_s, "record_every_s": full.dt})
-    vec, vec_wall = _vectorised(problem, scenario, short, model)
-    t0 = time.perf_counter()
-    ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, short,
-                             vehicle=scenario.vehicle, surface=problem.surface)
-    ref_wall = time.perf_counter() - t0
+    vec, same = _vectorised(problem, scenario, short, model)
+    with _Clock() as ref_clock:
+        ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, short,
+                                 vehicle=scenario.vehicle, surface=problem.surface)
+    wall, vec_wall, ref_wall = whole.wall, same.wall, ref_clock.wall
     rel = np.max(np.abs(vec.gamma - ref["gamma"]) / np.maximum(np.abs(ref["gamma"]), 1e-300))
     same_comms = [(c["t"], c["from"], c["to"], c["count"]) for c in vec.communications] == \
         [(c["t"], c["from"], c["to"], c["count"]) for c in ref["communications"]]
@@ -90,6 +103,9 @@ def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: 
         "communications": len(run.communications), "reference_sim_s": reference_s,
         "ref_wall_per_sim_s": ref_wall / reference_s, "speedup": (ref_wall / reference_s) / (wall / sim_s),
         "vec_short_wall_per_sim_s": vec_wall / reference_s, "speedup_same_interval": ref_wall / vec_wall,
+        "cpu_per_sim_s": whole.cpu / sim_s, "ref_cpu_per_sim_s": ref_clock.cpu / reference_s,
+        "speedup_cpu": (ref_clock.cpu / reference_s) / (whole.cpu / sim_s),
+        "speedup_cpu_same_interval": ref_clock.cpu / same.cpu,
         "gamma_rel_diff": float(rel), "same_partition": bool(np.array_equal(vec.owner, ref["owner"])),
         "same_communications": same_comms, "short_communications": len(vec.communications),
     }
@@ -115,13 +131,15 @@ def main(argv=None) -> int:
         r = bench(name, reference_s, grid, vectorised_s=None if grid is None else args.grid_vectorised_s)
         print(f"\n[{r['scenario']}] N = {r['agents']}, M = {r['landmarks']}, dt = {r['dt']} s")
         print(f"  vectorised: {r['simulated_s']:.1f} simulated s ({r['communications']} communications) in "
-              f"{r['wall_s']:.2f} s wall -> {1e3 * r['wall_per_sim_s']:.1f} ms per simulated s "
+              f"{r['wall_s']:.2f} s wall -> {1e3 * r['wall_per_sim_s']:.1f} ms wall "
+              f"({1e3 * r['cpu_per_sim_s']:.1f} ms CPU) per simulated s "
               f"(Voronoi reached: {r['converged']}, largest flow drop of Gamma {r['max_flow_drop_relative']:.1e} rel.)")
         print(f"  per-landmark loops: first {r['reference_sim_s']:g} simulated s -> "
-              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms per simulated s -> speed-up {r['speedup']:.0f}x over the "
-              f"vectorised whole-run figure, {r['speedup_same_interval']:.0f}x over the same "
-              f"{r['reference_sim_s']:g} s ({1e3 * r['vec_short_wall_per_sim_s']:.1f} ms per simulated s, "
-              "set-up included)")
+              f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms wall ({1e3 * r['ref_cpu_per_sim_s']:.0f} ms CPU) per "
+              f"simulated s -> speed-up {r['speedup']:.0f}x wall ({r['speedup_cpu']:.0f}x CPU) over the "
+              f"vectorised whole-run figure, {r['speedup_same_interval']:.0f}x wall "
+              f"({r['speedup_cpu_same_interval']:.0f}x CPU) over the same {r['reference_sim_s']:g} s "
+              f"({1e3 * r['vec_short_wall_per_sim_s']:.1f} ms wall per simulated s, set-up included)")
         print(f"  same result over those {r['reference_sim_s']:g} s ({r['short_communications']} communications): "
               f"Gamma history max rel. diff {r['gamma_rel_diff']:.1e}, partition "
               f"{'equal' if r['same_partition'] else 'DIFFERENT'}, communications "

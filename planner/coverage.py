@@ -255,9 +255,13 @@ class CoverageObjective:
     the C^1 barrier or the seed's (6.32), see :func:`barrier`.
 
     Each landmark is scored only by its owner, so a step costs O(M) model evaluations when
-    the model offers aligned-pair evaluation (``evaluate_pairs``, e.g. ``footprint6``) and
-    O(N K) on the culled landmarks otherwise; the full ``(N, M)`` perception is computed
-    only at communication instants and convergence checks (:meth:`dense`).
+    the model offers aligned-pair evaluation (``evaluate_pairs``) and O(N K) on the culled
+    landmarks otherwise; the full ``(N, M)`` perception is computed only at communication
+    instants and convergence checks (:meth:`dense`). A model that sums its footprint per
+    owner itself (``owner_sums``, e.g. ``footprint6``: :class:`planner.perception.footprint6.OwnerSums`)
+    does a step in a fixed number of numpy calls; at the thesis sizes (M of a few hundred)
+    a step is bound by call overhead, not arithmetic, which is why the barrier terms also
+    avoid per-step allocations when no body is near.
     """
 
     def __init__(self, q: np.ndarray, m: np.ndarray, model, *, landmark_radius: float | None = None,
@@ -296,6 +300,7 @@ class CoverageObjective:
         self._counts_key = None
         self._constants: dict[tuple, np.ndarray] = {}
         self._pairs_idx: tuple | None = None
+        self._lm_candidates: tuple | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
         self.min_landmark_distance = math.inf
@@ -425,26 +430,26 @@ class CoverageObjective:
         if self.landmark_radius is not None:
             rho = self.landmark_radius
             lb = self._lower_bound("landmark", p)
-            near = np.flatnonzero(lb <= rho) if lb.min() <= rho else ()
-            if len(near):
-                exact = self.tree.query(p[near])[0]
-                lb[near] = exact
-                self.min_landmark_distance = min(self.min_landmark_distance, float(exact.min()))
-                near = near[exact <= rho]
-            if len(near):
-                hits = self.tree.query_ball_point(p[near], rho, return_sorted=False)
-                counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(near))
-                agent = np.repeat(near, counts)
-                body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+            if lb.min() <= rho:
+                agent, body, reach = self._landmark_candidates(p)
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)
-                phi, slope = barrier(d, rho, smooth=self.smooth_barrier)
-                static_phi = w * np.bincount(agent, phi, minlength=n_agents)
-                g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
-                static_grad = np.stack([np.bincount(agent, g[:, c], minlength=n_agents) for c in range(3)], axis=1)
-                room = np.full(n_agents, np.inf)
-                np.minimum.at(room, agent, d)
-                active = True
+                if len(d):
+                    self.min_landmark_distance = min(self.min_landmark_distance, float(d.min()))
+                # Exact nearest distance where it is within reach, else reach bounds it.
+                np.minimum.at(reach, agent, d)
+                np.maximum(lb, reach, out=lb)
+                inside = d <= rho
+                if inside.any():
+                    agent, diff, d = agent[inside], diff[inside], d[inside]
+                    phi, slope = barrier(d, rho, smooth=self.smooth_barrier)
+                    static_phi = w * np.bincount(agent, phi, minlength=n_agents)
+                    g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
+                    static_grad = np.stack([np.bincount(agent, g[:, c], minlength=n_agents) for c in range(3)],
+                                           axis=1)
+                    room = np.full(n_agents, np.inf)
+                    np.minimum.at(room, agent, d)
+                    active = True
         if self.surface is not None:
             d, closest, normal, exact = surface_distance if surface_distance is not None else \
                 self.surface_distance(p)
@@ -480,6 +485,28 @@ class CoverageObjective:
                 active = True
         return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
                             pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair, active=active)
+
+    def _landmark_candidates(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Landmark bodies that may be within the barrier radius ``rho`` of the agents at
+        ``p: (N, 3)``: pairs ``agent (A,)``, ``body (A,)`` and ``reach (N,)`` -- every
+        landmark within ``reach_i`` of ``p_i`` is a candidate of agent i. The KD-tree is
+        queried with the radius ``1.5 rho`` and the answer reused until an agent has moved
+        ``0.5 rho`` (a motion margin), instead of one tree query per step."""
+        margin = 0.5 * self.landmark_radius
+        cache = self._lm_candidates
+        moved = None
+        if cache is not None and cache[0].shape == p.shape:
+            diff = p - cache[0]
+            moved = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            if moved.max() >= margin:
+                moved = None
+        if moved is None:
+            hits = self.tree.query_ball_point(p, self.landmark_radius + margin, return_sorted=False)
+            counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(p))
+            body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+            cache = self._lm_candidates = (p.copy(), np.repeat(np.arange(len(p)), counts), body)
+            moved = np.zeros(len(p))
+        return cache[1], cache[2], (self.landmark_radius + margin) - moved
 
     def _no_barriers(self, p: np.ndarray) -> BarrierTerms:
         """Barrier terms when every barrier is off: shared read-only zeros, and only the
