@@ -916,8 +916,13 @@ class InspectionViewer:
 
     def _render_loop(self) -> None:
         period = 1.0 / self.render_hz
-        last_replay = time.monotonic()
-        while not self._stop.wait(period):
+        last_replay = next_tick = time.monotonic()
+        # Ticks on a fixed clock: the time a render takes (or a late wake-up on a busy
+        # machine) is not added to the period.
+        while True:
+            next_tick = max(next_tick + period, time.monotonic() - period)
+            if self._stop.wait(max(0.0, next_tick - time.monotonic())):
+                break
             try:
                 now = time.monotonic()
                 if self._playing and self._replay_t is not None:
