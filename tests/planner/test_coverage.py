@@ -151,6 +151,39 @@ def test_barrier_shape():
         np.testing.assert_allclose(fd[away], barrier(x, rho, smooth=smooth)[1][away], rtol=1e-5, atol=1e-6)
 
 
+def test_owner_sums_fast_path_matches_the_generic_pair_path():
+    obj, p, n, owner = _objective_setup(True)
+    generic, _, _, _ = _objective_setup(True)
+    generic._owner_sums = None                         # per-landmark pairs, summed by the ownership matrix
+    assert obj._owner_sums is not None
+    a, b = obj.ascent(p, n, owner, obj.barriers(p)), generic.ascent(p, n, owner, generic.barriers(p))
+    np.testing.assert_allclose(a.grad, b.grad, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.gamma_i, b.gamma_i, rtol=1e-12)
+    assert np.array_equal(a.perceived, b.perceived) and np.array_equal(a.counts, b.counts)
+
+
+def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk():
+    """Distance lower bounds and the landmark candidates reused within a motion margin
+    give exactly the terms of an objective that has never seen the agents before, for
+    small steps, jumps and back-and-forth moves."""
+    rng = np.random.default_rng(3)
+    obj, p0, n, owner = _objective_setup(True)
+    offset = np.zeros_like(p0)
+    engaged = 0
+    for k in range(60):
+        # A walk around the start (where every barrier is engaged), with some jumps.
+        offset = 0.8 * offset + rng.normal(size=p0.shape) * (0.4 if k % 10 == 0 else 0.03)
+        p = p0 + offset
+        fresh, _, _, _ = _objective_setup(True)
+        a, b = obj.barriers(p), fresh.barriers(p)
+        engaged += bool(b.static_phi.any())
+        for name in ("static_phi", "static_grad", "pair_grad", "step_room"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, err_msg=name)
+        assert a.pair_phi == pytest.approx(b.pair_phi, rel=1e-12)
+        assert a.active or not (b.static_phi.any() or b.pair_phi or np.isfinite(b.step_room).any())
+    assert engaged >= 30                               # most steps near a body
+
+
 # --------------------------------------------------------------------------- handover
 
 
