@@ -247,6 +247,7 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
                 tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
                 tab.pump(2.0)
         with server.client() as client:
+            cpu_before = process_tree_cpu(server.proc.pid)
             plan_id = client.post("/api/plans", json=scenario).json()["id"]
             if viewer is not None:
                 viewer.follow(plan_id, scenario=scenario)
@@ -258,7 +259,9 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
                 m1 = tab.counts() if tab else (0, 0, 0)
             job = wait_state(client, plan_id, ("succeeded", "failed", "cancelled"), timeout=1800)
             result = client.get(f"/api/plans/{plan_id}/result").json() if job["state"] == "succeeded" else {}
-        out = {"state": job["state"], "wall_time_s": result.get("wall_time_s"), "load": load()}
+        cpu_after = process_tree_cpu(server.proc.pid)
+        out = {"state": job["state"], "wall_time_s": result.get("wall_time_s"), "load": load(),
+               "api_cpu": cpu_after[0] - cpu_before[0], "worker_cpu": cpu_after[1] - cpu_before[1]}
         if viewer is not None:
             out.update(events=viewer.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
                        messages_per_s=(m1[0] - m0[0]) / dt, colour_updates_per_s=(m1[2] - m0[2]) / dt, followed_s=dt)
@@ -273,6 +276,26 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
         server.stop()
 
 
+def process_tree_cpu(pid: int) -> tuple[float, float]:
+    """CPU seconds (user + system) of process ``pid`` and of its live children (Linux /proc)."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def cpu(p: int) -> float:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            return 0.0
+
+    children: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return cpu(pid), sum(cpu(c) for c in children)
+
+
 def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: int = 1) -> None:
     """Modes alternate within each repeat so that a change of the machine's load hits all."""
     print(f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated")
@@ -282,10 +305,12 @@ def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: 
 
 def _planner_modes(n_landmarks: int, t_max: float, work: Path) -> None:
     alone = _planner_run(n_landmarks, t_max, work / "alone", watch=False)
-    print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s ({alone['state']}; {alone['load']})")
+    print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s, worker CPU {alone['worker_cpu']:.1f} s, "
+          f"API process CPU {alone['api_cpu']:.1f} s ({alone['state']}; {alone['load']})")
     for label, browser in (("viewer, no tab   ", False), ("viewer + browser ", True)):
         watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser)
-        print(f"  {label}: planner wall time {watched['wall_time_s']} s ({watched['state']}; {watched['load']})")
+        print(f"  {label}: planner wall time {watched['wall_time_s']} s, worker CPU {watched.get('worker_cpu', 0):.1f} s, "
+              f"API process CPU {watched.get('api_cpu', 0):.1f} s ({watched['state']}; {watched['load']})")
         if "messages_per_s" in watched:
             print(f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
                   f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
