@@ -916,15 +916,15 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         rec_n.append(n.copy())
 
     controls = _Controls(config, vehicle, n_agents)
+    eps_rates = np.array([config.eps_v, config.eps_omega])
     # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
     first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
     while True:
         v, ndot, rates = controls(asc, bars)
         step_before[k] = asc.gamma
         # Communication instants (6.23-6.24), serialised in agent order within a step.
-        if t - first_comm > 0:
-            ready = ((t - last_comm > config.eps_t - 1e-9) & (rates[:, 0] < config.eps_v)
-                     & (rates[:, 1] < config.eps_omega))
+        if t - first_comm > 0 and (ready := (rates < eps_rates).all(axis=1)).any():
+            ready &= t - last_comm > config.eps_t - 1e-9
             if ready.any():
                 cols, F = objective.dense(p, n)
                 changed = False
