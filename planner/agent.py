@@ -120,7 +120,7 @@ class AgentReport:
 def load_problem(scenario_path):
     """The :class:`planner.plan.PlanningProblem` of an inspection scenario file, with the
     parsed ``InspectionConfig`` and perception model: ``(problem, config, model, floor)``."""
-    from planner.inspection import InspectionConfig
+    from planner.inspection import DEFAULT_PERCEPTION, InspectionConfig
     from planner.perception import make_perception
     from planner.plan import build_problem
     from planner.scenario import ScenarioError, config_from_dict, load_scenario
@@ -130,7 +130,7 @@ def load_problem(scenario_path):
         raise ScenarioError(f"planner: agents run the chapter 7 'inspection' planner, got {scenario.planner!r}")
     problem = build_problem(scenario)
     config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
-    model = make_perception(scenario.perception, surface=problem.surface, default_model="ellipsoid")
+    model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
     floor = config.z_min
     if floor is None and problem.structure is not None:
         floor = float(np.asarray(problem.structure.bounds[0])[2])

@@ -215,6 +215,25 @@ def _any_orthogonal(n: np.ndarray) -> np.ndarray:
     return z / np.linalg.norm(z)
 
 
+# Viewing directions tried around a landmark's normal for target poses (rings, nearest first).
+_TILTS = np.radians([15.0, 30.0, 45.0, 60.0, 75.0])
+_AZIMUTHS = np.arange(8) * np.pi / 4
+
+
+def _ring_frame(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``u, w: (K, 3)`` completing each unit normal ``m: (K, 3)`` to an
+    orthonormal frame."""
+    u = _unit(np.cross(m, np.where(np.abs(m[:, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])))
+    return u, np.cross(m, u)
+
+
+def _tilted(m: np.ndarray, u: np.ndarray, w: np.ndarray, tilt: float, azim: np.ndarray) -> np.ndarray:
+    """``(K, A, 3)`` unit directions ``cos(tilt) m + sin(tilt) (cos(a) u + sin(a) w)`` for
+    every frame ``m, u, w: (K, 3)`` and azimuth ``a`` of ``azim: (A,)``."""
+    return np.cos(tilt) * m[:, None, :] + np.sin(tilt) * (
+        np.cos(azim)[None, :, None] * u[:, None, :] + np.sin(azim)[None, :, None] * w[:, None, :])
+
+
 def _barrier_speed(excess: np.ndarray, width: float, gain: float, v_max: float) -> np.ndarray:
     """Push speed of the collision barrier at ``excess`` metres beyond the safety distance.
 
@@ -327,6 +346,13 @@ class InspectionTeam:
         self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
         self._roadmap = roadmap
         self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
+        self._heading = np.full((N, 3), np.nan)  # point a goal-directed agent flies to (nan: none)
+        # Pose the pose mode flies to: its target's (p*, n*), or another view of the same
+        # landmark when a UAV that stays there occupies p* (see _avoid_occupied_goal).
+        self.goal_p = np.full((N, 3), np.nan)
+        self.goal_n = np.full((N, 3), np.nan)
+        self._retarget_t = np.full(N, -np.inf)
+        self._others: np.ndarray | None = None   # the other UAVs of the current step
         self._project(np.ones(N, dtype=bool))
 
     # ------------------------------------------------------------------ public state
@@ -355,6 +381,7 @@ class InspectionTeam:
         the step. ``others: (K, 3)`` positions of UAVs outside this team to keep away from."""
         cfg = self.config
         dt = cfg.dt
+        self._others = None if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
         self._refresh_views()
         a, lm, per, dp, dn = self._evaluate()
         N = self.N
@@ -477,6 +504,8 @@ class InspectionTeam:
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._enter_pose(i)
+                else:
+                    self._avoid_occupied_goal(i)
 
     def _leave_pose(self, i: int) -> None:
         self.mode[i] = GRADIENT
@@ -535,9 +564,16 @@ class InspectionTeam:
             # end of this step, then go home if that is still so.
             self.stuck[i] = True
         self.target[i] = j
-        self.mode[i] = POSE
         self.pose_since[i] = self.t
-        n_star = self.n_star[j]
+        self.goal_p[i], self.goal_n[i] = self.p_star[j], self.n_star[j]
+        self._retarget_t[i] = -np.inf
+        if not self._avoid_occupied_goal(i):
+            self._aim(i)
+
+    def _aim(self, i: int) -> None:
+        """Start flying agent ``i`` to its goal pose: initial rotation if needed, route."""
+        self.mode[i] = POSE
+        n_star = self.goal_n[i]
         if self.n[i] @ n_star < -self.config.varsigma:
             # Initial rotation about a fixed axis orthogonal to n (seed 7.6b); the one in
             # the plane of n and n* is the shortest way round.
@@ -547,7 +583,47 @@ class InspectionTeam:
             self.rotating[i] = True
         else:
             self.rotating[i] = False
-        self._set_route(i, self.p_star[j])
+        self._set_route(i, self.goal_p[i])
+
+    def _obstacles(self, i: int) -> np.ndarray:
+        """``(K, 3)`` positions of the UAVs other than agent ``i`` (team and others)."""
+        pts = np.delete(self.p, i, axis=0)
+        return pts if self._others is None else np.vstack([pts, self._others])
+
+    def _avoid_occupied_goal(self, i: int) -> bool:
+        """When another UAV sits where agent ``i``'s goal pose is (closer than the safety
+        separation plus half the barrier band, where the barrier beats the pose
+        controller), fly instead to the best view of the same landmark that is clear of
+        every UAV (rings of tilted directions at the target's standoff). Re-checked at
+        most every 2 s. Returns whether the goal changed."""
+        if self.sep_safe <= 0 or self.t - self._retarget_t[i] < 2.0:
+            return False
+        obstacles = self._obstacles(i)
+        if not len(obstacles):
+            return False
+        reach = self.sep_safe + 0.5 * self.config.barrier_width
+        if _norm(obstacles - self.goal_p[i]).min() >= reach:
+            return False
+        self._retarget_t[i] = self.t
+        j = int(self.target[i])
+        q, m = self.q[j:j + 1], self.m[j:j + 1]
+        u, w = _ring_frame(m)
+        dirs = [m] + [_tilted(m, u, w, tilt, _AZIMUTHS)[0] for tilt in _TILTS]
+        cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
+        cand_n = _unit(q - cand)
+        clear = np.min(np.linalg.norm(cand[:, None, :] - obstacles[None, :, :], axis=2), axis=1) >= reach
+        if not clear.any():
+            return False
+        value = np.where(clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0),
+                                                 np.repeat(m, len(cand), 0)), 0.0)
+        if value.max() <= 0:
+            return False
+        # Among the good views (within 10 % of the best), the nearest.
+        good = np.flatnonzero(value >= 0.9 * value.max())
+        k = good[np.argmin(_norm(cand[good] - self.p[i]))]
+        self.goal_p[i], self.goal_n[i] = cand[k], cand_n[k]
+        self._aim(i)
+        return True
 
     def _set_route(self, i: int, goal: np.ndarray) -> None:
         """Direct flight if the segment is clear, else a roadmap path (transit)."""
@@ -588,6 +664,7 @@ class InspectionTeam:
         v = np.zeros((N, 3))
         ndot = np.zeros((N, 3))
         grad = self.mode == GRADIENT
+        self._heading[:] = np.nan
         if grad.any():
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
@@ -597,8 +674,7 @@ class InspectionTeam:
             if self.homing[i]:
                 goal, n_goal = self.homes[i], None
             else:
-                j = self.target[i]
-                goal, n_goal = self.p_star[j], self.n_star[j]
+                goal, n_goal = self.goal_p[i], self.goal_n[i]
             route = self.routes[i]
             if route is not None:
                 tol = max(1.5 * veh.v_max * cfg.dt, 1e-3)
@@ -613,10 +689,12 @@ class InspectionTeam:
                 else:
                     d = w - self.p[i]
                     v[i] = veh.v_max * d / max(np.linalg.norm(d), 1e-12)
+                    goal = w
             elif self.homing[i]:
                 v[i] = veh.v_max * (goal - self.p[i]) / max(np.linalg.norm(goal - self.p[i]), 1e-12)
             else:
                 v[i] = cfg.pose_gain * (goal - self.p[i])
+            self._heading[i] = goal
             if n_goal is not None:
                 if self.rotating[i] and self.n[i] @ n_goal >= -cfg.varsigma:
                     self.rotating[i] = False
@@ -633,7 +711,7 @@ class InspectionTeam:
 
     def _move(self, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
         cfg, veh = self.config, self.vehicle
-        v = v + self._barriers(others)
+        v = v + self._barriers(others, v)
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
         v = self._slide(v)
@@ -705,7 +783,9 @@ class InspectionTeam:
         self.p[over] = np.where(ok[:, None], cand, p_old[over])   # last resort: hold this step
         self._d_lb[over] = -np.inf
 
-    def _barriers(self, others: np.ndarray | None) -> np.ndarray:
+    def _barriers(self, others: np.ndarray | None, v: np.ndarray) -> np.ndarray:
+        """Barrier velocities ``(N, 3)`` near the structure and near other UAVs, for the
+        commanded velocities ``v: (N, 3)``."""
         cfg, veh = self.config, self.vehicle
         push = np.zeros((self.N, 3))
         if self.surface is not None and cfg.barrier_width > 0:
@@ -727,7 +807,43 @@ class InspectionTeam:
             speed = _barrier_speed(dist - self.sep_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
             speed[~np.isfinite(dist)] = 0.0
             push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
+            push += self._detour(diff, dist, speed, v)
         return push
+
+    def _detour(self, diff: np.ndarray, dist: np.ndarray, speed: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Sideways barrier term ``(N, 3)`` that takes a goal-directed agent (pose, transit,
+        homing) around a UAV standing between it and the point it flies to.
+
+        ``diff: (N, K, 3)`` offsets from the K UAVs, ``dist, speed: (N, K)`` their distances
+        and radial barrier speeds, ``v: (N, 3)`` the commanded velocities. The radial push
+        alone grows without bound, so flying straight at a UAV that does not move (a
+        finished one hovering, a slow one in a distributed run) ends in a dead stop where
+        the push equals v_max (a saddle, but an exact one on the line). The term is as
+        strong as the radial push, along the part of ``v`` across the line to the other
+        UAV, or to the agent's left (about +z) when it flies straight at it; head-on pairs
+        thus pass each other on opposite sides. Gradient-mode agents get none (their flow
+        is the seed's ascent)."""
+        out = np.zeros((self.N, 3))
+        goal = self._heading
+        rows = np.flatnonzero(np.isfinite(goal[:, 0]) & (speed > 0).any(axis=1))
+        for i in rows:
+            u = diff[i] / np.maximum(dist[i], 1e-12)[:, None]          # (K, 3) away from them
+            to_goal = goal[i] - self.p[i]
+            # Only UAVs the agent approaches and that stand before its goal.
+            ahead = (speed[i] > 0) & (u @ v[i] < 0) & (-(u @ to_goal) > dist[i])
+            if not ahead.any():
+                continue
+            uk = u[ahead]
+            side = v[i][None, :] - (uk @ v[i])[:, None] * uk             # part of v across the line
+            head_on = _norm(side) < 0.05 * max(np.linalg.norm(v[i]), 1e-12)
+            if head_on.any():
+                left = np.cross(uk[head_on], np.array([0.0, 0.0, 1.0]))   # agent's left, about +z
+                vertical = _norm(left) < 1e-6
+                if vertical.any():
+                    left[vertical] = _any_orthogonal(uk[head_on][vertical][0])
+                side[head_on] = left
+            out[i] = np.einsum("k,kj->j", speed[i, ahead], _unit(side))
+        return out
 
     def _target_poses(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pose-mode targets ``p*, n*: (K, 3)`` of landmarks ``idx: (K,)`` and their
@@ -753,16 +869,13 @@ class InspectionTeam:
         value = self._pair_value(p_star, n_star, q, m)
         # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
         # ring first, each only for the landmarks still poorly seen.
-        u_all = _unit(np.cross(m, np.where(np.abs(m[:, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])))
-        w_all = np.cross(m, u_all)
-        azim = np.arange(8) * np.pi / 4
-        for tilt in np.radians([15.0, 30.0, 45.0, 60.0, 75.0]):
+        u_all, w_all = _ring_frame(m)
+        K = len(_AZIMUTHS)
+        for tilt in _TILTS:
             poor = np.flatnonzero(value < 0.9)
             if not len(poor):
                 break
-            K = len(azim)
-            dirs = np.cos(tilt) * m[poor, None, :] + np.sin(tilt) * (
-                np.cos(azim)[None, :, None] * u_all[poor, None, :] + np.sin(azim)[None, :, None] * w_all[poor, None, :])
+            dirs = _tilted(m[poor], u_all[poor], w_all[poor], tilt, _AZIMUTHS)
             qq = np.repeat(q[poor], K, axis=0)
             mm = np.repeat(m[poor], K, axis=0)
             cand = self._safe_points(qq + np.repeat(standoff[poor], K)[:, None] * dirs.reshape(-1, 3))

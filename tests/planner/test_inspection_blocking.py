@@ -1,0 +1,98 @@
+"""Chapter 7 controllers next to a UAV that does not move out of the way (a finished one
+hovering, or a stationary one reported by a distributed deployment): the goal-directed
+modes (pose, transit, homing) must still make progress, and the limits still hold."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.inspection import DONE, InspectionConfig, InspectionTeam, min_pairwise_distance
+from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+from planner.scenario import VehicleLimits
+
+LIMITS = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
+MODEL = Ellipsoid(EllipsoidConfig(r=1.0, R=2.0))
+
+
+def _config(**kw):
+    base = dict(C_star=3.0, dt=0.1, varsigma_prime=1.0, return_home=True, t_max=200.0)
+    base.update(kw)
+    return InspectionConfig(**base)
+
+
+def _run(team, seconds, others=None):
+    """Step until every agent of ``team`` is done (landed) or ``seconds`` passed; returns
+    the ``(T, N + K, 3)`` positions of the team and the stationary ``others``."""
+    track = [np.vstack([team.p, others]) if others is not None else team.p.copy()]
+    while team.t < seconds - 1e-9 and not team.all_landed:
+        team.step(others)
+        track.append(np.vstack([team.p, others]) if others is not None else team.p.copy())
+    return np.asarray(track)
+
+
+def _line_problem():
+    """One landmark at x = 8 facing the start at the origin: the way out to its target
+    pose and the way home are the same straight line."""
+    q = np.array([[8.0, 0.0, 0.0]])
+    m = np.array([[-1.0, 0.0, 0.0]])
+    return q, m, np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]])
+
+
+def test_line_problem_completes_without_the_blocker():
+    q, m, start, d = _line_problem()
+    team = InspectionTeam(q, m, MODEL, _config(), LIMITS, starts=start, dirs=d)
+    _run(team, 60.0)
+    assert team.all_landed and team.finished().all()
+
+
+def test_a_stationary_uav_on_the_straight_way_out_and_home_is_flown_around():
+    """Distributed case: a one-agent team, the other UAV reported (``others``) standing
+    still on the line from home to the target pose. The separation barrier grows without
+    bound, so flying straight at it used to stop the agent dead where the push equals
+    v_max (the pose timeout then re-picked the only landmark, and homing froze)."""
+    q, m, start, d = _line_problem()
+    others = np.array([[4.0, 0.0, 0.0]])
+    team = InspectionTeam(q, m, MODEL, _config(), LIMITS, starts=start, dirs=d)
+    track = _run(team, 120.0, others)
+    assert team.finished().all(), f"landmark not covered by t={team.t:.1f}, agent at {team.p[0]}"
+    assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}, mode {team.mode[0]}"
+    assert team.landed_t[0] < 60.0
+    assert min_pairwise_distance(track) >= LIMITS.min_separation
+    steps = np.linalg.norm(np.diff(track[:, 0], axis=0), axis=1)
+    assert steps.max() <= LIMITS.v_max * team.config.dt * (1 + 1e-9)
+
+
+def test_a_finished_agent_hovering_by_the_only_target_pose_does_not_deadlock_the_pose_mode():
+    """In-process case: agent 1 is done (return_home false, so it holds where it is) and
+    hovers next to the target pose of the last landmark (closer to it than the safety
+    separation): agent 0 must still finish that landmark, from another viewpoint."""
+    q, m, _, _ = _line_problem()
+    cfg = _config(return_home=False)
+    p_star, _ = MODEL.optimal_pose(q, m)
+    blocker = np.asarray(p_star)[0] + np.array([-0.5, 0.0, 0.0])   # on the approach line
+    starts = np.array([[0.0, 0.0, 0.0], blocker])
+    dirs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    team = InspectionTeam(q, m, MODEL, cfg, LIMITS, starts=starts, dirs=dirs)
+    team.mode[1] = DONE                     # agent 1 has finished and holds its position
+    team.landed_t[1] = 0.0
+    hover = team.p[1].copy()
+    track = _run(team, 120.0)
+    assert team.finished().all(), f"landmark left at {team.gamma} by t={team.t:.1f}, agent 0 at {team.p[0]}"
+    assert team.all_landed and team.t < 60.0
+    assert np.allclose(team.p[1], hover)   # the finished one was not shoved around
+    assert min_pairwise_distance(track) >= LIMITS.min_separation
+
+
+def test_homing_past_a_stationary_uav_does_not_freeze():
+    """The reported freeze: a lone agent flying home with a stationary UAV on its way."""
+    q, m, _, _ = _line_problem()
+    p_star, _ = MODEL.optimal_pose(q, m)
+    start = np.asarray(p_star).reshape(1, 3)            # starts on its target: done at once
+    others = np.array([[3.0, 0.0, 0.0]])
+    team = InspectionTeam(q, m, MODEL, _config(), LIMITS, starts=start, dirs=np.array([[1.0, 0, 0]]),
+                          homes=np.zeros((1, 3)))
+    track = _run(team, 60.0, others)
+    assert np.isfinite(team.done_t[0]) and team.done_t[0] < 10.0
+    assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}"
+    assert min_pairwise_distance(track) >= LIMITS.min_separation
