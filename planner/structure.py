@@ -74,6 +74,9 @@ class StructureLimits:
     """Most mesh triangles accepted (after triangulating polygons)."""
     max_points: int = 30_000_000
     """Most point-cloud points accepted."""
+    min_points: int = 10
+    """Fewest point-cloud points accepted: normal estimation needs a neighbourhood, and a
+    handful of points describes no structure."""
     max_extent: float = 100_000.0
     """Largest bounding-box side accepted after scaling, metres (a structure, not a country)."""
     min_extent: float = 1e-3
@@ -303,6 +306,9 @@ def _finish(raw: _Raw, *, scale: float, up_axis: str, recentre: bool,
         _check_finite(p, "point")
         p = _convert(p, scale=scale, up_axis=up_axis)
         _check_box(p, limits)
+        if len(p) < limits.min_points:
+            raise StructureError(f"the file has only {len(p)} points; a point cloud needs at least "
+                                 f"{limits.min_points} to describe a structure")
         normals = None
         if raw.normals is not None:
             n = np.asarray(raw.normals, dtype=np.float64).reshape(-1, 3)

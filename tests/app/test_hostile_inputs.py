@@ -15,12 +15,8 @@ from tests.app.conftest import LiveServer, small_scenario, upload, wait_state
 from tests.app.hostile_corpus import CORPUS, _ascii_ply, _tetra
 
 LIMIT = 256 * 1024  # upload limit of the test server
-KNOWN_PARSER_GAPS = {
-    "point cloud of 3 points": "planner.structure accepts a 3-point cloud (no minimum point count)",
-}
 GOOD_PLY = _ascii_ply(*_tetra(4.0))
-CASES = [pytest.param(case, marks=pytest.mark.xfail(reason=KNOWN_PARSER_GAPS[case], strict=True))
-         if case in KNOWN_PARSER_GAPS else case for case in sorted(CORPUS)]
+CASES = sorted(CORPUS)
 
 
 @pytest.fixture(scope="module")

@@ -330,6 +330,7 @@ BROKEN = {
     "scan.laz": (_las(np.ones((10, 3))), "decompress it to .las first"),
     "model.fbx": (b"Kaydara FBX Binary", "unsupported file type .fbx"),
     "far_away.xyz": (b"0 0 0\n1e12 0 0\n", "beyond the"),
+    "three_points.xyz": (b"0 0 0\n1 0 0\n0 1 0\n", "only 3 points; a point cloud needs at least 10"),
     "glb_accessor_too_long.glb": (_glb(_triangle_doc(10_000), _TRI), "accessor 0 needs 120000 bytes"),
     "http.gltf": (json.dumps(_triangle_doc(3, "http://example.com/evil.bin")).encode(), "external resource"),
     "file_uri.gltf": (json.dumps(_triangle_doc(3, "file:///etc/passwd")).encode(), "external resource"),
@@ -381,12 +382,12 @@ def test_binary_ply_with_trailing_bytes_warns(tmp_path):
 
 
 def test_pcd_nan_returns_are_dropped(tmp_path):
-    rows = "\n".join(["0 0 0", "nan nan nan", "1 0 0", "0 1 0"])
+    rows = "\n".join(["nan nan nan"] + [f"{i} {i % 3} {i % 5}" for i in range(12)])
     path = tmp_path / "scan.pcd"
-    path.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nHEIGHT 1\n"
-                    f"POINTS 4\nDATA ascii\n{rows}\n")
+    path.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 13\nHEIGHT 1\n"
+                    f"POINTS 13\nDATA ascii\n{rows}\n")
     s = load_structure(path)
-    assert len(s.points) == 3
+    assert len(s.points) == 12
     assert any("1 NaN points" in w for w in s.warnings)
 
 
