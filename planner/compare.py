@@ -212,15 +212,20 @@ def _charts(comparison: dict, out: Path) -> list[Path]:
 
     q = comparison["_q"]
     n = len(rows)
-    fig = plt.figure(figsize=(4.2 * n, 4.6))
+    # One scatter per view with per-point colours, so matplotlib depth-sorts covered and
+    # missed landmarks together; two opposite views show both sides of the structure.
+    views = ((20, -60, "front"), (20, 120, "back"))
+    fig = plt.figure(figsize=(4.2 * n, 4.4 * len(views)))
     for k, name in enumerate(names):
-        ax = fig.add_subplot(1, n, k + 1, projection="3d")
         miss = comparison["_missed"][name]
-        ax.scatter(*q[~miss].T, s=1.5, c="#2ca02c", depthshade=False)
-        ax.scatter(*q[miss].T, s=3, c="#d62728", depthshade=False)
-        ax.set_title(f"{name}: {100 * (1 - miss.mean()):.1f} % covered")
-        ax.set_box_aspect(np.ptp(q, axis=0) + 1e-9)
-        ax.set_axis_off()
+        colours = np.where(miss[:, None], [[0.84, 0.15, 0.16]], [[0.17, 0.63, 0.17]])
+        for v, (elev, azim, label) in enumerate(views):
+            ax = fig.add_subplot(len(views), n, v * n + k + 1, projection="3d")
+            ax.scatter(*q.T, s=2, c=colours, depthshade=False)
+            ax.view_init(elev=elev, azim=azim)
+            ax.set_title(f"{name}: {100 * (1 - miss.mean()):.1f} % covered ({label}; red = missed)", fontsize=9)
+            ax.set_box_aspect(np.ptp(q, axis=0) + 1e-9)
+            ax.set_axis_off()
     fig.tight_layout()
     fig.savefig(out / "missed.png", dpi=110)
     plt.close(fig)
