@@ -296,12 +296,22 @@ class VehicleLimits:
     """Minimum distance of every trajectory sample and segment from the structure, m."""
     min_separation: float = 2.0
     """Minimum distance between any two UAVs at all times, m."""
+    gimbal_pitch_min_deg: float = -90.0
+    """Lowest pitch the camera gimbal reaches, degrees (negative looking down; -90 straight down)."""
+    gimbal_pitch_max_deg: float = 30.0
+    """Highest pitch the camera gimbal reaches, degrees (positive looking up; many inspection
+    gimbals tilt further up than the 30 degrees of consumer cameras)."""
 
     def validate(self) -> None:
         for name in ("v_max", "omega_max", "a_max"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("min_clearance", "min_separation"):
             check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+        for name in ("gimbal_pitch_min_deg", "gimbal_pitch_max_deg"):
+            check(-90.0 <= getattr(self, name) <= 90.0, f"{name}: must be in [-90, 90], got {getattr(self, name)}")
+        check(self.gimbal_pitch_min_deg < self.gimbal_pitch_max_deg,
+              f"gimbal_pitch_min_deg: must be < gimbal_pitch_max_deg ({self.gimbal_pitch_max_deg}), "
+              f"got {self.gimbal_pitch_min_deg}")
 
 
 @dataclass

@@ -102,7 +102,8 @@ class MissionConfig:
     """How missions are built and which safety limits they must respect.
 
     Fields left ``None`` are filled from the scenario's ``vehicle`` section by
-    :func:`mission_config_for` (speed, acceleration, turn rate, clearance, separation).
+    :func:`mission_config_for` (speed, acceleration, turn rate, clearance, separation,
+    gimbal range).
     Radians and SI units throughout.
     """
 
@@ -195,10 +196,11 @@ class MissionConfig:
     """Come to a stop at photo waypoints (no motion blur)."""
     acceptance_radius: float = 0.5
     """Waypoint acceptance radius (m) written to MAVLink missions."""
-    gimbal_pitch_min: float = -math.pi / 2
-    """Lowest gimbal pitch (rad)."""
-    gimbal_pitch_max: float = math.radians(30.0)
-    """Highest gimbal pitch (rad)."""
+    gimbal_pitch_min: float | None = None
+    """Lowest gimbal pitch (rad); default: the scenario's ``vehicle.gimbal_pitch_min_deg``
+    (-90 deg unless set)."""
+    gimbal_pitch_max: float | None = None
+    """Highest gimbal pitch (rad); default: ``vehicle.gimbal_pitch_max_deg`` (30 deg unless set)."""
 
     def validate(self) -> None:
         for name in ("position_tolerance", "direction_tolerance", "yaw_rate_max", "clearance_step",
@@ -215,7 +217,12 @@ class MissionConfig:
             check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
         check(self.altitude_min < self.altitude_max,
               f"altitude_min: must be < altitude_max ({self.altitude_max}), got {self.altitude_min}")
-        check(self.gimbal_pitch_min < self.gimbal_pitch_max, "gimbal_pitch_min: must be < gimbal_pitch_max")
+        for name in ("gimbal_pitch_min", "gimbal_pitch_max"):
+            value = getattr(self, name)
+            check(value is None or abs(value) <= math.pi / 2 + 1e-12,
+                  f"{name}: must be in [-pi/2, pi/2] rad, got {value}")
+        if self.gimbal_pitch_min is not None and self.gimbal_pitch_max is not None:
+            check(self.gimbal_pitch_min < self.gimbal_pitch_max, "gimbal_pitch_min: must be < gimbal_pitch_max")
         if self.geofence is not None:
             check(len(self.geofence) >= 3, f"geofence: needs at least 3 vertices, got {len(self.geofence)}")
 
@@ -229,6 +236,12 @@ class MissionConfig:
         for name in ("v_max", "a_max", "omega_max", "min_clearance", "min_separation"):
             if getattr(out, name) is None:
                 setattr(out, name, float(getattr(limits, name)))
+        for name in ("gimbal_pitch_min", "gimbal_pitch_max"):
+            if getattr(out, name) is None:
+                setattr(out, name, math.radians(float(getattr(limits, name + "_deg"))))
+        check(out.gimbal_pitch_min < out.gimbal_pitch_max,
+              f"mission.gimbal_pitch_min: must be < gimbal_pitch_max ({out.gimbal_pitch_max} rad), "
+              f"got {out.gimbal_pitch_min}")
         if out.speed_max is None:
             out.speed_max = out.v_max
         return out

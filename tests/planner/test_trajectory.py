@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.scenario import MODE_NAMES, AgentTrajectory
+from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError
 from planner.trajectory import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
                                 MissionError, build_missions, camera_heading, compass_heading_deg, gimbal_pitch,
                                 mission_config_for, select_photos, smooth_directions, thin_samples, time_parametrise,
@@ -421,3 +421,22 @@ def test_idle_tail_is_not_flown():
                            contributing=np.r_[traj.contributing, np.zeros(tail, dtype=bool)])
     (m,), _ = _build([traj], None)
     assert m.kind[-1] == LAND and int(np.sum(m.kind == INSPECT)) < 40
+
+
+def test_gimbal_range_is_read_from_the_vehicle(surface):
+    # Default vehicle: -90..30 deg; a vehicle with an upward-tilting gimbal widens it.
+    cfg = mission_config_for({"vehicle": VEHICLE})
+    assert (math.degrees(cfg.gimbal_pitch_min), math.degrees(cfg.gimbal_pitch_max)) == pytest.approx((-90, 30))
+    up = mission_config_for({"vehicle": {**VEHICLE, "gimbal_pitch_min_deg": -60, "gimbal_pitch_max_deg": 45}})
+    assert (math.degrees(up.gimbal_pitch_min), math.degrees(up.gimbal_pitch_max)) == pytest.approx((-60, 45))
+    # An explicit mission override wins over the vehicle.
+    assert mission_config_for({"vehicle": VEHICLE}, {"gimbal_pitch_max": 0.1}).gimbal_pitch_max == 0.1
+    # A UAV looking 40 deg up at the box: refused with the default gimbal, accepted with 45 deg.
+    tr = circling_trajectory(radius=6.0, z=1.5, turns=0.3)
+    tr.n = _unit(np.column_stack([tr.n[:, :2] * math.cos(math.radians(40)), np.full(len(tr.t), math.sin(math.radians(40)))]))
+    missions = build_missions(SUMMARY, [tr], surface, cfg)
+    _expect("gimbal", 0, missions, surface, cfg)
+    validate_missions(build_missions(SUMMARY, [tr], surface, up), surface, up)
+    for bad in ({"gimbal_pitch_max_deg": 95}, {"gimbal_pitch_min_deg": 40}):
+        with pytest.raises(ScenarioError, match="gimbal_pitch_m"):
+            mission_config_for({"vehicle": {**VEHICLE, **bad}})
