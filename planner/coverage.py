@@ -349,6 +349,25 @@ class CoverageObjective:
         q, m = self._subset(cols)
         return cols, self.model.value(p, n, q, m, **self._model_kwargs(p, len(q)))
 
+    def handover(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, giver: int,
+                 recipient: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """:func:`handover` at poses ``p, n: (N, 3)``, evaluating only what it compares:
+        the giver's landmarks as seen by the giver and by the recipient (aligned pairs,
+        the same numbers as :meth:`dense`), instead of the full ``(N, M)`` perception.
+        Falls back to :meth:`dense` for models without aligned-pair evaluation."""
+        if not self.pairwise:
+            cols, F = self.dense(p, n)
+            return handover(owner, F, cols, giver, recipient)
+        idx = np.flatnonzero(owner == giver)
+        two = [giver, recipient]
+        f = self.model.value_pairs(p[two].T[:, :, None], n[two].T[:, :, None], self._qT[:, None, idx],
+                                   self._mT[:, None, idx], coords_first=True)             # (2, K)
+        better = f[1] > f[0]
+        moved = idx[better]
+        new_owner = owner.copy()
+        new_owner[moved] = recipient
+        return new_owner, moved, float(np.sum(f[1, better] - f[0, better]))
+
     def owned(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray):
         """Perception of each landmark by its owner over the culled landmarks: ``agent
         (K,)``, ``f (K,)`` and the gradients ``df_dp, df_dn`` as ``(3, K)`` (coordinates
@@ -926,13 +945,17 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         if t - first_comm > 0 and (ready := (rates < eps_rates).all(axis=1)).any():
             ready &= t - last_comm > config.eps_t - 1e-9
             if ready.any():
-                cols, F = objective.dense(p, n)
                 changed = False
+                dense = None
                 for i in np.flatnonzero(ready):
                     j = int((i + 1 + cycle[i] % (n_agents - 1)) % n_agents)
                     cycle[i] += 1
                     last_comm[i] = t
-                    owner, moved, gain = handover(owner, F, cols, int(i), j)
+                    if objective.pairwise:
+                        owner, moved, gain = objective.handover(p, n, owner, int(i), j)
+                    else:                          # one full perception serves the whole step
+                        dense = objective.dense(p, n) if dense is None else dense
+                        owner, moved, gain = handover(owner, dense[1], dense[0], int(i), j)
                     event = {"t": t, "from": int(i), "to": j, "count": int(len(moved))}
                     communications.append(event)
                     pending_events.append(event)

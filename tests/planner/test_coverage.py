@@ -222,6 +222,23 @@ def test_handover_never_decreases_gamma():
     assert total_moved > 50                        # the test exercised real transfers
 
 
+@pytest.mark.parametrize("with_surface", [False, True])
+def test_objective_handover_equals_the_dense_handover(with_surface):
+    """The pairwise handover (only the giver's landmarks, seen by giver and recipient)
+    moves the same landmarks with the same gain as the one on the full perception."""
+    obj, p, n, owner = _objective_setup(with_surface)
+    cols, F = obj.dense(p, n)
+    moved = 0
+    for giver, recipient in [(0, 1), (1, 2), (2, 0), (0, 2), (1, 0)]:
+        expected = handover(owner, F, cols, giver, recipient)
+        got = obj.handover(p, n, owner, giver, recipient)
+        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+        assert got[2] == expected[2] >= 0
+        moved += len(got[1])
+        owner = got[0]
+    assert moved > 0
+
+
 # --------------------------------------------------------------------------- flow and trigger
 
 
