@@ -131,7 +131,7 @@ def test_config_fields_read_defaults_and_docstrings():
     assert "speed" in fields["v_max"].doc.lower()
     assert _unit_of(fields["v_max"].doc) == "m/s"
     assert _unit_of(fields["min_clearance"].doc) == "m"
-    assert set(fields) == {"v_max", "omega_max", "a_max", "min_clearance", "min_separation"}
+    assert {"v_max", "omega_max", "a_max", "min_clearance", "min_separation"} <= set(fields)  # limits grow
 
 
 def test_missions_from_export_json_and_zip():
