@@ -539,7 +539,8 @@ class CoverageObjective:
             min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
         zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
         return BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0), static_grad=zero3,
-                            pair_phi=0.0, pair_grad=zero3, step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
+                            pair_phi=0.0, pair_grad=zero3,
+                            step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
                             min_pair_distance=min_pair, active=False)
 
     # ------------------------------------------------------------------ objective
