@@ -14,9 +14,14 @@ For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
    difference of the Gamma history, same partition, same communications);
 3. scaling with the number of landmarks: the same on the planar room with ``--grids``
    finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; vectorised
-   over ``--grid-vectorised-s``). The vectorised
-   step has a fixed cost of a few dozen numpy calls (tens of microseconds), so the speed-up grows
-   with M.
+   over ``--grid-vectorised-s``). A vectorised step is about fifty numpy calls whatever M
+   (the footprint sums of :class:`planner.perception.footprint6.OwnerSums` are ~20 of
+   them); at the thesis sizes (M = 300-625) their fixed cost of ~1 us each dominates, so
+   the speed-up grows with M.
+
+``--reference-s 100`` runs the reference over (nearly) the whole horizon instead: slow
+(about a minute per scenario) but it checks both implementations over hundreds of
+communications.
 
 The machine is shared: the load average is printed with the figures, which are inflated
 when it is high; CPU time (``time.process_time``) is printed next to wall time, as it is
