@@ -124,6 +124,10 @@ class InspectionConfig:
     """Simulated time between history samples (E_true, E_cloud, ...), s."""
     landmark_coverage_every: int = 5
     """Attach the per-landmark coverage to every k-th progress event (0: never)."""
+    stall_timeout: float = 5.0
+    """A goal-directed agent (pose, transit, homing) that has not got 0.25 m closer to the
+    point it flies to for this long re-plans its way there (route, or another view of its
+    target), s."""
     roadmap_spacing: float | None = None
     """Grid spacing of the transit roadmap, m; default max(clearance, structure diagonal / 40)."""
 
@@ -139,7 +143,7 @@ class InspectionConfig:
         check(self.t_max > self.dt, f"t_max: must be > dt, got {self.t_max}")
         if self.occlusion_refresh is not None:
             check(self.occlusion_refresh > 0, f"occlusion_refresh: must be > 0, got {self.occlusion_refresh}")
-        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance",
+        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance", "stall_timeout",
                      "progress_interval", "history_interval"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
@@ -353,6 +357,12 @@ class InspectionTeam:
         self.goal_n = np.full((N, 3), np.nan)
         self._retarget_t = np.full(N, -np.inf)
         self._others: np.ndarray | None = None   # the other UAVs of the current step
+        # Progress watch of goal-directed agents: heading, best distance to it, since when.
+        self._watch_goal = np.full((N, 3), np.nan)
+        self._watch_best = np.full(N, np.inf)
+        self._watch_since = np.zeros(N)
+        self.replans = np.zeros(N, dtype=np.int64)
+        """Times each agent re-planned because it made no progress."""
         self._project(np.ones(N, dtype=bool))
 
     # ------------------------------------------------------------------ public state
@@ -410,6 +420,7 @@ class InspectionTeam:
 
         self._move(v, ndot, others)
         self.t += dt
+        self._watch_progress()
         return self._accesses()
 
     # ------------------------------------------------------------------ culling + perception
@@ -706,6 +717,34 @@ class InspectionTeam:
         v[moving] = _saturate(v[moving], veh.v_max)
         ndot[moving] = _saturate(ndot[moving], veh.omega_max)
         return v, ndot
+
+    def _watch_progress(self) -> None:
+        """Re-plan for every goal-directed agent that has not got 0.25 m closer to the point
+        it flies to (waypoint or goal) within ``stall_timeout``: whatever holds it (a UAV
+        that does not give way, a route leg the safety shell cuts off), a fresh route from
+        where it is, or another view of its target, gets it going again."""
+        heading = self._heading
+        active = np.isfinite(heading[:, 0]) & (self.mode != DONE)
+        d = np.full(self.N, np.inf)
+        d[active] = _norm(heading[active] - self.p[active])
+        # Agents at their goal (pose mode holding its target) are not stalled.
+        active &= d > max(0.5, 2 * self.vehicle.v_max * self.config.dt)
+        same = np.all(heading == self._watch_goal, axis=1)
+        reset = ~active | ~same | (d < self._watch_best - 0.25)
+        self._watch_goal[reset] = heading[reset]
+        self._watch_best[reset] = d[reset]
+        self._watch_since[reset] = self.t
+        for i in np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)):
+            # Counted, not a warning: among busy neighbours it is part of normal flight.
+            self.replans[i] += 1
+            if self.homing[i]:
+                self._set_route(i, self.homes[i])
+            else:
+                self._retarget_t[i] = -np.inf
+                if not self._avoid_occupied_goal(i):
+                    self._aim(i)
+            self._watch_goal[i] = np.nan
+            self._watch_since[i] = self.t
 
     # ------------------------------------------------------------------ motion + safety
 
@@ -1258,6 +1297,7 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
             "final_mode": MODE_NAMES[int(team.mode[i])],
             "estimated_error_final": float(team.e_hat[i].sum()),
             "gave_up": bool(team.gave_up[i]),
+            "replans": int(team.replans[i]),
         })
     sep = min_pairwise_distance(run.p)
     finished = team.finished()

@@ -96,3 +96,28 @@ def test_homing_past_a_stationary_uav_does_not_freeze():
     assert np.isfinite(team.done_t[0]) and team.done_t[0] < 10.0
     assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}"
     assert min_pairwise_distance(track) >= LIMITS.min_separation
+
+
+def test_a_homing_agent_held_on_its_route_replans_it():
+    """Route index stuck at 0: the first leg of the route home is cut off by the safety
+    shell (here: a leg straight into a sphere, the slide leaves nothing of it). Within
+    ``stall_timeout`` the agent re-plans from where it is and gets home."""
+    from tests.planner.inspection_fixtures import sphere_structure
+
+    mesh, surface, q, m = sphere_structure(radius=2.0, count=20, seed=3)
+    limits = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.5, min_separation=0.0)
+    centre = np.asarray(mesh.bounding_box.centroid)
+    home = centre + np.array([-5.0, 0.0, 0.0])
+    start = centre + np.array([4.0, 0.0, 0.0])
+    cfg = _config(stall_timeout=3.0)
+    team = InspectionTeam(q[:1], m[:1], MODEL, cfg, limits, starts=start[None], dirs=np.array([[-1.0, 0, 0]]),
+                          surface=surface, homes=home[None], floor=None)
+    team.e_hat[:] = 0.0                      # it knows the inspection is complete ...
+    team.n_unfinished[:] = 0
+    team._finish(0)
+    team.routes[0] = np.stack([centre, home])  # ... and was given a route through the sphere
+    team.route_k[0] = 0
+    track = _run(team, 40.0)
+    assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}"
+    assert team.replans[0] >= 1
+    assert min(surface.distance(track[:, 0])) >= limits.min_clearance
