@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import httpx
 import numpy as np
 
 from app.viewer_state import PlanState, agent_palette, camera_wxyz, polyline_segments
@@ -420,6 +421,10 @@ class InspectionViewer:
             refresh.on_click(lambda e: self._spawn(self._refresh_plans, name="plans"))
             open_btn = gui.add_button("Open plan", icon="folder-open")
             open_btn.on_click(lambda e: self._spawn(self._open_selected, name="open"))
+            self._mission_txt = gui.add_text("Mission id", "", hint="A distributed inspection (inspection-planner "
+                                             "agent/observe on a Redis repository) to watch live")
+            mission_btn = gui.add_button("Follow mission", icon="broadcast")
+            mission_btn.on_click(lambda e: self._spawn(self._follow_mission_from_gui, name="mission"))
             self._replay = gui.add_slider("Time (s)", 0.0, 1.0, 0.1, 0.0, disabled=True,
                                           hint="Simulated time; drag to replay a finished plan")
             self._replay.on_update(lambda _: self._on_replay_slider())
@@ -695,18 +700,35 @@ class InspectionViewer:
         if pid:
             self.follow(pid)
 
-    def follow(self, plan_id: str, *, scenario: dict | None = None) -> threading.Thread:
-        """Show plan ``plan_id``: load its geometry, then follow its event stream (from the
-        beginning, so a plan opened mid-run or after it finished is caught up)."""
+    def follow(self, plan_id: str, *, scenario: dict | None = None, kind: str = "plans") -> threading.Thread:
+        """Show plan ``plan_id`` (or the distributed mission of that id, ``kind="missions"``):
+        load its geometry, then follow its event stream (from the beginning, so a plan opened
+        mid-run or after it finished is caught up)."""
         self._follow_stop.set()
         self._follow_stop = threading.Event()
         with self._lock:
             self._plan_generation += 1
             self._submitting = True
         stop = self._follow_stop
-        return self._spawn(self._follow, plan_id, scenario, stop, name=f"follow-{plan_id[:8]}")
+        return self._spawn(self._follow, plan_id, scenario, stop, kind, name=f"follow-{plan_id[:8]}")
 
-    def _follow(self, plan_id: str, scenario: dict | None, stop: threading.Event) -> None:
+    def follow_mission(self, mission_id: str) -> threading.Thread:
+        """Watch a distributed inspection live: the observer's events, shown like a plan's."""
+        scenario = self.api.get_mission(mission_id).get("scenario")
+        if not isinstance(scenario, dict):
+            raise ApiError(404, f"mission {mission_id!r} has no scenario yet")
+        return self.follow(mission_id, scenario=scenario, kind="missions")
+
+    def _follow_mission_from_gui(self) -> None:
+        mission_id = self._mission_txt.value.strip()
+        if not mission_id:
+            return
+        try:
+            self.follow_mission(mission_id)
+        except (ApiError, httpx.HTTPError) as exc:
+            self._notify("Mission not available", str(exc))
+
+    def _follow(self, plan_id: str, scenario: dict | None, stop: threading.Event, kind: str = "plans") -> None:
         if scenario is None:
             try:
                 scenario = self._scenario_of(plan_id)
@@ -740,11 +762,11 @@ class InspectionViewer:
                     state.status = str(ev.data["state"])
                     state._bump("status")
 
-        final = self.api.follow(plan_id, on_event, stop=stop)
+        final = self.api.follow(plan_id, on_event, stop=stop, kind=kind)
         if stop.is_set():
             return
         result = None
-        if final == "succeeded":
+        if final == "succeeded" and kind == "plans":  # a mission has no result files
             try:
                 result = self.api.get_result(plan_id)
             except Exception as exc:  # noqa: BLE001 - the scene stays useful without it

@@ -159,13 +159,19 @@ class ApiClient:
         name = _filename_from_disposition(resp.headers.get("content-disposition", ""))
         return name or f"plan_{plan_id}.{fmt}", resp.content
 
-    def events(self, plan_id: str, *, last_event_id: str | None = None) -> Iterator[SseEvent]:
-        """Stream the plan's events from the start (or after ``last_event_id``)."""
+    def get_mission(self, mission_id: str) -> dict:
+        """Status and scenario of a distributed inspection (``GET /api/missions/{id}``)."""
+        return self._check(self._http.get(f"/api/missions/{mission_id}")).json()
+
+    def events(self, plan_id: str, *, last_event_id: str | None = None,
+               kind: str = "plans") -> Iterator[SseEvent]:
+        """Stream the events of a plan (``kind="plans"``) or of a distributed mission
+        (``kind="missions"``, the observer's relay) from the start or after ``last_event_id``."""
         headers = {"Accept": "text/event-stream"}
         if last_event_id is not None:
             headers["Last-Event-ID"] = last_event_id
         timeout = httpx.Timeout(connect=10.0, read=120.0, write=10.0, pool=10.0)
-        with self._http.stream("GET", f"/api/plans/{plan_id}/events", headers=headers,
+        with self._http.stream("GET", f"/api/{kind}/{plan_id}/events", headers=headers,
                                timeout=timeout) as resp:
             self._check_stream(resp)
             yield from parse_sse(resp.iter_lines())
@@ -176,17 +182,17 @@ class ApiClient:
             self._check(resp)
 
     def follow(self, plan_id: str, on_event: Callable[[SseEvent], None], *,
-               stop: threading.Event | None = None, retries: int = 20) -> str:
-        """Feed every event of the plan to ``on_event`` until the final one; reconnect with
-        Last-Event-ID when the connection drops. Returns the plan's final state (or
-        ``"stopped"`` when ``stop`` was set)."""
+               stop: threading.Event | None = None, retries: int = 20, kind: str = "plans") -> str:
+        """Feed every event of the plan (or mission, ``kind="missions"``) to ``on_event``
+        until the final one; reconnect with Last-Event-ID when the connection drops. Returns
+        the final state (or ``"stopped"`` when ``stop`` was set)."""
         stop = stop or threading.Event()
         last_id: str | None = None
         failures = 0
         while not stop.is_set():
             got = 0
             try:
-                for ev in self.events(plan_id, last_event_id=last_id):
+                for ev in self.events(plan_id, last_event_id=last_id, kind=kind):
                     if stop.is_set():
                         return "stopped"
                     if ev.id is not None:
@@ -194,7 +200,7 @@ class ApiClient:
                     failures, got = 0, got + 1
                     on_event(ev)
                     if is_terminal(ev):
-                        return self._final_state(plan_id, ev)
+                        return self._final_state(plan_id, ev, kind)
             except ApiError:
                 raise
             except httpx.HTTPError:
@@ -204,25 +210,28 @@ class ApiClient:
             if got:
                 continue  # dropped mid-stream: resume at once after the last id
             # Nothing new on this connection: an ended plan whose stream has no end event.
-            state = self._plan_state(plan_id)
+            state = self._plan_state(plan_id, kind)
             if state in TERMINAL_STATES:
                 return state
             stop.wait(min(0.2 * 2 ** failures, 3.0))
         return "stopped"
 
-    def _final_state(self, plan_id: str, ev: SseEvent) -> str:
+    def _final_state(self, plan_id: str, ev: SseEvent, kind: str = "plans") -> str:
         if isinstance(ev.data, dict) and ev.data.get("state") in TERMINAL_STATES:
             return str(ev.data["state"])
         for _ in range(50):  # the job store may lag the stream by a moment
-            state = self._plan_state(plan_id)
+            state = self._plan_state(plan_id, kind)
             if state in TERMINAL_STATES:
                 return state
             time.sleep(0.1)
         return "succeeded"
 
-    def _plan_state(self, plan_id: str) -> str:
-        """The plan's state, or "" when the API cannot say right now."""
+    def _plan_state(self, plan_id: str, kind: str = "plans") -> str:
+        """The plan's state (a mission: "succeeded" once the cloud lists nothing
+        unfinished, else "running"), or "" when the API cannot say right now."""
         try:
+            if kind == "missions":
+                return "succeeded" if self.get_mission(plan_id).get("completed") else "running"
             return str(self.get_plan(plan_id).get("state", ""))
         except (httpx.HTTPError, ApiError):
             return ""

@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -28,7 +29,9 @@ def test_missions_need_redis(tmp_path):
         assert r.status_code == 409 and "REDIS_URL" in r.json()["detail"]
 
 
-def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_server):
+def _observed_mission(tmp_path, redis_url):
+    """One agent flies the mission against the real Redis repository, then ``observe
+    --publish`` republishes its progress. Returns (mission id, agent report, problem)."""
     path = write_scenario(tmp_path, n_agents=1)
     problem, config, model, floor = load_problem(path)
     mission = f"m-{uuid.uuid4().hex[:8]}"
@@ -42,6 +45,11 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr
     assert "completed" in proc.stdout and "invariant held" in proc.stdout
+    return mission, report, problem
+
+
+def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_server):
+    mission, report, problem = _observed_mission(tmp_path, redis_url)
 
     server = live_server(redis_url=redis_url)
     with server.client() as c:
@@ -68,3 +76,26 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
         assert [e[0] for e in rest] == [e[0] for e in events[1:]]
         assert c.get(f"/api/missions/{mission}/events", headers={"Last-Event-ID": "x"}).status_code == 400
 
+
+def test_viewer_shows_a_distributed_mission_like_a_plan(tmp_path, redis_url, live_server):
+    import numpy as np
+
+    from app.viewer import InspectionViewer
+
+    mission, report, problem = _observed_mission(tmp_path, redis_url)
+    server = live_server(redis_url=redis_url)
+    viewer = InspectionViewer(server.url, port=0, render_hz=30).start()
+    try:
+        viewer.follow_mission(mission)
+        deadline = time.monotonic() + 60
+        while not viewer.state.finished and time.monotonic() < deadline:
+            time.sleep(0.05)
+        st = viewer.state
+        assert st.plan_id == mission and st.status == "succeeded"
+        assert st.n_agents == 1 and len(st.q) == len(problem.q)
+        viewer.render_once()
+        colours = viewer._sent["colors"]
+        green = np.all(colours == [30, 170, 70], axis=1)  # the viewer's "done" colour
+        assert green.mean() > 0.99  # every landmark done, as the observer reconstructed it
+    finally:
+        viewer.stop()
