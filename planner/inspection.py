@@ -605,8 +605,8 @@ class InspectionTeam:
         """When another UAV sits where agent ``i``'s goal pose is (closer than the safety
         separation plus half the barrier band, where the barrier beats the pose
         controller), fly instead to the best view of the same landmark that is clear of
-        every UAV (rings of tilted directions at the target's standoff). Re-checked at
-        most every 2 s. Returns whether the goal changed."""
+        every UAV (rings of tilted directions at the target's standoff). The goal changes
+        at most every 2 s (UAVs passing by). Returns whether it changed."""
         if self.sep_safe <= 0 or self.t - self._retarget_t[i] < 2.0:
             return False
         obstacles = self._obstacles(i)
