@@ -32,6 +32,7 @@ import dataclasses
 import inspect
 import json
 import logging
+import re
 import textwrap
 import threading
 import time
@@ -433,6 +434,15 @@ class InspectionViewer:
             self._live_btn = gui.add_button("Show final state", icon="player-skip-forward", disabled=True)
             self._live_btn.on_click(lambda e: self._end_replay())
 
+        self._compare_tab = tabs.add_tab("Compare", icon="scale")
+        with self._compare_tab:
+            self._compare_btn = gui.add_button("Compare planners", icon="scale",
+                                               hint="Run the orbit baseline and the thesis planners on the scenario "
+                                                    "set up in the Plan tab; all scored with the same camera")
+            self._compare_btn.on_click(lambda e: self._spawn(self._compare_from_gui, name="compare"))
+            self._compare_md = gui.add_markdown("_No comparison yet._")
+            self._compare_images: list = []
+
         with tabs.add_tab("Export", icon="download"):
             self._home = gui.add_vector3("Home lat, lon, alt", (59.3470, 18.0730, 20.0), step=1e-4,
                                          hint="Geographic position of the local origin (deg, deg, m AMSL)")
@@ -442,6 +452,53 @@ class InspectionViewer:
                 b = gui.add_button(f"Download .{fmt}", icon="download", disabled=True)
                 b.on_click(lambda e, fmt=fmt: self._spawn(self._download, fmt, e.client, name="export"))
                 self._export_btns.append(b)
+
+    def _compare_from_gui(self, *, poll_s: float = 1.0, timeout_s: float = 3600.0) -> str:
+        """Queue a comparison of the GUI's scenario, wait for it, then show its table and
+        charts in the Compare tab. Returns the comparison's final state."""
+        try:
+            scenario = self.scenario_from_gui()
+            compare_id = self.api.create_compare(scenario)
+        except (ApiError, httpx.HTTPError) as exc:
+            self._notify("Comparison refused", str(exc))
+            return "refused"
+        self._compare_btn.disabled = True
+        try:
+            deadline = time.monotonic() + timeout_s
+            status: dict = {}
+            while time.monotonic() < deadline:
+                status = self.api.get_compare(compare_id)
+                if status.get("state") in ("succeeded", "failed", "cancelled"):
+                    break
+                done = (status.get("progress") or {}).get("done")
+                self._compare_md.content = (f"Comparison `{compare_id[:8]}` {status.get('state', '...')}"
+                                            + (f": {done} planner(s) done" if done else "") + " ...")
+                time.sleep(poll_s)
+            state = str(status.get("state", "unknown"))
+            if state != "succeeded":
+                self._compare_md.content = f"Comparison `{compare_id[:8]}` {state}: {status.get('error') or ''}"
+                return state
+            self._show_comparison(compare_id)
+            return state
+        finally:
+            self._compare_btn.disabled = False
+
+    def _show_comparison(self, compare_id: str) -> None:
+        import io
+
+        import matplotlib.image
+
+        report = self.api.get_compare_file(compare_id, "report.md").decode("utf-8", "replace")
+        # The report's image links point at files next to it; the charts are shown below.
+        self._compare_md.content = re.sub(r"!\[[^\]]*\]\([^)]*\)", "", report)
+        for handle in self._compare_images:
+            handle.remove()
+        self._compare_images = []
+        with self._compare_tab:  # the charts go below the report
+            for name in ("metrics.png", "missed.png"):
+                image = matplotlib.image.imread(io.BytesIO(self.api.get_compare_file(compare_id, name)), format="png")
+                rgb = (np.clip(image[..., :3], 0, 1) * 255).astype(np.uint8)
+                self._compare_images.append(self.server.gui.add_image(rgb, label=name))
 
     def _add_field_input(self, f: ConfigField):
         gui = self.server.gui

@@ -163,6 +163,23 @@ class ApiClient:
         """Status and scenario of a distributed inspection (``GET /api/missions/{id}``)."""
         return self._check(self._http.get(f"/api/missions/{mission_id}")).json()
 
+    def create_compare(self, scenario: dict, *, planners: list[str] | None = None,
+                       C_star: float | None = None) -> str:
+        """Queue a comparison of planners on ``scenario`` (``POST /api/compares``); its id."""
+        body: dict = {"scenario": scenario}
+        if planners:
+            body["planners"] = planners
+        if C_star is not None:
+            body["C_star"] = C_star
+        return str(self._check(self._http.post("/api/compares", json=body)).json()["id"])
+
+    def get_compare(self, compare_id: str) -> dict:
+        return self._check(self._http.get(f"/api/compares/{compare_id}")).json()
+
+    def get_compare_file(self, compare_id: str, name: str) -> bytes:
+        """``compare.json``, ``report.md``, ``metrics.png`` or ``missed.png`` of a comparison."""
+        return self._check(self._http.get(f"/api/compares/{compare_id}/files/{name}")).content
+
     def events(self, plan_id: str, *, last_event_id: str | None = None,
                kind: str = "plans") -> Iterator[SseEvent]:
         """Stream the events of a plan (``kind="plans"``) or of a distributed mission

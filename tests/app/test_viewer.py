@@ -369,6 +369,12 @@ def test_viewer_on_the_real_api_uploads_plans_and_downloads_every_format(live_se
         assert len(tab.files) == len(EXPORT_FORMATS), viewer._status_md.content
         assert all(len(content) > 50 for _, content in tab.files)
         assert tab.files[EXPORT_FORMATS.index("plan")][0].endswith((".plan", ".zip"))
+        # The Compare tab runs the comparison of the same scenario through the API and
+        # shows its table and both charts.
+        assert viewer._compare_from_gui(poll_s=0.2, timeout_s=300) == "succeeded", server.log()
+        report = viewer._compare_md.content
+        assert "| orbit |" in report and "| inspection |" in report
+        assert [h.label for h in viewer._compare_images] == ["metrics.png", "missed.png"]
     finally:
         viewer.stop()
 
