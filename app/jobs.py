@@ -15,6 +15,10 @@ Life of a job::
   (table ``events``, sequence numbers 1, 2, ... per job); ``GET /plans/{id}/events`` streams
   it and resumes from ``Last-Event-ID``. The final transition always appends one ``end``
   event in the same transaction, so a stream always terminates.
+- Per-landmark coverage (and owners) is a state, not an event: table ``landmark_snapshots``
+  holds one row per job, overwritten in place in the transaction of the progress event it
+  belongs to (``seq``), compactly encoded (:mod:`app.landmark_snapshot`); the event stream
+  attaches it to outgoing events. The event log stays small however often coverage changes.
 - Results are written by :func:`planner.scenario.write_result` into
   ``DATA_DIR/results/.tmp-<id>-<token>`` and renamed to ``DATA_DIR/results/<id>`` inside the
   transaction that marks the job succeeded: a result directory exists if and only if the
@@ -51,6 +55,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+from app.landmark_snapshot import COVERAGE_KEY, OWNER_KEY, SNAPSHOT_KEYS, encode_coverage, encode_owner
 from app.settings import Settings
 
 __all__ = ["JobStore", "WorkerPool", "QueueFull", "JobConflict", "FINAL_STATES", "STATES", "COMPARE",
@@ -102,6 +107,13 @@ CREATE TABLE IF NOT EXISTS structures (
     report TEXT
 );
 CREATE INDEX IF NOT EXISTS structures_by_sha256 ON structures (sha256);
+CREATE TABLE IF NOT EXISTS landmark_snapshots (
+    job_id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    coverage TEXT,
+    owner TEXT,
+    updated_at REAL NOT NULL
+);
 """
 
 COMPARE = "compare"
@@ -287,14 +299,41 @@ class JobStore:
 
     def record_progress(self, job_id: str, token: str, event: dict, snapshot: dict) -> bool:
         """Append a progress event and update the job's latest progress; False when the job is
-        no longer this worker's (the worker should then stop)."""
+        no longer this worker's (the worker should then stop).
+
+        The encoded landmark state in ``event`` (keys :data:`app.landmark_snapshot.SNAPSHOT_KEYS`)
+        is not logged: it overwrites the job's one landmark snapshot, tagged with this event's
+        sequence number."""
+        event = dict(event)
+        landmarks = {k: event.pop(k) for k in SNAPSHOT_KEYS if event.get(k) is not None}
         with self.transaction() as conn:
             row = conn.execute("SELECT state, run_token FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if row is None or row[0] != "running" or row[1] != token:
                 return False
-            self._append_event(conn, job_id, "progress", event)
+            seq = self._append_event(conn, job_id, "progress", event)
             conn.execute("UPDATE jobs SET progress = ? WHERE id = ?", (_dumps(snapshot), job_id))
+            if landmarks:
+                conn.execute(
+                    "INSERT INTO landmark_snapshots (job_id, seq, coverage, owner, updated_at) VALUES (?, ?, ?, ?, ?) "
+                    "ON CONFLICT (job_id) DO UPDATE SET seq = excluded.seq, "
+                    "coverage = COALESCE(excluded.coverage, coverage), owner = COALESCE(excluded.owner, owner), "
+                    "updated_at = excluded.updated_at",
+                    (job_id, seq, landmarks.get(COVERAGE_KEY), landmarks.get(OWNER_KEY), time.time()))
         return True
+
+    def landmark_snapshot_seq(self, job_id: str) -> int:
+        """Sequence number of the event the job's landmark snapshot belongs to (0: none yet)."""
+        row = self._conn().execute("SELECT seq FROM landmark_snapshots WHERE job_id = ?", (job_id,)).fetchone()
+        return 0 if row is None else row[0]
+
+    def landmark_snapshot(self, job_id: str) -> tuple[int, dict[str, str]]:
+        """``(seq, {landmark_coverage_u8: base64, landmark_owner_i16: base64})`` (keys only when
+        known); ``(0, {})`` when the job has none."""
+        row = self._conn().execute("SELECT seq, coverage, owner FROM landmark_snapshots WHERE job_id = ?",
+                                   (job_id,)).fetchone()
+        if row is None:
+            return 0, {}
+        return row[0], {k: v for k, v in ((COVERAGE_KEY, row[1]), (OWNER_KEY, row[2])) if v is not None}
 
     def still_mine(self, job_id: str, token: str) -> tuple[bool, bool]:
         """(job still running under this token, cancel requested)."""
@@ -450,8 +489,10 @@ class _ProgressRecorder:
     """The planner's ``progress`` callback: throttles events to the store.
 
     At most one event per ``event_interval_s`` (cloud accesses of skipped events are merged
-    into the next stored one, so none is lost); per-landmark coverage at most once per
-    ``coverage_interval_s``. :meth:`flush` stores the last pending event.
+    into the next stored one, so none is lost). Per-landmark coverage / owners are encoded
+    (:mod:`app.landmark_snapshot`) at most once per ``coverage_interval_s`` and only when
+    they changed; the store keeps them as the job's snapshot, not in the event log.
+    :meth:`flush` stores the last pending event with the latest landmark state.
     """
 
     def __init__(self, store: JobStore, job_id: str, token: str, settings: Settings):
@@ -462,12 +503,19 @@ class _ProgressRecorder:
         self._last_coverage = -math.inf
         self._pending: dict | None = None
         self._accesses: list = []
+        self._landmarks: dict = {}  # latest raw landmark state seen, by event key
+        self._sent: dict[str, str] = {}  # encoded landmark state last stored
+        self._last_event: dict = {}
         self.lost = False
         self.count = 0
 
     def __call__(self, event: dict) -> None:
         event = dict(event)
         self._accesses.extend(event.pop("cloud_accesses", None) or [])
+        for key in ("landmark_coverage", "landmark_owner"):  # kept even when this event is skipped
+            value = event.pop(key, None)
+            if value is not None:
+                self._landmarks[key] = value
         self._pending = event
         now = time.monotonic()
         if now - self._last_store >= self.settings.event_interval_s:
@@ -477,28 +525,45 @@ class _ProgressRecorder:
         if self._pending is None or self.lost:
             return
         event = self._pending
-        coverage = event.pop("landmark_coverage", None)
         event["cloud_accesses"] = self._accesses
         event["wall_time_s"] = round(now - self.t0, 3)
-        if coverage is not None and now - self._last_coverage >= self.settings.coverage_interval_s:
-            import numpy as np
-
-            event["landmark_coverage"] = np.round(np.asarray(coverage, dtype=float), 4)
-            self._last_coverage = now
-        snapshot = {k: v for k, v in event.items() if k not in ("landmark_coverage", "cloud_accesses")}
+        if self._landmarks and now - self._last_coverage >= self.settings.coverage_interval_s:
+            self._last_coverage = _next_slot(self._last_coverage, now, self.settings.coverage_interval_s)
+            event.update(self._encode_landmarks())
+        snapshot = {k: v for k, v in event.items() if k not in ("cloud_accesses", *SNAPSHOT_KEYS)}
         snapshot["events"] = self.count + 1
         if not self.store.record_progress(self.job_id, self.token, event, snapshot):
             self.lost = True
+        self._last_event = snapshot
         self.count += 1
         self._pending, self._accesses = None, []
-        self._last_store = now
+        self._last_store = _next_slot(self._last_store, now, self.settings.event_interval_s)
+
+    def _encode_landmarks(self) -> dict[str, str]:
+        """The pending landmark state, encoded; only the parts that changed since last stored."""
+        encoders = {"landmark_coverage": (COVERAGE_KEY, encode_coverage), "landmark_owner": (OWNER_KEY, encode_owner)}
+        out = {}
+        for raw_key, value in self._landmarks.items():
+            key, encode = encoders[raw_key]
+            text = encode(value)
+            if text != self._sent.get(key):
+                out[key] = self._sent[key] = text
+        self._landmarks = {}
+        return out
 
     def flush(self) -> None:
-        if self._pending is not None or self._accesses:
-            if self._pending is None:
-                self._pending = {}
+        if self._pending is not None or self._accesses or self._landmarks:
+            if self._pending is None:  # only accesses / landmark state left: repeat the last event
+                self._pending = {k: v for k, v in self._last_event.items() if k not in ("events", "wall_time_s")}
             self._last_coverage = -math.inf
             self._store(time.monotonic())
+
+
+def _next_slot(last: float, now: float, interval: float) -> float:
+    """Time stamp of a throttled write made at ``now``: on the fixed clock ``last + interval``
+    while it keeps up, so the planner's own event spacing does not stretch every period
+    (events every 0.06 s under a 0.08 s throttle would otherwise be stored every 0.12 s)."""
+    return last + interval if now - last < 2 * interval else now
 
 
 class _CPULimitExceeded(Exception):

@@ -69,11 +69,12 @@ class Settings(BaseSettings):
     cancel_grace_s: float = Field(10.0, gt=0)
     """A cancelled or timed-out job whose planner does not stop within this time has its
     worker process killed (and replaced)."""
-    event_interval_s: float = Field(0.2, ge=0)
+    event_interval_s: float = Field(0.08, ge=0)
     """Minimum wall time between two stored progress events of a job (cloud accesses in
-    between are merged, nothing is lost)."""
-    coverage_interval_s: float = Field(1.0, ge=0)
-    """Minimum wall time between two progress events carrying per-landmark coverage."""
+    between are merged, nothing is lost). 0.08 s lets >= 10 live updates/s reach the viewer."""
+    coverage_interval_s: float = Field(0.08, ge=0)
+    """Minimum wall time between two updates of a job's per-landmark coverage snapshot (one
+    row per job overwritten in place, uint8-encoded: it does not grow the event log)."""
     poll_interval_s: float = Field(0.1, gt=0)
     """How often idle workers look for queued jobs and event streams look for new events."""
 

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.landmark_snapshot import COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner
+
 __all__ = [
     "PlanState",
     "coverage_colors",
@@ -248,6 +250,13 @@ class PlanState:
     def _apply_landmarks(self, ev: dict) -> None:
         cov = ev.get("landmark_coverage")
         own = ev.get("landmark_owner")
+        try:  # the compact snapshot form of the API's event stream (app.landmark_snapshot)
+            if cov is None and isinstance(ev.get(COVERAGE_KEY), str):
+                cov = decode_coverage(ev[COVERAGE_KEY])
+            if own is None and isinstance(ev.get(OWNER_KEY), str):
+                own = decode_owner(ev[OWNER_KEY])
+        except ValueError:  # not base64 / odd length: ignore this snapshot, keep the last one
+            pass
         if cov is None and own is None:
             return
         m_expected = None if self.q is None else len(self.q)

@@ -172,10 +172,17 @@ def get_result_file(plan_id: ResourceId,
 @router.get("/{plan_id}/events", summary="Server-sent events of a plan until it ends",
             description="`text/event-stream`. Events: `state` ({state}), `progress` (the payload of "
                         "planner.plan: t, coverage_fraction, E_true, E_cloud, agents[{id, mode, p, n}], "
-                        "cloud_accesses since the previous event, sometimes landmark_coverage; plus "
-                        "wall_time_s) and one final `end` ({state, error, summary}), after which the "
-                        "stream closes. Each event has an id (1, 2, ...); reconnect with `Last-Event-ID` "
-                        "(or `?last_event_id=`) to resume without loss or duplicates.",
+                        "cloud_accesses since the previous event; plus wall_time_s) and one final `end` "
+                        "({state, error, summary}), after which the stream closes. Each event has an id "
+                        "(1, 2, ...); reconnect with `Last-Event-ID` (or `?last_event_id=`) to resume "
+                        "without loss or duplicates.\n\n"
+                        "Per-landmark state is the job's latest snapshot, attached to a `progress` or `end` "
+                        "event whenever it changed since the last one sent on this connection (a new or "
+                        "resumed connection gets the current one with its first such event), as base64 "
+                        "text: `landmark_coverage_u8` -- M bytes, byte k = floor(255 min(Gamma_k / C*, 1)), "
+                        "decode as byte/255, 255 = done; `landmark_owner_i16` -- M little-endian int16, "
+                        "the owning UAV of each landmark (coverage planner). Older plans may carry "
+                        "`landmark_coverage` as a list of floats instead.",
             response_class=StreamingResponse,
             responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
                              "description": "The event stream."},
@@ -192,17 +199,46 @@ async def plan_events(plan_id: ResourceId, request: Request,
         after = int(last_event_id.strip())
     if await asyncio.to_thread(store.job_state, plan_id) is None:
         raise api_error(404, f"plan {plan_id!r} not found")
-    return StreamingResponse(_event_stream(request, store, plan_id, after, settings.poll_interval_s),
+    # Poll at least twice per event interval so that every stored event (and the landmark
+    # snapshot it carries) goes out on its own instead of two arriving in one batch.
+    poll_s = min(settings.poll_interval_s, max(settings.event_interval_s / 2, 0.01))
+    return StreamingResponse(_event_stream(request, store, plan_id, after, poll_s),
                              media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
+                          snapshot_sent: int) -> tuple[list[tuple[int, str, str]], int]:
+    """The next events, the job's landmark snapshot attached to the last ``progress`` /
+    ``end`` event of the batch at or after the snapshot's own event when it is newer than
+    ``snapshot_sent``; returns (events, seq of the snapshot now sent)."""
+    rows = store.events_after(plan_id, after)
+    if not rows:
+        return rows, snapshot_sent
+    seq = store.landmark_snapshot_seq(plan_id)
+    if seq <= snapshot_sent:
+        return rows, snapshot_sent
+    for i in range(len(rows) - 1, -1, -1):
+        ev_seq, kind, data = rows[i]
+        if ev_seq < seq:
+            break  # the snapshot's event is in a later batch
+        if kind in ("progress", "end") and data.endswith("}"):
+            seq, parts = store.landmark_snapshot(plan_id)
+            if not parts:
+                break
+            extra = ",".join(f'"{k}":"{v}"' for k, v in parts.items())  # base64 needs no JSON escaping
+            rows[i] = (ev_seq, kind, data[:-1] + ("," if data != "{}" else "") + extra + "}")
+            return rows, seq
+    return rows, snapshot_sent
 
 
 async def _event_stream(request: Request, store: JobStore, plan_id: str, after: int, poll_s: float):
     loop = asyncio.get_running_loop()
     yield "retry: 2000\n\n"
     last_sent = loop.time()
+    snapshot_sent = 0
     while True:
-        rows = await asyncio.to_thread(store.events_after, plan_id, after)
+        rows, snapshot_sent = await asyncio.to_thread(_events_with_snapshot, store, plan_id, after, snapshot_sent)
         for seq, kind, data in rows:
             yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n"
             after = seq

@@ -47,6 +47,7 @@ class LiveServer:
     def start(self, *, timeout: float = 60.0) -> "LiveServer":
         env = dict(os.environ)
         env["INSPECTION_PLANNER_DATA_DIR"] = str(self.data_dir)
+        env["INSPECTION_PLANNER_PORT"] = str(self.port)  # a viewer started inside finds its API here
         for key, value in self.settings.items():
             env[f"INSPECTION_PLANNER_{key.upper()}"] = str(value)
         env["PYTHONPATH"] = str(ROOT)
