@@ -499,7 +499,7 @@ def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, dir
     """Indices of the samples to keep as waypoints.
 
     ``p, n: (T, 3)`` positions and unit camera axes. Every dropped sample lies within
-    ``position_tolerance`` of the leg between the kept samples around it, and its camera
+    ``position_tolerance`` (a number, or ``(T,)`` per sample) of the leg between the kept samples around it, and its camera
     axis within ``direction_tolerance`` of the axis interpolated linearly (by distance
     along the path, or by sample index on the spot) between theirs. Samples in ``keep``
     (indices) are always kept. With a ``surface`` (:class:`planner.geometry.SurfaceQuery`),
@@ -514,6 +514,7 @@ def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, dir
     if T <= 2:
         return np.arange(T)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    pos_tol = np.broadcast_to(np.asarray(position_tolerance, dtype=np.float64), (T,))
     kept = np.zeros(T, dtype=bool)
     kept[[0, T - 1]] = True
     if keep is not None and len(keep):
@@ -538,7 +539,7 @@ def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, dir
         interp = (1 - u_dir)[:, None] * n[i][chord] + u_dir[:, None] * n[j][chord]
         good = np.linalg.norm(interp, axis=1) > 1e-6
         d_dir = np.where(good, _angle_between(n[k], interp), np.pi)
-        err = np.maximum(d_pos / position_tolerance, d_dir / direction_tolerance)
+        err = np.maximum(d_pos / pos_tol[k], d_dir / direction_tolerance)
         worst = np.maximum.reduceat(err, starts)
         # First sample of each chord that attains its maximum error.
         at_max = err >= worst[chord]
@@ -711,6 +712,25 @@ def _inspection_samples(traj: AgentTrajectory, smoothing: float = 0.0) -> tuple[
     return p[:last], n[:last], contributing[:last]
 
 
+def _separation_tolerance(trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray,
+                          cfg: MissionConfig) -> np.ndarray:
+    """``(T,)`` position tolerance of the thinning of UAV ``uav``'s samples ``p: (T, 3)`` at
+    simulated times ``t: (T,)``: ``position_tolerance``, lowered where another UAV is near
+    at the same simulated time so that two thinned paths cannot together eat more than the
+    plan's margin over ``min_separation`` (half of it each, less 0.1 m for the timing),
+    but not below 0.05 m."""
+    tol = np.full(len(p), cfg.position_tolerance)
+    if not cfg.min_separation:
+        return tol
+    nearest = np.full(len(p), np.inf)
+    for j, other in enumerate(trajectories):
+        if j == uav or len(other.t) == 0:
+            continue
+        q = np.column_stack([np.interp(t, other.t, np.asarray(other.p)[:, c]) for c in range(3)])
+        nearest = np.minimum(nearest, np.linalg.norm(p - q, axis=1))
+    return np.clip((nearest - cfg.min_separation) / 2 - 0.1, 0.05, cfg.position_tolerance)
+
+
 def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_len: float):
     """Insert points so that no leg is longer than ``max_len`` (flags of inserted points False)."""
     L = np.linalg.norm(np.diff(p, axis=0), axis=1)
@@ -755,16 +775,21 @@ def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav:
     from planner.roadmap import Roadmap, RoadmapError
 
     cache = {} if cache is None else cache
+    floor = ground_z + max(cfg.altitude_min, cfg.min_clearance / 2)
+    # An end below the roadmap's floor (a low inspection point, where a sortie was cut) is
+    # connected by a vertical leg to just above the floor, if that leg is clear.
+    lifted = [np.array([v[0], v[1], floor + 0.5]) if v[2] < floor + 0.5 else v for v in (a, b)]
+    lifted = [w if w is v or _clear(surface, v[None], w[None], cfg)[0] else v for v, w in zip((a, b), lifted)]
     try:
         if "roadmap" not in cache:
-            cache["roadmap"] = Roadmap.build(surface, clearance=cfg.min_clearance,
-                                             floor=ground_z + max(cfg.altitude_min, cfg.min_clearance / 2))
-        path = cache["roadmap"].path(a, b)
+            cache["roadmap"] = Roadmap.build(surface, clearance=cfg.min_clearance, floor=floor)
+        path = cache["roadmap"].path(*lifted)
     except RoadmapError as exc:
         raise MissionError(uav, waypoint, "clearance",
                            f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
                            f"{cfg.min_clearance} m from the structure ({exc})") from None
-    return path[1:-1]
+    return np.concatenate([[lifted[0]] if lifted[0] is not a else np.zeros((0, 3)), path[1:-1],
+                           [lifted[1]] if lifted[1] is not b else np.zeros((0, 3))])
 
 
 def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
@@ -784,10 +809,14 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
         layer = cfg.transit_layer_spacing if cfg.transit_layer_spacing is not None else max(
             1.5 * (cfg.min_separation or 0.0), 1.0)
         hi = ground_z + cfg.altitude_max
-        lo = min(max(a[2], b[2], ground_z + cfg.takeoff_altitude) + uav * layer, hi)
+        base = max(a[2], b[2], ground_z + cfg.takeoff_altitude)
+        lo = min(base + uav * layer, hi)
         levels = np.arange(lo, hi + 1e-9, cfg.transit_altitude_step)
         if len(levels) == 0 or levels[-1] < hi - 1e-9:
             levels = np.append(levels, hi)
+        # Below the UAV's own layer as a last resort (before going around): an overhang can
+        # cover every layered altitude and still leave a way under it.
+        levels = np.concatenate([levels, np.arange(base, lo - 1e-9, cfg.transit_altitude_step)])
     up = np.column_stack([np.full(len(levels), a[0]), np.full(len(levels), a[1]), levels])
     over = np.column_stack([np.full(len(levels), b[0]), np.full(len(levels), b[1]), levels])
     starts = np.concatenate([np.repeat(a[None], len(levels), 0), up, over])
@@ -886,7 +915,8 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
-        idx = thin_samples(sp, sn, position_tolerance=cfg.position_tolerance,
+        tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[:len(sp)], sp, cfg)
+        idx = thin_samples(sp, sn, position_tolerance=tol,
                            direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
                            min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
                            clearance_step=cfg.clearance_step)
@@ -942,6 +972,9 @@ class _Piece:
     sync_hold: np.ndarray | None = None
     base_hold: np.ndarray | None = None
     """Waits imposed before synchronisation (a delayed take-off)."""
+    entry_lead: float = 0.0
+    """How long (s) before the others this UAV reaches its first inspection waypoint when a
+    synchronised sortie starts them together (it waits there): keeps ways in apart."""
 
 
 def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
@@ -1047,6 +1080,7 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
                 break
         if max(pc.t[-1] - pc.hold[0] for pc in synced) <= cfg.max_sortie_time + 1e-6:
             synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
+            synced = _deconflict(active, synced, cfg, ctx["ground_z"])
             pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
@@ -1095,21 +1129,24 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     # first inspection waypoint together, the early ones waiting on the ground rather than
     # hovering at their entry in the way of the others coming in.
     firsts = [int(np.flatnonzero(np.isfinite(pc.sim))[0]) for pc in out]
-    if len({round(float(pc.sim[k]), 6) for pc, k in zip(out, firsts)}) == 1:
-        clock = max(float(arrive[i][k]) for i, k in enumerate(firsts))
+    lead = [pc.entry_lead for pc in out]
+    together = len({round(float(pc.sim[k]), 6) for pc, k in zip(out, firsts)}) == 1
+    if together:
+        clock = max(float(arrive[i][k]) + lead[i] for i, k in enumerate(firsts))
     for _, i, k in events:
         t = arrive[i]
         for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
             t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
         earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
-        if earliest < clock:
+        due = clock - lead[i] if together and last[i] == 0 else clock
+        if earliest < due:
             if last[i] == 0:  # the first inspection waypoint: wait on the ground, not in transit
-                extra[i][0] += clock - earliest
+                extra[i][0] += due - earliest
                 for j in range(1, k):
-                    t[j] += clock - earliest
+                    t[j] += due - earliest
             else:
-                _stretch_leg(out[i], k, clock - earliest, legs[i], extra[i], cfg)
-        t[k] = max(earliest, clock)
+                _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg)
+        t[k] = max(earliest, due)
         clock = max(clock, t[k])
         last[i] = k
     result = []
@@ -1173,7 +1210,7 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
     last = [int(np.flatnonzero(pc.kind == INSPECT)[-1]) for pc in pieces]
     order = sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]])
     for _ in range(len(pieces)):
-        out = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy()) for pc in pieces]
+        out = [_copy_timing(pc) for pc in pieces]
         missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, out)]
         stuck = None
         for rank, i in enumerate(order):
@@ -1192,6 +1229,7 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
                     stuck = i
                     break
                 pc.hold[k] += step
+                pc.base_hold[k] += step  # kept when the sortie is synchronised again
                 pc.t[k + 1:] += step
                 missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
             if stuck is not None:
@@ -1199,6 +1237,70 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
         if stuck is None or order[0] == stuck:
             return out if stuck is None else pieces  # no order found: the validator decides
         order = [stuck] + [j for j in order if j != stuck]
+    return pieces
+
+
+def _copy_timing(pc: _Piece) -> _Piece:
+    """A copy of ``pc`` whose times and holds (and imposed waits) can be changed."""
+    base = np.zeros(len(pc.t)) if pc.base_hold is None else pc.base_hold.copy()
+    return dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy(), base_hold=base)
+
+
+def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, max_rounds: int = 40,
+                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)) -> list[_Piece]:
+    """Re-time one synchronised fleet sortie until no two UAVs come too close.
+
+    The plan's separation carries over only approximately: waypoint legs are flown on
+    trapezoid profiles instead of the simulated motion, thinning moves the path by up to
+    ``position_tolerance``, and the ways in and out (which meet at the ceiling when the
+    transit layers run out) are not in the plan at all. So the flown sortie is checked
+    (:func:`_first_encounter`) and the earliest encounter is resolved by a wait before the
+    leg on which it happens (on the way in: an earlier arrival at the entry, see
+    :attr:`_Piece.entry_lead`), for one of the two UAVs: the shortest of ``waits`` after which
+    that encounter is gone (the first remaining one comes later than that wait alone would
+    delay it), the UAV
+    with the shorter wait; if no wait resolves it, the choice that pushes it furthest. The
+    sortie is synchronised again after each wait, so the other UAVs wait for the delayed
+    one at later plan times and the fleet stays on the plan's clock. No wait may break the
+    battery limit. Returns the best pieces found (the validator has the last word)."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+
+    def encounter(ps):
+        return _first_encounter([_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, ps)], cfg)
+
+    def key(e):  # larger is better
+        return (math.inf, math.inf) if e is None else (e.t, e.dist)
+
+    pieces = [_copy_timing(pc) for pc in pieces]
+    current = encounter(pieces)
+    for _ in range(max_rounds):
+        if current is None:
+            break
+        resolved, pushed = None, None  # (wait, trial, encounter)
+        for u, k in ((current.i, current.ki), (current.j, current.kj)):
+            way_in = k <= int(np.flatnonzero(pieces[u].kind == INSPECT)[0])
+            for wait in waits:
+                if resolved is not None and wait >= resolved[0]:
+                    break
+                trial = [_copy_timing(pc) for pc in pieces]
+                if way_in:  # all arrive together: only coming earlier separates the ways in
+                    trial[u].entry_lead += wait
+                else:
+                    trial[u].base_hold[max(k - 1, 0)] += wait
+                trial = _synchronise(trial, cfg)
+                if max(pc.t[-1] - pc.hold[0] for pc in trial) > cfg.max_sortie_time + 1e-6:
+                    break
+                e = encounter(trial)
+                if e is None or e.t > current.t + wait + 1.0:  # gone, not just delayed with the UAV
+                    resolved = (wait, trial, e)
+                    break
+                if pushed is None or key(e) > key(pushed[2]):
+                    pushed = (wait, trial, e)
+        best = resolved or pushed
+        if best is None or key(best[2]) <= key(current):
+            break
+        pieces, current = best[1], best[2]
     return pieces
 
 
@@ -1280,7 +1382,7 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
     ``item_count(Mission.sortie_mission(s)) -> int`` counting the format's items), leg length, speed,
     altitude range.
     """
-    cfg = config
+    cfg = config.resolved()  # limits left unset: the vehicle defaults
     for m in missions:
         alt = m.altitude
         airborne_wp = ~np.isin(m.kind, (HOME, LAND))
@@ -1361,24 +1463,50 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
     _check_separation(missions, cfg)
 
 
-def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
+@dataclass
+class _Encounter:
+    """The first time two UAVs come closer than the separation limit: missions ``i`` and
+    ``j`` (list positions) at time ``t`` and distance ``dist``, on their legs ending at
+    waypoints ``ki`` / ``kj`` (or waiting before them), airborne flags ``ai`` / ``aj``."""
+
+    t: float
+    dist: float
+    i: int
+    j: int
+    ki: int
+    kj: int
+    ai: bool
+    aj: bool
+
+
+def _first_encounter(missions: list[Mission], cfg: MissionConfig) -> _Encounter | None:
+    """The earliest separation violation of ``missions`` on the ``separation_dt`` grid
+    (at least one of the two airborne), or None."""
     if len(missions) < 2 or not cfg.min_separation:
-        return
+        return None
     end = max(m.t[-1] for m in missions)
     grid = np.arange(0.0, end + cfg.separation_dt, cfg.separation_dt)
     states = [m.state_at(grid) for m in missions]
+    first = None
     for i in range(len(missions)):
         for j in range(i + 1, len(missions)):
             pi, ai, ki = states[i]
             pj, aj, kj = states[j]
             dist = np.linalg.norm(pi - pj, axis=1)
             bad = np.flatnonzero((dist < cfg.min_separation - cfg.separation_tolerance) & (ai | aj))
-            if len(bad):
+            if len(bad) and (first is None or grid[bad[0]] < first.t):
                 g = bad[0]
-                m = missions[i] if ai[g] else missions[j]
-                other = missions[j] if m is missions[i] else missions[i]
-                k = ki[g] if m is missions[i] else kj[g]
-                raise MissionError(m.uav, int(k), "separation",
-                                   f"{dist[g]:.2f} m from UAV {other.uav} at t = {grid[g]:.1f} s "
-                                   f"(min_separation {cfg.min_separation} m)")
+                first = _Encounter(t=float(grid[g]), dist=float(dist[g]), i=i, j=j, ki=int(ki[g]), kj=int(kj[g]),
+                                   ai=bool(ai[g]), aj=bool(aj[g]))
+    return first
+
+
+def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
+    e = _first_encounter(missions, cfg)
+    if e is None:
+        return
+    m, other, k = (missions[e.i], missions[e.j], e.ki) if e.ai else (missions[e.j], missions[e.i], e.kj)
+    raise MissionError(m.uav, int(k), "separation",
+                       f"{e.dist:.2f} m from UAV {other.uav} at t = {e.t:.1f} s "
+                       f"(min_separation {cfg.min_separation} m)")
 
