@@ -10,6 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from app.landmark_snapshot import SNAPSHOT_KEYS
 from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
                                 wait_progress, wait_state)
 
@@ -82,11 +83,16 @@ def test_upload_plan_follow_events_download(live_server, sinusoid_stl):
         end = events[-1][2]
         assert end["state"] == "succeeded", end
 
-        # Resuming after event k replays exactly the rest.
+        # Resuming after event k replays exactly the rest (the per-landmark snapshot is a state:
+        # it comes with the newest event of the first batch, see test_progress_snapshots).
         k = len(events) // 2
         with c.stream("GET", f"/api/plans/{plan_id}/events", headers={"Last-Event-ID": str(k)}) as resp:
             resumed = list(read_sse(resp))
-        assert resumed == events[k:]
+
+        def without_snapshot(evs):
+            return [(i, kind, {x: v for x, v in d.items() if x not in SNAPSHOT_KEYS}) for i, kind, d in evs]
+
+        assert without_snapshot(resumed) == without_snapshot(events[k:])
         with c.stream("GET", f"/api/plans/{plan_id}/events", params={"last_event_id": len(events)}) as resp:
             assert list(read_sse(resp)) == []
 
