@@ -278,6 +278,65 @@ def test_fleet_sorties_start_together(surface):
             assert max(firsts) - min(firsts) < 1e-9
 
 
+def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
+    # Two UAVs a quarter turn apart on one circle; the battery cuts the work in two, so the
+    # second sortie of UAV 0 resumes right above the home of UAV 1 and UAV 1 lands where
+    # UAV 0 just was: the ways out and in meet (2.5 m at 3 m separation) although the plan
+    # keeps 14 m. Re-timing the flown sortie (_deconflict) alone must clear it.
+    import planner.trajectory as trajectory
+
+    vehicle = {**VEHICLE, "min_separation": 3.0}
+    summary = {"scenario": {"vehicle": vehicle}}
+    trajs = [circling_trajectory(radius=10, phase=0.0, turns=0.5),
+             circling_trajectory(radius=10, phase=np.pi / 2, turns=0.5)]
+    cfg = mission_config_for(summary["scenario"], {"max_sortie_time": 50.0})
+    keep = lambda routes, pieces, cfg, ground_z, **kw: pieces  # noqa: E731
+    monkeypatch.setattr(trajectory, "_stagger_takeoffs", keep)
+    monkeypatch.setattr(trajectory, "_stagger_returns", keep)
+    deconflict = trajectory._deconflict
+    monkeypatch.setattr(trajectory, "_deconflict", keep)
+    with pytest.raises(MissionError) as info:
+        validate_missions(build_missions(summary, trajs, surface, cfg), surface, cfg)
+    assert info.value.rule == "separation"
+    monkeypatch.setattr(trajectory, "_deconflict", deconflict)
+    missions = build_missions(summary, trajs, surface, cfg)
+    assert [m.n_sorties for m in missions] == [2, 2]
+    validate_missions(missions, surface, cfg)
+    for s in range(2):  # still one fleet sortie: all take off together and fit the battery
+        starts = [m.t[m.sortie_slice(s).start] for m in missions]
+        assert max(starts) - min(starts) < 1e-9
+    assert max(t for m in missions for t in m.sortie_times()) <= 50.0 + 1e-6
+
+
+def test_thinning_is_tighter_where_uavs_are_close():
+    # UAV 0 flies a wavy line; UAV 1 flies parallel, 3.2 m away for the first half and
+    # 20 m away after: the thinning may move UAV 0 by only (3.2 - 3) / 2 - 0.1 = 0.05 m
+    # near UAV 1 (floor 0.05 m), by the full 0.5 m where it is alone.
+    from planner.trajectory import _separation_tolerance
+
+    t = np.arange(0.0, 40.0, 0.2)
+    x = 0.5 * t
+    p0 = np.column_stack([x, 0.3 * np.sin(t), np.full_like(t, 5.0)])
+    gap = np.where(t < 20, 3.2, 20.0)
+    p1 = np.column_stack([x, gap, np.full_like(t, 5.0)])
+    n = np.tile([0.0, 1.0, 0.0], (len(t), 1))
+    trajs = [AgentTrajectory(t=t, p=p0, n=n, mode=np.zeros(len(t), dtype=int)),
+             AgentTrajectory(t=t, p=p1, n=n, mode=np.zeros(len(t), dtype=int))]
+    cfg = mission_config_for({"vehicle": {**VEHICLE, "min_separation": 3.0}})
+    tol = _separation_tolerance(trajs, 0, t, p0, cfg)
+    near, far = t < 19, t > 21
+    assert np.all(tol[near] <= 0.2) and np.all(tol[near] >= 0.05) and np.allclose(tol[far], 0.5)
+    idx = thin_samples(p0, n, position_tolerance=tol, direction_tolerance=math.radians(5))
+    kept = np.zeros(len(t), dtype=bool)
+    kept[idx] = True
+    assert kept[near].sum() > 3 * kept[far].sum()  # many more waypoints where UAV 1 is near
+    for a, b in zip(idx[:-1], idx[1:]):  # every dropped sample within its own tolerance
+        for k in range(a + 1, b):
+            ab = p0[b] - p0[a]
+            u = np.clip(np.dot(p0[k] - p0[a], ab) / np.dot(ab, ab), 0, 1)
+            assert np.linalg.norm(p0[k] - (p0[a] + u * ab)) <= tol[k] + 1e-9
+
+
 # ------------------------------------------------------------------------------ safety rules
 
 
