@@ -69,10 +69,11 @@ class Settings(BaseSettings):
     cancel_grace_s: float = Field(10.0, gt=0)
     """A cancelled or timed-out job whose planner does not stop within this time has its
     worker process killed (and replaced)."""
-    event_interval_s: float = Field(0.08, ge=0)
+    event_interval_s: float = Field(0.05, ge=0)
     """Minimum wall time between two stored progress events of a job (cloud accesses in
-    between are merged, nothing is lost). 0.08 s lets >= 10 live updates/s reach the viewer."""
-    coverage_interval_s: float = Field(0.08, ge=0)
+    between are merged, nothing is lost). At 0.05 s (20/s) >= 10 live colour updates/s reach a viewer
+    rendering at 15 Hz despite arrival jitter (0.08 s gave ~8.6/s)."""
+    coverage_interval_s: float = Field(0.05, ge=0)
     """Minimum wall time between two updates of a job's per-landmark coverage snapshot (one
     row per job overwritten in place, uint8-encoded: it does not grow the event log)."""
     poll_interval_s: float = Field(0.1, gt=0)

@@ -15,8 +15,11 @@ connected to the viewer, counting the websocket messages that reach it:
    inspection plan on ``bridge_pier`` with ``--landmarks`` landmarks for a fixed simulated
    time, once with nobody watching and once followed by a viewer with a browser tab
    attached; the planner's own wall time (``result.json`` ``wall_time_s``) is compared.
-   The API's event throttles are lowered (50 ms, coverage 100 ms) so that ten or more
-   updates per second can reach the viewer at all.
+   The API runs with its default event throttles (``--api-intervals EVENT,COVERAGE`` in
+   seconds overrides them); printed as well: landmark-colour updates/s reaching the
+   browser through the real API, and the job database's growth per plan (event-log bytes,
+   landmark snapshot bytes, file size). ``--follow-only`` runs just the watched-with-a-tab
+   plan.
 
 The machine is shared: the load average is printed with every figure; timings on a busy
 2-core box are inflated and noisy.
@@ -224,14 +227,37 @@ def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, ren
         stub.stop()
 
 
-def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool, browser: bool = True) -> dict:
+def _db_usage(data_dir: Path, plan_id: str) -> dict:
+    """Bytes the plan left in the job database: its event log, its landmark snapshot, files."""
+    import sqlite3
+
+    db_path = data_dir / "jobs.sqlite3"
+    db = sqlite3.connect(db_path)
+    try:
+        events, log_bytes = db.execute("SELECT COUNT(*), COALESCE(SUM(LENGTH(data)), 0) FROM events WHERE job_id = ?",
+                                       (plan_id,)).fetchone()
+        try:
+            snap = db.execute("SELECT COALESCE(LENGTH(coverage), 0) + COALESCE(LENGTH(owner), 0) FROM "
+                              "landmark_snapshots WHERE job_id = ?", (plan_id,)).fetchone()
+        except sqlite3.OperationalError:  # a database from before landmark snapshots
+            snap = None
+    finally:
+        db.close()
+    wal = data_dir / "jobs.sqlite3-wal"
+    return {"db_events": events, "db_log_bytes": log_bytes, "db_snapshot_bytes": snap[0] if snap else 0,
+            "db_file_bytes": db_path.stat().st_size, "db_wal_bytes": wal.stat().st_size if wal.exists() else 0}
+
+
+def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool, browser: bool = True,
+                 api_intervals: tuple[str, str] | None = None) -> dict:
     import httpx
 
     from app.viewer import InspectionViewer
     from tests.support.live_server import LiveServer, wait_state
 
     data_dir.mkdir(parents=True, exist_ok=True)
-    server = LiveServer(data_dir, event_interval_s="0.05", coverage_interval_s="0.1").start(timeout=120)
+    intervals = {} if api_intervals is None else dict(zip(("event_interval_s", "coverage_interval_s"), api_intervals))
+    server = LiveServer(data_dir, **intervals).start(timeout=120)
     viewer = tab = None
     try:
         scenario = {"planner": "inspection", "structure": {"id": "bridge_pier"}, "agents": {"count": 4},
@@ -261,7 +287,8 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
             result = client.get(f"/api/plans/{plan_id}/result").json() if job["state"] == "succeeded" else {}
         cpu_after = process_tree_cpu(server.proc.pid)
         out = {"state": job["state"], "wall_time_s": result.get("wall_time_s"), "load": load(),
-               "api_cpu": cpu_after[0] - cpu_before[0], "worker_cpu": cpu_after[1] - cpu_before[1]}
+               "api_cpu": cpu_after[0] - cpu_before[0], "worker_cpu": cpu_after[1] - cpu_before[1],
+               **_db_usage(data_dir, plan_id)}
         if viewer is not None:
             out.update(events=viewer.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
                        messages_per_s=(m1[0] - m0[0]) / dt, colour_updates_per_s=(m1[2] - m0[2]) / dt, followed_s=dt)
@@ -296,21 +323,39 @@ def process_tree_cpu(pid: int) -> tuple[float, float]:
     return cpu(pid), sum(cpu(c) for c in children)
 
 
-def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: int = 1) -> None:
+def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: int = 1, *,
+                           api_intervals: tuple[str, str] | None = None, follow_only: bool = False) -> None:
     """Modes alternate within each repeat so that a change of the machine's load hits all."""
-    print(f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated")
+    shown = "server defaults" if api_intervals is None else "event %s s, coverage %s s" % api_intervals
+    print(f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated, "
+          f"API event throttles: {shown}")
     for k in range(repeats):
-        _planner_modes(n_landmarks, t_max, work / f"run{k}")
+        _planner_modes(n_landmarks, t_max, work / f"run{k}", api_intervals=api_intervals, follow_only=follow_only)
 
 
-def _planner_modes(n_landmarks: int, t_max: float, work: Path) -> None:
-    alone = _planner_run(n_landmarks, t_max, work / "alone", watch=False)
-    print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s, worker CPU {alone['worker_cpu']:.1f} s, "
-          f"API process CPU {alone['api_cpu']:.1f} s ({alone['state']}; {alone['load']})")
-    for label, browser in (("viewer, no tab   ", False), ("viewer + browser ", True)):
-        watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser)
+def _print_db(run: dict) -> None:
+    if "db_events" in run:
+        print(f"    job database: {run['db_events']} events, event log {run['db_log_bytes'] / 1e3:.0f} kB, "
+              f"landmark snapshot {run['db_snapshot_bytes'] / 1e3:.0f} kB, "
+              f"jobs.sqlite3 {run['db_file_bytes'] / 1e6:.2f} MB (+ WAL {run['db_wal_bytes'] / 1e6:.2f} MB, "
+              "bounded by SQLite's checkpoints)")
+
+
+def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=None, follow_only=False) -> None:
+    alone = {}
+    if not follow_only:
+        alone = _planner_run(n_landmarks, t_max, work / "alone", watch=False, api_intervals=api_intervals)
+        print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s, worker CPU "
+              f"{alone.get('worker_cpu', 0):.1f} s, API process CPU {alone.get('api_cpu', 0):.1f} s "
+              f"({alone['state']}; {alone['load']})")
+        _print_db(alone)
+    modes = (("viewer + browser ", True),) if follow_only else (("viewer, no tab   ", False), ("viewer + browser ", True))
+    for label, browser in modes:
+        watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser,
+                               api_intervals=api_intervals)
         print(f"  {label}: planner wall time {watched['wall_time_s']} s, worker CPU {watched.get('worker_cpu', 0):.1f} s, "
               f"API process CPU {watched.get('api_cpu', 0):.1f} s ({watched['state']}; {watched['load']})")
+        _print_db(watched)
         if "messages_per_s" in watched:
             print(f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
                   f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
@@ -336,6 +381,9 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
+    ap.add_argument("--api-intervals", default=None, metavar="EVENT,COVERAGE",
+                    help="override the API's event_interval_s,coverage_interval_s (default: the server's defaults)")
+    ap.add_argument("--follow-only", action="store_true", help="real API: only the plan watched with a browser tab")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench-viewer"))
     args = ap.parse_args(argv)
     import logging
@@ -349,7 +397,11 @@ def main(argv=None) -> None:
         import shutil
 
         shutil.rmtree(args.work, ignore_errors=True)
-        bench_planner_slowdown(args.landmarks, args.t_max, args.work, args.repeats)
+        intervals = tuple(args.api_intervals.split(",")) if args.api_intervals else None
+        if intervals is not None and len(intervals) != 2:
+            ap.error("--api-intervals: two numbers, EVENT,COVERAGE")
+        bench_planner_slowdown(args.landmarks, args.t_max, args.work, args.repeats, api_intervals=intervals,
+                               follow_only=args.follow_only)
 
 
 if __name__ == "__main__":
