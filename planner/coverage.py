@@ -122,6 +122,13 @@ class CoverageConfig:
     """"seed": the barrier of eq. 6.32, whose slope jumps at the safety radius (an Euler
     step entering a zone can then lower Gamma slightly); "c1": the same barrier plus a
     linear term that makes it continuously differentiable (see :func:`barrier`)."""
+    seek_when_idle: bool = True
+    """With a bounded-range model (the camera): a UAV that perceives none of its landmarks
+    has no gradient to climb, so it flies at ``v_max`` towards a view pose (the model's
+    standoff along the normal) of its nearest owned landmark and turns its camera towards
+    it, until it perceives something and the gradient flow takes over (the seed's agents
+    always perceive their cells; real starts on the ground often do not). The safety
+    projection applies as in the flow. No effect with footprint6 (perceived everywhere)."""
     stop_when_converged: bool = True
     """End the run as soon as the state is a generalized Voronoi tessellation within the
     tolerances below (checked at every record instant)."""
@@ -797,6 +804,33 @@ class _Controls:
         return vn[:, 0], vn[:, 1], norm * scale
 
 
+class _Seek:
+    """Controls of idle agents (``CoverageConfig.seek_when_idle``): towards a view pose of
+    their nearest owned landmark, camera turning towards it at ``omega_max``."""
+
+    def __init__(self, q: np.ndarray, m: np.ndarray, standoff: float, vehicle: VehicleLimits):
+        self.q, self.m = q, m
+        self.view = q + standoff * m                  # (M, 3) view positions
+        self.v_max, self.omega_max = vehicle.v_max, vehicle.omega_max
+
+    def __call__(self, p, n, owner, idle, v, ndot, rates):
+        v, ndot, rates = v.copy(), ndot.copy(), rates.copy()
+        for i in np.flatnonzero(idle):
+            own = np.flatnonzero(owner == i)
+            k = own[np.argmin(np.einsum("ij,ij->i", self.view[own] - p[i], self.view[own] - p[i]))]
+            to_goal = self.view[k] - p[i]
+            dist = float(np.linalg.norm(to_goal))
+            speed = min(self.v_max, dist)              # arrive without overshoot (dt <= 1 s)
+            v[i] = to_goal * (speed / max(dist, 1e-12))
+            look = self.q[k] - p[i]
+            look /= max(float(np.linalg.norm(look)), 1e-12)
+            tangent = look - float(look @ n[i]) * n[i]
+            size = float(np.linalg.norm(tangent))
+            ndot[i] = tangent * (self.omega_max / size) if size > 1e-9 else 0.0
+            rates[i] = (speed, self.omega_max if size > 1e-9 else 0.0)
+        return v, ndot, rates
+
+
 def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None = None) -> np.ndarray:
     """Rotate unit vectors ``n: (N, 3)`` along tangent velocities ``ndot`` for ``dt``
     (``rate``: ``|ndot|`` if known)."""
@@ -935,7 +969,21 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         rec_p.append(p.copy())
         rec_n.append(n.copy())
 
-    controls = _Controls(config, vehicle, n_agents)
+    plain_controls = _Controls(config, vehicle, n_agents)
+    bounded = math.isfinite(float(getattr(model, "sensing_radius", math.inf)))
+    seek = (_Seek(q, m, float(getattr(model, "standoff", None) or 0.5 * model.sensing_radius), vehicle)
+            if config.seek_when_idle and bounded else None)
+    idle = np.zeros(n_agents, dtype=bool)
+
+    def controls(asc, bars):
+        nonlocal idle
+        v, ndot, rates = plain_controls(asc, bars)
+        if seek is not None:
+            idle = (asc.perceived == 0) & (asc.counts > 0)
+            if idle.any():
+                v, ndot, rates = seek(p, n, owner, idle, v, ndot, rates)
+        return v, ndot, rates
+
     eps_rates = np.array([config.eps_v, config.eps_omega])
     # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
     first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
@@ -975,6 +1023,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
                         <= config.tol_grad_orientation)
             # The partition test needs the full perception: only when the gradients pass,
             # and once passed again only at progress ticks (a handover since resets it).
+            grads_ok = grads_ok and not idle.any()    # an agent still seeking is not at rest
             if grads_ok and (converged_at is None or handed_over or k % progress_every == 0):
                 done = _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
             else:

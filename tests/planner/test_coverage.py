@@ -632,3 +632,30 @@ def test_bounded_model_out_of_range_is_not_reported_complete():
     r = run_plan(scenario)
     assert r.completed is False and r.t_complete is None
     assert "within range" in r.extra["warnings"][0]
+
+
+def test_idle_agents_out_of_camera_range_approach_and_then_climb():
+    """Ground starts far from the structure: nothing in the camera's range, so no gradient.
+    The agents seek a view pose of their nearest landmark, then the flow takes over; Γ never
+    drops and clearance holds. With seeking off they stay put."""
+    doc = {
+        "planner": "coverage", "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
+        "agents": {"starts": [[6.0, 0.0, 0.5], [-6.0, 0.0, 0.5]]}, "landmarks": {"count": 100, "seed": 0},
+        "vehicle": {"v_max": 1.0, "min_clearance": 0.3, "min_separation": 0.5},
+        "perception": {"model": "camera", "standoff_m": 1.0, "occlusion": False},
+        "coverage": {"t_final": 30.0, "stop_when_converged": False}}
+    seeking = run_plan(load_scenario(doc))
+    still = run_plan(load_scenario({**doc, "coverage": {**doc["coverage"], "seek_when_idle": False}}))
+    for r in (seeking, still):
+        assert r.planner == "coverage"
+    g_seek = np.asarray(seeking.history["gamma_per_agent"])
+    g_still = np.asarray(still.history["gamma_per_agent"])
+    assert np.all(g_still == 0.0) and "within range" in still.extra["warnings"][0]
+    assert np.all(g_seek[-1] > 0.0)                         # both UAVs now see their landmarks
+    gamma = np.asarray(seeking.history["gamma"])
+    assert np.all(np.diff(gamma) >= -1e-9 * max(1.0, np.abs(gamma).max()))
+    start = np.array(doc["agents"]["starts"])
+    end = np.array([tr.p[np.argmax(tr.mode == MODE_NAMES.index("hold"))] for tr in seeking.trajectories])
+    assert np.all(np.linalg.norm(end[:, :2], axis=1) < 0.165 + 2.0)   # within the camera's range of the cylinder
+    assert np.all(np.linalg.norm(end - start, axis=1) > 3.0)
+    assert all(a["min_clearance_m"] >= 0.3 - 0.05 for a in seeking.agents)
