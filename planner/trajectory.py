@@ -793,11 +793,12 @@ def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav:
 
 
 def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
-             waypoint: int, cache: dict | None = None) -> np.ndarray:
+             waypoint: int, cache: dict | None = None, straight: bool = True) -> np.ndarray:
     """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
     straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
-    path around the structure on the free-space roadmap."""
-    if cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
+    path around the structure on the free-space roadmap. ``straight=False`` skips the
+    straight leg (a climb first keeps clear of UAVs waiting nearby)."""
+    if straight and cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
         return np.zeros((0, 3))
     if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:
         # An end point is itself too close (a planner sample): no transit can fix that; the
@@ -834,7 +835,8 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
 
 
 def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav,
-                   offset: int = 0, cache: dict | None = None):
+                   offset: int = 0, cache: dict | None = None, straight_go: bool = True,
+                   straight_return: bool = True):
     """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive);
     ``offset`` is the mission index of the sortie's first waypoint (for error messages)."""
     top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
@@ -842,9 +844,9 @@ def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, 
     inp = insp_p[entry:exit_ + 1]
     inn = insp_n[entry:exit_ + 1]
     go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2,
-                  cache=cache)
+                  cache=cache, straight=straight_go)
     back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav,
-                    waypoint=offset + 2 + len(go) + len(inp), cache=cache)
+                    waypoint=offset + 2 + len(go) + len(inp), cache=cache, straight=straight_return)
     first_n = inn[0].copy()
     last_n = inn[-1].copy()
     horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
@@ -972,23 +974,30 @@ class _Piece:
     sync_hold: np.ndarray | None = None
     base_hold: np.ndarray | None = None
     """Waits imposed before synchronisation (a delayed take-off)."""
+    straight_go: bool = True
+    """The way to the first inspection waypoint may be a straight leg (False: up-over-down,
+    see :func:`_transit`)."""
+    straight_return: bool = True
+    """The way home may be a straight leg (False: it climbs first)."""
     entry_lead: float = 0.0
     """How long (s) before the others this UAV reaches its first inspection waypoint when a
     synchronised sortie starts them together (it waits there): keeps ways in apart."""
 
 
 def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
-           max_items=None, item_count=None) -> _Piece:
+           max_items=None, item_count=None, straight_go: bool = True, straight_return: bool = True) -> _Piece:
     photo = r.photo.copy()
     if sortie > 0:
         photo[entry] = False  # taken at the end of the previous sortie
     p, n, kind, ph = _sortie_points(entry, exit_, r.p, r.n, photo, home=r.home, surface=surface, cfg=cfg,
-                                    ground_z=ground_z, uav=r.uav, offset=offset, cache=cache)
+                                    ground_z=ground_z, uav=r.uav, offset=offset, cache=cache,
+                                    straight_go=straight_go, straight_return=straight_return)
     t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
     before, after = int(np.sum(kind < INSPECT)), int(np.sum(kind > INSPECT))
     pad = lambda v, fill: np.concatenate([np.full(before, fill), v, np.full(after, fill)])  # noqa: E731
     out = _Piece(entry=entry, exit=exit_, p=p, n=n, kind=kind, photo=ph, t=t, v_j=v_j, speed=speed, hold=hold,
-                 source=pad(r.source[entry:exit_ + 1], -1).astype(int), sim=pad(r.sim[entry:exit_ + 1], np.nan))
+                 source=pad(r.source[entry:exit_ + 1], -1).astype(int), sim=pad(r.sim[entry:exit_ + 1], np.nan),
+                 straight_go=straight_go, straight_return=straight_return)
     if max_items is not None and item_count is not None:
         out.count = int(item_count(_piece_mission(r, out, ground_z, cfg)))
     return out
@@ -1080,7 +1089,14 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
                 break
         if max(pc.t[-1] - pc.hold[0] for pc in synced) <= cfg.max_sortie_time + 1e-6:
             synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
-            synced = _deconflict(active, synced, cfg, ctx["ground_z"])
+
+            def climb_first(i: int, pc: _Piece, way_in: bool) -> _Piece | None:
+                r = active[i]
+                out = _piece(r, pc.entry, pc.exit, sortie, offsets[r.uav], straight_go=pc.straight_go and not way_in,
+                             straight_return=pc.straight_return and way_in, **ctx)
+                return None if ctx["max_items"] is not None and out.count > ctx["max_items"] else out
+
+            synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first)
             pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
@@ -1247,7 +1263,7 @@ def _copy_timing(pc: _Piece) -> _Piece:
 
 
 def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, max_rounds: int = 40,
-                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)) -> list[_Piece]:
+                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), reroute=None) -> list[_Piece]:
     """Re-time one synchronised fleet sortie until no two UAVs come too close.
 
     The plan's separation carries over only approximately: waypoint legs are flown on
@@ -1261,7 +1277,10 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
     delay it), the UAV
     with the shorter wait; if no wait resolves it, the choice that pushes it furthest. The
     sortie is synchronised again after each wait, so the other UAVs wait for the delayed
-    one at later plan times and the fleet stays on the plan's clock. No wait may break the
+    one at later plan times and the fleet stays on the plan's clock. On the ways in and out,
+    when ``reroute(i, piece, way_in) -> piece | None`` is given, a UAV whose way is a
+    straight leg may instead go up-over-down (tried before any wait): two UAVs that start
+    or end a sortie close to each other can otherwise each pass the other's hover point. No wait may break the
     battery limit. Returns the best pieces found (the validator has the last word)."""
     if len(pieces) < 2 or not cfg.min_separation:
         return pieces
@@ -1279,12 +1298,30 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
             break
         resolved, pushed = None, None  # (wait, trial, encounter)
         for u, k in ((current.i, current.ki), (current.j, current.kj)):
-            way_in = k <= int(np.flatnonzero(pieces[u].kind == INSPECT)[0])
-            for wait in waits:
+            inspect = np.flatnonzero(pieces[u].kind == INSPECT)
+            way_in, way_out = k <= int(inspect[0]), k > int(inspect[-1])
+            can_reroute = reroute is not None and ((way_out and pieces[u].straight_return) or
+                                                   (way_in and pieces[u].straight_go))
+            for wait in ((0.0,) if can_reroute else ()) + tuple(waits):
                 if resolved is not None and wait >= resolved[0]:
                     break
                 trial = [_copy_timing(pc) for pc in pieces]
-                if way_in:  # all arrive together: only coming earlier separates the ways in
+                if wait == 0.0:  # climb first on the way home, same waits up to there
+                    new = reroute(u, pieces[u], way_in)
+                    if new is None:
+                        continue
+                    if way_in:  # the ground wait and the holds from the first inspection waypoint on
+                        shift = int(np.flatnonzero(new.kind == INSPECT)[0]) - int(inspect[0])
+                        new.base_hold = np.zeros(len(new.p))
+                        new.base_hold[0] = trial[u].base_hold[0]
+                        new.base_hold[int(inspect[0]) + shift:] = trial[u].base_hold[int(inspect[0]):]
+                    else:
+                        last = int(inspect[-1])
+                        new.base_hold = np.concatenate([trial[u].base_hold[:last + 1],
+                                                        np.zeros(len(new.p) - last - 1)])
+                    new.entry_lead = pieces[u].entry_lead
+                    trial[u] = new
+                elif way_in:  # all arrive together: only coming earlier separates the ways in
                     trial[u].entry_lead += wait
                 else:
                     trial[u].base_hold[max(k - 1, 0)] += wait
