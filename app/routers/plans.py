@@ -209,27 +209,29 @@ async def plan_events(plan_id: ResourceId, request: Request,
 
 def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
                           snapshot_sent: int) -> tuple[list[tuple[int, str, str]], int]:
-    """The next events, the job's landmark snapshot attached to the last ``progress`` /
-    ``end`` event of the batch at or after the snapshot's own event when it is newer than
-    ``snapshot_sent``; returns (events, seq of the snapshot now sent)."""
+    """The next events, the job's landmark snapshot attached to the newest ``progress`` event
+    of the batch at or after the snapshot's own event (the ``end`` event when the batch has
+    no such progress event) when it is newer than ``snapshot_sent``; returns (events, seq of
+    the snapshot now sent)."""
     rows = store.events_after(plan_id, after)
     if not rows:
         return rows, snapshot_sent
     seq = store.landmark_snapshot_seq(plan_id)
     if seq <= snapshot_sent:
         return rows, snapshot_sent
-    for i in range(len(rows) - 1, -1, -1):
-        ev_seq, kind, data = rows[i]
-        if ev_seq < seq:
-            break  # the snapshot's event is in a later batch
-        if kind in ("progress", "end") and data.endswith("}"):
-            seq, parts = store.landmark_snapshot(plan_id)
-            if not parts:
-                break
-            extra = ",".join(f'"{k}":"{v}"' for k, v in parts.items())  # base64 needs no JSON escaping
-            rows[i] = (ev_seq, kind, data[:-1] + ("," if data != "{}" else "") + extra + "}")
-            return rows, seq
-    return rows, snapshot_sent
+    # Progress first: clients fold landmark state from progress events (an end event closes).
+    fresh = [i for i, (ev_seq, _, data) in enumerate(rows) if ev_seq >= seq and data.endswith("}")]
+    target = next((i for i in reversed(fresh) if rows[i][1] == "progress"),
+                  next((i for i in fresh if rows[i][1] == "end"), None))
+    if target is None:
+        return rows, snapshot_sent  # the snapshot's event is in a later batch
+    seq, parts = store.landmark_snapshot(plan_id)
+    if not parts:
+        return rows, snapshot_sent
+    ev_seq, kind, data = rows[target]
+    extra = ",".join(f'"{k}":"{v}"' for k, v in parts.items())  # base64 needs no JSON escaping
+    rows[target] = (ev_seq, kind, data[:-1] + ("," if data != "{}" else "") + extra + "}")
+    return rows, seq
 
 
 async def _event_stream(request: Request, store: JobStore, plan_id: str, after: int, poll_s: float):

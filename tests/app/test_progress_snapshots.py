@@ -131,8 +131,12 @@ def test_stream_attaches_the_latest_snapshot_when_it_changed(store):
     store.record_progress(jid, tok, {"t": 5.0}, {})
     rows, _ = _events_with_snapshot(store, jid, 6, 0)
     assert attached(rows) == [(7, b)]
-    # ... and the final end event carries it for a client that only catches the end.
+    # The plan ends: the newest progress event carries it, not the end event that closes
+    # the stream (viewers fold landmark state from progress events) ...
     store.finish(jid, tok, "succeeded", summary={})
+    rows, _ = _events_with_snapshot(store, jid, 6, 0)
+    assert [k for _, k, _ in rows] == ["progress", "end"] and attached(rows) == [(7, b)]
+    # ... and the end event only for a client that catches nothing but the end.
     rows, _ = _events_with_snapshot(store, jid, 7, 0)
     assert [k for _, k, _ in rows] == ["end"] and attached(rows) == [(8, b)]
     assert json.loads(rows[0][2])["state"] == "succeeded"
@@ -180,7 +184,8 @@ def test_real_api_streams_snapshots_and_keeps_the_log_small(live_server, sinusoi
         with c.stream("GET", f"/api/plans/{plan_id}/events", headers={"Last-Event-ID": str(k)}) as resp:
             resumed = list(read_sse(resp))
         with_snapshot = [d for _, _, d in resumed if COVERAGE_KEY in d]
-        assert len(with_snapshot) == 1 and resumed[-1][2] is with_snapshot[0]
+        last_progress = [d for _, kind, d in resumed if kind == "progress"][-1]
+        assert len(with_snapshot) == 1 and last_progress is with_snapshot[0]
         assert np.array_equal(decode_coverage(with_snapshot[0][COVERAGE_KEY]), final)
         strip = [(i, kind, {x: v for x, v in d.items() if x != COVERAGE_KEY}) for i, kind, d in resumed]
         assert strip == [(i, kind, {x: v for x, v in d.items() if x != COVERAGE_KEY}) for i, kind, d in events
