@@ -214,6 +214,31 @@ def test_transit_goes_around_when_an_overhang_blocks_every_climb():
     assert np.abs(back[:, 1]).max() > BOX_HALF + cfg.min_clearance - 0.1  # went round the pillar
 
 
+def test_transit_around_starts_from_a_point_below_the_roadmap_floor():
+    # As above, but the work ends 1.2 m above the ground, below the roadmap's floor
+    # (min_clearance / 2 = 1.5 m): the way home first rises vertically to just above the
+    # floor, then goes round (no connection to the roadmap otherwise).
+    import trimesh
+
+    from planner.geometry import SurfaceQuery
+
+    pillar = trimesh.creation.box(extents=(4, 4, 6))
+    pillar.apply_translation((0, 0, 3))
+    slab = trimesh.creation.box(extents=(20, 20, 1))
+    slab.apply_translation((0, 0, 6.5))
+    mesh = trimesh.util.concatenate([pillar, slab])
+    surface = SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    summary = {"scenario": {"vehicle": {**VEHICLE, "min_clearance": 3.0}}}
+    cfg = mission_config_for(summary["scenario"], {"takeoff_altitude": 2.5})
+    (m,) = build_missions(summary, [circling_trajectory(turns=0.5, z=1.2)], surface, cfg)
+    validate_missions([m], surface, cfg)
+    last = m.p[np.flatnonzero(m.kind == INSPECT)[-1]]
+    back = m.p[m.kind == RETURN]
+    assert last[2] == pytest.approx(1.2) and m.ground_z == 0.0
+    assert back[0, :2] == pytest.approx(last[:2]) and back[0, 2] == pytest.approx(1.5 + 0.5)
+    assert np.abs(back[:, 1]).max() > BOX_HALF + cfg.min_clearance - 0.1  # went round the pillar
+
+
 def test_battery_limit_splits_into_sorties_that_each_fit(surface):
     traj = circling_trajectory(turns=2.0)
     (whole,), _ = _build([traj], surface)
