@@ -101,6 +101,11 @@ class InspectionConfig:
     """Gain of the pose controller: v = pose_gain (p* - p), 1/s (seed: 1)."""
     pose_timeout: float = 60.0
     """Give up a pose target after this long in pose mode without finishing it, s."""
+    max_pose_attempts: int = 3
+    """After this many pose timeouts on one landmark (its target pose is safe but no agent
+    gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
+    no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
+    so the mission ends instead of circling until ``t_max``."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = 0.5
@@ -149,6 +154,7 @@ class InspectionConfig:
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
             check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
         check(self.landmark_coverage_every >= 0, "landmark_coverage_every: must be >= 0")
+        check(self.max_pose_attempts >= 1, f"max_pose_attempts: must be >= 1, got {self.max_pose_attempts}")
         if self.roadmap_spacing is not None:
             check(self.roadmap_spacing > 0, f"roadmap_spacing: must be > 0, got {self.roadmap_spacing}")
 
@@ -347,6 +353,7 @@ class InspectionTeam:
         self.n_star = np.array(n0, dtype=np.float64)
         self._standoff = _norm(self.p_star - self.q)
         self.star_value = np.full(M, np.nan)   # perception at the target pose; nan: not refined yet
+        self.pose_failures = np.zeros(M, dtype=np.int64)  # pose timeouts per landmark
         self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
         self._roadmap = roadmap
         self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
@@ -512,11 +519,20 @@ class InspectionTeam:
                     self._leave_pose(i)
                 elif self.t - self.pose_since[i] > cfg.pose_timeout:
                     self.excluded[i].add(int(j))
+                    self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _count_pose_failure(self, j: int) -> None:
+        self.pose_failures[j] += 1
+        if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
+            self.star_value[j] = 0.0          # from now on: no reachable pose (see _enter_pose)
+            self.warnings.append(f"t={self.t:.1f}: landmark {j}: its target pose was not reached in "
+                                 f"{self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s; "
+                                 "treated as unreachable")
 
     def _leave_pose(self, i: int) -> None:
         self.mode[i] = GRADIENT
@@ -1310,7 +1326,8 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
         "E_cloud_final": float(team.repository.estimates().sum()),
         "landmark_final_coverage": np.round(team.gamma / cfg.C_star, 4).tolist(),
         "stopped": run.stopped,
-        "unreachable_landmarks": np.flatnonzero(team.star_value <= 0).tolist(),
+        # Not covered, and no agent has a pose that reaches them.
+        "unreachable_landmarks": np.flatnonzero((team.star_value <= 0) & ~finished).tolist(),
     }
     if run.extra.get("warnings"):
         extra["warnings"] = run.extra["warnings"][:50]

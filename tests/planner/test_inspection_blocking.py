@@ -121,3 +121,47 @@ def test_a_homing_agent_held_on_its_route_replans_it():
     assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}"
     assert team.replans[0] >= 1
     assert min(surface.distance(track[:, 0])) >= limits.min_clearance
+
+
+def _caged_scenario(tmp_path, starts, **inspection):
+    """A closed cage (a box with an inverted inner box: a sealed cavity) and, 15 m away, a
+    small box with the landmarks. A UAV in the cavity has safe target poses outside but no
+    way out."""
+    import json
+
+    import trimesh
+
+    from planner.scenario import load_scenario
+
+    outer = trimesh.creation.box(extents=(6, 6, 6))
+    outer.apply_translation([0, 0, 3])
+    inner = trimesh.creation.box(extents=(4, 4, 4))
+    inner.apply_translation([0, 0, 3])
+    inner.invert()
+    target = trimesh.creation.box(extents=(2, 2, 2))
+    target.apply_translation([15, 0, 1])
+    trimesh.util.concatenate([outer, inner, target]).export(tmp_path / "cage.stl")
+    doc = {"planner": "inspection", "structure": {"path": "cage.stl"}, "agents": {"starts": starts},
+           "landmarks": {"count": 6, "seed": 0, "region_min": [13.9, -1.1, 0.3], "region_max": [16.1, 1.1, 2.1]},
+           "vehicle": {"v_max": 2.0, "min_clearance": 0.5, "min_separation": 0.5},
+           "perception": {"model": "camera", "standoff_m": 2.0, "occlusion": True},
+           "inspection": {"C_star": 1.0, "t_max": 120, "pose_timeout": 4.0, **inspection}}
+    (tmp_path / "cage.json").write_text(json.dumps(doc))
+    return load_scenario(tmp_path / "cage.json")
+
+
+def test_target_poses_never_reached_end_the_mission_instead_of_circling(tmp_path):
+    from planner.plan import run_plan
+
+    caged = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=2))
+    assert not caged.completed and caged.coverage_fraction == 0.0
+    assert caged.agents[0]["gave_up"] and caged.extra["t_all_landed"] < 80.0
+    assert caged.extra["unreachable_landmarks"] == list(range(caged.n_landmarks))
+    assert any("not reached in 2 attempts" in w for w in caged.extra["warnings"])
+    # Without the attempt limit the caged UAV keeps trying until t_max.
+    endless = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=10 ** 6))
+    assert not endless.agents[0]["gave_up"] and endless.extra["t_all_landed"] is None
+    # A free UAV covers them: the caged one's failures do not make them "unreachable".
+    team = run_plan(_caged_scenario(tmp_path, [[0, 0, 3], [15, 6, 1]], max_pose_attempts=2))
+    assert team.completed and team.coverage_fraction == 1.0
+    assert team.extra["unreachable_landmarks"] == []
