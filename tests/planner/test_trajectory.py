@@ -194,9 +194,8 @@ def test_transit_climbs_over_the_structure(surface):
     assert surface.segments_cross(a[None], b[None])[0]  # the direct leg was not an option
 
 
-def test_transit_goes_around_when_an_overhang_blocks_every_climb():
-    # A pillar under a 20 m x 20 m roof slab (z 6-7): the way home from the far side can
-    # neither go straight (pillar) nor up-over-down (roof); it must go around the pillar.
+def _pillar_under_roof():
+    """A 4 m x 4 m x 6 m pillar under a 20 m x 20 m roof slab (z 6-7)."""
     import trimesh
 
     from planner.geometry import SurfaceQuery
@@ -206,7 +205,13 @@ def test_transit_goes_around_when_an_overhang_blocks_every_climb():
     slab = trimesh.creation.box(extents=(20, 20, 1))
     slab.apply_translation((0, 0, 6.5))
     mesh = trimesh.util.concatenate([pillar, slab])
-    surface = SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    return SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+
+
+def test_transit_goes_around_when_an_overhang_blocks_every_climb():
+    # A pillar under a 20 m x 20 m roof slab (z 6-7): the way home from the far side can
+    # neither go straight (pillar) nor up-over-down (roof); it must go around the pillar.
+    surface = _pillar_under_roof()
     (m,), cfg = _build([circling_trajectory(turns=0.5, z=3.0)], surface, takeoff_altitude=3.0)
     validate_missions([m], surface, cfg)
     back = m.p[m.kind == RETURN]
@@ -218,16 +223,7 @@ def test_transit_around_starts_from_a_point_below_the_roadmap_floor():
     # As above, but the work ends 1.2 m above the ground, below the roadmap's floor
     # (min_clearance / 2 = 1.5 m): the way home first rises vertically to just above the
     # floor, then goes round (no connection to the roadmap otherwise).
-    import trimesh
-
-    from planner.geometry import SurfaceQuery
-
-    pillar = trimesh.creation.box(extents=(4, 4, 6))
-    pillar.apply_translation((0, 0, 3))
-    slab = trimesh.creation.box(extents=(20, 20, 1))
-    slab.apply_translation((0, 0, 6.5))
-    mesh = trimesh.util.concatenate([pillar, slab])
-    surface = SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    surface = _pillar_under_roof()
     summary = {"scenario": {"vehicle": {**VEHICLE, "min_clearance": 3.0}}}
     cfg = mission_config_for(summary["scenario"], {"takeoff_altitude": 2.5})
     (m,) = build_missions(summary, [circling_trajectory(turns=0.5, z=1.2)], surface, cfg)
