@@ -911,13 +911,32 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
         if not (np.isfinite(traj.p).all() and np.isfinite(traj.n).all()):
             raise MissionError(uav, None, "input", "trajectory with non-finite samples")
     ground_z = _ground_z(cfg, surface, trajectories)
-    missions = []
     cache: dict = {}  # the roadmap, built only if some transit needs it
+    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
+    if not (cfg.synchronise and len(trajectories) > 1):
+        return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in _routes(trajectories, cfg, surface, ground_z)]
+    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), **ctx)
+    if cfg.min_separation and _first_encounter(missions, cfg) is not None:
+        # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
+        # near each other (costs waypoints and stops, so only when needed) and try again.
+        tight = _fleet_missions(_routes(trajectories, cfg, surface, ground_z, near_uavs=True), **ctx)
+        if _first_encounter(tight, cfg) is None:
+            return tight
+    return missions
+
+
+def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, ground_z: float,
+            near_uavs: bool = False) -> list["_Route"]:
+    """Inspection waypoints of every UAV: photo samples, thinning (with ``near_uavs`` the
+    position tolerance lowered where another UAV is near, :func:`_separation_tolerance`),
+    long legs subdivided, simulated time of each waypoint."""
     routes = []
     for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
-        tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[:len(sp)], sp, cfg)
+        tol = cfg.position_tolerance
+        if near_uavs:
+            tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[:len(sp)], sp, cfg)
         idx = thin_samples(sp, sn, position_tolerance=tol,
                            direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
                            min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
@@ -929,10 +948,7 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
         routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
-    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
-    if cfg.synchronise and len(routes) > 1:
-        return _fleet_missions(routes, **ctx)
-    return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in routes]
+    return routes
 
 
 @dataclass
