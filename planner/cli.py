@@ -160,7 +160,8 @@ def _cmd_plan(args) -> int:
 
     scenario = load_scenario(args.scenario)
     bar = _ProgressBar(enabled=not args.quiet and sys.stderr.isatty())
-    result = run_plan(scenario, progress=bar.update)
+    # No listener, no progress events: building them costs the planner time.
+    result = run_plan(scenario, progress=bar.update if bar.enabled else None)
     bar.close()
     path = write_result(result, args.out)
     if args.plots:

@@ -123,11 +123,12 @@ class InspectionConfig:
     z_min: float | None = None
     """Lowest allowed altitude (ENU z), m; default: the structure's lowest point (its
     ground). Use a very negative value for structures floating in the air."""
-    progress_interval: float = 1.0
-    """Simulated time between progress events, s."""
+    progress_interval: float = 0.25
+    """Simulated time between progress events, s (the API throttles what it stores; at
+    this rate a live viewer gets >= 10 updates/s on large structures)."""
     history_interval: float = 0.5
     """Simulated time between history samples (E_true, E_cloud, ...), s."""
-    landmark_coverage_every: int = 5
+    landmark_coverage_every: int = 2
     """Attach the per-landmark coverage to every k-th progress event (0: never)."""
     stall_timeout: float = 5.0
     """A goal-directed agent (pose, transit, homing) that has not got 0.25 m closer to the
