@@ -1112,7 +1112,12 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
                              straight_return=pc.straight_return and way_in, **ctx)
                 return None if ctx["max_items"] is not None and out.count > ctx["max_items"] else out
 
-            synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first)
+            def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
+                return ctx["max_items"] is None or ctx["item_count"] is None or all(
+                    ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
+                    for r, pc in zip(active, ps))
+
+            synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first, fits=fits)
             pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
@@ -1279,7 +1284,8 @@ def _copy_timing(pc: _Piece) -> _Piece:
 
 
 def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, max_rounds: int = 40,
-                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), reroute=None) -> list[_Piece]:
+                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), reroute=None,
+                fits=None) -> list[_Piece]:
     """Re-time one synchronised fleet sortie until no two UAVs come too close.
 
     The plan's separation carries over only approximately: waypoint legs are flown on
@@ -1297,7 +1303,7 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
     when ``reroute(i, piece, way_in) -> piece | None`` is given, a UAV whose way is a
     straight leg may instead go up-over-down (tried before any wait): two UAVs that start
     or end a sortie close to each other can otherwise each pass the other's hover point. No wait may break the
-    battery limit. Returns the best pieces found (the validator has the last word)."""
+    battery limit, nor (``fits(pieces) -> bool``) the format's item cap. Returns the best pieces found (the validator has the last word)."""
     if len(pieces) < 2 or not cfg.min_separation:
         return pieces
 
@@ -1344,6 +1350,8 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
                 trial = _synchronise(trial, cfg)
                 if max(pc.t[-1] - pc.hold[0] for pc in trial) > cfg.max_sortie_time + 1e-6:
                     break
+                if fits is not None and not fits(trial):
+                    continue
                 e = encounter(trial)
                 if e is None or e.t > current.t + wait + 1.0:  # gone, not just delayed with the UAV
                     resolved = (wait, trial, e)
