@@ -275,6 +275,9 @@ class FormatLimits:
     """Fastest speed the format accepts (m/s)."""
     altitude_range: tuple[float, float] | None = None
     """Accepted waypoint altitudes relative to the take-off point (m)."""
+    gimbal_pitch_range: tuple[float, float] | None = None
+    """Gimbal pitches (rad) the format can command (a file clamped to it would point the
+    camera elsewhere than planned, so a mission outside it is refused)."""
 
 
 # --------------------------------------------------------------------------------------
@@ -1492,6 +1495,13 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
             k = bad[0]
             _fail(m, k, "gimbal", f"pitch {math.degrees(pitch[k]):.1f} deg is outside "
                                   f"[{math.degrees(cfg.gimbal_pitch_min):.1f}, {math.degrees(cfg.gimbal_pitch_max):.1f}] deg")
+        if limits is not None and limits.gimbal_pitch_range is not None:
+            lo, hi = limits.gimbal_pitch_range
+            bad = np.flatnonzero(airborne_wp & ((pitch < lo - 1e-9) | (pitch > hi + 1e-9)))
+            if len(bad):
+                k = bad[0]
+                _fail(m, k, "gimbal", f"pitch {math.degrees(pitch[k]):.1f} deg is outside the {limits.name} range "
+                                      f"[{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg")
         times = m.sortie_times()
         for s, ts in enumerate(times):
             if ts > cfg.max_sortie_time + 1e-6:

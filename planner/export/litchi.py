@@ -21,6 +21,8 @@ Limits (DJI waypoint missions that Litchi flies): at most 99 waypoints, legs of 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.trajectory import FormatLimits, Mission, MissionConfig, MissionError, compass_heading_deg
@@ -36,7 +38,7 @@ HEADER = ",".join(
        "photo_timeinterval", "photo_distinterval"])
 ACTION_STAY, ACTION_PHOTO = 0, 1
 LIMITS = FormatLimits(name="Litchi", max_items=99, max_leg_length=2000.0, max_speed=15.0,
-                      altitude_range=(-200.0, 500.0))
+                      altitude_range=(-200.0, 500.0), gimbal_pitch_range=(-math.pi / 2, math.radians(30.0)))
 
 
 def limits(firmware: str) -> FormatLimits:

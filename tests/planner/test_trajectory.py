@@ -516,7 +516,13 @@ def test_gimbal_range_is_read_from_the_vehicle(surface):
     tr.n = _unit(np.column_stack([tr.n[:, :2] * math.cos(math.radians(40)), np.full(len(tr.t), math.sin(math.radians(40)))]))
     missions = build_missions(SUMMARY, [tr], surface, cfg)
     _expect("gimbal", 0, missions, surface, cfg)
-    validate_missions(build_missions(SUMMARY, [tr], surface, up), surface, up)
+    looking_up = build_missions(SUMMARY, [tr], surface, up)
+    validate_missions(looking_up, surface, up)
+    # ... but not by a format whose gimbal command stops at +30 deg (Litchi): refused, not clamped.
+    from planner.export import litchi
+
+    e = _expect("gimbal", 0, looking_up, surface, up, limits=litchi.LIMITS)
+    assert "Litchi" in e.detail
     for bad in ({"gimbal_pitch_max_deg": 95}, {"gimbal_pitch_min_deg": 40}):
         with pytest.raises(ScenarioError, match="gimbal_pitch_m"):
             mission_config_for({"vehicle": {**VEHICLE, **bad}})
