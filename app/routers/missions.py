@@ -19,14 +19,13 @@ import re
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Request
-from fastapi.responses import StreamingResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, require_token
 from app.settings import Settings
+from app.sse import event_stream_response, relay
 
 router = APIRouter(prefix="/missions", tags=["missions"], dependencies=[Depends(require_token)])
 
-_HEARTBEAT_S = 15.0
 _STREAM_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
 
 
@@ -66,27 +65,16 @@ async def mission_events(mission: ResourceId, request: Request,
             raise api_error(400, f"Last-Event-ID must look like 123-0, got {last_event_id[:40]!r}")
         after = last_event_id.strip()
     repo = await asyncio.to_thread(_repository, settings, mission)
-    return StreamingResponse(_relay(request, repo, after, settings.poll_interval_s), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return event_stream_response(_relay(request, repo, after, settings.poll_interval_s))
 
 
-async def _relay(request: Request, repo, after: str, poll_s: float):
-    loop = asyncio.get_running_loop()
-    yield "retry: 2000\n\n"
-    last_sent = loop.time()
-    while True:
-        rows = await asyncio.to_thread(repo.read_progress, after=after)
-        for eid, kind, data in rows:
-            yield f"id: {eid}\nevent: {kind}\ndata: {data}\n\n"
-            after = eid
-            if kind == "end":
-                return
+def _relay(request: Request, repo, after: str, poll_s: float):
+    cursor = {"after": after}
+
+    def fetch():
+        rows = repo.read_progress(after=cursor["after"])
         if rows:
-            last_sent = loop.time()
-            continue
-        if getattr(request.app.state, "shutting_down", False):
-            return
-        if loop.time() - last_sent > _HEARTBEAT_S:
-            yield ": keep-alive\n\n"
-            last_sent = loop.time()
-        await asyncio.sleep(max(poll_s, 0.05))
+            cursor["after"] = rows[-1][0]
+        return rows
+
+    return relay(request, fetch, poll_s=max(poll_s, 0.05))

@@ -18,10 +18,10 @@ from app.deps import ResourceId, api_error, errors, get_settings, get_store, req
 from app.jobs import COMPARE, FINAL_STATES, JobConflict, JobStore, QueueFull, result_file_name
 from app.models import JobState, PlanAccepted, PlanList, PlanStatus, ScenarioRequest
 from app.settings import Settings
+from app.sse import event_stream_response, relay
 
 router = APIRouter(prefix="/plans", tags=["plans"], dependencies=[Depends(require_token)])
 
-_HEARTBEAT_S = 15.0
 _RESULT_FILES = re.compile(r"^(result\.json|agent_\d{1,3}\.(csv|npz))$")
 
 
@@ -202,9 +202,7 @@ async def plan_events(plan_id: ResourceId, request: Request,
     # Poll at least twice per event interval so that every stored event (and the landmark
     # snapshot it carries) goes out on its own instead of two arriving in one batch.
     poll_s = min(settings.poll_interval_s, max(settings.event_interval_s / 2, 0.01))
-    return StreamingResponse(_event_stream(request, store, plan_id, after, poll_s),
-                             media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return event_stream_response(_event_stream(request, store, plan_id, after, poll_s))
 
 
 def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
@@ -234,33 +232,21 @@ def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
     return rows, seq
 
 
-async def _event_stream(request: Request, store: JobStore, plan_id: str, after: int, poll_s: float):
-    loop = asyncio.get_running_loop()
-    yield "retry: 2000\n\n"
-    last_sent = loop.time()
-    snapshot_sent = 0
-    while True:
-        rows, snapshot_sent = await asyncio.to_thread(_events_with_snapshot, store, plan_id, after, snapshot_sent)
-        for seq, kind, data in rows:
-            yield f"id: {seq}\nevent: {kind}\ndata: {data}\n\n"
-            after = seq
-            if kind == "end":
-                return
+def _event_stream(request: Request, store: JobStore, plan_id: str, after: int, poll_s: float):
+    cursor = {"after": after, "snapshot": 0}
+
+    def fetch():
+        rows, cursor["snapshot"] = _events_with_snapshot(store, plan_id, cursor["after"], cursor["snapshot"])
         if rows:
-            last_sent = loop.time()
-            continue
-        state = await asyncio.to_thread(store.job_state, plan_id)
-        if state is None or state in FINAL_STATES:
-            # The end event is written with the final state; anything left is already sent.
-            if not await asyncio.to_thread(store.events_after, plan_id, after):
-                return
-            continue
-        if getattr(request.app.state, "shutting_down", False):
-            return
-        if loop.time() - last_sent > _HEARTBEAT_S:
-            yield ": keep-alive\n\n"
-            last_sent = loop.time()
-        await asyncio.sleep(poll_s)
+            cursor["after"] = rows[-1][0]
+        return rows
+
+    def ended() -> bool:
+        # The end event is written with the final state; once nothing is left, stop.
+        state = store.job_state(plan_id)
+        return (state is None or state in FINAL_STATES) and not store.events_after(plan_id, cursor["after"])
+
+    return relay(request, fetch, poll_s=poll_s, ended=ended)
 
 
 def result_json(settings: Settings, store: JobStore, plan_id: str) -> dict:
