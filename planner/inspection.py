@@ -226,6 +226,66 @@ def _any_orthogonal(n: np.ndarray) -> np.ndarray:
     return z / np.linalg.norm(z)
 
 
+def _pitch_band(vehicle: VehicleLimits) -> tuple[float, float] | None:
+    """``(sin(min), sin(max))`` of the vehicle's gimbal pitch range, or None when it spans
+    the whole sphere (-90..+90 deg: no constraint on the camera axis)."""
+    lo, hi = vehicle.gimbal_pitch_min_deg, vehicle.gimbal_pitch_max_deg
+    if lo <= -90.0 and hi >= 90.0:
+        return None
+    return math.sin(math.radians(max(lo, -90.0))), math.sin(math.radians(min(hi, 90.0)))
+
+
+def _in_band(n: np.ndarray, band: tuple[float, float] | None, tol: float = 1e-9) -> np.ndarray:
+    """``(K,)`` whether the unit axes ``n: (K, 3)`` have their pitch ``asin(n_z)`` in the band."""
+    if band is None:
+        return np.ones(len(n), dtype=bool)
+    return (n[:, 2] >= band[0] - tol) & (n[:, 2] <= band[1] + tol)
+
+
+def _clip_pitch(n: np.ndarray, band: tuple[float, float] | None, heading: np.ndarray | None = None) -> np.ndarray:
+    """Nearest axes in the pitch band to the unit axes ``n: (K, 3)``: ``n_z`` clipped to
+    the band, the horizontal part rescaled (same heading). Where ``n`` is (nearly)
+    vertical, the heading of ``heading: (K, 3)`` is used (default +x)."""
+    if band is None:
+        return n
+    z = np.clip(n[:, 2], band[0], band[1])
+    out = n.copy()
+    change = z != n[:, 2]
+    if not change.any():
+        return out
+    h = n[change, :2]
+    hn = np.linalg.norm(h, axis=1)
+    flat = hn < 1e-9
+    if flat.any():
+        alt = np.tile([1.0, 0.0], (int(flat.sum()), 1)) if heading is None else heading[change][flat, :2]
+        an = np.linalg.norm(alt, axis=1)
+        alt = np.where(an[:, None] > 1e-9, alt / np.maximum(an, 1e-12)[:, None], [[1.0, 0.0]])
+        h[flat], hn[flat] = alt, 1.0
+    zc = z[change]
+    out[change, :2] = h / hn[:, None] * np.sqrt(np.maximum(1.0 - zc * zc, 0.0))[:, None]
+    out[change, 2] = zc
+    return out
+
+
+def _band_tangent(n: np.ndarray, ndot: np.ndarray, band: tuple[float, float] | None, tol: float = 1e-6) -> np.ndarray:
+    """Remove from the turn rates ``ndot: (K, 3)`` (tangent at ``n: (K, 3)``) the pitch
+    component that would take an axis on the edge of the band out of it (projection on
+    the tangent cone: the ascent direction stays an ascent, ``g . P g >= 0``)."""
+    if band is None or not len(n):
+        return ndot
+    up = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n          # towards the zenith, tangent
+    un = _norm(up)
+    ok = un > 1e-9
+    up = np.where(ok[:, None], up / np.maximum(un, 1e-12)[:, None], 0.0)
+    c = np.einsum("ij,ij->i", ndot, up)
+    out_ = ((n[:, 2] >= band[1] - tol) & (c > 0)) | ((n[:, 2] <= band[0] + tol) & (c < 0))
+    if not out_.any():
+        return ndot
+    ndot = ndot.copy()
+    ndot[out_] -= c[out_, None] * up[out_]
+    return ndot
+
+
 # Viewing directions tried around a landmark's normal for target poses (rings, nearest first).
 _TILTS = np.radians([15.0, 30.0, 45.0, 60.0, 75.0])
 _AZIMUTHS = np.arange(8) * np.pi / 4
@@ -286,7 +346,9 @@ class InspectionTeam:
         self.surface = surface
         self.p = np.array(starts, dtype=np.float64).reshape(-1, 3)
         n = np.array(dirs, dtype=np.float64).reshape(-1, 3)
-        self.n = n / _norm(n)[:, None]
+        self.band = _pitch_band(vehicle)
+        """``(sin(min), sin(max))`` of the gimbal pitch range the camera axes keep (None: any)."""
+        self.n = _clip_pitch(n / _norm(n)[:, None], self.band)
         N, M = len(self.p), len(self.q)
         if N < 1 or M < 1:
             raise ValueError(f"need at least one agent and one landmark, got N={N}, M={M}")
@@ -606,12 +668,28 @@ class InspectionTeam:
             # Initial rotation about a fixed axis orthogonal to n (seed 7.6b); the one in
             # the plane of n and n* is the shortest way round.
             z = np.cross(self.n[i], n_star)
+            if self.band is not None and min(np.hypot(*self.n[i, :2]), np.hypot(*n_star[:2])) > 1e-6:
+                # A rotation in the plane of n and n* may pass the zenith or nadir, out of
+                # the gimbal's range; a yaw rotation keeps the pitch.
+                z = np.array([0.0, 0.0, 1.0 if z[2] >= 0 else -1.0])
             nz = np.linalg.norm(z)
             self.rot_axis[i] = z / nz if nz > 1e-9 else _any_orthogonal(self.n[i])
             self.rotating[i] = True
         else:
             self.rotating[i] = False
         self._set_route(i, self.goal_p[i])
+
+    def _yaw_aligned(self, i: int, n_goal: np.ndarray) -> bool:
+        """Whether agent ``i``'s yaw-only initial rotation (pitch band active) has turned its
+        heading to that of ``n_goal`` (to within one step): the rest is the ordinary
+        controller's, whatever ``n . n*`` is then."""
+        if self.band is None or self.rot_axis[i, 2] == 0:
+            return False
+        a, b = self.n[i, :2], n_goal[:2]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na < 1e-9 or nb < 1e-9:
+            return True
+        return bool(a @ b >= na * nb * math.cos(self.vehicle.omega_max * self.config.dt))
 
     def _obstacles(self, i: int) -> np.ndarray:
         """``(K, 3)`` positions of the UAVs other than agent ``i`` (team and others)."""
@@ -640,6 +718,7 @@ class InspectionTeam:
         cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
         cand_n = _unit(q - cand)
         clear = np.min(np.linalg.norm(cand[:, None, :] - obstacles[None, :, :], axis=2), axis=1) >= reach
+        clear &= _in_band(cand_n, self.band)
         if not clear.any():
             return False
         value = np.where(clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0),
@@ -724,7 +803,7 @@ class InspectionTeam:
                 v[i] = cfg.pose_gain * (goal - self.p[i])
             self._heading[i] = goal
             if n_goal is not None:
-                if self.rotating[i] and self.n[i] @ n_goal >= -cfg.varsigma:
+                if self.rotating[i] and (self.n[i] @ n_goal >= -cfg.varsigma or self._yaw_aligned(i, n_goal)):
                     self.rotating[i] = False
                 if self.rotating[i]:
                     ndot[i] = veh.omega_max * np.cross(self.rot_axis[i], self.n[i])
@@ -733,6 +812,9 @@ class InspectionTeam:
         moving = self.mode != GRADIENT
         v[moving] = _saturate(v[moving], veh.v_max)
         ndot[moving] = _saturate(ndot[moving], veh.omega_max)
+        # The gimbal's pitch range: no turning out of it at its edge. Like the speed limit,
+        # this can stop an ascent (the rate then stays flat; it never decreases by it).
+        ndot = _band_tangent(self.n, ndot, self.band)
         return v, ndot
 
     def _watch_progress(self) -> None:
@@ -775,7 +857,7 @@ class InspectionTeam:
         p_old = self.p.copy()
         self.p = self.p + step
         self._d_lb -= _norm(step)
-        self.n = _rotate(self.n, ndot, cfg.dt)
+        self.n = self._turn(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
         self._limit_displacement(p_old)
         # Returning agents land when close to home.
@@ -783,6 +865,23 @@ class InspectionTeam:
             if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
+
+    def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
+        """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
+        pitch band (a step that started inside the band can cross its edge by a sliver);
+        where that moved an axis further than ``omega_max dt`` from ``n``, the step is
+        shortened along the arc and clipped again (both keep the band)."""
+        out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
+        if self.band is None:
+            return out
+        limit = self.vehicle.omega_max * dt
+        ang = np.arccos(np.clip(np.einsum("ij,ij->i", n, out), -1.0, 1.0))
+        far = ang > limit
+        if far.any():
+            tang = _unit(_tangent(n[far], out[far]))
+            short = n[far] * math.cos(limit) + tang * math.sin(limit)
+            out[far] = _clip_pitch(_unit(short), self.band, heading=n[far])
+        return out
 
     def _slide(self, v: np.ndarray) -> np.ndarray:
         """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample
@@ -922,26 +1021,46 @@ class InspectionTeam:
         n_star = n0.copy()
         if moved.any():
             n_star[moved] = _unit(q[moved] - p_star[moved])
-        value = self._pair_value(p_star, n_star, q, m)
+        value = np.where(_in_band(n_star, self.band), self._pair_value(p_star, n_star, q, m), 0.0)
+
+        def keep_best(rows: np.ndarray, dirs: np.ndarray) -> None:
+            """Try the viewing directions ``dirs: (len(rows) * K, 3)`` (from the landmark,
+            K per row of ``rows``) at each landmark's standoff; keep the best safe one in
+            the pitch band where it beats the current pose."""
+            K = len(dirs) // len(rows)
+            qq = np.repeat(q[rows], K, axis=0)
+            cand = self._safe_points(qq + np.repeat(standoff[rows], K)[:, None] * dirs)
+            cand_n = _unit(qq - cand)
+            val = np.where(_in_band(cand_n, self.band),
+                           self._pair_value(cand, cand_n, qq, np.repeat(m[rows], K, axis=0)), 0.0)
+            val = val.reshape(len(rows), K)
+            best = np.argmax(val, axis=1)
+            better = val[np.arange(len(rows)), best] > value[rows]
+            pick = rows[better]
+            flat = np.flatnonzero(better) * K + best[better]
+            p_star[pick], n_star[pick], value[pick] = cand[flat], cand_n[flat], val[better, best[better]]
+
+        if self.band is not None:
+            # Optimal axes out of the gimbal's range: the nearest pitch within it, at the
+            # same standoff, for headings around the optimal one (a landmark facing down
+            # is seen from beside it, looking up at the band's edge).
+            out_ = np.flatnonzero(~_in_band(n0, self.band))
+            if len(out_):
+                K = len(_AZIMUTHS)
+                # (a sliver inside the edge: the safety push may re-aim the camera a little)
+                base = _clip_pitch(n0[out_], (self.band[0] + 0.01, self.band[1] - 0.01))
+                az = np.arctan2(base[:, 1], base[:, 0])[:, None] + _AZIMUTHS[None, :]
+                cz = np.repeat(base[:, 2], K)
+                ch = np.sqrt(np.maximum(1.0 - cz * cz, 0.0))
+                keep_best(out_, -np.column_stack([ch * np.cos(az.ravel()), ch * np.sin(az.ravel()), cz]))
         # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
         # ring first, each only for the landmarks still poorly seen.
         u_all, w_all = _ring_frame(m)
-        K = len(_AZIMUTHS)
         for tilt in _TILTS:
             poor = np.flatnonzero(value < 0.9)
             if not len(poor):
                 break
-            dirs = _tilted(m[poor], u_all[poor], w_all[poor], tilt, _AZIMUTHS)
-            qq = np.repeat(q[poor], K, axis=0)
-            mm = np.repeat(m[poor], K, axis=0)
-            cand = self._safe_points(qq + np.repeat(standoff[poor], K)[:, None] * dirs.reshape(-1, 3))
-            cand_n = _unit(qq - cand)
-            val = self._pair_value(cand, cand_n, qq, mm).reshape(len(poor), K)
-            best = np.argmax(val, axis=1)
-            better = val[np.arange(len(poor)), best] > value[poor]
-            pick = poor[better]
-            flat = np.flatnonzero(better) * K + best[better]
-            p_star[pick], n_star[pick], value[pick] = cand[flat], cand_n[flat], val[better, best[better]]
+            keep_best(poor, _tilted(m[poor], u_all[poor], w_all[poor], tilt, _AZIMUTHS).reshape(-1, 3))
         return p_star, n_star, value
 
     def _pair_value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, chunk: int = 128) -> np.ndarray:

@@ -27,7 +27,9 @@ def overhang_comparison(tmp_path_factory):
         "agents": {"starts": [[12, 0, 2], [-12, 0, 2]]},
         # The underside only (z = 8): the slab's sides and the column stay out of the region.
         "landmarks": {"count": 40, "seed": 1, "region_min": [-6.5, -6.5, 7.995], "region_max": [6.5, 6.5, 8.01]},
-        "vehicle": {"v_max": 2.0, "min_clearance": 1.0, "min_separation": 1.0},
+        # A top-capable gimbal: with the default +30 deg and 60 deg max incidence the
+        # underside could not be seen at all (the planner keeps the gimbal's range).
+        "vehicle": {"v_max": 2.0, "min_clearance": 1.0, "min_separation": 1.0, "gimbal_pitch_max_deg": 90.0},
         "perception": {"model": "camera", "standoff_m": 3.0, "max_incidence_deg": 60, "occlusion": True},
         "inspection": {"C_star": 1.0, "t_max": 300},
     }
