@@ -226,13 +226,26 @@ def _any_orthogonal(n: np.ndarray) -> np.ndarray:
     return z / np.linalg.norm(z)
 
 
+# The planned axes keep this far inside a gimbal limit below +90 / above -90 deg: a mission
+# averages and interpolates axes (planner.trajectory: 0.5 s smoothing, chords between
+# thinned waypoints), which lifts an axis that yaws along the upper edge of the band (the
+# chord of a latitude circle bulges poleward); on the turbine at +30 deg that was 0.51 deg
+# with a 0.5 deg margin (Litchi refused it), at most 0.14 deg with this one.
+_PITCH_MARGIN_DEG = 1.0
+
+
 def _pitch_band(vehicle: VehicleLimits) -> tuple[float, float] | None:
-    """``(sin(min), sin(max))`` of the vehicle's gimbal pitch range, or None when it spans
-    the whole sphere (-90..+90 deg: no constraint on the camera axis)."""
+    """``(sin(min), sin(max))`` of the vehicle's gimbal pitch range (``_PITCH_MARGIN_DEG``
+    inside each limit that is not straight down / up), or None when it spans the whole
+    sphere (-90..+90 deg: no constraint on the camera axis)."""
     lo, hi = vehicle.gimbal_pitch_min_deg, vehicle.gimbal_pitch_max_deg
     if lo <= -90.0 and hi >= 90.0:
         return None
-    return math.sin(math.radians(max(lo, -90.0))), math.sin(math.radians(min(hi, 90.0)))
+    lo = -90.0 if lo <= -90.0 else lo + _PITCH_MARGIN_DEG
+    hi = 90.0 if hi >= 90.0 else hi - _PITCH_MARGIN_DEG
+    if lo >= hi:   # a range narrower than the margins: its middle
+        lo = hi = 0.5 * (vehicle.gimbal_pitch_min_deg + vehicle.gimbal_pitch_max_deg)
+    return math.sin(math.radians(lo)), math.sin(math.radians(hi))
 
 
 def _in_band(n: np.ndarray, band: tuple[float, float] | None, tol: float = 1e-9) -> np.ndarray:
@@ -869,18 +882,25 @@ class InspectionTeam:
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
         pitch band (a step that started inside the band can cross its edge by a sliver);
-        where that moved an axis further than ``omega_max dt`` from ``n``, the step is
-        shortened along the arc and clipped again (both keep the band)."""
+        where that moved an axis further than ``omega_max dt`` from ``n``, the longest
+        shorter step that does not is found by bisection (a zero step keeps ``n``)."""
         out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
         if self.band is None:
             return out
         limit = self.vehicle.omega_max * dt
-        ang = np.arccos(np.clip(np.einsum("ij,ij->i", n, out), -1.0, 1.0))
-        far = ang > limit
-        if far.any():
-            tang = _unit(_tangent(n[far], out[far]))
-            short = n[far] * math.cos(limit) + tang * math.sin(limit)
-            out[far] = _clip_pitch(_unit(short), self.band, heading=n[far])
+
+        def angle(a, b):
+            return np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0))
+
+        far = np.flatnonzero(angle(n, out) > limit)
+        if len(far):
+            nf, df = n[far], ndot[far]
+            lo, hi = np.zeros(len(far)), np.ones(len(far))
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                ok = angle(nf, _clip_pitch(_rotate(nf, df * mid[:, None], dt), self.band, heading=nf)) <= limit
+                lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+            out[far] = _clip_pitch(_rotate(nf, df * lo[:, None], dt), self.band, heading=nf)
         return out
 
     def _slide(self, v: np.ndarray) -> np.ndarray:
@@ -1046,13 +1066,17 @@ class InspectionTeam:
             # is seen from beside it, looking up at the band's edge).
             out_ = np.flatnonzero(~_in_band(n0, self.band))
             if len(out_):
-                K = len(_AZIMUTHS)
-                # (a sliver inside the edge: the safety push may re-aim the camera a little)
-                base = _clip_pitch(n0[out_], (self.band[0] + 0.01, self.band[1] - 0.01))
-                az = np.arctan2(base[:, 1], base[:, 0])[:, None] + _AZIMUTHS[None, :]
-                cz = np.repeat(base[:, 2], K)
-                ch = np.sqrt(np.maximum(1.0 - cz * cz, 0.0))
-                keep_best(out_, -np.column_stack([ch * np.cos(az.ravel()), ch * np.sin(az.ravel()), cz]))
+                # Pitches a sliver (the safety push may re-aim the camera a little), 10 and
+                # 20 deg inside the edge; 24 headings from the optimal one's.
+                lo, hi = np.arcsin(self.band[0]), np.arcsin(self.band[1])
+                inward = np.where(n0[out_, 2] > self.band[1], -1.0, 1.0)
+                edge = np.where(inward < 0, hi, lo)
+                pitch = np.clip(edge[:, None] + inward[:, None] * np.radians([0.6, 10.0, 20.0])[None, :], lo, hi)
+                az0 = np.arctan2(n0[out_, 1], n0[out_, 0])
+                az = az0[:, None, None] + (np.arange(24) * np.pi / 12)[None, None, :]
+                pitch, az = (np.broadcast_to(x, (len(out_), 3, 24)).ravel() for x in (pitch[:, :, None], az))
+                keep_best(out_, -np.column_stack([np.cos(pitch) * np.cos(az), np.cos(pitch) * np.sin(az),
+                                                  np.sin(pitch)]))
         # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
         # ring first, each only for the landmarks still poorly seen.
         u_all, w_all = _ring_frame(m)
