@@ -34,6 +34,16 @@ other UAVs, so that by the 1-Lipschitz distance every straight segment between s
 keeps ``min_clearance`` / ``min_separation``; a projected step longer than ``v_max dt`` is
 shortened again, so the speed limit holds on every step.
 
+The gimbal's pitch range (``VehicleLimits.gimbal_pitch_min_deg .. gimbal_pitch_max_deg``,
+kept ``_PITCH_MARGIN_DEG`` inside each limit that is not straight down / up): every axis
+stays in the band ``asin(n_z)`` in [min, max] — turn rates lose their outward pitch part on
+the band's edge (a tangent-cone projection, so the ascent direction stays an ascent), each
+rotated axis is clipped back into the band (same heading) without exceeding ``omega_max``,
+the initial rotation of the pose controller is a yaw, and target poses and goals only use
+axes in the band (a landmark no pose within it perceives has no safe pose). Like the speed
+limit, the band can stop an ascent: on its edge the perception rate can stay flat where the
+free gradient would still have raised it (seed 7.10 holds as "non-decreasing", not strictly).
+
 Landmarks beyond the perception support are culled per agent with a cKDTree query,
 refreshed when the agent has moved more than ``cull_margin``; pairs the agent believes
 finished or cannot see (occluding models: line of sight cast for front-facing candidates
