@@ -951,7 +951,47 @@ def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, gr
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
         routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
+    homes = separated_homes(np.array([r.home for r in routes]), separation=cfg.min_separation or 0.0,
+                            surface=surface, clearance=cfg.min_clearance)
+    for r, h in zip(routes, homes):
+        r.home = h
     return routes
+
+
+def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clearance: float = 0.0) -> np.ndarray:
+    """Take-off points at least ``1.5 * separation`` apart on the ground.
+
+    ``homes: (N, 3)`` the UAVs' start positions projected to the ground: UAVs that start
+    stacked above each other (the thesis' cylinder scenario) would share one. A home too
+    close to an earlier one moves sideways by the missing distance, in the first of 16
+    directions (away from the fleet's centre first) that keeps it clear of the other homes
+    and ``clearance`` from the structure. Returns a new ``(N, 3)`` array."""
+    homes = np.array(homes, dtype=np.float64)
+    need = 1.5 * separation
+    if need <= 0 or len(homes) < 2:
+        return homes
+    centre = homes[:, :2].mean(axis=0)
+    for i in range(1, len(homes)):
+        gaps = np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1)
+        if gaps.min() >= need:
+            continue
+        away = homes[i, :2] - centre
+        base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)
+        for step in range(1, 5):
+            for k in range(16):
+                ang = base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1)  # 0, +-22.5, +-45, ...
+                cand = homes[i].copy()
+                cand[:2] += step * need * np.array([math.cos(ang), math.sin(ang)])
+                if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+                    continue
+                if surface is not None and clearance > 0 and float(surface.distance(cand[None])[0]) < clearance:
+                    continue
+                homes[i] = cand
+                break
+            else:
+                continue
+            break
+    return homes
 
 
 @dataclass

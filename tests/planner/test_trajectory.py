@@ -400,10 +400,10 @@ def test_rule_separation_over_time(surface):
     # Same paths, one UAV much higher: passes.
     ok, cfg = _build([circling_trajectory(phase=0.0), circling_trajectory(phase=0.15, z=8.0)], surface,
                      takeoff_altitude=3.0)
-    with pytest.raises(MissionError) as err:
-        validate_missions(ok, surface, cfg)
-    # Homes are 0.9 m apart too: the climb-out of one next to the other is caught.
-    assert err.value.rule == "separation"
+    # Their starts are 0.9 m apart too: the second take-off point moves away
+    # (separated_homes), so the climb-outs stay apart and the missions pass.
+    assert np.linalg.norm(ok[0].p[0, :2] - ok[1].p[0, :2]) >= 1.5 * cfg.min_separation - 1e-9
+    validate_missions(ok, surface, cfg)
     apart = [circling_trajectory(phase=0.0), circling_trajectory(phase=np.pi / 2, z=8.0)]
     ok, cfg = _build(apart, surface, takeoff_altitude=3.0)
     validate_missions(ok, surface, cfg)
@@ -526,3 +526,27 @@ def test_gimbal_range_is_read_from_the_vehicle(surface):
     for bad in ({"gimbal_pitch_max_deg": 95}, {"gimbal_pitch_min_deg": 40}):
         with pytest.raises(ScenarioError, match="gimbal_pitch_m"):
             mission_config_for({"vehicle": {**VEHICLE, **bad}})
+
+
+def test_stacked_starts_get_separate_take_off_points():
+    import trimesh
+
+    from planner.geometry import SurfaceQuery
+    from planner.trajectory import separated_homes
+
+    # Three UAVs starting above each other share one ground point; a fourth is already apart.
+    homes = np.array([[2.0, 0, 0], [2.0, 0, 0], [2.0, 0, 0], [8.0, 0, 0]])
+    out = separated_homes(homes, separation=0.4)
+    gaps = np.linalg.norm(out[:, None, :2] - out[None, :, :2], axis=2) + np.eye(4) * 1e9
+    assert gaps.min() >= 0.6 - 1e-9
+    np.testing.assert_array_equal(out[[0, 3]], homes[[0, 3]])      # only the clashing ones move
+    assert np.all(out[:, 2] == 0.0)
+    # Next to a structure: moved homes keep the clearance.
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    surface = SurfaceQuery.from_mesh(box.vertices, box.faces)
+    near = np.array([[1.6, 0, 0], [1.6, 0, 0]])
+    moved = separated_homes(near, separation=0.4, surface=surface, clearance=0.5)
+    assert np.linalg.norm(moved[1, :2] - moved[0, :2]) >= 0.6 - 1e-9
+    assert surface.distance(moved).min() >= 0.5 - 1e-9
+    # Nothing to do without a separation rule.
+    np.testing.assert_array_equal(separated_homes(homes, separation=0.0), homes)
