@@ -1,4 +1,4 @@
-"""The ``inspection-planner`` command.
+"""The ``inspection-planner`` command (the library's part of it).
 
 Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`build_parser`):
 
@@ -7,13 +7,15 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``plan SCENARIO.json --out DIR [--plots]`` -- run a planner, write result.json + trajectories;
 - ``export DIR --format FMT [--home LAT,LON,ALT] [--out OUT] [--firmware px4|ardupilot] [--mission FILE]``;
 - ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
-- ``serve [--host H] [--port P] [--viewer-port V] [--data-dir D]`` -- the web app;
 - ``agent --repository redis://H:P/N --mission ID --agent I SCENARIO.json`` -- one UAV of a
   distributed chapter 7 inspection as its own process (planner.agent);
 - ``observe --repository redis://H:P/N --mission ID SCENARIO.json`` -- rebuild the true
   coverage of a distributed inspection from the published poses (planner.observer);
 
 Bad input exits non-zero with one line on stderr (``error: ...``); never a traceback.
+
+The installed console script is :func:`app.cli.main`, which adds ``serve`` (the web app)
+through ``extra_commands``: this package never imports the web stack.
 """
 
 from __future__ import annotations
@@ -288,27 +290,6 @@ def _cmd_compare(args) -> int:
     return 0
 
 
-# ------------------------------------------------------------------------------ serve
-
-
-def _add_serve(sub) -> None:
-    p = sub.add_parser("serve", help="start the web app (REST API + live viewer)")
-    p.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, help="API port (default 8000)")
-    p.add_argument("--viewer-port", type=int, default=None, help="viewer port (default 8080)")
-    p.add_argument("--data-dir", default=None, help="data folder (or INSPECTION_PLANNER_DATA_DIR)")
-    p.set_defaults(func=_cmd_serve)
-
-
-def _cmd_serve(args) -> int:
-    try:
-        from app.main import serve
-    except ImportError as exc:
-        raise UserError(f"the web app is not available: {exc}") from None
-    serve(host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir)
-    return 0
-
-
 # ------------------------------------------------------------------------------ agent / observe
 
 
@@ -433,19 +414,21 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {self.prog}: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extra_commands=()) -> argparse.ArgumentParser:
+    """The argument parser; ``extra_commands`` are more ``add(subparsers)`` functions (the
+    web app's ``serve``, see :mod:`app.cli`)."""
     parser = _Parser(
         prog="inspection-planner",
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_serve,
+    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, *extra_commands,
                 _add_agent, _add_observe):
         add(sub)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+def main(argv: list[str] | None = None, *, extra_commands=()) -> int:
+    parser = build_parser(extra_commands)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its one-line usage error

@@ -108,7 +108,7 @@ def test_parser_crash_timeout_and_cpu_are_reported_not_raised(tmp_path, big_ply)
 def test_loopback_is_the_default_bind_address(monkeypatch):
     monkeypatch.delenv("INSPECTION_PLANNER_HOST", raising=False)
     assert Settings().host == "127.0.0.1"
-    from planner.cli import build_parser
+    from app.cli import build_parser
 
     args = build_parser().parse_args(["serve"])
     assert args.host is None  # serve() then takes Settings().host

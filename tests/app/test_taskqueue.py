@@ -146,7 +146,7 @@ def test_docker_compose_file_is_consistent():
     every INSPECTION_PLANNER_* variable is a Settings field with a valid value."""
     import yaml
 
-    from planner.cli import build_parser
+    from app.cli import build_parser
 
     compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
     services = compose["services"]

@@ -1,0 +1,42 @@
+"""The installed ``inspection-planner`` command: the library's subcommands
+(:mod:`planner.cli`) plus ``serve``, which starts the web app (REST API + live viewer)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from planner import cli as planner_cli
+
+__all__ = ["main", "build_parser"]
+
+
+def _add_serve(sub) -> None:
+    p = sub.add_parser("serve", help="start the web app (REST API + live viewer)")
+    p.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="API port (default 8000)")
+    p.add_argument("--viewer-port", type=int, default=None, help="viewer port (default 8080)")
+    p.add_argument("--data-dir", default=None, help="data folder (or INSPECTION_PLANNER_DATA_DIR)")
+    p.set_defaults(func=_cmd_serve)
+
+
+def _cmd_serve(args) -> int:
+    from app.main import serve
+
+    serve(host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir)
+    return 0
+
+
+COMMANDS = (_add_serve,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return planner_cli.build_parser(COMMANDS)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return planner_cli.main(argv, extra_commands=COMMANDS)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
