@@ -971,26 +971,22 @@ def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clear
     if need <= 0 or len(homes) < 2:
         return homes
     centre = homes[:, :2].mean(axis=0)
+
+    def free(cand: np.ndarray, i: int) -> bool:
+        if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+            return False
+        return surface is None or clearance <= 0 or float(surface.distance(cand[None])[0]) >= clearance
+
     for i in range(1, len(homes)):
-        gaps = np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1)
-        if gaps.min() >= need:
+        if np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need:
             continue
         away = homes[i, :2] - centre
         base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)
-        for step in range(1, 5):
-            for k in range(16):
-                ang = base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1)  # 0, +-22.5, +-45, ...
-                cand = homes[i].copy()
-                cand[:2] += step * need * np.array([math.cos(ang), math.sin(ang)])
-                if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
-                    continue
-                if surface is not None and clearance > 0 and float(surface.distance(cand[None])[0]) < clearance:
-                    continue
-                homes[i] = cand
-                break
-            else:
-                continue
-            break
+        # Distances need, 2 need, ...; angles 0, +-22.5, +-45, ... deg from "away".
+        offsets = (step * need * np.array([math.cos(a), math.sin(a), 0.0])
+                   for step in range(1, 5)
+                   for a in (base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1) for k in range(16)))
+        homes[i] = next((homes[i] + d for d in offsets if free(homes[i] + d, i)), homes[i])
     return homes
 
 
