@@ -44,6 +44,7 @@ from typing import Callable, Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
+from planner._jit import compiled
 from planner.scenario import (
     MODE_NAMES,
     AgentTrajectory,
@@ -306,7 +307,7 @@ class CoverageObjective:
         self._onehot_key = None
         self._counts_key = None
         self._constants: dict[tuple, np.ndarray] = {}
-        self._pairs_idx: tuple | None = None
+        self._no_barrier_terms: dict[int, BarrierTerms] = {}
         self._lm_candidates: tuple | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
@@ -405,7 +406,8 @@ class CoverageObjective:
             lb = np.zeros(len(p))
         else:
             diff = p - at
-            lb = lb - np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            diff *= diff
+            lb = lb - np.sqrt(diff.sum(axis=1))
         self._bounds[body] = (p.copy(), lb)
         return lb
 
@@ -535,20 +537,21 @@ class CoverageObjective:
         return cache[1], cache[2], (self.landmark_radius + margin) - moved
 
     def _no_barriers(self, p: np.ndarray) -> BarrierTerms:
-        """Barrier terms when every barrier is off: shared read-only zeros, and only the
-        smallest UAV distance is measured (pairs from cached index arrays)."""
+        """Barrier terms when every barrier is off: one shared instance of read-only zeros
+        per agent count (valid until the next call), in which only the smallest UAV
+        distance is measured."""
         n_agents = len(p)
-        min_pair = math.inf
+        terms = self._no_barrier_terms.get(n_agents)
+        if terms is None:
+            zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
+            terms = BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0),
+                                 static_grad=zero3, pair_phi=0.0, pair_grad=zero3,
+                                 step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
+                                 min_pair_distance=math.inf, active=False)
+            self._no_barrier_terms[n_agents] = terms
         if n_agents > 1:
-            if self._pairs_idx is None or len(self._pairs_idx[0]) != n_agents * (n_agents - 1) // 2:
-                self._pairs_idx = np.triu_indices(n_agents, 1)
-            diff = p.take(self._pairs_idx[0], axis=0) - p.take(self._pairs_idx[1], axis=0)
-            min_pair = math.sqrt(float(np.einsum("ij,ij->i", diff, diff).min()))
-        zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
-        return BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0), static_grad=zero3,
-                            pair_phi=0.0, pair_grad=zero3,
-                            step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
-                            min_pair_distance=min_pair, active=False)
+            terms.min_pair_distance = float(_pair_distances(p).min())
+        return terms
 
     # ------------------------------------------------------------------ objective
 
@@ -569,13 +572,13 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         if self._owner_sums is not None:
-            sums = self._owner_sums(p, n, self._onehot(owner, owner, n_agents))       # (N, 8)
+            sums = self._owner_sums(p, n, owner)                 # (N, 8)
         else:
             agent, f, gp, gn = self.owned(p, n, owner)
             sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp.T, gn.T, f != 0])
         grad = sums[:, 1:7].reshape(n_agents, 2, 3)          # a view: edited in place below
         g_n = grad[:, 1]
-        g_n -= np.einsum("id,id->i", g_n, n)[:, None] * n   # tangent part
+        g_n -= (g_n * n).sum(axis=1)[:, None] * n           # tangent part
         coverage_i = sums[:, 0]
         perceived = sums[:, 7].astype(np.int64)             # exact: sums of zeros and ones
         if not bars.active:
@@ -780,7 +783,8 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
 class _Controls:
     """Commanded velocities of a run: ``controls(asc, bars)`` gives ``v (N, 3)``, ``ndot
     (N, 3)`` and their norms ``(N, 2)`` (``[|v|, |ndot|]``) -- gains, saturation at the
-    vehicle limits, barrier step cap. Constants are prepared once per run."""
+    vehicle limits, barrier step cap. Constants are prepared once per run; with numba
+    (:mod:`planner._jit`) the arithmetic is one compiled call (:func:`_controls_kernel`)."""
 
     def __init__(self, config: CoverageConfig, vehicle: VehicleLimits, n_agents: int):
         self.gains = np.array([config.gain_position, config.gain_orientation])
@@ -789,19 +793,52 @@ class _Controls:
         self.cap = 0.25 / config.dt
         self.limits = np.array([[vehicle.v_max, vehicle.omega_max]] * n_agents)
         self.limits.flags.writeable = False
+        self._tiny = np.full((n_agents, 2), 1e-300)
+        self._ones = np.ones(3)
+        self.compiled = _controls_kernel.enabled
 
     def __call__(self, asc: Ascent, bars: BarrierTerms):
+        if self.compiled:
+            vn, rates = np.empty(asc.grad.shape), np.empty((len(asc.grad), 2))
+            _controls_kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room,
+                             self.cap, vn, rates)
+            return vn[:, 0], vn[:, 1], rates
+        # A few calls on (N, 2) arrays: at the thesis sizes a step is bound by call overhead.
         gains = self.gains / np.maximum(asc.perceived, 1)[:, None] if self.normalise else self.gains
-        norm = np.sqrt(np.einsum("ijk,ijk->ij", asc.grad, asc.grad)) * gains
+        norm = np.sqrt((asc.grad * asc.grad) @ self._ones)
+        norm *= gains
         limit = self.limits
         if bars.active:
             # Speed limit, and at most a quarter of the gap to the nearest barrier body per
             # step (the barrier is stiff near contact; this keeps explicit Euler an ascent).
             limit = limit.copy()
             limit[:, 0] = np.minimum(self.v_max, bars.step_room * self.cap)
-        scale = np.minimum(limit / np.maximum(norm, 1e-300), 1.0)           # 1 below the limits
-        vn = asc.grad * (gains * scale)[:, :, None]
-        return vn[:, 0], vn[:, 1], norm * scale
+        scale = limit / np.maximum(norm, self._tiny)
+        np.minimum(scale, 1.0, out=scale)                                # 1 below the limits
+        norm *= scale
+        scale *= gains
+        vn = asc.grad * scale[:, :, None]
+        return vn[:, 0], vn[:, 1], norm
+
+
+@compiled
+def _controls_kernel(grad, perceived, gains, normalise, limits, step_room, cap, vn, rates):
+    """Scalar version of :meth:`_Controls.__call__` (compiled by numba): ``vn (N, 2, 3)``
+    and ``rates (N, 2)`` from ``grad (N, 2, 3)``. ``step_room`` is inf without barriers,
+    where ``min(v_max, inf)`` leaves the speed limit as it is."""
+    for i in range(grad.shape[0]):
+        divisor = max(perceived[i], 1) if normalise else 1
+        for part in range(2):
+            gain = gains[part] / divisor
+            gx, gy, gz = grad[i, part, 0], grad[i, part, 1], grad[i, part, 2]
+            norm = math.sqrt(gx * gx + gy * gy + gz * gz) * gain
+            limit = limits[i, part]
+            if part == 0:
+                limit = min(limit, step_room[i] * cap)
+            scale = min(limit / max(norm, 1e-300), 1.0)
+            rates[i, part] = norm * scale
+            factor = scale * gain
+            vn[i, part, 0], vn[i, part, 1], vn[i, part, 2] = gx * factor, gy * factor, gz * factor
 
 
 class _Seek:
@@ -836,9 +873,39 @@ def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None 
     (``rate``: ``|ndot|`` if known)."""
     rate = _rownorm(ndot) if rate is None else rate
     theta = rate * dt
+    sin = np.sin(theta)
+    sin /= np.maximum(rate, 1e-300)
     out = n * np.cos(theta)[:, None]
-    out += ndot * (np.sin(theta) / np.maximum(rate, 1e-300))[:, None]
-    return out / _rownorm(out)[:, None]
+    out += ndot * sin[:, None]
+    out /= np.sqrt((out * out).sum(axis=1))[:, None]
+    return out
+
+
+def _advance(p: np.ndarray, n: np.ndarray, v: np.ndarray, ndot: np.ndarray, rates: np.ndarray, dt: float, *,
+             jit: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One flow step: positions ``p + v dt`` (Euler, before the safety projection) and the
+    camera axes rotated along ``ndot`` (:func:`_rotate`; ``rates[:, 1] = |ndot|``), as new
+    arrays; ``jit``: one compiled call (:func:`_advance_kernel`)."""
+    if jit:
+        p_new, n_new = np.empty_like(p), np.empty_like(n)
+        _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new)
+        return p_new, n_new
+    return p + v * dt, _rotate(n, ndot, dt, rates[:, 1])
+
+
+@compiled
+def _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new):
+    """Scalar version of :func:`_advance` (compiled by numba)."""
+    for i in range(p.shape[0]):
+        rate = rates[i, 1]
+        theta = rate * dt
+        sin = math.sin(theta) / max(rate, 1e-300)
+        cos = math.cos(theta)
+        ox, oy, oz = n[i, 0] * cos + ndot[i, 0] * sin, n[i, 1] * cos + ndot[i, 1] * sin, n[i, 2] * cos + ndot[i, 2] * sin
+        size = math.sqrt(ox * ox + oy * oy + oz * oz)
+        n_new[i, 0], n_new[i, 1], n_new[i, 2] = ox / size, oy / size, oz / size
+        for c in range(3):
+            p_new[i, c] = p[i, c] + v[i, c] * dt
 
 
 def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
@@ -892,7 +959,8 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
 def _pair_distances(p: np.ndarray) -> np.ndarray:
     """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal."""
     diff = p[:, None, :] - p[None, :, :]
-    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    diff *= diff
+    d = np.sqrt(diff.sum(axis=2))
     d.flat[:: len(p) + 1] = np.inf
     return d
 
@@ -1041,8 +1109,8 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         if k >= n_steps:
             break
         # Flow: Euler in position, exact rotation of the camera axis.
-        n = _rotate(n, ndot, dt, rates[:, 1])
-        p, surf, pair_d = _safe_step(p, p + v * dt, objective, vehicle, surf)
+        p_new, n = _advance(p, n, v, ndot, rates, dt, jit=plain_controls.compiled)
+        p, surf, pair_d = _safe_step(p, p_new, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1
         if objective.visible is not None and k % occlusion_every == 0:

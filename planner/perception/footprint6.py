@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner._jit import compiled
 from planner.perception._common import as_points, as_pose_arrays
 from planner.scenario import check
 
@@ -179,113 +180,194 @@ class Footprint6:
         return q + self.D * m, -m
 
 
+@compiled
+def _owner_sums_kernel(p, n, q, m, owner, D, alpha, beta, gamma, out):
+    """Scalar version of :class:`OwnerSums` (compiled by numba): one pass over the
+    landmarks, adding each one's footprint terms to its owner's row of ``out (N, 8)``."""
+    out[:] = 0.0
+    for j in range(q.shape[0]):
+        i = owner[j]
+        ux, uy, uz = n[i, 0], n[i, 1], n[i, 2]
+        # Camera term g(w1, n), w1 = p + D n - q.
+        wx = p[i, 0] + D * ux - q[j, 0]
+        wy = p[i, 1] + D * uy - q[j, 1]
+        wz = p[i, 2] + D * uz - q[j, 2]
+        sq = wx * wx + wy * wy + wz * wz
+        uw = ux * wx + uy * wy + uz * wz
+        r = math.sqrt(sq)
+        k = 2.0 * alpha + beta * (uw / max(r, 1e-300))
+        br = beta * r
+        gx, gy, gz = k * wx + br * ux, k * wy + br * uy, k * wz + br * uz       # dg/dw
+        f = -(alpha * sq + br * uw)
+        fpx, fpy, fpz = -gx, -gy, -gz
+        out[i, 4] -= D * gx + br * wx                                           # -(D dg/dw + dg/du)
+        out[i, 5] -= D * gy + br * wy
+        out[i, 6] -= D * gz + br * wz
+        perceived = sq > 0.0
+        if gamma > 0.0:
+            # Frontal term gamma g(w2, -m), w2 = p - (q + D m).
+            vx, vy, vz = -m[j, 0], -m[j, 1], -m[j, 2]
+            ex = p[i, 0] - (q[j, 0] + D * m[j, 0])
+            ey = p[i, 1] - (q[j, 1] + D * m[j, 1])
+            ez = p[i, 2] - (q[j, 2] + D * m[j, 2])
+            sq2 = ex * ex + ey * ey + ez * ez
+            uw2 = vx * ex + vy * ey + vz * ez
+            r2 = math.sqrt(sq2)
+            k2 = 2.0 * alpha + beta * (uw2 / max(r2, 1e-300))
+            br2 = beta * r2
+            f -= gamma * (alpha * sq2 + br2 * uw2)
+            fpx -= gamma * (k2 * ex + br2 * vx)
+            fpy -= gamma * (k2 * ey + br2 * vy)
+            fpz -= gamma * (k2 * ez + br2 * vz)
+            perceived = perceived or sq2 > 0.0
+        out[i, 0] += f
+        out[i, 1] += fpx
+        out[i, 2] += fpy
+        out[i, 3] += fpz
+        if perceived:
+            out[i, 7] += 1.0
+    return out
+
+
 class OwnerSums:
     """Per-agent sums of the footprint and its gradients over the landmarks each agent
     owns, for a fixed landmark set -- the inner loop of the coverage controller.
 
     ``OwnerSums(model, q, m)`` with ``q, m: (M, 3)`` landmarks (outward normals); calling
-    it with poses ``p, n: (N, 3)`` and the 0/1 ownership matrix ``onehot: (N, M)`` returns
-    ``(N, 8)``: column 0 the footprint sum of agent i, columns 1-3 its gradient w.r.t.
+    it with poses ``p, n: (N, 3)`` and the partition ``owner: (M,) int`` (agent of each
+    landmark; replaced, never edited in place: work arrays are cached on its identity)
+    returns ``(N, 8)``: column 0 the footprint sum of agent i, columns 1-3 its gradient w.r.t.
     ``p_i``, 4-6 the Euclidean gradient w.r.t. ``n_i``, 7 the number of owned landmarks
     with ``f != 0`` (those not exactly at the optimum, see below).
 
     Same numbers as summing :meth:`Footprint6.evaluate_pairs` per owner, computed with a
     fixed, small number of numpy calls whatever M (a control step is dominated by call
-    overhead at the thesis sizes): one product with ``onehot`` gathers each landmark's
-    owner pose into a preallocated ``(R, M)`` block, every per-landmark quantity is
-    written into that block in place (two dot products per einsum, two scaled offsets per
-    multiply), one product with ``onehot.T`` sums the block per agent and a constant
-    ``(R, 8)`` matrix combines the sums. It uses that every landmark j of agent i has the
-    same ``u = n_i``: ``sum_j dg/dw_j = 2 alpha sum w_j + beta sum (u.w_j/|w_j|) w_j + beta
-    sum |w_j| u``. ``f == 0`` exactly iff both offsets are zero (``g >= (alpha - beta)
-    |w|^2``), which is what row 7 counts. The instance holds work buffers: one per
-    simulation, not thread-safe.
+    overhead at the thesis sizes). Both terms of the footprint are ``g(w, u)`` of eq.
+    6.10b -- the camera term with ``w1 = p + D n - q``, ``u = n`` and the frontal term with
+    ``w2 = p - (q + D m)``, ``u = -m`` -- so they share one ``(rows, 2, M)`` block: each
+    numpy call below evaluates both halves at once. One product of the stacked poses with
+    the (block-diagonal) ownership matrix gathers each landmark's owner pose, a constant
+    is added (``-q``, ``-(q + D m)``, ``-m``), every per-landmark quantity is written into
+    the block in place, one product with ``onehot`` sums it per agent and halves, and a
+    constant ``(rows, 8)`` matrix combines the sums, using ``dg/dw = 2 alpha w + beta
+    (u.w/|w|) w + beta |w| u`` and ``dg/du = beta |w| w``. ``f == 0`` exactly iff both
+    offsets are zero (``g >= (alpha - beta) |w|^2``); as that almost never happens the
+    count is taken from the ownership matrix unless some offset is exactly zero. The
+    instance holds work buffers: one per simulation, not thread-safe.
+
+    With numba (see :mod:`planner._jit`) the same sums come from a compiled one-pass
+    kernel instead (``compiled`` True): 3-4 times faster at the thesis sizes, equal to the
+    numpy path up to summation order.
     """
+
+    # Block rows: 0-2 u, 3-5 w, 6 u.w, 7 |w|^2, 8 |w| u.w, 9 cos = u.w/|w|, 10 |w|,
+    # 11-13 cos w, 14-16 |w| w, 17-19 |w| u. Rows 3-19 are summed per agent.
+    _ROWS = 20
+    _SUMMED = 3
 
     def __init__(self, model: "Footprint6", q: np.ndarray, m: np.ndarray):
         q = as_points(q, "q")
         m = as_points(m, "m")
         a, b, g, D = model.alpha, model.beta, model.gamma, model.D
         self.D = D
-        self.frontal = g > 0
-        n_lm = len(q)
-        # Block rows: 0-2 u (gathered n), 3-5 w1 = c - q (gathered focal point c = p + D n,
-        # minus q in place); with the frontal term also 6-8 w2 = p - (q + D m) and 9-11 m.
-        # Then scalar rows from s0: u.w1, |w1|^2, |w1| u.w1, cos1 = u.w1/|w1|, |w1|,
-        # cos1 w1 (3), |w1| w1 (3), f != 0, |w1| u (3); frontal: |w2|^2, m.w2, |w2| m.w2,
-        # cos2 = m.w2/|w2|, |w2|, cos2 w2 (3), |w2| m (3). Rows from 3 on are summed.
-        s0 = 12 if self.frontal else 6
-        rows = s0 + (26 if self.frontal else 15)
-        H = self._H = np.zeros((rows, n_lm))
-        self._q = np.ascontiguousarray(q.T)
-        self._gather = H[0:9] if self.frontal else H[0:6]
-        self._PN = np.empty((0, 9 if self.frontal else 6))
-        v = {}
-        v["w1"], v["uw1_block"] = H[3:6], H[0:6].reshape(2, 3, n_lm)
-        v["dots1"], v["uw1"], v["sq1"], v["ruw1"] = H[s0:s0 + 2], H[s0], H[s0 + 1], H[s0 + 2]
-        v["cos1"], v["r1"], v["cr1"] = H[s0 + 3], H[s0 + 4], H[s0 + 3:s0 + 5, None, :]
-        v["cw1_rw1"] = H[s0 + 5:s0 + 11].reshape(2, 3, n_lm)
-        v["perc"], v["ru"] = H[s0 + 11], H[s0 + 12:s0 + 15]
-        if self.frontal:
-            H[9:12] = m.T
-            self._qf = np.ascontiguousarray((q + D * m).T)
-            v["w2"], v["m"], v["w2m_block"] = H[6:9], H[9:12], H[6:12].reshape(2, 3, n_lm)
-            f0 = s0 + 15
-            v["dots2"], v["sq2"], v["mw2"], v["rmw2"] = H[f0:f0 + 2], H[f0], H[f0 + 1], H[f0 + 2]
-            v["cos2"], v["r2"], v["cw2"], v["rm"] = H[f0 + 3], H[f0 + 4], H[f0 + 5:f0 + 8], H[f0 + 8:f0 + 11]
-        self._v = v
-        self._summed = H[3:]
-        # out = L @ (per-agent sums of rows 3..): columns are block rows minus 3.
-        L = np.zeros((8, rows - 3))
-        c = lambda row: row - 3                                       # noqa: E731
-        L[0, c(s0 + 1)], L[0, c(s0 + 2)] = -a, -b                     # -(alpha |w1|^2 + beta |w1| u.w1)
-        for k in range(3):
-            for row, (kp, kn) in {3 + k: (-2 * a, -2 * a * D),       # -sum dg1/dw, -(D sum dg1/dw + sum dg1/du)
-                                  s0 + 5 + k: (-b, -b * D),
-                                  s0 + 12 + k: (-b, -b * D),
-                                  s0 + 8 + k: (0.0, -b)}.items():
-                L[1 + k, c(row)] += kp
-                L[4 + k, c(row)] += kn
-        L[7, c(s0 + 11)] = 1.0
-        if self.frontal:
-            f0 = s0 + 15
-            L[0, c(f0)], L[0, c(f0 + 2)] = -g * a, g * b              # -gamma (alpha |w2|^2 + beta |w2| u2.w2)
-            for k in range(3):                                        # -gamma sum dg2/dw, u2 = -m
-                L[1 + k, c(6 + k)] = -2 * g * a
-                L[1 + k, c(f0 + 5 + k)] = g * b
-                L[1 + k, c(f0 + 8 + k)] = g * b
-        self._LT = np.ascontiguousarray(L.T)
+        self.halves = 2 if g > 0 else 1
+        h, n_lm = self.halves, len(q)
+        self.n_landmarks = n_lm
+        H = np.zeros((self._ROWS, h, n_lm))
+        flat = H.reshape(self._ROWS, h * n_lm)             # both halves side by side: (rows, h M)
+        offset = np.zeros((6, h, n_lm))                    # added after the gather
+        offset[3:6, 0] = -q.T
+        if h == 2:
+            offset[0:3, 1] = -m.T                          # u = -m (the gather leaves 0 there)
+            offset[3:6, 1] = -(q + D * m).T
+        self._offset = offset.reshape(6, h * n_lm)
+        self._gathered = flat[0:6]
+        self._u_w = flat[0:6].reshape(2, 3, h * n_lm)
+        self._w = flat[3:6]
+        self._uw_sq = flat[6:8]
+        self._uw, self._sq, self._ruw, self._cos, self._r = flat[6], flat[7], flat[8], flat[9], flat[10]
+        self._cos_r = flat[9:11, None, :]
+        self._cw_rw = flat[11:17].reshape(2, 3, h * n_lm)
+        self._u, self._ru = flat[0:3], flat[17:20]
+        # Per-agent sums of rows 3-19 of both halves: columns (row - 3) * h + half.
+        self._summed = H[self._SUMMED:].reshape((self._ROWS - self._SUMMED) * h, n_lm)
+        L = np.zeros(((self._ROWS - self._SUMMED) * h, 8))
 
-    def __call__(self, p: np.ndarray, n: np.ndarray, onehot: np.ndarray) -> np.ndarray:
-        v = self._v
-        if self._PN.shape[0] != len(p):
-            self._PN = np.empty((len(p), self._PN.shape[1]))
-        PN = self._PN
-        np.multiply(n, self.D, out=PN[:, 3:6])
-        PN[:, 3:6] += p                                 # focal points c = p + D n
-        PN[:, 0:3] = n
-        if self.frontal:
-            PN[:, 6:9] = p
-        np.matmul(PN.T, onehot, out=self._gather)       # exact: one 1 per column
-        w1 = v["w1"]
-        w1 -= self._q
-        np.einsum("kij,ij->kj", v["uw1_block"], w1, out=v["dots1"])
-        np.sqrt(v["sq1"], out=v["r1"])
-        np.multiply(v["r1"], v["uw1"], out=v["ruw1"])
-        np.maximum(v["r1"], 1e-300, out=v["cos1"])      # |w| > 0 unless w == 0 (then u.w == 0)
-        np.divide(v["uw1"], v["cos1"], out=v["cos1"])
-        np.multiply(v["cr1"], w1, out=v["cw1_rw1"])     # cos1 w1 and |w1| w1
-        np.multiply(v["r1"], v["uw1_block"][0], out=v["ru"])
-        np.greater(v["sq1"], 0.0, out=v["perc"])
-        if self.frontal:
-            w2 = v["w2"]
-            w2 -= self._qf
-            np.einsum("kij,ij->kj", v["w2m_block"], w2, out=v["dots2"])
-            np.sqrt(v["sq2"], out=v["r2"])
-            np.multiply(v["r2"], v["mw2"], out=v["rmw2"])
-            np.multiply(v["r2"], v["m"], out=v["rm"])
-            np.maximum(v["r2"], 1e-300, out=v["cos2"])
-            np.divide(v["mw2"], v["cos2"], out=v["cos2"])
-            np.multiply(v["cos2"], w2, out=v["cw2"])
-            np.logical_or(v["perc"], v["sq2"], out=v["perc"])   # f != 0 iff some offset is non-zero
-        return (onehot @ self._summed.T) @ self._LT
+        def add(row, half, column, value):
+            L[(row - self._SUMMED) * h + half, column] += value
+
+        add(7, 0, 0, -a)                                   # f = -(alpha |w1|^2 + beta |w1| u.w1)
+        add(8, 0, 0, -b)
+        for k in range(3):
+            # -sum dg1/dw (position) and -(D sum dg1/dw + sum dg1/du) (camera axis)
+            for row, kp, kn in ((3 + k, -2 * a, -2 * a * D), (11 + k, -b, -b * D), (17 + k, -b, -b * D),
+                                (14 + k, 0.0, -b)):
+                add(row, 0, 1 + k, kp)
+                add(row, 0, 4 + k, kn)
+        if h == 2:                                         # - gamma g(w2, -m): position only
+            add(7, 1, 0, -g * a)
+            add(8, 1, 0, -g * b)
+            for k in range(3):
+                for row, kp in ((3 + k, -2 * g * a), (11 + k, -g * b), (17 + k, -g * b)):
+                    add(row, 1, 1 + k, kp)
+        self._L = L
+        self._n_agents = -1
+        self._owner = None
+        self._params = (float(D), float(a), float(b), float(g))
+        self._q_rows, self._m_rows = np.ascontiguousarray(q), np.ascontiguousarray(m)
+        self.compiled = _owner_sums_kernel.enabled
+        """The compiled kernel computes the sums (numba available and enabled)."""
+
+    def _prepare(self, n_agents: int, owner: np.ndarray) -> None:
+        """Work arrays of ``n_agents`` and the ownership matrices of ``owner`` (cached on
+        its identity)."""
+        h, n_lm = self.halves, self.n_landmarks
+        if n_agents != self._n_agents:
+            self._n_agents = n_agents
+            self._poses = np.zeros((6, h * n_agents))     # [n; p + D n] per agent, [0; p] (frontal)
+            self._blocks = np.zeros((h * n_agents, h * n_lm))
+            self._owner = None
+        if owner is not self._owner:
+            if np.shape(owner) != (n_lm,) or (n_lm and (np.min(owner) < 0 or np.max(owner) >= n_agents)):
+                raise ValueError(f"owner: expected ({n_lm},) agent indices in [0, {n_agents}), "
+                                 f"got shape {np.shape(owner)}")
+            self._owner_idx = np.ascontiguousarray(owner, dtype=np.int64)
+            onehot = self._onehot = (self._owner_idx[None, :] == np.arange(n_agents)[:, None]).astype(np.float64)
+            for half in range(h):
+                self._blocks[half * n_agents:(half + 1) * n_agents, half * n_lm:(half + 1) * n_lm] = onehot
+            self._owned = onehot.sum(axis=1)
+            self._owner = owner
+
+    def __call__(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray) -> np.ndarray:
+        n_agents = len(p)
+        self._prepare(n_agents, owner)
+        if self.compiled:
+            return _owner_sums_kernel(np.ascontiguousarray(p, dtype=np.float64),
+                                      np.ascontiguousarray(n, dtype=np.float64), self._q_rows, self._m_rows,
+                                      self._owner_idx, *self._params, np.empty((n_agents, 8)))
+        return self.numpy_sums(p, n)
+
+    def numpy_sums(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """The numpy path of :meth:`__call__` for the partition of the last call."""
+        n_agents, onehot = len(p), self._onehot
+        poses = self._poses
+        poses[0:3, :n_agents] = n.T
+        poses[3:6, :n_agents] = (p + self.D * n).T         # focal points
+        if self.halves == 2:
+            poses[3:6, n_agents:] = p.T
+        np.matmul(poses, self._blocks, out=self._gathered)  # exact: one 1 per column
+        self._gathered += self._offset
+        np.einsum("kij,ij->kj", self._u_w, self._w, out=self._uw_sq)
+        np.sqrt(self._sq, out=self._r)
+        np.multiply(self._r, self._uw, out=self._ruw)
+        np.maximum(self._r, 1e-300, out=self._cos)       # |w| > 0 unless w == 0 (then u.w == 0)
+        np.divide(self._uw, self._cos, out=self._cos)
+        np.multiply(self._cos_r, self._w, out=self._cw_rw)  # cos w and |w| w
+        np.multiply(self._r, self._u, out=self._ru)
+        out = (onehot @ self._summed.T) @ self._L
+        if np.count_nonzero(self._sq) == self._sq.size:                                 # no offset is exactly zero: all perceived
+            out[:, 7] = self._owned
+        else:
+            optimal = (self._sq == 0).reshape(self.halves, self.n_landmarks).all(axis=0)
+            out[:, 7] = onehot @ (~optimal).astype(np.float64)
+        return out

@@ -405,6 +405,33 @@ def test_agent_barrier_keeps_uavs_apart():
     assert run.max_flow_drop <= 1e-9
 
 
+@pytest.mark.parametrize("case", ["planar", "surface", "pairs"])
+def test_compiled_kernels_give_the_numpy_run(case, monkeypatch):
+    """With numba the footprint sums, controls and flow step are compiled kernels; they
+    compute the same run as the numpy path (same communications and partition, Gamma
+    history to rounding), also with every barrier engaged."""
+    def run(jit):
+        monkeypatch.setenv("PLANNER_JIT", jit)
+        if case == "planar":
+            return _small_planar_run(t_final=20.0)[0]
+        if case == "surface":
+            return _approach_face(surface_barrier=True, surface_barrier_radius=0.5, landmark_barrier=True,
+                                  landmark_barrier_radius=0.8)[0]
+        return _two_agents_one_spot(True)[0]
+
+    numpy_run, compiled_run = run("0"), run("1")
+    assert [(c["t"], c["from"], c["to"], c["count"]) for c in compiled_run.communications] == \
+        [(c["t"], c["from"], c["to"], c["count"]) for c in numpy_run.communications]
+    assert np.array_equal(compiled_run.owner, numpy_run.owner)
+    np.testing.assert_allclose(compiled_run.gamma, numpy_run.gamma, rtol=1e-12)
+    # Summation order differs (rounding ~1e-16); the stiff inter-UAV barrier amplifies it
+    # to ~1e-9 m over the run: 10 nm is far below any tolerance of the planner.
+    np.testing.assert_allclose(compiled_run.p, numpy_run.p, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(compiled_run.n, numpy_run.n, rtol=0, atol=1e-8)
+    if case == "planar":
+        assert len(numpy_run.handovers) > 0               # the comparison covers handovers
+
+
 def test_seed_barrier_kink_gives_a_bounded_integration_error():
     # The seed's barrier (6.32) has a slope jump 2/rho^3 at the radius: a step entering the
     # zone can lower Gamma by at most weight * 2/rho^3 * (the distance the pair closes in

@@ -151,8 +151,12 @@ def test_pairwise_evaluation_matches_the_dense_diagonal(gamma):
 
 
 
+@pytest.mark.parametrize("jit", ["0", "1"])
 @pytest.mark.parametrize("gamma", [0.0, 1.0])
-def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma):
+def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma, jit, monkeypatch):
+    """Both paths of OwnerSums (numpy blocks, compiled kernel) give the per-owner sums of
+    the aligned-pair evaluation, including a landmark exactly at its owner's optimum."""
+    monkeypatch.setenv("PLANNER_JIT", jit)
     rng = np.random.default_rng(11)
     model = Footprint6(Footprint6Config(D=1.25, gamma=gamma))
     p, n, q, m = _random_setup(rng, 3, 40)
@@ -163,10 +167,10 @@ def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma):
     if gamma > 0:                                      # ... and one at its owner's optimum (f == 0)
         m[7] = -n[owner[7]]
         q[7] = p[owner[7]] - model.D * m[7]
-    onehot = (owner[None, :] == np.arange(3)[:, None]).astype(float)
     sums = model.owner_sums(q, m)
+    assert sums.compiled == (jit == "1")
     for _ in range(2):                                 # the work buffers are reused
-        out = sums(p, n, onehot)
+        out = sums(p, n, owner)
         f, gp, gn = model.evaluate_pairs(p[owner], n[owner], q, m)
         assert out.shape == (3, 8)
         expected = np.column_stack([np.bincount(owner, col, minlength=3)
@@ -177,3 +181,12 @@ def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma):
             assert out[owner[exact], 7] == np.count_nonzero(owner == owner[exact]) - 1
         assert np.all(out[2] == 0)
         p = p + 0.1
+
+
+def test_owner_sums_refuse_a_partition_that_names_missing_agents():
+    rng = np.random.default_rng(2)
+    p, n, q, m = _random_setup(rng, 2, 10)
+    sums = Footprint6().owner_sums(q, m)
+    for owner in (np.full(10, 2), np.full(10, -1), np.zeros(9, dtype=int)):
+        with pytest.raises(ValueError, match="owner"):
+            sums(p, n, owner)

@@ -1,0 +1,58 @@
+"""Optional compiled kernels.
+
+A few inner loops (the coverage controller's per-owner footprint sums and its agent-level
+control step) are bound by numpy's per-call overhead at the thesis sizes: a step is ~50
+numpy calls on arrays of a few hundred elements. Their scalar versions, compiled with
+numba, do the same arithmetic in one call. numba is optional: without it, or with the
+environment variable ``PLANNER_JIT=0``, every caller uses its numpy implementation, which
+stays the reference the compiled kernels are tested against.
+
+``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
+call imports numba and compiles it (cached on disk next to the module, so later processes
+load it in milliseconds). ``kernel.enabled`` tells whether calling it is worth it.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+from typing import Callable
+
+__all__ = ["compiled", "jit_enabled"]
+
+
+def jit_enabled() -> bool:
+    """numba is installed and ``PLANNER_JIT`` is not ``0``."""
+    if os.environ.get("PLANNER_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    return _numba_installed()
+
+
+@functools.cache
+def _numba_installed() -> bool:
+    return importlib.util.find_spec("numba") is not None
+
+
+class compiled:  # noqa: N801 (used as a decorator)
+    """A scalar kernel compiled by numba on first call (see the module docstring)."""
+
+    def __init__(self, function: Callable):
+        self.function = function
+        self.__doc__ = function.__doc__
+        self.__name__ = function.__name__
+        self._compiled: Callable | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return jit_enabled()
+
+    def __call__(self, *args):
+        kernel = self._compiled
+        if kernel is None:
+            import numba
+
+            # Strict IEEE arithmetic (no fastmath): the same numbers as the numpy path up to
+            # summation order.
+            kernel = self._compiled = numba.njit(cache=True, nogil=True)(self.function)
+        return kernel(*args)
