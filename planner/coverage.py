@@ -252,6 +252,25 @@ def _rownorm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", a, a))
 
 
+@compiled
+def _lower_bound_kernel(p, at, lb, out):
+    """``out = lb - |p - at|`` per row, then ``at = p`` (compiled :meth:`CoverageObjective._lower_bound`)."""
+    for i in range(p.shape[0]):
+        dx, dy, dz = p[i, 0] - at[i, 0], p[i, 1] - at[i, 1], p[i, 2] - at[i, 2]
+        out[i] = lb[i] - math.sqrt(dx * dx + dy * dy + dz * dz)
+        at[i, 0], at[i, 1], at[i, 2] = p[i, 0], p[i, 1], p[i, 2]
+
+
+@compiled
+def _pair_distances_kernel(p, out):
+    """Compiled :func:`_pair_distances` into ``out (N, N)``."""
+    for i in range(p.shape[0]):
+        out[i, i] = math.inf
+        for k in range(i + 1, p.shape[0]):
+            dx, dy, dz = p[i, 0] - p[k, 0], p[i, 1] - p[k, 1], p[i, 2] - p[k, 2]
+            out[i, k] = out[k, i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 class CoverageObjective:
     """The coverage objective (6.36) of a fixed landmark set, bodies and limits.
 
@@ -296,6 +315,8 @@ class CoverageObjective:
         self._owner_sums = model.owner_sums(self.q, self.m) if self.pairwise and hasattr(model, "owner_sums") \
             else None
         self.occludes = bool(getattr(model, "occludes", False))
+        self.jit = _lower_bound_kernel.enabled
+        """Small per-step helpers run as compiled kernels (:mod:`planner._jit`)."""
         self.tree = cKDTree(self.q)
         self._qT = np.ascontiguousarray(self.q.T)
         self._mT = np.ascontiguousarray(self.m.T)
@@ -403,13 +424,16 @@ class CoverageObjective:
         they compute exactly in ``self._bounds[body][1]``; unknown ones start at 0."""
         at, lb = self._bounds.get(body, (None, None))
         if at is None or at.shape != p.shape:
-            lb = np.zeros(len(p))
+            self._bounds[body] = (p.copy(), np.zeros(len(p)))
+        elif self.jit:
+            new = np.empty_like(lb)
+            _lower_bound_kernel(p, at, lb, new)               # also moves ``at`` to p
+            self._bounds[body] = (at, new)
         else:
             diff = p - at
             diff *= diff
-            lb = lb - np.sqrt(diff.sum(axis=1))
-        self._bounds[body] = (p.copy(), lb)
-        return lb
+            self._bounds[body] = (p.copy(), lb - np.sqrt(diff.sum(axis=1)))
+        return self._bounds[body][1]
 
     def _read_only(self, key: str, n_agents: int, shape: tuple, value: float) -> np.ndarray:
         """A cached read-only array filled with ``value`` (shared zero / inf / NaN terms)."""
@@ -450,9 +474,9 @@ class CoverageObjective:
         n_agents = len(p)
         if self.landmark_radius is None and self.surface is None and self.agent_radius is None:
             return self._no_barriers(p)
-        static_phi = self._read_only("zero", n_agents, (n_agents,), 0.0)
-        static_grad = pair_grad = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
-        room = self._read_only("inf", n_agents, (n_agents,), np.inf)
+        shared = self._inactive_terms(n_agents, math.inf)
+        static_phi, static_grad, pair_grad, room = shared.static_phi, shared.static_grad, shared.pair_grad, \
+            shared.step_room
         active = False
         w = self.weight
         if self.landmark_radius is not None:
@@ -499,7 +523,7 @@ class CoverageObjective:
         pair_phi = 0.0
         min_pair = math.inf
         if n_agents > 1:
-            d = _pair_distances(p) if pair_distance is None else pair_distance
+            d = _pair_distances(p, jit=self.jit) if pair_distance is None else pair_distance
             min_pair = float(d.min())
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
                 diff = p[:, None, :] - p[None, :, :]
@@ -511,6 +535,8 @@ class CoverageObjective:
                 # Both agents of a pair may move towards each other: each gets half the gap.
                 room = np.minimum(room, 0.5 * near.min(axis=1))
                 active = True
+        if not active:
+            return self._inactive_terms(n_agents, min_pair)
         return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
                             pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair, active=active)
 
@@ -537,10 +563,15 @@ class CoverageObjective:
         return cache[1], cache[2], (self.landmark_radius + margin) - moved
 
     def _no_barriers(self, p: np.ndarray) -> BarrierTerms:
-        """Barrier terms when every barrier is off: one shared instance of read-only zeros
-        per agent count (valid until the next call), in which only the smallest UAV
-        distance is measured."""
+        """Barrier terms when every barrier is off: only the smallest UAV distance is
+        measured (see :meth:`_inactive_terms`)."""
         n_agents = len(p)
+        return self._inactive_terms(n_agents, float(_pair_distances(p, jit=self.jit).min()) if n_agents > 1
+                                    else math.inf)
+
+    def _inactive_terms(self, n_agents: int, min_pair: float) -> BarrierTerms:
+        """Barrier terms with nothing active: one shared instance of read-only zeros per
+        agent count (valid until the next call) with ``min_pair_distance`` set."""
         terms = self._no_barrier_terms.get(n_agents)
         if terms is None:
             zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
@@ -549,8 +580,7 @@ class CoverageObjective:
                                  step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
                                  min_pair_distance=math.inf, active=False)
             self._no_barrier_terms[n_agents] = terms
-        if n_agents > 1:
-            terms.min_pair_distance = float(_pair_distances(p).min())
+        terms.min_pair_distance = min_pair
         return terms
 
     # ------------------------------------------------------------------ objective
@@ -572,13 +602,14 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         if self._owner_sums is not None:
-            sums = self._owner_sums(p, n, owner)                 # (N, 8)
+            sums = self._owner_sums(p, n, owner, tangent=True)   # (N, 8)
+            grad = sums[:, 1:7].reshape(n_agents, 2, 3)      # a view: edited in place below
         else:
             agent, f, gp, gn = self.owned(p, n, owner)
             sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp.T, gn.T, f != 0])
-        grad = sums[:, 1:7].reshape(n_agents, 2, 3)          # a view: edited in place below
-        g_n = grad[:, 1]
-        g_n -= (g_n * n).sum(axis=1)[:, None] * n           # tangent part
+            grad = sums[:, 1:7].reshape(n_agents, 2, 3)
+            g_n = grad[:, 1]
+            g_n -= (g_n * n).sum(axis=1)[:, None] * n       # tangent part
         coverage_i = sums[:, 0]
         perceived = sums[:, 7].astype(np.int64)             # exact: sums of zeros and ones
         if not bars.active:
@@ -931,6 +962,8 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
     ``surface_distance`` answer and the UAV distances (:func:`_pair_distances`, None when
     separation is not enforced) at them. ``p_new`` may be edited in place."""
     check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
+    if objective.surface is None and not check_pairs:
+        return p_new, None, None
     out, surf, d, d_old, moving = p_new, None, None, None, None
     while True:                           # each pass freezes at least one moving offender
         bad = None
@@ -940,9 +973,9 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
             if surf[3].any():
                 bad = surf[3] & (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
         if check_pairs:
-            d = _pair_distances(out)
+            d = _pair_distances(out, jit=objective.jit)
             if float(d.min()) < vehicle.min_separation:
-                d_old = _pair_distances(p) if d_old is None else d_old
+                d_old = _pair_distances(p, jit=objective.jit) if d_old is None else d_old
                 worse = ((d < vehicle.min_separation) & (d < d_old)).any(axis=1)
                 bad = worse if bad is None else bad | worse
         if bad is None or not bad.any():
@@ -956,8 +989,13 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
     return out, surf, d
 
 
-def _pair_distances(p: np.ndarray) -> np.ndarray:
-    """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal."""
+def _pair_distances(p: np.ndarray, *, jit: bool = False) -> np.ndarray:
+    """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal
+    (``jit``: one compiled call)."""
+    if jit:
+        out = np.empty((len(p), len(p)))
+        _pair_distances_kernel(p, out)
+        return out
     diff = p[:, None, :] - p[None, :, :]
     diff *= diff
     d = np.sqrt(diff.sum(axis=2))
@@ -1013,6 +1051,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     progress_every = max(1, int(round(config.progress_every_s / dt)))
     occlusion_every = max(1, int(round(config.occlusion_refresh_s / dt)))
     tol = {"tol_position": config.tol_grad_position, "tol_orientation": config.tol_grad_orientation}
+    tol_grads = np.array([config.tol_grad_position, config.tol_grad_orientation])
     last_comm = np.zeros(n_agents)            # t_i^(0) = 0
     cycle = np.zeros(n_agents, dtype=np.int64)
     rec_t, rec_gamma, rec_gi, rec_cov, rec_p, rec_n = [], [], [], [], [], []
@@ -1086,9 +1125,8 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         step_after[k] = asc.gamma
         if k % record_every == 0:
             record()
-            grads_ok = (float(np.max(_rownorm(asc.grad_p) / np.maximum(asc.perceived, 1))) <= config.tol_grad_position
-                        and float(np.max(_rownorm(asc.grad_n) / np.maximum(asc.perceived, 1)))
-                        <= config.tol_grad_orientation)
+            per_landmark = np.sqrt((asc.grad * asc.grad).sum(axis=2)) / np.maximum(asc.perceived, 1)[:, None]
+            grads_ok = bool((per_landmark <= tol_grads).all())
             # The partition test needs the full perception: only when the gradients pass,
             # and once passed again only at progress ticks (a handover since resets it).
             grads_ok = grads_ok and not idle.any()    # an agent still seeking is not at rest

@@ -181,7 +181,7 @@ class Footprint6:
 
 
 @compiled
-def _owner_sums_kernel(p, n, q, m, owner, D, alpha, beta, gamma, out):
+def _owner_sums_kernel(p, n, q, m, owner, D, alpha, beta, gamma, tangent, out):
     """Scalar version of :class:`OwnerSums` (compiled by numba): one pass over the
     landmarks, adding each one's footprint terms to its owner's row of ``out (N, 8)``."""
     out[:] = 0.0
@@ -226,6 +226,11 @@ def _owner_sums_kernel(p, n, q, m, owner, D, alpha, beta, gamma, out):
         out[i, 3] += fpz
         if perceived:
             out[i, 7] += 1.0
+    if tangent:                                   # (I - n n^T) df/dn
+        for i in range(out.shape[0]):
+            d = out[i, 4] * n[i, 0] + out[i, 5] * n[i, 1] + out[i, 6] * n[i, 2]
+            for c in range(3):
+                out[i, 4 + c] -= d * n[i, c]
     return out
 
 
@@ -338,14 +343,21 @@ class OwnerSums:
             self._owned = onehot.sum(axis=1)
             self._owner = owner
 
-    def __call__(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    def __call__(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, *, tangent: bool = False) -> np.ndarray:
+        """``(N, 8)`` sums (see the class docstring); ``tangent``: columns 4-6 projected
+        onto the tangent plane of each ``n_i``, ``(I - n n^T) df/dn`` (what the controller
+        climbs)."""
         n_agents = len(p)
         self._prepare(n_agents, owner)
         if self.compiled:
             return _owner_sums_kernel(np.ascontiguousarray(p, dtype=np.float64),
                                       np.ascontiguousarray(n, dtype=np.float64), self._q_rows, self._m_rows,
-                                      self._owner_idx, *self._params, np.empty((n_agents, 8)))
-        return self.numpy_sums(p, n)
+                                      self._owner_idx, *self._params, tangent, np.empty((n_agents, 8)))
+        out = self.numpy_sums(p, n)
+        if tangent:
+            grad_n = out[:, 4:7]
+            grad_n -= (grad_n * n).sum(axis=1)[:, None] * n
+        return out
 
     def numpy_sums(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """The numpy path of :meth:`__call__` for the partition of the last call."""

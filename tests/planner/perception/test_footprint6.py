@@ -180,6 +180,10 @@ def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma, jit, monkeypatch):
             exact = 7 if gamma > 0 else 5
             assert out[owner[exact], 7] == np.count_nonzero(owner == owner[exact]) - 1
         assert np.all(out[2] == 0)
+        tangent = sums(p, n, owner, tangent=True)       # (I - n n^T) df/dn, the rest unchanged
+        projected = out[:, 4:7] - np.einsum("ij,ij->i", out[:, 4:7], n)[:, None] * n
+        np.testing.assert_allclose(tangent[:, 4:7], projected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(np.delete(tangent, [4, 5, 6], axis=1), np.delete(out, [4, 5, 6], axis=1))
         p = p + 0.1
 
 
