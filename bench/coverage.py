@@ -1,31 +1,35 @@
 """Speed of the chapter 6 coverage planner: wall time per simulated second, and speed-up
 over the per-landmark loop reference (:mod:`bench.coverage_reference`).
 
-Run: ``.venv/bin/python bench/coverage.py [--scenarios planar cylinder] [--reference-s 2]``
+Run: ``.venv/bin/python bench/coverage.py [--scenarios planar cylinder] [--reference-s 2]
+[--repeats 3]``
 
 For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
 
-1. the vectorised planner (:func:`planner.coverage.simulate`) over the scenario's whole
-   horizon, without stopping at convergence: wall time per simulated second;
+1. the planner (:func:`planner.coverage.simulate`) over the scenario's whole horizon,
+   without stopping at convergence: wall time per simulated second, for both of its paths
+   -- with the compiled kernels (numba, :mod:`planner._jit`) and the pure numpy path
+   (``PLANNER_JIT=0``). The kernels are loaded (or compiled) by a short warm-up run first;
+   that one-off cost per process is printed separately;
 2. the reference over the first ``--reference-s`` simulated seconds (it is slow): wall
-   time per simulated second and the speed-up, both over the vectorised whole-run figure
-   and over the vectorised run of the same interval (set-up included), plus a check that
-   both implementations computed the same thing over that interval (largest relative
+   time per simulated second and the speed-up of each path, both over the whole-run figure
+   and over a run of the same interval (set-up included), plus a check that both
+   implementations computed the same thing over that interval (largest relative
    difference of the Gamma history, same partition, same communications);
 3. scaling with the number of landmarks: the same on the planar room with ``--grids``
-   finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; vectorised
-   over ``--grid-vectorised-s``). A vectorised step is about fifty numpy calls whatever M
-   (the footprint sums of :class:`planner.perception.footprint6.OwnerSums` are ~20 of
-   them); at the thesis sizes (M = 300-625) their fixed cost of ~1 us each dominates, so
-   the speed-up grows with M.
+   finer landmark grids (50 x 50 = 2500 and 100 x 100 = 10 000 by default; the planner
+   over ``--grid-vectorised-s``). The numpy path's step is about fifty numpy calls
+   whatever M; at the thesis sizes (M = 300-625) their fixed cost of ~1 us each dominates,
+   which is what the compiled kernels remove.
 
 ``--reference-s 100`` runs the reference over (nearly) the whole horizon instead: slow
 (about a minute per scenario) but it checks both implementations over hundreds of
 communications.
 
-The machine is shared: the load average is printed with the figures, which are inflated
-when it is high; CPU time (``time.process_time``) is printed next to wall time, as it is
-less sensitive to other processes. Timings are one run each on one thread.
+Every timing is the fastest of ``--repeats`` runs (the reference: of ``--repeats`` too),
+on one thread. The machine is shared: the load average is printed with the figures, and
+CPU time (``time.process_time``) next to wall time, as it is less sensitive to other
+processes.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from bench.coverage_reference import simulate_reference  # noqa: E402
+from planner._jit import jit_enabled  # noqa: E402
 from planner.coverage import CoverageConfig, make_model, simulate  # noqa: E402
 from planner.plan import build_problem  # noqa: E402
 from planner.scenario import config_from_dict, config_to_dict, load_scenario  # noqa: E402
@@ -87,37 +92,76 @@ def _vectorised(problem, scenario, config, model):
     return run, clock
 
 
-def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: float | None = None) -> dict:
-    """Figures of one scenario; ``vectorised_s`` limits the vectorised timing run (default:
+def _fastest(run, repeats: int):
+    """``run()`` ``repeats`` times: its last result and the fastest clock."""
+    best = None
+    for _ in range(max(1, repeats)):
+        result, clock = run()
+        best = clock if best is None or clock.wall < best.wall else best
+    return result, best
+
+
+class _Path:
+    """``with _Path(jit):`` the planner's compiled kernels on (if available) or off."""
+
+    def __init__(self, jit: bool):
+        self.jit = jit
+
+    def __enter__(self):
+        self._old = os.environ.get("PLANNER_JIT")
+        os.environ["PLANNER_JIT"] = "1" if self.jit else "0"
+
+    def __exit__(self, *exc):
+        if self._old is None:
+            os.environ.pop("PLANNER_JIT", None)
+        else:
+            os.environ["PLANNER_JIT"] = self._old
+
+
+def bench(name: str, reference_s: float, grid: int | None = None, vectorised_s: float | None = None,
+          repeats: int = 3) -> dict:
+    """Figures of one scenario; ``vectorised_s`` limits the planner's timing run (default:
     the scenario's whole horizon)."""
     scenario, problem, config, model = _load(name, grid)
     full = CoverageConfig(**{**config_to_dict(config), "stop_when_converged": False,
                              **({} if vectorised_s is None else {"t_final": vectorised_s})})
-    run, whole = _vectorised(problem, scenario, full, model)
-    sim_s = float(run.t[-1])
-
     short = CoverageConfig(**{**config_to_dict(full), "t_final": reference_s, "record_every_s": full.dt})
-    vec, same = _vectorised(problem, scenario, short, model)
-    with _Clock() as ref_clock:
-        ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, short,
+    ref, ref_clock = _fastest(lambda: _timed_reference(problem, scenario, model, short), repeats)
+    out = {"scenario": name if grid is None else f"{name}, {grid} x {grid} grid", "agents": len(problem.starts),
+           "landmarks": len(problem.q), "dt": full.dt, "reference_sim_s": reference_s,
+           "ref_wall_per_sim_s": ref_clock.wall / reference_s, "ref_cpu_per_sim_s": ref_clock.cpu / reference_s,
+           "compiled_available": jit_enabled(), "paths": {}}
+    for label, jit in (("compiled", True), ("numpy", False)):
+        if jit and not out["compiled_available"]:
+            continue
+        with _Path(jit):
+            warm = CoverageConfig(**{**config_to_dict(short), "t_final": 5 * full.dt})
+            _, first = _vectorised(problem, scenario, warm, model)      # loads / compiles the kernels
+            run, whole = _fastest(lambda: _vectorised(problem, scenario, full, model), repeats)
+            vec, same = _fastest(lambda: _vectorised(problem, scenario, short, model), repeats)
+        sim_s = float(run.t[-1])
+        rel = np.max(np.abs(vec.gamma - ref["gamma"]) / np.maximum(np.abs(ref["gamma"]), 1e-300))
+        same_comms = [(c["t"], c["from"], c["to"], c["count"]) for c in vec.communications] == \
+            [(c["t"], c["from"], c["to"], c["count"]) for c in ref["communications"]]
+        out["paths"][label] = {
+            "warm_up_s": first.wall, "simulated_s": sim_s, "wall_s": whole.wall,
+            "wall_per_sim_s": whole.wall / sim_s, "cpu_per_sim_s": whole.cpu / sim_s,
+            "max_flow_drop_relative": run.max_flow_drop, "converged": run.converged,
+            "communications": len(run.communications),
+            "speedup": out["ref_wall_per_sim_s"] / (whole.wall / sim_s),
+            "speedup_cpu": out["ref_cpu_per_sim_s"] / (whole.cpu / sim_s),
+            "vec_short_wall_per_sim_s": same.wall / reference_s, "speedup_same_interval": ref_clock.wall / same.wall,
+            "gamma_rel_diff": float(rel), "same_partition": bool(np.array_equal(vec.owner, ref["owner"])),
+            "same_communications": same_comms, "short_communications": len(vec.communications),
+        }
+    return out
+
+
+def _timed_reference(problem, scenario, model, config):
+    with _Clock() as clock:
+        ref = simulate_reference(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
                                  vehicle=scenario.vehicle, surface=problem.surface)
-    wall, vec_wall, ref_wall = whole.wall, same.wall, ref_clock.wall
-    rel = np.max(np.abs(vec.gamma - ref["gamma"]) / np.maximum(np.abs(ref["gamma"]), 1e-300))
-    same_comms = [(c["t"], c["from"], c["to"], c["count"]) for c in vec.communications] == \
-        [(c["t"], c["from"], c["to"], c["count"]) for c in ref["communications"]]
-    return {
-        "scenario": name if grid is None else f"{name}, {grid} x {grid} grid", "agents": len(problem.starts),
-        "landmarks": len(problem.q), "dt": full.dt, "simulated_s": sim_s, "wall_s": wall,
-        "wall_per_sim_s": wall / sim_s, "max_flow_drop_relative": run.max_flow_drop, "converged": run.converged,
-        "communications": len(run.communications), "reference_sim_s": reference_s,
-        "ref_wall_per_sim_s": ref_wall / reference_s, "speedup": (ref_wall / reference_s) / (wall / sim_s),
-        "vec_short_wall_per_sim_s": vec_wall / reference_s, "speedup_same_interval": ref_wall / vec_wall,
-        "cpu_per_sim_s": whole.cpu / sim_s, "ref_cpu_per_sim_s": ref_clock.cpu / reference_s,
-        "speedup_cpu": (ref_clock.cpu / reference_s) / (whole.cpu / sim_s),
-        "speedup_cpu_same_interval": ref_clock.cpu / same.cpu,
-        "gamma_rel_diff": float(rel), "same_partition": bool(np.array_equal(vec.owner, ref["owner"])),
-        "same_communications": same_comms, "short_communications": len(vec.communications),
-    }
+    return ref, clock
 
 
 def main(argv=None) -> int:
@@ -130,29 +174,34 @@ def main(argv=None) -> int:
     parser.add_argument("--grid-reference-s", type=float, default=0.2,
                         help="simulated seconds of the reference in the scaling runs")
     parser.add_argument("--grid-vectorised-s", type=float, default=5.0,
-                        help="simulated seconds of the vectorised timing in the scaling runs")
+                        help="simulated seconds of the planner's timing in the scaling runs")
+    parser.add_argument("--repeats", type=int, default=3, help="timings are the fastest of this many runs")
     args = parser.parse_args(argv)
     print(f"load average before: {tuple(round(x, 2) for x in os.getloadavg())}  (2 cores shared; figures "
           "are inflated by contention)")
     runs = [(name, args.reference_s, None) for name in args.scenarios]
     runs += [("planar", args.grid_reference_s, g) for g in args.grids]
     for name, reference_s, grid in runs:
-        r = bench(name, reference_s, grid, vectorised_s=None if grid is None else args.grid_vectorised_s)
+        r = bench(name, reference_s, grid, vectorised_s=None if grid is None else args.grid_vectorised_s,
+                  repeats=args.repeats)
         print(f"\n[{r['scenario']}] N = {r['agents']}, M = {r['landmarks']}, dt = {r['dt']} s")
-        print(f"  vectorised: {r['simulated_s']:.1f} simulated s ({r['communications']} communications) in "
-              f"{r['wall_s']:.2f} s wall -> {1e3 * r['wall_per_sim_s']:.1f} ms wall "
-              f"({1e3 * r['cpu_per_sim_s']:.1f} ms CPU) per simulated s "
-              f"(Voronoi reached: {r['converged']}, largest flow drop of Gamma {r['max_flow_drop_relative']:.1e} rel.)")
         print(f"  per-landmark loops: first {r['reference_sim_s']:g} simulated s -> "
               f"{1e3 * r['ref_wall_per_sim_s']:.0f} ms wall ({1e3 * r['ref_cpu_per_sim_s']:.0f} ms CPU) per "
-              f"simulated s -> speed-up {r['speedup']:.0f}x wall ({r['speedup_cpu']:.0f}x CPU) over the "
-              f"vectorised whole-run figure, {r['speedup_same_interval']:.0f}x wall "
-              f"({r['speedup_cpu_same_interval']:.0f}x CPU) over the same {r['reference_sim_s']:g} s "
-              f"({1e3 * r['vec_short_wall_per_sim_s']:.1f} ms wall per simulated s, set-up included)")
-        print(f"  same result over those {r['reference_sim_s']:g} s ({r['short_communications']} communications): "
-              f"Gamma history max rel. diff {r['gamma_rel_diff']:.1e}, partition "
-              f"{'equal' if r['same_partition'] else 'DIFFERENT'}, communications "
-              f"{'equal' if r['same_communications'] else 'DIFFERENT'}")
+              "simulated s")
+        if not r["compiled_available"]:
+            print("  compiled kernels: not available (numba not installed, or PLANNER_JIT=0)")
+        for label, f in r["paths"].items():
+            print(f"  {label} path: {f['simulated_s']:.1f} simulated s ({f['communications']} communications) "
+                  f"in {f['wall_s']:.2f} s wall -> {1e3 * f['wall_per_sim_s']:.2f} ms wall "
+                  f"({1e3 * f['cpu_per_sim_s']:.2f} ms CPU) per simulated s -> speed-up {f['speedup']:.0f}x wall "
+                  f"({f['speedup_cpu']:.0f}x CPU); over the same {r['reference_sim_s']:g} s "
+                  f"{f['speedup_same_interval']:.0f}x wall ({1e3 * f['vec_short_wall_per_sim_s']:.1f} ms per "
+                  f"simulated s, set-up included); warm-up run {f['warm_up_s']:.2f} s")
+            print(f"    Voronoi reached: {f['converged']}, largest flow drop of Gamma "
+                  f"{f['max_flow_drop_relative']:.1e} rel.; same result as the reference over "
+                  f"{r['reference_sim_s']:g} s ({f['short_communications']} communications): Gamma history max "
+                  f"rel. diff {f['gamma_rel_diff']:.1e}, partition {'equal' if f['same_partition'] else 'DIFFERENT'}, "
+                  f"communications {'equal' if f['same_communications'] else 'DIFFERENT'}")
         print(f"  load average now: {tuple(round(x, 2) for x in os.getloadavg())}")
     return 0
 

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable, Literal, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -196,6 +196,22 @@ def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarr
     return np.where(inside, phi, 0.0), np.where(inside, slope, 0.0)
 
 
+class SurfaceDistances(NamedTuple):
+    """Distances of the UAVs to the surface where they matter (see
+    :meth:`CoverageObjective.surface_distance`)."""
+
+    d: np.ndarray
+    """(N,) exact distances where ``exact``, lower bounds elsewhere, m."""
+    closest: np.ndarray
+    """(N, 3) closest surface points (NaN where not exact)."""
+    normal: np.ndarray
+    """(N, 3) outward normals there (NaN where not exact)."""
+    exact: np.ndarray
+    """(N,) bool: the agent may be within the barrier zone, and ``d`` is exact."""
+    any_exact: bool
+    """``exact.any()``."""
+
+
 @dataclass
 class BarrierTerms:
     """Collision-barrier part of the objective at one set of positions."""
@@ -263,12 +279,15 @@ def _lower_bound_kernel(p, at, lb, out):
 
 @compiled
 def _pair_distances_kernel(p, out):
-    """Compiled :func:`_pair_distances` into ``out (N, N)``."""
+    """Compiled :func:`_pair_distances` into ``out (N, N)``; returns the minimum."""
+    smallest = math.inf
     for i in range(p.shape[0]):
         out[i, i] = math.inf
         for k in range(i + 1, p.shape[0]):
             dx, dy, dz = p[i, 0] - p[k, 0], p[i, 1] - p[k, 1], p[i, 2] - p[k, 2]
             out[i, k] = out[k, i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+            smallest = min(smallest, out[i, k])
+    return smallest
 
 
 class CoverageObjective:
@@ -444,33 +463,34 @@ class CoverageObjective:
             self._constants[(key, n_agents)] = a
         return a
 
-    def surface_distance(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Distances of ``p: (N, 3)`` to the surface, computed only where they matter.
-
-        Returns ``(d (N,), closest (N, 3), normal (N, 3), exact (N,) bool)``: exact
-        answers of :meth:`planner.geometry.SurfaceQuery.closest` for the agents that may be
-        within the barrier zone (``clearance + surface_radius``), lower bounds (and NaN
-        closest points) for the others, whose barrier is then zero anyway. Saves most ray
-        queries while the UAVs are away from the structure. Treat the arrays as read-only."""
+    def surface_distance(self, p: np.ndarray) -> SurfaceDistances:
+        """Distances of ``p: (N, 3)`` to the surface, computed only where they matter:
+        exact answers of :meth:`planner.geometry.SurfaceQuery.closest` for the agents that
+        may be within the barrier zone (``clearance + surface_radius``), lower bounds (and
+        NaN closest points) for the others, whose barrier is then zero anyway. Saves most
+        ray queries while the UAVs are away from the structure. Treat the arrays as
+        read-only."""
         lb = self._lower_bound("surface", p)
-        exact = lb <= self.clearance + self.surface_radius
-        if not exact.any():
+        zone = self.clearance + self.surface_radius
+        if lb.min() > zone:
             nan = self._read_only("nan3", len(p), (len(p), 3), np.nan)
-            return lb, nan, nan, exact
+            return SurfaceDistances(lb, nan, nan, self._read_only("false", len(p), (len(p),), False), False)
+        exact = lb <= zone
         d = lb.copy()
         closest = np.full((len(p), 3), np.nan)
         normal = np.full((len(p), 3), np.nan)
         d[exact], closest[exact], normal[exact] = self.surface.closest(p[exact])
         lb[exact] = d[exact]
-        return d, closest, normal, exact
+        return SurfaceDistances(d, closest, normal, exact, True)
 
-    def barriers(self, p: np.ndarray, *, surface_distance: tuple | None = None,
-                 pair_distance: np.ndarray | None = None) -> BarrierTerms:
+    def barriers(self, p: np.ndarray, *, surface_distance: SurfaceDistances | None = None,
+                 pair_distance: tuple[np.ndarray, float] | None = None) -> BarrierTerms:
         """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass the
         :meth:`surface_distance` answer at ``p`` and ``pair_distance`` the ``(N, N)`` UAV
-        distances (:func:`_pair_distances`). Bodies are looked up only for the agents that
-        may be within their radius (distance lower bounds, see :meth:`_lower_bound`); when
-        no term is active the arrays are shared read-only zeros (``active`` False)."""
+        distances and their minimum (:func:`_pair_distances`). Bodies are looked up only
+        for the agents that may be within their radius (distance lower bounds, see
+        :meth:`_lower_bound`); when no term is active the terms are one shared instance of
+        read-only zeros (``active`` False, see :meth:`_inactive_terms`)."""
         n_agents = len(p)
         if self.landmark_radius is None and self.surface is None and self.agent_radius is None:
             return self._no_barriers(p)
@@ -503,9 +523,9 @@ class CoverageObjective:
                     np.minimum.at(room, agent, d)
                     active = True
         if self.surface is not None:
-            d, closest, normal, exact = surface_distance if surface_distance is not None else \
+            d, closest, normal, exact, any_exact = surface_distance if surface_distance is not None else \
                 self.surface_distance(p)
-            if exact.any():                             # the others are beyond the zone
+            if any_exact:                               # the others are beyond the zone
                 i = np.flatnonzero(exact)
                 if not active:
                     static_phi, static_grad, room = np.zeros(n_agents), np.zeros((n_agents, 3)), room.copy()
@@ -523,8 +543,7 @@ class CoverageObjective:
         pair_phi = 0.0
         min_pair = math.inf
         if n_agents > 1:
-            d = _pair_distances(p, jit=self.jit) if pair_distance is None else pair_distance
-            min_pair = float(d.min())
+            d, min_pair = _pair_distances(p, jit=self.jit) if pair_distance is None else pair_distance
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
                 diff = p[:, None, :] - p[None, :, :]
                 gap_ij = d - self.separation
@@ -566,8 +585,7 @@ class CoverageObjective:
         """Barrier terms when every barrier is off: only the smallest UAV distance is
         measured (see :meth:`_inactive_terms`)."""
         n_agents = len(p)
-        return self._inactive_terms(n_agents, float(_pair_distances(p, jit=self.jit).min()) if n_agents > 1
-                                    else math.inf)
+        return self._inactive_terms(n_agents, _pair_distances(p, jit=self.jit)[1] if n_agents > 1 else math.inf)
 
     def _inactive_terms(self, n_agents: int, min_pair: float) -> BarrierTerms:
         """Barrier terms with nothing active: one shared instance of read-only zeros per
@@ -932,7 +950,9 @@ def _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new):
         theta = rate * dt
         sin = math.sin(theta) / max(rate, 1e-300)
         cos = math.cos(theta)
-        ox, oy, oz = n[i, 0] * cos + ndot[i, 0] * sin, n[i, 1] * cos + ndot[i, 1] * sin, n[i, 2] * cos + ndot[i, 2] * sin
+        ox = n[i, 0] * cos + ndot[i, 0] * sin
+        oy = n[i, 1] * cos + ndot[i, 1] * sin
+        oz = n[i, 2] * cos + ndot[i, 2] * sin
         size = math.sqrt(ox * ox + oy * oy + oz * oz)
         n_new[i, 0], n_new[i, 1], n_new[i, 2] = ox / size, oy / size, oz / size
         for c in range(3):
@@ -951,8 +971,8 @@ def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
     return a / norm
 
 
-def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
-               vehicle: VehicleLimits, surf_old: tuple | None) -> tuple[np.ndarray, tuple | None, np.ndarray | None]:
+def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, vehicle: VehicleLimits,
+               surf_old: SurfaceDistances | None) -> tuple[np.ndarray, SurfaceDistances | None, tuple | None]:
     """Safety projection of one Euler step ``p -> p_new`` (both ``(N, 3)``): an agent whose
     step would bring it closer than ``min_clearance`` to the structure, or closer than
     ``min_separation`` to another UAV, and *closer than it was*, stays where it is (its
@@ -970,13 +990,13 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
         if objective.surface is not None:
             surf = objective.surface_distance(out)
             # A violating agent is within the barrier zone, so its distance is exact.
-            if surf[3].any():
-                bad = surf[3] & (surf[0] < vehicle.min_clearance) & (surf[0] < surf_old[0])
+            if surf.any_exact:
+                bad = surf.exact & (surf.d < vehicle.min_clearance) & (surf.d < surf_old.d)
         if check_pairs:
             d = _pair_distances(out, jit=objective.jit)
-            if float(d.min()) < vehicle.min_separation:
-                d_old = _pair_distances(p, jit=objective.jit) if d_old is None else d_old
-                worse = ((d < vehicle.min_separation) & (d < d_old)).any(axis=1)
+            if d[1] < vehicle.min_separation:
+                d_old = _pair_distances(p, jit=objective.jit)[0] if d_old is None else d_old
+                worse = ((d[0] < vehicle.min_separation) & (d[0] < d_old)).any(axis=1)
                 bad = worse if bad is None else bad | worse
         if bad is None or not bad.any():
             break
@@ -989,18 +1009,17 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective,
     return out, surf, d
 
 
-def _pair_distances(p: np.ndarray, *, jit: bool = False) -> np.ndarray:
-    """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal
-    (``jit``: one compiled call)."""
+def _pair_distances(p: np.ndarray, *, jit: bool = False) -> tuple[np.ndarray, float]:
+    """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal, and
+    their minimum (``jit``: one compiled call)."""
     if jit:
         out = np.empty((len(p), len(p)))
-        _pair_distances_kernel(p, out)
-        return out
+        return out, _pair_distances_kernel(p, out)
     diff = p[:, None, :] - p[None, :, :]
     diff *= diff
     d = np.sqrt(diff.sum(axis=2))
     d.flat[:: len(p) + 1] = np.inf
-    return d
+    return d, float(d.min())
 
 
 def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs: np.ndarray, model,
@@ -1156,8 +1175,8 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         bars = objective.barriers(p, surface_distance=surf, pair_distance=pair_d)
         asc = objective.ascent(p, n, owner, bars)
         min_sep = min(min_sep, bars.min_pair_distance)
-        if surf is not None and surf[3].any():
-            min_surf = min(min_surf, float(surf[0][surf[3]].min()))
+        if surf is not None and surf.any_exact:
+            min_surf = min(min_surf, float(surf.d[surf.exact].min()))
     if rec_t[-1] != t:
         record()
     # Steps near a body were measured exactly above (distances within the barrier zones);

@@ -377,7 +377,7 @@ class OwnerSums:
         np.multiply(self._cos_r, self._w, out=self._cw_rw)  # cos w and |w| w
         np.multiply(self._r, self._u, out=self._ru)
         out = (onehot @ self._summed.T) @ self._L
-        if np.count_nonzero(self._sq) == self._sq.size:                                 # no offset is exactly zero: all perceived
+        if np.count_nonzero(self._sq) == self._sq.size:   # no offset is exactly zero: all perceived
             out[:, 7] = self._owned
         else:
             optimal = (self._sq == 0).reshape(self.halves, self.n_landmarks).all(axis=0)
