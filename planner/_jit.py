@@ -9,7 +9,8 @@ stays the reference the compiled kernels are tested against.
 
 ``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
 call imports numba and compiles it (cached on disk next to the module, so later processes
-load it in milliseconds). ``kernel.enabled`` tells whether calling it is worth it.
+load it in milliseconds). ``kernel.enabled`` tells whether calling it is worth it, and
+``kernel.get()`` returns the compiled dispatcher itself for hot loops.
 """
 
 from __future__ import annotations
@@ -47,12 +48,16 @@ class compiled:  # noqa: N801 (used as a decorator)
     def enabled(self) -> bool:
         return jit_enabled()
 
-    def __call__(self, *args):
-        kernel = self._compiled
-        if kernel is None:
+    def get(self) -> Callable:
+        """The numba dispatcher (imports numba the first time; compiles at its first call).
+        Hot loops keep it and call it directly, without this wrapper's overhead."""
+        if self._compiled is None:
             import numba
 
             # Strict IEEE arithmetic (no fastmath): the same numbers as the numpy path up to
             # summation order.
-            kernel = self._compiled = numba.njit(cache=True, nogil=True)(self.function)
-        return kernel(*args)
+            self._compiled = numba.njit(cache=True, nogil=True)(self.function)
+        return self._compiled
+
+    def __call__(self, *args):
+        return self.get()(*args)

@@ -336,6 +336,9 @@ class CoverageObjective:
         self.occludes = bool(getattr(model, "occludes", False))
         self.jit = _lower_bound_kernel.enabled
         """Small per-step helpers run as compiled kernels (:mod:`planner._jit`)."""
+        self._lower_bound_kernel = _lower_bound_kernel.get() if self.jit else None
+        self.pair_kernel = _pair_distances_kernel.get() if self.jit else None
+        """The compiled :func:`_pair_distances` (None: numpy)."""
         self.tree = cKDTree(self.q)
         self._qT = np.ascontiguousarray(self.q.T)
         self._mT = np.ascontiguousarray(self.m.T)
@@ -446,7 +449,7 @@ class CoverageObjective:
             self._bounds[body] = (p.copy(), np.zeros(len(p)))
         elif self.jit:
             new = np.empty_like(lb)
-            _lower_bound_kernel(p, at, lb, new)               # also moves ``at`` to p
+            self._lower_bound_kernel(p, at, lb, new)          # also moves ``at`` to p
             self._bounds[body] = (at, new)
         else:
             diff = p - at
@@ -543,7 +546,7 @@ class CoverageObjective:
         pair_phi = 0.0
         min_pair = math.inf
         if n_agents > 1:
-            d, min_pair = _pair_distances(p, jit=self.jit) if pair_distance is None else pair_distance
+            d, min_pair = _pair_distances(p, kernel=self.pair_kernel) if pair_distance is None else pair_distance
             if self.agent_radius is not None and min_pair - self.separation <= self.agent_radius:
                 diff = p[:, None, :] - p[None, :, :]
                 gap_ij = d - self.separation
@@ -585,7 +588,7 @@ class CoverageObjective:
         """Barrier terms when every barrier is off: only the smallest UAV distance is
         measured (see :meth:`_inactive_terms`)."""
         n_agents = len(p)
-        return self._inactive_terms(n_agents, _pair_distances(p, jit=self.jit)[1] if n_agents > 1 else math.inf)
+        return self._inactive_terms(n_agents, _pair_distances(p, kernel=self.pair_kernel)[1] if n_agents > 1 else math.inf)
 
     def _inactive_terms(self, n_agents: int, min_pair: float) -> BarrierTerms:
         """Barrier terms with nothing active: one shared instance of read-only zeros per
@@ -845,11 +848,12 @@ class _Controls:
         self._tiny = np.full((n_agents, 2), 1e-300)
         self._ones = np.ones(3)
         self.compiled = _controls_kernel.enabled
+        self._kernel = _controls_kernel.get() if self.compiled else None
 
     def __call__(self, asc: Ascent, bars: BarrierTerms):
         if self.compiled:
             vn, rates = np.empty(asc.grad.shape), np.empty((len(asc.grad), 2))
-            _controls_kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room,
+            self._kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room,
                              self.cap, vn, rates)
             return vn[:, 0], vn[:, 1], rates
         # A few calls on (N, 2) arrays: at the thesis sizes a step is bound by call overhead.
@@ -931,13 +935,13 @@ def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None 
 
 
 def _advance(p: np.ndarray, n: np.ndarray, v: np.ndarray, ndot: np.ndarray, rates: np.ndarray, dt: float, *,
-             jit: bool) -> tuple[np.ndarray, np.ndarray]:
+             kernel: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One flow step: positions ``p + v dt`` (Euler, before the safety projection) and the
     camera axes rotated along ``ndot`` (:func:`_rotate`; ``rates[:, 1] = |ndot|``), as new
-    arrays; ``jit``: one compiled call (:func:`_advance_kernel`)."""
-    if jit:
+    arrays; ``kernel``: the compiled :func:`_advance_kernel`, one call."""
+    if kernel is not None:
         p_new, n_new = np.empty_like(p), np.empty_like(n)
-        _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new)
+        kernel(p, n, v, ndot, rates, dt, p_new, n_new)
         return p_new, n_new
     return p + v * dt, _rotate(n, ndot, dt, rates[:, 1])
 
@@ -993,9 +997,9 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, v
             if surf.any_exact:
                 bad = surf.exact & (surf.d < vehicle.min_clearance) & (surf.d < surf_old.d)
         if check_pairs:
-            d = _pair_distances(out, jit=objective.jit)
+            d = _pair_distances(out, kernel=objective.pair_kernel)
             if d[1] < vehicle.min_separation:
-                d_old = _pair_distances(p, jit=objective.jit)[0] if d_old is None else d_old
+                d_old = _pair_distances(p, kernel=objective.pair_kernel)[0] if d_old is None else d_old
                 worse = ((d[0] < vehicle.min_separation) & (d[0] < d_old)).any(axis=1)
                 bad = worse if bad is None else bad | worse
         if bad is None or not bad.any():
@@ -1009,12 +1013,12 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, v
     return out, surf, d
 
 
-def _pair_distances(p: np.ndarray, *, jit: bool = False) -> tuple[np.ndarray, float]:
+def _pair_distances(p: np.ndarray, *, kernel: Callable | None = None) -> tuple[np.ndarray, float]:
     """``(N, N)`` distances between the rows of ``p: (N, 3)``, inf on the diagonal, and
-    their minimum (``jit``: one compiled call)."""
-    if jit:
+    their minimum (``kernel``: the compiled :func:`_pair_distances_kernel`, one call)."""
+    if kernel is not None:
         out = np.empty((len(p), len(p)))
-        return out, _pair_distances_kernel(p, out)
+        return out, kernel(p, out)
     diff = p[:, None, :] - p[None, :, :]
     diff *= diff
     d = np.sqrt(diff.sum(axis=2))
@@ -1096,6 +1100,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         rec_n.append(n.copy())
 
     plain_controls = _Controls(config, vehicle, n_agents)
+    advance_kernel = _advance_kernel.get() if plain_controls.compiled else None
     bounded = math.isfinite(float(getattr(model, "sensing_radius", math.inf)))
     seek = (_Seek(q, m, float(getattr(model, "standoff", None) or 0.5 * model.sensing_radius), vehicle)
             if config.seek_when_idle and bounded else None)
@@ -1166,7 +1171,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         if k >= n_steps:
             break
         # Flow: Euler in position, exact rotation of the camera axis.
-        p_new, n = _advance(p, n, v, ndot, rates, dt, jit=plain_controls.compiled)
+        p_new, n = _advance(p, n, v, ndot, rates, dt, kernel=advance_kernel)
         p, surf, pair_d = _safe_step(p, p_new, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1

@@ -322,6 +322,7 @@ class OwnerSums:
         self._q_rows, self._m_rows = np.ascontiguousarray(q), np.ascontiguousarray(m)
         self.compiled = _owner_sums_kernel.enabled
         """The compiled kernel computes the sums (numba available and enabled)."""
+        self._kernel = _owner_sums_kernel.get() if self.compiled else None
 
     def _prepare(self, n_agents: int, owner: np.ndarray) -> None:
         """Work arrays of ``n_agents`` and the ownership matrices of ``owner`` (cached on
@@ -350,9 +351,9 @@ class OwnerSums:
         n_agents = len(p)
         self._prepare(n_agents, owner)
         if self.compiled:
-            return _owner_sums_kernel(np.ascontiguousarray(p, dtype=np.float64),
-                                      np.ascontiguousarray(n, dtype=np.float64), self._q_rows, self._m_rows,
-                                      self._owner_idx, *self._params, tangent, np.empty((n_agents, 8)))
+            return self._kernel(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(n, dtype=np.float64),
+                                self._q_rows, self._m_rows, self._owner_idx, *self._params, tangent,
+                                np.empty((n_agents, 8)))
         out = self.numpy_sums(p, n)
         if tangent:
             grad_n = out[:, 4:7]
