@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import warnings
 from typing import Callable
 
 __all__ = ["compiled", "jit_enabled"]
@@ -32,7 +33,17 @@ def jit_enabled() -> bool:
 
 @functools.cache
 def _numba_installed() -> bool:
-    return importlib.util.find_spec("numba") is not None
+    """numba imports (a broken install, e.g. built for another numpy, falls back to numpy
+    with a warning instead of failing the plan)."""
+    if importlib.util.find_spec("numba") is None:
+        return False
+    try:
+        import numba  # noqa: F401
+    except Exception as exc:                     # noqa: BLE001 -- any import failure
+        warnings.warn(f"numba is installed but does not import ({exc}); using the numpy kernels",
+                      RuntimeWarning, stacklevel=2)
+        return False
+    return True
 
 
 class compiled:  # noqa: N801 (used as a decorator)

@@ -1,0 +1,121 @@
+"""The optional compiled kernels (planner._jit): switch, fallback, and that numba computes
+what the same scalar code computes when interpreted."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import coverage
+from planner._jit import jit_enabled
+from planner.perception import footprint6
+
+REPO = Path(__file__).resolve().parents[2]
+needs_numba = pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
+
+
+@pytest.mark.parametrize("value", ["0", "off", "False", " no "])
+def test_planner_jit_switch_turns_the_kernels_off(value, monkeypatch):
+    monkeypatch.setenv("PLANNER_JIT", value)
+    assert not jit_enabled()
+    q = np.random.default_rng(0).normal(size=(5, 3))
+    assert not footprint6.Footprint6().owner_sums(q, q).compiled
+
+
+def test_a_numba_that_does_not_import_falls_back_to_numpy(tmp_path):
+    """A broken numba (here one that raises on import) gives a warning and the numpy path,
+    not a failed plan."""
+    fake = tmp_path / "numba"
+    fake.mkdir()
+    (fake / "__init__.py").write_text("raise ImportError('built for another numpy')\n")
+    script = textwrap.dedent("""
+        import warnings
+        import numpy as np
+        from planner._jit import jit_enabled
+        from planner.perception.footprint6 import Footprint6
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert not jit_enabled()
+        assert any("does not import" in str(w.message) for w in caught), caught
+        q = np.eye(3)
+        sums = Footprint6().owner_sums(q, q)
+        assert not sums.compiled
+        print(sums(np.zeros((2, 3)), np.eye(3)[:2], np.array([0, 1, 1]))[:, 7].tolist())
+    """)
+    env = {"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[1.0, 2.0]"
+
+
+def _random_poses(rng, n_agents):
+    p = rng.normal(size=(n_agents, 3))
+    n = rng.normal(size=(n_agents, 3))
+    return p, n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+@needs_numba
+@pytest.mark.parametrize("gamma", [0.0, 1.0])
+def test_owner_sums_kernel_compiled_equals_interpreted(gamma):
+    rng = np.random.default_rng(1)
+    p, n = _random_poses(rng, 3)
+    q, m = rng.normal(size=(30, 3)), rng.normal(size=(30, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    owner = rng.integers(0, 3, 30)
+    kernel = footprint6._owner_sums_kernel
+    for tangent in (False, True):
+        args = (p, n, q, m, owner, 1.1, 2.1, 1.9, gamma, tangent)
+        np.testing.assert_allclose(kernel(*args, np.empty((3, 8))), kernel.function(*args, np.empty((3, 8))),
+                                   rtol=1e-13, atol=1e-13)
+
+
+@needs_numba
+def test_agent_kernels_compiled_equal_interpreted():
+    rng = np.random.default_rng(2)
+    n_agents = 5
+    grad = rng.normal(size=(n_agents, 2, 3)) * np.array([0.01, 1.0, 50.0, 0.0, 3.0])[:, None, None]
+    perceived = np.array([0, 1, 7, 3, 2])
+    limits = np.tile([1.0, 0.5], (n_agents, 1))
+    room = np.array([np.inf, 0.1, np.inf, 0.01, 2.0])
+    args = (grad, perceived, np.array([1.0, 2.0]), True, limits, room, 12.5)
+    out_c = (np.empty((n_agents, 2, 3)), np.empty((n_agents, 2)))
+    out_i = (np.empty((n_agents, 2, 3)), np.empty((n_agents, 2)))
+    coverage._controls_kernel(*args, *out_c)
+    coverage._controls_kernel.function(*args, *out_i)
+    for a, b in zip(out_c, out_i):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
+    assert np.all(out_c[1][:, 0] <= np.minimum(1.0, room * 12.5) + 1e-15) and np.all(out_c[1][:, 1] <= 0.5 + 1e-15)
+
+    p, n = _random_poses(rng, n_agents)
+    vn, rates = out_c
+    ndot = vn[:, 1] - np.einsum("ij,ij->i", vn[:, 1], n)[:, None] * n
+    rates = rates.copy()
+    rates[:, 1] = np.linalg.norm(ndot, axis=1)
+    rates[0, 1], ndot[0] = 0.0, 0.0                      # an agent whose camera does not turn
+    res_c = (np.empty_like(p), np.empty_like(n))
+    res_i = (np.empty_like(p), np.empty_like(n))
+    coverage._advance_kernel(p, n, vn[:, 0], ndot, rates, 0.02, *res_c)
+    coverage._advance_kernel.function(p, n, vn[:, 0], ndot, rates, 0.02, *res_i)
+    for a, b in zip(res_c, res_i):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(res_c[1], axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(res_c[1][0], n[0], rtol=0, atol=1e-15)   # renormalised only
+
+    d_c, d_i = np.empty((n_agents, n_agents)), np.empty((n_agents, n_agents))
+    assert coverage._pair_distances_kernel(p, d_c) == coverage._pair_distances_kernel.function(p, d_i)
+    np.testing.assert_allclose(d_c, d_i, rtol=1e-15)
+    np.testing.assert_allclose(d_c, coverage._pair_distances(p)[0], rtol=1e-15)
+
+    at_c, at_i = rng.normal(size=p.shape), None
+    at_i = at_c.copy()
+    lb = rng.uniform(0, 2, n_agents)
+    new_c, new_i = np.empty(n_agents), np.empty(n_agents)
+    coverage._lower_bound_kernel(p, at_c, lb, new_c)
+    coverage._lower_bound_kernel.function(p, at_i, lb, new_i)
+    np.testing.assert_allclose(new_c, new_i, rtol=1e-15)
+    np.testing.assert_array_equal(at_c, p)
