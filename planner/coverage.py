@@ -278,6 +278,39 @@ def _lower_bound_kernel(p, at, lb, out):
 
 
 @compiled
+def _landmark_barrier_kernel(p, q, agent, body, reach, lb, rho, smooth, weight, phi, grad, room):
+    """Compiled landmark-body part of :meth:`CoverageObjective.barriers`: for the candidate
+    pairs ``(agent, body)``, add the barrier (:func:`barrier`) of each landmark within
+    ``rho`` to ``phi (N,)``, ``grad (N, 3)`` and the nearest such distance to ``room (N,)``;
+    lower ``reach (N,)`` to the exact nearest distances and raise the bounds ``lb`` to it.
+    Returns the smallest candidate distance and whether some landmark is within ``rho``."""
+    smallest, inside = math.inf, False
+    for k in range(agent.shape[0]):
+        i, j = agent[k], body[k]
+        dx, dy, dz = p[i, 0] - q[j, 0], p[i, 1] - q[j, 1], p[i, 2] - q[j, 2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        smallest = min(smallest, d)
+        reach[i] = min(reach[i], d)
+        if d <= rho:
+            inside = True
+            dc = max(d, 1e-9)
+            inv2 = 1.0 / (dc * dc)
+            value, slope = 1.0 / (rho * rho) - inv2, 2.0 * inv2 / dc
+            if smooth:
+                value += 2.0 * (rho - dc) / rho**3
+                slope -= 2.0 / rho**3
+            phi[i] += weight * value
+            s = weight * slope / max(d, 1e-12)
+            grad[i, 0] += s * dx
+            grad[i, 1] += s * dy
+            grad[i, 2] += s * dz
+            room[i] = min(room[i], d)
+    for i in range(lb.shape[0]):
+        lb[i] = max(lb[i], reach[i])
+    return smallest, inside
+
+
+@compiled
 def _pair_distances_kernel(p, out):
     """Compiled :func:`_pair_distances` into ``out (N, N)``; returns the minimum."""
     smallest = math.inf
@@ -339,6 +372,7 @@ class CoverageObjective:
         self._lower_bound_kernel = _lower_bound_kernel.get() if self.jit else None
         self.pair_kernel = _pair_distances_kernel.get() if self.jit else None
         """The compiled :func:`_pair_distances` (None: numpy)."""
+        self._landmark_barrier_kernel = _landmark_barrier_kernel.get() if self.jit else None
         self.tree = cKDTree(self.q)
         self._qT = np.ascontiguousarray(self.q.T)
         self._mT = np.ascontiguousarray(self.m.T)
@@ -505,7 +539,15 @@ class CoverageObjective:
         if self.landmark_radius is not None:
             rho = self.landmark_radius
             lb = self._lower_bound("landmark", p)
-            if lb.min() <= rho:
+            if lb.min() <= rho and self._landmark_barrier_kernel is not None:
+                agent, body, reach = self._landmark_candidates(p)
+                phi, grad, near = np.zeros(n_agents), np.zeros((n_agents, 3)), np.full(n_agents, np.inf)
+                closest, inside = self._landmark_barrier_kernel(p, self.q, agent, body, reach, lb, rho,
+                                                                self.smooth_barrier, w, phi, grad, near)
+                self.min_landmark_distance = min(self.min_landmark_distance, closest)
+                if inside:
+                    static_phi, static_grad, room, active = phi, grad, near, True
+            elif lb.min() <= rho:
                 agent, body, reach = self._landmark_candidates(p)
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)

@@ -162,11 +162,13 @@ def test_owner_sums_fast_path_matches_the_generic_pair_path():
     assert np.array_equal(a.perceived, b.perceived) and np.array_equal(a.counts, b.counts)
 
 
-def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk():
+@pytest.mark.parametrize("jit", ["0", "1"])
+def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk(jit, monkeypatch):
     """Distance lower bounds and the landmark candidates reused within a motion margin
     give exactly the terms of an objective that has never seen the agents before, for
-    small steps, jumps and back-and-forth moves."""
+    small steps, jumps and back-and-forth moves; the compiled terms equal the numpy ones."""
     rng = np.random.default_rng(3)
+    monkeypatch.setenv("PLANNER_JIT", jit)
     obj, p0, n, owner = _objective_setup(True)
     offset = np.zeros_like(p0)
     engaged = 0
@@ -174,11 +176,16 @@ def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk():
         # A walk around the start (where every barrier is engaged), with some jumps.
         offset = 0.8 * offset + rng.normal(size=p0.shape) * (0.4 if k % 10 == 0 else 0.03)
         p = p0 + offset
+        monkeypatch.setenv("PLANNER_JIT", "0")           # the reference: numpy, no cached bounds
         fresh, _, _, _ = _objective_setup(True)
+        monkeypatch.setenv("PLANNER_JIT", jit)
         a, b = obj.barriers(p), fresh.barriers(p)
         engaged += bool(b.static_phi.any())
         for name in ("static_phi", "static_grad", "pair_grad", "step_room"):
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, err_msg=name)
+            # Summation order differs between the paths: rounding relative to the largest term.
+            scale = float(np.max(np.abs(getattr(b, name)), where=np.isfinite(getattr(b, name)), initial=1.0))
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-14 * scale,
+                                       err_msg=name)
         assert a.pair_phi == pytest.approx(b.pair_phi, rel=1e-12)
         assert a.active or not (b.static_phi.any() or b.pair_phi or np.isfinite(b.step_room).any())
     assert engaged >= 30                               # most steps near a body

@@ -119,3 +119,25 @@ def test_agent_kernels_compiled_equal_interpreted():
     coverage._lower_bound_kernel.function(p, at_i, lb, new_i)
     np.testing.assert_allclose(new_c, new_i, rtol=1e-15)
     np.testing.assert_array_equal(at_c, p)
+
+
+@needs_numba
+@pytest.mark.parametrize("smooth", [True, False])
+def test_landmark_barrier_kernel_compiled_equals_interpreted(smooth):
+    rng = np.random.default_rng(4)
+    p, q = rng.uniform(-1, 1, size=(3, 3)), rng.uniform(-1, 1, size=(40, 3))
+    agent, body = np.repeat(np.arange(3), 40), np.tile(np.arange(40), 3)
+    results = []
+    for kernel in (coverage._landmark_barrier_kernel, coverage._landmark_barrier_kernel.function):
+        reach, lb = np.full(3, 0.9), np.array([0.1, 0.5, -0.2])
+        out = (np.zeros(3), np.zeros((3, 3)), np.full(3, np.inf))
+        flags = kernel(p, q, agent, body, reach, lb, 0.6, smooth, 0.3, *out)
+        results.append((flags, reach, lb, out))
+    (flags_c, reach_c, lb_c, out_c), (flags_i, reach_i, lb_i, out_i) = results
+    assert flags_c == flags_i and flags_c[1]            # some landmark within rho
+    d = np.linalg.norm(p[:, None] - q[None], axis=2)
+    assert flags_c[0] == pytest.approx(d.min(), rel=1e-15)
+    np.testing.assert_allclose(reach_c, np.minimum(0.9, d.min(axis=1)), rtol=1e-15)
+    np.testing.assert_allclose(lb_c, np.maximum([0.1, 0.5, -0.2], reach_c), rtol=1e-15)
+    for a, b in zip(out_c, out_i):
+        np.testing.assert_allclose(a, b, rtol=1e-14)
