@@ -181,56 +181,57 @@ class Footprint6:
 
 
 @compiled
-def _owner_sums_kernel(p, n, q, m, owner, D, alpha, beta, gamma, tangent, out):
-    """Scalar version of :class:`OwnerSums` (compiled by numba): one pass over the
-    landmarks, adding each one's footprint terms to its owner's row of ``out (N, 8)``."""
-    out[:] = 0.0
-    for j in range(q.shape[0]):
-        i = owner[j]
+def _owner_sums_kernel(p, n, q, m, order, starts, D, alpha, beta, gamma, tangent, out):
+    """Scalar version of :class:`OwnerSums` (compiled by numba): agent i's landmarks are
+    ``order[starts[i]:starts[i + 1]]``; their footprint terms are summed in registers and
+    written to row i of ``out (N, 8)``."""
+    for i in range(out.shape[0]):
         ux, uy, uz = n[i, 0], n[i, 1], n[i, 2]
-        # Camera term g(w1, n), w1 = p + D n - q.
-        wx = p[i, 0] + D * ux - q[j, 0]
-        wy = p[i, 1] + D * uy - q[j, 1]
-        wz = p[i, 2] + D * uz - q[j, 2]
-        sq = wx * wx + wy * wy + wz * wz
-        uw = ux * wx + uy * wy + uz * wz
-        r = math.sqrt(sq)
-        k = 2.0 * alpha + beta * (uw / max(r, 1e-300))
-        br = beta * r
-        gx, gy, gz = k * wx + br * ux, k * wy + br * uy, k * wz + br * uz       # dg/dw
-        f = -(alpha * sq + br * uw)
-        fpx, fpy, fpz = -gx, -gy, -gz
-        out[i, 4] -= D * gx + br * wx                                           # -(D dg/dw + dg/du)
-        out[i, 5] -= D * gy + br * wy
-        out[i, 6] -= D * gz + br * wz
-        perceived = sq > 0.0
-        if gamma > 0.0:
-            # Frontal term gamma g(w2, -m), w2 = p - (q + D m).
-            vx, vy, vz = -m[j, 0], -m[j, 1], -m[j, 2]
-            ex = p[i, 0] - (q[j, 0] + D * m[j, 0])
-            ey = p[i, 1] - (q[j, 1] + D * m[j, 1])
-            ez = p[i, 2] - (q[j, 2] + D * m[j, 2])
-            sq2 = ex * ex + ey * ey + ez * ez
-            uw2 = vx * ex + vy * ey + vz * ez
-            r2 = math.sqrt(sq2)
-            k2 = 2.0 * alpha + beta * (uw2 / max(r2, 1e-300))
-            br2 = beta * r2
-            f -= gamma * (alpha * sq2 + br2 * uw2)
-            fpx -= gamma * (k2 * ex + br2 * vx)
-            fpy -= gamma * (k2 * ey + br2 * vy)
-            fpz -= gamma * (k2 * ez + br2 * vz)
-            perceived = perceived or sq2 > 0.0
-        out[i, 0] += f
-        out[i, 1] += fpx
-        out[i, 2] += fpy
-        out[i, 3] += fpz
-        if perceived:
-            out[i, 7] += 1.0
-    if tangent:                                   # (I - n n^T) df/dn
-        for i in range(out.shape[0]):
-            d = out[i, 4] * n[i, 0] + out[i, 5] * n[i, 1] + out[i, 6] * n[i, 2]
-            for c in range(3):
-                out[i, 4 + c] -= d * n[i, c]
+        cx, cy, cz = p[i, 0] + D * ux, p[i, 1] + D * uy, p[i, 2] + D * uz     # focal point
+        f_sum = fpx_sum = fpy_sum = fpz_sum = fnx_sum = fny_sum = fnz_sum = perceived_sum = 0.0
+        for jj in range(starts[i], starts[i + 1]):
+            j = order[jj]
+            # Camera term g(w1, n), w1 = p + D n - q.
+            wx, wy, wz = cx - q[j, 0], cy - q[j, 1], cz - q[j, 2]
+            sq = wx * wx + wy * wy + wz * wz
+            uw = ux * wx + uy * wy + uz * wz
+            r = math.sqrt(sq)
+            k = 2.0 * alpha + beta * (uw / max(r, 1e-300))
+            br = beta * r
+            gx, gy, gz = k * wx + br * ux, k * wy + br * uy, k * wz + br * uz   # dg/dw
+            f = -(alpha * sq + br * uw)
+            fpx, fpy, fpz = -gx, -gy, -gz
+            fnx_sum -= D * gx + br * wx                                         # -(D dg/dw + dg/du)
+            fny_sum -= D * gy + br * wy
+            fnz_sum -= D * gz + br * wz
+            perceived = sq > 0.0
+            if gamma > 0.0:
+                # Frontal term gamma g(w2, -m), w2 = p - (q + D m).
+                vx, vy, vz = -m[j, 0], -m[j, 1], -m[j, 2]
+                ex = p[i, 0] - (q[j, 0] + D * m[j, 0])
+                ey = p[i, 1] - (q[j, 1] + D * m[j, 1])
+                ez = p[i, 2] - (q[j, 2] + D * m[j, 2])
+                sq2 = ex * ex + ey * ey + ez * ez
+                uw2 = vx * ex + vy * ey + vz * ez
+                r2 = math.sqrt(sq2)
+                k2 = 2.0 * alpha + beta * (uw2 / max(r2, 1e-300))
+                br2 = beta * r2
+                f -= gamma * (alpha * sq2 + br2 * uw2)
+                fpx -= gamma * (k2 * ex + br2 * vx)
+                fpy -= gamma * (k2 * ey + br2 * vy)
+                fpz -= gamma * (k2 * ez + br2 * vz)
+                perceived = perceived or sq2 > 0.0
+            f_sum += f
+            fpx_sum += fpx
+            fpy_sum += fpy
+            fpz_sum += fpz
+            if perceived:
+                perceived_sum += 1.0
+        if tangent:                               # (I - n n^T) df/dn
+            d = fnx_sum * ux + fny_sum * uy + fnz_sum * uz
+            fnx_sum, fny_sum, fnz_sum = fnx_sum - d * ux, fny_sum - d * uy, fnz_sum - d * uz
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = f_sum, fpx_sum, fpy_sum, fpz_sum
+        out[i, 4], out[i, 5], out[i, 6], out[i, 7] = fnx_sum, fny_sum, fnz_sum, perceived_sum
     return out
 
 
@@ -342,6 +343,9 @@ class OwnerSums:
             for half in range(h):
                 self._blocks[half * n_agents:(half + 1) * n_agents, half * n_lm:(half + 1) * n_lm] = onehot
             self._owned = onehot.sum(axis=1)
+            # The compiled kernel's view of the partition: landmarks grouped by owner.
+            self._order = np.argsort(self._owner_idx, kind="stable")
+            self._starts = np.searchsorted(self._owner_idx[self._order], np.arange(n_agents + 1))
             self._owner = owner
 
     def __call__(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, *, tangent: bool = False) -> np.ndarray:
@@ -352,7 +356,7 @@ class OwnerSums:
         self._prepare(n_agents, owner)
         if self.compiled:
             return self._kernel(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(n, dtype=np.float64),
-                                self._q_rows, self._m_rows, self._owner_idx, *self._params, tangent,
+                                self._q_rows, self._m_rows, self._order, self._starts, *self._params, tangent,
                                 np.empty((n_agents, 8)))
         out = self.numpy_sums(p, n)
         if tangent:

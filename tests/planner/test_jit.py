@@ -67,9 +67,11 @@ def test_owner_sums_kernel_compiled_equals_interpreted(gamma):
     q, m = rng.normal(size=(30, 3)), rng.normal(size=(30, 3))
     m /= np.linalg.norm(m, axis=1, keepdims=True)
     owner = rng.integers(0, 3, 30)
+    order = np.argsort(owner, kind="stable")
+    starts = np.searchsorted(owner[order], np.arange(4))
     kernel = footprint6._owner_sums_kernel
     for tangent in (False, True):
-        args = (p, n, q, m, owner, 1.1, 2.1, 1.9, gamma, tangent)
+        args = (p, n, q, m, order, starts, 1.1, 2.1, 1.9, gamma, tangent)
         np.testing.assert_allclose(kernel(*args, np.empty((3, 8))), kernel.function(*args, np.empty((3, 8))),
                                    rtol=1e-13, atol=1e-13)
 
