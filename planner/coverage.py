@@ -385,6 +385,7 @@ class CoverageObjective:
         self._counts_key = None
         self._constants: dict[tuple, np.ndarray] = {}
         self._no_barrier_terms: dict[int, BarrierTerms] = {}
+        self._far_from_surface: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._lm_candidates: tuple | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
@@ -510,8 +511,11 @@ class CoverageObjective:
         lb = self._lower_bound("surface", p)
         zone = self.clearance + self.surface_radius
         if lb.min() > zone:
-            nan = self._read_only("nan3", len(p), (len(p), 3), np.nan)
-            return SurfaceDistances(lb, nan, nan, self._read_only("false", len(p), (len(p),), False), False)
+            far = self._far_from_surface.get(len(p))
+            if far is None:
+                far = self._far_from_surface[len(p)] = (self._read_only("nan3", len(p), (len(p), 3), np.nan),
+                                                        self._read_only("false", len(p), (len(p),), False))
+            return SurfaceDistances(lb, far[0], far[0], far[1], False)
         exact = lb <= zone
         d = lb.copy()
         closest = np.full((len(p), 3), np.nan)
@@ -539,7 +543,8 @@ class CoverageObjective:
         if self.landmark_radius is not None:
             rho = self.landmark_radius
             lb = self._lower_bound("landmark", p)
-            if lb.min() <= rho and self._landmark_barrier_kernel is not None:
+            near = lb.min() <= rho
+            if near and self._landmark_barrier_kernel is not None:
                 agent, body, reach = self._landmark_candidates(p)
                 phi, grad, near = np.zeros(n_agents), np.zeros((n_agents, 3)), np.full(n_agents, np.inf)
                 closest, inside = self._landmark_barrier_kernel(p, self.q, agent, body, reach, lb, rho,
@@ -547,7 +552,7 @@ class CoverageObjective:
                 self.min_landmark_distance = min(self.min_landmark_distance, closest)
                 if inside:
                     static_phi, static_grad, room, active = phi, grad, near, True
-            elif lb.min() <= rho:
+            elif near:
                 agent, body, reach = self._landmark_candidates(p)
                 diff = p[agent] - self.q[body]
                 d = _rownorm(diff)
