@@ -1010,6 +1010,27 @@ def _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new):
             p_new[i, c] = p[i, c] + v[i, c] * dt
 
 
+def _gradients_within(asc: Ascent, tol: np.ndarray, *, kernel: Callable | None = None) -> bool:
+    """Both gradients of every agent, per perceived landmark, within ``tol = [position,
+    orientation]`` (def. 6.1 a-b; ``kernel``: the compiled :func:`_gradients_within_kernel`)."""
+    if kernel is not None:
+        return kernel(asc.grad, asc.perceived, tol[0], tol[1])
+    per_landmark = np.sqrt((asc.grad * asc.grad).sum(axis=2)) / np.maximum(asc.perceived, 1)[:, None]
+    return bool((per_landmark <= tol).all())
+
+
+@compiled
+def _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
+    """Compiled :func:`_gradients_within`."""
+    for i in range(grad.shape[0]):
+        divisor = max(perceived[i], 1)
+        for part in range(2):
+            gx, gy, gz = grad[i, part, 0], grad[i, part, 1], grad[i, part, 2]
+            if math.sqrt(gx * gx + gy * gy + gz * gz) / divisor > (tol_position if part == 0 else tol_orientation):
+                return False
+    return True
+
+
 def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
     a = np.asarray(rotations_or_dirs, dtype=np.float64)
     if a.shape == (n_agents, 3, 3):
@@ -1148,6 +1169,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
 
     plain_controls = _Controls(config, vehicle, n_agents)
     advance_kernel = _advance_kernel.get() if plain_controls.compiled else None
+    gradients_kernel = _gradients_within_kernel.get() if plain_controls.compiled else None
     bounded = math.isfinite(float(getattr(model, "sensing_radius", math.inf)))
     seek = (_Seek(q, m, float(getattr(model, "standoff", None) or 0.5 * model.sensing_radius), vehicle)
             if config.seek_when_idle and bounded else None)
@@ -1196,8 +1218,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
         step_after[k] = asc.gamma
         if k % record_every == 0:
             record()
-            per_landmark = np.sqrt((asc.grad * asc.grad).sum(axis=2)) / np.maximum(asc.perceived, 1)[:, None]
-            grads_ok = bool((per_landmark <= tol_grads).all())
+            grads_ok = _gradients_within(asc, tol_grads, kernel=gradients_kernel)
             # The partition test needs the full perception: only when the gradients pass,
             # and once passed again only at progress ticks (a handover since resets it).
             grads_ok = grads_ok and not idle.any()    # an agent still seeking is not at rest

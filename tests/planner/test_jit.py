@@ -143,3 +143,20 @@ def test_landmark_barrier_kernel_compiled_equals_interpreted(smooth):
     np.testing.assert_allclose(lb_c, np.maximum([0.1, 0.5, -0.2], reach_c), rtol=1e-15)
     for a, b in zip(out_c, out_i):
         np.testing.assert_allclose(a, b, rtol=1e-14)
+
+
+@needs_numba
+def test_gradient_test_kernel_equals_numpy():
+    rng = np.random.default_rng(5)
+    tol = np.array([1e-3, 2e-3])
+    outcomes = set()
+    for trial in range(200):
+        grad = rng.normal(size=(3, 2, 3)) * 10.0 ** rng.uniform(-6, -1)
+        perceived = rng.integers(0, 4, 3)
+        asc = coverage.Ascent(gamma_i=np.zeros(3), coverage_i=np.zeros(3), gamma=0.0, grad=grad,
+                              counts=perceived, perceived=perceived)
+        expected = coverage._gradients_within(asc, tol)
+        outcomes.add(expected)
+        assert coverage._gradients_within(asc, tol, kernel=coverage._gradients_within_kernel.get()) == expected
+        assert coverage._gradients_within_kernel.function(grad, perceived, *tol) == expected
+    assert outcomes == {True, False}
