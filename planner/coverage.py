@@ -546,12 +546,12 @@ class CoverageObjective:
             near = lb.min() <= rho
             if near and self._landmark_barrier_kernel is not None:
                 agent, body, reach = self._landmark_candidates(p)
-                phi, grad, near = np.zeros(n_agents), np.zeros((n_agents, 3)), np.full(n_agents, np.inf)
+                phi, grad, nearest = np.zeros(n_agents), np.zeros((n_agents, 3)), np.full(n_agents, np.inf)
                 closest, inside = self._landmark_barrier_kernel(p, self.q, agent, body, reach, lb, rho,
-                                                                self.smooth_barrier, w, phi, grad, near)
+                                                                self.smooth_barrier, w, phi, grad, nearest)
                 self.min_landmark_distance = min(self.min_landmark_distance, closest)
                 if inside:
-                    static_phi, static_grad, room, active = phi, grad, near, True
+                    static_phi, static_grad, room, active = phi, grad, nearest, True
             elif near:
                 agent, body, reach = self._landmark_candidates(p)
                 diff = p[agent] - self.q[body]
@@ -635,7 +635,8 @@ class CoverageObjective:
         """Barrier terms when every barrier is off: only the smallest UAV distance is
         measured (see :meth:`_inactive_terms`)."""
         n_agents = len(p)
-        return self._inactive_terms(n_agents, _pair_distances(p, kernel=self.pair_kernel)[1] if n_agents > 1 else math.inf)
+        min_pair = _pair_distances(p, kernel=self.pair_kernel)[1] if n_agents > 1 else math.inf
+        return self._inactive_terms(n_agents, min_pair)
 
     def _inactive_terms(self, n_agents: int, min_pair: float) -> BarrierTerms:
         """Barrier terms with nothing active: one shared instance of read-only zeros per
@@ -900,8 +901,8 @@ class _Controls:
     def __call__(self, asc: Ascent, bars: BarrierTerms):
         if self.compiled:
             vn, rates = np.empty(asc.grad.shape), np.empty((len(asc.grad), 2))
-            self._kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room,
-                             self.cap, vn, rates)
+            self._kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room, self.cap,
+                         vn, rates)
             return vn[:, 0], vn[:, 1], rates
         # A few calls on (N, 2) arrays: at the thesis sizes a step is bound by call overhead.
         gains = self.gains / np.maximum(asc.perceived, 1)[:, None] if self.normalise else self.gains
@@ -1051,8 +1052,9 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, v
     barrier turns it away at the next step; an agent that starts inside a zone may still
     leave it). Only the active barriers are enforced. ``surf_old`` is
     ``objective.surface_distance(p)`` (None without surface). Returns the positions, the
-    ``surface_distance`` answer and the UAV distances (:func:`_pair_distances`, None when
-    separation is not enforced) at them. ``p_new`` may be edited in place."""
+    ``surface_distance`` answer and the UAV distances with their minimum
+    (:func:`_pair_distances`, None when separation is not enforced) at them. ``p_new`` may
+    be edited in place."""
     check_pairs = objective.agent_radius is not None and len(p) > 1 and vehicle.min_separation > 0
     if objective.surface is None and not check_pairs:
         return p_new, None, None

@@ -279,6 +279,15 @@ class OwnerSums:
         self.halves = 2 if g > 0 else 1
         h, n_lm = self.halves, len(q)
         self.n_landmarks = n_lm
+        self._n_agents = -1
+        self._owner = None
+        self.compiled = _owner_sums_kernel.enabled
+        """The compiled kernel computes the sums (numba available and enabled)."""
+        if self.compiled:                                  # no numpy work blocks needed
+            self._kernel = _owner_sums_kernel.get()
+            self._params = (float(D), float(a), float(b), float(g))
+            self._q_rows, self._m_rows = np.ascontiguousarray(q), np.ascontiguousarray(m)
+            return
         H = np.zeros((self._ROWS, h, n_lm))
         flat = H.reshape(self._ROWS, h * n_lm)             # both halves side by side: (rows, h M)
         offset = np.zeros((6, h, n_lm))                    # added after the gather
@@ -317,13 +326,6 @@ class OwnerSums:
                 for row, kp in ((3 + k, -2 * g * a), (11 + k, -g * b), (17 + k, -g * b)):
                     add(row, 1, 1 + k, kp)
         self._L = L
-        self._n_agents = -1
-        self._owner = None
-        self._params = (float(D), float(a), float(b), float(g))
-        self._q_rows, self._m_rows = np.ascontiguousarray(q), np.ascontiguousarray(m)
-        self.compiled = _owner_sums_kernel.enabled
-        """The compiled kernel computes the sums (numba available and enabled)."""
-        self._kernel = _owner_sums_kernel.get() if self.compiled else None
 
     def _prepare(self, n_agents: int, owner: np.ndarray) -> None:
         """Work arrays of ``n_agents`` and the ownership matrices of ``owner`` (cached on
@@ -331,21 +333,23 @@ class OwnerSums:
         h, n_lm = self.halves, self.n_landmarks
         if n_agents != self._n_agents:
             self._n_agents = n_agents
-            self._poses = np.zeros((6, h * n_agents))     # [n; p + D n] per agent, [0; p] (frontal)
-            self._blocks = np.zeros((h * n_agents, h * n_lm))
+            if not self.compiled:
+                self._poses = np.zeros((6, h * n_agents))  # [n; p + D n] per agent, [0; p] (frontal)
+                self._blocks = np.zeros((h * n_agents, h * n_lm))
             self._owner = None
         if owner is not self._owner:
             if np.shape(owner) != (n_lm,) or (n_lm and (np.min(owner) < 0 or np.max(owner) >= n_agents)):
                 raise ValueError(f"owner: expected ({n_lm},) agent indices in [0, {n_agents}), "
                                  f"got shape {np.shape(owner)}")
-            self._owner_idx = np.ascontiguousarray(owner, dtype=np.int64)
-            onehot = self._onehot = (self._owner_idx[None, :] == np.arange(n_agents)[:, None]).astype(np.float64)
-            for half in range(h):
-                self._blocks[half * n_agents:(half + 1) * n_agents, half * n_lm:(half + 1) * n_lm] = onehot
-            self._owned = onehot.sum(axis=1)
-            # The compiled kernel's view of the partition: landmarks grouped by owner.
-            self._order = np.argsort(self._owner_idx, kind="stable")
-            self._starts = np.searchsorted(self._owner_idx[self._order], np.arange(n_agents + 1))
+            owner_idx = np.asarray(owner, dtype=np.int64)
+            if self.compiled:                              # the kernel's view: landmarks grouped by owner
+                self._order = np.argsort(owner_idx, kind="stable")
+                self._starts = np.searchsorted(owner_idx[self._order], np.arange(n_agents + 1))
+            else:
+                onehot = self._onehot = (owner_idx[None, :] == np.arange(n_agents)[:, None]).astype(np.float64)
+                for half in range(h):
+                    self._blocks[half * n_agents:(half + 1) * n_agents, half * n_lm:(half + 1) * n_lm] = onehot
+                self._owned = onehot.sum(axis=1)
             self._owner = owner
 
     def __call__(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, *, tangent: bool = False) -> np.ndarray:
@@ -358,13 +362,13 @@ class OwnerSums:
             return self._kernel(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(n, dtype=np.float64),
                                 self._q_rows, self._m_rows, self._order, self._starts, *self._params, tangent,
                                 np.empty((n_agents, 8)))
-        out = self.numpy_sums(p, n)
+        out = self._numpy_sums(p, n)
         if tangent:
             grad_n = out[:, 4:7]
             grad_n -= (grad_n * n).sum(axis=1)[:, None] * n
         return out
 
-    def numpy_sums(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    def _numpy_sums(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """The numpy path of :meth:`__call__` for the partition of the last call."""
         n_agents, onehot = len(p), self._onehot
         poses = self._poses
