@@ -1,16 +1,19 @@
 """Optional compiled kernels.
 
-A few inner loops (the coverage controller's per-owner footprint sums and its agent-level
-control step) are bound by numpy's per-call overhead at the thesis sizes: a step is ~50
-numpy calls on arrays of a few hundred elements. Their scalar versions, compiled with
-numba, do the same arithmetic in one call. numba is optional: without it, or with the
-environment variable ``PLANNER_JIT=0``, every caller uses its numpy implementation, which
-stays the reference the compiled kernels are tested against.
+The coverage controller's inner loops (per-owner footprint sums, controls, flow step,
+distance bounds, landmark barrier terms, Voronoi gradient test) are bound by numpy's
+per-call overhead at the thesis sizes: a numpy step is ~50 calls on arrays of a few
+hundred elements (70-125 us), against 26-48 us for the compiled step. Their scalar
+versions, compiled with numba, do the same arithmetic in one call each. numba is
+optional: without it, or with the environment variable ``PLANNER_JIT=0``, every caller
+uses its numpy implementation, which stays the reference the compiled kernels are
+tested against (``tests/planner/test_jit.py``, ``tests/planner/test_coverage.py``).
 
 ``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
-call imports numba and compiles it (cached on disk next to the module, so later processes
-load it in milliseconds). ``kernel.enabled`` tells whether calling it is worth it, and
-``kernel.get()`` returns the compiled dispatcher itself for hot loops.
+call imports numba (~0.3 s) and compiles it, cached on disk next to the module
+(``__pycache__``), so later processes only load it. ``kernel.enabled`` tells whether
+calling it is worth it, and ``kernel.get()`` returns the compiled dispatcher itself for
+hot loops.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ class compiled:  # noqa: N801 (used as a decorator)
 
     @property
     def enabled(self) -> bool:
+        """:func:`jit_enabled` (read when a caller is built, so the switch applies per run)."""
         return jit_enabled()
 
     def get(self) -> Callable:
