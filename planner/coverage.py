@@ -385,7 +385,6 @@ class CoverageObjective:
         self._counts_key = None
         self._constants: dict[tuple, np.ndarray] = {}
         self._no_barrier_terms: dict[int, BarrierTerms] = {}
-        self._far_from_surface: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._lm_candidates: tuple | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
@@ -511,11 +510,8 @@ class CoverageObjective:
         lb = self._lower_bound("surface", p)
         zone = self.clearance + self.surface_radius
         if lb.min() > zone:
-            far = self._far_from_surface.get(len(p))
-            if far is None:
-                far = self._far_from_surface[len(p)] = (self._read_only("nan3", len(p), (len(p), 3), np.nan),
-                                                        self._read_only("false", len(p), (len(p),), False))
-            return SurfaceDistances(lb, far[0], far[0], far[1], False)
+            nan = self._read_only("nan3", len(p), (len(p), 3), np.nan)
+            return SurfaceDistances(lb, nan, nan, self._read_only("false", len(p), (len(p),), False), False)
         exact = lb <= zone
         d = lb.copy()
         closest = np.full((len(p), 3), np.nan)

@@ -113,7 +113,7 @@ def test_agent_kernels_compiled_equal_interpreted():
     np.testing.assert_allclose(d_c, d_i, rtol=1e-15)
     np.testing.assert_allclose(d_c, coverage._pair_distances(p)[0], rtol=1e-15)
 
-    at_c, at_i = rng.normal(size=p.shape), None
+    at_c = rng.normal(size=p.shape)
     at_i = at_c.copy()
     lb = rng.uniform(0, 2, n_agents)
     new_c, new_i = np.empty(n_agents), np.empty(n_agents)
