@@ -12,4 +12,4 @@ test: setup
 	.venv/bin/python -m pytest -q
 
 bench: setup
-	for b in bench/*.py; do .venv/bin/python $$b || exit 1; done
+	for b in bench/*.py; do .venv/bin/python -m bench.$$(basename $$b .py) || exit 1; done

@@ -54,7 +54,7 @@ services:
     <<: *app
     # The viewer is a client of the API over HTTP (it follows /api/plans/{id}/events).
     command: ["/opt/inspection-planner/.venv/bin/python", "-c",
-              "import time; from app.viewer import start_viewer; start_viewer(api_url='http://api:8000', host='0.0.0.0', port=8080, structure_dirs=['/data/structures']); time.sleep(10**9)"]
+              "import time; from app.viewer.app import start_viewer; start_viewer(api_url='http://api:8000', host='0.0.0.0', port=8080, structure_dirs=['/data/structures']); time.sleep(10**9)"]
     depends_on:
       - api
     ports:

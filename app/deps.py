@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Path, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from app.jobs import JobStore
+from app.jobs.store import JobStore
 from app.models import ErrorResponse
 from app.settings import Settings
 

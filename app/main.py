@@ -17,7 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.jobs import JobStore, WorkerPool
+from app.jobs.store import JobStore, WorkerPool
 from app.limits import BodySizeLimit
 from app.routers import compares, exports, health, missions, plans, structures
 from app.settings import Settings
@@ -43,7 +43,7 @@ API token (`INSPECTION_PLANNER_API_TOKEN`), every route except `/api/health` nee
 
 
 def _start_viewer(settings: Settings, store: JobStore | None = None):
-    """Viewer hook: start the live 3D viewer (:mod:`app.viewer`) beside the API.
+    """Viewer hook: start the live 3D viewer (:mod:`app.viewer.app`) beside the API.
 
     The viewer runs in this process on ``settings.viewer_port`` and follows the same events
     the API streams, over HTTP (``GET /api/plans/{id}/events``), so it shows exactly what
@@ -54,7 +54,7 @@ def _start_viewer(settings: Settings, store: JobStore | None = None):
     if not settings.viewer:
         return None
     try:
-        from app.viewer import start_viewer
+        from app.viewer.app import start_viewer
     except ImportError as exc:
         log.warning("live viewer not available: %s", exc)
         return None
@@ -143,9 +143,9 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
 
 
 def _worker_pool(settings: Settings, store: JobStore):
-    """Task engine selection: embedded worker processes, or RQ workers (app/taskqueue.py)."""
+    """Task engine selection: embedded worker processes, or RQ workers (app/jobs/rq_engine.py)."""
     if settings.task_engine == "rq":
-        from app.taskqueue import RqDispatcher
+        from app.jobs.rq_engine import RqDispatcher
 
         return RqDispatcher(settings, store)
     return WorkerPool(settings, store)

@@ -222,7 +222,7 @@ class StructureInfo(BaseModel):
     sha256: str | None = None
     created_at: datetime | None = None
     report: dict[str, Any] | None = Field(
-        None, description="planner.structure report: kind, counts, bounds, surface area, watertight, warnings.")
+        None, description="planner.geometry.structure report: kind, counts, bounds, surface area, watertight, warnings.")
 
     @classmethod
     def from_meta(cls, meta: dict) -> "StructureInfo":

@@ -23,14 +23,14 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.jobs import _dumps  # the job store's strict-JSON encoder
+from app.jobs.store import _dumps  # the job store's strict-JSON encoder
 
 __all__ = ["ParseOutcome", "parse_structure", "describe_exit", "vm_bytes"]
 
 
 @dataclass
 class ParseOutcome:
-    """Result of parsing one file: ``report`` (planner.structure report) or ``error``."""
+    """Result of parsing one file: ``report`` (planner.geometry.structure report) or ``error``."""
 
     ok: bool
     report: dict | None = None
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     out = Path(args.out)
     try:
-        from planner.structure import StructureError, load_structure
+        from planner.geometry.structure import StructureError, load_structure
     except ImportError as exc:
         _write(out, {"ok": False, "error": f"structure parsing is not available: {exc}"})
         return 0

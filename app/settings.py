@@ -16,7 +16,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 __all__ = ["Settings", "DEFAULT_EXTENSIONS"]
 
 DEFAULT_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".pcd", ".xyz", ".pts", ".las", ".laz")
-"""Structure file types accepted for upload (what planner.structure can read)."""
+"""Structure file types accepted for upload (what planner.geometry.structure can read)."""
 
 
 class Settings(BaseSettings):
@@ -79,7 +79,7 @@ class Settings(BaseSettings):
     poll_interval_s: float = Field(0.1, gt=0)
     """How often idle workers look for queued jobs and event streams look for new events."""
 
-    # -- distributed task engine (app/taskqueue.py); the default needs no Redis.
+    # -- distributed task engine (app/jobs/rq_engine.py); the default needs no Redis.
     task_engine: Literal["embedded", "rq"] = "embedded"
     """Who runs plan jobs: ``embedded`` worker processes of the API (default) or ``rq``
     workers on any host sharing ``redis_url`` (``rq worker --url URL inspection-plans``)."""

@@ -1,6 +1,6 @@
 """REST API figures on loopback with the default settings (one planning worker).
 
-    .venv/bin/python bench/api.py [--submissions 100] [--polls 300] [--plans 20]
+    .venv/bin/python -m bench.api [--submissions 100] [--polls 300] [--plans 20]
 
 Starts the real app under uvicorn in a temporary data folder and prints:
 - p50/p95 latency of plan submission (``POST /api/plans``, queued, not yet planned);
@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.support.live_server import LiveServer, sinusoid_mesh_bytes, small_scenario, upload  # noqa: E402
 

@@ -6,7 +6,7 @@ condition is used for both rules. t_c is the first cloud access at which every g
 within 1 % of 2 pi / N. Prints the mean convergence time and the mean number of accesses
 before convergence per rule next to the seed's figures (A: 6.32 s, 316; B: 14.98 s, 103).
 
-    .venv/bin/python bench/circumnavigation_rules.py [--ics 100] [--seed 0]
+    .venv/bin/python -m bench.circumnavigation_rules [--ics 100] [--seed 0]
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 import numpy as np
 from scipy import stats
 
-from planner.circumnavigation import CircumnavigationConfig, random_circle_starts, simulate
+from planner.planners.circumnavigation import CircumnavigationConfig, random_circle_starts, simulate
 
 SEED = {"A": (6.32, 316), "B": (14.98, 103)}
 

@@ -1,12 +1,12 @@
 """Speed of the chapter 6 coverage planner: wall time per simulated second, and speed-up
 over the per-landmark loop reference (:mod:`bench.coverage_reference`).
 
-Run: ``.venv/bin/python bench/coverage.py [--scenarios planar cylinder] [--reference-s 2]
+Run: ``.venv/bin/python -m bench.coverage [--scenarios planar cylinder] [--reference-s 2]
 [--repeats 3]``
 
 For each thesis scenario (``assets/scenarios/thesis_ch6_<name>.json``):
 
-1. the planner (:func:`planner.coverage.simulate`) over the scenario's whole horizon,
+1. the planner (:func:`planner.planners.coverage.simulate`) over the scenario's whole horizon,
    without stopping at convergence: wall time per simulated second, for both of its paths
    -- with the compiled kernels (numba, :mod:`planner._jit`) and the pure numpy path
    (``PLANNER_JIT=0``). The kernels are loaded (or compiled) by a short warm-up run first;
@@ -45,17 +45,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
-# Run as a script, this file's folder comes first on sys.path, where it would shadow the
-# coverage.py package that numba imports when installed.
-if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    sys.path.pop(0)
-sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from bench.coverage_reference import simulate_reference  # noqa: E402
+from tests.reference.coverage_reference import simulate_reference  # noqa: E402
 from planner._jit import jit_enabled  # noqa: E402
-from planner.coverage import CoverageConfig, make_model, simulate  # noqa: E402
+from planner.planners.coverage import CoverageConfig, make_model, simulate  # noqa: E402
 from planner.plan import build_problem  # noqa: E402
 from planner.scenario import config_from_dict, config_to_dict, load_scenario  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Asynchronous (one OS process per UAV, Redis repository) vs in-process chapter 7 run.
 
-Run: ``.venv/bin/python bench/distributed.py [SCENARIO.json] [--speedups 10 15 20 30]
+Run: ``.venv/bin/python -m bench.distributed [SCENARIO.json] [--speedups 10 15 20 30]
 [--delays 0 0.5 1 1.5] [--redis redis://HOST:PORT/N]``
 
 Default scenario: assets/scenarios/thesis_ch7_sinusoid.json (seed sec. 7.6). Without
@@ -28,10 +28,9 @@ import uuid
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from planner.agent import load_problem, open_mission  # noqa: E402
-from planner.observer import MissionObserver  # noqa: E402
+from planner.distributed.agent import load_problem, open_mission  # noqa: E402
+from planner.distributed.observer import MissionObserver  # noqa: E402
 from planner.plan import run_plan  # noqa: E402
 from planner.scenario import load_scenario  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Wall-clock figures of the chapter 7 inspection planner.
 
-Run: ``.venv/bin/python bench/inspection.py [--quick] [--skip-turbine] [--skip-scaling]``
+Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling]``
 
 Prints
 
@@ -13,8 +13,8 @@ Prints
    with occlusion, agents placed at the standoff around the tower and blades; each cell
    runs a FIXED number of steps (``--steps``, default 25) after a warm-up step, so every
    cell is bounded in time; reported as ms per simulated step and pairs evaluated per step;
-4. the speed-up of :class:`planner.inspection.InspectionTeam` over the straightforward
-   per-agent, per-landmark loop of ``bench/inspection_reference.py`` on the same problem
+4. the speed-up of :class:`planner.planners.inspection.InspectionTeam` over the straightforward
+   per-agent, per-landmark loop of ``tests/reference/inspection_reference.py`` on the same problem
    (ellipsoid model, no structure), a fixed number of steps (target >= 50x).
 
 The machine is shared: every section prints ``os.getloadavg()``, and the end-to-end runs
@@ -40,14 +40,13 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from planner.inspection import InspectionConfig, InspectionTeam  # noqa: E402
+from planner.planners.inspection import InspectionConfig, InspectionTeam  # noqa: E402
 from planner.perception import make_perception  # noqa: E402
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig  # noqa: E402
 from planner.plan import run_plan  # noqa: E402
 from planner.scenario import VehicleLimits, load_scenario  # noqa: E402
-from planner.structure import load_structure  # noqa: E402
+from planner.geometry.structure import load_structure  # noqa: E402
 
 SCENARIOS = ROOT / "assets" / "scenarios"
 
@@ -57,10 +56,9 @@ def load() -> str:
 
 
 def _reference_module():
-    spec = importlib.util.spec_from_file_location("inspection_reference", ROOT / "bench" / "inspection_reference.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from tests.reference import inspection_reference
+
+    return inspection_reference
 
 
 # ------------------------------------------------------------------------------ 1. thesis

@@ -1,7 +1,7 @@
 """Benchmark: load the demo wind turbine and sample 10 k and 100 k oriented landmarks, from
 the mesh and from a scan-like point cloud of it. Prints a table (best of ``--repeat``).
 
-    .venv/bin/python bench/landmarks.py [--repeat 3] [--counts 10000 100000] [--no-cloud]
+    .venv/bin/python -m bench.landmarks [--repeat 3] [--counts 10000 100000] [--no-cloud]
 
 Timings on a shared machine are inflated by other load; the load average is printed.
 """
@@ -17,11 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.assets import find_structure  # noqa: E402
 from planner.landmarks import sample_landmarks, save_landmarks  # noqa: E402
-from planner.structure import load_structure  # noqa: E402
+from planner.geometry.structure import load_structure  # noqa: E402
 
 
 def best_of(repeat: int, fn):

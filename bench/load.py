@@ -1,6 +1,6 @@
 """Load test on loopback: concurrent clients uploading, submitting, polling and streaming.
 
-    .venv/bin/python bench/load.py [--clients 20] [--duration 60] [--url URL]
+    .venv/bin/python -m bench.load [--clients 20] [--duration 60] [--url URL]
 
 Without ``--url`` it starts the real app under uvicorn (default settings: one worker) in a
 temporary data folder. Each client loops until the deadline over: upload a small
@@ -29,7 +29,6 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.support.live_server import LiveServer, read_sse, small_scenario  # noqa: E402
 

@@ -1,6 +1,6 @@
 """Throughput of the perception models: (agent, landmark) pairs per second of ``evaluate``.
 
-Run: ``.venv/bin/python bench/perception.py [--landmarks 20000] [--agents 4 16]``
+Run: ``.venv/bin/python -m bench.perception [--landmarks 20000] [--agents 4 16]``
 
 The scene is a tower (cylinder, radius 5 m, height 40 m) with landmarks sampled evenly on
 its surface and agents on a ring at each model's standoff, looking at the tower. Two
@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from planner.geometry import SurfaceQuery  # noqa: E402
+from planner.geometry.surface import SurfaceQuery  # noqa: E402
 from planner.perception import make_perception  # noqa: E402
 
 

@@ -1,6 +1,6 @@
 """Update rate of the live viewer at 20,000 landmarks, and what it costs the planner.
 
-Run: ``.venv/bin/python bench/viewer.py [--landmarks 20000] [--seconds 10] [--skip-planner]``
+Run: ``.venv/bin/python -m bench.viewer [--landmarks 20000] [--seconds 10] [--skip-planner]``
 
 Two measurements, each with a real headless Chromium (Debian's ``/usr/bin/chromium``)
 connected to the viewer, counting the websocket messages that reach it:
@@ -34,7 +34,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -58,7 +57,7 @@ class BrowserTab:
         self._json = json
         fd, self.path = tempfile.mkstemp(suffix=".json", prefix="bench-tab-")
         os.close(fd)
-        self.proc = subprocess.Popen([sys.executable, __file__, "--tab", url, str(colour_bytes), self.path])
+        self.proc = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--tab", url, str(colour_bytes), self.path])
         deadline = time.monotonic() + 60
         while self.counts() == (0, 0, 0) and time.monotonic() < deadline:
             time.sleep(0.2)  # connected once the first messages arrived
@@ -124,7 +123,7 @@ class StubApiProcess:
 
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.proc = subprocess.Popen([sys.executable, __file__, "--stub", str(self.port), str(event_dt), str(steps)])
+        self.proc = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--stub", str(self.port), str(event_dt), str(steps)])
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
@@ -155,8 +154,8 @@ def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
 
     import numpy as np
 
-    from app.viewer import InspectionViewer, SceneProblem
-    from app.viewer_state import PlanState
+    from app.viewer.app import InspectionViewer, SceneProblem
+    from app.viewer.state import PlanState
     from tests.browser.stub_api import cylinder_problem, synthetic_events
 
     v, f, q, m, starts = cylinder_problem(n_landmarks, 4)
@@ -190,7 +189,7 @@ def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
 
 
 def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, render_hz: float) -> None:
-    from app.viewer import InspectionViewer
+    from app.viewer.app import InspectionViewer
     from tests.browser.stub_api import stub_problem_provider
 
     steps = int(seconds * event_hz) + 20
@@ -252,7 +251,7 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
                  api_intervals: tuple[str, str] | None = None) -> dict:
     import httpx
 
-    from app.viewer import InspectionViewer
+    from app.viewer.app import InspectionViewer
     from tests.support.live_server import LiveServer, wait_state
 
     data_dir.mkdir(parents=True, exist_ok=True)

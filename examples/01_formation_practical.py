@@ -7,7 +7,7 @@ with a fixed seed. Run: ``python examples/01_formation_practical.py --out figure
 """
 
 from _figures import formation_example, out_dir
-from planner.formation import FormationConfig
+from planner.planners.formation import FormationConfig
 
 
 def main() -> None:

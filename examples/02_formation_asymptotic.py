@@ -7,7 +7,7 @@ with a fixed seed. Run: ``python examples/02_formation_asymptotic.py --out figur
 """
 
 from _figures import formation_example, out_dir
-from planner.formation import FormationConfig
+from planner.planners.formation import FormationConfig
 
 
 def main() -> None:

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from _figures import load_note, out_dir, pinning_figures
-from planner.pinning import SEED_TABLE_3_1, PinningConfig, simulate_pinning
+from planner.planners.pinning import SEED_TABLE_3_1, PinningConfig, simulate_pinning
 
 
 def main() -> None:

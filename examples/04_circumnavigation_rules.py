@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from _figures import access_raster, gaps_figure, load_note, out_dir, trajectories_figure
-from planner.circumnavigation import (CircumnavigationConfig, gap_target, random_circle_starts,
+from planner.planners.circumnavigation import (CircumnavigationConfig, gap_target, random_circle_starts,
                                       ring_gaps, simulate)
 
 ROS_STARTS = np.array([[1.0, 0.0], [2.0, 3.0], [-2.0, -2.0], [-1.0, -2.0], [2.0, 2.0]])

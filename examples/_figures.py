@@ -33,7 +33,7 @@ def formation_example(cfg, out: Path, name: str, title: str) -> None:
     Theorem 4.1 and write ``out/name``."""
     import time
 
-    from planner.formation import practical_radius, seed_graph, simulate_formation
+    from planner.planners.formation import practical_radius, seed_graph, simulate_formation
 
     rng = np.random.default_rng(0)
     p0, v0 = rng.uniform(-5, 5, (4, 2)), rng.uniform(-1, 1, (4, 2))

@@ -7,7 +7,7 @@ hundred elements (70-125 us), against 26-48 us for the compiled step. Their scal
 versions, compiled with numba, do the same arithmetic in one call each. numba is
 optional: without it, or with the environment variable ``PLANNER_JIT=0``, every caller
 uses its numpy implementation, which stays the reference the compiled kernels are
-tested against (``tests/planner/test_jit.py``, ``tests/planner/test_coverage.py``).
+tested against (``tests/planner/test_jit.py``, ``tests/planner/planners/test_coverage.py``).
 
 ``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
 call imports numba (~0.3 s) and compiles it, cached on disk next to the module

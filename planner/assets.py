@@ -62,7 +62,7 @@ def list_demo_structures() -> list[dict]:
 def find_structure(structure_id: str, *, extra_dirs=()) -> Path | None:
     """Path of the structure called ``structure_id`` (a demo id or a file in ``extra_dirs``),
     or None."""
-    from planner.structure import SUPPORTED_TYPES
+    from planner.geometry.structure import SUPPORTED_TYPES
 
     if not isinstance(structure_id, str) or not _ID.match(structure_id) or ".." in structure_id:
         return None

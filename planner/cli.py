@@ -8,9 +8,9 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``export DIR --format FMT [--home LAT,LON,ALT] [--out OUT] [--firmware px4|ardupilot] [--mission FILE]``;
 - ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
 - ``agent --repository redis://H:P/N --mission ID --agent I SCENARIO.json`` -- one UAV of a
-  distributed chapter 7 inspection as its own process (planner.agent);
+  distributed chapter 7 inspection as its own process (planner.distributed.agent);
 - ``observe --repository redis://H:P/N --mission ID SCENARIO.json`` -- rebuild the true
-  coverage of a distributed inspection from the published poses (planner.observer);
+  coverage of a distributed inspection from the published poses (planner.distributed.observer);
 
 Bad input exits non-zero with one line on stderr (``error: ...``); never a traceback.
 
@@ -42,7 +42,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     try:
-        from planner.structure import StructureError
+        from planner.geometry.structure import StructureError
 
         errors.append(StructureError)
     except ImportError:
@@ -54,7 +54,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     try:
-        from planner.trajectory import MissionError
+        from planner.mission.trajectory import MissionError
 
         errors.append(MissionError)
     except ImportError:
@@ -84,7 +84,7 @@ def _add_structure_options(p) -> None:
 def _load_structure_arg(args):
     """The structure named by ``args.file`` (a path, or a demo id when no such file exists)."""
     from planner.assets import find_structure
-    from planner.structure import load_structure
+    from planner.geometry.structure import load_structure
 
     path = Path(args.file)
     if not path.exists():
@@ -314,7 +314,7 @@ def _add_agent(sub) -> None:
 def _distributed_errors():
     import redis
 
-    from planner.cloud import CloudError
+    from planner.cloud.repository import CloudError
 
     return (CloudError, redis.RedisError)
 
@@ -322,7 +322,7 @@ def _distributed_errors():
 def _cmd_agent(args) -> int:
     import signal
 
-    from planner.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
+    from planner.distributed.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
 
     problem, config, model, floor = load_problem(args.scenario)
     options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay,
@@ -359,8 +359,8 @@ def _add_observe(sub) -> None:
 
 
 def _cmd_observe(args) -> int:
-    from planner.agent import load_problem, mission_scenario, open_mission
-    from planner.observer import MissionObserver
+    from planner.distributed.agent import load_problem, mission_scenario, open_mission
+    from planner.distributed.observer import MissionObserver
 
     problem, config, model, _ = load_problem(args.scenario)
     try:

@@ -2,7 +2,7 @@
 
 ``compare_planners(scenario)`` builds the planning problem once (same landmarks, same
 starts), runs every requested planner on it, and scores every result with the SAME
-perception model (occlusion included) through :func:`planner.evaluation.cumulated_coverage`,
+perception model (occlusion included) through :func:`planner.metrics.cumulated_coverage`,
 so coverage is measured the same way for all, never taken from a planner's own claim.
 
 ``write_report(comparison, out_dir)`` writes ``compare.json``, ``report.md`` and PNG charts
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.evaluation import cumulated_coverage
+from planner.metrics import cumulated_coverage
 from planner.plan import build_problem, planner_module, resolve_structure_path
 from planner.scenario import Scenario, ScenarioError
 

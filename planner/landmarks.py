@@ -75,7 +75,7 @@ def sample_landmarks(structure, *, count: int | None = None, spacing: float | No
                      seed: int = 0, height_band: tuple[float, float] | None = None,
                      drop_downward_below: float | None = None,
                      region: tuple | None = None, drop_hidden: bool = True) -> Landmarks:
-    """Poisson-disk landmarks on ``structure`` (a :class:`planner.structure.Structure`).
+    """Poisson-disk landmarks on ``structure`` (a :class:`planner.geometry.structure.Structure`).
 
     Give ``count`` (about that many landmarks, exactly that many when reachable) or
     ``spacing`` (minimum distance between landmarks, m). Filters: ``height_band = (lo, hi)``
@@ -174,7 +174,7 @@ def load_landmarks(path) -> Landmarks:
             sp = float(z["spacing"]) if "spacing" in z else np.nan
         spacing = None if not np.isfinite(sp) else sp
     elif ext == ".ply":
-        from planner.structure import StructureError, _read_ply, StructureLimits
+        from planner.geometry.structure import StructureError, _read_ply, StructureLimits
 
         data = path.read_bytes()
         try:
@@ -198,14 +198,14 @@ def load_landmarks(path) -> Landmarks:
 
 
 def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
-    from planner.structure import _ply_binary
+    from planner.geometry.structure import _ply_binary
 
     end = data.find(b"end_header")
     header = data[:end].decode("ascii", "replace")
     if f"property float {name}" not in header or "binary_little_endian" not in header:
         return np.ones(n)
     props = [ln.split() for ln in header.splitlines() if ln.startswith("property ")]
-    from planner.structure import _PLY_TYPES
+    from planner.geometry.structure import _PLY_TYPES
 
     el = {"name": "vertex", "count": n, "props": [(p[2], _PLY_TYPES[p[1]], None) for p in props]}
     body = data[data.find(b"\n", end) + 1:]

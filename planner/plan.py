@@ -31,10 +31,10 @@ from planner.scenario import PlanResult, Scenario, ScenarioError
 __all__ = ["PLANNERS", "PlanningProblem", "build_problem", "run_plan", "resolve_structure_path"]
 
 PLANNERS: dict[str, str] = {
-    "inspection": "planner.inspection",
-    "coverage": "planner.coverage",
-    "circumnavigation": "planner.circumnavigation",
-    "orbit": "planner.orbit",
+    "inspection": "planner.planners.inspection",
+    "coverage": "planner.planners.coverage",
+    "circumnavigation": "planner.planners.circumnavigation",
+    "orbit": "planner.planners.orbit",
 }
 
 ProgressCallback = Callable[[dict], None]
@@ -46,9 +46,9 @@ class PlanningProblem:
 
     scenario: Scenario
     structure: Any
-    """planner.structure.Structure"""
+    """planner.geometry.structure.Structure"""
     surface: Any
-    """planner.geometry.SurfaceQuery of the structure"""
+    """planner.geometry.surface.SurfaceQuery of the structure"""
     q: np.ndarray
     """(M, 3) landmark positions"""
     m: np.ndarray
@@ -79,9 +79,9 @@ def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | N
 
 def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> PlanningProblem:
     """Load the structure, sample the landmarks and place the agents."""
-    from planner.geometry import SurfaceQuery
+    from planner.geometry.surface import SurfaceQuery
     from planner.landmarks import sample_landmarks, grid_landmarks
-    from planner.structure import load_structure
+    from planner.geometry.structure import load_structure
 
     path = structure_path or resolve_structure_path(scenario)
     ref = scenario.structure

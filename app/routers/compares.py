@@ -12,7 +12,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
-from app.jobs import COMPARE, JobStore, QueueFull
+from app.jobs.store import COMPARE, JobStore, QueueFull
 from app.models import CompareRequest, PlanAccepted, PlanStatus
 from app.routers.plans import _job_or_404, _result_dir, cancel_plan, validated_scenario
 from app.settings import Settings

@@ -17,7 +17,7 @@ from fastapi import APIRouter, Depends, Query
 from fastapi.responses import FileResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
-from app.jobs import JobStore
+from app.jobs.store import JobStore
 from app.models import ExportFormat, ExportFormats
 from app.routers.plans import _result_dir
 from app.settings import Settings
@@ -79,7 +79,7 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
                 firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware "
                                                                        "(QGC .plan / waypoints).")] = "px4",
                 mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
-                                                     "overrides (planner.trajectory.MissionConfig fields, e.g. "
+                                                     "overrides (planner.mission.trajectory.MissionConfig fields, e.g. "
                                                      '{"altitude_max": 60}), as the CLI\'s --mission.')] = None,
                 settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
     fmt_name = fmt.value
@@ -131,7 +131,7 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
 
     user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
     try:
-        from planner.trajectory import MissionError
+        from planner.mission.trajectory import MissionError
     except ImportError:
         MissionError = None  # noqa: N806
     folder.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Distributed inspections (planner.agent processes sharing a Redis repository): their
+"""Distributed inspections (planner.distributed.agent processes sharing a Redis repository): their
 status and a server-sent-event relay of the observer's progress events.
 
 The observer (``inspection-planner observe ... --publish``) rebuilds the true coverage
@@ -30,7 +30,7 @@ _STREAM_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
 
 
 def _repository(settings: Settings, mission: str):
-    from planner.cloud_redis import RedisRepository
+    from planner.cloud.redis_repository import RedisRepository
 
     if not settings.redis_url:
         raise api_error(409, "distributed missions need a Redis server: set INSPECTION_PLANNER_REDIS_URL")

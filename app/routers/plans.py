@@ -15,7 +15,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, StreamingResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
-from app.jobs import COMPARE, FINAL_STATES, JobConflict, JobStore, QueueFull, result_file_name
+from app.jobs.store import COMPARE, FINAL_STATES, JobConflict, JobStore, QueueFull, result_file_name
 from app.models import JobState, PlanAccepted, PlanList, PlanStatus, ScenarioRequest
 from app.settings import Settings
 from app.sse import event_stream_response, relay

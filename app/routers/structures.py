@@ -12,7 +12,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import FileResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
-from app.jobs import JobStore
+from app.jobs.store import JobStore
 from app.models import StructureInfo, StructureList
 from app.parse_worker import ParseOutcome, parse_structure
 from app.settings import Settings

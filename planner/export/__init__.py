@@ -37,7 +37,7 @@ Altitude semantics per format:
 - ``csv`` / ``json``: the local ENU frame of the plan in metres (``z`` as planned, no
   geo-referencing; ``--home`` not needed) plus ``altitude`` above home.
 
-Every export is validated first (:func:`planner.trajectory.validate_missions`, with the
+Every export is validated first (:func:`planner.mission.trajectory.validate_missions`, with the
 format's limits) and written to a temporary name, then renamed: a rejected mission leaves no
 file behind.
 """
@@ -140,10 +140,10 @@ def render_missions(missions, fmt: str, *, geo: GeoReference | None, config, sur
                     ) -> dict[str, bytes]:
     """Validate ``missions`` (all safety rules plus the format's limits) and render them.
 
-    Returns ``{file name: content}``; raises :class:`planner.trajectory.MissionError` on the
+    Returns ``{file name: content}``; raises :class:`planner.mission.trajectory.MissionError` on the
     first violation (nothing rendered) and ScenarioError on a bad format/firmware/home.
     """
-    from planner.trajectory import validate_missions
+    from planner.mission.trajectory import validate_missions
 
     module = format_module(fmt)
     if geo is None and fmt not in LOCAL_FORMATS:
@@ -204,15 +204,15 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
     """Read a plan folder and build its missions.
 
     Returns ``(summary, missions, config, surface)``: the result.json dict, the
-    :class:`planner.trajectory.Mission` list, the resolved
-    :class:`planner.trajectory.MissionConfig` (scenario vehicle limits + ``mission``
-    overrides) and the structure's :class:`planner.geometry.SurfaceQuery` (from the
+    :class:`planner.mission.trajectory.Mission` list, the resolved
+    :class:`planner.mission.trajectory.MissionConfig` (scenario vehicle limits + ``mission``
+    overrides) and the structure's :class:`planner.geometry.surface.SurfaceQuery` (from the
     ``structure_file`` recorded in result.json). With ``fmt`` (and
     ``MissionConfig.fit_format_limits``), sorties are also cut to fit the format's item cap.
     """
     from planner.scenario import read_result
-    from planner.structure import load_structure
-    from planner.trajectory import build_missions, mission_config_for
+    from planner.geometry.structure import load_structure
+    from planner.mission.trajectory import build_missions, mission_config_for
 
     plan_dir = Path(plan_dir)
     if not (plan_dir / "result.json").is_file():

@@ -69,7 +69,7 @@ def make_perception(spec: dict | None, *, surface=None, default_model: str = "el
 
     ``spec``: the scenario's ``perception`` object; ``None`` or a missing ``model`` selects
     ``default_model`` (the calling planner's natural choice) with default parameters.
-    ``surface``: a :class:`planner.geometry.SurfaceQuery`, needed by occluding models.
+    ``surface``: a :class:`planner.geometry.surface.SurfaceQuery`, needed by occluding models.
     The model class is built as ``ModelClass(config, surface=surface)`` when its
     constructor takes ``surface``, else ``ModelClass(config)``.
 

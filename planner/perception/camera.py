@@ -138,7 +138,7 @@ class CameraConfig:
 class Camera:
     """Real-camera perception (see the module docstring).
 
-    ``surface``: a :class:`planner.geometry.SurfaceQuery` of the structure, required when
+    ``surface``: a :class:`planner.geometry.surface.SurfaceQuery` of the structure, required when
     ``config.occlusion`` is true.
     """
 

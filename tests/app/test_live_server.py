@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app.landmark_snapshot import SNAPSHOT_KEYS
+from app.wire import SNAPSHOT_KEYS
 from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
                                 wait_progress, wait_state)
 

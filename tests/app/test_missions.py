@@ -15,11 +15,11 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
-from planner.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
+from planner.distributed.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
 from planner.scenario import load_scenario
-from app.viewer_stream import parse_sse
+from app.viewer.stream import parse_sse
 from tests.app.conftest import ROOT
-from tests.planner.agent_fixtures import write_scenario
+from tests.planner.distributed.agent_fixtures import write_scenario
 
 
 def test_missions_need_redis(tmp_path):
@@ -80,7 +80,7 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
 def test_viewer_shows_a_distributed_mission_like_a_plan(tmp_path, redis_url, live_server):
     import numpy as np
 
-    from app.viewer import InspectionViewer
+    from app.viewer.app import InspectionViewer
 
     mission, report, problem = _observed_mission(tmp_path, redis_url)
     server = live_server(redis_url=redis_url)

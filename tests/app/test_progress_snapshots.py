@@ -10,12 +10,12 @@ import sqlite3
 import numpy as np
 import pytest
 
-from app.jobs import JobStore, _next_slot, _ProgressRecorder
-from app.landmark_snapshot import (COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner, encode_coverage,
+from app.jobs.store import JobStore, _next_slot, _ProgressRecorder
+from app.wire import (COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner, encode_coverage,
                                    encode_owner)
 from app.routers.plans import _events_with_snapshot
 from app.settings import Settings
-from app.viewer_state import PlanState
+from app.viewer.state import PlanState
 from tests.support.live_server import read_sse, small_scenario, upload, wait_state
 
 

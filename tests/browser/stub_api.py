@@ -200,7 +200,7 @@ class ServerThread:
 
 
 def stub_problem_provider(scenario: dict, landmarks: bool = True):
-    from app.viewer import SceneProblem
+    from app.viewer.app import SceneProblem
 
     n = int((scenario.get("agents") or {}).get("count") or 3)
     M = int((scenario.get("landmarks") or {}).get("count") or 600)

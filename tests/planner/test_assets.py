@@ -10,7 +10,7 @@ import pytest
 
 from planner.assets import ASSETS_DIR, DEMO_STRUCTURES, find_structure, list_demo_structures
 from planner.landmarks import sample_landmarks
-from planner.structure import load_structure
+from planner.geometry.structure import load_structure
 from tests.planner.test_landmarks import inside_any_part
 
 

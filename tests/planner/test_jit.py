@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import coverage
+from planner.planners import coverage
 from planner._jit import jit_enabled
 from planner.perception import footprint6
 

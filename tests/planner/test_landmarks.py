@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from planner.assets import find_structure
 from planner.landmarks import (LandmarkError, Landmarks, load_landmarks, outward_face_normals,
                                sample_landmarks, save_landmarks)
-from planner.structure import Structure, load_structure
+from planner.geometry.structure import Structure, load_structure
 
 
 def _mesh(tm: trimesh.Trimesh) -> Structure:

@@ -27,7 +27,7 @@ def box_mesh():
 
 
 def box_surface():
-    from planner.geometry import SurfaceQuery
+    from planner.geometry.surface import SurfaceQuery
 
     return SurfaceQuery.from_mesh(*box_mesh())
 

@@ -19,7 +19,7 @@ import pytest
 from planner.export import GeoReference, file_names, load_plan_dir, render_missions
 from planner.export import _mavlink as mav
 from planner.export import dji_wpml, litchi, local_csv, local_json
-from planner.trajectory import HOME, INSPECT
+from planner.mission.trajectory import HOME, INSPECT
 from tests.planner.export.qgc_rules import check_plan
 from tests.planner.export.synthetic import two_uav_plan
 
@@ -131,7 +131,7 @@ def test_waypoints_load_with_pymavlink(plan, tmp_path, firmware):
             assert all(m.param4 == 0 for m in msgs[1:] if m.command == mav.NAV_WAYPOINT)
         else:
             assert mav.CONDITION_YAW not in commands and mav.DO_GIMBAL_MANAGER_PITCHYAW in commands
-            from planner.trajectory import compass_heading_deg
+            from planner.mission.trajectory import compass_heading_deg
 
             wp = np.flatnonzero(sortie.kind != HOME)
             yaw = [m.param4 for m in msgs[1:] if m.command == mav.NAV_WAYPOINT]
@@ -305,7 +305,7 @@ def test_litchi_csv_header_and_rows(plan):
 
 
 def test_litchi_rejects_more_than_99_waypoints_naming_uav_and_waypoint(tmp_path):
-    from planner.trajectory import MissionError
+    from planner.mission.trajectory import MissionError
     from tests.planner.export.synthetic import circling_trajectory, write_plan_dir
 
     d = write_plan_dir(tmp_path / "p", [circling_trajectory(turns=4.0)])
@@ -356,7 +356,7 @@ def test_local_json_is_readable_by_the_viewer(plan):
     files = render_missions(plan["missions"], "json", geo=None, config=plan["config"], surface=plan["surface"])
     doc = json.loads(files["uav_0.json"])
     assert doc["frame"] == "ENU" and doc["waypoints"][0]["kind"] == "home"
-    app_viewer = pytest.importorskip("app.viewer")
+    app_viewer = pytest.importorskip("app.viewer.app")
     paths, photos = app_viewer.missions_from_export(app_viewer._json_documents(zip_bytes(files)))
     assert len(paths) == 2 and len(photos) == sum(int(m.photo.sum()) for m in plan["missions"])
     np.testing.assert_allclose(paths[0], plan["missions"][0].p)

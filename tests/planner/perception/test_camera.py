@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 import planner.perception.camera as camera_module
-from planner.geometry import SurfaceQuery
+from planner.geometry.surface import SurfaceQuery
 from planner.perception import make_perception
 from planner.perception.camera import Camera, CameraConfig
 from planner.scenario import ScenarioError

@@ -86,7 +86,7 @@ def test_footprint6_builds_or_reports_unavailable():
 def test_builds_camera_and_passes_the_surface():
     import trimesh
 
-    from planner.geometry import SurfaceQuery
+    from planner.geometry.surface import SurfaceQuery
     from planner.perception.camera import Camera
 
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))

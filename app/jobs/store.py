@@ -1,0 +1,903 @@
+"""Durable planning jobs: a SQLite (WAL) store and planning worker processes.
+
+Life of a job::
+
+    queued --claim--> running --> succeeded | failed | cancelled
+       \\--cancel--> cancelled
+
+- The store (``DATA_DIR/jobs.sqlite3``, WAL journal, ``synchronous=FULL``) is the queue: a
+  worker claims the oldest queued job in one write transaction, so two workers never run
+  the same job. Every claim gets a fresh ``run_token``; a worker's later writes (progress,
+  final state) are applied only while the job is still ``running`` with that token, so a
+  worker that lost its job (cancelled, timed out, recovered after a restart) can never
+  overwrite the outcome or leave a second result.
+- Every state change and every progress report is also appended to the job's event log
+  (table ``events``, sequence numbers 1, 2, ... per job); ``GET /plans/{id}/events`` streams
+  it and resumes from ``Last-Event-ID``. The final transition always appends one ``end``
+  event in the same transaction, so a stream always terminates.
+- Per-landmark coverage (and owners) is a state, not an event: table ``landmark_snapshots``
+  holds one row per job, overwritten in place in the transaction of the progress event it
+  belongs to (``seq``), compactly encoded (:mod:`app.wire`); the event stream
+  attaches it to outgoing events. The event log stays small however often coverage changes.
+- Results are written by :func:`planner.scenario.write_result` into
+  ``DATA_DIR/results/.tmp-<id>-<token>`` and renamed to ``DATA_DIR/results/<id>`` inside the
+  transaction that marks the job succeeded: a result directory exists if and only if the
+  job succeeded (a crash between rename and commit is repaired at the next start-up).
+- Restart policy (:meth:`JobStore.recover`, run at start-up before any worker): queued jobs
+  stay queued and run; a job that was ``running`` when the server died ends ``failed`` with
+  the reason "interrupted: ..." (or ``cancelled`` when a cancel was pending, or
+  ``succeeded`` when its result had already been renamed into place). Jobs are not re-run
+  automatically -- a plan may take long and the user decides whether to resubmit. A
+  graceful shutdown (SIGTERM) treats running jobs the same way.
+
+Workers are separate OS processes (``python -m app.jobs.store``), each running one job at a time,
+started and supervised by :class:`WorkerPool` in the API process: a worker that dies fails
+its job ("worker process died") and is replaced; a job that does not honour a cancel or
+its time limit within ``cancel_grace_s`` has its worker killed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+import traceback
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from app.wire import COVERAGE_KEY, OWNER_KEY, SNAPSHOT_KEYS, encode_coverage, encode_owner
+from app.settings import Settings
+
+__all__ = ["JobStore", "WorkerPool", "QueueFull", "JobConflict", "FINAL_STATES", "STATES", "COMPARE",
+           "summary_of", "result_file_name", "run_job", "worker_main"]
+
+log = logging.getLogger("app.jobs.store")
+
+STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+FINAL_STATES = frozenset({"succeeded", "failed", "cancelled"})
+TMP_PREFIX = ".tmp-"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    state TEXT NOT NULL,
+    planner TEXT NOT NULL,
+    structure_id TEXT NOT NULL,
+    structure_path TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    started_at REAL,
+    finished_at REAL,
+    progress TEXT,
+    summary TEXT,
+    error TEXT,
+    cancel_requested_at REAL,
+    worker_pid INTEGER,
+    run_token TEXT,
+    attempts INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs (state);
+CREATE TABLE IF NOT EXISTS events (
+    job_id TEXT NOT NULL,
+    seq INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    data TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    PRIMARY KEY (job_id, seq)
+) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS structures (
+    id TEXT PRIMARY KEY,
+    builtin INTEGER NOT NULL,
+    filename TEXT,
+    name TEXT,
+    path TEXT NOT NULL,
+    size_bytes INTEGER,
+    sha256 TEXT,
+    created_at REAL,
+    report TEXT
+);
+CREATE INDEX IF NOT EXISTS structures_by_sha256 ON structures (sha256);
+CREATE TABLE IF NOT EXISTS landmark_snapshots (
+    job_id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    coverage TEXT,
+    owner TEXT,
+    updated_at REAL NOT NULL
+);
+"""
+
+COMPARE = "compare"
+"""Planner column of a comparison job (:func:`planner.compare.compare_planners`); its
+scenario column holds ``{"scenario": {...}, "planners": [...] | None, "C_star": float | None}``
+and its result folder ``compare.json``, ``report.md`` and charts instead of ``result.json``."""
+
+# Summary fields copied from result.json (compare.json) into the job row; the rest stays in the file.
+_SUMMARY_KEYS = ("planner", "completed", "t_complete", "n_landmarks", "coverage_fraction",
+                 "wall_time_s", "min_separation_m", "agents")
+_COMPARE_SUMMARY_KEYS = ("n_landmarks", "n_agents", "C_star", "perception", "planners", "skipped")
+
+
+class QueueFull(Exception):
+    """Too many jobs are waiting."""
+
+
+class JobConflict(Exception):
+    """The job is not in a state that allows the operation."""
+
+
+def summary_of(result_json: dict, *, compare: bool = False) -> dict:
+    """The small summary kept in the job row: ``result.json`` without history and scenario
+    (``compare=True``: the metrics table and skipped planners of ``compare.json``)."""
+    keys = _COMPARE_SUMMARY_KEYS if compare else _SUMMARY_KEYS
+    return {k: result_json.get(k) for k in keys if k in result_json}
+
+
+def result_file_name(planner: str) -> str:
+    """The file whose presence marks a finished result folder of a job of ``planner``."""
+    return "compare.json" if planner == COMPARE else "result.json"
+
+
+def _json_safe(obj: Any) -> Any:
+    """numpy arrays/scalars to lists/numbers, non-finite floats to None (strict JSON)."""
+    try:
+        import numpy as np
+    except ImportError:  # pragma: no cover - numpy is a hard dependency
+        np = None
+    if np is not None:
+        if isinstance(obj, np.ndarray):
+            return _json_safe(obj.tolist())
+        if isinstance(obj, np.generic):
+            return _json_safe(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_json_safe(obj), separators=(",", ":"), allow_nan=False)
+
+
+# --------------------------------------------------------------------------------------
+# Store
+# --------------------------------------------------------------------------------------
+
+
+class JobStore:
+    """Jobs, their event logs and structure metadata in one SQLite database (WAL).
+
+    Safe to use from several threads (one connection per thread) and several processes
+    (SQLite locking; writes are short ``BEGIN IMMEDIATE`` transactions).
+    """
+
+    def __init__(self, db_path: str | os.PathLike):
+        self.path = Path(db_path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._local = threading.local()
+        self._conn().executescript(_SCHEMA)
+
+    # ---------------------------------------------------------------- connection
+
+    def _conn(self) -> sqlite3.Connection:
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None, check_same_thread=False)
+            conn.row_factory = sqlite3.Row
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA busy_timeout=30000")
+            self._local.conn = conn
+        return conn
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """A write transaction (``BEGIN IMMEDIATE``): committed on success, rolled back on error."""
+        conn = self._conn()
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield conn
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
+
+    def close(self) -> None:
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            conn.close()
+            self._local.conn = None
+
+    # ---------------------------------------------------------------- rows
+
+    @staticmethod
+    def _job_dict(row: sqlite3.Row | None) -> dict | None:
+        if row is None:
+            return None
+        out = dict(row)
+        for key in ("scenario", "progress", "summary"):
+            out[key] = json.loads(out[key]) if out[key] else None
+        return out
+
+    @staticmethod
+    def _append_event(conn: sqlite3.Connection, job_id: str, kind: str, data: dict) -> int:
+        seq = conn.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = ?",
+                           (job_id,)).fetchone()[0]
+        conn.execute("INSERT INTO events (job_id, seq, kind, data, created_at) VALUES (?, ?, ?, ?, ?)",
+                     (job_id, seq, kind, _dumps(data), time.time()))
+        return seq
+
+    def _finalise(self, conn: sqlite3.Connection, job: dict, state: str, *, error: str | None = None,
+                  summary: dict | None = None) -> None:
+        """Set a final state and append the ``end`` event (inside an open transaction)."""
+        now = time.time()
+        conn.execute("UPDATE jobs SET state = ?, finished_at = ?, error = ?, summary = ?, run_token = NULL "
+                     "WHERE id = ?",
+                     (state, now, error, None if summary is None else _dumps(summary), job["id"]))
+        self._append_event(conn, job["id"], "end", {"state": state, "error": error, "summary": summary})
+
+    # ---------------------------------------------------------------- jobs
+
+    def create_job(self, *, scenario: dict, planner: str, structure_id: str, structure_path: str,
+                   max_queued: int | None = None) -> dict:
+        """Queue a new job; raise :class:`QueueFull` when ``max_queued`` jobs already wait."""
+        job_id = uuid.uuid4().hex
+        with self.transaction() as conn:
+            if max_queued is not None:
+                queued = conn.execute("SELECT COUNT(*) FROM jobs WHERE state = 'queued'").fetchone()[0]
+                if queued >= max_queued:
+                    raise QueueFull(f"{queued} jobs are already queued (limit {max_queued}); retry later")
+            conn.execute(
+                "INSERT INTO jobs (id, state, planner, structure_id, structure_path, scenario, created_at) "
+                "VALUES (?, 'queued', ?, ?, ?, ?, ?)",
+                (job_id, planner, structure_id, structure_path, _dumps(scenario), time.time()))
+            self._append_event(conn, job_id, "state", {"state": "queued"})
+        return self.get_job(job_id)
+
+    def get_job(self, job_id: str) -> dict | None:
+        return self._job_dict(self._conn().execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+
+    def list_jobs(self, *, state: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
+        """Jobs newest first, and the total count (for paging)."""
+        conn = self._conn()
+        where, args = ("WHERE state = ?", (state,)) if state else ("", ())
+        total = conn.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]
+        rows = conn.execute(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC LIMIT ? OFFSET ?",
+                            (*args, limit, offset)).fetchall()
+        return [self._job_dict(r) for r in rows], total
+
+    def counts(self) -> dict[str, int]:
+        rows = self._conn().execute("SELECT state, COUNT(*) FROM jobs GROUP BY state").fetchall()
+        out = {s: 0 for s in STATES}
+        out.update({r[0]: r[1] for r in rows})
+        return out
+
+    def claim_next(self, worker_pid: int) -> dict | None:
+        """Move the oldest queued job to ``running`` for this worker; None when none waits."""
+        with self.transaction() as conn:
+            row = conn.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_at, rowid LIMIT 1"
+                               ).fetchone()
+            if row is None:
+                return None
+            token = uuid.uuid4().hex
+            conn.execute("UPDATE jobs SET state = 'running', started_at = ?, worker_pid = ?, run_token = ?, "
+                         "attempts = attempts + 1 WHERE id = ?", (time.time(), worker_pid, token, row[0]))
+            self._append_event(conn, row[0], "state", {"state": "running"})
+        return self.get_job(row[0])
+
+    def record_progress(self, job_id: str, token: str, event: dict, snapshot: dict) -> bool:
+        """Append a progress event and update the job's latest progress; False when the job is
+        no longer this worker's (the worker should then stop).
+
+        The encoded landmark state in ``event`` (keys :data:`app.wire.SNAPSHOT_KEYS`)
+        is not logged: it overwrites the job's one landmark snapshot, tagged with this event's
+        sequence number."""
+        event = dict(event)
+        landmarks = {k: event.pop(k) for k in SNAPSHOT_KEYS if event.get(k) is not None}
+        with self.transaction() as conn:
+            row = conn.execute("SELECT state, run_token FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            if row is None or row[0] != "running" or row[1] != token:
+                return False
+            seq = self._append_event(conn, job_id, "progress", event)
+            conn.execute("UPDATE jobs SET progress = ? WHERE id = ?", (_dumps(snapshot), job_id))
+            if landmarks:
+                conn.execute(
+                    "INSERT INTO landmark_snapshots (job_id, seq, coverage, owner, updated_at) VALUES (?, ?, ?, ?, ?) "
+                    "ON CONFLICT (job_id) DO UPDATE SET seq = excluded.seq, "
+                    "coverage = COALESCE(excluded.coverage, coverage), owner = COALESCE(excluded.owner, owner), "
+                    "updated_at = excluded.updated_at",
+                    (job_id, seq, landmarks.get(COVERAGE_KEY), landmarks.get(OWNER_KEY), time.time()))
+        return True
+
+    def landmark_snapshot_seq(self, job_id: str) -> int:
+        """Sequence number of the event the job's landmark snapshot belongs to (0: none yet)."""
+        row = self._conn().execute("SELECT seq FROM landmark_snapshots WHERE job_id = ?", (job_id,)).fetchone()
+        return 0 if row is None else row[0]
+
+    def landmark_snapshot(self, job_id: str) -> tuple[int, dict[str, str]]:
+        """``(seq, {landmark_coverage_u8: base64, landmark_owner_i16: base64})`` (keys only when
+        known); ``(0, {})`` when the job has none."""
+        row = self._conn().execute("SELECT seq, coverage, owner FROM landmark_snapshots WHERE job_id = ?",
+                                   (job_id,)).fetchone()
+        if row is None:
+            return 0, {}
+        return row[0], {k: v for k, v in ((COVERAGE_KEY, row[1]), (OWNER_KEY, row[2])) if v is not None}
+
+    def still_mine(self, job_id: str, token: str) -> tuple[bool, bool]:
+        """(job still running under this token, cancel requested)."""
+        row = self._conn().execute("SELECT state, run_token, cancel_requested_at FROM jobs WHERE id = ?",
+                                   (job_id,)).fetchone()
+        if row is None or row[0] != "running" or row[1] != token:
+            return False, False
+        return True, row[2] is not None
+
+    def finish(self, job_id: str, token: str | None, state: str, *, error: str | None = None,
+               summary: dict | None = None, before_commit: Callable[[], None] | None = None) -> bool:
+        """Final transition of a running job, applied only if it still runs under ``token``
+        (any token when None). ``before_commit`` runs inside the transaction (the result
+        rename), so the outcome and the files change together. Returns whether applied."""
+        assert state in FINAL_STATES
+        with self.transaction() as conn:
+            job = self._job_dict(conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+            if job is None or job["state"] != "running" or (token is not None and job["run_token"] != token):
+                return False
+            if before_commit is not None:
+                before_commit()
+            self._finalise(conn, job, state, error=error, summary=summary)
+        return True
+
+    def request_cancel(self, job_id: str) -> str:
+        """Cancel a job: a queued job ends ``cancelled`` at once; a running job is flagged and
+        its worker stops at the planner's next check. Returns the job's state afterwards.
+        Raises KeyError (unknown) or :class:`JobConflict` (already finished)."""
+        with self.transaction() as conn:
+            job = self._job_dict(conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone())
+            if job is None:
+                raise KeyError(job_id)
+            if job["state"] in FINAL_STATES:
+                raise JobConflict(f"job {job_id} already ended ({job['state']}); nothing to cancel")
+            if job["state"] == "queued":
+                self._finalise(conn, job, "cancelled", error="cancelled before it started")
+                return "cancelled"
+            if job["cancel_requested_at"] is None:
+                conn.execute("UPDATE jobs SET cancel_requested_at = ? WHERE id = ?", (time.time(), job_id))
+                self._append_event(conn, job_id, "state", {"state": "running", "cancel_requested": True})
+            return "running"
+
+    def fail_running(self, *, reason: str, worker_pid: int | None = None, job_id: str | None = None,
+                     results_dir: Path | None = None) -> list[str]:
+        """End running jobs (all, one worker's, or one job) that lost their worker.
+
+        A pending cancel makes the job ``cancelled``; a result directory already renamed into
+        ``results_dir`` (crash between rename and commit) makes it ``succeeded``; otherwise it
+        ends ``failed`` with ``reason``. Returns the affected job ids.
+        """
+        sql, args = "SELECT * FROM jobs WHERE state = 'running'", []
+        if worker_pid is not None:
+            sql, args = sql + " AND worker_pid = ?", [worker_pid]
+        if job_id is not None:
+            sql, args = sql + " AND id = ?", args + [job_id]
+        done = []
+        with self.transaction() as conn:
+            for row in conn.execute(sql, args).fetchall():
+                job = self._job_dict(row)
+                name = result_file_name(job["planner"])
+                result_file = None if results_dir is None else results_dir / job["id"] / name
+                if result_file is not None and result_file.is_file():
+                    try:
+                        summary = summary_of(json.loads(result_file.read_text(encoding="utf-8")),
+                                             compare=job["planner"] == COMPARE)
+                    except (OSError, ValueError):
+                        summary = None
+                    if summary is not None:
+                        self._finalise(conn, job, "succeeded", summary=summary)
+                        done.append(job["id"])
+                        continue
+                    shutil.rmtree(result_file.parent, ignore_errors=True)
+                if job["cancel_requested_at"] is not None:
+                    self._finalise(conn, job, "cancelled", error="cancelled")
+                else:
+                    self._finalise(conn, job, "failed", error=reason)
+                done.append(job["id"])
+        return done
+
+    def recover(self, results_dir: Path) -> list[str]:
+        """Start-up repair after an unclean stop: see the module docstring."""
+        results_dir.mkdir(parents=True, exist_ok=True)
+        for tmp in results_dir.glob(f"{TMP_PREFIX}*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+        return self.fail_running(
+            reason="interrupted: the server stopped while this job was running; resubmit it to run it again",
+            results_dir=results_dir)
+
+    def events_after(self, job_id: str, after: int, *, limit: int = 500) -> list[tuple[int, str, str]]:
+        """Events of a job with ``seq > after`` in order: ``(seq, kind, data_json)``."""
+        rows = self._conn().execute("SELECT seq, kind, data FROM events WHERE job_id = ? AND seq > ? "
+                                    "ORDER BY seq LIMIT ?", (job_id, after, limit)).fetchall()
+        return [(r[0], r[1], r[2]) for r in rows]
+
+    def job_state(self, job_id: str) -> str | None:
+        row = self._conn().execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return None if row is None else row[0]
+
+    def running_jobs(self) -> list[dict]:
+        rows = self._conn().execute("SELECT * FROM jobs WHERE state = 'running'").fetchall()
+        return [self._job_dict(r) for r in rows]
+
+    def jobs_using_structure(self, structure_id: str) -> int:
+        return self._conn().execute("SELECT COUNT(*) FROM jobs WHERE structure_id = ?",
+                                    (structure_id,)).fetchone()[0]
+
+    # ---------------------------------------------------------------- structures
+
+    def add_structure(self, meta: dict) -> None:
+        with self.transaction() as conn:
+            conn.execute("INSERT OR REPLACE INTO structures (id, builtin, filename, name, path, size_bytes, "
+                         "sha256, created_at, report) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                         (meta["id"], int(meta.get("builtin", False)), meta.get("filename"), meta.get("name"),
+                          meta["path"], meta.get("size_bytes"), meta.get("sha256"), meta.get("created_at"),
+                          None if meta.get("report") is None else _dumps(meta["report"])))
+
+    def get_structure(self, structure_id: str) -> dict | None:
+        row = self._conn().execute("SELECT * FROM structures WHERE id = ?", (structure_id,)).fetchone()
+        return None if row is None else self._structure_dict(row)
+
+    def structure_by_sha256(self, sha256: str) -> dict | None:
+        """An uploaded structure with these exact bytes that parsed (has a report), or None."""
+        row = self._conn().execute("SELECT * FROM structures WHERE sha256 = ? AND report IS NOT NULL "
+                                   "ORDER BY created_at LIMIT 1", (sha256,)).fetchone()
+        return None if row is None else self._structure_dict(row)
+
+    def list_structures(self, *, builtin: bool | None = None) -> list[dict]:
+        if builtin is None:
+            rows = self._conn().execute("SELECT * FROM structures ORDER BY created_at, id").fetchall()
+        else:
+            rows = self._conn().execute("SELECT * FROM structures WHERE builtin = ? ORDER BY created_at, id",
+                                        (int(builtin),)).fetchall()
+        return [self._structure_dict(r) for r in rows]
+
+    def delete_structure(self, structure_id: str) -> bool:
+        with self.transaction() as conn:
+            return conn.execute("DELETE FROM structures WHERE id = ?", (structure_id,)).rowcount > 0
+
+    @staticmethod
+    def _structure_dict(row: sqlite3.Row) -> dict:
+        out = dict(row)
+        out["builtin"] = bool(out["builtin"])
+        out["report"] = json.loads(out["report"]) if out["report"] else None
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# Running one job (inside a worker process)
+# --------------------------------------------------------------------------------------
+
+
+class _ProgressRecorder:
+    """The planner's ``progress`` callback: throttles events to the store.
+
+    At most one event per ``event_interval_s`` (cloud accesses of skipped events are merged
+    into the next stored one, so none is lost). Per-landmark coverage / owners are encoded
+    (:mod:`app.wire`) at most once per ``coverage_interval_s`` and only when
+    they changed; the store keeps them as the job's snapshot, not in the event log.
+    :meth:`flush` stores the last pending event with the latest landmark state.
+    """
+
+    def __init__(self, store: JobStore, job_id: str, token: str, settings: Settings):
+        self.store, self.job_id, self.token = store, job_id, token
+        self.settings = settings
+        self.t0 = time.monotonic()
+        self._last_store = -math.inf
+        self._last_coverage = -math.inf
+        self._pending: dict | None = None
+        self._accesses: list = []
+        self._landmarks: dict = {}  # latest raw landmark state seen, by event key
+        self._sent: dict[str, str] = {}  # encoded landmark state last stored
+        self._last_event: dict = {}
+        self.lost = False
+        self.count = 0
+
+    def __call__(self, event: dict) -> None:
+        event = dict(event)
+        self._accesses.extend(event.pop("cloud_accesses", None) or [])
+        for key in ("landmark_coverage", "landmark_owner"):  # kept even when this event is skipped
+            value = event.pop(key, None)
+            if value is not None:
+                self._landmarks[key] = value
+        self._pending = event
+        now = time.monotonic()
+        if now - self._last_store >= self.settings.event_interval_s:
+            self._store(now)
+
+    def _store(self, now: float) -> None:
+        if self._pending is None or self.lost:
+            return
+        event = self._pending
+        event["cloud_accesses"] = self._accesses
+        event["wall_time_s"] = round(now - self.t0, 3)
+        if self._landmarks and now - self._last_coverage >= self.settings.coverage_interval_s:
+            self._last_coverage = _next_slot(self._last_coverage, now, self.settings.coverage_interval_s)
+            event.update(self._encode_landmarks())
+        snapshot = {k: v for k, v in event.items() if k not in ("cloud_accesses", *SNAPSHOT_KEYS)}
+        snapshot["events"] = self.count + 1
+        if not self.store.record_progress(self.job_id, self.token, event, snapshot):
+            self.lost = True
+        self._last_event = snapshot
+        self.count += 1
+        self._pending, self._accesses = None, []
+        self._last_store = _next_slot(self._last_store, now, self.settings.event_interval_s)
+
+    def _encode_landmarks(self) -> dict[str, str]:
+        """The pending landmark state, encoded; only the parts that changed since last stored."""
+        encoders = {"landmark_coverage": (COVERAGE_KEY, encode_coverage), "landmark_owner": (OWNER_KEY, encode_owner)}
+        out = {}
+        for raw_key, value in self._landmarks.items():
+            key, encode = encoders[raw_key]
+            text = encode(value)
+            if text != self._sent.get(key):
+                out[key] = self._sent[key] = text
+        self._landmarks = {}
+        return out
+
+    def flush(self) -> None:
+        if self._pending is not None or self._accesses or self._landmarks:
+            if self._pending is None:  # only accesses / landmark state left: repeat the last event
+                self._pending = {k: v for k, v in self._last_event.items() if k not in ("events", "wall_time_s")}
+            self._last_coverage = -math.inf
+            self._store(time.monotonic())
+
+
+def _next_slot(last: float, now: float, interval: float) -> float:
+    """Time stamp of a throttled write made at ``now``: on the fixed clock ``last + interval``
+    while it keeps up, so the planner's own event spacing does not stretch every period
+    (events every 0.06 s under a 0.08 s throttle would otherwise be stored every 0.12 s)."""
+    return last + interval if now - last < 2 * interval else now
+
+
+class _CPULimitExceeded(Exception):
+    """Raised in the worker's main thread by SIGXCPU (the job's CPU-time budget is spent)."""
+
+
+def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable[[], bool] = lambda: False) -> str:
+    """Plan (or compare) one claimed job to its final state; returns that state."""
+    from planner.scenario import ScenarioError, load_scenario
+
+    user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
+    try:
+        from planner.geometry.structure import StructureError
+
+        user_errors += (StructureError,)
+    except ImportError:
+        pass
+
+    job_id, token = job["id"], job["run_token"]
+    t0 = time.monotonic()
+    recorder = _ProgressRecorder(store, job_id, token, settings)
+    flags = {"cancel": False, "lost": False, "timeout": False, "checked": -math.inf}
+
+    def should_stop() -> bool:
+        now = time.monotonic()
+        if now - t0 > settings.job_timeout_s:
+            flags["timeout"] = True
+        if now - flags["checked"] > 0.25:
+            flags["checked"] = now
+            mine, cancel = store.still_mine(job_id, token)
+            flags["lost"] = not mine or recorder.lost
+            flags["cancel"] = cancel
+        return exiting() or flags["timeout"] or flags["lost"] or flags["cancel"]
+
+    error, write = None, None
+    try:
+        with _job_limits(settings):
+            if job["planner"] == COMPARE:
+                write = _run_compare(job, recorder)
+            else:
+                from planner.plan import run_plan
+
+                result = run_plan(load_scenario(job["scenario"]), structure_path=Path(job["structure_path"]),
+                                  progress=recorder, should_stop=should_stop)
+                write = _plan_writer(result)
+    except user_errors as exc:
+        error = str(exc) or type(exc).__name__
+    except _CPULimitExceeded:
+        error = f"exceeded the CPU-time limit of {settings.job_cpu_s} s"
+    except MemoryError:
+        error = (f"exceeded the memory limit of {settings.job_memory_mb} MB" if settings.job_memory_mb else
+                 "the planner ran out of memory") + "; use fewer landmarks or UAVs"
+    except Exception as exc:  # a planner bug must fail this job, not the worker
+        traceback.print_exc(file=sys.stderr)
+        error = f"planner error: {type(exc).__name__}: {exc}"
+    recorder.flush()
+    should_stop()  # refresh the flags once more after the planner returned
+    if flags["lost"]:
+        return store.job_state(job_id) or "failed"
+    if exiting():
+        state, error = "failed", "interrupted: the server was shut down while this job was running; resubmit it"
+    elif error is not None:
+        state = "failed"
+    elif flags["cancel"]:
+        state, error = "cancelled", "cancelled while running"
+    elif flags["timeout"]:
+        state, error = "failed", f"exceeded the time limit of {settings.job_timeout_s:g} s"
+    else:
+        return _store_result(store, settings, job_id, token, write)
+    store.finish(job_id, token, state, error=error)
+    return state
+
+
+@contextlib.contextmanager
+def _job_limits(settings: Settings):
+    """CPU-time (RLIMIT_CPU soft limit, SIGXCPU -> :class:`_CPULimitExceeded`) and memory
+    (RLIMIT_AS soft limit: what the worker already maps + ``job_memory_mb``) for one job.
+
+    Only soft limits are lowered, so they are raised again for the next job."""
+    import resource
+
+    old_cpu = resource.getrlimit(resource.RLIMIT_CPU)
+    old_as = resource.getrlimit(resource.RLIMIT_AS)
+    old_handler = None
+    if settings.job_cpu_s:
+        used = resource.getrusage(resource.RUSAGE_SELF)
+        soft = int(used.ru_utime + used.ru_stime) + 1 + settings.job_cpu_s
+        if old_cpu[1] != resource.RLIM_INFINITY:
+            soft = min(soft, old_cpu[1])
+
+        def on_xcpu(signum, frame):
+            resource.setrlimit(resource.RLIMIT_CPU, old_cpu)  # room to unwind and report
+            raise _CPULimitExceeded()
+
+        old_handler = signal.signal(signal.SIGXCPU, on_xcpu)
+        resource.setrlimit(resource.RLIMIT_CPU, (soft, old_cpu[1]))
+    if settings.job_memory_mb:
+        from app.parse_worker import vm_bytes
+
+        soft = vm_bytes() + settings.job_memory_mb * 1024 * 1024
+        if old_as[1] != resource.RLIM_INFINITY:
+            soft = min(soft, old_as[1])
+        resource.setrlimit(resource.RLIMIT_AS, (soft, old_as[1]))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, old_as)
+        resource.setrlimit(resource.RLIMIT_CPU, old_cpu)
+        if old_handler is not None:
+            signal.signal(signal.SIGXCPU, old_handler)
+
+
+def _plan_writer(result) -> Callable[[Path], dict]:
+    """Writes a plan result into a folder and returns the job summary."""
+    from planner.scenario import write_result
+
+    def write(folder: Path) -> dict:
+        write_result(result, folder)
+        return summary_of(json.loads((folder / "result.json").read_text(encoding="utf-8")))
+
+    return write
+
+
+def _run_compare(job: dict, progress: Callable[[dict], None]) -> Callable[[Path], dict]:
+    """Run a comparison job; returns the writer of its report (compare.json, report.md, charts)."""
+    from planner.compare import DEFAULT_PLANNERS, compare_planners, write_report
+    from planner.scenario import load_scenario
+
+    options = job["scenario"]
+    scenario = load_scenario(options["scenario"])
+    comparison = compare_planners(scenario, planners=tuple(options.get("planners") or DEFAULT_PLANNERS),
+                                  C_star=options.get("C_star"), structure_path=Path(job["structure_path"]),
+                                  progress=progress)
+
+    def write(folder: Path) -> dict:
+        write_report(comparison, folder)
+        return summary_of(json.loads((folder / "compare.json").read_text(encoding="utf-8")), compare=True)
+
+    return write
+
+
+def _store_result(store: JobStore, settings: Settings, job_id: str, token: str,
+                  write: Callable[[Path], dict]) -> str:
+    """Write the result under a temporary name and rename it when the job is marked done."""
+    results = settings.results_dir
+    results.mkdir(parents=True, exist_ok=True)
+    tmp = results / f"{TMP_PREFIX}{job_id}-{token}"
+    final = results / job_id
+    try:
+        summary = write(tmp)
+        _fsync_tree(tmp)
+    except Exception as exc:
+        traceback.print_exc(file=sys.stderr)
+        shutil.rmtree(tmp, ignore_errors=True)
+        store.finish(job_id, token, "failed", error=f"could not write the result: {type(exc).__name__}: {exc}")
+        return "failed"
+
+    def rename() -> None:
+        if final.exists():  # never two results for one job
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(results)
+
+    if store.finish(job_id, token, "succeeded", summary=summary, before_commit=rename):
+        return "succeeded"
+    shutil.rmtree(tmp, ignore_errors=True)
+    return store.job_state(job_id) or "failed"
+
+
+def _fsync_tree(folder: Path) -> None:
+    """Flush every file of ``folder`` (and the folder) to disk before it is renamed into place."""
+    for path in folder.iterdir():
+        if path.is_file():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    _fsync_dir(folder)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------
+# Worker process
+# --------------------------------------------------------------------------------------
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent (the API server) dies."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+_WARM_MODULES = ("numpy", "scipy.linalg", "scipy.spatial", "trimesh", "open3d", "planner.geometry.structure",
+                 "planner.geometry.surface", "planner.landmarks", "planner.mission.trajectory", "planner.compare",
+                 "planner.perception.ellipsoid", "planner.perception.footprint6", "planner.perception.camera")
+
+
+def _warm_up() -> None:
+    """Import the planning stack once per worker, not once per job -- and before a job's
+    memory budget applies, so the budget measures planning, not loading shared libraries."""
+    import importlib
+
+    from planner.plan import PLANNERS
+
+    for name in (*_WARM_MODULES, *PLANNERS.values()):
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # a planner that does not import fails its own jobs later
+            log.warning("worker %d: cannot import %s: %s", os.getpid(), name, exc)
+
+
+def worker_main(settings: Settings, parent_pid: int) -> None:
+    """Loop of one worker process: claim a queued job, plan it, repeat."""
+    _die_with_parent()
+    if os.getppid() != parent_pid:
+        return
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+
+    def exiting() -> bool:
+        return stop.is_set() or os.getppid() != parent_pid
+
+    _warm_up()
+    store = JobStore(settings.db_path)
+    while not exiting():
+        try:
+            job = store.claim_next(os.getpid())
+        except sqlite3.OperationalError as exc:  # database busy for > busy_timeout: retry
+            log.warning("worker %d: claim failed: %s", os.getpid(), exc)
+            job = None
+        if job is None:
+            stop.wait(settings.poll_interval_s)
+            continue
+        run_job(store, settings, job, exiting=exiting)
+
+
+class WorkerPool:
+    """Starts ``settings.workers`` worker processes and keeps them alive (API process)."""
+
+    def __init__(self, settings: Settings, store: JobStore):
+        self.settings, self.store = settings, store
+        self.procs: list[subprocess.Popen | None] = [None] * settings.workers
+        self._stopping = False
+
+    def _spawn(self) -> subprocess.Popen:
+        env = dict(os.environ)
+        env["INSPECTION_PLANNER_WORKER_SETTINGS"] = self.settings.model_dump_json()
+        env["INSPECTION_PLANNER_WORKER_PARENT"] = str(os.getpid())
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one job, one core
+            env.setdefault(var, "1")
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        return subprocess.Popen([sys.executable, "-m", "app.jobs.store"], env=env, stdin=subprocess.DEVNULL,
+                                close_fds=True)
+
+    def start(self) -> None:
+        for i in range(len(self.procs)):
+            self.procs[i] = self._spawn()
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self.procs if p is not None and p.poll() is None]
+
+    def check(self) -> None:
+        """One supervision round: replace dead workers (failing their jobs) and kill workers
+        whose job ignores a cancel or its time limit."""
+        if self._stopping:
+            return
+        for i, proc in enumerate(self.procs):
+            if proc is not None and proc.poll() is not None:
+                code = proc.returncode
+                how = f"signal {-code}" if code < 0 else f"exit code {code}"
+                reason = f"the planning worker process died ({how})"
+                if self.settings.job_memory_mb:  # native code aborts instead of raising MemoryError
+                    reason += f"; the job may have exceeded its memory limit of {self.settings.job_memory_mb} MB"
+                failed = self.store.fail_running(worker_pid=proc.pid, reason=reason)
+                if failed:
+                    log.warning("worker %d died (%s); failed jobs %s", proc.pid, how, failed)
+                self.procs[i] = self._spawn()
+        now = time.time()
+        grace = self.settings.cancel_grace_s
+        by_pid = {p.pid: p for p in self.procs if p is not None}
+        for job in self.store.running_jobs():
+            proc = by_pid.get(job["worker_pid"])
+            if proc is None:
+                continue
+            cancel_at = job["cancel_requested_at"]
+            overdue = now - (job["started_at"] or now) > self.settings.job_timeout_s + grace
+            if (cancel_at is not None and now - cancel_at > grace) or overdue:
+                state = "cancelled" if cancel_at is not None else "failed"
+                error = ("cancelled (the planner did not stop in time; its worker was restarted)"
+                         if state == "cancelled" else f"exceeded the time limit of {self.settings.job_timeout_s:g} s")
+                if self.store.finish(job["id"], job["run_token"], state, error=error):
+                    proc.kill()
+
+    def stop(self, *, timeout: float = 5.0) -> None:
+        """Ask the workers to stop (SIGTERM), kill those that do not, fail leftover jobs."""
+        self._stopping = True
+        procs = [p for p in self.procs if p is not None]
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        deadline = time.monotonic() + timeout
+        for p in procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            self.store.fail_running(worker_pid=p.pid, results_dir=self.settings.results_dir,
+                                    reason="interrupted: the server was shut down while this job was running; "
+                                           "resubmit it")
+
+
+def _main() -> None:
+    settings = Settings.model_validate_json(os.environ["INSPECTION_PLANNER_WORKER_SETTINGS"])
+    parent = int(os.environ["INSPECTION_PLANNER_WORKER_PARENT"])
+    logging.basicConfig(level=logging.INFO, format="worker %(process)d: %(message)s")
+    worker_main(settings, parent)
+
+
+if __name__ == "__main__":
+    _main()

@@ -1,0 +1,41 @@
+"""The vectorised controllers (planner.planners.inspection) against the straightforward per-agent,
+per-landmark loop kept in tests/reference/inspection_reference.py: same trajectories, same modes,
+same cloud accesses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from planner.planners.inspection import InspectionConfig, InspectionTeam
+from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+from planner.scenario import VehicleLimits
+from tests.planner.planners.inspection_fixtures import sinusoid_sheet
+
+from tests.reference import inspection_reference as reference
+
+
+def test_vectorised_team_matches_the_loop_reference():
+    surface, q, m = sinusoid_sheet(length=6.0, width=3.0, nx=8, ny=3)
+    rng = np.random.default_rng(11)
+    starts = np.column_stack([rng.uniform(-1, 7, 3), rng.uniform(-1, 4, 3), rng.uniform(2.0, 3.5, 3)])
+    dirs = np.array([[0.3, 0.1, -1.0], [-0.2, 0.4, -1.0], [0.9, -0.8, 0.4]])   # the last one looks away: pose mode
+    cfg = InspectionConfig(C_star=1.5, dt=0.1, varsigma_prime=0.2, epsilon=0.1, epsilon_prime=0.5)
+    veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
+    team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.0)), cfg, veh, starts=starts, dirs=dirs)
+    ref = reference.ReferenceInspection(q, m, starts, dirs, r=1.0, R=2.0, config=cfg, v_max=1.0, omega_max=1.0)
+    events, modes_seen = [], set()
+    for _ in range(1500):
+        events += [(round(e.t, 9), e.agent, e.reason) for e in team.step()]
+        ref.step()
+        np.testing.assert_allclose(team.p, ref.p, atol=1e-7)
+        np.testing.assert_allclose(team.n, ref.n, atol=1e-7)
+        assert team.mode.tolist() == ref.mode
+        modes_seen |= set(ref.mode)
+        if team.all_landed:
+            break
+    assert team.all_landed and ref.all_done
+    assert events == [(round(t, 9), a, r) for t, a, r in ref.events]
+    assert len(events) >= 6 and {0, 1, 2, 3} <= modes_seen   # gradient, pose, done and homing all ran
+    np.testing.assert_allclose(team.gamma, ref.gamma, atol=1e-7)
