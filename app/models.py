@@ -9,64 +9,35 @@ field-named messages); the pydantic layer documents and type-checks.
 
 from __future__ import annotations
 
-import ast
-import dataclasses
-import inspect
-import textwrap
-import typing
 from datetime import datetime, timezone
 from enum import Enum
-from functools import lru_cache
-from typing import Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic.fields import FieldInfo
 
-from planner.plan import PLANNERS
 from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
+from planner.sections import PERCEPTION_SECTIONS, PLANNERS, perception_section, planner_section
 
 __all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "CompareRequest", "PlanStatus", "PlanList", "PlanAccepted",
            "StructureInfo", "StructureList", "HealthResponse", "ExportFormat", "ExportFormats",
-           "model_from_dataclass", "timestamp"]
+           "section_model", "timestamp"]
 
 
-@lru_cache(maxsize=None)
-def _attribute_docstrings(cls: type) -> dict[str, str]:
-    """Docstrings written under dataclass fields (``x: int = 0`` then ``\"\"\"doc\"\"\"``)."""
-    try:
-        source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    body = ast.parse(source).body[0].body
-    docs = {}
-    for node, following in zip(body, body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
-                and isinstance(following.value.value, str)):
-            docs[node.target.id] = " ".join(following.value.value.split())
-    return docs
-
-
-def model_from_dataclass(cls: type, *, name: str, exclude: tuple[str, ...] = (),
-                         required: tuple[str, ...] = ()) -> type[BaseModel]:
-    """A pydantic model with the fields, types, defaults and docstrings of dataclass ``cls``.
-
-    Unknown fields are rejected (as :func:`planner.scenario.config_from_dict` does).
-    """
-    hints = typing.get_type_hints(cls)
-    docs = _attribute_docstrings(cls)
+def section_model(cls: type, *, name: str, exclude: tuple[str, ...] = (), required: tuple[str, ...] = (),
+                  extra_fields: dict[str, Any] | None = None) -> type[BaseModel]:
+    """A pydantic model with the fields of section ``cls`` exactly as declared there (type,
+    default, bounds, unit, help: :mod:`planner.schema`), for request bodies and the OpenAPI
+    schema. ``exclude`` drops fields the API does not accept (a server file path),
+    ``required`` makes optional ones required, ``extra_fields`` adds (type, Field) pairs."""
     fields: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init or f.name in exclude:
+    for field_name, info in cls.__pydantic_fields__.items():
+        if field_name in exclude:
             continue
-        if f.name in required:
-            default = ...
-        elif f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = ...
-        fields[f.name] = (hints[f.name], Field(default, description=docs.get(f.name)))
+        if field_name in required:
+            info = FieldInfo.merge_field_infos(info, default=...)
+        fields[field_name] = (info.annotation, info)
+    fields.update(extra_fields or {})
     return create_model(name, __config__=ConfigDict(extra="forbid"), __doc__=(cls.__doc__ or "").strip(),
                         **fields)
 
@@ -87,10 +58,17 @@ class ErrorResponse(BaseModel):
 
 # ------------------------------------------------------------------------------ scenario
 
-StructureRefModel = model_from_dataclass(StructureRef, name="StructureRef", exclude=("path",), required=("id",))
-AgentsModel = model_from_dataclass(AgentsSpec, name="Agents")
-LandmarksModel = model_from_dataclass(LandmarkSpec, name="Landmarks")
-VehicleModel = model_from_dataclass(VehicleLimits, name="VehicleLimits")
+StructureRefModel = section_model(StructureRef, name="StructureRef", exclude=("path",), required=("id",))
+AgentsModel = section_model(AgentsSpec, name="Agents")
+LandmarksModel = section_model(LandmarkSpec, name="Landmarks")
+VehicleModel = section_model(VehicleLimits, name="VehicleLimits")
+PerceptionModel = Annotated[Union[tuple(  # type: ignore[valid-type]
+    section_model(perception_section(model), name=f"{model.capitalize()}Perception",
+                  extra_fields={"model": (Literal[model], Field(description="Perception model name."))})
+    for model in PERCEPTION_SECTIONS)], Field(discriminator="model")]
+"""``{"model": NAME, ...}``: one schema per perception model, told apart by ``model``."""
+PLANNER_SECTION_MODELS = {name: section_model(planner_section(name), name=f"{name.capitalize()}Section")
+                          for name in PLANNERS}
 
 
 class ScenarioRequest(BaseModel):
@@ -101,7 +79,7 @@ class ScenarioRequest(BaseModel):
     {...}``, ``"coverage": {...}``); they are validated by the planner itself."""
 
     model_config = ConfigDict(
-        extra="allow",
+        extra="forbid",
         json_schema_extra={"examples": [
             {"planner": "inspection", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 3}}]},
     )
@@ -111,10 +89,14 @@ class ScenarioRequest(BaseModel):
     agents: AgentsModel | None = Field(None, description="The UAV team.")  # type: ignore[valid-type]
     landmarks: LandmarksModel | None = Field(None, description="Landmark sampling.")  # type: ignore[valid-type]
     vehicle: VehicleModel | None = Field(None, description="Vehicle limits.")  # type: ignore[valid-type]
-    perception: dict[str, Any] | None = Field(
+    perception: PerceptionModel | None = Field(  # type: ignore[valid-type]
         None, description='Perception model: {"model": NAME, ...parameters}.')
     name: str | None = Field(None, description="Free-form scenario name.")
     description: str | None = Field(None, description="Free-form description.")
+    inspection: PLANNER_SECTION_MODELS["inspection"] | None = None  # type: ignore[valid-type]
+    coverage: PLANNER_SECTION_MODELS["coverage"] | None = None  # type: ignore[valid-type]
+    circumnavigation: PLANNER_SECTION_MODELS["circumnavigation"] | None = None  # type: ignore[valid-type]
+    orbit: PLANNER_SECTION_MODELS["orbit"] | None = None  # type: ignore[valid-type]
 
     def to_scenario_dict(self) -> dict:
         """The JSON object for :func:`planner.scenario.load_scenario` (only what was sent)."""

@@ -26,6 +26,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
+from planner.errors import InputError
 
 __all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "save_landmarks",
            "load_landmarks", "outward_face_normals"]
@@ -41,7 +42,7 @@ DOWNWARD_NZ = -0.7
 """A normal with z component below this (within ~45 deg of straight down) faces downward."""
 
 
-class LandmarkError(ValueError):
+class LandmarkError(InputError):
     """Landmark sampling cannot do what was asked (the message says which option)."""
 
 

@@ -27,15 +27,9 @@ from typing import Any, Callable
 import numpy as np
 
 from planner.scenario import PlanResult, Scenario, ScenarioError
+from planner.sections import PLANNERS
 
 __all__ = ["PLANNERS", "PlanningProblem", "build_problem", "run_plan", "resolve_structure_path"]
-
-PLANNERS: dict[str, str] = {
-    "inspection": "planner.planners.inspection",
-    "coverage": "planner.planners.coverage",
-    "circumnavigation": "planner.planners.circumnavigation",
-    "orbit": "planner.planners.orbit",
-}
 
 ProgressCallback = Callable[[dict], None]
 

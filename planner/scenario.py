@@ -23,17 +23,20 @@ owns its parameters and their docstrings.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+from planner.errors import ScenarioError
+from planner.schema import Coordinate, UnitComponent, bounded, param, section
+from planner.schema import parse as config_from_dict
+from planner.schema import to_dict as config_to_dict
+from planner.sections import PLANNERS
 
 __all__ = [
     "ScenarioError",
@@ -54,128 +57,7 @@ __all__ = [
 # Hard caps on sizes a scenario may ask for; they protect the machine from absurd requests.
 MAX_AGENTS = 64
 MAX_LANDMARKS = 500_000
-
-
-class ScenarioError(ValueError):
-    """A scenario is invalid; the message names the offending field."""
-
-
-# --------------------------------------------------------------------------------------
-# Generic dataclass <-> dict with field-named errors
-# --------------------------------------------------------------------------------------
-
-
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    """Check and convert ``value`` to the annotated type ``tp``; raise naming ``where``."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if tp is Any:
-        return value
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, where)
-            except ScenarioError as exc:
-                errors.append(str(exc))
-        raise ScenarioError(errors[0] if len(errors) == 1 else f"{where}: invalid value {value!r}")
-    if origin is Literal:
-        if value not in args:
-            raise ScenarioError(f"{where}: must be one of {list(args)}, got {value!r}")
-        return value
-    if origin in (list, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ScenarioError(f"{where}: must be a list, got {type(value).__name__}")
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ScenarioError(f"{where}: must have {len(args)} items, got {len(value)}")
-            return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-        item_tp = args[0] if args else Any
-        out = [_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value)]
-        return tuple(out) if origin is tuple else out
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ScenarioError(f"{where}: must be an object, got {type(value).__name__}")
-        return dict(value)
-    if dataclasses.is_dataclass(tp):
-        return config_from_dict(tp, value, where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ScenarioError(f"{where}: must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where}: must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{where}: must be a finite number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where}: must be a string, got {value!r}")
-        return value
-    raise ScenarioError(f"{where}: unsupported field type {_type_name(tp)}")
-
-
-def config_from_dict(cls: type, data: Any, where: str = "") -> Any:
-    """Build dataclass ``cls`` from a JSON object, rejecting unknown fields and bad types.
-
-    Missing fields take the dataclass defaults. After construction, a ``validate()``
-    method of ``cls`` (if any) runs and may raise :class:`ScenarioError`; its messages are
-    prefixed with ``where``.
-    """
-    prefix = f"{where}." if where else ""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{where or 'scenario'}: must be an object, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ScenarioError(f"{prefix}{unknown[0]}: unknown field (known: {', '.join(sorted(fields))})")
-    kwargs = {}
-    for name, f in fields.items():
-        if name in data:
-            kwargs[name] = _coerce(data[name], hints[name], f"{prefix}{name}")
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ScenarioError(f"{prefix}{name}: missing required field")
-    obj = cls(**kwargs)
-    validate = getattr(obj, "validate", None)
-    if callable(validate):
-        try:
-            validate()
-        except ScenarioError as exc:
-            raise ScenarioError(f"{prefix}{exc}") from None
-    return obj
-
-
-def config_to_dict(obj: Any) -> Any:
-    """Inverse of :func:`config_from_dict` (tuples become lists)."""
-    if dataclasses.is_dataclass(obj):
-        return {f.name: config_to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (list, tuple)):
-        return [config_to_dict(v) for v in obj]
-    if isinstance(obj, dict):
-        return {k: config_to_dict(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
+GridCount = bounded(int, ge=1, le=100_000)
 
 
 def check(condition: bool, message: str) -> None:
@@ -189,7 +71,7 @@ def check(condition: bool, message: str) -> None:
 # --------------------------------------------------------------------------------------
 
 
-@dataclass
+@section
 class StructureRef:
     """Which structure to plan on and how to read it."""
 
@@ -198,7 +80,7 @@ class StructureRef:
     current directory."""
     id: str | None = None
     """Structure id (API): an uploaded structure or a built-in demo name."""
-    scale: float = 1.0
+    scale: float = param(1.0, gt=1e-6, le=1e6, label="unit scale")
     """Unit scale applied to the file's coordinates (e.g. 0.001 for millimetres)."""
     up_axis: Literal["z", "y"] = "z"
     """Up axis of the file; y-up files are rotated to z-up."""
@@ -208,19 +90,22 @@ class StructureRef:
 
     def validate(self) -> None:
         check((self.path is None) != (self.id is None), "exactly one of path or id is required")
-        check(self.scale > 0, f"scale: must be > 0, got {self.scale}")
 
 
-@dataclass
+Point3 = tuple[Coordinate, Coordinate, Coordinate]
+Direction3 = tuple[UnitComponent, UnitComponent, UnitComponent]
+
+
+@section
 class AgentsSpec:
     """The UAV team: a count with automatic starts, or explicit starts."""
 
-    count: int | None = None
+    count: int | None = param(None, ge=1, le=MAX_AGENTS, label="UAVs")
     """Number of UAVs; starts are placed automatically on a ring around the structure at a
     safe distance. Ignored when ``starts`` is given."""
-    starts: list[tuple[float, float, float]] | None = None
-    """Explicit start (and home) positions in the local ENU frame, metres."""
-    start_directions: list[tuple[float, float, float]] | None = None
+    starts: list[Point3] | None = param(None, unit="m", label="start positions")
+    """Explicit start (and home) positions in the local ENU frame."""
+    start_directions: list[Direction3] | None = param(None, label="initial camera axes")
     """Initial camera axes (unit vectors); default: horizontal, towards the structure."""
 
     def validate(self) -> None:
@@ -230,8 +115,6 @@ class AgentsSpec:
             check(len(self.starts) >= 1, "starts: at least one start is required")
             check(len(self.starts) <= MAX_AGENTS, f"starts: at most {MAX_AGENTS} UAVs, got {len(self.starts)}")
             self.count = len(self.starts)
-        check(self.count >= 1, f"count: must be >= 1, got {self.count}")
-        check(self.count <= MAX_AGENTS, f"count: at most {MAX_AGENTS} UAVs, got {self.count}")
         if self.start_directions is not None:
             check(len(self.start_directions) == self.count,
                   f"start_directions: need {self.count} directions, got {len(self.start_directions)}")
@@ -239,76 +122,64 @@ class AgentsSpec:
                 check(math.hypot(*d) > 1e-9, f"start_directions[{i}]: must be non-zero")
 
 
-@dataclass
+@section
 class LandmarkSpec:
     """How oriented landmarks are sampled on the structure (see planner.landmarks)."""
 
-    count: int | None = 2000
+    count: int | None = param(2000, ge=1, le=MAX_LANDMARKS, label="landmarks")
     """Target number of landmarks (Poisson-disk on meshes). Ignored when ``spacing`` is set."""
-    spacing: float | None = None
-    """Target spacing between landmarks, metres."""
-    seed: int = 0
+    spacing: float | None = param(None, unit="m", ge=0.01, le=1000, label="landmark spacing")
+    """Target spacing between landmarks (the landmark count it implies is capped too)."""
+    seed: int = param(0, ge=0, le=2**31 - 1)
     """Random seed of the sampling."""
-    height_band: tuple[float, float] | None = None
+    height_band: tuple[Coordinate, Coordinate] | None = param(None, unit="m")
     """Keep only landmarks with z in [lo, hi] (the thesis experiment keeps 0.5-1.1 m)."""
-    drop_downward_below: float | None = None
-    """Drop landmarks whose normal points down (ground contact) below this height, metres."""
-    ground_contact_margin: float | None = 0.25
+    drop_downward_below: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    """Drop landmarks whose normal points down (ground contact) below this height."""
+    ground_contact_margin: float | None = param(0.25, unit="m", ge=0, le=100)
     """When ``drop_downward_below`` is not set: drop downward-facing landmarks less than this
     many metres above the structure's lowest point -- faces resting on the ground (a pile
     cap's underside, a base plate) that no camera can see. ``null`` keeps them."""
-    region_min: tuple[float, float, float] | None = None
+    region_min: Point3 | None = param(None, unit="m")
     """Keep only landmarks inside the box [region_min, region_max]."""
-    region_max: tuple[float, float, float] | None = None
+    region_max: Point3 | None = param(None, unit="m")
     """Upper corner of the region box."""
-    grid: tuple[int, int] | None = None
+    grid: tuple[GridCount, GridCount] | None = None
     """Instead of random sampling, a regular grid of landmarks over the structure's
     footprint (used by the thesis planar scenario)."""
 
     def validate(self) -> None:
-        if self.spacing is not None:
-            check(self.spacing > 0, f"spacing: must be > 0, got {self.spacing}")
-        elif self.grid is None:
-            check(self.count is not None and self.count >= 1, f"count: must be >= 1, got {self.count}")
-            check(self.count <= MAX_LANDMARKS, f"count: at most {MAX_LANDMARKS}, got {self.count}")
+        if self.spacing is None and self.grid is None:
+            check(self.count is not None, "count: must be >= 1, got None")
         if self.height_band is not None:
             check(self.height_band[0] < self.height_band[1], "height_band: lo must be < hi")
-        if self.ground_contact_margin is not None:
-            check(self.ground_contact_margin >= 0, f"ground_contact_margin: must be >= 0, got {self.ground_contact_margin}")
         check((self.region_min is None) == (self.region_max is None),
               "region_min and region_max go together")
         if self.grid is not None:
-            check(self.grid[0] >= 1 and self.grid[1] >= 1, "grid: both counts must be >= 1")
             check(self.grid[0] * self.grid[1] <= MAX_LANDMARKS, f"grid: at most {MAX_LANDMARKS} landmarks")
 
 
-@dataclass
+@section
 class VehicleLimits:
     """Limits of the real vehicles that every planner must respect."""
 
-    v_max: float = 3.0
-    """Maximum speed, m/s."""
-    omega_max: float = 0.8
-    """Maximum turn rate of the camera axis, rad/s."""
-    a_max: float = 2.0
-    """Maximum acceleration, m/s^2 (used by the time parametrisation of missions)."""
-    min_clearance: float = 2.0
-    """Minimum distance of every trajectory sample and segment from the structure, m."""
-    min_separation: float = 2.0
-    """Minimum distance between any two UAVs at all times, m."""
-    gimbal_pitch_min_deg: float = -90.0
-    """Lowest pitch the camera gimbal reaches, degrees (negative looking down; -90 straight down)."""
-    gimbal_pitch_max_deg: float = 30.0
-    """Highest pitch the camera gimbal reaches, degrees (positive looking up; many inspection
+    v_max: float = param(3.0, unit="m/s", gt=0, le=30, label="max speed")
+    """Maximum speed."""
+    omega_max: float = param(0.8, unit="rad/s", gt=0, le=10, label="max camera turn rate")
+    """Maximum turn rate of the camera axis."""
+    a_max: float = param(2.0, unit="m/s^2", gt=0, le=20, label="max acceleration")
+    """Maximum acceleration (used by the time parametrisation of missions)."""
+    min_clearance: float = param(2.0, unit="m", ge=0, le=200, label="min clearance")
+    """Minimum distance of every trajectory sample and segment from the structure."""
+    min_separation: float = param(2.0, unit="m", ge=0, le=200, label="min separation")
+    """Minimum distance between any two UAVs at all times."""
+    gimbal_pitch_min_deg: float = param(-90.0, unit="deg", ge=-90, le=90, label="gimbal pitch min")
+    """Lowest pitch the camera gimbal reaches (negative looking down; -90 straight down)."""
+    gimbal_pitch_max_deg: float = param(30.0, unit="deg", ge=-90, le=90, label="gimbal pitch max")
+    """Highest pitch the camera gimbal reaches (positive looking up; many inspection
     gimbals tilt further up than the 30 degrees of consumer cameras)."""
 
     def validate(self) -> None:
-        for name in ("v_max", "omega_max", "a_max"):
-            check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("min_clearance", "min_separation"):
-            check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
-        for name in ("gimbal_pitch_min_deg", "gimbal_pitch_max_deg"):
-            check(-90.0 <= getattr(self, name) <= 90.0, f"{name}: must be in [-90, 90], got {getattr(self, name)}")
         check(self.gimbal_pitch_min_deg < self.gimbal_pitch_max_deg,
               f"gimbal_pitch_min_deg: must be < gimbal_pitch_max_deg ({self.gimbal_pitch_max_deg}), "
               f"got {self.gimbal_pitch_min_deg}")
@@ -367,8 +238,6 @@ _COMMON_KEYS = {"planner", "structure", "agents", "landmarks", "vehicle", "perce
 
 def known_planners() -> tuple[str, ...]:
     """Names of the planners this installation provides."""
-    from planner.plan import PLANNERS
-
     return tuple(PLANNERS)
 
 

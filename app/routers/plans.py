@@ -30,15 +30,14 @@ def prevalidate(scenario, settings: Settings) -> None:
     section and the perception parameters (raise ScenarioError naming the field)."""
     from planner.plan import planner_module
     from planner.scenario import ScenarioError, config_from_dict
+    from planner.sections import planner_section
 
     spec = scenario.landmarks
     count = spec.grid[0] * spec.grid[1] if spec.grid is not None else spec.count
     if spec.spacing is None and count is not None and count > settings.max_landmarks:
         raise ScenarioError(f"landmarks.count: at most {settings.max_landmarks} on this server, got {count}")
-    module = planner_module(scenario.planner)
-    config_cls = getattr(module, scenario.planner.capitalize() + "Config", None)
-    if config_cls is not None and dataclasses.is_dataclass(config_cls):
-        config_from_dict(config_cls, scenario.section(scenario.planner), scenario.planner)
+    planner_module(scenario.planner)  # importable here, or a 422 now rather than a failed job
+    config_from_dict(planner_section(scenario.planner), scenario.section(scenario.planner), scenario.planner)
     params = dict(scenario.perception)
     name = params.pop("model", None)
     if name is not None:

@@ -24,11 +24,12 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from planner.errors import InputError
 
 __all__ = ["CloudAccess", "CloudRepository", "InMemoryRepository", "CloudError"]
 
 
-class CloudError(ValueError):
+class CloudError(InputError):
     """An access was malformed (wrong length, negative or non-finite contributions)."""
 
 

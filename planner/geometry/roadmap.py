@@ -22,6 +22,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
+from planner.errors import InputError
 
 __all__ = ["Roadmap", "RoadmapError"]
 
@@ -32,7 +33,7 @@ _BAND_HI = 2.5
 _MAX_GRID_POINTS = 400_000
 
 
-class RoadmapError(ValueError):
+class RoadmapError(InputError):
     """No clear path exists on the roadmap (or an end point is too close to the surface)."""
 
 

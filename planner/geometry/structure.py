@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from planner.errors import InputError
 
 __all__ = [
     "StructureError",
@@ -58,7 +59,7 @@ POINT_TYPES = ("ply", "pcd", "xyz", "pts", "txt", "las", "laz")
 SUPPORTED_TYPES = tuple(dict.fromkeys(MESH_TYPES + POINT_TYPES))
 
 
-class StructureError(ValueError):
+class StructureError(InputError):
     """A structure file cannot be used; the message says why in the user's terms."""
 
 

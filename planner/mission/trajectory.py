@@ -44,7 +44,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.schema import Coordinate, param, section
 from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError, check, config_from_dict
+from planner.errors import InputError
 
 __all__ = [
     "MissionError",
@@ -73,7 +75,7 @@ _EPS_LEG = 0.05
 """Legs shorter than this (m) are treated as rotations on the spot."""
 
 
-class MissionError(ValueError):
+class MissionError(InputError):
     """A mission breaks a safety or format rule.
 
     ``uav`` and ``waypoint`` (index into the mission's waypoint arrays) name where, ``rule``
@@ -97,7 +99,7 @@ class MissionError(ValueError):
 # --------------------------------------------------------------------------------------
 
 
-@dataclass
+@section
 class MissionConfig:
     """How missions are built and which safety limits they must respect.
 
@@ -107,71 +109,71 @@ class MissionConfig:
     Radians and SI units throughout.
     """
 
-    position_tolerance: float = 0.5
+    position_tolerance: float = param(0.5, unit="m", gt=0, le=100)
     """Largest distance (m) of a dropped sample from the straight leg that replaces it."""
-    direction_tolerance: float = math.radians(5.0)
+    direction_tolerance: float = param(math.radians(5.0), unit="rad", gt=0, le=3.2)
     """Largest angle (rad) between a dropped sample's camera axis and the axis interpolated
     along the leg."""
-    direction_smoothing: float = 0.5
+    direction_smoothing: float = param(0.5, ge=0, le=1)
     """Width (s) of the moving average applied to the simulated camera axes before thinning
     (0: none). Saturated controllers can chatter at the turn-rate limit from one step to the
     next; a gimbal should not follow that, and unfiltered it costs a waypoint per step."""
-    v_max: float | None = None
+    v_max: float | None = param(None, unit="m/s", gt=0, le=30)
     """Maximum speed (m/s); default: the scenario's ``vehicle.v_max``."""
-    a_max: float | None = None
+    a_max: float | None = param(None, unit="m/s^2", gt=0, le=20)
     """Maximum acceleration (m/s^2); default: ``vehicle.a_max``."""
-    omega_max: float | None = None
+    omega_max: float | None = param(None, unit="rad/s", gt=0, le=10)
     """Maximum turn rate of the camera axis (rad/s); default: ``vehicle.omega_max``."""
-    yaw_rate_max: float = math.radians(30.0)
+    yaw_rate_max: float = param(math.radians(30.0), unit="rad/s", gt=0, le=10)
     """Maximum yaw rate of the vehicle heading (rad/s)."""
-    min_clearance: float | None = None
+    min_clearance: float | None = param(None, unit="m", ge=0, le=200)
     """Minimum distance (m) of every leg from the structure; default: ``vehicle.min_clearance``."""
-    clearance_tolerance: float = 0.05
+    clearance_tolerance: float = param(0.05, unit="m", ge=0, le=10)
     """Slack (m) accepted below ``min_clearance``: the segment check is a conservative lower
     bound that can undershoot the true distance by up to half of ``clearance_step``."""
-    clearance_step: float = 0.1
+    clearance_step: float = param(0.1, unit="m", ge=0.01, le=10)
     """Sampling step (m) of the clearance check along each leg."""
-    min_separation: float | None = None
+    min_separation: float | None = param(None, unit="m", ge=0, le=200)
     """Minimum distance (m) between two UAVs while at least one is airborne; default:
     ``vehicle.min_separation``."""
-    separation_tolerance: float = 0.05
+    separation_tolerance: float = param(0.05, unit="m", ge=0, le=10)
     """Slack (m) accepted below ``min_separation``, as ``clearance_tolerance`` for the
     clearance: the motion model and the time grid are approximations at this level."""
-    separation_dt: float = 0.1
+    separation_dt: float = param(0.1, unit="s", ge=0.01, le=10)
     """Time step (s) of the common grid on which UAV separations are checked."""
-    ground_z: float | None = None
+    ground_z: float | None = param(None, unit="m", ge=-1e4, le=1e4)
     """Local height (m) of the ground at the take-off points. Default: the lowest point of
     the structure, lowered if needed so that every trajectory sample is at least
     ``altitude_min`` above it."""
-    takeoff_altitude: float = 5.0
+    takeoff_altitude: float = param(5.0, unit="m", ge=0, le=500)
     """Height above home (m) of the vertical take-off and of the final approach."""
-    transit_altitude: float | None = None
+    transit_altitude: float | None = param(None, unit="m", ge=0, le=1e4)
     """Height above home (m) of the transit legs. None: fly straight when that keeps the
     clearance, else climb to the lowest altitude (in ``transit_altitude_step`` steps) at
     which up-over-down keeps it. When set, transits always go via this altitude."""
-    transit_altitude_step: float = 5.0
+    transit_altitude_step: float = param(5.0, unit="m", gt=0, le=500)
     """Step (m) of the transit altitude search."""
-    transit_layer_spacing: float | None = None
+    transit_layer_spacing: float | None = param(None, unit="m", gt=0, le=500)
     """Vertical spacing (m) of the UAVs' transit layers: UAV ``i`` starts its transit altitude
     search ``i`` layers up, so that simultaneous transits over the structure do not meet.
     Default: ``1.5 * min_separation`` (at least 1 m)."""
-    altitude_min: float = 1.0
+    altitude_min: float = param(1.0, unit="m", ge=0, le=1e4)
     """Lowest height above home (m) of every airborne waypoint."""
-    altitude_max: float = 120.0
+    altitude_max: float = param(120.0, unit="m", gt=0, le=1e4)
     """Highest height above home (m) of every waypoint (120 m is the usual legal ceiling)."""
-    geofence: list[tuple[float, float]] | None = None
+    geofence: list[tuple[Coordinate, Coordinate]] | None = param(None, unit="m")
     """Optional inclusion polygon in the local frame, ``[[x, y], ...]`` (m, >= 3 vertices);
     every leg must stay inside."""
-    geofence_ceiling: float | None = None
+    geofence_ceiling: float | None = param(None, unit="m", gt=0, le=1e4)
     """Optional ceiling (m above home) of the geofence."""
-    max_leg_length: float = 500.0
+    max_leg_length: float = param(500.0, unit="m", ge=1, le=1e5)
     """Longest leg (m); longer legs are subdivided when building and rejected when
     validating."""
-    speed_min: float = 0.05
+    speed_min: float = param(0.05, unit="m/s", gt=0, le=30)
     """Slowest commanded leg speed (m/s) of a moving leg (rotations on the spot excepted)."""
-    speed_max: float | None = None
+    speed_max: float | None = param(None, unit="m/s", gt=0, le=30)
     """Fastest commanded leg speed (m/s); default: ``v_max``."""
-    max_sortie_time: float = 1200.0
+    max_sortie_time: float = param(1200.0, unit="s", ge=10, le=86_400)
     """Battery limit: longest flight time (s) of one sortie, take-off to touchdown. Keep your
     reserve out of this number."""
     fit_format_limits: bool = True
@@ -182,24 +184,24 @@ class MissionConfig:
     and start together, and within a sortie UAVs ahead of the schedule hover until the
     slowest catches up. The re-timed missions then keep the separations the planner
     ensured in simulation; without it each UAV runs at its own pace."""
-    sortie_turnaround: float = 300.0
+    sortie_turnaround: float = param(300.0, unit="s", ge=0, le=86_400)
     """Time (s) on the ground between two sorties of one UAV (battery swap)."""
-    photo_spacing: float = 1.0
+    photo_spacing: float = param(1.0, unit="m", gt=0, le=1000)
     """Smallest distance (m) along the path between two photos, unless the camera turned by
     ``photo_angle``."""
-    photo_angle: float = math.radians(10.0)
+    photo_angle: float = param(math.radians(10.0), unit="rad", gt=0, le=3.2)
     """Camera turn (rad) after which a new photo is taken even if ``photo_spacing`` is not
     reached."""
-    photo_min_interval: float = 1.0
+    photo_min_interval: float = param(1.0, unit="s", ge=0, le=3600)
     """Smallest time (s) between two photos (camera cycle time); the UAV waits if needed."""
     stop_for_photos: bool = True
     """Come to a stop at photo waypoints (no motion blur)."""
-    acceptance_radius: float = 0.5
+    acceptance_radius: float = param(0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
-    gimbal_pitch_min: float | None = None
+    gimbal_pitch_min: float | None = param(None, unit="rad", ge=-1.5708, le=1.5708)
     """Lowest gimbal pitch (rad); default: the scenario's ``vehicle.gimbal_pitch_min_deg``
     (-90 deg unless set)."""
-    gimbal_pitch_max: float | None = None
+    gimbal_pitch_max: float | None = param(None, unit="rad", ge=-1.5708, le=1.5708)
     """Highest gimbal pitch (rad); default: ``vehicle.gimbal_pitch_max_deg`` (30 deg unless set)."""
 
     def validate(self) -> None:

@@ -41,10 +41,10 @@ pairs whose unoccluded perception is non-zero; a simulation can instead call
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from planner.schema import param, section
 from planner.perception._common import as_points, as_pose_arrays, bump, bump_and_slope, pair_vectors
 from planner.scenario import ScenarioError, check
 
@@ -57,40 +57,40 @@ DEFAULT_STANDOFF_M = 8.0
 _SPARSE_FRACTION = 0.2
 
 
-@dataclass
+@section
 class CameraConfig:
     """A gimballed inspection camera. Give ``standoff_m`` or ``target_gsd_mm`` (or neither:
     8 m); the distance limits default to half and twice the standoff."""
 
-    hfov_deg: float = 70.0
+    hfov_deg: float = param(70.0, unit="deg", gt=0, lt=180, label="horizontal FOV")
     """Horizontal field of view, degrees (0 < hfov < 180)."""
-    vfov_deg: float = 52.0
+    vfov_deg: float = param(52.0, unit="deg", gt=0, lt=180, label="vertical FOV")
     """Vertical field of view, degrees (0 < vfov < 180). The model uses the cone of
     half-angle min(hfov, vfov)/2 inscribed in the image."""
-    image_width_px: int = 4000
+    image_width_px: int = param(4000, unit="px", ge=16, le=100_000, label="image width")
     """Image width in pixels, across the horizontal field of view; sets the GSD."""
-    standoff_m: float | None = None
+    standoff_m: float | None = param(None, unit="m", gt=0, le=1000, label="standoff")
     """Ideal distance from the camera to the landmark, m (perception peaks there)."""
-    target_gsd_mm: float | None = None
+    target_gsd_mm: float | None = param(None, unit="mm/px", gt=0, le=1000, label="target GSD")
     """Ground sampling distance to achieve at the standoff, mm per pixel; the standoff is
     then ``gsd * image_width / (2 tan(hfov/2))``. Exclusive with ``standoff_m``."""
-    min_distance_m: float | None = None
+    min_distance_m: float | None = param(None, unit="m", gt=0, le=1000, label="min distance")
     """Closest usable distance, m (focus, safety); perception is 0 at and below it.
     Default: half the standoff."""
-    max_distance_m: float | None = None
+    max_distance_m: float | None = param(None, unit="m", gt=0, le=5000, label="max distance")
     """Farthest usable distance, m (GSD too coarse beyond); perception is 0 at and beyond
     it, which is also the sensing radius. Default: twice the standoff."""
-    standoff_tolerance_m: float = 0.0
+    standoff_tolerance_m: float = param(0.0, unit="m", ge=0, le=1000)
     """Half-width of a band around the standoff where the depth factor stays 1, m."""
-    max_incidence_deg: float = 60.0
+    max_incidence_deg: float = param(60.0, unit="deg", gt=0, lt=90, label="max incidence")
     """Largest angle between the viewing ray and the surface normal, degrees (0 < . < 90);
     perception is 0 at and beyond it."""
     occlusion: bool = True
     """Landmarks hidden by the structure (ray casting) are not perceived. Needs the
     structure surface."""
-    occlusion_refresh_s: float = 1.0
+    occlusion_refresh_s: float = param(1.0, unit="s", ge=0.01, le=3600)
     """How often a simulation should recompute the visibility it caches, simulated s."""
-    occlusion_margin_m: float = 0.05
+    occlusion_margin_m: float = param(0.05, unit="m", ge=0, le=10)
     """Surface hits closer than this to the landmark do not block (the landmark's own
     surface and its tessellation), m."""
 
@@ -111,28 +111,14 @@ class CameraConfig:
         return float(lo), float(hi)
 
     def validate(self) -> None:
-        for name in ("hfov_deg", "vfov_deg"):
-            value = getattr(self, name)
-            check(0 < value < 180, f"{name}: must be in (0, 180) degrees, got {value}")
-        check(self.image_width_px >= 1, f"image_width_px: must be >= 1, got {self.image_width_px}")
         check(self.standoff_m is None or self.target_gsd_mm is None,
               "target_gsd_mm: give either standoff_m or target_gsd_mm, not both")
-        if self.standoff_m is not None:
-            check(self.standoff_m > 0, f"standoff_m: must be > 0, got {self.standoff_m}")
-        if self.target_gsd_mm is not None:
-            check(self.target_gsd_mm > 0, f"target_gsd_mm: must be > 0, got {self.target_gsd_mm}")
-        check(self.standoff_tolerance_m >= 0,
-              f"standoff_tolerance_m: must be >= 0, got {self.standoff_tolerance_m}")
         standoff = self.resolved_standoff_m()
         lo, hi = self.resolved_distance_limits_m()
         band_lo, band_hi = standoff - self.standoff_tolerance_m, standoff + self.standoff_tolerance_m
         check(lo > 0, f"min_distance_m: must be > 0, got {lo}")
         check(lo < band_lo, f"min_distance_m: must be < standoff - standoff_tolerance_m = {band_lo:g}, got {lo:g}")
         check(hi > band_hi, f"max_distance_m: must be > standoff + standoff_tolerance_m = {band_hi:g}, got {hi:g}")
-        check(0 < self.max_incidence_deg < 90,
-              f"max_incidence_deg: must be in (0, 90) degrees, got {self.max_incidence_deg}")
-        check(self.occlusion_refresh_s > 0, f"occlusion_refresh_s: must be > 0, got {self.occlusion_refresh_s}")
-        check(self.occlusion_margin_m >= 0, f"occlusion_margin_m: must be >= 0, got {self.occlusion_margin_m}")
 
 
 class Camera:

@@ -28,10 +28,10 @@ gradients are assembled.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 
+from planner.schema import param, section
 from planner.perception._common import as_points, as_pose_arrays
 from planner.scenario import check
 
@@ -42,19 +42,17 @@ __all__ = ["EllipsoidConfig", "Ellipsoid"]
 _SPARSE_FRACTION = 0.2
 
 
-@dataclass
+@section
 class EllipsoidConfig:
     """Parameters of the thesis chapter 7 perception model (``0 < r < R``)."""
 
-    r: float = 1.0
+    r: float = param(1.0, unit="m", gt=0, le=1000)
     """Distance from the sensor to its focal point along the camera axis, m; also the
     standoff of the optimal pose ``p* = q + r m``."""
-    R: float = 2.0
+    R: float = param(2.0, unit="m", gt=0, le=1000)
     """Radius of the sensing ball around the focal point, m; must exceed ``r``."""
 
     def validate(self) -> None:
-        check(self.r > 0, f"r: must be > 0, got {self.r}")
-        check(self.R > 0, f"R: must be > 0, got {self.R}")
         check(self.r < self.R, f"r: must be < R, got r={self.r}, R={self.R}")
 
 

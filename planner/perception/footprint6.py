@@ -22,10 +22,10 @@ radially unbounded from below, as the coverage convergence proof needs), so
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from planner.schema import param, section
 from planner._jit import compiled
 from planner.perception._common import as_points, as_pose_arrays
 from planner.scenario import check
@@ -33,27 +33,24 @@ from planner.scenario import check
 __all__ = ["Footprint6Config", "Footprint6", "OwnerSums"]
 
 
-@dataclass
+@section
 class Footprint6Config:
     """Parameters of the chapter 6 footprint (eq. 6.10)."""
 
-    D: float = 1.0
+    D: float = param(1.0, unit="m", gt=0, le=1000)
     """Preferred viewing distance along the camera axis, m."""
-    alpha: float = 2.1
+    alpha: float = param(2.1, gt=0, le=1e3)
     """Isotropic weight of the squared offset from the focal point (> beta). The seed's
     contour plot (Fig. 6.2) uses 2.1."""
-    beta: float = 1.9
+    beta: float = param(1.9, gt=0, le=1e3)
     """Anisotropic weight (0 < beta < alpha): penalty difference between a landmark behind
     the focal point and one in front of it. The seed's Fig. 6.2 uses 1.9."""
-    gamma: float = 1.0
+    gamma: float = param(1.0, ge=0, le=1e3)
     """Weight of the frontal-view term (>= 0); 0 ignores landmark orientation (planar
     scenes, points without normals)."""
 
     def validate(self) -> None:
-        check(math.isfinite(self.D) and self.D > 0, f"D: must be > 0, got {self.D}")
-        check(self.beta > 0, f"beta: must be > 0, got {self.beta}")
         check(self.alpha > self.beta, f"alpha: must be > beta = {self.beta}, got {self.alpha}")
-        check(self.gamma >= 0, f"gamma: must be >= 0, got {self.gamma}")
 
 
 def _g_and_grad(w: np.ndarray, u: np.ndarray, alpha: float, beta: float, *, grad: bool):

@@ -185,13 +185,13 @@ def test_standoff_from_ground_sampling_distance():
     ({"standoff_m": 5, "min_distance_m": 0}, r"^perception\.min_distance_m: must be > 0"),
     ({"standoff_m": 5, "max_distance_m": 4}, r"^perception\.max_distance_m: must be > standoff"),
     ({"standoff_m": 5, "standoff_tolerance_m": 3}, r"^perception\.min_distance_m: must be < standoff"),
-    ({"hfov_deg": 0}, r"^perception\.hfov_deg: must be in \(0, 180\)"),
-    ({"vfov_deg": 180}, r"^perception\.vfov_deg: must be in \(0, 180\)"),
-    ({"max_incidence_deg": 90}, r"^perception\.max_incidence_deg: must be in \(0, 90\)"),
-    ({"image_width_px": 0}, r"^perception\.image_width_px: must be >= 1"),
+    ({"hfov_deg": 0}, r"^perception\.hfov_deg: must be > 0"),
+    ({"vfov_deg": 180}, r"^perception\.vfov_deg: must be < 180"),
+    ({"max_incidence_deg": 90}, r"^perception\.max_incidence_deg: must be < 90"),
+    ({"image_width_px": 0}, r"^perception\.image_width_px: must be >= 16"),
     ({"image_width_px": 12.5}, r"^perception\.image_width_px: must be an integer"),
     ({"occlusion": "yes"}, r"^perception\.occlusion: must be true or false"),
-    ({"occlusion_refresh_s": 0}, r"^perception\.occlusion_refresh_s: must be > 0"),
+    ({"occlusion_refresh_s": 0}, r"^perception\.occlusion_refresh_s: must be >= 0.01"),
     ({"focal_mm": 24}, r"^perception\.focal_mm: unknown field"),
 ])
 def test_bad_parameters_name_the_field(params, message):
