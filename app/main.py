@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.jobs.store import JobStore, WorkerPool
 from app.limits import BodySizeLimit
-from app.routers import compares, exports, health, missions, plans, structures
+from app.routers import compares, exports, health, missions, plans, schema, structures
 from app.settings import Settings
 
 __all__ = ["create_app", "serve"]
@@ -123,7 +123,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     )
     app.state.settings = settings
     for router in (health.router, structures.router, plans.router, compares.router, exports.router,
-                   missions.router):
+                   missions.router, schema.router):
         app.include_router(router, prefix="/api")
     _install_error_handlers(app)
     _document_errors_as_json(app)
@@ -231,14 +231,19 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 
 def format_validation_errors(errors) -> str:
-    """pydantic errors -> ``"agents.count: Input should be a valid integer; ..."``."""
+    """pydantic errors -> ``"agents.count: must be an integer, got 'x'; ..."`` (the wording of
+    :func:`planner.schema.error_message`, as the CLI says it)."""
+    from planner.perception import MODELS
+    from planner.schema import error_message
+
     parts = []
     for err in list(errors)[:5]:
-        loc = [str(x) for x in err.get("loc", ())]
+        loc = list(err.get("loc", ()))
         if loc and loc[0] in ("body", "query", "path", "header", "cookie"):
             loc = loc[1:]
-        where = ".".join(loc) or "body"
-        parts.append(f"{where}: {err.get('msg', 'invalid value')}")
+        if len(loc) >= 2 and loc[0] == "perception" and loc[1] in MODELS:
+            loc = [loc[0], *loc[2:]]            # the discriminated union's tag is not a field
+        parts.append(error_message({**err, "loc": tuple(loc)}) if loc else f"body: {err.get('msg', 'invalid value')}")
     more = len(list(errors)) - 5
     return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
 

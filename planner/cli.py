@@ -9,6 +9,8 @@ Subcommands (each in its own ``_cmd_<name>`` function, registered in :func:`buil
 - ``compare SCENARIO.json --out DIR`` -- orbit baseline vs the planners, report + charts;
 - ``agent --repository redis://H:P/N --mission ID --agent I SCENARIO.json`` -- one UAV of a
   distributed chapter 7 inspection as its own process (planner.distributed.agent);
+- ``params [SECTION] [--markdown]`` -- every scenario parameter with its unit, range, default
+  and help (from the one schema, :mod:`planner.schema`);
 - ``observe --repository redis://H:P/N --mission ID SCENARIO.json`` -- rebuild the true
   coverage of a distributed inspection from the published poses (planner.distributed.observer);
 
@@ -25,41 +27,17 @@ import json
 import sys
 from pathlib import Path
 
+from planner.errors import InputError
+
 __all__ = ["main", "build_parser", "UserError"]
 
 
-class UserError(Exception):
+class UserError(InputError):
     """A problem with the user's input, reported as one line."""
 
 
-# Exceptions that are the user's fault (bad file, bad scenario): one line, exit 2.
-def _user_errors() -> tuple[type[BaseException], ...]:
-    errors: list[type[BaseException]] = [UserError, FileNotFoundError, IsADirectoryError, PermissionError]
-    try:
-        from planner.scenario import ScenarioError
-
-        errors.append(ScenarioError)
-    except ImportError:
-        pass
-    try:
-        from planner.geometry.structure import StructureError
-
-        errors.append(StructureError)
-    except ImportError:
-        pass
-    try:
-        from planner.landmarks import LandmarkError
-
-        errors.append(LandmarkError)
-    except ImportError:
-        pass
-    try:
-        from planner.mission.trajectory import MissionError
-
-        errors.append(MissionError)
-    except ImportError:
-        pass
-    return tuple(errors)
+# Exceptions that are the user's fault (bad file, bad scenario, bad mission): one line, exit 2.
+USER_ERRORS: tuple[type[BaseException], ...] = (InputError, FileNotFoundError, IsADirectoryError, PermissionError)
 
 
 # ------------------------------------------------------------------------------ info
@@ -422,9 +400,41 @@ def build_parser(extra_commands=()) -> argparse.ArgumentParser:
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, *extra_commands,
-                _add_agent, _add_observe):
+                _add_agent, _add_observe, _add_params):
         add(sub)
     return parser
+
+
+# ------------------------------------------------------------------------------ params
+
+
+def _add_params(sub) -> None:
+    p = sub.add_parser("params", help="list scenario parameters: unit, range, default, help")
+    p.add_argument("section", nargs="?", help="one section (vehicle, landmarks, inspection, perception[camera], "
+                                              "mission, ...); default: all")
+    p.add_argument("--markdown", action="store_true", help="print a Markdown table (the README's)")
+    p.set_defaults(func=_cmd_params)
+
+
+def _cmd_params(args) -> int:
+    from planner.schema import field_specs, markdown_table
+    from planner.sections import all_sections
+
+    sections = all_sections()
+    if args.section is not None:
+        if args.section not in sections:
+            raise UserError(f"unknown section {args.section!r} (known: {', '.join(sections)})")
+        sections = {args.section: sections[args.section]}
+    if args.markdown:
+        sys.stdout.write(markdown_table(sections))
+        return 0
+    for name, cls in sections.items():
+        print(f"{name}:")
+        for spec in field_specs(cls):
+            unit = f" [{spec.unit}]" if spec.unit else ""
+            bounds = f" in {spec.range_text()}" if spec.range_text() else ""
+            print(f"  {spec.name}{unit}{bounds}, default {json.dumps(spec.default)}: {spec.help}")
+    return 0
 
 
 def main(argv: list[str] | None = None, *, extra_commands=()) -> int:
@@ -433,7 +443,7 @@ def main(argv: list[str] | None = None, *, extra_commands=()) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its one-line usage error
         return int(exc.code or 0)
-    user_errors = _user_errors()
+    user_errors = USER_ERRORS
     try:
         return int(args.func(args) or 0)
     except user_errors as exc:

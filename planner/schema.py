@@ -39,8 +39,8 @@ from pydantic import dataclasses as pydantic_dataclasses
 
 from planner.errors import ScenarioError
 
-__all__ = ["SECTION_CONFIG", "section", "param", "bounded", "Coordinate", "UnitComponent", "parse", "to_dict", "json_schema", "FieldSpec", "field_specs",
-           "markdown_table", "UNBOUNDED_OK"]
+__all__ = ["SECTION_CONFIG", "section", "param", "bounded", "Coordinate", "UnitComponent", "parse", "to_dict", "json_schema", "FieldSpec", "field_specs", "specs_from_json_schema",
+           "markdown_table", "error_message", "UNBOUNDED_OK"]
 
 SECTION_CONFIG = ConfigDict(extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False, strict=True)
 
@@ -122,11 +122,15 @@ _MESSAGES = {
 }
 
 
-def _message(error: dict, cls: type, prefix: str) -> str:
+def error_message(error: dict, cls: type | None = None, prefix: str = "") -> str:
+    """One pydantic error as ``"vehicle.v_max: must be <= 30, got 1e+308"`` (``cls``: the
+    section, to list its known fields when the error is an unknown one)."""
     loc = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in error["loc"]).lstrip(".")
     kind = error["type"]
     where = f"{prefix}{loc}" if loc else (prefix.rstrip(".") or "scenario")
     if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        if cls is None:
+            return f"{where}: unknown field"
         known = ", ".join(sorted(f.name for f in dataclasses.fields(cls) if f.init))
         return f"{where}: unknown field (known: {known})"
     if kind in ("missing", "missing_argument"):
@@ -151,6 +155,10 @@ def parse(cls: type[T], data: Any, where: str = "") -> T:
         data = {}
     if not isinstance(data, dict):
         raise ScenarioError(f"{where or 'scenario'}: must be an object, got {type(data).__name__}")
+    bad = _first_non_finite(data)
+    if bad is not None:
+        path, value = bad
+        raise ScenarioError(f"{prefix}{path}: must be a finite number, got {value!r}")
     try:
         text = json.dumps(data, allow_nan=False)
     except (TypeError, ValueError) as exc:
@@ -158,7 +166,7 @@ def parse(cls: type[T], data: Any, where: str = "") -> T:
     try:
         obj = _adapter(cls).validate_json(text)
     except ValidationError as exc:
-        raise ScenarioError(_message(exc.errors()[0], cls, prefix)) from None
+        raise ScenarioError(error_message(exc.errors()[0], cls, prefix)) from None
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:
@@ -166,6 +174,18 @@ def parse(cls: type[T], data: Any, where: str = "") -> T:
         except ScenarioError as exc:
             raise ScenarioError(f"{prefix}{exc}") from None
     return obj
+
+
+def _first_non_finite(value: Any, path: str = "") -> tuple[str, float] | None:
+    """``(field path, value)`` of the first NaN or infinity in a decoded JSON value."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path, value
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, (list, tuple)) else ()
+    for key, item in items:
+        found = _first_non_finite(item, f"{path}[{key}]" if isinstance(key, int) else f"{path}.{key}".lstrip("."))
+        if found is not None:
+            return found
+    return None
 
 
 def to_dict(obj: Any) -> Any:
@@ -240,7 +260,12 @@ def _bounds(schema: dict) -> tuple[float | None, float | None, bool, bool]:
 @lru_cache(maxsize=None)
 def field_specs(cls: type) -> tuple[FieldSpec, ...]:
     """The fields of section ``cls`` in declaration order, read off its JSON schema."""
-    schema = json_schema(cls)
+    return specs_from_json_schema(json_schema(cls))
+
+
+def specs_from_json_schema(schema: dict) -> tuple[FieldSpec, ...]:
+    """The fields of a section's JSON schema (as :func:`json_schema` or ``GET /api/schema``
+    give it), so that a client reading the schema over HTTP shows what the CLI shows."""
     out = []
     for name, prop in schema.get("properties", {}).items():
         leaf, nullable = _leaf(prop)

@@ -64,6 +64,11 @@ def validated_scenario(data: dict, settings: Settings, store: JobStore, *, plann
             known = ", ".join(m["id"] for m in store.list_structures(builtin=True)) or "none"
             raise ScenarioError(f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
                                 f"POST /api/structures; built-in: {known})")
+        if planners is None:
+            others = sorted(set(scenario.sections) - {scenario.planner})
+            if others:
+                raise ScenarioError(f"{others[0]}: a section for another planner (this plan runs "
+                                    f"{scenario.planner!r}); remove it, or compare planners with POST /api/compares")
         for name in planners or (scenario.planner,):
             prevalidate(dataclasses.replace(scenario, planner=name), settings)
     except ScenarioError as exc:
