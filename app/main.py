@@ -241,6 +241,8 @@ def format_validation_errors(errors) -> str:
         loc = list(err.get("loc", ()))
         if loc and loc[0] in ("body", "query", "path", "header", "cookie"):
             loc = loc[1:]
+        if len(loc) >= 2 and loc[0] == "scenario":
+            loc = loc[1:]                       # a comparison's scenario: name fields as in the file
         if len(loc) >= 2 and loc[0] == "perception" and loc[1] in MODELS:
             loc = [loc[0], *loc[2:]]            # the discriminated union's tag is not a field
         parts.append(error_message({**err, "loc": tuple(loc)}) if loc else f"body: {err.get('msg', 'invalid value')}")

@@ -6,10 +6,12 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from pydantic import BaseModel, Field
 
-router = APIRouter(prefix="/schema", tags=["schema"])
+from app.deps import errors, require_token
+
+router = APIRouter(prefix="/schema", tags=["schema"], dependencies=[Depends(require_token)])
 
 
 class SchemaResponse(BaseModel):
@@ -28,6 +30,6 @@ def _schema() -> SchemaResponse:
                           planners=list(PLANNERS))
 
 
-@router.get("", response_model=SchemaResponse, summary="Every scenario section's parameters")
+@router.get("", response_model=SchemaResponse, summary="Every scenario section's parameters", responses=errors())
 def get_schema() -> SchemaResponse:
     return _schema()

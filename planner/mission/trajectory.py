@@ -166,14 +166,14 @@ class MissionConfig:
     every leg must stay inside."""
     geofence_ceiling: float | None = param(None, unit="m", gt=0, le=1e4)
     """Optional ceiling (m above home) of the geofence."""
-    max_leg_length: float = param(500.0, unit="m", ge=1, le=1e5)
+    max_leg_length: float = param(500.0, unit="m", ge=1, le=1e7)
     """Longest leg (m); longer legs are subdivided when building and rejected when
     validating."""
     speed_min: float = param(0.05, unit="m/s", gt=0, le=30)
     """Slowest commanded leg speed (m/s) of a moving leg (rotations on the spot excepted)."""
     speed_max: float | None = param(None, unit="m/s", gt=0, le=30)
     """Fastest commanded leg speed (m/s); default: ``v_max``."""
-    max_sortie_time: float = param(1200.0, unit="s", ge=10, le=86_400)
+    max_sortie_time: float = param(1200.0, unit="s", ge=1, le=1e7)
     """Battery limit: longest flight time (s) of one sortie, take-off to touchdown. Keep your
     reserve out of this number."""
     fit_format_limits: bool = True

@@ -97,7 +97,7 @@ class CircumnavigationConfig:
     rule: Literal["A", "B"] = "B"
     """Cloud-access scheduling: "A" analytic self-triggered bound (eq. 5.28, converges
     faster, many accesses) or "B" heuristic (eq. 5.29, far fewer accesses)."""
-    varsigma0: float = 10.0
+    varsigma0: float = param(10.0, unit="rad", gt=0, le=100)
     """Rule A: initial threshold on the gap-estimate error, rad [varsigma_i,0]."""
     lambda_varsigma: float = param(0.68, gt=0, le=1e3)
     """Rule A: decay rate of the threshold, 1/s [lambda_varsigma]. Should stay below
@@ -113,7 +113,7 @@ class CircumnavigationConfig:
     of mu (conservative: many accesses, no overtaking in practice); "tight": the known part
     uses |omega_i - omega_j| (fewer accesses, but with a large varsigma0 a UAV can overtake
     its neighbour, which ends in the wrong, doubly wound formation)."""
-    y0_bound: float | None = None
+    y0_bound: float | None = param(None, unit="rad", gt=0, le=1000)
     """Rule A: a priori bound on the norm of the initial gap differences, rad. Default
     2 pi sqrt(N - 1) (always true)."""
     min_access_interval: float = param(0.0, unit="s", ge=0, le=3600)

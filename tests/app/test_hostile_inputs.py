@@ -25,7 +25,7 @@ def server(tmp_path_factory):
     srv.start()
     with srv.client() as c:
         sid = upload(c, name="good.ply", data=GOOD_PLY).json()["id"]
-        plan = c.post("/api/plans", json={**small_scenario(sid, landmarks=10), "planner": "orbit"}).json()["id"]
+        plan = c.post("/api/plans", json=small_scenario(sid, landmarks=10, planner="orbit")).json()["id"]
         wait_state(c, plan, "succeeded")
         srv.baseline = _snapshot(c)
         srv.structure_id, srv.plan_id = sid, plan
@@ -123,7 +123,7 @@ def test_path_tricks_in_the_filename_stay_metadata(server, filename):
 
 
 def _scenario_cases(sid: str) -> dict[str, tuple[object, str]]:
-    base = {**small_scenario(sid, landmarks=10), "planner": "orbit"}
+    base = small_scenario(sid, landmarks=10, planner="orbit")
     return {
         "wrong type (agents.count a string)": ({**base, "agents": {"count": "three"}}, "agents.count"),
         "wrong type (landmarks a list)": ({**base, "landmarks": [1, 2]}, "landmarks"),

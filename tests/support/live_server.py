@@ -113,22 +113,25 @@ def sinusoid_mesh_bytes(*, length=10.0, width=4.0, amplitude=1.0, wavelength=5.0
 
 
 def small_scenario(structure_id: str, *, landmarks: int = 20, agents: int = 2, t_max: float = 60.0,
-                   C_star: float = 3.0) -> dict:
-    """An inspection plan that takes a second or two of wall time."""
-    return {
-        "planner": "inspection",
+                   C_star: float = 3.0, planner: str = "inspection") -> dict:
+    """A plan that takes a second or two of wall time (an inspection, or ``planner`` with its
+    default parameters: a plan carries only its own planner's section)."""
+    scenario = {
+        "planner": planner,
         "structure": {"id": structure_id},
         "agents": {"count": agents},
         "landmarks": {"count": landmarks, "seed": 1},
         "vehicle": {"min_clearance": 0.5, "min_separation": 0.5},
         "perception": {"model": "ellipsoid", "r": 1.0, "R": 2.0},
-        "inspection": {"C_star": C_star, "t_max": t_max, "progress_interval": 2.0},
     }
+    if planner == "inspection":
+        scenario["inspection"] = {"C_star": C_star, "t_max": t_max, "progress_interval": 2.0}
+    return scenario
 
 
 def long_scenario(structure_id: str) -> dict:
     """An inspection plan that cannot finish (huge C*) and runs for tens of seconds."""
-    return small_scenario(structure_id, landmarks=40, t_max=1e5, C_star=1e9)
+    return small_scenario(structure_id, landmarks=40, t_max=86_400.0, C_star=1e6)
 
 
 def read_sse(response: httpx.Response):

@@ -471,7 +471,7 @@ def test_rule_dji_wpml_limit_on_a_huge_mission():
                 photo=np.zeros(W, dtype=bool), t=np.arange(W, dtype=float), hold=np.zeros(W),
                 speed=np.r_[0.0, np.ones(W - 1)], v_junction=np.zeros(W), home=p[0].copy(), ground_z=0.0, a_max=2.0)
     cfg = MissionConfig(v_max=3, a_max=2, omega_max=1, min_clearance=0, min_separation=0, speed_max=3,
-                        max_leg_length=1e9, max_sortie_time=1e9)
+                        max_leg_length=1e7, max_sortie_time=1e7)
     e = _expect("waypoint_count", 3, [m], None, cfg, limits=dji_wpml.LIMITS,
                 item_count=lambda s: dji_wpml.item_count(s, firmware="px4", config=cfg))
     assert "65536" in e.detail
