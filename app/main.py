@@ -17,7 +17,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.jobs.store import JobStore, WorkerPool
+from app.jobs.pool import WorkerPool
+from app.jobs.store import JobStore
 from app.limits import BodySizeLimit
 from app.routers import compares, exports, health, missions, plans, schema, structures
 from app.settings import Settings

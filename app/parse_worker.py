@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import resource
 import signal
 import sys
 import tempfile
@@ -23,9 +22,10 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.jobs.store import _dumps  # the job store's strict-JSON encoder
+from app.sandbox import child_environment, limit_self
+from app.strict_json import dumps
 
-__all__ = ["ParseOutcome", "parse_structure", "describe_exit", "vm_bytes"]
+__all__ = ["ParseOutcome", "parse_structure", "describe_exit"]
 
 
 @dataclass
@@ -63,10 +63,7 @@ async def parse_structure(path: str | os.PathLike, *, timeout_s: float, memory_m
     out = Path(out_name)
     argv = (command or [sys.executable, "-m", "app.parse_worker"]) + [
         str(path), str(out), "--memory-mb", str(memory_mb), "--cpu-s", str(cpu_s)]
-    env = dict(os.environ)
-    env.setdefault("OMP_NUM_THREADS", "1")
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = child_environment()
     try:
         proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL,
                                                     stdout=asyncio.subprocess.DEVNULL,
@@ -98,27 +95,8 @@ async def parse_structure(path: str | os.PathLike, *, timeout_s: float, memory_m
 # ----------------------------------------------------------------------------- child side
 
 
-def vm_bytes() -> int:
-    """Current virtual memory size of this process."""
-    with open("/proc/self/status", encoding="ascii") as fh:
-        for line in fh:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
-def _limit_self(memory_mb: int, cpu_s: int) -> None:
-    used_cpu = resource.getrusage(resource.RUSAGE_SELF)
-    cpu_now = int(used_cpu.ru_utime + used_cpu.ru_stime) + 1
-    resource.setrlimit(resource.RLIMIT_CPU, (cpu_now + cpu_s, cpu_now + cpu_s + 5))
-    mem = vm_bytes() + memory_mb * 1024 * 1024
-    resource.setrlimit(resource.RLIMIT_AS, (mem, mem))
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024 * 1024, 64 * 1024 * 1024))
-
-
 def _write(out: Path, payload: dict) -> None:
-    out.write_text(_dumps(payload), encoding="utf-8")
+    out.write_text(dumps(payload), encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:
         _write(out, {"ok": False, "error": f"structure parsing is not available: {exc}"})
         return 0
-    _limit_self(args.memory_mb, args.cpu_s)
+    limit_self(args.memory_mb, args.cpu_s)
     try:
         structure = load_structure(args.file)
         report = structure.report()

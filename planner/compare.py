@@ -116,7 +116,8 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
             progress({"planner": name, "done": len(rows), "of": len(planners)})
     return {
         "scenario": scenario.to_dict(),
-        "structure_file": str(Path(path).resolve()),
+        # The structure by name only: compare.json of an API job carries no server path.
+        "structure_name": Path(path).name,
         "n_landmarks": int(len(problem.q)),
         "n_agents": int(len(problem.starts)),
         "C_star": C_star,
@@ -168,7 +169,7 @@ def _markdown(public: dict) -> str:
     lines = [
         "# Planner comparison",
         "",
-        f"Structure: `{Path(public['structure_file']).name}` — {public['n_landmarks']} landmarks, "
+        f"Structure: `{public['structure_name']}` — {public['n_landmarks']} landmarks, "
         f"{public['n_agents']} UAVs, perception model `{public['perception']}`, a landmark counts as "
         f"covered when its cumulated coverage reaches C* = {public['C_star']:g}.",
         "",

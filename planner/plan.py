@@ -159,6 +159,10 @@ def run_plan(scenario: Scenario, *, structure_path: Path | None = None,
     result = module.plan(problem, progress=progress, should_stop=should_stop)
     result.wall_time_s = time.perf_counter() - t0
     result.scenario = scenario.to_dict()
-    # Exports and the viewer reload the structure from here (clearance checks, scene).
-    result.extra.setdefault("structure_file", str(Path(path).resolve()))
+    result.landmarks = (problem.q, problem.m)
+    # The plan folder is self-contained: its landmarks, and the structure by reference -- the
+    # store's id for an uploaded or built-in structure (no server path in result.json), the
+    # user's own file for a scenario that names one (exports and the viewer reload it).
+    if scenario.structure.path is not None:
+        result.extra.setdefault("structure_file", str(Path(path).resolve()))
     return result

@@ -311,6 +311,9 @@ def _reject_constant(name: str) -> Any:
 # Results
 # --------------------------------------------------------------------------------------
 
+LANDMARKS_FILE = "landmarks.npz"
+"""Landmarks of a plan folder: ``q (M, 3)`` positions and ``m (M, 3)`` outward normals."""
+
 MODE_NAMES = ("gradient", "pose", "done", "transit", "hold")
 """Mode codes used in trajectories: index into this tuple."""
 
@@ -360,6 +363,8 @@ class PlanResult:
     """Planner-specific fields merged into result.json (events, partition, residuals, ...)."""
     scenario: dict = field(default_factory=dict)
     """The scenario that produced this result (for reproducibility and export)."""
+    landmarks: tuple[np.ndarray, np.ndarray] | None = None
+    """``(q (M, 3), m (M, 3))``: the landmarks planned for, written to ``landmarks.npz``."""
 
     def to_json_dict(self) -> dict:
         out = {
@@ -377,6 +382,8 @@ class PlanResult:
                 for i in range(len(self.trajectories))
             ],
         }
+        if self.landmarks is not None:
+            out["landmarks_file"] = LANDMARKS_FILE
         for key, value in self.extra.items():
             out[key] = config_to_dict(value)
         out["scenario"] = self.scenario
@@ -417,6 +424,9 @@ def write_result(result: PlanResult, out_dir: str | os.PathLike) -> Path:
             arrays["contributing"] = traj.contributing
         _atomic_write(out / f"agent_{i}.npz", lambda fh, a=arrays: np.savez_compressed(fh, **a))
         _atomic_write(out / f"agent_{i}.csv", lambda fh, tr=traj: fh.write(_trajectory_csv(tr).encode()))
+    if result.landmarks is not None:
+        q, m = (np.asarray(a, dtype=np.float64) for a in result.landmarks)
+        _atomic_write(out / LANDMARKS_FILE, lambda fh: np.savez_compressed(fh, q=q, m=m))
     text = json.dumps(result.to_json_dict(), indent=1, allow_nan=False)
     _atomic_write(out / "result.json", lambda fh: fh.write(text.encode()))
     return out / "result.json"

@@ -1,7 +1,7 @@
 """Plan jobs on a distributed task engine: RQ workers on any host, sharing one Redis.
 
 Selected with ``INSPECTION_PLANNER_TASK_ENGINE=rq`` and ``INSPECTION_PLANNER_REDIS_URL``;
-the default (``embedded``) stays :class:`app.jobs.store.WorkerPool` and needs no Redis.
+the default (``embedded``) stays :class:`app.jobs.pool.WorkerPool` and needs no Redis.
 
 Why RQ (among arq, RQ, Celery, Dramatiq and Ray):
 
@@ -24,7 +24,7 @@ place of the embedded worker pool in the API process:
 
 1. when an RQ worker is free, it claims the oldest queued job in the store (``running``,
    fresh run token) and enqueues :func:`execute_plan_job` with the job's row;
-2. the worker runs the job with the same :func:`app.jobs.store.run_job` as an embedded worker,
+2. the worker runs the job with the same :func:`app.jobs.runner.run_job` as an embedded worker,
    against :class:`_RedisJobChannel` instead of the SQLite store: progress events go to a
    Redis stream ``{prefix}{id}:events``, the cancel / lost flags come from Redis keys, and
    the result folder is returned (as bytes) as the RQ job's return value;
@@ -47,7 +47,9 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-from app.jobs.store import FINAL_STATES, JobStore, _store_result, result_file_name, run_job, summary_of
+from app.jobs.runner import run_job, store_result
+from app.jobs.store import FINAL_STATES, JobStore, result_file_name, summary_of
+from app.strict_json import dumps
 from app.settings import Settings
 
 __all__ = ["RqDispatcher", "execute_plan_job", "runs_of", "KEY_PREFIX"]
@@ -75,7 +77,7 @@ def _connect(url: str):
 
 
 class _RedisJobChannel:
-    """The part of :class:`app.jobs.store.JobStore` that :func:`app.jobs.store.run_job` uses, over Redis."""
+    """The part of :class:`app.jobs.store.JobStore` that :func:`app.jobs.runner.run_job` uses, over Redis."""
 
     def __init__(self, redis_client, job_id: str):
         self.r = redis_client
@@ -85,11 +87,10 @@ class _RedisJobChannel:
         self.summary: dict | None = None
 
     def record_progress(self, job_id: str, token: str, event: dict, snapshot: dict) -> bool:
-        from app.jobs.store import _dumps
 
         if self.r.exists(self.key + "lost"):
             return False
-        self.r.xadd(self.key + "events", {"event": _dumps(event), "snapshot": _dumps(snapshot)})
+        self.r.xadd(self.key + "events", {"event": dumps(event), "snapshot": dumps(snapshot)})
         return True
 
     def still_mine(self, job_id: str, token: str) -> tuple[bool, bool]:
@@ -109,7 +110,7 @@ class _RedisJobChannel:
 
 def execute_plan_job(job: dict, settings: dict) -> dict:
     """The RQ task: run one claimed job (a row of the API's store) with
-    :func:`app.jobs.store.run_job`; return ``{"state", "error", "files": {relative path: bytes}}``."""
+    :func:`app.jobs.runner.run_job`; return ``{"state", "error", "files": {relative path: bytes}}``."""
     from rq import get_current_job
 
     current = get_current_job()
@@ -137,7 +138,7 @@ def execute_plan_job(job: dict, settings: dict) -> dict:
 
 
 class RqDispatcher:
-    """Drop-in for :class:`app.jobs.store.WorkerPool` (``start``, ``check``, ``stop``, ``pids``)
+    """Drop-in for :class:`app.jobs.pool.WorkerPool` (``start``, ``check``, ``stop``, ``pids``)
     that runs the store's jobs on RQ workers (``rq worker --url URL QUEUE``).
 
     Jobs are handed to RQ only while a listening worker is free, so a job waits in the
@@ -283,7 +284,7 @@ class RqDispatcher:
             return summary_of(json.loads((folder / name).read_text(encoding="utf-8")),
                               compare=name != "result.json")
 
-        _store_result(self.store, self.settings, job_id, token, write)
+        store_result(self.store, self.settings, job_id, token, write)
 
 
 def runs_of(redis_client, job_id: str) -> tuple[int, list[str]]:

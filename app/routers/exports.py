@@ -91,7 +91,8 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
     folder = settings.data_dir / "exports" / plan_id / f"{fmt_name}-{key}"
     with _lock_for(str(folder)):
         if not folder.is_dir():
-            _write_export(result_dir, folder, fmt=fmt_name, home=home_point, firmware=firmware, mission=overrides)
+            _write_export(result_dir, folder, fmt=fmt_name, home=home_point, firmware=firmware, mission=overrides,
+                          structure_path=_structure_path(store, plan_id))
     files = sorted(p for p in folder.iterdir() if p.is_file())
     if not files:
         raise api_error(409, f"plan {plan_id!r}: the export produced no file")
@@ -121,7 +122,16 @@ def parse_mission(text: str | None) -> dict | None:
     return value
 
 
-def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None) -> None:
+def _structure_path(store: JobStore, plan_id: str) -> Path | None:
+    """The stored structure file of a plan (result.json references it by id only)."""
+    job = store.get_job(plan_id)
+    meta = store.get_structure(job["structure_id"]) if job else None
+    path = (meta or {}).get("path") or (job or {}).get("structure_path")
+    return Path(path) if path else None
+
+
+def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None,
+                  structure_path: Path | None) -> None:
     """Run planner.export into a temporary folder and rename it into place (no partial export)."""
     try:
         from planner.export import export_plan_dir
@@ -138,8 +148,8 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
     tmp = folder.parent / f".tmp-{folder.name}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        written = export_plan_dir(result_dir, fmt=fmt, home=home,
-                                  out=tmp, firmware=firmware, mission=mission)
+        written = export_plan_dir(result_dir, fmt=fmt, home=home, out=tmp, firmware=firmware, mission=mission,
+                                  structure_path=structure_path)
         for path in written:  # the exporter may write elsewhere when out is a file name
             path = Path(path)
             if path.is_file() and path.parent.resolve() != tmp.resolve():

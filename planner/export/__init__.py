@@ -200,14 +200,15 @@ def write_export(files: dict[str, bytes], out: str | os.PathLike, *, zip_name: s
 
 
 def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, fmt: str | None = None,
-                  firmware: str = "px4"):
+                  firmware: str = "px4", structure_path: str | os.PathLike | None = None):
     """Read a plan folder and build its missions.
 
     Returns ``(summary, missions, config, surface)``: the result.json dict, the
     :class:`planner.mission.trajectory.Mission` list, the resolved
     :class:`planner.mission.trajectory.MissionConfig` (scenario vehicle limits + ``mission``
     overrides) and the structure's :class:`planner.geometry.surface.SurfaceQuery` (from the
-    ``structure_file`` recorded in result.json). With ``fmt`` (and
+    ``structure_path`` given by the caller -- the API's store for a structure id -- else the
+    ``structure_file`` a CLI plan records in result.json). With ``fmt`` (and
     ``MissionConfig.fit_format_limits``), sorties are also cut to fit the format's item cap.
     """
     from planner.scenario import read_result
@@ -221,7 +222,7 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
         summary, trajectories = read_result(plan_dir)
     except (OSError, ValueError, KeyError) as exc:
         raise ScenarioError(f"{plan_dir}: cannot read the plan ({exc})") from None
-    structure_file = summary.get("structure_file")
+    structure_file = structure_path or summary.get("structure_file")
     if not structure_file:
         raise ScenarioError(f"{plan_dir}/result.json: no structure_file; clearance cannot be checked")
     path = Path(structure_file)
@@ -258,12 +259,13 @@ def mission_figures(missions) -> list[dict]:
 
 def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float, float, float] | None,
                     out: str | os.PathLike | None = None, firmware: str = "px4", mission: dict | None = None,
-                    figures: list | None = None) -> list[Path]:
+                    figures: list | None = None, structure_path: str | os.PathLike | None = None) -> list[Path]:
     """Build, validate and write the missions of a plan folder; returns the written file.
 
     ``home`` = (lat, lon, alt) of the local origin (ignored by csv/json). ``out``: file or
     folder (default ``plan_dir/export``). ``mission``: :class:`MissionConfig` overrides
-    (JSON object). When ``figures`` is a list, :func:`mission_figures` are appended to it.
+    (JSON object). ``structure_path``: the structure file when result.json references it by id
+    (see :func:`load_plan_dir`). When ``figures`` is a list, :func:`mission_figures` are appended to it.
     Nothing is written when a rule is violated.
     """
     format_module(fmt)
@@ -275,7 +277,8 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
         geo = GeoReference(*(float(v) for v in home))
     elif fmt not in LOCAL_FORMATS:
         raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
-    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware)
+    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
+                                                       structure_path=structure_path)
     out = Path(plan_dir) / "export" if out is None else Path(out)
     target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
     if figures is not None:

@@ -10,7 +10,8 @@ import sqlite3
 import numpy as np
 import pytest
 
-from app.jobs.store import JobStore, _next_slot, _ProgressRecorder
+from app.jobs.progress import ProgressRecorder, next_slot
+from app.jobs.store import JobStore
 from app.wire import (COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner, encode_coverage,
                                    encode_owner)
 from app.routers.plans import _events_with_snapshot
@@ -67,7 +68,7 @@ def test_snapshot_row_is_overwritten_and_not_logged(store):
 def test_recorder_stores_only_changed_coverage_and_flushes_the_latest(store):
     job = _running(store)
     settings = Settings(data_dir=store.path.parent, event_interval_s=0, coverage_interval_s=0)
-    rec = _ProgressRecorder(store, job["id"], job["run_token"], settings)
+    rec = ProgressRecorder(store, job["id"], job["run_token"], settings)
     m = 3000
     for k in range(20):
         level = min(k // 4, 3) / 3  # changes every 4th event, then stays
@@ -85,7 +86,7 @@ def test_recorder_stores_only_changed_coverage_and_flushes_the_latest(store):
     # A coverage throttle longer than the plan: the last state still lands at flush.
     job2 = _running(store)
     slow = Settings(data_dir=store.path.parent, event_interval_s=0, coverage_interval_s=1e6)
-    rec2 = _ProgressRecorder(store, job2["id"], job2["run_token"], slow)
+    rec2 = ProgressRecorder(store, job2["id"], job2["run_token"], slow)
     for level in (0.0, 0.5, 1.0):
         rec2({"t": level, "landmark_coverage": [level] * 10, "landmark_owner": [2] * 10})
     rec2.flush()
@@ -100,7 +101,7 @@ def test_throttle_keeps_its_rate_when_events_come_unevenly_spaced(spacing):
     interval, last, stored = 0.08, -np.inf, 0
     for now in np.arange(0, 100, spacing):
         if now - last >= interval:
-            last = _next_slot(last, now, interval)
+            last = next_slot(last, now, interval)
             stored += 1
     assert stored / 100 == pytest.approx(1 / interval, rel=0.03)
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import redis
 
-from app.jobs.store import JobStore, WorkerPool
+from app.jobs.pool import WorkerPool
+from app.jobs.store import JobStore
 from app.main import _worker_pool
 from app.settings import Settings
 from app.jobs.rq_engine import RqDispatcher, runs_of
