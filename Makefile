@@ -7,8 +7,10 @@ setup:
 run: setup
 	.venv/bin/inspection-planner serve
 
-# The whole test suite.
+# The whole test suite, after the linter and the type check of the library.
 test: setup
+	.venv/bin/ruff check .
+	.venv/bin/mypy
 	.venv/bin/python -m pytest -q
 
 bench: setup

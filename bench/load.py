@@ -30,7 +30,7 @@ import httpx
 import numpy as np
 
 
-from tests.support.live_server import LiveServer, read_sse, small_scenario  # noqa: E402
+from tests.support.live_server import LiveServer, small_scenario  # noqa: E402
 
 FINAL = {"succeeded", "failed", "cancelled"}
 

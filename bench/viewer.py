@@ -152,7 +152,6 @@ def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
     UAVs (sent to a viser server with no tab attached)."""
     import json
 
-    import numpy as np
 
     from app.viewer.app import InspectionViewer, SceneProblem
     from app.viewer.state import PlanState

@@ -73,7 +73,6 @@ def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | N
 
 def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> PlanningProblem:
     """Load the structure, sample the landmarks and place the agents."""
-    from planner.geometry.surface import SurfaceQuery
     from planner.landmarks import sample_landmarks, grid_landmarks
     from planner.geometry.structure import load_structure
 

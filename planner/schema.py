@@ -28,6 +28,7 @@ stay integers, arrays become tuples where a tuple is declared.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -53,8 +54,20 @@ unbounded (a coordinate, a seed): the schema test accepts them without a range."
 
 def section(cls: type[T]) -> type[T]:
     """Declare a configuration section (a strict pydantic dataclass, unknown fields forbidden,
-    attribute docstrings as field descriptions)."""
-    return pydantic_dataclasses.dataclass(config=SECTION_CONFIG)(cls)  # type: ignore[return-value]
+    attribute docstrings as field descriptions). Building one in code with a bad value raises
+    :class:`ScenarioError` naming the field, as parsing a scenario does."""
+    out = pydantic_dataclasses.dataclass(config=SECTION_CONFIG)(cls)
+    validated_init = out.__init__
+
+    @functools.wraps(validated_init)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        try:
+            validated_init(self, *args, **kwargs)
+        except ValidationError as exc:
+            raise ScenarioError(error_message(exc.errors()[0], out)) from None
+
+    out.__init__ = __init__  # type: ignore[method-assign]
+    return out  # type: ignore[return-value]
 
 
 def param(default: Any = dataclasses.MISSING, *, unit: str | None = None, ge: float | None = None,

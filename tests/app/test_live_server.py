@@ -3,12 +3,8 @@ results, exports, cancellation, and durability across a SIGKILL."""
 
 from __future__ import annotations
 
-import json
-import time
 from pathlib import Path
 
-import httpx
-import pytest
 
 from app.wire import SNAPSHOT_KEYS
 from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,

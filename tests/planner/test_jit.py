@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from planner.planners import coverage
+from planner.planners.coverage import objective, run
 from planner._jit import jit_enabled
 from planner.perception import footprint6
 
@@ -87,8 +88,8 @@ def test_agent_kernels_compiled_equal_interpreted():
     args = (grad, perceived, np.array([1.0, 2.0]), True, limits, room, 12.5)
     out_c = (np.empty((n_agents, 2, 3)), np.empty((n_agents, 2)))
     out_i = (np.empty((n_agents, 2, 3)), np.empty((n_agents, 2)))
-    coverage._controls_kernel(*args, *out_c)
-    coverage._controls_kernel.function(*args, *out_i)
+    run._controls_kernel(*args, *out_c)
+    run._controls_kernel.function(*args, *out_i)
     for a, b in zip(out_c, out_i):
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
     assert np.all(out_c[1][:, 0] <= np.minimum(1.0, room * 12.5) + 1e-15) and np.all(out_c[1][:, 1] <= 0.5 + 1e-15)
@@ -101,24 +102,24 @@ def test_agent_kernels_compiled_equal_interpreted():
     rates[0, 1], ndot[0] = 0.0, 0.0                      # an agent whose camera does not turn
     res_c = (np.empty_like(p), np.empty_like(n))
     res_i = (np.empty_like(p), np.empty_like(n))
-    coverage._advance_kernel(p, n, vn[:, 0], ndot, rates, 0.02, *res_c)
-    coverage._advance_kernel.function(p, n, vn[:, 0], ndot, rates, 0.02, *res_i)
+    run._advance_kernel(p, n, vn[:, 0], ndot, rates, 0.02, *res_c)
+    run._advance_kernel.function(p, n, vn[:, 0], ndot, rates, 0.02, *res_i)
     for a, b in zip(res_c, res_i):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(res_c[1], axis=1), 1.0, atol=1e-15)
     np.testing.assert_allclose(res_c[1][0], n[0], rtol=0, atol=1e-15)   # renormalised only
 
     d_c, d_i = np.empty((n_agents, n_agents)), np.empty((n_agents, n_agents))
-    assert coverage._pair_distances_kernel(p, d_c) == coverage._pair_distances_kernel.function(p, d_i)
+    assert objective._pair_distances_kernel(p, d_c) == objective._pair_distances_kernel.function(p, d_i)
     np.testing.assert_allclose(d_c, d_i, rtol=1e-15)
-    np.testing.assert_allclose(d_c, coverage._pair_distances(p)[0], rtol=1e-15)
+    np.testing.assert_allclose(d_c, objective._pair_distances(p)[0], rtol=1e-15)
 
     at_c = rng.normal(size=p.shape)
     at_i = at_c.copy()
     lb = rng.uniform(0, 2, n_agents)
     new_c, new_i = np.empty(n_agents), np.empty(n_agents)
-    coverage._lower_bound_kernel(p, at_c, lb, new_c)
-    coverage._lower_bound_kernel.function(p, at_i, lb, new_i)
+    objective._lower_bound_kernel(p, at_c, lb, new_c)
+    objective._lower_bound_kernel.function(p, at_i, lb, new_i)
     np.testing.assert_allclose(new_c, new_i, rtol=1e-15)
     np.testing.assert_array_equal(at_c, p)
 
@@ -130,7 +131,7 @@ def test_landmark_barrier_kernel_compiled_equals_interpreted(smooth):
     p, q = rng.uniform(-1, 1, size=(3, 3)), rng.uniform(-1, 1, size=(40, 3))
     agent, body = np.repeat(np.arange(3), 40), np.tile(np.arange(40), 3)
     results = []
-    for kernel in (coverage._landmark_barrier_kernel, coverage._landmark_barrier_kernel.function):
+    for kernel in (objective._landmark_barrier_kernel, objective._landmark_barrier_kernel.function):
         reach, lb = np.full(3, 0.9), np.array([0.1, 0.5, -0.2])
         out = (np.zeros(3), np.zeros((3, 3)), np.full(3, np.inf))
         flags = kernel(p, q, agent, body, reach, lb, 0.6, smooth, 0.3, *out)
@@ -155,8 +156,8 @@ def test_gradient_test_kernel_equals_numpy():
         perceived = rng.integers(0, 4, 3)
         asc = coverage.Ascent(gamma_i=np.zeros(3), coverage_i=np.zeros(3), gamma=0.0, grad=grad,
                               counts=perceived, perceived=perceived)
-        expected = coverage._gradients_within(asc, tol)
+        expected = run._gradients_within(asc, tol)
         outcomes.add(expected)
-        assert coverage._gradients_within(asc, tol, kernel=coverage._gradients_within_kernel.get()) == expected
-        assert coverage._gradients_within_kernel.function(grad, perceived, *tol) == expected
+        assert run._gradients_within(asc, tol, kernel=run._gradients_within_kernel.get()) == expected
+        assert run._gradients_within_kernel.function(grad, perceived, *tol) == expected
     assert outcomes == {True, False}
