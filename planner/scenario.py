@@ -28,12 +28,13 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from planner.errors import ScenarioError
-from planner.schema import Coordinate, UnitComponent, bounded, param, section
+from planner.schema import Coordinate, UnitComponent, param, section
 from planner.schema import parse as config_from_dict
 from planner.schema import to_dict as config_to_dict
 from planner.sections import PLANNERS
@@ -57,7 +58,7 @@ __all__ = [
 # Hard caps on sizes a scenario may ask for; they protect the machine from absurd requests.
 MAX_AGENTS = 64
 MAX_LANDMARKS = 500_000
-GridCount = bounded(int, ge=1, le=100_000)
+GridCount = Annotated[int, Field(ge=1, le=100_000)]
 
 
 def check(condition: bool, message: str) -> None:

@@ -98,7 +98,7 @@ def param(default: Any = dataclasses.MISSING, *, unit: str | None = None, ge: fl
 def bounded(tp: Any = float, **bounds: float) -> Any:
     """``tp`` with a range, for the items of list and tuple fields (``param``'s bounds apply to
     the field itself): ``list[tuple[Coordinate, Coordinate]]``."""
-    return Annotated[tp, Field(**bounds)]
+    return Annotated[tp, Field(**bounds)]  # type: ignore[call-overload]
 
 
 Coordinate = bounded(float, ge=-1e5, le=1e5)
@@ -135,7 +135,7 @@ _MESSAGES = {
 }
 
 
-def error_message(error: dict, cls: type | None = None, prefix: str = "") -> str:
+def error_message(error: Any, cls: type | None = None, prefix: str = "") -> str:
     """One pydantic error as ``"vehicle.v_max: must be <= 30, got 1e+308"`` (``cls``: the
     section, to list its known fields when the error is an unknown one)."""
     loc = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in error["loc"]).lstrip(".")
@@ -177,7 +177,7 @@ def parse(cls: type[T], data: Any, where: str = "") -> T:
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{where or 'scenario'}: not a JSON object of numbers, strings and lists ({exc})") from None
     try:
-        obj = _adapter(cls).validate_json(text)
+        obj = _adapter(cls).validate_json(text)  # type: ignore[arg-type]
     except ValidationError as exc:
         raise ScenarioError(error_message(exc.errors()[0], cls, prefix)) from None
     validate = getattr(obj, "validate", None)
