@@ -65,7 +65,9 @@ class Settings(BaseSettings):
     job_cpu_s: int | None = Field(None, ge=1)
     """Optional CPU-time budget of one planning job, s (RLIMIT_CPU); a job that exceeds it fails."""
     max_landmarks: int = Field(200_000, ge=1)
-    """Largest landmark count a plan request may ask for."""
+    """Largest landmark count a plan request may ask for (also the count a spacing implies)."""
+    max_steps: int = Field(2_000_000, ge=1000)
+    """Most control steps (horizon / dt) a plan request may ask for."""
     cancel_grace_s: float = Field(10.0, gt=0)
     """A cancelled or timed-out job whose planner does not stop within this time has its
     worker process killed (and replaced)."""

@@ -25,7 +25,7 @@ router = APIRouter(prefix="/plans", tags=["plans"], dependencies=[Depends(requir
 _RESULT_FILES = re.compile(r"^(result\.json|agent_\d{1,3}\.(csv|npz))$")
 
 
-def prevalidate(scenario, settings: Settings) -> None:
+def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> None:
     """Checks that would otherwise only fail inside the worker: API limits, the planner's own
     section and the perception parameters (raise ScenarioError naming the field)."""
     from planner.plan import planner_module
@@ -36,8 +36,20 @@ def prevalidate(scenario, settings: Settings) -> None:
     count = spec.grid[0] * spec.grid[1] if spec.grid is not None else spec.count
     if spec.spacing is None and count is not None and count > settings.max_landmarks:
         raise ScenarioError(f"landmarks.count: at most {settings.max_landmarks} on this server, got {count}")
+    area = ((structure or {}).get("report") or {}).get("surface_area_m2")
+    if spec.spacing is not None and area:
+        implied = area / (spec.spacing * spec.spacing)  # Poisson-disk: about one landmark per spacing^2
+        if implied > settings.max_landmarks:
+            raise ScenarioError(f"landmarks.spacing: {spec.spacing:g} m on {area:.0f} m^2 of surface is about "
+                                f"{implied:.0f} landmarks, at most {settings.max_landmarks} on this server")
     planner_module(scenario.planner)  # importable here, or a 422 now rather than a failed job
-    config_from_dict(planner_section(scenario.planner), scenario.section(scenario.planner), scenario.planner)
+    config = config_from_dict(planner_section(scenario.planner), scenario.section(scenario.planner), scenario.planner)
+    # Sizes derived from several fields, checked before anything is queued.
+    horizon = getattr(config, "t_max", None) or getattr(config, "t_final", None)
+    step = getattr(config, "dt", None)
+    if horizon and step and horizon / step > settings.max_steps:
+        raise ScenarioError(f"{scenario.planner}.dt: {horizon:g} s / {step:g} s = {horizon / step:.0f} control steps, "
+                            f"at most {settings.max_steps} on this server (raise dt or lower the horizon)")
     params = dict(scenario.perception)
     name = params.pop("model", None)
     if name is not None:
@@ -70,7 +82,7 @@ def validated_scenario(data: dict, settings: Settings, store: JobStore, *, plann
                 raise ScenarioError(f"{others[0]}: a section for another planner (this plan runs "
                                     f"{scenario.planner!r}); remove it, or compare planners with POST /api/compares")
         for name in planners or (scenario.planner,):
-            prevalidate(dataclasses.replace(scenario, planner=name), settings)
+            prevalidate(dataclasses.replace(scenario, planner=name), settings, structure)
     except ScenarioError as exc:
         raise api_error(422, str(exc)) from None
     return scenario, structure
