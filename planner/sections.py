@@ -20,6 +20,7 @@ PLANNERS: dict[str, str] = {
     "coverage": "planner.planners.coverage",
     "circumnavigation": "planner.planners.circumnavigation",
     "orbit": "planner.planners.orbit",
+    "viewpoints": "planner.planners.viewpoints",
 }
 """Planner name (the scenario's ``planner`` and section key) -> module exposing ``plan(problem, ...)``."""
 
@@ -28,6 +29,7 @@ _PLANNER_CONFIGS: dict[str, str] = {
     "coverage": "planner.planners.coverage:CoverageConfig",
     "circumnavigation": "planner.planners.circumnavigation:CircumnavigationConfig",
     "orbit": "planner.planners.orbit:OrbitConfig",
+    "viewpoints": "planner.planners.viewpoints.config:ViewpointsConfig",
 }
 
 COMMON_SECTIONS: dict[str, str] = {

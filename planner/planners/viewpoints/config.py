@@ -18,15 +18,18 @@ class ViewpointsConfig:
     C_star: float | None = None
     """Cumulated coverage a landmark needs (perception x s, same meaning as the inspection
     planner's), > 0. Default: the scenario's ``inspection.C_star``, else 2.0."""
-    min_perception: float = 0.5
-    """A viewpoint counts as seeing a landmark when its perception of it is at least this
-    (0.05..1); together with the dwell it guarantees C* per selected viewpoint."""
+    perception_levels: tuple[float, ...] = (0.3, 0.5, 0.75)
+    """Perception thresholds of the hover options offered at every candidate pose (each in
+    0.05..1): hovering ``C* / (level x overlap)`` s brings every landmark the pose perceives
+    at ``>= level`` to C* (with ``overlap`` such views). Low levels see more per photo stop
+    but hover longer; the weighted cover picks the cheapest mix."""
     dwell_s: float | None = None
-    """Hover time at every viewpoint, s (0.1..600). Default: ``C_star / min_perception``,
-    so that one viewpoint alone brings each landmark it sees to C*."""
+    """One fixed hover time at every viewpoint instead of the levels, s (0.1..600); the
+    level is then ``C* / (dwell_s x overlap)``, which must be <= 1."""
     overlap: int = 1
     """Selected viewpoints that must see every reachable landmark (1..5); 2 or more for
-    photogrammetry. The dwell is divided by it, so C* is still met."""
+    photogrammetry. The hover is divided by it, so C* is still met; with overlap > 1 only
+    the middle perception level is offered (the views must be distinct poses)."""
     tilts_deg: tuple[float, ...] = (0.0, 25.0, 50.0)
     """Angles between a candidate's viewing ray and the landmark normal, degrees (0..85).
     Landmarks no candidate sees get a second round with wider tilts (65, 80 deg)."""
@@ -35,15 +38,18 @@ class ViewpointsConfig:
     cluster_m: float | None = None
     """Size of the landmark cells whose mean pose seeds the multi-landmark candidates, m
     (0.1..1000). Default: the radius of the camera's footprint at the standoff."""
-    exact_max_candidates: int = 4000
-    """Solve the exact set-cover ILP (HiGHS) when there are at most this many candidates
-    (0..1e6); larger instances use the lazy greedy alone."""
+    exact_max_candidates: int = 20000
+    """Solve the exact set-cover ILP (HiGHS) when there are at most this many candidate
+    (pose, level) options (0..1e6); larger instances use the lazy greedy alone."""
     ilp_time_limit_s: float = 10.0
     """Wall-clock limit of the exact ILP, s (0.1..3600); on time-out the best cover found
     and the dual bound are reported."""
     routing_time_s: float = 6.0
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""
+    routing_iterations: int = 4000
+    """Iterations of each VRP solve in the makespan search (10..1e7); with the time budget,
+    whichever ends first (iterations make small instances reproducible)."""
     max_sortie_time_s: float = 1200.0
     """Battery: longest flight of one sortie, take-off to touchdown, s (10..36000). A route
     longer than this returns home, waits ``sortie_turnaround_s`` and goes on."""
@@ -64,7 +70,9 @@ class ViewpointsConfig:
 
     def validate(self) -> None:
         check(self.C_star is None or self.C_star > 0, f"C_star: must be > 0, got {self.C_star}")
-        check(0.05 <= self.min_perception <= 1.0, f"min_perception: must be in [0.05, 1], got {self.min_perception}")
+        check(len(self.perception_levels) >= 1, "perception_levels: at least one level is required")
+        for level in self.perception_levels:
+            check(0.05 <= level <= 1.0, f"perception_levels: every level must be in [0.05, 1], got {level}")
         check(self.dwell_s is None or 0.1 <= self.dwell_s <= 600, f"dwell_s: must be in [0.1, 600] s, got {self.dwell_s}")
         check(1 <= self.overlap <= 5, f"overlap: must be in 1..5, got {self.overlap}")
         check(len(self.tilts_deg) >= 1, "tilts_deg: at least one tilt is required")
@@ -75,6 +83,8 @@ class ViewpointsConfig:
         check(0 <= self.exact_max_candidates <= 1_000_000,
               f"exact_max_candidates: must be in 0..1000000, got {self.exact_max_candidates}")
         check(0.1 <= self.ilp_time_limit_s <= 3600, f"ilp_time_limit_s: must be in [0.1, 3600] s, got {self.ilp_time_limit_s}")
+        check(10 <= self.routing_iterations <= 10_000_000,
+              f"routing_iterations: must be in 10..10000000, got {self.routing_iterations}")
         check(0.1 <= self.routing_time_s <= 3600, f"routing_time_s: must be in [0.1, 3600] s, got {self.routing_time_s}")
         check(10 <= self.max_sortie_time_s <= 36000,
               f"max_sortie_time_s: must be in [10, 36000] s, got {self.max_sortie_time_s}")
@@ -86,7 +96,13 @@ class ViewpointsConfig:
               f"roadmap_spacing_m: must be in [0.1, 100] m, got {self.roadmap_spacing_m}")
         check(0.01 <= self.sample_dt_s <= 10, f"sample_dt_s: must be in [0.01, 10] s, got {self.sample_dt_s}")
 
-    def resolved_dwell(self, C_star: float) -> float:
-        """Hover time at a viewpoint, s: each of the ``overlap`` views adds
-        ``dwell * min_perception >= C* / overlap``."""
-        return float(self.dwell_s) if self.dwell_s is not None else C_star / (self.min_perception * self.overlap)
+    def levels(self, C_star: float) -> list[tuple[float, float]]:
+        """``[(perception level, hover s), ...]``: each of the ``overlap`` views at a level
+        adds ``hover x level >= C* / overlap``."""
+        if self.dwell_s is not None:
+            return [(C_star / (self.dwell_s * self.overlap), float(self.dwell_s))]
+        levels = sorted(set(self.perception_levels))
+        if self.overlap > 1:
+            # Views must be distinct poses: two levels of one pose would count twice.
+            levels = [levels[len(levels) // 2]]
+        return [(float(lv), C_star / (lv * self.overlap)) for lv in levels]

@@ -1,0 +1,257 @@
+"""Multi-UAV routing through the selected viewpoints: collision-free travel times, a
+min-makespan VRP, battery sorties.
+
+**Travel times.** Between two stops (homes and viewpoints) the UAV flies the straight
+segment when it keeps the clearance (and the floor), else the shortest path on the
+free-space roadmap (:class:`planner.geometry.roadmap.Roadmap`, Dijkstra from every stop on
+the roadmap graph augmented with the stops, each joined to its nearest clear roadmap
+nodes). A leg starts and ends at rest (the camera hovers for its photos): its time is
+the trapezoidal profile ``L / v_max + v_max / a_max`` (triangular ``2 sqrt(L / a_max)``
+when too short to reach ``v_max``), and never less than the camera's turn between the two
+view directions at ``omega_max``.
+
+**Solver: PyVRP** (hybrid genetic search, state of the art on CVRP benchmarks), chosen over
+OR-Tools because it takes the travel-time matrix as a numpy array (OR-Tools calls a Python
+callback per arc or needs nested lists, slow for thousands of stops), has per-vehicle
+start/end depots (every UAV its own home) and per-vehicle shift durations with penalised
+overtime, and is a small, well-kept wheel (numpy only). PyVRP minimises a sum of costs, not
+the makespan; the makespan is searched for by bisection on a common shift duration ``T``:
+each solve minimises total flight time plus a heavy penalty on time beyond ``T``, and the
+smallest ``T`` the solver meets is kept (warm-started from the previous best).
+
+**Battery.** A route longer than ``max_sortie_time_s`` is cut into sorties: before each
+viewpoint the UAV checks that it can still fly there, hover, and fly home within the
+battery; if not it flies home, waits ``sortie_turnaround_s`` and starts the next sortie
+there. Routes are scored by their makespan with sorties.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+__all__ = ["rest_to_rest_time", "TravelGraph", "travel_graph", "solve_min_makespan", "split_sorties", "mission_time",
+           "RoutingResult",
+           "RoutingError"]
+
+# Time unit of the integer VRP matrices, s.
+_TICK = 0.01
+# Penalty per unit of time beyond the shift duration, relative to one unit of flight time.
+_OVERTIME_COST = 200
+
+
+class RoutingError(ValueError):
+    """A stop cannot be reached (no clear path) or does not fit the battery."""
+
+
+def rest_to_rest_time(length, v_max: float, a_max: float) -> np.ndarray:
+    """Shortest time to fly ``length`` m from rest to rest with ``|v| <= v_max`` and
+    ``|a| <= a_max`` (trapezoidal, or triangular when ``length < v_max^2 / a_max``)."""
+    L = np.asarray(length, dtype=np.float64)
+    return np.where(L >= v_max**2 / a_max, L / v_max + v_max / a_max, 2.0 * np.sqrt(np.maximum(L, 0.0) / a_max))
+
+
+def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(a @ b.T, -1.0, 1.0))
+
+
+@dataclass
+class TravelGraph:
+    """Travel between stops ``points: (P, 3)`` with camera axes ``dirs: (P, 3)``."""
+
+    points: np.ndarray
+    dirs: np.ndarray
+    length: np.ndarray
+    """(P, P) length of the clear path, m (inf: not connected)."""
+    time: np.ndarray
+    """(P, P) rest-to-rest flight time, s."""
+    direct: np.ndarray
+    """(P, P) bool: the straight segment is clear."""
+    roadmap: object
+    _paths: dict = field(default_factory=dict)
+
+    def path(self, i: int, j: int) -> np.ndarray:
+        """Clear polyline ``(W, 3)`` from stop ``i`` to stop ``j``."""
+        key = (i, j)
+        if key not in self._paths:
+            a, b = self.points[i], self.points[j]
+            if i == j or self.direct[i, j]:
+                poly = np.stack([a, b])
+            else:
+                poly = self.roadmap.path(a, b)
+            self._paths[key] = poly
+            self._paths[(j, i)] = poly[::-1]
+        return self._paths[key]
+
+
+def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float, a_max: float,
+                 omega_max: float, k_connect: int = 16) -> TravelGraph:
+    """Clear path lengths and flight times between all stops (see the module docstring)."""
+    P = len(points)
+    iu, ju = np.triu_indices(P, k=1)
+    direct = np.eye(P, dtype=bool)
+    if len(iu):
+        # One ray per pair first (cheap); the clearance check only for unblocked pairs.
+        free = ~roadmap.surface.segments_cross(points[iu], points[ju])
+        ok = np.zeros(len(iu), dtype=bool)
+        if free.any():
+            ok[free] = roadmap.segments_clear(points[iu[free]], points[ju[free]])
+        direct[iu, ju] = ok
+        direct[ju, iu] = ok
+    euclid = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    length = np.where(direct, euclid, np.inf)
+    blocked_rows = np.flatnonzero(~direct.all(axis=1))
+    if len(blocked_rows):
+        K = len(roadmap.nodes)
+        tree = cKDTree(roadmap.nodes)
+        k = min(k_connect, K)
+        rows, cols, w = [roadmap.edges[:, 0]], [roadmap.edges[:, 1]], [roadmap.lengths]
+        dist, idx = tree.query(points, k=k)
+        dist, idx = np.atleast_2d(dist), np.atleast_2d(idx)
+        flat_ok = roadmap.segments_clear(np.repeat(points, k, axis=0), roadmap.nodes[idx.ravel()], fine=True)
+        ok = flat_ok.reshape(P, k)
+        for s in np.flatnonzero(~ok.any(axis=1)):
+            # In a recess: look further out, like Roadmap.path does.
+            kk = min(8 * k, K)
+            d2, i2 = tree.query(points[s], k=kk)
+            o2 = roadmap.segments_clear(points[s][None], roadmap.nodes[i2], fine=True)
+            rows.append(np.full(o2.sum(), K + s)), cols.append(i2[o2]), w.append(d2[o2])
+        r, c = np.nonzero(ok)
+        rows.append(K + r), cols.append(idx[r, c]), w.append(dist[r, c])
+        graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                           shape=(K + P, K + P)).tocsr()
+        d = dijkstra(graph, directed=False, indices=K + blocked_rows)[:, K:]
+        sub = length[blocked_rows]
+        length[blocked_rows] = np.minimum(sub, d)
+        length = np.minimum(length, length.T)
+    flight = rest_to_rest_time(np.where(np.isfinite(length), length, 0.0), v_max, a_max)
+    flight = np.maximum(flight, _angles(dirs, dirs) / omega_max)
+    flight[~np.isfinite(length)] = np.inf
+    np.fill_diagonal(flight, 0.0)
+    return TravelGraph(points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap)
+
+
+def split_sorties(route: list[int], home: int, travel: np.ndarray, service: np.ndarray, battery: float
+                  ) -> list[list[int]]:
+    """Cut ``route`` (stop indices, in order, from and back to ``home``) into sorties that
+    each fit ``battery`` s (flight and hover, home to home)."""
+    sorties, cur, t = [], [], 0.0
+    last = home
+    for v in route:
+        need = travel[last, v] + service[v] + travel[v, home]
+        if cur and t + need > battery + 1e-9:
+            sorties.append(cur)
+            cur, t, last = [], 0.0, home
+            need = travel[home, v] + service[v] + travel[v, home]
+        if need > battery + 1e-9:
+            raise RoutingError(f"viewpoint {v}: home -> viewpoint -> home takes {need:.0f} s, more than the "
+                               f"battery's {battery:.0f} s")
+        cur.append(v)
+        t += travel[last, v] + service[v]
+        last = v
+    if cur:
+        sorties.append(cur)
+    return sorties
+
+
+def mission_time(sorties: list[list[int]], home: int, travel: np.ndarray, service: np.ndarray,
+                 turnaround: float) -> float:
+    """Home-to-home time of a UAV's sorties, turnarounds included."""
+    total = 0.0
+    for s in sorties:
+        stops = [home, *s, home]
+        total += float(sum(travel[a, b] for a, b in zip(stops[:-1], stops[1:])) + service[s].sum())
+    return total + turnaround * max(0, len(sorties) - 1)
+
+
+@dataclass
+class RoutingResult:
+    """Routes per UAV (viewpoint stop indices, in order), their sorties and times."""
+
+    routes: list[list[int]]
+    sorties: list[list[list[int]]]
+    times: np.ndarray
+    """(N,) home-to-home time per UAV, s."""
+    makespan: float
+    solves: int
+    wall_time_s: float
+
+
+def solve_min_makespan(travel: np.ndarray, service: np.ndarray, n_homes: int, *, budget_s: float,
+                       battery: float, turnaround: float, seed: int = 0, lower: float = 0.0,
+                       iterations: int = 4000) -> RoutingResult:
+    """Min-makespan routes for ``n_homes`` UAVs (stops ``0..n_homes-1`` are their homes;
+    the others are viewpoints, each visited once). ``travel: (P, P)`` flight times, s, ``service: (P,)`` s."""
+    import pyvrp
+    from pyvrp import Client, Depot, Location, ProblemData, VehicleType
+    from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria
+
+    t0 = time_now = _now()
+    P = len(travel)
+    N = n_homes
+    if P == N:
+        return RoutingResult([[] for _ in range(N)], [[] for _ in range(N)], np.zeros(N), 0.0, 0, 0.0)
+    if not np.isfinite(travel).all():
+        bad = int(np.flatnonzero(~np.isfinite(travel).all(axis=0))[0])
+        raise RoutingError(f"stop {bad}: not connected to the others by a clear path")
+    ticks = np.rint(travel / _TICK).astype(np.int64)
+    serv = np.rint(service / _TICK).astype(np.int64)
+    locations = [Location(float(k), 0.0) for k in range(P)]
+    depots = [Depot(k) for k in range(N)]
+    clients = [Client(k, service_duration=int(serv[k])) for k in range(N, P)]
+
+    def solve(shift: int | None, budget: float, initial=None):
+        vts = [VehicleType(1, start_depot=i, end_depot=i, unit_distance_cost=1,
+                           shift_duration=shift if shift is not None else np.iinfo(np.int64).max,
+                           max_overtime=0 if shift is None else int(10 * ticks.max() * P),
+                           unit_overtime_cost=0 if shift is None else _OVERTIME_COST) for i in range(N)]
+        data = ProblemData(locations, clients, depots, vts, [ticks], [ticks])
+        stop = MultipleCriteria([MaxIterations(iterations), MaxRuntime(max(budget, 0.05))])
+        res = pyvrp.solve(data, stop, seed=seed, display=False,
+                          collect_stats=False, initial_solution=initial)
+        best = res.best
+        routes = [[] for _ in range(N)]
+        for r in best.routes():
+            # A client activity's idx is its index among the clients (stop N + idx).
+            routes[r.vehicle_type()] = [N + a.idx for a in r.schedule() if a.is_client()]
+        return best, routes
+
+    def score(routes):
+        sorties = [split_sorties(r, i, travel, service, battery) for i, r in enumerate(routes)]
+        times = np.array([mission_time(s, i, travel, service, turnaround) for i, s in enumerate(sorties)])
+        return sorties, times
+
+    # Start: a shift at the average work (a lower-ish guess); then bisection on the shift.
+    work = float(service[N:].sum() + np.sort(travel[N:, N:] + np.eye(P - N) * 1e18, axis=1)[:, 0].sum())
+    guess = max(lower, work / N)
+    n_solves = 6
+    per = budget_s / n_solves
+    best_sol, routes = solve(int(guess / _TICK), per)
+    sorties, times = score(routes)
+    best = (float(times.max()), routes, sorties, times)
+    lo, hi = max(lower, 0.5 * guess), best[0]
+    solves = 1
+    while solves < n_solves and hi > 1.01 * lo:
+        T = 0.5 * (lo + hi)
+        sol, routes = solve(int(T / _TICK), per, initial=best_sol)
+        solves += 1
+        sorties, times = score(routes)
+        span = float(times.max())
+        if span < best[0]:
+            best, best_sol = (span, routes, sorties, times), sol
+        if span <= T * 1.005:
+            hi = min(hi, span)
+        else:
+            lo = T
+    return RoutingResult(routes=best[1], sorties=best[2], times=best[3], makespan=best[0], solves=solves,
+                         wall_time_s=_now() - t0)
+
+
+def _now() -> float:
+    return time.perf_counter()

@@ -1,0 +1,264 @@
+"""The ``viewpoints`` planner end to end: candidates -> cover -> routes -> trajectories."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+from planner.metrics import cumulated_coverage
+from planner.planners.viewpoints.bound import makespan_lower_bound
+from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
+from planner.planners.viewpoints.config import ViewpointsConfig
+from planner.planners.viewpoints.routing import (RoutingError, rest_to_rest_time, solve_min_makespan,
+                                                 travel_graph)
+from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
+from planner.planners.viewpoints.setcover import (cover_counts, exact_cover, greedy_cover, harmonic,
+                                                  lp_bound)
+from planner.scenario import PlanResult, ScenarioError, config_from_dict
+
+__all__ = ["plan", "ViewpointPlan", "plan_viewpoints", "safe_set_for", "camera_geometry", "prune_cover"]
+
+# The camera axes kept this far inside a gimbal limit that is not straight down / up, as
+# the inspection planner does (missions interpolate axes between waypoints).
+_PITCH_MARGIN_DEG = 1.0
+
+
+def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
+    """Clearance (+ margin), floor (structure base + min AGL) and gimbal band of a problem."""
+    vehicle = problem.scenario.vehicle
+    base = float(np.asarray(problem.structure.bounds[0])[2])
+    min_agl = getattr(vehicle, "min_agl", None)
+    floor = base + (config.min_agl_m if min_agl is None else float(min_agl))
+    lo, hi = vehicle.gimbal_pitch_min_deg, vehicle.gimbal_pitch_max_deg
+    lo = lo if lo <= -90 else lo + _PITCH_MARGIN_DEG
+    hi = hi if hi >= 90 else hi - _PITCH_MARGIN_DEG
+    if lo > hi:
+        lo = hi = 0.5 * (vehicle.gimbal_pitch_min_deg + vehicle.gimbal_pitch_max_deg)
+    return SafeSet(surface=problem.surface, clearance=vehicle.min_clearance + config.clearance_margin_m,
+                   floor=floor, pitch_min=math.radians(lo), pitch_max=math.radians(hi))
+
+
+def camera_geometry(model) -> tuple[float, float, float]:
+    """``(standoff, max_distance, footprint_radius)`` of a perception model, m."""
+    q = np.zeros((1, 3))
+    m = np.array([[1.0, 0.0, 0.0]])
+    p_star, _ = model.optimal_pose(q, m)
+    standoff = float(np.linalg.norm(np.asarray(p_star)[0]))
+    d_max = float(model.sensing_radius)
+    half = getattr(model, "half_fov", None)
+    footprint = standoff * math.tan(half) if half is not None else 0.5 * (d_max - standoff)
+    return standoff, d_max, max(footprint, 0.1)
+
+
+def prune_cover(A, cost: np.ndarray, need: np.ndarray, selected: np.ndarray) -> np.ndarray:
+    """Drop chosen candidates, most expensive first, while the cover still meets ``need``."""
+    sel = list(np.asarray(selected)[np.argsort(-cost[selected], kind="stable")])
+    counts = cover_counts(A, np.asarray(sel, dtype=np.int64))
+    keep = []
+    for v in sel:
+        cols = A.indices[A.indptr[v]:A.indptr[v + 1]]
+        if np.all(counts[cols] - 1 >= need[cols]):
+            counts[cols] -= 1
+        else:
+            keep.append(v)
+    return np.asarray(sorted(keep), dtype=np.int64)
+
+
+class ViewpointPlan:
+    """Everything the planner computed (for the result, tests and the warm start)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, should_stop=None) -> ViewpointPlan:
+    """Candidates, cover, routes and trajectories for ``problem``."""
+    from planner.geometry.roadmap import Roadmap, RoadmapError
+
+    timing = {}
+    t0 = time.perf_counter()
+    vehicle = problem.scenario.vehicle
+    q, m, homes = problem.q, problem.m, problem.starts
+    N = len(homes)
+    safe = safe_set_for(problem, config)
+    standoff, d_max, footprint = camera_geometry(model)
+    levels = config.levels(C_star)
+    if max(level for level, _ in levels) > 1.0:
+        raise ScenarioError(f"viewpoints.dwell_s: {config.dwell_s} s x {config.overlap} view(s) cannot reach "
+                            f"C* = {C_star} (perception is at most 1); raise dwell_s or leave it unset")
+    lowest = min(level for level, _ in levels)
+    cands: CandidateSet = generate_candidates(
+        q, m, model, safe, standoff=standoff, max_distance=d_max, threshold=lowest,
+        tilts_deg=config.tilts_deg, azimuths=config.azimuths, cluster_m=config.cluster_m or footprint)
+    timing["candidates_s"] = time.perf_counter() - t0
+    if should_stop is not None and should_stop():
+        raise _Stopped()
+
+    # Options: every pose at every level (row k V + v: pose v hovering levels[k]).
+    t1 = time.perf_counter()
+    V = len(cands.p)
+    A = sparse.vstack([cands.sees(level) for level, _ in levels]).tocsr()
+    seen_by = np.asarray(cands.sees(lowest).sum(axis=0)).ravel().astype(np.int64)
+    need = np.minimum(seen_by, config.overlap)
+    reachable = seen_by > 0
+    # Cost of an option: its hover plus the shortest rest-to-rest hop that can reach the pose.
+    others = np.vstack([cands.p, homes])
+    nn = cKDTree(others).query(cands.p, k=2)[0][:, 1] if V else np.zeros(0)
+    hop = rest_to_rest_time(nn, vehicle.v_max, vehicle.a_max)
+    hover = np.repeat([h for _, h in levels], V)
+    cost = hover + np.tile(hop, len(levels))
+    useful = np.flatnonzero(np.diff(A.indptr) > 0)
+    greedy = greedy_cover(A, cost, need)
+    cover = {"greedy_cost_s": greedy.cost, "greedy_count": int(len(greedy.selected)),
+             "max_set_size": int(np.diff(A.indptr).max()) if A.nnz else 0, "n_options": int(A.shape[0])}
+    cover["log_guarantee"] = harmonic(cover["max_set_size"])
+    chosen = greedy.selected
+    lp = None
+    try:
+        lp = lp_bound(A[useful], cost[useful], need)
+        cover["lp_bound_s"] = lp
+    except RuntimeError as exc:
+        cover["lp_error"] = str(exc)
+    if len(useful) <= config.exact_max_candidates and (need > 0).any():
+        exact = exact_cover(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
+        cover.update({"ilp_cost_s": exact.cost, "ilp_count": int(len(exact.selected)), "ilp_optimal": exact.optimal,
+                      "ilp_bound_s": exact.bound, "ilp_wall_time_s": exact.wall_time_s})
+        if exact.cost < greedy.cost:
+            chosen = useful[exact.selected]
+    chosen = prune_cover(A, cost, need, chosen)
+    cover["selected_cost_s"] = float(cost[chosen].sum())
+    # Two levels of one pose: one stop hovering the longer time sees what both see.
+    pose_of = chosen % max(V, 1)
+    hover_of = hover[chosen]
+    poses = np.unique(pose_of)
+    dwell = np.zeros(V)
+    np.maximum.at(dwell, pose_of, hover_of)
+    dwell = dwell[poses]
+    cover["selected_count"] = int(len(poses))
+    timing["cover_s"] = time.perf_counter() - t1
+
+    # Routes on clear travel times; stops 0..N-1 are the homes.
+    t2 = time.perf_counter()
+    # Paths keep half the margin less than the viewpoints, so that a viewpoint right at its
+    # clearance still connects (the segment check is conservative by half a step).
+    roadmap = Roadmap.build(problem.surface, clearance=vehicle.min_clearance + 0.5 * config.clearance_margin_m,
+                            spacing=config.roadmap_spacing_m, floor=safe.floor - 1e-6)
+    points = np.vstack([homes, cands.p[poses]])
+    dirs = np.vstack([problem.start_directions, cands.n[poses]])
+    graph = travel_graph(points, dirs, roadmap, v_max=vehicle.v_max, a_max=vehicle.a_max,
+                         omega_max=vehicle.omega_max)
+    unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
+    if len(unconnected):
+        raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
+    timing["travel_s"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    service = np.concatenate([np.zeros(N), dwell])
+    bounds = makespan_lower_bound(q[reachable], homes, model, C_star, v_max=vehicle.v_max, a_max=vehicle.a_max)
+    stop_bound = max(bounds["reach_bound_s"], (lp if lp is not None else 0.0) / N)
+    routing = solve_min_makespan(graph.time, service, N, budget_s=config.routing_time_s,
+                                 battery=config.max_sortie_time_s, turnaround=config.sortie_turnaround_s,
+                                 seed=config.seed, lower=stop_bound, iterations=config.routing_iterations)
+    timing["routing_s"] = time.perf_counter() - t3
+    t4 = time.perf_counter()
+    schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
+    trajectories, waits = deconflict(schedules, graph, v_max=vehicle.v_max, a_max=vehicle.a_max,
+                                     dt=config.sample_dt_s, min_separation=vehicle.min_separation)
+    timing["trajectories_s"] = time.perf_counter() - t4
+    return ViewpointPlan(candidates=cands, A=A, need=need, reachable=reachable, cost=cost, levels=levels,
+                         options=chosen, chosen=poses, dwell=dwell, cover=cover, graph=graph, routing=routing, schedules=schedules,
+                         trajectories=trajectories, waits=waits, bounds=bounds,
+                         stop_and_shoot_bound_s=stop_bound, timing=timing, safe=safe, roadmap=roadmap)
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _peaks(tr) -> tuple[float, float]:
+    """Peak acceleration and jerk of the samples (finite differences), m/s^2 and m/s^3."""
+    t, p = tr.t, tr.p
+    if len(t) < 4:
+        return 0.0, 0.0
+    keep = np.concatenate([[True], np.diff(t) > 1e-9])
+    t, p = t[keep], p[keep]
+    if len(t) < 4:
+        return 0.0, 0.0
+    v = np.diff(p, axis=0) / np.diff(t)[:, None]
+    tv = 0.5 * (t[1:] + t[:-1])
+    a = np.diff(v, axis=0) / np.diff(tv)[:, None]
+    ta = 0.5 * (tv[1:] + tv[:-1])
+    j = np.diff(a, axis=0) / np.diff(ta)[:, None]
+    return float(np.linalg.norm(a, axis=1).max()), float(np.linalg.norm(j, axis=1).max())
+
+
+def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
+    """Plan ``problem`` (a :class:`planner.plan.PlanningProblem`) with the global viewpoint
+    planner and score the result with the scenario's perception model."""
+    from planner.perception import make_perception
+    from planner.planners.inspection import trajectory_clearance
+    from planner.planners.orbit import min_separation
+
+    t0 = time.perf_counter()
+    scenario = problem.scenario
+    config = config_from_dict(ViewpointsConfig, scenario.section("viewpoints"), "viewpoints")
+    C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
+    model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
+    try:
+        vp = plan_viewpoints(problem, config, model, C_star, should_stop=should_stop)
+    except _Stopped:
+        return PlanResult(planner="viewpoints", completed=False, t_complete=None, n_landmarks=len(problem.q),
+                          coverage_fraction=0.0, wall_time_s=time.perf_counter() - t0, agents=[],
+                          min_separation_m=None, history={"t": [0.0]}, extra={"stopped": True})
+    except RoutingError as exc:
+        raise ScenarioError(f"viewpoints: {exc}") from None
+    trajectories = vp.trajectories
+    coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
+    done = coverage >= C_star * (1 - 1e-9)
+    makespan = max(float(tr.t[-1]) for tr in trajectories)
+    agents = []
+    for i, tr in enumerate(trajectories):
+        clear = trajectory_clearance(problem.surface, tr.p)
+        acc, jerk = _peaks(tr)
+        agents.append({"id": i, "cloud_accesses": 0, "path_length_m": tr.path_length,
+                       "flight_time_s": float(tr.t[-1]), "min_clearance_m": clear if math.isfinite(clear) else None,
+                       "photos": int(len(vp.routing.routes[i])), "sorties": len(vp.routing.sorties[i]),
+                       "viewpoints": [int(v) for v in vp.routing.routes[i]],
+                       "peak_accel_mps2": acc, "peak_jerk_mps3": jerk})
+    lower = vp.bounds["lower_bound_s"]
+    reachable_done = bool(done[vp.reachable].all())
+    if progress is not None:
+        progress({"t": makespan, "coverage_fraction": float(done.mean()), "E_true": None, "E_cloud": None,
+                  "agents": [{"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
+                             for i, tr in enumerate(trajectories)],
+                  "cloud_accesses": [], "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist()})
+    chosen = vp.chosen
+    N = len(problem.starts)
+    # Per UAV, its viewpoints in flight order as indices into ``viewpoints.poses``.
+    order = [[v - N for v in route] for route in vp.routing.routes]
+    extra = {
+        "mission_time_s": makespan,
+        "lower_bound_s": lower,
+        "optimality_gap": makespan / lower - 1.0 if lower > 0 else None,
+        "lower_bounds": {**vp.bounds, "stop_and_shoot_bound_s": vp.stop_and_shoot_bound_s},
+        "viewpoints": {
+            "C_star": C_star, "levels": [{"perception": lv, "hover_s": h} for lv, h in vp.levels],
+            "overlap": config.overlap, "hover_s_total": float(vp.dwell.sum()),
+            "n_candidates": int(len(vp.candidates.p)), "n_selected": int(len(chosen)),
+            "cover": vp.cover, "routing_solves": vp.routing.solves, "planned_makespan_s": vp.routing.makespan,
+            "separation_waits": vp.waits, "timing": vp.timing,
+            "poses": {"p": vp.candidates.p[chosen].tolist(), "n": vp.candidates.n[chosen].tolist(),
+                      "hover_s": vp.dwell.tolist()},
+            "agent_order": [[int(v) for v in o] for o in order],
+        },
+        "landmark_coverage": coverage.tolist(),
+        "unreachable_landmarks": np.flatnonzero(~vp.reachable).tolist(),
+        "photos": int(sum(len(r) for r in vp.routing.routes)),
+    }
+    return PlanResult(planner="viewpoints", completed=reachable_done, t_complete=makespan, n_landmarks=len(problem.q),
+                      coverage_fraction=float(done.mean()), wall_time_s=time.perf_counter() - t0, agents=agents,
+                      min_separation_m=min_separation(trajectories), history={"t": [0.0, makespan]},
+                      trajectories=trajectories, extra=extra)

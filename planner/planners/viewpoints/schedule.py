@@ -1,0 +1,204 @@
+"""From routes to timed trajectories, deconflicted for separation.
+
+Each UAV's sorties become a list of stops (home, viewpoints, home, ...). A leg between two
+stops follows the clear polyline of :class:`planner.planners.viewpoints.routing.TravelGraph`
+with a rest-to-rest trapezoidal speed profile along its arc length, the camera axis turned
+at a constant rate from one stop's view to the next (the leg lasts at least as long as that
+turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
+``pose``); between sorties it waits at home (mode ``hold``).
+
+Separation: the trajectories are sampled on a common clock; at the first instant two UAVs
+come closer than ``min_separation``, the one with the shorter mission waits longer at the
+stop it last left (a hover at a safe pose or at home), and the check repeats. Waiting only
+shifts a UAV's remaining schedule, so every other rule (clearance, battery per sortie,
+gimbal) still holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.scenario import MODE_NAMES, AgentTrajectory
+
+__all__ = ["Stop", "build_trajectory", "deconflict", "stops_from_sorties"]
+
+_POSE, _TRANSIT, _HOLD, _DONE = (MODE_NAMES.index(k) for k in ("pose", "transit", "hold", "done"))
+
+
+@dataclass
+class Stop:
+    """One stop of a UAV's schedule."""
+
+    point: int
+    """Index into the travel graph's points."""
+    dwell: float
+    """Planned hover, s (photos at a viewpoint, turnaround at home)."""
+    kind: str
+    """"home", "view" or "turnaround"."""
+    wait: float = 0.0
+    """Extra hover added by the deconfliction, s."""
+
+
+def stops_from_sorties(home: int, sorties: list[list[int]], hover: np.ndarray, turnaround: float) -> list[Stop]:
+    """The stop list of one UAV: home, the sorties' viewpoints (hovering ``hover[point]``
+    s), home between sorties."""
+    stops = [Stop(home, 0.0, "home")]
+    for k, sortie in enumerate(sorties):
+        stops += [Stop(v, float(hover[v]), "view") for v in sortie]
+        last = k == len(sorties) - 1
+        stops.append(Stop(home, 0.0 if last else turnaround, "home" if last else "turnaround"))
+    return stops
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Unit vectors from ``a`` to ``b`` (both (3,)) at fractions ``s: (K,)``."""
+    cos = float(np.clip(a @ b, -1.0, 1.0))
+    ang = np.arccos(cos)
+    if ang < 1e-6:
+        out = a[None, :] + s[:, None] * (b - a)[None, :]
+    elif ang > np.pi - 1e-6:
+        # Opposite axes: turn about any perpendicular axis.
+        perp = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
+        perp /= np.linalg.norm(perp)
+        out = np.cos(ang * s)[:, None] * a + np.sin(ang * s)[:, None] * perp
+    else:
+        out = (np.sin((1 - s) * ang)[:, None] * a + np.sin(s * ang)[:, None] * b) / np.sin(ang)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.ndarray) -> np.ndarray:
+    """Arc length at times ``t`` in [0, duration] of a rest-to-rest move of ``length``
+    stretched to ``duration`` (the cruise speed lowered so the move lasts exactly that)."""
+    if length <= 1e-12:
+        return np.zeros_like(t)
+    # Cruise speed vc with acceleration a_max: duration = length / vc + vc / a_max.
+    disc = (a_max * duration) ** 2 - 4 * a_max * length
+    vc = min(v_max, 0.5 * (a_max * duration - np.sqrt(max(disc, 0.0))))
+    ta = vc / a_max
+    s = np.where(t < ta, 0.5 * a_max * t**2,
+                 np.where(t > duration - ta, length - 0.5 * a_max * (duration - t) ** 2, 0.5 * a_max * ta**2 + vc * (t - ta)))
+    return np.clip(s, 0.0, length)
+
+
+def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float) -> tuple[AgentTrajectory, np.ndarray]:
+    """Dense samples of one UAV's schedule and the start time of every stop ``(S,)``."""
+    points, dirs = graph.points, graph.dirs
+    T, Pp, Nn, Mo, Co = [], [], [], [], []
+    starts = np.zeros(len(stops))
+    t = 0.0
+
+    def hover(point, n, duration, mode, contributing):
+        nonlocal t
+        k = max(1, int(np.ceil(duration / dt)))
+        ts = t + np.linspace(0.0, duration, k + 1)[1:] if duration > 0 else np.zeros(0)
+        T.append(ts), Pp.append(np.repeat(point[None], len(ts), 0)), Nn.append(np.repeat(n[None], len(ts), 0))
+        Mo.append(np.full(len(ts), mode)), Co.append(np.full(len(ts), contributing))
+        t += duration
+
+    first = stops[0]
+    T.append(np.array([0.0])), Pp.append(points[first.point][None]), Nn.append(dirs[first.point][None])
+    Mo.append(np.array([_HOLD])), Co.append(np.array([False]))
+    for k, stop in enumerate(stops):
+        if k > 0:
+            prev = stops[k - 1]
+            poly = graph.path(prev.point, stop.point)
+            duration = float(graph.time[prev.point, stop.point])
+            seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+            s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
+            length = float(s_nodes[-1])
+            if duration > 0:
+                n_steps = max(1, int(np.ceil(duration / dt)))
+                tau = np.linspace(0.0, duration, n_steps + 1)[1:]
+                s = _profile(length, duration, v_max, a_max, tau)
+                # Keep the polyline's corners as samples so no leg cuts one.
+                if len(poly) > 2 and length > 0:
+                    corner_tau = np.interp(s_nodes[1:-1], s, tau)
+                    tau = np.concatenate([tau, corner_tau])
+                    s = np.concatenate([s, s_nodes[1:-1]])
+                    order = np.argsort(tau, kind="stable")
+                    tau, s = tau[order], np.maximum.accumulate(s[order])
+                p = np.column_stack([np.interp(s, s_nodes, poly[:, j]) for j in range(3)])
+                n = _slerp(dirs[prev.point], dirs[stop.point], tau / duration)
+                T.append(t + tau), Pp.append(p), Nn.append(n)
+                Mo.append(np.full(len(tau), _TRANSIT)), Co.append(np.zeros(len(tau), dtype=bool))
+                t += duration
+        starts[k] = t
+        point, n = points[stop.point], dirs[stop.point]
+        if stop.kind == "view":
+            hover(point, n, stop.wait, _HOLD, False)
+            hover(point, n, stop.dwell, _POSE, True)
+        else:
+            hover(point, n, stop.wait + stop.dwell, _HOLD, False)
+    mode = np.concatenate(Mo)
+    mode[-1] = _DONE
+    traj = AgentTrajectory(t=np.concatenate(T), p=np.concatenate(Pp), n=np.concatenate(Nn), mode=mode,
+                           contributing=np.concatenate(Co).astype(bool))
+    return traj, starts
+
+
+def _positions(trajs: list[AgentTrajectory], grid: np.ndarray) -> np.ndarray:
+    return np.stack([np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in trajs])
+
+
+def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float, dt: float,
+               min_separation: float, max_rounds: int = 80, check_dt: float = 0.2
+               ) -> tuple[list[AgentTrajectory], int]:
+    """Trajectories of all UAVs with waits added until no two come closer than
+    ``min_separation`` (or ``max_rounds`` waits were added). Returns them and the number
+    of waits added."""
+    built = [build_trajectory(s, graph, v_max=v_max, a_max=a_max, dt=dt) for s in schedules]
+    waits = 0
+    if len(schedules) < 2 or min_separation <= 0:
+        return [b[0] for b in built], waits
+    step = max(2.0 * min_separation / max(v_max, 1e-9), 1.0)
+    for _ in range(max_rounds):
+        trajs = [b[0] for b in built]
+        t_end = max(float(tr.t[-1]) for tr in trajs)
+        grid = np.arange(0.0, t_end + check_dt, check_dt)
+        pos = _positions(trajs, grid)
+        first = None
+        for i in range(len(trajs)):
+            d = np.linalg.norm(pos[i + 1:] - pos[i], axis=2)           # (N-i-1, G)
+            if not d.size:
+                continue
+            close = d < min_separation - 1e-6
+            if close.any():
+                any_close = close.any(axis=0)
+                g_first = int(np.argmax(any_close))
+                j = i + 1 + int(np.argmax(close[:, g_first]))
+                if first is None or g_first < first[0]:
+                    # How long this encounter lasts: the wait must outlast it.
+                    run = close[j - i - 1, g_first:]
+                    g_len = int(np.argmin(run)) if not run.all() else len(run)
+                    first = (g_first, i, j, g_len * check_dt)
+        if first is None:
+            break
+        g, i, j, lasting = first
+        t_hit = float(grid[g])
+        # The UAV with the shorter mission waits first; if it cannot (still at home), the other.
+        order = (i, j) if built[i][0].t[-1] <= built[j][0].t[-1] else (j, i)
+        for who in order:
+            k = _wait_stop(schedules[who], built[who][1], t_hit)
+            if k is not None:
+                schedules[who][k].wait += step + lasting
+                built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
+                waits += 1
+                break
+        else:
+            break   # both still at home: the homes are too close, no wait can fix it
+    return [b[0] for b in built], waits
+
+
+def _wait_stop(stops: list[Stop], starts: np.ndarray, t_hit: float) -> int | None:
+    """The stop at which a UAV should wait longer to be elsewhere at ``t_hit``: the one it
+    left last when it is flying then, the one before when it is hovering then (arrive
+    later), None when it has not left home yet."""
+    k = int(np.searchsorted(starts, t_hit, side="right") - 1)
+    if k < 0:
+        return None
+    leaves = starts[k] + stops[k].wait + stops[k].dwell
+    if t_hit > leaves:
+        return k
+    return k - 1 if k >= 1 else None
