@@ -74,10 +74,18 @@ class TravelGraph:
     direct: np.ndarray
     """(P, P) bool: the straight segment is clear."""
     roadmap: object
+    ground: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """(H, 3) take-off points of the first H stops (the homes), which stand for the points
+    straight above them at the floor; legs from and to a home include that climb."""
     _paths: dict = field(default_factory=dict)
 
+    def position(self, i: int) -> np.ndarray:
+        """Where a UAV is while at stop ``i`` (a home: on the ground)."""
+        return self.ground[i] if i < len(self.ground) else self.points[i]
+
     def path(self, i: int, j: int) -> np.ndarray:
-        """Clear polyline ``(W, 3)`` from stop ``i`` to stop ``j``."""
+        """Clear polyline ``(W, 3)`` from stop ``i`` to stop ``j`` (take-off and landing
+        included)."""
         key = (i, j)
         if key not in self._paths:
             a, b = self.points[i], self.points[j]
@@ -85,15 +93,34 @@ class TravelGraph:
                 poly = np.stack([a, b])
             else:
                 poly = self.roadmap.path(a, b)
+            if i < len(self.ground) and np.linalg.norm(self.ground[i] - a) > 1e-9:
+                poly = np.vstack([self.ground[i], poly])
+            if j < len(self.ground) and np.linalg.norm(self.ground[j] - b) > 1e-9:
+                poly = np.vstack([poly, self.ground[j]])
             self._paths[key] = poly
             self._paths[(j, i)] = poly[::-1]
         return self._paths[key]
 
 
 def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float, a_max: float,
-                 omega_max: float, k_connect: int = 16) -> TravelGraph:
-    """Clear path lengths and flight times between all stops (see the module docstring)."""
+                 omega_max: float, ground: np.ndarray | None = None, k_connect: int = 16) -> TravelGraph:
+    """Clear path lengths and flight times between all stops (see the module docstring).
+
+    ``ground: (H, 3)``: the real take-off points of the first H stops (homes below the
+    floor): each such stop is lifted straight up to the floor, and the climb (checked
+    clear) is added to every leg from or to it.
+    """
+    points = np.array(points, dtype=np.float64)
     P = len(points)
+    ground = np.zeros((0, 3)) if ground is None else np.asarray(ground, dtype=np.float64)
+    H = len(ground)
+    if H:
+        floor = roadmap.floor if roadmap.floor is not None else -np.inf
+        points[:H, 2] = np.maximum(ground[:, 2], floor + 1e-6)
+        climb_ok = roadmap.surface.segment_min_distance(ground, points[:H]) >= roadmap.clearance - 1e-9
+        if not climb_ok.all():
+            k = int(np.flatnonzero(~climb_ok)[0])
+            raise RoutingError(f"home {k} at {np.round(ground[k], 2).tolist()}: the climb to the floor is not clear")
     iu, ju = np.triu_indices(P, k=1)
     direct = np.eye(P, dtype=bool)
     if len(iu):
@@ -132,9 +159,14 @@ def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float,
         length = np.minimum(length, length.T)
     flight = rest_to_rest_time(np.where(np.isfinite(length), length, 0.0), v_max, a_max)
     flight = np.maximum(flight, _angles(dirs, dirs) / omega_max)
+    if H:
+        climb = rest_to_rest_time(points[:H, 2] - ground[:, 2], v_max, a_max)
+        flight[:H] += climb[:, None]
+        flight[:, :H] += climb[None, :]
     flight[~np.isfinite(length)] = np.inf
     np.fill_diagonal(flight, 0.0)
-    return TravelGraph(points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap)
+    return TravelGraph(points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap,
+                       ground=ground)
 
 
 def split_sorties(route: list[int], home: int, travel: np.ndarray, service: np.ndarray, battery: float

@@ -150,7 +150,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     points = np.vstack([homes, cands.p[poses]])
     dirs = np.vstack([problem.start_directions, cands.n[poses]])
     graph = travel_graph(points, dirs, roadmap, v_max=vehicle.v_max, a_max=vehicle.a_max,
-                         omega_max=vehicle.omega_max)
+                         omega_max=vehicle.omega_max, ground=homes)
     unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
     if len(unconnected):
         raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")

@@ -84,7 +84,7 @@ def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.n
 
 def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float) -> tuple[AgentTrajectory, np.ndarray]:
     """Dense samples of one UAV's schedule and the start time of every stop ``(S,)``."""
-    points, dirs = graph.points, graph.dirs
+    dirs = graph.dirs
     T, Pp, Nn, Mo, Co = [], [], [], [], []
     starts = np.zeros(len(stops))
     t = 0.0
@@ -98,7 +98,7 @@ def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt
         t += duration
 
     first = stops[0]
-    T.append(np.array([0.0])), Pp.append(points[first.point][None]), Nn.append(dirs[first.point][None])
+    T.append(np.array([0.0])), Pp.append(graph.position(first.point)[None]), Nn.append(dirs[first.point][None])
     Mo.append(np.array([_HOLD])), Co.append(np.array([False]))
     for k, stop in enumerate(stops):
         if k > 0:
@@ -125,7 +125,7 @@ def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt
                 Mo.append(np.full(len(tau), _TRANSIT)), Co.append(np.zeros(len(tau), dtype=bool))
                 t += duration
         starts[k] = t
-        point, n = points[stop.point], dirs[stop.point]
+        point, n = graph.position(stop.point), dirs[stop.point]
         if stop.kind == "view":
             hover(point, n, stop.wait, _HOLD, False)
             hover(point, n, stop.dwell, _POSE, True)
