@@ -24,7 +24,7 @@ from planner.scenario import Scenario, ScenarioError
 
 __all__ = ["DEFAULT_PLANNERS", "compare_planners", "write_report"]
 
-DEFAULT_PLANNERS = ("orbit", "inspection", "coverage", "circumnavigation")
+DEFAULT_PLANNERS = ("orbit", "inspection", "coverage", "circumnavigation", "viewpoints")
 
 # Metric keys in the order of the report's table, with their headings.
 METRICS = (
@@ -35,6 +35,8 @@ METRICS = (
     ("min_clearance_m", "min clearance (m)"),
     ("min_separation_m", "min separation (m)"),
     ("compute_time_s", "compute time (s)"),
+    ("lower_bound_s", "makespan lower bound (s)"),
+    ("optimality_gap", "gap to the bound"),
 )
 
 
@@ -78,6 +80,7 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
         sections["inspection"] = {**scenario.section("inspection"), "C_star": float(C_star)}
         scenario = dataclasses.replace(scenario, sections=sections)
     rows, missed, skipped = [], {}, {}
+    bound = None
     for name in planners:
         try:
             module = planner_module(name)
@@ -112,8 +115,20 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
             "compute_time_s": compute,
             "completed": bool(result.completed),
         })
+        if name == "viewpoints":
+            bound = result.extra.get("lower_bound_s")
         if progress is not None:
             progress({"planner": name, "done": len(rows), "of": len(planners)})
+    # One makespan lower bound for the problem (any planner, every reachable landmark at
+    # C*), and each plan's gap to it.
+    if rows:
+        if bound is None:
+            from planner.planners.viewpoints.run import problem_lower_bound
+
+            bound = problem_lower_bound(problem, model, C_star)
+        for row in rows:
+            row["lower_bound_s"] = bound
+            row["optimality_gap"] = row["mission_time_s"] / bound - 1.0 if bound and row["completed"] else None
     return {
         "scenario": scenario.to_dict(),
         # The structure by name only: compare.json of an API job carries no server path.
@@ -154,6 +169,8 @@ def _fmt(value, key) -> str:
         return f"{100 * value:.1f} %"
     if key == "photos":
         return str(int(value))
+    if key == "optimality_gap":
+        return f"+{100 * value:.0f} %" if value >= 0 else f"{100 * value:.0f} %"
     return f"{value:.1f}" if abs(value) >= 10 else f"{value:.2f}"
 
 

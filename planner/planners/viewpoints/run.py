@@ -20,7 +20,8 @@ from planner.planners.viewpoints.setcover import (cover_counts, exact_cover, gre
                                                   lp_bound)
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
 
-__all__ = ["plan", "ViewpointPlan", "plan_viewpoints", "safe_set_for", "camera_geometry", "prune_cover"]
+__all__ = ["plan", "ViewpointPlan", "plan_viewpoints", "safe_set_for", "camera_geometry", "prune_cover",
+           "problem_lower_bound"]
 
 # The camera axes kept this far inside a gimbal limit that is not straight down / up, as
 # the inspection planner does (missions interpolate axes between waypoints).
@@ -68,6 +69,32 @@ def prune_cover(A, cost: np.ndarray, need: np.ndarray, selected: np.ndarray) -> 
     return np.asarray(sorted(keep), dtype=np.int64)
 
 
+def _candidates_for(problem, config: ViewpointsConfig, model, C_star: float):
+    """Candidates of a problem, its hover levels and the lowest level."""
+    levels = config.levels(C_star)
+    if max(level for level, _ in levels) > 1.0:
+        raise ScenarioError(f"viewpoints.dwell_s: {config.dwell_s} s x {config.overlap} view(s) cannot reach "
+                            f"C* = {C_star} (perception is at most 1); raise dwell_s or leave it unset")
+    standoff, d_max, footprint = camera_geometry(model)
+    lowest = min(level for level, _ in levels)
+    cands = generate_candidates(
+        problem.q, problem.m, model, safe_set_for(problem, config), standoff=standoff, max_distance=d_max,
+        threshold=lowest, tilts_deg=config.tilts_deg, azimuths=config.azimuths,
+        cluster_m=config.cluster_m or footprint)
+    return cands, levels, lowest
+
+
+def problem_lower_bound(problem, model, C_star: float, config: ViewpointsConfig | None = None) -> float:
+    """The any-planner makespan lower bound (:mod:`.bound`) for bringing every landmark a
+    safe pose can see to ``C_star``, s."""
+    config = config or config_from_dict(ViewpointsConfig, problem.scenario.section("viewpoints"), "viewpoints")
+    cands, _, lowest = _candidates_for(problem, config, model, C_star)
+    reachable = np.asarray(cands.sees(lowest).sum(axis=0)).ravel() > 0
+    vehicle = problem.scenario.vehicle
+    return makespan_lower_bound(problem.q[reachable], problem.starts, model, C_star, v_max=vehicle.v_max,
+                                a_max=vehicle.a_max)["lower_bound_s"]
+
+
 class ViewpointPlan:
     """Everything the planner computed (for the result, tests and the warm start)."""
 
@@ -77,7 +104,7 @@ class ViewpointPlan:
 
 def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, should_stop=None) -> ViewpointPlan:
     """Candidates, cover, routes and trajectories for ``problem``."""
-    from planner.geometry.roadmap import Roadmap, RoadmapError
+    from planner.geometry.roadmap import Roadmap
 
     timing = {}
     t0 = time.perf_counter()
@@ -85,15 +112,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     q, m, homes = problem.q, problem.m, problem.starts
     N = len(homes)
     safe = safe_set_for(problem, config)
-    standoff, d_max, footprint = camera_geometry(model)
-    levels = config.levels(C_star)
-    if max(level for level, _ in levels) > 1.0:
-        raise ScenarioError(f"viewpoints.dwell_s: {config.dwell_s} s x {config.overlap} view(s) cannot reach "
-                            f"C* = {C_star} (perception is at most 1); raise dwell_s or leave it unset")
-    lowest = min(level for level, _ in levels)
-    cands: CandidateSet = generate_candidates(
-        q, m, model, safe, standoff=standoff, max_distance=d_max, threshold=lowest,
-        tilts_deg=config.tilts_deg, azimuths=config.azimuths, cluster_m=config.cluster_m or footprint)
+    cands, levels, lowest = _candidates_for(problem, config, model, C_star)
     timing["candidates_s"] = time.perf_counter() - t0
     if should_stop is not None and should_stop():
         raise _Stopped()

@@ -122,3 +122,26 @@ def test_bad_section_fields_are_named(tmp_path):
                            ({"dwell_s": 0.5, "C_star": 2.0}, "dwell_s"), ({"nope": 1}, "nope")):
         with pytest.raises(ScenarioError, match=field):
             plan(make_problem(tmp_path, two_blocks(), agents=1, landmarks=30, section=section))
+
+
+def test_compare_reports_the_bound_and_the_gap_per_planner(tmp_path):
+    import json
+
+    from planner.compare import compare_planners, write_report
+    from planner.scenario import load_scenario
+
+    problem = make_problem(tmp_path, two_blocks(), agents=2, landmarks=80)
+    doc = problem.scenario.to_dict()
+    scenario = load_scenario(doc, base_dir=str(tmp_path))
+    comparison = compare_planners(scenario, planners=("orbit", "viewpoints"), C_star=1.0)
+    rows = {r["planner"]: r for r in comparison["planners"]}
+    bound = rows["viewpoints"]["lower_bound_s"]
+    assert bound > 0 and rows["orbit"]["lower_bound_s"] == bound
+    assert rows["viewpoints"]["coverage_fraction"] > rows["orbit"]["coverage_fraction"]
+    assert rows["viewpoints"]["optimality_gap"] == pytest.approx(rows["viewpoints"]["mission_time_s"] / bound - 1)
+    assert rows["viewpoints"]["mission_time_s"] >= bound
+    write_report(comparison, tmp_path / "cmp")
+    report = (tmp_path / "cmp" / "report.md").read_text()
+    assert "makespan lower bound (s)" in report and "gap to the bound" in report
+    saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert all("lower_bound_s" in r and "optimality_gap" in r for r in saved["planners"])
