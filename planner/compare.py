@@ -117,6 +117,7 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
         })
         if name == "viewpoints":
             bound = result.extra.get("lower_bound_s")
+            rows[-1]["lower_bounds"] = result.extra.get("lower_bounds")
         if progress is not None:
             progress({"planner": name, "done": len(rows), "of": len(planners)})
     # One makespan lower bound for the problem (any planner, every reachable landmark at
