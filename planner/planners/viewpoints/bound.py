@@ -16,7 +16,7 @@ same speed and acceleration limits). It is the larger of
   pose perceives at most ``k_max`` landmarks at once, ``k_max`` the most landmarks in a
   ball of the diameter of the region a pose can perceive (the camera's cone of half-angle
   ``h`` up to ``d_max``: diameter ``d_max max(1, 2 sin h)``; a ball of ``2 d_max``
-  otherwise) around any landmark. The team needs ``M C*`` of coverage in total:
+  otherwise) around any landmark (bounded above by a cell count, :func:`most_within`). The team needs ``M C*`` of coverage in total:
   ``N T k_max >= M C*``.
 
 ``stop_and_shoot_bound_s`` -- valid for the problem the ``viewpoints`` planner solves
@@ -31,9 +31,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-__all__ = ["free_end_time", "reach_bound", "work_bound", "makespan_lower_bound", "perceivable_diameter"]
+__all__ = ["free_end_time", "reach_bound", "work_bound", "most_within", "makespan_lower_bound", "perceivable_diameter"]
 
 
 def free_end_time(length, v_max: float, a_max: float) -> np.ndarray:
@@ -59,12 +58,26 @@ def reach_bound(q: np.ndarray, homes: np.ndarray, d_max: float, C_star: float, *
     return float(2.0 * free_end_time(dist - d_max, v_max, a_max).max() + C_star / len(homes))
 
 
+def most_within(q: np.ndarray, radius: float) -> int:
+    """An upper bound on the most points of ``q: (M, 3)`` within ``radius`` of one of them:
+    the largest count in a 3x3x3 block of cells of side ``radius`` (every such ball lies in
+    the block around its centre's cell). Linear in M, unlike counting every ball."""
+    cell = np.floor((q - q.min(axis=0)) / max(radius, 1e-9)).astype(np.int64)
+    keys, counts = np.unique(cell, axis=0, return_counts=True)
+    lookup = {tuple(k): c for k, c in zip(keys.tolist(), counts.tolist())}
+    offsets = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]
+    best = 0
+    for key in lookup:
+        best = max(best, sum(lookup.get((key[0] + a, key[1] + b, key[2] + c), 0) for a, b, c in offsets))
+    return best
+
+
 def work_bound(q: np.ndarray, diameter: float, C_star: float, n_agents: int) -> float:
-    """``M C* / (N k_max)``, ``k_max`` the most landmarks within ``diameter`` of a landmark."""
+    """``M C* / (N k_max)``, ``k_max`` an upper bound on the landmarks within ``diameter``
+    of a landmark (:func:`most_within`)."""
     if len(q) == 0:
         return 0.0
-    counts = cKDTree(q).query_ball_point(q, r=diameter, return_length=True)
-    return float(len(q) * C_star / (n_agents * max(int(np.max(counts)), 1)))
+    return float(len(q) * C_star / (n_agents * max(most_within(q, diameter), 1)))
 
 
 def makespan_lower_bound(q: np.ndarray, homes: np.ndarray, model, C_star: float, *, v_max: float,

@@ -64,6 +64,10 @@ class ViewpointsConfig:
     """Grid spacing of the transit roadmap, m (0.1..100). Default: the roadmap's own."""
     sample_dt_s: float = param(0.5, unit="s", ge=0.01, le=10)
     """Time between trajectory samples, s (0.01..10)."""
+    score_full_trajectory: bool = False
+    """Score the coverage along the whole trajectories with the perception model (transit
+    views included; slow on large instances) instead of the hover views alone (a lower
+    bound on it; ``compare`` always scores whole trajectories)."""
     seed: int = param(0, unbounded=True)
     """Seed of the VRP solver."""
 

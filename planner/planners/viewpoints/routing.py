@@ -103,12 +103,16 @@ class TravelGraph:
 
 
 def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float, a_max: float,
-                 omega_max: float, ground: np.ndarray | None = None, k_connect: int = 16) -> TravelGraph:
+                 omega_max: float, ground: np.ndarray | None = None, k_connect: int = 16,
+                 direct_radius: float = np.inf) -> TravelGraph:
     """Clear path lengths and flight times between all stops (see the module docstring).
 
     ``ground: (H, 3)``: the real take-off points of the first H stops (homes below the
     floor): each such stop is lifted straight up to the floor, and the climb (checked
-    clear) is added to every leg from or to it.
+    clear) is added to every leg from or to it. Straight legs are checked only up to
+    ``direct_radius`` m (the clearance check of a long segment is the expensive part, and
+    good routes hop between neighbours); longer pairs take the roadmap distance, which the
+    flown path (shortcut, :meth:`TravelGraph.path`) never exceeds.
     """
     points = np.array(points, dtype=np.float64)
     P = len(points)
@@ -123,6 +127,9 @@ def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float,
             raise RoutingError(f"home {k} at {np.round(ground[k], 2).tolist()}: the climb to the floor is not clear")
     iu, ju = np.triu_indices(P, k=1)
     direct = np.eye(P, dtype=bool)
+    if len(iu):
+        near = np.linalg.norm(points[iu] - points[ju], axis=1) <= direct_radius
+        iu, ju = iu[near], ju[near]
     if len(iu):
         # One ray per pair first (cheap); the clearance check only for unblocked pairs.
         free = ~roadmap.surface.segments_cross(points[iu], points[ju])

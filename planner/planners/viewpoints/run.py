@@ -14,7 +14,7 @@ from planner.planners.viewpoints.bound import makespan_lower_bound
 from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.routing import (RoutingError, rest_to_rest_time, solve_min_makespan,
-                                                 travel_graph)
+                                                 split_sorties, travel_graph)
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
 from planner.planners.viewpoints.setcover import (cover_counts, exact_cover, greedy_cover, harmonic,
                                                   lp_bound)
@@ -138,7 +138,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     chosen = greedy.selected
     lp = None
     try:
-        lp = lp_bound(A[useful], cost[useful], need)
+        lp = lp_bound(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
         cover["lp_bound_s"] = lp
     except RuntimeError as exc:
         cover["lp_error"] = str(exc)
@@ -168,8 +168,10 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
                             spacing=config.roadmap_spacing_m, floor=safe.floor - 1e-6)
     points = np.vstack([homes, cands.p[poses]])
     dirs = np.vstack([problem.start_directions, cands.n[poses]])
+    standoff, d_max, _ = camera_geometry(model)
     graph = travel_graph(points, dirs, roadmap, v_max=vehicle.v_max, a_max=vehicle.a_max,
-                         omega_max=vehicle.omega_max, ground=homes)
+                         omega_max=vehicle.omega_max, ground=homes,
+                         direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing))
     unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
     if len(unconnected):
         raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
@@ -177,20 +179,44 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     t3 = time.perf_counter()
     service = np.concatenate([np.zeros(N), dwell])
     bounds = makespan_lower_bound(q[reachable], homes, model, C_star, v_max=vehicle.v_max, a_max=vehicle.a_max)
-    stop_bound = max(bounds["reach_bound_s"], (lp if lp is not None else 0.0) / N)
+    # Without the LP, the greedy's guarantee still bounds the optimal cover from below.
+    cover_bound = lp if lp is not None else greedy.cost / max(cover["log_guarantee"], 1.0)
+    stop_bound = max(bounds["reach_bound_s"], cover_bound / N)
     routing = solve_min_makespan(graph.time, service, N, budget_s=config.routing_time_s,
                                  battery=config.max_sortie_time_s, turnaround=config.sortie_turnaround_s,
                                  seed=config.seed, lower=stop_bound, iterations=config.routing_iterations)
     timing["routing_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
-    schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
-    trajectories, waits = deconflict(schedules, graph, v_max=vehicle.v_max, a_max=vehicle.a_max,
-                                     dt=config.sample_dt_s, min_separation=vehicle.min_separation)
+    # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
+    # until every airborne stretch fits (a few rounds).
+    battery = config.max_sortie_time_s
+    for _ in range(4):
+        schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s)
+                     for i in range(N)]
+        trajectories, waits = deconflict(schedules, graph, v_max=vehicle.v_max, a_max=vehicle.a_max,
+                                         dt=config.sample_dt_s, min_separation=vehicle.min_separation)
+        over = max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories)) \
+            - config.max_sortie_time_s
+        if over <= 1e-6:
+            break
+        battery -= over + 1.0
+        routing.sorties = [split_sorties(r, i, graph.time, service, battery) for i, r in enumerate(routing.routes)]
+    else:
+        raise RoutingError(f"separation waits make a sortie {over:.0f} s longer than the battery "
+                           f"({config.max_sortie_time_s:.0f} s)")
     timing["trajectories_s"] = time.perf_counter() - t4
     return ViewpointPlan(candidates=cands, A=A, need=need, reachable=reachable, cost=cost, levels=levels,
                          options=chosen, chosen=poses, dwell=dwell, cover=cover, graph=graph, routing=routing, schedules=schedules,
                          trajectories=trajectories, waits=waits, bounds=bounds,
                          stop_and_shoot_bound_s=stop_bound, timing=timing, safe=safe, roadmap=roadmap)
+
+
+def sortie_times(tr, home: np.ndarray) -> list[float]:
+    """Airborne stretches of a trajectory between two stays at ``home``, s."""
+    at_home = np.linalg.norm(tr.p - home, axis=1) < 1e-6
+    edges = np.flatnonzero(np.diff(at_home.astype(np.int8)) != 0)
+    leave, back = tr.t[edges[::2]], tr.t[edges[1::2] + 1]
+    return (back - leave[:len(back)]).tolist()
 
 
 class _Stopped(Exception):
@@ -235,7 +261,11 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     except RoutingError as exc:
         raise ScenarioError(f"viewpoints: {exc}") from None
     trajectories = vp.trajectories
-    coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
+    if config.score_full_trajectory:
+        coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
+    else:
+        # The hover views alone, from the perception already computed for the candidates.
+        coverage = np.asarray(vp.candidates.per[vp.chosen].T @ vp.dwell).ravel()
     done = coverage >= C_star * (1 - 1e-9)
     makespan = max(float(tr.t[-1]) for tr in trajectories)
     agents = []

@@ -7,11 +7,12 @@ at a constant rate from one stop's view to the next (the leg lasts at least as l
 turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
 ``pose``); between sorties it waits at home (mode ``hold``).
 
-Separation: the trajectories are sampled on a common clock; at the first instant two UAVs
-come closer than ``min_separation``, the one with the shorter mission waits longer at the
-stop it last left (a hover at a safe pose or at home), and the check repeats. Waiting only
-shifts a UAV's remaining schedule, so every other rule (clearance, battery per sortie,
-gimbal) still holds.
+Separation (:func:`deconflict`): prioritised waits. The longest mission flies as planned;
+every other UAV in turn, checked against the ones already fixed on a common clock, waits
+longer at the stop it last left (a hover at a safe pose or at home) wherever it would come
+closer than ``min_separation``. Waiting only shifts a UAV's remaining schedule, so every
+other rule (clearance, gimbal) still holds; a sortie is checked against the battery after
+the waits (:mod:`.run`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.planners.viewpoints.routing import rest_to_rest_time
 from planner.scenario import MODE_NAMES, AgentTrajectory
 
 __all__ = ["Stop", "build_trajectory", "deconflict", "stops_from_sorties"]
@@ -104,10 +106,11 @@ def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt
         if k > 0:
             prev = stops[k - 1]
             poly = graph.path(prev.point, stop.point)
-            duration = float(graph.time[prev.point, stop.point])
             seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
             s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
             length = float(s_nodes[-1])
+            # The planned time, unless the flown path came out longer than the estimate.
+            duration = max(float(graph.time[prev.point, stop.point]), float(rest_to_rest_time(length, v_max, a_max)))
             if duration > 0:
                 n_steps = max(1, int(np.ceil(duration / dt)))
                 tau = np.linspace(0.0, duration, n_steps + 1)[1:]
@@ -143,51 +146,42 @@ def _positions(trajs: list[AgentTrajectory], grid: np.ndarray) -> np.ndarray:
 
 
 def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float, dt: float,
-               min_separation: float, max_rounds: int = 80, check_dt: float = 0.2
+               min_separation: float, max_waits: int = 200, check_dt: float = 0.2
                ) -> tuple[list[AgentTrajectory], int]:
-    """Trajectories of all UAVs with waits added until no two come closer than
-    ``min_separation`` (or ``max_rounds`` waits were added). Returns them and the number
-    of waits added."""
+    """Trajectories of all UAVs with waits added so that no two come closer than
+    ``min_separation``: prioritised, the longest mission first and never delayed; each next
+    UAV waits (at the stop it last left, or before the stop where it would hover in the way)
+    until it keeps clear of every UAV already fixed. A wait only shifts the rest of that
+    UAV's schedule, so each conflict is resolved once. Returns the trajectories and the
+    number of waits added (at most ``max_waits`` per UAV; the result's separation is
+    measured, not assumed)."""
     built = [build_trajectory(s, graph, v_max=v_max, a_max=a_max, dt=dt) for s in schedules]
     waits = 0
     if len(schedules) < 2 or min_separation <= 0:
         return [b[0] for b in built], waits
     step = max(2.0 * min_separation / max(v_max, 1e-9), 1.0)
-    for _ in range(max_rounds):
-        trajs = [b[0] for b in built]
-        t_end = max(float(tr.t[-1]) for tr in trajs)
-        grid = np.arange(0.0, t_end + check_dt, check_dt)
-        pos = _positions(trajs, grid)
-        first = None
-        for i in range(len(trajs)):
-            d = np.linalg.norm(pos[i + 1:] - pos[i], axis=2)           # (N-i-1, G)
-            if not d.size:
-                continue
-            close = d < min_separation - 1e-6
-            if close.any():
-                any_close = close.any(axis=0)
-                g_first = int(np.argmax(any_close))
-                j = i + 1 + int(np.argmax(close[:, g_first]))
-                if first is None or g_first < first[0]:
-                    # How long this encounter lasts: the wait must outlast it.
-                    run = close[j - i - 1, g_first:]
-                    g_len = int(np.argmin(run)) if not run.all() else len(run)
-                    first = (g_first, i, j, g_len * check_dt)
-        if first is None:
-            break
-        g, i, j, lasting = first
-        t_hit = float(grid[g])
-        # The UAV with the shorter mission waits first; if it cannot (still at home), the other.
-        order = (i, j) if built[i][0].t[-1] <= built[j][0].t[-1] else (j, i)
-        for who in order:
-            k = _wait_stop(schedules[who], built[who][1], t_hit)
-            if k is not None:
-                schedules[who][k].wait += step + lasting
-                built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
-                waits += 1
+    order = np.argsort([-float(b[0].t[-1]) for b in built], kind="stable")
+    fixed: list[AgentTrajectory] = [built[order[0]][0]]
+    for who in order[1:]:
+        for _ in range(max_waits):
+            traj, starts = built[who]
+            t_end = max(float(traj.t[-1]), max(float(f.t[-1]) for f in fixed))
+            grid = np.arange(0.0, t_end + check_dt, check_dt)
+            mine = _positions([traj], grid)[0]
+            others = _positions(fixed, grid)
+            close = (np.linalg.norm(others - mine[None], axis=2) < min_separation - 1e-6).any(axis=0)
+            if not close.any():
                 break
-        else:
-            break   # both still at home: the homes are too close, no wait can fix it
+            g = int(np.argmax(close))
+            run = close[g:]
+            lasting = (int(np.argmin(run)) if not run.all() else len(run)) * check_dt
+            k = _wait_stop(schedules[who], starts, float(grid[g]))
+            if k is None:
+                break   # still on the ground at home: nothing a wait can fix
+            schedules[who][k].wait += step + lasting
+            built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
+            waits += 1
+        fixed.append(built[who][0])
     return [b[0] for b in built], waits
 
 

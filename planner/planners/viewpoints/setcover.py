@@ -22,6 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
+_IPM_TOL = 1e-8
+"""Relative optimality tolerance of the interior point LP."""
+
 __all__ = ["CoverResult", "greedy_cover", "exact_cover", "lp_bound", "harmonic", "cover_counts"]
 
 
@@ -130,18 +133,33 @@ def _highs_model(A, cost, need, integer: bool):
     return h
 
 
-def lp_bound(A, cost, need) -> float:
-    """Optimal value of the LP relaxation (0 <= x <= 1): a lower bound on every cover."""
+def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:
+    """Optimal value of the LP relaxation (0 <= x <= 1): a lower bound on every cover.
+
+    Solved by HiGHS' interior point method (large covering LPs are far faster that way than
+    with simplex), simplex when IPM does not certify optimality; the value is lowered by the
+    relative optimality tolerance so it stays a bound. Raises RuntimeError when HiGHS does not reach
+    optimality (e.g. ``time_limit_s``)."""
+    import highspy
+
     A, cost, need = _check(A, cost, need)
     if not (need > 0).any():
         return 0.0
-    h = _highs_model(A, cost, need, integer=False)
-    h.run()
-    import highspy
-
-    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-        raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(h.getModelStatus())}")
-    return float(h.getInfo().objective_function_value)
+    status = None
+    for solver in ("ipm", "simplex"):
+        # IPM first (fast on large covering LPs); simplex when it does not certify optimality.
+        h = _highs_model(A, cost, need, integer=False)
+        h.setOptionValue("solver", solver)
+        h.setOptionValue("ipm_optimality_tolerance", _IPM_TOL)
+        if time_limit_s is not None:
+            h.setOptionValue("time_limit", float(time_limit_s))
+        h.run()
+        status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kOptimal:
+            break
+    if status != highspy.HighsModelStatus.kOptimal:
+        raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(status)}")
+    return float(h.getInfo().objective_function_value) * (1.0 - 10 * _IPM_TOL)
 
 
 def exact_cover(A, cost, need, *, time_limit_s: float = 10.0) -> CoverResult:
