@@ -1,0 +1,66 @@
+"""Goals for warm-starting the chapter 7 inspection planner from a global viewpoint plan.
+
+The inspection planner's pose mode picks one unfinished landmark as its next target (the
+seed leaves the choice free). Warm-started, agent ``i`` takes the first landmark of its own
+ordered goal list that it still believes unfinished: the landmarks of its viewpoints, in the
+order the global plan flies them. The cloud scheme is unchanged: when the list is used up
+(or an agent is lost, leaving its landmarks unfinished in the repository) the planner's own
+rule -- the nearest unfinished landmark -- takes over, so the other agents pick up what is
+left.
+
+:func:`goals_from_plan` builds the lists from a :class:`planner.planners.viewpoints.run.ViewpointPlan`
+(each landmark goes to the selected viewpoint that perceives it best, landmarks of one
+viewpoint best-seen first); :func:`goals_for_problem` plans the viewpoints first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["goals_from_plan", "goals_for_problem"]
+
+
+def goals_from_plan(vp) -> list[np.ndarray]:
+    """Per agent, ``(K_i,) int`` landmark indices in flight order (see the module docstring)."""
+    N = len(vp.routing.routes)
+    per = vp.candidates.per[vp.chosen].tocsc()          # (S, M) over the selected poses
+    M = per.shape[1]
+    best_pose = np.full(M, -1)
+    best_value = np.zeros(M)
+    dense = per.toarray() if per.shape[0] * M <= 20_000_000 else None
+    if dense is not None:
+        seen = dense.max(axis=0) > 0
+        best_pose[seen] = np.argmax(dense[:, seen], axis=0)
+        best_value[seen] = dense[best_pose[seen], np.flatnonzero(seen)]
+    else:
+        for j in range(M):
+            col = per[:, j]
+            if col.nnz:
+                k = int(np.argmax(col.data))
+                best_pose[j], best_value[j] = col.indices[k], col.data[k]
+    goals = []
+    for route in vp.routing.routes:
+        order = []
+        for stop in route:
+            pose = stop - N                                   # stops N.. are the selected poses
+            mine = np.flatnonzero(best_pose == pose)
+            order.append(mine[np.argsort(-best_value[mine], kind="stable")])
+        goals.append(np.concatenate(order).astype(np.int64) if order else np.zeros(0, dtype=np.int64))
+    return goals
+
+
+def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> list[np.ndarray]:
+    """Plan the viewpoints of ``problem`` (its scenario's ``viewpoints`` section, or
+    ``section``) and return the per-agent goal lists."""
+    from planner.perception import make_perception
+    from planner.planners.viewpoints.config import ViewpointsConfig
+    from planner.planners.viewpoints.run import plan_viewpoints
+    from planner.scenario import config_from_dict
+
+    scenario = problem.scenario
+    config = config_from_dict(ViewpointsConfig, section if section is not None else scenario.section("viewpoints"),
+                              "viewpoints")
+    if C_star is None:
+        C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
+    model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
+    return goals_from_plan(plan_viewpoints(problem, config, model, C_star))
