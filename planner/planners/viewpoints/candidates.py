@@ -9,8 +9,9 @@ outside it, above the floor, with a camera pitch inside the gimbal band. Two sou
   and the dominant axis of the normal, so the two faces of a thin plate never share a
   seed); each cell's mean position and normal seeds a ring of poses. These see many
   landmarks at once and make most of the cover;
-- **per-landmark seeds**: every landmark that no pose of the first round sees well enough
-  gets its own ring, then a wider one; what is still unseen is unreachable and reported.
+- **finer and per-landmark seeds**: the landmarks that no pose of the first round sees well
+  enough seed finer cells (a third of the size), and those still unseen get a ring each,
+  with wider tilts; what is still unseen is unreachable and reported.
 
 Directions on a ring are ``cos(t) m + sin(t) (cos(a) u + sin(a) w)`` for the tilts ``t``
 and azimuths ``a``; a direction whose camera pitch falls outside the gimbal band is
@@ -159,7 +160,8 @@ def perception_matrix(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
     if not np.isfinite(radius):
         radius = float(np.linalg.norm(np.ptp(q, axis=0))) + 1.0
     # Batches: poses in cells of the sensing radius, sorted so a cell's poses are adjacent.
-    cell = np.floor((p - p.min(axis=0)) / max(radius, 1e-6)).astype(np.int64)
+    # Cells of half the radius: fewer landmarks per batch that no pose of it can see.
+    cell = np.floor((p - p.min(axis=0)) / max(0.5 * radius, 1e-6)).astype(np.int64)
     order = np.lexsort(cell.T[::-1])
     keys = cell[order]
     breaks = np.flatnonzero(np.any(np.diff(keys, axis=0) != 0, axis=1)) + 1
@@ -217,8 +219,11 @@ def generate_candidates(q: np.ndarray, m: np.ndarray, model, safe: SafeSet, *, s
     P.append(p), N.append(n), S.append(np.full(len(p), -1))
     per = perception_matrix(p, n, q, m, model, tree=tree)
     blocks = [per]
-    rounds = (tuple(tilts_deg), tuple(tilts_deg) + _WIDE_TILTS_DEG)
-    for k, tilts in enumerate(rounds):
+    # Then, for the landmarks still seen poorly: seeds on finer cells of them, then each
+    # landmark on its own with the wide tilts too.
+    wide = tuple(tilts_deg) + _WIDE_TILTS_DEG
+    rounds = ((cluster_m / 3.0, tuple(tilts_deg), azimuths), (None, wide, 2 * azimuths))
+    for cell, tilts, n_az in rounds:
         best = np.zeros(len(q))
         for blk in blocks:
             if blk.nnz:
@@ -226,9 +231,13 @@ def generate_candidates(q: np.ndarray, m: np.ndarray, model, safe: SafeSet, *, s
         poor = np.flatnonzero(best < threshold)
         if not len(poor):
             break
-        p, n, owner = _poses_for(q[poor], m[poor], tilts, azimuths if k == 0 else 2 * azimuths, standoff,
-                                 max_distance, safe)
-        P.append(p), N.append(n), S.append(poor[owner])
+        if cell is None:
+            sq, sm, owner_of = q[poor], m[poor], poor
+        else:
+            sq, sm = _cell_seeds(q[poor], m[poor], cell)
+            owner_of = np.full(len(sq), -1)
+        p, n, owner = _poses_for(sq, sm, tilts, n_az, standoff, max_distance, safe)
+        P.append(p), N.append(n), S.append(owner_of[owner])
         blocks.append(perception_matrix(p, n, q, m, model, tree=tree))
     per = sparse.vstack(blocks).tocsr()
     return CandidateSet(p=np.concatenate(P), n=np.concatenate(N), per=per, seed_landmark=np.concatenate(S))

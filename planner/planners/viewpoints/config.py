@@ -43,6 +43,9 @@ class ViewpointsConfig:
     ilp_time_limit_s: float = param(10.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the exact ILP, s (0.1..3600); on time-out the best cover found
     and the dual bound are reported."""
+    lp_time_limit_s: float = param(30.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock limit of the set-cover LP bound, s (0.1..3600); past it the greedy's
+    guarantee (greedy cost / H(d)) bounds the cover instead."""
     routing_time_s: float = param(6.0, unit="s", ge=0.1, le=3600)
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""

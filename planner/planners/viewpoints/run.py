@@ -138,16 +138,21 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     chosen = greedy.selected
     lp = None
     try:
-        lp = lp_bound(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
+        lp = lp_bound(A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s)
         cover["lp_bound_s"] = lp
     except RuntimeError as exc:
         cover["lp_error"] = str(exc)
     if len(useful) <= config.exact_max_candidates and (need > 0).any():
-        exact = exact_cover(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
-        cover.update({"ilp_cost_s": exact.cost, "ilp_count": int(len(exact.selected)), "ilp_optimal": exact.optimal,
-                      "ilp_bound_s": exact.bound, "ilp_wall_time_s": exact.wall_time_s})
-        if exact.cost < greedy.cost:
-            chosen = useful[exact.selected]
+        try:
+            exact = exact_cover(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
+        except RuntimeError as exc:
+            cover["ilp_error"] = str(exc)
+        else:
+            cover.update({"ilp_cost_s": exact.cost, "ilp_count": int(len(exact.selected)),
+                          "ilp_optimal": exact.optimal, "ilp_bound_s": exact.bound,
+                          "ilp_wall_time_s": exact.wall_time_s})
+            if exact.cost < greedy.cost:
+                chosen = useful[exact.selected]
     chosen = prune_cover(A, cost, need, chosen)
     cover["selected_cost_s"] = float(cost[chosen].sum())
     # Two levels of one pose: one stop hovering the longer time sees what both see.

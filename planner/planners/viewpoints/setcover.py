@@ -180,6 +180,9 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0) -> CoverResult:
     if len(x) != A.shape[0] or not np.isfinite(x).all():
         raise RuntimeError(f"set cover ILP: no solution ({h.modelStatusToString(status)})")
     sel = np.flatnonzero(x > 0.5)
+    if not np.all(cover_counts(A, sel) >= need):
+        # Time limit before any incumbent: HiGHS hands back a non-solution.
+        raise RuntimeError(f"set cover ILP: no cover found ({h.modelStatusToString(status)})")
     info = h.getInfo()
     optimal = status == highspy.HighsModelStatus.kOptimal
     bound = float(cost[sel].sum()) if optimal else float(info.mip_dual_bound)

@@ -58,3 +58,14 @@ def test_unservable_demand_and_bad_costs_are_refused():
     with pytest.raises(ValueError, match="costs"):
         exact_cover(A, np.array([1.0, 0.0]), np.array([1, 0]))
     assert lp_bound(A, np.ones(2), np.array([0, 0])) == 0.0
+
+
+def test_ilp_time_out_without_a_cover_is_an_error_not_an_empty_cover():
+    A, cost = _instance(3, V=400, M=1500, density=0.01)
+    need = (np.asarray(A.sum(axis=0)).ravel() > 0).astype(int)
+    try:
+        res = exact_cover(A, cost, need, time_limit_s=0.1)
+    except RuntimeError as exc:
+        assert "no cover" in str(exc)
+    else:
+        assert np.all(cover_counts(A, res.selected) >= need)
