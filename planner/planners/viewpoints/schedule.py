@@ -17,7 +17,8 @@ the waits (:mod:`.run`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -149,18 +150,35 @@ def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float
                min_separation: float, max_waits: int = 200, check_dt: float = 0.2
                ) -> tuple[list[AgentTrajectory], int]:
     """Trajectories of all UAVs with waits added so that no two come closer than
-    ``min_separation``: prioritised, the longest mission first and never delayed; each next
+    ``min_separation``: prioritised, the first UAV of an order never delayed; each next
     UAV waits (at the stop it last left, or before the stop where it would hover in the way)
     until it keeps clear of every UAV already fixed. A wait only shifts the rest of that
-    UAV's schedule, so each conflict is resolved once. Returns the trajectories and the
-    number of waits added (at most ``max_waits`` per UAV; the result's separation is
-    measured, not assumed)."""
+    UAV's schedule, so each conflict is resolved once. Three orders are tried (longest
+    mission first, shortest first, by id) and the one with the earliest fleet end kept;
+    ``schedules`` get its waits. Returns the trajectories and the number of waits added (at
+    most ``max_waits`` per UAV; the result's separation is measured, not assumed)."""
     built = [build_trajectory(s, graph, v_max=v_max, a_max=a_max, dt=dt) for s in schedules]
-    waits = 0
     if len(schedules) < 2 or min_separation <= 0:
-        return [b[0] for b in built], waits
+        return [b[0] for b in built], 0
+    ends = np.array([float(b[0].t[-1]) for b in built])
+    best = None
+    # A few priority orders (longest first, shortest first, by id); the shortest fleet wins.
+    for order in (np.argsort(-ends, kind="stable"), np.argsort(ends, kind="stable"), np.arange(len(ends))):
+        trial = [[dataclasses.replace(stop) for stop in s] for s in schedules]
+        trajs, waits = _prioritised(trial, list(built), order, graph, v_max=v_max, a_max=a_max, dt=dt,
+                                    min_separation=min_separation, max_waits=max_waits, check_dt=check_dt)
+        span = max(float(tr.t[-1]) for tr in trajs)
+        if best is None or span < best[0] - 1e-9:
+            best = (span, trajs, waits, trial)
+    for s, fixed in zip(schedules, best[3]):
+        s[:] = fixed
+    return best[1], best[2]
+
+
+def _prioritised(schedules, built, order, graph, *, v_max, a_max, dt, min_separation, max_waits, check_dt):
+    """One pass of :func:`deconflict` in priority ``order`` (modifies ``schedules``)."""
+    waits = 0
     step = max(2.0 * min_separation / max(v_max, 1e-9), 1.0)
-    order = np.argsort([-float(b[0].t[-1]) for b in built], kind="stable")
     fixed: list[AgentTrajectory] = [built[order[0]][0]]
     for who in order[1:]:
         for _ in range(max_waits):
