@@ -117,6 +117,10 @@ class InspectionConfig:
     gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
     so the mission ends instead of circling until ``t_max``."""
+    warm_start: bool = False
+    """Take the global viewpoint plan's order (planner ``viewpoints``) as each agent's
+    pose-mode goals; the cloud scheme is kept (a lost agent's goals stay open in the
+    repository and the nearest-unfinished rule gives them to the others)."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = param(0.5, unit="m", gt=0, le=100)
@@ -361,7 +365,8 @@ class InspectionTeam:
 
     def __init__(self, q, m, model, config: InspectionConfig, vehicle: VehicleLimits, *, starts, dirs,
                  surface=None, repository: CloudRepository | None = None, agent_ids=None, homes=None,
-                 floor: float | None = None, roadmap=None, track_truth: bool = True):
+                 floor: float | None = None, roadmap=None, track_truth: bool = True, goals=None):
+        self.goals = goals            # per agent, ordered landmark goals of the pose mode (warm start)
         self.q = np.ascontiguousarray(q, dtype=np.float64)
         self.m = np.ascontiguousarray(m, dtype=np.float64)
         self.model = model
@@ -406,6 +411,7 @@ class InspectionTeam:
         self.contributing = np.zeros(N, dtype=bool)
         self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
         self.target = np.full(N, -1, dtype=np.int64)
+        self._goal_next = np.zeros(N, dtype=np.int64)
         self.rotating = np.zeros(N, dtype=bool)
         self.rot_axis = np.zeros((N, 3))
         self.routes: list[np.ndarray | None] = [None] * N
@@ -631,6 +637,16 @@ class InspectionTeam:
         """Nearest target pose among the landmarks agent ``i`` thinks unfinished; landmarks
         no safe pose perceives are chosen only when nothing else is left."""
         open_ = self.e_hat[i] > 0
+        if self.goals is not None and i < len(self.goals):
+            # Warm start: the first goal of its own list still open and seen from a safe pose.
+            goals = self.goals[i]
+            while self._goal_next[i] < len(goals):
+                j = int(goals[self._goal_next[i]])
+                if open_[j] and j not in self.excluded[i]:
+                    self.refine_targets([j])
+                    if self.star_value[j] > 0:
+                        return j
+                self._goal_next[i] += 1
         if self.excluded[i]:
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():        # skip them while something else is open
@@ -1288,7 +1304,7 @@ def _agents_payload(team: InspectionTeam) -> list[dict]:
 def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: VehicleLimits | None = None,
              surface=None, *, repository: CloudRepository | None = None, homes=None, floor: float | None = None,
              roadmap=None, progress: Callable[[dict], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> InspectionRun:
+             should_stop: Callable[[], bool] | None = None, goals=None) -> InspectionRun:
     """Run the chapter 7 controllers of ``N`` agents until every agent is done (and home)
     or ``config.t_max``.
 
@@ -1298,7 +1314,7 @@ def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: Vehic
     """
     vehicle = vehicle if vehicle is not None else VehicleLimits(min_clearance=0.0, min_separation=0.0)
     team = InspectionTeam(q, m, model, config, vehicle, starts=starts, dirs=dirs, surface=surface,
-                          repository=repository, homes=homes, floor=floor, roadmap=roadmap)
+                          repository=repository, homes=homes, floor=floor, roadmap=roadmap, goals=goals)
     dt = config.dt
     n_max = int(math.ceil(config.t_max / dt))
     hist_every = max(1, int(round(config.history_interval / dt)))
@@ -1434,8 +1450,13 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     q, m = problem.q, problem.m
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
+    goals = None
+    if config.warm_start:
+        from planner.planners.viewpoints.warmstart import goals_for_problem
+
+        goals = goals_for_problem(problem, C_star=config.C_star)
     run = simulate(q, m, problem.starts, problem.start_directions, model, config, vehicle, problem.surface,
-                   repository=repository, floor=floor, progress=progress, should_stop=should_stop)
+                   repository=repository, floor=floor, progress=progress, should_stop=should_stop, goals=goals)
     return run_to_result(run, surface=problem.surface, wall_time=time.perf_counter() - t0)
 
 

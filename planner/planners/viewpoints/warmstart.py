@@ -9,8 +9,8 @@ rule -- the nearest unfinished landmark -- takes over, so the other agents pick 
 left.
 
 :func:`goals_from_plan` builds the lists from a :class:`planner.planners.viewpoints.run.ViewpointPlan`
-(each landmark goes to the selected viewpoint that perceives it best, landmarks of one
-viewpoint best-seen first); :func:`goals_for_problem` plans the viewpoints first.
+(each reachable landmark goes to the selected viewpoint that perceives it best, landmarks
+of one viewpoint best-seen first); :func:`goals_for_problem` plans the viewpoints first.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def goals_from_plan(vp) -> list[np.ndarray]:
             if col.nnz:
                 k = int(np.argmax(col.data))
                 best_pose[j], best_value[j] = col.indices[k], col.data[k]
+    best_pose[~vp.reachable] = -1      # left to the planner's own rule
     goals = []
     for route in vp.routing.routes:
         order = []
