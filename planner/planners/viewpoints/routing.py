@@ -8,7 +8,7 @@ the roadmap graph augmented with the stops, each joined to its nearest clear roa
 nodes). A leg starts and ends at rest (the camera hovers for its photos): its time is
 the trapezoidal profile ``L / v_max + v_max / a_max`` (triangular ``2 sqrt(L / a_max)``
 when too short to reach ``v_max``), and never less than the camera's turn between the two
-view directions at ``omega_max``.
+view directions at ``omega_max`` (heading and pitch turned together, ``hypot`` of the two).
 
 **Solver: PyVRP** (hybrid genetic search, state of the art on CVRP benchmarks), chosen over
 OR-Tools because it takes the travel-time matrix as a numpy array (OR-Tools calls a Python
@@ -57,8 +57,15 @@ def rest_to_rest_time(length, v_max: float, a_max: float) -> np.ndarray:
     return np.where(L >= v_max**2 / a_max, L / v_max + v_max / a_max, 2.0 * np.sqrt(np.maximum(L, 0.0) / a_max))
 
 
-def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.arccos(np.clip(a @ b.T, -1.0, 1.0))
+def _turn_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(A, B)`` angle swept by turning axis ``a[i]`` into ``b[j]`` with heading and pitch
+    interpolated separately (as the schedules fly it): at most ``hypot(d heading, d pitch)``."""
+    def hp(n):
+        horizontal = np.hypot(n[:, 0], n[:, 1]) > 1e-9
+        return (np.where(horizontal, np.arctan2(n[:, 1], n[:, 0]), 0.0), np.arcsin(np.clip(n[:, 2], -1.0, 1.0)))
+    (ha, pa), (hb, pb) = hp(a), hp(b)
+    dh = np.abs((hb[None, :] - ha[:, None] + np.pi) % (2 * np.pi) - np.pi)
+    return np.hypot(dh, pb[None, :] - pa[:, None])
 
 
 @dataclass
@@ -165,7 +172,7 @@ def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float,
         length[blocked_rows] = np.minimum(sub, d)
         length = np.minimum(length, length.T)
     flight = rest_to_rest_time(np.where(np.isfinite(length), length, 0.0), v_max, a_max)
-    flight = np.maximum(flight, _angles(dirs, dirs) / omega_max)
+    flight = np.maximum(flight, _turn_angles(dirs, dirs) / omega_max)
     if H:
         climb = rest_to_rest_time(points[:H, 2] - ground[:, 2], v_max, a_max)
         flight[:H] += climb[:, None]

@@ -2,9 +2,9 @@
 
 Each UAV's sorties become a list of stops (home, viewpoints, home, ...). A leg between two
 stops follows the clear polyline of :class:`planner.planners.viewpoints.routing.TravelGraph`
-with a rest-to-rest trapezoidal speed profile along its arc length, the camera axis turned
-at a constant rate from one stop's view to the next (the leg lasts at least as long as that
-turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
+with a rest-to-rest trapezoidal speed profile along its arc length, the camera's heading and
+pitch turned at constant rates from one stop's view to the next (the pitch stays inside the
+gimbal band; the leg lasts at least as long as that turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
 ``pose``); between sorties it waits at home (mode ``hold``).
 
 Separation (:func:`deconflict`): prioritised waits. The longest mission flies as planned;
@@ -55,20 +55,23 @@ def stops_from_sorties(home: int, sorties: list[list[int]], hover: np.ndarray, t
     return stops
 
 
-def _slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Unit vectors from ``a`` to ``b`` (both (3,)) at fractions ``s: (K,)``."""
-    cos = float(np.clip(a @ b, -1.0, 1.0))
-    ang = np.arccos(cos)
-    if ang < 1e-6:
-        out = a[None, :] + s[:, None] * (b - a)[None, :]
-    elif ang > np.pi - 1e-6:
-        # Opposite axes: turn about any perpendicular axis.
-        perp = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
-        perp /= np.linalg.norm(perp)
-        out = np.cos(ang * s)[:, None] * a + np.sin(ang * s)[:, None] * perp
-    else:
-        out = (np.sin((1 - s) * ang)[:, None] * a + np.sin(s * ang)[:, None] * b) / np.sin(ang)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+def _turn(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Unit axes from ``a`` to ``b`` (both (3,)) at fractions ``s: (K,)``: heading (the
+    shorter way) and pitch interpolated separately, so the pitch stays between the two
+    ends' -- inside the gimbal band (a great-circle turn between two headings bulges
+    towards the zenith or nadir)."""
+    (ha, pa), (hb, pb) = heading_pitch(a), heading_pitch(b)
+    dh = (hb - ha + np.pi) % (2 * np.pi) - np.pi
+    h = ha + s * dh
+    p = pa + s * (pb - pa)
+    return np.column_stack([np.cos(p) * np.cos(h), np.cos(p) * np.sin(h), np.sin(p)])
+
+
+def heading_pitch(n: np.ndarray) -> tuple[float, float]:
+    """Heading and pitch of a unit axis ``n: (3,)`` (a vertical axis gets heading 0)."""
+    pitch = float(np.arcsin(np.clip(n[2], -1.0, 1.0)))
+    heading = float(np.arctan2(n[1], n[0])) if np.hypot(n[0], n[1]) > 1e-9 else 0.0
+    return heading, pitch
 
 
 def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.ndarray) -> np.ndarray:
@@ -124,7 +127,7 @@ def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt
                     order = np.argsort(tau, kind="stable")
                     tau, s = tau[order], np.maximum.accumulate(s[order])
                 p = np.column_stack([np.interp(s, s_nodes, poly[:, j]) for j in range(3)])
-                n = _slerp(dirs[prev.point], dirs[stop.point], tau / duration)
+                n = _turn(dirs[prev.point], dirs[stop.point], tau / duration)
                 T.append(t + tau), Pp.append(p), Nn.append(n)
                 Mo.append(np.full(len(tau), _TRANSIT)), Co.append(np.zeros(len(tau), dtype=bool))
                 t += duration
