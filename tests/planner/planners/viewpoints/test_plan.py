@@ -145,3 +145,23 @@ def test_compare_reports_the_bound_and_the_gap_per_planner(tmp_path):
     assert "makespan lower bound (s)" in report and "gap to the bound" in report
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert all("lower_bound_s" in r and "optimality_gap" in r for r in saved["planners"])
+
+
+def test_plan_exports_through_the_mission_pipeline(tmp_path):
+    """CLI plan then export: the mission checks (clearance, separation, gimbal, battery,
+    format caps) accept the viewpoint plan."""
+    import json
+
+    from planner.cli import main
+
+    two_blocks().export(tmp_path / "blocks.ply")
+    doc = {"planner": "viewpoints", "structure": {"path": "blocks.ply"}, "agents": {"count": 2},
+           "landmarks": {"count": 60, "seed": 0},
+           "vehicle": {"v_max": 3.0, "a_max": 2.0, "min_clearance": 1.5, "min_separation": 2.0},
+           "perception": {"model": "camera", "standoff_m": 4.0, "occlusion": True},
+           "inspection": {"C_star": 1.0}, "viewpoints": {"routing_time_s": 1.0, "routing_iterations": 300}}
+    (tmp_path / "sc.json").write_text(json.dumps(doc))
+    assert main(["plan", str(tmp_path / "sc.json"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    for fmt in ("json", "litchi"):
+        assert main(["export", str(tmp_path / "out"), "--format", fmt, "--home", "59.3,18.0,20",
+                     "--out", str(tmp_path / f"exp_{fmt}")]) == 0
