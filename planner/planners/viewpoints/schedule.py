@@ -1,0 +1,219 @@
+"""From routes to timed trajectories, deconflicted for separation.
+
+Each UAV's sorties become a list of stops (home, viewpoints, home, ...). A leg between two
+stops follows the clear polyline of :class:`planner.planners.viewpoints.routing.TravelGraph`
+with a rest-to-rest trapezoidal speed profile along its arc length, the camera's heading and
+pitch turned at constant rates from one stop's view to the next (the pitch stays inside the
+gimbal band; the leg lasts at least as long as that turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
+``pose``); between sorties it waits at home (mode ``hold``).
+
+Separation (:func:`deconflict`): prioritised waits. The longest mission flies as planned;
+every other UAV in turn, checked against the ones already fixed on a common clock, waits
+longer at the stop it last left (a hover at a safe pose or at home) wherever it would come
+closer than ``min_separation``. Waiting only shifts a UAV's remaining schedule, so every
+other rule (clearance, gimbal) still holds; a sortie is checked against the battery after
+the waits (:mod:`.run`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.planners.viewpoints.routing import rest_to_rest_time
+from planner.scenario import MODE_NAMES, AgentTrajectory
+
+__all__ = ["Stop", "build_trajectory", "deconflict", "stops_from_sorties"]
+
+_POSE, _TRANSIT, _HOLD, _DONE = (MODE_NAMES.index(k) for k in ("pose", "transit", "hold", "done"))
+
+
+@dataclass
+class Stop:
+    """One stop of a UAV's schedule."""
+
+    point: int
+    """Index into the travel graph's points."""
+    dwell: float
+    """Planned hover, s (photos at a viewpoint, turnaround at home)."""
+    kind: str
+    """"home", "view" or "turnaround"."""
+    wait: float = 0.0
+    """Extra hover added by the deconfliction, s."""
+
+
+def stops_from_sorties(home: int, sorties: list[list[int]], hover: np.ndarray, turnaround: float) -> list[Stop]:
+    """The stop list of one UAV: home, the sorties' viewpoints (hovering ``hover[point]``
+    s), home between sorties."""
+    stops = [Stop(home, 0.0, "home")]
+    for k, sortie in enumerate(sorties):
+        stops += [Stop(v, float(hover[v]), "view") for v in sortie]
+        last = k == len(sorties) - 1
+        stops.append(Stop(home, 0.0 if last else turnaround, "home" if last else "turnaround"))
+    return stops
+
+
+def _turn(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Unit axes from ``a`` to ``b`` (both (3,)) at fractions ``s: (K,)``: heading (the
+    shorter way) and pitch interpolated separately, so the pitch stays between the two
+    ends' -- inside the gimbal band (a great-circle turn between two headings bulges
+    towards the zenith or nadir)."""
+    (ha, pa), (hb, pb) = heading_pitch(a), heading_pitch(b)
+    dh = (hb - ha + np.pi) % (2 * np.pi) - np.pi
+    h = ha + s * dh
+    p = pa + s * (pb - pa)
+    return np.column_stack([np.cos(p) * np.cos(h), np.cos(p) * np.sin(h), np.sin(p)])
+
+
+def heading_pitch(n: np.ndarray) -> tuple[float, float]:
+    """Heading and pitch of a unit axis ``n: (3,)`` (a vertical axis gets heading 0)."""
+    pitch = float(np.arcsin(np.clip(n[2], -1.0, 1.0)))
+    heading = float(np.arctan2(n[1], n[0])) if np.hypot(n[0], n[1]) > 1e-9 else 0.0
+    return heading, pitch
+
+
+def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.ndarray) -> np.ndarray:
+    """Arc length at times ``t`` in [0, duration] of a rest-to-rest move of ``length``
+    stretched to ``duration`` (the cruise speed lowered so the move lasts exactly that)."""
+    if length <= 1e-12:
+        return np.zeros_like(t)
+    # Cruise speed vc with acceleration a_max: duration = length / vc + vc / a_max.
+    disc = (a_max * duration) ** 2 - 4 * a_max * length
+    vc = min(v_max, 0.5 * (a_max * duration - np.sqrt(max(disc, 0.0))))
+    ta = vc / a_max
+    s = np.where(t < ta, 0.5 * a_max * t**2,
+                 np.where(t > duration - ta, length - 0.5 * a_max * (duration - t) ** 2, 0.5 * a_max * ta**2 + vc * (t - ta)))
+    return np.clip(s, 0.0, length)
+
+
+def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float) -> tuple[AgentTrajectory, np.ndarray]:
+    """Dense samples of one UAV's schedule and the start time of every stop ``(S,)``."""
+    dirs = graph.dirs
+    T, Pp, Nn, Mo, Co = [], [], [], [], []
+    starts = np.zeros(len(stops))
+    t = 0.0
+
+    def hover(point, n, duration, mode, contributing):
+        nonlocal t
+        k = max(1, int(np.ceil(duration / dt)))
+        ts = t + np.linspace(0.0, duration, k + 1)[1:] if duration > 0 else np.zeros(0)
+        T.append(ts), Pp.append(np.repeat(point[None], len(ts), 0)), Nn.append(np.repeat(n[None], len(ts), 0))
+        Mo.append(np.full(len(ts), mode)), Co.append(np.full(len(ts), contributing))
+        t += duration
+
+    first = stops[0]
+    T.append(np.array([0.0])), Pp.append(graph.position(first.point)[None]), Nn.append(dirs[first.point][None])
+    Mo.append(np.array([_HOLD])), Co.append(np.array([False]))
+    for k, stop in enumerate(stops):
+        if k > 0:
+            prev = stops[k - 1]
+            poly = graph.path(prev.point, stop.point)
+            seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+            s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
+            length = float(s_nodes[-1])
+            # The planned time, unless the flown path came out longer than the estimate.
+            duration = max(float(graph.time[prev.point, stop.point]), float(rest_to_rest_time(length, v_max, a_max)))
+            if duration > 0:
+                n_steps = max(1, int(np.ceil(duration / dt)))
+                tau = np.linspace(0.0, duration, n_steps + 1)[1:]
+                s = _profile(length, duration, v_max, a_max, tau)
+                # Keep the polyline's corners as samples so no leg cuts one.
+                if len(poly) > 2 and length > 0:
+                    corner_tau = np.interp(s_nodes[1:-1], s, tau)
+                    tau = np.concatenate([tau, corner_tau])
+                    s = np.concatenate([s, s_nodes[1:-1]])
+                    order = np.argsort(tau, kind="stable")
+                    tau, s = tau[order], np.maximum.accumulate(s[order])
+                p = np.column_stack([np.interp(s, s_nodes, poly[:, j]) for j in range(3)])
+                n = _turn(dirs[prev.point], dirs[stop.point], tau / duration)
+                T.append(t + tau), Pp.append(p), Nn.append(n)
+                Mo.append(np.full(len(tau), _TRANSIT)), Co.append(np.zeros(len(tau), dtype=bool))
+                t += duration
+        starts[k] = t
+        point, n = graph.position(stop.point), dirs[stop.point]
+        if stop.kind == "view":
+            hover(point, n, stop.wait, _HOLD, False)
+            hover(point, n, stop.dwell, _POSE, True)
+        else:
+            hover(point, n, stop.wait + stop.dwell, _HOLD, False)
+    mode = np.concatenate(Mo)
+    mode[-1] = _DONE
+    traj = AgentTrajectory(t=np.concatenate(T), p=np.concatenate(Pp), n=np.concatenate(Nn), mode=mode,
+                           contributing=np.concatenate(Co).astype(bool))
+    return traj, starts
+
+
+def _positions(trajs: list[AgentTrajectory], grid: np.ndarray) -> np.ndarray:
+    return np.stack([np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in trajs])
+
+
+def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float, dt: float,
+               min_separation: float, max_waits: int = 200, check_dt: float = 0.2
+               ) -> tuple[list[AgentTrajectory], int]:
+    """Trajectories of all UAVs with waits added so that no two come closer than
+    ``min_separation``: prioritised, the first UAV of an order never delayed; each next
+    UAV waits (at the stop it last left, or before the stop where it would hover in the way)
+    until it keeps clear of every UAV already fixed. A wait only shifts the rest of that
+    UAV's schedule, so each conflict is resolved once. Three orders are tried (longest
+    mission first, shortest first, by id) and the one with the earliest fleet end kept;
+    ``schedules`` get its waits. Returns the trajectories and the number of waits added (at
+    most ``max_waits`` per UAV; the result's separation is measured, not assumed)."""
+    built = [build_trajectory(s, graph, v_max=v_max, a_max=a_max, dt=dt) for s in schedules]
+    if len(schedules) < 2 or min_separation <= 0:
+        return [b[0] for b in built], 0
+    ends = np.array([float(b[0].t[-1]) for b in built])
+    best = None
+    # A few priority orders (longest first, shortest first, by id); the shortest fleet wins.
+    for order in (np.argsort(-ends, kind="stable"), np.argsort(ends, kind="stable"), np.arange(len(ends))):
+        trial = [[dataclasses.replace(stop) for stop in s] for s in schedules]
+        trajs, waits = _prioritised(trial, list(built), order, graph, v_max=v_max, a_max=a_max, dt=dt,
+                                    min_separation=min_separation, max_waits=max_waits, check_dt=check_dt)
+        span = max(float(tr.t[-1]) for tr in trajs)
+        if best is None or span < best[0] - 1e-9:
+            best = (span, trajs, waits, trial)
+    for s, fixed in zip(schedules, best[3]):
+        s[:] = fixed
+    return best[1], best[2]
+
+
+def _prioritised(schedules, built, order, graph, *, v_max, a_max, dt, min_separation, max_waits, check_dt):
+    """One pass of :func:`deconflict` in priority ``order`` (modifies ``schedules``)."""
+    waits = 0
+    step = max(2.0 * min_separation / max(v_max, 1e-9), 1.0)
+    fixed: list[AgentTrajectory] = [built[order[0]][0]]
+    for who in order[1:]:
+        for _ in range(max_waits):
+            traj, starts = built[who]
+            t_end = max(float(traj.t[-1]), max(float(f.t[-1]) for f in fixed))
+            grid = np.arange(0.0, t_end + check_dt, check_dt)
+            mine = _positions([traj], grid)[0]
+            others = _positions(fixed, grid)
+            close = (np.linalg.norm(others - mine[None], axis=2) < min_separation - 1e-6).any(axis=0)
+            if not close.any():
+                break
+            g = int(np.argmax(close))
+            run = close[g:]
+            lasting = (int(np.argmin(run)) if not run.all() else len(run)) * check_dt
+            k = _wait_stop(schedules[who], starts, float(grid[g]))
+            if k is None:
+                break   # still on the ground at home: nothing a wait can fix
+            schedules[who][k].wait += step + lasting
+            built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
+            waits += 1
+        fixed.append(built[who][0])
+    return [b[0] for b in built], waits
+
+
+def _wait_stop(stops: list[Stop], starts: np.ndarray, t_hit: float) -> int | None:
+    """The stop at which a UAV should wait longer to be elsewhere at ``t_hit``: the one it
+    left last when it is flying then, the one before when it is hovering then (arrive
+    later), None when it has not left home yet."""
+    k = int(np.searchsorted(starts, t_hit, side="right") - 1)
+    if k < 0:
+        return None
+    leaves = starts[k] + stops[k].wait + stops[k].dwell
+    if t_hit > leaves:
+        return k
+    return k - 1 if k >= 1 else None
