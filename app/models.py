@@ -71,7 +71,7 @@ PLANNER_SECTION_MODELS = {name: section_model(planner_section(name), name=f"{nam
                           for name in PLANNERS}
 
 
-class ScenarioRequest(BaseModel):
+class _ScenarioCommon(BaseModel):
     """A planning scenario -- the same schema as the CLI's scenario file, except that the
     structure is referenced by ``id`` (an uploaded structure or a built-in demo name).
 
@@ -93,14 +93,17 @@ class ScenarioRequest(BaseModel):
         None, description='Perception model: {"model": NAME, ...parameters}.')
     name: str | None = Field(None, description="Free-form scenario name.")
     description: str | None = Field(None, description="Free-form description.")
-    inspection: PLANNER_SECTION_MODELS["inspection"] | None = None  # type: ignore[valid-type]
-    coverage: PLANNER_SECTION_MODELS["coverage"] | None = None  # type: ignore[valid-type]
-    circumnavigation: PLANNER_SECTION_MODELS["circumnavigation"] | None = None  # type: ignore[valid-type]
-    orbit: PLANNER_SECTION_MODELS["orbit"] | None = None  # type: ignore[valid-type]
 
     def to_scenario_dict(self) -> dict:
         """The JSON object for :func:`planner.scenario.load_scenario` (only what was sent)."""
         return self.model_dump(mode="json", exclude_unset=True, exclude_none=True)
+
+
+ScenarioRequest = create_model(
+    "ScenarioRequest", __base__=_ScenarioCommon, __doc__=_ScenarioCommon.__doc__,
+    **{name: (model | None, Field(None, description=f"Parameters of the {name} planner."))  # type: ignore[valid-type]
+       for name, model in PLANNER_SECTION_MODELS.items()})
+"""The scenario request with one typed section per planner (from :data:`planner.sections.PLANNERS`)."""
 
 
 # ------------------------------------------------------------------------------ plans
