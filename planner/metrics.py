@@ -8,6 +8,8 @@ chapter 7 inspection drives to ``C*``. Occlusion is included when the model has 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -75,3 +77,18 @@ def _resample(t, p, n, max_step):
     n_new /= np.maximum(np.linalg.norm(n_new, axis=1, keepdims=True), 1e-12)
     n_new = np.concatenate([n_new, n[-1:]])
     return t_new, p_new, n_new
+
+
+def trajectory_clearance(surface, p: np.ndarray, *, step: float = 0.25) -> float:
+    """Minimum distance to ``surface`` over the polyline ``p: (T, 3)`` (samples and segments)."""
+    if surface is None or len(p) == 0:
+        return math.inf
+    if len(p) == 1:
+        return float(surface.distance(p)[0])
+    # Skip zero-length segments (hovering) -- their samples are checked by the others.
+    a, b = p[:-1], p[1:]
+    moving = np.linalg.norm(b - a, axis=1) > 1e-9
+    vals = [surface.distance(p).min()]
+    if moving.any():
+        vals.append(surface.segment_min_distance(a[moving], b[moving], step=step).min())
+    return float(min(vals))

@@ -66,6 +66,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from planner.metrics import trajectory_clearance
 from planner.schema import param, section
 from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.scenario import MODE_NAMES, PlanResult, AgentTrajectory, VehicleLimits, check, config_from_dict
@@ -1415,21 +1416,6 @@ def min_pairwise_distance(p: np.ndarray) -> float:
     s = np.clip(-np.einsum("tpk,tpk->tp", r0, d) / np.maximum(dd, 1e-300), 0.0, 1.0)
     closest = r0 + s[..., None] * d
     return float(np.sqrt(np.einsum("tpk,tpk->tp", closest, closest)).min())
-
-
-def trajectory_clearance(surface, p: np.ndarray, *, step: float = 0.25) -> float:
-    """Minimum distance to ``surface`` over the polyline ``p: (T, 3)`` (samples and segments)."""
-    if surface is None or len(p) == 0:
-        return math.inf
-    if len(p) == 1:
-        return float(surface.distance(p)[0])
-    # Skip zero-length segments (hovering) -- their samples are checked by the others.
-    a, b = p[:-1], p[1:]
-    moving = _norm(b - a) > 1e-9
-    vals = [surface.distance(p).min()]
-    if moving.any():
-        vals.append(surface.segment_min_distance(a[moving], b[moving], step=step).min())
-    return float(min(vals))
 
 
 # ------------------------------------------------------------------------------ planner entry

@@ -27,7 +27,6 @@ there. Routes are scored by their makespan with sorties.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 

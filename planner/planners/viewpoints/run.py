@@ -11,13 +11,14 @@ from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
 from planner.planners.viewpoints.bound import makespan_lower_bound
-from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
+from planner.planners.viewpoints.candidates import SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.routing import (RoutingError, rest_to_rest_time, solve_min_makespan,
                                                  split_sorties, travel_graph)
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
 from planner.planners.viewpoints.setcover import (cover_counts, exact_cover, greedy_cover, harmonic,
                                                   lp_bound)
+from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
 
 __all__ = ["plan", "ViewpointPlan", "plan_viewpoints", "safe_set_for", "camera_geometry", "prune_cover",
@@ -249,7 +250,6 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     """Plan ``problem`` (a :class:`planner.plan.PlanningProblem`) with the global viewpoint
     planner and score the result with the scenario's perception model."""
     from planner.perception import make_perception
-    from planner.planners.inspection import trajectory_clearance
     from planner.planners.orbit import min_separation
 
     t0 = time.perf_counter()
