@@ -271,6 +271,30 @@ def _cmd_compare(args) -> int:
 # ------------------------------------------------------------------------------ agent / observe
 
 
+def _add_thesis(sub) -> None:
+    p = sub.add_parser("thesis", help="reproduce the seed's numerical sections: report.md, figures, thesis_report.json")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="test-size runs (about a minute) instead of the full ones")
+    p.add_argument("--chapters", default=",".join(("ch3", "ch4", "ch5", "ch6", "ch7")),
+                   help="comma-separated subset of ch3,ch4,ch5,ch6,ch7 (default: all)")
+    p.set_defaults(func=_cmd_thesis)
+
+
+def _cmd_thesis(args) -> int:
+    from planner.scenario import ScenarioError
+    from planner.thesis import CHAPTERS, run_report
+
+    chapters = [c.strip() for c in args.chapters.split(",") if c.strip()]
+    unknown = [c for c in chapters if c not in CHAPTERS]
+    if unknown or not chapters:
+        raise ScenarioError(f"--chapters: unknown {', '.join(unknown) or '(empty)'}; choose from {', '.join(CHAPTERS)}")
+    rows = run_report(args.out, quick=args.quick, chapters=chapters,
+                      log=lambda line: print(line, file=sys.stderr))
+    matched = sum(1 for r in rows if r["within_10pct"])
+    print(f"thesis: {len(rows)} rows, {matched} within tolerance -> {args.out}/report.md")
+    return 0
+
+
 def _add_distributed_args(p) -> None:
     p.add_argument("scenario", help="inspection scenario JSON file (every process of a mission uses the same)")
     p.add_argument("--repository", required=True, help="Redis URL of the shared repository, redis://HOST:PORT/DB")
@@ -399,7 +423,7 @@ def build_parser(extra_commands=()) -> argparse.ArgumentParser:
         prog="inspection-planner",
         description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, *extra_commands,
+    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_thesis, *extra_commands,
                 _add_agent, _add_observe, _add_params):
         add(sub)
     return parser

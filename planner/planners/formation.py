@@ -146,6 +146,10 @@ class FormationConfig:
     """Simulated time, s."""
     dt: float = 1e-3
     """Time grid step, s (accesses happen on it; disturbance integrals use it)."""
+    c_F: float | None = None
+    """Constant of ||exp(F t)|| <= c_F exp(-lambda t) used by the cloud's bound eta_hat
+    (>= 1). None = computed (safe, ~3.4 for the seed's example); 1 = the seed's choice,
+    which under-bounds ||exp(F t)|| here (a sensitivity check of the access rate only)."""
 
     def validate(self) -> None:
         for name in ("kp", "kv", "lambda_delta", "varsigma0", "lambda_varsigma", "t_final", "dt"):
@@ -154,6 +158,7 @@ class FormationConfig:
         check(0 <= self.varsigma_inf < self.varsigma0, "varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0")
         check(0 < self.alpha < 1, f"alpha: must be in (0, 1), got {self.alpha}")
         check(self.dt < self.t_final, "dt: must be < t_final")
+        check(self.c_F is None or self.c_F >= 1, f"c_F: must be >= 1 (or null), got {self.c_F}")
 
     def delta(self, t):
         """Disturbance bound delta(t) (eq. 4.3); ``t`` scalar or array."""
@@ -267,7 +272,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
         raise ValueError(f"p0, v0: must be ({N}, 2), got {p0.shape} and {v0.shape}")
     kp, kv = cfg.kp, cfg.kv
     F, lam = _error_matrix(cfg, graph)
-    c_F = decay_constant(F, lam)
+    c_F = decay_constant(F, lam) if cfg.c_F is None else float(cfg.c_F)
     norm_BT = float(np.linalg.norm(graph.B_T))
     beta = math.hypot(kp, kv) * np.linalg.norm(graph.W_eff, axis=1)           # (N,) eq. 4.14a
     in_weight = graph.w.sum(axis=1)                                           # sum_{j in N_i} w_ij

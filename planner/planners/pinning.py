@@ -21,8 +21,17 @@ Guarantees (Theorem 3.1, checked by the tests): if the time average of ``lambda(
 eig(L(t) kron C + P(t) kron K)`` exceeds ``lambda_f + lambda_varsigma``, the error decays
 at least like ``exp(-lambda_varsigma t)`` (eq. 3.18) and the updates are not Zeno.
 
+Seed fidelity (Table 3.1, checked by :mod:`planner.thesis.ch3`): with every printed
+constant used literally, lambda(t) = 6.14 / 2.88 / 0 is exact and the pinned nodes 1-2
+average 0.056 / 0.050 s between updates over [0, 30] s (seed 0.061 / 0.054). The unpinned
+nodes 3-5 average 0.082-0.090 s against the printed 0.115-0.123 s. Their inter-event time
+is stationary after a few seconds (0.084-0.097 s whatever the initial conditions, the
+threshold decay, the trigger norm or a fixed-step trigger check), so the gap is not an
+initial-condition effect; its cause was not found. The seed's lambda_f = 3.54 is a
+conservative constant: the exact one for a = b = 0.9 is 1.98.
+
 Integration: classical RK4 with step ``dt``, never stepping over a topology switch; an
-update instant inside a step is located by bisection on the step length (to ``event_tol``)
+update instant inside a step is located by bracketing root finding on the step length (Illinois regula falsi, to ``event_tol``)
 so that the event times are not quantised to the grid.
 """
 
@@ -65,7 +74,11 @@ def chua(x: np.ndarray, params: ChuaParams = ChuaParams()) -> np.ndarray:
     """Chua vector field: ``x: (..., 3)`` -> ``(..., 3)`` (eq. 3.64)."""
     x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
     g = params.m1 * x1 + 0.5 * (params.m0 - params.m1) * (np.abs(x1 + 1) - np.abs(x1 - 1))
-    return np.stack([params.a * (x2 - x1 - g), x1 - x2 + x3, -params.b * x2], axis=-1)
+    out = np.empty(np.shape(x))          # filled column by column (np.stack costs more here)
+    out[..., 0] = params.a * (x2 - x1 - g)
+    out[..., 1] = x1 - x2 + x3
+    out[..., 2] = -params.b * x2
+    return out
 
 
 def seed_pin_schedule(t: float, n_agents: int = 5) -> np.ndarray:
@@ -114,13 +127,24 @@ class PinningConfig:
     dt: float = 1e-3
     """RK4 step, s."""
     event_tol: float = 1e-9
-    """Bisection tolerance on update instants, s."""
+    """Tolerance on located update instants, s (> 0)."""
+    event_detection: str = "bisection"
+    """How an update instant is found: "bisection" (located inside the step to event_tol by
+    bracketing root finding)
+    or "grid" (the trigger is only checked at the end of each RK4 step, as a fixed-step
+    simulation does; used to test whether the seed's Table 3.1 reflects such a check)."""
+    trigger_norm: str = "2"
+    """Norm of the mismatch u_i - z_i compared with the threshold: "2" (Euclidean, the
+    seed's ||.||) or "inf" (max norm; a sensitivity check for Table 3.1)."""
 
     def validate(self) -> None:
         check(self.n_agents >= 1, f"n_agents: must be >= 1, got {self.n_agents}")
         for name in ("c_gain", "k_gain", "varsigma0", "lambda_varsigma", "t_final", "dt", "event_tol"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.dt < self.t_final, "dt: must be < t_final")
+        check(self.event_detection in ("bisection", "grid"),
+              f"event_detection: must be 'bisection' or 'grid', got {self.event_detection!r}")
+        check(self.trigger_norm in ("2", "inf"), f"trigger_norm: must be '2' or 'inf', got {self.trigger_norm!r}")
 
     def varsigma(self, t):
         """Threshold function (eq. 3.8)."""
@@ -203,8 +227,10 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
         x, r = y[:N], y[N]
         return (W @ x - W.sum(axis=1)[:, None] * x) @ C.T + p[:, None] * ((r - x) @ K.T)
 
+    norm_ord = 2 if cfg.trigger_norm == "2" else np.inf
+
     def mismatch(y, u, W, p, t) -> np.ndarray:
-        return np.linalg.norm(u - z_of(y, W, p), axis=1) - cfg.varsigma(t)
+        return np.linalg.norm(u - z_of(y, W, p), ord=norm_ord, axis=1) - cfg.varsigma(t)
 
     y = np.vstack([x0, r0[None]])             # agents then the reference
     t = 0.0
@@ -231,14 +257,29 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
         h = min(cfg.dt, switches[si] - t, cfg.t_final - t)
         y_new = _rk4(rhs, y, h)
         g = mismatch(y_new, u, W, p, t + h)
-        if np.any(g >= 0):
-            lo, hi = 0.0, h                   # first instant in the step where a trigger fires
+        if np.any(g >= 0) and cfg.event_detection == "grid":
+            fired = np.flatnonzero(g >= 0)
+        elif np.any(g >= 0):
+            # first instant in the step where a trigger fires: Illinois (bracketing regula
+            # falsi) on the largest mismatch, to event_tol
+            lo, hi = 0.0, h
+            g_lo, g_hi = float(np.max(mismatch(y, u, W, p, t))), float(np.max(g))
+            side = 0
             while hi - lo > cfg.event_tol:
-                mid = 0.5 * (lo + hi)
-                if np.any(mismatch(_rk4(rhs, y, mid), u, W, p, t + mid) >= 0):
-                    hi = mid
+                mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi > g_lo else 0.5 * (lo + hi)
+                if not lo < mid < hi:
+                    mid = 0.5 * (lo + hi)
+                g_mid = float(np.max(mismatch(_rk4(rhs, y, mid), u, W, p, t + mid)))
+                if g_mid >= 0:
+                    hi, g_hi = mid, g_mid
+                    if side == -1:
+                        g_lo *= 0.5
+                    side = -1
                 else:
-                    lo = mid
+                    lo, g_lo = mid, g_mid
+                    if side == 1:
+                        g_hi *= 0.5
+                    side = 1
             h = hi
             y_new = _rk4(rhs, y, h)
             g = mismatch(y_new, u, W, p, t + h)
