@@ -10,17 +10,9 @@ and writes ``summary.json`` (``inter_event_times``, window means, variants). Sam
 Run: ``python examples/03_pinning_chua.py --out figures/ch3``.
 """
 
-from _figures import load_note, out_dir
+from _figures import chapter_example
 from planner.thesis import ch3
 
 
-def main() -> None:
-    out = out_dir(__doc__.splitlines()[0], "figures/ch3")
-    res = ch3.run(out, quick=False)
-    for r in res["rows"]:
-        print(f"{r['quantity']}: seed {r['thesis']}, project {r['project']:.4g}")
-    print(f"CPU {res['summary']['cpu_s']:.1f} s ({load_note()}); figures: {', '.join(res['figures'])}")
-
-
 if __name__ == "__main__":
-    main()
+    chapter_example(ch3, __doc__.splitlines()[0], "figures/ch3")

@@ -11,18 +11,9 @@ The 100-condition comparison is ``python -m bench.circumnavigation_rules``.
 Run: ``python examples/04_circumnavigation_rules.py --out figures/ch5``.
 """
 
-from _figures import load_note, out_dir
+from _figures import chapter_example
 from planner.thesis import ch5
 
 
-def main() -> None:
-    out = out_dir(__doc__.splitlines()[0], "figures/ch5")
-    res = ch5.run(out, quick=False)
-    for r in res["rows"]:
-        project = "-" if r["project"] is None else f"{r['project']:.4g}"
-        print(f"{r['quantity']}: seed {r['thesis']}, project {project}")
-    print(f"CPU {res['summary']['cpu_s']:.1f} s ({load_note()}); figures: {', '.join(res['figures'])}")
-
-
 if __name__ == "__main__":
-    main()
+    chapter_example(ch5, __doc__.splitlines()[0], "figures/ch5")

@@ -60,3 +60,15 @@ def formation_example(cfg, out: Path, name: str, title: str) -> None:
                          "access_rate_edges_s": edges, "access_rate_per_agent_hz": rate,
                          "accesses": [len(a) for a in run.access_times]})
     print(f"wrote {summary}")
+
+
+def chapter_example(chapter, description: str, default: str) -> dict:
+    """Shared body of examples 03-05: run ``chapter`` (a :mod:`planner.thesis` runner) into
+    ``--out``, print its report rows, its CPU time and the load; returns the runner's dict."""
+    out = out_dir(description, default)
+    res = chapter.run(out, quick=False)
+    for r in res["rows"]:
+        project = "-" if r["project"] is None else f"{r['project']:.4g}"
+        print(f"{r['quantity']}: thesis {r['thesis']}, project {project}")
+    print(f"CPU {res['summary']['cpu_s']:.1f} s ({load_note()}); figures: {', '.join(res['figures'])}")
+    return res
