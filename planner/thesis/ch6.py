@@ -67,6 +67,13 @@ def _residual_rows(label: str, res) -> list[dict]:
     ]
 
 
+def _draw_3d(res, snaps, q, out: Path, snapshot_fig: tuple[str, str], coverage_fig: tuple[str, str]) -> list[Path]:
+    """3-D snapshots and the coverage curves of one run (file name, title each)."""
+    h = res.history
+    return [figures.coverage_snapshots_3d(q, snaps, out / snapshot_fig[0], snapshot_fig[1]),
+            figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"], out / coverage_fig[0], coverage_fig[1])]
+
+
 def run(out: Path, quick: bool = False) -> dict:
     """Planar run (the seed's, about 10 s of CPU), cylinder and experiment (full mode only)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -94,12 +101,9 @@ def run(out: Path, quick: bool = False) -> dict:
                     float(res.extra["max_flow_drop_relative"]), "seed: Gamma nondecreasing", kind="zero"))
     if not quick:
         res, snaps, q = run_scenario("thesis_ch6_cylinder", snapshot_times=CYLINDER_SNAPSHOTS)
-        paths.append(figures.coverage_snapshots_3d(q, snaps, out / "fig6_6_cylinder_snapshots.png",
-                                                   "Cylinder surveillance, snapshots (seed Fig. 6.6)"))
-        h = res.history
-        paths.append(figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"],
-                                                out / "fig6_7_cylinder_coverage.png",
-                                                "Cylinder: coverage per agent and team (seed Fig. 6.7)"))
+        paths += _draw_3d(res, snaps, q, out, ("fig6_6_cylinder_snapshots.png", "Cylinder surveillance, snapshots "
+                          "(seed Fig. 6.6)"), ("fig6_7_cylinder_coverage.png", "Cylinder: coverage per agent and team "
+                          "(seed Fig. 6.7)"))
         summary["cylinder"] = {"voronoi_residuals": res.extra["voronoi_residuals"], "converged": res.extra["converged"],
                                "gamma_final": res.extra["gamma_final"],
                                "max_flow_drop_relative": res.extra["max_flow_drop_relative"]}
@@ -107,12 +111,9 @@ def run(out: Path, quick: bool = False) -> dict:
                         float(res.extra["max_flow_drop_relative"]), "seed Fig. 6.7: Gamma nondecreasing", kind="zero"))
         res, snaps, q = run_scenario("thesis_ch6_experiment", snapshot_times=(0.0, 30.0))
         final = np.array([a.p[-1] for a in res.trajectories])
-        paths.append(figures.coverage_snapshots_3d(q, snaps, out / "fig6_10_experiment_poses.png",
-                                                   "Two-UAV experiment: start and final poses (seed Figs 6.10-6.11)"))
-        h = res.history
-        paths.append(figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"],
-                                                out / "fig6_12_experiment_coverage.png",
-                                                "Two-UAV experiment: coverage per agent and team (seed Fig. 6.12)"))
+        paths += _draw_3d(res, snaps, q, out, ("fig6_10_experiment_poses.png", "Two-UAV experiment: start and final "
+                          "poses (seed Figs 6.10-6.11)"), ("fig6_12_experiment_coverage.png", "Two-UAV experiment: "
+                          "coverage per agent and team (seed Fig. 6.12)"))
         # match the seed's agents to ours by distance from the cylinder axis
         r_seed = np.linalg.norm(EXPERIMENT_FINAL[:, :2], axis=1)
         r_ours = np.linalg.norm(final[:, :2], axis=1)

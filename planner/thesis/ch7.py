@@ -7,7 +7,6 @@ cloud's estimates captured at four instants for the snapshots of Fig. 7.9.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -25,20 +24,14 @@ SNAPSHOT_TIMES = (0.0, 15.0, 30.0, 45.0)
 def run(out: Path, quick: bool = False) -> dict:
     """Run the §7.6 scenario (the same in quick mode: it takes seconds); figures and rows."""
     from planner.cloud.repository import InMemoryRepository
-    from planner.perception import make_perception
-    from planner.plan import build_problem
-    from planner.planners.inspection import DEFAULT_PERCEPTION, InspectionConfig, simulate
-    from planner.scenario import MODE_NAMES, config_from_dict, load_scenario
+    from planner.distributed.agent import load_problem
+    from planner.planners.inspection import simulate
+    from planner.scenario import MODE_NAMES
 
     out.mkdir(parents=True, exist_ok=True)
     cpu0 = time.process_time()
-    scenario = load_scenario(json.loads(SCENARIO.read_text()), base_dir=str(SCENARIO.parent))
-    problem = build_problem(scenario)
-    config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
-    model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
-    floor = config.z_min
-    if floor is None and problem.structure is not None:
-        floor = float(np.asarray(problem.structure.bounds[0])[2])
+    problem, config, model, floor = load_problem(SCENARIO)
+    scenario = problem.scenario
     repo = InMemoryRepository(np.full(len(problem.q), config.C_star))
     snaps: list[dict] = []
 

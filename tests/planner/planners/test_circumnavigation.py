@@ -104,6 +104,22 @@ def test_bearing_measurements_respect_theorem_5_1(ros_run):
     assert dist.min() >= min(1.0, cfg.D_star) - 1e-9                 # never closer than min(d0, D*)
 
 
+def test_access_step_puts_accesses_on_a_grid():
+    """The seed-emulation option: the trigger is checked every access_step seconds only, so
+    accesses sit on the grid and one UAV accesses at most once per step."""
+    starts = random_circle_starts(5, seed=3)
+    cfg = CircumnavigationConfig(D_star=1.0, kappa=1.0, alpha=0.5, rule="A", t_max=9.0, varsigma0=10.0,
+                                 lambda_varsigma=0.68, access_step=0.025)
+    run = simulate(starts, config=cfg, sample_dt=0.5)
+    for times in run.access_times:
+        np.testing.assert_allclose(times / 0.025, np.round(times / 0.025), atol=1e-6)
+        assert np.all(np.diff(times) >= 0.025 - 1e-9)
+    late = sum(np.count_nonzero(a > 8.0) for a in run.access_times)
+    assert late == pytest.approx(5 / 0.025, rel=0.05)     # saturated: N / step accesses per second
+    with pytest.raises(Exception, match="access_step"):
+        CircumnavigationConfig(access_step=2.0)
+
+
 def test_start_on_target_is_rejected():
     with pytest.raises(ScenarioError, match="starts\\[1\\]"):
         simulate(np.array([[1.0, 0.0], [0.0, 0.0]]), config=CircumnavigationConfig(D_star=1.0))

@@ -117,3 +117,17 @@ def test_switching_couplings_force_updates_and_still_converge():
     # a ring edge that reappears is a new connection: its state is acquired (Algorithm 1)
     new_edges = int(np.count_nonzero((full != 0) & (ring == 0)))
     assert run.acquisitions == 20 + 2 + new_edges * 3
+
+
+def test_trigger_check_options():
+    with pytest.raises(ScenarioError, match="event_detection"):
+        PinningConfig(event_detection="exact").validate()
+    with pytest.raises(ScenarioError, match="trigger_norm"):
+        PinningConfig(trigger_norm="1").validate()
+    x0, r0 = _ics()
+    grid = simulate_pinning(x0, r0, config=PinningConfig(t_final=0.6, dt=0.01, event_detection="grid"))
+    for times in grid.update_times:       # a fixed-step check only updates on the step grid
+        np.testing.assert_allclose(times / 0.01, np.round(times / 0.01), atol=1e-6)
+    assert grid.max_mismatch_ratio > 1.0  # ... and overshoots the threshold in between
+    exact = simulate_pinning(x0, r0, config=PinningConfig(t_final=0.6, trigger_norm="inf"))
+    assert exact.max_mismatch_ratio <= 1.0 + 1e-4
