@@ -21,6 +21,10 @@ import pytest
 from planner.thesis import run_report
 from planner.thesis.rows import row
 
+# The module fixture runs all five chapters once (~70-90 s of CPU); on a machine shared by
+# many jobs that can exceed the suite's default 600 s per-test limit in wall time.
+pytestmark = pytest.mark.timeout(1800)
+
 QUICK_FIGURES = {
     "ch3": ["fig3_2_pinning_states.png", "fig3_3_no_control.png", "fig3_4_updates.png"],
     "ch4": ["fig4_3_practical.png", "fig4_4_asymptotic.png"],
