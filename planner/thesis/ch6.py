@@ -110,7 +110,8 @@ def run(out: Path, quick: bool = False) -> dict:
         rows.append(row(CHAPTER, "cylinder: largest relative drop of Gamma over the run", 0.0,
                         float(res.extra["max_flow_drop_relative"]), "seed Fig. 6.7: Gamma nondecreasing", kind="zero"))
         res, snaps, q = run_scenario("thesis_ch6_experiment", snapshot_times=(0.0, 30.0))
-        final = np.array([a.p[-1] for a in res.trajectories])
+        # the surveillance poses the coverage flow ended at (the trajectories then fly home)
+        final = np.array([st["p"] for st in sorted(res.extra["stations"], key=lambda st: st["agent"])])
         paths += _draw_3d(res, snaps, q, out, ("fig6_10_experiment_poses.png", "Two-UAV experiment: start and final "
                           "poses (seed Figs 6.10-6.11)"), ("fig6_12_experiment_coverage.png", "Two-UAV experiment: "
                           "coverage per agent and team (seed Fig. 6.12)"))
