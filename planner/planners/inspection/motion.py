@@ -1,0 +1,314 @@
+"""Continuous controls, motion and safety of the chapter 7 controllers: velocity and turn
+commands, barriers, sliding, the safety projection and the speed/turn limits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.planners.inspection.config import DONE, GRADIENT, POSE
+from planner.planners.inspection.kinematics import (_any_orthogonal, _band_tangent, _barrier_speed, _clip_pitch, _norm,
+                                                    _rotate, _saturate, _tangent, _unit)
+
+
+class MotionMixin:
+    """Controls, motion and safety of :class:`InspectionTeam` (state lives there)."""
+
+    # ------------------------------------------------------------------ continuous controls
+
+    def _controls(self, gp: np.ndarray, gn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg, veh = self.config, self.vehicle
+        N = self.N
+        v = np.zeros((N, 3))
+        ndot = np.zeros((N, 3))
+        grad = self.mode == GRADIENT
+        self._heading[:] = np.nan
+        if grad.any():
+            v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
+            ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
+        for i in np.flatnonzero(~grad):
+            if self.mode[i] == DONE:
+                continue
+            if self.homing[i]:
+                goal, n_goal = self.homes[i], None
+            else:
+                goal, n_goal = self.goal_p[i], self.goal_n[i]
+            route = self.routes[i]
+            if route is not None:
+                tol = max(1.5 * veh.v_max * cfg.dt, 1e-3)
+                while self.route_k[i] < len(route) - 1 and np.linalg.norm(route[self.route_k[i]] - self.p[i]) < tol:
+                    self.route_k[i] += 1
+                w = route[self.route_k[i]]
+                if self.route_k[i] == len(route) - 1:  # last leg: the ordinary controller
+                    self.routes[i] = None
+                    if not self.homing[i]:
+                        self.mode[i] = POSE
+                    v[i] = cfg.pose_gain * (goal - self.p[i])
+                else:
+                    d = w - self.p[i]
+                    v[i] = veh.v_max * d / max(np.linalg.norm(d), 1e-12)
+                    goal = w
+            elif self.homing[i]:
+                v[i] = veh.v_max * (goal - self.p[i]) / max(np.linalg.norm(goal - self.p[i]), 1e-12)
+            else:
+                v[i] = cfg.pose_gain * (goal - self.p[i])
+            self._heading[i] = goal
+            if n_goal is not None:
+                if self.rotating[i] and (self.n[i] @ n_goal >= -cfg.varsigma or self._yaw_aligned(i, n_goal)):
+                    self.rotating[i] = False
+                if self.rotating[i]:
+                    ndot[i] = veh.omega_max * np.cross(self.rot_axis[i], self.n[i])
+                else:
+                    ndot[i] = _tangent(self.n[i][None], n_goal[None])[0]
+        moving = self.mode != GRADIENT
+        v[moving] = _saturate(v[moving], veh.v_max)
+        ndot[moving] = _saturate(ndot[moving], veh.omega_max)
+        # The gimbal's pitch range: no turning out of it at its edge. Like the speed limit,
+        # this can stop an ascent (the rate then stays flat; it never decreases by it).
+        ndot = _band_tangent(self.n, ndot, self.band)
+        return v, ndot
+
+    def _watch_progress(self) -> None:
+        """Re-plan for every goal-directed agent that has not got 0.25 m closer to the point
+        it flies to (waypoint or goal) within ``stall_timeout``: whatever holds it (a UAV
+        that does not give way, a route leg the safety shell cuts off), a fresh route from
+        where it is, or another view of its target, gets it going again."""
+        heading = self._heading
+        active = np.isfinite(heading[:, 0]) & (self.mode != DONE)
+        d = np.full(self.N, np.inf)
+        d[active] = _norm(heading[active] - self.p[active])
+        # Agents at their goal (pose mode holding its target) are not stalled.
+        active &= d > max(0.5, 2 * self.vehicle.v_max * self.config.dt)
+        same = np.all(heading == self._watch_goal, axis=1)
+        reset = ~active | ~same | (d < self._watch_best - 0.25)
+        self._watch_goal[reset] = heading[reset]
+        self._watch_best[reset] = d[reset]
+        self._watch_since[reset] = self.t
+        for i in np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)):
+            # Counted, not a warning: among busy neighbours it is part of normal flight.
+            self.replans[i] += 1
+            if self.homing[i]:
+                self._set_route(i, self.homes[i])
+            else:
+                self._retarget_t[i] = -np.inf
+                if not self._avoid_occupied_goal(i):
+                    self._aim(i)
+            self._watch_goal[i] = np.nan
+            self._watch_since[i] = self.t
+
+    # ------------------------------------------------------------------ motion + safety
+
+    def _move(self, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+        cfg, veh = self.config, self.vehicle
+        v = v + self._barriers(others, v)
+        v = _saturate(v, veh.v_max)
+        v[self.mode == DONE] = 0.0
+        v = self._slide(v)
+        step = v * cfg.dt
+        p_old = self.p.copy()
+        self.p = self.p + step
+        self._d_lb -= _norm(step)
+        self.n = self._turn(self.n, ndot, cfg.dt)
+        self._project(np.ones(self.N, dtype=bool), others)
+        self._limit_displacement(p_old)
+        # Returning agents land when close to home.
+        for i in np.flatnonzero(self.homing & (self.mode != DONE)):
+            if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
+                self.mode[i] = DONE
+                self.landed_t[i] = self.t + cfg.dt
+
+    def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
+        """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
+        pitch band (a step that started inside the band can cross its edge by a sliver);
+        where that moved an axis further than ``omega_max dt`` from ``n``, the longest
+        shorter step that does not is found by bisection (a zero step keeps ``n``)."""
+        out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
+        if self.band is None:
+            return out
+        limit = self.vehicle.omega_max * dt
+
+        def angle(a, b):
+            return np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0))
+
+        far = np.flatnonzero(angle(n, out) > limit)
+        if len(far):
+            nf, df = n[far], ndot[far]
+            lo, hi = np.zeros(len(far)), np.ones(len(far))
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                ok = angle(nf, _clip_pitch(_rotate(nf, df * mid[:, None], dt), self.band, heading=nf)) <= limit
+                lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+            out[far] = _clip_pitch(_rotate(nf, df * lo[:, None], dt), self.band, heading=nf)
+        return out
+
+    def _slide(self, v: np.ndarray) -> np.ndarray:
+        """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample
+        safety distance within this step (it slides along the safety shell instead of
+        being pushed back by the projection). Removing a component never lengthens v."""
+        if self.surface is None:
+            return v
+        dt = self.config.dt
+        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max * dt)
+        if not len(near):
+            return v
+        d, c, _ = self.surface.closest(self.p[near])
+        self._d_lb[near] = d
+        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+        vu = np.einsum("ij,ij->i", v[near], u)
+        # Allowed approach speed: what keeps d >= d_safe to first order.
+        allowed = -np.maximum(d - self.d_safe, 0.0) / dt
+        cut = np.minimum(vu - allowed, 0.0)
+        v = v.copy()
+        v[near] -= cut[:, None] * u
+        return v
+
+    def _limit_displacement(self, p_old: np.ndarray) -> None:
+        """Keep the speed limit after the safety projection: a projected step longer than
+        ``v_max dt`` is shortened along itself; if the shortened point is not safe the agent
+        holds its (safe) previous position for this step."""
+        lim = self.vehicle.v_max * self.config.dt
+        disp = self.p - p_old
+        length = _norm(disp)
+        over = np.flatnonzero(length > lim)
+        if not len(over):
+            return
+        cand = p_old[over] + disp[over] * (lim / length[over])[:, None]
+        for _ in range(3):
+            # Shortened points may dip under the safety distance (curved surface): push
+            # them out again and re-shorten, slightly more each time.
+            ok = np.ones(len(over), dtype=bool)
+            if self.floor is not None:
+                ok &= cand[:, 2] >= self.floor - 1e-12
+            if self.surface is not None:
+                ok &= self.surface.distance(cand) >= self.d_safe
+            if ok.all():
+                break
+            bad = ~ok
+            cand[bad] = self._safe_points(cand[bad])
+            step = cand[bad] - p_old[over][bad]
+            cand[bad] = p_old[over][bad] + _saturate(step, lim * (1 - 1e-3))
+        else:
+            ok = np.ones(len(over), dtype=bool)
+            if self.floor is not None:
+                ok &= cand[:, 2] >= self.floor - 1e-12
+            if self.surface is not None:
+                ok &= self.surface.distance(cand) >= self.d_safe
+        self.p[over] = np.where(ok[:, None], cand, p_old[over])   # last resort: hold this step
+        self._d_lb[over] = -np.inf
+
+    def _barriers(self, others: np.ndarray | None, v: np.ndarray) -> np.ndarray:
+        """Barrier velocities ``(N, 3)`` near the structure and near other UAVs, for the
+        commanded velocities ``v: (N, 3)``."""
+        cfg, veh = self.config, self.vehicle
+        push = np.zeros((self.N, 3))
+        if self.surface is not None and cfg.barrier_width > 0:
+            # Only the gradient flow needs it: pose targets and roadmap routes are safe by
+            # construction (and the projection guards every sample), while a barrier there
+            # would hold the agent off targets that sit at the safety distance.
+            near = np.flatnonzero((self._d_lb < self.d_safe + cfg.barrier_width) & (self.mode == GRADIENT))
+            if len(near):
+                d, c, _ = self.surface.closest(self.p[near])
+                self._d_lb[near] = d
+                speed = _barrier_speed(d - self.d_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
+                u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+                push[near] += speed[:, None] * u
+        if self.sep_safe > 0 and cfg.barrier_width > 0:
+            pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
+            diff = self.p[:, None, :] - pts[None, :, :]
+            dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+            dist[np.arange(self.N), np.arange(self.N)] = np.inf
+            speed = _barrier_speed(dist - self.sep_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
+            speed[~np.isfinite(dist)] = 0.0
+            push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
+            push += self._detour(diff, dist, speed, v)
+        return push
+
+    def _detour(self, diff: np.ndarray, dist: np.ndarray, speed: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Sideways barrier term ``(N, 3)`` that takes a goal-directed agent (pose, transit,
+        homing) around a UAV standing between it and the point it flies to.
+
+        ``diff: (N, K, 3)`` offsets from the K UAVs, ``dist, speed: (N, K)`` their distances
+        and radial barrier speeds, ``v: (N, 3)`` the commanded velocities. The radial push
+        alone grows without bound, so flying straight at a UAV that does not move (a
+        finished one hovering, a slow one in a distributed run) ends in a dead stop where
+        the push equals v_max (a saddle, but an exact one on the line). The term is as
+        strong as the radial push, along the part of ``v`` across the line to the other
+        UAV, or to the agent's left (about +z) when it flies straight at it; head-on pairs
+        thus pass each other on opposite sides. Gradient-mode agents get none (their flow
+        is the seed's ascent)."""
+        out = np.zeros((self.N, 3))
+        goal = self._heading
+        rows = np.flatnonzero(np.isfinite(goal[:, 0]) & (speed > 0).any(axis=1))
+        for i in rows:
+            u = diff[i] / np.maximum(dist[i], 1e-12)[:, None]          # (K, 3) away from them
+            to_goal = goal[i] - self.p[i]
+            # Only UAVs the agent approaches and that stand before its goal.
+            ahead = (speed[i] > 0) & (u @ v[i] < 0) & (-(u @ to_goal) > dist[i])
+            if not ahead.any():
+                continue
+            uk = u[ahead]
+            side = v[i][None, :] - (uk @ v[i])[:, None] * uk             # part of v across the line
+            head_on = _norm(side) < 0.05 * max(np.linalg.norm(v[i]), 1e-12)
+            if head_on.any():
+                left = np.cross(uk[head_on], np.array([0.0, 0.0, 1.0]))   # agent's left, about +z
+                vertical = _norm(left) < 1e-6
+                if vertical.any():
+                    left[vertical] = _any_orthogonal(uk[head_on][vertical][0])
+                side[head_on] = left
+            out[i] = np.einsum("k,kj->j", speed[i, ahead], _unit(side))
+        return out
+
+
+    def _project(self, which: np.ndarray, others: np.ndarray | None = None) -> None:
+        """Safety projection: clearance from the surface, floor, separation."""
+        for _ in range(3):
+            changed = False
+            if self.floor is not None:
+                low = self.p[:, 2] < self.floor
+                if low.any():
+                    self.p[low, 2] = self.floor
+                    changed = True
+            if self.surface is not None:
+                check_ = np.flatnonzero(which & (self._d_lb < self.d_safe))
+                if len(check_):
+                    d, c, normal = self.surface.closest(self.p[check_])
+                    self._d_lb[check_] = d
+                    bad = d < self.d_safe
+                    if bad.any():
+                        idx = check_[bad]
+                        u = self.p[idx] - c[bad]
+                        nu = _norm(u)
+                        u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
+                        self.p[idx] = c[bad] + u * (self.d_safe * (1 + 1e-6))
+                        self._d_lb[idx] = -np.inf  # re-check: another part may now be nearer
+                        changed = True
+            if self.sep_safe > 0 and self.N + (0 if others is None else len(others)) > 1:
+                changed |= self._separate(others)
+            if not changed:
+                break
+
+    def _separate(self, others: np.ndarray | None) -> bool:
+        """Move pairs closer than the safety separation apart (half each; all of it when
+        the other UAV is outside the team)."""
+        n_in = self.N
+        pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
+        diff = self.p[:, None, :] - pts[None, :, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        dist[np.arange(n_in), np.arange(n_in)] = np.inf
+        deficit = np.where(dist < self.sep_safe, self.sep_safe * (1 + 1e-6) - dist, 0.0)
+        if not deficit.any():
+            return False
+        share = np.ones_like(dist)
+        share[:, :n_in] = 0.5
+        share[:, :n_in][self.mode == DONE, :] = 0.0                 # landed agents do not move ...
+        share[:, :n_in][:, self.mode == DONE] = 1.0                 # ... the other one moves all the way
+        share[np.ix_(self.mode == DONE, self.mode == DONE)] = 0.5
+        safe_dist = np.maximum(dist, 1e-9)
+        u = diff / safe_dist[:, :, None]
+        coincident = dist < 1e-9
+        if coincident.any():
+            u[coincident] = np.array([1.0, 0, 0])
+        moved = np.einsum("ij,ijk->ik", deficit * share, u)
+        self.p = self.p + moved
+        self._d_lb -= _norm(moved)
+        return True
+

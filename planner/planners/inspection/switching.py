@@ -1,0 +1,320 @@
+"""Mode switching and goal poses of the chapter 7 controllers (seed 7.11, 7.12): when an agent
+leaves the gradient flow, which landmark it flies to, the safe target poses and routes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.planners.inspection.config import DONE, GRADIENT, POSE, TRANSIT
+from planner.planners.inspection.kinematics import (_AZIMUTHS, _TILTS, _any_orthogonal, _in_band, _norm, _ring_frame,
+                                                    _tilted, _unit)
+
+
+class SwitchingMixin:
+    """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
+
+    # ------------------------------------------------------------------ switching
+
+    def _switch(self, rate: np.ndarray) -> None:
+        cfg = self.config
+        for i in range(self.N):
+            mode = self.mode[i]
+            if mode == DONE or self.homing[i]:
+                continue
+            if mode == GRADIENT:
+                if rate[i] < cfg.epsilon and self.n_unfinished[i] > 0:
+                    self._enter_pose(i)
+            else:  # POSE or TRANSIT towards a landmark
+                j = self.target[i]
+                if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
+                    self._leave_pose(i)
+                elif self.t - self.pose_since[i] > cfg.pose_timeout:
+                    self.excluded[i].add(int(j))
+                    self._count_pose_failure(int(j))
+                    self._leave_pose(i)
+                    if rate[i] < cfg.epsilon:
+                        self._enter_pose(i)
+                else:
+                    self._avoid_occupied_goal(i)
+
+    def _count_pose_failure(self, j: int) -> None:
+        self.pose_failures[j] += 1
+        if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
+            self.star_value[j] = 0.0          # from now on: no reachable pose (see _enter_pose)
+            self.warnings.append(f"t={self.t:.1f}: landmark {j}: its target pose was not reached in "
+                                 f"{self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s; "
+                                 "treated as unreachable")
+
+    def _leave_pose(self, i: int) -> None:
+        self.mode[i] = GRADIENT
+        self.target[i] = -1
+        self.routes[i] = None
+        self.rotating[i] = False
+
+    def _choose_target(self, i: int) -> int:
+        """Nearest target pose among the landmarks agent ``i`` thinks unfinished; landmarks
+        no safe pose perceives are chosen only when nothing else is left."""
+        open_ = self.e_hat[i] > 0
+        if self.excluded[i]:
+            ex = np.fromiter(self.excluded[i], dtype=np.int64)
+            if open_.sum() > open_[ex].sum():        # skip them while something else is open
+                open_[ex] = False
+        k = min(64, self.M)
+        _, idx = self._star_tree.query(self.p[i], k=k)
+        near = np.atleast_1d(idx)
+        order = near[open_[near]]
+        if not len(order):
+            cand = np.flatnonzero(open_)
+            order = cand[np.argsort(_norm(self.p_star[cand] - self.p[i]), kind="stable")]
+        for s in range(0, len(order), 8):
+            batch = order[s:s + 8]
+            self.refine_targets(batch)
+            good = batch[self.star_value[batch] > 0]
+            if len(good):
+                return int(good[0])
+            if s + 8 >= len(order) and len(order) < open_.sum():
+                # Everything near is unreachable: look at every open landmark once.
+                cand = np.flatnonzero(open_)
+                self.refine_targets(cand)
+                good = cand[self.star_value[cand] > 0]
+                if len(good):
+                    return int(good[np.argmin(_norm(self.p_star[good] - self.p[i]))])
+        return int(order[0])
+
+    def refine_targets(self, idx=None) -> None:
+        """Make the target poses of landmarks ``idx`` (default: all) safe and visible (see
+        :meth:`_target_poses`); each landmark is refined once."""
+        idx = np.arange(self.M) if idx is None else np.asarray(idx, dtype=np.int64).reshape(-1)
+        idx = idx[np.isnan(self.star_value[idx])]
+        if not len(idx):
+            return
+        p, n, value = self._target_poses(idx)
+        self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
+        bad = idx[value <= 0]
+        if len(bad):
+            self.warnings.append(f"t={self.t:.1f}: {len(bad)} landmarks have no safe pose that perceives them "
+                                 f"(e.g. {bad[:5].tolist()}); the inspection cannot complete")
+
+    def _enter_pose(self, i: int) -> None:
+        j = self._choose_target(i)
+        if self.star_value[j] <= 0:
+            # Everything it still thinks open is out of reach: sync with the cloud at the
+            # end of this step, then go home if that is still so.
+            self.stuck[i] = True
+        self.target[i] = j
+        self.pose_since[i] = self.t
+        self.goal_p[i], self.goal_n[i] = self.p_star[j], self.n_star[j]
+        self._retarget_t[i] = -np.inf
+        if not self._avoid_occupied_goal(i):
+            self._aim(i)
+
+    def _aim(self, i: int) -> None:
+        """Start flying agent ``i`` to its goal pose: initial rotation if needed, route."""
+        self.mode[i] = POSE
+        n_star = self.goal_n[i]
+        if self.n[i] @ n_star < -self.config.varsigma:
+            # Initial rotation about a fixed axis orthogonal to n (seed 7.6b); the one in
+            # the plane of n and n* is the shortest way round.
+            z = np.cross(self.n[i], n_star)
+            if self.band is not None and min(np.hypot(*self.n[i, :2]), np.hypot(*n_star[:2])) > 1e-6:
+                # A rotation in the plane of n and n* may pass the zenith or nadir, out of
+                # the gimbal's range; a yaw rotation keeps the pitch.
+                z = np.array([0.0, 0.0, 1.0 if z[2] >= 0 else -1.0])
+            nz = np.linalg.norm(z)
+            self.rot_axis[i] = z / nz if nz > 1e-9 else _any_orthogonal(self.n[i])
+            self.rotating[i] = True
+        else:
+            self.rotating[i] = False
+        self._set_route(i, self.goal_p[i])
+
+    def _yaw_aligned(self, i: int, n_goal: np.ndarray) -> bool:
+        """Whether agent ``i``'s yaw-only initial rotation (pitch band active) has turned its
+        heading to that of ``n_goal`` (to within one step): the rest is the ordinary
+        controller's, whatever ``n . n*`` is then."""
+        if self.band is None or self.rot_axis[i, 2] == 0:
+            return False
+        a, b = self.n[i, :2], n_goal[:2]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na < 1e-9 or nb < 1e-9:
+            return True
+        return bool(a @ b >= na * nb * math.cos(self.vehicle.omega_max * self.config.dt))
+
+    def _obstacles(self, i: int) -> np.ndarray:
+        """``(K, 3)`` positions of the UAVs other than agent ``i`` (team and others)."""
+        pts = np.delete(self.p, i, axis=0)
+        return pts if self._others is None else np.vstack([pts, self._others])
+
+    def _avoid_occupied_goal(self, i: int) -> bool:
+        """When another UAV sits where agent ``i``'s goal pose is (closer than the safety
+        separation plus half the barrier band, where the barrier beats the pose
+        controller), fly instead to the best view of the same landmark that is clear of
+        every UAV (rings of tilted directions at the target's standoff). The goal changes
+        at most every 2 s (UAVs passing by). Returns whether it changed."""
+        if self.sep_safe <= 0 or self.t - self._retarget_t[i] < 2.0:
+            return False
+        obstacles = self._obstacles(i)
+        if not len(obstacles):
+            return False
+        reach = self.sep_safe + 0.5 * self.config.barrier_width
+        if _norm(obstacles - self.goal_p[i]).min() >= reach:
+            return False
+        self._retarget_t[i] = self.t
+        j = int(self.target[i])
+        q, m = self.q[j:j + 1], self.m[j:j + 1]
+        u, w = _ring_frame(m)
+        dirs = [m] + [_tilted(m, u, w, tilt, _AZIMUTHS)[0] for tilt in _TILTS]
+        cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
+        cand_n = _unit(q - cand)
+        clear = np.min(np.linalg.norm(cand[:, None, :] - obstacles[None, :, :], axis=2), axis=1) >= reach
+        clear &= _in_band(cand_n, self.band)
+        if not clear.any():
+            return False
+        value = np.where(clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0),
+                                                 np.repeat(m, len(cand), 0)), 0.0)
+        if value.max() <= 0:
+            return False
+        # Among the good views (within 10 % of the best), the nearest.
+        good = np.flatnonzero(value >= 0.9 * value.max())
+        k = good[np.argmin(_norm(cand[good] - self.p[i]))]
+        self.goal_p[i], self.goal_n[i] = cand[k], cand_n[k]
+        self._aim(i)
+        return True
+
+    def _set_route(self, i: int, goal: np.ndarray) -> None:
+        """Direct flight if the segment is clear, else a roadmap path (transit)."""
+        self.routes[i] = None
+        self.route_k[i] = 0
+        if self.surface is None or self._segment_clear(self.p[i], goal):
+            return
+        try:
+            path = self.roadmap().path(self.p[i], goal)
+        except ValueError as exc:  # RoadmapError: fly direct, the projection keeps it safe
+            self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: {exc}")
+            return
+        if len(path) > 2:
+            self.routes[i] = path[1:]
+            if not self.homing[i]:
+                self.mode[i] = TRANSIT
+
+    def _segment_clear(self, a: np.ndarray, b: np.ndarray) -> bool:
+        d = self.surface.segment_min_distance(a[None], b[None], step=max(self.buffer, 0.05))[0]
+        return bool(d >= self.vehicle.min_clearance)
+
+    def roadmap(self):
+        """The transit roadmap around the structure (built on first use)."""
+        if self._roadmap is None:
+            from planner.geometry.roadmap import Roadmap
+
+            # Edges keep min_clearance (plus half the sample buffer); path ends sit at the
+            # full sample safety distance, so their first legs can pass the check.
+            self._roadmap = Roadmap.build(self.surface, clearance=self.vehicle.min_clearance + 0.5 * self.buffer,
+                                          spacing=self.config.roadmap_spacing, floor=self.floor)
+        return self._roadmap
+
+
+    def _target_poses(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose-mode targets ``p*, n*: (K, 3)`` of landmarks ``idx: (K,)`` and their
+        perception ``(K,)``.
+
+        Start from the model's optimal pose (seed P3: perception 1). Where the safety
+        distance or the floor moves it, the camera is re-aimed at the landmark. Where the
+        result perceives the landmark poorly (the pose is hidden behind another part of
+        the structure, or pushed too far), poses on a cone of tilted viewing directions at
+        the same standoff are tried and the best safe one is kept, so that every landmark
+        the vehicles can see at all has a reachable target (Theorem 7.2 needs one).
+        """
+        q, m = self.q[idx], self.m[idx]
+        p0, n0 = self.model.optimal_pose(q, m)
+        p0 = np.asarray(p0, dtype=np.float64)
+        n0 = np.asarray(n0, dtype=np.float64)
+        standoff = self._standoff[idx]
+        p_star = self._safe_points(p0)
+        moved = _norm(p_star - p0) > 1e-9
+        n_star = n0.copy()
+        if moved.any():
+            n_star[moved] = _unit(q[moved] - p_star[moved])
+        value = np.where(_in_band(n_star, self.band), self._pair_value(p_star, n_star, q, m), 0.0)
+
+        def keep_best(rows: np.ndarray, dirs: np.ndarray) -> None:
+            """Try the viewing directions ``dirs: (len(rows) * K, 3)`` (from the landmark,
+            K per row of ``rows``) at each landmark's standoff; keep the best safe one in
+            the pitch band where it beats the current pose."""
+            K = len(dirs) // len(rows)
+            qq = np.repeat(q[rows], K, axis=0)
+            cand = self._safe_points(qq + np.repeat(standoff[rows], K)[:, None] * dirs)
+            cand_n = _unit(qq - cand)
+            val = np.where(_in_band(cand_n, self.band),
+                           self._pair_value(cand, cand_n, qq, np.repeat(m[rows], K, axis=0)), 0.0)
+            val = val.reshape(len(rows), K)
+            best = np.argmax(val, axis=1)
+            better = val[np.arange(len(rows)), best] > value[rows]
+            pick = rows[better]
+            flat = np.flatnonzero(better) * K + best[better]
+            p_star[pick], n_star[pick], value[pick] = cand[flat], cand_n[flat], val[better, best[better]]
+
+        if self.band is not None:
+            # Optimal axes out of the gimbal's range: the nearest pitch within it, at the
+            # same standoff, for headings around the optimal one (a landmark facing down
+            # is seen from beside it, looking up at the band's edge).
+            out_ = np.flatnonzero(~_in_band(n0, self.band))
+            if len(out_):
+                # Pitches a sliver (the safety push may re-aim the camera a little), 10 and
+                # 20 deg inside the edge; 24 headings from the optimal one's.
+                lo, hi = np.arcsin(self.band[0]), np.arcsin(self.band[1])
+                inward = np.where(n0[out_, 2] > self.band[1], -1.0, 1.0)
+                edge = np.where(inward < 0, hi, lo)
+                pitch = np.clip(edge[:, None] + inward[:, None] * np.radians([0.6, 10.0, 20.0])[None, :], lo, hi)
+                az0 = np.arctan2(n0[out_, 1], n0[out_, 0])
+                az = az0[:, None, None] + (np.arange(24) * np.pi / 12)[None, None, :]
+                pitch, az = (np.broadcast_to(x, (len(out_), 3, 24)).ravel() for x in (pitch[:, :, None], az))
+                keep_best(out_, -np.column_stack([np.cos(pitch) * np.cos(az), np.cos(pitch) * np.sin(az),
+                                                  np.sin(pitch)]))
+        # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
+        # ring first, each only for the landmarks still poorly seen.
+        u_all, w_all = _ring_frame(m)
+        for tilt in _TILTS:
+            poor = np.flatnonzero(value < 0.9)
+            if not len(poor):
+                break
+            keep_best(poor, _tilted(m[poor], u_all[poor], w_all[poor], tilt, _AZIMUTHS).reshape(-1, 3))
+        return p_star, n_star, value
+
+    def _pair_value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, chunk: int = 128) -> np.ndarray:
+        """Perception of aligned pairs ``(p[k], n[k]) -> (q[k], m[k])``, ``(K,)``, with
+        line of sight for occluding models (one batch of rays)."""
+        visible = None
+        if self._occludes_model():
+            visible = np.asarray(self.surface.visible(p, q, target_margin=getattr(
+                getattr(self.model, "config", None), "occlusion_margin_m", 1e-3)), dtype=bool)
+        out = np.empty(len(p))
+        for s in range(0, len(p), chunk):
+            e = min(s + chunk, len(p))
+            kw = {} if visible is None else {"visible": np.diag(visible[s:e])}
+            out[s:e] = np.diagonal(self.model.value(p[s:e], n[s:e], q[s:e], m[s:e], **kw))
+        return out
+
+    def _occludes_model(self) -> bool:
+        return bool(getattr(self.model, "occludes", False)) and self.surface is not None
+
+    def _safe_points(self, pts: np.ndarray) -> np.ndarray:
+        """Push points ``(K, 3)`` out to the sample safety distance and above the floor."""
+        pts = pts.copy()
+        if self.floor is not None:
+            pts[:, 2] = np.maximum(pts[:, 2], self.floor)
+        if self.surface is None:
+            return pts
+        for _ in range(4):
+            d, c, normal = self.surface.closest(pts)
+            bad = d < self.d_safe
+            if not bad.any():
+                break
+            u = pts[bad] - c[bad]
+            nu = _norm(u)
+            u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
+            pts[bad] = c[bad] + u * (self.d_safe * (1 + 1e-6))
+            if self.floor is not None:
+                pts[:, 2] = np.maximum(pts[:, 2], self.floor)
+        return pts
+

@@ -1,0 +1,317 @@
+"""The steppable team of chapter 7 agents: state, one step (perception, coverage update), view
+bookkeeping and cloud accesses (seed 7.19)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.cloud.repository import CloudRepository, InMemoryRepository
+from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
+from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
+from planner.planners.inspection.motion import MotionMixin
+from planner.planners.inspection.switching import SwitchingMixin
+from planner.scenario import VehicleLimits
+
+
+class InspectionTeam(SwitchingMixin, MotionMixin):
+    """The hybrid controllers of a group of agents, stepped together (vectorised).
+
+    ``q, m: (M, 3)`` landmarks; ``starts, dirs: (N, 3)`` initial positions and camera axes;
+    ``model`` a perception model (planner.perception interface); ``surface`` an optional
+    planner.geometry.surface.SurfaceQuery of the structure (clearance, routing); ``repository`` any
+    :class:`planner.cloud.repository.CloudRepository` (default: a new in-memory one at C*);
+    ``agent_ids`` the ids used at the repository (default 0..N-1); ``homes`` where finished
+    agents return (default: the starts).
+
+    A team of one agent with a networked repository is one agent of a distributed
+    deployment: call :meth:`step` with ``others`` (positions of the other UAVs, as known)
+    to keep separation from them.
+    """
+
+    def __init__(self, q, m, model, config: InspectionConfig, vehicle: VehicleLimits, *, starts, dirs,
+                 surface=None, repository: CloudRepository | None = None, agent_ids=None, homes=None,
+                 floor: float | None = None, roadmap=None, track_truth: bool = True):
+        self.q = np.ascontiguousarray(q, dtype=np.float64)
+        self.m = np.ascontiguousarray(m, dtype=np.float64)
+        self.model = model
+        self.config = config
+        self.vehicle = vehicle
+        self.surface = surface
+        self.p = np.array(starts, dtype=np.float64).reshape(-1, 3)
+        n = np.array(dirs, dtype=np.float64).reshape(-1, 3)
+        self.band = _pitch_band(vehicle)
+        """``(sin(min), sin(max))`` of the gimbal pitch range the camera axes keep (None: any)."""
+        self.n = _clip_pitch(n / _norm(n)[:, None], self.band)
+        N, M = len(self.p), len(self.q)
+        if N < 1 or M < 1:
+            raise ValueError(f"need at least one agent and one landmark, got N={N}, M={M}")
+        if len(self.n) != N:
+            raise ValueError(f"dirs: need {N} directions, got {len(self.n)}")
+        self.N, self.M = N, M
+        self.homes = self.p.copy() if homes is None else np.array(homes, dtype=np.float64).reshape(N, 3)
+        self.agent_ids = list(range(N)) if agent_ids is None else [int(a) for a in agent_ids]
+        self.repository = repository if repository is not None else InMemoryRepository(
+            np.full(M, float(config.C_star)))
+        if self.repository.n_landmarks != M:
+            raise ValueError(f"repository holds {self.repository.n_landmarks} landmarks, expected {M}")
+        self.floor = floor
+        self.varsigma_prime = float(config.varsigma_prime if config.varsigma_prime is not None
+                                    else 0.1 * config.C_star)
+        """The access trigger's varsigma' in use (the config's, or C* / 10)."""
+        self.t = 0.0
+        dt = config.dt
+        # Safety distances of the samples: segments between samples then keep the limits.
+        self.buffer = vehicle.v_max * dt + 1e-6
+        self.d_safe = vehicle.min_clearance + self.buffer if surface is not None else None
+        self.sep_safe = vehicle.min_separation + self.buffer if vehicle.min_separation > 0 else 0.0
+
+        # Discrete and estimation state.
+        self.mode = np.full(N, GRADIENT, dtype=np.int64)
+        self.e_hat = np.full((N, M), float(config.C_star))
+        self.contrib = np.zeros((N, M))
+        self.C = np.zeros(N)
+        self.n_unfinished = np.full(N, M, dtype=np.int64)  # M_i
+        self.rate = np.zeros(N)
+        self.contributing = np.zeros(N, dtype=bool)
+        self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
+        self.target = np.full(N, -1, dtype=np.int64)
+        self.rotating = np.zeros(N, dtype=bool)
+        self.rot_axis = np.zeros((N, 3))
+        self.routes: list[np.ndarray | None] = [None] * N
+        self.route_k = np.zeros(N, dtype=np.int64)
+        self.homing = np.zeros(N, dtype=bool)
+        self.stuck = np.zeros(N, dtype=bool)   # only landmarks no safe pose perceives are left
+        self.gave_up = np.zeros(N, dtype=bool)
+        self.pose_since = np.zeros(N)
+        self.excluded: list[set[int]] = [set() for _ in range(N)]
+        self.done_t = np.full(N, np.nan)     # when the agent knew the inspection was done
+        self.landed_t = np.full(N, np.nan)   # when it reached home
+        self.access_times: list[list[float]] = [[] for _ in range(N)]
+        self.warnings: list[str] = []
+        # True coverage (an observer of the simulation; agents never read it).
+        self.gamma = np.zeros(M) if track_truth else None
+
+        # Landmark culling and visibility caches.
+        self._tree = cKDTree(self.q)
+        self._view_radius = float(model.sensing_radius) + config.cull_margin
+        self._cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
+        self._cand_ref = np.full((N, 3), np.inf)
+        self._occludes = bool(getattr(model, "occludes", False)) and hasattr(model, "visibility")
+        self._vis_period = (config.occlusion_refresh if config.occlusion_refresh is not None
+                            else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5)))
+        self._vis_t = np.full(N, -np.inf)
+        self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
+
+        # Target poses of the pose mode: the model's optimal poses, made safe and visible
+        # lazily (refine_targets) when a landmark is first considered as a target.
+        p0, n0 = model.optimal_pose(self.q, self.m)
+        self.p_star = np.array(p0, dtype=np.float64)
+        self.n_star = np.array(n0, dtype=np.float64)
+        self._standoff = _norm(self.p_star - self.q)
+        self.star_value = np.full(M, np.nan)   # perception at the target pose; nan: not refined yet
+        self.pose_failures = np.zeros(M, dtype=np.int64)  # pose timeouts per landmark
+        self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
+        self._roadmap = roadmap
+        self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
+        self._heading = np.full((N, 3), np.nan)  # point a goal-directed agent flies to (nan: none)
+        # Pose the pose mode flies to: its target's (p*, n*), or another view of the same
+        # landmark when a UAV that stays there occupies p* (see _avoid_occupied_goal).
+        self.goal_p = np.full((N, 3), np.nan)
+        self.goal_n = np.full((N, 3), np.nan)
+        self._retarget_t = np.full(N, -np.inf)
+        self._others: np.ndarray | None = None   # the other UAVs of the current step
+        # Progress watch of goal-directed agents: heading, best distance to it, since when.
+        self._watch_goal = np.full((N, 3), np.nan)
+        self._watch_best = np.full(N, np.inf)
+        self._watch_since = np.zeros(N)
+        self.replans = np.zeros(N, dtype=np.int64)
+        """Times each agent re-planned because it made no progress."""
+        self._project(np.ones(N, dtype=bool))
+
+    # ------------------------------------------------------------------ public state
+
+    @property
+    def estimated_errors(self) -> np.ndarray:
+        """``(N,)`` each agent's estimated total error."""
+        return self.e_hat.sum(axis=1)
+
+    def true_error(self) -> float:
+        """Total true coverage error E (needs ``track_truth``)."""
+        return float(np.maximum(self.config.C_star - self.gamma, 0.0).sum())
+
+    def finished(self) -> np.ndarray:
+        """``(M,) bool``: landmarks whose true coverage reached C*."""
+        return self.gamma >= self.config.C_star * (1 - _DONE_RTOL)
+
+    @property
+    def all_landed(self) -> bool:
+        return bool(np.all(self.mode == DONE))
+
+    # ------------------------------------------------------------------ one step
+
+    def step(self, others: np.ndarray | None = None) -> list[AccessEvent]:
+        """Advance the team by ``config.dt``; returns the cloud accesses made at the end of
+        the step. ``others: (K, 3)`` positions of UAVs outside this team to keep away from."""
+        cfg = self.config
+        dt = cfg.dt
+        self._others = None if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
+        self._refresh_views()
+        a, lm, per, dp, dn = self._evaluate()
+        N = self.N
+        rate = np.bincount(a, per, minlength=N)
+        gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
+        gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
+        self.rate = rate
+        self.contributing = rate > 0
+        self._switch(rate)
+        self.step_mode = self.mode.copy()
+        v, ndot = self._controls(gp, gn)
+
+        # Coverage over [t, t + dt] at the pose of time t (explicit Euler, as the controls).
+        w = per * dt
+        old = self.e_hat[a, lm]
+        new = np.maximum(old - w, 0.0)
+        self.e_hat[a, lm] = new
+        self.contrib[a, lm] += w
+        self.C += rate * dt
+        self.contributed_total += rate * dt
+        crossed = (old > 0) & (new <= 0)
+        if crossed.any():
+            self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+        if self.gamma is not None and len(lm):
+            self.gamma += np.bincount(lm, w, minlength=self.M)
+
+        self._move(v, ndot, others)
+        self.t += dt
+        self._watch_progress()
+        return self._accesses()
+
+    # ------------------------------------------------------------------ culling + perception
+
+    def _refresh_views(self) -> None:
+        active = self.mode != DONE
+        active &= ~self.homing
+        moved = _norm(self.p - self._cand_ref) > self.config.cull_margin
+        need = np.flatnonzero(active & moved)
+        if len(need):
+            lists = self._tree.query_ball_point(self.p[need], r=self._view_radius)
+            for i, idx in zip(need, lists):
+                idx = np.asarray(idx, dtype=np.int64)
+                self._cand[i] = idx[self.e_hat[i, idx] > 0]
+            self._cand_ref[need] = self.p[need]
+            self._vis_t[need] = -np.inf
+        if self._occludes:
+            stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
+            reach = self.vehicle.v_max * self._vis_period
+            for i in stale:
+                cand = self._cand[i]
+                cand = cand[self.e_hat[i, cand] > 0]
+                # A camera sees a landmark only from the front of its tangent plane; skip
+                # the rays of those the agent cannot get in front of before the next refresh.
+                front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
+                cand = cand[front]
+                if len(cand):
+                    vis = np.asarray(self.model.visibility(self.p[i:i + 1], self.q[cand]), dtype=bool).reshape(-1)
+                    cand = cand[vis]
+                self._visible_cand[i] = cand
+                self._vis_t[i] = self.t
+
+    def _pairs(self) -> list[np.ndarray]:
+        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished."""
+        out = []
+        for i in range(self.N):
+            if self.mode[i] == DONE or self.homing[i]:
+                out.append(np.zeros(0, dtype=np.int64))
+                continue
+            cand = self._visible_cand[i] if self._occludes else self._cand[i]
+            out.append(cand[self.e_hat[i, cand] > 0])
+        return out
+
+    def _evaluate(self):
+        """Perception of every (agent, landmark) pair that matters, flattened:
+        ``agent (P,), landmark (P,), per (P,), dper_dp (P, 3), dper_dn (P, 3)``."""
+        pairs = self._pairs()
+        sizes = np.array([len(x) for x in pairs])
+        P = int(sizes.sum())
+        if P == 0:
+            z = np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
+        a = np.repeat(np.arange(self.N), sizes)
+        lm = np.concatenate(pairs)
+        union = np.flatnonzero(np.bincount(lm, minlength=self.M))   # sorted, no hashing
+        # One dense (N, |U|) evaluation beats N small calls unless the agents look at
+        # mostly different landmarks.
+        # Occluding models: the pairs were already filtered by the cached line of sight.
+        dense = self.N * len(union) <= 2 * P + 1500 * self.N
+        kw = {"visible": np.ones((self.N, len(union)) if dense else (1, sizes.max()), dtype=bool)} \
+            if self._occludes else {}
+        if dense:
+            per_u, dp_u, dn_u = self.model.evaluate(self.p, self.n, self.q[union], self.m[union], **kw)
+            col = np.searchsorted(union, lm)
+            return a, lm, per_u[a, col], dp_u[a, col], dn_u[a, col]
+        per, dp, dn = [], [], []
+        for i in np.flatnonzero(sizes):
+            kw_i = {"visible": kw["visible"][:, :sizes[i]]} if kw else {}
+            r = self.model.evaluate(self.p[i:i + 1], self.n[i:i + 1], self.q[pairs[i]], self.m[pairs[i]], **kw_i)
+            per.append(r[0][0])
+            dp.append(r[1][0])
+            dn.append(r[2][0])
+        return a, lm, np.concatenate(per), np.concatenate(dp), np.concatenate(dn)
+
+
+    # ------------------------------------------------------------------ cloud
+
+    def _accesses(self) -> list[AccessEvent]:
+        cfg = self.config
+        events = []
+        trig_done = self.n_unfinished == 0
+        trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)
+        candidates = np.flatnonzero((trig_done | trig_threshold | self.stuck) & ~self.homing & (self.mode != DONE))
+        for i in candidates:  # serialised, in agent order
+            reason = "done" if trig_done[i] else "threshold" if trig_threshold[i] else "unreachable"
+            uploaded = float(self.contrib[i].sum())
+            est = self.repository.access(self.agent_ids[i], self.contrib[i], self.t)
+            self.e_hat[i] = est
+            self.contrib[i] = 0.0
+            self.C[i] = 0.0
+            self.n_unfinished[i] = int(np.count_nonzero(est > 0))
+            self.excluded[i].clear()
+            self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
+            self._vis_t[i] = -np.inf
+            self.access_times[i].append(self.t)
+            events.append(AccessEvent(t=self.t, agent=self.agent_ids[i], reason=reason, uploaded=uploaded,
+                                      remaining=float(est.sum())))
+            if self.n_unfinished[i] == 0:
+                self._finish(i)
+            elif self.stuck[i] and self._only_unreachable_left(i):
+                self.gave_up[i] = True
+                self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: the {self.n_unfinished[i]} landmarks "
+                                     "left have no safe pose that perceives them; giving up, flying home")
+                self._finish(i, complete=False)
+            elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
+                self._leave_pose(i)
+            self.stuck[i] = False
+        return events
+
+    def _only_unreachable_left(self, i: int) -> bool:
+        open_ = np.flatnonzero(self.e_hat[i] > 0)
+        self.refine_targets(open_)
+        return bool(np.all(self.star_value[open_] <= 0))
+
+    def _finish(self, i: int, complete: bool = True) -> None:
+        """Agent ``i`` knows the inspection is complete (or that what is left is out of
+        reach, ``complete=False``): go home (or hover)."""
+        if complete:
+            self.done_t[i] = self.t
+        self.target[i] = -1
+        self.rotating[i] = False
+        self.routes[i] = None
+        if self.config.return_home and np.linalg.norm(self.p[i] - self.homes[i]) > self.config.home_tolerance:
+            self.homing[i] = True
+            self.mode[i] = TRANSIT
+            self._set_route(i, self.homes[i])
+        else:
+            self.mode[i] = DONE
+            self.landed_t[i] = self.t
+
