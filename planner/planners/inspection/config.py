@@ -82,6 +82,22 @@ class InspectionConfig:
     roadmap_spacing: float | None = param(None, unit="m", ge=0.1, le=1000)
     """Grid spacing of the transit roadmap, m; default max(clearance, structure diagonal / 40)."""
 
+    ascent_line_search: bool = True
+    """Shorten a gradient-mode step that would lower the agent's perception rate (halving
+    down to 1/16, else no step): the discrete flow then keeps seed 7.10's nondecreasing
+    rate over a fixed set of landmarks, and the agents stop jumping over the maximum and
+    back every step. False: the plain explicit Euler step of seed 7.18."""
+    limit_acceleration: bool = True
+    """Move each commanded velocity from the previous step's by at most
+    ``vehicle.a_max * dt`` (the safety projection still has the last word)."""
+
+    safety_filter: str = "velocity"
+    """How gradient-mode agents keep off the structure and each other before the safety
+    projection: "velocity" cuts the approach speed to a gap h at kappa h (kappa =
+    a_max / v_max, a control barrier function: smooth, within a_max); "barrier" adds
+    the radial push field of seed 6.32 within ``barrier_width`` (steep: with 0.2 s steps
+    it pushes out and lets in on alternate steps, the chattering of the thesis scenario)."""
+
     def validate(self) -> None:
         check(self.C_star > 0, f"C_star: must be > 0, got {self.C_star}")
         check(0 < self.epsilon < 1, f"epsilon: must be in (0, 1), got {self.epsilon}")
@@ -99,6 +115,8 @@ class InspectionConfig:
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
             check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+        check(self.safety_filter in ("velocity", "barrier"),
+              f"safety_filter: must be 'velocity' or 'barrier', got {self.safety_filter!r}")
         check(self.landmark_coverage_every >= 0, "landmark_coverage_every: must be >= 0")
         check(self.max_pose_attempts >= 1, f"max_pose_attempts: must be >= 1, got {self.max_pose_attempts}")
         if self.roadmap_spacing is not None:

@@ -10,6 +10,10 @@ from planner.planners.inspection.kinematics import (_any_orthogonal, _band_tange
                                                     _rotate, _saturate, _tangent, _unit)
 
 
+# Step fractions the gradient flow's line search tries, longest first.
+_ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
+
+
 class MotionMixin:
     """Controls, motion and safety of :class:`InspectionTeam` (state lives there)."""
 
@@ -102,6 +106,10 @@ class MotionMixin:
         v = v + self._barriers(others, v)
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
+        if cfg.limit_acceleration:
+            v = self._limit_acceleration(v)
+        if cfg.safety_filter == "velocity":
+            v = self._separation_filter(v, others)
         v = self._slide(v)
         step = v * cfg.dt
         p_old = self.p.copy()
@@ -110,11 +118,68 @@ class MotionMixin:
         self.n = self._turn(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
         self._limit_displacement(p_old)
+        self.velocity = (self.p - p_old) / cfg.dt
         # Returning agents land when close to home.
         for i in np.flatnonzero(self.homing & (self.mode != DONE)):
             if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
+
+    def _limit_acceleration(self, v: np.ndarray) -> np.ndarray:
+        """The commanded velocities ``v: (N, 3)`` moved from the velocity flown in the
+        previous step by at most ``a_max dt`` (the speed limit still holds: both ends of
+        the move are within the ball of radius v_max, and so is the segment between them)."""
+        return self.velocity + _saturate(v - self.velocity, self.vehicle.a_max * self.config.dt)
+
+    def _ascent_line_search(self, a: np.ndarray, lm: np.ndarray, rate: np.ndarray, gp: np.ndarray, gn: np.ndarray,
+                            v: np.ndarray, ndot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step control of the gradient flow: the longest fraction of the ascent step
+        ``(v, ndot)`` among ``_ASCENT_FRACTIONS`` whose end pose raises the agent's rate by at
+        least half the first-order prediction (Armijo's condition with c = 1/2, which on a
+        quadratic never steps past the maximum), else the candidate with the highest rate.
+
+        ``a, lm: (P,)`` the pairs evaluated this step, ``rate: (N,)``, ``gp, gn: (N, 3)`` the
+        rate's gradients. With ``limit_acceleration`` the candidates are the velocities the
+        acceleration limit lets the agent fly (from its current velocity towards each
+        fraction), so the chosen step is the one flown. Without step control a saturated
+        step (v_max dt) jumps over the maximum of the rate and back every step
+        (chattering; thesis scenario: a reversal on 89 % of the gradient steps, |a| = 10 m/s2
+        where a_max = 2)."""
+        grad = np.flatnonzero((self.mode == GRADIENT) & (rate > 0))
+        if not len(grad):
+            return v, ndot
+        dt = self.config.dt
+        fractions = _ASCENT_FRACTIONS
+        K = len(fractions)
+        G = len(grad)
+        row = np.full(self.N, -1)
+        row[grad] = np.arange(G)
+        keep = row[a] >= 0
+        vc = fractions[None, :, None] * v[grad][:, None, :]                       # (G, K, 3)
+        if self.config.limit_acceleration:
+            vel = self.velocity[grad][:, None, :]
+            vc = vel + _saturate((vc - vel).reshape(-1, 3), self.vehicle.a_max * dt).reshape(G, K, 3)
+        nd = fractions[None, :, None] * ndot[grad][:, None, :]                    # (G, K, 3)
+        # Position steps at the current axis and axis steps at the current position: the
+        # two parts of the step are controlled separately (a turn that overshoots must not
+        # hold back a translation that does not).
+        p_now = np.repeat(self.p[grad], K, axis=0)
+        n_now = np.repeat(self.n[grad], K, axis=0)
+        pc = p_now + vc.reshape(-1, 3) * dt
+        nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
+        rows, lms = row[a[keep]], lm[keep]
+        both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
+        rate_p, rate_n = both[:G * K].reshape(G, K), both[G * K:].reshape(G, K)
+        r0 = rate[grad, None]
+        tol = 1e-12 * np.abs(r0)
+        ok_p = rate_p >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
+        ok_n = rate_n >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
+        pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
+        pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
+        v, ndot = v.copy(), ndot.copy()
+        v[grad] = vc[np.arange(G), pick_p]
+        ndot[grad] = nd[np.arange(G), pick_n]
+        return v, ndot
 
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
@@ -143,19 +208,23 @@ class MotionMixin:
     def _slide(self, v: np.ndarray) -> np.ndarray:
         """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample
         safety distance within this step (it slides along the safety shell instead of
-        being pushed back by the projection). Removing a component never lengthens v."""
+        being pushed back by the projection). Removing a component never lengthens v.
+        With ``safety_filter="velocity"`` the approach speed falls linearly with the
+        distance left, at a rate the vehicle's a_max allows (see :meth:`_approach_rate`);
+        with ``"barrier"`` it is cut in the last step (``kappa = 1 / dt``)."""
         if self.surface is None:
             return v
-        dt = self.config.dt
-        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max * dt)
+        kappa = self._approach_rate()
+        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
         if not len(near):
             return v
         d, c, _ = self.surface.closest(self.p[near])
         self._d_lb[near] = d
         u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
         vu = np.einsum("ij,ij->i", v[near], u)
-        # Allowed approach speed: what keeps d >= d_safe to first order.
-        allowed = -np.maximum(d - self.d_safe, 0.0) / dt
+        # Allowed approach speed kappa (d - d_safe): d decays at most exponentially towards
+        # d_safe (a discrete control barrier function), without overshoot since kappa dt <= 1.
+        allowed = -kappa * np.maximum(d - self.d_safe, 0.0)
         cut = np.minimum(vu - allowed, 0.0)
         v = v.copy()
         v[near] -= cut[:, None] * u
@@ -195,12 +264,61 @@ class MotionMixin:
         self.p[over] = np.where(ok[:, None], cand, p_old[over])   # last resort: hold this step
         self._d_lb[over] = -np.inf
 
+    def _approach_rate(self) -> float:
+        """``kappa``, 1/s: the safety filters let an agent close a gap ``h`` at most at
+        ``kappa h``. ``a_max / v_max`` (a full-speed approach then slows at <= a_max, so the
+        filter does not break the acceleration limit), never above ``1 / dt`` (no
+        overshoot of the shell in one step); the barrier filter keeps its ``1 / dt``."""
+        dt = self.config.dt
+        if self.config.safety_filter == "barrier":
+            return 1.0 / dt
+        return min(1.0 / dt, self.vehicle.a_max / self.vehicle.v_max)
+
+    def _separation_filter(self, v: np.ndarray, others: np.ndarray | None) -> np.ndarray:
+        """Velocities ``(N, 3)``: ``v`` without the part that would close the gap ``h`` to
+        another UAV faster than its share of ``kappa h`` (``safety_filter="velocity"``, a
+        control barrier function on each pair: half each inside the team, all of it against
+        a landed team member or a UAV outside the team). Only approach components are cut,
+        so the gradient flow is never pushed back and forth at a barrier's edge (the
+        cause of the chattering of the radial barrier field)."""
+        if self.sep_safe <= 0 or self.N + (0 if others is None else len(others)) < 2:
+            return v
+        pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
+        diff = self.p[:, None, :] - pts[None, :, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        dist[np.arange(self.N), np.arange(self.N)] = np.inf
+        share = np.ones_like(dist)
+        share[:, :self.N] = np.where((self.mode == DONE)[None, :], 1.0, 0.5)
+        kappa = self._approach_rate()
+        allowed = share * kappa * np.maximum(dist - self.sep_safe, 0.0)
+        u = diff / np.maximum(dist, 1e-12)[:, :, None]
+        u[~np.isfinite(dist)] = 0.0
+        v = v.copy()
+        # Cyclic projection on the half-spaces of the neighbours in reach (converges into
+        # their intersection; cutting all at once over-corrects between several neighbours
+        # and flips the velocity every step).
+        in_reach = np.isfinite(dist) & (dist - self.sep_safe < self.vehicle.v_max / (kappa * share))
+        cols = np.flatnonzero(in_reach.any(axis=0))
+        for _ in range(8):
+            worst = 0.0
+            for k in cols:
+                closing = -np.einsum("ij,ij->i", u[:, k], v)
+                cut = np.where(in_reach[:, k], np.maximum(closing - allowed[:, k], 0.0), 0.0)
+                v += cut[:, None] * u[:, k]
+                worst = max(worst, float(cut.max()))
+            if worst <= 1e-9:
+                break
+        return _saturate(v, self.vehicle.v_max)
+
     def _barriers(self, others: np.ndarray | None, v: np.ndarray) -> np.ndarray:
         """Barrier velocities ``(N, 3)`` near the structure and near other UAVs, for the
-        commanded velocities ``v: (N, 3)``."""
+        commanded velocities ``v: (N, 3)``. With ``safety_filter="velocity"`` only the
+        sideways detour term (:meth:`_detour`) is added here; the approach limits are
+        :meth:`_separation_filter` and :meth:`_slide`."""
         cfg, veh = self.config, self.vehicle
         push = np.zeros((self.N, 3))
-        if self.surface is not None and cfg.barrier_width > 0:
+        radial = cfg.safety_filter == "barrier"
+        if radial and self.surface is not None and cfg.barrier_width > 0:
             # Only the gradient flow needs it: pose targets and roadmap routes are safe by
             # construction (and the projection guards every sample), while a barrier there
             # would hold the agent off targets that sit at the safety distance.
@@ -218,7 +336,8 @@ class MotionMixin:
             dist[np.arange(self.N), np.arange(self.N)] = np.inf
             speed = _barrier_speed(dist - self.sep_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
             speed[~np.isfinite(dist)] = 0.0
-            push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
+            if radial:
+                push += np.einsum("ij,ijk->ik", speed / np.maximum(dist, 1e-12), diff)
             push += self._detour(diff, dist, speed, v)
         return push
 

@@ -73,6 +73,8 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.C = np.zeros(N)
         self.n_unfinished = np.full(N, M, dtype=np.int64)  # M_i
         self.rate = np.zeros(N)
+        self.velocity = np.zeros((N, 3))
+        """``(N, 3)`` velocity flown in the last step (displacement / dt), m/s."""
         self.contributing = np.zeros(N, dtype=bool)
         self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
         self.target = np.full(N, -1, dtype=np.int64)
@@ -167,6 +169,8 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self._switch(rate)
         self.step_mode = self.mode.copy()
         v, ndot = self._controls(gp, gn)
+        if cfg.ascent_line_search:
+            v, ndot = self._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
 
         # Coverage over [t, t + dt] at the pose of time t (explicit Euler, as the controls).
         w = per * dt
@@ -227,6 +231,37 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             cand = self._visible_cand[i] if self._occludes else self._cand[i]
             out.append(cand[self.e_hat[i, cand] > 0])
         return out
+
+    def _pair_rates(self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int,
+                    n_blocks: int = 1) -> np.ndarray:
+        """Perception rates ``(B * R * K,)`` of ``K`` candidate poses per agent row and block:
+        candidate poses ``p, n: (B * R * K, 3)`` (in block ``b``, row ``r`` owns
+        ``(b R + r) K .. (b R + r) K + K - 1``), summed over that row's pairs ``row, lm: (P,)``
+        (landmark ``lm[k]`` for row ``row[k]``); the line of sight of occluding models is the
+        cached one (pairs are already filtered)."""
+        R = len(p) // (K * n_blocks)
+        out = np.zeros((n_blocks, R, K))
+        if not len(lm):
+            return out.reshape(-1)
+        union, col = np.unique(lm, return_inverse=True)
+        S = K * n_blocks                                 # candidate poses per row
+        # Rows of the (agent, block) groups: block b of row r is group b R + r.
+        group_rows = (np.arange(n_blocks)[:, None] * R + np.arange(R)[None, :])   # (B, R)
+        if R * S * len(union) <= 4 * S * len(lm) + 1500 * R * S:
+            kw = {"visible": np.ones((len(p), len(union)), dtype=bool)} if self._occludes else {}
+            val = self.model.value(p, n, self.q[union], self.m[union], **kw)            # (B R K, U)
+            for b in range(n_blocks):
+                picked = val[(group_rows[b][row] * K)[:, None] + np.arange(K)[None, :], col[:, None]]  # (P, K)
+                for k in range(K):
+                    out[b, :, k] = np.bincount(row, picked[:, k], minlength=R)
+            return out.reshape(-1)
+        for r in np.unique(row):
+            mine = lm[row == r]
+            sel = (group_rows[:, r][:, None] * K + np.arange(K)[None, :]).reshape(-1)
+            kw = {"visible": np.ones((len(sel), len(mine)), dtype=bool)} if self._occludes else {}
+            out[:, r] = self.model.value(p[sel], n[sel], self.q[mine], self.m[mine], **kw).sum(axis=1).reshape(
+                n_blocks, K)
+        return out.reshape(-1)
 
     def _evaluate(self):
         """Perception of every (agent, landmark) pair that matters, flattened:
