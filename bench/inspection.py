@@ -160,7 +160,7 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
                                   rng.uniform(-2 * side, 2 * side, n_agents), np.full(n_agents, 3.0)])
         dirs = np.tile([0.0, 0.0, -1.0], (n_agents, 1))
         r, R = (2.0, 10.0) if M <= 100 else (1.0, 3.0)
-        cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0)
+        cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0, **ref_mod.SEED_DYNAMICS)
         veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
         team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
         t0 = time.perf_counter()

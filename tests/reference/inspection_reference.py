@@ -21,6 +21,10 @@ import math
 
 GRADIENT, POSE, DONE, TRANSIT = 0, 1, 2, 3   # the codes of planner.scenario.MODE_NAMES
 
+SEED_DYNAMICS = {"ascent_line_search": False, "limit_acceleration": False, "safety_filter": "barrier"}
+"""InspectionConfig options that make InspectionTeam run the seed's controllers as printed
+(plain explicit Euler steps of 7.18, no acceleration limit): what this reference implements."""
+
 
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from planner.scenario import MODE_NAMES, check
 from planner.schema import param, section
@@ -45,7 +46,9 @@ class InspectionConfig:
     pose_gain: float = param(1.0, unit="1/s", gt=0, le=1e3)
     """Gain of the pose controller: v = pose_gain (p* - p), 1/s (seed: 1)."""
     pose_timeout: float = param(60.0, unit="s", gt=0, le=86_400)
-    """Give up a pose target after this long in pose mode without finishing it, s."""
+    """Give up a pose target after this long in pose mode without finishing it, s (time
+    spent at the goal pose perceiving the target does not count: a poor best view needs
+    long dwelling, not another attempt)."""
     max_pose_attempts: int = param(3, ge=1, le=1000)
     """After this many pose timeouts on one landmark (its target pose is safe but no agent
     gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
@@ -88,10 +91,19 @@ class InspectionConfig:
     rate over a fixed set of landmarks, and the agents stop jumping over the maximum and
     back every step. False: the plain explicit Euler step of seed 7.18."""
     limit_acceleration: bool = True
-    """Move each commanded velocity from the previous step's by at most
-    ``vehicle.a_max * dt`` (the safety projection still has the last word)."""
+    """Fly each commanded velocity within ``vehicle.a_max`` and ``jerk_max`` from the
+    previous step's velocity and acceleration (the safety projection still has the last
+    word)."""
+    jerk_max: float = param(8.0, unit="m/s3", ge=0, le=1000)
+    """Largest change of the commanded acceleration, m/s3 (0..1000; 0: no jerk limit, only
+    a_max). Default: PX4's MPC_JERK_MAX."""
 
-    safety_filter: str = "velocity"
+    trigger_sum: Literal["unfinished", "all"] = "unfinished"
+    """What the access trigger's C_i sums (seed 7.19, 7.20a): "all" -- the perception of
+    every landmark in view, as (7.20a) prints it (the contributions uploaded then cover
+    every landmark seen, 7.15); "unfinished" -- only the landmarks the agent still
+    believes unfinished (the ones its controls use)."""
+    safety_filter: Literal["velocity", "barrier"] = "velocity"
     """How gradient-mode agents keep off the structure and each other before the safety
     projection: "velocity" cuts the approach speed to a gap h at kappa h (kappa =
     a_max / v_max, a control barrier function: smooth, within a_max); "barrier" adds
@@ -115,6 +127,8 @@ class InspectionConfig:
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
             check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
+        check(self.trigger_sum in ("all", "unfinished"),
+              f"trigger_sum: must be 'all' or 'unfinished', got {self.trigger_sum!r}")
         check(self.safety_filter in ("velocity", "barrier"),
               f"safety_filter: must be 'velocity' or 'barrier', got {self.safety_filter!r}")
         check(self.landmark_coverage_every >= 0, "landmark_coverage_every: must be >= 0")

@@ -3,11 +3,40 @@ commands, barriers, sliding, the safety projection and the speed/turn limits."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kinematics import (_any_orthogonal, _band_tangent, _barrier_speed, _clip_pitch, _norm,
                                                     _rotate, _saturate, _tangent, _unit)
+
+
+def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
+    """Axes ``(N, 3)``: ``out`` where it is within the angle ``limit`` of ``n``, else the
+    axis at exactly that angle from ``n`` towards ``out`` in pitch-heading coordinates: the
+    pitch moves towards ``out``'s by at most ``limit`` and the heading turns the same way
+    as ``out``'s by what is left (closed form of ``cos(limit) = sin(a0) sin(a1) +
+    cos(a0) cos(a1) cos(dheading)``). Its pitch lies between those of ``n`` and ``out``, so
+    in the band when both are. Replaces a 30-step bisection on the turn rate."""
+    cos_limit = math.cos(limit * (1.0 - 1e-9))
+    far = np.flatnonzero(np.einsum("ij,ij->i", n, out) < cos_limit)
+    if not len(far):
+        return out
+    nf, of = n[far], out[far]
+    pitch0 = np.arcsin(np.clip(nf[:, 2], -1.0, 1.0))
+    pitch_goal = np.arcsin(np.clip(of[:, 2], -1.0, 1.0))
+    pitch1 = pitch0 + np.clip(pitch_goal - pitch0, -limit, limit)
+    s0, c0, s1, c1 = np.sin(pitch0), np.cos(pitch0), np.sin(pitch1), np.cos(pitch1)
+    cos_dh = (cos_limit - s0 * s1) / np.maximum(c0 * c1, 1e-300)
+    dh = np.arccos(np.clip(cos_dh, -1.0, 1.0))
+    h0 = np.arctan2(nf[:, 1], nf[:, 0])
+    h_goal = np.arctan2(of[:, 1], of[:, 0])
+    turn = np.angle(np.exp(1j * (h_goal - h0)))             # signed heading change, (-pi, pi]
+    heading = np.where(c0 < 1e-9, h_goal, h0 + np.sign(turn) * np.minimum(dh, np.abs(turn)))
+    res = out.copy()
+    res[far] = np.column_stack([c1 * np.cos(heading), c1 * np.sin(heading), s1])
+    return res
 
 
 # Step fractions the gradient flow's line search tries, longest first.
@@ -52,7 +81,11 @@ class MotionMixin:
                     v[i] = veh.v_max * d / max(np.linalg.norm(d), 1e-12)
                     goal = w
             elif self.homing[i]:
-                v[i] = veh.v_max * (goal - self.p[i]) / max(np.linalg.norm(goal - self.p[i]), 1e-12)
+                dist = max(np.linalg.norm(goal - self.p[i]), 1e-12)
+                # Full speed, then a braking approach (sqrt(a_max d): half the deceleration
+                # the vehicle has, room for the jerk limit) so that it stops at home.
+                speed = veh.v_max if not cfg.limit_acceleration else min(veh.v_max, math.sqrt(veh.a_max * dist))
+                v[i] = speed * (goal - self.p[i]) / dist
             else:
                 v[i] = cfg.pose_gain * (goal - self.p[i])
             self._heading[i] = goal
@@ -107,7 +140,7 @@ class MotionMixin:
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
         if cfg.limit_acceleration:
-            v = self._limit_acceleration(v)
+            v = self._limit_acceleration(v, np.arange(self.N))
         if cfg.safety_filter == "velocity":
             v = self._separation_filter(v, others)
         v = self._slide(v)
@@ -118,18 +151,32 @@ class MotionMixin:
         self.n = self._turn(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
         self._limit_displacement(p_old)
-        self.velocity = (self.p - p_old) / cfg.dt
+        velocity = (self.p - p_old) / cfg.dt
+        self.acceleration = (velocity - self.velocity) / cfg.dt
+        self.velocity = velocity
         # Returning agents land when close to home.
         for i in np.flatnonzero(self.homing & (self.mode != DONE)):
             if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
 
-    def _limit_acceleration(self, v: np.ndarray) -> np.ndarray:
-        """The commanded velocities ``v: (N, 3)`` moved from the velocity flown in the
-        previous step by at most ``a_max dt`` (the speed limit still holds: both ends of
-        the move are within the ball of radius v_max, and so is the segment between them)."""
-        return self.velocity + _saturate(v - self.velocity, self.vehicle.a_max * self.config.dt)
+    def _limit_acceleration(self, v: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The commanded velocities ``v: (K, 3)`` of agents ``rows: (K,)`` as the vehicle can
+        fly them from its current velocity and acceleration: the acceleration towards the
+        command is ``(v - velocity) / tau`` (``tau`` = the step, or the time the jerk limit
+        needs to take a_max away, so the command is met without overshoot), at most
+        ``a_max`` and moved from the previous step's by at most ``jerk_max dt``. The speed
+        limit still holds (both ends of the move lie in the ball of radius v_max)."""
+        cfg, veh = self.config, self.vehicle
+        dt = cfg.dt
+        vel = self.velocity[rows]
+        if cfg.jerk_max <= 0:
+            return vel + _saturate(v - vel, veh.a_max * dt)
+        tau = max(dt, 2.0 * veh.a_max / cfg.jerk_max)
+        wanted = _saturate((v - vel) / tau, veh.a_max)
+        acc = self.acceleration[rows]
+        acc = _saturate(acc + _saturate(wanted - acc, cfg.jerk_max * dt), veh.a_max)
+        return _saturate(vel + acc * dt, veh.v_max)
 
     def _ascent_line_search(self, a: np.ndarray, lm: np.ndarray, rate: np.ndarray, gp: np.ndarray, gn: np.ndarray,
                             v: np.ndarray, ndot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,8 +204,7 @@ class MotionMixin:
         keep = row[a] >= 0
         vc = fractions[None, :, None] * v[grad][:, None, :]                       # (G, K, 3)
         if self.config.limit_acceleration:
-            vel = self.velocity[grad][:, None, :]
-            vc = vel + _saturate((vc - vel).reshape(-1, 3), self.vehicle.a_max * dt).reshape(G, K, 3)
+            vc = self._limit_acceleration(vc.reshape(-1, 3), np.repeat(grad, K)).reshape(G, K, 3)
         nd = fractions[None, :, None] * ndot[grad][:, None, :]                    # (G, K, 3)
         # Position steps at the current axis and axis steps at the current position: the
         # two parts of the step are controlled separately (a turn that overshoots must not
@@ -184,26 +230,12 @@ class MotionMixin:
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
         pitch band (a step that started inside the band can cross its edge by a sliver);
-        where that moved an axis further than ``omega_max dt`` from ``n``, the longest
-        shorter step that does not is found by bisection (a zero step keeps ``n``)."""
+        see :func:`_limit_turn` for the axes that clipping moved further than
+        ``omega_max dt`` from ``n``."""
         out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
         if self.band is None:
             return out
-        limit = self.vehicle.omega_max * dt
-
-        def angle(a, b):
-            return np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0))
-
-        far = np.flatnonzero(angle(n, out) > limit)
-        if len(far):
-            nf, df = n[far], ndot[far]
-            lo, hi = np.zeros(len(far)), np.ones(len(far))
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                ok = angle(nf, _clip_pitch(_rotate(nf, df * mid[:, None], dt), self.band, heading=nf)) <= limit
-                lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-            out[far] = _clip_pitch(_rotate(nf, df * lo[:, None], dt), self.band, heading=nf)
-        return out
+        return _limit_turn(n, out, self.vehicle.omega_max * dt)
 
     def _slide(self, v: np.ndarray) -> np.ndarray:
         """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample

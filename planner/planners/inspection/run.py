@@ -171,6 +171,14 @@ def min_pairwise_distance(p: np.ndarray) -> float:
     return float(np.sqrt(np.einsum("tpk,tpk->tp", closest, closest)).min())
 
 
+def peak_acceleration_and_jerk(p: np.ndarray, dt: float) -> tuple[float, float]:
+    """Largest ``|a|`` (m/s2) and ``|jerk|`` (m/s3) of the positions ``p: (T, 3)`` sampled every
+    ``dt``, by second and third finite differences (0 where there are too few samples)."""
+    acc = np.diff(p, n=2, axis=0) / dt ** 2
+    jerk = np.diff(acc, axis=0) / dt
+    return (float(_norm(acc).max()) if len(acc) else 0.0, float(_norm(jerk).max()) if len(jerk) else 0.0)
+
+
 def trajectory_clearance(surface, p: np.ndarray, *, step: float = 0.25) -> float:
     """Minimum distance to ``surface`` over the polyline ``p: (T, 3)`` (samples and segments)."""
     if surface is None or len(p) == 0:
@@ -227,6 +235,7 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
         landed = team.landed_t[i]
         flight = float(landed) if np.isfinite(landed) else float(run.t[-1])
         clearance = trajectory_clearance(surface, traj.p)
+        acc_peak, jerk_peak = peak_acceleration_and_jerk(traj.p, cfg.dt)
         agents.append({
             "id": team.agent_ids[i],
             "cloud_accesses": len(times),
@@ -239,6 +248,8 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
             "estimated_error_final": float(team.e_hat[i].sum()),
             "gave_up": bool(team.gave_up[i]),
             "replans": int(team.replans[i]),
+            "peak_acceleration_mps2": acc_peak,
+            "peak_jerk_mps3": jerk_peak,
         })
     sep = min_pairwise_distance(run.p)
     finished = team.finished()

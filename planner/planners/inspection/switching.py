@@ -30,7 +30,12 @@ class SwitchingMixin:
                 j = self.target[i]
                 if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
                     self._leave_pose(i)
-                elif self.t - self.pose_since[i] > cfg.pose_timeout:
+                    continue
+                if self.mode[i] == POSE and rate[i] > 0 and self._at_goal(i):
+                    # Dwelling at the goal pose, perceiving: the target is being finished,
+                    # however poor its best view (turbine: perception 0.02 needs > 60 s).
+                    self.pose_since[i] += cfg.dt
+                if self.t - self.pose_since[i] > cfg.pose_timeout:
                     self.excluded[i].add(int(j))
                     self._count_pose_failure(int(j))
                     self._leave_pose(i)
@@ -38,6 +43,10 @@ class SwitchingMixin:
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _at_goal(self, i: int) -> bool:
+        """Agent ``i`` is at its goal position (within what one step at v_max covers)."""
+        return bool(np.linalg.norm(self.p[i] - self.goal_p[i]) <= max(0.5, 2 * self.vehicle.v_max * self.config.dt))
 
     def _count_pose_failure(self, j: int) -> None:
         self.pose_failures[j] += 1

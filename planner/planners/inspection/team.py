@@ -59,6 +59,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.varsigma_prime = float(config.varsigma_prime if config.varsigma_prime is not None
                                     else 0.1 * config.C_star)
         """The access trigger's varsigma' in use (the config's, or C* / 10)."""
+        self._count_all = config.trigger_sum == "all"
         self.t = 0.0
         dt = config.dt
         # Safety distances of the samples: segments between samples then keep the limits.
@@ -75,6 +76,8 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.rate = np.zeros(N)
         self.velocity = np.zeros((N, 3))
         """``(N, 3)`` velocity flown in the last step (displacement / dt), m/s."""
+        self.acceleration = np.zeros((N, 3))
+        """``(N, 3)`` change of ``velocity`` over the last step / dt, m/s2."""
         self.contributing = np.zeros(N, dtype=bool)
         self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
         self.target = np.full(N, -1, dtype=np.int64)
@@ -161,7 +164,16 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self._refresh_views()
         a, lm, per, dp, dn = self._evaluate()
         N = self.N
+        if self._count_all:
+            # (7.20a) as printed: C_i sums the perception of every landmark in view; the
+            # controls and the rate (7.18, 7.11) use the open ones only.
+            open_ = self.e_hat[a, lm] > 0
+            C_rate = np.bincount(a, per, minlength=N)
+            a_all, lm_all, w_all = a, lm, per * dt
+            a, lm, per, dp, dn = a[open_], lm[open_], per[open_], dp[open_], dn[open_]
         rate = np.bincount(a, per, minlength=N)
+        if not self._count_all:
+            C_rate = rate
         gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
         gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
         self.rate = rate
@@ -177,12 +189,14 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         old = self.e_hat[a, lm]
         new = np.maximum(old - w, 0.0)
         self.e_hat[a, lm] = new
-        self.contrib[a, lm] += w
-        self.C += rate * dt
+        self.C += C_rate * dt
         self.contributed_total += rate * dt
         crossed = (old > 0) & (new <= 0)
         if crossed.any():
             self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+        if self._count_all:
+            a, lm, w = a_all, lm_all, w_all   # contributions (7.15) and the truth: every landmark seen
+        self.contrib[a, lm] += w
         if self.gamma is not None and len(lm):
             self.gamma += np.bincount(lm, w, minlength=self.M)
 
@@ -202,7 +216,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             lists = self._tree.query_ball_point(self.p[need], r=self._view_radius)
             for i, idx in zip(need, lists):
                 idx = np.asarray(idx, dtype=np.int64)
-                self._cand[i] = idx[self.e_hat[i, idx] > 0]
+                self._cand[i] = idx if self._count_all else idx[self.e_hat[i, idx] > 0]
             self._cand_ref[need] = self.p[need]
             self._vis_t[need] = -np.inf
         if self._occludes:
@@ -210,7 +224,8 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             reach = self.vehicle.v_max * self._vis_period
             for i in stale:
                 cand = self._cand[i]
-                cand = cand[self.e_hat[i, cand] > 0]
+                if not self._count_all:
+                    cand = cand[self.e_hat[i, cand] > 0]
                 # A camera sees a landmark only from the front of its tangent plane; skip
                 # the rays of those the agent cannot get in front of before the next refresh.
                 front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
@@ -229,7 +244,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
                 out.append(np.zeros(0, dtype=np.int64))
                 continue
             cand = self._visible_cand[i] if self._occludes else self._cand[i]
-            out.append(cand[self.e_hat[i, cand] > 0])
+            out.append(cand if self._count_all else cand[self.e_hat[i, cand] > 0])
         return out
 
     def _pair_rates(self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int,
@@ -312,7 +327,8 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             self.C[i] = 0.0
             self.n_unfinished[i] = int(np.count_nonzero(est > 0))
             self.excluded[i].clear()
-            self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
+            if not self._count_all:
+                self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
             self._vis_t[i] = -np.inf
             self.access_times[i].append(self.t)
             events.append(AccessEvent(t=self.t, agent=self.agent_ids[i], reason=reason, uploaded=uploaded,

@@ -102,6 +102,33 @@ def test_access_trigger_and_update_rule():
     assert n_checked >= 3
 
 
+@pytest.mark.parametrize("trigger_sum", ["all", "unfinished"])
+def test_trigger_sum_counts_what_its_option_names(trigger_sum):
+    """(7.20a) as printed sums the perception of all M landmarks; the "unfinished" variant
+    only those the agent believes unfinished. One step from a state where the agent
+    believes half the landmarks in view finished, against an independent evaluation."""
+    surface, q, m, _, _ = _sheet_problem(n_agents=1, seed=3)
+    model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
+    p_star, n_star = model.optimal_pose(q, m)
+    middle = int(np.argmin(np.linalg.norm(q - q.mean(axis=0), axis=1)))
+    starts, dirs = p_star[middle:middle + 1], n_star[middle:middle + 1]     # looking at the sheet's middle
+    cfg = InspectionConfig(C_star=2.0, dt=0.1, varsigma_prime=50.0, return_home=False, trigger_sum=trigger_sum)
+    team = InspectionTeam(q, m, model, cfg, NO_LIMITS, starts=starts, dirs=dirs)
+    per = model.value(team.p, team.n, q, m)[0]
+    seen = np.flatnonzero(per > 0)
+    assert len(seen) >= 4
+    believed_done = seen[::2]
+    team.e_hat[0, believed_done] = 0.0
+    team.n_unfinished[0] = int(np.count_nonzero(team.e_hat[0] > 0))
+    team.step()
+    open_ = np.ones(len(q), dtype=bool)
+    open_[believed_done] = False
+    expected = per.sum() if trigger_sum == "all" else per[open_].sum()
+    assert team.C[0] == pytest.approx(cfg.dt * expected, rel=1e-12)
+    assert team.rate[0] == pytest.approx(per[open_].sum(), rel=1e-12)     # the controls use the open ones
+    np.testing.assert_allclose(team.contrib[0, believed_done], cfg.dt * per[believed_done] * (trigger_sum == "all"))
+
+
 def test_consecutive_accesses_are_separated_by_a_positive_interval():
     """Between two threshold accesses agent i gathers C_i >= varsigma'(M_i + 1) at a rate
     of at most M_i (per <= 1), so the interval is at least varsigma' / M (seed 7.20)."""
@@ -125,19 +152,23 @@ def test_consecutive_accesses_are_separated_by_a_positive_interval():
 # ------------------------------------------------------------------------------ controllers
 
 
+@pytest.mark.parametrize("dynamics", ["first_order", "vehicle"])
 @pytest.mark.parametrize("model_name", ["ellipsoid", "camera"])
-def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name):
+def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name, dynamics):
     """Seed 7.10: along the gradient flow the rate over a fixed set of landmarks the agent
     thinks unfinished does not decrease. Checked step by step against an independent
-    evaluation over the same set (Euler steps: up to O(dt^2))."""
+    evaluation over the same set. With the first-order flow (velocities set directly, as in
+    the seed) the step control keeps it on every step; with the vehicle's acceleration and
+    jerk limits the agent's momentum can carry it past a maximum it cannot stop at, so only
+    most steps keep it (measured: all with the ellipsoid, 82 % with the camera)."""
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=4)
     model = (Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)) if model_name == "ellipsoid" else
              Camera(CameraConfig(standoff_m=1.5, min_distance_m=0.5, max_distance_m=3.5, hfov_deg=90, vfov_deg=90,
                                  occlusion=False)))
     cfg = InspectionConfig(C_star=5.0, dt=0.02, varsigma_prime=0.5, epsilon=0.05, epsilon_prime=0.5,
-                           return_home=False)
+                           return_home=False, limit_acceleration=dynamics == "vehicle")
     team = InspectionTeam(q, m, model, cfg, NO_LIMITS, starts=starts, dirs=dirs)
-    stats = {"steps": 0, "worst": 0.0, "increase": 0.0}
+    stats = {"steps": 0, "worst": 0.0, "increase": 0.0, "drops": 0}
 
     def check(team, before, new):
         for i in range(team.N):
@@ -151,11 +182,15 @@ def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name):
             stats["steps"] += 1
             stats["worst"] = min(stats["worst"], r1 - r0)
             stats["increase"] += max(r1 - r0, 0)
+            stats["drops"] += r1 < r0 - 1e-9
 
     _run_steps(team, 600, check)
     assert stats["steps"] > 200
     assert stats["increase"] > 0.1                        # the ascent really climbs
-    assert stats["worst"] >= -5e-4                        # O(dt^2) of the explicit step
+    if dynamics == "first_order":
+        assert stats["worst"] >= -1e-9
+    else:
+        assert stats["drops"] <= 0.25 * stats["steps"]
 
 
 def test_team_gradient_is_the_gradient_of_the_rate():

@@ -21,7 +21,8 @@ def test_vectorised_team_matches_the_loop_reference():
     rng = np.random.default_rng(11)
     starts = np.column_stack([rng.uniform(-1, 7, 3), rng.uniform(-1, 4, 3), rng.uniform(2.0, 3.5, 3)])
     dirs = np.array([[0.3, 0.1, -1.0], [-0.2, 0.4, -1.0], [0.9, -0.8, 0.4]])   # the last one looks away: pose mode
-    cfg = InspectionConfig(C_star=1.5, dt=0.1, varsigma_prime=0.2, epsilon=0.1, epsilon_prime=0.5)
+    cfg = InspectionConfig(C_star=1.5, dt=0.1, varsigma_prime=0.2, epsilon=0.1, epsilon_prime=0.5,
+                           **reference.SEED_DYNAMICS)
     veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
     team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.0)), cfg, veh, starts=starts, dirs=dirs)
     ref = reference.ReferenceInspection(q, m, starts, dirs, r=1.0, R=2.0, config=cfg, v_max=1.0, omega_max=1.0)

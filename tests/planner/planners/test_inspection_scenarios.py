@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.cli import main
-from planner.planners.inspection import min_pairwise_distance
+from planner.planners.inspection import InspectionConfig, min_pairwise_distance
 from planner.plan import run_plan
 from planner.scenario import load_scenario, read_result
 
@@ -30,8 +30,18 @@ def _check_limits(result, vehicle):
     assert min_pairwise_distance(np.stack([t.p for t in result.trajectories], axis=1)) >= vehicle.min_separation
 
 
+def _second_and_third_differences(traj):
+    """``(|a|, |jerk|)`` of a trajectory sampled at a constant step, by finite differences
+    of the positions (independent of the planner's own velocity bookkeeping)."""
+    dt = float(np.median(np.diff(traj.t)))
+    acc = np.diff(traj.p, n=2, axis=0) / dt ** 2
+    return np.linalg.norm(acc, axis=1), np.linalg.norm(np.diff(acc, axis=0), axis=1) / dt
+
+
 def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
-    """Seed §7.6: complete in about 65 s, fewer than 15 cloud accesses per agent."""
+    """Seed §7.6: complete in about 65 s, fewer than 15 cloud accesses per agent; flown
+    within the vehicle's a_max and the planner's jerk limit on every sample, without the
+    step-by-step reversals (chattering) of the plain Euler flow."""
     path = SCENARIOS / "thesis_ch7_sinusoid.json"
     assert main(["plan", str(path), "--out", str(tmp_path), "--quiet"]) == 0
     assert "completed" in capsys.readouterr().out
@@ -42,7 +52,7 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
     assert summary["coverage_fraction"] == 1.0
     assert summary["t_complete"] <= 65.0
     accesses = [a["cloud_accesses"] for a in summary["agents"]]
-    assert max(accesses) <= 15 and min(accesses) >= 2
+    assert max(accesses) < 15 and min(accesses) >= 2
     assert summary["min_access_interval_s"] > 0
     # The cloud's error estimate reaches 0 exactly at t_complete, never increases, and
     # bounds the true error from above.
@@ -54,8 +64,22 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
         assert all(name in a for a in summary["agents"])
     for i in range(4):
         assert (tmp_path / f"agent_{i}.csv").is_file() and (tmp_path / f"agent_{i}.npz").is_file()
+    scenario = load_scenario(path)
+    jerk_max = InspectionConfig().jerk_max
+    peaks = []
+    for traj in trajectories:
+        acc, jerk = _second_and_third_differences(traj)
+        assert acc.max() <= scenario.vehicle.a_max * (1 + 1e-9)
+        assert jerk.max() <= jerk_max * (1 + 1e-9)
+        v = np.diff(traj.p, axis=0) / np.diff(traj.t)[:, None]
+        moving = np.linalg.norm(v, axis=1) > 0.05
+        reversals = (np.einsum("ij,ij->i", v[1:], v[:-1]) < 0) & moving[1:] & moving[:-1]
+        assert not reversals.any()                 # plain Euler: a reversal on ~89 % of the steps
+        peaks.append((round(float(acc.max()), 2), round(float(jerk.max()), 1)))
+    for agent, (acc_peak, jerk_peak) in zip(summary["agents"], peaks):
+        assert agent["peak_acceleration_mps2"] == pytest.approx(acc_peak, abs=0.01)
     print(f"thesis: t_complete {summary['t_complete']:.1f} s, accesses {accesses}, "
-          f"min interval {summary['min_access_interval_s']:.2f} s")
+          f"min interval {summary['min_access_interval_s']:.2f} s, peak |a| and jerk {peaks}")
 
 
 def test_wind_turbine_inspection_completes_within_the_limits():
