@@ -5,8 +5,10 @@ Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-s
 Prints
 
 1. the thesis scenario (``assets/scenarios/thesis_ch7_sinusoid.json``) end to end through
-   ``run_plan`` (structure loading, landmark sampling, simulation, result), best of 3
-   (target <= 0.5 s);
+   ``run_plan`` (structure loading, landmark sampling, simulation, result), best of 3; then
+   the seed's dynamics against the defaults and both access-trigger sums side by side
+   (completion time, accesses, peak acceleration and jerk, reversals), and the CPU time of a
+   whole ``python -m planner.cli plan`` process;
 2. the wind turbine scenario at 20,000 landmarks x 6 UAVs run to completion (target
    <= 60 s on a 2-core machine);
 3. a scaling table: M = 1k, 10k, 100k landmarks on the turbine x N = 1, 4, 16 UAVs, camera
@@ -64,6 +66,62 @@ def _reference_module():
 # ------------------------------------------------------------------------------ 1. thesis
 
 
+def _thesis_variant(overrides: dict) -> dict:
+    """One thesis run with ``inspection`` overrides: figures of §7.6 and of the motion."""
+    from planner.planners.inspection import GRADIENT
+
+    data = json.loads((SCENARIOS / "thesis_ch7_sinusoid.json").read_text())
+    data["inspection"].update(overrides)
+    scenario = load_scenario(data, base_dir=str(SCENARIOS))
+    c0 = time.process_time()
+    result = run_plan(scenario)
+    cpu = time.process_time() - c0
+    p = np.stack([t.p for t in result.trajectories], axis=1)
+    dt = float(data["inspection"]["dt"])
+    v = np.diff(p, axis=0) / dt
+    moving = np.linalg.norm(v, axis=2) > 0.05
+    reversals = (np.einsum("tnk,tnk->tn", v[1:], v[:-1]) < 0) & moving[1:] & moving[:-1]
+    modes = np.stack([t.mode for t in result.trajectories], axis=1)
+    return {"cpu": cpu, "t": result.t_complete, "acc": [a["cloud_accesses"] for a in result.agents],
+            "a": max(a["peak_acceleration_mps2"] for a in result.agents),
+            "jerk": max(a["peak_jerk_mps3"] for a in result.agents),
+            "rev": float(reversals.mean()), "modes": sorted({int(x) for x in np.unique(modes)}),
+            "grad": float((modes == GRADIENT).mean())}
+
+
+def bench_thesis_variants() -> None:
+    """Seed dynamics (plain Euler, radial barrier, no a_max) against the defaults, and the
+    two access-trigger sums, side by side from one run."""
+    from tests.reference.inspection_reference import SEED_DYNAMICS
+
+    print(f"[thesis variants] one run each; {load()}")
+    print(f"  {'variant':<34} {'CPU s':>6} {'t_complete':>10} {'accesses':>16} {'peak|a|':>8} {'jerk':>7} "
+          f"{'reversals':>9}")
+    for name, over in (("seed dynamics (before)", SEED_DYNAMICS), ("defaults (after)", {}),
+                       ("defaults, trigger_sum='all' (7.20a)", {"trigger_sum": "all"})):
+        r = _thesis_variant(over)
+        print(f"  {name:<34} {r['cpu']:>6.2f} {r['t']:>10.1f} {str(r['acc']):>16} {r['a']:>8.2f} {r['jerk']:>7.1f} "
+              f"{100 * r['rev']:>8.1f}% (modes used {r['modes']})", flush=True)
+    print("  thesis §7.6: about 65 s, fewer than 15 accesses per agent; vehicle a_max 2 m/s2")
+
+
+def bench_process() -> None:
+    """CPU time of a whole ``python -m planner.cli plan`` process on the thesis scenario
+    (imports included; target <= 0.4 s)."""
+    import resource
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as out:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(SCENARIOS / "thesis_ch7_sinusoid.json"),
+                        "--out", out, "--quiet"], check=True, cwd=ROOT)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    print(f"[process] python -m planner.cli plan thesis_ch7_sinusoid.json: CPU {cpu:.2f} s (target <= 0.4 s); "
+          f"{load()}", flush=True)
+
+
 def bench_thesis(repeats: int = 3) -> None:
     scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
     best, best_cpu, result = np.inf, np.inf, None
@@ -73,7 +131,8 @@ def bench_thesis(repeats: int = 3) -> None:
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     acc = [a["cloud_accesses"] for a in result.agents]
-    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; target <= 0.5 s); "
+    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; planning target "
+          f"<= 0.03 s CPU); "
           f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
           f"{load()}", flush=True)
 
@@ -187,6 +246,8 @@ def main() -> int:
     args = ap.parse_args()
     print(load())
     bench_thesis()
+    bench_thesis_variants()
+    bench_process()
     bench_speedup()
     if not args.skip_turbine:
         bench_turbine(5000 if args.quick else 20000)

@@ -161,3 +161,32 @@ def test_gradient_test_kernel_equals_numpy():
         assert run._gradients_within(asc, tol, kernel=run._gradients_within_kernel.get()) == expected
         assert run._gradients_within_kernel.function(grad, perceived, *tol) == expected
     assert outcomes == {True, False}
+
+
+@needs_numba
+def test_inspection_separation_kernel_compiled_equals_numpy():
+    """The compiled cyclic projection of the inspection planner's separation filter equals
+    its numpy reference (to 1e-12 m/s: summation order), and its result keeps every pair's
+    closing speed within its share of kappa (dist - sep_safe) up to the projection's
+    stopping tolerance."""
+    from planner.planners.inspection.kernels import SEPARATION_TOL, separation_kernel, separation_numpy
+
+    rng = np.random.default_rng(7)
+    sep_safe, kappa, v_max = 0.7, 2.0, 1.0
+    for n_agents, n_points in ((1, 3), (4, 4), (16, 19)):
+        p = rng.uniform(0, 2.0, (n_agents, 3))
+        pts = np.vstack([p, rng.uniform(0, 2.0, (n_points - n_agents, 3))])
+        v = rng.normal(size=(n_agents, 3))
+        share = np.where(rng.random((n_agents, n_points)) < 0.5, 0.5, 1.0)
+        args = (p, pts, v, share, sep_safe, kappa, v_max)
+        out_c = separation_kernel(*args, np.empty_like(v))
+        np.testing.assert_allclose(out_c, separation_numpy(*args), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(out_c, separation_kernel.function(*args, np.empty_like(v)), rtol=0, atol=1e-12)
+        assert np.all(np.linalg.norm(out_c, axis=1) <= v_max * (1 + 1e-12))
+        diff = p[:, None, :] - pts[None, :, :]
+        dist = np.linalg.norm(diff, axis=2)
+        closing = -np.einsum("ijk,ik->ij", diff / np.maximum(dist, 1e-12)[:, :, None], out_c)
+        allowed = share * kappa * np.maximum(dist - sep_safe, 0.0)
+        in_reach = (dist > 0) & (dist - sep_safe < v_max / (kappa * share))
+        if n_points <= 4:   # few neighbours: converged (a crowd may need more than its passes)
+            assert np.all((closing - allowed)[in_reach] <= 10 * SEPARATION_TOL + 1e-12)

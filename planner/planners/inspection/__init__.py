@@ -7,7 +7,14 @@ sum ``C_i``. With ``rate_i = sum_{j: e_hat_ij > 0} per_ij`` (the decay of its es
 
 - *gradient* (seed 7.18, ascent form of DESIGN §5): ``v = k_p sum dper/dp``,
   ``n' = k_n (I - n n^T) sum dper/dn`` over the landmarks it still thinks unfinished, so
-  ``rate_i`` is nondecreasing along the flow (seed 7.10);
+  ``rate_i`` is nondecreasing along the continuous flow (seed 7.10). The discrete flow
+  keeps it by step control (``ascent_line_search``: Armijo's condition, position and axis
+  separately) when velocities are set directly (``limit_acceleration=False``: held on
+  every step in the tests); with the vehicle's acceleration and jerk limits the agent's
+  momentum can carry it past a maximum, so the rate over a fixed set of landmarks drops
+  on some steps, by little (thesis scenario, 2026-12 run: on 28.8 % of the gradient
+  steps, by at most 0.01 % of the rate; the plain Euler step of the seed: 46.6 %, by up
+  to 18.6 %);
 - *pose* (controller 7.1): go to the target pose ``(p*, n*)`` of one unfinished landmark
   (the nearest one), ``v = k (p* - p)``, ``n' = (I - n n^T) n*``, after an initial rotation
   about a fixed axis when ``n^T n* < -varsigma``; when the straight segment to ``p*`` is not
@@ -19,16 +26,30 @@ sum ``C_i``. With ``rate_i = sum_{j: e_hat_ij > 0} per_ij`` (the decay of its es
   (*transit*) and holds there.
 
 Switching (seed 7.11, 7.12): gradient -> pose when ``rate_i < epsilon``; pose -> gradient when
-the target is finished or ``rate_i >= epsilon_prime``. A cloud access (seed 7.19) happens when
-``C_i >= varsigma_prime (M_i + 1)`` (``M_i`` = landmarks it thinks unfinished) or when its
-estimated error reaches 0; accesses go through a :class:`planner.cloud.repository.CloudRepository`, one
-at a time.
+the target is finished or ``rate_i >= epsilon_prime``. In the thesis scenario the pose
+mode never runs: with R = 10 m every agent perceives enough of the sheet that its rate
+stays above epsilon = 0.1 (lowest gradient-mode rate 0.6) until its estimate reaches 0.
+A cloud access (seed 7.19) happens when ``C_i >= varsigma_prime (M_i + 1)`` (``M_i`` =
+landmarks it thinks unfinished) or when its estimated error reaches 0; accesses go
+through a :class:`planner.cloud.repository.CloudRepository`, one at a time. ``C_i`` sums
+the perception of the landmarks the agent believes unfinished (``trigger_sum=
+"unfinished"``, the default) or, as (7.20a) prints it, of all M (``"all"``, contributions
+then uploaded for every landmark seen). Measured on the thesis scenario (same dynamics):
+"unfinished" completes at 59.0 s with 10/10/9/10 accesses, "all" at 56.0 s with
+24/24/24/23 -- the thesis reports about 65 s with fewer than 15, which only the first
+meets: an agent sitting over landmarks it believes finished keeps counting them under
+"all" and accesses the cloud about every 2.4 s instead of every 6.
 
 Vehicle limits the seed leaves out: speed and turn-rate saturation (a positive rescaling of
-the ascent direction, so 7.10 still holds), a barrier of the seed §6.8 kind near the
-structure (gradient mode only: pose targets and routes are safe by construction) and near
-other UAVs, removal of the velocity component that would cross the safety shell (agents
-slide along it), and a safety projection that keeps every sample at least
+the ascent direction, so 7.10 still holds), the acceleration limit ``vehicle.a_max`` and a
+jerk limit (``jerk_max``) on the flown velocity (``limit_acceleration``), a velocity
+filter near other UAVs and the structure (``safety_filter="velocity"``: the approach speed
+to a gap h is at most ``kappa h``, kappa = a_max / v_max, a control barrier function; or
+the seed §6.8 radial barrier field, ``"barrier"``, which with 0.2 s steps pushes out and
+lets in on alternate steps: the thesis scenario's chattering, a reversal on ~89 % of the
+steps at |a| = 10 m/s2 against a_max = 2; with the defaults: none above 0.05 m/s, peak
+|a| 1.6 m/s2, peak jerk 7.1 m/s3), removal of the velocity component that would cross
+the safety shell (agents slide along it), and a safety projection that keeps every sample at least
 ``min_clearance + v_max dt`` from the surface and ``min_separation + v_max dt`` from the
 other UAVs, so that by the 1-Lipschitz distance every straight segment between samples
 keeps ``min_clearance`` / ``min_separation``; a projected step longer than ``v_max dt`` is

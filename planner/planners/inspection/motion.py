@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
+from planner.planners.inspection.kernels import separation_kernel, separation_numpy
 from planner.planners.inspection.kinematics import (_any_orthogonal, _band_tangent, _barrier_speed, _clip_pitch, _norm,
                                                     _rotate, _saturate, _tangent, _unit)
 
@@ -127,7 +128,7 @@ class MotionMixin:
                 self._set_route(i, self.homes[i])
             else:
                 self._retarget_t[i] = -np.inf
-                if not self._avoid_occupied_goal(i):
+                if not self._avoid_occupied_goal(i, stalled=True):
                     self._aim(i)
             self._watch_goal[i] = np.nan
             self._watch_since[i] = self.t
@@ -316,31 +317,16 @@ class MotionMixin:
         if self.sep_safe <= 0 or self.N + (0 if others is None else len(others)) < 2:
             return v
         pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
-        diff = self.p[:, None, :] - pts[None, :, :]
-        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-        dist[np.arange(self.N), np.arange(self.N)] = np.inf
-        share = np.ones_like(dist)
+        share = np.ones((self.N, len(pts)))
         share[:, :self.N] = np.where((self.mode == DONE)[None, :], 1.0, 0.5)
         kappa = self._approach_rate()
-        allowed = share * kappa * np.maximum(dist - self.sep_safe, 0.0)
-        u = diff / np.maximum(dist, 1e-12)[:, :, None]
-        u[~np.isfinite(dist)] = 0.0
-        v = v.copy()
         # Cyclic projection on the half-spaces of the neighbours in reach (converges into
         # their intersection; cutting all at once over-corrects between several neighbours
         # and flips the velocity every step).
-        in_reach = np.isfinite(dist) & (dist - self.sep_safe < self.vehicle.v_max / (kappa * share))
-        cols = np.flatnonzero(in_reach.any(axis=0))
-        for _ in range(8):
-            worst = 0.0
-            for k in cols:
-                closing = -np.einsum("ij,ij->i", u[:, k], v)
-                cut = np.where(in_reach[:, k], np.maximum(closing - allowed[:, k], 0.0), 0.0)
-                v += cut[:, None] * u[:, k]
-                worst = max(worst, float(cut.max()))
-            if worst <= 1e-9:
-                break
-        return _saturate(v, self.vehicle.v_max)
+        if separation_kernel.enabled:
+            return separation_kernel(self.p, pts, np.ascontiguousarray(v), share, self.sep_safe, kappa,
+                                     self.vehicle.v_max, np.empty_like(v))
+        return separation_numpy(self.p, pts, v, share, self.sep_safe, kappa, self.vehicle.v_max)
 
     def _barriers(self, others: np.ndarray | None, v: np.ndarray) -> np.ndarray:
         """Barrier velocities ``(N, 3)`` near the structure and near other UAVs, for the

@@ -12,6 +12,19 @@ from planner.planners.inspection.kinematics import (_AZIMUTHS, _TILTS, _any_orth
                                                     _tilted, _unit)
 
 
+def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(E,)`` smallest distance from ``points: (K, 3)`` to each straight way ``start -> ends[e]``
+    (``ends: (E, 3)``), its first metre left out (the UAVs the agent is next to now)."""
+    d = ends - start
+    length = np.maximum(_norm(d), 1e-12)
+    u = d / length[:, None]
+    rel = points[None, :, :] - start[None, None, :]                     # (1, K, 3)
+    s = np.clip(np.einsum("ekj,ej->ek", np.broadcast_to(rel, (len(ends),) + rel.shape[1:]), u),
+                np.minimum(1.0, length)[:, None], length[:, None])
+    closest = start[None, None, :] + s[:, :, None] * u[:, None, :]
+    return np.min(np.linalg.norm(points[None, :, :] - closest, axis=2), axis=1)
+
+
 class SwitchingMixin:
     """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
 
@@ -155,19 +168,27 @@ class SwitchingMixin:
         pts = np.delete(self.p, i, axis=0)
         return pts if self._others is None else np.vstack([pts, self._others])
 
-    def _avoid_occupied_goal(self, i: int) -> bool:
+    def _avoid_occupied_goal(self, i: int, stalled: bool = False) -> bool:
         """When another UAV sits where agent ``i``'s goal pose is (closer than the safety
         separation plus half the barrier band, where the barrier beats the pose
         controller), fly instead to the best view of the same landmark that is clear of
         every UAV (rings of tilted directions at the target's standoff). The goal changes
-        at most every 2 s (UAVs passing by). Returns whether it changed."""
+        at most every 2 s (UAVs passing by). ``stalled`` (the agent made no progress): the
+        goal also counts as occupied when UAVs stand on the straight way to it, and only
+        views whose straight way is clear are taken (UAVs holding still on both sides of
+        the way wedge an agent that the separation filter lets slide only away from
+        them). Returns whether it changed."""
         if self.sep_safe <= 0 or self.t - self._retarget_t[i] < 2.0:
             return False
         obstacles = self._obstacles(i)
         if not len(obstacles):
             return False
         reach = self.sep_safe + 0.5 * self.config.barrier_width
-        if _norm(obstacles - self.goal_p[i]).min() >= reach:
+        stalled = stalled and self.routes[i] is None          # a route is not the straight way
+        occupied = _norm(obstacles - self.goal_p[i]).min() < reach
+        if stalled:
+            occupied |= bool(_way_distance(self.p[i], self.goal_p[i][None], obstacles)[0] < reach)
+        if not occupied:
             return False
         self._retarget_t[i] = self.t
         j = int(self.target[i])
@@ -177,6 +198,8 @@ class SwitchingMixin:
         cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
         cand_n = _unit(q - cand)
         clear = np.min(np.linalg.norm(cand[:, None, :] - obstacles[None, :, :], axis=2), axis=1) >= reach
+        if stalled:
+            clear &= _way_distance(self.p[i], cand, obstacles) >= self.sep_safe
         clear &= _in_band(cand_n, self.band)
         if not clear.any():
             return False
