@@ -8,6 +8,10 @@ versions, compiled with numba, do the same arithmetic in one call each. numba is
 optional: without it, or with the environment variable ``PLANNER_JIT=0``, every caller
 uses its numpy implementation, which stays the reference the compiled kernels are
 tested against (``tests/planner/test_jit.py``, ``tests/planner/planners/test_coverage.py``).
+The inspection planner's separation filter (a cyclic projection over the neighbours of
+every agent, :mod:`planner.planners.inspection.kernels`) is one such kernel too: 3 us
+against 180 us for its numpy version at 4 agents (the thesis scenario), same trajectories
+to 1e-9 m (``tests/planner/planners/test_inspection_reference.py``).
 
 ``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
 call imports numba (~0.3 s) and compiles it, cached on disk next to the module

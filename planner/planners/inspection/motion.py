@@ -378,8 +378,13 @@ class MotionMixin:
         for i in rows:
             u = diff[i] / np.maximum(dist[i], 1e-12)[:, None]          # (K, 3) away from them
             to_goal = goal[i] - self.p[i]
-            # Only UAVs the agent approaches and that stand before its goal.
-            ahead = (speed[i] > 0) & (u @ v[i] < 0) & (-(u @ to_goal) > dist[i])
+            # Only UAVs the agent approaches and that stand before its goal, or whose safety
+            # sphere the straight way to it enters (two UAVs holding on both sides of the
+            # way wedge an agent whose goal is nearer than they are).
+            offset = -diff[i]                                            # (K, 3) towards them
+            along = np.clip(offset @ to_goal / max(float(to_goal @ to_goal), 1e-12), 0.0, 1.0)
+            way = _norm(offset - along[:, None] * to_goal[None, :])
+            ahead = (speed[i] > 0) & (u @ v[i] < 0) & ((-(u @ to_goal) > dist[i]) | (way < self.sep_safe))
             if not ahead.any():
                 continue
             uk = u[ahead]

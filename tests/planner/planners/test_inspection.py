@@ -199,7 +199,7 @@ def test_team_gradient_is_the_gradient_of_the_rate():
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=5)
     model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
     cfg = InspectionConfig(C_star=5.0, dt=0.05, gain_p=1.0, gain_n=1.0)
-    veh = VehicleLimits(v_max=1e6, omega_max=1e6, min_clearance=0.0, min_separation=0.0)
+    veh = VehicleLimits(v_max=30.0, omega_max=10.0, min_clearance=0.0, min_separation=0.0)   # gp is not saturated
     team = InspectionTeam(q, m, model, cfg, veh, starts=starts + [0, 0, -1.0], dirs=dirs)
     team._refresh_views()
     a, lm, per, dp, dn = team._evaluate()

@@ -159,7 +159,7 @@ def test_target_poses_never_reached_end_the_mission_instead_of_circling(tmp_path
     assert caged.extra["unreachable_landmarks"] == list(range(caged.n_landmarks))
     assert any("not reached in 2 attempts" in w for w in caged.extra["warnings"])
     # Without the attempt limit the caged UAV keeps trying until t_max.
-    endless = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=10 ** 6))
+    endless = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=1000))   # 1000 x 4 s > t_max
     assert not endless.agents[0]["gave_up"] and endless.extra["t_all_landed"] is None
     # A free UAV covers them: the caged one's failures do not make them "unreachable".
     team = run_plan(_caged_scenario(tmp_path, [[0, 0, 3], [15, 6, 1]], max_pose_attempts=2))
