@@ -125,11 +125,11 @@ class MotionMixin:
             # Counted, not a warning: among busy neighbours it is part of normal flight.
             self.replans[i] += 1
             if self.homing[i]:
-                self._set_route(i, self.homes[i])
+                self._set_route(i, self.homes[i], force=True)
             else:
                 self._retarget_t[i] = -np.inf
                 if not self._avoid_occupied_goal(i, stalled=True):
-                    self._aim(i)
+                    self._aim(i, force_route=True)
             self._watch_goal[i] = np.nan
             self._watch_since[i] = self.t
 

@@ -132,7 +132,7 @@ class SwitchingMixin:
         if not self._avoid_occupied_goal(i):
             self._aim(i)
 
-    def _aim(self, i: int) -> None:
+    def _aim(self, i: int, force_route: bool = False) -> None:
         """Start flying agent ``i`` to its goal pose: initial rotation if needed, route."""
         self.mode[i] = POSE
         n_star = self.goal_n[i]
@@ -149,7 +149,7 @@ class SwitchingMixin:
             self.rotating[i] = True
         else:
             self.rotating[i] = False
-        self._set_route(i, self.goal_p[i])
+        self._set_route(i, self.goal_p[i], force=force_route)
 
     def _yaw_aligned(self, i: int, n_goal: np.ndarray) -> bool:
         """Whether agent ``i``'s yaw-only initial rotation (pitch band active) has turned its
@@ -214,11 +214,15 @@ class SwitchingMixin:
         self._aim(i)
         return True
 
-    def _set_route(self, i: int, goal: np.ndarray) -> None:
-        """Direct flight if the segment is clear, else a roadmap path (transit)."""
+    def _set_route(self, i: int, goal: np.ndarray, force: bool = False) -> None:
+        """Direct flight if the segment is clear, else a roadmap path (transit). ``force``
+        (the agent stalled): the roadmap path even where the segment keeps min_clearance --
+        a segment that dips under the sample safety distance (min_clearance + v_max dt, what
+        the safety filter holds every sample to) pins the agent to the shell where the way
+        runs into it."""
         self.routes[i] = None
         self.route_k[i] = 0
-        if self.surface is None or self._segment_clear(self.p[i], goal):
+        if self.surface is None or (not force and self._segment_clear(self.p[i], goal)):
             return
         try:
             path = self.roadmap().path(self.p[i], goal)
