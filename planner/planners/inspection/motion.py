@@ -323,7 +323,9 @@ class MotionMixin:
         # Cyclic projection on the half-spaces of the neighbours in reach (converges into
         # their intersection; cutting all at once over-corrects between several neighbours
         # and flips the velocity every step).
-        if separation_kernel.enabled:
+        # One-agent teams (an agent process of a distributed run) keep numpy: importing
+        # numba would pause a process that must heartbeat from its first step.
+        if separation_kernel.enabled and self.N > 1:
             return separation_kernel(self.p, pts, np.ascontiguousarray(v), share, self.sep_safe, kappa,
                                      self.vehicle.v_max, np.empty_like(v))
         return separation_numpy(self.p, pts, v, share, self.sep_safe, kappa, self.vehicle.v_max)
