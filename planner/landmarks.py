@@ -175,11 +175,12 @@ def load_landmarks(path) -> Landmarks:
             sp = float(z["spacing"]) if "spacing" in z else np.nan
         spacing = None if not np.isfinite(sp) else sp
     elif ext == ".ply":
-        from planner.geometry.structure import StructureError, _read_ply, StructureLimits
+        from planner.geometry.exchange import ply
+        from planner.geometry.exchange.common import StructureError, StructureLimits
 
         data = path.read_bytes()
         try:
-            raw = _read_ply(data, limits=StructureLimits(), path=path)
+            raw = ply.read(data, limits=StructureLimits(), path=path)
         except StructureError as exc:
             raise LandmarkError(f"{path.name}: {exc}") from None
         if raw.normals is None:
@@ -199,18 +200,16 @@ def load_landmarks(path) -> Landmarks:
 
 
 def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
-    from planner.geometry.structure import _ply_binary
+    from planner.geometry.exchange.ply import PLY_TYPES, binary_columns
 
     end = data.find(b"end_header")
     header = data[:end].decode("ascii", "replace")
     if f"property float {name}" not in header or "binary_little_endian" not in header:
         return np.ones(n)
     props = [ln.split() for ln in header.splitlines() if ln.startswith("property ")]
-    from planner.geometry.structure import _PLY_TYPES
-
-    el = {"name": "vertex", "count": n, "props": [(p[2], _PLY_TYPES[p[1]], None) for p in props]}
+    el = {"name": "vertex", "count": n, "props": [(p[2], PLY_TYPES[p[1]], None) for p in props]}
     body = data[data.find(b"\n", end) + 1:]
-    return np.asarray(_ply_binary(body, [el], "<")[0]["vertex"][name], dtype=np.float64)
+    return np.asarray(binary_columns(body, [el], "<")[0]["vertex"][name], dtype=np.float64)
 
 
 # ======================================================================================

@@ -136,6 +136,15 @@ def _las(points: np.ndarray, *, minor: int = 2, fmt: int = 1, scale: float = 0.0
     return bytes(head) + (body[:-truncate] if truncate else body)
 
 
+def _laz_bits(las: bytes, count: int | None = None) -> bytes:
+    """The LAS file with the LAZ compression bit set (its body is then not valid LAZ data)."""
+    out = bytearray(las)
+    out[104] |= 0x80
+    if count is not None:
+        struct.pack_into("<I", out, 107, count)
+    return bytes(out)
+
+
 @pytest.mark.parametrize("minor,fmt", [(2, 1), (4, 6)])
 def test_las_point_cloud(tmp_path, minor, fmt):
     pts = _cloud(200) + [1000.0, 2000.0, 0.0]
@@ -327,7 +336,10 @@ BROKEN = {
     "huge.pcd": (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 4000000000\nHEIGHT 1\nPOINTS 4000000000\n"
                  b"DATA binary\n" + bytes(12), "more than the limit"),
     "truncated.las": (_las(np.ones((10, 3)) * [1, 2, 3], truncate=5), "declares 10 points"),
-    "scan.laz": (_las(np.ones((10, 3))), "decompress it to .las first"),
+    "corrupt.laz": (_laz_bits(_las(np.ones((10, 3)) * [1, 2, 3])), "compressed point data is corrupt"),
+    "huge.laz": (_laz_bits(_las(np.ones((10, 3))), count=10**9), "more than the limit"),
+    "wrong.e57": (b"not an e57 file at all", "missing the 'ASTM-E57' signature"),
+    "corrupt.e57": (b"ASTM-E57" + bytes(2000), "cannot be read"),
     "model.fbx": (b"Kaydara FBX Binary", "unsupported file type .fbx"),
     "far_away.xyz": (b"0 0 0\n1e12 0 0\n", "beyond the"),
     "three_points.xyz": (b"0 0 0\n1 0 0\n0 1 0\n", "only 3 points; a point cloud needs at least 10"),
