@@ -9,9 +9,11 @@ edges, closed components are flipped to positive volume, and open components are
 when most of their surface is visible from outside only on the other side. Samples inside
 another closed part (a blade root inside the hub) can never be seen and are dropped.
 
-Point clouds: voxel down-sampling, PCA normals (open3d), and outward orientation from an
-exterior flood fill of a voxel grid (the normal must point into free space connected to
-the outside), falling back to "away from the local centroid" on parts thinner than a voxel.
+Point clouds: cleaned (voxel down-sampling, ground plane, outliers) and given PCA normals
+oriented outward by what the data offers (file normals, scanner positions), else by
+visibility votes against a surface made from the points, with tangent-plane propagation as a
+refinement (:mod:`planner.geometry.pointcloud`); points no source orients confidently are
+never landmarks.
 
 Filters: a height band, downward-facing landmarks below a height (ground contact), a box.
 Everything is deterministic for a given ``seed``.
@@ -23,10 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage, sparse
+from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 from planner.errors import InputError
+
+from planner.geometry.pointcloud.normals import visibility_sign
 
 __all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "save_landmarks",
            "load_landmarks", "outward_face_normals"]
@@ -36,8 +40,6 @@ __all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "
 _CANDIDATE_DENSITY = 2.8
 _YIELD = 0.50
 MAX_CANDIDATES = 6_000_000
-FINE_POINTS = 1_000_000
-"""Point clouds larger than about this are thinned before their normals are estimated."""
 DOWNWARD_NZ = -0.7
 """A normal with z component below this (within ~45 deg of straight down) faces downward."""
 
@@ -321,8 +323,8 @@ def _consistent_winding(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
     """+1/-1 per component: the side of the (consistently wound) surface that is visible
-    from outside. Votes with rays cast from sample points along both normal directions;
-    when the votes tie (a plate or sheet seen from both sides) the file's winding wins."""
+    from outside (:func:`planner.geometry.pointcloud.normals.visibility_sign` at area-weighted
+    sample points, summed per component); when the votes tie the file's winding wins."""
     n_comp = len(open_mask)
     sign = np.ones(n_comp)
     if not open_mask.any():
@@ -347,13 +349,17 @@ def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
     q = np.einsum("ij,ijk->ik", bary, tri)
     n = cross[faces] / np.maximum(area2[faces], 1e-300)[:, None]
     diag = float(np.linalg.norm(structure.extent))
-    eps = 1e-4 * diag
-    far = 3.0 * diag
     sq = structure.surface_query()
-    esc_plus = ~np.isfinite(sq.first_hit_fraction(q + eps * n, q + far * n))
-    esc_minus = ~np.isfinite(sq.first_hit_fraction(q - eps * n, q - far * n))
-    vote = esc_plus.astype(int) - esc_minus.astype(int)
-    tally = np.bincount(comp[faces], weights=vote, minlength=n_comp)
+
+    def first_hit(o, d, reach):
+        return sq.first_hit_fraction(o, o + reach * d) * reach
+
+    # Ray votes in a cone on both sides; rays leaving downward get half credit (there is no
+    # ground in a mesh file, but a structure stands on one): the underside of a thin panel
+    # must not look as open as its top.
+    side, sure = visibility_sign(first_hit, q, n, ground_z=None, reach=3.0 * diag, offset=1e-4 * diag,
+                              rays=4, seed=12345)
+    tally = np.bincount(comp[faces], weights=side * sure, minlength=n_comp)
     sign[tally < 0] = -1.0
     return sign
 
@@ -508,185 +514,60 @@ def _filter(height_band, drop_downward_below, region):
 # ======================================================================================
 
 
-def _voxel_down(p: np.ndarray, size: float, normals: np.ndarray | None = None):
-    """Centroids of ``p: (P, 3)`` per occupied voxel of side ``size`` (deterministic order).
-
-    With ``normals: (P, 3)`` (oriented), points are also grouped by the signed axis their
-    normal is closest to, so the two faces of a part thinner than a voxel (a blade tip)
-    stay two samples with opposite normals instead of one centroid in the middle.
-    Returns ``(centroids (K, 3), mean unit normals (K, 3) or None)``.
-    """
+def _voxel_down(p: np.ndarray, size: float, normals: np.ndarray):
+    """Centroids of ``p: (P, 3)`` per occupied voxel of side ``size`` and per signed axis the
+    oriented ``normals (P, 3)`` are closest to (deterministic order), so the two faces of a part
+    thinner than a voxel (a blade tip) stay two samples with opposite normals instead of one
+    centroid in the middle. Returns ``(centroids (K, 3), mean unit normals (K, 3))``."""
     key = np.floor((p - p.min(axis=0)) / size).astype(np.int64)
-    if normals is not None:
-        axis = np.argmax(np.abs(normals), axis=1)
-        side = 2 * axis + (normals[np.arange(len(p)), axis] < 0)
-        key = np.column_stack([key, side])
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    axis = np.argmax(np.abs(normals), axis=1)
+    side = 2 * axis + (normals[np.arange(len(p)), axis] < 0)
+    span = key.max(axis=0) + 1
+    flat = ((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]) * 6 + side
+    uniq, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     out = np.stack([np.bincount(inv, weights=p[:, i]) for i in range(3)], axis=1) / cnt[:, None]
-    if normals is None:
-        return out, None
     n = np.stack([np.bincount(inv, weights=normals[:, i]) for i in range(3)], axis=1)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return out, n / np.maximum(norm, 1e-300)
+    # A side group with under a third of its voxel's points is noise at an edge, not a second
+    # face: as its own candidate it would weigh as much as the voxel's real face.
+    voxel = uniq // 6
+    start = np.flatnonzero(np.r_[True, voxel[1:] != voxel[:-1]])
+    per_voxel = np.add.reduceat(cnt, start)
+    share = cnt / np.repeat(per_voxel, np.diff(np.r_[start, len(cnt)]))
+    keep = share >= 1.0 / 3.0
+    return out[keep], (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300))[keep]
 
 
-def estimate_normals(points: np.ndarray, radius: float, *, max_nn: int = 30) -> np.ndarray:
-    """Unoriented PCA normals ``(P, 3)`` of ``points: (P, 3)`` (open3d, hybrid KNN)."""
-    import open3d as o3d
+def _cloud_area(p: np.ndarray, rng, k: int = 16) -> tuple[float, float]:
+    """``(surface area m^2, median spacing m)`` of the surface sampled by ``p (P, 3)``.
 
-    pc = o3d.geometry.PointCloud()
-    origin = points.mean(axis=0)
-    pc.points = o3d.utility.Vector3dVector(points - origin)
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=max_nn))
-    return np.asarray(pc.normals, dtype=np.float64).copy()
-
-
-def orient_outward(points: np.ndarray, normals: np.ndarray, *, spacing: float,
-                   max_cells: int = 8_000_000) -> np.ndarray:
-    """Flip ``normals (P, 3)`` of ``points (P, 3)`` (point spacing about ``spacing``) so that
-    they point out of the scanned object.
-
-    At a few voxel sizes (fine to coarse), the occupied voxels (dilated once at the coarser
-    sizes to close sampling gaps) split free space into the exterior (flood-filled from the
-    border) and enclosed cells. From each point a ray is marched both ways along its normal
-    to the first free cell: the normal is outward when that cell is exterior ahead and
-    enclosed behind. A leaking shell only joins enclosed cells to the exterior, which leaves
-    points undecided rather than wrong. Points no scale decides (parts thinner than a cell,
-    open sheets) point away from the centroid of their neighbourhood, and failing that keep
-    a non-negative z.
+    Around a point of a surface sampled with density rho, the disc reaching its k-th neighbour
+    holds about k - 1/2 other points (k - 1 inside, one on the rim), so each point stands for
+    pi d_k^2 / (k - 1/2). Measured: +5 % on a sphere, +10 % on an open sheet (its border),
+    exact on the turbine's visible surface.
     """
-    p, n = points, normals.copy()
-    lo = p.min(axis=0)
-    extent = p.max(axis=0) - lo
-    decided = np.zeros(len(p), dtype=bool)
-    pad = 3
-    march = np.arange(0.75, 8.01, 0.5)  # ray steps, in cells
-    for factor, dilate in ((1.5, False), (2.0, False), (2.0, True), (3.5, True), (6.0, True), (10.0, True)):
-        rest = np.flatnonzero(~decided)
-        if not len(rest):
-            break
-        size = factor * float(spacing)
-        shape = np.ceil(extent / size).astype(int) + 2 * pad + 1
-        if np.prod(shape.astype(float)) > max_cells:
-            continue
-        idx = np.floor((p - lo) / size).astype(int) + pad
-        occ = np.zeros(shape, dtype=bool)
-        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        if dilate:
-            occ = ndimage.binary_dilation(occ, iterations=1)
-        labels, _ = ndimage.label(~occ)
-        # 0 = occupied shell, 1 = exterior, 2 = enclosed
-        state = np.where(occ, 0, np.where(labels == labels[0, 0, 0], 1, 2)).astype(np.int8)
-        if not (state == 2).any():
-            continue
-
-        def first_free(x, d):
-            """State of the first free cell along ``x + t d`` (t in cells), 0 if none."""
-            xs = (x[:, None, :] - lo + march[None, :, None] * size * d[:, None, :]) / size
-            j = np.clip(np.floor(xs).astype(int) + pad, 0, shape - 1)
-            st = state[j[..., 0], j[..., 1], j[..., 2]]
-            hit = st != 0
-            return np.where(hit.any(axis=1), st[np.arange(len(st)), np.argmax(hit, axis=1)], 0)
-
-        for chunk in np.array_split(rest, max(1, len(rest) // 200_000)):
-            plus = first_free(p[chunk], n[chunk])
-            minus = first_free(p[chunk], -n[chunk])
-            out_ = (plus == 1) & (minus == 2)
-            in_ = (plus == 2) & (minus == 1)
-            n[chunk[in_]] *= -1
-            decided[chunk[out_ | in_]] = True
-    open_sheet = np.zeros(len(p), dtype=bool)
-    if not decided.all():
-        decided, open_sheet = _orient_by_rays(p, n, decided, spacing=float(spacing))
-    rest = np.flatnonzero(~decided)
-    if len(rest):
-        tree = cKDTree(p)
-        k = min(len(p), 40)
-        _, nb = tree.query(p[rest], k=k)
-        centroid = p[nb].mean(axis=1)
-        side = np.einsum("ij,ij->i", p[rest] - centroid, n[rest])
-        spread = np.linalg.norm(p[nb] - centroid[:, None], axis=2).mean(axis=1)
-        clear = np.abs(side) > 0.02 * spread
-        # Free on both sides and mostly horizontal: a sheet (terrain, roof, the thesis'
-        # sinusoid) whose convex side changes along it; it faces the sky.
-        sheet = open_sheet[rest] & (np.abs(n[rest, 2]) > 0.5)
-        flip = np.where(clear & ~sheet, side < 0, n[rest, 2] < 0)
-        n[rest[flip]] *= -1
-    return n
-
-
-def _orient_by_rays(p: np.ndarray, n: np.ndarray, decided: np.ndarray, *, spacing: float,
-                    max_steps: int = 34) -> tuple[np.ndarray, np.ndarray]:
-    """Orient the undecided normals of ``p: (P, 3)`` by looking along them: a ray marched
-    from the point (points act as balls of radius 1.5 ``spacing``) reaches the far face of its
-    own part soon when it goes inward and escapes, or meets something farther away, when it
-    goes outward. Flips ``n (P, 3)`` in place; returns the new ``decided (P,)`` mask and
-    ``open (P,)``: undecided points whose rays escaped both ways (sheets, and faces closer
-    together than half the spacing)."""
-    decided = decided.copy()
-    both_open = np.zeros(len(p), dtype=bool)
-    rest = np.flatnonzero(~decided)
-    if not len(rest):
-        return decided, both_open
-    tree = cKDTree(p)
-    rho = 1.5 * float(spacing)  # Poisson-like samples leave gaps up to ~spacing
-    # Steps of 0.9 rho: a surface the ray crosses has a sample within ~0.7 spacing of the
-    # crossing, so a ball of radius rho (1.5 spacing) around a ray point finds it.
-    steps = (1.5 + 0.9 * np.arange(max_steps)) * rho
-    first = {1.0: np.full(len(rest), np.inf), -1.0: np.full(len(rest), np.inf)}
-    active = np.ones(len(rest), dtype=bool)
-    for t in steps:
-        for sign, t_hit in first.items():
-            open_ = np.flatnonzero(active & ~np.isfinite(t_hit))
-            if len(open_):
-                x = p[rest[open_]] + (sign * t) * n[rest[open_]]
-                d, _ = tree.query(x, distance_upper_bound=rho)
-                t_hit[open_[np.isfinite(d)]] = t
-        # Decided once one side has hit and the other is clear for twice that distance.
-        tp, tm = first[1.0], first[-1.0]
-        active &= ~((np.isfinite(tp) & (t >= 2 * tp)) | (np.isfinite(tm) & (t >= 2 * tm))
-                    | (np.isfinite(tp) & np.isfinite(tm)))
-        if not active.any():
-            break
-    out_ = np.isfinite(first[-1.0]) & (first[-1.0] * 2.0 <= first[1.0])
-    in_ = np.isfinite(first[1.0]) & (first[1.0] * 2.0 <= first[-1.0])
-    n[rest[in_]] *= -1
-    decided[rest[out_ | in_]] = True
-    both_open[rest[~np.isfinite(first[1.0]) & ~np.isfinite(first[-1.0])]] = True
-    return decided, both_open
+    k = min(k, len(p) - 1)
+    d, _ = cKDTree(p).query(p[rng.choice(len(p), size=min(len(p), 5000), replace=False)], k=k + 1)
+    return len(p) * float(np.mean(np.pi * d[:, k] ** 2)) / max(k - 0.5, 0.5), float(np.median(d[:, 1])) or 1e-3
 
 
 def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
-    p = structure.points
-    k_area = min(16, len(p) - 1)
-    d, _ = cKDTree(p).query(p[rng.choice(len(p), size=min(len(p), 5000), replace=False)], k=k_area + 1)
-    base = float(np.median(d[:, 1])) or 1e-3
-    # Surface area: around a point of a surface sampled with density rho, the disc reaching
-    # its k-th neighbour holds about k - 1/2 other points (k - 1 inside, one on the rim), so
-    # each point stands for pi d_k^2 / (k - 1/2). Measured: +5 % on a sphere, +10 % on an
-    # open sheet (its border), exact on the turbine's visible surface.
-    area_est = len(p) * float(np.mean(np.pi * d[:, k_area] ** 2)) / max(k_area - 0.5, 0.5)
-    if spacing is not None:
-        r = float(spacing)
-    else:
-        r = np.sqrt(_YIELD * area_est / (1.05 * count))
+    """Landmarks on a point cloud: cleaned and oriented once (:mod:`planner.geometry.pointcloud`),
+    then Poisson-disk selection among the confidently oriented points (the others are dropped:
+    :func:`planner.geometry.pointcloud.cloud_report` gives their share)."""
+    from planner.geometry.pointcloud import prepare_cloud
+
+    prepared = prepare_cloud(structure)
+    p, n = prepared.points[prepared.confident], prepared.normals[prepared.confident]
+    if len(p) < 4:
+        raise LandmarkError(f"only {len(p)} points of the cloud could be oriented; no landmarks")
+    area_total, base = _cloud_area(prepared.points, rng)
+    area_est = area_total * len(p) / len(prepared.points)
+    r = float(spacing) if spacing is not None else np.sqrt(_YIELD * area_est / (1.05 * count))
     r = max(r, base)
-    # Normals are estimated and oriented once, on the cloud itself or, for big clouds, a
-    # copy thinned to about FINE_POINTS points: thin members (lattice bars) need normals
-    # from neighbourhoods much smaller than the landmark spacing.
-    fine_size = max(base, min(r / 3.0, np.sqrt(area_est / FINE_POINTS)))
-    fine, fine_n = _voxel_down(p, fine_size) if fine_size > base * 1.0001 else (p, None)
-    if fine_n is None and structure.normals is not None and fine is p:
-        fine_n = structure.normals
-    elif structure.normals is not None:
-        _, j = cKDTree(p).query(fine)
-        fine_n = structure.normals[j]
-    if fine_n is None:
-        fine_n = estimate_normals(fine, radius=3.0 * fine_size)
-    fine_n = orient_outward(fine, fine_n, spacing=fine_size)
     for _attempt in range(5):
-        cand, cand_n = _voxel_down(fine, max(r / 2.5, fine_size), fine_n)
+        size = max(r / 2.5, prepared.spacing)
+        cand, cand_n = _voxel_down(p, size, n) if size > prepared.spacing * 1.0001 else (p, n)
         ok = keep_fn(cand, cand_n)
         q, m = cand[ok], cand_n[ok]
         kept = _poisson_select(q, r, rng)

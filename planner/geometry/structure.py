@@ -91,8 +91,8 @@ class Structure:
     sensor fields), m; NaN rows where unknown; None when the file has none."""
     surface: tuple[np.ndarray, np.ndarray] | None = None
     """Point clouds: a triangle surface ``(vertices (V, 3), faces (F, 3))`` reconstructed from
-    the points (:mod:`planner.geometry.pointcloud.reconstruct`); when set, occlusion and
-    clearance use it (plus the raw points as a conservative clearance check)."""
+    the points (:mod:`planner.geometry.pointcloud`; made on the first ``surface_query()`` when
+    None); occlusion and clearance use it, plus the raw points as a conservative clearance check."""
     name: str = ""
     """Short name (the file stem)."""
     source: str = ""
@@ -159,12 +159,13 @@ class Structure:
 
             if self.kind == "mesh":
                 self._cache["surface"] = SurfaceQuery.from_mesh(self.vertices, self.faces)
-            elif self.surface is not None:
+            else:
+                from planner.geometry.pointcloud import ensure_surface
                 from planner.geometry.pointcloud.reconstruct import CloudSurfaceQuery
 
+                if self.surface is None:
+                    ensure_surface(self)
                 self._cache["surface"] = CloudSurfaceQuery(*self.surface, points=self.points)
-            else:
-                self._cache["surface"] = SurfaceQuery.from_points(self.points)
         return self._cache["surface"]
 
     def report(self) -> dict:

@@ -1,0 +1,147 @@
+"""Point clouds from real scans: cleaning, oriented normals, a surface.
+
+:func:`prepare_cloud` runs, once per structure (cached):
+
+1. :func:`.clean.clean_cloud`: voxel down-sampling, ground plane (RANSAC), statistical outliers;
+2. PCA normals (:func:`.normals.estimate_normals`) oriented by :func:`.normals.orient`: file
+   normals, then scanner positions, then visibility votes ray cast against a splat surface of
+   the points (:func:`.reconstruct.splat_surface`), then tangent-plane propagation; points no
+   source decides are reported and are never landmarks.
+
+:func:`ensure_surface` then reconstructs a surface (:func:`.reconstruct.reconstruct_surface`:
+screened Poisson, trimmed, holes reported, splats where Poisson loses thin parts) and gives it to
+the structure (``Structure.surface``), whose ``surface_query()`` then ray casts against it for
+occlusion and measures clearance to it and to the raw points.
+
+:func:`cloud_report` gathers what every step did, for users.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from planner.geometry.pointcloud.clean import CleanOptions, CleanReport, clean_cloud, median_spacing
+from planner.geometry.pointcloud.normals import estimate_normals, orient
+from planner.geometry.pointcloud.reconstruct import RayCaster, SurfaceReport, reconstruct_surface, splat_surface
+
+__all__ = ["CloudOptions", "PreparedCloud", "prepare_cloud", "ensure_surface", "cloud_report", "CleanOptions"]
+
+
+@dataclass
+class CloudOptions:
+    """How a scanned cloud becomes landmarks and a surface."""
+
+    clean: CleanOptions = field(default_factory=CleanOptions)
+    """Cleaning (voxel resolution, outliers, ground)."""
+    rays: int = 8
+    """Visibility rays per side of each point (2..64)."""
+    splat_radius: float = 1.25
+    """Smallest half-width of a splat in voxels (0.5..4): above ~1 neighbouring splats overlap
+    (where the points are sparser, splats reach 3/4 of the way to the 16th neighbour)."""
+    ray_offset: float = 1.5
+    """Start of a visibility ray off the surface, in voxels (0.5..5): above the range noise."""
+
+    def check(self) -> None:
+        self.clean.check()
+        if not 2 <= self.rays <= 64:
+            raise ValueError(f"rays must be within 2..64, got {self.rays}")
+        if not 0.5 <= self.splat_radius <= 4:
+            raise ValueError(f"splat_radius must be within 0.5..4 voxels, got {self.splat_radius}")
+        if not 0.5 <= self.ray_offset <= 5:
+            raise ValueError(f"ray_offset must be within 0.5..5 voxels, got {self.ray_offset}")
+
+
+@dataclass
+class PreparedCloud:
+    """A cleaned cloud with oriented normals."""
+
+    points: np.ndarray
+    """(K, 3) structure points after cleaning, m."""
+    normals: np.ndarray
+    """(K, 3) unit normals, oriented outward where ``confident``."""
+    confident: np.ndarray
+    """(K,) bool: the orientation is trusted (only these become landmarks)."""
+    spacing: float
+    """Point spacing after down-sampling (the voxel), m."""
+    clean: CleanReport
+    """What cleaning did."""
+    orientation: dict
+    """Points decided by each source (file, sensor, visibility, propagation) and undecided."""
+    surface: SurfaceReport | None = None
+    """How the surface was reconstructed (after :func:`ensure_surface`)."""
+
+    @property
+    def unoriented_fraction(self) -> float:
+        """Share of the cleaned points whose normal could not be oriented confidently."""
+        return float(1.0 - self.confident.mean()) if len(self.confident) else 0.0
+
+
+def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedCloud:
+    """Clean ``structure`` (a point-cloud Structure) and orient its normals (cached on it)."""
+    cache = structure._cache
+    if "cloud" in cache and options is None:
+        return cache["cloud"]
+    opt = options or CloudOptions()
+    opt.check()
+    cleaned = clean_cloud(structure.points, normals=structure.normals, sensors=structure.sensors,
+                          options=opt.clean)
+    p = cleaned.points
+    spacing = max(float(cleaned.report.voxel), median_spacing(p))
+    pca, reliable, local = estimate_normals(p)
+    # Splats as wide as the local sampling: sparse (grazing) faces must not be porous.
+    radius = np.maximum(opt.splat_radius * spacing, 0.75 * local)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    reach = float(np.linalg.norm(hi - lo))
+    caster = None
+    needs_votes = cleaned.normals is None and (cleaned.sensors is None or not np.isfinite(cleaned.sensors).all())
+    if needs_votes:
+        caster = RayCaster(*splat_surface(p, pca, radius))
+    n, confident, counts = orient(p, pca, reliable=reliable, file_normals=cleaned.normals, sensors=cleaned.sensors,
+                                  first_hit=caster, ground_z=cleaned.report.ground_z, reach=reach,
+                                  offset=opt.ray_offset * spacing, rays=opt.rays)
+    if caster is None and not confident.all():
+        # What the data offered left some points undecided: votes for those.
+        caster = RayCaster(*splat_surface(p, pca, radius))
+        rest = np.flatnonzero(~confident)
+        n_rest, conf_rest, more = orient(p[rest], n[rest], reliable=reliable[rest], first_hit=caster, ground_z=cleaned.report.ground_z,
+                                         reach=reach, offset=opt.ray_offset * spacing, rays=opt.rays)
+        n[rest], confident[rest] = n_rest, conf_rest
+        counts["visibility"] = more["visibility"]
+        counts["propagation"] += more["propagation"]
+        counts["undecided"] = int((~confident).sum())
+    prepared = PreparedCloud(p, n, confident, spacing, cleaned.report, counts)
+    if prepared.unoriented_fraction > 0.0:
+        structure.warnings.append(f"{100 * prepared.unoriented_fraction:.1f} % of the cleaned points could not "
+                                  "be oriented confidently; no landmark is placed on them")
+    structure.warnings.extend(cleaned.report.warnings)
+    if options is None:
+        cache["cloud"] = prepared
+    return prepared
+
+
+def ensure_surface(structure) -> SurfaceReport:
+    """Reconstruct the surface of a point-cloud structure once and give it to the structure
+    (``structure.surface``); returns the report."""
+    prepared = prepare_cloud(structure)
+    if prepared.surface is None:
+        v, f, report = reconstruct_surface(prepared.points, prepared.normals, spacing=prepared.spacing)
+        structure.surface = (v, f)
+        structure._cache.pop("surface", None)
+        structure.warnings.extend(report.warnings)
+        prepared.surface = report
+    return prepared.surface
+
+
+def cloud_report(structure) -> dict:
+    """Cleaning, orientation and surface figures of a point-cloud structure (JSON-ready)."""
+    prepared = prepare_cloud(structure)
+    clean = asdict(prepared.clean)
+    out = {"cleaning": {k: (float(v) if isinstance(v, (np.floating,)) else v) for k, v in clean.items()},
+           "orientation": dict(prepared.orientation),
+           "unoriented_fraction": round(prepared.unoriented_fraction, 6),
+           "spacing_m": prepared.spacing}
+    if prepared.surface is not None:
+        out["surface"] = asdict(prepared.surface)
+    return out

@@ -1,0 +1,212 @@
+"""Cleaning a scanned point cloud before landmarks and a surface are made from it.
+
+Steps (in this order, each reported in :class:`CleanReport`):
+
+1. voxel down-sampling at a stated resolution (centroid per occupied voxel; per-point normals
+   and scanner positions are carried along: the mean normal, the first point's scanner);
+2. ground-plane detection by RANSAC (open3d ``segment_plane``): a near-horizontal plane at the
+   bottom of the cloud holding a good share of it is the ground; its inliers (and the points
+   below it) are removed unless ``keep_ground``, so the ground is neither a landmark nor
+   "structure". The plane height is kept: it bounds the visibility votes from below;
+3. statistical outlier removal on what is left (a point whose mean distance to its
+   ``neighbours`` nearest neighbours exceeds the cloud's mean by ``std_ratio`` standard
+   deviations is dropped; scipy KD-tree, several times faster than open3d's here).
+
+Scale sanity is checked at load time (:func:`planner.geometry.structure.unit_warnings`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["CleanOptions", "CleanReport", "CleanCloud", "clean_cloud", "voxel_down", "median_spacing"]
+
+
+@dataclass
+class CleanOptions:
+    """How a scanned cloud is cleaned."""
+
+    voxel: float | None = None
+    """Voxel down-sampling resolution, m (0.001..10); None: chosen from the cloud (about
+    ``target_points`` voxels, never finer than the median point spacing)."""
+    target_points: int = 150_000
+    """Points kept after automatic down-sampling, about (1000..5e6)."""
+    neighbours: int = 16
+    """Neighbours looked at by the statistical outlier test (4..100)."""
+    std_ratio: float = 3.0
+    """Outlier threshold in standard deviations of the mean neighbour distance (0.5..10)."""
+    keep_ground: bool = False
+    """Keep the detected ground plane's points as structure (False: removed)."""
+    ground_distance: float | None = None
+    """RANSAC inlier distance of the ground plane, m (0.001..2); None: 2.5 voxels."""
+
+    def check(self) -> None:
+        if self.voxel is not None and not 1e-3 <= self.voxel <= 10:
+            raise ValueError(f"voxel must be within 0.001..10 m, got {self.voxel}")
+        if not 1000 <= self.target_points <= 5_000_000:
+            raise ValueError(f"target_points must be within 1000..5e6, got {self.target_points}")
+        if not 4 <= self.neighbours <= 100:
+            raise ValueError(f"neighbours must be within 4..100, got {self.neighbours}")
+        if not 0.5 <= self.std_ratio <= 10:
+            raise ValueError(f"std_ratio must be within 0.5..10, got {self.std_ratio}")
+        if self.ground_distance is not None and not 1e-3 <= self.ground_distance <= 2:
+            raise ValueError(f"ground_distance must be within 0.001..2 m, got {self.ground_distance}")
+
+
+@dataclass
+class CleanReport:
+    """What cleaning did."""
+
+    points_in: int
+    """Points in the file."""
+    voxel: float
+    """Down-sampling resolution used, m."""
+    points_after_voxel: int
+    """Points after down-sampling."""
+    outliers: int
+    """Points removed as statistical outliers."""
+    ground_points: int
+    """Points on (or below) the detected ground plane (removed unless ``keep_ground``)."""
+    ground_plane: tuple[float, float, float, float] | None
+    """Ground plane ``(a, b, c, d)`` with ``a x + b y + c z + d = 0``, unit normal up; None: none found."""
+    ground_z: float | None
+    """Height of the ground plane at the cloud's footprint centre, m."""
+    points_out: int
+    """Structure points left."""
+    warnings: list[str] = field(default_factory=list)
+    """Things worth telling the user."""
+
+
+@dataclass
+class CleanCloud:
+    """A cleaned cloud: ``points (K, 3)`` with optional ``normals (K, 3)`` and ``sensors (K, 3)``."""
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    sensors: np.ndarray | None
+    report: CleanReport
+
+
+def median_spacing(points: np.ndarray, *, sample: int = 40_000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance of ``points (P, 3)``, m. Big clouds are estimated from a
+    random subset of ``sample`` points: on a surface the spacing scales with 1 / sqrt(density)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    d, _ = cKDTree(sub).query(sub[: min(len(sub), 5000)], k=2)
+    return float(np.median(d[:, 1]) * np.sqrt(len(sub) / len(points))) or 1e-3
+
+
+def _inliers(p: np.ndarray, k: int, std_ratio: float) -> np.ndarray:
+    """``(P,) bool``: not a statistical outlier (mean distance to the ``k`` nearest neighbours
+    within ``std_ratio`` standard deviations of the cloud's mean)."""
+    from scipy.spatial import cKDTree
+
+    if len(p) <= k + 1:
+        return np.ones(len(p), dtype=bool)
+    d, _ = cKDTree(p).query(p, k=k + 1)
+    mean = d[:, 1:].mean(axis=1)
+    return mean <= mean.mean() + std_ratio * mean.std()
+
+
+def voxel_down(points: np.ndarray, size: float, *extra: np.ndarray | None,
+               mean: tuple[bool, ...] | None = None) -> tuple[np.ndarray, ...]:
+    """Centroid of ``points (P, 3)`` per occupied voxel of side ``size``, in a deterministic order,
+    and for each ``extra (P, 3)`` array (or None) its mean (normals: re-normalised) or, where
+    ``mean[i]`` is False, the value of the voxel's first point (scanner positions)."""
+    key = np.floor((points - points.min(axis=0)) / size).astype(np.int64)
+    span = key.max(axis=0) + 1
+    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+    _, first, inv, cnt = np.unique(flat, return_index=True, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+
+    def mean_of(a):
+        return np.stack([np.bincount(inv, weights=a[:, i], minlength=len(cnt)) for i in range(3)], axis=1) / cnt[:, None]
+
+    out = [mean_of(points)]
+    for i, a in enumerate(extra):
+        if a is None:
+            out.append(None)
+        elif mean is None or mean[i]:
+            m = mean_of(a)
+            out.append(m / np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300))
+        else:
+            out.append(a[first])
+    return tuple(out)
+
+
+def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensors: np.ndarray | None = None,
+                options: CleanOptions | None = None) -> CleanCloud:
+    """Down-sample, remove the ground plane and outliers (see the module doc)."""
+    opt = options or CleanOptions()
+    opt.check()
+    warnings: list[str] = []
+    spacing = median_spacing(points)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    if opt.voxel is not None:
+        voxel = float(opt.voxel)
+    else:
+        # About target_points voxels on a surface: area ~ P * spacing^2 -> side = sqrt(area / N).
+        voxel = max(spacing, spacing * np.sqrt(len(points) / opt.target_points))
+    p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False))
+    n_voxel = len(p)
+    origin = 0.5 * (lo + hi)
+    # Ground first: it is most of a terrestrial scan, and the outlier test is then run on the
+    # structure alone (points below the ground plane go with it).
+    plane, ground_z, ground = _ground_plane(p, voxel, opt, origin)
+    n_ground = int(ground.sum())
+    if plane is not None and not opt.keep_ground:
+        p, n, s = p[~ground], None if n is None else n[~ground], None if s is None else s[~ground]
+    keep = _inliers(p, opt.neighbours, opt.std_ratio)
+    n_out = int((~keep).sum())
+    p, n, s = p[keep], None if n is None else n[keep], None if s is None else s[keep]
+    if len(p) < 10:
+        raise ValueError(f"only {len(p)} structure points are left after cleaning (outliers "
+                         f"{n_out}, ground {n_ground}); nothing to inspect")
+    if n_out > 0.1 * n_voxel:
+        warnings.append(f"{n_out} of {n_voxel} points ({100 * n_out / n_voxel:.1f} %) were outliers")
+    report = CleanReport(len(points), voxel, n_voxel, n_out, n_ground, plane, ground_z, len(p), warnings)
+    return CleanCloud(p, n, s, report)
+
+
+def _ground_plane(p: np.ndarray, voxel: float, opt: CleanOptions, origin: np.ndarray):
+    """``(plane or None, ground z or None, (K,) bool on-or-below-ground mask)``."""
+    import open3d as o3d
+
+    none = (None, None, np.zeros(len(p), dtype=bool))
+    if len(p) < 100:
+        return none
+    # Only the bottom of the cloud can be ground: fitting there keeps RANSAC off big
+    # horizontal faces of the structure (a deck, a roof) and makes it cheap. Percentiles, as
+    # outliers reach below the ground.
+    z_lo, z_hi = np.percentile(p[:, 2], [1, 99])
+    band = max(0.15 * (z_hi - z_lo), 10 * voxel)
+    low = np.abs(p[:, 2] - z_lo) <= band
+    if low.sum() < 0.03 * len(p):
+        return none
+    dist = opt.ground_distance or 2.5 * voxel
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(p[low] - origin)
+    model, inliers = pc.segment_plane(distance_threshold=dist, ransac_n=3, num_iterations=300,
+                                      probability=0.99999)
+    a, b, c, d = (float(x) for x in model)
+    if c < 0:
+        a, b, c, d = -a, -b, -c, -d
+    if c < np.cos(np.radians(10)) or len(inliers) < 0.03 * len(p):
+        return none
+    d = d - (a * origin[0] + b * origin[1] + c * origin[2])  # back to the cloud's frame
+    # The plane must span the site (a ground reaches beyond the structure; the flat bottom of
+    # a body, a deck or a sphere's lowest cap does not).
+    inl = p[low][np.asarray(inliers)]
+    span = np.diff(np.percentile(inl[:, :2], [2, 98], axis=0), axis=0)[0]
+    site = np.diff(np.percentile(p[:, :2], [2, 98], axis=0), axis=0)[0]
+    if np.any(span < 0.8 * site):
+        return none
+    height = (p @ np.array([a, b, c]) + d)
+    ground = height < dist
+    centre = 0.5 * (p.min(axis=0) + p.max(axis=0))
+    ground_z = float(-(a * centre[0] + b * centre[1] + d) / c)
+    return (a, b, c, d), ground_z, ground

@@ -1,0 +1,180 @@
+"""A triangle surface from scanned points, for occlusion, clearance and the roadmap.
+
+- :func:`splat_surface`: one small square (two triangles) per point, in its tangent plane, wide
+  enough to overlap its neighbours; needs no normal orientation, so it is what the
+  orientation votes ray cast against, and it fills in where Poisson loses thin parts;
+- :func:`reconstruct_surface`: screened Poisson (open3d) from the oriented points, trimmed
+  where the octree density is low and where the surface strays from the data (Poisson closes
+  every hole with a membrane; a membrane over an unscanned side would block views that are
+  not blocked), plus splats for the points the trimmed surface does not reach (parts thinner
+  than the noise, such as panels). The open boundary left by the trimming is reported as holes;
+- :class:`CloudSurfaceQuery`: the structure's :class:`planner.geometry.surface.SurfaceQuery`
+  over that surface; its distances are the smaller of the distance to the surface and to the
+  raw points, a conservative clearance where the surface is trimmed or smoothed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from planner.geometry.surface import SurfaceQuery
+
+__all__ = ["splat_surface", "reconstruct_surface", "SurfaceReport", "CloudSurfaceQuery", "RayCaster"]
+
+
+def splat_surface(points: np.ndarray, normals: np.ndarray, radius: float | np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (4P, 3), faces (2P, 3))``: a square of half-width ``radius`` (m, scalar or
+    (P,)) around each point, in the plane normal to its (unoriented) normal."""
+    helper = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    a = np.cross(normals, helper)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(normals, a)
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(points),))[:, None]
+    v = np.stack([points + r * a, points + r * b, points - r * a, points - r * b], axis=1).reshape(-1, 3)
+    base = 4 * np.arange(len(points))[:, None]
+    f = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3)
+    return v, f.astype(np.int64)
+
+
+class RayCaster:
+    """First-hit distances against a triangle set (open3d ``RaycastingScene``, float32 about the
+    box centre)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor((vertices - self.origin).astype(np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(faces.astype(np.int32))
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(mesh)
+
+    def __call__(self, origins: np.ndarray, dirs: np.ndarray, reach: float) -> np.ndarray:
+        """``(R,)`` distance along unit ``dirs`` from ``origins`` to the first hit; inf if none."""
+        rays = np.concatenate([origins - self.origin, dirs], axis=1).astype(np.float32)
+        t = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+        t[t > reach] = np.inf
+        return t
+
+
+@dataclass
+class SurfaceReport:
+    """How the surface was made."""
+
+    method: str
+    """"poisson+splats" or "splats"."""
+    poisson_depth: int
+    """Octree depth of the Poisson solve (0: not run)."""
+    triangles: int
+    """Triangles of the trimmed Poisson surface."""
+    splats: int
+    """Points the trimmed Poisson surface left uncovered, added as splats."""
+    trimmed_fraction: float
+    """Share of the Poisson triangles removed (low density or far from the data)."""
+    holes: int
+    """Boundary loops of the trimmed Poisson surface (holes in the data: shadows, the base)."""
+    hole_perimeter_m: float
+    """Total length of those boundaries, m."""
+    warnings: list[str] = field(default_factory=list)
+    """Things worth telling the user."""
+
+
+def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: float, depth: int | None = None,
+                        density_quantile: float = 0.02, max_gap: float = 2.0
+                        ) -> tuple[np.ndarray, np.ndarray, SurfaceReport]:
+    """Screened Poisson surface of oriented ``points (P, 3)`` / ``normals (P, 3)`` (spacing about
+    ``spacing`` m), trimmed and completed with splats (see the module doc). ``max_gap``: triangles
+    farther than ``max_gap * spacing`` from every point are removed. Returns ``(vertices, faces, report)``."""
+    import open3d as o3d
+
+    warnings: list[str] = []
+    extent = float(np.ptp(points, axis=0).max())
+    if depth is None:
+        # An octree cell of about two point spacings, within what a solve costs.
+        depth = int(np.clip(np.ceil(np.log2(extent / (2.0 * spacing))), 6, 10))
+    origin = points.mean(axis=0)
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(points - origin)
+    pc.normals = o3d.utility.Vector3dVector(normals)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, linear_fit=True)
+    v = np.asarray(mesh.vertices, dtype=np.float64) + origin
+    f = np.asarray(mesh.triangles, dtype=np.int64)
+    density = np.asarray(density)
+    n_poisson = len(f)
+    if len(f):
+        tree = cKDTree(points)
+        low = density < np.quantile(density, density_quantile)
+        centroid = v[f].mean(axis=1)
+        far = tree.query(centroid, distance_upper_bound=max_gap * spacing)[0] > max_gap * spacing
+        drop = low[f].any(axis=1) | far
+        f = f[~drop]
+        used, f = np.unique(f, return_inverse=True)
+        f = f.reshape(-1, 3)
+        v = v[used]
+    trimmed = 1.0 - len(f) / n_poisson if n_poisson else 1.0
+    holes, perimeter = _boundary_loops(v, f)
+    # Points the trimmed surface does not come near get a splat each.
+    if len(f):
+        caster = SurfaceQuery.from_mesh(v, f)
+        uncovered = caster.distance(points) > 1.5 * spacing
+    else:
+        uncovered = np.ones(len(points), dtype=bool)
+    sv, sf = splat_surface(points[uncovered], normals[uncovered], 1.2 * spacing)
+    if uncovered.mean() > 0.2:
+        warnings.append(f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "
+                        "(thin parts or sparse data); they are represented by splats")
+    if holes:
+        warnings.append(f"the surface has {holes} holes (unscanned areas, total boundary {perimeter:.1f} m)")
+    vertices = np.concatenate([v, sv]) if len(sv) else v
+    faces = np.concatenate([f, sf + len(v)]) if len(sf) else f
+    report = SurfaceReport("poisson+splats" if len(f) else "splats", depth, len(f), int(uncovered.sum()),
+                           float(trimmed), holes, perimeter, warnings)
+    return vertices, faces, report
+
+
+def _boundary_loops(v: np.ndarray, f: np.ndarray) -> tuple[int, float]:
+    """Number of boundary loops (connected sets of edges used by one face) and their length, m."""
+    if len(f) == 0:
+        return 0, 0.0
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    border = uniq[counts == 1]
+    if len(border) == 0:
+        return 0, 0.0
+    nodes, idx = np.unique(border, return_inverse=True)
+    idx = idx.reshape(-1, 2)
+    g = coo_matrix((np.ones(len(idx)), (idx[:, 0], idx[:, 1])), shape=(len(nodes), len(nodes)))
+    n_loops, _ = connected_components(g, directed=False)
+    length = float(np.linalg.norm(v[border[:, 0]] - v[border[:, 1]], axis=1).sum())
+    return int(n_loops), length
+
+
+class CloudSurfaceQuery(SurfaceQuery):
+    """The :class:`SurfaceQuery` of a point-cloud structure: rays and closest points against the
+    reconstructed ``vertices (V, 3)`` / ``faces (F, 3)``; distances (and so clearances and
+    segment distances) the smaller of the distance to that surface and to the raw ``points (P, 3)``."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, points: np.ndarray):
+        super().__init__(vertices=vertices, faces=faces)
+        self.points = np.asarray(points, dtype=np.float64)
+        self._raw_tree = cKDTree(self.points - self.origin)
+        # Splats and membranes make no closed solid: "inside" is not defined.
+        self.closed = False
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(N,)`` from ``p: (N, 3)`` to the surface or the nearest raw point."""
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        if len(p) == 0:
+            return np.zeros(0)
+        d_raw, _ = self._raw_tree.query(p - self.origin)
+        return np.minimum(super().distance(p), d_raw)
