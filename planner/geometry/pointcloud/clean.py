@@ -2,12 +2,13 @@
 
 Steps (in this order, each reported in :class:`CleanReport`):
 
-1. voxel down-sampling at a stated resolution (centroid per occupied voxel; per-point normals
-   and scanner positions are carried along: the mean normal, the first point's scanner);
-2. ground-plane detection by RANSAC (open3d ``segment_plane``): a near-horizontal plane at the
+1. ground-plane detection by RANSAC (open3d ``segment_plane``): a near-horizontal plane at the
    bottom of the cloud holding a good share of it is the ground; its inliers (and the points
    below it) are removed unless ``keep_ground``, so the ground is neither a landmark nor
    "structure". The plane height is kept: it bounds the visibility votes from below;
+2. voxel down-sampling of the rest at a stated resolution (centroid per occupied voxel;
+   per-point normals and scanner positions are carried along: the mean normal, the first
+   point's scanner);
 3. statistical outlier removal on what is left (a point whose mean distance to its
    ``neighbours`` nearest neighbours exceeds the cloud's mean by ``std_ratio`` standard
    deviations is dropped; scipy KD-tree, several times faster than open3d's here).
@@ -40,7 +41,8 @@ class CleanOptions:
     keep_ground: bool = False
     """Keep the detected ground plane's points as structure (False: removed)."""
     ground_distance: float | None = None
-    """RANSAC inlier distance of the ground plane, m (0.001..2); None: 2.5 voxels."""
+    """RANSAC inlier distance of the ground plane, m (0.001..2); None: 3 point spacings, at
+    least 6 cm (above a scanner's range noise)."""
 
     def check(self) -> None:
         if self.voxel is not None and not 1e-3 <= self.voxel <= 10:
@@ -144,8 +146,21 @@ def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensor
     opt = options or CleanOptions()
     opt.check()
     warnings: list[str] = []
+    n_in = len(points)
     spacing = median_spacing(points)
     lo, hi = points.min(axis=0), points.max(axis=0)
+    origin = 0.5 * (lo + hi)
+    # Ground first, on the raw cloud: it is most of a terrestrial scan, and the voxel size is
+    # then chosen for the structure alone (points below the ground plane go with it).
+    plane, ground_z, ground = _ground_plane(points, spacing, opt, origin)
+    n_ground = int(ground.sum())
+    if plane is not None and not opt.keep_ground:
+        keep = ~ground
+        points = points[keep]
+        normals = None if normals is None else normals[keep]
+        sensors = None if sensors is None else sensors[keep]
+    if len(points) < 10:
+        raise ValueError(f"only {len(points)} points are left after removing the ground; nothing to inspect")
     if opt.voxel is not None:
         voxel = float(opt.voxel)
     else:
@@ -153,13 +168,6 @@ def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensor
         voxel = max(spacing, spacing * np.sqrt(len(points) / opt.target_points))
     p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False))
     n_voxel = len(p)
-    origin = 0.5 * (lo + hi)
-    # Ground first: it is most of a terrestrial scan, and the outlier test is then run on the
-    # structure alone (points below the ground plane go with it).
-    plane, ground_z, ground = _ground_plane(p, voxel, opt, origin)
-    n_ground = int(ground.sum())
-    if plane is not None and not opt.keep_ground:
-        p, n, s = p[~ground], None if n is None else n[~ground], None if s is None else s[~ground]
     keep = _inliers(p, opt.neighbours, opt.std_ratio)
     n_out = int((~keep).sum())
     p, n, s = p[keep], None if n is None else n[keep], None if s is None else s[keep]
@@ -168,12 +176,14 @@ def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensor
                          f"{n_out}, ground {n_ground}); nothing to inspect")
     if n_out > 0.1 * n_voxel:
         warnings.append(f"{n_out} of {n_voxel} points ({100 * n_out / n_voxel:.1f} %) were outliers")
-    report = CleanReport(len(points), voxel, n_voxel, n_out, n_ground, plane, ground_z, len(p), warnings)
+    report = CleanReport(n_in, voxel, n_voxel, n_out, n_ground, plane, ground_z, len(p), warnings)
     return CleanCloud(p, n, s, report)
 
 
-def _ground_plane(p: np.ndarray, voxel: float, opt: CleanOptions, origin: np.ndarray):
-    """``(plane or None, ground z or None, (K,) bool on-or-below-ground mask)``."""
+def _ground_plane(p: np.ndarray, spacing: float, opt: CleanOptions, origin: np.ndarray, *,
+                  sample: int = 60_000, seed: int = 0):
+    """``(plane or None, ground z or None, (P,) bool on-or-below-ground mask)``; the plane is
+    fitted on at most ``sample`` random points of the bottom of the cloud."""
     import open3d as o3d
 
     none = (None, None, np.zeros(len(p), dtype=bool))
@@ -183,30 +193,33 @@ def _ground_plane(p: np.ndarray, voxel: float, opt: CleanOptions, origin: np.nda
     # horizontal faces of the structure (a deck, a roof) and makes it cheap. Percentiles, as
     # outliers reach below the ground.
     z_lo, z_hi = np.percentile(p[:, 2], [1, 99])
-    band = max(0.15 * (z_hi - z_lo), 10 * voxel)
-    low = np.abs(p[:, 2] - z_lo) <= band
-    if low.sum() < 0.03 * len(p):
+    band = max(0.15 * (z_hi - z_lo), 25 * spacing)
+    low = np.flatnonzero(np.abs(p[:, 2] - z_lo) <= band)
+    if len(low) < 0.03 * len(p):
         return none
-    dist = opt.ground_distance or 2.5 * voxel
+    rng = np.random.default_rng(seed)
+    fit = low if len(low) <= sample else rng.choice(low, sample, replace=False)
+    # Inlier distance: above the range noise of a scanner (a few cm) and the sampling.
+    dist = opt.ground_distance or max(3.0 * spacing, 0.06)
     pc = o3d.geometry.PointCloud()
-    pc.points = o3d.utility.Vector3dVector(p[low] - origin)
+    pc.points = o3d.utility.Vector3dVector(p[fit] - origin)
     model, inliers = pc.segment_plane(distance_threshold=dist, ransac_n=3, num_iterations=300,
                                       probability=0.99999)
     a, b, c, d = (float(x) for x in model)
     if c < 0:
         a, b, c, d = -a, -b, -c, -d
-    if c < np.cos(np.radians(10)) or len(inliers) < 0.03 * len(p):
+    share = len(inliers) / len(fit) * len(low) / len(p)
+    if c < np.cos(np.radians(10)) or share < 0.03:
         return none
     d = d - (a * origin[0] + b * origin[1] + c * origin[2])  # back to the cloud's frame
     # The plane must span the site (a ground reaches beyond the structure; the flat bottom of
     # a body, a deck or a sphere's lowest cap does not).
-    inl = p[low][np.asarray(inliers)]
+    inl = p[fit][np.asarray(inliers)]
     span = np.diff(np.percentile(inl[:, :2], [2, 98], axis=0), axis=0)[0]
-    site = np.diff(np.percentile(p[:, :2], [2, 98], axis=0), axis=0)[0]
+    site = np.diff(np.percentile(p[fit][:, :2], [2, 98], axis=0), axis=0)[0]
     if np.any(span < 0.8 * site):
         return none
-    height = (p @ np.array([a, b, c]) + d)
-    ground = height < dist
+    ground = p @ np.array([a, b, c]) + d < dist
     centre = 0.5 * (p.min(axis=0) + p.max(axis=0))
     ground_z = float(-(a * centre[0] + b * centre[1] + d) / c)
     return (a, b, c, d), ground_z, ground

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 __all__ = ["estimate_normals", "orient", "visibility_sign", "propagate", "cone_directions"]
 
 
-def estimate_normals(points: np.ndarray, *, k: int = 16, wide_k: int = 48, flat: float = 0.01,
+def estimate_normals(points: np.ndarray, *, k: int = 24, wide_k: int = 48, flat: float = 0.01,
                      planar: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unoriented unit PCA normals ``(P, 3)`` of ``points (P, 3)`` and whether each is reliable.
 
@@ -50,17 +50,22 @@ def estimate_normals(points: np.ndarray, *, k: int = 16, wide_k: int = 48, flat:
     dist = dist.reshape(len(points), -1)
 
     def pca(idx):
-        x = points[idx] - points[idx].mean(axis=1, keepdims=True)
+        centre = points[idx].mean(axis=1, keepdims=True)
+        x = points[idx] - centre
         cov = np.einsum("ikj,ikl->ijl", x, x) / idx.shape[1]
         w, v = np.linalg.eigh(cov)  # ascending eigenvalues
-        return v[:, :, 0], w
+        normal = v[:, :, 0]
+        # A point off the plane of its neighbours (a mixed pixel, an outlier beside a face)
+        # has no normal of its own.
+        off = np.abs(np.einsum("ij,ij->i", x[:, 0], normal))
+        return normal, w, off <= 0.5 * np.sqrt(np.maximum(w[:, 2], 0.0))
 
-    n, w = pca(nb[:, :k])
+    n, w, on_plane = pca(nb[:, :k])
     line = w[:, 1] < flat * w[:, 2]
-    reliable = ~line & (w[:, 0] <= planar * w[:, 1])
+    reliable = ~line & (w[:, 0] <= planar * w[:, 1]) & on_plane
     if line.any():
-        n_wide, w_wide = pca(nb[line])
-        ok = (w_wide[:, 1] >= flat * w_wide[:, 2]) & (w_wide[:, 0] <= planar * w_wide[:, 1])
+        n_wide, w_wide, on_wide = pca(nb[line])
+        ok = (w_wide[:, 1] >= flat * w_wide[:, 2]) & (w_wide[:, 0] <= planar * w_wide[:, 1]) & on_wide
         idx = np.flatnonzero(line)
         n[idx[ok]] = n_wide[ok]
         reliable[idx[ok]] = True
@@ -119,12 +124,24 @@ def visibility_sign(first_hit, q: np.ndarray, n: np.ndarray, *, ground_z: float 
     return sign, confident
 
 
+def _same_plane(points: np.ndarray, normals: np.ndarray, idx: np.ndarray, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(dots (I, K), same (I, K) bool)``: normal dot products of points ``idx`` with their
+    neighbours ``nb (I, K)``, and whether each neighbour lies on the point's tangent plane with
+    a parallel normal (a parallel face a little below, such as the other side of a deck, does
+    not: its sign is the opposite one)."""
+    dots = np.einsum("ij,ikj->ik", normals[idx], normals[nb])
+    rel = points[nb] - points[idx][:, None]
+    height = np.abs(np.einsum("ikj,ij->ik", rel, normals[idx]))
+    same = (np.abs(dots) >= 0.8) & (height <= 0.3 * np.linalg.norm(rel, axis=2) + 1e-12)
+    return dots, same
+
+
 def propagate(points: np.ndarray, normals: np.ndarray, confident: np.ndarray, *, k: int = 12,
               rounds: int = 4, agreement: float = 0.6) -> np.ndarray:
     """Consistent-tangent-plane refinement: flip undecided normals (in place) to agree with their
     confidently oriented neighbours. A point is decided when the ``|n_i . n_j|``-weighted vote of
-    its decided neighbours on nearly the same tangent plane (``|n_i . n_j| >= 0.8``) is at least
-    ``agreement`` one way; repeated ``rounds`` times so the
+    its decided neighbours on its tangent plane (:func:`_same_plane`) is at least ``agreement``
+    one way; repeated ``rounds`` times so the
     decision spreads. Returns the new confident mask."""
     confident = confident.copy()
     if confident.all() or not confident.any():
@@ -136,10 +153,10 @@ def propagate(points: np.ndarray, normals: np.ndarray, confident: np.ndarray, *,
         rest = np.flatnonzero(~confident)
         if not len(rest):
             break
-        dots = np.einsum("ij,ikj->ik", normals[rest], normals[nb[rest]])
         # Only neighbours on (nearly) the same tangent plane carry a sign across: across an
         # edge the sign of a small dot product is noise.
-        w = confident[nb[rest]] * np.abs(dots) * (np.abs(dots) >= 0.8)
+        dots, same = _same_plane(points, normals, rest, nb[rest])
+        w = confident[nb[rest]] * np.abs(dots) * same
         total = w.sum(axis=1)
         agree = (w * np.sign(dots)).sum(axis=1) / np.maximum(total, 1e-12)
         decide = (total > 0.5) & (np.abs(agree) >= agreement)
@@ -159,8 +176,7 @@ def _contradicted(points: np.ndarray, normals: np.ndarray, decided: np.ndarray, 
         return np.zeros(len(points), dtype=bool)
     _, nb = cKDTree(points[idx]).query(points[idx], k=k + 1)
     nb = idx[nb[:, 1:]]
-    dots = np.einsum("ij,ikj->ik", normals[idx], normals[nb])
-    same_plane = np.abs(dots) >= 0.8
+    dots, same_plane = _same_plane(points, normals, idx, nb)
     against = (same_plane & (dots < 0)).sum(axis=1)
     out = np.zeros(len(points), dtype=bool)
     out[idx] = against > 0.6 * same_plane.sum(axis=1)
