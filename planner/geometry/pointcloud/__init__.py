@@ -69,6 +69,8 @@ class PreparedCloud:
     """What cleaning did."""
     orientation: dict
     """Points decided by each source (file, sensor, visibility, propagation) and undecided."""
+    splat_radius: np.ndarray | None = None
+    """(K,) half-width of each point's splat, m."""
     surface: SurfaceReport | None = None
     """How the surface was reconstructed (after :func:`ensure_surface`)."""
 
@@ -111,7 +113,7 @@ def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedClo
         counts["visibility"] = more["visibility"]
         counts["propagation"] += more["propagation"]
         counts["undecided"] = int((~confident).sum())
-    prepared = PreparedCloud(p, n, confident, spacing, cleaned.report, counts)
+    prepared = PreparedCloud(p, n, confident, spacing, cleaned.report, counts, radius)
     if prepared.unoriented_fraction > 0.0:
         structure.warnings.append(f"{100 * prepared.unoriented_fraction:.1f} % of the cleaned points could not "
                                   "be oriented confidently; no landmark is placed on them")
@@ -126,7 +128,8 @@ def ensure_surface(structure) -> SurfaceReport:
     (``structure.surface``); returns the report."""
     prepared = prepare_cloud(structure)
     if prepared.surface is None:
-        v, f, report = reconstruct_surface(prepared.points, prepared.normals, spacing=prepared.spacing)
+        v, f, report = reconstruct_surface(prepared.points, prepared.normals, spacing=prepared.spacing,
+                                           oriented=prepared.confident, splat_radius=prepared.splat_radius)
         structure.surface = (v, f)
         structure._cache.pop("surface", None)
         structure.warnings.extend(report.warnings)

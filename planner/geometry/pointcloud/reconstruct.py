@@ -6,8 +6,9 @@
 - :func:`reconstruct_surface`: screened Poisson (open3d) from the oriented points, trimmed
   where the octree density is low and where the surface strays from the data (Poisson closes
   every hole with a membrane; a membrane over an unscanned side would block views that are
-  not blocked), plus splats for the points the trimmed surface does not reach (parts thinner
-  than the noise, such as panels). The open boundary left by the trimming is reported as holes;
+  not blocked), plus a splat per point, set half a spacing inside (Poisson rounds corners and
+  loses parts thinner than the noise, such as panels). The open boundary left by the trimming
+  is reported as holes;
 - :class:`CloudSurfaceQuery`: the structure's :class:`planner.geometry.surface.SurfaceQuery`
   over that surface; its distances are the smaller of the distance to the surface and to the
   raw points, a conservative clearance where the surface is trimmed or smoothed.
@@ -74,7 +75,7 @@ class SurfaceReport:
     triangles: int
     """Triangles of the trimmed Poisson surface."""
     splats: int
-    """Points the trimmed Poisson surface left uncovered, added as splats."""
+    """Points the trimmed Poisson surface does not come near (every point has a splat)."""
     trimmed_fraction: float
     """Share of the Poisson triangles removed (low density or far from the data)."""
     holes: int
@@ -85,23 +86,31 @@ class SurfaceReport:
     """Things worth telling the user."""
 
 
-def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: float, depth: int | None = None,
+def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: float,
+                        oriented: np.ndarray | None = None, splat_radius: float | np.ndarray | None = None,
+                        depth: int | None = None, max_depth: int = 8,
                         density_quantile: float = 0.02, max_gap: float = 2.0
                         ) -> tuple[np.ndarray, np.ndarray, SurfaceReport]:
     """Screened Poisson surface of oriented ``points (P, 3)`` / ``normals (P, 3)`` (spacing about
-    ``spacing`` m), trimmed and completed with splats (see the module doc). ``max_gap``: triangles
-    farther than ``max_gap * spacing`` from every point are removed. Returns ``(vertices, faces, report)``."""
+    ``spacing`` m), trimmed and completed with splats (see the module doc). Only the points
+    marked ``oriented`` (default: all) enter the Poisson solve (a wrong sign dents it); every point
+    the trimmed surface misses gets a splat. ``depth``: octree depth (default: a cell of about two
+    spacings, at most ``max_depth``: each level costs ~4x). ``max_gap``: triangles farther than
+    ``max_gap`` cells from every point are removed. Returns ``(vertices, faces, report)``."""
     import open3d as o3d
 
     warnings: list[str] = []
     extent = float(np.ptp(points, axis=0).max())
     if depth is None:
         # An octree cell of about two point spacings, within what a solve costs.
-        depth = int(np.clip(np.ceil(np.log2(extent / (2.0 * spacing))), 6, 10))
+        depth = int(np.clip(np.ceil(np.log2(extent / (2.0 * spacing))), 5, max_depth))
+    cell = extent / 2 ** depth
+    splat_radius = 1.25 * spacing if splat_radius is None else splat_radius
+    use = np.ones(len(points), dtype=bool) if oriented is None else oriented
     origin = points.mean(axis=0)
     pc = o3d.geometry.PointCloud()
-    pc.points = o3d.utility.Vector3dVector(points - origin)
-    pc.normals = o3d.utility.Vector3dVector(normals)
+    pc.points = o3d.utility.Vector3dVector(points[use] - origin)
+    pc.normals = o3d.utility.Vector3dVector(normals[use])
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, linear_fit=True)
     v = np.asarray(mesh.vertices, dtype=np.float64) + origin
@@ -112,7 +121,8 @@ def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: flo
         tree = cKDTree(points)
         low = density < np.quantile(density, density_quantile)
         centroid = v[f].mean(axis=1)
-        far = tree.query(centroid, distance_upper_bound=max_gap * spacing)[0] > max_gap * spacing
+        gap = max_gap * max(cell, spacing)
+        far = tree.query(centroid, distance_upper_bound=gap)[0] > gap
         drop = low[f].any(axis=1) | far
         f = f[~drop]
         used, f = np.unique(f, return_inverse=True)
@@ -120,13 +130,15 @@ def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: flo
         v = v[used]
     trimmed = 1.0 - len(f) / n_poisson if n_poisson else 1.0
     holes, perimeter = _boundary_loops(v, f)
-    # Points the trimmed surface does not come near get a splat each.
+    # Every point also gets a splat, half a spacing inside along its oriented normal: the data
+    # itself then blocks rays (Poisson rounds corners and thin edges off), yet a camera ray to
+    # a landmark on the data surface does not graze its neighbours' splats.
     if len(f):
-        caster = SurfaceQuery.from_mesh(v, f)
-        uncovered = caster.distance(points) > 1.5 * spacing
+        uncovered = SurfaceQuery.from_mesh(v, f).distance(points) > max(1.5 * spacing, 0.5 * cell)
     else:
         uncovered = np.ones(len(points), dtype=bool)
-    sv, sf = splat_surface(points[uncovered], normals[uncovered], 1.2 * spacing)
+    inward = np.where(use[:, None], -0.5 * spacing * normals, 0.0)
+    sv, sf = splat_surface(points + inward, normals, splat_radius)
     if uncovered.mean() > 0.2:
         warnings.append(f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "
                         "(thin parts or sparse data); they are represented by splats")
