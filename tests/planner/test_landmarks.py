@@ -335,3 +335,17 @@ def test_save_load_round_trip(tmp_path, ext):
         assert pc.has_normals()
     with pytest.raises(LandmarkError, match=".ply or .npz"):
         save_landmarks(lm, tmp_path / "lm.csv")
+
+
+def test_panel_field_landmarks_face_up_like_their_faces():
+    """Disjoint thin single-sided panels on nothing: a ground-less visibility vote must not count
+    rays towards the base as free (one panel used to come out flipped downward)."""
+    from tests.support.hard_structures import panel_field
+
+    field = panel_field()
+    s = _mesh(field)
+    lm = sample_landmarks(s, count=600, seed=0)
+    hit = raycasting_scene(field).compute_closest_points(o3d.core.Tensor(lm.q.astype(np.float32)))
+    truth = field.face_normals[hit["primitive_ids"].numpy()]
+    assert len(lm) == 600
+    assert (np.einsum("ij,ij->i", lm.m, truth) > 0.99).all()

@@ -219,6 +219,12 @@ def _ground_plane(p: np.ndarray, spacing: float, opt: CleanOptions, origin: np.n
     site = np.diff(np.percentile(p[fit][:, :2], [2, 98], axis=0), axis=0)[0]
     if np.any(span < 0.8 * site):
         return none
+    # ... and fills it (a slice through a round body is a ring, not a ground).
+    lo2 = np.percentile(inl[:, :2], 2, axis=0)
+    cells = np.floor((inl[:, :2] - lo2) / np.maximum(span, 1e-9) * 16).astype(int)
+    ok = np.all((cells >= 0) & (cells < 16), axis=1)
+    if len(np.unique(cells[ok, 0] * 16 + cells[ok, 1])) < 0.6 * 256:
+        return none
     ground = p @ np.array([a, b, c]) + d < dist
     centre = 0.5 * (p.min(axis=0) + p.max(axis=0))
     ground_z = float(-(a * centre[0] + b * centre[1] + d) / c)
