@@ -102,12 +102,24 @@ def read_with_laspy(data: bytes, header: LasHeader) -> RawGeometry:
     return RawGeometry(points=xyz, normals=normals, sensors=sensors)
 
 
+def read_compressed(data: bytes, header: LasHeader) -> RawGeometry:
+    """A LAZ body (header checked) through laspy's lazrs backend."""
+    try:
+        import lazrs  # noqa: F401  (laspy's LAZ backend; imported to give a clear error if missing)
+    except ImportError:
+        raise StructureError("reading LAZ needs the lazrs backend (pip install 'laspy[lazrs]')") from None
+    try:
+        return read_with_laspy(data, header)
+    except StructureError:
+        raise
+    except Exception as exc:  # lazrs raises its own error types on a corrupt chunk table
+        raise StructureError(f"the compressed point data is corrupt ({one_line(exc)})") from None
+
+
 def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
     header = parse_header(data, limits=limits)
     if header.compressed:
-        from planner.geometry.exchange import laz
-
-        return laz.read(data, limits=limits, path=path)
+        return read_compressed(data, header)
     n, rec_len = header.count, header.record_length
     if header.data_offset + n * rec_len > len(data):
         raise StructureError(f"the header declares {n} points ({n * rec_len} bytes from byte "
