@@ -20,7 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.jobs.pool import WorkerPool
 from app.jobs.store import JobStore
 from app.limits import BodySizeLimit
-from app.routers import compares, exports, health, missions, plans, schema, structures
+from app.routers import compares, exports, health, missions, plans, scene, schema, structures
 from app.settings import Settings
 
 __all__ = ["create_app", "serve"]
@@ -43,14 +43,14 @@ API token (`INSPECTION_PLANNER_API_TOKEN`), every route except `/api/health` nee
 """
 
 
-def _start_viewer(settings: Settings, store: JobStore | None = None):
+def _start_viewer(settings: Settings):
     """Viewer hook: start the live 3D viewer (:mod:`app.viewer.app`) beside the API.
 
     The viewer runs in this process on ``settings.viewer_port`` and follows the same events
     the API streams, over HTTP (``GET /api/plans/{id}/events``), so it shows exactly what
     any client sees. Returns an object with ``stop()``, or None (disabled, not installed,
-    or it failed to start -- the API keeps serving either way). ``store`` lets the viewer read
-    the scenario of a plan submitted by another client (the REST status does not carry it).
+    or it failed to start -- the API keeps serving either way). The viewer never opens the
+    job store: scenarios, landmarks and structures come from the API too.
     """
     if not settings.viewer:
         return None
@@ -62,8 +62,7 @@ def _start_viewer(settings: Settings, store: JobStore | None = None):
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     try:
         return start_viewer(api_url=f"http://{host}:{settings.port}", host=settings.host, port=settings.viewer_port,
-                            token=settings.api_token, structure_dirs=[settings.structures_dir],
-                            store=store)
+                            token_required=bool(settings.api_token))
     except Exception:
         log.exception("the live viewer failed to start; the API keeps serving")
         return None
@@ -95,7 +94,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         if app.state.pool is not None:
             app.state.pool.start()
             supervisor = asyncio.create_task(_supervise(app.state.pool))
-        app.state.viewer = _start_viewer(settings, store)
+        app.state.viewer = _start_viewer(settings)
         try:
             yield
         finally:
@@ -124,7 +123,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     )
     app.state.settings = settings
     for router in (health.router, structures.router, plans.router, compares.router, exports.router,
-                   missions.router, schema.router):
+                   missions.router, schema.router, scene.router):
         app.include_router(router, prefix="/api")
     _install_error_handlers(app)
     _document_errors_as_json(app)

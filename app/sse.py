@@ -8,6 +8,8 @@ from typing import Any, AsyncIterator, Callable
 from fastapi import Request
 from fastapi.responses import StreamingResponse
 
+from app.wire import EventKind
+
 HEARTBEAT_S = 15.0
 """A comment line goes out after this long without events, so proxies keep the stream."""
 
@@ -30,7 +32,7 @@ async def relay(request: Request, fetch: Callable[[], list[tuple[Any, str, str]]
         rows = await asyncio.to_thread(fetch)
         for eid, kind, data in rows:
             yield f"id: {eid}\nevent: {kind}\ndata: {data}\n\n"
-            if kind == "end":
+            if kind == EventKind.end.value:
                 return
         if rows:
             last_sent = loop.time()

@@ -50,15 +50,15 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from app.strict_json import dumps as _dumps
-from app.wire import COVERAGE_KEY, OWNER_KEY, SNAPSHOT_KEYS
+from app.wire import COVERAGE_KEY, FINAL_STATES, OWNER_KEY, SNAPSHOT_KEYS, EventKind, JobState
 
 __all__ = ["JobStore", "QueueFull", "JobConflict", "FINAL_STATES", "STATES", "COMPARE", "TMP_PREFIX",
            "summary_of", "result_file_name"]
 
 log = logging.getLogger("app.jobs.store")
 
-STATES = ("queued", "running", "succeeded", "failed", "cancelled")
-FINAL_STATES = frozenset({"succeeded", "failed", "cancelled"})
+STATES = tuple(s.value for s in JobState)
+# FINAL_STATES comes from app.wire (re-exported here for the routers and engines).
 TMP_PREFIX = ".tmp-"
 
 _SCHEMA = """
@@ -215,7 +215,7 @@ class JobStore:
         conn.execute("UPDATE jobs SET state = ?, finished_at = ?, error = ?, summary = ?, run_token = NULL "
                      "WHERE id = ?",
                      (state, now, error, None if summary is None else _dumps(summary), job["id"]))
-        self._append_event(conn, job["id"], "end", {"state": state, "error": error, "summary": summary})
+        self._append_event(conn, job["id"], EventKind.end.value, {"state": state, "error": error, "summary": summary})
 
     # ---------------------------------------------------------------- jobs
 
@@ -232,7 +232,7 @@ class JobStore:
                 "INSERT INTO jobs (id, state, planner, structure_id, structure_path, scenario, created_at) "
                 "VALUES (?, 'queued', ?, ?, ?, ?, ?)",
                 (job_id, planner, structure_id, structure_path, _dumps(scenario), time.time()))
-            self._append_event(conn, job_id, "state", {"state": "queued"})
+            self._append_event(conn, job_id, EventKind.state.value, {"state": JobState.queued.value})
         return self.get_job(job_id)
 
     def get_job(self, job_id: str) -> dict | None:
@@ -263,7 +263,7 @@ class JobStore:
             token = uuid.uuid4().hex
             conn.execute("UPDATE jobs SET state = 'running', started_at = ?, worker_pid = ?, run_token = ?, "
                          "attempts = attempts + 1 WHERE id = ?", (time.time(), worker_pid, token, row[0]))
-            self._append_event(conn, row[0], "state", {"state": "running"})
+            self._append_event(conn, row[0], EventKind.state.value, {"state": JobState.running.value})
         return self.get_job(row[0])
 
     def record_progress(self, job_id: str, token: str, event: dict, snapshot: dict) -> bool:
@@ -279,7 +279,7 @@ class JobStore:
             row = conn.execute("SELECT state, run_token FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if row is None or row[0] != "running" or row[1] != token:
                 return False
-            seq = self._append_event(conn, job_id, "progress", event)
+            seq = self._append_event(conn, job_id, EventKind.progress.value, event)
             conn.execute("UPDATE jobs SET progress = ? WHERE id = ?", (_dumps(snapshot), job_id))
             if landmarks:
                 conn.execute(
@@ -342,7 +342,7 @@ class JobStore:
                 return "cancelled"
             if job["cancel_requested_at"] is None:
                 conn.execute("UPDATE jobs SET cancel_requested_at = ? WHERE id = ?", (time.time(), job_id))
-                self._append_event(conn, job_id, "state", {"state": "running", "cancel_requested": True})
+                self._append_event(conn, job_id, EventKind.state.value, {"state": JobState.running.value, "cancel_requested": True})
             return "running"
 
     def fail_running(self, *, reason: str, worker_pid: int | None = None, job_id: str | None = None,

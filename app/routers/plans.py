@@ -18,6 +18,7 @@ from app.deps import ResourceId, api_error, errors, get_settings, get_store, req
 from app.jobs.store import COMPARE, FINAL_STATES, JobConflict, JobStore, QueueFull, result_file_name
 from app.models import JobState, PlanAccepted, PlanList, PlanStatus, ScenarioRequest
 from app.settings import Settings
+from app.wire import EventKind, JobState as WireState
 from app.sse import event_stream_response, relay
 
 router = APIRouter(prefix="/plans", tags=["plans"], dependencies=[Depends(require_token)])
@@ -137,7 +138,7 @@ def _result_dir(settings: Settings, store: JobStore, plan_id: str, *, compare: b
     if (job["planner"] == COMPARE) != compare:
         other = "comparison (see /api/compares/{id})" if job["planner"] == COMPARE else "plan (see /api/plans/{id})"
         raise api_error(409, f"job {plan_id!r} is a {other}")
-    if job["state"] != "succeeded":
+    if job["state"] != WireState.succeeded.value:
         detail = f"plan {plan_id!r} is {job['state']}; results exist only for succeeded plans"
         if job["error"]:
             detail += f" ({job['error']})"
@@ -223,8 +224,8 @@ def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
         return rows, snapshot_sent
     # Progress first: clients fold landmark state from progress events (an end event closes).
     fresh = [i for i, (ev_seq, _, data) in enumerate(rows) if ev_seq >= seq and data.endswith("}")]
-    target = next((i for i in reversed(fresh) if rows[i][1] == "progress"),
-                  next((i for i in fresh if rows[i][1] == "end"), None))
+    target = next((i for i in reversed(fresh) if rows[i][1] == EventKind.progress.value),
+                  next((i for i in fresh if rows[i][1] == EventKind.end.value), None))
     if target is None:
         return rows, snapshot_sent  # the snapshot's event is in a later batch
     seq, parts = store.landmark_snapshot(plan_id)
