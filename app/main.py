@@ -62,10 +62,16 @@ def _start_viewer(settings: Settings):
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     try:
         return start_viewer(api_url=f"http://{host}:{settings.port}", host=settings.host, port=settings.viewer_port,
-                            token_required=bool(settings.api_token))
+                            token_required=bool(settings.api_token), public_api_url=_public_url(settings))
     except Exception:
         log.exception("the live viewer failed to start; the API keeps serving")
         return None
+
+
+def _public_url(settings: Settings) -> str:
+    """The API as a browser on this machine reaches it (links from the viewer to the map)."""
+    shown = "localhost" if settings.host in ("127.0.0.1", "0.0.0.0", "::", "") else settings.host
+    return f"http://{shown}:{settings.port}"
 
 
 def create_app(settings: Settings | None = None, *, start_workers: bool = True) -> FastAPI:

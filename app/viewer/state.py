@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.wire import COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner
+from app.wire import COVERAGE_KEY, FINAL_STATES, OWNER_KEY, decode_coverage, decode_owner
 
 __all__ = [
     "PlanState",
@@ -29,7 +29,7 @@ __all__ = [
     "TERMINAL_STATES",
 ]
 
-TERMINAL_STATES = frozenset({"succeeded", "failed", "cancelled", "completed", "done", "error"})
+TERMINAL_STATES = FINAL_STATES
 
 # Coverage colour ramp: red (unseen) -> yellow (partly) -> green (done).
 _RED = np.array([215, 38, 38], dtype=np.float32)
@@ -83,16 +83,6 @@ def camera_wxyz(n: np.ndarray) -> np.ndarray:
     rot = np.stack([right, down, f], axis=2)  # columns = camera axes in the world
     xyzw = Rotation.from_matrix(rot).as_quat()
     return xyzw[:, [3, 0, 1, 2]]
-
-
-def unwrap_event(data: dict) -> dict:
-    """The progress payload of an SSE data object, whether sent bare or wrapped as
-    ``{"type": ..., "progress"|"payload"|"data": {...}}``."""
-    for key in ("progress", "payload", "data"):
-        inner = data.get(key)
-        if isinstance(inner, dict) and ("t" in inner or "agents" in inner):
-            return inner
-    return data
 
 
 @dataclass
@@ -184,7 +174,7 @@ class PlanState:
 
     def apply(self, event: dict) -> None:
         """Fold one progress event into the state (unknown keys are ignored)."""
-        ev = unwrap_event(event)
+        ev = event
         with self.lock:
             self.events_seen += 1
             if self.status in ("idle", "queued", "loading"):

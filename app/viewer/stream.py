@@ -4,6 +4,10 @@ The viewer is a client of the API like any other (over loopback to the API's own
 it shows exactly what the event stream carries. :func:`parse_sse` implements the
 text/event-stream framing (``id:``, ``event:``, multi-line ``data:``, comments, blank-line
 dispatch); :meth:`ApiClient.follow` reconnects with ``Last-Event-ID`` until the plan ends.
+Events are typed by :mod:`app.wire`: exactly ``state``, ``progress`` and one final ``end``.
+
+Each browser session has its own client, carrying the token that browser's user entered
+(the server's own token is never used on a browser's behalf).
 """
 
 from __future__ import annotations
@@ -16,10 +20,11 @@ from typing import Callable, Iterable, Iterator
 
 import httpx
 
+from app.wire import FINAL_STATES, EventKind, LandmarkSet, StructureGeometry
+
 __all__ = ["ApiClient", "ApiError", "SseEvent", "parse_sse", "is_terminal"]
 
-TERMINAL_EVENT_NAMES = frozenset({"end", "final", "done", "complete", "completed", "result", "finished"})
-TERMINAL_STATES = frozenset({"succeeded", "failed", "cancelled"})
+TERMINAL_STATES = FINAL_STATES
 
 
 class ApiError(RuntimeError):
@@ -72,11 +77,8 @@ def parse_sse(lines: Iterable[str]) -> Iterator[SseEvent]:
 
 
 def is_terminal(ev: SseEvent) -> bool:
-    """Whether an event is the stream's final one (by name or by a terminal ``state``)."""
-    if ev.event in TERMINAL_EVENT_NAMES:
-        return True
-    return isinstance(ev.data, dict) and (ev.data.get("final") is True
-                                          or ev.data.get("state") in TERMINAL_STATES)
+    """Whether an event is the stream's final one: the ``end`` event, nothing else."""
+    return ev.event == EventKind.end.value
 
 
 class ApiClient:
@@ -91,6 +93,35 @@ class ApiClient:
 
     def close(self) -> None:
         self._http.close()
+
+    def set_token(self, token: str | None) -> None:
+        """Use ``token`` (the one the browser's user entered) from now on; None: no token."""
+        if token:
+            self._http.headers["Authorization"] = f"Bearer {token}"
+        else:
+            self._http.headers.pop("Authorization", None)
+
+    def get_schema(self) -> dict:
+        """``GET /api/schema``: every section's JSON schema and the planner names."""
+        return self._check(self._http.get("/api/schema")).json()
+
+    def get_scenario(self, plan_id: str) -> dict:
+        """The scenario a plan was submitted with."""
+        return self._check(self._http.get(f"/api/plans/{plan_id}/scenario")).json()
+
+    def get_landmarks(self, plan_id: str) -> LandmarkSet:
+        """The plan's landmarks and UAV starts (those its events refer to)."""
+        return LandmarkSet.model_validate(self._check(self._http.get(f"/api/plans/{plan_id}/landmarks")).json())
+
+    def preview(self, scenario: dict) -> LandmarkSet:
+        """Landmarks and starts of a scenario that is not planned (nothing is queued)."""
+        return LandmarkSet.model_validate(self._check(self._http.post("/api/scenarios/preview", json=scenario)).json())
+
+    def structure_geometry(self, structure_id: str, *, scale: float = 1.0, up_axis: str = "z",
+                           recentre: bool = False) -> StructureGeometry:
+        params = {"scale": scale, "up_axis": up_axis, "recentre": str(bool(recentre)).lower()}
+        resp = self._http.get(f"/api/structures/{structure_id}/geometry", params=params)
+        return StructureGeometry.model_validate(self._check(resp).json())
 
     def _check(self, resp: httpx.Response) -> httpx.Response:
         if resp.status_code >= 400:
@@ -236,6 +267,8 @@ class ApiClient:
     def _final_state(self, plan_id: str, ev: SseEvent, kind: str = "plans") -> str:
         if isinstance(ev.data, dict) and ev.data.get("state") in TERMINAL_STATES:
             return str(ev.data["state"])
+        if kind == "plans":
+            return str(ev.data.get("state")) if isinstance(ev.data, dict) else "failed"
         for _ in range(50):  # the job store may lag the stream by a moment
             state = self._plan_state(plan_id, kind)
             if state in TERMINAL_STATES:

@@ -92,6 +92,36 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
     def health():
         return {"status": "ok"}
 
+    @app.get("/api/schema")
+    def schema():
+        from app.routers.schema import get_schema
+
+        return get_schema().model_dump()
+
+    def landmark_set(sc: dict) -> dict:
+        from app.wire import LandmarkSet
+
+        n = int((sc.get("agents") or {}).get("count") or 3)
+        M = int((sc.get("landmarks") or {}).get("count") or 600)
+        _, _, q, m, starts = cylinder_problem(M, n)
+        return LandmarkSet.from_arrays(q, m, starts).model_dump()
+
+    @app.post("/api/scenarios/preview")
+    def preview(body: dict):
+        return landmark_set(body)
+
+    @app.get("/api/structures/{sid}/geometry")
+    def geometry(sid: str, scale: float = 1.0):
+        from app.wire import StructureGeometry, encode_f32, encode_i32, structure_warnings
+
+        if sid != STRUCTURE_ID:
+            raise HTTPException(404, f"structure {sid!r} not found")
+        v, f, _, _, _ = cylinder_problem()
+        v = v * scale
+        bounds = [v.min(axis=0).tolist(), v.max(axis=0).tolist()]
+        return StructureGeometry(kind="mesh", bounds=bounds, vertices_f32=encode_f32(v), faces_i32=encode_i32(f),
+                                 warnings=structure_warnings(bounds)).model_dump()
+
     @app.get("/api/structures")
     def structures():
         return [{"id": STRUCTURE_ID, "name": STRUCTURE_ID, "builtin": True}]
@@ -109,7 +139,8 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
 
     @app.get("/api/plans")
     def plans():
-        return [{"id": j["id"], "state": j["state"], "scenario": j["scenario"]} for j in jobs.values()]
+        return [{"id": j["id"], "state": j["state"], "planner": j["scenario"].get("planner")}
+                for j in reversed(list(jobs.values()))]
 
     def get_job(job_id):
         if job_id not in jobs:
@@ -120,6 +151,14 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
     def plan(job_id: str):
         j = get_job(job_id)
         return {"id": j["id"], "state": j["state"], "scenario": j["scenario"]}
+
+    @app.get("/api/plans/{job_id}/scenario")
+    def scenario(job_id: str):
+        return get_job(job_id)["scenario"]
+
+    @app.get("/api/plans/{job_id}/landmarks")
+    def landmarks(job_id: str):
+        return landmark_set(get_job(job_id)["scenario"])
 
     @app.get("/api/plans/{job_id}/result")
     def result(job_id: str):
@@ -197,14 +236,3 @@ class ServerThread:
     def stop(self) -> None:
         self.server.should_exit = True
         self.thread.join(timeout=10)
-
-
-def stub_problem_provider(scenario: dict, landmarks: bool = True):
-    from app.viewer.app import SceneProblem
-
-    n = int((scenario.get("agents") or {}).get("count") or 3)
-    M = int((scenario.get("landmarks") or {}).get("count") or 600)
-    v, f, q, m, starts = cylinder_problem(M, n)
-    if not landmarks:
-        return SceneProblem("mesh", v, f, None, None, None, None)
-    return SceneProblem("mesh", v, f, None, q, m, starts)

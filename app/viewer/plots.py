@@ -1,0 +1,130 @@
+"""The thesis-style plots of a plan (plotly figures shown in the GUI's Plots tab): total
+error (cloud estimate and truth), per-UAV coverage, and the cloud-access raster."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.viewer.state import PlanState, agent_palette
+
+__all__ = ["PlotHandles", "series_figure", "per_uav_series", "raster_figure", "update_plots"]
+
+
+@dataclass
+class PlotHandles:
+    """The three plotly GUI handles of one browser session."""
+
+    error: Any
+    gamma: Any
+    raster: Any
+
+    @classmethod
+    def add(cls, gui) -> "PlotHandles":
+        # Plotly, not uPlot: a uPlot created inside a hidden tab keeps a zero width.
+        return cls(gui.add_plotly(series_figure("Cloud-estimated total error", np.zeros(0), [], [], []), aspect=1.5),
+                   gui.add_plotly(series_figure("Per-UAV coverage", np.zeros(0), [], [], []), aspect=1.5),
+                   gui.add_plotly(raster_figure([], 0), aspect=2.0))
+
+
+def series_figure(title: str, t: np.ndarray, ys: list[np.ndarray], names: list[str], colors: list[tuple],
+                  *, dashed: frozenset | set = frozenset(), step: bool = False, max_points: int = 400):
+    """A small plotly line chart of ``ys[k]: (T,)`` over ``t: (T,)`` (thinned to
+    ``max_points`` samples; NaN samples are gaps)."""
+    import plotly.graph_objects as go
+
+    t = np.asarray(t, dtype=np.float64)
+    keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_points)).astype(int)) if len(t) else np.zeros(0, int)
+    fig = go.Figure()
+    for k, (y, name) in enumerate(zip(ys, names)):
+        y = np.asarray(y, dtype=np.float64)
+        if len(y) != len(t):
+            continue
+        fig.add_trace(go.Scatter(
+            x=np.round(t[keep], 3).tolist(), y=[None if not np.isfinite(v) else round(float(v), 4) for v in y[keep]],
+            mode="lines", name=name, line=dict(color=f"rgb{tuple(colors[k % len(colors)])}", width=2,
+                                               dash="dash" if k in dashed else None,
+                                               shape="hv" if step else "linear")))
+    fig.update_layout(margin=dict(l=45, r=10, t=30, b=35), plot_bgcolor="white",
+                      title=dict(text=title, font=dict(size=13), x=0.5), xaxis_title="t (s)",
+                      legend=dict(orientation="h", y=-0.3, font=dict(size=10)), showlegend=len(ys) > 1)
+    fig.update_xaxes(gridcolor="#ddd")
+    fig.update_yaxes(gridcolor="#ddd", rangemode="tozero")
+    return fig
+
+
+def per_uav_series(t: np.ndarray, gamma_per_agent: list[list[float]], accesses: list, n: int,
+                   history: dict) -> tuple[str, np.ndarray, list[np.ndarray]]:
+    """What the per-UAV plot shows: the result history's per-agent coverage
+    (``coverage_per_agent`` or ``gamma_per_agent``, (T, N)) once known; live, the events'
+    per-agent Γ_i when they carry it, else each UAV's cumulative cloud accesses."""
+    for key, title in (("gamma_per_agent", "Per-UAV coverage Γ_i"),
+                       ("coverage_per_agent", "Per-UAV cumulated coverage")):
+        values = history.get(key)
+        if history.get("t") and values:
+            arr = np.asarray(values, dtype=np.float64)
+            th = np.asarray(history["t"], dtype=np.float64)
+            if arr.ndim == 2 and len(arr) == len(th):
+                return title, th, [arr[:, i] for i in range(arr.shape[1])]
+    if gamma_per_agent and all(len(g) == len(t) and len(g) for g in gamma_per_agent):
+        return "Per-UAV coverage Γ_i", t, [np.asarray(g, dtype=np.float64) for g in gamma_per_agent]
+    acc = np.array([(a[0], a[1]) for a in accesses], dtype=np.float64).reshape(-1, 2)
+    ys = [np.searchsorted(np.sort(acc[acc[:, 1] == i, 0]), t, side="right").astype(np.float64) for i in range(n)]
+    return "Cloud accesses per UAV (cumulative)", t, ys
+
+
+def raster_figure(accesses: list, n_agents: int):
+    import plotly.graph_objects as go
+
+    pal = agent_palette(max(n_agents, 1))
+    fig = go.Figure()
+    for i in range(n_agents):
+        ts = [a[0] for a in accesses if a[1] == i]
+        fig.add_trace(go.Scatter(x=ts, y=[i] * len(ts), mode="markers", name=f"UAV {i}",
+                                 marker=dict(symbol="line-ns-open", size=14, line=dict(width=2),
+                                             color=f"rgb{tuple(int(c) for c in pal[i])}")))
+    fig.update_layout(margin=dict(l=40, r=10, t=30, b=35), showlegend=False, title=dict(
+                          text="Cloud accesses", font=dict(size=13), x=0.5),
+                      xaxis_title="t (s)", yaxis=dict(title="UAV", dtick=1, range=[-0.6, max(n_agents, 1) - 0.4]),
+                      plot_bgcolor="white")
+    fig.update_xaxes(gridcolor="#ddd")
+    return fig
+
+
+
+def update_plots(handles: "PlotHandles", st: PlanState) -> None:
+    """Thesis-style plots: total error (cloud estimate and truth), per-UAV coverage, and
+    the cloud-access raster. Live from the events; from the result's history once the
+    plan has finished (finer, and with the per-UAV coverage the events do not carry)."""
+    with st.lock:
+        s = st.series
+        t = np.asarray(s["t"], dtype=np.float64)
+        e_cloud = np.asarray(s["E_cloud"], dtype=np.float64)
+        e_true = np.asarray(s["E_true"], dtype=np.float64)
+        coverage = np.asarray(s["coverage"], dtype=np.float64)
+        accesses = list(st.accesses)
+        n = st.n_agents
+        hist = (st.result or {}).get("history") or {}
+        per_agent = [list(g) for g in st.gamma_per_agent]
+    pal = [tuple(int(c) for c in rgb) for rgb in agent_palette(max(n, 1))]
+    if hist.get("t") and (hist.get("E_cloud") or hist.get("E_true")):
+        t_h = np.asarray(hist["t"], dtype=np.float64)
+        ys = [np.asarray(hist[k], dtype=np.float64) for k in ("E_cloud", "E_true") if hist.get(k)]
+        names = [k.replace("_", " ") for k in ("E_cloud", "E_true") if hist.get(k)]
+        handles.error.figure = series_figure("Total error", t_h, ys, names,
+                                                [(31, 119, 180), (120, 120, 120)], dashed={1})
+    elif len(t) >= 2:
+        if np.all(np.isnan(e_cloud)):  # planners without a cloud error: uncovered share instead
+            handles.error.figure = series_figure("Landmarks not done (share)", t, [1.0 - coverage],
+                                                    ["not done"], [(31, 119, 180)])
+        else:
+            handles.error.figure = series_figure("Cloud-estimated total error", t, [e_cloud, e_true],
+                                                    ["E cloud", "E true"], [(31, 119, 180), (120, 120, 120)],
+                                                    dashed={1})
+    if n:
+        title, t_g, ys = per_uav_series(t, per_agent, accesses, n, hist)
+        handles.gamma.figure = series_figure(title, t_g, ys, [f"UAV {i}" for i in range(len(ys))], pal,
+                                                step=title.startswith("Cloud accesses"))
+    handles.raster.figure = raster_figure(accesses, n)
