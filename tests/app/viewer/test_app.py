@@ -1,6 +1,10 @@
 """The viewer without a browser: colours, SSE decoding and resumption, the plan state
-(trails, accesses, replay), GUI parameter introspection, missions from exports, and the
-whole viewer following a plan of a stub API over HTTP."""
+(trails, accesses, replay), forms from the API's schema, mission review from exports, and
+per-browser sessions (a minimal websocket client stands in for each browser) following
+plans of a stub API and of the real app over HTTP.
+
+The real app runs in a subprocess (tests.support.live_server): the viewer under test can
+reach it only over HTTP, never its job store."""
 
 from __future__ import annotations
 
@@ -67,7 +71,8 @@ def test_parse_sse_framing():
     assert events[0].id == "1" and events[0].data == {"t": 1.0, "x": 2}
     assert events[1].data == "plain text" and events[1].id == "1"  # id persists per spec
     assert is_terminal(events[2]) and not is_terminal(events[0])
-    assert is_terminal(SseEvent(None, "progress", {"state": "failed"}))
+    for synonym in ("final", "done", "complete", "completed", "result", "finished"):  # the API never sends them
+        assert not is_terminal(SseEvent(None, synonym, {"state": "failed"}))
 
 
 def _event(t, p, n=(1.0, 0, 0), accesses=(), coverage=None):
@@ -87,7 +92,7 @@ def test_plan_state_trails_path_accesses_and_replay():
     st.apply(_event(0.0, [(100, 200, 5)], coverage=[0, 0]))
     st.apply(_event(1.0, [(100.4, 200, 5)]))                    # < trail_step: not a trail point
     st.apply(_event(2.0, [(102, 200, 5)], accesses=[0], coverage=[1.0, 0.5]))
-    st.apply({"progress": _event(3.0, [(102, 203, 5)])})        # wrapped payloads are unwrapped
+    st.apply(_event(3.0, [(102, 203, 5)]))
     assert st.versions["agents"] == v0["agents"] + 4
     assert len(st.trails[0]) == 3
     np.testing.assert_allclose(st.path_length[0], 2.0 + 3.0, atol=1e-5)
@@ -121,46 +126,104 @@ def test_polyline_segments():
     assert (cols[2] == [7, 8, 9]).all()
 
 
-def test_config_fields_read_defaults_and_docstrings():
-    from app.viewer.app import _unit_of, config_fields
-    from planner.scenario import VehicleLimits
+def test_form_fields_show_the_schemas_label_unit_and_bounds():
+    from app.routers.schema import get_schema
+    from app.viewer.panel import form_fields
+    from planner.schema import field_specs
+    from planner.sections import all_sections
 
-    fields = {f.name: f for f in config_fields(VehicleLimits)}
-    assert fields["v_max"].default == 3.0 and fields["v_max"].kind is float
-    assert "speed" in fields["v_max"].doc.lower()
-    assert _unit_of(fields["v_max"].doc) == "m/s"
-    assert _unit_of(fields["min_clearance"].doc) == "m"
-    assert {"v_max", "omega_max", "a_max", "min_clearance", "min_separation"} <= set(fields)  # limits grow
+    sections = get_schema().model_dump()["sections"]
+    for name, cls in all_sections().items():
+        declared = {s.name: s for s in field_specs(cls)}        # the declarations, not the JSON
+        for f in form_fields(sections[name]):
+            spec = declared[f.name]
+            assert (f.unit, f.minimum, f.maximum, f.label) == (spec.unit, spec.minimum, spec.maximum, spec.label), \
+                f"{name}.{f.name}"
+            assert (f.unit is None) or f.text.endswith(f"({f.unit})")
+    vehicle = {f.name: f for f in form_fields(sections["vehicle"])}
+    v_max = vehicle["v_max"]
+    assert v_max.text == "max speed (m/s)" and "Range: > 0, <= 30 m/s." in v_max.hint and v_max.step > 0
+    camera = {f.name: f for f in form_fields(sections["perception[camera]"])}
+    assert camera["standoff_m"].nullable and camera["image_width_px"].kind == "integer"
 
 
-def test_missions_from_export_json_and_zip():
-    from app.viewer.app import _json_documents, missions_from_export
+def test_section_form_sends_only_changed_values_and_names_bad_text():
+    from app.routers.schema import get_schema
+    from app.viewer.panel import SectionForm, form_fields
+    from app.viewer.stream import ApiError
 
-    doc = {"uav": 0, "frame": "ENU", "waypoints": [
-        {"x": 0, "y": 0, "z": 5, "action": "takeoff"}, {"x": 1, "y": 0, "z": 5, "action": "photo"},
-        {"x": 2, "y": 0, "z": 5, "actions": ["photo", "yaw"]}, {"x": 3, "y": 0, "z": 0}]}
-    paths, photos = missions_from_export([doc])
-    assert len(paths) == 1 and paths[0].shape == (4, 3)
-    np.testing.assert_allclose(photos, [[1, 0, 5], [2, 0, 5]])
+    class Box:
+        def __init__(self, value):
+            self.value = value
+
+        def remove(self):
+            pass
+
+    class Gui:
+        def __getattr__(self, name):  # add_number / add_text / add_checkbox / add_dropdown
+            return lambda label, value=None, *a, **kw: Box(kw.get("initial_value", value))
+
+    form = SectionForm(Gui(), "perception", form_fields(get_schema().model_dump()["sections"]["perception[camera]"]))
+    assert form.values() == {}
+    form.set("standoff_m", 6.5)
+    form.set("vfov_deg", 40.0)
+    assert form.values() == {"standoff_m": 6.5, "vfov_deg": 40.0}
+    form.inputs["standoff_m"].value = "six"
+    with pytest.raises(ApiError, match=r"perception\.standoff_m"):
+        form.values()
+    form.load({"hfov_deg": 80.0})
+    assert form.values() == {"hfov_deg": 80.0}
+
+
+def _local_json_doc(uav: int) -> dict:
+    """A mission in the local JSON export layout: two sorties, the second 100 m long."""
+    wps = []
+    for k, (s, x, t, photo) in enumerate([(0, 0, 0, False), (0, 10, 5, True), (0, 20, 10, True),
+                                          (1, 0, 400, False), (1, 50, 425, True), (1, 100, 450, False)]):
+        wps.append({"index": k, "sortie": s, "kind": "inspect", "x": float(x), "y": 0.0, "z": 12.0, "altitude": 10.0,
+                    "nx": 1.0, "ny": 0.0, "nz": 0.0, "heading_deg": 90.0, "pitch_deg": -10.0, "t": float(t),
+                    "hold": 0.0, "speed": 2.0, "v_junction": 0.0, "photo": photo})
+    return {"format": "inspection-planner-mission", "uav": uav, "ground_z": 2.0, "waypoints": wps}
+
+
+def test_mission_review_per_uav_and_sortie():
+    from app.viewer.missions import ExportCheck, exports_html, json_documents, mission_review, missions_from_export, \
+        review_html
+
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
-        zf.writestr("uav_0.json", json.dumps(doc))
-        zf.writestr("uav_1.json", json.dumps(doc))
-    paths, photos = missions_from_export(_json_documents(buf.getvalue()))
-    assert len(paths) == 2 and len(photos) == 4
+        for i in range(2):
+            zf.writestr(f"uav_{i}.json", json.dumps(_local_json_doc(i)))
+    docs = json_documents(buf.getvalue())
+    result = {"agents": [{"id": 0, "min_clearance_m": 1.2}, {"id": 1, "min_clearance_m": 3.0}],
+              "min_separation_m": 4.5}
+    reviews = mission_review(docs, result, max_sortie_time=55.0, clearance_warn_m=2.0)
+    assert [(r.uav, r.sortie) for r in reviews] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    second = reviews[1]
+    assert second.flight_time_s == 50.0 and second.distance_m == 100.0 and second.photos == 1
+    assert second.rows[0]["agl"] == 10.0 and second.min_separation_m == 4.5
+    assert second.peak_accel_mps2 == pytest.approx(0.0, abs=1e-9)      # constant 2 m/s
+    assert any("battery" in w for w in second.warnings)                 # 50 of 55 s
+    assert any("clearance" in w for w in reviews[0].warnings) and not any("clearance" in w for w in reviews[2].warnings)
+    page = review_html(reviews)
+    assert page.count("<table") == 4 and "UAV 1 &middot; sortie 2" in page
+    paths, photos = missions_from_export(docs)
+    assert len(paths) == 2 and len(photos) == 6
+    listed = exports_html([ExportCheck("json", True), ExportCheck("litchi", False, "lower the item count")])
+    assert "refused: lower the item count" in listed and ".json</b> can be exported" in listed
 
 
 def test_parse_starts_errors_name_the_entry():
-    from app.viewer.app import _parse_starts
+    from app.viewer.panel import parse_starts
     from app.viewer.stream import ApiError
 
-    assert _parse_starts("") is None
-    assert _parse_starts("1,2,3; 4 5 6") == [[1, 2, 3], [4, 5, 6]]
+    assert parse_starts("") is None
+    assert parse_starts("1,2,3; 4 5 6") == [[1, 2, 3], [4, 5, 6]]
     with pytest.raises(ApiError, match=r"starts\[1\]"):
-        _parse_starts("1,2,3; 4,5")
+        parse_starts("1,2,3; 4,5")
 
 
-# ----------------------------------------------------------------------------- with a stub API
+# ----------------------------------------------------------------------------- sessions
 
 
 @pytest.fixture
@@ -170,6 +233,26 @@ def stub_api():
     server = ServerThread(create_stub_app(event_dt=0.01, steps=40, drop_every=7))
     yield server
     server.stop()
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _open_session(viewer, timeout: float = 30.0):
+    """Connect one fake browser; its session once the panel is built and lists are read."""
+    from tests.app.viewer.fake_browser import FakeBrowser
+
+    before = set(viewer.sessions)
+    browser = FakeBrowser(viewer.port)
+    _wait(lambda: set(viewer.sessions) - before, timeout, "the session")
+    session = viewer.sessions[(set(viewer.sessions) - before).pop()]
+    _wait(lambda: session.ready and session.structure_id() is not None, timeout, "the panel")
+    return browser, session
 
 
 def test_follow_resumes_with_last_event_id_without_loss_or_duplicates(stub_api):
@@ -185,50 +268,114 @@ def test_follow_resumes_with_last_event_id_without_loss_or_duplicates(stub_api):
     assert seen[-1].event == "end"
 
 
-def test_viewer_follows_a_plan_end_to_end(stub_api):
+def test_two_browsers_have_independent_sessions(stub_api):
+    """Forms, plan followed and replay belong to one browser; a new browser opens clean."""
     from app.viewer.app import InspectionViewer
-    from tests.browser.stub_api import stub_problem_provider
 
-    viewer = InspectionViewer(stub_api.url, port=0, problem_provider=stub_problem_provider, render_hz=30).start()
+    viewer = InspectionViewer(stub_api.url, port=0, render_hz=30, watch_period_s=0.2).start()
+    browsers = []
     try:
-        deadline = time.monotonic() + 20
-        while viewer._structure_id() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert viewer._structure_id() == "stub_cylinder"
-        viewer._n_agents.value = 2
-        viewer._n_landmarks.value = 300
-        sc = viewer.scenario_from_gui()
-        assert sc["agents"] == {"count": 2} and sc["landmarks"] == {"count": 300}
-        assert "vehicle" not in sc                       # unchanged defaults are not sent
-        viewer._vehicle_inputs["v_max"][0].value = 5.0
-        assert viewer.scenario_from_gui()["vehicle"] == {"v_max": 5.0}
-        viewer._run_from_gui()
-        while not viewer.state.finished and time.monotonic() < deadline:
-            time.sleep(0.05)
-        while viewer.state.missions is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.3)
-        st = viewer.state
+        a_browser, a = _open_session(viewer)
+        b_browser, b = _open_session(viewer)
+        browsers += [a_browser, b_browser]
+        a.n_agents.value = 2
+        a.n_landmarks.value = 300
+        a.forms["vehicle"].set("v_max", 5.0)
+        assert a.scenario_from_gui()["vehicle"] == {"v_max": 5.0}
+        assert b.scenario_from_gui() == {"planner": "inspection", "structure": {"id": "stub_cylinder"},
+                                         "landmarks": {"count": 2000}, "agents": {"count": 3}}
+        a.run_from_gui()
+        _wait(lambda: a.state.finished and a.state.missions is not None, 30, "A's plan")
+        time.sleep(0.5)                                  # B's watcher had its chances
+        assert b.state.plan_id == "" and b.state.status == "idle"   # B did not ask to follow others
+        st = a.state
         assert st.status == "succeeded" and st.n_agents == 2 and len(st.q) == 300
-        viewer.render_once()
-        colors = viewer._sent["colors"]
-        assert np.mean(np.all(colors == GREEN, axis=1)) > 0.99   # all landmarks done
-        assert viewer._nodes["uav_axes"] is not None and "frustum1" in viewer._nodes
-        assert st.missions["photos"] is not None and len(st.missions["paths"]) == 2
-        assert not viewer._replay.disabled and viewer._replay.max >= st.t_end
-        assert not any(b.disabled for b in viewer._export_btns)
-        # Replay early in the plan: the cloud turns mostly red again.
-        viewer._replay.value = 1.0
-        viewer._on_replay_slider()
-        viewer.render_once()
-        early = viewer._sent["colors"]
-        assert np.mean(np.all(early == RED, axis=1)) > 0.5
-        p_early, _ = st.frame_at(1.0)
-        np.testing.assert_allclose(viewer._nodes["uav_axes"].batched_positions, p_early, atol=1e-4)
-        viewer._end_replay()
-        viewer.render_once()
-        assert np.mean(np.all(viewer._sent["colors"] == GREEN, axis=1)) > 0.99
+        a.tick(time.monotonic(), 0.0)
+        assert np.mean(np.all(a.view.sent["colors"] == GREEN, axis=1)) > 0.99
+        assert "frustum1" in a.view.nodes and "frustum0" not in b.view.nodes
+        assert not a.replay.disabled and b.replay.disabled
+        # Replay in A early in the plan: mostly red again, B untouched.
+        a.replay.value = 1.0
+        a._on_replay_slider()
+        a.tick(time.monotonic(), 0.0)
+        assert np.mean(np.all(a.view.sent["colors"] == RED, axis=1)) > 0.5
+        a.end_replay()
+        # B opts in to other clients' plans: it picks up the next one; A keeps its own.
+        b.auto_follow.value = True
+        other = ApiClient(stub_api.url)
+        second = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
+                                    "agents": {"count": 3}, "landmarks": {"count": 120}})
+        _wait(lambda: b.state.plan_id == second and b.state.finished, 30, "B following the other client's plan")
+        assert a.state.plan_id == st.plan_id and len(b.state.q) == 120
+        other.close()
+        # A new browser opens clean: default form, nothing followed.
+        c_browser, c = _open_session(viewer)
+        browsers.append(c_browser)
+        assert c.state.plan_id == "" and int(c.n_agents.value) == 3 and c.forms["vehicle"].values() == {}
     finally:
+        for br in browsers:
+            br.close()
+        viewer.stop()
+
+
+def test_a_failed_follow_leaves_the_controls_usable(stub_api):
+    from app.viewer.app import InspectionViewer
+
+    viewer = InspectionViewer(stub_api.url, port=0, render_hz=30).start()
+    browser = None
+    try:
+        browser, s = _open_session(viewer)
+        s.follow("no-such-plan").join(timeout=10)
+        assert not s.busy() and "404" in s.status_md.content
+        s.tick(time.monotonic(), 0.0)
+        assert not s.run_btn.disabled
+    finally:
+        if browser is not None:
+            browser.close()
+        viewer.stop()
+
+
+def test_render_sends_only_what_changed_and_flashes_cloud_accesses(stub_api):
+    """Throttling contract: a render tick with nothing new sends nothing; a new pose moves
+    the UAV batch without touching the landmark colours; an access draws a link to the
+    cloud node that disappears after the flash."""
+    from app.viewer.app import InspectionViewer
+    from app.viewer.scene import SceneProblem
+    from tests.browser.stub_api import cylinder_problem
+
+    v, f, q, m, starts = cylinder_problem(200, 2)
+    viewer = InspectionViewer(stub_api.url, port=0, render_hz=1e-3).start()   # ticks driven by the test
+    browser = None
+    try:
+        browser, s = _open_session(viewer)
+        _wait(lambda: s.state.q is not None, 20, "the preview")
+        view = s.view
+        view.show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
+        st = PlanState(plan_id="x", origin=view.origin.copy(), trail_step=0.1)
+        st.set_landmarks(q)
+        s.state = st
+        assert view.render(st, None)                 # first tick: landmarks drawn
+        assert not view.render(st, None)             # nothing new: nothing sent
+        colours = view.nodes["landmarks"].colors.copy()
+        st.apply(_event(1.0, starts + [0, 0, 1.0]))
+        assert view.render(st, None)
+        np.testing.assert_allclose(view.nodes["uav_axes"].batched_positions, st.p, atol=1e-5)
+        np.testing.assert_array_equal(view.nodes["landmarks"].colors, colours)   # untouched
+        st.apply(_event(2.0, starts + [0, 0, 2.0], accesses=[1], coverage=np.ones(200)))
+        view.render(st, None)
+        assert np.all(view.nodes["landmarks"].colors == GREEN)
+        link = view.nodes["links"].points                  # (1, 2, 3): UAV 1 -> cloud
+        assert link.shape == (1, 2, 3)
+        np.testing.assert_allclose(link[0, 0], st.p[1], atol=1e-5)
+        np.testing.assert_allclose(link[0, 1], view.cloud_pos, atol=1e-5)
+        st.access_wall[:] -= 10.0                          # the flash is over
+        view.render(st, None)
+        assert "links" not in view.nodes
+        s._toggle("landmarks", False)
+        assert view.nodes["landmarks"].visible is False
+    finally:
+        if browser is not None:
+            browser.close()
         viewer.stop()
 
 
@@ -236,178 +383,79 @@ def test_start_viewer_reads_the_app_settings():
     from app.settings import Settings
     from app.viewer.app import start_viewer
 
-    viewer = start_viewer(settings=Settings(port=1, viewer_port=0, host="0.0.0.0"))
+    viewer = start_viewer(settings=Settings(port=1, viewer_port=0, host="0.0.0.0", api_token="t"))
     try:
-        assert viewer.api.base_url == "http://127.0.0.1:1"
+        assert viewer.api_url == "http://127.0.0.1:1" and viewer.token_required
         assert viewer.port > 0
     finally:
-        viewer.stop()
-
-
-def test_optional_fields_are_text_boxes_and_parse_to_numbers():
-    from app.viewer.app import _unit_of, changed_values, config_fields
-    from app.viewer.stream import ApiError
-    from planner.perception.camera import CameraConfig
-
-    fields = {f.name: f for f in config_fields(CameraConfig)}
-    assert fields["standoff_m"].optional and fields["standoff_m"].kind is float
-    assert not fields["hfov_deg"].optional and fields["image_width_px"].kind is int
-    assert "occlusion" in fields and fields["occlusion"].kind is bool
-    assert _unit_of(fields["standoff_m"].doc, "standoff_m") == "m"
-    assert _unit_of(fields["hfov_deg"].doc, "hfov_deg") == "deg"
-
-    class Box:
-        def __init__(self, value):
-            self.value = value
-
-    inputs = {"standoff_m": (Box(" 6.5 "), fields["standoff_m"]), "min_distance_m": (Box(""), fields["min_distance_m"]),
-              "hfov_deg": (Box(70.0), fields["hfov_deg"]), "vfov_deg": (Box(40.0), fields["vfov_deg"])}
-    assert changed_values(inputs, "perception") == {"standoff_m": 6.5, "vfov_deg": 40.0}
-    inputs["standoff_m"][0].value = "six"
-    with pytest.raises(ApiError, match=r"perception\.standoff_m"):
-        changed_values(inputs, "perception")
-
-
-def test_viewer_shows_a_plan_submitted_by_another_client(stub_api):
-    from app.viewer.app import InspectionViewer
-    from tests.browser.stub_api import stub_problem_provider
-
-    viewer = InspectionViewer(stub_api.url, port=0, problem_provider=stub_problem_provider, render_hz=30).start()
-    other = ApiClient(stub_api.url)
-    try:
-        deadline = time.monotonic() + 20
-        while viewer._structure_id() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        viewer._perception_dd.value = "ellipsoid"
-        viewer._perception_inputs["R"][0].value = 3.0
-        assert viewer.scenario_from_gui()["perception"] == {"model": "ellipsoid", "R": 3.0}
-        plan_id = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
-                                     "agents": {"count": 3}, "landmarks": {"count": 120}})
-        while not (viewer.state.plan_id == plan_id and viewer.state.finished) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        st = viewer.state
-        assert st.plan_id == plan_id and st.status == "succeeded"
-        assert st.n_agents == 3 and len(st.q) == 120 and st.events_seen == 40
-        # Unticked, a further plan of another client is left alone.
-        viewer._auto_follow.value = False
-        second = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
-                                    "agents": {"count": 2}, "landmarks": {"count": 50}})
-        time.sleep(2.0)
-        assert viewer.state.plan_id == plan_id
-        other.follow(second, lambda ev: None)
-    finally:
-        other.close()
         viewer.stop()
 
 
 # ----------------------------------------------------------------------------- with the real API
 
 
-def _wait(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server, sinusoid_stl):
+    """A browser session against the real app (in another process): upload a structure
+    (twice: the second is recognised by its hash), run a small plan, review its missions,
+    download every export format, and compare planners without leaving the plan."""
+    from app.viewer.app import InspectionViewer
+    from app.viewer.layout import EXPORT_FORMATS
 
+    server = live_server(api_token="s3cret")
+    viewer = InspectionViewer(server.url, port=0, render_hz=10, token_required=True).start()
+    from tests.app.viewer.fake_browser import FakeBrowser
 
-def test_viewer_on_the_real_api_uploads_plans_and_downloads_every_format(live_server, sinusoid_stl):
-    """The GUI's handlers against the real app: upload a structure, run a small plan, show
-    its missions, and the download buttons return every export format."""
-    from app.viewer.app import EXPORT_FORMATS, InspectionViewer
-
-    server = live_server()
-    viewer = InspectionViewer(server.url, port=0, structure_dirs=[server.data_dir / "structures"],
-                              render_hz=10).start()
+    browser = FakeBrowser(viewer.port)
     try:
-        _wait(lambda: viewer._structure_id() is not None, 60, "the structure list")
-        assert any(label.endswith("(demo)") for label in viewer._structures)
+        _wait(lambda: viewer.sessions, 20, "the session")
+        s = next(iter(viewer.sessions.values()))
+        _wait(lambda: hasattr(s, "token_txt"), 20, "the token box")
+        assert not s.ready                              # nothing without the user's token
+        s.api.set_token("s3cret")
+        s._load()
+        assert any(label.endswith("(demo)") for label in s.structures)
 
         class Upload:
             name = "my_sinusoid.stl"
             content = sinusoid_stl.read_bytes()
 
-        viewer._do_upload(Upload())
-        sid = viewer._structure_id()
-        assert not viewer._structures[viewer._structure_dd.value]["builtin"]
-        assert viewer._structure_dd.value.startswith("my_sinusoid.stl")
-        _wait(lambda: viewer.state.q is not None and viewer._problem is not None
-              and abs(viewer._problem.bounds[1, 0] - 10.0) < 1e-6, 60, "the preview of the upload")
-        # The slab's underside cannot be photographed within the gimbal's limits: plan on
-        # the open demo sheet, whose landmarks all face up.
-        viewer._structure_dd.value = "thesis_sinusoid (demo)"
-        sid = viewer._structure_id()
-        viewer._n_agents.value = 2
-        viewer._n_landmarks.value = 20
-        viewer._perception_dd.value = "ellipsoid"
-        viewer._vehicle_inputs["min_clearance"][0].value = 0.5
-        viewer._vehicle_inputs["min_separation"][0].value = 0.5
-        viewer._param_inputs["C_star"][0].value = 3.0
-        viewer._param_inputs["t_max"][0].value = 60.0
-        sc = viewer.scenario_from_gui()
+        s.do_upload(Upload())
+        assert s.structure_dd.value.startswith("my_sinusoid.stl")
+        n_structures = len(s.structures)
+        s.do_upload(Upload())
+        assert len(s.structures) == n_structures and "Already uploaded" in s.status_md.content
+        _wait(lambda: s.view.problem is not None and abs(s.view.problem.bounds[1, 0] - 10.0) < 1e-6, 60,
+              "the preview of the upload")
+        s.structure_dd.value = "thesis_sinusoid (demo)"
+        sid = s.structure_id()
+        s.n_agents.value = 2
+        s.n_landmarks.value = 20
+        s.perception_dd.value = "ellipsoid"
+        s._rebuild_perception()
+        for name, value in (("min_clearance", 0.5), ("min_separation", 0.5)):
+            s.forms["vehicle"].set(name, value)
+        s.forms["planner"].set("C_star", 3.0)
+        s.forms["planner"].set("t_max", 60.0)
+        sc = s.scenario_from_gui()
         assert sc["structure"] == {"id": sid} and sc["perception"] == {"model": "ellipsoid"}
-        viewer._run_from_gui()
-        _wait(lambda: viewer.state.finished and viewer.state.missions is not None, 120, "the plan to finish")
-        st = viewer.state
+        s.run_from_gui()
+        _wait(lambda: s.state.finished and s.state.missions is not None and s.reviews, 120, "the plan to finish")
+        st = s.state
         assert st.status == "succeeded", server.log()
         assert st.n_agents == 2 and len(st.q) == 20 and st.coverage_fraction == 1.0
         assert np.all(st.landmark_colors() == GREEN)
-        assert len(st.missions["paths"]) == 2 and st.result["history"]["t"]
-        assert not any(b.disabled for b in viewer._export_btns)
-
-        class Tab:
-            def __init__(self):
-                self.files = []
-
-            def send_file_download(self, name, content, save_immediately=False):
-                self.files.append((name, content))
-
-        tab = Tab()
+        assert {r.uav for r in s.reviews} == {0, 1} and all(r.rows for r in s.reviews)
+        assert "<table" in s.missions_md.content and "can be exported" in s.exports_md.content
+        files = []
+        s.client = type("Tab", (), {"send_file_download": lambda self, n, c, save_immediately=False:
+                                    files.append((n, c)), "add_notification": lambda self, *a, **k: None})()
         for fmt in EXPORT_FORMATS:
-            viewer._download(fmt, tab)
-        assert len(tab.files) == len(EXPORT_FORMATS), viewer._status_md.content
-        assert all(len(content) > 50 for _, content in tab.files)
-        assert tab.files[EXPORT_FORMATS.index("plan")][0].endswith((".plan", ".zip"))
-        # The Compare tab runs the comparison of the same scenario through the API and
-        # shows its table and both charts.
-        assert viewer._compare_from_gui(poll_s=0.2, timeout_s=300) == "succeeded", server.log()
-        report = viewer._compare_md.content
-        assert "| orbit |" in report and "| inspection |" in report
-        assert [h.label for h in viewer._compare_images] == ["metrics.png", "missed.png"]
+            s.download(fmt)
+        assert len(files) == len(EXPORT_FORMATS), s.status_md.content
+        assert s.compare_from_gui(poll_s=0.2, timeout_s=300) == "succeeded", server.log()
+        assert "| orbit |" in s.compare_md.content and s.state.plan_id == st.plan_id
+        s.refresh_plans()
+        assert all("compare" not in label for label in s.plans)    # comparisons are not plans here
     finally:
-        viewer.stop()
-
-
-def test_render_sends_only_what_changed_and_flashes_cloud_accesses():
-    """Throttling contract: a render tick with nothing new sends nothing; a new pose moves
-    the UAV batch without touching the landmark colours; an access draws a link to the
-    cloud node that disappears after the flash."""
-    from app.viewer.app import InspectionViewer, SceneProblem
-    from tests.browser.stub_api import cylinder_problem
-
-    v, f, q, m, starts = cylinder_problem(200, 2)
-    viewer = InspectionViewer("http://127.0.0.1:9", port=0, render_hz=1e-3).start()  # no API, no render thread work
-    try:
-        viewer._show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
-        st = PlanState(plan_id="x", origin=viewer._origin.copy(), trail_step=0.1)
-        st.set_landmarks(q)
-        viewer.state = st
-        assert viewer.render_once()                      # first tick: landmarks drawn
-        assert not viewer.render_once()                  # nothing new: nothing sent
-        colours = viewer._nodes["landmarks"].colors.copy()
-        st.apply(_event(1.0, starts + [0, 0, 1.0]))
-        assert viewer.render_once()
-        np.testing.assert_allclose(viewer._nodes["uav_axes"].batched_positions, st.p, atol=1e-5)
-        np.testing.assert_array_equal(viewer._nodes["landmarks"].colors, colours)   # untouched
-        st.apply(_event(2.0, starts + [0, 0, 2.0], accesses=[1], coverage=np.ones(200)))
-        viewer.render_once()
-        assert np.all(viewer._nodes["landmarks"].colors == GREEN)
-        link = viewer._nodes["links"].points                  # (1, 2, 3): UAV 1 -> cloud
-        assert link.shape == (1, 2, 3)
-        np.testing.assert_allclose(link[0, 0], st.p[1], atol=1e-5)
-        np.testing.assert_allclose(link[0, 1], viewer._cloud_pos, atol=1e-5)
-        st.access_wall[:] -= 10.0                              # the flash is over
-        viewer.render_once()
-        assert "links" not in viewer._nodes
-    finally:
+        browser.close()
         viewer.stop()
