@@ -131,6 +131,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     for router in (health.router, structures.router, plans.router, compares.router, exports.router,
                    missions.router, schema.router, scene.router):
         app.include_router(router, prefix="/api")
+    app.include_router(scene.pages)
     _install_error_handlers(app)
     _document_errors_as_json(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes, exempt=("/api/structures",))

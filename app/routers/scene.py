@@ -6,6 +6,9 @@
 - ``POST /scenarios/preview``: the same for a scenario that is not planned yet.
 - ``GET /structures/{id}/geometry``: the structure after scale / up axis / recentre, with
   warnings (below ground, implausible size) saying what to change.
+- ``GET /plans/{id}/waypoints``: every UAV's local-frame mission (the JSON export) in one answer.
+
+:data:`pages` (no ``/api`` prefix) serves the map page, the favicon and the bundled static files.
 
 Geometry is computed in a worker thread under strict caps (landmark count, face count,
 points, at most :data:`_SLOTS` computations at a time) and the last few answers are cached,
@@ -16,13 +19,16 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import threading
+import zipfile
 from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Body, Depends, Query
+from fastapi import APIRouter, Body, Depends, Query, Request
+from fastapi.responses import FileResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
 from app.jobs.store import JobStore
@@ -172,3 +178,63 @@ async def _answer(compute, scenario: dict, path: str) -> LandmarkSet:
         return await asyncio.to_thread(compute, scenario, path)
     except InputError as exc:
         raise api_error(422, str(exc)) from None
+
+
+@router.get("/plans/{plan_id}/waypoints", summary="Every UAV's mission in the plan's local frame (JSON)",
+            description="The documents of the local JSON export (`GET /plans/{id}/export/json`: one per UAV, "
+                        "every sortie) in one JSON answer, for clients that draw or review the missions "
+                        "(the map page, the viewer's Missions tab). 409 with the reason when the missions "
+                        "cannot be exported.",
+            responses=errors(404, 409, 422))
+async def plan_waypoints(plan_id: ResourceId, settings: Settings = Depends(get_settings),
+                         store: JobStore = Depends(get_store)) -> dict:
+    from app.routers.exports import ExportFormat, export_plan
+
+    def read() -> list:
+        response = export_plan(plan_id, ExportFormat("json"), home=None, firmware="px4", mission=None,
+                               settings=settings, store=store)
+        path = Path(response.path)
+        if path.suffix == ".zip":
+            with zipfile.ZipFile(path) as zf:
+                return [json.loads(zf.read(n)) for n in sorted(zf.namelist()) if n.endswith(".json")]
+        return [json.loads(path.read_text(encoding="utf-8"))]
+
+    return {"missions": await asyncio.to_thread(read)}
+
+
+# ----------------------------------------------------------------------------- pages
+
+pages = APIRouter(include_in_schema=False)
+"""The map page and the static files it needs (no CDN: Leaflet is bundled in static/vendor)."""
+
+STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
+_STATIC_TYPES = {".js": "text/javascript", ".css": "text/css", ".png": "image/png", ".svg": "image/svg+xml",
+                 ".html": "text/html"}
+
+
+@pages.get("/map")
+def map_page() -> FileResponse:
+    return FileResponse(STATIC_DIR / "map.html", media_type="text/html")
+
+
+@pages.get("/map/config.json")
+def map_config(request: Request) -> dict:
+    """Map tiles URL (``INSPECTION_PLANNER_MAP_TILES_URL``, e.g. an in-house tile server's
+    ``https://tiles.example.org/{z}/{x}/{y}.png``; empty: a plain grid, offline) and whether
+    the API needs a token."""
+    return {"tiles_url": os.environ.get("INSPECTION_PLANNER_MAP_TILES_URL", ""),
+            "token_required": bool(request.app.state.settings.api_token)}
+
+
+@pages.get("/favicon.ico")
+@pages.get("/favicon.svg")
+def favicon() -> FileResponse:
+    return FileResponse(STATIC_DIR / "favicon.svg", media_type="image/svg+xml")
+
+
+@pages.get("/static/{name:path}")
+def static_file(name: str) -> FileResponse:
+    path = (STATIC_DIR / name).resolve()
+    if STATIC_DIR.resolve() not in path.parents or not path.is_file() or path.suffix not in _STATIC_TYPES:
+        raise api_error(404, f"no static file {name!r}")
+    return FileResponse(path, media_type=_STATIC_TYPES[path.suffix])

@@ -57,8 +57,11 @@ class PanelLayout:
                                         "to that waypoint")
             self.fly_k.on_update(lambda _: self._fly_to_waypoint())
             self.fly_dd.on_update(lambda _: self._on_fly_sortie())
-            gui.add_markdown("**Exports** (kept until the next plan):")
+            gui.add_markdown("**Exports** (kept until checked again):")
             self.exports_md = gui.add_html(exports_html([]))
+            recheck = gui.add_button("Check exports again", icon="checklist",
+                                     hint="With the Export tab's home and firmware and the mission export settings")
+            recheck.on_click(lambda e: self.viewer.spawn(self, self.check_exports, name="exports"))
         self.compare_tab = tabs.add_tab("Compare", icon="scale")
         with self.compare_tab:
             self.compare_btn = gui.add_button("Compare planners", icon="scale",
@@ -124,7 +127,8 @@ class PanelLayout:
         self.perception_group = None
         with gui.add_folder("Vehicle limits", expand_by_default=False):
             self.forms["vehicle"] = SectionForm(gui, "vehicle", form_fields(self.section("vehicle")))
-        with gui.add_folder("Mission (export)", expand_by_default=False):
+        with gui.add_folder("Mission export settings", expand_by_default=False):
+            gui.add_markdown("Applied when the missions are exported (not part of the plan).")
             self.forms["mission"] = SectionForm(gui, "mission", form_fields(self.section("mission")))
         self.run_btn = gui.add_button("Run plan", icon="player-play", color="green")
         self.run_btn.on_click(lambda e: self.viewer.spawn(self, self.run_from_gui, name="run"))
@@ -254,8 +258,7 @@ class PanelLayout:
         scenario["agents"] = {"starts": starts} if starts else {"count": int(self.n_agents.value)}
         if "perception" in self.forms:
             scenario["perception"] = {"model": self.perception_dd.value, **self.forms["perception"].values()}
-        for key, form in (("vehicle", self.forms["vehicle"]), ("mission", self.forms["mission"]),
-                          (planner, self.forms["planner"])):
+        for key, form in (("vehicle", self.forms["vehicle"]), (planner, self.forms["planner"])):
             values = form.values()
             if values:
                 scenario[key] = values
@@ -297,8 +300,7 @@ class PanelLayout:
             self.perception_dd.value = model
             self._rebuild_perception()
             self.forms["perception"].load(perception)
-        for key, form in (("vehicle", self.forms["vehicle"]), ("mission", self.forms["mission"]),
-                          ("planner", self.forms["planner"])):
+        for key, form in (("vehicle", self.forms["vehicle"]), ("planner", self.forms["planner"])):
             form.load(sc.get(planner if key == "planner" else key) or {})
         self.status_md.content = f"Loaded **{uploaded.name}**."
         self.preview_wanted.set()

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["missions_from_export", "json_documents", "SortieReview", "mission_review", "review_html",
-           "ExportCheck", "exports_html"]
+           "ExportCheck", "exports_html", "refusal_advice"]
 
 
 def missions_from_export(doc: Any) -> tuple[list[np.ndarray], np.ndarray | None]:
@@ -191,6 +191,24 @@ class ExportCheck:
     detail: str = ""
 
 
+_ADVICE = (
+    ("altitude", "change mission export settings altitude_max / altitude_min, or the standoff"),
+    ("clearance", "increase vehicle min clearance or the camera standoff, and plan again"),
+    ("separation", "increase vehicle min separation or use fewer UAVs, and plan again"),
+    ("battery", "raise mission max_sortie_time (a bigger battery) or add UAVs"),
+    ("item", "enable mission fit_format_limits, or choose a format without the item cap"),
+    ("gimbal", "widen the vehicle gimbal pitch range, or change the standoff"),
+    ("speed", "change mission speed_min / speed_max or the vehicle max speed"),
+    ("home", "set home on the map (Export tab: Open the map)"),
+)
+
+
+def refusal_advice(detail: str) -> str:
+    """What to change for an export refusal (from the rule the API names), or ""."""
+    text = detail.lower()
+    return next((advice for key, advice in _ADVICE if key in text), "")
+
+
 def exports_html(checks: list[ExportCheck]) -> str:
     """The persistent list of export formats: available ones, and each refusal with its reason
     (the API's message says what to change)."""
@@ -201,5 +219,7 @@ def exports_html(checks: list[ExportCheck]) -> str:
         if c.ok:
             items.append(f"<li style='color:#176'>&#10003; <b>.{c.fmt}</b> can be exported</li>")
         else:
-            items.append(f"<li style='color:#b00'>&#10007; <b>.{c.fmt}</b> refused: {html.escape(c.detail)}</li>")
+            advice = refusal_advice(c.detail)
+            items.append(f"<li style='color:#b00'>&#10007; <b>.{c.fmt}</b> refused: {html.escape(c.detail)}"
+                         + (f"<br><i>To export: {html.escape(advice)}.</i>" if advice else "") + "</li>")
     return "<ul style='font-size:0.8em;padding-left:1.2em;margin:0'>" + "".join(items) + "</ul>"

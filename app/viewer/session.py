@@ -386,19 +386,14 @@ class Session(PanelLayout):
                 log.info("viewer: no trajectory %d for %s: %s", i, plan_id, exc)
                 paths = []
                 break
-        checks: list[ExportCheck] = []
         waypoints, photos, docs = None, None, []
-        home = tuple(float(v) for v in self.home.value)
-        for fmt in EXPORT_FORMATS:
+        checks = self.check_exports(plan_id)
+        json_check = next(c for c in checks if c.fmt == "json")
+        if json_check.ok:
             try:
-                _, content = self.api.export(plan_id, fmt, home=home, firmware=self.firmware.value)
-                checks.append(ExportCheck(fmt, True))
-                if fmt == "json":
-                    docs = json_documents(content)
-            except ApiError as exc:
-                checks.append(ExportCheck(fmt, False, re.sub(r"^\d{3}: ", "", str(exc))))
-            except httpx.HTTPError as exc:
-                checks.append(ExportCheck(fmt, False, f"the API did not answer ({type(exc).__name__})"))
+                docs = json_documents(self.api.export(plan_id, "json", mission=self.forms["mission"].values())[1])
+            except (ApiError, httpx.HTTPError) as exc:
+                log.info("viewer: json export of %s: %s", plan_id, exc)
         if docs:
             wp_paths, photos = missions_from_export(docs)
             if wp_paths:
@@ -407,20 +402,40 @@ class Session(PanelLayout):
         if not paths:
             paths = [tr.astype(np.float64) + state.origin for tr in state.trails_until(float("inf"))]
         state.set_missions(paths, photos=photos, waypoints=waypoints)
-        mission_cfg = scenario.get("mission") or {}
+        mission_cfg = self.forms["mission"].values()
         limit = mission_cfg.get("max_sortie_time") or \
             (self.section("mission").get("properties", {}).get("max_sortie_time", {}).get("default"))
         clearance = (scenario.get("vehicle") or {}).get("min_clearance") or \
             self.section("vehicle").get("properties", {}).get("min_clearance", {}).get("default")
         self.reviews = mission_review(docs, result, max_sortie_time=limit, clearance_warn_m=clearance)
-        self.missions_md.content = review_html(self.reviews)
-        self.exports_md.content = exports_html(checks)
+        self.missions_md.content = review_html(self.reviews) if json_check.ok else \
+            f"_No mission table: the JSON export was refused: {json_check.detail}_"
         labels = tuple(f"UAV {r.uav} sortie {r.sortie + 1}" for r in self.reviews) or ("(none)",)
         self.fly_dd.options = labels
         self.fly_dd.value = labels[0]
         self._on_fly_sortie()
+
+    def check_exports(self, plan_id: str | None = None) -> list[ExportCheck]:
+        """Try every export format with the current home, firmware and export settings; the
+        list (with each refusal's reason and what to change) stays until the next check."""
+        plan_id = plan_id or self.state.plan_id
+        if not plan_id or self.state.status != JobState.succeeded.value:
+            return []
+        checks: list[ExportCheck] = []
+        home = tuple(float(v) for v in self.home.value)
+        for fmt in EXPORT_FORMATS:
+            try:
+                self.api.export(plan_id, fmt, home=home, firmware=self.firmware.value,
+                                mission=self.forms["mission"].values())
+                checks.append(ExportCheck(fmt, True))
+            except ApiError as exc:
+                checks.append(ExportCheck(fmt, False, re.sub(r"^\d{3}: ", "", str(exc))))
+            except httpx.HTTPError as exc:
+                checks.append(ExportCheck(fmt, False, f"the API did not answer ({type(exc).__name__})"))
+        self.exports_md.content = exports_html(checks)
         for b, check in zip(self.export_btns, checks):
             b.disabled = not check.ok
+        return checks
 
     def _on_fly_sortie(self) -> None:
         review = self._selected_review()
@@ -451,7 +466,8 @@ class Session(PanelLayout):
             return
         home = tuple(float(v) for v in self.home.value)
         try:
-            name, content = self.api.export(pid, fmt, home=home, firmware=self.firmware.value)
+            name, content = self.api.export(pid, fmt, home=home, firmware=self.firmware.value,
+                                            mission=self.forms["mission"].values())
         except ApiError as exc:
             self.notify(f"Export .{fmt} refused", str(exc))
             return

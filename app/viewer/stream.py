@@ -179,9 +179,12 @@ class ApiClient:
         return self._check(self._http.post(f"/api/plans/{plan_id}/cancel")).json()
 
     def export(self, plan_id: str, fmt: str, *, home: tuple[float, float, float] | None = None,
-               firmware: str | None = None) -> tuple[str, bytes]:
-        """Download one export; returns (file name, content)."""
+               firmware: str | None = None, mission: dict | None = None) -> tuple[str, bytes]:
+        """Download one export (``mission``: export overrides, the scenario's mission
+        section fields); returns (file name, content)."""
         params = {}
+        if mission:
+            params["mission"] = json.dumps(mission)
         if home is not None:
             params["home"] = ",".join(f"{v:.8g}" for v in home)
         if firmware:
