@@ -149,7 +149,7 @@ class SceneView:
         enough that the structure fills the view."""
         lo, hi = self.problem.bounds - self.origin if self.problem is not None else (np.zeros(3), np.ones(3))
         look = (lo + hi) / 2 if target is None else np.asarray(target, dtype=np.float64)
-        d = (self.extent * 0.62) if distance is None else distance
+        d = (self.extent * 0.8) if distance is None else distance
         offset = np.array([0.7, -0.9, 0.45])
         offset = offset / np.linalg.norm(offset) * d
         return look + offset, look

@@ -1,11 +1,20 @@
-"""The live viewer in a real headless Chromium against the real app.
+"""The live viewer and the map page in a real headless Chromium against the real app.
 
 The app (API + worker + viser viewer) runs under uvicorn in a subprocess; Playwright drives
-Debian's ``/usr/bin/chromium`` (Playwright's own browser download is not used). The test
-opens the landing page, follows its link to the viewer, chooses a demo structure and small
-parameters in the GUI, presses **Run plan**, opens a second tab mid-plan, waits for the plan
-to finish, and judges the screenshots: the 3D scene is not blank and the landmarks turned
-from mostly red (unseen) to mostly green (done) in both tabs.
+Debian's ``/usr/bin/chromium`` (Playwright's own browser download is not used). One test
+walks what two engineers do at once, in two browser contexts (separate sessions):
+
+- A plans the wind turbine (orbit planner) while B sets up its own form and then runs a
+  comparison: A's form is untouched by B's, A keeps following its plan, B's scene is not
+  taken over by the comparison;
+- A's Missions tab shows the per-UAV / sortie table and summary for the turbine; an export
+  setting that makes every format refused keeps the refusals listed (with what to change)
+  across tab switches;
+- a new browser opens clean (default form, no plan);
+- the map page, with no tile server (every request outside the app is aborted and counted),
+  draws a grid, the missions and the structure's footprint, and a click moves home into the
+  export links;
+- no console error and no failed request (favicon included) in any page.
 
 Screenshots are written to ``test-artifacts/browser/`` (git-ignored; override with
 ``INSPECTION_PLANNER_ARTIFACTS``) and their paths printed.
@@ -97,9 +106,38 @@ def dismiss_notifications(page) -> None:
             pass
 
 
+class PageWatch:
+    """Console errors and failed requests (network failures and HTTP errors) of pages."""
+
+    def __init__(self):
+        self.problems: list[str] = []
+        self.outside: list[str] = []
+
+    def attach(self, context, allowed_prefix: str) -> None:
+        def route(r):
+            if r.request.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")):
+                r.continue_()
+            else:  # offline: nothing outside the app may be needed
+                self.outside.append(r.request.url)
+                r.abort()
+
+        context.route("**/*", route)
+        context.on("page", lambda page: self._watch(page))
+
+    def _watch(self, page) -> None:
+        page.on("console", lambda msg: msg.type == "error" and self.problems.append(f"console: {msg.text}"))
+        page.on("pageerror", lambda exc: self.problems.append(f"page error: {exc}"))
+        page.on("requestfailed", lambda req: self.problems.append(f"failed: {req.url} {req.failure}"))
+        page.on("response", lambda resp: resp.status >= 400 and self._http_error(resp))
+
+    def _http_error(self, resp) -> None:
+        # An export refusal (409) is an answer the GUI shows, fetched by the viewer, not the page.
+        self.problems.append(f"HTTP {resp.status}: {resp.url}")
+
+
 @pytest.fixture
 def app_with_viewer(tmp_path):
-    server = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(free_port()))
+    server = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(free_port()), map_tiles_url="")
     server.settings["port"] = str(server.port)  # the viewer reaches the API on this port
     server.viewer_url = f"http://127.0.0.1:{server.settings['viewer_port']}/"
     try:
@@ -108,93 +146,121 @@ def app_with_viewer(tmp_path):
         server.stop()
 
 
-@pytest.mark.timeout(300)
-def test_plan_from_the_browser_turns_landmarks_from_red_to_green(app_with_viewer):
+def open_viewer(context, server):
+    page = context.new_page()
+    page.goto(server.viewer_url)
+    page.get_by_text("Press Run plan", exact=False).wait_for(timeout=240000)
+    return page
+
+
+def field_value(page, label: str) -> str:
+    return page.get_by_label(label, exact=True).input_value()
+
+
+@pytest.mark.timeout(1200)
+def test_two_engineers_missions_refusals_and_map(app_with_viewer):
     server = app_with_viewer
     t0 = time.monotonic()
 
     def phase(name: str) -> None:
         print(f"[{time.monotonic() - t0:6.1f} s, load {os.getloadavg()[0]:.1f}] {name}")
 
+    watch = PageWatch()
     with playwright_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport=VIEWPORT)
-            # Landing page: what the product is, links to the viewer, the API docs, recent plans.
-            page.goto(server.url + "/")
-            assert "inspection planner" in page.title().lower()
-            page.get_by_text("No plans yet").wait_for(timeout=15000)
-            viewer_link = page.get_by_role("link", name="Open the live 3D viewer")
-            page.wait_for_function("() => !document.getElementById('viewer-link').href.endsWith('#')")
-            assert viewer_link.get_attribute("href") == server.viewer_url
-            assert page.get_by_role("link", name="REST API documentation").get_attribute("href") == "/docs"
-            page.screenshot(path=_artifact("landing.png"))
-
-            phase("landing page checked")
-            # The viewer, reached through the landing page's link.
-            viewer_link.click()
-            page.wait_for_url(server.viewer_url)
-            page.get_by_text("Press Run plan", exact=False).wait_for(timeout=60000)
-            phase("viewer ready")
-            choose(page, "Structure", "thesis_sinusoid (demo)")
-            set_number(page, "UAVs", 2)
-            set_number(page, "Landmarks", 80)
-            open_folder(page, "Perception (camera model)")
-            choose(page, "Model", "ellipsoid")
-            open_folder(page, "Vehicle limits")
-            set_number(page, "min_clearance (m)", 0.5)
-            set_number(page, "min_separation (m)", 0.5)
-            open_folder(page, "inspection parameters")
-            set_number(page, "C_star", 3)
-            page.get_by_text("**80**", exact=False).or_(page.get_by_text("80 landmarks on")).wait_for(timeout=60000)
-            phase("parameters set, preview shown")
-            time.sleep(1.0)
-            dismiss_notifications(page)
-            before = landmark_colour_shares(scene_shot(page, "1-before"))
-            assert before["non_background"] > 0.05 and before["colours"] > 8, before
-            assert before["landmark_pixels"] > 500 and before["red"] > 0.9, before
-
-            t_run = time.monotonic()
-            page.get_by_role("button", name="Run plan").click()
-            page.get_by_text("running", exact=False).first.wait_for(timeout=60000)
-            # A second tab opened mid-plan catches up with the same scene.
-            late = browser.new_page(viewport=VIEWPORT)
-            late.goto(server.viewer_url)
-            page.get_by_text("finished", exact=False).first.wait_for(timeout=180000)
-            print(f"plan run from the GUI to 'finished' in {time.monotonic() - t_run:.1f} s wall")
-            time.sleep(1.5)  # a few render ticks
-            dismiss_notifications(page)
-            dismiss_notifications(late)
-            after = landmark_colour_shares(scene_shot(page, "2-after"))
-            after_late = landmark_colour_shares(scene_shot(late, "3-after-second-tab"))
-            print("colour shares before", before, "after", after, "second tab", after_late)
-            assert after["non_background"] > 0.05 and after["colours"] > 8, after
-            assert after["landmark_pixels"] > 500 and after["green"] > 0.8, after
-            assert after_late["landmark_pixels"] > 500 and after_late["green"] > 0.8, after_late
-            late.close()  # one tab less to render in software
-            phase("plan finished and judged in both tabs")
-            # Plots of the thesis kind, and the replay slider: back at t = 0 the landmarks are red.
-            page.get_by_role("tab", name="Plots").click()
-            time.sleep(1.0)
-            page.screenshot(path=_artifact("4-plots.png"), timeout=120_000)
-            page.get_by_role("tab", name="Replay").click()
-            slider = page.get_by_role("slider").first
-            slider.focus()
-            slider.press("Home")
-            time.sleep(1.5)
-            replay_start = landmark_colour_shares(scene_shot(page, "5-replay-start"))
-            slider.press("End")
-            time.sleep(1.5)
-            replay_end = landmark_colour_shares(scene_shot(page, "6-replay-end"))
-            print("replay start", replay_start, "end", replay_end)
-            assert replay_start["red"] > 0.9, replay_start
-            assert replay_end["green"] > 0.8, replay_end
-            phase("plots and replay checked")
-            # The final state is on the landing page too.
-            page.goto(server.url + "/")
-            page.locator("td.state.succeeded").first.wait_for(timeout=15000)
+            ctx_a, ctx_b = (browser.new_context(viewport=VIEWPORT) for _ in range(2))
+            for ctx in (ctx_a, ctx_b):
+                watch.attach(ctx, server.url)
+            landing = ctx_a.new_page()
+            with landing.expect_response(lambda r: r.url.endswith("/favicon.svg")) as favicon:
+                landing.goto(server.url + "/")
+            assert favicon.value.status == 200
+            assert landing.get_by_role("link", name="Map: home and missions").get_attribute("href") == "/map"
+            landing.close()
+            a = open_viewer(ctx_a, server)
+            b = open_viewer(ctx_b, server)
+            phase("two viewers ready")
+            # A sets up the turbine; B its own form. Neither sees the other's values.
+            choose(a, "Structure", "wind_turbine (demo)")
+            choose(a, "Planner", "orbit")
+            set_number(a, "UAVs", 2)
+            set_number(a, "landmarks", 120)
+            set_number(b, "UAVs", 2)
+            set_number(b, "landmarks", 40)
+            assert field_value(a, "UAVs") == "2" and field_value(a, "landmarks") == "120"
+            assert field_value(b, "landmarks") == "40"
+            a.get_by_text("120 landmarks on", exact=False).wait_for(timeout=90000)
+            phase("forms set, A's preview shown")
+            a.get_by_role("button", name="Run plan").click()
+            a.get_by_text("running", exact=False).first.wait_for(timeout=90000)
+            plan_md = a.get_by_text("Plan `", exact=False).first.text_content()
+            # B compares planners on its own scenario: A keeps following its plan.
+            b.get_by_role("tab", name="Compare").click()
+            b.get_by_role("button", name="Compare planners").click()
+            b.get_by_text("Comparison", exact=False).first.wait_for(timeout=30000)
+            a.get_by_text("finished", exact=False).first.wait_for(timeout=240000)
+            phase("A's plan finished while B compares")
+            assert a.get_by_text("finished", exact=False).first.text_content().split("`")[1] in plan_md
+            assert b.get_by_role("button", name="Run plan").count() == 1
+            b.get_by_role("tab", name="Plan").click()
+            assert b.get_by_role("button", name="Run plan").is_enabled()
+            assert "finished" not in (b.get_by_text("Plan `", exact=False).all_text_contents() or [""])[0]
+            # A's Missions tab: the table and summary for the turbine.
+            a.get_by_role("tab", name="Missions").click()
+            a.get_by_text("UAV 0 · sortie 1", exact=False).first.wait_for(timeout=60000)
+            assert a.get_by_text("UAV 1 · sortie 1", exact=False).count() >= 1
+            assert a.locator("table tr").count() > 10
+            a.get_by_text("can be exported", exact=False).first.wait_for(timeout=60000)
+            dismiss_notifications(a)
+            scene_shot(a, "1-missions-turbine")
+            # An export setting that refuses every format: the refusals stay listed.
+            a.get_by_role("tab", name="Plan").click()
+            open_folder(a, "Mission export settings")
+            set_number(a, "altitude_max (m)", 40)
+            a.get_by_role("tab", name="Missions").click()
+            a.get_by_role("button", name="Check exports again").click()
+            a.get_by_text("refused", exact=False).first.wait_for(timeout=60000)
+            a.get_by_role("tab", name="Replay").click()
+            a.get_by_role("tab", name="Missions").click()
+            assert a.get_by_text("refused", exact=False).count() >= 1
+            assert a.get_by_text("altitude_max", exact=False).count() >= 1   # what to change
+            scene_shot(a, "2-export-refusals")
+            phase("missions and refusals checked")
+            # A new browser opens clean.
+            ctx_c = browser.new_context(viewport=VIEWPORT)
+            watch.attach(ctx_c, server.url)
+            c = open_viewer(ctx_c, server)
+            assert field_value(c, "UAVs") == "3" and field_value(c, "landmarks") == "2000"
+            assert c.get_by_text("finished", exact=False).count() == 0
+            scene_shot(c, "3-new-browser-clean")
+            ctx_c.close()
+            b.close()
+            # The map page, offline: grid, missions, footprint; a click moves home.
+            plan_id = server_plan_id(server)
+            m = ctx_a.new_page()
+            m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20")
+            m.get_by_text("UAV mission(s)", exact=False).wait_for(timeout=60000)
+            assert m.locator("path.mission").count() == 2 and m.locator("path.footprint").count() == 1
+            assert m.locator("#map canvas").count() > 0                       # the grid tiles
+            before = m.get_by_role("link", name=".plan").get_attribute("href")
+            box = m.locator("#map").bounding_box()
+            m.mouse.click(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.3)
+            after = m.get_by_role("link", name=".plan").get_attribute("href")
+            assert before != after and "home=" in after
+            m.wait_for_timeout(500)
+            m.screenshot(path=_artifact("4-map-offline.png"))
+            phase("map page checked")
         finally:
             browser.close()
+    assert watch.outside == [], watch.outside
+    assert watch.problems == [], watch.problems
+
+
+def server_plan_id(server) -> str:
+    import httpx
+
+    return httpx.get(f"{server.url}/api/plans", params={"limit": 5}, trust_env=False).json()["items"][-1]["id"]
 
 
 def _artifact(name: str) -> str:
