@@ -7,10 +7,11 @@ connected to the viewer, counting the websocket messages that reach it:
 
 1. **Viewer capacity.** A stub API (``tests/browser/stub_api.py``) streams synthetic
    progress events -- UAV poses plus the coverage of every landmark -- at ``--event-hz``;
-   the viewer (``render_hz`` 15) follows it over HTTP/SSE like it follows the real API.
-   Printed: events/s folded into the plan state, render ticks/s that sent something,
-   websocket messages/s and MB/s received by the browser, and landmark-colour updates/s
-   reaching the browser (messages big enough to carry 20,000 RGB triples).
+   ``--browsers`` (default 2) Chromium tabs are open, each its own viewer session, all
+   following the same plan over HTTP/SSE like they follow the real API (``render_hz`` 15).
+   Printed per tab: events/s folded into its plan state, websocket messages/s and MB/s
+   received, and landmark-colour updates/s reaching it (messages big enough to carry
+   20,000 RGB triples); and the viewer process's CPU time.
 2. **Planner slow-down.** The real app (uvicorn subprocess, one worker) runs the same
    inspection plan on ``bridge_pier`` with ``--landmarks`` landmarks for a fixed simulated
    time, once with nobody watching and once followed by a viewer with a browser tab
@@ -147,25 +148,30 @@ def run_stub(port: int, event_dt: float, steps: int) -> None:
 
 
 def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
-    """CPU cost of one live update in the viewer process: decode the SSE payload, fold it
-    into the plan state, and one render tick that re-colours every landmark and moves the
-    UAVs (sent to a viser server with no tab attached)."""
+    """CPU cost of one live update in the viewer process for one browser session: decode the
+    SSE payload, fold it into the plan state, and one render tick that re-colours every
+    landmark and moves the UAVs (sent to a minimal websocket client, no rendering)."""
     import json
 
-
-    from app.viewer.app import InspectionViewer, SceneProblem
+    from app.viewer.app import InspectionViewer
+    from app.viewer.scene import SceneProblem
     from app.viewer.state import PlanState
+    from tests.app.viewer.fake_browser import FakeBrowser
     from tests.browser.stub_api import cylinder_problem, synthetic_events
 
     v, f, q, m, starts = cylinder_problem(n_landmarks, 4)
     texts = [json.dumps(ev) for _, ev in zip(range(repeats), synthetic_events(4, n_landmarks, repeats))]
     viewer = InspectionViewer("http://127.0.0.1:9", port=0, render_hz=1e-3).start()
+    browser = FakeBrowser(viewer.port)
     try:
-        viewer._show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
-        st = PlanState(plan_id="bench", origin=viewer._origin.copy(), trail_step=0.1)
+        deadline = time.monotonic() + 30
+        while not viewer.sessions and time.monotonic() < deadline:
+            time.sleep(0.05)
+        view = next(iter(viewer.sessions.values())).view
+        view.show_problem(SceneProblem("mesh", v, f, None, q, m, starts), reset_camera=True)
+        st = PlanState(plan_id="bench", origin=view.origin.copy(), trail_step=0.1)
         st.set_landmarks(q)
-        viewer.state = st
-        viewer.render_once()
+        view.render(st, None)
         cost = {"decode": 0.0, "apply": 0.0, "render": 0.0}
         for text in texts:
             t0 = time.process_time()
@@ -173,53 +179,70 @@ def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
             t1 = time.process_time()
             st.apply(ev)
             t2 = time.process_time()
-            viewer.render_once()
+            view.render(st, None)
             t3 = time.process_time()
             cost["decode"] += t1 - t0
             cost["apply"] += t2 - t1
             cost["render"] += t3 - t2
     finally:
+        browser.close()
         viewer.stop()
     per = {k: 1e3 * c / len(texts) for k, c in cost.items()}
     total = sum(per.values())
-    print(f"[cost] one live update at {n_landmarks} landmarks ({load()}): decode {per['decode']:.1f} ms, "
+    print(f"[cost] one live update at {n_landmarks} landmarks, one session ({load()}): decode {per['decode']:.1f} ms, "
           f"fold {per['apply']:.1f} ms, render+send {per['render']:.1f} ms = {total:.1f} ms CPU "
           f"-> 15 updates/s take {15 * total / 10:.0f} % of one core")
 
 
-def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, render_hz: float) -> None:
-    from app.viewer.app import InspectionViewer
-    from tests.browser.stub_api import stub_problem_provider
+def _sessions(viewer, count: int, timeout: float = 240.0) -> list:
+    """The first ``count`` sessions once their panels are built (browsers are slow to start)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready = [s for s in viewer.session_list() if s.ready and s.structure_id() is not None]
+        if len(ready) >= count:
+            return ready[:count]
+        time.sleep(0.2)
+    raise RuntimeError(f"only {len(viewer.session_list())} of {count} viewer sessions became ready")
 
-    steps = int(seconds * event_hz) + 20
+
+def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, render_hz: float,
+                          browsers: int = 2) -> None:
+    from app.viewer.app import InspectionViewer
+
+    steps = int(seconds * event_hz) + 400
     stub = StubApiProcess(1.0 / event_hz, steps)
-    viewer = InspectionViewer(stub.url, port=0, problem_provider=stub_problem_provider,
-                              render_hz=render_hz).start()
-    tab = None
+    viewer = InspectionViewer(stub.url, port=0, render_hz=render_hz).start()
+    tabs = []
     try:
-        deadline = time.monotonic() + 60
-        while viewer._structure_id() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        viewer._n_agents.value = 4
-        viewer._n_landmarks.value = n_landmarks
-        tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
-        tab.pump(3.0)  # initial scene
-        viewer._run_from_gui()
-        while viewer.state.events_seen < 5 and time.monotonic() < deadline:
-            tab.pump(0.1)
-        ev0, fr0, (m0, b0, c0), t0 = viewer.state.events_seen, viewer.frames_rendered, tab.counts(), time.monotonic()
-        tab.pump(seconds)
-        ev1, fr1, (m1, b1, c1), t1 = viewer.state.events_seen, viewer.frames_rendered, tab.counts(), time.monotonic()
+        tabs = [BrowserTab(viewer.url, colour_bytes=3 * n_landmarks) for _ in range(browsers)]
+        sessions = _sessions(viewer, browsers)
+        first = sessions[0]
+        first.n_agents.value = 4
+        first.n_landmarks.value = n_landmarks
+        first.run_from_gui()
+        deadline = time.monotonic() + 120
+        while not first.state.plan_id and time.monotonic() < deadline:
+            time.sleep(0.1)
+        for other in sessions[1:]:
+            other.follow(first.state.plan_id)
+        while min(s.state.events_seen for s in sessions) < 5 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        ev0 = [s.state.events_seen for s in sessions]
+        c0, t0, cpu0 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
+        time.sleep(seconds)
+        ev1 = [s.state.events_seen for s in sessions]
+        c1, t1, cpu1 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
         dt = t1 - t0
-        print(f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g} "
-              f"({load()})")
-        print(f"  events folded into the plan state : {(ev1 - ev0) / dt:6.1f} /s")
-        print(f"  render ticks that sent updates    : {(fr1 - fr0) / dt:6.1f} /s")
-        print(f"  websocket messages at the browser : {(m1 - m0) / dt:6.1f} /s, {(b1 - b0) / dt / 1e6:.2f} MB/s")
-        print(f"  landmark-colour updates at browser: {(c1 - c0) / dt:6.1f} /s "
-              f"(messages >= {3 * n_landmarks // 1000} kB)")
+        print(f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
+              f"{browsers} browsers open ({load()})")
+        print(f"  viewer process CPU                : {(cpu1 - cpu0) / dt:.2f} core")
+        for k in range(browsers):
+            (m0, b0, g0), (m1, b1, g1) = c0[k], c1[k]
+            print(f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, websocket {(m1 - m0) / dt:5.1f} "
+                  f"msg/s {(b1 - b0) / dt / 1e6:.2f} MB/s, landmark-colour updates {(g1 - g0) / dt:5.1f} /s "
+                  f"(messages >= {3 * n_landmarks // 1000} kB)")
     finally:
-        if tab is not None:
+        for tab in tabs:
             tab.close()
         viewer.stop()
         stub.stop()
@@ -256,25 +279,25 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
     data_dir.mkdir(parents=True, exist_ok=True)
     intervals = {} if api_intervals is None else dict(zip(("event_interval_s", "coverage_interval_s"), api_intervals))
     server = LiveServer(data_dir, **intervals).start(timeout=120)
-    viewer = tab = None
+    viewer = tab = fake = None
     try:
         scenario = {"planner": "inspection", "structure": {"id": "bridge_pier"}, "agents": {"count": 4},
                     "landmarks": {"count": n_landmarks, "seed": 1},
                     "perception": {"model": "ellipsoid", "r": 2.0, "R": 4.0},
                     "inspection": {"t_max": t_max, "progress_interval": 0.1, "landmark_coverage_every": 1}}
         if watch:
-            viewer = InspectionViewer(server.url, port=0, structure_dirs=[data_dir / "structures"]).start()
-            # The geometry is loaded once before the plan (as the GUI's preview does), so
-            # that what is measured is the steady cost of following, not a one-off load.
-            viewer.problem_provider(scenario, True)
-            if browser:
-                tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks)
-                tab.pump(2.0)
+            from tests.app.viewer.fake_browser import FakeBrowser
+
+            viewer = InspectionViewer(server.url, port=0).start()
+            # A browser tab, or a websocket client that receives but draws nothing.
+            tab = BrowserTab(viewer.url, colour_bytes=3 * n_landmarks) if browser else None
+            fake = None if browser else FakeBrowser(viewer.port)
+            session = _sessions(viewer, 1)[0]
         with server.client() as client:
             cpu_before = process_tree_cpu(server.proc.pid)
             plan_id = client.post("/api/plans", json=scenario).json()["id"]
             if viewer is not None:
-                viewer.follow(plan_id, scenario=scenario)
+                session.follow(plan_id, scenario=scenario)
                 t0, cpu0 = time.monotonic(), time.process_time()
                 m0 = tab.counts() if tab else (0, 0, 0)
                 while client.get(f"/api/plans/{plan_id}").json()["state"] not in ("succeeded", "failed", "cancelled"):
@@ -288,7 +311,7 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
                "api_cpu": cpu_after[0] - cpu_before[0], "worker_cpu": cpu_after[1] - cpu_before[1],
                **_db_usage(data_dir, plan_id)}
         if viewer is not None:
-            out.update(events=viewer.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
+            out.update(events=session.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
                        messages_per_s=(m1[0] - m0[0]) / dt, colour_updates_per_s=(m1[2] - m0[2]) / dt, followed_s=dt)
         return out
     except httpx.HTTPError as exc:
@@ -297,6 +320,8 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
         if tab is not None:
             tab.close()
         if viewer is not None:
+            if fake is not None:
+                fake.close()
             viewer.stop()
         server.stop()
 
@@ -347,7 +372,7 @@ def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=
               f"{alone.get('worker_cpu', 0):.1f} s, API process CPU {alone.get('api_cpu', 0):.1f} s "
               f"({alone['state']}; {alone['load']})")
         _print_db(alone)
-    modes = (("viewer + browser ", True),) if follow_only else (("viewer, no tab   ", False), ("viewer + browser ", True))
+    modes = (("viewer + browser ", True),) if follow_only else (("viewer, ws client", False), ("viewer + browser ", True))
     for label, browser in modes:
         watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser,
                                api_intervals=api_intervals)
@@ -375,6 +400,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="measurement window of the capacity run")
     ap.add_argument("--event-hz", type=float, default=20.0, help="synthetic event rate of the stub API")
     ap.add_argument("--render-hz", type=float, default=15.0)
+    ap.add_argument("--browsers", type=int, default=2, help="Chromium tabs open in the capacity run")
     ap.add_argument("--t-max", type=float, default=90.0, help="simulated seconds of the planner run")
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
     ap.add_argument("--skip-capacity", action="store_true")
@@ -390,7 +416,7 @@ def main(argv=None) -> None:
     print(f"bench/viewer.py ({load()}, {os.cpu_count()} CPUs)")
     if not args.skip_capacity:
         bench_update_cost(args.landmarks)
-        bench_viewer_capacity(args.landmarks, args.seconds, args.event_hz, args.render_hz)
+        bench_viewer_capacity(args.landmarks, args.seconds, args.event_hz, args.render_hz, args.browsers)
     if not args.skip_planner:
         import shutil
 

@@ -68,7 +68,7 @@ class PanelLayout:
                                               hint="Run the orbit baseline and the thesis planners on the scenario "
                                                    "set up in the Plan tab; all scored with the same camera")
             self.compare_btn.on_click(lambda e: self.viewer.spawn(self, self.compare_from_gui, name="compare"))
-            self.compare_md = gui.add_markdown("_No comparison yet._")
+            self.compare_md = gui.add_html("<i>No comparison yet.</i>")
             self.compare_images: list = []
         with tabs.add_tab("Export", icon="download"):
             self.home = gui.add_vector3("Home lat, lon, alt", (59.3470, 18.0730, 20.0), step=1e-4,

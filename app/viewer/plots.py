@@ -10,7 +10,7 @@ import numpy as np
 
 from app.viewer.state import PlanState, agent_palette
 
-__all__ = ["PlotHandles", "series_figure", "per_uav_series", "raster_figure", "update_plots"]
+__all__ = ["PlotHandles", "series_figure", "per_uav_series", "raster_figure", "update_plots", "report_html"]
 
 
 @dataclass
@@ -128,3 +128,37 @@ def update_plots(handles: "PlotHandles", st: PlanState) -> None:
         handles.gamma.figure = series_figure(title, t_g, ys, [f"UAV {i}" for i in range(len(ys))], pal,
                                                 step=title.startswith("Cloud accesses"))
     handles.raster.figure = raster_figure(accesses, n)
+
+
+def report_html(markdown: str) -> str:
+    """A comparison report (Markdown: headings, paragraphs, pipe tables) as HTML whose wide
+    tables scroll inside the panel instead of being cut off at its edge."""
+    import html
+
+    out: list[str] = []
+    rows: list[list[str]] = []
+
+    def flush() -> None:
+        if not rows:
+            return
+        head, body = rows[0], [r for r in rows[1:] if not all(set(c) <= set(":- ") for c in r)]
+        cells = "".join(f"<th style='padding:2px 6px;text-align:left'>{html.escape(c)}</th>" for c in head)
+        lines = "".join("<tr>" + "".join(f"<td style='padding:2px 6px'>{html.escape(c)}</td>" for c in r) + "</tr>"
+                        for r in body)
+        out.append("<div style='overflow-x:auto;max-width:100%'><table style='font-size:0.75em;border-collapse:"
+                   f"collapse;white-space:nowrap'><tr>{cells}</tr>{lines}</table></div>")
+        rows.clear()
+
+    for line in markdown.splitlines():
+        text = line.strip()
+        if text.startswith("|") and text.endswith("|"):
+            rows.append([c.strip() for c in text[1:-1].split("|")])
+            continue
+        flush()
+        if text.startswith("#"):
+            level = min(len(text) - len(text.lstrip("#")) + 2, 6)
+            out.append(f"<h{level} style='margin:6px 0 2px'>{html.escape(text.lstrip('#').strip())}</h{level}>")
+        elif text:
+            out.append(f"<div style='font-size:0.85em'>{html.escape(text)}</div>")
+    flush()
+    return "".join(out)

@@ -11,6 +11,7 @@ shown in the Compare tab).
 from __future__ import annotations
 
 import hashlib
+import html
 import io
 import logging
 import re
@@ -25,7 +26,7 @@ from app.viewer.missions import ExportCheck, exports_html, json_documents, missi
     review_html
 from app.viewer.layout import EXPORT_FORMATS, PanelLayout
 from app.viewer.panel import SectionForm, nice
-from app.viewer.plots import update_plots
+from app.viewer.plots import report_html, update_plots
 from app.viewer.scene import SceneProblem, SceneView
 from app.viewer.state import PlanState
 from app.viewer.stream import ApiClient, ApiError, SseEvent
@@ -494,12 +495,12 @@ class Session(PanelLayout):
                 if status.get("state") in FINAL_STATES:
                     break
                 done = (status.get("progress") or {}).get("done")
-                self.compare_md.content = (f"Comparison `{compare_id[:8]}` {status.get('state', '...')}"
+                self.compare_md.content = (f"Comparison <code>{compare_id[:8]}</code> {status.get('state', '...')}"
                                            + (f": {done} planner(s) done" if done else "") + " ...")
                 time.sleep(poll_s)
             state = str(status.get("state", "unknown"))
             if state != JobState.succeeded.value:
-                self.compare_md.content = f"Comparison `{compare_id[:8]}` {state}: {status.get('error') or ''}"
+                self.compare_md.content = f"Comparison <code>{compare_id[:8]}</code> {state}: {html.escape(str(status.get('error') or ''))}"
                 return state
             self._show_comparison(compare_id)
             return state
@@ -512,7 +513,7 @@ class Session(PanelLayout):
         report = self.api.get_compare_file(compare_id, "report.md").decode("utf-8", "replace")
         # The report's image links point at files next to it; the charts are shown below.
         # Its table is wide: let it scroll inside the panel instead of being cut off.
-        self.compare_md.content = re.sub(r"!\[[^\]]*\]\([^)]*\)", "", report)
+        self.compare_md.content = report_html(re.sub(r"!\[[^\]]*\]\([^)]*\)", "", report))
         for handle in self.compare_images:
             handle.remove()
         self.compare_images = []

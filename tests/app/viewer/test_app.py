@@ -453,7 +453,7 @@ def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server
             s.download(fmt)
         assert len(files) == len(EXPORT_FORMATS), s.status_md.content
         assert s.compare_from_gui(poll_s=0.2, timeout_s=300) == "succeeded", server.log()
-        assert "| orbit |" in s.compare_md.content and s.state.plan_id == st.plan_id
+        assert "<td style='padding:2px 6px'>orbit</td>" in s.compare_md.content and s.state.plan_id == st.plan_id
         s.refresh_plans()
         assert all("compare" not in label for label in s.plans)    # comparisons are not plans here
     finally:
