@@ -84,18 +84,26 @@ def test_viewer_shows_a_distributed_mission_like_a_plan(tmp_path, redis_url, liv
 
     mission, report, problem = _observed_mission(tmp_path, redis_url)
     server = live_server(redis_url=redis_url)
+    from tests.app.viewer.fake_browser import FakeBrowser
+
     viewer = InspectionViewer(server.url, port=0, render_hz=30).start()
+    browser = FakeBrowser(viewer.port)
     try:
-        viewer.follow_mission(mission)
         deadline = time.monotonic() + 60
-        while not viewer.state.finished and time.monotonic() < deadline:
+        while not any(s.ready for s in viewer.session_list()) and time.monotonic() < deadline:
             time.sleep(0.05)
-        st = viewer.state
+        session = viewer.session_list()[0]
+        session.mission_txt.value = mission
+        session.follow_mission_from_gui()
+        while not (session.state.plan_id == mission and session.state.finished) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        st = session.state
         assert st.plan_id == mission and st.status == "succeeded"
         assert st.n_agents == 1 and len(st.q) == len(problem.q)
-        viewer.render_once()
-        colours = viewer._sent["colors"]
+        session.tick(time.monotonic(), 0.0)
+        colours = session.view.sent["colors"]
         green = np.all(colours == [30, 170, 70], axis=1)  # the viewer's "done" colour
         assert green.mean() > 0.99  # every landmark done, as the observer reconstructed it
     finally:
+        browser.close()
         viewer.stop()
