@@ -147,8 +147,11 @@ def app_with_viewer(tmp_path):
 
 
 def open_viewer(context, server):
+    """A viewer tab, brought to the front: viser connects a client from its render loop,
+    and a background tab gets no animation frames."""
     page = context.new_page()
-    page.goto(server.viewer_url)
+    page.bring_to_front()
+    page.goto(server.viewer_url, timeout=240_000)  # viser's bundle is large for a loaded machine
     page.get_by_text("Press Run plan", exact=False).wait_for(timeout=240000)
     return page
 
@@ -174,7 +177,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
                 watch.attach(ctx, server.url)
             landing = ctx_a.new_page()
             with landing.expect_response(lambda r: r.url.endswith("/favicon.svg")) as favicon:
-                landing.goto(server.url + "/")
+                landing.goto(server.url + "/", timeout=120_000)
             assert favicon.value.status == 200
             assert landing.get_by_role("link", name="Map: home and missions").get_attribute("href") == "/map"
             landing.close()
@@ -186,8 +189,10 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             choose(a, "Planner", "orbit")
             set_number(a, "UAVs", 2)
             set_number(a, "landmarks", 120)
+            b.bring_to_front()
             set_number(b, "UAVs", 2)
             set_number(b, "landmarks", 40)
+            a.bring_to_front()
             assert field_value(a, "UAVs") == "2" and field_value(a, "landmarks") == "120"
             assert field_value(b, "landmarks") == "40"
             a.get_by_text("120 landmarks on", exact=False).wait_for(timeout=90000)
@@ -196,15 +201,19 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.get_by_text("running", exact=False).first.wait_for(timeout=90000)
             plan_md = a.get_by_text("Plan `", exact=False).first.text_content()
             # B compares planners on its own scenario: A keeps following its plan.
+            b.bring_to_front()
             b.get_by_role("tab", name="Compare").click()
             b.get_by_role("button", name="Compare planners").click()
             b.get_by_text("Comparison", exact=False).first.wait_for(timeout=30000)
-            a.get_by_text("finished", exact=False).first.wait_for(timeout=240000)
+            a.bring_to_front()
+            a.get_by_text("finished", exact=False).first.wait_for(timeout=300000)
             phase("A's plan finished while B compares")
             assert a.get_by_text("finished", exact=False).first.text_content().split("`")[1] in plan_md
             assert b.get_by_role("button", name="Run plan").count() == 1
+            b.bring_to_front()
             b.get_by_role("tab", name="Plan").click()
             assert b.get_by_role("button", name="Run plan").is_enabled()
+            a.bring_to_front()
             assert "finished" not in (b.get_by_text("Plan `", exact=False).all_text_contents() or [""])[0]
             # A's Missions tab: the table and summary for the turbine.
             a.get_by_role("tab", name="Missions").click()
@@ -239,7 +248,8 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             # The map page, offline: grid, missions, footprint; a click moves home.
             plan_id = server_plan_id(server)
             m = ctx_a.new_page()
-            m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20")
+            m.bring_to_front()
+            m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20", timeout=120_000)
             m.get_by_text("UAV mission(s)", exact=False).wait_for(timeout=60000)
             assert m.locator("path.mission").count() == 2 and m.locator("path.footprint").count() == 1
             assert m.locator("#map canvas").count() > 0                       # the grid tiles
@@ -251,6 +261,13 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             m.wait_for_timeout(500)
             m.screenshot(path=_artifact("4-map-offline.png"))
             phase("map page checked")
+        except Exception:
+            for k, page in enumerate(p for ctx in browser.contexts for p in ctx.pages):
+                try:
+                    page.screenshot(path=_artifact(f"failure-{k}.png"), timeout=60_000)
+                except Exception:  # noqa: BLE001 - best effort
+                    pass
+            raise
         finally:
             browser.close()
     assert watch.outside == [], watch.outside
