@@ -171,8 +171,11 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
     watch = PageWatch()
     with playwright_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        # B in its own browser process: two viser canvases in one headless browser do not
+        # both get animation frames, and viser connects a client from its render loop.
+        browser_b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
-            ctx_a, ctx_b = (browser.new_context(viewport=VIEWPORT) for _ in range(2))
+            ctx_a, ctx_b = browser.new_context(viewport=VIEWPORT), browser_b.new_context(viewport=VIEWPORT)
             for ctx in (ctx_a, ctx_b):
                 watch.attach(ctx, server.url)
             landing = ctx_a.new_page()
@@ -262,7 +265,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             m.screenshot(path=_artifact("4-map-offline.png"))
             phase("map page checked")
         except Exception:
-            for k, page in enumerate(p for ctx in browser.contexts for p in ctx.pages):
+            for k, page in enumerate(p for br in (browser, browser_b) for ctx in br.contexts for p in ctx.pages):
                 try:
                     page.screenshot(path=_artifact(f"failure-{k}.png"), timeout=60_000)
                 except Exception:  # noqa: BLE001 - best effort
@@ -270,6 +273,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             raise
         finally:
             browser.close()
+            browser_b.close()
     assert watch.outside == [], watch.outside
     assert watch.problems == [], watch.problems
 
