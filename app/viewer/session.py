@@ -17,7 +17,6 @@ import logging
 import re
 import threading
 import time
-from typing import TYPE_CHECKING
 
 import httpx
 import numpy as np
@@ -32,9 +31,6 @@ from app.viewer.state import PlanState
 from app.viewer.stream import ApiClient, ApiError, SseEvent
 from app.wire import FINAL_STATES, EventKind, JobState, WireError, parse_event
 
-if TYPE_CHECKING:
-    from app.viewer.app import InspectionViewer
-
 __all__ = ["Session", "EXPORT_FORMATS", "COMPARE_JOB"]
 
 log = logging.getLogger("inspection_planner.viewer")
@@ -46,7 +42,8 @@ RUNNING = frozenset({JobState.queued.value, JobState.running.value, "loading"})
 class Session(PanelLayout):
     """The GUI and scene of one connected browser (its panel: :class:`~app.viewer.layout.PanelLayout`)."""
 
-    def __init__(self, viewer: "InspectionViewer", client):
+    def __init__(self, viewer, client):
+        """``viewer``: the :class:`app.viewer.app.InspectionViewer` (not imported: it imports this)."""
         self.viewer = viewer
         self.client = client
         self.api = ApiClient(viewer.api_url)
