@@ -178,6 +178,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             ctx_a, ctx_b = browser.new_context(viewport=VIEWPORT), browser_b.new_context(viewport=VIEWPORT)
             for ctx in (ctx_a, ctx_b):
                 watch.attach(ctx, server.url)
+                ctx.set_default_timeout(120_000)  # software WebGL on a loaded 2-core machine
             landing = ctx_a.new_page()
             with landing.expect_response(lambda r: r.url.endswith("/favicon.svg")) as favicon:
                 landing.goto(server.url + "/", timeout=120_000)
@@ -188,6 +189,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             b = open_viewer(ctx_b, server)
             phase("two viewers ready")
             # A sets up the turbine; B its own form. Neither sees the other's values.
+            a.bring_to_front()
             choose(a, "Structure", "wind_turbine (demo)")
             choose(a, "Planner", "orbit")
             set_number(a, "UAVs", 2)
@@ -242,6 +244,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             # A new browser opens clean.
             ctx_c = browser.new_context(viewport=VIEWPORT)
             watch.attach(ctx_c, server.url)
+            ctx_c.set_default_timeout(120_000)
             c = open_viewer(ctx_c, server)
             assert field_value(c, "UAVs") == "3" and field_value(c, "landmarks") == "2000"
             assert c.get_by_text("finished", exact=False).count() == 0
