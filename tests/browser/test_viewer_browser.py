@@ -204,7 +204,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             phase("forms set, A's preview shown")
             a.get_by_role("button", name="Run plan").click()
             a.get_by_text("running", exact=False).first.wait_for(timeout=90000)
-            plan_md = a.get_by_text("Plan `", exact=False).first.text_content()
+            plan_md = a.get_by_text("running (orbit", exact=False).first.text_content()   # "Plan <id> running ..."
             # B compares planners on its own scenario: A keeps following its plan.
             b.bring_to_front()
             b.get_by_role("tab", name="Compare").click()
@@ -213,13 +213,13 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.bring_to_front()
             a.get_by_text("finished", exact=False).first.wait_for(timeout=300000)
             phase("A's plan finished while B compares")
-            assert a.get_by_text("finished", exact=False).first.text_content().split("`")[1] in plan_md
+            assert a.get_by_text("finished", exact=False).first.text_content().split()[1] in plan_md
             assert b.get_by_role("button", name="Run plan").count() == 1
             b.bring_to_front()
             b.get_by_role("tab", name="Plan").click()
             assert b.get_by_role("button", name="Run plan").is_enabled()
             a.bring_to_front()
-            assert "finished" not in (b.get_by_text("Plan `", exact=False).all_text_contents() or [""])[0]
+            assert b.get_by_text("finished", exact=False).count() == 0     # B's scene is not A's plan
             # A's Missions tab: the table and summary for the turbine.
             a.get_by_role("tab", name="Missions").click()
             a.get_by_text("UAV 0 · sortie 1", exact=False).first.wait_for(timeout=60000)
