@@ -214,7 +214,6 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.get_by_text("finished", exact=False).first.wait_for(timeout=300000)
             phase("A's plan finished while B compares")
             assert a.get_by_text("finished", exact=False).first.text_content().split()[1] in plan_md
-            assert b.get_by_role("button", name="Run plan").count() == 1
             b.bring_to_front()
             b.get_by_role("tab", name="Plan").click()
             assert b.get_by_role("button", name="Run plan").is_enabled()
