@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from pydantic.fields import FieldInfo
 
+from app.wire import JobState
 from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
 from planner.sections import PERCEPTION_SECTIONS, PLANNERS, perception_section, planner_section
 
@@ -107,14 +108,6 @@ ScenarioRequest = create_model(
 
 
 # ------------------------------------------------------------------------------ plans
-
-
-class JobState(str, Enum):
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
 
 
 class PlanLinks(BaseModel):
