@@ -24,7 +24,7 @@ log = logging.getLogger("app.jobs.pool")
 
 
 _WARM_MODULES = ("numpy", "scipy.linalg", "scipy.spatial", "trimesh", "open3d", "planner.geometry.structure",
-                 "planner.geometry.surface", "planner.landmarks", "planner.mission.trajectory", "planner.compare",
+                 "planner.geometry.surface", "planner.landmarks", "planner.mission", "planner.compare",
                  "planner.perception.ellipsoid", "planner.perception.footprint6", "planner.perception.camera")
 
 

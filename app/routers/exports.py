@@ -79,7 +79,7 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
                 firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware "
                                                                        "(QGC .plan / waypoints).")] = "px4",
                 mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
-                                                     "overrides (planner.mission.trajectory.MissionConfig fields, e.g. "
+                                                     "overrides (planner.mission.MissionConfig fields, e.g. "
                                                      '{"altitude_max": 60}), as the CLI\'s --mission.')] = None,
                 settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
     fmt_name = fmt.value
@@ -141,7 +141,7 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
 
     user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
     try:
-        from planner.mission.trajectory import MissionError
+        from planner.mission import MissionError
     except ImportError:
         MissionError = None  # noqa: N806
     folder.parent.mkdir(parents=True, exist_ok=True)

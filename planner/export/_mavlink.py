@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.mission.trajectory import HOME, LAND, TAKEOFF, FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import HOME, LAND, TAKEOFF, FormatLimits, Mission, MissionConfig, compass_heading_deg
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2

@@ -30,7 +30,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from planner.export import zip_bytes
-from planner.mission.trajectory import FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import FormatLimits, Mission, MissionConfig, compass_heading_deg
 
 EXTENSION = "kmz"
 PER_SORTIE = True

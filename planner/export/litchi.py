@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from planner.mission.trajectory import FormatLimits, Mission, MissionConfig, MissionError, compass_heading_deg
+from planner.mission import FormatLimits, Mission, MissionConfig, MissionError, compass_heading_deg
 
 EXTENSION = "csv"
 PER_SORTIE = True

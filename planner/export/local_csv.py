@@ -13,7 +13,7 @@ import csv
 import io
 
 from planner.export.local_json import COLUMNS, LIMITS, from_records, item_count, limits, records  # noqa: F401
-from planner.mission.trajectory import Mission, MissionConfig
+from planner.mission import Mission, MissionConfig
 
 EXTENSION = "csv"
 PER_SORTIE = False

@@ -9,7 +9,7 @@ No geo-referencing (``--home`` is not needed). Layout::
      "waypoints": [{"index", "sortie", "kind", "x", "y", "z", "altitude", "nx", "ny", "nz",
                     "heading_deg", "pitch_deg", "t", "hold", "speed", "v_junction", "photo"}, ...]}
 
-``kind`` is one of :data:`planner.mission.trajectory.WAYPOINT_KINDS`; ``heading_deg`` the compass
+``kind`` is one of :data:`planner.mission.WAYPOINT_KINDS`; ``heading_deg`` the compass
 heading (clockwise from north), ``pitch_deg`` the gimbal pitch (negative looking down),
 ``altitude`` the height above home; ``t`` arrival time (s from the first take-off), ``hold``
 the wait after arrival, ``speed`` the cruise speed of the leg ending here. Numbers are
@@ -23,7 +23,7 @@ import json
 
 import numpy as np
 
-from planner.mission.trajectory import WAYPOINT_KINDS, FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import WAYPOINT_KINDS, FormatLimits, Mission, MissionConfig, compass_heading_deg
 
 EXTENSION = "json"
 PER_SORTIE = False

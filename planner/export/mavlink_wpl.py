@@ -18,7 +18,7 @@ import math
 
 from planner.export import _mavlink
 from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
-from planner.mission.trajectory import Mission, MissionConfig
+from planner.mission import Mission, MissionConfig
 
 EXTENSION = "waypoints"
 PER_SORTIE = True

@@ -31,7 +31,7 @@ import numpy as np
 
 from planner.export import _mavlink
 from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
-from planner.mission.trajectory import Mission, MissionConfig
+from planner.mission import Mission, MissionConfig
 
 EXTENSION = "plan"
 PER_SORTIE = True

@@ -238,7 +238,7 @@ def _any_orthogonal(n: np.ndarray) -> np.ndarray:
 
 
 # The planned axes keep this far inside a gimbal limit below +90 / above -90 deg: a mission
-# averages and interpolates axes (planner.mission.trajectory: 0.5 s smoothing, chords between
+# averages and interpolates axes (planner.mission: 0.5 s smoothing, chords between
 # thinned waypoints), which lifts an axis that yaws along the upper edge of the band (the
 # chord of a latitude circle bulges poleward); on the turbine at +30 deg that was 0.51 deg
 # with a 0.5 deg margin (Litchi refused it), at most 0.14 deg with this one.

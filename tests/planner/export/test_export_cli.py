@@ -12,7 +12,7 @@ import pytest
 
 from planner.cli import main
 from planner.export import GeoReference, export_missions, load_plan_dir
-from planner.mission.trajectory import FormatLimits, MissionError
+from planner.mission import FormatLimits, MissionError
 from tests.planner.export.synthetic import circling_trajectory, two_uav_plan, write_plan_dir
 
 HOME = "47.3977,8.5456,488"

@@ -19,7 +19,7 @@ import pytest
 from planner.export import GeoReference, file_names, load_plan_dir, render_missions
 from planner.export import _mavlink as mav
 from planner.export import dji_wpml, litchi, local_csv, local_json
-from planner.mission.trajectory import HOME, INSPECT
+from planner.mission import HOME, INSPECT
 from tests.planner.export.qgc_rules import check_plan
 from tests.planner.export.synthetic import two_uav_plan
 
@@ -131,7 +131,7 @@ def test_waypoints_load_with_pymavlink(plan, tmp_path, firmware):
             assert all(m.param4 == 0 for m in msgs[1:] if m.command == mav.NAV_WAYPOINT)
         else:
             assert mav.CONDITION_YAW not in commands and mav.DO_GIMBAL_MANAGER_PITCHYAW in commands
-            from planner.mission.trajectory import compass_heading_deg
+            from planner.mission import compass_heading_deg
 
             wp = np.flatnonzero(sortie.kind != HOME)
             yaw = [m.param4 for m in msgs[1:] if m.command == mav.NAV_WAYPOINT]
@@ -305,7 +305,7 @@ def test_litchi_csv_header_and_rows(plan):
 
 
 def test_litchi_rejects_more_than_99_waypoints_naming_uav_and_waypoint(tmp_path):
-    from planner.mission.trajectory import MissionError
+    from planner.mission import MissionError
     from tests.planner.export.synthetic import circling_trajectory, write_plan_dir
 
     d = write_plan_dir(tmp_path / "p", [circling_trajectory(turns=4.0)])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError
-from planner.mission.trajectory import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
+from planner.mission import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
                                 MissionError, build_missions, camera_heading, compass_heading_deg, gimbal_pitch,
                                 mission_config_for, select_photos, smooth_directions, thin_samples, time_parametrise,
                                 validate_missions)
@@ -304,7 +304,7 @@ def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
     # second sortie of UAV 0 resumes right above the home of UAV 1 and UAV 1 lands where
     # UAV 0 just was: the ways out and in meet (2.5 m at 3 m separation) although the plan
     # keeps 14 m. Re-timing the flown sortie (_deconflict) alone must clear it.
-    import planner.mission.trajectory as trajectory
+    import planner.mission.fleet as trajectory
 
     vehicle = {**VEHICLE, "min_separation": 3.0}
     summary = {"scenario": {"vehicle": vehicle}}
@@ -333,7 +333,7 @@ def test_thinning_is_tighter_where_uavs_are_close():
     # UAV 0 flies a wavy line; UAV 1 flies parallel, 3.2 m away for the first half and
     # 20 m away after: the thinning may move UAV 0 by only (3.2 - 3) / 2 - 0.1 = 0.05 m
     # near UAV 1 (floor 0.05 m), by the full 0.5 m where it is alone.
-    from planner.mission.trajectory import _separation_tolerance
+    from planner.mission.sorties import _separation_tolerance
 
     t = np.arange(0.0, 40.0, 0.2)
     x = 0.5 * t
@@ -532,7 +532,7 @@ def test_stacked_starts_get_separate_take_off_points():
     import trimesh
 
     from planner.geometry.surface import SurfaceQuery
-    from planner.mission.trajectory import separated_homes
+    from planner.mission import separated_homes
 
     # Three UAVs starting above each other share one ground point; a fourth is already apart.
     homes = np.array([[2.0, 0, 0], [2.0, 0, 0], [2.0, 0, 0], [8.0, 0, 0]])

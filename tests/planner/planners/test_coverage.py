@@ -563,7 +563,7 @@ def test_experiment_scenario_gives_two_stations(scenario_results, tmp_path):
 
 def test_result_contract_round_trip_and_missions(scenario_results, tmp_path):
     from planner.geometry.structure import load_structure
-    from planner.mission.trajectory import WAYPOINT_KINDS, build_missions, mission_config_for, validate_missions
+    from planner.mission import WAYPOINT_KINDS, build_missions, mission_config_for, validate_missions
 
     r = scenario_results("experiment")
     write_result(r, tmp_path)

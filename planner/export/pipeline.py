@@ -1,0 +1,180 @@
+"""Export pipeline: a plan folder -> missions (cut to the format's item cap) -> validation -> files.
+
+:func:`load_plan_dir` reads ``result.json`` and the structure and builds the missions;
+:func:`render_missions` validates them against every safety rule and the format's limits and
+renders them; :func:`write_export` writes one file or a zip atomically; :func:`export_plan_dir`
+does all of it for the CLI and the API.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+
+from planner.export import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
+from planner.scenario import ScenarioError
+
+__all__ = ["file_names", "render_missions", "write_export", "load_plan_dir", "mission_figures", "export_plan_dir",
+           "export_missions"]
+
+
+def file_names(missions, fmt: str) -> list[tuple[str, object]]:
+    """``[(file name, mission or sortie)]`` in the order they are written."""
+    module = format_module(fmt)
+    out = []
+    for m in missions:
+        if module.PER_SORTIE:
+            for s in range(m.n_sorties):
+                suffix = f"_sortie_{s}" if m.n_sorties > 1 else ""
+                out.append((f"uav_{m.uav}{suffix}.{module.EXTENSION}", m.sortie_mission(s)))
+        else:
+            out.append((f"uav_{m.uav}.{module.EXTENSION}", m))
+    return out
+
+
+def render_missions(missions, fmt: str, *, geo: GeoReference | None, config, surface, firmware: str = "px4"
+                    ) -> dict[str, bytes]:
+    """Validate ``missions`` (all safety rules plus the format's limits) and render them.
+
+    Returns ``{file name: content}``; raises :class:`planner.mission.MissionError` on the
+    first violation (nothing rendered) and ScenarioError on a bad format/firmware/home.
+    """
+    from planner.mission import validate_missions
+
+    module = format_module(fmt)
+    if geo is None and fmt not in LOCAL_FORMATS:
+        raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
+    limits = module.limits(firmware)
+    validate_missions(missions, surface, config, limits=limits,
+                      item_count=lambda s: module.item_count(s, firmware=firmware, config=config))
+    return {name: module.render(m, geo, firmware=firmware, config=config) for name, m in file_names(missions, fmt)}
+
+
+def write_export(files: dict[str, bytes], out: str | os.PathLike, *, zip_name: str) -> Path:
+    """Write one file: the only entry of ``files``, or a zip of all of them.
+
+    ``out`` is a folder (existing, or a path without suffix: the file goes inside with its own
+    name, ``zip_name`` for a zip) or a file path (a ``.zip`` when there are several files).
+    Written to a temporary name in the same folder and renamed, so a reader never sees a
+    partial file.
+    """
+    out = Path(out)
+    if not files:
+        raise ScenarioError("export: nothing to write")
+    single = len(files) == 1
+    if out.is_dir() or not out.suffix:
+        out.mkdir(parents=True, exist_ok=True)
+        target = out / (next(iter(files)) if single else zip_name)
+    else:
+        if not single and out.suffix.lower() != ".zip":
+            raise ScenarioError(f"out: {len(files)} mission files go into a zip; name it *.zip, got {out.name}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        target = out
+    content = next(iter(files.values())) if single else zip_bytes(files)
+    tmp = target.with_name(f".{target.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(content)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return target
+
+
+def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, fmt: str | None = None,
+                  firmware: str = "px4", structure_path: str | os.PathLike | None = None):
+    """Read a plan folder and build its missions.
+
+    Returns ``(summary, missions, config, surface)``: the result.json dict, the
+    :class:`planner.mission.Mission` list, the resolved
+    :class:`planner.mission.MissionConfig` (scenario vehicle limits + ``mission``
+    overrides) and the structure's :class:`planner.geometry.surface.SurfaceQuery` (from the
+    ``structure_path`` given by the caller -- the API's store for a structure id -- else the
+    ``structure_file`` a CLI plan records in result.json). With ``fmt`` (and
+    ``MissionConfig.fit_format_limits``), sorties are also cut to fit the format's item cap.
+    """
+    from planner.scenario import read_result
+    from planner.geometry.structure import load_structure
+    from planner.mission import build_missions, mission_config_for
+
+    plan_dir = Path(plan_dir)
+    if not (plan_dir / "result.json").is_file():
+        raise ScenarioError(f"{plan_dir}: no result.json here (expected a folder written by `plan`)")
+    try:
+        summary, trajectories = read_result(plan_dir)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ScenarioError(f"{plan_dir}: cannot read the plan ({exc})") from None
+    structure_file = structure_path or summary.get("structure_file")
+    if not structure_file:
+        raise ScenarioError(f"{plan_dir}/result.json: no structure_file; clearance cannot be checked")
+    path = Path(structure_file)
+    if not path.is_absolute():
+        path = plan_dir / path
+    if not path.is_file():
+        raise ScenarioError(f"structure_file: {structure_file} not found; clearance cannot be checked")
+    ref = (summary.get("scenario") or {}).get("structure") or {}
+    structure = load_structure(path, scale=float(ref.get("scale", 1.0)), up_axis=ref.get("up_axis", "z"),
+                               recentre=bool(ref.get("recentre", False)))
+    surface = structure.surface_query()
+    config = mission_config_for(summary.get("scenario"), mission)
+    cap = {}
+    if fmt is not None and config.fit_format_limits:
+        module = format_module(fmt)
+        limits = module.limits(firmware)
+        if limits.max_items is not None:
+            cap = {"max_items": limits.max_items,
+                   "item_count": lambda s: module.item_count(s, firmware=firmware, config=config)}
+    missions = build_missions(summary, trajectories, surface, config, **cap)
+    return summary, missions, config, surface
+
+
+def mission_figures(missions) -> list[dict]:
+    """Per UAV: waypoints, photos, sorties, flight time (s), duration (s), path length (m) and
+    the take-off time of each sortie on the fleet clock (start the UAVs' missions then: the
+    synchronisation assumes it; the MAVLink/DJI/Litchi files cannot express a ground wait)."""
+    return [{"uav": m.uav, "waypoints": len(m), "photos": int(m.photo.sum()), "sorties": m.n_sorties,
+             "flight_time_s": round(m.flight_time, 1), "duration_s": round(m.duration, 1),
+             "path_length_m": round(m.path_length, 1),
+             "takeoff_times_s": [round(float(m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start]), 1)
+                                 for s in range(m.n_sorties)]} for m in missions]
+
+
+def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float, float, float] | None,
+                    out: str | os.PathLike | None = None, firmware: str = "px4", mission: dict | None = None,
+                    figures: list | None = None, structure_path: str | os.PathLike | None = None) -> list[Path]:
+    """Build, validate and write the missions of a plan folder; returns the written file.
+
+    ``home`` = (lat, lon, alt) of the local origin (ignored by csv/json). ``out``: file or
+    folder (default ``plan_dir/export``). ``mission``: :class:`MissionConfig` overrides
+    (JSON object). ``structure_path``: the structure file when result.json references it by id
+    (see :func:`load_plan_dir`). When ``figures`` is a list, :func:`mission_figures` are appended to it.
+    Nothing is written when a rule is violated.
+    """
+    format_module(fmt)
+    from planner.export import _mavlink
+
+    _mavlink.check_firmware(firmware)
+    geo = None
+    if home is not None and fmt not in LOCAL_FORMATS:
+        geo = GeoReference(*(float(v) for v in home))
+    elif fmt not in LOCAL_FORMATS:
+        raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
+    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
+                                                       structure_path=structure_path)
+    out = Path(plan_dir) / "export" if out is None else Path(out)
+    target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
+    if figures is not None:
+        figures.extend(mission_figures(missions))
+    return [target]
+
+
+def export_missions(missions, fmt: str, out: str | os.PathLike, *, geo: GeoReference | None, config, surface,
+                    firmware: str = "px4") -> Path:
+    """:func:`render_missions` then :func:`write_export`: validated, then one atomic write
+    (``uav_<i>[_sortie_<s>].<ext>`` or ``missions_<ext>.zip``); nothing written on error."""
+    files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
+    return write_export(files, out, zip_name=f"missions_{fmt}.zip")

@@ -1,0 +1,48 @@
+"""Camera-axis angles: ENU yaw, gimbal pitch, compass heading and small vector helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def camera_heading(n: np.ndarray) -> np.ndarray:
+    """ENU yaw ``atan2(n_y, n_x)`` of camera axes ``n: (W, 3)`` -> ``(W,)`` rad.
+
+    Where the axis is (nearly) vertical the heading is undefined; it is carried over from
+    the previous waypoint (or the next one at the start).
+    """
+    n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
+    horizontal = np.hypot(n[:, 0], n[:, 1])
+    yaw = np.arctan2(n[:, 1], n[:, 0])
+    ok = horizontal > 1e-3
+    if not ok.any():
+        return np.zeros(len(n))
+    idx = np.where(ok, np.arange(len(n)), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.argmax(ok))
+    idx[idx < 0] = first
+    return yaw[idx]
+
+
+def gimbal_pitch(n: np.ndarray) -> np.ndarray:
+    """Gimbal pitch ``asin(n_z)`` of unit axes ``n: (W, 3)`` -> ``(W,)`` rad."""
+    n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
+    return np.arcsin(np.clip(n[:, 2], -1.0, 1.0))
+
+
+def compass_heading_deg(yaw_enu: np.ndarray) -> np.ndarray:
+    """Compass heading in degrees [0, 360) (clockwise from north) of ENU yaws (rad)."""
+    return np.mod(90.0 - np.degrees(np.asarray(yaw_enu, dtype=np.float64)), 360.0)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(norm, 1e-12)
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(np.sum(_unit(a) * _unit(b), axis=-1), -1.0, 1.0))

@@ -1,0 +1,50 @@
+"""Complete missions of a plan: :func:`build_missions`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.mission import fleet
+from planner.mission.config import MissionConfig, MissionError, mission_config_for
+from planner.mission.model import Mission
+from planner.mission.sorties import _assemble, _own_sorties, _routes
+from planner.mission.transit import _ground_z
+from planner.mission.validation import _first_encounter
+from planner.scenario import AgentTrajectory
+
+
+def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, config: MissionConfig | None = None,
+                   *, max_items: int | None = None, item_count=None) -> list["Mission"]:
+    """Complete, time-parametrised missions, one per UAV, from a plan's samples.
+
+    ``summary`` is the result.json dict (its ``scenario.vehicle`` fills unset limits of
+    ``config``); ``surface`` a :class:`planner.geometry.surface.SurfaceQuery` of the structure (or
+    None to skip clearance-aware routing). Per UAV: photo samples (:func:`select_photos`),
+    thinning (:func:`thin_samples`, photos kept), long legs subdivided, then sorties
+    ``home -> take-off -> transit -> inspection -> return -> land`` cut so that each fits
+    ``max_sortie_time`` (the next sortie resumes where the previous one left off), with
+    ``sortie_turnaround`` on the ground between them, and, with ``max_items`` and
+    ``item_count(sortie Mission) -> int`` (a format's cap and its way of counting), so that
+    each sortie fits the format too. Does not validate; see :func:`validate_missions`.
+    """
+    cfg = mission_config_for(summary.get("scenario"), config)
+    if not trajectories:
+        raise MissionError(None, None, "input", "the plan has no trajectories")
+    for uav, traj in enumerate(trajectories):
+        if len(traj.p) == 0:
+            raise MissionError(uav, None, "input", "empty trajectory")
+        if not (np.isfinite(traj.p).all() and np.isfinite(traj.n).all()):
+            raise MissionError(uav, None, "input", "trajectory with non-finite samples")
+    ground_z = _ground_z(cfg, surface, trajectories)
+    cache: dict = {}  # the roadmap, built only if some transit needs it
+    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
+    if not (cfg.synchronise and len(trajectories) > 1):
+        return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in _routes(trajectories, cfg, surface, ground_z)]
+    missions = fleet._fleet_missions(_routes(trajectories, cfg, surface, ground_z), **ctx)
+    if cfg.min_separation and _first_encounter(missions, cfg) is not None:
+        # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
+        # near each other (costs waypoints and stops, so only when needed) and try again.
+        tight = fleet._fleet_missions(_routes(trajectories, cfg, surface, ground_z, near_uavs=True), **ctx)
+        if _first_encounter(tight, cfg) is None:
+            return tight
+    return missions

@@ -1,0 +1,324 @@
+"""The fleet on one clock: sorties cut at the same simulated time, synchronisation, staggered
+take-offs and returns, and de-confliction with the validator's own separation check."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from planner.mission.config import _EPS_LEG, INSPECT
+from planner.mission.model import Mission
+from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
+from planner.mission.angles import _unit
+from planner.mission.validation import _first_encounter
+
+
+def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
+    """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
+    time, all take off together after the turnaround, and within a sortie no UAV runs ahead
+    of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over."""
+    cfg = ctx["cfg"]
+    entries = {r.uav: 0 for r in routes}
+    active = [r for r in routes]
+    done: dict[int, list] = {r.uav: [] for r in routes}
+    clock, sortie = 0.0, 0
+    while active:
+        offsets = {r.uav: sum(len(x.p) for _, x in done[r.uav]) for r in active}
+        own = {r.uav: _fit(r, entries[r.uav], sortie, offsets[r.uav], **ctx) for r in active}
+        cut = min((r.sim[own[r.uav].exit] for r in active if own[r.uav].exit < len(r) - 1), default=np.inf)
+        pieces = {}
+        for r in active:
+            pc = own[r.uav]
+            if np.isfinite(cut) and r.sim[pc.exit] > cut:
+                # End exactly at the cut (a point inserted on the leg that spans it), so that the
+                # next sortie of every UAV resumes from where the plan had it at that time.
+                exit_ = max(entries[r.uav] + 1, _split_route_at(r, cut))
+                pc = _piece(r, entries[r.uav], exit_, sortie, offsets[r.uav], **ctx)
+            pieces[r.uav] = pc
+        synced = _synchronise([pieces[r.uav] for r in active], cfg)
+        for _ in range(3):  # staggering moves the clock, which can move the conflicts: a few rounds
+            before = [pc.hold[0] for pc in synced]
+            synced = _synchronise(_stagger_takeoffs(active, synced, cfg, ctx["ground_z"]), cfg)
+            if np.allclose(before, [pc.hold[0] for pc in synced]):
+                break
+        if max(pc.t[-1] - pc.hold[0] for pc in synced) <= cfg.max_sortie_time + 1e-6:
+            synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
+
+            def climb_first(i: int, pc: _Piece, way_in: bool) -> _Piece | None:
+                r = active[i]
+                out = _piece(r, pc.entry, pc.exit, sortie, offsets[r.uav], straight_go=pc.straight_go and not way_in,
+                             straight_return=pc.straight_return and way_in, **ctx)
+                return None if ctx["max_items"] is not None and out.count > ctx["max_items"] else out
+
+            def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
+                return ctx["max_items"] is None or ctx["item_count"] is None or all(
+                    ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
+                    for r, pc in zip(active, ps))
+
+            synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first, fits=fits)
+            pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
+        for r in active:
+            done[r.uav].append((clock, pieces[r.uav]))
+        clock += max(pc.t[-1] for pc in pieces.values()) + cfg.sortie_turnaround
+        entries = {r.uav: pieces[r.uav].exit for r in active}
+        active = [r for r in active if pieces[r.uav].exit < len(r) - 1]
+        sortie += 1
+    return [_assemble(r, done[r.uav], cfg) for r in routes]
+
+
+def _split_route_at(r: _Route, cut: float) -> int:
+    """Index of the waypoint of ``r`` at simulated time ``cut``, inserted (linearly between
+    its neighbours, no photo) when ``cut`` falls inside a leg; modifies ``r``."""
+    k = int(np.searchsorted(r.sim, cut, side="right")) - 1
+    if k < 0 or k >= len(r) - 1 or r.sim[k] >= cut - 1e-9:
+        return max(k, 0)
+    f = (cut - r.sim[k]) / (r.sim[k + 1] - r.sim[k])
+    r.p = np.insert(r.p, k + 1, r.p[k] + f * (r.p[k + 1] - r.p[k]), axis=0)
+    r.n = np.insert(r.n, k + 1, _unit(r.n[k] + f * (r.n[k + 1] - r.n[k])), axis=0)
+    r.photo = np.insert(r.photo, k + 1, False)
+    r.source = np.insert(r.source, k + 1, -1)
+    r.sim = np.insert(r.sim, k + 1, cut)
+    return k + 1
+
+
+def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
+    """Copies of one fleet sortie's pieces with waits added so that no UAV reaches a waypoint
+    of simulated time ``s`` before every other UAV has reached all its waypoints of time
+    ``<= s`` (the slowest sets the pace). One sweep over all inspection waypoints in order of
+    simulated time. A late leg is flown more slowly (as the plan flew it), and what
+    ``speed_min`` leaves over is a wait on the waypoint before. Every inspection waypoint
+    becomes a stop, so that the other legs keep their flying times."""
+    out, arrive, legs, holds, extra = [], [], [], [], []
+    for pc in pieces:
+        t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold,
+                                                  stop_inspection=True)
+        out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
+        legs.append(t[1:] - (t[:-1] + hold[:-1]))
+        holds.append(hold)
+        extra.append(np.zeros(len(t)))
+        arrive.append(t.copy())
+    events = sorted((float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim)))
+    last = [0] * len(out)  # index up to which arrive[i] is final
+    clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
+    # Every sortie starts where the plan had the UAVs at one time (the cut): all reach their
+    # first inspection waypoint together, the early ones waiting on the ground rather than
+    # hovering at their entry in the way of the others coming in.
+    firsts = [int(np.flatnonzero(np.isfinite(pc.sim))[0]) for pc in out]
+    lead = [pc.entry_lead for pc in out]
+    together = len({round(float(pc.sim[k]), 6) for pc, k in zip(out, firsts)}) == 1
+    if together:
+        clock = max(float(arrive[i][k]) + lead[i] for i, k in enumerate(firsts))
+    for _, i, k in events:
+        t = arrive[i]
+        for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
+            t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
+        earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
+        due = clock - lead[i] if together and last[i] == 0 else clock
+        if earliest < due:
+            if last[i] == 0:  # the first inspection waypoint: wait on the ground, not in transit
+                extra[i][0] += due - earliest
+                for j in range(1, k):
+                    t[j] += due - earliest
+            else:
+                _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg)
+        t[k] = max(earliest, due)
+        clock = max(clock, t[k])
+        last[i] = k
+    result = []
+    for i, pc in enumerate(out):
+        hold = holds[i] + extra[i]
+        t = np.zeros(len(pc.t))
+        t[1:] = np.cumsum(hold[:-1] + legs[i])
+        result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
+    return result
+
+
+def _conflict(a: "Mission", b: "Mission", cfg, t0: float, t1: float) -> bool:
+    """Whether ``a`` and ``b`` come closer than the separation limit during ``[t0, t1]``."""
+    if t1 <= t0 or not cfg.min_separation:
+        return False
+    grid = np.arange(t0, t1 + cfg.separation_dt, cfg.separation_dt)
+    pa, aa, _ = a.state_at(grid)
+    pb, ab, _ = b.state_at(grid)
+    close = np.linalg.norm(pa - pb, axis=1) < cfg.min_separation - cfg.separation_tolerance
+    return bool(np.any(close & (aa | ab)))
+
+
+def _ground_wait(pc: _Piece) -> np.ndarray:
+    """``(W,)`` the piece's wait on the ground before take-off, as a base hold."""
+    out = np.zeros(len(pc.t))
+    out[0] = pc.hold[0]
+    return out
+
+
+def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, step: float = 3.0,
+                      max_delay: float = 600.0) -> list[_Piece]:
+    """Delay take-offs (on the ground, no battery spent), one UAV after the other, until no
+    UAV's way out to its first inspection waypoint crosses another UAV."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+    pieces = [dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy(), base_hold=_ground_wait(pc)) for pc in pieces]
+    missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, pieces)]
+    first = [int(np.flatnonzero(pc.kind == INSPECT)[0]) for pc in pieces]
+    for i in sorted(range(len(pieces)), key=lambda i: pieces[i].t[first[i]]):
+        pc = pieces[i]
+        others = [m for j, m in enumerate(missions) if j != i]
+        while pc.base_hold[0] < max_delay and any(
+                _conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others):
+            pc.base_hold[0] += step
+            pc.hold[0] += step
+            pc.t[1:] += step
+            missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+    return pieces
+
+
+def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float,
+                     step: float = 3.0) -> list[_Piece]:
+    """Delay the flights home of a synchronised fleet sortie, one UAV after the other, until
+    no return crosses another UAV: the UAV hovers at its last inspection waypoint (a stop)
+    ``step`` s at a time, as long as the battery allows. Returns start together after a
+    synchronised sortie, and their paths often cross. UAVs go in order of their return;
+    one that cannot wait long enough (it hovers in the way of an earlier one) is moved to
+    the front and the staggering starts again."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+    last = [int(np.flatnonzero(pc.kind == INSPECT)[-1]) for pc in pieces]
+    order = sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]])
+    for _ in range(len(pieces)):
+        out = [_copy_timing(pc) for pc in pieces]
+        missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, out)]
+        stuck = None
+        for rank, i in enumerate(order):
+            pc, k = out[i], last[i]
+            start = pc.t[k]
+            fixed, later = order[:rank], order[rank + 1:]
+
+            def conflicts() -> bool:
+                # The UAVs already scheduled home in full, the others until they leave.
+                return (any(_conflict(missions[i], missions[j], cfg, start, pc.t[-1]) for j in fixed) or
+                        any(_conflict(missions[i], missions[j], cfg, start, min(pc.t[-1], out[j].t[last[j]]))
+                            for j in later))
+
+            while conflicts():
+                if pc.t[-1] - pc.hold[0] + step > cfg.max_sortie_time:
+                    stuck = i
+                    break
+                pc.hold[k] += step
+                pc.base_hold[k] += step  # kept when the sortie is synchronised again
+                pc.t[k + 1:] += step
+                missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
+            if stuck is not None:
+                break
+        if stuck is None or order[0] == stuck:
+            return out if stuck is None else pieces  # no order found: the validator decides
+        order = [stuck] + [j for j in order if j != stuck]
+    return pieces
+
+
+def _copy_timing(pc: _Piece) -> _Piece:
+    """A copy of ``pc`` whose times and holds (and imposed waits) can be changed."""
+    base = np.zeros(len(pc.t)) if pc.base_hold is None else pc.base_hold.copy()
+    return dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy(), base_hold=base)
+
+
+def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, max_rounds: int = 40,
+                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), reroute=None,
+                fits=None) -> list[_Piece]:
+    """Re-time one synchronised fleet sortie until no two UAVs come too close.
+
+    The plan's separation carries over only approximately: waypoint legs are flown on
+    trapezoid profiles instead of the simulated motion, thinning moves the path by up to
+    ``position_tolerance``, and the ways in and out (which meet at the ceiling when the
+    transit layers run out) are not in the plan at all. So the flown sortie is checked
+    (:func:`_first_encounter`) and the earliest encounter is resolved by a wait before the
+    leg on which it happens (on the way in: an earlier arrival at the entry, see
+    :attr:`_Piece.entry_lead`), for one of the two UAVs: the shortest of ``waits`` after which
+    that encounter is gone (the first remaining one comes later than that wait alone would
+    delay it), the UAV
+    with the shorter wait; if no wait resolves it, the choice that pushes it furthest. The
+    sortie is synchronised again after each wait, so the other UAVs wait for the delayed
+    one at later plan times and the fleet stays on the plan's clock. On the ways in and out,
+    when ``reroute(i, piece, way_in) -> piece | None`` is given, a UAV whose way is a
+    straight leg may instead go up-over-down (tried before any wait): two UAVs that start
+    or end a sortie close to each other can otherwise each pass the other's hover point. No wait may break the
+    battery limit, nor (``fits(pieces) -> bool``) the format's item cap. Returns the best pieces found (the validator has the last word)."""
+    if len(pieces) < 2 or not cfg.min_separation:
+        return pieces
+
+    def encounter(ps):
+        return _first_encounter([_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, ps)], cfg)
+
+    def key(e):  # larger is better
+        return (math.inf, math.inf) if e is None else (e.t, e.dist)
+
+    pieces = [_copy_timing(pc) for pc in pieces]
+    current = encounter(pieces)
+    for _ in range(max_rounds):
+        if current is None:
+            break
+        resolved, pushed = None, None  # (wait, trial, encounter)
+        for u, k in ((current.i, current.ki), (current.j, current.kj)):
+            inspect = np.flatnonzero(pieces[u].kind == INSPECT)
+            way_in, way_out = k <= int(inspect[0]), k > int(inspect[-1])
+            can_reroute = reroute is not None and ((way_out and pieces[u].straight_return) or
+                                                   (way_in and pieces[u].straight_go))
+            for wait in ((0.0,) if can_reroute else ()) + tuple(waits):
+                if resolved is not None and wait >= resolved[0]:
+                    break
+                trial = [_copy_timing(pc) for pc in pieces]
+                if wait == 0.0:  # climb first on the way home, same waits up to there
+                    new = reroute(u, pieces[u], way_in)
+                    if new is None:
+                        continue
+                    if way_in:  # the ground wait and the holds from the first inspection waypoint on
+                        shift = int(np.flatnonzero(new.kind == INSPECT)[0]) - int(inspect[0])
+                        new.base_hold = np.zeros(len(new.p))
+                        new.base_hold[0] = trial[u].base_hold[0]
+                        new.base_hold[int(inspect[0]) + shift:] = trial[u].base_hold[int(inspect[0]):]
+                    else:
+                        last = int(inspect[-1])
+                        new.base_hold = np.concatenate([trial[u].base_hold[:last + 1],
+                                                        np.zeros(len(new.p) - last - 1)])
+                    new.entry_lead = pieces[u].entry_lead
+                    trial[u] = new
+                elif way_in:  # all arrive together: only coming earlier separates the ways in
+                    trial[u].entry_lead += wait
+                else:
+                    trial[u].base_hold[max(k - 1, 0)] += wait
+                trial = _synchronise(trial, cfg)
+                if max(pc.t[-1] - pc.hold[0] for pc in trial) > cfg.max_sortie_time + 1e-6:
+                    break
+                if fits is not None and not fits(trial):
+                    continue
+                e = encounter(trial)
+                if e is None or e.t > current.t + wait + 1.0:  # gone, not just delayed with the UAV
+                    resolved = (wait, trial, e)
+                    break
+                if pushed is None or key(e) > key(pushed[2]):
+                    pushed = (wait, trial, e)
+        best = resolved or pushed
+        if best is None or key(best[2]) <= key(current):
+            break
+        pieces, current = best[1], best[2]
+    return pieces
+
+
+def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> None:
+    """Make leg ``k`` (waypoint ``k-1`` to ``k``) of ``pc`` arrive ``delay`` s later: lower its
+    cruise speed (stop-to-stop trapezoid, not below ``speed_min``), wait for the rest."""
+    T = legs[k - 1] + delay
+    L = float(np.linalg.norm(pc.p[k] - pc.p[k - 1]))
+    a = cfg.a_max
+    if L > _EPS_LEG and pc.v_j[k - 1] == 0 and pc.v_j[k] == 0:
+        vc = (a * T - math.sqrt(max((a * T) ** 2 - 4 * a * L, 0.0))) / 2
+        if vc < cfg.speed_min:
+            vc = min(cfg.speed_min, math.sqrt(a * L))
+        t_fly = L / vc + vc / a
+        if t_fly <= T + 1e-9:
+            pc.speed[k] = vc
+            legs[k - 1] = t_fly
+            extra[k - 1] += T - t_fly
+            return
+    extra[k - 1] += delay

@@ -1,0 +1,288 @@
+"""One UAV's inspection route and its sorties: route building (photos, thinning, subdivision),
+one sortie's waypoints and timing, the longest sortie that fits the battery and the item cap."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.mission.angles import _unit
+from planner.mission.config import HOME, INSPECT, LAND, RETURN, TAKEOFF, TRANSIT, MissionConfig, MissionError
+from planner.mission.model import Mission
+from planner.mission.thinning import select_photos, smooth_directions, thin_samples
+from planner.mission.timing import time_parametrise
+from planner.mission.transit import _transit, separated_homes
+from planner.scenario import MODE_NAMES, AgentTrajectory
+
+
+def _inspection_samples(traj: AgentTrajectory, smoothing: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples worth flying: trailing done/hold samples (waiting after the work) dropped,
+    camera axes smoothed over ``smoothing`` seconds (:func:`smooth_directions`)."""
+    p = np.asarray(traj.p, dtype=np.float64)
+    n = smooth_directions(traj.t, traj.n, smoothing)
+    mode = np.asarray(traj.mode, dtype=int)
+    idle = np.isin(mode, [MODE_NAMES.index("done"), MODE_NAMES.index("hold")])
+    last = int(np.flatnonzero(~idle)[-1]) + 1 if (~idle).any() else 1
+    last = min(len(p), last + 1)  # include the sample where the work ended
+    if traj.contributing is not None:
+        contributing = np.asarray(traj.contributing, dtype=bool)
+    else:
+        contributing = np.isin(mode, [MODE_NAMES.index("gradient"), MODE_NAMES.index("pose")])
+    return p[:last], n[:last], contributing[:last]
+
+
+def _separation_tolerance(trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray,
+                          cfg: MissionConfig) -> np.ndarray:
+    """``(T,)`` position tolerance of the thinning of UAV ``uav``'s samples ``p: (T, 3)`` at
+    simulated times ``t: (T,)``: ``position_tolerance``, lowered where another UAV is near
+    at the same simulated time so that two thinned paths cannot together eat more than the
+    plan's margin over ``min_separation`` (half of it each, less 0.1 m for the timing),
+    but not below 0.05 m."""
+    tol = np.full(len(p), cfg.position_tolerance)
+    if not cfg.min_separation:
+        return tol
+    nearest = np.full(len(p), np.inf)
+    for j, other in enumerate(trajectories):
+        if j == uav or len(other.t) == 0:
+            continue
+        q = np.column_stack([np.interp(t, other.t, np.asarray(other.p)[:, c]) for c in range(3)])
+        nearest = np.minimum(nearest, np.linalg.norm(p - q, axis=1))
+    return np.clip((nearest - cfg.min_separation) / 2 - 0.1, 0.05, cfg.position_tolerance)
+
+
+def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_len: float):
+    """Insert points so that no leg is longer than ``max_len`` (flags of inserted points False)."""
+    L = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    pieces = np.maximum(1, np.ceil(L / max_len - 1e-9).astype(int))
+    if (pieces == 1).all():
+        return p, n, flags
+    rows, nrows, out_flags = [p[:1]], [n[:1]], {k: [v[:1]] for k, v in flags.items()}
+    for k in range(len(L)):
+        f = (np.arange(1, pieces[k] + 1) / pieces[k])[:, None]
+        rows.append(p[k] + f * (p[k + 1] - p[k]))
+        nrows.append(_unit(n[k] + f * (n[k + 1] - n[k])))
+        for name, v in flags.items():
+            extra = np.zeros(pieces[k], dtype=v.dtype)
+            extra[-1] = v[k + 1]
+            out_flags[name].append(extra)
+    return np.concatenate(rows), np.concatenate(nrows), {k: np.concatenate(v) for k, v in out_flags.items()}
+
+
+def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav,
+                   offset: int = 0, cache: dict | None = None, straight_go: bool = True,
+                   straight_return: bool = True):
+    """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive);
+    ``offset`` is the mission index of the sortie's first waypoint (for error messages)."""
+    top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
+    ground = np.array([home[0], home[1], ground_z])
+    inp = insp_p[entry:exit_ + 1]
+    inn = insp_n[entry:exit_ + 1]
+    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2,
+                  cache=cache, straight=straight_go)
+    back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav,
+                    waypoint=offset + 2 + len(go) + len(inp), cache=cache, straight=straight_return)
+    first_n = inn[0].copy()
+    last_n = inn[-1].copy()
+    horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
+    rows = lambda v, k: np.repeat(np.asarray(v, dtype=np.float64)[None], k, axis=0)
+    p = np.concatenate([[ground, top], go, inp, back, [top, ground]])
+    n = np.concatenate([rows(horizontal(first_n), 2), rows(first_n, len(go)), inn, rows(last_n, len(back)),
+                        rows(horizontal(last_n), 2)])
+    kind = np.concatenate([[HOME, TAKEOFF], [TRANSIT] * len(go), [INSPECT] * len(inp), [RETURN] * (len(back) + 1),
+                           [LAND]]).astype(int)
+    photo = np.concatenate([[False, False], [False] * len(go), insp_photo[entry:exit_ + 1],
+                            [False] * (len(back) + 2)]).astype(bool)
+    return p, n, kind, photo
+
+
+def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None,
+                        stop_inspection: bool = False):
+    """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation),
+    ``stop_inspection`` stops at every inspection waypoint (so that waits added there do not
+    change the flying times)."""
+    base = np.zeros(len(p)) if base_hold is None else np.asarray(base_hold, dtype=np.float64)
+    hold = base.copy()
+    stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
+    if stop_inspection:
+        stop |= kind == INSPECT
+    t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                                           omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min)
+    if cfg.photo_min_interval > 0 and photo.sum() > 1:
+        # Wait after a photo when the next one would come before the camera is ready.
+        shots = np.flatnonzero(photo)
+        gaps = t[shots[1:]] - t[shots[:-1]]
+        extra = np.zeros(len(p))
+        extra[shots[:-1]] = np.maximum(cfg.photo_min_interval - gaps, 0.0)
+        if extra.any():
+            hold = base + extra
+            stop |= hold > 0
+            t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max,
+                                                   yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
+                                                   stop=stop, hold=hold, speed_min=cfg.speed_min)
+    return t, v_j, speed, hold
+
+
+def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, ground_z: float,
+            near_uavs: bool = False) -> list["_Route"]:
+    """Inspection waypoints of every UAV: photo samples, thinning (with ``near_uavs`` the
+    position tolerance lowered where another UAV is near, :func:`_separation_tolerance`),
+    long legs subdivided, simulated time of each waypoint."""
+    routes = []
+    for uav, traj in enumerate(trajectories):
+        sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
+        photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
+        tol = cfg.position_tolerance
+        if near_uavs:
+            tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[:len(sp)], sp, cfg)
+        idx = thin_samples(sp, sn, position_tolerance=tol,
+                           direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
+                           min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
+                           clearance_step=cfg.clearance_step)
+        is_photo = np.isin(idx, photos)
+        ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
+        source = flags["source"] - 1  # -1 for inserted points
+        known = np.flatnonzero(source >= 0)
+        sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
+        home = np.array([sp[0, 0], sp[0, 1], ground_z])
+        routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
+    homes = separated_homes(np.array([r.home for r in routes]), separation=cfg.min_separation or 0.0,
+                            surface=surface, clearance=cfg.min_clearance)
+    for r, h in zip(routes, homes):
+        r.home = h
+    return routes
+
+
+@dataclass
+class _Route:
+    """One UAV's inspection waypoints before they are cut into sorties: ``p, n: (K, 3)``,
+    ``photo: (K,) bool``, ``source: (K,)`` sample index (-1 inserted), ``sim: (K,)``
+    simulated time of each waypoint, ``home: (3,)``."""
+
+    uav: int
+    p: np.ndarray
+    n: np.ndarray
+    photo: np.ndarray
+    source: np.ndarray
+    sim: np.ndarray
+    home: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+
+@dataclass
+class _Piece:
+    """One sortie of one UAV on its own clock (take-off at t = 0); ``sim`` is NaN except at
+    inspection waypoints."""
+
+    entry: int
+    exit: int
+    p: np.ndarray
+    n: np.ndarray
+    kind: np.ndarray
+    photo: np.ndarray
+    t: np.ndarray
+    v_j: np.ndarray
+    speed: np.ndarray
+    hold: np.ndarray
+    source: np.ndarray
+    sim: np.ndarray
+    count: int = 0
+    sync_hold: np.ndarray | None = None
+    base_hold: np.ndarray | None = None
+    """Waits imposed before synchronisation (a delayed take-off)."""
+    straight_go: bool = True
+    """The way to the first inspection waypoint may be a straight leg (False: up-over-down,
+    see :func:`_transit`)."""
+    straight_return: bool = True
+    """The way home may be a straight leg (False: it climbs first)."""
+    entry_lead: float = 0.0
+    """How long (s) before the others this UAV reaches its first inspection waypoint when a
+    synchronised sortie starts them together (it waits there): keeps ways in apart."""
+
+
+def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
+           max_items=None, item_count=None, straight_go: bool = True, straight_return: bool = True) -> _Piece:
+    photo = r.photo.copy()
+    if sortie > 0:
+        photo[entry] = False  # taken at the end of the previous sortie
+    p, n, kind, ph = _sortie_points(entry, exit_, r.p, r.n, photo, home=r.home, surface=surface, cfg=cfg,
+                                    ground_z=ground_z, uav=r.uav, offset=offset, cache=cache,
+                                    straight_go=straight_go, straight_return=straight_return)
+    t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
+    before, after = int(np.sum(kind < INSPECT)), int(np.sum(kind > INSPECT))
+    pad = lambda v, fill: np.concatenate([np.full(before, fill), v, np.full(after, fill)])  # noqa: E731
+    out = _Piece(entry=entry, exit=exit_, p=p, n=n, kind=kind, photo=ph, t=t, v_j=v_j, speed=speed, hold=hold,
+                 source=pad(r.source[entry:exit_ + 1], -1).astype(int), sim=pad(r.sim[entry:exit_ + 1], np.nan),
+                 straight_go=straight_go, straight_return=straight_return)
+    if max_items is not None and item_count is not None:
+        out.count = int(item_count(_piece_mission(r, out, ground_z, cfg)))
+    return out
+
+
+def _piece_mission(r: _Route, pc: _Piece, ground_z: float, cfg) -> "Mission":
+    return Mission(uav=r.uav, p=pc.p, n=pc.n, kind=pc.kind, sortie=np.zeros(len(pc.p), dtype=int), photo=pc.photo,
+                   t=pc.t, hold=pc.hold, speed=pc.speed, v_junction=pc.v_j, home=r.home, ground_z=ground_z,
+                   a_max=cfg.a_max)
+
+
+def _fit(r: _Route, entry: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache, max_items=None,
+         item_count=None, last: int | None = None) -> _Piece:
+    """The longest sortie from inspection waypoint ``entry`` (up to ``last``) that fits the
+    battery and the item cap."""
+    K = len(r)
+    limit = cfg.max_sortie_time
+    top = np.array([r.home[0], r.home[1], ground_z + cfg.takeoff_altitude])
+    # Cheap first guess: the chain's own time plus straight lines home at v_max and a stop.
+    chain_t, _, _, _ = time_parametrise(r.p[entry:], r.n[entry:], v_max=cfg.v_max, a_max=cfg.a_max,
+                                        yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
+                                        stop=r.photo[entry:] & cfg.stop_for_photos, speed_min=cfg.speed_min)
+    est = (np.linalg.norm(r.p[entry:] - top, axis=1) + cfg.takeoff_altitude) / cfg.v_max + 2 * cfg.v_max / cfg.a_max
+    budget = limit - est[0] - est - chain_t
+    over = np.flatnonzero(budget < 0)
+    exit_ = entry + (int(over[0]) - 1 if len(over) else len(budget) - 1)
+    exit_ = min(max(exit_, entry + 1 if K > 1 else entry), K - 1 if last is None else last)
+    ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
+    while True:
+        pc = _piece(r, entry, exit_, sortie, offset, **ctx)
+        fits = max_items is None or pc.count <= max_items
+        if (pc.t[-1] <= limit and fits) or exit_ <= entry + 1:
+            break
+        if not fits:  # items grow about linearly with the inspection waypoints
+            exit_ = max(entry + 1, min(exit_ - 1, entry + int((exit_ - entry) * max_items / pc.count * 0.97)))
+        else:
+            exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
+    if max_items is not None and pc.count > max_items:
+        raise MissionError(r.uav, offset, "waypoint_count",
+                           f"even a sortie to the next inspection waypoint needs {pc.count} items, more than "
+                           f"the format's limit of {max_items}")
+    if pc.t[-1] > limit:
+        raise MissionError(r.uav, offset, "battery",
+                           f"a sortie to inspection waypoint {exit_} and back needs {pc.t[-1]:.0f} s, more than "
+                           f"max_sortie_time = {limit:.0f} s")
+    return pc
+
+
+def _own_sorties(r: _Route, **ctx) -> list[tuple[float, _Piece]]:
+    """Sorties of one UAV on its own: ``[(start time, piece)]``, turnaround between them."""
+    cfg = ctx["cfg"]
+    out, entry, clock = [], 0, 0.0
+    while True:
+        pc = _fit(r, entry, len(out), sum(len(x.p) for _, x in out), **ctx)
+        out.append((clock, pc))
+        clock += pc.t[-1] + cfg.sortie_turnaround
+        if pc.exit >= len(r) - 1:
+            return out
+        entry = pc.exit
+
+
+def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
+    """One UAV's mission from its sorties ``[(start time, piece)]`` on the mission clock."""
+    cat = lambda name: np.concatenate([getattr(pc, name) for _, pc in sorties])  # noqa: E731
+    return Mission(uav=r.uav, p=cat("p"), n=cat("n"), kind=cat("kind"),
+                   sortie=np.concatenate([np.full(len(pc.p), k) for k, (_, pc) in enumerate(sorties)]),
+                   photo=cat("photo"), t=np.concatenate([pc.t + start for start, pc in sorties]), hold=cat("hold"),
+                   speed=cat("speed"), v_junction=cat("v_j"), home=r.home, ground_z=r.home[2], a_max=cfg.a_max,
+                   extra={"source_sample": cat("source"), "sim_time": cat("sim")})

@@ -1,0 +1,89 @@
+"""Arrival times under speed, acceleration, yaw-rate and camera-turn limits (trapezoidal legs)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.mission.angles import _angle_between, _unit, _wrap, camera_heading
+from planner.mission.config import _EPS_LEG
+
+
+def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float, yaw_rate_max: float,
+                     omega_max: float, stop: np.ndarray | None = None, hold: np.ndarray | None = None,
+                     speed_min: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
+
+    Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
+    between junction speeds; the junction speed at a waypoint is ``v_max`` times the cosine
+    of the turn angle (0 for turns of 90 degrees or more, at ``stop`` waypoints and at both
+    ends), lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
+    heading change (at ``yaw_rate_max``) or camera-axis turn (at ``omega_max``) needs more
+    time is flown from and to a stop with a lower cruise speed, but never slower than
+    ``speed_min`` (autopilots reject or ignore crawling speeds): the rest of the turn then
+    happens on arrival, as extra hold time. ``hold: (W,)`` waits after arrival. Returns
+    arrival times ``t (W,)`` (``t[0] = 0``), ``v_junction (W,)``, ``speed (W,)`` (cruise of
+    the leg ending at each waypoint, ``speed[0] = 0``) and the holds ``(W,)`` including
+    those turn waits.
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+    W = len(p)
+    hold = np.zeros(W) if hold is None else np.asarray(hold, dtype=np.float64).copy()
+    stop = np.zeros(W, dtype=bool) if stop is None else np.asarray(stop, dtype=bool).copy()
+    if W == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+    stop[[0, -1]] = True
+    stop |= hold > 0
+    d = np.diff(p, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    moving = L > _EPS_LEG
+    yaw = camera_heading(n)
+    t_turn = np.maximum(np.abs(_wrap(np.diff(yaw))) / yaw_rate_max,
+                        _angle_between(n[:-1], n[1:]) / omega_max) if W > 1 else np.zeros(0)
+    limited = np.zeros(W - 1, dtype=bool)
+    for _ in range(4):
+        v_j = np.zeros(W)
+        if W > 2:
+            cos_turn = np.sum(_unit(d[:-1]) * _unit(d[1:]), axis=1)
+            v_j[1:-1] = v_max * np.clip(cos_turn, 0.0, 1.0)
+            v_j[1:-1][~(moving[:-1] & moving[1:])] = 0.0
+        v_j[stop] = 0.0
+        v_j[:-1][limited] = 0.0
+        v_j[1:][limited] = 0.0
+        for k in range(1, W):  # forward pass
+            v_j[k] = min(v_j[k], math.sqrt(v_j[k - 1] ** 2 + 2 * a_max * L[k - 1]))
+        for k in range(W - 2, -1, -1):  # backward pass
+            v_j[k] = min(v_j[k], math.sqrt(v_j[k + 1] ** 2 + 2 * a_max * L[k]))
+        v0, v1 = v_j[:-1], v_j[1:]
+        vc = np.minimum(v_max, np.sqrt((2 * a_max * L + v0 ** 2 + v1 ** 2) / 2))
+        vc = np.maximum(vc, np.maximum(v0, v1))
+        d_acc = (vc ** 2 - v0 ** 2 + vc ** 2 - v1 ** 2) / (2 * a_max)
+        t_leg = (vc - v0) / a_max + (vc - v1) / a_max + np.maximum(L - d_acc, 0) / np.maximum(vc, 1e-12)
+        t_leg = np.where(L > 1e-12, t_leg, 0.0)
+        new = (t_leg < t_turn - 1e-9) & ~limited
+        if not new.any():
+            break
+        limited |= new
+    # Legs limited by turning: from stop to stop in t_turn, cruise solving the trapezoid.
+    T = np.maximum(t_leg, t_turn)
+    slow = T > t_leg + 1e-9
+    if slow.any():
+        Ts, Ls = T[slow], L[slow]
+        disc = np.maximum((a_max * Ts) ** 2 - 4 * a_max * Ls, 0.0)
+        vc[slow] = (a_max * Ts - np.sqrt(disc)) / 2
+        crawl = slow & moving & (vc < speed_min)
+        if crawl.any():
+            # Fly stop-to-stop at speed_min (legs > _EPS_LEG reach it for any sane a_max)
+            # and finish the turn hovering at the arrival waypoint.
+            Lc = L[crawl]
+            peak = np.minimum(speed_min, np.sqrt(a_max * Lc))
+            t_fly = Lc / np.maximum(peak, 1e-12) + peak / a_max
+            hold[1:][crawl] += np.maximum(T[crawl] - t_fly, 0.0)
+            vc[crawl], T[crawl] = peak, t_fly
+    speed = np.concatenate([[0.0], vc])
+    depart = np.concatenate([[0.0], T])
+    t = np.zeros(W)
+    for k in range(1, W):
+        t[k] = t[k - 1] + hold[k - 1] + depart[k]
+    return t, v_j, speed, hold

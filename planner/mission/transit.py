@@ -1,0 +1,127 @@
+"""Safe transits (straight, up-over-down on per-UAV layers, or around on the roadmap), the
+declared ground and separated take-off pads."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.mission.config import MissionConfig, MissionError
+
+
+def _ground_z(cfg: MissionConfig, surface, trajectories) -> float:
+    if cfg.ground_z is not None:
+        return float(cfg.ground_z)
+    lows = []
+    if surface is not None:
+        pts = getattr(surface, "vertices", None) if getattr(surface, "kind", "") == "mesh" else getattr(surface, "points", None)
+        if pts is not None and len(pts):
+            lows.append(float(np.min(pts[:, 2])))
+    sample_low = min(float(np.min(np.asarray(tr.p)[:, 2])) for tr in trajectories if len(tr.p))
+    lows.append(sample_low - cfg.altitude_min)
+    return min(lows)
+
+
+def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndarray:
+    if surface is None:
+        return np.ones(len(a), dtype=bool)
+    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
+
+
+def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav: int, waypoint: int,
+                     cache: dict | None) -> np.ndarray:
+    """Intermediate points of a clear path around the structure (:class:`planner.geometry.roadmap.Roadmap`,
+    built once per :func:`build_missions` call and kept in ``cache``)."""
+    from planner.geometry.roadmap import Roadmap, RoadmapError
+
+    cache = {} if cache is None else cache
+    floor = ground_z + max(cfg.altitude_min, cfg.min_clearance / 2)
+    # An end below the roadmap's floor (a low inspection point, where a sortie was cut) is
+    # connected by a vertical leg to just above the floor, if that leg is clear.
+    lifted = [np.array([v[0], v[1], floor + 0.5]) if v[2] < floor + 0.5 else v for v in (a, b)]
+    lifted = [w if w is v or _clear(surface, v[None], w[None], cfg)[0] else v for v, w in zip((a, b), lifted)]
+    try:
+        if "roadmap" not in cache:
+            cache["roadmap"] = Roadmap.build(surface, clearance=cfg.min_clearance, floor=floor)
+        path = cache["roadmap"].path(*lifted)
+    except RoadmapError as exc:
+        raise MissionError(uav, waypoint, "clearance",
+                           f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
+                           f"{cfg.min_clearance} m from the structure ({exc})") from None
+    return np.concatenate([[lifted[0]] if lifted[0] is not a else np.zeros((0, 3)), path[1:-1],
+                           [lifted[1]] if lifted[1] is not b else np.zeros((0, 3))])
+
+
+def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
+             waypoint: int, cache: dict | None = None, straight: bool = True) -> np.ndarray:
+    """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
+    straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
+    path around the structure on the free-space roadmap. ``straight=False`` skips the
+    straight leg (a climb first keeps clear of UAVs waiting nearby)."""
+    if straight and cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
+        return np.zeros((0, 3))
+    if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:
+        # An end point is itself too close (a planner sample): no transit can fix that; the
+        # validator reports the offending leg.
+        return np.zeros((0, 3))
+    if cfg.transit_altitude is not None:
+        levels = np.array([ground_z + cfg.transit_altitude])
+    else:
+        layer = cfg.transit_layer_spacing if cfg.transit_layer_spacing is not None else max(
+            1.5 * (cfg.min_separation or 0.0), 1.0)
+        hi = ground_z + cfg.altitude_max
+        base = max(a[2], b[2], ground_z + cfg.takeoff_altitude)
+        lo = min(base + uav * layer, hi)
+        levels = np.arange(lo, hi + 1e-9, cfg.transit_altitude_step)
+        if len(levels) == 0 or levels[-1] < hi - 1e-9:
+            levels = np.append(levels, hi)
+        # Below the UAV's own layer as a last resort (before going around): an overhang can
+        # cover every layered altitude and still leave a way under it.
+        levels = np.concatenate([levels, np.arange(base, lo - 1e-9, cfg.transit_altitude_step)])
+    up = np.column_stack([np.full(len(levels), a[0]), np.full(len(levels), a[1]), levels])
+    over = np.column_stack([np.full(len(levels), b[0]), np.full(len(levels), b[1]), levels])
+    starts = np.concatenate([np.repeat(a[None], len(levels), 0), up, over])
+    ends = np.concatenate([up, over, np.repeat(b[None], len(levels), 0)])
+    ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
+    if not ok.any():
+        # Overhangs (blades, decks) block every vertical climb: go around on the roadmap.
+        return _roadmap_transit(a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint,
+                                cache=cache)
+    first = int(np.argmax(ok))
+    pts = np.array([up[first], over[first]])
+    # Drop the vertical parts that are degenerate (already at that altitude).
+    keep = np.array([abs(up[first][2] - a[2]) > 1e-6, np.linalg.norm(over[first] - b) > 1e-6])
+    return pts[keep]
+
+
+def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clearance: float = 0.0) -> np.ndarray:
+    """Take-off points at least ``1.5 * separation`` apart on the ground.
+
+    ``homes: (N, 3)`` the UAVs' start positions projected to the ground: UAVs that start
+    stacked above each other (the thesis' cylinder scenario) would share one. A home too
+    close to an earlier one moves sideways by the missing distance, in the first of 16
+    directions (away from the fleet's centre first) that keeps it clear of the other homes
+    and ``clearance`` from the structure. Returns a new ``(N, 3)`` array."""
+    homes = np.array(homes, dtype=np.float64)
+    need = 1.5 * separation
+    if need <= 0 or len(homes) < 2:
+        return homes
+    centre = homes[:, :2].mean(axis=0)
+
+    def free(cand: np.ndarray, i: int) -> bool:
+        if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+            return False
+        return surface is None or clearance <= 0 or float(surface.distance(cand[None])[0]) >= clearance
+
+    for i in range(1, len(homes)):
+        if np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need:
+            continue
+        away = homes[i, :2] - centre
+        base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)
+        # Distances need, 2 need, ...; angles 0, +-22.5, +-45, ... deg from "away".
+        offsets = (step * need * np.array([math.cos(a), math.sin(a), 0.0])
+                   for step in range(1, 5)
+                   for a in (base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1) for k in range(16)))
+        homes[i] = next((homes[i] + d for d in offsets if free(homes[i] + d, i)), homes[i])
+    return homes
