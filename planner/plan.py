@@ -29,7 +29,7 @@ import numpy as np
 from planner.scenario import PlanResult, Scenario, ScenarioError
 from planner.sections import PLANNERS
 
-__all__ = ["PLANNERS", "PlanningProblem", "build_problem", "run_plan", "resolve_structure_path"]
+__all__ = ["PLANNERS", "PlanningProblem", "build_problem", "run_plan", "resolve_structure_path", "safe_floor"]
 
 ProgressCallback = Callable[[dict], None]
 
@@ -51,6 +51,17 @@ class PlanningProblem:
     """(N, 3) start (home) positions"""
     start_directions: np.ndarray
     """(N, 3) initial unit camera axes"""
+
+
+def safe_floor(problem: PlanningProblem, z_min: float | None = None) -> float | None:
+    """The floor (m, local z) of a planner's safe set: an explicit planner ``z_min`` if given,
+    else the declared ground + ``vehicle.min_agl`` (:meth:`Scenario.floor_z`); None without a
+    structure."""
+    if z_min is not None:
+        return float(z_min)
+    if problem.structure is None:
+        return None
+    return problem.scenario.floor_z(float(np.asarray(problem.structure.bounds[0])[2]))
 
 
 def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | None = None) -> Path:
@@ -101,11 +112,14 @@ def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> 
 
 def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np.ndarray]:
     """Start positions and camera axes: explicit ones (checked against the structure) or a
-    ring around the structure's footprint at a safe distance, on the ground plane + 2 m."""
+    ring around the structure's footprint at a safe distance, at least ``vehicle.min_agl``
+    above the declared ground (explicit starts are taken as given: a planner that honours
+    the floor lifts them, and the export reports any sample left below it)."""
     spec = scenario.agents
     lo, hi = structure.bounds
     centre = 0.5 * (lo + hi)
     clearance = scenario.vehicle.min_clearance
+    floor = scenario.floor_z(float(lo[2]))
     if spec.starts is not None:
         starts = np.asarray(spec.starts, dtype=np.float64)
         dist = surface.distance(starts)
@@ -124,7 +138,7 @@ def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np
         sep = scenario.vehicle.min_separation
         radius = max(radius, n * max(sep, 1.0) / (2 * np.pi) * 1.5)
         ang = 2 * np.pi * np.arange(n) / n
-        z = lo[2] + max(clearance, 0.05 * (hi[2] - lo[2]), 0.0)
+        z = max(lo[2] + max(clearance, 0.05 * (hi[2] - lo[2]), 0.0), floor)
         starts = np.stack([centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang),
                            np.full(n, z)], axis=1)
     if spec.start_directions is not None:
@@ -164,4 +178,8 @@ def run_plan(scenario: Scenario, *, structure_path: Path | None = None,
     # user's own file for a scenario that names one (exports and the viewer reload it).
     if scenario.structure.path is not None:
         result.extra.setdefault("structure_file", str(Path(path).resolve()))
+    # The declared ground and the floor every sample must respect (export checks against them).
+    low = float(np.asarray(problem.structure.bounds[0])[2])
+    result.extra.setdefault("ground_z", scenario.ground_z(low))
+    result.extra.setdefault("floor_z", scenario.floor_z(low))
     return result

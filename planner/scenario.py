@@ -88,6 +88,9 @@ class StructureRef:
     recentre: bool = False
     """Translate the structure so that its footprint centre is at the origin and its lowest
     point at z = 0."""
+    ground_z: float | None = param(None, unit="m", ge=-1e4, le=1e4, label="declared ground")
+    """Declared ground: local height of the ground around the structure (take-off pads, the
+    reference of ``vehicle.min_agl``); default: the structure's lowest point."""
 
     def validate(self) -> None:
         check((self.path is None) != (self.id is None), "exactly one of path or id is required")
@@ -179,6 +182,9 @@ class VehicleLimits:
     gimbal_pitch_max_deg: float = param(30.0, unit="deg", ge=-90, le=90, label="gimbal pitch max")
     """Highest pitch the camera gimbal reaches (positive looking up; many inspection
     gimbals tilt further up than the 30 degrees of consumer cameras)."""
+    min_agl: float = param(2.0, unit="m", ge=0, le=500, label="min height above ground")
+    """Minimum height above the declared ground (``structure.ground_z``) of every airborne
+    sample, inspection and transit: the floor of every planner's safe set."""
 
     def validate(self) -> None:
         check(self.gimbal_pitch_min_deg < self.gimbal_pitch_max_deg,
@@ -210,6 +216,15 @@ class Scenario:
     """Free-form description."""
     base_dir: str = "."
     """Folder that relative structure paths resolve against (the scenario file's folder)."""
+
+    def ground_z(self, structure_low_z: float) -> float:
+        """The declared ground (m): ``structure.ground_z``, else the structure's lowest point
+        ``structure_low_z`` (DESIGN.md section 8.1)."""
+        return float(structure_low_z if self.structure.ground_z is None else self.structure.ground_z)
+
+    def floor_z(self, structure_low_z: float) -> float:
+        """The floor of the safe set (m): declared ground + ``vehicle.min_agl``."""
+        return self.ground_z(structure_low_z) + float(self.vehicle.min_agl)
 
     def section(self, name: str) -> dict:
         """The raw planner section ``name`` (empty dict when absent)."""

@@ -7,8 +7,8 @@ import numpy as np
 from planner.mission import fleet
 from planner.mission.config import MissionConfig, MissionError, mission_config_for
 from planner.mission.model import Mission
-from planner.mission.sorties import _assemble, _own_sorties, _routes
-from planner.mission.transit import _ground_z
+from planner.mission.sorties import _assemble, _inspection_samples, _own_sorties, _routes
+from planner.mission.transit import check_floor, declared_ground
 from planner.mission.validation import _first_encounter
 from planner.scenario import AgentTrajectory
 
@@ -35,7 +35,8 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
             raise MissionError(uav, None, "input", "empty trajectory")
         if not (np.isfinite(traj.p).all() and np.isfinite(traj.n).all()):
             raise MissionError(uav, None, "input", "trajectory with non-finite samples")
-    ground_z = _ground_z(cfg, surface, trajectories)
+    ground_z = declared_ground(cfg, surface, summary)
+    check_floor([_inspection_samples(tr)[0] for tr in trajectories], ground_z, cfg.altitude_min)
     cache: dict = {}  # the roadmap, built only if some transit needs it
     ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     if not (cfg.synchronise and len(trajectories) > 1):

@@ -87,9 +87,9 @@ class MissionConfig:
     separation_dt: float = param(0.1, unit="s", ge=0.01, le=10)
     """Time step (s) of the common grid on which UAV separations are checked."""
     ground_z: float | None = param(None, unit="m", ge=-1e4, le=1e4)
-    """Local height (m) of the ground at the take-off points. Default: the lowest point of
-    the structure, lowered if needed so that every trajectory sample is at least
-    ``altitude_min`` above it."""
+    """Local height (m) of the ground at the take-off points. Default: the plan's declared
+    ground (``ground_z`` in result.json, from ``structure.ground_z`` or the structure's lowest
+    point). Never shifted: a sample closer than ``altitude_min`` to it is a planning error."""
     takeoff_altitude: float = param(5.0, unit="m", ge=0, le=500)
     """Height above home (m) of the vertical take-off and of the final approach."""
     transit_altitude: float | None = param(None, unit="m", ge=0, le=1e4)
@@ -102,8 +102,9 @@ class MissionConfig:
     """Vertical spacing (m) of the UAVs' transit layers: UAV ``i`` starts its transit altitude
     search ``i`` layers up, so that simultaneous transits over the structure do not meet.
     Default: ``1.5 * min_separation`` (at least 1 m)."""
-    altitude_min: float = param(1.0, unit="m", ge=0, le=1e4)
-    """Lowest height above home (m) of every airborne waypoint."""
+    altitude_min: float | None = param(None, unit="m", ge=0, le=500)
+    """Lowest height above the ground (m) of every airborne waypoint and transit; default: the
+    scenario's ``vehicle.min_agl``."""
     altitude_max: float = param(120.0, unit="m", gt=0, le=1e4)
     """Highest height above home (m) of every waypoint (120 m is the usual legal ceiling)."""
     geofence: list[tuple[Coordinate, Coordinate]] | None = param(None, unit="m")
@@ -162,7 +163,7 @@ class MissionConfig:
                      "sortie_turnaround", "photo_min_interval"):
             value = getattr(self, name)
             check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
-        check(self.altitude_min < self.altitude_max,
+        check(self.altitude_min is None or self.altitude_min < self.altitude_max,
               f"altitude_min: must be < altitude_max ({self.altitude_max}), got {self.altitude_min}")
         for name in ("gimbal_pitch_min", "gimbal_pitch_max"):
             value = getattr(self, name)
@@ -191,6 +192,8 @@ class MissionConfig:
               f"got {out.gimbal_pitch_min}")
         if out.speed_max is None:
             out.speed_max = out.v_max
+        if out.altitude_min is None:
+            out.altitude_min = float(limits.min_agl)
         return out
 
 

@@ -18,47 +18,37 @@ from planner.mission.validation import _first_encounter
 def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
     """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
     time, all take off together after the turnaround, and within a sortie no UAV runs ahead
-    of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over."""
+    of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over.
+
+    With a format's item cap, a fleet sortie whose re-timing added items (a slowed leg is a
+    speed change, a wait can be one more item) beyond the cap is planned again with that
+    UAV's cap lowered by the overshoot: the exporter never refuses a mission it could have
+    split (issue 16)."""
     cfg = ctx["cfg"]
     entries = {r.uav: 0 for r in routes}
     active = [r for r in routes]
     done: dict[int, list] = {r.uav: [] for r in routes}
     clock, sortie = 0.0, 0
+    cap = ctx["max_items"]
     while active:
         offsets = {r.uav: sum(len(x.p) for _, x in done[r.uav]) for r in active}
-        own = {r.uav: _fit(r, entries[r.uav], sortie, offsets[r.uav], **ctx) for r in active}
-        cut = min((r.sim[own[r.uav].exit] for r in active if own[r.uav].exit < len(r) - 1), default=np.inf)
-        pieces = {}
-        for r in active:
-            pc = own[r.uav]
-            if np.isfinite(cut) and r.sim[pc.exit] > cut:
-                # End exactly at the cut (a point inserted on the leg that spans it), so that the
-                # next sortie of every UAV resumes from where the plan had it at that time.
-                exit_ = max(entries[r.uav] + 1, _split_route_at(r, cut))
-                pc = _piece(r, entries[r.uav], exit_, sortie, offsets[r.uav], **ctx)
-            pieces[r.uav] = pc
-        synced = _synchronise([pieces[r.uav] for r in active], cfg)
-        for _ in range(3):  # staggering moves the clock, which can move the conflicts: a few rounds
-            before = [pc.hold[0] for pc in synced]
-            synced = _synchronise(_stagger_takeoffs(active, synced, cfg, ctx["ground_z"]), cfg)
-            if np.allclose(before, [pc.hold[0] for pc in synced]):
+        caps = {r.uav: cap for r in active}
+        limit = np.inf  # latest simulated time at which this fleet sortie may be cut
+        start = min(float(r.sim[entries[r.uav]]) for r in active)
+        for attempt in range(12):
+            pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit)
+            if not synced and cut > start + 1e-6:
+                # The synchronisation waits break the battery: cut the fleet sortie earlier rather
+                # than fly it unsynchronised (which loses the plan's separations).
+                limit = start + 0.8 * (cut - start)
+                continue
+            over = {} if cap is None or ctx["item_count"] is None else {
+                r.uav: n for r in active
+                if (n := int(ctx["item_count"](_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg)))) > cap}
+            if not over:
                 break
-        if max(pc.t[-1] - pc.hold[0] for pc in synced) <= cfg.max_sortie_time + 1e-6:
-            synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
-
-            def climb_first(i: int, pc: _Piece, way_in: bool) -> _Piece | None:
-                r = active[i]
-                out = _piece(r, pc.entry, pc.exit, sortie, offsets[r.uav], straight_go=pc.straight_go and not way_in,
-                             straight_return=pc.straight_return and way_in, **ctx)
-                return None if ctx["max_items"] is not None and out.count > ctx["max_items"] else out
-
-            def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
-                return ctx["max_items"] is None or ctx["item_count"] is None or all(
-                    ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
-                    for r, pc in zip(active, ps))
-
-            synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first, fits=fits)
-            pieces = {r.uav: pc for r, pc in zip(active, synced)}  # else fly unsynchronised (the validator decides)
+            for uav, n in over.items():
+                caps[uav] = max(1, caps[uav] - (n - cap) - 2 * (attempt + 1))
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
         clock += max(pc.t[-1] for pc in pieces.values()) + cfg.sortie_turnaround
@@ -66,6 +56,53 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
         active = [r for r in active if pieces[r.uav].exit < len(r) - 1]
         sortie += 1
     return [_assemble(r, done[r.uav], cfg) for r in routes]
+
+
+def _fleet_sortie(active: list[_Route], entries: dict, sortie: int, offsets: dict, caps: dict, ctx: dict,
+                  limit: float = np.inf) -> tuple[dict[int, _Piece], bool, float]:
+    """One fleet sortie: each UAV's longest sortie within the battery and its item cap
+    ``caps[uav]``, all cut at the earliest simulated time one of them must stop (and not
+    after ``limit``), then synchronised, staggered and de-conflicted. Returns ``({uav:
+    piece}, whether the synchronised sortie fits the battery, the simulated cut time)``;
+    when it does not fit, the pieces are the unsynchronised ones."""
+    cfg = ctx["cfg"]
+    own_ctx = {r.uav: {**ctx, "max_items": caps[r.uav]} for r in active}
+    own = {r.uav: _fit(r, entries[r.uav], sortie, offsets[r.uav], **own_ctx[r.uav]) for r in active}
+    cut = min((r.sim[own[r.uav].exit] for r in active if own[r.uav].exit < len(r) - 1), default=np.inf)
+    cut = min(cut, limit)
+    pieces = {}
+    for r in active:
+        pc = own[r.uav]
+        if np.isfinite(cut) and r.sim[pc.exit] > cut:
+            # End exactly at the cut (a point inserted on the leg that spans it), so that the
+            # next sortie of every UAV resumes from where the plan had it at that time.
+            exit_ = max(entries[r.uav] + 1, _split_route_at(r, cut))
+            pc = _piece(r, entries[r.uav], exit_, sortie, offsets[r.uav], **own_ctx[r.uav])
+        pieces[r.uav] = pc
+    synced = _synchronise([pieces[r.uav] for r in active], cfg)
+    for _ in range(3):  # staggering moves the clock, which can move the conflicts: a few rounds
+        before = [pc.hold[0] for pc in synced]
+        synced = _synchronise(_stagger_takeoffs(active, synced, cfg, ctx["ground_z"]), cfg)
+        if np.allclose(before, [pc.hold[0] for pc in synced]):
+            break
+    reached = max(float(active[i].sim[pc.exit]) for i, pc in enumerate(synced))
+    if max(pc.t[-1] - pc.hold[0] for pc in synced) > cfg.max_sortie_time + 1e-6:
+        return pieces, False, reached
+    synced = _stagger_returns(active, synced, cfg, ctx["ground_z"])
+
+    def climb_first(i: int, pc: _Piece, way_in: bool) -> _Piece | None:
+        r = active[i]
+        out = _piece(r, pc.entry, pc.exit, sortie, offsets[r.uav], straight_go=pc.straight_go and not way_in,
+                     straight_return=pc.straight_return and way_in, **own_ctx[r.uav])
+        return None if caps[r.uav] is not None and out.count > caps[r.uav] else out
+
+    def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
+        return ctx["max_items"] is None or ctx["item_count"] is None or all(
+            ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
+            for r, pc in zip(active, ps))
+
+    synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first, fits=fits)
+    return {r.uav: pc for r, pc in zip(active, synced)}, True, reached
 
 
 def _split_route_at(r: _Route, cut: float) -> int:

@@ -10,17 +10,40 @@ import numpy as np
 from planner.mission.config import MissionConfig, MissionError
 
 
-def _ground_z(cfg: MissionConfig, surface, trajectories) -> float:
+def declared_ground(cfg: MissionConfig, surface, summary: dict | None) -> float:
+    """The ground (local z, m) of the take-off pads and of every height check: the mission's
+    ``ground_z`` override, else the plan's declared ground (``summary["ground_z"]``, then
+    ``scenario.structure.ground_z``), else the structure's lowest point, else z = 0 (no
+    structure). Never moved to suit the samples (see :func:`check_floor`)."""
     if cfg.ground_z is not None:
         return float(cfg.ground_z)
-    lows = []
+    summary = summary or {}
+    if summary.get("ground_z") is not None:
+        return float(summary["ground_z"])
+    declared = ((summary.get("scenario") or {}).get("structure") or {}).get("ground_z")
+    if declared is not None:
+        return float(declared)
     if surface is not None:
         pts = getattr(surface, "vertices", None) if getattr(surface, "kind", "") == "mesh" else getattr(surface, "points", None)
         if pts is not None and len(pts):
-            lows.append(float(np.min(pts[:, 2])))
-    sample_low = min(float(np.min(np.asarray(tr.p)[:, 2])) for tr in trajectories if len(tr.p))
-    lows.append(sample_low - cfg.altitude_min)
-    return min(lows)
+            return float(np.min(pts[:, 2]))
+    return 0.0
+
+
+def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float) -> None:
+    """Raise :class:`MissionError` (rule ``altitude``) naming the first UAV and sample of
+    ``samples`` (per UAV ``(T, 3)`` positions that will be flown) below ``ground_z + min_agl``:
+    a planning error, reported rather than hidden by moving the ground."""
+    floor = ground_z + min_agl
+    for uav, p in enumerate(samples):
+        low = np.flatnonzero(np.asarray(p)[:, 2] < floor - 1e-6)
+        if len(low):
+            k = int(low[0])
+            raise MissionError(uav, None, "altitude",
+                               f"planning error: sample {k} is {p[k, 2] - ground_z:.2f} m above the declared ground "
+                               f"(z = {ground_z:g} m), below min_agl = {min_agl:g} m ({len(low)} samples); re-plan "
+                               f"with the floor (vehicle.min_agl), or declare the real ground (structure.ground_z / "
+                               f"mission.ground_z)")
 
 
 def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndarray:

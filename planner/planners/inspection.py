@@ -1428,9 +1428,9 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
     vehicle = scenario.vehicle
     model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
-    floor = config.z_min
-    if floor is None and problem.structure is not None:
-        floor = float(np.asarray(problem.structure.bounds[0])[2])
+    from planner.plan import safe_floor
+
+    floor = safe_floor(problem, config.z_min)  # declared ground + vehicle.min_agl
     q, m = problem.q, problem.m
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))

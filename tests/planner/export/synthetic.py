@@ -57,7 +57,7 @@ def write_plan_dir(out: Path, trajectories: list[AgentTrajectory], *, vehicle: d
     if structure_file is None:
         structure_file = out / "box.stl"
         trimesh.Trimesh(*box_mesh()).export(structure_file)
-    vehicle = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0,
+    vehicle = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0, "min_agl": 1.0,
                **(vehicle or {})}
     agents = [{"id": i, "cloud_accesses": 0, "path_length_m": tr.path_length, "flight_time_s": float(tr.t[-1]),
                "min_clearance_m": 0.0} for i, tr in enumerate(trajectories)]

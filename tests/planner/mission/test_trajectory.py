@@ -16,7 +16,8 @@ from planner.mission import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits,
                                 validate_missions)
 from tests.planner.export.synthetic import BOX_HALF, box_surface, circling_trajectory
 
-VEHICLE = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0}
+VEHICLE = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0,
+           "min_agl": 1.0}  # the synthetic paths fly down to 1.2 m above the ground
 SUMMARY = {"scenario": {"vehicle": VEHICLE}}
 
 
