@@ -3,7 +3,10 @@
 ``compare_planners(scenario)`` builds the planning problem once (same landmarks, same
 starts), runs every requested planner on it, and scores every result with the SAME
 perception model (occlusion included) through :func:`planner.metrics.cumulated_coverage`,
-so coverage is measured the same way for all, never taken from a planner's own claim.
+so coverage is measured the same way for all, never taken from a planner's own claim. The
+safety figures (clearance along segments, separation on a common clock, height above the
+declared ground, acceleration) are measured the same way (:func:`planner.metrics.evaluate_plan`)
+and a violated limit is a flagged failure of that planner (``safe: false``, ``violations``).
 
 ``write_report(comparison, out_dir)`` writes ``compare.json``, ``report.md`` and PNG charts
 (the metrics, and the structure coloured by which landmarks each planner missed).
@@ -18,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.metrics import cumulated_coverage
+from planner.metrics import evaluate_plan
 from planner.plan import build_problem, planner_module, resolve_structure_path
 from planner.scenario import Scenario, ScenarioError
 
@@ -35,6 +38,7 @@ METRICS = (
     ("min_clearance_m", "min clearance (m)"),
     ("min_separation_m", "min separation (m)"),
     ("compute_time_s", "compute time (s)"),
+    ("safe", "safety"),
 )
 
 
@@ -96,9 +100,10 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
             skipped[name] = f"failed: {type(exc).__name__}: {exc}"
             continue
         compute = time.perf_counter() - t0
-        coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model, max_step=0.5)
-        done = coverage >= C_star
+        figures = evaluate_plan(result, sub_problem, model=model, C_star=C_star)
+        done = figures["_done"]
         missed[name] = ~done
+        clearances = [a["min_clearance_m"] for a in figures["agents"] if a["min_clearance_m"] is not None]
         rows.append({
             "planner": name,
             "coverage_fraction": float(done.mean()),
@@ -106,11 +111,15 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
             "mission_time_s": max((a.get("flight_time_s") or 0.0) for a in result.agents) if result.agents else 0.0,
             "total_path_length_m": float(sum(a.get("path_length_m") or 0.0 for a in result.agents)),
             "photos": _photos(result, photo_interval_s),
-            "min_clearance_m": min((a.get("min_clearance_m") for a in result.agents
-                                    if a.get("min_clearance_m") is not None), default=None),
-            "min_separation_m": result.min_separation_m,
+            "min_clearance_m": min(clearances, default=None),
+            "min_separation_m": figures["min_separation_m"],
+            "planner_reported_min_separation_m": result.min_separation_m,
+            "peak_accel_mps2": max((a["peak_accel_mps2"] for a in figures["agents"]), default=None),
+            "peak_jerk_mps3": max((a["peak_jerk_mps3"] for a in figures["agents"]), default=None),
             "compute_time_s": compute,
-            "completed": bool(result.completed),
+            "completed": bool(result.completed) and bool(done.all()),
+            "safe": not figures["violations"],
+            "violations": figures["violations"],
         })
         if progress is not None:
             progress({"planner": name, "done": len(rows), "of": len(planners)})
@@ -154,6 +163,8 @@ def _fmt(value, key) -> str:
         return f"{100 * value:.1f} %"
     if key == "photos":
         return str(int(value))
+    if key == "safe":
+        return "ok" if value else "**FAIL**"
     return f"{value:.1f}" if abs(value) >= 10 else f"{value:.2f}"
 
 
@@ -184,6 +195,11 @@ def _markdown(public: dict) -> str:
         "",
         "![missed landmarks](missed.png)",
     ]
+    failed = [r for r in public["planners"] if not r.get("safe", True)]
+    if failed:
+        lines += ["", "Safety failures (measured on the planner's own samples):", ""]
+        lines += [f"- `{r['planner']}`: " + "; ".join(f"{v['rule']}: {v['detail']} (limit {v['limit']:g})"
+                                                      for v in r["violations"][:6]) for r in failed]
     if public["skipped"]:
         lines += ["", "Skipped:", ""] + [f"- `{k}`: {v}" for k, v in public["skipped"].items()]
     return "\n".join(lines) + "\n"

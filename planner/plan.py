@@ -170,6 +170,11 @@ def run_plan(scenario: Scenario, *, structure_path: Path | None = None,
     path = structure_path or resolve_structure_path(scenario)
     problem = build_problem(scenario, structure_path=path)
     result = module.plan(problem, progress=progress, should_stop=should_stop)
+    if result.trajectories:
+        # One evaluation for every planner: camera coverage, clearance, separation, floor, dynamics.
+        from planner.metrics import apply_evaluation, evaluate_plan
+
+        apply_evaluation(result, evaluate_plan(result, problem))
     result.wall_time_s = time.perf_counter() - t0
     result.scenario = scenario.to_dict()
     result.landmarks = (problem.q, problem.m)

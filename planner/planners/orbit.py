@@ -22,6 +22,7 @@ layer sees is reported missed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ import numpy as np
 import shapely
 
 from planner.schema import param, section
-from planner.metrics import cumulated_coverage
+from planner.metrics import cumulated_coverage, min_separation
 from planner.scenario import AgentTrajectory, MODE_NAMES, PlanResult, ScenarioError, check, config_from_dict
 
 __all__ = ["OrbitConfig", "OrbitGeometry", "orbit_geometry", "orbit_trajectories", "plan"]
@@ -63,7 +64,8 @@ class OrbitConfig:
     scan_top_m: float | None = param(None, unit="m", ge=-1e4, le=1e4)
     """Highest altitude of the scanned band, m. Default: the structure's top."""
     min_altitude_m: float = param(2.0, unit="m", ge=0, le=1e4)
-    """No layer is flown lower than this above the structure's base, m."""
+    """No layer is flown lower than this above the declared ground, m; the scenario's
+    ``vehicle.min_agl`` raises it."""
     split: Literal["layers", "arcs"] = "layers"
     """How the scan is divided among UAVs: contiguous blocks of layers, or N arcs of every
     layer."""
@@ -276,8 +278,10 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
                             f"{scenario.vehicle.min_clearance} m")
     structure = problem.structure
     pts = structure.vertices if structure.kind == "mesh" else structure.points
-    geom = orbit_geometry(pts, config, standoff=standoff, hfov_deg=hfov, vfov_deg=vfov,
-                          base_z=float(structure.bounds[0][2]))
+    ground = scenario.ground_z(float(structure.bounds[0][2]))
+    layout = config if config.min_altitude_m >= scenario.vehicle.min_agl else \
+        dataclasses.replace(config, min_altitude_m=float(scenario.vehicle.min_agl))
+    geom = orbit_geometry(pts, layout, standoff=standoff, hfov_deg=hfov, vfov_deg=vfov, base_z=ground)
     trajectories, photos = orbit_trajectories(geom, problem.starts, config, speed=scenario.vehicle.v_max)
     cancelled = should_stop is not None and should_stop()
     C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
@@ -290,8 +294,11 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
                   "agents": [{"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
                              for i, tr in enumerate(trajectories)],
                   "cloud_accesses": [], "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist()})
+    # Completed means every landmark reached C* (a scan that sees nothing is not "done").
+    completed = bool(not cancelled and done.all())
     return PlanResult(
-        planner="orbit", completed=not cancelled, t_complete=t_complete, n_landmarks=len(problem.q),
+        planner="orbit", completed=completed, t_complete=t_complete if completed else None,
+        n_landmarks=len(problem.q),
         coverage_fraction=float(done.mean()), wall_time_s=time.perf_counter() - t0, agents=agents,
         min_separation_m=min_sep, history={"t": [0.0, t_complete]}, trajectories=trajectories,
         extra={
@@ -300,6 +307,8 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
                       "ring_length_m": geom.ring.length, "hfov_deg": hfov, "vfov_deg": vfov,
                       "C_star": C_star},
             "landmark_coverage": coverage.tolist(),
+            "mission_time_s": t_complete,
+            "layers_flown_fraction": 0.0 if cancelled else 1.0,
             "photos": int(sum(photos)),
         })
 
@@ -314,20 +323,3 @@ def _agent_summaries(trajectories, surface, photos) -> tuple[list[dict], float |
                        "flight_time_s": float(tr.t[-1] - tr.t[0]), "min_clearance_m": clear,
                        "photos": photos[i]})
     return agents, min_separation(trajectories)
-
-
-def min_separation(trajectories, dt: float = 0.1) -> float | None:
-    """Smallest distance between any two UAVs, their trajectories interpolated on a
-    common time grid (a UAV that has landed stays at its last sample)."""
-    if len(trajectories) < 2:
-        return None
-    t_end = max(float(tr.t[-1]) for tr in trajectories)
-    grid = np.arange(0.0, t_end + dt, dt)
-    pos = np.stack([np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)])
-                    for tr in trajectories])  # (N, G, 3)
-    best = np.inf
-    for i in range(len(trajectories)):
-        d = np.linalg.norm(pos[i + 1:] - pos[i], axis=2)
-        if d.size:
-            best = min(best, float(d.min()))
-    return best
