@@ -7,8 +7,10 @@ A KMZ is a zip holding ``wpmz/template.kml`` (the editable template) and
 - ``wpml:missionConfig``: ``flyToWaylineMode`` safely, ``finishAction`` noAction (the last
   waypoints are the validated return above home; the pilot or the dock lands), RC-lost
   action go home, ``takeOffSecurityHeight`` (= ``MissionConfig.takeoff_altitude``, within
-  DJI's [1.2, 1500] m), ``globalTransitionalSpeed``, ``droneInfo`` / ``payloadInfo``
-  (defaults: M3E-class ``77``/``0``, payload ``66``, change with your aircraft);
+  DJI's [1.2, 1500] m), ``globalTransitionalSpeed``, ``droneInfo`` / ``payloadInfo`` from
+  ``MissionConfig.dji_drone`` / ``dji_payload`` (:data:`DRONES`, :data:`PAYLOADS`: the
+  ``type``/``sub_type`` enumeration of DJI's Cloud API product-support page; default the
+  Mavic 3 Enterprise, ``77``/``0`` with its camera ``66``);
 - one ``Placemark`` per airborne waypoint (take-off point above home ... return above home):
   ``Point/coordinates`` "lon,lat", ``wpml:index``, height relative to the take-off point
   (``executeHeight`` / ``height``, ``heightMode`` relativeToStartPoint), ``waypointSpeed``,
@@ -16,7 +18,11 @@ A KMZ is a zip holding ``wpmz/template.kml`` (the editable template) and
   0 = north, clockwise), ``waypointTurnParam`` (stop at photo waypoints, else coordinated
   turn), and an ``actionGroup`` triggered on arrival with ``gimbalRotate`` (absolute pitch)
   when the pitch changes, ``hover`` when the mission holds, and ``takePhoto`` at photo
-  waypoints.
+  waypoints. In ``template.kml`` every placemark also carries what DJI Pilot 2's own files
+  do: ``isRisky``, ``useGlobalHeight`` / ``useGlobalSpeed`` / ``useGlobalHeadingParam`` /
+  ``useGlobalTurnParam`` (all 0: the per-point values rule) and ``gimbalPitchAngle`` (the
+  Folder's ``gimbalPitchMode`` is ``usePointSetting``), so that the template opens in Pilot 2
+  with the planned speed, heading, turn and pitch at every point.
 
 Limits: WPML waypoint indices are ``[0, 65535]``; waypoint speeds at most 15 m/s
 (``autoFlightSpeed`` range of the Cloud API), heights relative to the take-off point in
@@ -37,7 +43,51 @@ PER_SORTIE = True
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"
 KML_NS = "http://www.opengis.net/kml/2.2"
 ENTRIES = ("wpmz/template.kml", "wpmz/waylines.wpml")
-DRONE_ENUM, DRONE_SUB_ENUM, PAYLOAD_ENUM = 77, 0, 66
+DRONES: dict[str, tuple[int, int, tuple[str, ...]]] = {
+    # name: (droneEnumValue, droneSubEnumValue, payloads it carries; the first is the default)
+    "M300": (60, 0, ("H20", "H20T", "H20N", "H30", "H30T", "P1", "L1")),
+    "M350": (89, 0, ("H20", "H20T", "H20N", "H30", "H30T", "P1", "L1")),
+    "M30": (67, 0, ("M30_CAMERA",)),
+    "M30T": (67, 1, ("M30T_CAMERA",)),
+    "M3E": (77, 0, ("M3E_CAMERA",)),
+    "M3T": (77, 1, ("M3T_CAMERA",)),
+    "M3M": (77, 2, ("M3M_CAMERA",)),
+    "M3D": (91, 0, ("M3D_CAMERA",)),
+    "M3TD": (91, 1, ("M3TD_CAMERA",)),
+    "M4E": (99, 0, ("M4E_CAMERA",)),
+    "M4T": (99, 1, ("M4T_CAMERA",)),
+    "M4D": (100, 0, ("M4D_CAMERA",)),
+    "M4TD": (100, 1, ("M4TD_CAMERA",)),
+}
+"""Aircraft of DJI's WPML (``wpml:droneInfo``): Cloud API product support, aircraft ``type`` /
+``sub_type``; the integrated-camera aircraft carry only their own camera."""
+PAYLOADS: dict[str, int] = {
+    "H20": 42, "H20T": 43, "H20N": 61, "H30": 82, "H30T": 83, "P1": 50, "L1": 90742,
+    "M30_CAMERA": 52, "M30T_CAMERA": 53, "M3E_CAMERA": 66, "M3T_CAMERA": 67, "M3M_CAMERA": 68,
+    "M3D_CAMERA": 80, "M3TD_CAMERA": 81, "M4E_CAMERA": 88, "M4T_CAMERA": 89, "M4D_CAMERA": 98, "M4TD_CAMERA": 99,
+}
+"""Payloads (``wpml:payloadEnumValue``): Cloud API product support, camera ``type``."""
+
+
+def aircraft(config: MissionConfig) -> tuple[int, int, int]:
+    """``(droneEnumValue, droneSubEnumValue, payloadEnumValue)`` of ``config.dji_drone`` /
+    ``dji_payload`` (ScenarioError naming the known values when unknown or not carried)."""
+    from planner.scenario import ScenarioError
+
+    name = getattr(config, "dji_drone", "M3E")
+    if name not in DRONES:
+        raise ScenarioError(f"mission.dji_drone: unknown aircraft {name!r} (known: {', '.join(DRONES)})")
+    drone, sub, carried = DRONES[name]
+    payload = getattr(config, "dji_payload", None) or carried[0]
+    if payload not in carried:
+        raise ScenarioError(f"mission.dji_payload: the {name} does not carry {payload!r} (it carries: "
+                            f"{', '.join(carried)})")
+    return drone, sub, PAYLOADS[payload]
+
+
+def check_config(config: MissionConfig) -> None:
+    """Refuse an unknown aircraft/payload before any mission is built."""
+    aircraft(config)
 
 LIMITS = FormatLimits(name="DJI WPML", max_items=65536, max_speed=15.0, altitude_range=(-200.0, 1500.0))
 
@@ -62,6 +112,7 @@ def _heading180(deg: np.ndarray) -> np.ndarray:
 
 
 def _mission_config(config: MissionConfig, speed: float) -> str:
+    drone, sub, payload = aircraft(config)
     return f"""
     <wpml:missionConfig>
       <wpml:flyToWaylineMode>safely</wpml:flyToWaylineMode>
@@ -71,11 +122,11 @@ def _mission_config(config: MissionConfig, speed: float) -> str:
       <wpml:takeOffSecurityHeight>{_f(min(max(config.takeoff_altitude, 1.2), 1500.0))}</wpml:takeOffSecurityHeight>
       <wpml:globalTransitionalSpeed>{_f(speed)}</wpml:globalTransitionalSpeed>
       <wpml:droneInfo>
-        <wpml:droneEnumValue>{DRONE_ENUM}</wpml:droneEnumValue>
-        <wpml:droneSubEnumValue>{DRONE_SUB_ENUM}</wpml:droneSubEnumValue>
+        <wpml:droneEnumValue>{drone}</wpml:droneEnumValue>
+        <wpml:droneSubEnumValue>{sub}</wpml:droneSubEnumValue>
       </wpml:droneInfo>
       <wpml:payloadInfo>
-        <wpml:payloadEnumValue>{PAYLOAD_ENUM}</wpml:payloadEnumValue>
+        <wpml:payloadEnumValue>{payload}</wpml:payloadEnumValue>
         <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>
       </wpml:payloadInfo>
     </wpml:missionConfig>"""
@@ -143,26 +194,32 @@ def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: Missi
         actions = _actions(groups, index, new_pitch, float(sortie.hold[k]), bool(sortie.photo[k]))
         groups += bool(actions)
         height = (f"<wpml:height>{_f(rel[k])}</wpml:height>\n        <wpml:ellipsoidHeight>{_f(rel[k])}"
-                  f"</wpml:ellipsoidHeight>" if template else f"<wpml:executeHeight>{_f(rel[k])}</wpml:executeHeight>")
+                  f"</wpml:ellipsoidHeight>\n        <wpml:useGlobalHeight>0</wpml:useGlobalHeight>"
+                  if template else f"<wpml:executeHeight>{_f(rel[k])}</wpml:executeHeight>")
+        # Template-only per-point switches (DJI Pilot 2 writes them): the point's own values rule.
+        own = lambda name: f"\n        <wpml:useGlobal{name}>0</wpml:useGlobal{name}>" if template else ""  # noqa: E731
+        risky = "\n        <wpml:isRisky>0</wpml:isRisky>" if template else ""
+        gimbal = (f"\n        <wpml:gimbalPitchAngle>{_f(pitch[k], 2)}</wpml:gimbalPitchAngle>"
+                  if template else "")
         out.append(f"""
       <Placemark>
         <Point>
           <coordinates>{lon[k]:.10f},{lat[k]:.10f}</coordinates>
         </Point>
-        <wpml:index>{index}</wpml:index>
-        {height}
-        <wpml:waypointSpeed>{_f(speed)}</wpml:waypointSpeed>
+        <wpml:index>{index}</wpml:index>{risky}
+        {height}{own("Speed")}
+        <wpml:waypointSpeed>{_f(speed)}</wpml:waypointSpeed>{own("HeadingParam")}
         <wpml:waypointHeadingParam>
           <wpml:waypointHeadingMode>smoothTransition</wpml:waypointHeadingMode>
           <wpml:waypointHeadingAngle>{_f(heading[k], 2)}</wpml:waypointHeadingAngle>
           <wpml:waypointPoiPoint>0.000000,0.000000,0.000000</wpml:waypointPoiPoint>
           <wpml:waypointHeadingPathMode>followBadArc</wpml:waypointHeadingPathMode>
-        </wpml:waypointHeadingParam>
+        </wpml:waypointHeadingParam>{own("TurnParam")}
         <wpml:waypointTurnParam>
           <wpml:waypointTurnMode>{turn}</wpml:waypointTurnMode>
           <wpml:waypointTurnDampingDist>0</wpml:waypointTurnDampingDist>
         </wpml:waypointTurnParam>
-        <wpml:useStraightLine>1</wpml:useStraightLine>{actions}
+        <wpml:useStraightLine>1</wpml:useStraightLine>{gimbal}{actions}
       </Placemark>""")
     return "".join(out)
 

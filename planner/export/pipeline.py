@@ -121,6 +121,8 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
                                recentre=bool(ref.get("recentre", False)))
     surface = structure.surface_query()
     config = mission_config_for(summary.get("scenario"), mission)
+    if fmt is not None and hasattr(format_module(fmt), "check_config"):
+        format_module(fmt).check_config(config)  # e.g. the DJI aircraft/payload, before the long build
     cap = {}
     if fmt is not None and config.fit_format_limits:
         module = format_module(fmt)

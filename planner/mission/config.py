@@ -149,6 +149,12 @@ class MissionConfig:
     (-90 deg unless set)."""
     gimbal_pitch_max: float | None = param(None, unit="rad", ge=-1.5708, le=1.5708)
     """Highest gimbal pitch (rad); default: ``vehicle.gimbal_pitch_max_deg`` (30 deg unless set)."""
+    dji_drone: str = "M3E"
+    """DJI aircraft written into WPML ``droneInfo`` (one of ``planner.export.dji_wpml.DRONES``:
+    M300, M350, M30, M30T, M3E, M3T, M3M, M3D, M3TD, M4E, M4T, M4D, M4TD)."""
+    dji_payload: str | None = None
+    """DJI payload written into WPML ``payloadInfo`` (``planner.export.dji_wpml.PAYLOADS``, one the
+    aircraft carries); default: the aircraft's own camera (M300/M350: the H20)."""
 
     def validate(self) -> None:
         for name in ("position_tolerance", "direction_tolerance", "yaw_rate_max", "clearance_step",
