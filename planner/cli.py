@@ -210,14 +210,16 @@ def _cmd_export(args) -> int:
             raise UserError(f"--mission {args.mission}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
         if not isinstance(overrides, dict):
             raise UserError(f"--mission {args.mission}: must be a JSON object")
-    figures: list = []
+    from planner.export.summary import summary_text
+
+    report: dict = {}
     written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home) if args.home else None,
-                              out=args.out, firmware=args.firmware, mission=overrides, figures=figures)
-    for f in figures:
-        takeoffs = ", ".join(f"{t:.0f}" for t in f["takeoff_times_s"])
-        sys.stderr.write(f"UAV {f['uav']}: {f['waypoints']} waypoints, {f['photos']} photos, {f['sorties']} "
-                         f"sortie(s), flight time {f['flight_time_s']:.0f} s, path {f['path_length_m']:.0f} m, "
-                         f"take-off at t = {takeoffs} s\n")
+                              out=args.out, firmware=args.firmware, mission=overrides, report=report)
+    # The pre-flight summary: on stderr for the engineer, as JSON next to the export.
+    sys.stderr.write(summary_text(report) + "\n")
+    summary_path = written[0].parent / f"{written[0].stem}_summary.json"
+    summary_path.write_text(json.dumps(report, indent=1, allow_nan=False, default=lambda o: None))
+    sys.stderr.write(f"summary: {summary_path}\n")
     for path in written:
         print(path)
     return 0

@@ -147,13 +147,15 @@ def mission_figures(missions) -> list[dict]:
 
 def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float, float, float] | None,
                     out: str | os.PathLike | None = None, firmware: str = "px4", mission: dict | None = None,
-                    figures: list | None = None, structure_path: str | os.PathLike | None = None) -> list[Path]:
+                    figures: list | None = None, report: dict | None = None,
+                    structure_path: str | os.PathLike | None = None) -> list[Path]:
     """Build, validate and write the missions of a plan folder; returns the written file.
 
     ``home`` = (lat, lon, alt) of the local origin (ignored by csv/json). ``out``: file or
     folder (default ``plan_dir/export``). ``mission``: :class:`MissionConfig` overrides
     (JSON object). ``structure_path``: the structure file when result.json references it by id
-    (see :func:`load_plan_dir`). When ``figures`` is a list, :func:`mission_figures` are appended to it.
+    (see :func:`load_plan_dir`). When ``figures`` is a list, :func:`mission_figures` are appended to it;
+    when ``report`` is a dict, it receives the pre-flight :func:`planner.export.summary.mission_summary`.
     Nothing is written when a rule is violated.
     """
     format_module(fmt)
@@ -171,6 +173,11 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
     target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
     if figures is not None:
         figures.extend(mission_figures(missions))
+    if report is not None:
+        from planner.export.summary import _target_name, mission_summary
+
+        report.update(mission_summary(missions, config, surface, ground_z=float(missions[0].ground_z),
+                                      built_for=_target_name(fmt, firmware)))
     return [target]
 
 

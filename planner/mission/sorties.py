@@ -108,7 +108,8 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.nda
     if stop_inspection:
         stop |= kind == INSPECT
     t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                           omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min)
+                                           omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min,
+                                           corner_radius=cfg.acceptance_radius)
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
         # Wait after a photo when the next one would come before the camera is ready.
         shots = np.flatnonzero(photo)
@@ -120,7 +121,8 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.nda
             stop |= hold > 0
             t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max,
                                                    yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
-                                                   stop=stop, hold=hold, speed_min=cfg.speed_min)
+                                                   stop=stop, hold=hold, speed_min=cfg.speed_min,
+                                           corner_radius=cfg.acceptance_radius)
     return t, v_j, speed, hold
 
 
@@ -238,7 +240,8 @@ def _fit(r: _Route, entry: int, sortie: int, offset: int, *, surface, cfg, groun
     # Cheap first guess: the chain's own time plus straight lines home at v_max and a stop.
     chain_t, _, _, _ = time_parametrise(r.p[entry:], r.n[entry:], v_max=cfg.v_max, a_max=cfg.a_max,
                                         yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
-                                        stop=r.photo[entry:] & cfg.stop_for_photos, speed_min=cfg.speed_min)
+                                        stop=r.photo[entry:] & cfg.stop_for_photos, speed_min=cfg.speed_min,
+                                        corner_radius=cfg.acceptance_radius)
     est = (np.linalg.norm(r.p[entry:] - top, axis=1) + cfg.takeoff_altitude) / cfg.v_max + 2 * cfg.v_max / cfg.a_max
     budget = limit - est[0] - est - chain_t
     over = np.flatnonzero(budget < 0)

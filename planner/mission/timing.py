@@ -12,13 +12,17 @@ from planner.mission.config import _EPS_LEG
 
 def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float, yaw_rate_max: float,
                      omega_max: float, stop: np.ndarray | None = None, hold: np.ndarray | None = None,
-                     speed_min: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                     speed_min: float = 0.0, corner_radius: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
 
     Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
     between junction speeds; the junction speed at a waypoint is ``v_max`` times the cosine
     of the turn angle (0 for turns of 90 degrees or more, at ``stop`` waypoints and at both
-    ends), lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
+    ends), with ``corner_radius`` (the autopilot's acceptance radius ``R``) also at most
+    ``sqrt(a_max R / tan(theta / 2))``: the arc that cuts a turn of ``theta`` within ``R`` has
+    radius ``R / tan(theta / 2)``, so the lateral acceleration stays within ``a_max``; then
+    lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
     heading change (at ``yaw_rate_max``) or camera-axis turn (at ``omega_max``) needs more
     time is flown from and to a stop with a lower cruise speed, but never slower than
     ``speed_min`` (autopilots reject or ignore crawling speeds): the rest of the turn then
@@ -47,6 +51,9 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
         if W > 2:
             cos_turn = np.sum(_unit(d[:-1]) * _unit(d[1:]), axis=1)
             v_j[1:-1] = v_max * np.clip(cos_turn, 0.0, 1.0)
+            if corner_radius is not None and corner_radius > 0:
+                tan_half = np.tan(0.5 * np.arccos(np.clip(cos_turn, -1.0, 1.0)))
+                v_j[1:-1] = np.minimum(v_j[1:-1], np.sqrt(a_max * corner_radius / np.maximum(tan_half, 1e-12)))
             v_j[1:-1][~(moving[:-1] & moving[1:])] = 0.0
         v_j[stop] = 0.0
         v_j[:-1][limited] = 0.0
