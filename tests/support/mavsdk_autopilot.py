@@ -39,3 +39,36 @@ def mission_raw_link(timeout_s: float = 10.0):
     finally:
         gcs.destroy()
         autopilot.destroy()
+
+
+@contextlib.contextmanager
+def mission_upload_link(timeout_s: float = 10.0):
+    """Yield ``(MissionRaw, received)``: a ground-station ``MissionRaw`` bound to a fake
+    autopilot that runs MAVSDK's ``MissionRawServer`` (the MAVLink mission protocol's
+    receiving side); ``received`` is a list that each completed upload appends its items to."""
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.mission_raw import MissionRaw
+    from mavsdk.plugins.mission_raw_server import MissionRawServer
+
+    port = _free_udp_port()
+    autopilot = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
+    gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    received: list = []
+    server = None
+    try:
+        server = MissionRawServer(autopilot.server_component())
+        # The callback gets (result, MissionPlan, ...): keep the received items.
+        server.subscribe_incoming_mission(lambda result, plan, *_: received.append(list(plan.mission_items)))
+        if gcs.add_any_connection(f"udpin://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+            raise RuntimeError("MAVSDK: cannot listen on loopback UDP")
+        if autopilot.add_any_connection(f"udpout://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+            raise RuntimeError("MAVSDK: cannot open the fake autopilot's UDP link")
+        system = gcs.first_autopilot(timeout_s)
+        if system is None:
+            raise RuntimeError(f"MAVSDK: the fake autopilot was not discovered within {timeout_s} s")
+        yield MissionRaw(system), received
+    finally:
+        if server is not None:
+            server.destroy()
+        gcs.destroy()
+        autopilot.destroy()
