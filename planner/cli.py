@@ -215,9 +215,10 @@ def _cmd_export(args) -> int:
     report: dict = {}
     written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home) if args.home else None,
                               out=args.out, firmware=args.firmware, mission=overrides, report=report)
-    # The pre-flight summary: on stderr for the engineer, as JSON next to the export.
+    # The pre-flight summary: on stderr for the engineer, as JSON in the plan folder.
     sys.stderr.write(summary_text(report) + "\n")
-    summary_path = written[0].parent / f"{written[0].stem}_summary.json"
+    suffix = f"_{args.firmware}" if args.format in ("plan", "waypoints") else ""
+    summary_path = Path(args.dir) / f"mission_summary_{args.format}{suffix}.json"
     summary_path.write_text(json.dumps(report, indent=1, allow_nan=False, default=lambda o: None))
     sys.stderr.write(f"summary: {summary_path}\n")
     for path in written:

@@ -59,13 +59,14 @@ def _speed_profile_peaks(m: Mission, sl: slice) -> tuple[float, float, float]:
     if t1 <= t0:
         return 0.0, 0.0, 0.0
     grid = np.arange(t0, t1 + JERK_DT, JERK_DT)
-    pos, _, _ = m.state_at(grid)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+    pos, _, k = m.state_at(grid)
+    # Distance along the path (not between samples: a chord across a corner is shorter).
+    travelled = np.concatenate([[0.0], np.cumsum(m.leg_length[1:])])
+    s = travelled[k - 1] + np.linalg.norm(pos - m.p[k - 1], axis=1)
     v = np.diff(s) / JERK_DT
     a = np.diff(v) / JERK_DT
     j = np.diff(a) / JERK_DT
-    # Along-track only: the corner is handled by corner_acceleration (sharp corners of the
-    # straight-leg model would otherwise show as a jump in velocity).
+    # Along-track only: the corner is handled by corner_acceleration.
     return (float(v.max()) if len(v) else 0.0, float(np.abs(a).max()) if len(a) else 0.0,
             float(np.abs(j).max()) if len(j) else 0.0)
 
@@ -200,10 +201,13 @@ def summary_text(summary: dict) -> str:
     """The summary as lines for a terminal."""
     lines = []
     for u in summary["uavs"]:
+        takeoffs = ", ".join(f"{t:.0f}" for t in u["takeoff_times_s"])
+        lines.append(f"UAV {u['uav']}: {len(u['sorties'])} sortie(s), flight time {u['flight_time_s']:.0f} s, "
+                     f"path {u['distance_m']:.0f} m, {u['photos']} photos, take-off at t = {takeoffs} s")
         for r in u["sorties"]:
             items = ", ".join(f"{k} {v}" for k, v in r["items"].items())
             lines.append(
-                f"UAV {u['uav']} sortie {r['sortie']}: take-off t = {r['takeoff_time_s']:.0f} s, flight "
+                f"  sortie {r['sortie']}: take-off t = {r['takeoff_time_s']:.0f} s, flight "
                 f"{r['flight_time_s']:.0f} s ({100 * r['battery_fraction']:.0f} % battery), {r['distance_m']:.0f} m, "
                 f"{r['waypoints']} waypoints, {r['photos']} photos; min AGL {r['min_agl_m']} m, clearance "
                 f"{r['min_clearance_m']} m, separation {r['min_separation_m']} m; peak {r['peak_speed_mps']} m/s, "

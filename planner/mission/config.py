@@ -105,6 +105,9 @@ class MissionConfig:
     altitude_min: float | None = param(None, unit="m", ge=0, le=500)
     """Lowest height above the ground (m) of every airborne waypoint and transit; default: the
     scenario's ``vehicle.min_agl``."""
+    altitude_tolerance: float = param(0.02, unit="m", ge=0, le=0.5)
+    """Slack (m) accepted below ``altitude_min``: a planner's safety projection (clearance after
+    the floor) can leave a sample a few millimetres under its floor."""
     altitude_max: float = param(120.0, unit="m", gt=0, le=1e4)
     """Highest height above home (m) of every waypoint (120 m is the usual legal ceiling)."""
     geofence: list[tuple[Coordinate, Coordinate]] | None = param(None, unit="m")

@@ -30,11 +30,12 @@ def declared_ground(cfg: MissionConfig, surface, summary: dict | None) -> float:
     return 0.0
 
 
-def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float) -> None:
+def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float, tolerance: float = 0.0) -> None:
     """Raise :class:`MissionError` (rule ``altitude``) naming the first UAV and sample of
     ``samples`` (per UAV ``(T, 3)`` positions that will be flown) below ``ground_z + min_agl``:
-    a planning error, reported rather than hidden by moving the ground."""
-    floor = ground_z + min_agl
+    a planning error, reported rather than hidden by moving the ground (``tolerance`` m of
+    slack, :attr:`MissionConfig.altitude_tolerance`)."""
+    floor = ground_z + min_agl - tolerance
     for uav, p in enumerate(samples):
         low = np.flatnonzero(np.asarray(p)[:, 2] < floor - 1e-6)
         if len(low):

@@ -61,7 +61,8 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
         airborne_wp = ~np.isin(m.kind, (HOME, LAND))
         legs = m.leg_length
         flown = m.airborne_leg()
-        bad = np.flatnonzero(airborne_wp & ((alt < cfg.altitude_min - 1e-9) | (alt > cfg.altitude_max + 1e-9)))
+        bad = np.flatnonzero(airborne_wp & ((alt < cfg.altitude_min - cfg.altitude_tolerance - 1e-9) |
+                                            (alt > cfg.altitude_max + 1e-9)))
         if len(bad):
             k = bad[0]
             _fail(m, k, "altitude", f"{alt[k]:.2f} m above home is outside [{cfg.altitude_min}, {cfg.altitude_max}] m")

@@ -1,0 +1,162 @@
+"""Flight-ready missions on hard structures (issue 16): plan, export in every format, report.
+
+Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clouds] [--turbine-landmarks N]``
+
+For each structure of ``tests/support/hard_structures.py`` (an open-based tower below z = 0,
+a statue, a field of thin panels, a bridge with a deck underside, the ~99 m turbine at 20k
+landmarks) and, unless ``--no-point-clouds``, point-cloud versions of the tower and the statue
+(surface samples written as a PLY point cloud), the inspection planner plans with 4 UAVs
+and default mission settings; then every format x firmware is built and validated (the
+exporter's own rules) and its missions are summarised (:mod:`planner.export.summary`).
+
+Prints per structure: camera coverage (same model for all), whether the plan completed, the
+simulated mission time of the plan and the flown makespan of the exported missions, sorties
+per format, peak acceleration and jerk of the planner's samples (finite differences) and of
+the time-parametrised missions, min AGL / clearance / separation of the missions, and the
+planner's safety flags. CPU time (``time.process_time``) and the load average are printed
+with every row: the machine is shared, wall times under load mean little.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+
+from planner.export import GeoReference, format_module, render_missions  # noqa: E402
+from planner.export.pipeline import load_plan_dir  # noqa: E402
+from planner.export.summary import EXPORT_TARGETS, _target_name, mission_summary  # noqa: E402
+from planner.mission import MissionError  # noqa: E402
+from planner.plan import run_plan  # noqa: E402
+from planner.scenario import ScenarioError, load_scenario, write_result  # noqa: E402
+from tests.support import hard_structures as hs  # noqa: E402
+
+STRUCTURES = {
+    "open_tower": (hs.open_tower, 1500),
+    "statue": (hs.statue, 1200),
+    "panel_field": (hs.panel_field, 600),
+    "bridge": (hs.bridge, 1500),
+    "turbine": (hs.turbine, 20000),
+}
+"""name: (mesh builder, landmarks)."""
+POINT_CLOUDS = ("open_tower", "statue")
+HOME = (47.3769, 8.5417, 408.0)
+
+
+def scenario(path: Path, landmarks: int, *, clearance: float, standoff: float) -> dict:
+    return {"planner": "inspection", "structure": {"path": str(path)}, "agents": {"count": 4},
+            "landmarks": {"count": landmarks, "seed": 0},
+            "vehicle": {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": clearance,
+                        "min_separation": 4.0},
+            "perception": {"model": "camera", "hfov_deg": 70.0, "vfov_deg": 52.0, "standoff_m": standoff,
+                           "min_distance_m": clearance, "max_distance_m": 2.0 * standoff,
+                           "max_incidence_deg": 70.0, "occlusion": True},
+            "inspection": {"C_star": 2.0, "dt": 0.2, "t_max": 2400.0, "return_home": True}}
+
+
+def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
+    mesh = STRUCTURES[name][0]()
+    if not point_cloud:
+        return hs.write(mesh, folder, name)
+    # Surface samples about 0.25 m apart: what a scan of the structure would give.
+    count = int(min(200_000, max(20_000, mesh.area / 0.0625)))
+    pts, _ = trimesh.sample.sample_surface_even(mesh, count, seed=0)
+    path = folder / f"{name}_cloud.ply"
+    trimesh.PointCloud(pts).export(path)
+    return path
+
+
+def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: int) -> dict:
+    path = write_structure(name, folder, point_cloud)
+    size = float(np.max(np.ptp(trimesh.load(path).vertices, axis=0)))
+    clearance, standoff = (5.0, 10.0) if size > 50 else (2.0, 6.0)
+    (folder / "scenario.json").write_text(json.dumps(scenario(path, landmarks, clearance=clearance,
+                                                              standoff=standoff)))
+    cpu0 = time.process_time()
+    result = run_plan(load_scenario(folder / "scenario.json"))
+    write_result(result, folder / "plan")
+    plan_cpu = time.process_time() - cpu0
+    row = {"structure": name + (" (point cloud)" if point_cloud else ""), "landmarks": landmarks,
+           "coverage": result.coverage_fraction, "completed": result.completed, "t_plan_s": result.t_complete,
+           "plan_cpu_s": plan_cpu, "planner_peak_accel": max(a["peak_accel_mps2"] for a in result.agents),
+           "planner_peak_jerk": max(a["peak_jerk_mps3"] for a in result.agents),
+           "planner_flags": sorted({v["rule"] for v in result.extra.get("safety_violations", [])}),
+           "sorties": {}, "errors": {}}
+    cpu0 = time.process_time()
+    for fmt, fw in EXPORT_TARGETS:
+        key = _target_name(fmt, fw)
+        try:
+            _, missions, cfg, surface = load_plan_dir(folder / "plan", fmt=fmt, firmware=fw)
+            geo = None if fmt in ("csv", "json") else GeoReference(*HOME)
+            render_missions(missions, fmt, geo=geo, config=cfg, surface=surface, firmware=fw)
+        except (MissionError, ScenarioError) as exc:
+            row["errors"][key] = str(exc)
+            continue
+        summary = mission_summary(missions, cfg, surface, built_for=key)
+        sorties = [r for u in summary["uavs"] for r in u["sorties"]]
+        row["sorties"][key] = sum(m.n_sorties for m in missions)
+        row.setdefault("mission_makespan_s", max(m.duration for m in missions))
+        row["mission_peak_accel"] = max(row.get("mission_peak_accel", 0.0), max(r["peak_accel_mps2"] for r in sorties))
+        row["mission_peak_jerk"] = max(row.get("mission_peak_jerk", 0.0), max(r["peak_jerk_mps3"] for r in sorties))
+        row["min_agl"] = min(r["min_agl_m"] for r in sorties)
+        row["min_clearance"] = min(r["min_clearance_m"] for r in sorties if r["min_clearance_m"] is not None)
+        seps = [r["min_separation_m"] for r in sorties if r["min_separation_m"] is not None]
+        row["min_separation"] = min(seps) if seps else None
+        assert max(format_module(fmt).item_count(m.sortie_mission(s), firmware=fw, config=cfg)
+                   for m in missions for s in range(m.n_sorties)) <= (format_module(fmt).limits(fw).max_items or 1e9)
+    row["export_cpu_s"] = time.process_time() - cpu0
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small landmark counts, no turbine, no point clouds")
+    ap.add_argument("--structures", default=",".join(STRUCTURES), help="comma-separated subset")
+    ap.add_argument("--no-point-clouds", action="store_true")
+    ap.add_argument("--turbine-landmarks", type=int, default=STRUCTURES["turbine"][1])
+    args = ap.parse_args(argv)
+    names = [n for n in args.structures.split(",") if n]
+    jobs = []
+    for name in names:
+        if name not in STRUCTURES:
+            ap.error(f"unknown structure {name!r} (known: {', '.join(STRUCTURES)})")
+        if args.quick and name == "turbine":
+            continue
+        count = args.turbine_landmarks if name == "turbine" else STRUCTURES[name][1]
+        jobs.append((name, False, count // 4 if args.quick else count))
+    if not (args.quick or args.no_point_clouds):
+        jobs += [(name, True, STRUCTURES[name][1]) for name in POINT_CLOUDS if name in names]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, cloud, count in jobs:
+            folder = Path(tmp) / (name + ("_cloud" if cloud else ""))
+            folder.mkdir()
+            row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
+            load = os.getloadavg()[0]
+            sorties = ", ".join(f"{k} {v}" for k, v in row["sorties"].items())
+            print(f"{row['structure']}: {row['landmarks']} landmarks, coverage {100 * row['coverage']:.1f} %, "
+                  f"completed {row['completed']}, plan t = {row['t_plan_s']} s, missions makespan "
+                  f"{row.get('mission_makespan_s', float('nan')):.0f} s", flush=True)
+            print(f"  sorties per format: {sorties}")
+            for key, err in row["errors"].items():
+                print(f"  {key}: refused: {err}")
+            print(f"  planner samples: peak a {row['planner_peak_accel']:.1f} m/s^2, jerk "
+                  f"{row['planner_peak_jerk']:.0f} m/s^3, flags {row['planner_flags'] or 'none'}")
+            if "mission_peak_accel" in row:
+                print(f"  missions: peak a {row['mission_peak_accel']:.2f} m/s^2, jerk {row['mission_peak_jerk']:.0f} "
+                      f"m/s^3 (speed profile at 0.1 s), min AGL {row['min_agl']:.2f} m, clearance "
+                      f"{row['min_clearance']:.2f} m, separation {row['min_separation']} m")
+            print(f"  CPU: plan {row['plan_cpu_s']:.1f} s, build+validate all formats {row['export_cpu_s']:.1f} s; "
+                  f"load average {load:.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
