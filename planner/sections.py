@@ -44,7 +44,7 @@ PERCEPTION_SECTIONS: dict[str, str] = {
 }
 """Perception model name (``perception.model``) -> its parameters."""
 
-MISSION_SECTION = "planner.mission.trajectory:MissionConfig"
+MISSION_SECTION = "planner.mission.config:MissionConfig"
 """Mission / export overrides (``export --mission``, ``?mission=`` of the export route)."""
 
 
