@@ -18,23 +18,31 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _connect(gcs, autopilot, timeout_s: float):
+    """Link the ground station to the fake autopilot over a free loopback UDP port; the System."""
+    from mavsdk import ConnectionResult
+
+    port = _free_udp_port()
+    if gcs.add_any_connection(f"udpin://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+        raise RuntimeError("MAVSDK: cannot listen on loopback UDP")
+    if autopilot.add_any_connection(f"udpout://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
+        raise RuntimeError("MAVSDK: cannot open the fake autopilot's UDP link")
+    system = gcs.first_autopilot(timeout_s)
+    if system is None:
+        raise RuntimeError(f"MAVSDK: the fake autopilot was not discovered within {timeout_s} s")
+    return system
+
+
 @contextlib.contextmanager
 def mission_raw_link(timeout_s: float = 10.0):
     """Yield a ``mavsdk.plugins.mission_raw.MissionRaw`` bound to a fake autopilot."""
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mission_raw import MissionRaw
 
-    port = _free_udp_port()
     autopilot = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
     gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        if gcs.add_any_connection(f"udpin://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
-            raise RuntimeError("MAVSDK: cannot listen on loopback UDP")
-        if autopilot.add_any_connection(f"udpout://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
-            raise RuntimeError("MAVSDK: cannot open the fake autopilot's UDP link")
-        system = gcs.first_autopilot(timeout_s)
-        if system is None:
-            raise RuntimeError(f"MAVSDK: the fake autopilot was not discovered within {timeout_s} s")
+        system = _connect(gcs, autopilot, timeout_s)
         yield MissionRaw(system)
     finally:
         gcs.destroy()
@@ -46,11 +54,10 @@ def mission_upload_link(timeout_s: float = 10.0):
     """Yield ``(MissionRaw, received)``: a ground-station ``MissionRaw`` bound to a fake
     autopilot that runs MAVSDK's ``MissionRawServer`` (the MAVLink mission protocol's
     receiving side); ``received`` is a list that each completed upload appends its items to."""
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mission_raw import MissionRaw
     from mavsdk.plugins.mission_raw_server import MissionRawServer
 
-    port = _free_udp_port()
     autopilot = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
     gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     received: list = []
@@ -59,13 +66,7 @@ def mission_upload_link(timeout_s: float = 10.0):
         server = MissionRawServer(autopilot.server_component())
         # The callback gets (result, MissionPlan, ...): keep the received items.
         server.subscribe_incoming_mission(lambda result, plan, *_: received.append(list(plan.mission_items)))
-        if gcs.add_any_connection(f"udpin://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
-            raise RuntimeError("MAVSDK: cannot listen on loopback UDP")
-        if autopilot.add_any_connection(f"udpout://127.0.0.1:{port}") != ConnectionResult.SUCCESS:
-            raise RuntimeError("MAVSDK: cannot open the fake autopilot's UDP link")
-        system = gcs.first_autopilot(timeout_s)
-        if system is None:
-            raise RuntimeError(f"MAVSDK: the fake autopilot was not discovered within {timeout_s} s")
+        system = _connect(gcs, autopilot, timeout_s)
         yield MissionRaw(system), received
     finally:
         if server is not None:
