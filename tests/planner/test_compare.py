@@ -48,6 +48,8 @@ def test_underside_is_missed_by_the_orbit_and_covered_by_inspection(overhang_com
     # Every orbit layer looks horizontally: the downward-facing underside is never seen.
     assert missed["orbit"].all()
     assert rows["orbit"]["coverage_fraction"] == 0.0
+    # A scan that sees nothing is not "completed" (it used to say so at 0 %).
+    assert rows["orbit"]["completed"] is False
     # The inspection planner tilts its camera up under the slab.
     assert rows["inspection"]["coverage_fraction"] >= 0.95
     assert (missed["orbit"] & ~missed["inspection"]).sum() >= 0.95 * len(q)
@@ -66,5 +68,10 @@ def test_report_files_and_missed_lists(overhang_comparison, tmp_path):
     assert doc["missed_landmarks"]["orbit"] == list(range(doc["n_landmarks"]))
     md = (tmp_path / "report" / "report.md").read_text()
     assert "| orbit |" in md and "| inspection |" in md
+    # Every row carries the measured safety verdict; a failure is listed with its rule.
+    for row in doc["planners"]:
+        assert row["safe"] == (not row["violations"])
+        if not row["safe"]:
+            assert "**FAIL**" in md and row["violations"][0]["rule"] in md
     for png in ("metrics.png", "missed.png"):
         assert (tmp_path / "report" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

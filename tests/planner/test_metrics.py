@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.metrics import cumulated_coverage, sample_weights
+from planner.metrics import cumulated_coverage, evaluate_plan, min_separation, path_dynamics, sample_weights
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
 from planner.scenario import AgentTrajectory
 
@@ -48,3 +48,50 @@ def test_resampling_integrates_a_pass_more_finely():
     resampled = cumulated_coverage([_traj(t, p, n)], q, m, model, max_step=0.01)[0]
     assert abs(resampled - exact) < 1e-3 * exact
     assert abs(coarse - exact) > 10 * abs(resampled - exact)
+
+
+def test_path_dynamics_of_a_known_motion():
+    # x = t^3 / 6: v = t^2 / 2, a = t, jerk = 1 (finite differences are exact for a cubic's jerk).
+    t = np.arange(0.0, 4.0001, 0.1)
+    p = np.column_stack([t ** 3 / 6, np.zeros_like(t), np.zeros_like(t)])
+    speed, accel, jerk = path_dynamics(t, p)
+    assert speed == pytest.approx(0.5 * 3.95 ** 2, rel=1e-3)
+    assert accel == pytest.approx(3.9, abs=0.06)
+    assert jerk == pytest.approx(1.0, rel=1e-6)
+    # Chattering: 0.2 m back and forth every 0.2 s step flips v between +1 and -1 m/s: 10 m/s^2.
+    t = np.arange(0.0, 4.0, 0.2)
+    x = 0.2 * (np.arange(len(t)) % 2)
+    assert path_dynamics(t, np.column_stack([x, 0 * x, 0 * x]))[1] == pytest.approx(10.0)
+
+
+def test_min_separation_on_a_common_clock():
+    t = np.linspace(0.0, 10.0, 11)
+    a = _traj(t, np.column_stack([t, 0 * t, 0 * t]), np.tile([1.0, 0, 0], (11, 1)))
+    # Crosses a's path at x = 5, 1 m above, at t = 5 (its samples at half-seconds).
+    tb = np.linspace(0.25, 9.75, 20)
+    b = _traj(tb, np.column_stack([np.full(20, 5.0), tb - 5.0, np.ones(20)]), np.tile([1.0, 0, 0], (20, 1)))
+    assert min_separation([a, b], dt=0.05) == pytest.approx(1.0, abs=0.01)
+
+
+def test_evaluate_plan_flags_every_violated_limit():
+    from types import SimpleNamespace
+
+    from planner.scenario import PlanResult, Scenario, StructureRef, VehicleLimits
+
+    t = np.arange(0.0, 10.0, 0.2)
+    n = np.tile([1.0, 0, 0], (len(t), 1))
+    low = _traj(t, np.column_stack([t * 0.2, 0 * t, np.full(len(t), 0.5)]), n)  # 0.5 m above ground < 2
+    near = _traj(t, np.column_stack([t * 0.2, 0 * t + 1.0, np.full(len(t), 3.0)]), n)  # 2.7 m from `low`
+    result = PlanResult(planner="coverage", completed=True, t_complete=10.0, n_landmarks=1, coverage_fraction=1.0,
+                        wall_time_s=0.0, agents=[{"id": 0}, {"id": 1}], min_separation_m=99.0, history={},
+                        trajectories=[low, near])
+    scenario = Scenario(planner="coverage", structure=StructureRef(path="x"),
+                        vehicle=VehicleLimits(min_separation=3.0, min_clearance=0.0))
+    problem = SimpleNamespace(scenario=scenario, structure=SimpleNamespace(bounds=(np.zeros(3), np.ones(3))),
+                              surface=None, q=np.array([[100.0, 0, 0]]), m=np.array([[1.0, 0, 0]]))
+    model = Ellipsoid(EllipsoidConfig())
+    figures = evaluate_plan(result, problem, model=model, C_star=1.0)
+    rules = {v["rule"] for v in figures["violations"]}
+    assert rules == {"altitude", "separation"}
+    assert figures["coverage_fraction"] == 0.0  # the landmark is far away: no planner claim counts
+    assert figures["agents"][0]["min_agl_m"] == pytest.approx(0.5)
