@@ -35,6 +35,7 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
         caps = {r.uav: cap for r in active}
         limit = np.inf  # latest simulated time at which this fleet sortie may be cut
         start = min(float(r.sim[entries[r.uav]]) for r in active)
+        first_try, moved = None, 0
         for attempt in range(12):
             pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit)
             if not synced and cut > start + 1e-6:
@@ -45,10 +46,21 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
             over = {} if cap is None or ctx["item_count"] is None else {
                 r.uav: n for r in active
                 if (n := int(ctx["item_count"](_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg)))) > cap}
-            if not over:
-                break
-            for uav, n in over.items():
-                caps[uav] = max(1, caps[uav] - (n - cap) - 2 * (attempt + 1))
+            if over:
+                for uav, n in over.items():
+                    caps[uav] = max(1, caps[uav] - (n - cap) - 2 * (attempt + 1))
+                continue
+            if len(active) > 1 and cfg.min_separation and _first_encounter(
+                    [_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg) for r in active], cfg) is not None:
+                # De-confliction could not clear this sortie's hand-over: cut it at another plan
+                # time (up to 3 tries), else keep the first try (the validator has the last word).
+                first_try = first_try or pieces
+                if moved < 3 and cut > start + 1e-6:
+                    moved += 1
+                    limit = start + 0.85 * (cut - start)
+                    continue
+                pieces = first_try
+            break
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
         clock += max(pc.t[-1] for pc in pieces.values()) + cfg.sortie_turnaround
