@@ -54,14 +54,8 @@ class PlanningProblem:
 
 
 def safe_floor(problem: PlanningProblem, z_min: float | None = None) -> float | None:
-    """The floor (m, local z) of a planner's safe set: an explicit planner ``z_min`` if given,
-    else the declared ground + ``vehicle.min_agl`` (:meth:`Scenario.floor_z`); None without a
-    structure."""
-    if z_min is not None:
-        return float(z_min)
-    if problem.structure is None:
-        return None
-    return problem.scenario.floor_z(float(np.asarray(problem.structure.bounds[0])[2]))
+    """The floor of ``problem``'s safe set (:meth:`planner.scenario.Scenario.safe_floor`)."""
+    return problem.scenario.safe_floor(problem.structure, z_min)
 
 
 def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | None = None) -> Path:

@@ -226,6 +226,15 @@ class Scenario:
         """The floor of the safe set (m): declared ground + ``vehicle.min_agl``."""
         return self.ground_z(structure_low_z) + float(self.vehicle.min_agl)
 
+    def safe_floor(self, structure, z_min: float | None = None) -> float | None:
+        """The floor (m, local z) of a planner's safe set: an explicit planner ``z_min`` if
+        given, else :meth:`floor_z` of ``structure`` (its ``bounds``); None without a structure."""
+        if z_min is not None:
+            return float(z_min)
+        if structure is None:
+            return None
+        return self.floor_z(float(np.asarray(structure.bounds[0])[2]))
+
     def section(self, name: str) -> dict:
         """The raw planner section ``name`` (empty dict when absent)."""
         return self.sections.get(name) or {}

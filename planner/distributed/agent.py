@@ -131,9 +131,7 @@ def load_problem(scenario_path):
     problem = build_problem(scenario)
     config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
     model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
-    from planner.plan import safe_floor
-
-    floor = safe_floor(problem, config.z_min)  # declared ground + vehicle.min_agl
+    floor = problem.scenario.safe_floor(problem.structure, config.z_min)  # declared ground + vehicle.min_agl
     return problem, config, model, floor
 
 

@@ -35,7 +35,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from planner.export import zip_bytes
+from planner.export.formats import zip_bytes
 from planner.mission import FormatLimits, Mission, MissionConfig, compass_heading_deg
 
 EXTENSION = "kmz"

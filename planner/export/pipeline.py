@@ -12,11 +12,11 @@ import os
 import uuid
 from pathlib import Path
 
-from planner.export import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
+from planner.export.formats import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
 from planner.scenario import ScenarioError
 
 __all__ = ["file_names", "render_missions", "write_export", "load_plan_dir", "mission_figures", "export_plan_dir",
-           "export_missions"]
+           "export_missions", "plan_summary"]
 
 
 def file_names(missions, fmt: str) -> list[tuple[str, object]]:
@@ -159,9 +159,9 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
     Nothing is written when a rule is violated.
     """
     format_module(fmt)
-    from planner.export import _mavlink
+    from planner.export._mavlink import check_firmware
 
-    _mavlink.check_firmware(firmware)
+    check_firmware(firmware)
     geo = None
     if home is not None and fmt not in LOCAL_FORMATS:
         geo = GeoReference(*(float(v) for v in home))
@@ -187,3 +187,15 @@ def export_missions(missions, fmt: str, out: str | os.PathLike, *, geo: GeoRefer
     (``uav_<i>[_sortie_<s>].<ext>`` or ``missions_<ext>.zip``); nothing written on error."""
     files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
     return write_export(files, out, zip_name=f"missions_{fmt}.zip")
+
+
+def plan_summary(plan_dir, *, fmt: str = "json", firmware: str = "px4", mission: dict | None = None,
+                 structure_path=None) -> dict:
+    """Build the missions of a plan folder for ``fmt`` (sorties cut to its cap) and return
+    their :func:`mission_summary` (JSON-ready): the function the API route calls."""
+    from planner.export.summary import _target_name, mission_summary
+
+    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
+                                                       structure_path=structure_path)
+    ground = float(missions[0].ground_z) if missions else None
+    return mission_summary(missions, config, surface, ground_z=ground, built_for=_target_name(fmt, firmware))

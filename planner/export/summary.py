@@ -6,7 +6,8 @@ items per format and firmware, photos, lowest height above the declared ground, 
 clearance along the legs, smallest separation from the other UAVs on the common clock, peak
 speed and acceleration, and every warning; then, per format, whether these missions can be
 written as they are and why not where not. :func:`summary_text` renders it for the CLI;
-:func:`plan_summary` is the entry point for the API (a plan folder in, JSON out).
+:func:`planner.export.pipeline.plan_summary` is the entry point for the API (a plan folder
+in, JSON out).
 
 Acceleration of the flown path: along a leg the trapezoidal profile accelerates at exactly
 ``a_max``; through a waypoint passed at speed ``v`` with a turn of ``theta`` the autopilot
@@ -26,7 +27,7 @@ import numpy as np
 from planner.mission import HOME, LAND, TAKEOFF, Mission, MissionConfig
 from planner.mission.angles import _unit
 
-__all__ = ["mission_summary", "summary_text", "plan_summary", "corner_acceleration", "EXPORT_TARGETS"]
+__all__ = ["mission_summary", "summary_text", "corner_acceleration", "EXPORT_TARGETS"]
 
 EXPORT_TARGETS = (("plan", "px4"), ("plan", "ardupilot"), ("waypoints", "px4"), ("waypoints", "ardupilot"),
                   ("kmz", "px4"), ("litchi", "px4"))
@@ -101,7 +102,7 @@ def _sortie_clearance(m: Mission, sl: slice, surface, step: float) -> float | No
 
 
 def _format_counts(sortie: Mission, config: MissionConfig) -> dict[str, int]:
-    from planner.export import format_module
+    from planner.export.formats import format_module
 
     out = {}
     for fmt, fw in EXPORT_TARGETS:
@@ -118,7 +119,7 @@ def mission_summary(missions: list[Mission], config: MissionConfig, surface=None
                     built_for: str | None = None) -> dict:
     """The pre-flight summary of ``missions`` (see the module docstring). ``built_for`` names
     the format whose item cap the sorties were cut to (for the advice on the others)."""
-    from planner.export import format_module
+    from planner.export.formats import format_module
 
     uavs, warnings = [], []
     for i, m in enumerate(missions):
@@ -216,15 +217,3 @@ def summary_text(summary: dict) -> str:
         lines.append(f"export {name}: " + ("ok" if e["ok"] else f"not as built ({e['why_not']})"))
     lines += [f"warning: {w}" for w in summary["warnings"]]
     return "\n".join(lines)
-
-
-def plan_summary(plan_dir, *, fmt: str = "json", firmware: str = "px4", mission: dict | None = None,
-                 structure_path=None) -> dict:
-    """Build the missions of a plan folder for ``fmt`` (sorties cut to its cap) and return
-    their :func:`mission_summary` (JSON-ready): the function the API route calls."""
-    from planner.export.pipeline import load_plan_dir
-
-    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
-                                                       structure_path=structure_path)
-    ground = float(missions[0].ground_z) if missions else None
-    return mission_summary(missions, config, surface, ground_z=ground, built_for=_target_name(fmt, firmware))

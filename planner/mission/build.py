@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.mission import fleet
+from planner.mission.fleet import _fleet_missions
 from planner.mission.config import MissionConfig, MissionError, mission_config_for
 from planner.mission.model import Mission
 from planner.mission.sorties import _assemble, _inspection_samples, _own_sorties, _routes
@@ -42,11 +42,11 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
     ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     if not (cfg.synchronise and len(trajectories) > 1):
         return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in _routes(trajectories, cfg, surface, ground_z)]
-    missions = fleet._fleet_missions(_routes(trajectories, cfg, surface, ground_z), **ctx)
+    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), **ctx)
     if cfg.min_separation and _first_encounter(missions, cfg) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
-        tight = fleet._fleet_missions(_routes(trajectories, cfg, surface, ground_z, near_uavs=True), **ctx)
+        tight = _fleet_missions(_routes(trajectories, cfg, surface, ground_z, near_uavs=True), **ctx)
         if _first_encounter(tight, cfg) is None:
             return tight
     return missions

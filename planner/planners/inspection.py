@@ -1428,9 +1428,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     config = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
     vehicle = scenario.vehicle
     model = make_perception(scenario.perception, surface=problem.surface, default_model=DEFAULT_PERCEPTION)
-    from planner.plan import safe_floor
-
-    floor = safe_floor(problem, config.z_min)  # declared ground + vehicle.min_agl
+    floor = problem.scenario.safe_floor(problem.structure, config.z_min)  # declared ground + vehicle.min_agl
     q, m = problem.q, problem.m
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
