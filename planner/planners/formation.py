@@ -289,7 +289,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
     D2 = _cumtrapz(D1, dt)                # int_0^t int_0^s d
     I1, I2 = cfg.delta_integrals(t)       # same for the bound delta
     vs = cfg.varsigma(t)
-    dl = cfg.delta(t)
+    cfg.delta(t)
     K_eta = c_F * math.sqrt(N) * norm_BT  # gain of the forcing term of eq. 4.13
 
     P = np.zeros((G, N, 2))

@@ -57,7 +57,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     other planner's (:func:`planner.metrics.cumulated_coverage`).
     """
     from planner.metrics import cumulated_coverage
-    from planner.planners.orbit import min_separation
+    from planner.metrics import min_separation
     from planner.perception import make_perception
 
     t0 = time.perf_counter()

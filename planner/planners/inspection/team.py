@@ -315,7 +315,6 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
     # ------------------------------------------------------------------ cloud
 
     def _accesses(self) -> list[AccessEvent]:
-        cfg = self.config
         events = []
         trig_done = self.n_unfinished == 0
         trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)

@@ -237,7 +237,7 @@ def solve_min_makespan(travel: np.ndarray, service: np.ndarray, n_homes: int, *,
     from pyvrp import Client, Depot, Location, ProblemData, VehicleType
     from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria
 
-    t0 = time_now = _now()
+    t0 = _now()
     P = len(travel)
     N = n_homes
     if P == N:

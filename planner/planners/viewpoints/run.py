@@ -110,7 +110,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     timing = {}
     t0 = time.perf_counter()
     vehicle = problem.scenario.vehicle
-    q, m, homes = problem.q, problem.m, problem.starts
+    q, _m, homes = problem.q, problem.m, problem.starts
     N = len(homes)
     safe = safe_set_for(problem, config)
     cands, levels, lowest = _candidates_for(problem, config, model, C_star)
@@ -250,7 +250,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     """Plan ``problem`` (a :class:`planner.plan.PlanningProblem`) with the global viewpoint
     planner and score the result with the scenario's perception model."""
     from planner.perception import make_perception
-    from planner.planners.orbit import min_separation
+    from planner.metrics import min_separation
 
     t0 = time.perf_counter()
     scenario = problem.scenario

@@ -5,7 +5,6 @@ modes (pose, transit, homing) must still make progress, and the limits still hol
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from planner.planners.inspection import DONE, InspectionConfig, InspectionTeam, min_pairwise_distance
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
