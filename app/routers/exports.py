@@ -100,6 +100,28 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
     return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"), filename=path.name)
 
 
+@router.get("/plans/{plan_id}/missions/summary", summary="Pre-flight summary of a plan's missions",
+            description="Per UAV and sortie: take-off time on the fleet clock, flight time, battery use, distance, "
+                        "waypoints and items per format, photos, min AGL, clearance and separation, peak speed, "
+                        "acceleration and jerk, warnings; and which formats can be exported (and why not). "
+                        "The missions are built for `fmt` (sorties cut to its item cap).",
+            responses=errors(404, 409, 422))
+def mission_summary(plan_id: ResourceId, fmt: ExportFormat = ExportFormat.json,
+                    firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware.")] = "px4",
+                    mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
+                                                         "overrides, as for the export.")] = None,
+                    settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> dict:
+    from planner.errors import InputError
+    from planner.export.pipeline import plan_summary
+
+    result_dir = _result_dir(settings, store, plan_id)
+    try:
+        return plan_summary(result_dir, fmt=fmt.value, firmware=firmware, mission=parse_mission(mission),
+                            structure_path=_structure_path(store, plan_id))
+    except InputError as exc:
+        raise api_error(422, str(exc)) from None
+
+
 def _lock_for(key: str) -> threading.Lock:
     with _locks_guard:
         return _locks.setdefault(key, threading.Lock())

@@ -49,6 +49,13 @@ def test_plan_result_names_the_structure_by_id_and_carries_landmarks(live_server
         assert r.status_code == 200, r.text
         missions = json.load(io.BytesIO(r.content)) if r.content[:1] == b"{" else None
         assert missions is None or missions
+        # The pre-flight summary, per UAV and sortie, from the same stored structure.
+        r = c.get(f"/api/plans/{plan}/missions/summary", params={"fmt": "plan", "firmware": "px4"})
+        assert r.status_code == 200, r.text
+        summary = r.json()
+        _no_server_paths(summary, server.data_dir)
+        sorties = [s for uav in summary["uavs"] for s in uav["sorties"]]
+        assert sorties and all(s["flight_time_s"] > 0 and s["min_clearance_m"] >= 0.5 - 0.05 for s in sorties)
 
         cmp = c.post("/api/compares", json={"scenario": small_scenario(sid, landmarks=12, planner="orbit"),
                                             "planners": ["orbit"]}).json()["id"]

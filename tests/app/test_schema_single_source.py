@@ -1,5 +1,5 @@
 """Every parameter is declared once (planner/schema.py): the OpenAPI document, the CLI's
-``params`` help and the ``GET /api/schema`` the viewer builds its forms from show the same unit
+``params`` help, ``GET /api/schema`` and the viewer's forms built from it show the same unit
 and bounds for every field, and an out-of-range value of any field of a plan request is a 422
 naming it -- at submission, before anything is queued."""
 
@@ -18,6 +18,7 @@ from starlette.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
+from app.viewer.panel import form_fields
 from planner import cli
 from planner.schema import FieldSpec, field_specs, specs_from_json_schema
 from planner.sections import PERCEPTION_SECTIONS, PLANNERS, all_sections
@@ -60,6 +61,12 @@ def test_openapi_schema_endpoint_and_cli_help_agree_on_every_field(client):
             documented = _openapi_specs(doc, OPENAPI_NAMES[section])
             expected = {k: _key(v) for k, v in declared.items() if not (section == "structure" and k == "path")}
             assert {k: _key(v) for k, v in documented.items() if k != "model"} == expected, section
+        # The viewer's form, built from the schema it read over HTTP.
+        for field in form_fields(served[section]):
+            spec = declared[field.name]
+            assert (field.unit, field.minimum, field.maximum, field.exclusive_minimum, field.exclusive_maximum) == (
+                spec.unit, spec.minimum, spec.maximum, spec.exclusive_minimum, spec.exclusive_maximum), (section, field)
+            assert field.label == spec.label and field.help == spec.help
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             assert cli.main(["params", section]) == 0
