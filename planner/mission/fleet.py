@@ -224,17 +224,20 @@ def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z:
 
 
 def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float,
-                     step: float = 3.0) -> list[_Piece]:
+                     step: float = 3.0, max_waits: int = 120) -> list[_Piece]:
     """Delay the flights home of a synchronised fleet sortie, one UAV after the other, until
     no return crosses another UAV: the UAV hovers at its last inspection waypoint (a stop)
     ``step`` s at a time, as long as the battery allows. Returns start together after a
     synchronised sortie, and their paths often cross. UAVs go in order of their return;
     one that cannot wait long enough (it hovers in the way of an earlier one) is moved to
-    the front and the staggering starts again."""
+    the front and the staggering starts again. At most ``max_waits`` waits in all: a fleet
+    whose returns cannot be untangled by waiting is left to the validator (which refuses it)
+    instead of being searched for minutes."""
     if len(pieces) < 2 or not cfg.min_separation:
         return pieces
     last = [int(np.flatnonzero(pc.kind == INSPECT)[-1]) for pc in pieces]
     order = sorted(range(len(pieces)), key=lambda i: pieces[i].t[last[i]])
+    waits_left = max_waits
     for _ in range(len(pieces)):
         out = [_copy_timing(pc) for pc in pieces]
         missions = [_piece_mission(r, pc, ground_z, cfg) for r, pc in zip(routes, out)]
@@ -251,6 +254,9 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
                             for j in later))
 
             while conflicts():
+                waits_left -= 1
+                if waits_left < 0:
+                    return pieces
                 if pc.t[-1] - pc.hold[0] + step > cfg.max_sortie_time:
                     stuck = i
                     break

@@ -170,7 +170,7 @@ def test_hostile_scenarios_are_refused_by_the_cli(tmp_path, capsys):
 def test_export_that_violates_a_safety_rule_is_refused(server):
     with server.client() as c:
         r = c.get(f"/api/plans/{server.plan_id}/export/plan",
-                  params={"home": "59.35,18.07,20", "mission": json.dumps({"altitude_max": 1.5})})
+                  params={"home": "59.35,18.07,20", "mission": json.dumps({"altitude_min": 0.5, "altitude_max": 1.5})})
         detail = _assert_clear_error(r, 409)
         assert detail.startswith("the plan cannot be exported safely") and "altitude" in detail
         r = c.get(f"/api/plans/{server.plan_id}/export/json", params={"mission": "{not json"})
