@@ -105,6 +105,8 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
         compute = time.perf_counter() - t0
         figures = evaluate_plan(result, sub_problem, model=model, C_star=C_star)
         done = figures["_done"]
+        if done is None:  # a cost model (footprint6) scores no coverage: nothing counts as seen
+            done = np.zeros(len(sub_problem.q), dtype=bool)
         missed[name] = ~done
         clearances = [a["min_clearance_m"] for a in figures["agents"] if a["min_clearance_m"] is not None]
         rows.append({

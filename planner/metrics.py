@@ -186,8 +186,13 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
             from planner.perception import make_perception
 
             model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
-        coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model, max_step=0.5)
-        done = coverage >= C_star
+        if getattr(model, "name", "") == "footprint6":
+            # The chapter 6 footprint is a cost (f <= 0), not a perception rate: there is no
+            # coverage to accumulate towards C*, so the planner's own figures stand.
+            done = None
+        else:
+            coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model, max_step=0.5)
+            done = coverage >= C_star
     low = float(np.asarray(problem.structure.bounds[0])[2]) if problem.structure is not None else 0.0
     ground = scenario.ground_z(low)
     agents, violations = [], []
@@ -213,7 +218,8 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
     sep = min_separation(result.trajectories, dt=separation_dt)
     if sep is not None and sep < vehicle.min_separation - SEPARATION_TOLERANCE:
         flag("separation", None, sep, vehicle.min_separation, f"two UAVs come {sep:.2f} m close")
-    return {"coverage_fraction": float(done.mean()) if len(done) else 0.0, "C_star": C_star, "agents": agents,
+    coverage_fraction = None if done is None else (float(done.mean()) if len(done) else 0.0)
+    return {"coverage_fraction": coverage_fraction, "C_star": C_star, "agents": agents,
             "min_separation_m": sep, "violations": violations, "_done": done}
 
 
@@ -225,18 +231,20 @@ def apply_evaluation(result, evaluation: dict) -> None:
     (the planner's ``unreachable_landmarks`` excepted), per agent ``min_clearance_m``,
     ``min_agl_m``, ``peak_speed_mps``, ``peak_accel_mps2``, ``peak_jerk_mps3``, the measured
     ``min_separation_m`` and ``safety_violations``."""
-    own = float(result.coverage_fraction)
-    camera = float(evaluation["coverage_fraction"])
-    if abs(own - camera) > 1e-9:
-        result.extra["voronoi_coverage_fraction" if result.planner == "coverage" else "planner_coverage_fraction"] = own
-    result.coverage_fraction = camera
     done = evaluation["_done"]
-    unreachable = np.zeros(len(done), dtype=bool)
-    idx = [k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < len(done)]
-    unreachable[idx] = True
-    if result.completed and not bool(np.all(done | unreachable)):
-        result.completed = False
-        result.extra["completed_by_planner"] = True
+    if done is not None:  # None: a cost model (footprint6) -- no camera coverage to report
+        own = float(result.coverage_fraction)
+        camera = float(evaluation["coverage_fraction"])
+        if abs(own - camera) > 1e-9:
+            key = "voronoi_coverage_fraction" if result.planner == "coverage" else "planner_coverage_fraction"
+            result.extra[key] = own
+        result.coverage_fraction = camera
+        unreachable = np.zeros(len(done), dtype=bool)
+        idx = [k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < len(done)]
+        unreachable[idx] = True
+        if result.completed and not bool(np.all(done | unreachable)):
+            result.completed = False
+            result.extra["completed_by_planner"] = True
     for agent, figures in zip(result.agents, evaluation["agents"]):
         agent.update(figures)
     result.min_separation_m = evaluation["min_separation_m"]

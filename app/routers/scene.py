@@ -136,7 +136,7 @@ async def plan_landmarks(plan_id: ResourceId, store: JobStore = Depends(get_stor
              summary="Landmarks and UAV starts of a scenario that is not planned yet",
              description=f"The body is a scenario, validated as for `POST /plans` (422 naming the field); at "
                          f"most {PREVIEW_MAX_LANDMARKS} landmarks. Nothing is queued.",
-             responses=errors(404, 413, 422))
+             responses=errors(400, 404, 413, 422))
 async def preview_scenario(body: Annotated[dict, Body(description="A scenario (as for POST /plans).")],
                            store: JobStore = Depends(get_store),
                            settings: Settings = Depends(get_settings)) -> LandmarkSet:

@@ -16,6 +16,7 @@ SECTIONS = {
     "coverage": {"coverage": {"t_final": 8.0}},
     "circumnavigation": {"circumnavigation": {"t_max": 30.0, "laps": 0.5}},
     "orbit": {},
+    "viewpoints": {},
 }
 
 

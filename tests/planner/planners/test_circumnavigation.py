@@ -143,7 +143,10 @@ def planned(tmp_path_factory):
 def test_plan_writes_result_and_round_trips(planned):
     scenario, result, out = planned
     summary, trajectories = read_result(out)
-    assert summary["planner"] == "circumnavigation" and summary["completed"] is True
+    # The formation converged (the planner's objective); `completed` is the camera coverage's
+    # (every landmark at C*), which an orbit at one altitude does not give here.
+    assert summary["planner"] == "circumnavigation" and summary["completed_by_planner"] is True
+    assert summary["completed"] is False and summary["coverage_fraction"] < 1.0
     assert summary["t_complete"] == pytest.approx(result.t_complete)
     assert len(trajectories) == 5 and len(summary["agents"]) == 5
     for agent, tr, orig in zip(summary["agents"], trajectories, result.trajectories):
