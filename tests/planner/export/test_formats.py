@@ -356,8 +356,8 @@ def test_local_json_is_readable_by_the_viewer(plan):
     files = render_missions(plan["missions"], "json", geo=None, config=plan["config"], surface=plan["surface"])
     doc = json.loads(files["uav_0.json"])
     assert doc["frame"] == "ENU" and doc["waypoints"][0]["kind"] == "home"
-    app_viewer = pytest.importorskip("app.viewer.app")
-    paths, photos = app_viewer.missions_from_export(app_viewer._json_documents(zip_bytes(files)))
+    viewer_missions = pytest.importorskip("app.viewer.missions")
+    paths, photos = viewer_missions.missions_from_export(viewer_missions.json_documents(zip_bytes(files)))
     assert len(paths) == 2 and len(photos) == sum(int(m.photo.sum()) for m in plan["missions"])
     np.testing.assert_allclose(paths[0], plan["missions"][0].p)
 
