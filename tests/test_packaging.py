@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-WEB_STACK = ("fastapi", "uvicorn", "viser", "redis", "rq", "plotly")
+WEB_STACK = ("fastapi", "uvicorn", "viser", "redis", "rq")  # plotly comes with open3d
 
 
 def test_core_install_plans_without_the_web_stack(tmp_path):
