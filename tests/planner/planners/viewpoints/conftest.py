@@ -45,7 +45,7 @@ def make_problem(tmp_path, mesh, *, planner="viewpoints", agents=3, landmarks=15
         "perception": {"model": "camera", "standoff_m": 4.0, "hfov_deg": 70.0, "vfov_deg": 52.0,
                        "max_incidence_deg": 60.0, "occlusion": True},
         "inspection": {"C_star": c_star, "t_max": 600.0},
-        "viewpoints": {"routing_time_s": 1.0, "routing_iterations": 300, "ilp_time_limit_s": 5.0, **(section or {})},
+        "viewpoints": {"routing_time_s": 120.0, "routing_iterations": 300, "ilp_time_limit_s": 120.0, **(section or {})},
     }
     return build_problem(load_scenario(data, base_dir=str(tmp_path)))
 

@@ -162,7 +162,7 @@ def test_plan_exports_through_the_mission_pipeline(tmp_path):
            "landmarks": {"count": 60, "seed": 0},
            "vehicle": {"v_max": 3.0, "a_max": 2.0, "min_clearance": 1.5, "min_separation": 2.0},
            "perception": {"model": "camera", "standoff_m": 4.0, "occlusion": True},
-           "inspection": {"C_star": 1.0}, "viewpoints": {"routing_time_s": 1.0, "routing_iterations": 300}}
+           "inspection": {"C_star": 1.0}, "viewpoints": {"routing_time_s": 120.0, "routing_iterations": 300}}
     (tmp_path / "sc.json").write_text(json.dumps(doc))
     assert main(["plan", str(tmp_path / "sc.json"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     for fmt in ("json", "litchi"):

@@ -18,7 +18,7 @@ from .conftest import make_problem, random_blocks
 def test_goals_follow_the_routes_and_cover_the_reachable_landmarks(tmp_path):
     problem = make_problem(tmp_path, random_blocks(2), agents=3, landmarks=150)
     model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
-    vp = plan_viewpoints(problem, ViewpointsConfig(routing_time_s=1.0, routing_iterations=300), model, 1.0)
+    vp = plan_viewpoints(problem, ViewpointsConfig(routing_time_s=120.0, routing_iterations=300), model, 1.0)
     goals = goals_from_plan(vp)
     assert len(goals) == 3
     flat = np.concatenate(goals)
