@@ -10,6 +10,7 @@ run: setup
 # The whole test suite, after the linter and the type check of the library.
 test: setup
 	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .
 	.venv/bin/mypy
 	.venv/bin/python -m pytest -q
 

@@ -24,8 +24,9 @@ def _cmd_serve(args) -> int:
     try:
         from app.main import serve
     except ImportError as exc:  # a core install (`pip install .`) has no web stack
-        raise planner_cli.UserError(f"the web app needs the web extra ({exc.name} is missing): "
-                                    "pip install 'inspection-planner[web]'") from None
+        raise planner_cli.UserError(
+            f"the web app needs the web extra ({exc.name} is missing): pip install 'inspection-planner[web]'"
+        ) from None
 
     serve(host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir)
     return 0

@@ -47,15 +47,17 @@ def get_store(request: Request) -> JobStore:
 _bearer = HTTPBearer(auto_error=False, description="Only when the server has INSPECTION_PLANNER_API_TOKEN set.")
 
 
-def require_token(request: Request,
-                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
+def require_token(
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> None:
     """Reject the request unless it carries the configured bearer token (if any)."""
     token = request.app.state.settings.api_token
     if not token:
         return
     if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail="missing or invalid API token",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED, detail="missing or invalid API token", headers={"WWW-Authenticate": "Bearer"}
+        )
 
 
 ResourceId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}$", description="Resource id.")]

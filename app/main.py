@@ -61,8 +61,13 @@ def _start_viewer(settings: Settings):
         return None
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     try:
-        return start_viewer(api_url=f"http://{host}:{settings.port}", host=settings.host, port=settings.viewer_port,
-                            token_required=bool(settings.api_token), public_api_url=_public_url(settings))
+        return start_viewer(
+            api_url=f"http://{host}:{settings.port}",
+            host=settings.host,
+            port=settings.viewer_port,
+            token_required=bool(settings.api_token),
+            public_api_url=_public_url(settings),
+        )
     except Exception:
         log.exception("the live viewer failed to start; the API keeps serving")
         return None
@@ -121,15 +126,23 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         title="UAV inspection planner",
         version=_version(),
         summary="Plan multi-UAV inspections of 3D structures: upload a structure, queue a plan, "
-                "follow it live, download missions.",
+        "follow it live, download missions.",
         description=_API_DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
         redoc_url=None,
     )
     app.state.settings = settings
-    for router in (health.router, structures.router, plans.router, compares.router, exports.router,
-                   missions.router, schema.router, scene.router):
+    for router in (
+        health.router,
+        structures.router,
+        plans.router,
+        compares.router,
+        exports.router,
+        missions.router,
+        schema.router,
+        scene.router,
+    ):
         app.include_router(router, prefix="/api")
     app.include_router(scene.pages)
     _install_error_handlers(app)
@@ -195,8 +208,13 @@ def _document_errors_as_json(app: FastAPI) -> None:
 
     def openapi() -> dict:
         if app.openapi_schema is None:
-            schema = get_openapi(title=app.title, version=app.version, summary=app.summary,
-                                 description=app.description, routes=app.routes)
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
             for ops in schema.get("paths", {}).values():
                 for op in ops.values():
                     answer = op.get("responses", {}).get("422")
@@ -233,8 +251,7 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return JSONResponse({"detail": f"internal error ({type(exc).__name__}); see the server log"},
-                            status_code=500)
+        return JSONResponse({"detail": f"internal error ({type(exc).__name__}); see the server log"}, status_code=500)
 
 
 def format_validation_errors(errors) -> str:
@@ -249,9 +266,9 @@ def format_validation_errors(errors) -> str:
         if loc and loc[0] in ("body", "query", "path", "header", "cookie"):
             loc = loc[1:]
         if len(loc) >= 2 and loc[0] == "scenario":
-            loc = loc[1:]                       # a comparison's scenario: name fields as in the file
+            loc = loc[1:]  # a comparison's scenario: name fields as in the file
         if len(loc) >= 2 and loc[0] == "perception" and loc[1] in MODELS:
-            loc = [loc[0], *loc[2:]]            # the discriminated union's tag is not a field
+            loc = [loc[0], *loc[2:]]  # the discriminated union's tag is not a field
         parts.append(error_message({**err, "loc": tuple(loc)}) if loc else f"body: {err.get('msg', 'invalid value')}")
     more = len(list(errors)) - 5
     return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
@@ -263,24 +280,32 @@ def exposure_warnings(settings: Settings) -> list[str]:
         return []
     out = []
     if not settings.api_token:
-        out.append(f"the API on {settings.host}:{settings.port} is reachable from the network without a token; "
-                   "set INSPECTION_PLANNER_API_TOKEN")
+        out.append(
+            f"the API on {settings.host}:{settings.port} is reachable from the network without a token; "
+            "set INSPECTION_PLANNER_API_TOKEN"
+        )
     if settings.viewer:
-        out.append(f"the live viewer on {settings.host}:{settings.viewer_port} has no authentication and does "
-                   "not check the websocket Origin; expose it only behind a reverse proxy that does")
+        out.append(
+            f"the live viewer on {settings.host}:{settings.viewer_port} has no authentication and does "
+            "not check the websocket Origin; expose it only behind a reverse proxy that does"
+        )
     return out
 
 
-def serve(host: str | None = None, port: int | None = None, viewer_port: int | None = None,
-          data_dir: str | None = None) -> None:
+def serve(
+    host: str | None = None, port: int | None = None, viewer_port: int | None = None, data_dir: str | None = None
+) -> None:
     """Run the web app with uvicorn (``inspection-planner serve``); prints the URLs.
 
     Arguments left as None come from the environment (``INSPECTION_PLANNER_*``) or defaults.
     """
     import uvicorn
 
-    overrides = {k: v for k, v in {"host": host, "port": port, "viewer_port": viewer_port,
-                                   "data_dir": data_dir}.items() if v is not None}
+    overrides = {
+        k: v
+        for k, v in {"host": host, "port": port, "viewer_port": viewer_port, "data_dir": data_dir}.items()
+        if v is not None
+    }
     settings = Settings(**overrides)
     app = create_app(settings)
     shown = "localhost" if settings.host in ("127.0.0.1", "0.0.0.0", "::") else settings.host

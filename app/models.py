@@ -20,13 +20,32 @@ from app.wire import JobState
 from planner.scenario import AgentsSpec, LandmarkSpec, StructureRef, VehicleLimits
 from planner.sections import PERCEPTION_SECTIONS, PLANNERS, perception_section, planner_section
 
-__all__ = ["ErrorResponse", "JobState", "ScenarioRequest", "CompareRequest", "PlanStatus", "PlanList", "PlanAccepted",
-           "StructureInfo", "StructureList", "HealthResponse", "ExportFormat", "ExportFormats",
-           "section_model", "timestamp"]
+__all__ = [
+    "ErrorResponse",
+    "JobState",
+    "ScenarioRequest",
+    "CompareRequest",
+    "PlanStatus",
+    "PlanList",
+    "PlanAccepted",
+    "StructureInfo",
+    "StructureList",
+    "HealthResponse",
+    "ExportFormat",
+    "ExportFormats",
+    "section_model",
+    "timestamp",
+]
 
 
-def section_model(cls: type, *, name: str, exclude: tuple[str, ...] = (), required: tuple[str, ...] = (),
-                  extra_fields: dict[str, Any] | None = None) -> type[BaseModel]:
+def section_model(
+    cls: type,
+    *,
+    name: str,
+    exclude: tuple[str, ...] = (),
+    required: tuple[str, ...] = (),
+    extra_fields: dict[str, Any] | None = None,
+) -> type[BaseModel]:
     """A pydantic model with the fields of section ``cls`` exactly as declared there (type,
     default, bounds, unit, help: :mod:`planner.schema`), for request bodies and the OpenAPI
     schema. ``exclude`` drops fields the API does not accept (a server file path),
@@ -39,8 +58,7 @@ def section_model(cls: type, *, name: str, exclude: tuple[str, ...] = (), requir
             info = FieldInfo.merge_field_infos(info, default=...)
         fields[field_name] = (info.annotation, info)
     fields.update(extra_fields or {})
-    return create_model(name, __config__=ConfigDict(extra="forbid"), __doc__=(cls.__doc__ or "").strip(),
-                        **fields)
+    return create_model(name, __config__=ConfigDict(extra="forbid"), __doc__=(cls.__doc__ or "").strip(), **fields)
 
 
 def timestamp(value: float | None) -> datetime | None:
@@ -63,13 +81,23 @@ StructureRefModel = section_model(StructureRef, name="StructureRef", exclude=("p
 AgentsModel = section_model(AgentsSpec, name="Agents")
 LandmarksModel = section_model(LandmarkSpec, name="Landmarks")
 VehicleModel = section_model(VehicleLimits, name="VehicleLimits")
-PerceptionModel = Annotated[Union[tuple(  # type: ignore[valid-type]
-    section_model(perception_section(model), name=f"{model.capitalize()}Perception",
-                  extra_fields={"model": (Literal[model], Field(description="Perception model name."))})
-    for model in PERCEPTION_SECTIONS)], Field(discriminator="model")]
+PerceptionModel = Annotated[
+    Union[
+        tuple(  # type: ignore[valid-type]
+            section_model(
+                perception_section(model),
+                name=f"{model.capitalize()}Perception",
+                extra_fields={"model": (Literal[model], Field(description="Perception model name."))},
+            )
+            for model in PERCEPTION_SECTIONS
+        )
+    ],
+    Field(discriminator="model"),
+]
 """``{"model": NAME, ...}``: one schema per perception model, told apart by ``model``."""
-PLANNER_SECTION_MODELS = {name: section_model(planner_section(name), name=f"{name.capitalize()}Section")
-                          for name in PLANNERS}
+PLANNER_SECTION_MODELS = {
+    name: section_model(planner_section(name), name=f"{name.capitalize()}Section") for name in PLANNERS
+}
 
 
 class _ScenarioCommon(BaseModel):
@@ -81,8 +109,9 @@ class _ScenarioCommon(BaseModel):
 
     model_config = ConfigDict(
         extra="forbid",
-        json_schema_extra={"examples": [
-            {"planner": "inspection", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 3}}]},
+        json_schema_extra={
+            "examples": [{"planner": "inspection", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 3}}]
+        },
     )
 
     planner: str = Field(description="Planner name, e.g. inspection, coverage, circumnavigation, orbit.")
@@ -91,7 +120,8 @@ class _ScenarioCommon(BaseModel):
     landmarks: LandmarksModel | None = Field(None, description="Landmark sampling.")  # type: ignore[valid-type]
     vehicle: VehicleModel | None = Field(None, description="Vehicle limits.")  # type: ignore[valid-type]
     perception: PerceptionModel | None = Field(  # type: ignore[valid-type]
-        None, description='Perception model: {"model": NAME, ...parameters}.')
+        None, description='Perception model: {"model": NAME, ...parameters}.'
+    )
     name: str | None = Field(None, description="Free-form scenario name.")
     description: str | None = Field(None, description="Free-form description.")
 
@@ -101,9 +131,14 @@ class _ScenarioCommon(BaseModel):
 
 
 ScenarioRequest = create_model(
-    "ScenarioRequest", __base__=_ScenarioCommon, __doc__=_ScenarioCommon.__doc__,
-    **{name: (model | None, Field(None, description=f"Parameters of the {name} planner."))  # type: ignore[valid-type]
-       for name, model in PLANNER_SECTION_MODELS.items()})
+    "ScenarioRequest",
+    __base__=_ScenarioCommon,
+    __doc__=_ScenarioCommon.__doc__,
+    **{
+        name: (model | None, Field(None, description=f"Parameters of the {name} planner."))  # type: ignore[valid-type]
+        for name, model in PLANNER_SECTION_MODELS.items()
+    },
+)
 """The scenario request with one typed section per planner (from :data:`planner.sections.PLANNERS`)."""
 
 
@@ -129,9 +164,11 @@ class PlanStatus(BaseModel):
     finished_at: datetime | None = None
     cancel_requested: bool = False
     progress: dict[str, Any] | None = Field(
-        None, description="Latest progress event (simulated time t, coverage_fraction, E_true, E_cloud, agents).")
+        None, description="Latest progress event (simulated time t, coverage_fraction, E_true, E_cloud, agents)."
+    )
     summary: dict[str, Any] | None = Field(
-        None, description="result.json without history: completed, t_complete, coverage_fraction, agents, ...")
+        None, description="result.json without history: completed, t_complete, coverage_fraction, agents, ..."
+    )
     error: str | None = Field(None, description="Why the job failed or was cancelled.")
     links: PlanLinks
 
@@ -139,12 +176,20 @@ class PlanStatus(BaseModel):
     def from_job(cls, job: dict, *, prefix: str = "/api") -> "PlanStatus":
         base = f"{prefix}/{'compares' if job['planner'] == 'compare' else 'plans'}/{job['id']}"
         return cls(
-            id=job["id"], state=job["state"], planner=job["planner"], structure_id=job["structure_id"],
-            created_at=timestamp(job["created_at"]), started_at=timestamp(job["started_at"]),
-            finished_at=timestamp(job["finished_at"]), cancel_requested=job["cancel_requested_at"] is not None,
-            progress=job["progress"], summary=job["summary"], error=job["error"],
-            links=PlanLinks(self=base, events=f"{prefix}/plans/{job['id']}/events", result=f"{base}/result",
-                            cancel=f"{base}/cancel"),
+            id=job["id"],
+            state=job["state"],
+            planner=job["planner"],
+            structure_id=job["structure_id"],
+            created_at=timestamp(job["created_at"]),
+            started_at=timestamp(job["started_at"]),
+            finished_at=timestamp(job["finished_at"]),
+            cancel_requested=job["cancel_requested_at"] is not None,
+            progress=job["progress"],
+            summary=job["summary"],
+            error=job["error"],
+            links=PlanLinks(
+                self=base, events=f"{prefix}/plans/{job['id']}/events", result=f"{base}/result", cancel=f"{base}/cancel"
+            ),
         )
 
 
@@ -166,19 +211,34 @@ class CompareRequest(BaseModel):
 
     model_config = ConfigDict(
         extra="forbid",
-        json_schema_extra={"examples": [
-            {"scenario": {"planner": "orbit", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 2}},
-             "planners": ["orbit", "inspection"]}]},
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": {"planner": "orbit", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 2}},
+                    "planners": ["orbit", "inspection"],
+                }
+            ]
+        },
     )
 
-    scenario: ScenarioRequest = Field(description="The shared scenario (its planner sections are used by "
-                                                  "each planner; its `planner` field is ignored).")
+    scenario: ScenarioRequest = Field(
+        description="The shared scenario (its planner sections are used by "
+        "each planner; its `planner` field is ignored)."
+    )
     planners: list[PlannerName] | None = Field(
-        None, min_length=1, max_length=len(PLANNERS), description="Planners to run (default: orbit, inspection, coverage, "
-                                                      "circumnavigation).")
-    C_star: float | None = Field(None, gt=0, le=1e9, allow_inf_nan=False,
-                                 description="Coverage each landmark needs to count as done (default: the "
-                                             "scenario's inspection.C_star, else 2).")
+        None,
+        min_length=1,
+        max_length=len(PLANNERS),
+        description="Planners to run (default: orbit, inspection, coverage, circumnavigation).",
+    )
+    C_star: float | None = Field(
+        None,
+        gt=0,
+        le=1e9,
+        allow_inf_nan=False,
+        description="Coverage each landmark needs to count as done (default: the "
+        "scenario's inspection.C_star, else 2).",
+    )
 
 
 class PlanList(BaseModel):
@@ -200,13 +260,21 @@ class StructureInfo(BaseModel):
     sha256: str | None = None
     created_at: datetime | None = None
     report: dict[str, Any] | None = Field(
-        None, description="planner.geometry.structure report: kind, counts, bounds, surface area, watertight, warnings.")
+        None, description="planner.geometry.structure report: kind, counts, bounds, surface area, watertight, warnings."
+    )
 
     @classmethod
     def from_meta(cls, meta: dict) -> "StructureInfo":
-        return cls(id=meta["id"], builtin=meta["builtin"], name=meta.get("name"), filename=meta.get("filename"),
-                   size_bytes=meta.get("size_bytes"), sha256=meta.get("sha256"),
-                   created_at=timestamp(meta.get("created_at")), report=meta.get("report"))
+        return cls(
+            id=meta["id"],
+            builtin=meta["builtin"],
+            name=meta.get("name"),
+            filename=meta.get("filename"),
+            size_bytes=meta.get("size_bytes"),
+            sha256=meta.get("sha256"),
+            created_at=timestamp(meta.get("created_at")),
+            report=meta.get("report"),
+        )
 
 
 class StructureList(BaseModel):

@@ -42,8 +42,10 @@ def describe_exit(returncode: int, *, memory_mb: int, cpu_s: int) -> str:
     if returncode < 0:
         sig = -returncode
         if sig == signal.SIGXCPU or sig == signal.SIGKILL:
-            return (f"the structure parser was stopped: it exceeded its limits "
-                    f"({cpu_s} s CPU, {memory_mb} MB memory); the file is too large or malformed")
+            return (
+                f"the structure parser was stopped: it exceeded its limits "
+                f"({cpu_s} s CPU, {memory_mb} MB memory); the file is too large or malformed"
+            )
         if sig in (signal.SIGSEGV, signal.SIGBUS, signal.SIGABRT, signal.SIGILL, signal.SIGFPE):
             name = signal.Signals(sig).name
             return f"the structure parser crashed on this file ({name}); the file is malformed or unsupported"
@@ -51,8 +53,9 @@ def describe_exit(returncode: int, *, memory_mb: int, cpu_s: int) -> str:
     return f"the structure parser failed (exit code {returncode}); the file is malformed or unsupported"
 
 
-async def parse_structure(path: str | os.PathLike, *, timeout_s: float, memory_mb: int, cpu_s: int,
-                          command: list[str] | None = None) -> ParseOutcome:
+async def parse_structure(
+    path: str | os.PathLike, *, timeout_s: float, memory_mb: int, cpu_s: int, command: list[str] | None = None
+) -> ParseOutcome:
     """Parse ``path`` in a child process; never raises for a bad file.
 
     ``command`` replaces the child's command line (tests use it to simulate a crashing
@@ -62,19 +65,31 @@ async def parse_structure(path: str | os.PathLike, *, timeout_s: float, memory_m
     os.close(fd)
     out = Path(out_name)
     argv = (command or [sys.executable, "-m", "app.parse_worker"]) + [
-        str(path), str(out), "--memory-mb", str(memory_mb), "--cpu-s", str(cpu_s)]
+        str(path),
+        str(out),
+        "--memory-mb",
+        str(memory_mb),
+        "--cpu-s",
+        str(cpu_s),
+    ]
     env = child_environment()
     try:
-        proc = await asyncio.create_subprocess_exec(*argv, stdin=asyncio.subprocess.DEVNULL,
-                                                    stdout=asyncio.subprocess.DEVNULL,
-                                                    stderr=asyncio.subprocess.PIPE, env=env)
+        proc = await asyncio.create_subprocess_exec(
+            *argv,
+            stdin=asyncio.subprocess.DEVNULL,
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.PIPE,
+            env=env,
+        )
         try:
             _, stderr = await asyncio.wait_for(proc.communicate(), timeout=timeout_s)
         except asyncio.TimeoutError:
             proc.kill()
             await proc.wait()
-            return ParseOutcome(False, error=f"parsing the structure took longer than {timeout_s:g} s; "
-                                             "the file is too large or malformed")
+            return ParseOutcome(
+                False,
+                error=f"parsing the structure took longer than {timeout_s:g} s; the file is too large or malformed",
+            )
         except asyncio.CancelledError:
             proc.kill()
             raise
@@ -121,8 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     except StructureError as exc:
         _write(out, {"ok": False, "error": str(exc) or "invalid structure file"})
     except MemoryError:
-        _write(out, {"ok": False, "error": f"the structure needs more than the {args.memory_mb} MB "
-                                           "allowed for parsing; the file is too large or malformed"})
+        _write(
+            out,
+            {
+                "ok": False,
+                "error": f"the structure needs more than the {args.memory_mb} MB "
+                "allowed for parsing; the file is too large or malformed",
+            },
+        )
     except Exception as exc:  # a library choking on a malformed file
         traceback.print_exc(file=sys.stderr)
         _write(out, {"ok": False, "error": f"cannot read the structure file: {type(exc).__name__}: {exc}"})

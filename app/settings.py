@@ -22,8 +22,7 @@ DEFAULT_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".pcd", "
 class Settings(BaseSettings):
     """Web app settings; the defaults suit one engineer on a laptop."""
 
-    model_config = SettingsConfigDict(env_prefix="INSPECTION_PLANNER_", extra="ignore",
-                                      use_attribute_docstrings=True)
+    model_config = SettingsConfigDict(env_prefix="INSPECTION_PLANNER_", extra="ignore", use_attribute_docstrings=True)
 
     data_dir: Path = Path("./data")
     """Folder holding the job database, uploaded structures and plan results."""

@@ -15,12 +15,18 @@ HEARTBEAT_S = 15.0
 
 
 def event_stream_response(body: AsyncIterator[str]) -> StreamingResponse:
-    return StreamingResponse(body, media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        body, media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    )
 
 
-async def relay(request: Request, fetch: Callable[[], list[tuple[Any, str, str]]], *, poll_s: float,
-                ended: Callable[[], bool] | None = None) -> AsyncIterator[str]:
+async def relay(
+    request: Request,
+    fetch: Callable[[], list[tuple[Any, str, str]]],
+    *,
+    poll_s: float,
+    ended: Callable[[], bool] | None = None,
+) -> AsyncIterator[str]:
     """Yield SSE frames of the rows ``fetch()`` returns (``(id, kind, json_text)``, each call
     the rows after the previous ones; run in a thread) until an ``end`` row, until
     ``ended()`` says nothing more will come (run in a thread when fetch had nothing), or

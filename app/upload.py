@@ -60,8 +60,9 @@ def sanitise_filename(name: str | None) -> str:
     return name or "upload"
 
 
-async def receive_upload(request: Request, *, max_bytes: int, allowed_extensions: tuple[str, ...],
-                         tmp_dir: Path, file_field: str = "file") -> ReceivedFile:
+async def receive_upload(
+    request: Request, *, max_bytes: int, allowed_extensions: tuple[str, ...], tmp_dir: Path, file_field: str = "file"
+) -> ReceivedFile:
     """Receive a ``multipart/form-data`` upload; raise :class:`UploadError` (400/413/415/422)."""
     ctype, params = parse_options_header(request.headers.get("content-type"))
     if ctype != b"multipart/form-data":
@@ -99,8 +100,9 @@ async def receive_upload(request: Request, *, max_bytes: int, allowed_extensions
             except Exception as exc:
                 state.error = UploadError(400, f"malformed multipart body: {exc}")
         if state.error is None and state.received is None:
-            state.error = UploadError(422, f"{file_field}: missing (send the structure as a part named "
-                                           f"'{file_field}' with a filename)")
+            state.error = UploadError(
+                422, f"{file_field}: missing (send the structure as a part named '{file_field}' with a filename)"
+            )
         if state.error is not None:
             raise state.error
         received = state.received
@@ -211,8 +213,13 @@ class _PartState:
             self._fh.close()
             self._fh = None
             ext = os.path.splitext(self._part_filename)[1].lower()
-            self.received = ReceivedFile(path=self._path, filename=self._part_filename, extension=ext,
-                                         size_bytes=self._size, sha256=self._hash.hexdigest())
+            self.received = ReceivedFile(
+                path=self._path,
+                filename=self._part_filename,
+                extension=ext,
+                size_bytes=self._size,
+                sha256=self._hash.hexdigest(),
+            )
             if self._size == 0:
                 self._fail(422, f"{self.file_field}: the file is empty")
         elif self._text is not None and self._part_name is not None:

@@ -33,10 +33,31 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["COVERAGE_KEY", "OWNER_KEY", "SNAPSHOT_KEYS", "encode_coverage", "decode_coverage", "encode_owner",
-           "decode_owner", "JobState", "FINAL_STATES", "EventKind", "StateEvent", "AgentPose", "CloudAccess",
-           "ProgressEvent", "EndEvent", "WireError", "parse_event", "LandmarkSet", "encode_f32", "decode_f32",
-           "StructureGeometry", "encode_i32", "structure_warnings"]
+__all__ = [
+    "COVERAGE_KEY",
+    "OWNER_KEY",
+    "SNAPSHOT_KEYS",
+    "encode_coverage",
+    "decode_coverage",
+    "encode_owner",
+    "decode_owner",
+    "JobState",
+    "FINAL_STATES",
+    "EventKind",
+    "StateEvent",
+    "AgentPose",
+    "CloudAccess",
+    "ProgressEvent",
+    "EndEvent",
+    "WireError",
+    "parse_event",
+    "LandmarkSet",
+    "encode_f32",
+    "decode_f32",
+    "StructureGeometry",
+    "encode_i32",
+    "structure_warnings",
+]
 
 COVERAGE_KEY = "landmark_coverage_u8"
 OWNER_KEY = "landmark_owner_i16"
@@ -122,9 +143,11 @@ class EndEvent(BaseModel):
     summary: dict[str, Any] | None = None
 
 
-_EVENT_MODELS: dict[str, type[BaseModel]] = {EventKind.state.value: StateEvent,
-                                             EventKind.progress.value: ProgressEvent,
-                                             EventKind.end.value: EndEvent}
+_EVENT_MODELS: dict[str, type[BaseModel]] = {
+    EventKind.state.value: StateEvent,
+    EventKind.progress.value: ProgressEvent,
+    EventKind.end.value: EndEvent,
+}
 
 
 def parse_event(kind: str, data: Any) -> StateEvent | ProgressEvent | EndEvent:
@@ -220,8 +243,11 @@ class StructureGeometry(BaseModel):
     def arrays(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """``(vertices, faces, points)`` (None where absent)."""
         verts = decode_f32(self.vertices_f32) if self.vertices_f32 else None
-        faces = (np.frombuffer(base64.b64decode(self.faces_i32), dtype="<i4").reshape(-1, 3).astype(np.int32)
-                 if self.faces_i32 else None)
+        faces = (
+            np.frombuffer(base64.b64decode(self.faces_i32), dtype="<i4").reshape(-1, 3).astype(np.int32)
+            if self.faces_i32
+            else None
+        )
         points = decode_f32(self.points_f32) if self.points_f32 else None
         return verts, faces, points
 
@@ -237,8 +263,10 @@ def structure_warnings(bounds) -> list[str]:
     size = float(np.max(hi - lo))
     out = []
     if lo[2] < -0.01 * max(size, 1.0):
-        out.append(f"{-lo[2]:.3g} m of the structure is below the ground plane z = 0: set 'recentre' "
-                   "(puts its base on the ground) or fix the file's origin")
+        out.append(
+            f"{-lo[2]:.3g} m of the structure is below the ground plane z = 0: set 'recentre' "
+            "(puts its base on the ground) or fix the file's origin"
+        )
     if size < 0.5:
         out.append(f"the structure is only {size:.3g} m across: a file in mm or cm needs scale 0.001 / 0.01")
     elif size > 2000:

@@ -51,8 +51,9 @@ def frustum(r0: float, r1: float, z0: float, z1: float, sections: int = 64) -> t
     """Closed truncated cone around the z axis."""
     ang = 2 * np.pi * np.arange(sections) / sections
     ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    v = np.concatenate([np.c_[r0 * ring, np.full(sections, z0)], np.c_[r1 * ring, np.full(sections, z1)],
-                        [[0, 0, z0], [0, 0, z1]]])
+    v = np.concatenate(
+        [np.c_[r0 * ring, np.full(sections, z0)], np.c_[r1 * ring, np.full(sections, z1)], [[0, 0, z0], [0, 0, z1]]]
+    )
     i = np.arange(sections)
     j = (i + 1) % sections
     side = np.concatenate([np.c_[i, j, j + sections], np.c_[i, j + sections, i + sections]])
@@ -86,13 +87,11 @@ def write(mesh: trimesh.Trimesh, name: str, out: Path = HERE) -> None:
     elif name.endswith(".stl"):
         data = trimesh.exchange.stl.export_stl(mesh)
     elif name.endswith(".obj"):
-        data = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False,
-                                               header=None).encode()
+        data = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False, header=None).encode()
     else:
         raise ValueError(name)
     path.write_bytes(data)
-    print(f"{name:32s} {len(mesh.vertices):7d} vertices {len(mesh.faces):7d} faces "
-          f"{path.stat().st_size / 1e3:8.1f} kB")
+    print(f"{name:32s} {len(mesh.vertices):7d} vertices {len(mesh.faces):7d} faces {path.stat().st_size / 1e3:8.1f} kB")
 
 
 def union(parts) -> trimesh.Trimesh:
@@ -203,20 +202,19 @@ def stadium_column(half_length: float, radius: float, z0: float, z1: float, n_ar
 
 def bridge_pier() -> trimesh.Trimesh:
     parts = [
-        box([-4.0, -5.0, 0.0], [4.0, 5.0, 1.2]),                   # pile cap
-        stadium_column(2.0, 1.0, 1.2, 11.0),                        # column 2 m x 6 m
+        box([-4.0, -5.0, 0.0], [4.0, 5.0, 1.2]),  # pile cap
+        stadium_column(2.0, 1.0, 1.2, 11.0),  # column 2 m x 6 m
     ]
     # Hammerhead cap: 6.5 m long at the bottom, 11 m at the top, 2.4 m wide, 2 m deep.
-    cap = np.array([[x, y, z] for z, half in ((11.0, 3.25), (13.0, 5.5)) for x in (-1.2, 1.2)
-                    for y in (-half, half)])
+    cap = np.array([[x, y, z] for z, half in ((11.0, 3.25), (13.0, 5.5)) for x in (-1.2, 1.2) for y in (-half, half)])
     parts.append(trimesh.convex.convex_hull(cap))
     for y in (-2.75, 2.75):
         for x in (-0.6, 0.6):
             parts.append(box([x - 0.3, y - 0.3, 13.0], [x + 0.3, y + 0.3, 13.3]))  # bearings
-        parts.append(box([-12.0, y - 0.5, 13.3], [12.0, y + 0.5, 14.8]))         # girders
-    parts.append(box([-12.0, -6.0, 14.8], [12.0, 6.0, 15.15]))                     # deck slab
+        parts.append(box([-12.0, y - 0.5, 13.3], [12.0, y + 0.5, 14.8]))  # girders
+    parts.append(box([-12.0, -6.0, 14.8], [12.0, 6.0, 15.15]))  # deck slab
     for y in (-5.85, 5.85):
-        parts.append(box([-12.0, y - 0.15, 15.15], [12.0, y + 0.15, 16.15]))       # parapets
+        parts.append(box([-12.0, y - 0.15, 15.15], [12.0, y + 0.15, 16.15]))  # parapets
     return union([outward(p) for p in parts])
 
 
@@ -236,8 +234,8 @@ def lattice_tower() -> trimesh.Trimesh:
         lo, hi = leg_pts[lv], leg_pts[lv + 1]
         for c in range(4):
             d = (c + 1) % 4
-            parts.append(member(hi[c], hi[d], 0.15))                # horizontal
-            parts.append(member(lo[c], hi[d], 0.12))                # X-bracing
+            parts.append(member(hi[c], hi[d], 0.15))  # horizontal
+            parts.append(member(lo[c], hi[d], 0.12))  # X-bracing
             parts.append(member(lo[d], hi[c], 0.12))
     parts.append(frustum(0.12, 0.12, height - 0.5, height + 4.0, sections=24))  # mast
     platform = box([-top / 2 - 0.3, -top / 2 - 0.3, height], [top / 2 + 0.3, top / 2 + 0.3, height + 0.12])

@@ -86,8 +86,10 @@ def main(argv=None) -> int:
         print(f"submission  POST /api/plans      {_percentiles(submit)}")
         print(f"polling     GET /api/plans/{{id}}  {_percentiles(poll)}")
         for label, (ok, elapsed) in rates.items():
-            print(f"throughput  {label}: {ok}/{args.plans} succeeded in {elapsed:.1f} s = "
-                  f"{60.0 * ok / elapsed:.1f} plans/min")
+            print(
+                f"throughput  {label}: {ok}/{args.plans} succeeded in {elapsed:.1f} s = "
+                f"{60.0 * ok / elapsed:.1f} plans/min"
+            )
     finally:
         server.stop()
     return 0

@@ -35,21 +35,27 @@ def main() -> None:
     cpu0 = time.process_time()
     mc = monte_carlo(args.ics, seed=args.seed)
     cpu = time.process_time() - cpu0
-    print(f"{args.ics} initial conditions (seeds {args.seed}..{args.seed + args.ics - 1}), N = 5, kappa = 1, alpha = 0.5")
+    print(
+        f"{args.ics} initial conditions (seeds {args.seed}..{args.seed + args.ics - 1}), N = 5, kappa = 1, alpha = 0.5"
+    )
     print("rule        conv   t_c [s] (seed)  accesses (seed)  before [Hz] (seed)  after [Hz] (seed)")
     for key in ("A", "A_grid", "B"):
         rec = {k: np.asarray(v, dtype=np.float64) for k, v in mc[key].items()}
         ok = np.isfinite(rec["t_c"])
         s = SEED[key]
-        print(f"{LABEL[key]:<10} {ok.sum():>3}/{len(ok):<3} {np.nanmean(rec['t_c']):>6.2f} ({s[0]:>5.2f})"
-              f"  {np.nanmean(rec['accesses']):>8.1f} ({s[1]:>3})  {np.nanmean(rec['rate_before_hz']):>10.1f} ({s[2]:>3})"
-              f"  {np.nanmean(rec['rate_after_hz']):>9.1f} ({s[3]:>3})")
+        print(
+            f"{LABEL[key]:<10} {ok.sum():>3}/{len(ok):<3} {np.nanmean(rec['t_c']):>6.2f} ({s[0]:>5.2f})"
+            f"  {np.nanmean(rec['accesses']):>8.1f} ({s[1]:>3})  {np.nanmean(rec['rate_before_hz']):>10.1f} ({s[2]:>3})"
+            f"  {np.nanmean(rec['rate_after_hz']):>9.1f} ({s[3]:>3})"
+        )
     a, b = (np.asarray(mc[k]["t_c"], dtype=np.float64) for k in ("A", "B"))
     aa, ba = (np.asarray(mc[k]["accesses"], dtype=np.float64) for k in ("A", "B"))
     both = np.isfinite(a) & np.isfinite(b)
     if both.sum() > 1:
-        print(f"paired t-test A vs B: convergence time p = {stats.ttest_rel(a[both], b[both]).pvalue:.2g}, "
-              f"accesses p = {stats.ttest_rel(aa[both], ba[both]).pvalue:.2g}")
+        print(
+            f"paired t-test A vs B: convergence time p = {stats.ttest_rel(a[both], b[both]).pvalue:.2g}, "
+            f"accesses p = {stats.ttest_rel(aa[both], ba[both]).pvalue:.2g}"
+        )
     print("exact Rule A 'after' is measured on [t_c, t_c + 1 s]: its rate grows without bound")
     print(f"CPU {cpu:.1f} s; load average %.2f %.2f %.2f" % os.getloadavg())
 

@@ -37,8 +37,12 @@ from planner.scenario import load_scenario  # noqa: E402
 
 def _in_process(path: Path) -> dict:
     result = run_plan(load_scenario(path))
-    return {"completed": result.completed, "t_complete": result.t_complete,
-            "accesses": [a["cloud_accesses"] for a in result.agents], "wall_time_s": result.wall_time_s}
+    return {
+        "completed": result.completed,
+        "t_complete": result.t_complete,
+        "accesses": [a["cloud_accesses"] for a in result.agents],
+        "wall_time_s": result.wall_time_s,
+    }
 
 
 def _distributed(url: str, path: Path, speedups, delays, folder: Path) -> dict:
@@ -49,9 +53,25 @@ def _distributed(url: str, path: Path, speedups, delays, folder: Path) -> dict:
     obs = MissionObserver(repo, problem.q, problem.m, model, config.C_star, n_agents=n)
     procs = []
     for i in range(n):
-        cmd = [sys.executable, "-m", "planner.cli", "agent", str(path), "--repository", url, "--mission", mission,
-               "--agent", str(i), "--speedup", repr(float(speedups[i % len(speedups)])),
-               "--start-delay", repr(float(delays[i % len(delays)])), "--report", str(folder / f"a{i}.json")]
+        cmd = [
+            sys.executable,
+            "-m",
+            "planner.cli",
+            "agent",
+            str(path),
+            "--repository",
+            url,
+            "--mission",
+            mission,
+            "--agent",
+            str(i),
+            "--speedup",
+            repr(float(speedups[i % len(speedups)])),
+            "--start-delay",
+            repr(float(delays[i % len(delays)])),
+            "--report",
+            str(folder / f"a{i}.json"),
+        ]
         procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
     summary = obs.follow(timeout=1800)
     for p in procs:
@@ -71,8 +91,10 @@ def main() -> None:
     path = Path(args.scenario).resolve()
     print(f"scenario {path.name}; load average {os.getloadavg()}")
     local = _in_process(path)
-    print(f"in-process : completed={local['completed']} t_complete={local['t_complete']:.1f} s (simulated), "
-          f"accesses per agent {local['accesses']}, wall {local['wall_time_s']:.2f} s")
+    print(
+        f"in-process : completed={local['completed']} t_complete={local['t_complete']:.1f} s (simulated), "
+        f"accesses per agent {local['accesses']}, wall {local['wall_time_s']:.2f} s"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         if args.redis:
             run = _distributed(args.redis, path, args.speedups, args.delays, Path(tmp))
@@ -83,17 +105,25 @@ def main() -> None:
                 run = _distributed(url, path, args.speedups, args.delays, Path(tmp))
     s, reports = run["summary"], run["reports"]
     t_done = [r["t_done"] for r in reports]
-    print(f"distributed: completed={s['completed']} invariant_holds={s['invariant_holds']} "
-          f"({s['invariant_checks']} checks, min slack {s['invariant_min_slack']:.3g}), "
-          f"accesses per agent {[r['cloud_accesses'] for r in reports]}")
+    print(
+        f"distributed: completed={s['completed']} invariant_holds={s['invariant_holds']} "
+        f"({s['invariant_checks']} checks, min slack {s['invariant_min_slack']:.3g}), "
+        f"accesses per agent {[r['cloud_accesses'] for r in reports]}"
+    )
     print(f"             speed-ups {args.speedups}, start delays {args.delays} s")
-    print(f"             local completion times {[None if t is None else round(t, 1) for t in t_done]} s "
-          f"(each agent's own clock)")
+    print(
+        f"             local completion times {[None if t is None else round(t, 1) for t in t_done]} s "
+        f"(each agent's own clock)"
+    )
     busy = s["t_complete"] - s["t_first_pose"]
-    print(f"             cloud zero {s['t_complete']:.2f} s wall after mission creation, {busy:.2f} s after the "
-          f"first agent's first step (x min speed-up {min(args.speedups)} = {busy * min(args.speedups):.1f} s)")
-    print(f"             true coverage {100 * s['coverage_fraction']:.1f} %, final cloud estimate "
-          f"{s['E_cloud_final']}; load average {os.getloadavg()}")
+    print(
+        f"             cloud zero {s['t_complete']:.2f} s wall after mission creation, {busy:.2f} s after the "
+        f"first agent's first step (x min speed-up {min(args.speedups)} = {busy * min(args.speedups):.1f} s)"
+    )
+    print(
+        f"             true coverage {100 * s['coverage_fraction']:.1f} %, final cloud estimate "
+        f"{s['E_cloud_final']}; load average {os.getloadavg()}"
+    )
 
 
 if __name__ == "__main__":

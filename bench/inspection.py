@@ -81,11 +81,16 @@ def _thesis_variant(overrides: dict) -> dict:
     moving = np.linalg.norm(v, axis=2) > 0.05
     reversals = (np.einsum("tnk,tnk->tn", v[1:], v[:-1]) < 0) & moving[1:] & moving[:-1]
     modes = np.stack([t.mode for t in result.trajectories], axis=1)
-    return {"cpu": cpu, "t": result.t_complete, "acc": [a["cloud_accesses"] for a in result.agents],
-            "a": max(a["peak_acceleration_mps2"] for a in result.agents),
-            "jerk": max(a["peak_jerk_mps3"] for a in result.agents),
-            "rev": float(reversals.mean()), "modes": sorted({int(x) for x in np.unique(modes)}),
-            "grad": float((modes == GRADIENT).mean())}
+    return {
+        "cpu": cpu,
+        "t": result.t_complete,
+        "acc": [a["cloud_accesses"] for a in result.agents],
+        "a": max(a["peak_acceleration_mps2"] for a in result.agents),
+        "jerk": max(a["peak_jerk_mps3"] for a in result.agents),
+        "rev": float(reversals.mean()),
+        "modes": sorted({int(x) for x in np.unique(modes)}),
+        "grad": float((modes == GRADIENT).mean()),
+    }
 
 
 def bench_thesis_variants() -> None:
@@ -94,13 +99,21 @@ def bench_thesis_variants() -> None:
     from tests.reference.inspection_reference import SEED_DYNAMICS
 
     print(f"[thesis variants] one run each; {load()}")
-    print(f"  {'variant':<34} {'CPU s':>6} {'t_complete':>10} {'accesses':>16} {'peak|a|':>8} {'jerk':>7} "
-          f"{'reversals':>9}")
-    for name, over in (("seed dynamics (before)", SEED_DYNAMICS), ("defaults (after)", {}),
-                       ("defaults, trigger_sum='all' (7.20a)", {"trigger_sum": "all"})):
+    print(
+        f"  {'variant':<34} {'CPU s':>6} {'t_complete':>10} {'accesses':>16} {'peak|a|':>8} {'jerk':>7} "
+        f"{'reversals':>9}"
+    )
+    for name, over in (
+        ("seed dynamics (before)", SEED_DYNAMICS),
+        ("defaults (after)", {}),
+        ("defaults, trigger_sum='all' (7.20a)", {"trigger_sum": "all"}),
+    ):
         r = _thesis_variant(over)
-        print(f"  {name:<34} {r['cpu']:>6.2f} {r['t']:>10.1f} {str(r['acc']):>16} {r['a']:>8.2f} {r['jerk']:>7.1f} "
-              f"{100 * r['rev']:>8.1f}% (modes used {r['modes']})", flush=True)
+        print(
+            f"  {name:<34} {r['cpu']:>6.2f} {r['t']:>10.1f} {str(r['acc']):>16} {r['a']:>8.2f} {r['jerk']:>7.1f} "
+            f"{100 * r['rev']:>8.1f}% (modes used {r['modes']})",
+            flush=True,
+        )
     print("  thesis §7.6: about 65 s, fewer than 15 accesses per agent; vehicle a_max 2 m/s2")
 
 
@@ -113,12 +126,26 @@ def bench_process() -> None:
 
     with tempfile.TemporaryDirectory() as out:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(SCENARIOS / "thesis_ch7_sinusoid.json"),
-                        "--out", out, "--quiet"], check=True, cwd=ROOT)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "planner.cli",
+                "plan",
+                str(SCENARIOS / "thesis_ch7_sinusoid.json"),
+                "--out",
+                out,
+                "--quiet",
+            ],
+            check=True,
+            cwd=ROOT,
+        )
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    print(f"[process] python -m planner.cli plan thesis_ch7_sinusoid.json: CPU {cpu:.2f} s (target <= 0.4 s); "
-          f"{load()}", flush=True)
+    print(
+        f"[process] python -m planner.cli plan thesis_ch7_sinusoid.json: CPU {cpu:.2f} s (target <= 0.4 s); {load()}",
+        flush=True,
+    )
 
 
 def bench_thesis(repeats: int = 3) -> None:
@@ -130,10 +157,13 @@ def bench_thesis(repeats: int = 3) -> None:
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     acc = [a["cloud_accesses"] for a in result.agents]
-    print(f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; planning target "
-          f"<= 0.03 s CPU); "
-          f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
-          f"{load()}", flush=True)
+    print(
+        f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; planning target "
+        f"<= 0.03 s CPU); "
+        f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
+        f"{load()}",
+        flush=True,
+    )
 
 
 # ------------------------------------------------------------------------------ 2. turbine
@@ -148,12 +178,15 @@ def bench_turbine(count: int = 20000) -> None:
     result = run_plan(scenario)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     clear = min(a["min_clearance_m"] for a in result.agents)
-    print(f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, "
-          f"CPU {cpu:.1f} s "
-          f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
-          f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
-          f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
-          f"min separation {result.min_separation_m:.2f} m; {load()}", flush=True)
+    print(
+        f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, "
+        f"CPU {cpu:.1f} s "
+        f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
+        f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
+        f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
+        f"min separation {result.min_separation_m:.2f} m; {load()}",
+        flush=True,
+    )
 
 
 # ------------------------------------------------------------------------------ 3. scaling
@@ -174,8 +207,10 @@ def _turbine_problem(M: int, N: int, seed: int = 0):
 
 
 def bench_scaling(sizes=(1000, 10000, 100000), teams=(1, 4, 16), steps: int = 25) -> None:
-    print(f"[scaling] camera + occlusion on the turbine, {steps} steps per cell after one warm-up step "
-          f"(dt 0.2 s; visibility refreshed every 1 s); {load()}")
+    print(
+        f"[scaling] camera + occlusion on the turbine, {steps} steps per cell after one warm-up step "
+        f"(dt 0.2 s; visibility refreshed every 1 s); {load()}"
+    )
     print(f"{'M':>8} {'N':>4} {'ms/step':>9} {'pairs/step':>11} {'build s':>8}")
     spec = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
     vehicle = VehicleLimits(**spec["vehicle"])
@@ -203,8 +238,10 @@ def bench_scaling(sizes=(1000, 10000, 100000), teams=(1, 4, 16), steps: int = 25
 def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: int = 20) -> None:
     """Both implementations from the same state for ``steps`` steps (each cell bounded)."""
     ref_mod = _reference_module()
-    print(f"[speed-up] ellipsoid model on an extruded sinusoid (thesis r=2, R=10 at M=100; r=1, R=3 on the "
-          f"larger sheets, same landmark density), {steps} steps per cell, no structure; {load()}")
+    print(
+        f"[speed-up] ellipsoid model on an extruded sinusoid (thesis r=2, R=10 at M=100; r=1, R=3 on the "
+        f"larger sheets, same landmark density), {steps} steps per cell, no structure; {load()}"
+    )
     for M, n_agents in cells:
         rng = np.random.default_rng(0)
         side = np.sqrt(M / 100.0)
@@ -214,8 +251,13 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
         slope = (2 * np.pi / 5) * np.cos(2 * np.pi * x / 5)
         m = np.column_stack([-slope, np.zeros(M), np.ones(M)])
         m /= np.linalg.norm(m, axis=1, keepdims=True)
-        starts = np.column_stack([rng.uniform(-5 * side, 5 * side, n_agents),
-                                  rng.uniform(-2 * side, 2 * side, n_agents), np.full(n_agents, 3.0)])
+        starts = np.column_stack(
+            [
+                rng.uniform(-5 * side, 5 * side, n_agents),
+                rng.uniform(-2 * side, 2 * side, n_agents),
+                np.full(n_agents, 3.0),
+            ]
+        )
         dirs = np.tile([0.0, 0.0, -1.0], (n_agents, 1))
         r, R = (2.0, 10.0) if M <= 100 else (1.0, 3.0)
         cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0, **ref_mod.SEED_DYNAMICS)
@@ -231,9 +273,11 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
             ref.step()
         slow = (time.perf_counter() - t0) / steps
         drift = float(np.abs(team.p - np.asarray(ref.p)).max())
-        print(f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.2f} ms/step, loop reference {1e3 * slow:9.1f} "
-              f"ms/step, speed-up {slow / fast:6.1f}x (target >= 50x); same trajectories to {drift:.0e} m; {load()}",
-              flush=True)
+        print(
+            f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.2f} ms/step, loop reference {1e3 * slow:9.1f} "
+            f"ms/step, speed-up {slow / fast:6.1f}x (target >= 50x); same trajectories to {drift:.0e} m; {load()}",
+            flush=True,
+        )
 
 
 def main() -> int:

@@ -47,8 +47,11 @@ def write_scan_ply(path: Path, points: np.ndarray, sensors: np.ndarray) -> Path:
     for i, c in enumerate("xyz"):
         rec[c] = points[:, i]
         rec["sensor_" + c] = sensors[:, i]
-    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n"
-            + "".join(f"property float {n}\n" for n in rec.dtype.names) + "end_header\n")
+    head = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n"
+        + "".join(f"property float {n}\n" for n in rec.dtype.names)
+        + "end_header\n"
+    )
     path.write_bytes(head.encode("ascii") + rec.tobytes())
     return path
 
@@ -83,28 +86,46 @@ def main(argv=None) -> int:
                     label = f"{name} lidar"
                     t, cloud = best_of(args.repeat, lambda: load_structure(ply))
                     rows.append(("cloud", label, f"{len(cloud.points)} points", "load", "-", t, "-"))
-                    t, lm = best_of(min(args.repeat, 2 if size > 1e6 else args.repeat),
-                                    lambda s: sample_landmarks(s, count=10_000, seed=0),
-                                    setup=lambda: load_structure(ply))
-                    rows.append(("cloud", label, f"{len(cloud.points)} points", "orient+10k", len(lm), t,
-                                 f"{lm.spacing:.3f}"))
+                    t, lm = best_of(
+                        min(args.repeat, 2 if size > 1e6 else args.repeat),
+                        lambda s: sample_landmarks(s, count=10_000, seed=0),
+                        setup=lambda: load_structure(ply),
+                    )
+                    rows.append(
+                        ("cloud", label, f"{len(cloud.points)} points", "orient+10k", len(lm), t, f"{lm.spacing:.3f}")
+                    )
                     if size == sizes[0]:
                         s = load_structure(ply)
                         t, _ = best_of(1, lambda: ensure_surface(s), setup=None)
                         rows.append(("cloud", label, f"{len(cloud.points)} points", "surface", "-", t, "-"))
                         rep = cloud_report(s)
-                        print(f"{label} {size}: cleaned to {rep['cleaning']['points_out']} points at "
-                              f"{rep['cleaning']['voxel']:.3f} m voxels, ground z {rep['cleaning']['ground_z']}, "
-                              f"orientation {rep['orientation']}, not oriented {100 * rep['unoriented_fraction']:.2f} %, "
-                              f"surface {rep['surface']['triangles']} Poisson triangles, {rep['surface']['holes']} holes")
+                        print(
+                            f"{label} {size}: cleaned to {rep['cleaning']['points_out']} points at "
+                            f"{rep['cleaning']['voxel']:.3f} m voxels, ground z {rep['cleaning']['ground_z']}, "
+                            f"orientation {rep['orientation']}, not oriented {100 * rep['unoriented_fraction']:.2f} %, "
+                            f"surface {rep['surface']['triangles']} Poisson triangles, {rep['surface']['holes']} holes"
+                        )
                     # Without scanner positions: visibility votes against the splat surface.
-                    t, lm = best_of(1, lambda s: sample_landmarks(s, count=10_000, seed=0),
-                                    setup=lambda: _without_sensors(load_structure(ply)))
-                    rows.append(("cloud", label + " (no sensors)", f"{len(cloud.points)} points", "orient+10k",
-                                 len(lm), t, f"{lm.spacing:.3f}"))
+                    t, lm = best_of(
+                        1,
+                        lambda s: sample_landmarks(s, count=10_000, seed=0),
+                        setup=lambda: _without_sensors(load_structure(ply)),
+                    )
+                    rows.append(
+                        (
+                            "cloud",
+                            label + " (no sensors)",
+                            f"{len(cloud.points)} points",
+                            "orient+10k",
+                            len(lm),
+                            t,
+                            f"{lm.spacing:.3f}",
+                        )
+                    )
 
-    print(f"{'input':6} {'file':26} {'size':>16} {'step':15} {'landmarks':>9} {'wall s':>8} {'cpu s':>8} "
-          f"{'spacing m':>9}")
+    print(
+        f"{'input':6} {'file':26} {'size':>16} {'step':15} {'landmarks':>9} {'wall s':>8} {'cpu s':>8} {'spacing m':>9}"
+    )
     for kind, name, size, step, n, (t, cpu), sp in rows:
         print(f"{kind:6} {name:26} {size:>16} {step:15} {n!s:>9} {t:8.3f} {cpu:8.3f} {sp:>9}")
     la = os.getloadavg()

@@ -58,15 +58,26 @@ class LoadReport:
         for op in sorted(self.latencies):
             lat = np.asarray(self.latencies[op]) * 1e3
             codes = ", ".join(f"{c}:{n}" for c, n in sorted(self.statuses[op].items()))
-            rows.append(f"{op:<10} {len(lat):>6} {np.percentile(lat, 50):>9.1f} {np.percentile(lat, 95):>9.1f}  {codes}")
+            rows.append(
+                f"{op:<10} {len(lat):>6} {np.percentile(lat, 50):>9.1f} {np.percentile(lat, 95):>9.1f}  {codes}"
+            )
         return "\n".join(rows)
 
 
 def _tetra_ply(scale: float) -> bytes:
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float) * scale
     faces = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
-    head = ["ply", "format ascii 1.0", "element vertex 4", "property float x", "property float y",
-            "property float z", "element face 4", "property list uchar int vertex_indices", "end_header"]
+    head = [
+        "ply",
+        "format ascii 1.0",
+        "element vertex 4",
+        "property float x",
+        "property float y",
+        "property float z",
+        "element face 4",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
     rows = [" ".join(f"{c:g}" for c in p) for p in v] + ["3 " + " ".join(map(str, f)) for f in faces]
     return ("\n".join(head + rows) + "\n").encode()
 
@@ -83,8 +94,9 @@ async def _timed(report: LoadReport, op: str, coro):
     return response
 
 
-async def _client(c: httpx.AsyncClient, k: int, deadline: float, report: LoadReport, *,
-                  max_plans: int | None, stream_timeout: float) -> None:
+async def _client(
+    c: httpx.AsyncClient, k: int, deadline: float, report: LoadReport, *, max_plans: int | None, stream_timeout: float
+) -> None:
     structure_id, plans = None, []
     # With max_plans (the suite's bounded run) each client finishes its plans even past the
     # deadline, so the amount of work does not depend on how loaded the machine is.
@@ -125,8 +137,16 @@ async def _client(c: httpx.AsyncClient, k: int, deadline: float, report: LoadRep
         await asyncio.sleep(0.05)
 
 
-async def run_load(url: str, *, clients: int = 20, duration_s: float = 60.0, max_plans: int | None = None,
-                   data_dir: Path | None = None, settle_s: float = 300.0, token: str | None = None) -> LoadReport:
+async def run_load(
+    url: str,
+    *,
+    clients: int = 20,
+    duration_s: float = 60.0,
+    max_plans: int | None = None,
+    data_dir: Path | None = None,
+    settle_s: float = 300.0,
+    token: str | None = None,
+) -> LoadReport:
     """Drive ``clients`` concurrent clients against ``url`` for ``duration_s``, then wait up
     to ``settle_s`` for every accepted plan to finish and check consistency (results in
     ``data_dir`` when given). ``max_plans`` bounds the plans per client (tests)."""
@@ -136,8 +156,12 @@ async def run_load(url: str, *, clients: int = 20, duration_s: float = 60.0, max
     t0 = time.monotonic()
     async with httpx.AsyncClient(base_url=url, timeout=60.0, limits=limits, headers=headers) as c:
         deadline = t0 + duration_s
-        await asyncio.gather(*(_client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30)
-                               for k in range(clients)))
+        await asyncio.gather(
+            *(
+                _client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30)
+                for k in range(clients)
+            )
+        )
         report.duration_s = time.monotonic() - t0
         settle = time.monotonic() + settle_s
         while True:
@@ -180,17 +204,22 @@ def main(argv=None) -> int:
         server = LiveServer(data_dir, poll_interval_s="0.1").start()
         args.url = server.url
     try:
-        report = asyncio.run(run_load(args.url, clients=args.clients, duration_s=args.duration, data_dir=data_dir,
-                                      token=args.token))
+        report = asyncio.run(
+            run_load(args.url, clients=args.clients, duration_s=args.duration, data_dir=data_dir, token=args.token)
+        )
     finally:
         if server is not None:
             server.stop()
     accepted = len(report.accepted)
-    print(f"load: {args.clients} clients for {report.duration_s:.0f} s against {args.url} "
-          f"(load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}; the machine may be shared)")
+    print(
+        f"load: {args.clients} clients for {report.duration_s:.0f} s against {args.url} "
+        f"(load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}; the machine may be shared)"
+    )
     print(report.table())
-    print(f"plans accepted {accepted}, final states {json.dumps(report.final_states)}; "
-          f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}")
+    print(
+        f"plans accepted {accepted}, final states {json.dumps(report.final_states)}; "
+        f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}"
+    )
     for err in report.errors[:10]:
         print("  error:", err)
     return 1 if report.server_errors or report.errors else 0

@@ -52,14 +52,24 @@ HOME = (47.3769, 8.5417, 408.0)
 
 
 def scenario(path: Path, landmarks: int, *, clearance: float, standoff: float) -> dict:
-    return {"planner": "inspection", "structure": {"path": str(path)}, "agents": {"count": 4},
-            "landmarks": {"count": landmarks, "seed": 0},
-            "vehicle": {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": clearance,
-                        "min_separation": 4.0},
-            "perception": {"model": "camera", "hfov_deg": 70.0, "vfov_deg": 52.0, "standoff_m": standoff,
-                           "min_distance_m": clearance, "max_distance_m": 2.0 * standoff,
-                           "max_incidence_deg": 70.0, "occlusion": True},
-            "inspection": {"C_star": 2.0, "dt": 0.2, "t_max": 2400.0, "return_home": True}}
+    return {
+        "planner": "inspection",
+        "structure": {"path": str(path)},
+        "agents": {"count": 4},
+        "landmarks": {"count": landmarks, "seed": 0},
+        "vehicle": {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": clearance, "min_separation": 4.0},
+        "perception": {
+            "model": "camera",
+            "hfov_deg": 70.0,
+            "vfov_deg": 52.0,
+            "standoff_m": standoff,
+            "min_distance_m": clearance,
+            "max_distance_m": 2.0 * standoff,
+            "max_incidence_deg": 70.0,
+            "occlusion": True,
+        },
+        "inspection": {"C_star": 2.0, "dt": 0.2, "t_max": 2400.0, "return_home": True},
+    }
 
 
 def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
@@ -78,18 +88,24 @@ def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: in
     path = write_structure(name, folder, point_cloud)
     size = float(np.max(np.ptp(trimesh.load(path).vertices, axis=0)))
     clearance, standoff = (5.0, 10.0) if size > 50 else (2.0, 6.0)
-    (folder / "scenario.json").write_text(json.dumps(scenario(path, landmarks, clearance=clearance,
-                                                              standoff=standoff)))
+    (folder / "scenario.json").write_text(json.dumps(scenario(path, landmarks, clearance=clearance, standoff=standoff)))
     cpu0 = time.process_time()
     result = run_plan(load_scenario(folder / "scenario.json"))
     write_result(result, folder / "plan")
     plan_cpu = time.process_time() - cpu0
-    row = {"structure": name + (" (point cloud)" if point_cloud else ""), "landmarks": landmarks,
-           "coverage": result.coverage_fraction, "completed": result.completed, "t_plan_s": result.t_complete,
-           "plan_cpu_s": plan_cpu, "planner_peak_accel": max(a["peak_accel_mps2"] for a in result.agents),
-           "planner_peak_jerk": max(a["peak_jerk_mps3"] for a in result.agents),
-           "planner_flags": sorted({v["rule"] for v in result.extra.get("safety_violations", [])}),
-           "sorties": {}, "errors": {}}
+    row = {
+        "structure": name + (" (point cloud)" if point_cloud else ""),
+        "landmarks": landmarks,
+        "coverage": result.coverage_fraction,
+        "completed": result.completed,
+        "t_plan_s": result.t_complete,
+        "plan_cpu_s": plan_cpu,
+        "planner_peak_accel": max(a["peak_accel_mps2"] for a in result.agents),
+        "planner_peak_jerk": max(a["peak_jerk_mps3"] for a in result.agents),
+        "planner_flags": sorted({v["rule"] for v in result.extra.get("safety_violations", [])}),
+        "sorties": {},
+        "errors": {},
+    }
     cpu0 = time.process_time()
     for fmt, fw in EXPORT_TARGETS:
         key = _target_name(fmt, fw)
@@ -110,8 +126,11 @@ def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: in
         row["min_clearance"] = min(r["min_clearance_m"] for r in sorties if r["min_clearance_m"] is not None)
         seps = [r["min_separation_m"] for r in sorties if r["min_separation_m"] is not None]
         row["min_separation"] = min(seps) if seps else None
-        assert max(format_module(fmt).item_count(m.sortie_mission(s), firmware=fw, config=cfg)
-                   for m in missions for s in range(m.n_sorties)) <= (format_module(fmt).limits(fw).max_items or 1e9)
+        assert max(
+            format_module(fmt).item_count(m.sortie_mission(s), firmware=fw, config=cfg)
+            for m in missions
+            for s in range(m.n_sorties)
+        ) <= (format_module(fmt).limits(fw).max_items or 1e9)
     row["export_cpu_s"] = time.process_time() - cpu0
     return row
 
@@ -141,20 +160,30 @@ def main(argv=None) -> int:
             row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
             load = os.getloadavg()[0]
             sorties = ", ".join(f"{k} {v}" for k, v in row["sorties"].items())
-            print(f"{row['structure']}: {row['landmarks']} landmarks, coverage {100 * row['coverage']:.1f} %, "
-                  f"completed {row['completed']}, plan t = {row['t_plan_s']} s, missions makespan "
-                  f"{row.get('mission_makespan_s', float('nan')):.0f} s", flush=True)
+            print(
+                f"{row['structure']}: {row['landmarks']} landmarks, coverage {100 * row['coverage']:.1f} %, "
+                f"completed {row['completed']}, plan t = {row['t_plan_s']} s, missions makespan "
+                f"{row.get('mission_makespan_s', float('nan')):.0f} s",
+                flush=True,
+            )
             print(f"  sorties per format: {sorties}")
             for key, err in row["errors"].items():
                 print(f"  {key}: refused: {err}")
-            print(f"  planner samples: peak a {row['planner_peak_accel']:.1f} m/s^2, jerk "
-                  f"{row['planner_peak_jerk']:.0f} m/s^3, flags {row['planner_flags'] or 'none'}")
+            print(
+                f"  planner samples: peak a {row['planner_peak_accel']:.1f} m/s^2, jerk "
+                f"{row['planner_peak_jerk']:.0f} m/s^3, flags {row['planner_flags'] or 'none'}"
+            )
             if "mission_peak_accel" in row:
-                print(f"  missions: peak a {row['mission_peak_accel']:.2f} m/s^2, jerk {row['mission_peak_jerk']:.0f} "
-                      f"m/s^3 (speed profile at 0.1 s), min AGL {row['min_agl']:.2f} m, clearance "
-                      f"{row['min_clearance']:.2f} m, separation {row['min_separation']} m")
-            print(f"  CPU: plan {row['plan_cpu_s']:.1f} s, build+validate all formats {row['export_cpu_s']:.1f} s; "
-                  f"load average {load:.2f}", flush=True)
+                print(
+                    f"  missions: peak a {row['mission_peak_accel']:.2f} m/s^2, jerk {row['mission_peak_jerk']:.0f} "
+                    f"m/s^3 (speed profile at 0.1 s), min AGL {row['min_agl']:.2f} m, clearance "
+                    f"{row['min_clearance']:.2f} m, separation {row['min_separation']} m"
+                )
+            print(
+                f"  CPU: plan {row['plan_cpu_s']:.1f} s, build+validate all formats {row['export_cpu_s']:.1f} s; "
+                f"load average {load:.2f}",
+                flush=True,
+            )
     return 0
 
 

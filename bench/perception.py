@@ -111,8 +111,10 @@ def main() -> None:
                 per = model.evaluate(p, n, qk, mk, **kwargs)[0]
                 pairs = n_agents * len(idx)
                 active = np.count_nonzero(per) / max(pairs, 1)
-                print(f"{label:28s} {n_agents:3d} {workload:>8s} {pairs:9d} {active:7.3f} "
-                      f"{dt * 1e3:8.2f} {pairs / dt / 1e6:9.1f}")
+                print(
+                    f"{label:28s} {n_agents:3d} {workload:>8s} {pairs:9d} {active:7.3f} "
+                    f"{dt * 1e3:8.2f} {pairs / dt / 1e6:9.1f}"
+                )
     # Cost of the visibility refresh itself (one ray per pair within range).
     model = make_perception({"model": "camera", "standoff_m": 6.0}, surface=surface)
     for n_agents in args.agents:
@@ -122,8 +124,7 @@ def main() -> None:
         dist = np.linalg.norm(p[:, None] - qk[None], axis=-1)
         cast = int(np.count_nonzero(dist < model.sensing_radius))
         dt = best_time(lambda: model.visibility(p, qk, max_range=model.sensing_radius))
-        print(f"visibility refresh N={n_agents}: {cast} rays in {dt * 1e3:.1f} ms "
-              f"({cast / dt / 1e6:.2f} M rays/s)")
+        print(f"visibility refresh N={n_agents}: {cast} rays in {dt * 1e3:.1f} ms ({cast / dt / 1e6:.2f} M rays/s)")
 
 
 if __name__ == "__main__":

@@ -37,8 +37,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                 "--ignore-gpu-blocklist"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist",
+]
 
 
 def load() -> str:
@@ -124,7 +129,9 @@ class StubApiProcess:
 
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.proc = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--stub", str(self.port), str(event_dt), str(steps)])
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.viewer", "--stub", str(self.port), str(event_dt), str(steps)]
+        )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
@@ -189,9 +196,11 @@ def bench_update_cost(n_landmarks: int, repeats: int = 30) -> None:
         viewer.stop()
     per = {k: 1e3 * c / len(texts) for k, c in cost.items()}
     total = sum(per.values())
-    print(f"[cost] one live update at {n_landmarks} landmarks, one session ({load()}): decode {per['decode']:.1f} ms, "
-          f"fold {per['apply']:.1f} ms, render+send {per['render']:.1f} ms = {total:.1f} ms CPU "
-          f"-> 15 updates/s take {15 * total / 10:.0f} % of one core")
+    print(
+        f"[cost] one live update at {n_landmarks} landmarks, one session ({load()}): decode {per['decode']:.1f} ms, "
+        f"fold {per['apply']:.1f} ms, render+send {per['render']:.1f} ms = {total:.1f} ms CPU "
+        f"-> 15 updates/s take {15 * total / 10:.0f} % of one core"
+    )
 
 
 def _sessions(viewer, count: int, timeout: float = 240.0) -> list:
@@ -205,8 +214,9 @@ def _sessions(viewer, count: int, timeout: float = 240.0) -> list:
     raise RuntimeError(f"only {len(viewer.session_list())} of {count} viewer sessions became ready")
 
 
-def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, render_hz: float,
-                          browsers: int = 2) -> None:
+def bench_viewer_capacity(
+    n_landmarks: int, seconds: float, event_hz: float, render_hz: float, browsers: int = 2
+) -> None:
     from app.viewer.app import InspectionViewer
 
     steps = int(seconds * event_hz) + 400
@@ -233,14 +243,18 @@ def bench_viewer_capacity(n_landmarks: int, seconds: float, event_hz: float, ren
         ev1 = [s.state.events_seen for s in sessions]
         c1, t1, cpu1 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
         dt = t1 - t0
-        print(f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
-              f"{browsers} browsers open ({load()})")
+        print(
+            f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
+            f"{browsers} browsers open ({load()})"
+        )
         print(f"  viewer process CPU                : {(cpu1 - cpu0) / dt:.2f} core")
         for k in range(browsers):
             (m0, b0, g0), (m1, b1, g1) = c0[k], c1[k]
-            print(f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, websocket {(m1 - m0) / dt:5.1f} "
-                  f"msg/s {(b1 - b0) / dt / 1e6:.2f} MB/s, landmark-colour updates {(g1 - g0) / dt:5.1f} /s "
-                  f"(messages >= {3 * n_landmarks // 1000} kB)")
+            print(
+                f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, websocket {(m1 - m0) / dt:5.1f} "
+                f"msg/s {(b1 - b0) / dt / 1e6:.2f} MB/s, landmark-colour updates {(g1 - g0) / dt:5.1f} /s "
+                f"(messages >= {3 * n_landmarks // 1000} kB)"
+            )
     finally:
         for tab in tabs:
             tab.close()
@@ -255,22 +269,38 @@ def _db_usage(data_dir: Path, plan_id: str) -> dict:
     db_path = data_dir / "jobs.sqlite3"
     db = sqlite3.connect(db_path)
     try:
-        events, log_bytes = db.execute("SELECT COUNT(*), COALESCE(SUM(LENGTH(data)), 0) FROM events WHERE job_id = ?",
-                                       (plan_id,)).fetchone()
+        events, log_bytes = db.execute(
+            "SELECT COUNT(*), COALESCE(SUM(LENGTH(data)), 0) FROM events WHERE job_id = ?", (plan_id,)
+        ).fetchone()
         try:
-            snap = db.execute("SELECT COALESCE(LENGTH(coverage), 0) + COALESCE(LENGTH(owner), 0) FROM "
-                              "landmark_snapshots WHERE job_id = ?", (plan_id,)).fetchone()
+            snap = db.execute(
+                "SELECT COALESCE(LENGTH(coverage), 0) + COALESCE(LENGTH(owner), 0) FROM "
+                "landmark_snapshots WHERE job_id = ?",
+                (plan_id,),
+            ).fetchone()
         except sqlite3.OperationalError:  # a database from before landmark snapshots
             snap = None
     finally:
         db.close()
     wal = data_dir / "jobs.sqlite3-wal"
-    return {"db_events": events, "db_log_bytes": log_bytes, "db_snapshot_bytes": snap[0] if snap else 0,
-            "db_file_bytes": db_path.stat().st_size, "db_wal_bytes": wal.stat().st_size if wal.exists() else 0}
+    return {
+        "db_events": events,
+        "db_log_bytes": log_bytes,
+        "db_snapshot_bytes": snap[0] if snap else 0,
+        "db_file_bytes": db_path.stat().st_size,
+        "db_wal_bytes": wal.stat().st_size if wal.exists() else 0,
+    }
 
 
-def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool, browser: bool = True,
-                 api_intervals: tuple[str, str] | None = None) -> dict:
+def _planner_run(
+    n_landmarks: int,
+    t_max: float,
+    data_dir: Path,
+    *,
+    watch: bool,
+    browser: bool = True,
+    api_intervals: tuple[str, str] | None = None,
+) -> dict:
     import httpx
 
     from app.viewer.app import InspectionViewer
@@ -281,10 +311,14 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
     server = LiveServer(data_dir, **intervals).start(timeout=120)
     viewer = tab = fake = None
     try:
-        scenario = {"planner": "inspection", "structure": {"id": "bridge_pier"}, "agents": {"count": 4},
-                    "landmarks": {"count": n_landmarks, "seed": 1},
-                    "perception": {"model": "ellipsoid", "r": 2.0, "R": 4.0},
-                    "inspection": {"t_max": t_max, "progress_interval": 0.1, "landmark_coverage_every": 1}}
+        scenario = {
+            "planner": "inspection",
+            "structure": {"id": "bridge_pier"},
+            "agents": {"count": 4},
+            "landmarks": {"count": n_landmarks, "seed": 1},
+            "perception": {"model": "ellipsoid", "r": 2.0, "R": 4.0},
+            "inspection": {"t_max": t_max, "progress_interval": 0.1, "landmark_coverage_every": 1},
+        }
         if watch:
             from tests.app.viewer.fake_browser import FakeBrowser
 
@@ -307,12 +341,23 @@ def _planner_run(n_landmarks: int, t_max: float, data_dir: Path, *, watch: bool,
             job = wait_state(client, plan_id, ("succeeded", "failed", "cancelled"), timeout=1800)
             result = client.get(f"/api/plans/{plan_id}/result").json() if job["state"] == "succeeded" else {}
         cpu_after = process_tree_cpu(server.proc.pid)
-        out = {"state": job["state"], "wall_time_s": result.get("wall_time_s"), "load": load(),
-               "api_cpu": cpu_after[0] - cpu_before[0], "worker_cpu": cpu_after[1] - cpu_before[1],
-               **_db_usage(data_dir, plan_id)}
+        out = {
+            "state": job["state"],
+            "wall_time_s": result.get("wall_time_s"),
+            "load": load(),
+            "api_cpu": cpu_after[0] - cpu_before[0],
+            "worker_cpu": cpu_after[1] - cpu_before[1],
+            **_db_usage(data_dir, plan_id),
+        }
         if viewer is not None:
-            out.update(events=session.state.events_seen, ticks=viewer.frames_rendered, viewer_cpu=cpu / dt,
-                       messages_per_s=(m1[0] - m0[0]) / dt, colour_updates_per_s=(m1[2] - m0[2]) / dt, followed_s=dt)
+            out.update(
+                events=session.state.events_seen,
+                ticks=viewer.frames_rendered,
+                viewer_cpu=cpu / dt,
+                messages_per_s=(m1[0] - m0[0]) / dt,
+                colour_updates_per_s=(m1[2] - m0[2]) / dt,
+                followed_s=dt,
+            )
         return out
     except httpx.HTTPError as exc:
         return {"state": f"error {exc}", "load": load()}
@@ -346,47 +391,73 @@ def process_tree_cpu(pid: int) -> tuple[float, float]:
     return cpu(pid), sum(cpu(c) for c in children)
 
 
-def bench_planner_slowdown(n_landmarks: int, t_max: float, work: Path, repeats: int = 1, *,
-                           api_intervals: tuple[str, str] | None = None, follow_only: bool = False) -> None:
+def bench_planner_slowdown(
+    n_landmarks: int,
+    t_max: float,
+    work: Path,
+    repeats: int = 1,
+    *,
+    api_intervals: tuple[str, str] | None = None,
+    follow_only: bool = False,
+) -> None:
     """Modes alternate within each repeat so that a change of the machine's load hits all."""
     shown = "server defaults" if api_intervals is None else "event %s s, coverage %s s" % api_intervals
-    print(f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated, "
-          f"API event throttles: {shown}")
+    print(
+        f"[planner] inspection on bridge_pier, {n_landmarks} landmarks, 4 UAVs, t_max {t_max:g} s simulated, "
+        f"API event throttles: {shown}"
+    )
     for k in range(repeats):
         _planner_modes(n_landmarks, t_max, work / f"run{k}", api_intervals=api_intervals, follow_only=follow_only)
 
 
 def _print_db(run: dict) -> None:
     if "db_events" in run:
-        print(f"    job database: {run['db_events']} events, event log {run['db_log_bytes'] / 1e3:.0f} kB, "
-              f"landmark snapshot {run['db_snapshot_bytes'] / 1e3:.0f} kB, "
-              f"jobs.sqlite3 {run['db_file_bytes'] / 1e6:.2f} MB (+ WAL {run['db_wal_bytes'] / 1e6:.2f} MB, "
-              "bounded by SQLite's checkpoints)")
+        print(
+            f"    job database: {run['db_events']} events, event log {run['db_log_bytes'] / 1e3:.0f} kB, "
+            f"landmark snapshot {run['db_snapshot_bytes'] / 1e3:.0f} kB, "
+            f"jobs.sqlite3 {run['db_file_bytes'] / 1e6:.2f} MB (+ WAL {run['db_wal_bytes'] / 1e6:.2f} MB, "
+            "bounded by SQLite's checkpoints)"
+        )
 
 
 def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=None, follow_only=False) -> None:
     alone = {}
     if not follow_only:
         alone = _planner_run(n_landmarks, t_max, work / "alone", watch=False, api_intervals=api_intervals)
-        print(f"  nobody watching  : planner wall time {alone['wall_time_s']} s, worker CPU "
-              f"{alone.get('worker_cpu', 0):.1f} s, API process CPU {alone.get('api_cpu', 0):.1f} s "
-              f"({alone['state']}; {alone['load']})")
+        print(
+            f"  nobody watching  : planner wall time {alone['wall_time_s']} s, worker CPU "
+            f"{alone.get('worker_cpu', 0):.1f} s, API process CPU {alone.get('api_cpu', 0):.1f} s "
+            f"({alone['state']}; {alone['load']})"
+        )
         _print_db(alone)
-    modes = (("viewer + browser ", True),) if follow_only else (("viewer, ws client", False), ("viewer + browser ", True))
+    modes = (
+        (("viewer + browser ", True),) if follow_only else (("viewer, ws client", False), ("viewer + browser ", True))
+    )
     for label, browser in modes:
-        watched = _planner_run(n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser,
-                               api_intervals=api_intervals)
-        print(f"  {label}: planner wall time {watched['wall_time_s']} s, worker CPU {watched.get('worker_cpu', 0):.1f} s, "
-              f"API process CPU {watched.get('api_cpu', 0):.1f} s ({watched['state']}; {watched['load']})")
+        watched = _planner_run(
+            n_landmarks, t_max, work / f"watched-{browser}", watch=True, browser=browser, api_intervals=api_intervals
+        )
+        print(
+            f"  {label}: planner wall time {watched['wall_time_s']} s, worker CPU {watched.get('worker_cpu', 0):.1f} s, "
+            f"API process CPU {watched.get('api_cpu', 0):.1f} s ({watched['state']}; {watched['load']})"
+        )
         _print_db(watched)
         if "messages_per_s" in watched:
-            print(f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
-                  f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
-                  + (f", {watched['messages_per_s']:.1f} websocket messages/s and "
-                     f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the browser" if browser else ""))
+            print(
+                f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
+                f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
+                + (
+                    f", {watched['messages_per_s']:.1f} websocket messages/s and "
+                    f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the browser"
+                    if browser
+                    else ""
+                )
+            )
         if alone.get("wall_time_s") and watched.get("wall_time_s"):
-            print(f"    slow-down: {100 * (watched['wall_time_s'] / alone['wall_time_s'] - 1):+.1f} % "
-                  "(noise on a shared machine is of the same order; repeat to judge)")
+            print(
+                f"    slow-down: {100 * (watched['wall_time_s'] / alone['wall_time_s'] - 1):+.1f} % "
+                "(noise on a shared machine is of the same order; repeat to judge)"
+            )
 
 
 def main(argv=None) -> None:
@@ -405,8 +476,12 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
-    ap.add_argument("--api-intervals", default=None, metavar="EVENT,COVERAGE",
-                    help="override the API's event_interval_s,coverage_interval_s (default: the server's defaults)")
+    ap.add_argument(
+        "--api-intervals",
+        default=None,
+        metavar="EVENT,COVERAGE",
+        help="override the API's event_interval_s,coverage_interval_s (default: the server's defaults)",
+    )
     ap.add_argument("--follow-only", action="store_true", help="real API: only the plan watched with a browser tab")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench-viewer"))
     args = ap.parse_args(argv)
@@ -424,8 +499,9 @@ def main(argv=None) -> None:
         intervals = tuple(args.api_intervals.split(",")) if args.api_intervals else None
         if intervals is not None and len(intervals) != 2:
             ap.error("--api-intervals: two numbers, EVENT,COVERAGE")
-        bench_planner_slowdown(args.landmarks, args.t_max, args.work, args.repeats, api_intervals=intervals,
-                               follow_only=args.follow_only)
+        bench_planner_slowdown(
+            args.landmarks, args.t_max, args.work, args.repeats, api_intervals=intervals, follow_only=args.follow_only
+        )
 
 
 if __name__ == "__main__":

@@ -36,8 +36,14 @@ from planner.scenario import load_scenario  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "assets" / "scenarios"
 
-CAMERA = {"model": "camera", "hfov_deg": 70.0, "vfov_deg": 52.0, "image_width_px": 4000, "max_incidence_deg": 65.0,
-          "occlusion": True}
+CAMERA = {
+    "model": "camera",
+    "hfov_deg": 70.0,
+    "vfov_deg": 52.0,
+    "image_width_px": 4000,
+    "max_incidence_deg": 65.0,
+    "occlusion": True,
+}
 
 
 def load() -> str:
@@ -53,8 +59,15 @@ def _hard(name: str, folder: Path) -> str:
 def cases(folder: Path, quick: bool) -> dict[str, dict]:
     """Scenario documents per structure (same team, vehicle and camera conventions)."""
     scale = 0.4 if quick else 1.0
-    vehicle = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 3.0, "min_separation": 3.0,
-               "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 30.0}
+    vehicle = {
+        "v_max": 3.0,
+        "omega_max": 0.8,
+        "a_max": 2.0,
+        "min_clearance": 3.0,
+        "min_separation": 3.0,
+        "gimbal_pitch_min_deg": -90.0,
+        "gimbal_pitch_max_deg": 30.0,
+    }
     turbine = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
     turbine["structure"] = {"path": str(ROOT / "assets" / "wind_turbine.ply")}
     turbine["landmarks"]["count"] = int(5200 * scale)
@@ -62,10 +75,19 @@ def cases(folder: Path, quick: bool) -> dict[str, dict]:
     bridge["structure"] = {"path": str(ROOT / "assets" / "bridge_pier.ply")}
     bridge["landmarks"]["count"] = int(1500 * scale)
     out = {"wind_turbine": turbine, "bridge_pier": bridge}
-    for name, n, lm, standoff in (("open_tower", 6, 3000, 8.0), ("statue", 4, 1500, 5.0), ("panel_field", 4, 1200, 5.0)):
-        out[name] = {"structure": {"path": _hard(name, folder)}, "agents": {"count": n},
-                     "landmarks": {"count": int(lm * scale), "seed": 0}, "vehicle": dict(vehicle),
-                     "perception": {**CAMERA, "standoff_m": standoff}, "inspection": {"C_star": 1.0, "t_max": 1800.0}}
+    for name, n, lm, standoff in (
+        ("open_tower", 6, 3000, 8.0),
+        ("statue", 4, 1500, 5.0),
+        ("panel_field", 4, 1200, 5.0),
+    ):
+        out[name] = {
+            "structure": {"path": _hard(name, folder)},
+            "agents": {"count": n},
+            "landmarks": {"count": int(lm * scale), "seed": 0},
+            "vehicle": dict(vehicle),
+            "perception": {**CAMERA, "standoff_m": standoff},
+            "inspection": {"C_star": 1.0, "t_max": 1800.0},
+        }
     out["panel_field"]["vehicle"]["min_clearance"] = 1.5
     out["panel_field"]["vehicle"]["min_separation"] = 2.0
     out["statue"]["vehicle"]["min_clearance"] = 2.0
@@ -89,20 +111,26 @@ def run_case(name: str, doc: dict, planners: tuple[str, ...]) -> list[dict]:
     comparison = compare_planners(scenario, planners=planners, C_star=c_star)
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
     rows = comparison["planners"]
-    print(f"\n## {name}: {comparison['n_landmarks']} landmarks, {comparison['n_agents']} UAVs, C* = {c_star:g} "
-          f"({load()}; whole comparison {wall:.0f} s wall, {cpu:.0f} s CPU)")
+    print(
+        f"\n## {name}: {comparison['n_landmarks']} landmarks, {comparison['n_agents']} UAVs, C* = {c_star:g} "
+        f"({load()}; whole comparison {wall:.0f} s wall, {cpu:.0f} s CPU)"
+    )
     if comparison["skipped"]:
         print("skipped:", comparison["skipped"])
-    print("| planner | coverage | makespan (s) | lower bound (s) | gap | stop-and-shoot bound (s) | path (m) | "
-          "photos | compute (s) |")
+    print(
+        "| planner | coverage | makespan (s) | lower bound (s) | gap | stop-and-shoot bound (s) | path (m) | "
+        "photos | compute (s) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         gap = r.get("optimality_gap")
-        print(f"| {r['planner']} | {100 * r['coverage_fraction']:.1f} % | {r['mission_time_s']:.0f} | "
-              f"{r['lower_bound_s']:.0f} | {'—' if gap is None else f'+{100 * gap:.0f} %'} | "
-              f"{(r.get('lower_bounds') or {}).get('stop_and_shoot_bound_s', float('nan')):.0f} | "
-              f"{r['total_path_length_m']:.0f} | "
-              f"{r['photos']} | {r['compute_time_s']:.1f} |")
+        print(
+            f"| {r['planner']} | {100 * r['coverage_fraction']:.1f} % | {r['mission_time_s']:.0f} | "
+            f"{r['lower_bound_s']:.0f} | {'—' if gap is None else f'+{100 * gap:.0f} %'} | "
+            f"{(r.get('lower_bounds') or {}).get('stop_and_shoot_bound_s', float('nan')):.0f} | "
+            f"{r['total_path_length_m']:.0f} | "
+            f"{r['photos']} | {r['compute_time_s']:.1f} |"
+        )
     return rows
 
 
@@ -120,11 +148,15 @@ def scale_case() -> None:
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
     vp = result.extra["viewpoints"]
     print(f"\n## scale: wind turbine, {result.n_landmarks} landmarks x {len(result.agents)} UAVs ({load()})")
-    print(f"compute {wall:.1f} s wall, {cpu:.1f} s CPU (target <= 30 s); stages {json.dumps({k: round(v, 2) for k, v in vp['timing'].items()})}")
-    print(f"coverage {100 * result.coverage_fraction:.1f} %, completed {result.completed}, "
-          f"{vp['n_candidates']} candidates, {vp['n_selected']} viewpoints, makespan "
-          f"{result.extra['mission_time_s']:.0f} s, lower bound {result.extra['lower_bound_s']:.0f} s, "
-          f"unreachable {len(result.extra['unreachable_landmarks'])}")
+    print(
+        f"compute {wall:.1f} s wall, {cpu:.1f} s CPU (target <= 30 s); stages {json.dumps({k: round(v, 2) for k, v in vp['timing'].items()})}"
+    )
+    print(
+        f"coverage {100 * result.coverage_fraction:.1f} %, completed {result.completed}, "
+        f"{vp['n_candidates']} candidates, {vp['n_selected']} viewpoints, makespan "
+        f"{result.extra['mission_time_s']:.0f} s, lower bound {result.extra['lower_bound_s']:.0f} s, "
+        f"unreachable {len(result.extra['unreachable_landmarks'])}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -12,8 +12,12 @@ from planner.planners.formation import FormationConfig
 
 def main() -> None:
     out = out_dir(__doc__.splitlines()[0], "figures")
-    formation_example(FormationConfig(delta_inf=0.02, varsigma_inf=0.5, t_final=40.0), out, "fig4_3_formation_practical.png",
-                      "Persistent disturbances: practical convergence (seed Fig. 4.3)")
+    formation_example(
+        FormationConfig(delta_inf=0.02, varsigma_inf=0.5, t_final=40.0),
+        out,
+        "fig4_3_formation_practical.png",
+        "Persistent disturbances: practical convergence (seed Fig. 4.3)",
+    )
 
 
 if __name__ == "__main__":

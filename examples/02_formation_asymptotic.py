@@ -12,8 +12,12 @@ from planner.planners.formation import FormationConfig
 
 def main() -> None:
     out = out_dir(__doc__.splitlines()[0], "figures")
-    formation_example(FormationConfig(delta_inf=0.0, varsigma_inf=0.0, t_final=40.0), out, "fig4_4_formation_asymptotic.png",
-                      "Vanishing disturbances: asymptotic convergence (seed Fig. 4.4)")
+    formation_example(
+        FormationConfig(delta_inf=0.0, varsigma_inf=0.0, t_final=40.0),
+        out,
+        "fig4_4_formation_asymptotic.png",
+        "Vanishing disturbances: asymptotic convergence (seed Fig. 4.4)",
+    )
 
 
 if __name__ == "__main__":

@@ -16,8 +16,10 @@ def main() -> None:
     out = out_dir(__doc__.splitlines()[0], "figures/ch7")
     res = ch7.run(out, quick=False)
     s = res["summary"]
-    print(f"complete at t = {s['t_complete']:.1f} s (seed: about 65 s); accesses per agent {s['accesses']} "
-          f"(seed: fewer than 15); controller time shares {s['mode_share_before_completion']}")
+    print(
+        f"complete at t = {s['t_complete']:.1f} s (seed: about 65 s); accesses per agent {s['accesses']} "
+        f"(seed: fewer than 15); controller time shares {s['mode_share_before_completion']}"
+    )
     print(f"CPU {s['cpu_s']:.1f} s ({load_note()}); figures: {', '.join(res['figures'])}")
 
 

@@ -9,8 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.thesis.figures import (access_raster, formation_figure, gaps_figure,  # noqa: F401 (re-exported)
-                                    pinning_figures, trajectories_figure)
+from planner.thesis.figures import (
+    access_raster,  # noqa: F401
+    formation_figure,
+    gaps_figure,  # noqa: F401 (re-exported)
+    pinning_figures,  # noqa: F401
+    trajectories_figure,  # noqa: F401
+)
 
 
 def out_dir(description: str, default: str) -> Path:
@@ -42,8 +47,10 @@ def formation_example(cfg, out: Path, name: str, title: str) -> None:
     wall = time.perf_counter() - t0
     eps = practical_radius(cfg, seed_graph())
     print(f"lambda = {run.lam:.3f}, ||B_T|| = {run.norm_B_T:.3f}, c_F = {run.c_F:.2f}")
-    print(f"||xi(0)|| = {run.xi_norm[0]:.3f}, max ||xi|| over the last 10 s = "
-          f"{run.xi_norm[run.t >= cfg.t_final - 10].max():.3g} (epsilon of eq. 4.17 = {eps:.3f})")
+    print(
+        f"||xi(0)|| = {run.xi_norm[0]:.3f}, max ||xi|| over the last 10 s = "
+        f"{run.xi_norm[run.t >= cfg.t_final - 10].max():.3g} (epsilon of eq. 4.17 = {eps:.3f})"
+    )
     for i, g in enumerate(np.diff(a) for a in run.access_times):
         print(f"agent {i + 1}: {len(g) + 1} accesses, interval min {g.min():.3f} s, mean {g.mean():.3f} s")
     print(f"max ||u_tilde|| / varsigma = {(run.u_tilde / cfg.varsigma(run.t)[:, None]).max():.3f} (<= 1)")
@@ -55,10 +62,21 @@ def formation_example(cfg, out: Path, name: str, title: str) -> None:
 
     edges, rate = access_rate_windows(run, cfg.t_final)
     summary = out / (Path(name).stem + "_summary.json")
-    write_json(summary, {"lambda": run.lam, "lambda_seed": 0.5, "norm_B_T": run.norm_B_T, "norm_B_T_seed": 2.45,
-                         "c_F": run.c_F, "xi_norm_final": float(run.xi_norm[-1]), "epsilon_eq_4_17": eps,
-                         "access_rate_edges_s": edges, "access_rate_per_agent_hz": rate,
-                         "accesses": [len(a) for a in run.access_times]})
+    write_json(
+        summary,
+        {
+            "lambda": run.lam,
+            "lambda_seed": 0.5,
+            "norm_B_T": run.norm_B_T,
+            "norm_B_T_seed": 2.45,
+            "c_F": run.c_F,
+            "xi_norm_final": float(run.xi_norm[-1]),
+            "epsilon_eq_4_17": eps,
+            "access_rate_edges_s": edges,
+            "access_rate_per_agent_hz": rate,
+            "accesses": [len(a) for a in run.access_times],
+        },
+    )
     print(f"wrote {summary}")
 
 

@@ -46,9 +46,10 @@ def _numba_installed() -> bool:
         return False
     try:
         import numba  # noqa: F401
-    except Exception as exc:                     # noqa: BLE001 -- any import failure
-        warnings.warn(f"numba is installed but does not import ({exc}); using the numpy kernels",
-                      RuntimeWarning, stacklevel=2)
+    except Exception as exc:  # noqa: BLE001 -- any import failure
+        warnings.warn(
+            f"numba is installed but does not import ({exc}); using the numpy kernels", RuntimeWarning, stacklevel=2
+        )
         return False
     return True
 

@@ -21,31 +21,38 @@ DEMO_STRUCTURES: dict[str, tuple[str, str]] = {
     "thesis_sinusoid": (
         "thesis_sinusoid.ply",
         "Thesis ch. 7 (sec. 7.6): extruded sinusoid sheet, 10 m x 4 m, z = 1 + sin(2 pi x / 5) m; "
-        "open surface, landmarks face up (+z)."),
+        "open surface, landmarks face up (+z).",
+    ),
     "thesis_room": (
         "thesis_room.obj",
         "Thesis ch. 6 (sec. 6.9) planar room: 6 m x 6 m square plate at z = 0 centred at the origin "
-        "(the 25 x 25 landmark grid goes on it)."),
+        "(the 25 x 25 landmark grid goes on it).",
+    ),
     "thesis_cylinder": (
         "thesis_cylinder.stl",
         "Thesis ch. 6 (sec. 6.9) 3D simulation: closed cylinder, radius 0.5 m, height 1 m, axis x = y = 0, "
-        "0 <= z <= 1 m."),
+        "0 <= z <= 1 m.",
+    ),
     "thesis_cylinder_experiment": (
         "thesis_cylinder_experiment.stl",
         "Thesis ch. 6 (sec. 6.10) experiment: closed cylinder, radius 0.165 m, height 1 m, on a 0.1 m stand "
-        "(0.1 <= z <= 1.1 m) so the thesis' 0.5-1.1 m landmark band lies on its upper part."),
+        "(0.1 <= z <= 1.1 m) so the thesis' 0.5-1.1 m landmark band lies on its upper part.",
+    ),
     "wind_turbine": (
         "wind_turbine.ply",
         "Three-blade wind turbine, ~99 m tip height: tapered tower (62 m), nacelle, spinner, 34 m "
-        "twisted and tapered airfoil blades; watertight parts."),
+        "twisted and tapered airfoil blades; watertight parts.",
+    ),
     "bridge_pier": (
         "bridge_pier.ply",
         "Bridge pier: pile cap, oblong column, hammerhead cap, bearings, and a 24 m x 12 m deck "
-        "segment on two girders (overhangs on every side); top of deck at 16.15 m."),
+        "segment on two girders (overhangs on every side); top of deck at 16.15 m.",
+    ),
     "lattice_tower": (
         "lattice_tower.ply",
         "Telecom lattice tower, 30 m: four tapered legs, horizontal members and X-bracing on every "
-        "face, a 4 m mast with three panel antennas; every member a closed box."),
+        "face, a 4 m mast with three panel antennas; every member a closed box.",
+    ),
 }
 """Demo id -> (file name in ASSETS_DIR, description)."""
 
@@ -54,9 +61,10 @@ _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 
 def list_demo_structures() -> list[dict]:
     """``[{"id", "file", "description", "available"}]`` for every demo structure."""
-    return [{"id": k, "file": str(ASSETS_DIR / name), "description": desc,
-             "available": (ASSETS_DIR / name).is_file()}
-            for k, (name, desc) in DEMO_STRUCTURES.items()]
+    return [
+        {"id": k, "file": str(ASSETS_DIR / name), "description": desc, "available": (ASSETS_DIR / name).is_file()}
+        for k, (name, desc) in DEMO_STRUCTURES.items()
+    ]
 
 
 def find_structure(structure_id: str, *, extra_dirs=()) -> Path | None:
@@ -82,8 +90,9 @@ def find_structure(structure_id: str, *, extra_dirs=()) -> Path | None:
                 if cand.is_file():
                     return cand
         if direct.is_dir():
-            files = sorted(p for p in direct.iterdir()
-                           if p.is_file() and p.suffix.lstrip(".").lower() in SUPPORTED_TYPES)
+            files = sorted(
+                p for p in direct.iterdir() if p.is_file() and p.suffix.lstrip(".").lower() in SUPPORTED_TYPES
+            )
             if files:
                 return files[0]
     return None

@@ -45,8 +45,11 @@ USER_ERRORS: tuple[type[BaseException], ...] = (InputError, FileNotFoundError, I
 
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="print a structure report (kind, counts, bounds, area, warnings)")
-    p.add_argument("file", help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF), point cloud (PLY, PCD, XYZ, PTS, LAS) "
-                                "or a demo structure id (e.g. wind_turbine)")
+    p.add_argument(
+        "file",
+        help="mesh (STL, OBJ, PLY, OFF, GLB, GLTF), point cloud (PLY, PCD, XYZ, PTS, LAS) "
+        "or a demo structure id (e.g. wind_turbine)",
+    )
     _add_structure_options(p)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_info)
@@ -55,8 +58,9 @@ def _add_info(sub) -> None:
 def _add_structure_options(p) -> None:
     p.add_argument("--scale", type=float, default=1.0, help="unit scale (e.g. 0.001 for a file in mm)")
     p.add_argument("--up-axis", choices=["z", "y"], default="z", help="the file's up axis (y: y-up file)")
-    p.add_argument("--recentre", action="store_true",
-                   help="move the footprint centre to x = y = 0 and the lowest point to z = 0")
+    p.add_argument(
+        "--recentre", action="store_true", help="move the footprint centre to x = y = 0 and the lowest point to z = 0"
+    )
 
 
 def _load_structure_arg(args):
@@ -92,12 +96,22 @@ def _add_landmarks(sub) -> None:
     group.add_argument("--spacing", type=float, help="minimum distance between landmarks, m")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same landmarks)")
     _add_structure_options(p)
-    p.add_argument("--height-band", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="keep landmarks with LO <= z <= HI (m)")
-    p.add_argument("--drop-downward-below", type=float, metavar="H",
-                   help="drop downward-facing landmarks below height H (ground contact)")
-    p.add_argument("--region", type=float, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="keep landmarks inside this box (m)")
+    p.add_argument(
+        "--height-band", type=float, nargs=2, metavar=("LO", "HI"), help="keep landmarks with LO <= z <= HI (m)"
+    )
+    p.add_argument(
+        "--drop-downward-below",
+        type=float,
+        metavar="H",
+        help="drop downward-facing landmarks below height H (ground contact)",
+    )
+    p.add_argument(
+        "--region",
+        type=float,
+        nargs=6,
+        metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+        help="keep landmarks inside this box (m)",
+    )
     p.add_argument("--out", required=True, help="landmarks.ply or landmarks.npz")
     p.set_defaults(func=_cmd_landmarks)
 
@@ -114,9 +128,15 @@ def _cmd_landmarks(args) -> int:
         raise UserError(f"--spacing must be > 0, got {args.spacing}")
     structure = _load_structure_arg(args)
     region = (args.region[:3], args.region[3:]) if args.region else None
-    lm = sample_landmarks(structure, count=args.count, spacing=args.spacing, seed=args.seed,
-                          height_band=tuple(args.height_band) if args.height_band else None,
-                          drop_downward_below=args.drop_downward_below, region=region)
+    lm = sample_landmarks(
+        structure,
+        count=args.count,
+        spacing=args.spacing,
+        seed=args.seed,
+        height_band=tuple(args.height_band) if args.height_band else None,
+        drop_downward_below=args.drop_downward_below,
+        region=region,
+    )
     save_landmarks(lm, out)
     print(f"{len(lm.q)} landmarks -> {out}")
     return 0
@@ -150,8 +170,10 @@ def _cmd_plan(args) -> int:
         write_plots(result, args.out)
     status = "completed" if result.completed else "NOT completed"
     t = "" if result.t_complete is None else f" at t = {result.t_complete:.1f} s"
-    print(f"{scenario.planner}: {status}{t}, coverage {100 * result.coverage_fraction:.1f} % of "
-          f"{result.n_landmarks} landmarks, wall time {result.wall_time_s:.2f} s -> {path}")
+    print(
+        f"{scenario.planner}: {status}{t}, coverage {100 * result.coverage_fraction:.1f} % of "
+        f"{result.n_landmarks} landmarks, wall time {result.wall_time_s:.2f} s -> {path}"
+    )
     return 0
 
 
@@ -174,8 +196,9 @@ class _ProgressBar:
         frac = float(event.get("coverage_fraction") or 0.0)
         width = 30
         filled = int(round(width * frac))
-        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * frac:5.1f} %  "
-                         f"t = {float(event.get('t', 0.0)):7.1f} s")
+        sys.stderr.write(
+            f"\r[{'#' * filled}{'.' * (width - filled)}] {100 * frac:5.1f} %  t = {float(event.get('t', 0.0)):7.1f} s"
+        )
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -189,13 +212,19 @@ class _ProgressBar:
 def _add_export(sub) -> None:
     p = sub.add_parser("export", help="validate and write autopilot missions from a plan folder")
     p.add_argument("dir", help="folder written by `plan`")
-    p.add_argument("--format", required=True, choices=["plan", "waypoints", "kmz", "litchi", "csv", "json"],
-                   help="QGroundControl .plan | MAVLink .waypoints | DJI WPML .kmz | Litchi CSV | local csv | json")
+    p.add_argument(
+        "--format",
+        required=True,
+        choices=["plan", "waypoints", "kmz", "litchi", "csv", "json"],
+        help="QGroundControl .plan | MAVLink .waypoints | DJI WPML .kmz | Litchi CSV | local csv | json",
+    )
     p.add_argument("--home", help="LAT,LON,ALT of the local origin (degrees, metres; not needed for csv/json)")
     p.add_argument("--out", help="output file or folder (default: DIR/export); a zip when there are several files")
     p.add_argument("--firmware", choices=["px4", "ardupilot"], default="px4", help="target of .plan / .waypoints")
-    p.add_argument("--mission", help="JSON file with MissionConfig overrides (tolerances, altitudes, geofence, "
-                                     "max_sortie_time, ...)")
+    p.add_argument(
+        "--mission",
+        help="JSON file with MissionConfig overrides (tolerances, altitudes, geofence, max_sortie_time, ...)",
+    )
     p.set_defaults(func=_cmd_export)
 
 
@@ -213,8 +242,15 @@ def _cmd_export(args) -> int:
     from planner.export.summary import summary_text
 
     report: dict = {}
-    written = export_plan_dir(args.dir, fmt=args.format, home=_parse_home(args.home) if args.home else None,
-                              out=args.out, firmware=args.firmware, mission=overrides, report=report)
+    written = export_plan_dir(
+        args.dir,
+        fmt=args.format,
+        home=_parse_home(args.home) if args.home else None,
+        out=args.out,
+        firmware=args.firmware,
+        mission=overrides,
+        report=report,
+    )
     # The pre-flight summary: on stderr for the engineer, as JSON in the plan folder.
     sys.stderr.write(summary_text(report) + "\n")
     suffix = f"_{args.firmware}" if args.format in ("plan", "waypoints") else ""
@@ -248,10 +284,17 @@ def _add_compare(sub) -> None:
     p = sub.add_parser("compare", help="run the orbit baseline and the planners on one scenario; write a report")
     p.add_argument("scenario", help="scenario JSON file (structure, UAVs, camera, planner sections)")
     p.add_argument("--out", required=True, help="output folder (compare.json, report.md, PNG charts)")
-    p.add_argument("--planners", default=None,
-                   help="comma-separated planners (default: orbit,inspection,coverage,circumnavigation)")
-    p.add_argument("--c-star", type=float, default=None,
-                   help="required coverage C* every planner is scored against (default: inspection.C_star)")
+    p.add_argument(
+        "--planners",
+        default=None,
+        help="comma-separated planners (default: orbit,inspection,coverage,circumnavigation)",
+    )
+    p.add_argument(
+        "--c-star",
+        type=float,
+        default=None,
+        help="required coverage C* every planner is scored against (default: inspection.C_star)",
+    )
     p.set_defaults(func=_cmd_compare)
 
 
@@ -278,8 +321,11 @@ def _add_thesis(sub) -> None:
     p = sub.add_parser("thesis", help="reproduce the seed's numerical sections: report.md, figures, thesis_report.json")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="test-size runs (about a minute) instead of the full ones")
-    p.add_argument("--chapters", default=",".join(("ch3", "ch4", "ch5", "ch6", "ch7")),
-                   help="comma-separated subset of ch3,ch4,ch5,ch6,ch7 (default: all)")
+    p.add_argument(
+        "--chapters",
+        default=",".join(("ch3", "ch4", "ch5", "ch6", "ch7")),
+        help="comma-separated subset of ch3,ch4,ch5,ch6,ch7 (default: all)",
+    )
     p.set_defaults(func=_cmd_thesis)
 
 
@@ -291,8 +337,7 @@ def _cmd_thesis(args) -> int:
     unknown = [c for c in chapters if c not in CHAPTERS]
     if unknown or not chapters:
         raise ScenarioError(f"--chapters: unknown {', '.join(unknown) or '(empty)'}; choose from {', '.join(CHAPTERS)}")
-    rows = run_report(args.out, quick=args.quick, chapters=chapters,
-                      log=lambda line: print(line, file=sys.stderr))
+    rows = run_report(args.out, quick=args.quick, chapters=chapters, log=lambda line: print(line, file=sys.stderr))
     matched = sum(1 for r in rows if r["within_10pct"])
     print(f"thesis: {len(rows)} rows, {matched} within tolerance -> {args.out}/report.md")
     return 0
@@ -308,8 +353,12 @@ def _add_agent(sub) -> None:
     p = sub.add_parser("agent", help="run one UAV of a distributed chapter 7 inspection as this process")
     _add_distributed_args(p)
     p.add_argument("--agent", type=int, required=True, help="index of the agent in the scenario's starts (0-based)")
-    p.add_argument("--speedup", type=float, default=1.0,
-                   help="simulated seconds per wall second (default 1 = real time; 'inf' = flat out)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="simulated seconds per wall second (default 1 = real time; 'inf' = flat out)",
+    )
     p.add_argument("--start-delay", type=float, default=0.0, help="wall seconds to wait before starting")
     p.add_argument("--publish-interval", type=float, default=0.5, help="simulated s between pose batches")
     p.add_argument("--report", default=None, help="write this agent's report (JSON) to this file")
@@ -330,22 +379,32 @@ def _cmd_agent(args) -> int:
     from planner.distributed.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
 
     problem, config, model, floor = load_problem(args.scenario)
-    options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay,
-                           publish_interval=args.publish_interval)
+    options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay, publish_interval=args.publish_interval)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     try:
         options.validate()
-        repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
-                            n_agents=len(problem.starts), dt=config.dt, scenario=mission_scenario(problem))
-        report = run_agent(problem, config, model, repo, args.agent, options, floor=floor,
-                           should_stop=lambda: bool(stop))
+        repo = open_mission(
+            args.repository,
+            args.mission,
+            problem.q,
+            problem.m,
+            config.C_star,
+            n_agents=len(problem.starts),
+            dt=config.dt,
+            scenario=mission_scenario(problem),
+        )
+        report = run_agent(
+            problem, config, model, repo, args.agent, options, floor=floor, should_stop=lambda: bool(stop)
+        )
     except _distributed_errors() as exc:
         raise UserError(str(exc)) from None
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=1))
-    print(f"agent {report.agent}: {report.state} at local t = {report.t_local:.1f} s, "
-          f"{len(report.accesses)} cloud accesses, wall {report.wall_time_s:.2f} s")
+    print(
+        f"agent {report.agent}: {report.state} at local t = {report.t_local:.1f} s, "
+        f"{len(report.accesses)} cloud accesses, wall {report.wall_time_s:.2f} s"
+    )
     return 0 if report.state == "done" else 1
 
 
@@ -353,10 +412,12 @@ def _add_observe(sub) -> None:
     p = sub.add_parser("observe", help="follow a distributed inspection: true coverage, invariant, progress events")
     _add_distributed_args(p)
     p.add_argument("--timeout", type=float, default=3600.0, help="give up after this many wall seconds")
-    p.add_argument("--events", default=None,
-                   help="write the progress events as JSON lines to this file ('-' = stdout)")
-    p.add_argument("--publish", action="store_true",
-                   help="also append the progress events to the Redis stream inspection:{ID}:progress")
+    p.add_argument("--events", default=None, help="write the progress events as JSON lines to this file ('-' = stdout)")
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="also append the progress events to the Redis stream inspection:{ID}:progress",
+    )
     p.add_argument("--interval", type=float, default=0.5, help="wall seconds between progress events")
     p.add_argument("--lost-after", type=float, default=5.0, help="heartbeat age (s) after which an agent is lost")
     p.add_argument("--out", default=None, help="write the mission summary (JSON) to this file")
@@ -369,10 +430,19 @@ def _cmd_observe(args) -> int:
 
     problem, config, model, _ = load_problem(args.scenario)
     try:
-        repo = open_mission(args.repository, args.mission, problem.q, problem.m, config.C_star,
-                            n_agents=len(problem.starts), dt=config.dt, scenario=mission_scenario(problem))
-        observer = MissionObserver(repo, problem.q, problem.m, model, config.C_star,
-                                   n_agents=len(problem.starts), lost_after=args.lost_after)
+        repo = open_mission(
+            args.repository,
+            args.mission,
+            problem.q,
+            problem.m,
+            config.C_star,
+            n_agents=len(problem.starts),
+            dt=config.dt,
+            scenario=mission_scenario(problem),
+        )
+        observer = MissionObserver(
+            repo, problem.q, problem.m, model, config.C_star, n_agents=len(problem.starts), lost_after=args.lost_after
+        )
         sink = None
         if args.events == "-":
             sink = sys.stdout
@@ -389,10 +459,22 @@ def _cmd_observe(args) -> int:
 
         summary = observer.follow(timeout=args.timeout, on_event=on_event, event_interval=args.interval)
         if args.publish:
-            outcome = {"state": "succeeded" if summary["completed"] else "failed",
-                       "summary": {k: summary[k] for k in ("completed", "t_complete", "coverage_fraction",
-                                                           "E_true_final", "E_cloud_final", "invariant_holds",
-                                                           "invariant_checks", "agents")}}
+            outcome = {
+                "state": "succeeded" if summary["completed"] else "failed",
+                "summary": {
+                    k: summary[k]
+                    for k in (
+                        "completed",
+                        "t_complete",
+                        "coverage_fraction",
+                        "E_true_final",
+                        "E_cloud_final",
+                        "invariant_holds",
+                        "invariant_checks",
+                        "agents",
+                    )
+                },
+            }
             repo.publish_progress(json.dumps(outcome), kind="end")
         if sink is not None and sink is not sys.stdout:
             sink.close()
@@ -402,10 +484,13 @@ def _cmd_observe(args) -> int:
         Path(args.out).write_text(json.dumps(summary, indent=1))
     accesses = ", ".join(f"{a['id']}:{a['cloud_accesses']}" for a in summary["agents"])
     t = "" if summary["t_complete"] is None else f" after {summary['t_complete']:.1f} s"
-    print(f"mission {args.mission}: {'completed' if summary['completed'] else 'NOT completed'}{t}, "
-          f"true coverage {100 * summary['coverage_fraction']:.1f} %, invariant "
-          f"{'held' if summary['invariant_holds'] else 'VIOLATED'} over {summary['invariant_checks']} checks, "
-          f"accesses per agent {accesses}", file=sys.stdout if args.events != "-" else sys.stderr)
+    print(
+        f"mission {args.mission}: {'completed' if summary['completed'] else 'NOT completed'}{t}, "
+        f"true coverage {100 * summary['coverage_fraction']:.1f} %, invariant "
+        f"{'held' if summary['invariant_holds'] else 'VIOLATED'} over {summary['invariant_checks']} checks, "
+        f"accesses per agent {accesses}",
+        file=sys.stdout if args.events != "-" else sys.stderr,
+    )
     return 0 if summary["completed"] and summary["invariant_holds"] else 1
 
 
@@ -423,11 +508,21 @@ def build_parser(extra_commands=()) -> argparse.ArgumentParser:
     """The argument parser; ``extra_commands`` are more ``add(subparsers)`` functions (the
     web app's ``serve``, see :mod:`app.cli`)."""
     parser = _Parser(
-        prog="inspection-planner",
-        description="Plan multi-UAV inspections of 3D structures (meshes or point clouds).")
+        prog="inspection-planner", description="Plan multi-UAV inspections of 3D structures (meshes or point clouds)."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_info, _add_landmarks, _add_plan, _add_export, _add_compare, _add_thesis, *extra_commands,
-                _add_agent, _add_observe, _add_params):
+    for add in (
+        _add_info,
+        _add_landmarks,
+        _add_plan,
+        _add_export,
+        _add_compare,
+        _add_thesis,
+        *extra_commands,
+        _add_agent,
+        _add_observe,
+        _add_params,
+    ):
         add(sub)
     return parser
 
@@ -437,8 +532,11 @@ def build_parser(extra_commands=()) -> argparse.ArgumentParser:
 
 def _add_params(sub) -> None:
     p = sub.add_parser("params", help="list scenario parameters: unit, range, default, help")
-    p.add_argument("section", nargs="?", help="one section (vehicle, landmarks, inspection, perception[camera], "
-                                              "mission, ...); default: all")
+    p.add_argument(
+        "section",
+        nargs="?",
+        help="one section (vehicle, landmarks, inspection, perception[camera], mission, ...); default: all",
+    )
     p.add_argument("--markdown", action="store_true", help="print a Markdown table (the README's)")
     p.set_defaults(func=_cmd_params)
 

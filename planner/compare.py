@@ -62,9 +62,15 @@ def _photos(result, photo_interval_s: float) -> int:
     return total
 
 
-def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: float | None = None,
-                     photo_interval_s: float = 2.0, structure_path: Path | None = None,
-                     progress=None) -> dict:
+def compare_planners(
+    scenario: Scenario,
+    *,
+    planners=DEFAULT_PLANNERS,
+    C_star: float | None = None,
+    photo_interval_s: float = 2.0,
+    structure_path: Path | None = None,
+    progress=None,
+) -> dict:
     """Run ``planners`` on ``scenario``'s structure, team and camera; return the comparison.
 
     Planners not installed are reported as skipped; a planner that fails is reported with
@@ -109,23 +115,25 @@ def compare_planners(scenario: Scenario, *, planners=DEFAULT_PLANNERS, C_star: f
             done = np.zeros(len(sub_problem.q), dtype=bool)
         missed[name] = ~done
         clearances = [a["min_clearance_m"] for a in figures["agents"] if a["min_clearance_m"] is not None]
-        rows.append({
-            "planner": name,
-            "coverage_fraction": float(done.mean()),
-            "planner_reported_coverage_fraction": float(result.coverage_fraction),
-            "mission_time_s": max((a.get("flight_time_s") or 0.0) for a in result.agents) if result.agents else 0.0,
-            "total_path_length_m": float(sum(a.get("path_length_m") or 0.0 for a in result.agents)),
-            "photos": _photos(result, photo_interval_s),
-            "min_clearance_m": min(clearances, default=None),
-            "min_separation_m": figures["min_separation_m"],
-            "planner_reported_min_separation_m": result.min_separation_m,
-            "peak_accel_mps2": max((a["peak_accel_mps2"] for a in figures["agents"]), default=None),
-            "peak_jerk_mps3": max((a["peak_jerk_mps3"] for a in figures["agents"]), default=None),
-            "compute_time_s": compute,
-            "completed": bool(result.completed) and bool(done.all()),
-            "safe": not figures["violations"],
-            "violations": figures["violations"],
-        })
+        rows.append(
+            {
+                "planner": name,
+                "coverage_fraction": float(done.mean()),
+                "planner_reported_coverage_fraction": float(result.coverage_fraction),
+                "mission_time_s": max((a.get("flight_time_s") or 0.0) for a in result.agents) if result.agents else 0.0,
+                "total_path_length_m": float(sum(a.get("path_length_m") or 0.0 for a in result.agents)),
+                "photos": _photos(result, photo_interval_s),
+                "min_clearance_m": min(clearances, default=None),
+                "min_separation_m": figures["min_separation_m"],
+                "planner_reported_min_separation_m": result.min_separation_m,
+                "peak_accel_mps2": max((a["peak_accel_mps2"] for a in figures["agents"]), default=None),
+                "peak_jerk_mps3": max((a["peak_jerk_mps3"] for a in figures["agents"]), default=None),
+                "compute_time_s": compute,
+                "completed": bool(result.completed) and bool(done.all()),
+                "safe": not figures["violations"],
+                "violations": figures["violations"],
+            }
+        )
         if name == "viewpoints":
             bound = result.extra.get("lower_bound_s")
             rows[-1]["lower_bounds"] = result.extra.get("lower_bounds")
@@ -218,8 +226,11 @@ def _markdown(public: dict) -> str:
     failed = [r for r in public["planners"] if not r.get("safe", True)]
     if failed:
         lines += ["", "Safety failures (measured on the planner's own samples):", ""]
-        lines += [f"- `{r['planner']}`: " + "; ".join(f"{v['rule']}: {v['detail']} (limit {v['limit']:g})"
-                                                      for v in r["violations"][:6]) for r in failed]
+        lines += [
+            f"- `{r['planner']}`: "
+            + "; ".join(f"{v['rule']}: {v['detail']} (limit {v['limit']:g})" for v in r["violations"][:6])
+            for r in failed
+        ]
     if public["skipped"]:
         lines += ["", "Skipped:", ""] + [f"- `{k}`: {v}" for k, v in public["skipped"].items()]
     return "\n".join(lines) + "\n"
@@ -235,8 +246,12 @@ def _charts(comparison: dict, out: Path) -> list[Path]:
     if not rows:
         return []
     names = [r["planner"] for r in rows]
-    keys = [("coverage_fraction", "coverage"), ("mission_time_s", "mission time (s)"),
-            ("total_path_length_m", "total path (m)"), ("photos", "photos")]
+    keys = [
+        ("coverage_fraction", "coverage"),
+        ("mission_time_s", "mission time (s)"),
+        ("total_path_length_m", "total path (m)"),
+        ("photos", "photos"),
+    ]
     fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
     for ax, (key, label) in zip(axes, keys):
         values = [r.get(key) or 0.0 for r in rows]

@@ -17,6 +17,9 @@ never landmarks.
 
 Filters: a height band, downward-facing landmarks below a height (ground contact), a box.
 Everything is deterministic for a given ``seed``.
+
+It is one module because both inputs end in the same ``Landmarks`` arrays through the same
+spacing and normal rules; it crossed ~600 lines only when the formatter expanded its calls.
 """
 
 from __future__ import annotations
@@ -32,8 +35,15 @@ from planner.errors import InputError
 
 from planner.geometry.pointcloud.normals import visibility_sign
 
-__all__ = ["Landmarks", "LandmarkError", "sample_landmarks", "grid_landmarks", "save_landmarks",
-           "load_landmarks", "outward_face_normals"]
+__all__ = [
+    "Landmarks",
+    "LandmarkError",
+    "sample_landmarks",
+    "grid_landmarks",
+    "save_landmarks",
+    "load_landmarks",
+    "outward_face_normals",
+]
 
 # Candidates per landmark slot: MIS of 4x oversampled uniform candidates keeps about
 # _YIELD * area / r^2 points (measured; random sequential adsorption would reach ~0.55).
@@ -74,10 +84,17 @@ class Landmarks:
 # ======================================================================================
 
 
-def sample_landmarks(structure, *, count: int | None = None, spacing: float | None = None,
-                     seed: int = 0, height_band: tuple[float, float] | None = None,
-                     drop_downward_below: float | None = None,
-                     region: tuple | None = None, drop_hidden: bool = True) -> Landmarks:
+def sample_landmarks(
+    structure,
+    *,
+    count: int | None = None,
+    spacing: float | None = None,
+    seed: int = 0,
+    height_band: tuple[float, float] | None = None,
+    drop_downward_below: float | None = None,
+    region: tuple | None = None,
+    drop_hidden: bool = True,
+) -> Landmarks:
     """Poisson-disk landmarks on ``structure`` (a :class:`planner.geometry.structure.Structure`).
 
     Give ``count`` (about that many landmarks, exactly that many when reachable) or
@@ -95,8 +112,7 @@ def sample_landmarks(structure, *, count: int | None = None, spacing: float | No
     keep_fn = _filter(height_band, drop_downward_below, region)
     rng = np.random.default_rng(seed)
     if structure.kind == "mesh":
-        return _sample_mesh(structure, count=count, spacing=spacing, rng=rng, keep_fn=keep_fn,
-                            drop_hidden=drop_hidden)
+        return _sample_mesh(structure, count=count, spacing=spacing, rng=rng, keep_fn=keep_fn, drop_hidden=drop_hidden)
     return _sample_points(structure, count=count, spacing=spacing, rng=rng, keep_fn=keep_fn)
 
 
@@ -144,19 +160,30 @@ def save_landmarks(lm: Landmarks, path) -> Path:
     path = Path(path)
     ext = path.suffix.lower()
     if ext == ".npz":
-        np.savez_compressed(path, q=lm.q, m=lm.m, area=lm.area,
-                            spacing=np.nan if lm.spacing is None else lm.spacing)
+        np.savez_compressed(path, q=lm.q, m=lm.m, area=lm.area, spacing=np.nan if lm.spacing is None else lm.spacing)
     elif ext == ".ply":
-        rec = np.zeros(len(lm.q), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("nx", "<f4"),
-                                         ("ny", "<f4"), ("nz", "<f4"), ("area", "<f4")])
+        rec = np.zeros(
+            len(lm.q),
+            dtype=[
+                ("x", "<f8"),
+                ("y", "<f8"),
+                ("z", "<f8"),
+                ("nx", "<f4"),
+                ("ny", "<f4"),
+                ("nz", "<f4"),
+                ("area", "<f4"),
+            ],
+        )
         for i, c in enumerate("xyz"):
             rec[c] = lm.q[:, i]
             rec["n" + c] = lm.m[:, i]
         rec["area"] = lm.area
-        header = ("ply\nformat binary_little_endian 1.0\ncomment oriented landmarks (inspection-planner)\n"
-                  + (f"comment spacing {lm.spacing}\n" if lm.spacing else "")
-                  + f"element vertex {len(lm.q)}\nproperty double x\nproperty double y\nproperty double z\n"
-                  "property float nx\nproperty float ny\nproperty float nz\nproperty float area\nend_header\n")
+        header = (
+            "ply\nformat binary_little_endian 1.0\ncomment oriented landmarks (inspection-planner)\n"
+            + (f"comment spacing {lm.spacing}\n" if lm.spacing else "")
+            + f"element vertex {len(lm.q)}\nproperty double x\nproperty double y\nproperty double z\n"
+            "property float nx\nproperty float ny\nproperty float nz\nproperty float area\nend_header\n"
+        )
         with open(path, "wb") as fh:
             fh.write(header.encode("ascii"))
             fh.write(rec.tobytes())
@@ -190,7 +217,7 @@ def load_landmarks(path) -> Landmarks:
         q, m = raw.points, raw.normals
         area = _ply_property(data, "area", len(q))
         spacing = None
-        for line in data[:data.find(b"end_header")].decode("ascii", "replace").splitlines():
+        for line in data[: data.find(b"end_header")].decode("ascii", "replace").splitlines():
             if line.startswith("comment spacing "):
                 spacing = float(line.split()[2])
     else:
@@ -210,7 +237,7 @@ def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
         return np.ones(n)
     props = [ln.split() for ln in header.splitlines() if ln.startswith("property ")]
     el = {"name": "vertex", "count": n, "props": [(p[2], PLY_TYPES[p[1]], None) for p in props]}
-    body = data[data.find(b"\n", end) + 1:]
+    body = data[data.find(b"\n", end) + 1 :]
     return np.asarray(binary_columns(body, [el], "<")[0]["vertex"][name], dtype=np.float64)
 
 
@@ -357,8 +384,9 @@ def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
     # Ray votes in a cone on both sides; rays leaving downward get half credit (there is no
     # ground in a mesh file, but a structure stands on one): the underside of a thin panel
     # must not look as open as its top.
-    side, sure = visibility_sign(first_hit, q, n, ground_z=None, reach=3.0 * diag, offset=1e-4 * diag,
-                              rays=4, seed=12345)
+    side, sure = visibility_sign(
+        first_hit, q, n, ground_z=None, reach=3.0 * diag, offset=1e-4 * diag, rays=4, seed=12345
+    )
     tally = np.bincount(comp[faces], weights=side * sure, minlength=n_comp)
     sign[tally < 0] = -1.0
     return sign
@@ -392,7 +420,7 @@ def _hidden(structure, q, m, comp_of_point) -> np.ndarray:
     order = np.argsort(comp, kind="stable")
     starts = np.searchsorted(comp[order], np.arange(len(closed) + 1))
     for c in closed_ids:
-        fc = f[order[starts[c]:starts[c + 1]]]
+        fc = f[order[starts[c] : starts[c + 1]]]
         vc = v[np.unique(fc)]
         lo, hi = vc.min(axis=0) - eps, vc.max(axis=0) + eps
         cand = np.flatnonzero((comp_of_point != c) & np.all((probe >= lo) & (probe <= hi), axis=1))
@@ -429,15 +457,18 @@ def _sample_mesh(structure, *, count, spacing, rng, keep_fn, drop_hidden) -> Lan
         pq, pm, pok = candidates(min(20_000, max(2000, 20 * count)))
         frac = float(pok.mean())
         if frac == 0:
-            raise LandmarkError("no part of the surface passes the landmark filters "
-                                "(height band / region / downward / hidden)")
+            raise LandmarkError(
+                "no part of the surface passes the landmark filters (height band / region / downward / hidden)"
+            )
         r = np.sqrt(_YIELD * total * frac / (1.05 * count))
     for _attempt in range(5):
-        n_cand = int(np.ceil(_CANDIDATE_DENSITY * total / r ** 2)) + 16
+        n_cand = int(np.ceil(_CANDIDATE_DENSITY * total / r**2)) + 16
         if n_cand > MAX_CANDIDATES:
             what = f"spacing {r:.3g} m" if spacing is not None else f"count {count}"
-            raise LandmarkError(f"{what} on {total:.4g} m^2 needs {n_cand} candidate samples, more than "
-                                f"{MAX_CANDIDATES}; use a larger spacing or fewer landmarks")
+            raise LandmarkError(
+                f"{what} on {total:.4g} m^2 needs {n_cand} candidate samples, more than "
+                f"{MAX_CANDIDATES}; use a larger spacing or fewer landmarks"
+            )
         q, m, ok = candidates(n_cand)
         q, m = q[ok], m[ok]
         kept = _poisson_select(q, r, rng)

@@ -22,8 +22,17 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["sample_weights", "cumulated_coverage", "min_clearance", "min_separation", "path_dynamics",
-           "evaluate_plan", "apply_evaluation", "CLEARANCE_TOLERANCE", "SEPARATION_TOLERANCE"]
+__all__ = [
+    "sample_weights",
+    "cumulated_coverage",
+    "min_clearance",
+    "min_separation",
+    "path_dynamics",
+    "evaluate_plan",
+    "apply_evaluation",
+    "CLEARANCE_TOLERANCE",
+    "SEPARATION_TOLERANCE",
+]
 
 CLEARANCE_TOLERANCE = 0.05
 """Slack (m) below ``vehicle.min_clearance`` / ``min_agl`` before a sample counts as a violation
@@ -47,8 +56,9 @@ def sample_weights(t: np.ndarray) -> np.ndarray:
     return w
 
 
-def cumulated_coverage(trajectories, q: np.ndarray, m: np.ndarray, model, *,
-                       tree: cKDTree | None = None, max_step: float | None = None) -> np.ndarray:
+def cumulated_coverage(
+    trajectories, q: np.ndarray, m: np.ndarray, model, *, tree: cKDTree | None = None, max_step: float | None = None
+) -> np.ndarray:
     """Cumulated coverage ``(M,)`` of landmarks ``q, m: (M, 3)`` over ``trajectories``.
 
     ``trajectories``: iterable of objects with ``t (T,)``, ``p (T, 3)``, ``n (T, 3)``
@@ -122,11 +132,12 @@ def min_separation(trajectories, dt: float = 0.1) -> float | None:
     t_end = max(float(tr.t[-1]) for tr in trajectories)
     t_start = min(float(tr.t[0]) for tr in trajectories)
     grid = np.arange(t_start, t_end + dt, dt)
-    pos = np.stack([np.column_stack([np.interp(grid, tr.t, np.asarray(tr.p)[:, k]) for k in range(3)])
-                    for tr in trajectories])  # (N, G, 3)
+    pos = np.stack(
+        [np.column_stack([np.interp(grid, tr.t, np.asarray(tr.p)[:, k]) for k in range(3)]) for tr in trajectories]
+    )  # (N, G, 3)
     best = np.inf
     for i in range(len(trajectories) - 1):
-        best = min(best, float(np.linalg.norm(pos[i + 1:] - pos[i], axis=2).min()))
+        best = min(best, float(np.linalg.norm(pos[i + 1 :] - pos[i], axis=2).min()))
     return best
 
 
@@ -175,12 +186,15 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
     scenario = problem.scenario
     vehicle = scenario.vehicle
     if C_star is None:
-        C_star = float(scenario.section("inspection").get("C_star")
-                       or scenario.section(result.planner).get("C_star") or 2.0)
+        C_star = float(
+            scenario.section("inspection").get("C_star") or scenario.section(result.planner).get("C_star") or 2.0
+        )
     final = result.extra.get("landmark_final_coverage")
     if result.planner == "inspection" and final is not None and len(final) == len(problem.q):
-        done = np.asarray(final, dtype=np.float64) * float(scenario.section("inspection").get("C_star", C_star)) \
+        done = (
+            np.asarray(final, dtype=np.float64) * float(scenario.section("inspection").get("C_star", C_star))
             >= C_star - 1e-9
+        )
     else:
         if model is None:
             from planner.perception import make_perception
@@ -198,15 +212,23 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
     agents, violations = [], []
 
     def flag(rule, agent, value, limit, detail):
-        violations.append({"rule": rule, "agent": agent, "value": round(float(value), 3), "limit": float(limit),
-                           "detail": detail})
+        violations.append(
+            {"rule": rule, "agent": agent, "value": round(float(value), 3), "limit": float(limit), "detail": detail}
+        )
 
     for i, tr in enumerate(result.trajectories):
         clear = min_clearance(tr.p, problem.surface)
         agl = float(np.min(np.asarray(tr.p)[:, 2]) - ground) if len(tr.p) else None
         speed, accel, jerk = path_dynamics(tr.t, tr.p)
-        agents.append({"min_clearance_m": clear, "min_agl_m": agl, "peak_speed_mps": speed,
-                       "peak_accel_mps2": accel, "peak_jerk_mps3": jerk})
+        agents.append(
+            {
+                "min_clearance_m": clear,
+                "min_agl_m": agl,
+                "peak_speed_mps": speed,
+                "peak_accel_mps2": accel,
+                "peak_jerk_mps3": jerk,
+            }
+        )
         if clear is not None and clear < vehicle.min_clearance - CLEARANCE_TOLERANCE:
             flag("clearance", i, clear, vehicle.min_clearance, f"UAV {i} flies {clear:.2f} m from the structure")
         if agl is not None and agl < vehicle.min_agl - CLEARANCE_TOLERANCE:
@@ -219,8 +241,14 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
     if sep is not None and sep < vehicle.min_separation - SEPARATION_TOLERANCE:
         flag("separation", None, sep, vehicle.min_separation, f"two UAVs come {sep:.2f} m close")
     coverage_fraction = None if done is None else (float(done.mean()) if len(done) else 0.0)
-    return {"coverage_fraction": coverage_fraction, "C_star": C_star, "agents": agents,
-            "min_separation_m": sep, "violations": violations, "_done": done}
+    return {
+        "coverage_fraction": coverage_fraction,
+        "C_star": C_star,
+        "agents": agents,
+        "min_separation_m": sep,
+        "violations": violations,
+        "_done": done,
+    }
 
 
 def apply_evaluation(result, evaluation: dict) -> None:
@@ -256,4 +284,3 @@ def trajectory_clearance(surface, p: np.ndarray, *, step: float = 0.25) -> float
     """:func:`min_clearance` of the polyline ``p: (T, 3)``, ``inf`` without a surface."""
     value = min_clearance(p, surface, step)
     return math.inf if value is None else value
-

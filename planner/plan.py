@@ -92,16 +92,21 @@ def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> 
         lm = grid_landmarks(structure, shape=spec.grid)
     else:
         lm = sample_landmarks(
-            structure, count=None if spec.spacing is not None else spec.count, spacing=spec.spacing,
-            seed=spec.seed, height_band=spec.height_band, drop_downward_below=drop_below,
+            structure,
+            count=None if spec.spacing is not None else spec.count,
+            spacing=spec.spacing,
+            seed=spec.seed,
+            height_band=spec.height_band,
+            drop_downward_below=drop_below,
             region=None if spec.region_min is None else (spec.region_min, spec.region_max),
         )
     if len(lm.q) == 0:
         raise ScenarioError("landmarks: no landmark left after sampling and filtering")
     surface = structure.surface_query()
     starts, dirs = place_agents(scenario, structure, surface)
-    return PlanningProblem(scenario=scenario, structure=structure, surface=surface, q=lm.q, m=lm.m,
-                           starts=starts, start_directions=dirs)
+    return PlanningProblem(
+        scenario=scenario, structure=structure, surface=surface, q=lm.q, m=lm.m, starts=starts, start_directions=dirs
+    )
 
 
 def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +129,8 @@ def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np
             if dist[i] < clearance - 1e-9:
                 raise ScenarioError(
                     f"agents.starts[{i}]: start is {dist[i]:.2f} m from the structure, closer than "
-                    f"vehicle.min_clearance = {clearance} m")
+                    f"vehicle.min_clearance = {clearance} m"
+                )
     else:
         n = spec.count
         extent = np.linalg.norm((hi - lo)[:2]) / 2
@@ -133,8 +139,7 @@ def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np
         radius = max(radius, n * max(sep, 1.0) / (2 * np.pi) * 1.5)
         ang = 2 * np.pi * np.arange(n) / n
         z = max(lo[2] + max(clearance, 0.05 * (hi[2] - lo[2]), 0.0), floor)
-        starts = np.stack([centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang),
-                           np.full(n, z)], axis=1)
+        starts = np.stack([centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang), np.full(n, z)], axis=1)
     if spec.start_directions is not None:
         dirs = np.asarray(spec.start_directions, dtype=np.float64)
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -155,9 +160,13 @@ def planner_module(name: str):
         raise ScenarioError(f"planner: {name!r} is not available in this installation ({exc})") from None
 
 
-def run_plan(scenario: Scenario, *, structure_path: Path | None = None,
-             progress: ProgressCallback | None = None,
-             should_stop: Callable[[], bool] | None = None) -> PlanResult:
+def run_plan(
+    scenario: Scenario,
+    *,
+    structure_path: Path | None = None,
+    progress: ProgressCallback | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> PlanResult:
     """Run ``scenario`` to completion (or until ``should_stop()``) and return the result."""
     module = planner_module(scenario.planner)
     t0 = time.perf_counter()

@@ -190,8 +190,11 @@ def _write(summary: dict, trajectories: list, out: Path) -> list[Path]:
     t = _series(history, "t")
     written: list[Path | None] = []
     if t is not None and t.ndim == 1:
-        written += [_error_figure(history, t, out), _coverage_figure(history, t, out),
-                    _other_history_figure(history, t, out)]
+        written += [
+            _error_figure(history, t, out),
+            _coverage_figure(history, t, out),
+            _other_history_figure(history, t, out),
+        ]
     events = list(summary.get("cloud_access_events") or [])
     t_end = float(t[-1]) if t is not None and len(t) else 0.0
     n_agents = len(trajectories) or len(summary.get("agents") or [])

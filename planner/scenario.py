@@ -120,8 +120,10 @@ class AgentsSpec:
             check(len(self.starts) <= MAX_AGENTS, f"starts: at most {MAX_AGENTS} UAVs, got {len(self.starts)}")
             self.count = len(self.starts)
         if self.start_directions is not None:
-            check(len(self.start_directions) == self.count,
-                  f"start_directions: need {self.count} directions, got {len(self.start_directions)}")
+            check(
+                len(self.start_directions) == self.count,
+                f"start_directions: need {self.count} directions, got {len(self.start_directions)}",
+            )
             for i, d in enumerate(self.start_directions):
                 check(math.hypot(*d) > 1e-9, f"start_directions[{i}]: must be non-zero")
 
@@ -157,8 +159,7 @@ class LandmarkSpec:
             check(self.count is not None, "count: must be >= 1, got None")
         if self.height_band is not None:
             check(self.height_band[0] < self.height_band[1], "height_band: lo must be < hi")
-        check((self.region_min is None) == (self.region_max is None),
-              "region_min and region_max go together")
+        check((self.region_min is None) == (self.region_max is None), "region_min and region_max go together")
         if self.grid is not None:
             check(self.grid[0] * self.grid[1] <= MAX_LANDMARKS, f"grid: at most {MAX_LANDMARKS} landmarks")
 
@@ -187,9 +188,11 @@ class VehicleLimits:
     sample, inspection and transit: the floor of every planner's safe set."""
 
     def validate(self) -> None:
-        check(self.gimbal_pitch_min_deg < self.gimbal_pitch_max_deg,
-              f"gimbal_pitch_min_deg: must be < gimbal_pitch_max_deg ({self.gimbal_pitch_max_deg}), "
-              f"got {self.gimbal_pitch_min_deg}")
+        check(
+            self.gimbal_pitch_min_deg < self.gimbal_pitch_max_deg,
+            f"gimbal_pitch_min_deg: must be < gimbal_pitch_max_deg ({self.gimbal_pitch_max_deg}), "
+            f"got {self.gimbal_pitch_min_deg}",
+        )
 
 
 @dataclass
@@ -257,8 +260,19 @@ class Scenario:
         return out
 
 
-_COMMON_KEYS = {"planner", "structure", "agents", "landmarks", "vehicle", "perception", "name",
-                "description", "$schema", "comment", "notes"}
+_COMMON_KEYS = {
+    "planner",
+    "structure",
+    "agents",
+    "landmarks",
+    "vehicle",
+    "perception",
+    "name",
+    "description",
+    "$schema",
+    "comment",
+    "notes",
+}
 
 
 def known_planners() -> tuple[str, ...]:
@@ -403,8 +417,7 @@ class PlanResult:
             "min_separation_m": None if self.min_separation_m is None else float(self.min_separation_m),
             "history": config_to_dict(self.history),
             "trajectory_files": [
-                {"agent": i, "csv": f"agent_{i}.csv", "npz": f"agent_{i}.npz"}
-                for i in range(len(self.trajectories))
+                {"agent": i, "csv": f"agent_{i}.csv", "npz": f"agent_{i}.npz"} for i in range(len(self.trajectories))
             ],
         }
         if self.landmarks is not None:
@@ -460,8 +473,12 @@ def write_result(result: PlanResult, out_dir: str | os.PathLike) -> Path:
 def _trajectory_csv(traj: AgentTrajectory) -> str:
     lines = ["t,x,y,z,nx,ny,nz,mode" + (",contributing" if traj.contributing is not None else "")]
     for k in range(len(traj.t)):
-        row = [f"{traj.t[k]:.6f}", *(f"{v:.6f}" for v in traj.p[k]), *(f"{v:.6f}" for v in traj.n[k]),
-               MODE_NAMES[int(traj.mode[k])]]
+        row = [
+            f"{traj.t[k]:.6f}",
+            *(f"{v:.6f}" for v in traj.p[k]),
+            *(f"{v:.6f}" for v in traj.n[k]),
+            MODE_NAMES[int(traj.mode[k])],
+        ]
         if traj.contributing is not None:
             row.append("1" if traj.contributing[k] else "0")
         lines.append(",".join(row))
@@ -476,8 +493,13 @@ def read_result(out_dir: str | os.PathLike) -> tuple[dict, list[AgentTrajectory]
     trajectories = []
     for entry in summary.get("trajectory_files", []):
         with np.load(out / entry["npz"]) as z:
-            trajectories.append(AgentTrajectory(
-                t=z["t"], p=z["p"], n=z["n"], mode=z["mode"],
-                contributing=z["contributing"] if "contributing" in z else None,
-            ))
+            trajectories.append(
+                AgentTrajectory(
+                    t=z["t"],
+                    p=z["p"],
+                    n=z["n"],
+                    mode=z["mode"],
+                    contributing=z["contributing"] if "contributing" in z else None,
+                )
+            )
     return summary, trajectories

@@ -40,8 +40,23 @@ from pydantic import dataclasses as pydantic_dataclasses
 
 from planner.errors import ScenarioError
 
-__all__ = ["SECTION_CONFIG", "section", "param", "bounded", "Coordinate", "UnitComponent", "parse", "to_dict", "json_schema", "FieldSpec", "field_specs", "specs_from_json_schema",
-           "markdown_table", "error_message", "UNBOUNDED_OK"]
+__all__ = [
+    "SECTION_CONFIG",
+    "section",
+    "param",
+    "bounded",
+    "Coordinate",
+    "UnitComponent",
+    "parse",
+    "to_dict",
+    "json_schema",
+    "FieldSpec",
+    "field_specs",
+    "specs_from_json_schema",
+    "markdown_table",
+    "error_message",
+    "UNBOUNDED_OK",
+]
 
 SECTION_CONFIG = ConfigDict(extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False, strict=True)
 
@@ -70,9 +85,17 @@ def section(cls: type[T]) -> type[T]:
     return out  # type: ignore[return-value]
 
 
-def param(default: Any = dataclasses.MISSING, *, unit: str | None = None, ge: float | None = None,
-          gt: float | None = None, le: float | None = None, lt: float | None = None,
-          unbounded: bool = False, label: str | None = None) -> Any:
+def param(
+    default: Any = dataclasses.MISSING,
+    *,
+    unit: str | None = None,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    unbounded: bool = False,
+    label: str | None = None,
+) -> Any:
     """A section field with its unit and range; the help is the attribute docstring under it.
 
     ``unit``: SI unit shown next to the field (``"m"``, ``"m/s"``, ``"rad/s"``, ``"deg"``, ``"s"``);
@@ -245,8 +268,10 @@ class FieldSpec:
             return ""
         lo = "-inf" if self.minimum is None else _number(self.minimum)
         hi = "inf" if self.maximum is None else _number(self.maximum)
-        return f"{'(' if self.exclusive_minimum or self.minimum is None else '['}{lo}, " \
-               f"{hi}{')' if self.exclusive_maximum or self.maximum is None else ']'}"
+        return (
+            f"{'(' if self.exclusive_minimum or self.minimum is None else '['}{lo}, "
+            f"{hi}{')' if self.exclusive_maximum or self.maximum is None else ']'}"
+        )
 
 
 def _number(x: float) -> str:
@@ -262,7 +287,7 @@ def _leaf(schema: dict) -> tuple[dict, bool]:
 
 
 def _bounds(schema: dict) -> tuple[float | None, float | None, bool, bool]:
-    while schema.get("type") == "array":       # the range of a list/tuple field is its items'
+    while schema.get("type") == "array":  # the range of a list/tuple field is its items'
         items = schema.get("prefixItems") or [schema.get("items", {})]
         schema = items[0] if items else {}
     lo, hi = schema.get("minimum"), schema.get("maximum")
@@ -285,12 +310,23 @@ def specs_from_json_schema(schema: dict) -> tuple[FieldSpec, ...]:
         choices = tuple(leaf["enum"]) if "enum" in leaf else None
         kind = "enum" if choices else leaf.get("type", "string")
         lo, hi, xlo, xhi = _bounds(leaf)
-        out.append(FieldSpec(
-            name=name, label=prop.get("label", name), type=kind, default=prop.get("default"),
-            unit=prop.get("unit"), minimum=lo, maximum=hi, exclusive_minimum=xlo, exclusive_maximum=xhi,
-            nullable=nullable, choices=choices, help=" ".join((prop.get("description") or "").split()),
-            unbounded=prop.get("bounds") == UNBOUNDED_OK,
-        ))
+        out.append(
+            FieldSpec(
+                name=name,
+                label=prop.get("label", name),
+                type=kind,
+                default=prop.get("default"),
+                unit=prop.get("unit"),
+                minimum=lo,
+                maximum=hi,
+                exclusive_minimum=xlo,
+                exclusive_maximum=xhi,
+                nullable=nullable,
+                choices=choices,
+                help=" ".join((prop.get("description") or "").split()),
+                unbounded=prop.get("bounds") == UNBOUNDED_OK,
+            )
+        )
     return tuple(out)
 
 
@@ -299,8 +335,13 @@ def markdown_table(sections: dict[str, type]) -> str:
     rows = ["| field | unit | range | default | help |", "|---|---|---|---|---|"]
     for name, cls in sections.items():
         for spec in field_specs(cls):
-            default = json.dumps(spec.default) if not isinstance(spec.default, float) or math.isfinite(spec.default) \
+            default = (
+                json.dumps(spec.default)
+                if not isinstance(spec.default, float) or math.isfinite(spec.default)
                 else str(spec.default)
+            )
             help_text = spec.help.replace("|", "\\|")
-            rows.append(f"| `{name}.{spec.name}` | {spec.unit or ''} | {spec.range_text()} | `{default}` | {help_text} |")
+            rows.append(
+                f"| `{name}.{spec.name}` | {spec.unit or ''} | {spec.range_text()} | `{default}` | {help_text} |"
+            )
     return "\n".join(rows) + "\n"

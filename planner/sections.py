@@ -12,8 +12,16 @@ from __future__ import annotations
 import importlib
 from functools import lru_cache
 
-__all__ = ["PLANNERS", "COMMON_SECTIONS", "PERCEPTION_SECTIONS", "MISSION_SECTION", "section_class",
-           "planner_section", "perception_section", "all_sections"]
+__all__ = [
+    "PLANNERS",
+    "COMMON_SECTIONS",
+    "PERCEPTION_SECTIONS",
+    "MISSION_SECTION",
+    "section_class",
+    "planner_section",
+    "perception_section",
+    "all_sections",
+]
 
 PLANNERS: dict[str, str] = {
     "inspection": "planner.planners.inspection",

@@ -15,8 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
     ("planner", "planner.errors", "planner._jit", "planner.schema"),
     ("planner.sections", "planner.scenario"),
-    ("planner.geometry", "planner.landmarks", "planner.perception", "planner.cloud", "planner.metrics",
-     "planner.assets"),
+    (
+        "planner.geometry",
+        "planner.landmarks",
+        "planner.perception",
+        "planner.cloud",
+        "planner.metrics",
+        "planner.assets",
+    ),
     ("planner.planners", "planner.mission"),
     ("planner.export",),
     ("planner.plan", "planner.compare", "planner.plots", "planner.distributed", "planner.thesis"),
@@ -50,7 +56,7 @@ def _imports(name: str, path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
-                base = ".".join(package[:len(package) - node.level + 1] + ([base] if base else []))
+                base = ".".join(package[: len(package) - node.level + 1] + ([base] if base else []))
             targets = [base] + [f"{base}.{a.name}" for a in node.names]
         else:
             continue
@@ -113,8 +119,9 @@ def test_no_lower_layer_imports_a_higher_one():
 
 
 def test_the_library_never_imports_the_web_app():
-    assert not [(a, b) for a, targets in GRAPH.items() if a.startswith("planner") for b in targets
-                if b.startswith("app")]
+    assert not [
+        (a, b) for a, targets in GRAPH.items() if a.startswith("planner") for b in targets if b.startswith("app")
+    ]
 
 
 def test_planner_has_the_data_flow_subpackages():

@@ -22,24 +22,58 @@ def test_core_install_plans_without_the_web_stack(tmp_path):
     python = venv / "bin" / "python"
     # A copy of the sources, so the build never writes into the checkout (build/, egg-info).
     src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "data", "__pycache__", "*.egg-info",
-                                                             "build", "node_modules", ".pytest_cache"))
-    done = subprocess.run([str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check", str(src)],
-                          capture_output=True, text=True, timeout=1200)
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "data", "__pycache__", "*.egg-info", "build", "node_modules", ".pytest_cache"
+        ),
+    )
+    done = subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check", str(src)],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
-    probe = subprocess.run([str(python), "-c", "import importlib.util, json; print(json.dumps("
-                            f"[m for m in {WEB_STACK!r} if importlib.util.find_spec(m)]))"],
-                           capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    probe = subprocess.run(
+        [
+            str(python),
+            "-c",
+            "import importlib.util, json; print(json.dumps("
+            f"[m for m in {WEB_STACK!r} if importlib.util.find_spec(m)]))",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert json.loads(probe.stdout) == [], probe.stdout
     out = tmp_path / "ch7"
-    run = subprocess.run([str(venv / "bin" / "inspection-planner"), "plan",
-                          str(ROOT / "assets" / "scenarios" / "thesis_ch7_sinusoid.json"), "--out", str(out)],
-                         capture_output=True, text=True, timeout=600, cwd=tmp_path,
-                         env={"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path)})
+    run = subprocess.run(
+        [
+            str(venv / "bin" / "inspection-planner"),
+            "plan",
+            str(ROOT / "assets" / "scenarios" / "thesis_ch7_sinusoid.json"),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+        env={"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path)},
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     result = json.loads((out / "result.json").read_text())
     assert result["planner"] == "inspection" and result["completed"] is True
     # The web command is there but says what to install instead of a traceback.
-    serve = subprocess.run([str(venv / "bin" / "inspection-planner"), "serve"], capture_output=True, text=True,
-                           timeout=60, cwd=tmp_path, env={"PATH": f"{venv / 'bin'}:/usr/bin:/bin"})
+    serve = subprocess.run(
+        [str(venv / "bin" / "inspection-planner"), "serve"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env={"PATH": f"{venv / 'bin'}:/usr/bin:/bin"},
+    )
     assert serve.returncode != 0 and "pip install" in serve.stderr and "Traceback" not in serve.stderr

@@ -23,9 +23,21 @@ __all__ = ["WorkerPool", "worker_main"]
 log = logging.getLogger("app.jobs.pool")
 
 
-_WARM_MODULES = ("numpy", "scipy.linalg", "scipy.spatial", "trimesh", "open3d", "planner.geometry.structure",
-                 "planner.geometry.surface", "planner.landmarks", "planner.mission", "planner.compare",
-                 "planner.perception.ellipsoid", "planner.perception.footprint6", "planner.perception.camera")
+_WARM_MODULES = (
+    "numpy",
+    "scipy.linalg",
+    "scipy.spatial",
+    "trimesh",
+    "open3d",
+    "planner.geometry.structure",
+    "planner.geometry.surface",
+    "planner.landmarks",
+    "planner.mission",
+    "planner.compare",
+    "planner.perception.ellipsoid",
+    "planner.perception.footprint6",
+    "planner.perception.camera",
+)
 
 
 def _warm_up() -> None:
@@ -77,10 +89,13 @@ class WorkerPool:
         self._stopping = False
 
     def _spawn(self) -> subprocess.Popen:
-        env = child_environment(INSPECTION_PLANNER_WORKER_SETTINGS=self.settings.model_dump_json(),
-                                INSPECTION_PLANNER_WORKER_PARENT=str(os.getpid()))
-        return subprocess.Popen([sys.executable, "-m", "app.jobs.pool"], env=env, stdin=subprocess.DEVNULL,
-                                close_fds=True)
+        env = child_environment(
+            INSPECTION_PLANNER_WORKER_SETTINGS=self.settings.model_dump_json(),
+            INSPECTION_PLANNER_WORKER_PARENT=str(os.getpid()),
+        )
+        return subprocess.Popen(
+            [sys.executable, "-m", "app.jobs.pool"], env=env, stdin=subprocess.DEVNULL, close_fds=True
+        )
 
     def start(self) -> None:
         for i in range(len(self.procs)):
@@ -117,8 +132,11 @@ class WorkerPool:
             overdue = now - (job["started_at"] or now) > self.settings.job_timeout_s + grace
             if (cancel_at is not None and now - cancel_at > grace) or overdue:
                 state = "cancelled" if cancel_at is not None else "failed"
-                error = ("cancelled (the planner did not stop in time; its worker was restarted)"
-                         if state == "cancelled" else f"exceeded the time limit of {self.settings.job_timeout_s:g} s")
+                error = (
+                    "cancelled (the planner did not stop in time; its worker was restarted)"
+                    if state == "cancelled"
+                    else f"exceeded the time limit of {self.settings.job_timeout_s:g} s"
+                )
                 if self.store.finish(job["id"], job["run_token"], state, error=error):
                     proc.kill()
 
@@ -136,9 +154,11 @@ class WorkerPool:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-            self.store.fail_running(worker_pid=p.pid, results_dir=self.settings.results_dir,
-                                    reason="interrupted: the server was shut down while this job was running; "
-                                           "resubmit it")
+            self.store.fail_running(
+                worker_pid=p.pid,
+                results_dir=self.settings.results_dir,
+                reason="interrupted: the server was shut down while this job was running; resubmit it",
+            )
 
 
 def _main() -> None:

@@ -61,8 +61,15 @@ KEY_PREFIX = "planjob:"
 ``:runs`` (how many times a worker started it), ``:workers`` (which ones)."""
 
 # Settings that matter inside a worker (limits, event throttling); the rest stay in the API.
-_WORKER_SETTINGS = ("job_timeout_s", "job_cpu_s", "job_memory_mb", "event_interval_s", "coverage_interval_s",
-                    "cancel_grace_s", "max_landmarks")
+_WORKER_SETTINGS = (
+    "job_timeout_s",
+    "job_cpu_s",
+    "job_memory_mb",
+    "event_interval_s",
+    "coverage_interval_s",
+    "cancel_grace_s",
+    "max_landmarks",
+)
 
 
 def _connect(url: str):
@@ -97,8 +104,16 @@ class _RedisJobChannel:
         lost, cancel = self.r.exists(self.key + "lost"), self.r.exists(self.key + "cancel")
         return not lost, bool(cancel)
 
-    def finish(self, job_id: str, token: str | None, state: str, *, error: str | None = None,
-               summary: dict | None = None, before_commit: Callable[[], None] | None = None) -> bool:
+    def finish(
+        self,
+        job_id: str,
+        token: str | None,
+        state: str,
+        *,
+        error: str | None = None,
+        summary: dict | None = None,
+        before_commit: Callable[[], None] | None = None,
+    ) -> bool:
         if before_commit is not None:
             before_commit()
         self.state, self.error, self.summary = state, error, summary
@@ -117,8 +132,10 @@ def execute_plan_job(job: dict, settings: dict) -> dict:
     r = current.connection if current is not None else _connect(settings["redis_url"])
     key = f"{KEY_PREFIX}{job['id']}:"
     r.incr(key + "runs")
-    r.rpush(key + "workers", (current.worker_name if current is not None else None)
-            or f"{socket.gethostname()}:{os.getpid()}")
+    r.rpush(
+        key + "workers",
+        (current.worker_name if current is not None else None) or f"{socket.gethostname()}:{os.getpid()}",
+    )
     channel = _RedisJobChannel(r, job["id"])
     with tempfile.TemporaryDirectory(prefix="plan-") as tmp:
         worker_settings = Settings(**{k: settings[k] for k in _WORKER_SETTINGS if k in settings}, data_dir=tmp)
@@ -223,9 +240,14 @@ class RqDispatcher:
         rq_id = f"plan-{job['id']}-{token[:8]}"
         settings = self.settings.model_dump(mode="json")
         settings["redis_url"] = self.settings.redis_url
-        self.queue.enqueue(execute_plan_job, args=(job, settings), job_id=rq_id,
-                           job_timeout=int(self.settings.job_timeout_s + 2 * self.settings.cancel_grace_s) + 1,
-                           result_ttl=3600, failure_ttl=86400)
+        self.queue.enqueue(
+            execute_plan_job,
+            args=(job, settings),
+            job_id=rq_id,
+            job_timeout=int(self.settings.job_timeout_s + 2 * self.settings.cancel_grace_s) + 1,
+            result_ttl=3600,
+            failure_ttl=86400,
+        )
         self.in_flight[job["id"]] = {"token": token, "rq_id": rq_id, "last_event": "0-0", "planner": job["planner"]}
         return True
 
@@ -243,8 +265,9 @@ class RqDispatcher:
             return
         if cancel:
             self.redis.set(key + "cancel", b"1", ex=86400)
-        for eid, fields in self.redis.xrange(key + "events", min=f"({info['last_event']}"
-                                             if info["last_event"] != "0-0" else "-"):
+        for eid, fields in self.redis.xrange(
+            key + "events", min=f"({info['last_event']}" if info["last_event"] != "0-0" else "-"
+        ):
             self.store.record_progress(job_id, token, json.loads(fields[b"event"]), json.loads(fields[b"snapshot"]))
             info["last_event"] = eid.decode()
         try:
@@ -281,8 +304,7 @@ class RqDispatcher:
                 path = folder / rel
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(content)
-            return summary_of(json.loads((folder / name).read_text(encoding="utf-8")),
-                              compare=name != "result.json")
+            return summary_of(json.loads((folder / name).read_text(encoding="utf-8")), compare=name != "result.json")
 
         store_result(self.store, self.settings, job_id, token, write)
 
@@ -292,4 +314,3 @@ def runs_of(redis_client, job_id: str) -> tuple[int, list[str]]:
     key = f"{KEY_PREFIX}{job_id}:"
     runs = redis_client.get(key + "runs")
     return int(runs or 0), [w.decode() for w in redis_client.lrange(key + "workers", 0, -1)]
-

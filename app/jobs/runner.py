@@ -24,6 +24,7 @@ __all__ = ["run_job", "store_result"]
 
 log = logging.getLogger("app.jobs.runner")
 
+
 def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable[[], bool] = lambda: False) -> str:
     """Plan (or compare) one claimed job to its final state; returns that state."""
     from planner.scenario import ScenarioError, load_scenario
@@ -60,16 +61,23 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
             else:
                 from planner.plan import run_plan
 
-                result = run_plan(load_scenario(job["scenario"]), structure_path=Path(job["structure_path"]),
-                                  progress=recorder, should_stop=should_stop)
+                result = run_plan(
+                    load_scenario(job["scenario"]),
+                    structure_path=Path(job["structure_path"]),
+                    progress=recorder,
+                    should_stop=should_stop,
+                )
                 write = _plan_writer(result)
     except user_errors as exc:
         error = str(exc) or type(exc).__name__
     except CPULimitExceeded:
         error = f"exceeded the CPU-time limit of {settings.job_cpu_s} s"
     except MemoryError:
-        error = (f"exceeded the memory limit of {settings.job_memory_mb} MB" if settings.job_memory_mb else
-                 "the planner ran out of memory") + "; use fewer landmarks or UAVs"
+        error = (
+            f"exceeded the memory limit of {settings.job_memory_mb} MB"
+            if settings.job_memory_mb
+            else "the planner ran out of memory"
+        ) + "; use fewer landmarks or UAVs"
     except Exception as exc:  # a planner bug must fail this job, not the worker
         traceback.print_exc(file=sys.stderr)
         error = f"planner error: {type(exc).__name__}: {exc}"
@@ -109,9 +117,13 @@ def _run_compare(job: dict, progress: Callable[[dict], None]) -> Callable[[Path]
 
     options = job["scenario"]
     scenario = load_scenario(options["scenario"])
-    comparison = compare_planners(scenario, planners=tuple(options.get("planners") or DEFAULT_PLANNERS),
-                                  C_star=options.get("C_star"), structure_path=Path(job["structure_path"]),
-                                  progress=progress)
+    comparison = compare_planners(
+        scenario,
+        planners=tuple(options.get("planners") or DEFAULT_PLANNERS),
+        C_star=options.get("C_star"),
+        structure_path=Path(job["structure_path"]),
+        progress=progress,
+    )
 
     def write(folder: Path) -> dict:
         write_report(comparison, folder)
@@ -120,8 +132,7 @@ def _run_compare(job: dict, progress: Callable[[dict], None]) -> Callable[[Path]
     return write
 
 
-def store_result(store: JobStore, settings: Settings, job_id: str, token: str,
-                  write: Callable[[Path], dict]) -> str:
+def store_result(store: JobStore, settings: Settings, job_id: str, token: str, write: Callable[[Path], dict]) -> str:
     """Write the result under a temporary name and rename it when the job is marked done."""
     results = settings.results_dir
     results.mkdir(parents=True, exist_ok=True)

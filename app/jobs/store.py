@@ -35,6 +35,7 @@ started and supervised by :class:`WorkerPool` in the API process: a worker that 
 its job ("worker process died") and is replaced; a job that does not honour a cancel or
 its time limit within ``cancel_grace_s`` has its worker killed.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -52,8 +53,17 @@ from typing import Callable, Iterator
 from app.strict_json import dumps as _dumps
 from app.wire import COVERAGE_KEY, FINAL_STATES, OWNER_KEY, SNAPSHOT_KEYS, EventKind, JobState
 
-__all__ = ["JobStore", "QueueFull", "JobConflict", "FINAL_STATES", "STATES", "COMPARE", "TMP_PREFIX",
-           "summary_of", "result_file_name"]
+__all__ = [
+    "JobStore",
+    "QueueFull",
+    "JobConflict",
+    "FINAL_STATES",
+    "STATES",
+    "COMPARE",
+    "TMP_PREFIX",
+    "summary_of",
+    "result_file_name",
+]
 
 log = logging.getLogger("app.jobs.store")
 
@@ -116,8 +126,16 @@ scenario column holds ``{"scenario": {...}, "planners": [...] | None, "C_star": 
 and its result folder ``compare.json``, ``report.md`` and charts instead of ``result.json``."""
 
 # Summary fields copied from result.json (compare.json) into the job row; the rest stays in the file.
-_SUMMARY_KEYS = ("planner", "completed", "t_complete", "n_landmarks", "coverage_fraction",
-                 "wall_time_s", "min_separation_m", "agents")
+_SUMMARY_KEYS = (
+    "planner",
+    "completed",
+    "t_complete",
+    "n_landmarks",
+    "coverage_fraction",
+    "wall_time_s",
+    "min_separation_m",
+    "agents",
+)
 _COMPARE_SUMMARY_KEYS = ("n_landmarks", "n_agents", "C_star", "perception", "planners", "skipped")
 
 
@@ -139,6 +157,7 @@ def summary_of(result_json: dict, *, compare: bool = False) -> dict:
 def result_file_name(planner: str) -> str:
     """The file whose presence marks a finished result folder of a job of ``planner``."""
     return "compare.json" if planner == COMPARE else "result.json"
+
 
 # --------------------------------------------------------------------------------------
 # Store
@@ -202,25 +221,29 @@ class JobStore:
 
     @staticmethod
     def _append_event(conn: sqlite3.Connection, job_id: str, kind: str, data: dict) -> int:
-        seq = conn.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = ?",
-                           (job_id,)).fetchone()[0]
-        conn.execute("INSERT INTO events (job_id, seq, kind, data, created_at) VALUES (?, ?, ?, ?, ?)",
-                     (job_id, seq, kind, _dumps(data), time.time()))
+        seq = conn.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM events WHERE job_id = ?", (job_id,)).fetchone()[0]
+        conn.execute(
+            "INSERT INTO events (job_id, seq, kind, data, created_at) VALUES (?, ?, ?, ?, ?)",
+            (job_id, seq, kind, _dumps(data), time.time()),
+        )
         return seq
 
-    def _finalise(self, conn: sqlite3.Connection, job: dict, state: str, *, error: str | None = None,
-                  summary: dict | None = None) -> None:
+    def _finalise(
+        self, conn: sqlite3.Connection, job: dict, state: str, *, error: str | None = None, summary: dict | None = None
+    ) -> None:
         """Set a final state and append the ``end`` event (inside an open transaction)."""
         now = time.time()
-        conn.execute("UPDATE jobs SET state = ?, finished_at = ?, error = ?, summary = ?, run_token = NULL "
-                     "WHERE id = ?",
-                     (state, now, error, None if summary is None else _dumps(summary), job["id"]))
+        conn.execute(
+            "UPDATE jobs SET state = ?, finished_at = ?, error = ?, summary = ?, run_token = NULL WHERE id = ?",
+            (state, now, error, None if summary is None else _dumps(summary), job["id"]),
+        )
         self._append_event(conn, job["id"], EventKind.end.value, {"state": state, "error": error, "summary": summary})
 
     # ---------------------------------------------------------------- jobs
 
-    def create_job(self, *, scenario: dict, planner: str, structure_id: str, structure_path: str,
-                   max_queued: int | None = None) -> dict:
+    def create_job(
+        self, *, scenario: dict, planner: str, structure_id: str, structure_path: str, max_queued: int | None = None
+    ) -> dict:
         """Queue a new job; raise :class:`QueueFull` when ``max_queued`` jobs already wait."""
         job_id = uuid.uuid4().hex
         with self.transaction() as conn:
@@ -231,7 +254,8 @@ class JobStore:
             conn.execute(
                 "INSERT INTO jobs (id, state, planner, structure_id, structure_path, scenario, created_at) "
                 "VALUES (?, 'queued', ?, ?, ?, ?, ?)",
-                (job_id, planner, structure_id, structure_path, _dumps(scenario), time.time()))
+                (job_id, planner, structure_id, structure_path, _dumps(scenario), time.time()),
+            )
             self._append_event(conn, job_id, EventKind.state.value, {"state": JobState.queued.value})
         return self.get_job(job_id)
 
@@ -243,8 +267,9 @@ class JobStore:
         conn = self._conn()
         where, args = ("WHERE state = ?", (state,)) if state else ("", ())
         total = conn.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0]
-        rows = conn.execute(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC LIMIT ? OFFSET ?",
-                            (*args, limit, offset)).fetchall()
+        rows = conn.execute(
+            f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC LIMIT ? OFFSET ?", (*args, limit, offset)
+        ).fetchall()
         return [self._job_dict(r) for r in rows], total
 
     def counts(self) -> dict[str, int]:
@@ -256,13 +281,17 @@ class JobStore:
     def claim_next(self, worker_pid: int) -> dict | None:
         """Move the oldest queued job to ``running`` for this worker; None when none waits."""
         with self.transaction() as conn:
-            row = conn.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_at, rowid LIMIT 1"
-                               ).fetchone()
+            row = conn.execute(
+                "SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_at, rowid LIMIT 1"
+            ).fetchone()
             if row is None:
                 return None
             token = uuid.uuid4().hex
-            conn.execute("UPDATE jobs SET state = 'running', started_at = ?, worker_pid = ?, run_token = ?, "
-                         "attempts = attempts + 1 WHERE id = ?", (time.time(), worker_pid, token, row[0]))
+            conn.execute(
+                "UPDATE jobs SET state = 'running', started_at = ?, worker_pid = ?, run_token = ?, "
+                "attempts = attempts + 1 WHERE id = ?",
+                (time.time(), worker_pid, token, row[0]),
+            )
             self._append_event(conn, row[0], EventKind.state.value, {"state": JobState.running.value})
         return self.get_job(row[0])
 
@@ -287,7 +316,8 @@ class JobStore:
                     "ON CONFLICT (job_id) DO UPDATE SET seq = excluded.seq, "
                     "coverage = COALESCE(excluded.coverage, coverage), owner = COALESCE(excluded.owner, owner), "
                     "updated_at = excluded.updated_at",
-                    (job_id, seq, landmarks.get(COVERAGE_KEY), landmarks.get(OWNER_KEY), time.time()))
+                    (job_id, seq, landmarks.get(COVERAGE_KEY), landmarks.get(OWNER_KEY), time.time()),
+                )
         return True
 
     def landmark_snapshot_seq(self, job_id: str) -> int:
@@ -298,22 +328,36 @@ class JobStore:
     def landmark_snapshot(self, job_id: str) -> tuple[int, dict[str, str]]:
         """``(seq, {landmark_coverage_u8: base64, landmark_owner_i16: base64})`` (keys only when
         known); ``(0, {})`` when the job has none."""
-        row = self._conn().execute("SELECT seq, coverage, owner FROM landmark_snapshots WHERE job_id = ?",
-                                   (job_id,)).fetchone()
+        row = (
+            self._conn()
+            .execute("SELECT seq, coverage, owner FROM landmark_snapshots WHERE job_id = ?", (job_id,))
+            .fetchone()
+        )
         if row is None:
             return 0, {}
         return row[0], {k: v for k, v in ((COVERAGE_KEY, row[1]), (OWNER_KEY, row[2])) if v is not None}
 
     def still_mine(self, job_id: str, token: str) -> tuple[bool, bool]:
         """(job still running under this token, cancel requested)."""
-        row = self._conn().execute("SELECT state, run_token, cancel_requested_at FROM jobs WHERE id = ?",
-                                   (job_id,)).fetchone()
+        row = (
+            self._conn()
+            .execute("SELECT state, run_token, cancel_requested_at FROM jobs WHERE id = ?", (job_id,))
+            .fetchone()
+        )
         if row is None or row[0] != "running" or row[1] != token:
             return False, False
         return True, row[2] is not None
 
-    def finish(self, job_id: str, token: str | None, state: str, *, error: str | None = None,
-               summary: dict | None = None, before_commit: Callable[[], None] | None = None) -> bool:
+    def finish(
+        self,
+        job_id: str,
+        token: str | None,
+        state: str,
+        *,
+        error: str | None = None,
+        summary: dict | None = None,
+        before_commit: Callable[[], None] | None = None,
+    ) -> bool:
         """Final transition of a running job, applied only if it still runs under ``token``
         (any token when None). ``before_commit`` runs inside the transaction (the result
         rename), so the outcome and the files change together. Returns whether applied."""
@@ -342,11 +386,14 @@ class JobStore:
                 return "cancelled"
             if job["cancel_requested_at"] is None:
                 conn.execute("UPDATE jobs SET cancel_requested_at = ? WHERE id = ?", (time.time(), job_id))
-                self._append_event(conn, job_id, EventKind.state.value, {"state": JobState.running.value, "cancel_requested": True})
+                self._append_event(
+                    conn, job_id, EventKind.state.value, {"state": JobState.running.value, "cancel_requested": True}
+                )
             return "running"
 
-    def fail_running(self, *, reason: str, worker_pid: int | None = None, job_id: str | None = None,
-                     results_dir: Path | None = None) -> list[str]:
+    def fail_running(
+        self, *, reason: str, worker_pid: int | None = None, job_id: str | None = None, results_dir: Path | None = None
+    ) -> list[str]:
         """End running jobs (all, one worker's, or one job) that lost their worker.
 
         A pending cancel makes the job ``cancelled``; a result directory already renamed into
@@ -366,8 +413,9 @@ class JobStore:
                 result_file = None if results_dir is None else results_dir / job["id"] / name
                 if result_file is not None and result_file.is_file():
                     try:
-                        summary = summary_of(json.loads(result_file.read_text(encoding="utf-8")),
-                                             compare=job["planner"] == COMPARE)
+                        summary = summary_of(
+                            json.loads(result_file.read_text(encoding="utf-8")), compare=job["planner"] == COMPARE
+                        )
                     except (OSError, ValueError):
                         summary = None
                     if summary is not None:
@@ -389,12 +437,19 @@ class JobStore:
             shutil.rmtree(tmp, ignore_errors=True)
         return self.fail_running(
             reason="interrupted: the server stopped while this job was running; resubmit it to run it again",
-            results_dir=results_dir)
+            results_dir=results_dir,
+        )
 
     def events_after(self, job_id: str, after: int, *, limit: int = 500) -> list[tuple[int, str, str]]:
         """Events of a job with ``seq > after`` in order: ``(seq, kind, data_json)``."""
-        rows = self._conn().execute("SELECT seq, kind, data FROM events WHERE job_id = ? AND seq > ? "
-                                    "ORDER BY seq LIMIT ?", (job_id, after, limit)).fetchall()
+        rows = (
+            self._conn()
+            .execute(
+                "SELECT seq, kind, data FROM events WHERE job_id = ? AND seq > ? ORDER BY seq LIMIT ?",
+                (job_id, after, limit),
+            )
+            .fetchall()
+        )
         return [(r[0], r[1], r[2]) for r in rows]
 
     def job_state(self, job_id: str) -> str | None:
@@ -406,18 +461,27 @@ class JobStore:
         return [self._job_dict(r) for r in rows]
 
     def jobs_using_structure(self, structure_id: str) -> int:
-        return self._conn().execute("SELECT COUNT(*) FROM jobs WHERE structure_id = ?",
-                                    (structure_id,)).fetchone()[0]
+        return self._conn().execute("SELECT COUNT(*) FROM jobs WHERE structure_id = ?", (structure_id,)).fetchone()[0]
 
     # ---------------------------------------------------------------- structures
 
     def add_structure(self, meta: dict) -> None:
         with self.transaction() as conn:
-            conn.execute("INSERT OR REPLACE INTO structures (id, builtin, filename, name, path, size_bytes, "
-                         "sha256, created_at, report) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                         (meta["id"], int(meta.get("builtin", False)), meta.get("filename"), meta.get("name"),
-                          meta["path"], meta.get("size_bytes"), meta.get("sha256"), meta.get("created_at"),
-                          None if meta.get("report") is None else _dumps(meta["report"])))
+            conn.execute(
+                "INSERT OR REPLACE INTO structures (id, builtin, filename, name, path, size_bytes, "
+                "sha256, created_at, report) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    meta["id"],
+                    int(meta.get("builtin", False)),
+                    meta.get("filename"),
+                    meta.get("name"),
+                    meta["path"],
+                    meta.get("size_bytes"),
+                    meta.get("sha256"),
+                    meta.get("created_at"),
+                    None if meta.get("report") is None else _dumps(meta["report"]),
+                ),
+            )
 
     def get_structure(self, structure_id: str) -> dict | None:
         row = self._conn().execute("SELECT * FROM structures WHERE id = ?", (structure_id,)).fetchone()
@@ -425,16 +489,25 @@ class JobStore:
 
     def structure_by_sha256(self, sha256: str) -> dict | None:
         """An uploaded structure with these exact bytes that parsed (has a report), or None."""
-        row = self._conn().execute("SELECT * FROM structures WHERE sha256 = ? AND report IS NOT NULL "
-                                   "ORDER BY created_at LIMIT 1", (sha256,)).fetchone()
+        row = (
+            self._conn()
+            .execute(
+                "SELECT * FROM structures WHERE sha256 = ? AND report IS NOT NULL ORDER BY created_at LIMIT 1",
+                (sha256,),
+            )
+            .fetchone()
+        )
         return None if row is None else self._structure_dict(row)
 
     def list_structures(self, *, builtin: bool | None = None) -> list[dict]:
         if builtin is None:
             rows = self._conn().execute("SELECT * FROM structures ORDER BY created_at, id").fetchall()
         else:
-            rows = self._conn().execute("SELECT * FROM structures WHERE builtin = ? ORDER BY created_at, id",
-                                        (int(builtin),)).fetchall()
+            rows = (
+                self._conn()
+                .execute("SELECT * FROM structures WHERE builtin = ? ORDER BY created_at, id", (int(builtin),))
+                .fetchall()
+            )
         return [self._structure_dict(r) for r in rows]
 
     def delete_structure(self, structure_id: str) -> bool:

@@ -23,23 +23,37 @@ _FILES = r"^(compare\.json|report\.md|[a-z_]{1,40}\.png)$"
 _MEDIA = {".json": "application/json", ".md": "text/markdown", ".png": "image/png"}
 
 
-@router.post("", status_code=202, response_model=PlanAccepted, summary="Queue a comparison of planners",
-             description="Runs each planner on the same landmarks and starts, scores every result with the "
-                         "same perception model and writes a report. Follow it with `GET /compares/{id}` or "
-                         "`GET /plans/{id}/events` (progress events: `{planner, done, of}`).",
-             responses=errors(400, 413, 422, 429))
-def submit_compare(body: CompareRequest, response: Response, settings: Settings = Depends(get_settings),
-                   store: JobStore = Depends(get_store)) -> PlanAccepted:
+@router.post(
+    "",
+    status_code=202,
+    response_model=PlanAccepted,
+    summary="Queue a comparison of planners",
+    description="Runs each planner on the same landmarks and starts, scores every result with the "
+    "same perception model and writes a report. Follow it with `GET /compares/{id}` or "
+    "`GET /plans/{id}/events` (progress events: `{planner, done, of}`).",
+    responses=errors(400, 413, 422, 429),
+)
+def submit_compare(
+    body: CompareRequest,
+    response: Response,
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> PlanAccepted:
     from planner.compare import DEFAULT_PLANNERS
 
     planners = tuple(body.planners) if body.planners else None
-    scenario, structure = validated_scenario(body.scenario.to_scenario_dict(), settings, store,
-                                             planners=planners or DEFAULT_PLANNERS)
-    options = {"scenario": scenario.to_dict(), "planners": list(planners) if planners else None,
-               "C_star": body.C_star}
+    scenario, structure = validated_scenario(
+        body.scenario.to_scenario_dict(), settings, store, planners=planners or DEFAULT_PLANNERS
+    )
+    options = {"scenario": scenario.to_dict(), "planners": list(planners) if planners else None, "C_star": body.C_star}
     try:
-        job = store.create_job(scenario=options, planner=COMPARE, structure_id=structure["id"],
-                               structure_path=structure["path"], max_queued=settings.max_queued_jobs)
+        job = store.create_job(
+            scenario=options,
+            planner=COMPARE,
+            structure_id=structure["id"],
+            structure_path=structure["path"],
+            max_queued=settings.max_queued_jobs,
+        )
     except QueueFull as exc:
         raise api_error(429, str(exc)) from None
     status = PlanStatus.from_job(job)
@@ -47,9 +61,13 @@ def submit_compare(body: CompareRequest, response: Response, settings: Settings 
     return PlanAccepted(id=job["id"], state=job["state"], links=status.links)
 
 
-@router.get("/{compare_id}", response_model=PlanStatus, summary="State, progress and summary of a comparison",
-            description="Once succeeded, `summary.planners` is the metrics table (one row per planner).",
-            responses=errors(404, 409, 422))
+@router.get(
+    "/{compare_id}",
+    response_model=PlanStatus,
+    summary="State, progress and summary of a comparison",
+    description="Once succeeded, `summary.planners` is the metrics table (one row per planner).",
+    responses=errors(404, 409, 422),
+)
 def get_compare(compare_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
     job = _job_or_404(store, compare_id)
     if job["planner"] != COMPARE:
@@ -57,30 +75,49 @@ def get_compare(compare_id: ResourceId, store: JobStore = Depends(get_store)) ->
     return PlanStatus.from_job(job)
 
 
-@router.post("/{compare_id}/cancel", response_model=PlanStatus, summary="Cancel a queued or running comparison",
-             responses=errors(404, 409, 422))
+@router.post(
+    "/{compare_id}/cancel",
+    response_model=PlanStatus,
+    summary="Cancel a queued or running comparison",
+    responses=errors(404, 409, 422),
+)
 def cancel_compare(compare_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
     get_compare(compare_id, store)
     return cancel_plan(compare_id, store)
 
 
-@router.get("/{compare_id}/result", summary="compare.json of a succeeded comparison",
-            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
-                             "description": "Metrics per planner, skipped planners, missed landmarks."},
-                       **errors(404, 409, 422)})
-def get_compare_result(compare_id: ResourceId, settings: Settings = Depends(get_settings),
-                       store: JobStore = Depends(get_store)) -> FileResponse:
+@router.get(
+    "/{compare_id}/result",
+    summary="compare.json of a succeeded comparison",
+    responses={
+        200: {
+            "content": {"application/json": {"schema": {"type": "object"}}},
+            "description": "Metrics per planner, skipped planners, missed landmarks.",
+        },
+        **errors(404, 409, 422),
+    },
+)
+def get_compare_result(
+    compare_id: ResourceId, settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)
+) -> FileResponse:
     folder = _result_dir(settings, store, compare_id, compare=True)
     return FileResponse(folder / "compare.json", media_type="application/json")
 
 
-@router.get("/{compare_id}/files/{name}", summary="A file of the report (compare.json, report.md, charts)",
-            responses={200: {"content": {"text/markdown": {}, "image/png": {}, "application/json": {}}},
-                       **errors(404, 409, 422)})
-def get_compare_file(compare_id: ResourceId,
-                     name: Annotated[str, PathParam(pattern=_FILES, description="compare.json, report.md or a "
-                                                                                "chart (*.png)")],
-                     settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
+@router.get(
+    "/{compare_id}/files/{name}",
+    summary="A file of the report (compare.json, report.md, charts)",
+    responses={
+        200: {"content": {"text/markdown": {}, "image/png": {}, "application/json": {}}},
+        **errors(404, 409, 422),
+    },
+)
+def get_compare_file(
+    compare_id: ResourceId,
+    name: Annotated[str, PathParam(pattern=_FILES, description="compare.json, report.md or a chart (*.png)")],
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> FileResponse:
     path = _result_dir(settings, store, compare_id, compare=True) / name
     if not path.is_file():
         raise api_error(404, f"comparison {compare_id!r} has no file {name!r}")

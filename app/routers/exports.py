@@ -33,8 +33,14 @@ FORMATS = {
     "json": "plain JSON waypoints in the local ENU frame (no home needed)",
 }
 _LOCAL_FORMATS = {"csv", "json"}
-_MEDIA = {".plan": "application/json", ".json": "application/json", ".csv": "text/csv", ".zip": "application/zip",
-          ".kmz": "application/vnd.google-earth.kmz", ".waypoints": "text/plain"}
+_MEDIA = {
+    ".plan": "application/json",
+    ".json": "application/json",
+    ".csv": "text/csv",
+    ".zip": "application/zip",
+    ".kmz": "application/vnd.google-earth.kmz",
+    ".waypoints": "text/plain",
+}
 _locks: dict[str, threading.Lock] = {}
 _locks_guard = threading.Lock()
 
@@ -51,48 +57,81 @@ def parse_home(text: str | None, fmt: str) -> tuple[float, float, float] | None:
     except ValueError:
         raise api_error(422, f"home: must be three numbers LAT,LON,ALT, got {text[:60]!r}") from None
     if not all(math.isfinite(v) for v in (lat, lon, alt)) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise api_error(422, f"home: latitude must be in [-90, 90], longitude in [-180, 180], finite altitude; "
-                             f"got {text[:60]!r}")
+        raise api_error(
+            422, f"home: latitude must be in [-90, 90], longitude in [-180, 180], finite altitude; got {text[:60]!r}"
+        )
     if not -1000 <= alt <= 10000:
         raise api_error(422, f"home: altitude must be within [-1000, 10000] m, got {alt}")
     return lat, lon, alt
 
 
-@router.get("/exports", response_model=ExportFormats, summary="Mission formats available for export",
-            responses=errors())
+@router.get(
+    "/exports", response_model=ExportFormats, summary="Mission formats available for export", responses=errors()
+)
 def list_formats() -> ExportFormats:
     return ExportFormats(formats=FORMATS)
 
 
-@router.get("/plans/{plan_id}/export/{fmt}", summary="Download the missions of a succeeded plan",
-            description="One file per UAV, zipped when there are several. The missions are validated "
-                        "(clearance along every segment, separation, altitude, waypoint limits) before "
-                        "anything is written; a plan that violates a rule gets 409 naming the UAV and "
-                        "waypoint. Exports are cached per (format, home, firmware).",
-            response_class=FileResponse,
-            responses={200: {"content": {"application/octet-stream": {}, "application/zip": {}},
-                             "description": "The mission file or a zip of them."},
-                       **errors(404, 409, 422)})
-def export_plan(plan_id: ResourceId, fmt: ExportFormat,
-                home: Annotated[str | None, Query(max_length=100, description="LAT,LON,ALT of the local origin "
-                                                  "(WGS84 degrees, metres); required except for csv/json.")] = None,
-                firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware "
-                                                                       "(QGC .plan / waypoints).")] = "px4",
-                mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
-                                                     "overrides (planner.mission.MissionConfig fields, e.g. "
-                                                     '{"altitude_max": 60}), as the CLI\'s --mission.')] = None,
-                settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
+@router.get(
+    "/plans/{plan_id}/export/{fmt}",
+    summary="Download the missions of a succeeded plan",
+    description="One file per UAV, zipped when there are several. The missions are validated "
+    "(clearance along every segment, separation, altitude, waypoint limits) before "
+    "anything is written; a plan that violates a rule gets 409 naming the UAV and "
+    "waypoint. Exports are cached per (format, home, firmware).",
+    response_class=FileResponse,
+    responses={
+        200: {
+            "content": {"application/octet-stream": {}, "application/zip": {}},
+            "description": "The mission file or a zip of them.",
+        },
+        **errors(404, 409, 422),
+    },
+)
+def export_plan(
+    plan_id: ResourceId,
+    fmt: ExportFormat,
+    home: Annotated[
+        str | None,
+        Query(
+            max_length=100,
+            description="LAT,LON,ALT of the local origin (WGS84 degrees, metres); required except for csv/json.",
+        ),
+    ] = None,
+    firmware: Annotated[
+        Literal["px4", "ardupilot"], Query(description="Autopilot firmware (QGC .plan / waypoints).")
+    ] = "px4",
+    mission: Annotated[
+        str | None,
+        Query(
+            max_length=4000,
+            description="JSON object of mission "
+            "overrides (planner.mission.MissionConfig fields, e.g. "
+            '{"altitude_max": 60}), as the CLI\'s --mission.',
+        ),
+    ] = None,
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> FileResponse:
     fmt_name = fmt.value
     home_point = parse_home(home, fmt_name)
     overrides = parse_mission(mission)
     result_dir = _result_dir(settings, store, plan_id)
-    key = hashlib.sha256(repr((fmt_name, firmware, home_point, json.dumps(overrides, sort_keys=True))).encode()
-                         ).hexdigest()[:16]
+    key = hashlib.sha256(
+        repr((fmt_name, firmware, home_point, json.dumps(overrides, sort_keys=True))).encode()
+    ).hexdigest()[:16]
     folder = settings.data_dir / "exports" / plan_id / f"{fmt_name}-{key}"
     with _lock_for(str(folder)):
         if not folder.is_dir():
-            _write_export(result_dir, folder, fmt=fmt_name, home=home_point, firmware=firmware, mission=overrides,
-                          structure_path=_structure_path(store, plan_id))
+            _write_export(
+                result_dir,
+                folder,
+                fmt=fmt_name,
+                home=home_point,
+                firmware=firmware,
+                mission=overrides,
+                structure_path=_structure_path(store, plan_id),
+            )
     files = sorted(p for p in folder.iterdir() if p.is_file())
     if not files:
         raise api_error(409, f"plan {plan_id!r}: the export produced no file")
@@ -100,24 +139,37 @@ def export_plan(plan_id: ResourceId, fmt: ExportFormat,
     return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"), filename=path.name)
 
 
-@router.get("/plans/{plan_id}/missions/summary", summary="Pre-flight summary of a plan's missions",
-            description="Per UAV and sortie: take-off time on the fleet clock, flight time, battery use, distance, "
-                        "waypoints and items per format, photos, min AGL, clearance and separation, peak speed, "
-                        "acceleration and jerk, warnings; and which formats can be exported (and why not). "
-                        "The missions are built for `fmt` (sorties cut to its item cap).",
-            responses=errors(404, 409, 422))
-def mission_summary(plan_id: ResourceId, fmt: ExportFormat = ExportFormat.json,
-                    firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware.")] = "px4",
-                    mission: Annotated[str | None, Query(max_length=4000, description="JSON object of mission "
-                                                         "overrides, as for the export.")] = None,
-                    settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> dict:
+@router.get(
+    "/plans/{plan_id}/missions/summary",
+    summary="Pre-flight summary of a plan's missions",
+    description="Per UAV and sortie: take-off time on the fleet clock, flight time, battery use, distance, "
+    "waypoints and items per format, photos, min AGL, clearance and separation, peak speed, "
+    "acceleration and jerk, warnings; and which formats can be exported (and why not). "
+    "The missions are built for `fmt` (sorties cut to its item cap).",
+    responses=errors(404, 409, 422),
+)
+def mission_summary(
+    plan_id: ResourceId,
+    fmt: ExportFormat = ExportFormat.json,
+    firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware.")] = "px4",
+    mission: Annotated[
+        str | None, Query(max_length=4000, description="JSON object of mission overrides, as for the export.")
+    ] = None,
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> dict:
     from planner.errors import InputError
     from planner.export.pipeline import plan_summary
 
     result_dir = _result_dir(settings, store, plan_id)
     try:
-        return plan_summary(result_dir, fmt=fmt.value, firmware=firmware, mission=parse_mission(mission),
-                            structure_path=_structure_path(store, plan_id))
+        return plan_summary(
+            result_dir,
+            fmt=fmt.value,
+            firmware=firmware,
+            mission=parse_mission(mission),
+            structure_path=_structure_path(store, plan_id),
+        )
     except InputError as exc:
         raise api_error(422, str(exc)) from None
 
@@ -152,8 +204,9 @@ def _structure_path(store: JobStore, plan_id: str) -> Path | None:
     return Path(path) if path else None
 
 
-def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None,
-                  structure_path: Path | None) -> None:
+def _write_export(
+    result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None, structure_path: Path | None
+) -> None:
     """Run planner.export into a temporary folder and rename it into place (no partial export)."""
     try:
         from planner.export import export_plan_dir
@@ -170,8 +223,9 @@ def _write_export(result_dir: Path, folder: Path, *, fmt: str, home, firmware: s
     tmp = folder.parent / f".tmp-{folder.name}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        written = export_plan_dir(result_dir, fmt=fmt, home=home, out=tmp, firmware=firmware, mission=mission,
-                                  structure_path=structure_path)
+        written = export_plan_dir(
+            result_dir, fmt=fmt, home=home, out=tmp, firmware=firmware, mission=mission, structure_path=structure_path
+        )
         for path in written:  # the exporter may write elsewhere when out is a file name
             path = Path(path)
             if path.is_file() and path.parent.resolve() != tmp.resolve():

@@ -40,25 +40,40 @@ def _repository(settings: Settings, mission: str):
     return repo
 
 
-@router.get("/{mission}", summary="Status of a distributed inspection (agents, repository estimate)",
-            responses=errors(404, 409, 422))
+@router.get(
+    "/{mission}",
+    summary="Status of a distributed inspection (agents, repository estimate)",
+    responses=errors(404, 409, 422),
+)
 def mission_status(mission: ResourceId, settings: Settings = Depends(get_settings)) -> dict:
     repo = _repository(settings, mission)
     est = repo.estimates()
     meta = repo.meta()
     scenario = json.loads(meta["scenario"]) if meta.get("scenario") else None
-    return {"id": mission, "n_landmarks": repo.n_landmarks, "n_agents": int(meta.get("n_agents", 0)),
-            "scenario": scenario,
-            "E_cloud": float(est.sum()), "unfinished_in_cloud": int((est > 0).sum()),
-            "completed": not est.any(), "cloud_accesses": len(repo.access_log),
-            "agents": {str(k): v for k, v in sorted(repo.statuses().items())}}
+    return {
+        "id": mission,
+        "n_landmarks": repo.n_landmarks,
+        "n_agents": int(meta.get("n_agents", 0)),
+        "scenario": scenario,
+        "E_cloud": float(est.sum()),
+        "unfinished_in_cloud": int((est > 0).sum()),
+        "completed": not est.any(),
+        "cloud_accesses": len(repo.access_log),
+        "agents": {str(k): v for k, v in sorted(repo.statuses().items())},
+    }
 
 
-@router.get("/{mission}/events", summary="Server-sent events of a distributed inspection (observer relay)",
-            responses=errors(400, 404, 409, 422))
-async def mission_events(mission: ResourceId, request: Request,
-                         last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
-                         settings: Settings = Depends(get_settings)):
+@router.get(
+    "/{mission}/events",
+    summary="Server-sent events of a distributed inspection (observer relay)",
+    responses=errors(400, 404, 409, 422),
+)
+async def mission_events(
+    mission: ResourceId,
+    request: Request,
+    last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
+    settings: Settings = Depends(get_settings),
+):
     after = "0-0"
     if last_event_id is not None and last_event_id.strip():
         if not _STREAM_ID.match(last_event_id.strip()):

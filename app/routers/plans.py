@@ -41,16 +41,20 @@ def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> 
     if spec.spacing is not None and area:
         implied = area / (spec.spacing * spec.spacing)  # Poisson-disk: about one landmark per spacing^2
         if implied > settings.max_landmarks:
-            raise ScenarioError(f"landmarks.spacing: {spec.spacing:g} m on {area:.0f} m^2 of surface is about "
-                                f"{implied:.0f} landmarks, at most {settings.max_landmarks} on this server")
+            raise ScenarioError(
+                f"landmarks.spacing: {spec.spacing:g} m on {area:.0f} m^2 of surface is about "
+                f"{implied:.0f} landmarks, at most {settings.max_landmarks} on this server"
+            )
     planner_module(scenario.planner)  # importable here, or a 422 now rather than a failed job
     config = config_from_dict(planner_section(scenario.planner), scenario.section(scenario.planner), scenario.planner)
     # Sizes derived from several fields, checked before anything is queued.
     horizon = getattr(config, "t_max", None) or getattr(config, "t_final", None)
     step = getattr(config, "dt", None)
     if horizon and step and horizon / step > settings.max_steps:
-        raise ScenarioError(f"{scenario.planner}.dt: {horizon:g} s / {step:g} s = {horizon / step:.0f} control steps, "
-                            f"at most {settings.max_steps} on this server (raise dt or lower the horizon)")
+        raise ScenarioError(
+            f"{scenario.planner}.dt: {horizon:g} s / {step:g} s = {horizon / step:.0f} control steps, "
+            f"at most {settings.max_steps} on this server (raise dt or lower the horizon)"
+        )
     params = dict(scenario.perception)
     name = params.pop("model", None)
     if name is not None:
@@ -75,13 +79,17 @@ def validated_scenario(data: dict, settings: Settings, store: JobStore, *, plann
         structure = store.get_structure(scenario.structure.id)
         if structure is None:
             known = ", ".join(m["id"] for m in store.list_structures(builtin=True)) or "none"
-            raise ScenarioError(f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
-                                f"POST /api/structures; built-in: {known})")
+            raise ScenarioError(
+                f"structure.id: unknown structure {scenario.structure.id!r} (upload one with "
+                f"POST /api/structures; built-in: {known})"
+            )
         if planners is None:
             others = sorted(set(scenario.sections) - {scenario.planner})
             if others:
-                raise ScenarioError(f"{others[0]}: a section for another planner (this plan runs "
-                                    f"{scenario.planner!r}); remove it, or compare planners with POST /api/compares")
+                raise ScenarioError(
+                    f"{others[0]}: a section for another planner (this plan runs "
+                    f"{scenario.planner!r}); remove it, or compare planners with POST /api/compares"
+                )
         for name in planners or (scenario.planner,):
             prevalidate(dataclasses.replace(scenario, planner=name), settings, structure)
     except ScenarioError as exc:
@@ -96,18 +104,31 @@ def _job_or_404(store: JobStore, job_id: str) -> dict:
     return job
 
 
-@router.post("", status_code=202, response_model=PlanAccepted, summary="Queue a planning job",
-             description="The body is a scenario (the CLI's scenario file with `structure: {\"id\": ...}`). "
-                         "It is validated at once (422 naming the field); planning runs in a worker process. "
-                         "Follow the job with `GET /plans/{id}` or `GET /plans/{id}/events`.",
-             responses=errors(400, 404, 413, 422, 429))
-def submit_plan(body: ScenarioRequest, response: Response, settings: Settings = Depends(get_settings),
-                store: JobStore = Depends(get_store)) -> PlanAccepted:
+@router.post(
+    "",
+    status_code=202,
+    response_model=PlanAccepted,
+    summary="Queue a planning job",
+    description='The body is a scenario (the CLI\'s scenario file with `structure: {"id": ...}`). '
+    "It is validated at once (422 naming the field); planning runs in a worker process. "
+    "Follow the job with `GET /plans/{id}` or `GET /plans/{id}/events`.",
+    responses=errors(400, 404, 413, 422, 429),
+)
+def submit_plan(
+    body: ScenarioRequest,
+    response: Response,
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> PlanAccepted:
     scenario, structure = validated_scenario(body.to_scenario_dict(), settings, store)
     try:
-        job = store.create_job(scenario=scenario.to_dict(), planner=scenario.planner,
-                               structure_id=structure["id"], structure_path=structure["path"],
-                               max_queued=settings.max_queued_jobs)
+        job = store.create_job(
+            scenario=scenario.to_dict(),
+            planner=scenario.planner,
+            structure_id=structure["id"],
+            structure_path=structure["path"],
+            max_queued=settings.max_queued_jobs,
+        )
     except QueueFull as exc:
         raise api_error(429, str(exc)) from None
     status = PlanStatus.from_job(job)
@@ -116,24 +137,31 @@ def submit_plan(body: ScenarioRequest, response: Response, settings: Settings = 
 
 
 @router.get("", response_model=PlanList, summary="List plans, newest first", responses=errors(422))
-def list_plans(store: JobStore = Depends(get_store),
-               state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
-               limit: Annotated[int, Query(ge=1, le=500)] = 50,
-               offset: Annotated[int, Query(ge=0, le=10**9)] = 0) -> PlanList:
+def list_plans(
+    store: JobStore = Depends(get_store),
+    state: Annotated[JobState | None, Query(description="Only jobs in this state.")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+) -> PlanList:
     jobs, total = store.list_jobs(state=state.value if state else None, limit=limit, offset=offset)
     return PlanList(items=[PlanStatus.from_job(j) for j in jobs], total=total)
 
 
-@router.get("/{plan_id}", response_model=PlanStatus, summary="State, progress and summary of a plan",
-            responses=errors(404, 422))
+@router.get(
+    "/{plan_id}", response_model=PlanStatus, summary="State, progress and summary of a plan", responses=errors(404, 422)
+)
 def get_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
     return PlanStatus.from_job(_job_or_404(store, plan_id))
 
 
-@router.post("/{plan_id}/cancel", response_model=PlanStatus, summary="Cancel a queued or running plan",
-             description="A queued plan is cancelled at once; a running plan stops at the planner's next "
-                         "check (its state becomes `cancelled` shortly after; follow the events).",
-             responses=errors(404, 409, 422))
+@router.post(
+    "/{plan_id}/cancel",
+    response_model=PlanStatus,
+    summary="Cancel a queued or running plan",
+    description="A queued plan is cancelled at once; a running plan stops at the planner's next "
+    "check (its state becomes `cancelled` shortly after; follow the events).",
+    responses=errors(404, 409, 422),
+)
 def cancel_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
     try:
         store.request_cancel(plan_id)
@@ -161,24 +189,40 @@ def _result_dir(settings: Settings, store: JobStore, plan_id: str, *, compare: b
     return folder
 
 
-@router.get("/{plan_id}/result", summary="result.json of a succeeded plan",
-            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
-                             "description": "The planner's result.json (DESIGN §8)."},
-                       **errors(404, 409, 422)})
-def get_result(plan_id: ResourceId, settings: Settings = Depends(get_settings),
-               store: JobStore = Depends(get_store)) -> FileResponse:
+@router.get(
+    "/{plan_id}/result",
+    summary="result.json of a succeeded plan",
+    responses={
+        200: {
+            "content": {"application/json": {"schema": {"type": "object"}}},
+            "description": "The planner's result.json (DESIGN §8).",
+        },
+        **errors(404, 409, 422),
+    },
+)
+def get_result(
+    plan_id: ResourceId, settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)
+) -> FileResponse:
     folder = _result_dir(settings, store, plan_id)
     return FileResponse(folder / "result.json", media_type="application/json")
 
 
-@router.get("/{plan_id}/files/{name}", summary="A file of the result (result.json, agent_<i>.csv / .npz)",
-            responses={200: {"content": {"application/octet-stream": {}, "text/csv": {},
-                                         "application/json": {}}},
-                       **errors(404, 409, 422)})
-def get_result_file(plan_id: ResourceId,
-                    name: Annotated[str, PathParam(pattern=_RESULT_FILES.pattern,
-                                                   description="result.json, agent_<i>.csv or agent_<i>.npz")],
-                    settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)) -> FileResponse:
+@router.get(
+    "/{plan_id}/files/{name}",
+    summary="A file of the result (result.json, agent_<i>.csv / .npz)",
+    responses={
+        200: {"content": {"application/octet-stream": {}, "text/csv": {}, "application/json": {}}},
+        **errors(404, 409, 422),
+    },
+)
+def get_result_file(
+    plan_id: ResourceId,
+    name: Annotated[
+        str, PathParam(pattern=_RESULT_FILES.pattern, description="result.json, agent_<i>.csv or agent_<i>.npz")
+    ],
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
+) -> FileResponse:
     path = _result_dir(settings, store, plan_id) / name
     if not path.is_file():
         raise api_error(404, f"plan {plan_id!r} has no file {name!r}")
@@ -186,29 +230,38 @@ def get_result_file(plan_id: ResourceId,
     return FileResponse(path, media_type=media, filename=name)
 
 
-@router.get("/{plan_id}/events", summary="Server-sent events of a plan until it ends",
-            description="`text/event-stream`. Events: `state` ({state}), `progress` (the payload of "
-                        "planner.plan: t, coverage_fraction, E_true, E_cloud, agents[{id, mode, p, n}], "
-                        "cloud_accesses since the previous event; plus wall_time_s) and one final `end` "
-                        "({state, error, summary}), after which the stream closes. Each event has an id "
-                        "(1, 2, ...); reconnect with `Last-Event-ID` (or `?last_event_id=`) to resume "
-                        "without loss or duplicates.\n\n"
-                        "Per-landmark state is the job's latest snapshot, attached to a `progress` or `end` "
-                        "event whenever it changed since the last one sent on this connection (a new or "
-                        "resumed connection gets the current one with its first such event), as base64 "
-                        "text: `landmark_coverage_u8` -- M bytes, byte k = floor(255 min(Gamma_k / C*, 1)), "
-                        "decode as byte/255, 255 = done; `landmark_owner_i16` -- M little-endian int16, "
-                        "the owning UAV of each landmark (coverage planner). Older plans may carry "
-                        "`landmark_coverage` as a list of floats instead.",
-            response_class=StreamingResponse,
-            responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
-                             "description": "The event stream."},
-                       **errors(400, 404, 422)})
-async def plan_events(plan_id: ResourceId, request: Request,
-                      last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
-                      resume_after: Annotated[int | None, Query(alias="last_event_id", ge=0, le=2**62,
-                                                                description="Same as the header.")] = None,
-                      store: JobStore = Depends(get_store), settings: Settings = Depends(get_settings)):
+@router.get(
+    "/{plan_id}/events",
+    summary="Server-sent events of a plan until it ends",
+    description="`text/event-stream`. Events: `state` ({state}), `progress` (the payload of "
+    "planner.plan: t, coverage_fraction, E_true, E_cloud, agents[{id, mode, p, n}], "
+    "cloud_accesses since the previous event; plus wall_time_s) and one final `end` "
+    "({state, error, summary}), after which the stream closes. Each event has an id "
+    "(1, 2, ...); reconnect with `Last-Event-ID` (or `?last_event_id=`) to resume "
+    "without loss or duplicates.\n\n"
+    "Per-landmark state is the job's latest snapshot, attached to a `progress` or `end` "
+    "event whenever it changed since the last one sent on this connection (a new or "
+    "resumed connection gets the current one with its first such event), as base64 "
+    "text: `landmark_coverage_u8` -- M bytes, byte k = floor(255 min(Gamma_k / C*, 1)), "
+    "decode as byte/255, 255 = done; `landmark_owner_i16` -- M little-endian int16, "
+    "the owning UAV of each landmark (coverage planner). Older plans may carry "
+    "`landmark_coverage` as a list of floats instead.",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/event-stream": {"schema": {"type": "string"}}}, "description": "The event stream."},
+        **errors(400, 404, 422),
+    },
+)
+async def plan_events(
+    plan_id: ResourceId,
+    request: Request,
+    last_event_id: Annotated[str | None, Header(description="Resume after this event id.")] = None,
+    resume_after: Annotated[
+        int | None, Query(alias="last_event_id", ge=0, le=2**62, description="Same as the header.")
+    ] = None,
+    store: JobStore = Depends(get_store),
+    settings: Settings = Depends(get_settings),
+):
     after = resume_after or 0
     if last_event_id is not None and last_event_id.strip():
         if not last_event_id.strip().isdigit() or len(last_event_id.strip()) > 18:
@@ -222,8 +275,9 @@ async def plan_events(plan_id: ResourceId, request: Request,
     return event_stream_response(_event_stream(request, store, plan_id, after, poll_s))
 
 
-def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
-                          snapshot_sent: int) -> tuple[list[tuple[int, str, str]], int]:
+def _events_with_snapshot(
+    store: JobStore, plan_id: str, after: int, snapshot_sent: int
+) -> tuple[list[tuple[int, str, str]], int]:
     """The next events, the job's landmark snapshot attached to the newest ``progress`` event
     of the batch at or after the snapshot's own event (the ``end`` event when the batch has
     no such progress event) when it is newer than ``snapshot_sent``; returns (events, seq of
@@ -236,8 +290,10 @@ def _events_with_snapshot(store: JobStore, plan_id: str, after: int,
         return rows, snapshot_sent
     # Progress first: clients fold landmark state from progress events (an end event closes).
     fresh = [i for i, (ev_seq, _, data) in enumerate(rows) if ev_seq >= seq and data.endswith("}")]
-    target = next((i for i in reversed(fresh) if rows[i][1] == EventKind.progress.value),
-                  next((i for i in fresh if rows[i][1] == EventKind.end.value), None))
+    target = next(
+        (i for i in reversed(fresh) if rows[i][1] == EventKind.progress.value),
+        next((i for i in fresh if rows[i][1] == EventKind.end.value), None),
+    )
     if target is None:
         return rows, snapshot_sent  # the snapshot's event is in a later batch
     seq, parts = store.landmark_snapshot(plan_id)

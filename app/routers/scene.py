@@ -68,8 +68,15 @@ def _landmarks_of(scenario_dict: dict, structure_path: str) -> LandmarkSet:
     from planner.scenario import load_scenario
 
     scenario = load_scenario(scenario_dict)
-    key = json.dumps({k: scenario_dict.get(k) for k in ("structure", "landmarks", "agents", "vehicle")},
-                     sort_keys=True, default=str) + "|" + structure_path
+    key = (
+        json.dumps(
+            {k: scenario_dict.get(k) for k in ("structure", "landmarks", "agents", "vehicle")},
+            sort_keys=True,
+            default=str,
+        )
+        + "|"
+        + structure_path
+    )
 
     def compute() -> LandmarkSet:
         problem = build_problem(scenario, structure_path=Path(structure_path))
@@ -88,8 +95,13 @@ def _geometry_of(path: str, scale: float, up_axis: str, recentre: bool) -> Struc
         if st.kind == "mesh":
             if len(st.faces) > MAX_FACES:
                 raise ValueError(f"the mesh has {len(st.faces)} faces; at most {MAX_FACES} are drawn")
-            return StructureGeometry(kind="mesh", bounds=bounds.tolist(), vertices_f32=encode_f32(st.vertices),
-                                     faces_i32=encode_i32(st.faces), warnings=warnings)
+            return StructureGeometry(
+                kind="mesh",
+                bounds=bounds.tolist(),
+                vertices_f32=encode_f32(st.vertices),
+                faces_i32=encode_i32(st.faces),
+                warnings=warnings,
+            )
         pts = np.asarray(st.points)
         if len(pts) > MAX_POINTS:
             pts = pts[np.random.default_rng(0).choice(len(pts), MAX_POINTS, replace=False)]
@@ -105,21 +117,27 @@ def _job_or_404(store: JobStore, plan_id: str) -> dict:
     return job
 
 
-@router.get("/plans/{plan_id}/scenario", summary="The scenario a plan was submitted with",
-            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}},
-                       **errors(404, 422)})
+@router.get(
+    "/plans/{plan_id}/scenario",
+    summary="The scenario a plan was submitted with",
+    responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **errors(404, 422)},
+)
 async def plan_scenario(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> dict:
     job = await asyncio.to_thread(_job_or_404, store, plan_id)
     return job["scenario"] or {}
 
 
-@router.get("/plans/{plan_id}/landmarks", response_model=LandmarkSet,
-            summary="Landmarks (positions, normals) and UAV starts of a plan",
-            description="Exactly the landmarks the plan's events refer to (index k of "
-                        "`landmark_coverage_u8` is landmark k here). Arrays are base64 float32 little-endian.",
-            responses=errors(404, 409, 422))
-async def plan_landmarks(plan_id: ResourceId, store: JobStore = Depends(get_store),
-                         settings: Settings = Depends(get_settings)) -> LandmarkSet:
+@router.get(
+    "/plans/{plan_id}/landmarks",
+    response_model=LandmarkSet,
+    summary="Landmarks (positions, normals) and UAV starts of a plan",
+    description="Exactly the landmarks the plan's events refer to (index k of "
+    "`landmark_coverage_u8` is landmark k here). Arrays are base64 float32 little-endian.",
+    responses=errors(404, 409, 422),
+)
+async def plan_landmarks(
+    plan_id: ResourceId, store: JobStore = Depends(get_store), settings: Settings = Depends(get_settings)
+) -> LandmarkSet:
     from app.jobs.store import COMPARE
 
     job = await asyncio.to_thread(_job_or_404, store, plan_id)
@@ -132,14 +150,19 @@ async def plan_landmarks(plan_id: ResourceId, store: JobStore = Depends(get_stor
     return await _answer(_landmarks_of, job["scenario"], path)
 
 
-@router.post("/scenarios/preview", response_model=LandmarkSet,
-             summary="Landmarks and UAV starts of a scenario that is not planned yet",
-             description=f"The body is a scenario, validated as for `POST /plans` (422 naming the field); at "
-                         f"most {PREVIEW_MAX_LANDMARKS} landmarks. Nothing is queued.",
-             responses=errors(400, 404, 413, 422))
-async def preview_scenario(body: Annotated[dict, Body(description="A scenario (as for POST /plans).")],
-                           store: JobStore = Depends(get_store),
-                           settings: Settings = Depends(get_settings)) -> LandmarkSet:
+@router.post(
+    "/scenarios/preview",
+    response_model=LandmarkSet,
+    summary="Landmarks and UAV starts of a scenario that is not planned yet",
+    description=f"The body is a scenario, validated as for `POST /plans` (422 naming the field); at "
+    f"most {PREVIEW_MAX_LANDMARKS} landmarks. Nothing is queued.",
+    responses=errors(400, 404, 413, 422),
+)
+async def preview_scenario(
+    body: Annotated[dict, Body(description="A scenario (as for POST /plans).")],
+    store: JobStore = Depends(get_store),
+    settings: Settings = Depends(get_settings),
+) -> LandmarkSet:
     from app.routers.plans import validated_scenario
 
     scenario, structure = await asyncio.to_thread(validated_scenario, body, settings, store)
@@ -150,16 +173,21 @@ async def preview_scenario(body: Annotated[dict, Body(description="A scenario (a
     return await _answer(_landmarks_of, scenario.to_dict(), structure["path"])
 
 
-@router.get("/structures/{structure_id}/geometry", response_model=StructureGeometry,
-            summary="A structure's geometry for drawing, with warnings",
-            description=f"After `scale`, `up_axis` and `recentre` (as in a scenario's `structure`). Meshes over "
-                        f"{MAX_FACES} faces are refused (413); point clouds are subsampled to {MAX_POINTS} points.",
-            responses=errors(404, 413, 422))
-async def structure_geometry(structure_id: ResourceId, store: JobStore = Depends(get_store),
-                             scale: Annotated[float, Query(gt=1e-6, le=1e6, description="Unit scale.")] = 1.0,
-                             up_axis: Annotated[str, Query(pattern="^[yz]$", description="Up axis, y or z.")] = "z",
-                             recentre: Annotated[bool, Query(description="Base on z = 0, centred.")] = False,
-                             ) -> StructureGeometry:
+@router.get(
+    "/structures/{structure_id}/geometry",
+    response_model=StructureGeometry,
+    summary="A structure's geometry for drawing, with warnings",
+    description=f"After `scale`, `up_axis` and `recentre` (as in a scenario's `structure`). Meshes over "
+    f"{MAX_FACES} faces are refused (413); point clouds are subsampled to {MAX_POINTS} points.",
+    responses=errors(404, 413, 422),
+)
+async def structure_geometry(
+    structure_id: ResourceId,
+    store: JobStore = Depends(get_store),
+    scale: Annotated[float, Query(gt=1e-6, le=1e6, description="Unit scale.")] = 1.0,
+    up_axis: Annotated[str, Query(pattern="^[yz]$", description="Up axis, y or z.")] = "z",
+    recentre: Annotated[bool, Query(description="Base on z = 0, centred.")] = False,
+) -> StructureGeometry:
     meta = await asyncio.to_thread(store.get_structure, structure_id)
     if meta is None:
         raise api_error(404, f"structure {structure_id!r} not found")
@@ -180,19 +208,24 @@ async def _answer(compute, scenario: dict, path: str) -> LandmarkSet:
         raise api_error(422, str(exc)) from None
 
 
-@router.get("/plans/{plan_id}/waypoints", summary="Every UAV's mission in the plan's local frame (JSON)",
-            description="The documents of the local JSON export (`GET /plans/{id}/export/json`: one per UAV, "
-                        "every sortie) in one JSON answer, for clients that draw or review the missions "
-                        "(the map page, the viewer's Missions tab). 409 with the reason when the missions "
-                        "cannot be exported.",
-            responses=errors(404, 409, 422))
-async def plan_waypoints(plan_id: ResourceId, settings: Settings = Depends(get_settings),
-                         store: JobStore = Depends(get_store)) -> dict:
+@router.get(
+    "/plans/{plan_id}/waypoints",
+    summary="Every UAV's mission in the plan's local frame (JSON)",
+    description="The documents of the local JSON export (`GET /plans/{id}/export/json`: one per UAV, "
+    "every sortie) in one JSON answer, for clients that draw or review the missions "
+    "(the map page, the viewer's Missions tab). 409 with the reason when the missions "
+    "cannot be exported.",
+    responses=errors(404, 409, 422),
+)
+async def plan_waypoints(
+    plan_id: ResourceId, settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)
+) -> dict:
     from app.routers.exports import ExportFormat, export_plan
 
     def read() -> list:
-        response = export_plan(plan_id, ExportFormat("json"), home=None, firmware="px4", mission=None,
-                               settings=settings, store=store)
+        response = export_plan(
+            plan_id, ExportFormat("json"), home=None, firmware="px4", mission=None, settings=settings, store=store
+        )
         path = Path(response.path)
         if path.suffix == ".zip":
             with zipfile.ZipFile(path) as zf:
@@ -208,8 +241,13 @@ pages = APIRouter(include_in_schema=False)
 """The map page and the static files it needs (no CDN: Leaflet is bundled in static/vendor)."""
 
 STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
-_STATIC_TYPES = {".js": "text/javascript", ".css": "text/css", ".png": "image/png", ".svg": "image/svg+xml",
-                 ".html": "text/html"}
+_STATIC_TYPES = {
+    ".js": "text/javascript",
+    ".css": "text/css",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+    ".html": "text/html",
+}
 
 
 @pages.get("/map")
@@ -222,8 +260,10 @@ def map_config(request: Request) -> dict:
     """Map tiles URL (``INSPECTION_PLANNER_MAP_TILES_URL``, e.g. an in-house tile server's
     ``https://tiles.example.org/{z}/{x}/{y}.png``; empty: a plain grid, offline) and whether
     the API needs a token."""
-    return {"tiles_url": os.environ.get("INSPECTION_PLANNER_MAP_TILES_URL", ""),
-            "token_required": bool(request.app.state.settings.api_token)}
+    return {
+        "tiles_url": os.environ.get("INSPECTION_PLANNER_MAP_TILES_URL", ""),
+        "token_required": bool(request.app.state.settings.api_token),
+    }
 
 
 @pages.get("/favicon.ico")

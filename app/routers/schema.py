@@ -17,7 +17,8 @@ router = APIRouter(prefix="/schema", tags=["schema"], dependencies=[Depends(requ
 class SchemaResponse(BaseModel):
     sections: dict[str, dict[str, Any]] = Field(
         description="Section path (vehicle, landmarks, perception[camera], inspection, mission, ...) -> its JSON "
-                    "schema: properties with type, default, description, minimum/maximum, unit and label.")
+        "schema: properties with type, default, description, minimum/maximum, unit and label."
+    )
     planners: list[str] = Field(description="Planner names (each has a section of its own name).")
 
 
@@ -26,8 +27,9 @@ def _schema() -> SchemaResponse:
     from planner.schema import json_schema
     from planner.sections import PLANNERS, all_sections
 
-    return SchemaResponse(sections={name: json_schema(cls) for name, cls in all_sections().items()},
-                          planners=list(PLANNERS))
+    return SchemaResponse(
+        sections={name: json_schema(cls) for name, cls in all_sections().items()}, planners=list(PLANNERS)
+    )
 
 
 @router.get("", response_model=SchemaResponse, summary="Every scenario section's parameters", responses=errors())

@@ -42,9 +42,18 @@ class InspectionViewer:
     ``token_required``: the API has a token, so each browser must enter it;
     ``public_api_url``: the API as a browser reaches it (links to the map page)."""
 
-    def __init__(self, api_url: str, *, host: str = "127.0.0.1", port: int = 8080, token_required: bool = False,
-                 public_api_url: str | None = None, render_hz: float = 15.0, verbose: bool = False,
-                 watch_period_s: float = 1.5):
+    def __init__(
+        self,
+        api_url: str,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token_required: bool = False,
+        public_api_url: str | None = None,
+        render_hz: float = 15.0,
+        verbose: bool = False,
+        watch_period_s: float = 1.5,
+    ):
         self.api_url = api_url.rstrip("/")
         self.public_api_url = (public_api_url or self.api_url).rstrip("/")
         self.token_required = token_required
@@ -65,16 +74,21 @@ class InspectionViewer:
     def start(self) -> "InspectionViewer":
         import viser
 
-        self.server = viser.ViserServer(host=self.host, port=self.port, verbose=self.verbose,
-                                        label="Inspection planner")
+        self.server = viser.ViserServer(
+            host=self.host, port=self.port, verbose=self.verbose, label="Inspection planner"
+        )
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+z")
-        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False,
-                                        show_share_button=False)
+        self.server.gui.configure_theme(
+            control_width="large", dark_mode=False, show_logo=False, show_share_button=False
+        )
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
-        for target, name in ((self._render_loop, "viewer-render"), (self._watch_loop, "viewer-watch"),
-                             (self._preview_loop, "viewer-preview")):
+        for target, name in (
+            (self._render_loop, "viewer-render"),
+            (self._watch_loop, "viewer-watch"),
+            (self._preview_loop, "viewer-preview"),
+        ):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
@@ -111,6 +125,7 @@ class InspectionViewer:
 
     def spawn(self, session: Session, target, *args, name: str = "viewer-task") -> threading.Thread:
         """Run ``target(*args)`` in a thread; a failure is reported in that browser only."""
+
         def run():
             try:
                 target(*args)
@@ -118,6 +133,7 @@ class InspectionViewer:
                 log.warning("viewer task %s failed: %s", name, exc, exc_info=self.verbose)
                 if not session.closed:
                     session.notify("Error", str(exc))
+
         th = threading.Thread(target=run, name=name, daemon=True)
         th.start()
         return th
@@ -172,8 +188,15 @@ class InspectionViewer:
         return changed
 
 
-def start_viewer(*, settings=None, api_url: str | None = None, host: str | None = None, port: int | None = None,
-                 token_required: bool | None = None, **kwargs) -> InspectionViewer:
+def start_viewer(
+    *,
+    settings=None,
+    api_url: str | None = None,
+    host: str | None = None,
+    port: int | None = None,
+    token_required: bool | None = None,
+    **kwargs,
+) -> InspectionViewer:
     """Start the viewer; the app's lifespan calls it and ``.stop()`` on shutdown. The viewer
     reaches the API at ``settings.host:port`` over loopback; explicit arguments override the
     settings."""
@@ -185,5 +208,10 @@ def start_viewer(*, settings=None, api_url: str | None = None, host: str | None 
         token_required = bool(settings.api_token) if token_required is None else token_required
     if api_url is None:
         raise ValueError("start_viewer: api_url (or settings) is required")
-    return InspectionViewer(api_url, host=host or "127.0.0.1", port=8080 if port is None else port,
-                            token_required=bool(token_required), **kwargs).start()
+    return InspectionViewer(
+        api_url,
+        host=host or "127.0.0.1",
+        port=8080 if port is None else port,
+        token_required=bool(token_required),
+        **kwargs,
+    ).start()

@@ -30,7 +30,8 @@ _LEGEND_HTML = (
     "<span style='color:rgb(30,170,70)'>&#9679;</span> done "
     "(coverage planner: owner colour) &middot; "
     "<span style='color:rgb(90,170,255)'>&#9473;</span> cloud access &middot; "
-    "&#9670; start / waypoint</div>")
+    "&#9670; start / waypoint</div>"
+)
 
 
 class PanelLayout:
@@ -53,27 +54,37 @@ class PanelLayout:
         with tabs.add_tab("Missions", icon="route"):
             self.missions_md = gui.add_html(review_html([]))
             self.fly_dd = gui.add_dropdown("Sortie", ("(none)",), hint="UAV and sortie to fly the camera along")
-            self.fly_k = gui.add_slider("Waypoint", 0, 1, 1, 0, hint="Index in the table above: the camera flies "
-                                        "to that waypoint")
+            self.fly_k = gui.add_slider(
+                "Waypoint", 0, 1, 1, 0, hint="Index in the table above: the camera flies to that waypoint"
+            )
             self.fly_k.on_update(lambda _: self._fly_to_waypoint())
             self.fly_dd.on_update(lambda _: self._on_fly_sortie())
             gui.add_markdown("**Exports** (kept until checked again):")
             self.exports_md = gui.add_html(exports_html([]))
-            recheck = gui.add_button("Check exports again", icon="checklist",
-                                     hint="With the Export tab's home and firmware and the mission export settings")
+            recheck = gui.add_button(
+                "Check exports again",
+                icon="checklist",
+                hint="With the Export tab's home and firmware and the mission export settings",
+            )
             recheck.on_click(lambda e: self.viewer.spawn(self, self.check_exports, name="exports"))
         self.compare_tab = tabs.add_tab("Compare", icon="scale")
         with self.compare_tab:
-            self.compare_btn = gui.add_button("Compare planners", icon="scale",
-                                              hint="Run the orbit baseline and the thesis planners on the scenario "
-                                                   "set up in the Plan tab; all scored with the same camera")
+            self.compare_btn = gui.add_button(
+                "Compare planners",
+                icon="scale",
+                hint="Run the orbit baseline and the thesis planners on the scenario "
+                "set up in the Plan tab; all scored with the same camera",
+            )
             self.compare_btn.on_click(lambda e: self.viewer.spawn(self, self.compare_from_gui, name="compare"))
             self.compare_md = gui.add_html("<i>No comparison yet.</i>")
             self.compare_images: list = []
         with tabs.add_tab("Export", icon="download"):
-            self.home = gui.add_vector3("Home lat, lon, alt", (59.3470, 18.0730, 20.0), step=1e-4,
-                                        hint="Geographic position of the local origin (deg, deg, m AMSL); "
-                                             "choose it on the map page")
+            self.home = gui.add_vector3(
+                "Home lat, lon, alt",
+                (59.3470, 18.0730, 20.0),
+                step=1e-4,
+                hint="Geographic position of the local origin (deg, deg, m AMSL); choose it on the map page",
+            )
             self.firmware = gui.add_dropdown("Firmware", ("px4", "ardupilot"))
             self.map_md = gui.add_markdown("")
             self.export_btns = []
@@ -84,13 +95,18 @@ class PanelLayout:
         self._update_map_link()
 
     def _build_plan_tab(self, gui) -> None:
-        self.preset_dd = gui.add_dropdown("Drone + camera preset", ("(none)", *PRESETS), initial_value="(none)",
-                                          hint="Fills the camera model and the vehicle limits of a drone class")
+        self.preset_dd = gui.add_dropdown(
+            "Drone + camera preset",
+            ("(none)", *PRESETS),
+            initial_value="(none)",
+            hint="Fills the camera model and the vehicle limits of a drone class",
+        )
         self.preset_dd.on_update(lambda _: self._apply_preset())
         self.structure_dd = gui.add_dropdown("Structure", ("(loading)",), hint="Demo structures and uploaded ones")
         self.structure_dd.on_update(lambda _: self.preview_wanted.set())
-        self.upload = gui.add_upload_button("Upload structure", icon="upload",
-                                            hint="Mesh (STL, OBJ, PLY, OFF, GLB) or point cloud (PLY, PCD, XYZ, PTS)")
+        self.upload = gui.add_upload_button(
+            "Upload structure", icon="upload", hint="Mesh (STL, OBJ, PLY, OFF, GLB) or point cloud (PLY, PCD, XYZ, PTS)"
+        )
         self.upload.on_upload(lambda e: self.viewer.spawn(self, self.do_upload, self.upload.value, name="upload"))
         with gui.add_folder("Structure placement", expand_by_default=False):
             self.forms["structure"] = SectionForm(gui, "structure", form_fields(self.section("structure")))
@@ -98,31 +114,54 @@ class PanelLayout:
                 handle.on_update(lambda _: self.preview_wanted.set())
             self.structure_warn = gui.add_markdown("")
         planners = tuple(self.schema.get("planners") or ("inspection",))
-        self.planner_dd = gui.add_dropdown("Planner", planners, initial_value="inspection"
-                                           if "inspection" in planners else planners[0],
-                                           hint="inspection: cloud-supported effective coverage (ch. 7); "
-                                                "coverage: event-triggered anisotropic coverage (ch. 6)")
+        self.planner_dd = gui.add_dropdown(
+            "Planner",
+            planners,
+            initial_value="inspection" if "inspection" in planners else planners[0],
+            hint="inspection: cloud-supported effective coverage (ch. 7); "
+            "coverage: event-triggered anisotropic coverage (ch. 6)",
+        )
         agents = {f.name: f for f in form_fields(self.section("agents"))}
         count = agents.get("count")
-        self.n_agents = gui.add_number(count.text if count else "UAVs", 3, min=1, max=count.maximum if count else 64,
-                                       step=1, hint=count.hint if count else None)
-        self.starts_txt = gui.add_text("start positions (m)", "", hint="Optional explicit start positions "
-                                       "x,y,z; x,y,z ... (ENU, m); empty = automatic ring around the structure")
+        self.n_agents = gui.add_number(
+            count.text if count else "UAVs",
+            3,
+            min=1,
+            max=count.maximum if count else 64,
+            step=1,
+            hint=count.hint if count else None,
+        )
+        self.starts_txt = gui.add_text(
+            "start positions (m)",
+            "",
+            hint="Optional explicit start positions "
+            "x,y,z; x,y,z ... (ENU, m); empty = automatic ring around the structure",
+        )
         lm = {f.name: f for f in form_fields(self.section("landmarks"))}
         lm_count = lm.get("count")
-        self.n_landmarks = gui.add_number(lm_count.text if lm_count else "landmarks", 2000, min=10,
-                                          max=lm_count.maximum if lm_count else 500_000, step=10,
-                                          hint=lm_count.hint if lm_count else None)
+        self.n_landmarks = gui.add_number(
+            lm_count.text if lm_count else "landmarks",
+            2000,
+            min=10,
+            max=lm_count.maximum if lm_count else 500_000,
+            step=10,
+            hint=lm_count.hint if lm_count else None,
+        )
         for handle in (self.n_agents, self.starts_txt, self.n_landmarks):
             handle.on_update(lambda _: self.preview_wanted.set())
         self.params_folder = gui.add_folder("Planner parameters", expand_by_default=False)
         self.planner_dd.on_update(lambda _: self._rebuild_params())
         with gui.add_folder("Camera (perception model)", expand_by_default=False) as self.perception_folder:
-            models = [n[len("perception["):-1] for n in self.schema.get("sections", {}) if n.startswith("perception[")]
-            self.perception_dd = gui.add_dropdown("Model", ("(planner default)", *models),
-                                                  initial_value="(planner default)",
-                                                  hint="ellipsoid: thesis ch. 7 (focal distance r, range R); camera: "
-                                                       "FOV, standoff / GSD and occlusion; footprint6: thesis ch. 6")
+            models = [
+                n[len("perception[") : -1] for n in self.schema.get("sections", {}) if n.startswith("perception[")
+            ]
+            self.perception_dd = gui.add_dropdown(
+                "Model",
+                ("(planner default)", *models),
+                initial_value="(planner default)",
+                hint="ellipsoid: thesis ch. 7 (focal distance r, range R); camera: "
+                "FOV, standoff / GSD and occlusion; footprint6: thesis ch. 6",
+            )
             self.perception_dd.on_update(lambda _: self._rebuild_perception())
         self.perception_group = None
         with gui.add_folder("Vehicle limits", expand_by_default=False):
@@ -134,24 +173,42 @@ class PanelLayout:
         self.run_btn.on_click(lambda e: self.viewer.spawn(self, self.run_from_gui, name="run"))
         self.cancel_btn = gui.add_button("Cancel", icon="player-stop", color="red", disabled=True)
         self.cancel_btn.on_click(lambda e: self.viewer.spawn(self, self.cancel, name="cancel"))
-        self.auto_follow = gui.add_checkbox("Show plans from other clients", False,
-                                            hint="When no plan is running here, switch to each new plan submitted "
-                                                 "through the REST API or another browser")
+        self.auto_follow = gui.add_checkbox(
+            "Show plans from other clients",
+            False,
+            hint="When no plan is running here, switch to each new plan submitted "
+            "through the REST API or another browser",
+        )
         with gui.add_folder("Scenario file", expand_by_default=False):
             save = gui.add_button("Download scenario JSON", icon="file-download")
             save.on_click(lambda e: self.viewer.spawn(self, self.save_scenario, name="save"))
-            self.load_btn = gui.add_upload_button("Load scenario JSON", icon="file-upload", mime_type="application/json")
-            self.load_btn.on_upload(lambda e: self.viewer.spawn(self, self.load_scenario, self.load_btn.value,
-                                                                name="load"))
+            self.load_btn = gui.add_upload_button(
+                "Load scenario JSON", icon="file-upload", mime_type="application/json"
+            )
+            self.load_btn.on_upload(
+                lambda e: self.viewer.spawn(self, self.load_scenario, self.load_btn.value, name="load")
+            )
         self._rebuild_params()
 
     def _build_scene_tab(self, gui) -> None:
         t = self.view.toggles
-        boxes = {name: gui.add_checkbox(label, getattr(t, name)) for name, label in
-                 (("landmarks", "Landmarks"), ("trails", "Trails"), ("frustums", "Camera frustums"),
-                  ("waypoints", "Waypoints and photo points"))}
-        size = gui.add_slider("Landmark size (x auto)", 0.25, 4.0, 0.25, 1.0,
-                              hint="Relative to the automatic size (from the landmarks' spacing)")
+        boxes = {
+            name: gui.add_checkbox(label, getattr(t, name))
+            for name, label in (
+                ("landmarks", "Landmarks"),
+                ("trails", "Trails"),
+                ("frustums", "Camera frustums"),
+                ("waypoints", "Waypoints and photo points"),
+            )
+        }
+        size = gui.add_slider(
+            "Landmark size (x auto)",
+            0.25,
+            4.0,
+            0.25,
+            1.0,
+            hint="Relative to the automatic size (from the landmarks' spacing)",
+        )
         for name, box in boxes.items():
             box.on_update(lambda _, name=name, box=box: self._toggle(name, box.value))
         size.on_update(lambda _: self._toggle("landmark_scale", float(size.value)))
@@ -169,13 +226,17 @@ class PanelLayout:
         refresh.on_click(lambda e: self.viewer.spawn(self, self.refresh_plans, name="plans"))
         open_btn = gui.add_button("Open plan", icon="folder-open")
         open_btn.on_click(lambda e: self.viewer.spawn(self, self.open_selected, name="open"))
-        self.mission_txt = gui.add_text("Mission id", "", hint="A distributed inspection (inspection-planner "
-                                        "agent/observe on a Redis repository) to watch live")
+        self.mission_txt = gui.add_text(
+            "Mission id",
+            "",
+            hint="A distributed inspection (inspection-planner agent/observe on a Redis repository) to watch live",
+        )
         mission_btn = gui.add_button("Follow mission", icon="broadcast")
         mission_btn.on_click(lambda e: self.viewer.spawn(self, self.follow_mission_from_gui, name="mission"))
         self.replay_md = gui.add_markdown("_No plan shown._")
-        self.replay = gui.add_slider("Time (s)", 0.0, 1.0, 0.1, 0.0, disabled=True,
-                                     hint="Simulated time; drag to replay a finished plan")
+        self.replay = gui.add_slider(
+            "Time (s)", 0.0, 1.0, 0.1, 0.0, disabled=True, hint="Simulated time; drag to replay a finished plan"
+        )
         self.replay.on_update(lambda _: self._on_replay_slider())
         self.play_btn = gui.add_button("Play", icon="player-play", disabled=True)
         self.play_btn.on_click(lambda e: self.toggle_play())
@@ -224,7 +285,9 @@ class PanelLayout:
     def _update_map_link(self) -> None:
         lat, lon, alt = (float(v) for v in self.home.value)
         pid = self.state.plan_id if self.state.finished and self.state.plan_id else ""
-        url = f"{self.viewer.public_api_url}/map?lat={lat:.6f}&lon={lon:.6f}&alt={alt:g}" + (f"&plan={pid}" if pid else "")
+        url = f"{self.viewer.public_api_url}/map?lat={lat:.6f}&lon={lon:.6f}&alt={alt:g}" + (
+            f"&plan={pid}" if pid else ""
+        )
         self.map_md.content = f"[Open the map]({url}) to place home and see the missions over it."
 
     def _metrics_html(self) -> str:
@@ -236,15 +299,22 @@ class PanelLayout:
             rows = "".join(
                 f"<tr><td><span style='color:rgb{tuple(int(c) for c in pal[i])}'>&#9632;</span> UAV {i}</td>"
                 f"<td>{st.modes[i] if i < len(st.modes) else ''}</td><td style='text-align:right'>{counts[i]}</td>"
-                f"<td style='text-align:right'>{st.path_length[i]:.0f}</td></tr>" for i in range(n))
+                f"<td style='text-align:right'>{st.path_length[i]:.0f}</td></tr>"
+                for i in range(n)
+            )
             plan = f"<b>plan</b> {st.plan_id[:8]} &nbsp; " if st.plan_id else ""
-            head = (f"<div style='font-size:0.95em'>{plan}<b>Coverage</b> {100 * st.coverage_fraction:.1f}% &nbsp; "
-                    f"<b>t</b> {st.t:.1f} s &nbsp; <b>status</b> {st.status}</div>")
+            head = (
+                f"<div style='font-size:0.95em'>{plan}<b>Coverage</b> {100 * st.coverage_fraction:.1f}% &nbsp; "
+                f"<b>t</b> {st.t:.1f} s &nbsp; <b>status</b> {st.status}</div>"
+            )
         if not n:
             return head
-        return head + ("<table style='width:96%;font-size:0.8em;table-layout:fixed'><tr><th align=left>UAV</th>"
-                       "<th align=left>mode</th><th align=right>cloud accesses</th><th align=right>path (m)</th></tr>"
-                       + rows + "</table>")
+        return head + (
+            "<table style='width:96%;font-size:0.8em;table-layout:fixed'><tr><th align=left>UAV</th>"
+            "<th align=left>mode</th><th align=right>cloud accesses</th><th align=right>path (m)</th></tr>"
+            + rows
+            + "</table>"
+        )
 
     def scenario_from_gui(self) -> dict:
         """The scenario JSON the GUI describes (only parameters changed from defaults)."""
@@ -252,8 +322,11 @@ class PanelLayout:
         if sid is None:
             raise ApiError(400, "choose a structure first")
         planner = self.planner_dd.value
-        scenario: dict = {"planner": planner, "structure": {"id": sid, **self.forms["structure"].values()},
-                          "landmarks": {"count": int(self.n_landmarks.value)}}
+        scenario: dict = {
+            "planner": planner,
+            "structure": {"id": sid, **self.forms["structure"].values()},
+            "landmarks": {"count": int(self.n_landmarks.value)},
+        }
         starts = parse_starts(self.starts_txt.value)
         scenario["agents"] = {"starts": starts} if starts else {"count": int(self.n_agents.value)}
         if "perception" in self.forms:

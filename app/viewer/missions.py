@@ -19,8 +19,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["missions_from_export", "json_documents", "SortieReview", "mission_review", "review_html",
-           "ExportCheck", "exports_html", "refusal_advice"]
+__all__ = [
+    "missions_from_export",
+    "json_documents",
+    "SortieReview",
+    "mission_review",
+    "review_html",
+    "ExportCheck",
+    "exports_html",
+    "refusal_advice",
+]
 
 
 def missions_from_export(doc: Any) -> tuple[list[np.ndarray], np.ndarray | None]:
@@ -109,8 +117,13 @@ def _peak_acceleration(p: np.ndarray, t: np.ndarray) -> float:
     return float(np.max(np.linalg.norm(np.diff(v, axis=0)[good], axis=1) / dtm[good]))
 
 
-def mission_review(docs: list, result: dict | None = None, *, max_sortie_time: float | None = None,
-                   clearance_warn_m: float | None = None) -> list[SortieReview]:
+def mission_review(
+    docs: list,
+    result: dict | None = None,
+    *,
+    max_sortie_time: float | None = None,
+    clearance_warn_m: float | None = None,
+) -> list[SortieReview]:
     """Per UAV and sortie reviews from the local JSON export documents (``docs``: one per
     UAV, the layout of :mod:`planner.export.local_json`) and the plan's ``result`` (per-UAV
     ``min_clearance_m``, ``min_separation_m``). ``clearance_warn_m``: warn below it."""
@@ -128,31 +141,55 @@ def mission_review(docs: list, result: dict | None = None, *, max_sortie_time: f
             p = np.array([[w["x"], w["y"], w["z"]] for w in ws], dtype=np.float64).reshape(-1, 3)
             t = np.array([w.get("t", 0.0) for w in ws], dtype=np.float64)
             hold = np.array([w.get("hold", 0.0) for w in ws], dtype=np.float64)
-            rows = [{"t": float(w.get("t", 0.0)), "x": float(w["x"]), "y": float(w["y"]), "z": float(w["z"]),
-                     "agl": float(w["z"]) - ground, "speed": float(w.get("speed", 0.0)),
-                     "heading_deg": float(w.get("heading_deg", 0.0)), "pitch_deg": float(w.get("pitch_deg", 0.0)),
-                     "photo": bool(w.get("photo")), "kind": str(w.get("kind", ""))} for w in ws]
+            rows = [
+                {
+                    "t": float(w.get("t", 0.0)),
+                    "x": float(w["x"]),
+                    "y": float(w["y"]),
+                    "z": float(w["z"]),
+                    "agl": float(w["z"]) - ground,
+                    "speed": float(w.get("speed", 0.0)),
+                    "heading_deg": float(w.get("heading_deg", 0.0)),
+                    "pitch_deg": float(w.get("pitch_deg", 0.0)),
+                    "photo": bool(w.get("photo")),
+                    "kind": str(w.get("kind", "")),
+                }
+                for w in ws
+            ]
             flight = float(t[-1] + hold[-1] - t[0]) if len(t) else 0.0
             review = SortieReview(
-                uav=uav, sortie=s, rows=rows, flight_time_s=flight,
+                uav=uav,
+                sortie=s,
+                rows=rows,
+                flight_time_s=flight,
                 distance_m=float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0,
-                photos=sum(r["photo"] for r in rows), peak_accel_mps2=_peak_acceleration(p, t),
+                photos=sum(r["photo"] for r in rows),
+                peak_accel_mps2=_peak_acceleration(p, t),
                 battery_share=None if not max_sortie_time else flight / max_sortie_time,
-                min_clearance_m=agents.get(uav, {}).get("min_clearance_m"), min_separation_m=separation)
+                min_clearance_m=agents.get(uav, {}).get("min_clearance_m"),
+                min_separation_m=separation,
+            )
             if review.battery_share is not None and review.battery_share > 0.9:
-                review.warnings.append(f"sortie uses {100 * review.battery_share:.0f} % of the battery limit: "
-                                       "lower mission.max_sortie_time margin or add UAVs")
-            if clearance_warn_m is not None and review.min_clearance_m is not None and \
-                    review.min_clearance_m < clearance_warn_m:
-                review.warnings.append(f"min clearance {review.min_clearance_m:.2f} m is below "
-                                       f"vehicle.min_clearance = {clearance_warn_m:g} m: increase the standoff")
+                review.warnings.append(
+                    f"sortie uses {100 * review.battery_share:.0f} % of the battery limit: "
+                    "lower mission.max_sortie_time margin or add UAVs"
+                )
+            if (
+                clearance_warn_m is not None
+                and review.min_clearance_m is not None
+                and review.min_clearance_m < clearance_warn_m
+            ):
+                review.warnings.append(
+                    f"min clearance {review.min_clearance_m:.2f} m is below "
+                    f"vehicle.min_clearance = {clearance_warn_m:g} m: increase the standoff"
+                )
             if rows and min(r["agl"] for r in rows) < 0:
                 review.warnings.append("a waypoint is below the declared ground: check structure height / recentre")
             out.append(review)
     return out
 
 
-_TABLE_STYLE = ("<table style='width:100%;font-size:0.72em;border-collapse:collapse;table-layout:fixed'>")
+_TABLE_STYLE = "<table style='width:100%;font-size:0.72em;border-collapse:collapse;table-layout:fixed'>"
 
 
 def review_html(reviews: list[SortieReview], *, max_rows: int = 60) -> str:
@@ -162,23 +199,32 @@ def review_html(reviews: list[SortieReview], *, max_rows: int = 60) -> str:
         return "_No missions yet: run a plan, or the JSON export was refused (see the list below)._"
     parts = []
     for r in reviews:
-        head = (f"<div style='margin-top:6px'><b>UAV {r.uav} &middot; sortie {r.sortie + 1}</b>: "
-                f"{r.flight_time_s:.0f} s flight"
-                + (f" ({100 * r.battery_share:.0f} % battery)" if r.battery_share is not None else "")
-                + f", {r.distance_m:.0f} m, {r.photos} photos, peak accel {r.peak_accel_mps2:.2f} m/s&sup2;"
-                + (f", min clearance {r.min_clearance_m:.2f} m" if r.min_clearance_m is not None else "")
-                + (f", min separation {r.min_separation_m:.2f} m" if r.min_separation_m is not None else "")
-                + "</div>")
+        head = (
+            f"<div style='margin-top:6px'><b>UAV {r.uav} &middot; sortie {r.sortie + 1}</b>: "
+            f"{r.flight_time_s:.0f} s flight"
+            + (f" ({100 * r.battery_share:.0f} % battery)" if r.battery_share is not None else "")
+            + f", {r.distance_m:.0f} m, {r.photos} photos, peak accel {r.peak_accel_mps2:.2f} m/s&sup2;"
+            + (f", min clearance {r.min_clearance_m:.2f} m" if r.min_clearance_m is not None else "")
+            + (f", min separation {r.min_separation_m:.2f} m" if r.min_separation_m is not None else "")
+            + "</div>"
+        )
         warn = "".join(f"<div style='color:#b00;font-size:0.8em'>&#9888; {html.escape(w)}</div>" for w in r.warnings)
         rows = "".join(
             f"<tr data-uav='{r.uav}' data-sortie='{r.sortie}' data-k='{k}'><td>{w['t']:.1f}</td>"
             f"<td>{w['x']:.1f}, {w['y']:.1f}, {w['z']:.1f}</td><td>{w['agl']:.1f}</td><td>{w['speed']:.1f}</td>"
             f"<td>{w['heading_deg']:.0f}</td><td>{w['pitch_deg']:.0f}</td><td>{'&#128247;' if w['photo'] else ''}</td></tr>"
-            for k, w in enumerate(r.rows[:max_rows]))
-        more = (f"<div style='font-size:0.7em;color:#666'>... {len(r.rows) - max_rows} more waypoints "
-                "in the JSON export</div>" if len(r.rows) > max_rows else "")
-        parts.append(head + warn + _TABLE_STYLE + "<tr><th>t s</th><th>x, y, z m</th><th>AGL m</th><th>v m/s</th>"
-                     "<th>hdg &deg;</th><th>pitch &deg;</th><th>photo</th></tr>" + rows + "</table>" + more)
+            for k, w in enumerate(r.rows[:max_rows])
+        )
+        more = (
+            f"<div style='font-size:0.7em;color:#666'>... {len(r.rows) - max_rows} more waypoints "
+            "in the JSON export</div>"
+            if len(r.rows) > max_rows
+            else ""
+        )
+        parts.append(
+            head + warn + _TABLE_STYLE + "<tr><th>t s</th><th>x, y, z m</th><th>AGL m</th><th>v m/s</th>"
+            "<th>hdg &deg;</th><th>pitch &deg;</th><th>photo</th></tr>" + rows + "</table>" + more
+        )
     return "".join(parts)
 
 
@@ -220,6 +266,9 @@ def exports_html(checks: list[ExportCheck]) -> str:
             items.append(f"<li style='color:#176'>&#10003; <b>.{c.fmt}</b> can be exported</li>")
         else:
             advice = refusal_advice(c.detail)
-            items.append(f"<li style='color:#b00'>&#10007; <b>.{c.fmt}</b> refused: {html.escape(c.detail)}"
-                         + (f"<br><i>To export: {html.escape(advice)}.</i>" if advice else "") + "</li>")
+            items.append(
+                f"<li style='color:#b00'>&#10007; <b>.{c.fmt}</b> refused: {html.escape(c.detail)}"
+                + (f"<br><i>To export: {html.escape(advice)}.</i>" if advice else "")
+                + "</li>"
+            )
     return "<ul style='font-size:0.8em;padding-left:1.2em;margin:0'>" + "".join(items) + "</ul>"

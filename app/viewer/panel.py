@@ -52,8 +52,12 @@ class FormField:
         hi = "" if self.maximum is None else f"{'<' if self.exclusive_maximum else '<='} {self.maximum:g}"
         bounds = ", ".join(b for b in (lo, hi) if b)
         unit = f" {self.unit}" if self.unit and bounds else ""
-        parts = [self.help.strip(), f"Range: {bounds}{unit}." if bounds else "",
-                 "Empty = automatic." if self.nullable else "", f"[{self.name}]"]
+        parts = [
+            self.help.strip(),
+            f"Range: {bounds}{unit}." if bounds else "",
+            "Empty = automatic." if self.nullable else "",
+            f"[{self.name}]",
+        ]
         return " ".join(p for p in parts if p)
 
 
@@ -74,11 +78,23 @@ def form_fields(schema_section: dict) -> list[FormField]:
             step = nice_step(float(ref)) if ref else 0.1
         else:
             step = 0.0
-        out.append(FormField(name=spec.name, label=spec.label or spec.name, unit=spec.unit, minimum=spec.minimum,
-                             maximum=spec.maximum, step=step, default=spec.default, help=spec.help, kind=spec.type,
-                             nullable=spec.nullable and spec.type != "boolean",
-                             exclusive_minimum=spec.exclusive_minimum, exclusive_maximum=spec.exclusive_maximum,
-                             choices=spec.choices))
+        out.append(
+            FormField(
+                name=spec.name,
+                label=spec.label or spec.name,
+                unit=spec.unit,
+                minimum=spec.minimum,
+                maximum=spec.maximum,
+                step=step,
+                default=spec.default,
+                help=spec.help,
+                kind=spec.type,
+                nullable=spec.nullable and spec.type != "boolean",
+                exclusive_minimum=spec.exclusive_minimum,
+                exclusive_maximum=spec.exclusive_maximum,
+                choices=spec.choices,
+            )
+        )
     return out
 
 
@@ -98,8 +114,9 @@ class SectionForm:
             return gui.add_checkbox(f.text, bool(f.default), hint=f.hint)
         if f.kind == "enum":
             options = tuple(str(c) for c in f.choices or ())
-            return gui.add_dropdown(f.text, options, initial_value=str(f.default) if f.default in f.choices else None,
-                                    hint=f.hint)
+            return gui.add_dropdown(
+                f.text, options, initial_value=str(f.default) if f.default in f.choices else None, hint=f.hint
+            )
         if f.nullable or f.default is None:
             return gui.add_text(f.text, "" if f.default is None else str(f.default), hint=f.hint)
         lo = None if f.minimum is None or not np.isfinite(f.minimum) else f.minimum
@@ -136,7 +153,9 @@ class SectionForm:
                 try:
                     number = float(text)
                 except ValueError:
-                    raise ApiError(422, f"{self.section}.{f.name}: expected a number or nothing, got {text!r}") from None
+                    raise ApiError(
+                        422, f"{self.section}.{f.name}: expected a number or nothing, got {text!r}"
+                    ) from None
                 value = int(number) if f.kind == "integer" else number
                 if f.default is not None and value == f.default:
                     continue
@@ -167,23 +186,32 @@ class Preset:
     note: str
 
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (
-    Preset("DJI Matrice / Mavic 3 Enterprise class",
-           camera={"hfov_deg": 84.0, "vfov_deg": 68.0, "image_width_px": 5280, "target_gsd_mm": 2.0},
-           vehicle={"v_max": 12.0, "a_max": 4.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 35.0},
-           mission={"max_sortie_time": 2100.0},
-           note="20 MP 4/3 wide camera, 84 deg FOV; ~40 min flight, 35 min sorties with reserve"),
-    Preset("Skydio X10 / 2+ class",
-           camera={"hfov_deg": 75.0, "vfov_deg": 59.0, "image_width_px": 4056, "target_gsd_mm": 2.0},
-           vehicle={"v_max": 10.0, "a_max": 4.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 90.0},
-           mission={"max_sortie_time": 1500.0},
-           note="12 MP camera with an upward-looking gimbal range; ~27 min flight"),
-    Preset("Generic PX4 quad, 20 MP camera",
-           camera={"hfov_deg": 73.7, "vfov_deg": 53.1, "image_width_px": 5472, "target_gsd_mm": 2.0},
-           vehicle={"v_max": 8.0, "a_max": 3.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 30.0},
-           mission={"max_sortie_time": 1080.0},
-           note="1-inch 20 MP sensor, 8.8 mm lens; ~20 min flight"),
-)}
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            "DJI Matrice / Mavic 3 Enterprise class",
+            camera={"hfov_deg": 84.0, "vfov_deg": 68.0, "image_width_px": 5280, "target_gsd_mm": 2.0},
+            vehicle={"v_max": 12.0, "a_max": 4.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 35.0},
+            mission={"max_sortie_time": 2100.0},
+            note="20 MP 4/3 wide camera, 84 deg FOV; ~40 min flight, 35 min sorties with reserve",
+        ),
+        Preset(
+            "Skydio X10 / 2+ class",
+            camera={"hfov_deg": 75.0, "vfov_deg": 59.0, "image_width_px": 4056, "target_gsd_mm": 2.0},
+            vehicle={"v_max": 10.0, "a_max": 4.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 90.0},
+            mission={"max_sortie_time": 1500.0},
+            note="12 MP camera with an upward-looking gimbal range; ~27 min flight",
+        ),
+        Preset(
+            "Generic PX4 quad, 20 MP camera",
+            camera={"hfov_deg": 73.7, "vfov_deg": 53.1, "image_width_px": 5472, "target_gsd_mm": 2.0},
+            vehicle={"v_max": 8.0, "a_max": 3.0, "gimbal_pitch_min_deg": -90.0, "gimbal_pitch_max_deg": 30.0},
+            mission={"max_sortie_time": 1080.0},
+            note="1-inch 20 MP sensor, 8.8 mm lens; ~20 min flight",
+        ),
+    )
+}
 """Presets offered in the Plan tab (they set the camera perception model)."""
 
 

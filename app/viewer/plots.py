@@ -24,13 +24,24 @@ class PlotHandles:
     @classmethod
     def add(cls, gui) -> "PlotHandles":
         # Plotly, not uPlot: a uPlot created inside a hidden tab keeps a zero width.
-        return cls(gui.add_plotly(series_figure("Cloud-estimated total error", np.zeros(0), [], [], []), aspect=1.5),
-                   gui.add_plotly(series_figure("Per-UAV coverage", np.zeros(0), [], [], []), aspect=1.5),
-                   gui.add_plotly(raster_figure([], 0), aspect=2.0))
+        return cls(
+            gui.add_plotly(series_figure("Cloud-estimated total error", np.zeros(0), [], [], []), aspect=1.5),
+            gui.add_plotly(series_figure("Per-UAV coverage", np.zeros(0), [], [], []), aspect=1.5),
+            gui.add_plotly(raster_figure([], 0), aspect=2.0),
+        )
 
 
-def series_figure(title: str, t: np.ndarray, ys: list[np.ndarray], names: list[str], colors: list[tuple],
-                  *, dashed: frozenset | set = frozenset(), step: bool = False, max_points: int = 400):
+def series_figure(
+    title: str,
+    t: np.ndarray,
+    ys: list[np.ndarray],
+    names: list[str],
+    colors: list[tuple],
+    *,
+    dashed: frozenset | set = frozenset(),
+    step: bool = False,
+    max_points: int = 400,
+):
     """A small plotly line chart of ``ys[k]: (T,)`` over ``t: (T,)`` (thinned to
     ``max_points`` samples; NaN samples are gaps)."""
     import plotly.graph_objects as go
@@ -42,26 +53,43 @@ def series_figure(title: str, t: np.ndarray, ys: list[np.ndarray], names: list[s
         y = np.asarray(y, dtype=np.float64)
         if len(y) != len(t):
             continue
-        fig.add_trace(go.Scatter(
-            x=np.round(t[keep], 3).tolist(), y=[None if not np.isfinite(v) else round(float(v), 4) for v in y[keep]],
-            mode="lines", name=name, line=dict(color=f"rgb{tuple(colors[k % len(colors)])}", width=2,
-                                               dash="dash" if k in dashed else None,
-                                               shape="hv" if step else "linear")))
-    fig.update_layout(margin=dict(l=45, r=10, t=30, b=35), plot_bgcolor="white",
-                      title=dict(text=title, font=dict(size=13), x=0.5), xaxis_title="t (s)",
-                      legend=dict(orientation="h", y=-0.3, font=dict(size=10)), showlegend=len(ys) > 1)
+        fig.add_trace(
+            go.Scatter(
+                x=np.round(t[keep], 3).tolist(),
+                y=[None if not np.isfinite(v) else round(float(v), 4) for v in y[keep]],
+                mode="lines",
+                name=name,
+                line=dict(
+                    color=f"rgb{tuple(colors[k % len(colors)])}",
+                    width=2,
+                    dash="dash" if k in dashed else None,
+                    shape="hv" if step else "linear",
+                ),
+            )
+        )
+    fig.update_layout(
+        margin=dict(l=45, r=10, t=30, b=35),
+        plot_bgcolor="white",
+        title=dict(text=title, font=dict(size=13), x=0.5),
+        xaxis_title="t (s)",
+        legend=dict(orientation="h", y=-0.3, font=dict(size=10)),
+        showlegend=len(ys) > 1,
+    )
     fig.update_xaxes(gridcolor="#ddd")
     fig.update_yaxes(gridcolor="#ddd", rangemode="tozero")
     return fig
 
 
-def per_uav_series(t: np.ndarray, gamma_per_agent: list[list[float]], accesses: list, n: int,
-                   history: dict) -> tuple[str, np.ndarray, list[np.ndarray]]:
+def per_uav_series(
+    t: np.ndarray, gamma_per_agent: list[list[float]], accesses: list, n: int, history: dict
+) -> tuple[str, np.ndarray, list[np.ndarray]]:
     """What the per-UAV plot shows: the result history's per-agent coverage
     (``coverage_per_agent`` or ``gamma_per_agent``, (T, N)) once known; live, the events'
     per-agent Γ_i when they carry it, else each UAV's cumulative cloud accesses."""
-    for key, title in (("gamma_per_agent", "Per-UAV coverage Γ_i"),
-                       ("coverage_per_agent", "Per-UAV cumulated coverage")):
+    for key, title in (
+        ("gamma_per_agent", "Per-UAV coverage Γ_i"),
+        ("coverage_per_agent", "Per-UAV cumulated coverage"),
+    ):
         values = history.get(key)
         if history.get("t") and values:
             arr = np.asarray(values, dtype=np.float64)
@@ -82,16 +110,27 @@ def raster_figure(accesses: list, n_agents: int):
     fig = go.Figure()
     for i in range(n_agents):
         ts = [a[0] for a in accesses if a[1] == i]
-        fig.add_trace(go.Scatter(x=ts, y=[i] * len(ts), mode="markers", name=f"UAV {i}",
-                                 marker=dict(symbol="line-ns-open", size=14, line=dict(width=2),
-                                             color=f"rgb{tuple(int(c) for c in pal[i])}")))
-    fig.update_layout(margin=dict(l=40, r=10, t=30, b=35), showlegend=False, title=dict(
-                          text="Cloud accesses", font=dict(size=13), x=0.5),
-                      xaxis_title="t (s)", yaxis=dict(title="UAV", dtick=1, range=[-0.6, max(n_agents, 1) - 0.4]),
-                      plot_bgcolor="white")
+        fig.add_trace(
+            go.Scatter(
+                x=ts,
+                y=[i] * len(ts),
+                mode="markers",
+                name=f"UAV {i}",
+                marker=dict(
+                    symbol="line-ns-open", size=14, line=dict(width=2), color=f"rgb{tuple(int(c) for c in pal[i])}"
+                ),
+            )
+        )
+    fig.update_layout(
+        margin=dict(l=40, r=10, t=30, b=35),
+        showlegend=False,
+        title=dict(text="Cloud accesses", font=dict(size=13), x=0.5),
+        xaxis_title="t (s)",
+        yaxis=dict(title="UAV", dtick=1, range=[-0.6, max(n_agents, 1) - 0.4]),
+        plot_bgcolor="white",
+    )
     fig.update_xaxes(gridcolor="#ddd")
     return fig
-
 
 
 def update_plots(handles: "PlotHandles", st: PlanState) -> None:
@@ -113,20 +152,28 @@ def update_plots(handles: "PlotHandles", st: PlanState) -> None:
         t_h = np.asarray(hist["t"], dtype=np.float64)
         ys = [np.asarray(hist[k], dtype=np.float64) for k in ("E_cloud", "E_true") if hist.get(k)]
         names = [k.replace("_", " ") for k in ("E_cloud", "E_true") if hist.get(k)]
-        handles.error.figure = series_figure("Total error", t_h, ys, names,
-                                                [(31, 119, 180), (120, 120, 120)], dashed={1})
+        handles.error.figure = series_figure(
+            "Total error", t_h, ys, names, [(31, 119, 180), (120, 120, 120)], dashed={1}
+        )
     elif len(t) >= 2:
         if np.all(np.isnan(e_cloud)):  # planners without a cloud error: uncovered share instead
-            handles.error.figure = series_figure("Landmarks not done (share)", t, [1.0 - coverage],
-                                                    ["not done"], [(31, 119, 180)])
+            handles.error.figure = series_figure(
+                "Landmarks not done (share)", t, [1.0 - coverage], ["not done"], [(31, 119, 180)]
+            )
         else:
-            handles.error.figure = series_figure("Cloud-estimated total error", t, [e_cloud, e_true],
-                                                    ["E cloud", "E true"], [(31, 119, 180), (120, 120, 120)],
-                                                    dashed={1})
+            handles.error.figure = series_figure(
+                "Cloud-estimated total error",
+                t,
+                [e_cloud, e_true],
+                ["E cloud", "E true"],
+                [(31, 119, 180), (120, 120, 120)],
+                dashed={1},
+            )
     if n:
         title, t_g, ys = per_uav_series(t, per_agent, accesses, n, hist)
-        handles.gamma.figure = series_figure(title, t_g, ys, [f"UAV {i}" for i in range(len(ys))], pal,
-                                                step=title.startswith("Cloud accesses"))
+        handles.gamma.figure = series_figure(
+            title, t_g, ys, [f"UAV {i}" for i in range(len(ys))], pal, step=title.startswith("Cloud accesses")
+        )
     handles.raster.figure = raster_figure(accesses, n)
 
 
@@ -143,10 +190,13 @@ def report_html(markdown: str) -> str:
             return
         head, body = rows[0], [r for r in rows[1:] if not all(set(c) <= set(":- ") for c in r)]
         cells = "".join(f"<th style='padding:2px 6px;text-align:left'>{html.escape(c)}</th>" for c in head)
-        lines = "".join("<tr>" + "".join(f"<td style='padding:2px 6px'>{html.escape(c)}</td>" for c in r) + "</tr>"
-                        for r in body)
-        out.append("<div style='overflow-x:auto;max-width:100%'><table style='font-size:0.75em;border-collapse:"
-                   f"collapse;white-space:nowrap'><tr>{cells}</tr>{lines}</table></div>")
+        lines = "".join(
+            "<tr>" + "".join(f"<td style='padding:2px 6px'>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body
+        )
+        out.append(
+            "<div style='overflow-x:auto;max-width:100%'><table style='font-size:0.75em;border-collapse:"
+            f"collapse;white-space:nowrap'><tr>{cells}</tr>{lines}</table></div>"
+        )
         rows.clear()
 
     for line in markdown.splitlines():

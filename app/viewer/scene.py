@@ -78,8 +78,9 @@ def landmark_point_size(q: np.ndarray, extent: float) -> float:
 def _same_geometry(a: SceneProblem, b: SceneProblem) -> bool:
     xa = a.vertices if a.kind == "mesh" else a.points
     xb = b.vertices if b.kind == "mesh" else b.points
-    return xa is xb or (xa.shape == xb.shape and np.array_equal(xa[:: max(1, len(xa) // 64)],
-                                                                xb[:: max(1, len(xb) // 64)]))
+    return xa is xb or (
+        xa.shape == xb.shape and np.array_equal(xa[:: max(1, len(xa) // 64)], xb[:: max(1, len(xb) // 64)])
+    )
 
 
 class SceneView:
@@ -102,8 +103,12 @@ class SceneView:
     def show_problem(self, prob: SceneProblem, *, reset_camera: bool) -> None:
         lo, hi = prob.bounds
         origin = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, min(lo[2], 0.0)])
-        same = self.problem is not None and np.allclose(origin, self.origin) and \
-            self.problem.kind == prob.kind and _same_geometry(self.problem, prob)
+        same = (
+            self.problem is not None
+            and np.allclose(origin, self.origin)
+            and self.problem.kind == prob.kind
+            and _same_geometry(self.problem, prob)
+        )
         self.origin = origin
         self.extent = float(max(np.linalg.norm(hi - lo), 1e-3))
         scene = self.scene
@@ -111,26 +116,48 @@ class SceneView:
             if not same:
                 if prob.kind == "mesh":
                     self.nodes["structure"] = scene.add_mesh_simple(
-                        "/structure", (prob.vertices - origin).astype(np.float32), prob.faces,
-                        color=STRUCTURE_RGB, side="double", flat_shading=False)
+                        "/structure",
+                        (prob.vertices - origin).astype(np.float32),
+                        prob.faces,
+                        color=STRUCTURE_RGB,
+                        side="double",
+                        flat_shading=False,
+                    )
                 else:
                     self.nodes["structure"] = scene.add_point_cloud(
-                        "/structure", (prob.points - origin).astype(np.float32), np.array(STRUCTURE_RGB, np.uint8),
-                        point_size=self.extent / 400, precision="float32", point_shading="flat")
+                        "/structure",
+                        (prob.points - origin).astype(np.float32),
+                        np.array(STRUCTURE_RGB, np.uint8),
+                        point_size=self.extent / 400,
+                        precision="float32",
+                        point_shading="flat",
+                    )
                 size = float(np.ceil(max(hi[0] - lo[0], hi[1] - lo[1], 1.0) * 2.0))
                 # The ground plane z = 0 of the structure frame (a structure below it shows so).
-                scene.add_grid("/ground", width=size, height=size, cell_size=nice(size / 40),
-                               section_size=nice(size / 8), position=(0.0, 0.0, float(-origin[2]) - 1e-3))
+                scene.add_grid(
+                    "/ground",
+                    width=size,
+                    height=size,
+                    cell_size=nice(size / 40),
+                    section_size=nice(size / 8),
+                    position=(0.0, 0.0, float(-origin[2]) - 1e-3),
+                )
                 cloud_pos = np.array([0.0, 0.0, hi[2] - origin[2] + self.extent * 0.15])
                 self.cloud_pos = cloud_pos.astype(np.float32)
-                scene.add_icosphere("/cloud/node", radius=self.extent * 0.02, color=CLOUD_RGB,
-                                    position=tuple(cloud_pos), opacity=0.8)
+                scene.add_icosphere(
+                    "/cloud/node", radius=self.extent * 0.02, color=CLOUD_RGB, position=tuple(cloud_pos), opacity=0.8
+                )
                 scene.add_label("/cloud/label", "cloud", position=tuple(cloud_pos), anchor="bottom-center")
             self.clear_plan()
             if prob.starts is not None and len(prob.starts):
                 self.nodes["starts"] = scene.add_point_cloud(
-                    "/starts", (np.asarray(prob.starts) - origin).astype(np.float32), np.array([40, 40, 40], np.uint8),
-                    point_size=self.extent / 80, point_shape="diamond", precision="float32")
+                    "/starts",
+                    (np.asarray(prob.starts) - origin).astype(np.float32),
+                    np.array([40, 40, 40], np.uint8),
+                    point_size=self.extent / 80,
+                    point_shape="diamond",
+                    precision="float32",
+                )
         self.problem = prob
         self.sent = {}
         if reset_camera or not same:
@@ -169,8 +196,9 @@ class SceneView:
 
     # ------------------------------------------------------------------ plan drawing
 
-    def _replace_segments(self, key: str, name: str, segs: np.ndarray, cols: np.ndarray, thickness: float,
-                          visible: bool = True) -> None:
+    def _replace_segments(
+        self, key: str, name: str, segs: np.ndarray, cols: np.ndarray, thickness: float, visible: bool = True
+    ) -> None:
         node = self.nodes.get(key)
         if len(segs) == 0:
             if node is not None:
@@ -194,16 +222,25 @@ class SceneView:
             for key in [k for k in self.nodes if k.startswith(("frustum", "label"))]:
                 self.nodes.pop(key).remove()
             self.nodes["uav_axes"] = self.scene.add_batched_axes(
-                "/uavs/axes", wxyz, p, axes_length=size * 0.8, axes_radius=size * 0.06)
+                "/uavs/axes", wxyz, p, axes_length=size * 0.8, axes_radius=size * 0.06
+            )
             pal = agent_palette(count)
             for i in range(count):
                 fr = self.nodes[f"frustum{i}"] = self.scene.add_camera_frustum(
-                    f"/uavs/frustum{i}", fov=np.deg2rad(60), aspect=4 / 3, scale=size * 1.5,
-                    color=tuple(int(c) for c in pal[i]), thickness=size * 0.05, variant="filled",
-                    wxyz=wxyz[i], position=p[i])
+                    f"/uavs/frustum{i}",
+                    fov=np.deg2rad(60),
+                    aspect=4 / 3,
+                    scale=size * 1.5,
+                    color=tuple(int(c) for c in pal[i]),
+                    thickness=size * 0.05,
+                    variant="filled",
+                    wxyz=wxyz[i],
+                    position=p[i],
+                )
                 fr.visible = self.toggles.frustums
-                self.nodes[f"label{i}"] = self.scene.add_label(f"/uavs/label{i}", f"UAV {i}", position=p[i],
-                                                               anchor="bottom-left", font_screen_scale=0.9)
+                self.nodes[f"label{i}"] = self.scene.add_label(
+                    f"/uavs/label{i}", f"UAV {i}", position=p[i], anchor="bottom-left", font_screen_scale=0.9
+                )
             return
         axes.batched_positions = p
         axes.batched_wxyzs = wxyz
@@ -223,8 +260,13 @@ class SceneView:
                 node.remove()
             if m.get(key) is not None:
                 node = self.nodes[key] = self.scene.add_point_cloud(
-                    f"/missions/{key}", m[key], np.array(rgb, np.uint8), point_size=self.extent / size,
-                    point_shape="diamond", precision="float32")
+                    f"/missions/{key}",
+                    m[key],
+                    np.array(rgb, np.uint8),
+                    point_size=self.extent / size,
+                    point_shape="diamond",
+                    precision="float32",
+                )
                 node.visible = self.toggles.waypoints
 
     def apply_toggles(self) -> None:
@@ -256,9 +298,14 @@ class SceneView:
                     node.remove()
                 colors = st.landmark_colors()
                 node = self.nodes["landmarks"] = self.scene.add_point_cloud(
-                    "/landmarks", st.q, colors,
+                    "/landmarks",
+                    st.q,
+                    colors,
                     point_size=landmark_point_size(st.q, self.extent) * self.toggles.landmark_scale,
-                    precision="float32", point_shape="circle", point_shading="flat")
+                    precision="float32",
+                    point_shape="circle",
+                    point_shading="flat",
+                )
                 node.visible = self.toggles.landmarks
                 sent.update(landmarks=v["landmarks"], colors=colors, landmark_scale=self.toggles.landmark_scale)
                 changed = True
@@ -276,8 +323,11 @@ class SceneView:
                     changed = True
                 sent["agents_key"] = (v["agents"], key_t)
             # Trails at most 4 Hz: they are the largest growing arrays.
-            if st.n_agents and sent.get("trails_key") != (v["trails"], key_t) and \
-                    now - sent.get("trails_at", 0.0) > 0.25:
+            if (
+                st.n_agents
+                and sent.get("trails_key") != (v["trails"], key_t)
+                and now - sent.get("trails_at", 0.0) > 0.25
+            ):
                 trails = st.trail_arrays() if replay_t is None else st.trails_until(replay_t)
                 segs, cols = polyline_segments(trails, agent_palette(st.n_agents))
                 self._replace_segments("trails", "/trails", segs, cols, self.extent / 600, self.toggles.trails)
@@ -298,8 +348,10 @@ class SceneView:
             pos = st.p
         else:
             window = max(st.t_end / 100.0, 0.5)
-            active = np.array(sorted({a[1] for a in st.accesses_between(replay_t - window, replay_t)
-                                      if 0 <= a[1] < st.n_agents}), dtype=int)
+            active = np.array(
+                sorted({a[1] for a in st.accesses_between(replay_t - window, replay_t) if 0 <= a[1] < st.n_agents}),
+                dtype=int,
+            )
             pose = st.frame_at(replay_t)
             pos = None if pose is None else pose[0]
         key = tuple(active.tolist())
@@ -307,8 +359,13 @@ class SceneView:
             return False
         if len(active):
             segs = np.stack([pos[active], np.broadcast_to(self.cloud_pos, (len(active), 3))], axis=1)
-            self._replace_segments("links", "/cloud/links", segs,
-                                   np.broadcast_to(np.array(CLOUD_RGB, np.uint8), segs.shape).copy(), self.extent / 250)
+            self._replace_segments(
+                "links",
+                "/cloud/links",
+                segs,
+                np.broadcast_to(np.array(CLOUD_RGB, np.uint8), segs.shape).copy(),
+                self.extent / 250,
+            )
         else:
             node = self.nodes.pop("links", None)
             if node is not None:

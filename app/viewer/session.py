@@ -6,6 +6,9 @@ carrying the token this browser's user entered (never the server's). Work that w
 the API runs in the viewer's task threads; a failure is shown in this browser's panel and
 never leaves its controls disabled. The session follows plan jobs only (a comparison is
 shown in the Compare tab).
+
+It is one module because every control of the panel acts on the same per-browser state;
+splitting it would pass that state through every call.
 """
 
 from __future__ import annotations
@@ -21,8 +24,14 @@ import time
 import httpx
 import numpy as np
 
-from app.viewer.missions import ExportCheck, exports_html, json_documents, mission_review, missions_from_export, \
-    review_html
+from app.viewer.missions import (
+    ExportCheck,
+    exports_html,
+    json_documents,
+    mission_review,
+    missions_from_export,
+    review_html,
+)
 from app.viewer.layout import EXPORT_FORMATS, PanelLayout
 from app.viewer.panel import SectionForm, nice
 from app.viewer.plots import report_html, update_plots
@@ -38,6 +47,7 @@ log = logging.getLogger("inspection_planner.viewer")
 COMPARE_JOB = "compare"
 """The ``planner`` of a comparison job in the plan list (never followed as a plan)."""
 RUNNING = frozenset({JobState.queued.value, JobState.running.value, "loading"})
+
 
 class Session(PanelLayout):
     """The GUI and scene of one connected browser (its panel: :class:`~app.viewer.layout.PanelLayout`)."""
@@ -88,6 +98,7 @@ class Session(PanelLayout):
         def use(_):
             self.api.set_token(self.token_txt.value.strip())
             self.viewer.spawn(self, self._load, name="token")
+
         btn.on_click(use)
         self._token_btn = btn
 
@@ -127,8 +138,9 @@ class Session(PanelLayout):
         self.structures = {}
         for s in self.api.list_structures():
             sid = str(s.get("id"))
-            label = f"{sid} (demo)" if s.get("builtin") else \
-                f"{s.get('filename') or s.get('name') or 'upload'} ({sid[:8]})"
+            label = (
+                f"{sid} (demo)" if s.get("builtin") else f"{s.get('filename') or s.get('name') or 'upload'} ({sid[:8]})"
+            )
             self.structures[label] = s
         options = tuple(self.structures) or ("(none)",)
         current = self.structure_dd.value
@@ -160,8 +172,11 @@ class Session(PanelLayout):
             if pid in self.seen_plans or info.get("planner") == COMPARE_JOB:
                 continue
             self.seen_plans.add(pid)
-            if self.auto_follow.value and not self.busy() and info.get("state") in (
-                    JobState.queued.value, JobState.running.value, JobState.succeeded.value):
+            if (
+                self.auto_follow.value
+                and not self.busy()
+                and info.get("state") in (JobState.queued.value, JobState.running.value, JobState.succeeded.value)
+            ):
                 self.notify("New plan", f"showing plan {pid[:8]} submitted by another client")
                 self.follow(pid)
                 break
@@ -201,9 +216,12 @@ class Session(PanelLayout):
     def problem(self, structure: dict, landmarks) -> SceneProblem:
         """Geometry over HTTP: the structure (after scale / up axis / recentre) and, when
         given, a landmark set."""
-        geo = self.api.structure_geometry(str(structure["id"]), scale=float(structure.get("scale", 1.0)),
-                                          up_axis=str(structure.get("up_axis", "z")),
-                                          recentre=bool(structure.get("recentre", False)))
+        geo = self.api.structure_geometry(
+            str(structure["id"]),
+            scale=float(structure.get("scale", 1.0)),
+            up_axis=str(structure.get("up_axis", "z")),
+            recentre=bool(structure.get("recentre", False)),
+        )
         verts, faces, points = geo.arrays()
         q, m, starts = (None, None, None) if landmarks is None else landmarks.arrays()
         return SceneProblem(geo.kind, verts, faces, points, q, m, starts, warnings=list(geo.warnings))
@@ -237,8 +255,9 @@ class Session(PanelLayout):
             self.state = PlanState(origin=self.view.origin.copy(), trail_step=self.view.extent / 200)
             self.state.set_landmarks(prob.q)
             self.view.show_problem(prob, reset_camera=False)
-        self.status_md.content = (f"**{len(prob.q)}** landmarks on the structure, {len(prob.starts)} UAV start(s). "
-                                  "Press **Run plan**.")
+        self.status_md.content = (
+            f"**{len(prob.q)}** landmarks on the structure, {len(prob.starts)} UAV start(s). Press **Run plan**."
+        )
 
     def _show_warnings(self, prob: SceneProblem) -> None:
         lo, hi = prob.bounds
@@ -285,8 +304,9 @@ class Session(PanelLayout):
         with self.lock:
             self.generation += 1
             self.submitting = True
-        return self.viewer.spawn(self, self._follow, plan_id, scenario, self.follow_stop, kind,
-                                 name=f"follow-{plan_id[:8]}")
+        return self.viewer.spawn(
+            self, self._follow, plan_id, scenario, self.follow_stop, kind, name=f"follow-{plan_id[:8]}"
+        )
 
     def follow_mission_from_gui(self) -> None:
         mission_id = self.mission_txt.value.strip()
@@ -363,8 +383,9 @@ class Session(PanelLayout):
         summary = ""
         if result is not None:
             tc = result.get("t_complete")
-            summary = (f": coverage {100 * float(result.get('coverage_fraction') or 0):.1f} %"
-                       + (f", complete at t = {tc:.1f} s" if tc is not None else ""))
+            summary = f": coverage {100 * float(result.get('coverage_fraction') or 0):.1f} %" + (
+                f", complete at t = {tc:.1f} s" if tc is not None else ""
+            )
         self.status_md.content = f"Plan `{plan_id[:8]}` {msg}{summary}."
         self._update_map_link()
         try:
@@ -401,13 +422,18 @@ class Session(PanelLayout):
             paths = [tr.astype(np.float64) + state.origin for tr in state.trails_until(float("inf"))]
         state.set_missions(paths, photos=photos, waypoints=waypoints)
         mission_cfg = self.forms["mission"].values()
-        limit = mission_cfg.get("max_sortie_time") or \
-            (self.section("mission").get("properties", {}).get("max_sortie_time", {}).get("default"))
-        clearance = (scenario.get("vehicle") or {}).get("min_clearance") or \
-            self.section("vehicle").get("properties", {}).get("min_clearance", {}).get("default")
+        limit = mission_cfg.get("max_sortie_time") or (
+            self.section("mission").get("properties", {}).get("max_sortie_time", {}).get("default")
+        )
+        clearance = (scenario.get("vehicle") or {}).get("min_clearance") or self.section("vehicle").get(
+            "properties", {}
+        ).get("min_clearance", {}).get("default")
         self.reviews = mission_review(docs, result, max_sortie_time=limit, clearance_warn_m=clearance)
-        self.missions_md.content = review_html(self.reviews) if json_check.ok else \
-            f"_No mission table: the JSON export was refused: {json_check.detail}_"
+        self.missions_md.content = (
+            review_html(self.reviews)
+            if json_check.ok
+            else f"_No mission table: the JSON export was refused: {json_check.detail}_"
+        )
         labels = tuple(f"UAV {r.uav} sortie {r.sortie + 1}" for r in self.reviews) or ("(none)",)
         self.fly_dd.options = labels
         self.fly_dd.value = labels[0]
@@ -423,8 +449,9 @@ class Session(PanelLayout):
         home = tuple(float(v) for v in self.home.value)
         for fmt in EXPORT_FORMATS:
             try:
-                self.api.export(plan_id, fmt, home=home, firmware=self.firmware.value,
-                                mission=self.forms["mission"].values())
+                self.api.export(
+                    plan_id, fmt, home=home, firmware=self.firmware.value, mission=self.forms["mission"].values()
+                )
                 checks.append(ExportCheck(fmt, True))
             except ApiError as exc:
                 checks.append(ExportCheck(fmt, False, re.sub(r"^\d{3}: ", "", str(exc))))
@@ -453,10 +480,12 @@ class Session(PanelLayout):
         row = review.rows[min(int(self.fly_k.value), len(review.rows) - 1)]
         target = np.array([row["x"], row["y"], row["z"]]) - self.view.origin
         self.view.frame(target, distance=max(self.view.extent * 0.15, 5.0))
-        self.status_md.content = (f"UAV {review.uav} sortie {review.sortie + 1} waypoint {int(self.fly_k.value)}: "
-                                  f"t {row['t']:.1f} s, AGL {row['agl']:.1f} m, {row['speed']:.1f} m/s, "
-                                  f"heading {row['heading_deg']:.0f} deg, pitch {row['pitch_deg']:.0f} deg"
-                                  + (", photo" if row["photo"] else ""))
+        self.status_md.content = (
+            f"UAV {review.uav} sortie {review.sortie + 1} waypoint {int(self.fly_k.value)}: "
+            f"t {row['t']:.1f} s, AGL {row['agl']:.1f} m, {row['speed']:.1f} m/s, "
+            f"heading {row['heading_deg']:.0f} deg, pitch {row['pitch_deg']:.0f} deg"
+            + (", photo" if row["photo"] else "")
+        )
 
     def download(self, fmt: str) -> None:
         pid = self.state.plan_id
@@ -464,8 +493,9 @@ class Session(PanelLayout):
             return
         home = tuple(float(v) for v in self.home.value)
         try:
-            name, content = self.api.export(pid, fmt, home=home, firmware=self.firmware.value,
-                                            mission=self.forms["mission"].values())
+            name, content = self.api.export(
+                pid, fmt, home=home, firmware=self.firmware.value, mission=self.forms["mission"].values()
+            )
         except ApiError as exc:
             self.notify(f"Export .{fmt} refused", str(exc))
             return
@@ -492,12 +522,17 @@ class Session(PanelLayout):
                 if status.get("state") in FINAL_STATES:
                     break
                 done = (status.get("progress") or {}).get("done")
-                self.compare_md.content = (f"Comparison <code>{compare_id[:8]}</code> {status.get('state', '...')}"
-                                           + (f": {done} planner(s) done" if done else "") + " ...")
+                self.compare_md.content = (
+                    f"Comparison <code>{compare_id[:8]}</code> {status.get('state', '...')}"
+                    + (f": {done} planner(s) done" if done else "")
+                    + " ..."
+                )
                 time.sleep(poll_s)
             state = str(status.get("state", "unknown"))
             if state != JobState.succeeded.value:
-                self.compare_md.content = f"Comparison <code>{compare_id[:8]}</code> {state}: {html.escape(str(status.get('error') or ''))}"
+                self.compare_md.content = (
+                    f"Comparison <code>{compare_id[:8]}</code> {state}: {html.escape(str(status.get('error') or ''))}"
+                )
                 return state
             self._show_comparison(compare_id)
             return state

@@ -36,10 +36,21 @@ _RED = np.array([215, 38, 38], dtype=np.float32)
 _YELLOW = np.array([245, 200, 30], dtype=np.float32)
 _GREEN = np.array([30, 170, 70], dtype=np.float32)
 
-_PALETTE = np.array([
-    [31, 119, 180], [255, 127, 14], [148, 103, 189], [23, 190, 207], [227, 119, 194],
-    [140, 86, 75], [188, 189, 34], [127, 127, 127], [44, 160, 44], [214, 39, 40],
-], dtype=np.uint8)
+_PALETTE = np.array(
+    [
+        [31, 119, 180],
+        [255, 127, 14],
+        [148, 103, 189],
+        [23, 190, 207],
+        [227, 119, 194],
+        [140, 86, 75],
+        [188, 189, 34],
+        [127, 127, 127],
+        [44, 160, 44],
+        [214, 39, 40],
+    ],
+    dtype=np.uint8,
+)
 
 
 def agent_palette(n: int) -> np.ndarray:
@@ -137,8 +148,11 @@ class PlanState:
     missions: dict | None = None
     """Final missions: {"paths": [(K,3) float32 per UAV], "photos": (P,3), "waypoints": (W,3)}."""
     events_seen: int = 0
-    versions: dict = field(default_factory=lambda: dict(coverage=0, agents=0, trails=0, history=0,
-                                                         accesses=0, status=0, missions=0, landmarks=0))
+    versions: dict = field(
+        default_factory=lambda: dict(
+            coverage=0, agents=0, trails=0, history=0, accesses=0, status=0, missions=0, landmarks=0
+        )
+    )
 
     # ------------------------------------------------------------------ setup
 
@@ -285,8 +299,9 @@ class PlanState:
     def _apply_result(self, result: dict) -> None:
         agents = result.get("agents") or []
         if agents and len(agents) == self.n_agents:
-            self.path_length = np.array([_num(a.get("path_length_m"), self.path_length[i])
-                                         for i, a in enumerate(agents)])
+            self.path_length = np.array(
+                [_num(a.get("path_length_m"), self.path_length[i]) for i, a in enumerate(agents)]
+            )
         if result.get("coverage_fraction") is not None:
             self.coverage_fraction = float(result["coverage_fraction"])
         for key in ("landmark_coverage", "landmark_final_coverage", "final_coverage"):

@@ -88,8 +88,7 @@ class ApiClient:
     def __init__(self, base_url: str, *, token: str | None = None, timeout: float = 30.0):
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.base_url = base_url.rstrip("/")
-        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout,
-                                  trust_env=False)
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout, trust_env=False)
 
     def close(self) -> None:
         self._http.close()
@@ -117,8 +116,9 @@ class ApiClient:
         """Landmarks and starts of a scenario that is not planned (nothing is queued)."""
         return LandmarkSet.model_validate(self._check(self._http.post("/api/scenarios/preview", json=scenario)).json())
 
-    def structure_geometry(self, structure_id: str, *, scale: float = 1.0, up_axis: str = "z",
-                           recentre: bool = False) -> StructureGeometry:
+    def structure_geometry(
+        self, structure_id: str, *, scale: float = 1.0, up_axis: str = "z", recentre: bool = False
+    ) -> StructureGeometry:
         params = {"scale": scale, "up_axis": up_axis, "recentre": str(bool(recentre)).lower()}
         resp = self._http.get(f"/api/structures/{structure_id}/geometry", params=params)
         return StructureGeometry.model_validate(self._check(resp).json())
@@ -178,8 +178,15 @@ class ApiClient:
     def cancel(self, plan_id: str) -> dict:
         return self._check(self._http.post(f"/api/plans/{plan_id}/cancel")).json()
 
-    def export(self, plan_id: str, fmt: str, *, home: tuple[float, float, float] | None = None,
-               firmware: str | None = None, mission: dict | None = None) -> tuple[str, bytes]:
+    def export(
+        self,
+        plan_id: str,
+        fmt: str,
+        *,
+        home: tuple[float, float, float] | None = None,
+        firmware: str | None = None,
+        mission: dict | None = None,
+    ) -> tuple[str, bytes]:
         """Download one export (``mission``: export overrides, the scenario's mission
         section fields); returns (file name, content)."""
         params = {}
@@ -197,8 +204,7 @@ class ApiClient:
         """Status and scenario of a distributed inspection (``GET /api/missions/{id}``)."""
         return self._check(self._http.get(f"/api/missions/{mission_id}")).json()
 
-    def create_compare(self, scenario: dict, *, planners: list[str] | None = None,
-                       C_star: float | None = None) -> str:
+    def create_compare(self, scenario: dict, *, planners: list[str] | None = None, C_star: float | None = None) -> str:
         """Queue a comparison of planners on ``scenario`` (``POST /api/compares``); its id."""
         body: dict = {"scenario": scenario}
         if planners:
@@ -214,16 +220,14 @@ class ApiClient:
         """``compare.json``, ``report.md``, ``metrics.png`` or ``missed.png`` of a comparison."""
         return self._check(self._http.get(f"/api/compares/{compare_id}/files/{name}")).content
 
-    def events(self, plan_id: str, *, last_event_id: str | None = None,
-               kind: str = "plans") -> Iterator[SseEvent]:
+    def events(self, plan_id: str, *, last_event_id: str | None = None, kind: str = "plans") -> Iterator[SseEvent]:
         """Stream the events of a plan (``kind="plans"``) or of a distributed mission
         (``kind="missions"``, the observer's relay) from the start or after ``last_event_id``."""
         headers = {"Accept": "text/event-stream"}
         if last_event_id is not None:
             headers["Last-Event-ID"] = last_event_id
         timeout = httpx.Timeout(connect=10.0, read=120.0, write=10.0, pool=10.0)
-        with self._http.stream("GET", f"/api/{kind}/{plan_id}/events", headers=headers,
-                               timeout=timeout) as resp:
+        with self._http.stream("GET", f"/api/{kind}/{plan_id}/events", headers=headers, timeout=timeout) as resp:
             self._check_stream(resp)
             yield from parse_sse(resp.iter_lines())
 
@@ -232,8 +236,15 @@ class ApiClient:
             resp.read()
             self._check(resp)
 
-    def follow(self, plan_id: str, on_event: Callable[[SseEvent], None], *,
-               stop: threading.Event | None = None, retries: int = 20, kind: str = "plans") -> str:
+    def follow(
+        self,
+        plan_id: str,
+        on_event: Callable[[SseEvent], None],
+        *,
+        stop: threading.Event | None = None,
+        retries: int = 20,
+        kind: str = "plans",
+    ) -> str:
         """Feed every event of the plan (or mission, ``kind="missions"``) to ``on_event``
         until the final one; reconnect with Last-Event-ID when the connection drops. Returns
         the final state (or ``"stopped"`` when ``stop`` was set)."""
@@ -264,7 +275,7 @@ class ApiClient:
             state = self._plan_state(plan_id, kind)
             if state in TERMINAL_STATES:
                 return state
-            stop.wait(min(0.2 * 2 ** failures, 3.0))
+            stop.wait(min(0.2 * 2**failures, 3.0))
         return "stopped"
 
     def _final_state(self, plan_id: str, ev: SseEvent, kind: str = "plans") -> str:

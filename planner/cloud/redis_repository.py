@@ -132,8 +132,10 @@ class RedisRepository:
         import redis
 
         try:
-            blob = self._script(keys=[self._key("est"), self._key("accesses"), self._key("events")],
-                                args=[c.astype("<f8").tobytes(), repr(float(t)), int(agent_id)])
+            blob = self._script(
+                keys=[self._key("est"), self._key("accesses"), self._key("events")],
+                args=[c.astype("<f8").tobytes(), repr(float(t)), int(agent_id)],
+            )
         except redis.ResponseError as exc:
             raise CloudError(f"repository: {exc}") from None
         return _decode(blob)
@@ -153,8 +155,7 @@ class RedisRepository:
         log = []
         for row in rows:
             t, agent, uploaded, remaining = row.decode().split()
-            log.append(CloudAccess(t=float(t), agent=int(agent), uploaded=float(uploaded),
-                                   remaining=float(remaining)))
+            log.append(CloudAccess(t=float(t), agent=int(agent), uploaded=float(uploaded), remaining=float(remaining)))
         return log
 
     # ---------------------------------------------------------------- poses
@@ -164,11 +165,11 @@ class RedisRepository:
         to agent ``agent_id``'s stream."""
         self._redis.xadd(self._key(f"poses:{int(agent_id)}"), {"s": json.dumps(sample)})
 
-    def read_poses(self, agent_id: int, *, after: str = "0-0", count: int | None = None
-                   ) -> list[tuple[str, dict]]:
+    def read_poses(self, agent_id: int, *, after: str = "0-0", count: int | None = None) -> list[tuple[str, dict]]:
         """Pose samples of ``agent_id`` published after stream id ``after``: ``[(id, sample)]``."""
-        entries = self._redis.xrange(self._key(f"poses:{int(agent_id)}"), min=f"({after}" if after != "0-0" else "-",
-                                     count=count)
+        entries = self._redis.xrange(
+            self._key(f"poses:{int(agent_id)}"), min=f"({after}" if after != "0-0" else "-", count=count
+        )
         return [(eid.decode(), json.loads(fields[b"s"])) for eid, fields in entries]
 
     def publish_event(self, kind: str, agent_id: int, fields: dict) -> str:
@@ -177,14 +178,14 @@ class RedisRepository:
         entry = {"kind": kind, "agent": int(agent_id), **fields}
         return self._redis.xadd(self._key("events"), entry).decode()
 
-    def read_events(self, *, after: str = "0-0", count: int = 500, block_ms: int | None = None
-                    ) -> list[tuple[str, dict]]:
+    def read_events(
+        self, *, after: str = "0-0", count: int = 500, block_ms: int | None = None
+    ) -> list[tuple[str, dict]]:
         """Entries of the event stream after stream id ``after``, oldest first:
         ``[(id, {field: bytes})]`` (field names decoded). ``block_ms`` waits that long for
         new entries when there are none."""
         if block_ms is None:
-            entries = self._redis.xrange(self._key("events"), min=f"({after}" if after != "0-0" else "-",
-                                         count=count)
+            entries = self._redis.xrange(self._key("events"), min=f"({after}" if after != "0-0" else "-", count=count)
         else:
             reply = self._redis.xread({self._key("events"): after}, count=count, block=block_ms)
             entries = reply[0][1] if reply else []
@@ -194,8 +195,9 @@ class RedisRepository:
         """Append one JSON event to the mission's ``progress`` stream (capped at about
         ``maxlen`` entries) for a relay to server-sent events: ``kind`` ``progress``
         (planner.plan payload) or ``end`` (the last one, with the outcome)."""
-        return self._redis.xadd(self._key("progress"), {"kind": kind, "data": payload}, maxlen=maxlen,
-                                approximate=True).decode()
+        return self._redis.xadd(
+            self._key("progress"), {"kind": kind, "data": payload}, maxlen=maxlen, approximate=True
+        ).decode()
 
     def read_progress(self, *, after: str = "0-0", count: int = 200) -> list[tuple[str, str, str]]:
         """Entries of the ``progress`` stream after stream id ``after``: ``[(id, kind, json)]``."""

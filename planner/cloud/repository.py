@@ -107,8 +107,9 @@ class InMemoryRepository:
             est = self._estimates
             np.subtract(est, c, out=est)
             np.maximum(est, 0.0, out=est)
-            self.access_log.append(CloudAccess(t=float(t), agent=int(agent_id), uploaded=float(c.sum()),
-                                               remaining=float(est.sum())))
+            self.access_log.append(
+                CloudAccess(t=float(t), agent=int(agent_id), uploaded=float(c.sum()), remaining=float(est.sum()))
+            )
             return est.copy()
 
     def estimates(self) -> np.ndarray:

@@ -47,8 +47,16 @@ import numpy as np
 
 from planner.cloud.repository import CloudError
 
-__all__ = ["AgentOptions", "AgentReport", "load_problem", "landmark_fingerprint", "mission_scenario", "open_mission",
-           "run_agent", "FINAL_STATES"]
+__all__ = [
+    "AgentOptions",
+    "AgentReport",
+    "load_problem",
+    "landmark_fingerprint",
+    "mission_scenario",
+    "open_mission",
+    "run_agent",
+    "FINAL_STATES",
+]
 
 FINAL_STATES = frozenset({"done", "stopped", "failed"})
 """Agent states after which it publishes nothing more."""
@@ -82,8 +90,14 @@ class AgentOptions:
     def validate(self) -> None:
         if not (self.speedup > 0):
             raise CloudError(f"speedup: must be > 0, got {self.speedup}")
-        for name in ("start_delay", "publish_interval", "neighbour_interval", "stop_poll_interval", "home_timeout",
-                     "neighbour_stale_after"):
+        for name in (
+            "start_delay",
+            "publish_interval",
+            "neighbour_interval",
+            "stop_poll_interval",
+            "home_timeout",
+            "neighbour_stale_after",
+        ):
             if not (getattr(self, name) >= 0) or not math.isfinite(getattr(self, name)):
                 raise CloudError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
 
@@ -109,9 +123,17 @@ class AgentReport:
     """It reached home (or holds where it finished when the scenario does not return home)."""
 
     def to_dict(self) -> dict:
-        return {"agent": self.agent, "state": self.state, "t_local": self.t_local, "t_done": self.t_done,
-                "wall_time_s": self.wall_time_s, "cloud_accesses": len(self.accesses), "steps": self.steps,
-                "landed": self.landed, "accesses": self.accesses}
+        return {
+            "agent": self.agent,
+            "state": self.state,
+            "t_local": self.t_local,
+            "t_done": self.t_done,
+            "wall_time_s": self.wall_time_s,
+            "cloud_accesses": len(self.accesses),
+            "steps": self.steps,
+            "landed": self.landed,
+            "accesses": self.accesses,
+        }
 
 
 # ------------------------------------------------------------------------------ mission set-up
@@ -156,8 +178,17 @@ def mission_scenario(problem) -> dict:
     return out
 
 
-def open_mission(url: str, mission: str, q: np.ndarray, m: np.ndarray, C_star: float, *, n_agents: int,
-                 dt: float, scenario: dict | None = None):
+def open_mission(
+    url: str,
+    mission: str,
+    q: np.ndarray,
+    m: np.ndarray,
+    C_star: float,
+    *,
+    n_agents: int,
+    dt: float,
+    scenario: dict | None = None,
+):
     """Open mission ``mission`` on ``url``, creating it (estimates ``C*`` per landmark) if
     nobody did yet. Safe when several processes start at once: the creation is one
     transaction that only writes what is absent. Raises :class:`CloudError` when the
@@ -179,16 +210,24 @@ def open_mission(url: str, mission: str, q: np.ndarray, m: np.ndarray, C_star: f
         raise CloudError(f"repository: cannot reach {url}: {exc}") from None
     pipe = client.pipeline(transaction=True)
     pipe.set(prefix + "est", np.full(M, float(C_star), dtype="<f8").tobytes(), nx=True)
-    for key, value in (("n_landmarks", M), ("created", time.time()), ("fingerprint", fp),
-                       ("C_star", repr(float(C_star))), ("n_agents", n_agents), ("dt", repr(float(dt))),
-                       ("scenario", json.dumps(scenario) if scenario is not None else "")):
+    for key, value in (
+        ("n_landmarks", M),
+        ("created", time.time()),
+        ("fingerprint", fp),
+        ("C_star", repr(float(C_star))),
+        ("n_agents", n_agents),
+        ("dt", repr(float(dt))),
+        ("scenario", json.dumps(scenario) if scenario is not None else ""),
+    ):
         pipe.hsetnx(prefix + "meta", key, value)
     pipe.execute()
     repo = RedisRepository(url, mission, client=client)
     meta = repo.meta()
     if meta.get("fingerprint") != fp or repo.n_landmarks != M:
-        raise CloudError(f"mission {mission!r} on {url} holds other landmarks (fingerprint "
-                         f"{meta.get('fingerprint')}, {repo.n_landmarks} landmarks; this scenario: {fp}, {M})")
+        raise CloudError(
+            f"mission {mission!r} on {url} holds other landmarks (fingerprint "
+            f"{meta.get('fingerprint')}, {repo.n_landmarks} landmarks; this scenario: {fp}, {M})"
+        )
     return repo
 
 
@@ -222,16 +261,30 @@ def _others(repo, agent: int, stale_after: float) -> np.ndarray | None:
     neither is kept as an obstacle -- a finished UAV hovering for ever where it stopped
     could otherwise block another one's approach to its last landmarks."""
     now = time.time()
-    pts = [s["p"] for a, s in repo.statuses().items()
-           if a != agent and s.get("p") is not None and s.get("state") in ("running", "waiting")
-           and now - float(s.get("wall", 0.0)) <= stale_after]
+    pts = [
+        s["p"]
+        for a, s in repo.statuses().items()
+        if a != agent
+        and s.get("p") is not None
+        and s.get("state") in ("running", "waiting")
+        and now - float(s.get("wall", 0.0)) <= stale_after
+    ]
     return np.asarray(pts, dtype=np.float64).reshape(-1, 3) if pts else None
 
 
-def run_agent(problem, config, model, repository, agent: int, options: AgentOptions | None = None, *,
-              floor: float | None = None, should_stop: Callable[[], bool] | None = None,
-              clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep
-              ) -> AgentReport:
+def run_agent(
+    problem,
+    config,
+    model,
+    repository,
+    agent: int,
+    options: AgentOptions | None = None,
+    *,
+    floor: float | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> AgentReport:
     """Run agent ``agent`` (index into the scenario's starts) until it has learned that the
     inspection is complete and is back home, or until it is stopped.
 
@@ -255,25 +308,32 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
 
     def status(state: str) -> None:
         team = team_ref[0] if team_ref else None
-        repository.set_status(agent, {
-            "state": state, "pid": pid, "wall": time.time(),
-            "t": None if team is None else team.t,
-            "mode": None if team is None else MODE_NAMES[int(team.mode[0])],
-            "p": (problem.starts[agent] if team is None else team.p[0]).tolist(),
-            "n": (problem.start_directions[agent] if team is None else team.n[0]).tolist(),
-            "speedup": options.speedup,
-            "target": None if team is None or team.target[0] < 0 else int(team.target[0]),
-            "E_hat": None if team is None else float(team.e_hat[0].sum()),
-            "C": None if team is None else float(team.C[0]),
-            "n_unfinished": None if team is None else int(team.n_unfinished[0])})
+        repository.set_status(
+            agent,
+            {
+                "state": state,
+                "pid": pid,
+                "wall": time.time(),
+                "t": None if team is None else team.t,
+                "mode": None if team is None else MODE_NAMES[int(team.mode[0])],
+                "p": (problem.starts[agent] if team is None else team.p[0]).tolist(),
+                "n": (problem.start_directions[agent] if team is None else team.n[0]).tolist(),
+                "speedup": options.speedup,
+                "target": None if team is None or team.target[0] < 0 else int(team.target[0]),
+                "E_hat": None if team is None else float(team.e_hat[0].sum()),
+                "C": None if team is None else float(team.C[0]),
+                "n_unfinished": None if team is None else int(team.n_unfinished[0]),
+            },
+        )
 
     def flush() -> None:
         if not buffer["t"]:
             return
         team = team_ref[0]
         data = dict(buffer, dt=dt, E_hat=float(team.e_hat[0].sum()))
-        repository.publish_event("poses", agent, {"data": json.dumps(data),
-                                                  "est": team.e_hat[0].astype("<f8").tobytes()})
+        repository.publish_event(
+            "poses", agent, {"data": json.dumps(data), "est": team.e_hat[0].astype("<f8").tobytes()}
+        )
         for v in buffer.values():
             v.clear()
 
@@ -283,10 +343,20 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
         sleep(min(delay, 1.0))
         delay -= min(delay, 1.0)
         status("waiting")
-    team = InspectionTeam(problem.q, problem.m, model, config, problem.scenario.vehicle,
-                          starts=problem.starts[agent:agent + 1], dirs=problem.start_directions[agent:agent + 1],
-                          surface=problem.surface, repository=_FlushingRepository(repository, flush),
-                          agent_ids=[agent], floor=floor, track_truth=False)
+    team = InspectionTeam(
+        problem.q,
+        problem.m,
+        model,
+        config,
+        problem.scenario.vehicle,
+        starts=problem.starts[agent : agent + 1],
+        dirs=problem.start_directions[agent : agent + 1],
+        surface=problem.surface,
+        repository=_FlushingRepository(repository, flush),
+        agent_ids=[agent],
+        floor=floor,
+        track_truth=False,
+    )
     team_ref.append(team)
     status("running")
     wall0 = clock()
@@ -316,8 +386,7 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
             buffer["n"].append(team.n[0].tolist())
             buffer["mode"].append(MODE_NAMES[int(team.mode[0])])
             for ev in team.step(others):
-                accesses.append({"t": ev.t, "reason": ev.reason, "uploaded": ev.uploaded,
-                                 "remaining": ev.remaining})
+                accesses.append({"t": ev.t, "reason": ev.reason, "uploaded": ev.uploaded, "remaining": ev.remaining})
             steps += 1
             if team.t >= next_pub - 1e-9:
                 flush()
@@ -344,5 +413,13 @@ def run_agent(problem, config, model, repository, agent: int, options: AgentOpti
         except Exception:  # the link may be what failed; nothing more to report then
             pass
     t_done = float(team.done_t[0]) if np.isfinite(team.done_t[0]) else None
-    return AgentReport(agent=agent, state=state, t_local=team.t, t_done=t_done, wall_time_s=clock() - wall0,
-                       accesses=accesses, steps=steps, landed=bool(team.mode[0] == DONE))
+    return AgentReport(
+        agent=agent,
+        state=state,
+        t_local=team.t,
+        t_done=t_done,
+        wall_time_s=clock() - wall0,
+        accesses=accesses,
+        steps=steps,
+        landed=bool(team.mode[0] == DONE),
+    )

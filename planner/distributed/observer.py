@@ -68,10 +68,19 @@ class AgentView:
     pid: int | None = None
 
     def to_dict(self) -> dict:
-        return {"id": self.id, "state": self.state, "mode": self.mode, "p": self.p, "n": self.n,
-                "t_local": self.t_local, "E_hat": self.E_hat, "cloud_accesses": self.cloud_accesses,
-                "pose_samples": self.pose_samples, "coverage": self.coverage,
-                "coverage_since_access": self.coverage_since_access}
+        return {
+            "id": self.id,
+            "state": self.state,
+            "mode": self.mode,
+            "p": self.p,
+            "n": self.n,
+            "t_local": self.t_local,
+            "E_hat": self.E_hat,
+            "cloud_accesses": self.cloud_accesses,
+            "pose_samples": self.pose_samples,
+            "coverage": self.coverage,
+            "coverage_since_access": self.coverage_since_access,
+        }
 
 
 class MissionObserver:
@@ -83,8 +92,19 @@ class MissionObserver:
     order), default ``1e-9 C*``.
     """
 
-    def __init__(self, repository, q, m, model, C_star: float, *, n_agents: int, lost_after: float = 5.0,
-                 tol: float | None = None, wall_clock: Callable[[], float] = time.time):
+    def __init__(
+        self,
+        repository,
+        q,
+        m,
+        model,
+        C_star: float,
+        *,
+        n_agents: int,
+        lost_after: float = 5.0,
+        tol: float | None = None,
+        wall_clock: Callable[[], float] = time.time,
+    ):
         self.repository = repository
         self.q = np.ascontiguousarray(q, dtype=np.float64)
         self.m = np.ascontiguousarray(m, dtype=np.float64)
@@ -148,8 +168,9 @@ class MissionObserver:
         """Apply the stream entries published since the previous poll; returns how many."""
         total = 0
         while True:
-            entries = self.repository.read_events(after=self.last_id, count=count,
-                                                  block_ms=block_ms if total == 0 else None)
+            entries = self.repository.read_events(
+                after=self.last_id, count=count, block_ms=block_ms if total == 0 else None
+            )
             for eid, fields in entries:
                 self._apply(eid, fields)
                 self.last_id = eid
@@ -170,8 +191,11 @@ class MissionObserver:
             if self.t_first_pose is None:
                 self.t_first_pose = self._stream_seconds(eid)
             data = json.loads(fields["data"])
-            delivered = self._integrate(np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
-                                        np.asarray(data["n"], dtype=np.float64).reshape(-1, 3), float(data["dt"]))
+            delivered = self._integrate(
+                np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
+                np.asarray(data["n"], dtype=np.float64).reshape(-1, 3),
+                float(data["dt"]),
+            )
             view.coverage += delivered
             view.coverage_since_access += delivered
             view.p, view.n = data["p"][-1], data["n"][-1]
@@ -186,9 +210,14 @@ class MissionObserver:
             self.cloud = est
             view.cloud_accesses += 1
             view.coverage_since_access = 0.0
-            rec = {"t": float(fields["t"]), "agent": agent, "reason": "access",
-                   "uploaded": float(fields["uploaded"]), "remaining": float(fields["remaining"]),
-                   "wall": self._stream_seconds(eid)}
+            rec = {
+                "t": float(fields["t"]),
+                "agent": agent,
+                "reason": "access",
+                "uploaded": float(fields["uploaded"]),
+                "remaining": float(fields["remaining"]),
+                "wall": self._stream_seconds(eid),
+            }
             self.access_log.append(rec)
             self._pending.append({"t": rec["t"], "agent": agent, "reason": "access"})
             self._check(est, eid, "cloud")
@@ -221,8 +250,15 @@ class MissionObserver:
         self.min_slack = min(self.min_slack, float(slack[k]))
         self.checks += 1
         if slack[k] < -self.tol:
-            self.violations.append({"id": eid, "who": who, "landmark": k, "estimate": float(est[k]),
-                                    "true_error": float(self.C_star - self.gamma[k])})
+            self.violations.append(
+                {
+                    "id": eid,
+                    "who": who,
+                    "landmark": k,
+                    "estimate": float(est[k]),
+                    "true_error": float(self.C_star - self.gamma[k]),
+                }
+            )
 
     def refresh_statuses(self) -> None:
         """Read the agents' status hash; flag agents whose heartbeat stopped as ``lost``."""
@@ -257,10 +293,15 @@ class MissionObserver:
 
     def progress_event(self, *, landmark_coverage: bool = True) -> dict:
         """A progress payload like planner.plan's (accesses since the previous event)."""
-        event = {"t": self._now(), "coverage_fraction": float(self.finished().mean()),
-                 "E_true": self.true_error(), "E_cloud": float(self.cloud.sum()),
-                 "agents": [v.to_dict() for _, v in sorted(self.agents.items())],
-                 "cloud_accesses": self._pending, "source": "observer"}
+        event = {
+            "t": self._now(),
+            "coverage_fraction": float(self.finished().mean()),
+            "E_true": self.true_error(),
+            "E_cloud": float(self.cloud.sum()),
+            "agents": [v.to_dict() for _, v in sorted(self.agents.items())],
+            "cloud_accesses": self._pending,
+            "source": "observer",
+        }
         self._pending = []
         if landmark_coverage:
             event["landmark_coverage"] = np.minimum(self.gamma / self.C_star, 1.0).astype(np.float32).tolist()
@@ -270,19 +311,34 @@ class MissionObserver:
     def summary(self) -> dict:
         """Mission summary (result.json-like field names where they exist)."""
         return {
-            "completed": self.complete, "t_complete": self.t_complete, "t_true_complete": self.t_true_complete,
-            "t_first_pose": self.t_first_pose, "n_landmarks": self.M, "coverage_fraction": float(self.finished().mean()),
-            "E_true_final": self.true_error(), "E_cloud_final": float(self.cloud.sum()),
-            "invariant_holds": self.invariant_holds, "invariant_checks": self.checks,
+            "completed": self.complete,
+            "t_complete": self.t_complete,
+            "t_true_complete": self.t_true_complete,
+            "t_first_pose": self.t_first_pose,
+            "n_landmarks": self.M,
+            "coverage_fraction": float(self.finished().mean()),
+            "E_true_final": self.true_error(),
+            "E_cloud_final": float(self.cloud.sum()),
+            "invariant_holds": self.invariant_holds,
+            "invariant_checks": self.checks,
             "invariant_min_slack": None if not math.isfinite(self.min_slack) else self.min_slack,
-            "violations": self.violations[:20], "stream_entries": self.entries,
+            "violations": self.violations[:20],
+            "stream_entries": self.entries,
             "unfinished_in_cloud": np.flatnonzero(self.cloud > 0).tolist(),
             "agents": [v.to_dict() for _, v in sorted(self.agents.items())],
-            "cloud_access_events": self.access_log, "history": self.history,
+            "cloud_access_events": self.access_log,
+            "history": self.history,
         }
 
-    def follow(self, *, timeout: float, on_event: Callable[[dict], None] | None = None,
-               event_interval: float = 0.5, coverage_every: int = 5, until_complete: bool = False) -> dict:
+    def follow(
+        self,
+        *,
+        timeout: float,
+        on_event: Callable[[dict], None] | None = None,
+        event_interval: float = 0.5,
+        coverage_every: int = 5,
+        until_complete: bool = False,
+    ) -> dict:
         """Poll until every agent is settled (final or lost), or until the repository is
         complete when ``until_complete``, or ``timeout`` wall seconds; emit a progress
         event every ``event_interval`` seconds to ``on_event``. Returns :meth:`summary`."""

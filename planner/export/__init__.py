@@ -46,8 +46,27 @@ plan folder (:func:`export_plan_dir`); :mod:`planner.mission.summary` is the pre
 """
 
 from planner.export.formats import FORMATS, LOCAL_FORMATS, GeoReference, format_module, zip_bytes
-from planner.export.pipeline import (export_missions, export_plan_dir, file_names, load_plan_dir, mission_figures,
-                                     render_missions, write_export)
+from planner.export.pipeline import (
+    export_missions,
+    export_plan_dir,
+    file_names,
+    load_plan_dir,
+    mission_figures,
+    render_missions,
+    write_export,
+)
 
-__all__ = ["FORMATS", "LOCAL_FORMATS", "GeoReference", "format_module", "render_missions", "write_export",
-           "export_missions", "export_plan_dir", "load_plan_dir", "mission_figures", "file_names", "zip_bytes"]
+__all__ = [
+    "FORMATS",
+    "LOCAL_FORMATS",
+    "GeoReference",
+    "format_module",
+    "render_missions",
+    "write_export",
+    "export_missions",
+    "export_plan_dir",
+    "load_plan_dir",
+    "mission_figures",
+    "file_names",
+    "zip_bytes",
+]

@@ -78,8 +78,9 @@ def check_firmware(firmware: str) -> str:
     return firmware
 
 
-def mission_items(sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np.ndarray, *, firmware: str,
-                  config: MissionConfig) -> list[Item]:
+def mission_items(
+    sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np.ndarray, *, firmware: str, config: MissionConfig
+) -> list[Item]:
     """Items of one sortie. ``lat, lon: (W,)`` degrees and ``rel_alt: (W,)`` m above home
     of the sortie's waypoints."""
     check_firmware(firmware)
@@ -97,12 +98,18 @@ def mission_items(sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np
         if kind == HOME:
             continue
         if kind == TAKEOFF:
-            items.append(Item(NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                              (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], rel_alt[k])))
+            items.append(
+                Item(
+                    NAV_TAKEOFF,
+                    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                    (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], rel_alt[k]),
+                )
+            )
             continue
         if kind == LAND:
-            items.append(Item(NAV_LAND, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                              (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], 0.0)))
+            items.append(
+                Item(NAV_LAND, MAV_FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, nan if px4 else 0.0, lat[k], lon[k], 0.0))
+            )
             continue
         speed = float(max(sortie.speed[k], 0.1))
         if speed_now is None or abs(speed - speed_now) > 0.05:
@@ -113,15 +120,33 @@ def mission_items(sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np
             yaw_now = heading[k]
         if pitch_now is None or abs(pitch[k] - pitch_now) > 0.1:
             if px4:
-                items.append(Item(DO_GIMBAL_MANAGER_PITCHYAW, MAV_FRAME_MISSION,
-                                  (float(pitch[k]), 0.0, nan, nan, 0.0, 0.0, 0.0)))
+                items.append(
+                    Item(DO_GIMBAL_MANAGER_PITCHYAW, MAV_FRAME_MISSION, (float(pitch[k]), 0.0, nan, nan, 0.0, 0.0, 0.0))
+                )
             else:
-                items.append(Item(DO_MOUNT_CONTROL, MAV_FRAME_MISSION,
-                                  (float(pitch[k]), 0.0, 0.0, 0.0, 0.0, 0.0, float(MAV_MOUNT_MODE_MAVLINK_TARGETING))))
+                items.append(
+                    Item(
+                        DO_MOUNT_CONTROL,
+                        MAV_FRAME_MISSION,
+                        (float(pitch[k]), 0.0, 0.0, 0.0, 0.0, 0.0, float(MAV_MOUNT_MODE_MAVLINK_TARGETING)),
+                    )
+                )
             pitch_now = pitch[k]
-        items.append(Item(NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                          (float(sortie.hold[k]), config.acceptance_radius, 0.0, float(heading[k]) if px4 else 0.0,
-                           lat[k], lon[k], rel_alt[k])))
+        items.append(
+            Item(
+                NAV_WAYPOINT,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                (
+                    float(sortie.hold[k]),
+                    config.acceptance_radius,
+                    0.0,
+                    float(heading[k]) if px4 else 0.0,
+                    lat[k],
+                    lon[k],
+                    rel_alt[k],
+                ),
+            )
+        )
         if sortie.photo[k]:
             items.append(Item(IMAGE_START_CAPTURE, MAV_FRAME_MISSION, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)))
     return items

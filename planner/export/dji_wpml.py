@@ -62,9 +62,24 @@ DRONES: dict[str, tuple[int, int, tuple[str, ...]]] = {
 """Aircraft of DJI's WPML (``wpml:droneInfo``): Cloud API product support, aircraft ``type`` /
 ``sub_type``; the integrated-camera aircraft carry only their own camera."""
 PAYLOADS: dict[str, int] = {
-    "H20": 42, "H20T": 43, "H20N": 61, "H30": 82, "H30T": 83, "P1": 50, "L1": 90742,
-    "M30_CAMERA": 52, "M30T_CAMERA": 53, "M3E_CAMERA": 66, "M3T_CAMERA": 67, "M3M_CAMERA": 68,
-    "M3D_CAMERA": 80, "M3TD_CAMERA": 81, "M4E_CAMERA": 88, "M4T_CAMERA": 89, "M4D_CAMERA": 98, "M4TD_CAMERA": 99,
+    "H20": 42,
+    "H20T": 43,
+    "H20N": 61,
+    "H30": 82,
+    "H30T": 83,
+    "P1": 50,
+    "L1": 90742,
+    "M30_CAMERA": 52,
+    "M30T_CAMERA": 53,
+    "M3E_CAMERA": 66,
+    "M3T_CAMERA": 67,
+    "M3M_CAMERA": 68,
+    "M3D_CAMERA": 80,
+    "M3TD_CAMERA": 81,
+    "M4E_CAMERA": 88,
+    "M4T_CAMERA": 89,
+    "M4D_CAMERA": 98,
+    "M4TD_CAMERA": 99,
 }
 """Payloads (``wpml:payloadEnumValue``): Cloud API product support, camera ``type``."""
 
@@ -80,14 +95,16 @@ def aircraft(config: MissionConfig) -> tuple[int, int, int]:
     drone, sub, carried = DRONES[name]
     payload = getattr(config, "dji_payload", None) or carried[0]
     if payload not in carried:
-        raise ScenarioError(f"mission.dji_payload: the {name} does not carry {payload!r} (it carries: "
-                            f"{', '.join(carried)})")
+        raise ScenarioError(
+            f"mission.dji_payload: the {name} does not carry {payload!r} (it carries: {', '.join(carried)})"
+        )
     return drone, sub, PAYLOADS[payload]
 
 
 def check_config(config: MissionConfig) -> None:
     """Refuse an unknown aircraft/payload before any mission is built."""
     aircraft(config)
+
 
 LIMITS = FormatLimits(name="DJI WPML", max_items=65536, max_speed=15.0, altitude_range=(-200.0, 1500.0))
 
@@ -135,7 +152,10 @@ def _mission_config(config: MissionConfig, speed: float) -> str:
 def _actions(k: int, index: int, pitch_deg: float | None, hold_s: float, photo: bool) -> str:
     actions = []
     if pitch_deg is not None:
-        actions.append(("gimbalRotate", f"""
+        actions.append(
+            (
+                "gimbalRotate",
+                f"""
             <wpml:gimbalHeadingYawBase>aircraft</wpml:gimbalHeadingYawBase>
             <wpml:gimbalRotateMode>absoluteAngle</wpml:gimbalRotateMode>
             <wpml:gimbalPitchRotateEnable>1</wpml:gimbalPitchRotateEnable>
@@ -146,23 +166,38 @@ def _actions(k: int, index: int, pitch_deg: float | None, hold_s: float, photo: 
             <wpml:gimbalYawRotateAngle>0</wpml:gimbalYawRotateAngle>
             <wpml:gimbalRotateTimeEnable>0</wpml:gimbalRotateTimeEnable>
             <wpml:gimbalRotateTime>0</wpml:gimbalRotateTime>
-            <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>"""))
+            <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>""",
+            )
+        )
     if hold_s > 0:
-        actions.append(("hover", f"""
-            <wpml:hoverTime>{_f(hold_s, 1)}</wpml:hoverTime>"""))
+        actions.append(
+            (
+                "hover",
+                f"""
+            <wpml:hoverTime>{_f(hold_s, 1)}</wpml:hoverTime>""",
+            )
+        )
     if photo:
-        actions.append(("takePhoto", """
+        actions.append(
+            (
+                "takePhoto",
+                """
             <wpml:payloadPositionIndex>0</wpml:payloadPositionIndex>
-            <wpml:useGlobalPayloadLensIndex>1</wpml:useGlobalPayloadLensIndex>"""))
+            <wpml:useGlobalPayloadLensIndex>1</wpml:useGlobalPayloadLensIndex>""",
+            )
+        )
     if not actions:
         return ""
-    body = "".join(f"""
+    body = "".join(
+        f"""
           <wpml:action>
             <wpml:actionId>{a}</wpml:actionId>
             <wpml:actionActuatorFunc>{func}</wpml:actionActuatorFunc>
             <wpml:actionActuatorFuncParam>{params}
             </wpml:actionActuatorFuncParam>
-          </wpml:action>""" for a, (func, params) in enumerate(actions))
+          </wpml:action>"""
+        for a, (func, params) in enumerate(actions)
+    )
     return f"""
         <wpml:actionGroup>
           <wpml:actionGroupId>{k}</wpml:actionGroupId>
@@ -193,14 +228,16 @@ def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: Missi
             pitch_now = new_pitch
         actions = _actions(groups, index, new_pitch, float(sortie.hold[k]), bool(sortie.photo[k]))
         groups += bool(actions)
-        height = (f"<wpml:height>{_f(rel[k])}</wpml:height>\n        <wpml:ellipsoidHeight>{_f(rel[k])}"
-                  f"</wpml:ellipsoidHeight>\n        <wpml:useGlobalHeight>0</wpml:useGlobalHeight>"
-                  if template else f"<wpml:executeHeight>{_f(rel[k])}</wpml:executeHeight>")
+        height = (
+            f"<wpml:height>{_f(rel[k])}</wpml:height>\n        <wpml:ellipsoidHeight>{_f(rel[k])}"
+            f"</wpml:ellipsoidHeight>\n        <wpml:useGlobalHeight>0</wpml:useGlobalHeight>"
+            if template
+            else f"<wpml:executeHeight>{_f(rel[k])}</wpml:executeHeight>"
+        )
         # Template-only per-point switches (DJI Pilot 2 writes them): the point's own values rule.
         own = lambda name: f"\n        <wpml:useGlobal{name}>0</wpml:useGlobal{name}>" if template else ""  # noqa: E731
         risky = "\n        <wpml:isRisky>0</wpml:isRisky>" if template else ""
-        gimbal = (f"\n        <wpml:gimbalPitchAngle>{_f(pitch[k], 2)}</wpml:gimbalPitchAngle>"
-                  if template else "")
+        gimbal = f"\n        <wpml:gimbalPitchAngle>{_f(pitch[k], 2)}</wpml:gimbalPitchAngle>" if template else ""
         out.append(f"""
       <Placemark>
         <Point>
@@ -259,7 +296,7 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
 </kml>
 """
     first, last = (idx[0], idx[-1]) if len(idx) else (0, 0)
-    distance = float(np.sum(sortie.leg_length[first + 1:last + 1]))
+    distance = float(np.sum(sortie.leg_length[first + 1 : last + 1]))
     duration = float(sortie.t[last] - sortie.t[first]) if len(idx) else 0.0
     waylines = f"""{head}{_mission_config(config, speed)}
     <Folder>

@@ -58,8 +58,14 @@ class GeoReference:
         """Inverse of :meth:`geodetic`: ``(N, 3)`` local ENU metres."""
         import pymap3d
 
-        e, n, u = pymap3d.geodetic2enu(np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64),
-                                       np.asarray(h, dtype=np.float64), self.lat, self.lon, self.alt)
+        e, n, u = pymap3d.geodetic2enu(
+            np.asarray(lat, dtype=np.float64),
+            np.asarray(lon, dtype=np.float64),
+            np.asarray(h, dtype=np.float64),
+            self.lat,
+            self.lon,
+            self.alt,
+        )
         return np.column_stack([np.atleast_1d(e), np.atleast_1d(n), np.atleast_1d(u)])
 
     def relative(self, mission_or_sortie) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

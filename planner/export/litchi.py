@@ -31,14 +31,37 @@ EXTENSION = "csv"
 PER_SORTIE = True
 N_ACTIONS = 15
 HEADER = ",".join(
-    ["latitude", "longitude", "altitude(m)", "heading(deg)", "curvesize(m)", "rotationdir", "gimbalmode",
-     "gimbalpitchangle"]
+    [
+        "latitude",
+        "longitude",
+        "altitude(m)",
+        "heading(deg)",
+        "curvesize(m)",
+        "rotationdir",
+        "gimbalmode",
+        "gimbalpitchangle",
+    ]
     + [f"action{kind}{i}" for i in range(1, N_ACTIONS + 1) for kind in ("type", "param")]
-    + ["altitudemode", "speed(m/s)", "poi_latitude", "poi_longitude", "poi_altitude(m)", "poi_altitudemode",
-       "photo_timeinterval", "photo_distinterval"])
+    + [
+        "altitudemode",
+        "speed(m/s)",
+        "poi_latitude",
+        "poi_longitude",
+        "poi_altitude(m)",
+        "poi_altitudemode",
+        "photo_timeinterval",
+        "photo_distinterval",
+    ]
+)
 ACTION_STAY, ACTION_PHOTO = 0, 1
-LIMITS = FormatLimits(name="Litchi", max_items=99, max_leg_length=2000.0, max_speed=15.0,
-                      altitude_range=(-200.0, 500.0), gimbal_pitch_range=(-math.pi / 2, math.radians(30.0)))
+LIMITS = FormatLimits(
+    name="Litchi",
+    max_items=99,
+    max_leg_length=2000.0,
+    max_speed=15.0,
+    altitude_range=(-200.0, 500.0),
+    gimbal_pitch_range=(-math.pi / 2, math.radians(30.0)),
+)
 
 
 def limits(firmware: str) -> FormatLimits:
@@ -64,12 +87,37 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
         wait_ms = int(round(sortie.hold[k] * 1000))
         while wait_ms > 0:  # one stay action holds at most 32767 ms
             if len(actions) == N_ACTIONS:
-                raise MissionError(sortie.uav, int(k), "hold", f"a wait of {sortie.hold[k]:.0f} s does not fit "
-                                   f"in Litchi's {N_ACTIONS} actions of at most 32.767 s")
+                raise MissionError(
+                    sortie.uav,
+                    int(k),
+                    "hold",
+                    f"a wait of {sortie.hold[k]:.0f} s does not fit "
+                    f"in Litchi's {N_ACTIONS} actions of at most 32.767 s",
+                )
             actions.append((ACTION_STAY, min(wait_ms, 32767)))
             wait_ms -= 32767
         actions += [(-1, 0)] * (N_ACTIONS - len(actions))
-        rows.append(",".join([f"{lat[k]:.10f}", f"{lon[k]:.10f}", f"{rel[k]:.3f}", f"{heading[k]:.2f}", "0", "0",
-                              "2", f"{pitch[k]:.2f}", *(f"{a},{p}" for a, p in actions), "0", f"{speed:.3f}",
-                              "0", "0", "0", "0", "-1", "-1"]))
+        rows.append(
+            ",".join(
+                [
+                    f"{lat[k]:.10f}",
+                    f"{lon[k]:.10f}",
+                    f"{rel[k]:.3f}",
+                    f"{heading[k]:.2f}",
+                    "0",
+                    "0",
+                    "2",
+                    f"{pitch[k]:.2f}",
+                    *(f"{a},{p}" for a, p in actions),
+                    "0",
+                    f"{speed:.3f}",
+                    "0",
+                    "0",
+                    "0",
+                    "0",
+                    "-1",
+                    "-1",
+                ]
+            )
+        )
     return ("\n".join(rows) + "\n").encode("ascii")

@@ -32,11 +32,40 @@ def _num(x: float, decimals: int) -> str:
 def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
     lat, lon, rel, home = geo.relative(sortie)
     items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)
-    rows = ["QGC WPL 110",
-            "\t".join(["0", "1", str(_mavlink.MAV_FRAME_GLOBAL), str(_mavlink.NAV_WAYPOINT), "0", "0", "0", "0",
-                       _num(home[0], 10), _num(home[1], 10), _num(home[2], 4), "1"])]
+    rows = [
+        "QGC WPL 110",
+        "\t".join(
+            [
+                "0",
+                "1",
+                str(_mavlink.MAV_FRAME_GLOBAL),
+                str(_mavlink.NAV_WAYPOINT),
+                "0",
+                "0",
+                "0",
+                "0",
+                _num(home[0], 10),
+                _num(home[1], 10),
+                _num(home[2], 4),
+                "1",
+            ]
+        ),
+    ]
     for seq, item in enumerate(items, start=1):
         p = item.params
-        rows.append("\t".join([str(seq), "0", str(item.frame), str(item.command),
-                               *(_num(v, 6) for v in p[:4]), _num(p[4], 10), _num(p[5], 10), _num(p[6], 4), "1"]))
+        rows.append(
+            "\t".join(
+                [
+                    str(seq),
+                    "0",
+                    str(item.frame),
+                    str(item.command),
+                    *(_num(v, 6) for v in p[:4]),
+                    _num(p[4], 10),
+                    _num(p[5], 10),
+                    _num(p[6], 4),
+                    "1",
+                ]
+            )
+        )
     return ("\n".join(rows) + "\n").encode("ascii")

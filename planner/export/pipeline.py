@@ -15,8 +15,16 @@ from pathlib import Path
 from planner.export.formats import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
 from planner.scenario import ScenarioError
 
-__all__ = ["file_names", "render_missions", "write_export", "load_plan_dir", "mission_figures", "export_plan_dir",
-           "export_missions", "plan_summary"]
+__all__ = [
+    "file_names",
+    "render_missions",
+    "write_export",
+    "load_plan_dir",
+    "mission_figures",
+    "export_plan_dir",
+    "export_missions",
+    "plan_summary",
+]
 
 
 def file_names(missions, fmt: str) -> list[tuple[str, object]]:
@@ -33,8 +41,9 @@ def file_names(missions, fmt: str) -> list[tuple[str, object]]:
     return out
 
 
-def render_missions(missions, fmt: str, *, geo: GeoReference | None, config, surface, firmware: str = "px4"
-                    ) -> dict[str, bytes]:
+def render_missions(
+    missions, fmt: str, *, geo: GeoReference | None, config, surface, firmware: str = "px4"
+) -> dict[str, bytes]:
     """Validate ``missions`` (all safety rules plus the format's limits) and render them.
 
     Returns ``{file name: content}``; raises :class:`planner.mission.MissionError` on the
@@ -46,8 +55,13 @@ def render_missions(missions, fmt: str, *, geo: GeoReference | None, config, sur
     if geo is None and fmt not in LOCAL_FORMATS:
         raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
     limits = module.limits(firmware)
-    validate_missions(missions, surface, config, limits=limits,
-                      item_count=lambda s: module.item_count(s, firmware=firmware, config=config))
+    validate_missions(
+        missions,
+        surface,
+        config,
+        limits=limits,
+        item_count=lambda s: module.item_count(s, firmware=firmware, config=config),
+    )
     return {name: module.render(m, geo, firmware=firmware, config=config) for name, m in file_names(missions, fmt)}
 
 
@@ -85,8 +99,14 @@ def write_export(files: dict[str, bytes], out: str | os.PathLike, *, zip_name: s
     return target
 
 
-def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, fmt: str | None = None,
-                  firmware: str = "px4", structure_path: str | os.PathLike | None = None):
+def load_plan_dir(
+    plan_dir: str | os.PathLike,
+    *,
+    mission: dict | None = None,
+    fmt: str | None = None,
+    firmware: str = "px4",
+    structure_path: str | os.PathLike | None = None,
+):
     """Read a plan folder and build its missions.
 
     Returns ``(summary, missions, config, surface)``: the result.json dict, the
@@ -117,8 +137,12 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
     if not path.is_file():
         raise ScenarioError(f"structure_file: {structure_file} not found; clearance cannot be checked")
     ref = (summary.get("scenario") or {}).get("structure") or {}
-    structure = load_structure(path, scale=float(ref.get("scale", 1.0)), up_axis=ref.get("up_axis", "z"),
-                               recentre=bool(ref.get("recentre", False)))
+    structure = load_structure(
+        path,
+        scale=float(ref.get("scale", 1.0)),
+        up_axis=ref.get("up_axis", "z"),
+        recentre=bool(ref.get("recentre", False)),
+    )
     surface = structure.surface_query()
     config = mission_config_for(summary.get("scenario"), mission)
     if fmt is not None and hasattr(format_module(fmt), "check_config"):
@@ -128,8 +152,10 @@ def load_plan_dir(plan_dir: str | os.PathLike, *, mission: dict | None = None, f
         module = format_module(fmt)
         limits = module.limits(firmware)
         if limits.max_items is not None:
-            cap = {"max_items": limits.max_items,
-                   "item_count": lambda s: module.item_count(s, firmware=firmware, config=config)}
+            cap = {
+                "max_items": limits.max_items,
+                "item_count": lambda s: module.item_count(s, firmware=firmware, config=config),
+            }
     missions = build_missions(summary, trajectories, surface, config, **cap)
     return summary, missions, config, surface
 
@@ -138,17 +164,36 @@ def mission_figures(missions) -> list[dict]:
     """Per UAV: waypoints, photos, sorties, flight time (s), duration (s), path length (m) and
     the take-off time of each sortie on the fleet clock (start the UAVs' missions then: the
     synchronisation assumes it; the MAVLink/DJI/Litchi files cannot express a ground wait)."""
-    return [{"uav": m.uav, "waypoints": len(m), "photos": int(m.photo.sum()), "sorties": m.n_sorties,
-             "flight_time_s": round(m.flight_time, 1), "duration_s": round(m.duration, 1),
-             "path_length_m": round(m.path_length, 1),
-             "takeoff_times_s": [round(float(m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start]), 1)
-                                 for s in range(m.n_sorties)]} for m in missions]
+    return [
+        {
+            "uav": m.uav,
+            "waypoints": len(m),
+            "photos": int(m.photo.sum()),
+            "sorties": m.n_sorties,
+            "flight_time_s": round(m.flight_time, 1),
+            "duration_s": round(m.duration, 1),
+            "path_length_m": round(m.path_length, 1),
+            "takeoff_times_s": [
+                round(float(m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start]), 1)
+                for s in range(m.n_sorties)
+            ],
+        }
+        for m in missions
+    ]
 
 
-def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float, float, float] | None,
-                    out: str | os.PathLike | None = None, firmware: str = "px4", mission: dict | None = None,
-                    figures: list | None = None, report: dict | None = None,
-                    structure_path: str | os.PathLike | None = None) -> list[Path]:
+def export_plan_dir(
+    plan_dir: str | os.PathLike,
+    *,
+    fmt: str,
+    home: tuple[float, float, float] | None,
+    out: str | os.PathLike | None = None,
+    firmware: str = "px4",
+    mission: dict | None = None,
+    figures: list | None = None,
+    report: dict | None = None,
+    structure_path: str | os.PathLike | None = None,
+) -> list[Path]:
     """Build, validate and write the missions of a plan folder; returns the written file.
 
     ``home`` = (lat, lon, alt) of the local origin (ignored by csv/json). ``out``: file or
@@ -167,8 +212,9 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
         geo = GeoReference(*(float(v) for v in home))
     elif fmt not in LOCAL_FORMATS:
         raise ScenarioError(f"home: required for format {fmt} (LAT,LON,ALT of the local origin)")
-    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
-                                                       structure_path=structure_path)
+    summary, missions, config, surface = load_plan_dir(
+        plan_dir, mission=mission, fmt=fmt, firmware=firmware, structure_path=structure_path
+    )
     out = Path(plan_dir) / "export" if out is None else Path(out)
     target = export_missions(missions, fmt, out, geo=geo, config=config, surface=surface, firmware=firmware)
     if figures is not None:
@@ -176,26 +222,32 @@ def export_plan_dir(plan_dir: str | os.PathLike, *, fmt: str, home: tuple[float,
     if report is not None:
         from planner.export.summary import _target_name, mission_summary
 
-        report.update(mission_summary(missions, config, surface, ground_z=float(missions[0].ground_z),
-                                      built_for=_target_name(fmt, firmware)))
+        report.update(
+            mission_summary(
+                missions, config, surface, ground_z=float(missions[0].ground_z), built_for=_target_name(fmt, firmware)
+            )
+        )
     return [target]
 
 
-def export_missions(missions, fmt: str, out: str | os.PathLike, *, geo: GeoReference | None, config, surface,
-                    firmware: str = "px4") -> Path:
+def export_missions(
+    missions, fmt: str, out: str | os.PathLike, *, geo: GeoReference | None, config, surface, firmware: str = "px4"
+) -> Path:
     """:func:`render_missions` then :func:`write_export`: validated, then one atomic write
     (``uav_<i>[_sortie_<s>].<ext>`` or ``missions_<ext>.zip``); nothing written on error."""
     files = render_missions(missions, fmt, geo=geo, config=config, surface=surface, firmware=firmware)
     return write_export(files, out, zip_name=f"missions_{fmt}.zip")
 
 
-def plan_summary(plan_dir, *, fmt: str = "json", firmware: str = "px4", mission: dict | None = None,
-                 structure_path=None) -> dict:
+def plan_summary(
+    plan_dir, *, fmt: str = "json", firmware: str = "px4", mission: dict | None = None, structure_path=None
+) -> dict:
     """Build the missions of a plan folder for ``fmt`` (sorties cut to its cap) and return
     their :func:`mission_summary` (JSON-ready): the function the API route calls."""
     from planner.export.summary import _target_name, mission_summary
 
-    summary, missions, config, surface = load_plan_dir(plan_dir, mission=mission, fmt=fmt, firmware=firmware,
-                                                       structure_path=structure_path)
+    summary, missions, config, surface = load_plan_dir(
+        plan_dir, mission=mission, fmt=fmt, firmware=firmware, structure_path=structure_path
+    )
     ground = float(missions[0].ground_z) if missions else None
     return mission_summary(missions, config, surface, ground_z=ground, built_for=_target_name(fmt, firmware))

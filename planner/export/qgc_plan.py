@@ -66,8 +66,9 @@ def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> byt
     if config.geofence is not None:
         fence = np.asarray(config.geofence, dtype=np.float64)
         flat, flon, _ = geo.geodetic(np.column_stack([fence, np.zeros(len(fence))]))
-        polygons.append({"inclusion": True, "polygon": [[float(a), float(b)] for a, b in zip(flat, flon)],
-                         "version": 1})
+        polygons.append(
+            {"inclusion": True, "polygon": [[float(a), float(b)] for a, b in zip(flat, flon)], "version": 1}
+        )
     doc = {
         "fileType": "Plan",
         "version": 1,

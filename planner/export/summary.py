@@ -29,8 +29,14 @@ from planner.mission.angles import _unit
 
 __all__ = ["mission_summary", "summary_text", "corner_acceleration", "EXPORT_TARGETS"]
 
-EXPORT_TARGETS = (("plan", "px4"), ("plan", "ardupilot"), ("waypoints", "px4"), ("waypoints", "ardupilot"),
-                  ("kmz", "px4"), ("litchi", "px4"))
+EXPORT_TARGETS = (
+    ("plan", "px4"),
+    ("plan", "ardupilot"),
+    ("waypoints", "px4"),
+    ("waypoints", "ardupilot"),
+    ("kmz", "px4"),
+    ("litchi", "px4"),
+)
 """(format, firmware) pairs the summary counts items for (kmz and litchi ignore the firmware)."""
 JERK_DT = 0.1
 """Sampling step (s) of the speed profile for the reported jerk."""
@@ -50,7 +56,7 @@ def corner_acceleration(m: Mission, acceptance_radius: float) -> np.ndarray:
     half = 0.5 * np.arccos(cos_turn)
     moving = (np.linalg.norm(d[:-1], axis=1) > 1e-9) & (np.linalg.norm(d[1:], axis=1) > 1e-9)
     v = m.v_junction[1:-1]
-    out[1:-1] = np.where(moving & (v > 0), v ** 2 * np.tan(np.minimum(half, 1.5)) / max(acceptance_radius, 1e-6), 0.0)
+    out[1:-1] = np.where(moving & (v > 0), v**2 * np.tan(np.minimum(half, 1.5)) / max(acceptance_radius, 1e-6), 0.0)
     return out
 
 
@@ -68,8 +74,11 @@ def _speed_profile_peaks(m: Mission, sl: slice) -> tuple[float, float, float]:
     a = np.diff(v) / JERK_DT
     j = np.diff(a) / JERK_DT
     # Along-track only: the corner is handled by corner_acceleration.
-    return (float(v.max()) if len(v) else 0.0, float(np.abs(a).max()) if len(a) else 0.0,
-            float(np.abs(j).max()) if len(j) else 0.0)
+    return (
+        float(v.max()) if len(v) else 0.0,
+        float(np.abs(a).max()) if len(a) else 0.0,
+        float(np.abs(j).max()) if len(j) else 0.0,
+    )
 
 
 def _sortie_separation(missions: list[Mission], i: int, sl: slice) -> float | None:
@@ -115,8 +124,14 @@ def _target_name(fmt: str, fw: str) -> str:
     return f"{fmt}/{fw}" if fmt in ("plan", "waypoints") else fmt
 
 
-def mission_summary(missions: list[Mission], config: MissionConfig, surface=None, *, ground_z: float | None = None,
-                    built_for: str | None = None) -> dict:
+def mission_summary(
+    missions: list[Mission],
+    config: MissionConfig,
+    surface=None,
+    *,
+    ground_z: float | None = None,
+    built_for: str | None = None,
+) -> dict:
     """The pre-flight summary of ``missions`` (see the module docstring). ``built_for`` names
     the format whose item cap the sorties were cut to (for the advice on the others)."""
     from planner.export.formats import format_module
@@ -154,21 +169,37 @@ def mission_summary(missions: list[Mission], config: MissionConfig, surface=None
             if row["battery_fraction"] > 0.9:
                 warnings.append(f"{where}: uses {100 * row['battery_fraction']:.0f} % of max_sortie_time")
             if row["peak_accel_mps2"] > config.a_max * 1.05:
-                warnings.append(f"{where}: {row['peak_accel_mps2']:.1f} m/s^2 through a corner at the "
-                                f"{config.acceptance_radius} m acceptance radius, above a_max = {config.a_max}")
+                warnings.append(
+                    f"{where}: {row['peak_accel_mps2']:.1f} m/s^2 through a corner at the "
+                    f"{config.acceptance_radius} m acceptance radius, above a_max = {config.a_max}"
+                )
             if separation is not None and config.min_separation and separation < 1.1 * config.min_separation:
-                warnings.append(f"{where}: passes {separation:.2f} m from another UAV (min_separation "
-                                f"{config.min_separation} m, less than 10 % margin)")
+                warnings.append(
+                    f"{where}: passes {separation:.2f} m from another UAV (min_separation "
+                    f"{config.min_separation} m, less than 10 % margin)"
+                )
             if clearance is not None and clearance < 1.1 * config.min_clearance:
-                warnings.append(f"{where}: passes {clearance:.2f} m from the structure (min_clearance "
-                                f"{config.min_clearance} m, less than 10 % margin)")
+                warnings.append(
+                    f"{where}: passes {clearance:.2f} m from the structure (min_clearance "
+                    f"{config.min_clearance} m, less than 10 % margin)"
+                )
         delays = [r["takeoff_time_s"] for r in sorties]
-        uavs.append({"uav": m.uav, "home": np.round(m.home, 3).tolist(), "sorties": sorties,
-                     "takeoff_times_s": delays, "flight_time_s": round(m.flight_time, 1),
-                     "distance_m": round(m.path_length, 1), "photos": int(m.photo.sum())})
+        uavs.append(
+            {
+                "uav": m.uav,
+                "home": np.round(m.home, 3).tolist(),
+                "sorties": sorties,
+                "takeoff_times_s": delays,
+                "flight_time_s": round(m.flight_time, 1),
+                "distance_m": round(m.path_length, 1),
+                "photos": int(m.photo.sum()),
+            }
+        )
     if len(missions) > 1 and any(len(u["takeoff_times_s"]) > 1 or u["takeoff_times_s"][0] > 0 for u in uavs):
-        warnings.append("take off every sortie at its take-off time on the fleet clock: the MAVLink, DJI and "
-                        "Litchi files cannot express a ground wait, and the separations assume it")
+        warnings.append(
+            "take off every sortie at its take-off time on the fleet clock: the MAVLink, DJI and "
+            "Litchi files cannot express a ground wait, and the separations assume it"
+        )
     exports = {}
     for fmt, fw in EXPORT_TARGETS:
         module = format_module(fmt)
@@ -177,9 +208,11 @@ def mission_summary(missions: list[Mission], config: MissionConfig, surface=None
         worst = max((r["items"][name] for u in uavs for r in u["sorties"]), default=0)
         reasons = []
         if lim.max_items is not None and worst > lim.max_items:
-            reasons.append(f"a sortie needs {worst} items > {lim.max_items}: export with --format {fmt}"
-                           + (f" --firmware {fw}" if fmt in ("plan", "waypoints") else "")
-                           + " to cut the sorties to fit")
+            reasons.append(
+                f"a sortie needs {worst} items > {lim.max_items}: export with --format {fmt}"
+                + (f" --firmware {fw}" if fmt in ("plan", "waypoints") else "")
+                + " to cut the sorties to fit"
+            )
         if lim.max_speed is not None:
             fast = max((float(m.speed.max()) for m in missions), default=0.0)
             if fast > lim.max_speed + 1e-9:
@@ -188,14 +221,31 @@ def mission_summary(missions: list[Mission], config: MissionConfig, surface=None
             lo, hi = lim.gimbal_pitch_range
             pitch = np.concatenate([m.pitch[~np.isin(m.kind, (HOME, LAND))] for m in missions])
             if len(pitch) and (pitch.min() < lo - 1e-9 or pitch.max() > hi + 1e-9):
-                reasons.append(f"gimbal pitch {math.degrees(pitch.min()):.0f}..{math.degrees(pitch.max()):.0f} deg "
-                               f"outside [{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg")
-        exports[name] = {"ok": not reasons, "max_items_per_sortie": worst, "cap": lim.max_items,
-                         "why_not": "; ".join(reasons) or None}
-    return {"built_for": built_for, "ground_z": ground_z, "uavs": uavs, "warnings": warnings, "exports": exports,
-            "limits": {"min_agl_m": config.altitude_min, "min_clearance_m": config.min_clearance,
-                       "min_separation_m": config.min_separation, "a_max_mps2": config.a_max,
-                       "v_max_mps": config.v_max, "max_sortie_time_s": config.max_sortie_time}}
+                reasons.append(
+                    f"gimbal pitch {math.degrees(pitch.min()):.0f}..{math.degrees(pitch.max()):.0f} deg "
+                    f"outside [{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg"
+                )
+        exports[name] = {
+            "ok": not reasons,
+            "max_items_per_sortie": worst,
+            "cap": lim.max_items,
+            "why_not": "; ".join(reasons) or None,
+        }
+    return {
+        "built_for": built_for,
+        "ground_z": ground_z,
+        "uavs": uavs,
+        "warnings": warnings,
+        "exports": exports,
+        "limits": {
+            "min_agl_m": config.altitude_min,
+            "min_clearance_m": config.min_clearance,
+            "min_separation_m": config.min_separation,
+            "a_max_mps2": config.a_max,
+            "v_max_mps": config.v_max,
+            "max_sortie_time_s": config.max_sortie_time,
+        },
+    }
 
 
 def summary_text(summary: dict) -> str:
@@ -203,8 +253,10 @@ def summary_text(summary: dict) -> str:
     lines = []
     for u in summary["uavs"]:
         takeoffs = ", ".join(f"{t:.0f}" for t in u["takeoff_times_s"])
-        lines.append(f"UAV {u['uav']}: {len(u['sorties'])} sortie(s), flight time {u['flight_time_s']:.0f} s, "
-                     f"path {u['distance_m']:.0f} m, {u['photos']} photos, take-off at t = {takeoffs} s")
+        lines.append(
+            f"UAV {u['uav']}: {len(u['sorties'])} sortie(s), flight time {u['flight_time_s']:.0f} s, "
+            f"path {u['distance_m']:.0f} m, {u['photos']} photos, take-off at t = {takeoffs} s"
+        )
         for r in u["sorties"]:
             items = ", ".join(f"{k} {v}" for k, v in r["items"].items())
             lines.append(
@@ -212,7 +264,8 @@ def summary_text(summary: dict) -> str:
                 f"{r['flight_time_s']:.0f} s ({100 * r['battery_fraction']:.0f} % battery), {r['distance_m']:.0f} m, "
                 f"{r['waypoints']} waypoints, {r['photos']} photos; min AGL {r['min_agl_m']} m, clearance "
                 f"{r['min_clearance_m']} m, separation {r['min_separation_m']} m; peak {r['peak_speed_mps']} m/s, "
-                f"{r['peak_accel_mps2']} m/s^2; items: {items}")
+                f"{r['peak_accel_mps2']} m/s^2; items: {items}"
+            )
     for name, e in summary["exports"].items():
         lines.append(f"export {name}: " + ("ok" if e["ok"] else f"not as built ({e['why_not']})"))
     lines += [f"warning: {w}" for w in summary["warnings"]]

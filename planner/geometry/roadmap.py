@@ -56,8 +56,15 @@ class Roadmap:
     # ------------------------------------------------------------------ build
 
     @classmethod
-    def build(cls, surface, *, clearance: float, spacing: float | None = None,
-              bounds: tuple[np.ndarray, np.ndarray] | None = None, floor: float | None = None) -> "Roadmap":
+    def build(
+        cls,
+        surface,
+        *,
+        clearance: float,
+        spacing: float | None = None,
+        bounds: tuple[np.ndarray, np.ndarray] | None = None,
+        floor: float | None = None,
+    ) -> "Roadmap":
         """Grid roadmap around ``surface``.
 
         ``bounds`` (lo, hi) is the box of the structure (default: its vertices or points);
@@ -94,8 +101,15 @@ class Roadmap:
             ok = surface.segment_min_distance(a, b, step=max(spacing / 4, 1e-3)) >= clearance
             pairs = pairs[ok]
         lengths = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
-        return cls(surface=surface, clearance=float(clearance), spacing=float(spacing), nodes=nodes,
-                   edges=pairs.reshape(-1, 2), lengths=lengths, floor=floor)
+        return cls(
+            surface=surface,
+            clearance=float(clearance),
+            spacing=float(spacing),
+            nodes=nodes,
+            edges=pairs.reshape(-1, 2),
+            lengths=lengths,
+            floor=floor,
+        )
 
     # ------------------------------------------------------------------ queries
 
@@ -145,8 +159,9 @@ class Roadmap:
         rows = [self.edges[:, 0], ends[0][0] * 0 + K, ends[1][0]]
         cols = [self.edges[:, 1], ends[0][0], ends[1][0] * 0 + K + 1]
         w = [self.lengths, ends[0][1], ends[1][1]]
-        graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-                           shape=(K + 2, K + 2)).tocsr()
+        graph = coo_matrix(
+            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(K + 2, K + 2)
+        ).tocsr()
         dist, pred = dijkstra(graph, directed=False, indices=K, return_predecessors=True)
         if not np.isfinite(dist[K + 1]):
             raise RoadmapError("roadmap: the two points are not connected around the structure")
@@ -164,7 +179,7 @@ class Roadmap:
         i = 0
         W = len(waypoints)
         while i < W - 1:
-            later = waypoints[i + 1:]
+            later = waypoints[i + 1 :]
             ok = self.segments_clear(waypoints[i][None], later)
             # The next waypoint is always reachable (a roadmap edge); take the farthest clear one.
             j = i + 1 + (int(np.flatnonzero(ok)[-1]) if ok.any() else 0)

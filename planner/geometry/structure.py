@@ -43,8 +43,15 @@ from typing import Any
 import numpy as np
 
 from planner.geometry.exchange import READERS, RAISES_AS_INVALID
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_box,
-                                              check_count, check_face_indices, check_finite)
+from planner.geometry.exchange.common import (
+    RawGeometry,
+    StructureError,
+    StructureLimits,
+    check_box,
+    check_count,
+    check_face_indices,
+    check_finite,
+)
 
 __all__ = [
     "StructureError",
@@ -59,7 +66,6 @@ __all__ = [
 MESH_TYPES = ("stl", "obj", "ply", "off", "glb", "gltf")
 POINT_TYPES = ("ply", "pcd", "xyz", "pts", "txt", "las", "laz", "e57")
 SUPPORTED_TYPES = tuple(dict.fromkeys(MESH_TYPES + POINT_TYPES))
-
 
 
 # ======================================================================================
@@ -129,8 +135,7 @@ class Structure:
         if "trimesh" not in self._cache:
             import trimesh
 
-            self._cache["trimesh"] = trimesh.Trimesh(self.vertices, self.faces, process=False,
-                                                     validate=False)
+            self._cache["trimesh"] = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
         return self._cache["trimesh"]
 
     def face_areas(self) -> np.ndarray:
@@ -194,9 +199,15 @@ class Structure:
 # ======================================================================================
 
 
-def load_structure(path: str | os.PathLike, *, scale: float = 1.0, up_axis: str = "z",
-                   recentre: bool = False, file_type: str | None = None,
-                   limits: StructureLimits | None = None) -> Structure:
+def load_structure(
+    path: str | os.PathLike,
+    *,
+    scale: float = 1.0,
+    up_axis: str = "z",
+    recentre: bool = False,
+    file_type: str | None = None,
+    limits: StructureLimits | None = None,
+) -> Structure:
     """Read, validate and convert a structure file.
 
     ``scale`` multiplies coordinates (0.001 for a file in millimetres); ``up_axis`` is the
@@ -218,13 +229,15 @@ def load_structure(path: str | os.PathLike, *, scale: float = 1.0, up_axis: str 
     if ftype not in SUPPORTED_TYPES:
         raise StructureError(
             f"{path.name}: unsupported file type {('.' + ftype) if ftype else '(no extension)'} "
-            f"(supported: {', '.join('.' + t for t in SUPPORTED_TYPES)})")
+            f"(supported: {', '.join('.' + t for t in SUPPORTED_TYPES)})"
+        )
     size = path.stat().st_size
     if size == 0:
         raise StructureError(f"{path.name}: file is empty")
     if size > limits.max_bytes:
-        raise StructureError(f"{path.name}: file is {size / 1e9:.1f} GB, larger than the "
-                             f"{limits.max_bytes / 1e9:.1f} GB limit")
+        raise StructureError(
+            f"{path.name}: file is {size / 1e9:.1f} GB, larger than the {limits.max_bytes / 1e9:.1f} GB limit"
+        )
     data = path.read_bytes()
     reader = READERS[ftype]
     try:
@@ -234,8 +247,7 @@ def load_structure(path: str | os.PathLike, *, scale: float = 1.0, up_axis: str 
     except RAISES_AS_INVALID as exc:
         raise StructureError(f"{path.name}: not a valid {ftype.upper()} file ({exc})") from None
     try:
-        structure = _finish(raw, scale=float(scale), up_axis=up_axis, recentre=recentre,
-                            limits=limits)
+        structure = _finish(raw, scale=float(scale), up_axis=up_axis, recentre=recentre, limits=limits)
     except StructureError as exc:
         raise StructureError(f"{path.name}: {exc}") from None
     structure.name = path.stem
@@ -243,9 +255,7 @@ def load_structure(path: str | os.PathLike, *, scale: float = 1.0, up_axis: str 
     return structure
 
 
-
-def _finish(raw: RawGeometry, *, scale: float, up_axis: str, recentre: bool,
-            limits: StructureLimits) -> Structure:
+def _finish(raw: RawGeometry, *, scale: float, up_axis: str, recentre: bool, limits: StructureLimits) -> Structure:
     """Validate the raw arrays and convert them to a :class:`Structure`."""
     warnings = list(raw.warnings)
     if raw.faces is not None and raw.vertices is not None and len(raw.faces) == 0:
@@ -284,16 +294,19 @@ def _finish(raw: RawGeometry, *, scale: float, up_axis: str, recentre: bool,
         p = _convert(p, scale=scale, up_axis=up_axis)
         check_box(p, limits)
         if len(p) < limits.min_points:
-            raise StructureError(f"the file has only {len(p)} points; a point cloud needs at least "
-                                 f"{limits.min_points} to describe a structure")
+            raise StructureError(
+                f"the file has only {len(p)} points; a point cloud needs at least "
+                f"{limits.min_points} to describe a structure"
+            )
         normals = None
         if raw.normals is not None:
             n = np.asarray(raw.normals, dtype=np.float64).reshape(-1, 3)
             norm = np.linalg.norm(n, axis=1)
             good = np.isfinite(norm) & (norm > 1e-12)
             if good.mean() < 0.99:
-                warnings.append(f"{int((~good).sum())} of {len(n)} point normals are zero or "
-                                "invalid; normals will be estimated")
+                warnings.append(
+                    f"{int((~good).sum())} of {len(n)} point normals are zero or invalid; normals will be estimated"
+                )
             else:
                 n = np.where(good[:, None], n / np.where(good, norm, 1.0)[:, None], 0.0)
                 normals = _convert(n, scale=1.0, up_axis=up_axis)
@@ -301,8 +314,7 @@ def _finish(raw: RawGeometry, *, scale: float, up_axis: str, recentre: bool,
             warnings.append("point cloud has no normals; they are estimated when landmarks are sampled")
         sensors = None
         if raw.sensors is not None:
-            sensors = _convert(np.asarray(raw.sensors, dtype=np.float64).reshape(-1, 3), scale=scale,
-                               up_axis=up_axis)
+            sensors = _convert(np.asarray(raw.sensors, dtype=np.float64).reshape(-1, 3), scale=scale, up_axis=up_axis)
             if len(sensors) != len(p):
                 raise StructureError(f"the file gives {len(sensors)} scanner positions for {len(p)} points")
         s = Structure(kind="points", points=p, normals=normals, sensors=sensors, warnings=warnings)
@@ -331,11 +343,15 @@ def unit_warnings(extent: np.ndarray, scale: float) -> list[str]:
     size = float(np.max(extent))
     lo, hi = PLAUSIBLE_SIZE_M
     if size > hi:
-        return [f"the structure is {size:.4g} m across, implausible for an inspected structure; is the "
-                f"unit right (scale {scale:g}; a file in millimetres needs scale=0.001)?"]
+        return [
+            f"the structure is {size:.4g} m across, implausible for an inspected structure; is the "
+            f"unit right (scale {scale:g}; a file in millimetres needs scale=0.001)?"
+        ]
     if size < lo:
-        return [f"the structure is only {size:.3g} m across; is the unit right (scale {scale:g}; a file "
-                "in metres read with scale=0.001, or a model in km)?"]
+        return [
+            f"the structure is only {size:.3g} m across; is the unit right (scale {scale:g}; a file "
+            "in metres read with scale=0.001, or a model in km)?"
+        ]
     return []
 
 
@@ -344,7 +360,6 @@ def _convert(xyz: np.ndarray, *, scale: float, up_axis: str) -> np.ndarray:
     if up_axis == "y":
         out = np.stack([out[:, 0], -out[:, 2], out[:, 1]], axis=1)
     return out
-
 
 
 def _triangle_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -358,5 +373,3 @@ def _edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     key = e[:, 0] * (int(faces.max()) + 1 if len(faces) else 1) + e[:, 1]
     uniq, counts = np.unique(key, return_counts=True)
     return uniq, counts
-
-

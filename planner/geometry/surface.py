@@ -26,8 +26,14 @@ class SurfaceQuery:
     float64 arrays in the structure's frame.
     """
 
-    def __init__(self, *, vertices: np.ndarray | None = None, faces: np.ndarray | None = None,
-                 points: np.ndarray | None = None, point_radius: float = 0.0):
+    def __init__(
+        self,
+        *,
+        vertices: np.ndarray | None = None,
+        faces: np.ndarray | None = None,
+        points: np.ndarray | None = None,
+        point_radius: float = 0.0,
+    ):
         import open3d as o3d
 
         self._o3d = o3d

@@ -46,8 +46,19 @@ the site is assumed).
 
 from planner.mission.angles import camera_heading, compass_heading_deg, gimbal_pitch
 from planner.mission.build import build_missions
-from planner.mission.config import (HOME, INSPECT, LAND, RETURN, TAKEOFF, TRANSIT, WAYPOINT_KINDS, FormatLimits,
-                                    MissionConfig, MissionError, mission_config_for)
+from planner.mission.config import (
+    HOME,
+    INSPECT,
+    LAND,
+    RETURN,
+    TAKEOFF,
+    TRANSIT,
+    WAYPOINT_KINDS,
+    FormatLimits,
+    MissionConfig,
+    MissionError,
+    mission_config_for,
+)
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
 from planner.mission.timing import time_parametrise
@@ -55,8 +66,26 @@ from planner.mission.transit import separated_homes
 from planner.mission.validation import validate_missions
 
 __all__ = [
-    "MissionError", "MissionConfig", "FormatLimits", "Mission", "WAYPOINT_KINDS",
-    "HOME", "TAKEOFF", "TRANSIT", "INSPECT", "RETURN", "LAND",
-    "thin_samples", "smooth_directions", "time_parametrise", "select_photos", "camera_heading", "gimbal_pitch",
-    "compass_heading_deg", "build_missions", "validate_missions", "mission_config_for", "separated_homes",
+    "MissionError",
+    "MissionConfig",
+    "FormatLimits",
+    "Mission",
+    "WAYPOINT_KINDS",
+    "HOME",
+    "TAKEOFF",
+    "TRANSIT",
+    "INSPECT",
+    "RETURN",
+    "LAND",
+    "thin_samples",
+    "smooth_directions",
+    "time_parametrise",
+    "select_photos",
+    "camera_heading",
+    "gimbal_pitch",
+    "compass_heading_deg",
+    "build_missions",
+    "validate_missions",
+    "mission_config_for",
+    "separated_homes",
 ]

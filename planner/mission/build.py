@@ -13,8 +13,15 @@ from planner.mission.validation import _first_encounter
 from planner.scenario import AgentTrajectory
 
 
-def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, config: MissionConfig | None = None,
-                   *, max_items: int | None = None, item_count=None) -> list["Mission"]:
+def build_missions(
+    summary: dict,
+    trajectories: list[AgentTrajectory],
+    surface,
+    config: MissionConfig | None = None,
+    *,
+    max_items: int | None = None,
+    item_count=None,
+) -> list["Mission"]:
     """Complete, time-parametrised missions, one per UAV, from a plan's samples.
 
     ``summary`` is the result.json dict (its ``scenario.vehicle`` fills unset limits of
@@ -36,8 +43,7 @@ def build_missions(summary: dict, trajectories: list[AgentTrajectory], surface, 
         if not (np.isfinite(traj.p).all() and np.isfinite(traj.n).all()):
             raise MissionError(uav, None, "input", "trajectory with non-finite samples")
     ground_z = declared_ground(cfg, surface, summary)
-    check_floor([_inspection_samples(tr)[0] for tr in trajectories], ground_z, cfg.altitude_min,
-                cfg.altitude_tolerance)
+    check_floor([_inspection_samples(tr)[0] for tr in trajectories], ground_z, cfg.altitude_min, cfg.altitude_tolerance)
     cache: dict = {}  # the roadmap, built only if some transit needs it
     ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     if not (cfg.synchronise and len(trajectories) > 1):

@@ -160,24 +160,45 @@ class MissionConfig:
     aircraft carries); default: the aircraft's own camera (M300/M350: the H20)."""
 
     def validate(self) -> None:
-        for name in ("position_tolerance", "direction_tolerance", "yaw_rate_max", "clearance_step",
-                     "separation_dt", "takeoff_altitude", "transit_altitude_step", "max_leg_length",
-                     "max_sortie_time", "photo_spacing", "photo_angle", "acceptance_radius"):
+        for name in (
+            "position_tolerance",
+            "direction_tolerance",
+            "yaw_rate_max",
+            "clearance_step",
+            "separation_dt",
+            "takeoff_altitude",
+            "transit_altitude_step",
+            "max_leg_length",
+            "max_sortie_time",
+            "photo_spacing",
+            "photo_angle",
+            "acceptance_radius",
+        ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
-        for name in ("min_clearance", "min_separation", "clearance_tolerance", "separation_tolerance", "speed_min",
-                     "direction_smoothing",
-                     "sortie_turnaround", "photo_min_interval"):
+        for name in (
+            "min_clearance",
+            "min_separation",
+            "clearance_tolerance",
+            "separation_tolerance",
+            "speed_min",
+            "direction_smoothing",
+            "sortie_turnaround",
+            "photo_min_interval",
+        ):
             value = getattr(self, name)
             check(value is None or value >= 0, f"{name}: must be >= 0, got {value}")
-        check(self.altitude_min is None or self.altitude_min < self.altitude_max,
-              f"altitude_min: must be < altitude_max ({self.altitude_max}), got {self.altitude_min}")
+        check(
+            self.altitude_min is None or self.altitude_min < self.altitude_max,
+            f"altitude_min: must be < altitude_max ({self.altitude_max}), got {self.altitude_min}",
+        )
         for name in ("gimbal_pitch_min", "gimbal_pitch_max"):
             value = getattr(self, name)
-            check(value is None or abs(value) <= math.pi / 2 + 1e-12,
-                  f"{name}: must be in [-pi/2, pi/2] rad, got {value}")
+            check(
+                value is None or abs(value) <= math.pi / 2 + 1e-12, f"{name}: must be in [-pi/2, pi/2] rad, got {value}"
+            )
         if self.gimbal_pitch_min is not None and self.gimbal_pitch_max is not None:
             check(self.gimbal_pitch_min < self.gimbal_pitch_max, "gimbal_pitch_min: must be < gimbal_pitch_max")
         if self.geofence is not None:
@@ -196,9 +217,11 @@ class MissionConfig:
         for name in ("gimbal_pitch_min", "gimbal_pitch_max"):
             if getattr(out, name) is None:
                 setattr(out, name, math.radians(float(getattr(limits, name + "_deg"))))
-        check(out.gimbal_pitch_min < out.gimbal_pitch_max,
-              f"mission.gimbal_pitch_min: must be < gimbal_pitch_max ({out.gimbal_pitch_max} rad), "
-              f"got {out.gimbal_pitch_min}")
+        check(
+            out.gimbal_pitch_min < out.gimbal_pitch_max,
+            f"mission.gimbal_pitch_min: must be < gimbal_pitch_max ({out.gimbal_pitch_max} rad), "
+            f"got {out.gimbal_pitch_min}",
+        )
         if out.speed_max is None:
             out.speed_max = out.v_max
         if out.altitude_min is None:

@@ -43,15 +43,25 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
                 # than fly it unsynchronised (which loses the plan's separations).
                 limit = start + 0.8 * (cut - start)
                 continue
-            over = {} if cap is None or ctx["item_count"] is None else {
-                r.uav: n for r in active
-                if (n := int(ctx["item_count"](_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg)))) > cap}
+            over = (
+                {}
+                if cap is None or ctx["item_count"] is None
+                else {
+                    r.uav: n
+                    for r in active
+                    if (n := int(ctx["item_count"](_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg)))) > cap
+                }
+            )
             if over:
                 for uav, n in over.items():
                     caps[uav] = max(1, caps[uav] - (n - cap) - 2 * (attempt + 1))
                 continue
-            if len(active) > 1 and cfg.min_separation and _first_encounter(
-                    [_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg) for r in active], cfg) is not None:
+            if (
+                len(active) > 1
+                and cfg.min_separation
+                and _first_encounter([_piece_mission(r, pieces[r.uav], ctx["ground_z"], cfg) for r in active], cfg)
+                is not None
+            ):
                 # De-confliction could not clear this sortie's hand-over: cut it at another plan
                 # time (up to 3 tries), else keep the first try (the validator has the last word).
                 first_try = first_try or pieces
@@ -70,8 +80,9 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
     return [_assemble(r, done[r.uav], cfg) for r in routes]
 
 
-def _fleet_sortie(active: list[_Route], entries: dict, sortie: int, offsets: dict, caps: dict, ctx: dict,
-                  limit: float = np.inf) -> tuple[dict[int, _Piece], bool, float]:
+def _fleet_sortie(
+    active: list[_Route], entries: dict, sortie: int, offsets: dict, caps: dict, ctx: dict, limit: float = np.inf
+) -> tuple[dict[int, _Piece], bool, float]:
     """One fleet sortie: each UAV's longest sortie within the battery and its item cap
     ``caps[uav]``, all cut at the earliest simulated time one of them must stop (and not
     after ``limit``), then synchronised, staggered and de-conflicted. Returns ``({uav:
@@ -104,14 +115,27 @@ def _fleet_sortie(active: list[_Route], entries: dict, sortie: int, offsets: dic
 
     def climb_first(i: int, pc: _Piece, way_in: bool) -> _Piece | None:
         r = active[i]
-        out = _piece(r, pc.entry, pc.exit, sortie, offsets[r.uav], straight_go=pc.straight_go and not way_in,
-                     straight_return=pc.straight_return and way_in, **own_ctx[r.uav])
+        out = _piece(
+            r,
+            pc.entry,
+            pc.exit,
+            sortie,
+            offsets[r.uav],
+            straight_go=pc.straight_go and not way_in,
+            straight_return=pc.straight_return and way_in,
+            **own_ctx[r.uav],
+        )
         return None if caps[r.uav] is not None and out.count > caps[r.uav] else out
 
     def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
-        return ctx["max_items"] is None or ctx["item_count"] is None or all(
-            ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
-            for r, pc in zip(active, ps))
+        return (
+            ctx["max_items"] is None
+            or ctx["item_count"] is None
+            or all(
+                ctx["item_count"](_piece_mission(r, pc, ctx["ground_z"], cfg)) <= ctx["max_items"]
+                for r, pc in zip(active, ps)
+            )
+        )
 
     synced = _deconflict(active, synced, cfg, ctx["ground_z"], reroute=climb_first, fits=fits)
     return {r.uav: pc for r, pc in zip(active, synced)}, True, reached
@@ -141,14 +165,17 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     becomes a stop, so that the other legs keep their flying times."""
     out, arrive, legs, holds, extra = [], [], [], [], []
     for pc in pieces:
-        t, v_j, speed, hold = _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold,
-                                                  stop_inspection=True)
+        t, v_j, speed, hold = _parametrise_sortie(
+            pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True
+        )
         out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
         legs.append(t[1:] - (t[:-1] + hold[:-1]))
         holds.append(hold)
         extra.append(np.zeros(len(t)))
         arrive.append(t.copy())
-    events = sorted((float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim)))
+    events = sorted(
+        (float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim))
+    )
     last = [0] * len(out)  # index up to which arrive[i] is final
     clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
     # Every sortie starts where the plan had the UAVs at one time (the cut): all reach their
@@ -202,8 +229,9 @@ def _ground_wait(pc: _Piece) -> np.ndarray:
     return out
 
 
-def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, step: float = 3.0,
-                      max_delay: float = 600.0) -> list[_Piece]:
+def _stagger_takeoffs(
+    routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, step: float = 3.0, max_delay: float = 600.0
+) -> list[_Piece]:
     """Delay take-offs (on the ground, no battery spent), one UAV after the other, until no
     UAV's way out to its first inspection waypoint crosses another UAV."""
     if len(pieces) < 2 or not cfg.min_separation:
@@ -215,7 +243,8 @@ def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z:
         pc = pieces[i]
         others = [m for j, m in enumerate(missions) if j != i]
         while pc.base_hold[0] < max_delay and any(
-                _conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others):
+            _conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others
+        ):
             pc.base_hold[0] += step
             pc.hold[0] += step
             pc.t[1:] += step
@@ -223,8 +252,9 @@ def _stagger_takeoffs(routes: list[_Route], pieces: list[_Piece], cfg, ground_z:
     return pieces
 
 
-def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float,
-                     step: float = 3.0, max_waits: int = 120) -> list[_Piece]:
+def _stagger_returns(
+    routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, step: float = 3.0, max_waits: int = 120
+) -> list[_Piece]:
     """Delay the flights home of a synchronised fleet sortie, one UAV after the other, until
     no return crosses another UAV: the UAV hovers at its last inspection waypoint (a stop)
     ``step`` s at a time, as long as the battery allows. Returns start together after a
@@ -245,13 +275,13 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
         for rank, i in enumerate(order):
             pc, k = out[i], last[i]
             start = pc.t[k]
-            fixed, later = order[:rank], order[rank + 1:]
+            fixed, later = order[:rank], order[rank + 1 :]
 
             def conflicts() -> bool:
                 # The UAVs already scheduled home in full, the others until they leave.
-                return (any(_conflict(missions[i], missions[j], cfg, start, pc.t[-1]) for j in fixed) or
-                        any(_conflict(missions[i], missions[j], cfg, start, min(pc.t[-1], out[j].t[last[j]]))
-                            for j in later))
+                return any(_conflict(missions[i], missions[j], cfg, start, pc.t[-1]) for j in fixed) or any(
+                    _conflict(missions[i], missions[j], cfg, start, min(pc.t[-1], out[j].t[last[j]])) for j in later
+                )
 
             while conflicts():
                 waits_left -= 1
@@ -262,7 +292,7 @@ def _stagger_returns(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: 
                     break
                 pc.hold[k] += step
                 pc.base_hold[k] += step  # kept when the sortie is synchronised again
-                pc.t[k + 1:] += step
+                pc.t[k + 1 :] += step
                 missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
             if stuck is not None:
                 break
@@ -278,9 +308,16 @@ def _copy_timing(pc: _Piece) -> _Piece:
     return dataclasses.replace(pc, t=pc.t.copy(), hold=pc.hold.copy(), base_hold=base)
 
 
-def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float, max_rounds: int = 40,
-                waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0), reroute=None,
-                fits=None) -> list[_Piece]:
+def _deconflict(
+    routes: list[_Route],
+    pieces: list[_Piece],
+    cfg,
+    ground_z: float,
+    max_rounds: int = 40,
+    waits: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0),
+    reroute=None,
+    fits=None,
+) -> list[_Piece]:
     """Re-time one synchronised fleet sortie until no two UAVs come too close.
 
     The plan's separation carries over only approximately: waypoint legs are flown on
@@ -317,8 +354,9 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
         for u, k in ((current.i, current.ki), (current.j, current.kj)):
             inspect = np.flatnonzero(pieces[u].kind == INSPECT)
             way_in, way_out = k <= int(inspect[0]), k > int(inspect[-1])
-            can_reroute = reroute is not None and ((way_out and pieces[u].straight_return) or
-                                                   (way_in and pieces[u].straight_go))
+            can_reroute = reroute is not None and (
+                (way_out and pieces[u].straight_return) or (way_in and pieces[u].straight_go)
+            )
             for wait in ((0.0,) if can_reroute else ()) + tuple(waits):
                 if resolved is not None and wait >= resolved[0]:
                     break
@@ -331,11 +369,12 @@ def _deconflict(routes: list[_Route], pieces: list[_Piece], cfg, ground_z: float
                         shift = int(np.flatnonzero(new.kind == INSPECT)[0]) - int(inspect[0])
                         new.base_hold = np.zeros(len(new.p))
                         new.base_hold[0] = trial[u].base_hold[0]
-                        new.base_hold[int(inspect[0]) + shift:] = trial[u].base_hold[int(inspect[0]):]
+                        new.base_hold[int(inspect[0]) + shift :] = trial[u].base_hold[int(inspect[0]) :]
                     else:
                         last = int(inspect[-1])
-                        new.base_hold = np.concatenate([trial[u].base_hold[:last + 1],
-                                                        np.zeros(len(new.p) - last - 1)])
+                        new.base_hold = np.concatenate(
+                            [trial[u].base_hold[: last + 1], np.zeros(len(new.p) - last - 1)]
+                        )
                     new.entry_lead = pieces[u].entry_lead
                     trial[u] = new
                 elif way_in:  # all arrive together: only coming earlier separates the ways in

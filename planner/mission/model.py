@@ -103,8 +103,11 @@ class Mission:
         return self.subset(self.sortie_slice(k))
 
     def subset(self, sl: slice) -> "Mission":
-        arrays = {f.name: getattr(self, f.name)[sl] for f in dataclasses.fields(self)
-                  if isinstance(getattr(self, f.name), np.ndarray) and f.name != "home"}
+        arrays = {
+            f.name: getattr(self, f.name)[sl]
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), np.ndarray) and f.name != "home"
+        }
         return dataclasses.replace(self, **arrays)
 
     def flown_waypoints(self) -> np.ndarray:
@@ -138,8 +141,9 @@ class Mission:
         tau = np.clip(t - depart[k - 1], 0.0, None)
         T = np.maximum(self.t[k] - depart[k - 1], 1e-12)
         L = np.linalg.norm(self.p[k] - self.p[k - 1], axis=1)
-        s = _trapezoid_distance(np.minimum(tau, T), T, L, self.v_junction[k - 1], self.v_junction[k],
-                                self.speed[k], self.a_max)
+        s = _trapezoid_distance(
+            np.minimum(tau, T), T, L, self.v_junction[k - 1], self.v_junction[k], self.speed[k], self.a_max
+        )
         frac = np.where(L > 1e-12, np.clip(s / np.maximum(L, 1e-12), 0.0, 1.0), 1.0)
         frac = np.where(waiting, 0.0, frac)
         pos = self.p[k - 1] + frac[:, None] * (self.p[k] - self.p[k - 1])
@@ -162,8 +166,8 @@ def _trapezoid_distance(tau, T, L, v0, v1, vc, a):
     tb = np.clip(tau - t1, 0, t2)
     s2 = vc * tb
     tc = np.clip(tau - t1 - t2, 0, t3)
-    s3 = vc * tc - 0.5 * a * tc ** 2
+    s3 = vc * tc - 0.5 * a * tc**2
     s = s1 + s2 + s3
     # Rounding of the closed forms: rescale so that the leg ends exactly at L.
-    total = v0 * t1 + 0.5 * a * t1 ** 2 + vc * t2 + vc * t3 - 0.5 * a * t3 ** 2
+    total = v0 * t1 + 0.5 * a * t1**2 + vc * t2 + vc * t3 - 0.5 * a * t3**2
     return np.where(total > 1e-12, s * L / np.maximum(total, 1e-12), np.where(tau >= T, L, 0.0))

@@ -33,8 +33,9 @@ def _inspection_samples(traj: AgentTrajectory, smoothing: float = 0.0) -> tuple[
     return p[:last], n[:last], contributing[:last]
 
 
-def _separation_tolerance(trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray,
-                          cfg: MissionConfig) -> np.ndarray:
+def _separation_tolerance(
+    trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray, cfg: MissionConfig
+) -> np.ndarray:
     """``(T,)`` position tolerance of the thinning of UAV ``uav``'s samples ``p: (T, 3)`` at
     simulated times ``t: (T,)``: ``position_tolerance``, lowered where another UAV is near
     at the same simulated time so that two thinned paths cannot together eat more than the
@@ -70,35 +71,79 @@ def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_l
     return np.concatenate(rows), np.concatenate(nrows), {k: np.concatenate(v) for k, v in out_flags.items()}
 
 
-def _sortie_points(entry: int, exit_: int, insp_p, insp_n, insp_photo, *, home, surface, cfg, ground_z, uav,
-                   offset: int = 0, cache: dict | None = None, straight_go: bool = True,
-                   straight_return: bool = True):
+def _sortie_points(
+    entry: int,
+    exit_: int,
+    insp_p,
+    insp_n,
+    insp_photo,
+    *,
+    home,
+    surface,
+    cfg,
+    ground_z,
+    uav,
+    offset: int = 0,
+    cache: dict | None = None,
+    straight_go: bool = True,
+    straight_return: bool = True,
+):
     """Waypoints of one sortie flying inspection waypoints ``entry..exit_`` (inclusive);
     ``offset`` is the mission index of the sortie's first waypoint (for error messages)."""
     top = np.array([home[0], home[1], ground_z + cfg.takeoff_altitude])
     ground = np.array([home[0], home[1], ground_z])
-    inp = insp_p[entry:exit_ + 1]
-    inn = insp_n[entry:exit_ + 1]
-    go = _transit(top, inp[0], surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=offset + 2,
-                  cache=cache, straight=straight_go)
-    back = _transit(inp[-1], top, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav,
-                    waypoint=offset + 2 + len(go) + len(inp), cache=cache, straight=straight_return)
+    inp = insp_p[entry : exit_ + 1]
+    inn = insp_n[entry : exit_ + 1]
+    go = _transit(
+        top,
+        inp[0],
+        surface=surface,
+        cfg=cfg,
+        ground_z=ground_z,
+        uav=uav,
+        waypoint=offset + 2,
+        cache=cache,
+        straight=straight_go,
+    )
+    back = _transit(
+        inp[-1],
+        top,
+        surface=surface,
+        cfg=cfg,
+        ground_z=ground_z,
+        uav=uav,
+        waypoint=offset + 2 + len(go) + len(inp),
+        cache=cache,
+        straight=straight_return,
+    )
     first_n = inn[0].copy()
     last_n = inn[-1].copy()
-    horizontal = lambda v: _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
+    horizontal = lambda v: (
+        _unit(np.array([v[0], v[1], 0.0])) if math.hypot(v[0], v[1]) > 1e-3 else np.array([1.0, 0, 0])
+    )
     rows = lambda v, k: np.repeat(np.asarray(v, dtype=np.float64)[None], k, axis=0)
     p = np.concatenate([[ground, top], go, inp, back, [top, ground]])
-    n = np.concatenate([rows(horizontal(first_n), 2), rows(first_n, len(go)), inn, rows(last_n, len(back)),
-                        rows(horizontal(last_n), 2)])
-    kind = np.concatenate([[HOME, TAKEOFF], [TRANSIT] * len(go), [INSPECT] * len(inp), [RETURN] * (len(back) + 1),
-                           [LAND]]).astype(int)
-    photo = np.concatenate([[False, False], [False] * len(go), insp_photo[entry:exit_ + 1],
-                            [False] * (len(back) + 2)]).astype(bool)
+    n = np.concatenate(
+        [
+            rows(horizontal(first_n), 2),
+            rows(first_n, len(go)),
+            inn,
+            rows(last_n, len(back)),
+            rows(horizontal(last_n), 2),
+        ]
+    )
+    kind = np.concatenate(
+        [[HOME, TAKEOFF], [TRANSIT] * len(go), [INSPECT] * len(inp), [RETURN] * (len(back) + 1), [LAND]]
+    ).astype(int)
+    photo = np.concatenate(
+        [[False, False], [False] * len(go), insp_photo[entry : exit_ + 1], [False] * (len(back) + 2)]
+    ).astype(bool)
     return p, n, kind, photo
 
 
-def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None,
-                        stop_inspection: bool = False):
+def _parametrise_sortie(
+    p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None, stop_inspection: bool = False
+):
     """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation),
     ``stop_inspection`` stops at every inspection waypoint (so that waits added there do not
     change the flying times)."""
@@ -107,9 +152,18 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.nda
     stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
     if stop_inspection:
         stop |= kind == INSPECT
-    t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                                           omega_max=cfg.omega_max, stop=stop, hold=hold, speed_min=cfg.speed_min,
-                                           corner_radius=cfg.acceptance_radius)
+    t, v_j, speed, hold = time_parametrise(
+        p,
+        n,
+        v_max=cfg.v_max,
+        a_max=cfg.a_max,
+        yaw_rate_max=cfg.yaw_rate_max,
+        omega_max=cfg.omega_max,
+        stop=stop,
+        hold=hold,
+        speed_min=cfg.speed_min,
+        corner_radius=cfg.acceptance_radius,
+    )
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
         # Wait after a photo when the next one would come before the camera is ready.
         shots = np.flatnonzero(photo)
@@ -119,15 +173,24 @@ def _parametrise_sortie(p, n, kind, photo, cfg: MissionConfig, base_hold: np.nda
         if extra.any():
             hold = base + extra
             stop |= hold > 0
-            t, v_j, speed, hold = time_parametrise(p, n, v_max=cfg.v_max, a_max=cfg.a_max,
-                                                   yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
-                                                   stop=stop, hold=hold, speed_min=cfg.speed_min,
-                                           corner_radius=cfg.acceptance_radius)
+            t, v_j, speed, hold = time_parametrise(
+                p,
+                n,
+                v_max=cfg.v_max,
+                a_max=cfg.a_max,
+                yaw_rate_max=cfg.yaw_rate_max,
+                omega_max=cfg.omega_max,
+                stop=stop,
+                hold=hold,
+                speed_min=cfg.speed_min,
+                corner_radius=cfg.acceptance_radius,
+            )
     return t, v_j, speed, hold
 
 
-def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, ground_z: float,
-            near_uavs: bool = False) -> list["_Route"]:
+def _routes(
+    trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, ground_z: float, near_uavs: bool = False
+) -> list["_Route"]:
     """Inspection waypoints of every UAV: photo samples, thinning (with ``near_uavs`` the
     position tolerance lowered where another UAV is near, :func:`_separation_tolerance`),
     long legs subdivided, simulated time of each waypoint."""
@@ -137,11 +200,17 @@ def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, gr
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
         tol = cfg.position_tolerance
         if near_uavs:
-            tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[:len(sp)], sp, cfg)
-        idx = thin_samples(sp, sn, position_tolerance=tol,
-                           direction_tolerance=cfg.direction_tolerance, keep=photos, surface=surface,
-                           min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
-                           clearance_step=cfg.clearance_step)
+            tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[: len(sp)], sp, cfg)
+        idx = thin_samples(
+            sp,
+            sn,
+            position_tolerance=tol,
+            direction_tolerance=cfg.direction_tolerance,
+            keep=photos,
+            surface=surface,
+            min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
+            clearance_step=cfg.clearance_step,
+        )
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
         source = flags["source"] - 1  # -1 for inserted points
@@ -149,8 +218,12 @@ def _routes(trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, gr
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
         routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
-    homes = separated_homes(np.array([r.home for r in routes]), separation=cfg.min_separation or 0.0,
-                            surface=surface, clearance=cfg.min_clearance)
+    homes = separated_homes(
+        np.array([r.home for r in routes]),
+        separation=cfg.min_separation or 0.0,
+        surface=surface,
+        clearance=cfg.min_clearance,
+    )
     for r, h in zip(routes, homes):
         r.home = h
     return routes
@@ -205,43 +278,114 @@ class _Piece:
     synchronised sortie starts them together (it waits there): keeps ways in apart."""
 
 
-def _piece(r: _Route, entry: int, exit_: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache,
-           max_items=None, item_count=None, straight_go: bool = True, straight_return: bool = True) -> _Piece:
+def _piece(
+    r: _Route,
+    entry: int,
+    exit_: int,
+    sortie: int,
+    offset: int,
+    *,
+    surface,
+    cfg,
+    ground_z,
+    cache,
+    max_items=None,
+    item_count=None,
+    straight_go: bool = True,
+    straight_return: bool = True,
+) -> _Piece:
     photo = r.photo.copy()
     if sortie > 0:
         photo[entry] = False  # taken at the end of the previous sortie
-    p, n, kind, ph = _sortie_points(entry, exit_, r.p, r.n, photo, home=r.home, surface=surface, cfg=cfg,
-                                    ground_z=ground_z, uav=r.uav, offset=offset, cache=cache,
-                                    straight_go=straight_go, straight_return=straight_return)
+    p, n, kind, ph = _sortie_points(
+        entry,
+        exit_,
+        r.p,
+        r.n,
+        photo,
+        home=r.home,
+        surface=surface,
+        cfg=cfg,
+        ground_z=ground_z,
+        uav=r.uav,
+        offset=offset,
+        cache=cache,
+        straight_go=straight_go,
+        straight_return=straight_return,
+    )
     t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
     before, after = int(np.sum(kind < INSPECT)), int(np.sum(kind > INSPECT))
     pad = lambda v, fill: np.concatenate([np.full(before, fill), v, np.full(after, fill)])  # noqa: E731
-    out = _Piece(entry=entry, exit=exit_, p=p, n=n, kind=kind, photo=ph, t=t, v_j=v_j, speed=speed, hold=hold,
-                 source=pad(r.source[entry:exit_ + 1], -1).astype(int), sim=pad(r.sim[entry:exit_ + 1], np.nan),
-                 straight_go=straight_go, straight_return=straight_return)
+    out = _Piece(
+        entry=entry,
+        exit=exit_,
+        p=p,
+        n=n,
+        kind=kind,
+        photo=ph,
+        t=t,
+        v_j=v_j,
+        speed=speed,
+        hold=hold,
+        source=pad(r.source[entry : exit_ + 1], -1).astype(int),
+        sim=pad(r.sim[entry : exit_ + 1], np.nan),
+        straight_go=straight_go,
+        straight_return=straight_return,
+    )
     if max_items is not None and item_count is not None:
         out.count = int(item_count(_piece_mission(r, out, ground_z, cfg)))
     return out
 
 
 def _piece_mission(r: _Route, pc: _Piece, ground_z: float, cfg) -> "Mission":
-    return Mission(uav=r.uav, p=pc.p, n=pc.n, kind=pc.kind, sortie=np.zeros(len(pc.p), dtype=int), photo=pc.photo,
-                   t=pc.t, hold=pc.hold, speed=pc.speed, v_junction=pc.v_j, home=r.home, ground_z=ground_z,
-                   a_max=cfg.a_max)
+    return Mission(
+        uav=r.uav,
+        p=pc.p,
+        n=pc.n,
+        kind=pc.kind,
+        sortie=np.zeros(len(pc.p), dtype=int),
+        photo=pc.photo,
+        t=pc.t,
+        hold=pc.hold,
+        speed=pc.speed,
+        v_junction=pc.v_j,
+        home=r.home,
+        ground_z=ground_z,
+        a_max=cfg.a_max,
+    )
 
 
-def _fit(r: _Route, entry: int, sortie: int, offset: int, *, surface, cfg, ground_z, cache, max_items=None,
-         item_count=None, last: int | None = None) -> _Piece:
+def _fit(
+    r: _Route,
+    entry: int,
+    sortie: int,
+    offset: int,
+    *,
+    surface,
+    cfg,
+    ground_z,
+    cache,
+    max_items=None,
+    item_count=None,
+    last: int | None = None,
+) -> _Piece:
     """The longest sortie from inspection waypoint ``entry`` (up to ``last``) that fits the
     battery and the item cap."""
     K = len(r)
     limit = cfg.max_sortie_time
     top = np.array([r.home[0], r.home[1], ground_z + cfg.takeoff_altitude])
     # Cheap first guess: the chain's own time plus straight lines home at v_max and a stop.
-    chain_t, _, _, _ = time_parametrise(r.p[entry:], r.n[entry:], v_max=cfg.v_max, a_max=cfg.a_max,
-                                        yaw_rate_max=cfg.yaw_rate_max, omega_max=cfg.omega_max,
-                                        stop=r.photo[entry:] & cfg.stop_for_photos, speed_min=cfg.speed_min,
-                                        corner_radius=cfg.acceptance_radius)
+    chain_t, _, _, _ = time_parametrise(
+        r.p[entry:],
+        r.n[entry:],
+        v_max=cfg.v_max,
+        a_max=cfg.a_max,
+        yaw_rate_max=cfg.yaw_rate_max,
+        omega_max=cfg.omega_max,
+        stop=r.photo[entry:] & cfg.stop_for_photos,
+        speed_min=cfg.speed_min,
+        corner_radius=cfg.acceptance_radius,
+    )
     est = (np.linalg.norm(r.p[entry:] - top, axis=1) + cfg.takeoff_altitude) / cfg.v_max + 2 * cfg.v_max / cfg.a_max
     budget = limit - est[0] - est - chain_t
     over = np.flatnonzero(budget < 0)
@@ -258,13 +402,21 @@ def _fit(r: _Route, entry: int, sortie: int, offset: int, *, surface, cfg, groun
         else:
             exit_ = max(entry + 1, exit_ - max(1, (exit_ - entry) // 8))
     if max_items is not None and pc.count > max_items:
-        raise MissionError(r.uav, offset, "waypoint_count",
-                           f"even a sortie to the next inspection waypoint needs {pc.count} items, more than "
-                           f"the format's limit of {max_items}")
+        raise MissionError(
+            r.uav,
+            offset,
+            "waypoint_count",
+            f"even a sortie to the next inspection waypoint needs {pc.count} items, more than "
+            f"the format's limit of {max_items}",
+        )
     if pc.t[-1] > limit:
-        raise MissionError(r.uav, offset, "battery",
-                           f"a sortie to inspection waypoint {exit_} and back needs {pc.t[-1]:.0f} s, more than "
-                           f"max_sortie_time = {limit:.0f} s")
+        raise MissionError(
+            r.uav,
+            offset,
+            "battery",
+            f"a sortie to inspection waypoint {exit_} and back needs {pc.t[-1]:.0f} s, more than "
+            f"max_sortie_time = {limit:.0f} s",
+        )
     return pc
 
 
@@ -284,8 +436,19 @@ def _own_sorties(r: _Route, **ctx) -> list[tuple[float, _Piece]]:
 def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
     """One UAV's mission from its sorties ``[(start time, piece)]`` on the mission clock."""
     cat = lambda name: np.concatenate([getattr(pc, name) for _, pc in sorties])  # noqa: E731
-    return Mission(uav=r.uav, p=cat("p"), n=cat("n"), kind=cat("kind"),
-                   sortie=np.concatenate([np.full(len(pc.p), k) for k, (_, pc) in enumerate(sorties)]),
-                   photo=cat("photo"), t=np.concatenate([pc.t + start for start, pc in sorties]), hold=cat("hold"),
-                   speed=cat("speed"), v_junction=cat("v_j"), home=r.home, ground_z=r.home[2], a_max=cfg.a_max,
-                   extra={"source_sample": cat("source"), "sim_time": cat("sim")})
+    return Mission(
+        uav=r.uav,
+        p=cat("p"),
+        n=cat("n"),
+        kind=cat("kind"),
+        sortie=np.concatenate([np.full(len(pc.p), k) for k, (_, pc) in enumerate(sorties)]),
+        photo=cat("photo"),
+        t=np.concatenate([pc.t + start for start, pc in sorties]),
+        hold=cat("hold"),
+        speed=cat("speed"),
+        v_junction=cat("v_j"),
+        home=r.home,
+        ground_z=r.home[2],
+        a_max=cfg.a_max,
+        extra={"source_sample": cat("source"), "sim_time": cat("sim")},
+    )

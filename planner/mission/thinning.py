@@ -10,9 +10,17 @@ import numpy as np
 from planner.mission.angles import _angle_between, _unit
 
 
-def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, direction_tolerance: float,
-                 keep: np.ndarray | None = None, surface=None, min_clearance: float = 0.0,
-                 clearance_step: float = 0.1) -> np.ndarray:
+def thin_samples(
+    p: np.ndarray,
+    n: np.ndarray,
+    *,
+    position_tolerance: float,
+    direction_tolerance: float,
+    keep: np.ndarray | None = None,
+    surface=None,
+    min_clearance: float = 0.0,
+    clearance_step: float = 0.1,
+) -> np.ndarray:
     """Indices of the samples to keep as waypoints.
 
     ``p, n: (T, 3)`` positions and unit camera axes. Every dropped sample lies within
@@ -51,8 +59,9 @@ def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, dir
         u_pos = np.clip(np.sum((p[k] - a) * ab, axis=1) / np.maximum(ab2, 1e-24), 0.0, 1.0)
         d_pos = np.linalg.norm(p[k] - (a + u_pos[:, None] * ab), axis=1)
         span = (arc[j] - arc[i])[chord]
-        u_dir = np.where(span > 1e-9, (arc[k] - arc[i][chord]) / np.maximum(span, 1e-12),
-                         (k - i[chord]) / (j - i)[chord])
+        u_dir = np.where(
+            span > 1e-9, (arc[k] - arc[i][chord]) / np.maximum(span, 1e-12), (k - i[chord]) / (j - i)[chord]
+        )
         interp = (1 - u_dir)[:, None] * n[i][chord] + u_dir[:, None] * n[j][chord]
         good = np.linalg.norm(interp, axis=1) > 1e-6
         d_dir = np.where(good, _angle_between(n[k], interp), np.pi)
@@ -88,8 +97,9 @@ def thin_samples(p: np.ndarray, n: np.ndarray, *, position_tolerance: float, dir
 # --------------------------------------------------------------------------------------
 
 
-def select_photos(p: np.ndarray, n: np.ndarray, contributing: np.ndarray, *, spacing: float,
-                  angle: float) -> np.ndarray:
+def select_photos(
+    p: np.ndarray, n: np.ndarray, contributing: np.ndarray, *, spacing: float, angle: float
+) -> np.ndarray:
     """Indices of photo samples: contributing samples at least ``spacing`` metres along the
     path or ``angle`` radians of camera turn after the previous photo (one linear pass).
 

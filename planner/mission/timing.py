@@ -10,10 +10,19 @@ from planner.mission.angles import _angle_between, _unit, _wrap, camera_heading
 from planner.mission.config import _EPS_LEG
 
 
-def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float, yaw_rate_max: float,
-                     omega_max: float, stop: np.ndarray | None = None, hold: np.ndarray | None = None,
-                     speed_min: float = 0.0, corner_radius: float | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def time_parametrise(
+    p: np.ndarray,
+    n: np.ndarray,
+    *,
+    v_max: float,
+    a_max: float,
+    yaw_rate_max: float,
+    omega_max: float,
+    stop: np.ndarray | None = None,
+    hold: np.ndarray | None = None,
+    speed_min: float = 0.0,
+    corner_radius: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
 
     Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
@@ -43,8 +52,11 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
     L = np.linalg.norm(d, axis=1)
     moving = L > _EPS_LEG
     yaw = camera_heading(n)
-    t_turn = np.maximum(np.abs(_wrap(np.diff(yaw))) / yaw_rate_max,
-                        _angle_between(n[:-1], n[1:]) / omega_max) if W > 1 else np.zeros(0)
+    t_turn = (
+        np.maximum(np.abs(_wrap(np.diff(yaw))) / yaw_rate_max, _angle_between(n[:-1], n[1:]) / omega_max)
+        if W > 1
+        else np.zeros(0)
+    )
     limited = np.zeros(W - 1, dtype=bool)
     for _ in range(4):
         v_j = np.zeros(W)
@@ -63,9 +75,9 @@ def time_parametrise(p: np.ndarray, n: np.ndarray, *, v_max: float, a_max: float
         for k in range(W - 2, -1, -1):  # backward pass
             v_j[k] = min(v_j[k], math.sqrt(v_j[k + 1] ** 2 + 2 * a_max * L[k]))
         v0, v1 = v_j[:-1], v_j[1:]
-        vc = np.minimum(v_max, np.sqrt((2 * a_max * L + v0 ** 2 + v1 ** 2) / 2))
+        vc = np.minimum(v_max, np.sqrt((2 * a_max * L + v0**2 + v1**2) / 2))
         vc = np.maximum(vc, np.maximum(v0, v1))
-        d_acc = (vc ** 2 - v0 ** 2 + vc ** 2 - v1 ** 2) / (2 * a_max)
+        d_acc = (vc**2 - v0**2 + vc**2 - v1**2) / (2 * a_max)
         t_leg = (vc - v0) / a_max + (vc - v1) / a_max + np.maximum(L - d_acc, 0) / np.maximum(vc, 1e-12)
         t_leg = np.where(L > 1e-12, t_leg, 0.0)
         new = (t_leg < t_turn - 1e-9) & ~limited

@@ -24,7 +24,11 @@ def declared_ground(cfg: MissionConfig, surface, summary: dict | None) -> float:
     if declared is not None:
         return float(declared)
     if surface is not None:
-        pts = getattr(surface, "vertices", None) if getattr(surface, "kind", "") == "mesh" else getattr(surface, "points", None)
+        pts = (
+            getattr(surface, "vertices", None)
+            if getattr(surface, "kind", "") == "mesh"
+            else getattr(surface, "points", None)
+        )
         if pts is not None and len(pts):
             return float(np.min(pts[:, 2]))
     return 0.0
@@ -40,11 +44,15 @@ def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float, tole
         low = np.flatnonzero(np.asarray(p)[:, 2] < floor - 1e-6)
         if len(low):
             k = int(low[0])
-            raise MissionError(uav, None, "altitude",
-                               f"planning error: sample {k} is {p[k, 2] - ground_z:.2f} m above the declared ground "
-                               f"(z = {ground_z:g} m), below min_agl = {min_agl:g} m ({len(low)} samples); re-plan "
-                               f"with the floor (vehicle.min_agl), or declare the real ground (structure.ground_z / "
-                               f"mission.ground_z)")
+            raise MissionError(
+                uav,
+                None,
+                "altitude",
+                f"planning error: sample {k} is {p[k, 2] - ground_z:.2f} m above the declared ground "
+                f"(z = {ground_z:g} m), below min_agl = {min_agl:g} m ({len(low)} samples); re-plan "
+                f"with the floor (vehicle.min_agl), or declare the real ground (structure.ground_z / "
+                f"mission.ground_z)",
+            )
 
 
 def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndarray:
@@ -53,8 +61,9 @@ def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndar
     return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
 
 
-def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav: int, waypoint: int,
-                     cache: dict | None) -> np.ndarray:
+def _roadmap_transit(
+    a, b, *, surface, cfg: MissionConfig, ground_z: float, uav: int, waypoint: int, cache: dict | None
+) -> np.ndarray:
     """Intermediate points of a clear path around the structure (:class:`planner.geometry.roadmap.Roadmap`,
     built once per :func:`build_missions` call and kept in ``cache``)."""
     from planner.geometry.roadmap import Roadmap, RoadmapError
@@ -70,15 +79,34 @@ def _roadmap_transit(a, b, *, surface, cfg: MissionConfig, ground_z: float, uav:
             cache["roadmap"] = Roadmap.build(surface, clearance=cfg.min_clearance, floor=floor)
         path = cache["roadmap"].path(*lifted)
     except RoadmapError as exc:
-        raise MissionError(uav, waypoint, "clearance",
-                           f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
-                           f"{cfg.min_clearance} m from the structure ({exc})") from None
-    return np.concatenate([[lifted[0]] if lifted[0] is not a else np.zeros((0, 3)), path[1:-1],
-                           [lifted[1]] if lifted[1] is not b else np.zeros((0, 3))])
+        raise MissionError(
+            uav,
+            waypoint,
+            "clearance",
+            f"no transit between {np.round(a, 2).tolist()} and {np.round(b, 2).tolist()} keeps "
+            f"{cfg.min_clearance} m from the structure ({exc})",
+        ) from None
+    return np.concatenate(
+        [
+            [lifted[0]] if lifted[0] is not a else np.zeros((0, 3)),
+            path[1:-1],
+            [lifted[1]] if lifted[1] is not b else np.zeros((0, 3)),
+        ]
+    )
 
 
-def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, ground_z: float, uav: int,
-             waypoint: int, cache: dict | None = None, straight: bool = True) -> np.ndarray:
+def _transit(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    surface,
+    cfg: MissionConfig,
+    ground_z: float,
+    uav: int,
+    waypoint: int,
+    cache: dict | None = None,
+    straight: bool = True,
+) -> np.ndarray:
     """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
     straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
     path around the structure on the free-space roadmap. ``straight=False`` skips the
@@ -92,8 +120,11 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     if cfg.transit_altitude is not None:
         levels = np.array([ground_z + cfg.transit_altitude])
     else:
-        layer = cfg.transit_layer_spacing if cfg.transit_layer_spacing is not None else max(
-            1.5 * (cfg.min_separation or 0.0), 1.0)
+        layer = (
+            cfg.transit_layer_spacing
+            if cfg.transit_layer_spacing is not None
+            else max(1.5 * (cfg.min_separation or 0.0), 1.0)
+        )
         hi = ground_z + cfg.altitude_max
         base = max(a[2], b[2], ground_z + cfg.takeoff_altitude)
         lo = min(base + uav * layer, hi)
@@ -110,8 +141,9 @@ def _transit(a: np.ndarray, b: np.ndarray, *, surface, cfg: MissionConfig, groun
     ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
     if not ok.any():
         # Overhangs (blades, decks) block every vertical climb: go around on the roadmap.
-        return _roadmap_transit(a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint,
-                                cache=cache)
+        return _roadmap_transit(
+            a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint, cache=cache
+        )
     first = int(np.argmax(ok))
     pts = np.array([up[first], over[first]])
     # Drop the vertical parts that are degenerate (already at that altitude).
@@ -144,8 +176,10 @@ def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clear
         away = homes[i, :2] - centre
         base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)
         # Distances need, 2 need, ...; angles 0, +-22.5, +-45, ... deg from "away".
-        offsets = (step * need * np.array([math.cos(a), math.sin(a), 0.0])
-                   for step in range(1, 5)
-                   for a in (base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1) for k in range(16)))
+        offsets = (
+            step * need * np.array([math.cos(a), math.sin(a), 0.0])
+            for step in range(1, 5)
+            for a in (base + ((k + 1) // 2) * (math.pi / 8) * (1 if k % 2 else -1) for k in range(16))
+        )
         homes[i] = next((homes[i] + d for d in offsets if free(homes[i] + d, i)), homes[i])
     return homes

@@ -39,8 +39,9 @@ def _fail(mission: Mission, waypoint: int, rule: str, detail: str):
     raise MissionError(mission.uav, int(waypoint), rule, detail)
 
 
-def validate_missions(missions: list[Mission], surface, config: MissionConfig, *,
-                      limits: FormatLimits | None = None, item_count=None) -> None:
+def validate_missions(
+    missions: list[Mission], surface, config: MissionConfig, *, limits: FormatLimits | None = None, item_count=None
+) -> None:
     """Check every safety rule; raise :class:`MissionError` on the first violation.
 
     Rules, per UAV and waypoint: ``altitude`` (airborne waypoints within [altitude_min,
@@ -61,8 +62,9 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
         airborne_wp = ~np.isin(m.kind, (HOME, LAND))
         legs = m.leg_length
         flown = m.airborne_leg()
-        bad = np.flatnonzero(airborne_wp & ((alt < cfg.altitude_min - cfg.altitude_tolerance - 1e-9) |
-                                            (alt > cfg.altitude_max + 1e-9)))
+        bad = np.flatnonzero(
+            airborne_wp & ((alt < cfg.altitude_min - cfg.altitude_tolerance - 1e-9) | (alt > cfg.altitude_max + 1e-9))
+        )
         if len(bad):
             k = bad[0]
             _fail(m, k, "altitude", f"{alt[k]:.2f} m above home is outside [{cfg.altitude_min}, {cfg.altitude_max}] m")
@@ -70,14 +72,22 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
             lo, hi = limits.altitude_range
             bad = np.flatnonzero(airborne_wp & ((alt < lo) | (alt > hi)))
             if len(bad):
-                _fail(m, bad[0], "altitude", f"{alt[bad[0]]:.2f} m above home is outside the {limits.name} "
-                                             f"range [{lo}, {hi}] m")
+                _fail(
+                    m,
+                    bad[0],
+                    "altitude",
+                    f"{alt[bad[0]]:.2f} m above home is outside the {limits.name} range [{lo}, {hi}] m",
+                )
         if cfg.geofence is not None or cfg.geofence_ceiling is not None:
             if cfg.geofence_ceiling is not None:
                 bad = np.flatnonzero(alt > cfg.geofence_ceiling + 1e-9)
                 if len(bad):
-                    _fail(m, bad[0], "geofence", f"{alt[bad[0]]:.2f} m above home is above the ceiling "
-                                                 f"{cfg.geofence_ceiling} m")
+                    _fail(
+                        m,
+                        bad[0],
+                        "geofence",
+                        f"{alt[bad[0]]:.2f} m above home is above the ceiling {cfg.geofence_ceiling} m",
+                    )
             if cfg.geofence is not None:
                 poly = np.asarray(cfg.geofence, dtype=np.float64)
                 outside = ~_points_in_polygon(m.p[:, :2], poly)
@@ -88,8 +98,11 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
                     k = bad[0]
                     what = "is outside" if outside[k] else "leaves"
                     _fail(m, k, "geofence", f"the leg to this waypoint {what} the geofence polygon")
-        max_leg = cfg.max_leg_length if limits is None or limits.max_leg_length is None else min(
-            cfg.max_leg_length, limits.max_leg_length)
+        max_leg = (
+            cfg.max_leg_length
+            if limits is None or limits.max_leg_length is None
+            else min(cfg.max_leg_length, limits.max_leg_length)
+        )
         bad = np.flatnonzero(legs > max_leg + 1e-9)
         if len(bad):
             _fail(m, bad[0], "leg_length", f"leg of {legs[bad[0]]:.1f} m is longer than {max_leg} m")
@@ -100,23 +113,39 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
             k = bad[0]
             _fail(m, k, "speed", f"commanded speed {m.speed[k]:.3f} m/s is outside [{cfg.speed_min}, {v_hi}] m/s")
         pitch = m.pitch
-        bad = np.flatnonzero(airborne_wp & ((pitch < cfg.gimbal_pitch_min - 1e-9) | (pitch > cfg.gimbal_pitch_max + 1e-9)))
+        bad = np.flatnonzero(
+            airborne_wp & ((pitch < cfg.gimbal_pitch_min - 1e-9) | (pitch > cfg.gimbal_pitch_max + 1e-9))
+        )
         if len(bad):
             k = bad[0]
-            _fail(m, k, "gimbal", f"pitch {math.degrees(pitch[k]):.1f} deg is outside "
-                                  f"[{math.degrees(cfg.gimbal_pitch_min):.1f}, {math.degrees(cfg.gimbal_pitch_max):.1f}] deg")
+            _fail(
+                m,
+                k,
+                "gimbal",
+                f"pitch {math.degrees(pitch[k]):.1f} deg is outside "
+                f"[{math.degrees(cfg.gimbal_pitch_min):.1f}, {math.degrees(cfg.gimbal_pitch_max):.1f}] deg",
+            )
         if limits is not None and limits.gimbal_pitch_range is not None:
             lo, hi = limits.gimbal_pitch_range
             bad = np.flatnonzero(airborne_wp & ((pitch < lo - 1e-9) | (pitch > hi + 1e-9)))
             if len(bad):
                 k = bad[0]
-                _fail(m, k, "gimbal", f"pitch {math.degrees(pitch[k]):.1f} deg is outside the {limits.name} range "
-                                      f"[{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg")
+                _fail(
+                    m,
+                    k,
+                    "gimbal",
+                    f"pitch {math.degrees(pitch[k]):.1f} deg is outside the {limits.name} range "
+                    f"[{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg",
+                )
         times = m.sortie_times()
         for s, ts in enumerate(times):
             if ts > cfg.max_sortie_time + 1e-6:
-                _fail(m, m.sortie_slice(s).stop - 1, "battery",
-                      f"sortie {s} lasts {ts:.0f} s, more than max_sortie_time = {cfg.max_sortie_time:.0f} s")
+                _fail(
+                    m,
+                    m.sortie_slice(s).stop - 1,
+                    "battery",
+                    f"sortie {s} lasts {ts:.0f} s, more than max_sortie_time = {cfg.max_sortie_time:.0f} s",
+                )
         if limits is not None and limits.max_items is not None and item_count is not None:
             for s in range(m.n_sorties):
                 count = int(item_count(m.sortie_mission(s)))
@@ -124,8 +153,12 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
                     sl = m.sortie_slice(s)
                     # The first waypoint that no longer fits (items are roughly proportional).
                     k = sl.start + min(sl.stop - sl.start - 1, int(limits.max_items * (sl.stop - sl.start) / count))
-                    _fail(m, k, "waypoint_count", f"sortie {s} needs {count} {limits.name} items, more than the "
-                                                  f"limit of {limits.max_items}")
+                    _fail(
+                        m,
+                        k,
+                        "waypoint_count",
+                        f"sortie {s} needs {count} {limits.name} items, more than the limit of {limits.max_items}",
+                    )
         if surface is not None and len(m.p) > 1:
             a, b = m.p[:-1], m.p[1:]
             vertical = np.isin(m.kind[1:], (TAKEOFF, LAND)) | (m.kind[1:] == HOME)
@@ -137,9 +170,12 @@ def validate_missions(missions: list[Mission], surface, config: MissionConfig, *
             bad = np.flatnonzero(cross | (dist < cfg.min_clearance - cfg.clearance_tolerance))
             if len(bad):  # the first offending leg, whichever way it offends
                 j = int(bad[0])
-                detail = ("the leg to this waypoint passes through the structure" if cross[j] else
-                          f"the leg to this waypoint comes within {dist[j]:.2f} m of the structure "
-                          f"(min_clearance {cfg.min_clearance} m)")
+                detail = (
+                    "the leg to this waypoint passes through the structure"
+                    if cross[j]
+                    else f"the leg to this waypoint comes within {dist[j]:.2f} m of the structure "
+                    f"(min_clearance {cfg.min_clearance} m)"
+                )
                 _fail(m, j + 1, "clearance", detail)
     _check_separation(missions, cfg)
 
@@ -177,8 +213,16 @@ def _first_encounter(missions: list[Mission], cfg: MissionConfig) -> _Encounter 
             bad = np.flatnonzero((dist < cfg.min_separation - cfg.separation_tolerance) & (ai | aj))
             if len(bad) and (first is None or grid[bad[0]] < first.t):
                 g = bad[0]
-                first = _Encounter(t=float(grid[g]), dist=float(dist[g]), i=i, j=j, ki=int(ki[g]), kj=int(kj[g]),
-                                   ai=bool(ai[g]), aj=bool(aj[g]))
+                first = _Encounter(
+                    t=float(grid[g]),
+                    dist=float(dist[g]),
+                    i=i,
+                    j=j,
+                    ki=int(ki[g]),
+                    kj=int(kj[g]),
+                    ai=bool(ai[g]),
+                    aj=bool(aj[g]),
+                )
     return first
 
 
@@ -187,6 +231,9 @@ def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
     if e is None:
         return
     m, other, k = (missions[e.i], missions[e.j], e.ki) if e.ai else (missions[e.j], missions[e.i], e.kj)
-    raise MissionError(m.uav, int(k), "separation",
-                       f"{e.dist:.2f} m from UAV {other.uav} at t = {e.t:.1f} s "
-                       f"(min_separation {cfg.min_separation} m)")
+    raise MissionError(
+        m.uav,
+        int(k),
+        "separation",
+        f"{e.dist:.2f} m from UAV {other.uav} at t = {e.t:.1f} s (min_separation {cfg.min_separation} m)",
+    )

@@ -37,7 +37,7 @@ class _LazyModels(Mapping):
     others. ``name in MODELS`` and iteration never import anything."""
 
     def __init__(self, entries: dict[str, tuple[str, str, str]]):
-        self._entries = dict(entries)          # name -> (module, config class, model class)
+        self._entries = dict(entries)  # name -> (module, config class, model class)
         self._resolved: dict[str, tuple[type, type]] = {}
 
     def __getitem__(self, name: str) -> tuple[type, type]:
@@ -57,11 +57,13 @@ class _LazyModels(Mapping):
         return len(self._entries)
 
 
-MODELS: Mapping[str, tuple[type, type]] = _LazyModels({
-    "ellipsoid": ("planner.perception.ellipsoid", "EllipsoidConfig", "Ellipsoid"),
-    "camera": ("planner.perception.camera", "CameraConfig", "Camera"),
-    "footprint6": ("planner.perception.footprint6", "Footprint6Config", "Footprint6"),
-})
+MODELS: Mapping[str, tuple[type, type]] = _LazyModels(
+    {
+        "ellipsoid": ("planner.perception.ellipsoid", "EllipsoidConfig", "Ellipsoid"),
+        "camera": ("planner.perception.camera", "CameraConfig", "Camera"),
+        "footprint6": ("planner.perception.footprint6", "Footprint6Config", "Footprint6"),
+    }
+)
 
 
 def make_perception(spec: dict | None, *, surface=None, default_model: str = "ellipsoid") -> PerceptionModel:

@@ -33,9 +33,9 @@ class PerceptionModel(Protocol):
     name: str
     sensing_radius: float
 
-    def evaluate(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ...
+    def evaluate(
+        self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray) -> np.ndarray:
         """Perception only, ``(N, K)``; cheaper than :meth:`evaluate`."""

@@ -111,8 +111,10 @@ class CameraConfig:
         return float(lo), float(hi)
 
     def validate(self) -> None:
-        check(self.standoff_m is None or self.target_gsd_mm is None,
-              "target_gsd_mm: give either standoff_m or target_gsd_mm, not both")
+        check(
+            self.standoff_m is None or self.target_gsd_mm is None,
+            "target_gsd_mm: give either standoff_m or target_gsd_mm, not both",
+        )
         standoff = self.resolved_standoff_m()
         lo, hi = self.resolved_distance_limits_m()
         band_lo, band_hi = standoff - self.standoff_tolerance_m, standoff + self.standoff_tolerance_m
@@ -155,9 +157,11 @@ class Camera:
         self._k_inc = 1.0 / (1.0 - self._cos_inc)
 
     def __repr__(self) -> str:
-        return (f"Camera(standoff={self.standoff:g} m, range=[{self.min_distance:g}, {self.max_distance:g}] m, "
-                f"half_fov={math.degrees(self.half_fov):g} deg, max_incidence={math.degrees(self.max_incidence):g} deg, "
-                f"occlusion={self.occludes})")
+        return (
+            f"Camera(standoff={self.standoff:g} m, range=[{self.min_distance:g}, {self.max_distance:g}] m, "
+            f"half_fov={math.degrees(self.half_fov):g} deg, max_incidence={math.degrees(self.max_incidence):g} deg, "
+            f"occlusion={self.occludes})"
+        )
 
     def gsd_mm(self, distance) -> np.ndarray:
         """Ground sampling distance, mm per pixel, of a frontal view at ``distance`` m."""
@@ -177,9 +181,9 @@ class Camera:
         rho2 += np.einsum("ij,ij->i", q, q)[None, :]
         rho2 += np.einsum("ij,ij->i", p, p)[:, None]
         along = n @ q.T
-        along -= np.einsum("ij,ij->i", p, n)[:, None]             # (q - p).n = rho cos_axis
+        along -= np.einsum("ij,ij->i", p, n)[:, None]  # (q - p).n = rho cos_axis
         facing = p @ m.T
-        facing -= np.einsum("ij,ij->i", q, m)[None, :]            # (p - q).m = rho cos_inc
+        facing -= np.einsum("ij,ij->i", q, m)[None, :]  # (p - q).m = rho cos_inc
         # The cosine limits are positive, so "cos > limit" is "x > 0 and x^2 > limit^2 rho^2".
         inside = (rho2 > self.min_distance**2) & (rho2 < self.max_distance**2)
         inside &= along > 0.0
@@ -242,7 +246,7 @@ class Camera:
         b_i, s_i = bump_and_slope((1.0 - cos_inc) * self._k_inc)
         vis = self._pair_visibility(p, q, idx, visible)
         if vis is not None:
-            b_d = b_d * vis                       # zeroes value and every gradient term
+            b_d = b_d * vis  # zeroes value and every gradient term
             s_d = s_d * vis
         per_a = b_d * b_a * b_i
         # Derivatives of per along rho, cos_axis and cos_inc:
@@ -264,8 +268,9 @@ class Camera:
             # Dense assembly: scatter the coefficients to (N, K) fields.
             at = None
             coef_w, coef_n, coef_m, coef_wn = (_scatter(c, idx, shape) for c in (coef_w, coef_n, coef_m, coef_wn))
-        dper_dp = pair_vectors([(coef_w, q_loc, False), (-coef_w, p_loc, True),
-                                (coef_n, n, True), (coef_m, m, False)], shape, at)
+        dper_dp = pair_vectors(
+            [(coef_w, q_loc, False), (-coef_w, p_loc, True), (coef_n, n, True), (coef_m, m, False)], shape, at
+        )
         dper_dn = pair_vectors([(coef_wn, q_loc, False), (-coef_wn, p_loc, True)], shape, at)
         return per.reshape(shape), dper_dp, dper_dn
 

@@ -88,9 +88,9 @@ class Ellipsoid:
         dd = focal @ q.T
         dd *= -2.0
         dd += np.einsum("ij,ij->i", q, q)[None, :]
-        dd += np.einsum("ij,ij->i", focal, focal)[:, None]         # |d|^2
+        dd += np.einsum("ij,ij->i", focal, focal)[:, None]  # |d|^2
         s_neg = n @ q.T
-        s_neg -= np.einsum("ij,ij->i", focal, n)[:, None]           # s = d . n
+        s_neg -= np.einsum("ij,ij->i", focal, n)[:, None]  # s = d . n
         np.minimum(s_neg, 0.0, out=s_neg)
         f = dd
         f *= -1.0 / self.R**2
@@ -185,4 +185,3 @@ class Ellipsoid:
         q = as_points(q, "q")
         m = as_points(m, "m")
         return q + self.r * m, -m
-

@@ -131,14 +131,16 @@ class Footprint6:
         f, df_dp, df_dn = out
         return f, np.moveaxis(df_dp, 0, -1), np.moveaxis(df_dn, 0, -1)
 
-    def evaluate(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
-                 visible: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate(
+        self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *, visible: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(f (N, K), df_dp (N, K, 3), df_dn (N, K, 3))``; ``visible`` is ignored (no
         occlusion in this model)."""
         return self._dense(p, n, q, m, grad=True)
 
-    def value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
-              visible: np.ndarray | None = None) -> np.ndarray:
+    def value(
+        self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *, visible: np.ndarray | None = None
+    ) -> np.ndarray:
         """Footprint only, ``(N, K)``."""
         return self._dense(p, n, q, m, grad=False)
 
@@ -152,16 +154,18 @@ class Footprint6:
             return out
         return out[0], out[1].T, out[2].T
 
-    def evaluate_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
-                       coords_first: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate_pairs(
+        self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *, coords_first: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Footprint of aligned pairs: ``p, n, q, m: (P, 3)`` (row k = agent pose k with
         landmark k). Returns ``f (P,)``, ``df_dp (P, 3)``, ``df_dn (P, 3)`` -- what a
         controller needs when each landmark is scored only by its owner. With
         ``coords_first`` every input and gradient is ``(3, P)`` instead (the fast layout)."""
         return self._pairs(p, n, q, m, grad=True, coords_first=coords_first)
 
-    def value_pairs(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *,
-                    coords_first: bool = False) -> np.ndarray:
+    def value_pairs(
+        self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, *, coords_first: bool = False
+    ) -> np.ndarray:
         """Footprint of aligned pairs, ``(P,)`` (inputs ``(3, P)`` with ``coords_first``)."""
         return self._pairs(p, n, q, m, grad=False, coords_first=coords_first)
 
@@ -184,7 +188,7 @@ def _owner_sums_kernel(p, n, q, m, order, starts, D, alpha, beta, gamma, tangent
     written to row i of ``out (N, 8)``."""
     for i in range(out.shape[0]):
         ux, uy, uz = n[i, 0], n[i, 1], n[i, 2]
-        cx, cy, cz = p[i, 0] + D * ux, p[i, 1] + D * uy, p[i, 2] + D * uz     # focal point
+        cx, cy, cz = p[i, 0] + D * ux, p[i, 1] + D * uy, p[i, 2] + D * uz  # focal point
         f_sum = fpx_sum = fpy_sum = fpz_sum = fnx_sum = fny_sum = fnz_sum = perceived_sum = 0.0
         for jj in range(starts[i], starts[i + 1]):
             j = order[jj]
@@ -195,10 +199,10 @@ def _owner_sums_kernel(p, n, q, m, order, starts, D, alpha, beta, gamma, tangent
             r = math.sqrt(sq)
             k = 2.0 * alpha + beta * (uw / max(r, 1e-300))
             br = beta * r
-            gx, gy, gz = k * wx + br * ux, k * wy + br * uy, k * wz + br * uz   # dg/dw
+            gx, gy, gz = k * wx + br * ux, k * wy + br * uy, k * wz + br * uz  # dg/dw
             f = -(alpha * sq + br * uw)
             fpx, fpy, fpz = -gx, -gy, -gz
-            fnx_sum -= D * gx + br * wx                                         # -(D dg/dw + dg/du)
+            fnx_sum -= D * gx + br * wx  # -(D dg/dw + dg/du)
             fny_sum -= D * gy + br * wy
             fnz_sum -= D * gz + br * wz
             perceived = sq > 0.0
@@ -224,7 +228,7 @@ def _owner_sums_kernel(p, n, q, m, order, starts, D, alpha, beta, gamma, tangent
             fpz_sum += fpz
             if perceived:
                 perceived_sum += 1.0
-        if tangent:                               # (I - n n^T) df/dn
+        if tangent:  # (I - n n^T) df/dn
             d = fnx_sum * ux + fny_sum * uy + fnz_sum * uz
             fnx_sum, fny_sum, fnz_sum = fnx_sum - d * ux, fny_sum - d * uy, fnz_sum - d * uz
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = f_sum, fpx_sum, fpy_sum, fpz_sum
@@ -280,17 +284,17 @@ class OwnerSums:
         self._owner = None
         self.compiled = _owner_sums_kernel.enabled
         """The compiled kernel computes the sums (numba available and enabled)."""
-        if self.compiled:                                  # no numpy work blocks needed
+        if self.compiled:  # no numpy work blocks needed
             self._kernel = _owner_sums_kernel.get()
             self._params = (float(D), float(a), float(b), float(g))
             self._q_rows, self._m_rows = np.ascontiguousarray(q), np.ascontiguousarray(m)
             return
         H = np.zeros((self._ROWS, h, n_lm))
-        flat = H.reshape(self._ROWS, h * n_lm)             # both halves side by side: (rows, h M)
-        offset = np.zeros((6, h, n_lm))                    # added after the gather
+        flat = H.reshape(self._ROWS, h * n_lm)  # both halves side by side: (rows, h M)
+        offset = np.zeros((6, h, n_lm))  # added after the gather
         offset[3:6, 0] = -q.T
         if h == 2:
-            offset[0:3, 1] = -m.T                          # u = -m (the gather leaves 0 there)
+            offset[0:3, 1] = -m.T  # u = -m (the gather leaves 0 there)
             offset[3:6, 1] = -(q + D * m).T
         self._offset = offset.reshape(6, h * n_lm)
         self._gathered = flat[0:6]
@@ -302,21 +306,25 @@ class OwnerSums:
         self._cw_rw = flat[11:17].reshape(2, 3, h * n_lm)
         self._u, self._ru = flat[0:3], flat[17:20]
         # Per-agent sums of rows 3-19 of both halves: columns (row - 3) * h + half.
-        self._summed = H[self._SUMMED:].reshape((self._ROWS - self._SUMMED) * h, n_lm)
+        self._summed = H[self._SUMMED :].reshape((self._ROWS - self._SUMMED) * h, n_lm)
         L = np.zeros(((self._ROWS - self._SUMMED) * h, 8))
 
         def add(row, half, column, value):
             L[(row - self._SUMMED) * h + half, column] += value
 
-        add(7, 0, 0, -a)                                   # f = -(alpha |w1|^2 + beta |w1| u.w1)
+        add(7, 0, 0, -a)  # f = -(alpha |w1|^2 + beta |w1| u.w1)
         add(8, 0, 0, -b)
         for k in range(3):
             # -sum dg1/dw (position) and -(D sum dg1/dw + sum dg1/du) (camera axis)
-            for row, kp, kn in ((3 + k, -2 * a, -2 * a * D), (11 + k, -b, -b * D), (17 + k, -b, -b * D),
-                                (14 + k, 0.0, -b)):
+            for row, kp, kn in (
+                (3 + k, -2 * a, -2 * a * D),
+                (11 + k, -b, -b * D),
+                (17 + k, -b, -b * D),
+                (14 + k, 0.0, -b),
+            ):
                 add(row, 0, 1 + k, kp)
                 add(row, 0, 4 + k, kn)
-        if h == 2:                                         # - gamma g(w2, -m): position only
+        if h == 2:  # - gamma g(w2, -m): position only
             add(7, 1, 0, -g * a)
             add(8, 1, 0, -g * b)
             for k in range(3):
@@ -336,16 +344,17 @@ class OwnerSums:
             self._owner = None
         if owner is not self._owner:
             if np.shape(owner) != (n_lm,) or (n_lm and (np.min(owner) < 0 or np.max(owner) >= n_agents)):
-                raise ValueError(f"owner: expected ({n_lm},) agent indices in [0, {n_agents}), "
-                                 f"got shape {np.shape(owner)}")
+                raise ValueError(
+                    f"owner: expected ({n_lm},) agent indices in [0, {n_agents}), got shape {np.shape(owner)}"
+                )
             owner_idx = np.asarray(owner, dtype=np.int64)
-            if self.compiled:                              # the kernel's view: landmarks grouped by owner
+            if self.compiled:  # the kernel's view: landmarks grouped by owner
                 self._order = np.argsort(owner_idx, kind="stable")
                 self._starts = np.searchsorted(owner_idx[self._order], np.arange(n_agents + 1))
             else:
                 onehot = self._onehot = (owner_idx[None, :] == np.arange(n_agents)[:, None]).astype(np.float64)
                 for half in range(h):
-                    self._blocks[half * n_agents:(half + 1) * n_agents, half * n_lm:(half + 1) * n_lm] = onehot
+                    self._blocks[half * n_agents : (half + 1) * n_agents, half * n_lm : (half + 1) * n_lm] = onehot
                 self._owned = onehot.sum(axis=1)
             self._owner = owner
 
@@ -356,9 +365,17 @@ class OwnerSums:
         n_agents = len(p)
         self._prepare(n_agents, owner)
         if self.compiled:
-            return self._kernel(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(n, dtype=np.float64),
-                                self._q_rows, self._m_rows, self._order, self._starts, *self._params, tangent,
-                                np.empty((n_agents, 8)))
+            return self._kernel(
+                np.ascontiguousarray(p, dtype=np.float64),
+                np.ascontiguousarray(n, dtype=np.float64),
+                self._q_rows,
+                self._m_rows,
+                self._order,
+                self._starts,
+                *self._params,
+                tangent,
+                np.empty((n_agents, 8)),
+            )
         out = self._numpy_sums(p, n)
         if tangent:
             grad_n = out[:, 4:7]
@@ -370,7 +387,7 @@ class OwnerSums:
         n_agents, onehot = len(p), self._onehot
         poses = self._poses
         poses[0:3, :n_agents] = n.T
-        poses[3:6, :n_agents] = (p + self.D * n).T         # focal points
+        poses[3:6, :n_agents] = (p + self.D * n).T  # focal points
         if self.halves == 2:
             poses[3:6, n_agents:] = p.T
         np.matmul(poses, self._blocks, out=self._gathered)  # exact: one 1 per column
@@ -378,12 +395,12 @@ class OwnerSums:
         np.einsum("kij,ij->kj", self._u_w, self._w, out=self._uw_sq)
         np.sqrt(self._sq, out=self._r)
         np.multiply(self._r, self._uw, out=self._ruw)
-        np.maximum(self._r, 1e-300, out=self._cos)       # |w| > 0 unless w == 0 (then u.w == 0)
+        np.maximum(self._r, 1e-300, out=self._cos)  # |w| > 0 unless w == 0 (then u.w == 0)
         np.divide(self._uw, self._cos, out=self._cos)
         np.multiply(self._cos_r, self._w, out=self._cw_rw)  # cos w and |w| w
         np.multiply(self._r, self._u, out=self._ru)
         out = (onehot @ self._summed.T) @ self._L
-        if np.count_nonzero(self._sq) == self._sq.size:   # no offset is exactly zero: all perceived
+        if np.count_nonzero(self._sq) == self._sq.size:  # no offset is exactly zero: all perceived
             out[:, 7] = self._owned
         else:
             optimal = (self._sq == 0).reshape(self.halves, self.n_landmarks).all(axis=0)

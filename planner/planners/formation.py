@@ -94,15 +94,15 @@ class FormationGraph:
                 raise ValueError(f"graph: bad edge {k}: {(j, i)} with weight {w}")
             B[j, k], B[i, k] = -1.0, 1.0
             W[i, k] = w
-        B_T, B_C = B[:, :N - 1], B[:, N - 1:]
+        B_T, B_C = B[:, : N - 1], B[:, N - 1 :]
         if np.linalg.matrix_rank(B_T) < N - 1:
             raise ValueError("graph: the first N - 1 edges do not form a spanning tree")
         self.B, self.W, self.B_T = B, W, B_T
-        self.T = np.linalg.lstsq(B_T, B_C, rcond=None)[0]           # B_C = B_T T
-        self.W_eff = W[:, :N - 1] + W[:, N - 1:] @ self.T.T         # W_T + W_C T^T  (N, N-1)
+        self.T = np.linalg.lstsq(B_T, B_C, rcond=None)[0]  # B_C = B_T T
+        self.W_eff = W[:, : N - 1] + W[:, N - 1 :] @ self.T.T  # W_T + W_C T^T  (N, N-1)
         self.R = B_T.T @ self.W_eff
         self.neighbours = [[j for (j, ii) in self.edges if ii == i] for i in range(N)]
-        self.w = np.zeros((N, N))                                    # w[i, j] = w_ij
+        self.w = np.zeros((N, N))  # w[i, j] = w_ij
         for (j, i), wt in zip(self.edges, self.weights):
             self.w[i, j] = wt
 
@@ -173,7 +173,7 @@ class FormationConfig:
         t = np.asarray(t, dtype=np.float64)
         a, lam, dinf = self.delta0 - self.delta_inf, self.lambda_delta, self.delta_inf
         e = np.exp(-lam * t)
-        return dinf * t + a * (1 - e) / lam, 0.5 * dinf * t ** 2 + a * (t / lam - (1 - e) / lam ** 2)
+        return dinf * t + a * (1 - e) / lam, 0.5 * dinf * t**2 + a * (t / lam - (1 - e) / lam**2)
 
 
 @dataclass
@@ -255,8 +255,14 @@ def _error_matrix(cfg: FormationConfig, graph: FormationGraph) -> tuple[np.ndarr
 # --------------------------------------------------------------------------------------
 
 
-def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfig | None = None,
-                       graph: FormationGraph | None = None, disturbance=None) -> FormationRun:
+def simulate_formation(
+    p0: np.ndarray,
+    v0: np.ndarray,
+    *,
+    config: FormationConfig | None = None,
+    graph: FormationGraph | None = None,
+    disturbance=None,
+) -> FormationRun:
     """Simulate seed ch. 4 (Algorithm 2 with the scheduling rule 4.15-4.16).
 
     ``p0, v0: (N, 2)`` initial positions and velocities. ``disturbance(t: (G,)) -> (G, N,
@@ -274,8 +280,8 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
     F, lam = _error_matrix(cfg, graph)
     c_F = decay_constant(F, lam) if cfg.c_F is None else float(cfg.c_F)
     norm_BT = float(np.linalg.norm(graph.B_T))
-    beta = math.hypot(kp, kv) * np.linalg.norm(graph.W_eff, axis=1)           # (N,) eq. 4.14a
-    in_weight = graph.w.sum(axis=1)                                           # sum_{j in N_i} w_ij
+    beta = math.hypot(kp, kv) * np.linalg.norm(graph.W_eff, axis=1)  # (N,) eq. 4.14a
+    in_weight = graph.w.sum(axis=1)  # sum_{j in N_i} w_ij
     listeners = [[j for j in range(N) if graph.w[j, i] > 0] for i in range(N)]
     nu = np.array([max((in_weight[j] for j in listeners[i]), default=1.0) for i in range(N)])  # eq. 4.14b
 
@@ -285,9 +291,9 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
     d = seed_disturbance(t, N, cfg) if disturbance is None else np.asarray(disturbance(t), dtype=np.float64)
     if d.shape != (G, N, 2):
         raise ValueError(f"disturbance: must return ({G}, {N}, 2), got {d.shape}")
-    D1 = _cumtrapz(d, dt)                 # int_0^t d
-    D2 = _cumtrapz(D1, dt)                # int_0^t int_0^s d
-    I1, I2 = cfg.delta_integrals(t)       # same for the bound delta
+    D1 = _cumtrapz(d, dt)  # int_0^t d
+    D2 = _cumtrapz(D1, dt)  # int_0^t int_0^s d
+    I1, I2 = cfg.delta_integrals(t)  # same for the bound delta
     vs = cfg.varsigma(t)
     cfg.delta(t)
     K_eta = c_F * math.sqrt(N) * norm_BT  # gain of the forcing term of eq. 4.13
@@ -303,7 +309,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
     eta_log: list[tuple[float, float, float]] = []
     last_reason = [""] * N
     repo = PacketRepository(N)
-    for j in range(N):   # the cloud starts with the initial states (Remark: no control yet)
+    for j in range(N):  # the cloud starts with the initial states (Remark: no control yet)
         repo.upload(j, {"n": 0, "p": p0[j].copy(), "v": v0[j].copy(), "u": np.zeros(2), "next": 0})
 
     def omega_from(n_s: int, idx: np.ndarray) -> np.ndarray:
@@ -313,7 +319,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
 
     def predict(pkt: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
         tau = t[n] - t[pkt["n"]]
-        return (pkt["p"] + pkt["v"] * tau + 0.5 * pkt["u"] * tau ** 2, pkt["v"] + pkt["u"] * tau)
+        return (pkt["p"] + pkt["v"] * tau + 0.5 * pkt["u"] * tau**2, pkt["v"] + pkt["u"] * tau)
 
     def eta_hat(n: int, i: int) -> float:
         """eq. 4.10c at instant n, agent i's packet being the fresh measurement."""
@@ -339,8 +345,10 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
         # forcing varsigma + delta = const + A e^{-ls t} + B e^{-ld t}
         const = cfg.varsigma_inf + cfg.delta_inf
         out += K_eta * const * (1 - np.exp(-lam * s)) / lam
-        for amp, r in ((cfg.varsigma0 - cfg.varsigma_inf, cfg.lambda_varsigma),
-                       (cfg.delta0 - cfg.delta_inf, cfg.lambda_delta)):
+        for amp, r in (
+            (cfg.varsigma0 - cfg.varsigma_inf, cfg.lambda_varsigma),
+            (cfg.delta0 - cfg.delta_inf, cfg.lambda_delta),
+        ):
             if abs(lam - r) < 1e-9:
                 out += K_eta * amp * s * np.exp(-r * t[idx])
             else:
@@ -357,7 +365,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
                 return G, "end"
             tau = (t[idx] - t[n_a])[:, None]
             ui, vi = u[i], V[n_a, i]
-            known = in_weight[i] * (kv * tau * ui + kp * (tau * vi + 0.5 * tau ** 2 * ui))
+            known = in_weight[i] * (kv * tau * ui + kp * (tau * vi + 0.5 * tau**2 * ui))
             unknown = np.zeros(len(idx))
             om_i = omega_from(n_a, idx)
             dist = in_weight[i] * om_i
@@ -369,11 +377,12 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
                 tp = np.minimum(t[idx], b)[:, None]
                 tpp = np.maximum(t[idx], b)[:, None]
                 uj, vj = pkt["u"], pkt["v"]
-                known -= w * (kv * (tp - t[n_a]) * uj
-                              + kp * (tau * vj + 0.5 * (tp - t[n_a]) * (tp + t[n_a] - 2 * s) * uj
-                                      + (tpp - b) * (b - s) * uj))
+                known -= w * (
+                    kv * (tp - t[n_a]) * uj
+                    + kp * (tau * vj + 0.5 * (tp - t[n_a]) * (tp + t[n_a] - 2 * s) * uj + (tpp - b) * (b - s) * uj)
+                )
                 dist += w * omega_from(n_s, idx)
-                if idx[-1] > n_b:    # neighbour's control unknown after its next access
+                if idx[-1] > n_b:  # neighbour's control unknown after its next access
                     span = np.arange(n_b, idx[-1] + 1)
                     m1 = _cumtrapz(beta[j] * eta_curve(n_a, eta0, span) + vs[span], dt)  # eq. 4.16c
                     m2 = _cumtrapz(m1, dt)
@@ -395,7 +404,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
         """Exact states on instants n0..n1 under the held controls u."""
         idx = np.arange(n0, n1 + 1)
         tau = (t[idx] - t[n0])[:, None, None]
-        P[idx] = P[n0] + V[n0] * tau + 0.5 * u * tau ** 2 + (D2[idx] - D2[n0] - tau * D1[n0])
+        P[idx] = P[n0] + V[n0] * tau + 0.5 * u * tau**2 + (D2[idx] - D2[n0] - tau * D1[n0])
         V[idx] = V[n0] + u * tau + (D1[idx] - D1[n0])
         U[idx] = u
 
@@ -413,7 +422,7 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
             xi_now = np.concatenate([(graph.B_T.T @ P[n_ev]).ravel(), (graph.B_T.T @ V[n_ev]).ravel()])
             eta_log.append((float(t[n_ev]), eta0, float(np.linalg.norm(xi_now))))
             ui = np.zeros(2)
-            for j, pkt in pkts.items():     # eq. 4.6a with the predictions 4.6b-c
+            for j, pkt in pkts.items():  # eq. 4.6a with the predictions 4.6b-c
                 pj, vj = predict(pkt, n_ev)
                 ui += graph.w[i, j] * (kp * (pj - P[n_ev, i]) + kv * (vj - V[n_ev, i]))
             u[i] = ui
@@ -424,16 +433,32 @@ def simulate_formation(p0: np.ndarray, v0: np.ndarray, *, config: FormationConfi
             acc_idx[i].append(n_ev)
             last_reason[i] = reason
             next_idx[i] = nxt
-            repo.access(int(i), float(t[n_ev]), {"n": n_ev, "p": P[n_ev, i].copy(), "v": V[n_ev, i].copy(),
-                                                 "u": ui.copy(), "next": min(nxt, G - 1)}, reason=reason)
+            repo.access(
+                int(i),
+                float(t[n_ev]),
+                {"n": n_ev, "p": P[n_ev, i].copy(), "v": V[n_ev, i].copy(), "u": ui.copy(), "next": min(nxt, G - 1)},
+                reason=reason,
+            )
     # ideal continuously updated controls z_i (eq. 4.18) and the mismatch
-    z = kp * (np.einsum("ij,gjk->gik", graph.w, P) - in_weight[None, :, None] * P) \
-        + kv * (np.einsum("ij,gjk->gik", graph.w, V) - in_weight[None, :, None] * V)
+    z = kp * (np.einsum("ij,gjk->gik", graph.w, P) - in_weight[None, :, None] * P) + kv * (
+        np.einsum("ij,gjk->gik", graph.w, V) - in_weight[None, :, None] * V
+    )
     x_tree = np.einsum("ne,gnk->gek", graph.B_T, P)
     y_tree = np.einsum("ne,gnk->gek", graph.B_T, V)
-    xi = np.sqrt((x_tree ** 2).sum(axis=(1, 2)) + (y_tree ** 2).sum(axis=(1, 2)))
+    xi = np.sqrt((x_tree**2).sum(axis=(1, 2)) + (y_tree**2).sum(axis=(1, 2)))
     return FormationRun(
-        t=t, p=P, v=V, u=U, u_tilde=np.linalg.norm(U - z, axis=2), xi_norm=xi, x_tree=x_tree,
-        access_times=[t[np.asarray(a, dtype=np.int64)] for a in acc_idx], access_reasons=reasons,
-        eta_hat_at_access=eta_log, lam=lam, c_F=c_F, norm_B_T=norm_BT, repository=repo,
+        t=t,
+        p=P,
+        v=V,
+        u=U,
+        u_tilde=np.linalg.norm(U - z, axis=2),
+        xi_norm=xi,
+        x_tree=x_tree,
+        access_times=[t[np.asarray(a, dtype=np.int64)] for a in acc_idx],
+        access_reasons=reasons,
+        eta_hat_at_access=eta_log,
+        lam=lam,
+        c_F=c_F,
+        norm_B_T=norm_BT,
+        repository=repo,
     )

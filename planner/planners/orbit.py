@@ -85,7 +85,9 @@ class OrbitConfig:
         for name in ("hfov_deg", "vfov_deg"):
             v = getattr(self, name)
             check(v is None or v < 179, f"{name}: must be < 179 degrees, got {v}")
-        check(-90 <= self.gimbal_pitch_deg <= 90, f"gimbal_pitch_deg: must be in [-90, 90], got {self.gimbal_pitch_deg}")
+        check(
+            -90 <= self.gimbal_pitch_deg <= 90, f"gimbal_pitch_deg: must be in [-90, 90], got {self.gimbal_pitch_deg}"
+        )
         check(self.sample_dt_s > 0, f"sample_dt_s: must be > 0, got {self.sample_dt_s}")
         if self.scan_bottom_m is not None and self.scan_top_m is not None:
             check(self.scan_bottom_m < self.scan_top_m, "scan_bottom_m: must be < scan_top_m")
@@ -108,8 +110,15 @@ class OrbitGeometry:
     horizontal_footprint: float
 
 
-def orbit_geometry(points_xyz: np.ndarray, config: OrbitConfig, *, standoff: float, hfov_deg: float,
-                   vfov_deg: float, base_z: float | None = None) -> OrbitGeometry:
+def orbit_geometry(
+    points_xyz: np.ndarray,
+    config: OrbitConfig,
+    *,
+    standoff: float,
+    hfov_deg: float,
+    vfov_deg: float,
+    base_z: float | None = None,
+) -> OrbitGeometry:
     """Scan layout around the structure sampled by ``points_xyz: (P, 3)`` (vertices or points)."""
     pts = np.asarray(points_xyz, dtype=np.float64)
     hull = shapely.MultiPoint(pts[:, :2]).convex_hull
@@ -131,9 +140,16 @@ def orbit_geometry(points_xyz: np.ndarray, config: OrbitConfig, *, standoff: flo
     altitudes = bottom + (np.arange(n_layers) + 0.5) * h
     altitudes = np.maximum(altitudes, z_lo + config.min_altitude_m)
     altitudes = np.unique(altitudes)
-    return OrbitGeometry(hull=hull, ring=ring, standoff=standoff, layer_spacing=h, altitudes=altitudes,
-                         photo_spacing=H * (1 - config.side_overlap), vertical_footprint=V,
-                         horizontal_footprint=H)
+    return OrbitGeometry(
+        hull=hull,
+        ring=ring,
+        standoff=standoff,
+        layer_spacing=h,
+        altitudes=altitudes,
+        photo_spacing=H * (1 - config.side_overlap),
+        vertical_footprint=V,
+        horizontal_footprint=H,
+    )
 
 
 def _ring_samples(geom: OrbitGeometry, s0: float, s1: float, spacing: float) -> np.ndarray:
@@ -148,7 +164,9 @@ def _facing_directions(geom: OrbitGeometry, xy: np.ndarray, pitch: float) -> np.
     """(S, 3) camera axes: horizontally towards the closest outline point, then pitched."""
     boundary = geom.hull.exterior
     pts = shapely.points(xy)
-    closest = shapely.get_coordinates(shapely.line_interpolate_point(boundary, shapely.line_locate_point(boundary, pts)))
+    closest = shapely.get_coordinates(
+        shapely.line_interpolate_point(boundary, shapely.line_locate_point(boundary, pts))
+    )
     d = closest - xy
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     return np.column_stack([math.cos(pitch) * d, np.full(len(d), math.sin(pitch))])
@@ -168,8 +186,9 @@ def _polyline_samples(waypoints: np.ndarray, speed: float, dt: float) -> tuple[n
     return s / speed, p
 
 
-def orbit_trajectories(geom: OrbitGeometry, homes: np.ndarray, config: OrbitConfig, *, speed: float
-                       ) -> tuple[list[AgentTrajectory], list[int]]:
+def orbit_trajectories(
+    geom: OrbitGeometry, homes: np.ndarray, config: OrbitConfig, *, speed: float
+) -> tuple[list[AgentTrajectory], list[int]]:
     """Trajectories of all UAVs and their photo counts.
 
     Each UAV climbs vertically from its home to its first layer, flies horizontally to the
@@ -194,8 +213,15 @@ def orbit_trajectories(geom: OrbitGeometry, homes: np.ndarray, config: OrbitConf
             arc = (i * length / n_agents, (i + 1) * length / n_agents)
         if len(layers) == 0:
             t = np.array([0.0])
-            trajectories.append(AgentTrajectory(t=t, p=home[None].copy(), n=np.array([[1.0, 0, 0]]),
-                                                mode=np.array([_DONE]), contributing=np.array([False])))
+            trajectories.append(
+                AgentTrajectory(
+                    t=t,
+                    p=home[None].copy(),
+                    n=np.array([[1.0, 0, 0]]),
+                    mode=np.array([_DONE]),
+                    contributing=np.array([False]),
+                )
+            )
             photos.append(0)
             continue
         # Start of the scan: the ring point closest to home (layers split) or the arc start.
@@ -244,8 +270,11 @@ def orbit_trajectories(geom: OrbitGeometry, homes: np.ndarray, config: OrbitConf
         # A sample between two waypoints is scanning only if both ends are, on one layer
         # (climbs between layers are transit).
         next_index = np.minimum(wp_index + 1, len(waypoints) - 1)
-        segment_transit = ((mode_wp[wp_index] == _TRANSIT) | (mode_wp[next_index] == _TRANSIT)
-                           | (np.abs(waypoints[wp_index, 2] - waypoints[next_index, 2]) > 1e-9))
+        segment_transit = (
+            (mode_wp[wp_index] == _TRANSIT)
+            | (mode_wp[next_index] == _TRANSIT)
+            | (np.abs(waypoints[wp_index, 2] - waypoints[next_index, 2]) > 1e-9)
+        )
         mode = np.where(on_node, mode_wp[wp_index], np.where(segment_transit, _TRANSIT, _GRADIENT))
         contributing = photo_wp[wp_index] & on_node
         n = _facing_directions(geom, p[:, :2], pitch)
@@ -274,13 +303,17 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     hfov = config.hfov_deg or hfov_c or 70.0
     vfov = config.vfov_deg or vfov_c or 50.0
     if standoff < scenario.vehicle.min_clearance:
-        raise ScenarioError(f"orbit.standoff_m: {standoff} m is below vehicle.min_clearance = "
-                            f"{scenario.vehicle.min_clearance} m")
+        raise ScenarioError(
+            f"orbit.standoff_m: {standoff} m is below vehicle.min_clearance = {scenario.vehicle.min_clearance} m"
+        )
     structure = problem.structure
     pts = structure.vertices if structure.kind == "mesh" else structure.points
     ground = scenario.ground_z(float(structure.bounds[0][2]))
-    layout = config if config.min_altitude_m >= scenario.vehicle.min_agl else \
-        dataclasses.replace(config, min_altitude_m=float(scenario.vehicle.min_agl))
+    layout = (
+        config
+        if config.min_altitude_m >= scenario.vehicle.min_agl
+        else dataclasses.replace(config, min_altitude_m=float(scenario.vehicle.min_agl))
+    )
     geom = orbit_geometry(pts, layout, standoff=standoff, hfov_deg=hfov, vfov_deg=vfov, base_z=ground)
     trajectories, photos = orbit_trajectories(geom, problem.starts, config, speed=scenario.vehicle.v_max)
     cancelled = should_stop is not None and should_stop()
@@ -290,36 +323,69 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     agents, min_sep = _agent_summaries(trajectories, problem.surface, photos)
     t_complete = max(float(tr.t[-1]) for tr in trajectories)
     if progress is not None:
-        progress({"t": t_complete, "coverage_fraction": float(done.mean()), "E_true": None, "E_cloud": None,
-                  "agents": [{"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
-                             for i, tr in enumerate(trajectories)],
-                  "cloud_accesses": [], "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist()})
+        progress(
+            {
+                "t": t_complete,
+                "coverage_fraction": float(done.mean()),
+                "E_true": None,
+                "E_cloud": None,
+                "agents": [
+                    {"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
+                    for i, tr in enumerate(trajectories)
+                ],
+                "cloud_accesses": [],
+                "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist(),
+            }
+        )
     # Completed means every landmark reached C* (a scan that sees nothing is not "done").
     completed = bool(not cancelled and done.all())
     return PlanResult(
-        planner="orbit", completed=completed, t_complete=t_complete if completed else None,
+        planner="orbit",
+        completed=completed,
+        t_complete=t_complete if completed else None,
         n_landmarks=len(problem.q),
-        coverage_fraction=float(done.mean()), wall_time_s=time.perf_counter() - t0, agents=agents,
-        min_separation_m=min_sep, history={"t": [0.0, t_complete]}, trajectories=trajectories,
+        coverage_fraction=float(done.mean()),
+        wall_time_s=time.perf_counter() - t0,
+        agents=agents,
+        min_separation_m=min_sep,
+        history={"t": [0.0, t_complete]},
+        trajectories=trajectories,
         extra={
-            "orbit": {"standoff_m": standoff, "layer_spacing_m": geom.layer_spacing,
-                      "altitudes_m": geom.altitudes.tolist(), "photo_spacing_m": geom.photo_spacing,
-                      "ring_length_m": geom.ring.length, "hfov_deg": hfov, "vfov_deg": vfov,
-                      "C_star": C_star},
+            "orbit": {
+                "standoff_m": standoff,
+                "layer_spacing_m": geom.layer_spacing,
+                "altitudes_m": geom.altitudes.tolist(),
+                "photo_spacing_m": geom.photo_spacing,
+                "ring_length_m": geom.ring.length,
+                "hfov_deg": hfov,
+                "vfov_deg": vfov,
+                "C_star": C_star,
+            },
             "landmark_coverage": coverage.tolist(),
             "mission_time_s": t_complete,
             "layers_flown_fraction": 0.0 if cancelled else 1.0,
             "photos": int(sum(photos)),
-        })
+        },
+    )
 
 
 def _agent_summaries(trajectories, surface, photos) -> tuple[list[dict], float | None]:
     """Per-UAV figures and the minimum separation over time (common time grid)."""
     agents = []
     for i, tr in enumerate(trajectories):
-        clear = float(surface.segment_min_distance(tr.p[:-1], tr.p[1:]).min()) if len(tr.p) > 1 else \
-            float(surface.distance(tr.p).min())
-        agents.append({"id": i, "cloud_accesses": 0, "path_length_m": tr.path_length,
-                       "flight_time_s": float(tr.t[-1] - tr.t[0]), "min_clearance_m": clear,
-                       "photos": photos[i]})
+        clear = (
+            float(surface.segment_min_distance(tr.p[:-1], tr.p[1:]).min())
+            if len(tr.p) > 1
+            else float(surface.distance(tr.p).min())
+        )
+        agents.append(
+            {
+                "id": i,
+                "cloud_accesses": 0,
+                "path_length_m": tr.path_length,
+                "flight_time_s": float(tr.t[-1] - tr.t[0]),
+                "min_clearance_m": clear,
+                "photos": photos[i],
+            }
+        )
     return agents, min_separation(trajectories)

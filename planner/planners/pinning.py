@@ -74,7 +74,7 @@ def chua(x: np.ndarray, params: ChuaParams = ChuaParams()) -> np.ndarray:
     """Chua vector field: ``x: (..., 3)`` -> ``(..., 3)`` (eq. 3.64)."""
     x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
     g = params.m1 * x1 + 0.5 * (params.m0 - params.m1) * (np.abs(x1 + 1) - np.abs(x1 - 1))
-    out = np.empty(np.shape(x))          # filled column by column (np.stack costs more here)
+    out = np.empty(np.shape(x))  # filled column by column (np.stack costs more here)
     out[..., 0] = params.a * (x2 - x1 - g)
     out[..., 1] = x1 - x2 + x3
     out[..., 2] = -params.b * x2
@@ -142,8 +142,10 @@ class PinningConfig:
         for name in ("c_gain", "k_gain", "varsigma0", "lambda_varsigma", "t_final", "dt", "event_tol"):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.dt < self.t_final, "dt: must be < t_final")
-        check(self.event_detection in ("bisection", "grid"),
-              f"event_detection: must be 'bisection' or 'grid', got {self.event_detection!r}")
+        check(
+            self.event_detection in ("bisection", "grid"),
+            f"event_detection: must be 'bisection' or 'grid', got {self.event_detection!r}",
+        )
         check(self.trigger_norm in ("2", "inf"), f"trigger_norm: must be '2' or 'inf', got {self.trigger_norm!r}")
 
     def varsigma(self, t):
@@ -190,11 +192,17 @@ def _rk4(fun, y, h):
     return y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | None = None,
-                     f: Callable[[np.ndarray], np.ndarray] = chua,
-                     couplings: Callable[[float], np.ndarray] | None = None,
-                     pins: Callable[[float], np.ndarray] | None = None,
-                     switch_times: np.ndarray | None = None, sample_every: int = 10) -> PinningRun:
+def simulate_pinning(
+    x0: np.ndarray,
+    r0: np.ndarray,
+    *,
+    config: PinningConfig | None = None,
+    f: Callable[[np.ndarray], np.ndarray] = chua,
+    couplings: Callable[[float], np.ndarray] | None = None,
+    pins: Callable[[float], np.ndarray] | None = None,
+    switch_times: np.ndarray | None = None,
+    sample_every: int = 10,
+) -> PinningRun:
     """Simulate the closed loop of seed ch. 3.
 
     ``x0: (N, n)`` agent initial states, ``r0: (n,)`` reference initial state, ``f``:
@@ -232,10 +240,10 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
     def mismatch(y, u, W, p, t) -> np.ndarray:
         return np.linalg.norm(u - z_of(y, W, p), ord=norm_ord, axis=1) - cfg.varsigma(t)
 
-    y = np.vstack([x0, r0[None]])             # agents then the reference
+    y = np.vstack([x0, r0[None]])  # agents then the reference
     t = 0.0
     W, p = couplings(0.0), pins(0.0)
-    u = z_of(y, W, p)                          # every agent updates at t = 0
+    u = z_of(y, W, p)  # every agent updates at t = 0
     updates: list[list[float]] = [[0.0] for _ in range(N)]
     reasons: list[list[str]] = [[] for _ in range(N)]
     broadcasts = N
@@ -250,6 +258,7 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
             dy = f(yy)
             dy[:N] += u_hold
             return dy
+
         return rhs
 
     while t < cfg.t_final - 1e-12:
@@ -292,7 +301,7 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
         y, t = y_new, t + h
         step += 1
         changed = np.zeros(N, dtype=bool)
-        if abs(t - switches[si]) <= 1e-12:   # topology switch: the affected agents update
+        if abs(t - switches[si]) <= 1e-12:  # topology switch: the affected agents update
             W_new, p_new = couplings(t), pins(t)
             changed = np.any(W_new != W, axis=1) | (p_new != p)
             acquisitions += int(np.count_nonzero((W_new != 0) & (W == 0)) + np.count_nonzero((p_new != 0) & (p == 0)))
@@ -312,6 +321,15 @@ def simulate_pinning(x0: np.ndarray, r0: np.ndarray, *, config: PinningConfig | 
     Y = np.asarray(out_y)
     X, R = Y[:, :N], Y[:, N]
     err = np.linalg.norm((R[:, None, :] - X).reshape(len(Y), -1), axis=1)
-    return PinningRun(t=np.asarray(out_t), x=X, r=R, error_norm=err, lam=np.asarray(out_lam),
-                      update_times=[np.asarray(u_) for u_ in updates], update_reasons=reasons,
-                      broadcasts=broadcasts, acquisitions=acquisitions, max_mismatch_ratio=worst)
+    return PinningRun(
+        t=np.asarray(out_t),
+        x=X,
+        r=R,
+        error_norm=err,
+        lam=np.asarray(out_lam),
+        update_times=[np.asarray(u_) for u_ in updates],
+        update_reasons=reasons,
+        broadcasts=broadcasts,
+        acquisitions=acquisitions,
+        max_mismatch_ratio=worst,
+    )

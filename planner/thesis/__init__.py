@@ -41,20 +41,31 @@ def _cell(text: str) -> str:
 
 def write_markdown(rows: list[dict], path: Path, *, quick: bool, cpu: dict, figures: dict) -> Path:
     """``report.md``: one table of every row, then the figures per chapter."""
+
     def fmt(v):
         return "-" if v is None else f"{v:.4g}"
 
-    lines = ["# Thesis reproduction report", "",
-             f"Mode: {'quick (test-size runs)' if quick else 'full'}; load average "
-             + " ".join(f"{x:.2f}" for x in os.getloadavg()) + "; CPU time per chapter: "
-             + ", ".join(f"{k} {v:.0f} s" for k, v in cpu.items()) + ".", "",
-             f"rel_diff = (project - thesis) / |thesis|; a value row matches when |rel_diff| <= {TOLERANCE:.0%}.",
-             "", "| ch. | quantity | thesis | project | rel_diff | status | explanation |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Thesis reproduction report",
+        "",
+        f"Mode: {'quick (test-size runs)' if quick else 'full'}; load average "
+        + " ".join(f"{x:.2f}" for x in os.getloadavg())
+        + "; CPU time per chapter: "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in cpu.items())
+        + ".",
+        "",
+        f"rel_diff = (project - thesis) / |thesis|; a value row matches when |rel_diff| <= {TOLERANCE:.0%}.",
+        "",
+        "| ch. | quantity | thesis | project | rel_diff | status | explanation |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         rel = "-" if r["rel_diff"] is None else f"{100 * r['rel_diff']:+.1f} %"
         quantity = r["quantity"] + (f" [{r['unit']}]" if r["unit"] else "")
-        lines.append(f"| {r['chapter']} | {_cell(quantity)} | {fmt(r['thesis'])} | {fmt(r['project'])} | {rel} | "
-                     f"{_status(r)} | {_cell(r['explanation'])} |")
+        lines.append(
+            f"| {r['chapter']} | {_cell(quantity)} | {fmt(r['thesis'])} | {fmt(r['project'])} | {rel} | "
+            f"{_status(r)} | {_cell(r['explanation'])} |"
+        )
     lines.append("")
     for ch, names in figures.items():
         lines.append(f"## {ch}")

@@ -30,8 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.planners.pinning import (SEED_TABLE_3_1, ChuaParams, PinningConfig, connectivity,
-                                      seed_pin_schedule, simulate_pinning)
+from planner.planners.pinning import (
+    SEED_TABLE_3_1,
+    ChuaParams,
+    PinningConfig,
+    connectivity,
+    seed_pin_schedule,
+    simulate_pinning,
+)
 from planner.thesis import figures
 from planner.thesis.rows import row, write_json
 
@@ -61,8 +67,10 @@ def window_means(update_times: list[np.ndarray], edges) -> np.ndarray:
 def lipschitz_constant(params: ChuaParams = ChuaParams()) -> float:
     """Exact Lipschitz constant of the piecewise-linear Chua field in the 2-norm: the
     largest spectral norm of its Jacobian over the inner (slope m0) and outer (m1) regions."""
+
     def jac(m):
         return np.array([[-params.a * (1 + m), params.a, 0.0], [1.0, -1.0, 1.0], [0.0, -params.b, 0.0]])
+
     return float(max(np.linalg.norm(jac(params.m0), 2), np.linalg.norm(jac(params.m1), 2)))
 
 
@@ -73,23 +81,26 @@ def run(out: Path, quick: bool = False) -> dict:
     cpu0 = time.process_time()
     x0, r0 = initial_states(0)
     main = simulate_pinning(x0, r0, config=PinningConfig(t_final=t_final))
-    free = simulate_pinning(x0, r0, config=PinningConfig(t_final=t_final, c_gain=1e-12, k_gain=1e-12,
-                                                          varsigma0=1e12))
+    free = simulate_pinning(x0, r0, config=PinningConfig(t_final=t_final, c_gain=1e-12, k_gain=1e-12, varsigma0=1e12))
     means = main.mean_inter_event()
     edges = np.arange(0.0, t_final + 1e-9, 5.0 if quick else 10.0)
     windows = window_means(main.update_times, edges)
     variants = {}
-    if not quick:   # what could explain Table 3.1: each on [0, 10], stationary window [5, 10)
+    if not quick:  # what could explain Table 3.1: each on [0, 10], stationary window [5, 10)
         specs = {
-            "ics_seed1": (initial_states(1), {}), "ics_seed2": (initial_states(2), {}),
-            "ics_3x_larger": (initial_states(3, 3.0), {}), "max_norm": (initial_states(0), {"trigger_norm": "inf"}),
+            "ics_seed1": (initial_states(1), {}),
+            "ics_seed2": (initial_states(2), {}),
+            "ics_3x_larger": (initial_states(3, 3.0), {}),
+            "max_norm": (initial_states(0), {"trigger_norm": "inf"}),
             "grid_check_10ms": (initial_states(0), {"event_detection": "grid", "dt": 0.01}),
             "lambda_varsigma_0.1": (initial_states(0), {"lambda_varsigma": 0.1}),
         }
         for name, ((vx, vr), kw) in specs.items():
             v = simulate_pinning(vx, vr, config=PinningConfig(t_final=10.0, **kw))
-            variants[name] = {"mean_0_10": v.mean_inter_event(),
-                              "stationary_5_10": window_means(v.update_times, [5.0, 10.0])[0]}
+            variants[name] = {
+                "mean_0_10": v.mean_inter_event(),
+                "stationary_5_10": window_means(v.update_times, [5.0, 10.0])[0],
+            }
     cpu = time.process_time() - cpu0
     W = np.ones((5, 5)) - np.eye(5)
     C, K = 5 * np.eye(3), 30 * np.eye(3)
@@ -99,32 +110,44 @@ def run(out: Path, quick: bool = False) -> dict:
         row(CHAPTER, "lambda(0) (pins 1, 2)", 6.14, lams[0], "min eig(L kron C + P kron K), exact"),
         row(CHAPTER, "lambda after t = 0.75 (pin 2)", 2.88, lams[1], "exact"),
         row(CHAPTER, "lambda after t = 0.90 (no pin)", 0.0, lams[2], "exact", kind="zero"),
-        row(CHAPTER, "Lipschitz constant lambda_f", 3.54, lipschitz_constant(),
+        row(
+            CHAPTER,
+            "Lipschitz constant lambda_f",
+            3.54,
+            lipschitz_constant(),
             "project: the exact constant (largest spectral norm of the Jacobian over both linear regions). "
             "The seed quotes 3.54 from Liuzza et al. (2013): a valid but conservative constant; the "
-            "connectivity condition (time-average lambda = 4.97 > lambda_f + lambda_varsigma) holds with both"),
+            "connectivity condition (time-average lambda = 4.97 > lambda_f + lambda_varsigma) holds with both",
+        ),
     ]
     stationary = windows[-1]
     for i, (ref, val) in enumerate(zip(SEED_TABLE_3_1, means)):
         pinned = i < 2
-        expl = (f"mean over {horizon}; stationary last-window mean {stationary[i]:.3f} s. ")
+        expl = f"mean over {horizon}; stationary last-window mean {stationary[i]:.3f} s. "
         if pinned:
-            expl += ("Pinned node: the transient of the first seconds (shorter intervals from the "
-                     "unknown initial conditions) pulls the average down; the stationary value is "
-                     "the comparable one.")
+            expl += (
+                "Pinned node: the transient of the first seconds (shorter intervals from the "
+                "unknown initial conditions) pulls the average down; the stationary value is "
+                "the comparable one."
+            )
         else:
-            expl += ("NOT reproduced: the stationary inter-event time of the unpinned nodes is "
-                     "0.084-0.097 s for every initial condition, threshold decay, norm and event "
-                     "detection tried (summary.json 'variants'), so the printed value cannot come "
-                     "from the printed model and unknown initial conditions; cause not found.")
+            expl += (
+                "NOT reproduced: the stationary inter-event time of the unpinned nodes is "
+                "0.084-0.097 s for every initial condition, threshold decay, norm and event "
+                "detection tried (summary.json 'variants'), so the printed value cannot come "
+                "from the printed model and unknown initial conditions; cause not found."
+            )
         rows.append(row(CHAPTER, f"Table 3.1 node {i + 1} mean inter-event time", ref, float(val), expl, unit="s"))
     summary = {
         "inter_event_times": {"project": means, "thesis": SEED_TABLE_3_1, "horizon_s": t_final},
         "window_means": {"edges_s": edges, "per_node_s": windows},
         "updates": [len(u) for u in main.update_times],
         "shortest_inter_event_s": float(min(np.diff(u).min() for u in main.update_times)),
-        "error_norm": {"t0": float(main.error_norm[0]), "t_final": float(main.error_norm[-1]),
-                       "bound_e0_exp": float(main.error_norm[0] * np.exp(-0.3 * t_final))},
+        "error_norm": {
+            "t0": float(main.error_norm[0]),
+            "t_final": float(main.error_norm[-1]),
+            "bound_e0_exp": float(main.error_norm[0] * np.exp(-0.3 * t_final)),
+        },
         "uncontrolled_error_t_final": float(free.error_norm[-1]),
         "max_mismatch_ratio": main.max_mismatch_ratio,
         "messages": {"broadcasts": main.broadcasts, "acquisitions": main.acquisitions},

@@ -24,8 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.planners.circumnavigation import (CircumnavigationConfig, gap_target, ring_bound_terms,
-                                               random_circle_starts, ring_gaps, simulate)
+from planner.planners.circumnavigation import (
+    CircumnavigationConfig,
+    gap_target,
+    ring_bound_terms,
+    random_circle_starts,
+    ring_gaps,
+    simulate,
+)
 from planner.thesis import figures
 from planner.thesis.rows import row, write_json
 
@@ -38,8 +44,9 @@ ROS_STARTS = np.array([[1.0, 0.0], [2.0, 3.0], [-2.0, -2.0], [-1.0, -2.0], [2.0,
 
 
 def _cfg(rule: str, **kw) -> CircumnavigationConfig:
-    return CircumnavigationConfig(D_star=1.0, kappa=1.0, alpha=0.5, rule=rule, t_max=T_SEED, varsigma0=10.0,
-                                  lambda_varsigma=0.68, **kw)
+    return CircumnavigationConfig(
+        D_star=1.0, kappa=1.0, alpha=0.5, rule=rule, t_max=T_SEED, varsigma0=10.0, lambda_varsigma=0.68, **kw
+    )
 
 
 def _accesses(run) -> np.ndarray:
@@ -52,14 +59,18 @@ def monte_carlo(n_ics: int, *, exact_post: bool = True, t_grid: float = T_SEED, 
     convergence rates are measured on [t_c, 25 s], except for the exact Rule A (only on
     [t_c, t_c + 1 s], and only with ``exact_post``) whose rate diverges; ``t_grid`` shortens
     the runs of Rule A on the grid (its post-convergence rate is saturated within a second)."""
-    out = {k: {"t_c": [], "accesses": [], "rate_before_hz": [], "rate_after_hz": []}
-           for k in ("A", "A_grid", "B")}
+    out = {k: {"t_c": [], "accesses": [], "rate_before_hz": [], "rate_after_hz": []} for k in ("A", "A_grid", "B")}
     for k in range(n_ics):
         starts = random_circle_starts(5, seed=seed + k)
         for key, cfg in (("B", _cfg("B")), ("A_grid", _cfg("A", access_step=SEED_STEP)), ("A", _cfg("A"))):
             exact = key == "A"
-            first = simulate(starts, config=cfg, stop_at_convergence=exact, sample_dt=0.5,
-                             t_max=t_grid if key == "A_grid" else T_SEED)
+            first = simulate(
+                starts,
+                config=cfg,
+                stop_at_convergence=exact,
+                sample_dt=0.5,
+                t_max=t_grid if key == "A_grid" else T_SEED,
+            )
             tc, rec = first.t_converged, out[key]
             if tc is None:
                 for name in rec:
@@ -83,8 +94,11 @@ def _stats(values) -> dict:
     a = a[np.isfinite(a)]
     if len(a) == 0:
         return {"mean": None, "sem": None, "n": 0}
-    return {"mean": float(a.mean()), "sem": float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else None,
-            "n": int(len(a))}
+    return {
+        "mean": float(a.mean()),
+        "sem": float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else None,
+        "n": int(len(a)),
+    }
 
 
 def run(out: Path, quick: bool = False) -> dict:
@@ -106,11 +120,19 @@ def run(out: Path, quick: bool = False) -> dict:
     target = gap_target(ring_gaps(ROS_STARTS, np.zeros(2)))
     # Rule B once converged: one access per sweep of the gap, rate kappa (alpha + gap) / gap
     steady = {w: ros_cfg.kappa * (ros_cfg.alpha + w * 2 * math.pi / 5) / (w * 2 * math.pi / 5) for w in (1, 2)}
-    paths.append(figures.trajectories_figure(ros, (0.0, 0.0), out / "fig5_4_ros_trajectories.png",
-                                             "ROS-like run: trajectories (seed Fig. 5.4)"))
+    paths.append(
+        figures.trajectories_figure(
+            ros, (0.0, 0.0), out / "fig5_4_ros_trajectories.png", "ROS-like run: trajectories (seed Fig. 5.4)"
+        )
+    )
     paths.append(figures.gaps_figure(ros, out / "fig5_5_ros_gaps.png", "ROS-like run: gaps (seed Fig. 5.5)", target))
-    paths.append(figures.access_raster(ros, out / "fig5_6_ros_accesses.png",
-                                       "ROS-like run: cloud accesses (x), bearing measurements (|) (seed Fig. 5.6)"))
+    paths.append(
+        figures.access_raster(
+            ros,
+            out / "fig5_6_ros_accesses.png",
+            "ROS-like run: cloud accesses (x), bearing measurements (|) (seed Fig. 5.6)",
+        )
+    )
 
     def m(key, name):
         return stats[key][name]["mean"]
@@ -122,44 +144,110 @@ def run(out: Path, quick: bool = False) -> dict:
     grid = f"Rule A with the trigger checked every {SEED_STEP * 1000:.0f} ms (seed emulation)"
     rows = [
         row(CHAPTER, "lambda = min Re eig(R)", 0.69, lam, "exact"),
-        row(CHAPTER, "Rule A mean convergence time t_c", 6.32, m("A", "t_c"),
-            f"exact events{se('A', 't_c')}; seed averages 100 random ICs", unit="s"),
+        row(
+            CHAPTER,
+            "Rule A mean convergence time t_c",
+            6.32,
+            m("A", "t_c"),
+            f"exact events{se('A', 't_c')}; seed averages 100 random ICs",
+            unit="s",
+        ),
         row(CHAPTER, "Rule B mean convergence time t_c", 14.98, m("B", "t_c"), f"{se('B', 't_c')}", unit="s"),
-        row(CHAPTER, "Rule A accesses before convergence", 316, m("A", "accesses"),
+        row(
+            CHAPTER,
+            "Rule A accesses before convergence",
+            316,
+            m("A", "accesses"),
             f"exact events{se('A', 'accesses')}: NOT the seed's simulation; the seed's figures are those of a "
-            f"fixed-step trigger check (next rows)"),
-        row(CHAPTER, "Rule A accesses before convergence, 25 ms trigger grid", 316, m("A_grid", "accesses"),
+            f"fixed-step trigger check (next rows)",
+        ),
+        row(
+            CHAPTER,
+            "Rule A accesses before convergence, 25 ms trigger grid",
+            316,
+            m("A_grid", "accesses"),
             f"{grid}{se('A_grid', 'accesses')}; the rest of the gap is the t_c of the ICs drawn "
-            f"(accesses = t_c x rate)"),
+            f"(accesses = t_c x rate)",
+        ),
         row(CHAPTER, "Rule B accesses before convergence", 103, m("B", "accesses"), f"{se('B', 'accesses')}"),
-        row(CHAPTER, "Rule A access frequency before convergence", 50, m("A", "rate_before_hz"),
-            f"exact events{se('A', 'rate_before_hz')}", unit="Hz"),
-        row(CHAPTER, "Rule A access frequency before convergence, 25 ms grid", 50, m("A_grid", "rate_before_hz"),
-            f"{grid}{se('A_grid', 'rate_before_hz')}", unit="Hz"),
-        row(CHAPTER, "Rule B access frequency before convergence", 7, m("B", "rate_before_hz"),
-            f"{se('B', 'rate_before_hz')}", unit="Hz"),
-        row(CHAPTER, "Rule A access frequency after convergence", 203, m("A", "rate_after_hz"),
+        row(
+            CHAPTER,
+            "Rule A access frequency before convergence",
+            50,
+            m("A", "rate_before_hz"),
+            f"exact events{se('A', 'rate_before_hz')}",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "Rule A access frequency before convergence, 25 ms grid",
+            50,
+            m("A_grid", "rate_before_hz"),
+            f"{grid}{se('A_grid', 'rate_before_hz')}",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "Rule B access frequency before convergence",
+            7,
+            m("B", "rate_before_hz"),
+            f"{se('B', 'rate_before_hz')}",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "Rule A access frequency after convergence",
+            203,
+            m("A", "rate_after_hz"),
             "exact events, measured on [t_c, t_c + 1 s] only: the rate grows like e^{0.68 t} without bound "
-            "(threshold -> 0), so no finite average over [t_c, 25 s] exists", unit="Hz"),
-        row(CHAPTER, "Rule A access frequency after convergence, 25 ms grid", 203, m("A_grid", "rate_after_hz"),
+            "(threshold -> 0), so no finite average over [t_c, 25 s] exists",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "Rule A access frequency after convergence, 25 ms grid",
+            203,
+            m("A_grid", "rate_after_hz"),
             f"{grid}, on [t_c, {12 if quick else 25} s]{se('A_grid', 'rate_after_hz')}: saturates at "
-            f"N / step = 200 Hz, the seed's 203 Hz", unit="Hz"),
-        row(CHAPTER, "Rule B access frequency after convergence", 7, m("B", "rate_after_hz"),
-            f"{se('B', 'rate_after_hz')}", unit="Hz"),
-        row(CHAPTER, "ROS run: access rate per agent", 0.3, ros_rate,
+            f"N / step = 200 Hz, the seed's 203 Hz",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "Rule B access frequency after convergence",
+            7,
+            m("B", "rate_after_hz"),
+            f"{se('B', 'rate_after_hz')}",
+            unit="Hz",
+        ),
+        row(
+            CHAPTER,
+            "ROS run: access rate per agent",
+            0.3,
+            ros_rate,
             f"Rule B, kappa = 0.2, alpha = 0.4, the printed starts, D* = 1.5 m (not printed), mean over "
             f"{ros.t_end:.0f} s; seed: 'approximately 0.3 Hz' (one digit). Once converged Rule B accesses once "
             f"per sweep of the gap, kappa (alpha + gap) / gap = {steady[1]:.3f} Hz for gaps 2 pi / 5 and "
             f"{steady[2]:.3f} Hz for 4 pi / 5; the printed starts, taken in the ring order 1 -> 2 -> ... -> 5, "
             f"wind {'twice' if abs(target - 4 * math.pi / 5) < 1e-6 else 'once'} around the target "
             f"(gaps -> {target:.3f} rad), so the steady rate is {steady[2 if abs(target - 4 * math.pi / 5) < 1e-6 else 1]:.3f} Hz",
-            unit="Hz"),
+            unit="Hz",
+        ),
     ]
-    summary = {"rule_A": stats["A"], "rule_A_grid_25ms": stats["A_grid"], "rule_B": stats["B"],
-               "per_ic": mc, "n_ics": n_ics, "lambda": lam,
-               "ros": {"t_converged": ros.t_converged, "access_rate_per_agent_hz": ros_rate,
-                       "final_radius_error_m": float(ros.radius_error[-1]),
-                       "final_spacing_error_rad": float(ros.spacing_error[-1])},
-               "cpu_s": time.process_time() - cpu0}
+    summary = {
+        "rule_A": stats["A"],
+        "rule_A_grid_25ms": stats["A_grid"],
+        "rule_B": stats["B"],
+        "per_ic": mc,
+        "n_ics": n_ics,
+        "lambda": lam,
+        "ros": {
+            "t_converged": ros.t_converged,
+            "access_rate_per_agent_hz": ros_rate,
+            "final_radius_error_m": float(ros.radius_error[-1]),
+            "final_spacing_error_rad": float(ros.spacing_error[-1]),
+        },
+        "cpu_s": time.process_time() - cpu0,
+    }
     write_json(out / "summary.json", summary)
     return {"rows": rows, "summary": summary, "figures": [p.name for p in paths]}

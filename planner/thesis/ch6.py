@@ -43,8 +43,14 @@ def run_scenario(name: str, *, t_final: float | None = None, snapshot_times=()) 
 
     def grab(event: dict) -> None:
         if len(snaps) < len(wanted) and event["t"] >= wanted[len(snaps)] - 1e-6 and "landmark_owner" in event:
-            snaps.append({"t": event["t"], "owner": list(event["landmark_owner"]),
-                          "p": [a["p"] for a in event["agents"]], "n": [a["n"] for a in event["agents"]]})
+            snaps.append(
+                {
+                    "t": event["t"],
+                    "owner": list(event["landmark_owner"]),
+                    "p": [a["p"] for a in event["agents"]],
+                    "n": [a["n"] for a in event["agents"]],
+                }
+            )
 
     result = run_plan(scenario, progress=grab)
     problem_q = build_problem(scenario).q
@@ -54,24 +60,47 @@ def run_scenario(name: str, *, t_final: float | None = None, snapshot_times=()) 
 def _residual_rows(label: str, res) -> list[dict]:
     vr = res.extra["voronoi_residuals"]
     tol = res.extra["voronoi_tolerances"]
-    gp = float(np.max(vr["grad_position_per_landmark"])) if np.ndim(vr["grad_position_per_landmark"]) else float(vr["grad_position_per_landmark"])
-    go = float(np.max(vr["grad_orientation_per_landmark"])) if np.ndim(vr["grad_orientation_per_landmark"]) else float(vr["grad_orientation_per_landmark"])
+    gp = (
+        float(np.max(vr["grad_position_per_landmark"]))
+        if np.ndim(vr["grad_position_per_landmark"])
+        else float(vr["grad_position_per_landmark"])
+    )
+    go = (
+        float(np.max(vr["grad_orientation_per_landmark"]))
+        if np.ndim(vr["grad_orientation_per_landmark"])
+        else float(vr["grad_orientation_per_landmark"])
+    )
     return [
-        row(CHAPTER, f"{label}: max position gradient per landmark at the end", 0.0, gp,
-            f"def. 6.1 (i); seed: 0 'within numerical accuracy'; project tolerance {tol}", kind="zero",
-            unit="1/m"),
-        row(CHAPTER, f"{label}: max orientation gradient per landmark at the end", 0.0, go,
-            "def. 6.1 (ii)", kind="zero"),
-        row(CHAPTER, f"{label}: misassigned landmarks at the end", 0.0, float(vr["misassigned"]),
-            "def. 6.1 (iii)", kind="zero"),
+        row(
+            CHAPTER,
+            f"{label}: max position gradient per landmark at the end",
+            0.0,
+            gp,
+            f"def. 6.1 (i); seed: 0 'within numerical accuracy'; project tolerance {tol}",
+            kind="zero",
+            unit="1/m",
+        ),
+        row(
+            CHAPTER, f"{label}: max orientation gradient per landmark at the end", 0.0, go, "def. 6.1 (ii)", kind="zero"
+        ),
+        row(
+            CHAPTER,
+            f"{label}: misassigned landmarks at the end",
+            0.0,
+            float(vr["misassigned"]),
+            "def. 6.1 (iii)",
+            kind="zero",
+        ),
     ]
 
 
 def _draw_3d(res, snaps, q, out: Path, snapshot_fig: tuple[str, str], coverage_fig: tuple[str, str]) -> list[Path]:
     """3-D snapshots and the coverage curves of one run (file name, title each)."""
     h = res.history
-    return [figures.coverage_snapshots_3d(q, snaps, out / snapshot_fig[0], snapshot_fig[1]),
-            figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"], out / coverage_fig[0], coverage_fig[1])]
+    return [
+        figures.coverage_snapshots_3d(q, snaps, out / snapshot_fig[0], snapshot_fig[1]),
+        figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"], out / coverage_fig[0], coverage_fig[1]),
+    ]
 
 
 def run(out: Path, quick: bool = False) -> dict:
@@ -85,48 +114,113 @@ def run(out: Path, quick: bool = False) -> dict:
     for k, group in enumerate(PLANAR_SNAPSHOTS):
         sel = [s for s in snaps if any(abs(s["t"] - g) < 0.11 for g in group)]
         if sel:
-            paths.append(figures.partition_snapshots(
-                q, sel, out / f"fig6_{3 + k}_planar_partition.png",
-                f"Planar surveillance, partition snapshots (seed Fig. 6.{3 + k})", tile=6.0 / 25))
+            paths.append(
+                figures.partition_snapshots(
+                    q,
+                    sel,
+                    out / f"fig6_{3 + k}_planar_partition.png",
+                    f"Planar surveillance, partition snapshots (seed Fig. 6.{3 + k})",
+                    tile=6.0 / 25,
+                )
+            )
     h = res.history
-    paths.append(figures.coverage_over_time(h["t"], h["gamma"], h["gamma_per_agent"], out / "planar_coverage.png",
-                                            "Planar surveillance: coverage per agent and team"))
-    summary["planar"] = {"voronoi_residuals": res.extra["voronoi_residuals"], "converged": res.extra["converged"],
-                         "t_converged": res.t_complete, "gamma_final": res.extra["gamma_final"],
-                         "max_flow_drop_relative": res.extra["max_flow_drop_relative"],
-                         "communications": res.extra["communications"],
-                         "simulated_s": res.extra["simulated_s"], "snapshot_times": [s["t"] for s in snaps]}
+    paths.append(
+        figures.coverage_over_time(
+            h["t"],
+            h["gamma"],
+            h["gamma_per_agent"],
+            out / "planar_coverage.png",
+            "Planar surveillance: coverage per agent and team",
+        )
+    )
+    summary["planar"] = {
+        "voronoi_residuals": res.extra["voronoi_residuals"],
+        "converged": res.extra["converged"],
+        "t_converged": res.t_complete,
+        "gamma_final": res.extra["gamma_final"],
+        "max_flow_drop_relative": res.extra["max_flow_drop_relative"],
+        "communications": res.extra["communications"],
+        "simulated_s": res.extra["simulated_s"],
+        "snapshot_times": [s["t"] for s in snaps],
+    }
     rows += _residual_rows("planar", res)
-    rows.append(row(CHAPTER, "planar: largest relative drop of Gamma over the run", 0.0,
-                    float(res.extra["max_flow_drop_relative"]), "seed: Gamma nondecreasing", kind="zero"))
+    rows.append(
+        row(
+            CHAPTER,
+            "planar: largest relative drop of Gamma over the run",
+            0.0,
+            float(res.extra["max_flow_drop_relative"]),
+            "seed: Gamma nondecreasing",
+            kind="zero",
+        )
+    )
     if not quick:
         res, snaps, q = run_scenario("thesis_ch6_cylinder", snapshot_times=CYLINDER_SNAPSHOTS)
-        paths += _draw_3d(res, snaps, q, out, ("fig6_6_cylinder_snapshots.png", "Cylinder surveillance, snapshots "
-                          "(seed Fig. 6.6)"), ("fig6_7_cylinder_coverage.png", "Cylinder: coverage per agent and team "
-                          "(seed Fig. 6.7)"))
-        summary["cylinder"] = {"voronoi_residuals": res.extra["voronoi_residuals"], "converged": res.extra["converged"],
-                               "gamma_final": res.extra["gamma_final"],
-                               "max_flow_drop_relative": res.extra["max_flow_drop_relative"]}
-        rows.append(row(CHAPTER, "cylinder: largest relative drop of Gamma over the run", 0.0,
-                        float(res.extra["max_flow_drop_relative"]), "seed Fig. 6.7: Gamma nondecreasing", kind="zero"))
+        paths += _draw_3d(
+            res,
+            snaps,
+            q,
+            out,
+            ("fig6_6_cylinder_snapshots.png", "Cylinder surveillance, snapshots (seed Fig. 6.6)"),
+            ("fig6_7_cylinder_coverage.png", "Cylinder: coverage per agent and team (seed Fig. 6.7)"),
+        )
+        summary["cylinder"] = {
+            "voronoi_residuals": res.extra["voronoi_residuals"],
+            "converged": res.extra["converged"],
+            "gamma_final": res.extra["gamma_final"],
+            "max_flow_drop_relative": res.extra["max_flow_drop_relative"],
+        }
+        rows.append(
+            row(
+                CHAPTER,
+                "cylinder: largest relative drop of Gamma over the run",
+                0.0,
+                float(res.extra["max_flow_drop_relative"]),
+                "seed Fig. 6.7: Gamma nondecreasing",
+                kind="zero",
+            )
+        )
         res, snaps, q = run_scenario("thesis_ch6_experiment", snapshot_times=(0.0, 30.0))
         # the surveillance poses the coverage flow ended at (the trajectories then fly home)
         final = np.array([st["p"] for st in sorted(res.extra["stations"], key=lambda st: st["agent"])])
-        paths += _draw_3d(res, snaps, q, out, ("fig6_10_experiment_poses.png", "Two-UAV experiment: start and final "
-                          "poses (seed Figs 6.10-6.11)"), ("fig6_12_experiment_coverage.png", "Two-UAV experiment: "
-                          "coverage per agent and team (seed Fig. 6.12)"))
+        paths += _draw_3d(
+            res,
+            snaps,
+            q,
+            out,
+            ("fig6_10_experiment_poses.png", "Two-UAV experiment: start and final poses (seed Figs 6.10-6.11)"),
+            ("fig6_12_experiment_coverage.png", "Two-UAV experiment: coverage per agent and team (seed Fig. 6.12)"),
+        )
         # match the seed's agents to ours by distance from the cylinder axis
         r_seed = np.linalg.norm(EXPERIMENT_FINAL[:, :2], axis=1)
         r_ours = np.linalg.norm(final[:, :2], axis=1)
         order = np.argsort(r_ours)[np.argsort(np.argsort(r_seed))]
         summary["experiment"] = {"final_positions": final, "seed_final_positions": EXPERIMENT_FINAL}
         for k in range(2):
-            expl = ("real flight in the seed (IRIS+/NEO, motion capture, its own gains and landmark scan); "
-                    "here the scenario's chosen gains, 400 sampled landmarks and barriers")
-            rows.append(row(CHAPTER, f"experiment agent {k + 1}: final distance from the cylinder axis", r_seed[k],
-                            float(r_ours[order[k]]), expl, unit="m"))
-            rows.append(row(CHAPTER, f"experiment agent {k + 1}: final height", EXPERIMENT_FINAL[k, 2],
-                            float(final[order[k], 2]), expl, unit="m"))
+            expl = (
+                "real flight in the seed (IRIS+/NEO, motion capture, its own gains and landmark scan); "
+                "here the scenario's chosen gains, 400 sampled landmarks and barriers"
+            )
+            rows.append(
+                row(
+                    CHAPTER,
+                    f"experiment agent {k + 1}: final distance from the cylinder axis",
+                    r_seed[k],
+                    float(r_ours[order[k]]),
+                    expl,
+                    unit="m",
+                )
+            )
+            rows.append(
+                row(
+                    CHAPTER,
+                    f"experiment agent {k + 1}: final height",
+                    EXPERIMENT_FINAL[k, 2],
+                    float(final[order[k], 2]),
+                    expl,
+                    unit="m",
+                )
+            )
     summary["cpu_s"] = time.process_time() - cpu0
     write_json(out / "summary.json", summary)
     return {"rows": rows, "summary": summary, "figures": [p.name for p in paths]}

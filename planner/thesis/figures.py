@@ -11,8 +11,17 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["pinning_figures", "formation_figure", "gaps_figure", "trajectories_figure", "access_raster",
-           "partition_snapshots", "coverage_snapshots_3d", "coverage_over_time", "inspection_figures"]
+__all__ = [
+    "pinning_figures",
+    "formation_figure",
+    "gaps_figure",
+    "trajectories_figure",
+    "access_raster",
+    "partition_snapshots",
+    "coverage_snapshots_3d",
+    "coverage_over_time",
+    "inspection_figures",
+]
 
 
 def _plt():
@@ -37,6 +46,7 @@ def _colours(n: int):
 
 
 # ------------------------------------------------------------------------------ ch. 3
+
 
 def pinning_figures(run, free, out: Path) -> list[Path]:
     """Figs 3.2-3.4: second state of every oscillator and of the reference (whole run and
@@ -80,6 +90,7 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
 
 # ------------------------------------------------------------------------------ ch. 4
 
+
 def formation_figure(run, path: Path, title: str) -> Path:
     """Figs 4.3/4.4: position mismatches across the spanning-tree edges, access instants
     (green = Omega trigger, red = sigma trigger), norm of the disagreement vector."""
@@ -91,7 +102,7 @@ def formation_figure(run, path: Path, title: str) -> Path:
     ax[0].set_ylabel("position mismatch [m]")
     ax[0].legend(ncol=3, fontsize=7)
     for i, (times, reasons) in enumerate(zip(run.access_times, run.access_reasons)):
-        times = times[1:len(reasons) + 1]
+        times = times[1 : len(reasons) + 1]
         col = np.where(np.asarray(reasons) == "Omega", "tab:green", "tab:red")
         ax[1].scatter(times, np.full(len(times), i + 1), c=col, marker="x", s=12)
     ax[1].set_ylabel("agent")
@@ -104,6 +115,7 @@ def formation_figure(run, path: Path, title: str) -> Path:
 
 
 # ------------------------------------------------------------------------------ ch. 5
+
 
 def gaps_figure(run, path: Path, title: str, target: float) -> Path:
     """Figs 5.2/5.3/5.5: counterclockwise gaps beta_i(t) and their target value."""
@@ -124,7 +136,7 @@ def trajectories_figure(run, target, path: Path, title: str) -> Path:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     for i in range(run.p.shape[0]):
-        line, = ax.plot(run.p[i, :, 0], run.p[i, :, 1], lw=0.8, label=f"agent {i + 1}")
+        (line,) = ax.plot(run.p[i, :, 0], run.p[i, :, 1], lw=0.8, label=f"agent {i + 1}")
         ax.plot(*run.p[i, 0, :2], "o", mfc="none", color=line.get_color())
         ax.plot(*run.p[i, -1, :2], "o", color=line.get_color())
     ax.plot(*target, "k*", ms=10, label="target")
@@ -152,6 +164,7 @@ def access_raster(run, path: Path, title: str) -> Path:
 
 # ------------------------------------------------------------------------------ ch. 6
 
+
 def partition_snapshots(q, snaps: list[dict], path: Path, title: str, tile: float) -> Path:
     """Figs 6.3-6.5: landmarks as square tiles coloured by owner, each agent an arrow from
     p_i to p_i + x_i. ``snaps``: [{"t", "owner": (M,), "p": (N, 3), "n": (N, 3)}]."""
@@ -163,11 +176,16 @@ def partition_snapshots(q, snaps: list[dict], path: Path, title: str, tile: floa
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.6 * nrow), squeeze=False)
     for ax, s in zip(axes.ravel(), snaps):
         owner = np.asarray(s["owner"])
-        ax.scatter(q[:, 0], q[:, 1], c=[cols[o] for o in owner], marker="s", s=(tile * 34) ** 2 / 4,
-                   alpha=0.45, linewidths=0)
+        ax.scatter(
+            q[:, 0], q[:, 1], c=[cols[o] for o in owner], marker="s", s=(tile * 34) ** 2 / 4, alpha=0.45, linewidths=0
+        )
         for i, (p, n) in enumerate(zip(np.asarray(s["p"]), np.asarray(s["n"]))):
-            ax.annotate("", xy=(p[0] + n[0], p[1] + n[1]), xytext=(p[0], p[1]),
-                        arrowprops={"arrowstyle": "-|>", "color": cols[i], "lw": 2})
+            ax.annotate(
+                "",
+                xy=(p[0] + n[0], p[1] + n[1]),
+                xytext=(p[0], p[1]),
+                arrowprops={"arrowstyle": "-|>", "color": cols[i], "lw": 2},
+            )
         ax.set_title(f"t = {s['t']:.1f} s", fontsize=9)
         ax.set_aspect("equal")
         ax.set_xlim(q[:, 0].min() - 0.5, q[:, 0].max() + 0.5)
@@ -218,6 +236,7 @@ def coverage_over_time(t, gamma, gamma_per_agent, path: Path, title: str) -> Pat
 
 # ------------------------------------------------------------------------------ ch. 7
 
+
 def inspection_figures(run, q, snaps: list[dict], c_star: float, out: Path) -> list[Path]:
     """Figs 7.5-7.9 of the ch. 7 sinusoid run: cloud-estimated coverage error, cumulative
     cloud accesses per agent, trajectories, active controller per agent, four snapshots
@@ -241,8 +260,13 @@ def inspection_figures(run, q, snaps: list[dict], c_star: float, out: Path) -> l
     t_end = float(run.t[-1])
     for i in range(N):
         times = np.sort([e.t for e in run.events if e.agent == i])
-        ax.step(np.concatenate([[0.0], times, [t_end]]), np.concatenate([[0], np.arange(1, len(times) + 1),
-                [len(times)]]), where="post", color=cols[i], label=f"agent {i + 1}")
+        ax.step(
+            np.concatenate([[0.0], times, [t_end]]),
+            np.concatenate([[0], np.arange(1, len(times) + 1), [len(times)]]),
+            where="post",
+            color=cols[i],
+            label=f"agent {i + 1}",
+        )
     ax.set_xlabel("t [s]")
     ax.set_ylabel("cloud accesses")
     ax.legend(fontsize=7)

@@ -31,24 +31,32 @@ def _finite(x) -> bool:
     return x is not None and isinstance(x, (int, float)) and math.isfinite(float(x))
 
 
-def row(chapter: str, quantity: str, thesis, project, explanation: str = "", *, kind: str = "value",
-        unit: str = "") -> dict:
+def row(
+    chapter: str, quantity: str, thesis, project, explanation: str = "", *, kind: str = "value", unit: str = ""
+) -> dict:
     """One report row; ``kind`` is "value" (compare within TOLERANCE) or "upper_bound"."""
     rel = None
     if _finite(thesis) and _finite(project) and float(thesis) != 0.0:
         rel = (float(project) - float(thesis)) / abs(float(thesis))
     if kind == "upper_bound":
         ok = _finite(project) and _finite(thesis) and float(project) <= float(thesis)
-    elif kind == "zero":       # thesis says 0: met when the project's residual is tiny
+    elif kind == "zero":  # thesis says 0: met when the project's residual is tiny
         ok = _finite(project) and abs(float(project)) <= ZERO_TOLERANCE
     elif kind == "qualitative":
         ok = None
     else:
         ok = rel is not None and abs(rel) <= TOLERANCE
-    return {"chapter": chapter, "quantity": quantity, "unit": unit, "kind": kind,
-            "thesis": None if not _finite(thesis) else float(thesis),
-            "project": None if not _finite(project) else float(project),
-            "rel_diff": rel, "within_10pct": None if ok is None else bool(ok), "explanation": explanation}
+    return {
+        "chapter": chapter,
+        "quantity": quantity,
+        "unit": unit,
+        "kind": kind,
+        "thesis": None if not _finite(thesis) else float(thesis),
+        "project": None if not _finite(project) else float(project),
+        "rel_diff": rel,
+        "within_10pct": None if ok is None else bool(ok),
+        "explanation": explanation,
+    }
 
 
 def _safe(obj):

@@ -7,9 +7,19 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.live_server import (ROOT, LiveServer, free_port, long_scenario, read_sse,  # noqa: F401 (re-exported)
-                                       sinusoid_mesh_bytes, small_scenario, submit_long_and_small, upload,
-                                       wait_progress, wait_state)
+from tests.support.live_server import (
+    ROOT,  # noqa: F401
+    LiveServer,
+    free_port,  # noqa: F401
+    long_scenario,  # noqa: F401
+    read_sse,  # noqa: F401 (re-exported)
+    sinusoid_mesh_bytes,
+    small_scenario,  # noqa: F401
+    submit_long_and_small,  # noqa: F401
+    upload,  # noqa: F401
+    wait_progress,  # noqa: F401
+    wait_state,  # noqa: F401
+)
 
 
 @pytest.fixture

@@ -16,8 +16,9 @@ TOKEN = "t0k3n-for-tests"
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    app = create_app(Settings(data_dir=tmp_path_factory.mktemp("access"), viewer=False, api_token=TOKEN),
-                     start_workers=False)
+    app = create_app(
+        Settings(data_dir=tmp_path_factory.mktemp("access"), viewer=False, api_token=TOKEN), start_workers=False
+    )
     with TestClient(app) as c:
         yield c
 

@@ -38,9 +38,12 @@ def _snapshot(c: httpx.Client) -> dict:
     structures = c.get("/api/structures").json()["items"]
     plans = c.get("/api/plans").json()["items"]
     uploaded = [s for s in structures if not s["builtin"]]
-    return {"structures": structures, "plans": [(p["id"], p["state"], p["summary"]) for p in plans],
-            "files": [c.get(f"/api/structures/{s['id']}/file").content for s in uploaded],
-            "results": [c.get(f"/api/plans/{p['id']}/result").content for p in plans if p["state"] == "succeeded"]}
+    return {
+        "structures": structures,
+        "plans": [(p["id"], p["state"], p["summary"]) for p in plans],
+        "files": [c.get(f"/api/structures/{s['id']}/file").content for s in uploaded],
+        "results": [c.get(f"/api/plans/{p['id']}/result").content for p in plans if p["state"] == "succeeded"],
+    }
 
 
 def _assert_clear_error(r: httpx.Response, status: int) -> str:
@@ -76,8 +79,11 @@ def test_body_over_the_limit_with_content_length(server):
         detail = _assert_clear_error(upload(c, name="big.ply", data=b"ply\n" + b"0" * (LIMIT + 100_000)), 413)
         assert str(LIMIT) in detail
         # A JSON body over the request limit (1 MiB) is refused before it is parsed.
-        r = c.post("/api/plans", content=b'{"planner": "' + b"x" * (2 << 20) + b'"}',
-                   headers={"content-type": "application/json"})
+        r = c.post(
+            "/api/plans",
+            content=b'{"planner": "' + b"x" * (2 << 20) + b'"}',
+            headers={"content-type": "application/json"},
+        )
         _assert_clear_error(r, 413)
 
 
@@ -85,14 +91,18 @@ def test_body_over_the_limit_chunked(server):
     boundary = "hostileboundary"
 
     def body():
-        yield (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.stl\"\r\n"
-               f"Content-Type: application/octet-stream\r\n\r\n").encode()
+        yield (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.stl"\r\n'
+            f"Content-Type: application/octet-stream\r\n\r\n"
+        ).encode()
         for _ in range(2 * LIMIT // 65536 + 2):
             yield b"\0" * 65536
         yield f"\r\n--{boundary}--\r\n".encode()
 
     with server.client() as c:
-        r = c.post("/api/structures", content=body(), headers={"content-type": f"multipart/form-data; boundary={boundary}"})
+        r = c.post(
+            "/api/structures", content=body(), headers={"content-type": f"multipart/form-data; boundary={boundary}"}
+        )
         assert "content-length" not in {k.lower() for k in r.request.headers}  # really chunked
         _assert_clear_error(r, 413)
 
@@ -106,8 +116,10 @@ def test_body_over_the_limit_chunked(server):
         _assert_clear_error(r, 413)
 
 
-@pytest.mark.parametrize("filename", ["../../etc/passwd.ply", "/etc/passwd.ply", "evil\x00name.ply",
-                                      "C:\\Windows\\system32\\x.ply", "a" * 300 + ".ply"])
+@pytest.mark.parametrize(
+    "filename",
+    ["../../etc/passwd.ply", "/etc/passwd.ply", "evil\x00name.ply", "C:\\Windows\\system32\\x.ply", "a" * 300 + ".ply"],
+)
 def test_path_tricks_in_the_filename_stay_metadata(server, filename):
     with server.client() as c:
         r = upload(c, name=filename, data=GOOD_PLY)
@@ -162,15 +174,18 @@ def test_hostile_scenarios_are_refused_by_the_cli(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and err.startswith("error:"), (case, err)
         # The CLI's JSON reader already refuses NaN / Infinity tokens (it names them).
         named = field.split(".")[0] in err or (
-            case in ("NaN coordinate", "Infinity parameter") and ("NaN" in err or "Infinity" in err))
+            case in ("NaN coordinate", "Infinity parameter") and ("NaN" in err or "Infinity" in err)
+        )
         assert named or case == "not an object", (case, err)
         assert not (tmp_path / "out" / "result.json").exists()
 
 
 def test_export_that_violates_a_safety_rule_is_refused(server):
     with server.client() as c:
-        r = c.get(f"/api/plans/{server.plan_id}/export/plan",
-                  params={"home": "59.35,18.07,20", "mission": json.dumps({"altitude_min": 0.5, "altitude_max": 1.5})})
+        r = c.get(
+            f"/api/plans/{server.plan_id}/export/plan",
+            params={"home": "59.35,18.07,20", "mission": json.dumps({"altitude_min": 0.5, "altitude_max": 1.5})},
+        )
         detail = _assert_clear_error(r, 409)
         assert detail.startswith("the plan cannot be exported safely") and "altitude" in detail
         r = c.get(f"/api/plans/{server.plan_id}/export/json", params={"mission": "{not json"})

@@ -16,8 +16,15 @@ import trimesh
 
 from app.parse_worker import parse_structure
 from app.settings import Settings
-from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
-                                wait_progress, wait_state)
+from tests.app.conftest import (
+    long_scenario,
+    read_sse,
+    small_scenario,
+    submit_long_and_small,
+    upload,
+    wait_progress,
+    wait_state,
+)
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,15 @@ from pathlib import Path
 
 
 from app.wire import SNAPSHOT_KEYS
-from tests.app.conftest import (long_scenario, read_sse, small_scenario, submit_long_and_small, upload,
-                                wait_progress, wait_state)
+from tests.app.conftest import (
+    long_scenario,
+    read_sse,
+    small_scenario,
+    submit_long_and_small,
+    upload,
+    wait_progress,
+    wait_state,
+)
 
 
 def _demo_files() -> list[tuple[str, Path]]:
@@ -71,8 +78,9 @@ def test_upload_plan_follow_events_download(live_server, sinusoid_stl):
         assert kinds[-1] == "end" and kinds.count("end") == 1
         assert "progress" in kinds
         progress = [e[2] for e in events if e[1] == "progress"]
-        assert all({"t", "coverage_fraction", "E_true", "E_cloud", "agents", "cloud_accesses"} <= set(p)
-                   for p in progress)
+        assert all(
+            {"t", "coverage_fraction", "E_true", "E_cloud", "agents", "cloud_accesses"} <= set(p) for p in progress
+        )
         assert all(len(p["agents"]) == 2 and {"id", "mode", "p", "n"} <= set(p["agents"][0]) for p in progress)
         ts = [p["t"] for p in progress]
         assert ts == sorted(ts)

@@ -11,8 +11,9 @@ from bench.load import run_load
 
 def test_twenty_clients_no_5xx_no_lost_or_duplicated_job(live_server):
     server = live_server()
-    report = asyncio.run(run_load(server.url, clients=20, duration_s=8.0, max_plans=1,
-                                  data_dir=server.data_dir, settle_s=120.0))
+    report = asyncio.run(
+        run_load(server.url, clients=20, duration_s=8.0, max_plans=1, data_dir=server.data_dir, settle_s=120.0)
+    )
     assert report.server_errors == 0, report.table()
     assert report.errors == [], report.errors
     assert len(report.accepted) == 20  # each client got its plan in

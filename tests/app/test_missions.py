@@ -37,14 +37,39 @@ def _observed_mission(tmp_path, redis_url):
     path = write_scenario(tmp_path, n_agents=1)
     problem, config, model, floor = load_problem(path)
     mission = f"m-{uuid.uuid4().hex[:8]}"
-    repo = open_mission(redis_url, mission, problem.q, problem.m, config.C_star, n_agents=1, dt=config.dt,
-                        scenario=mission_scenario(problem))
+    repo = open_mission(
+        redis_url,
+        mission,
+        problem.q,
+        problem.m,
+        config.C_star,
+        n_agents=1,
+        dt=config.dt,
+        scenario=mission_scenario(problem),
+    )
     report = run_agent(problem, config, model, repo, 0, AgentOptions(speedup=math.inf), floor=floor)
     assert report.state == "done"
-    proc = subprocess.run([sys.executable, "-m", "planner.cli", "observe", str(path), "--repository", redis_url,
-                           "--mission", mission, "--publish", "--timeout", "60"],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "planner.cli",
+            "observe",
+            str(path),
+            "--repository",
+            redis_url,
+            "--mission",
+            mission,
+            "--publish",
+            "--timeout",
+            "60",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert proc.returncode == 0, proc.stderr
     assert "completed" in proc.stdout and "invariant held" in proc.stdout
     return mission, report, problem
@@ -79,9 +104,13 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
         assert c.get(f"/api/missions/{mission}/events", headers={"Last-Event-ID": "x"}).status_code == 400
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "regression of the API-only viewer (issue 19, open): a distributed mission's scenario names its structure by "
-    "file path, and the viewer's only way to its landmarks, POST /api/scenarios/preview, accepts stored ids only"))
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "regression of the API-only viewer (issue 19, open): a distributed mission's scenario names its structure by "
+        "file path, and the viewer's only way to its landmarks, POST /api/scenarios/preview, accepts stored ids only"
+    ),
+)
 def test_viewer_shows_a_distributed_mission_like_a_plan(tmp_path, redis_url, live_server):
     import numpy as np
 

@@ -14,8 +14,12 @@ from pathlib import Path
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
-from schemathesis.checks import (content_type_conformance, not_a_server_error, response_schema_conformance,
-                                 status_code_conformance)
+from schemathesis.checks import (
+    content_type_conformance,
+    not_a_server_error,
+    response_schema_conformance,
+    status_code_conformance,
+)
 from starlette.testclient import TestClient
 
 from app.main import create_app
@@ -28,8 +32,9 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 # support this pytest version), so the app is built here and its lifespan entered by the
 # module fixture below.
 _DATA = Path(tempfile.mkdtemp(prefix="schemathesis-data-"))
-APP = create_app(Settings(data_dir=_DATA, viewer=False, max_upload_bytes=64 * 1024, parse_timeout_s=20),
-                 start_workers=False)
+APP = create_app(
+    Settings(data_dir=_DATA, viewer=False, max_upload_bytes=64 * 1024, parse_timeout_s=20), start_workers=False
+)
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 
 
@@ -41,8 +46,7 @@ def api_app():
 
 
 @schema.parametrize()
-@settings(max_examples=30, deadline=None, derandomize=True,
-          suppress_health_check=list(HealthCheck))
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_every_operation_conforms_to_its_schema(case):
     case.call_and_validate(checks=CHECKS)
 

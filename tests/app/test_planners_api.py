@@ -64,8 +64,11 @@ def test_every_registered_planner_plans_through_the_api(live_server, sinusoid_st
 
 def _files(response) -> dict[str, bytes]:
     """The files of an export answer: one file, or the members of a zip."""
-    if response.headers["content-type"].startswith("application/zip") or response.content[:2] == b"PK" \
-            and not response.headers["content-type"].startswith("application/vnd.google-earth.kmz"):
+    if (
+        response.headers["content-type"].startswith("application/zip")
+        or response.content[:2] == b"PK"
+        and not response.headers["content-type"].startswith("application/vnd.google-earth.kmz")
+    ):
         with zipfile.ZipFile(io.BytesIO(response.content)) as zf:
             return {n: zf.read(n) for n in zf.namelist()}
     name = response.headers["content-disposition"].split("filename=")[-1].strip('"')

@@ -12,8 +12,7 @@ import pytest
 
 from app.jobs.progress import ProgressRecorder, next_slot
 from app.jobs.store import JobStore
-from app.wire import (COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner, encode_coverage,
-                                   encode_owner)
+from app.wire import COVERAGE_KEY, OWNER_KEY, decode_coverage, decode_owner, encode_coverage, encode_owner
 from app.routers.plans import _events_with_snapshot
 from app.settings import Settings
 from app.viewer.state import PlanState
@@ -72,8 +71,15 @@ def test_recorder_stores_only_changed_coverage_and_flushes_the_latest(store):
     m = 3000
     for k in range(20):
         level = min(k // 4, 3) / 3  # changes every 4th event, then stays
-        rec({"t": float(k), "coverage_fraction": level, "agents": [], "cloud_accesses": [],
-             "landmark_coverage": np.full(m, level, dtype=np.float32).tolist()})
+        rec(
+            {
+                "t": float(k),
+                "coverage_fraction": level,
+                "agents": [],
+                "cloud_accesses": [],
+                "landmark_coverage": np.full(m, level, dtype=np.float32).tolist(),
+            }
+        )
     rec.flush()
     events = store.events_after(job["id"], 0)
     assert max(len(d) for _, _, d in events) < 400  # no per-landmark data in the log
@@ -189,8 +195,7 @@ def test_real_api_streams_snapshots_and_keeps_the_log_small(live_server, sinusoi
         assert len(with_snapshot) == 1 and last_progress is with_snapshot[0]
         assert np.array_equal(decode_coverage(with_snapshot[0][COVERAGE_KEY]), final)
         strip = [(i, kind, {x: v for x, v in d.items() if x != COVERAGE_KEY}) for i, kind, d in resumed]
-        assert strip == [(i, kind, {x: v for x, v in d.items() if x != COVERAGE_KEY}) for i, kind, d in events
-                         if i > k]
+        assert strip == [(i, kind, {x: v for x, v in d.items() if x != COVERAGE_KEY}) for i, kind, d in events if i > k]
 
     db = sqlite3.connect(server.data_dir / "jobs.sqlite3")
     try:

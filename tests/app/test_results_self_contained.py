@@ -57,8 +57,10 @@ def test_plan_result_names_the_structure_by_id_and_carries_landmarks(live_server
         sorties = [s for uav in summary["uavs"] for s in uav["sorties"]]
         assert sorties and all(s["flight_time_s"] > 0 and s["min_clearance_m"] >= 0.5 - 0.05 for s in sorties)
 
-        cmp = c.post("/api/compares", json={"scenario": small_scenario(sid, landmarks=12, planner="orbit"),
-                                            "planners": ["orbit"]}).json()["id"]
+        cmp = c.post(
+            "/api/compares",
+            json={"scenario": small_scenario(sid, landmarks=12, planner="orbit"), "planners": ["orbit"]},
+        ).json()["id"]
         wait_state(c, cmp, "succeeded")
         compare = c.get(f"/api/compares/{cmp}/result").json()
         _no_server_paths(compare, server.data_dir)

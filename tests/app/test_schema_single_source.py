@@ -25,9 +25,14 @@ from planner.sections import PERCEPTION_SECTIONS, PLANNERS, all_sections
 
 SECTIONS = all_sections()
 # Section path -> the component name of its request model in the OpenAPI document.
-OPENAPI_NAMES = {"structure": "StructureRef", "agents": "Agents", "landmarks": "Landmarks", "vehicle": "VehicleLimits",
-                 **{f"perception[{m}]": f"{m.capitalize()}Perception" for m in PERCEPTION_SECTIONS},
-                 **{p: f"{p.capitalize()}Section" for p in PLANNERS}}
+OPENAPI_NAMES = {
+    "structure": "StructureRef",
+    "agents": "Agents",
+    "landmarks": "Landmarks",
+    "vehicle": "VehicleLimits",
+    **{f"perception[{m}]": f"{m.capitalize()}Perception" for m in PERCEPTION_SECTIONS},
+    **{p: f"{p.capitalize()}Section" for p in PLANNERS},
+}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +70,12 @@ def test_openapi_schema_endpoint_and_cli_help_agree_on_every_field(client):
         for field in form_fields(served[section]):
             spec = declared[field.name]
             assert (field.unit, field.minimum, field.maximum, field.exclusive_minimum, field.exclusive_maximum) == (
-                spec.unit, spec.minimum, spec.maximum, spec.exclusive_minimum, spec.exclusive_maximum), (section, field)
+                spec.unit,
+                spec.minimum,
+                spec.maximum,
+                spec.exclusive_minimum,
+                spec.exclusive_maximum,
+            ), (section, field)
             assert field.label == spec.label and field.help == spec.help
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
@@ -108,12 +118,11 @@ def _request_cases():
             yield section, spec
 
 
-@pytest.mark.parametrize("section, spec", list(_request_cases()),
-                         ids=lambda v: getattr(v, "name", v))
+@pytest.mark.parametrize("section, spec", list(_request_cases()), ids=lambda v: getattr(v, "name", v))
 def test_an_out_of_range_field_is_a_422_naming_it(client, section, spec):
     body = {"planner": "inspection", "structure": {"id": "thesis_sinusoid"}}
     if section.startswith("perception["):
-        model = section[len("perception["):-1]
+        model = section[len("perception[") : -1]
         body["perception"] = {"model": model, spec.name: _bad_value(spec)}
         where = f"perception.{spec.name}"
     elif section in PLANNERS:

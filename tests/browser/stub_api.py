@@ -50,13 +50,20 @@ def synthetic_events(n_agents: int, n_landmarks: int, steps: int = 60):
         cov = np.minimum(1.0, cov + np.where(d < 3.0, 0.5, 0.0))
         if k == steps - 1:
             cov[:] = 1.0
-        ev = {"t": t, "coverage_fraction": float(np.mean(cov >= 1.0)),
-              "E_true": float(np.sum(1 - cov)), "E_cloud": float(np.sum(1 - cov)) + 5.0 * (k < steps - 1),
-              "agents": [{"id": i, "mode": "gradient" if k < steps - 1 else "done",
-                          "p": p[i].tolist(), "n": n[i].tolist()} for i in range(n_agents)],
-              "cloud_accesses": ([{"t": t, "agent": i, "reason": "trigger"} for i in range(n_agents)]
-                                 if k % 10 == 5 else []),
-              "landmark_coverage": cov.tolist()}
+        ev = {
+            "t": t,
+            "coverage_fraction": float(np.mean(cov >= 1.0)),
+            "E_true": float(np.sum(1 - cov)),
+            "E_cloud": float(np.sum(1 - cov)) + 5.0 * (k < steps - 1),
+            "agents": [
+                {"id": i, "mode": "gradient" if k < steps - 1 else "done", "p": p[i].tolist(), "n": n[i].tolist()}
+                for i in range(n_agents)
+            ],
+            "cloud_accesses": (
+                [{"t": t, "agent": i, "reason": "trigger"} for i in range(n_agents)] if k % 10 == 5 else []
+            ),
+            "landmark_coverage": cov.tolist(),
+        }
         yield ev
 
 
@@ -84,9 +91,14 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
             time.sleep(event_dt)
         job["state"] = "cancelled" if job["cancel"] else "succeeded"
         last = job["events"][-1]
-        job["result"] = {"planner": sc["planner"], "completed": not job["cancel"], "t_complete": last["t"],
-                         "n_landmarks": M, "coverage_fraction": last["coverage_fraction"],
-                         "agents": [{"id": i, "cloud_accesses": 6, "path_length_m": 42.0} for i in range(n)]}
+        job["result"] = {
+            "planner": sc["planner"],
+            "completed": not job["cancel"],
+            "t_complete": last["t"],
+            "n_landmarks": M,
+            "coverage_fraction": last["coverage_fraction"],
+            "agents": [{"id": i, "cloud_accesses": 6, "path_length_m": 42.0} for i in range(n)],
+        }
 
     @app.get("/api/health")
     def health():
@@ -119,8 +131,13 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
         v, f, _, _, _ = cylinder_problem()
         v = v * scale
         bounds = [v.min(axis=0).tolist(), v.max(axis=0).tolist()]
-        return StructureGeometry(kind="mesh", bounds=bounds, vertices_f32=encode_f32(v), faces_i32=encode_i32(f),
-                                 warnings=structure_warnings(bounds)).model_dump()
+        return StructureGeometry(
+            kind="mesh",
+            bounds=bounds,
+            vertices_f32=encode_f32(v),
+            faces_i32=encode_i32(f),
+            warnings=structure_warnings(bounds),
+        ).model_dump()
 
     @app.get("/api/structures")
     def structures():
@@ -139,8 +156,10 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
 
     @app.get("/api/plans")
     def plans():
-        return [{"id": j["id"], "state": j["state"], "planner": j["scenario"].get("planner")}
-                for j in reversed(list(jobs.values()))]
+        return [
+            {"id": j["id"], "state": j["state"], "planner": j["scenario"].get("planner")}
+            for j in reversed(list(jobs.values()))
+        ]
 
     def get_job(job_id):
         if job_id not in jobs:
@@ -176,14 +195,30 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
     def export(job_id: str, fmt: str, home: str | None = None):
         j = get_job(job_id)
         if fmt != "json":
-            return Response(f"{fmt} of {job_id}".encode(), media_type="application/octet-stream",
-                            headers={"content-disposition": f'attachment; filename="plan.{fmt}"'})
+            return Response(
+                f"{fmt} of {job_id}".encode(),
+                media_type="application/octet-stream",
+                headers={"content-disposition": f'attachment; filename="plan.{fmt}"'},
+            )
         evs = j["events"]
         n = len(evs[0]["agents"])
-        doc = {"uavs": [{"id": i, "waypoints": [{"x": e["agents"][i]["p"][0], "y": e["agents"][i]["p"][1],
-                                                 "z": e["agents"][i]["p"][2],
-                                                 "action": "photo" if k % 5 == 0 else ""}
-                                                for k, e in enumerate(evs)]} for i in range(n)]}
+        doc = {
+            "uavs": [
+                {
+                    "id": i,
+                    "waypoints": [
+                        {
+                            "x": e["agents"][i]["p"][0],
+                            "y": e["agents"][i]["p"][1],
+                            "z": e["agents"][i]["p"][2],
+                            "action": "photo" if k % 5 == 0 else "",
+                        }
+                        for k, e in enumerate(evs)
+                    ],
+                }
+                for i in range(n)
+            ]
+        }
         return Response(json.dumps(doc), media_type="application/json")
 
     @app.get("/api/plans/{job_id}/events")

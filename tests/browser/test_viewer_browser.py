@@ -39,8 +39,13 @@ ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-art
 RED = np.array([215, 38, 38])
 GREEN = np.array([30, 170, 70])
 VIEWPORT = {"width": 1150, "height": 720}
-CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                 "--ignore-gpu-blocklist"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist",
+]
 
 
 def landmark_colour_shares(png: bytes) -> dict:
@@ -55,8 +60,13 @@ def landmark_colour_shares(png: bytes) -> dict:
     both = max(int(near_red.sum() + near_green.sum()), 1)
     coarse = np.unique(img // 32, axis=0)
     background = np.all(img > 245, axis=1)
-    return {"red": near_red.sum() / both, "green": near_green.sum() / both,
-            "landmark_pixels": both, "colours": len(coarse), "non_background": 1 - background.mean()}
+    return {
+        "red": near_red.sum() / both,
+        "green": near_green.sum() / both,
+        "landmark_pixels": both,
+        "colours": len(coarse),
+        "non_background": 1 - background.mean(),
+    }
 
 
 def scene_shot(page, name: str) -> bytes:
@@ -161,10 +171,14 @@ def field_value(page, label: str) -> str:
 
 
 @pytest.mark.timeout(1200)
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 19, open: this end-to-end run has not yet passed whole on a loaded 2-core machine (the last run "
-    "reached 'A's plan finished while B compares' and timed out waiting for B's page); kept running so that "
-    "it is seen when it passes"))
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "issue 19, open: this end-to-end run has not yet passed whole on a loaded 2-core machine (the last run "
+        "reached 'A's plan finished while B compares' and timed out waiting for B's page); kept running so that "
+        "it is seen when it passes"
+    ),
+)
 def test_two_engineers_missions_refusals_and_map(app_with_viewer):
     server = app_with_viewer
     t0 = time.monotonic()
@@ -208,7 +222,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             phase("forms set, A's preview shown")
             a.get_by_role("button", name="Run plan").click()
             a.get_by_text("running", exact=False).first.wait_for(timeout=90000)
-            plan_md = a.get_by_text("running (orbit", exact=False).first.text_content()   # "Plan <id> running ..."
+            plan_md = a.get_by_text("running (orbit", exact=False).first.text_content()  # "Plan <id> running ..."
             # B compares planners on its own scenario: A keeps following its plan.
             b.bring_to_front()
             b.get_by_role("tab", name="Compare").click()
@@ -222,7 +236,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             b.get_by_role("tab", name="Plan").click()
             assert b.get_by_role("button", name="Run plan").is_enabled()
             a.bring_to_front()
-            assert b.get_by_text("finished", exact=False).count() == 0     # B's scene is not A's plan
+            assert b.get_by_text("finished", exact=False).count() == 0  # B's scene is not A's plan
             # A's Missions tab: the table and summary for the turbine.
             a.get_by_role("tab", name="Missions").click()
             a.get_by_text("UAV 0 · sortie 1", exact=False).first.wait_for(timeout=60000)
@@ -241,7 +255,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.get_by_role("tab", name="Replay").click()
             a.get_by_role("tab", name="Missions").click()
             assert a.get_by_text("refused", exact=False).count() >= 1
-            assert a.get_by_text("altitude_max", exact=False).count() >= 1   # what to change
+            assert a.get_by_text("altitude_max", exact=False).count() >= 1  # what to change
             scene_shot(a, "2-export-refusals")
             phase("missions and refusals checked")
             # A new browser opens clean.
@@ -261,7 +275,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20", timeout=120_000)
             m.get_by_text("UAV mission(s)", exact=False).wait_for(timeout=60000)
             assert m.locator("path.mission").count() == 2 and m.locator("path.footprint").count() == 1
-            assert m.locator("#map canvas").count() > 0                       # the grid tiles
+            assert m.locator("#map canvas").count() > 0  # the grid tiles
             before = m.get_by_role("link", name=".plan").get_attribute("href")
             box = m.locator("#map").bounding_box()
             m.mouse.click(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.3)

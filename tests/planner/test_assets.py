@@ -78,8 +78,7 @@ def test_industrial_structures():
     assert len(tower.trimesh().split(only_watertight=False)) > 100  # many members
 
 
-@pytest.mark.parametrize("structure_id", ["wind_turbine", "bridge_pier", "lattice_tower",
-                                          "thesis_cylinder_experiment"])
+@pytest.mark.parametrize("structure_id", ["wind_turbine", "bridge_pier", "lattice_tower", "thesis_cylinder_experiment"])
 def test_composite_parts_are_sound(structure_id):
     """Every part is closed and wound outwards, and a step of 5 mm along any landmark's
     normal leaves every part (no faces inside a part, e.g. a self-intersecting section)."""

@@ -54,14 +54,15 @@ def test_landmarks_count_to_ply(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(lm.m, axis=1), 1.0, atol=1e-6)
     # Same seed, same file.
     again = tmp_path / "again.ply"
-    assert run("landmarks", find_structure("thesis_cylinder"), "--count", 150, "--seed", 3, "--out", again).returncode == 0
+    assert (
+        run("landmarks", find_structure("thesis_cylinder"), "--count", 150, "--seed", 3, "--out", again).returncode == 0
+    )
     assert again.read_bytes() == out.read_bytes()
 
 
 def test_landmarks_spacing_to_npz_with_filters(tmp_path):
     out = tmp_path / "lm.npz"
-    proc = run("landmarks", "thesis_cylinder_experiment", "--spacing", 0.05, "--height-band", 0.5, 1.1,
-               "--out", out)
+    proc = run("landmarks", "thesis_cylinder_experiment", "--spacing", 0.05, "--height-band", 0.5, 1.1, "--out", out)
     assert proc.returncode == 0, proc.stderr
     lm = load_landmarks(out)
     assert len(lm) > 50 and lm.spacing == pytest.approx(0.05)
@@ -69,8 +70,23 @@ def test_landmarks_spacing_to_npz_with_filters(tmp_path):
     assert d[:, 1].min() >= 0.7 * 0.05
     assert lm.q[:, 2].min() >= 0.5 - 1e-6 and lm.q[:, 2].max() <= 1.1 + 1e-6
     boxed = tmp_path / "boxed.npz"
-    proc = run("landmarks", "thesis_cylinder", "--count", 40, "--region", 0, -1, 0, 1, 1, 1,
-               "--drop-downward-below", 0.1, "--out", boxed)
+    proc = run(
+        "landmarks",
+        "thesis_cylinder",
+        "--count",
+        40,
+        "--region",
+        0,
+        -1,
+        0,
+        1,
+        1,
+        1,
+        "--drop-downward-below",
+        0.1,
+        "--out",
+        boxed,
+    )
     assert proc.returncode == 0, proc.stderr
     lm = load_landmarks(boxed)
     assert len(lm) == 40 and (lm.q[:, 0] >= 0).all()
@@ -101,7 +117,7 @@ def test_bad_input_gives_one_line(tmp_path):
     o3d.io.write_point_cloud(str(pcd), pc, compressed=True)
     data = bytearray(pcd.read_bytes())
     body = data.find(b"binary_compressed\n") + len(b"binary_compressed\n") + 8
-    data[body:body + 40] = bytes(range(200, 240))
+    data[body : body + 40] = bytes(range(200, 240))
     pcd.write_bytes(bytes(data))
     _one_line_error(run("info", pcd), "scan.pcd: the compressed PCD body is corrupt")
     _one_line_error(run("info", "no_such_demo"), "file not found")
@@ -109,8 +125,10 @@ def test_bad_input_gives_one_line(tmp_path):
     _one_line_error(run("landmarks", cyl, "--count", 10, "--out", tmp_path / "x.csv"), ".ply or .npz")
     _one_line_error(run("landmarks", cyl, "--count", 0, "--out", tmp_path / "x.ply"), "--count")
     _one_line_error(run("landmarks", cyl, "--spacing", 1e-5, "--out", tmp_path / "x.ply"), "candidate samples")
-    _one_line_error(run("landmarks", cyl, "--count", 5, "--height-band", 5, 6, "--out", tmp_path / "x.ply"),
-                    "no part of the surface")
+    _one_line_error(
+        run("landmarks", cyl, "--count", 5, "--height-band", 5, 6, "--out", tmp_path / "x.ply"),
+        "no part of the surface",
+    )
     _one_line_error(run("info", cyl, "--scale", -1), "scale must be a positive")
     _one_line_error(run("landmarks", cyl, "--out", tmp_path / "x.ply"), "one of the arguments --count --spacing")
     assert not (tmp_path / "x.ply").exists()
@@ -118,7 +136,13 @@ def test_bad_input_gives_one_line(tmp_path):
 
 def test_closed_pipe_stops_quietly():
     # ``inspection-planner info ... | true``: the reader is gone before anything is written.
-    proc = subprocess.run(f"'{EXE}' info wind_turbine | true; echo ${{PIPESTATUS[0]}}", shell=True,
-                          capture_output=True, text=True, timeout=120, executable="/bin/bash")
+    proc = subprocess.run(
+        f"'{EXE}' info wind_turbine | true; echo ${{PIPESTATUS[0]}}",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        executable="/bin/bash",
+    )
     assert proc.stdout.strip() == "141"
     assert proc.stderr == ""

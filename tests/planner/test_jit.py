@@ -73,8 +73,9 @@ def test_owner_sums_kernel_compiled_equals_interpreted(gamma):
     kernel = footprint6._owner_sums_kernel
     for tangent in (False, True):
         args = (p, n, q, m, order, starts, 1.1, 2.1, 1.9, gamma, tangent)
-        np.testing.assert_allclose(kernel(*args, np.empty((3, 8))), kernel.function(*args, np.empty((3, 8))),
-                                   rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(
+            kernel(*args, np.empty((3, 8))), kernel.function(*args, np.empty((3, 8))), rtol=1e-13, atol=1e-13
+        )
 
 
 @needs_numba
@@ -99,7 +100,7 @@ def test_agent_kernels_compiled_equal_interpreted():
     ndot = vn[:, 1] - np.einsum("ij,ij->i", vn[:, 1], n)[:, None] * n
     rates = rates.copy()
     rates[:, 1] = np.linalg.norm(ndot, axis=1)
-    rates[0, 1], ndot[0] = 0.0, 0.0                      # an agent whose camera does not turn
+    rates[0, 1], ndot[0] = 0.0, 0.0  # an agent whose camera does not turn
     res_c = (np.empty_like(p), np.empty_like(n))
     res_i = (np.empty_like(p), np.empty_like(n))
     run._advance_kernel(p, n, vn[:, 0], ndot, rates, 0.02, *res_c)
@@ -107,7 +108,7 @@ def test_agent_kernels_compiled_equal_interpreted():
     for a, b in zip(res_c, res_i):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(res_c[1], axis=1), 1.0, atol=1e-15)
-    np.testing.assert_allclose(res_c[1][0], n[0], rtol=0, atol=1e-15)   # renormalised only
+    np.testing.assert_allclose(res_c[1][0], n[0], rtol=0, atol=1e-15)  # renormalised only
 
     d_c, d_i = np.empty((n_agents, n_agents)), np.empty((n_agents, n_agents))
     assert objective._pair_distances_kernel(p, d_c) == objective._pair_distances_kernel.function(p, d_i)
@@ -137,7 +138,7 @@ def test_landmark_barrier_kernel_compiled_equals_interpreted(smooth):
         flags = kernel(p, q, agent, body, reach, lb, 0.6, smooth, 0.3, *out)
         results.append((flags, reach, lb, out))
     (flags_c, reach_c, lb_c, out_c), (flags_i, reach_i, lb_i, out_i) = results
-    assert flags_c == flags_i and flags_c[1]            # some landmark within rho
+    assert flags_c == flags_i and flags_c[1]  # some landmark within rho
     d = np.linalg.norm(p[:, None] - q[None], axis=2)
     assert flags_c[0] == pytest.approx(d.min(), rel=1e-15)
     np.testing.assert_allclose(reach_c, np.minimum(0.9, d.min(axis=1)), rtol=1e-15)
@@ -154,8 +155,9 @@ def test_gradient_test_kernel_equals_numpy():
     for trial in range(200):
         grad = rng.normal(size=(3, 2, 3)) * 10.0 ** rng.uniform(-6, -1)
         perceived = rng.integers(0, 4, 3)
-        asc = coverage.Ascent(gamma_i=np.zeros(3), coverage_i=np.zeros(3), gamma=0.0, grad=grad,
-                              counts=perceived, perceived=perceived)
+        asc = coverage.Ascent(
+            gamma_i=np.zeros(3), coverage_i=np.zeros(3), gamma=0.0, grad=grad, counts=perceived, perceived=perceived
+        )
         expected = run._gradients_within(asc, tol)
         outcomes.add(expected)
         assert run._gradients_within(asc, tol, kernel=run._gradients_within_kernel.get()) == expected
@@ -188,5 +190,5 @@ def test_inspection_separation_kernel_compiled_equals_numpy():
         closing = -np.einsum("ijk,ik->ij", diff / np.maximum(dist, 1e-12)[:, :, None], out_c)
         allowed = share * kappa * np.maximum(dist - sep_safe, 0.0)
         in_reach = (dist > 0) & (dist - sep_safe < v_max / (kappa * share))
-        if n_points <= 4:   # few neighbours: converged (a crowd may need more than its passes)
+        if n_points <= 4:  # few neighbours: converged (a crowd may need more than its passes)
             assert np.all((closing - allowed)[in_reach] <= 10 * SEPARATION_TOL + 1e-12)

@@ -10,8 +10,14 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from planner.assets import find_structure
-from planner.landmarks import (LandmarkError, Landmarks, load_landmarks, outward_face_normals,
-                               sample_landmarks, save_landmarks)
+from planner.landmarks import (
+    LandmarkError,
+    Landmarks,
+    load_landmarks,
+    outward_face_normals,
+    sample_landmarks,
+    save_landmarks,
+)
 from planner.geometry.structure import Structure, load_structure
 
 
@@ -49,8 +55,11 @@ def _cylinder_truth(q: np.ndarray, radius: float, z0: float, z1: float) -> np.nd
     rho = np.linalg.norm(q[:, :2], axis=1)
     d_side, d_bot, d_top = np.abs(rho - radius), np.abs(q[:, 2] - z0), np.abs(q[:, 2] - z1)
     side = np.c_[q[:, :2] / np.maximum(rho, 1e-12)[:, None], np.zeros(len(q))]
-    truth = np.where((d_side <= np.minimum(d_bot, d_top))[:, None], side,
-                     np.where((d_bot < d_top)[:, None], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0]))
+    truth = np.where(
+        (d_side <= np.minimum(d_bot, d_top))[:, None],
+        side,
+        np.where((d_bot < d_top)[:, None], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0]),
+    )
     return truth
 
 
@@ -305,13 +314,18 @@ def test_region_box():
 
 def test_bad_arguments():
     s = _mesh(_sphere())
-    for kwargs, phrase in [({}, "exactly one"), ({"count": 10, "spacing": 1.0}, "exactly one"),
-                           ({"count": 0}, "positive integer"), ({"count": 2.5}, "positive integer"),
-                           ({"spacing": -1.0}, "positive number"), ({"spacing": float("nan")}, "positive number"),
-                           ({"count": 5, "height_band": (2, 1)}, "lo < hi"),
-                           ({"count": 5, "region": ([0, 0, 0], [1, -1, 1])}, "lo < hi"),
-                           ({"count": 5, "height_band": (10, 11)}, "no part of the surface"),
-                           ({"spacing": 1e-4}, "candidate samples")]:
+    for kwargs, phrase in [
+        ({}, "exactly one"),
+        ({"count": 10, "spacing": 1.0}, "exactly one"),
+        ({"count": 0}, "positive integer"),
+        ({"count": 2.5}, "positive integer"),
+        ({"spacing": -1.0}, "positive number"),
+        ({"spacing": float("nan")}, "positive number"),
+        ({"count": 5, "height_band": (2, 1)}, "lo < hi"),
+        ({"count": 5, "region": ([0, 0, 0], [1, -1, 1])}, "lo < hi"),
+        ({"count": 5, "height_band": (10, 11)}, "no part of the surface"),
+        ({"spacing": 1e-4}, "candidate samples"),
+    ]:
         with pytest.raises(LandmarkError, match=phrase):
             sample_landmarks(s, **kwargs)
 

@@ -18,6 +18,7 @@ def test_planner_never_imports_the_web_stack():
                 names = [node.module]
             else:
                 continue
-            offenders += [f"{path.relative_to(PLANNER.parent)}:{node.lineno} {n}"
-                          for n in names if n.split(".")[0] in WEB_STACK]
+            offenders += [
+                f"{path.relative_to(PLANNER.parent)}:{node.lineno} {n}" for n in names if n.split(".")[0] in WEB_STACK
+            ]
     assert offenders == []

@@ -12,8 +12,9 @@ from planner.scenario import AgentTrajectory
 
 def _traj(t, p, n):
     t = np.asarray(t, dtype=float)
-    return AgentTrajectory(t=t, p=np.asarray(p, dtype=float), n=np.asarray(n, dtype=float),
-                           mode=np.zeros(len(t), dtype=np.int64))
+    return AgentTrajectory(
+        t=t, p=np.asarray(p, dtype=float), n=np.asarray(n, dtype=float), mode=np.zeros(len(t), dtype=np.int64)
+    )
 
 
 def test_sample_weights_are_the_trapezoid_rule():
@@ -25,12 +26,12 @@ def test_sample_weights_are_the_trapezoid_rule():
 
 def test_hovering_at_the_optimal_pose_accumulates_time():
     model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.0))
-    q = np.array([[0.0, 0, 0], [10.0, 0, 0]])           # the second is out of range
+    q = np.array([[0.0, 0, 0], [10.0, 0, 0]])  # the second is out of range
     m = np.array([[0.0, 0, 1], [0.0, 0, 1]])
     t = np.linspace(0, 4, 9)
     traj = _traj(t, np.tile([0.0, 0, 1], (9, 1)), np.tile([0.0, 0, -1], (9, 1)))
     c = cumulated_coverage([traj, traj], q, m, model)
-    np.testing.assert_allclose(c, [8.0, 0.0])           # per = 1 for 4 s, twice
+    np.testing.assert_allclose(c, [8.0, 0.0])  # per = 1 for 4 s, twice
 
 
 def test_resampling_integrates_a_pass_more_finely():
@@ -53,9 +54,9 @@ def test_resampling_integrates_a_pass_more_finely():
 def test_path_dynamics_of_a_known_motion():
     # x = t^3 / 6: v = t^2 / 2, a = t, jerk = 1 (finite differences are exact for a cubic's jerk).
     t = np.arange(0.0, 4.0001, 0.1)
-    p = np.column_stack([t ** 3 / 6, np.zeros_like(t), np.zeros_like(t)])
+    p = np.column_stack([t**3 / 6, np.zeros_like(t), np.zeros_like(t)])
     speed, accel, jerk = path_dynamics(t, p)
-    assert speed == pytest.approx(0.5 * 3.95 ** 2, rel=1e-3)
+    assert speed == pytest.approx(0.5 * 3.95**2, rel=1e-3)
     assert accel == pytest.approx(3.9, abs=0.06)
     assert jerk == pytest.approx(1.0, rel=1e-6)
     # Chattering: 0.2 m back and forth every 0.2 s step flips v between +1 and -1 m/s: 10 m/s^2.
@@ -82,13 +83,30 @@ def test_evaluate_plan_flags_every_violated_limit():
     n = np.tile([1.0, 0, 0], (len(t), 1))
     low = _traj(t, np.column_stack([t * 0.2, 0 * t, np.full(len(t), 0.5)]), n)  # 0.5 m above ground < 2
     near = _traj(t, np.column_stack([t * 0.2, 0 * t + 1.0, np.full(len(t), 3.0)]), n)  # 2.7 m from `low`
-    result = PlanResult(planner="coverage", completed=True, t_complete=10.0, n_landmarks=1, coverage_fraction=1.0,
-                        wall_time_s=0.0, agents=[{"id": 0}, {"id": 1}], min_separation_m=99.0, history={},
-                        trajectories=[low, near])
-    scenario = Scenario(planner="coverage", structure=StructureRef(path="x"),
-                        vehicle=VehicleLimits(min_separation=3.0, min_clearance=0.0))
-    problem = SimpleNamespace(scenario=scenario, structure=SimpleNamespace(bounds=(np.zeros(3), np.ones(3))),
-                              surface=None, q=np.array([[100.0, 0, 0]]), m=np.array([[1.0, 0, 0]]))
+    result = PlanResult(
+        planner="coverage",
+        completed=True,
+        t_complete=10.0,
+        n_landmarks=1,
+        coverage_fraction=1.0,
+        wall_time_s=0.0,
+        agents=[{"id": 0}, {"id": 1}],
+        min_separation_m=99.0,
+        history={},
+        trajectories=[low, near],
+    )
+    scenario = Scenario(
+        planner="coverage",
+        structure=StructureRef(path="x"),
+        vehicle=VehicleLimits(min_separation=3.0, min_clearance=0.0),
+    )
+    problem = SimpleNamespace(
+        scenario=scenario,
+        structure=SimpleNamespace(bounds=(np.zeros(3), np.ones(3))),
+        surface=None,
+        q=np.array([[100.0, 0, 0]]),
+        m=np.array([[1.0, 0, 0]]),
+    )
     model = Ellipsoid(EllipsoidConfig())
     figures = evaluate_plan(result, problem, model=model, C_star=1.0)
     rules = {v["rule"] for v in figures["violations"]}

@@ -35,10 +35,13 @@ def test_default_ring_keeps_clearance_and_separation(tmp_path):
     np.testing.assert_allclose(np.einsum("ij,ij->i", problem.start_directions[:, :2], to_centre), 1.0)
 
 
-@pytest.mark.parametrize("start, message", [
-    ([0, 0, 3], "agents.starts[1]: start is inside the structure"),
-    ([2.5, 0, 3], "agents.starts[1]: start is 0.50 m from the structure, closer than vehicle.min_clearance"),
-])
+@pytest.mark.parametrize(
+    "start, message",
+    [
+        ([0, 0, 3], "agents.starts[1]: start is inside the structure"),
+        ([2.5, 0, 3], "agents.starts[1]: start is 0.50 m from the structure, closer than vehicle.min_clearance"),
+    ],
+)
 def test_bad_starts_are_rejected_naming_the_entry(tmp_path, start, message):
     sc = _scenario(tmp_path, _box(), agents={"starts": [[10, 0, 1], start]}, vehicle={"min_clearance": 1.0})
     with pytest.raises(ScenarioError) as err:
@@ -50,8 +53,12 @@ def test_starts_just_above_an_open_plate_are_accepted(tmp_path):
     # The thesis' planar scenario: a floor plate with no inside; starts a millimetre above
     # it (or below it) used to be called "inside" by the ray-parity test.
     plate = trimesh.Trimesh(vertices=[[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], faces=[[0, 1, 2], [0, 2, 3]])
-    sc = _scenario(tmp_path, plate, agents={"starts": [[1, 1, 0.5], [-1, 2, -0.5]]},
-                   vehicle={"min_clearance": 0.1, "min_separation": 0.1})
+    sc = _scenario(
+        tmp_path,
+        plate,
+        agents={"starts": [[1, 1, 0.5], [-1, 2, -0.5]]},
+        vehicle={"min_clearance": 0.1, "min_separation": 0.1},
+    )
     problem = build_problem(sc)
     np.testing.assert_allclose(problem.starts, [[1, 1, 0.5], [-1, 2, -0.5]])
 

@@ -59,8 +59,11 @@ def _out_of_range_cases():
             yield section, cls, spec, spec.minimum - (abs(spec.minimum) * 10 + 1)
 
 
-@pytest.mark.parametrize("section, cls, spec, bad", list(_out_of_range_cases()),
-                         ids=lambda v: getattr(v, "name", None) or (f"{v:g}" if isinstance(v, float) else str(v)))
+@pytest.mark.parametrize(
+    "section, cls, spec, bad",
+    list(_out_of_range_cases()),
+    ids=lambda v: getattr(v, "name", None) or (f"{v:g}" if isinstance(v, float) else str(v)),
+)
 def test_an_out_of_range_value_of_any_field_is_refused_naming_it(section, cls, spec, bad):
     data = dict(BASE.get(section, {}))
     if spec.type == "integer":
@@ -79,12 +82,15 @@ def test_the_boundary_itself_follows_inclusive_and_exclusive_bounds():
     assert parse(vehicle, {"min_clearance": 0}, "vehicle").min_clearance == 0.0
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"v_max": "3"}, r"^vehicle\.v_max: must be a number, got '3'"),
-    ({"v_max": True}, r"^vehicle\.v_max: must be a number"),
-    ({"v_max": float("nan")}, r"^vehicle\.v_max: must be a finite number"),
-    ({"speed": 1}, r"^vehicle\.speed: unknown field \(known: a_max, "),
-])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"v_max": "3"}, r"^vehicle\.v_max: must be a number, got '3'"),
+        ({"v_max": True}, r"^vehicle\.v_max: must be a number"),
+        ({"v_max": float("nan")}, r"^vehicle\.v_max: must be a finite number"),
+        ({"speed": 1}, r"^vehicle\.speed: unknown field \(known: a_max, "),
+    ],
+)
 def test_types_and_unknown_fields(data, message):
     with pytest.raises(ScenarioError, match=message):
         parse(SECTIONS["vehicle"], data, "vehicle")

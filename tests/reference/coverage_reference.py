@@ -59,8 +59,18 @@ def _barrier(d, rho, smooth):
     return phi, slope
 
 
-def simulate_reference(q, m, starts, directions, model, config: CoverageConfig, *, vehicle: VehicleLimits,
-                       surface=None, t_final: float | None = None) -> dict:
+def simulate_reference(
+    q,
+    m,
+    starts,
+    directions,
+    model,
+    config: CoverageConfig,
+    *,
+    vehicle: VehicleLimits,
+    surface=None,
+    t_final: float | None = None,
+) -> dict:
     """Run the coverage controller with per-landmark loops for ``t_final`` simulated
     seconds (default ``config.t_final``; never stops early). ``model`` is a
     :class:`planner.perception.footprint6.Footprint6`. Returns ``{"t", "gamma", "p", "n",
@@ -117,7 +127,7 @@ def simulate_reference(q, m, starts, directions, model, config: CoverageConfig, 
                     total += f
                     gp += df_dp
                     gn += df_dn
-                    count += f != 0               # perceived landmarks normalise the gains
+                    count += f != 0  # perceived landmarks normalise the gains
             if lm_rho is not None:
                 for j in range(M):
                     diff = p[i] - q[j]
@@ -188,8 +198,12 @@ def simulate_reference(q, m, starts, directions, model, config: CoverageConfig, 
         total, grad_p, grad_n, room, counts = state()
         v, nd = controls(grad_p, grad_n, room, counts)
         if N > 1:
-            ready = [t - last_comm[i] > config.eps_t - 1e-9 and np.linalg.norm(v[i]) < config.eps_v
-                     and np.linalg.norm(nd[i]) < config.eps_omega for i in range(N)]
+            ready = [
+                t - last_comm[i] > config.eps_t - 1e-9
+                and np.linalg.norm(v[i]) < config.eps_v
+                and np.linalg.norm(nd[i]) < config.eps_omega
+                for i in range(N)
+            ]
             changed = False
             for i in range(N):
                 if not ready[i]:
@@ -246,5 +260,11 @@ def simulate_reference(q, m, starts, directions, model, config: CoverageConfig, 
                 new[i] = old[i].copy()
         p = new
         t = (k + 1) * dt
-    return {"t": np.array(rec["t"]), "gamma": np.array(rec["gamma"]), "p": np.array(rec["p"]),
-            "n": np.array(rec["n"]), "owner": np.array(owner), "communications": comms}
+    return {
+        "t": np.array(rec["t"]),
+        "gamma": np.array(rec["gamma"]),
+        "p": np.array(rec["p"]),
+        "n": np.array(rec["n"]),
+        "owner": np.array(owner),
+        "communications": comms,
+    }

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-GRADIENT, POSE, DONE, TRANSIT = 0, 1, 2, 3   # the codes of planner.scenario.MODE_NAMES
+GRADIENT, POSE, DONE, TRANSIT = 0, 1, 2, 3  # the codes of planner.scenario.MODE_NAMES
 
 SEED_DYNAMICS = {"ascent_line_search": False, "limit_acceleration": False, "safety_filter": "barrier"}
 """InspectionConfig options that make InspectionTeam run the seed's controllers as printed
@@ -116,7 +116,7 @@ class ReferenceInspection:
         self.pose_since = [0.0] * N
         self.excluded = [set() for _ in range(N)]
         self.gamma = [0.0] * M
-        self.events = []          # (t, agent, reason)
+        self.events = []  # (t, agent, reason)
         self.p_star = [_add(q_, _scale(m_, self.r)) for q_, m_ in zip(self.q, self.m)]
         self.n_star = [_scale(m_, -1.0) for m_ in self.m]
 
@@ -194,7 +194,7 @@ class ReferenceInspection:
 
     def _enter_pose(self, i):
         best, best_d = -1, math.inf
-        for pass_ in (0, 1):   # skip excluded targets unless nothing else is open
+        for pass_ in (0, 1):  # skip excluded targets unless nothing else is open
             for j in range(self.M):
                 if self.e_hat[i][j] <= 0 or (pass_ == 0 and j in self.excluded[i]):
                     continue

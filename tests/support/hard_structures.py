@@ -23,8 +23,9 @@ import trimesh
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
 
-def open_tower(height: float = 96.0, base_half: float = 6.0, top_half: float = 1.5, base_z: float = -1.5,
-               rings: int = 24) -> trimesh.Trimesh:
+def open_tower(
+    height: float = 96.0, base_half: float = 6.0, top_half: float = 1.5, base_z: float = -1.5, rings: int = 24
+) -> trimesh.Trimesh:
     """A square tapered shell from ``base_z`` (< 0) to ``height``: no bottom face, a closed
     top, and a platform (box) that overhangs the shaft below the top."""
     zs = np.linspace(base_z, height, rings + 1)
@@ -60,13 +61,21 @@ def statue(height: float = 20.0) -> trimesh.Trimesh:
     return trimesh.util.concatenate([body, head])
 
 
-def panel_field(rows: int = 3, cols: int = 4, width: float = 4.0, depth: float = 2.0, tilt_deg: float = 25.0,
-                gap: float = 6.0, height: float = 1.2) -> trimesh.Trimesh:
+def panel_field(
+    rows: int = 3,
+    cols: int = 4,
+    width: float = 4.0,
+    depth: float = 2.0,
+    tilt_deg: float = 25.0,
+    gap: float = 6.0,
+    height: float = 1.2,
+) -> trimesh.Trimesh:
     """``rows × cols`` single-sided rectangles (two triangles each), tilted ``tilt_deg`` about
     x and facing up (+z side), ``height`` m above z = 0, ``gap`` m between neighbours."""
     t = np.radians(tilt_deg)
-    local = np.array([[-width / 2, -depth / 2, 0], [width / 2, -depth / 2, 0],
-                      [width / 2, depth / 2, 0], [-width / 2, depth / 2, 0]])
+    local = np.array(
+        [[-width / 2, -depth / 2, 0], [width / 2, -depth / 2, 0], [width / 2, depth / 2, 0], [-width / 2, depth / 2, 0]]
+    )
     rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
     panels = []
     for r in range(rows):
@@ -78,8 +87,9 @@ def panel_field(rows: int = 3, cols: int = 4, width: float = 4.0, depth: float =
     return field
 
 
-def bridge(length: float = 40.0, width: float = 8.0, deck_z: float = 8.0, deck_thickness: float = 1.0,
-           pier_size: float = 2.0) -> trimesh.Trimesh:
+def bridge(
+    length: float = 40.0, width: float = 8.0, deck_z: float = 8.0, deck_thickness: float = 1.0, pier_size: float = 2.0
+) -> trimesh.Trimesh:
     """A deck box from ``deck_z`` to ``deck_z + deck_thickness`` on two piers standing on z = 0."""
     deck = trimesh.creation.box(extents=(length, width, deck_thickness))
     deck.apply_translation((0.0, 0.0, deck_z + deck_thickness / 2))
@@ -96,8 +106,13 @@ def turbine() -> trimesh.Trimesh:
     return trimesh.load(ASSETS / "wind_turbine.ply", process=False)
 
 
-BUILDERS = {"open_tower": open_tower, "statue": statue, "panel_field": panel_field, "bridge": bridge,
-            "turbine": turbine}
+BUILDERS = {
+    "open_tower": open_tower,
+    "statue": statue,
+    "panel_field": panel_field,
+    "bridge": bridge,
+    "turbine": turbine,
+}
 
 
 def write(mesh: trimesh.Trimesh, folder: Path, name: str) -> Path:

@@ -16,9 +16,19 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-__all__ = ["ROOT", "LiveServer", "free_port", "sinusoid_mesh_bytes", "small_scenario", "long_scenario", "read_sse",
-           "wait_state", "wait_progress", "upload",
-           "submit_long_and_small"]
+__all__ = [
+    "ROOT",
+    "LiveServer",
+    "free_port",
+    "sinusoid_mesh_bytes",
+    "small_scenario",
+    "long_scenario",
+    "read_sse",
+    "wait_state",
+    "wait_progress",
+    "upload",
+    "submit_long_and_small",
+]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,9 +63,24 @@ class LiveServer:
         env["PYTHONPATH"] = str(ROOT)
         self._log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory", "--host", "127.0.0.1",
-             "--port", str(self.port), "--log-level", "warning"],
-            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "app.main:create_app",
+                "--factory",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--log-level",
+                "warning",
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
         deadline = time.monotonic() + timeout
         workers = int(self.settings["workers"])
         while time.monotonic() < deadline:
@@ -94,8 +119,7 @@ class LiveServer:
             self._log.close()
 
 
-def sinusoid_mesh_bytes(*, length=10.0, width=4.0, amplitude=1.0, wavelength=5.0, res=40,
-                        thickness=0.3) -> bytes:
+def sinusoid_mesh_bytes(*, length=10.0, width=4.0, amplitude=1.0, wavelength=5.0, res=40, thickness=0.3) -> bytes:
     """ASCII STL of a thin extruded-sinusoid slab (the thesis ch7 surface, small)."""
     import trimesh
 
@@ -106,14 +130,22 @@ def sinusoid_mesh_bytes(*, length=10.0, width=4.0, amplitude=1.0, wavelength=5.0
     n = len(top)
     i = 2 * np.arange(res - 1)
     a, b, c, d = i, i + 1, i + 2, i + 3
-    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1),
-                            np.stack([a, b, c], 1) + n, np.stack([b, d, c], 1) + n])
+    faces = np.concatenate(
+        [np.stack([a, c, b], 1), np.stack([b, c, d], 1), np.stack([a, b, c], 1) + n, np.stack([b, d, c], 1) + n]
+    )
     mesh = trimesh.Trimesh(np.vstack([top, bottom]), faces, process=False)
     return trimesh.exchange.stl.export_stl_ascii(mesh).encode()
 
 
-def small_scenario(structure_id: str, *, landmarks: int = 20, agents: int = 2, t_max: float = 60.0,
-                   C_star: float = 3.0, planner: str = "inspection") -> dict:
+def small_scenario(
+    structure_id: str,
+    *,
+    landmarks: int = 20,
+    agents: int = 2,
+    t_max: float = 60.0,
+    C_star: float = 3.0,
+    planner: str = "inspection",
+) -> dict:
     """A plan that takes a second or two of wall time (an inspection, or ``planner`` with its
     default parameters: a plan carries only its own planner's section)."""
     scenario = {
@@ -140,8 +172,11 @@ def read_sse(response: httpx.Response):
     for line in response.iter_lines():
         if line == "":
             if event["data"]:
-                yield int(event["id"]) if event["id"] is not None else None, event["event"], \
-                    json.loads("\n".join(event["data"]))
+                yield (
+                    int(event["id"]) if event["id"] is not None else None,
+                    event["event"],
+                    json.loads("\n".join(event["data"])),
+                )
             event = {"id": None, "event": "message", "data": []}
         elif line.startswith(":"):
             continue
@@ -174,8 +209,9 @@ def wait_progress(client: httpx.Client, plan_id: str, *, timeout: float = 60.0) 
     raise AssertionError(f"plan {plan_id} ended without a progress event")
 
 
-def upload(client: httpx.Client, path: Path | None = None, *, name: str | None = None,
-           data: bytes | None = None) -> httpx.Response:
+def upload(
+    client: httpx.Client, path: Path | None = None, *, name: str | None = None, data: bytes | None = None
+) -> httpx.Response:
     content = data if data is not None else Path(path).read_bytes()
     return client.post("/api/structures", files={"file": (name or Path(path).name, content)})
 
@@ -187,4 +223,3 @@ def submit_long_and_small(client: httpx.Client, structure: Path) -> tuple[str, s
     long_id = client.post("/api/plans", json=long_scenario(sid)).json()["id"]
     small_id = client.post("/api/plans", json=small_scenario(sid)).json()["id"]
     return sid, long_id, small_id
-

@@ -65,8 +65,12 @@ def _cast(scene, origins, dirs):
 
     rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
     ans = scene.cast_rays(o3d.core.Tensor(rays))
-    return (ans["t_hit"].numpy().astype(np.float64), ans["geometry_ids"].numpy(),
-            ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy().astype(np.float64))
+    return (
+        ans["t_hit"].numpy().astype(np.float64),
+        ans["geometry_ids"].numpy(),
+        ans["primitive_ids"].numpy(),
+        ans["primitive_normals"].numpy().astype(np.float64),
+    )
 
 
 def _directions_towards(station, lo, hi, step):
@@ -84,8 +88,15 @@ def _directions_towards(station, lo, hi, step):
     return np.stack([np.cos(ge) * np.cos(ga), np.cos(ge) * np.sin(ga), np.sin(ge)], axis=1)
 
 
-def lidar_scan(truth: trimesh.Trimesh, *, stations: int = 6, points: int = 120_000, seed: int = 0,
-               ground_z: float | None = 0.0, outliers: float = 0.01) -> Scan:
+def lidar_scan(
+    truth: trimesh.Trimesh,
+    *,
+    stations: int = 6,
+    points: int = 120_000,
+    seed: int = 0,
+    ground_z: float | None = 0.0,
+    outliers: float = 0.01,
+) -> Scan:
     """A terrestrial LiDAR survey of ``truth`` (about ``points`` points; see the module doc)."""
     if not 4 <= stations <= 8:
         raise ValueError("a survey here has 4 to 8 stations")
@@ -136,24 +147,33 @@ def lidar_scan(truth: trimesh.Trimesh, *, stations: int = 6, points: int = 120_0
     return Scan(points_all[order], truth, ground_z, sensors=sensors_all[order], outlier=is_out[order])
 
 
-def photogrammetry_cloud(truth: trimesh.Trimesh, *, views: int = 48, points: int = 120_000, seed: int = 0,
-                         ground_z: float | None = 0.0, normal_noise_deg: float = 15.0,
-                         flipped: float = 0.03) -> Scan:
+def photogrammetry_cloud(
+    truth: trimesh.Trimesh,
+    *,
+    views: int = 48,
+    points: int = 120_000,
+    seed: int = 0,
+    ground_z: float | None = 0.0,
+    normal_noise_deg: float = 15.0,
+    flipped: float = 0.03,
+) -> Scan:
     """A drone photogrammetry cloud of ``truth`` with noisy normals (see the module doc)."""
     rng = np.random.default_rng(seed)
     lo, hi = truth.bounds
     size = hi - lo
     centre = 0.5 * (lo + hi)
-    meshes = [truth] + ([_ground(truth, ground_z, 0.1 * np.linalg.norm(size[:2]) + 2.0)]
-                        if ground_z is not None else [])
+    meshes = [truth] + (
+        [_ground(truth, ground_z, 0.1 * np.linalg.norm(size[:2]) + 2.0)] if ground_z is not None else []
+    )
     scene = _scene(meshes)
     texture = rng.uniform(0.3, 1.0, len(truth.faces))  # rays on bland faces fail to match
     radius = 0.5 * np.linalg.norm(size) + 10.0
     golden = np.pi * (3 - np.sqrt(5))
     k = np.arange(views)
     z = 0.05 + 0.95 * (k + 0.5) / views  # upper hemisphere, some low oblique views
-    views_xyz = centre + radius * np.stack([np.sqrt(1 - z * z) * np.cos(golden * k),
-                                            np.sqrt(1 - z * z) * np.sin(golden * k), z], axis=1)
+    views_xyz = centre + radius * np.stack(
+        [np.sqrt(1 - z * z) * np.cos(golden * k), np.sqrt(1 - z * z) * np.sin(golden * k), z], axis=1
+    )
     views_xyz[:, 2] = np.maximum(views_xyz[:, 2], (ground_z or lo[2]) + 2.0)
     per_view = int(3 * points / views)
     out_p, out_n = [], []
@@ -196,9 +216,12 @@ def _cone(n: np.ndarray, k: int, rng) -> np.ndarray:
     b = np.cross(n, a)
     phi = rng.uniform(0, 2 * np.pi, (len(n), k))
     cos_t = rng.uniform(0.5, 1.0, (len(n), k))
-    sin_t = np.sqrt(1 - cos_t ** 2)
-    return (cos_t[..., None] * n[:, None] + (sin_t * np.cos(phi))[..., None] * a[:, None]
-            + (sin_t * np.sin(phi))[..., None] * b[:, None])
+    sin_t = np.sqrt(1 - cos_t**2)
+    return (
+        cos_t[..., None] * n[:, None]
+        + (sin_t * np.cos(phi))[..., None] * a[:, None]
+        + (sin_t * np.sin(phi))[..., None] * b[:, None]
+    )
 
 
 def outward_fraction(scan: Scan, q: np.ndarray, m: np.ndarray, *, rays: int = 8, seed: int = 0) -> float:
@@ -222,8 +245,14 @@ def outward_fraction(scan: Scan, q: np.ndarray, m: np.ndarray, *, rays: int = 8,
     return float(np.mean(reach(1.0) > reach(-1.0)))
 
 
-def through_rays(truth: trimesh.Trimesh, n: int, *, seed: int = 0, z_range: tuple[float, float] | None = None,
-                 ground_z: float | None = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def through_rays(
+    truth: trimesh.Trimesh,
+    n: int,
+    *,
+    seed: int = 0,
+    z_range: tuple[float, float] | None = None,
+    ground_z: float | None = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """``n`` segments ``(a (n, 3), b (n, 3))`` from outside the structure's box to outside it on the
     other side, each crossing the true mesh transversally (at least 30 deg off the surface) at a
     random surface point with height in ``z_range``, both ends above the ground."""
@@ -238,8 +267,13 @@ def through_rays(truth: trimesh.Trimesh, n: int, *, seed: int = 0, z_range: tupl
         d = rng.normal(size=(len(target), 3)) * [1, 1, 0.4]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         a, b = target - reach * d, target + reach * d
-        ok = ((target[:, 2] >= zl) & (target[:, 2] <= zh) & (a[:, 2] > floor) & (b[:, 2] > floor)
-              & (np.abs(np.einsum("ij,ij->i", d, truth.face_normals[face])) > 0.5))
+        ok = (
+            (target[:, 2] >= zl)
+            & (target[:, 2] <= zh)
+            & (a[:, 2] > floor)
+            & (b[:, 2] > floor)
+            & (np.abs(np.einsum("ij,ij->i", d, truth.face_normals[face])) > 0.5)
+        )
         out_a.append(a[ok])
         out_b.append(b[ok])
     return np.concatenate(out_a)[:n], np.concatenate(out_b)[:n]

@@ -30,6 +30,5 @@ READERS = {
 }
 """File type (lower-case extension) -> reader."""
 
-RAISES_AS_INVALID = (ValueError, IndexError, KeyError, TypeError, struct.error, UnicodeDecodeError,
-                     OverflowError)
+RAISES_AS_INVALID = (ValueError, IndexError, KeyError, TypeError, struct.error, UnicodeDecodeError, OverflowError)
 """Exceptions a reader may raise on a malformed body; reported as "not a valid <TYPE> file"."""

@@ -9,8 +9,18 @@ import numpy as np
 
 from planner.errors import InputError
 
-__all__ = ["StructureError", "StructureLimits", "RawGeometry", "check_count", "check_finite",
-           "check_face_indices", "check_box", "merge_soup", "normals_and_sensors", "one_line"]
+__all__ = [
+    "StructureError",
+    "StructureLimits",
+    "RawGeometry",
+    "check_count",
+    "check_finite",
+    "check_face_indices",
+    "check_box",
+    "merge_soup",
+    "normals_and_sensors",
+    "one_line",
+]
 
 # Per-point attribute names that carry normals or the scanner position, as exporters spell
 # them (PLY properties, LAS/LAZ extra bytes; compared case-insensitively).
@@ -45,7 +55,6 @@ class StructureLimits:
     """Largest absolute coordinate accepted after scaling, metres."""
 
 
-
 @dataclass
 class RawGeometry:
     """What a reader returns, before validation of the geometry."""
@@ -60,7 +69,6 @@ class RawGeometry:
     warnings: list[str] = field(default_factory=list)
 
 
-
 def check_count(n: int, cap: int, what: str) -> None:
     if n > cap:
         raise StructureError(f"the file has {n} {what}, more than the limit of {cap}")
@@ -70,9 +78,11 @@ def check_finite(xyz: np.ndarray, what: str) -> None:
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
-        raise StructureError(f"{what} {i} has a non-finite coordinate ({', '.join(str(c) for c in xyz[i])}); "
-                             f"{int(bad.sum())} of {len(xyz)} {'vertices' if what == 'vertex' else what + 's'} "
-                             "are NaN or infinite")
+        raise StructureError(
+            f"{what} {i} has a non-finite coordinate ({', '.join(str(c) for c in xyz[i])}); "
+            f"{int(bad.sum())} of {len(xyz)} {'vertices' if what == 'vertex' else what + 's'} "
+            "are NaN or infinite"
+        )
 
 
 def check_face_indices(f: np.ndarray, n_vertices: int, *, one_based: bool) -> None:
@@ -89,15 +99,19 @@ def check_box(xyz: np.ndarray, limits: StructureLimits) -> None:
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     size = float((hi - lo).max())
     if np.abs(xyz).max() > limits.max_abs_coordinate:
-        raise StructureError(f"coordinates reach {np.abs(xyz).max():.3g} m, beyond the "
-                             f"{limits.max_abs_coordinate:.3g} m limit (wrong unit scale?)")
+        raise StructureError(
+            f"coordinates reach {np.abs(xyz).max():.3g} m, beyond the "
+            f"{limits.max_abs_coordinate:.3g} m limit (wrong unit scale?)"
+        )
     if size > limits.max_extent:
-        raise StructureError(f"the bounding box is {size:.3g} m across, larger than the "
-                             f"{limits.max_extent:.3g} m limit (wrong unit scale? use scale=0.001 for mm)")
+        raise StructureError(
+            f"the bounding box is {size:.3g} m across, larger than the "
+            f"{limits.max_extent:.3g} m limit (wrong unit scale? use scale=0.001 for mm)"
+        )
     if size < limits.min_extent:
-        raise StructureError(f"the bounding box is only {size:.3g} m across (all coordinates "
-                             f"(almost) equal, or wrong unit scale)")
-
+        raise StructureError(
+            f"the bounding box is only {size:.3g} m across (all coordinates (almost) equal, or wrong unit scale)"
+        )
 
 
 def merge_soup(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +122,6 @@ def merge_soup(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     view = flat.view(np.dtype((np.void, flat.dtype.itemsize * 3))).ravel()
     _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
     return flat[first], inverse.reshape(-1, 3).astype(np.int64)
-
 
 
 def normals_and_sensors(columns: dict) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_count,
-                                              one_line)
+from planner.geometry.exchange.common import RawGeometry, StructureError, StructureLimits, check_count, one_line
 
 
 def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
@@ -56,5 +55,6 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
     if not points:
         raise StructureError("the E57 scans contain no points")
     sensor = np.concatenate(sensors)
-    return RawGeometry(points=np.concatenate(points), sensors=None if np.isnan(sensor).all() else sensor,
-                       warnings=warnings)
+    return RawGeometry(
+        points=np.concatenate(points), sensors=None if np.isnan(sensor).all() else sensor, warnings=warnings
+    )

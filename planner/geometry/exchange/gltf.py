@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_count,
-                                              check_finite)
+from planner.geometry.exchange.common import RawGeometry, StructureError, StructureLimits, check_count, check_finite
 
 
 _GLTF_COMPONENT = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
@@ -34,10 +33,10 @@ def read_glb(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry
     doc = None
     binary = None
     while pos + 8 <= len(data):
-        clen, ctype = struct.unpack("<II", data[pos:pos + 8])
+        clen, ctype = struct.unpack("<II", data[pos : pos + 8])
         if pos + 8 + clen > len(data):
             raise StructureError(f"GLB chunk at byte {pos} declares {clen} bytes, past the end of the file")
-        chunk = data[pos + 8:pos + 8 + clen]
+        chunk = data[pos + 8 : pos + 8 + clen]
         if ctype == 0x4E4F534A and doc is None:
             doc = json.loads(chunk.decode("utf-8"))
         elif ctype == 0x004E4942 and binary is None:
@@ -71,8 +70,10 @@ def _gltf_buffer(buf: dict, index: int, binary: bytes | None, path: Path) -> byt
         data = base64.b64decode(payload, validate=False)
     else:
         # External references are never followed (no network, no file system look-ups).
-        raise StructureError(f"buffer {index} refers to an external resource {uri[:80]!r}; external "
-                             "references are never followed: export a .glb or a glTF with embedded buffers")
+        raise StructureError(
+            f"buffer {index} refers to an external resource {uri[:80]!r}; external "
+            "references are never followed: export a .glb or a glTF with embedded buffers"
+        )
     need = int(buf.get("byteLength", len(data)))
     if need > len(data):
         raise StructureError(f"buffer {index} declares {need} bytes but holds {len(data)}; truncated")
@@ -101,8 +102,10 @@ def _gltf_accessor(doc: dict, index: int, buffers: list, cache: dict) -> np.ndar
     v_off = int(view.get("byteOffset", 0))
     v_len = int(view["byteLength"])
     if v_off < 0 or v_off + v_len > len(buf):
-        raise StructureError(f"bufferView {acc['bufferView']} spans bytes {v_off}-{v_off + v_len} but buffer "
-                             f"{view['buffer']} has {len(buf)} bytes")
+        raise StructureError(
+            f"bufferView {acc['bufferView']} spans bytes {v_off}-{v_off + v_len} but buffer "
+            f"{view['buffer']} has {len(buf)} bytes"
+        )
     item = np.dtype("<" + ctype).itemsize
     elem = item * width
     stride = int(view.get("byteStride", elem) or elem)
@@ -110,12 +113,13 @@ def _gltf_accessor(doc: dict, index: int, buffers: list, cache: dict) -> np.ndar
     need = a_off + (stride * (count - 1) + elem if count else 0)
     if a_off < 0 or need > v_len:
         raise StructureError(f"accessor {index} needs {need} bytes but its bufferView has {v_len}")
-    raw = np.frombuffer(buf, dtype=np.uint8, count=v_len, offset=v_off)[a_off:a_off + need]
+    raw = np.frombuffer(buf, dtype=np.uint8, count=v_len, offset=v_off)[a_off : a_off + need]
     if stride == elem:
         arr = np.frombuffer(raw.tobytes(), dtype="<" + ctype).reshape(count, width)
     else:
         arr = np.lib.stride_tricks.as_strided(
-            np.frombuffer(raw.tobytes() + b"\0" * elem, dtype=np.uint8), shape=(count, elem), strides=(stride, 1))
+            np.frombuffer(raw.tobytes() + b"\0" * elem, dtype=np.uint8), shape=(count, elem), strides=(stride, 1)
+        )
         arr = np.frombuffer(arr.copy().tobytes(), dtype="<" + ctype).reshape(count, width)
     arr = arr.astype(np.float64) if ctype == "f4" or acc.get("normalized") else arr.astype(np.int64)
     if acc.get("normalized") and ctype != "f4":
@@ -131,9 +135,13 @@ def _node_matrix(node: dict) -> np.ndarray:
     t = np.asarray(node.get("translation", [0, 0, 0]), dtype=np.float64)
     x, y, z, w = np.asarray(node.get("rotation", [0, 0, 0, 1]), dtype=np.float64)
     s = np.asarray(node.get("scale", [1, 1, 1]), dtype=np.float64)
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     m = np.eye(4)
     m[:3, :3] = r * s
     m[:3, 3] = t
@@ -150,8 +158,10 @@ def _gltf_geometry(doc: dict, binary: bytes | None, *, path: Path, limits: Struc
     for ext in required:
         if "draco" in ext.lower() or "meshopt" in ext.lower():
             kind = "Draco" if "draco" in ext.lower() else "meshopt"
-            raise StructureError(f"the file requires {kind} mesh compression ({ext}), which is not "
-                                 "supported; export it without mesh compression")
+            raise StructureError(
+                f"the file requires {kind} mesh compression ({ext}), which is not "
+                "supported; export it without mesh compression"
+            )
         if not ext.startswith(_GLTF_ALLOWED_REQUIRED):
             raise StructureError(f"the file requires the unsupported glTF extension {ext}")
     buffers = [_gltf_buffer(b, i, binary, path) for i, b in enumerate(doc.get("buffers", []))]
@@ -199,12 +209,18 @@ def _gltf_geometry(doc: dict, binary: bytes | None, *, path: Path, limits: Struc
                 tri = np.stack([idx[k], idx[k + 1 + (k % 2)], idx[k + 2 - (k % 2)]], axis=1)
             else:  # fan
                 k = np.arange(1, max(len(idx) - 1, 1))
-                tri = np.stack([np.full(len(k), idx[0]), idx[k], idx[k + 1]], axis=1) if len(idx) >= 3 else np.zeros((0, 3), np.int64)
+                tri = (
+                    np.stack([np.full(len(k), idx[0]), idx[k], idx[k + 1]], axis=1)
+                    if len(idx) >= 3
+                    else np.zeros((0, 3), np.int64)
+                )
             bad = (tri < 0) | (tri >= len(pos))
             if bad.any():
                 i = int(np.argmax(bad.any(axis=1)))
-                raise StructureError(f"mesh {mi}: face {i} refers to vertex {int(tri[i][bad[i]][0])} but the "
-                                     f"primitive has {len(pos)} vertices")
+                raise StructureError(
+                    f"mesh {mi}: face {i} refers to vertex {int(tri[i][bad[i]][0])} but the "
+                    f"primitive has {len(pos)} vertices"
+                )
             check_finite(pos, "vertex")
             pw = pos @ world[:3, :3].T + world[:3, 3]
             if np.linalg.det(world[:3, :3]) < 0:

@@ -18,8 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_count,
-                                              normals_and_sensors, one_line)
+from planner.geometry.exchange.common import (
+    RawGeometry,
+    StructureError,
+    StructureLimits,
+    check_count,
+    normals_and_sensors,
+    one_line,
+)
 
 # Smallest record length of each LAS point data format (X, Y, Z are the first 12 bytes of all).
 _LAS_RECORD = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
@@ -61,8 +67,9 @@ def parse_header(data: bytes, *, limits: StructureLimits) -> LasHeader:
     if fmt not in _LAS_RECORD:
         raise StructureError(f"unknown LAS point data format {fmt}")
     if rec_len < _LAS_RECORD[fmt]:
-        raise StructureError(f"LAS point format {fmt} needs records of {_LAS_RECORD[fmt]} bytes, "
-                             f"the header says {rec_len}")
+        raise StructureError(
+            f"LAS point format {fmt} needs records of {_LAS_RECORD[fmt]} bytes, the header says {rec_len}"
+        )
     if minor >= 4 and header_size >= 255 and len(data) >= 255:
         n = struct.unpack_from("<Q", data, 247)[0] or n
     if header_size < 227 or offset < header_size or offset > len(data):
@@ -94,8 +101,9 @@ def read_with_laspy(data: bytes, header: LasHeader) -> RawGeometry:
     except laspy.errors.LaspyException as exc:
         raise StructureError(f"the point records cannot be read ({one_line(exc)})") from None
     if len(las.points) != header.count:
-        raise StructureError(f"the header declares {header.count} points but {len(las.points)} could be "
-                             "read; truncated")
+        raise StructureError(
+            f"the header declares {header.count} points but {len(las.points)} could be read; truncated"
+        )
     xyz = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)]).astype(np.float64)
     extra = {name: np.asarray(las[name]) for name in las.point_format.extra_dimension_names}
     normals, sensors = normals_and_sensors(extra)
@@ -122,8 +130,10 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         return read_compressed(data, header)
     n, rec_len = header.count, header.record_length
     if header.data_offset + n * rec_len > len(data):
-        raise StructureError(f"the header declares {n} points ({n * rec_len} bytes from byte "
-                             f"{header.data_offset}) but the file has {len(data)} bytes; truncated")
+        raise StructureError(
+            f"the header declares {n} points ({n * rec_len} bytes from byte "
+            f"{header.data_offset}) but the file has {len(data)} bytes; truncated"
+        )
     if has_extra_bytes(header):
         try:
             return read_with_laspy(data, header)

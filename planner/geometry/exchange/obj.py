@@ -58,4 +58,3 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         j = int(f[i][bad[i]][0]) + 1
         raise StructureError(f"face {i} refers to vertex {j} but the file has {len(v)} vertices")
     return RawGeometry(vertices=v, faces=f, warnings=warnings)
-

@@ -37,27 +37,30 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
     check_count(nv, limits.max_vertices, "vertices (declared in the header)")
     check_count(nf, limits.max_faces, "faces (declared in the header)")
     if len(lines) - pos < nv + nf:
-        raise StructureError(f"the header declares {nv} vertices and {nf} faces but the file has only "
-                             f"{len(lines) - pos} data lines; truncated")
-    vrows = [ln.split()[:3] for ln in lines[pos:pos + nv]]
+        raise StructureError(
+            f"the header declares {nv} vertices and {nf} faces but the file has only "
+            f"{len(lines) - pos} data lines; truncated"
+        )
+    vrows = [ln.split()[:3] for ln in lines[pos : pos + nv]]
     if any(len(r) < 3 for r in vrows):
         k = next(i for i, r in enumerate(vrows) if len(r) < 3)
         raise StructureError(f"vertex {k} has fewer than 3 coordinates")
     v = np.array(vrows, dtype=np.float64).reshape(-1, 3)
     faces: list[list[int]] = []
     n_poly = 0
-    for k, ln in enumerate(lines[pos + nv:pos + nv + nf]):
+    for k, ln in enumerate(lines[pos + nv : pos + nv + nf]):
         tok = ln.split()
         n = int(tok[0])
         if n < 3 or len(tok) < n + 1:
             raise StructureError(f"face {k} declares {n} vertices but lists {len(tok) - 1}")
-        idx = [int(t) for t in tok[1:n + 1]]
+        idx = [int(t) for t in tok[1 : n + 1]]
         if n > 3:
             n_poly += 1
         faces.extend([idx[0], idx[j], idx[j + 1]] for j in range(1, n - 1))
     f = np.array(faces, dtype=np.int64).reshape(-1, 3)
     if len(lines) - pos > nv + nf:
-        raise StructureError(f"the header declares {nv} vertices and {nf} faces but the file has "
-                             f"{len(lines) - pos} data lines; the counts are wrong")
+        raise StructureError(
+            f"the header declares {nv} vertices and {nf} faces but the file has "
+            f"{len(lines) - pos} data lines; the counts are wrong"
+        )
     return RawGeometry(vertices=v, faces=f, warnings=[f"{n_poly} polygons triangulated"] if n_poly else [])
-

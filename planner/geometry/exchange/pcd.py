@@ -10,8 +10,18 @@ import numpy as np
 from planner.geometry.exchange.common import RawGeometry, StructureError, StructureLimits, check_count
 
 
-_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
-              ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+_PCD_TYPES = {
+    ("F", 4): "f4",
+    ("F", 8): "f8",
+    ("I", 1): "i1",
+    ("I", 2): "i2",
+    ("I", 4): "i4",
+    ("I", 8): "i8",
+    ("U", 1): "u1",
+    ("U", 2): "u2",
+    ("U", 4): "u4",
+    ("U", 8): "u8",
+}
 
 
 def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
@@ -42,8 +52,9 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         raise StructureError("PCD header FIELDS, SIZE, TYPE and COUNT have different lengths")
     n = int(head["POINTS"][0])
     if "WIDTH" in head and "HEIGHT" in head and int(head["WIDTH"][0]) * int(head["HEIGHT"][0]) != n:
-        raise StructureError(f"PCD header WIDTH x HEIGHT = {int(head['WIDTH'][0]) * int(head['HEIGHT'][0])} "
-                             f"but POINTS = {n}")
+        raise StructureError(
+            f"PCD header WIDTH x HEIGHT = {int(head['WIDTH'][0]) * int(head['HEIGHT'][0])} but POINTS = {n}"
+        )
     if n < 0:
         raise StructureError(f"negative point count {n}")
     check_count(n, limits.max_points, "points (declared in the header)")
@@ -57,20 +68,24 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         width = sum(counts)
         tokens = body.split()
         if len(tokens) < n * width:
-            raise StructureError(f"the header declares {n} points but the body holds only "
-                                 f"{len(tokens) // max(width, 1)}; truncated")
-        arr = np.array(tokens[:n * width], dtype=np.float64).reshape(n, width)
+            raise StructureError(
+                f"the header declares {n} points but the body holds only {len(tokens) // max(width, 1)}; truncated"
+            )
+        arr = np.array(tokens[: n * width], dtype=np.float64).reshape(n, width)
         offs = np.cumsum([0] + counts)
         cols = {name: arr[:, offs[i]] for i, name in enumerate(fields_)}
     elif mode == "binary":
         try:
-            dt = np.dtype([(name, "<" + _PCD_TYPES[(t.upper(), s)], (c,)) for name, s, t, c in
-                           zip(fields_, sizes, types, counts)])
+            dt = np.dtype(
+                [(name, "<" + _PCD_TYPES[(t.upper(), s)], (c,)) for name, s, t, c in zip(fields_, sizes, types, counts)]
+            )
         except KeyError:
             raise StructureError("PCD header has an unsupported TYPE/SIZE combination") from None
         if n * dt.itemsize > len(body):
-            raise StructureError(f"the header declares {n} points ({n * dt.itemsize} bytes) but the body has "
-                                 f"{len(body)} bytes; truncated")
+            raise StructureError(
+                f"the header declares {n} points ({n * dt.itemsize} bytes) but the body has "
+                f"{len(body)} bytes; truncated"
+            )
         arr = np.frombuffer(body, dtype=dt, count=n)
         cols = {name: arr[name][:, 0].astype(np.float64) for name in fields_}
     elif mode == "binary_compressed":
@@ -79,8 +94,9 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         comp, uncomp = struct.unpack("<II", body[:8])
         point_size = sum(s * c for s, c in zip(sizes, counts))
         if uncomp != n * point_size:
-            raise StructureError(f"compressed PCD declares {uncomp} uncompressed bytes but {n} points "
-                                 f"need {n * point_size}")
+            raise StructureError(
+                f"compressed PCD declares {uncomp} uncompressed bytes but {n} points need {n * point_size}"
+            )
         if comp > len(body) - 8:
             raise StructureError(f"compressed PCD declares {comp} bytes but the body has {len(body) - 8}; truncated")
         import open3d as o3d  # sizes checked: safe to let open3d decompress
@@ -108,4 +124,3 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         xyz = xyz[~bad]
         normals = normals[~bad] if normals is not None else None
     return RawGeometry(points=xyz, normals=normals, warnings=warnings)
-

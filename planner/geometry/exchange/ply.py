@@ -11,14 +11,32 @@ from typing import Any
 
 import numpy as np
 
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_count,
-                                                normals_and_sensors)
+from planner.geometry.exchange.common import (
+    RawGeometry,
+    StructureError,
+    StructureLimits,
+    check_count,
+    normals_and_sensors,
+)
 
 
 PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -113,8 +131,10 @@ def _triangulate_lists(lists) -> tuple[np.ndarray, int]:
 
 def _truncated(element: dict, got: int | None = None) -> StructureError:
     what = f" (only {got} could be read)" if got is not None else ""
-    return StructureError(f"the header declares {element['count']} {element['name']} elements but the "
-                          f"body ends early{what}; the file is truncated")
+    return StructureError(
+        f"the header declares {element['count']} {element['name']} elements but the "
+        f"body ends early{what}; the file is truncated"
+    )
 
 
 def _ply_ascii(body: bytes, elements: list[dict]) -> dict:
@@ -129,7 +149,7 @@ def _ply_ascii(body: bytes, elements: list[dict]) -> dict:
             need = n * len(props)
             if pos + need > len(tokens):
                 raise _truncated(e, (len(tokens) - pos) // max(len(props), 1))
-            arr = np.array(tokens[pos:pos + need], dtype=np.float64).reshape(n, len(props))
+            arr = np.array(tokens[pos : pos + need], dtype=np.float64).reshape(n, len(props))
             pos += need
             out[e["name"]] = {p[0]: arr[:, i] for i, p in enumerate(props)}
             continue
@@ -145,14 +165,17 @@ def _ply_ascii(body: bytes, elements: list[dict]) -> dict:
                     k = int(tokens[pos])
                     if k < 0 or pos + 1 + k > len(tokens):
                         raise _truncated(e, row)
-                    cols[name].append([int(t) for t in tokens[pos + 1:pos + 1 + k]])
+                    cols[name].append([int(t) for t in tokens[pos + 1 : pos + 1 + k]])
                     pos += 1 + k
-        out[e["name"]] = {name: (np.array(v) if props[i][2] is None else _maybe_rect(v))
-                          for i, (name, v) in enumerate(cols.items())}
+        out[e["name"]] = {
+            name: (np.array(v) if props[i][2] is None else _maybe_rect(v)) for i, (name, v) in enumerate(cols.items())
+        }
     if pos < len(tokens):
         counts = ", ".join(f"{e['count']} {e['name']}" for e in elements)
-        raise StructureError(f"the header declares {counts} elements but the body holds "
-                             f"{len(tokens) - pos} more values; the counts are wrong")
+        raise StructureError(
+            f"the header declares {counts} elements but the body holds "
+            f"{len(tokens) - pos} more values; the counts are wrong"
+        )
     return out
 
 
@@ -229,4 +252,3 @@ def binary_columns(body: bytes, elements: list[dict], endian: str) -> tuple[dict
                     pos += k * isz
         out[e["name"]] = {name: (np.array(v) if props[i][2] is None else v) for i, (name, v) in enumerate(cols.items())}
     return out, pos
-

@@ -8,8 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.geometry.exchange.common import (RawGeometry, StructureError, StructureLimits, check_count,
-                                              check_finite, merge_soup)
+from planner.geometry.exchange.common import (
+    RawGeometry,
+    StructureError,
+    StructureLimits,
+    check_count,
+    check_finite,
+    merge_soup,
+)
 
 
 def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
@@ -32,8 +38,10 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         if n_facets == 0:
             raise StructureError("ASCII STL without any 'facet' (empty solid)")
         if len(verts) != 3 * n_facets:
-            raise StructureError(f"ASCII STL has {n_facets} facets but {len(verts)} vertex lines "
-                                 f"(expected {3 * n_facets}); the file is truncated or malformed")
+            raise StructureError(
+                f"ASCII STL has {n_facets} facets but {len(verts)} vertex lines "
+                f"(expected {3 * n_facets}); the file is truncated or malformed"
+            )
         check_count(n_facets, limits.max_faces, "faces")
         try:
             tri = np.array(verts, dtype=np.float64).reshape(-1, 3, 3)
@@ -44,6 +52,7 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         return RawGeometry(vertices=v, faces=f)
     if n_bin is None:
         raise StructureError(f"too short for an STL file ({len(data)} bytes)")
-    raise StructureError(f"binary STL header declares {n_bin} triangles ({84 + 50 * n_bin} bytes) "
-                         f"but the file has {len(data)} bytes; truncated or not an STL file")
-
+    raise StructureError(
+        f"binary STL header declares {n_bin} triangles ({84 + 50 * n_bin} bytes) "
+        f"but the file has {len(data)} bytes; truncated or not an STL file"
+    )

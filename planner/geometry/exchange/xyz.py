@@ -38,4 +38,3 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         raise StructureError(f"a coordinate is not a number ({exc})") from None
     normals = arr[:, 3:6] if use == 6 else None
     return RawGeometry(points=arr[:, :3], normals=normals)
-

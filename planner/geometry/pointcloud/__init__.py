@@ -87,8 +87,7 @@ def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedClo
         return cache["cloud"]
     opt = options or CloudOptions()
     opt.check()
-    cleaned = clean_cloud(structure.points, normals=structure.normals, sensors=structure.sensors,
-                          options=opt.clean)
+    cleaned = clean_cloud(structure.points, normals=structure.normals, sensors=structure.sensors, options=opt.clean)
     p = cleaned.points
     spacing = max(float(cleaned.report.voxel), median_spacing(p))
     pca, reliable, local = estimate_normals(p)
@@ -100,23 +99,42 @@ def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedClo
     needs_votes = cleaned.normals is None and (cleaned.sensors is None or not np.isfinite(cleaned.sensors).all())
     if needs_votes:
         caster = RayCaster(*splat_surface(p, pca, radius))
-    n, confident, counts = orient(p, pca, reliable=reliable, file_normals=cleaned.normals, sensors=cleaned.sensors,
-                                  first_hit=caster, ground_z=cleaned.report.ground_z, reach=reach,
-                                  offset=opt.ray_offset * spacing, rays=opt.rays)
+    n, confident, counts = orient(
+        p,
+        pca,
+        reliable=reliable,
+        file_normals=cleaned.normals,
+        sensors=cleaned.sensors,
+        first_hit=caster,
+        ground_z=cleaned.report.ground_z,
+        reach=reach,
+        offset=opt.ray_offset * spacing,
+        rays=opt.rays,
+    )
     if caster is None and not confident.all():
         # What the data offered left some points undecided: votes for those.
         caster = RayCaster(*splat_surface(p, pca, radius))
         rest = np.flatnonzero(~confident)
-        n_rest, conf_rest, more = orient(p[rest], n[rest], reliable=reliable[rest], first_hit=caster, ground_z=cleaned.report.ground_z,
-                                         reach=reach, offset=opt.ray_offset * spacing, rays=opt.rays)
+        n_rest, conf_rest, more = orient(
+            p[rest],
+            n[rest],
+            reliable=reliable[rest],
+            first_hit=caster,
+            ground_z=cleaned.report.ground_z,
+            reach=reach,
+            offset=opt.ray_offset * spacing,
+            rays=opt.rays,
+        )
         n[rest], confident[rest] = n_rest, conf_rest
         counts["visibility"] = more["visibility"]
         counts["propagation"] += more["propagation"]
         counts["undecided"] = int((~confident).sum())
     prepared = PreparedCloud(p, n, confident, spacing, cleaned.report, counts, radius)
     if prepared.unoriented_fraction > 0.0:
-        structure.warnings.append(f"{100 * prepared.unoriented_fraction:.1f} % of the cleaned points could not "
-                                  "be oriented confidently; no landmark is placed on them")
+        structure.warnings.append(
+            f"{100 * prepared.unoriented_fraction:.1f} % of the cleaned points could not "
+            "be oriented confidently; no landmark is placed on them"
+        )
     structure.warnings.extend(cleaned.report.warnings)
     if options is None:
         cache["cloud"] = prepared
@@ -128,8 +146,13 @@ def ensure_surface(structure) -> SurfaceReport:
     (``structure.surface``); returns the report."""
     prepared = prepare_cloud(structure)
     if prepared.surface is None:
-        v, f, report = reconstruct_surface(prepared.points, prepared.normals, spacing=prepared.spacing,
-                                           oriented=prepared.confident, splat_radius=prepared.splat_radius)
+        v, f, report = reconstruct_surface(
+            prepared.points,
+            prepared.normals,
+            spacing=prepared.spacing,
+            oriented=prepared.confident,
+            splat_radius=prepared.splat_radius,
+        )
         structure.surface = (v, f)
         structure._cache.pop("surface", None)
         structure.warnings.extend(report.warnings)
@@ -141,10 +164,12 @@ def cloud_report(structure) -> dict:
     """Cleaning, orientation and surface figures of a point-cloud structure (JSON-ready)."""
     prepared = prepare_cloud(structure)
     clean = asdict(prepared.clean)
-    out = {"cleaning": {k: (float(v) if isinstance(v, (np.floating,)) else v) for k, v in clean.items()},
-           "orientation": dict(prepared.orientation),
-           "unoriented_fraction": round(prepared.unoriented_fraction, 6),
-           "spacing_m": prepared.spacing}
+    out = {
+        "cleaning": {k: (float(v) if isinstance(v, (np.floating,)) else v) for k, v in clean.items()},
+        "orientation": dict(prepared.orientation),
+        "unoriented_fraction": round(prepared.unoriented_fraction, 6),
+        "spacing_m": prepared.spacing,
+    }
     if prepared.surface is not None:
         out["surface"] = asdict(prepared.surface)
     return out

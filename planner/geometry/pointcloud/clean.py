@@ -114,8 +114,9 @@ def _inliers(p: np.ndarray, k: int, std_ratio: float) -> np.ndarray:
     return mean <= mean.mean() + std_ratio * mean.std()
 
 
-def voxel_down(points: np.ndarray, size: float, *extra: np.ndarray | None,
-               mean: tuple[bool, ...] | None = None) -> tuple[np.ndarray, ...]:
+def voxel_down(
+    points: np.ndarray, size: float, *extra: np.ndarray | None, mean: tuple[bool, ...] | None = None
+) -> tuple[np.ndarray, ...]:
     """Centroid of ``points (P, 3)`` per occupied voxel of side ``size``, in a deterministic order,
     and for each ``extra (P, 3)`` array (or None) its mean (normals: re-normalised) or, where
     ``mean[i]`` is False, the value of the voxel's first point (scanner positions)."""
@@ -126,7 +127,9 @@ def voxel_down(points: np.ndarray, size: float, *extra: np.ndarray | None,
     inv = inv.ravel()
 
     def mean_of(a):
-        return np.stack([np.bincount(inv, weights=a[:, i], minlength=len(cnt)) for i in range(3)], axis=1) / cnt[:, None]
+        return (
+            np.stack([np.bincount(inv, weights=a[:, i], minlength=len(cnt)) for i in range(3)], axis=1) / cnt[:, None]
+        )
 
     out = [mean_of(points)]
     for i, a in enumerate(extra):
@@ -140,8 +143,13 @@ def voxel_down(points: np.ndarray, size: float, *extra: np.ndarray | None,
     return tuple(out)
 
 
-def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensors: np.ndarray | None = None,
-                options: CleanOptions | None = None) -> CleanCloud:
+def clean_cloud(
+    points: np.ndarray,
+    *,
+    normals: np.ndarray | None = None,
+    sensors: np.ndarray | None = None,
+    options: CleanOptions | None = None,
+) -> CleanCloud:
     """Down-sample, remove the ground plane and outliers (see the module doc)."""
     opt = options or CleanOptions()
     opt.check()
@@ -172,16 +180,19 @@ def clean_cloud(points: np.ndarray, *, normals: np.ndarray | None = None, sensor
     n_out = int((~keep).sum())
     p, n, s = p[keep], None if n is None else n[keep], None if s is None else s[keep]
     if len(p) < 10:
-        raise ValueError(f"only {len(p)} structure points are left after cleaning (outliers "
-                         f"{n_out}, ground {n_ground}); nothing to inspect")
+        raise ValueError(
+            f"only {len(p)} structure points are left after cleaning (outliers "
+            f"{n_out}, ground {n_ground}); nothing to inspect"
+        )
     if n_out > 0.1 * n_voxel:
         warnings.append(f"{n_out} of {n_voxel} points ({100 * n_out / n_voxel:.1f} %) were outliers")
     report = CleanReport(n_in, voxel, n_voxel, n_out, n_ground, plane, ground_z, len(p), warnings)
     return CleanCloud(p, n, s, report)
 
 
-def _ground_plane(p: np.ndarray, spacing: float, opt: CleanOptions, origin: np.ndarray, *,
-                  sample: int = 60_000, seed: int = 0):
+def _ground_plane(
+    p: np.ndarray, spacing: float, opt: CleanOptions, origin: np.ndarray, *, sample: int = 60_000, seed: int = 0
+):
     """``(plane or None, ground z or None, (P,) bool on-or-below-ground mask)``; the plane is
     fitted on at most ``sample`` random points of the bottom of the cloud."""
     import open3d as o3d
@@ -203,8 +214,7 @@ def _ground_plane(p: np.ndarray, spacing: float, opt: CleanOptions, origin: np.n
     dist = opt.ground_distance or max(3.0 * spacing, 0.06)
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(p[fit] - origin)
-    model, inliers = pc.segment_plane(distance_threshold=dist, ransac_n=3, num_iterations=300,
-                                      probability=0.99999)
+    model, inliers = pc.segment_plane(distance_threshold=dist, ransac_n=3, num_iterations=300, probability=0.99999)
     a, b, c, d = (float(x) for x in model)
     if c < 0:
         a, b, c, d = -a, -b, -c, -d

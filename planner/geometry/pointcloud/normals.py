@@ -28,8 +28,9 @@ from scipy.spatial import cKDTree
 __all__ = ["estimate_normals", "orient", "visibility_sign", "propagate", "cone_directions"]
 
 
-def estimate_normals(points: np.ndarray, *, k: int = 24, wide_k: int = 48, flat: float = 0.01,
-                     planar: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def estimate_normals(
+    points: np.ndarray, *, k: int = 24, wide_k: int = 48, flat: float = 0.01, planar: float = 0.3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unoriented unit PCA normals ``(P, 3)`` of ``points (P, 3)`` and whether each is reliable.
 
     The covariance of the ``k`` nearest neighbours gives the normal (smallest eigenvector).
@@ -82,15 +83,27 @@ def cone_directions(n: np.ndarray, k: int, *, half_angle_deg: float = 60.0, seed
     b = np.cross(n, a)
     j = np.arange(k)
     cos_t = 1.0 - (1.0 - np.cos(np.radians(half_angle_deg))) * j / max(k - 1, 1)
-    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
     phi = j * np.pi * (3 - np.sqrt(5)) + rng.uniform(0, 2 * np.pi, (len(n), 1))
-    return (cos_t[None, :, None] * n[:, None] + (sin_t * np.cos(phi))[..., None] * a[:, None]
-            + (sin_t * np.sin(phi))[..., None] * b[:, None])
+    return (
+        cos_t[None, :, None] * n[:, None]
+        + (sin_t * np.cos(phi))[..., None] * a[:, None]
+        + (sin_t * np.sin(phi))[..., None] * b[:, None]
+    )
 
 
-def visibility_sign(first_hit, q: np.ndarray, n: np.ndarray, *, ground_z: float | None, reach: float,
-                    offset: float, rays: int = 8, margin: float = 1.5, seed: int = 0
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def visibility_sign(
+    first_hit,
+    q: np.ndarray,
+    n: np.ndarray,
+    *,
+    ground_z: float | None,
+    reach: float,
+    offset: float,
+    rays: int = 8,
+    margin: float = 1.5,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Which side of each surface point ``q (M, 3)`` with unit normal ``n (M, 3)`` faces outside.
 
     ``first_hit(origins (R, 3), dirs (R, 3), reach) -> (R,)`` returns the distance to the first
@@ -124,7 +137,9 @@ def visibility_sign(first_hit, q: np.ndarray, n: np.ndarray, *, ground_z: float 
     return sign, confident
 
 
-def _same_plane(points: np.ndarray, normals: np.ndarray, idx: np.ndarray, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _same_plane(
+    points: np.ndarray, normals: np.ndarray, idx: np.ndarray, nb: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``(dots (I, K), same (I, K) bool)``: normal dot products of points ``idx`` with their
     neighbours ``nb (I, K)``, and whether each neighbour lies on the point's tangent plane with
     a parallel normal (a parallel face a little below, such as the other side of a deck, does
@@ -136,8 +151,15 @@ def _same_plane(points: np.ndarray, normals: np.ndarray, idx: np.ndarray, nb: np
     return dots, same
 
 
-def propagate(points: np.ndarray, normals: np.ndarray, confident: np.ndarray, *, k: int = 12,
-              rounds: int = 4, agreement: float = 0.6) -> np.ndarray:
+def propagate(
+    points: np.ndarray,
+    normals: np.ndarray,
+    confident: np.ndarray,
+    *,
+    k: int = 12,
+    rounds: int = 4,
+    agreement: float = 0.6,
+) -> np.ndarray:
     """Consistent-tangent-plane refinement: flip undecided normals (in place) to agree with their
     confidently oriented neighbours. A point is decided when the ``|n_i . n_j|``-weighted vote of
     its decided neighbours on its tangent plane (:func:`_same_plane`) is at least ``agreement``
@@ -184,10 +206,20 @@ def _contradicted(points: np.ndarray, normals: np.ndarray, decided: np.ndarray, 
     return out
 
 
-def orient(points: np.ndarray, normals: np.ndarray, *, reliable: np.ndarray | None = None,
-           file_normals: np.ndarray | None = None, sensors: np.ndarray | None = None, first_hit=None,
-           ground_z: float | None, reach: float, offset: float, rays: int = 8, seed: int = 0
-           ) -> tuple[np.ndarray, np.ndarray, dict]:
+def orient(
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    reliable: np.ndarray | None = None,
+    file_normals: np.ndarray | None = None,
+    sensors: np.ndarray | None = None,
+    first_hit=None,
+    ground_z: float | None,
+    reach: float,
+    offset: float,
+    rays: int = 8,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Orient ``normals (M, 3)`` of ``points (M, 3)`` outward (see the module doc).
 
     ``reliable (M,)``: the normal's direction is trusted (:func:`estimate_normals`); the others
@@ -198,8 +230,14 @@ def orient(points: np.ndarray, normals: np.ndarray, *, reliable: np.ndarray | No
     n = normals.copy()
     reliable = np.ones(len(points), dtype=bool) if reliable is None else reliable
     decided = np.zeros(len(points), dtype=bool)
-    counts = {"file": 0, "sensor": 0, "visibility": 0, "propagation": 0,
-              "unreliable": int((~reliable).sum()), "undecided": 0}
+    counts = {
+        "file": 0,
+        "sensor": 0,
+        "visibility": 0,
+        "propagation": 0,
+        "unreliable": int((~reliable).sum()),
+        "undecided": 0,
+    }
     if file_normals is not None:
         # The sign the file normals of the point and its neighbours agree on: a few flipped
         # file normals (photogrammetry) are outvoted.
@@ -229,8 +267,9 @@ def orient(points: np.ndarray, normals: np.ndarray, *, reliable: np.ndarray | No
         counts["sensor"] = int(ok.sum())
     if first_hit is not None and not decided.all():
         rest = np.flatnonzero(~decided)
-        sign, ok = visibility_sign(first_hit, points[rest], n[rest], ground_z=ground_z, reach=reach,
-                                   offset=offset, rays=rays, seed=seed)
+        sign, ok = visibility_sign(
+            first_hit, points[rest], n[rest], ground_z=ground_z, reach=reach, offset=offset, rays=rays, seed=seed
+        )
         n[rest] *= sign[:, None]
         ok &= reliable[rest]
         decided[rest[ok]] = True

@@ -26,8 +26,7 @@ from planner.geometry.surface import SurfaceQuery
 __all__ = ["splat_surface", "reconstruct_surface", "SurfaceReport", "CloudSurfaceQuery", "RayCaster"]
 
 
-def splat_surface(points: np.ndarray, normals: np.ndarray, radius: float | np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def splat_surface(points: np.ndarray, normals: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(vertices (4P, 3), faces (2P, 3))``: a square of half-width ``radius`` (m, scalar or
     (P,)) around each point, in the plane normal to its (unoriented) normal."""
     helper = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
@@ -86,11 +85,18 @@ class SurfaceReport:
     """Things worth telling the user."""
 
 
-def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: float,
-                        oriented: np.ndarray | None = None, splat_radius: float | np.ndarray | None = None,
-                        depth: int | None = None, max_depth: int = 8,
-                        density_quantile: float = 0.02, max_gap: float = 2.0
-                        ) -> tuple[np.ndarray, np.ndarray, SurfaceReport]:
+def reconstruct_surface(
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    spacing: float,
+    oriented: np.ndarray | None = None,
+    splat_radius: float | np.ndarray | None = None,
+    depth: int | None = None,
+    max_depth: int = 8,
+    density_quantile: float = 0.02,
+    max_gap: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, SurfaceReport]:
     """Screened Poisson surface of oriented ``points (P, 3)`` / ``normals (P, 3)`` (spacing about
     ``spacing`` m), trimmed and completed with splats (see the module doc). Only the points
     marked ``oriented`` (default: all) enter the Poisson solve (a wrong sign dents it); every point
@@ -104,7 +110,7 @@ def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: flo
     if depth is None:
         # An octree cell of about two point spacings, within what a solve costs.
         depth = int(np.clip(np.ceil(np.log2(extent / (2.0 * spacing))), 5, max_depth))
-    cell = extent / 2 ** depth
+    cell = extent / 2**depth
     splat_radius = 1.25 * spacing if splat_radius is None else splat_radius
     use = np.ones(len(points), dtype=bool) if oriented is None else oriented
     origin = points.mean(axis=0)
@@ -140,14 +146,24 @@ def reconstruct_surface(points: np.ndarray, normals: np.ndarray, *, spacing: flo
     inward = np.where(use[:, None], -0.5 * spacing * normals, 0.0)
     sv, sf = splat_surface(points + inward, normals, splat_radius)
     if uncovered.mean() > 0.2:
-        warnings.append(f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "
-                        "(thin parts or sparse data); they are represented by splats")
+        warnings.append(
+            f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "
+            "(thin parts or sparse data); they are represented by splats"
+        )
     if holes:
         warnings.append(f"the surface has {holes} holes (unscanned areas, total boundary {perimeter:.1f} m)")
     vertices = np.concatenate([v, sv]) if len(sv) else v
     faces = np.concatenate([f, sf + len(v)]) if len(sf) else f
-    report = SurfaceReport("poisson+splats" if len(f) else "splats", depth, len(f), int(uncovered.sum()),
-                           float(trimmed), holes, perimeter, warnings)
+    report = SurfaceReport(
+        "poisson+splats" if len(f) else "splats",
+        depth,
+        len(f),
+        int(uncovered.sum()),
+        float(trimmed),
+        holes,
+        perimeter,
+        warnings,
+    )
     return vertices, faces, report
 
 

@@ -94,24 +94,34 @@ class CircumnavigationConfig:
     """Trajectory sampling period, s. Default: about 3 degrees of arc per sample."""
 
     def validate(self) -> None:
-        for name in ("kappa", "alpha", "varsigma0", "lambda_varsigma", "t_max", "laps",
-                     "radius_tolerance", "spacing_tolerance"):
+        for name in (
+            "kappa",
+            "alpha",
+            "varsigma0",
+            "lambda_varsigma",
+            "t_max",
+            "laps",
+            "radius_tolerance",
+            "spacing_tolerance",
+        ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.alpha < TWO_PI, f"alpha: must be < 2 pi, got {self.alpha}")
-        check(self.varsigma_inf is None or 0 <= self.varsigma_inf < self.varsigma0,
-              f"varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0, got {self.varsigma_inf}")
+        check(
+            self.varsigma_inf is None or 0 <= self.varsigma_inf < self.varsigma0,
+            f"varsigma_inf: must satisfy 0 <= varsigma_inf < varsigma0, got {self.varsigma_inf}",
+        )
         check(self.stagger >= 0, f"stagger: must be >= 0, got {self.stagger}")
         check(0 <= self.access_step <= 1, f"access_step: must be in [0, 1] s, got {self.access_step}")
-        check(self.min_access_interval >= 0,
-              f"min_access_interval: must be >= 0, got {self.min_access_interval}")
-        check(-90 <= self.gimbal_pitch_deg <= 90,
-              f"gimbal_pitch_deg: must be in [-90, 90], got {self.gimbal_pitch_deg}")
+        check(self.min_access_interval >= 0, f"min_access_interval: must be >= 0, got {self.min_access_interval}")
+        check(
+            -90 <= self.gimbal_pitch_deg <= 90, f"gimbal_pitch_deg: must be in [-90, 90], got {self.gimbal_pitch_deg}"
+        )
         for name in ("D_star", "y0_bound", "layer_spacing", "climb_speed", "sample_dt", "C_star"):
             v = getattr(self, name)
             check(v is None or v > 0, f"{name}: must be > 0, got {v}")
-        check(self.target is None or len(self.target) == 2,
-              f"target: must be [x, y], got {self.target}")
+        check(self.target is None or len(self.target) == 2, f"target: must be [x, y], got {self.target}")
         if self.altitudes is not None:
             check(len(self.altitudes) >= 1, "altitudes: must not be empty")
-        check(self.sample_dt is None or self.sample_dt <= self.t_max,
-              f"sample_dt: must be <= t_max, got {self.sample_dt}")
+        check(
+            self.sample_dt is None or self.sample_dt <= self.t_max, f"sample_dt: must be <= t_max, got {self.sample_dt}"
+        )

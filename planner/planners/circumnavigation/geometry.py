@@ -31,8 +31,7 @@ def gap_target(gaps: np.ndarray) -> float:
     return TWO_PI * ring_winding(gaps) / len(gaps)
 
 
-def random_circle_starts(n: int, *, radius: float = 1.0, centre=(0.0, 0.0),
-                         seed: int = 0) -> np.ndarray:
+def random_circle_starts(n: int, *, radius: float = 1.0, centre=(0.0, 0.0), seed: int = 0) -> np.ndarray:
     """``(n, 2)`` random points on a circle, in counterclockwise order of their index (so
     the ring of gaps winds once, as the seed's Monte Carlo assumes)."""
     rng = np.random.default_rng(seed)

@@ -7,16 +7,16 @@ import time
 
 import numpy as np
 
-from planner.scenario import (AgentTrajectory, PlanResult, ScenarioError, check,
-                              config_from_dict)
+from planner.scenario import AgentTrajectory, PlanResult, ScenarioError, check, config_from_dict
 
 from planner.planners.circumnavigation.config import TWO_PI, CircumnavigationConfig
 from planner.planners.circumnavigation.rule_a import ring_bound_terms
 from planner.planners.circumnavigation.simulation import simulate
 
 
-def default_geometry(points: np.ndarray, cfg: CircumnavigationConfig, *, min_clearance: float,
-                     standoff: float | None = None) -> tuple[np.ndarray, float, list[float]]:
+def default_geometry(
+    points: np.ndarray, cfg: CircumnavigationConfig, *, min_clearance: float, standoff: float | None = None
+) -> tuple[np.ndarray, float, list[float]]:
     """Target axis, orbit radius and altitude levels for a structure.
 
     ``points: (P, 3)`` structure vertices or points. Returns ``(target (2,), D_star,
@@ -66,78 +66,121 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     vehicle = scenario.vehicle
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     standoff = getattr(model, "standoff", None) or getattr(getattr(model, "config", None), "standoff_m", None)
-    target, D, levels = default_geometry(problem.structure.coordinates, cfg,
-                                         min_clearance=vehicle.min_clearance, standoff=standoff)
+    target, D, levels = default_geometry(
+        problem.structure.coordinates, cfg, min_clearance=vehicle.min_clearance, standoff=standoff
+    )
     r_struct = float(np.max(np.linalg.norm(problem.structure.coordinates[:, :2] - target, axis=1)))
     if D < r_struct + vehicle.min_clearance - 1e-9:
-        raise ScenarioError(f"circumnavigation.D_star: {D:.2f} m is within vehicle.min_clearance = "
-                            f"{vehicle.min_clearance} m of the structure (its radius about the target is "
-                            f"{r_struct:.2f} m)")
+        raise ScenarioError(
+            f"circumnavigation.D_star: {D:.2f} m is within vehicle.min_clearance = "
+            f"{vehicle.min_clearance} m of the structure (its radius about the target is "
+            f"{r_struct:.2f} m)"
+        )
     cfg.D_star = D
     climb = cfg.climb_speed or 0.4 * vehicle.v_max
     check(climb < vehicle.v_max, f"circumnavigation.climb_speed: must be < vehicle.v_max = {vehicle.v_max}")
     # horizontal speed D * omega and climb speed together stay within v_max
-    omega_max = math.sqrt(vehicle.v_max ** 2 - climb ** 2) / D
+    omega_max = math.sqrt(vehicle.v_max**2 - climb**2) / D
     notes = []
     if cfg.kappa * (cfg.alpha + TWO_PI) > omega_max:
         # Clipping omega would stall the consensus (all UAVs with a large gap ahead would
         # fly at the same capped speed); a smaller gain keeps the law linear instead.
         kappa = omega_max / (cfg.alpha + TWO_PI)
-        notes.append(f"kappa lowered from {cfg.kappa:g} to {kappa:.4g} 1/s so that D* omega stays within "
-                     f"vehicle.v_max")
+        notes.append(f"kappa lowered from {cfg.kappa:g} to {kappa:.4g} 1/s so that D* omega stays within vehicle.v_max")
         cfg.kappa = kappa
     if cfg.varsigma_inf is None:
         cfg.varsigma_inf = cfg.spacing_tolerance * TWO_PI / len(problem.starts)
     if cfg.rule == "A" and len(problem.starts) > 1:
         lam_ring = ring_bound_terms(len(problem.starts), cfg.kappa)[0]
-        if cfg.lambda_varsigma >= cfg.kappa * lam_ring:   # Lemma 5.2 needs a slower threshold
-            notes.append(f"lambda_varsigma lowered from {cfg.lambda_varsigma:g} to "
-                         f"{0.98 * cfg.kappa * lam_ring:.4g} 1/s (must stay below kappa lambda)")
+        if cfg.lambda_varsigma >= cfg.kappa * lam_ring:  # Lemma 5.2 needs a slower threshold
+            notes.append(
+                f"lambda_varsigma lowered from {cfg.lambda_varsigma:g} to "
+                f"{0.98 * cfg.kappa * lam_ring:.4g} 1/s (must stay below kappa lambda)"
+            )
             cfg.lambda_varsigma = 0.98 * cfg.kappa * lam_ring
-    run = simulate(problem.starts, config=cfg, target=target, altitudes=levels, climb_speed=climb,
-                   omega_max=omega_max, progress=progress, should_stop=should_stop)
-    trajectories = [AgentTrajectory(t=run.t.copy(), p=run.p[i], n=run.n[i], mode=run.mode[i])
-                    for i in range(len(run.p))]
+    run = simulate(
+        problem.starts,
+        config=cfg,
+        target=target,
+        altitudes=levels,
+        climb_speed=climb,
+        omega_max=omega_max,
+        progress=progress,
+        should_stop=should_stop,
+    )
+    trajectories = [
+        AgentTrajectory(t=run.t.copy(), p=run.p[i], n=run.n[i], mode=run.mode[i]) for i in range(len(run.p))
+    ]
     C_star = cfg.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
     surface = problem.surface
     agents = []
     for i, tr in enumerate(trajectories):
-        clear = float(surface.segment_min_distance(tr.p[:-1], tr.p[1:]).min()) if len(tr.p) > 1 else \
-            float(surface.distance(tr.p).min())
-        agents.append({"id": i, "cloud_accesses": int(len(run.access_times[i])),
-                       "bearing_measurements": int(len(run.measurement_times[i])),
-                       "path_length_m": tr.path_length, "flight_time_s": float(tr.t[-1] - tr.t[0]),
-                       "min_clearance_m": clear})
+        clear = (
+            float(surface.segment_min_distance(tr.p[:-1], tr.p[1:]).min())
+            if len(tr.p) > 1
+            else float(surface.distance(tr.p).min())
+        )
+        agents.append(
+            {
+                "id": i,
+                "cloud_accesses": int(len(run.access_times[i])),
+                "bearing_measurements": int(len(run.measurement_times[i])),
+                "path_length_m": tr.path_length,
+                "flight_time_s": float(tr.t[-1] - tr.t[0]),
+                "min_clearance_m": clear,
+            }
+        )
     keep = _thin(len(run.t), 4000)
-    history = {"t": run.t[keep], "radius_error": run.radius_error[keep],
-               "spacing_error": run.spacing_error[keep], "beta": run.beta[keep], "level": run.level[keep]}
+    history = {
+        "t": run.t[keep],
+        "radius_error": run.radius_error[keep],
+        "spacing_error": run.spacing_error[keep],
+        "beta": run.beta[keep],
+        "level": run.level[keep],
+    }
     completed = bool(run.completed and not run.stopped)
     min_sep = min_separation(trajectories)
     warnings = list(notes)
     if min_sep is not None and min_sep < vehicle.min_separation:
         # the seed's controller has no collision avoidance (its ch. 5 names it future work)
-        warnings.append(f"UAVs come {min_sep:.2f} m close, below vehicle.min_separation = "
-                        f"{vehicle.min_separation} m, while converging to the orbit")
+        warnings.append(
+            f"UAVs come {min_sep:.2f} m close, below vehicle.min_separation = "
+            f"{vehicle.min_separation} m, while converging to the orbit"
+        )
     return PlanResult(
-        planner="circumnavigation", completed=completed,
-        t_complete=float(run.t_end) if completed else None, n_landmarks=len(problem.q),
-        coverage_fraction=float(np.mean(coverage >= C_star)), wall_time_s=time.perf_counter() - t0,
-        agents=agents, min_separation_m=min_sep, history=history,
+        planner="circumnavigation",
+        completed=completed,
+        t_complete=float(run.t_end) if completed else None,
+        n_landmarks=len(problem.q),
+        coverage_fraction=float(np.mean(coverage >= C_star)),
+        wall_time_s=time.perf_counter() - t0,
+        agents=agents,
+        min_separation_m=min_sep,
+        history=history,
         trajectories=trajectories,
         extra={
             "circumnavigation": {
-                "rule": cfg.rule, "D_star_m": D, "target_xy_m": target.tolist(), "altitudes_m": levels,
+                "rule": cfg.rule,
+                "D_star_m": D,
+                "target_xy_m": target.tolist(),
+                "altitudes_m": levels,
                 "stagger_m": cfg.stagger,
-                "kappa": cfg.kappa, "alpha": cfg.alpha, "omega_max_rad_s": omega_max,
+                "kappa": cfg.kappa,
+                "alpha": cfg.alpha,
+                "omega_max_rad_s": omega_max,
                 "kappa_requested": float(scenario.section("circumnavigation").get("kappa", 1.0)),
-                "t_converged_s": run.t_converged, "accesses_before_convergence": run.accesses_before_convergence,
-                "level_done_times_s": run.level_done_times, "C_star": C_star,
+                "t_converged_s": run.t_converged,
+                "accesses_before_convergence": run.accesses_before_convergence,
+                "level_done_times_s": run.level_done_times,
+                "C_star": C_star,
                 "final_radius_error_m": float(run.radius_error[-1]),
                 "final_spacing_error_rad": float(run.spacing_error[-1]),
             },
-            "cloud_access_events": [{"t": e["t"], "agent": e["agent"], "reason": e["reason"]}
-                                    for e in run.access_log[:20000]],
+            "cloud_access_events": [
+                {"t": e["t"], "agent": e["agent"], "reason": e["reason"]} for e in run.access_log[:20000]
+            ],
             "landmark_coverage": coverage.tolist(),
             "warnings": warnings,
-        })
+        },
+    )

@@ -22,8 +22,8 @@ def ring_bound_terms(n: int, kappa: float) -> tuple[float, float, float]:
     """
     if n == 1:
         return 1.0, 1.0, 0.0
-    L = np.eye(n) - np.roll(np.eye(n), 1, axis=1)   # gap i listens to gap i + 1
-    B_T = np.zeros((n, n - 1))                        # y_i = beta_{i+1} - beta_i
+    L = np.eye(n) - np.roll(np.eye(n), 1, axis=1)  # gap i listens to gap i + 1
+    B_T = np.zeros((n, n - 1))  # y_i = beta_{i+1} - beta_i
     for i in range(n - 1):
         B_T[i, i], B_T[i + 1, i] = -1.0, 1.0
     R = B_T.T @ L @ B_T @ np.linalg.inv(B_T.T @ B_T)
@@ -49,7 +49,7 @@ class RuleABound:
         self.lam = lam
         k = cfg.kappa * lam
         ls = cfg.lambda_varsigma
-        if abs(k - ls) < 1e-9:           # avoid the t exp(-k t) special case
+        if abs(k - ls) < 1e-9:  # avoid the t exp(-k t) special case
             ls = k * (1 - 1e-6)
         s0, sinf = cfg.varsigma0, cfg.varsigma_inf or 0.0
         y0 = cfg.y0_bound if cfg.y0_bound is not None else TWO_PI * math.sqrt(max(n - 1, 1))
@@ -63,7 +63,7 @@ class RuleABound:
         self.s0, self.sinf, self.ls = s0, sinf, cfg.lambda_varsigma
         self.gamma = np.ones(n)
         self.gamma[-1] = math.sqrt(max(n - 1, 1))
-        self.span = cfg.kappa * TWO_PI   # |omega_i - omega_j| can never exceed this
+        self.span = cfg.kappa * TWO_PI  # |omega_i - omega_j| can never exceed this
         self.literal = cfg.rule_a_bound == "seed"
 
     def varsigma(self, t: float) -> float:

@@ -10,7 +10,7 @@ from typing import Callable
 import numpy as np
 
 from planner.cloud.packets import PacketRepository
-from planner.scenario import (MODE_NAMES, ScenarioError)
+from planner.scenario import MODE_NAMES, ScenarioError
 
 from planner.planners.circumnavigation.config import TWO_PI, _MODE, _ORBIT_MODE, CircumnavigationConfig
 from planner.planners.circumnavigation.geometry import gap_target, ring_gaps
@@ -58,13 +58,21 @@ class CircumnavigationRun:
     """should_stop() ended the run"""
 
 
-
-def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0, 0.0),
-             altitudes: list[float] | None = None, climb_speed: float = 1.0,
-             omega_max: float | None = None, t_max: float | None = None,
-             sample_dt: float | None = None, stop_at_convergence: bool = False,
-             progress: Callable[[dict], None] | None = None, progress_every: float = 1.0,
-             should_stop: Callable[[], bool] | None = None) -> CircumnavigationRun:
+def simulate(
+    starts: np.ndarray,
+    *,
+    config: CircumnavigationConfig,
+    target=(0.0, 0.0),
+    altitudes: list[float] | None = None,
+    climb_speed: float = 1.0,
+    omega_max: float | None = None,
+    t_max: float | None = None,
+    sample_dt: float | None = None,
+    stop_at_convergence: bool = False,
+    progress: Callable[[dict], None] | None = None,
+    progress_every: float = 1.0,
+    should_stop: Callable[[], bool] | None = None,
+) -> CircumnavigationRun:
     """Simulate the ch. 5 controller exactly (event-driven).
 
     ``starts: (N, 2) or (N, 3)`` start positions (z used only with ``altitudes``),
@@ -102,11 +110,11 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
 
     # ---- state: every UAV circles its target estimate c_i at radius D ----
     c = np.zeros((N, 2))
-    th = np.zeros(N)             # phase of y - c at t_ref
+    th = np.zeros(N)  # phase of y - c at t_ref
     t_ref = np.zeros(N)
     om = np.full(N, min(cfg.kappa * cfg.alpha, om_cap))
-    swept = np.zeros(N)          # angle swept since the last bearing measurement
-    cum = np.zeros(N)            # total angle swept (lap counting)
+    swept = np.zeros(N)  # angle swept since the last bearing measurement
+    cum = np.zeros(N)  # total angle swept (lap counting)
     next_access = np.zeros(N)
     meas_times: list[list[float]] = [[] for _ in range(N)]
     access_times: list[list[float]] = [[] for _ in range(N)]
@@ -121,7 +129,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
     t_zref = np.zeros(N)
     climbing = np.zeros(N, dtype=bool)
     level = 0
-    level_converged_at: np.ndarray | None = None   # cum angles when the level converged
+    level_converged_at: np.ndarray | None = None  # cum angles when the level converged
     level_done: list[float] = []
 
     def phase(t: float) -> np.ndarray:
@@ -150,12 +158,12 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
         advance(i, t)
         yi = c[i] + D * np.array([math.cos(th[i]), math.sin(th[i])])
         phi = (x - yi) / np.linalg.norm(x - yi)
-        c[i] = yi + D * phi                          # eq. 5.6a
+        c[i] = yi + D * phi  # eq. 5.6a
         th[i] = math.atan2(-phi[1], -phi[0])
         swept[i] = 0.0
         meas_times[i].append(t)
 
-    def bearing_angle(i: int) -> float:            # angle of phi_hat_i at t_ref[i]
+    def bearing_angle(i: int) -> float:  # angle of phi_hat_i at t_ref[i]
         return th[i] + math.pi
 
     def status(t: float) -> tuple[np.ndarray, float, float, np.ndarray]:
@@ -173,17 +181,17 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
         j = (i + 1) % N
         a_i = bearing_angle(i)
         pkt = repo.download([j])[0]
-        pred = pkt["angle"] + pkt["omega"] * (t - pkt["t"])        # eq. 5.9 (ccw)
+        pred = pkt["angle"] + pkt["omega"] * (t - pkt["t"])  # eq. 5.9 (ccw)
         beta_hat = float(np.mod(pred - a_i, TWO_PI)) if N > 1 else TWO_PI
-        omega = min(cfg.kappa * (cfg.alpha + beta_hat), om_cap)   # eq. 5.5a
+        omega = min(cfg.kappa * (cfg.alpha + beta_hat), om_cap)  # eq. 5.5a
         if rule_a is not None:
             nxt = rule_a.next_access(i, t, omega, pkt["omega"], pkt["next"])
             reason = "rule_A"
         else:
-            nxt = t + max(beta_hat, 1e-6) / omega                  # eq. 5.29
+            nxt = t + max(beta_hat, 1e-6) / omega  # eq. 5.29
             reason = "rule_B"
         nxt = max(nxt, t + cfg.min_access_interval)
-        if cfg.access_step > 0:                  # fixed-step trigger check (seed §5.5 emulation)
+        if cfg.access_step > 0:  # fixed-step trigger check (seed §5.5 emulation)
             k_now = round(t / cfg.access_step)
             nxt = max(math.ceil(nxt / cfg.access_step - 1e-9), k_now + 1) * cfg.access_step
         om[i] = omega
@@ -195,7 +203,7 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
 
     # ---- t = 0: first bearing measurement, seed the repository, first accesses ----
     for i in range(N):
-        th[i] = 0.0                                   # so that measure() sees y = y0
+        th[i] = 0.0  # so that measure() sees y = y0
         c[i] = y0[i] - D * np.array([1.0, 0.0])
         measure(i, 0.0)
         repo.upload(i, {"t": 0.0, "angle": bearing_angle(i), "omega": om[i], "next": 0.0})
@@ -264,14 +272,27 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
         out_level.append(level)
         if progress is not None and t >= next_progress:
             next_progress = t + progress_every
-            progress({
-                "t": t, "coverage_fraction": len(level_done) / len(levels),
-                "E_true": None, "E_cloud": None,
-                "agents": [{"id": i, "mode": MODE_NAMES[int(out_mode[-1][i])],
-                            "p": out_p[-1][i].tolist(), "n": cam[i].tolist()} for i in range(N)],
-                "cloud_accesses": pending_events, "radius_error": r_err, "spacing_error": s_err,
-                "level": level,
-            })
+            progress(
+                {
+                    "t": t,
+                    "coverage_fraction": len(level_done) / len(levels),
+                    "E_true": None,
+                    "E_cloud": None,
+                    "agents": [
+                        {
+                            "id": i,
+                            "mode": MODE_NAMES[int(out_mode[-1][i])],
+                            "p": out_p[-1][i].tolist(),
+                            "n": cam[i].tolist(),
+                        }
+                        for i in range(N)
+                    ],
+                    "cloud_accesses": pending_events,
+                    "radius_error": r_err,
+                    "spacing_error": s_err,
+                    "level": level,
+                }
+            )
             pending_events = []
         return done_all
 
@@ -320,10 +341,21 @@ def simulate(starts: np.ndarray, *, config: CircumnavigationConfig, target=(0.0,
     if completed and not planar:
         mode[:, -1] = _MODE["done"]
     return CircumnavigationRun(
-        t=np.asarray(out_t), p=np.stack(out_p, axis=1), n=np.stack(out_n, axis=1), mode=mode,
-        beta=np.asarray(out_beta), radius_error=np.asarray(out_r), spacing_error=np.asarray(out_s),
-        level=np.asarray(out_level), access_times=[np.asarray(a) for a in access_times],
-        measurement_times=[np.asarray(m) for m in meas_times], access_log=access_log,
-        t_converged=t_conv, accesses_before_convergence=acc_conv, level_done_times=level_done,
-        t_end=t_now, completed=completed, stopped=stopped,
+        t=np.asarray(out_t),
+        p=np.stack(out_p, axis=1),
+        n=np.stack(out_n, axis=1),
+        mode=mode,
+        beta=np.asarray(out_beta),
+        radius_error=np.asarray(out_r),
+        spacing_error=np.asarray(out_s),
+        level=np.asarray(out_level),
+        access_times=[np.asarray(a) for a in access_times],
+        measurement_times=[np.asarray(m) for m in meas_times],
+        access_log=access_log,
+        t_converged=t_conv,
+        accesses_before_convergence=acc_conv,
+        level_done_times=level_done,
+        t_end=t_now,
+        completed=completed,
+        stopped=stopped,
     )

@@ -94,5 +94,7 @@ class CoverageConfig:
     """Time each UAV holds its surveillance station in the mission, s."""
 
     def validate(self) -> None:
-        check(self.t_final / self.dt <= MAX_STEPS,
-              f"dt: t_final / dt must be <= {MAX_STEPS} steps, got {self.t_final / self.dt:.0f}")
+        check(
+            self.t_final / self.dt <= MAX_STEPS,
+            f"dt: t_final / dt must be <= {MAX_STEPS} steps, got {self.t_final / self.dt:.0f}",
+        )

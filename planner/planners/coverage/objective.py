@@ -1,5 +1,8 @@
 """The coverage objective of chapter 6: footprint sums per owner, collision barriers (6.32-6.37)
-and the landmark handover (6.20); compiled kernels of its inner loops."""
+and the landmark handover (6.20); compiled kernels of its inner loops.
+
+It is one module because the value, the gradient and the barriers share the per-step caches
+of :class:`CoverageObjective` and its kernels (the tests check the gradient as a whole)."""
 
 from __future__ import annotations
 
@@ -11,7 +14,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from planner._jit import compiled
-
 
 
 def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +34,7 @@ def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarr
     """
     d = np.maximum(np.asarray(d, dtype=np.float64), 1e-9)
     inside = d <= rho
-    inv2 = 1.0 / (d * d)                       # finite: d >= 1e-9
+    inv2 = 1.0 / (d * d)  # finite: d >= 1e-9
     phi = 1.0 / (rho * rho) - inv2
     slope = 2.0 * inv2 / d
     if smooth:
@@ -202,10 +204,22 @@ class CoverageObjective:
     avoid per-step allocations when no body is near.
     """
 
-    def __init__(self, q: np.ndarray, m: np.ndarray, model, *, landmark_radius: float | None = None,
-                 surface=None, clearance: float = 0.0, surface_radius: float = 1.0,
-                 separation: float = 0.0, agent_radius: float | None = None, weight: float = 1.0,
-                 smooth_barrier: bool = True, cull_margin: float = 1.0):
+    def __init__(
+        self,
+        q: np.ndarray,
+        m: np.ndarray,
+        model,
+        *,
+        landmark_radius: float | None = None,
+        surface=None,
+        clearance: float = 0.0,
+        surface_radius: float = 1.0,
+        separation: float = 0.0,
+        agent_radius: float | None = None,
+        weight: float = 1.0,
+        smooth_barrier: bool = True,
+        cull_margin: float = 1.0,
+    ):
         self.q = np.asarray(q, dtype=np.float64)
         self.m = np.asarray(m, dtype=np.float64)
         self.model = model
@@ -223,8 +237,7 @@ class CoverageObjective:
         self.cull_radius = radius + self.cull_margin
         self.pairwise = hasattr(model, "evaluate_pairs") and not self.culled
         # Fastest path: the model sums its footprint per owner itself (footprint6).
-        self._owner_sums = model.owner_sums(self.q, self.m) if self.pairwise and hasattr(model, "owner_sums") \
-            else None
+        self._owner_sums = model.owner_sums(self.q, self.m) if self.pairwise and hasattr(model, "owner_sums") else None
         self.occludes = bool(getattr(model, "occludes", False))
         self.jit = _lower_bound_kernel.enabled
         """Small per-step helpers run as compiled kernels (:mod:`planner._jit`)."""
@@ -262,8 +275,11 @@ class CoverageObjective:
         Refreshed when an agent has moved that far since the last cull."""
         if not self.culled:
             return None
-        if self._cull_at is None or len(self._cull_at) != len(p) or \
-                np.max(_rownorm(p - self._cull_at)) >= self.cull_margin:
+        if (
+            self._cull_at is None
+            or len(self._cull_at) != len(p)
+            or np.max(_rownorm(p - self._cull_at)) >= self.cull_margin
+        ):
             hits = self.tree.query_ball_point(p, self.cull_radius, return_sorted=False)
             self._cols = np.unique(np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]))
             self._cull_at = p.copy()
@@ -293,8 +309,9 @@ class CoverageObjective:
         q, m = self._subset(cols)
         return cols, self.model.value(p, n, q, m, **self._model_kwargs(p, len(q)))
 
-    def handover(self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, giver: int,
-                 recipient: int) -> tuple[np.ndarray, np.ndarray, float]:
+    def handover(
+        self, p: np.ndarray, n: np.ndarray, owner: np.ndarray, giver: int, recipient: int
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         """:func:`handover` at poses ``p, n: (N, 3)``, evaluating only what it compares:
         the giver's landmarks as seen by the giver and by the recipient (aligned pairs,
         the same numbers as :meth:`dense`), instead of the full ``(N, M)`` perception.
@@ -304,8 +321,13 @@ class CoverageObjective:
             return handover(owner, F, cols, giver, recipient)
         idx = np.flatnonzero(owner == giver)
         two = [giver, recipient]
-        f = self.model.value_pairs(p[two].T[:, :, None], n[two].T[:, :, None], self._qT[:, None, idx],
-                                   self._mT[:, None, idx], coords_first=True)             # (2, K)
+        f = self.model.value_pairs(
+            p[two].T[:, :, None],
+            n[two].T[:, :, None],
+            self._qT[:, None, idx],
+            self._mT[:, None, idx],
+            coords_first=True,
+        )  # (2, K)
         better = f[1] > f[0]
         moved = idx[better]
         new_owner = owner.copy()
@@ -318,12 +340,11 @@ class CoverageObjective:
         first, the layout of the per-agent sums)."""
         cols = self.columns(p)
         agent = owner if cols is None else owner[cols]
-        if self.pairwise:                          # never culled: all landmarks
+        if self.pairwise:  # never culled: all landmarks
             # Owner poses per landmark, (3, K): a product with the 0/1 ownership matrix is
             # exact and several times faster than fancy indexing.
             onehot = self._onehot(owner, agent, len(p))
-            f, gp, gn = self.model.evaluate_pairs(p.T @ onehot, n.T @ onehot, self._qT, self._mT,
-                                                  coords_first=True)
+            f, gp, gn = self.model.evaluate_pairs(p.T @ onehot, n.T @ onehot, self._qT, self._mT, coords_first=True)
             return agent, f, gp, gn
         q, m = self._subset(cols)
         F, dF_dp, dF_dn = self.model.evaluate(p, n, q, m, **self._model_kwargs(p, len(q)))
@@ -342,7 +363,7 @@ class CoverageObjective:
             self._bounds[body] = (p.copy(), np.zeros(len(p)))
         elif self.jit:
             new = np.empty_like(lb)
-            self._lower_bound_kernel(p, at, lb, new)          # also moves ``at`` to p
+            self._lower_bound_kernel(p, at, lb, new)  # also moves ``at`` to p
             self._bounds[body] = (at, new)
         else:
             diff = p - at
@@ -379,8 +400,13 @@ class CoverageObjective:
         lb[exact] = d[exact]
         return SurfaceDistances(d, closest, normal, exact, True)
 
-    def barriers(self, p: np.ndarray, *, surface_distance: SurfaceDistances | None = None,
-                 pair_distance: tuple[np.ndarray, float] | None = None) -> BarrierTerms:
+    def barriers(
+        self,
+        p: np.ndarray,
+        *,
+        surface_distance: SurfaceDistances | None = None,
+        pair_distance: tuple[np.ndarray, float] | None = None,
+    ) -> BarrierTerms:
         """Barrier terms at positions ``p: (N, 3)``; ``surface_distance`` may pass the
         :meth:`surface_distance` answer at ``p`` and ``pair_distance`` the ``(N, N)`` UAV
         distances and their minimum (:func:`_pair_distances`). Bodies are looked up only
@@ -391,8 +417,12 @@ class CoverageObjective:
         if self.landmark_radius is None and self.surface is None and self.agent_radius is None:
             return self._no_barriers(p)
         shared = self._inactive_terms(n_agents, math.inf)
-        static_phi, static_grad, pair_grad, room = shared.static_phi, shared.static_grad, shared.pair_grad, \
-            shared.step_room
+        static_phi, static_grad, pair_grad, room = (
+            shared.static_phi,
+            shared.static_grad,
+            shared.pair_grad,
+            shared.step_room,
+        )
         active = False
         w = self.weight
         if self.landmark_radius is not None:
@@ -402,8 +432,9 @@ class CoverageObjective:
             if near and self._landmark_barrier_kernel is not None:
                 agent, body, reach = self._landmark_candidates(p)
                 phi, grad, nearest = np.zeros(n_agents), np.zeros((n_agents, 3)), np.full(n_agents, np.inf)
-                closest, inside = self._landmark_barrier_kernel(p, self.q, agent, body, reach, lb, rho,
-                                                                self.smooth_barrier, w, phi, grad, nearest)
+                closest, inside = self._landmark_barrier_kernel(
+                    p, self.q, agent, body, reach, lb, rho, self.smooth_barrier, w, phi, grad, nearest
+                )
                 self.min_landmark_distance = min(self.min_landmark_distance, closest)
                 if inside:
                     static_phi, static_grad, room, active = phi, grad, nearest, True
@@ -422,22 +453,23 @@ class CoverageObjective:
                     phi, slope = barrier(d, rho, smooth=self.smooth_barrier)
                     static_phi = w * np.bincount(agent, phi, minlength=n_agents)
                     g = (w * slope / np.maximum(d, 1e-12))[:, None] * diff
-                    static_grad = np.stack([np.bincount(agent, g[:, c], minlength=n_agents) for c in range(3)],
-                                           axis=1)
+                    static_grad = np.stack([np.bincount(agent, g[:, c], minlength=n_agents) for c in range(3)], axis=1)
                     room = np.full(n_agents, np.inf)
                     np.minimum.at(room, agent, d)
                     active = True
         if self.surface is not None:
-            d, closest, normal, exact, any_exact = surface_distance if surface_distance is not None else \
-                self.surface_distance(p)
-            if any_exact:                               # the others are beyond the zone
+            d, closest, normal, exact, any_exact = (
+                surface_distance if surface_distance is not None else self.surface_distance(p)
+            )
+            if any_exact:  # the others are beyond the zone
                 i = np.flatnonzero(exact)
                 if not active:
                     static_phi, static_grad, room = np.zeros(n_agents), np.zeros((n_agents, 3)), room.copy()
                 gap = d[i] - self.clearance
                 phi, slope = barrier(gap, self.surface_radius, smooth=self.smooth_barrier)
-                direction = np.where((d[i] > 1e-9)[:, None],
-                                     (p[i] - closest[i]) / np.maximum(d[i], 1e-12)[:, None], normal[i])
+                direction = np.where(
+                    (d[i] > 1e-9)[:, None], (p[i] - closest[i]) / np.maximum(d[i], 1e-12)[:, None], normal[i]
+                )
                 static_phi[i] += w * phi
                 static_grad[i] += (w * slope)[:, None] * direction
                 # An agent already inside the inflated zone gets no cap: its (huge) barrier
@@ -461,8 +493,15 @@ class CoverageObjective:
                 active = True
         if not active:
             return self._inactive_terms(n_agents, min_pair)
-        return BarrierTerms(static_phi=static_phi, static_grad=static_grad, pair_phi=pair_phi,
-                            pair_grad=pair_grad, step_room=room, min_pair_distance=min_pair, active=active)
+        return BarrierTerms(
+            static_phi=static_phi,
+            static_grad=static_grad,
+            pair_phi=pair_phi,
+            pair_grad=pair_grad,
+            step_room=room,
+            min_pair_distance=min_pair,
+            active=active,
+        )
 
     def _landmark_candidates(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Landmark bodies that may be within the barrier radius ``rho`` of the agents at
@@ -499,10 +538,15 @@ class CoverageObjective:
         terms = self._no_barrier_terms.get(n_agents)
         if terms is None:
             zero3 = self._read_only("zero3", n_agents, (n_agents, 3), 0.0)
-            terms = BarrierTerms(static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0),
-                                 static_grad=zero3, pair_phi=0.0, pair_grad=zero3,
-                                 step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
-                                 min_pair_distance=math.inf, active=False)
+            terms = BarrierTerms(
+                static_phi=self._read_only("zero", n_agents, (n_agents,), 0.0),
+                static_grad=zero3,
+                pair_phi=0.0,
+                pair_grad=zero3,
+                step_room=self._read_only("inf", n_agents, (n_agents,), np.inf),
+                min_pair_distance=math.inf,
+                active=False,
+            )
             self._no_barrier_terms[n_agents] = terms
         terms.min_pair_distance = min_pair
         return terms
@@ -526,24 +570,36 @@ class CoverageObjective:
         as :func:`handover` does): the ownership matrix is cached on its identity."""
         n_agents = len(p)
         if self._owner_sums is not None:
-            sums = self._owner_sums(p, n, owner, tangent=True)   # (N, 8)
-            grad = sums[:, 1:7].reshape(n_agents, 2, 3)      # a view: edited in place below
+            sums = self._owner_sums(p, n, owner, tangent=True)  # (N, 8)
+            grad = sums[:, 1:7].reshape(n_agents, 2, 3)  # a view: edited in place below
         else:
             agent, f, gp, gn = self.owned(p, n, owner)
             sums = self._onehot(owner, agent, n_agents) @ np.column_stack([f, gp.T, gn.T, f != 0])
             grad = sums[:, 1:7].reshape(n_agents, 2, 3)
             g_n = grad[:, 1]
-            g_n -= (g_n * n).sum(axis=1)[:, None] * n       # tangent part
+            g_n -= (g_n * n).sum(axis=1)[:, None] * n  # tangent part
         coverage_i = sums[:, 0]
-        perceived = sums[:, 7].astype(np.int64)             # exact: sums of zeros and ones
+        perceived = sums[:, 7].astype(np.int64)  # exact: sums of zeros and ones
         if not bars.active:
-            return Ascent(gamma_i=coverage_i, coverage_i=coverage_i, gamma=sum(coverage_i.tolist()), grad=grad,
-                          counts=self._counts(owner, n_agents), perceived=perceived)
+            return Ascent(
+                gamma_i=coverage_i,
+                coverage_i=coverage_i,
+                gamma=sum(coverage_i.tolist()),
+                grad=grad,
+                counts=self._counts(owner, n_agents),
+                perceived=perceived,
+            )
         grad[:, 0] += bars.static_grad
         grad[:, 0] += bars.pair_grad
         gamma_i = coverage_i + bars.static_phi
-        return Ascent(gamma_i=gamma_i, coverage_i=coverage_i, gamma=float(gamma_i.sum() + bars.pair_phi),
-                      grad=grad, counts=self._counts(owner, n_agents), perceived=perceived)
+        return Ascent(
+            gamma_i=gamma_i,
+            coverage_i=coverage_i,
+            gamma=float(gamma_i.sum() + bars.pair_phi),
+            grad=grad,
+            counts=self._counts(owner, n_agents),
+            perceived=perceived,
+        )
 
     def _counts(self, owner: np.ndarray, n_agents: int) -> np.ndarray:
         """(N,) |L_i|, cached on the identity of the partition (see :meth:`_onehot`)."""
@@ -553,8 +609,9 @@ class CoverageObjective:
         return self._counts_value
 
 
-def handover(owner: np.ndarray, F: np.ndarray, cols: np.ndarray | None, giver: int,
-             recipient: int) -> tuple[np.ndarray, np.ndarray, float]:
+def handover(
+    owner: np.ndarray, F: np.ndarray, cols: np.ndarray | None, giver: int, recipient: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Landmark transfer (6.20) when ``giver`` initiates a communication with ``recipient``.
 
     ``owner: (M,) int`` partition, ``F: (N, K)`` perception of the landmarks ``cols`` (None:

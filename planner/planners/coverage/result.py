@@ -16,7 +16,6 @@ from planner.planners.coverage.config import CoverageConfig, MODE_HOLD, MODE_TRA
 from planner.planners.coverage.run import CoverageRun, simulate
 
 
-
 def make_model(spec: dict | None, *, surface=None):
     """The perception model of a coverage scenario (default ``footprint6``)."""
     from planner.perception import make_perception
@@ -46,19 +45,30 @@ def surveillance_missions(run: CoverageRun, *, hold_s: float) -> list[AgentTraje
         n_all = np.concatenate([n_out, n_out[-1:][: len(hold)], n_back[1:]])
         mode = np.full(len(t_all), MODE_TRANSIT, dtype=np.int64)
         if hold:
-            mode[len(t_out) - 1: len(t_out) + 1] = MODE_HOLD
+            mode[len(t_out) - 1 : len(t_out) + 1] = MODE_HOLD
         missions.append(AgentTrajectory(t=t_all, p=p_all, n=n_all, mode=mode, contributing=mode == MODE_HOLD))
     return missions
 
 
-def plan(problem, *, progress: Callable[[dict], None] | None = None,
-         should_stop: Callable[[], bool] | None = None) -> PlanResult:
+def plan(
+    problem, *, progress: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None
+) -> PlanResult:
     """Run the coverage planner on a :class:`planner.plan.PlanningProblem`."""
     scenario = problem.scenario
     config = config_from_dict(CoverageConfig, scenario.section("coverage"), "coverage")
     model = make_model(scenario.perception, surface=problem.surface)
-    run = simulate(problem.q, problem.m, problem.starts, problem.start_directions, model, config,
-                   vehicle=scenario.vehicle, surface=problem.surface, progress=progress, should_stop=should_stop)
+    run = simulate(
+        problem.q,
+        problem.m,
+        problem.starts,
+        problem.start_directions,
+        model,
+        config,
+        vehicle=scenario.vehicle,
+        surface=problem.surface,
+        progress=progress,
+        should_stop=should_stop,
+    )
     result = result_from_run(run, config, problem.surface, n_landmarks=len(problem.q))
     if math.isfinite(float(getattr(model, "sensing_radius", math.inf))) and run.gamma_coverage.max() <= 0:
         # A bounded-range model (camera) gives no gradient when no landmark is in range:
@@ -68,7 +78,8 @@ def plan(problem, *, progress: Callable[[dict], None] | None = None,
         result.extra["warnings"] = [
             f"no UAV perceives any landmark along the run: with the {getattr(model, 'name', 'chosen')} model "
             f"(range {model.sensing_radius:g} m) the starts must be within range of the structure, or use "
-            "footprint6"]
+            "footprint6"
+        ]
     return result
 
 
@@ -87,19 +98,21 @@ def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_land
     for i, tr in enumerate(missions):
         given = sum(h["count"] for h in run.handovers if h["from"] == i)
         taken = sum(h["count"] for h in run.handovers if h["to"] == i)
-        agents.append({
-            "id": i,
-            "cloud_accesses": int(initiated[i]),
-            "communications_initiated": int(initiated[i]),
-            "landmarks_given": int(given),
-            "landmarks_received": int(taken),
-            "landmarks_owned": int(np.count_nonzero(run.owner == i)),
-            "gamma_final": float(run.gamma_per_agent[-1, i]),
-            "station": {"p": run.p[-1, i].tolist(), "n": run.n[-1, i].tolist()},
-            "path_length_m": tr.path_length,
-            "flight_time_s": float(tr.t[-1] - tr.t[0]),
-            "min_clearance_m": clearances[i],
-        })
+        agents.append(
+            {
+                "id": i,
+                "cloud_accesses": int(initiated[i]),
+                "communications_initiated": int(initiated[i]),
+                "landmarks_given": int(given),
+                "landmarks_received": int(taken),
+                "landmarks_owned": int(np.count_nonzero(run.owner == i)),
+                "gamma_final": float(run.gamma_per_agent[-1, i]),
+                "station": {"p": run.p[-1, i].tolist(), "n": run.n[-1, i].tolist()},
+                "path_length_m": tr.path_length,
+                "flight_time_s": float(tr.t[-1] - tr.t[0]),
+                "min_clearance_m": clearances[i],
+            }
+        )
     comm_gaps = []
     for i in range(n_agents):
         times = np.array([c["t"] for c in run.communications if c["from"] == i])
@@ -120,9 +133,11 @@ def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_land
         "partition": run.owner.tolist(),
         "initial_partition_counts": np.bincount(run.owner_initial, minlength=n_agents).tolist(),
         "voronoi_residuals": run.residuals.to_dict(),
-        "voronoi_tolerances": {"grad_position_per_landmark": config.tol_grad_position,
-                               "grad_orientation_per_landmark": config.tol_grad_orientation,
-                               "misassigned": 0},
+        "voronoi_tolerances": {
+            "grad_position_per_landmark": config.tol_grad_position,
+            "grad_orientation_per_landmark": config.tol_grad_orientation,
+            "misassigned": 0,
+        },
         "stations": [{"agent": i, "p": run.p[-1, i].tolist(), "n": run.n[-1, i].tolist()} for i in range(n_agents)],
         "gamma_final": float(run.gamma[-1]),
         "max_flow_drop_relative": run.max_flow_drop,
@@ -131,8 +146,15 @@ def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_land
         "simulated_s": float(run.t[-1]),
     }
     return PlanResult(
-        planner="coverage", completed=bool(run.converged and not run.stopped),
-        t_complete=run.t_converged if run.converged else None, n_landmarks=n_landmarks,
-        coverage_fraction=well, wall_time_s=0.0, agents=agents,
+        planner="coverage",
+        completed=bool(run.converged and not run.stopped),
+        t_complete=run.t_converged if run.converged else None,
+        n_landmarks=n_landmarks,
+        coverage_fraction=well,
+        wall_time_s=0.0,
+        agents=agents,
         min_separation_m=run.min_separation if math.isfinite(run.min_separation) else None,
-        history=history, trajectories=missions, extra=extra)
+        history=history,
+        trajectories=missions,
+        extra=extra,
+    )

@@ -16,10 +16,16 @@ from planner.scenario import (
     VehicleLimits,
 )
 from planner.planners.coverage.config import CoverageConfig
-from planner.planners.coverage.objective import (Ascent, BarrierTerms, CoverageObjective, SurfaceDistances, _pair_distances,
-                                                 _rownorm, handover)
+from planner.planners.coverage.objective import (
+    Ascent,
+    BarrierTerms,
+    CoverageObjective,
+    SurfaceDistances,
+    _pair_distances,
+    _rownorm,
+    handover,
+)
 from planner.planners.coverage.voronoi import VoronoiResiduals, _residuals, count_misassigned
-
 
 
 @dataclass
@@ -80,14 +86,14 @@ class CoverageRun:
         return float((self.step_gamma_after - self.step_gamma_before).min()) if len(self.step_gamma_after) else 0.0
 
 
-def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.ndarray,
-                   n: np.ndarray) -> np.ndarray:
+def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     n_agents = len(p)
     q = objective.q
     if config.initial_assignment == "single":
         if config.initial_agent >= n_agents:
-            raise ScenarioError(f"coverage.initial_agent: must be < the number of UAVs ({n_agents}), "
-                                f"got {config.initial_agent}")
+            raise ScenarioError(
+                f"coverage.initial_agent: must be < the number of UAVs ({n_agents}), got {config.initial_agent}"
+            )
         return np.full(len(q), config.initial_agent, dtype=np.int64)
     nearest = cKDTree(p).query(q)[1].astype(np.int64)
     if config.initial_assignment == "nearest":
@@ -95,7 +101,7 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
     cols, F = objective.dense(p, n)
     cols_idx = np.arange(len(q)) if cols is None else cols
     owner = nearest.copy()
-    tie = F.max(axis=0) <= F.min(axis=0)          # nobody perceives it (bounded models): nearest
+    tie = F.max(axis=0) <= F.min(axis=0)  # nobody perceives it (bounded models): nearest
     owner[cols_idx] = np.where(tie, nearest[cols_idx], np.argmax(F, axis=0))
     return owner
 
@@ -121,8 +127,9 @@ class _Controls:
     def __call__(self, asc: Ascent, bars: BarrierTerms):
         if self.compiled:
             vn, rates = np.empty(asc.grad.shape), np.empty((len(asc.grad), 2))
-            self._kernel(asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room, self.cap,
-                         vn, rates)
+            self._kernel(
+                asc.grad, asc.perceived, self.gains, self.normalise, self.limits, bars.step_room, self.cap, vn, rates
+            )
             return vn[:, 0], vn[:, 1], rates
         # A few calls on (N, 2) arrays: at the thesis sizes a step is bound by call overhead.
         gains = self.gains / np.maximum(asc.perceived, 1)[:, None] if self.normalise else self.gains
@@ -135,7 +142,7 @@ class _Controls:
             limit = limit.copy()
             limit[:, 0] = np.minimum(self.v_max, bars.step_room * self.cap)
         scale = limit / np.maximum(norm, self._tiny)
-        np.minimum(scale, 1.0, out=scale)                                # 1 below the limits
+        np.minimum(scale, 1.0, out=scale)  # 1 below the limits
         norm *= scale
         scale *= gains
         vn = asc.grad * scale[:, :, None]
@@ -168,7 +175,7 @@ class _Seek:
 
     def __init__(self, q: np.ndarray, m: np.ndarray, standoff: float, vehicle: VehicleLimits):
         self.q, self.m = q, m
-        self.view = q + standoff * m                  # (M, 3) view positions
+        self.view = q + standoff * m  # (M, 3) view positions
         self.v_max, self.omega_max = vehicle.v_max, vehicle.omega_max
 
     def __call__(self, p, n, owner, idle, v, ndot, rates):
@@ -178,7 +185,7 @@ class _Seek:
             k = own[np.argmin(np.einsum("ij,ij->i", self.view[own] - p[i], self.view[own] - p[i]))]
             to_goal = self.view[k] - p[i]
             dist = float(np.linalg.norm(to_goal))
-            speed = min(self.v_max, dist)              # arrive without overshoot (dt <= 1 s)
+            speed = min(self.v_max, dist)  # arrive without overshoot (dt <= 1 s)
             v[i] = to_goal * (speed / max(dist, 1e-12))
             look = self.q[k] - p[i]
             look /= max(float(np.linalg.norm(look)), 1e-12)
@@ -202,8 +209,16 @@ def _rotate(n: np.ndarray, ndot: np.ndarray, dt: float, rate: np.ndarray | None 
     return out
 
 
-def _advance(p: np.ndarray, n: np.ndarray, v: np.ndarray, ndot: np.ndarray, rates: np.ndarray, dt: float, *,
-             kernel: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _advance(
+    p: np.ndarray,
+    n: np.ndarray,
+    v: np.ndarray,
+    ndot: np.ndarray,
+    rates: np.ndarray,
+    dt: float,
+    *,
+    kernel: Callable | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """One flow step: positions ``p + v dt`` (Euler, before the safety projection) and the
     camera axes rotated along ``ndot`` (:func:`_rotate`; ``rates[:, 1] = |ndot|``), as new
     arrays; ``kernel``: the compiled :func:`_advance_kernel`, one call."""
@@ -255,7 +270,7 @@ def _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
 def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
     a = np.asarray(rotations_or_dirs, dtype=np.float64)
     if a.shape == (n_agents, 3, 3):
-        a = a[:, :, 0]                            # the seed's x_i: first column of R_i
+        a = a[:, :, 0]  # the seed's x_i: first column of R_i
     if a.shape != (n_agents, 3):
         raise ValueError(f"directions: expected ({n_agents}, 3) or ({n_agents}, 3, 3), got {a.shape}")
     norm = np.linalg.norm(a, axis=1, keepdims=True)
@@ -264,8 +279,13 @@ def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
     return a / norm
 
 
-def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, vehicle: VehicleLimits,
-               surf_old: SurfaceDistances | None) -> tuple[np.ndarray, SurfaceDistances | None, tuple | None]:
+def _safe_step(
+    p: np.ndarray,
+    p_new: np.ndarray,
+    objective: CoverageObjective,
+    vehicle: VehicleLimits,
+    surf_old: SurfaceDistances | None,
+) -> tuple[np.ndarray, SurfaceDistances | None, tuple | None]:
     """Safety projection of one Euler step ``p -> p_new`` (both ``(N, 3)``): an agent whose
     step would bring it closer than ``min_clearance`` to the structure, or closer than
     ``min_separation`` to another UAV, and *closer than it was*, stays where it is (its
@@ -279,7 +299,7 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, v
     if objective.surface is None and not check_pairs:
         return p_new, None, None
     out, surf, d, d_old, moving = p_new, None, None, None, None
-    while True:                           # each pass freezes at least one moving offender
+    while True:  # each pass freezes at least one moving offender
         bad = None
         if objective.surface is not None:
             surf = objective.surface_distance(out)
@@ -303,11 +323,20 @@ def _safe_step(p: np.ndarray, p_new: np.ndarray, objective: CoverageObjective, v
     return out, surf, d
 
 
-
-def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs: np.ndarray, model,
-             config: CoverageConfig | None = None, *, vehicle: VehicleLimits | None = None, surface=None,
-             owner: np.ndarray | None = None, progress: Callable[[dict], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> CoverageRun:
+def simulate(
+    q: np.ndarray,
+    m: np.ndarray,
+    starts: np.ndarray,
+    rotations_or_dirs: np.ndarray,
+    model,
+    config: CoverageConfig | None = None,
+    *,
+    vehicle: VehicleLimits | None = None,
+    surface=None,
+    owner: np.ndarray | None = None,
+    progress: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> CoverageRun:
     """Run the event-triggered coverage controller.
 
     ``q, m: (M, 3)`` landmarks (outward unit normals), ``starts: (N, 3)`` initial positions,
@@ -331,10 +360,19 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     dt = config.dt
     use_surface = surface if config.surface_barrier else None
     objective = CoverageObjective(
-        q, m, model, landmark_radius=config.landmark_barrier_radius if config.landmark_barrier else None,
-        surface=use_surface, clearance=vehicle.min_clearance, surface_radius=config.surface_barrier_radius,
-        separation=vehicle.min_separation, agent_radius=config.agent_barrier_radius if config.agent_barrier else None,
-        weight=config.barrier_weight, smooth_barrier=config.barrier_shape == "c1", cull_margin=config.cull_margin)
+        q,
+        m,
+        model,
+        landmark_radius=config.landmark_barrier_radius if config.landmark_barrier else None,
+        surface=use_surface,
+        clearance=vehicle.min_clearance,
+        surface_radius=config.surface_barrier_radius,
+        separation=vehicle.min_separation,
+        agent_radius=config.agent_barrier_radius if config.agent_barrier else None,
+        weight=config.barrier_weight,
+        smooth_barrier=config.barrier_shape == "c1",
+        cull_margin=config.cull_margin,
+    )
 
     surf = objective.surface_distance(p) if use_surface is not None else None
     bars = objective.barriers(p, surface_distance=surf)
@@ -353,7 +391,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     occlusion_every = max(1, int(round(config.occlusion_refresh_s / dt)))
     tol = {"tol_position": config.tol_grad_position, "tol_orientation": config.tol_grad_orientation}
     tol_grads = np.array([config.tol_grad_position, config.tol_grad_orientation])
-    last_comm = np.zeros(n_agents)            # t_i^(0) = 0
+    last_comm = np.zeros(n_agents)  # t_i^(0) = 0
     cycle = np.zeros(n_agents, dtype=np.int64)
     rec_t, rec_gamma, rec_gi, rec_cov, rec_p, rec_n = [], [], [], [], [], []
     step_before = np.empty(n_steps + 1)
@@ -381,8 +419,11 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     advance_kernel = _advance_kernel.get() if plain_controls.compiled else None
     gradients_kernel = _gradients_within_kernel.get() if plain_controls.compiled else None
     bounded = math.isfinite(float(getattr(model, "sensing_radius", math.inf)))
-    seek = (_Seek(q, m, float(getattr(model, "standoff", None) or 0.5 * model.sensing_radius), vehicle)
-            if config.seek_when_idle and bounded else None)
+    seek = (
+        _Seek(q, m, float(getattr(model, "standoff", None) or 0.5 * model.sensing_radius), vehicle)
+        if config.seek_when_idle and bounded
+        else None
+    )
     idle = np.zeros(n_agents, dtype=bool)
 
     def controls(asc, bars):
@@ -412,7 +453,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
                     last_comm[i] = t
                     if objective.pairwise:
                         owner, moved, gain = objective.handover(p, n, owner, int(i), j)
-                    else:                          # one full perception serves the whole step
+                    else:  # one full perception serves the whole step
                         dense = objective.dense(p, n) if dense is None else dense
                         owner, moved, gain = handover(owner, dense[1], dense[0], int(i), j)
                     event = {"t": t, "from": int(i), "to": j, "count": int(len(moved))}
@@ -431,7 +472,7 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
             grads_ok = _gradients_within(asc, tol_grads, kernel=gradients_kernel)
             # The partition test needs the full perception: only when the gradients pass,
             # and once passed again only at progress ticks (a handover since resets it).
-            grads_ok = grads_ok and not idle.any()    # an agent still seeking is not at rest
+            grads_ok = grads_ok and not idle.any()  # an agent still seeking is not at rest
             if grads_ok and (converged_at is None or handed_over or k % progress_every == 0):
                 done = _residuals(objective, p, n, owner, asc).is_tessellation(**tol)
             else:
@@ -473,12 +514,26 @@ def simulate(q: np.ndarray, m: np.ndarray, starts: np.ndarray, rotations_or_dirs
     if progress is not None:
         progress(_progress_payload(t, asc, objective, owner, p, n, pending_events, config))
     return CoverageRun(
-        t=np.asarray(rec_t), gamma=np.asarray(rec_gamma), gamma_per_agent=np.asarray(rec_gi),
-        gamma_coverage=np.asarray(rec_cov), p=np.asarray(rec_p), n=np.asarray(rec_n), owner=owner,
-        owner_initial=owner_initial, handovers=handovers, communications=communications,
-        residuals=residuals, converged=converged, t_converged=converged_at if converged else None,
-        stopped=stopped, step_gamma_before=step_before[: k + 1], step_gamma_after=step_after[: k + 1],
-        min_separation=min_sep, min_surface_distance=min_surf, min_landmark_distance=min_lm)
+        t=np.asarray(rec_t),
+        gamma=np.asarray(rec_gamma),
+        gamma_per_agent=np.asarray(rec_gi),
+        gamma_coverage=np.asarray(rec_cov),
+        p=np.asarray(rec_p),
+        n=np.asarray(rec_n),
+        owner=owner,
+        owner_initial=owner_initial,
+        handovers=handovers,
+        communications=communications,
+        residuals=residuals,
+        converged=converged,
+        t_converged=converged_at if converged else None,
+        stopped=stopped,
+        step_gamma_before=step_before[: k + 1],
+        step_gamma_after=step_after[: k + 1],
+        min_separation=min_sep,
+        min_surface_distance=min_surf,
+        min_landmark_distance=min_lm,
+    )
 
 
 def _progress_payload(t, asc: Ascent, objective: CoverageObjective, owner, p, n, events, config) -> dict:
@@ -492,7 +547,9 @@ def _progress_payload(t, asc: Ascent, objective: CoverageObjective, owner, p, n,
         "gamma": asc.gamma,
         "gamma_per_agent": asc.gamma_i.tolist(),
         "agents": [{"id": i, "mode": "transit", "p": p[i].tolist(), "n": n[i].tolist()} for i in range(len(p))],
-        "cloud_accesses": [{"t": e["t"], "agent": e["from"], "reason": f"handover to {e['to']} ({e['count']} landmarks)"}
-                           for e in events],
+        "cloud_accesses": [
+            {"t": e["t"], "agent": e["from"], "reason": f"handover to {e['to']} ({e['count']} landmarks)"}
+            for e in events
+        ],
         "landmark_owner": owner.tolist(),
     }

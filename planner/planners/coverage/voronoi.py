@@ -9,7 +9,6 @@ import numpy as np
 from planner.planners.coverage.objective import Ascent, CoverageObjective, _rownorm
 
 
-
 @dataclass
 class VoronoiResiduals:
     """How far a configuration is from a generalized Voronoi tessellation (def. 6.1)."""
@@ -35,13 +34,13 @@ class VoronoiResiduals:
         return float(np.max(self.grad_orientation / np.maximum(self.perceived, 1)))
 
     def gradients_within(self, *, tol_position: float, tol_orientation: float) -> bool:
-        return (self.grad_position_per_landmark <= tol_position
-                and self.grad_orientation_per_landmark <= tol_orientation)
+        return self.grad_position_per_landmark <= tol_position and self.grad_orientation_per_landmark <= tol_orientation
 
     def is_tessellation(self, *, tol_position: float, tol_orientation: float) -> bool:
         """All three conditions of def. 6.1 hold within the (per-landmark) tolerances."""
-        return self.misassigned == 0 and self.gradients_within(tol_position=tol_position,
-                                                               tol_orientation=tol_orientation)
+        return self.misassigned == 0 and self.gradients_within(
+            tol_position=tol_position, tol_orientation=tol_orientation
+        )
 
     def to_dict(self) -> dict:
         return {
@@ -63,15 +62,28 @@ def count_misassigned(F: np.ndarray, cols: np.ndarray | None, owner: np.ndarray)
     return int(np.count_nonzero(best > mine + 1e-12 * (1.0 + np.abs(best))))
 
 
-def _residuals(objective: CoverageObjective, p, n, owner, asc: Ascent, *,
-               dense: tuple | None = None) -> VoronoiResiduals:
+def _residuals(
+    objective: CoverageObjective, p, n, owner, asc: Ascent, *, dense: tuple | None = None
+) -> VoronoiResiduals:
     cols, F = dense if dense is not None else objective.dense(p, n)
-    return VoronoiResiduals(grad_position=_rownorm(asc.grad_p), grad_orientation=_rownorm(asc.grad_n),
-                            misassigned=count_misassigned(F, cols, owner), perceived=asc.perceived)
+    return VoronoiResiduals(
+        grad_position=_rownorm(asc.grad_p),
+        grad_orientation=_rownorm(asc.grad_n),
+        misassigned=count_misassigned(F, cols, owner),
+        perceived=asc.perceived,
+    )
 
 
-def voronoi_residuals(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, owner: np.ndarray,
-                      model, *, objective: CoverageObjective | None = None) -> VoronoiResiduals:
+def voronoi_residuals(
+    p: np.ndarray,
+    n: np.ndarray,
+    q: np.ndarray,
+    m: np.ndarray,
+    owner: np.ndarray,
+    model,
+    *,
+    objective: CoverageObjective | None = None,
+) -> VoronoiResiduals:
     """Residuals of definition 6.1 for poses ``p, n: (N, 3)``, landmarks ``q, m: (M, 3)`` and
     partition ``owner: (M,) int`` under ``model``.
 

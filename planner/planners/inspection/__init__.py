@@ -79,13 +79,41 @@ one or more agents; a team of one is one agent process talking to a remote repos
 
 from __future__ import annotations
 
-from planner.planners.inspection.config import (DEFAULT_PERCEPTION, DONE, GRADIENT, HOLD, POSE, TRANSIT,
-                                                AccessEvent, InspectionConfig)
+from planner.planners.inspection.config import (
+    DEFAULT_PERCEPTION,
+    DONE,
+    GRADIENT,
+    HOLD,
+    POSE,
+    TRANSIT,
+    AccessEvent,
+    InspectionConfig,
+)
 from planner.planners.inspection.kinematics import _band_tangent, _clip_pitch, _pitch_band
-from planner.planners.inspection.run import (InspectionRun, min_pairwise_distance, peak_acceleration_and_jerk, plan,
-                                             run_to_result, simulate)
+from planner.planners.inspection.run import (
+    InspectionRun,
+    min_pairwise_distance,
+    peak_acceleration_and_jerk,
+    plan,
+    run_to_result,
+    simulate,
+)
 from planner.planners.inspection.team import InspectionTeam
 
-__all__ = ["InspectionConfig", "InspectionTeam", "InspectionRun", "AccessEvent", "simulate", "plan", "run_to_result",
-           "min_pairwise_distance", "peak_acceleration_and_jerk",
-           "DEFAULT_PERCEPTION", "GRADIENT", "POSE", "DONE", "TRANSIT", "HOLD"]
+__all__ = [
+    "InspectionConfig",
+    "InspectionTeam",
+    "InspectionRun",
+    "AccessEvent",
+    "simulate",
+    "plan",
+    "run_to_result",
+    "min_pairwise_distance",
+    "peak_acceleration_and_jerk",
+    "DEFAULT_PERCEPTION",
+    "GRADIENT",
+    "POSE",
+    "DONE",
+    "TRANSIT",
+    "HOLD",
+]

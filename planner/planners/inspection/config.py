@@ -117,8 +117,10 @@ class InspectionConfig:
     def validate(self) -> None:
         check(self.C_star > 0, f"C_star: must be > 0, got {self.C_star}")
         check(0 < self.epsilon < 1, f"epsilon: must be in (0, 1), got {self.epsilon}")
-        check(self.epsilon < self.epsilon_prime < 1,
-              f"epsilon_prime: must be in (epsilon, 1) = ({self.epsilon}, 1), got {self.epsilon_prime}")
+        check(
+            self.epsilon < self.epsilon_prime < 1,
+            f"epsilon_prime: must be in (epsilon, 1) = ({self.epsilon}, 1), got {self.epsilon_prime}",
+        )
         check(0 < self.varsigma < 1, f"varsigma: must be in (0, 1), got {self.varsigma}")
         if self.varsigma_prime is not None:
             check(self.varsigma_prime > 0, f"varsigma_prime: must be > 0, got {self.varsigma_prime}")
@@ -126,15 +128,27 @@ class InspectionConfig:
         check(self.t_max > self.dt, f"t_max: must be > dt, got {self.t_max}")
         if self.occlusion_refresh is not None:
             check(self.occlusion_refresh > 0, f"occlusion_refresh: must be > 0, got {self.occlusion_refresh}")
-        for name in ("gain_p", "gain_n", "pose_gain", "pose_timeout", "home_tolerance", "stall_timeout",
-                     "progress_interval", "history_interval"):
+        for name in (
+            "gain_p",
+            "gain_n",
+            "pose_gain",
+            "pose_timeout",
+            "home_tolerance",
+            "stall_timeout",
+            "progress_interval",
+            "history_interval",
+        ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("cull_margin", "barrier_width", "barrier_gain"):
             check(getattr(self, name) >= 0, f"{name}: must be >= 0, got {getattr(self, name)}")
-        check(self.trigger_sum in ("all", "unfinished"),
-              f"trigger_sum: must be 'all' or 'unfinished', got {self.trigger_sum!r}")
-        check(self.safety_filter in ("velocity", "barrier"),
-              f"safety_filter: must be 'velocity' or 'barrier', got {self.safety_filter!r}")
+        check(
+            self.trigger_sum in ("all", "unfinished"),
+            f"trigger_sum: must be 'all' or 'unfinished', got {self.trigger_sum!r}",
+        )
+        check(
+            self.safety_filter in ("velocity", "barrier"),
+            f"safety_filter: must be 'velocity' or 'barrier', got {self.safety_filter!r}",
+        )
         check(self.landmark_coverage_every >= 0, "landmark_coverage_every: must be >= 0")
         check(self.max_pose_attempts >= 1, f"max_pose_attempts: must be >= 1, got {self.max_pose_attempts}")
         if self.roadmap_spacing is not None:
@@ -156,6 +170,10 @@ class AccessEvent:
     """The agent's estimated total error after the access."""
 
     def to_dict(self) -> dict:
-        return {"t": self.t, "agent": self.agent, "reason": self.reason, "uploaded": self.uploaded,
-                "remaining": self.remaining}
-
+        return {
+            "t": self.t,
+            "agent": self.agent,
+            "reason": self.reason,
+            "uploaded": self.uploaded,
+            "remaining": self.remaining,
+        }

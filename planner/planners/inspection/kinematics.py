@@ -10,7 +10,6 @@ import numpy as np
 from planner.scenario import VehicleLimits
 
 
-
 def _norm(v: np.ndarray) -> np.ndarray:
     """``(N,)`` Euclidean norms of ``v: (N, 3)``."""
     return np.sqrt(np.einsum("ij,ij->i", v, v))
@@ -19,7 +18,7 @@ def _norm(v: np.ndarray) -> np.ndarray:
 def _saturate(v: np.ndarray, limit: float) -> np.ndarray:
     """Scale the rows of ``v: (N, 3)`` down to norm <= ``limit`` (direction kept)."""
     nv2 = np.einsum("ij,ij->i", v, v)
-    if not len(v) or nv2.max() <= limit * limit:   # the common case: nothing to scale
+    if not len(v) or nv2.max() <= limit * limit:  # the common case: nothing to scale
         return v
     nv = np.sqrt(nv2)
     scale = np.where(nv > limit, limit / np.maximum(nv, 1e-300), 1.0)
@@ -72,7 +71,7 @@ def _pitch_band(vehicle: VehicleLimits) -> tuple[float, float] | None:
         return None
     lo = -90.0 if lo <= -90.0 else lo + _PITCH_MARGIN_DEG
     hi = 90.0 if hi >= 90.0 else hi - _PITCH_MARGIN_DEG
-    if lo >= hi:   # a range narrower than the margins: its middle
+    if lo >= hi:  # a range narrower than the margins: its middle
         lo = hi = 0.5 * (vehicle.gimbal_pitch_min_deg + vehicle.gimbal_pitch_max_deg)
     return math.sin(math.radians(lo)), math.sin(math.radians(hi))
 
@@ -115,7 +114,7 @@ def _band_tangent(n: np.ndarray, ndot: np.ndarray, band: tuple[float, float] | N
     the tangent cone: the ascent direction stays an ascent, ``g . P g >= 0``)."""
     if band is None or not len(n):
         return ndot
-    up = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n          # towards the zenith, tangent
+    up = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n  # towards the zenith, tangent
     un = _norm(up)
     ok = un > 1e-9
     up = np.where(ok[:, None], up / np.maximum(un, 1e-12)[:, None], 0.0)
@@ -144,7 +143,8 @@ def _tilted(m: np.ndarray, u: np.ndarray, w: np.ndarray, tilt: float, azim: np.n
     """``(K, A, 3)`` unit directions ``cos(tilt) m + sin(tilt) (cos(a) u + sin(a) w)`` for
     every frame ``m, u, w: (K, 3)`` and azimuth ``a`` of ``azim: (A,)``."""
     return np.cos(tilt) * m[:, None, :] + np.sin(tilt) * (
-        np.cos(azim)[None, :, None] * u[:, None, :] + np.sin(azim)[None, :, None] * w[:, None, :])
+        np.cos(azim)[None, :, None] * u[:, None, :] + np.sin(azim)[None, :, None] * w[:, None, :]
+    )
 
 
 def _barrier_speed(excess: np.ndarray, width: float, gain: float, v_max: float) -> np.ndarray:
@@ -157,5 +157,3 @@ def _barrier_speed(excess: np.ndarray, width: float, gain: float, v_max: float) 
         return np.zeros_like(excess)
     e = np.maximum(excess, 1e-3 * width)
     return np.where(excess < width, gain * v_max * ((width / e) ** 3 - 1.0), 0.0)
-
-

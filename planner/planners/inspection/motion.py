@@ -9,8 +9,17 @@ import numpy as np
 
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
-from planner.planners.inspection.kinematics import (_any_orthogonal, _band_tangent, _barrier_speed, _clip_pitch, _norm,
-                                                    _rotate, _saturate, _tangent, _unit)
+from planner.planners.inspection.kinematics import (
+    _any_orthogonal,
+    _band_tangent,
+    _barrier_speed,
+    _clip_pitch,
+    _norm,
+    _rotate,
+    _saturate,
+    _tangent,
+    _unit,
+)
 
 
 def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
@@ -33,7 +42,7 @@ def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
     dh = np.arccos(np.clip(cos_dh, -1.0, 1.0))
     h0 = np.arctan2(nf[:, 1], nf[:, 0])
     h_goal = np.arctan2(of[:, 1], of[:, 0])
-    turn = np.angle(np.exp(1j * (h_goal - h0)))             # signed heading change, (-pi, pi]
+    turn = np.angle(np.exp(1j * (h_goal - h0)))  # signed heading change, (-pi, pi]
     heading = np.where(c0 < 1e-9, h_goal, h0 + np.sign(turn) * np.minimum(dh, np.abs(turn)))
     res = out.copy()
     res[far] = np.column_stack([c1 * np.cos(heading), c1 * np.sin(heading), s1])
@@ -179,8 +188,16 @@ class MotionMixin:
         acc = _saturate(acc + _saturate(wanted - acc, cfg.jerk_max * dt), veh.a_max)
         return _saturate(vel + acc * dt, veh.v_max)
 
-    def _ascent_line_search(self, a: np.ndarray, lm: np.ndarray, rate: np.ndarray, gp: np.ndarray, gn: np.ndarray,
-                            v: np.ndarray, ndot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _ascent_line_search(
+        self,
+        a: np.ndarray,
+        lm: np.ndarray,
+        rate: np.ndarray,
+        gp: np.ndarray,
+        gn: np.ndarray,
+        v: np.ndarray,
+        ndot: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Step control of the gradient flow: the longest fraction of the ascent step
         ``(v, ndot)`` among ``_ASCENT_FRACTIONS`` whose end pose raises the agent's rate by at
         least half the first-order prediction (Armijo's condition with c = 1/2, which on a
@@ -203,10 +220,10 @@ class MotionMixin:
         row = np.full(self.N, -1)
         row[grad] = np.arange(G)
         keep = row[a] >= 0
-        vc = fractions[None, :, None] * v[grad][:, None, :]                       # (G, K, 3)
+        vc = fractions[None, :, None] * v[grad][:, None, :]  # (G, K, 3)
         if self.config.limit_acceleration:
             vc = self._limit_acceleration(vc.reshape(-1, 3), np.repeat(grad, K)).reshape(G, K, 3)
-        nd = fractions[None, :, None] * ndot[grad][:, None, :]                    # (G, K, 3)
+        nd = fractions[None, :, None] * ndot[grad][:, None, :]  # (G, K, 3)
         # Position steps at the current axis and axis steps at the current position: the
         # two parts of the step are controlled separately (a turn that overshoots must not
         # hold back a translation that does not).
@@ -216,7 +233,7 @@ class MotionMixin:
         nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
         rows, lms = row[a[keep]], lm[keep]
         both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
-        rate_p, rate_n = both[:G * K].reshape(G, K), both[G * K:].reshape(G, K)
+        rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
         r0 = rate[grad, None]
         tol = 1e-12 * np.abs(r0)
         ok_p = rate_p >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
@@ -294,7 +311,7 @@ class MotionMixin:
                 ok &= cand[:, 2] >= self.floor - 1e-12
             if self.surface is not None:
                 ok &= self.surface.distance(cand) >= self.d_safe
-        self.p[over] = np.where(ok[:, None], cand, p_old[over])   # last resort: hold this step
+        self.p[over] = np.where(ok[:, None], cand, p_old[over])  # last resort: hold this step
         self._d_lb[over] = -np.inf
 
     def _approach_rate(self) -> float:
@@ -318,7 +335,7 @@ class MotionMixin:
             return v
         pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
         share = np.ones((self.N, len(pts)))
-        share[:, :self.N] = np.where((self.mode == DONE)[None, :], 1.0, 0.5)
+        share[:, : self.N] = np.where((self.mode == DONE)[None, :], 1.0, 0.5)
         kappa = self._approach_rate()
         # Cyclic projection on the half-spaces of the neighbours in reach (converges into
         # their intersection; cutting all at once over-corrects between several neighbours
@@ -326,8 +343,9 @@ class MotionMixin:
         # One-agent teams (an agent process of a distributed run) keep numpy: importing
         # numba would pause a process that must heartbeat from its first step.
         if separation_kernel.enabled and self.N > 1:
-            return separation_kernel(self.p, pts, np.ascontiguousarray(v), share, self.sep_safe, kappa,
-                                     self.vehicle.v_max, np.empty_like(v))
+            return separation_kernel(
+                self.p, pts, np.ascontiguousarray(v), share, self.sep_safe, kappa, self.vehicle.v_max, np.empty_like(v)
+            )
         return separation_numpy(self.p, pts, v, share, self.sep_safe, kappa, self.vehicle.v_max)
 
     def _barriers(self, others: np.ndarray | None, v: np.ndarray) -> np.ndarray:
@@ -378,29 +396,28 @@ class MotionMixin:
         goal = self._heading
         rows = np.flatnonzero(np.isfinite(goal[:, 0]) & (speed > 0).any(axis=1))
         for i in rows:
-            u = diff[i] / np.maximum(dist[i], 1e-12)[:, None]          # (K, 3) away from them
+            u = diff[i] / np.maximum(dist[i], 1e-12)[:, None]  # (K, 3) away from them
             to_goal = goal[i] - self.p[i]
             # Only UAVs the agent approaches and that stand before its goal, or whose safety
             # sphere the straight way to it enters (two UAVs holding on both sides of the
             # way wedge an agent whose goal is nearer than they are).
-            offset = -diff[i]                                            # (K, 3) towards them
+            offset = -diff[i]  # (K, 3) towards them
             along = np.clip(offset @ to_goal / max(float(to_goal @ to_goal), 1e-12), 0.0, 1.0)
             way = _norm(offset - along[:, None] * to_goal[None, :])
             ahead = (speed[i] > 0) & (u @ v[i] < 0) & ((-(u @ to_goal) > dist[i]) | (way < self.sep_safe))
             if not ahead.any():
                 continue
             uk = u[ahead]
-            side = v[i][None, :] - (uk @ v[i])[:, None] * uk             # part of v across the line
+            side = v[i][None, :] - (uk @ v[i])[:, None] * uk  # part of v across the line
             head_on = _norm(side) < 0.05 * max(np.linalg.norm(v[i]), 1e-12)
             if head_on.any():
-                left = np.cross(uk[head_on], np.array([0.0, 0.0, 1.0]))   # agent's left, about +z
+                left = np.cross(uk[head_on], np.array([0.0, 0.0, 1.0]))  # agent's left, about +z
                 vertical = _norm(left) < 1e-6
                 if vertical.any():
                     left[vertical] = _any_orthogonal(uk[head_on][vertical][0])
                 side[head_on] = left
             out[i] = np.einsum("k,kj->j", speed[i, ahead], _unit(side))
         return out
-
 
     def _project(self, which: np.ndarray, others: np.ndarray | None = None) -> None:
         """Safety projection: clearance from the surface, floor, separation."""
@@ -443,8 +460,8 @@ class MotionMixin:
             return False
         share = np.ones_like(dist)
         share[:, :n_in] = 0.5
-        share[:, :n_in][self.mode == DONE, :] = 0.0                 # landed agents do not move ...
-        share[:, :n_in][:, self.mode == DONE] = 1.0                 # ... the other one moves all the way
+        share[:, :n_in][self.mode == DONE, :] = 0.0  # landed agents do not move ...
+        share[:, :n_in][:, self.mode == DONE] = 1.0  # ... the other one moves all the way
         share[np.ix_(self.mode == DONE, self.mode == DONE)] = 0.5
         safe_dist = np.maximum(dist, 1e-9)
         u = diff / safe_dist[:, :, None]
@@ -455,4 +472,3 @@ class MotionMixin:
         self.p = self.p + moved
         self._d_lb -= _norm(moved)
         return True
-

@@ -18,7 +18,6 @@ from planner.planners.inspection.team import InspectionTeam
 from planner.scenario import MODE_NAMES, AgentTrajectory, PlanResult, VehicleLimits, config_from_dict
 
 
-
 @dataclass
 class InspectionRun:
     """Everything :func:`simulate` records. Samples are per step ``k`` (``T`` samples)."""
@@ -52,14 +51,35 @@ class InspectionRun:
 
 
 def _agents_payload(team: InspectionTeam) -> list[dict]:
-    return [{"id": team.agent_ids[i], "mode": MODE_NAMES[int(team.mode[i])], "p": team.p[i].tolist(),
-             "n": team.n[i].tolist()} for i in range(team.N)]
+    return [
+        {
+            "id": team.agent_ids[i],
+            "mode": MODE_NAMES[int(team.mode[i])],
+            "p": team.p[i].tolist(),
+            "n": team.n[i].tolist(),
+        }
+        for i in range(team.N)
+    ]
 
 
-def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: VehicleLimits | None = None,
-             surface=None, *, repository: CloudRepository | None = None, homes=None, floor: float | None = None,
-             roadmap=None, progress: Callable[[dict], None] | None = None,
-             should_stop: Callable[[], bool] | None = None, goals=None) -> InspectionRun:
+def simulate(
+    q,
+    m,
+    starts,
+    dirs,
+    model,
+    config: InspectionConfig,
+    vehicle: VehicleLimits | None = None,
+    surface=None,
+    *,
+    repository: CloudRepository | None = None,
+    homes=None,
+    floor: float | None = None,
+    roadmap=None,
+    progress: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    goals=None,
+) -> InspectionRun:
     """Run the chapter 7 controllers of ``N`` agents until every agent is done (and home)
     or ``config.t_max``.
 
@@ -68,8 +88,21 @@ def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: Vehic
     ``config.progress_interval`` simulated seconds and at the end.
     """
     vehicle = vehicle if vehicle is not None else VehicleLimits(min_clearance=0.0, min_separation=0.0)
-    team = InspectionTeam(q, m, model, config, vehicle, starts=starts, dirs=dirs, surface=surface,
-                          repository=repository, homes=homes, floor=floor, roadmap=roadmap, goals=goals)
+    team = InspectionTeam(
+        q,
+        m,
+        model,
+        config,
+        vehicle,
+        starts=starts,
+        dirs=dirs,
+        surface=surface,
+        repository=repository,
+        homes=homes,
+        floor=floor,
+        roadmap=roadmap,
+        goals=goals,
+    )
     dt = config.dt
     n_max = int(math.ceil(config.t_max / dt))
     hist_every = max(1, int(round(config.history_interval / dt)))
@@ -95,9 +128,14 @@ def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: Vehic
         nonlocal n_progress, pending
         if progress is None:
             return
-        payload = {"t": team.t, "coverage_fraction": float(team.finished().mean()), "E_true": team.true_error(),
-                   "E_cloud": float(team.repository.estimates().sum()), "agents": _agents_payload(team),
-                   "cloud_accesses": [{"t": e.t, "agent": e.agent, "reason": e.reason} for e in pending]}
+        payload = {
+            "t": team.t,
+            "coverage_fraction": float(team.finished().mean()),
+            "E_true": team.true_error(),
+            "E_cloud": float(team.repository.estimates().sum()),
+            "agents": _agents_payload(team),
+            "cloud_accesses": [{"t": e.t, "agent": e.agent, "reason": e.reason} for e in pending],
+        }
         every = config.landmark_coverage_every
         if every and n_progress % every == 0:
             payload["landmark_coverage"] = np.minimum(team.gamma / config.C_star, 1.0).astype(np.float32).tolist()
@@ -141,11 +179,22 @@ def simulate(q, m, starts, dirs, model, config: InspectionConfig, vehicle: Vehic
         record_history()
     emit()
     completed = t_complete is not None
-    return InspectionRun(t=np.asarray(ts), p=np.asarray(ps), n=np.asarray(ns), mode=np.asarray(modes),
-                         contributing=np.asarray(contributing), rate=np.asarray(rates), events=events,
-                         history=hist, team=team, completed=completed, t_complete=t_complete,
-                         t_true_complete=t_true_complete, stopped=stopped,
-                         extra={"warnings": list(team.warnings)})
+    return InspectionRun(
+        t=np.asarray(ts),
+        p=np.asarray(ps),
+        n=np.asarray(ns),
+        mode=np.asarray(modes),
+        contributing=np.asarray(contributing),
+        rate=np.asarray(rates),
+        events=events,
+        history=hist,
+        team=team,
+        completed=completed,
+        t_complete=t_complete,
+        t_true_complete=t_true_complete,
+        stopped=stopped,
+        extra={"warnings": list(team.warnings)},
+    )
 
 
 # ------------------------------------------------------------------------------ metrics
@@ -161,7 +210,7 @@ def min_pairwise_distance(p: np.ndarray) -> float:
     if N < 2:
         return math.inf
     ii, jj = np.triu_indices(N, 1)
-    rel = p[:, ii, :] - p[:, jj, :]                        # (T, P, 3)
+    rel = p[:, ii, :] - p[:, jj, :]  # (T, P, 3)
     if T < 2:
         return float(_norm(rel.reshape(-1, 3)).min())
     r0, r1 = rel[:-1], rel[1:]
@@ -175,7 +224,7 @@ def min_pairwise_distance(p: np.ndarray) -> float:
 def peak_acceleration_and_jerk(p: np.ndarray, dt: float) -> tuple[float, float]:
     """Largest ``|a|`` (m/s2) and ``|jerk|`` (m/s3) of the positions ``p: (T, 3)`` sampled every
     ``dt``, by second and third finite differences (0 where there are too few samples)."""
-    acc = np.diff(p, n=2, axis=0) / dt ** 2
+    acc = np.diff(p, n=2, axis=0) / dt**2
     jerk = np.diff(acc, axis=0) / dt
     return (float(_norm(acc).max()) if len(acc) else 0.0, float(_norm(jerk).max()) if len(jerk) else 0.0)
 
@@ -201,8 +250,21 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         from planner.planners.viewpoints.warmstart import goals_for_problem
 
         goals = goals_for_problem(problem, C_star=config.C_star)
-    run = simulate(q, m, problem.starts, problem.start_directions, model, config, vehicle, problem.surface,
-                   repository=repository, floor=floor, progress=progress, should_stop=should_stop, goals=goals)
+    run = simulate(
+        q,
+        m,
+        problem.starts,
+        problem.start_directions,
+        model,
+        config,
+        vehicle,
+        problem.surface,
+        repository=repository,
+        floor=floor,
+        progress=progress,
+        should_stop=should_stop,
+        goals=goals,
+    )
     return run_to_result(run, surface=problem.surface, wall_time=time.perf_counter() - t0)
 
 
@@ -214,8 +276,13 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
     agents = []
     min_intervals = []
     for i in range(team.N):
-        traj = AgentTrajectory(t=run.t.copy(), p=run.p[:, i].copy(), n=run.n[:, i].copy(),
-                               mode=run.mode[:, i].astype(np.int64), contributing=run.contributing[:, i].copy())
+        traj = AgentTrajectory(
+            t=run.t.copy(),
+            p=run.p[:, i].copy(),
+            n=run.n[:, i].copy(),
+            mode=run.mode[:, i].astype(np.int64),
+            contributing=run.contributing[:, i].copy(),
+        )
         trajectories.append(traj)
         times = np.asarray(team.access_times[i])
         interval = float(np.diff(times).min()) if len(times) > 1 else None
@@ -225,21 +292,23 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
         flight = float(landed) if np.isfinite(landed) else float(run.t[-1])
         clearance = trajectory_clearance(surface, traj.p)
         acc_peak, jerk_peak = peak_acceleration_and_jerk(traj.p, cfg.dt)
-        agents.append({
-            "id": team.agent_ids[i],
-            "cloud_accesses": len(times),
-            "path_length_m": traj.path_length,
-            "flight_time_s": flight,
-            "min_clearance_m": None if not math.isfinite(clearance) else clearance,
-            "min_access_interval_s": interval,
-            "t_done": None if not np.isfinite(team.done_t[i]) else float(team.done_t[i]),
-            "final_mode": MODE_NAMES[int(team.mode[i])],
-            "estimated_error_final": float(team.e_hat[i].sum()),
-            "gave_up": bool(team.gave_up[i]),
-            "replans": int(team.replans[i]),
-            "peak_acceleration_mps2": acc_peak,
-            "peak_jerk_mps3": jerk_peak,
-        })
+        agents.append(
+            {
+                "id": team.agent_ids[i],
+                "cloud_accesses": len(times),
+                "path_length_m": traj.path_length,
+                "flight_time_s": flight,
+                "min_clearance_m": None if not math.isfinite(clearance) else clearance,
+                "min_access_interval_s": interval,
+                "t_done": None if not np.isfinite(team.done_t[i]) else float(team.done_t[i]),
+                "final_mode": MODE_NAMES[int(team.mode[i])],
+                "estimated_error_final": float(team.e_hat[i].sum()),
+                "gave_up": bool(team.gave_up[i]),
+                "replans": int(team.replans[i]),
+                "peak_acceleration_mps2": acc_peak,
+                "peak_jerk_mps3": jerk_peak,
+            }
+        )
     sep = min_pairwise_distance(run.p)
     finished = team.finished()
     extra = {
@@ -257,7 +326,15 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
     if run.extra.get("warnings"):
         extra["warnings"] = run.extra["warnings"][:50]
     return PlanResult(
-        planner="inspection", completed=run.completed and not run.stopped, t_complete=run.t_complete,
-        n_landmarks=team.M, coverage_fraction=float(finished.mean()), wall_time_s=wall_time, agents=agents,
-        min_separation_m=None if not math.isfinite(sep) else sep, history=run.history,
-        trajectories=trajectories, extra=extra)
+        planner="inspection",
+        completed=run.completed and not run.stopped,
+        t_complete=run.t_complete,
+        n_landmarks=team.M,
+        coverage_fraction=float(finished.mean()),
+        wall_time_s=wall_time,
+        agents=agents,
+        min_separation_m=None if not math.isfinite(sep) else sep,
+        history=run.history,
+        trajectories=trajectories,
+        extra=extra,
+    )

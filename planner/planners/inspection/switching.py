@@ -8,8 +8,16 @@ import math
 import numpy as np
 
 from planner.planners.inspection.config import DONE, GRADIENT, POSE, TRANSIT
-from planner.planners.inspection.kinematics import (_AZIMUTHS, _TILTS, _any_orthogonal, _in_band, _norm, _ring_frame,
-                                                    _tilted, _unit)
+from planner.planners.inspection.kinematics import (
+    _AZIMUTHS,
+    _TILTS,
+    _any_orthogonal,
+    _in_band,
+    _norm,
+    _ring_frame,
+    _tilted,
+    _unit,
+)
 
 
 def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -18,9 +26,12 @@ def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np
     d = ends - start
     length = np.maximum(_norm(d), 1e-12)
     u = d / length[:, None]
-    rel = points[None, :, :] - start[None, None, :]                     # (1, K, 3)
-    s = np.clip(np.einsum("ekj,ej->ek", np.broadcast_to(rel, (len(ends),) + rel.shape[1:]), u),
-                np.minimum(1.0, length)[:, None], length[:, None])
+    rel = points[None, :, :] - start[None, None, :]  # (1, K, 3)
+    s = np.clip(
+        np.einsum("ekj,ej->ek", np.broadcast_to(rel, (len(ends),) + rel.shape[1:]), u),
+        np.minimum(1.0, length)[:, None],
+        length[:, None],
+    )
     closest = start[None, None, :] + s[:, :, None] * u[:, None, :]
     return np.min(np.linalg.norm(points[None, :, :] - closest, axis=2), axis=1)
 
@@ -64,10 +75,12 @@ class SwitchingMixin:
     def _count_pose_failure(self, j: int) -> None:
         self.pose_failures[j] += 1
         if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
-            self.star_value[j] = 0.0          # from now on: no reachable pose (see _enter_pose)
-            self.warnings.append(f"t={self.t:.1f}: landmark {j}: its target pose was not reached in "
-                                 f"{self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s; "
-                                 "treated as unreachable")
+            self.star_value[j] = 0.0  # from now on: no reachable pose (see _enter_pose)
+            self.warnings.append(
+                f"t={self.t:.1f}: landmark {j}: its target pose was not reached in "
+                f"{self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s; "
+                "treated as unreachable"
+            )
 
     def _leave_pose(self, i: int) -> None:
         self.mode[i] = GRADIENT
@@ -91,7 +104,7 @@ class SwitchingMixin:
                 self._goal_next[i] += 1
         if self.excluded[i]:
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
-            if open_.sum() > open_[ex].sum():        # skip them while something else is open
+            if open_.sum() > open_[ex].sum():  # skip them while something else is open
                 open_[ex] = False
         k = min(64, self.M)
         _, idx = self._star_tree.query(self.p[i], k=k)
@@ -101,7 +114,7 @@ class SwitchingMixin:
             cand = np.flatnonzero(open_)
             order = cand[np.argsort(_norm(self.p_star[cand] - self.p[i]), kind="stable")]
         for s in range(0, len(order), 8):
-            batch = order[s:s + 8]
+            batch = order[s : s + 8]
             self.refine_targets(batch)
             good = batch[self.star_value[batch] > 0]
             if len(good):
@@ -126,8 +139,10 @@ class SwitchingMixin:
         self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
         bad = idx[value <= 0]
         if len(bad):
-            self.warnings.append(f"t={self.t:.1f}: {len(bad)} landmarks have no safe pose that perceives them "
-                                 f"(e.g. {bad[:5].tolist()}); the inspection cannot complete")
+            self.warnings.append(
+                f"t={self.t:.1f}: {len(bad)} landmarks have no safe pose that perceives them "
+                f"(e.g. {bad[:5].tolist()}); the inspection cannot complete"
+            )
 
     def _enter_pose(self, i: int) -> None:
         j = self._choose_target(i)
@@ -194,7 +209,7 @@ class SwitchingMixin:
         if not len(obstacles):
             return False
         reach = self.sep_safe + 0.5 * self.config.barrier_width
-        stalled = stalled and self.routes[i] is None          # a route is not the straight way
+        stalled = stalled and self.routes[i] is None  # a route is not the straight way
         occupied = _norm(obstacles - self.goal_p[i]).min() < reach
         if stalled:
             occupied |= bool(_way_distance(self.p[i], self.goal_p[i][None], obstacles)[0] < reach)
@@ -202,7 +217,7 @@ class SwitchingMixin:
             return False
         self._retarget_t[i] = self.t
         j = int(self.target[i])
-        q, m = self.q[j:j + 1], self.m[j:j + 1]
+        q, m = self.q[j : j + 1], self.m[j : j + 1]
         u, w = _ring_frame(m)
         dirs = [m] + [_tilted(m, u, w, tilt, _AZIMUTHS)[0] for tilt in _TILTS]
         cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
@@ -213,8 +228,9 @@ class SwitchingMixin:
         clear &= _in_band(cand_n, self.band)
         if not clear.any():
             return False
-        value = np.where(clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0),
-                                                 np.repeat(m, len(cand), 0)), 0.0)
+        value = np.where(
+            clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0), np.repeat(m, len(cand), 0)), 0.0
+        )
         if value.max() <= 0:
             return False
         # Among the good views (within 10 % of the best), the nearest.
@@ -255,10 +271,13 @@ class SwitchingMixin:
 
             # Edges keep min_clearance (plus half the sample buffer); path ends sit at the
             # full sample safety distance, so their first legs can pass the check.
-            self._roadmap = Roadmap.build(self.surface, clearance=self.vehicle.min_clearance + 0.5 * self.buffer,
-                                          spacing=self.config.roadmap_spacing, floor=self.floor)
+            self._roadmap = Roadmap.build(
+                self.surface,
+                clearance=self.vehicle.min_clearance + 0.5 * self.buffer,
+                spacing=self.config.roadmap_spacing,
+                floor=self.floor,
+            )
         return self._roadmap
-
 
     def _target_poses(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pose-mode targets ``p*, n*: (K, 3)`` of landmarks ``idx: (K,)`` and their
@@ -291,8 +310,9 @@ class SwitchingMixin:
             qq = np.repeat(q[rows], K, axis=0)
             cand = self._safe_points(qq + np.repeat(standoff[rows], K)[:, None] * dirs)
             cand_n = _unit(qq - cand)
-            val = np.where(_in_band(cand_n, self.band),
-                           self._pair_value(cand, cand_n, qq, np.repeat(m[rows], K, axis=0)), 0.0)
+            val = np.where(
+                _in_band(cand_n, self.band), self._pair_value(cand, cand_n, qq, np.repeat(m[rows], K, axis=0)), 0.0
+            )
             val = val.reshape(len(rows), K)
             best = np.argmax(val, axis=1)
             better = val[np.arange(len(rows)), best] > value[rows]
@@ -315,8 +335,9 @@ class SwitchingMixin:
                 az0 = np.arctan2(n0[out_, 1], n0[out_, 0])
                 az = az0[:, None, None] + (np.arange(24) * np.pi / 12)[None, None, :]
                 pitch, az = (np.broadcast_to(x, (len(out_), 3, 24)).ravel() for x in (pitch[:, :, None], az))
-                keep_best(out_, -np.column_stack([np.cos(pitch) * np.cos(az), np.cos(pitch) * np.sin(az),
-                                                  np.sin(pitch)]))
+                keep_best(
+                    out_, -np.column_stack([np.cos(pitch) * np.cos(az), np.cos(pitch) * np.sin(az), np.sin(pitch)])
+                )
         # Rings of tilted directions m' = cos(t) m + sin(t) (cos(a) u + sin(a) w), nearest
         # ring first, each only for the landmarks still poorly seen.
         u_all, w_all = _ring_frame(m)
@@ -332,8 +353,12 @@ class SwitchingMixin:
         line of sight for occluding models (one batch of rays)."""
         visible = None
         if self._occludes_model():
-            visible = np.asarray(self.surface.visible(p, q, target_margin=getattr(
-                getattr(self.model, "config", None), "occlusion_margin_m", 1e-3)), dtype=bool)
+            visible = np.asarray(
+                self.surface.visible(
+                    p, q, target_margin=getattr(getattr(self.model, "config", None), "occlusion_margin_m", 1e-3)
+                ),
+                dtype=bool,
+            )
         out = np.empty(len(p))
         for s in range(0, len(p), chunk):
             e = min(s + chunk, len(p))
@@ -363,4 +388,3 @@ class SwitchingMixin:
             if self.floor is not None:
                 pts[:, 2] = np.maximum(pts[:, 2], self.floor)
         return pts
-

@@ -29,10 +29,26 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
     to keep separation from them.
     """
 
-    def __init__(self, q, m, model, config: InspectionConfig, vehicle: VehicleLimits, *, starts, dirs,
-                 surface=None, repository: CloudRepository | None = None, agent_ids=None, homes=None,
-                 floor: float | None = None, roadmap=None, track_truth: bool = True, goals=None):
-        self.goals = goals            # per agent, ordered landmark goals of the pose mode (warm start)
+    def __init__(
+        self,
+        q,
+        m,
+        model,
+        config: InspectionConfig,
+        vehicle: VehicleLimits,
+        *,
+        starts,
+        dirs,
+        surface=None,
+        repository: CloudRepository | None = None,
+        agent_ids=None,
+        homes=None,
+        floor: float | None = None,
+        roadmap=None,
+        track_truth: bool = True,
+        goals=None,
+    ):
+        self.goals = goals  # per agent, ordered landmark goals of the pose mode (warm start)
         self.q = np.ascontiguousarray(q, dtype=np.float64)
         self.m = np.ascontiguousarray(m, dtype=np.float64)
         self.model = model
@@ -52,13 +68,11 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.N, self.M = N, M
         self.homes = self.p.copy() if homes is None else np.array(homes, dtype=np.float64).reshape(N, 3)
         self.agent_ids = list(range(N)) if agent_ids is None else [int(a) for a in agent_ids]
-        self.repository = repository if repository is not None else InMemoryRepository(
-            np.full(M, float(config.C_star)))
+        self.repository = repository if repository is not None else InMemoryRepository(np.full(M, float(config.C_star)))
         if self.repository.n_landmarks != M:
             raise ValueError(f"repository holds {self.repository.n_landmarks} landmarks, expected {M}")
         self.floor = floor
-        self.varsigma_prime = float(config.varsigma_prime if config.varsigma_prime is not None
-                                    else 0.1 * config.C_star)
+        self.varsigma_prime = float(config.varsigma_prime if config.varsigma_prime is not None else 0.1 * config.C_star)
         """The access trigger's varsigma' in use (the config's, or C* / 10)."""
         self._count_all = config.trigger_sum == "all"
         self.t = 0.0
@@ -80,7 +94,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.acceleration = np.zeros((N, 3))
         """``(N, 3)`` change of ``velocity`` over the last step / dt, m/s2."""
         self.contributing = np.zeros(N, dtype=bool)
-        self.contributed_total = np.zeros(N)               # sum over time of rate_i dt
+        self.contributed_total = np.zeros(N)  # sum over time of rate_i dt
         self.target = np.full(N, -1, dtype=np.int64)
         self._goal_next = np.zeros(N, dtype=np.int64)
         self.rotating = np.zeros(N, dtype=bool)
@@ -88,12 +102,12 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.routes: list[np.ndarray | None] = [None] * N
         self.route_k = np.zeros(N, dtype=np.int64)
         self.homing = np.zeros(N, dtype=bool)
-        self.stuck = np.zeros(N, dtype=bool)   # only landmarks no safe pose perceives are left
+        self.stuck = np.zeros(N, dtype=bool)  # only landmarks no safe pose perceives are left
         self.gave_up = np.zeros(N, dtype=bool)
         self.pose_since = np.zeros(N)
         self.excluded: list[set[int]] = [set() for _ in range(N)]
-        self.done_t = np.full(N, np.nan)     # when the agent knew the inspection was done
-        self.landed_t = np.full(N, np.nan)   # when it reached home
+        self.done_t = np.full(N, np.nan)  # when the agent knew the inspection was done
+        self.landed_t = np.full(N, np.nan)  # when it reached home
         self.access_times: list[list[float]] = [[] for _ in range(N)]
         self.warnings: list[str] = []
         # True coverage (an observer of the simulation; agents never read it).
@@ -105,8 +119,11 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self._cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
         self._cand_ref = np.full((N, 3), np.inf)
         self._occludes = bool(getattr(model, "occludes", False)) and hasattr(model, "visibility")
-        self._vis_period = (config.occlusion_refresh if config.occlusion_refresh is not None
-                            else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5)))
+        self._vis_period = (
+            config.occlusion_refresh
+            if config.occlusion_refresh is not None
+            else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5))
+        )
         self._vis_t = np.full(N, -np.inf)
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
@@ -116,7 +133,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.p_star = np.array(p0, dtype=np.float64)
         self.n_star = np.array(n0, dtype=np.float64)
         self._standoff = _norm(self.p_star - self.q)
-        self.star_value = np.full(M, np.nan)   # perception at the target pose; nan: not refined yet
+        self.star_value = np.full(M, np.nan)  # perception at the target pose; nan: not refined yet
         self.pose_failures = np.zeros(M, dtype=np.int64)  # pose timeouts per landmark
         self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
         self._roadmap = roadmap
@@ -127,7 +144,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         self.goal_p = np.full((N, 3), np.nan)
         self.goal_n = np.full((N, 3), np.nan)
         self._retarget_t = np.full(N, -np.inf)
-        self._others: np.ndarray | None = None   # the other UAVs of the current step
+        self._others: np.ndarray | None = None  # the other UAVs of the current step
         # Progress watch of goal-directed agents: heading, best distance to it, since when.
         self._watch_goal = np.full((N, 3), np.nan)
         self._watch_best = np.full(N, np.inf)
@@ -197,7 +214,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         if crossed.any():
             self.n_unfinished -= np.bincount(a[crossed], minlength=N)
         if self._count_all:
-            a, lm, w = a_all, lm_all, w_all   # contributions (7.15) and the truth: every landmark seen
+            a, lm, w = a_all, lm_all, w_all  # contributions (7.15) and the truth: every landmark seen
         self.contrib[a, lm] += w
         if self.gamma is not None and len(lm):
             self.gamma += np.bincount(lm, w, minlength=self.M)
@@ -233,7 +250,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
                 front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
                 cand = cand[front]
                 if len(cand):
-                    vis = np.asarray(self.model.visibility(self.p[i:i + 1], self.q[cand]), dtype=bool).reshape(-1)
+                    vis = np.asarray(self.model.visibility(self.p[i : i + 1], self.q[cand]), dtype=bool).reshape(-1)
                     cand = cand[vis]
                 self._visible_cand[i] = cand
                 self._vis_t[i] = self.t
@@ -249,8 +266,9 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             out.append(cand if self._count_all else cand[self.e_hat[i, cand] > 0])
         return out
 
-    def _pair_rates(self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int,
-                    n_blocks: int = 1) -> np.ndarray:
+    def _pair_rates(
+        self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int, n_blocks: int = 1
+    ) -> np.ndarray:
         """Perception rates ``(B * R * K,)`` of ``K`` candidate poses per agent row and block:
         candidate poses ``p, n: (B * R * K, 3)`` (in block ``b``, row ``r`` owns
         ``(b R + r) K .. (b R + r) K + K - 1``), summed over that row's pairs ``row, lm: (P,)``
@@ -261,12 +279,12 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         if not len(lm):
             return out.reshape(-1)
         union, col = np.unique(lm, return_inverse=True)
-        S = K * n_blocks                                 # candidate poses per row
+        S = K * n_blocks  # candidate poses per row
         # Rows of the (agent, block) groups: block b of row r is group b R + r.
-        group_rows = (np.arange(n_blocks)[:, None] * R + np.arange(R)[None, :])   # (B, R)
+        group_rows = np.arange(n_blocks)[:, None] * R + np.arange(R)[None, :]  # (B, R)
         if R * S * len(union) <= 4 * S * len(lm) + 1500 * R * S:
             kw = {"visible": np.ones((len(p), len(union)), dtype=bool)} if self._occludes else {}
-            val = self.model.value(p, n, self.q[union], self.m[union], **kw)            # (B R K, U)
+            val = self.model.value(p, n, self.q[union], self.m[union], **kw)  # (B R K, U)
             for b in range(n_blocks):
                 picked = val[(group_rows[b][row] * K)[:, None] + np.arange(K)[None, :], col[:, None]]  # (P, K)
                 for k in range(K):
@@ -276,8 +294,9 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             mine = lm[row == r]
             sel = (group_rows[:, r][:, None] * K + np.arange(K)[None, :]).reshape(-1)
             kw = {"visible": np.ones((len(sel), len(mine)), dtype=bool)} if self._occludes else {}
-            out[:, r] = self.model.value(p[sel], n[sel], self.q[mine], self.m[mine], **kw).sum(axis=1).reshape(
-                n_blocks, K)
+            out[:, r] = (
+                self.model.value(p[sel], n[sel], self.q[mine], self.m[mine], **kw).sum(axis=1).reshape(n_blocks, K)
+            )
         return out.reshape(-1)
 
     def _evaluate(self):
@@ -291,26 +310,28 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
         a = np.repeat(np.arange(self.N), sizes)
         lm = np.concatenate(pairs)
-        union = np.flatnonzero(np.bincount(lm, minlength=self.M))   # sorted, no hashing
+        union = np.flatnonzero(np.bincount(lm, minlength=self.M))  # sorted, no hashing
         # One dense (N, |U|) evaluation beats N small calls unless the agents look at
         # mostly different landmarks.
         # Occluding models: the pairs were already filtered by the cached line of sight.
         dense = self.N * len(union) <= 2 * P + 1500 * self.N
-        kw = {"visible": np.ones((self.N, len(union)) if dense else (1, sizes.max()), dtype=bool)} \
-            if self._occludes else {}
+        kw = (
+            {"visible": np.ones((self.N, len(union)) if dense else (1, sizes.max()), dtype=bool)}
+            if self._occludes
+            else {}
+        )
         if dense:
             per_u, dp_u, dn_u = self.model.evaluate(self.p, self.n, self.q[union], self.m[union], **kw)
             col = np.searchsorted(union, lm)
             return a, lm, per_u[a, col], dp_u[a, col], dn_u[a, col]
         per, dp, dn = [], [], []
         for i in np.flatnonzero(sizes):
-            kw_i = {"visible": kw["visible"][:, :sizes[i]]} if kw else {}
-            r = self.model.evaluate(self.p[i:i + 1], self.n[i:i + 1], self.q[pairs[i]], self.m[pairs[i]], **kw_i)
+            kw_i = {"visible": kw["visible"][:, : sizes[i]]} if kw else {}
+            r = self.model.evaluate(self.p[i : i + 1], self.n[i : i + 1], self.q[pairs[i]], self.m[pairs[i]], **kw_i)
             per.append(r[0][0])
             dp.append(r[1][0])
             dn.append(r[2][0])
         return a, lm, np.concatenate(per), np.concatenate(dp), np.concatenate(dn)
-
 
     # ------------------------------------------------------------------ cloud
 
@@ -332,14 +353,19 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
                 self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
             self._vis_t[i] = -np.inf
             self.access_times[i].append(self.t)
-            events.append(AccessEvent(t=self.t, agent=self.agent_ids[i], reason=reason, uploaded=uploaded,
-                                      remaining=float(est.sum())))
+            events.append(
+                AccessEvent(
+                    t=self.t, agent=self.agent_ids[i], reason=reason, uploaded=uploaded, remaining=float(est.sum())
+                )
+            )
             if self.n_unfinished[i] == 0:
                 self._finish(i)
             elif self.stuck[i] and self._only_unreachable_left(i):
                 self.gave_up[i] = True
-                self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: the {self.n_unfinished[i]} landmarks "
-                                     "left have no safe pose that perceives them; giving up, flying home")
+                self.warnings.append(
+                    f"t={self.t:.1f} agent {self.agent_ids[i]}: the {self.n_unfinished[i]} landmarks "
+                    "left have no safe pose that perceives them; giving up, flying home"
+                )
                 self._finish(i, complete=False)
             elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
                 self._leave_pose(i)
@@ -366,4 +392,3 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         else:
             self.mode[i] = DONE
             self.landed_t[i] = self.t
-

@@ -80,8 +80,7 @@ def work_bound(q: np.ndarray, diameter: float, C_star: float, n_agents: int) -> 
     return float(len(q) * C_star / (n_agents * max(most_within(q, diameter), 1)))
 
 
-def makespan_lower_bound(q: np.ndarray, homes: np.ndarray, model, C_star: float, *, v_max: float,
-                         a_max: float) -> dict:
+def makespan_lower_bound(q: np.ndarray, homes: np.ndarray, model, C_star: float, *, v_max: float, a_max: float) -> dict:
     """The any-planner bound for covering ``q`` (the reachable landmarks) with UAVs at
     ``homes: (N, 3)``: ``{"lower_bound_s", "reach_bound_s", "work_bound_s"}``."""
     reach = reach_bound(q, homes, float(model.sensing_radius), C_star, v_max=v_max, a_max=a_max)

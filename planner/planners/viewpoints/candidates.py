@@ -77,8 +77,9 @@ class SafeSet:
         clamped = np.clip(pitch, self.pitch_min, self.pitch_max)
         out = n.copy()
         moved = clamped != pitch
-        out[moved] = np.column_stack([np.cos(clamped) * np.cos(heading), np.cos(clamped) * np.sin(heading),
-                                      np.sin(clamped)])[moved]
+        out[moved] = np.column_stack(
+            [np.cos(clamped) * np.cos(heading), np.cos(clamped) * np.sin(heading), np.sin(clamped)]
+        )[moved]
         return out
 
 
@@ -115,13 +116,22 @@ def ring_directions(m: np.ndarray, tilts: np.ndarray, azimuths: int) -> np.ndarr
             dirs.append(m[:, None, :])
             continue
         a = 2 * np.pi * np.arange(azimuths) / azimuths
-        dirs.append(math.cos(t) * m[:, None, :] + math.sin(t) * (
-            np.cos(a)[None, :, None] * u[:, None, :] + np.sin(a)[None, :, None] * w[:, None, :]))
+        dirs.append(
+            math.cos(t) * m[:, None, :]
+            + math.sin(t) * (np.cos(a)[None, :, None] * u[:, None, :] + np.sin(a)[None, :, None] * w[:, None, :])
+        )
     return np.concatenate(dirs, axis=1)
 
 
-def _poses_for(seed_q: np.ndarray, seed_m: np.ndarray, tilts_deg, azimuths: int, standoff: float,
-               max_distance: float, safe: SafeSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _poses_for(
+    seed_q: np.ndarray,
+    seed_m: np.ndarray,
+    tilts_deg,
+    azimuths: int,
+    standoff: float,
+    max_distance: float,
+    safe: SafeSet,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Safe poses around seeds ``seed_q, seed_m: (K, 3)``: ``(p, n, seed index)``."""
     if len(seed_q) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=int)
@@ -148,8 +158,9 @@ def _poses_for(seed_q: np.ndarray, seed_m: np.ndarray, tilts_deg, azimuths: int,
     return p[keep], n[keep], owner[keep]
 
 
-def perception_matrix(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, model, *,
-                      tree: cKDTree | None = None) -> sparse.csr_matrix:
+def perception_matrix(
+    p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray, model, *, tree: cKDTree | None = None
+) -> sparse.csr_matrix:
     """``(V, M)`` sparse perception of landmarks ``q, m: (M, 3)`` from poses ``p, n: (V, 3)``
     with ``model`` (occlusion included), computed in spatial batches."""
     V, M = len(p), len(q)
@@ -174,7 +185,7 @@ def perception_matrix(p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray
             continue
         step = max(1, _BATCH_PAIRS // len(near))
         for s in range(0, len(group), step):
-            g = group[s:s + step]
+            g = group[s : s + step]
             per = model.value(p[g], n[g], q[near], m[near])
             r, c = np.nonzero(per > 1e-6)
             rows.append(g[r])
@@ -207,9 +218,19 @@ def _cell_seeds(q: np.ndarray, m: np.ndarray, cell_size: float) -> tuple[np.ndar
     return q[near], mean_m
 
 
-def generate_candidates(q: np.ndarray, m: np.ndarray, model, safe: SafeSet, *, standoff: float,
-                        max_distance: float, threshold: float, tilts_deg, azimuths: int,
-                        cluster_m: float) -> CandidateSet:
+def generate_candidates(
+    q: np.ndarray,
+    m: np.ndarray,
+    model,
+    safe: SafeSet,
+    *,
+    standoff: float,
+    max_distance: float,
+    threshold: float,
+    tilts_deg,
+    azimuths: int,
+    cluster_m: float,
+) -> CandidateSet:
     """Candidates for landmarks ``q, m: (M, 3)``: cell seeds first, then one ring per
     landmark not yet seen at ``threshold``, then a wider ring for those still unseen."""
     tree = cKDTree(q)

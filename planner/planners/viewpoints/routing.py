@@ -35,9 +35,16 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-__all__ = ["rest_to_rest_time", "TravelGraph", "travel_graph", "solve_min_makespan", "split_sorties", "mission_time",
-           "RoutingResult",
-           "RoutingError"]
+__all__ = [
+    "rest_to_rest_time",
+    "TravelGraph",
+    "travel_graph",
+    "solve_min_makespan",
+    "split_sorties",
+    "mission_time",
+    "RoutingResult",
+    "RoutingError",
+]
 
 # Time unit of the integer VRP matrices, s.
 _TICK = 0.01
@@ -59,9 +66,11 @@ def rest_to_rest_time(length, v_max: float, a_max: float) -> np.ndarray:
 def _turn_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(A, B)`` angle swept by turning axis ``a[i]`` into ``b[j]`` with heading and pitch
     interpolated separately (as the schedules fly it): at most ``hypot(d heading, d pitch)``."""
+
     def hp(n):
         horizontal = np.hypot(n[:, 0], n[:, 1]) > 1e-9
         return (np.where(horizontal, np.arctan2(n[:, 1], n[:, 0]), 0.0), np.arcsin(np.clip(n[:, 2], -1.0, 1.0)))
+
     (ha, pa), (hb, pb) = hp(a), hp(b)
     dh = np.abs((hb[None, :] - ha[:, None] + np.pi) % (2 * np.pi) - np.pi)
     return np.hypot(dh, pb[None, :] - pa[:, None])
@@ -108,9 +117,18 @@ class TravelGraph:
         return self._paths[key]
 
 
-def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float, a_max: float,
-                 omega_max: float, ground: np.ndarray | None = None, k_connect: int = 16,
-                 direct_radius: float = np.inf) -> TravelGraph:
+def travel_graph(
+    points: np.ndarray,
+    dirs: np.ndarray,
+    roadmap,
+    *,
+    v_max: float,
+    a_max: float,
+    omega_max: float,
+    ground: np.ndarray | None = None,
+    k_connect: int = 16,
+    direct_radius: float = np.inf,
+) -> TravelGraph:
     """Clear path lengths and flight times between all stops (see the module docstring).
 
     ``ground: (H, 3)``: the real take-off points of the first H stops (homes below the
@@ -164,8 +182,9 @@ def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float,
             rows.append(np.full(o2.sum(), K + s)), cols.append(i2[o2]), w.append(d2[o2])
         r, c = np.nonzero(ok)
         rows.append(K + r), cols.append(idx[r, c]), w.append(dist[r, c])
-        graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-                           shape=(K + P, K + P)).tocsr()
+        graph = coo_matrix(
+            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(K + P, K + P)
+        ).tocsr()
         d = dijkstra(graph, directed=False, indices=K + blocked_rows)[:, K:]
         sub = length[blocked_rows]
         length[blocked_rows] = np.minimum(sub, d)
@@ -178,12 +197,14 @@ def travel_graph(points: np.ndarray, dirs: np.ndarray, roadmap, *, v_max: float,
         flight[:, :H] += climb[None, :]
     flight[~np.isfinite(length)] = np.inf
     np.fill_diagonal(flight, 0.0)
-    return TravelGraph(points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap,
-                       ground=ground)
+    return TravelGraph(
+        points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap, ground=ground
+    )
 
 
-def split_sorties(route: list[int], home: int, travel: np.ndarray, service: np.ndarray, battery: float
-                  ) -> list[list[int]]:
+def split_sorties(
+    route: list[int], home: int, travel: np.ndarray, service: np.ndarray, battery: float
+) -> list[list[int]]:
     """Cut ``route`` (stop indices, in order, from and back to ``home``) into sorties that
     each fit ``battery`` s (flight and hover, home to home)."""
     sorties, cur, t = [], [], 0.0
@@ -195,8 +216,9 @@ def split_sorties(route: list[int], home: int, travel: np.ndarray, service: np.n
             cur, t, last = [], 0.0, home
             need = travel[home, v] + service[v] + travel[v, home]
         if need > battery + 1e-9:
-            raise RoutingError(f"viewpoint {v}: home -> viewpoint -> home takes {need:.0f} s, more than the "
-                               f"battery's {battery:.0f} s")
+            raise RoutingError(
+                f"viewpoint {v}: home -> viewpoint -> home takes {need:.0f} s, more than the battery's {battery:.0f} s"
+            )
         cur.append(v)
         t += travel[last, v] + service[v]
         last = v
@@ -205,8 +227,9 @@ def split_sorties(route: list[int], home: int, travel: np.ndarray, service: np.n
     return sorties
 
 
-def mission_time(sorties: list[list[int]], home: int, travel: np.ndarray, service: np.ndarray,
-                 turnaround: float) -> float:
+def mission_time(
+    sorties: list[list[int]], home: int, travel: np.ndarray, service: np.ndarray, turnaround: float
+) -> float:
     """Home-to-home time of a UAV's sorties, turnarounds included."""
     total = 0.0
     for s in sorties:
@@ -228,9 +251,18 @@ class RoutingResult:
     wall_time_s: float
 
 
-def solve_min_makespan(travel: np.ndarray, service: np.ndarray, n_homes: int, *, budget_s: float,
-                       battery: float, turnaround: float, seed: int = 0, lower: float = 0.0,
-                       iterations: int = 4000) -> RoutingResult:
+def solve_min_makespan(
+    travel: np.ndarray,
+    service: np.ndarray,
+    n_homes: int,
+    *,
+    budget_s: float,
+    battery: float,
+    turnaround: float,
+    seed: int = 0,
+    lower: float = 0.0,
+    iterations: int = 4000,
+) -> RoutingResult:
     """Min-makespan routes for ``n_homes`` UAVs (stops ``0..n_homes-1`` are their homes;
     the others are viewpoints, each visited once). ``travel: (P, P)`` flight times, s, ``service: (P,)`` s."""
     import pyvrp
@@ -252,14 +284,21 @@ def solve_min_makespan(travel: np.ndarray, service: np.ndarray, n_homes: int, *,
     clients = [Client(k, service_duration=int(serv[k])) for k in range(N, P)]
 
     def solve(shift: int | None, budget: float, initial=None):
-        vts = [VehicleType(1, start_depot=i, end_depot=i, unit_distance_cost=1,
-                           shift_duration=shift if shift is not None else np.iinfo(np.int64).max,
-                           max_overtime=0 if shift is None else int(10 * ticks.max() * P),
-                           unit_overtime_cost=0 if shift is None else _OVERTIME_COST) for i in range(N)]
+        vts = [
+            VehicleType(
+                1,
+                start_depot=i,
+                end_depot=i,
+                unit_distance_cost=1,
+                shift_duration=shift if shift is not None else np.iinfo(np.int64).max,
+                max_overtime=0 if shift is None else int(10 * ticks.max() * P),
+                unit_overtime_cost=0 if shift is None else _OVERTIME_COST,
+            )
+            for i in range(N)
+        ]
         data = ProblemData(locations, clients, depots, vts, [ticks], [ticks])
         stop = MultipleCriteria([MaxIterations(iterations), MaxRuntime(max(budget, 0.05))])
-        res = pyvrp.solve(data, stop, seed=seed, display=False,
-                          collect_stats=False, initial_solution=initial)
+        res = pyvrp.solve(data, stop, seed=seed, display=False, collect_stats=False, initial_solution=initial)
         best = res.best
         routes = [[] for _ in range(N)]
         for r in best.routes():
@@ -294,8 +333,9 @@ def solve_min_makespan(travel: np.ndarray, service: np.ndarray, n_homes: int, *,
             hi = min(hi, span)
         else:
             lo = T
-    return RoutingResult(routes=best[1], sorties=best[2], times=best[3], makespan=best[0], solves=solves,
-                         wall_time_s=_now() - t0)
+    return RoutingResult(
+        routes=best[1], sorties=best[2], times=best[3], makespan=best[0], solves=solves, wall_time_s=_now() - t0
+    )
 
 
 def _now() -> float:

@@ -13,16 +13,27 @@ from planner.metrics import cumulated_coverage
 from planner.planners.viewpoints.bound import makespan_lower_bound
 from planner.planners.viewpoints.candidates import SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
-from planner.planners.viewpoints.routing import (RoutingError, rest_to_rest_time, solve_min_makespan,
-                                                 split_sorties, travel_graph)
+from planner.planners.viewpoints.routing import (
+    RoutingError,
+    rest_to_rest_time,
+    solve_min_makespan,
+    split_sorties,
+    travel_graph,
+)
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
-from planner.planners.viewpoints.setcover import (cover_counts, exact_cover, greedy_cover, harmonic,
-                                                  lp_bound)
+from planner.planners.viewpoints.setcover import cover_counts, exact_cover, greedy_cover, harmonic, lp_bound
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
 
-__all__ = ["plan", "ViewpointPlan", "plan_viewpoints", "safe_set_for", "camera_geometry", "prune_cover",
-           "problem_lower_bound"]
+__all__ = [
+    "plan",
+    "ViewpointPlan",
+    "plan_viewpoints",
+    "safe_set_for",
+    "camera_geometry",
+    "prune_cover",
+    "problem_lower_bound",
+]
 
 # The camera axes kept this far inside a gimbal limit that is not straight down / up, as
 # the inspection planner does (missions interpolate axes between waypoints).
@@ -40,8 +51,13 @@ def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
     hi = hi if hi >= 90 else hi - _PITCH_MARGIN_DEG
     if lo > hi:
         lo = hi = 0.5 * (vehicle.gimbal_pitch_min_deg + vehicle.gimbal_pitch_max_deg)
-    return SafeSet(surface=problem.surface, clearance=vehicle.min_clearance + config.clearance_margin_m,
-                   floor=floor, pitch_min=math.radians(lo), pitch_max=math.radians(hi))
+    return SafeSet(
+        surface=problem.surface,
+        clearance=vehicle.min_clearance + config.clearance_margin_m,
+        floor=floor,
+        pitch_min=math.radians(lo),
+        pitch_max=math.radians(hi),
+    )
 
 
 def camera_geometry(model) -> tuple[float, float, float]:
@@ -62,7 +78,7 @@ def prune_cover(A, cost: np.ndarray, need: np.ndarray, selected: np.ndarray) -> 
     counts = cover_counts(A, np.asarray(sel, dtype=np.int64))
     keep = []
     for v in sel:
-        cols = A.indices[A.indptr[v]:A.indptr[v + 1]]
+        cols = A.indices[A.indptr[v] : A.indptr[v + 1]]
         if np.all(counts[cols] - 1 >= need[cols]):
             counts[cols] -= 1
         else:
@@ -74,14 +90,24 @@ def _candidates_for(problem, config: ViewpointsConfig, model, C_star: float):
     """Candidates of a problem, its hover levels and the lowest level."""
     levels = config.levels(C_star)
     if max(level for level, _ in levels) > 1.0:
-        raise ScenarioError(f"viewpoints.dwell_s: {config.dwell_s} s x {config.overlap} view(s) cannot reach "
-                            f"C* = {C_star} (perception is at most 1); raise dwell_s or leave it unset")
+        raise ScenarioError(
+            f"viewpoints.dwell_s: {config.dwell_s} s x {config.overlap} view(s) cannot reach "
+            f"C* = {C_star} (perception is at most 1); raise dwell_s or leave it unset"
+        )
     standoff, d_max, footprint = camera_geometry(model)
     lowest = min(level for level, _ in levels)
     cands = generate_candidates(
-        problem.q, problem.m, model, safe_set_for(problem, config), standoff=standoff, max_distance=d_max,
-        threshold=lowest, tilts_deg=config.tilts_deg, azimuths=config.azimuths,
-        cluster_m=config.cluster_m or footprint)
+        problem.q,
+        problem.m,
+        model,
+        safe_set_for(problem, config),
+        standoff=standoff,
+        max_distance=d_max,
+        threshold=lowest,
+        tilts_deg=config.tilts_deg,
+        azimuths=config.azimuths,
+        cluster_m=config.cluster_m or footprint,
+    )
     return cands, levels, lowest
 
 
@@ -92,8 +118,9 @@ def problem_lower_bound(problem, model, C_star: float, config: ViewpointsConfig 
     cands, _, lowest = _candidates_for(problem, config, model, C_star)
     reachable = np.asarray(cands.sees(lowest).sum(axis=0)).ravel() > 0
     vehicle = problem.scenario.vehicle
-    return makespan_lower_bound(problem.q[reachable], problem.starts, model, C_star, v_max=vehicle.v_max,
-                                a_max=vehicle.a_max)["lower_bound_s"]
+    return makespan_lower_bound(
+        problem.q[reachable], problem.starts, model, C_star, v_max=vehicle.v_max, a_max=vehicle.a_max
+    )["lower_bound_s"]
 
 
 class ViewpointPlan:
@@ -133,8 +160,12 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     cost = hover + np.tile(hop, len(levels))
     useful = np.flatnonzero(np.diff(A.indptr) > 0)
     greedy = greedy_cover(A, cost, need)
-    cover = {"greedy_cost_s": greedy.cost, "greedy_count": int(len(greedy.selected)),
-             "max_set_size": int(np.diff(A.indptr).max()) if A.nnz else 0, "n_options": int(A.shape[0])}
+    cover = {
+        "greedy_cost_s": greedy.cost,
+        "greedy_count": int(len(greedy.selected)),
+        "max_set_size": int(np.diff(A.indptr).max()) if A.nnz else 0,
+        "n_options": int(A.shape[0]),
+    }
     cover["log_guarantee"] = harmonic(cover["max_set_size"])
     chosen = greedy.selected
     lp = None
@@ -149,9 +180,15 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         except RuntimeError as exc:
             cover["ilp_error"] = str(exc)
         else:
-            cover.update({"ilp_cost_s": exact.cost, "ilp_count": int(len(exact.selected)),
-                          "ilp_optimal": exact.optimal, "ilp_bound_s": exact.bound,
-                          "ilp_wall_time_s": exact.wall_time_s})
+            cover.update(
+                {
+                    "ilp_cost_s": exact.cost,
+                    "ilp_count": int(len(exact.selected)),
+                    "ilp_optimal": exact.optimal,
+                    "ilp_bound_s": exact.bound,
+                    "ilp_wall_time_s": exact.wall_time_s,
+                }
+            )
             if exact.cost < greedy.cost:
                 chosen = useful[exact.selected]
     chosen = prune_cover(A, cost, need, chosen)
@@ -170,14 +207,25 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     t2 = time.perf_counter()
     # Paths keep half the margin less than the viewpoints, so that a viewpoint right at its
     # clearance still connects (the segment check is conservative by half a step).
-    roadmap = Roadmap.build(problem.surface, clearance=vehicle.min_clearance + 0.5 * config.clearance_margin_m,
-                            spacing=config.roadmap_spacing_m, floor=safe.floor - 1e-6)
+    roadmap = Roadmap.build(
+        problem.surface,
+        clearance=vehicle.min_clearance + 0.5 * config.clearance_margin_m,
+        spacing=config.roadmap_spacing_m,
+        floor=safe.floor - 1e-6,
+    )
     points = np.vstack([homes, cands.p[poses]])
     dirs = np.vstack([problem.start_directions, cands.n[poses]])
     standoff, d_max, _ = camera_geometry(model)
-    graph = travel_graph(points, dirs, roadmap, v_max=vehicle.v_max, a_max=vehicle.a_max,
-                         omega_max=vehicle.omega_max, ground=homes,
-                         direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing))
+    graph = travel_graph(
+        points,
+        dirs,
+        roadmap,
+        v_max=vehicle.v_max,
+        a_max=vehicle.a_max,
+        omega_max=vehicle.omega_max,
+        ground=homes,
+        direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing),
+    )
     unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
     if len(unconnected):
         raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
@@ -188,33 +236,67 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     # Without the LP, the greedy's guarantee still bounds the optimal cover from below.
     cover_bound = lp if lp is not None else greedy.cost / max(cover["log_guarantee"], 1.0)
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N)
-    routing = solve_min_makespan(graph.time, service, N, budget_s=config.routing_time_s,
-                                 battery=config.max_sortie_time_s, turnaround=config.sortie_turnaround_s,
-                                 seed=config.seed, lower=stop_bound, iterations=config.routing_iterations)
+    routing = solve_min_makespan(
+        graph.time,
+        service,
+        N,
+        budget_s=config.routing_time_s,
+        battery=config.max_sortie_time_s,
+        turnaround=config.sortie_turnaround_s,
+        seed=config.seed,
+        lower=stop_bound,
+        iterations=config.routing_iterations,
+    )
     timing["routing_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
     # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
     # until every airborne stretch fits (a few rounds).
     battery = config.max_sortie_time_s
     for _ in range(4):
-        schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s)
-                     for i in range(N)]
-        trajectories, waits = deconflict(schedules, graph, v_max=vehicle.v_max, a_max=vehicle.a_max,
-                                         dt=config.sample_dt_s, min_separation=vehicle.min_separation)
-        over = max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories)) \
+        schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
+        trajectories, waits = deconflict(
+            schedules,
+            graph,
+            v_max=vehicle.v_max,
+            a_max=vehicle.a_max,
+            dt=config.sample_dt_s,
+            min_separation=vehicle.min_separation,
+        )
+        over = (
+            max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories))
             - config.max_sortie_time_s
+        )
         if over <= 1e-6:
             break
         battery -= over + 1.0
         routing.sorties = [split_sorties(r, i, graph.time, service, battery) for i, r in enumerate(routing.routes)]
     else:
-        raise RoutingError(f"separation waits make a sortie {over:.0f} s longer than the battery "
-                           f"({config.max_sortie_time_s:.0f} s)")
+        raise RoutingError(
+            f"separation waits make a sortie {over:.0f} s longer than the battery ({config.max_sortie_time_s:.0f} s)"
+        )
     timing["trajectories_s"] = time.perf_counter() - t4
-    return ViewpointPlan(candidates=cands, A=A, need=need, reachable=reachable, cost=cost, levels=levels,
-                         options=chosen, chosen=poses, dwell=dwell, cover=cover, graph=graph, routing=routing, schedules=schedules,
-                         trajectories=trajectories, waits=waits, bounds=bounds,
-                         stop_and_shoot_bound_s=stop_bound, timing=timing, safe=safe, roadmap=roadmap)
+    return ViewpointPlan(
+        candidates=cands,
+        A=A,
+        need=need,
+        reachable=reachable,
+        cost=cost,
+        levels=levels,
+        options=chosen,
+        chosen=poses,
+        dwell=dwell,
+        cover=cover,
+        graph=graph,
+        routing=routing,
+        schedules=schedules,
+        trajectories=trajectories,
+        waits=waits,
+        bounds=bounds,
+        stop_and_shoot_bound_s=stop_bound,
+        timing=timing,
+        safe=safe,
+        roadmap=roadmap,
+    )
 
 
 def sortie_times(tr, home: np.ndarray) -> list[float]:
@@ -222,7 +304,7 @@ def sortie_times(tr, home: np.ndarray) -> list[float]:
     at_home = np.linalg.norm(tr.p - home, axis=1) < 1e-6
     edges = np.flatnonzero(np.diff(at_home.astype(np.int8)) != 0)
     leave, back = tr.t[edges[::2]], tr.t[edges[1::2] + 1]
-    return (back - leave[:len(back)]).tolist()
+    return (back - leave[: len(back)]).tolist()
 
 
 class _Stopped(Exception):
@@ -260,9 +342,18 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     try:
         vp = plan_viewpoints(problem, config, model, C_star, should_stop=should_stop)
     except _Stopped:
-        return PlanResult(planner="viewpoints", completed=False, t_complete=None, n_landmarks=len(problem.q),
-                          coverage_fraction=0.0, wall_time_s=time.perf_counter() - t0, agents=[],
-                          min_separation_m=None, history={"t": [0.0]}, extra={"stopped": True})
+        return PlanResult(
+            planner="viewpoints",
+            completed=False,
+            t_complete=None,
+            n_landmarks=len(problem.q),
+            coverage_fraction=0.0,
+            wall_time_s=time.perf_counter() - t0,
+            agents=[],
+            min_separation_m=None,
+            history={"t": [0.0]},
+            extra={"stopped": True},
+        )
     except RoutingError as exc:
         raise ScenarioError(f"viewpoints: {exc}") from None
     trajectories = vp.trajectories
@@ -277,18 +368,37 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     for i, tr in enumerate(trajectories):
         clear = trajectory_clearance(problem.surface, tr.p)
         acc, jerk = _peaks(tr)
-        agents.append({"id": i, "cloud_accesses": 0, "path_length_m": tr.path_length,
-                       "flight_time_s": float(tr.t[-1]), "min_clearance_m": clear if math.isfinite(clear) else None,
-                       "photos": int(len(vp.routing.routes[i])), "sorties": len(vp.routing.sorties[i]),
-                       "viewpoints": [int(v) for v in vp.routing.routes[i]],
-                       "peak_accel_mps2": acc, "peak_jerk_mps3": jerk})
+        agents.append(
+            {
+                "id": i,
+                "cloud_accesses": 0,
+                "path_length_m": tr.path_length,
+                "flight_time_s": float(tr.t[-1]),
+                "min_clearance_m": clear if math.isfinite(clear) else None,
+                "photos": int(len(vp.routing.routes[i])),
+                "sorties": len(vp.routing.sorties[i]),
+                "viewpoints": [int(v) for v in vp.routing.routes[i]],
+                "peak_accel_mps2": acc,
+                "peak_jerk_mps3": jerk,
+            }
+        )
     lower = vp.bounds["lower_bound_s"]
     reachable_done = bool(done[vp.reachable].all())
     if progress is not None:
-        progress({"t": makespan, "coverage_fraction": float(done.mean()), "E_true": None, "E_cloud": None,
-                  "agents": [{"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
-                             for i, tr in enumerate(trajectories)],
-                  "cloud_accesses": [], "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist()})
+        progress(
+            {
+                "t": makespan,
+                "coverage_fraction": float(done.mean()),
+                "E_true": None,
+                "E_cloud": None,
+                "agents": [
+                    {"id": i, "mode": "done", "p": tr.p[-1].tolist(), "n": tr.n[-1].tolist()}
+                    for i, tr in enumerate(trajectories)
+                ],
+                "cloud_accesses": [],
+                "landmark_coverage": np.minimum(coverage / C_star, 1.0).tolist(),
+            }
+        )
     chosen = vp.chosen
     N = len(problem.starts)
     # Per UAV, its viewpoints in flight order as indices into ``viewpoints.poses``.
@@ -299,20 +409,38 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
         "optimality_gap": makespan / lower - 1.0 if lower > 0 else None,
         "lower_bounds": {**vp.bounds, "stop_and_shoot_bound_s": vp.stop_and_shoot_bound_s},
         "viewpoints": {
-            "C_star": C_star, "levels": [{"perception": lv, "hover_s": h} for lv, h in vp.levels],
-            "overlap": config.overlap, "hover_s_total": float(vp.dwell.sum()),
-            "n_candidates": int(len(vp.candidates.p)), "n_selected": int(len(chosen)),
-            "cover": vp.cover, "routing_solves": vp.routing.solves, "planned_makespan_s": vp.routing.makespan,
-            "separation_waits": vp.waits, "timing": vp.timing,
-            "poses": {"p": vp.candidates.p[chosen].tolist(), "n": vp.candidates.n[chosen].tolist(),
-                      "hover_s": vp.dwell.tolist()},
+            "C_star": C_star,
+            "levels": [{"perception": lv, "hover_s": h} for lv, h in vp.levels],
+            "overlap": config.overlap,
+            "hover_s_total": float(vp.dwell.sum()),
+            "n_candidates": int(len(vp.candidates.p)),
+            "n_selected": int(len(chosen)),
+            "cover": vp.cover,
+            "routing_solves": vp.routing.solves,
+            "planned_makespan_s": vp.routing.makespan,
+            "separation_waits": vp.waits,
+            "timing": vp.timing,
+            "poses": {
+                "p": vp.candidates.p[chosen].tolist(),
+                "n": vp.candidates.n[chosen].tolist(),
+                "hover_s": vp.dwell.tolist(),
+            },
             "agent_order": [[int(v) for v in o] for o in order],
         },
         "landmark_coverage": coverage.tolist(),
         "unreachable_landmarks": np.flatnonzero(~vp.reachable).tolist(),
         "photos": int(sum(len(r) for r in vp.routing.routes)),
     }
-    return PlanResult(planner="viewpoints", completed=reachable_done, t_complete=makespan, n_landmarks=len(problem.q),
-                      coverage_fraction=float(done.mean()), wall_time_s=time.perf_counter() - t0, agents=agents,
-                      min_separation_m=min_separation(trajectories), history={"t": [0.0, makespan]},
-                      trajectories=trajectories, extra=extra)
+    return PlanResult(
+        planner="viewpoints",
+        completed=reachable_done,
+        t_complete=makespan,
+        n_landmarks=len(problem.q),
+        coverage_fraction=float(done.mean()),
+        wall_time_s=time.perf_counter() - t0,
+        agents=agents,
+        min_separation_m=min_separation(trajectories),
+        history={"t": [0.0, makespan]},
+        trajectories=trajectories,
+        extra=extra,
+    )

@@ -83,12 +83,17 @@ def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.n
     disc = (a_max * duration) ** 2 - 4 * a_max * length
     vc = min(v_max, 0.5 * (a_max * duration - np.sqrt(max(disc, 0.0))))
     ta = vc / a_max
-    s = np.where(t < ta, 0.5 * a_max * t**2,
-                 np.where(t > duration - ta, length - 0.5 * a_max * (duration - t) ** 2, 0.5 * a_max * ta**2 + vc * (t - ta)))
+    s = np.where(
+        t < ta,
+        0.5 * a_max * t**2,
+        np.where(t > duration - ta, length - 0.5 * a_max * (duration - t) ** 2, 0.5 * a_max * ta**2 + vc * (t - ta)),
+    )
     return np.clip(s, 0.0, length)
 
 
-def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float) -> tuple[AgentTrajectory, np.ndarray]:
+def build_trajectory(
+    stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float
+) -> tuple[AgentTrajectory, np.ndarray]:
     """Dense samples of one UAV's schedule and the start time of every stop ``(S,)``."""
     dirs = graph.dirs
     T, Pp, Nn, Mo, Co = [], [], [], [], []
@@ -140,8 +145,13 @@ def build_trajectory(stops: list[Stop], graph, *, v_max: float, a_max: float, dt
             hover(point, n, stop.wait + stop.dwell, _HOLD, False)
     mode = np.concatenate(Mo)
     mode[-1] = _DONE
-    traj = AgentTrajectory(t=np.concatenate(T), p=np.concatenate(Pp), n=np.concatenate(Nn), mode=mode,
-                           contributing=np.concatenate(Co).astype(bool))
+    traj = AgentTrajectory(
+        t=np.concatenate(T),
+        p=np.concatenate(Pp),
+        n=np.concatenate(Nn),
+        mode=mode,
+        contributing=np.concatenate(Co).astype(bool),
+    )
     return traj, starts
 
 
@@ -149,9 +159,17 @@ def _positions(trajs: list[AgentTrajectory], grid: np.ndarray) -> np.ndarray:
     return np.stack([np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in trajs])
 
 
-def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float, dt: float,
-               min_separation: float, max_waits: int = 200, check_dt: float = 0.2
-               ) -> tuple[list[AgentTrajectory], int]:
+def deconflict(
+    schedules: list[list[Stop]],
+    graph,
+    *,
+    v_max: float,
+    a_max: float,
+    dt: float,
+    min_separation: float,
+    max_waits: int = 200,
+    check_dt: float = 0.2,
+) -> tuple[list[AgentTrajectory], int]:
     """Trajectories of all UAVs with waits added so that no two come closer than
     ``min_separation``: prioritised, the first UAV of an order never delayed; each next
     UAV waits (at the stop it last left, or before the stop where it would hover in the way)
@@ -168,8 +186,18 @@ def deconflict(schedules: list[list[Stop]], graph, *, v_max: float, a_max: float
     # A few priority orders (longest first, shortest first, by id); the shortest fleet wins.
     for order in (np.argsort(-ends, kind="stable"), np.argsort(ends, kind="stable"), np.arange(len(ends))):
         trial = [[dataclasses.replace(stop) for stop in s] for s in schedules]
-        trajs, waits = _prioritised(trial, list(built), order, graph, v_max=v_max, a_max=a_max, dt=dt,
-                                    min_separation=min_separation, max_waits=max_waits, check_dt=check_dt)
+        trajs, waits = _prioritised(
+            trial,
+            list(built),
+            order,
+            graph,
+            v_max=v_max,
+            a_max=a_max,
+            dt=dt,
+            min_separation=min_separation,
+            max_waits=max_waits,
+            check_dt=check_dt,
+        )
         span = max(float(tr.t[-1]) for tr in trajs)
         if best is None or span < best[0] - 1e-9:
             best = (span, trajs, waits, trial)
@@ -198,7 +226,7 @@ def _prioritised(schedules, built, order, graph, *, v_max, a_max, dt, min_separa
             lasting = (int(np.argmin(run)) if not run.all() else len(run)) * check_dt
             k = _wait_stop(schedules[who], starts, float(grid[g]))
             if k is None:
-                break   # still on the ground at home: nothing a wait can fix
+                break  # still on the ground at home: nothing a wait can fix
             schedules[who][k].wait += step + lasting
             built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
             waits += 1

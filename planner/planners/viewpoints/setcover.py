@@ -76,8 +76,9 @@ def greedy_cover(A, cost, need) -> CoverResult:
     A, cost, need = _check(A, cost, need)
     remaining = need.copy()
     indptr, indices = A.indptr, A.indices
-    gain0 = np.add.reduceat(np.concatenate([(remaining[indices] > 0).astype(np.int64), [0]]),
-                            np.minimum(indptr[:-1], len(indices)))[: A.shape[0]]
+    gain0 = np.add.reduceat(
+        np.concatenate([(remaining[indices] > 0).astype(np.int64), [0]]), np.minimum(indptr[:-1], len(indices))
+    )[: A.shape[0]]
     gain0[np.diff(indptr) == 0] = 0
     heap = [(cost[v] / g, v) for v, g in enumerate(gain0) if g > 0]
     heapq.heapify(heap)
@@ -85,21 +86,22 @@ def greedy_cover(A, cost, need) -> CoverResult:
     left = int(remaining.sum())
     while left > 0 and heap:
         ratio, v = heapq.heappop(heap)
-        cols = indices[indptr[v]:indptr[v + 1]]
+        cols = indices[indptr[v] : indptr[v + 1]]
         gain = int(np.count_nonzero(remaining[cols] > 0))
         if gain == 0:
             continue
         fresh = cost[v] / gain
         if heap and fresh > heap[0][0] + 1e-12:
-            heapq.heappush(heap, (fresh, v))      # stale: re-queue with its true ratio
+            heapq.heappush(heap, (fresh, v))  # stale: re-queue with its true ratio
             continue
         selected.append(v)
         served = cols[remaining[cols] > 0]
         remaining[served] -= 1
         left -= len(served)
     sel = np.asarray(sorted(selected), dtype=np.int64)
-    return CoverResult(selected=sel, cost=float(cost[sel].sum()), bound=0.0, optimal=False,
-                       wall_time_s=time.perf_counter() - t0)
+    return CoverResult(
+        selected=sel, cost=float(cost[sel].sum()), bound=0.0, optimal=False, wall_time_s=time.perf_counter() - t0
+    )
 
 
 def _highs_model(A, cost, need, integer: bool):
@@ -186,5 +188,6 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0) -> CoverResult:
     info = h.getInfo()
     optimal = status == highspy.HighsModelStatus.kOptimal
     bound = float(cost[sel].sum()) if optimal else float(info.mip_dual_bound)
-    return CoverResult(selected=sel, cost=float(cost[sel].sum()), bound=bound, optimal=optimal,
-                       wall_time_s=time.perf_counter() - t0)
+    return CoverResult(
+        selected=sel, cost=float(cost[sel].sum()), bound=bound, optimal=optimal, wall_time_s=time.perf_counter() - t0
+    )

@@ -23,7 +23,7 @@ __all__ = ["goals_from_plan", "goals_for_problem"]
 def goals_from_plan(vp) -> list[np.ndarray]:
     """Per agent, ``(K_i,) int`` landmark indices in flight order (see the module docstring)."""
     N = len(vp.routing.routes)
-    per = vp.candidates.per[vp.chosen].tocsc()          # (S, M) over the selected poses
+    per = vp.candidates.per[vp.chosen].tocsc()  # (S, M) over the selected poses
     M = per.shape[1]
     best_pose = np.full(M, -1)
     best_value = np.zeros(M)
@@ -38,12 +38,12 @@ def goals_from_plan(vp) -> list[np.ndarray]:
             if col.nnz:
                 k = int(np.argmax(col.data))
                 best_pose[j], best_value[j] = col.indices[k], col.data[k]
-    best_pose[~vp.reachable] = -1      # left to the planner's own rule
+    best_pose[~vp.reachable] = -1  # left to the planner's own rule
     goals = []
     for route in vp.routing.routes:
         order = []
         for stop in route:
-            pose = stop - N                                   # stops N.. are the selected poses
+            pose = stop - N  # stops N.. are the selected poses
             mine = np.flatnonzero(best_pose == pose)
             order.append(mine[np.argsort(-best_value[mine], kind="stable")])
         goals.append(np.concatenate(order).astype(np.int64) if order else np.zeros(0, dtype=np.int64))
@@ -59,8 +59,9 @@ def goals_for_problem(problem, *, C_star: float | None = None, section: dict | N
     from planner.scenario import config_from_dict
 
     scenario = problem.scenario
-    config = config_from_dict(ViewpointsConfig, section if section is not None else scenario.section("viewpoints"),
-                              "viewpoints")
+    config = config_from_dict(
+        ViewpointsConfig, section if section is not None else scenario.section("viewpoints"), "viewpoints"
+    )
     if C_star is None:
         C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")

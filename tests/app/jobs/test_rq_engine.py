@@ -33,9 +33,15 @@ def rq_workers(redis_url, tmp_path):
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         for i in range(n):
             log = open(tmp_path / f"rq-{i}.log", "wb")
-            procs.append(subprocess.Popen([str(exe), "worker", "--url", redis_url, "--name", f"{queue}-w{i}",
-                                           queue],
-                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+            procs.append(
+                subprocess.Popen(
+                    [str(exe), "worker", "--url", redis_url, "--name", f"{queue}-w{i}", queue],
+                    cwd=ROOT,
+                    env=env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
         return queue
 
     yield start
@@ -116,8 +122,9 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_a_job_whose_work_horse_dies_fails_once_and_the_worker_goes_on(live_server, rq_workers, redis_url,
-                                                                       sinusoid_stl):
+def test_a_job_whose_work_horse_dies_fails_once_and_the_worker_goes_on(
+    live_server, rq_workers, redis_url, sinusoid_stl
+):
     import signal
     import time
 
@@ -159,7 +166,7 @@ def test_docker_compose_file_is_consistent():
             continue
         assert svc["build"]["dockerfile"] == "Dockerfile" and (ROOT / svc["build"]["dockerfile"]).is_file()
         assert "data:/data" in svc["volumes"]
-        env = {k[len("INSPECTION_PLANNER_"):].lower(): v for k, v in svc["environment"].items()}
+        env = {k[len("INSPECTION_PLANNER_") :].lower(): v for k, v in svc["environment"].items()}
         Settings(**env)  # raises on an unknown or invalid value (extra fields are ignored, so:)
         assert set(env) <= set(Settings.model_fields), set(env) - set(Settings.model_fields)
         cmd = svc["command"]

@@ -20,8 +20,7 @@ def store(tmp_path):
 
 
 def _job(store, **kw):
-    return store.create_job(scenario={"planner": "orbit"}, planner="orbit", structure_id="s", structure_path="/x",
-                            **kw)
+    return store.create_job(scenario={"planner": "orbit"}, planner="orbit", structure_id="s", structure_path="/x", **kw)
 
 
 def _kinds(store, job_id):
@@ -89,12 +88,13 @@ def test_recovery_after_a_crash_at_each_step_of_the_result_write(store, tmp_path
     # Crash while writing: only a temporary folder exists.
     tmp = results / f"{TMP_PREFIX}{claimed[0]['id']}-{claimed[0]['run_token']}"
     tmp.mkdir()
-    (tmp / "result.json").write_text("{\"planner\": \"orb")  # half-written
+    (tmp / "result.json").write_text('{"planner": "orb')  # half-written
     # Crash after the rename, before the commit: the complete result is in place.
     done = results / claimed[1]["id"]
     done.mkdir()
-    (done / "result.json").write_text(json.dumps({"planner": "orbit", "completed": True, "n_landmarks": 5,
-                                                  "history": {"t": [0, 1]}}))
+    (done / "result.json").write_text(
+        json.dumps({"planner": "orbit", "completed": True, "n_landmarks": 5, "history": {"t": [0, 1]}})
+    )
     # Crash with nothing written; a cancel was pending.
     store.request_cancel(claimed[2]["id"])
     queued = _job(store)

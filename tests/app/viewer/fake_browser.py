@@ -15,11 +15,20 @@ from viser._messages import ViewerCameraMessage
 
 class FakeBrowser:
     def __init__(self, port: int):
-        self.ws = websockets.sync.client.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                                                 max_size=None)
-        message = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.01,
-                                      far=1000.0, image_height=720, image_width=1150, look_at=(0.0, 0.0, 0.0),
-                                      up_direction=(0.0, 0.0, 1.0))
+        self.ws = websockets.sync.client.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        )
+        message = ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(0.0, 0.0, 10.0),
+            fov=1.0,
+            near=0.01,
+            far=1000.0,
+            image_height=720,
+            image_width=1150,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
         self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
         self.received = 0
         self._thread = threading.Thread(target=self._drain, daemon=True)

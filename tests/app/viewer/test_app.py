@@ -28,10 +28,10 @@ def test_coverage_colors_ramp_red_yellow_green():
     assert c.dtype == np.uint8 and c.shape == (9, 3)
     np.testing.assert_array_equal(c[0], RED)
     np.testing.assert_array_equal(c[5], GREEN)
-    np.testing.assert_array_equal(c[8], GREEN)          # clipped
-    np.testing.assert_array_equal(c[6], RED)            # NaN = unseen
+    np.testing.assert_array_equal(c[8], GREEN)  # clipped
+    np.testing.assert_array_equal(c[6], RED)  # NaN = unseen
     np.testing.assert_array_equal(c[7], RED)
-    assert c[2, 0] > 200 and c[2, 1] > 180              # yellow at one half
+    assert c[2, 0] > 200 and c[2, 1] > 180  # yellow at one half
     # Done must be distinguishable from almost done.
     assert not np.array_equal(c[4], GREEN)
     # The red channel falls and green rises monotonically past one half.
@@ -61,11 +61,13 @@ def test_camera_wxyz_points_the_frustum_axis_along_n():
 
 
 def test_parse_sse_framing():
-    text = (": comment\nretry: 2000\n\n"
-            "id: 1\nevent: progress\ndata: {\"t\": 1.0,\ndata:  \"x\": 2}\n\n"
-            "data: plain text\n\n"
-            "id: 3\nevent: end\ndata: {\"state\": \"succeeded\"}\n\n"
-            "id: 4\ndata: {\"t\": 9}\n")  # no blank line: not dispatched
+    text = (
+        ": comment\nretry: 2000\n\n"
+        'id: 1\nevent: progress\ndata: {"t": 1.0,\ndata:  "x": 2}\n\n'
+        "data: plain text\n\n"
+        'id: 3\nevent: end\ndata: {"state": "succeeded"}\n\n'
+        'id: 4\ndata: {"t": 9}\n'
+    )  # no blank line: not dispatched
     events = list(parse_sse(text.splitlines()))
     assert [e.event for e in events] == ["progress", "message", "end"]
     assert events[0].id == "1" and events[0].data == {"t": 1.0, "x": 2}
@@ -76,9 +78,14 @@ def test_parse_sse_framing():
 
 
 def _event(t, p, n=(1.0, 0, 0), accesses=(), coverage=None):
-    ev = {"t": t, "coverage_fraction": 0.0, "E_cloud": 10.0 - t, "E_true": 9.0 - t,
-          "agents": [{"id": i, "mode": "gradient", "p": list(pi), "n": list(n)} for i, pi in enumerate(p)],
-          "cloud_accesses": [{"t": t, "agent": a, "reason": "trigger"} for a in accesses]}
+    ev = {
+        "t": t,
+        "coverage_fraction": 0.0,
+        "E_cloud": 10.0 - t,
+        "E_true": 9.0 - t,
+        "agents": [{"id": i, "mode": "gradient", "p": list(pi), "n": list(n)} for i, pi in enumerate(p)],
+        "cloud_accesses": [{"t": t, "agent": a, "reason": "trigger"} for a in accesses],
+    }
     if coverage is not None:
         ev["landmark_coverage"] = list(coverage)
     return ev
@@ -87,10 +94,10 @@ def _event(t, p, n=(1.0, 0, 0), accesses=(), coverage=None):
 def test_plan_state_trails_path_accesses_and_replay():
     st = PlanState(origin=np.array([100.0, 200.0, 0.0]), trail_step=1.0)
     st.set_landmarks(np.array([[100.0, 200.0, 1.0], [101.0, 200.0, 1.0]]))
-    np.testing.assert_allclose(st.q, [[0, 0, 1], [1, 0, 1]])   # local float32 frame
+    np.testing.assert_allclose(st.q, [[0, 0, 1], [1, 0, 1]])  # local float32 frame
     v0 = dict(st.versions)
     st.apply(_event(0.0, [(100, 200, 5)], coverage=[0, 0]))
-    st.apply(_event(1.0, [(100.4, 200, 5)]))                    # < trail_step: not a trail point
+    st.apply(_event(1.0, [(100.4, 200, 5)]))  # < trail_step: not a trail point
     st.apply(_event(2.0, [(102, 200, 5)], accesses=[0], coverage=[1.0, 0.5]))
     st.apply(_event(3.0, [(102, 203, 5)]))
     assert st.versions["agents"] == v0["agents"] + 4
@@ -120,8 +127,9 @@ def test_plan_state_owner_colours_take_precedence():
 
 
 def test_polyline_segments():
-    segs, cols = polyline_segments([np.zeros((3, 3)), np.ones((1, 3)), np.ones((2, 3))],
-                                   np.array([[1, 2, 3], [4, 5, 6], [7, 8, 9]], np.uint8))
+    segs, cols = polyline_segments(
+        [np.zeros((3, 3)), np.ones((1, 3)), np.ones((2, 3))], np.array([[1, 2, 3], [4, 5, 6], [7, 8, 9]], np.uint8)
+    )
     assert segs.shape == (3, 2, 3) and cols.shape == (3, 2, 3)
     assert (cols[2] == [7, 8, 9]).all()
 
@@ -134,11 +142,12 @@ def test_form_fields_show_the_schemas_label_unit_and_bounds():
 
     sections = get_schema().model_dump()["sections"]
     for name, cls in all_sections().items():
-        declared = {s.name: s for s in field_specs(cls)}        # the declarations, not the JSON
+        declared = {s.name: s for s in field_specs(cls)}  # the declarations, not the JSON
         for f in form_fields(sections[name]):
             spec = declared[f.name]
-            assert (f.unit, f.minimum, f.maximum, f.label) == (spec.unit, spec.minimum, spec.maximum, spec.label), \
+            assert (f.unit, f.minimum, f.maximum, f.label) == (spec.unit, spec.minimum, spec.maximum, spec.label), (
                 f"{name}.{f.name}"
+            )
             assert (f.unit is None) or f.text.endswith(f"({f.unit})")
     vehicle = {f.name: f for f in form_fields(sections["vehicle"])}
     v_max = vehicle["v_max"]
@@ -178,32 +187,63 @@ def test_section_form_sends_only_changed_values_and_names_bad_text():
 def _local_json_doc(uav: int) -> dict:
     """A mission in the local JSON export layout: two sorties, the second 100 m long."""
     wps = []
-    for k, (s, x, t, photo) in enumerate([(0, 0, 0, False), (0, 10, 5, True), (0, 20, 10, True),
-                                          (1, 0, 400, False), (1, 50, 425, True), (1, 100, 450, False)]):
-        wps.append({"index": k, "sortie": s, "kind": "inspect", "x": float(x), "y": 0.0, "z": 12.0, "altitude": 10.0,
-                    "nx": 1.0, "ny": 0.0, "nz": 0.0, "heading_deg": 90.0, "pitch_deg": -10.0, "t": float(t),
-                    "hold": 0.0, "speed": 2.0, "v_junction": 0.0, "photo": photo})
+    for k, (s, x, t, photo) in enumerate(
+        [
+            (0, 0, 0, False),
+            (0, 10, 5, True),
+            (0, 20, 10, True),
+            (1, 0, 400, False),
+            (1, 50, 425, True),
+            (1, 100, 450, False),
+        ]
+    ):
+        wps.append(
+            {
+                "index": k,
+                "sortie": s,
+                "kind": "inspect",
+                "x": float(x),
+                "y": 0.0,
+                "z": 12.0,
+                "altitude": 10.0,
+                "nx": 1.0,
+                "ny": 0.0,
+                "nz": 0.0,
+                "heading_deg": 90.0,
+                "pitch_deg": -10.0,
+                "t": float(t),
+                "hold": 0.0,
+                "speed": 2.0,
+                "v_junction": 0.0,
+                "photo": photo,
+            }
+        )
     return {"format": "inspection-planner-mission", "uav": uav, "ground_z": 2.0, "waypoints": wps}
 
 
 def test_mission_review_per_uav_and_sortie():
-    from app.viewer.missions import ExportCheck, exports_html, json_documents, mission_review, missions_from_export, \
-        review_html
+    from app.viewer.missions import (
+        ExportCheck,
+        exports_html,
+        json_documents,
+        mission_review,
+        missions_from_export,
+        review_html,
+    )
 
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
         for i in range(2):
             zf.writestr(f"uav_{i}.json", json.dumps(_local_json_doc(i)))
     docs = json_documents(buf.getvalue())
-    result = {"agents": [{"id": 0, "min_clearance_m": 1.2}, {"id": 1, "min_clearance_m": 3.0}],
-              "min_separation_m": 4.5}
+    result = {"agents": [{"id": 0, "min_clearance_m": 1.2}, {"id": 1, "min_clearance_m": 3.0}], "min_separation_m": 4.5}
     reviews = mission_review(docs, result, max_sortie_time=55.0, clearance_warn_m=2.0)
     assert [(r.uav, r.sortie) for r in reviews] == [(0, 0), (0, 1), (1, 0), (1, 1)]
     second = reviews[1]
     assert second.flight_time_s == 50.0 and second.distance_m == 100.0 and second.photos == 1
     assert second.rows[0]["agl"] == 10.0 and second.min_separation_m == 4.5
-    assert second.peak_accel_mps2 == pytest.approx(0.0, abs=1e-9)      # constant 2 m/s
-    assert any("battery" in w for w in second.warnings)                 # 50 of 55 s
+    assert second.peak_accel_mps2 == pytest.approx(0.0, abs=1e-9)  # constant 2 m/s
+    assert any("battery" in w for w in second.warnings)  # 50 of 55 s
     assert any("clearance" in w for w in reviews[0].warnings) and not any("clearance" in w for w in reviews[2].warnings)
     page = review_html(reviews)
     assert page.count("<table") == 4 and "UAV 1 &middot; sortie 2" in page
@@ -257,14 +297,20 @@ def _open_session(viewer, timeout: float = 30.0):
 
 def test_follow_resumes_with_last_event_id_without_loss_or_duplicates(stub_api):
     client = ApiClient(stub_api.url)
-    plan_id = client.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
-                                  "agents": {"count": 2}, "landmarks": {"count": 50}})
+    plan_id = client.create_plan(
+        {
+            "planner": "inspection",
+            "structure": {"id": "stub_cylinder"},
+            "agents": {"count": 2},
+            "landmarks": {"count": 50},
+        }
+    )
     seen = []
     final = client.follow(plan_id, lambda ev: seen.append(ev))
     client.close()
     assert final == "succeeded"
     ids = [int(e.id) for e in seen if e.event == "progress"]
-    assert ids == list(range(40))           # every event once, in order, across 6 reconnects
+    assert ids == list(range(40))  # every event once, in order, across 6 reconnects
     assert seen[-1].event == "end"
 
 
@@ -282,12 +328,16 @@ def test_two_browsers_have_independent_sessions(stub_api):
         a.n_landmarks.value = 300
         a.forms["vehicle"].set("v_max", 5.0)
         assert a.scenario_from_gui()["vehicle"] == {"v_max": 5.0}
-        assert b.scenario_from_gui() == {"planner": "inspection", "structure": {"id": "stub_cylinder"},
-                                         "landmarks": {"count": 2000}, "agents": {"count": 3}}
+        assert b.scenario_from_gui() == {
+            "planner": "inspection",
+            "structure": {"id": "stub_cylinder"},
+            "landmarks": {"count": 2000},
+            "agents": {"count": 3},
+        }
         a.run_from_gui()
         _wait(lambda: a.state.finished and a.state.missions is not None, 30, "A's plan")
-        time.sleep(0.5)                                  # B's watcher had its chances
-        assert b.state.plan_id == "" and b.state.status == "idle"   # B did not ask to follow others
+        time.sleep(0.5)  # B's watcher had its chances
+        assert b.state.plan_id == "" and b.state.status == "idle"  # B did not ask to follow others
         st = a.state
         assert st.status == "succeeded" and st.n_agents == 2 and len(st.q) == 300
         a.tick(time.monotonic(), 0.0)
@@ -303,8 +353,14 @@ def test_two_browsers_have_independent_sessions(stub_api):
         # B opts in to other clients' plans: it picks up the next one; A keeps its own.
         b.auto_follow.value = True
         other = ApiClient(stub_api.url)
-        second = other.create_plan({"planner": "inspection", "structure": {"id": "stub_cylinder"},
-                                    "agents": {"count": 3}, "landmarks": {"count": 120}})
+        second = other.create_plan(
+            {
+                "planner": "inspection",
+                "structure": {"id": "stub_cylinder"},
+                "agents": {"count": 3},
+                "landmarks": {"count": 120},
+            }
+        )
         _wait(lambda: b.state.plan_id == second and b.state.finished, 30, "B following the other client's plan")
         assert a.state.plan_id == st.plan_id and len(b.state.q) == 120
         other.close()
@@ -344,7 +400,7 @@ def test_render_sends_only_what_changed_and_flashes_cloud_accesses(stub_api):
     from tests.browser.stub_api import cylinder_problem
 
     v, f, q, m, starts = cylinder_problem(200, 2)
-    viewer = InspectionViewer(stub_api.url, port=0, render_hz=1e-3).start()   # ticks driven by the test
+    viewer = InspectionViewer(stub_api.url, port=0, render_hz=1e-3).start()  # ticks driven by the test
     browser = None
     try:
         browser, s = _open_session(viewer)
@@ -354,21 +410,21 @@ def test_render_sends_only_what_changed_and_flashes_cloud_accesses(stub_api):
         st = PlanState(plan_id="x", origin=view.origin.copy(), trail_step=0.1)
         st.set_landmarks(q)
         s.state = st
-        assert view.render(st, None)                 # first tick: landmarks drawn
-        assert not view.render(st, None)             # nothing new: nothing sent
+        assert view.render(st, None)  # first tick: landmarks drawn
+        assert not view.render(st, None)  # nothing new: nothing sent
         colours = view.nodes["landmarks"].colors.copy()
         st.apply(_event(1.0, starts + [0, 0, 1.0]))
         assert view.render(st, None)
         np.testing.assert_allclose(view.nodes["uav_axes"].batched_positions, st.p, atol=1e-5)
-        np.testing.assert_array_equal(view.nodes["landmarks"].colors, colours)   # untouched
+        np.testing.assert_array_equal(view.nodes["landmarks"].colors, colours)  # untouched
         st.apply(_event(2.0, starts + [0, 0, 2.0], accesses=[1], coverage=np.ones(200)))
         view.render(st, None)
         assert np.all(view.nodes["landmarks"].colors == GREEN)
-        link = view.nodes["links"].points                  # (1, 2, 3): UAV 1 -> cloud
+        link = view.nodes["links"].points  # (1, 2, 3): UAV 1 -> cloud
         assert link.shape == (1, 2, 3)
         np.testing.assert_allclose(link[0, 0], st.p[1], atol=1e-5)
         np.testing.assert_allclose(link[0, 1], view.cloud_pos, atol=1e-5)
-        st.access_wall[:] -= 10.0                          # the flash is over
+        st.access_wall[:] -= 10.0  # the flash is over
         view.render(st, None)
         assert "links" not in view.nodes
         s._toggle("landmarks", False)
@@ -410,7 +466,7 @@ def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server
         _wait(lambda: viewer.sessions, 20, "the session")
         s = next(iter(viewer.sessions.values()))
         _wait(lambda: hasattr(s, "token_txt"), 20, "the token box")
-        assert not s.ready                              # nothing without the user's token
+        assert not s.ready  # nothing without the user's token
         s.api.set_token("s3cret")
         s._load()
         assert any(label.endswith("(demo)") for label in s.structures)
@@ -424,8 +480,11 @@ def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server
         n_structures = len(s.structures)
         s.do_upload(Upload())
         assert len(s.structures) == n_structures and "Already uploaded" in s.status_md.content
-        _wait(lambda: s.view.problem is not None and abs(s.view.problem.bounds[1, 0] - 10.0) < 1e-6, 60,
-              "the preview of the upload")
+        _wait(
+            lambda: s.view.problem is not None and abs(s.view.problem.bounds[1, 0] - 10.0) < 1e-6,
+            60,
+            "the preview of the upload",
+        )
         s.structure_dd.value = "thesis_sinusoid (demo)"
         sid = s.structure_id()
         s.n_agents.value = 2
@@ -447,15 +506,21 @@ def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server
         assert {r.uav for r in s.reviews} == {0, 1} and all(r.rows for r in s.reviews)
         assert "<table" in s.missions_md.content and "can be exported" in s.exports_md.content
         files = []
-        s.client = type("Tab", (), {"send_file_download": lambda self, n, c, save_immediately=False:
-                                    files.append((n, c)), "add_notification": lambda self, *a, **k: None})()
+        s.client = type(
+            "Tab",
+            (),
+            {
+                "send_file_download": lambda self, n, c, save_immediately=False: files.append((n, c)),
+                "add_notification": lambda self, *a, **k: None,
+            },
+        )()
         for fmt in EXPORT_FORMATS:
             s.download(fmt)
         assert len(files) == len(EXPORT_FORMATS), s.status_md.content
         assert s.compare_from_gui(poll_s=0.2, timeout_s=300) == "succeeded", server.log()
         assert "<td style='padding:2px 6px'>orbit</td>" in s.compare_md.content and s.state.plan_id == st.plan_id
         s.refresh_plans()
-        assert all("compare" not in label for label in s.plans)    # comparisons are not plans here
+        assert all("compare" not in label for label in s.plans)  # comparisons are not plans here
     finally:
         browser.close()
         viewer.stop()

@@ -8,8 +8,19 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
-from app.wire import (EndEvent, EventKind, JobState, LandmarkSet, ProgressEvent, StructureGeometry, WireError,
-                      decode_f32, encode_f32, parse_event, structure_warnings)
+from app.wire import (
+    EndEvent,
+    EventKind,
+    JobState,
+    LandmarkSet,
+    ProgressEvent,
+    StructureGeometry,
+    WireError,
+    decode_f32,
+    encode_f32,
+    parse_event,
+    structure_warnings,
+)
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +31,12 @@ def client(tmp_path_factory):
 
 
 def _scenario(count=300, seed=3):
-    return {"planner": "inspection", "structure": {"id": "thesis_sinusoid"}, "agents": {"count": 2},
-            "landmarks": {"count": count, "seed": seed}}
+    return {
+        "planner": "inspection",
+        "structure": {"id": "thesis_sinusoid"},
+        "agents": {"count": 2},
+        "landmarks": {"count": count, "seed": seed},
+    }
 
 
 def test_plan_landmarks_are_the_planners_own_sampling(client):
@@ -53,7 +68,8 @@ def test_preview_refuses_bad_input_naming_the_field(client):
 def test_structure_geometry_follows_scale_and_warns_below_ground(client):
     plain = StructureGeometry.model_validate(client.get("/api/structures/thesis_sinusoid/geometry").json())
     scaled = StructureGeometry.model_validate(
-        client.get("/api/structures/thesis_sinusoid/geometry", params={"scale": 2}).json())
+        client.get("/api/structures/thesis_sinusoid/geometry", params={"scale": 2}).json()
+    )
     verts, faces, _ = plain.arrays()
     assert plain.kind == "mesh" and faces.max() < len(verts)
     assert np.allclose(np.ptp(scaled.arrays()[0], axis=0), 2 * np.ptp(verts, axis=0), rtol=1e-5)
@@ -66,8 +82,7 @@ def test_structure_geometry_follows_scale_and_warns_below_ground(client):
 
 def test_wire_accepts_exactly_the_events_the_api_sends():
     assert isinstance(parse_event("end", {"state": "succeeded", "error": None, "summary": {}}), EndEvent)
-    ev = parse_event("progress", {"t": 1.5, "agents": [{"id": 0, "p": [0, 0, 1], "n": [1, 0, 0]}],
-                                  "planner_extra": 4})
+    ev = parse_event("progress", {"t": 1.5, "agents": [{"id": 0, "p": [0, 0, 1], "n": [1, 0, 0]}], "planner_extra": 4})
     assert isinstance(ev, ProgressEvent) and ev.agents[0].p == [0, 0, 1]
     for kind in ("final", "done", "complete", "completed", "result", "finished", "message"):
         with pytest.raises(WireError):

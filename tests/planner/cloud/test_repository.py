@@ -27,8 +27,9 @@ def test_scalar_initial_and_protocol():
         InMemoryRepository(1.0)
 
 
-@pytest.mark.parametrize("bad, match", [
-    (np.ones(2), "shape"), (np.array([1.0, -1.0, 0.0]), ">= 0"), (np.array([np.nan, 0, 0]), "finite")])
+@pytest.mark.parametrize(
+    "bad, match", [(np.ones(2), "shape"), (np.array([1.0, -1.0, 0.0]), ">= 0"), (np.array([np.nan, 0, 0]), "finite")]
+)
 def test_malformed_contributions_rejected(bad, match):
     repo = InMemoryRepository(np.ones(3))
     with pytest.raises(CloudError, match=match):

@@ -17,7 +17,8 @@ def small_scenario(n_agents: int = 4, **inspection) -> dict:
     section = {"C_star": 3.0, "dt": 0.1, "t_max": 200.0, "varsigma_prime": 1.0, "return_home": False}
     section.update(inspection)
     return {
-        "planner": "inspection", "name": "small ch7 sinusoid (distributed tests)",
+        "planner": "inspection",
+        "name": "small ch7 sinusoid (distributed tests)",
         "structure": {"path": str(ASSETS / "thesis_sinusoid.ply")},
         "agents": {"starts": [[-6, -3, 3], [-6, 3, 3], [6, -3, 3], [6, 3, 3]][:n_agents]},
         "landmarks": {"count": 24, "seed": 1, "drop_downward_below": 0.0},

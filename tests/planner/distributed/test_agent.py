@@ -18,8 +18,15 @@ from tests.planner.distributed.agent_fixtures import loaded, scenario_path  # no
 
 def _open(redis_url, loaded, mission=None):
     problem, config, _, _ = loaded
-    return open_mission(redis_url, mission or f"t-{uuid.uuid4().hex[:8]}", problem.q, problem.m, config.C_star,
-                        n_agents=len(problem.starts), dt=config.dt)
+    return open_mission(
+        redis_url,
+        mission or f"t-{uuid.uuid4().hex[:8]}",
+        problem.q,
+        problem.m,
+        config.C_star,
+        n_agents=len(problem.starts),
+        dt=config.dt,
+    )
 
 
 class FakeClock:
@@ -59,9 +66,19 @@ def test_single_agent_matches_the_in_process_controller_and_its_observer(redis_u
     assert report.state == "done" and report.landed and report.t_done is not None
 
     local = InMemoryRepository(np.full(len(problem.q), config.C_star))
-    team = InspectionTeam(problem.q, problem.m, model, config, problem.scenario.vehicle,
-                          starts=problem.starts[2:3], dirs=problem.start_directions[2:3], surface=problem.surface,
-                          repository=local, agent_ids=[2], floor=floor)
+    team = InspectionTeam(
+        problem.q,
+        problem.m,
+        model,
+        config,
+        problem.scenario.vehicle,
+        starts=problem.starts[2:3],
+        dirs=problem.start_directions[2:3],
+        surface=problem.surface,
+        repository=local,
+        agent_ids=[2],
+        floor=floor,
+    )
     for _ in range(report.steps):
         team.step()
     assert [a.t for a in local.access_log] == [a["t"] for a in report.accesses]
@@ -103,8 +120,17 @@ def test_own_clock_paces_steps_by_the_speedup_after_the_start_delay(redis_url, l
     problem, config, model, floor = loaded
     repo = _open(redis_url, loaded)
     fake = FakeClock()
-    report = run_agent(problem, config, model, repo, 1, AgentOptions(speedup=4.0, start_delay=1.5, t_max=5.0),
-                       floor=floor, clock=fake.clock, sleep=fake.sleep)
+    report = run_agent(
+        problem,
+        config,
+        model,
+        repo,
+        1,
+        AgentOptions(speedup=4.0, start_delay=1.5, t_max=5.0),
+        floor=floor,
+        clock=fake.clock,
+        sleep=fake.sleep,
+    )
     assert report.state == "stopped" and report.t_local == pytest.approx(5.0)
     assert fake.sleeps[:2] == [1.0, 0.5]  # the start delay, with a heartbeat each second
     assert fake.now == pytest.approx(1.5 + 5.0 / 4.0)
@@ -147,11 +173,14 @@ def test_bad_agent_index_is_rejected(redis_url, loaded):
         AgentOptions(speedup=0).validate()
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--repository", "redis://127.0.0.1:1/0"], "cannot reach"),
-    (["--repository", "http://x", "--speedup", "2"], "redis://"),
-    (["--repository", "redis://127.0.0.1:1/0", "--speedup", "-1"], "speedup"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--repository", "redis://127.0.0.1:1/0"], "cannot reach"),
+        (["--repository", "http://x", "--speedup", "2"], "redis://"),
+        (["--repository", "redis://127.0.0.1:1/0", "--speedup", "-1"], "speedup"),
+    ],
+)
 def test_agent_cli_bad_input_is_one_line(scenario_path, extra, message):
     cmd = [sys.executable, "-m", "planner.cli", "agent", str(scenario_path), "--mission", "x", "--agent", "0"] + extra
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
@@ -169,8 +198,14 @@ def test_only_airborne_agents_are_avoided(redis_url, loaded):
 
     repo = _open(redis_url, loaded)
     now = time.time()
-    for agent, state, age in [(0, "running", 0.0), (1, "running", 0.5), (2, "done", 0.0), (3, "running", 60.0),
-                              (4, "waiting", 0.0), (5, "failed", 0.0)]:
+    for agent, state, age in [
+        (0, "running", 0.0),
+        (1, "running", 0.5),
+        (2, "done", 0.0),
+        (3, "running", 60.0),
+        (4, "waiting", 0.0),
+        (5, "failed", 0.0),
+    ]:
         repo.set_status(agent, {"state": state, "wall": now - age, "p": [float(agent), 0.0, 0.0]})
     assert sorted(_others(repo, 0, 5.0)[:, 0]) == [1.0, 4.0]
     assert sorted(_others(repo, 1, 0.1)[:, 0]) == [0.0, 4.0]

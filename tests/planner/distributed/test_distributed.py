@@ -18,11 +18,28 @@ THESIS_CH7 = ASSETS / "scenarios" / "thesis_ch7_sinusoid.json"
 
 
 def _spawn(url, mission, scenario, agent, speedup, delay, folder):
-    cmd = [sys.executable, "-m", "planner.cli", "agent", str(scenario), "--repository", url, "--mission", mission,
-           "--agent", str(agent), "--speedup", repr(float(speedup)), "--start-delay", repr(float(delay)),
-           "--report", str(folder / f"agent{agent}.json")]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "planner.cli",
+        "agent",
+        str(scenario),
+        "--repository",
+        url,
+        "--mission",
+        mission,
+        "--agent",
+        str(agent),
+        "--speedup",
+        repr(float(speedup)),
+        "--start-delay",
+        repr(float(delay)),
+        "--report",
+        str(folder / f"agent{agent}.json"),
+    ]
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+    )
 
 
 def _observer(url, mission, loaded, **kw):
@@ -96,8 +113,9 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     try:
         deadline = time.monotonic() + 60
         # After its first access, and once it has seen something the cloud does not know yet.
-        while ((obs.agents[0].cloud_accesses == 0 or obs.agents[0].coverage_since_access <= 0)
-               and time.monotonic() < deadline):
+        while (
+            obs.agents[0].cloud_accesses == 0 or obs.agents[0].coverage_since_access <= 0
+        ) and time.monotonic() < deadline:
             obs.poll(block_ms=50)
         procs[0].send_signal(signal.SIGKILL)
         procs[0].wait(10)
@@ -125,5 +143,7 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     assert lost["p"] is not None and lost["cloud_accesses"] >= 1
     # What it saw after its last access never reached the repository (redone by others).
     assert lost["coverage_since_access"] >= 0.0 and lost["coverage"] > lost["coverage_since_access"]
-    print(f"killed agent: {lost['cloud_accesses']} accesses, coverage {lost['coverage']:.2f}, "
-          f"lost with it {lost['coverage_since_access']:.2f}; {len(left)} landmarks open at the kill")
+    print(
+        f"killed agent: {lost['cloud_accesses']} accesses, coverage {lost['coverage']:.2f}, "
+        f"lost with it {lost['coverage_since_access']:.2f}; {len(left)} landmarks open at the kill"
+    )

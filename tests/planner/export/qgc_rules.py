@@ -44,8 +44,9 @@ def check_plan(text: str | bytes) -> dict:
     for key in ("cruiseSpeed", "hoverSpeed"):
         assert _number(mission.get(key)) and mission[key] > 0, f"mission.{key} must be a positive number"
     home = mission.get("plannedHomePosition")
-    assert isinstance(home, list) and len(home) == 3 and all(_number(v) for v in home), \
+    assert isinstance(home, list) and len(home) == 3 and all(_number(v) for v in home), (
         "mission.plannedHomePosition must be [lat, lon, alt]"
+    )
     assert -90 <= home[0] <= 90 and -180 <= home[1] <= 180, "plannedHomePosition out of range"
     items = mission.get("items")
     assert isinstance(items, list) and items, "mission.items must be a non-empty list"
@@ -74,8 +75,9 @@ def check_plan(text: str | bytes) -> dict:
             assert -90 <= params[4] <= 90 and -180 <= params[5] <= 180, f"{where}: lat/lon out of range"
     fence = doc["geoFence"]
     assert fence.get("version") == 2, "geoFence.version must be 2"
-    assert isinstance(fence.get("circles"), list) and isinstance(fence.get("polygons"), list), \
+    assert isinstance(fence.get("circles"), list) and isinstance(fence.get("polygons"), list), (
         "geoFence needs circles and polygons lists"
+    )
     for j, poly in enumerate(fence["polygons"]):
         assert isinstance(poly.get("inclusion"), bool) and poly.get("version") == 1, f"geoFence.polygons[{j}]"
         assert len(poly.get("polygon", [])) >= 3, f"geoFence.polygons[{j}]: at least 3 vertices"

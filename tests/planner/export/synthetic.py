@@ -32,8 +32,15 @@ def box_surface():
     return SurfaceQuery.from_mesh(*box_mesh())
 
 
-def circling_trajectory(radius: float = 6.0, z: float = 3.0, phase: float = 0.0, turns: float = 1.0,
-                        speed: float = 1.5, dt: float = 0.2, climb: float = 0.0) -> AgentTrajectory:
+def circling_trajectory(
+    radius: float = 6.0,
+    z: float = 3.0,
+    phase: float = 0.0,
+    turns: float = 1.0,
+    speed: float = 1.5,
+    dt: float = 0.2,
+    climb: float = 0.0,
+) -> AgentTrajectory:
     """Samples of a UAV on a circle around the box axis, camera on the axis (horizontal)."""
     length = 2 * np.pi * radius * turns
     t = np.arange(0.0, length / speed + 1e-9, dt)
@@ -47,8 +54,9 @@ def circling_trajectory(radius: float = 6.0, z: float = 3.0, phase: float = 0.0,
     return AgentTrajectory(t=t, p=p, n=n, mode=mode, contributing=contributing)
 
 
-def write_plan_dir(out: Path, trajectories: list[AgentTrajectory], *, vehicle: dict | None = None,
-                   structure_file: Path | None = None) -> Path:
+def write_plan_dir(
+    out: Path, trajectories: list[AgentTrajectory], *, vehicle: dict | None = None, structure_file: Path | None = None
+) -> Path:
     """A plan folder with result.json, the trajectories and the box as STL."""
     import trimesh
 
@@ -57,16 +65,39 @@ def write_plan_dir(out: Path, trajectories: list[AgentTrajectory], *, vehicle: d
     if structure_file is None:
         structure_file = out / "box.stl"
         trimesh.Trimesh(*box_mesh()).export(structure_file)
-    vehicle = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0, "min_agl": 1.0,
-               **(vehicle or {})}
-    agents = [{"id": i, "cloud_accesses": 0, "path_length_m": tr.path_length, "flight_time_s": float(tr.t[-1]),
-               "min_clearance_m": 0.0} for i, tr in enumerate(trajectories)]
-    result = PlanResult(planner="inspection", completed=True, t_complete=float(trajectories[0].t[-1]),
-                        n_landmarks=10, coverage_fraction=1.0, wall_time_s=0.0, agents=agents,
-                        min_separation_m=None, history={"t": [0.0]}, trajectories=trajectories,
-                        extra={"structure_file": str(structure_file)},
-                        scenario={"planner": "inspection", "structure": {"path": str(structure_file)},
-                                  "vehicle": vehicle})
+    vehicle = {
+        "v_max": 3.0,
+        "omega_max": 0.8,
+        "a_max": 2.0,
+        "min_clearance": 2.0,
+        "min_separation": 2.0,
+        "min_agl": 1.0,
+        **(vehicle or {}),
+    }
+    agents = [
+        {
+            "id": i,
+            "cloud_accesses": 0,
+            "path_length_m": tr.path_length,
+            "flight_time_s": float(tr.t[-1]),
+            "min_clearance_m": 0.0,
+        }
+        for i, tr in enumerate(trajectories)
+    ]
+    result = PlanResult(
+        planner="inspection",
+        completed=True,
+        t_complete=float(trajectories[0].t[-1]),
+        n_landmarks=10,
+        coverage_fraction=1.0,
+        wall_time_s=0.0,
+        agents=agents,
+        min_separation_m=None,
+        history={"t": [0.0]},
+        trajectories=trajectories,
+        extra={"structure_file": str(structure_file)},
+        scenario={"planner": "inspection", "structure": {"path": str(structure_file)}, "vehicle": vehicle},
+    )
     write_result(result, out)
     return out
 

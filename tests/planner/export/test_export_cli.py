@@ -33,8 +33,10 @@ def _files(folder):
     return sorted(p.name for p in folder.rglob("*") if p.is_file())
 
 
-@pytest.mark.parametrize("fmt,ext", [("plan", "plan"), ("waypoints", "waypoints"), ("kmz", "kmz"),
-                                     ("litchi", "csv"), ("csv", "csv"), ("json", "json")])
+@pytest.mark.parametrize(
+    "fmt,ext",
+    [("plan", "plan"), ("waypoints", "waypoints"), ("kmz", "kmz"), ("litchi", "csv"), ("csv", "csv"), ("json", "json")],
+)
 def test_every_format_from_the_cli_is_a_zip_of_one_file_per_uav(plan_dir, tmp_path, capsys, fmt, ext):
     out = tmp_path / "out"
     args = [plan_dir, "--format", fmt, "--out", out] + (["--home", HOME] if fmt not in ("csv", "json") else [])
@@ -59,18 +61,31 @@ def test_one_uav_gives_one_plain_file_and_ardupilot_target(tmp_path, capsys):
     code, _, err = _run(capsys, d, "--format", "waypoints", "--home", HOME, "--out", tmp_path / "m.waypoints")
     assert code == 0 and (tmp_path / "m.waypoints").read_text().startswith("QGC WPL 110")
     (tmp_path / "split.json").write_text(json.dumps({"max_sortie_time": 40}))
-    code, _, err = _run(capsys, d, "--format", "waypoints", "--home", HOME, "--out", tmp_path / "s.waypoints",
-                        "--mission", tmp_path / "split.json")
+    code, _, err = _run(
+        capsys,
+        d,
+        "--format",
+        "waypoints",
+        "--home",
+        HOME,
+        "--out",
+        tmp_path / "s.waypoints",
+        "--mission",
+        tmp_path / "split.json",
+    )
     assert code == 2 and "zip" in err and not (tmp_path / "s.waypoints").exists()
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--format", "plan"], "home: required"),
-    (["--format", "plan", "--home", "1,2"], "LAT,LON,ALT"),
-    (["--format", "plan", "--home", "95,2,3"], "latitude"),
-    (["--format", "plan", "--home", HOME, "--firmware", "inav"], "invalid choice"),
-    (["--format", "gpx", "--home", HOME], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--format", "plan"], "home: required"),
+        (["--format", "plan", "--home", "1,2"], "LAT,LON,ALT"),
+        (["--format", "plan", "--home", "95,2,3"], "latitude"),
+        (["--format", "plan", "--home", HOME, "--firmware", "inav"], "invalid choice"),
+        (["--format", "gpx", "--home", HOME], "invalid choice"),
+    ],
+)
 def test_bad_input_is_one_line_and_non_zero(plan_dir, tmp_path, capsys, argv, message):
     code, out, err = _run(capsys, plan_dir, "--out", tmp_path / "o", *argv)
     assert code != 0 and message in err and not (tmp_path / "o").exists()
@@ -111,15 +126,17 @@ RULES = [
 
 
 @pytest.mark.parametrize("rule,trajs,overrides,fmt,uav", RULES, ids=[f"{r[0]}-{r[3]}" for r in RULES])
-def test_violations_name_uav_waypoint_rule_and_write_nothing(plan_dir, tmp_path, capsys, rule, trajs, overrides,
-                                                             fmt, uav):
+def test_violations_name_uav_waypoint_rule_and_write_nothing(
+    plan_dir, tmp_path, capsys, rule, trajs, overrides, fmt, uav
+):
     d = plan_dir if trajs is None else write_plan_dir(tmp_path / "plan", trajs)
     (tmp_path / "mission.json").write_text(json.dumps(overrides))
     out = tmp_path / "out"
     out.mkdir()
     (out / "previous.plan").write_text("keep me")  # an earlier export must survive
-    code, stdout, err = _run(capsys, d, "--format", fmt, "--home", HOME, "--out", out,
-                             "--mission", tmp_path / "mission.json")
+    code, stdout, err = _run(
+        capsys, d, "--format", fmt, "--home", HOME, "--out", out, "--mission", tmp_path / "mission.json"
+    )
     assert code == 2 and stdout == ""
     line = err.strip()
     assert len(line.splitlines()) == 1 and line.startswith(f"error: UAV {uav}, waypoint ")
@@ -127,11 +144,14 @@ def test_violations_name_uav_waypoint_rule_and_write_nothing(plan_dir, tmp_path,
     assert _files(out) == ["previous.plan"] and (out / "previous.plan").read_text() == "keep me"
 
 
-@pytest.mark.parametrize("rule,limits,overrides", [
-    ("leg_length", FormatLimits(name="short legs", max_leg_length=1.0), {}),
-    ("leg_length", None, {"max_leg_length": 1.0}),
-    ("waypoint_count", FormatLimits(name="PX4", max_items=20), {}),
-])
+@pytest.mark.parametrize(
+    "rule,limits,overrides",
+    [
+        ("leg_length", FormatLimits(name="short legs", max_leg_length=1.0), {}),
+        ("leg_length", None, {"max_leg_length": 1.0}),
+        ("waypoint_count", FormatLimits(name="PX4", max_items=20), {}),
+    ],
+)
 def test_format_limits_are_enforced_before_writing(plan_dir, tmp_path, monkeypatch, rule, limits, overrides):
     import dataclasses
 
@@ -141,8 +161,14 @@ def test_format_limits_are_enforced_before_writing(plan_dir, tmp_path, monkeypat
     if limits is not None:
         monkeypatch.setitem(_mavlink.FIRMWARE_LIMITS, "px4", limits)
     with pytest.raises(MissionError) as err:
-        export_missions(missions, "plan", tmp_path / "out", geo=GeoReference(47.0, 8.0, 400.0),
-                        config=dataclasses.replace(config, **overrides), surface=surface)
+        export_missions(
+            missions,
+            "plan",
+            tmp_path / "out",
+            geo=GeoReference(47.0, 8.0, 400.0),
+            config=dataclasses.replace(config, **overrides),
+            surface=surface,
+        )
     assert err.value.rule == rule and err.value.uav == 0 and err.value.waypoint is not None
     assert not (tmp_path / "out").exists()
 

@@ -33,14 +33,14 @@ KML = "{http://www.opengis.net/kml/2.2}"
 @pytest.fixture(scope="module")
 def plan(tmp_path_factory):
     d = two_uav_plan(tmp_path_factory.mktemp("plan"))
-    summary, missions, config, surface = load_plan_dir(d, mission={"max_sortie_time": 40.0,
-                                                                   "sortie_turnaround": 60.0})
+    summary, missions, config, surface = load_plan_dir(d, mission={"max_sortie_time": 40.0, "sortie_turnaround": 60.0})
     return {"dir": d, "missions": missions, "config": config, "surface": surface, "geo": GeoReference(*HOME_LLA)}
 
 
 def _render(plan, fmt, firmware="px4"):
-    return render_missions(plan["missions"], fmt, geo=plan["geo"], config=plan["config"], surface=plan["surface"],
-                           firmware=firmware)
+    return render_missions(
+        plan["missions"], fmt, geo=plan["geo"], config=plan["config"], surface=plan["surface"], firmware=firmware
+    )
 
 
 def _expected(sortie):
@@ -181,8 +181,11 @@ def test_plan_files_pass_the_strict_qgc_rules(plan, firmware):
         lat, lon, rel, h0 = _expected(sortie)
         home = doc["mission"]["plannedHomePosition"]
         assert abs(home[0] - lat[0]) <= DEG_TOL and abs(home[1] - lon[0]) <= DEG_TOL and abs(home[2] - h0) <= ALT_TOL
-        nav = [(it["command"], it["params"][4], it["params"][5], it["params"][6]) for it in doc["mission"]["items"]
-               if it["command"] in mav.NAV_COMMANDS]
+        nav = [
+            (it["command"], it["params"][4], it["params"][5], it["params"][6])
+            for it in doc["mission"]["items"]
+            if it["command"] in mav.NAV_COMMANDS
+        ]
         _check_nav_positions(sortie, nav)
         assert b"NaN" not in content and (firmware != "px4" or b"null" in content)
 
@@ -197,8 +200,9 @@ def test_plan_carries_the_geofence_polygon(plan):
         doc = check_plan(content)
         (poly,) = doc["geoFence"]["polygons"]
         assert poly["inclusion"] is True
-        lat, lon, _ = pymap3d.enu2geodetic(np.array([v[0] for v in fence]), np.array([v[1] for v in fence]),
-                                           np.zeros(4), *HOME_LLA)
+        lat, lon, _ = pymap3d.enu2geodetic(
+            np.array([v[0] for v in fence]), np.array([v[1] for v in fence]), np.zeros(4), *HOME_LLA
+        )
         np.testing.assert_allclose(np.array(poly["polygon"]), np.column_stack([lat, lon]), atol=DEG_TOL)
 
 
@@ -246,8 +250,14 @@ def test_kmz_entries_and_elements(plan):
             assert root.tag == f"{KML}kml"
             doc = root.find(f"{KML}Document")
             cfg = doc.find(f"{WPML}missionConfig")
-            for tag in ("flyToWaylineMode", "finishAction", "exitOnRCLost", "executeRCLostAction",
-                        "takeOffSecurityHeight", "globalTransitionalSpeed"):
+            for tag in (
+                "flyToWaylineMode",
+                "finishAction",
+                "exitOnRCLost",
+                "executeRCLostAction",
+                "takeOffSecurityHeight",
+                "globalTransitionalSpeed",
+            ):
                 assert cfg.find(f"{WPML}{tag}") is not None, f"{entry}: missionConfig/{tag}"
             assert cfg.find(f"{WPML}droneInfo/{WPML}droneEnumValue") is not None
             folder = doc.find(f"{KML}Folder")
@@ -264,8 +274,9 @@ def test_kmz_entries_and_elements(plan):
             marks = folder.findall(f"{KML}Placemark")
             assert len(marks) == len(flown)
             assert [int(pm.find(f"{WPML}index").text) for pm in marks] == list(range(len(marks)))
-            coords = np.array([[float(v) for v in pm.find(f"{KML}Point/{KML}coordinates").text.split(",")]
-                               for pm in marks])
+            coords = np.array(
+                [[float(v) for v in pm.find(f"{KML}Point/{KML}coordinates").text.split(",")] for pm in marks]
+            )
             np.testing.assert_allclose(coords[:, 0], lon[flown], atol=DEG_TOL)
             np.testing.assert_allclose(coords[:, 1], lat[flown], atol=DEG_TOL)
             heights = [float(pm.find(f"{WPML}{height_tag}").text) for pm in marks]
@@ -287,11 +298,27 @@ def test_litchi_csv_header_and_rows(plan):
         sortie = sorties[name]
         lines = content.decode("ascii").splitlines()
         header = lines[0].split(",")
-        assert header[:8] == ["latitude", "longitude", "altitude(m)", "heading(deg)", "curvesize(m)", "rotationdir",
-                              "gimbalmode", "gimbalpitchangle"]
+        assert header[:8] == [
+            "latitude",
+            "longitude",
+            "altitude(m)",
+            "heading(deg)",
+            "curvesize(m)",
+            "rotationdir",
+            "gimbalmode",
+            "gimbalpitchangle",
+        ]
         assert header[8:10] == ["actiontype1", "actionparam1"] and header[36:38] == ["actiontype15", "actionparam15"]
-        assert header[38:] == ["altitudemode", "speed(m/s)", "poi_latitude", "poi_longitude", "poi_altitude(m)",
-                               "poi_altitudemode", "photo_timeinterval", "photo_distinterval"]
+        assert header[38:] == [
+            "altitudemode",
+            "speed(m/s)",
+            "poi_latitude",
+            "poi_longitude",
+            "poi_altitude(m)",
+            "poi_altitudemode",
+            "photo_timeinterval",
+            "photo_distinterval",
+        ]
         rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
         assert rows.shape[1] == len(header) == 46
         flown = sortie.flown_waypoints()
@@ -370,6 +397,5 @@ def test_unknown_format_and_missing_home_are_clear_errors(plan):
     with pytest.raises(ScenarioError, match="home: required for format plan"):
         render_missions(plan["missions"], "plan", geo=None, config=plan["config"], surface=None)
     with pytest.raises(ScenarioError, match="firmware"):
-        render_missions(plan["missions"], "plan", geo=plan["geo"], config=plan["config"], surface=None,
-                        firmware="inav")
+        render_missions(plan["missions"], "plan", geo=plan["geo"], config=plan["config"], surface=None, firmware="inav")
     assert math.isfinite(plan["missions"][0].flight_time)

@@ -68,8 +68,11 @@ def test_e57_scans_with_poses_give_scanner_positions(tmp_path):
     stations = np.array([[-15.0, 0.0, 1.6], [15.0, 5.0, 1.6]])
     local = [_points(300, seed=1) - [5, 3, 0], _points(200, seed=2) - [5, 3, 0]]
     for where, pts in zip(stations, local):
-        e57.write_scan_raw({"cartesianX": pts[:, 0], "cartesianY": pts[:, 1], "cartesianZ": pts[:, 2]},
-                           translation=where, rotation=np.array([1.0, 0.0, 0.0, 0.0]))
+        e57.write_scan_raw(
+            {"cartesianX": pts[:, 0], "cartesianY": pts[:, 1], "cartesianZ": pts[:, 2]},
+            translation=where,
+            rotation=np.array([1.0, 0.0, 0.0, 0.0]),
+        )
     e57.close()
     s = load_structure(path)
     assert len(s.points) == 500
@@ -86,8 +89,11 @@ def test_ply_sensor_fields(tmp_path):
     for i, c in enumerate("xyz"):
         rec[c] = pts[:, i]
         rec["scanner_" + c] = [5.0, -30.0, 2.0][i]
-    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 100\n"
-            + "".join(f"property float {n}\n" for n in rec.dtype.names) + "end_header\n")
+    head = (
+        "ply\nformat binary_little_endian 1.0\nelement vertex 100\n"
+        + "".join(f"property float {n}\n" for n in rec.dtype.names)
+        + "end_header\n"
+    )
     path = tmp_path / "scan.ply"
     path.write_bytes(head.encode() + rec.tobytes())
     s = load_structure(path)

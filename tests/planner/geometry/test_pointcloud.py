@@ -81,11 +81,18 @@ def test_clean_options_are_checked():
 # ------------------------------------------------------------------------------ orientation
 
 
-@pytest.mark.parametrize("name,kind,points", [
-    ("statue", "lidar", 120_000), ("bridge", "lidar", 250_000), ("open_tower", "lidar", 120_000),
-    ("statue", "photo", 120_000), ("bridge", "photo", 120_000), ("open_tower", "photo", 120_000),
-    ("panel_field", "photo", 120_000),
-])
+@pytest.mark.parametrize(
+    "name,kind,points",
+    [
+        ("statue", "lidar", 120_000),
+        ("bridge", "lidar", 250_000),
+        ("open_tower", "lidar", 120_000),
+        ("statue", "photo", 120_000),
+        ("bridge", "photo", 120_000),
+        ("open_tower", "photo", 120_000),
+        ("panel_field", "photo", 120_000),
+    ],
+)
 def test_scan_landmark_normals_point_outward(name, kind, points):
     scan, s = _cloud(name, kind, points)
     lm = sample_landmarks(s, count=1000, seed=0)

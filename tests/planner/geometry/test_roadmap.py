@@ -31,7 +31,7 @@ def test_nodes_lie_in_the_free_space_shell_and_edges_are_clear(box_roadmap):
 def test_path_goes_around_the_structure(box_roadmap):
     rm = box_roadmap
     a, b = np.array([-4.0, 0.3, 2.0]), np.array([4.0, -0.2, 3.0])
-    assert rm.surface.segments_cross(a[None], b[None])[0]        # the straight line goes through
+    assert rm.surface.segments_cross(a[None], b[None])[0]  # the straight line goes through
     path = rm.path(a, b)
     np.testing.assert_array_equal(path[0], a)
     np.testing.assert_array_equal(path[-1], b)
@@ -62,7 +62,7 @@ def test_shortcut_keeps_only_needed_corners(box_roadmap):
 
 def test_unreachable_end_raises(box_roadmap):
     with pytest.raises(RoadmapError, match="no clear connection"):
-        box_roadmap.path(np.array([0.0, 0.0, 3.0]), np.array([5.0, 5.0, 3.0]))    # inside the box
+        box_roadmap.path(np.array([0.0, 0.0, 3.0]), np.array([5.0, 5.0, 3.0]))  # inside the box
 
 
 def test_bad_clearance_raises():

@@ -37,17 +37,27 @@ def _same_mesh(s: Structure, ref: trimesh.Trimesh, tol: float = 1e-5) -> None:
     np.testing.assert_allclose(got, want, atol=10 * tol)
     # Winding survives: outward-pointing normals of the sphere stay outward.
     c = s.vertices[s.faces].mean(axis=1)
-    nrm = np.cross(s.vertices[s.faces[:, 1]] - s.vertices[s.faces[:, 0]],
-                   s.vertices[s.faces[:, 2]] - s.vertices[s.faces[:, 0]])
+    nrm = np.cross(
+        s.vertices[s.faces[:, 1]] - s.vertices[s.faces[:, 0]], s.vertices[s.faces[:, 2]] - s.vertices[s.faces[:, 0]]
+    )
     assert (np.einsum("ij,ij->i", nrm, c - ref.center_mass) > 0).all()
 
 
 # ------------------------------------------------------------------------------ round trips
 
 
-@pytest.mark.parametrize("ext,kwargs", [
-    ("stl", {}), ("stl_ascii", {}), ("obj", {}), ("ply", {"encoding": "binary"}),
-    ("ply", {"encoding": "ascii"}), ("off", {}), ("glb", {})])
+@pytest.mark.parametrize(
+    "ext,kwargs",
+    [
+        ("stl", {}),
+        ("stl_ascii", {}),
+        ("obj", {}),
+        ("ply", {"encoding": "binary"}),
+        ("ply", {"encoding": "ascii"}),
+        ("off", {}),
+        ("glb", {}),
+    ],
+)
 def test_mesh_round_trip(tmp_path, ext, kwargs):
     ref = _sphere()
     suffix = "stl" if ext == "stl_ascii" else ext
@@ -75,8 +85,9 @@ def test_gltf_embedded_loads_and_sidecar_buffer_is_refused(tmp_path):
 
 def test_obj_with_tabs_quads_and_negative_indices(tmp_path):
     path = tmp_path / "quad.obj"
-    path.write_text("# a unit square as one quad\n  v\t0 0 0\nv 1 0 0\nv 1 1 0 1.0\nv 0 1 0\n"
-                    "vn 0 0 1\nf\t-4//1 -3//1 -2//1 -1//1\n")
+    path.write_text(
+        "# a unit square as one quad\n  v\t0 0 0\nv 1 0 0\nv 1 1 0 1.0\nv 0 1 0\nvn 0 0 1\nf\t-4//1 -3//1 -2//1 -1//1\n"
+    )
     s = load_structure(path)
     assert len(s.faces) == 2 and s.area == pytest.approx(1.0)
     assert any("1 polygons triangulated" in w for w in s.warnings)
@@ -98,9 +109,18 @@ def _cloud(n: int = 500, seed: int = 0) -> np.ndarray:
     return rng.normal(size=(n, 3)) * [3.0, 2.0, 1.0] + [5.0, -1.0, 2.0]
 
 
-@pytest.mark.parametrize("ext,opts", [
-    ("ply", {}), ("ply", {"write_ascii": True}), ("pcd", {}), ("pcd", {"write_ascii": True}),
-    ("pcd", {"compressed": True}), ("xyz", {}), ("pts", {})])
+@pytest.mark.parametrize(
+    "ext,opts",
+    [
+        ("ply", {}),
+        ("ply", {"write_ascii": True}),
+        ("pcd", {}),
+        ("pcd", {"write_ascii": True}),
+        ("pcd", {"compressed": True}),
+        ("xyz", {}),
+        ("pts", {}),
+    ],
+)
 def test_point_cloud_round_trip(tmp_path, ext, opts):
     pts = _cloud()
     pc = o3d.geometry.PointCloud()
@@ -115,8 +135,15 @@ def test_point_cloud_round_trip(tmp_path, ext, opts):
     assert any("no normals" in w for w in s.warnings)
 
 
-def _las(points: np.ndarray, *, minor: int = 2, fmt: int = 1, scale: float = 0.001,
-         offset=(1000.0, 2000.0, 0.0), truncate: int = 0) -> bytes:
+def _las(
+    points: np.ndarray,
+    *,
+    minor: int = 2,
+    fmt: int = 1,
+    scale: float = 0.001,
+    offset=(1000.0, 2000.0, 0.0),
+    truncate: int = 0,
+) -> bytes:
     """A minimal uncompressed LAS file (public header, no VLRs) as the specification lays it out."""
     rec_len = {1: 28, 6: 30}[fmt]
     header_size = 375 if minor >= 4 else 227
@@ -230,8 +257,9 @@ def test_report_and_warnings(tmp_path):
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [2, 2, 2]], dtype=float)
     # Three real triangles and one degenerate (repeated vertex).
     path = tmp_path / "open.off"
-    path.write_text("OFF\n5 4 0\n" + "\n".join(" ".join(map(str, p)) for p in v)
-                    + "\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 1 4\n")
+    path.write_text(
+        "OFF\n5 4 0\n" + "\n".join(" ".join(map(str, p)) for p in v) + "\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 1 4\n"
+    )
     s = load_structure(path)
     rep = s.report()
     assert rep["kind"] == "mesh" and rep["faces"] == 3 and rep["vertices"] == 5
@@ -292,11 +320,16 @@ def _triangle_doc(count: int, uri: str | None = None, required=None) -> dict:
     buf = {"byteLength": 36}
     if uri is not None:
         buf["uri"] = uri
-    doc = {"asset": {"version": "2.0"}, "buffers": [buf],
-           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}],
-           "accessors": [{"bufferView": 0, "componentType": 5126, "count": count, "type": "VEC3"}],
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
-           "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0}
+    doc = {
+        "asset": {"version": "2.0"},
+        "buffers": [buf],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": count, "type": "VEC3"}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0}],
+        "scenes": [{"nodes": [0]}],
+        "scene": 0,
+    }
     if required:
         doc["extensionsRequired"] = required
         doc["extensionsUsed"] = required
@@ -313,28 +346,42 @@ BROKEN = {
     "garbage.obj": (b"\x00\x01\x02binary" * 20, "binary data in an OBJ"),
     "garbage.glb": (b"glTF" + bytes(30), "GLB"),
     "nan.obj": (b"v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n", "vertex 1 has a non-finite coordinate"),
-    "inf.ply": (_ply_header(3, 1, "ascii") + b"0 0 0\n1 0 0\n0 inf 0\n3 0 1 2\n",
-                "vertex 2 has a non-finite coordinate"),
+    "inf.ply": (
+        _ply_header(3, 1, "ascii") + b"0 0 0\n1 0 0\n0 inf 0\n3 0 1 2\n",
+        "vertex 2 has a non-finite coordinate",
+    ),
     "nan_points.xyz": (b"0 0 0\n1 1 1\nnan 2 2\n", "point 2 has a non-finite coordinate"),
-    "face_range.off": (b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 999999\n",
-                       "face 0 refers to vertex 999999 but the file has 3 vertices"),
-    "face_range.ply": (_ply_header(3, 2) + _TRI + struct.pack("<Biii", 3, 0, 1, 2)
-                       + struct.pack("<Biii", 3, 0, 2, 7), "face 1 refers to vertex 7 but the file has 3 vertices"),
-    "face_range.obj": (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 12\n",
-                       "face 1 refers to vertex 12 but the file has 3 vertices"),
+    "face_range.off": (
+        b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 999999\n",
+        "face 0 refers to vertex 999999 but the file has 3 vertices",
+    ),
+    "face_range.ply": (
+        _ply_header(3, 2) + _TRI + struct.pack("<Biii", 3, 0, 1, 2) + struct.pack("<Biii", 3, 0, 2, 7),
+        "face 1 refers to vertex 7 but the file has 3 vertices",
+    ),
+    "face_range.obj": (
+        b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 12\n",
+        "face 1 refers to vertex 12 but the file has 3 vertices",
+    ),
     "too_long.ply": (_ply_header(3, 1, "ascii") + b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 1 2\n", "4 more values"),
     "truncated.ply": (_ply_header(1000, 10) + _TRI, "declares 1000 vertex elements but the body ends early"),
     "truncated.stl": (b"\0" * 80 + struct.pack("<I", 500) + bytes(50 * 3), "declares 500 triangles"),
     "truncated.off": (b"OFF\n8 12 0\n0 0 0\n1 0 0\n", "declares 8 vertices and 12 faces"),
     "too_long.off": (b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n1 1 1\n", "the counts are wrong"),
-    "truncated.pcd": (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100\nHEIGHT 1\n"
-                      b"POINTS 100\nDATA binary\n" + bytes(12 * 10), "declares 100 points"),
+    "truncated.pcd": (
+        b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100\nHEIGHT 1\n"
+        b"POINTS 100\nDATA binary\n" + bytes(12 * 10),
+        "declares 100 points",
+    ),
     "count_mismatch.pts": (b"10\n0 0 0\n1 1 1\n", "declares 10 points but the file has 2 rows"),
     "degenerate.obj": (b"v 0 0 0\nv 1 1 1\nv 2 2 2\nv 3 3 3\nf 1 2 3\nf 2 3 4\n", "all 2 faces are degenerate"),
     "huge.ply": (_ply_header(10**12, 10**12) + _TRI, "more than the limit"),
     "huge.off": (b"OFF\n99999999999 1 0\n0 0 0\n", "more than the limit"),
-    "huge.pcd": (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 4000000000\nHEIGHT 1\nPOINTS 4000000000\n"
-                 b"DATA binary\n" + bytes(12), "more than the limit"),
+    "huge.pcd": (
+        b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 4000000000\nHEIGHT 1\nPOINTS 4000000000\n"
+        b"DATA binary\n" + bytes(12),
+        "more than the limit",
+    ),
     "truncated.las": (_las(np.ones((10, 3)) * [1, 2, 3], truncate=5), "declares 10 points"),
     "corrupt.laz": (_laz_bits(_las(np.ones((10, 3)) * [1, 2, 3])), "compressed point data is corrupt"),
     "huge.laz": (_laz_bits(_las(np.ones((10, 3))), count=10**9), "more than the limit"),
@@ -359,8 +406,9 @@ def test_broken_files_give_clear_errors_without_touching_open3d(tmp_path):
     for name, (data, _) in BROKEN.items():
         (tmp_path / name).write_bytes(data)
         paths.append(str(tmp_path / name))
-    proc = subprocess.run([sys.executable, "-c", _BAD_FILES_SCRIPT, *paths], capture_output=True,
-                          text=True, cwd=ROOT, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _BAD_FILES_SCRIPT, *paths], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr  # no crash, no segfault
     results = json.loads(proc.stdout)
     assert len(BROKEN) >= 8
@@ -396,8 +444,10 @@ def test_binary_ply_with_trailing_bytes_warns(tmp_path):
 def test_pcd_nan_returns_are_dropped(tmp_path):
     rows = "\n".join(["nan nan nan"] + [f"{i} {i % 3} {i % 5}" for i in range(12)])
     path = tmp_path / "scan.pcd"
-    path.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 13\nHEIGHT 1\n"
-                    f"POINTS 13\nDATA ascii\n{rows}\n")
+    path.write_text(
+        "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 13\nHEIGHT 1\n"
+        f"POINTS 13\nDATA ascii\n{rows}\n"
+    )
     s = load_structure(path)
     assert len(s.points) == 12
     assert any("1 NaN points" in w for w in s.warnings)
@@ -408,11 +458,16 @@ def test_mutated_files_load_or_fail_cleanly(tmp_path):
     seed): each one loads or raises StructureError; nothing else, and open3d is never used."""
     rng = np.random.default_rng(0)
     ref = trimesh.creation.icosphere(subdivisions=1)
-    seeds = {"stl": ref.export(file_type="stl"), "ascii.stl": ref.export(file_type="stl_ascii").encode(),
-             "obj": ref.export(file_type="obj").encode(), "ply": ref.export(file_type="ply"),
-             "ascii.ply": ref.export(file_type="ply", encoding="ascii"), "off": ref.export(file_type="off").encode(),
-             "glb": ref.export(file_type="glb"),
-             "gltf": trimesh.exchange.gltf.export_gltf(trimesh.Scene(ref), embed_buffers=True)["model.gltf"]}
+    seeds = {
+        "stl": ref.export(file_type="stl"),
+        "ascii.stl": ref.export(file_type="stl_ascii").encode(),
+        "obj": ref.export(file_type="obj").encode(),
+        "ply": ref.export(file_type="ply"),
+        "ascii.ply": ref.export(file_type="ply", encoding="ascii"),
+        "off": ref.export(file_type="off").encode(),
+        "glb": ref.export(file_type="glb"),
+        "gltf": trimesh.exchange.gltf.export_gltf(trimesh.Scene(ref), embed_buffers=True)["model.gltf"],
+    }
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(rng.random((100, 3)))
     for ext, opts in (("pcd", {}), ("ascii.pcd", {"write_ascii": True}), ("xyz", {}), ("pts", {})):
@@ -426,15 +481,20 @@ def test_mutated_files_load_or_fail_cleanly(tmp_path):
                 for p in rng.integers(0, len(b), size=rng.integers(1, 10)):
                     b[p] = rng.integers(0, 256)
             elif trial % 3 == 1:
-                b = b[:rng.integers(0, len(b))]
+                b = b[: rng.integers(0, len(b))]
             else:
                 p = rng.integers(0, len(b))
                 b = b[:p] + rng.integers(0, 256, size=rng.integers(1, 50)).astype(np.uint8).tobytes() + b[p:]
             path = tmp_path / f"m{trial}.{ext}"
             path.write_bytes(bytes(b))
             paths.append(str(path))
-    proc = subprocess.run([sys.executable, "-W", "ignore", "-c", _BAD_FILES_SCRIPT, *paths], capture_output=True,
-                          text=True, cwd=ROOT, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-W", "ignore", "-c", _BAD_FILES_SCRIPT, *paths],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     results = json.loads(proc.stdout)
     assert len(results) == len(paths) == 360

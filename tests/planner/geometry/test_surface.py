@@ -25,8 +25,9 @@ def test_inside_on_closed_meshes_and_never_on_open_ones(cube):
     assert cube.closed
     assert cube.inside([[0, 0, 0], [0.9, -0.9, 0.5], [1.5, 0, 0], [0, 0, -3]]).tolist() == [True, True, False, False]
     # A floor plate (two triangles) and a box without its lid have no inside.
-    plate = SurfaceQuery.from_mesh(np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0.0]]),
-                                   np.array([[0, 1, 2], [0, 2, 3]]))
+    plate = SurfaceQuery.from_mesh(
+        np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]])
+    )
     assert not plate.closed and not plate.inside([[0, 0, 0.001], [0, 0, -0.001]]).any()
     box = trimesh.creation.box()
     lidless = SurfaceQuery.from_mesh(box.vertices, box.faces[box.face_normals[:, 2] < 0.5])
@@ -60,8 +61,8 @@ def test_point_cloud_queries():
     # A unit sphere sampled evenly (Fibonacci lattice), like a voxel-down-sampled scan.
     k = np.arange(4000) + 0.5
     z = 1 - 2 * k / 4000
-    phi = np.pi * (1 + 5 ** 0.5) * k
-    pts = np.c_[np.sqrt(1 - z ** 2) * np.cos(phi), np.sqrt(1 - z ** 2) * np.sin(phi), z]
+    phi = np.pi * (1 + 5**0.5) * k
+    pts = np.c_[np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z]
     cloud = SurfaceQuery.from_points(pts)
     assert not cloud.closed and not cloud.inside([[0, 0, 0]]).any()
     np.testing.assert_allclose(cloud.distance([[0, 0, 3.0]]), 2.0, atol=0.05)

@@ -38,8 +38,15 @@ from planner.scenario import load_scenario, write_result
 from tests.support import hard_structures as hs
 
 HOME_GEO = (47.3769, 8.5417, 408.0)
-TARGETS = (("plan", "px4"), ("plan", "ardupilot"), ("waypoints", "px4"), ("waypoints", "ardupilot"),
-           ("kmz", "px4"), ("litchi", "px4"), ("json", "px4"))
+TARGETS = (
+    ("plan", "px4"),
+    ("plan", "ardupilot"),
+    ("waypoints", "px4"),
+    ("waypoints", "ardupilot"),
+    ("kmz", "px4"),
+    ("litchi", "px4"),
+    ("json", "px4"),
+)
 VEHICLE = {"v_max": 2.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 3.0}
 STRUCTURES = {
     # 24 m tower shell open at the base, base 1.5 m below z = 0 (the declared ground is the base).
@@ -50,12 +57,24 @@ STRUCTURES = {
 
 
 def _scenario(mesh_path, **vehicle) -> dict:
-    return {"planner": "inspection", "structure": {"path": str(mesh_path)}, "agents": {"count": 3},
-            "landmarks": {"count": 120, "seed": 0}, "vehicle": {**VEHICLE, **vehicle},
-            "perception": {"model": "camera", "hfov_deg": 70.0, "vfov_deg": 52.0, "standoff_m": 6.0,
-                           "min_distance_m": 2.0, "max_distance_m": 12.0, "max_incidence_deg": 70.0,
-                           "occlusion": True},
-            "inspection": {"C_star": 1.0, "dt": 0.2, "t_max": 600.0, "return_home": True}}
+    return {
+        "planner": "inspection",
+        "structure": {"path": str(mesh_path)},
+        "agents": {"count": 3},
+        "landmarks": {"count": 120, "seed": 0},
+        "vehicle": {**VEHICLE, **vehicle},
+        "perception": {
+            "model": "camera",
+            "hfov_deg": 70.0,
+            "vfov_deg": 52.0,
+            "standoff_m": 6.0,
+            "min_distance_m": 2.0,
+            "max_distance_m": 12.0,
+            "max_incidence_deg": 70.0,
+            "occlusion": True,
+        },
+        "inspection": {"C_star": 1.0, "dt": 0.2, "t_max": 600.0, "return_home": True},
+    }
 
 
 @pytest.fixture(scope="module", params=sorted(STRUCTURES))
@@ -66,8 +85,13 @@ def planned(request, tmp_path_factory):
     (folder / "scenario.json").write_text(json.dumps(_scenario(path)))
     result = run_plan(load_scenario(folder / "scenario.json"))
     write_result(result, folder / "plan")
-    return {"name": request.param, "dir": folder / "plan", "mesh": mesh, "result": result,
-            "summary": json.loads((folder / "plan" / "result.json").read_text())}
+    return {
+        "name": request.param,
+        "dir": folder / "plan",
+        "mesh": mesh,
+        "result": result,
+        "summary": json.loads((folder / "plan" / "result.json").read_text()),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -165,12 +189,35 @@ def _check_missions(missions, mesh, summary, cfg):
 
 WPML = "{http://www.dji.com/wpmz/1.0.2}"
 # DJI Cloud API product support: aircraft type/sub_type and the camera each integrated aircraft carries.
-DJI_AIRCRAFT = {(77, 0): {66}, (77, 1): {67}, (77, 2): {68}, (67, 0): {52}, (67, 1): {53}, (91, 0): {80},
-                (91, 1): {81}, (99, 0): {88}, (99, 1): {89}, (100, 0): {98}, (100, 1): {99},
-                (60, 0): {42, 43, 61, 82, 83, 50, 90742}, (89, 0): {42, 43, 61, 82, 83, 50, 90742}}
-TEMPLATE_POINT = ("index", "height", "ellipsoidHeight", "useGlobalHeight", "useGlobalSpeed", "waypointSpeed",
-                  "useGlobalHeadingParam", "waypointHeadingParam", "useGlobalTurnParam", "waypointTurnParam",
-                  "useStraightLine", "gimbalPitchAngle")
+DJI_AIRCRAFT = {
+    (77, 0): {66},
+    (77, 1): {67},
+    (77, 2): {68},
+    (67, 0): {52},
+    (67, 1): {53},
+    (91, 0): {80},
+    (91, 1): {81},
+    (99, 0): {88},
+    (99, 1): {89},
+    (100, 0): {98},
+    (100, 1): {99},
+    (60, 0): {42, 43, 61, 82, 83, 50, 90742},
+    (89, 0): {42, 43, 61, 82, 83, 50, 90742},
+}
+TEMPLATE_POINT = (
+    "index",
+    "height",
+    "ellipsoidHeight",
+    "useGlobalHeight",
+    "useGlobalSpeed",
+    "waypointSpeed",
+    "useGlobalHeadingParam",
+    "waypointHeadingParam",
+    "useGlobalTurnParam",
+    "waypointTurnParam",
+    "useStraightLine",
+    "gimbalPitchAngle",
+)
 WAYLINE_POINT = ("index", "executeHeight", "waypointSpeed", "waypointHeadingParam", "waypointTurnParam")
 
 
@@ -180,8 +227,10 @@ def _check_kmz(content: bytes, n_points: int):
         for entry, required in (("wpmz/template.kml", TEMPLATE_POINT), ("wpmz/waylines.wpml", WAYLINE_POINT)):
             doc = ET.fromstring(zf.read(entry))
             cfg = doc.find(f".//{WPML}missionConfig")
-            drone = (int(cfg.find(f"{WPML}droneInfo/{WPML}droneEnumValue").text),
-                     int(cfg.find(f"{WPML}droneInfo/{WPML}droneSubEnumValue").text))
+            drone = (
+                int(cfg.find(f"{WPML}droneInfo/{WPML}droneEnumValue").text),
+                int(cfg.find(f"{WPML}droneInfo/{WPML}droneSubEnumValue").text),
+            )
             payload = int(cfg.find(f"{WPML}payloadInfo/{WPML}payloadEnumValue").text)
             assert drone in DJI_AIRCRAFT and payload in DJI_AIRCRAFT[drone]
             assert 1.2 <= float(cfg.find(f"{WPML}takeOffSecurityHeight").text) <= 1500
@@ -194,8 +243,9 @@ def _check_kmz(content: bytes, n_points: int):
                 assert 0 < float(p.find(f"{WPML}waypointSpeed").text) <= 15
                 assert -180 <= float(p.find(f".//{WPML}waypointHeadingAngle").text) <= 180
                 if entry.endswith("template.kml"):
-                    assert {p.find(f"{WPML}useGlobal{k}").text for k in ("Height", "Speed", "HeadingParam",
-                                                                          "TurnParam")} == {"0"}
+                    assert {
+                        p.find(f"{WPML}useGlobal{k}").text for k in ("Height", "Speed", "HeadingParam", "TurnParam")
+                    } == {"0"}
                     assert -90 <= float(p.find(f"{WPML}gimbalPitchAngle").text) <= 30
             if entry.endswith("template.kml"):
                 assert doc.find(f".//{WPML}gimbalPitchMode").text == "usePointSetting"
@@ -236,9 +286,19 @@ def test_every_format_exports_and_passes_independent_checks(planned, tmp_path, u
                 doc = json.loads(content)
                 for seq, it in enumerate(doc["mission"]["items"]):
                     p = [0.0 if v is None else float(v) for v in it["params"]]
-                    packer.mission_item_int_encode(1, 1, seq, it["frame"], it["command"], 0, int(it["autoContinue"]),
-                                                   *p[:4], int(round(p[4] * 1e7)), int(round(p[5] * 1e7)),
-                                                   p[6]).pack(packer)
+                    packer.mission_item_int_encode(
+                        1,
+                        1,
+                        seq,
+                        it["frame"],
+                        it["command"],
+                        0,
+                        int(it["autoContinue"]),
+                        *p[:4],
+                        int(round(p[4] * 1e7)),
+                        int(round(p[5] * 1e7)),
+                        p[6],
+                    ).pack(packer)
                 data = raw.import_qgroundcontrol_mission(str(path))
             elif fmt == "kmz":
                 _check_kmz(content, len(sorties[name].flown_waypoints()))
@@ -264,14 +324,18 @@ def test_split_sorties_fit_every_cap_and_stay_safe(planned, tmp_path):
     _, whole, _, _ = load_plan_dir(planned["dir"], fmt="json")
     battery = round(max(40.0, 0.55 * max(m.flight_time for m in whole)))
     for (fmt, fw), cap in caps.items():
-        _, missions, cfg, _ = load_plan_dir(planned["dir"], fmt=fmt, firmware=fw,
-                                            mission={"max_sortie_time": battery, "sortie_turnaround": 30.0})
+        _, missions, cfg, _ = load_plan_dir(
+            planned["dir"], fmt=fmt, firmware=fw, mission={"max_sortie_time": battery, "sortie_turnaround": 30.0}
+        )
         assert max(m.n_sorties for m in missions) >= 2
         from planner.export import format_module
 
         module = format_module(fmt)
-        counts = [module.item_count(m.sortie_mission(s), firmware=fw, config=cfg)
-                  for m in missions for s in range(m.n_sorties)]
+        counts = [
+            module.item_count(m.sortie_mission(s), firmware=fw, config=cfg)
+            for m in missions
+            for s in range(m.n_sorties)
+        ]
         assert max(counts) <= cap
         assert max(t for m in missions for t in m.sortie_times()) <= battery + 1e-6
         _check_missions(missions, planned["mesh"], planned["summary"], cfg)
@@ -300,9 +364,12 @@ def test_result_reports_the_same_figures_for_every_planner(planned):
     assert not summary["completed"] or summary["coverage_fraction"] == 1.0 or summary.get("unreachable_landmarks")
 
 
-@pytest.mark.xfail(strict=False, reason="issue 16, open: since the chattering fix the panel field keeps a_max on "
-                                        "every sample; on the open tower the safety filter near the structure and "
-                                        "other UAVs still exceeds it")
+@pytest.mark.xfail(
+    strict=False,
+    reason="issue 16, open: since the chattering fix the panel field keeps a_max on "
+    "every sample; on the open tower the safety filter near the structure and "
+    "other UAVs still exceeds it",
+)
 def test_planner_samples_respect_a_max(planned):
     from planner.metrics import path_dynamics
 

@@ -10,14 +10,37 @@ import numpy as np
 import pytest
 
 from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError
-from planner.mission import (HOME, INSPECT, LAND, RETURN, TAKEOFF, FormatLimits, Mission, MissionConfig,
-                                MissionError, build_missions, camera_heading, compass_heading_deg, gimbal_pitch,
-                                mission_config_for, select_photos, smooth_directions, thin_samples, time_parametrise,
-                                validate_missions)
+from planner.mission import (
+    HOME,
+    INSPECT,
+    LAND,
+    RETURN,
+    TAKEOFF,
+    FormatLimits,
+    Mission,
+    MissionConfig,
+    MissionError,
+    build_missions,
+    camera_heading,
+    compass_heading_deg,
+    gimbal_pitch,
+    mission_config_for,
+    select_photos,
+    smooth_directions,
+    thin_samples,
+    time_parametrise,
+    validate_missions,
+)
 from tests.planner.export.synthetic import BOX_HALF, box_surface, circling_trajectory
 
-VEHICLE = {"v_max": 3.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 2.0,
-           "min_agl": 1.0}  # the synthetic paths fly down to 1.2 m above the ground
+VEHICLE = {
+    "v_max": 3.0,
+    "omega_max": 0.8,
+    "a_max": 2.0,
+    "min_clearance": 2.0,
+    "min_separation": 2.0,
+    "min_agl": 1.0,
+}  # the synthetic paths fly down to 1.2 m above the ground
 SUMMARY = {"scenario": {"vehicle": VEHICLE}}
 
 
@@ -63,7 +86,10 @@ def test_thinning_keeps_forced_samples_and_a_straight_line_collapses():
     n = np.tile([0.0, 1.0, 0.0], (101, 1))
     assert thin_samples(p, n, position_tolerance=0.1, direction_tolerance=0.01).tolist() == [0, 100]
     assert thin_samples(p, n, position_tolerance=0.1, direction_tolerance=0.01, keep=np.array([37])).tolist() == [
-        0, 37, 100]
+        0,
+        37,
+        100,
+    ]
 
 
 def test_thinning_splits_legs_that_would_cut_the_clearance(surface):
@@ -75,8 +101,9 @@ def test_thinning_splits_legs_that_would_cut_the_clearance(surface):
     n = np.tile([0.0, 0.0, -1.0], (50, 1))
     loose = thin_samples(p, n, position_tolerance=10.0, direction_tolerance=1.0)
     assert loose.tolist() == [0, 49]
-    idx = thin_samples(p, n, position_tolerance=10.0, direction_tolerance=1.0, surface=surface, min_clearance=2.0,
-                       clearance_step=0.05)
+    idx = thin_samples(
+        p, n, position_tolerance=10.0, direction_tolerance=1.0, surface=surface, min_clearance=2.0, clearance_step=0.05
+    )
     assert len(idx) > 2
     d = surface.segment_min_distance(p[idx[:-1]], p[idx[1:]], step=0.05)
     assert d.min() >= 2.0 - 1e-9
@@ -309,8 +336,10 @@ def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
 
     vehicle = {**VEHICLE, "min_separation": 3.0}
     summary = {"scenario": {"vehicle": vehicle}}
-    trajs = [circling_trajectory(radius=10, phase=0.0, turns=0.5),
-             circling_trajectory(radius=10, phase=np.pi / 2, turns=0.5)]
+    trajs = [
+        circling_trajectory(radius=10, phase=0.0, turns=0.5),
+        circling_trajectory(radius=10, phase=np.pi / 2, turns=0.5),
+    ]
     cfg = mission_config_for(summary["scenario"], {"max_sortie_time": 50.0})
     keep = lambda routes, pieces, cfg, ground_z, **kw: pieces  # noqa: E731
     monkeypatch.setattr(trajectory, "_stagger_takeoffs", keep)
@@ -342,8 +371,10 @@ def test_thinning_is_tighter_where_uavs_are_close():
     gap = np.where(t < 20, 3.2, 20.0)
     p1 = np.column_stack([x, gap, np.full_like(t, 5.0)])
     n = np.tile([0.0, 1.0, 0.0], (len(t), 1))
-    trajs = [AgentTrajectory(t=t, p=p0, n=n, mode=np.zeros(len(t), dtype=int)),
-             AgentTrajectory(t=t, p=p1, n=n, mode=np.zeros(len(t), dtype=int))]
+    trajs = [
+        AgentTrajectory(t=t, p=p0, n=n, mode=np.zeros(len(t), dtype=int)),
+        AgentTrajectory(t=t, p=p1, n=n, mode=np.zeros(len(t), dtype=int)),
+    ]
     cfg = mission_config_for({"vehicle": {**VEHICLE, "min_separation": 3.0}})
     tol = _separation_tolerance(trajs, 0, t, p0, cfg)
     near, far = t < 19, t > 21
@@ -399,8 +430,9 @@ def test_rule_separation_over_time(surface):
     e = _expect("separation", 0, missions, surface, cfg)
     assert "UAV 1" in e.detail
     # Same paths, one UAV much higher: passes.
-    ok, cfg = _build([circling_trajectory(phase=0.0), circling_trajectory(phase=0.15, z=8.0)], surface,
-                     takeoff_altitude=3.0)
+    ok, cfg = _build(
+        [circling_trajectory(phase=0.0), circling_trajectory(phase=0.15, z=8.0)], surface, takeoff_altitude=3.0
+    )
     # Their starts are 0.9 m apart too: the second take-off point moves away
     # (separated_homes), so the climb-outs stay apart and the missions pass.
     assert np.linalg.norm(ok[0].p[0, :2] - ok[1].p[0, :2]) >= 1.5 * cfg.min_separation - 1e-9
@@ -412,8 +444,14 @@ def test_rule_separation_over_time(surface):
 
 def test_rule_altitude_band(surface, pair):
     missions, cfg = pair
-    _expect("altitude", 1, missions, surface, dataclasses.replace(cfg, altitude_max=4.0),
-            waypoint=int(np.flatnonzero(missions[1].kind == INSPECT)[0]))
+    _expect(
+        "altitude",
+        1,
+        missions,
+        surface,
+        dataclasses.replace(cfg, altitude_max=4.0),
+        waypoint=int(np.flatnonzero(missions[1].kind == INSPECT)[0]),
+    )
     _expect("altitude", 0, missions, surface, dataclasses.replace(cfg, altitude_min=3.5))
 
 
@@ -423,15 +461,24 @@ def test_rule_geofence_polygon_and_ceiling(surface, pair):
     e = _expect("geofence", 0, missions, surface, dataclasses.replace(cfg, geofence=fence))
     assert missions[0].p[e.waypoint, 1] > 5.0 or missions[0].p[e.waypoint - 1, 1] > 5.0
     _expect("geofence", 1, missions, surface, dataclasses.replace(cfg, geofence_ceiling=4.0))
-    validate_missions(missions, surface, dataclasses.replace(cfg, geofence=[(-20, -20), (20, -20), (20, 20),
-                                                                            (-20, 20)], geofence_ceiling=10.0))
+    validate_missions(
+        missions,
+        surface,
+        dataclasses.replace(cfg, geofence=[(-20, -20), (20, -20), (20, 20), (-20, 20)], geofence_ceiling=10.0),
+    )
 
 
 def test_rule_leg_length(surface, pair):
     missions, cfg = pair
     legs = missions[0].leg_length
-    _expect("leg_length", 0, missions, surface, dataclasses.replace(cfg, max_leg_length=legs.max() - 0.01),
-            waypoint=int(np.argmax(legs > legs.max() - 0.01)))
+    _expect(
+        "leg_length",
+        0,
+        missions,
+        surface,
+        dataclasses.replace(cfg, max_leg_length=legs.max() - 0.01),
+        waypoint=int(np.argmax(legs > legs.max() - 0.01)),
+    )
     _expect("leg_length", 0, missions, surface, cfg, limits=FormatLimits(name="tiny", max_leg_length=1.0))
 
 
@@ -453,8 +500,9 @@ def test_rule_waypoint_count_per_format(surface, pair):
     missions, cfg = pair
     count = lambda s: len(s.flown_waypoints())  # noqa: E731
     n = count(missions[0].sortie_mission(0))
-    _expect("waypoint_count", 0, missions, surface, cfg, limits=FormatLimits(name="cap", max_items=n - 1),
-            item_count=count)
+    _expect(
+        "waypoint_count", 0, missions, surface, cfg, limits=FormatLimits(name="cap", max_items=n - 1), item_count=count
+    )
     validate_missions(missions, surface, cfg, limits=FormatLimits(name="cap", max_items=n + 100), item_count=count)
 
 
@@ -468,13 +516,40 @@ def test_rule_dji_wpml_limit_on_a_huge_mission():
     p[-1, 0] = 0.0
     kind = np.full(W, INSPECT)
     kind[0], kind[1], kind[-1] = HOME, TAKEOFF, LAND
-    m = Mission(uav=3, p=p, n=np.tile([0.0, 1.0, 0.0], (W, 1)), kind=kind, sortie=np.zeros(W, dtype=int),
-                photo=np.zeros(W, dtype=bool), t=np.arange(W, dtype=float), hold=np.zeros(W),
-                speed=np.r_[0.0, np.ones(W - 1)], v_junction=np.zeros(W), home=p[0].copy(), ground_z=0.0, a_max=2.0)
-    cfg = MissionConfig(v_max=3, a_max=2, omega_max=1, min_clearance=0, min_separation=0, speed_max=3,
-                        max_leg_length=1e7, max_sortie_time=1e7)
-    e = _expect("waypoint_count", 3, [m], None, cfg, limits=dji_wpml.LIMITS,
-                item_count=lambda s: dji_wpml.item_count(s, firmware="px4", config=cfg))
+    m = Mission(
+        uav=3,
+        p=p,
+        n=np.tile([0.0, 1.0, 0.0], (W, 1)),
+        kind=kind,
+        sortie=np.zeros(W, dtype=int),
+        photo=np.zeros(W, dtype=bool),
+        t=np.arange(W, dtype=float),
+        hold=np.zeros(W),
+        speed=np.r_[0.0, np.ones(W - 1)],
+        v_junction=np.zeros(W),
+        home=p[0].copy(),
+        ground_z=0.0,
+        a_max=2.0,
+    )
+    cfg = MissionConfig(
+        v_max=3,
+        a_max=2,
+        omega_max=1,
+        min_clearance=0,
+        min_separation=0,
+        speed_max=3,
+        max_leg_length=1e7,
+        max_sortie_time=1e7,
+    )
+    e = _expect(
+        "waypoint_count",
+        3,
+        [m],
+        None,
+        cfg,
+        limits=dji_wpml.LIMITS,
+        item_count=lambda s: dji_wpml.item_count(s, firmware="px4", config=cfg),
+    )
     assert "65536" in e.detail
 
 
@@ -495,11 +570,13 @@ def test_bad_input_is_a_mission_error():
 def test_idle_tail_is_not_flown():
     traj = circling_trajectory(turns=0.5)
     tail = 50
-    traj = AgentTrajectory(t=np.r_[traj.t, traj.t[-1] + 0.2 * np.arange(1, tail + 1)],
-                           p=np.r_[traj.p, np.repeat(traj.p[-1:], tail, 0)],
-                           n=np.r_[traj.n, np.repeat(traj.n[-1:], tail, 0)],
-                           mode=np.r_[traj.mode, np.full(tail, MODE_NAMES.index("done"))],
-                           contributing=np.r_[traj.contributing, np.zeros(tail, dtype=bool)])
+    traj = AgentTrajectory(
+        t=np.r_[traj.t, traj.t[-1] + 0.2 * np.arange(1, tail + 1)],
+        p=np.r_[traj.p, np.repeat(traj.p[-1:], tail, 0)],
+        n=np.r_[traj.n, np.repeat(traj.n[-1:], tail, 0)],
+        mode=np.r_[traj.mode, np.full(tail, MODE_NAMES.index("done"))],
+        contributing=np.r_[traj.contributing, np.zeros(tail, dtype=bool)],
+    )
     (m,), _ = _build([traj], None)
     assert m.kind[-1] == LAND and int(np.sum(m.kind == INSPECT)) < 40
 
@@ -514,7 +591,9 @@ def test_gimbal_range_is_read_from_the_vehicle(surface):
     assert mission_config_for({"vehicle": VEHICLE}, {"gimbal_pitch_max": 0.1}).gimbal_pitch_max == 0.1
     # A UAV looking 40 deg up at the box: refused with the default gimbal, accepted with 45 deg.
     tr = circling_trajectory(radius=6.0, z=1.5, turns=0.3)
-    tr.n = _unit(np.column_stack([tr.n[:, :2] * math.cos(math.radians(40)), np.full(len(tr.t), math.sin(math.radians(40)))]))
+    tr.n = _unit(
+        np.column_stack([tr.n[:, :2] * math.cos(math.radians(40)), np.full(len(tr.t), math.sin(math.radians(40)))])
+    )
     missions = build_missions(SUMMARY, [tr], surface, cfg)
     _expect("gimbal", 0, missions, surface, cfg)
     looking_up = build_missions(SUMMARY, [tr], surface, up)
@@ -540,7 +619,7 @@ def test_stacked_starts_get_separate_take_off_points():
     out = separated_homes(homes, separation=0.4)
     gaps = np.linalg.norm(out[:, None, :2] - out[None, :, :2], axis=2) + np.eye(4) * 1e9
     assert gaps.min() >= 0.6 - 1e-9
-    np.testing.assert_array_equal(out[[0, 3]], homes[[0, 3]])      # only the clashing ones move
+    np.testing.assert_array_equal(out[[0, 3]], homes[[0, 3]])  # only the clashing ones move
     assert np.all(out[:, 2] == 0.0)
     # Next to a structure: moved homes keep the clearance.
     box = trimesh.creation.box(extents=(2, 2, 2))

@@ -30,8 +30,7 @@ def _value_fn(model, use_value: bool, kwargs: dict):
     return lambda p, n, q, m: model.evaluate(p, n, q, m, **kwargs)[0]
 
 
-def numeric_gradients(model, p, n, q, m, *, h: float = 1e-6, use_value: bool = True,
-                      one_sided: bool = False, **kwargs):
+def numeric_gradients(model, p, n, q, m, *, h: float = 1e-6, use_value: bool = True, one_sided: bool = False, **kwargs):
     """Finite-difference gradients ``(dper_dp (N,K,3), dper_dn (N,K,3))``.
 
     With ``one_sided=True`` returns ``((fwd_p, bwd_p), (fwd_n, bwd_n))`` instead: the
@@ -58,8 +57,7 @@ def numeric_gradients(model, p, n, q, m, *, h: float = 1e-6, use_value: bool = T
     return tuple(out)
 
 
-def smooth_mask(model, p, n, q, m, *, h: float = 1e-6, rtol: float = 1e-3, atol: float = 1e-5,
-                **kwargs) -> np.ndarray:
+def smooth_mask(model, p, n, q, m, *, h: float = 1e-6, rtol: float = 1e-3, atol: float = 1e-5, **kwargs) -> np.ndarray:
     """``(N, K) bool``: pairs whose forward and backward differences agree in every
     coordinate of p and n (no kink within ``h``)."""
     (fp, bp), (fn, bn) = numeric_gradients(model, p, n, q, m, h=h, one_sided=True, **kwargs)
@@ -68,8 +66,21 @@ def smooth_mask(model, p, n, q, m, *, h: float = 1e-6, rtol: float = 1e-3, atol:
     return ok_p & ok_n
 
 
-def check_gradients(model, p, n, q, m, *, mask=None, h: float = 1e-6, rtol: float = 1e-4,
-                    atol: float = 1e-6, min_checked: int = 1, use_value: bool = True, **kwargs):
+def check_gradients(
+    model,
+    p,
+    n,
+    q,
+    m,
+    *,
+    mask=None,
+    h: float = 1e-6,
+    rtol: float = 1e-4,
+    atol: float = 1e-6,
+    min_checked: int = 1,
+    use_value: bool = True,
+    **kwargs,
+):
     """Assert that ``model.evaluate``'s gradients match central differences.
 
     ``mask: (N, K) bool`` selects the pairs to check (default: all); at least
@@ -89,7 +100,8 @@ def check_gradients(model, p, n, q, m, *, mask=None, h: float = 1e-6, rtol: floa
         bad = np.abs(a - b) > atol + rtol * np.abs(b)
         if bad.any():
             i = np.argwhere(bad)[0][0]
-            raise AssertionError(f"{label}: analytic {a[i]} vs numeric {b[i]} "
-                                 f"({int(bad.any(axis=-1).sum())} of {len(a)} pairs differ)")
+            raise AssertionError(
+                f"{label}: analytic {a[i]} vs numeric {b[i]} ({int(bad.any(axis=-1).sum())} of {len(a)} pairs differ)"
+            )
         errs.append(float(np.abs(a - b).max()) if len(a) else 0.0)
     return tuple(errs)

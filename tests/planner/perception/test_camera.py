@@ -40,7 +40,7 @@ def scattered_poses(rng, model, k=300, n_agents=10, spread=3.0):
 
 
 @pytest.mark.parametrize("tolerance", [0.0, 0.6])
-@pytest.mark.parametrize("sparse_fraction", [0.0, 2.0])      # force dense / sparse assembly
+@pytest.mark.parametrize("sparse_fraction", [0.0, 2.0])  # force dense / sparse assembly
 def test_gradients_match_finite_differences(monkeypatch, tolerance, sparse_fraction):
     monkeypatch.setattr(camera_module, "_SPARSE_FRACTION", sparse_fraction)
     model = camera(standoff_m=4.0, standoff_tolerance_m=tolerance)
@@ -73,8 +73,9 @@ def test_values_in_unit_interval_and_value_matches_evaluate():
 
 
 def test_p1_fades_to_zero_with_zero_slope_at_every_limit():
-    model = camera(standoff_m=5.0, min_distance_m=2.0, max_distance_m=9.0, hfov_deg=60, vfov_deg=40,
-                   max_incidence_deg=50)
+    model = camera(
+        standoff_m=5.0, min_distance_m=2.0, max_distance_m=9.0, hfov_deg=60, vfov_deg=40, max_incidence_deg=50
+    )
     q, m = ORIGIN, UP
 
     def at(p, n):
@@ -144,7 +145,7 @@ def test_depth_profile_peaks_at_standoff_and_vanishes_at_the_limits():
     p = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
     per = model.value(p, np.repeat(DOWN, len(z), axis=0), ORIGIN, UP)[:, 0]
     assert np.all(per[(z <= 2.0) | (z >= 11.0)] == 0)
-    assert np.all(per[(z >= 4.0) & (z <= 6.0)] == 1.0)              # the tolerance band
+    assert np.all(per[(z >= 4.0) & (z <= 6.0)] == 1.0)  # the tolerance band
     rising, falling = (z > 2.0) & (z < 4.0), (z > 6.0) & (z < 11.0)
     assert np.all(np.diff(per[rising]) > 0) and np.all(np.diff(per[falling]) < 0)
 
@@ -177,23 +178,26 @@ def test_standoff_from_ground_sampling_distance():
     assert camera().standoff == camera_module.DEFAULT_STANDOFF_M
 
 
-@pytest.mark.parametrize("params, message", [
-    ({"standoff_m": 5, "target_gsd_mm": 2}, r"^perception\.target_gsd_mm: give either"),
-    ({"standoff_m": -1}, r"^perception\.standoff_m: must be > 0"),
-    ({"target_gsd_mm": 0}, r"^perception\.target_gsd_mm: must be > 0"),
-    ({"standoff_m": 5, "min_distance_m": 5}, r"^perception\.min_distance_m: must be < standoff"),
-    ({"standoff_m": 5, "min_distance_m": 0}, r"^perception\.min_distance_m: must be > 0"),
-    ({"standoff_m": 5, "max_distance_m": 4}, r"^perception\.max_distance_m: must be > standoff"),
-    ({"standoff_m": 5, "standoff_tolerance_m": 3}, r"^perception\.min_distance_m: must be < standoff"),
-    ({"hfov_deg": 0}, r"^perception\.hfov_deg: must be > 0"),
-    ({"vfov_deg": 180}, r"^perception\.vfov_deg: must be < 180"),
-    ({"max_incidence_deg": 90}, r"^perception\.max_incidence_deg: must be < 90"),
-    ({"image_width_px": 0}, r"^perception\.image_width_px: must be >= 16"),
-    ({"image_width_px": 12.5}, r"^perception\.image_width_px: must be an integer"),
-    ({"occlusion": "yes"}, r"^perception\.occlusion: must be true or false"),
-    ({"occlusion_refresh_s": 0}, r"^perception\.occlusion_refresh_s: must be >= 0.01"),
-    ({"focal_mm": 24}, r"^perception\.focal_mm: unknown field"),
-])
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"standoff_m": 5, "target_gsd_mm": 2}, r"^perception\.target_gsd_mm: give either"),
+        ({"standoff_m": -1}, r"^perception\.standoff_m: must be > 0"),
+        ({"target_gsd_mm": 0}, r"^perception\.target_gsd_mm: must be > 0"),
+        ({"standoff_m": 5, "min_distance_m": 5}, r"^perception\.min_distance_m: must be < standoff"),
+        ({"standoff_m": 5, "min_distance_m": 0}, r"^perception\.min_distance_m: must be > 0"),
+        ({"standoff_m": 5, "max_distance_m": 4}, r"^perception\.max_distance_m: must be > standoff"),
+        ({"standoff_m": 5, "standoff_tolerance_m": 3}, r"^perception\.min_distance_m: must be < standoff"),
+        ({"hfov_deg": 0}, r"^perception\.hfov_deg: must be > 0"),
+        ({"vfov_deg": 180}, r"^perception\.vfov_deg: must be < 180"),
+        ({"max_incidence_deg": 90}, r"^perception\.max_incidence_deg: must be < 90"),
+        ({"image_width_px": 0}, r"^perception\.image_width_px: must be >= 16"),
+        ({"image_width_px": 12.5}, r"^perception\.image_width_px: must be an integer"),
+        ({"occlusion": "yes"}, r"^perception\.occlusion: must be true or false"),
+        ({"occlusion_refresh_s": 0}, r"^perception\.occlusion_refresh_s: must be >= 0.01"),
+        ({"focal_mm": 24}, r"^perception\.focal_mm: unknown field"),
+    ],
+)
 def test_bad_parameters_name_the_field(params, message):
     with pytest.raises(ScenarioError, match=message):
         camera(**params)
@@ -206,16 +210,16 @@ def test_occlusion_needs_a_surface():
 
 @pytest.fixture(scope="module")
 def box_surface():
-    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))        # centred at the origin
+    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))  # centred at the origin
     return SurfaceQuery.from_mesh(box.vertices, box.faces)
 
 
 def test_landmark_behind_a_box_is_not_seen(box_surface):
     model = make_perception({"model": "camera", "standoff_m": 6.0}, surface=box_surface)
     assert model.occludes
-    q = np.array([[0.0, 0.0, -3.0]])                          # below the box
-    m = UP                                                     # facing up, at the box
-    p_clear = np.array([[0.0, 0.0, -3.0 + 6.0]])               # p* = q + 6 m, above the box
+    q = np.array([[0.0, 0.0, -3.0]])  # below the box
+    m = UP  # facing up, at the box
+    p_clear = np.array([[0.0, 0.0, -3.0 + 6.0]])  # p* = q + 6 m, above the box
     # From z = 3 the line of sight crosses the box: hidden.
     assert model.value(p_clear, DOWN, q, m).item() == 0.0
     per, gp, gn = model.evaluate(p_clear, DOWN, q, m)
@@ -228,12 +232,11 @@ def test_landmark_behind_a_box_is_not_seen(box_surface):
 
 
 def test_landmark_on_the_structure_is_seen_from_its_front_only(box_surface):
-    model = make_perception({"model": "camera", "standoff_m": 4.0, "max_incidence_deg": 80},
-                            surface=box_surface)
-    q = np.array([[1.0, 0.3, 0.2]])                           # on the +x face
+    model = make_perception({"model": "camera", "standoff_m": 4.0, "max_incidence_deg": 80}, surface=box_surface)
+    q = np.array([[1.0, 0.3, 0.2]])  # on the +x face
     m = np.array([[1.0, 0.0, 0.0]])
     p_star, n_star = model.optimal_pose(q, m)
-    assert model.value(p_star, n_star, q, m).item() == 1.0    # its own face does not block
+    assert model.value(p_star, n_star, q, m).item() == 1.0  # its own face does not block
     vis = model.visibility(np.vstack([p_star, [[-4.0, 0.3, 0.2]]]), q)
     np.testing.assert_array_equal(vis, [[True], [False]])
 
@@ -266,7 +269,7 @@ def test_cached_visibility_round_trip(box_surface):
 
 def test_degenerate_inputs_are_finite():
     model = camera(standoff_m=2.0)
-    out = model.evaluate(ORIGIN, DOWN, ORIGIN, UP)             # p == q
+    out = model.evaluate(ORIGIN, DOWN, ORIGIN, UP)  # p == q
     assert all(np.all(np.isfinite(a)) for a in out) and out[0].item() == 0.0
     per, gp, gn = model.evaluate(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((5, 3)), np.tile(UP, (5, 1)))
     assert per.shape == (0, 5) and gp.shape == (0, 5, 3) and gn.shape == (0, 5, 3)

@@ -49,8 +49,9 @@ def test_matches_the_thesis_formula_pair_by_pair(model):
     q, m = random_landmarks(rng, 40, spread=1.5)
     p, n = poses_near(rng, model, q, m, 7)
     per = model.value(p, n, q, m)
-    ref = np.array([[reference_per(p[i], n[i], q[k], m[k], R_FOCAL, R_BALL) for k in range(len(q))]
-                    for i in range(len(p))])
+    ref = np.array(
+        [[reference_per(p[i], n[i], q[k], m[k], R_FOCAL, R_BALL) for k in range(len(q))] for i in range(len(p))]
+    )
     assert np.count_nonzero(ref) > 20
     np.testing.assert_allclose(per, ref, atol=1e-12)
     np.testing.assert_allclose(model.evaluate(p, n, q, m)[0], ref, atol=1e-12)
@@ -93,11 +94,11 @@ def test_p1_c1_across_the_focal_plane(model):
     q = np.array([[0.0, 0.4, 0.0]])
     m = np.array([[-1.0, 0.0, 0.0]])
     n = np.array([[1.0, 0.0, 0.0]])
-    p0 = np.array([[-R_FOCAL, 0.0, 0.0]])          # s = (q - p).n - r = 0 here
+    p0 = np.array([[-R_FOCAL, 0.0, 0.0]])  # s = (q - p).n - r = 0 here
     assert ((q - p0 - R_FOCAL * n) @ n.T).item() == 0.0
     out = {}
     for eps in (1e-4, -1e-4):
-        out[eps] = model.evaluate(p0 - eps * n, n, q, m)   # eps > 0: s > 0 side
+        out[eps] = model.evaluate(p0 - eps * n, n, q, m)  # eps > 0: s > 0 side
     for a, b in zip(out[1e-4], out[-1e-4]):
         assert np.all(np.abs(a - b) < 1e-3)
     assert out[1e-4][0].item() > 0.3
@@ -153,11 +154,11 @@ def test_incidence_sign_rewards_looking_at_the_surface(model):
 def test_degenerate_inputs_are_finite(model):
     q = np.zeros((2, 3))
     m = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-    p = np.zeros((1, 3))                                   # p == q
+    p = np.zeros((1, 3))  # p == q
     n = np.array([[0.0, 0.0, -1.0]])
     for out in model.evaluate(p, n, q, m):
         assert np.all(np.isfinite(out))
-    per, gp, gn = model.evaluate(q[0], n[0], q[0], m[0])     # single (3,) rows
+    per, gp, gn = model.evaluate(q[0], n[0], q[0], m[0])  # single (3,) rows
     assert per.shape == (1, 1) and gp.shape == (1, 1, 3) and gn.shape == (1, 1, 3)
     per, gp, gn = model.evaluate(np.zeros((0, 3)), np.zeros((0, 3)), q, m)
     assert per.shape == (0, 2) and gp.shape == (0, 2, 3)
@@ -188,7 +189,7 @@ def test_dense_and_sparse_gradient_paths_agree(model, monkeypatch, fraction):
     p, n = poses_near(rng, model, q, m, 6)
     visible = rng.random((6, 50)) > 0.2
     expected = model.evaluate(p, n, q, m, visible=visible)
-    monkeypatch.setattr(ellipsoid_module, "_SPARSE_FRACTION", fraction)   # force one path
+    monkeypatch.setattr(ellipsoid_module, "_SPARSE_FRACTION", fraction)  # force one path
     got = model.evaluate(p, n, q, m, visible=visible)
     for a, b in zip(got, expected):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)

@@ -34,16 +34,19 @@ def test_default_model_and_parameters():
         make_perception({}, default_model="no-such-model")
 
 
-@pytest.mark.parametrize("spec, message", [
-    ({"model": "ellipsoid", "r": 2.0, "R": 2.0}, r"^perception\.r: must be < R"),
-    ({"model": "ellipsoid", "r": 3.0, "R": 2.0}, r"^perception\.r: must be < R"),
-    ({"model": "ellipsoid", "r": -1.0}, r"^perception\.r: must be > 0"),
-    ({"model": "ellipsoid", "R": "big"}, r"^perception\.R: must be a number"),
-    ({"model": "ellipsoid", "R": float("nan")}, r"^perception\.R: must be a finite number"),
-    ({"model": "ellipsoid", "radius": 1.0}, r"^perception\.radius: unknown field"),
-    ({"model": "lidar"}, r"^perception\.model: unknown model 'lidar'"),
-    ({"model": 3}, r"^perception\.model: unknown model 3"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"model": "ellipsoid", "r": 2.0, "R": 2.0}, r"^perception\.r: must be < R"),
+        ({"model": "ellipsoid", "r": 3.0, "R": 2.0}, r"^perception\.r: must be < R"),
+        ({"model": "ellipsoid", "r": -1.0}, r"^perception\.r: must be > 0"),
+        ({"model": "ellipsoid", "R": "big"}, r"^perception\.R: must be a number"),
+        ({"model": "ellipsoid", "R": float("nan")}, r"^perception\.R: must be a finite number"),
+        ({"model": "ellipsoid", "radius": 1.0}, r"^perception\.radius: unknown field"),
+        ({"model": "lidar"}, r"^perception\.model: unknown model 'lidar'"),
+        ({"model": 3}, r"^perception\.model: unknown model 3"),
+    ],
+)
 def test_bad_parameters_name_the_field(spec, message):
     with pytest.raises(ScenarioError, match=message):
         make_perception(spec)
@@ -63,9 +66,11 @@ def test_spec_is_not_mutated():
 def test_footprint6_is_imported_lazily():
     # Importing the package and building another model must not import footprint6, so a
     # missing or broken footprint6 module cannot break the other models.
-    code = ("import sys; from planner.perception import make_perception, MODELS; "
-            "make_perception({'model': 'ellipsoid'}); assert 'footprint6' in MODELS; "
-            "print('planner.perception.footprint6' in sys.modules)")
+    code = (
+        "import sys; from planner.perception import make_perception, MODELS; "
+        "make_perception({'model': 'ellipsoid'}); assert 'footprint6' in MODELS; "
+        "print('planner.perception.footprint6' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -91,8 +96,7 @@ def test_builds_camera_and_passes_the_surface():
 
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     surface = SurfaceQuery.from_mesh(box.vertices, box.faces)
-    model = make_perception({"model": "camera", "target_gsd_mm": 1.0, "image_width_px": 6000},
-                            surface=surface)
+    model = make_perception({"model": "camera", "target_gsd_mm": 1.0, "image_width_px": 6000}, surface=surface)
     assert isinstance(model, Camera) and model.surface is surface and model.occludes
     assert model.gsd_mm(model.standoff) == pytest.approx(1.0)
     # The camera's construction-time check gets the same field-named prefix.

@@ -111,13 +111,16 @@ def test_interface_attributes():
     assert Footprint6(D=2.0).D == 2.0
 
 
-@pytest.mark.parametrize("params, field", [
-    ({"D": 0.0}, "perception.D"),
-    ({"alpha": 1.0, "beta": 1.9}, "perception.alpha"),
-    ({"beta": -1.0}, "perception.beta"),
-    ({"gamma": -0.1}, "perception.gamma"),
-    ({"delta": 1.0}, "perception.delta"),
-])
+@pytest.mark.parametrize(
+    "params, field",
+    [
+        ({"D": 0.0}, "perception.D"),
+        ({"alpha": 1.0, "beta": 1.9}, "perception.alpha"),
+        ({"beta": -1.0}, "perception.beta"),
+        ({"gamma": -0.1}, "perception.gamma"),
+        ({"delta": 1.0}, "perception.delta"),
+    ],
+)
 def test_bad_parameters_name_the_field(params, field):
     with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
         config_from_dict(Footprint6Config, params, "perception")
@@ -150,7 +153,6 @@ def test_pairwise_evaluation_matches_the_dense_diagonal(gamma):
     np.testing.assert_allclose(model.value_pairs(p.T, n.T, q.T, m.T, coords_first=True), fp, rtol=1e-14)
 
 
-
 @pytest.mark.parametrize("jit", ["0", "1"])
 @pytest.mark.parametrize("gamma", [0.0, 1.0])
 def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma, jit, monkeypatch):
@@ -161,26 +163,27 @@ def test_owner_sums_equal_the_per_owner_sums_of_pairs(gamma, jit, monkeypatch):
     model = Footprint6(Footprint6Config(D=1.25, gamma=gamma))
     p, n, q, m = _random_setup(rng, 3, 40)
     owner = rng.integers(0, 3, size=40)
-    owner[owner == 2] = 0                              # agent 2 owns nothing: zero sums
-    p[0], n[0] = [0.5, -0.25, 2.0], [0.0, 1.0, 0.0]    # binary-exact, so the optimum below is exact
-    q[5] = p[owner[5]] + model.D * n[owner[5]]         # a landmark exactly at its owner's focal point
-    if gamma > 0:                                      # ... and one at its owner's optimum (f == 0)
+    owner[owner == 2] = 0  # agent 2 owns nothing: zero sums
+    p[0], n[0] = [0.5, -0.25, 2.0], [0.0, 1.0, 0.0]  # binary-exact, so the optimum below is exact
+    q[5] = p[owner[5]] + model.D * n[owner[5]]  # a landmark exactly at its owner's focal point
+    if gamma > 0:  # ... and one at its owner's optimum (f == 0)
         m[7] = -n[owner[7]]
         q[7] = p[owner[7]] - model.D * m[7]
     sums = model.owner_sums(q, m)
     assert sums.compiled == (jit == "1")
-    for _ in range(2):                                 # the work buffers are reused
+    for _ in range(2):  # the work buffers are reused
         out = sums(p, n, owner)
         f, gp, gn = model.evaluate_pairs(p[owner], n[owner], q, m)
         assert out.shape == (3, 8)
-        expected = np.column_stack([np.bincount(owner, col, minlength=3)
-                             for col in [f, *gp.T, *gn.T, (f != 0).astype(float)]])
+        expected = np.column_stack(
+            [np.bincount(owner, col, minlength=3) for col in [f, *gp.T, *gn.T, (f != 0).astype(float)]]
+        )
         np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-12)
-        if _ == 0:                                     # the landmark at the optimum is not perceived
+        if _ == 0:  # the landmark at the optimum is not perceived
             exact = 7 if gamma > 0 else 5
             assert out[owner[exact], 7] == np.count_nonzero(owner == owner[exact]) - 1
         assert np.all(out[2] == 0)
-        tangent = sums(p, n, owner, tangent=True)       # (I - n n^T) df/dn, the rest unchanged
+        tangent = sums(p, n, owner, tangent=True)  # (I - n n^T) df/dn, the rest unchanged
         projected = out[:, 4:7] - np.einsum("ij,ij->i", out[:, 4:7], n)[:, None] * n
         np.testing.assert_allclose(tangent[:, 4:7], projected, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(np.delete(tangent, [4, 5, 6], axis=1), np.delete(out, [4, 5, 6], axis=1))

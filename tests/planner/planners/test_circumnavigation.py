@@ -7,8 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.planners.circumnavigation import (CircumnavigationConfig, gap_target, random_circle_starts,
-                                      ring_gaps, ring_winding, simulate)
+from planner.planners.circumnavigation import (
+    CircumnavigationConfig,
+    gap_target,
+    random_circle_starts,
+    ring_gaps,
+    ring_winding,
+    simulate,
+)
 from planner.scenario import ScenarioError, load_scenario, read_result, write_result
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -19,8 +25,7 @@ N = 5
 
 def _monte_carlo_run(rule, seed):
     cfg = CircumnavigationConfig(D_star=1.0, kappa=1.0, alpha=0.5, rule=rule, t_max=25.0)
-    return cfg, simulate(random_circle_starts(N, seed=seed), config=cfg, stop_at_convergence=True,
-                         sample_dt=0.05)
+    return cfg, simulate(random_circle_starts(N, seed=seed), config=cfg, stop_at_convergence=True, sample_dt=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +46,7 @@ def test_gaps_and_winding():
     assert gaps.sum() == pytest.approx(2 * math.pi)
     assert ring_winding(gaps) == 1 and gap_target(gaps) == pytest.approx(2 * math.pi / N)
     ros = ring_gaps(ROS_STARTS, np.zeros(2))
-    assert ring_winding(ros) == 2                      # the seed's starts wind twice in index order
+    assert ring_winding(ros) == 2  # the seed's starts wind twice in index order
 
 
 def test_rule_a_faster_rule_b_fewer_accesses(pair_runs):
@@ -50,19 +55,19 @@ def test_rule_a_faster_rule_b_fewer_accesses(pair_runs):
         assert a.t_converged is not None and b.t_converged is not None
         assert a.t_converged < b.t_converged
         assert b.accesses_before_convergence < 0.5 * a.accesses_before_convergence
-        assert 4.0 < a.t_converged < 10.0 and 10.0 < b.t_converged < 20.0     # seed: 6.3 s, 15 s
+        assert 4.0 < a.t_converged < 10.0 and 10.0 < b.t_converged < 20.0  # seed: 6.3 s, 15 s
 
 
 def test_spacing_converges_on_the_circle(pair_runs):
     for (rule, s), (cfg, run) in pair_runs.items():
         assert run.spacing_error[0] > 0.1
         assert run.spacing_error[-1] <= cfg.spacing_tolerance * 2 * math.pi / N + 1e-9
-        assert run.radius_error.max() < 1e-9           # started on the circle, stays on it
+        assert run.radius_error.max() < 1e-9  # started on the circle, stays on it
         np.testing.assert_allclose(run.beta[-1], 2 * math.pi / N, atol=0.011 * 2 * math.pi / N)
 
 
 def test_rule_a_keeps_the_gap_estimate_error_below_threshold(pair_runs):
-    cfg, run = pair_runs["A", 0]                        # Lemma 5.3: |e_i(t)| <= varsigma(t)
+    cfg, run = pair_runs["A", 0]  # Lemma 5.3: |e_i(t)| <= varsigma(t)
     log = run.access_log
     for i in range(N):
         times = np.array([e["t"] for e in log if e["agent"] == i])
@@ -75,7 +80,7 @@ def test_rule_a_keeps_the_gap_estimate_error_below_threshold(pair_runs):
 
 
 def test_rule_b_sweeps_its_estimated_gap_between_accesses(pair_runs):
-    _, run = pair_runs["B", 0]                          # eq. 5.29
+    _, run = pair_runs["B", 0]  # eq. 5.29
     for i in range(N):
         acc = [e for e in run.access_log if e["agent"] == i]
         for e0, e1 in zip(acc[:-1], acc[1:]):
@@ -87,12 +92,12 @@ def test_ros_run_converges_to_circle_and_regular_formation(ros_run):
     assert run.t_converged is not None and run.t_converged < 300
     assert run.radius_error[0] > 0.3 and run.radius_error[-1] < 1e-6 * cfg.D_star
     final = run.beta[-1]
-    np.testing.assert_allclose(final, 4 * math.pi / N, atol=0.01 * 2 * math.pi / N)   # pentagram
+    np.testing.assert_allclose(final, 4 * math.pi / N, atol=0.01 * 2 * math.pi / N)  # pentagram
     angles = np.sort(np.mod(np.arctan2(run.p[:, -1, 1], run.p[:, -1, 0]), 2 * math.pi))
     spacing = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
-    np.testing.assert_allclose(spacing, 2 * math.pi / N, atol=0.02)        # vertices: regular pentagon
+    np.testing.assert_allclose(spacing, 2 * math.pi / N, atol=0.02)  # vertices: regular pentagon
     rate = [len(a) / run.t_end for a in run.access_times]
-    assert all(0.1 < r < 0.5 for r in rate)                                  # seed: about 0.3 Hz
+    assert all(0.1 < r < 0.5 for r in rate)  # seed: about 0.3 Hz
 
 
 def test_bearing_measurements_respect_theorem_5_1(ros_run):
@@ -100,22 +105,23 @@ def test_bearing_measurements_respect_theorem_5_1(ros_run):
     bound = (math.pi / 2) / (cfg.kappa * (cfg.alpha + 2 * math.pi))
     for times in run.measurement_times:
         assert np.diff(times).min() >= bound - 1e-9
-    dist = np.linalg.norm(run.p[:, :, :2], axis=2)                  # target at the origin
-    assert dist.min() >= min(1.0, cfg.D_star) - 1e-9                 # never closer than min(d0, D*)
+    dist = np.linalg.norm(run.p[:, :, :2], axis=2)  # target at the origin
+    assert dist.min() >= min(1.0, cfg.D_star) - 1e-9  # never closer than min(d0, D*)
 
 
 def test_access_step_puts_accesses_on_a_grid():
     """The seed-emulation option: the trigger is checked every access_step seconds only, so
     accesses sit on the grid and one UAV accesses at most once per step."""
     starts = random_circle_starts(5, seed=3)
-    cfg = CircumnavigationConfig(D_star=1.0, kappa=1.0, alpha=0.5, rule="A", t_max=9.0, varsigma0=10.0,
-                                 lambda_varsigma=0.68, access_step=0.025)
+    cfg = CircumnavigationConfig(
+        D_star=1.0, kappa=1.0, alpha=0.5, rule="A", t_max=9.0, varsigma0=10.0, lambda_varsigma=0.68, access_step=0.025
+    )
     run = simulate(starts, config=cfg, sample_dt=0.5)
     for times in run.access_times:
         np.testing.assert_allclose(times / 0.025, np.round(times / 0.025), atol=1e-6)
         assert np.all(np.diff(times) >= 0.025 - 1e-9)
     late = sum(np.count_nonzero(a > 8.0) for a in run.access_times)
-    assert late == pytest.approx(5 / 0.025, rel=0.05)     # saturated: N / step accesses per second
+    assert late == pytest.approx(5 / 0.025, rel=0.05)  # saturated: N / step accesses per second
     with pytest.raises(Exception, match="access_step"):
         CircumnavigationConfig(access_step=2.0)
 
@@ -131,7 +137,7 @@ def planned(tmp_path_factory):
 
     data = json.loads(SCENARIO.read_text())
     data["landmarks"]["count"] = 60
-    data["circumnavigation"]["kappa"] = 1.0                # faster than the ROS gains, same starts
+    data["circumnavigation"]["kappa"] = 1.0  # faster than the ROS gains, same starts
     data["circumnavigation"]["alpha"] = 0.5
     scenario = load_scenario(data, base_dir=str(SCENARIO.parent))
     result = run_plan(scenario)
@@ -168,7 +174,7 @@ def test_cli_plan_and_bad_input(tmp_path, capsys):
 
     data = json.loads(SCENARIO.read_text())
     data["structure"]["path"] = str(SCENARIO.parent / data["structure"]["path"])
-    data["circumnavigation"]["D_star"] = 0.3           # inside the clearance of the cylinder
+    data["circumnavigation"]["D_star"] = 0.3  # inside the clearance of the cylinder
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(data))
     assert main(["plan", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) != 0
@@ -183,10 +189,10 @@ def test_cli_plan_and_bad_input(tmp_path, capsys):
 def test_speed_limit_lowers_kappa_and_stagger_keeps_uavs_apart(planned):
     scenario, result, _ = planned
     info = result.extra["circumnavigation"]
-    assert info["kappa_requested"] == 1.0 and info["kappa"] < 1.0           # D* kappa (alpha + 2 pi) > v_max
+    assert info["kappa_requested"] == 1.0 and info["kappa"] < 1.0  # D* kappa (alpha + 2 pi) > v_max
     assert info["kappa"] * (0.5 + 2 * math.pi) == pytest.approx(info["omega_max_rad_s"])
     assert any("kappa lowered" in w for w in result.extra["warnings"])
-    assert result.min_separation_m >= scenario.vehicle.min_separation       # 0.35 m stagger > 0.3 m
+    assert result.min_separation_m >= scenario.vehicle.min_separation  # 0.35 m stagger > 0.3 m
 
 
 def test_trajectories_export_like_the_others(planned):

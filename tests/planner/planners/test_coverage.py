@@ -63,9 +63,18 @@ def _small_planar_run(**overrides):
     q, m = _grid()
     starts = np.array([[0.0, 0.3, 0.0], [0.0, 0.1, 0.0], [0.0, -0.1, 0.0]])
     dirs = np.tile([1.0, 0.0, 0.0], (3, 1))
-    params = dict(t_final=60.0, dt=0.02, initial_assignment="single", eps_t=0.5, surface_barrier=False,
-                  agent_barrier=False, landmark_barrier=False, record_every_s=0.02, gain_position=3.0,
-                  gain_orientation=3.0)
+    params = dict(
+        t_final=60.0,
+        dt=0.02,
+        initial_assignment="single",
+        eps_t=0.5,
+        surface_barrier=False,
+        agent_barrier=False,
+        landmark_barrier=False,
+        record_every_s=0.02,
+        gain_position=3.0,
+        gain_orientation=3.0,
+    )
     params.update(overrides)
     model = Footprint6(D=0.5, gamma=0.0)
     vehicle = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
@@ -108,7 +117,7 @@ def _fd(obj, p, n, owner, h):
             e[i, c] = h
             gp[i, c] = (_gamma(obj, p + e, n, owner) - _gamma(obj, p - e, n, owner)) / (2 * h)
             gn[i, c] = (_gamma(obj, p, n + e, owner) - _gamma(obj, p, n - e, owner)) / (2 * h)
-    gn -= np.einsum("ij,ij->i", gn, n)[:, None] * n        # tangent part, as the flow uses it
+    gn -= np.einsum("ij,ij->i", gn, n)[:, None] * n  # tangent part, as the flow uses it
     return gp, gn
 
 
@@ -116,7 +125,7 @@ def _fd(obj, p, n, owner, h):
 def test_objective_gradient_matches_finite_differences(with_surface, h, rtol):
     obj, p, n, owner = _objective_setup(with_surface)
     bars = obj.barriers(p)
-    assert np.isfinite(bars.step_room).all()          # every agent has an active barrier
+    assert np.isfinite(bars.step_room).all()  # every agent has an active barrier
     assert bars.pair_phi < 0 and np.all(bars.static_phi[:1] < 0)
     if with_surface:
         assert bars.static_phi[1] < 0
@@ -142,7 +151,7 @@ def test_barrier_shape():
     np.testing.assert_allclose(phi[:2], 1 / rho**2 - 1 / d[:2] ** 2 + 2 * (rho - d[:2]) / rho**3)
     assert phi[2] == 0 and slope[2] == 0 and phi[3] == 0 and slope[3] == 0
     assert np.all(phi[:2] < 0) and phi[0] < phi[1] and np.all(slope[:2] > 0)
-    assert barrier(np.array([1e-6]), rho)[0][0] < -1e11          # -> -inf at contact
+    assert barrier(np.array([1e-6]), rho)[0][0] < -1e11  # -> -inf at contact
     x = np.linspace(0.05, 0.7, 200)
     for smooth in (True, False):
         h = 1e-7
@@ -154,7 +163,7 @@ def test_barrier_shape():
 def test_owner_sums_fast_path_matches_the_generic_pair_path():
     obj, p, n, owner = _objective_setup(True)
     generic, _, _, _ = _objective_setup(True)
-    generic._owner_sums = None                         # per-landmark pairs, summed by the ownership matrix
+    generic._owner_sums = None  # per-landmark pairs, summed by the ownership matrix
     assert obj._owner_sums is not None
     a, b = obj.ascent(p, n, owner, obj.barriers(p)), generic.ascent(p, n, owner, generic.barriers(p))
     np.testing.assert_allclose(a.grad, b.grad, rtol=1e-12, atol=1e-12)
@@ -176,7 +185,7 @@ def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk(jit, m
         # A walk around the start (where every barrier is engaged), with some jumps.
         offset = 0.8 * offset + rng.normal(size=p0.shape) * (0.4 if k % 10 == 0 else 0.03)
         p = p0 + offset
-        monkeypatch.setenv("PLANNER_JIT", "0")           # the reference: numpy, no cached bounds
+        monkeypatch.setenv("PLANNER_JIT", "0")  # the reference: numpy, no cached bounds
         fresh, _, _, _ = _objective_setup(True)
         monkeypatch.setenv("PLANNER_JIT", jit)
         a, b = obj.barriers(p), fresh.barriers(p)
@@ -184,11 +193,10 @@ def test_barriers_with_cached_bounds_match_a_fresh_objective_along_a_walk(jit, m
         for name in ("static_phi", "static_grad", "pair_grad", "step_room"):
             # Summation order differs between the paths: rounding relative to the largest term.
             scale = float(np.max(np.abs(getattr(b, name)), where=np.isfinite(getattr(b, name)), initial=1.0))
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-14 * scale,
-                                       err_msg=name)
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-14 * scale, err_msg=name)
         assert a.pair_phi == pytest.approx(b.pair_phi, rel=1e-12)
         assert a.active or not (b.static_phi.any() or b.pair_phi or np.isfinite(b.step_room).any())
-    assert engaged >= 30                               # most steps near a body
+    assert engaged >= 30  # most steps near a body
 
 
 # --------------------------------------------------------------------------- handover
@@ -226,7 +234,7 @@ def test_handover_never_decreases_gamma():
                 assert len(handover(new, F, cols, i, j)[1]) == 0
                 total_moved += len(moved)
                 owner = new
-    assert total_moved > 50                        # the test exercised real transfers
+    assert total_moved > 50  # the test exercised real transfers
 
 
 @pytest.mark.parametrize("with_surface", [False, True])
@@ -258,7 +266,7 @@ def test_gamma_nondecreasing_along_flow_and_jumps(planar_small):
     assert run.min_jump >= 0
     assert all(h["gain"] > 0 for h in run.handovers)
     assert np.all(np.diff(run.gamma) >= -1e-9 * np.abs(run.gamma[1:]))
-    assert run.gamma[-1] > 0.1 * run.gamma[0]       # negative values: a real improvement
+    assert run.gamma[-1] > 0.1 * run.gamma[0]  # negative values: a real improvement
     # Gamma is the sum of the per-agent shares (no barriers here).
     np.testing.assert_allclose(run.gamma, run.gamma_per_agent.sum(axis=1), rtol=1e-12)
 
@@ -363,20 +371,28 @@ def _approach_face(span=0.2, **config):
     vehicle = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.6, min_separation=0.0)
     params = dict(t_final=15.0, dt=0.02, agent_barrier=False, stop_when_converged=False)
     params.update(config)
-    run = simulate(q, m, np.array([[2.5, 0.2, 0.1]]), np.array([[-1.0, 0.0, 0.0]]), model,
-                   CoverageConfig(**params), vehicle=vehicle, surface=surface)
+    run = simulate(
+        q,
+        m,
+        np.array([[2.5, 0.2, 0.1]]),
+        np.array([[-1.0, 0.0, 0.0]]),
+        model,
+        CoverageConfig(**params),
+        vehicle=vehicle,
+        surface=surface,
+    )
     return run, surface, vehicle
 
 
 def test_surface_barrier_keeps_the_clearance():
     free, surface, vehicle = _approach_face(surface_barrier=False)
     d_free = surface.distance(free.p[:, 0]).min()
-    assert d_free < 0.5 * vehicle.min_clearance       # without the barrier it goes in
+    assert d_free < 0.5 * vehicle.min_clearance  # without the barrier it goes in
     safe, surface, vehicle = _approach_face(surface_barrier=True, surface_barrier_radius=0.5)
     d_safe = surface.distance(safe.p[:, 0]).min()
     assert d_safe >= vehicle.min_clearance - 1e-6
     assert safe.min_surface_distance >= vehicle.min_clearance - 1e-6
-    assert safe.max_flow_drop <= 1e-9                 # still a monotone climb
+    assert safe.max_flow_drop <= 1e-9  # still a monotone climb
 
 
 def test_landmark_bodies_keep_the_agent_off_the_structure():
@@ -395,15 +411,23 @@ def _two_agents_one_spot(agent_barrier: bool, shape: str = "c1"):
     model = Footprint6(D=1.0, gamma=1.0)
     vehicle = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
     owner = np.arange(len(q)) % 2
-    config = CoverageConfig(t_final=12.0, dt=0.02, eps_t=100.0, surface_barrier=False, agent_barrier=agent_barrier,
-                            agent_barrier_radius=0.5, barrier_shape=shape, stop_when_converged=False)
+    config = CoverageConfig(
+        t_final=12.0,
+        dt=0.02,
+        eps_t=100.0,
+        surface_barrier=False,
+        agent_barrier=agent_barrier,
+        agent_barrier_radius=0.5,
+        barrier_shape=shape,
+        stop_when_converged=False,
+    )
     starts = np.array([[2.0, 1.5, 0.0], [2.0, -1.5, 0.0]])
     return simulate(q, m, starts, np.tile([-1.0, 0, 0], (2, 1)), model, config, vehicle=vehicle, owner=owner), vehicle
 
 
 def test_agent_barrier_keeps_uavs_apart():
     free, vehicle = _two_agents_one_spot(False)
-    assert free.min_separation < 0.1                   # they would meet
+    assert free.min_separation < 0.1  # they would meet
     run, vehicle = _two_agents_one_spot(True)
     assert run.min_separation >= vehicle.min_separation - 1e-9
     d = np.linalg.norm(run.p[:, 0] - run.p[:, 1], axis=1)
@@ -417,18 +441,21 @@ def test_compiled_kernels_give_the_numpy_run(case, monkeypatch):
     """With numba the footprint sums, controls and flow step are compiled kernels; they
     compute the same run as the numpy path (same communications and partition, Gamma
     history to rounding), also with every barrier engaged."""
+
     def run(jit):
         monkeypatch.setenv("PLANNER_JIT", jit)
         if case == "planar":
             return _small_planar_run(t_final=20.0)[0]
         if case == "surface":
-            return _approach_face(surface_barrier=True, surface_barrier_radius=0.5, landmark_barrier=True,
-                                  landmark_barrier_radius=0.8)[0]
+            return _approach_face(
+                surface_barrier=True, surface_barrier_radius=0.5, landmark_barrier=True, landmark_barrier_radius=0.8
+            )[0]
         return _two_agents_one_spot(True)[0]
 
     numpy_run, compiled_run = run("0"), run("1")
-    assert [(c["t"], c["from"], c["to"], c["count"]) for c in compiled_run.communications] == \
-        [(c["t"], c["from"], c["to"], c["count"]) for c in numpy_run.communications]
+    assert [(c["t"], c["from"], c["to"], c["count"]) for c in compiled_run.communications] == [
+        (c["t"], c["from"], c["to"], c["count"]) for c in numpy_run.communications
+    ]
     assert np.array_equal(compiled_run.owner, numpy_run.owner)
     np.testing.assert_allclose(compiled_run.gamma, numpy_run.gamma, rtol=1e-12)
     # Summation order differs (rounding ~1e-16); the stiff inter-UAV barrier amplifies it
@@ -436,7 +463,7 @@ def test_compiled_kernels_give_the_numpy_run(case, monkeypatch):
     np.testing.assert_allclose(compiled_run.p, numpy_run.p, rtol=0, atol=1e-8)
     np.testing.assert_allclose(compiled_run.n, numpy_run.n, rtol=0, atol=1e-8)
     if case == "planar":
-        assert len(numpy_run.handovers) > 0               # the comparison covers handovers
+        assert len(numpy_run.handovers) > 0  # the comparison covers handovers
 
 
 def test_seed_barrier_kink_gives_a_bounded_integration_error():
@@ -457,11 +484,13 @@ def test_agent_inside_a_zone_can_leave_it():
     q, m = _face_landmarks(3)
     model = Footprint6(D=1.0, gamma=1.0)
     vehicle = VehicleLimits(v_max=1.0, min_clearance=0.0, min_separation=1.0)
-    config = CoverageConfig(t_final=3.0, eps_t=100.0, surface_barrier=False, agent_barrier_radius=0.5,
-                            stop_when_converged=False)
+    config = CoverageConfig(
+        t_final=3.0, eps_t=100.0, surface_barrier=False, agent_barrier_radius=0.5, stop_when_converged=False
+    )
     starts = np.array([[2.0, 0.1, 0.0], [2.0, -0.1, 0.0]])
-    run = simulate(q, m, starts, np.tile([-1.0, 0, 0], (2, 1)), model, config, vehicle=vehicle,
-                   owner=np.arange(len(q)) % 2)
+    run = simulate(
+        q, m, starts, np.tile([-1.0, 0, 0], (2, 1)), model, config, vehicle=vehicle, owner=np.arange(len(q)) % 2
+    )
     d = np.linalg.norm(run.p[:, 0] - run.p[:, 1], axis=1)
     assert d[-1] >= vehicle.min_separation
 
@@ -492,8 +521,9 @@ def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="owner"):
         simulate(q, m, np.ones((2, 3)), np.ones((2, 3)), model, owner=np.full(len(q), 5))
     with pytest.raises(ScenarioError, match="initial_agent"):
-        simulate(q, m, np.ones((2, 3)), np.ones((2, 3)), model,
-                 CoverageConfig(initial_assignment="single", initial_agent=2))
+        simulate(
+            q, m, np.ones((2, 3)), np.ones((2, 3)), model, CoverageConfig(initial_assignment="single", initial_agent=2)
+        )
     with pytest.raises(ScenarioError, match="dt"):
         CoverageConfig(dt=0.0).validate()
 
@@ -509,6 +539,7 @@ def scenario_results():
         if name not in cache:
             cache[name] = run_plan(load_scenario(SCENARIOS / f"thesis_ch6_{name}.json"))
         return cache[name]
+
     return get
 
 
@@ -582,8 +613,8 @@ def test_result_contract_round_trip_and_missions(scenario_results, tmp_path):
         hold = np.flatnonzero(tr.mode == HOLD)
         assert len(hold) == 2 and np.allclose(tr.p[hold], station)
         assert tr.t[hold[1]] - tr.t[hold[0]] == pytest.approx(60.0)
-        assert np.all(tr.mode[: hold[0]] == TRANSIT) and np.all(tr.mode[hold[1] + 1:] == TRANSIT)
-        np.testing.assert_allclose(tr.p[0], tr.p[-1])                # back where it started
+        assert np.all(tr.mode[: hold[0]] == TRANSIT) and np.all(tr.mode[hold[1] + 1 :] == TRANSIT)
+        np.testing.assert_allclose(tr.p[0], tr.p[-1])  # back where it started
         assert np.all(np.diff(tr.t) > 0)
         assert tr.contributing[hold].all() and tr.contributing.sum() == 2
     # The export pipeline turns them into complete, valid flights.
@@ -600,8 +631,16 @@ def test_result_contract_round_trip_and_missions(scenario_results, tmp_path):
 
 def test_cli_plan_runs_a_scenario_and_rejects_bad_input(tmp_path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "planner.cli", "plan", str(SCENARIOS / "thesis_ch6_experiment.json"),
-           "--out", str(out), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "planner.cli",
+        "plan",
+        str(SCENARIOS / "thesis_ch6_experiment.json"),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=120)
     assert done.returncode == 0, done.stderr
     summary = json.loads((out / "result.json").read_text())
@@ -613,17 +652,27 @@ def test_cli_plan_runs_a_scenario_and_rejects_bad_input(tmp_path):
     data["coverage"] = {"dt": -1.0}
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(data))
-    done = subprocess.run([sys.executable, "-m", "planner.cli", "plan", str(path), "--out", str(tmp_path / "x")],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "plan", str(path), "--out", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert done.returncode != 0
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "coverage.dt" in lines[0] and "Traceback" not in done.stderr
 
 
-@pytest.mark.parametrize("bad, field", [({"speed": 1}, "coverage.speed"),
-                                        ({"initial_assignment": "random"}, "coverage.initial_assignment"),
-                                        ({"initial_assignment": "single", "initial_agent": 5}, "coverage.initial_agent"),
-                                        ({"eps_t": 0}, "coverage.eps_t")])
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({"speed": 1}, "coverage.speed"),
+        ({"initial_assignment": "random"}, "coverage.initial_assignment"),
+        ({"initial_assignment": "single", "initial_agent": 5}, "coverage.initial_agent"),
+        ({"eps_t": 0}, "coverage.eps_t"),
+    ],
+)
 def test_bad_coverage_sections_name_the_field(bad, field):
     data = json.loads((SCENARIOS / "thesis_ch6_experiment.json").read_text())
     data["structure"]["path"] = str(SCENARIOS.parent / "thesis_cylinder_experiment.stl")
@@ -641,28 +690,43 @@ def test_progress_events_and_cancellation():
 
     def stop():
         calls["n"] += 1
-        return calls["n"] > 20                     # cancel after 20 record instants
+        return calls["n"] > 20  # cancel after 20 record instants
 
     config = CoverageConfig(t_final=30.0, progress_every_s=0.5, stop_when_converged=False)
-    run = simulate(q, m, np.array([[0.0, 0.2, 0.0], [0.0, -0.2, 0.0]]), np.tile([1.0, 0, 0], (2, 1)), model,
-                   config, vehicle=VehicleLimits(min_clearance=0.0, min_separation=0.0), progress=events.append,
-                   should_stop=stop)
+    run = simulate(
+        q,
+        m,
+        np.array([[0.0, 0.2, 0.0], [0.0, -0.2, 0.0]]),
+        np.tile([1.0, 0, 0], (2, 1)),
+        model,
+        config,
+        vehicle=VehicleLimits(min_clearance=0.0, min_separation=0.0),
+        progress=events.append,
+        should_stop=stop,
+    )
     assert run.stopped and run.t[-1] < 30.0
     assert len(events) >= 3
     e = events[-1]
-    assert {"t", "coverage_fraction", "gamma", "gamma_per_agent", "agents", "cloud_accesses", "landmark_owner"} <= set(e)
+    assert {"t", "coverage_fraction", "gamma", "gamma_per_agent", "agents", "cloud_accesses", "landmark_owner"} <= set(
+        e
+    )
     assert len(e["agents"]) == 2 and len(e["landmark_owner"]) == len(q)
     assert all(e1["t"] <= e2["t"] for e1, e2 in zip(events, events[1:]))
-    json.dumps(events)                               # plain JSON for the event stream
+    json.dumps(events)  # plain JSON for the event stream
 
 
 def test_bounded_model_out_of_range_is_not_reported_complete():
-    scenario = load_scenario({
-        "planner": "coverage", "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
-        "agents": {"starts": [[10.0, 0.0, 0.5], [-10.0, 0.0, 0.5]]}, "landmarks": {"count": 100},
-        "vehicle": {"min_clearance": 0.3, "min_separation": 0.5},
-        "perception": {"model": "camera", "standoff_m": 1.0, "occlusion": False},
-        "coverage": {"t_final": 2.0}})
+    scenario = load_scenario(
+        {
+            "planner": "coverage",
+            "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
+            "agents": {"starts": [[10.0, 0.0, 0.5], [-10.0, 0.0, 0.5]]},
+            "landmarks": {"count": 100},
+            "vehicle": {"min_clearance": 0.3, "min_separation": 0.5},
+            "perception": {"model": "camera", "standoff_m": 1.0, "occlusion": False},
+            "coverage": {"t_final": 2.0},
+        }
+    )
     r = run_plan(scenario)
     assert r.completed is False and r.t_complete is None
     assert "within range" in r.extra["warnings"][0]
@@ -673,11 +737,14 @@ def test_idle_agents_out_of_camera_range_approach_and_then_climb():
     The agents seek a view pose of their nearest landmark, then the flow takes over; Γ never
     drops and clearance holds. With seeking off they stay put."""
     doc = {
-        "planner": "coverage", "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
-        "agents": {"starts": [[6.0, 0.0, 0.5], [-6.0, 0.0, 0.5]]}, "landmarks": {"count": 100, "seed": 0},
+        "planner": "coverage",
+        "structure": {"path": str(REPO / "assets" / "thesis_cylinder.stl")},
+        "agents": {"starts": [[6.0, 0.0, 0.5], [-6.0, 0.0, 0.5]]},
+        "landmarks": {"count": 100, "seed": 0},
         "vehicle": {"v_max": 1.0, "min_clearance": 0.3, "min_separation": 0.5},
         "perception": {"model": "camera", "standoff_m": 1.0, "occlusion": False},
-        "coverage": {"t_final": 30.0, "stop_when_converged": False}}
+        "coverage": {"t_final": 30.0, "stop_when_converged": False},
+    }
     seeking = run_plan(load_scenario(doc))
     still = run_plan(load_scenario({**doc, "coverage": {**doc["coverage"], "seek_when_idle": False}}))
     for r in (seeking, still):
@@ -685,11 +752,11 @@ def test_idle_agents_out_of_camera_range_approach_and_then_climb():
     g_seek = np.asarray(seeking.history["gamma_per_agent"])
     g_still = np.asarray(still.history["gamma_per_agent"])
     assert np.all(g_still == 0.0) and "within range" in still.extra["warnings"][0]
-    assert np.all(g_seek[-1] > 0.0)                         # both UAVs now see their landmarks
+    assert np.all(g_seek[-1] > 0.0)  # both UAVs now see their landmarks
     gamma = np.asarray(seeking.history["gamma"])
     assert np.all(np.diff(gamma) >= -1e-9 * max(1.0, np.abs(gamma).max()))
     start = np.array(doc["agents"]["starts"])
     end = np.array([tr.p[np.argmax(tr.mode == MODE_NAMES.index("hold"))] for tr in seeking.trajectories])
-    assert np.all(np.linalg.norm(end[:, :2], axis=1) < 0.165 + 2.0)   # within the camera's range of the cylinder
+    assert np.all(np.linalg.norm(end[:, :2], axis=1) < 0.165 + 2.0)  # within the camera's range of the cylinder
     assert np.all(np.linalg.norm(end - start, axis=1) > 3.0)
     assert all(a["min_clearance_m"] >= 0.3 - 0.05 for a in seeking.agents)

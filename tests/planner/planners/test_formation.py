@@ -3,8 +3,14 @@
 import numpy as np
 import pytest
 
-from planner.planners.formation import (FormationConfig, FormationGraph, practical_radius, seed_disturbance,
-                               seed_graph, simulate_formation)
+from planner.planners.formation import (
+    FormationConfig,
+    FormationGraph,
+    practical_radius,
+    seed_disturbance,
+    seed_graph,
+    simulate_formation,
+)
 
 
 def _starts(seed=0):
@@ -14,13 +20,13 @@ def _starts(seed=0):
 
 @pytest.fixture(scope="module")
 def practical():
-    cfg = FormationConfig(t_final=20.0, dt=2e-3)          # §4.8 first simulation
+    cfg = FormationConfig(t_final=20.0, dt=2e-3)  # §4.8 first simulation
     return cfg, simulate_formation(*_starts(), config=cfg)
 
 
 @pytest.fixture(scope="module")
 def asymptotic():
-    cfg = FormationConfig(t_final=20.0, dt=2e-3, delta_inf=0.0, varsigma_inf=0.0)   # second one
+    cfg = FormationConfig(t_final=20.0, dt=2e-3, delta_inf=0.0, varsigma_inf=0.0)  # second one
     return cfg, simulate_formation(*_starts(), config=cfg)
 
 
@@ -32,8 +38,8 @@ def test_seed_graph_matches_eq_4_71():
 
 def test_lambda_of_seed_gains(practical):
     _, run = practical
-    assert run.lam == pytest.approx(0.5, abs=1e-9)     # §4.8: lambda = 0.5
-    assert run.c_F > 1.0                                # F is not normal: the seed's c_F = 1 is optimistic
+    assert run.lam == pytest.approx(0.5, abs=1e-9)  # §4.8: lambda = 0.5
+    assert run.c_F > 1.0  # F is not normal: the seed's c_F = 1 is optimistic
 
 
 def test_disturbance_respects_its_bound():
@@ -44,12 +50,12 @@ def test_disturbance_respects_its_bound():
 
 
 def test_mismatch_stays_below_threshold(practical, asymptotic):
-    for cfg, run in (practical, asymptotic):          # Lemma 4.3
+    for cfg, run in (practical, asymptotic):  # Lemma 4.3
         assert np.all(run.u_tilde <= cfg.varsigma(run.t)[:, None] + 1e-9)
 
 
 def test_eta_hat_bounds_disagreement_at_every_access(practical):
-    _, run = practical                                   # Lemma 4.1
+    _, run = practical  # Lemma 4.1
     log = np.asarray(run.eta_hat_at_access)
     assert len(log) > 20
     assert np.all(log[:, 2] <= log[:, 1] + 1e-9)
@@ -57,7 +63,7 @@ def test_eta_hat_bounds_disagreement_at_every_access(practical):
 
 def test_practical_convergence_within_epsilon(practical):
     cfg, run = practical
-    eps = practical_radius(cfg, seed_graph())           # eq. 4.17 (the seed's, without c_F)
+    eps = practical_radius(cfg, seed_graph())  # eq. 4.17 (the seed's, without c_F)
     tail = run.t >= 15.0
     assert run.xi_norm[0] > 5.0
     assert run.xi_norm[tail].max() <= eps
@@ -66,7 +72,7 @@ def test_practical_convergence_within_epsilon(practical):
 
 def test_asymptotic_convergence_at_threshold_rate(asymptotic):
     cfg, run = asymptotic
-    scaled = run.xi_norm * np.exp(cfg.lambda_varsigma * run.t)   # eq. 3.18-like: ||xi|| <= C e^{-lambda_s t}
+    scaled = run.xi_norm * np.exp(cfg.lambda_varsigma * run.t)  # eq. 3.18-like: ||xi|| <= C e^{-lambda_s t}
     first = run.t <= 10.0
     assert scaled[~first].max() <= scaled[first].max()
     assert run.xi_norm[-1] < 1e-3 * run.xi_norm[0]
@@ -77,7 +83,7 @@ def test_accesses_do_not_accumulate(practical, asymptotic):
         for times in run.access_times:
             gaps = np.diff(times)
             assert len(gaps) > 10
-            assert gaps.min() >= 10 * cfg.dt                # positive minimum inter-access time
+            assert gaps.min() >= 10 * cfg.dt  # positive minimum inter-access time
             half = times[1:] > 0.5 * cfg.t_final
             assert gaps[half].mean() >= gaps[~half].mean()  # they get sparser, not denser
 
@@ -97,5 +103,6 @@ def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="p0, v0"):
         simulate_formation(np.zeros((3, 2)), np.zeros((3, 2)))
     from planner.scenario import ScenarioError
+
     with pytest.raises(ScenarioError, match="alpha"):
         simulate_formation(*_starts(), config=FormationConfig(alpha=1.5))

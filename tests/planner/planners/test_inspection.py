@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from planner.cloud.repository import InMemoryRepository
-from planner.planners.inspection import (DONE, GRADIENT, TRANSIT, InspectionConfig, InspectionTeam, min_pairwise_distance,
-                                simulate)
+from planner.planners.inspection import (
+    DONE,
+    GRADIENT,
+    TRANSIT,
+    InspectionConfig,
+    InspectionTeam,
+    min_pairwise_distance,
+    simulate,
+)
 from planner.metrics import trajectory_clearance
 from planner.perception.camera import Camera, CameraConfig
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
@@ -22,8 +29,9 @@ def _sheet_problem(n_agents=3, seed=0, nx=10, ny=4):
     """Landmarks on a small sinusoid sheet and random starts above it."""
     surface, q, m = sinusoid_sheet(length=6.0, width=3.0, nx=nx, ny=ny)
     rng = np.random.default_rng(seed)
-    starts = np.column_stack([rng.uniform(-1, 7, n_agents), rng.uniform(-1, 4, n_agents),
-                              rng.uniform(2.0, 3.5, n_agents)])
+    starts = np.column_stack(
+        [rng.uniform(-1, 7, n_agents), rng.uniform(-1, 4, n_agents), rng.uniform(2.0, 3.5, n_agents)]
+    )
     dirs = rng.normal(size=(n_agents, 3))
     dirs[:, 2] = -np.abs(dirs[:, 2]) - 0.5
     return surface, q, m, starts, dirs
@@ -34,8 +42,15 @@ def _run_steps(team: InspectionTeam, n_steps: int, check=None):
     after every step with a snapshot of the state before it."""
     events = []
     for _ in range(n_steps):
-        before = {"p": team.p.copy(), "n": team.n.copy(), "mode": team.mode.copy(), "e_hat": team.e_hat.copy(),
-                  "gamma": team.gamma.copy(), "t": team.t, "n_unfinished": team.n_unfinished.copy()}
+        before = {
+            "p": team.p.copy(),
+            "n": team.n.copy(),
+            "mode": team.mode.copy(),
+            "e_hat": team.e_hat.copy(),
+            "gamma": team.gamma.copy(),
+            "t": team.t,
+            "n_unfinished": team.n_unfinished.copy(),
+        }
         new = team.step()
         events.extend(new)
         if check is not None:
@@ -64,7 +79,7 @@ def test_true_error_never_increases_and_estimates_bound_it_from_above():
 
     events = _run_steps(team, 3000, check)
     assert team.all_landed and team.finished().all()
-    assert len(events) > 3 * team.N                    # the cloud was really used
+    assert len(events) > 3 * team.N  # the cloud was really used
     assert worst["increase"] <= 0.0
     assert worst["agent_gap"] >= -1e-9
     assert worst["cloud_gap"] >= -1e-9
@@ -76,8 +91,9 @@ def test_access_trigger_and_update_rule():
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=2)
     cfg = InspectionConfig(C_star=2.0, dt=0.1, varsigma_prime=0.3, return_home=False)
     repo = InMemoryRepository(2.0, n_landmarks=len(q))
-    team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)), cfg, NO_LIMITS, starts=starts, dirs=dirs,
-                          repository=repo)
+    team = InspectionTeam(
+        q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)), cfg, NO_LIMITS, starts=starts, dirs=dirs, repository=repo
+    )
     n_checked = 0
     for _ in range(400):
         cloud_before = repo.estimates()
@@ -112,7 +128,7 @@ def test_trigger_sum_counts_what_its_option_names(trigger_sum):
     model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
     p_star, n_star = model.optimal_pose(q, m)
     middle = int(np.argmin(np.linalg.norm(q - q.mean(axis=0), axis=1)))
-    starts, dirs = p_star[middle:middle + 1], n_star[middle:middle + 1]     # looking at the sheet's middle
+    starts, dirs = p_star[middle : middle + 1], n_star[middle : middle + 1]  # looking at the sheet's middle
     cfg = InspectionConfig(C_star=2.0, dt=0.1, varsigma_prime=50.0, return_home=False, trigger_sum=trigger_sum)
     team = InspectionTeam(q, m, model, cfg, NO_LIMITS, starts=starts, dirs=dirs)
     per = model.value(team.p, team.n, q, m)[0]
@@ -126,7 +142,7 @@ def test_trigger_sum_counts_what_its_option_names(trigger_sum):
     open_[believed_done] = False
     expected = per.sum() if trigger_sum == "all" else per[open_].sum()
     assert team.C[0] == pytest.approx(cfg.dt * expected, rel=1e-12)
-    assert team.rate[0] == pytest.approx(per[open_].sum(), rel=1e-12)     # the controls use the open ones
+    assert team.rate[0] == pytest.approx(per[open_].sum(), rel=1e-12)  # the controls use the open ones
     np.testing.assert_allclose(team.contrib[0, believed_done], cfg.dt * per[believed_done] * (trigger_sum == "all"))
 
 
@@ -163,11 +179,24 @@ def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name, dynamics)
     jerk limits the agent's momentum can carry it past a maximum it cannot stop at, so only
     most steps keep it (measured: all with the ellipsoid, 82 % with the camera)."""
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=4)
-    model = (Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)) if model_name == "ellipsoid" else
-             Camera(CameraConfig(standoff_m=1.5, min_distance_m=0.5, max_distance_m=3.5, hfov_deg=90, vfov_deg=90,
-                                 occlusion=False)))
-    cfg = InspectionConfig(C_star=5.0, dt=0.02, varsigma_prime=0.5, epsilon=0.05, epsilon_prime=0.5,
-                           return_home=False, limit_acceleration=dynamics == "vehicle")
+    model = (
+        Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
+        if model_name == "ellipsoid"
+        else Camera(
+            CameraConfig(
+                standoff_m=1.5, min_distance_m=0.5, max_distance_m=3.5, hfov_deg=90, vfov_deg=90, occlusion=False
+            )
+        )
+    )
+    cfg = InspectionConfig(
+        C_star=5.0,
+        dt=0.02,
+        varsigma_prime=0.5,
+        epsilon=0.05,
+        epsilon_prime=0.5,
+        return_home=False,
+        limit_acceleration=dynamics == "vehicle",
+    )
     team = InspectionTeam(q, m, model, cfg, NO_LIMITS, starts=starts, dirs=dirs)
     stats = {"steps": 0, "worst": 0.0, "increase": 0.0, "drops": 0}
 
@@ -187,7 +216,7 @@ def test_perception_rate_is_nondecreasing_in_gradient_mode(model_name, dynamics)
 
     _run_steps(team, 600, check)
     assert stats["steps"] > 200
-    assert stats["increase"] > 0.1                        # the ascent really climbs
+    assert stats["increase"] > 0.1  # the ascent really climbs
     if dynamics == "first_order":
         assert stats["worst"] >= -1e-9
     else:
@@ -200,7 +229,7 @@ def test_team_gradient_is_the_gradient_of_the_rate():
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=5)
     model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
     cfg = InspectionConfig(C_star=5.0, dt=0.05, gain_p=1.0, gain_n=1.0)
-    veh = VehicleLimits(v_max=30.0, omega_max=10.0, min_clearance=0.0, min_separation=0.0)   # gp is not saturated
+    veh = VehicleLimits(v_max=30.0, omega_max=10.0, min_clearance=0.0, min_separation=0.0)  # gp is not saturated
     team = InspectionTeam(q, m, model, cfg, veh, starts=starts + [0, 0, -1.0], dirs=dirs)
     team._refresh_views()
     a, lm, per, dp, dn = team._evaluate()
@@ -245,9 +274,10 @@ def test_completes_in_finite_time_from_random_starts(kind, seed):
         model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
         veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.3, min_separation=0.5)
     else:
-        mesh, surface, q, m = (box_structure(count=60, seed=seed) if kind == "box"
-                               else sphere_structure(count=60, seed=seed))
-        up = m[:, 2] > -0.7                               # what can be seen from above the ground
+        mesh, surface, q, m = (
+            box_structure(count=60, seed=seed) if kind == "box" else sphere_structure(count=60, seed=seed)
+        )
+        up = m[:, 2] > -0.7  # what can be seen from above the ground
         q, m = q[up], m[up]
         model = Ellipsoid(EllipsoidConfig(r=1.5, R=2.5))
         veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.5, min_separation=0.5)
@@ -259,7 +289,7 @@ def test_completes_in_finite_time_from_random_starts(kind, seed):
     assert run.completed, f"not complete at t={run.team.t}"
     assert run.team.finished().all()
     assert run.t_true_complete <= run.t_complete < cfg.t_max
-    assert run.team.all_landed                       # and everyone flew home
+    assert run.team.all_landed  # and everyone flew home
     np.testing.assert_allclose(run.p[-1], starts, atol=cfg.home_tolerance + veh.v_max * cfg.dt)
     _assert_safe(run, surface, veh, floor=0.0)
 
@@ -289,7 +319,7 @@ def test_pose_mode_routes_around_the_structure():
     """One agent, landmarks only on the far face of a box: the pose mode must go around
     the box (transit on the roadmap), never through it, and finish."""
     mesh, surface, q, m = box_structure(extents=(3.0, 3.0, 4.0), count=200, seed=0)
-    far = m[:, 0] > 0.9                                 # the +x face
+    far = m[:, 0] > 0.9  # the +x face
     q, m = q[far], m[far]
     model = Ellipsoid(EllipsoidConfig(r=1.0, R=1.8))
     veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.6, min_separation=0.0)
@@ -317,10 +347,11 @@ def test_separation_between_agents_crossing_paths():
 
 def test_camera_with_occlusion_inspects_every_side_of_a_box():
     mesh, surface, q, m = box_structure(extents=(3.0, 3.0, 3.0), count=80, seed=3)
-    up = m[:, 2] > -0.5                                  # no landmark on the ground face
+    up = m[:, 2] > -0.5  # no landmark on the ground face
     q, m = q[up], m[up]
-    model = Camera(CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70),
-                   surface=surface)
+    model = Camera(
+        CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70), surface=surface
+    )
     veh = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=1.0, min_separation=1.0)
     cfg = InspectionConfig(C_star=1.0, dt=0.2, varsigma_prime=0.05, epsilon=0.2, epsilon_prime=0.8, t_max=600.0)
     starts = np.array([[-6.0, 0, 1.5], [6.0, 0, 1.5]])
@@ -335,11 +366,12 @@ def test_pose_targets_are_safe_and_see_their_landmark():
     model = Camera(CameraConfig(standoff_m=2.0, min_distance_m=1.0, max_distance_m=5.0), surface=surface)
     veh = VehicleLimits(min_clearance=1.5, min_separation=0.0)
     cfg = InspectionConfig(C_star=1.0, dt=0.1)
-    team = InspectionTeam(q, m, model, cfg, veh, starts=[[-6.0, 0, 1.5]], dirs=[[1.0, 0, 0]], surface=surface,
-                          floor=0.0)
-    assert np.isnan(team.star_value).all()                # refined lazily, when first targeted
+    team = InspectionTeam(
+        q, m, model, cfg, veh, starts=[[-6.0, 0, 1.5]], dirs=[[1.0, 0, 0]], surface=surface, floor=0.0
+    )
+    assert np.isnan(team.star_value).all()  # refined lazily, when first targeted
     team.refine_targets()
-    reachable = m[:, 2] > -0.5                            # bottom-face landmarks cannot be seen from z >= 0
+    reachable = m[:, 2] > -0.5  # bottom-face landmarks cannot be seen from z >= 0
     assert np.all(team.star_value[reachable] > 0.5)
     assert np.all(team.star_value[~reachable] == 0)
     assert team.warnings and "no safe pose" in team.warnings[0]
@@ -358,8 +390,21 @@ def test_single_agent_teams_sharing_a_repository_complete_the_mission():
     cfg = InspectionConfig(C_star=2.0, dt=0.1, varsigma_prime=0.2, return_home=False)
     veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
     repo = InMemoryRepository(cfg.C_star, n_landmarks=len(q))
-    teams = [InspectionTeam(q, m, model, cfg, veh, starts=starts[i:i + 1], dirs=dirs[i:i + 1], repository=repo,
-                            agent_ids=[i], track_truth=False) for i in range(3)]
+    teams = [
+        InspectionTeam(
+            q,
+            m,
+            model,
+            cfg,
+            veh,
+            starts=starts[i : i + 1],
+            dirs=dirs[i : i + 1],
+            repository=repo,
+            agent_ids=[i],
+            track_truth=False,
+        )
+        for i in range(3)
+    ]
     positions = []
     for _ in range(2000):
         for k, team in enumerate(teams):
@@ -378,8 +423,7 @@ def test_progress_events_and_history():
     surface, q, m, starts, dirs = _sheet_problem(n_agents=2, seed=9)
     cfg = InspectionConfig(C_star=2.0, dt=0.1, varsigma_prime=0.2, progress_interval=2.0, history_interval=1.0)
     events = []
-    run = simulate(q, m, starts, dirs, Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)), cfg, NO_LIMITS,
-                   progress=events.append)
+    run = simulate(q, m, starts, dirs, Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)), cfg, NO_LIMITS, progress=events.append)
     assert run.completed and len(events) >= 3
     assert {"t", "coverage_fraction", "E_true", "E_cloud", "agents", "cloud_accesses"} <= set(events[0])
     assert events[-1]["coverage_fraction"] == 1.0 and events[-1]["E_cloud"] == 0.0
@@ -400,23 +444,35 @@ def test_should_stop_ends_the_run_early():
         calls["n"] += 1
         return calls["n"] > 20
 
-    run = simulate(q, m, starts, dirs, Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)), InspectionConfig(dt=0.1), NO_LIMITS,
-                   should_stop=stop)
+    run = simulate(
+        q,
+        m,
+        starts,
+        dirs,
+        Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)),
+        InspectionConfig(dt=0.1),
+        NO_LIMITS,
+        should_stop=stop,
+    )
     assert run.stopped and not run.completed and len(run.t) == 21
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("C_star", -1.0, "inspection.C_star"),
-    ("epsilon", 0.0, "inspection.epsilon"),
-    ("epsilon_prime", 0.05, "inspection.epsilon_prime"),
-    ("varsigma_prime", 0.0, "inspection.varsigma_prime"),
-    ("dt", 0.0, "inspection.dt"),
-    ("bogus", 1, "inspection.bogus"),
-])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("C_star", -1.0, "inspection.C_star"),
+        ("epsilon", 0.0, "inspection.epsilon"),
+        ("epsilon_prime", 0.05, "inspection.epsilon_prime"),
+        ("varsigma_prime", 0.0, "inspection.varsigma_prime"),
+        ("dt", 0.0, "inspection.dt"),
+        ("bogus", 1, "inspection.bogus"),
+    ],
+)
 def test_bad_config_names_the_field(field, value, message):
     with pytest.raises(ScenarioError, match=message):
-        config_from_dict(InspectionConfig, {field: value, **({"epsilon": 0.1} if field == "epsilon_prime" else {})},
-                         "inspection")
+        config_from_dict(
+            InspectionConfig, {field: value, **({"epsilon": 0.1} if field == "epsilon_prime" else {})}, "inspection"
+        )
 
 
 def test_bad_team_inputs_raise_value_error():
@@ -425,8 +481,16 @@ def test_bad_team_inputs_raise_value_error():
     with pytest.raises(ValueError, match="dirs"):
         InspectionTeam(q, m, model, InspectionConfig(), NO_LIMITS, starts=starts, dirs=dirs[:1])
     with pytest.raises(ValueError, match="repository"):
-        InspectionTeam(q, m, model, InspectionConfig(), NO_LIMITS, starts=starts, dirs=dirs,
-                       repository=InMemoryRepository(1.0, n_landmarks=len(q) + 1))
+        InspectionTeam(
+            q,
+            m,
+            model,
+            InspectionConfig(),
+            NO_LIMITS,
+            starts=starts,
+            dirs=dirs,
+            repository=InMemoryRepository(1.0, n_landmarks=len(q) + 1),
+        )
     with pytest.raises(ValueError, match="at least one"):
         InspectionTeam(q[:0], m[:0], model, InspectionConfig(), NO_LIMITS, starts=starts, dirs=dirs)
 
@@ -451,5 +515,5 @@ def test_unreachable_landmarks_end_the_mission_without_completing_it():
     unreachable = team.star_value <= 0
     assert unreachable.any() and np.all(m[unreachable, 2] < -0.5)
     left = ~team.finished()
-    assert left.any() and np.all(unreachable[left])         # nothing reachable was left
+    assert left.any() and np.all(unreachable[left])  # nothing reachable was left
     _assert_safe(run, surface, veh, floor=0.0)

@@ -69,17 +69,17 @@ def test_a_finished_agent_hovering_by_the_only_target_pose_does_not_deadlock_the
     q, m, _, _ = _line_problem()
     cfg = _config(return_home=False)
     p_star, _ = MODEL.optimal_pose(q, m)
-    blocker = np.asarray(p_star)[0] + np.array([-0.5, 0.0, 0.0])   # on the approach line
+    blocker = np.asarray(p_star)[0] + np.array([-0.5, 0.0, 0.0])  # on the approach line
     starts = np.array([[0.0, 0.0, 0.0], blocker])
     dirs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     team = InspectionTeam(q, m, MODEL, cfg, LIMITS, starts=starts, dirs=dirs)
-    team.mode[1] = DONE                     # agent 1 has finished and holds its position
+    team.mode[1] = DONE  # agent 1 has finished and holds its position
     team.landed_t[1] = 0.0
     hover = team.p[1].copy()
     track = _run(team, 120.0)
     assert team.finished().all(), f"landmark left at {team.gamma} by t={team.t:.1f}, agent 0 at {team.p[0]}"
     assert team.all_landed and team.t < 60.0
-    assert np.allclose(team.p[1], hover)   # the finished one was not shoved around
+    assert np.allclose(team.p[1], hover)  # the finished one was not shoved around
     assert min_pairwise_distance(track) >= LIMITS.min_separation
 
 
@@ -87,10 +87,11 @@ def test_homing_past_a_stationary_uav_does_not_freeze():
     """The reported freeze: a lone agent flying home with a stationary UAV on its way."""
     q, m, _, _ = _line_problem()
     p_star, _ = MODEL.optimal_pose(q, m)
-    start = np.asarray(p_star).reshape(1, 3)            # starts on its target: done at once
+    start = np.asarray(p_star).reshape(1, 3)  # starts on its target: done at once
     others = np.array([[3.0, 0.0, 0.0]])
-    team = InspectionTeam(q, m, MODEL, _config(), LIMITS, starts=start, dirs=np.array([[1.0, 0, 0]]),
-                          homes=np.zeros((1, 3)))
+    team = InspectionTeam(
+        q, m, MODEL, _config(), LIMITS, starts=start, dirs=np.array([[1.0, 0, 0]]), homes=np.zeros((1, 3))
+    )
     track = _run(team, 60.0, others)
     assert np.isfinite(team.done_t[0]) and team.done_t[0] < 10.0
     assert team.all_landed, f"not home by t={team.t:.1f}: at {team.p[0]}"
@@ -109,9 +110,19 @@ def test_a_homing_agent_held_on_its_route_replans_it():
     home = centre + np.array([-5.0, 0.0, 0.0])
     start = centre + np.array([4.0, 0.0, 0.0])
     cfg = _config(stall_timeout=3.0)
-    team = InspectionTeam(q[:1], m[:1], MODEL, cfg, limits, starts=start[None], dirs=np.array([[-1.0, 0, 0]]),
-                          surface=surface, homes=home[None], floor=None)
-    team.e_hat[:] = 0.0                      # it knows the inspection is complete ...
+    team = InspectionTeam(
+        q[:1],
+        m[:1],
+        MODEL,
+        cfg,
+        limits,
+        starts=start[None],
+        dirs=np.array([[-1.0, 0, 0]]),
+        surface=surface,
+        homes=home[None],
+        floor=None,
+    )
+    team.e_hat[:] = 0.0  # it knows the inspection is complete ...
     team.n_unfinished[:] = 0
     team._finish(0)
     team.routes[0] = np.stack([centre, home])  # ... and was given a route through the sphere
@@ -140,11 +151,15 @@ def _caged_scenario(tmp_path, starts, **inspection):
     target = trimesh.creation.box(extents=(2, 2, 2))
     target.apply_translation([15, 0, 1])
     trimesh.util.concatenate([outer, inner, target]).export(tmp_path / "cage.stl")
-    doc = {"planner": "inspection", "structure": {"path": "cage.stl"}, "agents": {"starts": starts},
-           "landmarks": {"count": 6, "seed": 0, "region_min": [13.9, -1.1, 0.3], "region_max": [16.1, 1.1, 2.1]},
-           "vehicle": {"v_max": 2.0, "min_clearance": 0.5, "min_separation": 0.5},
-           "perception": {"model": "camera", "standoff_m": 2.0, "occlusion": True},
-           "inspection": {"C_star": 1.0, "t_max": 120, "pose_timeout": 4.0, **inspection}}
+    doc = {
+        "planner": "inspection",
+        "structure": {"path": "cage.stl"},
+        "agents": {"starts": starts},
+        "landmarks": {"count": 6, "seed": 0, "region_min": [13.9, -1.1, 0.3], "region_max": [16.1, 1.1, 2.1]},
+        "vehicle": {"v_max": 2.0, "min_clearance": 0.5, "min_separation": 0.5},
+        "perception": {"model": "camera", "standoff_m": 2.0, "occlusion": True},
+        "inspection": {"C_star": 1.0, "t_max": 120, "pose_timeout": 4.0, **inspection},
+    }
     (tmp_path / "cage.json").write_text(json.dumps(doc))
     return load_scenario(tmp_path / "cage.json")
 
@@ -158,7 +173,7 @@ def test_target_poses_never_reached_end_the_mission_instead_of_circling(tmp_path
     assert caged.extra["unreachable_landmarks"] == list(range(caged.n_landmarks))
     assert any("not reached in 2 attempts" in w for w in caged.extra["warnings"])
     # Without the attempt limit the caged UAV keeps trying until t_max.
-    endless = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=1000))   # 1000 x 4 s > t_max
+    endless = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=1000))  # 1000 x 4 s > t_max
     assert not endless.agents[0]["gave_up"] and endless.extra["t_all_landed"] is None
     # A free UAV covers them: the caged one's failures do not make them "unreachable".
     team = run_plan(_caged_scenario(tmp_path, [[0, 0, 3], [15, 6, 1]], max_pose_attempts=2))

@@ -23,7 +23,7 @@ def _overhang():
     surface, q, m = mesh_landmarks(mesh, 120, seed=1)
     down = m[:, 2] < -0.9
     q, m = q[down], m[down]
-    near = np.linalg.norm(q[:, :2], axis=1) < 1.5   # a few landmarks well under the slab
+    near = np.linalg.norm(q[:, :2], axis=1) < 1.5  # a few landmarks well under the slab
     return surface, q[near][:6], m[near][:6]
 
 
@@ -32,10 +32,17 @@ def _pitch_deg(n):
 
 
 def _run(surface, q, m, pitch_max):
-    model = Camera(CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70),
-                   surface=surface)
-    veh = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=1.0, min_separation=0.0,
-                        gimbal_pitch_min_deg=-90.0, gimbal_pitch_max_deg=pitch_max)
+    model = Camera(
+        CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70), surface=surface
+    )
+    veh = VehicleLimits(
+        v_max=2.0,
+        omega_max=1.0,
+        min_clearance=1.0,
+        min_separation=0.0,
+        gimbal_pitch_min_deg=-90.0,
+        gimbal_pitch_max_deg=pitch_max,
+    )
     cfg = InspectionConfig(C_star=0.5, dt=0.1, varsigma_prime=0.05, epsilon=0.2, epsilon_prime=0.8, t_max=200.0)
     # Starts beside the slab, looking down (outside the band's upper edge either way).
     run = simulate(q, m, [[-6.0, 0.0, 2.0]], [[1.0, 0.0, -1.0]], model, cfg, veh, surface, floor=0.0)
@@ -54,7 +61,7 @@ def test_overhang_pitch_stays_within_the_gimbal_range():
 
     run90, veh90 = _run(surface, q, m, 90.0)
     assert run90.completed and run90.team.finished().all()
-    assert _pitch_deg(run90.n).max() > 45.0            # with a top gimbal it looks further up
+    assert _pitch_deg(run90.n).max() > 45.0  # with a top gimbal it looks further up
     _assert_safe(run90, surface, veh90, floor=0.0)
 
 
@@ -62,12 +69,22 @@ def test_no_pose_within_the_band_means_no_safe_pose():
     """With the gimbal unable to look up at all (max -10 deg), a landmark facing down from
     the underside of the slab has no pose: star value 0 and a warning."""
     surface, q, m = _overhang()
-    model = Camera(CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70),
-                   surface=surface)
+    model = Camera(
+        CameraConfig(standoff_m=3.0, min_distance_m=1.5, max_distance_m=6.0, max_incidence_deg=70), surface=surface
+    )
     veh = VehicleLimits(min_clearance=1.0, min_separation=0.0, gimbal_pitch_max_deg=-10.0)
-    team = InspectionTeam(q, m, model, InspectionConfig(C_star=1.0, dt=0.1), veh, starts=[[-6.0, 0, 2.0]],
-                          dirs=[[1.0, 0, 0]], surface=surface, floor=0.0)
-    assert _pitch_deg(team.n).max() <= -10.0 + 1e-9   # the start axis is clipped into the band
+    team = InspectionTeam(
+        q,
+        m,
+        model,
+        InspectionConfig(C_star=1.0, dt=0.1),
+        veh,
+        starts=[[-6.0, 0, 2.0]],
+        dirs=[[1.0, 0, 0]],
+        surface=surface,
+        floor=0.0,
+    )
+    assert _pitch_deg(team.n).max() <= -10.0 + 1e-9  # the start axis is clipped into the band
     team.refine_targets()
     assert np.all(team.star_value == 0)
     assert any("no safe pose" in w for w in team.warnings)
@@ -113,6 +130,6 @@ def test_band_tangent_removes_only_the_outward_pitch_rate(edge):
     dz = np.einsum("ij,ij->i", out, up)
     assert np.all(dz <= 1e-12) if edge == 1 else np.all(dz >= -1e-12)
     inward = np.einsum("ij,ij->i", g, up) * (1 if edge == 0 else -1) > 0
-    np.testing.assert_array_equal(out[inward], g[inward])   # inward turns are left alone
+    np.testing.assert_array_equal(out[inward], g[inward])  # inward turns are left alone
     # A whole-sphere band changes nothing.
     assert _band_tangent(n, g, None) is g

@@ -24,9 +24,10 @@ def test_vectorised_team_matches_the_loop_reference():
     surface, q, m = sinusoid_sheet(length=6.0, width=3.0, nx=8, ny=3)
     rng = np.random.default_rng(11)
     starts = np.column_stack([rng.uniform(-1, 7, 3), rng.uniform(-1, 4, 3), rng.uniform(2.0, 3.5, 3)])
-    dirs = np.array([[0.3, 0.1, -1.0], [-0.2, 0.4, -1.0], [0.9, -0.8, 0.4]])   # the last one looks away: pose mode
-    cfg = InspectionConfig(C_star=1.5, dt=0.1, varsigma_prime=0.2, epsilon=0.1, epsilon_prime=0.5,
-                           **reference.SEED_DYNAMICS)
+    dirs = np.array([[0.3, 0.1, -1.0], [-0.2, 0.4, -1.0], [0.9, -0.8, 0.4]])  # the last one looks away: pose mode
+    cfg = InspectionConfig(
+        C_star=1.5, dt=0.1, varsigma_prime=0.2, epsilon=0.1, epsilon_prime=0.5, **reference.SEED_DYNAMICS
+    )
     veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
     team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.0)), cfg, veh, starts=starts, dirs=dirs)
     ref = reference.ReferenceInspection(q, m, starts, dirs, r=1.0, R=2.0, config=cfg, v_max=1.0, omega_max=1.0)
@@ -42,7 +43,7 @@ def test_vectorised_team_matches_the_loop_reference():
             break
     assert team.all_landed and ref.all_done
     assert events == [(round(t, 9), a, r) for t, a, r in ref.events]
-    assert len(events) >= 6 and {0, 1, 2, 3} <= modes_seen   # gradient, pose, done and homing all ran
+    assert len(events) >= 6 and {0, 1, 2, 3} <= modes_seen  # gradient, pose, done and homing all ran
     np.testing.assert_allclose(team.gamma, ref.gamma, atol=1e-7)
 
 
@@ -54,12 +55,18 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
     together by the gradient flow: the separation filter works every step) and on a UAV
     held up by a stationary one."""
     if case == "thesis":
-        scenario = load_scenario(Path(__file__).resolve().parents[3] / "assets" / "scenarios" /
-                                 "thesis_ch7_sinusoid.json")
+        scenario = load_scenario(
+            Path(__file__).resolve().parents[3] / "assets" / "scenarios" / "thesis_ch7_sinusoid.json"
+        )
         problem = build_problem(scenario)
         cfg = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
-        args = (problem.q, problem.m, make_perception(scenario.perception, surface=problem.surface), cfg,
-                scenario.vehicle)
+        args = (
+            problem.q,
+            problem.m,
+            make_perception(scenario.perception, surface=problem.surface),
+            cfg,
+            scenario.vehicle,
+        )
         kw = dict(starts=problem.starts, dirs=problem.start_directions, surface=problem.surface, floor=0.0)
         steps, others = 150, None
     else:
@@ -68,7 +75,7 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
         veh = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
         args = (q, m, Ellipsoid(EllipsoidConfig(r=1.0, R=2.0)), cfg, veh)
         kw = dict(starts=np.zeros((1, 3)), dirs=np.array([[1.0, 0.0, 0.0]]))
-        steps, others = 300, np.array([[4.0, 0.05, 0.0]])      # a UAV hovering on the way
+        steps, others = 300, np.array([[4.0, 0.05, 0.0]])  # a UAV hovering on the way
     tracks = {}
     for jit in ("1", "0"):
         monkeypatch.setenv("PLANNER_JIT", jit)
@@ -79,4 +86,4 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
             track.append(team.p.copy())
         tracks[jit] = np.asarray(track)
     assert np.abs(tracks["1"] - tracks["0"]).max() <= 1e-9
-    assert np.abs(np.diff(tracks["1"], axis=0)).max() > 0        # they flew
+    assert np.abs(np.diff(tracks["1"], axis=0)).max() > 0  # they flew

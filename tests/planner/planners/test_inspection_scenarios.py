@@ -34,7 +34,7 @@ def _second_and_third_differences(traj):
     """``(|a|, |jerk|)`` of a trajectory sampled at a constant step, by finite differences
     of the positions (independent of the planner's own velocity bookkeeping)."""
     dt = float(np.median(np.diff(traj.t)))
-    acc = np.diff(traj.p, n=2, axis=0) / dt ** 2
+    acc = np.diff(traj.p, n=2, axis=0) / dt**2
     return np.linalg.norm(acc, axis=1), np.linalg.norm(np.diff(acc, axis=0), axis=1) / dt
 
 
@@ -74,18 +74,24 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
         v = np.diff(traj.p, axis=0) / np.diff(traj.t)[:, None]
         moving = np.linalg.norm(v, axis=1) > 0.05
         reversals = (np.einsum("ij,ij->i", v[1:], v[:-1]) < 0) & moving[1:] & moving[:-1]
-        assert not reversals.any()                 # plain Euler: a reversal on ~89 % of the steps
+        assert not reversals.any()  # plain Euler: a reversal on ~89 % of the steps
         peaks.append((round(float(acc.max()), 2), round(float(jerk.max()), 1)))
     for agent, (acc_peak, jerk_peak) in zip(summary["agents"], peaks):
         assert agent["peak_acceleration_mps2"] == pytest.approx(acc_peak, abs=0.01)
-    print(f"thesis: t_complete {summary['t_complete']:.1f} s, accesses {accesses}, "
-          f"min interval {summary['min_access_interval_s']:.2f} s, peak |a| and jerk {peaks}")
+    print(
+        f"thesis: t_complete {summary['t_complete']:.1f} s, accesses {accesses}, "
+        f"min interval {summary['min_access_interval_s']:.2f} s, peak |a| and jerk {peaks}"
+    )
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known regression of the acceleration-limited dynamics (issue 16 item 3, open): on the turbine one landmark "
-    "(848, best view perception 0.02 in a concave spot) is not reached in 3 pose attempts, agents give up on it "
-    "and not every UAV is home by t_max; coverage still reaches 100 %"))
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "known regression of the acceleration-limited dynamics (issue 16 item 3, open): on the turbine one landmark "
+        "(848, best view perception 0.02 in a concave spot) is not reached in 3 pose attempts, agents give up on it "
+        "and not every UAV is home by t_max; coverage still reaches 100 %"
+    ),
+)
 def test_wind_turbine_inspection_completes_within_the_limits():
     scenario = load_scenario(SCENARIOS / "wind_turbine_inspection.json")
     assert scenario.perception["model"] == "camera" and scenario.perception["occlusion"] is True
@@ -94,20 +100,25 @@ def test_wind_turbine_inspection_completes_within_the_limits():
     assert result.n_landmarks >= 5000
     assert result.completed and result.coverage_fraction == 1.0
     assert not result.extra.get("warnings")
-    assert result.extra["t_all_landed"] is not None           # everyone flew home
+    assert result.extra["t_all_landed"] is not None  # everyone flew home
     _check_limits(result, scenario.vehicle)
-    print(f"turbine: t_complete {result.t_complete:.1f} s, accesses {[a['cloud_accesses'] for a in result.agents]}, "
-          f"min clearance {min(a['min_clearance_m'] for a in result.agents):.2f} m, "
-          f"min separation {result.min_separation_m:.2f} m, wall {result.wall_time_s:.1f} s")
+    print(
+        f"turbine: t_complete {result.t_complete:.1f} s, accesses {[a['cloud_accesses'] for a in result.agents]}, "
+        f"min clearance {min(a['min_clearance_m'] for a in result.agents):.2f} m, "
+        f"min separation {result.min_separation_m:.2f} m, wall {result.wall_time_s:.1f} s"
+    )
 
 
-@pytest.mark.parametrize("patch,message", [
-    ({"agents": {"count": 0}}, "agents.count"),
-    ({"inspection": {"C_star": -1}}, "inspection.C_star"),
-    ({"perception": {"model": "ellipsoid", "r": 3.0, "R": 2.0}}, "perception.r"),
-    ({"agents": {"starts": [[0.0, 0.0, 1.0]]}}, "agents.starts[0]"),
-    ({"planner": "nope"}, "planner"),
-])
+@pytest.mark.parametrize(
+    "patch,message",
+    [
+        ({"agents": {"count": 0}}, "agents.count"),
+        ({"inspection": {"C_star": -1}}, "inspection.C_star"),
+        ({"perception": {"model": "ellipsoid", "r": 3.0, "R": 2.0}}, "perception.r"),
+        ({"agents": {"starts": [[0.0, 0.0, 1.0]]}}, "agents.starts[0]"),
+        ({"planner": "nope"}, "planner"),
+    ],
+)
 def test_invalid_scenarios_are_rejected_with_the_field(tmp_path, capsys, patch, message):
     data = json.loads((SCENARIOS / "thesis_ch7_sinusoid.json").read_text())
     data.update(patch)
@@ -123,7 +134,7 @@ def test_invalid_scenarios_are_rejected_with_the_field(tmp_path, capsys, patch, 
 def test_start_inside_the_turbine_is_rejected(tmp_path, capsys):
     data = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
     data["structure"] = {"path": str(SCENARIOS.parent / "wind_turbine.ply")}
-    data["agents"] = {"starts": [[30.0, 0.0, 5.0], [0.0, 0.0, 10.0]]}      # the second is in the tower
+    data["agents"] = {"starts": [[30.0, 0.0, 5.0], [0.0, 0.0, 10.0]]}  # the second is in the tower
     bad = tmp_path / "inside.json"
     bad.write_text(json.dumps(data))
     assert main(["plan", str(bad), "--out", str(tmp_path / "out"), "--quiet"]) != 0

@@ -65,8 +65,14 @@ def test_ring_is_at_the_standoff_and_camera_faces_the_structure(mesh_factory):
         np.testing.assert_allclose(horizontal, standoff, atol=0.02 * standoff)
         # Camera axis horizontal (pitch 0) and pointing at the outline.
         assert np.allclose(tr.n[scan, 2], 0.0)
-        to_outline = shapely.get_coordinates(shapely.line_interpolate_point(
-            geom.hull.exterior, shapely.line_locate_point(geom.hull.exterior, shapely.points(xy)))) - xy
+        to_outline = (
+            shapely.get_coordinates(
+                shapely.line_interpolate_point(
+                    geom.hull.exterior, shapely.line_locate_point(geom.hull.exterior, shapely.points(xy))
+                )
+            )
+            - xy
+        )
         to_outline /= np.linalg.norm(to_outline, axis=1, keepdims=True)
         assert np.all(np.einsum("ij,ij->i", to_outline, tr.n[scan, :2]) > 0.999)
         # The whole flight stays clear of the structure by at least the standoff along

@@ -28,11 +28,21 @@ pytestmark = pytest.mark.timeout(1800)
 QUICK_FIGURES = {
     "ch3": ["fig3_2_pinning_states.png", "fig3_3_no_control.png", "fig3_4_updates.png"],
     "ch4": ["fig4_3_practical.png", "fig4_4_asymptotic.png"],
-    "ch5": ["fig5_2_rule_A_gaps.png", "fig5_3_rule_B_gaps.png", "fig5_4_ros_trajectories.png",
-            "fig5_5_ros_gaps.png", "fig5_6_ros_accesses.png"],
+    "ch5": [
+        "fig5_2_rule_A_gaps.png",
+        "fig5_3_rule_B_gaps.png",
+        "fig5_4_ros_trajectories.png",
+        "fig5_5_ros_gaps.png",
+        "fig5_6_ros_accesses.png",
+    ],
     "ch6": ["fig6_3_planar_partition.png", "fig6_4_planar_partition.png", "fig6_5_planar_partition.png"],
-    "ch7": ["fig7_5_cloud_error.png", "fig7_6_cloud_accesses.png", "fig7_7_trajectories.png",
-            "fig7_8_modes.png", "fig7_9_snapshots.png"],
+    "ch7": [
+        "fig7_5_cloud_error.png",
+        "fig7_6_cloud_accesses.png",
+        "fig7_7_trajectories.png",
+        "fig7_8_modes.png",
+        "fig7_9_snapshots.png",
+    ],
 }
 
 
@@ -60,13 +70,13 @@ def test_files_rows_and_figures(report):
         if r["kind"] == "value" and r["thesis"] not in (None, 0) and r["project"] is not None:
             assert r["rel_diff"] == pytest.approx((r["project"] - r["thesis"]) / abs(r["thesis"]))
         if r["kind"] == "value" and r["within_10pct"] is False:
-            assert len(r["explanation"]) > 20          # every miss carries its explanation
+            assert len(r["explanation"]) > 20  # every miss carries its explanation
     md = (out / "report.md").read_text()
-    assert md.count("\n| ") == len(rows) + 1            # header + one line per row
+    assert md.count("\n| ") == len(rows) + 1  # header + one line per row
     for ch, names in QUICK_FIGURES.items():
         for name in names:
             path = out / ch / name
-            assert path.stat().st_size > 10_000, path    # a drawn PNG, not an empty canvas
+            assert path.stat().st_size > 10_000, path  # a drawn PNG, not an empty canvas
             assert f"{ch}/{name}" in md
     chapters = {r["chapter"] for r in rows}
     assert chapters == {"3", "4", "5", "6", "7"}
@@ -84,8 +94,13 @@ def test_row_helper():
 
 def test_exact_numbers(report):
     _, rows, _ = report
-    for ch, q in (("3", "lambda(0) (pins 1, 2)"), ("3", "lambda after t = 0.75 (pin 2)"),
-                  ("4", "lambda = -max Re eig(F_e,r)"), ("4", "||B_T||"), ("5", "lambda = min Re eig(R)")):
+    for ch, q in (
+        ("3", "lambda(0) (pins 1, 2)"),
+        ("3", "lambda after t = 0.75 (pin 2)"),
+        ("4", "lambda = -max Re eig(F_e,r)"),
+        ("4", "||B_T||"),
+        ("5", "lambda = min Re eig(R)"),
+    ):
         assert abs(_row(rows, ch, q)["rel_diff"]) <= 0.01, q
     assert abs(_row(rows, "3", "lambda after t = 0.90 (no pin)")["project"]) < 1e-9
     # the exact Lipschitz constant is below the seed's (conservative) 3.54 and the
@@ -99,8 +114,8 @@ def test_table_3_1_stationary_windows(report):
     _, rows, s = report
     last = np.asarray(s["ch3"]["window_means"]["per_node_s"][-1])
     seed = np.array([0.061, 0.054, 0.115, 0.123, 0.115])
-    assert np.all(np.abs(last[:2] - seed[:2]) <= 0.20 * seed[:2])      # pinned nodes: reproduced
-    assert np.all(last[2:] < 0.85 * seed[2:])                          # unpinned: the documented gap
+    assert np.all(np.abs(last[:2] - seed[:2]) <= 0.20 * seed[:2])  # pinned nodes: reproduced
+    assert np.all(last[2:] < 0.85 * seed[2:])  # unpinned: the documented gap
     assert np.all(last[2:] > 0.07)
     for i in range(3, 6):
         assert "NOT reproduced" in _row(rows, "3", f"Table 3.1 node {i} mean inter-event time")["explanation"]
@@ -110,9 +125,9 @@ def test_formation_access_rate_plateau(report):
     _, _, s = report
     for name in ("practical", "asymptotic"):
         rate = np.asarray(s["ch4"][name]["access_rate_per_agent_hz"])
-        assert rate[-1] < 0.6 * rate[0]                          # thinner than at the start ...
-        assert abs(rate[-1] - rate[-2]) <= 0.15 * rate[-2]       # ... then a plateau
-        assert s["ch4"][name]["min_access_interval_s"] > 0.01    # no accumulation
+        assert rate[-1] < 0.6 * rate[0]  # thinner than at the start ...
+        assert abs(rate[-1] - rate[-2]) <= 0.15 * rate[-2]  # ... then a plateau
+        assert s["ch4"][name]["min_access_interval_s"] > 0.01  # no accumulation
         assert s["ch4"][name]["max_mismatch_ratio"] <= 1.0 + 1e-9
     # the documented cause: the seed's c_F = 1 lowers the plateau (bound conservatism)
     cf1 = np.asarray(s["ch4"]["practical_variants"]["c_F_1"]["access_rate_per_agent_hz"])
@@ -140,7 +155,7 @@ def test_rule_b_and_rule_a_on_the_seed_grid(report):
     assert ag["rate_after_hz"]["mean"] == pytest.approx(200.0, rel=0.02)
     assert abs(ag["rate_after_hz"]["mean"] - 203) <= 0.10 * 203
     assert _within_stats(ag["rate_before_hz"], 50.0)
-    assert a["accesses"]["mean"] > 1.4 * ag["accesses"]["mean"]    # exact events: far more accesses
+    assert a["accesses"]["mean"] > 1.4 * ag["accesses"]["mean"]  # exact events: far more accesses
     assert a["rate_before_hz"]["mean"] > 1.3 * 50.0
 
 

@@ -31,8 +31,9 @@ def random_blocks(seed: int) -> trimesh.Trimesh:
     return trimesh.util.concatenate(parts)
 
 
-def make_problem(tmp_path, mesh, *, planner="viewpoints", agents=3, landmarks=150, seed=0, vehicle=None,
-                 section=None, c_star=1.0):
+def make_problem(
+    tmp_path, mesh, *, planner="viewpoints", agents=3, landmarks=150, seed=0, vehicle=None, section=None, c_star=1.0
+):
     path = tmp_path / f"structure_{seed}.ply"
     mesh.export(path)
     data = {
@@ -40,12 +41,29 @@ def make_problem(tmp_path, mesh, *, planner="viewpoints", agents=3, landmarks=15
         "structure": {"path": str(path)},
         "agents": {"count": agents},
         "landmarks": {"count": landmarks, "seed": seed},
-        "vehicle": {"v_max": 3.0, "a_max": 2.0, "omega_max": 0.8, "min_clearance": 1.5, "min_separation": 2.0,
-                    **(vehicle or {})},
-        "perception": {"model": "camera", "standoff_m": 4.0, "hfov_deg": 70.0, "vfov_deg": 52.0,
-                       "max_incidence_deg": 60.0, "occlusion": True},
+        "vehicle": {
+            "v_max": 3.0,
+            "a_max": 2.0,
+            "omega_max": 0.8,
+            "min_clearance": 1.5,
+            "min_separation": 2.0,
+            **(vehicle or {}),
+        },
+        "perception": {
+            "model": "camera",
+            "standoff_m": 4.0,
+            "hfov_deg": 70.0,
+            "vfov_deg": 52.0,
+            "max_incidence_deg": 60.0,
+            "occlusion": True,
+        },
         "inspection": {"C_star": c_star, "t_max": 600.0},
-        "viewpoints": {"routing_time_s": 120.0, "routing_iterations": 300, "ilp_time_limit_s": 120.0, **(section or {})},
+        "viewpoints": {
+            "routing_time_s": 120.0,
+            "routing_iterations": 300,
+            "ilp_time_limit_s": 120.0,
+            **(section or {}),
+        },
     }
     return build_problem(load_scenario(data, base_dir=str(tmp_path)))
 

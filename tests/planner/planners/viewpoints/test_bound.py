@@ -47,8 +47,9 @@ def test_lower_bound_below_every_planners_makespan(tmp_path, seed):
         coverage = cumulated_coverage(result.trajectories, problem.q, problem.m, model)
         covered = coverage >= 1.0
         makespan = max(float(tr.t[-1] - tr.t[0]) for tr in result.trajectories)
-        bound = makespan_lower_bound(problem.q[covered], problem.starts, model, 1.0, v_max=vehicle.v_max,
-                                     a_max=vehicle.a_max)
+        bound = makespan_lower_bound(
+            problem.q[covered], problem.starts, model, 1.0, v_max=vehicle.v_max, a_max=vehicle.a_max
+        )
         assert 0 < bound["lower_bound_s"] <= makespan, name
         if name == "viewpoints":
             assert result.extra["lower_bound_s"] <= makespan

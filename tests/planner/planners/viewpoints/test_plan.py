@@ -20,8 +20,7 @@ def _bump(x):
     return np.where(np.abs(x) < 1, (1 - x**2) ** 2, 0.0)
 
 
-def _independent_perception(mesh, p, n, q, m, *, standoff=4.0, half_fov=math.radians(26.0),
-                            max_inc=math.radians(60.0)):
+def _independent_perception(mesh, p, n, q, m, *, standoff=4.0, half_fov=math.radians(26.0), max_inc=math.radians(60.0)):
     """Camera perception of every landmark from pose (p, n), written from the model's
     definition (DESIGN 4.3), occlusion by trimesh's own ray caster."""
     w = q - p
@@ -51,7 +50,7 @@ def test_every_reachable_landmark_reaches_c_star_by_an_independent_check(blocks_
     poses_p, poses_n = np.asarray(vp["poses"]["p"]), np.asarray(vp["poses"]["n"])
     hover = np.asarray(vp["poses"]["hover_s"])
     visited = sorted(v for order in vp["agent_order"] for v in order)
-    assert visited == list(range(len(poses_p)))          # every chosen viewpoint flown, once
+    assert visited == list(range(len(poses_p)))  # every chosen viewpoint flown, once
     cov = np.zeros(len(problem.q))
     for p, n, h in zip(poses_p, poses_n, hover):
         cov += h * _independent_perception(mesh, p, n, problem.q, problem.m)
@@ -72,8 +71,13 @@ def test_routes_keep_clearance_floor_gimbal_separation_and_start_end_home(blocks
         # Densify the legs between samples (straight, as flown) to 0.1 m.
         seg = np.linalg.norm(np.diff(tr.p, axis=0), axis=1)
         k = np.maximum(1, np.ceil(seg / 0.1)).astype(int)
-        pts = np.concatenate([tr.p[j] + np.linspace(0, 1, kk, endpoint=False)[:, None] * (tr.p[j + 1] - tr.p[j])
-                              for j, kk in enumerate(k)] + [tr.p[-1:]])
+        pts = np.concatenate(
+            [
+                tr.p[j] + np.linspace(0, 1, kk, endpoint=False)[:, None] * (tr.p[j + 1] - tr.p[j])
+                for j, kk in enumerate(k)
+            ]
+            + [tr.p[-1:]]
+        )
         dist = np.abs(trimesh.proximity.signed_distance(mesh, pts))
         assert dist.min() >= vehicle.min_clearance - 1e-6
         assert not mesh.contains(pts).any()
@@ -87,8 +91,9 @@ def test_routes_keep_clearance_floor_gimbal_separation_and_start_end_home(blocks
         speed = seg / np.maximum(np.diff(tr.t), 1e-12)
         assert speed.max() <= vehicle.v_max * (1 + 1e-6)
     grid = np.arange(0.0, result.extra["mission_time_s"], 0.05)
-    pos = np.stack([np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)])
-                    for tr in result.trajectories])
+    pos = np.stack(
+        [np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in result.trajectories]
+    )
     for i in range(len(pos)):
         for j in range(i + 1, len(pos)):
             assert np.linalg.norm(pos[i] - pos[j], axis=1).min() >= vehicle.min_separation - 0.05
@@ -96,8 +101,13 @@ def test_routes_keep_clearance_floor_gimbal_separation_and_start_end_home(blocks
 
 def test_battery_splits_the_routes_into_sorties_that_fit(tmp_path):
     battery = 90.0
-    problem = make_problem(tmp_path, two_blocks(), agents=2, landmarks=120,
-                           section={"max_sortie_time_s": battery, "sortie_turnaround_s": 20.0})
+    problem = make_problem(
+        tmp_path,
+        two_blocks(),
+        agents=2,
+        landmarks=120,
+        section={"max_sortie_time_s": battery, "sortie_turnaround_s": 20.0},
+    )
     result = plan(problem)
     assert result.completed
     assert max(a["sorties"] for a in result.agents) >= 2
@@ -118,15 +128,23 @@ def test_a_viewpoint_out_of_battery_range_is_a_clear_error(tmp_path):
 
 
 def test_bad_section_fields_are_named(tmp_path):
-    for section, field in (({"overlap": 0}, "overlap"), ({"perception_levels": [1.5]}, "perception_levels"),
-                           ({"dwell_s": 0.5, "C_star": 2.0}, "dwell_s"), ({"nope": 1}, "nope")):
+    for section, field in (
+        ({"overlap": 0}, "overlap"),
+        ({"perception_levels": [1.5]}, "perception_levels"),
+        ({"dwell_s": 0.5, "C_star": 2.0}, "dwell_s"),
+        ({"nope": 1}, "nope"),
+    ):
         with pytest.raises(ScenarioError, match=field):
             plan(make_problem(tmp_path, two_blocks(), agents=1, landmarks=30, section=section))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 17, open: since compare scores every plan with planner.metrics.evaluate_plan, the viewpoint plan of "
-    "this small case is not counted complete (a landmark short of C*), so its gap is None"))
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "issue 17, open: since compare scores every plan with planner.metrics.evaluate_plan, the viewpoint plan of "
+        "this small case is not counted complete (a landmark short of C*), so its gap is None"
+    ),
+)
 def test_compare_reports_the_bound_and_the_gap_per_planner(tmp_path):
     import json
 
@@ -158,13 +176,31 @@ def test_plan_exports_through_the_mission_pipeline(tmp_path):
     from planner.cli import main
 
     two_blocks().export(tmp_path / "blocks.ply")
-    doc = {"planner": "viewpoints", "structure": {"path": "blocks.ply"}, "agents": {"count": 2},
-           "landmarks": {"count": 60, "seed": 0},
-           "vehicle": {"v_max": 3.0, "a_max": 2.0, "min_clearance": 1.5, "min_separation": 2.0},
-           "perception": {"model": "camera", "standoff_m": 4.0, "occlusion": True},
-           "inspection": {"C_star": 1.0}, "viewpoints": {"routing_time_s": 120.0, "routing_iterations": 300}}
+    doc = {
+        "planner": "viewpoints",
+        "structure": {"path": "blocks.ply"},
+        "agents": {"count": 2},
+        "landmarks": {"count": 60, "seed": 0},
+        "vehicle": {"v_max": 3.0, "a_max": 2.0, "min_clearance": 1.5, "min_separation": 2.0},
+        "perception": {"model": "camera", "standoff_m": 4.0, "occlusion": True},
+        "inspection": {"C_star": 1.0},
+        "viewpoints": {"routing_time_s": 120.0, "routing_iterations": 300},
+    }
     (tmp_path / "sc.json").write_text(json.dumps(doc))
     assert main(["plan", str(tmp_path / "sc.json"), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     for fmt in ("json", "litchi"):
-        assert main(["export", str(tmp_path / "out"), "--format", fmt, "--home", "59.3,18.0,20",
-                     "--out", str(tmp_path / f"exp_{fmt}")]) == 0
+        assert (
+            main(
+                [
+                    "export",
+                    str(tmp_path / "out"),
+                    "--format",
+                    fmt,
+                    "--home",
+                    "59.3,18.0,20",
+                    "--out",
+                    str(tmp_path / f"exp_{fmt}"),
+                ]
+            )
+            == 0
+        )

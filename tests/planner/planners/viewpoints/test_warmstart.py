@@ -22,7 +22,7 @@ def test_goals_follow_the_routes_and_cover_the_reachable_landmarks(tmp_path):
     goals = goals_from_plan(vp)
     assert len(goals) == 3
     flat = np.concatenate(goals)
-    assert len(np.unique(flat)) == len(flat)                          # each landmark one agent's goal
+    assert len(np.unique(flat)) == len(flat)  # each landmark one agent's goal
     assert set(flat.tolist()) == set(np.flatnonzero(vp.reachable).tolist())
 
 
@@ -33,8 +33,9 @@ def test_warm_started_inspection_completes_within_1_3_of_the_viewpoint_plan(tmp_
         sections = dict(problem.scenario.sections)
         if warm is not None:
             sections["inspection"] = {**sections["inspection"], "warm_start": warm}
-        sub = dataclasses.replace(problem, scenario=dataclasses.replace(problem.scenario, planner=name,
-                                                                        sections=sections))
+        sub = dataclasses.replace(
+            problem, scenario=dataclasses.replace(problem.scenario, planner=name, sections=sections)
+        )
         result = planner_module(name).plan(sub)
         assert result.completed, name
         spans[name] = max(a["flight_time_s"] for a in result.agents)
