@@ -81,14 +81,14 @@ class StructureRef:
     current directory."""
     id: str | None = None
     """Structure id (API): an uploaded structure or a built-in demo name."""
-    scale: float = param(1.0, gt=1e-6, le=1e6, label="unit scale")
+    scale: float = param(default=1.0, gt=1e-6, le=1e6, label="unit scale")
     """Unit scale applied to the file's coordinates (e.g. 0.001 for millimetres)."""
     up_axis: Literal["z", "y"] = "z"
     """Up axis of the file; y-up files are rotated to z-up."""
     recentre: bool = False
     """Translate the structure so that its footprint centre is at the origin and its lowest
     point at z = 0."""
-    ground_z: float | None = param(None, unit="m", ge=-1e4, le=1e4, label="declared ground")
+    ground_z: float | None = param(default=None, unit="m", ge=-1e4, le=1e4, label="declared ground")
     """Declared ground: local height of the ground around the structure (take-off pads, the
     reference of ``vehicle.min_agl``); default: the structure's lowest point."""
 
@@ -104,12 +104,12 @@ Direction3 = tuple[UnitComponent, UnitComponent, UnitComponent]
 class AgentsSpec:
     """The UAV team: a count with automatic starts, or explicit starts."""
 
-    count: int | None = param(None, ge=1, le=MAX_AGENTS, label="UAVs")
+    count: int | None = param(default=None, ge=1, le=MAX_AGENTS, label="UAVs")
     """Number of UAVs; starts are placed automatically on a ring around the structure at a
     safe distance. Ignored when ``starts`` is given."""
-    starts: list[Point3] | None = param(None, unit="m", label="start positions")
+    starts: list[Point3] | None = param(default=None, unit="m", label="start positions")
     """Explicit start (and home) positions in the local ENU frame."""
-    start_directions: list[Direction3] | None = param(None, label="initial camera axes")
+    start_directions: list[Direction3] | None = param(default=None, label="initial camera axes")
     """Initial camera axes (unit vectors); default: horizontal, towards the structure."""
 
     def validate(self) -> None:
@@ -132,23 +132,23 @@ class AgentsSpec:
 class LandmarkSpec:
     """How oriented landmarks are sampled on the structure (see planner.landmarks)."""
 
-    count: int | None = param(2000, ge=1, le=MAX_LANDMARKS, label="landmarks")
+    count: int | None = param(default=2000, ge=1, le=MAX_LANDMARKS, label="landmarks")
     """Target number of landmarks (Poisson-disk on meshes). Ignored when ``spacing`` is set."""
-    spacing: float | None = param(None, unit="m", ge=0.01, le=1000, label="landmark spacing")
+    spacing: float | None = param(default=None, unit="m", ge=0.01, le=1000, label="landmark spacing")
     """Target spacing between landmarks (the landmark count it implies is capped too)."""
-    seed: int = param(0, ge=0, le=2**31 - 1)
+    seed: int = param(default=0, ge=0, le=2**31 - 1)
     """Random seed of the sampling."""
-    height_band: tuple[Coordinate, Coordinate] | None = param(None, unit="m")
+    height_band: tuple[Coordinate, Coordinate] | None = param(default=None, unit="m")
     """Keep only landmarks with z in [lo, hi] (the thesis experiment keeps 0.5-1.1 m)."""
-    drop_downward_below: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    drop_downward_below: float | None = param(default=None, unit="m", ge=-1e4, le=1e4)
     """Drop landmarks whose normal points down (ground contact) below this height."""
-    ground_contact_margin: float | None = param(0.25, unit="m", ge=0, le=100)
+    ground_contact_margin: float | None = param(default=0.25, unit="m", ge=0, le=100)
     """When ``drop_downward_below`` is not set: drop downward-facing landmarks less than this
     many metres above the structure's lowest point -- faces resting on the ground (a pile
     cap's underside, a base plate) that no camera can see. ``null`` keeps them."""
-    region_min: Point3 | None = param(None, unit="m")
+    region_min: Point3 | None = param(default=None, unit="m")
     """Keep only landmarks inside the box [region_min, region_max]."""
-    region_max: Point3 | None = param(None, unit="m")
+    region_max: Point3 | None = param(default=None, unit="m")
     """Upper corner of the region box."""
     grid: tuple[GridCount, GridCount] | None = None
     """Instead of random sampling, a regular grid of landmarks over the structure's
@@ -168,22 +168,22 @@ class LandmarkSpec:
 class VehicleLimits:
     """Limits of the real vehicles that every planner must respect."""
 
-    v_max: float = param(3.0, unit="m/s", gt=0, le=30, label="max speed")
+    v_max: float = param(default=3.0, unit="m/s", gt=0, le=30, label="max speed")
     """Maximum speed."""
-    omega_max: float = param(0.8, unit="rad/s", gt=0, le=10, label="max camera turn rate")
+    omega_max: float = param(default=0.8, unit="rad/s", gt=0, le=10, label="max camera turn rate")
     """Maximum turn rate of the camera axis."""
-    a_max: float = param(2.0, unit="m/s^2", gt=0, le=20, label="max acceleration")
+    a_max: float = param(default=2.0, unit="m/s^2", gt=0, le=20, label="max acceleration")
     """Maximum acceleration (used by the time parametrisation of missions)."""
-    min_clearance: float = param(2.0, unit="m", ge=0, le=200, label="min clearance")
+    min_clearance: float = param(default=2.0, unit="m", ge=0, le=200, label="min clearance")
     """Minimum distance of every trajectory sample and segment from the structure."""
-    min_separation: float = param(2.0, unit="m", ge=0, le=200, label="min separation")
+    min_separation: float = param(default=2.0, unit="m", ge=0, le=200, label="min separation")
     """Minimum distance between any two UAVs at all times."""
-    gimbal_pitch_min_deg: float = param(-90.0, unit="deg", ge=-90, le=90, label="gimbal pitch min")
+    gimbal_pitch_min_deg: float = param(default=-90.0, unit="deg", ge=-90, le=90, label="gimbal pitch min")
     """Lowest pitch the camera gimbal reaches (negative looking down; -90 straight down)."""
-    gimbal_pitch_max_deg: float = param(30.0, unit="deg", ge=-90, le=90, label="gimbal pitch max")
+    gimbal_pitch_max_deg: float = param(default=30.0, unit="deg", ge=-90, le=90, label="gimbal pitch max")
     """Highest pitch the camera gimbal reaches (positive looking up; many inspection
     gimbals tilt further up than the 30 degrees of consumer cameras)."""
-    min_agl: float = param(2.0, unit="m", ge=0, le=500, label="min height above ground")
+    min_agl: float = param(default=2.0, unit="m", ge=0, le=500, label="min height above ground")
     """Minimum height above the declared ground (``structure.ground_z``) of every airborne
     sample, inspection and transit: the floor of every planner's safe set."""
 

@@ -33,7 +33,7 @@ import json
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, TypeVar, dataclass_transform
 
 from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
 from pydantic import dataclasses as pydantic_dataclasses
@@ -44,7 +44,6 @@ __all__ = [
     "SECTION_CONFIG",
     "section",
     "param",
-    "bounded",
     "Coordinate",
     "UnitComponent",
     "parse",
@@ -67,27 +66,9 @@ UNBOUNDED_OK = "unbounded"
 unbounded (a coordinate, a seed): the schema test accepts them without a range."""
 
 
-def section(cls: type[T]) -> type[T]:
-    """Declare a configuration section (a strict pydantic dataclass, unknown fields forbidden,
-    attribute docstrings as field descriptions). Building one in code with a bad value raises
-    :class:`ScenarioError` naming the field, as parsing a scenario does."""
-    out = pydantic_dataclasses.dataclass(config=SECTION_CONFIG)(cls)
-    validated_init = out.__init__
-
-    @functools.wraps(validated_init)
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        try:
-            validated_init(self, *args, **kwargs)
-        except ValidationError as exc:
-            raise ScenarioError(error_message(exc.errors()[0], out)) from None
-
-    out.__init__ = __init__  # type: ignore[method-assign]
-    return out  # type: ignore[return-value]
-
-
 def param(
-    default: Any = dataclasses.MISSING,
     *,
+    default: Any = dataclasses.MISSING,
     unit: str | None = None,
     ge: float | None = None,
     gt: float | None = None,
@@ -97,6 +78,8 @@ def param(
     label: str | None = None,
 ) -> Any:
     """A section field with its unit and range; the help is the attribute docstring under it.
+
+    ``default`` is a keyword (type checkers read a dataclass field's default only from a keyword).
 
     ``unit``: SI unit shown next to the field (``"m"``, ``"m/s"``, ``"rad/s"``, ``"deg"``, ``"s"``);
     ``None`` for counts, flags and names. ``ge``/``gt``/``le``/``lt``: inclusive/exclusive bounds
@@ -118,15 +101,28 @@ def param(
     return Field(default, json_schema_extra=extra or None, **kwargs)
 
 
-def bounded(tp: Any = float, **bounds: float) -> Any:
-    """``tp`` with a range, for the items of list and tuple fields (``param``'s bounds apply to
-    the field itself): ``list[tuple[Coordinate, Coordinate]]``."""
-    return Annotated[tp, Field(**bounds)]  # type: ignore[call-overload]
+@dataclass_transform(field_specifiers=(param, Field))
+def section(cls: type[T]) -> type[T]:
+    """Declare a configuration section (a strict pydantic dataclass, unknown fields forbidden,
+    attribute docstrings as field descriptions). Building one in code with a bad value raises
+    :class:`ScenarioError` naming the field, as parsing a scenario does."""
+    out = pydantic_dataclasses.dataclass(config=SECTION_CONFIG)(cls)
+    validated_init = out.__init__
+
+    @functools.wraps(validated_init)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        try:
+            validated_init(self, *args, **kwargs)
+        except ValidationError as exc:
+            raise ScenarioError(error_message(exc.errors()[0], out)) from None
+
+    out.__init__ = __init__  # type: ignore[method-assign]
+    return out  # type: ignore[return-value]
 
 
-Coordinate = bounded(float, ge=-1e5, le=1e5)
+Coordinate = Annotated[float, Field(ge=-1e5, le=1e5)]
 """A coordinate of the local ENU frame, m (a site is far smaller than 100 km)."""
-UnitComponent = bounded(float, ge=-1.0, le=1.0)
+UnitComponent = Annotated[float, Field(ge=-1.0, le=1.0)]
 """A component of a unit vector."""
 
 

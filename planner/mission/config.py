@@ -54,75 +54,75 @@ class MissionConfig:
     Radians and SI units throughout.
     """
 
-    position_tolerance: float = param(0.5, unit="m", gt=0, le=100)
+    position_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)
     """Largest distance (m) of a dropped sample from the straight leg that replaces it."""
-    direction_tolerance: float = param(math.radians(5.0), unit="rad", gt=0, le=3.2)
+    direction_tolerance: float = param(default=math.radians(5.0), unit="rad", gt=0, le=3.2)
     """Largest angle (rad) between a dropped sample's camera axis and the axis interpolated
     along the leg."""
-    direction_smoothing: float = param(0.5, ge=0, le=1)
+    direction_smoothing: float = param(default=0.5, ge=0, le=1)
     """Width (s) of the moving average applied to the simulated camera axes before thinning
     (0: none). Saturated controllers can chatter at the turn-rate limit from one step to the
     next; a gimbal should not follow that, and unfiltered it costs a waypoint per step."""
-    v_max: float | None = param(None, unit="m/s", gt=0, le=30)
+    v_max: float | None = param(default=None, unit="m/s", gt=0, le=30)
     """Maximum speed (m/s); default: the scenario's ``vehicle.v_max``."""
-    a_max: float | None = param(None, unit="m/s^2", gt=0, le=20)
+    a_max: float | None = param(default=None, unit="m/s^2", gt=0, le=20)
     """Maximum acceleration (m/s^2); default: ``vehicle.a_max``."""
-    omega_max: float | None = param(None, unit="rad/s", gt=0, le=10)
+    omega_max: float | None = param(default=None, unit="rad/s", gt=0, le=10)
     """Maximum turn rate of the camera axis (rad/s); default: ``vehicle.omega_max``."""
-    yaw_rate_max: float = param(math.radians(30.0), unit="rad/s", gt=0, le=10)
+    yaw_rate_max: float = param(default=math.radians(30.0), unit="rad/s", gt=0, le=10)
     """Maximum yaw rate of the vehicle heading (rad/s)."""
-    min_clearance: float | None = param(None, unit="m", ge=0, le=200)
+    min_clearance: float | None = param(default=None, unit="m", ge=0, le=200)
     """Minimum distance (m) of every leg from the structure; default: ``vehicle.min_clearance``."""
-    clearance_tolerance: float = param(0.05, unit="m", ge=0, le=10)
+    clearance_tolerance: float = param(default=0.05, unit="m", ge=0, le=10)
     """Slack (m) accepted below ``min_clearance``: the segment check is a conservative lower
     bound that can undershoot the true distance by up to half of ``clearance_step``."""
-    clearance_step: float = param(0.1, unit="m", ge=0.01, le=10)
+    clearance_step: float = param(default=0.1, unit="m", ge=0.01, le=10)
     """Sampling step (m) of the clearance check along each leg."""
-    min_separation: float | None = param(None, unit="m", ge=0, le=200)
+    min_separation: float | None = param(default=None, unit="m", ge=0, le=200)
     """Minimum distance (m) between two UAVs while at least one is airborne; default:
     ``vehicle.min_separation``."""
-    separation_tolerance: float = param(0.05, unit="m", ge=0, le=10)
+    separation_tolerance: float = param(default=0.05, unit="m", ge=0, le=10)
     """Slack (m) accepted below ``min_separation``, as ``clearance_tolerance`` for the
     clearance: the motion model and the time grid are approximations at this level."""
-    separation_dt: float = param(0.1, unit="s", ge=0.01, le=10)
+    separation_dt: float = param(default=0.1, unit="s", ge=0.01, le=10)
     """Time step (s) of the common grid on which UAV separations are checked."""
-    ground_z: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    ground_z: float | None = param(default=None, unit="m", ge=-1e4, le=1e4)
     """Local height (m) of the ground at the take-off points. Default: the plan's declared
     ground (``ground_z`` in result.json, from ``structure.ground_z`` or the structure's lowest
     point). Never shifted: a sample closer than ``altitude_min`` to it is a planning error."""
-    takeoff_altitude: float = param(5.0, unit="m", ge=0, le=500)
+    takeoff_altitude: float = param(default=5.0, unit="m", ge=0, le=500)
     """Height above home (m) of the vertical take-off and of the final approach."""
-    transit_altitude: float | None = param(None, unit="m", ge=0, le=1e4)
+    transit_altitude: float | None = param(default=None, unit="m", ge=0, le=1e4)
     """Height above home (m) of the transit legs. None: fly straight when that keeps the
     clearance, else climb to the lowest altitude (in ``transit_altitude_step`` steps) at
     which up-over-down keeps it. When set, transits always go via this altitude."""
-    transit_altitude_step: float = param(5.0, unit="m", gt=0, le=500)
+    transit_altitude_step: float = param(default=5.0, unit="m", gt=0, le=500)
     """Step (m) of the transit altitude search."""
-    transit_layer_spacing: float | None = param(None, unit="m", gt=0, le=500)
+    transit_layer_spacing: float | None = param(default=None, unit="m", gt=0, le=500)
     """Vertical spacing (m) of the UAVs' transit layers: UAV ``i`` starts its transit altitude
     search ``i`` layers up, so that simultaneous transits over the structure do not meet.
     Default: ``1.5 * min_separation`` (at least 1 m)."""
-    altitude_min: float | None = param(None, unit="m", ge=0, le=500)
+    altitude_min: float | None = param(default=None, unit="m", ge=0, le=500)
     """Lowest height above the ground (m) of every airborne waypoint and transit; default: the
     scenario's ``vehicle.min_agl``."""
-    altitude_tolerance: float = param(0.02, unit="m", ge=0, le=0.5)
+    altitude_tolerance: float = param(default=0.02, unit="m", ge=0, le=0.5)
     """Slack (m) accepted below ``altitude_min``: a planner's safety projection (clearance after
     the floor) can leave a sample a few millimetres under its floor."""
-    altitude_max: float = param(120.0, unit="m", gt=0, le=1e4)
+    altitude_max: float = param(default=120.0, unit="m", gt=0, le=1e4)
     """Highest height above home (m) of every waypoint (120 m is the usual legal ceiling)."""
-    geofence: list[tuple[Coordinate, Coordinate]] | None = param(None, unit="m")
+    geofence: list[tuple[Coordinate, Coordinate]] | None = param(default=None, unit="m")
     """Optional inclusion polygon in the local frame, ``[[x, y], ...]`` (m, >= 3 vertices);
     every leg must stay inside."""
-    geofence_ceiling: float | None = param(None, unit="m", gt=0, le=1e4)
+    geofence_ceiling: float | None = param(default=None, unit="m", gt=0, le=1e4)
     """Optional ceiling (m above home) of the geofence."""
-    max_leg_length: float = param(500.0, unit="m", ge=1, le=1e7)
+    max_leg_length: float = param(default=500.0, unit="m", ge=1, le=1e7)
     """Longest leg (m); longer legs are subdivided when building and rejected when
     validating."""
-    speed_min: float = param(0.05, unit="m/s", gt=0, le=30)
+    speed_min: float = param(default=0.05, unit="m/s", gt=0, le=30)
     """Slowest commanded leg speed (m/s) of a moving leg (rotations on the spot excepted)."""
-    speed_max: float | None = param(None, unit="m/s", gt=0, le=30)
+    speed_max: float | None = param(default=None, unit="m/s", gt=0, le=30)
     """Fastest commanded leg speed (m/s); default: ``v_max``."""
-    max_sortie_time: float = param(1200.0, unit="s", ge=1, le=1e7)
+    max_sortie_time: float = param(default=1200.0, unit="s", ge=1, le=1e7)
     """Battery limit: longest flight time (s) of one sortie, take-off to touchdown. Keep your
     reserve out of this number."""
     fit_format_limits: bool = True
@@ -133,24 +133,24 @@ class MissionConfig:
     and start together, and within a sortie UAVs ahead of the schedule hover until the
     slowest catches up. The re-timed missions then keep the separations the planner
     ensured in simulation; without it each UAV runs at its own pace."""
-    sortie_turnaround: float = param(300.0, unit="s", ge=0, le=86_400)
+    sortie_turnaround: float = param(default=300.0, unit="s", ge=0, le=86_400)
     """Time (s) on the ground between two sorties of one UAV (battery swap)."""
-    photo_spacing: float = param(1.0, unit="m", gt=0, le=1000)
+    photo_spacing: float = param(default=1.0, unit="m", gt=0, le=1000)
     """Smallest distance (m) along the path between two photos, unless the camera turned by
     ``photo_angle``."""
-    photo_angle: float = param(math.radians(10.0), unit="rad", gt=0, le=3.2)
+    photo_angle: float = param(default=math.radians(10.0), unit="rad", gt=0, le=3.2)
     """Camera turn (rad) after which a new photo is taken even if ``photo_spacing`` is not
     reached."""
-    photo_min_interval: float = param(1.0, unit="s", ge=0, le=3600)
+    photo_min_interval: float = param(default=1.0, unit="s", ge=0, le=3600)
     """Smallest time (s) between two photos (camera cycle time); the UAV waits if needed."""
     stop_for_photos: bool = True
     """Come to a stop at photo waypoints (no motion blur)."""
-    acceptance_radius: float = param(0.5, unit="m", gt=0, le=100)
+    acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
-    gimbal_pitch_min: float | None = param(None, unit="rad", ge=-1.5708, le=1.5708)
+    gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
     """Lowest gimbal pitch (rad); default: the scenario's ``vehicle.gimbal_pitch_min_deg``
     (-90 deg unless set)."""
-    gimbal_pitch_max: float | None = param(None, unit="rad", ge=-1.5708, le=1.5708)
+    gimbal_pitch_max: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
     """Highest gimbal pitch (rad); default: ``vehicle.gimbal_pitch_max_deg`` (30 deg unless set)."""
     dji_drone: str = "M3E"
     """DJI aircraft written into WPML ``droneInfo`` (one of ``planner.export.dji_wpml.DRONES``:

@@ -62,35 +62,35 @@ class CameraConfig:
     """A gimballed inspection camera. Give ``standoff_m`` or ``target_gsd_mm`` (or neither:
     8 m); the distance limits default to half and twice the standoff."""
 
-    hfov_deg: float = param(70.0, unit="deg", gt=0, lt=180, label="horizontal FOV")
+    hfov_deg: float = param(default=70.0, unit="deg", gt=0, lt=180, label="horizontal FOV")
     """Horizontal field of view, degrees (0 < hfov < 180)."""
-    vfov_deg: float = param(52.0, unit="deg", gt=0, lt=180, label="vertical FOV")
+    vfov_deg: float = param(default=52.0, unit="deg", gt=0, lt=180, label="vertical FOV")
     """Vertical field of view, degrees (0 < vfov < 180). The model uses the cone of
     half-angle min(hfov, vfov)/2 inscribed in the image."""
-    image_width_px: int = param(4000, unit="px", ge=16, le=100_000, label="image width")
+    image_width_px: int = param(default=4000, unit="px", ge=16, le=100_000, label="image width")
     """Image width in pixels, across the horizontal field of view; sets the GSD."""
-    standoff_m: float | None = param(None, unit="m", gt=0, le=1000, label="standoff")
+    standoff_m: float | None = param(default=None, unit="m", gt=0, le=1000, label="standoff")
     """Ideal distance from the camera to the landmark, m (perception peaks there)."""
-    target_gsd_mm: float | None = param(None, unit="mm/px", gt=0, le=1000, label="target GSD")
+    target_gsd_mm: float | None = param(default=None, unit="mm/px", gt=0, le=1000, label="target GSD")
     """Ground sampling distance to achieve at the standoff, mm per pixel; the standoff is
     then ``gsd * image_width / (2 tan(hfov/2))``. Exclusive with ``standoff_m``."""
-    min_distance_m: float | None = param(None, unit="m", gt=0, le=1000, label="min distance")
+    min_distance_m: float | None = param(default=None, unit="m", gt=0, le=1000, label="min distance")
     """Closest usable distance, m (focus, safety); perception is 0 at and below it.
     Default: half the standoff."""
-    max_distance_m: float | None = param(None, unit="m", gt=0, le=5000, label="max distance")
+    max_distance_m: float | None = param(default=None, unit="m", gt=0, le=5000, label="max distance")
     """Farthest usable distance, m (GSD too coarse beyond); perception is 0 at and beyond
     it, which is also the sensing radius. Default: twice the standoff."""
-    standoff_tolerance_m: float = param(0.0, unit="m", ge=0, le=1000)
+    standoff_tolerance_m: float = param(default=0.0, unit="m", ge=0, le=1000)
     """Half-width of a band around the standoff where the depth factor stays 1, m."""
-    max_incidence_deg: float = param(60.0, unit="deg", gt=0, lt=90, label="max incidence")
+    max_incidence_deg: float = param(default=60.0, unit="deg", gt=0, lt=90, label="max incidence")
     """Largest angle between the viewing ray and the surface normal, degrees (0 < . < 90);
     perception is 0 at and beyond it."""
     occlusion: bool = True
     """Landmarks hidden by the structure (ray casting) are not perceived. Needs the
     structure surface."""
-    occlusion_refresh_s: float = param(1.0, unit="s", ge=0.01, le=3600)
+    occlusion_refresh_s: float = param(default=1.0, unit="s", ge=0.01, le=3600)
     """How often a simulation should recompute the visibility it caches, simulated s."""
-    occlusion_margin_m: float = param(0.05, unit="m", ge=0, le=10)
+    occlusion_margin_m: float = param(default=0.05, unit="m", ge=0, le=10)
     """Surface hits closer than this to the landmark do not block (the landmark's own
     surface and its tessellation), m."""
 

@@ -46,10 +46,10 @@ _SPARSE_FRACTION = 0.2
 class EllipsoidConfig:
     """Parameters of the thesis chapter 7 perception model (``0 < r < R``)."""
 
-    r: float = param(1.0, unit="m", gt=0, le=1000)
+    r: float = param(default=1.0, unit="m", gt=0, le=1000)
     """Distance from the sensor to its focal point along the camera axis, m; also the
     standoff of the optimal pose ``p* = q + r m``."""
-    R: float = param(2.0, unit="m", gt=0, le=1000)
+    R: float = param(default=2.0, unit="m", gt=0, le=1000)
     """Radius of the sensing ball around the focal point, m; must exceed ``r``."""
 
     def validate(self) -> None:

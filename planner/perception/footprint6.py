@@ -37,15 +37,15 @@ __all__ = ["Footprint6Config", "Footprint6", "OwnerSums"]
 class Footprint6Config:
     """Parameters of the chapter 6 footprint (eq. 6.10)."""
 
-    D: float = param(1.0, unit="m", gt=0, le=1000)
+    D: float = param(default=1.0, unit="m", gt=0, le=1000)
     """Preferred viewing distance along the camera axis, m."""
-    alpha: float = param(2.1, gt=0, le=1e3)
+    alpha: float = param(default=2.1, gt=0, le=1e3)
     """Isotropic weight of the squared offset from the focal point (> beta). The seed's
     contour plot (Fig. 6.2) uses 2.1."""
-    beta: float = param(1.9, gt=0, le=1e3)
+    beta: float = param(default=1.9, gt=0, le=1e3)
     """Anisotropic weight (0 < beta < alpha): penalty difference between a landmark behind
     the focal point and one in front of it. The seed's Fig. 6.2 uses 1.9."""
-    gamma: float = param(1.0, ge=0, le=1e3)
+    gamma: float = param(default=1.0, ge=0, le=1e3)
     """Weight of the frontal-view term (>= 0); 0 ignores landmark orientation (planar
     scenes, points without normals)."""
 

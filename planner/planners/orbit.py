@@ -46,32 +46,32 @@ _DONE = MODE_NAMES.index("done")
 class OrbitConfig:
     """Parameters of the structure-scan baseline."""
 
-    standoff_m: float | None = param(None, unit="m", gt=0, le=1000)
+    standoff_m: float | None = param(default=None, unit="m", gt=0, le=1000)
     """Horizontal distance of the flight ring from the footprint outline, m. Default: the
     camera model's standoff (``perception.standoff_m``), else 10 m."""
-    hfov_deg: float | None = param(None, unit="deg", gt=0, lt=180)
+    hfov_deg: float | None = param(default=None, unit="deg", gt=0, lt=180)
     """Horizontal field of view, degrees. Default: the camera model's, else 70."""
-    vfov_deg: float | None = param(None, unit="deg", gt=0, lt=180)
+    vfov_deg: float | None = param(default=None, unit="deg", gt=0, lt=180)
     """Vertical field of view, degrees. Default: the camera model's, else 50."""
-    front_overlap: float = param(0.7, ge=0, lt=1)
+    front_overlap: float = param(default=0.7, ge=0, lt=1)
     """Overlap between the image bands of consecutive layers (0 <= o < 1)."""
-    side_overlap: float = param(0.7, ge=0, lt=1)
+    side_overlap: float = param(default=0.7, ge=0, lt=1)
     """Overlap between consecutive photos along the ring (0 <= o < 1)."""
-    gimbal_pitch_deg: float = param(0.0, unit="deg", ge=-90, le=90)
+    gimbal_pitch_deg: float = param(default=0.0, unit="deg", ge=-90, le=90)
     """Camera pitch, degrees (negative looks down)."""
-    scan_bottom_m: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    scan_bottom_m: float | None = param(default=None, unit="m", ge=-1e4, le=1e4)
     """Lowest altitude of the scanned band (ENU z), m. Default: the structure's base."""
-    scan_top_m: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    scan_top_m: float | None = param(default=None, unit="m", ge=-1e4, le=1e4)
     """Highest altitude of the scanned band, m. Default: the structure's top."""
-    min_altitude_m: float = param(2.0, unit="m", ge=0, le=1e4)
+    min_altitude_m: float = param(default=2.0, unit="m", ge=0, le=1e4)
     """No layer is flown lower than this above the declared ground, m; the scenario's
     ``vehicle.min_agl`` raises it."""
     split: Literal["layers", "arcs"] = "layers"
     """How the scan is divided among UAVs: contiguous blocks of layers, or N arcs of every
     layer."""
-    sample_dt_s: float = param(0.5, unit="s", ge=0.01, le=60)
+    sample_dt_s: float = param(default=0.5, unit="s", ge=0.01, le=60)
     """Time between trajectory samples, s."""
-    C_star: float | None = param(None, gt=0, le=1e6)
+    C_star: float | None = param(default=None, gt=0, le=1e6)
     """Cumulated coverage a landmark needs to count as done (same meaning as the
     inspection planner's). Default: the scenario's ``inspection.C_star``, else 2.0."""
 

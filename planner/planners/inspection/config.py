@@ -22,34 +22,34 @@ _DONE_RTOL = 1e-9
 class InspectionConfig:
     """Parameters of the chapter 7 planner (the scenario's ``inspection`` section)."""
 
-    C_star: float = param(2.0, gt=0, le=1e6, label="coverage target")
+    C_star: float = param(default=2.0, gt=0, le=1e6, label="coverage target")
     """Required cumulated coverage C* of every landmark (perception x seconds): the
     default asks for two seconds of perfect view (the thesis scenario uses 100)."""
-    epsilon: float = param(0.1, gt=0, lt=1)
+    epsilon: float = param(default=0.1, gt=0, lt=1)
     """epsilon: gradient -> pose when the agent's perception rate drops below it (seed 7.11)."""
-    epsilon_prime: float = param(0.5, gt=0, lt=1)
+    epsilon_prime: float = param(default=0.5, gt=0, lt=1)
     """epsilon': pose -> gradient when the rate reaches it (seed 7.12); epsilon < epsilon' < 1."""
-    varsigma: float = param(0.5, gt=0, le=1e3)
+    varsigma: float = param(default=0.5, gt=0, le=1e3)
     """varsigma in (0, 1): the pose controller first rotates about a fixed axis while
     n . n* < -varsigma (seed 7.6d)."""
-    varsigma_prime: float | None = param(None, gt=0, le=1e6)
+    varsigma_prime: float | None = param(default=None, gt=0, le=1e6)
     """varsigma' > 0: cloud access when C_i >= varsigma' (M_i + 1) (seed 7.19); default
     C* / 10 (the trigger then scales with the work asked per landmark)."""
-    dt: float = param(0.1, unit="s", ge=1e-3, le=5)
+    dt: float = param(default=0.1, unit="s", ge=1e-3, le=5)
     """Simulation step, s."""
-    t_max: float = param(1800.0, unit="s", gt=0, le=86_400)
+    t_max: float = param(default=1800.0, unit="s", gt=0, le=86_400)
     """Simulated time limit, s; the run stops there, complete or not."""
-    gain_p: float = param(1.0, gt=0, le=1e3)
+    gain_p: float = param(default=1.0, gt=0, le=1e3)
     """Gain of the position gradient ascent (then saturated at v_max)."""
-    gain_n: float = param(1.0, gt=0, le=1e3)
+    gain_n: float = param(default=1.0, gt=0, le=1e3)
     """Gain of the orientation gradient ascent (then saturated at omega_max)."""
-    pose_gain: float = param(1.0, unit="1/s", gt=0, le=1e3)
+    pose_gain: float = param(default=1.0, unit="1/s", gt=0, le=1e3)
     """Gain of the pose controller: v = pose_gain (p* - p), 1/s (seed: 1)."""
-    pose_timeout: float = param(60.0, unit="s", gt=0, le=86_400)
+    pose_timeout: float = param(default=60.0, unit="s", gt=0, le=86_400)
     """Give up a pose target after this long in pose mode without finishing it, s (time
     spent at the goal pose perceiving the target does not count: a poor best view needs
     long dwelling, not another attempt)."""
-    max_pose_attempts: int = param(3, ge=1, le=1000)
+    max_pose_attempts: int = param(default=3, ge=1, le=1000)
     """After this many pose timeouts on one landmark (its target pose is safe but no agent
     gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
@@ -60,33 +60,33 @@ class InspectionConfig:
     repository and the nearest-unfinished rule gives them to the others)."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
-    home_tolerance: float = param(0.5, unit="m", gt=0, le=100)
+    home_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)
     """Distance to home at which a returning agent counts as landed, m."""
-    cull_margin: float = param(2.0, unit="m", ge=0, le=1000)
+    cull_margin: float = param(default=2.0, unit="m", ge=0, le=1000)
     """Landmarks within sensing radius + margin are kept per agent; the list is refreshed
     when the agent has moved more than the margin, m."""
-    occlusion_refresh: float | None = param(None, unit="s", ge=0.01, le=3600)
+    occlusion_refresh: float | None = param(default=None, unit="s", ge=0.01, le=3600)
     """Period of the line-of-sight refresh of occluding perception models, s; default: the
     model's own ``occlusion_refresh_s`` (camera) or 0.5 s."""
-    barrier_width: float = param(1.0, unit="m", gt=0, le=100)
+    barrier_width: float = param(default=1.0, unit="m", gt=0, le=100)
     """The collision barrier acts within this distance beyond the safety distances, m."""
-    barrier_gain: float = param(1.0, ge=0, le=1e6)
+    barrier_gain: float = param(default=1.0, ge=0, le=1e6)
     """Barrier strength in units of v_max (speed of the push at half the width is ~7x this)."""
-    z_min: float | None = param(None, unit="m", ge=-1e4, le=1e4)
+    z_min: float | None = param(default=None, unit="m", ge=-1e4, le=1e4)
     """Lowest allowed altitude (ENU z), m; default: the structure's lowest point (its
     ground). Use a very negative value for structures floating in the air."""
-    progress_interval: float = param(0.25, unit="s", ge=0.01, le=3600)
+    progress_interval: float = param(default=0.25, unit="s", ge=0.01, le=3600)
     """Simulated time between progress events, s (the API throttles what it stores; at
     this rate a live viewer gets >= 10 updates/s on large structures)."""
-    history_interval: float = param(0.5, unit="s", ge=0.01, le=3600)
+    history_interval: float = param(default=0.5, unit="s", ge=0.01, le=3600)
     """Simulated time between history samples (E_true, E_cloud, ...), s."""
-    landmark_coverage_every: int = param(2, ge=1, le=1000)
+    landmark_coverage_every: int = param(default=2, ge=1, le=1000)
     """Attach the per-landmark coverage to every k-th progress event (0: never)."""
-    stall_timeout: float = param(5.0, unit="s", gt=0, le=86_400)
+    stall_timeout: float = param(default=5.0, unit="s", gt=0, le=86_400)
     """A goal-directed agent (pose, transit, homing) that has not got 0.25 m closer to the
     point it flies to for this long re-plans its way there (route, or another view of its
     target), s."""
-    roadmap_spacing: float | None = param(None, unit="m", ge=0.1, le=1000)
+    roadmap_spacing: float | None = param(default=None, unit="m", ge=0.1, le=1000)
     """Grid spacing of the transit roadmap, m; default max(clearance, structure diagonal / 40)."""
 
     ascent_line_search: bool = True
@@ -98,7 +98,7 @@ class InspectionConfig:
     """Fly each commanded velocity within ``vehicle.a_max`` and ``jerk_max`` from the
     previous step's velocity and acceleration (the safety projection still has the last
     word)."""
-    jerk_max: float = param(8.0, unit="m/s3", ge=0, le=1000)
+    jerk_max: float = param(default=8.0, unit="m/s3", ge=0, le=1000)
     """Largest change of the commanded acceleration, m/s3 (0..1000; 0: no jerk limit, only
     a_max). Default: PX4's MPC_JERK_MAX."""
 

@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
-from planner.schema import bounded, param, section
+from typing import Annotated
+
+from pydantic import Field
+
+from planner.schema import param, section
 from planner.scenario import check
 
 __all__ = ["ViewpointsConfig"]
+
+
+PerceptionLevel = Annotated[float, Field(ge=0.05, le=1.0)]
+"""A perception threshold of a hover option (0.05..1)."""
+TiltDeg = Annotated[float, Field(ge=0.0, le=85.0)]
+"""An angle between a viewing ray and a landmark normal, degrees (0..85)."""
 
 
 @section
@@ -14,64 +24,64 @@ class ViewpointsConfig:
     the gimbal band come from the scenario's ``vehicle`` section, the camera from its
     ``perception`` section, as for every other planner."""
 
-    C_star: float | None = param(None, gt=0, le=1e6)
+    C_star: float | None = param(default=None, gt=0, le=1e6)
     """Cumulated coverage a landmark needs (perception x s, same meaning as the inspection
     planner's), > 0. Default: the scenario's ``inspection.C_star``, else 2.0."""
-    perception_levels: tuple[bounded(float, ge=0.05, le=1.0), ...] = param((0.3, 0.5, 0.75))
+    perception_levels: tuple[PerceptionLevel, ...] = param(default=(0.3, 0.5, 0.75))
     """Perception thresholds of the hover options offered at every candidate pose (each in
     0.05..1): hovering ``C* / (level x overlap)`` s brings every landmark the pose perceives
     at ``>= level`` to C* (with ``overlap`` such views). Low levels see more per photo stop
     but hover longer; the weighted cover picks the cheapest mix."""
-    dwell_s: float | None = param(None, unit="s", ge=0.1, le=600)
+    dwell_s: float | None = param(default=None, unit="s", ge=0.1, le=600)
     """One fixed hover time at every viewpoint instead of the levels, s (0.1..600); the
     level is then ``C* / (dwell_s x overlap)``, which must be <= 1."""
-    overlap: int = param(1, ge=1, le=5)
+    overlap: int = param(default=1, ge=1, le=5)
     """Selected viewpoints that must see every reachable landmark (1..5); 2 or more for
     photogrammetry. The hover is divided by it, so C* is still met; with overlap > 1 only
     the middle perception level is offered (the views must be distinct poses)."""
-    tilts_deg: tuple[bounded(float, ge=0.0, le=85.0), ...] = param((0.0, 25.0, 50.0), unit="deg")
+    tilts_deg: tuple[TiltDeg, ...] = param(default=(0.0, 25.0, 50.0), unit="deg")
     """Angles between a candidate's viewing ray and the landmark normal, degrees (0..85).
     Landmarks no candidate sees get a second round with wider tilts (65, 80 deg)."""
-    azimuths: int = param(6, ge=1, le=36)
+    azimuths: int = param(default=6, ge=1, le=36)
     """Headings per tilted ring of candidate directions (1..36)."""
-    cluster_m: float | None = param(None, unit="m", ge=0.1, le=1000)
+    cluster_m: float | None = param(default=None, unit="m", ge=0.1, le=1000)
     """Size of the landmark cells whose mean pose seeds the multi-landmark candidates, m
     (0.1..1000). Default: the radius of the camera's footprint at the standoff."""
-    exact_max_candidates: int = param(20000, ge=0, le=1_000_000)
+    exact_max_candidates: int = param(default=20000, ge=0, le=1_000_000)
     """Solve the exact set-cover ILP (HiGHS) when there are at most this many candidate
     (pose, level) options (0..1e6); larger instances use the lazy greedy alone."""
-    ilp_time_limit_s: float = param(10.0, unit="s", ge=0.1, le=3600)
+    ilp_time_limit_s: float = param(default=10.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the exact ILP, s (0.1..3600); on time-out the best cover found
     and the dual bound are reported."""
-    lp_time_limit_s: float = param(30.0, unit="s", ge=0.1, le=3600)
+    lp_time_limit_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the set-cover LP bound, s (0.1..3600); past it the greedy's
     guarantee (greedy cost / H(d)) bounds the cover instead."""
-    routing_time_s: float = param(6.0, unit="s", ge=0.1, le=3600)
+    routing_time_s: float = param(default=6.0, unit="s", ge=0.1, le=3600)
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""
-    routing_iterations: int = param(4000, ge=10, le=10_000_000)
+    routing_iterations: int = param(default=4000, ge=10, le=10_000_000)
     """Iterations of each VRP solve in the makespan search (10..1e7); with the time budget,
     whichever ends first (iterations make small instances reproducible)."""
-    max_sortie_time_s: float = param(1200.0, unit="s", ge=10, le=36000)
+    max_sortie_time_s: float = param(default=1200.0, unit="s", ge=10, le=36000)
     """Battery: longest flight of one sortie, take-off to touchdown, s (10..36000). A route
     longer than this returns home, waits ``sortie_turnaround_s`` and goes on."""
-    sortie_turnaround_s: float = param(300.0, unit="s", ge=0, le=36000)
+    sortie_turnaround_s: float = param(default=300.0, unit="s", ge=0, le=36000)
     """Time on the ground between two sorties (battery swap), s (0..36000)."""
-    min_agl_m: float = param(2.0, unit="m", ge=0, le=500)
+    min_agl_m: float = param(default=2.0, unit="m", ge=0, le=500)
     """Lowest viewpoint and path height above the structure's base, m (0..500), when the
     scenario's vehicle section has no ``min_agl``."""
-    clearance_margin_m: float = param(0.3, unit="m", ge=0, le=50)
+    clearance_margin_m: float = param(default=0.3, unit="m", ge=0, le=50)
     """Extra distance kept from the structure beyond ``vehicle.min_clearance`` by every
     viewpoint and roadmap edge, m (0..50); it absorbs the mission pipeline's smoothing."""
-    roadmap_spacing_m: float | None = param(None, unit="m", ge=0.1, le=100)
+    roadmap_spacing_m: float | None = param(default=None, unit="m", ge=0.1, le=100)
     """Grid spacing of the transit roadmap, m (0.1..100). Default: the roadmap's own."""
-    sample_dt_s: float = param(0.5, unit="s", ge=0.01, le=10)
+    sample_dt_s: float = param(default=0.5, unit="s", ge=0.01, le=10)
     """Time between trajectory samples, s (0.01..10)."""
     score_full_trajectory: bool = False
     """Score the coverage along the whole trajectories with the perception model (transit
     views included; slow on large instances) instead of the hover views alone (a lower
     bound on it; ``compare`` always scores whole trajectories)."""
-    seed: int = param(0, unbounded=True)
+    seed: int = param(default=0, unbounded=True)
     """Seed of the VRP solver."""
 
     def validate(self) -> None:
