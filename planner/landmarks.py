@@ -34,6 +34,7 @@ from scipy.spatial import cKDTree
 from planner.errors import InputError
 
 from planner.geometry.pointcloud.normals import visibility_sign
+from planner.geometry.surface import o3d_tensor, raycasting_scene
 
 __all__ = [
     "Landmarks",
@@ -214,6 +215,8 @@ def load_landmarks(path) -> Landmarks:
             raise LandmarkError(f"{path.name}: {exc}") from None
         if raw.normals is None:
             raise LandmarkError(f"{path.name}: landmark PLY needs nx, ny, nz normals")
+        if raw.points is None:
+            raise LandmarkError(f"{path.name}: landmark PLY has no vertices")
         q, m = raw.points, raw.normals
         area = _ply_property(data, "area", len(q))
         spacing = None
@@ -412,8 +415,6 @@ def _hidden(structure, q, m, comp_of_point) -> np.ndarray:
     closed_ids = np.flatnonzero(closed)
     if len(closed_ids) < 1 or (len(closed_ids) == 1 and len(closed) == 1) or len(closed_ids) > 5000:
         return hidden
-    import open3d as o3d
-
     v, f = structure.vertices, structure.faces
     eps = 1e-5 * float(np.linalg.norm(structure.extent)) + 1e-6
     probe = q + eps * m
@@ -427,12 +428,8 @@ def _hidden(structure, q, m, comp_of_point) -> np.ndarray:
         if len(cand) == 0:
             continue
         origin = 0.5 * (lo + hi)
-        scene = o3d.t.geometry.RaycastingScene()
-        mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor((v - origin).astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(fc.astype(np.int32))
-        scene.add_triangles(mesh)
-        occ = scene.compute_occupancy(o3d.core.Tensor((probe[cand] - origin).astype(np.float32)))
+        scene = raycasting_scene(v, fc, origin)
+        occ = scene.compute_occupancy(o3d_tensor((probe[cand] - origin).astype(np.float32)))
         hidden[cand[occ.numpy().astype(bool)]] = True
     return hidden
 

@@ -70,6 +70,8 @@ def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | N
         raise ScenarioError(f"structure.path: file not found: {ref.path}")
     from planner.assets import find_structure
 
+    if ref.id is None:
+        raise ScenarioError("structure: give a path or an id")
     found = find_structure(ref.id, extra_dirs=structure_dirs or [])
     if found is None:
         raise ScenarioError(f"structure.id: unknown structure {ref.id!r}")
@@ -132,13 +134,13 @@ def place_agents(scenario: Scenario, structure, surface) -> tuple[np.ndarray, np
                     f"vehicle.min_clearance = {clearance} m"
                 )
     else:
-        n = spec.count
-        extent = np.linalg.norm((hi - lo)[:2]) / 2
+        n = int(spec.count or 0)  # set by AgentsSpec when starts are not given
+        extent = float(np.linalg.norm((hi - lo)[:2])) / 2
         radius = extent + max(2 * clearance, 0.2 * extent, 1.0)
         sep = scenario.vehicle.min_separation
         radius = max(radius, n * max(sep, 1.0) / (2 * np.pi) * 1.5)
         ang = 2 * np.pi * np.arange(n) / n
-        z = max(lo[2] + max(clearance, 0.05 * (hi[2] - lo[2]), 0.0), floor)
+        z = max(float(lo[2]) + max(clearance, 0.05 * float(hi[2] - lo[2]), 0.0), floor)
         starts = np.stack([centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang), np.full(n, z)], axis=1)
     if spec.start_directions is not None:
         dirs = np.asarray(spec.start_directions, dtype=np.float64)

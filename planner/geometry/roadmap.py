@@ -23,6 +23,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 from planner.errors import InputError
+from planner.geometry.surface import SurfaceQuery
 
 __all__ = ["Roadmap", "RoadmapError"]
 
@@ -41,7 +42,7 @@ class RoadmapError(InputError):
 class Roadmap:
     """Nodes ``(K, 3)`` and clear edges ``(E, 2)`` with lengths ``(E,)`` around a surface."""
 
-    surface: object
+    surface: SurfaceQuery
     """planner.geometry.surface.SurfaceQuery of the structure."""
     clearance: float
     """Minimum distance of every edge from the surface, m."""

@@ -109,17 +109,27 @@ class Structure:
 
     # ------------------------------------------------------------------ geometry
 
+    def mesh_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(vertices (V, 3), faces (F, 3))`` of a mesh; a point cloud has none (ValueError)."""
+        if self.vertices is None or self.faces is None:
+            raise ValueError(f"{self.name or 'the structure'} is a point cloud, not a mesh")
+        return self.vertices, self.faces
+
     @property
     def coordinates(self) -> np.ndarray:
         """(V, 3) vertices of a mesh or (P, 3) points of a cloud."""
-        return self.vertices if self.kind == "mesh" else self.points
+        c = self.vertices if self.kind == "mesh" else self.points
+        if c is None:
+            raise ValueError(f"{self.name or 'the structure'} has no {'vertices' if self.kind == 'mesh' else 'points'}")
+        return c
 
     @property
     def bounds(self) -> np.ndarray:
         """(2, 3) array ``[lo, hi]`` of the axis-aligned bounding box."""
         c = self.coordinates
         if self.kind == "mesh":
-            c = c[np.unique(self.faces)] if len(self.faces) else c
+            faces = self.mesh_arrays()[1]
+            c = c[np.unique(faces)] if len(faces) else c
         return np.stack([c.min(axis=0), c.max(axis=0)])
 
     @property
@@ -140,7 +150,7 @@ class Structure:
 
     def face_areas(self) -> np.ndarray:
         """(F,) triangle areas, m^2."""
-        return _triangle_areas(self.vertices, self.faces)
+        return _triangle_areas(*self.mesh_arrays())
 
     @property
     def area(self) -> float | None:
@@ -153,7 +163,7 @@ class Structure:
         if self.kind != "mesh":
             return False
         if "watertight" not in self._cache:
-            _, counts = _edge_counts(self.faces)
+            _, counts = _edge_counts(self.mesh_arrays()[1])
             self._cache["watertight"] = bool(len(counts) and np.all(counts == 2))
         return self._cache["watertight"]
 
@@ -178,12 +188,13 @@ class Structure:
         lo, hi = self.bounds
         out: dict[str, Any] = {"name": self.name, "source": self.source, "kind": self.kind}
         if self.kind == "mesh":
-            out["vertices"] = int(len(self.vertices))
-            out["faces"] = int(len(self.faces))
-            out["surface_area_m2"] = round(self.area, 6)
+            vertices, faces = self.mesh_arrays()
+            out["vertices"] = int(len(vertices))
+            out["faces"] = int(len(faces))
+            out["surface_area_m2"] = round(float(self.face_areas().sum()), 6)
             out["watertight"] = self.is_watertight
         else:
-            out["points"] = int(len(self.points))
+            out["points"] = int(len(self.coordinates))
             out["has_normals"] = self.normals is not None
             out["surface_area_m2"] = None
             out["watertight"] = False

@@ -12,10 +12,33 @@ precision.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["SurfaceQuery"]
+__all__ = ["SurfaceQuery", "o3d_tensor", "raycasting_scene"]
+
+
+def o3d_tensor(array: np.ndarray) -> Any:
+    """An open3d tensor copied from ``array`` (float32 or int32; open3d's stubs type its numpy
+    constructor too narrowly for a checker, hence the ``Any``)."""
+    import open3d as o3d
+
+    return o3d.core.Tensor(array)  # type: ignore[call-overload]
+
+
+def raycasting_scene(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray) -> Any:
+    """An open3d ``RaycastingScene`` of ``vertices: (V, 3) float`` and ``faces: (F, 3) int``, in
+    float32 about ``origin: (3,)`` (float32 keeps millimetres only near the origin)."""
+    import open3d as o3d
+
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d_tensor((vertices - origin).astype(np.float32))
+    mesh.triangle.indices = o3d_tensor(faces.astype(np.int32))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(mesh)
+    return scene
 
 
 class SurfaceQuery:
@@ -34,21 +57,13 @@ class SurfaceQuery:
         points: np.ndarray | None = None,
         point_radius: float = 0.0,
     ):
-        import open3d as o3d
-
-        self._o3d = o3d
         if vertices is not None:
             vertices = np.asarray(vertices, dtype=np.float64)
             self.faces = np.asarray(faces, dtype=np.int64)
             self.vertices = vertices
             self.origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
             self.kind = "mesh"
-            scene = o3d.t.geometry.RaycastingScene()
-            mesh = o3d.t.geometry.TriangleMesh()
-            mesh.vertex.positions = o3d.core.Tensor((vertices - self.origin).astype(np.float32))
-            mesh.triangle.indices = o3d.core.Tensor(self.faces.astype(np.int32))
-            scene.add_triangles(mesh)
-            self._scene = scene
+            self._scene = raycasting_scene(vertices, self.faces, self.origin)
             self._tree = None
             self.closed = _is_closed(vertices, self.faces)
         elif points is not None:
@@ -90,11 +105,12 @@ class SurfaceQuery:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         local = p - self.origin
         if self._scene is not None:
-            ans = self._scene.compute_closest_points(self._o3d.core.Tensor(local.astype(np.float32)))
+            ans = self._scene.compute_closest_points(o3d_tensor(local.astype(np.float32)))
             c = ans["points"].numpy().astype(np.float64)
             normal = ans["primitive_normals"].numpy().astype(np.float64)
             dist = np.linalg.norm(local - c, axis=1)
             return dist, c + self.origin, normal
+        assert self._tree is not None  # a point-cloud query
         dist, idx = self._tree.query(local)
         c = self._tree.data[idx]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -113,7 +129,7 @@ class SurfaceQuery:
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
         if self._scene is None or not self.closed or len(p) == 0:
             return np.zeros(len(p), dtype=bool)
-        occ = self._scene.compute_occupancy(self._o3d.core.Tensor((p - self.origin).astype(np.float32)))
+        occ = self._scene.compute_occupancy(o3d_tensor((p - self.origin).astype(np.float32)))
         return occ.numpy().astype(bool)
 
     def segment_min_distance(self, a: np.ndarray, b: np.ndarray, *, step: float = 0.25) -> np.ndarray:
@@ -172,7 +188,7 @@ class SurfaceQuery:
             return out
         if self._scene is not None:
             rays = np.concatenate([a[ok] - self.origin, d[ok] / length[ok, None]], axis=1).astype(np.float32)
-            t_hit = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+            t_hit = self._scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy().astype(np.float64)
             frac = t_hit / length[ok]
             frac[~np.isfinite(frac) | (frac >= 1.0)] = np.inf
             out[ok] = frac

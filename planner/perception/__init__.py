@@ -24,6 +24,7 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Mapping
+from typing import Any
 
 from planner.perception.base import PerceptionModel
 from planner.scenario import ScenarioError, config_from_dict
@@ -89,7 +90,7 @@ def make_perception(spec: dict | None, *, surface=None, default_model: str = "el
         config_cls, model_cls = MODELS[name]
     except (ImportError, AttributeError) as exc:
         raise ScenarioError(f"perception.model: model {name!r} is not available ({exc})") from None
-    config = config_from_dict(config_cls, params, "perception")
+    config: Any = config_from_dict(config_cls, params, "perception")
     try:
         takes_surface = "surface" in inspect.signature(model_cls).parameters
     except (TypeError, ValueError):

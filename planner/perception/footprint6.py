@@ -281,7 +281,7 @@ class OwnerSums:
         h, n_lm = self.halves, len(q)
         self.n_landmarks = n_lm
         self._n_agents = -1
-        self._owner = None
+        self._owner: np.ndarray | None = None
         self.compiled = _owner_sums_kernel.enabled
         """The compiled kernel computes the sums (numba available and enabled)."""
         if self.compiled:  # no numpy work blocks needed

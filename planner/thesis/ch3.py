@@ -26,6 +26,7 @@ has the same account):
 from __future__ import annotations
 
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,7 @@ def run(out: Path, quick: bool = False) -> dict:
     windows = window_means(main.update_times, edges)
     variants = {}
     if not quick:  # what could explain Table 3.1: each on [0, 10], stationary window [5, 10)
-        specs = {
+        specs: dict[str, tuple[Any, dict[str, Any]]] = {
             "ics_seed1": (initial_states(1), {}),
             "ics_seed2": (initial_states(2), {}),
             "ics_3x_larger": (initial_states(3, 3.0), {}),

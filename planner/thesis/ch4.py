@@ -21,6 +21,7 @@ positive minimum interval, Lemma 4.5) holds in both runs.
 from __future__ import annotations
 
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,8 @@ def run(out: Path, quick: bool = False) -> dict:
     rng = np.random.default_rng(0)
     p0, v0 = rng.uniform(-5, 5, (4, 2)), rng.uniform(-1, 1, (4, 2))
     cpu0 = time.process_time()
-    summary, paths = {}, []
+    summary: dict[str, Any] = {}
+    paths: list = []
     rows = []
     for name, fig, cfg in (
         ("practical", "fig4_3_practical.png", FormationConfig(t_final=t_final)),

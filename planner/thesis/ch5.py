@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Literal
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ SEED_STEP = 0.025
 ROS_STARTS = np.array([[1.0, 0.0], [2.0, 3.0], [-2.0, -2.0], [-1.0, -2.0], [2.0, 2.0]])
 
 
-def _cfg(rule: str, **kw) -> CircumnavigationConfig:
+def _cfg(rule: Literal["A", "B"], **kw) -> CircumnavigationConfig:
     return CircumnavigationConfig(
         D_star=1.0, kappa=1.0, alpha=0.5, rule=rule, t_max=T_SEED, varsigma0=10.0, lambda_varsigma=0.68, **kw
     )
@@ -59,7 +60,9 @@ def monte_carlo(n_ics: int, *, exact_post: bool = True, t_grid: float = T_SEED, 
     convergence rates are measured on [t_c, 25 s], except for the exact Rule A (only on
     [t_c, t_c + 1 s], and only with ``exact_post``) whose rate diverges; ``t_grid`` shortens
     the runs of Rule A on the grid (its post-convergence rate is saturated within a second)."""
-    out = {k: {"t_c": [], "accesses": [], "rate_before_hz": [], "rate_after_hz": []} for k in ("A", "A_grid", "B")}
+    out: dict[str, dict[str, list[float]]] = {
+        k: {"t_c": [], "accesses": [], "rate_before_hz": [], "rate_after_hz": []} for k in ("A", "A_grid", "B")
+    }
     for k in range(n_ics):
         starts = random_circle_starts(5, seed=seed + k)
         for key, cfg in (("B", _cfg("B")), ("A_grid", _cfg("A", access_step=SEED_STEP)), ("A", _cfg("A"))):
@@ -77,8 +80,9 @@ def monte_carlo(n_ics: int, *, exact_post: bool = True, t_grid: float = T_SEED, 
                     rec[name].append(math.nan)
                 continue
             rec["t_c"].append(tc)
-            rec["accesses"].append(first.accesses_before_convergence)
-            rec["rate_before_hz"].append(first.accesses_before_convergence / tc)
+            accesses = int(first.accesses_before_convergence or 0)  # set whenever t_converged is
+            rec["accesses"].append(accesses)
+            rec["rate_before_hz"].append(accesses / tc)
             after = math.nan
             if not exact:
                 after = np.count_nonzero(_accesses(first) > tc) / (first.t_end - tc)
@@ -111,7 +115,11 @@ def run(out: Path, quick: bool = False) -> dict:
     lam, _, _ = ring_bound_terms(5, 1.0)
     paths = []
     starts = random_circle_starts(5, seed=0)
-    for rule, fig, num in (("A", "fig5_2_rule_A_gaps.png", "5.2"), ("B", "fig5_3_rule_B_gaps.png", "5.3")):
+    runs: tuple[tuple[Literal["A", "B"], str, str], ...] = (
+        ("A", "fig5_2_rule_A_gaps.png", "5.2"),
+        ("B", "fig5_3_rule_B_gaps.png", "5.3"),
+    )
+    for rule, fig, num in runs:
         r = simulate(starts, config=_cfg(rule), sample_dt=0.02, t_max=T_SEED if rule == "B" else 12.0)
         paths.append(figures.gaps_figure(r, out / fig, f"Rule {rule}: gaps (seed Fig. {num})", 2 * math.pi / 5))
     ros_cfg = CircumnavigationConfig(D_star=1.5, kappa=0.2, alpha=0.4, rule="B", t_max=150.0 if quick else 300.0)

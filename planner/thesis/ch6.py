@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +108,9 @@ def run(out: Path, quick: bool = False) -> dict:
     """Planar run (the seed's, about 10 s of CPU), cylinder and experiment (full mode only)."""
     out.mkdir(parents=True, exist_ok=True)
     cpu0 = time.process_time()
-    rows, paths, summary = [], [], {}
+    rows: list = []
+    paths: list = []
+    summary: dict[str, Any] = {}
     planar_t = None
     times = [t for group in PLANAR_SNAPSHOTS for t in group]
     res, snaps, q = run_scenario("thesis_ch6_planar", t_final=planar_t, snapshot_times=times)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -71,9 +72,9 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
             raise StructureError(
                 f"the header declares {n} points but the body holds only {len(tokens) // max(width, 1)}; truncated"
             )
-        arr = np.array(tokens[: n * width], dtype=np.float64).reshape(n, width)
+        table = np.array(tokens[: n * width], dtype=np.float64).reshape(n, width)
         offs = np.cumsum([0] + counts)
-        cols = {name: arr[:, offs[i]] for i, name in enumerate(fields_)}
+        cols = {name: table[:, offs[i]] for i, name in enumerate(fields_)}
     elif mode == "binary":
         try:
             dt = np.dtype(
@@ -86,7 +87,7 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
                 f"the header declares {n} points ({n * dt.itemsize} bytes) but the body has "
                 f"{len(body)} bytes; truncated"
             )
-        arr = np.frombuffer(body, dtype=dt, count=n)
+        arr: Any = np.frombuffer(body, dtype=dt, count=n)  # a structured array: fields by name
         cols = {name: arr[name][:, 0].astype(np.float64) for name in fields_}
     elif mode == "binary_compressed":
         if len(body) < 8:
@@ -102,7 +103,7 @@ def read(data: bytes, *, limits: StructureLimits, path: Path) -> RawGeometry:
         import open3d as o3d  # sizes checked: safe to let open3d decompress
 
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            pcd = o3d.io.read_point_cloud(str(path), format="pcd")  # its warnings would break "one line"
+            pcd = o3d.io.read_point_cloud(Path(path), format="pcd")  # its warnings would break "one line"
         pts = np.asarray(pcd.points, dtype=np.float64)
         if len(pts) == 0 and n > 0:
             raise StructureError("the compressed PCD body is corrupt (decompression failed)")

@@ -204,7 +204,7 @@ def binary_columns(body: bytes, elements: list[dict], endian: str) -> tuple[dict
             out[e["name"]] = {p[0]: np.zeros((0, 3), dtype=np.int64) for p in props}
             continue
         # Fast path: every list has the same length as the first row's.
-        lens = []
+        lens: list[int | None] = []
         probe = pos
         for name, t, item in props:
             if item is None:
@@ -216,13 +216,13 @@ def binary_columns(body: bytes, elements: list[dict], endian: str) -> tuple[dict
                 k = int(np.frombuffer(body, dtype=endian + t, count=1, offset=probe)[0])
                 lens.append(k)
                 probe += np.dtype(t).itemsize + k * np.dtype(item).itemsize
-        fields = []
-        for (name, t, item), k in zip(props, lens):
+        fields: list[tuple] = []
+        for (name, t, item), length in zip(props, lens):
             if item is None:
                 fields.append((name, endian + t))
             else:
                 fields.append((name + "__n", endian + t))
-                fields.append((name, endian + item, (k,)))
+                fields.append((name, endian + item, (length,)))
         dt = np.dtype(fields)
         if pos + n * dt.itemsize <= len(body):
             arr = np.frombuffer(body, dtype=dt, count=n, offset=pos)

@@ -230,7 +230,7 @@ def orient(
     n = normals.copy()
     reliable = np.ones(len(points), dtype=bool) if reliable is None else reliable
     decided = np.zeros(len(points), dtype=bool)
-    counts = {
+    counts: dict[str, float] = {
         "file": 0,
         "sensor": 0,
         "visibility": 0,

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.geometry.surface import SurfaceQuery
+from planner.geometry.surface import SurfaceQuery, o3d_tensor, raycasting_scene
 
 __all__ = ["splat_surface", "reconstruct_surface", "SurfaceReport", "CloudSurfaceQuery", "RayCaster"]
 
@@ -45,20 +45,13 @@ class RayCaster:
     box centre)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
-
-        self._o3d = o3d
         self.origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
-        mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor((vertices - self.origin).astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(faces.astype(np.int32))
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(mesh)
+        self._scene = raycasting_scene(vertices, faces, self.origin)
 
     def __call__(self, origins: np.ndarray, dirs: np.ndarray, reach: float) -> np.ndarray:
         """``(R,)`` distance along unit ``dirs`` from ``origins`` to the first hit; inf if none."""
         rays = np.concatenate([origins - self.origin, dirs], axis=1).astype(np.float32)
-        t = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+        t = self._scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy().astype(np.float64)
         t[t > reach] = np.inf
         return t
 
@@ -121,11 +114,11 @@ def reconstruct_surface(
         mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, linear_fit=True)
     v = np.asarray(mesh.vertices, dtype=np.float64) + origin
     f = np.asarray(mesh.triangles, dtype=np.int64)
-    density = np.asarray(density)
+    density_values = np.asarray(density, dtype=np.float64)
     n_poisson = len(f)
     if len(f):
         tree = cKDTree(points)
-        low = density < np.quantile(density, density_quantile)
+        low = density_values < np.quantile(density_values, density_quantile)
         centroid = v[f].mean(axis=1)
         gap = max_gap * max(cell, spacing)
         far = tree.query(centroid, distance_upper_bound=gap)[0] > gap

@@ -33,6 +33,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
+from planner.geometry.surface import SurfaceQuery
+
 __all__ = ["SafeSet", "CandidateSet", "generate_candidates", "perception_matrix", "ring_directions"]
 
 # Pairs per batched perception call (memory of the dense (poses x landmarks) block).
@@ -46,7 +48,7 @@ _WIDE_TILTS_DEG = (65.0, 80.0)
 class SafeSet:
     """Where a camera may be: clearance from ``surface``, above ``floor``, pitch in the band."""
 
-    surface: object
+    surface: SurfaceQuery
     """planner.geometry.surface.SurfaceQuery of the structure."""
     clearance: float
     """Minimum distance from the surface, m (vehicle clearance + margin)."""
@@ -237,7 +239,9 @@ def generate_candidates(
     seeds_q, seeds_m = _cell_seeds(q, m, cluster_m)
     P, N, S = [], [], []
     p, n, _ = _poses_for(seeds_q, seeds_m, tilts_deg, azimuths, standoff, max_distance, safe)
-    P.append(p), N.append(n), S.append(np.full(len(p), -1))
+    P.append(p)
+    N.append(n)
+    S.append(np.full(len(p), -1))
     per = perception_matrix(p, n, q, m, model, tree=tree)
     blocks = [per]
     # Then, for the landmarks still seen poorly: seeds on finer cells of them, then each
@@ -258,7 +262,9 @@ def generate_candidates(
             sq, sm = _cell_seeds(q[poor], m[poor], cell)
             owner_of = np.full(len(sq), -1)
         p, n, owner = _poses_for(sq, sm, tilts, n_az, standoff, max_distance, safe)
-        P.append(p), N.append(n), S.append(owner_of[owner])
+        P.append(p)
+        N.append(n)
+        S.append(owner_of[owner])
         blocks.append(perception_matrix(p, n, q, m, model, tree=tree))
     per = sparse.vstack(blocks).tocsr()
     return CandidateSet(p=np.concatenate(P), n=np.concatenate(N), per=per, seed_landmark=np.concatenate(S))

@@ -28,12 +28,15 @@ there. Routes are scored by their makespan with sorties.
 from __future__ import annotations
 
 import time
+from typing import Any
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
+
+from planner.geometry.roadmap import Roadmap
 
 __all__ = [
     "rest_to_rest_time",
@@ -88,7 +91,7 @@ class TravelGraph:
     """(P, P) rest-to-rest flight time, s."""
     direct: np.ndarray
     """(P, P) bool: the straight segment is clear."""
-    roadmap: object
+    roadmap: Roadmap
     ground: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     """(H, 3) take-off points of the first H stops (the homes), which stand for the points
     straight above them at the floor; legs from and to a home include that climb."""
@@ -179,9 +182,13 @@ def travel_graph(
             kk = min(8 * k, K)
             d2, i2 = tree.query(points[s], k=kk)
             o2 = roadmap.segments_clear(points[s][None], roadmap.nodes[i2], fine=True)
-            rows.append(np.full(o2.sum(), K + s)), cols.append(i2[o2]), w.append(d2[o2])
+            rows.append(np.full(o2.sum(), K + s))
+            cols.append(i2[o2])
+            w.append(d2[o2])
         r, c = np.nonzero(ok)
-        rows.append(K + r), cols.append(idx[r, c]), w.append(dist[r, c])
+        rows.append(K + r)
+        cols.append(idx[r, c])
+        w.append(dist[r, c])
         graph = coo_matrix(
             (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(K + P, K + P)
         ).tocsr()
@@ -207,7 +214,9 @@ def split_sorties(
 ) -> list[list[int]]:
     """Cut ``route`` (stop indices, in order, from and back to ``home``) into sorties that
     each fit ``battery`` s (flight and hover, home to home)."""
-    sorties, cur, t = [], [], 0.0
+    sorties: list[list[int]] = []
+    cur: list[int] = []
+    t = 0.0
     last = home
     for v in route:
         need = travel[last, v] + service[v] + travel[v, home]
@@ -296,11 +305,12 @@ def solve_min_makespan(
             )
             for i in range(N)
         ]
-        data = ProblemData(locations, clients, depots, vts, [ticks], [ticks])
+        matrices: list[Any] = [ticks]  # pyvrp's stubs want a narrower array type
+        data = ProblemData(locations, clients, depots, vts, matrices, matrices)
         stop = MultipleCriteria([MaxIterations(iterations), MaxRuntime(max(budget, 0.05))])
         res = pyvrp.solve(data, stop, seed=seed, display=False, collect_stats=False, initial_solution=initial)
         best = res.best
-        routes = [[] for _ in range(N)]
+        routes: list[list[int]] = [[] for _ in range(N)]
         for r in best.routes():
             # A client activity's idx is its index among the clients (stop N + idx).
             routes[r.vehicle_type()] = [N + a.idx for a in r.schedule() if a.is_client()]

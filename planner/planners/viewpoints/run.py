@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import sparse
@@ -11,10 +13,13 @@ from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
 from planner.planners.viewpoints.bound import makespan_lower_bound
-from planner.planners.viewpoints.candidates import SafeSet, generate_candidates
+from planner.geometry.roadmap import Roadmap
+from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.routing import (
     RoutingError,
+    RoutingResult,
+    TravelGraph,
     rest_to_rest_time,
     solve_min_makespan,
     split_sorties,
@@ -123,18 +128,42 @@ def problem_lower_bound(problem, model, C_star: float, config: ViewpointsConfig 
     )["lower_bound_s"]
 
 
+@dataclass
 class ViewpointPlan:
     """Everything the planner computed (for the result, tests and the warm start)."""
 
-    def __init__(self, **kw):
-        self.__dict__.update(kw)
+    candidates: CandidateSet
+    A: sparse.csr_matrix
+    """(options, M) perception of each option (pose x hover level)."""
+    need: np.ndarray
+    """(M,) views each landmark needs (the overlap, or fewer where fewer poses see it)."""
+    reachable: np.ndarray
+    """(M,) bool: some candidate pose perceives the landmark."""
+    cost: np.ndarray
+    """(options,) hover plus shortest reaching hop of each option, s."""
+    levels: list[tuple[float, float]]
+    """(perception level, hover s) of each option row block."""
+    options: np.ndarray
+    chosen: np.ndarray
+    """Indices of the chosen candidate poses."""
+    dwell: np.ndarray
+    """Hover at each chosen pose, s."""
+    cover: dict[str, Any]
+    graph: TravelGraph
+    routing: RoutingResult
+    schedules: list[Any]
+    trajectories: list[Any]
+    waits: int
+    bounds: dict[str, Any]
+    stop_and_shoot_bound_s: float
+    timing: dict[str, float]
+    safe: SafeSet
+    roadmap: Roadmap
 
 
 def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, should_stop=None) -> ViewpointPlan:
     """Candidates, cover, routes and trajectories for ``problem``."""
-    from planner.geometry.roadmap import Roadmap
-
-    timing = {}
+    timing: dict[str, float] = {}
     t0 = time.perf_counter()
     vehicle = problem.scenario.vehicle
     q, _m, homes = problem.q, problem.m, problem.starts
@@ -160,13 +189,13 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     cost = hover + np.tile(hop, len(levels))
     useful = np.flatnonzero(np.diff(A.indptr) > 0)
     greedy = greedy_cover(A, cost, need)
-    cover = {
+    cover: dict[str, Any] = {
         "greedy_cost_s": greedy.cost,
         "greedy_count": int(len(greedy.selected)),
         "max_set_size": int(np.diff(A.indptr).max()) if A.nnz else 0,
         "n_options": int(A.shape[0]),
     }
-    cover["log_guarantee"] = harmonic(cover["max_set_size"])
+    cover["log_guarantee"] = harmonic(int(cover["max_set_size"]))
     chosen = greedy.selected
     lp = None
     try:

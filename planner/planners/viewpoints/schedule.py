@@ -104,13 +104,19 @@ def build_trajectory(
         nonlocal t
         k = max(1, int(np.ceil(duration / dt)))
         ts = t + np.linspace(0.0, duration, k + 1)[1:] if duration > 0 else np.zeros(0)
-        T.append(ts), Pp.append(np.repeat(point[None], len(ts), 0)), Nn.append(np.repeat(n[None], len(ts), 0))
-        Mo.append(np.full(len(ts), mode)), Co.append(np.full(len(ts), contributing))
+        T.append(ts)
+        Pp.append(np.repeat(point[None], len(ts), 0))
+        Nn.append(np.repeat(n[None], len(ts), 0))
+        Mo.append(np.full(len(ts), mode))
+        Co.append(np.full(len(ts), contributing))
         t += duration
 
     first = stops[0]
-    T.append(np.array([0.0])), Pp.append(graph.position(first.point)[None]), Nn.append(dirs[first.point][None])
-    Mo.append(np.array([_HOLD])), Co.append(np.array([False]))
+    T.append(np.array([0.0]))
+    Pp.append(graph.position(first.point)[None])
+    Nn.append(dirs[first.point][None])
+    Mo.append(np.array([_HOLD]))
+    Co.append(np.array([False]))
     for k, stop in enumerate(stops):
         if k > 0:
             prev = stops[k - 1]
@@ -133,8 +139,11 @@ def build_trajectory(
                     tau, s = tau[order], np.maximum.accumulate(s[order])
                 p = np.column_stack([np.interp(s, s_nodes, poly[:, j]) for j in range(3)])
                 n = _turn(dirs[prev.point], dirs[stop.point], tau / duration)
-                T.append(t + tau), Pp.append(p), Nn.append(n)
-                Mo.append(np.full(len(tau), _TRANSIT)), Co.append(np.zeros(len(tau), dtype=bool))
+                T.append(t + tau)
+                Pp.append(p)
+                Nn.append(n)
+                Mo.append(np.full(len(tau), _TRANSIT))
+                Co.append(np.zeros(len(tau), dtype=bool))
                 t += duration
         starts[k] = t
         point, n = graph.position(stop.point), dirs[stop.point]
@@ -201,6 +210,7 @@ def deconflict(
         span = max(float(tr.t[-1]) for tr in trajs)
         if best is None or span < best[0] - 1e-9:
             best = (span, trajs, waits, trial)
+    assert best is not None  # three orders were tried
     for s, fixed in zip(schedules, best[3]):
         s[:] = fixed
     return best[1], best[2]
