@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from planner.geometry.structure import SUPPORTED_TYPES
 
 __all__ = ["ASSETS_DIR", "DEMO_STRUCTURES", "find_structure", "list_demo_structures"]
 
@@ -70,7 +71,6 @@ def list_demo_structures() -> list[dict]:
 def find_structure(structure_id: str, *, extra_dirs=()) -> Path | None:
     """Path of the structure called ``structure_id`` (a demo id or a file in ``extra_dirs``),
     or None."""
-    from planner.geometry.structure import SUPPORTED_TYPES
 
     if not isinstance(structure_id, str) or not _ID.match(structure_id) or ".." in structure_id:
         return None

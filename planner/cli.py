@@ -18,6 +18,9 @@ Bad input exits non-zero with one line on stderr (``error: ...``); never a trace
 
 The installed console script is :func:`app.cli.main`, which adds ``serve`` (the web app)
 through ``extra_commands``: this package never imports the web stack.
+
+It is one module because the parser and the handlers of nine small subcommands read best side by
+side (each handler is ~30 lines and imports its own modules only when run).
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ def _add_structure_options(p) -> None:
 
 def _load_structure_arg(args):
     """The structure named by ``args.file`` (a path, or a demo id when no such file exists)."""
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.assets import find_structure
     from planner.geometry.structure import load_structure
 
@@ -117,6 +121,7 @@ def _add_landmarks(sub) -> None:
 
 
 def _cmd_landmarks(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.landmarks import sample_landmarks, save_landmarks
 
     out = Path(args.out)
@@ -155,6 +160,7 @@ def _add_plan(sub) -> None:
 
 
 def _cmd_plan(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.plan import run_plan
     from planner.scenario import load_scenario, write_result
 
@@ -165,6 +171,7 @@ def _cmd_plan(args) -> int:
     bar.close()
     path = write_result(result, args.out)
     if args.plots:
+        # deferred: each subcommand loads only its own modules (fast start-up and --help)
         from planner.plots import write_plots
 
         write_plots(result, args.out)
@@ -229,6 +236,7 @@ def _add_export(sub) -> None:
 
 
 def _cmd_export(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.export import export_plan_dir
 
     overrides = None
@@ -239,6 +247,7 @@ def _cmd_export(args) -> int:
             raise UserError(f"--mission {args.mission}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
         if not isinstance(overrides, dict):
             raise UserError(f"--mission {args.mission}: must be a JSON object")
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.export.summary import summary_text
 
     report: dict = {}
@@ -299,6 +308,7 @@ def _add_compare(sub) -> None:
 
 
 def _cmd_compare(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.compare import DEFAULT_PLANNERS, compare_planners, markdown_table, write_report
     from planner.scenario import load_scenario
 
@@ -330,6 +340,7 @@ def _add_thesis(sub) -> None:
 
 
 def _cmd_thesis(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.scenario import ScenarioError
     from planner.thesis import CHAPTERS, run_report
 
@@ -368,6 +379,7 @@ def _add_agent(sub) -> None:
 def _distributed_errors():
     import redis
 
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.cloud.repository import CloudError
 
     return (CloudError, redis.RedisError)
@@ -376,6 +388,7 @@ def _distributed_errors():
 def _cmd_agent(args) -> int:
     import signal
 
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.distributed.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
 
     problem, config, model, floor = load_problem(args.scenario)
@@ -425,6 +438,7 @@ def _add_observe(sub) -> None:
 
 
 def _cmd_observe(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.distributed.agent import load_problem, mission_scenario, open_mission
     from planner.distributed.observer import MissionObserver
 
@@ -542,6 +556,7 @@ def _add_params(sub) -> None:
 
 
 def _cmd_params(args) -> int:
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
     from planner.schema import field_specs, markdown_table
     from planner.sections import all_sections
 

@@ -24,6 +24,8 @@ import numpy as np
 from planner.metrics import evaluate_plan
 from planner.plan import build_problem, planner_module, resolve_structure_path
 from planner.scenario import Scenario, ScenarioError
+from planner.perception import make_perception
+from planner.planners.viewpoints.run import problem_lower_bound
 
 __all__ = ["DEFAULT_PLANNERS", "compare_planners", "write_report"]
 
@@ -77,7 +79,6 @@ def compare_planners(
     its error instead of aborting the whole comparison. ``C_star`` defaults to the
     scenario's ``inspection.C_star`` (else 2.0).
     """
-    from planner.perception import make_perception
 
     path = structure_path or resolve_structure_path(scenario)
     problem = build_problem(scenario, structure_path=path)
@@ -143,8 +144,6 @@ def compare_planners(
     # C*), and each plan's gap to it.
     if rows:
         if bound is None:
-            from planner.planners.viewpoints.run import problem_lower_bound
-
             bound = problem_lower_bound(problem, model, C_star)
         for row in rows:
             row["lower_bound_s"] = bound

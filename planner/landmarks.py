@@ -35,6 +35,10 @@ from planner.errors import InputError
 
 from planner.geometry.pointcloud.normals import visibility_sign
 from planner.geometry.surface import o3d_tensor, raycasting_scene
+from planner.geometry.exchange.ply import PLY_TYPES, binary_columns
+from planner.geometry.exchange import ply
+from planner.geometry.exchange.common import StructureError, StructureLimits
+from planner.geometry.pointcloud import prepare_cloud
 
 __all__ = [
     "Landmarks",
@@ -205,9 +209,6 @@ def load_landmarks(path) -> Landmarks:
             sp = float(z["spacing"]) if "spacing" in z else np.nan
         spacing = None if not np.isfinite(sp) else sp
     elif ext == ".ply":
-        from planner.geometry.exchange import ply
-        from planner.geometry.exchange.common import StructureError, StructureLimits
-
         data = path.read_bytes()
         try:
             raw = ply.read(data, limits=StructureLimits(), path=path)
@@ -232,7 +233,6 @@ def load_landmarks(path) -> Landmarks:
 
 
 def _ply_property(data: bytes, name: str, n: int) -> np.ndarray:
-    from planner.geometry.exchange.ply import PLY_TYPES, binary_columns
 
     end = data.find(b"end_header")
     header = data[:end].decode("ascii", "replace")
@@ -583,7 +583,6 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
     """Landmarks on a point cloud: cleaned and oriented once (:mod:`planner.geometry.pointcloud`),
     then Poisson-disk selection among the confidently oriented points (the others are dropped:
     :func:`planner.geometry.pointcloud.cloud_report` gives their share)."""
-    from planner.geometry.pointcloud import prepare_cloud
 
     prepared = prepare_cloud(structure)
     p, n = prepared.points[prepared.confident], prepared.normals[prepared.confident]

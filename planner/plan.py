@@ -28,6 +28,9 @@ import numpy as np
 
 from planner.scenario import PlanResult, Scenario, ScenarioError
 from planner.sections import PLANNERS
+from planner.assets import find_structure
+from planner.landmarks import sample_landmarks, grid_landmarks
+from planner.geometry.structure import load_structure
 
 __all__ = ["PLANNERS", "PlanningProblem", "build_problem", "run_plan", "resolve_structure_path", "safe_floor"]
 
@@ -68,7 +71,6 @@ def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | N
             if c.is_file():
                 return c
         raise ScenarioError(f"structure.path: file not found: {ref.path}")
-    from planner.assets import find_structure
 
     if ref.id is None:
         raise ScenarioError("structure: give a path or an id")
@@ -80,8 +82,6 @@ def resolve_structure_path(scenario: Scenario, *, structure_dirs: list[Path] | N
 
 def build_problem(scenario: Scenario, *, structure_path: Path | None = None) -> PlanningProblem:
     """Load the structure, sample the landmarks and place the agents."""
-    from planner.landmarks import sample_landmarks, grid_landmarks
-    from planner.geometry.structure import load_structure
 
     path = structure_path or resolve_structure_path(scenario)
     ref = scenario.structure

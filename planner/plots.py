@@ -20,6 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from planner.scenario import read_result
 
 __all__ = ["write_plots", "write_plots_from_dir"]
 
@@ -178,7 +179,6 @@ def write_plots(result, out_dir: str | Path) -> list[Path]:
 def write_plots_from_dir(result_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:
     """The same figures from a result folder written by :func:`planner.scenario.write_result`
     (into ``out_dir``, default the result folder itself)."""
-    from planner.scenario import read_result
 
     summary, trajectories = read_result(result_dir)
     return _write(summary, trajectories, Path(out_dir if out_dir is not None else result_dir))

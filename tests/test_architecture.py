@@ -138,3 +138,82 @@ def test_long_modules_say_why():
             if "one module because" not in doc.lower():
                 long.append((name, lines))
     assert not long, f"split these or say in the docstring why they are one module: {long}"
+
+
+def _deferred_imports_without_a_reason(path: Path) -> list[int]:
+    """Lines of function-level imports of the project's own modules that no comment explains:
+    neither a comment on the import (or on another import of its block) nor a comment line
+    right above the block."""
+    source = path.read_text(encoding="utf-8")
+    lines = source.split("\n")
+    bad = []
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.ImportFrom):
+                own = node.level > 0 or (node.module or "").split(".")[0] in ("planner", "app")
+            elif isinstance(node, ast.Import):
+                own = any(a.name.split(".")[0] in ("planner", "app") for a in node.names)
+            else:
+                continue
+            if not own:
+                continue
+            first, last = node.lineno - 1, (node.end_lineno or node.lineno) - 1
+            while first > 0 and lines[first - 1].strip().startswith(("from ", "import ")):
+                first -= 1
+            while last + 1 < len(lines) and lines[last + 1].strip().startswith(("from ", "import ")):
+                last += 1
+            block = lines[first : last + 1]
+            above = lines[first - 1].strip() if first > 0 else ""
+            if not (above.startswith("#") or any("#" in line for line in block)):
+                bad.append(node.lineno)
+    return bad
+
+
+# Modules still being changed by other work; cleared as that work lands.
+DEFERRED_IMPORTS_PENDING = {
+    "app.cli",
+    "app.jobs.pool",
+    "app.jobs.runner",
+    "app.main",
+    "app.parse_worker",
+    "app.routers.compares",
+    "app.routers.exports",
+    "app.routers.health",
+    "app.routers.missions",
+    "app.routers.plans",
+    "app.routers.scene",
+    "app.routers.schema",
+    "app.routers.structures",
+    "planner.distributed.agent",
+    "planner.distributed.observer",
+    "planner.export._mavlink",
+    "planner.export.dji_wpml",
+    "planner.export.pipeline",
+    "planner.export.summary",
+    "planner.metrics",
+    "planner.mission.config",
+    "planner.mission.transit",
+    "planner.planners.circumnavigation.mission",
+    "planner.planners.coverage.result",
+    "planner.planners.inspection.run",
+    "planner.planners.inspection.switching",
+    "planner.planners.orbit",
+    "planner.thesis.ch6",
+    "planner.thesis.ch7",
+    "planner.thesis.figures",
+}
+
+
+def test_function_level_imports_of_the_project_say_why():
+    """A project module imported inside a function is deferred on purpose (start-up time, a heavy
+    optional dependency, a cycle it breaks); the comment says which."""
+    unexplained = {}
+    for name, path in MODULES.items():
+        if name in DEFERRED_IMPORTS_PENDING:
+            continue
+        lines = _deferred_imports_without_a_reason(path)
+        if lines:
+            unexplained[name] = lines
+    assert not unexplained, unexplained

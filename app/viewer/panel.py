@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from app.viewer.stream import ApiError
+from planner.schema import specs_from_json_schema
 
 __all__ = ["FormField", "form_fields", "SectionForm", "PRESETS", "Preset", "parse_starts", "nice", "nice_step"]
 
@@ -65,7 +66,6 @@ def form_fields(schema_section: dict) -> list[FormField]:
     """The editable fields of one section's JSON schema (``GET /api/schema`` ->
     ``sections[name]``), in declaration order: numbers, integers, booleans and enums (arrays
     and free strings are set elsewhere in the GUI or in a scenario file)."""
-    from planner.schema import specs_from_json_schema
 
     out = []
     for spec in specs_from_json_schema(schema_section):

@@ -170,11 +170,13 @@ class Structure:
     def surface_query(self):
         """The :class:`planner.geometry.surface.SurfaceQuery` of this structure (built once)."""
         if "surface" not in self._cache:
+            # deferred: reading a structure (the upload parser) loads neither scipy nor open3d
             from planner.geometry.surface import SurfaceQuery
 
             if self.kind == "mesh":
                 self._cache["surface"] = SurfaceQuery.from_mesh(self.vertices, self.faces)
             else:
+                # deferred: the cloud pipeline (open3d) only for a point cloud's first query
                 from planner.geometry.pointcloud import ensure_surface
                 from planner.geometry.pointcloud.reconstruct import CloudSurfaceQuery
 

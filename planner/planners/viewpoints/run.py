@@ -29,6 +29,8 @@ from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
 from planner.planners.viewpoints.setcover import cover_counts, exact_cover, greedy_cover, harmonic, lp_bound
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
+from planner.perception import make_perception
+from planner.metrics import min_separation
 
 __all__ = [
     "plan",
@@ -360,8 +362,6 @@ def _peaks(tr) -> tuple[float, float]:
 def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     """Plan ``problem`` (a :class:`planner.plan.PlanningProblem`) with the global viewpoint
     planner and score the result with the scenario's perception model."""
-    from planner.perception import make_perception
-    from planner.metrics import min_separation
 
     t0 = time.perf_counter()
     scenario = problem.scenario

@@ -16,6 +16,10 @@ of one viewpoint best-seen first); :func:`goals_for_problem` plans the viewpoint
 from __future__ import annotations
 
 import numpy as np
+from planner.perception import make_perception
+from planner.planners.viewpoints.config import ViewpointsConfig
+from planner.planners.viewpoints.run import plan_viewpoints
+from planner.scenario import config_from_dict
 
 __all__ = ["goals_from_plan", "goals_for_problem"]
 
@@ -53,10 +57,6 @@ def goals_from_plan(vp) -> list[np.ndarray]:
 def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> list[np.ndarray]:
     """Plan the viewpoints of ``problem`` (its scenario's ``viewpoints`` section, or
     ``section``) and return the per-agent goal lists."""
-    from planner.perception import make_perception
-    from planner.planners.viewpoints.config import ViewpointsConfig
-    from planner.planners.viewpoints.run import plan_viewpoints
-    from planner.scenario import config_from_dict
 
     scenario = problem.scenario
     config = config_from_dict(
