@@ -207,7 +207,7 @@ class FormationRun:
     """constant with ||exp(F t)|| <= c_F exp(-lambda t)"""
     norm_B_T: float
     """Frobenius norm of B_T"""
-    repository: PacketRepository = field(repr=False, default=None)
+    repository: PacketRepository | None = field(repr=False, default=None)
 
 
 def seed_disturbance(t: np.ndarray, n_agents: int, cfg: FormationConfig) -> np.ndarray:
@@ -237,7 +237,7 @@ def practical_radius(cfg: FormationConfig, graph: FormationGraph, *, with_c_F: b
     delta_inf) / lambda`` (times c_F if ``with_c_F``)."""
     F, lam = _error_matrix(cfg, graph)
     eps = math.sqrt(graph.n_agents) * np.linalg.norm(graph.B_T) * (cfg.varsigma_inf + cfg.delta_inf) / lam
-    return eps * (decay_constant(F, lam) if with_c_F else 1.0)
+    return float(eps * (decay_constant(F, lam) if with_c_F else 1.0))
 
 
 def _error_matrix(cfg: FormationConfig, graph: FormationGraph) -> tuple[np.ndarray, float]:
@@ -416,7 +416,7 @@ def simulate_formation(
             break
         fill(n_cur, n_ev)
         n_cur = n_ev
-        for i in np.flatnonzero(next_idx == n_ev):
+        for i in np.flatnonzero(next_idx == n_ev).tolist():
             pkts = {j: repo.packets[j] for j in graph.neighbours[i]}
             eta0 = eta_hat(n_ev, i)
             xi_now = np.concatenate([(graph.B_T.T @ P[n_ev]).ravel(), (graph.B_T.T @ V[n_ev]).ravel()])

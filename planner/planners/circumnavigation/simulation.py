@@ -122,7 +122,7 @@ def simulate(
     repo = PacketRepository(N)
 
     planar = altitudes is None
-    levels = [0.0] if planar else [float(z) for z in altitudes]
+    levels = [0.0] if altitudes is None else [float(z) for z in altitudes]
     z_ref = np.zeros(N) if planar or starts.shape[1] == 2 else starts[:, 2].copy()
     # vertical deconfliction (product addition): UAV i flies its level + offset_i
     z_offsets = np.zeros(N) if planar else (np.arange(N) - 0.5 * (N - 1)) * cfg.stagger

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -241,7 +241,7 @@ class CoverageObjective:
         self.occludes = bool(getattr(model, "occludes", False))
         self.jit = _lower_bound_kernel.enabled
         """Small per-step helpers run as compiled kernels (:mod:`planner._jit`)."""
-        self._lower_bound_kernel = _lower_bound_kernel.get() if self.jit else None
+        self._lower_bound_kernel: Any = _lower_bound_kernel.get() if self.jit else None
         self.pair_kernel = _pair_distances_kernel.get() if self.jit else None
         """The compiled :func:`_pair_distances` (None: numpy)."""
         self._landmark_barrier_kernel = _landmark_barrier_kernel.get() if self.jit else None
@@ -252,12 +252,12 @@ class CoverageObjective:
         self._cols: np.ndarray | None = None
         self.visible: np.ndarray | None = None
         """(N, K) cached visibility of the culled landmarks (occluding models)."""
-        self._onehot_matrix = None
-        self._onehot_key = None
-        self._counts_key = None
+        self._onehot_matrix = np.zeros((0, 0))
+        self._onehot_key: tuple | None = None
+        self._counts_key: np.ndarray | None = None
         self._constants: dict[tuple, np.ndarray] = {}
         self._no_barrier_terms: dict[int, BarrierTerms] = {}
-        self._lm_candidates: tuple | None = None
+        self._lm_candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._counts_value = np.zeros(0, dtype=np.int64)
         self._bounds: dict[str, tuple] = {}
         self.min_landmark_distance = math.inf
@@ -509,7 +509,9 @@ class CoverageObjective:
         landmark within ``reach_i`` of ``p_i`` is a candidate of agent i. The KD-tree is
         queried with the radius ``1.5 rho`` and the answer reused until an agent has moved
         ``0.5 rho`` (a motion margin), instead of one tree query per step."""
-        margin = 0.5 * self.landmark_radius
+        assert self.landmark_radius is not None  # called only with landmark barriers on
+        radius = float(self.landmark_radius)
+        margin = 0.5 * radius
         cache = self._lm_candidates
         moved = None
         if cache is not None and cache[0].shape == p.shape:
@@ -518,12 +520,13 @@ class CoverageObjective:
             if moved.max() >= margin:
                 moved = None
         if moved is None:
-            hits = self.tree.query_ball_point(p, self.landmark_radius + margin, return_sorted=False)
+            hits = self.tree.query_ball_point(p, radius + margin, return_sorted=False)
             counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(p))
             body = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
             cache = self._lm_candidates = (p.copy(), np.repeat(np.arange(len(p)), counts), body)
             moved = np.zeros(len(p))
-        return cache[1], cache[2], (self.landmark_radius + margin) - moved
+        assert cache is not None
+        return cache[1], cache[2], (radius + margin) - moved
 
     def _no_barriers(self, p: np.ndarray) -> BarrierTerms:
         """Barrier terms when every barrier is off: only the smallest UAV distance is

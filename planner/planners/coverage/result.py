@@ -89,7 +89,7 @@ def result_from_run(run: CoverageRun, config: CoverageConfig, surface, *, n_land
     if surface is not None:
         sizes = [len(tr.p) for tr in missions]
         dist = surface.distance(np.concatenate([tr.p for tr in missions]))
-        clearances = [float(c.min()) for c in np.split(dist, np.cumsum(sizes)[:-1])]
+        clearances: list[float | None] = [float(c.min()) for c in np.split(dist, np.cumsum(sizes)[:-1])]
     else:
         clearances = [None] * len(missions)
     n_agents = run.p.shape[1]

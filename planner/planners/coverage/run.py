@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -122,7 +122,7 @@ class _Controls:
         self._tiny = np.full((n_agents, 2), 1e-300)
         self._ones = np.ones(3)
         self.compiled = _controls_kernel.enabled
-        self._kernel = _controls_kernel.get() if self.compiled else None
+        self._kernel: Any = _controls_kernel.get() if self.compiled else None
 
     def __call__(self, asc: Ascent, bars: BarrierTerms):
         if self.compiled:
@@ -300,18 +300,19 @@ def _safe_step(
         return p_new, None, None
     out, surf, d, d_old, moving = p_new, None, None, None, None
     while True:  # each pass freezes at least one moving offender
-        bad = None
+        bad: np.ndarray | None = None
         if objective.surface is not None:
             surf = objective.surface_distance(out)
             # A violating agent is within the barrier zone, so its distance is exact.
             if surf.any_exact:
-                bad = surf.exact & (surf.d < vehicle.min_clearance) & (surf.d < surf_old.d)
+                old_d = surf_old.d if surf_old is not None else np.full(len(surf.d), np.inf)
+                bad = surf.exact & (surf.d < vehicle.min_clearance) & (surf.d < old_d)
         if check_pairs:
             d = _pair_distances(out, kernel=objective.pair_kernel)
             if d[1] < vehicle.min_separation:
                 d_old = _pair_distances(p, kernel=objective.pair_kernel)[0] if d_old is None else d_old
-                worse = ((d[0] < vehicle.min_separation) & (d[0] < d_old)).any(axis=1)
-                bad = worse if bad is None else bad | worse
+                worse = np.asarray(((d[0] < vehicle.min_separation) & (d[0] < d_old)).any(axis=1))
+                bad = worse if bad is None else np.asarray(bad | worse)
         if bad is None or not bad.any():
             break
         moving = np.any(out != p, axis=1) if moving is None else moving

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from planner.planners.inspection.switching import SwitchingMixin
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
 from planner.planners.inspection.kinematics import (
@@ -53,7 +54,7 @@ def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
 _ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
 
 
-class MotionMixin:
+class MotionMixin(SwitchingMixin):
     """Controls, motion and safety of :class:`InspectionTeam` (state lives there)."""
 
     # ------------------------------------------------------------------ continuous controls
@@ -68,7 +69,7 @@ class MotionMixin:
         if grad.any():
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
-        for i in np.flatnonzero(~grad):
+        for i in np.flatnonzero(~grad).tolist():
             if self.mode[i] == DONE:
                 continue
             if self.homing[i]:
@@ -91,7 +92,7 @@ class MotionMixin:
                     v[i] = veh.v_max * d / max(np.linalg.norm(d), 1e-12)
                     goal = w
             elif self.homing[i]:
-                dist = max(np.linalg.norm(goal - self.p[i]), 1e-12)
+                dist = max(float(np.linalg.norm(goal - self.p[i])), 1e-12)
                 # Full speed, then a braking approach (sqrt(a_max d): half the deceleration
                 # the vehicle has, room for the jerk limit) so that it stops at home.
                 speed = veh.v_max if not cfg.limit_acceleration else min(veh.v_max, math.sqrt(veh.a_max * dist))
@@ -130,7 +131,7 @@ class MotionMixin:
         self._watch_goal[reset] = heading[reset]
         self._watch_best[reset] = d[reset]
         self._watch_since[reset] = self.t
-        for i in np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)):
+        for i in np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)).tolist():
             # Counted, not a warning: among busy neighbours it is part of normal flight.
             self.replans[i] += 1
             if self.homing[i]:
@@ -409,7 +410,7 @@ class MotionMixin:
                 continue
             uk = u[ahead]
             side = v[i][None, :] - (uk @ v[i])[:, None] * uk  # part of v across the line
-            head_on = _norm(side) < 0.05 * max(np.linalg.norm(v[i]), 1e-12)
+            head_on = _norm(side) < 0.05 * max(float(np.linalg.norm(v[i])), 1e-12)
             if head_on.any():
                 left = np.cross(uk[head_on], np.array([0.0, 0.0, 1.0]))  # agent's left, about +z
                 vertical = _norm(left) < 1e-6

@@ -108,7 +108,14 @@ def simulate(
     hist_every = max(1, int(round(config.history_interval / dt)))
     prog_every = max(1, int(round(config.progress_interval / dt)))
     ts, ps, ns, modes, contributing, rates = [], [], [], [], [], []
-    hist = {"t": [], "E_true": [], "E_cloud": [], "coverage_fraction": [], "E_agents": [], "coverage_per_agent": []}
+    hist: dict[str, list] = {
+        "t": [],
+        "E_true": [],
+        "E_cloud": [],
+        "coverage_fraction": [],
+        "E_agents": [],
+        "coverage_per_agent": [],
+    }
     events: list[AccessEvent] = []
     pending: list[AccessEvent] = []
     t_complete = t_true_complete = None
@@ -318,7 +325,7 @@ def run_to_result(run: InspectionRun, *, surface=None, wall_time: float = 0.0) -
         "t_all_landed": float(np.nanmax(team.landed_t)) if np.all(np.isfinite(team.landed_t)) else None,
         "E_true_final": team.true_error(),
         "E_cloud_final": float(team.repository.estimates().sum()),
-        "landmark_final_coverage": np.round(team.gamma / cfg.C_star, 4).tolist(),
+        "landmark_final_coverage": np.round(team._truth() / cfg.C_star, 4).tolist(),
         "stopped": run.stopped,
         # Not covered, and no agent has a pose that reaches them.
         "unreachable_landmarks": np.flatnonzero((team.star_value <= 0) & ~finished).tolist(),

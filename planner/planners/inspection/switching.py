@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from planner.planners.inspection.state import TeamState
 from planner.planners.inspection.config import DONE, GRADIENT, POSE, TRANSIT
 from planner.planners.inspection.kinematics import (
     _AZIMUTHS,
@@ -36,7 +37,7 @@ def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np
     return np.min(np.linalg.norm(points[None, :, :] - closest, axis=2), axis=1)
 
 
-class SwitchingMixin:
+class SwitchingMixin(TeamState):
     """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
 
     # ------------------------------------------------------------------ switching
@@ -261,6 +262,7 @@ class SwitchingMixin:
                 self.mode[i] = TRANSIT
 
     def _segment_clear(self, a: np.ndarray, b: np.ndarray) -> bool:
+        assert self.surface is not None  # called only with a surface
         d = self.surface.segment_min_distance(a[None], b[None], step=max(self.buffer, 0.05))[0]
         return bool(d >= self.vehicle.min_clearance)
 
@@ -330,7 +332,7 @@ class SwitchingMixin:
                 # 20 deg inside the edge; 24 headings from the optimal one's.
                 lo, hi = np.arcsin(self.band[0]), np.arcsin(self.band[1])
                 inward = np.where(n0[out_, 2] > self.band[1], -1.0, 1.0)
-                edge = np.where(inward < 0, hi, lo)
+                edge = lo + (hi - lo) * (inward < 0)  # the band edge the axis is pulled to
                 pitch = np.clip(edge[:, None] + inward[:, None] * np.radians([0.6, 10.0, 20.0])[None, :], lo, hi)
                 az0 = np.arctan2(n0[out_, 1], n0[out_, 0])
                 az = az0[:, None, None] + (np.arange(24) * np.pi / 12)[None, None, :]
@@ -352,7 +354,7 @@ class SwitchingMixin:
         """Perception of aligned pairs ``(p[k], n[k]) -> (q[k], m[k])``, ``(K,)``, with
         line of sight for occluding models (one batch of rays)."""
         visible = None
-        if self._occludes_model():
+        if self._occludes_model() and self.surface is not None:
             visible = np.asarray(
                 self.surface.visible(
                     p, q, target_margin=getattr(getattr(self.model, "config", None), "occlusion_margin_m", 1e-3)

@@ -10,11 +10,10 @@ from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
-from planner.planners.inspection.switching import SwitchingMixin
 from planner.scenario import VehicleLimits
 
 
-class InspectionTeam(SwitchingMixin, MotionMixin):
+class InspectionTeam(MotionMixin):
     """The hybrid controllers of a group of agents, stepped together (vectorised).
 
     ``q, m: (M, 3)`` landmarks; ``starts, dirs: (N, 3)`` initial positions and camera axes;
@@ -79,7 +78,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         dt = config.dt
         # Safety distances of the samples: segments between samples then keep the limits.
         self.buffer = vehicle.v_max * dt + 1e-6
-        self.d_safe = vehicle.min_clearance + self.buffer if surface is not None else None
+        self.d_safe = vehicle.min_clearance + self.buffer  # used only with a surface
         self.sep_safe = vehicle.min_separation + self.buffer if vehicle.min_separation > 0 else 0.0
 
         # Discrete and estimation state.
@@ -162,11 +161,16 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
 
     def true_error(self) -> float:
         """Total true coverage error E (needs ``track_truth``)."""
-        return float(np.maximum(self.config.C_star - self.gamma, 0.0).sum())
+        return float(np.maximum(self.config.C_star - self._truth(), 0.0).sum())
 
     def finished(self) -> np.ndarray:
         """``(M,) bool``: landmarks whose true coverage reached C*."""
-        return self.gamma >= self.config.C_star * (1 - _DONE_RTOL)
+        return np.asarray(self._truth() >= self.config.C_star * (1 - _DONE_RTOL))
+
+    def _truth(self) -> np.ndarray:
+        if self.gamma is None:
+            raise ValueError("the true coverage is not tracked (track_truth=False)")
+        return self.gamma
 
     @property
     def all_landed(self) -> bool:
@@ -340,7 +344,7 @@ class InspectionTeam(SwitchingMixin, MotionMixin):
         trig_done = self.n_unfinished == 0
         trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)
         candidates = np.flatnonzero((trig_done | trig_threshold | self.stuck) & ~self.homing & (self.mode != DONE))
-        for i in candidates:  # serialised, in agent order
+        for i in candidates.tolist():  # serialised, in agent order
             reason = "done" if trig_done[i] else "threshold" if trig_threshold[i] else "unreachable"
             uploaded = float(self.contrib[i].sum())
             est = self.repository.access(self.agent_ids[i], self.contrib[i], self.t)
