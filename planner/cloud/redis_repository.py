@@ -18,30 +18,135 @@ Storage per mission ``ID`` (several missions share one server), all under the pr
   coverage it uploads, which is what checking "true error <= every estimate" needs;
 - ``status``    a hash agent id -> JSON status (heartbeat, mode, pid), :meth:`set_status`;
 - ``progress``  progress events an observer re-publishes for the API/viewer (optional);
-- ``stop``      present when the mission was asked to stop (:meth:`request_stop`).
+- ``stop``      present when the mission was asked to stop (:meth:`request_stop`);
+- ``seq``       a hash agent id -> number of that agent's sequenced accesses applied (see below).
 
 One access is a single Lua script, so Redis runs it atomically: no lost update however
 many processes access at once, and no retry loop. Lua numbers are IEEE doubles, so the
 update ``max(0, e - c)`` is bit-for-bit the in-memory one.
+
+Faults. Every client is made by :func:`connect` with explicit socket timeouts, a health check
+and one quick retry, so a black-holed server costs a bounded time per call and never a hang;
+a call that cannot reach the server raises :class:`RepositoryUnavailable` (the caller decides
+whether to wait: agents keep flying, observers wait). A *sequenced* access
+(``access(..., seq=n + 1)``, the agent's n+1-th) is idempotent -- retried after a lost reply it
+is applied once -- and tells a rolled-back server apart: when the server holds fewer of the
+agent's accesses than the agent had acknowledged (a restart without persistence, or AOF's
+last second lost), it raises :class:`RepositoryRolledBack` with the count the server holds,
+and the agent re-sends what was lost (:mod:`planner.distributed.link`). Because
+``max(0, e - c1 - c2) = max(0, max(0, e - c1) - c2)`` for ``c >= 0``, re-sending lost
+contributions in any order restores exactly the estimates the server would have had.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from urllib.parse import urlparse
 
 import numpy as np
 
 from planner.cloud.repository import CloudAccess, CloudError, _check_contributions
 
-__all__ = ["RedisRepository"]
+__all__ = [
+    "RedisRepository",
+    "RepositoryUnavailable",
+    "RepositoryRolledBack",
+    "connect",
+    "Backoff",
+    "SOCKET_TIMEOUT_S",
+    "CONNECT_TIMEOUT_S",
+    "HEALTH_CHECK_INTERVAL_S",
+]
 
-# KEYS[1] = est, KEYS[2] = accesses, KEYS[3] = events stream;
-# ARGV[1] = contributions blob, ARGV[2] = t, ARGV[3] = agent.
+SOCKET_TIMEOUT_S = 3.0
+"""Longest wait for one reply (s): above every blocking read the code makes (<= 1 s)."""
+CONNECT_TIMEOUT_S = 2.0
+"""Longest wait for a TCP connection (s): a black-holed server fails a call after this."""
+HEALTH_CHECK_INTERVAL_S = 10
+"""A pooled connection idle this long (s) is PINGed before use (drops half-open ones)."""
+
+
+class RepositoryUnavailable(CloudError):
+    """The Redis server could not be reached (refused, timed out, loading, or reset)."""
+
+
+class RepositoryRolledBack(CloudError):
+    """The server holds fewer of this agent's sequenced accesses than it had acknowledged
+    (``acknowledged``), or none of the mission at all (``acknowledged = None``)."""
+
+    def __init__(self, message: str, acknowledged: int | None):
+        super().__init__(message)
+        self.acknowledged = acknowledged
+
+
+def connect(
+    url: str,
+    *,
+    socket_timeout: float = SOCKET_TIMEOUT_S,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
+    health_check_interval: int = HEALTH_CHECK_INTERVAL_S,
+):
+    """A redis-py client for ``url`` with every timeout explicit (none left to the client's
+    version-dependent defaults) and ONE immediate retry on a connection error -- the first
+    command after a server restart meets a reset pooled connection -- so a call takes at
+    most about ``2 * (connect_timeout + socket_timeout)``."""
+    import redis
+    from redis.backoff import ConstantBackoff
+    from redis.retry import Retry
+
+    return redis.Redis.from_url(
+        url,
+        socket_timeout=socket_timeout,
+        socket_connect_timeout=connect_timeout,
+        health_check_interval=health_check_interval,
+        socket_keepalive=True,
+        retry=Retry(ConstantBackoff(0.05), retries=1),
+        # Not on TimeoutError: a timed-out command may have run (sequenced accesses are
+        # idempotent, other writes are not), so the caller decides.
+        retry_on_error=[redis.ConnectionError],
+    )
+
+
+def transient_errors() -> tuple[type[BaseException], ...]:
+    """redis-py's exceptions meaning "the server is not there right now" (not a bad request)."""
+    import redis
+
+    return (redis.ConnectionError, redis.TimeoutError, OSError)
+
+
+class Backoff:
+    """Bounded exponential backoff: ``next()`` gives ``base, 2 base, ...`` capped at ``cap``
+    seconds, with +-25 % jitter (processes that lost the server together do not come back in
+    lockstep); :meth:`reset` after a success."""
+
+    def __init__(self, base: float = 0.2, cap: float = 2.0, seed: int | None = None):
+        self.base, self.cap = float(base), float(cap)
+        self._n = 0
+        self._rng = np.random.default_rng(seed)
+
+    def next(self) -> float:
+        delay = min(self.cap, self.base * 2.0**self._n)
+        self._n = min(self._n + 1, 30)
+        return float(delay * self._rng.uniform(0.75, 1.25))
+
+    def reset(self) -> None:
+        self._n = 0
+
+
+# KEYS[1] = est, KEYS[2] = accesses, KEYS[3] = events stream, KEYS[4] = seq hash;
+# ARGV[1] = contributions blob, ARGV[2] = t, ARGV[3] = agent, ARGV[4] = this access's sequence
+# number ('' = unsequenced), ARGV[5] = how many the agent believes the server holds.
 _ACCESS_LUA = """
 local est = redis.call('GET', KEYS[1])
 if not est then return redis.error_reply('mission not initialised') end
+if ARGV[4] ~= '' then
+  local have = tonumber(redis.call('HGET', KEYS[4], ARGV[3]) or '0')
+  if have >= tonumber(ARGV[4]) then return est end
+  if have ~= tonumber(ARGV[5]) then return redis.error_reply('rolled back ' .. have) end
+  redis.call('HSET', KEYS[4], ARGV[3], ARGV[4])
+end
 local c = ARGV[1]
 if #c ~= #est then return redis.error_reply('contributions length mismatch') end
 local n = #est / 8
@@ -74,6 +179,44 @@ def _decode(blob: bytes) -> np.ndarray:
     return np.frombuffer(blob, dtype="<f8").astype(np.float64)
 
 
+@contextmanager
+def unavailable_as(what: str):
+    """Turn redis-py's connection errors and timeouts into :class:`RepositoryUnavailable`
+    (one line naming ``what``)."""
+    try:
+        yield
+    except transient_errors() as exc:
+        raise RepositoryUnavailable(f"{what}: Redis unreachable ({type(exc).__name__}: {exc})") from None
+
+
+class _Guarded:
+    """A redis-py client whose commands raise :class:`RepositoryUnavailable` instead of
+    redis-py's connection errors (pipelines and scripts are guarded where they are used)."""
+
+    def __init__(self, client, what: str):
+        self.raw = client
+        self._what = what
+
+    def __getattr__(self, name):
+        attr = getattr(self.raw, name)
+        if not callable(attr) or name in ("pipeline", "register_script", "scan_iter"):
+            return attr
+
+        def call(*args, **kwargs):
+            with unavailable_as(self._what):
+                return attr(*args, **kwargs)
+
+        return call
+
+
+def new_generation() -> str:
+    """A random id of one incarnation of a mission's data (meta ``generation``): it changes
+    when the mission had to be created again (the server lost it)."""
+    import secrets
+
+    return secrets.token_hex(6)
+
+
 class RedisRepository:
     """Chapter 7 repository of one mission on a Redis server.
 
@@ -83,8 +226,6 @@ class RedisRepository:
     """
 
     def __init__(self, url: str, mission: str, *, client=None):
-        import redis
-
         parsed = urlparse(url)
         if parsed.scheme not in ("redis", "rediss", "unix"):
             raise CloudError(f"repository: expected a redis:// URL, got {url!r}")
@@ -92,11 +233,17 @@ class RedisRepository:
             raise CloudError(f"mission: invalid mission id {mission!r}")
         self.url = url
         self.mission = mission
-        self._redis = client or redis.Redis.from_url(url)
+        raw = client or connect(url)
+        self._redis = _Guarded(raw, f"repository {url} (mission {mission})")
         self._prefix = f"inspection:{mission}:"
-        self._script = self._redis.register_script(_ACCESS_LUA)
+        self._script = raw.register_script(_ACCESS_LUA)
         n = self._redis.hget(self._key("meta"), "n_landmarks")
         self.n_landmarks = int(n) if n is not None else 0
+
+    @property
+    def client(self):
+        """The redis-py client (made by :func:`connect`)."""
+        return self._redis.raw
 
     def _key(self, name: str) -> str:
         return self._prefix + name
@@ -107,36 +254,57 @@ class RedisRepository:
 
         Refuses to overwrite an existing mission unless ``overwrite``.
         """
-        import redis
-
         est = np.asarray(initial, dtype="<f8").reshape(-1)
         if not np.all(np.isfinite(est)) or np.any(est < 0):
             raise CloudError("initial: estimates must be finite and >= 0")
-        client = redis.Redis.from_url(url)
+        client = connect(url)
         prefix = f"inspection:{mission}:"
-        if not overwrite and client.exists(prefix + "est"):
-            raise CloudError(f"mission {mission!r} already exists on {url}")
-        keys = [k for k in client.scan_iter(match=prefix + "*")]
-        pipe = client.pipeline(transaction=True)
-        if keys:
-            pipe.delete(*keys)
-        pipe.set(prefix + "est", est.tobytes())
-        pipe.hset(prefix + "meta", mapping={"n_landmarks": len(est), "created": time.time()})
-        pipe.execute()
+        with unavailable_as(f"repository {url}"):
+            if not overwrite and client.exists(prefix + "est"):
+                raise CloudError(f"mission {mission!r} already exists on {url}")
+            keys = [k for k in client.scan_iter(match=prefix + "*")]
+            pipe = client.pipeline(transaction=True)
+            if keys:
+                pipe.delete(*keys)
+            pipe.set(prefix + "est", est.tobytes())
+            pipe.hset(
+                prefix + "meta",
+                mapping={"n_landmarks": len(est), "created": time.time(), "generation": new_generation()},
+            )
+            pipe.execute()
         return cls(url, mission, client=client)
 
     # ---------------------------------------------------------------- protocol
 
-    def access(self, agent_id: int, contributions: np.ndarray, t: float) -> np.ndarray:
+    def access(
+        self, agent_id: int, contributions: np.ndarray, t: float, *, seq: int | None = None, acknowledged: int = 0
+    ) -> np.ndarray:
+        """One access (see the module docstring). ``seq``: this access's number among the
+        agent's sequenced ones (1, 2, ...) and ``acknowledged`` how many of them the agent
+        saw applied: applied at most once, :class:`RepositoryRolledBack` when the server
+        holds fewer than ``acknowledged`` or no mission."""
         c = _check_contributions(contributions, self.n_landmarks)
         import redis
 
         try:
-            blob = self._script(
-                keys=[self._key("est"), self._key("accesses"), self._key("events")],
-                args=[c.astype("<f8").tobytes(), repr(float(t)), int(agent_id)],
-            )
+            with unavailable_as(f"access of agent {agent_id}"):
+                blob = self._script(
+                    keys=[self._key("est"), self._key("accesses"), self._key("events"), self._key("seq")],
+                    args=[
+                        c.astype("<f8").tobytes(),
+                        repr(float(t)),
+                        int(agent_id),
+                        "" if seq is None else int(seq),
+                        int(acknowledged),
+                    ],
+                )
         except redis.ResponseError as exc:
+            text = str(exc)
+            if seq is not None and text.startswith("rolled back "):
+                have = int(text.split()[-1])
+                raise RepositoryRolledBack(f"repository holds {have} of {acknowledged} accesses", have) from None
+            if seq is not None and "not initialised" in text:
+                raise RepositoryRolledBack(f"mission {self.mission!r} is gone from the server", None) from None
             raise CloudError(f"repository: {exc}") from None
         return _decode(blob)
 
@@ -232,6 +400,7 @@ class RedisRepository:
 
     def delete(self) -> None:
         """Remove every key of this mission."""
-        keys = list(self._redis.scan_iter(match=self._prefix + "*"))
-        if keys:
-            self._redis.delete(*keys)
+        with unavailable_as(f"delete mission {self.mission}"):
+            keys = list(self._redis.scan_iter(match=self._prefix + "*"))
+            if keys:
+                self._redis.delete(*keys)

@@ -29,8 +29,14 @@ and the inspection still completes (with some coverage done twice). Its last pos
 stays in the status hash, and the observer reports it as ``lost`` once its heartbeat is
 older than ``lost_after`` seconds.
 
-The controller itself is not changed: the runtime only wraps the repository (to flush the
-poses before each access) and paces the steps.
+Redis faults (restart with or without persistence, a black-holed link): the agent goes on
+flying its own plan on its own estimates, keeps what it could not publish, and reconciles
+when the server answers again -- see :class:`planner.distributed.link.AgentLink`. Its report
+says how long the server was away (``redis_outages``). It gives up only when the server is
+still away ``reconnect_timeout`` wall seconds after its work is done.
+
+The controller itself is not changed: the runtime only wraps the repository (to queue the
+poses before each access, and to absorb faults) and paces the steps.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from typing import Callable
 import numpy as np
 
 from planner.cloud.repository import CloudError
+from planner.distributed.link import AgentLink
 
 __all__ = [
     "AgentOptions",
@@ -86,6 +93,9 @@ class AgentOptions:
     """Once it knows the inspection is complete, the agent flies home (when the scenario
     says ``return_home``) for at most this many simulated seconds, then reports ``done``
     anyway (not landed): the mission's outcome no longer depends on it."""
+    reconnect_timeout: float = 120.0
+    """At the end, wall seconds to keep trying to deliver what is still unpublished (its
+    last contributions, poses, final status) while Redis is away; then ``failed``."""
 
     def validate(self) -> None:
         if not (self.speedup > 0):
@@ -97,6 +107,7 @@ class AgentOptions:
             "stop_poll_interval",
             "home_timeout",
             "neighbour_stale_after",
+            "reconnect_timeout",
         ):
             if not (getattr(self, name) >= 0) or not math.isfinite(getattr(self, name)):
                 raise CloudError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
@@ -121,6 +132,9 @@ class AgentReport:
     steps: int = 0
     landed: bool = False
     """It reached home (or holds where it finished when the scenario does not return home)."""
+    link: dict = field(default_factory=dict)
+    """Redis faults it rode out: ``outages`` (``start`` epoch s, ``duration_s``,
+    ``rolled_back``), ``redis_unavailable_s``, ``offline_accesses``."""
 
     def to_dict(self) -> dict:
         return {
@@ -133,6 +147,9 @@ class AgentReport:
             "steps": self.steps,
             "landed": self.landed,
             "accesses": self.accesses,
+            "redis_outages": self.link.get("outages", []),
+            "redis_unavailable_s": self.link.get("redis_unavailable_s", 0.0),
+            "offline_accesses": self.link.get("offline_accesses", 0),
         }
 
 
@@ -188,39 +205,55 @@ def open_mission(
     n_agents: int,
     dt: float,
     scenario: dict | None = None,
+    wait: float = 30.0,
+    client=None,
 ):
     """Open mission ``mission`` on ``url``, creating it (estimates ``C*`` per landmark) if
     nobody did yet. Safe when several processes start at once: the creation is one
     transaction that only writes what is absent. Raises :class:`CloudError` when the
     mission exists with other landmarks. ``scenario`` (JSON-able, see
-    :func:`mission_scenario`) is kept in the meta for viewers."""
-    import redis
-
-    from planner.cloud.redis_repository import RedisRepository
+    :func:`mission_scenario`) is kept in the meta for viewers. A server that does not answer
+    is tried again (bounded backoff) for ``wait`` wall seconds, then
+    :class:`planner.cloud.redis_repository.RepositoryUnavailable`. Also what an agent calls to
+    create the mission again on a server that lost it (``client``: its own)."""
+    from planner.cloud.redis_repository import (
+        Backoff,
+        RedisRepository,
+        RepositoryUnavailable,
+        connect,
+        new_generation,
+        unavailable_as,
+    )
 
     if not str(url).startswith(("redis://", "rediss://", "unix://")):
         raise CloudError(f"repository: expected a redis:// URL, got {url!r}")
     fp = landmark_fingerprint(q, m, C_star)
     M = len(q)
     prefix = f"inspection:{mission}:"
-    client = redis.Redis.from_url(url)
-    try:
-        client.ping()
-    except redis.RedisError as exc:
-        raise CloudError(f"repository: cannot reach {url}: {exc}") from None
-    pipe = client.pipeline(transaction=True)
-    pipe.set(prefix + "est", np.full(M, float(C_star), dtype="<f8").tobytes(), nx=True)
-    for key, value in (
-        ("n_landmarks", M),
-        ("created", time.time()),
-        ("fingerprint", fp),
-        ("C_star", repr(float(C_star))),
-        ("n_agents", n_agents),
-        ("dt", repr(float(dt))),
-        ("scenario", json.dumps(scenario) if scenario is not None else ""),
-    ):
-        pipe.hsetnx(prefix + "meta", key, value)
-    pipe.execute()
+    client = client or connect(url)
+    backoff, deadline = Backoff(), time.monotonic() + wait
+    while True:
+        try:
+            with unavailable_as(f"repository: cannot reach {url}"):
+                pipe = client.pipeline(transaction=True)
+                pipe.set(prefix + "est", np.full(M, float(C_star), dtype="<f8").tobytes(), nx=True)
+                for key, value in (
+                    ("n_landmarks", M),
+                    ("created", time.time()),
+                    ("generation", new_generation()),
+                    ("fingerprint", fp),
+                    ("C_star", repr(float(C_star))),
+                    ("n_agents", n_agents),
+                    ("dt", repr(float(dt))),
+                    ("scenario", json.dumps(scenario) if scenario is not None else ""),
+                ):
+                    pipe.hsetnx(prefix + "meta", key, value)
+                pipe.execute()
+            break
+        except RepositoryUnavailable:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(backoff.next())
     repo = RedisRepository(url, mission, client=client)
     meta = repo.meta()
     if meta.get("fingerprint") != fp or repo.n_landmarks != M:
@@ -234,27 +267,7 @@ def open_mission(
 # ------------------------------------------------------------------------------ runtime
 
 
-class _FlushingRepository:
-    """Forwards to the real repository, publishing the pending poses before each access."""
-
-    def __init__(self, repo, flush: Callable[[], None]):
-        self._repo = repo
-        self._flush = flush
-        self.n_landmarks = repo.n_landmarks
-
-    @property
-    def access_log(self):
-        return self._repo.access_log
-
-    def access(self, agent_id, contributions, t):
-        self._flush()
-        return self._repo.access(agent_id, contributions, t)
-
-    def estimates(self):
-        return self._repo.estimates()
-
-
-def _others(repo, agent: int, stale_after: float) -> np.ndarray | None:
+def _others(statuses: dict, agent: int, stale_after: float) -> np.ndarray | None:
     """``(K, 3)`` last published positions of the other agents still in the air: running
     (or about to start) with a heartbeat younger than ``stale_after`` wall seconds. An agent
     whose process ended has landed (home, or where it finished) and a silent one is down;
@@ -263,7 +276,7 @@ def _others(repo, agent: int, stale_after: float) -> np.ndarray | None:
     now = time.time()
     pts = [
         s["p"]
-        for a, s in repo.statuses().items()
+        for a, s in statuses.items()
         if a != agent
         and s.get("p") is not None
         and s.get("state") in ("running", "waiting")
@@ -284,6 +297,7 @@ def run_agent(
     should_stop: Callable[[], bool] | None = None,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    recreate: Callable[[], None] | None = None,
 ) -> AgentReport:
     """Run agent ``agent`` (index into the scenario's starts) until it has learned that the
     inspection is complete and is back home, or until it is stopped.
@@ -291,6 +305,8 @@ def run_agent(
     ``repository``: a :class:`planner.cloud.redis_repository.RedisRepository` (anything with its
     ``access``/``estimates``/``publish_event``/``set_status``/``statuses``/
     ``stop_requested`` methods). ``should_stop()`` is polled every step (signals).
+    ``recreate()`` makes the mission again on a server that lost it (default: :func:`open_mission`
+    with this problem, on the repository's own client).
     """
     from planner.planners.inspection import DONE, InspectionTeam
     from planner.scenario import MODE_NAMES
@@ -305,11 +321,37 @@ def run_agent(
     buffer: dict[str, list] = {"t": [], "p": [], "n": [], "mode": []}
     team_ref: list = []
     pid = os.getpid()
+    if recreate is None:
+
+        def recreate() -> None:
+            open_mission(
+                repository.url,
+                repository.mission,
+                problem.q,
+                problem.m,
+                config.C_star,
+                n_agents=N,
+                dt=dt,
+                scenario=mission_scenario(problem),
+                wait=0.0,
+                client=repository.client,
+            )
+
+    def queue_poses() -> None:
+        if not buffer["t"]:
+            return
+        team = team_ref[0]
+        data = dict(buffer, dt=dt, E_hat=float(team.e_hat[0].sum()))
+        link.send("poses", {"data": json.dumps(data), "est": team.e_hat[0].astype("<f8").tobytes()})
+        for v in buffer.values():
+            v.clear()
+
+    link = AgentLink(repository, agent, recreate=recreate, before_access=queue_poses, clock=clock)
 
     def status(state: str) -> None:
         team = team_ref[0] if team_ref else None
-        repository.set_status(
-            agent,
+        link.send(
+            "status",
             {
                 "state": state,
                 "pid": pid,
@@ -326,17 +368,6 @@ def run_agent(
             },
         )
 
-    def flush() -> None:
-        if not buffer["t"]:
-            return
-        team = team_ref[0]
-        data = dict(buffer, dt=dt, E_hat=float(team.e_hat[0].sum()))
-        repository.publish_event(
-            "poses", agent, {"data": json.dumps(data), "est": team.e_hat[0].astype("<f8").tobytes()}
-        )
-        for v in buffer.values():
-            v.clear()
-
     status("waiting")
     delay = options.start_delay
     while delay > 0:  # in steps of at most 1 s, with a heartbeat: waiting is not lost
@@ -352,7 +383,7 @@ def run_agent(
         starts=problem.starts[agent : agent + 1],
         dirs=problem.start_directions[agent : agent + 1],
         surface=problem.surface,
-        repository=_FlushingRepository(repository, flush),
+        repository=link,
         agent_ids=[agent],
         floor=floor,
         track_truth=False,
@@ -363,6 +394,7 @@ def run_agent(
     next_pub = options.publish_interval
     next_neighbours = next_stop = last_status = wall0
     others = None
+    statuses: dict = {}
     accesses: list[dict] = []
     state = "stopped"
     steps = 0
@@ -375,11 +407,12 @@ def run_agent(
                 break
             now = clock()
             if now >= next_stop:
-                if repository.stop_requested():
+                if link.call(repository.stop_requested, default=False):
                     break
                 next_stop = now + options.stop_poll_interval
-            if now >= next_neighbours:
-                others = _others(repository, agent, options.neighbour_stale_after)
+            if now >= next_neighbours:  # while Redis is away: the last known, until stale
+                statuses = link.call(repository.statuses, default=statuses)
+                others = _others(statuses, agent, options.neighbour_stale_after)
                 next_neighbours = now + options.neighbour_interval
             buffer["t"].append(team.t)
             buffer["p"].append(team.p[0].tolist())
@@ -389,7 +422,7 @@ def run_agent(
                 accesses.append({"t": ev.t, "reason": ev.reason, "uploaded": ev.uploaded, "remaining": ev.remaining})
             steps += 1
             if team.t >= next_pub - 1e-9:
-                flush()
+                queue_poses()
                 status("running")
                 next_pub = team.t + options.publish_interval
                 last_status = clock()
@@ -407,11 +440,11 @@ def run_agent(
         state = "failed"
         raise
     finally:
-        try:
-            flush()
-            status(state)
-        except Exception:  # the link may be what failed; nothing more to report then
-            pass
+        queue_poses()
+        status(state)
+        # Deliver what Redis did not get yet (a fault near the end); give up after a while.
+        if not link.reconcile(options.reconnect_timeout if state != "failed" else 2.0, sleep=sleep):
+            state = "failed"
     t_done = float(team.done_t[0]) if np.isfinite(team.done_t[0]) else None
     return AgentReport(
         agent=agent,
@@ -422,4 +455,5 @@ def run_agent(
         accesses=accesses,
         steps=steps,
         landed=bool(team.mode[0] == DONE),
+        link=link.report(),
     )

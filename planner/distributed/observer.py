@@ -18,6 +18,14 @@ under-estimate the true remaining error, per landmark,
 every access after the poses whose coverage it uploads, this is checked against the
 coverage the repository can know of, not a later one.
 
+Redis faults: :meth:`MissionObserver.follow` waits for a server that does not answer (bounded
+backoff, explicit socket timeouts, see planner.cloud.redis_repository) and reports every outage in
+the summary (``redis_outages``: start, how long Redis was away, whether the mission's data
+was lost; ``redis_unavailable_s`` in all). Agents re-publish what a server without
+persistence lost (planner.distributed.link); the observer integrates each agent's poses once,
+by the agent's local time, and does not call an agent lost for ``lost_after`` seconds after
+the server came back (its heartbeat could not get through meanwhile).
+
 Progress events (:meth:`MissionObserver.progress_event`) have the payload of
 planner.plan's ``progress`` callback -- the one the API stores and streams as server-sent
 events -- with ``t`` the wall-clock seconds since the mission was created (the agents'
@@ -136,6 +144,12 @@ class MissionObserver:
         agent running: process start-up and start delays come before)."""
         meta = repository.meta()
         self.created = float(meta.get("created", self._wall()))
+        self.generation = meta.get("generation")
+        self.outages: list[dict] = []
+        """Redis outages seen: ``start`` (s since creation), ``duration_s``, ``data_lost``."""
+        self._online_since = -math.inf
+        self._last_t: dict[int, float] = {}
+        """Per agent, the local time of the last pose integrated (re-published ones are skipped)."""
         self._tree = cKDTree(self.q)
         self._radius = float(model.sensing_radius)
         self._n_events = 0
@@ -179,6 +193,8 @@ class MissionObserver:
                 break
         if total:
             self._record_history()
+        if self.generation is None:  # the mission was made again after a loss: learn its id
+            self.generation = self.repository.meta().get("generation")
         self.refresh_statuses()
         return total
 
@@ -191,9 +207,14 @@ class MissionObserver:
             if self.t_first_pose is None:
                 self.t_first_pose = self._stream_seconds(eid)
             data = json.loads(fields["data"])
+            t = np.asarray(data["t"], dtype=np.float64)
+            new = t > self._last_t.get(agent, -math.inf)  # a batch re-published after a roll-back
+            if not new.any():
+                return
+            self._last_t[agent] = float(t[-1])
             delivered = self._integrate(
-                np.asarray(data["p"], dtype=np.float64).reshape(-1, 3),
-                np.asarray(data["n"], dtype=np.float64).reshape(-1, 3),
+                np.asarray(data["p"], dtype=np.float64).reshape(-1, 3)[new],
+                np.asarray(data["n"], dtype=np.float64).reshape(-1, 3)[new],
                 float(data["dt"]),
             )
             view.coverage += delivered
@@ -202,7 +223,7 @@ class MissionObserver:
             view.mode = data["mode"][-1]
             view.t_local = float(data["t"][-1])
             view.E_hat = float(data["E_hat"])
-            view.pose_samples += len(data["t"])
+            view.pose_samples += int(new.sum())
             if "est" in fields:
                 self._check(np.frombuffer(fields["est"], dtype="<f8"), eid, f"agent {agent}")
         elif kind == "access":
@@ -269,7 +290,8 @@ class MissionObserver:
             view = self.agents.setdefault(agent, AgentView(id=agent))
             view.wall, view.pid = st.get("wall"), st.get("pid")
             state = st.get("state", "unknown")
-            if state not in FINAL_STATES and view.wall is not None and now - view.wall > self.lost_after:
+            heard = max(view.wall or -math.inf, self._online_since)
+            if state not in FINAL_STATES and view.wall is not None and now - heard > self.lost_after:
                 state = "lost"
             view.state = state
             if view.p is None:
@@ -328,6 +350,8 @@ class MissionObserver:
             "agents": [v.to_dict() for _, v in sorted(self.agents.items())],
             "cloud_access_events": self.access_log,
             "history": self.history,
+            "redis_outages": self.outages,
+            "redis_unavailable_s": float(sum(o["duration_s"] for o in self.outages)),
         }
 
     def follow(
@@ -346,7 +370,8 @@ class MissionObserver:
         next_event = 0.0
         k = 0
         while True:
-            self.poll(block_ms=max(1, int(1000 * min(event_interval, 0.5))))
+            if not self._poll_or_wait(block_ms=max(1, int(1000 * min(event_interval, 0.5))), deadline=deadline):
+                break
             now = time.monotonic()
             done = self.settled and self.entries > 0 or (until_complete and self.complete)
             if on_event is not None and (now >= next_event or done):
@@ -355,5 +380,45 @@ class MissionObserver:
                 next_event = now + event_interval
             if done or now >= deadline:
                 break
-        self.poll()
+        self._poll_or_wait(deadline=time.monotonic() + 10.0)
         return self.summary()
+
+    def _poll_or_wait(self, *, deadline: float, block_ms: int | None = None) -> bool:
+        """:meth:`poll`; while Redis does not answer, wait (bounded backoff) and record the
+        outage. False when ``deadline`` (monotonic) passed without the server coming back."""
+        from planner.cloud.redis_repository import Backoff, RepositoryUnavailable
+
+        backoff, down_at, down_wall = Backoff(base=0.1, cap=1.0), None, None
+        while True:
+            try:
+                if down_at is not None:  # a cheap probe first: the outage ends when it answers
+                    self._back(down_at, down_wall, self.repository.meta())
+                    down_at = None
+                self.poll(block_ms=block_ms)
+                return True
+            except RepositoryUnavailable:
+                if down_at is None:
+                    down_at, down_wall = time.monotonic(), self._wall()
+                if time.monotonic() >= deadline:
+                    self._back(down_at, down_wall, None)
+                    return False
+                time.sleep(min(backoff.next(), max(0.0, deadline - time.monotonic())))
+
+    def _back(self, down_at: float, down_wall: float, meta: dict | None) -> None:
+        """Record one outage (``meta``: the mission's meta once the server answered again,
+        None when it did not); whether the mission's data survived it (its generation)."""
+        returned = meta is not None
+        data_lost = None
+        if returned:
+            now_gen = meta.get("generation")
+            data_lost = now_gen != self.generation
+            self.generation = now_gen  # None until an agent made the mission again
+            self._online_since = self._wall()
+        self.outages.append(
+            {
+                "start": down_wall - self.created,
+                "duration_s": time.monotonic() - down_at,
+                "data_lost": data_lost,
+                "returned": returned,
+            }
+        )

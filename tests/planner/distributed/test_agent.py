@@ -207,5 +207,5 @@ def test_only_airborne_agents_are_avoided(redis_url, loaded):
         (5, "failed", 0.0),
     ]:
         repo.set_status(agent, {"state": state, "wall": now - age, "p": [float(agent), 0.0, 0.0]})
-    assert sorted(_others(repo, 0, 5.0)[:, 0]) == [1.0, 4.0]
-    assert sorted(_others(repo, 1, 0.1)[:, 0]) == [0.0, 4.0]
+    assert sorted(_others(repo.statuses(), 0, 5.0)[:, 0]) == [1.0, 4.0]
+    assert sorted(_others(repo.statuses(), 1, 0.1)[:, 0]) == [0.0, 4.0]
