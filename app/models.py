@@ -170,6 +170,9 @@ class PlanStatus(BaseModel):
         None, description="result.json without history: completed, t_complete, coverage_fraction, agents, ..."
     )
     error: str | None = Field(None, description="Why the job failed or was cancelled.")
+    queued_reason: str | None = Field(
+        None, description="While queued: why it is not running yet (e.g. no worker registered, all busy)."
+    )
     links: PlanLinks
 
     @classmethod

@@ -105,6 +105,15 @@ class WorkerPool:
     def pids(self) -> list[int]:
         return [p.pid for p in self.procs if p is not None and p.poll() is None]
 
+    def queue_reason(self) -> str | None:
+        """Why a queued job is not running yet, for the API (None: it is about to)."""
+        alive = len(self.pids)
+        if alive == 0:
+            return "no planning worker is running (they are being restarted)"
+        if len(self.store.running_jobs()) >= alive:
+            return f"all {alive} planning workers are busy; the job runs when one is free"
+        return None
+
     def check(self) -> None:
         """One supervision round: replace dead workers (failing their jobs) and kill workers
         whose job ignores a cancel or its time limit."""

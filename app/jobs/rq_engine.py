@@ -34,16 +34,34 @@ place of the embedded worker pool in the API process:
 
 The structure file is read from ``structure_path`` of the job: API and workers must see
 the data directory at the same path (one shared volume; see docker-compose.yml).
+
+Faults. Workers are ``rq worker --worker-class app.jobs.rq_engine.PlanWorker`` (see
+docker-compose.yml):
+
+- liveness: while a job runs, its work horse sets ``{prefix}{id}:alive`` every
+  ``HEARTBEAT_S`` with a ``HEARTBEAT_TTL_S`` expiry. A job whose worker stops heartbeating
+  (the whole worker SIGKILLed, its host or link gone) is failed by the dispatcher after
+  ``HEARTBEAT_TIMEOUT_S`` of silence with a reason naming the worker -- not left "running"
+  until RQ's own job timeout (~15 min);
+- a Redis restart without persistence erases the workers' registrations and RQ's queue:
+  :class:`PlanWorker` registers itself again at its next heartbeat, and the dispatcher
+  enqueues again a job that RQ lost before any worker started it (jobs queued in the store
+  were never in RQ: they run as soon as a worker is registered again);
+- every client has explicit socket timeouts (:func:`planner.cloud.redis_repository.connect`);
+- :meth:`RqDispatcher.queue_reason` says why queued jobs wait (no worker registered, all
+  busy, Redis unreachable); ``GET /api/plans/{id}`` shows it as ``queued_reason``.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
 import socket
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -52,13 +70,23 @@ from app.jobs.store import FINAL_STATES, JobStore, result_file_name, summary_of
 from app.strict_json import dumps
 from app.settings import Settings
 
+# (and PlanWorker, made on first use)
 __all__ = ["RqDispatcher", "execute_plan_job", "runs_of", "KEY_PREFIX"]
 
 log = logging.getLogger("app.jobs.rq_engine")
 
 KEY_PREFIX = "planjob:"
 """Redis keys of one job: ``planjob:{id}:events`` (stream), ``:cancel``, ``:lost``,
-``:runs`` (how many times a worker started it), ``:workers`` (which ones)."""
+``:runs`` (how many times a worker started it), ``:workers`` (which ones), ``:alive``
+(the running worker's heartbeat)."""
+
+HEARTBEAT_S = 2.0
+"""Seconds between two heartbeats of a running job's work horse."""
+HEARTBEAT_TTL_S = 10
+"""Expiry of one heartbeat (s): a few missed beats (a busy machine) are not a death."""
+HEARTBEAT_TIMEOUT_S = 15.0
+"""Silence (s) after the last heartbeat seen before the dispatcher fails the job: a dead
+worker's job fails within about ``HEARTBEAT_TTL_S + HEARTBEAT_TIMEOUT_S`` + one poll."""
 
 # Settings that matter inside a worker (limits, event throttling); the rest stay in the API.
 _WORKER_SETTINGS = (
@@ -73,9 +101,15 @@ _WORKER_SETTINGS = (
 
 
 def _connect(url: str):
+    from planner.cloud.redis_repository import connect
+
+    return connect(url)
+
+
+def _redis_errors() -> tuple[type[BaseException], ...]:
     import redis
 
-    return redis.Redis.from_url(url)
+    return (redis.RedisError, OSError)
 
 
 # --------------------------------------------------------------------------------------
@@ -131,11 +165,39 @@ def execute_plan_job(job: dict, settings: dict) -> dict:
     current = get_current_job()
     r = current.connection if current is not None else _connect(settings["redis_url"])
     key = f"{KEY_PREFIX}{job['id']}:"
+    name = (current.worker_name if current is not None else None) or f"{socket.gethostname()}:{os.getpid()}"
     r.incr(key + "runs")
-    r.rpush(
-        key + "workers",
-        (current.worker_name if current is not None else None) or f"{socket.gethostname()}:{os.getpid()}",
-    )
+    r.rpush(key + "workers", name)
+    stop_beating = _start_heartbeat(r, key + "alive", name)
+    try:
+        return _execute(r, job, settings)
+    finally:
+        stop_beating.set()
+
+
+def _start_heartbeat(r, key: str, name: str) -> threading.Event:
+    """Set ``key`` (expiring after HEARTBEAT_TTL_S) now and every HEARTBEAT_S in a thread,
+    until the returned event is set. A beat that cannot reach Redis is skipped: the next
+    one recreates the key (also after a restart that lost it)."""
+    stop = threading.Event()
+    r.set(key, name, ex=HEARTBEAT_TTL_S)
+
+    def beat() -> None:
+        while not stop.wait(HEARTBEAT_S):
+            try:
+                r.set(key, name, ex=HEARTBEAT_TTL_S)
+            except _redis_errors():
+                pass
+        try:
+            r.delete(key)
+        except _redis_errors():
+            pass
+
+    threading.Thread(target=beat, name="job-heartbeat", daemon=True).start()
+    return stop
+
+
+def _execute(r, job: dict, settings: dict) -> dict:
     channel = _RedisJobChannel(r, job["id"])
     with tempfile.TemporaryDirectory(prefix="plan-") as tmp:
         worker_settings = Settings(**{k: settings[k] for k in _WORKER_SETTINGS if k in settings}, data_dir=tmp)
@@ -147,6 +209,49 @@ def execute_plan_job(job: dict, settings: dict) -> dict:
                 if path.is_file():
                     files[str(path.relative_to(folder))] = path.read_bytes()
     return {"state": state, "error": channel.error, "files": files}
+
+
+@functools.cache
+def _plan_worker_class():
+    from rq import Worker
+    from rq import worker_registration
+
+    class PlanWorker(Worker):
+        """``rq worker --worker-class app.jobs.rq_engine.PlanWorker``: RQ's worker with explicit
+        connection timeouts, that registers itself again when Redis lost its registration (a
+        restart without persistence) -- RQ's own worker goes on listening unregistered, so
+        nobody would hand it a job."""
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            from planner.cloud.redis_repository import CONNECT_TIMEOUT_S, HEALTH_CHECK_INTERVAL_S
+
+            # (rq sets socket_timeout itself, above its blocking dequeue timeout)
+            self.connection.connection_pool.connection_kwargs.update(
+                socket_connect_timeout=CONNECT_TIMEOUT_S, health_check_interval=HEALTH_CHECK_INTERVAL_S
+            )
+
+        def heartbeat(self, timeout=None, pipeline=None):
+            if pipeline is None and not all(
+                self.connection.sismember(worker_registration.WORKERS_BY_QUEUE_KEY % q, self.key)
+                for q in self.queue_names()
+            ):
+                self.log.warning("Worker %s: registration gone from Redis (restarted?): registering again", self.name)
+                with self.connection.pipeline() as pipe:
+                    pipe.hset(self.key, mapping=self.serialize())
+                    worker_registration.register(self, pipe)
+                    pipe.expire(self.key, self.worker_ttl + 60)
+                    pipe.execute()
+            return super().heartbeat(timeout, pipeline)
+
+    return PlanWorker
+
+
+def __getattr__(name: str):
+    # PlanWorker is made on first use: importing this module must not need rq.
+    if name == "PlanWorker":
+        return _plan_worker_class()
+    raise AttributeError(name)
 
 
 # --------------------------------------------------------------------------------------
@@ -173,6 +278,8 @@ class RqDispatcher:
         self.in_flight: dict[str, dict] = {}
         """Store job id -> {"token", "rq_id", "last_event"} of the jobs handed to RQ."""
         self._workers: list[str] = []
+        self._redis_error: str | None = None
+        """Why the last dispatch round could not talk to Redis (None: it could)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -184,18 +291,47 @@ class RqDispatcher:
     def start(self) -> None:
         """Run the dispatch loop in a thread (Redis calls and result writes stay off the
         API's event loop)."""
-        self._refresh_workers()
+        try:
+            self._refresh_workers()
+        except _redis_errors() as exc:
+            self._redis_error = f"{type(exc).__name__}: {exc}"[:200]
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="rq-dispatcher", daemon=True)
         self._thread.start()
 
+    def queue_reason(self) -> str | None:
+        """Why a queued job is not running yet, for the API (None: it is about to)."""
+        if self._redis_error is not None:
+            return f"the task engine's Redis is unreachable ({self._redis_error}); jobs run once it is back"
+        if not self._workers:
+            return (
+                f"no RQ worker registered on queue {self.settings.rq_queue!r}: start one "
+                "(rq worker --worker-class app.jobs.rq_engine.PlanWorker ...) or wait for one to re-register"
+            )
+        if len(self.in_flight) >= len(self._workers):
+            return f"all {len(self._workers)} RQ workers are busy; the job runs when one is free"
+        return None
+
     def _loop(self) -> None:
+        from planner.cloud.redis_repository import Backoff
+
         period = max(self.settings.poll_interval_s, 0.05)
-        while not self._stop.wait(period):
+        backoff = Backoff(base=period, cap=5.0)
+        wait = period
+        while not self._stop.wait(wait):
             try:
                 self.tick()
-            except Exception:  # Redis briefly down, a store hiccup: retry next period
+                self._redis_error = None
+                backoff.reset()
+                wait = period
+            except _redis_errors() as exc:  # Redis away: say so, retry with a bounded backoff
+                if self._redis_error is None:
+                    log.warning("RQ dispatch: Redis unreachable: %s", exc)
+                self._redis_error = f"{type(exc).__name__}: {exc}"[:200]
+                wait = backoff.next()
+            except Exception:  # a store hiccup: retry next period
                 log.exception("RQ dispatch failed")
+                wait = period
 
     def check(self) -> None:
         """Supervisor hook (WorkerPool's interface): restart the loop if it died."""
@@ -210,7 +346,10 @@ class RqDispatcher:
         if self._thread is not None:
             self._thread.join(timeout)
         for job_id in list(self.in_flight):
-            self.redis.set(f"{KEY_PREFIX}{job_id}:lost", b"1", ex=86400)
+            try:
+                self.redis.set(f"{KEY_PREFIX}{job_id}:lost", b"1", ex=86400)
+            except _redis_errors():  # Redis away: the start-up recovery still marks them
+                pass
         self.in_flight.clear()
 
     def _refresh_workers(self) -> None:
@@ -218,9 +357,9 @@ class RqDispatcher:
 
         try:
             self._workers = sorted(w.name for w in Worker.all(queue=self.queue))
-        except Exception:  # Redis down: health shows 0 workers
-            log.exception("cannot list the RQ workers")
+        except _redis_errors():  # Redis down: health shows 0 workers; tick() reports why
             self._workers = []
+            raise
 
     def tick(self) -> None:
         """Dispatch queued jobs to free workers and collect progress and outcomes."""
@@ -240,16 +379,21 @@ class RqDispatcher:
         rq_id = f"plan-{job['id']}-{token[:8]}"
         settings = self.settings.model_dump(mode="json")
         settings["redis_url"] = self.settings.redis_url
+        info = {"token": token, "rq_id": rq_id, "last_event": "0-0", "planner": job["planner"], "args": (job, settings)}
+        self.in_flight[job["id"]] = info
+        self._enqueue(info)
+        return True
+
+    def _enqueue(self, info: dict) -> None:
+        info["enqueued_at"], info["alive_at"] = time.monotonic(), None
         self.queue.enqueue(
             execute_plan_job,
-            args=(job, settings),
-            job_id=rq_id,
+            args=info["args"],
+            job_id=info["rq_id"],
             job_timeout=int(self.settings.job_timeout_s + 2 * self.settings.cancel_grace_s) + 1,
             result_ttl=3600,
             failure_ttl=86400,
         )
-        self.in_flight[job["id"]] = {"token": token, "rq_id": rq_id, "last_event": "0-0", "planner": job["planner"]}
-        return True
 
     def _collect(self, job_id: str) -> None:
         from rq.exceptions import NoSuchJobError
@@ -275,18 +419,58 @@ class RqDispatcher:
             status = rq_job.get_status()
         except NoSuchJobError:
             status = None
+        now = time.monotonic()
+        if self.redis.exists(key + "alive"):
+            info["alive_at"] = now
         if status == JobStatus.FINISHED:
             self._finish(job_id, token, info["planner"], rq_job.return_value() or {})
-        elif status in (JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED, None):
-            reason = "the task engine lost the job" if status is None else f"worker failed ({status.value})"
-            exc = (rq_job.exc_info or "").strip().splitlines() if status is not None else []
+        elif status in (JobStatus.FAILED, JobStatus.STOPPED, JobStatus.CANCELED):
+            reason = f"worker failed ({status.value})"
+            exc = (rq_job.exc_info or "").strip().splitlines()
             if exc:
                 reason += f": {exc[-1][:300]}"
             self.store.finish(job_id, token, "failed", error=reason)
+        elif info["alive_at"] is not None and now - info["alive_at"] > HEARTBEAT_TIMEOUT_S:
+            workers = runs_of(self.redis, job_id)[1]
+            who = f"the RQ worker {workers[-1]!r}" if workers else "its RQ worker"
+            silent = now - info["alive_at"] + HEARTBEAT_TTL_S
+            reason = (
+                f"{who} running this job stopped answering: no heartbeat for about {silent:.0f} s "
+                "(killed, or cut off from Redis); resubmit the plan"
+            )
+            if status is None:
+                reason += " (Redis also lost the job's record: restarted without persistence?)"
+            self.redis.set(key + "lost", b"1", ex=86400)
+            self.store.finish(job_id, token, "failed", error=reason)
+            log.warning("job %s: %s", job_id, reason)
+            if workers:  # no more jobs for it; a PlanWorker that was only cut off registers again
+                self._unregister(workers[-1])
+        elif status is None and info["alive_at"] is None and now - info["enqueued_at"] > HEARTBEAT_TTL_S:
+            # RQ lost the job before any worker started it (Redis restarted without
+            # persistence): hand it to RQ again -- it never ran, so it runs once.
+            if not runs_of(self.redis, job_id)[0]:
+                log.warning("job %s: the task engine lost it before it started; enqueued again", job_id)
+                self._enqueue(info)
+            else:  # started, but never seen beating: judged by the same silence from now on
+                info["alive_at"] = info["enqueued_at"]
+            return
         else:
             return
         del self.in_flight[job_id]
         self.redis.delete(key + "events", key + "cancel")
+
+    def _unregister(self, name: str) -> None:
+        """Remove worker ``name`` from RQ's registry (its key would only expire after its TTL)."""
+        from rq import Worker
+        from rq import worker_registration
+
+        worker_key = Worker.redis_worker_namespace_prefix + name
+        pipe = self.redis.pipeline()
+        pipe.srem(worker_registration.REDIS_WORKER_KEYS, worker_key)
+        pipe.srem(worker_registration.WORKERS_BY_QUEUE_KEY % self.queue.name, worker_key)
+        pipe.delete(worker_key)
+        pipe.execute()
+        self._workers = [w for w in self._workers if w != name]
 
     def _finish(self, job_id: str, token: str, planner: str, outcome: dict) -> None:
         state = outcome.get("state")

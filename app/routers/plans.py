@@ -150,8 +150,12 @@ def list_plans(
 @router.get(
     "/{plan_id}", response_model=PlanStatus, summary="State, progress and summary of a plan", responses=errors(404, 422)
 )
-def get_plan(plan_id: ResourceId, store: JobStore = Depends(get_store)) -> PlanStatus:
-    return PlanStatus.from_job(_job_or_404(store, plan_id))
+def get_plan(plan_id: ResourceId, request: Request, store: JobStore = Depends(get_store)) -> PlanStatus:
+    status = PlanStatus.from_job(_job_or_404(store, plan_id))
+    pool = getattr(request.app.state, "pool", None)
+    if status.state == "queued":  # the task engine says why (no worker registered, all busy)
+        status.queued_reason = pool.queue_reason() if pool is not None else "no planning workers in this server"
+    return status
 
 
 @router.post(

@@ -308,6 +308,16 @@ class RedisRepository:
             raise CloudError(f"repository: {exc}") from None
         return _decode(blob)
 
+    def applied(self, agent_id: int) -> int | None:
+        """How many of ``agent_id``'s sequenced accesses the server holds; None when the
+        mission is gone (a restart without persistence)."""
+        with unavailable_as(f"repository {self.url}"):
+            pipe = self.client.pipeline(transaction=False)
+            pipe.exists(self._key("est"))
+            pipe.hget(self._key("seq"), str(int(agent_id)))
+            exists, have = pipe.execute()
+        return None if not exists else int(have or 0)
+
     def estimates(self) -> np.ndarray:
         blob = self._redis.get(self._key("est"))
         if blob is None:

@@ -153,8 +153,9 @@ class AgentLink:
         if not self.due():
             return False
         try:
+            delivered = not self.online and self._verify()
             self._flush_outbox()
-            if self._unsent.any():
+            if self._unsent.any() and not delivered:
                 self._deliver(self._last_t)
         except RepositoryUnavailable as exc:
             self._down(exc)
@@ -195,16 +196,28 @@ class AgentLink:
         self._unsent = self._unsent + np.asarray(contributions, dtype=np.float64)
         if self.due():
             try:
-                self._flush_outbox()
-                est = self._deliver(t)
+                if not (not self.online and self._verify()):
+                    self._flush_outbox()
+                    self._deliver(t)
                 self._up()
-                return est
+                return self._last_cloud
             except RepositoryUnavailable as exc:
                 self._down(exc)
         self.offline_accesses += 1
         if self._last_cloud is None:  # never reached the server: start from C* (the creation's)
             raise RepositoryUnavailable("repository: unreachable before the agent's first access")
         return self._own_view()
+
+    def _verify(self) -> bool:
+        """Back from an outage: does the server still hold every access it acknowledged? If
+        not, re-send now (also when this agent has nothing new: it may access no more).
+        True when that delivered the unsent contributions too."""
+        have = self._repo.applied(self.agent)
+        if have is not None and have >= self.acknowledged:
+            return False
+        self._flush_outbox()
+        self._deliver(self._last_t)
+        return True
 
     def _deliver(self, t: float) -> np.ndarray:
         """Upload the unsent contributions as the next sequenced access; after a roll-back,
@@ -219,6 +232,8 @@ class AgentLink:
                 break
             except RepositoryRolledBack as exc:
                 self._rolled_back = True
+                if self.online and self.outages:  # found out after the link came back
+                    self.outages[-1]["rolled_back"] = True
                 if exc.acknowledged is None:
                     self._recreate()
                     have = 0

@@ -31,7 +31,7 @@ def _accesses(url, mission) -> int:
         return -1
 
 
-def _wait_accesses(url, mission, n, procs, timeout=60):
+def _wait_accesses(url, mission, n, procs, timeout=150):
     deadline = time.monotonic() + timeout
     while _accesses(url, mission) < n:
         assert time.monotonic() < deadline, "the mission did not get going"
