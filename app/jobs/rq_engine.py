@@ -59,6 +59,7 @@ import json
 import logging
 import os
 import socket
+import sys
 import tempfile
 import threading
 import time
@@ -498,3 +499,33 @@ def runs_of(redis_client, job_id: str) -> tuple[int, list[str]]:
     key = f"{KEY_PREFIX}{job_id}:"
     runs = redis_client.get(key + "runs")
     return int(runs or 0), [w.decode() for w in redis_client.lrange(key + "workers", 0, -1)]
+
+
+def worker_registered(url: str, queue: str, hostname: str | None = None) -> bool:
+    """A live RQ worker of ``queue`` from ``hostname`` (default: this host) is registered on
+    ``url`` -- the worker container's health check."""
+    from rq import Queue, Worker
+
+    hostname = hostname or socket.gethostname()
+    r = _connect(url)
+    return any(w.hostname == hostname for w in Worker.all(queue=Queue(queue, connection=r)))
+
+
+def _main(argv: list[str]) -> int:
+    """``python -m app.jobs.rq_engine healthcheck URL QUEUE``: exit 0 when this host's worker
+    is registered, 1 (one line) when not or when Redis does not answer."""
+    if len(argv) != 3 or argv[0] != "healthcheck":
+        print("usage: python -m app.jobs.rq_engine healthcheck REDIS_URL QUEUE", file=sys.stderr)
+        return 2
+    try:
+        ok = worker_registered(argv[1], argv[2])
+    except _redis_errors() as exc:
+        print(f"unhealthy: Redis {argv[1]} unreachable: {exc}", file=sys.stderr)
+        return 1
+    if not ok:
+        print(f"unhealthy: no worker of {socket.gethostname()} registered on queue {argv[2]!r}", file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main(sys.argv[1:]))

@@ -115,9 +115,9 @@ class AgentLink:
         return bool(self._outbox) or bool(self._unsent.any())
 
     def _down(self, exc: Exception | None = None) -> None:
-        if self.offline_since is None:
-            self.offline_since = time.time()
-            self._t_down = self._clock()
+        if self.offline_since is None:  # from when the failing call was made (a timeout is slow)
+            self._t_down = getattr(self, "_tried_at", self._clock())
+            self.offline_since = time.time() - (self._clock() - self._t_down)
         self._retry_at = self._clock() + self._backoff.next()
 
     def _up(self) -> None:
@@ -135,7 +135,8 @@ class AgentLink:
 
     def due(self) -> bool:
         """The server may be tried now (online, or the backoff delay has passed)."""
-        return self.online or self._clock() >= self._retry_at
+        self._tried_at = self._clock()
+        return self.online or self._tried_at >= self._retry_at
 
     # ------------------------------------------------------------------ outbox
 

@@ -390,6 +390,9 @@ class MissionObserver:
 
         backoff, down_at, down_wall = Backoff(base=0.1, cap=1.0), None, None
         while True:
+            # A black-holed call fails only after the socket timeout: the outage began when
+            # the failing call was made.
+            tried_at, tried_wall = time.monotonic(), self._wall()
             try:
                 if down_at is not None:  # a cheap probe first: the outage ends when it answers
                     self._back(down_at, down_wall, self.repository.meta())
@@ -398,7 +401,7 @@ class MissionObserver:
                 return True
             except RepositoryUnavailable:
                 if down_at is None:
-                    down_at, down_wall = time.monotonic(), self._wall()
+                    down_at, down_wall = tried_at, tried_wall
                 if time.monotonic() >= deadline:
                     self._back(down_at, down_wall, None)
                     return False

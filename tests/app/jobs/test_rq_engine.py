@@ -183,3 +183,17 @@ def test_docker_compose_file_is_consistent():
     api_env = services["api"]["environment"]
     assert int(api_env["INSPECTION_PLANNER_WORKERS"]) == services["worker"]["deploy"]["replicas"]
     assert api_env["INSPECTION_PLANNER_TASK_ENGINE"] == "rq"
+    # Operations: every service has a health check and waits on a healthy dependency; Redis
+    # keeps an append-only file on a volume; ports are published on loopback by default.
+    for name, svc in services.items():
+        assert svc["healthcheck"]["test"], name
+        for dep, cond in (svc.get("depends_on") or {}).items():
+            assert cond["condition"] == "service_healthy", (name, dep)
+    redis_cmd = services["redis"]["command"]
+    assert redis_cmd[redis_cmd.index("--appendonly") + 1] == "yes"
+    assert any(v.endswith(":/data") for v in services["redis"]["volumes"])
+    for name in ("api", "viewer"):
+        for port in services[name]["ports"]:
+            assert port.startswith("${PUBLISH_HOST:-127.0.0.1}:"), (name, port)
+    worker_cmd = services["worker"]["command"]
+    assert worker_cmd[worker_cmd.index("--worker-class") + 1] == "app.jobs.rq_engine.PlanWorker"
