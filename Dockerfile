@@ -11,22 +11,26 @@
 # are mounted for one RUN and are in no layer.
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
+# The runtime requirements alone (core + web + distributed), read from pyproject.toml: the
+# install layer below is reused as long as they do not change (not on every pyproject edit).
+FROM ${BASE_IMAGE} AS requirements
+COPY pyproject.toml /tmp/pyproject.toml
+RUN python3 -c "import tomllib; p = tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']; \
+reqs = p['dependencies'] + [r for extra in ('web', 'distributed') for r in p['optional-dependencies'][extra]]; \
+open('/tmp/requirements.txt', 'w').write(chr(10).join(sorted(reqs)) + chr(10))"
+
 FROM ${BASE_IMAGE} AS build
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PYTHONDONTWRITEBYTECODE=1 DEBIAN_FRONTEND=noninteractive
 WORKDIR /opt/inspection-planner
 RUN python3 -m venv /opt/venv
-# Dependencies first, from pyproject.toml alone (empty packages stand in for the sources), so
-# this layer is reused until the dependencies change.
-COPY pyproject.toml README.md ./
+COPY --from=requirements /tmp/requirements.txt /tmp/requirements.txt
 RUN --mount=type=secret,id=pipconf --mount=type=secret,id=cacert \
     set -e; \
     if [ -s /run/secrets/pipconf ]; then export PIP_CONFIG_FILE=/run/secrets/pipconf; fi; \
     if [ -s /run/secrets/cacert ]; then export PIP_CERT=/run/secrets/cacert; fi; \
-    mkdir -p planner app; touch planner/__init__.py app/__init__.py; \
     /opt/venv/bin/pip install -q --upgrade pip setuptools wheel; \
-    /opt/venv/bin/pip install -q ".[web,distributed]"; \
-    /opt/venv/bin/pip uninstall -q -y inspection-planner; \
-    rm -rf planner app build *.egg-info
+    /opt/venv/bin/pip install -q -r /tmp/requirements.txt
+COPY pyproject.toml README.md ./
 COPY planner planner
 COPY app app
 COPY static static

@@ -44,7 +44,7 @@ build() {  # build DOCKERFILE TAG
 }
 say "building $TAG from $BASE_IMAGE"
 build Dockerfile "$TAG"
-if [ "$REDIS_TAG" = inspection-planner-redis:latest ]; then
+if [[ "$REDIS_TAG" != redis:* ]]; then  # Docker Hub's redis needs no build
     say "building $REDIS_TAG"
     build docker/redis.Dockerfile "$REDIS_TAG"
 fi

@@ -115,8 +115,8 @@ def test_the_image_holds_runtime_dependencies_only_and_runs_as_non_root(images):
     script = (
         "import importlib.util as u, os, shutil, sys, json;"
         "print(json.dumps({'uid': os.getuid(), 'prefix': sys.prefix,"
-        "'dev': [m for m in ('pytest', 'playwright', 'hypothesis', 'schemathesis', 'ruff', 'mypy', 'trimesh',"
-        " 'pymavlink', 'mavsdk') if u.find_spec(m)],"
+        "'dev': [m for m in ('pytest', 'playwright', 'hypothesis', 'schemathesis', 'ruff', 'mypy',"
+        " 'pymavlink', 'mavsdk', 'embreex') if u.find_spec(m)],"
         "'runtime': [m for m in ('fastapi', 'uvicorn', 'viser', 'redis', 'rq', 'open3d', 'numba', 'planner', 'app')"
         " if u.find_spec(m) is None],"
         "'binaries': [b for b in ('chromium', 'chromium-browser', 'google-chrome', 'redis-server') if shutil.which(b)],"

@@ -111,7 +111,8 @@ def test_a_black_holed_link_for_10_s_hangs_nobody(scenario_path, tmp_path):
     assert [r["state"] for r in reports] == ["done"] * 4
     outages = summary["redis_outages"]
     assert outages and all(o["returned"] for o in outages)
-    assert away - 3.5 <= summary["redis_unavailable_s"] <= away + 2.0, (away, outages)
+    # (within a poll, a socket timeout and the capped backoff of the true figure)
+    assert away - 1.0 <= summary["redis_unavailable_s"] <= away + 3.0, (away, outages)
     assert all(o["data_lost"] is False for o in outages)
     assert any(r["redis_outages"] for r in reports)
     print(f"black hole {away:.1f} s: observer says {summary['redis_unavailable_s']:.2f} s; mission {t_all:.1f} s")
