@@ -79,9 +79,12 @@ class AgentLink:
         self._total = np.zeros(M)
         """Sum of every acknowledged contribution (what a server that lost all must get again)."""
         self._totals: deque[tuple[int, np.ndarray]] = deque(maxlen=_TOTALS_KEPT)
-        self._outbox: deque[tuple[str, dict]] = deque()
+        self._outbox: deque[tuple[str, dict, int | None]] = deque()
+        """(kind, fields, tag): tag = the acknowledged count a re-published batch belongs to."""
         self._sent: deque[tuple[int, dict]] = deque(maxlen=_BATCHES_KEPT)
         """Published pose batches, tagged with the acknowledged count when they were queued."""
+        self.access_log: list = []
+        """(The repository keeps the access log; the controller only needs the attribute.)"""
         self.offline_since: float | None = None
         self.outages: list[dict] = []
         """``{"start", "duration_s", "rolled_back"}`` per outage (start: wall epoch s)."""
@@ -99,10 +102,6 @@ class AgentLink:
     @property
     def online(self) -> bool:
         return self.offline_since is None
-
-    @property
-    def access_log(self):
-        return []
 
     def estimates(self) -> np.ndarray:
         return self._own_view() if self._last_cloud is not None else self._repo.estimates()
@@ -201,6 +200,7 @@ class AgentLink:
                     self._flush_outbox()
                     self._deliver(t)
                 self._up()
+                assert self._last_cloud is not None  # set by the delivery
                 return self._last_cloud
             except RepositoryUnavailable as exc:
                 self._down(exc)

@@ -243,7 +243,7 @@ class MissionObserver:
             self._pending.append({"t": rec["t"], "agent": agent, "reason": "access"})
             self._check(est, eid, "cloud")
             if self.t_complete is None and not est.any():
-                self.t_complete = rec["wall"]
+                self.t_complete = self._stream_seconds(eid)
         if self.t_true_complete is None and self.finished().all():
             self.t_true_complete = self._stream_seconds(eid)
 
@@ -388,7 +388,9 @@ class MissionObserver:
         outage. False when ``deadline`` (monotonic) passed without the server coming back."""
         from planner.cloud.redis_repository import Backoff, RepositoryUnavailable
 
-        backoff, down_at, down_wall = Backoff(base=0.1, cap=1.0), None, None
+        backoff = Backoff(base=0.1, cap=1.0)
+        down_at: float | None = None
+        down_wall = 0.0
         while True:
             # A black-holed call fails only after the socket timeout: the outage began when
             # the failing call was made.
@@ -412,7 +414,7 @@ class MissionObserver:
         None when it did not); whether the mission's data survived it (its generation)."""
         returned = meta is not None
         data_lost = None
-        if returned:
+        if meta is not None:
             now_gen = meta.get("generation")
             data_lost = now_gen != self.generation
             self.generation = now_gen  # None until an agent made the mission again
