@@ -81,8 +81,12 @@ services:
   viewer:
     <<: *app
     # The viewer is a client of the API over HTTP (it follows /api/plans/{id}/events).
+    # PUBLIC_API_URL: the API as a browser on the host reaches it (the viewer's links).
     command: ["/opt/venv/bin/python", "-c",
-              "import time; from app.viewer.app import start_viewer; start_viewer(api_url='http://api:8000', host='0.0.0.0', port=8080, structure_dirs=['/data/structures']); time.sleep(10**9)"]
+              "import os, time; from app.viewer.app import start_viewer; start_viewer(api_url='http://api:8000', host='0.0.0.0', port=8080, token_required=bool(os.environ.get('INSPECTION_PLANNER_API_TOKEN')), public_api_url=os.environ['PUBLIC_API_URL']); time.sleep(10**9)"]
+    environment:
+      <<: *app-env
+      PUBLIC_API_URL: "http://127.0.0.1:${API_PORT:-8000}"
     depends_on:
       api:
         condition: service_healthy

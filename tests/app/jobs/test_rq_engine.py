@@ -166,7 +166,11 @@ def test_docker_compose_file_is_consistent():
             continue
         assert svc["build"]["dockerfile"] == "Dockerfile" and (ROOT / svc["build"]["dockerfile"]).is_file()
         assert "data:/data" in svc["volumes"]
-        env = {k[len("INSPECTION_PLANNER_") :].lower(): v for k, v in svc["environment"].items()}
+        env = {
+            k[len("INSPECTION_PLANNER_") :].lower(): v
+            for k, v in svc["environment"].items()
+            if k.startswith("INSPECTION_PLANNER_")
+        }
         Settings(**env)  # raises on an unknown or invalid value (extra fields are ignored, so:)
         assert set(env) <= set(Settings.model_fields), set(env) - set(Settings.model_fields)
         cmd = svc["command"]
