@@ -12,9 +12,16 @@ import uuid
 import pytest
 import redis
 
-from tests.planner.distributed.agent_fixtures import scenario_path  # noqa: F401 (fixture)
+from tests.planner.distributed.agent_fixtures import write_scenario
 from tests.planner.distributed.test_distributed import _finish, _spawn
 from tests.support.redis_faults import BlackHoleProxy, restartable_redis
+
+
+@pytest.fixture(scope="module")
+def scenario_path(tmp_path_factory):
+    """The small four-agent scenario with a lower C* (a shorter mission: the faults are what
+    is tested here)."""
+    return write_scenario(tmp_path_factory.mktemp("scenario"), C_star=2.0)
 
 
 def _spawn_observer(url, mission, scenario, out):
@@ -45,7 +52,7 @@ def _run_mission(url, tmp_path, scenario, fault):
     mission = f"f-{uuid.uuid4().hex[:8]}"
     observer = _spawn_observer(url, mission, scenario, tmp_path / "summary.json")
     time.sleep(1.0)  # the observer creates the mission first (as in the compose profile)
-    agents = [_spawn(url, mission, scenario, i, 4.0, 0.3 * i, tmp_path) for i in range(4)]
+    agents = [_spawn(url, mission, scenario, i, 6.0, 0.3 * i, tmp_path) for i in range(4)]
     try:
         _wait_accesses(url, mission, 3, agents + [observer])
         away = fault()
@@ -83,10 +90,12 @@ def test_a_redis_restart_mid_mission_is_survived_and_reported(persistence, scena
     assert len(outages) == 1, outages
     assert away - 0.6 <= outages[0]["duration_s"] <= away + 1.6, (away, outages)
     assert outages[0]["data_lost"] is (not persistence)
-    # The agents rode it out: each lost the server once and reported it.
+    # The agents rode it out: each lost the server and reported it; without persistence
+    # those that had accesses acknowledged found them gone and sent them again.
     for r in reports:
         assert r["redis_outages"], r
-        assert all(o["rolled_back"] is (not persistence) for o in r["redis_outages"]), r["redis_outages"]
+    rolled_back = [o["rolled_back"] for r in reports for o in r["redis_outages"]]
+    assert any(rolled_back) if not persistence else not any(rolled_back), rolled_back
     print(f"restart (persistence={persistence}): away {away:.2f} s, observer says {outages[0]['duration_s']:.2f} s")
 
 
