@@ -66,6 +66,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from planner.cloud.redis_repository import CONNECT_TIMEOUT_S, HEALTH_CHECK_INTERVAL_S, Backoff, connect
+
 from app.jobs.runner import run_job, store_result
 from app.jobs.store import FINAL_STATES, JobStore, result_file_name, summary_of
 from app.strict_json import dumps
@@ -102,8 +104,6 @@ _WORKER_SETTINGS = (
 
 
 def _connect(url: str):
-    from planner.cloud.redis_repository import connect
-
     return connect(url)
 
 
@@ -225,8 +225,6 @@ def _plan_worker_class():
 
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
-            from planner.cloud.redis_repository import CONNECT_TIMEOUT_S, HEALTH_CHECK_INTERVAL_S
-
             # (rq sets socket_timeout itself, above its blocking dequeue timeout)
             self.connection.connection_pool.connection_kwargs.update(
                 socket_connect_timeout=CONNECT_TIMEOUT_S, health_check_interval=HEALTH_CHECK_INTERVAL_S
@@ -314,8 +312,6 @@ class RqDispatcher:
         return None
 
     def _loop(self) -> None:
-        from planner.cloud.redis_repository import Backoff
-
         period = max(self.settings.poll_interval_s, 0.05)
         backoff = Backoff(base=period, cap=5.0)
         wait = period
