@@ -53,6 +53,13 @@ import numpy as np
 
 from planner.cloud.repository import CloudError
 from planner.distributed.link import AgentLink
+from planner.planners.inspection import DEFAULT_PERCEPTION, InspectionConfig
+from planner.perception import make_perception
+from planner.plan import build_problem
+from planner.scenario import ScenarioError, config_from_dict, load_scenario
+from planner.plan import resolve_structure_path
+from planner.planners.inspection import DONE, InspectionTeam
+from planner.scenario import MODE_NAMES
 
 __all__ = [
     "AgentOptions",
@@ -159,10 +166,6 @@ class AgentReport:
 def load_problem(scenario_path):
     """The :class:`planner.plan.PlanningProblem` of an inspection scenario file, with the
     parsed ``InspectionConfig`` and perception model: ``(problem, config, model, floor)``."""
-    from planner.planners.inspection import DEFAULT_PERCEPTION, InspectionConfig
-    from planner.perception import make_perception
-    from planner.plan import build_problem
-    from planner.scenario import ScenarioError, config_from_dict, load_scenario
 
     scenario = load_scenario(scenario_path)
     if scenario.planner != "inspection":
@@ -187,7 +190,6 @@ def landmark_fingerprint(q: np.ndarray, m: np.ndarray, C_star: float) -> str:
 def mission_scenario(problem) -> dict:
     """The scenario of ``problem`` as JSON, with its structure file made absolute, as stored
     in the mission's meta (``scenario``) so that a viewer can rebuild the scene."""
-    from planner.plan import resolve_structure_path
 
     out = problem.scenario.to_dict()
     out["structure"] = dict(out["structure"], path=str(resolve_structure_path(problem.scenario).resolve()))
@@ -216,6 +218,7 @@ def open_mission(
     is tried again (bounded backoff) for ``wait`` wall seconds, then
     :class:`planner.cloud.redis_repository.RepositoryUnavailable`. Also what an agent calls to
     create the mission again on a server that lost it (``client``: its own)."""
+    # deferred: redis is the optional [distributed] extra
     from planner.cloud.redis_repository import (
         Backoff,
         RedisRepository,
@@ -308,8 +311,6 @@ def run_agent(
     ``recreate()`` makes the mission again on a server that lost it (default: :func:`open_mission`
     with this problem, on the repository's own client).
     """
-    from planner.planners.inspection import DONE, InspectionTeam
-    from planner.scenario import MODE_NAMES
 
     options = options or AgentOptions()
     options.validate()

@@ -42,6 +42,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
+from planner.distributed.agent import FINAL_STATES
 
 __all__ = ["MissionObserver", "AgentView"]
 
@@ -283,7 +284,6 @@ class MissionObserver:
 
     def refresh_statuses(self) -> None:
         """Read the agents' status hash; flag agents whose heartbeat stopped as ``lost``."""
-        from planner.distributed.agent import FINAL_STATES
 
         now = self._wall()
         for agent, st in self.repository.statuses().items():
@@ -307,7 +307,6 @@ class MissionObserver:
     @property
     def settled(self) -> bool:
         """Every agent is in a final state or lost: nothing more will be published."""
-        from planner.distributed.agent import FINAL_STATES
 
         return all(v.state in FINAL_STATES or v.state == "lost" for v in self.agents.values())
 
@@ -386,6 +385,7 @@ class MissionObserver:
     def _poll_or_wait(self, *, deadline: float, block_ms: int | None = None) -> bool:
         """:meth:`poll`; while Redis does not answer, wait (bounded backoff) and record the
         outage. False when ``deadline`` (monotonic) passed without the server coming back."""
+        # deferred: redis is the optional [distributed] extra
         from planner.cloud.redis_repository import Backoff, RepositoryUnavailable
 
         backoff = Backoff(base=0.1, cap=1.0)
