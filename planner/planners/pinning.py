@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from scipy.integrate import RK45
 
 from planner.scenario import check
 
@@ -132,21 +133,53 @@ class PinningConfig:
     """How an update instant is found: "bisection" (located inside the step to event_tol by
     bracketing root finding)
     or "grid" (the trigger is only checked at the end of each RK4 step, as a fixed-step
-    simulation does; used to test whether the seed's Table 3.1 reflects such a check)."""
+    simulation does; used to test whether the seed's Table 3.1 reflects such a check)
+    or "solver_steps" (an adaptive RK45 solver, restarted after every update and switch like
+    a MATLAB ode45 loop, with the trigger checked only at its accepted steps: the
+    implementation that reproduces Table 3.1, see the module docstring)."""
+    solver_rtol: float = 1e-6
+    """Relative tolerance of the adaptive solver (event_detection="solver_steps")."""
+    solver_atol: float = 1e-9
+    """Absolute tolerance of the adaptive solver (event_detection="solver_steps")."""
     trigger_norm: str = "2"
     """Norm of the mismatch u_i - z_i compared with the threshold: "2" (Euclidean, the
     seed's ||.||) or "inf" (max norm; a sensitivity check for Table 3.1)."""
+    neighbour_states: str = "predicted"
+    """States of the neighbours in u_i and z_i: "predicted" (Algorithm 1: exact predictions,
+    i.e. their current states) or "broadcast" (each agent's state as it was at its own last
+    update, held in between: the classical zero-order-hold variant; a Table 3.1 check) or
+    "polled" (agent i reads its neighbours' states and controls only at its own updates and
+    predicts them in between with those controls held, missing their later broadcasts; a
+    Table 3.1 check)."""
+    integrator: str = "rk4"
+    """Integration scheme: "rk4" (classical Runge-Kutta) or "euler" (forward Euler, as a
+    plain fixed-step simulation would do; combine with event_detection="grid")."""
 
     def validate(self) -> None:
         check(self.n_agents >= 1, f"n_agents: must be >= 1, got {self.n_agents}")
-        for name in ("c_gain", "k_gain", "varsigma0", "lambda_varsigma", "t_final", "dt", "event_tol"):
+        for name in (
+            "c_gain",
+            "k_gain",
+            "varsigma0",
+            "lambda_varsigma",
+            "t_final",
+            "dt",
+            "event_tol",
+            "solver_rtol",
+            "solver_atol",
+        ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
         check(self.dt < self.t_final, "dt: must be < t_final")
         check(
-            self.event_detection in ("bisection", "grid"),
-            f"event_detection: must be 'bisection' or 'grid', got {self.event_detection!r}",
+            self.event_detection in ("bisection", "grid", "solver_steps"),
+            f"event_detection: must be 'bisection', 'grid' or 'solver_steps', got {self.event_detection!r}",
         )
         check(self.trigger_norm in ("2", "inf"), f"trigger_norm: must be '2' or 'inf', got {self.trigger_norm!r}")
+        check(
+            self.neighbour_states in ("predicted", "broadcast", "polled"),
+            f"neighbour_states: must be 'predicted', 'broadcast' or 'polled', got {self.neighbour_states!r}",
+        )
+        check(self.integrator in ("rk4", "euler"), f"integrator: must be 'rk4' or 'euler', got {self.integrator!r}")
 
     def varsigma(self, t):
         """Threshold function (eq. 3.8)."""
@@ -182,6 +215,10 @@ class PinningRun:
     def mean_inter_event(self) -> np.ndarray:
         """(N,) average time between consecutive updates of each agent (Table 3.1)."""
         return np.array([np.diff(u).mean() if len(u) > 1 else np.nan for u in self.update_times])
+
+
+def _euler(fun, y, h):
+    return y + h * fun(y)
 
 
 def _rk4(fun, y, h):
@@ -230,20 +267,33 @@ def simulate_pinning(
     switches = list(np.asarray(switch_times if switch_times is not None else [], dtype=np.float64))
     switches = [s for s in sorted(switches) if 0 < s <= cfg.t_final] + [math.inf]
 
+    held = cfg.neighbour_states == "broadcast"
+    polled = cfg.neighbour_states == "polled"
+    x_sent = x0.copy()  # each agent's state at its last update (used when held)
+    u_seen = np.zeros((N, N, n))  # polled: the controls agent i last read, [i, j]
+    step_fn = _rk4 if cfg.integrator == "rk4" else _euler
+
+    def neighbour_sum(y: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """(N, n) sum_j w_ij x_j as each agent i knows it."""
+        if polled:  # agent i's own predictions of every x_j, stacked after the reference
+            return np.einsum("ij,ijk->ik", W, y[N + 1 :].reshape(N, N, n))
+        return W @ (x_sent if held else y[:N])
+
     def z_of(y: np.ndarray, W: np.ndarray, p: np.ndarray) -> np.ndarray:
         """(N, n) continuously updated controls (eq. 3.7) for the stacked state y."""
         x, r = y[:N], y[N]
-        return (W @ x - W.sum(axis=1)[:, None] * x) @ C.T + p[:, None] * ((r - x) @ K.T)
+        return (neighbour_sum(y, W) - W.sum(axis=1)[:, None] * x) @ C.T + p[:, None] * ((r - x) @ K.T)
 
     norm_ord = 2 if cfg.trigger_norm == "2" else np.inf
 
     def mismatch(y, u, W, p, t) -> np.ndarray:
         return np.linalg.norm(u - z_of(y, W, p), ord=norm_ord, axis=1) - cfg.varsigma(t)
 
-    y = np.vstack([x0, r0[None]])  # agents then the reference
+    y = np.vstack([x0, r0[None]] + ([np.tile(x0, (N, 1))] if polled else []))  # agents, reference[, predictions]
     t = 0.0
     W, p = couplings(0.0), pins(0.0)
     u = z_of(y, W, p)  # every agent updates at t = 0
+    u_seen[:] = u[None]
     updates: list[list[float]] = [[0.0] for _ in range(N)]
     reasons: list[list[str]] = [[] for _ in range(N)]
     broadcasts = N
@@ -257,16 +307,35 @@ def simulate_pinning(
         def rhs(yy):
             dy = f(yy)
             dy[:N] += u_hold
+            if polled:
+                dy[N + 1 :] += u_seen.reshape(N * N, n)
             return dy
 
         return rhs
 
+    adaptive = cfg.event_detection == "solver_steps"
+    solver = None  # adaptive: the RK45 run since the last update or switch
     while t < cfg.t_final - 1e-12:
         rhs = rhs_factory(u)
-        h = min(cfg.dt, switches[si] - t, cfg.t_final - t)
-        y_new = _rk4(rhs, y, h)
+        if adaptive:
+            if solver is None:
+                shape = y.shape
+                solver = RK45(
+                    lambda _t, yy: rhs(yy.reshape(shape)).ravel(),
+                    t,
+                    y.ravel(),
+                    min(switches[si], cfg.t_final),
+                    rtol=cfg.solver_rtol,
+                    atol=cfg.solver_atol,
+                )
+            solver.step()
+            h = solver.t - t
+            y_new = solver.y.reshape(y.shape).copy()
+        else:
+            h = min(cfg.dt, switches[si] - t, cfg.t_final - t)
+            y_new = step_fn(rhs, y, h)
         g = mismatch(y_new, u, W, p, t + h)
-        if np.any(g >= 0) and cfg.event_detection == "grid":
+        if np.any(g >= 0) and cfg.event_detection in ("grid", "solver_steps"):
             fired = np.flatnonzero(g >= 0)
         elif np.any(g >= 0):
             # first instant in the step where a trigger fires: Illinois (bracketing regula
@@ -278,7 +347,7 @@ def simulate_pinning(
                 mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi > g_lo else 0.5 * (lo + hi)
                 if not lo < mid < hi:
                     mid = 0.5 * (lo + hi)
-                g_mid = float(np.max(mismatch(_rk4(rhs, y, mid), u, W, p, t + mid)))
+                g_mid = float(np.max(mismatch(step_fn(rhs, y, mid), u, W, p, t + mid)))
                 if g_mid >= 0:
                     hi, g_hi = mid, g_mid
                     if side == -1:
@@ -290,7 +359,7 @@ def simulate_pinning(
                         g_hi *= 0.5
                     side = 1
             h = hi
-            y_new = _rk4(rhs, y, h)
+            y_new = step_fn(rhs, y, h)
             g = mismatch(y_new, u, W, p, t + h)
             fired = np.flatnonzero(g >= -1e-12 * cfg.varsigma0)
             if len(fired) == 0:
@@ -298,7 +367,7 @@ def simulate_pinning(
         else:
             fired = np.array([], dtype=np.int64)
         worst = max(worst, float(np.max((g + cfg.varsigma(t + h)) / cfg.varsigma(t + h))))
-        y, t = y_new, t + h
+        y, t = (y_new, solver.t) if adaptive else (y_new, t + h)
         step += 1
         changed = np.zeros(N, dtype=bool)
         if abs(t - switches[si]) <= 1e-12:  # topology switch: the affected agents update
@@ -307,13 +376,26 @@ def simulate_pinning(
             acquisitions += int(np.count_nonzero((W_new != 0) & (W == 0)) + np.count_nonzero((p_new != 0) & (p == 0)))
             W, p = W_new, p_new
             si += 1
-        z = z_of(y, W, p)
-        for i in range(N):
-            if changed[i] or i in fired:
+        due = changed.copy()
+        due[fired] = True
+        while due.any():
+            if held:  # the updating agents send their current states first
+                x_sent[due] = y[:N][due]
+            if polled:  # the updating agents read every neighbour's true state
+                y[N + 1 :].reshape(N, N, n)[due] = y[:N]
+            z = z_of(y, W, p)
+            for i in np.flatnonzero(due):
                 u[i] = z[i]
                 updates[i].append(t)
                 reasons[i].append("topology" if changed[i] else "threshold")
                 broadcasts += 1
+            if polled:  # ... and the controls in force now, held in their predictions
+                u_seen[due] = u[None]
+            due = np.zeros(N, dtype=bool)
+            if held:  # a neighbour's new state can push another agent over its threshold at once
+                due = mismatch(y, u, W, p, t) >= 0
+        if len(fired) or changed.any() or (adaptive and solver.status != "running"):
+            solver = None  # the held controls changed, or the solver reached its bound: restart
         if len(fired) or changed.any() or step % sample_every == 0:
             out_t.append(t)
             out_y.append(y.copy())

@@ -75,8 +75,55 @@ def lipschitz_constant(params: ChuaParams = ChuaParams()) -> float:
     return float(max(np.linalg.norm(jac(params.m0), 2), np.linalg.norm(jac(params.m1), 2)))
 
 
+SOLVER_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
+"""Relative tolerances of the adaptive-solver sweep (atol = rtol / 1000)."""
+SEED_LIKE = {"event_detection": "solver_steps", "solver_rtol": 1e-6, "solver_atol": 1e-9}
+"""The simulation that reproduces Table 3.1: trigger checked at the accepted steps of RK45."""
+IC_SEEDS = (0, 1, 2)
+"""Random initial conditions the seed-like runs average over."""
+
+
+def seed_like_means(seeds=IC_SEEDS, t_final: float = 30.0, **overrides) -> np.ndarray:
+    """(S, N) [0, t_final] mean inter-event times of the seed-like simulation, one row per
+    initial-condition seed."""
+    kw = {**SEED_LIKE, **overrides}
+    return np.array(
+        [
+            simulate_pinning(*initial_states(s), config=PinningConfig(t_final=t_final, **kw)).mean_inter_event()
+            for s in seeds
+        ]
+    )
+
+
+def averaging_definitions(run, t_final: float) -> dict:
+    """(N,) per-node averages under the readings of "average inter-event time" one could take."""
+    ups, reasons = run.update_times, run.update_reasons
+    return {
+        "mean_gap": run.mean_inter_event(),
+        "T_over_updates_after_0": np.array([t_final / max(len(u) - 1, 1) for u in ups]),
+        "T_over_updates_with_0": np.array([t_final / len(u) for u in ups]),
+        "threshold_events_only": np.array([t_final / max(sum(r == "threshold" for r in rs), 1) for rs in reasons]),
+    }
+
+
+def coupling_checks() -> dict:
+    """lambda(0) (eq. 3.16, pins 1 and 2) under the readings of the coupling one could take:
+    only unit weights with the plain Laplacian L = D - W and C = 5 I, K = 30 I give the
+    printed 6.14."""
+    W = np.ones((5, 5)) - np.eye(5)
+    p0 = seed_pin_schedule(0.1)
+    C, K = 5 * np.eye(3), 30 * np.eye(3)
+    return {
+        "unit_weights_L": connectivity(W, p0, C, K),
+        "degree_normalised_L_over_4": connectivity(W / 4, p0, C, K),
+        "C_and_K_swapped": connectivity(W, p0, K, C),
+        "minus_L": float(np.linalg.eigvalsh(np.kron(-(np.diag(W.sum(1)) - W), C) + np.kron(np.diag(p0), K)).min()),
+    }
+
+
 def run(out: Path, quick: bool = False) -> dict:
-    """Simulate §3.9, draw Figs 3.2-3.4 into ``out`` and return ``{"rows", "summary", "figures"}``."""
+    """Simulate §3.9, draw Figs 3.2-3.4 and the Table 3.1 checks into ``out`` and return
+    ``{"rows", "summary", "figures"}``."""
     out.mkdir(parents=True, exist_ok=True)
     t_final = 10.0 if quick else 30.0
     cpu0 = time.process_time()
@@ -86,15 +133,25 @@ def run(out: Path, quick: bool = False) -> dict:
     means = main.mean_inter_event()
     edges = np.arange(0.0, t_final + 1e-9, 5.0 if quick else 10.0)
     windows = window_means(main.update_times, edges)
+    # the seed-like simulation is cheap (< 1 s of CPU per 30 s run): always the seed's horizon
+    seed_like = seed_like_means()
+    sweep_seeds = IC_SEEDS[:1] if quick else IC_SEEDS
+    sweep = np.array([seed_like_means(sweep_seeds, solver_rtol=rt, solver_atol=rt / 1000) for rt in SOLVER_RTOLS])
+    probe = simulate_pinning(x0, r0, config=PinningConfig(t_final=30.0, **SEED_LIKE))
     variants = {}
-    if not quick:  # what could explain Table 3.1: each on [0, 10], stationary window [5, 10)
+    if not quick:  # what else could explain Table 3.1: each on [0, 10], stationary window [5, 10)
         specs: dict[str, tuple[Any, dict[str, Any]]] = {
             "ics_seed1": (initial_states(1), {}),
             "ics_seed2": (initial_states(2), {}),
             "ics_3x_larger": (initial_states(3, 3.0), {}),
+            "reference_at_origin": ((x0, np.zeros(3)), {}),
             "max_norm": (initial_states(0), {"trigger_norm": "inf"}),
             "grid_check_10ms": (initial_states(0), {"event_detection": "grid", "dt": 0.01}),
+            "euler_grid_1ms": (initial_states(0), {"integrator": "euler", "event_detection": "grid", "dt": 1e-3}),
+            "euler_grid_0.1ms": (initial_states(0), {"integrator": "euler", "event_detection": "grid", "dt": 1e-4}),
             "lambda_varsigma_0.1": (initial_states(0), {"lambda_varsigma": 0.1}),
+            "broadcast_states": (initial_states(0), {"neighbour_states": "broadcast"}),
+            "polled_states": (initial_states(0), {"neighbour_states": "polled"}),
         }
         for name, ((vx, vr), kw) in specs.items():
             v = simulate_pinning(vx, vr, config=PinningConfig(t_final=10.0, **kw))
@@ -122,25 +179,66 @@ def run(out: Path, quick: bool = False) -> dict:
         ),
     ]
     stationary = windows[-1]
+    like_mean = seed_like.mean(axis=0)
+    unpinned_seed = float(np.mean(SEED_TABLE_3_1[2:]))
     for i, (ref, val) in enumerate(zip(SEED_TABLE_3_1, means)):
-        pinned = i < 2
-        expl = f"mean over {horizon}; stationary last-window mean {stationary[i]:.3f} s. "
-        if pinned:
+        expl = (
+            f"exact event location (the printed model); mean over {horizon}; stationary last-window mean "
+            f"{stationary[i]:.3f} s. "
+        )
+        if i < 2:
             expl += (
-                "Pinned node: the transient of the first seconds (shorter intervals from the "
-                "unknown initial conditions) pulls the average down; the stationary value is "
-                "the comparable one."
+                "Pinned node: the transient of the first seconds (shorter intervals from the unknown initial "
+                "conditions) pulls the average down; the stationary value is the comparable one."
             )
         else:
             expl += (
-                "NOT reproduced: the stationary inter-event time of the unpinned nodes is "
-                "0.084-0.097 s for every initial condition, threshold decay, norm and event "
-                "detection tried (summary.json 'variants'), so the printed value cannot come "
-                "from the printed model and unknown initial conditions; cause not found."
+                "Exactly located events give 0.084-0.097 s for every initial condition, threshold decay, norm, "
+                "fixed-step check, integrator and neighbour-state variant tried (summary.json 'variants'). "
+                f"Traced cause: the seed's value is reproduced ({like_mean[i]:.3f} s, rows 'adaptive solver') "
+                "when the trigger is checked only at the accepted steps of an adaptive RK45 solver restarted "
+                "at each update (late detection lengthens every interval)."
             )
         rows.append(row(CHAPTER, f"Table 3.1 node {i + 1} mean inter-event time", ref, float(val), expl, unit="s"))
+    for i, ref in enumerate(SEED_TABLE_3_1):
+        expl = (
+            f"trigger checked at the accepted steps of RK45 (rtol 1e-6, atol 1e-9, restarted at every update, "
+            f"as a MATLAB ode45 loop without event location does); [0, 30] s, mean over {len(IC_SEEDS)} random "
+            f"initial conditions (per IC: {', '.join(f'{v:.3f}' for v in seed_like[:, i])} s). The seed does "
+            "not state its integrator; the value depends on the tolerance (fig3_t31_tolerance_sweep.png: "
+            "rtol 1e-4 gives 0.045 s, 1e-7 0.13 s), so this demonstrates the mechanism, it is not a unique "
+            "reconstruction."
+        )
+        if i >= 2:
+            expl += (
+                " Nodes 3-5 are interchangeable (same couplings, never pinned): their differences here and in "
+                f"the seed (0.115-0.123 s) are initial-condition noise; nodes 3-5 together average "
+                f"{seed_like[:, 2:].mean():.3f} s against the seed's {unpinned_seed:.3f} s."
+            )
+        rows.append(
+            row(
+                CHAPTER,
+                f"Table 3.1 node {i + 1} mean inter-event time, adaptive solver (seed-like)",
+                ref,
+                float(like_mean[i]),
+                expl,
+                unit="s",
+            )
+        )
     summary = {
         "inter_event_times": {"project": means, "thesis": SEED_TABLE_3_1, "horizon_s": t_final},
+        "inter_event_times_seed_like": {
+            "config": SEED_LIKE,
+            "ic_seeds": IC_SEEDS,
+            "per_ic_s": seed_like,
+            "mean_s": like_mean,
+            "unpinned_mean_s": float(seed_like[:, 2:].mean()),
+            "max_mismatch_ratio": probe.max_mismatch_ratio,
+            "error_norm_t30": float(probe.error_norm[-1]),
+        },
+        "tolerance_sweep": {"rtol": SOLVER_RTOLS, "ic_seeds": sweep_seeds, "means_s": sweep},
+        "averaging_definitions": averaging_definitions(main, t_final),
+        "coupling_checks_lambda0": coupling_checks(),
         "window_means": {"edges_s": edges, "per_node_s": windows},
         "updates": [len(u) for u in main.update_times],
         "shortest_inter_event_s": float(min(np.diff(u).min() for u in main.update_times)),
@@ -156,5 +254,24 @@ def run(out: Path, quick: bool = False) -> dict:
         "cpu_s": cpu,
     }
     paths = figures.pinning_figures(main, free, out)
+    bars = {"exact events, last window (main run)": stationary, "adaptive solver steps, rtol 1e-6 (3 ICs)": like_mean}
+    bars.update({name: v["stationary_5_10"] for name, v in variants.items()})
+    paths.append(
+        figures.table_3_1_variants(
+            bars,
+            SEED_TABLE_3_1,
+            out / "fig3_t31_variants.png",
+            "Table 3.1 checks: stationary mean inter-event time per model variant",
+        )
+    )
+    paths.append(
+        figures.tolerance_sweep(
+            SOLVER_RTOLS,
+            sweep,
+            SEED_TABLE_3_1,
+            out / "fig3_t31_tolerance_sweep.png",
+            "Trigger checked at adaptive RK45 steps: mean inter-event time vs tolerance",
+        )
+    )
     write_json(out / "summary.json", summary)
     return {"rows": rows, "summary": summary, "figures": [p.name for p in paths]}

@@ -1,10 +1,14 @@
-"""Seed §6.9-6.10 (Figs 6.3-6.7, 6.10-6.12): event-triggered anisotropic coverage.
+"""Seed §6.9-6.10 (Figs 6.3-6.12): event-triggered anisotropic coverage.
 
 The seed's numbers here are the conditions of a generalized Voronoi tessellation
 (def. 6.1: zero position and orientation gradients, no landmark owned by an agent that
 perceives it worse than another) at the end of the planar run, a nondecreasing team
 coverage, and the final positions of the two-UAV experiment. The partition snapshots are
 captured from the planner's progress events (``landmark_owner``) at the seed's instants.
+The planar lab experiment of §6.10 (Figs 6.8-6.9) prints no number: its scenario
+(``thesis_ch6_lab_planar``: 500 tiles on 5 m x 4 m, 4 agents, 180 s) reuses the §6.9
+planar settings for what the seed leaves out (it says the experiment's constants "may
+differ slightly"), and its residuals go to ``summary.json`` without a report row.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ CHAPTER = "6"
 SCENARIOS = Path(__file__).resolve().parents[2] / "assets" / "scenarios"
 PLANAR_SNAPSHOTS = ((0.0, 0.2, 0.5, 1.0, 2.0), (5.0, 10.0, 15.0, 20.0, 25.0), (30.0, 40.0, 50.0, 75.0, 105.0))
 CYLINDER_SNAPSHOTS = (0.0, 5.0, 25.0, 50.0, 85.0, 100.0)
+LAB_SNAPSHOTS = ((0.0, 18.0), (80.0, 180.0))
+"""Instants of the seed's Figs 6.8 (start, 18 s) and 6.9 (80 s, 180 s), planar lab experiment."""
 EXPERIMENT_FINAL = np.array([[0.0, 1.3, 0.68], [0.5, -1.7, 0.8]])
 """Final positions of the two agents in the seed's §6.10 experiment, m."""
 
@@ -104,6 +110,47 @@ def _draw_3d(res, snaps, q, out: Path, snapshot_fig: tuple[str, str], coverage_f
     ]
 
 
+def _lab_planar(out: Path, summary: dict) -> list[Path]:
+    """§6.10 planar lab experiment (Figs 6.8-6.9, 500 tiles on 5 m x 4 m, 180 s; about 9 s
+    of CPU, so quick mode runs it too). The seed prints no number for it: its Voronoi
+    residuals, coverage and snapshot poses go to ``summary.json`` only."""
+    res, snaps, q = run_scenario("thesis_ch6_lab_planar", snapshot_times=[t for g in LAB_SNAPSHOTS for t in g])
+    paths = []
+    for k, group in enumerate(LAB_SNAPSHOTS):
+        sel = [s for s in snaps if any(abs(s["t"] - g) < 0.11 for g in group)]
+        if sel:
+            paths.append(
+                figures.partition_snapshots(
+                    q,
+                    sel,
+                    out / f"fig6_{8 + k}_lab_partition.png",
+                    f"Planar lab experiment, partition snapshots (seed Fig. 6.{8 + k})",
+                    tile=5.0 / 25,
+                )
+            )
+    h = res.history
+    paths.append(
+        figures.coverage_over_time(
+            h["t"], h["gamma"], h["gamma_per_agent"], out / "lab_planar_coverage.png", "Planar lab: coverage"
+        )
+    )
+    summary["lab_planar"] = {
+        "landmarks": len(q),
+        "voronoi_residuals": res.extra["voronoi_residuals"],
+        "voronoi_tolerances": res.extra["voronoi_tolerances"],
+        "converged": res.extra["converged"],
+        "gamma_final": res.extra["gamma_final"],
+        "max_flow_drop_relative": res.extra["max_flow_drop_relative"],
+        "communications": res.extra["communications"],
+        "snapshot_times": [s["t"] for s in snaps],
+        "snapshot_positions": {f"{s['t']:.1f}": s["p"] for s in snaps},
+        "landmarks_per_agent": {
+            f"{s['t']:.1f}": np.bincount(np.asarray(s["owner"]), minlength=len(s["p"])) for s in snaps
+        },
+    }
+    return paths
+
+
 def run(out: Path, quick: bool = False) -> dict:
     """Planar run (the seed's, about 10 s of CPU), cylinder and experiment (full mode only)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -157,6 +204,7 @@ def run(out: Path, quick: bool = False) -> dict:
             kind="zero",
         )
     )
+    paths += _lab_planar(out, summary)
     if not quick:
         res, snaps, q = run_scenario("thesis_ch6_cylinder", snapshot_times=CYLINDER_SNAPSHOTS)
         paths += _draw_3d(

@@ -13,6 +13,8 @@ import numpy as np
 
 __all__ = [
     "pinning_figures",
+    "table_3_1_variants",
+    "tolerance_sweep",
     "formation_figure",
     "gaps_figure",
     "trajectories_figure",
@@ -86,6 +88,51 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     ax.set_title("Control updates on [0, 1] (seed Fig. 3.4)")
     paths.append(_save(fig, out / "fig3_4_updates.png"))
     return paths
+
+
+def table_3_1_variants(variants: dict, thesis, path: Path, title: str) -> Path:
+    """Table 3.1 checks: per-node mean inter-event time of each model variant (bars) against
+    the seed's values (black ticks). ``variants``: {label: (N,) seconds}."""
+    plt = _plt()
+    labels = list(variants)
+    nodes = len(thesis)
+    fig, ax = plt.subplots(figsize=(10, 4))
+    width = 0.8 / max(len(labels), 1)
+    for k, (label, cols) in enumerate(zip(labels, _colours(len(labels)))):
+        ax.bar(np.arange(nodes) + (k - (len(labels) - 1) / 2) * width, variants[label], width, color=cols, label=label)
+    for i, v in enumerate(thesis):
+        ax.plot([i - 0.45, i + 0.45], [v, v], "k-", lw=2.5, label="seed Table 3.1" if i == 0 else None)
+    ax.set_xticks(np.arange(nodes), [f"node {i + 1}" for i in range(nodes)])
+    ax.set_ylabel("mean inter-event time [s]")
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def tolerance_sweep(rtols, means, thesis, path: Path, title: str) -> Path:
+    """Mean inter-event time per node against the adaptive solver's relative tolerance
+    (``means: (T, S, N)`` for T tolerances and S initial conditions; mean +- spread over S),
+    with the seed's values as dashed lines."""
+    plt = _plt()
+    m = np.asarray(means, dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, c in enumerate(_colours(m.shape[2])):
+        ax.errorbar(
+            rtols,
+            m[:, :, i].mean(axis=1),
+            yerr=m[:, :, i].std(axis=1),
+            color=c,
+            marker="o",
+            capsize=3,
+            label=f"node {i + 1}",
+        )
+        ax.axhline(thesis[i], color=c, ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("solver rtol (atol = rtol / 1000)")
+    ax.set_ylabel("mean inter-event time on [0, 30] s [s]")
+    ax.legend(fontsize=7, ncol=5)
+    ax.set_title(title)
+    return _save(fig, path)
 
 
 # ------------------------------------------------------------------------------ ch. 4
