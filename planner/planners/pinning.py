@@ -22,13 +22,23 @@ eig(L(t) kron C + P(t) kron K)`` exceeds ``lambda_f + lambda_varsigma``, the err
 at least like ``exp(-lambda_varsigma t)`` (eq. 3.18) and the updates are not Zeno.
 
 Seed fidelity (Table 3.1, checked by :mod:`planner.thesis.ch3`): with every printed
-constant used literally, lambda(t) = 6.14 / 2.88 / 0 is exact and the pinned nodes 1-2
-average 0.056 / 0.050 s between updates over [0, 30] s (seed 0.061 / 0.054). The unpinned
-nodes 3-5 average 0.082-0.090 s against the printed 0.115-0.123 s. Their inter-event time
-is stationary after a few seconds (0.084-0.097 s whatever the initial conditions, the
-threshold decay, the trigger norm or a fixed-step trigger check), so the gap is not an
-initial-condition effect; its cause was not found. The seed's lambda_f = 3.54 is a
-conservative constant: the exact one for a = b = 0.9 is 1.98.
+constant used literally, lambda(t) = 6.14 / 2.88 / 0 is exact (and only with unit weights,
+the plain Laplacian L = D - W and C = 5 I, K = 30 I: a degree-normalised L gives 2.20).
+With update instants located exactly (the default) the pinned nodes 1-2 average 0.056 /
+0.050 s between updates over [0, 30] s (seed 0.061 / 0.054), but the unpinned nodes 3-5
+only 0.082-0.090 s against the printed 0.115-0.123 s, and their inter-event time is
+stationary after a few seconds (0.084-0.097 s) whatever the initial conditions, the
+threshold decay, the trigger norm, a fixed-step RK4 or Euler check down to 0.1 ms, or
+neighbour states held at their broadcasts (shorter: 0.018 s) or polled at one's own
+updates. Traced cause: the seed's numbers come out when the trigger is checked only at the
+accepted steps of an adaptive solver restarted at every update (``event_detection=
+"solver_steps"``, RK45 at rtol 1e-6 / atol 1e-9, the usual MATLAB ode45 loop without event
+location): 0.058 / 0.052 / 0.110 / 0.107 / 0.116 s over three initial conditions. The
+detection is late by up to one solver step (the mismatch reaches up to ~60 x the threshold
+before it is seen), which lengthens every interval; how much depends on the tolerance
+(rtol 1e-4: 0.045 s, 1e-7: 0.13 s), so this shows the mechanism, not the seed's exact
+settings, which it does not print. The seed's lambda_f = 3.54 is a conservative constant:
+the exact one for a = b = 0.9 is 1.98.
 
 Integration: classical RK4 with step ``dt``, never stepping over a topology switch; an
 update instant inside a step is located by bracketing root finding on the step length (Illinois regula falsi, to ``event_tol``)

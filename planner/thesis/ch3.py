@@ -5,22 +5,28 @@ has the same account):
 
 * the printed constants are used literally (a = b = 0.9, m0 = -1.34, m1 = -0.73, C = 5 I,
   K = 30 I, all-to-all unit couplings, the pin schedule, varsigma0 = 1, lambda = 0.3) and
-  they reproduce every other number of §3.9 exactly (lambda(t) = 6.14 / 2.88 / 0);
-* after a transient of a few seconds each node's inter-event time is *stationary*: the
-  closed loop is piecewise linear, the error shrinks in proportion to the threshold, so the
-  pattern of updates repeats at every scale. The unpinned nodes 3-5 average 0.088-0.094 s
-  in the windows [10, 20) and [20, 30) s of the main run, and 0.084-0.097 s in the window
-  [5, 10) s of every variant tried: two more random initial conditions, initial conditions
-  3x larger, the max norm instead of the 2-norm in the trigger, a trigger checked only at
-  the end of each 10 ms step, and lambda_varsigma = 0.1 instead of 0.3 (``summary.json``,
-  ``variants``). No choice of the unknown initial conditions can therefore move the
-  [0, 30] s average of nodes 3-5 to the printed 0.115-0.123 s.
-* the pinned nodes 1-2 are reproduced: [0, 30] s means 0.056 / 0.050 s against 0.061 /
-  0.054 s (-9 %, -8 %), stationary windows 0.061 / 0.058 s.
-* the remaining 21-33 % on the unpinned nodes is not explained by anything printed; the
-  report lists it as *not reproduced* with the runs above as evidence. The event pattern
-  is also very sensitive: moving one update instant by ~1e-9 s (another root finder)
-  changes a node's [0, 10] s mean by up to 12 %, so single short runs are noisy.
+  they reproduce every other number of §3.9 exactly (lambda(t) = 6.14 / 2.88 / 0). The
+  printed 6.14 also pins the coupling: a degree-normalised Laplacian gives 2.20, C and K
+  swapped or -L other values (``summary.json``, ``coupling_checks_lambda0``).
+* with exactly located update instants, after a transient of a few seconds each node's
+  inter-event time is *stationary*: the error shrinks in proportion to the threshold, so the
+  pattern of updates repeats at every scale. The pinned nodes 1-2 are reproduced (stationary
+  0.054-0.061 s), the unpinned nodes 3-5 are not (0.084-0.097 s against 0.115-0.123 s) for
+  every variant of the model tried (``variants``: other and larger initial conditions, a
+  reference at the origin, the max norm, lambda_varsigma = 0.1, fixed-step RK4 and Euler
+  checks down to 0.1 ms, neighbour states held at their broadcasts or polled at one's own
+  updates), nor for any reading of "average" (``averaging_definitions``).
+* traced cause: the seed's values come out when the trigger is checked only at the accepted
+  steps of an adaptive RK45 solver restarted after every update (a MATLAB ode45 loop without
+  event location): three random initial conditions give 0.058 / 0.052 / 0.110 / 0.107 /
+  0.116 s (rows "adaptive solver (seed-like)"). The late detection lengthens every interval.
+  The value depends on the solver tolerance (``tolerance_sweep``, fig3_t31_tolerance_sweep:
+  rtol 1e-4 gives 0.045 s everywhere, 1e-7 0.13 s), and rtol 1e-6 is the one of the six tried
+  closest to the table, so the runs demonstrate the mechanism; the seed's own settings are
+  not printed. Nodes 3-5 are interchangeable, so their spread (seed 0.115-0.123 s) is
+  initial-condition noise: compare their mean.
+* the event pattern is sensitive: moving one update instant by ~1e-9 s changes a node's
+  [0, 10] s mean by up to 12 %, so single short runs are noisy.
 """
 
 from __future__ import annotations

@@ -7,9 +7,14 @@ Tolerances:
   run 3): the seed's value must lie within 10 % of the project's mean or inside its 99 %
   confidence interval (Student t with n - 1 degrees of freedom times the standard error);
 * deterministic runs of the seed's scenarios (§7.6): 10 % (issue 22);
-* Table 3.1: the per-node inter-event pattern is very sensitive (a 1e-9 s change of one
-  update instant changes a 10 s mean by ~10 %), so stationary 5 s window means are held
-  within 20 %; the unpinned nodes' gap is held as documented (below 0.85 x the seed).
+* Table 3.1, exact events: the per-node inter-event pattern is very sensitive (a 1e-9 s
+  change of one update instant changes a 10 s mean by ~10 %), so stationary 5 s window
+  means are held within 20 %; the unpinned nodes' gap is held as documented (below 0.85 x
+  the seed);
+* Table 3.1, seed-like solver (the traced cause; [0, 30] s, 3 initial conditions): pinned
+  nodes within 10 % (issue 22); nodes 3-5 are interchangeable, so they are held pooled
+  within 10 % and each within 17 % (10 % plus the 7 % by which the seed's own nodes 3-5
+  differ: one initial-condition draw per node).
 """
 
 import json
@@ -26,7 +31,13 @@ from planner.thesis.rows import row
 pytestmark = pytest.mark.timeout(1800)
 
 QUICK_FIGURES = {
-    "ch3": ["fig3_2_pinning_states.png", "fig3_3_no_control.png", "fig3_4_updates.png"],
+    "ch3": [
+        "fig3_2_pinning_states.png",
+        "fig3_3_no_control.png",
+        "fig3_4_updates.png",
+        "fig3_t31_variants.png",
+        "fig3_t31_tolerance_sweep.png",
+    ],
     "ch4": ["fig4_3_practical.png", "fig4_4_asymptotic.png"],
     "ch5": [
         "fig5_2_rule_A_gaps.png",
@@ -35,7 +46,13 @@ QUICK_FIGURES = {
         "fig5_5_ros_gaps.png",
         "fig5_6_ros_accesses.png",
     ],
-    "ch6": ["fig6_3_planar_partition.png", "fig6_4_planar_partition.png", "fig6_5_planar_partition.png"],
+    "ch6": [
+        "fig6_3_planar_partition.png",
+        "fig6_4_planar_partition.png",
+        "fig6_5_planar_partition.png",
+        "fig6_8_lab_partition.png",
+        "fig6_9_lab_partition.png",
+    ],
     "ch7": [
         "fig7_5_cloud_error.png",
         "fig7_6_cloud_accesses.png",
@@ -118,7 +135,52 @@ def test_table_3_1_stationary_windows(report):
     assert np.all(last[2:] < 0.85 * seed[2:])  # unpinned: the documented gap
     assert np.all(last[2:] > 0.07)
     for i in range(3, 6):
-        assert "NOT reproduced" in _row(rows, "3", f"Table 3.1 node {i} mean inter-event time")["explanation"]
+        assert "Traced cause" in _row(rows, "3", f"Table 3.1 node {i} mean inter-event time")["explanation"]
+
+
+def test_table_3_1_seed_like_solver(report):
+    _, rows, s = report
+    seed = np.array([0.061, 0.054, 0.115, 0.123, 0.115])
+    like = np.array(
+        [
+            _row(rows, "3", f"Table 3.1 node {i} mean inter-event time, adaptive solver (seed-like)")["project"]
+            for i in range(1, 6)
+        ]
+    )
+    assert np.all(np.abs(like[:2] - seed[:2]) <= 0.10 * seed[:2])
+    sl = s["ch3"]["inter_event_times_seed_like"]
+    assert np.asarray(sl["per_ic_s"]).shape == (3, 5)
+    assert abs(sl["unpinned_mean_s"] - seed[2:].mean()) <= 0.10 * seed[2:].mean()
+    assert np.all(np.abs(like[2:] - seed[2:]) <= 0.17 * seed[2:])
+    # the mechanism: late detection lengthens the unpinned intervals beyond every exact run
+    exact_last = np.asarray(s["ch3"]["window_means"]["per_node_s"][-1])[2:]
+    assert sl["unpinned_mean_s"] > 1.15 * exact_last.mean()
+    assert sl["max_mismatch_ratio"] > 2.0  # detections far past the threshold
+    # ... and depends on the tolerance, as documented: rtol 1e-4 detects every ~45 ms on
+    # every node, rtol 1e-7 gives longer unpinned intervals than the seed
+    sweep = s["ch3"]["tolerance_sweep"]
+    means = np.asarray(sweep["means_s"]).mean(axis=1)  # (tolerances, nodes)
+    at = {rt: means[k] for k, rt in enumerate(sweep["rtol"])}
+    assert np.all((at[1e-4] > 0.04) & (at[1e-4] < 0.05))
+    assert at[1e-7][2:].mean() > 0.12
+    # lambda(0) = 6.14 pins the coupling to unit weights and L = D - W
+    cc = s["ch3"]["coupling_checks_lambda0"]
+    assert cc["unit_weights_L"] == pytest.approx(6.14, abs=0.005)
+    for other in ("degree_normalised_L_over_4", "C_and_K_swapped", "minus_L"):
+        assert abs(cc[other] - 6.14) > 1.0, other
+
+
+def test_lab_planar_experiment_figures_6_8_and_6_9(report):
+    _, _, s = report
+    lab = s["ch6"]["lab_planar"]
+    assert lab["landmarks"] == 500
+    assert lab["snapshot_times"] == pytest.approx([0.0, 18.0, 80.0, 180.0], abs=0.11)
+    assert lab["max_flow_drop_relative"] <= 1e-9  # team coverage nondecreasing
+    # the README's account of the 180 s state: a near-tessellation, not yet within tolerance
+    vr = lab["voronoi_residuals"]
+    assert vr["misassigned"] <= 5 and vr["grad_position_per_landmark"] < 1e-2
+    assert sorted(lab["landmarks_per_agent"]["0.0"]) == [0, 0, 0, 500]  # all start with one agent
+    assert min(lab["landmarks_per_agent"]["180.0"]) > 50  # ... and end shared by all four
 
 
 def test_formation_access_rate_plateau(report):
