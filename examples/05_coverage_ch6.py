@@ -1,7 +1,7 @@
-"""Seed §6.9-6.10: event-triggered coverage (Figs 6.3-6.7, 6.10-6.12) and its report rows.
+"""Seed §6.9-6.10: event-triggered coverage (Figs 6.3-6.12) and its report rows.
 
-Runs the three ch. 6 scenarios of ``assets/scenarios`` (planar room, cylinder, two-UAV
-experiment) through the coverage planner, draws the partition snapshots at the seed's
+Runs the four ch. 6 scenarios of ``assets/scenarios`` (planar room, planar lab experiment
+of Figs 6.8-6.9, cylinder, two-UAV experiment) through the coverage planner, draws the partition snapshots at the seed's
 instants and the coverage curves, and writes ``summary.json`` (Voronoi residuals, final
 coverage, final poses) next to them. Same code as ``inspection-planner thesis``.
 Run: ``python examples/05_coverage_ch6.py --out figures/ch6``.
