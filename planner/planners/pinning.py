@@ -28,9 +28,11 @@ With update instants located exactly (the default) the pinned nodes 1-2 average 
 0.050 s between updates over [0, 30] s (seed 0.061 / 0.054), but the unpinned nodes 3-5
 only 0.082-0.090 s against the printed 0.115-0.123 s, and their inter-event time is
 stationary after a few seconds (0.084-0.097 s) whatever the initial conditions, the
-threshold decay, the trigger norm, a fixed-step RK4 or Euler check down to 0.1 ms, or
-neighbour states held at their broadcasts (shorter: 0.018 s) or polled at one's own
-updates. Traced cause: the seed's numbers come out when the trigger is checked only at the
+threshold decay, the trigger norm or a fixed-step RK4 or Euler check down to 0.1 ms. The
+other information patterns do not match either: neighbour states held at their broadcasts
+give 0.018 s on every node; polled at one's own updates, the pinned nodes fall to about half
+the seed's values over [0, 30] s (the unpinned ones pass through 0.08-0.15 s, not
+stationary). Traced cause: the seed's numbers come out when the trigger is checked only at the
 accepted steps of an adaptive solver restarted at every update (``event_detection=
 "solver_steps"``, RK45 at rtol 1e-6 / atol 1e-9, the usual MATLAB ode45 loop without event
 location): 0.058 / 0.052 / 0.110 / 0.107 / 0.116 s over three initial conditions. The

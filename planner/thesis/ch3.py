@@ -14,8 +14,11 @@ has the same account):
   0.054-0.061 s), the unpinned nodes 3-5 are not (0.084-0.097 s against 0.115-0.123 s) for
   every variant of the model tried (``variants``: other and larger initial conditions, a
   reference at the origin, the max norm, lambda_varsigma = 0.1, fixed-step RK4 and Euler
-  checks down to 0.1 ms, neighbour states held at their broadcasts or polled at one's own
-  updates), nor for any reading of "average" (``averaging_definitions``).
+  checks down to 0.1 ms), nor for any reading of "average" (``averaging_definitions``).
+  Other information patterns move away from the table: neighbour states held at their
+  broadcasts give 0.018 s on every node; polled at one's own updates the loop is not
+  stationary and the pinned nodes average about half the seed's values over [0, 30] s
+  (``polled_states_0_30``).
 * traced cause: the seed's values come out when the trigger is checked only at the accepted
   steps of an adaptive RK45 solver restarted after every update (a MATLAB ode45 loop without
   event location): three random initial conditions give 0.058 / 0.052 / 0.110 / 0.107 /
@@ -165,6 +168,16 @@ def run(out: Path, quick: bool = False) -> dict:
                 "mean_0_10": v.mean_inter_event(),
                 "stationary_5_10": window_means(v.update_times, [5.0, 10.0])[0],
             }
+        # polled states are not stationary (the pinned nodes keep speeding up): the whole horizon
+        polled = simulate_pinning(x0, r0, config=PinningConfig(t_final=30.0, neighbour_states="polled"))
+        variants_30 = {
+            "polled_states_0_30": {
+                "mean_0_30": polled.mean_inter_event(),
+                "window_means_10s": window_means(polled.update_times, [0.0, 10.0, 20.0, 30.0]),
+            }
+        }
+    else:
+        variants_30 = {}
     cpu = time.process_time() - cpu0
     W = np.ones((5, 5)) - np.eye(5)
     C, K = 5 * np.eye(3), 30 * np.eye(3)
@@ -200,7 +213,9 @@ def run(out: Path, quick: bool = False) -> dict:
         else:
             expl += (
                 "Exactly located events give 0.084-0.097 s for every initial condition, threshold decay, norm, "
-                "fixed-step check, integrator and neighbour-state variant tried (summary.json 'variants'). "
+                "fixed-step check and integrator tried (summary.json 'variants'); neighbour states held at "
+                "their broadcasts give 0.018 s, polled at one's own updates the pinned nodes fall to about "
+                "half the seed's values ('polled_states_0_30'). "
                 f"Traced cause: the seed's value is reproduced ({like_mean[i]:.3f} s, rows 'adaptive solver') "
                 "when the trigger is checked only at the accepted steps of an adaptive RK45 solver restarted "
                 "at each update (late detection lengthens every interval)."
@@ -257,6 +272,7 @@ def run(out: Path, quick: bool = False) -> dict:
         "max_mismatch_ratio": main.max_mismatch_ratio,
         "messages": {"broadcasts": main.broadcasts, "acquisitions": main.acquisitions},
         "variants": variants,
+        **variants_30,
         "cpu_s": cpu,
     }
     paths = figures.pinning_figures(main, free, out)

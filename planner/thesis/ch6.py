@@ -247,11 +247,20 @@ def run(out: Path, quick: bool = False) -> dict:
         r_ours = np.linalg.norm(final[:, :2], axis=1)
         order = np.argsort(r_ours)[np.argsort(np.argsort(r_seed))]
         summary["experiment"] = {"final_positions": final, "seed_final_positions": EXPERIMENT_FINAL}
+        r_pair, z_pair = np.sort(r_ours), final[:, 2]
+        expl = (
+            f"project: the two agents end {r_pair[0]:.2f} / {r_pair[1]:.2f} m from the axis at heights "
+            f"{z_pair.min():.2f} / {z_pair.max():.2f} m, the symmetric equilibrium of two identical footprints "
+            "(D* = 1.3) around the cylinder, level with the middle of the 0.5-1.1 m landmark band. The seed's "
+            "poses (1.30 / 1.77 m, 0.68 / 0.80 m) are asymmetric: a real flight (NEO flying both trajectories "
+            "in turn, motion capture, ground effect and attitude errors as the seed says), its own gains "
+            "and landmark scan; here the scenario's chosen gains, 400 sampled landmarks and barriers"
+        )
+        summary["experiment"]["symmetry"] = {
+            "distance_ratio": float(r_pair[1] / r_pair[0]),
+            "height_spread_m": float(np.ptp(z_pair)),
+        }
         for k in range(2):
-            expl = (
-                "real flight in the seed (IRIS+/NEO, motion capture, its own gains and landmark scan); "
-                "here the scenario's chosen gains, 400 sampled landmarks and barriers"
-            )
             rows.append(
                 row(
                     CHAPTER,
