@@ -98,7 +98,8 @@ def table_3_1_variants(variants: dict, thesis, path: Path, title: str) -> Path:
     nodes = len(thesis)
     fig, ax = plt.subplots(figsize=(10, 4))
     width = 0.8 / max(len(labels), 1)
-    for k, (label, cols) in enumerate(zip(labels, _colours(len(labels)))):
+    cmap = plt.get_cmap("tab20")  # more variants than tab10 has colours
+    for k, (label, cols) in enumerate(zip(labels, [cmap(i % 20) for i in range(len(labels))])):
         ax.bar(np.arange(nodes) + (k - (len(labels) - 1) / 2) * width, variants[label], width, color=cols, label=label)
     for i, v in enumerate(thesis):
         ax.plot([i - 0.45, i + 0.45], [v, v], "k-", lw=2.5, label="seed Table 3.1" if i == 0 else None)
