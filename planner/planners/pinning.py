@@ -379,7 +379,7 @@ def simulate_pinning(
         else:
             fired = np.array([], dtype=np.int64)
         worst = max(worst, float(np.max((g + cfg.varsigma(t + h)) / cfg.varsigma(t + h))))
-        y, t = (y_new, solver.t) if adaptive else (y_new, t + h)
+        y, t = y_new, (float(solver.t) if solver is not None else t + h)  # the solver's t exactly
         step += 1
         changed = np.zeros(N, dtype=bool)
         if abs(t - switches[si]) <= 1e-12:  # topology switch: the affected agents update
@@ -406,7 +406,7 @@ def simulate_pinning(
             due = np.zeros(N, dtype=bool)
             if held:  # a neighbour's new state can push another agent over its threshold at once
                 due = mismatch(y, u, W, p, t) >= 0
-        if len(fired) or changed.any() or (adaptive and solver.status != "running"):
+        if len(fired) or changed.any() or (solver is not None and solver.status != "running"):
             solver = None  # the held controls changed, or the solver reached its bound: restart
         if len(fired) or changed.any() or step % sample_every == 0:
             out_t.append(t)

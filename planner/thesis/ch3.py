@@ -86,7 +86,7 @@ def lipschitz_constant(params: ChuaParams = ChuaParams()) -> float:
 
 SOLVER_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
 """Relative tolerances of the adaptive-solver sweep (atol = rtol / 1000)."""
-SEED_LIKE = {"event_detection": "solver_steps", "solver_rtol": 1e-6, "solver_atol": 1e-9}
+SEED_LIKE: dict[str, Any] = {"event_detection": "solver_steps", "solver_rtol": 1e-6, "solver_atol": 1e-9}
 """The simulation that reproduces Table 3.1: trigger checked at the accepted steps of RK45."""
 IC_SEEDS = (0, 1, 2)
 """Random initial conditions the seed-like runs average over."""
