@@ -276,14 +276,19 @@ def run(out: Path, quick: bool = False) -> dict:
         "cpu_s": cpu,
     }
     paths = figures.pinning_figures(main, free, out)
-    bars = {"exact events, last window (main run)": stationary, "adaptive solver steps, rtol 1e-6 (3 ICs)": like_mean}
-    bars.update({name: v["stationary_5_10"] for name, v in variants.items()})
+    bars = {
+        "exact events, last window (main run)": stationary,
+        "adaptive solver steps, rtol 1e-6, [0, 30] s (3 ICs)": like_mean,
+    }
+    bars.update({name: v["stationary_5_10"] for name, v in variants.items() if name != "polled_states"})
+    if variants_30:  # not stationary: its whole-run mean is the comparable number
+        bars["polled_states, [0, 30] s"] = variants_30["polled_states_0_30"]["mean_0_30"]
     paths.append(
         figures.table_3_1_variants(
             bars,
             SEED_TABLE_3_1,
             out / "fig3_t31_variants.png",
-            "Table 3.1 checks: stationary mean inter-event time per model variant",
+            "Table 3.1 checks: mean inter-event time per model variant (variants: [5, 10) s window)",
         )
     )
     paths.append(
