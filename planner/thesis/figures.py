@@ -252,6 +252,9 @@ def coverage_snapshots_3d(q, snaps: list[dict], path: Path, title: str) -> Path:
     ncol = min(k, 3)
     nrow = int(np.ceil(k / ncol))
     fig = plt.figure(figsize=(3.8 * ncol, 3.6 * nrow))
+    # one box for every panel, true to scale, holding the landmarks and every agent shown
+    pts = np.vstack([q] + [np.asarray(s["p"]) for s in snaps])
+    lo, hi = pts.min(axis=0) - 0.3, pts.max(axis=0) + 0.3
     for idx, s in enumerate(snaps):
         ax = fig.add_subplot(nrow, ncol, idx + 1, projection="3d")
         owner = np.asarray(s["owner"])
@@ -259,6 +262,10 @@ def coverage_snapshots_3d(q, snaps: list[dict], path: Path, title: str) -> Path:
         p, n = np.asarray(s["p"]), np.asarray(s["n"])
         for i in range(len(p)):
             ax.quiver(p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2], color=cols[i], length=0.6, lw=2)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(tuple(hi - lo))
         ax.set_title(f"t = {s['t']:.0f} s", fontsize=9)
         ax.set_xlabel("x")
         ax.set_ylabel("y")
