@@ -11,7 +11,7 @@ has the same account):
 * with exactly located update instants, after a transient of a few seconds each node's
   inter-event time is *stationary*: the error shrinks in proportion to the threshold, so the
   pattern of updates repeats at every scale. The pinned nodes 1-2 are reproduced (stationary
-  0.054-0.061 s), the unpinned nodes 3-5 are not (0.084-0.097 s against 0.115-0.123 s) for
+  0.058-0.061 s), the unpinned nodes 3-5 are not (0.084-0.097 s against 0.115-0.123 s) for
   every variant of the model tried (``variants``: other and larger initial conditions, a
   reference at the origin, the max norm, lambda_varsigma = 0.1, fixed-step RK4 and Euler
   checks down to 0.1 ms), nor for any reading of "average" (``averaging_definitions``).
