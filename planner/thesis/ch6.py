@@ -152,7 +152,8 @@ def _lab_planar(out: Path, summary: dict) -> list[Path]:
 
 
 def run(out: Path, quick: bool = False) -> dict:
-    """Planar run (the seed's, about 10 s of CPU), cylinder and experiment (full mode only)."""
+    """Planar run (the seed's, about 10 s of CPU) and planar lab experiment (about 9 s) in both modes;
+    cylinder and two-UAV experiment in full mode only."""
     out.mkdir(parents=True, exist_ok=True)
     cpu0 = time.process_time()
     rows: list = []
