@@ -13,6 +13,8 @@ import numpy as np
 
 __all__ = [
     "pinning_figures",
+    "table_3_1_variants",
+    "tolerance_sweep",
     "formation_figure",
     "gaps_figure",
     "trajectories_figure",
@@ -86,6 +88,52 @@ def pinning_figures(run, free, out: Path) -> list[Path]:
     ax.set_title("Control updates on [0, 1] (seed Fig. 3.4)")
     paths.append(_save(fig, out / "fig3_4_updates.png"))
     return paths
+
+
+def table_3_1_variants(variants: dict, thesis, path: Path, title: str) -> Path:
+    """Table 3.1 checks: per-node mean inter-event time of each model variant (bars) against
+    the seed's values (black ticks). ``variants``: {label: (N,) seconds}."""
+    plt = _plt()
+    labels = list(variants)
+    nodes = len(thesis)
+    fig, ax = plt.subplots(figsize=(10, 4))
+    width = 0.8 / max(len(labels), 1)
+    cmap = plt.get_cmap("tab20")  # more variants than tab10 has colours
+    for k, (label, cols) in enumerate(zip(labels, [cmap(i % 20) for i in range(len(labels))])):
+        ax.bar(np.arange(nodes) + (k - (len(labels) - 1) / 2) * width, variants[label], width, color=cols, label=label)
+    for i, v in enumerate(thesis):
+        ax.plot([i - 0.45, i + 0.45], [v, v], "k-", lw=2.5, label="seed Table 3.1" if i == 0 else None)
+    ax.set_xticks(np.arange(nodes), [f"node {i + 1}" for i in range(nodes)])
+    ax.set_ylabel("mean inter-event time [s]")
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def tolerance_sweep(rtols, means, thesis, path: Path, title: str) -> Path:
+    """Mean inter-event time per node against the adaptive solver's relative tolerance
+    (``means: (T, S, N)`` for T tolerances and S initial conditions; mean +- spread over S),
+    with the seed's values as dashed lines."""
+    plt = _plt()
+    m = np.asarray(means, dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, c in enumerate(_colours(m.shape[2])):
+        ax.errorbar(
+            rtols,
+            m[:, :, i].mean(axis=1),
+            yerr=m[:, :, i].std(axis=1),
+            color=c,
+            marker="o",
+            capsize=3,
+            label=f"node {i + 1}",
+        )
+        ax.axhline(thesis[i], color=c, ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("solver rtol (atol = rtol / 1000)")
+    ax.set_ylabel("mean inter-event time on [0, 30] s [s]")
+    ax.legend(fontsize=7, ncol=5)
+    ax.set_title(title)
+    return _save(fig, path)
 
 
 # ------------------------------------------------------------------------------ ch. 4
@@ -204,6 +252,9 @@ def coverage_snapshots_3d(q, snaps: list[dict], path: Path, title: str) -> Path:
     ncol = min(k, 3)
     nrow = int(np.ceil(k / ncol))
     fig = plt.figure(figsize=(3.8 * ncol, 3.6 * nrow))
+    # one box for every panel, true to scale, holding the landmarks and every agent shown
+    pts = np.vstack([q] + [np.asarray(s["p"]) for s in snaps])
+    lo, hi = pts.min(axis=0) - 0.3, pts.max(axis=0) + 0.3
     for idx, s in enumerate(snaps):
         ax = fig.add_subplot(nrow, ncol, idx + 1, projection="3d")
         owner = np.asarray(s["owner"])
@@ -211,6 +262,10 @@ def coverage_snapshots_3d(q, snaps: list[dict], path: Path, title: str) -> Path:
         p, n = np.asarray(s["p"]), np.asarray(s["n"])
         for i in range(len(p)):
             ax.quiver(p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2], color=cols[i], length=0.6, lw=2)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(tuple(hi - lo))
         ax.set_title(f"t = {s['t']:.0f} s", fontsize=9)
         ax.set_xlabel("x")
         ax.set_ylabel("y")
