@@ -17,6 +17,11 @@ def _add_serve(sub) -> None:
     p.add_argument("--port", type=int, default=None, help="API port (default 8000)")
     p.add_argument("--viewer-port", type=int, default=None, help="viewer port (default 8080)")
     p.add_argument("--data-dir", default=None, help="data folder (or INSPECTION_PLANNER_DATA_DIR)")
+    p.add_argument(
+        "--recover",
+        action="store_true",
+        help="move a corrupt job database aside (jobs.sqlite3.corrupt-<time>) and start with a fresh one",
+    )
     p.set_defaults(func=_cmd_serve)
 
 
@@ -28,7 +33,14 @@ def _cmd_serve(args) -> int:
             f"the web app needs the web extra ({exc.name} is missing): pip install 'inspection-planner[web]'"
         ) from None
 
-    serve(host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir)
+    from app.jobs.store import DatabaseCorrupt
+
+    try:
+        serve(
+            host=args.host, port=args.port, viewer_port=args.viewer_port, data_dir=args.data_dir, recover=args.recover
+        )
+    except DatabaseCorrupt as exc:
+        raise planner_cli.UserError(str(exc)) from None
     return 0
 
 

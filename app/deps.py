@@ -3,7 +3,6 @@ and the documented error responses."""
 
 from __future__ import annotations
 
-import secrets
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request, status
@@ -11,6 +10,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from app.jobs.store import JobStore
 from app.models import ErrorResponse
+from app.security import throttled_detail, token_ok
 from app.settings import Settings
 
 __all__ = ["get_settings", "get_store", "require_token", "errors", "ResourceId", "api_error"]
@@ -23,13 +23,14 @@ _ERROR_TEXT = {
     413: "The request body or upload exceeds the size limit.",
     415: "Unsupported file type or content type.",
     422: "Invalid input; the message names the field.",
-    429: "Too many queued jobs; retry later.",
+    429: "Too many queued jobs, or too many failed token attempts; retry later (see Retry-After).",
+    507: "The server's data disk is full; retry after space is freed.",
 }
 
 
 def errors(*codes: int) -> dict[int | str, dict]:
     """OpenAPI ``responses`` entries for the given error codes (401 always included)."""
-    return {code: {"model": ErrorResponse, "description": _ERROR_TEXT[code]} for code in sorted({401, *codes})}
+    return {code: {"model": ErrorResponse, "description": _ERROR_TEXT[code]} for code in sorted({401, 429, *codes})}
 
 
 def api_error(code: int, detail: str) -> HTTPException:
@@ -54,7 +55,13 @@ def require_token(
     token = request.app.state.settings.api_token
     if not token:
         return
-    if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
+    throttle = request.app.state.auth_throttle
+    client = request.client.host if request.client else "?"
+    wait = throttle.retry_after(client)
+    if wait:  # refused unseen: a correct guess is not told apart during the lock-out
+        raise HTTPException(429, detail=throttled_detail(wait), headers={"Retry-After": str(wait)})
+    if credentials is None or not token_ok(credentials.credentials, token):
+        throttle.failed(client)
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED, detail="missing or invalid API token", headers={"WWW-Authenticate": "Bearer"}
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sqlite3
 from pathlib import Path
 
 from fastapi import FastAPI, Request
@@ -19,7 +20,10 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.jobs.pool import WorkerPool
 from app.jobs.store import JobStore
+from app.export_worker import ExportCache
+from app.disk import disk_full_detail, is_disk_full
 from app.limits import BodySizeLimit
+from app.security import AuthThrottle, RequestGuard
 from app.routers import compares, exports, health, missions, plans, scene, schema, structures
 from app.settings import Settings
 
@@ -39,7 +43,11 @@ the reason when it exceeds one.
 
 Every error is JSON `{"detail": "one sentence"}` with a 4xx status. When the server has an
 API token (`INSPECTION_PLANNER_API_TOKEN`), every route except `/api/health` needs
-`Authorization: Bearer <token>`.
+`Authorization: Bearer <token>` (the docs too, unless `protect_docs` is off; a browser may
+open `/docs?token=<token>`); repeated wrong tokens from one address get 429 for a while.
+Requests must name an allowed `Host` (loopback by default; 400 otherwise), and
+state-changing requests from a browser must come from this server's own origin (403).
+A full data disk is answered 507.
 """
 
 
@@ -55,7 +63,10 @@ def _start_viewer(settings: Settings):
     if not settings.viewer:
         return None
     try:
+        from app.viewer import guard
         from app.viewer.app import start_viewer
+
+        guard.install(settings)  # Host and Origin checks on the viewer's websocket upgrade
     except ImportError as exc:
         log.warning("live viewer not available: %s", exc)
         return None
@@ -84,10 +95,17 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     stay queued); tests of the HTTP layer use it."""
     settings = settings or Settings()
     settings = settings.model_copy(update={"data_dir": Path(settings.data_dir).resolve()})
+    JobStore.check_file(settings.db_path)  # a corrupt database: one line naming it and the fix
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        for folder in (settings.data_dir, settings.structures_dir, settings.results_dir, settings.tmp_dir):
+        for folder in (
+            settings.data_dir,
+            settings.structures_dir,
+            settings.results_dir,
+            settings.tmp_dir,
+            settings.exports_dir,
+        ):
             folder.mkdir(parents=True, exist_ok=True)
         store = JobStore(settings.db_path)
         recovered = store.recover(settings.results_dir)
@@ -98,6 +116,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         app.state.store = store
         app.state.parse_slots = asyncio.Semaphore(settings.parse_concurrency)
         app.state.parse_inflight = {}
+        app.state.exports = ExportCache(settings)
+        await asyncio.to_thread(app.state.exports.evict)  # a cap lowered since the last run
         warm = asyncio.get_running_loop().run_in_executor(None, _warm_imports)  # first submission stays fast
         app.state.shutting_down = False
         app.state.pool = _worker_pool(settings, store) if start_workers else None
@@ -129,10 +149,11 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         "follow it live, download missions.",
         description=_API_DESCRIPTION,
         lifespan=lifespan,
-        docs_url="/docs",
+        docs_url=None,
         redoc_url=None,
     )
     app.state.settings = settings
+    app.state.auth_throttle = AuthThrottle(settings.auth_failures_max, settings.auth_window_s)
     for router in (
         health.router,
         structures.router,
@@ -147,7 +168,24 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     app.include_router(scene.pages)
     _install_error_handlers(app)
     _document_errors_as_json(app)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes, exempt=("/api/structures",))
+    app.add_middleware(
+        BodySizeLimit,
+        max_bytes=settings.max_request_bytes,
+        drain_bytes=settings.max_drain_bytes,
+        exempt=("/api/structures",),
+    )
+    app.add_middleware(RequestGuard, settings=settings, throttle=app.state.auth_throttle)  # outermost
+
+    @app.get("/docs", include_in_schema=False)
+    def docs(request: Request):
+        """Swagger UI; with a token (already checked by RequestGuard) the schema URL carries it."""
+        from urllib.parse import quote
+
+        from fastapi.openapi.docs import get_swagger_ui_html
+
+        token = request.query_params.get("token")
+        url = "/openapi.json" + (f"?token={quote(token, safe='')}" if token else "")
+        return get_swagger_ui_html(openapi_url=url, title=f"{app.title} - docs")
 
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:
@@ -248,6 +286,16 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse({"detail": format_validation_errors(exc.errors())}, status_code=422)
 
+    async def storage_error(request: Request, exc: Exception) -> JSONResponse:
+        if is_disk_full(exc):
+            log.error("disk full on %s %s: %s", request.method, request.url.path, exc)
+            detail = disk_full_detail(request.app.state.settings.data_dir, "the request could not be stored")
+            return JSONResponse({"detail": detail}, status_code=507)
+        return await internal_error(request, exc)
+
+    app.add_exception_handler(OSError, storage_error)
+    app.add_exception_handler(sqlite3.OperationalError, storage_error)
+
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
@@ -293,11 +341,18 @@ def exposure_warnings(settings: Settings) -> list[str]:
 
 
 def serve(
-    host: str | None = None, port: int | None = None, viewer_port: int | None = None, data_dir: str | None = None
+    host: str | None = None,
+    port: int | None = None,
+    viewer_port: int | None = None,
+    data_dir: str | None = None,
+    *,
+    recover: bool = False,
 ) -> None:
     """Run the web app with uvicorn (``inspection-planner serve``); prints the URLs.
 
     Arguments left as None come from the environment (``INSPECTION_PLANNER_*``) or defaults.
+    ``recover``: a corrupt job database is moved aside (``jobs.sqlite3.corrupt-<time>``) and
+    a fresh one started; stored results stay on disk.
     """
     import uvicorn
 
@@ -307,6 +362,10 @@ def serve(
         if v is not None
     }
     settings = Settings(**overrides)
+    if recover:
+        moved = JobStore.move_aside_if_corrupt(Path(settings.data_dir) / "jobs.sqlite3")
+        if moved:
+            print(f"inspection-planner: moved the corrupt job database aside to {moved}", flush=True)
     app = create_app(settings)
     shown = "localhost" if settings.host in ("127.0.0.1", "0.0.0.0", "::") else settings.host
     print(f"inspection-planner: API and landing page  http://{shown}:{settings.port}/", flush=True)

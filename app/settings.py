@@ -36,11 +36,26 @@ class Settings(BaseSettings):
     """Start the live viewer with the API (``serve``); tests and headless servers turn it off."""
     api_token: str | None = None
     """If set, every route except /api/health requires ``Authorization: Bearer <token>``."""
+    protect_docs: bool = True
+    """With a token set, /docs and /openapi.json need it too (a browser may pass ``?token=``)."""
+    allowed_hosts: Annotated[tuple[str, ...], NoDecode] = ("localhost", "127.0.0.1", "::1")
+    """Host header values served (comma-separated; ``*`` any, ``.example.org`` its subdomains);
+    other Hosts get 400 (DNS rebinding). Add the name clients use when serving beyond loopback."""
+    allowed_origins: Annotated[tuple[str, ...], NoDecode] = ()
+    """Browser origins (``https://ops.example.org``) allowed to change state besides this server
+    itself (POST/DELETE from another origin get 403); also checked on the viewer's websocket."""
+    auth_failures_max: int = Field(20, ge=1)
+    """Wrong or missing tokens one client address may send within ``auth_window_s`` before 429."""
+    auth_window_s: float = Field(60.0, gt=0)
+    """Window of the failed-token throttle, s."""
 
     max_upload_bytes: int = Field(200 * 1024 * 1024, ge=1)
     """Largest structure file accepted; enforced while the upload streams in (413)."""
     max_request_bytes: int = Field(1024 * 1024, ge=1024)
     """Largest JSON request body (plan submissions); 413 beyond. Uploads have their own limit."""
+    max_drain_bytes: int = Field(256 * 1024 * 1024, ge=0)
+    """A refused body (413) is read and discarded up to this size so that the client reads
+    the answer; a larger declared body gets the answer and the connection is closed."""
     allowed_extensions: Annotated[tuple[str, ...], NoDecode] = DEFAULT_EXTENSIONS
     """File extensions accepted for structure uploads (415 otherwise)."""
     parse_timeout_s: float = Field(120.0, gt=0)
@@ -67,6 +82,18 @@ class Settings(BaseSettings):
     """Largest landmark count a plan request may ask for (also the count a spacing implies)."""
     max_steps: int = Field(2_000_000, ge=1000)
     """Most control steps (horizon / dt) a plan request may ask for."""
+    export_timeout_s: float = Field(120.0, gt=0)
+    """Wall-clock limit of one mission export (or pre-flight summary) in its child process."""
+    export_cpu_s: int = Field(120, ge=1)
+    """CPU-time limit (RLIMIT_CPU) of one export child process."""
+    export_memory_mb: int = Field(2048, ge=16)
+    """Address-space budget (RLIMIT_AS) of one export child beyond what its libraries map."""
+    export_concurrency: int = Field(2, ge=1, le=64)
+    """Exports computed at the same time; further ones wait (a cached export is served at once)."""
+    export_cache_mb: int = Field(512, ge=1)
+    """Size cap of the export cache (data/exports); least recently used exports are evicted."""
+    export_failure_ttl_s: float = Field(60.0, ge=0)
+    """How long a failed export is remembered (answered again without recomputing)."""
     cancel_grace_s: float = Field(10.0, gt=0)
     """A cancelled or timed-out job whose planner does not stop within this time has its
     worker process killed (and replaced)."""
@@ -88,6 +115,13 @@ class Settings(BaseSettings):
     """Redis of the ``rq`` task engine, ``redis://HOST:PORT/DB``."""
     rq_queue: str = "inspection-plans"
     """RQ queue name of the plan jobs."""
+
+    @field_validator("allowed_hosts", "allowed_origins", mode="before")
+    @classmethod
+    def _split_list(cls, value):
+        if isinstance(value, str):
+            value = [v.strip() for v in value.replace(";", ",").split(",") if v.strip()]
+        return tuple(value)
 
     @field_validator("allowed_extensions", mode="before")
     @classmethod
@@ -115,3 +149,7 @@ class Settings(BaseSettings):
     @property
     def tmp_dir(self) -> Path:
         return self.data_dir / "tmp"
+
+    @property
+    def exports_dir(self) -> Path:
+        return self.data_dir / "exports"

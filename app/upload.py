@@ -21,6 +21,8 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 from fastapi import Request
 from python_multipart.multipart import MultipartParser, parse_options_header
 
+from app.disk import disk_full_detail, is_disk_full
+
 __all__ = ["UploadError", "ReceivedFile", "receive_upload", "sanitise_filename"]
 
 _MAX_TEXT_FIELD = 4096
@@ -61,7 +63,13 @@ def sanitise_filename(name: str | None) -> str:
 
 
 async def receive_upload(
-    request: Request, *, max_bytes: int, allowed_extensions: tuple[str, ...], tmp_dir: Path, file_field: str = "file"
+    request: Request,
+    *,
+    max_bytes: int,
+    allowed_extensions: tuple[str, ...],
+    tmp_dir: Path,
+    file_field: str = "file",
+    drain_bytes: int | None = None,
 ) -> ReceivedFile:
     """Receive a ``multipart/form-data`` upload; raise :class:`UploadError` (400/413/415/422)."""
     ctype, params = parse_options_header(request.headers.get("content-type"))
@@ -71,8 +79,10 @@ async def receive_upload(
     if not boundary or len(boundary) > 200:
         raise UploadError(400, "multipart/form-data without a valid boundary")
     declared = request.headers.get("content-length")
+    drain_limit = _DRAIN_FACTOR * max_bytes + 1024 * 1024 if drain_bytes is None else drain_bytes
     if declared is not None and declared.isdigit() and int(declared) > max_bytes + 64 * 1024:
-        await _drain(request, limit=0)
+        if int(declared) <= drain_limit:  # read it so that the client reads the 413; beyond, close
+            await _drain(request, limit=drain_limit)
         raise UploadError(413, f"the upload is {int(declared)} bytes; the limit is {max_bytes} bytes")
 
     tmp_dir.mkdir(parents=True, exist_ok=True)
@@ -85,7 +95,7 @@ async def receive_upload(
             if state.error is None and total > max_bytes + 64 * 1024:  # non-file parts count too
                 state.error = UploadError(413, f"the upload exceeds the limit of {max_bytes} bytes")
             if state.error is not None:
-                if total > _DRAIN_FACTOR * max_bytes + 1024 * 1024:
+                if total > drain_limit:
                     break
                 continue
             try:
@@ -93,12 +103,12 @@ async def receive_upload(
             except UploadError:
                 pass  # recorded in state.error; keep draining so the client reads the answer
             except Exception as exc:  # python-multipart's parse errors
-                state.error = UploadError(400, f"malformed multipart body: {exc}")
+                state.error = _storage_or_parse_error(exc, tmp_dir)
         if state.error is None:
             try:
                 parser.finalize()
             except Exception as exc:
-                state.error = UploadError(400, f"malformed multipart body: {exc}")
+                state.error = _storage_or_parse_error(exc, tmp_dir)
         if state.error is None and state.received is None:
             state.error = UploadError(
                 422, f"{file_field}: missing (send the structure as a part named '{file_field}' with a filename)"
@@ -111,6 +121,12 @@ async def receive_upload(
     except BaseException:
         state.discard()
         raise
+
+
+def _storage_or_parse_error(exc: Exception, tmp_dir: Path) -> UploadError:
+    if is_disk_full(exc):
+        return UploadError(507, disk_full_detail(tmp_dir, "the upload could not be stored"))
+    return UploadError(400, f"malformed multipart body: {exc}")
 
 
 async def _drain(request: Request, *, limit: int) -> None:

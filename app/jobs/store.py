@@ -57,6 +57,7 @@ __all__ = [
     "JobStore",
     "QueueFull",
     "JobConflict",
+    "DatabaseCorrupt",
     "FINAL_STATES",
     "STATES",
     "COMPARE",
@@ -139,6 +140,10 @@ _SUMMARY_KEYS = (
 _COMPARE_SUMMARY_KEYS = ("n_landmarks", "n_agents", "C_star", "perception", "planners", "skipped")
 
 
+class DatabaseCorrupt(Exception):
+    """The job database file is not a sound SQLite database."""
+
+
 class QueueFull(Exception):
     """Too many jobs are waiting."""
 
@@ -170,6 +175,47 @@ class JobStore:
     Safe to use from several threads (one connection per thread) and several processes
     (SQLite locking; writes are short ``BEGIN IMMEDIATE`` transactions).
     """
+
+    @staticmethod
+    def check_file(db_path: str | os.PathLike) -> None:
+        """Raise :class:`DatabaseCorrupt` (one line naming the file and the fix) when an existing
+        database file cannot be read as SQLite or fails its integrity check."""
+        path = Path(db_path)
+        if not path.is_file() or path.stat().st_size == 0:
+            return
+        try:
+            conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+            try:
+                verdict = conn.execute("PRAGMA quick_check(1)").fetchone()[0]
+            finally:
+                conn.close()
+        except sqlite3.DatabaseError as exc:
+            if "locked" in str(exc) or "busy" in str(exc):
+                return  # another process writes it: readable, not corrupt
+            verdict = str(exc)
+        if verdict != "ok":
+            raise DatabaseCorrupt(
+                f"the job database {path} is corrupt ({verdict}); move it aside, or start with "
+                "`inspection-planner serve --recover` (results stay on disk, the job list starts empty)"
+            )
+
+    @staticmethod
+    def move_aside_if_corrupt(db_path: str | os.PathLike) -> Path | None:
+        """``serve --recover``: rename a corrupt database (and its WAL files) to
+        ``<name>.corrupt-<unix time>``; returns the new path, or None when it was sound."""
+        path = Path(db_path)
+        try:
+            JobStore.check_file(path)
+            return None
+        except DatabaseCorrupt:
+            pass
+        target = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+        for suffix in ("-wal", "-shm"):
+            side = path.with_name(path.name + suffix)
+            if side.exists():
+                os.replace(side, target.with_name(target.name + suffix))
+        os.replace(path, target)
+        return target
 
     def __init__(self, db_path: str | os.PathLike):
         self.path = Path(db_path)

@@ -7,14 +7,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Response
+import asyncio
+
+from fastapi import APIRouter, Depends, Request, Response
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
 from app.jobs.store import COMPARE, JobStore, QueueFull
 from app.models import CompareRequest, PlanAccepted, PlanStatus
-from app.routers.plans import _job_or_404, _result_dir, cancel_plan, validated_scenario
+from app.routers.plans import _job_or_404, _result_dir, cancel_plan, structure_report_for_spacing, validated_scenario
 from app.settings import Settings
 
 router = APIRouter(prefix="/compares", tags=["compares"], dependencies=[Depends(require_token)])
@@ -31,10 +33,11 @@ _MEDIA = {".json": "application/json", ".md": "text/markdown", ".png": "image/pn
     description="Runs each planner on the same landmarks and starts, scores every result with the "
     "same perception model and writes a report. Follow it with `GET /compares/{id}` or "
     "`GET /plans/{id}/events` (progress events: `{planner, done, of}`).",
-    responses=errors(400, 413, 422, 429),
+    responses=errors(400, 413, 422, 429, 507),
 )
-def submit_compare(
+async def submit_compare(
     body: CompareRequest,
+    request: Request,
     response: Response,
     settings: Settings = Depends(get_settings),
     store: JobStore = Depends(get_store),
@@ -42,12 +45,15 @@ def submit_compare(
     from planner.compare import DEFAULT_PLANNERS
 
     planners = tuple(body.planners) if body.planners else None
-    scenario, structure = validated_scenario(
-        body.scenario.to_scenario_dict(), settings, store, planners=planners or DEFAULT_PLANNERS
+    data = body.scenario.to_scenario_dict()
+    await structure_report_for_spacing(request, store, data)
+    scenario, structure = await asyncio.to_thread(
+        validated_scenario, data, settings, store, planners=planners or DEFAULT_PLANNERS
     )
     options = {"scenario": scenario.to_dict(), "planners": list(planners) if planners else None, "C_star": body.C_star}
     try:
-        job = store.create_job(
+        job = await asyncio.to_thread(
+            store.create_job,
             scenario=options,
             planner=COMPARE,
             structure_id=structure["id"],

@@ -1,21 +1,23 @@
-"""Exports: autopilot / ground-station missions of a succeeded plan (planner.export)."""
+"""Exports: autopilot / ground-station missions of a succeeded plan (planner.export).
+
+Exports and pre-flight summaries run in a sandboxed child process under the server's export
+budgets (:mod:`app.export_worker`), never in the API process; finished exports are cached by
+content hash with an LRU size cap, failures are remembered briefly."""
 
 from __future__ import annotations
 
-import hashlib
+import asyncio
 import json
 import math
 import os
-import shutil
-import threading
-import uuid
 import zipfile
 from pathlib import Path
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import FileResponse
 
+from app.export_worker import ExportCache
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
 from app.jobs.store import JobStore
 from app.models import ExportFormat, ExportFormats
@@ -41,8 +43,6 @@ _MEDIA = {
     ".kmz": "application/vnd.google-earth.kmz",
     ".waypoints": "text/plain",
 }
-_locks: dict[str, threading.Lock] = {}
-_locks_guard = threading.Lock()
 
 
 def parse_home(text: str | None, fmt: str) -> tuple[float, float, float] | None:
@@ -78,18 +78,21 @@ def list_formats() -> ExportFormats:
     description="One file per UAV, zipped when there are several. The missions are validated "
     "(clearance along every segment, separation, altitude, waypoint limits) before "
     "anything is written; a plan that violates a rule gets 409 naming the UAV and "
-    "waypoint. Exports are cached per (format, home, firmware).",
+    "waypoint. Exports run in a sandboxed child process under the server's memory, CPU and "
+    "time budgets (409 when exceeded) and are cached by content (plan, structure, format, "
+    "home, firmware, overrides); a failure is remembered for a minute.",
     response_class=FileResponse,
     responses={
         200: {
             "content": {"application/octet-stream": {}, "application/zip": {}},
             "description": "The mission file or a zip of them.",
         },
-        **errors(404, 409, 422),
+        **errors(404, 409, 422, 507),
     },
 )
-def export_plan(
+async def export_plan(
     plan_id: ResourceId,
+    request: Request,
     fmt: ExportFormat,
     home: Annotated[
         str | None,
@@ -116,27 +119,21 @@ def export_plan(
     fmt_name = fmt.value
     home_point = parse_home(home, fmt_name)
     overrides = parse_mission(mission)
-    result_dir = _result_dir(settings, store, plan_id)
-    key = hashlib.sha256(
-        repr((fmt_name, firmware, home_point, json.dumps(overrides, sort_keys=True))).encode()
-    ).hexdigest()[:16]
-    folder = settings.data_dir / "exports" / plan_id / f"{fmt_name}-{key}"
-    with _lock_for(str(folder)):
-        if not folder.is_dir():
-            _write_export(
-                result_dir,
-                folder,
-                fmt=fmt_name,
-                home=home_point,
-                firmware=firmware,
-                mission=overrides,
-                structure_path=_structure_path(store, plan_id),
-            )
+    result_dir, structure_path = await asyncio.to_thread(_inputs, settings, store, plan_id)
+    cache: ExportCache = request.app.state.exports
+    params = {"fmt": fmt_name, "firmware": firmware, "home": home_point, "mission": overrides}
+    key = await asyncio.to_thread(cache.key, [result_dir / "result.json", structure_path], params)
+    job = {**params, "result_dir": str(result_dir), "structure_path": str(structure_path) if structure_path else None}
+    outcome, folder = await cache.get(key, job)
+    if not outcome.ok:
+        raise api_error(outcome.status, outcome.detail or "the export failed")
     files = sorted(p for p in folder.iterdir() if p.is_file())
-    if not files:
-        raise api_error(409, f"plan {plan_id!r}: the export produced no file")
-    path = files[0] if len(files) == 1 else _zip(folder, files, f"{plan_id}-{fmt_name}.zip")
+    path = files[0] if len(files) == 1 else await asyncio.to_thread(_zip, folder, files, f"{plan_id}-{fmt_name}.zip")
     return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"), filename=path.name)
+
+
+def _inputs(settings: Settings, store: JobStore, plan_id: str) -> tuple[Path, Path | None]:
+    return _result_dir(settings, store, plan_id), _structure_path(store, plan_id)
 
 
 @router.get(
@@ -148,8 +145,9 @@ def export_plan(
     "The missions are built for `fmt` (sorties cut to its item cap).",
     responses=errors(404, 409, 422),
 )
-def mission_summary(
+async def mission_summary(
     plan_id: ResourceId,
+    request: Request,
     fmt: ExportFormat = ExportFormat.json,
     firmware: Annotated[Literal["px4", "ardupilot"], Query(description="Autopilot firmware.")] = "px4",
     mission: Annotated[
@@ -158,25 +156,20 @@ def mission_summary(
     settings: Settings = Depends(get_settings),
     store: JobStore = Depends(get_store),
 ) -> dict:
-    from planner.errors import InputError
-    from planner.export.pipeline import plan_summary
-
-    result_dir = _result_dir(settings, store, plan_id)
-    try:
-        return plan_summary(
-            result_dir,
-            fmt=fmt.value,
-            firmware=firmware,
-            mission=parse_mission(mission),
-            structure_path=_structure_path(store, plan_id),
-        )
-    except InputError as exc:
-        raise api_error(422, str(exc)) from None
-
-
-def _lock_for(key: str) -> threading.Lock:
-    with _locks_guard:
-        return _locks.setdefault(key, threading.Lock())
+    overrides = parse_mission(mission)
+    result_dir, structure_path = await asyncio.to_thread(_inputs, settings, store, plan_id)
+    outcome = await request.app.state.exports.summary(
+        {
+            "fmt": fmt.value,
+            "firmware": firmware,
+            "mission": overrides,
+            "result_dir": str(result_dir),
+            "structure_path": str(structure_path) if structure_path else None,
+        }
+    )
+    if not outcome.ok:
+        raise api_error(outcome.status, outcome.detail or "the summary failed")
+    return outcome.summary
 
 
 def _reject_constant(name: str):
@@ -193,6 +186,15 @@ def parse_mission(text: str | None) -> dict | None:
         raise api_error(422, f"mission: must be a JSON object ({exc})") from None
     if not isinstance(value, dict):
         raise api_error(422, "mission: must be a JSON object of MissionConfig fields")
+    try:  # the schema's bounds, checked here at once (the export child gets only sane values)
+        from planner.mission import MissionConfig
+        from planner.scenario import ScenarioError, config_from_dict
+
+        config_from_dict(MissionConfig, value, "mission")
+    except ImportError:
+        pass
+    except ScenarioError as exc:
+        raise api_error(422, str(exc)) from None
     return value
 
 
@@ -202,42 +204,6 @@ def _structure_path(store: JobStore, plan_id: str) -> Path | None:
     meta = store.get_structure(job["structure_id"]) if job else None
     path = (meta or {}).get("path") or (job or {}).get("structure_path")
     return Path(path) if path else None
-
-
-def _write_export(
-    result_dir: Path, folder: Path, *, fmt: str, home, firmware: str, mission: dict | None, structure_path: Path | None
-) -> None:
-    """Run planner.export into a temporary folder and rename it into place (no partial export)."""
-    try:
-        from planner.export import export_plan_dir
-    except ImportError:
-        raise api_error(409, "mission export is not available in this installation") from None
-    from planner.scenario import ScenarioError
-
-    user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
-    try:
-        from planner.mission import MissionError
-    except ImportError:
-        MissionError = None  # noqa: N806
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.parent / f".tmp-{folder.name}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        written = export_plan_dir(
-            result_dir, fmt=fmt, home=home, out=tmp, firmware=firmware, mission=mission, structure_path=structure_path
-        )
-        for path in written:  # the exporter may write elsewhere when out is a file name
-            path = Path(path)
-            if path.is_file() and path.parent.resolve() != tmp.resolve():
-                shutil.copy2(path, tmp / path.name)
-        os.rename(tmp, folder)
-    except BaseException as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if MissionError is not None and isinstance(exc, MissionError):
-            raise api_error(409, f"the plan cannot be exported safely: {exc}") from None
-        if isinstance(exc, user_errors) or type(exc) is ValueError:
-            raise api_error(422, str(exc)) from None
-        raise
 
 
 def _zip(folder: Path, files: list[Path], name: str) -> Path:

@@ -38,6 +38,9 @@ def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> 
     if spec.spacing is None and count is not None and count > settings.max_landmarks:
         raise ScenarioError(f"landmarks.count: at most {settings.max_landmarks} on this server, got {count}")
     area = ((structure or {}).get("report") or {}).get("surface_area_m2")
+    scale = getattr(scenario.structure, "scale", None) or 1.0
+    if area:
+        area *= scale * scale  # the report is of the file as stored; the scenario may scale it
     if spec.spacing is not None and area:
         implied = area / (spec.spacing * spec.spacing)  # Poisson-disk: about one landmark per spacing^2
         if implied > settings.max_landmarks:
@@ -67,6 +70,20 @@ def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> 
         except (ImportError, AttributeError):
             return  # the worker reports it
         config_from_dict(config_cls, params, "perception")
+
+
+async def structure_report_for_spacing(request: Request, store: JobStore, data: dict) -> None:
+    """A landmark spacing implies a count from the surface area: make sure a built-in
+    structure's report (parsed lazily) is known before :func:`prevalidate` checks it."""
+    from app.routers.structures import with_report
+
+    spacing = (data.get("landmarks") or {}).get("spacing") if isinstance(data.get("landmarks"), dict) else None
+    sid = (data.get("structure") or {}).get("id") if isinstance(data.get("structure"), dict) else None
+    if spacing is None or not isinstance(sid, str):
+        return
+    meta = await asyncio.to_thread(store.get_structure, sid)
+    if meta is not None:
+        await with_report(request, store, meta)
 
 
 def validated_scenario(data: dict, settings: Settings, store: JobStore, *, planners=None):
@@ -112,17 +129,21 @@ def _job_or_404(store: JobStore, job_id: str) -> dict:
     description='The body is a scenario (the CLI\'s scenario file with `structure: {"id": ...}`). '
     "It is validated at once (422 naming the field); planning runs in a worker process. "
     "Follow the job with `GET /plans/{id}` or `GET /plans/{id}/events`.",
-    responses=errors(400, 404, 413, 422, 429),
+    responses=errors(400, 404, 413, 422, 429, 507),
 )
-def submit_plan(
+async def submit_plan(
     body: ScenarioRequest,
+    request: Request,
     response: Response,
     settings: Settings = Depends(get_settings),
     store: JobStore = Depends(get_store),
 ) -> PlanAccepted:
-    scenario, structure = validated_scenario(body.to_scenario_dict(), settings, store)
+    data = body.to_scenario_dict()
+    await structure_report_for_spacing(request, store, data)
+    scenario, structure = await asyncio.to_thread(validated_scenario, data, settings, store)
     try:
-        job = store.create_job(
+        job = await asyncio.to_thread(
+            store.create_job,
             scenario=scenario.to_dict(),
             planner=scenario.planner,
             structure_id=structure["id"],

@@ -218,14 +218,25 @@ async def _answer(compute, scenario: dict, path: str) -> LandmarkSet:
     responses=errors(404, 409, 422),
 )
 async def plan_waypoints(
-    plan_id: ResourceId, settings: Settings = Depends(get_settings), store: JobStore = Depends(get_store)
+    plan_id: ResourceId,
+    request: Request,
+    settings: Settings = Depends(get_settings),
+    store: JobStore = Depends(get_store),
 ) -> dict:
     from app.routers.exports import ExportFormat, export_plan
 
+    response = await export_plan(
+        plan_id,
+        request,
+        ExportFormat("json"),
+        home=None,
+        firmware="px4",
+        mission=None,
+        settings=settings,
+        store=store,
+    )
+
     def read() -> list:
-        response = export_plan(
-            plan_id, ExportFormat("json"), home=None, firmware="px4", mission=None, settings=settings, store=store
-        )
         path = Path(response.path)
         if path.suffix == ".zip":
             with zipfile.ZipFile(path) as zf:

@@ -17,9 +17,11 @@ TOKEN = "t0k3n-for-tests"
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     app = create_app(
-        Settings(data_dir=tmp_path_factory.mktemp("access"), viewer=False, api_token=TOKEN), start_workers=False
+        # The throttle is tested on its own below; here every route is probed with wrong tokens.
+        Settings(data_dir=tmp_path_factory.mktemp("access"), viewer=False, api_token=TOKEN, auth_failures_max=10**6),
+        start_workers=False,
     )
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         yield c
 
 
@@ -66,3 +68,40 @@ def test_serving_beyond_loopback_warns_about_what_is_exposed(tmp_path):
     assert len(lines) == 2 and "without a token" in lines[0] and "viewer" in lines[1]
     lines = exposure_warnings(Settings(data_dir=tmp_path, host="0.0.0.0", api_token="x", viewer=False))
     assert lines == []
+
+
+def test_docs_and_schema_need_the_token_too(client):
+    for url in ("/docs", "/openapi.json"):
+        r = client.get(url)
+        assert r.status_code == 401 and r.json() == {"detail": "missing or invalid API token"}, url
+        assert client.get(url, params={"token": TOKEN[:-1] + "X"}).status_code == 401
+    assert client.get("/openapi.json", headers={"Authorization": f"Bearer {TOKEN}"}).json()["paths"]
+    page = client.get("/docs", params={"token": TOKEN})
+    assert page.status_code == 200 and f"/openapi.json?token={TOKEN}" in page.text  # the UI fetches it so
+    assert client.get("/openapi.json", params={"token": TOKEN}).status_code == 200
+
+
+def test_docs_stay_public_when_configured(tmp_path):
+    app = create_app(
+        Settings(data_dir=tmp_path, viewer=False, api_token=TOKEN, protect_docs=False), start_workers=False
+    )
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        assert c.get("/openapi.json").status_code == 200 and c.get("/docs").status_code == 200
+        assert c.get("/api/plans").status_code == 401
+
+
+def test_failed_tokens_are_throttled_per_address(tmp_path):
+    app = create_app(
+        Settings(data_dir=tmp_path, viewer=False, api_token=TOKEN, auth_failures_max=3, auth_window_s=60),
+        start_workers=False,
+    )
+    wrong = {"Authorization": "Bearer guess"}
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        assert [c.get("/api/plans", headers=wrong).status_code for _ in range(3)] == [401, 401, 401]
+        r = c.get("/api/plans", headers=wrong)
+        assert r.status_code == 429 and 1 <= int(r.headers["retry-after"]) <= 61, r.text
+        assert "too many failed token attempts" in r.json()["detail"]
+        # During the lock-out the right token is not evaluated either (no oracle for guesses) ...
+        assert c.get("/api/plans", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 429
+        assert c.get("/docs", params={"token": TOKEN}).status_code == 429
+        assert c.get("/api/health").status_code == 200  # ... and health never needs the token

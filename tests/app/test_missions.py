@@ -26,7 +26,7 @@ from tests.planner.distributed.agent_fixtures import write_scenario
 
 def test_missions_need_redis(tmp_path):
     app = create_app(Settings(data_dir=tmp_path, viewer=False), start_workers=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         r = c.get("/api/missions/demo")
         assert r.status_code == 409 and "REDIS_URL" in r.json()["detail"]
 

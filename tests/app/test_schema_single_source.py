@@ -39,7 +39,7 @@ OPENAPI_NAMES = {
 def client():
     data = Path(tempfile.mkdtemp(prefix="single-source-"))
     app = create_app(Settings(data_dir=data, viewer=False), start_workers=False)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         yield c
     shutil.rmtree(data, ignore_errors=True)
 

@@ -26,7 +26,7 @@ from app.wire import (
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     settings = Settings(data_dir=tmp_path_factory.mktemp("scene"), viewer=False)
-    with TestClient(create_app(settings, start_workers=False)) as c:
+    with TestClient(create_app(settings, start_workers=False), base_url="http://127.0.0.1") as c:
         yield c
 
 
