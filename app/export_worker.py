@@ -108,8 +108,8 @@ async def run_in_sandbox(settings: Settings, request: dict) -> ExportOutcome:
         if stderr:
             tail = stderr.decode("utf-8", "replace").strip().splitlines()[-3:]
             print("export_worker:", *tail, sep="\n  ", file=sys.stderr)
-        if proc.returncode in (-signal.SIGXCPU, -signal.SIGKILL, -signal.SIGXFSZ):
-            return ExportOutcome(409, _budget_sentence(settings))
+        if proc.returncode in (-signal.SIGXCPU, -signal.SIGKILL, -signal.SIGXFSZ, -signal.SIGABRT):
+            return ExportOutcome(409, _budget_sentence(settings))  # SIGABRT: a C++ bad_alloc under RLIMIT_AS
         return ExportOutcome(409, f"the export failed (exit code {proc.returncode}); see the server log")
     finally:
         Path(req_name).unlink(missing_ok=True)
@@ -267,7 +267,7 @@ def _outcome_of(exc: BaseException, memory_mb: int) -> dict:
         return {"status": 409, "detail": f"the plan cannot be exported safely: {exc}"}
     if isinstance(exc, InputError) or type(exc) is ValueError:
         return {"status": 422, "detail": str(exc)}
-    if isinstance(exc, MemoryError):
+    if isinstance(exc, MemoryError) or (isinstance(exc, RuntimeError) and "pthread_create" in str(exc)):
         return {
             "status": 409,
             "detail": f"the export needs more than the {memory_mb} MB this server allows; relax the mission "
@@ -277,6 +277,39 @@ def _outcome_of(exc: BaseException, memory_mb: int) -> dict:
         return {"status": 507, "detail": disk_full_detail(tempfile.gettempdir(), "the export could not be written")}
     traceback.print_exc(file=sys.stderr)
     return {"status": 409, "detail": f"the export failed: {type(exc).__name__}; see the server log"}
+
+
+_WARM_MODULES = (
+    "numpy",
+    "scipy.spatial",
+    "trimesh",
+    "open3d",
+    "planner.geometry.structure",
+    "planner.geometry.surface",
+    "planner.mission",
+    "planner.export",
+)
+
+
+def _warm_up() -> None:
+    """Import what an export loads lazily (shared libraries such as open3d's, which the clearance
+    check's ray casting uses) before the memory budget applies: it then measures the export,
+    and mapping a library cannot fail under it."""
+    import importlib
+    import pkgutil
+
+    for name in _WARM_MODULES:
+        try:
+            importlib.import_module(name)
+        except Exception:  # reported by the export itself when it needs the module
+            pass
+    import planner.export
+
+    for info in pkgutil.iter_modules(planner.export.__path__, "planner.export."):
+        try:
+            importlib.import_module(info.name)
+        except Exception:
+            pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -301,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         out.write_text(dumps({"status": 409, "detail": f"mission export is not available here: {exc}"}))
         return 0
     structure = Path(req["structure_path"]) if req.get("structure_path") else None
+    _warm_up()
     common = {"fmt": req["fmt"], "firmware": req["firmware"], "mission": req.get("mission")}
     limit_self(args.memory_mb, args.cpu_s, file_mb=args.file_mb)
     try:

@@ -12,8 +12,10 @@ the API docs, and throttling of failed token attempts.
   an Origin. Cross-site form posts and multipart uploads are refused before any body is read.
 - **Security headers** on every response (no sniffing, no framing, no referrer; a strict
   Content-Security-Policy on JSON, one fit for the landing page, the map and /docs on HTML).
-- **Docs behind the token** (``Settings.protect_docs``): with an API token set, ``/docs`` and
-  ``/openapi.json`` need it too (``Authorization: Bearer`` or, for a browser, ``?token=``).
+- **The token**, when one is set, on every ``/api`` route but health -- checked here, before a
+  route parses its body -- and (``Settings.protect_docs``) on ``/docs`` and ``/openapi.json``
+  (``Authorization: Bearer`` or, for a browser, ``?token=``). The routers' ``require_token``
+  dependency documents it in the schema and checks it again.
 
 :class:`AuthThrottle` counts wrong or missing tokens per client address: past
 ``auth_failures_max`` in ``auth_window_s`` the client gets 429 with ``Retry-After`` for the
@@ -185,8 +187,11 @@ class RequestGuard:
                     f"cross-site request refused: Origin {(origin or 'cross-site')[:80]!r} is not this server "
                     "(add it to INSPECTION_PLANNER_ALLOWED_ORIGINS to allow it)",
                 )
-        if settings.api_token and settings.protect_docs and scope["path"] in DOCS_PATHS:
-            refused = self._docs_refusal(scope, headers)
+        path = scope["path"]
+        if settings.api_token and (
+            (path.startswith("/api/") and path != "/api/health") or (settings.protect_docs and path in DOCS_PATHS)
+        ):  # before the route reads the body: a request without the token learns nothing about it
+            refused = self._token_refusal(scope, headers, query_token=path in DOCS_PATHS)
             if refused is not None:
                 return await _answer(send, *refused)
 
@@ -202,14 +207,14 @@ class RequestGuard:
 
         return await self.app(scope, receive, send_with_headers)
 
-    def _docs_refusal(self, scope, headers) -> tuple | None:
+    def _token_refusal(self, scope, headers, *, query_token: bool) -> tuple | None:
         client = (scope.get("client") or ("?", 0))[0]
         wait = self.throttle.retry_after(client)
         if wait:
             return 429, throttled_detail(wait), [(b"retry-after", str(wait).encode())]
         auth = headers.get("authorization", "")
         presented = auth[7:].strip() if auth.lower().startswith("bearer ") else None
-        if presented is None:
+        if presented is None and query_token:
             presented = (parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token") or [None])[0]
         if token_ok(presented, self.settings.api_token):
             return None
