@@ -21,7 +21,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.jobs.pool import WorkerPool
 from app.jobs.store import JobStore
 from app.export_worker import ExportCache
-from app.disk import disk_full_detail, is_disk_full
+from app.disk import disk_full_detail, ensure_reserve, is_disk_full
 from app.limits import BodySizeLimit
 from app.security import AuthThrottle, RequestGuard
 from app.routers import compares, exports, health, missions, plans, scene, schema, structures
@@ -107,6 +107,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
             settings.exports_dir,
         ):
             folder.mkdir(parents=True, exist_ok=True)
+        await asyncio.to_thread(ensure_reserve, settings.data_dir, settings.disk_reserve_mb)
         store = JobStore(settings.db_path)
         recovered = store.recover(settings.results_dir)
         if recovered:
@@ -124,7 +125,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         supervisor = None
         if app.state.pool is not None:
             app.state.pool.start()
-            supervisor = asyncio.create_task(_supervise(app.state.pool))
+            supervisor = asyncio.create_task(_supervise(app.state.pool, settings))
         app.state.viewer = _start_viewer(settings)
         try:
             yield
@@ -222,12 +223,16 @@ def _warm_imports() -> None:
             pass
 
 
-async def _supervise(pool: WorkerPool, period_s: float = 0.5) -> None:
+async def _supervise(pool: WorkerPool, settings: Settings, period_s: float = 0.5) -> None:
+    ticks = 0
     while True:
         try:
             pool.check()
         except Exception:  # never let supervision die silently
             log.exception("worker supervision failed")
+        ticks += 1
+        if ticks % 20 == 0:  # every 10 s: a released disk reserve comes back once there is room
+            await asyncio.to_thread(ensure_reserve, settings.data_dir, settings.disk_reserve_mb)
         await asyncio.sleep(period_s)
 
 

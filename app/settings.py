@@ -82,6 +82,9 @@ class Settings(BaseSettings):
     """Largest landmark count a plan request may ask for (also the count a spacing implies)."""
     max_steps: int = Field(2_000_000, ge=1000)
     """Most control steps (horizon / dt) a plan request may ask for."""
+    disk_reserve_mb: int = Field(4, ge=0, le=1024)
+    """Space kept in reserve on the data disk (a file) so that jobs can still record their failure
+    when the disk fills; released then, restored when there is room again (0: none)."""
     export_timeout_s: float = Field(120.0, gt=0)
     """Wall-clock limit of one mission export (or pre-flight summary) in its child process."""
     export_cpu_s: int = Field(120, ge=1)

@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from app.disk import is_disk_full
 from app.jobs.runner import run_job
 from app.jobs.store import JobStore
 from app.sandbox import child_environment, die_with_parent
@@ -68,16 +69,27 @@ def worker_main(settings: Settings, parent_pid: int) -> None:
 
     _warm_up()
     store = JobStore(settings.db_path)
+    backoff = settings.poll_interval_s
     while not exiting():
         try:
             job = store.claim_next(os.getpid())
-        except sqlite3.OperationalError as exc:  # database busy for > busy_timeout: retry
-            log.warning("worker %d: claim failed: %s", os.getpid(), exc)
-            job = None
+        except sqlite3.OperationalError as exc:  # busy beyond busy_timeout, or a full disk: back off
+            if backoff == settings.poll_interval_s:  # once per outage, not at every poll
+                log.warning("worker %d: claim failed (%s); retrying with backoff", os.getpid(), exc)
+            backoff = min(backoff * 2, 5.0)
+            stop.wait(backoff)
+            continue
+        backoff = settings.poll_interval_s
         if job is None:
             stop.wait(settings.poll_interval_s)
             continue
-        run_job(store, settings, job, exiting=exiting)
+        try:
+            run_job(store, settings, job, exiting=exiting)
+        except Exception as exc:  # the job's end could not be recorded (a full disk): keep the worker
+            if not is_disk_full(exc):
+                raise
+            log.error("worker %d: job %s: the data disk is full: %s", os.getpid(), job["id"], exc)
+            stop.wait(5.0)
 
 
 class WorkerPool:

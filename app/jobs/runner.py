@@ -15,6 +15,7 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
+from app.disk import disk_full_detail, is_disk_full, release_reserve
 from app.jobs.progress import ProgressRecorder
 from app.jobs.store import COMPARE, TMP_PREFIX, JobStore, summary_of
 from app.sandbox import CPULimitExceeded, job_limits
@@ -80,8 +81,16 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
         ) + "; use fewer landmarks or UAVs"
     except Exception as exc:  # a planner bug must fail this job, not the worker
         traceback.print_exc(file=sys.stderr)
-        error = f"planner error: {type(exc).__name__}: {exc}"
-    recorder.flush()
+        if is_disk_full(exc):  # e.g. a progress event that SQLite could not append
+            error = disk_full_detail(settings.data_dir, "the job's progress could not be stored")
+        else:
+            error = f"planner error: {type(exc).__name__}: {exc}"
+    try:
+        recorder.flush()
+    except Exception as exc:  # the last progress is lost on a full disk; the job's end is not
+        if not is_disk_full(exc):
+            raise
+        error = error or disk_full_detail(settings.data_dir, "the job's progress could not be stored")
     should_stop()  # refresh the flags once more after the planner returned
     if flags["lost"]:
         return store.job_state(job_id) or "failed"
@@ -95,8 +104,26 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
         state, error = "failed", f"exceeded the time limit of {settings.job_timeout_s:g} s"
     else:
         return store_result(store, settings, job_id, token, write)
-    store.finish(job_id, token, state, error=error)
+    finish_failed(store, settings, job_id, token, state, error)
     return state
+
+
+def finish_failed(
+    store: JobStore, settings: Settings, job_id: str, token: str, state: str, error: str, *, patience_s: float = 30.0
+):
+    """``store.finish`` that outlasts a full disk: SQLite needs a few pages to record the end,
+    so the disk reserve is released (:mod:`app.disk`), then it is retried each second."""
+    deadline = time.monotonic() + patience_s
+    while True:
+        try:
+            return store.finish(job_id, token, state, error=error)
+        except Exception as exc:
+            if not is_disk_full(exc) or time.monotonic() > deadline:
+                raise
+            if release_reserve(settings.data_dir):
+                log.error("job %s: the data disk is full; released the disk reserve to record its end", job_id)
+                continue
+            time.sleep(1.0)
 
 
 def _plan_writer(result) -> Callable[[Path], dict]:
@@ -144,7 +171,11 @@ def store_result(store: JobStore, settings: Settings, job_id: str, token: str, w
     except Exception as exc:
         traceback.print_exc(file=sys.stderr)
         shutil.rmtree(tmp, ignore_errors=True)
-        store.finish(job_id, token, "failed", error=f"could not write the result: {type(exc).__name__}: {exc}")
+        if is_disk_full(exc):
+            error = disk_full_detail(results, "the result could not be written")
+        else:
+            error = f"could not write the result: {type(exc).__name__}: {exc}"
+        finish_failed(store, settings, job_id, token, "failed", error)
         return "failed"
 
     def rename() -> None:

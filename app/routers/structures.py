@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+import sqlite3
 import time
 import uuid
 from pathlib import Path
@@ -11,6 +12,7 @@ from pathlib import Path
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import FileResponse
 
+from app.disk import is_disk_full
 from app.deps import ResourceId, api_error, errors, get_settings, get_store, require_token
 from app.jobs.store import JobStore
 from app.models import StructureInfo, StructureList
@@ -129,9 +131,14 @@ async def upload_structure(
         raise api_error(exc.status, exc.detail) from None
     structure_id = "s-" + uuid.uuid4().hex[:20]
     folder = settings.structures_dir / structure_id
-    folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"structure{received.extension}"
-    shutil.move(str(received.path), path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(received.path), path)
+    except BaseException:
+        received.path.unlink(missing_ok=True)
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
     same = await asyncio.to_thread(store.structure_by_sha256, received.sha256)
     try:
         # The same bytes parsed before (the parser is deterministic): reuse that report.
@@ -160,7 +167,11 @@ async def upload_structure(
         "created_at": time.time(),
         "report": _public_report(outcome.report, received.filename),
     }
-    await asyncio.to_thread(store.add_structure, meta)
+    try:
+        await asyncio.to_thread(store.add_structure, meta)
+    except BaseException:  # e.g. a full disk: no stored file without its record
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
     response.headers["Location"] = f"/api/structures/{structure_id}"
     return StructureInfo.from_meta(meta)
 
@@ -228,6 +239,12 @@ def delete_structure(
     used = store.jobs_using_structure(structure_id)
     if used:  # their results and exports reload the structure
         raise api_error(409, f"structure {structure_id!r} is used by {used} plan(s) and cannot be deleted")
-    store.delete_structure(structure_id)
+    try:
+        store.delete_structure(structure_id)
+    except sqlite3.OperationalError as exc:  # a full disk: free the file's space first, then forget it
+        if not is_disk_full(exc):
+            raise
+        shutil.rmtree(settings.structures_dir / structure_id, ignore_errors=True)
+        store.delete_structure(structure_id)
     shutil.rmtree(settings.structures_dir / structure_id, ignore_errors=True)
     return Response(status_code=204)
