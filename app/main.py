@@ -322,6 +322,11 @@ def format_validation_errors(errors) -> str:
             loc = loc[1:]  # a comparison's scenario: name fields as in the file
         if len(loc) >= 2 and loc[0] == "perception" and loc[1] in MODELS:
             loc = [loc[0], *loc[2:]]  # the discriminated union's tag is not a field
+        if loc == ["perception"] and err.get("type") in ("union_tag_not_found", "union_tag_invalid"):
+            tag = (err.get("ctx") or {}).get("tag")
+            what = f"unknown model {tag!r}" if err["type"] == "union_tag_invalid" else "required"
+            parts.append(f"perception.model: {what} (one of {', '.join(MODELS)}); the model's parameters depend on it")
+            continue
         parts.append(error_message({**err, "loc": tuple(loc)}) if loc else f"body: {err.get('msg', 'invalid value')}")
     more = len(list(errors)) - 5
     return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")

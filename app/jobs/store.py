@@ -140,8 +140,12 @@ _SUMMARY_KEYS = (
 _COMPARE_SUMMARY_KEYS = ("n_landmarks", "n_agents", "C_star", "perception", "planners", "skipped")
 
 
-class DatabaseCorrupt(Exception):
-    """The job database file is not a sound SQLite database."""
+class DatabaseCorrupt(SystemExit):
+    """The job database file is not a sound SQLite database.
+
+    A :class:`SystemExit` on purpose: raised from the app factory at start-up (``uvicorn
+    app.main:create_app --factory``), it ends the server with its one-line message (exit
+    code 1) instead of uvicorn's traceback; ``inspection-planner serve`` catches it."""
 
 
 class QueueFull(Exception):

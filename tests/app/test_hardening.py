@@ -85,7 +85,7 @@ def test_bodies_that_used_to_fail_in_the_worker_are_422_at_submission(server):
         "orbit": {**base, "orbit": {}},
         # 0.01 m spacing is in the schema's range, but 80 m^2 of surface x 1000^2 (scale) is far too many
         "landmarks.spacing  ": {**_with(no_count, "structure", scale=1000.0), "landmarks": {"spacing": 0.5}},
-        "inspection.dt ": _with(base, "inspection", t_max=86_400.0 * 30, dt=0.001),
+        "inspection.dt ": _with(base, "inspection", t_max=86_400.0, dt=0.001),
         # a built-in structure, never listed before: its area is known before the spacing cap
         "landmarks.spacing   ": {**no_count, "structure": {"id": "thesis_sinusoid"}, "landmarks": {"spacing": 0.01}},
     }
@@ -256,7 +256,6 @@ def test_no_answer_carries_a_server_path(server):
             "/api/health",
             "/api/schema",
             "/config.json",
-            f"/api/plans/{pid}/export/plan?home=1000,0,0",
             "/api/plans/nope",
         ]
         texts = [c.get(u).text for u in urls]

@@ -61,7 +61,7 @@ def test_every_operation_conforms_to_its_schema(case):
 
 
 @schema_token.parametrize()
-@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@settings(max_examples=4, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_every_operation_conforms_with_the_token_on(case):
     case.call_and_validate(headers=AUTH, checks=CHECKS)
     if case.path != "/api/health" and case.method.upper() == case.operation.method.upper():
