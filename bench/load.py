@@ -1,6 +1,7 @@
 """Load test on loopback: concurrent clients uploading, submitting, polling and streaming.
 
-    .venv/bin/python -m bench.load [--clients 20] [--duration 60] [--url URL]
+    .venv/bin/python -m bench.load [--clients 20] [--duration 60] [--url URL] [--exports]
+    .venv/bin/python -m bench.load --clients 50 --duration 60 --exports   # issue 20's load check
 
 Without ``--url`` it starts the real app under uvicorn (default settings: one worker) in a
 temporary data folder. Each client loops until the deadline over: upload a small
@@ -8,7 +9,11 @@ structure, submit a small orbit plan on it, poll the plan, list plans, and follo
 plan's server-sent events to its end. At the end it waits for every accepted job to
 finish and checks consistency: no 5xx, every accepted job listed exactly once, each in a
 final state, one result folder per succeeded job and none for the others. It prints
-p50/p95 latency per operation and the load average (the machine may be shared).
+p50/p95/p99 latency per operation, the CPU time used, and the load average (the machine
+may be shared). A prober calls ``/api/health`` every 100 ms throughout; with ``--exports``
+every fifth client also downloads a mission export of its last succeeded plan with fresh
+overrides each time (so that exports are computed, in their sandbox children, while plans
+run), and the run fails unless health p99 <= ``--health-p99-ms`` (200).
 
 :func:`run_load` is also the bounded load test of the suite (tests/app/test_load.py).
 """
@@ -54,14 +59,17 @@ class LoadReport:
         return sum(n for codes in self.statuses.values() for code, n in codes.items() if code >= 500)
 
     def table(self) -> str:
-        rows = [f"{'operation':<10} {'n':>6} {'p50 ms':>9} {'p95 ms':>9}  statuses"]
+        rows = [f"{'operation':<10} {'n':>6} {'p50 ms':>9} {'p95 ms':>9} {'p99 ms':>9}  statuses"]
         for op in sorted(self.latencies):
             lat = np.asarray(self.latencies[op]) * 1e3
             codes = ", ".join(f"{c}:{n}" for c, n in sorted(self.statuses[op].items()))
-            rows.append(
-                f"{op:<10} {len(lat):>6} {np.percentile(lat, 50):>9.1f} {np.percentile(lat, 95):>9.1f}  {codes}"
-            )
+            p50, p95, p99 = np.percentile(lat, [50, 95, 99])
+            rows.append(f"{op:<10} {len(lat):>6} {p50:>9.1f} {p95:>9.1f} {p99:>9.1f}  {codes}")
         return "\n".join(rows)
+
+    def p99_ms(self, op: str) -> float:
+        lat = self.latencies.get(op) or [float("nan")]
+        return float(np.percentile(np.asarray(lat) * 1e3, 99))
 
 
 def _tetra_ply(scale: float) -> bytes:
@@ -94,8 +102,21 @@ async def _timed(report: LoadReport, op: str, coro):
     return response
 
 
+async def _health_prober(c: httpx.AsyncClient, deadline: float, report: LoadReport, period_s: float = 0.1) -> None:
+    while time.monotonic() < deadline:
+        await _timed(report, "health", c.get("/api/health"))
+        await asyncio.sleep(period_s)
+
+
 async def _client(
-    c: httpx.AsyncClient, k: int, deadline: float, report: LoadReport, *, max_plans: int | None, stream_timeout: float
+    c: httpx.AsyncClient,
+    k: int,
+    deadline: float,
+    report: LoadReport,
+    *,
+    max_plans: int | None,
+    stream_timeout: float,
+    exports: bool = False,
 ) -> None:
     structure_id, plans = None, []
     # With max_plans (the suite's bounded run) each client finishes its plans even past the
@@ -121,7 +142,10 @@ async def _client(
             elif r is not None and r.status_code == 429:
                 await asyncio.sleep(0.5)  # queue full: documented back-pressure
         if plans:
-            await _timed(report, "poll", c.get(f"/api/plans/{plans[-1]}"))
+            r = await _timed(report, "poll", c.get(f"/api/plans/{plans[-1]}"))
+            if exports and k % 5 == 1 and r is not None and r.status_code == 200 and r.json()["state"] == "succeeded":
+                mission = json.dumps({"altitude_max": 40 + (k * 7 + step) % 60})  # a new export each time
+                await _timed(report, "export", c.get(f"/api/plans/{plans[-1]}/export/csv", params={"mission": mission}))
         await _timed(report, "list", c.get("/api/plans", params={"limit": 20}))
         if plans and k % 2 == 0:  # half of the clients also stream their last plan
             t0 = time.perf_counter()
@@ -146,6 +170,7 @@ async def run_load(
     data_dir: Path | None = None,
     settle_s: float = 300.0,
     token: str | None = None,
+    exports: bool = False,
 ) -> LoadReport:
     """Drive ``clients`` concurrent clients against ``url`` for ``duration_s``, then wait up
     to ``settle_s`` for every accepted plan to finish and check consistency (results in
@@ -157,10 +182,11 @@ async def run_load(
     async with httpx.AsyncClient(base_url=url, timeout=60.0, limits=limits, headers=headers) as c:
         deadline = t0 + duration_s
         await asyncio.gather(
+            _health_prober(c, deadline, report),
             *(
-                _client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30)
+                _client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30, exports=exports)
                 for k in range(clients)
-            )
+            ),
         )
         report.duration_s = time.monotonic() - t0
         settle = time.monotonic() + settle_s
@@ -196,7 +222,10 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--url", help="an already running server (default: start one)")
     p.add_argument("--token", default=os.environ.get("INSPECTION_PLANNER_API_TOKEN"))
+    p.add_argument("--exports", action="store_true", help="every fifth client also downloads fresh exports")
+    p.add_argument("--health-p99-ms", type=float, default=200.0, help="fail above this health p99 (with --exports)")
     args = p.parse_args(argv)
+    cpu0 = time.process_time()
     server = None
     data_dir = None
     if args.url is None:
@@ -205,8 +234,16 @@ def main(argv=None) -> int:
         args.url = server.url
     try:
         report = asyncio.run(
-            run_load(args.url, clients=args.clients, duration_s=args.duration, data_dir=data_dir, token=args.token)
+            run_load(
+                args.url,
+                clients=args.clients,
+                duration_s=args.duration,
+                data_dir=data_dir,
+                token=args.token,
+                exports=args.exports,
+            )
         )
+        server_cpu = _cpu_s(server.proc.pid) if server is not None else None
     finally:
         if server is not None:
             server.stop()
@@ -220,9 +257,21 @@ def main(argv=None) -> int:
         f"plans accepted {accepted}, final states {json.dumps(report.final_states)}; "
         f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}"
     )
+    shown = f"; API process (and reaped children) {server_cpu:.1f} s" if server_cpu is not None else ""
+    print(f"CPU time: this client {time.process_time() - cpu0:.1f} s{shown}")
+    health_p99 = report.p99_ms("health")
+    print(f"health p99 {health_p99:.1f} ms (limit {args.health_p99_ms:g} ms with --exports)")
     for err in report.errors[:10]:
         print("  error:", err)
-    return 1 if report.server_errors or report.errors else 0
+    too_slow = args.exports and not health_p99 <= args.health_p99_ms
+    return 1 if report.server_errors or report.errors or too_slow else 0
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime + reaped children's, from /proc (the API and its finished sandbox children)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return sum(int(v) for v in fields[11:15]) / os.sysconf("SC_CLK_TCK")
 
 
 if __name__ == "__main__":

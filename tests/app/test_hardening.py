@@ -385,3 +385,31 @@ def test_full_disk_is_507_with_a_clear_message_and_the_server_recovers(tmp_path)
         proc.terminate()
         proc.wait(30)
         log.close()
+
+
+def test_viewer_websocket_refuses_foreign_origins_and_hosts(tmp_path):
+    import viser
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    port = free_port()
+    srv = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(port)).start()
+    url = f"ws://127.0.0.1:{port}/"
+    proto = [f"viser-v{viser.__version__}"]
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # the viewer starts beside the API
+            try:
+                httpx.get(f"http://127.0.0.1:{port}/", timeout=2)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        for headers, status in (({"Origin": "http://evil.example"}, 403), ({"Host": "rebound.example"}, 400)):
+            with pytest.raises(InvalidStatus) as refused:
+                connect(url, additional_headers=headers, subprotocols=proto, open_timeout=10).close()
+            assert refused.value.response.status_code == status
+        assert httpx.get(f"http://127.0.0.1:{port}/", headers={"Host": "rebound.example"}).status_code == 400
+        with connect(url, origin=f"http://127.0.0.1:{port}", subprotocols=proto, open_timeout=10) as ws:
+            assert ws.recv(timeout=10)  # the viewer's own page is served the scene
+    finally:
+        srv.stop()
