@@ -43,11 +43,15 @@ def install(settings: Settings) -> None:
 def _guarded(inner):
     def process_request(connection, request):
         settings: Settings = _state["settings"]
-        host = request.headers.get("Host")
-        if not host_allowed(host, served_hosts(settings)):
-            return connection.respond(http.HTTPStatus.BAD_REQUEST, f"Host {host!r} is not served here\n")
-        if request.headers.get("Upgrade", "").lower() == "websocket" and not origin_allowed(
-            request.headers.get("Origin"), host, settings
+        hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
+        host = hosts[0] if len(hosts) == 1 else None
+        if host is None or not host_allowed(host, served_hosts(settings)):  # two Host headers: refused too
+            return connection.respond(
+                http.HTTPStatus.BAD_REQUEST, f"Host {', '.join(hosts)[:80]!r} is not served here\n"
+            )
+        upgrade = ",".join(request.headers.get_all("Upgrade")).lower()
+        if "websocket" in upgrade and (
+            len(origins) > 1 or not origin_allowed(next(iter(origins), None), host, settings)
         ):
             return connection.respond(http.HTTPStatus.FORBIDDEN, "websocket from a foreign Origin refused\n")
         return inner(connection, request)
