@@ -10,7 +10,10 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=HealthResponse, summary="Liveness, worker count and jobs per state")
-def health(request: Request) -> HealthResponse:
+async def health(request: Request) -> HealthResponse:
+    """On the event loop, not in the thread pool: under load every pool thread may be busy with
+    other routes, and health must still answer at once. Its one query is a read of a small
+    table (WAL: never blocked by writers)."""
     from planner import __version__
 
     state = request.app.state
