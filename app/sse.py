@@ -20,6 +20,10 @@ def event_stream_response(body: AsyncIterator[str]) -> StreamingResponse:
     )
 
 
+IDLE_POLL_S = 0.25
+"""Longest wait between two polls of an idle stream (the first event after idling is at most this late)."""
+
+
 async def relay(
     request: Request,
     fetch: Callable[[], list[tuple[Any, str, str]]],
@@ -30,10 +34,13 @@ async def relay(
     """Yield SSE frames of the rows ``fetch()`` returns (``(id, kind, json_text)``, each call
     the rows after the previous ones; run in a thread) until an ``end`` row, until
     ``ended()`` says nothing more will come (run in a thread when fetch had nothing), or
-    until the app shuts down. Polls every ``poll_s`` seconds."""
+    until the app shuts down. Polls every ``poll_s`` seconds while events come; an idle stream
+    (a queued job) backs off to ``IDLE_POLL_S`` so that many waiting streams do not keep the
+    thread pool busy (under load they starved every other route)."""
     loop = asyncio.get_running_loop()
     yield "retry: 2000\n\n"
     last_sent = loop.time()
+    sleep_s = poll_s
     while True:
         rows = await asyncio.to_thread(fetch)
         for eid, kind, data in rows:
@@ -42,6 +49,7 @@ async def relay(
                 return
         if rows:
             last_sent = loop.time()
+            sleep_s = poll_s
             continue
         if ended is not None and await asyncio.to_thread(ended):
             return
@@ -50,4 +58,5 @@ async def relay(
         if loop.time() - last_sent > HEARTBEAT_S:
             yield ": keep-alive\n\n"
             last_sent = loop.time()
-        await asyncio.sleep(poll_s)
+        await asyncio.sleep(sleep_s)
+        sleep_s = min(sleep_s * 1.5, max(poll_s, IDLE_POLL_S))
