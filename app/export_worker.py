@@ -257,10 +257,11 @@ def _touch(folder: Path) -> None:
 
 
 def _outcome_of(exc: BaseException, memory_mb: int) -> dict:
+    # Child side only: the API process imports this module without the export stack.
     from planner.errors import InputError
 
     try:
-        from planner.mission import MissionError
+        from planner.mission import MissionError  # child side only (see above)
     except ImportError:  # pragma: no cover - export stack without missions
         MissionError = ()  # noqa: N806
     if isinstance(exc, MissionError):
@@ -303,7 +304,7 @@ def _warm_up() -> None:
             importlib.import_module(name)
         except Exception:  # reported by the export itself when it needs the module
             pass
-    import planner.export
+    import planner.export  # already imported above; here for its package path
 
     for info in pkgutil.iter_modules(planner.export.__path__, "planner.export."):
         try:
@@ -315,7 +316,7 @@ def _warm_up() -> None:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from app.sandbox import die_with_parent
+    from app.sandbox import die_with_parent  # child side only
 
     p = argparse.ArgumentParser(description="export one plan's missions with resource limits")
     p.add_argument("request")
@@ -328,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     req = json.loads(Path(args.request).read_text(encoding="utf-8"))
     try:
+        # Child side only: the export stack is never loaded into the API process.
         from planner.export import export_plan_dir
         from planner.export.pipeline import plan_summary
     except ImportError as exc:
