@@ -34,6 +34,7 @@ x-app: &app
     INSPECTION_PLANNER_TASK_ENGINE: rq
     INSPECTION_PLANNER_REDIS_URL: redis://redis:6379/0
     INSPECTION_PLANNER_RQ_QUEUE: inspection-plans
+    INSPECTION_PLANNER_ALLOWED_HOSTS: "api,localhost,127.0.0.1,::1"  # the viewer reaches the API as http://api:8000
     INSPECTION_PLANNER_API_TOKEN:                # passed on from the host when set there
   depends_on:
     redis:
