@@ -316,7 +316,7 @@ def _warm_up() -> None:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from app.sandbox import die_with_parent  # child side only
+    from app.sandbox import die_with_parent, yield_cpu_to_the_api  # child side only
 
     p = argparse.ArgumentParser(description="export one plan's missions with resource limits")
     p.add_argument("request")
@@ -326,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--file-mb", type=int, default=512)
     args = p.parse_args(argv)
     die_with_parent()
+    yield_cpu_to_the_api()
     out = Path(args.out)
     req = json.loads(Path(args.request).read_text(encoding="utf-8"))
     try:

@@ -22,7 +22,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.sandbox import child_environment, limit_self
+from app.sandbox import child_environment, limit_self, yield_cpu_to_the_api
 from app.strict_json import dumps
 
 __all__ = ["ParseOutcome", "parse_structure", "describe_exit"]
@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-mb", type=int, default=4096)
     p.add_argument("--cpu-s", type=int, default=120)
     args = p.parse_args(argv)
+    yield_cpu_to_the_api()
     out = Path(args.out)
     try:
         from planner.geometry.structure import StructureError, load_structure

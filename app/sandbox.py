@@ -45,6 +45,19 @@ def die_with_parent() -> None:
         pass
 
 
+CHILD_NICENESS = 10
+"""How much lower the CPU priority of plan workers and export/parse children is than the API's:
+on a small machine the planning never starves ``/api/health`` and the event streams."""
+
+
+def yield_cpu_to_the_api() -> None:
+    """Lower this process' CPU priority by :data:`CHILD_NICENESS` (best effort)."""
+    try:
+        os.nice(CHILD_NICENESS)
+    except OSError:
+        pass
+
+
 def vm_bytes() -> int:
     """Current virtual memory size of this process."""
     with open("/proc/self/status", encoding="ascii") as fh:

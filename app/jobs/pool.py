@@ -16,7 +16,7 @@ import time
 from app.disk import is_disk_full
 from app.jobs.runner import run_job
 from app.jobs.store import JobStore
-from app.sandbox import child_environment, die_with_parent
+from app.sandbox import child_environment, die_with_parent, yield_cpu_to_the_api
 from app.settings import Settings
 
 __all__ = ["WorkerPool", "worker_main"]
@@ -58,6 +58,7 @@ def _warm_up() -> None:
 def worker_main(settings: Settings, parent_pid: int) -> None:
     """Loop of one worker process: claim a queued job, plan it, repeat."""
     die_with_parent()
+    yield_cpu_to_the_api()
     if os.getppid() != parent_pid:
         return
     stop = threading.Event()

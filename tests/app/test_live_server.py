@@ -3,6 +3,9 @@ results, exports, cancellation, and durability across a SIGKILL."""
 
 from __future__ import annotations
 
+import os
+import time
+
 from pathlib import Path
 
 
@@ -39,8 +42,31 @@ def _export_available() -> bool:
     return True
 
 
+def _niceness_of_children(pid: int) -> dict[int, int]:
+    """``{child pid: nice value}`` of the processes whose parent is ``pid`` (from /proc)."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:  # ppid, then nice is the 19th field of the whole line
+            out[int(stat.parent.name)] = int(fields[16])
+    return out
+
+
 def test_upload_plan_follow_events_download(live_server, sinusoid_stl):
     server = live_server()
+    # The plan workers yield the CPU to the API (health and streams stay responsive).
+    api_nice = os.getpriority(os.PRIO_PROCESS, server.proc.pid)
+    deadline = time.monotonic() + 60  # a worker lowers its priority once started, before its first job
+    while True:
+        workers = _niceness_of_children(server.proc.pid)
+        lowered = workers and all(nice >= min(api_nice + 10, 19) for nice in workers.values())
+        if lowered or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert lowered, workers
     with server.client() as c:
         # Every demo structure uploads and parses; the built-ins are listed too.
         listed = {s["id"]: s for s in c.get("/api/structures").json()["items"]}
