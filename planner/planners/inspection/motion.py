@@ -162,6 +162,8 @@ class MotionMixin(SwitchingMixin):
         self.n = self._turn(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
         self._limit_displacement(p_old)
+        if cfg.limit_acceleration:
+            self._keep_acceleration(p_old, others)
         velocity = (self.p - p_old) / cfg.dt
         self.acceleration = (velocity - self.velocity) / cfg.dt
         self.velocity = velocity
@@ -259,13 +261,20 @@ class MotionMixin(SwitchingMixin):
     def _slide(self, v: np.ndarray) -> np.ndarray:
         """Remove the part of ``v: (N, 3)`` that would take an agent inside the sample
         safety distance within this step (it slides along the safety shell instead of
-        being pushed back by the projection). Removing a component never lengthens v.
+        being pushed back by the projection); the descent towards the floor is limited the
+        same way. Removing a component never lengthens v.
         With ``safety_filter="velocity"`` the approach speed falls linearly with the
         distance left, at a rate the vehicle's a_max allows (see :meth:`_approach_rate`);
         with ``"barrier"`` it is cut in the last step (``kappa = 1 / dt``)."""
+        kappa = self._approach_rate()
+        if self.floor is not None:
+            # The floor is a barrier like the shell: the descent speed falls with the height
+            # left above it (a projection onto it alone stops a descent in one step).
+            allowed_down = kappa * np.maximum(self.p[:, 2] - self.floor, 0.0)
+            v = v.copy()
+            v[:, 2] = np.maximum(v[:, 2], -allowed_down)
         if self.surface is None:
             return v
-        kappa = self._approach_rate()
         near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
         if not len(near):
             return v
@@ -314,6 +323,40 @@ class MotionMixin(SwitchingMixin):
                 ok &= self.surface.distance(cand) >= self.d_safe
         self.p[over] = np.where(ok[:, None], cand, p_old[over])  # last resort: hold this step
         self._d_lb[over] = -np.inf
+
+    def _keep_acceleration(self, p_old: np.ndarray, others: np.ndarray | None) -> None:
+        """Keep ``a_max`` after the safety filters and the projection: an agent whose flown
+        velocity changed by more than ``a_max dt`` this step (the slide along a curved shell,
+        a separation cut, a projection or a held step) flies instead the velocity within
+        ``a_max dt`` of its previous one that is nearest to the safe one, when that position
+        is safe too (floor, clearance, separation from every other UAV's new position); else
+        safety has the last word. Two passes: an agent clamped in the first may make room
+        for a neighbour in the second."""
+        veh, dt = self.vehicle, self.config.dt
+        limit = veh.a_max * dt
+        for _ in range(2):
+            flown = (self.p - p_old) / dt
+            change = flown - self.velocity
+            over = np.flatnonzero((_norm(change) > limit * (1 + 1e-6)) & (self.mode != DONE))
+            if not len(over):
+                return
+            cand = p_old[over] + (self.velocity[over] + _saturate(change[over], limit)) * dt
+            ok = np.ones(len(over), dtype=bool)
+            if self.floor is not None:
+                ok &= cand[:, 2] >= self.floor - 1e-12
+            if self.surface is not None:
+                ok &= self.surface.distance(cand) >= self.d_safe
+            if self.sep_safe > 0:
+                trial = self.p.copy()
+                trial[over] = cand
+                pts = trial if others is None or len(others) == 0 else np.vstack([trial, others])
+                gap = np.linalg.norm(cand[:, None, :] - pts[None, :, :], axis=2)
+                gap[np.arange(len(over)), over] = np.inf
+                ok &= gap.min(axis=1) >= self.sep_safe
+            if not ok.any():
+                return
+            self.p[over[ok]] = cand[ok]
+            self._d_lb[over[ok]] = -np.inf
 
     def _approach_rate(self) -> float:
         """``kappa``, 1/s: the safety filters let an agent close a gap ``h`` at most at

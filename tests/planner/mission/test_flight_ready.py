@@ -13,8 +13,9 @@ here, not by the exporter's validator:
   here), every leg flyable within a_max from its entry to its exit speed and every corner's
   lateral acceleration within a_max;
 - a plan whose samples are below the floor is refused with the UAV and sample named;
-- the planners' own samples respect a_max (fails today: the inspection controller chatters;
-  helper "speed" owns that fix).
+- the planners' own samples respect a_max on the tower, the panels and a statue (the
+  controller's shell, floor and separation filters slow an approach at most at a_max, and a
+  step the projection would still jerk is flown within a_max when that pose is safe).
 """
 
 from __future__ import annotations
@@ -364,15 +365,32 @@ def test_result_reports_the_same_figures_for_every_planner(planned):
     assert not summary["completed"] or summary["coverage_fraction"] == 1.0 or summary.get("unreachable_landmarks")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 16, open: since the chattering fix the panel field keeps a_max on "
-    "every sample; on the open tower the safety filter near the structure and "
-    "other UAVs still exceeds it",
-)
-def test_planner_samples_respect_a_max(planned):
+@pytest.fixture(scope="module")
+def statue_plan(tmp_path_factory):
+    # 20 m irregular closed mesh: overhangs and concave spots the safety shell slides along.
+    folder = tmp_path_factory.mktemp("statue")
+    path = hs.write(hs.statue(), folder, "statue")
+    (folder / "scenario.json").write_text(json.dumps(_scenario(path)))
+    return run_plan(load_scenario(folder / "scenario.json"))
+
+
+def _assert_within_a_max(result):
     from planner.metrics import path_dynamics
 
-    for traj in planned["result"].trajectories:
-        _, accel, _ = path_dynamics(traj.t, traj.p)
-        assert accel <= VEHICLE["a_max"] * 1.05
+    for i, traj in enumerate(result.trajectories):
+        t, p = np.asarray(traj.t), np.asarray(traj.p)
+        _, accel, _ = path_dynamics(t, p)
+        # An independent second difference too (path_dynamics is the planner's metric).
+        v = np.diff(p, axis=0) / np.diff(t)[:, None]
+        second = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.diff(t)[1:]
+        assert accel <= VEHICLE["a_max"] * 1.05 and second.max() <= VEHICLE["a_max"] * 1.05, f"UAV {i}"
+        assert not any(x["rule"] == "acceleration" for x in result.extra["safety_violations"])
+
+
+def test_planner_samples_respect_a_max(planned):
+    _assert_within_a_max(planned["result"])
+
+
+def test_planner_samples_respect_a_max_on_a_statue(statue_plan):
+    _assert_within_a_max(statue_plan)
+    assert statue_plan.coverage_fraction >= 0.95
