@@ -4,9 +4,11 @@ Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clo
 
 For each structure of ``tests/support/hard_structures.py`` (an open-based tower below z = 0,
 a statue, a field of thin panels, a bridge with a deck underside, the ~99 m turbine at 20k
-landmarks) and, unless ``--no-point-clouds``, point-cloud versions of the tower and the statue
-(surface samples written as a PLY point cloud), the inspection planner plans with 4 UAVs
-and default mission settings; then every format x firmware is built and validated (the
+landmarks) and, unless ``--no-point-clouds``, point-cloud versions of the four hard
+structures (a simulated terrestrial LiDAR survey of :func:`tests.support.scans.lidar_scan`:
+6 stations, range noise, shadows, 1 % outliers, the ground plane at the structure's base,
+written as a PLY point cloud with each point's station), the inspection planner plans with
+4 UAVs and default mission settings; then every format x firmware is built and validated (the
 exporter's own rules) and its missions are summarised (:mod:`planner.export.summary`).
 
 Prints per structure: camera coverage (same model for all), whether the plan completed, the
@@ -29,7 +31,6 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
 
 from planner.export import GeoReference, format_module, render_missions  # noqa: E402
 from planner.export.pipeline import load_plan_dir  # noqa: E402
@@ -38,6 +39,7 @@ from planner.mission import MissionError  # noqa: E402
 from planner.plan import run_plan  # noqa: E402
 from planner.scenario import ScenarioError, load_scenario, write_result  # noqa: E402
 from tests.support import hard_structures as hs  # noqa: E402
+from tests.support.scans import lidar_scan  # noqa: E402
 
 STRUCTURES = {
     "open_tower": (hs.open_tower, 1500),
@@ -47,7 +49,7 @@ STRUCTURES = {
     "turbine": (hs.turbine, 20000),
 }
 """name: (mesh builder, landmarks)."""
-POINT_CLOUDS = ("open_tower", "statue")
+POINT_CLOUDS = ("open_tower", "statue", "panel_field", "bridge")
 HOME = (47.3769, 8.5417, 408.0)
 
 
@@ -76,17 +78,19 @@ def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
     mesh = STRUCTURES[name][0]()
     if not point_cloud:
         return hs.write(mesh, folder, name)
-    # Surface samples about 0.25 m apart: what a scan of the structure would give.
-    count = int(min(200_000, max(20_000, mesh.area / 0.0625)))
-    pts, _ = trimesh.sample.sample_surface_even(mesh, count, seed=0)
-    path = folder / f"{name}_cloud.ply"
-    trimesh.PointCloud(pts).export(path)
+    scan = lidar_scan(mesh, stations=6, points=150_000, seed=0, ground_z=float(mesh.bounds[0][2]))
+    path = folder / f"{name}_scan.ply"
+    names = ("x", "y", "z", "sensor_x", "sensor_y", "sensor_z")
+    table = np.hstack([scan.points, scan.sensors]).astype("<f4")
+    header = "ply\nformat binary_little_endian 1.0\nelement vertex %d\n" % len(table)
+    header += "".join(f"property float {n}\n" for n in names) + "end_header\n"
+    path.write_bytes(header.encode("ascii") + table.tobytes())
     return path
 
 
 def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: int) -> dict:
     path = write_structure(name, folder, point_cloud)
-    size = float(np.max(np.ptp(trimesh.load(path).vertices, axis=0)))
+    size = float(np.max(np.ptp(STRUCTURES[name][0]().bounds, axis=0)))  # of the structure, not the scan's site
     clearance, standoff = (5.0, 10.0) if size > 50 else (2.0, 6.0)
     (folder / "scenario.json").write_text(json.dumps(scenario(path, landmarks, clearance=clearance, standoff=standoff)))
     cpu0 = time.process_time()
@@ -157,7 +161,11 @@ def main(argv=None) -> int:
         for name, cloud, count in jobs:
             folder = Path(tmp) / (name + ("_cloud" if cloud else ""))
             folder.mkdir()
-            row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
+            try:
+                row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
+            except (ScenarioError, ValueError) as exc:  # InputError is a ValueError: a refused scan, reported
+                print(f"{name}{' (point cloud)' if cloud else ''}: not planned: {exc}", flush=True)
+                continue
             load = os.getloadavg()[0]
             sorties = ", ".join(f"{k} {v}" for k, v in row["sorties"].items())
             print(

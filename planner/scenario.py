@@ -174,6 +174,9 @@ class VehicleLimits:
     """Maximum turn rate of the camera axis."""
     a_max: float = param(default=2.0, unit="m/s^2", gt=0, le=20, label="max acceleration")
     """Maximum acceleration (used by the time parametrisation of missions)."""
+    j_max: float = param(default=8.0, unit="m/s^3", ge=0.1, le=200, label="max jerk")
+    """Maximum jerk (rate of change of the acceleration) of the controllers and of the missions' speed
+    profiles; default 8, PX4's MPC_JERK_MAX."""
     min_clearance: float = param(default=2.0, unit="m", ge=0, le=200, label="min clearance")
     """Minimum distance of every trajectory sample and segment from the structure."""
     min_separation: float = param(default=2.0, unit="m", ge=0, le=200, label="min separation")

@@ -20,6 +20,7 @@ mission bit for bit.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -88,7 +89,9 @@ def records(m: Mission) -> list[dict]:
     ]
 
 
-def from_records(rows: list[dict], *, uav: int, home, ground_z: float, a_max: float) -> Mission:
+def from_records(
+    rows: list[dict], *, uav: int, home, ground_z: float, a_max: float, j_max: float = math.inf
+) -> Mission:
     """Inverse of :func:`records` (the derived columns are ignored)."""
     col = lambda name, dtype=np.float64: np.array([r[name] for r in rows], dtype=dtype)  # noqa: E731
     try:
@@ -107,6 +110,7 @@ def from_records(rows: list[dict], *, uav: int, home, ground_z: float, a_max: fl
             home=np.asarray(home, dtype=np.float64),
             ground_z=float(ground_z),
             a_max=float(a_max),
+            j_max=float(j_max),
         )
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"not a mission waypoint table: {exc}") from None
@@ -122,6 +126,7 @@ def render(m: Mission, geo=None, *, firmware: str = "px4", config: MissionConfig
         "home": [float(v) for v in m.home],
         "ground_z": float(m.ground_z),
         "a_max": float(m.a_max),
+        **({"j_max": float(m.j_max)} if math.isfinite(m.j_max) else {}),
         "sorties": m.n_sorties,
         "flight_time_s": m.flight_time,
         "path_length_m": m.path_length,
@@ -136,5 +141,10 @@ def read(content: bytes) -> Mission:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ValueError(f"not an {FORMAT} document")
     return from_records(
-        doc["waypoints"], uav=doc["uav"], home=doc["home"], ground_z=doc["ground_z"], a_max=doc["a_max"]
+        doc["waypoints"],
+        uav=doc["uav"],
+        home=doc["home"],
+        ground_z=doc["ground_z"],
+        a_max=doc["a_max"],
+        j_max=doc.get("j_max", math.inf),
     )

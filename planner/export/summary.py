@@ -9,13 +9,13 @@ written as they are and why not where not. :func:`summary_text` renders it for t
 :func:`planner.export.pipeline.plan_summary` is the entry point for the API (a plan folder
 in, JSON out).
 
-Acceleration of the flown path: along a leg the trapezoidal profile accelerates at exactly
-``a_max``; through a waypoint passed at speed ``v`` with a turn of ``theta`` the autopilot
-cuts the corner inside its acceptance radius ``R``, on an arc of radius ``R / tan(theta/2)``,
-so the lateral acceleration is ``v^2 tan(theta/2) / R`` (:func:`corner_acceleration`). The
-trapezoid switches acceleration instantly, so the jerk is bounded only by the autopilot's
-own smoothing; the reported ``peak_jerk_mps3`` is that of the speed profile sampled every
-``JERK_DT`` s (a figure to compare missions, not a guarantee).
+Acceleration of the flown path: along a leg the jerk-limited profile
+(:mod:`planner.mission.profile`) accelerates at most at ``a_max``, ramping the acceleration
+at most at ``j_max``; through a waypoint passed at speed ``v`` with a turn of ``theta`` the
+autopilot cuts the corner inside its acceptance radius ``R``, on an arc of radius
+``R / tan(theta/2)``, so the lateral acceleration is ``v^2 tan(theta/2) / R``
+(:func:`corner_acceleration`). The reported ``peak_jerk_mps3`` is the along-track jerk of the
+speed profile sampled every ``JERK_DT`` s (the corner's own jerk is the autopilot's).
 """
 
 from __future__ import annotations
@@ -173,6 +173,8 @@ def mission_summary(
                     f"{where}: {row['peak_accel_mps2']:.1f} m/s^2 through a corner at the "
                     f"{config.acceptance_radius} m acceptance radius, above a_max = {config.a_max}"
                 )
+            if config.j_max is not None and row["peak_jerk_mps3"] > config.j_max * 1.05:
+                warnings.append(f"{where}: {row['peak_jerk_mps3']:.1f} m/s^3 along a leg, above j_max = {config.j_max}")
             if separation is not None and config.min_separation and separation < 1.1 * config.min_separation:
                 warnings.append(
                     f"{where}: passes {separation:.2f} m from another UAV (min_separation "

@@ -67,6 +67,8 @@ class MissionConfig:
     """Maximum speed (m/s); default: the scenario's ``vehicle.v_max``."""
     a_max: float | None = param(default=None, unit="m/s^2", gt=0, le=20)
     """Maximum acceleration (m/s^2); default: ``vehicle.a_max``."""
+    j_max: float | None = param(default=None, unit="m/s^3", ge=0.1, le=200)
+    """Maximum jerk (m/s^3) of each leg's speed profile; default: ``vehicle.j_max``."""
     omega_max: float | None = param(default=None, unit="rad/s", gt=0, le=10)
     """Maximum turn rate of the camera axis (rad/s); default: ``vehicle.omega_max``."""
     yaw_rate_max: float = param(default=math.radians(30.0), unit="rad/s", gt=0, le=10)
@@ -175,7 +177,7 @@ class MissionConfig:
             "acceptance_radius",
         ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("v_max", "a_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
+        for name in ("v_max", "a_max", "j_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
         for name in (
@@ -211,7 +213,7 @@ class MissionConfig:
 
         limits = config_from_dict(VehicleLimits, dict(vehicle or {}), "vehicle")
         out = dataclasses.replace(self)
-        for name in ("v_max", "a_max", "omega_max", "min_clearance", "min_separation"):
+        for name in ("v_max", "a_max", "j_max", "omega_max", "min_clearance", "min_separation"):
             if getattr(out, name) is None:
                 setattr(out, name, float(getattr(limits, name)))
         for name in ("gimbal_pitch_min", "gimbal_pitch_max"):

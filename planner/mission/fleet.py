@@ -10,6 +10,7 @@ import numpy as np
 
 from planner.mission.config import _EPS_LEG, INSPECT
 from planner.mission.model import Mission
+from planner.mission.profile import cruise_for_time, fastest_cruise, leg_time
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
 from planner.mission.angles import _unit
 from planner.mission.validation import _first_encounter
@@ -401,15 +402,15 @@ def _deconflict(
 
 def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> None:
     """Make leg ``k`` (waypoint ``k-1`` to ``k``) of ``pc`` arrive ``delay`` s later: lower its
-    cruise speed (stop-to-stop trapezoid, not below ``speed_min``), wait for the rest."""
+    cruise speed (stop-to-stop jerk-limited profile, not below ``speed_min``), wait for the rest."""
     T = legs[k - 1] + delay
     L = float(np.linalg.norm(pc.p[k] - pc.p[k - 1]))
-    a = cfg.a_max
+    a, j = cfg.a_max, cfg.j_max
     if L > _EPS_LEG and pc.v_j[k - 1] == 0 and pc.v_j[k] == 0:
-        vc = (a * T - math.sqrt(max((a * T) ** 2 - 4 * a * L, 0.0))) / 2
+        vc = float(cruise_for_time(L, T, cfg.v_max, a, j))
         if vc < cfg.speed_min:
-            vc = min(cfg.speed_min, math.sqrt(a * L))
-        t_fly = L / vc + vc / a
+            vc = min(cfg.speed_min, float(fastest_cruise(L, 0.0, 0.0, cfg.v_max, a, j)))
+        t_fly = float(leg_time(L, 0.0, 0.0, vc, a, j))
         if t_fly <= T + 1e-9:
             pc.speed[k] = vc
             legs[k - 1] = t_fly

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from planner.mission.angles import camera_heading, gimbal_pitch
 from planner.mission.config import HOME, LAND
+from planner.mission.profile import leg_position
 
 
 @dataclass
@@ -38,6 +40,9 @@ class Mission:
     a_max: float
     extra: dict = field(default_factory=dict)
     """Free-form information (source sample indices, ...)."""
+    j_max: float = math.inf
+    """Jerk limit (m/s^3) of the legs' speed profiles (:mod:`planner.mission.profile`;
+    infinite: trapezoids)."""
 
     def __len__(self) -> int:
         return len(self.p)
@@ -126,7 +131,7 @@ class Mission:
 
     def state_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position ``(G, 3)``, airborne flag ``(G,)`` and index of the current (or next)
-        waypoint ``(G,)`` at times ``t: (G,)``, following each leg's trapezoidal profile.
+        waypoint ``(G,)`` at times ``t: (G,)``, following each leg's jerk-limited profile.
 
         Leg ``k`` (waypoint ``k-1`` to ``k``) runs from ``t[k-1] + hold[k-1]`` to ``t[k]``;
         before the first and after the last waypoint the UAV is on the ground at home.
@@ -141,8 +146,8 @@ class Mission:
         tau = np.clip(t - depart[k - 1], 0.0, None)
         T = np.maximum(self.t[k] - depart[k - 1], 1e-12)
         L = np.linalg.norm(self.p[k] - self.p[k - 1], axis=1)
-        s = _trapezoid_distance(
-            np.minimum(tau, T), T, L, self.v_junction[k - 1], self.v_junction[k], self.speed[k], self.a_max
+        s = leg_position(
+            np.minimum(tau, T), T, L, self.v_junction[k - 1], self.v_junction[k], self.speed[k], self.a_max, self.j_max
         )
         frac = np.where(L > 1e-12, np.clip(s / np.maximum(L, 1e-12), 0.0, 1.0), 1.0)
         frac = np.where(waiting, 0.0, frac)
@@ -153,21 +158,3 @@ class Mission:
         pos[before], pos[after] = self.p[0], self.p[-1]
         airborne &= ~before & ~after
         return pos, airborne, k
-
-
-def _trapezoid_distance(tau, T, L, v0, v1, vc, a):
-    """Distance travelled after ``tau`` s on a leg of length ``L`` flown in ``T`` s with
-    entry/exit speeds ``v0``/``v1``, cruise ``vc`` and acceleration ``a`` (all arrays)."""
-    vc = np.maximum(vc, np.maximum(v0, v1))
-    t1 = np.maximum(vc - v0, 0) / a
-    t3 = np.maximum(vc - v1, 0) / a
-    t2 = np.maximum(T - t1 - t3, 0)
-    s1 = v0 * np.minimum(tau, t1) + 0.5 * a * np.minimum(tau, t1) ** 2
-    tb = np.clip(tau - t1, 0, t2)
-    s2 = vc * tb
-    tc = np.clip(tau - t1 - t2, 0, t3)
-    s3 = vc * tc - 0.5 * a * tc**2
-    s = s1 + s2 + s3
-    # Rounding of the closed forms: rescale so that the leg ends exactly at L.
-    total = v0 * t1 + 0.5 * a * t1**2 + vc * t2 + vc * t3 - 0.5 * a * t3**2
-    return np.where(total > 1e-12, s * L / np.maximum(total, 1e-12), np.where(tau >= T, L, 0.0))

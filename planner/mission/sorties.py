@@ -163,6 +163,7 @@ def _parametrise_sortie(
         hold=hold,
         speed_min=cfg.speed_min,
         corner_radius=cfg.acceptance_radius,
+        j_max=cfg.j_max,
     )
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
         # Wait after a photo when the next one would come before the camera is ready.
@@ -184,6 +185,7 @@ def _parametrise_sortie(
                 hold=hold,
                 speed_min=cfg.speed_min,
                 corner_radius=cfg.acceptance_radius,
+                j_max=cfg.j_max,
             )
     return t, v_j, speed, hold
 
@@ -352,6 +354,7 @@ def _piece_mission(r: _Route, pc: _Piece, ground_z: float, cfg) -> "Mission":
         home=r.home,
         ground_z=ground_z,
         a_max=cfg.a_max,
+        j_max=cfg.j_max,
     )
 
 
@@ -385,6 +388,7 @@ def _fit(
         stop=r.photo[entry:] & cfg.stop_for_photos,
         speed_min=cfg.speed_min,
         corner_radius=cfg.acceptance_radius,
+        j_max=cfg.j_max,
     )
     est = (np.linalg.norm(r.p[entry:] - top, axis=1) + cfg.takeoff_altitude) / cfg.v_max + 2 * cfg.v_max / cfg.a_max
     budget = limit - est[0] - est - chain_t
@@ -451,4 +455,5 @@ def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
         ground_z=r.home[2],
         a_max=cfg.a_max,
         extra={"source_sample": cat("source"), "sim_time": cat("sim")},
+        j_max=cfg.j_max,
     )

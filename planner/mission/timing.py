@@ -1,4 +1,5 @@
-"""Arrival times under speed, acceleration, yaw-rate and camera-turn limits (trapezoidal legs)."""
+"""Arrival times under speed, acceleration, jerk, yaw-rate and camera-turn limits (jerk-limited
+legs, :mod:`planner.mission.profile`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 
 from planner.mission.angles import _angle_between, _unit, _wrap, camera_heading
 from planner.mission.config import _EPS_LEG
+from planner.mission.profile import cruise_for_time, fastest_cruise, leg_time, reachable_speed_scalar
 
 
 def time_parametrise(
@@ -22,16 +24,18 @@ def time_parametrise(
     hold: np.ndarray | None = None,
     speed_min: float = 0.0,
     corner_radius: float | None = None,
+    j_max: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
 
-    Each leg follows a trapezoidal speed profile (accelerate at ``a_max``, cruise, brake)
-    between junction speeds; the junction speed at a waypoint is ``v_max`` times the cosine
+    Each leg follows a jerk-limited speed profile (speed changes with the acceleration
+    ramped at ``j_max`` up to ``a_max`` and back to 0, cruise, brake the same way; the
+    trapezoid when ``j_max`` is infinite) between junction speeds; the junction speed at a waypoint is ``v_max`` times the cosine
     of the turn angle (0 for turns of 90 degrees or more, at ``stop`` waypoints and at both
     ends), with ``corner_radius`` (the autopilot's acceptance radius ``R``) also at most
     ``sqrt(a_max R / tan(theta / 2))``: the arc that cuts a turn of ``theta`` within ``R`` has
     radius ``R / tan(theta / 2)``, so the lateral acceleration stays within ``a_max``; then
-    lowered by a forward and a backward pass so that ``a_max`` suffices. A leg whose
+    lowered by a forward and a backward pass so that ``a_max`` and ``j_max`` suffice. A leg whose
     heading change (at ``yaw_rate_max``) or camera-axis turn (at ``omega_max``) needs more
     time is flown from and to a stop with a lower cruise speed, but never slower than
     ``speed_min`` (autopilots reject or ignore crawling speeds): the rest of the turn then
@@ -71,33 +75,29 @@ def time_parametrise(
         v_j[:-1][limited] = 0.0
         v_j[1:][limited] = 0.0
         for k in range(1, W):  # forward pass
-            v_j[k] = min(v_j[k], math.sqrt(v_j[k - 1] ** 2 + 2 * a_max * L[k - 1]))
+            v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k - 1], L[k - 1], a_max, j_max))
         for k in range(W - 2, -1, -1):  # backward pass
-            v_j[k] = min(v_j[k], math.sqrt(v_j[k + 1] ** 2 + 2 * a_max * L[k]))
+            v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k + 1], L[k], a_max, j_max))
         v0, v1 = v_j[:-1], v_j[1:]
-        vc = np.minimum(v_max, np.sqrt((2 * a_max * L + v0**2 + v1**2) / 2))
-        vc = np.maximum(vc, np.maximum(v0, v1))
-        d_acc = (vc**2 - v0**2 + vc**2 - v1**2) / (2 * a_max)
-        t_leg = (vc - v0) / a_max + (vc - v1) / a_max + np.maximum(L - d_acc, 0) / np.maximum(vc, 1e-12)
-        t_leg = np.where(L > 1e-12, t_leg, 0.0)
+        vc = fastest_cruise(L, v0, v1, v_max, a_max, j_max)
+        t_leg = leg_time(L, v0, v1, vc, a_max, j_max)
         new = (t_leg < t_turn - 1e-9) & ~limited
         if not new.any():
             break
         limited |= new
-    # Legs limited by turning: from stop to stop in t_turn, cruise solving the trapezoid.
+    # Legs limited by turning: from stop to stop in t_turn, the cruise that takes that long.
     T = np.maximum(t_leg, t_turn)
     slow = T > t_leg + 1e-9
     if slow.any():
         Ts, Ls = T[slow], L[slow]
-        disc = np.maximum((a_max * Ts) ** 2 - 4 * a_max * Ls, 0.0)
-        vc[slow] = (a_max * Ts - np.sqrt(disc)) / 2
+        vc[slow] = cruise_for_time(Ls, Ts, v_max, a_max, j_max)
         crawl = slow & moving & (vc < speed_min)
         if crawl.any():
             # Fly stop-to-stop at speed_min (legs > _EPS_LEG reach it for any sane a_max)
             # and finish the turn hovering at the arrival waypoint.
             Lc = L[crawl]
-            peak = np.minimum(speed_min, np.sqrt(a_max * Lc))
-            t_fly = Lc / np.maximum(peak, 1e-12) + peak / a_max
+            peak = np.minimum(speed_min, fastest_cruise(Lc, 0.0, 0.0, v_max, a_max, j_max))
+            t_fly = leg_time(Lc, 0.0, 0.0, peak, a_max, j_max)
             hold[1:][crawl] += np.maximum(T[crawl] - t_fly, 0.0)
             vc[crawl], T[crawl] = peak, t_fly
     speed = np.concatenate([[0.0], vc])

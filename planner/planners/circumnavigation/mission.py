@@ -15,12 +15,19 @@ from planner.planners.circumnavigation.simulation import simulate
 
 
 def default_geometry(
-    points: np.ndarray, cfg: CircumnavigationConfig, *, min_clearance: float, standoff: float | None = None
+    points: np.ndarray,
+    cfg: CircumnavigationConfig,
+    *,
+    min_clearance: float,
+    standoff: float | None = None,
+    floor: float | None = None,
 ) -> tuple[np.ndarray, float, list[float]]:
     """Target axis, orbit radius and altitude levels for a structure.
 
     ``points: (P, 3)`` structure vertices or points. Returns ``(target (2,), D_star,
-    altitudes)``; fields set in ``cfg`` win over the defaults documented there.
+    altitudes)``; fields set in ``cfg`` win over the defaults documented there. The default
+    levels start no lower than ``floor`` (m; :func:`plan` passes the declared ground +
+    min_agl + half the UAVs' stagger spread, and refuses given levels below the floor).
     """
     pts = np.asarray(points, dtype=np.float64)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -35,10 +42,25 @@ def default_geometry(
     else:
         spacing = cfg.layer_spacing or 0.5 * D
         bottom = float(lo[2]) + max(min_clearance, 0.5 * spacing)
+        if floor is not None:
+            bottom = max(bottom, floor)
         top = float(hi[2])
         count = max(1, int(math.ceil((top - bottom) / spacing)) + 1) if top > bottom else 1
         levels = [bottom + k * spacing for k in range(count)] if count > 1 else [max(bottom, 0.5 * (lo[2] + hi[2]))]
     return target, D, levels
+
+
+def _check_floor(levels: list[float], cfg: CircumnavigationConfig, n_agents: int, floor: float | None) -> None:
+    """Orbit altitudes (with the stagger between UAVs) below the floor of the safe set are a
+    planning error, named (DESIGN.md 8.1: never shifted silently)."""
+    if floor is None or not levels:
+        return
+    low = min(levels) - 0.5 * max(n_agents - 1, 0) * cfg.stagger
+    check(
+        low >= floor - 1e-9,
+        f"circumnavigation.altitudes: the lowest orbit ({low:.2f} m with the stagger) is below the floor "
+        f"{floor:.2f} m (declared ground + vehicle.min_agl); raise the altitudes or lower vehicle.min_agl",
+    )
 
 
 def _thin(n: int, cap: int) -> np.ndarray:
@@ -66,9 +88,16 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     vehicle = scenario.vehicle
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     standoff = getattr(model, "standoff", None) or getattr(getattr(model, "config", None), "standoff_m", None)
+    floor = scenario.safe_floor(problem.structure)
+    spread = 0.5 * max(len(problem.starts) - 1, 0) * cfg.stagger
     target, D, levels = default_geometry(
-        problem.structure.coordinates, cfg, min_clearance=vehicle.min_clearance, standoff=standoff
+        problem.structure.coordinates,
+        cfg,
+        min_clearance=vehicle.min_clearance,
+        standoff=standoff,
+        floor=None if floor is None else floor + spread,
     )
+    _check_floor(levels, cfg, len(problem.starts), floor)
     r_struct = float(np.max(np.linalg.norm(problem.structure.coordinates[:, :2] - target, axis=1)))
     if D < r_struct + vehicle.min_clearance - 1e-9:
         raise ScenarioError(

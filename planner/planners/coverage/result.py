@@ -68,6 +68,7 @@ def plan(
         surface=problem.surface,
         progress=progress,
         should_stop=should_stop,
+        floor=scenario.safe_floor(problem.structure),
     )
     result = result_from_run(run, config, problem.surface, n_landmarks=len(problem.q))
     if math.isfinite(float(getattr(model, "sensing_radius", math.inf))) and run.gamma_coverage.max() <= 0:

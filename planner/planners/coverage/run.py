@@ -337,6 +337,7 @@ def simulate(
     owner: np.ndarray | None = None,
     progress: Callable[[dict], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    floor: float | None = None,
 ) -> CoverageRun:
     """Run the event-triggered coverage controller.
 
@@ -344,7 +345,8 @@ def simulate(
     ``rotations_or_dirs``: ``(N, 3)`` camera axes or ``(N, 3, 3)`` rotation matrices (the
     first column is the camera axis), ``model`` a perception model, ``surface`` an optional
     :class:`planner.geometry.surface.SurfaceQuery` (used when ``config.surface_barrier``),
-    ``owner: (M,) int`` an optional initial partition (else ``config.initial_assignment``).
+    ``owner: (M,) int`` an optional initial partition (else ``config.initial_assignment``),
+    ``floor`` the lowest height (m) a step may reach (:meth:`planner.scenario.Scenario.safe_floor`).
     """
     config = config or CoverageConfig()
     config.validate()
@@ -492,6 +494,10 @@ def simulate(
             break
         # Flow: Euler in position, exact rotation of the camera axis.
         p_new, n = _advance(p, n, v, ndot, rates, dt, kernel=advance_kernel)
+        if floor is not None:
+            # The floor of the safe set (declared ground + min_agl): no step goes below it
+            # (an agent that starts lower may only climb).
+            p_new[:, 2] = np.maximum(p_new[:, 2], np.minimum(floor, p[:, 2]))
         p, surf, pair_d = _safe_step(p, p_new, objective, vehicle, surf)
         t = (k + 1) * dt
         k += 1

@@ -98,9 +98,9 @@ class InspectionConfig:
     """Fly each commanded velocity within ``vehicle.a_max`` and ``jerk_max`` from the
     previous step's velocity and acceleration (the safety projection still has the last
     word)."""
-    jerk_max: float = param(default=8.0, unit="m/s3", ge=0, le=1000)
+    jerk_max: float | None = param(default=None, unit="m/s3", ge=0, le=1000)
     """Largest change of the commanded acceleration, m/s3 (0..1000; 0: no jerk limit, only
-    a_max). Default: PX4's MPC_JERK_MAX."""
+    a_max). Default: the scenario's ``vehicle.j_max``."""
 
     trigger_sum: Literal["unfinished", "all"] = "unfinished"
     """What the access trigger's C_i sums (seed 7.19, 7.20a): "all" -- the perception of

@@ -183,12 +183,13 @@ class MotionMixin(SwitchingMixin):
         cfg, veh = self.config, self.vehicle
         dt = cfg.dt
         vel = self.velocity[rows]
-        if cfg.jerk_max <= 0:
+        jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
+        if jerk_max <= 0:
             return vel + _saturate(v - vel, veh.a_max * dt)
-        tau = max(dt, 2.0 * veh.a_max / cfg.jerk_max)
+        tau = max(dt, 2.0 * veh.a_max / jerk_max)
         wanted = _saturate((v - vel) / tau, veh.a_max)
         acc = self.acceleration[rows]
-        acc = _saturate(acc + _saturate(wanted - acc, cfg.jerk_max * dt), veh.a_max)
+        acc = _saturate(acc + _saturate(wanted - acc, jerk_max * dt), veh.a_max)
         return _saturate(vel + acc * dt, veh.v_max)
 
     def _ascent_line_search(
@@ -281,13 +282,24 @@ class MotionMixin(SwitchingMixin):
         d, c, _ = self.surface.closest(self.p[near])
         self._d_lb[near] = d
         u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
-        vu = np.einsum("ij,ij->i", v[near], u)
-        # Allowed approach speed kappa (d - d_safe): d decays at most exponentially towards
-        # d_safe (a discrete control barrier function), without overshoot since kappa dt <= 1.
-        allowed = -kappa * np.maximum(d - self.d_safe, 0.0)
-        cut = np.minimum(vu - allowed, 0.0)
+        # The part of the surface ahead (a face rising in front while the agent slides along
+        # another, in a concave corner) is not the closest yet: its constraint, from the
+        # closest point to where the agent would be in 1 / kappa, would otherwise start only
+        # when that face becomes the closest and cut the approach in one step.
+        _, c_ahead, _ = self.surface.closest(self.p[near] + v[near] / kappa)
+        u_ahead = self.p[near] + v[near] / kappa - c_ahead
+        u_ahead /= np.maximum(_norm(u_ahead), 1e-12)[:, None]
+        d_ahead = np.einsum("ij,ij->i", self.p[near] - c_ahead, u_ahead)  # to its tangent plane
         v = v.copy()
-        v[near] -= cut[:, None] * u
+        vn = v[near]
+        for _ in range(2):  # cyclic projection on the two half-spaces
+            for normal, dist in ((u, d), (u_ahead, d_ahead)):
+                # Allowed approach speed kappa (d - d_safe): d decays at most exponentially
+                # towards d_safe (a discrete control barrier function), no overshoot as kappa dt <= 1.
+                allowed = -kappa * np.maximum(dist - self.d_safe, 0.0)
+                cut = np.minimum(np.einsum("ij,ij->i", vn, normal) - allowed, 0.0)
+                vn -= cut[:, None] * normal
+        v[near] = vn
         return v
 
     def _limit_displacement(self, p_old: np.ndarray) -> None:

@@ -37,6 +37,11 @@ def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np
     return np.min(np.linalg.norm(points[None, :, :] - closest, axis=2), axis=1)
 
 
+DWELL_RATE_FRACTION = 0.1
+"""Least fraction of a goal pose's planned perception (``star_value``) at which dwelling
+there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
+
+
 class SwitchingMixin(TeamState):
     """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
 
@@ -56,7 +61,7 @@ class SwitchingMixin(TeamState):
                 if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
                     self._leave_pose(i)
                     continue
-                if self.mode[i] == POSE and rate[i] > 0 and self._at_goal(i):
+                if self.mode[i] == POSE and self._dwelling(i, rate[i]):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
                     # however poor its best view (turbine: perception 0.02 needs > 60 s).
                     self.pose_since[i] += cfg.dt
@@ -68,6 +73,15 @@ class SwitchingMixin(TeamState):
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _dwelling(self, i: int, rate: float) -> bool:
+        """Agent ``i`` is at its goal pose and perceives at a useful rate: at least
+        ``DWELL_RATE_FRACTION`` of what the pose was chosen for (its ``star_value``). A trace
+        of perception (the camera not yet turned, a neighbour in the way: turbine, 3e-6 where
+        0.03 was planned) would otherwise hold the agent there until t_max, timeout
+        suspended, never going home."""
+        planned = float(self.star_value[self.target[i]])
+        return rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0) and self._at_goal(i)
 
     def _at_goal(self, i: int) -> bool:
         """Agent ``i`` is at its goal position (within what one step at v_max covers)."""

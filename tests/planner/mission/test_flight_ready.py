@@ -10,8 +10,9 @@ here, not by the exporter's validator:
 - on the exported missions: height above the *declared* ground >= min_agl (and the pads on
   that ground, separated), clearance >= min_clearance along every leg (trimesh's own
   closest-point query), separation >= min_separation over time (a motion model written
-  here), every leg flyable within a_max from its entry to its exit speed and every corner's
-  lateral acceleration within a_max;
+  here), every leg flyable within a_max from its entry to its exit speed, no faster than
+  ruckig's time-optimal profile within a_max and j_max, and every corner's lateral
+  acceleration within a_max;
 - a plan whose samples are below the floor is refused with the UAV and sample named;
 - the planners' own samples respect a_max on the tower, the panels and a statue (the
   controller's shell, floor and separation filters slow an approach at most at a_max, and a
@@ -37,6 +38,7 @@ from planner.mission import HOME, LAND, TAKEOFF, MissionError
 from planner.plan import run_plan
 from planner.scenario import load_scenario, write_result
 from tests.support import hard_structures as hs
+from tests.support.jerk import ruckig_leg_bound
 
 HOME_GEO = (47.3769, 8.5417, 408.0)
 TARGETS = (
@@ -141,6 +143,7 @@ def _check_missions(missions, mesh, summary, cfg):
     vehicle = summary["scenario"]["vehicle"]
     min_agl = vehicle.get("min_agl", 2.0)
     a_max = vehicle["a_max"]
+    j_max = vehicle["j_max"]
     query = trimesh.proximity.ProximityQuery(mesh)
     homes = np.array([m.home for m in missions])
     # Pads on the declared ground, separated.
@@ -168,6 +171,9 @@ def _check_missions(missions, mesh, summary, cfg):
             assert abs(m.v_junction[k] - m.v_junction[k - 1]) <= a_max * T * 1.02 + 1e-6
             tau, v = _leg_profile(m.v_junction[k - 1], m.v_junction[k], m.speed[k], T, a_max)
             assert np.trapezoid(v, tau) >= L * 0.98 - 0.02, f"UAV {m.uav} leg {k}: {L:.2f} m in {T:.2f} s"
+            # Within j_max too: no faster than ruckig's time-optimal jerk-limited profile.
+            bound = ruckig_leg_bound(L, m.v_junction[k - 1], m.v_junction[k], m.speed[k], a_max, j_max)
+            assert T >= bound * (1 - 1e-3) - 1e-3, f"UAV {m.uav} leg {k}: {T:.3f} s < {bound:.3f} s at j_max"
             assert m.speed[k] <= vehicle["v_max"] + 1e-9
         d = np.diff(m.p, axis=0)
         for k in range(1, len(m.p) - 1):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.cli import main
-from planner.planners.inspection import InspectionConfig, min_pairwise_distance
+from planner.planners.inspection import min_pairwise_distance
 from planner.plan import run_plan
 from planner.scenario import load_scenario, read_result
 
@@ -65,7 +65,7 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
     for i in range(4):
         assert (tmp_path / f"agent_{i}.csv").is_file() and (tmp_path / f"agent_{i}.npz").is_file()
     scenario = load_scenario(path)
-    jerk_max = InspectionConfig().jerk_max
+    jerk_max = scenario.vehicle.j_max
     peaks = []
     for traj in trajectories:
         acc, jerk = _second_and_third_differences(traj)

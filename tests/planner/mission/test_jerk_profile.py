@@ -1,0 +1,57 @@
+"""Jerk-limited leg timing of the missions (issue 16 item 3), scored against ruckig's
+time-optimal 1-DOF profiles (an independent solver), and the motion model flown within
+a_max and j_max along every leg."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.mission.profile import fastest_cruise, leg_position, leg_time, reachable_speed_scalar
+from planner.mission.timing import time_parametrise
+from tests.support.jerk import ruckig_leg_bound, ruckig_time
+
+pytest.importorskip("ruckig")
+
+A_MAX, J_MAX, V_MAX = 2.0, 8.0, 3.0
+
+
+def test_leg_times_are_ruckigs_time_optimal_ones():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        L = float(rng.choice([rng.uniform(0.01, 0.5), rng.uniform(0.5, 30.0)]))
+        v0 = float(rng.uniform(0.0, V_MAX))
+        # An exit speed the junction passes would allow: reachable from v0 and braking to v0.
+        v1 = float(rng.uniform(0.0, min(V_MAX, reachable_speed_scalar(v0, L, A_MAX, J_MAX))))
+        if reachable_speed_scalar(v1, L, A_MAX, J_MAX) < v0:
+            continue
+        vc = fastest_cruise(L, v0, v1, V_MAX, A_MAX, J_MAX)
+        ours = float(leg_time(L, v0, v1, vc, A_MAX, J_MAX))
+        assert ours == pytest.approx(ruckig_time(L, v0, v1, V_MAX, A_MAX, J_MAX), rel=2e-3, abs=2e-3)
+
+
+def test_time_parametrised_path_is_flown_within_a_max_and_j_max():
+    # A zig-zag with short and long legs, sharp and shallow corners.
+    rng = np.random.default_rng(0)
+    p = np.cumsum(rng.uniform(-4.0, 4.0, size=(40, 3)) * rng.choice([0.05, 1.0], size=(40, 1)), axis=0)
+    n = np.tile([1.0, 0.0, 0.0], (40, 1))
+    t, v_j, speed, hold = time_parametrise(
+        p, n, v_max=V_MAX, a_max=A_MAX, yaw_rate_max=0.5, omega_max=0.8, corner_radius=1.0, j_max=J_MAX
+    )
+    trapezoid, *_ = time_parametrise(p, n, v_max=V_MAX, a_max=A_MAX, yaw_rate_max=0.5, omega_max=0.8, corner_radius=1.0)
+    assert t[-1] > trapezoid[-1]  # the jerk limit costs time
+    for k in range(1, len(p)):
+        L = float(np.linalg.norm(p[k] - p[k - 1]))
+        T = t[k] - t[k - 1] - hold[k - 1]
+        assert T >= ruckig_leg_bound(L, v_j[k - 1], v_j[k], speed[k], A_MAX, J_MAX) * (1 - 1e-3) - 1e-3
+        tau = np.linspace(0.0, T, 4001)
+        s = leg_position(tau, T, L, v_j[k - 1], v_j[k], speed[k], A_MAX, J_MAX)
+        v = np.gradient(s, tau)
+        a = np.gradient(v, tau)
+        jerk = np.gradient(a, tau)[3:-3]
+        assert s[-1] == pytest.approx(L)
+        assert v[0] == pytest.approx(v_j[k - 1], abs=0.02) and v[-1] == pytest.approx(v_j[k], abs=0.02)
+        assert v.max() <= V_MAX + 1e-6 and np.abs(a).max() <= A_MAX * 1.01
+        assert np.abs(jerk).max() <= J_MAX * 1.05 or math.isclose(T, 0.0)
