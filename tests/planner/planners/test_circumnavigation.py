@@ -207,3 +207,21 @@ def test_trajectories_export_like_the_others(planned):
         plans = [json.loads(zf.read(n)) for n in zf.namelist() if n.endswith(".plan")]
     assert len(plans) == 5
     assert all(p["fileType"] == "Plan" and len(p["mission"]["items"]) > 10 for p in plans)
+
+
+def test_orbits_stay_above_the_floor():
+    from planner.plan import build_problem, run_plan
+    from planner.planners.circumnavigation.mission import default_geometry
+
+    data = json.loads(SCENARIO.read_text())
+    data["vehicle"]["min_agl"] = 3.0
+    data["circumnavigation"].pop("altitude", None)
+    data["circumnavigation"]["altitudes"] = [1.0, 2.5]
+    scenario = load_scenario(data, base_dir=str(SCENARIO.parent))
+    floor = scenario.safe_floor(build_problem(scenario).structure)
+    with pytest.raises(ScenarioError, match=r"circumnavigation\.altitudes.*below the floor"):
+        run_plan(scenario)
+    # Default layers start at the floor (a low structure would put the first below it).
+    points = np.array([[0.0, 0.0, floor - 3.0], [1.0, 1.0, floor - 2.0]])
+    _, _, levels = default_geometry(points, CircumnavigationConfig(), min_clearance=0.5, floor=floor)
+    assert min(levels) >= floor

@@ -760,3 +760,19 @@ def test_idle_agents_out_of_camera_range_approach_and_then_climb():
     assert np.all(np.linalg.norm(end[:, :2], axis=1) < 0.165 + 2.0)  # within the camera's range of the cylinder
     assert np.all(np.linalg.norm(end - start, axis=1) > 3.0)
     assert all(a["min_clearance_m"] >= 0.3 - 0.05 for a in seeking.agents)
+
+
+def test_no_step_goes_below_the_floor():
+    # Landmarks on the ground looking up pull the camera down towards its 0.5 m standoff; with
+    # the floor of the safe set at 1 m (declared ground + min_agl) no sample goes lower.
+    g = np.linspace(-0.5, 0.5, 5)
+    q = np.array([[x, y, 0.0] for x in g for y in g])
+    m = np.tile([0.0, 0.0, 1.0], (len(q), 1))
+    model = Footprint6(D=0.5, gamma=0.0)
+    vehicle = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
+    config = CoverageConfig(t_final=6.0, dt=0.02, surface_barrier=False, agent_barrier=False, stop_when_converged=False)
+    start, axis = np.array([[0.3, 0.0, 1.5]]), np.array([[0.0, 0.0, -1.0]])
+    free = simulate(q, m, start, axis, model, config, vehicle=vehicle)
+    assert free.p[:, 0, 2].min() < 0.95  # the flow would go lower
+    floored = simulate(q, m, start, axis, model, config, vehicle=vehicle, floor=1.0)
+    assert floored.p[:, 0, 2].min() >= 1.0 - 1e-12
