@@ -4,7 +4,8 @@ Columns: :data:`planner.export.local_json.COLUMNS` (same meaning and units as th
 export), one row per waypoint, home rows included (``kind`` home / land, on the ground).
 Floats use Python's shortest round-trip representation and ``photo`` is 0/1, so
 :func:`read` restores the waypoint arrays exactly. Home is the first row; pass ``a_max``
-to :func:`read` if the trapezoidal motion model (:meth:`Mission.state_at`) is needed.
+to :func:`read` if the motion model (:meth:`Mission.state_at`) is needed (the CSV does not
+carry ``j_max``: the model read back is the trapezoid; the JSON export carries it).
 """
 
 from __future__ import annotations

@@ -22,9 +22,10 @@ Steps:
   the clearance to the structure;
 - :func:`smooth_directions` -- a short moving average of the camera axes first, so that
   turn-rate chatter of the simulated controllers does not become one waypoint per step;
-- :func:`time_parametrise` -- arrival times under the speed, acceleration and yaw-rate
-  limits (trapezoidal speed profile per leg, junction speeds limited by the turn angle,
-  never slower than ``speed_min``: a long turn finishes hovering at the waypoint);
+- :func:`time_parametrise` -- arrival times under the speed, acceleration, jerk and yaw-rate
+  limits (jerk-limited speed profile per leg, :mod:`planner.mission.profile`; junction
+  speeds limited by the turn angle, never slower than ``speed_min``: a long turn finishes
+  hovering at the waypoint);
 - :func:`build_missions` -- complete missions with photo triggers and battery sorties
   (also cut to a format's item cap); transits fly straight when that keeps the clearance,
   else up-over-down (each UAV on its own altitude layer), else around the structure on the

@@ -67,12 +67,21 @@ class SwitchingMixin(TeamState):
                     self.pose_since[i] += cfg.dt
                 if self.t - self.pose_since[i] > cfg.pose_timeout:
                     self.excluded[i].add(int(j))
-                    self._count_pose_failure(int(j))
+                    if not self._contested(i, int(j)):
+                        self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _contested(self, i: int, j: int) -> bool:
+        """Another agent flies to or holds a pose of landmark ``j`` too. Late in a mission the
+        few open landmarks draw several agents to one spot, where they hold each other off at
+        the separation distance (turbine: four UAVs on landmark 848 while a fifth had reached
+        its pose); their timeouts say the spot is crowded, not that the pose is unreachable."""
+        others = np.flatnonzero((self.target == j) & np.isin(self.mode, (POSE, TRANSIT)))
+        return bool(np.any(others != i))
 
     def _dwelling(self, i: int, rate: float) -> bool:
         """Agent ``i`` is at its goal pose and perceives at a useful rate: at least

@@ -84,14 +84,6 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
     )
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "known regression of the acceleration-limited dynamics (issue 16 item 3, open): on the turbine one landmark "
-        "(848, best view perception 0.02 in a concave spot) is not reached in 3 pose attempts, agents give up on it "
-        "and not every UAV is home by t_max; coverage still reaches 100 %"
-    ),
-)
 def test_wind_turbine_inspection_completes_within_the_limits():
     scenario = load_scenario(SCENARIOS / "wind_turbine_inspection.json")
     assert scenario.perception["model"] == "camera" and scenario.perception["occlusion"] is True
@@ -102,6 +94,12 @@ def test_wind_turbine_inspection_completes_within_the_limits():
     assert not result.extra.get("warnings")
     assert result.extra["t_all_landed"] is not None  # everyone flew home
     _check_limits(result, scenario.vehicle)
+    # Flown within a_max on every sample too (none of the evaluation's flags: clearance,
+    # separation, altitude, speed, acceleration).
+    assert not result.extra["safety_violations"]
+    for traj in result.trajectories:
+        acc, _ = _second_and_third_differences(traj)
+        assert acc.max() <= scenario.vehicle.a_max * 1.05
     print(
         f"turbine: t_complete {result.t_complete:.1f} s, accesses {[a['cloud_accesses'] for a in result.agents]}, "
         f"min clearance {min(a['min_clearance_m'] for a in result.agents):.2f} m, "
