@@ -504,7 +504,10 @@ def test_unreachable_landmarks_end_the_mission_without_completing_it():
     veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.5, min_separation=0.5)
     cfg = InspectionConfig(C_star=1.0, dt=0.1, varsigma_prime=0.1, t_max=900.0)
     starts = np.array([[-6.0, 0, 1.5], [6.0, 0, 1.5]])
-    run = simulate(q, m, starts, -starts * [1, 1, 0], model, cfg, veh, surface, floor=0.0)
+    # The floor 10 cm above the ground face: at exactly its height (floor 0) an agent that
+    # settles on the floor smoothly (the floor is a barrier) sees the face edge-on through the
+    # box (the ellipsoid has no occlusion) and finishes it.
+    run = simulate(q, m, starts, -starts * [1, 1, 0], model, cfg, veh, surface, floor=0.1)
     team = run.team
     assert not run.completed and run.t_complete is None
     assert team.all_landed and team.gave_up.all() and team.t < 300.0
@@ -516,4 +519,4 @@ def test_unreachable_landmarks_end_the_mission_without_completing_it():
     assert unreachable.any() and np.all(m[unreachable, 2] < -0.5)
     left = ~team.finished()
     assert left.any() and np.all(unreachable[left])  # nothing reachable was left
-    _assert_safe(run, surface, veh, floor=0.0)
+    _assert_safe(run, surface, veh, floor=0.1)
