@@ -37,6 +37,11 @@ def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np
     return np.min(np.linalg.norm(points[None, :, :] - closest, axis=2), axis=1)
 
 
+DWELL_RATE_FRACTION = 0.1
+"""Least fraction of a goal pose's planned perception (``star_value``) at which dwelling
+there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
+
+
 class SwitchingMixin(TeamState):
     """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
 
@@ -56,18 +61,36 @@ class SwitchingMixin(TeamState):
                 if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
                     self._leave_pose(i)
                     continue
-                if self.mode[i] == POSE and rate[i] > 0 and self._at_goal(i):
+                if self.mode[i] == POSE and self._dwelling(i, rate[i]):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
                     # however poor its best view (turbine: perception 0.02 needs > 60 s).
                     self.pose_since[i] += cfg.dt
                 if self.t - self.pose_since[i] > cfg.pose_timeout:
                     self.excluded[i].add(int(j))
-                    self._count_pose_failure(int(j))
+                    if not self._contested(i, int(j)):
+                        self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _contested(self, i: int, j: int) -> bool:
+        """Another agent flies to or holds a pose of landmark ``j`` too. Late in a mission the
+        few open landmarks draw several agents to one spot, where they hold each other off at
+        the separation distance (turbine: four UAVs on landmark 848 while a fifth had reached
+        its pose); their timeouts say the spot is crowded, not that the pose is unreachable."""
+        others = np.flatnonzero((self.target == j) & np.isin(self.mode, (POSE, TRANSIT)))
+        return bool(np.any(others != i))
+
+    def _dwelling(self, i: int, rate: float) -> bool:
+        """Agent ``i`` is at its goal pose and perceives at a useful rate: at least
+        ``DWELL_RATE_FRACTION`` of what the pose was chosen for (its ``star_value``). A trace
+        of perception (the camera not yet turned, a neighbour in the way: turbine, 3e-6 where
+        0.03 was planned) would otherwise hold the agent there until t_max, timeout
+        suspended, never going home."""
+        planned = float(self.star_value[self.target[i]])
+        return rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0) and self._at_goal(i)
 
     def _at_goal(self, i: int) -> bool:
         """Agent ``i`` is at its goal position (within what one step at v_max covers)."""
