@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.mission import HOME, LAND, TAKEOFF, FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import HOME, LAND, TAKEOFF, FormatLimits, Mission, ResolvedMissionConfig, compass_heading_deg
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2
@@ -79,7 +79,13 @@ def check_firmware(firmware: str) -> str:
 
 
 def mission_items(
-    sortie: Mission, lat: np.ndarray, lon: np.ndarray, rel_alt: np.ndarray, *, firmware: str, config: MissionConfig
+    sortie: Mission,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    rel_alt: np.ndarray,
+    *,
+    firmware: str,
+    config: ResolvedMissionConfig,
 ) -> list[Item]:
     """Items of one sortie. ``lat, lon: (W,)`` degrees and ``rel_alt: (W,)`` m above home
     of the sortie's waypoints."""
@@ -157,7 +163,7 @@ def limits(firmware: str) -> FormatLimits:
     return FIRMWARE_LIMITS[check_firmware(firmware)]
 
 
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+def item_count(sortie: Mission, *, firmware: str, config: ResolvedMissionConfig) -> int:
     """Number of items the autopilot stores for ``sortie`` (ArduPilot also stores home)."""
     zeros = np.zeros(len(sortie))
     n = len(mission_items(sortie, zeros, zeros, zeros, firmware=firmware, config=config))

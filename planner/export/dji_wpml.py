@@ -36,7 +36,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from planner.export.formats import zip_bytes
-from planner.mission import FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import FormatLimits, Mission, ResolvedMissionConfig, compass_heading_deg
 
 EXTENSION = "kmz"
 PER_SORTIE = True
@@ -84,7 +84,7 @@ PAYLOADS: dict[str, int] = {
 """Payloads (``wpml:payloadEnumValue``): Cloud API product support, camera ``type``."""
 
 
-def aircraft(config: MissionConfig) -> tuple[int, int, int]:
+def aircraft(config: ResolvedMissionConfig) -> tuple[int, int, int]:
     """``(droneEnumValue, droneSubEnumValue, payloadEnumValue)`` of ``config.dji_drone`` /
     ``dji_payload`` (ScenarioError naming the known values when unknown or not carried)."""
     from planner.scenario import ScenarioError
@@ -101,7 +101,7 @@ def aircraft(config: MissionConfig) -> tuple[int, int, int]:
     return drone, sub, PAYLOADS[payload]
 
 
-def check_config(config: MissionConfig) -> None:
+def check_config(config: ResolvedMissionConfig) -> None:
     """Refuse an unknown aircraft/payload before any mission is built."""
     aircraft(config)
 
@@ -113,7 +113,7 @@ def limits(firmware: str) -> FormatLimits:
     return LIMITS
 
 
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+def item_count(sortie: Mission, *, firmware: str, config: ResolvedMissionConfig) -> int:
     return len(sortie.flown_waypoints())
 
 
@@ -128,7 +128,7 @@ def _heading180(deg: np.ndarray) -> np.ndarray:
     return (np.asarray(deg) + 180.0) % 360.0 - 180.0
 
 
-def _mission_config(config: MissionConfig, speed: float) -> str:
+def _mission_config(config: ResolvedMissionConfig, speed: float) -> str:
     drone, sub, payload = aircraft(config)
     return f"""
     <wpml:missionConfig>
@@ -210,7 +210,7 @@ def _actions(k: int, index: int, pitch_deg: float | None, hold_s: float, photo: 
         </wpml:actionGroup>"""
 
 
-def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: MissionConfig) -> str:
+def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: ResolvedMissionConfig) -> str:
     idx = sortie.flown_waypoints()
     heading = _heading180(compass_heading_deg(sortie.heading))
     pitch = np.degrees(sortie.pitch)
@@ -261,7 +261,7 @@ def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: Missi
     return "".join(out)
 
 
-def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig) -> bytes:
     """The ``.kmz`` bytes of one sortie (deterministic: fixed zip timestamps)."""
     lat, lon, rel, _ = geo.relative(sortie)
     idx = sortie.flown_waypoints()

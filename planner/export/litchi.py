@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from planner.mission import FormatLimits, Mission, MissionConfig, MissionError, compass_heading_deg
+from planner.mission import FormatLimits, Mission, ResolvedMissionConfig, MissionError, compass_heading_deg
 
 EXTENSION = "csv"
 PER_SORTIE = True
@@ -68,11 +68,11 @@ def limits(firmware: str) -> FormatLimits:
     return LIMITS
 
 
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+def item_count(sortie: Mission, *, firmware: str, config: ResolvedMissionConfig) -> int:
     return len(sortie.flown_waypoints())
 
 
-def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig) -> bytes:
     lat, lon, rel, _ = geo.relative(sortie)
     idx = sortie.flown_waypoints()
     heading = compass_heading_deg(sortie.heading)

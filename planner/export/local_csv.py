@@ -40,12 +40,12 @@ def read(content: bytes, *, uav: int = 0, a_max: float = 2.0) -> Mission:
     reader = csv.DictReader(io.StringIO(content.decode("ascii")))
     if tuple(reader.fieldnames or ()) != COLUMNS:
         raise ValueError(f"not a mission CSV: header {reader.fieldnames}")
-    rows = []
+    rows: list[dict[str, object]] = []
+    home: list[float] = []
     for r in reader:
-        row = {k: float(v) for k, v in r.items() if k not in ("index", "sortie", "kind", "photo")}
-        row.update(sortie=int(r["sortie"]), kind=r["kind"], photo=r["photo"] == "1")
-        rows.append(row)
+        numbers = {k: float(v) for k, v in r.items() if k not in ("index", "sortie", "kind", "photo")}
+        home = home or [numbers["x"], numbers["y"], numbers["z"]]  # the first waypoint's position
+        rows.append({**numbers, "sortie": int(r["sortie"]), "kind": r["kind"], "photo": r["photo"] == "1"})
     if not rows:
         raise ValueError("mission CSV without waypoints")
-    home = [rows[0]["x"], rows[0]["y"], rows[0]["z"]]
     return from_records(rows, uav=uav, home=home, ground_z=home[2], a_max=a_max)

@@ -24,7 +24,14 @@ import math
 
 import numpy as np
 
-from planner.mission import WAYPOINT_KINDS, FormatLimits, Mission, MissionConfig, compass_heading_deg
+from planner.mission import (
+    WAYPOINT_KINDS,
+    FormatLimits,
+    Mission,
+    MissionConfig,
+    ResolvedMissionConfig,
+    compass_heading_deg,
+)
 
 EXTENSION = "json"
 PER_SORTIE = False
@@ -56,7 +63,7 @@ def limits(firmware: str) -> FormatLimits:
     return LIMITS
 
 
-def item_count(sortie: Mission, *, firmware: str, config: MissionConfig) -> int:
+def item_count(sortie: Mission, *, firmware: str, config: ResolvedMissionConfig) -> int:
     return len(sortie)
 
 

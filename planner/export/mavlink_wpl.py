@@ -18,7 +18,7 @@ import math
 
 from planner.export import _mavlink
 from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
-from planner.mission import Mission, MissionConfig
+from planner.mission import Mission, ResolvedMissionConfig
 
 EXTENSION = "waypoints"
 PER_SORTIE = True
@@ -29,7 +29,7 @@ def _num(x: float, decimals: int) -> str:
     return "nan" if math.isnan(x) else f"{x:.{decimals}f}"
 
 
-def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig) -> bytes:
     lat, lon, rel, home = geo.relative(sortie)
     items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)
     rows = [

@@ -31,7 +31,7 @@ import numpy as np
 
 from planner.export import _mavlink
 from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
-from planner.mission import Mission, MissionConfig
+from planner.mission import Mission, ResolvedMissionConfig
 
 EXTENSION = "plan"
 PER_SORTIE = True
@@ -42,7 +42,7 @@ def _null_nan(x: float):
     return None if math.isnan(x) else x
 
 
-def render(sortie: Mission, geo, *, firmware: str, config: MissionConfig) -> bytes:
+def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig) -> bytes:
     """The ``.plan`` file of one sortie; ``geo`` is a :class:`planner.export.GeoReference`."""
     lat, lon, rel, home = geo.relative(sortie)
     items = _mavlink.mission_items(sortie, lat, lon, rel, firmware=firmware, config=config)

@@ -21,10 +21,11 @@ speed profile sampled every ``JERK_DT`` s (the corner's own jerk is the autopilo
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
-from planner.mission import HOME, LAND, TAKEOFF, Mission, MissionConfig
+from planner.mission import HOME, LAND, TAKEOFF, Mission, ResolvedMissionConfig
 from planner.mission.angles import _unit
 
 __all__ = ["mission_summary", "summary_text", "corner_acceleration", "EXPORT_TARGETS"]
@@ -110,7 +111,7 @@ def _sortie_clearance(m: Mission, sl: slice, surface, step: float) -> float | No
     return float(surface.segment_min_distance(m.p[idx - 1], m.p[idx], step=step).min())
 
 
-def _format_counts(sortie: Mission, config: MissionConfig) -> dict[str, int]:
+def _format_counts(sortie: Mission, config: ResolvedMissionConfig) -> dict[str, int]:
     from planner.export.formats import format_module
 
     out = {}
@@ -126,7 +127,7 @@ def _target_name(fmt: str, fw: str) -> str:
 
 def mission_summary(
     missions: list[Mission],
-    config: MissionConfig,
+    config: ResolvedMissionConfig,
     surface=None,
     *,
     ground_z: float | None = None,
@@ -148,7 +149,7 @@ def mission_summary(
             v_peak, a_track, jerk = _speed_profile_peaks(m, sl)
             clearance = _sortie_clearance(m, sl, surface, config.clearance_step)
             separation = _sortie_separation(missions, i, sl)
-            row = {
+            row: dict[str, Any] = {
                 "sortie": s,
                 "takeoff_time_s": round(float(m.t[sl.start] + m.hold[sl.start]), 1),
                 "flight_time_s": round(flight, 1),

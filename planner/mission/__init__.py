@@ -58,6 +58,7 @@ from planner.mission.config import (
     FormatLimits,
     MissionConfig,
     MissionError,
+    ResolvedMissionConfig,
     mission_config_for,
 )
 from planner.mission.model import Mission
@@ -69,6 +70,7 @@ from planner.mission.validation import validate_missions
 __all__ = [
     "MissionError",
     "MissionConfig",
+    "ResolvedMissionConfig",
     "FormatLimits",
     "Mission",
     "WAYPOINT_KINDS",

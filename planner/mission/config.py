@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING, cast
 from dataclasses import dataclass
 
 from planner.errors import InputError
@@ -206,7 +207,7 @@ class MissionConfig:
         if self.geofence is not None:
             check(len(self.geofence) >= 3, f"geofence: needs at least 3 vertices, got {len(self.geofence)}")
 
-    def resolved(self, vehicle: dict | None = None) -> "MissionConfig":
+    def resolved(self, vehicle: dict | None = None) -> "ResolvedMissionConfig":
         """A copy with the ``None`` vehicle limits taken from ``vehicle`` (a scenario's
         ``vehicle`` section) or the :class:`planner.scenario.VehicleLimits` defaults."""
         from planner.scenario import VehicleLimits
@@ -220,7 +221,7 @@ class MissionConfig:
             if getattr(out, name) is None:
                 setattr(out, name, math.radians(float(getattr(limits, name + "_deg"))))
         check(
-            out.gimbal_pitch_min < out.gimbal_pitch_max,
+            float(out.gimbal_pitch_min or 0.0) < float(out.gimbal_pitch_max or 0.0),
             f"mission.gimbal_pitch_min: must be < gimbal_pitch_max ({out.gimbal_pitch_max} rad), "
             f"got {out.gimbal_pitch_min}",
         )
@@ -228,10 +229,31 @@ class MissionConfig:
             out.speed_max = out.v_max
         if out.altitude_min is None:
             out.altitude_min = float(limits.min_agl)
-        return out
+        return cast("ResolvedMissionConfig", out)
 
 
-def mission_config_for(scenario: dict | None, overrides: dict | MissionConfig | None = None) -> MissionConfig:
+if TYPE_CHECKING:
+
+    class ResolvedMissionConfig(MissionConfig):
+        """A :class:`MissionConfig` after :meth:`MissionConfig.resolved`: the vehicle limits
+        are numbers (for the type checker; at run time it is the same class)."""
+
+        v_max: float
+        a_max: float
+        j_max: float
+        omega_max: float
+        min_clearance: float
+        min_separation: float
+        gimbal_pitch_min: float
+        gimbal_pitch_max: float
+        speed_max: float
+        altitude_min: float
+
+else:
+    ResolvedMissionConfig = MissionConfig
+
+
+def mission_config_for(scenario: dict | None, overrides: dict | MissionConfig | None = None) -> ResolvedMissionConfig:
     """Resolved :class:`MissionConfig` for a scenario dict (as stored in result.json), with
     optional overrides (a JSON object, parsed with field-named errors, or a config)."""
     if isinstance(overrides, MissionConfig):

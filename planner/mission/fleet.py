@@ -242,11 +242,11 @@ def _stagger_takeoffs(
     first = [int(np.flatnonzero(pc.kind == INSPECT)[0]) for pc in pieces]
     for i in sorted(range(len(pieces)), key=lambda i: pieces[i].t[first[i]]):
         pc = pieces[i]
+        base = pc.base_hold
+        assert base is not None  # set by _ground_wait above
         others = [m for j, m in enumerate(missions) if j != i]
-        while pc.base_hold[0] < max_delay and any(
-            _conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others
-        ):
-            pc.base_hold[0] += step
+        while base[0] < max_delay and any(_conflict(missions[i], m, cfg, pc.hold[0], pc.t[first[i]]) for m in others):
+            base[0] += step
             pc.hold[0] += step
             pc.t[1:] += step
             missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)
@@ -292,6 +292,7 @@ def _stagger_returns(
                     stuck = i
                     break
                 pc.hold[k] += step
+                assert pc.base_hold is not None  # every piece has one here (_ground_wait)
                 pc.base_hold[k] += step  # kept when the sortie is synchronised again
                 pc.t[k + 1 :] += step
                 missions[i] = _piece_mission(routes[i], pc, ground_z, cfg)

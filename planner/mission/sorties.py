@@ -6,10 +6,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from typing import Any
+
 import numpy as np
 
 from planner.mission.angles import _unit
-from planner.mission.config import HOME, INSPECT, LAND, RETURN, TAKEOFF, TRANSIT, MissionConfig, MissionError
+from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
 from planner.mission.timing import time_parametrise
@@ -34,7 +36,7 @@ def _inspection_samples(traj: AgentTrajectory, smoothing: float = 0.0) -> tuple[
 
 
 def _separation_tolerance(
-    trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray, cfg: MissionConfig
+    trajectories: list[AgentTrajectory], uav: int, t: np.ndarray, p: np.ndarray, cfg: ResolvedMissionConfig
 ) -> np.ndarray:
     """``(T,)`` position tolerance of the thinning of UAV ``uav``'s samples ``p: (T, 3)`` at
     simulated times ``t: (T,)``: ``position_tolerance``, lowered where another UAV is near
@@ -142,7 +144,7 @@ def _sortie_points(
 
 
 def _parametrise_sortie(
-    p, n, kind, photo, cfg: MissionConfig, base_hold: np.ndarray | None = None, stop_inspection: bool = False
+    p, n, kind, photo, cfg: ResolvedMissionConfig, base_hold: np.ndarray | None = None, stop_inspection: bool = False
 ):
     """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation),
     ``stop_inspection`` stops at every inspection waypoint (so that waits added there do not
@@ -191,7 +193,7 @@ def _parametrise_sortie(
 
 
 def _routes(
-    trajectories: list[AgentTrajectory], cfg: MissionConfig, surface, ground_z: float, near_uavs: bool = False
+    trajectories: list[AgentTrajectory], cfg: ResolvedMissionConfig, surface, ground_z: float, near_uavs: bool = False
 ) -> list["_Route"]:
     """Inspection waypoints of every UAV: photo samples, thinning (with ``near_uavs`` the
     position tolerance lowered where another UAV is near, :func:`_separation_tolerance`),
@@ -200,7 +202,7 @@ def _routes(
     for uav, traj in enumerate(trajectories):
         sp, sn, contributing = _inspection_samples(traj, cfg.direction_smoothing)
         photos = select_photos(sp, sn, contributing, spacing=cfg.photo_spacing, angle=cfg.photo_angle)
-        tol = cfg.position_tolerance
+        tol: float | np.ndarray = cfg.position_tolerance
         if near_uavs:
             tol = _separation_tolerance(trajectories, uav, np.asarray(traj.t, dtype=np.float64)[: len(sp)], sp, cfg)
         idx = thin_samples(
@@ -427,7 +429,8 @@ def _fit(
 def _own_sorties(r: _Route, **ctx) -> list[tuple[float, _Piece]]:
     """Sorties of one UAV on its own: ``[(start time, piece)]``, turnaround between them."""
     cfg = ctx["cfg"]
-    out, entry, clock = [], 0, 0.0
+    out: list[tuple[float, Any]] = []
+    entry, clock = 0, 0.0
     while True:
         pc = _fit(r, entry, len(out), sum(len(x.p) for _, x in out), **ctx)
         out.append((clock, pc))

@@ -14,7 +14,7 @@ def thin_samples(
     p: np.ndarray,
     n: np.ndarray,
     *,
-    position_tolerance: float,
+    position_tolerance: float | np.ndarray,
     direction_tolerance: float,
     keep: np.ndarray | None = None,
     surface=None,
@@ -109,7 +109,7 @@ def select_photos(
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
     cand = np.flatnonzero(np.asarray(contributing, dtype=bool))
     out = []
-    last_s, last_n = -np.inf, None
+    last_s, last_n = -np.inf, np.zeros(3)  # no photo yet: the spacing test decides
     cos_limit = math.cos(angle)
     for k in cand:
         if arc[k] - last_s >= spacing or float(np.dot(n[k], last_n)) <= cos_limit:

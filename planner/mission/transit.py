@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from planner.mission.config import MissionConfig, MissionError
+from planner.mission.config import MissionError, ResolvedMissionConfig
 
 
-def declared_ground(cfg: MissionConfig, surface, summary: dict | None) -> float:
+def declared_ground(cfg: ResolvedMissionConfig, surface, summary: dict | None) -> float:
     """The ground (local z, m) of the take-off pads and of every height check: the mission's
     ``ground_z`` override, else the plan's declared ground (``summary["ground_z"]``, then
     ``scenario.structure.ground_z``), else the structure's lowest point, else z = 0 (no
@@ -55,14 +55,14 @@ def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float, tole
             )
 
 
-def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: MissionConfig) -> np.ndarray:
+def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: ResolvedMissionConfig) -> np.ndarray:
     if surface is None:
         return np.ones(len(a), dtype=bool)
     return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
 
 
 def _roadmap_transit(
-    a, b, *, surface, cfg: MissionConfig, ground_z: float, uav: int, waypoint: int, cache: dict | None
+    a, b, *, surface, cfg: ResolvedMissionConfig, ground_z: float, uav: int, waypoint: int, cache: dict | None
 ) -> np.ndarray:
     """Intermediate points of a clear path around the structure (:class:`planner.geometry.roadmap.Roadmap`,
     built once per :func:`build_missions` call and kept in ``cache``)."""
@@ -100,7 +100,7 @@ def _transit(
     b: np.ndarray,
     *,
     surface,
-    cfg: MissionConfig,
+    cfg: ResolvedMissionConfig,
     ground_z: float,
     uav: int,
     waypoint: int,

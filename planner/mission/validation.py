@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.mission.config import _EPS_LEG, HOME, LAND, TAKEOFF, FormatLimits, MissionConfig, MissionError
+from planner.mission.config import FormatLimits, HOME, LAND, MissionError, ResolvedMissionConfig, TAKEOFF, _EPS_LEG
 from planner.mission.model import Mission
 
 
@@ -40,7 +40,12 @@ def _fail(mission: Mission, waypoint: int, rule: str, detail: str):
 
 
 def validate_missions(
-    missions: list[Mission], surface, config: MissionConfig, *, limits: FormatLimits | None = None, item_count=None
+    missions: list[Mission],
+    surface,
+    config: ResolvedMissionConfig,
+    *,
+    limits: FormatLimits | None = None,
+    item_count=None,
 ) -> None:
     """Check every safety rule; raise :class:`MissionError` on the first violation.
 
@@ -196,7 +201,7 @@ class _Encounter:
     aj: bool
 
 
-def _first_encounter(missions: list[Mission], cfg: MissionConfig) -> _Encounter | None:
+def _first_encounter(missions: list[Mission], cfg: ResolvedMissionConfig) -> _Encounter | None:
     """The earliest separation violation of ``missions`` on the ``separation_dt`` grid
     (at least one of the two airborne), or None."""
     if len(missions) < 2 or not cfg.min_separation:
@@ -226,7 +231,7 @@ def _first_encounter(missions: list[Mission], cfg: MissionConfig) -> _Encounter 
     return first
 
 
-def _check_separation(missions: list[Mission], cfg: MissionConfig) -> None:
+def _check_separation(missions: list[Mission], cfg: ResolvedMissionConfig) -> None:
     e = _first_encounter(missions, cfg)
     if e is None:
         return
