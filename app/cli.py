@@ -27,12 +27,14 @@ def _add_serve(sub) -> None:
 
 def _cmd_serve(args) -> int:
     try:
+        # deferred: the web stack loads only for serve
         from app.main import serve
     except ImportError as exc:  # a core install (`pip install .`) has no web stack
         raise planner_cli.UserError(
             f"the web app needs the web extra ({exc.name} is missing): pip install 'inspection-planner[web]'"
         ) from None
 
+    # deferred: the web stack loads only for serve
     from app.jobs.store import DatabaseCorrupt
 
     try:

@@ -26,6 +26,10 @@ from app.limits import BodySizeLimit
 from app.security import AuthThrottle, RequestGuard
 from app.routers import compares, exports, health, missions, plans, scene, schema, structures
 from app.settings import Settings
+from planner import __version__
+from planner.perception import MODELS
+from app.models import ErrorResponse
+from planner.schema import error_message
 
 __all__ = ["create_app", "serve"]
 
@@ -63,6 +67,7 @@ def _start_viewer(settings: Settings):
     if not settings.viewer:
         return None
     try:
+        # deferred: viser and the viewer load only when the viewer is enabled
         from app.viewer import guard
         from app.viewer.app import start_viewer
 
@@ -204,6 +209,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
 def _worker_pool(settings: Settings, store: JobStore):
     """Task engine selection: embedded worker processes, or RQ workers (app/jobs/rq_engine.py)."""
     if settings.task_engine == "rq":
+        # deferred: rq and redis (the [distributed] extra) only with the rq engine
         from app.jobs.rq_engine import RqDispatcher
 
         return RqDispatcher(settings, store)
@@ -214,6 +220,7 @@ def _warm_imports() -> None:
     """Import what validating a plan request needs (planner modules, perception models)."""
     import importlib
 
+    # deferred: the warm-up itself, run once the app has started
     from planner.plan import PLANNERS
 
     for name in (*PLANNERS.values(), "planner.perception", "planner.export"):
@@ -237,7 +244,6 @@ async def _supervise(pool: WorkerPool, settings: Settings, period_s: float = 0.5
 
 
 def _version() -> str:
-    from planner import __version__
 
     return __version__
 
@@ -268,7 +274,6 @@ def _document_errors_as_json(app: FastAPI) -> None:
             components = schema.setdefault("components", {}).setdefault("schemas", {})
             for name in ("HTTPValidationError", "ValidationError"):
                 components.pop(name, None)
-            from app.models import ErrorResponse
 
             components.setdefault("ErrorResponse", ErrorResponse.model_json_schema())
             app.openapi_schema = schema
@@ -310,8 +315,6 @@ def _install_error_handlers(app: FastAPI) -> None:
 def format_validation_errors(errors) -> str:
     """pydantic errors -> ``"agents.count: must be an integer, got 'x'; ..."`` (the wording of
     :func:`planner.schema.error_message`, as the CLI says it)."""
-    from planner.perception import MODELS
-    from planner.schema import error_message
 
     parts = []
     for err in list(errors)[:5]:

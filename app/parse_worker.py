@@ -126,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     yield_cpu_to_the_api()
     out = Path(args.out)
     try:
+        # deferred: imported in the sandboxed child, after its limits are set
         from planner.geometry.structure import StructureError, load_structure
     except ImportError as exc:
         _write(out, {"ok": False, "error": f"structure parsing is not available: {exc}"})

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 from scipy.spatial import cKDTree
+from planner.perception import make_perception
 
 __all__ = [
     "sample_weights",
@@ -197,8 +198,6 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
         )
     else:
         if model is None:
-            from planner.perception import make_perception
-
             model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
         if getattr(model, "name", "") == "footprint6":
             # The chapter 6 footprint is a cost (f <= 0), not a perception rate: there is no

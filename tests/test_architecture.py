@@ -171,48 +171,11 @@ def _deferred_imports_without_a_reason(path: Path) -> list[int]:
     return bad
 
 
-# Modules still being changed by other work; cleared as that work lands.
-DEFERRED_IMPORTS_PENDING = {
-    "app.cli",
-    "app.jobs.pool",
-    "app.jobs.runner",
-    "app.main",
-    "app.parse_worker",
-    "app.routers.compares",
-    "app.routers.exports",
-    "app.routers.health",
-    "app.routers.missions",
-    "app.routers.plans",
-    "app.routers.scene",
-    "app.routers.schema",
-    "app.routers.structures",
-    "planner.distributed.agent",
-    "planner.distributed.observer",
-    "planner.export._mavlink",
-    "planner.export.dji_wpml",
-    "planner.export.pipeline",
-    "planner.export.summary",
-    "planner.metrics",
-    "planner.mission.config",
-    "planner.mission.transit",
-    "planner.planners.circumnavigation.mission",
-    "planner.planners.coverage.result",
-    "planner.planners.inspection.run",
-    "planner.planners.inspection.switching",
-    "planner.planners.orbit",
-    "planner.thesis.ch6",
-    "planner.thesis.ch7",
-    "planner.thesis.figures",
-}
-
-
 def test_function_level_imports_of_the_project_say_why():
     """A project module imported inside a function is deferred on purpose (start-up time, a heavy
     optional dependency, a cycle it breaks); the comment says which."""
     unexplained = {}
     for name, path in MODULES.items():
-        if name in DEFERRED_IMPORTS_PENDING:
-            continue
         lines = _deferred_imports_without_a_reason(path)
         if lines:
             unexplained[name] = lines

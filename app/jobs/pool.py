@@ -46,6 +46,7 @@ def _warm_up() -> None:
     memory budget applies, so the budget measures planning, not loading shared libraries."""
     import importlib
 
+    # deferred: the worker process loads the planners (warm-up), the API never does
     from planner.plan import PLANNERS
 
     for name in (*_WARM_MODULES, *PLANNERS.values()):

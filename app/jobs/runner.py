@@ -28,10 +28,12 @@ log = logging.getLogger("app.jobs.runner")
 
 def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable[[], bool] = lambda: False) -> str:
     """Plan (or compare) one claimed job to its final state; returns that state."""
+    # deferred: the planning stack loads in the worker process, not in the API
     from planner.scenario import ScenarioError, load_scenario
 
     user_errors: tuple[type[BaseException], ...] = (ScenarioError,)
     try:
+        # deferred: the planning stack loads in the worker process, not in the API
         from planner.geometry.structure import StructureError
 
         user_errors += (StructureError,)
@@ -60,6 +62,7 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
             if job["planner"] == COMPARE:
                 write = _run_compare(job, recorder)
             else:
+                # deferred: the planning stack loads in the worker process, not in the API
                 from planner.plan import run_plan
 
                 result = run_plan(
@@ -128,6 +131,7 @@ def finish_failed(
 
 def _plan_writer(result) -> Callable[[Path], dict]:
     """Writes a plan result into a folder and returns the job summary."""
+    # deferred: the planning stack loads in the worker process, not in the API
     from planner.scenario import write_result
 
     def write(folder: Path) -> dict:
@@ -139,6 +143,7 @@ def _plan_writer(result) -> Callable[[Path], dict]:
 
 def _run_compare(job: dict, progress: Callable[[dict], None]) -> Callable[[Path], dict]:
     """Run a comparison job; returns the writer of its report (compare.json, report.md, charts)."""
+    # deferred: the planning stack loads in the worker process, not in the API
     from planner.compare import DEFAULT_PLANNERS, compare_planners, write_report
     from planner.scenario import load_scenario
 

@@ -42,6 +42,7 @@ async def submit_compare(
     settings: Settings = Depends(get_settings),
     store: JobStore = Depends(get_store),
 ) -> PlanAccepted:
+    # deferred: the API loads planner.compare only when a comparison is submitted
     from planner.compare import DEFAULT_PLANNERS
 
     planners = tuple(body.planners) if body.planners else None

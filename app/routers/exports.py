@@ -187,6 +187,7 @@ def parse_mission(text: str | None) -> dict | None:
     if not isinstance(value, dict):
         raise api_error(422, "mission: must be a JSON object of MissionConfig fields")
     try:  # the schema's bounds, checked here at once (the export child gets only sane values)
+        # deferred: the mission stack loads only when an export request is checked
         from planner.mission import MissionConfig
         from planner.scenario import ScenarioError, config_from_dict
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from app.models import HealthResponse
+from planner import __version__
 
 router = APIRouter(tags=["health"])
 
@@ -14,7 +15,6 @@ async def health(request: Request) -> HealthResponse:
     """On the event loop, not in the thread pool: under load every pool thread may be busy with
     other routes, and health must still answer at once. Its one query is a read of a small
     table (WAL: never blocked by writers)."""
-    from planner import __version__
 
     state = request.app.state
     workers = len(state.pool.pids) if state.pool is not None else 0

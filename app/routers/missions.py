@@ -30,6 +30,7 @@ _STREAM_ID = re.compile(r"^\d{1,20}-\d{1,20}$")
 
 
 def _repository(settings: Settings, mission: str):
+    # deferred: redis is the optional [distributed] extra
     from planner.cloud.redis_repository import RedisRepository
 
     if not settings.redis_url:

@@ -29,6 +29,7 @@ _RESULT_FILES = re.compile(r"^(result\.json|agent_\d{1,3}\.(csv|npz))$")
 def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> None:
     """Checks that would otherwise only fail inside the worker: API limits, the planner's own
     section and the perception parameters (raise ScenarioError naming the field)."""
+    # deferred: planner.plan and the structure routes load on the first submission (start-up stays light; no import cycle with structures)
     from planner.plan import planner_module
     from planner.scenario import ScenarioError, config_from_dict
     from planner.sections import planner_section
@@ -61,6 +62,7 @@ def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> 
     params = dict(scenario.perception)
     name = params.pop("model", None)
     if name is not None:
+        # deferred: planner.plan and the structure routes load on the first submission (start-up stays light; no import cycle with structures)
         from planner.perception import MODELS
 
         if not isinstance(name, str) or name not in MODELS:
@@ -75,6 +77,7 @@ def prevalidate(scenario, settings: Settings, structure: dict | None = None) -> 
 async def structure_report_for_spacing(request: Request, store: JobStore, data: dict) -> None:
     """A landmark spacing implies a count from the surface area: make sure a built-in
     structure's report (parsed lazily) is known before :func:`prevalidate` checks it."""
+    # deferred: planner.plan and the structure routes load on the first submission (start-up stays light; no import cycle with structures)
     from app.routers.structures import with_report
 
     spacing = (data.get("landmarks") or {}).get("spacing") if isinstance(data.get("landmarks"), dict) else None
@@ -89,6 +92,7 @@ async def structure_report_for_spacing(request: Request, store: JobStore, data: 
 def validated_scenario(data: dict, settings: Settings, store: JobStore, *, planners=None):
     """Parse and check a scenario request: ``(Scenario, structure meta)``; 422 naming the
     field otherwise. ``planners`` (a comparison) checks each planner's section too."""
+    # deferred: planner.plan and the structure routes load on the first submission (start-up stays light; no import cycle with structures)
     from planner.scenario import ScenarioError, load_scenario
 
     try:

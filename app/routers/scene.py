@@ -64,6 +64,7 @@ def _cached(key: str, compute):
 
 
 def _landmarks_of(scenario_dict: dict, structure_path: str) -> LandmarkSet:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from planner.plan import build_problem
     from planner.scenario import load_scenario
 
@@ -86,6 +87,7 @@ def _landmarks_of(scenario_dict: dict, structure_path: str) -> LandmarkSet:
 
 
 def _geometry_of(path: str, scale: float, up_axis: str, recentre: bool) -> StructureGeometry:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from planner.geometry.structure import load_structure
 
     def compute() -> StructureGeometry:
@@ -138,6 +140,7 @@ async def plan_scenario(plan_id: ResourceId, store: JobStore = Depends(get_store
 async def plan_landmarks(
     plan_id: ResourceId, store: JobStore = Depends(get_store), settings: Settings = Depends(get_settings)
 ) -> LandmarkSet:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from app.jobs.store import COMPARE
 
     job = await asyncio.to_thread(_job_or_404, store, plan_id)
@@ -163,6 +166,7 @@ async def preview_scenario(
     store: JobStore = Depends(get_store),
     settings: Settings = Depends(get_settings),
 ) -> LandmarkSet:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from app.routers.plans import validated_scenario
 
     scenario, structure = await asyncio.to_thread(validated_scenario, body, settings, store)
@@ -200,6 +204,7 @@ async def structure_geometry(
 
 
 async def _answer(compute, scenario: dict, path: str) -> LandmarkSet:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from planner.errors import InputError
 
     try:
@@ -223,6 +228,7 @@ async def plan_waypoints(
     settings: Settings = Depends(get_settings),
     store: JobStore = Depends(get_store),
 ) -> dict:
+    # deferred: building a scene loads the planning stack only when a viewer asks for one (and avoids a cycle with the plan routes)
     from app.routers.exports import ExportFormat, export_plan
 
     response = await export_plan(

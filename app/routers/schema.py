@@ -10,6 +10,8 @@ from fastapi import APIRouter, Depends
 from pydantic import BaseModel, Field
 
 from app.deps import errors, require_token
+from planner.schema import json_schema
+from planner.sections import PLANNERS, all_sections
 
 router = APIRouter(prefix="/schema", tags=["schema"], dependencies=[Depends(require_token)])
 
@@ -24,8 +26,6 @@ class SchemaResponse(BaseModel):
 
 @lru_cache(maxsize=1)
 def _schema() -> SchemaResponse:
-    from planner.schema import json_schema
-    from planner.sections import PLANNERS, all_sections
 
     return SchemaResponse(
         sections={name: json_schema(cls) for name, cls in all_sections().items()}, planners=list(PLANNERS)

@@ -46,6 +46,7 @@ _UPLOAD_BODY = {
 def register_builtin_structures(store: JobStore) -> int:
     """Record the demo structures of :mod:`planner.assets` as built-ins (at start-up)."""
     try:
+        # deferred: the demo catalogue loads on the first structure request
         from planner.assets import DEMO_STRUCTURES, find_structure
     except ImportError:
         return 0

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.mission import HOME, LAND, TAKEOFF, FormatLimits, Mission, ResolvedMissionConfig, compass_heading_deg
+from planner.scenario import ScenarioError
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2
@@ -72,8 +73,6 @@ class Item:
 
 def check_firmware(firmware: str) -> str:
     if firmware not in MAV_AUTOPILOT:
-        from planner.scenario import ScenarioError
-
         raise ScenarioError(f"firmware: must be one of {sorted(MAV_AUTOPILOT)}, got {firmware!r}")
     return firmware
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from planner.export.formats import zip_bytes
 from planner.mission import FormatLimits, Mission, ResolvedMissionConfig, compass_heading_deg
+from planner.scenario import ScenarioError
 
 EXTENSION = "kmz"
 PER_SORTIE = True
@@ -87,7 +88,6 @@ PAYLOADS: dict[str, int] = {
 def aircraft(config: ResolvedMissionConfig) -> tuple[int, int, int]:
     """``(droneEnumValue, droneSubEnumValue, payloadEnumValue)`` of ``config.dji_drone`` /
     ``dji_payload`` (ScenarioError naming the known values when unknown or not carried)."""
-    from planner.scenario import ScenarioError
 
     name = getattr(config, "dji_drone", "M3E")
     if name not in DRONES:

@@ -14,6 +14,12 @@ from pathlib import Path
 
 from planner.export.formats import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
 from planner.scenario import ScenarioError
+from planner.mission import validate_missions
+from planner.scenario import read_result
+from planner.geometry.structure import load_structure
+from planner.mission import build_missions, mission_config_for
+from planner.export._mavlink import check_firmware
+from planner.export.summary import _target_name, mission_summary
 
 __all__ = [
     "file_names",
@@ -49,7 +55,6 @@ def render_missions(
     Returns ``{file name: content}``; raises :class:`planner.mission.MissionError` on the
     first violation (nothing rendered) and ScenarioError on a bad format/firmware/home.
     """
-    from planner.mission import validate_missions
 
     module = format_module(fmt)
     if geo is None and fmt not in LOCAL_FORMATS:
@@ -117,9 +122,6 @@ def load_plan_dir(
     ``structure_file`` a CLI plan records in result.json). With ``fmt`` (and
     ``MissionConfig.fit_format_limits``), sorties are also cut to fit the format's item cap.
     """
-    from planner.scenario import read_result
-    from planner.geometry.structure import load_structure
-    from planner.mission import build_missions, mission_config_for
 
     plan_dir = Path(plan_dir)
     if not (plan_dir / "result.json").is_file():
@@ -204,7 +206,6 @@ def export_plan_dir(
     Nothing is written when a rule is violated.
     """
     format_module(fmt)
-    from planner.export._mavlink import check_firmware
 
     check_firmware(firmware)
     geo = None
@@ -220,8 +221,6 @@ def export_plan_dir(
     if figures is not None:
         figures.extend(mission_figures(missions))
     if report is not None:
-        from planner.export.summary import _target_name, mission_summary
-
         report.update(
             mission_summary(
                 missions, config, surface, ground_z=float(missions[0].ground_z), built_for=_target_name(fmt, firmware)
@@ -244,7 +243,6 @@ def plan_summary(
 ) -> dict:
     """Build the missions of a plan folder for ``fmt`` (sorties cut to its cap) and return
     their :func:`mission_summary` (JSON-ready): the function the API route calls."""
-    from planner.export.summary import _target_name, mission_summary
 
     summary, missions, config, surface = load_plan_dir(
         plan_dir, mission=mission, fmt=fmt, firmware=firmware, structure_path=structure_path

@@ -27,6 +27,7 @@ import numpy as np
 
 from planner.mission import HOME, LAND, TAKEOFF, Mission, ResolvedMissionConfig
 from planner.mission.angles import _unit
+from planner.export.formats import format_module
 
 __all__ = ["mission_summary", "summary_text", "corner_acceleration", "EXPORT_TARGETS"]
 
@@ -112,7 +113,6 @@ def _sortie_clearance(m: Mission, sl: slice, surface, step: float) -> float | No
 
 
 def _format_counts(sortie: Mission, config: ResolvedMissionConfig) -> dict[str, int]:
-    from planner.export.formats import format_module
 
     out = {}
     for fmt, fw in EXPORT_TARGETS:
@@ -135,7 +135,6 @@ def mission_summary(
 ) -> dict:
     """The pre-flight summary of ``missions`` (see the module docstring). ``built_for`` names
     the format whose item cap the sorties were cut to (for the advice on the others)."""
-    from planner.export.formats import format_module
 
     uavs, warnings = [], []
     for i, m in enumerate(missions):

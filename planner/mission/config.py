@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from planner.errors import InputError
 from planner.schema import Coordinate, param, section
 from planner.scenario import ScenarioError, check, config_from_dict
+from planner.scenario import VehicleLimits
 
 
 WAYPOINT_KINDS = ("home", "takeoff", "transit", "inspect", "return", "land")
@@ -210,7 +211,6 @@ class MissionConfig:
     def resolved(self, vehicle: dict | None = None) -> "ResolvedMissionConfig":
         """A copy with the ``None`` vehicle limits taken from ``vehicle`` (a scenario's
         ``vehicle`` section) or the :class:`planner.scenario.VehicleLimits` defaults."""
-        from planner.scenario import VehicleLimits
 
         limits = config_from_dict(VehicleLimits, dict(vehicle or {}), "vehicle")
         out = dataclasses.replace(self)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from planner.mission.config import MissionError, ResolvedMissionConfig
+from planner.geometry.roadmap import Roadmap, RoadmapError
 
 
 def declared_ground(cfg: ResolvedMissionConfig, surface, summary: dict | None) -> float:
@@ -66,7 +67,6 @@ def _roadmap_transit(
 ) -> np.ndarray:
     """Intermediate points of a clear path around the structure (:class:`planner.geometry.roadmap.Roadmap`,
     built once per :func:`build_missions` call and kept in ``cache``)."""
-    from planner.geometry.roadmap import Roadmap, RoadmapError
 
     cache = {} if cache is None else cache
     floor = ground_z + max(cfg.altitude_min, cfg.min_clearance / 2)

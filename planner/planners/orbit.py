@@ -34,6 +34,7 @@ import shapely
 from planner.schema import param, section
 from planner.metrics import cumulated_coverage, min_separation
 from planner.scenario import AgentTrajectory, MODE_NAMES, PlanResult, ScenarioError, check, config_from_dict
+from planner.perception import make_perception
 
 __all__ = ["OrbitConfig", "OrbitGeometry", "orbit_geometry", "orbit_trajectories", "plan"]
 
@@ -292,7 +293,6 @@ def _camera_defaults(scenario, model) -> tuple[float | None, float | None, float
 def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     """Plan the structure scan of ``problem`` (a :class:`planner.plan.PlanningProblem`)
     and score it with the scenario's perception model."""
-    from planner.perception import make_perception
 
     t0 = time.perf_counter()
     scenario = problem.scenario

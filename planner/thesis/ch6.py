@@ -22,6 +22,8 @@ import numpy as np
 
 from planner.thesis import figures
 from planner.thesis.rows import row, write_json
+from planner.plan import build_problem, run_plan
+from planner.scenario import load_scenario
 
 CHAPTER = "6"
 SCENARIOS = Path(__file__).resolve().parents[2] / "assets" / "scenarios"
@@ -36,8 +38,6 @@ EXPERIMENT_FINAL = np.array([[0.0, 1.3, 0.68], [0.5, -1.7, 0.8]])
 def run_scenario(name: str, *, t_final: float | None = None, snapshot_times=()) -> tuple:
     """Plan ``assets/scenarios/NAME.json`` (optionally shortened); returns the result
     summary, the partition snapshots closest to ``snapshot_times`` and the landmarks."""
-    from planner.plan import build_problem, run_plan
-    from planner.scenario import load_scenario
 
     data = json.loads((SCENARIOS / f"{name}.json").read_text())
     cov = data.setdefault("coverage", {})

@@ -14,6 +14,10 @@ import numpy as np
 
 from planner.thesis import figures
 from planner.thesis.rows import row, write_json
+from planner.cloud.repository import InMemoryRepository
+from planner.distributed.agent import load_problem
+from planner.planners.inspection import simulate
+from planner.scenario import MODE_NAMES
 
 CHAPTER = "7"
 SCENARIO = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "thesis_ch7_sinusoid.json"
@@ -23,10 +27,6 @@ SNAPSHOT_TIMES = (0.0, 15.0, 30.0, 45.0)
 
 def run(out: Path, quick: bool = False) -> dict:
     """Run the §7.6 scenario (the same in quick mode: it takes seconds); figures and rows."""
-    from planner.cloud.repository import InMemoryRepository
-    from planner.distributed.agent import load_problem
-    from planner.planners.inspection import simulate
-    from planner.scenario import MODE_NAMES
 
     out.mkdir(parents=True, exist_ok=True)
     cpu0 = time.process_time()

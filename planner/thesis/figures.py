@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from planner.scenario import MODE_NAMES
 
 __all__ = [
     "pinning_figures",
@@ -297,7 +298,6 @@ def inspection_figures(run, q, snaps: list[dict], c_star: float, out: Path) -> l
     cloud accesses per agent, trajectories, active controller per agent, four snapshots
     (agents as arrows p_i -> n_i, landmarks coloured red -> blue as e_cloud goes C* -> 0).
     ``snaps``: [{"t", "p": (N, 3), "n": (N, 3), "e_cloud": (M,)}]."""
-    from planner.scenario import MODE_NAMES
 
     plt = _plt()
     paths = []

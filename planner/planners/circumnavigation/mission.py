@@ -12,6 +12,9 @@ from planner.scenario import AgentTrajectory, PlanResult, ScenarioError, check, 
 from planner.planners.circumnavigation.config import TWO_PI, CircumnavigationConfig
 from planner.planners.circumnavigation.rule_a import ring_bound_terms
 from planner.planners.circumnavigation.simulation import simulate
+from planner.metrics import cumulated_coverage
+from planner.metrics import min_separation
+from planner.perception import make_perception
 
 
 def default_geometry(
@@ -78,9 +81,6 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     order. The trajectories are scored with the scenario's perception model like every
     other planner's (:func:`planner.metrics.cumulated_coverage`).
     """
-    from planner.metrics import cumulated_coverage
-    from planner.metrics import min_separation
-    from planner.perception import make_perception
 
     t0 = time.perf_counter()
     scenario = problem.scenario

@@ -14,11 +14,11 @@ from planner.scenario import (
 )
 from planner.planners.coverage.config import CoverageConfig, MODE_HOLD, MODE_TRANSIT
 from planner.planners.coverage.run import CoverageRun, simulate
+from planner.perception import make_perception
 
 
 def make_model(spec: dict | None, *, surface=None):
     """The perception model of a coverage scenario (default ``footprint6``)."""
-    from planner.perception import make_perception
 
     return make_perception(spec or {}, surface=surface, default_model="footprint6")
 

@@ -16,6 +16,8 @@ from planner.planners.inspection.config import DEFAULT_PERCEPTION, AccessEvent, 
 from planner.planners.inspection.kinematics import _norm
 from planner.planners.inspection.team import InspectionTeam
 from planner.scenario import MODE_NAMES, AgentTrajectory, PlanResult, VehicleLimits, config_from_dict
+from planner.perception import make_perception
+from planner.planners.viewpoints.warmstart import goals_for_problem
 
 
 @dataclass
@@ -241,7 +243,6 @@ def peak_acceleration_and_jerk(p: np.ndarray, dt: float) -> tuple[float, float]:
 
 def plan(problem, *, progress=None, should_stop=None, repository: CloudRepository | None = None) -> PlanResult:
     """Run the inspection planner on a :class:`planner.plan.PlanningProblem`."""
-    from planner.perception import make_perception
 
     t0 = time.perf_counter()
     scenario = problem.scenario
@@ -254,8 +255,6 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         repository = InMemoryRepository(np.full(len(q), config.C_star))
     goals = None
     if config.warm_start:
-        from planner.planners.viewpoints.warmstart import goals_for_problem
-
         goals = goals_for_problem(problem, C_star=config.C_star)
     run = simulate(
         q,
