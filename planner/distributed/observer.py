@@ -380,6 +380,8 @@ class MissionObserver:
             if done or now >= deadline:
                 break
         self._poll_or_wait(deadline=time.monotonic() + 10.0)
+        if on_event is not None and self._pending:  # accesses the final read brought: one last event
+            on_event(self.progress_event(landmark_coverage=True))
         return self.summary()
 
     def _poll_or_wait(self, *, deadline: float, block_ms: int | None = None) -> bool:
