@@ -389,7 +389,7 @@ def _cmd_agent(args) -> int:
     import signal
 
     # deferred: each subcommand loads only its own modules (fast start-up and --help)
-    from planner.distributed.agent import AgentOptions, load_problem, mission_scenario, open_mission, run_agent
+    from planner.distributed.agent import AgentOptions, load_problem, run_agent
 
     problem, config, model, floor = load_problem(args.scenario)
     options = AgentOptions(speedup=args.speedup, start_delay=args.start_delay, publish_interval=args.publish_interval)
@@ -397,16 +397,7 @@ def _cmd_agent(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     try:
         options.validate()
-        repo = open_mission(
-            args.repository,
-            args.mission,
-            problem.q,
-            problem.m,
-            config.C_star,
-            n_agents=len(problem.starts),
-            dt=config.dt,
-            scenario=mission_scenario(problem),
-        )
+        repo = _open_mission(args, problem, config)
         report = run_agent(
             problem, config, model, repo, args.agent, options, floor=floor, should_stop=lambda: bool(stop)
         )
@@ -419,6 +410,23 @@ def _cmd_agent(args) -> int:
         f"{len(report.accesses)} cloud accesses, wall {report.wall_time_s:.2f} s"
     )
     return 0 if report.state == "done" else 1
+
+
+def _open_mission(args, problem, config):
+    """The repository of the mission ``args.mission`` at ``args.repository`` for ``problem``."""
+    # deferred: each subcommand loads only its own modules (fast start-up and --help)
+    from planner.distributed.agent import mission_scenario, open_mission
+
+    return open_mission(
+        args.repository,
+        args.mission,
+        problem.q,
+        problem.m,
+        config.C_star,
+        n_agents=len(problem.starts),
+        dt=config.dt,
+        scenario=mission_scenario(problem),
+    )
 
 
 def _add_observe(sub) -> None:
@@ -439,21 +447,12 @@ def _add_observe(sub) -> None:
 
 def _cmd_observe(args) -> int:
     # deferred: each subcommand loads only its own modules (fast start-up and --help)
-    from planner.distributed.agent import load_problem, mission_scenario, open_mission
+    from planner.distributed.agent import load_problem
     from planner.distributed.observer import MissionObserver
 
     problem, config, model, _ = load_problem(args.scenario)
     try:
-        repo = open_mission(
-            args.repository,
-            args.mission,
-            problem.q,
-            problem.m,
-            config.C_star,
-            n_agents=len(problem.starts),
-            dt=config.dt,
-            scenario=mission_scenario(problem),
-        )
+        repo = _open_mission(args, problem, config)
         observer = MissionObserver(
             repo, problem.q, problem.m, model, config.C_star, n_agents=len(problem.starts), lost_after=args.lost_after
         )

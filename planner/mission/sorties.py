@@ -154,19 +154,23 @@ def _parametrise_sortie(
     stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
     if stop_inspection:
         stop |= kind == INSPECT
-    t, v_j, speed, hold = time_parametrise(
-        p,
-        n,
-        v_max=cfg.v_max,
-        a_max=cfg.a_max,
-        yaw_rate_max=cfg.yaw_rate_max,
-        omega_max=cfg.omega_max,
-        stop=stop,
-        hold=hold,
-        speed_min=cfg.speed_min,
-        corner_radius=cfg.acceptance_radius,
-        j_max=cfg.j_max,
-    )
+
+    def timed(stop: np.ndarray, hold: np.ndarray):
+        return time_parametrise(
+            p,
+            n,
+            v_max=cfg.v_max,
+            a_max=cfg.a_max,
+            yaw_rate_max=cfg.yaw_rate_max,
+            omega_max=cfg.omega_max,
+            stop=stop,
+            hold=hold,
+            speed_min=cfg.speed_min,
+            corner_radius=cfg.acceptance_radius,
+            j_max=cfg.j_max,
+        )
+
+    t, v_j, speed, hold = timed(stop, hold)
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
         # Wait after a photo when the next one would come before the camera is ready.
         shots = np.flatnonzero(photo)
@@ -176,19 +180,7 @@ def _parametrise_sortie(
         if extra.any():
             hold = base + extra
             stop |= hold > 0
-            t, v_j, speed, hold = time_parametrise(
-                p,
-                n,
-                v_max=cfg.v_max,
-                a_max=cfg.a_max,
-                yaw_rate_max=cfg.yaw_rate_max,
-                omega_max=cfg.omega_max,
-                stop=stop,
-                hold=hold,
-                speed_min=cfg.speed_min,
-                corner_radius=cfg.acceptance_radius,
-                j_max=cfg.j_max,
-            )
+            t, v_j, speed, hold = timed(stop, hold)
     return t, v_j, speed, hold
 
 
