@@ -123,17 +123,79 @@ def fastest_cruise(L, v0, v1, v_max: float, a: float, j: float) -> np.ndarray:
     return np.where(fits, np.maximum(float(v_max), np.maximum(v0, v1)), lo)
 
 
+def _reachable_from_rest(D: np.ndarray, a: float, j: float) -> np.ndarray:
+    """Highest speed (m/s) reached from rest within ``D`` m: the vectorised
+    :func:`reachable_speed_scalar` at ``v0 = 0``."""
+    if not math.isfinite(j):
+        return np.sqrt(2 * a * D)
+    # Full acceleration reached when D >= a^3 / j^2: (dv/2)(dv/a + a/j) = D.
+    qb = a / (2 * j)
+    full = a * (-qb + np.sqrt(qb * qb + 2 * D / a))
+    # Below a_max: dv = j s^2 with j s^3 = D.
+    return np.where(D >= a**3 / j**2, full, j * np.cbrt(D / j) ** 2)
+
+
+def _cruise_for_time_scalar(L: float, T: float, v_max: float, a: float, j: float) -> float:
+    """:func:`cruise_for_time` for one leg, in floats (numpy's per-call cost is most of it)."""
+    if L <= 1e-12:
+        return 0.0
+    hi = min(v_max, reachable_speed_scalar(0.0, 0.5 * L, a, j))
+    if not math.isfinite(T):
+        return 0.0
+    ramp = a / j if math.isfinite(j) else 0.0
+
+    def duration(vc: float) -> float:  # stop-to-stop, reaching vc
+        a_p = min(a, math.sqrt(vc * j)) if math.isfinite(j) else a
+        return vc / a_p + (a_p / j if math.isfinite(j) else 0.0) + L / vc
+
+    if hi <= 0.0 or T <= duration(hi):
+        return hi
+    t_a = T - ramp
+    vc = 0.5 * a * (t_a - math.sqrt(max(t_a * t_a - 4 * L / a, 0.0)))
+    if vc < a * ramp:  # below full acceleration: bisect s = sqrt(vc) as the array version does
+        lo_s, hi_s = 0.0, math.sqrt(min(a * ramp, hi))
+        for _ in range(_BISECTIONS):
+            mid = 0.5 * (lo_s + hi_s)
+            if 2 * mid / math.sqrt(j) + L / max(mid * mid, 1e-300) > T:
+                lo_s = mid
+            else:
+                hi_s = mid
+        vc = hi_s * hi_s
+    return min(max(vc, 0.0), hi)
+
+
 def cruise_for_time(L, T, v_max: float, a: float, j: float) -> np.ndarray:
-    """Cruise speed of stop-to-stop legs of length ``L`` flown in ``T`` s (``T`` at least
-    the fastest time): the leg time falls as the cruise rises, bisected."""
+    """Cruise speed (m/s) of stop-to-stop legs of length ``L`` (m) flown in ``T`` s (``T`` at
+    least the fastest time; the fastest cruise otherwise).
+
+    In closed form (the export's de-confliction slows thousands of legs one at a time): a
+    stop-to-stop leg cruising at ``vc`` lasts ``T(vc) = t_p(vc) + L / vc`` with ``t_p`` the
+    duration of one speed change, falling in ``vc`` up to the fastest cruise. At full
+    acceleration (``vc >= a^2 / j``) that is a quadratic in ``vc``; below it ``t_p = 2
+    sqrt(vc / j)``, bisected (only for legs slower than ``a^2 / j``, 0.5 m/s by default).
+    """
+    if np.ndim(L) == 0 and np.ndim(T) == 0:  # one leg at a time from the de-confliction
+        return np.float64(_cruise_for_time_scalar(float(L), float(T), v_max, a, j))
     L, T = np.broadcast_arrays(np.asarray(L, dtype=np.float64), np.asarray(T, dtype=np.float64))
-    zero = np.zeros(L.shape)
-    lo, hi = zero.copy(), fastest_cruise(L, zero, zero, v_max, a, j)
-    for _ in range(_BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        slow = leg_time(L, zero, zero, np.maximum(mid, 1e-12), a, j) > T
-        lo, hi = np.where(slow, mid, lo), np.where(slow, hi, mid)
-    return hi
+    hi = np.minimum(float(v_max), _reachable_from_rest(0.5 * np.maximum(L, 0.0), a, j))
+    ramp = a / j if math.isfinite(j) else 0.0
+    v_full = a * ramp  # the slowest cruise reaching a_max
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        t_a = T - ramp
+        root = 0.5 * a * (t_a - np.sqrt(np.maximum(t_a * t_a - 4 * L / a, 0.0)))
+        vc = np.where(np.isfinite(T), root, 0.0)
+        below = vc < v_full
+        if np.any(below):
+            # 2 s^3 / sqrt(j) - T s^2 + L = 0 for s = sqrt(vc); T(s) falls up to the fastest
+            # cruise (beyond it the leg would not reach vc and the formula no longer holds).
+            lo_s, hi_s = np.zeros(L.shape), np.sqrt(np.minimum(v_full, hi))
+            for _ in range(_BISECTIONS):
+                mid = 0.5 * (lo_s + hi_s)
+                slow = 2 * mid / math.sqrt(j) + L / np.maximum(mid * mid, 1e-300) > T
+                lo_s, hi_s = np.where(slow, mid, lo_s), np.where(slow, hi_s, mid)
+            vc = np.where(below, hi_s * hi_s, vc)
+        vc = np.where(T > leg_time(L, 0.0, 0.0, np.maximum(hi, 1e-12), a, j), np.clip(vc, 0.0, hi), hi)
+    return np.where(L > 1e-12, vc, 0.0)
 
 
 def leg_position(tau, T, L, v0, v1, vc, a: float, j: float) -> np.ndarray:

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.mission.profile import fastest_cruise, leg_position, leg_time, reachable_speed_scalar
+from planner.mission.profile import cruise_for_time, fastest_cruise, leg_position, leg_time, reachable_speed_scalar
 from planner.mission.timing import time_parametrise
 from tests.support.jerk import ruckig_leg_bound, ruckig_time
 
@@ -30,6 +30,23 @@ def test_leg_times_are_ruckigs_time_optimal_ones():
         vc = fastest_cruise(L, v0, v1, V_MAX, A_MAX, J_MAX)
         ours = float(leg_time(L, v0, v1, vc, A_MAX, J_MAX))
         assert ours == pytest.approx(ruckig_time(L, v0, v1, V_MAX, A_MAX, J_MAX), rel=2e-3, abs=2e-3)
+
+
+@pytest.mark.parametrize("j_max", [J_MAX, 1.0, math.inf])
+def test_a_leg_slowed_to_a_given_time_lasts_that_time(j_max):
+    # The closed form of cruise_for_time against leg_time (bisected before): legs from 1 cm
+    # to 50 m, slowed from their fastest time up to 20x, and asked faster than possible.
+    rng = np.random.default_rng(5)
+    L = np.concatenate([rng.uniform(1e-4, 0.05, 200), rng.uniform(0.05, 50.0, 2000)])
+    fastest = leg_time(L, 0.0, 0.0, fastest_cruise(L, 0.0, 0.0, V_MAX, A_MAX, j_max), A_MAX, j_max)
+    T = fastest * rng.uniform(1.0, 20.0, L.size)
+    vc = cruise_for_time(L, T, V_MAX, A_MAX, j_max)
+    assert np.all(vc > 0) and np.all(vc <= V_MAX)
+    np.testing.assert_allclose(leg_time(L, 0.0, 0.0, vc, A_MAX, j_max), T, rtol=1e-9, atol=1e-9)
+    one_at_a_time = [float(cruise_for_time(float(x), float(y), V_MAX, A_MAX, j_max)) for x, y in zip(L[::10], T[::10])]
+    np.testing.assert_allclose(one_at_a_time, vc[::10], rtol=1e-12, atol=1e-12)  # the scalar path
+    too_fast = cruise_for_time(L, 0.5 * fastest, V_MAX, A_MAX, j_max)
+    np.testing.assert_allclose(too_fast, fastest_cruise(L, 0.0, 0.0, V_MAX, A_MAX, j_max), rtol=1e-9)
 
 
 def test_time_parametrised_path_is_flown_within_a_max_and_j_max():
