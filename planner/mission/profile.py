@@ -175,7 +175,7 @@ def cruise_for_time(L, T, v_max: float, a: float, j: float) -> np.ndarray:
     sqrt(vc / j)``, bisected (only for legs slower than ``a^2 / j``, 0.5 m/s by default).
     """
     if np.ndim(L) == 0 and np.ndim(T) == 0:  # one leg at a time from the de-confliction
-        return np.float64(_cruise_for_time_scalar(float(L), float(T), v_max, a, j))
+        return np.asarray(_cruise_for_time_scalar(float(L), float(T), v_max, a, j))
     L, T = np.broadcast_arrays(np.asarray(L, dtype=np.float64), np.asarray(T, dtype=np.float64))
     hi = np.minimum(float(v_max), _reachable_from_rest(0.5 * np.maximum(L, 0.0), a, j))
     ramp = a / j if math.isfinite(j) else 0.0
