@@ -59,6 +59,7 @@ from planner.plan import build_problem
 from planner.scenario import ScenarioError, config_from_dict, load_scenario
 from planner.plan import resolve_structure_path
 from planner.planners.inspection import DONE, InspectionTeam
+from planner.planners.viewpoints.warmstart import goals_for_problem
 from planner.scenario import MODE_NAMES
 
 __all__ = [
@@ -142,6 +143,8 @@ class AgentReport:
     link: dict = field(default_factory=dict)
     """Redis faults it rode out: ``outages`` (``start`` epoch s, ``duration_s``,
     ``rolled_back``), ``redis_unavailable_s``, ``offline_accesses``."""
+    warm_start_goals: int | None = None
+    """Landmarks of its route in the global viewpoint plan (``inspection.warm_start``)."""
 
     def to_dict(self) -> dict:
         return {
@@ -151,6 +154,7 @@ class AgentReport:
             "t_done": self.t_done,
             "wall_time_s": self.wall_time_s,
             "cloud_accesses": len(self.accesses),
+            "warm_start_goals": self.warm_start_goals,
             "steps": self.steps,
             "landed": self.landed,
             "accesses": self.accesses,
@@ -319,6 +323,12 @@ def run_agent(
         raise CloudError(f"agent: index {agent} out of range 0..{N - 1} (the scenario has {N} agents)")
     t_max = options.t_max if options.t_max is not None else config.t_max
     dt = config.dt
+    # Warm start: every agent plans the same global viewpoint plan (fixed seeds, routing bounded
+    # by iterations) before its first message and flies its own route's landmarks first; a
+    # lost agent's goals stay open in the repository for the others.
+    goals = None
+    if config.warm_start:
+        goals = [goals_for_problem(problem, C_star=config.C_star)[agent]]
     buffer: dict[str, list] = {"t": [], "p": [], "n": [], "mode": []}
     team_ref: list = []
     pid = os.getpid()
@@ -388,6 +398,7 @@ def run_agent(
         agent_ids=[agent],
         floor=floor,
         track_truth=False,
+        goals=goals,
     )
     team_ref.append(team)
     status("running")
@@ -457,4 +468,5 @@ def run_agent(
         steps=steps,
         landed=bool(team.mode[0] == DONE),
         link=link.report(),
+        warm_start_goals=None if goals is None else len(goals[0]),
     )

@@ -95,6 +95,10 @@ class TravelGraph:
     ground: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     """(H, 3) take-off points of the first H stops (the homes), which stand for the points
     straight above them at the floor; legs from and to a home include that climb."""
+    hops: dict = field(default_factory=dict)
+    """stop ``i`` -> ``(K + P,)`` predecessors of the shortest paths from ``i`` on the
+    roadmap graph augmented with the stops (``K`` roadmap nodes, then the stops); only for
+    stops with a blocked straight leg."""
     _paths: dict = field(default_factory=dict)
 
     def position(self, i: int) -> np.ndarray:
@@ -109,6 +113,8 @@ class TravelGraph:
             a, b = self.points[i], self.points[j]
             if i == j or self.direct[i, j]:
                 poly = np.stack([a, b])
+            elif i in self.hops or j in self.hops:
+                poly = self._hop_path(i, j) if i in self.hops else self._hop_path(j, i)[::-1]
             else:
                 poly = self.roadmap.path(a, b)
             if i < len(self.ground) and np.linalg.norm(self.ground[i] - a) > 1e-9:
@@ -118,6 +124,19 @@ class TravelGraph:
             self._paths[key] = poly
             self._paths[(j, i)] = poly[::-1]
         return self._paths[key]
+
+    def _hop_path(self, i: int, j: int) -> np.ndarray:
+        """The shortest path of the travel graph from stop ``i`` to stop ``j`` (via roadmap
+        nodes and other stops), shortcut where straight segments stay clear."""
+        K = len(self.roadmap.nodes)
+        pred = self.hops[i]
+        chain = [K + j]
+        while chain[-1] != K + i:
+            if pred[chain[-1]] < 0:
+                raise RoutingError(f"stop {j} is not connected to stop {i}")
+            chain.append(int(pred[chain[-1]]))
+        nodes = np.vstack([self.roadmap.nodes, self.points])
+        return self.roadmap.shortcut(nodes[chain[::-1]])
 
 
 def travel_graph(
@@ -189,13 +208,23 @@ def travel_graph(
         rows.append(K + r)
         cols.append(idx[r, c])
         w.append(dist[r, c])
+        # Clear straight legs between stops are edges too: a stop cut off from the roadmap
+        # (its band cut by the floor: the ch.7 sinusoid with the floor at the structure's
+        # top) is reached through other stops.
+        si, sj = np.nonzero(np.triu(direct, k=1))
+        rows.append(K + si)
+        cols.append(K + sj)
+        w.append(euclid[si, sj])
         graph = coo_matrix(
             (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(K + P, K + P)
         ).tocsr()
-        d = dijkstra(graph, directed=False, indices=K + blocked_rows)[:, K:]
+        d, pred = dijkstra(graph, directed=False, indices=K + blocked_rows, return_predecessors=True)
+        hops = {int(s): pred[n] for n, s in enumerate(blocked_rows)}
         sub = length[blocked_rows]
-        length[blocked_rows] = np.minimum(sub, d)
+        length[blocked_rows] = np.minimum(sub, d[:, K:])
         length = np.minimum(length, length.T)
+    else:
+        hops = {}
     flight = rest_to_rest_time(np.where(np.isfinite(length), length, 0.0), v_max, a_max)
     flight = np.maximum(flight, _turn_angles(dirs, dirs) / omega_max)
     if H:
@@ -205,7 +234,14 @@ def travel_graph(
     flight[~np.isfinite(length)] = np.inf
     np.fill_diagonal(flight, 0.0)
     return TravelGraph(
-        points=points, dirs=dirs, length=length, time=flight, direct=direct, roadmap=roadmap, ground=ground
+        points=points,
+        dirs=dirs,
+        length=length,
+        time=flight,
+        direct=direct,
+        roadmap=roadmap,
+        ground=ground,
+        hops=hops,
     )
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from planner.distributed.agent import load_problem
 from planner.distributed.observer import MissionObserver
-from tests.planner.distributed.agent_fixtures import ASSETS, loaded, scenario_path  # noqa: F401 (fixtures)
+from tests.planner.distributed.agent_fixtures import ASSETS, loaded, scenario_path, write_scenario  # noqa: F401 (fixtures)
 
 THESIS_CH7 = ASSETS / "scenarios" / "thesis_ch7_sinusoid.json"
 
@@ -105,6 +105,21 @@ def test_killing_one_agent_mid_mission_leaves_the_others_to_finish(redis_url, sc
     """Agent 0 is killed (SIGKILL) soon after its first access. Its coverage since then
     never reaches the repository; the landmarks it left unfinished stay > 0 in the cloud
     until the survivors cover them; the mission still completes, agent 0 reported lost."""
+    _kill_agent_0_and_finish(redis_url, scenario_path, loaded, tmp_path)
+
+
+def test_killing_one_agent_of_a_warm_started_mission_leaves_its_viewpoints_to_the_others(redis_url, tmp_path):
+    """The same with every agent flying the global viewpoint plan's order as its goals
+    (``inspection.warm_start``, issue 17): the killed UAV's remaining viewpoints stay open
+    in the repository and the survivors take them."""
+    path = write_scenario(tmp_path, "warm.json", warm_start=True)
+    _kill_agent_0_and_finish(redis_url, path, load_problem(path), tmp_path)
+    for agent in (1, 2, 3):  # the survivors flew their routes of the global plan first
+        report = json.loads((tmp_path / f"agent{agent}.json").read_text())
+        assert report["warm_start_goals"] > 0 and report["state"] == "done"
+
+
+def _kill_agent_0_and_finish(redis_url, scenario_path, loaded, tmp_path):
     mission = f"k-{uuid.uuid4().hex[:8]}"
     speedups = [8.0, 4.0, 4.0, 4.0]
     delays = [0.0, 0.5, 1.0, 1.5]
