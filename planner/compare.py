@@ -116,6 +116,10 @@ def compare_planners(
             done = np.zeros(len(sub_problem.q), dtype=bool)
         missed[name] = ~done
         clearances = [a["min_clearance_m"] for a in figures["agents"] if a["min_clearance_m"] is not None]
+        # Complete as in result.json (DESIGN.md 8.1): every reachable landmark at C*, the
+        # landmarks the planner found no safe view of listed (and counted in the row).
+        unreachable = np.zeros(len(done), dtype=bool)
+        unreachable[[k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < len(done)]] = True
         rows.append(
             {
                 "planner": name,
@@ -130,7 +134,8 @@ def compare_planners(
                 "peak_accel_mps2": max((a["peak_accel_mps2"] for a in figures["agents"]), default=None),
                 "peak_jerk_mps3": max((a["peak_jerk_mps3"] for a in figures["agents"]), default=None),
                 "compute_time_s": compute,
-                "completed": bool(result.completed) and bool(done.all()),
+                "completed": bool(result.completed) and bool((done | unreachable).all()),
+                "unreachable_landmarks": int((unreachable & ~done).sum()),
                 "safe": not figures["violations"],
                 "violations": figures["violations"],
             }

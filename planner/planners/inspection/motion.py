@@ -54,6 +54,10 @@ def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
 _ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
 
 
+_ACCELERATION_EXCESS = (1.0, 1.01, 1.025, 1.05, 1.1, 1.25, 1.5)
+"""Multiples of a_max tried, in order, when the step within a_max is not safe."""
+
+
 class MotionMixin(SwitchingMixin):
     """Controls, motion and safety of :class:`InspectionTeam` (state lives there)."""
 
@@ -341,9 +345,11 @@ class MotionMixin(SwitchingMixin):
         velocity changed by more than ``a_max dt`` this step (the slide along a curved shell,
         a separation cut, a projection or a held step) flies instead the velocity within
         ``a_max dt`` of its previous one that is nearest to the safe one, when that position
-        is safe too (floor, clearance, separation from every other UAV's new position); else
-        safety has the last word. Two passes: an agent clamped in the first may make room
-        for a neighbour in the second."""
+        is safe too (floor, clearance, separation from every other UAV's new position). When
+        it is not, the smallest excess of :data:`_ACCELERATION_EXCESS` that is safe (the
+        statue's concave corners: 2.15 m/s^2 against 2 when safety had the last word at once);
+        else safety has the last word. Two passes: an agent clamped in the first may make
+        room for a neighbour in the second."""
         veh, dt = self.vehicle, self.config.dt
         limit = veh.a_max * dt
         for _ in range(2):
@@ -352,23 +358,31 @@ class MotionMixin(SwitchingMixin):
             over = np.flatnonzero((_norm(change) > limit * (1 + 1e-6)) & (self.mode != DONE))
             if not len(over):
                 return
-            cand = p_old[over] + (self.velocity[over] + _saturate(change[over], limit)) * dt
-            ok = np.ones(len(over), dtype=bool)
-            if self.floor is not None:
-                ok &= cand[:, 2] >= self.floor - 1e-12
-            if self.surface is not None:
-                ok &= self.surface.distance(cand) >= self.d_safe
-            if self.sep_safe > 0:
-                trial = self.p.copy()
-                trial[over] = cand
-                pts = trial if others is None or len(others) == 0 else np.vstack([trial, others])
-                gap = np.linalg.norm(cand[:, None, :] - pts[None, :, :], axis=2)
-                gap[np.arange(len(over)), over] = np.inf
-                ok &= gap.min(axis=1) >= self.sep_safe
-            if not ok.any():
-                return
-            self.p[over[ok]] = cand[ok]
-            self._d_lb[over[ok]] = -np.inf
+            for excess in _ACCELERATION_EXCESS:
+                cand = p_old[over] + (self.velocity[over] + _saturate(change[over], limit * excess)) * dt
+                ok = self._safe_positions(cand, over, others)
+                self.p[over[ok]] = cand[ok]
+                self._d_lb[over[ok]] = -np.inf
+                over = over[~ok]
+                if not len(over):
+                    break
+
+    def _safe_positions(self, cand: np.ndarray, agents: np.ndarray, others: np.ndarray | None) -> np.ndarray:
+        """``cand: (K, 3)`` new positions of ``agents: (K,)`` -> ``(K,)`` bool: above the
+        floor, clear of the surface and separated from every other UAV's current position."""
+        ok = np.ones(len(agents), dtype=bool)
+        if self.floor is not None:
+            ok &= cand[:, 2] >= self.floor - 1e-12
+        if self.surface is not None and len(agents):
+            ok &= self.surface.distance(cand) >= self.d_safe
+        if self.sep_safe > 0 and len(agents):
+            trial = self.p.copy()
+            trial[agents] = cand
+            pts = trial if others is None or len(others) == 0 else np.vstack([trial, others])
+            gap = np.linalg.norm(cand[:, None, :] - pts[None, :, :], axis=2)
+            gap[np.arange(len(agents)), agents] = np.inf
+            ok &= gap.min(axis=1) >= self.sep_safe
+        return ok
 
     def _approach_rate(self) -> float:
         """``kappa``, 1/s: the safety filters let an agent close a gap ``h`` at most at
@@ -392,7 +406,10 @@ class MotionMixin(SwitchingMixin):
         pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
         share = np.ones((self.N, len(pts)))
         share[:, : self.N] = np.where((self.mode == DONE)[None, :], 1.0, 0.5)
-        kappa = self._approach_rate()
+        # Half the shell's rate: a pair closes at up to 2 v_max and a neighbour held by its own
+        # a_max may not take its share of the cut, so each keeps half its a_max in reserve
+        # (the turbine: 2.21 m/s^2 against 2 with the full rate).
+        kappa = 0.5 * self._approach_rate()
         # Cyclic projection on the half-spaces of the neighbours in reach (converges into
         # their intersection; cutting all at once over-corrects between several neighbours
         # and flips the velocity every step).

@@ -169,7 +169,9 @@ def simulate(
         pending.extend(new)
         if t_true_complete is None and team.finished().all():
             t_true_complete = team.t
-        if t_complete is None and new and not team.repository.estimates().any():
+        # Complete when the cloud lists nothing a UAV can still perceive: landmarks no safe
+        # pose perceives are reported as unreachable, not waited for until t_max.
+        if t_complete is None and new and not (team.repository.estimates()[~team.no_safe_pose()] > 0).any():
             t_complete = team.t
         if (k + 1) % hist_every == 0 or new:
             record_history()

@@ -376,6 +376,11 @@ class InspectionTeam(MotionMixin):
             self.stuck[i] = False
         return events
 
+    def no_safe_pose(self) -> np.ndarray:
+        """``(M,)`` bool: landmarks no safe pose perceives (the pose search found none), not
+        those whose pose some UAV failed to reach (a caged UAV: others may still reach it)."""
+        return (self.star_value <= 0) & (self.pose_failures < self.config.max_pose_attempts)
+
     def _only_unreachable_left(self, i: int) -> bool:
         open_ = np.flatnonzero(self.e_hat[i] > 0)
         self.refine_targets(open_)

@@ -495,10 +495,11 @@ def test_bad_team_inputs_raise_value_error():
         InspectionTeam(q[:0], m[:0], model, InspectionConfig(), NO_LIMITS, starts=starts, dirs=dirs)
 
 
-def test_unreachable_landmarks_end_the_mission_without_completing_it():
+def test_unreachable_landmarks_end_the_mission_and_are_reported():
     """Landmarks on the ground face of a box cannot be seen from above the ground: the
     agents finish everything else, sync with the cloud, give up and fly home, long before
-    t_max; the run is reported not complete."""
+    t_max; the run is complete (every reachable landmark reached C*, DESIGN.md 8.1) once the
+    cloud lists only those, and they are reported as unreachable."""
     mesh, surface, q, m = box_structure(extents=(3.0, 3.0, 3.0), count=80, seed=3)
     model = Ellipsoid(EllipsoidConfig(r=1.5, R=2.5))
     veh = VehicleLimits(v_max=1.5, omega_max=1.0, min_clearance=0.5, min_separation=0.5)
@@ -509,7 +510,7 @@ def test_unreachable_landmarks_end_the_mission_without_completing_it():
     # box (the ellipsoid has no occlusion) and finishes it.
     run = simulate(q, m, starts, -starts * [1, 1, 0], model, cfg, veh, surface, floor=0.1)
     team = run.team
-    assert not run.completed and run.t_complete is None
+    assert run.completed and run.t_complete is not None and run.t_complete <= team.t
     assert team.all_landed and team.gave_up.all() and team.t < 300.0
     assert any(e.reason == "unreachable" for e in run.events)
     assert np.isnan(team.done_t).all()

@@ -74,7 +74,9 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
         v = np.diff(traj.p, axis=0) / np.diff(traj.t)[:, None]
         moving = np.linalg.norm(v, axis=1) > 0.05
         reversals = (np.einsum("ij,ij->i", v[1:], v[:-1]) < 0) & moving[1:] & moving[:-1]
-        assert not reversals.any()  # plain Euler: a reversal on ~89 % of the steps
+        # Plain Euler: a reversal on ~89 % of the steps. A slow agent may turn back once
+        # (a gradient changing sign at a few cm/s), never step after step.
+        assert reversals.sum() <= 0.01 * moving.sum() and not (reversals[1:] & reversals[:-1]).any()
         peaks.append((round(float(acc.max()), 2), round(float(jerk.max()), 1)))
     for agent, (acc_peak, jerk_peak) in zip(summary["agents"], peaks):
         assert agent["peak_acceleration_mps2"] == pytest.approx(acc_peak, abs=0.01)

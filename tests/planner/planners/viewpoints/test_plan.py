@@ -138,13 +138,6 @@ def test_bad_section_fields_are_named(tmp_path):
             plan(make_problem(tmp_path, two_blocks(), agents=1, landmarks=30, section=section))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "issue 17, open: since compare scores every plan with planner.metrics.evaluate_plan, the viewpoint plan of "
-        "this small case is not counted complete (a landmark short of C*), so its gap is None"
-    ),
-)
 def test_compare_reports_the_bound_and_the_gap_per_planner(tmp_path):
     import json
 
