@@ -2,7 +2,9 @@
 here, not by the exporter's validator:
 
 - every format x firmware exports with default settings from an inspection plan on an
-  open-based tower whose base sits below z = 0 and on a field of thin disjoint panels;
+  open-based tower whose base sits below z = 0, a field of thin disjoint panels, a bridge
+  with a deck underside and a statue-like irregular mesh (the 20k turbine and the
+  point-cloud versions are in ``bench/missions.py``);
   every ``.waypoints`` loads with pymavlink, every ``.plan`` item packs as a pymavlink
   MISSION_ITEM_INT, and both upload through MAVSDK to a fake autopilot (MissionRawServer);
   KMZ files pass a WPML check against the published element list and aircraft enumeration;
@@ -56,6 +58,10 @@ STRUCTURES = {
     "open_tower": lambda: hs.open_tower(height=24.0, base_half=4.0, top_half=1.5, rings=8),
     # Four thin single-sided panels, 1.2 m above the ground.
     "panel_field": lambda: hs.panel_field(rows=2, cols=2),
+    # A deck on two piers: its underside 6 m above the ground, between and around the piers.
+    "bridge": lambda: hs.bridge(length=24.0, width=6.0, deck_z=6.0, deck_thickness=1.0, pier_size=1.5),
+    # An irregular closed mesh with overhangs and concave spots, 12 m tall.
+    "statue": lambda: hs.statue(height=12.0),
 }
 
 
@@ -371,15 +377,6 @@ def test_result_reports_the_same_figures_for_every_planner(planned):
     assert not summary["completed"] or summary["coverage_fraction"] == 1.0 or summary.get("unreachable_landmarks")
 
 
-@pytest.fixture(scope="module")
-def statue_plan(tmp_path_factory):
-    # 20 m irregular closed mesh: overhangs and concave spots the safety shell slides along.
-    folder = tmp_path_factory.mktemp("statue")
-    path = hs.write(hs.statue(), folder, "statue")
-    (folder / "scenario.json").write_text(json.dumps(_scenario(path)))
-    return run_plan(load_scenario(folder / "scenario.json"))
-
-
 def _assert_within_a_max(result):
     from planner.metrics import path_dynamics
 
@@ -395,8 +392,3 @@ def _assert_within_a_max(result):
 
 def test_planner_samples_respect_a_max(planned):
     _assert_within_a_max(planned["result"])
-
-
-def test_planner_samples_respect_a_max_on_a_statue(statue_plan):
-    _assert_within_a_max(statue_plan)
-    assert statue_plan.coverage_fraction >= 0.95
