@@ -10,6 +10,7 @@ from planner.mission.model import Mission
 from planner.mission.sorties import _assemble, _inspection_samples, _own_sorties, _routes
 from planner.mission.transit import check_floor, declared_ground
 from planner.mission.validation import _first_encounter
+from planner.metrics import min_separation
 from planner.scenario import AgentTrajectory
 
 
@@ -45,14 +46,20 @@ def build_missions(
     ground_z = declared_ground(cfg, surface, summary)
     check_floor([_inspection_samples(tr)[0] for tr in trajectories], ground_z, cfg.altitude_min, cfg.altitude_tolerance)
     cache: dict = {}  # the roadmap, built only if some transit needs it
+    # Taking turns on the ground (the fleet's last resort) only for a plan that kept its
+    # separations: a plan that did not is refused, not re-scheduled into another plan.
+    plan_gap = min_separation(trajectories) if cfg.min_separation and len(trajectories) > 1 else None
+    take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
     ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     if not (cfg.synchronise and len(trajectories) > 1):
         return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in _routes(trajectories, cfg, surface, ground_z)]
-    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), **ctx)
+    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, **ctx)
     if cfg.min_separation and _first_encounter(missions, cfg) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
-        tight = _fleet_missions(_routes(trajectories, cfg, surface, ground_z, near_uavs=True), **ctx)
+        tight = _fleet_missions(
+            _routes(trajectories, cfg, surface, ground_z, near_uavs=True), take_turns=take_turns, **ctx
+        )
         if _first_encounter(tight, cfg) is None:
             return tight
     return missions

@@ -16,7 +16,7 @@ from planner.mission.angles import _unit
 from planner.mission.validation import _first_encounter
 
 
-def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
+def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> list["Mission"]:
     """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
     time, all take off together after the turnaround, and within a sortie no UAV runs ahead
     of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over.
@@ -66,11 +66,14 @@ def _fleet_missions(routes: list[_Route], **ctx) -> list["Mission"]:
                 # De-confliction could not clear this sortie's hand-over: cut it at another plan
                 # time (up to 3 tries), else keep the first try (the validator has the last word).
                 first_try = first_try or pieces
-                if moved < 3 and cut > start + 1e-6:
+                if moved < 3 and cut - start > 1.0:  # a real step forward, not a sliver
                     moved += 1
                     limit = start + 0.85 * (cut - start)
                     continue
-                pieces = first_try
+                # Last resort: the UAVs still in conflict take turns (ground waits), so the
+                # exporter never refuses a fleet it re-timed itself (the bridge: 3.90 m) --
+                # unless the plan itself broke the separation (build_missions decides).
+                pieces = _take_turns(active, first_try, cfg, ctx["ground_z"]) if take_turns else first_try
             break
         for r in active:
             done[r.uav].append((clock, pieces[r.uav]))
@@ -302,6 +305,41 @@ def _stagger_returns(
             return out if stuck is None else pieces  # no order found: the validator decides
         order = [stuck] + [j for j in order if j != stuck]
     return pieces
+
+
+def _take_turns(active: list[_Route], pieces: dict[int, _Piece], cfg, ground_z: float, step: float = 5.0) -> dict:
+    """Delay the take-off of UAVs of one fleet sortie (a wait on the ground: no battery spent)
+    until no two come too close on the validator's own check, one UAV at a time in the order
+    of their encounters: each waits in ``step`` s until it is clear of every UAV already
+    scheduled (at the latest until they have all landed). Slow but always flyable when the
+    pads are separated; used only when de-confliction and other cut times failed."""
+    out = {uav: _copy_timing(pc) for uav, pc in pieces.items()}
+    for pc in out.values():
+        pc.base_hold = _ground_wait(pc)
+    missions = {r.uav: _piece_mission(r, out[r.uav], ground_z, cfg) for r in active}
+    route = {r.uav: r for r in active}
+    order = [r.uav for r in active]
+    encounter = _first_encounter([missions[u] for u in order], cfg)
+    # The later UAV of each encounter waits: the first one's partner, then the rest.
+    if encounter is not None:
+        late = order[encounter.j]
+        order = [u for u in order if u != late] + [late]
+    scheduled: list[int] = []
+    for uav in order:
+        pc = out[uav]
+        horizon = max((missions[u].t[-1] for u in scheduled), default=0.0)
+        while any(
+            _conflict(missions[uav], missions[u], cfg, 0.0, max(missions[uav].t[-1], horizon)) for u in scheduled
+        ):
+            if pc.hold[0] > horizon + step:
+                break  # clear of the air, still too close: a pad; the validator names it
+            pc.hold[0] += step
+            assert pc.base_hold is not None
+            pc.base_hold[0] += step
+            pc.t[1:] += step
+            missions[uav] = _piece_mission(route[uav], pc, ground_z, cfg)
+        scheduled.append(uav)
+    return out
 
 
 def _copy_timing(pc: _Piece) -> _Piece:

@@ -344,11 +344,19 @@ def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
     keep = lambda routes, pieces, cfg, ground_z, **kw: pieces  # noqa: E731
     monkeypatch.setattr(trajectory, "_stagger_takeoffs", keep)
     monkeypatch.setattr(trajectory, "_stagger_returns", keep)
-    deconflict = trajectory._deconflict
+    deconflict, take_turns = trajectory._deconflict, trajectory._take_turns
     monkeypatch.setattr(trajectory, "_deconflict", keep)
+    monkeypatch.setattr(trajectory, "_take_turns", lambda routes, pieces, cfg, ground_z: pieces)
     with pytest.raises(MissionError) as info:
         validate_missions(build_missions(summary, trajs, surface, cfg), surface, cfg)
     assert info.value.rule == "separation"
+    # The last resort alone (no re-timing): the UAVs take turns on the ground, and the
+    # exporter accepts the fleet it built.
+    monkeypatch.setattr(trajectory, "_take_turns", take_turns)
+    turns = build_missions(summary, trajs, surface, cfg)
+    validate_missions(turns, surface, cfg)
+    starts = [[m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start] for m in turns] for s in range(2)]
+    assert any(abs(a - b) > 1.0 for a, b in starts)  # someone waited on the ground
     monkeypatch.setattr(trajectory, "_deconflict", deconflict)
     missions = build_missions(summary, trajs, surface, cfg)
     assert [m.n_sorties for m in missions] == [2, 2]
