@@ -590,7 +590,9 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
         raise LandmarkError(f"only {len(p)} points of the cloud could be oriented; no landmarks")
     area_total, base = _cloud_area(prepared.points, rng)
     area_est = area_total * len(p) / len(prepared.points)
-    r = float(spacing) if spacing is not None else np.sqrt(_YIELD * area_est / (1.05 * count))
+    # Aim a little dense (1.15): one Poisson pass that overshoots and keeps the first ``count``
+    # (spread over the whole surface) is cheaper than a second pass after falling short.
+    r = float(spacing) if spacing is not None else np.sqrt(_YIELD * area_est / (1.15 * count))
     r = max(r, base)
     for _attempt in range(5):
         size = max(r / 2.5, prepared.spacing)

@@ -81,54 +81,43 @@ class PreparedCloud:
 
 
 def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedCloud:
-    """Clean ``structure`` (a point-cloud Structure) and orient its normals (cached on it)."""
+    """Clean ``structure`` (a point-cloud Structure) and orient its normals (cached on it).
+
+    With the default options the structure's ``points`` (``normals``, ``sensors``) become the
+    cleaned structure points (no ground, no outliers, down-sampled); the file's arrays are kept
+    in its cache and are what any later ``prepare_cloud(structure, options)`` cleans."""
     cache = structure._cache
     if "cloud" in cache and options is None:
         return cache["cloud"]
     opt = options or CloudOptions()
     opt.check()
-    cleaned = clean_cloud(structure.points, normals=structure.normals, sensors=structure.sensors, options=opt.clean)
+    raw_points, raw_normals, raw_sensors = cache.get("raw_cloud", (structure.points, structure.normals, structure.sensors))
+    cleaned = clean_cloud(raw_points, normals=raw_normals, sensors=raw_sensors, options=opt.clean)
     p = cleaned.points
-    spacing = max(float(cleaned.report.voxel), median_spacing(p))
-    pca, reliable, local = estimate_normals(p)
+    if cleaned.neighbours is not None and cleaned.neighbours.shape[1] > 1:
+        # Nearest-neighbour distances from the cleaning's own query (no second KD-tree).
+        nearest = float(np.median(np.linalg.norm(p[cleaned.neighbours[:, 1]] - p, axis=1)))
+    else:
+        nearest = median_spacing(p)
+    spacing = max(float(cleaned.report.voxel), nearest)
+    pca, reliable, local, neighbours = estimate_normals(p, neighbours=cleaned.neighbours)
     # Splats as wide as the local sampling: sparse (grazing) faces must not be porous.
     radius = np.maximum(opt.splat_radius * spacing, 0.75 * local)
     lo, hi = p.min(axis=0), p.max(axis=0)
     reach = float(np.linalg.norm(hi - lo))
-    caster = None
-    needs_votes = cleaned.normals is None and (cleaned.sensors is None or not np.isfinite(cleaned.sensors).all())
-    if needs_votes:
-        caster = RayCaster(*splat_surface(p, pca, radius))
     n, confident, counts = orient(
         p,
         pca,
         reliable=reliable,
         file_normals=cleaned.normals,
         sensors=cleaned.sensors,
-        first_hit=caster,
+        first_hit=_LazyCaster(p, pca, radius),
         ground_z=cleaned.report.ground_z,
         reach=reach,
         offset=opt.ray_offset * spacing,
         rays=opt.rays,
+        neighbours=neighbours,
     )
-    if caster is None and not confident.all():
-        # What the data offered left some points undecided: votes for those.
-        caster = RayCaster(*splat_surface(p, pca, radius))
-        rest = np.flatnonzero(~confident)
-        n_rest, conf_rest, more = orient(
-            p[rest],
-            n[rest],
-            reliable=reliable[rest],
-            first_hit=caster,
-            ground_z=cleaned.report.ground_z,
-            reach=reach,
-            offset=opt.ray_offset * spacing,
-            rays=opt.rays,
-        )
-        n[rest], confident[rest] = n_rest, conf_rest
-        counts["visibility"] = more["visibility"]
-        counts["propagation"] += more["propagation"]
-        counts["undecided"] = int((~confident).sum())
     prepared = PreparedCloud(p, n, confident, spacing, cleaned.report, counts, radius)
     if prepared.unoriented_fraction > 0.0:
         structure.warnings.append(
@@ -138,7 +127,30 @@ def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedClo
     structure.warnings.extend(cleaned.report.warnings)
     if options is None:
         cache["cloud"] = prepared
+        # From now on the structure is what cleaning kept: its bounds (agent starts, the
+        # declared ground, safe sets) and the raw-point clearance check must not reach the
+        # ground plane or outliers floating in the air (a start below the ground, 0 m
+        # "clearance" to a stray return). The file's points stay in the cache.
+        cache["raw_cloud"] = (raw_points, raw_normals, raw_sensors)
+        structure.points, structure.normals, structure.sensors = p, cleaned.normals, cleaned.sensors
+        cache.pop("surface", None)
     return prepared
+
+
+class _LazyCaster:
+    """The visibility votes' ray caster over the splat surface of ``points``, built on the first
+    call: with scanner positions or file normals most clouds never need it."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, radius: np.ndarray):
+        self._args: tuple | None = (points, normals, radius)
+        self._caster: RayCaster | None = None
+
+    def __call__(self, origins: np.ndarray, dirs: np.ndarray, reach: float) -> np.ndarray:
+        if self._caster is None:
+            assert self._args is not None
+            self._caster = RayCaster(*splat_surface(*self._args))
+            self._args = None
+        return self._caster(origins, dirs, reach)
 
 
 def ensure_surface(structure) -> SurfaceReport:

@@ -11,7 +11,8 @@ Steps (in this order, each reported in :class:`CleanReport`):
    point's scanner);
 3. statistical outlier removal on what is left (a point whose mean distance to its
    ``neighbours`` nearest neighbours exceeds the cloud's mean by ``std_ratio`` standard
-   deviations is dropped; scipy KD-tree, several times faster than open3d's here).
+   deviations, or ``local_ratio`` times what its neighbours have, is dropped; scipy KD-tree,
+   several times faster than open3d's here).
 
 Scale sanity is checked at load time (:func:`planner.geometry.structure.unit_warnings`).
 """
@@ -32,12 +33,16 @@ class CleanOptions:
     voxel: float | None = None
     """Voxel down-sampling resolution, m (0.001..10); None: chosen from the cloud (about
     ``target_points`` voxels, never finer than the median point spacing)."""
-    target_points: int = 150_000
+    target_points: int = 50_000
     """Points kept after automatic down-sampling, about (1000..5e6)."""
     neighbours: int = 16
     """Neighbours looked at by the statistical outlier test (4..100)."""
     std_ratio: float = 3.0
     """Outlier threshold in standard deviations of the mean neighbour distance (0.5..10)."""
+    local_ratio: float = 2.0
+    """Local outlier threshold: a point's mean neighbour distance over the median of its
+    neighbours' (1.2..10; measured on simulated scans: 2 drops every mixed pixel inside a body
+    and at most 0.03 % of the surface points)."""
     keep_ground: bool = False
     """Keep the detected ground plane's points as structure (False: removed)."""
     ground_distance: float | None = None
@@ -53,6 +58,8 @@ class CleanOptions:
             raise ValueError(f"neighbours must be within 4..100, got {self.neighbours}")
         if not 0.5 <= self.std_ratio <= 10:
             raise ValueError(f"std_ratio must be within 0.5..10, got {self.std_ratio}")
+        if not 1.2 <= self.local_ratio <= 10:
+            raise ValueError(f"local_ratio must be within 1.2..10, got {self.local_ratio}")
         if self.ground_distance is not None and not 1e-3 <= self.ground_distance <= 2:
             raise ValueError(f"ground_distance must be within 0.001..2 m, got {self.ground_distance}")
 
@@ -83,12 +90,14 @@ class CleanReport:
 
 @dataclass
 class CleanCloud:
-    """A cleaned cloud: ``points (K, 3)`` with optional ``normals (K, 3)`` and ``sensors (K, 3)``."""
+    """A cleaned cloud: ``points (K, 3)`` with optional ``normals (K, 3)`` and ``sensors (K, 3)``,
+    and the 24 nearest points of each (``neighbours (K, 24)`` int, itself first)."""
 
     points: np.ndarray
     normals: np.ndarray | None
     sensors: np.ndarray | None
     report: CleanReport
+    neighbours: np.ndarray | None = None
 
 
 def median_spacing(points: np.ndarray, *, sample: int = 40_000, seed: int = 0) -> float:
@@ -102,16 +111,40 @@ def median_spacing(points: np.ndarray, *, sample: int = 40_000, seed: int = 0) -
     return float(np.median(d[:, 1]) * np.sqrt(len(sub) / len(points))) or 1e-3
 
 
-def _inliers(p: np.ndarray, k: int, std_ratio: float) -> np.ndarray:
-    """``(P,) bool``: not a statistical outlier (mean distance to the ``k`` nearest neighbours
-    within ``std_ratio`` standard deviations of the cloud's mean)."""
+def _inliers(p: np.ndarray, k: int, std_ratio: float, local_ratio: float, *, keep_k: int = 24):
+    """``((P,) bool, neighbours (K, keep_k) int)``: not a statistical outlier, and the
+    ``keep_k`` nearest kept points of each kept point (itself first, indices into the kept
+    points: the normals reuse them instead of querying again).
+
+    Two tests on the mean distance to the ``k`` nearest neighbours: globally, within
+    ``std_ratio`` standard deviations of the cloud's mean; locally, at most ``local_ratio``
+    times the median of the neighbours' own mean distances. The global test alone lets
+    through mixed pixels a metre inside a body (1 % outliers inflate the standard deviation it
+    is measured in), and the Poisson-disk landmark selection favours such isolated points;
+    the local one keeps faces scanned sparsely from far away (their neighbours are as sparse)."""
     from scipy.spatial import cKDTree
 
+    kk = min(max(k, keep_k - 1) + 1, len(p))
+    tree = cKDTree(p)
+    d, nb = tree.query(p, k=kk)
+    d, nb = d.reshape(len(p), -1), nb.reshape(len(p), -1)
     if len(p) <= k + 1:
-        return np.ones(len(p), dtype=bool)
-    d, _ = cKDTree(p).query(p, k=k + 1)
-    mean = d[:, 1:].mean(axis=1)
-    return mean <= mean.mean() + std_ratio * mean.std()
+        keep = np.ones(len(p), dtype=bool)
+    else:
+        mean = d[:, 1 : k + 1].mean(axis=1)
+        local = np.median(mean[nb[:, 1 : k + 1]], axis=1)
+        keep = (mean <= mean.mean() + std_ratio * mean.std()) & (mean <= local_ratio * local)
+    new_index = np.cumsum(keep) - 1
+    nb = nb[keep][:, :keep_k]
+    if keep.all():
+        return keep, nb
+    # Rows that lost a neighbour to the outlier test (a few %) are queried again.
+    lost = ~keep[nb].all(axis=1)
+    nb = new_index[nb]
+    if lost.any():
+        kept = p[keep]
+        nb[lost] = cKDTree(kept).query(kept[lost], k=min(keep_k, len(kept)))[1].reshape(int(lost.sum()), -1)
+    return keep, nb
 
 
 def voxel_down(
@@ -175,8 +208,15 @@ def clean_cloud(
         # About target_points voxels on a surface: area ~ P * spacing^2 -> side = sqrt(area / N).
         voxel = max(spacing, spacing * np.sqrt(len(points) / opt.target_points))
     p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False))
+    for _ in range(3 if opt.voxel is None else 0):
+        # Scans are far denser near the scanners than the median spacing says: more voxels
+        # than asked means a coarser voxel (occupied voxels scale with 1 / side^2).
+        if len(p) <= 1.15 * opt.target_points:
+            break
+        voxel *= float(np.sqrt(len(p) / opt.target_points))
+        p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False))
     n_voxel = len(p)
-    keep = _inliers(p, opt.neighbours, opt.std_ratio)
+    keep, neighbours = _inliers(p, opt.neighbours, opt.std_ratio, opt.local_ratio)
     n_out = int((~keep).sum())
     p, n, s = p[keep], None if n is None else n[keep], None if s is None else s[keep]
     if len(p) < 10:
@@ -187,7 +227,7 @@ def clean_cloud(
     if n_out > 0.1 * n_voxel:
         warnings.append(f"{n_out} of {n_voxel} points ({100 * n_out / n_voxel:.1f} %) were outliers")
     report = CleanReport(n_in, voxel, n_voxel, n_out, n_ground, plane, ground_z, len(p), warnings)
-    return CleanCloud(p, n, s, report)
+    return CleanCloud(p, n, s, report, neighbours)
 
 
 def _ground_plane(

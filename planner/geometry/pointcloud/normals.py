@@ -29,8 +29,14 @@ __all__ = ["estimate_normals", "orient", "visibility_sign", "propagate", "cone_d
 
 
 def estimate_normals(
-    points: np.ndarray, *, k: int = 24, wide_k: int = 48, flat: float = 0.01, planar: float = 0.3
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    points: np.ndarray,
+    *,
+    k: int = 24,
+    wide_k: int = 48,
+    flat: float = 0.01,
+    planar: float = 0.3,
+    neighbours: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Unoriented unit PCA normals ``(P, 3)`` of ``points (P, 3)`` and whether each is reliable.
 
     The covariance of the ``k`` nearest neighbours gives the normal (smallest eigenvector).
@@ -40,37 +46,49 @@ def estimate_normals(
     ``planar`` times the middle one: a sparsely scanned face whose nearest points lie on
     another face), the normal is unreliable (its direction, not just its sign, is unknown)
     and the point is never a landmark.
-    Returns ``(normals, reliable (P,) bool, reach (P,))`` where ``reach`` is the distance to
-    the ``k``-th neighbour, m (the local sampling scale: scan lines far apart give large ones).
+    Returns ``(normals, reliable (P,) bool, reach (P,), neighbours (P, k) int)`` where ``reach``
+    is the distance to the ``k``-th neighbour, m (the local sampling scale: scan lines far apart
+    give large ones), and ``neighbours`` the ``k`` nearest points (the point itself first), which
+    the orientation steps reuse instead of querying again. ``neighbours (P, >= k)``: those
+    indices when already known (from cleaning); queried otherwise.
     """
     k = min(k, len(points))
     wide_k = min(wide_k, len(points))
     tree = cKDTree(points)
-    dist, nb = tree.query(points, k=wide_k)
-    nb = nb.reshape(len(points), -1)
-    dist = dist.reshape(len(points), -1)
+    if neighbours is not None and neighbours.shape[1] >= k:
+        nb = neighbours[:, :k]
+    else:
+        nb = tree.query(points, k=k)[1].reshape(len(points), -1)
+    reach = np.linalg.norm(points[nb[:, -1]] - points, axis=1)
 
     def pca(idx):
-        centre = points[idx].mean(axis=1, keepdims=True)
-        x = points[idx] - centre
-        cov = np.einsum("ikj,ikl->ijl", x, x) / idx.shape[1]
+        x = points[idx]
+        centre = x.mean(axis=1)
+        # The six covariance terms one by one: several times faster than an einsum over
+        # (P, k, 3) x (P, k, 3), which numpy does not hand to BLAS.
+        cov = np.empty((len(idx), 3, 3))
+        for a in range(3):
+            for b in range(a, 3):
+                cov[:, a, b] = cov[:, b, a] = (x[:, :, a] * x[:, :, b]).mean(axis=1) - centre[:, a] * centre[:, b]
         w, v = np.linalg.eigh(cov)  # ascending eigenvalues
         normal = v[:, :, 0]
         # A point off the plane of its neighbours (a mixed pixel, an outlier beside a face)
         # has no normal of its own.
-        off = np.abs(np.einsum("ij,ij->i", x[:, 0], normal))
+        off = np.abs(np.einsum("ij,ij->i", x[:, 0] - centre, normal))
         return normal, w, off <= 0.5 * np.sqrt(np.maximum(w[:, 2], 0.0))
 
-    n, w, on_plane = pca(nb[:, :k])
+    n, w, on_plane = pca(nb)
     line = w[:, 1] < flat * w[:, 2]
     reliable = ~line & (w[:, 0] <= planar * w[:, 1]) & on_plane
-    if line.any():
-        n_wide, w_wide, on_wide = pca(nb[line])
-        ok = (w_wide[:, 1] >= flat * w_wide[:, 2]) & (w_wide[:, 0] <= planar * w_wide[:, 1]) & on_wide
+    if line.any() and wide_k > k:
+        # Only the line-like neighbourhoods need the wider query (a few % of the points).
         idx = np.flatnonzero(line)
+        wide = tree.query(points[idx], k=wide_k)[1].reshape(len(idx), -1)
+        n_wide, w_wide, on_wide = pca(wide)
+        ok = (w_wide[:, 1] >= flat * w_wide[:, 2]) & (w_wide[:, 0] <= planar * w_wide[:, 1]) & on_wide
         n[idx[ok]] = n_wide[ok]
         reliable[idx[ok]] = True
-    return n, reliable, dist[:, k - 1]
+    return n, reliable, reach, nb
 
 
 def cone_directions(n: np.ndarray, k: int, *, half_angle_deg: float = 60.0, seed: int = 0) -> np.ndarray:
@@ -159,18 +177,18 @@ def propagate(
     k: int = 12,
     rounds: int = 4,
     agreement: float = 0.6,
+    neighbours: np.ndarray | None = None,
 ) -> np.ndarray:
     """Consistent-tangent-plane refinement: flip undecided normals (in place) to agree with their
     confidently oriented neighbours. A point is decided when the ``|n_i . n_j|``-weighted vote of
     its decided neighbours on its tangent plane (:func:`_same_plane`) is at least ``agreement``
     one way; repeated ``rounds`` times so the
-    decision spreads. Returns the new confident mask."""
+    decision spreads. ``neighbours (M, >k)``: the nearest points of each, itself first (queried
+    when not given). Returns the new confident mask."""
     confident = confident.copy()
     if confident.all() or not confident.any():
         return confident
-    kk = min(k + 1, len(points))
-    _, nb = cKDTree(points).query(points, k=kk)
-    nb = nb[:, 1:]
+    nb = _neighbours(points, k, neighbours)
     for _ in range(rounds):
         rest = np.flatnonzero(~confident)
         if not len(rest):
@@ -190,15 +208,27 @@ def propagate(
     return confident
 
 
-def _contradicted(points: np.ndarray, normals: np.ndarray, decided: np.ndarray, *, k: int = 12) -> np.ndarray:
+def _neighbours(points: np.ndarray, k: int, neighbours: np.ndarray | None) -> np.ndarray:
+    """``(M, k)`` nearest other points of each of ``points (M, 3)``: the given ``neighbours``
+    (itself first) cut to ``k``, or a KD-tree query."""
+    if neighbours is not None and neighbours.shape[1] > k:
+        return neighbours[:, 1 : k + 1]
+    kk = min(k + 1, len(points))
+    return cKDTree(points).query(points, k=kk)[1].reshape(len(points), -1)[:, 1:]
+
+
+def _contradicted(
+    points: np.ndarray, normals: np.ndarray, decided: np.ndarray, *, k: int = 12, neighbours: np.ndarray | None = None
+) -> np.ndarray:
     """``(M,) bool``: decided points whose decided neighbours on the same tangent plane mostly
-    point the other way (an edge point's blended normal, a mixed pixel): no longer trusted."""
+    point the other way (an edge point's blended normal, a mixed pixel): no longer trusted.
+    ``neighbours``: as for :func:`propagate` (only the decided ones among them vote)."""
     idx = np.flatnonzero(decided)
     if len(idx) <= k:
         return np.zeros(len(points), dtype=bool)
-    _, nb = cKDTree(points[idx]).query(points[idx], k=k + 1)
-    nb = idx[nb[:, 1:]]
+    nb = _neighbours(points, k, neighbours)[idx]
     dots, same_plane = _same_plane(points, normals, idx, nb)
+    same_plane &= decided[nb]
     against = (same_plane & (dots < 0)).sum(axis=1)
     out = np.zeros(len(points), dtype=bool)
     out[idx] = against > 0.6 * same_plane.sum(axis=1)
@@ -219,11 +249,18 @@ def orient(
     offset: float,
     rays: int = 8,
     seed: int = 0,
+    neighbours: np.ndarray | None = None,
+    min_vote: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Orient ``normals (M, 3)`` of ``points (M, 3)`` outward (see the module doc).
 
     ``reliable (M,)``: the normal's direction is trusted (:func:`estimate_normals`); the others
-    are never confident. Returns ``(normals (M, 3), confident (M,) bool, counts)`` where
+    are never confident, and no ray is cast for them. ``first_hit`` is called only when no
+    file normal or sensor decided anything, or when after propagation at least ``min_vote``
+    of the points are still undecided (so a caster that builds its scene on the first call
+    costs nothing otherwise). ``neighbours (M, >12)``: the nearest points of each, itself first
+    (from :func:`estimate_normals`; queried when not given). Returns
+    ``(normals (M, 3), confident (M,) bool, counts)`` where
     ``counts`` says how many points each source decided (``file``, ``sensor``, ``visibility``,
     ``propagation``), how many normals were ``unreliable`` and how many stayed ``undecided``.
     """
@@ -241,8 +278,7 @@ def orient(
     if file_normals is not None:
         # The sign the file normals of the point and its neighbours agree on: a few flipped
         # file normals (photogrammetry) are outvoted.
-        _, nb = cKDTree(points).query(points, k=min(8, len(points)))
-        nb = nb.reshape(len(points), -1)
+        nb = np.concatenate([np.arange(len(points))[:, None], _neighbours(points, 7, neighbours)], axis=1)
         # Files also carry unoriented normals (PCA estimates with arbitrary signs): only
         # normals that agree with their neighbours' signs orient anything.
         pair = np.einsum("ij,ikj->ik", file_normals, file_normals[nb[:, 1:]])
@@ -265,18 +301,29 @@ def orient(
         ok &= reliable[known]
         decided[idx[ok]] = True
         counts["sensor"] = int(ok.sum())
-    if first_hit is not None and not decided.all():
-        rest = np.flatnonzero(~decided)
+    by_data = bool(decided.any())
+    if by_data:
+        # Propagation first: what the data left undecided is mostly grazing views next to
+        # points it did decide, cheaper to settle from them than by building a ray caster.
+        decided &= ~_contradicted(points, n, decided, neighbours=neighbours)
+        before = int(decided.sum())
+        decided = propagate(points, n, decided, neighbours=neighbours) & reliable
+        counts["propagation"] += int(decided.sum()) - before
+    rest = np.flatnonzero(reliable & ~decided)
+    # Votes where no data source spoke, or where it left more than a trace undecided
+    # (under min_vote of the points, those are dropped and reported instead).
+    if first_hit is not None and len(rest) and (not by_data or len(rest) >= min_vote * len(points)):
         sign, ok = visibility_sign(
             first_hit, points[rest], n[rest], ground_z=ground_z, reach=reach, offset=offset, rays=rays, seed=seed
         )
         n[rest] *= sign[:, None]
-        ok &= reliable[rest]
         decided[rest[ok]] = True
         counts["visibility"] = int(ok.sum())
-    decided &= ~_contradicted(points, n, decided)
-    before = int(decided.sum())
-    decided = propagate(points, n, decided) & reliable
-    counts["propagation"] = int(decided.sum()) - before
+        decided &= ~_contradicted(points, n, decided, neighbours=neighbours)
+        before = int(decided.sum())
+        decided = propagate(points, n, decided, neighbours=neighbours) & reliable
+        counts["propagation"] += int(decided.sum()) - before
+    elif not by_data:
+        decided &= ~_contradicted(points, n, decided, neighbours=neighbours)
     counts["undecided"] = int((~decided).sum())
     return n, decided, counts

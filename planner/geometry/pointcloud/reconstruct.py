@@ -137,7 +137,15 @@ def reconstruct_surface(
     else:
         uncovered = np.ones(len(points), dtype=bool)
     inward = np.where(use[:, None], -0.5 * spacing * normals, 0.0)
-    sv, sf = splat_surface(points + inward, normals, splat_radius)
+    radius = np.broadcast_to(np.asarray(splat_radius, dtype=np.float64), (len(points),)).copy()
+    # A point whose normal is not trusted has a splat in a plane that may be tilted: as wide as
+    # sparse scan lines are apart, it stands up off the surface and hides the landmarks around
+    # it from cameras above (a ghost ceiling over a bridge deck). Where the Poisson surface
+    # passes it gets none; elsewhere a narrow one.
+    doubtful = ~use
+    radius[doubtful] = np.minimum(radius[doubtful], 1.25 * spacing)
+    splatted = use | uncovered
+    sv, sf = splat_surface((points + inward)[splatted], normals[splatted], radius[splatted])
     if uncovered.mean() > 0.2:
         warnings.append(
             f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "
@@ -191,6 +199,18 @@ class CloudSurfaceQuery(SurfaceQuery):
         self._raw_tree = cKDTree(self.points - self.origin)
         # Splats and membranes make no closed solid: "inside" is not defined.
         self.closed = False
+        sample = self.points[:: max(1, len(self.points) // 5000)] - self.origin
+        d, _ = self._raw_tree.query(sample, k=min(2, len(self.points)))
+        spacing = float(np.median(d.reshape(len(sample), -1)[:, -1])) if len(sample) > 1 else 0.0
+        self.target_margin = 1.5 * spacing
+        """Least distance before a target at which a hit counts as blocking, m: a landmark is a
+        (noisy) data point, and the surface passes within about a spacing of it (Poisson
+        smooths, splats sit half a spacing inside); a hit there is the landmark's own surface."""
+
+    def visible(self, origins: np.ndarray, targets: np.ndarray, *, target_margin: float = 1e-3) -> np.ndarray:
+        """As :meth:`SurfaceQuery.visible`, with a margin of at least ``target_margin`` (the
+        attribute: 1.5 point spacings)."""
+        return super().visible(origins, targets, target_margin=max(target_margin, self.target_margin))
 
     def distance(self, p: np.ndarray) -> np.ndarray:
         """Unsigned distance ``(N,)`` from ``p: (N, 3)`` to the surface or the nearest raw point."""
