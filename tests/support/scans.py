@@ -232,7 +232,9 @@ def outward_fraction(scan: Scan, q: np.ndarray, m: np.ndarray, *, rays: int = 8,
     mesh = _scoring_mesh(scan)
     closest, _, _ = trimesh.proximity.closest_point(scan.truth, q)
     diag = float(np.linalg.norm(scan.truth.extents))
-    eps = 2e-3 * diag
+    # Rays start just off the surface: farther than a blade tip is thick (a few cm), the start
+    # is already past the other face and both cones see the same side.
+    eps = min(2e-3 * diag, 0.005)
 
     def reach(sign):
         d = _cone(sign * m, rays, rng).reshape(-1, 3)

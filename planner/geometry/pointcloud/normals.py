@@ -285,7 +285,12 @@ def orient(
         consistent = float((pair > 0).mean()) if pair.size else 1.0
         counts["file_consistency"] = round(consistent, 4)
         if consistent >= 0.85:
-            vote = np.einsum("ij,ikj->ik", n, file_normals[nb]).mean(axis=1)
+            # Only neighbours on the point's tangent plane vote: the back of a thin blade is
+            # as near as the front, and its (correct) normals point the other way.
+            agree = np.einsum("ij,ikj->ik", n, file_normals[nb])
+            _, same = _same_plane(points, n, np.arange(len(points)), nb[:, 1:])
+            weight = np.concatenate([np.ones((len(points), 1)), same], axis=1)
+            vote = (agree * weight).sum(axis=1) / weight.sum(axis=1)
             n[vote < 0] *= -1
             ok = (np.abs(vote) >= 0.6) & reliable
             decided |= ok

@@ -56,7 +56,10 @@ def test_cleaning_finds_the_ground_and_removes_outliers():
     assert np.mean(dist > 0.3) < 0.005  # the scan had 1 % outliers
     assert prepared.points[:, 2].min() > 0.05
     kept = prepare_cloud(_structure(scan), CloudOptions(clean=CleanOptions(keep_ground=True)))
-    assert len(kept.points) > 2 * len(prepared.points)
+    # Kept, the ground is most of the (down-sampled) points; removed, none is left.
+    assert kept.clean.ground_plane is not None
+    assert np.mean(np.abs(kept.points[:, 2]) < 0.1) > 0.5
+    assert np.mean(np.abs(prepared.points[:, 2]) < 0.1) < 0.01
     report = cloud_report(s)
     assert report["cleaning"]["voxel"] == pytest.approx(rep.voxel)
     assert 0 <= report["unoriented_fraction"] < 0.05

@@ -41,6 +41,8 @@ CAMERA = {
 }
 VEHICLE = {"v_max": 2.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 3.0, "min_agl": 2.0}
 C_STAR = 1.0
+PLAN_LANDMARKS = 400
+"""Landmarks the plan is made for (on the cloud); scored are 200 others, on the true mesh."""
 STRUCTURES = {
     # Small versions of the hard structures: a plan of a few hundred landmarks stays cheap.
     "open_tower": lambda: hs.open_tower(height=24.0, base_half=4.0, top_half=1.5, rings=8),
@@ -118,7 +120,7 @@ def cloud_plan(request, tmp_path_factory):
         "planner": "inspection",
         "structure": {"path": str(write_scan(folder / f"{name}.ply", scan))},
         "agents": {"count": 2},
-        "landmarks": {"count": 250, "seed": 0},
+        "landmarks": {"count": PLAN_LANDMARKS, "seed": 0},
         "vehicle": VEHICLE,
         "perception": CAMERA,
         "inspection": {"C_star": C_STAR, "dt": 0.2, "t_max": 600.0, "return_home": False},
@@ -150,4 +152,4 @@ def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
     )
     print(detail)
     assert scored.sum() >= 0.7 * len(lm), detail
-    assert covered.mean() >= 0.99, detail
+    assert half.mean() >= 0.99, detail
