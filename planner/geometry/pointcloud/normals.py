@@ -35,6 +35,7 @@ def estimate_normals(
     wide_k: int = 48,
     flat: float = 0.01,
     planar: float = 0.3,
+    narrow_k: int = 10,
     neighbours: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Unoriented unit PCA normals ``(P, 3)`` of ``points (P, 3)`` and whether each is reliable.
@@ -44,7 +45,8 @@ def estimate_normals(
     far apart: middle eigenvalue under ``flat`` times the largest), ``wide_k`` neighbours are
     used instead. Where the neighbourhood is no surface patch (smallest eigenvalue over
     ``planar`` times the middle one: a sparsely scanned face whose nearest points lie on
-    another face), the normal is unreliable (its direction, not just its sign, is unknown)
+    another face), the ``narrow_k`` nearest are tried (an edge, a thin blade); where those are no
+    patch either, the normal is unreliable (its direction, not just its sign, is unknown)
     and the point is never a landmark.
     Returns ``(normals, reliable (P,) bool, reach (P,), neighbours (P, k) int)`` where ``reach``
     is the distance to the ``k``-th neighbour, m (the local sampling scale: scan lines far apart
@@ -87,6 +89,15 @@ def estimate_normals(
         n_wide, w_wide, on_wide = pca(wide)
         ok = (w_wide[:, 1] >= flat * w_wide[:, 2]) & (w_wide[:, 0] <= planar * w_wide[:, 1]) & on_wide
         n[idx[ok]] = n_wide[ok]
+        reliable[idx[ok]] = True
+    curved = ~line & ~reliable
+    if curved.any() and k > narrow_k >= 6:
+        # No surface patch at k: near an edge, or a blade thinner than the neighbourhood is
+        # wide (front and back in one patch). The nearest few points often still are one.
+        idx = np.flatnonzero(curved)
+        n_near, w_near, on_near = pca(nb[idx, :narrow_k])
+        ok = (w_near[:, 1] >= flat * w_near[:, 2]) & (w_near[:, 0] <= planar * w_near[:, 1]) & on_near
+        n[idx[ok]] = n_near[ok]
         reliable[idx[ok]] = True
     return n, reliable, reach, nb
 

@@ -140,12 +140,11 @@ def reconstruct_surface(
     radius = np.broadcast_to(np.asarray(splat_radius, dtype=np.float64), (len(points),)).copy()
     # A point whose normal is not trusted has a splat in a plane that may be tilted: as wide as
     # sparse scan lines are apart, it stands up off the surface and hides the landmarks around
-    # it from cameras above (a ghost ceiling over a bridge deck). Where the Poisson surface
-    # passes it gets none; elsewhere a narrow one.
+    # it from cameras above (a ghost ceiling over a bridge deck): it gets a narrow one (such
+    # points sit on edges and corners, which Poisson rounds off: rays there need a splat).
     doubtful = ~use
-    radius[doubtful] = np.minimum(radius[doubtful], 1.25 * spacing)
-    splatted = use | uncovered
-    sv, sf = splat_surface((points + inward)[splatted], normals[splatted], radius[splatted])
+    radius[doubtful] = np.minimum(radius[doubtful], 2.5 * spacing)
+    sv, sf = splat_surface(points + inward, normals, radius)
     if uncovered.mean() > 0.2:
         warnings.append(
             f"{100 * uncovered.mean():.0f} % of the points are not on the Poisson surface "

@@ -94,6 +94,8 @@ def test_clean_options_are_checked():
         ("bridge", "photo", 120_000),
         ("open_tower", "photo", 120_000),
         ("panel_field", "photo", 120_000),
+        ("turbine", "lidar", 120_000),
+        ("turbine", "photo", 120_000),
     ],
 )
 def test_scan_landmark_normals_point_outward(name, kind, points):
@@ -116,7 +118,7 @@ def test_panel_field_without_sensor_or_normals_faces_up():
 # ------------------------------------------------------------------------------ surface
 
 
-@pytest.mark.parametrize("name", ["statue", "bridge", "open_tower"])
+@pytest.mark.parametrize("name", ["statue", "bridge", "open_tower", "turbine"])
 def test_rays_through_the_structure_are_blocked(name):
     scan, s = _cloud(name, "lidar", 250_000 if name == "bridge" else 120_000)
     surface = s.surface_query()

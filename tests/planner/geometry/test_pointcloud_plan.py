@@ -118,7 +118,9 @@ def cloud_plan(request, tmp_path_factory):
     folder = tmp_path_factory.mktemp(name)
     scenario = {
         "planner": "inspection",
-        "structure": {"path": str(write_scan(folder / f"{name}.ply", scan))},
+        # The surveyor knows the ground (the scan's is at z = 0): without it the declared
+        # ground is the structure's lowest point, 1.2 m up under raised panels.
+        "structure": {"path": str(write_scan(folder / f"{name}.ply", scan)), "ground_z": 0.0},
         "agents": {"count": 2},
         "landmarks": {"count": PLAN_LANDMARKS, "seed": 0},
         "vehicle": VEHICLE,
