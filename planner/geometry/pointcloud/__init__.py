@@ -2,7 +2,9 @@
 
 :func:`prepare_cloud` runs, once per structure (cached):
 
-1. :func:`.clean.clean_cloud`: voxel down-sampling, ground plane (RANSAC), statistical outliers;
+1. :func:`.clean.clean_cloud`: ground plane (RANSAC), voxel down-sampling, statistical outliers;
+   the structure's points then are the cleaned ones (its bounds, agent starts and the raw-point
+   clearance check no longer reach the ground or stray returns);
 2. PCA normals (:func:`.normals.estimate_normals`) oriented by :func:`.normals.orient`: file
    normals, then scanner positions, then visibility votes ray cast against a splat surface of
    the points (:func:`.reconstruct.splat_surface`), then tangent-plane propagation; points no
@@ -91,7 +93,9 @@ def prepare_cloud(structure, options: CloudOptions | None = None) -> PreparedClo
         return cache["cloud"]
     opt = options or CloudOptions()
     opt.check()
-    raw_points, raw_normals, raw_sensors = cache.get("raw_cloud", (structure.points, structure.normals, structure.sensors))
+    raw_points, raw_normals, raw_sensors = cache.get(
+        "raw_cloud", (structure.points, structure.normals, structure.sensors)
+    )
     cleaned = clean_cloud(raw_points, normals=raw_normals, sensors=raw_sensors, options=opt.clean)
     p = cleaned.points
     if cleaned.neighbours is not None and cleaned.neighbours.shape[1] > 1:

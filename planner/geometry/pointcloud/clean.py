@@ -34,7 +34,7 @@ class CleanOptions:
     voxel: float | None = None
     """Voxel down-sampling resolution, m (0.001..10); None: chosen from the cloud (about
     ``target_points`` voxels, never finer than the median point spacing)."""
-    target_points: int = 50_000
+    target_points: int = 40_000
     """Points kept after automatic down-sampling, about (1000..5e6)."""
     neighbours: int = 16
     """Neighbours looked at by the statistical outlier test (4..100)."""

@@ -15,7 +15,9 @@ Sources, in order of trust (:func:`orient`):
    half the credit of a free ray: a ground-less vote must not count rays towards the base as
    free, or the underside of a thin panel looks as open as its top;
 4. **tangent-plane propagation** (:func:`propagate`) only as a refinement: a point still
-   undecided takes the sign its confidently oriented neighbours agree on.
+   undecided takes the sign its confidently oriented neighbours agree on. After file normals
+   or scanners it runs before the votes, which are then cast only if more than a trace (1 %)
+   is still undecided: building the ray caster costs more than the rest of the orientation.
 
 Whatever is still undecided is reported (fraction) and dropped from the landmarks.
 """

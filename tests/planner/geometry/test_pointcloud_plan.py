@@ -93,7 +93,11 @@ def perceivable(q: np.ndarray, m: np.ndarray, model, scene: SurfaceQuery, *, flo
         a = np.cross(m[j], [0.0, 0.0, 1.0] if abs(m[j, 2]) < 0.9 else [1.0, 0.0, 0.0])
         a /= np.linalg.norm(a)
         b = np.cross(m[j], a)
-        u = cos_t[:, None] * m[j] + (sin_t * np.cos(golden * k))[:, None] * a + (sin_t * np.sin(golden * k))[:, None] * b
+        u = (
+            cos_t[:, None] * m[j]
+            + (sin_t * np.cos(golden * k))[:, None] * a
+            + (sin_t * np.sin(golden * k))[:, None] * b
+        )
         p = np.concatenate([q[j] + d * u for d in (4.0, 6.0, 8.0)])
         p = p[(p[:, 2] >= floor) & (scene.distance(p) >= VEHICLE["min_clearance"])]
         if not len(p):
@@ -114,7 +118,9 @@ def perceivable(q: np.ndarray, m: np.ndarray, model, scene: SurfaceQuery, *, flo
 def cloud_plan(request, tmp_path_factory):
     name = request.param
     mesh = STRUCTURES[name]()
-    scan = scans.lidar_scan(mesh, points=120_000, seed=1)
+    # The bridge is 40 m long and most of a survey's returns are ground: 250 k points leave it
+    # about as densely sampled as the others at 120 k.
+    scan = scans.lidar_scan(mesh, points=250_000 if name == "bridge" else 120_000, seed=1)
     folder = tmp_path_factory.mktemp(name)
     scenario = {
         "planner": "inspection",
@@ -149,8 +155,11 @@ def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
     detail = (
         f"{name}: {covered.mean():.3f} ({half.mean():.3f} at C*/2) of {scored.sum()} scored true landmarks covered "
         f"({(~seen).sum()} unscanned, {(seen & ~scored).sum()} no safe pose sees; planner's own "
-        f"figure {result.coverage_fraction}); uncovered: "
-        + "; ".join(f"{np.round(q, 1)} n {np.round(n, 2)} c {c:.2f}" for q, n, c in zip(lm.q[scored][~covered], lm.m[scored][~covered], coverage[scored][~covered]))
+        f"figure {result.coverage_fraction}, flown {max(float(t.t[-1]) for t in result.trajectories):.0f} s); uncovered: "
+        + "; ".join(
+            f"{np.round(q, 1)} n {np.round(n, 2)} c {c:.2f}"
+            for q, n, c in zip(lm.q[scored][~covered], lm.m[scored][~covered], coverage[scored][~covered])
+        )
     )
     print(detail)
     assert scored.sum() >= 0.7 * len(lm), detail
