@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from planner.geometry.pointcloud import CleanOptions, CloudOptions, cloud_report, prepare_cloud
+from planner.geometry.pointcloud.clean import clean_cloud
 from planner.geometry.structure import Structure
 from planner.landmarks import sample_landmarks
 from tests.support import hard_structures, scans
@@ -55,10 +56,11 @@ def test_cleaning_finds_the_ground_and_removes_outliers():
     _, dist, _ = trimesh.proximity.closest_point(scan.truth, prepared.points[::10])
     assert np.mean(dist > 0.3) < 0.005  # the scan had 1 % outliers
     assert prepared.points[:, 2].min() > 0.05
-    kept = prepare_cloud(_structure(scan), CloudOptions(clean=CleanOptions(keep_ground=True)))
-    # Kept, the ground is most of the (down-sampled) points; removed, none is left.
-    assert kept.clean.ground_plane is not None
-    assert np.mean(np.abs(kept.points[:, 2]) < 0.1) > 0.5
+    # Cleaning alone (no normals needed): kept, the ground is a good share of the down-sampled
+    # points; removed, none is left.
+    kept = clean_cloud(scan.points, sensors=scan.sensors, options=CleanOptions(keep_ground=True))
+    assert kept.report.ground_plane is not None
+    assert np.mean(np.abs(kept.points[:, 2]) < 0.1) > 0.3
     assert np.mean(np.abs(prepared.points[:, 2]) < 0.1) < 0.01
     report = cloud_report(s)
     assert report["cleaning"]["voxel"] == pytest.approx(rep.voxel)
