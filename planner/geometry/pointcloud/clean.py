@@ -167,13 +167,16 @@ def voxel_down(
     *extra: np.ndarray | None,
     mean: tuple[bool, ...] | None = None,
     side: np.ndarray | None = None,
+    origin: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Centroid of ``points (P, 3)`` per occupied voxel of side ``size``, in a deterministic order,
     and for each ``extra (P, 3)`` array (or None) its mean (normals: re-normalised) or, where
     ``mean[i]`` is False, the value of the voxel's first point (scanner positions).
     ``side (P,)`` int in 0..5: points of one voxel on different sides stay apart (the two
-    faces of a part thinner than a voxel, such as a blade tip)."""
-    key = np.floor((points - points.min(axis=0)) / size).astype(np.int64)
+    faces of a part thinner than a voxel, such as a blade tip). ``origin (3,)``: the grid's
+    corner, at or below every point (default: their minimum)."""
+    low = points.min(axis=0) if origin is None else origin
+    key = np.floor((points - low) / size).astype(np.int64)
     span = key.max(axis=0) + 1
     flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
     if side is not None:
@@ -230,14 +233,24 @@ def clean_cloud(
         # About target_points voxels on a surface: area ~ P * spacing^2 -> side = sqrt(area / N).
         voxel = max(spacing, spacing * np.sqrt(len(points) / opt.target_points))
     side = _facing_side(points, normals, sensors)
-    p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False), side=side)
+    low = points.min(axis=0)
+    p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False), side=side, origin=low)
+    tried: list[tuple[float, int]] = [(voxel, len(p))]
     for _ in range(3 if opt.voxel is None else 0):
         # Scans are far denser near the scanners than the median spacing says: more voxels
-        # than asked means a coarser voxel (occupied voxels scale with 1 / side^2).
-        if len(p) <= 1.15 * opt.target_points:
+        # than asked means a coarser voxel. Occupied voxels scale with 1 / side^2 on a densely
+        # sampled surface, less where one point fills a voxel: the exponent is measured from
+        # the last two tries once there are two (a secant step on log count vs log side).
+        if len(p) <= 1.15 * opt.target_points and (len(tried) == 1 or len(p) >= 0.85 * opt.target_points):
             break
-        voxel *= float(np.sqrt(len(p) / opt.target_points))
-        p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False), side=side)
+        slope = 2.0
+        if len(tried) > 1:
+            (v0, c0), (v1, c1) = tried[-2], tried[-1]
+            if c0 != c1 and v0 != v1:
+                slope = float(np.clip(np.log(c0 / c1) / np.log(v1 / v0), 0.8, 2.0))
+        voxel *= float((len(p) / opt.target_points) ** (1.0 / slope))
+        p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False), side=side, origin=low)
+        tried.append((voxel, len(p)))
     n_voxel = len(p)
     keep, neighbours = _inliers(p, opt.neighbours, opt.std_ratio, opt.median_ratio, opt.local_ratio)
     n_out = int((~keep).sum())
