@@ -244,11 +244,18 @@ def clean_cloud(
         if len(p) <= 1.15 * opt.target_points and (len(tried) == 1 or len(p) >= 0.85 * opt.target_points):
             break
         slope = 2.0
+        if len(tried) > 1 and tried[-1][1] > 0.95 * tried[-2][1]:
+            break  # one point per voxel already: coarser voxels would only drop data
         if len(tried) > 1:
             (v0, c0), (v1, c1) = tried[-2], tried[-1]
             if c0 != c1 and v0 != v1:
                 slope = float(np.clip(np.log(c0 / c1) / np.log(v1 / v0), 0.8, 2.0))
-        voxel *= float((len(p) / opt.target_points) ** (1.0 / slope))
+        # At most 3x the spacing-based voxel: where the scan is sparse (a 96 m tower from
+        # 120 k returns) one point already fills most voxels, and coarser voxels only lose
+        # its corners (rays then slip through the rounded edges).
+        voxel = min(voxel * float((len(p) / opt.target_points) ** (1.0 / slope)), 3.0 * tried[0][0])
+        if voxel <= tried[-1][0] * 1.0001:
+            break
         p, n, s = voxel_down(points, voxel, normals, sensors, mean=(True, False), side=side, origin=low)
         tried.append((voxel, len(p)))
     n_voxel = len(p)
