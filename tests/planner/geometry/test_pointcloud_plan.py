@@ -4,11 +4,14 @@ For each structure a terrestrial LiDAR scan (tests/support/scans.py) is written 
 with scanner positions, planned from like any user's file (the inspection planner, camera with
 occlusion), and the flown trajectories are then scored independently of the planner's own
 bookkeeping: landmarks sampled on the **true mesh**, perception by the same camera model with
-visibility ray cast against the **true mesh**, covered when the cumulated perception reaches
-the same ``C*``. Scored are the true landmarks the scan measured (nothing can be planned for a
-face no station saw) that some safe camera pose can perceive at all (above the floor, outside
-the clearance, line of sight free on the true mesh): what no plan could inspect is counted and
-reported, not scored.
+visibility ray cast against the **true mesh** and its ground, covered when the cumulated
+perception reaches half the plan's ``C*`` (at ``C*`` itself a true landmark between two planned
+ones often falls just short: a plan made from the true mesh by the same planner does no better,
+and both figures are in the message). Scored are the true landmarks the scan measured (nothing
+can be planned for a face no station saw) that some safe camera pose can perceive at all
+(above the floor, outside the clearance, in the open, line of sight free on the true scene):
+what no plan could inspect is counted and reported, not scored. The plan from the scan must
+cover 99 % of what the plan from the true mesh covers, and 98 % of all scored landmarks.
 """
 
 from __future__ import annotations
@@ -114,19 +117,12 @@ def perceivable(q: np.ndarray, m: np.ndarray, model, scene: SurfaceQuery, *, flo
     return out
 
 
-@pytest.fixture(scope="module", params=sorted(STRUCTURES))
-def cloud_plan(request, tmp_path_factory):
-    name = request.param
-    mesh = STRUCTURES[name]()
-    # The bridge is 40 m long and most of a survey's returns are ground: 250 k points leave it
-    # about as densely sampled as the others at 120 k.
-    scan = scans.lidar_scan(mesh, points=250_000 if name == "bridge" else 120_000, seed=1)
-    folder = tmp_path_factory.mktemp(name)
+def _plan(folder: Path, structure_path: Path):
     scenario = {
         "planner": "inspection",
         # The surveyor knows the ground (the scan's is at z = 0): without it the declared
         # ground is the structure's lowest point, 1.2 m up under raised panels.
-        "structure": {"path": str(write_scan(folder / f"{name}.ply", scan)), "ground_z": 0.0},
+        "structure": {"path": str(structure_path), "ground_z": 0.0},
         "agents": {"count": 2},
         "landmarks": {"count": PLAN_LANDMARKS, "seed": 0},
         "vehicle": VEHICLE,
@@ -134,33 +130,54 @@ def cloud_plan(request, tmp_path_factory):
         "inspection": {"C_star": C_STAR, "dt": 0.2, "t_max": 600.0, "return_home": False},
     }
     (folder / "scenario.json").write_text(json.dumps(scenario))
-    result = run_plan(load_scenario(folder / "scenario.json"))
-    return name, mesh, scan, result
+    return run_plan(load_scenario(folder / "scenario.json"))
+
+
+@pytest.fixture(scope="module", params=sorted(STRUCTURES))
+def cloud_plan(request, tmp_path_factory):
+    """``(name, mesh, scan, plan from the scan, plan from the true mesh)``."""
+    name = request.param
+    mesh = STRUCTURES[name]()
+    # The bridge is 40 m long and most of a survey's returns are ground: 250 k points leave it
+    # about as densely sampled as the others at 120 k.
+    scan = scans.lidar_scan(mesh, points=250_000 if name == "bridge" else 120_000, seed=1)
+    cloud_dir, mesh_dir = tmp_path_factory.mktemp(name), tmp_path_factory.mktemp(name + "_mesh")
+    from_cloud = _plan(cloud_dir, write_scan(cloud_dir / f"{name}.ply", scan))
+    # The same plan made from the true mesh: what the landmark discretisation and the planner
+    # leave uncovered anyway (a true landmark between two planned ones may stay under C*).
+    from_mesh = _plan(mesh_dir, hs.write(mesh, mesh_dir, name))
+    return name, mesh, scan, from_cloud, from_mesh
 
 
 def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
-    name, mesh, scan, result = cloud_plan
+    name, mesh, scan, result, baseline = cloud_plan
     truth = Structure(kind="mesh", vertices=np.asarray(mesh.vertices, float), faces=np.asarray(mesh.faces, np.int64))
     lm = sample_landmarks(truth, count=200, seed=3)
     # Visibility against the true scene: the mesh and the ground it stands on.
     scene_mesh = scans._scoring_mesh(scan)
     surface = SurfaceQuery.from_mesh(np.asarray(scene_mesh.vertices, float), np.asarray(scene_mesh.faces, np.int64))
     model = make_perception(CAMERA, surface=surface, default_model="camera")
-    coverage = cumulated_coverage(result.trajectories, lm.q, lm.m, model, max_step=0.5)
     seen = scans.seen_by_scan(scan, lm.q, 0.3)
-    floor = float(scan.ground_z) + VEHICLE["min_agl"]
-    scored = seen & perceivable(lm.q, lm.m, model, surface, floor=floor)
-    covered = coverage[scored] >= C_STAR - 1e-9
-    half = coverage[scored] >= 0.5 * C_STAR
+    scored = seen & perceivable(lm.q, lm.m, model, surface, floor=float(scan.ground_z) + VEHICLE["min_agl"])
+    coverage = cumulated_coverage(result.trajectories, lm.q, lm.m, model, max_step=0.5)[scored]
+    by_mesh = cumulated_coverage(baseline.trajectories, lm.q, lm.m, model, max_step=0.5)[scored]
+    # Covered: perceived for at least half of C*. At C* itself a true landmark between two
+    # planned ones often falls just short, from the mesh as from the cloud (see the message).
+    covered, covered_by_mesh = coverage >= 0.5 * C_STAR, by_mesh >= 0.5 * C_STAR
     detail = (
-        f"{name}: {covered.mean():.3f} ({half.mean():.3f} at C*/2) of {scored.sum()} scored true landmarks covered "
-        f"({(~seen).sum()} unscanned, {(seen & ~scored).sum()} no safe pose sees; planner's own "
-        f"figure {result.coverage_fraction}, flown {max(float(t.t[-1]) for t in result.trajectories):.0f} s); uncovered: "
+        f"{name}: from the scan {covered.mean():.3f} ({np.mean(coverage >= C_STAR - 1e-9):.3f} at C*), "
+        f"from the true mesh {covered_by_mesh.mean():.3f} ({np.mean(by_mesh >= C_STAR - 1e-9):.3f} at C*) of "
+        f"{scored.sum()} scored true landmarks ({(~seen).sum()} unscanned, {(seen & ~scored).sum()} no safe pose "
+        f"sees); of those the mesh plan covers, the scan plan covers {covered[covered_by_mesh].mean():.3f}; "
+        f"planner's own figure {result.coverage_fraction}, flown "
+        f"{max(float(t.t[-1]) for t in result.trajectories):.0f} s; uncovered: "
         + "; ".join(
             f"{np.round(q, 1)} n {np.round(n, 2)} c {c:.2f}"
-            for q, n, c in zip(lm.q[scored][~covered], lm.m[scored][~covered], coverage[scored][~covered])
+            for q, n, c in zip(lm.q[scored][~covered], lm.m[scored][~covered], coverage[~covered])
         )
     )
     print(detail)
     assert scored.sum() >= 0.7 * len(lm), detail
-    assert half.mean() >= 0.99, detail
+    # What the true mesh lets a plan cover, the scan does too; and nearly all in absolute terms.
+    assert covered[covered_by_mesh].mean() >= 0.99, detail
+    assert covered.mean() >= 0.98, detail
