@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from planner.geometry.pointcloud import CleanOptions, CloudOptions, cloud_report, prepare_cloud
+from planner.geometry.pointcloud.clean import clean_cloud
 from planner.geometry.structure import Structure
 from planner.landmarks import sample_landmarks
 from tests.support import hard_structures, scans
@@ -55,8 +56,12 @@ def test_cleaning_finds_the_ground_and_removes_outliers():
     _, dist, _ = trimesh.proximity.closest_point(scan.truth, prepared.points[::10])
     assert np.mean(dist > 0.3) < 0.005  # the scan had 1 % outliers
     assert prepared.points[:, 2].min() > 0.05
-    kept = prepare_cloud(_structure(scan), CloudOptions(clean=CleanOptions(keep_ground=True)))
-    assert len(kept.points) > 2 * len(prepared.points)
+    # Cleaning alone (no normals needed): kept, the ground is a good share of the down-sampled
+    # points; removed, none is left.
+    kept = clean_cloud(scan.points, sensors=scan.sensors, options=CleanOptions(keep_ground=True))
+    assert kept.report.ground_plane is not None
+    assert np.mean(np.abs(kept.points[:, 2]) < 0.1) > 0.3
+    assert np.mean(np.abs(prepared.points[:, 2]) < 0.1) < 0.01
     report = cloud_report(s)
     assert report["cleaning"]["voxel"] == pytest.approx(rep.voxel)
     assert 0 <= report["unoriented_fraction"] < 0.05
@@ -91,6 +96,8 @@ def test_clean_options_are_checked():
         ("bridge", "photo", 120_000),
         ("open_tower", "photo", 120_000),
         ("panel_field", "photo", 120_000),
+        ("turbine", "lidar", 120_000),
+        ("turbine", "photo", 120_000),
     ],
 )
 def test_scan_landmark_normals_point_outward(name, kind, points):
@@ -98,7 +105,9 @@ def test_scan_landmark_normals_point_outward(name, kind, points):
     lm = sample_landmarks(s, count=1000, seed=0)
     assert len(lm) >= 950
     assert scans.outward_fraction(scan, lm.q, lm.m) >= 0.98
-    assert prepare_cloud(s).unoriented_fraction < 0.06
+    # The turbine's blades are thinner than a sparse scan's neighbourhoods are wide: about 8 %
+    # of its points have no surface patch of their own (dropped and reported, never landmarks).
+    assert prepare_cloud(s).unoriented_fraction < (0.1 if name == "turbine" else 0.06)
 
 
 def test_panel_field_without_sensor_or_normals_faces_up():
@@ -113,7 +122,7 @@ def test_panel_field_without_sensor_or_normals_faces_up():
 # ------------------------------------------------------------------------------ surface
 
 
-@pytest.mark.parametrize("name", ["statue", "bridge", "open_tower"])
+@pytest.mark.parametrize("name", ["statue", "bridge", "open_tower", "turbine"])
 def test_rays_through_the_structure_are_blocked(name):
     scan, s = _cloud(name, "lidar", 250_000 if name == "bridge" else 120_000)
     surface = s.surface_query()
