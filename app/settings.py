@@ -109,6 +109,10 @@ class Settings(BaseSettings):
     row per job overwritten in place, uint8-encoded: it does not grow the event log)."""
     poll_interval_s: float = Field(0.1, gt=0)
     """How often idle workers look for queued jobs and event streams look for new events."""
+    map_tiles_url: str = ""
+    """Tiles of the map page (``/map``), an XYZ template such as an in-house tile server's
+    ``https://tiles.example.org/{z}/{x}/{y}.png``; empty: a plain metric grid that needs no
+    network (offline sites). A browser may override it on the page (kept in its local storage)."""
 
     # -- distributed task engine (app/jobs/rq_engine.py); the default needs no Redis.
     task_engine: Literal["embedded", "rq"] = "embedded"
@@ -125,6 +129,16 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             value = [v.strip() for v in value.replace(";", ",").split(",") if v.strip()]
         return tuple(value)
+
+    @field_validator("map_tiles_url")
+    @classmethod
+    def _tiles_template(cls, value: str) -> str:
+        value = value.strip()
+        if value and (
+            not value.startswith(("http://", "https://", "/")) or not all(k in value for k in ("{z}", "{x}", "{y}"))
+        ):
+            raise ValueError("an http(s) or /path URL template with {z}, {x} and {y}, or empty for the offline grid")
+        return value
 
     @field_validator("allowed_extensions", mode="before")
     @classmethod

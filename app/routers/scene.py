@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import threading
 import zipfile
 from collections import OrderedDict
@@ -274,11 +273,10 @@ def map_page() -> FileResponse:
 
 @pages.get("/map/config.json")
 def map_config(request: Request) -> dict:
-    """Map tiles URL (``INSPECTION_PLANNER_MAP_TILES_URL``, e.g. an in-house tile server's
-    ``https://tiles.example.org/{z}/{x}/{y}.png``; empty: a plain grid, offline) and whether
-    the API needs a token."""
+    """Map tiles URL (the ``map_tiles_url`` setting, ``INSPECTION_PLANNER_MAP_TILES_URL``;
+    empty: a plain grid, offline) and whether the API needs a token."""
     return {
-        "tiles_url": os.environ.get("INSPECTION_PLANNER_MAP_TILES_URL", ""),
+        "tiles_url": request.app.state.settings.map_tiles_url,
         "token_required": bool(request.app.state.settings.api_token),
     }
 

@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from app.viewer.missions import exports_html, review_html
+from app.viewer.missions import ROW_BOX_LABEL, exports_html, review_html
 from app.viewer.panel import PRESETS, SectionForm, form_fields, parse_starts
 from app.viewer.plots import PlotHandles
 from app.viewer.state import agent_palette
@@ -53,6 +53,13 @@ class PanelLayout:
             self._build_replay_tab(gui)
         with tabs.add_tab("Missions", icon="route"):
             self.missions_md = gui.add_html(review_html([]))
+            self.fly_row = gui.add_number(
+                ROW_BOX_LABEL,
+                0,
+                step=1,
+                hint="Click a row of the table above (or type its #): the camera flies to that waypoint",
+            )
+            self.fly_row.on_update(lambda _: self._fly_to_row())
             self.fly_dd = gui.add_dropdown("Sortie", ("(none)",), hint="UAV and sortie to fly the camera along")
             self.fly_k = gui.add_slider(
                 "Waypoint", 0, 1, 1, 0, hint="Index in the table above: the camera flies to that waypoint"

@@ -25,6 +25,8 @@ __all__ = [
     "SortieReview",
     "mission_review",
     "review_html",
+    "row_at",
+    "ROW_BOX_LABEL",
     "ExportCheck",
     "exports_html",
     "refusal_advice",
@@ -189,15 +191,53 @@ def mission_review(
     return out
 
 
-_TABLE_STYLE = "<table style='width:100%;font-size:0.72em;border-collapse:collapse;table-layout:fixed'>"
+ROW_BOX_LABEL = "Fly to row #"
+"""Label of the Missions tab's number box that a click on a table row fills (the row's #)."""
+
+MAX_ROWS = 60
+"""Waypoint rows shown per sortie (the JSON export has all)."""
+
+# A click on a row types its # into the ROW_BOX_LABEL number box, the way a user would (the
+# native value setter and an input event reach React's onChange, and viser sends the value
+# to the server): viser's HTML element has no events of its own. Clicking the row already in
+# the box sends -1 first, then the row again, so the camera flies back to it.
+_ROW_CLICK = (
+    "var r=event.target.closest('tr[data-g]');if(!r)return;"
+    "var l=Array.from(document.querySelectorAll('label')).find(function(e){return e.textContent==='"
+    + ROW_BOX_LABEL
+    + "'});if(!l)return;var i=document.getElementById(l.htmlFor),"
+    "s=Object.getOwnPropertyDescriptor(HTMLInputElement.prototype,'value').set;"
+    "function put(v){s.call(i,String(v));i.dispatchEvent(new Event('input',{bubbles:true}))}"
+    "if(i.value===r.dataset.g){put(-1);setTimeout(function(){put(r.dataset.g)},150)}else put(r.dataset.g)"
+)
+_TABLE_STYLE = (
+    '<table onclick="'
+    + html.escape(_ROW_CLICK, quote=False)
+    + "\" style='width:100%;font-size:0.72em;border-collapse:collapse;table-layout:fixed;cursor:pointer'>"
+)
 
 
-def review_html(reviews: list[SortieReview], *, max_rows: int = 60) -> str:
+def row_at(reviews: list[SortieReview], g: int, *, max_rows: int = MAX_ROWS) -> tuple[SortieReview, int] | None:
+    """The sortie and waypoint index of row ``#g`` of :func:`review_html` (rows are numbered
+    from 0 across sorties, ``max_rows`` per sortie), or None."""
+    if g < 0:
+        return None
+    for review in reviews:
+        shown = min(len(review.rows), max_rows)
+        if g < shown:
+            return review, g
+        g -= shown
+    return None
+
+
+def review_html(reviews: list[SortieReview], *, max_rows: int = MAX_ROWS) -> str:
     """The Missions tab: a summary line and the waypoint table of each sortie (the first
-    ``max_rows`` rows of each; the JSON export has all)."""
+    ``max_rows`` rows of each; the JSON export has all). Rows are numbered (#) across sorties;
+    clicking one flies the camera there (:func:`row_at`)."""
     if not reviews:
         return "_No missions yet: run a plan, or the JSON export was refused (see the list below)._"
     parts = []
+    g0 = 0
     for r in reviews:
         head = (
             f"<div style='margin-top:6px'><b>UAV {r.uav} &middot; sortie {r.sortie + 1}</b>: "
@@ -210,11 +250,13 @@ def review_html(reviews: list[SortieReview], *, max_rows: int = 60) -> str:
         )
         warn = "".join(f"<div style='color:#b00;font-size:0.8em'>&#9888; {html.escape(w)}</div>" for w in r.warnings)
         rows = "".join(
-            f"<tr data-uav='{r.uav}' data-sortie='{r.sortie}' data-k='{k}'><td>{w['t']:.1f}</td>"
+            f"<tr data-g='{g0 + k}' data-uav='{r.uav}' data-sortie='{r.sortie}' data-k='{k}'>"
+            f"<td style='color:#888'>{g0 + k}</td><td>{w['t']:.1f}</td>"
             f"<td>{w['x']:.1f}, {w['y']:.1f}, {w['z']:.1f}</td><td>{w['agl']:.1f}</td><td>{w['speed']:.1f}</td>"
-            f"<td>{w['heading_deg']:.0f}</td><td>{w['pitch_deg']:.0f}</td><td>{'&#128247;' if w['photo'] else ''}</td></tr>"
+            f"<td>{w['heading_deg']:.0f}</td><td>{w['pitch_deg']:.0f}</td><td>{'&#9679;' if w['photo'] else ''}</td></tr>"
             for k, w in enumerate(r.rows[:max_rows])
         )
+        g0 += min(len(r.rows), max_rows)
         more = (
             f"<div style='font-size:0.7em;color:#666'>... {len(r.rows) - max_rows} more waypoints "
             "in the JSON export</div>"
@@ -222,8 +264,11 @@ def review_html(reviews: list[SortieReview], *, max_rows: int = 60) -> str:
             else ""
         )
         parts.append(
-            head + warn + _TABLE_STYLE + "<tr><th>t s</th><th>x, y, z m</th><th>AGL m</th><th>v m/s</th>"
-            "<th>hdg &deg;</th><th>pitch &deg;</th><th>photo</th></tr>" + rows + "</table>" + more
+            head + warn + _TABLE_STYLE + "<tr><th style='width:2.2em'>#</th><th>t s</th><th style='width:28%'>"
+            "x, y, z m</th><th>AGL m</th><th>v m/s</th><th>hdg &deg;</th><th>pitch &deg;</th><th>photo</th></tr>"
+            + rows
+            + "</table>"
+            + more
         )
     return "".join(parts)
 

@@ -20,6 +20,8 @@ import logging
 import re
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import PurePosixPath
 
 import httpx
 import numpy as np
@@ -31,6 +33,7 @@ from app.viewer.missions import (
     mission_review,
     missions_from_export,
     review_html,
+    row_at,
 )
 from app.viewer.layout import EXPORT_FORMATS, PanelLayout
 from app.viewer.panel import SectionForm, nice
@@ -67,6 +70,8 @@ class Session(PanelLayout):
         self.replay_t: float | None = None
         self.playing = False
         self.reviews: list = []
+        self.json_export: bytes | None = None
+        """The plan's local JSON export of the last export check (the mission table's source)."""
         self.generation = 0
         """Bumped whenever a plan is opened; a preview that started before it is dropped."""
         self.follow_stop = threading.Event()
@@ -296,16 +301,19 @@ class Session(PanelLayout):
         if pid:
             self.follow(pid)
 
-    def follow(self, plan_id: str, *, scenario: dict | None = None, kind: str = "plans") -> threading.Thread:
-        """Show plan ``plan_id`` (or the distributed mission of that id, ``kind="missions"``):
-        load its geometry, then follow its event stream from the start."""
+    def follow(
+        self, plan_id: str, *, scenario: dict | None = None, kind: str = "plans", n_landmarks: int | None = None
+    ) -> threading.Thread:
+        """Show plan ``plan_id`` (or the distributed mission of that id, ``kind="missions"``,
+        with ``n_landmarks`` landmarks): load its geometry, then follow its event stream
+        from the start."""
         self.follow_stop.set()
         self.follow_stop = threading.Event()
         with self.lock:
             self.generation += 1
             self.submitting = True
         return self.viewer.spawn(
-            self, self._follow, plan_id, scenario, self.follow_stop, kind, name=f"follow-{plan_id[:8]}"
+            self, self._follow, plan_id, scenario, self.follow_stop, kind, n_landmarks, name=f"follow-{plan_id[:8]}"
         )
 
     def follow_mission_from_gui(self) -> None:
@@ -313,15 +321,47 @@ class Session(PanelLayout):
         if not mission_id:
             return
         try:
-            scenario = self.api.get_mission(mission_id).get("scenario")
+            status = self.api.get_mission(mission_id)
+            scenario = status.get("scenario")
             if not isinstance(scenario, dict):
                 raise ApiError(404, f"mission {mission_id!r} has no scenario yet")
+            scenario = dict(scenario, structure=self.library_structure(scenario.get("structure") or {}))
         except (ApiError, httpx.HTTPError) as exc:
             self.notify("Mission not available", str(exc))
             return
-        self.follow(mission_id, scenario=scenario, kind="missions")
+        self.follow(mission_id, scenario=scenario, kind="missions", n_landmarks=status.get("n_landmarks"))
 
-    def _follow(self, plan_id: str, scenario: dict | None, stop: threading.Event, kind: str = "plans") -> None:
+    def library_structure(self, structure: dict) -> dict:
+        """``structure`` (a scenario's section) naming a structure of the API's library by
+        ``id``. A distributed mission's scenario names its file by absolute path on the
+        planning host (agents read files); the viewer reaches geometry by id only, so the
+        path is matched to the library: an upload's folder (``structures/<id>/``) or a demo's
+        file name."""
+        if structure.get("id") or not structure.get("path"):
+            return structure
+        path = PurePosixPath(str(structure["path"]).replace("\\", "/"))
+        if not self.structures:
+            self.refresh_structures()
+        library = list(self.structures.values())
+        found = next((s for s in library if not s.get("builtin") and s.get("id") == path.parent.name), None)
+        found = found or next((s for s in library if s.get("builtin") and s.get("filename") == path.name), None)
+        if found is None:
+            raise ApiError(
+                404,
+                f"its structure {path.name!r} is not in this server's library: upload it to see the mission",
+            )
+        out = {k: v for k, v in structure.items() if k != "path"}
+        out["id"] = str(found["id"])
+        return out
+
+    def _follow(
+        self,
+        plan_id: str,
+        scenario: dict | None,
+        stop: threading.Event,
+        kind: str = "plans",
+        n_landmarks: int | None = None,
+    ) -> None:
         try:
             if scenario is None:
                 scenario = self.api.get_scenario(plan_id)
@@ -339,6 +379,12 @@ class Session(PanelLayout):
             self.status_md.content = f"Plan `{plan_id[:8]}`: loading geometry ..."
             landmarks = self.api.get_landmarks(plan_id) if kind == "plans" else self.api.preview(scenario)
             prob = self.problem(scenario.get("structure") or {}, landmarks)
+            if n_landmarks is not None and len(prob.q) != int(n_landmarks):
+                raise ApiError(
+                    409,
+                    f"mission {plan_id!r} has {n_landmarks} landmarks, its scenario gives {len(prob.q)} here: "
+                    "the structure in this server's library is not the file the agents fly",
+                )
         except Exception:
             with self.lock:
                 self.submitting = False
@@ -377,8 +423,6 @@ class Session(PanelLayout):
             except Exception as exc:  # noqa: BLE001 - the scene stays useful without it
                 log.warning("viewer: no result for %s: %s", plan_id, exc)
         state.finish(final if final in FINAL_STATES else JobState.failed.value, result)
-        if result is not None:
-            self._load_missions(plan_id, state, scenario, result)
         msg = {"succeeded": "finished", "failed": "FAILED", "cancelled": "cancelled"}.get(final, final)
         summary = ""
         if result is not None:
@@ -386,8 +430,11 @@ class Session(PanelLayout):
             summary = f": coverage {100 * float(result.get('coverage_fraction') or 0):.1f} %" + (
                 f", complete at t = {tc:.1f} s" if tc is not None else ""
             )
+        # Said at once: the mission review below waits for the exports (child processes).
         self.status_md.content = f"Plan `{plan_id[:8]}` {msg}{summary}."
         self._update_map_link()
+        if result is not None:
+            self._load_missions(plan_id, state, scenario, result)
         try:
             self.refresh_plans()
         except Exception:  # noqa: BLE001
@@ -406,12 +453,13 @@ class Session(PanelLayout):
                 paths = []
                 break
         waypoints, photos, docs = None, None, []
+        self.missions_md.content = "_Building the missions (every export format is checked) ..._"
         checks = self.check_exports(plan_id)
         json_check = next(c for c in checks if c.fmt == "json")
-        if json_check.ok:
+        if json_check.ok and self.json_export is not None:
             try:
-                docs = json_documents(self.api.export(plan_id, "json", mission=self.forms["mission"].values())[1])
-            except (ApiError, httpx.HTTPError) as exc:
+                docs = json_documents(self.json_export)
+            except ValueError as exc:
                 log.info("viewer: json export of %s: %s", plan_id, exc)
         if docs:
             wp_paths, photos = missions_from_export(docs)
@@ -445,18 +493,25 @@ class Session(PanelLayout):
         plan_id = plan_id or self.state.plan_id
         if not plan_id or self.state.status != JobState.succeeded.value:
             return []
-        checks: list[ExportCheck] = []
         home = tuple(float(v) for v in self.home.value)
-        for fmt in EXPORT_FORMATS:
+        firmware, mission = self.firmware.value, self.forms["mission"].values()
+        self.exports_md.content = "_Checking every export format ..._"
+
+        def check(fmt: str) -> tuple[ExportCheck, bytes | None]:
             try:
-                self.api.export(
-                    plan_id, fmt, home=home, firmware=self.firmware.value, mission=self.forms["mission"].values()
-                )
-                checks.append(ExportCheck(fmt, True))
+                content = self.api.export(plan_id, fmt, home=home, firmware=firmware, mission=mission)[1]
+                return ExportCheck(fmt, True), content
             except ApiError as exc:
-                checks.append(ExportCheck(fmt, False, re.sub(r"^\d{3}: ", "", str(exc))))
+                return ExportCheck(fmt, False, re.sub(r"^\d{3}: ", "", str(exc))), None
             except httpx.HTTPError as exc:
-                checks.append(ExportCheck(fmt, False, f"the API did not answer ({type(exc).__name__})"))
+                return ExportCheck(fmt, False, f"the API did not answer ({type(exc).__name__})"), None
+
+        # All at once: each uncached export is a child process on the server (which runs
+        # export_concurrency of them side by side); one after the other they took minutes.
+        with ThreadPoolExecutor(len(EXPORT_FORMATS), thread_name_prefix="export-check") as pool:
+            outcomes = list(pool.map(check, EXPORT_FORMATS))
+        checks = [c for c, _ in outcomes]
+        self.json_export = next((content for c, content in outcomes if c.fmt == "json"), None)
         self.exports_md.content = exports_html(checks)
         for b, check in zip(self.export_btns, checks):
             b.disabled = not check.ok
@@ -472,6 +527,21 @@ class Session(PanelLayout):
         if not self.reviews or self.fly_dd.value not in labels:
             return None
         return self.reviews[labels.index(self.fly_dd.value)]
+
+    def _fly_to_row(self) -> None:
+        """A click on a row of the table (its # typed into the row box): select that sortie
+        and waypoint, which flies the camera there."""
+        found = row_at(self.reviews, int(self.fly_row.value))
+        if found is None:
+            return
+        review, k = found
+        label = f"UAV {review.uav} sortie {review.sortie + 1}"
+        if self.fly_dd.value != label and label in self.fly_dd.options:
+            self.fly_dd.value = label  # resets the waypoint slider of that sortie
+        if int(self.fly_k.value) != k:
+            self.fly_k.value = k  # flies there
+        else:
+            self._fly_to_waypoint()
 
     def _fly_to_waypoint(self) -> None:
         review = self._selected_review()

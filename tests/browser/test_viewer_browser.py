@@ -23,15 +23,16 @@ Screenshots are written to ``test-artifacts/browser/`` (git-ignored; override wi
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.browser.chromium import CHROMIUM, CHROMIUM_ARGS, unboosted_chromium
 from tests.support.live_server import ROOT, LiveServer, free_port
 
-CHROMIUM = Path("/usr/bin/chromium")
 playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed")
 
@@ -39,13 +40,8 @@ ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-art
 RED = np.array([215, 38, 38])
 GREEN = np.array([30, 170, 70])
 VIEWPORT = {"width": 1150, "height": 720}
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-gl=angle",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--ignore-gpu-blocklist",
-]
+PLAN_FINISHED = re.compile(r"^Plan \w+ finished")
+"""The status line of a followed plan that ended (parameter help mentions "unfinished")."""
 
 
 def landmark_colour_shares(png: bytes) -> dict:
@@ -111,9 +107,36 @@ def dismiss_notifications(page) -> None:
     """Close viser's 'software WebGL' notice (it covers a corner of the scene)."""
     for button in page.locator(".mantine-Notification-closeButton").all():
         try:
-            button.click(timeout=1000)
+            button.click(timeout=10_000)
         except Exception:  # noqa: BLE001 - it may have closed itself
             pass
+
+
+class Stage:
+    """Which viewer tab is drawn. Each viewer page has a blank page beside it in its
+    context; the page being used is brought to the front and every other viewer page is
+    sent behind its blank page, where it gets no animation frames: software WebGL drawing
+    tabs nobody looks at was most of the test's CPU time. viser applies the messages that
+    arrived meanwhile when its tab is in front again."""
+
+    def __init__(self):
+        self.blank: dict = {}
+
+    def add(self, page) -> None:
+        self.blank[page] = page.context.new_page()
+
+    def front(self, page):
+        for other, blank in self.blank.items():
+            if other is not page and not other.is_closed():
+                blank.bring_to_front()
+        page.bring_to_front()
+        return page
+
+    def remove(self, page) -> None:
+        blank = self.blank.pop(page, None)
+        if blank is not None:
+            blank.close()
+        page.close()
 
 
 class PageWatch:
@@ -147,7 +170,8 @@ class PageWatch:
 
 @pytest.fixture
 def app_with_viewer(tmp_path):
-    server = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(free_port()), map_tiles_url="")
+    # Two workers: A's and B's plans run side by side (B's comparison after one of them).
+    server = LiveServer(tmp_path / "data", viewer="true", viewer_port=str(free_port()), map_tiles_url="", workers="2")
     server.settings["port"] = str(server.port)  # the viewer reaches the API on this port
     server.viewer_url = f"http://127.0.0.1:{server.settings['viewer_port']}/"
     try:
@@ -156,94 +180,126 @@ def app_with_viewer(tmp_path):
         server.stop()
 
 
-def open_viewer(context, server):
-    """A viewer tab, brought to the front: viser connects a client from its render loop,
-    and a background tab gets no animation frames."""
-    page = context.new_page()
-    page.bring_to_front()
-    page.goto(server.viewer_url, timeout=240_000)  # viser's bundle is large for a loaded machine
-    page.get_by_text("Press Run plan", exact=False).wait_for(timeout=240000)
-    return page
+def open_viewers(server, stage: Stage, *contexts):
+    """A viewer tab in each context, loading side by side, each brought to the front in turn
+    until it shows its form: viser connects a client from its render loop."""
+    pages = []
+    for context in contexts:
+        page = context.new_page()
+        page.bring_to_front()
+        page.goto(server.viewer_url, wait_until="commit", timeout=120_000)
+        pages.append(page)
+    for page in pages:
+        page.bring_to_front()
+        page.get_by_text("Press Run plan", exact=False).wait_for(timeout=180_000)
+        dismiss_notifications(page)
+        stage.add(page)
+    return pages
 
 
 def field_value(page, label: str) -> str:
     return page.get_by_label(label, exact=True).input_value()
 
 
-@pytest.mark.timeout(1200)
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "issue 19, open: this end-to-end run has not yet passed whole on a loaded 2-core machine (the last run "
-        "reached 'A's plan finished while B compares' and timed out waiting for B's page); kept running so that "
-        "it is seen when it passes"
-    ),
-)
+def shown_plan(page) -> str:
+    """The id in the status line of the plan this page follows ("Plan <id> finished ...")."""
+    return page.get_by_text(PLAN_FINISHED).first.text_content().split()[1]
+
+
+EXPORTS_S = 240_000
+"""Waits on export checks (ms): each uncached export is a child process at nice +10, tens of
+seconds on a loaded 2-core machine."""
+
+
+@pytest.mark.timeout(900)
 def test_two_engineers_missions_refusals_and_map(app_with_viewer):
     server = app_with_viewer
-    t0 = time.monotonic()
+    t0, cpu0 = time.monotonic(), time.process_time()
 
     def phase(name: str) -> None:
         print(f"[{time.monotonic() - t0:6.1f} s, load {os.getloadavg()[0]:.1f}] {name}")
 
     watch = PageWatch()
+    stage = Stage()
+    chromium = unboosted_chromium()
     with playwright_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
         # B in its own browser process: two viser canvases in one headless browser do not
         # both get animation frames, and viser connects a client from its render loop.
-        browser_b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        browser_b = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
         try:
             ctx_a, ctx_b = browser.new_context(viewport=VIEWPORT), browser_b.new_context(viewport=VIEWPORT)
             for ctx in (ctx_a, ctx_b):
                 watch.attach(ctx, server.url)
-                ctx.set_default_timeout(120_000)  # software WebGL on a loaded 2-core machine
+                ctx.set_default_timeout(60_000)  # software WebGL on a loaded 2-core machine
             landing = ctx_a.new_page()
             with landing.expect_response(lambda r: r.url.endswith("/favicon.svg")) as favicon:
-                landing.goto(server.url + "/", timeout=120_000)
+                landing.goto(server.url + "/", timeout=60_000)
             assert favicon.value.status == 200
             assert landing.get_by_role("link", name="Map: home and missions").get_attribute("href") == "/map"
             landing.close()
-            a = open_viewer(ctx_a, server)
-            b = open_viewer(ctx_b, server)
+            a, b = open_viewers(server, stage, ctx_a, ctx_b)
             phase("two viewers ready")
             # A sets up the turbine; B its own form. Neither sees the other's values.
-            a.bring_to_front()
+            stage.front(a)
             choose(a, "Structure", "wind_turbine (demo)")
             choose(a, "Planner", "orbit")
             set_number(a, "UAVs", 2)
             set_number(a, "landmarks", 120)
-            b.bring_to_front()
+            stage.front(b)
             set_number(b, "UAVs", 2)
             set_number(b, "landmarks", 40)
-            a.bring_to_front()
+            assert field_value(b, "landmarks") == "40" and field_value(b, "UAVs") == "2"
+            b.get_by_text("40 landmarks on", exact=False).wait_for()
+            stage.front(a)
             assert field_value(a, "UAVs") == "2" and field_value(a, "landmarks") == "120"
-            assert field_value(b, "landmarks") == "40"
-            a.get_by_text("120 landmarks on", exact=False).wait_for(timeout=90000)
-            phase("forms set, A's preview shown")
+            a.get_by_text("120 landmarks on", exact=False).wait_for()
+            phase("forms set, previews shown")
+            # Both run their own plan; B then compares planners on its scenario.
             a.get_by_role("button", name="Run plan").click()
-            a.get_by_text("running", exact=False).first.wait_for(timeout=90000)
-            plan_md = a.get_by_text("running (orbit", exact=False).first.text_content()  # "Plan <id> running ..."
-            # B compares planners on its own scenario: A keeps following its plan.
-            b.bring_to_front()
+            a.get_by_text("running (orbit", exact=False).first.wait_for()
+            stage.front(b)
+            b.get_by_role("button", name="Run plan").click()
+            b.get_by_text("running (inspection", exact=False).first.wait_for()
             b.get_by_role("tab", name="Compare").click()
             b.get_by_role("button", name="Compare planners").click()
-            b.get_by_text("Comparison", exact=False).first.wait_for(timeout=30000)
-            a.bring_to_front()
-            a.get_by_text("finished", exact=False).first.wait_for(timeout=300000)
-            phase("A's plan finished while B compares")
-            assert a.get_by_text("finished", exact=False).first.text_content().split()[1] in plan_md
-            b.bring_to_front()
+            b.get_by_text("Comparison", exact=False).first.wait_for()
             b.get_by_role("tab", name="Plan").click()
+            # Each follows its own plan to the end; the comparison takes over neither.
+            b.get_by_text(PLAN_FINISHED).first.wait_for(timeout=180_000)
+            plan_b = shown_plan(b)
             assert b.get_by_role("button", name="Run plan").is_enabled()
-            a.bring_to_front()
-            assert b.get_by_text("finished", exact=False).count() == 0  # B's scene is not A's plan
-            # A's Missions tab: the table and summary for the turbine.
+            shares = landmark_colour_shares(scene_shot(b, "0-b-inspection-finished"))
+            assert shares["landmark_pixels"] > 300 and shares["green"] > 0.8, shares  # B's own plan, covered
+            stage.front(a)
+            a.get_by_text(PLAN_FINISHED).first.wait_for(timeout=180_000)
+            plan_a = shown_plan(a)
+            assert plan_a != plan_b
+            phase(f"A's plan {plan_a} and B's plan {plan_b} finished while B compares")
+            # Replay is per browser: A plays, B's replay does not move.
+            a.get_by_role("tab", name="Replay").click()
+            assert a.get_by_text(f"Plan {plan_a} (orbit)").count() == 1
+            a.get_by_role("button", name="Play", exact=True).click()
+            a.get_by_role("button", name="Pause", exact=True).wait_for()
+            stage.front(b)
+            b.get_by_role("tab", name="Replay").click()
+            assert b.get_by_text(f"Plan {plan_b} (inspection)").count() == 1
+            assert b.get_by_role("button", name="Play", exact=True).is_enabled()
+            assert b.get_by_role("button", name="Pause", exact=True).count() == 0
+            stage.remove(b)
+            stage.front(a)
+            if a.get_by_role("button", name="Pause", exact=True).count():  # a short replay may have ended
+                a.get_by_role("button", name="Pause", exact=True).click()
+            a.get_by_role("button", name="Show final state").click()
+            phase("replays independent")
+            # A's Missions tab: the table and summary for the turbine; a row flies the camera.
             a.get_by_role("tab", name="Missions").click()
-            a.get_by_text("UAV 0 · sortie 1", exact=False).first.wait_for(timeout=60000)
+            a.get_by_text("can be exported", exact=False).first.wait_for(timeout=EXPORTS_S)
+            a.get_by_text("UAV 0 · sortie 1", exact=False).first.wait_for()
             assert a.get_by_text("UAV 1 · sortie 1", exact=False).count() >= 1
             assert a.locator("table tr").count() > 10
-            a.get_by_text("can be exported", exact=False).first.wait_for(timeout=60000)
-            dismiss_notifications(a)
+            a.locator("tr[data-uav='1'][data-k='3']").first.click()
+            a.get_by_text("UAV 1 sortie 1 waypoint 3", exact=False).first.wait_for()
             scene_shot(a, "1-missions-turbine")
             # An export setting that refuses every format: the refusals stay listed.
             a.get_by_role("tab", name="Plan").click()
@@ -251,7 +307,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             set_number(a, "altitude_max (m)", 40)
             a.get_by_role("tab", name="Missions").click()
             a.get_by_role("button", name="Check exports again").click()
-            a.get_by_text("refused", exact=False).first.wait_for(timeout=60000)
+            a.get_by_text("refused", exact=False).first.wait_for(timeout=EXPORTS_S)
             a.get_by_role("tab", name="Replay").click()
             a.get_by_role("tab", name="Missions").click()
             assert a.get_by_text("refused", exact=False).count() >= 1
@@ -261,19 +317,25 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             # A new browser opens clean.
             ctx_c = browser.new_context(viewport=VIEWPORT)
             watch.attach(ctx_c, server.url)
-            ctx_c.set_default_timeout(120_000)
-            c = open_viewer(ctx_c, server)
+            ctx_c.set_default_timeout(60_000)
+            stage.blank[a].bring_to_front()  # A behind its blank page while C loads
+            (c,) = open_viewers(server, stage, ctx_c)
             assert field_value(c, "UAVs") == "3" and field_value(c, "landmarks") == "2000"
-            assert c.get_by_text("finished", exact=False).count() == 0
-            scene_shot(c, "3-new-browser-clean")
+            assert c.get_by_text(PLAN_FINISHED).count() == 0
+            assert c.get_by_text(plan_a, exact=False).count() == 0
+            c.get_by_text("2000 landmarks on", exact=False).wait_for()
+            shares = landmark_colour_shares(scene_shot(c, "3-new-browser-clean"))
+            assert shares["landmark_pixels"] > 300 and shares["red"] > 0.9, shares  # a preview: nothing seen yet
+            stage.remove(c)
             ctx_c.close()
-            b.close()
+            phase("new browser clean")
             # The map page, offline: grid, missions, footprint; a click moves home.
-            plan_id = server_plan_id(server)
+            plan_id = server_plan_id(server, plan_a)
+            stage.remove(a)
             m = ctx_a.new_page()
             m.bring_to_front()
-            m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20", timeout=120_000)
-            m.get_by_text("UAV mission(s)", exact=False).wait_for(timeout=60000)
+            m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20", timeout=60_000)
+            m.get_by_text("UAV mission(s)", exact=False).wait_for()
             assert m.locator("path.mission").count() == 2 and m.locator("path.footprint").count() == 1
             assert m.locator("#map canvas").count() > 0  # the grid tiles
             before = m.get_by_role("link", name=".plan").get_attribute("href")
@@ -283,11 +345,13 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             assert before != after and "home=" in after
             m.wait_for_timeout(500)
             m.screenshot(path=_artifact("4-map-offline.png"))
-            phase("map page checked")
+            print(f"screenshot: {_artifact('4-map-offline.png')}")
+            phase(f"map page checked (test process CPU {time.process_time() - cpu0:.1f} s)")
         except Exception:
             for k, page in enumerate(p for br in (browser, browser_b) for ctx in br.contexts for p in ctx.pages):
                 try:
-                    page.screenshot(path=_artifact(f"failure-{k}.png"), timeout=60_000)
+                    page.bring_to_front()
+                    page.screenshot(path=_artifact(f"failure-{k}.png"), timeout=30_000)
                 except Exception:  # noqa: BLE001 - best effort
                     pass
             raise
@@ -298,10 +362,12 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
     assert watch.problems == [], watch.problems
 
 
-def server_plan_id(server) -> str:
+def server_plan_id(server, prefix: str) -> str:
+    """The full id of the plan whose shown id is ``prefix``."""
     import httpx
 
-    return httpx.get(f"{server.url}/api/plans", params={"limit": 5}, trust_env=False).json()["items"][-1]["id"]
+    items = httpx.get(f"{server.url}/api/plans", params={"limit": 10}, trust_env=False).json()["items"]
+    return next(p["id"] for p in items if p["id"].startswith(prefix))
 
 
 def _artifact(name: str) -> str:
