@@ -634,11 +634,19 @@ class Session(PanelLayout):
         self.live_btn.disabled = False
 
     def toggle_play(self) -> None:
-        self.playing = not self.playing
-        self.play_btn.label = "Pause" if self.playing else "Play"
-        self.play_btn.icon = "player-pause" if self.playing else "player-play"
-        if self.playing and (self.replay_t is None or self.replay_t >= self.state.t_end - 1e-6):
-            self.replay_t = 0.0
+        # Under the session lock: the render thread ends a replay by itself (tick), and a
+        # click racing it once left the button saying "Play" with the pause icon.
+        with self.lock:
+            playing = not self.playing
+            if playing and (self.replay_t is None or self.replay_t >= self.state.t_end - 1e-6):
+                self.replay_t = 0.0
+            self.playing = playing
+            self._show_play_button()
+
+    def _show_play_button(self) -> None:
+        if hasattr(self, "play_btn"):
+            self.play_btn.label = "Pause" if self.playing else "Play"
+            self.play_btn.icon = "player-pause" if self.playing else "player-play"
 
     def end_replay(self) -> None:
         self.end_replay_silent()
@@ -646,11 +654,10 @@ class Session(PanelLayout):
         self.live_btn.disabled = True
 
     def end_replay_silent(self) -> None:
-        self.replay_t = None
-        self.playing = False
-        if hasattr(self, "play_btn"):
-            self.play_btn.label = "Play"
-            self.play_btn.icon = "player-play"
+        with self.lock:
+            self.replay_t = None
+            self.playing = False
+            self._show_play_button()
 
     # ------------------------------------------------------------------ render
 
@@ -659,13 +666,14 @@ class Session(PanelLayout):
         if not self.ready:
             return False
         st = self.state
-        if self.playing and self.replay_t is not None:
-            t_end = st.t_end
-            self.replay_t = min(t_end, self.replay_t + dt * max(t_end / 20.0, 1.0))
-            self.replay.value = round(self.replay_t, 1)
-            if self.replay_t >= t_end:
-                self.toggle_play()
         with self.lock:
+            if self.playing and self.replay_t is not None:
+                t_end = st.t_end
+                self.replay_t = min(t_end, self.replay_t + dt * max(t_end / 20.0, 1.0))
+                self.replay.value = round(self.replay_t, 1)
+                if self.replay_t >= t_end:
+                    self.playing = False
+                    self._show_play_button()
             changed = self.view.render(st, self.replay_t, now)
         sent = self.view.sent
         v = st.versions

@@ -5,10 +5,11 @@ Run as root, Chromium sets its main, IO, compositor and display threads to nice 
 it does for "display-critical" threads when it may). With software WebGL (SwiftShader)
 drawing viser's canvas every animation frame, those threads then take most of a 2-core
 machine and starve the app under test: its plan workers and export children run at nice
-+10, and a plan's "finished" reached the page 75 s after the job had ended. In the field
-the browser runs on the engineer's computer, not on the planning server; here it runs
-without CAP_SYS_NICE at nice +10, the workers' level, so it shares the CPU with planning
-instead of preempting the API and the viewer.
++10, and a plan's "finished" reached the page 75 s after the job had ended. Here it runs
+without CAP_SYS_NICE, so its threads keep the niceness it was started with
+(:data:`BROWSER_NICE`) like any other process of the test: it shares the CPU with the API
+and the viewer instead of preempting them. (At +10, the workers' level, it drew at 0.5-2
+frames/s while other jobs loaded the machine, and every click waited for frames.)
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ CHROMIUM_ARGS = [
     "--enable-unsafe-swiftshader",
     "--ignore-gpu-blocklist",
 ]
-BROWSER_NICE = 10
-"""The browser's niceness: the plan workers' (``app.jobs``: +10)."""
+BROWSER_NICE = 0
+"""Niceness added to the browser's (0: the test's own, like the API under test)."""
 
 _WRAPPER = """#!/bin/sh
 # Chromium without the right to raise its threads' priority (see tests/browser/chromium.py).
@@ -41,7 +42,7 @@ exec /usr/bin/nice -n {nice} {chromium} "$@"
 
 
 def unboosted_chromium() -> str:
-    """Path of an executable that starts :data:`CHROMIUM` at nice :data:`BROWSER_NICE`
+    """Path of an executable that starts :data:`CHROMIUM` at nice + :data:`BROWSER_NICE`
     without CAP_SYS_NICE (Playwright's ``executable_path``)."""
     path = Path(tempfile.gettempdir()) / f"chromium-nice{BROWSER_NICE}-{os.getuid()}.sh"
     text = _WRAPPER.format(nice=BROWSER_NICE, chromium=CHROMIUM)

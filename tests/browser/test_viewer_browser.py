@@ -39,9 +39,11 @@ pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium
 ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-artifacts")) / "browser"
 RED = np.array([215, 38, 38])
 GREEN = np.array([30, 170, 70])
-VIEWPORT = {"width": 1150, "height": 720}
+VIEWPORT = {"width": 1024, "height": 640}
+"""Small: software WebGL's cost grows with the pixels drawn."""
 PLAN_FINISHED = re.compile(r"^Plan \w+ finished")
 """The status line of a followed plan that ended (parameter help mentions "unfinished")."""
+PLAY_ICON, PAUSE_ICON = "svg.icon-tabler-player-play", "svg.icon-tabler-player-pause"
 
 
 def landmark_colour_shares(png: bytes) -> dict:
@@ -74,6 +76,7 @@ def scene_shot(page, name: str) -> bytes:
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.bring_to_front()  # a background tab gets no animation frames to capture ...
+    dismiss_notifications(page)  # (viser's software-WebGL notice covers a corner)
     page.wait_for_timeout(2500)  # ... and then fades newly shown objects in
     path = ARTIFACTS / f"{name}.png"
     png = page.screenshot(path=path, timeout=120_000)  # software WebGL on a busy machine is slow
@@ -110,33 +113,6 @@ def dismiss_notifications(page) -> None:
             button.click(timeout=10_000)
         except Exception:  # noqa: BLE001 - it may have closed itself
             pass
-
-
-class Stage:
-    """Which viewer tab is drawn. Each viewer page has a blank page beside it in its
-    context; the page being used is brought to the front and every other viewer page is
-    sent behind its blank page, where it gets no animation frames: software WebGL drawing
-    tabs nobody looks at was most of the test's CPU time. viser applies the messages that
-    arrived meanwhile when its tab is in front again."""
-
-    def __init__(self):
-        self.blank: dict = {}
-
-    def add(self, page) -> None:
-        self.blank[page] = page.context.new_page()
-
-    def front(self, page):
-        for other, blank in self.blank.items():
-            if other is not page and not other.is_closed():
-                blank.bring_to_front()
-        page.bring_to_front()
-        return page
-
-    def remove(self, page) -> None:
-        blank = self.blank.pop(page, None)
-        if blank is not None:
-            blank.close()
-        page.close()
 
 
 class PageWatch:
@@ -180,7 +156,7 @@ def app_with_viewer(tmp_path):
         server.stop()
 
 
-def open_viewers(server, stage: Stage, *contexts):
+def open_viewers(server, *contexts):
     """A viewer tab in each context, loading side by side, each brought to the front in turn
     until it shows its form: viser connects a client from its render loop."""
     pages = []
@@ -192,8 +168,6 @@ def open_viewers(server, stage: Stage, *contexts):
     for page in pages:
         page.bring_to_front()
         page.get_by_text("Press Run plan", exact=False).wait_for(timeout=180_000)
-        dismiss_notifications(page)
-        stage.add(page)
     return pages
 
 
@@ -220,7 +194,6 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
         print(f"[{time.monotonic() - t0:6.1f} s, load {os.getloadavg()[0]:.1f}] {name}")
 
     watch = PageWatch()
-    stage = Stage()
     chromium = unboosted_chromium()
     with playwright_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
@@ -238,27 +211,27 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             assert favicon.value.status == 200
             assert landing.get_by_role("link", name="Map: home and missions").get_attribute("href") == "/map"
             landing.close()
-            a, b = open_viewers(server, stage, ctx_a, ctx_b)
+            a, b = open_viewers(server, ctx_a, ctx_b)
             phase("two viewers ready")
             # A sets up the turbine; B its own form. Neither sees the other's values.
-            stage.front(a)
+            a.bring_to_front()
             choose(a, "Structure", "wind_turbine (demo)")
             choose(a, "Planner", "orbit")
             set_number(a, "UAVs", 2)
             set_number(a, "landmarks", 120)
-            stage.front(b)
+            b.bring_to_front()
             set_number(b, "UAVs", 2)
             set_number(b, "landmarks", 40)
             assert field_value(b, "landmarks") == "40" and field_value(b, "UAVs") == "2"
             b.get_by_text("40 landmarks on", exact=False).wait_for()
-            stage.front(a)
+            a.bring_to_front()
             assert field_value(a, "UAVs") == "2" and field_value(a, "landmarks") == "120"
             a.get_by_text("120 landmarks on", exact=False).wait_for()
             phase("forms set, previews shown")
             # Both run their own plan; B then compares planners on its scenario.
             a.get_by_role("button", name="Run plan").click()
             a.get_by_text("running (orbit", exact=False).first.wait_for()
-            stage.front(b)
+            b.bring_to_front()
             b.get_by_role("button", name="Run plan").click()
             b.get_by_text("running (inspection", exact=False).first.wait_for()
             b.get_by_role("tab", name="Compare").click()
@@ -271,7 +244,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             assert b.get_by_role("button", name="Run plan").is_enabled()
             shares = landmark_colour_shares(scene_shot(b, "0-b-inspection-finished"))
             assert shares["landmark_pixels"] > 300 and shares["green"] > 0.8, shares  # B's own plan, covered
-            stage.front(a)
+            a.bring_to_front()
             a.get_by_text(PLAN_FINISHED).first.wait_for(timeout=180_000)
             plan_a = shown_plan(a)
             assert plan_a != plan_b
@@ -281,15 +254,18 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             assert a.get_by_text(f"Plan {plan_a} (orbit)").count() == 1
             a.get_by_role("button", name="Play", exact=True).click()
             a.get_by_role("button", name="Pause", exact=True).wait_for()
-            stage.front(b)
+            b.bring_to_front()
             b.get_by_role("tab", name="Replay").click()
             assert b.get_by_text(f"Plan {plan_b} (inspection)").count() == 1
             assert b.get_by_role("button", name="Play", exact=True).is_enabled()
             assert b.get_by_role("button", name="Pause", exact=True).count() == 0
-            stage.remove(b)
-            stage.front(a)
-            if a.get_by_role("button", name="Pause", exact=True).count():  # a short replay may have ended
+            b.close()
+            a.bring_to_front()
+            if a.get_by_role("button", name="Pause", exact=True).count():  # the replay may have ended
+                assert a.get_by_role("button", name="Pause", exact=True).locator(PAUSE_ICON).count() == 1
                 a.get_by_role("button", name="Pause", exact=True).click()
+            a.get_by_role("button", name="Play", exact=True).wait_for()
+            assert a.get_by_role("button", name="Play", exact=True).locator(PLAY_ICON).count() == 1
             a.get_by_role("button", name="Show final state").click()
             phase("replays independent")
             # A's Missions tab: the table and summary for the turbine; a row flies the camera.
@@ -318,20 +294,18 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             ctx_c = browser.new_context(viewport=VIEWPORT)
             watch.attach(ctx_c, server.url)
             ctx_c.set_default_timeout(60_000)
-            stage.blank[a].bring_to_front()  # A behind its blank page while C loads
-            (c,) = open_viewers(server, stage, ctx_c)
+            (c,) = open_viewers(server, ctx_c)
             assert field_value(c, "UAVs") == "3" and field_value(c, "landmarks") == "2000"
             assert c.get_by_text(PLAN_FINISHED).count() == 0
             assert c.get_by_text(plan_a, exact=False).count() == 0
             c.get_by_text("2000 landmarks on", exact=False).wait_for()
             shares = landmark_colour_shares(scene_shot(c, "3-new-browser-clean"))
             assert shares["landmark_pixels"] > 300 and shares["red"] > 0.9, shares  # a preview: nothing seen yet
-            stage.remove(c)
             ctx_c.close()
             phase("new browser clean")
             # The map page, offline: grid, missions, footprint; a click moves home.
             plan_id = server_plan_id(server, plan_a)
-            stage.remove(a)
+            a.close()
             m = ctx_a.new_page()
             m.bring_to_front()
             m.goto(f"{server.url}/map?plan={plan_id}&lat=59.3470&lon=18.0730&alt=20", timeout=60_000)

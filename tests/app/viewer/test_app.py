@@ -253,6 +253,24 @@ def test_mission_review_per_uav_and_sortie():
     assert "refused: lower the item count" in listed and ".json</b> can be exported" in listed
 
 
+def test_mission_table_rows_are_numbered_across_sorties_for_the_row_click():
+    import re
+
+    from app.viewer.missions import ROW_BOX_LABEL, mission_review, review_html, row_at
+
+    reviews = mission_review([_local_json_doc(0), _local_json_doc(1)])
+    shown = [min(len(r.rows), 2) for r in reviews]
+    page = review_html(reviews, max_rows=2)
+    numbers = [int(g) for g in re.findall(r"<tr data-g='(\d+)'", page)]
+    assert numbers == list(range(sum(shown)))  # one running # over every shown row
+    assert page.count(f"textContent==='{ROW_BOX_LABEL}'") == len(reviews)  # each table's click handler
+    for g in numbers:
+        review, k = row_at(reviews, g, max_rows=2)
+        row = re.search(rf"<tr data-g='{g}' data-uav='(\d+)' data-sortie='(\d+)' data-k='(\d+)'>", page)
+        assert (review.uav, review.sortie, k) == tuple(int(v) for v in row.groups())
+    assert row_at(reviews, -1) is None and row_at(reviews, sum(shown), max_rows=2) is None
+
+
 def test_parse_starts_errors_name_the_entry():
     from app.viewer.panel import parse_starts
     from app.viewer.stream import ApiError
@@ -385,6 +403,40 @@ def test_a_failed_follow_leaves_the_controls_usable(stub_api):
         assert not s.busy() and "404" in s.status_md.content
         s.tick(time.monotonic(), 0.0)
         assert not s.run_btn.disabled
+    finally:
+        if browser is not None:
+            browser.close()
+        viewer.stop()
+
+
+def test_a_table_row_flies_the_camera_to_its_waypoint(stub_api):
+    """What a click on a Missions row does (the page types the row's # into the row box):
+    that sortie and waypoint are selected and the camera looks at the waypoint from close by."""
+    from app.viewer.app import InspectionViewer
+    from app.viewer.missions import mission_review
+
+    viewer = InspectionViewer(stub_api.url, port=0, render_hz=1e-3).start()
+    browser = None
+    try:
+        browser, s = _open_session(viewer)
+        _wait(lambda: s.state.q is not None, 20, "the preview")
+        s.reviews = mission_review([_local_json_doc(0), _local_json_doc(1)])
+        s.fly_dd.options = tuple(f"UAV {r.uav} sortie {r.sortie + 1}" for r in s.reviews)
+        flights = []  # the fake browser reports no camera, so record where the view is sent
+        s.view.frame = lambda target=None, distance=None: flights.append((target, distance))
+        s.fly_row.value = 7  # UAV 1 sortie 1 (rows 6..8), its waypoint 1
+        assert s.fly_dd.value == "UAV 1 sortie 1" and s.fly_k.value == 1
+        assert s.status_md.content.startswith("UAV 1 sortie 1 waypoint 1")
+        target, distance = flights[-1]
+        np.testing.assert_allclose(target, np.array([10.0, 0.0, 12.0]) - s.view.origin)
+        assert 0 < distance <= max(0.15 * s.view.extent, 5.0)
+        flown = len(flights)
+        s.fly_row.value = -1  # the page's "same row again" step: nothing happens
+        assert s.fly_k.value == 1 and len(flights) == flown
+        s.fly_row.value = 7  # the same row again: flown to again
+        assert len(flights) == flown + 1
+        s.fly_row.value = 999  # beyond the table
+        assert s.fly_dd.value == "UAV 1 sortie 1"
     finally:
         if browser is not None:
             browser.close()
