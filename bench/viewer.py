@@ -36,14 +36,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-gl=angle",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--ignore-gpu-blocklist",
-]
+sys.path.insert(0, str(ROOT))
+from tests.browser.chromium import CHROMIUM_ARGS, unboosted_chromium  # noqa: E402 - after the path
 
 
 def load() -> str:
@@ -105,7 +99,9 @@ def run_tab(url: str, colour_bytes: int, out: str) -> None:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        # Without the thread boost root Chromium gives itself (tests/browser/chromium.py):
+        # at nice -8 its display threads starved the measured viewer process.
+        browser = pw.chromium.launch(executable_path=unboosted_chromium(), args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1200, "height": 800})
         page.on("websocket", lambda ws: ws.on("framereceived", on_frame))
         page.goto(url)
@@ -238,16 +234,21 @@ def bench_viewer_capacity(
         while min(s.state.events_seen for s in sessions) < 5 and time.monotonic() < deadline:
             time.sleep(0.1)
         ev0 = [s.state.events_seen for s in sessions]
+        tab_cpu0 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         c0, t0, cpu0 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
         time.sleep(seconds)
         ev1 = [s.state.events_seen for s in sessions]
         c1, t1, cpu1 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
+        tab_cpu1 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         dt = t1 - t0
         print(
             f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
             f"{browsers} browsers open ({load()})"
         )
-        print(f"  viewer process CPU                : {(cpu1 - cpu0) / dt:.2f} core")
+        print(
+            f"  viewer process CPU                : {cpu1 - cpu0:.1f} s in {dt:.1f} s = {(cpu1 - cpu0) / dt:.2f} core"
+            f" (browsers' processes: {tab_cpu1 - tab_cpu0:.1f} s)"
+        )
         for k in range(browsers):
             (m0, b0, g0), (m1, b1, g1) = c0[k], c1[k]
             print(
@@ -389,6 +390,19 @@ def process_tree_cpu(pid: int) -> tuple[float, float]:
         except OSError:
             pass
     return cpu(pid), sum(cpu(c) for c in children)
+
+
+def subtree_cpu(pid: int) -> float:
+    """CPU seconds of process ``pid`` and all its live descendants (a tab's Python, its
+    Playwright driver and the Chromium processes under it)."""
+    own, _ = process_tree_cpu(pid)
+    children: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return own + sum(subtree_cpu(c) for c in children)
 
 
 def bench_planner_slowdown(

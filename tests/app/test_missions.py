@@ -3,8 +3,6 @@ the ``observe --publish`` CLI republished its progress, the API streams it as SS
 
 from __future__ import annotations
 
-import pytest
-
 import math
 import os
 import subprocess
@@ -104,13 +102,6 @@ def test_observed_mission_is_streamed_like_a_plan(tmp_path, redis_url, live_serv
         assert c.get(f"/api/missions/{mission}/events", headers={"Last-Event-ID": "x"}).status_code == 400
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "regression of the API-only viewer (issue 19, open): a distributed mission's scenario names its structure by "
-        "file path, and the viewer's only way to its landmarks, POST /api/scenarios/preview, accepts stored ids only"
-    ),
-)
 def test_viewer_shows_a_distributed_mission_like_a_plan(tmp_path, redis_url, live_server):
     import numpy as np
 

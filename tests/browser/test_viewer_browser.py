@@ -253,7 +253,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.get_by_role("tab", name="Replay").click()
             assert a.get_by_text(f"Plan {plan_a} (orbit)").count() == 1
             a.get_by_role("button", name="Play", exact=True).click()
-            a.get_by_role("button", name="Pause", exact=True).wait_for()
+            a.get_by_role("button", name="Pause", exact=True).locator(PAUSE_ICON).wait_for()  # label and icon
             b.bring_to_front()
             b.get_by_role("tab", name="Replay").click()
             assert b.get_by_text(f"Plan {plan_b} (inspection)").count() == 1
@@ -262,10 +262,8 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             b.close()
             a.bring_to_front()
             if a.get_by_role("button", name="Pause", exact=True).count():  # the replay may have ended
-                assert a.get_by_role("button", name="Pause", exact=True).locator(PAUSE_ICON).count() == 1
                 a.get_by_role("button", name="Pause", exact=True).click()
-            a.get_by_role("button", name="Play", exact=True).wait_for()
-            assert a.get_by_role("button", name="Play", exact=True).locator(PLAY_ICON).count() == 1
+            a.get_by_role("button", name="Play", exact=True).locator(PLAY_ICON).wait_for()
             a.get_by_role("button", name="Show final state").click()
             phase("replays independent")
             # A's Missions tab: the table and summary for the turbine; a row flies the camera.

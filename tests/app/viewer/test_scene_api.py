@@ -95,3 +95,16 @@ def test_wire_accepts_exactly_the_events_the_api_sends():
     assert np.array_equal(decode_f32(encode_f32(xyz)), xyz)
     with pytest.raises(WireError):
         decode_f32(encode_f32(xyz)[:-4] + "AA==")
+
+
+def test_map_tiles_url_is_a_setting_and_empty_means_the_offline_grid(client, tmp_path):
+    from pydantic import ValidationError
+
+    assert client.get("/map/config.json").json()["tiles_url"] == ""  # default: the plain grid
+    template = "https://tiles.example.org/{z}/{x}/{y}.png"
+    settings = Settings(data_dir=tmp_path, viewer=False, map_tiles_url=template)
+    with TestClient(create_app(settings, start_workers=False), base_url="http://127.0.0.1") as c:
+        assert c.get("/map/config.json").json() == {"tiles_url": template, "token_required": False}
+    for bad in ("tiles.example.org/{z}/{x}/{y}.png", "https://tiles.example.org/tile.png", "javascript:{z}{x}{y}"):
+        with pytest.raises(ValidationError, match="map_tiles_url"):
+            Settings(data_dir=tmp_path, viewer=False, map_tiles_url=bad)
