@@ -235,7 +235,7 @@ def review_html(reviews: list[SortieReview], *, max_rows: int = MAX_ROWS) -> str
     ``max_rows`` rows of each; the JSON export has all). Rows are numbered (#) across sorties;
     clicking one flies the camera there (:func:`row_at`)."""
     if not reviews:
-        return "_No missions yet: run a plan, or the JSON export was refused (see the list below)._"
+        return "<i>No missions yet: run a plan, or the JSON export was refused (see the list below).</i>"
     parts = []
     g0 = 0
     for r in reviews:
@@ -304,7 +304,7 @@ def exports_html(checks: list[ExportCheck]) -> str:
     """The persistent list of export formats: available ones, and each refusal with its reason
     (the API's message says what to change)."""
     if not checks:
-        return "_Exports are checked when a plan has succeeded._"
+        return "<i>Exports are checked when a plan has succeeded.</i>"
     items = []
     for c in checks:
         if c.ok:

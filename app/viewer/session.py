@@ -453,7 +453,7 @@ class Session(PanelLayout):
                 paths = []
                 break
         waypoints, photos, docs = None, None, []
-        self.missions_md.content = "_Building the missions (every export format is checked) ..._"
+        self.missions_md.content = "<i>Building the missions (every export format is checked) ...</i>"
         checks = self.check_exports(plan_id)
         json_check = next(c for c in checks if c.fmt == "json")
         if json_check.ok and self.json_export is not None:
@@ -480,7 +480,7 @@ class Session(PanelLayout):
         self.missions_md.content = (
             review_html(self.reviews)
             if json_check.ok
-            else f"_No mission table: the JSON export was refused: {json_check.detail}_"
+            else f"<i>No mission table: the JSON export was refused: {html.escape(json_check.detail)}</i>"
         )
         labels = tuple(f"UAV {r.uav} sortie {r.sortie + 1}" for r in self.reviews) or ("(none)",)
         self.fly_dd.options = labels
@@ -495,7 +495,7 @@ class Session(PanelLayout):
             return []
         home = tuple(float(v) for v in self.home.value)
         firmware, mission = self.firmware.value, self.forms["mission"].values()
-        self.exports_md.content = "_Checking every export format ..._"
+        self.exports_md.content = "<i>Checking every export format ...</i>"
 
         def check(fmt: str) -> tuple[ExportCheck, bytes | None]:
             try:

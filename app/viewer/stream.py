@@ -26,6 +26,11 @@ __all__ = ["ApiClient", "ApiError", "SseEvent", "parse_sse", "is_terminal"]
 
 TERMINAL_STATES = FINAL_STATES
 
+EXPORT_TIMEOUT = httpx.Timeout(connect=10.0, read=600.0, write=30.0, pool=30.0)
+"""An export is a child process on the server, queued behind ``export_concurrency`` others
+and limited by ``export_timeout_s`` (120 s by default): the client's usual 30 s read timeout
+turned exports still waiting in that queue into "the API did not answer"."""
+
 
 class ApiError(RuntimeError):
     """The API answered with an error; ``str()`` is its ``detail`` message."""
@@ -196,7 +201,7 @@ class ApiClient:
             params["home"] = ",".join(f"{v:.8g}" for v in home)
         if firmware:
             params["firmware"] = firmware
-        resp = self._check(self._http.get(f"/api/plans/{plan_id}/export/{fmt}", params=params))
+        resp = self._check(self._http.get(f"/api/plans/{plan_id}/export/{fmt}", params=params, timeout=EXPORT_TIMEOUT))
         name = _filename_from_disposition(resp.headers.get("content-disposition", ""))
         return name or f"plan_{plan_id}.{fmt}", resp.content
 
