@@ -274,6 +274,7 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             assert a.locator("table tr").count() > 10
             a.locator("tr[data-uav='1'][data-k='3']").first.click()
             a.get_by_text("UAV 1 sortie 1 waypoint 3", exact=False).first.wait_for()
+            a.get_by_text("UAV 1 · sortie 1", exact=False).first.scroll_into_view_if_needed()
             scene_shot(a, "1-missions-turbine")
             # An export setting that refuses every format: the refusals stay listed.
             a.get_by_role("tab", name="Plan").click()
@@ -286,10 +287,12 @@ def test_two_engineers_missions_refusals_and_map(app_with_viewer):
             a.get_by_role("tab", name="Missions").click()
             assert a.get_by_text("refused", exact=False).count() >= 1
             assert a.get_by_text("altitude_max", exact=False).count() >= 1  # what to change
+            a.get_by_role("button", name="Check exports again").scroll_into_view_if_needed()
             scene_shot(a, "2-export-refusals")
             phase("missions and refusals checked")
-            # A new browser opens clean.
-            ctx_c = browser.new_context(viewport=VIEWPORT)
+            # A new browser opens clean (in B's browser process, now without a viewer tab:
+            # a second viser canvas beside A's took minutes to connect).
+            ctx_c = browser_b.new_context(viewport=VIEWPORT)
             watch.attach(ctx_c, server.url)
             ctx_c.set_default_timeout(60_000)
             (c,) = open_viewers(server, ctx_c)
