@@ -1,16 +1,18 @@
 """The live viewer and the map page in a real headless Chromium against the real app.
 
-The app (API + worker + viser viewer) runs under uvicorn in a subprocess; Playwright drives
-Debian's ``/usr/bin/chromium`` (Playwright's own browser download is not used). One test
-walks what two engineers do at once, in two browser contexts (separate sessions):
+The app (API + two plan workers + viser viewer) runs under uvicorn in a subprocess;
+Playwright drives Debian's ``/usr/bin/chromium`` (Playwright's own browser download is not
+used), without the thread boost root Chromium gives itself (:mod:`tests.browser.chromium`).
+One test walks what two engineers do at once, in two browsers (separate sessions):
 
-- A plans the wind turbine (orbit planner) while B sets up its own form and then runs a
-  comparison: A's form is untouched by B's, A keeps following its plan, B's scene is not
-  taken over by the comparison;
-- A's Missions tab shows the per-UAV / sortie table and summary for the turbine; an export
-  setting that makes every format refused keeps the refusals listed (with what to change)
-  across tab switches;
-- a new browser opens clean (default form, no plan);
+- A plans the wind turbine (orbit planner), B the sinusoid (inspection planner) and then
+  runs a comparison: neither form changes the other, each follows its own plan to the end
+  (B's scene shows its landmarks covered), the comparison takes over neither;
+- replay is per browser: A plays (Pause with the pause icon) while B's replay stays put;
+- A's Missions tab shows the per-UAV / sortie table and summary for the turbine, and a click
+  on a row flies the camera to that waypoint; an export setting that makes every format
+  refused keeps the refusals listed (with what to change) across tab switches;
+- a new browser opens clean (default form, no plan, unseen red landmarks);
 - the map page, with no tile server (every request outside the app is aborted and counted),
   draws a grid, the missions and the structure's footprint, and a click moves home into the
   export links;
@@ -37,8 +39,6 @@ playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed")
 
 ARTIFACTS = Path(os.environ.get("INSPECTION_PLANNER_ARTIFACTS", ROOT / "test-artifacts")) / "browser"
-RED = np.array([215, 38, 38])
-GREEN = np.array([30, 170, 70])
 VIEWPORT = {"width": 1024, "height": 640}
 """Small: software WebGL's cost grows with the pixels drawn."""
 PLAN_FINISHED = re.compile(r"^Plan \w+ finished")
@@ -47,14 +47,17 @@ PLAY_ICON, PAUSE_ICON = "svg.icon-tabler-player-play", "svg.icon-tabler-player-p
 
 
 def landmark_colour_shares(png: bytes) -> dict:
-    """Share of the scene's pixels near the unseen red and the done green (of the pixels that
-    are either), and how varied the picture is (distinct coarse colours)."""
+    """Share of the scene's pixels in the unseen red and in the done green (of the pixels that
+    are either), and how varied the picture is (distinct coarse colours). A pixel is red or
+    green by the dominant channel (by 60 of 255 over the other two), so landmarks still
+    fading in count too; the grey structure and grid, the blue cloud, yellow (partly) do not."""
     from PIL import Image
     import io
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3).astype(np.int32)
-    near_red = np.linalg.norm(img - RED, axis=1) < 45
-    near_green = np.linalg.norm(img - GREEN, axis=1) < 45
+    r, g, b = img[:, 0], img[:, 1], img[:, 2]
+    near_red = r - np.maximum(g, b) > 60
+    near_green = g - np.maximum(r, b) > 60
     both = max(int(near_red.sum() + near_green.sum()), 1)
     coarse = np.unique(img // 32, axis=0)
     background = np.all(img > 245, axis=1)
@@ -79,7 +82,9 @@ def scene_shot(page, name: str) -> bytes:
     dismiss_notifications(page)  # (viser's software-WebGL notice covers a corner)
     page.wait_for_timeout(2500)  # ... and then fades newly shown objects in
     path = ARTIFACTS / f"{name}.png"
-    png = page.screenshot(path=path, timeout=120_000)  # software WebGL on a busy machine is slow
+    # software WebGL on a busy machine is slow; viser's "software WebGL" notice, when it
+    # outlived the dismissal, is hidden (its orange bar would count as red)
+    png = page.screenshot(path=path, timeout=120_000, style=".mantine-Notifications-root {visibility: hidden}")
     print(f"screenshot: {path}")
     title = page.get_by_text("Inspection planner", exact=True).first.bounding_box()
     img = Image.open(io.BytesIO(png))
