@@ -34,10 +34,11 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.browser.chromium import CHROMIUM_ARGS, unboosted_chromium
 
-sys.path.insert(0, str(ROOT))
-from tests.browser.chromium import CHROMIUM_ARGS, unboosted_chromium  # noqa: E402 - after the path
+ROOT = Path(__file__).resolve().parents[1]
+TAB_VIEWPORT = (800, 500)
+"""Size of each bench tab (px)."""
 
 
 def load() -> str:
@@ -102,7 +103,9 @@ def run_tab(url: str, colour_bytes: int, out: str) -> None:
         # Without the thread boost root Chromium gives itself (tests/browser/chromium.py):
         # at nice -8 its display threads starved the measured viewer process.
         browser = pw.chromium.launch(executable_path=unboosted_chromium(), args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        # A small tab: software WebGL's cost grows with the pixels drawn, and viser applies
+        # the messages it receives once per drawn frame.
+        page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
         page.on("websocket", lambda ws: ws.on("framereceived", on_frame))
         page.goto(url)
         while not stop:
