@@ -10,7 +10,7 @@ import numpy as np
 
 from planner.mission.config import _EPS_LEG, INSPECT
 from planner.mission.model import Mission
-from planner.mission.profile import cruise_for_time, fastest_cruise, leg_time
+from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
 from planner.mission.angles import _unit
 from planner.mission.validation import _first_encounter
@@ -448,7 +448,7 @@ def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.n
     if L > _EPS_LEG and pc.v_j[k - 1] == 0 and pc.v_j[k] == 0:
         vc = float(cruise_for_time(L, T, cfg.v_max, a, j))
         if vc < cfg.speed_min:
-            vc = min(cfg.speed_min, float(fastest_cruise(L, 0.0, 0.0, cfg.v_max, a, j)))
+            vc = min(cfg.speed_min, cfg.v_max, reachable_speed_scalar(0.0, 0.5 * L, a, j))  # fastest stop-to-stop
         t_fly = float(leg_time(L, 0.0, 0.0, vc, a, j))
         if t_fly <= T + 1e-9:
             pc.speed[k] = vc
