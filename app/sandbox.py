@@ -10,6 +10,7 @@ what the process already maps + the budget, ``RLIMIT_CPU`` = CPU used so far + t
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import resource
 import signal
@@ -17,7 +18,15 @@ from pathlib import Path
 
 from app.settings import Settings
 
-__all__ = ["child_environment", "die_with_parent", "vm_bytes", "limit_self", "job_limits", "CPULimitExceeded"]
+__all__ = [
+    "child_environment",
+    "die_with_parent",
+    "vm_bytes",
+    "limit_self",
+    "job_limits",
+    "JobLimitState",
+    "CPULimitExceeded",
+]
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,8 +92,17 @@ class CPULimitExceeded(Exception):
     """A job used up its CPU-time budget (SIGXCPU)."""
 
 
+@dataclasses.dataclass
+class JobLimitState:
+    """What :func:`job_limits` saw: ``cpu_exceeded`` once SIGXCPU arrived. The exception the
+    handler raises can surface as another one (numpy turns an exception raised while it
+    converts an argument into ``TypeError: 'axis' must be ...``), so the runner asks this."""
+
+    cpu_exceeded: bool = False
+
+
 @contextlib.contextmanager
-def job_limits(settings: Settings):
+def job_limits(settings: Settings, state: JobLimitState | None = None):
     """CPU-time (RLIMIT_CPU soft limit, SIGXCPU -> :class:`CPULimitExceeded`) and memory
     (RLIMIT_AS soft limit: what the worker already maps + ``job_memory_mb``) for one job.
 
@@ -92,6 +110,7 @@ def job_limits(settings: Settings):
     old_cpu = resource.getrlimit(resource.RLIMIT_CPU)
     old_as = resource.getrlimit(resource.RLIMIT_AS)
     old_handler = None
+    state = state if state is not None else JobLimitState()
     if settings.job_cpu_s:
         used = resource.getrusage(resource.RUSAGE_SELF)
         soft = int(used.ru_utime + used.ru_stime) + 1 + settings.job_cpu_s
@@ -100,6 +119,7 @@ def job_limits(settings: Settings):
 
         def on_xcpu(signum, frame):
             resource.setrlimit(resource.RLIMIT_CPU, old_cpu)  # room to unwind and report
+            state.cpu_exceeded = True
             raise CPULimitExceeded()
 
         old_handler = signal.signal(signal.SIGXCPU, on_xcpu)
@@ -110,7 +130,7 @@ def job_limits(settings: Settings):
             soft = min(soft, old_as[1])
         resource.setrlimit(resource.RLIMIT_AS, (soft, old_as[1]))
     try:
-        yield
+        yield state
     finally:
         resource.setrlimit(resource.RLIMIT_AS, old_as)
         resource.setrlimit(resource.RLIMIT_CPU, old_cpu)

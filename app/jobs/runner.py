@@ -18,7 +18,7 @@ from typing import Callable
 from app.disk import disk_full_detail, is_disk_full, release_reserve
 from app.jobs.progress import ProgressRecorder
 from app.jobs.store import COMPARE, TMP_PREFIX, JobStore, summary_of
-from app.sandbox import CPULimitExceeded, job_limits
+from app.sandbox import CPULimitExceeded, JobLimitState, job_limits
 from app.settings import Settings
 
 __all__ = ["run_job", "store_result"]
@@ -57,8 +57,9 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
         return exiting() or flags["timeout"] or flags["lost"] or flags["cancel"]
 
     error, write = None, None
+    limits = JobLimitState()
     try:
-        with job_limits(settings):
+        with job_limits(settings, limits):
             if job["planner"] == COMPARE:
                 write = _run_compare(job, recorder)
             else:
@@ -84,7 +85,9 @@ def run_job(store: JobStore, settings: Settings, job: dict, *, exiting: Callable
         ) + "; use fewer landmarks or UAVs"
     except Exception as exc:  # a planner bug must fail this job, not the worker
         traceback.print_exc(file=sys.stderr)
-        if is_disk_full(exc):  # e.g. a progress event that SQLite could not append
+        if limits.cpu_exceeded:  # SIGXCPU's exception, re-raised as another
+            error = f"exceeded the CPU-time limit of {settings.job_cpu_s} s"
+        elif is_disk_full(exc):  # e.g. a progress event that SQLite could not append
             error = disk_full_detail(settings.data_dir, "the job's progress could not be stored")
         else:
             error = f"planner error: {type(exc).__name__}: {exc}"
