@@ -386,25 +386,26 @@ def process_tree_cpu(pid: int) -> tuple[float, float]:
         except (OSError, IndexError, ValueError):
             return 0.0
 
+    children = _children(pid)
+    return cpu(pid), sum(cpu(c) for c in children)
+
+
+def _children(pid: int) -> list[int]:
+    """Pids of the live children of ``pid`` (from every thread's /proc children list)."""
     children: list[int] = []
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
             children += [int(c) for c in (task / "children").read_text().split()]
         except OSError:
             pass
-    return cpu(pid), sum(cpu(c) for c in children)
+    return children
 
 
 def subtree_cpu(pid: int) -> float:
     """CPU seconds of process ``pid`` and all its live descendants (a tab's Python, its
     Playwright driver and the Chromium processes under it)."""
     own, _ = process_tree_cpu(pid)
-    children: list[int] = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            children += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            pass
+    children = _children(pid)
     return own + sum(subtree_cpu(c) for c in children)
 
 

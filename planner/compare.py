@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.metrics import evaluate_plan
+from planner.metrics import evaluate_plan, unreachable_mask
 from planner.plan import build_problem, planner_module, resolve_structure_path
 from planner.scenario import Scenario, ScenarioError
 from planner.perception import make_perception
@@ -118,8 +118,7 @@ def compare_planners(
         clearances = [a["min_clearance_m"] for a in figures["agents"] if a["min_clearance_m"] is not None]
         # Complete as in result.json (DESIGN.md 8.1): every reachable landmark at C*, the
         # landmarks the planner found no safe view of listed (and counted in the row).
-        unreachable = np.zeros(len(done), dtype=bool)
-        unreachable[[k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < len(done)]] = True
+        unreachable = unreachable_mask(result, len(done))
         rows.append(
             {
                 "planner": name,

@@ -31,6 +31,7 @@ __all__ = [
     "path_dynamics",
     "evaluate_plan",
     "apply_evaluation",
+    "unreachable_mask",
     "CLEARANCE_TOLERANCE",
     "SEPARATION_TOLERANCE",
 ]
@@ -250,6 +251,14 @@ def evaluate_plan(result, problem, *, model=None, C_star: float | None = None, s
     }
 
 
+def unreachable_mask(result, n_landmarks: int) -> np.ndarray:
+    """``(M,)`` bool: the landmarks ``result`` lists as ``unreachable_landmarks`` (no safe
+    view of them; they do not keep a plan from counting as complete)."""
+    mask = np.zeros(n_landmarks, dtype=bool)
+    mask[[k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < n_landmarks]] = True
+    return mask
+
+
 def apply_evaluation(result, evaluation: dict) -> None:
     """Write :func:`evaluate_plan` figures into ``result`` (DESIGN.md section 8.1): the camera
     coverage as ``coverage_fraction`` (the planner's own figure kept as
@@ -266,9 +275,7 @@ def apply_evaluation(result, evaluation: dict) -> None:
             key = "voronoi_coverage_fraction" if result.planner == "coverage" else "planner_coverage_fraction"
             result.extra[key] = own
         result.coverage_fraction = camera
-        unreachable = np.zeros(len(done), dtype=bool)
-        idx = [k for k in result.extra.get("unreachable_landmarks") or [] if 0 <= k < len(done)]
-        unreachable[idx] = True
+        unreachable = unreachable_mask(result, len(done))
         if result.completed and not bool(np.all(done | unreachable)):
             result.completed = False
             result.extra["completed_by_planner"] = True

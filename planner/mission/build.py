@@ -46,13 +46,13 @@ def build_missions(
     ground_z = declared_ground(cfg, surface, summary)
     check_floor([_inspection_samples(tr)[0] for tr in trajectories], ground_z, cfg.altitude_min, cfg.altitude_tolerance)
     cache: dict = {}  # the roadmap, built only if some transit needs it
-    # Taking turns on the ground (the fleet's last resort) only for a plan that kept its
-    # separations: a plan that did not is refused, not re-scheduled into another plan.
-    plan_gap = min_separation(trajectories) if cfg.min_separation and len(trajectories) > 1 else None
-    take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
     ctx = dict(surface=surface, cfg=cfg, ground_z=ground_z, cache=cache, max_items=max_items, item_count=item_count)
     if not (cfg.synchronise and len(trajectories) > 1):
         return [_assemble(r, _own_sorties(r, **ctx), cfg) for r in _routes(trajectories, cfg, surface, ground_z)]
+    # Taking turns on the ground (the fleet's last resort) only for a plan that kept its
+    # separations: a plan that did not is refused, not re-scheduled into another plan.
+    plan_gap = min_separation(trajectories) if cfg.min_separation else None
+    take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
     missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, **ctx)
     if cfg.min_separation and _first_encounter(missions, cfg) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are

@@ -320,11 +320,7 @@ class MotionMixin(SwitchingMixin):
         for _ in range(3):
             # Shortened points may dip under the safety distance (curved surface): push
             # them out again and re-shorten, slightly more each time.
-            ok = np.ones(len(over), dtype=bool)
-            if self.floor is not None:
-                ok &= cand[:, 2] >= self.floor - 1e-12
-            if self.surface is not None:
-                ok &= self.surface.distance(cand) >= self.d_safe
+            ok = self._clear_of_structure(cand)
             if ok.all():
                 break
             bad = ~ok
@@ -332,11 +328,7 @@ class MotionMixin(SwitchingMixin):
             step = cand[bad] - p_old[over][bad]
             cand[bad] = p_old[over][bad] + _saturate(step, lim * (1 - 1e-3))
         else:
-            ok = np.ones(len(over), dtype=bool)
-            if self.floor is not None:
-                ok &= cand[:, 2] >= self.floor - 1e-12
-            if self.surface is not None:
-                ok &= self.surface.distance(cand) >= self.d_safe
+            ok = self._clear_of_structure(cand)
         self.p[over] = np.where(ok[:, None], cand, p_old[over])  # last resort: hold this step
         self._d_lb[over] = -np.inf
 
@@ -367,14 +359,19 @@ class MotionMixin(SwitchingMixin):
                 if not len(over):
                     break
 
+    def _clear_of_structure(self, cand: np.ndarray) -> np.ndarray:
+        """``cand: (K, 3)`` -> ``(K,)`` bool: above the floor and clear of the surface."""
+        ok = np.ones(len(cand), dtype=bool)
+        if self.floor is not None:
+            ok &= cand[:, 2] >= self.floor - 1e-12
+        if self.surface is not None and len(cand):
+            ok &= self.surface.distance(cand) >= self.d_safe
+        return ok
+
     def _safe_positions(self, cand: np.ndarray, agents: np.ndarray, others: np.ndarray | None) -> np.ndarray:
         """``cand: (K, 3)`` new positions of ``agents: (K,)`` -> ``(K,)`` bool: above the
         floor, clear of the surface and separated from every other UAV's current position."""
-        ok = np.ones(len(agents), dtype=bool)
-        if self.floor is not None:
-            ok &= cand[:, 2] >= self.floor - 1e-12
-        if self.surface is not None and len(agents):
-            ok &= self.surface.distance(cand) >= self.d_safe
+        ok = self._clear_of_structure(cand)
         if self.sep_safe > 0 and len(agents):
             trial = self.p.copy()
             trial[agents] = cand

@@ -135,8 +135,9 @@ class TravelGraph:
             if pred[chain[-1]] < 0:
                 raise RoutingError(f"stop {j} is not connected to stop {i}")
             chain.append(int(pred[chain[-1]]))
-        nodes = np.vstack([self.roadmap.nodes, self.points])
-        return self.roadmap.shortcut(nodes[chain[::-1]])
+        return self.roadmap.shortcut(
+            np.array([self.roadmap.nodes[c] if c < K else self.points[c - K] for c in chain[::-1]])
+        )
 
 
 def travel_graph(
