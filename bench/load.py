@@ -10,7 +10,9 @@ plan's server-sent events to its end. At the end it waits for every accepted job
 finish and checks consistency: no 5xx, every accepted job listed exactly once, each in a
 final state, one result folder per succeeded job and none for the others. It prints
 p50/p95/p99 latency per operation, the CPU time used, and the load average (the machine
-may be shared). A prober calls ``/api/health`` every 100 ms throughout; with ``--exports``
+may be shared). A prober in a process of its own (own connection, normal priority) calls
+``/api/health`` every 100 ms throughout, while the clients run at ``--client-nice`` 10 (they
+stand for remote users' machines, not for load on the server's cores); with ``--exports``
 every fifth client also downloads a mission export of its last succeeded plan with fresh
 overrides each time (so that exports are computed, in their sandbox children, while plans
 run), and the run fails unless health p99 <= ``--health-p99-ms`` (200).
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import multiprocessing
 import os
 import sys
 import tempfile
@@ -48,6 +51,8 @@ class LoadReport:
     """Operation -> wall seconds per request."""
     statuses: dict[str, dict[int, int]] = field(default_factory=lambda: defaultdict(lambda: defaultdict(int)))
     """Operation -> status code -> count."""
+    retried: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    """Operation -> idempotent requests sent again after a keep-alive connection closed under them."""
     accepted: list[str] = field(default_factory=list)
     """Ids of the plans the server accepted (202)."""
     errors: list[str] = field(default_factory=list)
@@ -90,22 +95,73 @@ def _tetra_ply(scale: float) -> bytes:
     return ("\n".join(head + rows) + "\n").encode()
 
 
-async def _timed(report: LoadReport, op: str, coro):
+async def _timed(report: LoadReport, op: str, request, *, idempotent: bool = False):
+    """Await ``request()`` and record its latency and status. An idempotent GET that meets a
+    connection the server closed as idle (uvicorn's keep-alive timeout) at the moment it was
+    reused is sent again once, as browsers and HTTP libraries do; it is counted in
+    ``report.retried``, and a second failure is an error."""
     t0 = time.perf_counter()
-    try:
-        response = await coro
-    except httpx.HTTPError as exc:
-        report.errors.append(f"{op}: {type(exc).__name__}: {exc}")
-        return None
+    for attempt in (1, 2):
+        try:
+            response = await request()
+            break
+        except (httpx.ReadError, httpx.RemoteProtocolError) as exc:
+            if idempotent and attempt == 1:
+                report.retried[op] += 1
+                continue
+            report.errors.append(f"{op}: {type(exc).__name__}: {exc}")
+            return None
+        except httpx.HTTPError as exc:
+            report.errors.append(f"{op}: {type(exc).__name__}: {exc}")
+            return None
     report.latencies[op].append(time.perf_counter() - t0)
     report.statuses[op][response.status_code] += 1
     return response
 
 
-async def _health_prober(c: httpx.AsyncClient, deadline: float, report: LoadReport, period_s: float = 0.1) -> None:
-    while time.monotonic() < deadline:
-        await _timed(report, "health", c.get("/api/health"))
-        await asyncio.sleep(period_s)
+def _probe_health(url: str, duration_s: float, period_s: float, results) -> None:
+    """The health prober, in a process of its own with its own connection: probing from the
+    clients' event loop would time that loop's backlog (50 clients parsing their answers),
+    not the server's answer. Sends ``[(seconds, status or None), ...]`` down ``results``."""
+    samples: list[tuple[float, int | None]] = []
+    deadline = time.monotonic() + duration_s
+    with httpx.Client(base_url=url, timeout=60.0) as c:
+        while time.monotonic() < deadline:
+            t0 = time.perf_counter()
+            try:
+                status: int | None = c.get("/api/health").status_code
+            except httpx.HTTPError:
+                status = None
+            samples.append((time.perf_counter() - t0, status))
+            time.sleep(period_s)
+    results.send(samples)
+    results.close()
+
+
+def _start_health_prober(url: str, duration_s: float, period_s: float = 0.1):
+    # spawn, not fork: the parent runs an event loop and httpx's threads
+    context = multiprocessing.get_context("spawn")
+    receiver, sender = context.Pipe(duplex=False)
+    prober = context.Process(target=_probe_health, args=(url, duration_s, period_s, sender), daemon=True)
+    prober.start()
+    sender.close()
+    return prober, receiver
+
+
+def _collect_health(report: LoadReport, prober, receiver) -> None:
+    try:
+        samples = receiver.recv() if receiver.poll(120.0) else []
+    except EOFError:
+        samples = []
+    prober.join(10.0)
+    if not samples:
+        report.errors.append("health prober: no samples")
+    for seconds, status in samples:
+        if status is None:
+            report.errors.append("health: no answer")
+            continue
+        report.latencies["health"].append(seconds)
+        report.statuses["health"][status] += 1
 
 
 async def _client(
@@ -126,7 +182,7 @@ async def _client(
         step += 1
         if structure_id is None or (max_plans is None and step % 4 == 0):  # a new upload now and then
             files = {"file": (f"client{k}.ply", _tetra_ply(3.0 + k % 5))}
-            r = await _timed(report, "upload", c.post("/api/structures", files=files))
+            r = await _timed(report, "upload", lambda: c.post("/api/structures", files=files))
             if r is None or r.status_code != 201:  # a valid small file: anything else is a defect
                 report.errors.append(f"upload: {r.status_code if r is not None else 'no answer'}")
                 return
@@ -135,18 +191,23 @@ async def _client(
         if max_plans is None or len(plans) < max_plans:
             body = {**small_scenario(structure_id, landmarks=8), "planner": "orbit"}
             body.pop("inspection")
-            r = await _timed(report, "submit", c.post("/api/plans", json=body))
+            r = await _timed(report, "submit", lambda: c.post("/api/plans", json=body))
             if r is not None and r.status_code == 202:
                 plans.append(r.json()["id"])
                 report.accepted.append(plans[-1])
             elif r is not None and r.status_code == 429:
                 await asyncio.sleep(0.5)  # queue full: documented back-pressure
         if plans:
-            r = await _timed(report, "poll", c.get(f"/api/plans/{plans[-1]}"))
+            r = await _timed(report, "poll", lambda: c.get(f"/api/plans/{plans[-1]}"), idempotent=True)
             if exports and k % 5 == 1 and r is not None and r.status_code == 200 and r.json()["state"] == "succeeded":
                 mission = json.dumps({"altitude_max": 40 + (k * 7 + step) % 60})  # a new export each time
-                await _timed(report, "export", c.get(f"/api/plans/{plans[-1]}/export/csv", params={"mission": mission}))
-        await _timed(report, "list", c.get("/api/plans", params={"limit": 20}))
+                await _timed(
+                    report,
+                    "export",
+                    lambda: c.get(f"/api/plans/{plans[-1]}/export/csv", params={"mission": mission}),
+                    idempotent=True,
+                )
+        await _timed(report, "list", lambda: c.get("/api/plans", params={"limit": 20}), idempotent=True)
         if plans and k % 2 == 0:  # half of the clients also stream their last plan
             t0 = time.perf_counter()
             try:
@@ -171,24 +232,32 @@ async def run_load(
     settle_s: float = 300.0,
     token: str | None = None,
     exports: bool = False,
+    client_niceness: int = 0,
 ) -> LoadReport:
     """Drive ``clients`` concurrent clients against ``url`` for ``duration_s``, then wait up
     to ``settle_s`` for every accepted plan to finish and check consistency (results in
-    ``data_dir`` when given). ``max_plans`` bounds the plans per client (tests)."""
+    ``data_dir`` when given). ``max_plans`` bounds the plans per client (tests).
+    ``client_niceness`` lowers the CPU priority of this process (the clients, which stand for
+    remote users' machines) once the health prober has started at normal priority."""
     report = LoadReport()
+    prober, receiver = _start_health_prober(url, duration_s)
+    if client_niceness:
+        os.nice(client_niceness)
     headers = {"Authorization": f"Bearer {token}"} if token else {}
-    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
+    # idle connections expire on the client before uvicorn's 5 s keep-alive timeout closes them
+    # on the server, so a request is never written to a connection the server is closing
+    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4, keepalive_expiry=2.0)
     t0 = time.monotonic()
     async with httpx.AsyncClient(base_url=url, timeout=60.0, limits=limits, headers=headers) as c:
         deadline = t0 + duration_s
         await asyncio.gather(
-            _health_prober(c, deadline, report),
             *(
                 _client(c, k, deadline, report, max_plans=max_plans, stream_timeout=duration_s + 30, exports=exports)
                 for k in range(clients)
             ),
         )
         report.duration_s = time.monotonic() - t0
+        _collect_health(report, prober, receiver)
         settle = time.monotonic() + settle_s
         while True:
             listing = (await c.get("/api/plans", params={"limit": 500})).json()
@@ -224,6 +293,13 @@ def main(argv=None) -> int:
     p.add_argument("--token", default=os.environ.get("INSPECTION_PLANNER_API_TOKEN"))
     p.add_argument("--exports", action="store_true", help="every fifth client also downloads fresh exports")
     p.add_argument("--health-p99-ms", type=float, default=200.0, help="fail above this health p99 (with --exports)")
+    p.add_argument(
+        "--client-nice",
+        type=int,
+        default=10,
+        help="niceness of the client process once the server and the health prober run (the clients stand "
+        "for remote machines; 0 lets them compete with the server for this machine's cores)",
+    )
     args = p.parse_args(argv)
     cpu0 = time.process_time()
     server = None
@@ -241,6 +317,7 @@ def main(argv=None) -> int:
                 data_dir=data_dir,
                 token=args.token,
                 exports=args.exports,
+                client_niceness=args.client_nice,
             )
         )
         server_cpu = _cpu_s(server.proc.pid) if server is not None else None
@@ -250,12 +327,16 @@ def main(argv=None) -> int:
     accepted = len(report.accepted)
     print(
         f"load: {args.clients} clients for {report.duration_s:.0f} s against {args.url} "
-        f"(load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}; the machine may be shared)"
+        f"(load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}; the machine may be shared; "
+        f"clients at niceness {args.client_nice}, health probed every 0.1 s from a process of its own)"
     )
     print(report.table())
+    if args.client_nice:
+        print("(client-side latencies include the niced client process' own backlog; health's do not)")
     print(
         f"plans accepted {accepted}, final states {json.dumps(report.final_states)}; "
-        f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}"
+        f"5xx responses {report.server_errors}; consistency errors {len(report.errors)}; "
+        f"GETs sent again after a keep-alive close {json.dumps(dict(report.retried))}"
     )
     shown = f"; API process (and reaped children) {server_cpu:.1f} s" if server_cpu is not None else ""
     print(f"CPU time: this client {time.process_time() - cpu0:.1f} s{shown}")
