@@ -8,8 +8,9 @@ separation, gimbal band and floor as the other planners.
    where those miss some, around single landmarks; what each sees, with occlusion, from
    the scenario's perception model;
 2. :mod:`.setcover` -- the cheapest set of poses that sees every reachable landmark
-   (``overlap`` times): lazy greedy always, the exact HiGHS ILP on instances up to
-   ``exact_max_candidates``, the LP relaxation as a bound;
+   (``overlap`` times): lazy greedy always, the LP relaxation by warm-started row
+   generation (a certified bound) and its rounding, the exact HiGHS ILP over every option on
+   instances up to ``exact_max_candidates`` and over the LP's support above;
 3. :mod:`.routing` -- collision-free travel times on the roadmap, min-makespan VRP with
    PyVRP, battery sorties;
 4. :mod:`.schedule` -- timed trajectories, waits for separation;

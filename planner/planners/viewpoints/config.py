@@ -47,15 +47,17 @@ class ViewpointsConfig:
     cluster_m: float | None = param(default=None, unit="m", ge=0.1, le=1000)
     """Size of the landmark cells whose mean pose seeds the multi-landmark candidates, m
     (0.1..1000). Default: the radius of the camera's footprint at the standoff."""
-    exact_max_candidates: int = param(default=20000, ge=0, le=1_000_000)
-    """Solve the exact set-cover ILP (HiGHS) when there are at most this many candidate
-    (pose, level) options (0..1e6); larger instances use the lazy greedy alone."""
-    ilp_time_limit_s: float = param(default=10.0, unit="s", ge=0.1, le=3600)
+    exact_max_candidates: int = param(default=5000, ge=0, le=1_000_000)
+    """Solve the exact set-cover ILP (HiGHS) over every candidate (pose, level) option when
+    there are at most this many (0..1e6; 0: never); larger instances solve it over the options
+    the LP relaxation uses, started from the best of the greedy and LP-rounded covers."""
+    ilp_time_limit_s: float = param(default=5.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the exact ILP, s (0.1..3600); on time-out the best cover found
     and the dual bound are reported."""
     lp_time_limit_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
-    """Wall-clock limit of the set-cover LP bound, s (0.1..3600); past it the greedy's
-    guarantee (greedy cost / H(d)) bounds the cover instead."""
+    """Wall-clock limit of the set-cover LP (row generation), s (0.1..3600); past it the last
+    round's dual bound is kept (weaker, still valid), and when not even the first round
+    solved, the greedy's guarantee (greedy cost / H(d)) bounds the cover instead."""
     routing_time_s: float = param(default=6.0, unit="s", ge=0.1, le=3600)
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""

@@ -26,7 +26,14 @@ from planner.planners.viewpoints.routing import (
     travel_graph,
 )
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
-from planner.planners.viewpoints.setcover import cover_counts, exact_cover, greedy_cover, harmonic, lp_bound
+from planner.planners.viewpoints.setcover import (
+    cover_counts,
+    exact_cover,
+    greedy_cover,
+    harmonic,
+    lp_relaxation,
+    lp_rounding,
+)
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
 from planner.perception import make_perception
@@ -45,6 +52,9 @@ __all__ = [
 # The camera axes kept this far inside a gimbal limit that is not straight down / up, as
 # the inspection planner does (missions interpolate axes between waypoints).
 _PITCH_MARGIN_DEG = 1.0
+
+_SUPPORT_X = 0.01
+"""Options the LP gives more than this share go into the ILP of large instances."""
 
 
 def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
@@ -198,21 +208,45 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         "n_options": int(A.shape[0]),
     }
     cover["log_guarantee"] = harmonic(int(cover["max_set_size"]))
-    chosen = greedy.selected
+    chosen = prune_cover(A, cost, need, greedy.selected)
     lp = None
     try:
-        lp = lp_bound(A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s)
-        cover["lp_bound_s"] = lp
+        relaxation = lp_relaxation(A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s, seed=config.seed)
     except RuntimeError as exc:
         cover["lp_error"] = str(exc)
-    if len(useful) <= config.exact_max_candidates and (need > 0).any():
+    else:
+        lp = relaxation.value
+        cover.update(lp_bound_s=lp, lp_exact=relaxation.exact, lp_rows=relaxation.rows, lp_rounds=relaxation.rounds)
+        rounded = prune_cover(A, cost, need, useful[lp_rounding(A[useful], cost[useful], need, relaxation.x)])
+        cover["lp_rounding_cost_s"] = float(cost[rounded].sum())
+        if cost[rounded].sum() < cost[chosen].sum():
+            chosen = rounded
+    # The exact ILP over every option on small instances; on large ones over the options the
+    # LP uses and the best cover so far (its incumbent): the LP's support holds nearly every
+    # option of a good cover, and that ILP has a few hundred columns (turbine, 20k landmarks:
+    # 741 options, cover cost 1097 s greedy -> 849 s LP rounding -> ~830 s ILP in 3 s).
+    options = None
+    if (need > 0).any() and config.exact_max_candidates > 0:
+        if len(useful) <= config.exact_max_candidates:
+            scope, options = "all", useful
+        elif lp is not None:
+            scope, options = "lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)
+    if options is not None and len(options) <= config.exact_max_candidates:
         try:
-            exact = exact_cover(A[useful], cost[useful], need, time_limit_s=config.ilp_time_limit_s)
+            exact = exact_cover(
+                A[options],
+                cost[options],
+                need,
+                time_limit_s=config.ilp_time_limit_s,
+                start=np.searchsorted(options, chosen) if np.isin(chosen, options).all() else None,
+            )
         except RuntimeError as exc:
             cover["ilp_error"] = str(exc)
         else:
             cover.update(
                 {
+                    "ilp_scope": scope,
+                    "ilp_options": int(len(options)),
                     "ilp_cost_s": exact.cost,
                     "ilp_count": int(len(exact.selected)),
                     "ilp_optimal": exact.optimal,
@@ -220,8 +254,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
                     "ilp_wall_time_s": exact.wall_time_s,
                 }
             )
-            if exact.cost < greedy.cost:
-                chosen = useful[exact.selected]
+            if exact.cost < cost[chosen].sum():
+                chosen = options[exact.selected]
     chosen = prune_cover(A, cost, need, chosen)
     cover["selected_cost_s"] = float(cost[chosen].sum())
     # Two levels of one pose: one stop hovering the longer time sees what both see.

@@ -10,7 +10,9 @@ reachable landmark at least ``need`` times.
   number of landmarks one candidate serves (Chvatal 1979; Dobson 1982 for multicover);
 - :func:`exact_cover` -- the 0/1 ILP with HiGHS (``highspy``), with a time limit; reports
   the optimum (or the incumbent and the dual bound on time-out);
-- :func:`lp_bound` -- the LP relaxation with HiGHS: a lower bound on every cover's cost.
+- :func:`lp_relaxation` / :func:`lp_bound` -- the LP relaxation with HiGHS by warm-started
+  row generation: a certified lower bound on every cover's cost, and a fractional solution
+  that :func:`lp_rounding` turns into a cover and whose support bounds the ILP on large instances.
 """
 
 from __future__ import annotations
@@ -22,10 +24,17 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-_IPM_TOL = 1e-8
-"""Relative optimality tolerance of the interior point LP."""
-
-__all__ = ["CoverResult", "greedy_cover", "exact_cover", "lp_bound", "harmonic", "cover_counts"]
+__all__ = [
+    "CoverResult",
+    "LPRelaxation",
+    "greedy_cover",
+    "exact_cover",
+    "lp_relaxation",
+    "lp_bound",
+    "lp_rounding",
+    "harmonic",
+    "cover_counts",
+]
 
 
 @dataclass
@@ -135,38 +144,142 @@ def _highs_model(A, cost, need, integer: bool):
     return h
 
 
-def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:
-    """Optimal value of the LP relaxation (0 <= x <= 1): a lower bound on every cover.
+@dataclass
+class LPRelaxation:
+    """The set cover's LP relaxation (0 <= x <= 1) as far as it was solved."""
 
-    Solved by HiGHS' interior point method (large covering LPs are far faster that way than
-    with simplex), simplex when IPM does not certify optimality; the value is lowered by the
-    relative optimality tolerance so it stays a bound. Raises RuntimeError when HiGHS does not reach
-    optimality (e.g. ``time_limit_s``)."""
+    value: float
+    """A certified lower bound on every cover's cost: the dual bound of the last LP round
+    (see :func:`lp_relaxation`); the LP optimum itself when ``exact``."""
+    x: np.ndarray
+    """``(V,)`` the last round's fractional solution (it may leave late rows uncovered)."""
+    exact: bool
+    """Every landmark's row holds at ``x``: the last round is the whole LP."""
+    rows: int
+    """Landmark rows in the last round's LP."""
+    rounds: int
+
+
+_FIRST_ROWS = 2000
+"""Row generation starts from all rows up to this many, else a seeded sample of this many (or 5 %)."""
+
+
+def _dual_bound(L: sparse.csr_matrix, cost: np.ndarray, need: np.ndarray, y: np.ndarray) -> float:
+    """``need . y - sum_v max(0, (A y)_v - cost_v)`` for row duals ``y >= 0``: a lower bound on
+    ``cost . x`` for every ``x`` in [0, 1]^V with ``A^T x >= need`` (weak duality with the upper
+    bounds), whatever rows ``y`` came from and whatever the solver's tolerances."""
+    excess = np.maximum(L.T @ y - cost, 0.0)
+    return float(need @ y - excess.sum())
+
+
+def lp_relaxation(
+    A, cost, need, *, time_limit_s: float | None = None, max_rounds: int | None = None, seed: int = 0
+) -> LPRelaxation:
+    """The LP relaxation by row generation with HiGHS' dual simplex, warm-started.
+
+    The first round holds a seeded sample of the landmark rows (all of them on small
+    instances); each later round adds the uncovered rows the last solution misses most (half
+    of them, at least 500) to the same model, whose basis stays dual feasible, so the dual
+    simplex resumes instead of solving afresh -- on the turbine at 20k landmarks (18.5k options,
+    2.4M nonzeros) the whole LP in ~11 s CPU against ~37 s for one interior-point or simplex
+    solve. Every round's dual bound (:func:`_dual_bound`) is a bound on the full LP, so a
+    time limit (or ``max_rounds``) leaves a weaker but valid value; RuntimeError when not even
+    the first round solves within ``time_limit_s``."""
     import highspy
 
+    t0 = time.perf_counter()
     A, cost, need = _check(A, cost, need)
-    if not (need > 0).any():
-        return 0.0
-    status = None
-    for solver in ("ipm", "simplex"):
-        # IPM first (fast on large covering LPs); simplex when it does not certify optimality.
-        h = _highs_model(A, cost, need, integer=False)
-        h.setOptionValue("solver", solver)
-        h.setOptionValue("ipm_optimality_tolerance", _IPM_TOL)
+    V = A.shape[0]
+    rows = np.flatnonzero(need > 0)
+    if len(rows) == 0:
+        return LPRelaxation(0.0, np.zeros(V), True, 0, 0)
+    L = sparse.csr_matrix(A.T, dtype=np.float64)  # (M, V): landmark rows
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)  # as every HiGHS model here: its scheduler is process-wide
+    h.setOptionValue("solver", "simplex")
+    h.addCols(V, cost, np.zeros(V), np.ones(V), 0, np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0))
+    added: list[np.ndarray] = []
+
+    def add(batch: np.ndarray) -> None:
+        block = L[batch]
+        h.addRows(
+            len(batch),
+            need[batch].astype(np.float64),
+            np.full(len(batch), highspy.kHighsInf),
+            block.nnz,
+            block.indptr[:-1].astype(np.int32),
+            block.indices.astype(np.int32),
+            block.data,
+        )
+        added.append(batch)
+
+    if len(rows) <= _FIRST_ROWS:
+        first = rows
+    else:
+        rng = np.random.default_rng(seed)
+        first = np.sort(rng.choice(rows, max(_FIRST_ROWS, len(rows) // 20), replace=False))
+    active = np.zeros(A.shape[1], dtype=bool)
+    active[first] = True
+    add(first)
+    best, x, exact, rounds = -np.inf, np.zeros(V), False, 0
+    while True:
         if time_limit_s is not None:
-            h.setOptionValue("time_limit", float(time_limit_s))
+            left = time_limit_s - (time.perf_counter() - t0)
+            if left <= 0:
+                break
+            h.setOptionValue("time_limit", float(left))
         h.run()
-        status = h.getModelStatus()
-        if status == highspy.HighsModelStatus.kOptimal:
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            if rounds == 0:
+                raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(h.getModelStatus())}")
             break
-    if status != highspy.HighsModelStatus.kOptimal:
-        raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(status)}")
-    return float(h.getInfo().objective_function_value) * (1.0 - 10 * _IPM_TOL)
+        rounds += 1
+        solution = h.getSolution()
+        x = np.clip(np.asarray(solution.col_value), 0.0, 1.0)
+        y = np.zeros(A.shape[1])
+        y[np.concatenate(added)] = np.maximum(np.asarray(solution.row_dual), 0.0)
+        best = max(best, _dual_bound(L, cost, need, y))
+        shortfall = need - L @ x
+        missed = np.flatnonzero((shortfall > 1e-7) & ~active)
+        if len(missed) == 0:
+            exact = True
+            break
+        if max_rounds is not None and rounds >= max_rounds:
+            break
+        worst = np.sort(missed[np.argsort(-shortfall[missed], kind="stable")][: max(500, len(missed) // 2)])
+        active[worst] = True
+        add(worst)
+    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds)
 
 
-def exact_cover(A, cost, need, *, time_limit_s: float = 10.0) -> CoverResult:
+def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:
+    """A certified lower bound on every cover's cost: :func:`lp_relaxation`'s value."""
+    return lp_relaxation(A, cost, need, time_limit_s=time_limit_s).value
+
+
+def lp_rounding(A, cost, need, x: np.ndarray) -> np.ndarray:
+    """A cover from a fractional ``x``: candidates in decreasing ``x`` (cheaper first on ties)
+    while they serve a landmark still short of its need (the caller prunes what became
+    redundant). ``(k,)`` sorted indices."""
+    A, cost, need = _check(A, cost, need)
+    remaining = need.copy()
+    chosen = []
+    for v in np.lexsort((cost, -np.asarray(x))):
+        if not remaining.any():
+            break
+        cols = A.indices[A.indptr[v] : A.indptr[v + 1]]
+        short = cols[remaining[cols] > 0]
+        if len(short):
+            chosen.append(v)
+            remaining[short] -= 1
+    return np.asarray(sorted(chosen), dtype=np.int64)
+
+
+def exact_cover(A, cost, need, *, time_limit_s: float = 10.0, start: np.ndarray | None = None) -> CoverResult:
     """0/1 ILP optimum with HiGHS within ``time_limit_s`` (else the incumbent, flagged not
-    optimal, with HiGHS' dual bound)."""
+    optimal, with HiGHS' dual bound). ``start``, a cover, is handed to HiGHS as its first
+    incumbent, so the answer is never worse than it."""
     import highspy
 
     t0 = time.perf_counter()
@@ -175,6 +288,13 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0) -> CoverResult:
         return CoverResult(np.zeros(0, dtype=np.int64), 0.0, 0.0, True, 0.0)
     h = _highs_model(A, cost, need, integer=True)
     h.setOptionValue("time_limit", float(time_limit_s))
+    if start is not None:
+        incumbent = highspy.HighsSolution()
+        values = np.zeros(A.shape[0])
+        values[np.asarray(start, dtype=np.int64)] = 1.0
+        incumbent.col_value = values.tolist()
+        incumbent.value_valid = True
+        h.setSolution(incumbent)
     h.setOptionValue("mip_rel_gap", 1e-9)
     h.run()
     status = h.getModelStatus()
