@@ -83,14 +83,26 @@ def cumulated_coverage(
         t, p, n = _resample(np.asarray(traj.t), np.asarray(traj.p), np.asarray(traj.n), max_step)
         w = sample_weights(t)
         keep = w > 0
-        neighbours = tree.query_ball_point(p[keep], r=radius)
-        for pk, nk, wk, idx in zip(p[keep], n[keep], w[keep], neighbours):
+        p, n, w = _merge_repeated_poses(p[keep], n[keep], w[keep])
+        neighbours = tree.query_ball_point(p, r=radius)
+        for pk, nk, wk, idx in zip(p, n, w, neighbours):
             if not idx:
                 continue
             idx = np.asarray(idx)
             per = model.value(pk[None], nk[None], q[idx], m[idx])[0]
             coverage[idx] += wk * np.clip(per, 0.0, None)
     return coverage
+
+
+def _merge_repeated_poses(p: np.ndarray, n: np.ndarray, w: np.ndarray):
+    """Runs of equal consecutive samples (a UAV hovering for a photo) as one sample with the
+    run's summed weight: ``p, n: (T, 3)``, ``w: (T,)`` -> the same, ``(R, 3)``, ``(R,)``."""
+    if len(p) < 2:
+        return p, n, w
+    starts = np.flatnonzero(np.concatenate([[True], np.any((p[1:] != p[:-1]) | (n[1:] != n[:-1]), axis=1)]))
+    if len(starts) == len(p):
+        return p, n, w
+    return p[starts], n[starts], np.add.reduceat(w, starts)
 
 
 def _resample(t, p, n, max_step):

@@ -113,3 +113,23 @@ def test_evaluate_plan_flags_every_violated_limit():
     assert rules == {"altitude", "separation"}
     assert figures["coverage_fraction"] == 0.0  # the landmark is far away: no planner claim counts
     assert figures["agents"][0]["min_agl_m"] == pytest.approx(0.5)
+
+
+def test_hover_runs_merged_give_the_per_sample_sum():
+    """Stop-and-shoot paths repeat a pose for a whole hover; the scorer folds each run into
+    one evaluation. Checked against the plain per-sample trapezoid sum."""
+    model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.5))
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-2, 2, (60, 3))
+    m = rng.normal(size=(60, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    stops = rng.uniform(-2, 2, (5, 3))
+    heading = np.array([0.0, 0.0, -1.0])
+    p = np.repeat(stops, [7, 1, 12, 3, 9], axis=0)  # hovers of unequal length, one single sample
+    t = np.cumsum(rng.uniform(0.1, 0.6, len(p)))
+    n = np.tile(heading, (len(p), 1))
+    got = cumulated_coverage([_traj(t, p, n)], q, m, model)
+    w = sample_weights(t)
+    expected = sum(wk * np.clip(model.value(pk[None], heading[None], q, m)[0], 0, None) for pk, wk in zip(p, w))
+    assert expected.max() > 0
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)

@@ -55,6 +55,9 @@ _PITCH_MARGIN_DEG = 1.0
 
 _SUPPORT_X = 0.01
 """Options the LP gives more than this share go into the ILP of large instances."""
+_LP_STALL = 1e-3
+"""Row generation stops once a round raises the LP bound by less than this fraction (the
+turbine at 20k landmarks: 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less)."""
 
 
 def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
@@ -211,7 +214,9 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     chosen = prune_cover(A, cost, need, greedy.selected)
     lp = None
     try:
-        relaxation = lp_relaxation(A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s, seed=config.seed)
+        relaxation = lp_relaxation(
+            A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s, stall=_LP_STALL, seed=config.seed
+        )
     except RuntimeError as exc:
         cover["lp_error"] = str(exc)
     else:

@@ -173,7 +173,14 @@ def _dual_bound(L: sparse.csr_matrix, cost: np.ndarray, need: np.ndarray, y: np.
 
 
 def lp_relaxation(
-    A, cost, need, *, time_limit_s: float | None = None, max_rounds: int | None = None, seed: int = 0
+    A,
+    cost,
+    need,
+    *,
+    time_limit_s: float | None = None,
+    max_rounds: int | None = None,
+    stall: float = 0.0,
+    seed: int = 0,
 ) -> LPRelaxation:
     """The LP relaxation by row generation with HiGHS' dual simplex, warm-started.
 
@@ -183,8 +190,9 @@ def lp_relaxation(
     simplex resumes instead of solving afresh -- on the turbine at 20k landmarks (18.5k options,
     2.4M nonzeros) the whole LP in ~11 s CPU against ~37 s for one interior-point or simplex
     solve. Every round's dual bound (:func:`_dual_bound`) is a bound on the full LP, so a
-    time limit (or ``max_rounds``) leaves a weaker but valid value; RuntimeError when not even
-    the first round solves within ``time_limit_s``."""
+    time limit (or ``max_rounds``, or a round that raised the bound by less than the fraction
+    ``stall``) leaves a weaker but valid value; RuntimeError when not even the first round
+    solves within ``time_limit_s``."""
     import highspy
 
     t0 = time.perf_counter()
@@ -239,13 +247,15 @@ def lp_relaxation(
         x = np.clip(np.asarray(solution.col_value), 0.0, 1.0)
         y = np.zeros(A.shape[1])
         y[np.concatenate(added)] = np.maximum(np.asarray(solution.row_dual), 0.0)
-        best = max(best, _dual_bound(L, cost, need, y))
+        previous, best = best, max(best, _dual_bound(L, cost, need, y))
         shortfall = need - L @ x
         missed = np.flatnonzero((shortfall > 1e-7) & ~active)
         if len(missed) == 0:
             exact = True
             break
         if max_rounds is not None and rounds >= max_rounds:
+            break
+        if stall > 0 and best - previous < stall * best:
             break
         worst = np.sort(missed[np.argsort(-shortfall[missed], kind="stable")][: max(500, len(missed) // 2)])
         active[worst] = True

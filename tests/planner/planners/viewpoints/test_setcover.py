@@ -113,6 +113,8 @@ def test_row_generation_reaches_the_whole_lp_and_every_round_is_a_bound(overlap)
     one_round = lp_relaxation(A, cost, need, max_rounds=1)
     assert one_round.rounds == 1 and not one_round.exact
     assert 0.0 < one_round.value <= whole + 1e-6
+    stalled = lp_relaxation(A, cost, need, stall=0.5)  # any second round gains less than half
+    assert stalled.rounds == 2 and stalled.value <= whole + 1e-6
 
 
 def test_dual_bound_holds_for_any_nonnegative_duals():
