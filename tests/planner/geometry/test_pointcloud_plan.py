@@ -5,13 +5,15 @@ with scanner positions, planned from like any user's file (the inspection planne
 occlusion), and the flown trajectories are then scored independently of the planner's own
 bookkeeping: landmarks sampled on the **true mesh**, perception by the same camera model with
 visibility ray cast against the **true mesh** and its ground, covered when the cumulated
-perception reaches half the plan's ``C*`` (at ``C*`` itself a true landmark between two planned
-ones often falls just short: a plan made from the true mesh by the same planner does no better,
-and both figures are in the message). Scored are the true landmarks the scan measured (nothing
-can be planned for a face no station saw) that some safe camera pose can perceive at all
-(above the floor, outside the clearance, in the open, line of sight free on the true scene):
-what no plan could inspect is counted and reported, not scored. The plan from the scan may miss
-at most two landmarks (or 1 %) more than the plan from the true mesh, and 3 % in all.
+perception reaches the plan's ``C*``. The plan's landmarks are dense (2,400-3,600 on structures of
+10-40 m): the planner brings each of its own landmarks to C* and stops, so a true point
+between planned ones reaches C* only when they are close (with 400 landmarks the bridge's true
+points were covered 95 % at C*, from the true mesh as from the scan; with 800, 98 %; 1,600 and
+more, >= 99 %). Scored are the true landmarks the scan measured (nothing can be planned for a
+face no station saw) that some safe camera pose can perceive at all (above the floor, outside
+the clearance, in the open, line of sight free on the true scene): what no plan could inspect
+is counted and reported, not scored. The plan from the scan covers >= 99 % of them at C*, and
+misses at most two landmarks (or 1 %) more than the same plan made from the true mesh.
 """
 
 from __future__ import annotations
@@ -44,8 +46,11 @@ CAMERA = {
 }
 VEHICLE = {"v_max": 2.0, "omega_max": 0.8, "a_max": 2.0, "min_clearance": 2.0, "min_separation": 3.0, "min_agl": 2.0}
 C_STAR = 1.0
-PLAN_LANDMARKS = 400
-"""Landmarks the plan is made for (on the cloud); scored are 200 others, on the true mesh."""
+PLAN_LANDMARKS = {"bridge": 3600}
+"""Landmarks the plan is made for (on the cloud or the mesh), 2,400 unless listed: the bridge is
+40 m long (at 2,400 its scan plan covered 99.2 % at C*, at 3,600 99.5 %)."""
+SCORED_LANDMARKS = 400
+"""True landmarks scored, on the true mesh (others than the plan's)."""
 STRUCTURES = {
     # Small versions of the hard structures: a plan of a few hundred landmarks stays cheap.
     "open_tower": lambda: hs.open_tower(height=24.0, base_half=4.0, top_half=1.5, rings=8),
@@ -117,14 +122,14 @@ def perceivable(q: np.ndarray, m: np.ndarray, model, scene: SurfaceQuery, *, flo
     return out
 
 
-def _plan(folder: Path, structure_path: Path):
+def _plan(folder: Path, structure_path: Path, landmarks: int):
     scenario = {
         "planner": "inspection",
         # The surveyor knows the ground (the scan's is at z = 0): without it the declared
         # ground is the structure's lowest point, 1.2 m up under raised panels.
         "structure": {"path": str(structure_path), "ground_z": 0.0},
         "agents": {"count": 2},
-        "landmarks": {"count": PLAN_LANDMARKS, "seed": 0},
+        "landmarks": {"count": landmarks, "seed": 0},
         "vehicle": VEHICLE,
         "perception": CAMERA,
         "inspection": {"C_star": C_STAR, "dt": 0.2, "t_max": 600.0, "return_home": False},
@@ -142,17 +147,18 @@ def cloud_plan(request, tmp_path_factory):
     # about as densely sampled as the others at 120 k.
     scan = scans.lidar_scan(mesh, points=250_000 if name == "bridge" else 120_000, seed=1)
     cloud_dir, mesh_dir = tmp_path_factory.mktemp(name), tmp_path_factory.mktemp(name + "_mesh")
-    from_cloud = _plan(cloud_dir, write_scan(cloud_dir / f"{name}.ply", scan))
+    landmarks = PLAN_LANDMARKS.get(name, 2400)
+    from_cloud = _plan(cloud_dir, write_scan(cloud_dir / f"{name}.ply", scan), landmarks)
     # The same plan made from the true mesh: what the landmark discretisation and the planner
     # leave uncovered anyway (a true landmark between two planned ones may stay under C*).
-    from_mesh = _plan(mesh_dir, hs.write(mesh, mesh_dir, name))
+    from_mesh = _plan(mesh_dir, hs.write(mesh, mesh_dir, name), landmarks)
     return name, mesh, scan, from_cloud, from_mesh
 
 
 def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
     name, mesh, scan, result, baseline = cloud_plan
     truth = Structure(kind="mesh", vertices=np.asarray(mesh.vertices, float), faces=np.asarray(mesh.faces, np.int64))
-    lm = sample_landmarks(truth, count=200, seed=3)
+    lm = sample_landmarks(truth, count=SCORED_LANDMARKS, seed=3)
     # Visibility against the true scene: the mesh and the ground it stands on.
     scene_mesh = scans._scoring_mesh(scan)
     surface = SurfaceQuery.from_mesh(np.asarray(scene_mesh.vertices, float), np.asarray(scene_mesh.faces, np.int64))
@@ -161,12 +167,10 @@ def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
     scored = seen & perceivable(lm.q, lm.m, model, surface, floor=float(scan.ground_z) + VEHICLE["min_agl"])
     coverage = cumulated_coverage(result.trajectories, lm.q, lm.m, model, max_step=0.5)[scored]
     by_mesh = cumulated_coverage(baseline.trajectories, lm.q, lm.m, model, max_step=0.5)[scored]
-    # Covered: perceived for at least half of C*. At C* itself a true landmark between two
-    # planned ones often falls just short, from the mesh as from the cloud (see the message).
-    covered, covered_by_mesh = coverage >= 0.5 * C_STAR, by_mesh >= 0.5 * C_STAR
+    covered, covered_by_mesh = coverage >= C_STAR - 1e-9, by_mesh >= C_STAR - 1e-9
     detail = (
-        f"{name}: from the scan {covered.mean():.3f} ({np.mean(coverage >= C_STAR - 1e-9):.3f} at C*), "
-        f"from the true mesh {covered_by_mesh.mean():.3f} ({np.mean(by_mesh >= C_STAR - 1e-9):.3f} at C*) of "
+        f"{name}: at C* from the scan {covered.mean():.3f} ({np.mean(coverage >= 0.5 * C_STAR):.3f} at C*/2), "
+        f"from the true mesh {covered_by_mesh.mean():.3f} ({np.mean(by_mesh >= 0.5 * C_STAR):.3f} at C*/2) of "
         f"{scored.sum()} scored true landmarks ({(~seen).sum()} unscanned, {(seen & ~scored).sum()} no safe pose "
         f"sees); of those the mesh plan covers, the scan plan covers {covered[covered_by_mesh].mean():.3f}; "
         f"planner's own figure {result.coverage_fraction}, flown "
@@ -182,4 +186,4 @@ def test_a_plan_from_the_scan_covers_the_true_mesh(cloud_plan):
     # planner's own run-to-run spread: 1-3 of ~190 either way); and nearly all in absolute terms.
     missed, missed_by_mesh = int((~covered).sum()), int((~covered_by_mesh).sum())
     assert missed <= missed_by_mesh + max(2, round(0.01 * scored.sum())), detail
-    assert covered.mean() >= 0.97, detail
+    assert covered.mean() >= 0.99, detail
