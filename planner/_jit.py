@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import types
 import warnings
 from typing import Callable
 
@@ -76,8 +77,24 @@ class compiled:  # noqa: N801 (used as a decorator)
 
             # Strict IEEE arithmetic (no fastmath): the same numbers as the numpy path up to
             # summation order.
-            self._compiled = numba.njit(cache=True, nogil=True)(self.function)
+            self._compiled = numba.njit(cache=True, nogil=True)(self._with_compiled_callees())
         return self._compiled
+
+    def _with_compiled_callees(self) -> Callable:
+        """``function`` with the other kernels it calls (module globals that are
+        :class:`compiled`) bound to their dispatchers, so numba can inline them; calling
+        ``function`` itself (interpreted) goes through their wrappers as before."""
+        fn = self.function
+        callees = {
+            name: value.get()
+            for name, value in fn.__globals__.items()
+            if isinstance(value, compiled) and value is not self and name in fn.__code__.co_names
+        }
+        if not callees:
+            return fn
+        bound = types.FunctionType(fn.__code__, {**fn.__globals__, **callees}, fn.__name__, fn.__defaults__)
+        bound.__qualname__, bound.__module__ = fn.__qualname__, fn.__module__
+        return bound
 
     def __call__(self, *args):
         return self.get()(*args)

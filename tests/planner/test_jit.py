@@ -192,3 +192,90 @@ def test_inspection_separation_kernel_compiled_equals_numpy():
         in_reach = (dist > 0) & (dist - sep_safe < v_max / (kappa * share))
         if n_points <= 4:  # few neighbours: converged (a crowd may need more than its passes)
             assert np.all((closing - allowed)[in_reach] <= 10 * SEPARATION_TOL + 1e-12)
+
+
+def _pair_models():
+    from planner.perception.camera import Camera, CameraConfig
+    from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+
+    return [
+        Camera(CameraConfig(standoff_m=3.0, standoff_tolerance_m=0.4, occlusion=False)),
+        Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)),
+    ]
+
+
+def _pairs_in_view(rng, n_agents=6, n_landmarks=80):
+    """Poses looking at a patch of landmarks from 1-6 m: most pairs in every support,
+    some on each side of its limits."""
+    q = rng.uniform(-2, 2, (n_landmarks, 3)) * [1.0, 1.0, 0.2]
+    m = np.column_stack([rng.normal(0, 0.3, (n_landmarks, 2)), np.ones(n_landmarks)])
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    p = np.column_stack([rng.uniform(-2, 2, (n_agents, 2)), rng.uniform(1.0, 6.0, n_agents)])
+    n = np.column_stack([rng.normal(0, 0.4, (n_agents, 2)), -np.ones(n_agents)])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return p, n, q, m
+
+
+@needs_numba
+@pytest.mark.parametrize("which", [0, 1], ids=["camera", "ellipsoid"])
+def test_inspection_pair_kernels_compiled_equal_the_models(which):
+    """The compiled pair kernels of the inspection planner compute what the perception
+    models' numpy ``evaluate`` and ``value`` compute (to 1e-12: the models expand |q - p|^2
+    as dot products about a local origin), and the line-search kernel picks what
+    evaluating every candidate with ``model.value`` picks."""
+    from planner.planners.inspection.kernels import (
+        ascent_pick_kernel,
+        pair_evaluate_kernel,
+        pair_model_params,
+        pair_value,
+    )
+
+    model = _pair_models()[which]
+    kind, prm = pair_model_params(model)
+    rng = np.random.default_rng(8)
+    p, n, q, m = _pairs_in_view(rng)
+    per_ref, dp_ref, dn_ref = model.evaluate(p, n, q, m)
+    a, lm = np.repeat(np.arange(len(p)), len(q)), np.tile(np.arange(len(q)), len(p))
+    P = len(a)
+    for kernel in (pair_evaluate_kernel, pair_evaluate_kernel.function):
+        per, dp, dn = kernel(kind, prm, p, n, q, m, a, lm, np.empty(P), np.empty((P, 3)), np.empty((P, 3)))
+        np.testing.assert_allclose(per, per_ref.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dp, dp_ref.reshape(-1, 3), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dn, dn_ref.reshape(-1, 3), rtol=0, atol=1e-12)
+    assert 0.1 * P < np.count_nonzero(per) < P  # in and out of the support both tested
+    assert pair_value(kind, prm, *p[0], *n[0], *q[3], *m[3]) == pytest.approx(per_ref[0, 3], abs=1e-12)
+
+    # Line search: K candidates per agent row, the first reaching its threshold, else the best.
+    G, K = len(p), 4
+    p_step = np.repeat(p, K, axis=0) + rng.normal(0, 0.3, (G * K, 3))
+    n_step = np.repeat(n, K, axis=0) + rng.normal(0, 0.2, (G * K, 3))
+    n_step /= np.linalg.norm(n_step, axis=1, keepdims=True)
+    p_now, n_now = np.repeat(p, K, axis=0), np.repeat(n, K, axis=0)
+    rows = rng.integers(0, G, 200)
+    rows.sort()
+    lms = rng.integers(0, len(q), 200)
+    starts = np.searchsorted(rows, np.arange(G + 1))
+    rate_p = np.array(
+        [
+            model.value(p_step[s : s + 1], n_now[s : s + 1], q[lms[rows == s // K]], m[lms[rows == s // K]]).sum()
+            for s in range(G * K)
+        ]
+    ).reshape(G, K)
+    rate_n = np.array(
+        [
+            model.value(p_now[s : s + 1], n_step[s : s + 1], q[lms[rows == s // K]], m[lms[rows == s // K]]).sum()
+            for s in range(G * K)
+        ]
+    ).reshape(G, K)
+    for thr_scale in (0.5, 1.0, 2.0):  # mostly passing, mixed, mostly failing
+        thr_p = thr_scale * rate_p.mean(axis=1, keepdims=True) * rng.uniform(0.5, 1.5, (G, K))
+        thr_n = thr_scale * rate_n.mean(axis=1, keepdims=True) * rng.uniform(0.5, 1.5, (G, K))
+        expected = []
+        for rates, thr in ((rate_p, thr_p), (rate_n, thr_n)):
+            ok = rates >= thr
+            expected.append(np.where(ok.any(axis=1), np.argmax(ok, axis=1), np.argmax(rates, axis=1)))
+        for kernel in (ascent_pick_kernel, ascent_pick_kernel.function):
+            pick = kernel(
+                kind, prm, p_step, n_now, p_now, n_step, q, m, lms, starts, thr_p, thr_n, np.empty((G, 2), np.int64)
+            )
+            np.testing.assert_array_equal(pick, np.column_stack(expected))

@@ -89,3 +89,186 @@ def separation_numpy(p, pts, v, share, sep_safe, kappa, v_max):
     speed = np.sqrt(np.einsum("ij,ij->i", v, v))
     scale = np.where(speed > v_max, v_max / np.maximum(speed, 1e-300), 1.0)
     return v * scale[:, None]
+
+
+# ------------------------------------------------------------------------------ perception pairs
+#
+# The pair kernels below evaluate the two built-in perception models (planner.perception:
+# camera and ellipsoid) pair by pair with the models' own formulas, so that the gradient
+# step and its line search cost a few floating-point operations per (agent, landmark)
+# pair instead of ~20 numpy passes over (poses, landmarks) fields. ``pair_model_params``
+# gives a model's kind code and parameters (or None: any other model keeps its numpy path);
+# the numpy references are the models' ``evaluate`` and ``value``
+# (tests/planner/test_jit.py holds them equal).
+
+PAIR_CAMERA = 0
+PAIR_ELLIPSOID = 1
+
+
+def pair_model_params(model) -> tuple[int, np.ndarray] | None:
+    """``(kind, params)`` of the pair kernels for ``model``, or None when they do not
+    compute it (another model, or a subclass that may change the formulas)."""
+    # deferred: the perception package imports the scenario schema, which this module does not need otherwise
+    from planner.perception.camera import Camera
+    from planner.perception.ellipsoid import Ellipsoid
+
+    if type(model) is Camera:
+        tol = float(model.config.standoff_tolerance_m)
+        band_lo, band_hi = model.standoff - tol, model.standoff + tol
+        cos_fov, cos_inc = math.cos(model.half_fov), math.cos(model.max_incidence)
+        return PAIR_CAMERA, np.array(
+            [
+                model.min_distance**2,
+                model.max_distance**2,
+                cos_fov**2,
+                cos_inc**2,
+                band_lo,
+                band_hi,
+                1.0 / (band_lo - model.min_distance),
+                1.0 / (model.max_distance - band_hi),
+                1.0 / (1.0 - cos_fov),
+                1.0 / (1.0 - cos_inc),
+            ]
+        )
+    if type(model) is Ellipsoid:
+        return PAIR_ELLIPSOID, np.array([model.r, model.R, 1.0 / model.r**2 - 1.0 / model.R**2])
+    return None
+
+
+@compiled
+def pair_value(kind, prm, px, py, pz, nx, ny, nz, qx, qy, qz, mx, my, mz):
+    """Perception of the landmark ``(q, m)`` from the pose ``(p, n)`` (scalars)."""
+    if kind == PAIR_CAMERA:
+        wx, wy, wz = qx - px, qy - py, qz - pz
+        rho2 = wx * wx + wy * wy + wz * wz
+        if not (rho2 > prm[0] and rho2 < prm[1]):
+            return 0.0
+        along = wx * nx + wy * ny + wz * nz
+        if not (along > 0.0 and along * along > prm[2] * rho2):
+            return 0.0
+        facing = -(wx * mx + wy * my + wz * mz)
+        if not (facing > 0.0 and facing * facing > prm[3] * rho2):
+            return 0.0
+        rho = math.sqrt(rho2)
+        x = 0.0
+        if rho < prm[4]:
+            x = (rho - prm[4]) * prm[6]
+        elif rho > prm[5]:
+            x = (rho - prm[5]) * prm[7]
+        b_d = max(1.0 - x * x, 0.0)
+        x = (1.0 - along / rho) * prm[8]
+        b_a = max(1.0 - x * x, 0.0)
+        x = (1.0 - facing / rho) * prm[9]
+        b_i = max(1.0 - x * x, 0.0)
+        return (b_d * b_d) * (b_a * b_a) * (b_i * b_i)
+    r, R, c = prm[0], prm[1], prm[2]
+    dx, dy, dz = qx - px - r * nx, qy - py - r * ny, qz - pz - r * nz
+    s = min(dx * nx + dy * ny + dz * nz, 0.0)
+    f = max(1.0 - (dx * dx + dy * dy + dz * dz) / (R * R) - c * (s * s), 0.0)
+    return f * max(-(nx * mx + ny * my + nz * mz), 0.0)
+
+
+@compiled
+def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn):
+    """``per (P,), dp, dn (P, 3)``: perception of landmark ``lm[k]`` from agent ``a[k]``'s
+    pose ``(p, n) (N, 3)`` and its Euclidean gradients (the models' ``evaluate``)."""
+    for k in range(a.shape[0]):
+        i, j = a[k], lm[k]
+        px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
+        qx, qy, qz, mx, my, mz = q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2]
+        per[k] = 0.0
+        dp[k, 0] = dp[k, 1] = dp[k, 2] = 0.0
+        dn[k, 0] = dn[k, 1] = dn[k, 2] = 0.0
+        if kind == PAIR_CAMERA:
+            wx, wy, wz = qx - px, qy - py, qz - pz
+            rho2 = wx * wx + wy * wy + wz * wz
+            if not (rho2 > prm[0] and rho2 < prm[1]):
+                continue
+            along = wx * nx + wy * ny + wz * nz
+            if not (along > 0.0 and along * along > prm[2] * rho2):
+                continue
+            facing = -(wx * mx + wy * my + wz * mz)
+            if not (facing > 0.0 and facing * facing > prm[3] * rho2):
+                continue
+            rho = math.sqrt(rho2)
+            inv_rho = 1.0 / rho
+            cos_axis, cos_inc = along * inv_rho, facing * inv_rho
+            x, slope = 0.0, 0.0
+            if rho < prm[4]:
+                slope = prm[6]
+                x = (rho - prm[4]) * slope
+            elif rho > prm[5]:
+                slope = prm[7]
+                x = (rho - prm[5]) * slope
+            t = max(1.0 - x * x, 0.0)
+            b_d, s_d = t * t, -4.0 * x * t
+            x = (1.0 - cos_axis) * prm[8]
+            t = max(1.0 - x * x, 0.0)
+            b_a, s_a = t * t, -4.0 * x * t
+            x = (1.0 - cos_inc) * prm[9]
+            t = max(1.0 - x * x, 0.0)
+            b_i, s_i = t * t, -4.0 * x * t
+            per[k] = b_d * b_a * b_i
+            g_rho = (s_d * slope) * b_a * b_i
+            g_axis = -(s_a * prm[8]) * b_d * b_i
+            g_inc = -(s_i * prm[9]) * b_d * b_a
+            coef_w = (-g_rho + (g_axis * cos_axis + g_inc * cos_inc) * inv_rho) * inv_rho
+            coef_n = -g_axis * inv_rho
+            coef_m = g_inc * inv_rho
+            coef_wn = g_axis * inv_rho
+            dp[k, 0] = coef_w * wx + coef_n * nx + coef_m * mx
+            dp[k, 1] = coef_w * wy + coef_n * ny + coef_m * my
+            dp[k, 2] = coef_w * wz + coef_n * nz + coef_m * mz
+            dn[k, 0], dn[k, 1], dn[k, 2] = coef_wn * wx, coef_wn * wy, coef_wn * wz
+            continue
+        r, R, c = prm[0], prm[1], prm[2]
+        dx, dy, dz = qx - px - r * nx, qy - py - r * ny, qz - pz - r * nz
+        s = min(dx * nx + dy * ny + dz * nz, 0.0)
+        f = max(1.0 - (dx * dx + dy * dy + dz * dz) / (R * R) - c * (s * s), 0.0)
+        inc = max(-(nx * mx + ny * my + nz * mz), 0.0)
+        per[k] = f * inc
+        if per[k] > 0.0:
+            alpha = (2.0 / (R * R)) * inc
+            beta = 2.0 * c * inc * s
+            dp[k, 0] = alpha * dx + beta * nx
+            dp[k, 1] = alpha * dy + beta * ny
+            dp[k, 2] = alpha * dz + beta * nz
+            g = r * alpha - beta
+            dn[k, 0] = g * dx + r * beta * nx - f * mx
+            dn[k, 1] = g * dy + r * beta * ny - f * my
+            dn[k, 2] = g * dz + r * beta * nz - f * mz
+    return per, dp, dn
+
+
+@compiled
+def ascent_pick_kernel(kind, prm, p_step, n_now, p_now, n_step, q, m, lm, starts, thr_p, thr_n, pick):
+    """The line search of the gradient flow (``MotionMixin._ascent_line_search``) for ``G``
+    agent rows with ``K`` candidate fractions each, longest first: ``pick (G, 2)`` the
+    first candidate whose rate over the row's landmarks ``lm[starts[g]:starts[g + 1]]``
+    reaches its threshold ``thr (G, K)``, else the first one of highest rate; column 0 for
+    the position steps (poses ``p_step, n_now: (G K, 3)``), 1 for the axis steps
+    (``p_now, n_step``). Candidates after the first that passes are not evaluated: the
+    answer is the same as evaluating all of them."""
+    G, K = thr_p.shape
+    for g in range(G):
+        for block in range(2):
+            P = p_step if block == 0 else p_now
+            Nn = n_now if block == 0 else n_step
+            thr = thr_p if block == 0 else thr_n
+            best, best_rate, found = 0, -1.0, -1
+            for c in range(K):
+                s = g * K + c
+                px, py, pz, nx, ny, nz = P[s, 0], P[s, 1], P[s, 2], Nn[s, 0], Nn[s, 1], Nn[s, 2]
+                rate = 0.0
+                for k in range(starts[g], starts[g + 1]):
+                    j = lm[k]
+                    rate += pair_value(
+                        kind, prm, px, py, pz, nx, ny, nz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2]
+                    )
+                if rate >= thr[g, c]:
+                    found = c
+                    break
+                if rate > best_rate:
+                    best, best_rate = c, rate
+            pick[g, block] = found if found >= 0 else best
+    return pick

@@ -240,14 +240,26 @@ class MotionMixin(SwitchingMixin):
         pc = p_now + vc.reshape(-1, 3) * dt
         nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
         rows, lms = row[a[keep]], lm[keep]
-        both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
-        rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
         r0 = rate[grad, None]
         tol = 1e-12 * np.abs(r0)
-        ok_p = rate_p >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
-        ok_n = rate_n >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
-        pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
-        pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
+        # Armijo's thresholds of every candidate: the rate must reach them.
+        thr_p = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
+        thr_n = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
+        if self._pair_kernels is not None:
+            # Compiled: each row's candidates in order, stopping at the first that passes
+            # (rows are in agent order, as the pairs are).
+            kind, prm = self._pair_model
+            starts = np.searchsorted(rows, np.arange(G + 1))
+            pick = self._pair_kernels[1](
+                kind, prm, pc, n_now, p_now, nc, self.q, self.m, lms, starts, thr_p, thr_n, np.empty((G, 2), np.int64)
+            )
+            pick_p, pick_n = pick[:, 0], pick[:, 1]
+        else:
+            both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
+            rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
+            ok_p, ok_n = rate_p >= thr_p, rate_n >= thr_n
+            pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
+            pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
         v, ndot = v.copy(), ndot.copy()
         v[grad] = vc[np.arange(G), pick_p]
         ndot[grad] = nd[np.arange(G), pick_n]

@@ -105,6 +105,10 @@ class TeamState:
     _watch_best: np.ndarray
     _watch_since: np.ndarray
     replans: np.ndarray
+    _pair_model: Any
+    """``(kind, params)`` of the compiled pair kernels for the model, or None."""
+    _pair_kernels: Any
+    """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""
 
     if TYPE_CHECKING:  # the team's own method that motion calls
 

@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
+from planner.planners.inspection.kernels import ascent_pick_kernel, pair_evaluate_kernel, pair_model_params
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.scenario import VehicleLimits
@@ -124,6 +125,16 @@ class InspectionTeam(MotionMixin):
             else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5))
         )
         self._vis_t = np.full(N, -np.inf)
+        # Compiled pair kernels of the built-in perception models (evaluate, line search);
+        # None: the models' numpy methods. One-agent teams (an agent process of a
+        # distributed run) keep numpy: importing numba would pause a process that must
+        # heartbeat from its first step.
+        self._pair_model = pair_model_params(model)
+        self._pair_kernels = (
+            (pair_evaluate_kernel.get(), ascent_pick_kernel.get())
+            if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
+            else None
+        )
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
         # Target poses of the pose mode: the model's optimal poses, made safe and visible
@@ -314,6 +325,11 @@ class InspectionTeam(MotionMixin):
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
         a = np.repeat(np.arange(self.N), sizes)
         lm = np.concatenate(pairs)
+        if self._pair_kernels is not None:
+            kind, prm = self._pair_model
+            per, dp, dn = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
+            self._pair_kernels[0](kind, prm, self.p, self.n, self.q, self.m, a, lm, per, dp, dn)
+            return a, lm, per, dp, dn
         union = np.flatnonzero(np.bincount(lm, minlength=self.M))  # sorted, no hashing
         # One dense (N, |U|) evaluation beats N small calls unless the agents look at
         # mostly different landmarks.

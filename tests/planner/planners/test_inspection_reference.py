@@ -4,6 +4,7 @@ same cloud accesses; and the compiled kernels against their numpy references."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from planner._jit import jit_enabled
 from planner.perception import make_perception
 from planner.plan import build_problem
-from planner.planners.inspection import InspectionConfig, InspectionTeam
+from planner.planners.inspection import GRADIENT, POSE, InspectionConfig, InspectionTeam
 from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
 from planner.scenario import VehicleLimits, config_from_dict, load_scenario
 from tests.planner.planners.inspection_fixtures import sinusoid_sheet
@@ -48,16 +49,21 @@ def test_vectorised_team_matches_the_loop_reference():
 
 
 @pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
-@pytest.mark.parametrize("case", ["thesis", "blocking"])
+@pytest.mark.parametrize("case", ["thesis", "turbine", "blocking"])
 def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
-    """The compiled kernels (planner._jit) and their numpy references give the same
-    trajectories to 1e-9 m (summation order only) on the thesis scenario (4 UAVs pressed
-    together by the gradient flow: the separation filter works every step) and on a UAV
-    held up by a stationary one."""
-    if case == "thesis":
-        scenario = load_scenario(
-            Path(__file__).resolve().parents[3] / "assets" / "scenarios" / "thesis_ch7_sinusoid.json"
-        )
+    """The compiled kernels (planner._jit: separation filter, perception pairs, line
+    search) and their numpy references give the same trajectories to 1e-9 m (summation
+    order only) on the thesis scenario (4 UAVs pressed together by the gradient flow: the
+    separation filter works every step), on the wind turbine (camera with occlusion,
+    6 UAVs, gradient and pose modes) and on a UAV held up by a stationary one."""
+    if case in ("thesis", "turbine"):
+        scenarios = Path(__file__).resolve().parents[3] / "assets" / "scenarios"
+        if case == "thesis":
+            scenario = load_scenario(scenarios / "thesis_ch7_sinusoid.json")
+        else:
+            data = json.loads((scenarios / "wind_turbine_inspection.json").read_text())
+            data["landmarks"]["count"] = 1500
+            scenario = load_scenario(data, base_dir=str(scenarios))
         problem = build_problem(scenario)
         cfg = config_from_dict(InspectionConfig, scenario.section("inspection"), "inspection")
         args = (
@@ -68,7 +74,7 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
             scenario.vehicle,
         )
         kw = dict(starts=problem.starts, dirs=problem.start_directions, surface=problem.surface, floor=0.0)
-        steps, others = 150, None
+        steps, others = (150 if case == "thesis" else 120), None
     else:
         q, m = np.array([[8.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]])
         cfg = InspectionConfig(C_star=3.0, dt=0.1, varsigma_prime=1.0, t_max=200.0)
@@ -80,10 +86,14 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
     for jit in ("1", "0"):
         monkeypatch.setenv("PLANNER_JIT", jit)
         team = InspectionTeam(*args, **kw)
-        track = []
+        assert (team._pair_kernels is not None) == (jit == "1" and team.N > 1)
+        track, modes = [], set()
         for _ in range(steps):
             team.step(others)
             track.append(team.p.copy())
+            modes |= set(team.step_mode.tolist())
         tracks[jit] = np.asarray(track)
+    if case == "turbine":
+        assert {GRADIENT, POSE} <= modes  # both the line search and the pose controller flew
     assert np.abs(tracks["1"] - tracks["0"]).max() <= 1e-9
     assert np.abs(np.diff(tracks["1"], axis=0)).max() > 0  # they flew
