@@ -108,11 +108,13 @@ PAIR_ELLIPSOID = 1
 def pair_model_params(model) -> tuple[int, np.ndarray] | None:
     """``(kind, params)`` of the pair kernels for ``model``, or None when they do not
     compute it (another model, or a subclass that may change the formulas)."""
-    # deferred: the perception package imports the scenario schema, which this module does not need otherwise
-    from planner.perception.camera import Camera
-    from planner.perception.ellipsoid import Ellipsoid
+    module = type(model).__module__
+    if module == "planner.perception.camera":
+        # deferred: only the model in use is imported (this one is already loaded)
+        from planner.perception.camera import Camera
 
-    if type(model) is Camera:
+        if type(model) is not Camera:
+            return None
         tol = float(model.config.standoff_tolerance_m)
         band_lo, band_hi = model.standoff - tol, model.standoff + tol
         cos_fov, cos_inc = math.cos(model.half_fov), math.cos(model.max_incidence)
@@ -130,7 +132,12 @@ def pair_model_params(model) -> tuple[int, np.ndarray] | None:
                 1.0 / (1.0 - cos_inc),
             ]
         )
-    if type(model) is Ellipsoid:
+    if module == "planner.perception.ellipsoid":
+        # deferred: as above
+        from planner.perception.ellipsoid import Ellipsoid
+
+        if type(model) is not Ellipsoid:
+            return None
         return PAIR_ELLIPSOID, np.array([model.r, model.R, 1.0 / model.r**2 - 1.0 / model.R**2])
     return None
 

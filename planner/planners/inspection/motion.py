@@ -295,15 +295,17 @@ class MotionMixin(SwitchingMixin):
         near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
         if not len(near):
             return v
-        d, c, _ = self.surface.closest(self.p[near])
-        self._d_lb[near] = d
-        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
         # The part of the surface ahead (a face rising in front while the agent slides along
         # another, in a concave corner) is not the closest yet: its constraint, from the
         # closest point to where the agent would be in 1 / kappa, would otherwise start only
-        # when that face becomes the closest and cut the approach in one step.
-        _, c_ahead, _ = self.surface.closest(self.p[near] + v[near] / kappa)
-        u_ahead = self.p[near] + v[near] / kappa - c_ahead
+        # when that face becomes the closest and cut the approach in one step. One query
+        # for both points (each call has a fixed cost well above a point's).
+        ahead = self.p[near] + v[near] / kappa
+        d, c, _ = self.surface.closest(np.vstack([self.p[near], ahead]))
+        d, c, c_ahead = d[: len(near)], c[: len(near)], c[len(near) :]
+        self._d_lb[near] = d
+        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+        u_ahead = ahead - c_ahead
         u_ahead /= np.maximum(_norm(u_ahead), 1e-12)[:, None]
         d_ahead = np.einsum("ij,ij->i", self.p[near] - c_ahead, u_ahead)  # to its tangent plane
         v = v.copy()

@@ -17,7 +17,6 @@ from planner.planners.inspection.kinematics import _norm
 from planner.planners.inspection.team import InspectionTeam
 from planner.scenario import MODE_NAMES, AgentTrajectory, PlanResult, VehicleLimits, config_from_dict
 from planner.perception import make_perception
-from planner.planners.viewpoints.warmstart import goals_for_problem
 
 
 @dataclass
@@ -257,6 +256,9 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         repository = InMemoryRepository(np.full(len(q), config.C_star))
     goals = None
     if config.warm_start:
+        # deferred: the viewpoint planner (its routing, its config) loads only for a warm start
+        from planner.planners.viewpoints.warmstart import goals_for_problem
+
         goals = goals_for_problem(problem, C_star=config.C_star)
     run = simulate(
         q,

@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
-from planner.planners.inspection.kernels import ascent_pick_kernel, pair_evaluate_kernel, pair_model_params
+from planner.planners.inspection.kernels import PAIR_CAMERA, ascent_pick_kernel, pair_evaluate_kernel, pair_model_params
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.scenario import VehicleLimits
@@ -256,6 +256,7 @@ class InspectionTeam(MotionMixin):
         if self._occludes:
             stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
             reach = self.vehicle.v_max * self._vis_period
+            cands = []
             for i in stale:
                 cand = self._cand[i]
                 if not self._count_all:
@@ -263,12 +264,34 @@ class InspectionTeam(MotionMixin):
                 # A camera sees a landmark only from the front of its tangent plane; skip
                 # the rays of those the agent cannot get in front of before the next refresh.
                 front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
-                cand = cand[front]
-                if len(cand):
-                    vis = np.asarray(self.model.visibility(self.p[i : i + 1], self.q[cand]), dtype=bool).reshape(-1)
-                    cand = cand[vis]
-                self._visible_cand[i] = cand
+                cands.append(cand[front])
                 self._vis_t[i] = self.t
+            for k, vis in enumerate(self._lines_of_sight(stale, cands)):
+                self._visible_cand[stale[k]] = cands[k][vis]
+
+    def _lines_of_sight(self, agents: np.ndarray, cands: list[np.ndarray]) -> list[np.ndarray]:
+        """Per agent of ``agents: (A,)``, ``(len(cands[k]),) bool``: nothing blocks its line of
+        sight to each landmark of ``cands[k]``. The camera (planner.perception.camera, whose
+        ``visibility`` is its surface's ``visible`` with its margin) gets one batch of rays
+        for all of them (each ray is independent: the same answers as one call per agent,
+        without the per-call cost); other models their own ``visibility`` per agent."""
+        camera = self._pair_model is not None and self._pair_model[0] == PAIR_CAMERA
+        if not camera:
+            return [
+                np.asarray(self.model.visibility(self.p[i : i + 1], self.q[c]), dtype=bool).reshape(-1)
+                if len(c)
+                else np.zeros(0, dtype=bool)
+                for i, c in zip(agents, cands)
+            ]
+        sizes = [len(c) for c in cands]
+        if not sum(sizes):
+            return [np.zeros(0, dtype=bool) for _ in cands]
+        owner = np.repeat(np.asarray(agents, dtype=np.int64), sizes)
+        vis = self.model.surface.visible(
+            self.p[owner], self.q[np.concatenate(cands)], target_margin=self.model.config.occlusion_margin_m
+        )
+        vis = np.asarray(vis, dtype=bool)
+        return np.split(vis, np.cumsum(sizes)[:-1])
 
     def _pairs(self) -> list[np.ndarray]:
         """Per agent, the landmarks to evaluate: in range, visible, believed unfinished."""
