@@ -1,27 +1,34 @@
-"""Wall-clock figures of the chapter 7 inspection planner.
+"""Wall-clock and CPU figures of the chapter 7 inspection planner, against the targets of
+issue 21.
 
-Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling]``
+Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling] [--big]``
 
 Prints
 
-1. the thesis scenario (``assets/scenarios/thesis_ch7_sinusoid.json``) end to end through
+1. the thesis scenario (``assets/scenarios/thesis_ch7_sinusoid.json``): the planning alone
+   (the simulation of a built problem, target <= 0.03 s CPU) and end to end through
    ``run_plan`` (structure loading, landmark sampling, simulation, result), best of 3; then
    the seed's dynamics against the defaults and both access-trigger sums side by side
    (completion time, accesses, peak acceleration and jerk, reversals), and the CPU time of a
-   whole ``python -m planner.cli plan`` process;
+   whole ``python -m planner.cli plan`` process of it (target <= 0.4 s) and of the
+   chapter 6 thesis scenario (``thesis_ch6_planar.json``, target <= 0.5 s);
 2. the wind turbine scenario at 20,000 landmarks x 6 UAVs run to completion (target
-   <= 60 s on a 2-core machine);
+   <= 2 s CPU); with ``--big`` also 100,000 x 16 (target <= 40 s);
 3. a scaling table: M = 1k, 10k, 100k landmarks on the turbine x N = 1, 4, 16 UAVs, camera
    with occlusion, agents placed at the standoff around the tower and blades; each cell
    runs a FIXED number of steps (``--steps``, default 25) after a warm-up step, so every
    cell is bounded in time; reported as ms per simulated step and pairs evaluated per step;
 4. the speed-up of :class:`planner.planners.inspection.InspectionTeam` over the straightforward
    per-agent, per-landmark loop of ``tests/reference/inspection_reference.py`` on the same problem
-   (ellipsoid model, no structure), a fixed number of steps (target >= 50x).
+   (ellipsoid model, no structure), a fixed number of steps (targets >= 50x at M = 100,
+   >= 200x at M = 10k);
+5. the targets side by side with the figures measured in this run.
 
 The machine is shared: every section prints ``os.getloadavg()``, and the end-to-end runs
 also their CPU time (closer to the idle wall time when other processes compete); figures
-measured under load are inflated accordingly.
+measured under load are inflated accordingly. Compiled kernels are loaded from numba's
+cache (the first run after a change of planner/planners/inspection/kernels.py compiles
+them: run twice).
 """
 
 from __future__ import annotations
@@ -50,6 +57,23 @@ from planner.scenario import VehicleLimits, load_scenario  # noqa: E402
 from planner.geometry.structure import load_structure  # noqa: E402
 
 SCENARIOS = ROOT / "assets" / "scenarios"
+
+TARGETS: list[tuple[str, str, float, float]] = []
+"""(figure, unit, measured, target) of this run, printed at the end (lower is better except
+for speed-ups, marked by the unit "x")."""
+
+
+def record(name: str, unit: str, value: float, target: float) -> None:
+    TARGETS.append((name, unit, value, target))
+
+
+def print_targets() -> None:
+    print(f"[targets] this run; {load()}")
+    print(f"  {'figure':<48} {'measured':>10} {'target':>10}  met")
+    for name, unit, value, target in TARGETS:
+        met = value >= target if unit == "x" else value <= target
+        bound = ">=" if unit == "x" else "<="
+        print(f"  {name:<48} {value:>9.3g}{unit:<1} {bound}{target:>7g}{unit:<1}  {'yes' if met else 'NO'}")
 
 
 def load() -> str:
@@ -117,39 +141,45 @@ def bench_thesis_variants() -> None:
     print("  thesis §7.6: about 65 s, fewer than 15 accesses per agent; vehicle a_max 2 m/s2")
 
 
-def bench_process() -> None:
-    """CPU time of a whole ``python -m planner.cli plan`` process on the thesis scenario
-    (imports included; target <= 0.4 s)."""
+def bench_process(name: str = "thesis_ch7_sinusoid.json", target: float = 0.4, repeats: int = 3) -> None:
+    """CPU time of a whole ``python -m planner.cli plan`` process on a scenario (imports
+    included), best of ``repeats``."""
     import resource
     import subprocess
     import tempfile
 
-    with tempfile.TemporaryDirectory() as out:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "planner.cli",
-                "plan",
-                str(SCENARIOS / "thesis_ch7_sinusoid.json"),
-                "--out",
-                out,
-                "--quiet",
-            ],
-            check=True,
-            cwd=ROOT,
-        )
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    best = np.inf
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(
+                [sys.executable, "-m", "planner.cli", "plan", str(SCENARIOS / name), "--out", out, "--quiet"],
+                check=True,
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+            )
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        best = min(best, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
     print(
-        f"[process] python -m planner.cli plan thesis_ch7_sinusoid.json: CPU {cpu:.2f} s (target <= 0.4 s); {load()}",
+        f"[process] python -m planner.cli plan {name}: CPU {best:.2f} s best of {repeats} (target <= {target:g} s); "
+        f"{load()}",
         flush=True,
     )
+    record(f"plan process {name}, CPU s", "s", best, target)
 
 
 def bench_thesis(repeats: int = 3) -> None:
+    from planner.plan import build_problem
+    from planner.planners.inspection import plan
+
     scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
+    problem = build_problem(scenario)
+    plan(problem)  # warm-up: kernels loaded (or compiled) once
+    best_plan = np.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        plan(problem)
+        best_plan = min(best_plan, time.process_time() - c0)
     best, best_cpu, result = np.inf, np.inf, None
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -157,22 +187,25 @@ def bench_thesis(repeats: int = 3) -> None:
         best = min(best, time.perf_counter() - t0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     acc = [a["cloud_accesses"] for a in result.agents]
+    steps = len(result.trajectories[0].t) - 1
     print(
-        f"[thesis_ch7_sinusoid] wall {best:.3f} s, CPU {best_cpu:.3f} s (best of {repeats}; planning target "
-        f"<= 0.03 s CPU); "
-        f"t_complete {result.t_complete:.1f} s simulated, accesses {acc}, coverage {result.coverage_fraction:.3f}; "
-        f"{load()}",
+        f"[thesis_ch7_sinusoid] planning (simulation of the built problem) CPU {best_plan:.3f} s "
+        f"({1e3 * best_plan / steps:.3f} ms/step over {steps} steps; target <= 0.03 s); run_plan wall {best:.3f} s, "
+        f"CPU {best_cpu:.3f} s (best of {repeats}); t_complete {result.t_complete:.1f} s simulated, accesses {acc}, "
+        f"coverage {result.coverage_fraction:.3f}; {load()}",
         flush=True,
     )
+    record("thesis ch.7 (§7.6) planning, CPU s", "s", best_plan, 0.03)
 
 
 # ------------------------------------------------------------------------------ 2. turbine
 
 
-def bench_turbine(count: int = 20000) -> None:
+def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.0) -> None:
     data = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
     data = copy.deepcopy(data)
     data["landmarks"]["count"] = count
+    data["agents"]["count"] = agents
     scenario = load_scenario(data, base_dir=str(SCENARIOS))
     t0, c0 = time.perf_counter(), time.process_time()
     result = run_plan(scenario)
@@ -181,12 +214,14 @@ def bench_turbine(count: int = 20000) -> None:
     print(
         f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, "
         f"CPU {cpu:.1f} s "
-        f"(target <= 60 s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
+        f"(target <= {target} s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
         f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
         f"accesses {[a['cloud_accesses'] for a in result.agents]}, min clearance {clear:.2f} m, "
         f"min separation {result.min_separation_m:.2f} m; {load()}",
         flush=True,
     )
+    if target is not None:
+        record(f"turbine {count} x {agents} to completion, CPU s", "s", cpu, target)
 
 
 # ------------------------------------------------------------------------------ 3. scaling
@@ -263,21 +298,25 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
         cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0, **ref_mod.SEED_DYNAMICS)
         veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
         team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         for _ in range(steps):
             team.step()
-        fast = (time.perf_counter() - t0) / steps
+        fast = (time.process_time() - c0) / steps
         ref = ref_mod.ReferenceInspection(q, m, starts, dirs, r=r, R=R, config=cfg, v_max=1.0, omega_max=1.0)
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         for _ in range(steps):
             ref.step()
-        slow = (time.perf_counter() - t0) / steps
+        slow = (time.process_time() - c0) / steps
         drift = float(np.abs(team.p - np.asarray(ref.p)).max())
+        target = {100: 50.0, 10000: 200.0}.get(M)
         print(
-            f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.2f} ms/step, loop reference {1e3 * slow:9.1f} "
-            f"ms/step, speed-up {slow / fast:6.1f}x (target >= 50x); same trajectories to {drift:.0e} m; {load()}",
+            f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.3f} ms/step CPU, loop reference {1e3 * slow:9.1f} "
+            f"ms/step, speed-up {slow / fast:6.1f}x (target {'>= %gx' % target if target else 'none'}); same "
+            f"trajectories to {drift:.0e} m; {load()}",
             flush=True,
         )
+        if target is not None and n_agents == 4:
+            record(f"speed-up over the loop reference, M={M} N=4", "x", slow / fast, target)
 
 
 def main() -> int:
@@ -285,20 +324,28 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="smaller scaling table and turbine (for a smoke run)")
     ap.add_argument("--skip-turbine", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--big", action="store_true", help="also the turbine at 100,000 landmarks x 16 UAVs")
     ap.add_argument("--steps", type=int, default=25, help="steps per scaling cell")
     args = ap.parse_args()
     print(load())
     bench_thesis()
     bench_thesis_variants()
-    bench_process()
+    bench_process("thesis_ch7_sinusoid.json", 0.4)
+    bench_process("thesis_ch6_planar.json", 0.5)
     bench_speedup()
     if not args.skip_turbine:
-        bench_turbine(5000 if args.quick else 20000)
+        if args.quick:
+            bench_turbine(5000, target=None)
+        else:
+            bench_turbine(20000, 6, 2.0)
+        if args.big:
+            bench_turbine(100000, 16, 40.0)
     if not args.skip_scaling:
         if args.quick:
             bench_scaling(sizes=(1000, 10000), teams=(1, 4), steps=5)
         else:
             bench_scaling(steps=args.steps)
+    print_targets()
     return 0
 
 

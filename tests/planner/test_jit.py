@@ -279,3 +279,35 @@ def test_inspection_pair_kernels_compiled_equal_the_models(which):
                 kind, prm, p_step, n_now, p_now, n_step, q, m, lms, starts, thr_p, thr_n, np.empty((G, 2), np.int64)
             )
             np.testing.assert_array_equal(pick, np.column_stack(expected))
+
+
+@needs_numba
+def test_inspection_turn_kernel_compiled_equals_numpy():
+    """The compiled axis step (rotation, pitch-band clip, turn limit) equals its numpy
+    reference (kinematics._rotate, _clip_pitch, motion._limit_turn) to 1e-12, with and
+    without a band and a limit, on axes at the band's edges, vertical and turning fast."""
+    from planner.planners.inspection.kernels import turn_kernel
+    from planner.planners.inspection.kinematics import _clip_pitch, _rotate
+    from planner.planners.inspection.motion import _limit_turn
+
+    rng = np.random.default_rng(9)
+    n = rng.normal(size=(400, 3))
+    n[:20] = [0.0, 0.0, -1.0]  # straight down: the clip needs the heading
+    n[20:40, 2] = np.abs(n[20:40, 2]) * 5  # steep up, out of the band
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ndot = rng.normal(size=(400, 3)) * rng.choice([0.0, 0.3, 3.0], (400, 1))
+    ndot -= np.einsum("ij,ij->i", ndot, n)[:, None] * n
+    dt, limit = 0.2, 0.2
+    band = (np.sin(np.radians(-89.0)), np.sin(np.radians(29.0)))
+    n_in = _clip_pitch(n, band)
+    for kernel in (turn_kernel, turn_kernel.function):
+        out = kernel(n_in, ndot, dt, True, *band, True, limit, np.empty_like(n))
+        expected = _limit_turn(n_in, _clip_pitch(_rotate(n_in, ndot, dt), band, heading=n_in), limit)
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+        out = kernel(n, ndot, dt, True, *band, False, -1.0, np.empty_like(n))
+        np.testing.assert_allclose(out, _clip_pitch(_rotate(n, ndot, dt), band), rtol=0, atol=1e-12)
+        out = kernel(n, ndot, dt, False, -1.0, 1.0, True, limit, np.empty_like(n))
+        np.testing.assert_allclose(out, _rotate(n, ndot, dt), rtol=0, atol=1e-12)
+    out = turn_kernel(n_in, ndot, dt, True, *band, True, limit, np.empty_like(n))
+    assert np.all(np.einsum("ij,ij->i", out, n_in) >= np.cos(limit) - 1e-9)  # within omega_max dt
+    assert np.all((out[:, 2] >= band[0] - 1e-12) & (out[:, 2] <= band[1] + 1e-12))  # in the band

@@ -279,3 +279,59 @@ def ascent_pick_kernel(kind, prm, p_step, n_now, p_now, n_step, q, m, lm, starts
                     best, best_rate = c, rate
             pick[g, block] = found if found >= 0 else best
     return pick
+
+
+# ------------------------------------------------------------------------------ camera axes
+
+
+@compiled
+def turn_kernel(n, ndot, dt, has_band, lo, hi, heading_from_n, limit, out):
+    """``out (N, 3)``: the axes ``n (N, 3)`` rotated by the turn rates ``ndot`` for ``dt``
+    (kinematics ``_rotate``), clipped into the pitch band ``[lo, hi]`` of ``n_z`` when
+    ``has_band`` (``_clip_pitch``; a vertical axis takes the heading of ``n`` when
+    ``heading_from_n``, else +x) and, when ``limit >= 0``, turned at most ``limit`` rad from
+    ``n`` (motion ``_limit_turn``). Those functions are the numpy reference."""
+    cos_limit = math.cos(limit * (1.0 - 1e-9))
+    for i in range(n.shape[0]):
+        n0x, n0y, n0z = n[i, 0], n[i, 1], n[i, 2]
+        wx, wy, wz = ndot[i, 0], ndot[i, 1], ndot[i, 2]
+        speed = math.sqrt(wx * wx + wy * wy + wz * wz)
+        ox, oy, oz = n0x, n0y, n0z
+        if speed > 1e-12:
+            ang = speed * dt
+            c, s = math.cos(ang), math.sin(ang)
+            ox, oy, oz = n0x * c + wx / speed * s, n0y * c + wy / speed * s, n0z * c + wz / speed * s
+        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+        ox, oy, oz = ox / norm, oy / norm, oz / norm
+        if has_band:
+            z = min(max(oz, lo), hi)
+            if z != oz:
+                hx, hy = ox, oy
+                hn = math.sqrt(hx * hx + hy * hy)
+                if hn < 1e-9:
+                    hx, hy = 1.0, 0.0
+                    if heading_from_n:
+                        an = math.sqrt(n0x * n0x + n0y * n0y)
+                        if an > 1e-9:
+                            hx, hy = n0x / max(an, 1e-12), n0y / max(an, 1e-12)
+                    hn = 1.0
+                r = math.sqrt(max(1.0 - z * z, 0.0))
+                ox, oy, oz = hx / hn * r, hy / hn * r, z
+            if limit >= 0.0 and n0x * ox + n0y * oy + n0z * oz < cos_limit:
+                pitch0 = math.asin(min(max(n0z, -1.0), 1.0))
+                pitch_goal = math.asin(min(max(oz, -1.0), 1.0))
+                pitch1 = pitch0 + min(max(pitch_goal - pitch0, -limit), limit)
+                s0, c0, s1, c1 = math.sin(pitch0), math.cos(pitch0), math.sin(pitch1), math.cos(pitch1)
+                cos_dh = (cos_limit - s0 * s1) / max(c0 * c1, 1e-300)
+                dh = math.acos(min(max(cos_dh, -1.0), 1.0))
+                h0 = math.atan2(n0y, n0x)
+                h_goal = math.atan2(oy, ox)
+                turn = math.atan2(math.sin(h_goal - h0), math.cos(h_goal - h0))
+                if c0 < 1e-9:
+                    heading = h_goal
+                else:
+                    sign = 1.0 if turn > 0 else (-1.0 if turn < 0 else 0.0)
+                    heading = h0 + sign * min(dh, abs(turn))
+                ox, oy, oz = c1 * math.cos(heading), c1 * math.sin(heading), s1
+        out[i, 0], out[i, 1], out[i, 2] = ox, oy, oz
+    return out

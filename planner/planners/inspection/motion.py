@@ -238,7 +238,13 @@ class MotionMixin(SwitchingMixin):
         p_now = np.repeat(self.p[grad], K, axis=0)
         n_now = np.repeat(self.n[grad], K, axis=0)
         pc = p_now + vc.reshape(-1, 3) * dt
-        nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
+        if self._turn_kernel is not None:
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            nc = self._turn_kernel(
+                n_now, nd.reshape(-1, 3), dt, self.band is not None, lo, hi, False, -1.0, np.empty_like(n_now)
+            )
+        else:
+            nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
         rows, lms = row[a[keep]], lm[keep]
         r0 = rate[grad, None]
         tol = 1e-12 * np.abs(r0)
@@ -270,6 +276,11 @@ class MotionMixin(SwitchingMixin):
         pitch band (a step that started inside the band can cross its edge by a sliver);
         see :func:`_limit_turn` for the axes that clipping moved further than
         ``omega_max dt`` from ``n``."""
+        if self._turn_kernel is not None:
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            return self._turn_kernel(
+                n, ndot, dt, self.band is not None, lo, hi, True, self.vehicle.omega_max * dt, np.empty_like(n)
+            )
         out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
         if self.band is None:
             return out

@@ -108,6 +108,8 @@ class TeamState:
     _pair_model: Any
     """``(kind, params)`` of the compiled pair kernels for the model, or None."""
     _pair_kernels: Any
+    _turn_kernel: Any
+    """Compiled :func:`~planner.planners.inspection.kernels.turn_kernel`, or None (numpy path)."""
     """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""
 
     if TYPE_CHECKING:  # the team's own method that motion calls

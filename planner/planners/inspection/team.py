@@ -8,7 +8,13 @@ from scipy.spatial import cKDTree
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
-from planner.planners.inspection.kernels import PAIR_CAMERA, ascent_pick_kernel, pair_evaluate_kernel, pair_model_params
+from planner.planners.inspection.kernels import (
+    PAIR_CAMERA,
+    ascent_pick_kernel,
+    turn_kernel,
+    pair_evaluate_kernel,
+    pair_model_params,
+)
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.scenario import VehicleLimits
@@ -130,6 +136,7 @@ class InspectionTeam(MotionMixin):
         # distributed run) keep numpy: importing numba would pause a process that must
         # heartbeat from its first step.
         self._pair_model = pair_model_params(model)
+        self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
         self._pair_kernels = (
             (pair_evaluate_kernel.get(), ascent_pick_kernel.get())
             if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
