@@ -221,14 +221,8 @@ def _pairs_in_view(rng, n_agents=6, n_landmarks=80):
 def test_inspection_pair_kernels_compiled_equal_the_models(which):
     """The compiled pair kernels of the inspection planner compute what the perception
     models' numpy ``evaluate`` and ``value`` compute (to 1e-12: the models expand |q - p|^2
-    as dot products about a local origin), and the line-search kernel picks what
-    evaluating every candidate with ``model.value`` picks."""
-    from planner.planners.inspection.kernels import (
-        ascent_pick_kernel,
-        pair_evaluate_kernel,
-        pair_model_params,
-        pair_value,
-    )
+    as dot products about a local origin)."""
+    from planner.planners.inspection.kernels import pair_evaluate_kernel, pair_model_params, pair_value
 
     model = _pair_models()[which]
     kind, prm = pair_model_params(model)
@@ -244,41 +238,6 @@ def test_inspection_pair_kernels_compiled_equal_the_models(which):
         np.testing.assert_allclose(dn, dn_ref.reshape(-1, 3), rtol=0, atol=1e-12)
     assert 0.1 * P < np.count_nonzero(per) < P  # in and out of the support both tested
     assert pair_value(kind, prm, *p[0], *n[0], *q[3], *m[3]) == pytest.approx(per_ref[0, 3], abs=1e-12)
-
-    # Line search: K candidates per agent row, the first reaching its threshold, else the best.
-    G, K = len(p), 4
-    p_step = np.repeat(p, K, axis=0) + rng.normal(0, 0.3, (G * K, 3))
-    n_step = np.repeat(n, K, axis=0) + rng.normal(0, 0.2, (G * K, 3))
-    n_step /= np.linalg.norm(n_step, axis=1, keepdims=True)
-    p_now, n_now = np.repeat(p, K, axis=0), np.repeat(n, K, axis=0)
-    rows = rng.integers(0, G, 200)
-    rows.sort()
-    lms = rng.integers(0, len(q), 200)
-    starts = np.searchsorted(rows, np.arange(G + 1))
-    rate_p = np.array(
-        [
-            model.value(p_step[s : s + 1], n_now[s : s + 1], q[lms[rows == s // K]], m[lms[rows == s // K]]).sum()
-            for s in range(G * K)
-        ]
-    ).reshape(G, K)
-    rate_n = np.array(
-        [
-            model.value(p_now[s : s + 1], n_step[s : s + 1], q[lms[rows == s // K]], m[lms[rows == s // K]]).sum()
-            for s in range(G * K)
-        ]
-    ).reshape(G, K)
-    for thr_scale in (0.5, 1.0, 2.0):  # mostly passing, mixed, mostly failing
-        thr_p = thr_scale * rate_p.mean(axis=1, keepdims=True) * rng.uniform(0.5, 1.5, (G, K))
-        thr_n = thr_scale * rate_n.mean(axis=1, keepdims=True) * rng.uniform(0.5, 1.5, (G, K))
-        expected = []
-        for rates, thr in ((rate_p, thr_p), (rate_n, thr_n)):
-            ok = rates >= thr
-            expected.append(np.where(ok.any(axis=1), np.argmax(ok, axis=1), np.argmax(rates, axis=1)))
-        for kernel in (ascent_pick_kernel, ascent_pick_kernel.function):
-            pick = kernel(
-                kind, prm, p_step, n_now, p_now, n_step, q, m, lms, starts, thr_p, thr_n, np.empty((G, 2), np.int64)
-            )
-            np.testing.assert_array_equal(pick, np.column_stack(expected))
 
 
 @needs_numba
@@ -311,3 +270,47 @@ def test_inspection_turn_kernel_compiled_equals_numpy():
     out = turn_kernel(n_in, ndot, dt, True, *band, True, limit, np.empty_like(n))
     assert np.all(np.einsum("ij,ij->i", out, n_in) >= np.cos(limit) - 1e-9)  # within omega_max dt
     assert np.all((out[:, 2] >= band[0] - 1e-12) & (out[:, 2] <= band[1] + 1e-12))  # in the band
+
+
+@needs_numba
+@pytest.mark.parametrize("which", [0, 1], ids=["camera", "ellipsoid"])
+@pytest.mark.parametrize("limits", ["jerk", "a_max", "none"])
+def test_inspection_line_search_kernel_equals_the_numpy_method(which, limits, monkeypatch):
+    """The compiled step control of the gradient flow (kernels.line_search_kernel) chooses
+    the steps the numpy method (MotionMixin._ascent_line_search) chooses, to 1e-12, from
+    the same team state: both acceleration limits and none, pitch band, some agents whose
+    full step passes Armijo's test and some whose does not."""
+    from planner.planners.inspection import InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    rng = np.random.default_rng(10)
+    p, n, q, m = _pairs_in_view(rng, n_agents=8, n_landmarks=120)
+    cfg = InspectionConfig(
+        C_star=5.0, dt=0.2, limit_acceleration=limits != "none", jerk_max=0.0 if limits == "a_max" else None
+    )
+    veh = VehicleLimits(
+        v_max=2.0, omega_max=1.0, a_max=1.5, min_clearance=0.0, min_separation=0.0, gimbal_pitch_max_deg=30.0
+    )
+    monkeypatch.setenv("PLANNER_JIT", "1")
+    team = InspectionTeam(q, m, _pair_models()[which], cfg, veh, starts=p, dirs=n)
+    assert team._pair_kernels is not None
+    team.velocity = rng.normal(0, 0.5, (8, 3))
+    team.acceleration = rng.normal(0, 0.5, (8, 3))
+    team._refresh_views()
+    a, lm, per, dp, dn = team._evaluate()
+    rate = np.bincount(a, per, minlength=8)
+    gp = np.stack([np.bincount(a, dp[:, k], minlength=8) for k in range(3)], axis=1)
+    gn = np.stack([np.bincount(a, dn[:, k], minlength=8) for k in range(3)], axis=1)
+    assert np.count_nonzero(rate) >= 4
+    results = []
+    for scale in (0.3, 3.0, 30.0):  # steps from short (pass at once) to far past the maximum
+        v = scale * gp + rng.normal(0, 0.1, (8, 3))
+        ndot = scale * gn - np.einsum("ij,ij->i", scale * gn, team.n)[:, None] * team.n
+        compiled_ = team._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
+        kernels, team._pair_kernels = team._pair_kernels, None
+        numpy_ = team._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
+        team._pair_kernels = kernels
+        for x, y in zip(compiled_, numpy_):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+        results.append(np.linalg.norm(compiled_[0] - v, axis=1))
+    assert any((r > 1e-9).any() for r in results)  # some steps were shortened

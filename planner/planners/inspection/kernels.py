@@ -247,41 +247,53 @@ def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn):
     return per, dp, dn
 
 
-@compiled
-def ascent_pick_kernel(kind, prm, p_step, n_now, p_now, n_step, q, m, lm, starts, thr_p, thr_n, pick):
-    """The line search of the gradient flow (``MotionMixin._ascent_line_search``) for ``G``
-    agent rows with ``K`` candidate fractions each, longest first: ``pick (G, 2)`` the
-    first candidate whose rate over the row's landmarks ``lm[starts[g]:starts[g + 1]]``
-    reaches its threshold ``thr (G, K)``, else the first one of highest rate; column 0 for
-    the position steps (poses ``p_step, n_now: (G K, 3)``), 1 for the axis steps
-    (``p_now, n_step``). Candidates after the first that passes are not evaluated: the
-    answer is the same as evaluating all of them."""
-    G, K = thr_p.shape
-    for g in range(G):
-        for block in range(2):
-            P = p_step if block == 0 else p_now
-            Nn = n_now if block == 0 else n_step
-            thr = thr_p if block == 0 else thr_n
-            best, best_rate, found = 0, -1.0, -1
-            for c in range(K):
-                s = g * K + c
-                px, py, pz, nx, ny, nz = P[s, 0], P[s, 1], P[s, 2], Nn[s, 0], Nn[s, 1], Nn[s, 2]
-                rate = 0.0
-                for k in range(starts[g], starts[g + 1]):
-                    j = lm[k]
-                    rate += pair_value(
-                        kind, prm, px, py, pz, nx, ny, nz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2]
-                    )
-                if rate >= thr[g, c]:
-                    found = c
-                    break
-                if rate > best_rate:
-                    best, best_rate = c, rate
-            pick[g, block] = found if found >= 0 else best
-    return pick
-
-
 # ------------------------------------------------------------------------------ camera axes
+
+
+@compiled
+def turn_axis(n0x, n0y, n0z, wx, wy, wz, dt, has_band, lo, hi, heading_from_n, limit):
+    """One axis of :func:`turn_kernel`: ``(ox, oy, oz)`` from ``n0`` turned by ``w``."""
+    speed = math.sqrt(wx * wx + wy * wy + wz * wz)
+    ox, oy, oz = n0x, n0y, n0z
+    if speed > 1e-12:
+        ang = speed * dt
+        c, s = math.cos(ang), math.sin(ang)
+        ox, oy, oz = n0x * c + wx / speed * s, n0y * c + wy / speed * s, n0z * c + wz / speed * s
+    norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+    ox, oy, oz = ox / norm, oy / norm, oz / norm
+    if not has_band:
+        return ox, oy, oz
+    z = min(max(oz, lo), hi)
+    if z != oz:
+        hx, hy = ox, oy
+        hn = math.sqrt(hx * hx + hy * hy)
+        if hn < 1e-9:
+            hx, hy = 1.0, 0.0
+            if heading_from_n:
+                an = math.sqrt(n0x * n0x + n0y * n0y)
+                if an > 1e-9:
+                    hx, hy = n0x / max(an, 1e-12), n0y / max(an, 1e-12)
+            hn = 1.0
+        r = math.sqrt(max(1.0 - z * z, 0.0))
+        ox, oy, oz = hx / hn * r, hy / hn * r, z
+    cos_limit = math.cos(limit * (1.0 - 1e-9))
+    if limit >= 0.0 and n0x * ox + n0y * oy + n0z * oz < cos_limit:
+        pitch0 = math.asin(min(max(n0z, -1.0), 1.0))
+        pitch_goal = math.asin(min(max(oz, -1.0), 1.0))
+        pitch1 = pitch0 + min(max(pitch_goal - pitch0, -limit), limit)
+        s0, c0, s1, c1 = math.sin(pitch0), math.cos(pitch0), math.sin(pitch1), math.cos(pitch1)
+        cos_dh = (cos_limit - s0 * s1) / max(c0 * c1, 1e-300)
+        dh = math.acos(min(max(cos_dh, -1.0), 1.0))
+        h0 = math.atan2(n0y, n0x)
+        h_goal = math.atan2(oy, ox)
+        turn = math.atan2(math.sin(h_goal - h0), math.cos(h_goal - h0))
+        if c0 < 1e-9:
+            heading = h_goal
+        else:
+            sign = 1.0 if turn > 0 else (-1.0 if turn < 0 else 0.0)
+            heading = h0 + sign * min(dh, abs(turn))
+        ox, oy, oz = c1 * math.cos(heading), c1 * math.sin(heading), s1
+    return ox, oy, oz
 
 
 @compiled
@@ -291,47 +303,99 @@ def turn_kernel(n, ndot, dt, has_band, lo, hi, heading_from_n, limit, out):
     ``has_band`` (``_clip_pitch``; a vertical axis takes the heading of ``n`` when
     ``heading_from_n``, else +x) and, when ``limit >= 0``, turned at most ``limit`` rad from
     ``n`` (motion ``_limit_turn``). Those functions are the numpy reference."""
-    cos_limit = math.cos(limit * (1.0 - 1e-9))
     for i in range(n.shape[0]):
-        n0x, n0y, n0z = n[i, 0], n[i, 1], n[i, 2]
-        wx, wy, wz = ndot[i, 0], ndot[i, 1], ndot[i, 2]
-        speed = math.sqrt(wx * wx + wy * wy + wz * wz)
-        ox, oy, oz = n0x, n0y, n0z
-        if speed > 1e-12:
-            ang = speed * dt
-            c, s = math.cos(ang), math.sin(ang)
-            ox, oy, oz = n0x * c + wx / speed * s, n0y * c + wy / speed * s, n0z * c + wz / speed * s
-        norm = math.sqrt(ox * ox + oy * oy + oz * oz)
-        ox, oy, oz = ox / norm, oy / norm, oz / norm
-        if has_band:
-            z = min(max(oz, lo), hi)
-            if z != oz:
-                hx, hy = ox, oy
-                hn = math.sqrt(hx * hx + hy * hy)
-                if hn < 1e-9:
-                    hx, hy = 1.0, 0.0
-                    if heading_from_n:
-                        an = math.sqrt(n0x * n0x + n0y * n0y)
-                        if an > 1e-9:
-                            hx, hy = n0x / max(an, 1e-12), n0y / max(an, 1e-12)
-                    hn = 1.0
-                r = math.sqrt(max(1.0 - z * z, 0.0))
-                ox, oy, oz = hx / hn * r, hy / hn * r, z
-            if limit >= 0.0 and n0x * ox + n0y * oy + n0z * oz < cos_limit:
-                pitch0 = math.asin(min(max(n0z, -1.0), 1.0))
-                pitch_goal = math.asin(min(max(oz, -1.0), 1.0))
-                pitch1 = pitch0 + min(max(pitch_goal - pitch0, -limit), limit)
-                s0, c0, s1, c1 = math.sin(pitch0), math.cos(pitch0), math.sin(pitch1), math.cos(pitch1)
-                cos_dh = (cos_limit - s0 * s1) / max(c0 * c1, 1e-300)
-                dh = math.acos(min(max(cos_dh, -1.0), 1.0))
-                h0 = math.atan2(n0y, n0x)
-                h_goal = math.atan2(oy, ox)
-                turn = math.atan2(math.sin(h_goal - h0), math.cos(h_goal - h0))
-                if c0 < 1e-9:
-                    heading = h_goal
-                else:
-                    sign = 1.0 if turn > 0 else (-1.0 if turn < 0 else 0.0)
-                    heading = h0 + sign * min(dh, abs(turn))
-                ox, oy, oz = c1 * math.cos(heading), c1 * math.sin(heading), s1
-        out[i, 0], out[i, 1], out[i, 2] = ox, oy, oz
+        out[i, 0], out[i, 1], out[i, 2] = turn_axis(
+            n[i, 0], n[i, 1], n[i, 2], ndot[i, 0], ndot[i, 1], ndot[i, 2], dt, has_band, lo, hi, heading_from_n, limit
+        )
+    return out
+
+
+@compiled
+def saturate3(x, y, z, limit):
+    """``(x, y, z)`` scaled down to norm <= ``limit`` (kinematics ``_saturate``)."""
+    nv2 = x * x + y * y + z * z
+    if nv2 <= limit * limit:
+        return x, y, z
+    nv = math.sqrt(nv2)
+    if not nv > limit:
+        return x, y, z
+    scale = limit / max(nv, 1e-300)
+    return x * scale, y * scale, z * scale
+
+
+@compiled
+def fly_command(vx, vy, vz, velx, vely, velz, accx, accy, accz, acc_mode, dt, tau, a_max, jerk_dt, v_max):
+    """The velocity the vehicle flies for the command ``v`` from its velocity and
+    acceleration (motion ``_limit_acceleration``): ``acc_mode`` 0 no limit, 1 a_max only,
+    2 a_max and the jerk limit (``jerk_dt`` = jerk_max dt, ``tau`` its time constant)."""
+    if acc_mode == 0:
+        return vx, vy, vz
+    if acc_mode == 1:
+        dx, dy, dz = saturate3(vx - velx, vy - vely, vz - velz, a_max * dt)
+        return velx + dx, vely + dy, velz + dz
+    wx, wy, wz = saturate3((vx - velx) / tau, (vy - vely) / tau, (vz - velz) / tau, a_max)
+    dx, dy, dz = saturate3(wx - accx, wy - accy, wz - accz, jerk_dt)
+    ax, ay, az = saturate3(accx + dx, accy + dy, accz + dz, a_max)
+    return saturate3(velx + ax * dt, vely + ay * dt, velz + az * dt, v_max)
+
+
+@compiled
+def line_search_kernel(
+    kind, prm, p, n, q, m, lm, starts, grad, v, ndot, rate, gp, gn, velocity, acceleration, fractions, lim, band, out
+):
+    """The whole step control of the gradient flow (motion ``_ascent_line_search``, its
+    numpy reference) for the agents ``grad``: per agent and per part of the step (position
+    at the current axis, axis at the current position) the longest fraction of
+    ``fractions`` whose end pose passes Armijo's test on the agent's landmarks
+    ``lm[starts[i]:starts[i + 1]]``, else the one of highest rate; ``out = (v, ndot)`` get
+    the chosen steps. ``lim = (acc_mode, dt, tau, a_max, jerk_max dt, v_max)``, ``band =
+    (has_band, lo, hi)``. Candidates after the first that passes are not evaluated."""
+    v_out, ndot_out = out
+    acc_mode, dt, tau, a_max, jerk_dt, v_max = int(lim[0]), lim[1], lim[2], lim[3], lim[4], lim[5]
+    has_band, lo, hi = band[0] > 0.0, band[1], band[2]
+    K = fractions.shape[0]
+    for g in range(grad.shape[0]):
+        i = grad[g]
+        r0 = rate[i]
+        tol = 1e-12 * abs(r0)
+        px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
+        # Position steps at the current axis.
+        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        for c in range(K):
+            f = fractions[c]
+            vx, vy, vz = fly_command(
+                f * v[i, 0], f * v[i, 1], f * v[i, 2],
+                velocity[i, 0], velocity[i, 1], velocity[i, 2],
+                acceleration[i, 0], acceleration[i, 1], acceleration[i, 2],
+                acc_mode, dt, tau, a_max, jerk_dt, v_max,
+            )  # fmt: skip
+            cx, cy, cz = px + vx * dt, py + vy * dt, pz + vz * dt
+            thr = r0 + 0.5 * dt * (vx * gp[i, 0] + vy * gp[i, 1] + vz * gp[i, 2]) - tol
+            r = 0.0
+            for k in range(starts[i], starts[i + 1]):
+                j = lm[k]
+                r += pair_value(kind, prm, cx, cy, cz, nx, ny, nz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
+            if r >= thr:
+                bx, by, bz = vx, vy, vz
+                break
+            if r > best_rate:
+                best_rate, bx, by, bz = r, vx, vy, vz
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = bx, by, bz
+        # Axis steps at the current position.
+        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        for c in range(K):
+            f = fractions[c]
+            wx, wy, wz = f * ndot[i, 0], f * ndot[i, 1], f * ndot[i, 2]
+            ox, oy, oz = turn_axis(nx, ny, nz, wx, wy, wz, dt, has_band, lo, hi, False, -1.0)
+            thr = r0 + 0.5 * dt * (wx * gn[i, 0] + wy * gn[i, 1] + wz * gn[i, 2]) - tol
+            r = 0.0
+            for k in range(starts[i], starts[i + 1]):
+                j = lm[k]
+                r += pair_value(kind, prm, px, py, pz, ox, oy, oz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
+            if r >= thr:
+                bx, by, bz = wx, wy, wz
+                break
+            if r > best_rate:
+                best_rate, bx, by, bz = r, wx, wy, wz
+        ndot_out[i, 0], ndot_out[i, 1], ndot_out[i, 2] = bx, by, bz
     return out

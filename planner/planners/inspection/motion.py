@@ -222,6 +222,8 @@ class MotionMixin(SwitchingMixin):
         if not len(grad):
             return v, ndot
         dt = self.config.dt
+        if self._pair_kernels is not None:
+            return self._ascent_line_search_compiled(grad, a, lm, rate, gp, gn, v, ndot)
         fractions = _ASCENT_FRACTIONS
         K = len(fractions)
         G = len(grad)
@@ -251,25 +253,65 @@ class MotionMixin(SwitchingMixin):
         # Armijo's thresholds of every candidate: the rate must reach them.
         thr_p = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
         thr_n = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
-        if self._pair_kernels is not None:
-            # Compiled: each row's candidates in order, stopping at the first that passes
-            # (rows are in agent order, as the pairs are).
-            kind, prm = self._pair_model
-            starts = np.searchsorted(rows, np.arange(G + 1))
-            pick = self._pair_kernels[1](
-                kind, prm, pc, n_now, p_now, nc, self.q, self.m, lms, starts, thr_p, thr_n, np.empty((G, 2), np.int64)
-            )
-            pick_p, pick_n = pick[:, 0], pick[:, 1]
-        else:
-            both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
-            rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
-            ok_p, ok_n = rate_p >= thr_p, rate_n >= thr_n
-            pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
-            pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
+        both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
+        rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
+        ok_p, ok_n = rate_p >= thr_p, rate_n >= thr_n
+        pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
+        pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
         v, ndot = v.copy(), ndot.copy()
         v[grad] = vc[np.arange(G), pick_p]
         ndot[grad] = nd[np.arange(G), pick_n]
         return v, ndot
+
+    def _ascent_line_search_compiled(
+        self,
+        grad: np.ndarray,
+        a: np.ndarray,
+        lm: np.ndarray,
+        rate: np.ndarray,
+        gp: np.ndarray,
+        gn: np.ndarray,
+        v: np.ndarray,
+        ndot: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_ascent_line_search` in one compiled call (kernels.line_search_kernel; the
+        numpy method is its reference): the same candidates, thresholds and choice, each
+        agent's candidates evaluated in order until one passes."""
+        cfg, veh = self.config, self.vehicle
+        dt = cfg.dt
+        jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
+        if not cfg.limit_acceleration:
+            lim = (0.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+        elif jerk_max <= 0:
+            lim = (1.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+        else:
+            lim = (2.0, dt, max(dt, 2.0 * veh.a_max / jerk_max), veh.a_max, jerk_max * dt, veh.v_max)
+        band = (1.0, *self.band) if self.band is not None else (0.0, -1.0, 1.0)
+        kind, prm = self._pair_model
+        out = (v.copy(), ndot.copy())
+        self._pair_kernels[1](
+            kind,
+            prm,
+            self.p,
+            self.n,
+            self.q,
+            self.m,
+            lm,
+            np.searchsorted(a, np.arange(self.N + 1)),  # pairs are in agent order
+            grad,
+            np.ascontiguousarray(v),
+            np.ascontiguousarray(ndot),
+            rate,
+            gp,
+            gn,
+            self.velocity,
+            self.acceleration,
+            _ASCENT_FRACTIONS,
+            np.array(lim),
+            np.array(band),
+            out,
+        )
+        return out
 
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's

@@ -10,7 +10,7 @@ from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
 from planner.planners.inspection.kernels import (
     PAIR_CAMERA,
-    ascent_pick_kernel,
+    line_search_kernel,
     turn_kernel,
     pair_evaluate_kernel,
     pair_model_params,
@@ -138,7 +138,7 @@ class InspectionTeam(MotionMixin):
         self._pair_model = pair_model_params(model)
         self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
         self._pair_kernels = (
-            (pair_evaluate_kernel.get(), ascent_pick_kernel.get())
+            (pair_evaluate_kernel.get(), line_search_kernel.get())
             if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
             else None
         )
