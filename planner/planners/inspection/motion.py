@@ -126,6 +126,11 @@ class MotionMixin(SwitchingMixin):
         where it is, or another view of its target, gets it going again."""
         heading = self._heading
         active = np.isfinite(heading[:, 0]) & (self.mode != DONE)
+        if not active.any():  # nobody flies to a point (the gradient flow): every watch resets
+            self._watch_goal[:] = heading
+            self._watch_best[:] = np.inf
+            self._watch_since[:] = self.t
+            return
         d = np.full(self.N, np.inf)
         d[active] = _norm(heading[active] - self.p[active])
         # Agents at their goal (pose mode holding its target) are not stalled.
@@ -504,7 +509,9 @@ class MotionMixin(SwitchingMixin):
                 speed = _barrier_speed(d - self.d_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
                 u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
                 push[near] += speed[:, None] * u
-        if self.sep_safe > 0 and cfg.barrier_width > 0:
+        # The velocity filter adds only the detour term, for goal-directed agents.
+        detours = radial or np.isfinite(self._heading[:, 0]).any()
+        if self.sep_safe > 0 and cfg.barrier_width > 0 and detours:
             pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
             diff = self.p[:, None, :] - pts[None, :, :]
             dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
