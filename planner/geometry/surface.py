@@ -19,6 +19,12 @@ from scipy.spatial import cKDTree
 
 __all__ = ["SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
+_COARSE = 8
+"""segment_min_distance queries every ``_COARSE``-th sample first."""
+_LIPSCHITZ_SLACK = 1e-4
+"""m: a stretch is queried unless its Lipschitz bound beats the segment's best by this much
+(open3d computes in float32: its distances are 1-Lipschitz only to ~1e-6 m)."""
+
 
 def o3d_tensor(array: np.ndarray) -> Any:
     """An open3d tensor copied from ``array`` (float32 or int32; open3d's stubs type its numpy
@@ -140,6 +146,11 @@ class SurfaceQuery:
         minimum is at least ``(d0 + d1 - h) / 2`` (the distance is 1-Lipschitz), which the
         result never exceeds, so it is conservative. A segment that crosses the surface
         returns 0.
+
+        The samples are queried coarse to fine (every ``_COARSE``-th first): a stretch
+        between two coarse samples whose Lipschitz bound is above the segment's smallest
+        coarse distance cannot hold the minimum, so its samples are not queried -- the
+        result is the one of querying every sample.
         """
         a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
@@ -152,8 +163,8 @@ class SurfaceQuery:
         local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
         frac = local_k / np.repeat(n_sub, n_sub + 1)
         pts = a[seg_id] + frac[:, None] * (b - a)[seg_id]
-        d = self.distance(pts)
         h = np.repeat(length / n_sub, n_sub + 1)
+        d = self._sample_distances(pts, seg_id, local_k, np.repeat(n_sub, n_sub + 1), h)
         # Lipschitz lower bound between consecutive samples of the same segment.
         same = seg_id[1:] == seg_id[:-1]
         lower = np.where(same, 0.5 * (d[1:] + d[:-1] - h[1:]), np.inf)
@@ -163,6 +174,39 @@ class SurfaceQuery:
         crosses = self.segments_cross(a, b)
         out[crosses] = 0.0
         return np.maximum(out, 0.0)
+
+    def _sample_distances(
+        self, pts: np.ndarray, seg_id: np.ndarray, local_k: np.ndarray, n_sub: np.ndarray, h: np.ndarray
+    ) -> np.ndarray:
+        """Distances ``(P,)`` of the samples ``pts`` of :meth:`segment_min_distance` (sample
+        ``local_k`` of ``n_sub`` on segment ``seg_id``, spacing ``h``), ``inf`` where a
+        sample cannot change its segment's result. Every sample's distance is at least
+        ``(d0 + d1 - H) / 2`` between coarse samples at d0, d1 a stretch ``H`` apart, and
+        each bound between two samples of it at least that minus ``h / 2``; stretches where
+        this exceeds the smallest coarse distance of the segment are skipped (with a margin
+        for open3d's float32 rounding)."""
+        coarse = (local_k % _COARSE == 0) | (local_k == n_sub)
+        if coarse.all():
+            return self.distance(pts)
+        d = np.full(len(pts), np.inf)
+        ci = np.flatnonzero(coarse)
+        d[ci] = self.distance(pts[ci])
+        upper = np.full(int(seg_id[-1]) + 1, np.inf)
+        np.minimum.at(upper, seg_id[ci], d[ci])
+        # Consecutive coarse samples of one segment bound a stretch.
+        same = seg_id[ci[1:]] == seg_id[ci[:-1]]
+        span = (local_k[ci[1:]] - local_k[ci[:-1]]) * h[ci[1:]]
+        bound = 0.5 * (d[ci[1:]] + d[ci[:-1]] - span) - 0.5 * h[ci[1:]]
+        refine = same & (bound < upper[seg_id[ci[1:]]] + _LIPSCHITZ_SLACK)
+        if refine.any():
+            lo, hi = ci[:-1][refine], ci[1:][refine]
+            counts = hi - lo - 1
+            inner = np.repeat(lo + 1, counts) + (
+                np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+            )
+            if len(inner):
+                d[inner] = self.distance(pts[inner])
+        return d
 
     # ------------------------------------------------------------------ rays
 

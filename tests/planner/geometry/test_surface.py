@@ -51,6 +51,45 @@ def test_segment_clearance_is_conservative_and_zero_through_the_body(cube):
     assert cube.segments_cross(a, b).tolist() == [False, True, False]
 
 
+def _every_sample_min_distance(surface, a, b, step):
+    """segment_min_distance as it was before its coarse-to-fine sampling: every sample
+    queried (the reference the pruned version must equal)."""
+    length = np.linalg.norm(b - a, axis=1)
+    n_sub = np.maximum(1, np.ceil(length / step).astype(int))
+    seg_id = np.repeat(np.arange(len(a)), n_sub + 1)
+    starts = np.concatenate([[0], np.cumsum(n_sub + 1)[:-1]])
+    local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
+    pts = a[seg_id] + (local_k / np.repeat(n_sub, n_sub + 1))[:, None] * (b - a)[seg_id]
+    d = surface.distance(pts)
+    h = np.repeat(length / n_sub, n_sub + 1)
+    same = seg_id[1:] == seg_id[:-1]
+    out = np.full(len(a), np.inf)
+    np.minimum.at(out, seg_id, d)
+    np.minimum.at(out, seg_id[1:], np.where(same, 0.5 * (d[1:] + d[:-1] - h[1:]), np.inf))
+    out[surface.segments_cross(a, b)] = 0.0
+    return np.maximum(out, 0.0)
+
+
+@pytest.mark.parametrize("kind", ["mesh", "points"])
+def test_segment_clearance_equals_querying_every_sample(cube, kind):
+    """The coarse-to-fine sampling skips only samples that cannot hold a segment's minimum:
+    the same result as querying them all, on long and short segments, passing near and
+    far from the body, through it and along it."""
+    rng = np.random.default_rng(3)
+    surface = (
+        cube
+        if kind == "mesh"
+        else SurfaceQuery.from_points(trimesh.creation.box(extents=(2.0, 2.0, 2.0)).sample(3000, seed=0))
+    )
+    a = rng.uniform(-6, 6, (300, 3))
+    b = a + rng.normal(size=(300, 3)) * rng.choice([0.1, 1.0, 8.0], (300, 1))
+    a[:10], b[:10] = [-5.0, 1.2, 0.0], [5.0, 1.2, 0.3]  # along a face, just above it
+    for step in (0.05, 0.25, 1.0):
+        np.testing.assert_array_equal(
+            surface.segment_min_distance(a, b, step=step), _every_sample_min_distance(surface, a, b, step)
+        )
+
+
 def test_visibility_is_blocked_by_the_body(cube):
     origins = np.array([[-3.0, 0, 0], [-3.0, 0, 0], [0, 0, 3.0]])
     targets = np.array([[3.0, 0, 0], [-1.0, 0, 0], [0, 0, 1.0]])  # far face, near face, top face
