@@ -232,7 +232,11 @@ def test_inspection_pair_kernels_compiled_equal_the_models(which):
     a, lm = np.repeat(np.arange(len(p)), len(q)), np.tile(np.arange(len(q)), len(p))
     P = len(a)
     for kernel in (pair_evaluate_kernel, pair_evaluate_kernel.function):
-        per, dp, dn = kernel(kind, prm, p, n, q, m, a, lm, np.empty(P), np.empty((P, 3)), np.empty((P, 3)))
+        sums = (np.zeros(len(p)), np.zeros((len(p), 3)), np.zeros((len(p), 3)))
+        per, dp, dn = kernel(kind, prm, p, n, q, m, a, lm, np.empty(P), np.empty((P, 3)), np.empty((P, 3)), sums)
+        np.testing.assert_array_equal(sums[0], np.bincount(a, per, minlength=len(p)))
+        for total, grad in zip(sums[1:], (dp, dn)):
+            np.testing.assert_array_equal(total, np.stack([np.bincount(a, grad[:, c]) for c in range(3)], axis=1))
         np.testing.assert_allclose(per, per_ref.ravel(), rtol=0, atol=1e-12)
         np.testing.assert_allclose(dp, dp_ref.reshape(-1, 3), rtol=0, atol=1e-12)
         np.testing.assert_allclose(dn, dn_ref.reshape(-1, 3), rtol=0, atol=1e-12)

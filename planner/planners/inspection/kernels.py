@@ -176,9 +176,12 @@ def pair_value(kind, prm, px, py, pz, nx, ny, nz, qx, qy, qz, mx, my, mz):
 
 
 @compiled
-def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn):
+def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn, sums):
     """``per (P,), dp, dn (P, 3)``: perception of landmark ``lm[k]`` from agent ``a[k]``'s
-    pose ``(p, n) (N, 3)`` and its Euclidean gradients (the models' ``evaluate``)."""
+    pose ``(p, n) (N, 3)`` and its Euclidean gradients (the models' ``evaluate``); ``sums =
+    (rate (N,), gp (N, 3), gn (N, 3))`` (zeroed by the caller) get their per-agent sums in
+    pair order (what ``np.bincount`` over the pairs gives)."""
+    rate, gp, gn = sums
     for k in range(a.shape[0]):
         i, j = a[k], lm[k]
         px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
@@ -244,6 +247,12 @@ def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn):
             dn[k, 0] = g * dx + r * beta * nx - f * mx
             dn[k, 1] = g * dy + r * beta * ny - f * my
             dn[k, 2] = g * dz + r * beta * nz - f * mz
+    for k in range(a.shape[0]):
+        i = a[k]
+        rate[i] += per[k]
+        for c in range(3):
+            gp[i, c] += dp[k, c]
+            gn[i, c] += dn[k, c]
     return per, dp, dn
 
 

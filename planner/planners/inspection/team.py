@@ -136,6 +136,8 @@ class InspectionTeam(MotionMixin):
         # distributed run) keep numpy: importing numba would pause a process that must
         # heartbeat from its first step.
         self._pair_model = pair_model_params(model)
+        self._pair_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        """Per-agent sums ``(rate, dper_dp, dper_dn)`` of the last compiled evaluation."""
         self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
         self._pair_kernels = (
             (pair_evaluate_kernel.get(), line_search_kernel.get())
@@ -212,11 +214,14 @@ class InspectionTeam(MotionMixin):
             C_rate = np.bincount(a, per, minlength=N)
             a_all, lm_all, w_all = a, lm, per * dt
             a, lm, per, dp, dn = a[open_], lm[open_], per[open_], dp[open_], dn[open_]
-        rate = np.bincount(a, per, minlength=N)
+        if self._pair_sums is not None and not self._count_all:
+            rate, gp, gn = self._pair_sums  # summed by the compiled kernel, in pair order
+        else:
+            rate = np.bincount(a, per, minlength=N)
+            gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
+            gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
         if not self._count_all:
             C_rate = rate
-        gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
-        gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
         self.rate = rate
         self.contributing = rate > 0
         self._switch(rate)
@@ -235,6 +240,8 @@ class InspectionTeam(MotionMixin):
         crossed = (old > 0) & (new <= 0)
         if crossed.any():
             self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+            if not self._count_all:
+                self._drop_finished(np.unique(a[crossed]))
         if self._count_all:
             a, lm, w = a_all, lm_all, w_all  # contributions (7.15) and the truth: every landmark seen
         self.contrib[a, lm] += w
@@ -265,9 +272,7 @@ class InspectionTeam(MotionMixin):
             reach = self.vehicle.v_max * self._vis_period
             cands = []
             for i in stale:
-                cand = self._cand[i]
-                if not self._count_all:
-                    cand = cand[self.e_hat[i, cand] > 0]
+                cand = self._cand[i]  # believed unfinished only (see _drop_finished)
                 # A camera sees a landmark only from the front of its tangent plane; skip
                 # the rays of those the agent cannot get in front of before the next refresh.
                 front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
@@ -300,16 +305,26 @@ class InspectionTeam(MotionMixin):
         vis = np.asarray(vis, dtype=bool)
         return np.split(vis, np.cumsum(sizes)[:-1])
 
+    def _drop_finished(self, agents: np.ndarray) -> None:
+        """Incremental view bookkeeping: take the landmarks that agents ``agents`` now believe
+        finished out of their candidate lists (``trigger_sum="unfinished"``). The lists then
+        hold only believed-unfinished landmarks at all times (built so, and ``e_hat`` only
+        falls to 0 in :meth:`step` or at an access, which filters them too), so neither each
+        step nor each line-of-sight refresh filters them again."""
+        for i in agents.tolist():
+            keep = self.e_hat[i, self._cand[i]] > 0
+            if not keep.all():
+                self._cand[i] = self._cand[i][keep]
+            if self._occludes and len(self._visible_cand[i]):
+                self._visible_cand[i] = self._visible_cand[i][self.e_hat[i, self._visible_cand[i]] > 0]
+
     def _pairs(self) -> list[np.ndarray]:
-        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished."""
-        out = []
-        for i in range(self.N):
-            if self.mode[i] == DONE or self.homing[i]:
-                out.append(np.zeros(0, dtype=np.int64))
-                continue
-            cand = self._visible_cand[i] if self._occludes else self._cand[i]
-            out.append(cand if self._count_all else cand[self.e_hat[i, cand] > 0])
-        return out
+        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished (the
+        lists are kept so by :meth:`_drop_finished`; with ``trigger_sum="all"`` they hold
+        every landmark in range)."""
+        empty = np.zeros(0, dtype=np.int64)
+        lists = self._visible_cand if self._occludes else self._cand
+        return [empty if self.mode[i] == DONE or self.homing[i] else lists[i] for i in range(self.N)]
 
     def _pair_rates(
         self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int, n_blocks: int = 1
@@ -350,6 +365,7 @@ class InspectionTeam(MotionMixin):
         pairs = self._pairs()
         sizes = np.array([len(x) for x in pairs])
         P = int(sizes.sum())
+        self._pair_sums = None
         if P == 0:
             z = np.zeros(0)
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
@@ -358,7 +374,9 @@ class InspectionTeam(MotionMixin):
         if self._pair_kernels is not None:
             kind, prm = self._pair_model
             per, dp, dn = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
-            self._pair_kernels[0](kind, prm, self.p, self.n, self.q, self.m, a, lm, per, dp, dn)
+            sums = (np.zeros(self.N), np.zeros((self.N, 3)), np.zeros((self.N, 3)))
+            self._pair_kernels[0](kind, prm, self.p, self.n, self.q, self.m, a, lm, per, dp, dn, sums)
+            self._pair_sums = sums
             return a, lm, per, dp, dn
         union = np.flatnonzero(np.bincount(lm, minlength=self.M))  # sorted, no hashing
         # One dense (N, |U|) evaluation beats N small calls unless the agents look at
@@ -400,7 +418,7 @@ class InspectionTeam(MotionMixin):
             self.n_unfinished[i] = int(np.count_nonzero(est > 0))
             self.excluded[i].clear()
             if not self._count_all:
-                self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
+                self._drop_finished(np.array([i]))
             self._vis_t[i] = -np.inf
             self.access_times[i].append(self.t)
             events.append(
