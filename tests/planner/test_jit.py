@@ -318,3 +318,21 @@ def test_inspection_line_search_kernel_equals_the_numpy_method(which, limits, mo
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
         results.append(np.linalg.norm(compiled_[0] - v, axis=1))
     assert any((r > 1e-9).any() for r in results)  # some steps were shortened
+
+
+@needs_numba
+def test_inspection_front_kernel_equals_numpy():
+    """The compiled front-of-tangent-plane filter of the line-of-sight refresh keeps the
+    landmarks the numpy expression keeps, in the same order."""
+    from planner.planners.inspection.kernels import front_kernel
+
+    rng = np.random.default_rng(11)
+    q, m = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    cand = rng.choice(500, 300, replace=False)
+    p = np.array([0.3, -0.2, 0.5])
+    expected = cand[np.einsum("ij,ij->i", p - q[cand], m[cand]) > -0.4]
+    assert 0 < len(expected) < len(cand)
+    for kernel in (front_kernel, front_kernel.function):
+        out = np.empty_like(cand)
+        np.testing.assert_array_equal(out[: kernel(*p.tolist(), q, m, cand, 0.4, out)], expected)

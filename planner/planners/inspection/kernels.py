@@ -408,3 +408,20 @@ def line_search_kernel(
                 best_rate, bx, by, bz = r, wx, wy, wz
         ndot_out[i, 0], ndot_out[i, 1], ndot_out[i, 2] = bx, by, bz
     return out
+
+
+# ------------------------------------------------------------------------------ views
+
+
+@compiled
+def front_kernel(px, py, pz, q, m, cand, reach, out):
+    """``out[:count]`` (returned count): the landmarks of ``cand`` whose tangent plane the
+    point ``p`` is in front of, or less than ``reach`` behind: ``(p - q) . m > -reach``
+    (team ``_refresh_views``' numpy expression is the reference)."""
+    count = 0
+    for k in range(cand.shape[0]):
+        j = cand[k]
+        if (px - q[j, 0]) * m[j, 0] + (py - q[j, 1]) * m[j, 1] + (pz - q[j, 2]) * m[j, 2] > -reach:
+            out[count] = j
+            count += 1
+    return count

@@ -109,6 +109,7 @@ class TeamState:
     """``(kind, params)`` of the compiled pair kernels for the model, or None."""
     _pair_kernels: Any
     _turn_kernel: Any
+    _front_kernel: Any
     """Compiled :func:`~planner.planners.inspection.kernels.turn_kernel`, or None (numpy path)."""
     """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""
 

@@ -10,6 +10,7 @@ from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
 from planner.planners.inspection.kernels import (
     PAIR_CAMERA,
+    front_kernel,
     line_search_kernel,
     turn_kernel,
     pair_evaluate_kernel,
@@ -139,6 +140,7 @@ class InspectionTeam(MotionMixin):
         self._pair_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         """Per-agent sums ``(rate, dper_dp, dper_dn)`` of the last compiled evaluation."""
         self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
+        self._front_kernel = front_kernel.get() if front_kernel.enabled and N > 1 else None
         self._pair_kernels = (
             (pair_evaluate_kernel.get(), line_search_kernel.get())
             if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
@@ -275,8 +277,11 @@ class InspectionTeam(MotionMixin):
                 cand = self._cand[i]  # believed unfinished only (see _drop_finished)
                 # A camera sees a landmark only from the front of its tangent plane; skip
                 # the rays of those the agent cannot get in front of before the next refresh.
-                front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
-                cands.append(cand[front])
+                if self._front_kernel is not None:
+                    out = np.empty_like(cand)
+                    cands.append(out[: self._front_kernel(*self.p[i].tolist(), self.q, self.m, cand, reach, out)])
+                else:
+                    cands.append(cand[np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach])
                 self._vis_t[i] = self.t
             for k, vis in enumerate(self._lines_of_sight(stale, cands)):
                 self._visible_cand[stale[k]] = cands[k][vis]
