@@ -71,6 +71,12 @@ finished or cannot see (occluding models: line of sight cast for front-facing ca
 every ``occlusion_refresh`` s and held in between) are dropped before the perception is
 evaluated.
 
+With numba (:mod:`planner._jit`) teams of two or more agents run the hot loops as
+compiled kernels (:mod:`planner.planners.inspection.kernels`: the perception pairs of
+the camera and ellipsoid models, the line search, the camera-axis step, the separation
+filter, the view filter); ``PLANNER_JIT=0`` runs their numpy references, the same
+trajectories to 1e-9 m (tests/planner/planners/test_inspection_reference.py).
+
 Entry points: :func:`plan` (a :class:`planner.plan.PlanningProblem` to a
 :class:`planner.scenario.PlanResult`), :func:`simulate` (arrays in, :class:`InspectionRun`
 out; no structure file needed) and :class:`InspectionTeam` (the steppable controllers of

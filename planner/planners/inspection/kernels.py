@@ -6,7 +6,22 @@ versions are dominated by the per-call overhead of small arrays.
 
 - :func:`separation_kernel`: the cyclic projection of
   :meth:`planner.planners.inspection.motion.MotionMixin._separation_filter` (agents are
-  independent: each one's velocity is projected on its own neighbours' half-spaces).
+  independent: each one's velocity is projected on its own neighbours' half-spaces);
+- :func:`pair_evaluate_kernel`: perception and gradients of every (agent, landmark) pair
+  for the camera and the ellipsoid models, with the per-agent sums (reference: the
+  models' ``evaluate`` and ``np.bincount``);
+- :func:`line_search_kernel`: the gradient flow's whole step control
+  (``MotionMixin._ascent_line_search``), stopping at the first candidate that passes;
+- :func:`turn_kernel`: the camera-axis step (kinematics ``_rotate`` and ``_clip_pitch``,
+  motion ``_limit_turn`` in closed form);
+- :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh.
+
+Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
+:func:`saturate3`) are kernels too, so the kernels that call them compile them in.
+
+Measured (2-core machine, CPU time, the same run before and after, see
+``bench/inspection.py``): the turbine at 20,000 landmarks x 6 UAVs spent 18 s of 44 in
+the camera's numpy ``value`` for the line search alone.
 """
 
 from __future__ import annotations

@@ -1,5 +1,9 @@
 """Continuous controls, motion and safety of the chapter 7 controllers: velocity and turn
-commands, barriers, sliding, the safety projection and the speed/turn limits."""
+commands, barriers, sliding, the safety projection and the speed/turn limits.
+
+One module because every safety step of a move (filters, slide, projection, displacement
+and acceleration keepers) reads and corrects the others' result on the same state, in
+one order; split, the order would be spread over files."""
 
 from __future__ import annotations
 
