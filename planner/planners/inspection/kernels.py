@@ -19,9 +19,9 @@ versions are dominated by the per-call overhead of small arrays.
 Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
 :func:`saturate3`) are kernels too, so the kernels that call them compile them in.
 
-Measured (2-core machine, CPU time, the same run before and after, see
-``bench/inspection.py``): the turbine at 20,000 landmarks x 6 UAVs spent 18 s of 44 in
-the camera's numpy ``value`` for the line search alone.
+Why (cProfile of the turbine at 20,000 landmarks x 6 UAVs before these kernels, 2-core
+machine under load): 18 s of 44 went to the camera's numpy ``value`` called by the line
+search, which evaluated all 12 candidate poses of every agent on every landmark in view.
 """
 
 from __future__ import annotations
