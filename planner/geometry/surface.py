@@ -21,6 +21,9 @@ __all__ = ["SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
 _COARSE = 8
 """segment_min_distance queries every ``_COARSE``-th sample first."""
+_CROSS_CHECK_BELOW = 1e-2
+"""m: segment_min_distance casts the ray of a segment only when its bound is below this (a
+segment that crosses the surface has a bound <= 0 up to float32 rounding, ~1e-6 m)."""
 _LIPSCHITZ_SLACK = 1e-4
 """m: a stretch is queried unless its Lipschitz bound beats the segment's best by this much
 (open3d computes in float32: its distances are 1-Lipschitz only to ~1e-6 m)."""
@@ -149,8 +152,10 @@ class SurfaceQuery:
 
         The samples are queried coarse to fine (every ``_COARSE``-th first): a stretch
         between two coarse samples whose Lipschitz bound is above the segment's smallest
-        coarse distance cannot hold the minimum, so its samples are not queried -- the
-        result is the one of querying every sample.
+        coarse distance cannot hold the minimum, so its samples are not queried; and only
+        segments whose bound is within ``_CROSS_CHECK_BELOW`` of 0 (of ``point_radius``
+        for a point cloud) cast a ray (the others cannot cross the surface) -- the result is the one of querying every sample and
+        casting every ray.
         """
         a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
@@ -171,8 +176,14 @@ class SurfaceQuery:
         out = np.full(len(a), np.inf)
         np.minimum.at(out, seg_id, d)
         np.minimum.at(out, seg_id[1:], lower)
-        crosses = self.segments_cross(a, b)
-        out[crosses] = 0.0
+        # A segment that crosses the surface has d = 0 between two samples, so its bound is
+        # <= 0 (up to the distances' float32 rounding): only segments whose bound is about
+        # that small can cross, and only they need a ray. A point cloud blocks rays within
+        # point_radius of its points: there the bound is below that radius.
+        reach = _CROSS_CHECK_BELOW + (self.point_radius if self.kind == "points" else 0.0)
+        near = np.flatnonzero(out < reach)
+        if len(near):
+            out[near[self.segments_cross(a[near], b[near])]] = 0.0
         return np.maximum(out, 0.0)
 
     def _sample_distances(
