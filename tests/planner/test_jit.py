@@ -336,3 +336,40 @@ def test_inspection_front_kernel_equals_numpy():
     for kernel in (front_kernel, front_kernel.function):
         out = np.empty_like(cand)
         np.testing.assert_array_equal(out[: kernel(*p.tolist(), q, m, cand, 0.4, out)], expected)
+
+
+@needs_numba
+def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
+    """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
+    of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with
+    axes on both edges of the band and commands above both limits."""
+    from planner.planners.inspection import InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    rng = np.random.default_rng(12)
+    p, n, q, m = _pairs_in_view(rng, n_agents=12, n_landmarks=20)
+    lo_deg, hi_deg = -60.0, 30.0
+    n[:4] = [[np.cos(np.radians(a)), 0.0, np.sin(np.radians(a))] for a in (-59.0, -59.0, 29.0, 29.0)]  # band edges
+    veh = VehicleLimits(
+        v_max=1.0,
+        omega_max=0.5,
+        min_clearance=0.0,
+        min_separation=0.0,
+        gimbal_pitch_min_deg=lo_deg,
+        gimbal_pitch_max_deg=hi_deg,
+    )
+    monkeypatch.setenv("PLANNER_JIT", "1")
+    team = InspectionTeam(q, m, _pair_models()[1], InspectionConfig(gain_p=2.0, gain_n=3.0), veh, starts=p, dirs=n)
+    assert team._controls_kernel is not None
+    gp, gn = rng.normal(size=(12, 3)), rng.normal(size=(12, 3))
+    gn[:4] = [[0, 0, -1.0], [0, 0, 1.0], [0, 0, 1.0], [0, 0, -1.0]]  # out of and into the band at its edges
+    compiled_ = team._controls(gp, gn)
+    kernel, team._controls_kernel = team._controls_kernel, None
+    numpy_ = team._controls(gp, gn)
+    team._controls_kernel = kernel
+    for x, y in zip(compiled_, numpy_):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    assert np.linalg.norm(numpy_[0], axis=1).max() == pytest.approx(1.0)  # saturated at v_max
+    # Out of the band at its edge: no turn left (the gradient was all pitch); into it: kept.
+    assert np.linalg.norm(compiled_[1][[0, 2]], axis=1).max() < 1e-12
+    assert compiled_[1][1, 2] > 0.1 and compiled_[1][3, 2] < -0.1

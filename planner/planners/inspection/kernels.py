@@ -440,3 +440,34 @@ def front_kernel(px, py, pz, q, m, cand, reach, out):
             out[count] = j
             count += 1
     return count
+
+
+# ------------------------------------------------------------------------------ controls
+
+
+@compiled
+def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_band, lo, hi, v, ndot):
+    """``v, ndot (N, 3)``: the gradient-mode commands of every agent (motion ``_controls``
+    with every agent in gradient mode, its numpy reference): ``v = sat(gain_p gp, v_max)``,
+    ``ndot = sat(gain_n (I - n n^T) gn, omega_max)`` without its outward pitch part on the
+    band's edge (kinematics ``_band_tangent``)."""
+    for i in range(n.shape[0]):
+        v[i, 0], v[i, 1], v[i, 2] = saturate3(gain_p * gp[i, 0], gain_p * gp[i, 1], gain_p * gp[i, 2], v_max)
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        dot = nx * gn[i, 0] + ny * gn[i, 1] + nz * gn[i, 2]
+        wx, wy, wz = saturate3(
+            gain_n * (gn[i, 0] - dot * nx), gain_n * (gn[i, 1] - dot * ny), gain_n * (gn[i, 2] - dot * nz), omega_max
+        )
+        if has_band:
+            ux, uy, uz = -nz * nx, -nz * ny, 1.0 - nz * nz
+            un = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if un > 1e-9:
+                inv = 1.0 / max(un, 1e-12)
+                ux, uy, uz = ux * inv, uy * inv, uz * inv
+            else:
+                ux, uy, uz = 0.0, 0.0, 0.0
+            c = wx * ux + wy * uy + wz * uz
+            if (nz >= hi - 1e-6 and c > 0) or (nz <= lo + 1e-6 and c < 0):
+                wx, wy, wz = wx - c * ux, wy - c * uy, wz - c * uz
+        ndot[i, 0], ndot[i, 1], ndot[i, 2] = wx, wy, wz
+    return v, ndot

@@ -74,6 +74,12 @@ class MotionMixin(SwitchingMixin):
         ndot = np.zeros((N, 3))
         grad = self.mode == GRADIENT
         self._heading[:] = np.nan
+        if self._controls_kernel is not None and grad.all():
+            # The gradient flow of every agent (the thesis scenario's whole run): one call.
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            return self._controls_kernel(
+                self.n, gp, gn, cfg.gain_p, cfg.gain_n, veh.v_max, veh.omega_max, self.band is not None, lo, hi, v, ndot
+            )
         if grad.any():
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)

@@ -11,6 +11,7 @@ from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE,
 from planner.planners.inspection.kernels import (
     PAIR_CAMERA,
     front_kernel,
+    gradient_controls_kernel,
     line_search_kernel,
     turn_kernel,
     pair_evaluate_kernel,
@@ -141,6 +142,7 @@ class InspectionTeam(MotionMixin):
         """Per-agent sums ``(rate, dper_dp, dper_dn)`` of the last compiled evaluation."""
         self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
         self._front_kernel = front_kernel.get() if front_kernel.enabled and N > 1 else None
+        self._controls_kernel = gradient_controls_kernel.get() if gradient_controls_kernel.enabled and N > 1 else None
         self._pair_kernels = (
             (pair_evaluate_kernel.get(), line_search_kernel.get())
             if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
