@@ -271,11 +271,12 @@ def bench_scaling(sizes=(1000, 10000, 100000), teams=(1, 4, 16), steps: int = 25
 
 
 def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: int = 20) -> None:
-    """Both implementations from the same state for ``steps`` steps (each cell bounded)."""
+    """Both implementations from the same state for ``steps`` steps after one untimed
+    warm-up step each (each cell bounded)."""
     ref_mod = _reference_module()
     print(
         f"[speed-up] ellipsoid model on an extruded sinusoid (thesis r=2, R=10 at M=100; r=1, R=3 on the "
-        f"larger sheets, same landmark density), {steps} steps per cell, no structure; {load()}"
+        f"larger sheets, same landmark density), {steps} steps per cell after a warm-up step, no structure; {load()}"
     )
     for M, n_agents in cells:
         rng = np.random.default_rng(0)
@@ -298,11 +299,13 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
         cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0, **ref_mod.SEED_DYNAMICS)
         veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
         team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
+        team.step()  # warm-up, untimed (loads the compiled kernels for this cell's array types)
         c0 = time.process_time()
         for _ in range(steps):
             team.step()
         fast = (time.process_time() - c0) / steps
         ref = ref_mod.ReferenceInspection(q, m, starts, dirs, r=r, R=R, config=cfg, v_max=1.0, omega_max=1.0)
+        ref.step()  # the same warm-up step: both then run the same steps
         c0 = time.process_time()
         for _ in range(steps):
             ref.step()
