@@ -13,6 +13,11 @@ every agent, :mod:`planner.planners.inspection.kernels`) is one such kernel too:
 against 180 us for its numpy version at 4 agents (the thesis scenario), same trajectories
 to 1e-9 m (``tests/planner/planners/test_inspection_reference.py``).
 
+The inspection planner's pair, line-search, axis and view kernels are too
+(:mod:`planner.planners.inspection.kernels`). A kernel may call another one (a module
+global that is ``compiled``): numba compiles the callee in, and the interpreted function
+calls the callee's wrapper, so the numpy reference of a kernel stays its own Python.
+
 ``kernel = compiled(function)`` wraps a numba-compatible scalar ``function``; the first
 call imports numba (~0.3 s) and compiles it, cached on disk next to the module
 (``__pycache__``), so later processes only load it. ``kernel.enabled`` tells whether
@@ -25,6 +30,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
+import types
 import warnings
 from typing import Callable
 
@@ -76,8 +82,24 @@ class compiled:  # noqa: N801 (used as a decorator)
 
             # Strict IEEE arithmetic (no fastmath): the same numbers as the numpy path up to
             # summation order.
-            self._compiled = numba.njit(cache=True, nogil=True)(self.function)
+            self._compiled = numba.njit(cache=True, nogil=True)(self._with_compiled_callees())
         return self._compiled
+
+    def _with_compiled_callees(self) -> Callable:
+        """``function`` with the other kernels it calls (module globals that are
+        :class:`compiled`) bound to their dispatchers, so numba can inline them; calling
+        ``function`` itself (interpreted) goes through their wrappers as before."""
+        fn = self.function
+        callees = {
+            name: value.get()
+            for name, value in fn.__globals__.items()
+            if isinstance(value, compiled) and value is not self and name in fn.__code__.co_names
+        }
+        if not callees:
+            return fn
+        bound = types.FunctionType(fn.__code__, {**fn.__globals__, **callees}, fn.__name__, fn.__defaults__)
+        bound.__qualname__, bound.__module__ = fn.__qualname__, fn.__module__
+        return bound
 
     def __call__(self, *args):
         return self.get()(*args)

@@ -192,3 +192,184 @@ def test_inspection_separation_kernel_compiled_equals_numpy():
         in_reach = (dist > 0) & (dist - sep_safe < v_max / (kappa * share))
         if n_points <= 4:  # few neighbours: converged (a crowd may need more than its passes)
             assert np.all((closing - allowed)[in_reach] <= 10 * SEPARATION_TOL + 1e-12)
+
+
+def _pair_models():
+    from planner.perception.camera import Camera, CameraConfig
+    from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+
+    return [
+        Camera(CameraConfig(standoff_m=3.0, standoff_tolerance_m=0.4, occlusion=False)),
+        Ellipsoid(EllipsoidConfig(r=1.0, R=2.5)),
+    ]
+
+
+def _pairs_in_view(rng, n_agents=6, n_landmarks=80):
+    """Poses looking at a patch of landmarks from 1-6 m: most pairs in every support,
+    some on each side of its limits."""
+    q = rng.uniform(-2, 2, (n_landmarks, 3)) * [1.0, 1.0, 0.2]
+    m = np.column_stack([rng.normal(0, 0.3, (n_landmarks, 2)), np.ones(n_landmarks)])
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    p = np.column_stack([rng.uniform(-2, 2, (n_agents, 2)), rng.uniform(1.0, 6.0, n_agents)])
+    n = np.column_stack([rng.normal(0, 0.4, (n_agents, 2)), -np.ones(n_agents)])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return p, n, q, m
+
+
+@needs_numba
+@pytest.mark.parametrize("which", [0, 1], ids=["camera", "ellipsoid"])
+def test_inspection_pair_kernels_compiled_equal_the_models(which):
+    """The compiled pair kernels of the inspection planner compute what the perception
+    models' numpy ``evaluate`` and ``value`` compute (to 1e-12: the models expand |q - p|^2
+    as dot products about a local origin)."""
+    from planner.planners.inspection.kernels import pair_evaluate_kernel, pair_model_params, pair_value
+
+    model = _pair_models()[which]
+    kind, prm = pair_model_params(model)
+    rng = np.random.default_rng(8)
+    p, n, q, m = _pairs_in_view(rng)
+    per_ref, dp_ref, dn_ref = model.evaluate(p, n, q, m)
+    a, lm = np.repeat(np.arange(len(p)), len(q)), np.tile(np.arange(len(q)), len(p))
+    P = len(a)
+    for kernel in (pair_evaluate_kernel, pair_evaluate_kernel.function):
+        sums = (np.zeros(len(p)), np.zeros((len(p), 3)), np.zeros((len(p), 3)))
+        per, dp, dn = kernel(kind, prm, p, n, q, m, a, lm, np.empty(P), np.empty((P, 3)), np.empty((P, 3)), sums)
+        np.testing.assert_array_equal(sums[0], np.bincount(a, per, minlength=len(p)))
+        for total, grad in zip(sums[1:], (dp, dn)):
+            np.testing.assert_array_equal(total, np.stack([np.bincount(a, grad[:, c]) for c in range(3)], axis=1))
+        np.testing.assert_allclose(per, per_ref.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dp, dp_ref.reshape(-1, 3), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dn, dn_ref.reshape(-1, 3), rtol=0, atol=1e-12)
+    assert 0.1 * P < np.count_nonzero(per) < P  # in and out of the support both tested
+    assert pair_value(kind, prm, *p[0], *n[0], *q[3], *m[3]) == pytest.approx(per_ref[0, 3], abs=1e-12)
+
+
+@needs_numba
+def test_inspection_turn_kernel_compiled_equals_numpy():
+    """The compiled axis step (rotation, pitch-band clip, turn limit) equals its numpy
+    reference (kinematics._rotate, _clip_pitch, motion._limit_turn) to 1e-12, with and
+    without a band and a limit, on axes at the band's edges, vertical and turning fast."""
+    from planner.planners.inspection.kernels import turn_kernel
+    from planner.planners.inspection.kinematics import _clip_pitch, _rotate
+    from planner.planners.inspection.motion import _limit_turn
+
+    rng = np.random.default_rng(9)
+    n = rng.normal(size=(400, 3))
+    n[:20] = [0.0, 0.0, -1.0]  # straight down: the clip needs the heading
+    n[20:40, 2] = np.abs(n[20:40, 2]) * 5  # steep up, out of the band
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ndot = rng.normal(size=(400, 3)) * rng.choice([0.0, 0.3, 3.0], (400, 1))
+    ndot -= np.einsum("ij,ij->i", ndot, n)[:, None] * n
+    dt, limit = 0.2, 0.2
+    band = (np.sin(np.radians(-89.0)), np.sin(np.radians(29.0)))
+    n_in = _clip_pitch(n, band)
+    for kernel in (turn_kernel, turn_kernel.function):
+        out = kernel(n_in, ndot, dt, True, *band, True, limit, np.empty_like(n))
+        expected = _limit_turn(n_in, _clip_pitch(_rotate(n_in, ndot, dt), band, heading=n_in), limit)
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+        out = kernel(n, ndot, dt, True, *band, False, -1.0, np.empty_like(n))
+        np.testing.assert_allclose(out, _clip_pitch(_rotate(n, ndot, dt), band), rtol=0, atol=1e-12)
+        out = kernel(n, ndot, dt, False, -1.0, 1.0, True, limit, np.empty_like(n))
+        np.testing.assert_allclose(out, _rotate(n, ndot, dt), rtol=0, atol=1e-12)
+    out = turn_kernel(n_in, ndot, dt, True, *band, True, limit, np.empty_like(n))
+    assert np.all(np.einsum("ij,ij->i", out, n_in) >= np.cos(limit) - 1e-9)  # within omega_max dt
+    assert np.all((out[:, 2] >= band[0] - 1e-12) & (out[:, 2] <= band[1] + 1e-12))  # in the band
+
+
+@needs_numba
+@pytest.mark.parametrize("which", [0, 1], ids=["camera", "ellipsoid"])
+@pytest.mark.parametrize("limits", ["jerk", "a_max", "none"])
+def test_inspection_line_search_kernel_equals_the_numpy_method(which, limits, monkeypatch):
+    """The compiled step control of the gradient flow (kernels.line_search_kernel) chooses
+    the steps the numpy method (MotionMixin._ascent_line_search) chooses, to 1e-12, from
+    the same team state: both acceleration limits and none, pitch band, some agents whose
+    full step passes Armijo's test and some whose does not."""
+    from planner.planners.inspection import InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    rng = np.random.default_rng(10)
+    p, n, q, m = _pairs_in_view(rng, n_agents=8, n_landmarks=120)
+    cfg = InspectionConfig(
+        C_star=5.0, dt=0.2, limit_acceleration=limits != "none", jerk_max=0.0 if limits == "a_max" else None
+    )
+    veh = VehicleLimits(
+        v_max=2.0, omega_max=1.0, a_max=1.5, min_clearance=0.0, min_separation=0.0, gimbal_pitch_max_deg=30.0
+    )
+    monkeypatch.setenv("PLANNER_JIT", "1")
+    team = InspectionTeam(q, m, _pair_models()[which], cfg, veh, starts=p, dirs=n)
+    assert team._pair_kernels is not None
+    team.velocity = rng.normal(0, 0.5, (8, 3))
+    team.acceleration = rng.normal(0, 0.5, (8, 3))
+    team._refresh_views()
+    a, lm, per, dp, dn = team._evaluate()
+    rate = np.bincount(a, per, minlength=8)
+    gp = np.stack([np.bincount(a, dp[:, k], minlength=8) for k in range(3)], axis=1)
+    gn = np.stack([np.bincount(a, dn[:, k], minlength=8) for k in range(3)], axis=1)
+    assert np.count_nonzero(rate) >= 4
+    results = []
+    for scale in (0.3, 3.0, 30.0):  # steps from short (pass at once) to far past the maximum
+        v = scale * gp + rng.normal(0, 0.1, (8, 3))
+        ndot = scale * gn - np.einsum("ij,ij->i", scale * gn, team.n)[:, None] * team.n
+        compiled_ = team._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
+        kernels, team._pair_kernels = team._pair_kernels, None
+        numpy_ = team._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
+        team._pair_kernels = kernels
+        for x, y in zip(compiled_, numpy_):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+        results.append(np.linalg.norm(compiled_[0] - v, axis=1))
+    assert any((r > 1e-9).any() for r in results)  # some steps were shortened
+
+
+@needs_numba
+def test_inspection_front_kernel_equals_numpy():
+    """The compiled front-of-tangent-plane filter of the line-of-sight refresh keeps the
+    landmarks the numpy expression keeps, in the same order."""
+    from planner.planners.inspection.kernels import front_kernel
+
+    rng = np.random.default_rng(11)
+    q, m = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    cand = rng.choice(500, 300, replace=False)
+    p = np.array([0.3, -0.2, 0.5])
+    expected = cand[np.einsum("ij,ij->i", p - q[cand], m[cand]) > -0.4]
+    assert 0 < len(expected) < len(cand)
+    for kernel in (front_kernel, front_kernel.function):
+        out = np.empty_like(cand)
+        np.testing.assert_array_equal(out[: kernel(*p.tolist(), q, m, cand, 0.4, out)], expected)
+
+
+@needs_numba
+def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
+    """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
+    of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with
+    axes on both edges of the band and commands above both limits."""
+    from planner.planners.inspection import InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    rng = np.random.default_rng(12)
+    p, n, q, m = _pairs_in_view(rng, n_agents=12, n_landmarks=20)
+    lo_deg, hi_deg = -60.0, 30.0
+    n[:4] = [[np.cos(np.radians(a)), 0.0, np.sin(np.radians(a))] for a in (-59.0, -59.0, 29.0, 29.0)]  # band edges
+    veh = VehicleLimits(
+        v_max=1.0,
+        omega_max=0.5,
+        min_clearance=0.0,
+        min_separation=0.0,
+        gimbal_pitch_min_deg=lo_deg,
+        gimbal_pitch_max_deg=hi_deg,
+    )
+    monkeypatch.setenv("PLANNER_JIT", "1")
+    team = InspectionTeam(q, m, _pair_models()[1], InspectionConfig(gain_p=2.0, gain_n=3.0), veh, starts=p, dirs=n)
+    assert team._controls_kernel is not None
+    gp, gn = rng.normal(size=(12, 3)), rng.normal(size=(12, 3))
+    gn[:4] = [[0, 0, -1.0], [0, 0, 1.0], [0, 0, 1.0], [0, 0, -1.0]]  # out of and into the band at its edges
+    compiled_ = team._controls(gp, gn)
+    kernel, team._controls_kernel = team._controls_kernel, None
+    numpy_ = team._controls(gp, gn)
+    team._controls_kernel = kernel
+    for x, y in zip(compiled_, numpy_):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    assert np.linalg.norm(numpy_[0], axis=1).max() == pytest.approx(1.0)  # saturated at v_max
+    # Out of the band at its edge: no turn left (the gradient was all pitch); into it: kept.
+    assert np.linalg.norm(compiled_[1][[0, 2]], axis=1).max() < 1e-12
+    assert compiled_[1][1, 2] > 0.1 and compiled_[1][3, 2] < -0.1

@@ -6,7 +6,22 @@ versions are dominated by the per-call overhead of small arrays.
 
 - :func:`separation_kernel`: the cyclic projection of
   :meth:`planner.planners.inspection.motion.MotionMixin._separation_filter` (agents are
-  independent: each one's velocity is projected on its own neighbours' half-spaces).
+  independent: each one's velocity is projected on its own neighbours' half-spaces);
+- :func:`pair_evaluate_kernel`: perception and gradients of every (agent, landmark) pair
+  for the camera and the ellipsoid models, with the per-agent sums (reference: the
+  models' ``evaluate`` and ``np.bincount``);
+- :func:`line_search_kernel`: the gradient flow's whole step control
+  (``MotionMixin._ascent_line_search``), stopping at the first candidate that passes;
+- :func:`turn_kernel`: the camera-axis step (kinematics ``_rotate`` and ``_clip_pitch``,
+  motion ``_limit_turn`` in closed form);
+- :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh.
+
+Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
+:func:`saturate3`) are kernels too, so the kernels that call them compile them in.
+
+Why (cProfile of the turbine at 20,000 landmarks x 6 UAVs before these kernels, 2-core
+machine under load): 18 s of 44 went to the camera's numpy ``value`` called by the line
+search, which evaluated all 12 candidate poses of every agent on every landmark in view.
 """
 
 from __future__ import annotations
@@ -89,3 +104,370 @@ def separation_numpy(p, pts, v, share, sep_safe, kappa, v_max):
     speed = np.sqrt(np.einsum("ij,ij->i", v, v))
     scale = np.where(speed > v_max, v_max / np.maximum(speed, 1e-300), 1.0)
     return v * scale[:, None]
+
+
+# ------------------------------------------------------------------------------ perception pairs
+#
+# The pair kernels below evaluate the two built-in perception models (planner.perception:
+# camera and ellipsoid) pair by pair with the models' own formulas, so that the gradient
+# step and its line search cost a few floating-point operations per (agent, landmark)
+# pair instead of ~20 numpy passes over (poses, landmarks) fields. ``pair_model_params``
+# gives a model's kind code and parameters (or None: any other model keeps its numpy path);
+# the numpy references are the models' ``evaluate`` and ``value``
+# (tests/planner/test_jit.py holds them equal).
+
+PAIR_CAMERA = 0
+PAIR_ELLIPSOID = 1
+
+
+def pair_model_params(model) -> tuple[int, np.ndarray] | None:
+    """``(kind, params)`` of the pair kernels for ``model``, or None when they do not
+    compute it (another model, or a subclass that may change the formulas)."""
+    module = type(model).__module__
+    if module == "planner.perception.camera":
+        # deferred: only the model in use is imported (this one is already loaded)
+        from planner.perception.camera import Camera
+
+        if type(model) is not Camera:
+            return None
+        tol = float(model.config.standoff_tolerance_m)
+        band_lo, band_hi = model.standoff - tol, model.standoff + tol
+        cos_fov, cos_inc = math.cos(model.half_fov), math.cos(model.max_incidence)
+        return PAIR_CAMERA, np.array(
+            [
+                model.min_distance**2,
+                model.max_distance**2,
+                cos_fov**2,
+                cos_inc**2,
+                band_lo,
+                band_hi,
+                1.0 / (band_lo - model.min_distance),
+                1.0 / (model.max_distance - band_hi),
+                1.0 / (1.0 - cos_fov),
+                1.0 / (1.0 - cos_inc),
+            ]
+        )
+    if module == "planner.perception.ellipsoid":
+        # deferred: as above
+        from planner.perception.ellipsoid import Ellipsoid
+
+        if type(model) is not Ellipsoid:
+            return None
+        return PAIR_ELLIPSOID, np.array([model.r, model.R, 1.0 / model.r**2 - 1.0 / model.R**2])
+    return None
+
+
+@compiled
+def pair_value(kind, prm, px, py, pz, nx, ny, nz, qx, qy, qz, mx, my, mz):
+    """Perception of the landmark ``(q, m)`` from the pose ``(p, n)`` (scalars)."""
+    if kind == PAIR_CAMERA:
+        wx, wy, wz = qx - px, qy - py, qz - pz
+        rho2 = wx * wx + wy * wy + wz * wz
+        if not (rho2 > prm[0] and rho2 < prm[1]):
+            return 0.0
+        along = wx * nx + wy * ny + wz * nz
+        if not (along > 0.0 and along * along > prm[2] * rho2):
+            return 0.0
+        facing = -(wx * mx + wy * my + wz * mz)
+        if not (facing > 0.0 and facing * facing > prm[3] * rho2):
+            return 0.0
+        rho = math.sqrt(rho2)
+        x = 0.0
+        if rho < prm[4]:
+            x = (rho - prm[4]) * prm[6]
+        elif rho > prm[5]:
+            x = (rho - prm[5]) * prm[7]
+        b_d = max(1.0 - x * x, 0.0)
+        x = (1.0 - along / rho) * prm[8]
+        b_a = max(1.0 - x * x, 0.0)
+        x = (1.0 - facing / rho) * prm[9]
+        b_i = max(1.0 - x * x, 0.0)
+        return (b_d * b_d) * (b_a * b_a) * (b_i * b_i)
+    r, R, c = prm[0], prm[1], prm[2]
+    dx, dy, dz = qx - px - r * nx, qy - py - r * ny, qz - pz - r * nz
+    s = min(dx * nx + dy * ny + dz * nz, 0.0)
+    f = max(1.0 - (dx * dx + dy * dy + dz * dz) / (R * R) - c * (s * s), 0.0)
+    return f * max(-(nx * mx + ny * my + nz * mz), 0.0)
+
+
+@compiled
+def pair_evaluate_kernel(kind, prm, p, n, q, m, a, lm, per, dp, dn, sums):
+    """``per (P,), dp, dn (P, 3)``: perception of landmark ``lm[k]`` from agent ``a[k]``'s
+    pose ``(p, n) (N, 3)`` and its Euclidean gradients (the models' ``evaluate``); ``sums =
+    (rate (N,), gp (N, 3), gn (N, 3))`` (zeroed by the caller) get their per-agent sums in
+    pair order (what ``np.bincount`` over the pairs gives)."""
+    rate, gp, gn = sums
+    for k in range(a.shape[0]):
+        i, j = a[k], lm[k]
+        px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
+        qx, qy, qz, mx, my, mz = q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2]
+        per[k] = 0.0
+        dp[k, 0] = dp[k, 1] = dp[k, 2] = 0.0
+        dn[k, 0] = dn[k, 1] = dn[k, 2] = 0.0
+        if kind == PAIR_CAMERA:
+            wx, wy, wz = qx - px, qy - py, qz - pz
+            rho2 = wx * wx + wy * wy + wz * wz
+            if not (rho2 > prm[0] and rho2 < prm[1]):
+                continue
+            along = wx * nx + wy * ny + wz * nz
+            if not (along > 0.0 and along * along > prm[2] * rho2):
+                continue
+            facing = -(wx * mx + wy * my + wz * mz)
+            if not (facing > 0.0 and facing * facing > prm[3] * rho2):
+                continue
+            rho = math.sqrt(rho2)
+            inv_rho = 1.0 / rho
+            cos_axis, cos_inc = along * inv_rho, facing * inv_rho
+            x, slope = 0.0, 0.0
+            if rho < prm[4]:
+                slope = prm[6]
+                x = (rho - prm[4]) * slope
+            elif rho > prm[5]:
+                slope = prm[7]
+                x = (rho - prm[5]) * slope
+            t = max(1.0 - x * x, 0.0)
+            b_d, s_d = t * t, -4.0 * x * t
+            x = (1.0 - cos_axis) * prm[8]
+            t = max(1.0 - x * x, 0.0)
+            b_a, s_a = t * t, -4.0 * x * t
+            x = (1.0 - cos_inc) * prm[9]
+            t = max(1.0 - x * x, 0.0)
+            b_i, s_i = t * t, -4.0 * x * t
+            per[k] = b_d * b_a * b_i
+            g_rho = (s_d * slope) * b_a * b_i
+            g_axis = -(s_a * prm[8]) * b_d * b_i
+            g_inc = -(s_i * prm[9]) * b_d * b_a
+            coef_w = (-g_rho + (g_axis * cos_axis + g_inc * cos_inc) * inv_rho) * inv_rho
+            coef_n = -g_axis * inv_rho
+            coef_m = g_inc * inv_rho
+            coef_wn = g_axis * inv_rho
+            dp[k, 0] = coef_w * wx + coef_n * nx + coef_m * mx
+            dp[k, 1] = coef_w * wy + coef_n * ny + coef_m * my
+            dp[k, 2] = coef_w * wz + coef_n * nz + coef_m * mz
+            dn[k, 0], dn[k, 1], dn[k, 2] = coef_wn * wx, coef_wn * wy, coef_wn * wz
+            continue
+        r, R, c = prm[0], prm[1], prm[2]
+        dx, dy, dz = qx - px - r * nx, qy - py - r * ny, qz - pz - r * nz
+        s = min(dx * nx + dy * ny + dz * nz, 0.0)
+        f = max(1.0 - (dx * dx + dy * dy + dz * dz) / (R * R) - c * (s * s), 0.0)
+        inc = max(-(nx * mx + ny * my + nz * mz), 0.0)
+        per[k] = f * inc
+        if per[k] > 0.0:
+            alpha = (2.0 / (R * R)) * inc
+            beta = 2.0 * c * inc * s
+            dp[k, 0] = alpha * dx + beta * nx
+            dp[k, 1] = alpha * dy + beta * ny
+            dp[k, 2] = alpha * dz + beta * nz
+            g = r * alpha - beta
+            dn[k, 0] = g * dx + r * beta * nx - f * mx
+            dn[k, 1] = g * dy + r * beta * ny - f * my
+            dn[k, 2] = g * dz + r * beta * nz - f * mz
+    for k in range(a.shape[0]):
+        i = a[k]
+        rate[i] += per[k]
+        for c in range(3):
+            gp[i, c] += dp[k, c]
+            gn[i, c] += dn[k, c]
+    return per, dp, dn
+
+
+# ------------------------------------------------------------------------------ camera axes
+
+
+@compiled
+def turn_axis(n0x, n0y, n0z, wx, wy, wz, dt, has_band, lo, hi, heading_from_n, limit):
+    """One axis of :func:`turn_kernel`: ``(ox, oy, oz)`` from ``n0`` turned by ``w``."""
+    speed = math.sqrt(wx * wx + wy * wy + wz * wz)
+    ox, oy, oz = n0x, n0y, n0z
+    if speed > 1e-12:
+        ang = speed * dt
+        c, s = math.cos(ang), math.sin(ang)
+        ox, oy, oz = n0x * c + wx / speed * s, n0y * c + wy / speed * s, n0z * c + wz / speed * s
+    norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+    ox, oy, oz = ox / norm, oy / norm, oz / norm
+    if not has_band:
+        return ox, oy, oz
+    z = min(max(oz, lo), hi)
+    if z != oz:
+        hx, hy = ox, oy
+        hn = math.sqrt(hx * hx + hy * hy)
+        if hn < 1e-9:
+            hx, hy = 1.0, 0.0
+            if heading_from_n:
+                an = math.sqrt(n0x * n0x + n0y * n0y)
+                if an > 1e-9:
+                    hx, hy = n0x / max(an, 1e-12), n0y / max(an, 1e-12)
+            hn = 1.0
+        r = math.sqrt(max(1.0 - z * z, 0.0))
+        ox, oy, oz = hx / hn * r, hy / hn * r, z
+    cos_limit = math.cos(limit * (1.0 - 1e-9))
+    if limit >= 0.0 and n0x * ox + n0y * oy + n0z * oz < cos_limit:
+        pitch0 = math.asin(min(max(n0z, -1.0), 1.0))
+        pitch_goal = math.asin(min(max(oz, -1.0), 1.0))
+        pitch1 = pitch0 + min(max(pitch_goal - pitch0, -limit), limit)
+        s0, c0, s1, c1 = math.sin(pitch0), math.cos(pitch0), math.sin(pitch1), math.cos(pitch1)
+        cos_dh = (cos_limit - s0 * s1) / max(c0 * c1, 1e-300)
+        dh = math.acos(min(max(cos_dh, -1.0), 1.0))
+        h0 = math.atan2(n0y, n0x)
+        h_goal = math.atan2(oy, ox)
+        turn = math.atan2(math.sin(h_goal - h0), math.cos(h_goal - h0))
+        if c0 < 1e-9:
+            heading = h_goal
+        else:
+            sign = 1.0 if turn > 0 else (-1.0 if turn < 0 else 0.0)
+            heading = h0 + sign * min(dh, abs(turn))
+        ox, oy, oz = c1 * math.cos(heading), c1 * math.sin(heading), s1
+    return ox, oy, oz
+
+
+@compiled
+def turn_kernel(n, ndot, dt, has_band, lo, hi, heading_from_n, limit, out):
+    """``out (N, 3)``: the axes ``n (N, 3)`` rotated by the turn rates ``ndot`` for ``dt``
+    (kinematics ``_rotate``), clipped into the pitch band ``[lo, hi]`` of ``n_z`` when
+    ``has_band`` (``_clip_pitch``; a vertical axis takes the heading of ``n`` when
+    ``heading_from_n``, else +x) and, when ``limit >= 0``, turned at most ``limit`` rad from
+    ``n`` (motion ``_limit_turn``). Those functions are the numpy reference."""
+    for i in range(n.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = turn_axis(
+            n[i, 0], n[i, 1], n[i, 2], ndot[i, 0], ndot[i, 1], ndot[i, 2], dt, has_band, lo, hi, heading_from_n, limit
+        )
+    return out
+
+
+@compiled
+def saturate3(x, y, z, limit):
+    """``(x, y, z)`` scaled down to norm <= ``limit`` (kinematics ``_saturate``)."""
+    nv2 = x * x + y * y + z * z
+    if nv2 <= limit * limit:
+        return x, y, z
+    nv = math.sqrt(nv2)
+    if not nv > limit:
+        return x, y, z
+    scale = limit / max(nv, 1e-300)
+    return x * scale, y * scale, z * scale
+
+
+@compiled
+def fly_command(vx, vy, vz, velx, vely, velz, accx, accy, accz, acc_mode, dt, tau, a_max, jerk_dt, v_max):
+    """The velocity the vehicle flies for the command ``v`` from its velocity and
+    acceleration (motion ``_limit_acceleration``): ``acc_mode`` 0 no limit, 1 a_max only,
+    2 a_max and the jerk limit (``jerk_dt`` = jerk_max dt, ``tau`` its time constant)."""
+    if acc_mode == 0:
+        return vx, vy, vz
+    if acc_mode == 1:
+        dx, dy, dz = saturate3(vx - velx, vy - vely, vz - velz, a_max * dt)
+        return velx + dx, vely + dy, velz + dz
+    wx, wy, wz = saturate3((vx - velx) / tau, (vy - vely) / tau, (vz - velz) / tau, a_max)
+    dx, dy, dz = saturate3(wx - accx, wy - accy, wz - accz, jerk_dt)
+    ax, ay, az = saturate3(accx + dx, accy + dy, accz + dz, a_max)
+    return saturate3(velx + ax * dt, vely + ay * dt, velz + az * dt, v_max)
+
+
+@compiled
+def line_search_kernel(
+    kind, prm, p, n, q, m, lm, starts, grad, v, ndot, rate, gp, gn, velocity, acceleration, fractions, lim, band, out
+):
+    """The whole step control of the gradient flow (motion ``_ascent_line_search``, its
+    numpy reference) for the agents ``grad``: per agent and per part of the step (position
+    at the current axis, axis at the current position) the longest fraction of
+    ``fractions`` whose end pose passes Armijo's test on the agent's landmarks
+    ``lm[starts[i]:starts[i + 1]]``, else the one of highest rate; ``out = (v, ndot)`` get
+    the chosen steps. ``lim = (acc_mode, dt, tau, a_max, jerk_max dt, v_max)``, ``band =
+    (has_band, lo, hi)``. Candidates after the first that passes are not evaluated."""
+    v_out, ndot_out = out
+    acc_mode, dt, tau, a_max, jerk_dt, v_max = int(lim[0]), lim[1], lim[2], lim[3], lim[4], lim[5]
+    has_band, lo, hi = band[0] > 0.0, band[1], band[2]
+    K = fractions.shape[0]
+    for g in range(grad.shape[0]):
+        i = grad[g]
+        r0 = rate[i]
+        tol = 1e-12 * abs(r0)
+        px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
+        # Position steps at the current axis.
+        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        for c in range(K):
+            f = fractions[c]
+            vx, vy, vz = fly_command(
+                f * v[i, 0], f * v[i, 1], f * v[i, 2],
+                velocity[i, 0], velocity[i, 1], velocity[i, 2],
+                acceleration[i, 0], acceleration[i, 1], acceleration[i, 2],
+                acc_mode, dt, tau, a_max, jerk_dt, v_max,
+            )  # fmt: skip
+            cx, cy, cz = px + vx * dt, py + vy * dt, pz + vz * dt
+            thr = r0 + 0.5 * dt * (vx * gp[i, 0] + vy * gp[i, 1] + vz * gp[i, 2]) - tol
+            r = 0.0
+            for k in range(starts[i], starts[i + 1]):
+                j = lm[k]
+                r += pair_value(kind, prm, cx, cy, cz, nx, ny, nz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
+            if r >= thr:
+                bx, by, bz = vx, vy, vz
+                break
+            if r > best_rate:
+                best_rate, bx, by, bz = r, vx, vy, vz
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = bx, by, bz
+        # Axis steps at the current position.
+        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        for c in range(K):
+            f = fractions[c]
+            wx, wy, wz = f * ndot[i, 0], f * ndot[i, 1], f * ndot[i, 2]
+            ox, oy, oz = turn_axis(nx, ny, nz, wx, wy, wz, dt, has_band, lo, hi, False, -1.0)
+            thr = r0 + 0.5 * dt * (wx * gn[i, 0] + wy * gn[i, 1] + wz * gn[i, 2]) - tol
+            r = 0.0
+            for k in range(starts[i], starts[i + 1]):
+                j = lm[k]
+                r += pair_value(kind, prm, px, py, pz, ox, oy, oz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
+            if r >= thr:
+                bx, by, bz = wx, wy, wz
+                break
+            if r > best_rate:
+                best_rate, bx, by, bz = r, wx, wy, wz
+        ndot_out[i, 0], ndot_out[i, 1], ndot_out[i, 2] = bx, by, bz
+    return out
+
+
+# ------------------------------------------------------------------------------ views
+
+
+@compiled
+def front_kernel(px, py, pz, q, m, cand, reach, out):
+    """``out[:count]`` (returned count): the landmarks of ``cand`` whose tangent plane the
+    point ``p`` is in front of, or less than ``reach`` behind: ``(p - q) . m > -reach``
+    (team ``_refresh_views``' numpy expression is the reference)."""
+    count = 0
+    for k in range(cand.shape[0]):
+        j = cand[k]
+        if (px - q[j, 0]) * m[j, 0] + (py - q[j, 1]) * m[j, 1] + (pz - q[j, 2]) * m[j, 2] > -reach:
+            out[count] = j
+            count += 1
+    return count
+
+
+# ------------------------------------------------------------------------------ controls
+
+
+@compiled
+def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_band, lo, hi, v, ndot):
+    """``v, ndot (N, 3)``: the gradient-mode commands of every agent (motion ``_controls``
+    with every agent in gradient mode, its numpy reference): ``v = sat(gain_p gp, v_max)``,
+    ``ndot = sat(gain_n (I - n n^T) gn, omega_max)`` without its outward pitch part on the
+    band's edge (kinematics ``_band_tangent``)."""
+    for i in range(n.shape[0]):
+        v[i, 0], v[i, 1], v[i, 2] = saturate3(gain_p * gp[i, 0], gain_p * gp[i, 1], gain_p * gp[i, 2], v_max)
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        dot = nx * gn[i, 0] + ny * gn[i, 1] + nz * gn[i, 2]
+        wx, wy, wz = saturate3(
+            gain_n * (gn[i, 0] - dot * nx), gain_n * (gn[i, 1] - dot * ny), gain_n * (gn[i, 2] - dot * nz), omega_max
+        )
+        if has_band:
+            ux, uy, uz = -nz * nx, -nz * ny, 1.0 - nz * nz
+            un = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if un > 1e-9:
+                inv = 1.0 / max(un, 1e-12)
+                ux, uy, uz = ux * inv, uy * inv, uz * inv
+            else:
+                ux, uy, uz = 0.0, 0.0, 0.0
+            c = wx * ux + wy * uy + wz * uz
+            if (nz >= hi - 1e-6 and c > 0) or (nz <= lo + 1e-6 and c < 0):
+                wx, wy, wz = wx - c * ux, wy - c * uy, wz - c * uz
+        ndot[i, 0], ndot[i, 1], ndot[i, 2] = wx, wy, wz
+    return v, ndot

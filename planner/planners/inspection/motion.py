@@ -1,5 +1,9 @@
 """Continuous controls, motion and safety of the chapter 7 controllers: velocity and turn
-commands, barriers, sliding, the safety projection and the speed/turn limits."""
+commands, barriers, sliding, the safety projection and the speed/turn limits.
+
+One module because every safety step of a move (filters, slide, projection, displacement
+and acceleration keepers) reads and corrects the others' result on the same state, in
+one order; split, the order would be spread over files."""
 
 from __future__ import annotations
 
@@ -70,6 +74,12 @@ class MotionMixin(SwitchingMixin):
         ndot = np.zeros((N, 3))
         grad = self.mode == GRADIENT
         self._heading[:] = np.nan
+        if self._controls_kernel is not None and grad.all():
+            # The gradient flow of every agent (the thesis scenario's whole run): one call.
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            return self._controls_kernel(
+                self.n, gp, gn, cfg.gain_p, cfg.gain_n, veh.v_max, veh.omega_max, self.band is not None, lo, hi, v, ndot
+            )
         if grad.any():
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
@@ -126,6 +136,11 @@ class MotionMixin(SwitchingMixin):
         where it is, or another view of its target, gets it going again."""
         heading = self._heading
         active = np.isfinite(heading[:, 0]) & (self.mode != DONE)
+        if not active.any():  # nobody flies to a point (the gradient flow): every watch resets
+            self._watch_goal[:] = heading
+            self._watch_best[:] = np.inf
+            self._watch_since[:] = self.t
+            return
         d = np.full(self.N, np.inf)
         d[active] = _norm(heading[active] - self.p[active])
         # Agents at their goal (pose mode holding its target) are not stalled.
@@ -222,6 +237,8 @@ class MotionMixin(SwitchingMixin):
         if not len(grad):
             return v, ndot
         dt = self.config.dt
+        if self._pair_kernels is not None:
+            return self._ascent_line_search_compiled(grad, a, lm, rate, gp, gn, v, ndot)
         fractions = _ASCENT_FRACTIONS
         K = len(fractions)
         G = len(grad)
@@ -238,14 +255,22 @@ class MotionMixin(SwitchingMixin):
         p_now = np.repeat(self.p[grad], K, axis=0)
         n_now = np.repeat(self.n[grad], K, axis=0)
         pc = p_now + vc.reshape(-1, 3) * dt
-        nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
+        if self._turn_kernel is not None:
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            nc = self._turn_kernel(
+                n_now, nd.reshape(-1, 3), dt, self.band is not None, lo, hi, False, -1.0, np.empty_like(n_now)
+            )
+        else:
+            nc = _clip_pitch(_rotate(n_now, nd.reshape(-1, 3), dt), self.band)
         rows, lms = row[a[keep]], lm[keep]
-        both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
-        rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
         r0 = rate[grad, None]
         tol = 1e-12 * np.abs(r0)
-        ok_p = rate_p >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
-        ok_n = rate_n >= r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
+        # Armijo's thresholds of every candidate: the rate must reach them.
+        thr_p = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", vc, gp[grad]) - tol
+        thr_n = r0 + 0.5 * dt * np.einsum("gkj,gj->gk", nd, gn[grad]) - tol
+        both = self._pair_rates(rows, lms, np.vstack([pc, p_now]), np.vstack([n_now, nc]), K, n_blocks=2)
+        rate_p, rate_n = both[: G * K].reshape(G, K), both[G * K :].reshape(G, K)
+        ok_p, ok_n = rate_p >= thr_p, rate_n >= thr_n
         pick_p = np.where(ok_p.any(axis=1), np.argmax(ok_p, axis=1), np.argmax(rate_p, axis=1))
         pick_n = np.where(ok_n.any(axis=1), np.argmax(ok_n, axis=1), np.argmax(rate_n, axis=1))
         v, ndot = v.copy(), ndot.copy()
@@ -253,11 +278,66 @@ class MotionMixin(SwitchingMixin):
         ndot[grad] = nd[np.arange(G), pick_n]
         return v, ndot
 
+    def _ascent_line_search_compiled(
+        self,
+        grad: np.ndarray,
+        a: np.ndarray,
+        lm: np.ndarray,
+        rate: np.ndarray,
+        gp: np.ndarray,
+        gn: np.ndarray,
+        v: np.ndarray,
+        ndot: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_ascent_line_search` in one compiled call (kernels.line_search_kernel; the
+        numpy method is its reference): the same candidates, thresholds and choice, each
+        agent's candidates evaluated in order until one passes."""
+        cfg, veh = self.config, self.vehicle
+        dt = cfg.dt
+        jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
+        if not cfg.limit_acceleration:
+            lim = (0.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+        elif jerk_max <= 0:
+            lim = (1.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+        else:
+            lim = (2.0, dt, max(dt, 2.0 * veh.a_max / jerk_max), veh.a_max, jerk_max * dt, veh.v_max)
+        band = (1.0, *self.band) if self.band is not None else (0.0, -1.0, 1.0)
+        kind, prm = self._pair_model
+        out = (v.copy(), ndot.copy())
+        self._pair_kernels[1](
+            kind,
+            prm,
+            self.p,
+            self.n,
+            self.q,
+            self.m,
+            lm,
+            np.searchsorted(a, np.arange(self.N + 1)),  # pairs are in agent order
+            grad,
+            np.ascontiguousarray(v),
+            np.ascontiguousarray(ndot),
+            rate,
+            gp,
+            gn,
+            self.velocity,
+            self.acceleration,
+            _ASCENT_FRACTIONS,
+            np.array(lim),
+            np.array(band),
+            out,
+        )
+        return out
+
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's
         pitch band (a step that started inside the band can cross its edge by a sliver);
         see :func:`_limit_turn` for the axes that clipping moved further than
         ``omega_max dt`` from ``n``."""
+        if self._turn_kernel is not None:
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            return self._turn_kernel(
+                n, ndot, dt, self.band is not None, lo, hi, True, self.vehicle.omega_max * dt, np.empty_like(n)
+            )
         out = _clip_pitch(_rotate(n, ndot, dt), self.band, heading=n)
         if self.band is None:
             return out
@@ -283,15 +363,17 @@ class MotionMixin(SwitchingMixin):
         near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
         if not len(near):
             return v
-        d, c, _ = self.surface.closest(self.p[near])
-        self._d_lb[near] = d
-        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
         # The part of the surface ahead (a face rising in front while the agent slides along
         # another, in a concave corner) is not the closest yet: its constraint, from the
         # closest point to where the agent would be in 1 / kappa, would otherwise start only
-        # when that face becomes the closest and cut the approach in one step.
-        _, c_ahead, _ = self.surface.closest(self.p[near] + v[near] / kappa)
-        u_ahead = self.p[near] + v[near] / kappa - c_ahead
+        # when that face becomes the closest and cut the approach in one step. One query
+        # for both points (each call has a fixed cost well above a point's).
+        ahead = self.p[near] + v[near] / kappa
+        d, c, _ = self.surface.closest(np.vstack([self.p[near], ahead]))
+        d, c, c_ahead = d[: len(near)], c[: len(near)], c[len(near) :]
+        self._d_lb[near] = d
+        u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
+        u_ahead = ahead - c_ahead
         u_ahead /= np.maximum(_norm(u_ahead), 1e-12)[:, None]
         d_ahead = np.einsum("ij,ij->i", self.p[near] - c_ahead, u_ahead)  # to its tangent plane
         v = v.copy()
@@ -437,7 +519,9 @@ class MotionMixin(SwitchingMixin):
                 speed = _barrier_speed(d - self.d_safe, cfg.barrier_width, cfg.barrier_gain, veh.v_max)
                 u = (self.p[near] - c) / np.maximum(d, 1e-12)[:, None]
                 push[near] += speed[:, None] * u
-        if self.sep_safe > 0 and cfg.barrier_width > 0:
+        # The velocity filter adds only the detour term, for goal-directed agents.
+        detours = radial or np.isfinite(self._heading[:, 0]).any()
+        if self.sep_safe > 0 and cfg.barrier_width > 0 and detours:
             pts = self.p if others is None or len(others) == 0 else np.vstack([self.p, others])
             diff = self.p[:, None, :] - pts[None, :, :]
             dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))

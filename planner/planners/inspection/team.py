@@ -8,6 +8,15 @@ from scipy.spatial import cKDTree
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
+from planner.planners.inspection.kernels import (
+    PAIR_CAMERA,
+    front_kernel,
+    gradient_controls_kernel,
+    line_search_kernel,
+    turn_kernel,
+    pair_evaluate_kernel,
+    pair_model_params,
+)
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.scenario import VehicleLimits
@@ -124,6 +133,21 @@ class InspectionTeam(MotionMixin):
             else float(getattr(getattr(model, "config", None), "occlusion_refresh_s", 0.5))
         )
         self._vis_t = np.full(N, -np.inf)
+        # Compiled pair kernels of the built-in perception models (evaluate, line search);
+        # None: the models' numpy methods. One-agent teams (an agent process of a
+        # distributed run) keep numpy: importing numba would pause a process that must
+        # heartbeat from its first step.
+        self._pair_model = pair_model_params(model)
+        self._pair_sums: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        """Per-agent sums ``(rate, dper_dp, dper_dn)`` of the last compiled evaluation."""
+        self._turn_kernel = turn_kernel.get() if turn_kernel.enabled and N > 1 else None
+        self._front_kernel = front_kernel.get() if front_kernel.enabled and N > 1 else None
+        self._controls_kernel = gradient_controls_kernel.get() if gradient_controls_kernel.enabled and N > 1 else None
+        self._pair_kernels = (
+            (pair_evaluate_kernel.get(), line_search_kernel.get())
+            if self._pair_model is not None and pair_evaluate_kernel.enabled and N > 1
+            else None
+        )
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
 
         # Target poses of the pose mode: the model's optimal poses, made safe and visible
@@ -194,11 +218,14 @@ class InspectionTeam(MotionMixin):
             C_rate = np.bincount(a, per, minlength=N)
             a_all, lm_all, w_all = a, lm, per * dt
             a, lm, per, dp, dn = a[open_], lm[open_], per[open_], dp[open_], dn[open_]
-        rate = np.bincount(a, per, minlength=N)
+        if self._pair_sums is not None and not self._count_all:
+            rate, gp, gn = self._pair_sums  # summed by the compiled kernel, in pair order
+        else:
+            rate = np.bincount(a, per, minlength=N)
+            gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
+            gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
         if not self._count_all:
             C_rate = rate
-        gp = np.stack([np.bincount(a, dp[:, k], minlength=N) for k in range(3)], axis=1)
-        gn = np.stack([np.bincount(a, dn[:, k], minlength=N) for k in range(3)], axis=1)
         self.rate = rate
         self.contributing = rate > 0
         self._switch(rate)
@@ -217,6 +244,8 @@ class InspectionTeam(MotionMixin):
         crossed = (old > 0) & (new <= 0)
         if crossed.any():
             self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+            if not self._count_all:
+                self._drop_finished(np.unique(a[crossed]))
         if self._count_all:
             a, lm, w = a_all, lm_all, w_all  # contributions (7.15) and the truth: every landmark seen
         self.contrib[a, lm] += w
@@ -245,30 +274,64 @@ class InspectionTeam(MotionMixin):
         if self._occludes:
             stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
             reach = self.vehicle.v_max * self._vis_period
+            cands = []
             for i in stale:
-                cand = self._cand[i]
-                if not self._count_all:
-                    cand = cand[self.e_hat[i, cand] > 0]
+                cand = self._cand[i]  # believed unfinished only (see _drop_finished)
                 # A camera sees a landmark only from the front of its tangent plane; skip
                 # the rays of those the agent cannot get in front of before the next refresh.
-                front = np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach
-                cand = cand[front]
-                if len(cand):
-                    vis = np.asarray(self.model.visibility(self.p[i : i + 1], self.q[cand]), dtype=bool).reshape(-1)
-                    cand = cand[vis]
-                self._visible_cand[i] = cand
+                if self._front_kernel is not None:
+                    out = np.empty_like(cand)
+                    cands.append(out[: self._front_kernel(*self.p[i].tolist(), self.q, self.m, cand, reach, out)])
+                else:
+                    cands.append(cand[np.einsum("ij,ij->i", self.p[i] - self.q[cand], self.m[cand]) > -reach])
                 self._vis_t[i] = self.t
+            for k, vis in enumerate(self._lines_of_sight(stale, cands)):
+                self._visible_cand[stale[k]] = cands[k][vis]
+
+    def _lines_of_sight(self, agents: np.ndarray, cands: list[np.ndarray]) -> list[np.ndarray]:
+        """Per agent of ``agents: (A,)``, ``(len(cands[k]),) bool``: nothing blocks its line of
+        sight to each landmark of ``cands[k]``. The camera (planner.perception.camera, whose
+        ``visibility`` is its surface's ``visible`` with its margin) gets one batch of rays
+        for all of them (each ray is independent: the same answers as one call per agent,
+        without the per-call cost); other models their own ``visibility`` per agent."""
+        camera = self._pair_model is not None and self._pair_model[0] == PAIR_CAMERA
+        if not camera:
+            return [
+                np.asarray(self.model.visibility(self.p[i : i + 1], self.q[c]), dtype=bool).reshape(-1)
+                if len(c)
+                else np.zeros(0, dtype=bool)
+                for i, c in zip(agents, cands)
+            ]
+        sizes = [len(c) for c in cands]
+        if not sum(sizes):
+            return [np.zeros(0, dtype=bool) for _ in cands]
+        owner = np.repeat(np.asarray(agents, dtype=np.int64), sizes)
+        vis = self.model.surface.visible(
+            self.p[owner], self.q[np.concatenate(cands)], target_margin=self.model.config.occlusion_margin_m
+        )
+        vis = np.asarray(vis, dtype=bool)
+        return np.split(vis, np.cumsum(sizes)[:-1])
+
+    def _drop_finished(self, agents: np.ndarray) -> None:
+        """Incremental view bookkeeping: take the landmarks that agents ``agents`` now believe
+        finished out of their candidate lists (``trigger_sum="unfinished"``). The lists then
+        hold only believed-unfinished landmarks at all times (built so, and ``e_hat`` only
+        falls to 0 in :meth:`step` or at an access, which filters them too), so neither each
+        step nor each line-of-sight refresh filters them again."""
+        for i in agents.tolist():
+            keep = self.e_hat[i, self._cand[i]] > 0
+            if not keep.all():
+                self._cand[i] = self._cand[i][keep]
+            if self._occludes and len(self._visible_cand[i]):
+                self._visible_cand[i] = self._visible_cand[i][self.e_hat[i, self._visible_cand[i]] > 0]
 
     def _pairs(self) -> list[np.ndarray]:
-        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished."""
-        out = []
-        for i in range(self.N):
-            if self.mode[i] == DONE or self.homing[i]:
-                out.append(np.zeros(0, dtype=np.int64))
-                continue
-            cand = self._visible_cand[i] if self._occludes else self._cand[i]
-            out.append(cand if self._count_all else cand[self.e_hat[i, cand] > 0])
-        return out
+        """Per agent, the landmarks to evaluate: in range, visible, believed unfinished (the
+        lists are kept so by :meth:`_drop_finished`; with ``trigger_sum="all"`` they hold
+        every landmark in range)."""
+        empty = np.zeros(0, dtype=np.int64)
+        lists = self._visible_cand if self._occludes else self._cand
+        return [empty if self.mode[i] == DONE or self.homing[i] else lists[i] for i in range(self.N)]
 
     def _pair_rates(
         self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int, n_blocks: int = 1
@@ -309,11 +372,19 @@ class InspectionTeam(MotionMixin):
         pairs = self._pairs()
         sizes = np.array([len(x) for x in pairs])
         P = int(sizes.sum())
+        self._pair_sums = None
         if P == 0:
             z = np.zeros(0)
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
         a = np.repeat(np.arange(self.N), sizes)
         lm = np.concatenate(pairs)
+        if self._pair_kernels is not None:
+            kind, prm = self._pair_model
+            per, dp, dn = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
+            sums = (np.zeros(self.N), np.zeros((self.N, 3)), np.zeros((self.N, 3)))
+            self._pair_kernels[0](kind, prm, self.p, self.n, self.q, self.m, a, lm, per, dp, dn, sums)
+            self._pair_sums = sums
+            return a, lm, per, dp, dn
         union = np.flatnonzero(np.bincount(lm, minlength=self.M))  # sorted, no hashing
         # One dense (N, |U|) evaluation beats N small calls unless the agents look at
         # mostly different landmarks.
@@ -354,7 +425,7 @@ class InspectionTeam(MotionMixin):
             self.n_unfinished[i] = int(np.count_nonzero(est > 0))
             self.excluded[i].clear()
             if not self._count_all:
-                self._cand[i] = self._cand[i][est[self._cand[i]] > 0]
+                self._drop_finished(np.array([i]))
             self._vis_t[i] = -np.inf
             self.access_times[i].append(self.t)
             events.append(
