@@ -33,12 +33,16 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
+from planner._jit import compiled
 from planner.geometry.surface import SurfaceQuery
+from planner.perception.pairs import pair_model_params, pair_value
 
 __all__ = ["SafeSet", "CandidateSet", "generate_candidates", "perception_matrix", "ring_directions"]
 
 # Pairs per batched perception call (memory of the dense (poses x landmarks) block).
 _BATCH_PAIRS = 1_500_000
+_PERCEIVED = 1e-6
+"""Perception below this is not an entry of the perception matrix."""
 # Outward pushes (fractions of the standoff) tried for a pose that is too close.
 _PUSHES = (1.0, 1.2, 1.45)
 _WIDE_TILTS_DEG = (65.0, 80.0)
@@ -178,6 +182,7 @@ def perception_matrix(
     order = np.lexsort(cell.T[::-1])
     keys = cell[order]
     breaks = np.flatnonzero(np.any(np.diff(keys, axis=0) != 0, axis=1)) + 1
+    pair_model = pair_model_params(model) if _perceived_pairs_kernel.enabled else None
     rows, cols, vals = [], [], []
     for group in np.split(order, breaks):
         centre = p[group].mean(axis=0)
@@ -188,14 +193,67 @@ def perception_matrix(
         step = max(1, _BATCH_PAIRS // len(near))
         for s in range(0, len(group), step):
             g = group[s : s + step]
-            per = model.value(p[g], n[g], q[near], m[near])
-            r, c = np.nonzero(per > 1e-6)
+            if pair_model is None:
+                per = model.value(p[g], n[g], q[near], m[near])
+                r, c = np.nonzero(per > _PERCEIVED)
+                rows.append(g[r])
+                cols.append(near[c])
+                vals.append(per[r, c])
+                continue
+            # Compiled: one pass over the pairs, the model's formulas without occlusion, then
+            # rays only for the pairs it perceives (the numpy value casts one for every pair
+            # inside the supports, perceived or not).
+            r, c, v = _perceived_pairs(pair_model, p[g], n[g], q[near], m[near])
+            if getattr(model, "occludes", False) and len(r):
+                v = v * model.surface.visible(p[g][r], q[near][c], target_margin=model.config.occlusion_margin_m)
+                r, c, v = r[v > _PERCEIVED], c[v > _PERCEIVED], v[v > _PERCEIVED]
             rows.append(g[r])
             cols.append(near[c])
-            vals.append(per[r, c])
+            vals.append(v)
     if not rows:
         return sparse.csr_matrix((V, M))
     return sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(V, M))
+
+
+def _perceived_pairs(pair_model, p, n, q, m):
+    """``(r, c, per)``: the pairs (pose ``r``, landmark ``c``) of ``p, n: (P, 3)`` x ``q, m:
+    (L, 3)`` perceived above :data:`_PERCEIVED` (occlusion left to the caller), row-major."""
+    kind, prm = pair_model
+    rows = np.empty(len(p) * len(q), dtype=np.int64)
+    cols = np.empty_like(rows)
+    vals = np.empty(len(rows))
+    found = _perceived_pairs_kernel.get()(kind, prm, p, n, q, m, _PERCEIVED, rows, cols, vals)
+    return rows[:found], cols[:found], vals[:found]
+
+
+@compiled
+def _perceived_pairs_kernel(kind, prm, p, n, q, m, threshold, rows, cols, vals):
+    """Fills ``rows, cols, vals`` with the pairs perceived above ``threshold``; their count."""
+    found = 0
+    for i in range(p.shape[0]):
+        for j in range(q.shape[0]):
+            per = pair_value(
+                kind,
+                prm,
+                p[i, 0],
+                p[i, 1],
+                p[i, 2],
+                n[i, 0],
+                n[i, 1],
+                n[i, 2],
+                q[j, 0],
+                q[j, 1],
+                q[j, 2],
+                m[j, 0],
+                m[j, 1],
+                m[j, 2],
+            )
+            if per > threshold:
+                rows[found] = i
+                cols[found] = j
+                vals[found] = per
+                found += 1
+    return found
 
 
 def _cell_seeds(q: np.ndarray, m: np.ndarray, cell_size: float) -> tuple[np.ndarray, np.ndarray]:
