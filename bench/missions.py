@@ -1,6 +1,7 @@
 """Flight-ready missions on hard structures (issue 16): plan, export in every format, report.
 
-Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clouds] [--turbine-landmarks N]``
+Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clouds | --point-clouds-only]
+[--turbine-landmarks N]``
 
 For each structure of ``tests/support/hard_structures.py`` (an open-based tower below z = 0,
 a statue, a field of thin panels, a bridge with a deck underside, the ~99 m turbine at 20k
@@ -39,7 +40,7 @@ from planner.mission import MissionError  # noqa: E402
 from planner.plan import run_plan  # noqa: E402
 from planner.scenario import ScenarioError, load_scenario, write_result  # noqa: E402
 from tests.support import hard_structures as hs  # noqa: E402
-from tests.support.scans import lidar_scan  # noqa: E402
+from tests.support.scans import lidar_scan, write_ply  # noqa: E402
 
 STRUCTURES = {
     "open_tower": (hs.open_tower, 1500),
@@ -80,11 +81,7 @@ def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
         return hs.write(mesh, folder, name)
     scan = lidar_scan(mesh, stations=6, points=150_000, seed=0, ground_z=float(mesh.bounds[0][2]))
     path = folder / f"{name}_scan.ply"
-    names = ("x", "y", "z", "sensor_x", "sensor_y", "sensor_z")
-    table = np.hstack([scan.points, scan.sensors]).astype("<f4")
-    header = "ply\nformat binary_little_endian 1.0\nelement vertex %d\n" % len(table)
-    header += "".join(f"property float {n}\n" for n in names) + "end_header\n"
-    path.write_bytes(header.encode("ascii") + table.tobytes())
+    write_ply(scan, path)
     return path
 
 
@@ -144,6 +141,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small landmark counts, no turbine, no point clouds")
     ap.add_argument("--structures", default=",".join(STRUCTURES), help="comma-separated subset")
     ap.add_argument("--no-point-clouds", action="store_true")
+    ap.add_argument("--point-clouds-only", action="store_true", help="only the scans of the structures named")
     ap.add_argument("--turbine-landmarks", type=int, default=STRUCTURES["turbine"][1])
     args = ap.parse_args(argv)
     names = [n for n in args.structures.split(",") if n]
@@ -154,9 +152,10 @@ def main(argv=None) -> int:
         if args.quick and name == "turbine":
             continue
         count = args.turbine_landmarks if name == "turbine" else STRUCTURES[name][1]
-        jobs.append((name, False, count // 4 if args.quick else count))
+        if not args.point_clouds_only:
+            jobs.append((name, False, count // 4 if args.quick else count))
     if not (args.quick or args.no_point_clouds):
-        jobs += [(name, True, STRUCTURES[name][1]) for name in POINT_CLOUDS if name in names]
+        jobs += [(name, True, STRUCTURES[name][1]) for name in names if name in POINT_CLOUDS]
     with tempfile.TemporaryDirectory() as tmp:
         for name, cloud, count in jobs:
             folder = Path(tmp) / (name + ("_cloud" if cloud else ""))

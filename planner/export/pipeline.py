@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import uuid
+from collections import OrderedDict
 from pathlib import Path
 
 from planner.export.formats import LOCAL_FORMATS, GeoReference, format_module, zip_bytes
@@ -104,6 +105,28 @@ def write_export(files: dict[str, bytes], out: str | os.PathLike, *, zip_name: s
     return target
 
 
+_SURFACES: "OrderedDict[tuple, object]" = OrderedDict()
+"""The last structures' surface queries, by file (path, size, modification time) and load options."""
+_SURFACES_KEPT = 2
+
+
+def _structure_surface(path: Path, *, scale: float, up_axis: str, recentre: bool):
+    """The :class:`planner.geometry.surface.SurfaceQuery` of a structure file, loaded once per
+    file version and options: exporting a plan in every format loads its structure once (a
+    point cloud is cleaned and reconstructed in ~10 s), and the query keeps what it measured."""
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, scale, up_axis, recentre)
+    if key in _SURFACES:
+        _SURFACES.move_to_end(key)
+        return _SURFACES[key]
+    structure = load_structure(path, scale=scale, up_axis=up_axis, recentre=recentre)
+    surface = structure.surface_query()
+    _SURFACES[key] = surface
+    while len(_SURFACES) > _SURFACES_KEPT:
+        _SURFACES.popitem(last=False)
+    return surface
+
+
 def load_plan_dir(
     plan_dir: str | os.PathLike,
     *,
@@ -139,13 +162,12 @@ def load_plan_dir(
     if not path.is_file():
         raise ScenarioError(f"structure_file: {structure_file} not found; clearance cannot be checked")
     ref = (summary.get("scenario") or {}).get("structure") or {}
-    structure = load_structure(
+    surface = _structure_surface(
         path,
         scale=float(ref.get("scale", 1.0)),
         up_axis=ref.get("up_axis", "z"),
         recentre=bool(ref.get("recentre", False)),
     )
-    surface = structure.surface_query()
     config = mission_config_for(summary.get("scenario"), mission)
     if fmt is not None and hasattr(format_module(fmt), "check_config"):
         format_module(fmt).check_config(config)  # e.g. the DJI aircraft/payload, before the long build

@@ -57,9 +57,17 @@ def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float, tole
 
 
 def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: ResolvedMissionConfig) -> np.ndarray:
+    """``(S,) bool``: leg ``a[k] -> b[k]`` keeps ``min_clearance`` (the conservative sampled
+    bound, so the true distance keeps it too), or as much of it as its own end points have
+    where one of them is a planner sample closer than that (never less than the validator's
+    ``clearance_tolerance`` below it): a transit the exporter adds keeps the limit exactly."""
     if surface is None:
         return np.ones(len(a), dtype=bool)
-    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
+    need = np.full(len(a), float(cfg.min_clearance))
+    if cfg.clearance_tolerance > 0:
+        ends = surface.distance(np.concatenate([a, b])).reshape(2, -1).min(axis=0)
+        need = np.clip(ends, cfg.min_clearance - cfg.clearance_tolerance, cfg.min_clearance)
+    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= need
 
 
 def _roadmap_transit(
@@ -110,7 +118,34 @@ def _transit(
     """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
     straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
     path around the structure on the free-space roadmap. ``straight=False`` skips the
-    straight leg (a climb first keeps clear of UAVs waiting nearby)."""
+    straight leg (a climb first keeps clear of UAVs waiting nearby). With a ``cache`` (one
+    :func:`build_missions` call: one configuration), a transit is searched once: the fleet's
+    de-confliction plans the same ways in and out again in every round."""
+    key = None
+    if cache is not None:
+        key = ("transit", a.tobytes(), b.tobytes(), straight, uav, ground_z)
+        if key in cache:
+            return cache[key].copy()
+    pts = _find_transit(
+        a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint, cache=cache, straight=straight
+    )
+    if cache is not None:
+        cache[key] = pts.copy()
+    return pts
+
+
+def _find_transit(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    surface,
+    cfg: ResolvedMissionConfig,
+    ground_z: float,
+    uav: int,
+    waypoint: int,
+    cache: dict | None,
+    straight: bool,
+) -> np.ndarray:
     if straight and cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
         return np.zeros((0, 3))
     if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:

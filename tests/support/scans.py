@@ -288,3 +288,16 @@ def seen_by_scan(scan: Scan, q: np.ndarray, radius: float) -> np.ndarray:
     pts = scan.points if scan.outlier is None else scan.points[~scan.outlier]
     d, _ = cKDTree(pts).query(q, distance_upper_bound=radius)
     return np.isfinite(d)
+
+
+def write_ply(scan: Scan, path) -> None:
+    """Write ``scan`` as a binary PLY point cloud (float32 x, y, z and, for a LiDAR scan, each
+    point's station as sensor_x/y/z: what an E57 export with poses gives the planner)."""
+    from pathlib import Path
+
+    columns = [scan.points] + ([scan.sensors] if scan.sensors is not None else [])
+    names = ("x", "y", "z") + (("sensor_x", "sensor_y", "sensor_z") if scan.sensors is not None else ())
+    table = np.hstack(columns).astype("<f4")
+    header = "ply\nformat binary_little_endian 1.0\nelement vertex %d\n" % len(table)
+    header += "".join(f"property float {n}\n" for n in names) + "end_header\n"
+    Path(path).write_bytes(header.encode("ascii") + table.tobytes())

@@ -187,6 +187,12 @@ def _boundary_loops(v: np.ndarray, f: np.ndarray) -> tuple[int, float]:
     return int(n_loops), length
 
 
+_BOUND_EPS = 0.05
+"""Relative error of the approximate raw-point distances that bound a segment's samples."""
+_MEMO_SIZE = 500_000
+"""Segments whose minimum distance a :class:`CloudSurfaceQuery` keeps (~100 bytes each)."""
+
+
 class CloudSurfaceQuery(SurfaceQuery):
     """The :class:`SurfaceQuery` of a point-cloud structure: rays and closest points against the
     reconstructed ``vertices (V, 3)`` / ``faces (F, 3)``; distances (and so clearances and
@@ -205,6 +211,13 @@ class CloudSurfaceQuery(SurfaceQuery):
         """Least distance before a target at which a hit counts as blocking, m: a landmark is a
         (noisy) data point, and the surface passes within about a spacing of it (Poisson
         smooths, splats sit half a spacing inside); a hit there is the landmark's own surface."""
+        self.reach, loose = _surface_reach(self.vertices, self.faces, self._raw_tree, self.origin)
+        """Farthest any point of the surface but the ``loose`` triangles is from a raw point, m (an
+        upper bound): the distance to the surface is at least the raw-point distance less this
+        (or the distance to a loose triangle), which is what lets :meth:`segment_min_distance`
+        skip the closest-point queries far from the minimum."""
+        self._segment_memo: dict[bytes, float] = {}
+        self._loose = SurfaceQuery.from_mesh(self.vertices, self.faces[loose]) if loose.any() else None
 
     def visible(self, origins: np.ndarray, targets: np.ndarray, *, target_margin: float = 1e-3) -> np.ndarray:
         """As :meth:`SurfaceQuery.visible`, with a margin of at least ``target_margin`` (the
@@ -218,3 +231,97 @@ class CloudSurfaceQuery(SurfaceQuery):
             return np.zeros(0)
         d_raw, _ = self._raw_tree.query(p - self.origin)
         return np.minimum(super().distance(p), d_raw)
+
+    def segment_min_distance(self, a: np.ndarray, b: np.ndarray, *, step: float = 0.25) -> np.ndarray:
+        """As :meth:`SurfaceQuery.segment_min_distance` (the same samples, the same result), with
+        closest points on the surface only where they can matter. The raw-point distance ``r``
+        (a KD-tree query, several times cheaper than a closest point on the splats, whose
+        squares overlap) bounds the distance: ``r - reach <= d <= r``. A sample whose lower
+        bound, and whose pair terms' lower bounds, stay above the segment's upper bound cannot
+        set the minimum: it keeps ``r``; the other samples and their neighbours get ``d``."""
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        if len(a) == 0:
+            return np.zeros(0)
+        # The same legs come back many times (a fleet's de-confliction re-plans the same
+        # transits in every round, each export format validates the same inspection legs):
+        # results are kept per segment and step.
+        keys = np.ascontiguousarray(np.hstack([a, b, np.full((len(a), 1), float(step))])).view("V56").ravel().tolist()
+        memo = self._segment_memo
+        out = np.array([memo.get(k, np.nan) for k in keys])
+        todo = np.flatnonzero(np.isnan(out))
+        if len(todo):
+            out[todo] = self._segment_min_distance(a[todo], b[todo], step)
+            if len(memo) + len(todo) > _MEMO_SIZE:
+                memo.clear()
+            memo.update(zip((keys[i] for i in todo), out[todo].tolist()))
+        return out
+
+    def _segment_min_distance(self, a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+        length = np.linalg.norm(b - a, axis=1)
+        n_sub = np.maximum(1, np.ceil(length / step).astype(int))
+        seg_id = np.repeat(np.arange(len(a)), n_sub + 1)
+        starts = np.concatenate([[0], np.cumsum(n_sub + 1)[:-1]])
+        local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
+        frac = local_k / np.repeat(n_sub, n_sub + 1)
+        pts = a[seg_id] + frac[:, None] * (b - a)[seg_id]
+        h = np.repeat(length / n_sub, n_sub + 1)
+        same = seg_id[1:] == seg_id[:-1]
+
+        def segment_minimum(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            # Per segment the least sample and Lipschitz pair bound (the base class's rule);
+            # also each pair's bound, for the pruning.
+            pair = np.where(same, 0.5 * (d[1:] + d[:-1] - h[1:]), np.inf)
+            out = np.full(len(a), np.inf)
+            np.minimum.at(out, seg_id, d)
+            np.minimum.at(out, seg_id[1:], pair)
+            return out, pair
+
+        # An approximate nearest raw point (within 1 + eps of the nearest: a far query then
+        # visits a few KD-tree leaves, not every nearly equidistant point) is still a raw point.
+        d, _ = self._raw_tree.query(pts - self.origin, eps=_BOUND_EPS)
+        upper, _ = segment_minimum(d)  # the distance is at most this
+        low = d / (1.0 + _BOUND_EPS) - self.reach
+        if self._loose is not None:
+            low = np.minimum(low, self._loose.distance(pts))
+        _, low_pair = segment_minimum(low)
+        bound = upper[seg_id]
+        need = low <= bound
+        need[1:] |= low_pair <= bound[1:]
+        need[:-1] |= low_pair <= bound[:-1]
+        # A pair term needs both of its samples exact.
+        need[1:] |= need[:-1] & same
+        need[:-1] |= need[1:] & same
+        if need.any():
+            d[need] = self.distance(pts[need])
+        out, _ = segment_minimum(d)
+        out[self.segments_cross(a, b)] = 0.0
+        return np.maximum(out, 0.0)
+
+
+def _surface_reach(
+    vertices: np.ndarray, faces: np.ndarray, raw_tree: cKDTree, origin: np.ndarray, share: float = 0.005
+) -> tuple[float, np.ndarray]:
+    """``(reach, loose (F,) bool)``: an upper bound (m) on the distance from any point of the
+    triangles not ``loose`` to the nearest point of ``raw_tree`` (coordinates about ``origin``),
+    and the widest ``share`` of the triangles (sparse splats, Poisson membranes over gaps), left
+    out so that they do not set the bound for all. A triangle lies within the ball about any
+    point that holds its three corners (convexity); the candidates are the raw points nearest
+    to its centroid and to each corner."""
+    if len(faces) == 0:
+        return 0.0, np.zeros(0, dtype=bool)
+    local = vertices - origin
+    corners = local[faces]  # (F, 3, 3)
+    bound = np.full(len(faces), np.inf)
+    for probe in (corners.mean(axis=1), local):
+        _, idx = raw_tree.query(probe)
+        nearest = raw_tree.data[idx]
+        if probe is local:  # the raw point nearest each corner, tried for its triangles
+            for k in range(3):
+                far = np.linalg.norm(corners - nearest[faces[:, k]][:, None, :], axis=2).max(axis=1)
+                bound = np.minimum(bound, far)
+        else:
+            bound = np.minimum(bound, np.linalg.norm(corners - nearest[:, None, :], axis=2).max(axis=1))
+    reach = float(np.quantile(bound, 1.0 - share))
+    loose = bound > reach
+    return reach, loose

@@ -275,6 +275,12 @@ def _read(target):
 
 
 def test_every_format_exports_and_passes_independent_checks(planned, tmp_path, upload):
+    export_every_format_and_check(planned, tmp_path, upload)
+
+
+def export_every_format_and_check(planned, tmp_path, upload):
+    """Export ``planned`` (the fixture's dict) in every format x firmware, run the independent
+    checks on the missions (against ``planned["mesh"]``) and load/upload every file."""
     from pymavlink import mavwp
     from pymavlink.dialects.v20 import common as mavlink
 
