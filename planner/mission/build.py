@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from planner.mission.fleet import _fleet_missions
@@ -53,13 +55,21 @@ def build_missions(
     # separations: a plan that did not is refused, not re-scheduled into another plan.
     plan_gap = min_separation(trajectories) if cfg.min_separation else None
     take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
+    # The fleet is re-timed to keep min_separation plus the validator's separation_tolerance:
+    # the tolerance is for what the exporter cannot move (a plan that came that close) and for
+    # another motion model between the grid's samples, not a margin to use up.
+    strict = dataclasses.replace(cfg, separation_tolerance=0.0)
+    strict.separation_tolerance = -cfg.separation_tolerance  # a margin (past the schema's >= 0 check)
+    ctx["cfg"] = strict
     missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, **ctx)
-    if cfg.min_separation and _first_encounter(missions, cfg) is not None:
+    if cfg.min_separation and _first_encounter(missions, strict) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
         tight = _fleet_missions(
             _routes(trajectories, cfg, surface, ground_z, near_uavs=True), take_turns=take_turns, **ctx
         )
-        if _first_encounter(tight, cfg) is None:
+        if _first_encounter(tight, strict) is None:
             return tight
+        if _first_encounter(missions, cfg) is not None and _first_encounter(tight, cfg) is None:
+            return tight  # within the validator's tolerance at least
     return missions

@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from planner.mission.config import _EPS_LEG, INSPECT
+from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
 from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
@@ -169,9 +170,7 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     becomes a stop, so that the other legs keep their flying times."""
     out, arrive, legs, holds, extra = [], [], [], [], []
     for pc in pieces:
-        t, v_j, speed, hold = _parametrise_sortie(
-            pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True
-        )
+        t, v_j, speed, hold = (a.copy() for a in _stop_timing(pc, cfg))
         out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
         legs.append(t[1:] - (t[:-1] + hold[:-1]))
         holds.append(hold)
@@ -213,6 +212,35 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
         t[1:] = np.cumsum(hold[:-1] + legs[i])
         result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
     return result
+
+
+_STOP_TIMINGS = BoundedMemo(256)
+
+
+def _stop_timing(pc: _Piece, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_parametrise_sortie` of ``pc`` stopping at every inspection waypoint (remembered:
+    a de-confliction round changes one UAV's waits and re-times all)."""
+    key = (
+        tuple(
+            getattr(cfg, name)
+            for name in (
+                "v_max",
+                "a_max",
+                "j_max",
+                "yaw_rate_max",
+                "omega_max",
+                "speed_min",
+                "acceptance_radius",
+                "stop_for_photos",
+                "photo_min_interval",
+            )
+        ),
+        array_key(pc.p, pc.n, pc.kind, pc.photo, pc.base_hold),
+    )
+    return _STOP_TIMINGS.get(
+        key,
+        lambda: _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True),
+    )
 
 
 def _conflict(a: "Mission", b: "Mission", cfg, t0: float, t1: float) -> bool:

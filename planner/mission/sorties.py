@@ -204,8 +204,9 @@ def _routes(
             direction_tolerance=cfg.direction_tolerance,
             keep=photos,
             surface=surface,
-            min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
+            min_clearance=cfg.min_clearance,
             clearance_step=cfg.clearance_step,
+            clearance_floor=cfg.min_clearance - cfg.clearance_tolerance,
         )
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)

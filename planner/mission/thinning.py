@@ -20,6 +20,7 @@ def thin_samples(
     surface=None,
     min_clearance: float = 0.0,
     clearance_step: float = 0.1,
+    clearance_floor: float | None = None,
 ) -> np.ndarray:
     """Indices of the samples to keep as waypoints.
 
@@ -28,7 +29,10 @@ def thin_samples(
     axis within ``direction_tolerance`` of the axis interpolated linearly (by distance
     along the path, or by sample index on the spot) between theirs. Samples in ``keep``
     (indices) are always kept. With a ``surface`` (:class:`planner.geometry.surface.SurfaceQuery`),
-    a leg is also split until it keeps ``min_clearance`` (or joins adjacent samples).
+    a leg is also split until it keeps ``min_clearance`` (or joins adjacent samples); with a
+    ``clearance_floor`` below it, a leg whose own end samples are closer than ``min_clearance``
+    needs only as much as they have, not less than the floor (a planner sample a few cm inside
+    the limit does not force every leg around it to be split down to the samples).
 
     Douglas-Peucker on the combined normalised error, all open legs of one level at once;
     about ``log T`` vectorised passes over the samples. Returns sorted ``(W,) int``.
@@ -44,6 +48,7 @@ def thin_samples(
     kept[[0, T - 1]] = True
     if keep is not None and len(keep):
         kept[np.asarray(keep, dtype=int)] = True
+    end_clearance = np.full(T, np.nan)  # distances of the samples that end a checked leg
     marks = np.flatnonzero(kept)
     i, j = marks[:-1], marks[1:]
     open_ = j - i > 1
@@ -78,8 +83,16 @@ def thin_samples(
             ok = ~split
             if ok.any():
                 clear = surface.segment_min_distance(p[i[ok]], p[j[ok]], step=clearance_step)
+                need = np.full(len(clear), float(min_clearance))
+                if clearance_floor is not None and clearance_floor < min_clearance:
+                    ends = np.concatenate([i[ok], j[ok]])
+                    unknown = np.unique(ends[np.isnan(end_clearance[ends])])
+                    if len(unknown):
+                        end_clearance[unknown] = surface.distance(p[unknown])
+                    least = np.minimum(end_clearance[i[ok]], end_clearance[j[ok]])
+                    need = np.clip(least, clearance_floor, min_clearance)
                 bad = np.zeros(len(i), dtype=bool)
-                bad[np.flatnonzero(ok)] = clear < min_clearance
+                bad[np.flatnonzero(ok)] = clear < need
                 # Split clearance-limited chords in the middle (their error may be ~0).
                 first = np.where(bad & ~split, (i + j) // 2, first)
                 split |= bad

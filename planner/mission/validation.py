@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner.mission.config import FormatLimits, HOME, LAND, MissionError, ResolvedMissionConfig, TAKEOFF, _EPS_LEG
+from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
 
 
@@ -201,6 +203,20 @@ class _Encounter:
     aj: bool
 
 
+_states = BoundedMemo(32)
+"""Sampled states of the missions the fleet's de-confliction checks again unchanged."""
+
+
+def _state_key(m: Mission, grid: np.ndarray) -> tuple:
+    return (
+        m.a_max,
+        m.j_max,
+        len(grid),
+        float(grid[-1]) if len(grid) else 0.0,
+        array_key(m.p, m.t, m.hold, m.speed, m.v_junction, m.kind),
+    )
+
+
 def _first_encounter(missions: list[Mission], cfg: ResolvedMissionConfig) -> _Encounter | None:
     """The earliest separation violation of ``missions`` on the ``separation_dt`` grid
     (at least one of the two airborne), or None."""
@@ -208,7 +224,7 @@ def _first_encounter(missions: list[Mission], cfg: ResolvedMissionConfig) -> _En
         return None
     end = max(m.t[-1] for m in missions)
     grid = np.arange(0.0, end + cfg.separation_dt, cfg.separation_dt)
-    states = [m.state_at(grid) for m in missions]
+    states = [_states.get(_state_key(m, grid), functools.partial(m.state_at, grid)) for m in missions]
     first = None
     for i in range(len(missions)):
         for j in range(i + 1, len(missions)):

@@ -144,7 +144,9 @@ def _positions(m, grid):
     return out
 
 
-def _check_missions(missions, mesh, summary, cfg):
+def _check_missions(missions, mesh, summary, cfg, clearance_slack=0.0):
+    """The independent checks; ``clearance_slack`` m below min_clearance is accepted (a scan's
+    noise when ``mesh`` is the truth behind it, not the surface the planner measured)."""
     ground = summary["ground_z"]
     vehicle = summary["scenario"]["vehicle"]
     min_agl = vehicle.get("min_agl", 2.0)
@@ -167,7 +169,9 @@ def _check_missions(missions, mesh, summary, cfg):
             f = np.linspace(0.0, 1.0, max(2, int(math.ceil(L / 0.1)) + 1))[:, None]
             pts.append(m.p[k - 1] + f * (m.p[k] - m.p[k - 1]))
         _, dist, _ = query.on_surface(np.concatenate(pts))
-        assert dist.min() >= vehicle["min_clearance"] - 0.1, f"UAV {m.uav}: {dist.min():.2f} m from the structure"
+        assert dist.min() >= vehicle["min_clearance"] - clearance_slack, (
+            f"UAV {m.uav}: {dist.min():.3f} m from the structure"
+        )
         # Every leg reachable under a_max in its time; every corner within a_max laterally.
         for k in range(1, len(m.p)):
             T = m.t[k] - (m.t[k - 1] + m.hold[k - 1])
@@ -197,7 +201,7 @@ def _check_missions(missions, mesh, summary, cfg):
         for j in range(i + 1, len(missions)):
             up = (pos[i][:, 2] > ground + 0.05) | (pos[j][:, 2] > ground + 0.05)
             sep = np.linalg.norm(pos[i] - pos[j], axis=1)[up]
-            assert sep.min() >= vehicle["min_separation"] - 0.1, f"UAVs {i}, {j}: {sep.min():.2f} m"
+            assert sep.min() >= vehicle["min_separation"], f"UAVs {i}, {j}: {sep.min():.3f} m"
 
 
 WPML = "{http://www.dji.com/wpmz/1.0.2}"
@@ -290,7 +294,7 @@ def export_every_format_and_check(planned, tmp_path, upload):
         out = tmp_path / f"{fmt}_{fw}"
         (target,) = export_plan_dir(planned["dir"], fmt=fmt, home=HOME_GEO, out=out, firmware=fw)
         _, missions, cfg, _ = load_plan_dir(planned["dir"], fmt=fmt, firmware=fw)
-        _check_missions(missions, planned["mesh"], planned["summary"], cfg)
+        _check_missions(missions, planned["mesh"], planned["summary"], cfg, planned.get("clearance_slack", 0.0))
         files = _read(target)
         sorties = dict(file_names(missions, fmt))
         assert set(files) == set(sorties)

@@ -4,7 +4,7 @@ plane at the base) of the statue, the panel field and the bridge of ``test_fligh
 as a PLY point cloud, planned with the inspection planner and exported in every format x
 firmware with default settings; the same independent checks as for the meshes, with the
 clearance measured to the true mesh behind the scan (trimesh), not to the planner's
-reconstruction of it. (The open tower's scan and the full-size structures are in
+reconstruction of it (5 cm of slack for the scan's noise). (The open tower's scan and the full-size structures are in
 ``bench/missions.py``.)"""
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ def planned_cloud(request, tmp_path_factory):
         "mesh": mesh,
         "result": result,
         "summary": json.loads((folder / "plan" / "result.json").read_text()),
+        # The planner measured the scan (1-3 cm range noise, a reconstruction through it), the
+        # check measures the true mesh behind it.
+        "clearance_slack": 0.05,
     }
 
 
