@@ -355,8 +355,11 @@ def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
     monkeypatch.setattr(trajectory, "_take_turns", take_turns)
     turns = build_missions(summary, trajs, surface, cfg)
     validate_missions(turns, surface, cfg)
-    starts = [[m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start] for m in turns] for s in range(2)]
-    assert any(abs(a - b) > 1.0 for a, b in starts)  # someone waited on the ground
+    starts = [
+        [m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start] for m in turns]
+        for s in range(min(m.n_sorties for m in turns))
+    ]
+    assert any(abs(a - b) > 1.0 for a, b in starts)  # someone waited on the ground at a hand-over
     monkeypatch.setattr(trajectory, "_deconflict", deconflict)
     missions = build_missions(summary, trajs, surface, cfg)
     assert [m.n_sorties for m in missions] == [2, 2]
