@@ -1,7 +1,10 @@
 """Flight-ready missions on hard structures (issue 16): plan, export in every format, report.
 
 Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clouds | --point-clouds-only]
-[--turbine-landmarks N]``
+[--turbine-landmarks N] [--plans DIR]``
+
+``--plans DIR`` keeps each structure's files and plan in ``DIR`` and reuses a plan found there
+(its planning CPU is then not measured): export timings can be repeated without planning again.
 
 For each structure of ``tests/support/hard_structures.py`` (an open-based tower below z = 0,
 a statue, a field of thin panels, a bridge with a deck underside, the ~99 m turbine at 20k
@@ -28,6 +31,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -86,14 +90,30 @@ def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
 
 
 def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: int) -> dict:
-    path = write_structure(name, folder, point_cloud)
     size = float(np.max(np.ptp(STRUCTURES[name][0]().bounds, axis=0)))  # of the structure, not the scan's site
     clearance, standoff = (5.0, 10.0) if size > 50 else (2.0, 6.0)
-    (folder / "scenario.json").write_text(json.dumps(scenario(path, landmarks, clearance=clearance, standoff=standoff)))
     cpu0 = time.process_time()
-    result = run_plan(load_scenario(folder / "scenario.json"))
-    write_result(result, folder / "plan")
-    plan_cpu = time.process_time() - cpu0
+    if (folder / "plan" / "result.json").is_file() and (folder / "plan" / "landmarks.txt").read_text() == str(
+        landmarks
+    ):
+        summary = json.loads((folder / "plan" / "result.json").read_text())
+        result = SimpleNamespace(
+            coverage_fraction=summary["coverage_fraction"],
+            completed=summary["completed"],
+            t_complete=summary["t_complete"],
+            agents=summary["agents"],
+            extra={"safety_violations": summary.get("safety_violations", [])},
+        )
+        plan_cpu = float("nan")  # reused
+    else:
+        path = write_structure(name, folder, point_cloud)
+        (folder / "scenario.json").write_text(
+            json.dumps(scenario(path, landmarks, clearance=clearance, standoff=standoff))
+        )
+        result = run_plan(load_scenario(folder / "scenario.json"))
+        write_result(result, folder / "plan")
+        (folder / "plan" / "landmarks.txt").write_text(str(landmarks))
+        plan_cpu = time.process_time() - cpu0
     row = {
         "structure": name + (" (point cloud)" if point_cloud else ""),
         "landmarks": landmarks,
@@ -143,6 +163,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-point-clouds", action="store_true")
     ap.add_argument("--point-clouds-only", action="store_true", help="only the scans of the structures named")
     ap.add_argument("--turbine-landmarks", type=int, default=STRUCTURES["turbine"][1])
+    ap.add_argument("--plans", type=Path, default=None, help="keep (and reuse) the structures' plans here")
     args = ap.parse_args(argv)
     names = [n for n in args.structures.split(",") if n]
     jobs = []
@@ -158,8 +179,8 @@ def main(argv=None) -> int:
         jobs += [(name, True, STRUCTURES[name][1]) for name in names if name in POINT_CLOUDS]
     with tempfile.TemporaryDirectory() as tmp:
         for name, cloud, count in jobs:
-            folder = Path(tmp) / (name + ("_cloud" if cloud else ""))
-            folder.mkdir()
+            folder = (args.plans or Path(tmp)) / (name + ("_cloud" if cloud else ""))
+            folder.mkdir(parents=True, exist_ok=True)
             try:
                 row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
             except (ScenarioError, ValueError) as exc:  # InputError is a ValueError: a refused scan, reported

@@ -353,9 +353,50 @@ def _take_turns(active: list[_Route], pieces: dict[int, _Piece], cfg, ground_z: 
         late = order[encounter.j]
         order = [u for u in order if u != late] + [late]
     scheduled: list[int] = []
+    dt = cfg.separation_dt
+    shift = int(round(step / dt))
+    if not cfg.min_separation or abs(shift * dt - step) > 1e-9:
+        shift = 0  # no whole number of grid steps: each wait is sampled again
+    states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for uav in order:
         pc = out[uav]
         horizon = max((missions[u].t[-1] for u in scheduled), default=0.0)
+        if shift and scheduled:
+            # A wait on the ground shifts the whole sortie in time: its states on the common
+            # grid are sampled once and shifted by whole grid steps (the others' are fixed).
+            end = max(missions[uav].t[-1], horizon) + horizon + 2 * step
+            grid = np.arange(0.0, end + dt, dt)
+            for u in scheduled:
+                if u not in states or len(states[u][0]) < len(grid):
+                    pos, air, _ = missions[u].state_at(grid)
+                    states[u] = (pos, air)
+            own_pos, own_air, _ = missions[uav].state_at(grid)
+            waited = 0
+            while True:
+                n = int(np.searchsorted(grid, max(missions[uav].t[-1] + waited * step, horizon) + 1e-9, side="right"))
+                n = min(n, len(grid))
+                k = np.arange(n) - waited * shift
+                before = k < 0
+                kk = np.clip(k, 0, None)
+                pos = np.where(before[:, None], own_pos[0], own_pos[kk])
+                air = np.where(before, False, own_air[kk])
+                limit = cfg.min_separation - cfg.separation_tolerance
+                if not any(
+                    np.any((np.linalg.norm(pos - states[u][0][:n], axis=1) < limit) & (air | states[u][1][:n]))
+                    for u in scheduled
+                ):
+                    break
+                if pc.hold[0] + waited * step > horizon + step:
+                    break  # clear of the air, still too close: a pad; the validator names it
+                waited += 1
+            if waited:
+                pc.hold[0] += waited * step
+                assert pc.base_hold is not None
+                pc.base_hold[0] += waited * step
+                pc.t[1:] += waited * step
+                missions[uav] = _piece_mission(route[uav], pc, ground_z, cfg)
+            scheduled.append(uav)
+            continue
         while any(
             _conflict(missions[uav], missions[u], cfg, 0.0, max(missions[uav].t[-1], horizon)) for u in scheduled
         ):

@@ -11,6 +11,10 @@ from planner.mission.config import MissionError, ResolvedMissionConfig
 from planner.geometry.roadmap import Roadmap, RoadmapError
 
 
+_LEVELS_AT_ONCE = 4
+"""Transit altitudes checked in one vectorised call before looking higher."""
+
+
 def declared_ground(cfg: ResolvedMissionConfig, surface, summary: dict | None) -> float:
     """The ground (local z, m) of the take-off pads and of every height check: the mission's
     ``ground_z`` override, else the plan's declared ground (``summary["ground_z"]``, then
@@ -171,15 +175,23 @@ def _find_transit(
         levels = np.concatenate([levels, np.arange(base, lo - 1e-9, cfg.transit_altitude_step)])
     up = np.column_stack([np.full(len(levels), a[0]), np.full(len(levels), a[1]), levels])
     over = np.column_stack([np.full(len(levels), b[0]), np.full(len(levels), b[1]), levels])
-    starts = np.concatenate([np.repeat(a[None], len(levels), 0), up, over])
-    ends = np.concatenate([up, over, np.repeat(b[None], len(levels), 0)])
-    ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
-    if not ok.any():
+    # The first clear level, a few levels at a time (the lowest usually is: each level's
+    # vertical legs are long and checked every clearance_step).
+    first = None
+    for lo_k in range(0, len(levels), _LEVELS_AT_ONCE):
+        k = slice(lo_k, lo_k + _LEVELS_AT_ONCE)
+        n_k = len(levels[k])
+        starts = np.concatenate([np.repeat(a[None], n_k, 0), up[k], over[k]])
+        ends = np.concatenate([up[k], over[k], np.repeat(b[None], n_k, 0)])
+        ok = _clear(surface, starts, ends, cfg).reshape(3, n_k).all(axis=0)
+        if ok.any():
+            first = lo_k + int(np.argmax(ok))
+            break
+    if first is None:
         # Overhangs (blades, decks) block every vertical climb: go around on the roadmap.
         return _roadmap_transit(
             a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint, cache=cache
         )
-    first = int(np.argmax(ok))
     pts = np.array([up[first], over[first]])
     # Drop the vertical parts that are degenerate (already at that altitude).
     keep = np.array([abs(up[first][2] - a[2]) > 1e-6, np.linalg.norm(over[first] - b) > 1e-6])

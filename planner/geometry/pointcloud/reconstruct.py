@@ -190,7 +190,7 @@ def _boundary_loops(v: np.ndarray, f: np.ndarray) -> tuple[int, float]:
 _BOUND_EPS = 0.05
 """Relative error of the approximate raw-point distances that bound a segment's samples."""
 _MEMO_SIZE = 500_000
-"""Segments whose minimum distance a :class:`CloudSurfaceQuery` keeps (~100 bytes each)."""
+"""Segments (and points) whose minimum distance a :class:`CloudSurfaceQuery` keeps (~100 bytes each)."""
 
 
 class CloudSurfaceQuery(SurfaceQuery):
@@ -217,6 +217,7 @@ class CloudSurfaceQuery(SurfaceQuery):
         (or the distance to a loose triangle), which is what lets :meth:`segment_min_distance`
         skip the closest-point queries far from the minimum."""
         self._segment_memo: dict[bytes, float] = {}
+        self._point_memo: dict[bytes, float] = {}
         self._loose = SurfaceQuery.from_mesh(self.vertices, self.faces[loose]) if loose.any() else None
 
     def visible(self, origins: np.ndarray, targets: np.ndarray, *, target_margin: float = 1e-3) -> np.ndarray:
@@ -229,8 +230,18 @@ class CloudSurfaceQuery(SurfaceQuery):
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
         if len(p) == 0:
             return np.zeros(0)
-        d_raw, _ = self._raw_tree.query(p - self.origin)
-        return np.minimum(super().distance(p), d_raw)
+        # Remembered per point, like the segments: the same transit ends and levels come back.
+        keys = np.ascontiguousarray(p).view("V24").ravel().tolist()
+        memo = self._point_memo
+        out = np.array([memo.get(k, np.nan) for k in keys])
+        todo = np.flatnonzero(np.isnan(out))
+        if len(todo):
+            d_raw, _ = self._raw_tree.query(p[todo] - self.origin)
+            out[todo] = np.minimum(super().distance(p[todo]), d_raw)
+            if len(memo) + len(todo) > _MEMO_SIZE:
+                memo.clear()
+            memo.update(zip((keys[i] for i in todo), out[todo].tolist()))
+        return out
 
     def segment_min_distance(self, a: np.ndarray, b: np.ndarray, *, step: float = 0.25) -> np.ndarray:
         """As :meth:`SurfaceQuery.segment_min_distance` (the same samples, the same result), with
