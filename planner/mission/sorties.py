@@ -220,6 +220,7 @@ def _routes(
         separation=cfg.min_separation or 0.0,
         surface=surface,
         clearance=cfg.min_clearance,
+        avoid=[np.concatenate([o.p for o in routes if o is not r]) for r in routes] if len(routes) > 1 else None,
     )
     for r, h in zip(routes, homes):
         r.home = h

@@ -198,27 +198,45 @@ def _find_transit(
     return pts[keep]
 
 
-def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clearance: float = 0.0) -> np.ndarray:
+def separated_homes(
+    homes: np.ndarray,
+    *,
+    separation: float,
+    surface=None,
+    clearance: float = 0.0,
+    avoid: list[np.ndarray] | None = None,
+) -> np.ndarray:
     """Take-off points at least ``1.5 * separation`` apart on the ground.
 
     ``homes: (N, 3)`` the UAVs' start positions projected to the ground: UAVs that start
     stacked above each other (the thesis' cylinder scenario) would share one. A home too
     close to an earlier one moves sideways by the missing distance, in the first of 16
     directions (away from the fleet's centre first) that keeps it clear of the other homes
-    and ``clearance`` from the structure. Returns a new ``(N, 3)`` array."""
+    and ``clearance`` from the structure. With ``avoid`` (per UAV, ``(M, 3)`` points the other
+    UAVs fly through), a home is also kept ``1.25 * separation`` from those: a UAV waiting on
+    its pad for its turn, or landed, must not have another inspect the structure's foot
+    right over it. Returns a new ``(N, 3)`` array."""
     homes = np.array(homes, dtype=np.float64)
     need = 1.5 * separation
     if need <= 0 or len(homes) < 2:
         return homes
     centre = homes[:, :2].mean(axis=0)
 
+    def under_others(cand: np.ndarray, i: int) -> bool:
+        if avoid is None or len(avoid[i]) == 0:
+            return False
+        return bool(np.linalg.norm(avoid[i] - cand, axis=1).min() < 1.25 * separation)
+
     def free(cand: np.ndarray, i: int) -> bool:
-        if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+        if i and np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+            return False
+        if under_others(cand, i):
             return False
         return surface is None or clearance <= 0 or float(surface.distance(cand[None])[0]) >= clearance
 
-    for i in range(1, len(homes)):
-        if np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need:
+    for i in range(len(homes)):
+        apart = i == 0 or np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need
+        if apart and not under_others(homes[i], i):
             continue
         away = homes[i, :2] - centre
         base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)
