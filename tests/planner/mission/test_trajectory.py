@@ -641,3 +641,20 @@ def test_stacked_starts_get_separate_take_off_points():
     assert surface.distance(moved).min() >= 0.5 - 1e-9
     # Nothing to do without a separation rule.
     np.testing.assert_array_equal(separated_homes(homes, separation=0.0), homes)
+
+
+def test_take_off_pads_keep_away_from_the_other_uavs_paths():
+    from planner.mission import separated_homes
+
+    # UAV 1's pad is apart from UAV 0's, but UAV 0 inspects low, 1 m from it: a UAV waiting
+    # there for its turn would be flown over. It moves; UAV 0's pad (nobody flies near) stays.
+    homes = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    low_pass = np.array([[10.0, 1.0, 0.5], [11.0, 1.0, 0.5]])
+    far = np.array([[30.0, 0, 5.0]])
+    out = separated_homes(homes, separation=4.0, avoid=[far, low_pass])  # what the others fly through
+    np.testing.assert_array_equal(out[0], homes[0])
+    assert np.linalg.norm(low_pass - out[1], axis=1).min() >= 5.0 - 1e-9
+    assert np.linalg.norm(out[1, :2] - out[0, :2]) >= 6.0 - 1e-9
+    assert out[1, 2] == 0.0
+    # Without paths to avoid it stays where it was.
+    np.testing.assert_array_equal(separated_homes(homes, separation=4.0), homes)
