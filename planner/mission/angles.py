@@ -46,3 +46,22 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(np.sum(_unit(a) * _unit(b), axis=-1), -1.0, 1.0))
+
+
+def _blend_axes(a: np.ndarray, b: np.ndarray, f: np.ndarray | float) -> np.ndarray:
+    """Unit axes a fraction ``f`` of the way from ``a`` to ``b`` (``(..., 3)``, linear, then
+    normalised), their gimbal pitch kept between the two ends': the normalised blend of two
+    axes tilted up to opposite sides points higher than either (the great circle bulges to
+    the pole), past a gimbal limit both ends respect."""
+    v = _unit(a + f * (b - a))
+    za, zb = np.broadcast_arrays(_unit(a)[..., 2:3], _unit(b)[..., 2:3])
+    z = np.clip(v[..., 2:3], np.minimum(za, zb), np.maximum(za, zb))
+    if np.array_equal(z, v[..., 2:3]):
+        return v
+    horizontal = v[..., :2]
+    h = np.linalg.norm(horizontal, axis=-1, keepdims=True)
+    # A blend pointing straight up or down keeps a's horizontal direction.
+    fallback = np.broadcast_to(_unit(a)[..., :2], horizontal.shape)
+    fb = np.linalg.norm(fallback, axis=-1, keepdims=True)
+    direction = np.where(h > 1e-9, horizontal / np.maximum(h, 1e-12), fallback / np.maximum(fb, 1e-12))
+    return np.concatenate([direction * np.sqrt(np.clip(1.0 - z * z, 0.0, None)), z], axis=-1)

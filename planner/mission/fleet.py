@@ -13,7 +13,7 @@ from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
 from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
-from planner.mission.angles import _unit
+from planner.mission.angles import _blend_axes
 from planner.mission.validation import _first_encounter
 
 
@@ -154,7 +154,7 @@ def _split_route_at(r: _Route, cut: float) -> int:
         return max(k, 0)
     f = (cut - r.sim[k]) / (r.sim[k + 1] - r.sim[k])
     r.p = np.insert(r.p, k + 1, r.p[k] + f * (r.p[k + 1] - r.p[k]), axis=0)
-    r.n = np.insert(r.n, k + 1, _unit(r.n[k] + f * (r.n[k + 1] - r.n[k])), axis=0)
+    r.n = np.insert(r.n, k + 1, _blend_axes(r.n[k], r.n[k + 1], f), axis=0)
     r.photo = np.insert(r.photo, k + 1, False)
     r.source = np.insert(r.source, k + 1, -1)
     r.sim = np.insert(r.sim, k + 1, cut)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.mission.angles import _unit
+from planner.mission.angles import _blend_axes, _unit
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
@@ -65,7 +65,7 @@ def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_l
     for k in range(len(L)):
         f = (np.arange(1, pieces[k] + 1) / pieces[k])[:, None]
         rows.append(p[k] + f * (p[k + 1] - p[k]))
-        nrows.append(_unit(n[k] + f * (n[k + 1] - n[k])))
+        nrows.append(_blend_axes(n[k], n[k + 1], f))
         for name, v in flags.items():
             extra = np.zeros(pieces[k], dtype=v.dtype)
             extra[-1] = v[k + 1]

@@ -658,3 +658,25 @@ def test_take_off_pads_keep_away_from_the_other_uavs_paths():
     assert out[1, 2] == 0.0
     # Without paths to avoid it stays where it was.
     np.testing.assert_array_equal(separated_homes(homes, separation=4.0), homes)
+
+
+def test_axes_inserted_between_two_keep_within_their_gimbal_pitch():
+    from planner.mission.angles import _blend_axes, gimbal_pitch
+
+    # Two axes tilted 30 deg up, a right angle apart in azimuth: their normalised average
+    # points 39 deg up, past a 30 deg gimbal; the inserted axes stay at 30 deg and unit.
+    up = math.radians(30.0)
+    a = np.array([math.cos(up), 0.0, math.sin(up)])
+    b = np.array([0.0, math.cos(up), math.sin(up)])
+    f = np.linspace(0.0, 1.0, 9)[:, None]
+    naive = gimbal_pitch(_unit(a + f * (b - a)))
+    assert naive.max() > up + math.radians(5)
+    blended = _blend_axes(a, b, f)
+    np.testing.assert_allclose(np.linalg.norm(blended, axis=1), 1.0)
+    np.testing.assert_allclose(gimbal_pitch(blended), up, atol=1e-12)
+    # Headings still turn from a's to b's.
+    yaw = np.degrees(np.arctan2(blended[:, 1], blended[:, 0]))
+    assert yaw[0] == pytest.approx(0.0) and yaw[-1] == pytest.approx(90.0) and np.all(np.diff(yaw) > 0)
+    # Axes whose blend stays between their pitches are the plain normalised blend.
+    c = np.array([1.0, 0.0, -1.0]) / math.sqrt(2)
+    np.testing.assert_allclose(_blend_axes(a, c, f), _unit(a + f * (c - a)))
