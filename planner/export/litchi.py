@@ -61,6 +61,7 @@ LIMITS = FormatLimits(
     max_speed=15.0,
     altitude_range=(-200.0, 500.0),
     gimbal_pitch_range=(-math.pi / 2, math.radians(30.0)),
+    max_hold=(N_ACTIONS - 1) * 32.767,  # stay actions of at most 32.767 s, one action left for a photo
 )
 
 

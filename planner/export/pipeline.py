@@ -180,6 +180,8 @@ def load_plan_dir(
                 "max_items": limits.max_items,
                 "item_count": lambda s: module.item_count(s, firmware=firmware, config=config),
             }
+        if limits.max_hold is not None:
+            cap["max_hold"] = limits.max_hold
     missions = build_missions(summary, trajectories, surface, config, **cap)
     return summary, missions, config, surface
 

@@ -24,6 +24,7 @@ def build_missions(
     *,
     max_items: int | None = None,
     item_count=None,
+    max_hold: float | None = None,
 ) -> list["Mission"]:
     """Complete, time-parametrised missions, one per UAV, from a plan's samples.
 
@@ -35,7 +36,9 @@ def build_missions(
     ``max_sortie_time`` (the next sortie resumes where the previous one left off), with
     ``sortie_turnaround`` on the ground between them, and, with ``max_items`` and
     ``item_count(sortie Mission) -> int`` (a format's cap and its way of counting), so that
-    each sortie fits the format too. Does not validate; see :func:`validate_missions`.
+    each sortie fits the format too; with ``max_hold`` (s), the fleet's de-confliction adds no
+    wait at an airborne waypoint longer than that (what the format can express). Does not
+    validate; see :func:`validate_missions`.
     """
     cfg = mission_config_for(summary.get("scenario"), config)
     if not trajectories:
@@ -61,12 +64,17 @@ def build_missions(
     strict = dataclasses.replace(cfg, separation_tolerance=0.0)
     strict.separation_tolerance = -cfg.separation_tolerance  # a margin (past the schema's >= 0 check)
     ctx["cfg"] = strict
-    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, **ctx)
+    missions = _fleet_missions(
+        _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
+    )
     if cfg.min_separation and _first_encounter(missions, strict) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
         tight = _fleet_missions(
-            _routes(trajectories, cfg, surface, ground_z, near_uavs=True), take_turns=take_turns, **ctx
+            _routes(trajectories, cfg, surface, ground_z, near_uavs=True),
+            take_turns=take_turns,
+            max_hold=max_hold,
+            **ctx,
         )
         if _first_encounter(tight, strict) is None:
             return tight

@@ -284,3 +284,5 @@ class FormatLimits:
     gimbal_pitch_range: tuple[float, float] | None = None
     """Gimbal pitches (rad) the format can command (a file clamped to it would point the
     camera elsewhere than planned, so a mission outside it is refused)."""
+    max_hold: float | None = None
+    """Longest wait (s) the format can express at an airborne waypoint (Litchi: its stay actions)."""

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from planner.mission.config import _EPS_LEG, INSPECT
+from planner.mission.config import _EPS_LEG, HOME, INSPECT, LAND
 from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
 from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
@@ -17,7 +17,9 @@ from planner.mission.angles import _blend_axes
 from planner.mission.validation import _first_encounter
 
 
-def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> list["Mission"]:
+def _fleet_missions(
+    routes: list[_Route], *, take_turns: bool = True, max_hold: float | None = None, **ctx
+) -> list["Mission"]:
     """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
     time, all take off together after the turnaround, and within a sortie no UAV runs ahead
     of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over.
@@ -39,7 +41,7 @@ def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> 
         start = min(float(r.sim[entries[r.uav]]) for r in active)
         first_try, moved = None, 0
         for attempt in range(12):
-            pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit)
+            pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit, max_hold)
             if not synced and cut > start + 1e-6:
                 # The synchronisation waits break the battery: cut the fleet sortie earlier rather
                 # than fly it unsynchronised (which loses the plan's separations).
@@ -86,7 +88,14 @@ def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> 
 
 
 def _fleet_sortie(
-    active: list[_Route], entries: dict, sortie: int, offsets: dict, caps: dict, ctx: dict, limit: float = np.inf
+    active: list[_Route],
+    entries: dict,
+    sortie: int,
+    offsets: dict,
+    caps: dict,
+    ctx: dict,
+    limit: float = np.inf,
+    max_hold: float | None = None,
 ) -> tuple[dict[int, _Piece], bool, float]:
     """One fleet sortie: each UAV's longest sortie within the battery and its item cap
     ``caps[uav]``, all cut at the earliest simulated time one of them must stop (and not
@@ -132,7 +141,11 @@ def _fleet_sortie(
         )
         return None if caps[r.uav] is not None and out.count > caps[r.uav] else out
 
-    def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
+    def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items) and longest wait
+        if max_hold is not None and any(
+            float(np.max(pc.hold[~np.isin(pc.kind, (HOME, LAND))], initial=0.0)) > max_hold for pc in ps
+        ):
+            return False
         return (
             ctx["max_items"] is None
             or ctx["item_count"] is None
