@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from planner.mission.fleet import _fleet_missions
@@ -22,6 +24,7 @@ def build_missions(
     *,
     max_items: int | None = None,
     item_count=None,
+    max_hold: float | None = None,
 ) -> list["Mission"]:
     """Complete, time-parametrised missions, one per UAV, from a plan's samples.
 
@@ -33,7 +36,9 @@ def build_missions(
     ``max_sortie_time`` (the next sortie resumes where the previous one left off), with
     ``sortie_turnaround`` on the ground between them, and, with ``max_items`` and
     ``item_count(sortie Mission) -> int`` (a format's cap and its way of counting), so that
-    each sortie fits the format too. Does not validate; see :func:`validate_missions`.
+    each sortie fits the format too; with ``max_hold`` (s), the fleet's de-confliction adds no
+    wait at an airborne waypoint longer than that (what the format can express). Does not
+    validate; see :func:`validate_missions`.
     """
     cfg = mission_config_for(summary.get("scenario"), config)
     if not trajectories:
@@ -53,13 +58,26 @@ def build_missions(
     # separations: a plan that did not is refused, not re-scheduled into another plan.
     plan_gap = min_separation(trajectories) if cfg.min_separation else None
     take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
-    missions = _fleet_missions(_routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, **ctx)
-    if cfg.min_separation and _first_encounter(missions, cfg) is not None:
+    # The fleet is re-timed to keep min_separation plus the validator's separation_tolerance:
+    # the tolerance is for what the exporter cannot move (a plan that came that close) and for
+    # another motion model between the grid's samples, not a margin to use up.
+    strict = dataclasses.replace(cfg, separation_tolerance=0.0)
+    strict.separation_tolerance = -cfg.separation_tolerance  # a margin (past the schema's >= 0 check)
+    ctx["cfg"] = strict
+    missions = _fleet_missions(
+        _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
+    )
+    if cfg.min_separation and _first_encounter(missions, strict) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
         tight = _fleet_missions(
-            _routes(trajectories, cfg, surface, ground_z, near_uavs=True), take_turns=take_turns, **ctx
+            _routes(trajectories, cfg, surface, ground_z, near_uavs=True),
+            take_turns=take_turns,
+            max_hold=max_hold,
+            **ctx,
         )
-        if _first_encounter(tight, cfg) is None:
+        if _first_encounter(tight, strict) is None:
             return tight
+        if _first_encounter(missions, cfg) is not None and _first_encounter(tight, cfg) is None:
+            return tight  # within the validator's tolerance at least
     return missions

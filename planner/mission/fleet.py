@@ -8,15 +8,18 @@ import math
 
 import numpy as np
 
-from planner.mission.config import _EPS_LEG, INSPECT
+from planner.mission.config import _EPS_LEG, HOME, INSPECT, LAND
+from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
 from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
-from planner.mission.angles import _unit
+from planner.mission.angles import _blend_axes
 from planner.mission.validation import _first_encounter
 
 
-def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> list["Mission"]:
+def _fleet_missions(
+    routes: list[_Route], *, take_turns: bool = True, max_hold: float | None = None, **ctx
+) -> list["Mission"]:
     """Sorties of the whole fleet on one clock: every UAV cuts its work at the same simulated
     time, all take off together after the turnaround, and within a sortie no UAV runs ahead
     of the plan's schedule (:func:`_synchronise`), so the separations of the plan carry over.
@@ -38,7 +41,7 @@ def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> 
         start = min(float(r.sim[entries[r.uav]]) for r in active)
         first_try, moved = None, 0
         for attempt in range(12):
-            pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit)
+            pieces, synced, cut = _fleet_sortie(active, entries, sortie, offsets, caps, ctx, limit, max_hold)
             if not synced and cut > start + 1e-6:
                 # The synchronisation waits break the battery: cut the fleet sortie earlier rather
                 # than fly it unsynchronised (which loses the plan's separations).
@@ -85,7 +88,14 @@ def _fleet_missions(routes: list[_Route], *, take_turns: bool = True, **ctx) -> 
 
 
 def _fleet_sortie(
-    active: list[_Route], entries: dict, sortie: int, offsets: dict, caps: dict, ctx: dict, limit: float = np.inf
+    active: list[_Route],
+    entries: dict,
+    sortie: int,
+    offsets: dict,
+    caps: dict,
+    ctx: dict,
+    limit: float = np.inf,
+    max_hold: float | None = None,
 ) -> tuple[dict[int, _Piece], bool, float]:
     """One fleet sortie: each UAV's longest sortie within the battery and its item cap
     ``caps[uav]``, all cut at the earliest simulated time one of them must stop (and not
@@ -131,7 +141,11 @@ def _fleet_sortie(
         )
         return None if caps[r.uav] is not None and out.count > caps[r.uav] else out
 
-    def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items)
+    def fits(ps: list[_Piece]) -> bool:  # the format's item cap (waits can add items) and longest wait
+        if max_hold is not None and any(
+            float(np.max(pc.hold[~np.isin(pc.kind, (HOME, LAND))], initial=0.0)) > max_hold for pc in ps
+        ):
+            return False
         return (
             ctx["max_items"] is None
             or ctx["item_count"] is None
@@ -153,7 +167,7 @@ def _split_route_at(r: _Route, cut: float) -> int:
         return max(k, 0)
     f = (cut - r.sim[k]) / (r.sim[k + 1] - r.sim[k])
     r.p = np.insert(r.p, k + 1, r.p[k] + f * (r.p[k + 1] - r.p[k]), axis=0)
-    r.n = np.insert(r.n, k + 1, _unit(r.n[k] + f * (r.n[k + 1] - r.n[k])), axis=0)
+    r.n = np.insert(r.n, k + 1, _blend_axes(r.n[k], r.n[k + 1], f), axis=0)
     r.photo = np.insert(r.photo, k + 1, False)
     r.source = np.insert(r.source, k + 1, -1)
     r.sim = np.insert(r.sim, k + 1, cut)
@@ -169,9 +183,7 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
     becomes a stop, so that the other legs keep their flying times."""
     out, arrive, legs, holds, extra = [], [], [], [], []
     for pc in pieces:
-        t, v_j, speed, hold = _parametrise_sortie(
-            pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True
-        )
+        t, v_j, speed, hold = (a.copy() for a in _stop_timing(pc, cfg))
         out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
         legs.append(t[1:] - (t[:-1] + hold[:-1]))
         holds.append(hold)
@@ -213,6 +225,35 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
         t[1:] = np.cumsum(hold[:-1] + legs[i])
         result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
     return result
+
+
+_STOP_TIMINGS = BoundedMemo(256)
+
+
+def _stop_timing(pc: _Piece, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_parametrise_sortie` of ``pc`` stopping at every inspection waypoint (remembered:
+    a de-confliction round changes one UAV's waits and re-times all)."""
+    key = (
+        tuple(
+            getattr(cfg, name)
+            for name in (
+                "v_max",
+                "a_max",
+                "j_max",
+                "yaw_rate_max",
+                "omega_max",
+                "speed_min",
+                "acceptance_radius",
+                "stop_for_photos",
+                "photo_min_interval",
+            )
+        ),
+        array_key(pc.p, pc.n, pc.kind, pc.photo, pc.base_hold),
+    )
+    return _STOP_TIMINGS.get(
+        key,
+        lambda: _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True),
+    )
 
 
 def _conflict(a: "Mission", b: "Mission", cfg, t0: float, t1: float) -> bool:
@@ -325,9 +366,50 @@ def _take_turns(active: list[_Route], pieces: dict[int, _Piece], cfg, ground_z: 
         late = order[encounter.j]
         order = [u for u in order if u != late] + [late]
     scheduled: list[int] = []
+    dt = cfg.separation_dt
+    shift = int(round(step / dt))
+    if not cfg.min_separation or abs(shift * dt - step) > 1e-9:
+        shift = 0  # no whole number of grid steps: each wait is sampled again
+    states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for uav in order:
         pc = out[uav]
         horizon = max((missions[u].t[-1] for u in scheduled), default=0.0)
+        if shift and scheduled:
+            # A wait on the ground shifts the whole sortie in time: its states on the common
+            # grid are sampled once and shifted by whole grid steps (the others' are fixed).
+            end = max(missions[uav].t[-1], horizon) + horizon + 2 * step
+            grid = np.arange(0.0, end + dt, dt)
+            for u in scheduled:
+                if u not in states or len(states[u][0]) < len(grid):
+                    pos, air, _ = missions[u].state_at(grid)
+                    states[u] = (pos, air)
+            own_pos, own_air, _ = missions[uav].state_at(grid)
+            waited = 0
+            while True:
+                n = int(np.searchsorted(grid, max(missions[uav].t[-1] + waited * step, horizon) + 1e-9, side="right"))
+                n = min(n, len(grid))
+                k = np.arange(n) - waited * shift
+                before = k < 0
+                kk = np.clip(k, 0, None)
+                pos = np.where(before[:, None], own_pos[0], own_pos[kk])
+                air = np.where(before, False, own_air[kk])
+                limit = cfg.min_separation - cfg.separation_tolerance
+                if not any(
+                    np.any((np.linalg.norm(pos - states[u][0][:n], axis=1) < limit) & (air | states[u][1][:n]))
+                    for u in scheduled
+                ):
+                    break
+                if pc.hold[0] + waited * step > horizon + step:
+                    break  # clear of the air, still too close: a pad; the validator names it
+                waited += 1
+            if waited:
+                pc.hold[0] += waited * step
+                assert pc.base_hold is not None
+                pc.base_hold[0] += waited * step
+                pc.t[1:] += waited * step
+                missions[uav] = _piece_mission(route[uav], pc, ground_z, cfg)
+            scheduled.append(uav)
+            continue
         while any(
             _conflict(missions[uav], missions[u], cfg, 0.0, max(missions[uav].t[-1], horizon)) for u in scheduled
         ):

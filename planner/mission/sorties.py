@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.mission.angles import _unit
+from planner.mission.angles import _blend_axes, _unit
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
@@ -65,7 +65,7 @@ def _subdivide(p: np.ndarray, n: np.ndarray, flags: dict[str, np.ndarray], max_l
     for k in range(len(L)):
         f = (np.arange(1, pieces[k] + 1) / pieces[k])[:, None]
         rows.append(p[k] + f * (p[k + 1] - p[k]))
-        nrows.append(_unit(n[k] + f * (n[k + 1] - n[k])))
+        nrows.append(_blend_axes(n[k], n[k + 1], f))
         for name, v in flags.items():
             extra = np.zeros(pieces[k], dtype=v.dtype)
             extra[-1] = v[k + 1]
@@ -204,8 +204,9 @@ def _routes(
             direction_tolerance=cfg.direction_tolerance,
             keep=photos,
             surface=surface,
-            min_clearance=cfg.min_clearance - cfg.clearance_tolerance,
+            min_clearance=cfg.min_clearance,
             clearance_step=cfg.clearance_step,
+            clearance_floor=cfg.min_clearance - cfg.clearance_tolerance,
         )
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
@@ -219,6 +220,7 @@ def _routes(
         separation=cfg.min_separation or 0.0,
         surface=surface,
         clearance=cfg.min_clearance,
+        avoid=[np.concatenate([o.p for o in routes if o is not r]) for r in routes] if len(routes) > 1 else None,
     )
     for r, h in zip(routes, homes):
         r.home = h

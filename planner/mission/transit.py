@@ -11,6 +11,10 @@ from planner.mission.config import MissionError, ResolvedMissionConfig
 from planner.geometry.roadmap import Roadmap, RoadmapError
 
 
+_LEVELS_AT_ONCE = 4
+"""Transit altitudes checked in one vectorised call before looking higher."""
+
+
 def declared_ground(cfg: ResolvedMissionConfig, surface, summary: dict | None) -> float:
     """The ground (local z, m) of the take-off pads and of every height check: the mission's
     ``ground_z`` override, else the plan's declared ground (``summary["ground_z"]``, then
@@ -57,9 +61,17 @@ def check_floor(samples: list[np.ndarray], ground_z: float, min_agl: float, tole
 
 
 def _clear(surface, a: np.ndarray, b: np.ndarray, cfg: ResolvedMissionConfig) -> np.ndarray:
+    """``(S,) bool``: leg ``a[k] -> b[k]`` keeps ``min_clearance`` (the conservative sampled
+    bound, so the true distance keeps it too), or as much of it as its own end points have
+    where one of them is a planner sample closer than that (never less than the validator's
+    ``clearance_tolerance`` below it): a transit the exporter adds keeps the limit exactly."""
     if surface is None:
         return np.ones(len(a), dtype=bool)
-    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= cfg.min_clearance - cfg.clearance_tolerance
+    need = np.full(len(a), float(cfg.min_clearance))
+    if cfg.clearance_tolerance > 0:
+        ends = surface.distance(np.concatenate([a, b])).reshape(2, -1).min(axis=0)
+        need = np.clip(ends, cfg.min_clearance - cfg.clearance_tolerance, cfg.min_clearance)
+    return surface.segment_min_distance(a, b, step=cfg.clearance_step) >= need
 
 
 def _roadmap_transit(
@@ -110,7 +122,34 @@ def _transit(
     """Intermediate points ``(M, 3)`` of a safe transit from ``a`` to ``b``: none when the
     straight leg keeps the clearance, else up-over-down at the lowest safe altitude, else a
     path around the structure on the free-space roadmap. ``straight=False`` skips the
-    straight leg (a climb first keeps clear of UAVs waiting nearby)."""
+    straight leg (a climb first keeps clear of UAVs waiting nearby). With a ``cache`` (one
+    :func:`build_missions` call: one configuration), a transit is searched once: the fleet's
+    de-confliction plans the same ways in and out again in every round."""
+    key = None
+    if cache is not None:
+        key = ("transit", a.tobytes(), b.tobytes(), straight, uav, ground_z)
+        if key in cache:
+            return cache[key].copy()
+    pts = _find_transit(
+        a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint, cache=cache, straight=straight
+    )
+    if cache is not None:
+        cache[key] = pts.copy()
+    return pts
+
+
+def _find_transit(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    surface,
+    cfg: ResolvedMissionConfig,
+    ground_z: float,
+    uav: int,
+    waypoint: int,
+    cache: dict | None,
+    straight: bool,
+) -> np.ndarray:
     if straight and cfg.transit_altitude is None and _clear(surface, a[None], b[None], cfg)[0]:
         return np.zeros((0, 3))
     if surface is not None and surface.distance(np.array([a, b])).min() < cfg.min_clearance - cfg.clearance_tolerance:
@@ -136,42 +175,68 @@ def _transit(
         levels = np.concatenate([levels, np.arange(base, lo - 1e-9, cfg.transit_altitude_step)])
     up = np.column_stack([np.full(len(levels), a[0]), np.full(len(levels), a[1]), levels])
     over = np.column_stack([np.full(len(levels), b[0]), np.full(len(levels), b[1]), levels])
-    starts = np.concatenate([np.repeat(a[None], len(levels), 0), up, over])
-    ends = np.concatenate([up, over, np.repeat(b[None], len(levels), 0)])
-    ok = _clear(surface, starts, ends, cfg).reshape(3, len(levels)).all(axis=0)
-    if not ok.any():
+    # The first clear level, a few levels at a time (the lowest usually is: each level's
+    # vertical legs are long and checked every clearance_step).
+    first = None
+    for lo_k in range(0, len(levels), _LEVELS_AT_ONCE):
+        k = slice(lo_k, lo_k + _LEVELS_AT_ONCE)
+        n_k = len(levels[k])
+        starts = np.concatenate([np.repeat(a[None], n_k, 0), up[k], over[k]])
+        ends = np.concatenate([up[k], over[k], np.repeat(b[None], n_k, 0)])
+        ok = _clear(surface, starts, ends, cfg).reshape(3, n_k).all(axis=0)
+        if ok.any():
+            first = lo_k + int(np.argmax(ok))
+            break
+    if first is None:
         # Overhangs (blades, decks) block every vertical climb: go around on the roadmap.
         return _roadmap_transit(
             a, b, surface=surface, cfg=cfg, ground_z=ground_z, uav=uav, waypoint=waypoint, cache=cache
         )
-    first = int(np.argmax(ok))
     pts = np.array([up[first], over[first]])
     # Drop the vertical parts that are degenerate (already at that altitude).
     keep = np.array([abs(up[first][2] - a[2]) > 1e-6, np.linalg.norm(over[first] - b) > 1e-6])
     return pts[keep]
 
 
-def separated_homes(homes: np.ndarray, *, separation: float, surface=None, clearance: float = 0.0) -> np.ndarray:
+def separated_homes(
+    homes: np.ndarray,
+    *,
+    separation: float,
+    surface=None,
+    clearance: float = 0.0,
+    avoid: list[np.ndarray] | None = None,
+) -> np.ndarray:
     """Take-off points at least ``1.5 * separation`` apart on the ground.
 
     ``homes: (N, 3)`` the UAVs' start positions projected to the ground: UAVs that start
     stacked above each other (the thesis' cylinder scenario) would share one. A home too
     close to an earlier one moves sideways by the missing distance, in the first of 16
     directions (away from the fleet's centre first) that keeps it clear of the other homes
-    and ``clearance`` from the structure. Returns a new ``(N, 3)`` array."""
+    and ``clearance`` from the structure. With ``avoid`` (per UAV, ``(M, 3)`` points the other
+    UAVs fly through), a home is also kept ``1.25 * separation`` from those: a UAV waiting on
+    its pad for its turn, or landed, must not have another inspect the structure's foot
+    right over it. Returns a new ``(N, 3)`` array."""
     homes = np.array(homes, dtype=np.float64)
     need = 1.5 * separation
     if need <= 0 or len(homes) < 2:
         return homes
     centre = homes[:, :2].mean(axis=0)
 
+    def under_others(cand: np.ndarray, i: int) -> bool:
+        if avoid is None or len(avoid[i]) == 0:
+            return False
+        return bool(np.linalg.norm(avoid[i] - cand, axis=1).min() < 1.25 * separation)
+
     def free(cand: np.ndarray, i: int) -> bool:
-        if np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+        if i and np.linalg.norm(homes[:i, :2] - cand[:2], axis=1).min() < need:
+            return False
+        if under_others(cand, i):
             return False
         return surface is None or clearance <= 0 or float(surface.distance(cand[None])[0]) >= clearance
 
-    for i in range(1, len(homes)):
-        if np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need:
+    for i in range(len(homes)):
+        apart = i == 0 or np.linalg.norm(homes[:i, :2] - homes[i, :2], axis=1).min() >= need
+        if apart and not under_others(homes[i], i):
             continue
         away = homes[i, :2] - centre
         base = math.atan2(away[1], away[0]) if np.linalg.norm(away) > 1e-9 else 2 * math.pi * i / len(homes)

@@ -355,8 +355,11 @@ def test_sortie_hand_overs_are_deconflicted(surface, monkeypatch):
     monkeypatch.setattr(trajectory, "_take_turns", take_turns)
     turns = build_missions(summary, trajs, surface, cfg)
     validate_missions(turns, surface, cfg)
-    starts = [[m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start] for m in turns] for s in range(2)]
-    assert any(abs(a - b) > 1.0 for a, b in starts)  # someone waited on the ground
+    starts = [
+        [m.t[m.sortie_slice(s).start] + m.hold[m.sortie_slice(s).start] for m in turns]
+        for s in range(min(m.n_sorties for m in turns))
+    ]
+    assert any(abs(a - b) > 1.0 for a, b in starts)  # someone waited on the ground at a hand-over
     monkeypatch.setattr(trajectory, "_deconflict", deconflict)
     missions = build_missions(summary, trajs, surface, cfg)
     assert [m.n_sorties for m in missions] == [2, 2]
@@ -638,3 +641,42 @@ def test_stacked_starts_get_separate_take_off_points():
     assert surface.distance(moved).min() >= 0.5 - 1e-9
     # Nothing to do without a separation rule.
     np.testing.assert_array_equal(separated_homes(homes, separation=0.0), homes)
+
+
+def test_take_off_pads_keep_away_from_the_other_uavs_paths():
+    from planner.mission import separated_homes
+
+    # UAV 1's pad is apart from UAV 0's, but UAV 0 inspects low, 1 m from it: a UAV waiting
+    # there for its turn would be flown over. It moves; UAV 0's pad (nobody flies near) stays.
+    homes = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    low_pass = np.array([[10.0, 1.0, 0.5], [11.0, 1.0, 0.5]])
+    far = np.array([[30.0, 0, 5.0]])
+    out = separated_homes(homes, separation=4.0, avoid=[far, low_pass])  # what the others fly through
+    np.testing.assert_array_equal(out[0], homes[0])
+    assert np.linalg.norm(low_pass - out[1], axis=1).min() >= 5.0 - 1e-9
+    assert np.linalg.norm(out[1, :2] - out[0, :2]) >= 6.0 - 1e-9
+    assert out[1, 2] == 0.0
+    # Without paths to avoid it stays where it was.
+    np.testing.assert_array_equal(separated_homes(homes, separation=4.0), homes)
+
+
+def test_axes_inserted_between_two_keep_within_their_gimbal_pitch():
+    from planner.mission.angles import _blend_axes, gimbal_pitch
+
+    # Two axes tilted 30 deg up, a right angle apart in azimuth: their normalised average
+    # points 39 deg up, past a 30 deg gimbal; the inserted axes stay at 30 deg and unit.
+    up = math.radians(30.0)
+    a = np.array([math.cos(up), 0.0, math.sin(up)])
+    b = np.array([0.0, math.cos(up), math.sin(up)])
+    f = np.linspace(0.0, 1.0, 9)[:, None]
+    naive = gimbal_pitch(_unit(a + f * (b - a)))
+    assert naive.max() > up + math.radians(5)
+    blended = _blend_axes(a, b, f)
+    np.testing.assert_allclose(np.linalg.norm(blended, axis=1), 1.0)
+    np.testing.assert_allclose(gimbal_pitch(blended), up, atol=1e-12)
+    # Headings still turn from a's to b's.
+    yaw = np.degrees(np.arctan2(blended[:, 1], blended[:, 0]))
+    assert yaw[0] == pytest.approx(0.0) and yaw[-1] == pytest.approx(90.0) and np.all(np.diff(yaw) > 0)
+    # Axes whose blend stays between their pitches are the plain normalised blend.
+    c = np.array([1.0, 0.0, -1.0]) / math.sqrt(2)
+    np.testing.assert_allclose(_blend_axes(a, c, f), _unit(a + f * (c - a)))
