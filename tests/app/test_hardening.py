@@ -150,7 +150,9 @@ def test_exports_run_in_a_child_cached_by_content_and_health_stays_responsive(se
 
 
 def test_export_over_its_budget_fails_with_the_reason_and_is_remembered(tmp_path):
-    srv = LiveServer(tmp_path / "data", export_timeout_s="1.5", export_failure_ttl_s="60").start()
+    # 0.2 s: less than the export child needs to start and import the export stack, whatever
+    # the export (the small orbit plan's CSV now takes less than the 1.5 s this test used).
+    srv = LiveServer(tmp_path / "data", export_timeout_s="0.2", export_failure_ttl_s="60").start()
     try:
         with srv.client() as c:
             sid = upload(c, name="sinusoid.stl", data=sinusoid_mesh_bytes()).json()["id"]
