@@ -161,15 +161,8 @@ class SurfaceQuery:
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
         if len(a) == 0:
             return np.zeros(0)
-        length = np.linalg.norm(b - a, axis=1)
-        n_sub = np.maximum(1, np.ceil(length / step).astype(int))
-        seg_id = np.repeat(np.arange(len(a)), n_sub + 1)
-        starts = np.concatenate([[0], np.cumsum(n_sub + 1)[:-1]])
-        local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
-        frac = local_k / np.repeat(n_sub, n_sub + 1)
-        pts = a[seg_id] + frac[:, None] * (b - a)[seg_id]
-        h = np.repeat(length / n_sub, n_sub + 1)
-        d = self._sample_distances(pts, seg_id, local_k, np.repeat(n_sub, n_sub + 1), h)
+        pts, seg_id, local_k, n_sub, h = segment_samples(a, b, step)
+        d = self._sample_distances(pts, seg_id, local_k, n_sub, h)
         # Lipschitz lower bound between consecutive samples of the same segment.
         same = seg_id[1:] == seg_id[:-1]
         lower = np.where(same, 0.5 * (d[1:] + d[:-1] - h[1:]), np.inf)
@@ -280,6 +273,20 @@ class SurfaceQuery:
         frac = self.first_hit_fraction(origins, targets)
         margin = target_margin if self._scene is not None else max(target_margin, 1.5 * self.point_radius)
         return ~(frac * length < length - margin)
+
+
+def segment_samples(a: np.ndarray, b: np.ndarray, step: float):
+    """Samples at most ``step`` apart, ends included, on the segments ``a -> b: (S, 3)``:
+    ``pts (P, 3)``, and per sample its segment ``seg_id (P,)``, index on it ``local_k (P,)``,
+    the segment's number of intervals ``n_sub (P,)`` and their length ``h (P,)``."""
+    length = np.linalg.norm(b - a, axis=1)
+    intervals = np.maximum(1, np.ceil(length / step).astype(int))
+    seg_id = np.repeat(np.arange(len(a)), intervals + 1)
+    starts = np.concatenate([[0], np.cumsum(intervals + 1)[:-1]])
+    local_k = np.arange(len(seg_id)) - np.repeat(starts, intervals + 1)
+    n_sub = np.repeat(intervals, intervals + 1)
+    pts = a[seg_id] + (local_k / n_sub)[:, None] * (b - a)[seg_id]
+    return pts, seg_id, local_k, n_sub, np.repeat(length / intervals, intervals + 1)
 
 
 def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:

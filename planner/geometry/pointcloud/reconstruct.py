@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planner.geometry.surface import SurfaceQuery, o3d_tensor, raycasting_scene
+from planner.geometry.surface import SurfaceQuery, o3d_tensor, raycasting_scene, segment_samples
 
 __all__ = ["splat_surface", "reconstruct_surface", "SurfaceReport", "CloudSurfaceQuery", "RayCaster"]
 
@@ -269,14 +269,7 @@ class CloudSurfaceQuery(SurfaceQuery):
         return out
 
     def _segment_min_distance(self, a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
-        length = np.linalg.norm(b - a, axis=1)
-        n_sub = np.maximum(1, np.ceil(length / step).astype(int))
-        seg_id = np.repeat(np.arange(len(a)), n_sub + 1)
-        starts = np.concatenate([[0], np.cumsum(n_sub + 1)[:-1]])
-        local_k = np.arange(len(seg_id)) - np.repeat(starts, n_sub + 1)
-        frac = local_k / np.repeat(n_sub, n_sub + 1)
-        pts = a[seg_id] + frac[:, None] * (b - a)[seg_id]
-        h = np.repeat(length / n_sub, n_sub + 1)
+        pts, seg_id, _local_k, _n_sub, h = segment_samples(a, b, step)
         same = seg_id[1:] == seg_id[:-1]
 
         def segment_minimum(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
