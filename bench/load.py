@@ -222,6 +222,17 @@ async def _client(
         await asyncio.sleep(0.05)
 
 
+async def _all_plans(c: httpx.AsyncClient) -> list[dict]:
+    """Every plan the server lists, page by page (500 at most per page: a minute of 50
+    clients gets more accepted than that)."""
+    items: list[dict] = []
+    while True:
+        page = (await c.get("/api/plans", params={"limit": 500, "offset": len(items)})).json()
+        items += page["items"]
+        if not page["items"] or len(items) >= page["total"]:
+            return items
+
+
 async def run_load(
     url: str,
     *,
@@ -260,12 +271,12 @@ async def run_load(
         _collect_health(report, prober, receiver)
         settle = time.monotonic() + settle_s
         while True:
-            listing = (await c.get("/api/plans", params={"limit": 500})).json()
-            states = {j["id"]: j["state"] for j in listing["items"]}
+            items = await _all_plans(c)
+            states = {j["id"]: j["state"] for j in items}
             if all(states.get(i) in FINAL for i in report.accepted) or time.monotonic() > settle:
                 break
             await asyncio.sleep(0.5)
-        ids = [j["id"] for j in listing["items"]]
+        ids = [j["id"] for j in items]
         if len(ids) != len(set(ids)):
             report.errors.append("a job is listed twice")
         missing = set(report.accepted) - set(ids)
