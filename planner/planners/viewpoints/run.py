@@ -229,7 +229,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     # The exact ILP over every option on small instances; on large ones over the options the
     # LP uses and the best cover so far (its incumbent): the LP's support holds nearly every
     # option of a good cover, and that ILP has a few hundred columns (turbine, 20k landmarks:
-    # 741 options, cover cost 1097 s greedy -> 849 s LP rounding -> ~830 s ILP in 3 s).
+    # ~790 options, cover cost 1097 s greedy -> 849 s LP rounding -> 823 s ILP in 5 s).
     options = None
     if (need > 0).any() and config.exact_max_candidates > 0:
         if len(useful) <= config.exact_max_candidates:
@@ -243,7 +243,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
                 cost[options],
                 need,
                 time_limit_s=config.ilp_time_limit_s,
-                start=np.searchsorted(options, chosen) if np.isin(chosen, options).all() else None,
+                start=np.searchsorted(options, chosen),  # chosen is among the options (both scopes)
             )
         except RuntimeError as exc:
             cover["ilp_error"] = str(exc)
