@@ -3,15 +3,19 @@
 Run: ``.venv/bin/python -m bench.viewer [--landmarks 20000] [--seconds 10] [--skip-planner]``
 
 Two measurements, each with a real headless Chromium (Debian's ``/usr/bin/chromium``)
-connected to the viewer, counting the websocket messages that reach it:
+connected to the viewer, counting inside the page what reaches it and what it draws
+(:data:`tests.browser.chromium.PAGE_COUNTERS_JS`):
 
 1. **Viewer capacity.** A stub API (``tests/browser/stub_api.py``) streams synthetic
    progress events -- UAV poses plus the coverage of every landmark -- at ``--event-hz``;
    ``--browsers`` (default 2) Chromium tabs are open, each its own viewer session, all
    following the same plan over HTTP/SSE like they follow the real API (``render_hz`` 15).
-   Printed per tab: events/s folded into its plan state, websocket messages/s and MB/s
-   received, and landmark-colour updates/s reaching it (messages big enough to carry
-   20,000 RGB triples); and the viewer process's CPU time.
+   Printed per tab: events/s folded into its plan state, message batches/s and MB/s
+   received, landmark-colour updates/s reaching the page (batches big enough to carry
+   20,000 RGB triples), frames/s drawn and of those the frames drawn after a colour update
+   (what the engineer sees change), WebGL program links/s; and the viewer process's CPU
+   time. ``--browser-args`` adds Chromium flags (software WebGL composites each frame with
+   SwiftShader too; ``--disable-gpu-compositing`` moves that to Chromium's CPU compositor).
 2. **Planner slow-down.** The real app (uvicorn subprocess, one worker) runs the same
    inspection plan on ``bridge_pier`` with ``--landmarks`` landmarks for a fixed simulated
    time, once with nobody watching and once followed by a viewer with a browser tab
@@ -47,10 +51,16 @@ def load() -> str:
 
 class BrowserTab:
     """A Chromium tab on ``url``, driven by a child process (``--tab`` mode of this script)
-    that counts the websocket messages the tab receives; the counting (Playwright hands
-    every frame to Python) stays out of the measured viewer's process and GIL."""
+    that reads counters kept inside the page (:data:`tests.browser.chromium.PAGE_COUNTERS_JS`):
+    animation frames, WebGL program links, message batches from viser's websocket worker and
+    those carrying at least ``colour_bytes`` of arrays, and frames drawn after such a batch
+    arrived. Counting in the page costs the page a few additions per message; Playwright's
+    ``framereceived`` (the earlier method) copied every websocket frame, base64-encoded, from
+    the browser to the driver and on to Python, on the cores being measured."""
 
-    def __init__(self, url: str, colour_bytes: int):
+    FIELDS = ("messages", "bytes", "big", "frames", "shown", "links")
+
+    def __init__(self, url: str, colour_bytes: int, browser_args: tuple[str, ...] = ()):
         import json
         import subprocess
         import tempfile
@@ -58,58 +68,56 @@ class BrowserTab:
         self._json = json
         fd, self.path = tempfile.mkstemp(suffix=".json", prefix="bench-tab-")
         os.close(fd)
-        self.proc = subprocess.Popen([sys.executable, "-m", "bench.viewer", "--tab", url, str(colour_bytes), self.path])
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.viewer", "--tab", url, str(colour_bytes), self.path, *browser_args]
+        )
         deadline = time.monotonic() + 60
-        while self.counts() == (0, 0, 0) and time.monotonic() < deadline:
+        while self.counts()["messages"] == 0 and time.monotonic() < deadline:
             time.sleep(0.2)  # connected once the first messages arrived
 
-    def counts(self) -> tuple[int, int, int]:
-        """(messages, bytes, messages >= colour_bytes) received so far."""
+    def counts(self) -> dict:
+        """Counters so far (:attr:`FIELDS`)."""
         try:
             c = self._json.loads(Path(self.path).read_text() or "{}")
         except ValueError:
-            return getattr(self, "_last", (0, 0, 0))
-        self._last = (c.get("messages", 0), c.get("bytes", 0), c.get("big", 0))
+            return getattr(self, "_last", dict.fromkeys(self.FIELDS, 0))
+        self._last = {k: c.get(k, 0) for k in self.FIELDS}
         return self._last
-
-    @staticmethod
-    def pump(seconds: float) -> None:
-        time.sleep(seconds)
 
     def close(self) -> None:
         self.proc.terminate()
-        self.proc.wait(30)
+        try:
+            self.proc.wait(30)
+        except Exception:  # noqa: BLE001 - a child that hangs is killed
+            self.proc.kill()
         Path(self.path).unlink(missing_ok=True)
 
 
-def run_tab(url: str, colour_bytes: int, out: str) -> None:
-    """Child process: open ``url`` in Chromium and keep writing the message counts to ``out``."""
+def run_tab(url: str, colour_bytes: int, out: str, browser_args: list[str]) -> None:
+    """Child process: open ``url`` in Chromium and keep writing the page's counters to ``out``."""
     import json
     import signal
 
     from playwright.sync_api import sync_playwright
 
-    counts = {"messages": 0, "bytes": 0, "big": 0}
-
-    def on_frame(payload) -> None:
-        size = len(payload)
-        counts["messages"] += 1
-        counts["bytes"] += size
-        counts["big"] += size >= colour_bytes
+    from tests.browser.chromium import page_counters_script
 
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     with sync_playwright() as pw:
         # Without the thread boost root Chromium gives itself (tests/browser/chromium.py):
         # at nice -8 its display threads starved the measured viewer process.
-        browser = pw.chromium.launch(executable_path=unboosted_chromium(), args=CHROMIUM_ARGS)
-        # A small tab: software WebGL's cost grows with the pixels drawn, and viser applies
-        # the messages it receives once per drawn frame.
+        browser = pw.chromium.launch(executable_path=unboosted_chromium(), args=CHROMIUM_ARGS + browser_args)
+        # A small tab: software WebGL's cost grows with the pixels drawn.
         page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
-        page.on("websocket", lambda ws: ws.on("framereceived", on_frame))
+        page.add_init_script(page_counters_script(colour_bytes))
         page.goto(url)
         while not stop:
             page.wait_for_timeout(250)
+            try:
+                counts = page.evaluate("window.__viewerCounters")
+            except Exception:  # noqa: BLE001 - the page is navigating or closing
+                continue
             tmp = out + ".tmp"
             Path(tmp).write_text(json.dumps(counts))
             os.replace(tmp, out)
@@ -214,7 +222,12 @@ def _sessions(viewer, count: int, timeout: float = 240.0) -> list:
 
 
 def bench_viewer_capacity(
-    n_landmarks: int, seconds: float, event_hz: float, render_hz: float, browsers: int = 2
+    n_landmarks: int,
+    seconds: float,
+    event_hz: float,
+    render_hz: float,
+    browsers: int = 2,
+    browser_args: tuple[str, ...] = (),
 ) -> None:
     from app.viewer.app import InspectionViewer
 
@@ -223,7 +236,9 @@ def bench_viewer_capacity(
     viewer = InspectionViewer(stub.url, port=0, render_hz=render_hz).start()
     tabs = []
     try:
-        tabs = [BrowserTab(viewer.url, colour_bytes=3 * n_landmarks) for _ in range(browsers)]
+        tabs = [
+            BrowserTab(viewer.url, colour_bytes=3 * n_landmarks, browser_args=browser_args) for _ in range(browsers)
+        ]
         sessions = _sessions(viewer, browsers)
         first = sessions[0]
         first.n_agents.value = 4
@@ -246,18 +261,19 @@ def bench_viewer_capacity(
         dt = t1 - t0
         print(
             f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
-            f"{browsers} browsers open ({load()})"
+            f"{browsers} browsers open{' with ' + ' '.join(browser_args) if browser_args else ''} ({load()})"
         )
         print(
             f"  viewer process CPU                : {cpu1 - cpu0:.1f} s in {dt:.1f} s = {(cpu1 - cpu0) / dt:.2f} core"
             f" (browsers' processes: {tab_cpu1 - tab_cpu0:.1f} s)"
         )
         for k in range(browsers):
-            (m0, b0, g0), (m1, b1, g1) = c0[k], c1[k]
+            rate = {f: (c1[k][f] - c0[k][f]) / dt for f in BrowserTab.FIELDS}
             print(
-                f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, websocket {(m1 - m0) / dt:5.1f} "
-                f"msg/s {(b1 - b0) / dt / 1e6:.2f} MB/s, landmark-colour updates {(g1 - g0) / dt:5.1f} /s "
-                f"(messages >= {3 * n_landmarks // 1000} kB)"
+                f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, message batches {rate['messages']:5.1f} /s "
+                f"({rate['bytes'] / 1e6:.2f} MB/s of arrays), landmark-colour updates received {rate['big']:5.1f} /s "
+                f"(batches >= {3 * n_landmarks // 1000} kB), frames drawn {rate['frames']:5.1f} /s, "
+                f"of which after a colour update {rate['shown']:5.1f} /s, WebGL program links {rate['links']:.2f} /s"
             )
     finally:
         for tab in tabs:
@@ -337,11 +353,12 @@ def _planner_run(
             if viewer is not None:
                 session.follow(plan_id, scenario=scenario)
                 t0, cpu0 = time.monotonic(), time.process_time()
-                m0 = tab.counts() if tab else (0, 0, 0)
+                zero = dict.fromkeys(BrowserTab.FIELDS, 0)
+                m0 = tab.counts() if tab else zero
                 while client.get(f"/api/plans/{plan_id}").json()["state"] not in ("succeeded", "failed", "cancelled"):
-                    tab.pump(0.5) if tab else time.sleep(0.5)
+                    time.sleep(0.5)
                 dt, cpu = time.monotonic() - t0, time.process_time() - cpu0
-                m1 = tab.counts() if tab else (0, 0, 0)
+                m1 = tab.counts() if tab else zero
             job = wait_state(client, plan_id, ("succeeded", "failed", "cancelled"), timeout=1800)
             result = client.get(f"/api/plans/{plan_id}/result").json() if job["state"] == "succeeded" else {}
         cpu_after = process_tree_cpu(server.proc.pid)
@@ -358,8 +375,9 @@ def _planner_run(
                 events=session.state.events_seen,
                 ticks=viewer.frames_rendered,
                 viewer_cpu=cpu / dt,
-                messages_per_s=(m1[0] - m0[0]) / dt,
-                colour_updates_per_s=(m1[2] - m0[2]) / dt,
+                messages_per_s=(m1["messages"] - m0["messages"]) / dt,
+                colour_updates_per_s=(m1["big"] - m0["big"]) / dt,
+                colour_frames_per_s=(m1["shown"] - m0["shown"]) / dt,
                 followed_s=dt,
             )
         return out
@@ -465,8 +483,9 @@ def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=
                 f"    while following: viewer CPU {watched['viewer_cpu']:.2f} core, "
                 f"{watched['events']} events, {watched['ticks']} render ticks in {watched['followed_s']:.1f} s"
                 + (
-                    f", {watched['messages_per_s']:.1f} websocket messages/s and "
-                    f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the browser"
+                    f", {watched['messages_per_s']:.1f} message batches/s and "
+                    f"{watched['colour_updates_per_s']:.1f} landmark-colour updates/s at the page, "
+                    f"{watched['colour_frames_per_s']:.1f} frames/s drawn after one"
                     if browser
                     else ""
                 )
@@ -481,7 +500,7 @@ def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--tab"]:
-        return run_tab(argv[1], int(argv[2]), argv[3])
+        return run_tab(argv[1], int(argv[2]), argv[3], argv[4:])
     if argv[:1] == ["--stub"]:
         return run_stub(int(argv[1]), float(argv[2]), int(argv[3]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -492,6 +511,11 @@ def main(argv=None) -> None:
     ap.add_argument("--browsers", type=int, default=2, help="Chromium tabs open in the capacity run")
     ap.add_argument("--t-max", type=float, default=90.0, help="simulated seconds of the planner run")
     ap.add_argument("--repeats", type=int, default=1, help="repeats of the planner comparison")
+    ap.add_argument(
+        "--browser-args",
+        default="",
+        help="extra Chromium flags for the capacity run's tabs, e.g. --disable-gpu-compositing",
+    )
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
     ap.add_argument(
@@ -509,7 +533,9 @@ def main(argv=None) -> None:
     print(f"bench/viewer.py ({load()}, {os.cpu_count()} CPUs)")
     if not args.skip_capacity:
         bench_update_cost(args.landmarks)
-        bench_viewer_capacity(args.landmarks, args.seconds, args.event_hz, args.render_hz, args.browsers)
+        bench_viewer_capacity(
+            args.landmarks, args.seconds, args.event_hz, args.render_hz, args.browsers, tuple(args.browser_args.split())
+        )
     if not args.skip_planner:
         import shutil
 

@@ -148,6 +148,23 @@ class SceneView:
                     "/cloud/node", radius=self.extent * 0.02, color=CLOUD_RGB, position=tuple(cloud_pos), opacity=0.8
                 )
                 scene.add_label("/cloud/label", "cloud", position=tuple(cloud_pos), anchor="bottom-center")
+                # viser's browser client builds a new point material for every colour update
+                # and disposes the old one; three.js then frees the shader program (no other
+                # material uses it) and compiles it again for the next frame -- one program link
+                # per update, 0.5-0.7 s each in software WebGL (bench/viewer.py). Two tiny points
+                # drawn like the landmarks (per-point colours, same shape/shading/precision) keep
+                # that program in use, so colour updates reuse it. They sit at the structure's
+                # centre: in view whenever the structure is (a culled object acquires no program).
+                centre = ((lo + hi) / 2 - origin).astype(np.float32)
+                scene.add_point_cloud(
+                    "/structure_program_keeper",
+                    np.stack([centre, centre]),
+                    np.array([STRUCTURE_RGB, STRUCTURE_RGB], np.uint8),
+                    point_size=self.extent * 1e-4,
+                    precision="float32",
+                    point_shape="circle",
+                    point_shading="flat",
+                )
             self.clear_plan()
             if prob.starts is not None and len(prob.starts):
                 self.nodes["starts"] = scene.add_point_cloud(

@@ -19,7 +19,14 @@ import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "BROWSER_NICE", "unboosted_chromium"]
+__all__ = [
+    "CHROMIUM",
+    "CHROMIUM_ARGS",
+    "BROWSER_NICE",
+    "PAGE_COUNTERS_JS",
+    "page_counters_script",
+    "unboosted_chromium",
+]
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -52,3 +59,54 @@ def unboosted_chromium() -> str:
         tmp.chmod(stat.S_IRWXU)
         os.replace(tmp, path)
     return str(path)
+
+
+PAGE_COUNTERS_JS = """
+(() => {
+  // Counters a bench or test reads with page.evaluate("window.__viewerCounters").
+  const s = window.__viewerCounters = {messages: 0, bytes: 0, big: 0, frames: 0, shown: 0, links: 0};
+  let bigPending = false;
+  const tick = () => {
+    s.frames++;
+    if (bigPending) { s.shown++; bigPending = false; }
+    requestAnimationFrame(tick);
+  };
+  requestAnimationFrame(tick);
+  // WebGL program links (three.js compiles a program when a material needs one it lacks).
+  for (const C of [window.WebGL2RenderingContext, window.WebGLRenderingContext]) {
+    if (!C) continue;
+    const link = C.prototype.linkProgram;
+    C.prototype.linkProgram = function (p) { s.links++; return link.call(this, p); };
+  }
+  // viser's websocket lives in a Web Worker that posts each decoded batch of messages to the
+  // page: count those batches and the bytes of the arrays they carry.
+  const size = (x, depth) => {
+    if (x instanceof ArrayBuffer || ArrayBuffer.isView(x)) return x.byteLength;
+    if (!x || typeof x !== 'object' || depth > 5) return 0;
+    let n = 0;
+    for (const k in x) n += size(x[k], depth + 1);
+    return n;
+  };
+  const Worker = window.Worker;
+  window.Worker = function (url, opts) {
+    const w = new Worker(url, opts);
+    w.addEventListener('message', (ev) => {
+      const n = size(ev.data, 0);
+      s.messages++;
+      s.bytes += n;
+      if (n >= (window.__bigMessageBytes || Infinity)) { s.big++; bigPending = true; }
+    });
+    return w;
+  };
+  window.Worker.prototype = Worker.prototype;
+})();
+"""
+"""Page init script (``page.add_init_script``) that counts, inside the page: animation frames,
+WebGL program links, message batches from viser's websocket worker with their array bytes, and
+those of at least ``window.__bigMessageBytes`` (set it first) -- ``big`` -- and the frames drawn
+after one arrived -- ``shown``."""
+
+
+def page_counters_script(big_message_bytes: int) -> str:
+    """:data:`PAGE_COUNTERS_JS` with the "big message" size (bytes) set."""
+    return f"window.__bigMessageBytes = {int(big_message_bytes)};\n" + PAGE_COUNTERS_JS
