@@ -64,6 +64,11 @@ class ViewpointsConfig:
     routing_iterations: int = param(default=4000, ge=10, le=10_000_000)
     """Iterations of each VRP solve in the makespan search (10..1e7); with the time budget,
     whichever ends first (iterations make small instances reproducible)."""
+    orientation_trials: int = param(default=24, ge=0, le=10_000)
+    """Route directions tried against separation waits (0..10000; 0: fly the routes as
+    solved). Each UAV's route can be flown either way round at the same length; when the
+    separation waits lengthen the mission, a descent flips one route at a time (keeping each
+    flip that shortens the fleet's end) for at most this many de-confliction runs."""
     max_sortie_time_s: float = param(default=1200.0, unit="s", ge=10, le=36000)
     """Battery: longest flight of one sortie, take-off to touchdown, s (10..36000). A route
     longer than this returns home, waits ``sortie_turnaround_s`` and goes on."""

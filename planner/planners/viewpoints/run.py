@@ -169,6 +169,8 @@ class ViewpointPlan:
     schedules: list[Any]
     trajectories: list[Any]
     waits: int
+    orientation: dict[str, Any]
+    """What :func:`orient_routes` did: ``runs``, ``flipped`` UAVs, fleet end ``before_s`` / ``after_s``."""
     bounds: dict[str, Any]
     stop_and_shoot_bound_s: float
     timing: dict[str, float]
@@ -319,11 +321,11 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     )
     timing["routing_s"] = time.perf_counter() - t3
     t4 = time.perf_counter()
+
     # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
     # until every airborne stretch fits (a few rounds).
-    battery = config.max_sortie_time_s
-    for _ in range(4):
-        schedules = [stops_from_sorties(i, routing.sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
+    def fly(sorties: list[list[list[int]]]):
+        schedules = [stops_from_sorties(i, sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
         trajectories, waits = deconflict(
             schedules,
             graph,
@@ -332,6 +334,12 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             dt=config.sample_dt_s,
             min_separation=vehicle.min_separation,
         )
+        return schedules, trajectories, waits
+
+    orientation = orient_routes(routing, fly, config.orientation_trials)
+    battery = config.max_sortie_time_s
+    for _ in range(4):
+        schedules, trajectories, waits = fly(routing.sorties)
         over = (
             max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories))
             - config.max_sortie_time_s
@@ -361,12 +369,59 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         schedules=schedules,
         trajectories=trajectories,
         waits=waits,
+        orientation=orientation,
         bounds=bounds,
         stop_and_shoot_bound_s=stop_bound,
         timing=timing,
         safe=safe,
         roadmap=roadmap,
     )
+
+
+def reversed_route(sorties: list[list[int]]) -> list[list[int]]:
+    """The same sorties flown the other way round (last sortie first, each reversed)."""
+    return [list(reversed(s)) for s in reversed(sorties)]
+
+
+def orient_routes(routing: RoutingResult, fly, trials: int) -> dict[str, Any]:
+    """Flip routes (:func:`reversed_route`) against separation waits, in place.
+
+    ``fly(sorties) -> (schedules, trajectories, waits)`` de-conflicts one choice. Travel
+    times are symmetric, so a reversed route has the same length and battery use; what
+    changes is where the UAVs meet. Descent: try flipping each UAV's route on top of the best
+    choice so far, keep the best flip of a round while it shortens the fleet's end, stop
+    after ``trials`` runs of ``fly`` or when no flip helps. Skipped when the routes as solved
+    need no wait. Returns what it did (for result.json)."""
+
+    def span(sorties) -> tuple[float, int]:
+        _, trajectories, waits = fly(sorties)
+        return max(float(tr.t[-1]) for tr in trajectories), waits
+
+    best, waits = span(routing.sorties)
+    done: dict[str, Any] = {"runs": 1, "flipped": [], "before_s": best, "after_s": best}
+    if trials <= 0 or waits == 0 or len(routing.sorties) < 2:
+        return done
+    current = [list(map(list, s)) for s in routing.sorties]
+    flipped: set[int] = set()
+    while done["runs"] < trials:
+        round_best = None
+        for i in range(len(current)):
+            if done["runs"] >= trials:
+                break
+            trial = list(current)
+            trial[i] = reversed_route(current[i])
+            s = span(trial)[0]
+            done["runs"] += 1
+            if s < best - 1e-6 and (round_best is None or s < round_best[0]):
+                round_best = (s, i, trial)
+        if round_best is None:
+            break
+        best, i, current = round_best
+        flipped ^= {i}
+    routing.sorties = current
+    routing.routes = [[v for s in sorties for v in s] for sorties in current]
+    done.update(after_s=best, flipped=sorted(flipped))
+    return done
 
 
 def sortie_times(tr, home: np.ndarray) -> list[float]:
@@ -487,6 +542,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
             "routing_solves": vp.routing.solves,
             "planned_makespan_s": vp.routing.makespan,
             "separation_waits": vp.waits,
+            "route_orientation": vp.orientation,
             "timing": vp.timing,
             "poses": {
                 "p": vp.candidates.p[chosen].tolist(),

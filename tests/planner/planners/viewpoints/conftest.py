@@ -32,8 +32,19 @@ def random_blocks(seed: int) -> trimesh.Trimesh:
 
 
 def make_problem(
-    tmp_path, mesh, *, planner="viewpoints", agents=3, landmarks=150, seed=0, vehicle=None, section=None, c_star=1.0
+    tmp_path,
+    mesh,
+    *,
+    planner="viewpoints",
+    agents=3,
+    landmarks=150,
+    seed=0,
+    vehicle=None,
+    section=None,
+    c_star=1.0,
+    perception=None,
 ):
+    tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / f"structure_{seed}.ply"
     mesh.export(path)
     data = {
@@ -56,6 +67,7 @@ def make_problem(
             "vfov_deg": 52.0,
             "max_incidence_deg": 60.0,
             "occlusion": True,
+            **(perception or {}),
         },
         "inspection": {"C_star": c_star, "t_max": 600.0},
         "viewpoints": {

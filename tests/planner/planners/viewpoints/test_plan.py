@@ -197,3 +197,42 @@ def test_plan_exports_through_the_mission_pipeline(tmp_path):
             )
             == 0
         )
+
+
+def test_flipping_routes_shortens_a_crowded_fleet_and_keeps_separation(tmp_path):
+    """Four UAVs on the thesis sinusoid (2 m standoff, 1 m separation): flown as solved they
+    keep meeting and wait; flying some routes the other way round ends the mission sooner,
+    visits the same viewpoints and still keeps the separation (checked on the trajectories)."""
+    from tests.support.live_server import ROOT
+
+    mesh = trimesh.load(ROOT / "assets" / "thesis_sinusoid.ply", process=False)
+    kwargs = dict(
+        agents=4,
+        landmarks=100,
+        vehicle={"min_clearance": 0.5, "min_separation": 1.0},
+        perception={"standoff_m": 2.0},
+        c_star=1.0,
+    )
+    results = {}
+    for trials in (0, 24):
+        problem = make_problem(
+            tmp_path / str(trials), mesh, section={"orientation_trials": trials, "routing_iterations": 300}, **kwargs
+        )
+        results[trials] = plan(problem)
+    solved, flipped = results[0], results[24]
+    orient = flipped.extra["viewpoints"]["route_orientation"]
+    assert solved.extra["viewpoints"]["route_orientation"]["runs"] == 1
+    assert orient["before_s"] == pytest.approx(solved.extra["mission_time_s"])
+    assert flipped.extra["mission_time_s"] == pytest.approx(orient["after_s"])
+    assert flipped.extra["mission_time_s"] <= solved.extra["mission_time_s"] + 1e-9
+    assert orient["flipped"], "the crowded fleet should gain from a flipped route"
+    assert flipped.extra["mission_time_s"] < solved.extra["mission_time_s"] - 1.0
+    for r in (solved, flipped):
+        assert r.coverage_fraction == pytest.approx(1.0)
+    grid = np.arange(0.0, flipped.extra["mission_time_s"], 0.05)
+    pos = np.stack(
+        [np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in flipped.trajectories]
+    )
+    for i in range(len(pos)):
+        for j in range(i + 1, len(pos)):
+            assert np.linalg.norm(pos[i] - pos[j], axis=1).min() >= 1.0 - 0.05
