@@ -9,8 +9,20 @@ NAV item is reached, i.e. during the leg, so the camera is ready on arrival):
 3. gimbal pitch when it changes: ``DO_GIMBAL_MANAGER_PITCHYAW`` (1000) for PX4 (gimbal
    protocol v2, ``MNT_MODE_IN`` set accordingly), ``DO_MOUNT_CONTROL`` (205, MAVLink
    targeting) for ArduPilot;
-4. ``NAV_WAYPOINT`` (16): hold time, acceptance radius, and for PX4 the yaw in param 4;
-5. ``IMAGE_START_CAPTURE`` (2000, one image) at photo waypoints.
+4. ``NAV_WAYPOINT`` (16): param 1 hold (s; 0: the vehicle passes the waypoint without
+   stopping, a multicopter stops only for a hold or a sharp turn), param 2 acceptance radius
+   (m; PX4: the waypoint counts as reached inside this sphere, and the commands after it run
+   then; ArduCopter uses ``WPNAV_RADIUS`` instead), param 3 pass radius 0 (through the point;
+   fixed-wing only), param 4 yaw (PX4; ArduCopter ignores it, hence ``CONDITION_YAW``);
+5. ``IMAGE_START_CAPTURE`` (2000, one image) at photo waypoints. A photo the mission passes in
+   flight is taken when the waypoint is reached (up to the acceptance radius before it) while
+   the vehicle flies the arriving leg at its ``DO_CHANGE_SPEED`` speed, which the timing keeps
+   within the photo's blur speed (:mod:`planner.mission.blur`): wherever on that leg the camera
+   fires, the speed is within the bound (a trigger latency of ``tau`` s adds at most
+   ``a_max tau`` once the next leg's speed change has run).
+
+``DO_CHANGE_SPEED`` param 1 speed type 1 (ground speed), param 2 the speed (m/s), param 3
+throttle -1 (no change): the cruise of the legs that follow, until the next change.
 
 The sortie starts with ``NAV_TAKEOFF`` (22) straight above home and ends with ``NAV_LAND``
 (21) at home after the validated return legs (not RTL: RTL would fly a path of the

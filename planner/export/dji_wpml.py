@@ -15,8 +15,11 @@ A KMZ is a zip holding ``wpmz/template.kml`` (the editable template) and
   ``Point/coordinates`` "lon,lat", ``wpml:index``, height relative to the take-off point
   (``executeHeight`` / ``height``, ``heightMode`` relativeToStartPoint), ``waypointSpeed``,
   ``waypointHeadingParam`` (mode smoothTransition, ``waypointHeadingAngle`` in [-180, 180],
-  0 = north, clockwise), ``waypointTurnParam`` (stop at photo waypoints, else coordinated
-  turn), and an ``actionGroup`` triggered on arrival with ``gimbalRotate`` (absolute pitch)
+  0 = north, clockwise), ``waypointTurnParam`` (``toPointAndStopWithDiscontinuityCurvature``:
+  straight to the point and stop there, where the mission stops or waits;
+  ``toPointAndPassWithContinuityCurvature`` with ``useStraightLine`` 1: straight legs, the point
+  passed without stopping -- photo waypoints too, at the blur speed the leg arriving there is
+  commanded at), and an ``actionGroup`` triggered on arrival with ``gimbalRotate`` (absolute pitch)
   when the pitch changes, ``hover`` when the mission holds, and ``takePhoto`` at photo
   waypoints. In ``template.kml`` every placemark also carries what DJI Pilot 2's own files
   do: ``isRisky``, ``useGlobalHeight`` / ``useGlobalSpeed`` / ``useGlobalHeadingParam`` /
@@ -221,7 +224,10 @@ def _placemarks(sortie: Mission, lat, lon, rel, *, template: bool, config: Resol
         # Speed of the leg that leaves this waypoint (DJI's waypointSpeed governs the next leg).
         nxt = idx[index + 1] if index + 1 < len(idx) else k
         speed = float(np.clip(sortie.speed[nxt] if nxt != k else sortie.speed[k], 0.1, LIMITS.max_speed))
-        stop = bool(sortie.photo[k] or sortie.hold[k] > 0 or sortie.v_junction[k] <= 1e-6)
+        # Stop where the mission stops or waits (hover needs a stop); a photo passed in flight is
+        # taken on reaching the point (reachPoint trigger) at the arriving leg's waypointSpeed,
+        # which the timing keeps within the photo's blur speed.
+        stop = bool(sortie.hold[k] > 0 or sortie.v_junction[k] <= 1e-6)
         turn = "toPointAndStopWithDiscontinuityCurvature" if stop else "toPointAndPassWithContinuityCurvature"
         new_pitch = None if pitch_now is not None and abs(pitch[k] - pitch_now) <= 0.1 else float(pitch[k])
         if new_pitch is not None:

@@ -9,11 +9,16 @@ Header and columns as Litchi documents them::
 
 One row per airborne waypoint (the point above home after take-off ... the return above
 home; Litchi takes off and lands itself). ``altitude`` is relative to the take-off point
-(``altitudemode`` 0), ``heading`` the compass heading in [0, 360), ``curvesize`` 0 (straight
-legs, as validated), ``gimbalmode`` 2 (interpolate the pitch between waypoints),
-``speed`` the cruise speed of the leg that leaves the waypoint. Actions: ``1`` take a
+(``altitudemode`` 0), ``heading`` the compass heading in [0, 360), ``curvesize`` (m, Litchi's
+"Curved Turns" path mode: the radius of the arc that rounds the corner at the waypoint; 0 makes
+the aircraft stop there): 0 where the mission stops (photos, waits, sharp turns), else the
+corner cut the timing assumed (``MissionConfig.acceptance_radius``, at most 0.45 of either
+adjacent leg so two arcs never overlap), ``gimbalmode`` 2 (interpolate the pitch between
+waypoints), ``speed`` the cruise speed of the leg that leaves the waypoint. Actions: ``1`` take a
 photo, then ``0`` stay (milliseconds, at most 32767 each, repeated for longer waits) when
-the mission holds there. No POI, no interval photos.
+the mission holds there. Litchi runs actions only at a waypoint the aircraft stops at, so
+missions for Litchi stop at every photo (:attr:`FormatLimits.photo_stop`). No POI, no interval
+photos.
 
 Limits (DJI waypoint missions that Litchi flies): at most 99 waypoints, legs of at most
 2000 m, speeds up to 15 m/s, altitudes in [-200, 500] m.
@@ -62,6 +67,7 @@ LIMITS = FormatLimits(
     altitude_range=(-200.0, 500.0),
     gimbal_pitch_range=(-math.pi / 2, math.radians(30.0)),
     max_hold=(N_ACTIONS - 1) * 32.767,  # stay actions of at most 32.767 s, one action left for a photo
+    photo_stop=True,
 )
 
 
@@ -78,8 +84,12 @@ def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig
     idx = sortie.flown_waypoints()
     heading = compass_heading_deg(sortie.heading)
     pitch = np.clip(np.degrees(sortie.pitch), -90.0, 30.0)
+    legs = sortie.leg_length
     rows = [HEADER]
     for j, k in enumerate(idx):
+        passed = sortie.v_junction[k] > 1e-9 and sortie.hold[k] <= 0 and 0 < j < len(idx) - 1
+        near = min(legs[k], legs[k + 1]) if k + 1 < len(sortie) else 0.0
+        curve = min(config.acceptance_radius, 0.45 * near) if passed else 0.0
         nxt = idx[j + 1] if j + 1 < len(idx) else k
         speed = float(np.clip(sortie.speed[nxt], 0.1, LIMITS.max_speed)) if nxt != k else 0.0
         actions = []
@@ -105,7 +115,7 @@ def render(sortie: Mission, geo, *, firmware: str, config: ResolvedMissionConfig
                     f"{lon[k]:.10f}",
                     f"{rel[k]:.3f}",
                     f"{heading[k]:.2f}",
-                    "0",
+                    f"{curve:.2f}",
                     "0",
                     "2",
                     f"{pitch[k]:.2f}",

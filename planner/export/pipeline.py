@@ -8,6 +8,7 @@ does all of it for the CLI and the API.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import uuid
 from collections import OrderedDict
@@ -182,6 +183,11 @@ def load_plan_dir(
             }
         if limits.max_hold is not None:
             cap["max_hold"] = limits.max_hold
+    if fmt is not None:
+        limits = format_module(fmt).limits(firmware)
+        if limits.photo_stop and not config.stop_for_photos:
+            # The format cannot take a photo in passing (Litchi): stop at every photo.
+            config = dataclasses.replace(config, stop_for_photos=True)
     missions = build_missions(summary, trajectories, surface, config, **cap)
     return summary, missions, config, surface
 

@@ -27,7 +27,7 @@ class MissionError(InputError):
 
     ``uav`` and ``waypoint`` (index into the mission's waypoint arrays) name where, ``rule``
     names which rule (``clearance``, ``separation``, ``altitude``, ``geofence``,
-    ``leg_length``, ``speed``, ``gimbal``, ``battery``, ``waypoint_count``).
+    ``leg_length``, ``speed``, ``gimbal``, ``battery``, ``waypoint_count``, ``blur``).
     """
 
     def __init__(self, uav: int | None, waypoint: int | None, rule: str, detail: str):
@@ -147,8 +147,24 @@ class MissionConfig:
     reached."""
     photo_min_interval: float = param(default=1.0, unit="s", ge=0, le=3600)
     """Smallest time (s) between two photos (camera cycle time); the UAV waits if needed."""
-    stop_for_photos: bool = True
-    """Come to a stop at photo waypoints (no motion blur)."""
+    stop_for_photos: bool = False
+    """Come to a stop at every photo waypoint (no motion blur at all). By default a photo
+    waypoint is passed without stopping, at most at the speed whose motion blur stays within
+    ``max_blur_px`` (:mod:`planner.mission.blur`); formats that cannot take a photo in passing
+    (Litchi) stop there whatever this says."""
+    exposure_time: float = param(default=0.001, unit="s", gt=0, le=1)
+    """Exposure (shutter) time of one photo (s): with the camera's pixel angle and the distance
+    to the structure it sets the motion blur of a photo taken in passing (1/1000 s: daylight
+    inspection)."""
+    max_blur_px: float = param(default=1.0, unit="px", gt=0, le=100)
+    """Largest motion blur (pixels) accepted in a photo taken in passing: image motion during
+    ``exposure_time`` from the flown speed (at the nearest structure point) and the camera's
+    turn rate. Sets the highest speed at each photo waypoint."""
+    pixel_angle: float | None = param(default=None, unit="rad/px", gt=0, le=0.1)
+    """Angle (rad) one pixel spans at the image centre, ``2 tan(hfov / 2) / image_width`` (the
+    GSD at distance ``d`` is ``d`` times it); default: from the scenario's ``perception``
+    camera (``hfov_deg``, ``image_width_px``; the camera defaults when its model is not
+    ``camera``)."""
     acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
     gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
@@ -177,9 +193,20 @@ class MissionConfig:
             "photo_spacing",
             "photo_angle",
             "acceptance_radius",
+            "exposure_time",
+            "max_blur_px",
         ):
             check(getattr(self, name) > 0, f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("v_max", "a_max", "j_max", "omega_max", "speed_max", "transit_altitude", "transit_layer_spacing"):
+        for name in (
+            "v_max",
+            "a_max",
+            "j_max",
+            "omega_max",
+            "speed_max",
+            "transit_altitude",
+            "transit_layer_spacing",
+            "pixel_angle",
+        ):
             value = getattr(self, name)
             check(value is None or value > 0, f"{name}: must be > 0, got {value}")
         for name in (
@@ -208,12 +235,15 @@ class MissionConfig:
         if self.geofence is not None:
             check(len(self.geofence) >= 3, f"geofence: needs at least 3 vertices, got {len(self.geofence)}")
 
-    def resolved(self, vehicle: dict | None = None) -> "ResolvedMissionConfig":
+    def resolved(self, vehicle: dict | None = None, perception: dict | None = None) -> "ResolvedMissionConfig":
         """A copy with the ``None`` vehicle limits taken from ``vehicle`` (a scenario's
-        ``vehicle`` section) or the :class:`planner.scenario.VehicleLimits` defaults."""
+        ``vehicle`` section) or the :class:`planner.scenario.VehicleLimits` defaults, and the
+        pixel angle from ``perception`` (the scenario's section)."""
 
         limits = config_from_dict(VehicleLimits, dict(vehicle or {}), "vehicle")
         out = dataclasses.replace(self)
+        if out.pixel_angle is None:
+            out.pixel_angle = camera_pixel_angle(perception)
         for name in ("v_max", "a_max", "j_max", "omega_max", "min_clearance", "min_separation"):
             if getattr(out, name) is None:
                 setattr(out, name, float(getattr(limits, name)))
@@ -248,6 +278,7 @@ if TYPE_CHECKING:
         gimbal_pitch_max: float
         speed_max: float
         altitude_min: float
+        pixel_angle: float
 
 else:
     ResolvedMissionConfig = MissionConfig
@@ -264,7 +295,22 @@ def mission_config_for(scenario: dict | None, overrides: dict | MissionConfig | 
             raise ScenarioError(f"mission.{exc}") from None
     else:
         cfg = config_from_dict(MissionConfig, overrides or {}, "mission")
-    return cfg.resolved((scenario or {}).get("vehicle"))
+    return cfg.resolved((scenario or {}).get("vehicle"), (scenario or {}).get("perception"))
+
+
+def camera_pixel_angle(perception: dict | None) -> float:
+    """Angle (rad) of one pixel at the image centre of the scenario's camera (``perception``
+    section): ``2 tan(hfov / 2) / image_width``; the camera defaults
+    (:class:`planner.perception.camera.CameraConfig`) when the model is another one."""
+    # Lazy import: planner.perception pulls in the perception models, which the mission
+    # configuration does not otherwise need.
+    from planner.perception.camera import CameraConfig
+
+    fields = {f.name for f in dataclasses.fields(CameraConfig)}
+    section = dict(perception or {})
+    given = {k: v for k, v in section.items() if k in fields} if section.get("model") == "camera" else {}
+    camera = config_from_dict(CameraConfig, given, "perception")
+    return 2.0 * math.tan(math.radians(camera.hfov_deg) / 2) / camera.image_width_px
 
 
 @dataclass
@@ -286,3 +332,6 @@ class FormatLimits:
     camera elsewhere than planned, so a mission outside it is refused)."""
     max_hold: float | None = None
     """Longest wait (s) the format can express at an airborne waypoint (Litchi: its stay actions)."""
+    photo_stop: bool = False
+    """The format takes a photo only with the aircraft stopped at the waypoint (Litchi: actions
+    run at a waypoint the aircraft stops at): missions for it stop at every photo."""

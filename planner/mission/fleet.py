@@ -11,7 +11,7 @@ import numpy as np
 from planner.mission.config import _EPS_LEG, HOME, INSPECT, LAND
 from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
-from planner.mission.profile import cruise_for_time, leg_time, reachable_speed_scalar
+from planner.mission.profile import cruise_for_time, leg_time, leg_time_scalar, reachable_speed_scalar
 from planner.mission.sorties import _assemble, _fit, _parametrise_sortie, _piece, _piece_mission, _Piece, _Route
 from planner.mission.angles import _blend_axes
 from planner.mission.validation import _first_encounter
@@ -171,23 +171,40 @@ def _split_route_at(r: _Route, cut: float) -> int:
     r.photo = np.insert(r.photo, k + 1, False)
     r.source = np.insert(r.source, k + 1, -1)
     r.sim = np.insert(r.sim, k + 1, cut)
+    r.distance = np.insert(r.distance, k + 1, np.nan)
     return k + 1
 
 
-def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
+def _synchronise(pieces: list[_Piece], cfg, rounds: int = 3) -> list[_Piece]:
     """Copies of one fleet sortie's pieces with waits added so that no UAV reaches a waypoint
     of simulated time ``s`` before every other UAV has reached all its waypoints of time
     ``<= s`` (the slowest sets the pace). One sweep over all inspection waypoints in order of
-    simulated time. A late leg is flown more slowly (as the plan flew it), and what
-    ``speed_min`` leaves over is a wait on the waypoint before. Every inspection waypoint
-    becomes a stop, so that the other legs keep their flying times."""
-    out, arrive, legs, holds, extra = [], [], [], [], []
+    simulated time. A late leg is flown more slowly (as the plan flew it: a lower cruise
+    between the same junction speeds, so the other legs keep their flying times), and what
+    ``speed_min`` leaves over is a wait on the waypoint before. A wait needs a stop: where
+    the waypoint before was passed in flight, the sortie is timed again with a stop there and
+    swept again (``rounds`` times; then every inspection waypoint of that UAV stops)."""
+    stops = [None if pc.sync_stop is None else pc.sync_stop.copy() for pc in pieces]
+    for attempt in range(rounds + 1):
+        trial = [dataclasses.replace(pc, sync_stop=st) for pc, st in zip(pieces, stops)]
+        result, need = _sweep(trial, cfg, stop_all=attempt == rounds)
+        if not any(nd.any() for nd in need):
+            return result
+        stops = [nd if st is None else st | nd for st, nd in zip(stops, need)]
+    return result
+
+
+def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], list[np.ndarray]]:
+    """One :func:`_synchronise` sweep; also ``(W,) bool`` per piece: the waypoints passed in
+    flight where a wait was needed (the caller times the sortie again with stops there)."""
+    out, arrive, legs, holds, extra, need = [], [], [], [], [], []
     for pc in pieces:
-        t, v_j, speed, hold = (a.copy() for a in _stop_timing(pc, cfg))
+        t, v_j, speed, hold = (a.copy() for a in _flown_timing(pc, cfg, stop_all))
         out.append(dataclasses.replace(pc, t=t, v_j=v_j, speed=speed.copy(), hold=hold))
         legs.append(t[1:] - (t[:-1] + hold[:-1]))
         holds.append(hold)
         extra.append(np.zeros(len(t)))
+        need.append(np.zeros(len(t), dtype=bool))
         arrive.append(t.copy())
     events = sorted(
         (float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim))
@@ -213,8 +230,8 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
                 extra[i][0] += due - earliest
                 for j in range(1, k):
                     t[j] += due - earliest
-            else:
-                _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg)
+            elif not _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg):
+                need[i][k - 1] = True
         t[k] = max(earliest, due)
         clock = max(clock, t[k])
         last[i] = k
@@ -224,15 +241,16 @@ def _synchronise(pieces: list[_Piece], cfg) -> list[_Piece]:
         t = np.zeros(len(pc.t))
         t[1:] = np.cumsum(hold[:-1] + legs[i])
         result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
-    return result
+    return result, need
 
 
-_STOP_TIMINGS = BoundedMemo(256)
+_FLOWN_TIMINGS = BoundedMemo(256)
 
 
-def _stop_timing(pc: _Piece, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_parametrise_sortie` of ``pc`` stopping at every inspection waypoint (remembered:
-    a de-confliction round changes one UAV's waits and re-times all)."""
+def _flown_timing(pc: _Piece, cfg, stop_all: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_parametrise_sortie` of ``pc`` with its imposed waits and synchronisation stops
+    (``stop_all``: stopping at every inspection waypoint); remembered: a de-confliction round
+    changes one UAV's waits and re-times all."""
     key = (
         tuple(
             getattr(cfg, name)
@@ -246,13 +264,27 @@ def _stop_timing(pc: _Piece, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
                 "acceptance_radius",
                 "stop_for_photos",
                 "photo_min_interval",
+                "exposure_time",
+                "max_blur_px",
+                "pixel_angle",
             )
         ),
-        array_key(pc.p, pc.n, pc.kind, pc.photo, pc.base_hold),
+        stop_all,
+        array_key(pc.p, pc.n, pc.kind, pc.photo, pc.base_hold, pc.distance, pc.sync_stop),
     )
-    return _STOP_TIMINGS.get(
+    return _FLOWN_TIMINGS.get(
         key,
-        lambda: _parametrise_sortie(pc.p, pc.n, pc.kind, pc.photo, cfg, base_hold=pc.base_hold, stop_inspection=True),
+        lambda: _parametrise_sortie(
+            pc.p,
+            pc.n,
+            pc.kind,
+            pc.photo,
+            cfg,
+            base_hold=pc.base_hold,
+            stop_inspection=stop_all,
+            distance=pc.distance,
+            extra_stop=pc.sync_stop,
+        ),
     )
 
 
@@ -521,13 +553,20 @@ def _deconflict(
     return pieces
 
 
-def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> None:
+def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.ndarray, cfg) -> bool:
     """Make leg ``k`` (waypoint ``k-1`` to ``k``) of ``pc`` arrive ``delay`` s later: lower its
-    cruise speed (stop-to-stop jerk-limited profile, not below ``speed_min``), wait for the rest."""
+    cruise speed between the same junction speeds (jerk-limited profile, not below
+    ``speed_min``), and wait at ``k-1`` for the rest when the UAV stops there. Returns False
+    when a wait is left over at a waypoint passed in flight (it is added all the same, for the
+    sweep to go on; the caller times the sortie again with a stop there)."""
     T = legs[k - 1] + delay
     L = float(np.linalg.norm(pc.p[k] - pc.p[k - 1]))
     a, j = cfg.a_max, cfg.j_max
-    if L > _EPS_LEG and pc.v_j[k - 1] == 0 and pc.v_j[k] == 0:
+    v0, v1 = float(pc.v_j[k - 1]), float(pc.v_j[k])
+    if L <= _EPS_LEG:
+        extra[k - 1] += delay
+        return v0 == 0
+    if v0 == 0 and v1 == 0:
         vc = float(cruise_for_time(L, T, cfg.v_max, a, j))
         if vc < cfg.speed_min:
             vc = min(cfg.speed_min, cfg.v_max, reachable_speed_scalar(0.0, 0.5 * L, a, j))  # fastest stop-to-stop
@@ -536,5 +575,26 @@ def _stretch_leg(pc: _Piece, k: int, delay: float, legs: np.ndarray, extra: np.n
             pc.speed[k] = vc
             legs[k - 1] = t_fly
             extra[k - 1] += T - t_fly
-            return
-    extra[k - 1] += delay
+            return True
+        extra[k - 1] += delay
+        return True
+    # Between junction speeds: the leg's time falls as its cruise rises from max(v0, v1).
+    lo, hi = max(v0, v1, cfg.speed_min), max(float(pc.speed[k]), v0, v1)
+    if leg_time_scalar(L, v0, v1, lo, a, j) >= T:
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if leg_time_scalar(L, v0, v1, mid, a, j) >= T:
+                lo = mid
+            else:
+                hi = mid
+        vc = lo
+    else:
+        vc = lo
+    t_fly = leg_time_scalar(L, v0, v1, vc, a, j)
+    pc.speed[k] = vc
+    legs[k - 1] = t_fly
+    left = T - t_fly
+    if left > 1e-6:
+        extra[k - 1] += left
+        return v0 == 0
+    return True

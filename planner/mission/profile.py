@@ -27,6 +27,7 @@ __all__ = [
     "fastest_cruise",
     "cruise_for_time",
     "leg_position",
+    "leg_time_scalar",
 ]
 
 _BISECTIONS = 48
@@ -109,18 +110,40 @@ def leg_time(L, v0, v1, vc, a: float, j: float) -> np.ndarray:
     return np.where(L > 1e-12, phase_time(vc - v0, a, j) + phase_time(vc - v1, a, j) + cruise, 0.0)
 
 
-def fastest_cruise(L, v0, v1, v_max: float, a: float, j: float) -> np.ndarray:
-    """Highest cruise ``<= v_max`` (at least ``max(v0, v1)``) whose two speed changes fit in
-    ``L``; ``v1`` must be reachable from ``v0`` within ``L`` (the junction passes ensure it)."""
-    L, v0, v1 = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (L, v0, v1)))
+def _phase_time_scalar(dv: float, a: float, j: float) -> float:
+    dv = abs(dv)
+    if dv <= 1e-12:
+        return 0.0
+    if not math.isfinite(j):
+        return dv / a
+    a_p = min(a, math.sqrt(dv * j))
+    return dv / a_p + a_p / j
+
+
+def leg_time_scalar(L: float, v0: float, v1: float, vc: float, a: float, j: float) -> float:
+    """:func:`leg_time` of one leg, in floats (the fleet's synchronisation stretches legs one at
+    a time)."""
+    if L <= 1e-12:
+        return 0.0
+    vc = max(vc, v0, v1)
+    t1, t3 = _phase_time_scalar(vc - v0, a, j), _phase_time_scalar(vc - v1, a, j)
+    d = 0.5 * (v0 + vc) * t1 + 0.5 * (vc + v1) * t3
+    return t1 + t3 + max(L - d, 0.0) / max(vc, 1e-12)
+
+
+def fastest_cruise(L, v0, v1, v_max, a: float, j: float) -> np.ndarray:
+    """Highest cruise ``<= v_max`` (a number or one per leg; at least ``max(v0, v1)``) whose two
+    speed changes fit in ``L``; ``v1`` must be reachable from ``v0`` within ``L`` (the junction
+    passes ensure it)."""
+    L, v0, v1, v_max = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (L, v0, v1, v_max)))
     lo = np.maximum(v0, v1)
-    hi = np.maximum(np.full(lo.shape, float(v_max)), lo)
+    hi = np.maximum(v_max, lo)
     fits = phase_distance(v0, hi, a, j) + phase_distance(hi, v1, a, j) <= L
     for _ in range(_BISECTIONS):
         mid = 0.5 * (lo + hi)
         ok = phase_distance(v0, mid, a, j) + phase_distance(mid, v1, a, j) <= L
         lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-    return np.where(fits, np.maximum(float(v_max), np.maximum(v0, v1)), lo)
+    return np.where(fits, np.maximum(v_max, np.maximum(v0, v1)), lo)
 
 
 def _reachable_from_rest(D: np.ndarray, a: float, j: float) -> np.ndarray:
@@ -164,7 +187,7 @@ def _cruise_for_time_scalar(L: float, T: float, v_max: float, a: float, j: float
     return min(max(vc, 0.0), hi)
 
 
-def cruise_for_time(L, T, v_max: float, a: float, j: float) -> np.ndarray:
+def cruise_for_time(L, T, v_max, a: float, j: float) -> np.ndarray:
     """Cruise speed (m/s) of stop-to-stop legs of length ``L`` (m) flown in ``T`` s (``T`` at
     least the fastest time; the fastest cruise otherwise).
 
@@ -174,10 +197,10 @@ def cruise_for_time(L, T, v_max: float, a: float, j: float) -> np.ndarray:
     acceleration (``vc >= a^2 / j``) that is a quadratic in ``vc``; below it ``t_p = 2
     sqrt(vc / j)``, bisected (only for legs slower than ``a^2 / j``, 0.5 m/s by default).
     """
-    if np.ndim(L) == 0 and np.ndim(T) == 0:  # one leg at a time from the de-confliction
-        return np.asarray(_cruise_for_time_scalar(float(L), float(T), v_max, a, j))
-    L, T = np.broadcast_arrays(np.asarray(L, dtype=np.float64), np.asarray(T, dtype=np.float64))
-    hi = np.minimum(float(v_max), _reachable_from_rest(0.5 * np.maximum(L, 0.0), a, j))
+    if np.ndim(L) == 0 and np.ndim(T) == 0 and np.ndim(v_max) == 0:  # one leg at a time from the de-confliction
+        return np.asarray(_cruise_for_time_scalar(float(L), float(T), float(v_max), a, j))
+    L, T, v_max = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (L, T, v_max)))
+    hi = np.minimum(v_max, _reachable_from_rest(0.5 * np.maximum(L, 0.0), a, j))
     ramp = a / j if math.isfinite(j) else 0.0
     v_full = a * ramp  # the slowest cruise reaching a_max
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from planner.mission.angles import _blend_axes, _unit
+from planner.mission.blur import blur_pixels, blur_speed_limit, turn_rates
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
@@ -143,19 +144,69 @@ def _sortie_points(
     return p, n, kind, photo
 
 
+def _photo_caps(p, photo, distance, cfg: ResolvedMissionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Speed caps of one sortie's photos before any turn: ``(v_cap (W,), leg_cap (W,))``. A photo
+    is passed at most at its blur speed (:func:`planner.mission.blur.blur_speed_limit`, turn
+    rate 0; a photo without a known distance to the structure stops), and the legs between two
+    photos are flown at most at their distance over ``photo_min_interval``, so that the camera
+    is ready for the next one without a wait (which would be a stop)."""
+    W = len(p)
+    v_cap, leg_cap = np.full(W, np.inf), np.full(W, np.inf)
+    shots = np.flatnonzero(photo)
+    if not len(shots):
+        return v_cap, leg_cap
+    d = np.full(W, np.nan) if distance is None else np.asarray(distance, dtype=np.float64)
+    known = np.isfinite(d[shots])
+    v_cap[shots] = 0.0
+    v_cap[shots[known]] = blur_speed_limit(
+        d[shots[known]],
+        pixel_angle=cfg.pixel_angle,
+        exposure_time=cfg.exposure_time,
+        max_blur_px=cfg.max_blur_px,
+    )
+    # The leg arriving at a photo is commanded at most at the photo's speed: the autopilot flies
+    # a leg at its commanded speed and cannot be told to pass a point slower than that.
+    leg_cap[shots] = np.maximum(v_cap[shots], cfg.speed_min)
+    if cfg.photo_min_interval > 0 and len(shots) > 1:
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        gap_speed = np.maximum((arc[shots[1:]] - arc[shots[:-1]]) / cfg.photo_min_interval, cfg.speed_min)
+        for a, b, v in zip(shots[:-1], shots[1:], gap_speed):
+            leg_cap[a + 1 : b + 1] = np.minimum(leg_cap[a + 1 : b + 1], v)
+    return v_cap, leg_cap
+
+
 def _parametrise_sortie(
-    p, n, kind, photo, cfg: ResolvedMissionConfig, base_hold: np.ndarray | None = None, stop_inspection: bool = False
+    p,
+    n,
+    kind,
+    photo,
+    cfg: ResolvedMissionConfig,
+    base_hold: np.ndarray | None = None,
+    stop_inspection: bool = False,
+    distance: np.ndarray | None = None,
+    extra_stop: np.ndarray | None = None,
 ):
     """Times of one sortie; ``base_hold`` are waits imposed from outside (synchronisation),
-    ``stop_inspection`` stops at every inspection waypoint (so that waits added there do not
-    change the flying times)."""
+    ``stop_inspection`` stops at every inspection waypoint, ``extra_stop: (W,) bool`` at those
+    the synchronisation needs a wait before. ``distance: (W,)`` is the distance (m) from each
+    photo waypoint to the nearest structure point: photos are passed at most at the speed that
+    keeps their motion blur within ``max_blur_px`` (turn rates included, refined on the timing),
+    or stopped at with ``stop_for_photos``."""
     base = np.zeros(len(p)) if base_hold is None else np.asarray(base_hold, dtype=np.float64)
     hold = base.copy()
     stop = np.isin(kind, (HOME, TAKEOFF, LAND)) | (photo & cfg.stop_for_photos) | (base > 0)
+    inspect = np.flatnonzero(kind == INSPECT)
+    if len(inspect):
+        # The last inspection waypoint ends the work: the return starts there from a stop (a
+        # staggered return waits there; the fleet adds that wait without re-timing).
+        stop[inspect[-1]] = True
     if stop_inspection:
         stop |= kind == INSPECT
+    if extra_stop is not None:
+        stop |= np.asarray(extra_stop, dtype=bool)
+    v_cap, leg_cap = _photo_caps(p, photo, distance, cfg)
 
-    def timed(stop: np.ndarray, hold: np.ndarray):
+    def timed(stop: np.ndarray, hold: np.ndarray, v_cap: np.ndarray):
         return time_parametrise(
             p,
             n,
@@ -168,19 +219,46 @@ def _parametrise_sortie(
             speed_min=cfg.speed_min,
             corner_radius=cfg.acceptance_radius,
             j_max=cfg.j_max,
+            v_cap=v_cap,
+            leg_cap=leg_cap,
         )
 
-    t, v_j, speed, hold = timed(stop, hold)
+    t, v_j, speed, hold = timed(stop, hold, v_cap)
+    shots = np.flatnonzero(photo & (v_j > 0))
+    d = None if distance is None else np.asarray(distance, dtype=np.float64)
+    for attempt in range(4):
+        # The camera turns while passing a photo: lower its speed until the blur of the turn
+        # and the translation together fits (slower legs turn slower: a few rounds converge).
+        if not len(shots) or d is None:
+            break
+        rate = turn_rates(n, t, hold)[shots]
+        blur = blur_pixels(v_j[shots], d[shots], pixel_angle=cfg.pixel_angle, exposure_time=cfg.exposure_time, turn_rate=rate)
+        over = blur > cfg.max_blur_px * (1 - 1e-6)
+        if not over.any():
+            break
+        lower = blur_speed_limit(
+            d[shots[over]],
+            pixel_angle=cfg.pixel_angle,
+            exposure_time=cfg.exposure_time,
+            max_blur_px=cfg.max_blur_px * (1 - 1e-3),
+            turn_rate=rate[over],
+        )
+        v_cap = v_cap.copy()
+        v_cap[shots[over]] = np.minimum(v_cap[shots[over]], 0.95 * lower if attempt < 3 else 0.0)
+        t, v_j, speed, hold = timed(stop, base.copy(), v_cap)
+        shots = np.flatnonzero(photo & (v_j > 0))
     if cfg.photo_min_interval > 0 and photo.sum() > 1:
-        # Wait after a photo when the next one would come before the camera is ready.
+        # Wait after a photo when the next one would still come before the camera is ready
+        # (legs too slow to be capped: speed_min); the wait is a stop.
         shots = np.flatnonzero(photo)
         gaps = t[shots[1:]] - t[shots[:-1]]
         extra = np.zeros(len(p))
         extra[shots[:-1]] = np.maximum(cfg.photo_min_interval - gaps, 0.0)
-        if extra.any():
+        if (extra > 1e-9).any():
+            extra[extra <= 1e-9] = 0.0
             hold = base + extra
             stop |= hold > 0
-            t, v_j, speed, hold = timed(stop, hold)
+            t, v_j, speed, hold = timed(stop, hold, v_cap)
     return t, v_j, speed, hold
 
 
@@ -214,7 +292,15 @@ def _routes(
         known = np.flatnonzero(source >= 0)
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
-        routes.append(_Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home))
+        # Distance to the nearest structure point of each photo: what sets its blur speed.
+        distance = np.full(len(ip), np.nan)
+        if surface is not None and flags["photo"].any():
+            distance[flags["photo"]] = surface.distance(ip[flags["photo"]])
+        routes.append(
+            _Route(
+                uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home, distance=distance
+            )
+        )
     homes = separated_homes(
         np.array([r.home for r in routes]),
         separation=cfg.min_separation or 0.0,
@@ -231,7 +317,7 @@ def _routes(
 class _Route:
     """One UAV's inspection waypoints before they are cut into sorties: ``p, n: (K, 3)``,
     ``photo: (K,) bool``, ``source: (K,)`` sample index (-1 inserted), ``sim: (K,)``
-    simulated time of each waypoint, ``home: (3,)``."""
+    simulated time of each waypoint, ``home: (3,)``, ``distance: (K,)``."""
 
     uav: int
     p: np.ndarray
@@ -240,6 +326,9 @@ class _Route:
     source: np.ndarray
     sim: np.ndarray
     home: np.ndarray
+    distance: np.ndarray
+    """``(K,)`` distance (m) from each photo waypoint to the nearest structure point (NaN
+    elsewhere, or without a structure)."""
 
     def __len__(self) -> int:
         return len(self.p)
@@ -262,6 +351,10 @@ class _Piece:
     hold: np.ndarray
     source: np.ndarray
     sim: np.ndarray
+    distance: np.ndarray | None = None
+    """``(W,)`` distance (m) from each photo waypoint to the structure (NaN elsewhere)."""
+    sync_stop: np.ndarray | None = None
+    """``(W,) bool``: waypoints the synchronisation needs a wait before (a stop there)."""
     count: int = 0
     sync_hold: np.ndarray | None = None
     base_hold: np.ndarray | None = None
@@ -311,9 +404,10 @@ def _piece(
         straight_go=straight_go,
         straight_return=straight_return,
     )
-    t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg)
     before, after = int(np.sum(kind < INSPECT)), int(np.sum(kind > INSPECT))
     pad = lambda v, fill: np.concatenate([np.full(before, fill), v, np.full(after, fill)])  # noqa: E731
+    distance = pad(r.distance[entry : exit_ + 1], np.nan)
+    t, v_j, speed, hold = _parametrise_sortie(p, n, kind, ph, cfg, distance=distance)
     out = _Piece(
         entry=entry,
         exit=exit_,
@@ -327,6 +421,7 @@ def _piece(
         hold=hold,
         source=pad(r.source[entry : exit_ + 1], -1).astype(int),
         sim=pad(r.sim[entry : exit_ + 1], np.nan),
+        distance=distance,
         straight_go=straight_go,
         straight_return=straight_return,
     )

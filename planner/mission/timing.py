@@ -25,6 +25,8 @@ def time_parametrise(
     speed_min: float = 0.0,
     corner_radius: float | None = None,
     j_max: float = math.inf,
+    v_cap: np.ndarray | None = None,
+    leg_cap: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Arrival times, junction speeds and leg cruise speeds for waypoints ``p, n: (W, 3)``.
 
@@ -43,6 +45,11 @@ def time_parametrise(
     arrival times ``t (W,)`` (``t[0] = 0``), ``v_junction (W,)``, ``speed (W,)`` (cruise of
     the leg ending at each waypoint, ``speed[0] = 0``) and the holds ``(W,)`` including
     those turn waits.
+
+    ``v_cap: (W,)`` caps the speed when passing each waypoint (a photo's blur speed) and
+    ``leg_cap: (W,)`` the cruise of the leg ending at each waypoint (``[0]`` unused); a junction
+    is never faster than the cruise of either leg it joins, so that an autopilot given only the
+    legs' speeds (MAVLink ``DO_CHANGE_SPEED``, DJI ``waypointSpeed``) cannot pass it faster.
     """
     p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
     W = len(p)
@@ -61,6 +68,13 @@ def time_parametrise(
         if W > 1
         else np.zeros(0)
     )
+    leg_v_max = np.full(W - 1, float(v_max))
+    if leg_cap is not None:
+        leg_v_max = np.minimum(leg_v_max, np.asarray(leg_cap, dtype=np.float64)[1:])
+    cap = np.full(W, np.inf) if v_cap is None else np.asarray(v_cap, dtype=np.float64).copy()
+    if W > 1:
+        cap[:-1] = np.minimum(cap[:-1], leg_v_max)
+        cap[1:] = np.minimum(cap[1:], leg_v_max)
     limited = np.zeros(W - 1, dtype=bool)
     for _ in range(4):
         v_j = np.zeros(W)
@@ -71,6 +85,7 @@ def time_parametrise(
                 tan_half = np.tan(0.5 * np.arccos(np.clip(cos_turn, -1.0, 1.0)))
                 v_j[1:-1] = np.minimum(v_j[1:-1], np.sqrt(a_max * corner_radius / np.maximum(tan_half, 1e-12)))
             v_j[1:-1][~(moving[:-1] & moving[1:])] = 0.0
+        v_j = np.minimum(v_j, cap)
         v_j[stop] = 0.0
         v_j[:-1][limited] = 0.0
         v_j[1:][limited] = 0.0
@@ -79,7 +94,7 @@ def time_parametrise(
         for k in range(W - 2, -1, -1):  # backward pass
             v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k + 1], L[k], a_max, j_max))
         v0, v1 = v_j[:-1], v_j[1:]
-        vc = fastest_cruise(L, v0, v1, v_max, a_max, j_max)
+        vc = fastest_cruise(L, v0, v1, leg_v_max, a_max, j_max)
         t_leg = leg_time(L, v0, v1, vc, a_max, j_max)
         new = (t_leg < t_turn - 1e-9) & ~limited
         if not new.any():
@@ -90,13 +105,13 @@ def time_parametrise(
     slow = T > t_leg + 1e-9
     if slow.any():
         Ts, Ls = T[slow], L[slow]
-        vc[slow] = cruise_for_time(Ls, Ts, v_max, a_max, j_max)
+        vc[slow] = cruise_for_time(Ls, Ts, leg_v_max[slow], a_max, j_max)
         crawl = slow & moving & (vc < speed_min)
         if crawl.any():
             # Fly stop-to-stop at speed_min (legs > _EPS_LEG reach it for any sane a_max)
             # and finish the turn hovering at the arrival waypoint.
             Lc = L[crawl]
-            peak = np.minimum(speed_min, fastest_cruise(Lc, 0.0, 0.0, v_max, a_max, j_max))
+            peak = np.minimum(speed_min, fastest_cruise(Lc, 0.0, 0.0, leg_v_max[crawl], a_max, j_max))
             t_fly = leg_time(Lc, 0.0, 0.0, peak, a_max, j_max)
             hold[1:][crawl] += np.maximum(T[crawl] - t_fly, 0.0)
             vc[crawl], T[crawl] = peak, t_fly

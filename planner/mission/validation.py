@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.mission.blur import blur_pixels, turn_rates
 from planner.mission.config import FormatLimits, HOME, LAND, MissionError, ResolvedMissionConfig, TAKEOFF, _EPS_LEG
 from planner.mission.memo import BoundedMemo, array_key
 from planner.mission.model import Mission
@@ -54,7 +55,8 @@ def validate_missions(
     Rules, per UAV and waypoint: ``altitude`` (airborne waypoints within [altitude_min,
     altitude_max] above home), ``geofence`` (legs inside the polygon and under the ceiling),
     ``leg_length``, ``speed`` (commanded speeds of moving legs within [speed_min,
-    speed_max]), ``gimbal`` (pitch within the gimbal range), ``battery`` (sortie times),
+    speed_max]), ``blur`` (a photo passed in flight blurs at most ``max_blur_px``,
+    :mod:`planner.mission.blur`), ``gimbal`` (pitch within the gimbal range), ``battery`` (sortie times),
     ``clearance`` (the minimum distance from ``surface`` along every airborne leg, checked
     conservatively on samples ``clearance_step`` apart; the vertical take-off and landing
     legs only must not cross the surface), ``separation`` (between every pair of UAVs on a
@@ -166,6 +168,31 @@ def validate_missions(
                         "waypoint_count",
                         f"sortie {s} needs {count} {limits.name} items, more than the limit of {limits.max_items}",
                     )
+        passed = np.flatnonzero(m.photo & (m.v_junction > 1e-9))
+        if len(passed) and limits is not None and limits.photo_stop:
+            _fail(m, passed[0], "blur", f"{limits.name} takes photos only with the aircraft stopped at the waypoint")
+        if len(passed):
+            # A photo taken in passing: its motion blur at the flown speed and turn rate, with the
+            # nearest structure point (no structure: no distance, so no photo may be passed).
+            if surface is None:
+                _fail(m, passed[0], "blur", "a photo taken in passing needs the structure to bound its blur")
+            blur = blur_pixels(
+                m.v_junction[passed],
+                surface.distance(m.p[passed]),
+                pixel_angle=cfg.pixel_angle,
+                exposure_time=cfg.exposure_time,
+                turn_rate=turn_rates(m.n, m.t, m.hold)[passed],
+            )
+            bad = np.flatnonzero(blur > cfg.max_blur_px * (1 + 1e-6))
+            if len(bad):
+                k = int(passed[bad[0]])
+                _fail(
+                    m,
+                    k,
+                    "blur",
+                    f"the photo taken at {m.v_junction[k]:.2f} m/s blurs {blur[bad[0]]:.2f} px, more than "
+                    f"max_blur_px = {cfg.max_blur_px} (exposure {cfg.exposure_time} s)",
+                )
         if surface is not None and len(m.p) > 1:
             a, b = m.p[:-1], m.p[1:]
             vertical = np.isin(m.kind[1:], (TAKEOFF, LAND)) | (m.kind[1:] == HOME)

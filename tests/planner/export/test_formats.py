@@ -292,6 +292,11 @@ def test_kmz_entries_and_elements(plan):
 
 
 def test_litchi_csv_header_and_rows(plan):
+    # Built for Litchi (it takes photos standing), as the export pipeline builds them.
+    _, missions, config, surface = load_plan_dir(
+        plan["dir"], fmt="litchi", mission={"max_sortie_time": 40.0, "sortie_turnaround": 60.0}
+    )
+    plan = {**plan, "missions": missions, "config": config, "surface": surface}
     files = _render(plan, "litchi")
     sorties = _sorties(plan, "litchi")
     for name, content in files.items():
@@ -329,6 +334,15 @@ def test_litchi_csv_header_and_rows(plan):
         assert np.all((rows[:, 3] >= 0) & (rows[:, 3] < 360)) and np.all(rows[:, 38] == 0)
         actions = rows[:, 8:38:2]
         assert int(np.sum(actions == litchi.ACTION_PHOTO)) == int(sortie.photo.sum())
+        # Curve size 0 (Litchi stops there) exactly where the mission stops: every photo, every
+        # wait and both ends; a passed waypoint rounds its corner within the acceptance radius.
+        stopped = (sortie.v_junction[flown] <= 1e-9) | (sortie.hold[flown] > 0)
+        stopped[[0, -1]] = True
+        photo_rows = sortie.photo[flown]
+        assert photo_rows.any() and stopped[photo_rows].all()
+        assert np.all(rows[stopped, 4] == 0)
+        assert np.all(rows[~stopped, 4] > 0)
+        assert np.all(rows[:, 4] <= config.acceptance_radius + 1e-9)
 
 
 def test_litchi_rejects_more_than_99_waypoints_naming_uav_and_waypoint(tmp_path):
