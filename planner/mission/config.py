@@ -146,7 +146,9 @@ class MissionConfig:
     """Camera turn (rad) after which a new photo is taken even if ``photo_spacing`` is not
     reached."""
     photo_min_interval: float = param(default=1.0, unit="s", ge=0, le=3600)
-    """Smallest time (s) between two photos (camera cycle time); the UAV waits if needed."""
+    """Smallest time (s) between two photos (camera cycle time): the legs between two photos
+    are flown at most at their distance over it (no wait, which would be a stop); the UAV
+    waits only where ``speed_min`` is still too fast."""
     stop_for_photos: bool = False
     """Come to a stop at every photo waypoint (no motion blur at all). By default a photo
     waypoint is passed without stopping, at most at the speed whose motion blur stays within

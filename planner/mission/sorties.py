@@ -232,7 +232,9 @@ def _parametrise_sortie(
         if not len(shots) or d is None:
             break
         rate = turn_rates(n, t, hold)[shots]
-        blur = blur_pixels(v_j[shots], d[shots], pixel_angle=cfg.pixel_angle, exposure_time=cfg.exposure_time, turn_rate=rate)
+        blur = blur_pixels(
+            v_j[shots], d[shots], pixel_angle=cfg.pixel_angle, exposure_time=cfg.exposure_time, turn_rate=rate
+        )
         over = blur > cfg.max_blur_px * (1 - 1e-6)
         if not over.any():
             break
@@ -297,9 +299,7 @@ def _routes(
         if surface is not None and flags["photo"].any():
             distance[flags["photo"]] = surface.distance(ip[flags["photo"]])
         routes.append(
-            _Route(
-                uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home, distance=distance
-            )
+            _Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home, distance=distance)
         )
     homes = separated_homes(
         np.array([r.home for r in routes]),

@@ -193,6 +193,7 @@ def _check_missions(missions, mesh, summary, cfg, clearance_slack=0.0):
             theta = math.acos(float(np.clip(np.dot(d[k - 1], d[k]) / (n1 * n2), -1, 1)))
             lateral = m.v_junction[k] ** 2 * math.tan(theta / 2) / cfg.acceptance_radius
             assert lateral <= a_max * 1.02, f"UAV {m.uav} waypoint {k}: {lateral:.2f} m/s^2 in the corner"
+        _check_photo_blur(m, query, summary, cfg)
     # Separation over time, on a clock of our own, while at least one of the two is airborne.
     end = max(m.t[-1] for m in missions)
     grid = np.arange(0.0, end, 0.1)
@@ -202,6 +203,74 @@ def _check_missions(missions, mesh, summary, cfg, clearance_slack=0.0):
             up = (pos[i][:, 2] > ground + 0.05) | (pos[j][:, 2] > ground + 0.05)
             sep = np.linalg.norm(pos[i] - pos[j], axis=1)[up]
             assert sep.min() >= vehicle["min_separation"], f"UAVs {i}, {j}: {sep.min():.3f} m"
+
+
+def _pixel_angle(summary) -> float:
+    """Angle of one pixel of the scenario's camera, from its field of view and image width."""
+    camera = summary["scenario"]["perception"]
+    return 2 * math.tan(math.radians(camera.get("hfov_deg", 70.0)) / 2) / camera.get("image_width_px", 4000)
+
+
+def _check_photo_blur(m, query, summary, cfg):
+    """Every photo passed in flight: its blur from the speed flown at the photo (finite
+    differences of this file's own motion model), the distance to the true mesh and the camera
+    turn of the legs next to it (axis angle or heading change over the leg's flying time) stays
+    within max_blur_px; with stop_for_photos, every photo is taken standing."""
+    shots = np.flatnonzero(m.photo)
+    if cfg.stop_for_photos:
+        assert np.all(m.v_junction[shots] == 0), f"UAV {m.uav}: a photo passed in flight"
+        return
+    pixel = _pixel_angle(summary)
+    dist = query.on_surface(m.p[shots])[1] if len(shots) else np.zeros(0)
+    for k, d in zip(shots, dist):
+        h = 0.01
+        around = _positions(m, np.array([m.t[k] - h, m.t[k] + h]))
+        speed = float(np.linalg.norm(around[1] - around[0]) / (2 * h))
+        rate = 0.0
+        for a, b in ((k - 1, k), (k, k + 1)):
+            if a < 0 or b >= len(m.p):
+                continue
+            fly = m.t[b] - m.t[a] - m.hold[a]
+            axis = math.acos(float(np.clip(np.dot(m.n[a], m.n[b]), -1, 1)))
+            yaw = abs(
+                (math.atan2(m.n[b, 1], m.n[b, 0]) - math.atan2(m.n[a, 1], m.n[a, 0]) + math.pi) % (2 * math.pi)
+                - math.pi
+            )
+            rate = max(rate, max(axis, yaw) / max(fly, 1e-9))
+        rate = 0.0 if m.v_junction[k] == 0 else rate  # a photo taken standing, the turn done
+        blur = cfg.exposure_time * (speed / d + rate) / pixel
+        assert blur <= cfg.max_blur_px * 1.03 + 1e-3, (
+            f"UAV {m.uav} photo at waypoint {k}: {speed:.2f} m/s at {d:.2f} m blurs {blur:.2f} px"
+        )
+
+
+def _check_photo_speeds(items, sortie, mesh, summary, cfg):
+    """In a MAVLink mission as pymavlink reads it: every photo waypoint passed in flight is
+    approached at a DO_CHANGE_SPEED speed whose blur (at the true mesh distance) is within
+    max_blur_px, and is a NAV_WAYPOINT without hold; returns how many photos are passed."""
+    from planner.mission import TAKEOFF
+
+    nav = [k for k in range(len(sortie)) if sortie.kind[k] not in (HOME, TAKEOFF, LAND)]
+    query = trimesh.proximity.ProximityQuery(mesh)
+    pixel = _pixel_angle(summary)
+    speed, seen, passed = None, -1, 0
+    for i, it in enumerate(items):
+        if it.command == 178:
+            speed = it.param2
+        elif it.command == 16:
+            seen += 1
+            k = nav[seen]
+            photo = i + 1 < len(items) and items[i + 1].command == 2000
+            assert photo == bool(sortie.photo[k])
+            if photo and sortie.v_junction[k] > 0:
+                passed += 1
+                assert it.param1 == 0  # no hold: passed
+                d = float(query.on_surface(sortie.p[k][None])[1][0])
+                assert cfg.exposure_time * speed / d / pixel <= cfg.max_blur_px * 1.001, (
+                    f"photo at waypoint {k} approached at {speed} m/s, {d:.2f} m from the structure"
+                )
+    assert seen == len(nav) - 1
+    return passed
 
 
 WPML = "{http://www.dji.com/wpmz/1.0.2}"
@@ -290,6 +359,7 @@ def export_every_format_and_check(planned, tmp_path, upload):
 
     raw, received = upload
     packer = mavlink.MAVLink(io.BytesIO(), srcSystem=255)
+    passed_photos = 0
     for fmt, fw in TARGETS:
         out = tmp_path / f"{fmt}_{fw}"
         (target,) = export_plan_dir(planned["dir"], fmt=fmt, home=HOME_GEO, out=out, firmware=fw)
@@ -304,6 +374,8 @@ def export_every_format_and_check(planned, tmp_path, upload):
             if fmt == "waypoints":
                 loader = mavwp.MAVWPLoader()
                 assert loader.load(str(path)) == len(content.decode().strip().splitlines()) - 1
+                items = [loader.wp(i) for i in range(1, loader.count())]  # item 0: home
+                passed_photos += _check_photo_speeds(items, sorties[name], planned["mesh"], planned["summary"], cfg)
                 data = raw.import_mission_planner_mission(str(path))
             elif fmt == "plan":
                 doc = json.loads(content)
@@ -338,6 +410,7 @@ def export_every_format_and_check(planned, tmp_path, upload):
             while len(received) == before and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert len(received) > before and len(received[-1]) == len(data.mission_items)
+    assert passed_photos > 0  # photos are taken in flight by default
 
 
 def test_split_sorties_fit_every_cap_and_stay_safe(planned, tmp_path):
@@ -402,3 +475,14 @@ def _assert_within_a_max(result):
 
 def test_planner_samples_respect_a_max(planned):
     _assert_within_a_max(planned["result"])
+
+
+def test_photos_stop_where_the_user_asks(planned):
+    # Default: photos passed in flight (at their blur speed); stop_for_photos: every photo taken
+    # standing, and the mission is no faster for it.
+    _, passing, _, _ = load_plan_dir(planned["dir"], fmt="kmz")
+    _, stopping, cfg, _ = load_plan_dir(planned["dir"], fmt="kmz", mission={"stop_for_photos": True})
+    assert cfg.stop_for_photos
+    assert any((m.photo & (m.v_junction > 0)).any() for m in passing)
+    _check_missions(stopping, planned["mesh"], planned["summary"], cfg)
+    assert max(m.duration for m in stopping) >= max(m.duration for m in passing) - 1e-6

@@ -680,3 +680,27 @@ def test_axes_inserted_between_two_keep_within_their_gimbal_pitch():
     # Axes whose blend stays between their pitches are the plain normalised blend.
     c = np.array([1.0, 0.0, -1.0]) / math.sqrt(2)
     np.testing.assert_allclose(_blend_axes(a, c, f), _unit(a + f * (c - a)))
+
+
+def test_photo_speed_caps_bound_junction_and_arriving_leg():
+    from planner.mission.blur import blur_pixels, blur_speed_limit
+
+    # The blur speed and the blur it gives agree: at that speed the blur is the limit.
+    v = blur_speed_limit(6.0, pixel_angle=3.5e-4, exposure_time=1e-3, max_blur_px=1.0, turn_rate=0.1)
+    assert v == pytest.approx(6.0 * (3.5e-4 / 1e-3 - 0.1))
+    assert blur_pixels(v, 6.0, pixel_angle=3.5e-4, exposure_time=1e-3, turn_rate=0.1) == pytest.approx(1.0)
+    assert blur_speed_limit(6.0, pixel_angle=3.5e-4, exposure_time=1e-3, max_blur_px=1.0, turn_rate=1.0) == 0.0
+    # A straight line of waypoints 3 m apart: the capped one is passed at most at its cap, and the
+    # leg arriving there is commanded no faster; the others keep full speed.
+    p = np.column_stack([np.arange(10) * 3.0, np.zeros(10), np.zeros(10)])
+    n = np.tile([0.0, 1.0, 0.0], (10, 1))
+    v_cap = np.full(10, np.inf)
+    v_cap[5] = 0.7
+    leg_cap = np.full(10, np.inf)
+    leg_cap[5] = 0.7
+    kw = dict(v_max=3.0, a_max=2.0, yaw_rate_max=1.0, omega_max=1.0, j_max=8.0)
+    t, v_j, speed, _ = time_parametrise(p, n, v_cap=v_cap, leg_cap=leg_cap, **kw)
+    t0, v_j0, _, _ = time_parametrise(p, n, **kw)
+    assert 0 < v_j[5] <= 0.7 + 1e-12 and speed[5] <= 0.7 + 1e-12 and v_j[4] <= 0.7 + 1e-12
+    assert v_j0[5] > 2.0 and t[-1] > t0[-1]
+    assert speed[8] == pytest.approx(3.0)
