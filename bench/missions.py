@@ -16,8 +16,9 @@ written as a PLY point cloud with each point's station), the inspection planner 
 exporter's own rules) and its missions are summarised (:mod:`planner.export.summary`).
 
 Prints per structure: camera coverage (same model for all), whether the plan completed, the
-simulated mission time of the plan and the flown makespan of the exported missions, sorties
-per format, peak acceleration and jerk of the planner's samples (finite differences) and of
+simulated mission time of the plan and the flown makespan of the exported missions (the first
+format's, then every format's: the item caps cut MAVLink and Litchi missions into more
+sorties), sorties per format, photos passed in flight (not stopped at) per format, peak acceleration and jerk of the planner's samples (finite differences) and of
 the time-parametrised missions, min AGL / clearance / separation of the missions, and the
 planner's safety flags. CPU time (``time.process_time``) and the load average are printed
 with every row: the machine is shared, wall times under load mean little.
@@ -141,6 +142,10 @@ def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: in
         sorties = [r for u in summary["uavs"] for r in u["sorties"]]
         row["sorties"][key] = sum(m.n_sorties for m in missions)
         row.setdefault("mission_makespan_s", max(m.duration for m in missions))
+        row.setdefault("makespans", {})[key] = max(m.duration for m in missions)
+        photos = np.concatenate([m.photo for m in missions])
+        passed = np.concatenate([m.photo & (m.v_junction > 1e-9) for m in missions])
+        row.setdefault("photos_passed", {})[key] = (int(passed.sum()), int(photos.sum()))
         row["mission_peak_accel"] = max(row.get("mission_peak_accel", 0.0), max(r["peak_accel_mps2"] for r in sorties))
         row["mission_peak_jerk"] = max(row.get("mission_peak_jerk", 0.0), max(r["peak_jerk_mps3"] for r in sorties))
         row["min_agl"] = min(r["min_agl_m"] for r in sorties)
@@ -195,6 +200,10 @@ def main(argv=None) -> int:
                 flush=True,
             )
             print(f"  sorties per format: {sorties}")
+            spans = ", ".join(f"{k} {v:.0f}" for k, v in row.get("makespans", {}).items())
+            print(f"  makespan per format (s): {spans}")
+            passed = ", ".join(f"{k} {a}/{b}" for k, (a, b) in row.get("photos_passed", {}).items())
+            print(f"  photos passed in flight / photos: {passed}")
             for key, err in row["errors"].items():
                 print(f"  {key}: refused: {err}")
             print(

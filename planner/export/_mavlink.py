@@ -129,7 +129,9 @@ def mission_items(
             )
             continue
         speed = float(max(sortie.speed[k], 0.1))
-        if speed_now is None or abs(speed - speed_now) > 0.05:
+        # A slower leg is always commanded (a photo's blur speed is an upper bound); a faster one
+        # only from 0.05 m/s up (flying a little slower than planned is safe, and saves items).
+        if speed_now is None or speed < speed_now - 1e-3 or speed > speed_now + 0.05:
             items.append(Item(DO_CHANGE_SPEED, MAV_FRAME_MISSION, (1.0, speed, -1.0, 0.0, 0.0, 0.0, 0.0)))
             speed_now = speed
         if not px4 and (yaw_now is None or abs(((heading[k] - yaw_now) + 180) % 360 - 180) > 0.1):

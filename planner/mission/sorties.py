@@ -245,8 +245,9 @@ def _parametrise_sortie(
             max_blur_px=cfg.max_blur_px * (1 - 1e-3),
             turn_rate=rate[over],
         )
-        v_cap = v_cap.copy()
+        v_cap, leg_cap = v_cap.copy(), leg_cap.copy()
         v_cap[shots[over]] = np.minimum(v_cap[shots[over]], 0.95 * lower if attempt < 3 else 0.0)
+        leg_cap[shots[over]] = np.minimum(leg_cap[shots[over]], np.maximum(v_cap[shots[over]], cfg.speed_min))
         t, v_j, speed, hold = timed(stop, base.copy(), v_cap)
         shots = np.flatnonzero(photo & (v_j > 0))
     if cfg.photo_min_interval > 0 and photo.sum() > 1:

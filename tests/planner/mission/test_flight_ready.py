@@ -479,10 +479,13 @@ def test_planner_samples_respect_a_max(planned):
 
 def test_photos_stop_where_the_user_asks(planned):
     # Default: photos passed in flight (at their blur speed); stop_for_photos: every photo taken
-    # standing, and the mission is no faster for it.
-    _, passing, _, _ = load_plan_dir(planned["dir"], fmt="kmz")
-    _, stopping, cfg, _ = load_plan_dir(planned["dir"], fmt="kmz", mission={"stop_for_photos": True})
+    # standing.
+    _, passing, _, _ = load_plan_dir(planned["dir"], fmt="waypoints", firmware="px4")
+    _, stopping, cfg, _ = load_plan_dir(
+        planned["dir"], fmt="waypoints", firmware="px4", mission={"stop_for_photos": True}
+    )
     assert cfg.stop_for_photos
     assert any((m.photo & (m.v_junction > 0)).any() for m in passing)
     _check_missions(stopping, planned["mesh"], planned["summary"], cfg)
-    assert max(m.duration for m in stopping) >= max(m.duration for m in passing) - 1e-6
+    # (No claim on the makespans: passing photos needs speed-change items, and under a MAVLink
+    # item cap that can mean more sorties, each with a turnaround.)
