@@ -15,6 +15,7 @@ from planner.mission.blur import blur_pixels, blur_speed_limit, turn_rates
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
 from planner.mission.thinning import select_photos, smooth_directions, thin_samples
+from planner.mission.profile import leg_time_scalar, reachable_speed_scalar
 from planner.mission.timing import time_parametrise
 from planner.mission.transit import _transit, separated_homes
 from planner.scenario import MODE_NAMES, AgentTrajectory
@@ -144,6 +145,12 @@ def _sortie_points(
     return p, n, kind, photo
 
 
+def _stop_to_stop_time(L: float, cfg: ResolvedMissionConfig) -> float:
+    """Fastest time (s) of a leg of ``L`` m from a stop to a stop."""
+    top = min(cfg.v_max, reachable_speed_scalar(0.0, 0.5 * L, cfg.a_max, cfg.j_max))
+    return leg_time_scalar(L, 0.0, 0.0, top, cfg.a_max, cfg.j_max)
+
+
 def _photo_caps(p, photo, distance, cfg: ResolvedMissionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Speed caps of one sortie's photos before any turn: ``(v_cap (W,), leg_cap (W,))``. A photo
     is passed at most at its blur speed (:func:`planner.mission.blur.blur_speed_limit`, turn
@@ -165,8 +172,16 @@ def _photo_caps(p, photo, distance, cfg: ResolvedMissionConfig) -> tuple[np.ndar
         max_blur_px=cfg.max_blur_px,
     )
     # The leg arriving at a photo is commanded at most at the photo's speed: the autopilot flies
-    # a leg at its commanded speed and cannot be told to pass a point slower than that.
-    leg_cap[shots] = np.maximum(v_cap[shots], cfg.speed_min)
+    # a leg at its commanded speed and cannot be told to pass a point slower than that. Where
+    # that crawl takes longer than flying the leg stop to stop at full speed (a low blur speed
+    # close to the structure), the photo is taken standing instead.
+    L = np.zeros(W)
+    L[1:] = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    for k in shots[v_cap[shots] > 0]:
+        if _stop_to_stop_time(L[k], cfg) < L[k] / max(v_cap[k], cfg.speed_min):
+            v_cap[k] = 0.0
+    passing = shots[v_cap[shots] > 0]
+    leg_cap[passing] = np.maximum(v_cap[passing], cfg.speed_min)
     if cfg.photo_min_interval > 0 and len(shots) > 1:
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
         gap_speed = np.maximum((arc[shots[1:]] - arc[shots[:-1]]) / cfg.photo_min_interval, cfg.speed_min)
@@ -245,9 +260,20 @@ def _parametrise_sortie(
             max_blur_px=cfg.max_blur_px * (1 - 1e-3),
             turn_rate=rate[over],
         )
+        # Where the turn leaves less than a quarter of the translation's speed (or less than
+        # speed_min), stop for the photo rather than crawl the whole leg into it.
+        still = blur_speed_limit(
+            d[shots[over]], pixel_angle=cfg.pixel_angle, exposure_time=cfg.exposure_time, max_blur_px=cfg.max_blur_px
+        )
+        L = np.linalg.norm(p[shots[over]] - p[shots[over] - 1], axis=1)
+        standing = np.array([_stop_to_stop_time(x, cfg) for x in L])
+        crawl = (lower < np.maximum(0.25 * still, cfg.speed_min)) | (L / np.maximum(lower, 1e-9) > standing)
+        crawl |= attempt == 3
+        lower = np.where(crawl, 0.0, 0.95 * lower)
         v_cap, leg_cap = v_cap.copy(), leg_cap.copy()
-        v_cap[shots[over]] = np.minimum(v_cap[shots[over]], 0.95 * lower if attempt < 3 else 0.0)
-        leg_cap[shots[over]] = np.minimum(leg_cap[shots[over]], np.maximum(v_cap[shots[over]], cfg.speed_min))
+        v_cap[shots[over]] = np.minimum(v_cap[shots[over]], lower)
+        moving = shots[over][~crawl]
+        leg_cap[moving] = np.minimum(leg_cap[moving], np.maximum(v_cap[moving], cfg.speed_min))
         t, v_j, speed, hold = timed(stop, base.copy(), v_cap)
         shots = np.flatnonzero(photo & (v_j > 0))
     if cfg.photo_min_interval > 0 and photo.sum() > 1:

@@ -417,7 +417,9 @@ def test_split_sorties_fit_every_cap_and_stay_safe(planned, tmp_path):
     # A short battery forces hand-overs in the middle of the work: every sortie still fits
     # each format's item cap and the whole fleet passes the independent checks.
     caps = {("plan", "px4"): 500, ("plan", "ardupilot"): 700, ("litchi", "px4"): 99}
-    _, whole, _, _ = load_plan_dir(planned["dir"], fmt="json")
+    # Of the UAVs' own flying time: synchronised, a fleet that passes its photos in flight runs
+    # ahead of the plan's clock and slows down to it, and a shorter sortie needs less of that.
+    _, whole, _, _ = load_plan_dir(planned["dir"], fmt="json", mission={"synchronise": False})
     battery = round(max(40.0, 0.55 * max(m.flight_time for m in whole)))
     for (fmt, fw), cap in caps.items():
         _, missions, cfg, _ = load_plan_dir(
