@@ -175,7 +175,7 @@ def _split_route_at(r: _Route, cut: float) -> int:
     return k + 1
 
 
-def _synchronise(pieces: list[_Piece], cfg, rounds: int = 3) -> list[_Piece]:
+def _synchronise(pieces: list[_Piece], cfg, rounds: int = 12) -> list[_Piece]:
     """Copies of one fleet sortie's pieces with waits added so that no UAV reaches a waypoint
     of simulated time ``s`` before every other UAV has reached all its waypoints of time
     ``<= s`` (the slowest sets the pace). One sweep over all inspection waypoints in order of
@@ -183,7 +183,9 @@ def _synchronise(pieces: list[_Piece], cfg, rounds: int = 3) -> list[_Piece]:
     between the same junction speeds, so the other legs keep their flying times), and what
     ``speed_min`` leaves over is a wait on the waypoint before. A wait needs a stop: where
     the waypoint before was passed in flight, the sortie is timed again with a stop there and
-    swept again (``rounds`` times; then every inspection waypoint of that UAV stops)."""
+    swept again (each round re-times, which can move the waits: ``rounds`` times, then every
+    inspection waypoint stops; 3 rounds left the open tower's and turbine's sorties in that
+    fallback, 12 let them converge)."""
     stops = [None if pc.sync_stop is None else pc.sync_stop.copy() for pc in pieces]
     for attempt in range(rounds + 1):
         trial = [dataclasses.replace(pc, sync_stop=st) for pc, st in zip(pieces, stops)]
