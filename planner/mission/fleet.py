@@ -1,5 +1,8 @@
 """The fleet on one clock: sorties cut at the same simulated time, synchronisation, staggered
-take-offs and returns, and de-confliction with the validator's own separation check."""
+take-offs and returns, and de-confliction with the validator's own separation check.
+
+One module because every step re-times the same fleet sortie and the next step works on what
+the previous one left (the de-confliction synchronises again after each wait)."""
 
 from __future__ import annotations
 
