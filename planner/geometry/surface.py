@@ -1,8 +1,10 @@
 """Distance, clearance and visibility queries against a structure's surface.
 
-One :class:`SurfaceQuery` wraps either a triangle mesh (open3d ``RaycastingScene``) or a
-point cloud (scipy ``cKDTree``; the surface is the points, so distances are to the nearest
-point). Every planner and the mission validator use it for clearance, and the camera
+One :class:`SurfaceQuery` wraps either a triangle mesh or a point cloud (scipy ``cKDTree``;
+the surface is the points, so distances are to the nearest point). A mesh of up to
+:data:`SMALL_MESH_FACES` triangles is queried by :class:`planner.geometry.small_mesh.SmallMesh`
+(float64, compiled when numba is on: no open3d import, ~1 s of CPU, and no 0.2 ms fixed cost
+per query), a larger one by an open3d ``RaycastingScene``. Every planner and the mission validator use it for clearance, and the camera
 perception model for occlusion.
 
 Coordinates are shifted by ``origin`` (the centre of the bounding box) before they reach
@@ -15,9 +17,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-__all__ = ["SurfaceQuery", "o3d_tensor", "raycasting_scene"]
+__all__ = ["SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
+
+SMALL_MESH_FACES = 8192
+"""Meshes with at most this many triangles use :class:`planner.geometry.small_mesh.SmallMesh`
+(the thesis sinusoid has 5,120; the wind turbine asset, 11,916, stays on open3d)."""
 
 _COARSE = 8
 """segment_min_distance queries every ``_COARSE``-th sample first."""
@@ -72,7 +77,15 @@ class SurfaceQuery:
             self.vertices = vertices
             self.origin = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
             self.kind = "mesh"
-            self._scene = raycasting_scene(vertices, self.faces, self.origin)
+            self._scene = None
+            self._small = None
+            if 0 < len(self.faces) <= SMALL_MESH_FACES:
+                # deferred: numpy-only unless the mesh is small enough for it
+                from planner.geometry.small_mesh import SmallMesh
+
+                self._small = SmallMesh(vertices - self.origin, self.faces)
+            else:
+                self._scene = raycasting_scene(vertices, self.faces, self.origin)
             self._tree = None
             self.closed = _is_closed(vertices, self.faces)
         elif points is not None:
@@ -80,8 +93,12 @@ class SurfaceQuery:
             self.points = points
             self.origin = 0.5 * (points.min(axis=0) + points.max(axis=0))
             self.kind = "points"
+            # deferred: scipy only for point clouds
+            from scipy.spatial import cKDTree
+
             self._tree = cKDTree(points - self.origin)
             self._scene = None
+            self._small = None
             self.closed = False
             # A point cloud has no surface between its points; treat each point as a ball of
             # this radius for ray blocking (about the sampling spacing).
@@ -113,6 +130,9 @@ class SurfaceQuery:
         if len(p) == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         local = p - self.origin
+        if self._small is not None:
+            dist, c, face = self._small.closest(local)
+            return dist, c + self.origin, self._small.normals[face]
         if self._scene is not None:
             ans = self._scene.compute_closest_points(o3d_tensor(local.astype(np.float32)))
             c = ans["points"].numpy().astype(np.float64)
@@ -136,8 +156,11 @@ class SurfaceQuery:
         point clouds and open meshes (a floor plate, a facade), which have no inside: the
         parity test would call points beside them "inside" at random."""
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        if self._scene is None or not self.closed or len(p) == 0:
+        if self.kind != "mesh" or not self.closed or len(p) == 0:
             return np.zeros(len(p), dtype=bool)
+        if self._scene is None:
+            # A closed small mesh: open3d's parity test, built at the first inside() call.
+            self._scene = raycasting_scene(self.vertices, self.faces, self.origin)
         occ = self._scene.compute_occupancy(o3d_tensor((p - self.origin).astype(np.float32)))
         return occ.numpy().astype(bool)
 
@@ -234,6 +257,13 @@ class SurfaceQuery:
         ok = length > 1e-12
         if not ok.any():
             return out
+        if self._small is not None:
+            unit = d[ok] / length[ok, None]
+            t_hit = self._small.first_hit(a[ok] - self.origin, unit, length[ok])
+            frac = t_hit / length[ok]
+            frac[~np.isfinite(frac) | (frac >= 1.0)] = np.inf
+            out[ok] = frac
+            return out
         if self._scene is not None:
             rays = np.concatenate([a[ok] - self.origin, d[ok] / length[ok, None]], axis=1).astype(np.float32)
             t_hit = self._scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy().astype(np.float64)
@@ -271,7 +301,7 @@ class SurfaceQuery:
         origins, targets = np.broadcast_arrays(origins, targets)
         length = np.linalg.norm(targets - origins, axis=1)
         frac = self.first_hit_fraction(origins, targets)
-        margin = target_margin if self._scene is not None else max(target_margin, 1.5 * self.point_radius)
+        margin = target_margin if self.kind == "mesh" else max(target_margin, 1.5 * self.point_radius)
         return ~(frac * length < length - margin)
 
 
