@@ -408,6 +408,23 @@ class SwitchingMixin(TeamState):
             u = pts[bad] - c[bad]
             nu = _norm(u)
             u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
+            if self.floor is not None:
+                # A push through the floor would be undone by the clamp (a point on a face
+                # looking down at the floor, e.g. a structure's base, stays on it): push
+                # sideways instead, away from the structure's centre where the face gives no
+                # horizontal direction. (open3d's float32 rounding used to hide this: its
+                # closest point was off by ~1e-7 m in a random direction.)
+                through = c[bad, 2] + u[:, 2] * self.d_safe < self.floor
+                if through.any():
+                    side = u[through].copy()
+                    side[:, 2] = 0.0
+                    weak = _norm(side) < 1e-6
+                    away = pts[bad][through] - self.surface.origin
+                    away[:, 2] = 0.0
+                    side[weak] = away[weak]
+                    still = _norm(side) < 1e-9
+                    side[still] = [1.0, 0.0, 0.0]
+                    u[through] = _unit(side)
             pts[bad] = c[bad] + u * (self.d_safe * (1 + 1e-6))
             if self.floor is not None:
                 pts[:, 2] = np.maximum(pts[:, 2], self.floor)
