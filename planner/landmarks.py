@@ -28,9 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph
-from scipy.spatial import cKDTree
 from planner.errors import InputError
 
 from planner.geometry.pointcloud.normals import visibility_sign
@@ -38,7 +35,7 @@ from planner.geometry.surface import o3d_tensor, raycasting_scene
 from planner.geometry.exchange.ply import PLY_TYPES, binary_columns
 from planner.geometry.exchange import ply
 from planner.geometry.exchange.common import StructureError, StructureLimits
-from planner.geometry.pointcloud import prepare_cloud
+from planner.geometry.neighbours import PointIndex, pairs_within
 
 __all__ = [
     "Landmarks",
@@ -149,6 +146,9 @@ def grid_landmarks(structure, *, shape: tuple[int, int] = (25, 25)) -> Landmarks
             z = np.full(len(xy), lo[2])
     else:
         pts = structure.points
+        # deferred: scipy only for point clouds
+        from scipy.spatial import cKDTree
+
         tree = cKDTree(pts[:, :2])
         r = 0.75 * max(dx, dy)
         near = tree.query_ball_point(xy, r)
@@ -317,25 +317,24 @@ def _consistent_winding(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     parity = (forward[a] == forward[b]).astype(np.int8)  # same direction -> inconsistent
     ok = fa != fb
     fa, fb, parity = fa[ok], fb[ok], parity[ok]
-    # Union of edge-sharing faces (any edge count) gives the components.
-    g = sparse.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)).tocsr()
-    n_comp, comp = csgraph.connected_components(g, directed=False)
+    # Union of edge-sharing faces (any edge count) gives the components, numbered by their
+    # lowest face (as scipy's connected_components numbers them).
+    comp = _components(n_f, fa, fb)
+    n_comp = int(comp.max()) + 1 if n_f else 0
     # Spanning forest from a virtual root (index n_f) linked to one face per component.
     first = np.unique(comp, return_index=True)[1]
     rows = np.r_[fa, fb, np.full(len(first), n_f)]
     cols = np.r_[fb, fa, first]
     vals = np.r_[parity, parity, np.zeros(len(first), np.int8)].astype(np.float64) + 1.0
-    w = sparse.coo_matrix((vals, (rows, cols)), shape=(n_f + 1, n_f + 1)).tocsr()
-    w.sum_duplicates()
-    w.data = np.minimum(w.data, 2.0)  # duplicate pairs (two shared edges) -> keep a flag
-    _, pred = csgraph.breadth_first_order(w, n_f, directed=True, return_predecessors=True)
+    # Duplicate pairs (two shared edges) sum, capped at 2 -> keep a flag.
+    pred, pred_val = _breadth_first_tree(n_f + 1, rows, cols, vals, n_f, cap=2.0)
     ptr = pred.copy()
     ptr[n_f] = n_f
     ptr[ptr < 0] = np.flatnonzero(ptr < 0)
     nodes = np.arange(n_f + 1)
     edge_par = np.zeros(n_f + 1, np.int8)
     has = nodes != ptr
-    edge_par[has] = (np.asarray(w[ptr[has], nodes[has]]).ravel() - 1.0).astype(np.int8)
+    edge_par[has] = (pred_val[has] - 1.0).astype(np.int8)
     acc = edge_par.copy()
     # Pointer jumping: acc[n] becomes the parity of the whole path from n to the root.
     while True:
@@ -349,6 +348,60 @@ def _consistent_winding(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     edge_comp = comp[face_of[order[uniq_start]]]
     bad = np.bincount(edge_comp[counts != 2], minlength=n_comp) > 0
     return flip, comp, ~bad
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(n,) int``: connected component of each node of the undirected graph with edges
+    ``a[k] - b[k]``, numbered in the order of their lowest node (scipy's
+    ``connected_components`` numbering). Minimum-label propagation with pointer jumping: a
+    label is always a node of the same component and only decreases, so at the fixed point
+    every component carries its lowest node."""
+    label = np.arange(n)
+    while len(a):
+        low = np.minimum(label[a], label[b])
+        np.minimum.at(label, a, low)
+        np.minimum.at(label, b, low)
+        while True:
+            jumped = label[label]
+            if np.array_equal(jumped, label):
+                break
+            label = jumped
+        if np.array_equal(label[a], label[b]):
+            break
+    return np.unique(label, return_inverse=True)[1].ravel()
+
+
+def _breadth_first_tree(
+    n: int, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, root: int, cap: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Breadth-first tree from ``root`` of the directed graph on ``n`` nodes with edges
+    ``rows[k] -> cols[k]`` (duplicates' values summed, capped at ``cap``): ``(predecessor
+    (n,) int, -9999 where unreached or the root; value (n,) of the edge from the
+    predecessor)``. The tree of scipy's ``breadth_first_order`` on the CSR matrix of those
+    edges: nodes leave the queue level by level in discovery order and look at their
+    neighbours in increasing index, the first to find a node is its predecessor."""
+    key = rows.astype(np.int64) * n + cols
+    uniq, inverse = np.unique(key, return_inverse=True)
+    value = np.minimum(np.bincount(inverse.ravel(), weights=vals, minlength=len(uniq)), cap)
+    src, dst = uniq // n, uniq % n
+    indptr = np.r_[0, np.cumsum(np.bincount(src, minlength=n))]
+    pred = np.full(n, -9999, dtype=np.int64)
+    pred_val = np.zeros(n)
+    seen = np.zeros(n, dtype=bool)
+    seen[root] = True
+    frontier = np.array([root])
+    while len(frontier):
+        start, count = indptr[frontier], indptr[frontier + 1] - indptr[frontier]
+        edge = np.repeat(start - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+        new = ~seen[dst[edge]]
+        edge = edge[new]
+        _, first = np.unique(dst[edge], return_index=True)
+        edge = edge[np.sort(first)]  # discovery order
+        found = dst[edge]
+        pred[found], pred_val[found] = src[edge], value[edge]
+        seen[found] = True
+        frontier = found
+    return pred, pred_val
 
 
 def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:
@@ -478,7 +531,7 @@ def _sample_mesh(structure, *, count, spacing, rng, keep_fn, drop_hidden) -> Lan
         return Landmarks(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), r)
     # Each landmark stands for the candidates nearest to it (the surface is uniformly
     # sampled by the candidates, so their share of the area is the count share).
-    _, owner = cKDTree(q[kept]).query(q)
+    _, owner = PointIndex(q[kept]).query(q)
     area = np.bincount(owner, minlength=len(kept)) * (total / n_cand)
     return Landmarks(q[kept], m[kept], area, float(r))
 
@@ -490,7 +543,7 @@ def _poisson_select(q: np.ndarray, r: float, rng) -> np.ndarray:
     if k == 0:
         return np.zeros(0, dtype=np.int64)
     priority = rng.permutation(k)
-    pairs = cKDTree(q).query_pairs(r * (1 - 1e-9), output_type="ndarray")
+    pairs = pairs_within(q, r * (1 - 1e-9))
     first = priority[pairs[:, 0]] < priority[pairs[:, 1]]
     lo = np.where(first, pairs[:, 0], pairs[:, 1])
     hi = np.where(first, pairs[:, 1], pairs[:, 0])
@@ -575,6 +628,9 @@ def _cloud_area(p: np.ndarray, rng, k: int = 16) -> tuple[float, float]:
     exact on the turbine's visible surface.
     """
     k = min(k, len(p) - 1)
+    # deferred: scipy only for point clouds
+    from scipy.spatial import cKDTree
+
     d, _ = cKDTree(p).query(p[rng.choice(len(p), size=min(len(p), 5000), replace=False)], k=k + 1)
     return len(p) * float(np.mean(np.pi * d[:, k] ** 2)) / max(k - 0.5, 0.5), float(np.median(d[:, 1])) or 1e-3
 
@@ -583,6 +639,9 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
     """Landmarks on a point cloud: cleaned and oriented once (:mod:`planner.geometry.pointcloud`),
     then Poisson-disk selection among the confidently oriented points (the others are dropped:
     :func:`planner.geometry.pointcloud.cloud_report` gives their share)."""
+
+    # deferred: the point-cloud pipeline (scipy) only for point clouds
+    from planner.geometry.pointcloud import prepare_cloud
 
     prepared = prepare_cloud(structure)
     p, n = prepared.points[prepared.confident], prepared.normals[prepared.confident]
@@ -607,6 +666,6 @@ def _sample_points(structure, *, count, spacing, rng, keep_fn) -> Landmarks:
         kept = kept[:count]
     if len(kept) == 0:
         return Landmarks(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), r)
-    _, owner = cKDTree(q[kept]).query(q)
+    _, owner = PointIndex(q[kept]).query(q)
     area = np.bincount(owner, minlength=len(kept)) * (area_est / max(len(cand), 1))
     return Landmarks(q[kept], m[kept], area, float(r))

@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from planner.geometry.neighbours import PointIndex
 from planner.perception import make_perception
 
 __all__ = [
@@ -59,7 +60,7 @@ def sample_weights(t: np.ndarray) -> np.ndarray:
 
 
 def cumulated_coverage(
-    trajectories, q: np.ndarray, m: np.ndarray, model, *, tree: cKDTree | None = None, max_step: float | None = None
+    trajectories, q: np.ndarray, m: np.ndarray, model, *, tree: PointIndex | None = None, max_step: float | None = None
 ) -> np.ndarray:
     """Cumulated coverage ``(M,)`` of landmarks ``q, m: (M, 3)`` over ``trajectories``.
 
@@ -67,7 +68,7 @@ def cumulated_coverage(
     (:class:`planner.scenario.AgentTrajectory`). ``model``: a perception model
     (:mod:`planner.perception`). Samples are first resampled so that no step exceeds
     ``max_step`` seconds (default: no resampling). Landmarks beyond the model's sensing
-    radius of a sample are culled with a KD-tree, so the cost is proportional to the
+    radius of a sample are culled (:class:`planner.geometry.neighbours.PointIndex`), so the cost is proportional to the
     landmarks actually in view.
     """
     q = np.asarray(q, dtype=np.float64)
@@ -75,7 +76,7 @@ def cumulated_coverage(
     coverage = np.zeros(len(q))
     if len(q) == 0:
         return coverage
-    tree = tree or cKDTree(q)
+    tree = tree or PointIndex(q)
     radius = float(model.sensing_radius)
     if not np.isfinite(radius):
         radius = float(np.linalg.norm(np.ptp(q, axis=0))) + 1.0
@@ -86,7 +87,7 @@ def cumulated_coverage(
         p, n, w = _merge_repeated_poses(p[keep], n[keep], w[keep])
         neighbours = tree.query_ball_point(p, r=radius)
         for pk, nk, wk, idx in zip(p, n, w, neighbours):
-            if not idx:
+            if len(idx) == 0:
                 continue
             idx = np.asarray(idx)
             per = model.value(pk[None], nk[None], q[idx], m[idx])[0]

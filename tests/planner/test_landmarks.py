@@ -7,10 +7,15 @@ import numpy as np
 import open3d as o3d
 import pytest
 import trimesh
+from scipy import sparse as _sparse
+from scipy.sparse import csgraph as _csgraph
 from scipy.spatial import cKDTree
 
 from planner.assets import find_structure
 from planner.landmarks import (
+    _breadth_first_tree,
+    _components,
+    _consistent_winding,
     LandmarkError,
     Landmarks,
     load_landmarks,
@@ -363,3 +368,128 @@ def test_panel_field_landmarks_face_up_like_their_faces():
     truth = field.face_normals[hit["primitive_ids"].numpy()]
     assert len(lm) == 600
     assert (np.einsum("ij,ij->i", lm.m, truth) > 0.99).all()
+
+
+# ------------------------------------------------------------------ winding without scipy
+
+
+def _scipy_winding(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scipy version of planner.landmarks._consistent_winding before it became numpy
+    (connected_components and breadth_first_order on sparse matrices): the reference.
+
+    Returns ``(flip (F,) bool, component (F,) int, closed (C,) bool)``; a component is
+    closed when each of its edges is shared by exactly two faces.
+    """
+    n_f = len(f)
+    directed = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    face_of = np.repeat(np.arange(n_f), 3)
+    lo = directed.min(axis=1)
+    hi = directed.max(axis=1)
+    forward = directed[:, 0] < directed[:, 1]
+    key = lo * (int(f.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    uniq_start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    counts = np.diff(np.r_[uniq_start, len(ks)])
+    # Manifold edges: exactly two faces.
+    two = uniq_start[counts == 2]
+    a, b = order[two], order[two + 1]
+    fa, fb = face_of[a], face_of[b]
+    parity = (forward[a] == forward[b]).astype(np.int8)  # same direction -> inconsistent
+    ok = fa != fb
+    fa, fb, parity = fa[ok], fb[ok], parity[ok]
+    # Union of edge-sharing faces (any edge count) gives the components.
+    g = _sparse.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_f, n_f)).tocsr()
+    n_comp, comp = _csgraph.connected_components(g, directed=False)
+    # Spanning forest from a virtual root (index n_f) linked to one face per component.
+    first = np.unique(comp, return_index=True)[1]
+    rows = np.r_[fa, fb, np.full(len(first), n_f)]
+    cols = np.r_[fb, fa, first]
+    vals = np.r_[parity, parity, np.zeros(len(first), np.int8)].astype(np.float64) + 1.0
+    w = _sparse.coo_matrix((vals, (rows, cols)), shape=(n_f + 1, n_f + 1)).tocsr()
+    w.sum_duplicates()
+    w.data = np.minimum(w.data, 2.0)  # duplicate pairs (two shared edges) -> keep a flag
+    _, pred = _csgraph.breadth_first_order(w, n_f, directed=True, return_predecessors=True)
+    ptr = pred.copy()
+    ptr[n_f] = n_f
+    ptr[ptr < 0] = np.flatnonzero(ptr < 0)
+    nodes = np.arange(n_f + 1)
+    edge_par = np.zeros(n_f + 1, np.int8)
+    has = nodes != ptr
+    edge_par[has] = (np.asarray(w[ptr[has], nodes[has]]).ravel() - 1.0).astype(np.int8)
+    acc = edge_par.copy()
+    # Pointer jumping: acc[n] becomes the parity of the whole path from n to the root.
+    while True:
+        nxt = ptr[ptr]
+        if np.array_equal(nxt, ptr):
+            break
+        acc = acc ^ acc[ptr]
+        ptr = nxt
+    flip = acc[:n_f].astype(bool)
+    # Closedness per component: every edge of the component used exactly twice.
+    edge_comp = comp[face_of[order[uniq_start]]]
+    bad = np.bincount(edge_comp[counts != 2], minlength=n_comp) > 0
+    return flip, comp, ~bad
+
+
+def _mobius(n: int = 24) -> np.ndarray:
+    """Faces of a Moebius strip (non-orientable: no winding agrees everywhere)."""
+    f = []
+    for i in range(n):
+        a, b = 2 * i, 2 * i + 1
+        c, d = (2 * (i + 1), 2 * (i + 1) + 1) if i < n - 1 else (1, 0)  # the half twist
+        f += [[a, b, c], [b, d, c]]
+    return np.array(f)
+
+
+def _winding_cases():
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    rng = np.random.default_rng(0)
+    scrambled = sphere.faces.copy()
+    flip = rng.random(len(scrambled)) < 0.4
+    scrambled[flip] = scrambled[flip][:, ::-1]
+    box = trimesh.creation.box().faces
+    two = np.vstack([sphere.faces, box + len(sphere.vertices)])
+    soup = np.arange(3 * 30).reshape(30, 3)  # no shared vertex: 30 components
+    doubled = np.array([[0, 1, 2], [2, 1, 0], [0, 1, 3]])  # two faces sharing all their edges
+    turbine = load_structure(find_structure("wind_turbine")).faces
+    return {
+        "sphere": sphere.faces,
+        "scrambled": scrambled,
+        "two parts": two,
+        "soup": soup,
+        "moebius": _mobius(),
+        "doubled": doubled,
+        "turbine": turbine,
+    }
+
+
+@pytest.mark.parametrize("case", list(_winding_cases()))
+def test_numpy_winding_is_the_scipy_one(case):
+    f = _winding_cases()[case]
+    flip, comp, closed = _consistent_winding(f)
+    ref_flip, ref_comp, ref_closed = _scipy_winding(f)
+    assert np.array_equal(comp, ref_comp)
+    assert np.array_equal(closed, ref_closed)
+    assert np.array_equal(flip, ref_flip)  # the same spanning forest, even where no winding agrees
+
+
+def test_components_and_breadth_first_tree_match_scipy_on_random_graphs():
+    rng = np.random.default_rng(1)
+    for n in (1, 5, 60, 400):
+        a, b = rng.integers(0, n, (2, n))
+        comp = _components(n, a, b)
+        g = _sparse.coo_matrix((np.ones(n), (a, b)), shape=(n, n)).tocsr()
+        n_ref, ref = _csgraph.connected_components(g, directed=False)
+        assert np.array_equal(comp, ref) and comp.max() + 1 == n_ref
+        vals = rng.integers(1, 3, n).astype(np.float64)
+        root = int(a[0])  # a node with an out-edge
+        pred, val = _breadth_first_tree(n, a, b, vals, root, cap=2.0)
+        w = _sparse.coo_matrix((vals, (a, b)), shape=(n, n)).tocsr()
+        w.sum_duplicates()
+        w.data = np.minimum(w.data, 2.0)
+        _, ref_pred = _csgraph.breadth_first_order(w, root, directed=True, return_predecessors=True)
+        assert np.array_equal(pred, ref_pred)
+        has = np.flatnonzero(pred >= 0)
+        assert len(has) > 0 or n == 1
+        assert np.array_equal(val[has], np.array([w[pred[j], j] for j in has]))

@@ -1,6 +1,7 @@
 """Building a planning problem: structure, landmarks and agent placement."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,3 +72,27 @@ def test_ground_contact_faces_are_dropped_by_default(tmp_path):
     assert (kept.m[:, 2] < -0.9).sum() >= 5
     with pytest.raises(ScenarioError, match="landmarks.ground_contact_margin: must be >= 0"):
         _scenario(tmp_path, box, landmarks={"ground_contact_margin": -1})
+
+
+def test_the_thesis_plans_load_neither_open3d_nor_scipy():
+    """A small mesh and a few hundred landmarks need neither (each ~0.4-1 s of CPU to import;
+    numba itself loads scipy.linalg for its BLAS check when its compiler target starts):
+    the thesis scenario's whole plan runs without them (planner.geometry.small_mesh,
+    planner.geometry.neighbours)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    code = (
+        "import sys\n"
+        "from planner.plan import run_plan\n"
+        "from planner.scenario import load_scenario\n"
+        "r = run_plan(load_scenario('assets/scenarios/thesis_ch7_sinusoid.json'))\n"
+        "assert r.completed\n"
+        "heavy = ('open3d', 'scipy.spatial', 'scipy.sparse', 'trimesh', 'matplotlib')\n"
+        "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root)}  # this tree's planner, not an installed one
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

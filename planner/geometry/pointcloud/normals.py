@@ -25,7 +25,6 @@ Whatever is still undecided is reported (fraction) and dropped from the landmark
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ["estimate_normals", "orient", "visibility_sign", "propagate", "cone_directions"]
 
@@ -58,6 +57,8 @@ def estimate_normals(
     """
     k = min(k, len(points))
     wide_k = min(wide_k, len(points))
+    from scipy.spatial import cKDTree  # deferred: scipy only for point clouds
+
     tree = cKDTree(points)
     if neighbours is not None and neighbours.shape[1] >= k:
         nb = neighbours[:, :k]
@@ -227,6 +228,8 @@ def _neighbours(points: np.ndarray, k: int, neighbours: np.ndarray | None) -> np
     if neighbours is not None and neighbours.shape[1] > k:
         return neighbours[:, 1 : k + 1]
     kk = min(k + 1, len(points))
+    from scipy.spatial import cKDTree  # deferred: scipy only for point clouds
+
     return cKDTree(points).query(points, k=kk)[1].reshape(len(points), -1)[:, 1:]
 
 

@@ -18,10 +18,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner.geometry.surface import SurfaceQuery, o3d_tensor, raycasting_scene, segment_samples
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 __all__ = ["splat_surface", "reconstruct_surface", "SurfaceReport", "CloudSurfaceQuery", "RayCaster"]
 
@@ -117,6 +121,8 @@ def reconstruct_surface(
     density_values = np.asarray(density, dtype=np.float64)
     n_poisson = len(f)
     if len(f):
+        from scipy.spatial import cKDTree  # deferred: scipy only for point clouds
+
         tree = cKDTree(points)
         low = density_values < np.quantile(density_values, density_quantile)
         centroid = v[f].mean(axis=1)
@@ -201,6 +207,8 @@ class CloudSurfaceQuery(SurfaceQuery):
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, points: np.ndarray):
         super().__init__(vertices=vertices, faces=faces)
         self.points = np.asarray(points, dtype=np.float64)
+        from scipy.spatial import cKDTree  # deferred: scipy only for point clouds
+
         self._raw_tree = cKDTree(self.points - self.origin)
         # Splats and membranes make no closed solid: "inside" is not defined.
         self.closed = False
@@ -304,7 +312,7 @@ class CloudSurfaceQuery(SurfaceQuery):
 
 
 def _surface_reach(
-    vertices: np.ndarray, faces: np.ndarray, raw_tree: cKDTree, origin: np.ndarray, share: float = 0.005
+    vertices: np.ndarray, faces: np.ndarray, raw_tree: "cKDTree", origin: np.ndarray, share: float = 0.005
 ) -> tuple[float, np.ndarray]:
     """``(reach, loose (F,) bool)``: an upper bound (m) on the distance from any point of the
     triangles not ``loose`` to the nearest point of ``raw_tree`` (coordinates about ``origin``),

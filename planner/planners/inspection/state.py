@@ -11,10 +11,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:  # annotations only: the types the team is built with
     from planner.cloud.repository import CloudRepository
+    from planner.geometry.neighbours import PointIndex
     from planner.geometry.roadmap import Roadmap
     from planner.geometry.surface import SurfaceQuery
     from planner.planners.inspection.config import InspectionConfig
@@ -92,8 +92,8 @@ class TeamState:
     _standoff: np.ndarray
     star_value: np.ndarray
     pose_failures: np.ndarray
-    _star_tree: cKDTree
-    _tree: cKDTree
+    _star_tree: PointIndex
+    _tree: PointIndex
     _roadmap: Roadmap | None
     _d_lb: np.ndarray
     _heading: np.ndarray

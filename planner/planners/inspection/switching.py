@@ -19,7 +19,6 @@ from planner.planners.inspection.kinematics import (
     _tilted,
     _unit,
 )
-from planner.geometry.roadmap import Roadmap
 
 
 def _way_distance(start: np.ndarray, ends: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -293,6 +292,9 @@ class SwitchingMixin(TeamState):
     def roadmap(self):
         """The transit roadmap around the structure (built on first use)."""
         if self._roadmap is None:
+            # deferred: the roadmap (scipy's graph search) only for a transit that needs it
+            from planner.geometry.roadmap import Roadmap
+
             # Edges keep min_clearance (plus half the sample buffer); path ends sit at the
             # full sample safety distance, so their first legs can pass the check.
             self._roadmap = Roadmap.build(

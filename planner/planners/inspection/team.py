@@ -4,9 +4,9 @@ bookkeeping and cloud accesses (seed 7.19)."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
+from planner.geometry.neighbours import PointIndex
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
 from planner.planners.inspection.kernels import (
     PAIR_CAMERA,
@@ -122,7 +122,7 @@ class InspectionTeam(MotionMixin):
         self.gamma = np.zeros(M) if track_truth else None
 
         # Landmark culling and visibility caches.
-        self._tree = cKDTree(self.q)
+        self._tree = PointIndex(self.q)
         self._view_radius = float(model.sensing_radius) + config.cull_margin
         self._cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
         self._cand_ref = np.full((N, 3), np.inf)
@@ -158,7 +158,7 @@ class InspectionTeam(MotionMixin):
         self._standoff = _norm(self.p_star - self.q)
         self.star_value = np.full(M, np.nan)  # perception at the target pose; nan: not refined yet
         self.pose_failures = np.zeros(M, dtype=np.int64)  # pose timeouts per landmark
-        self._star_tree = cKDTree(self.p_star)  # on the model's optimal poses (stable ordering)
+        self._star_tree = PointIndex(self.p_star)  # on the model's optimal poses (stable ordering)
         self._roadmap = roadmap
         self._d_lb = np.full(N, -np.inf)  # lower bound of each agent's surface distance
         self._heading = np.full((N, 3), np.nan)  # point a goal-directed agent flies to (nan: none)
