@@ -42,11 +42,13 @@ class PointIndex:
     def __len__(self) -> int:
         return len(self.data)
 
-    def query_ball_point(self, x: np.ndarray, r: float) -> list[np.ndarray]:
-        """Indices ``(K_i,) int`` of the points within ``r`` of each row of ``x: (Q, d)``."""
+    def query_ball_point(self, x: np.ndarray, r: float, return_sorted: bool | None = None) -> list[np.ndarray]:
+        """Indices ``(K_i,) int`` of the points within ``r`` of each row of ``x: (Q, d)``
+        (increasing for small sets; ``return_sorted`` is the KD-tree's option)."""
         x = np.asarray(x, dtype=np.float64).reshape(-1, self.data.shape[1])
         if self._tree is not None:
-            return [np.asarray(idx, dtype=np.int64) for idx in self._tree.query_ball_point(x, r=r)]
+            lists = self._tree.query_ball_point(x, r=r, return_sorted=return_sorted)
+            return [np.asarray(idx, dtype=np.int64) for idx in lists]
         out: list[np.ndarray] = []
         rows = max(1, _BLOCK // max(1, len(self.data)))
         for s in range(0, len(x), rows):

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner._jit import compiled
+from planner.geometry.neighbours import PointIndex
 
 
 def barrier(d: np.ndarray, rho: float, *, smooth: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +245,7 @@ class CoverageObjective:
         self.pair_kernel = _pair_distances_kernel.get() if self.jit else None
         """The compiled :func:`_pair_distances` (None: numpy)."""
         self._landmark_barrier_kernel = _landmark_barrier_kernel.get() if self.jit else None
-        self.tree = cKDTree(self.q)
+        self.tree = PointIndex(self.q)
         self._qT = np.ascontiguousarray(self.q.T)
         self._mT = np.ascontiguousarray(self.m.T)
         self._cull_at: np.ndarray | None = None

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from planner._jit import compiled
+from planner.geometry.neighbours import PointIndex
 from planner.scenario import (
     ScenarioError,
     VehicleLimits,
@@ -95,7 +95,7 @@ def _initial_owner(config: CoverageConfig, objective: CoverageObjective, p: np.n
                 f"coverage.initial_agent: must be < the number of UAVs ({n_agents}), got {config.initial_agent}"
             )
         return np.full(len(q), config.initial_agent, dtype=np.int64)
-    nearest = cKDTree(p).query(q)[1].astype(np.int64)
+    nearest = PointIndex(p).query(q)[1].astype(np.int64)
     if config.initial_assignment == "nearest":
         return nearest
     cols, F = objective.dense(p, n)
