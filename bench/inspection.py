@@ -1,7 +1,8 @@
 """Wall-clock and CPU figures of the chapter 7 inspection planner, against the targets of
 issue 21.
 
-Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling] [--big]``
+Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling] [--big]
+[--startup-only]``
 
 Prints
 
@@ -11,7 +12,8 @@ Prints
    the seed's dynamics against the defaults and both access-trigger sums side by side
    (completion time, accesses, peak acceleration and jerk, reversals), and the CPU time of a
    whole ``python -m planner.cli plan`` process of it (target <= 0.4 s) and of the
-   chapter 6 thesis scenario (``thesis_ch6_planar.json``, target <= 0.5 s);
+   chapter 6 thesis scenario (``thesis_ch6_planar.json``, target <= 0.5 s), and where a
+   process's start-up goes (fresh processes importing more and more of the plan path);
 2. the wind turbine scenario at 20,000 landmarks x 6 UAVs run to completion (target
    <= 2 s CPU); with ``--big`` also 100,000 x 16 (target <= 40 s);
 3. a scaling table: M = 1k, 10k, 100k landmarks on the turbine x N = 1, 4, 16 UAVs, camera
@@ -166,6 +168,45 @@ def bench_process(name: str = "thesis_ch7_sinusoid.json", target: float = 0.4, r
         flush=True,
     )
     record(f"plan process {name}, CPU s", "s", best, target)
+
+
+_STARTUP_STEPS = (
+    ("python (no imports)", "pass"),
+    ("numpy", "import numpy"),
+    ("planner.scenario (numpy, pydantic, the sections)", "import planner.scenario"),
+    (
+        "every module of the inspection plan path",
+        "import planner.cli, planner.plan, planner.planners.inspection, planner.metrics, planner.geometry.small_mesh",
+    ),
+    ("  + numba", "import planner.plan, planner.planners.inspection, planner.metrics, numba"),
+    (
+        "  + numba's compiler target and one cached kernel",
+        "import numpy as np, planner.plan, planner.planners.inspection, planner.metrics\n"
+        "from planner.geometry.small_mesh import SmallMesh\n"
+        "SmallMesh(np.eye(3), np.array([[0, 1, 2]])).closest(np.zeros((1, 3)))",
+    ),
+)
+
+
+def bench_startup(repeats: int = 3) -> None:
+    """Where a one-shot ``plan`` process's start-up goes: CPU of fresh processes that import
+    more and more of the plan path (best of ``repeats`` each; the differences are the
+    costs). Compare with :func:`bench_process` (the whole plan)."""
+    import resource
+    import subprocess
+
+    print(f"[start-up] CPU of a fresh python process (best of {repeats}); {load()}")
+    for name, code in _STARTUP_STEPS:
+        best = np.inf
+        for _ in range(repeats):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(
+                [sys.executable, "-c", code], check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}
+            )
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            best = min(best, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+        print(f"  {name:<52} {best:6.2f} s", flush=True)
+    print(f"[start-up] done; {load()}")
 
 
 def bench_thesis(repeats: int = 3) -> None:
@@ -329,12 +370,22 @@ def main() -> int:
     ap.add_argument("--skip-scaling", action="store_true")
     ap.add_argument("--big", action="store_true", help="also the turbine at 100,000 landmarks x 16 UAVs")
     ap.add_argument("--steps", type=int, default=25, help="steps per scaling cell")
+    ap.add_argument(
+        "--startup-only",
+        action="store_true",
+        help="only the start-up figures: thesis planning, the whole plan processes and their breakdown",
+    )
     args = ap.parse_args()
     print(load())
     bench_thesis()
-    bench_thesis_variants()
+    if not args.startup_only:
+        bench_thesis_variants()
     bench_process("thesis_ch7_sinusoid.json", 0.4)
     bench_process("thesis_ch6_planar.json", 0.5)
+    bench_startup()
+    if args.startup_only:
+        print_targets()
+        return 0
     bench_speedup()
     if not args.skip_turbine:
         if args.quick:
