@@ -179,51 +179,57 @@ def _bvh(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> dict[str, np.ndarray]:
     """A bounding-box hierarchy of the triangles: median splits of the centroids along their
     widest axis down to leaves of at most :data:`LEAF_SIZE`. Node ``k`` has the box
     ``lo[k], hi[k]``; an inner node its children ``left[k], right[k]``; a leaf ``left[k] = -1``
-    and the faces ``perm[start[k] : start[k] + count[k]]``."""
+    and the faces ``perm[start[k] : start[k] + count[k]]``. Built a level at a time (every
+    node of a level in one numpy pass over its faces)."""
+    n_faces = len(a)
     centroid = (a + b + c) / 3.0
     tri_lo = np.minimum(np.minimum(a, b), c)
     tri_hi = np.maximum(np.maximum(a, b), c)
-    lo: list[np.ndarray] = []
-    hi: list[np.ndarray] = []
-    left: list[int] = []
-    right: list[int] = []
-    start: list[int] = []
-    count: list[int] = []
-    perm: list[np.ndarray] = []
-    placed = 0
-
-    def new_node(idx: np.ndarray) -> int:
-        lo.append(tri_lo[idx].min(axis=0))
-        hi.append(tri_hi[idx].max(axis=0))
-        left.append(-1)
-        right.append(-1)
-        start.append(0)
-        count.append(0)
-        return len(lo) - 1
-
-    pending = [(np.arange(len(a)), new_node(np.arange(len(a))))]
-    while pending:
-        idx, k = pending.pop()
-        if len(idx) <= LEAF_SIZE:
-            start[k], count[k] = placed, len(idx)
-            perm.append(idx)
-            placed += len(idx)
-            continue
-        pts = centroid[idx]
-        axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
-        order = idx[np.argsort(pts[:, axis], kind="stable")]
-        half = len(order) // 2
-        lower, upper = order[:half], order[half:]
-        left[k], right[k] = new_node(lower), new_node(upper)
-        pending.extend(((lower, left[k]), (upper, right[k])))
+    capacity = 2 * max(1, -(-2 * n_faces // LEAF_SIZE)) + 1  # nodes: leaves hold >= LEAF_SIZE / 2
+    lo, hi = np.empty((capacity, 3)), np.empty((capacity, 3))
+    left = np.full(capacity, -1, dtype=np.int64)
+    right = np.full(capacity, -1, dtype=np.int64)
+    start = np.zeros(capacity, dtype=np.int64)
+    count = np.zeros(capacity, dtype=np.int64)
+    perm = np.arange(n_faces)
+    # The nodes of the current level: their ids and face ranges [seg_lo, seg_hi) in perm.
+    nodes, seg_lo, seg_hi = np.array([0]), np.array([0]), np.array([n_faces])
+    n_nodes = 1
+    while len(nodes):
+        sizes = seg_hi - seg_lo
+        face_seg = np.repeat(np.arange(len(nodes)), sizes)
+        bounds = np.r_[0, np.cumsum(sizes)[:-1]]
+        offsets = np.repeat(seg_lo - bounds, sizes) + np.arange(int(sizes.sum()))  # positions in perm
+        faces = perm[offsets]
+        lo[nodes] = np.minimum.reduceat(tri_lo[faces], bounds)
+        hi[nodes] = np.maximum.reduceat(tri_hi[faces], bounds)
+        start[nodes], count[nodes] = seg_lo, sizes
+        split = sizes > LEAF_SIZE
+        if not split.any():
+            break
+        # Widest centroid axis of each node; its faces sorted along it (stable) within the node.
+        spread = np.maximum.reduceat(centroid[faces], bounds) - np.minimum.reduceat(centroid[faces], bounds)
+        axis = np.argmax(spread, axis=1)
+        key = centroid[faces, axis[face_seg]]
+        order = np.lexsort((key, face_seg))
+        perm[offsets] = faces[order]
+        parents = nodes[split]
+        half = sizes[split] // 2
+        kids = n_nodes + 2 * np.arange(len(parents))
+        left[parents], right[parents] = kids, kids + 1
+        n_nodes += 2 * len(parents)
+        mid = seg_lo[split] + half
+        nodes = np.column_stack([kids, kids + 1]).ravel()
+        seg_lo = np.column_stack([seg_lo[split], mid]).ravel()
+        seg_hi = np.column_stack([mid, seg_hi[split]]).ravel()
     return {
-        "lo": np.array(lo),
-        "hi": np.array(hi),
-        "left": np.array(left, dtype=np.int64),
-        "right": np.array(right, dtype=np.int64),
-        "start": np.array(start, dtype=np.int64),
-        "count": np.array(count, dtype=np.int64),
-        "perm": np.concatenate(perm).astype(np.int64),
+        "lo": lo[:n_nodes],
+        "hi": hi[:n_nodes],
+        "left": left[:n_nodes],
+        "right": right[:n_nodes],
+        "start": start[:n_nodes],
+        "count": np.where(left[:n_nodes] < 0, count[:n_nodes], 0),
+        "perm": perm,
     }
 
 

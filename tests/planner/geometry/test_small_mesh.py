@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner._jit import jit_enabled
-from planner.geometry.small_mesh import SmallMesh, closest_on_triangles, ray_triangle_t
+from planner.geometry.small_mesh import LEAF_SIZE, SmallMesh, closest_on_triangles, ray_triangle_t
 from planner.geometry.structure import load_structure
 from planner.geometry.surface import SMALL_MESH_FACES, SurfaceQuery, o3d_tensor, raycasting_scene
 
@@ -59,8 +59,7 @@ def test_closest_is_the_minimum_over_every_triangle(jit, monkeypatch):
 
 
 def test_compiled_and_numpy_paths_agree(monkeypatch):
-    if not jit_enabled():
-        pytest.skip("numba not available")
+    pytest.importorskip("numba")  # both paths, whatever PLANNER_JIT says outside
     v, f = _sinusoid()
     p, d = _queries(v, 500, seed=2)
     t_max = np.where(np.arange(len(p)) % 2 == 0, np.inf, 2.5)
@@ -160,3 +159,21 @@ def test_surface_query_uses_it_for_small_meshes_and_open3d_for_inside_of_closed_
     assert cube.inside(np.array([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5]])).tolist() == [True, False]
     assert cube.segments_cross(np.array([[0.5, 0.5, -1.0]]), np.array([[0.5, 0.5, 2.0]])).tolist() == [True]
     np.testing.assert_allclose(cube.distance(np.array([[0.5, 0.5, 3.0]])), [2.0], atol=1e-12)
+
+
+def test_hierarchy_partitions_the_faces_into_nested_boxes():
+    v, f = _sinusoid()
+    mesh = SmallMesh(v, f)
+    t = mesh.tree
+    leaf = t["left"] < 0
+    assert sorted(t["perm"].tolist()) == list(range(len(f)))
+    assert t["count"][leaf].sum() == len(f) and t["count"][leaf].max() <= LEAF_SIZE
+    assert t["count"][leaf].min() >= LEAF_SIZE // 2
+    for k in np.flatnonzero(leaf):  # each leaf's box holds its triangles
+        faces = t["perm"][t["start"][k] : t["start"][k] + t["count"][k]]
+        corners = np.concatenate([mesh.a[faces], mesh.b[faces], mesh.c[faces]])
+        assert np.all(corners >= t["lo"][k]) and np.all(corners <= t["hi"][k])
+    inner = np.flatnonzero(~leaf)
+    for child in (t["left"][inner], t["right"][inner]):  # children inside their parent
+        assert np.all(t["lo"][child] >= t["lo"][inner]) and np.all(t["hi"][child] <= t["hi"][inner])
+    assert len(np.unique(np.r_[t["left"][inner], t["right"][inner]])) == 2 * len(inner) == len(t["lo"]) - 1
