@@ -34,13 +34,19 @@ import types
 import warnings
 from typing import Callable
 
-__all__ = ["compiled", "jit_enabled"]
+__all__ = ["compiled", "jit_enabled", "numba_installed"]
 
 
 def jit_enabled() -> bool:
     """numba is installed and ``PLANNER_JIT`` is not ``0``."""
     if os.environ.get("PLANNER_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
         return False
+    return _numba_installed()
+
+
+def numba_installed() -> bool:
+    """numba imports, whatever ``PLANNER_JIT`` says (a choice that must not depend on the
+    switch, e.g. a backend whose numpy and compiled paths give the same numbers)."""
     return _numba_installed()
 
 

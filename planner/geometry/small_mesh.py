@@ -47,11 +47,13 @@ class SmallMesh:
             self.normals = np.where(norm[:, None] > 0, cross / norm[:, None], 0.0)
         """(F, 3) unit face normals (their sign follows the winding; 0 for a degenerate face)"""
         self.tree = _bvh(self.a, self.b, self.c)
-        # The numpy path tests the leaves' boxes flat (padded with each leaf's first face).
+        # The numpy path walks the hierarchy a level at a time for all queries, then evaluates
+        # the leaves' faces (padded to LEAF_SIZE with each leaf's first face) in one pass.
         leaf = np.flatnonzero(self.tree["left"] < 0)
         slot = np.minimum(np.arange(LEAF_SIZE)[None], self.tree["count"][leaf, None] - 1)
         self.leaf_faces = self.tree["perm"][self.tree["start"][leaf, None] + slot]
-        self.box_lo, self.box_hi = self.tree["lo"][leaf], self.tree["hi"][leaf]
+        self._leaf_row = np.full(len(self.tree["left"]), -1, dtype=np.int64)
+        self._leaf_row[leaf] = np.arange(len(leaf))
         self._kernels = (closest_kernel.get(), first_hit_kernel.get()) if closest_kernel.enabled else None
 
     # ------------------------------------------------------------------ distances
@@ -89,25 +91,53 @@ class SmallMesh:
 
     def _closest_chunk(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(p)
-        # No triangle of a leaf is closer than the leaf's bounding box.
-        gap = np.maximum(self.box_lo[None] - p[:, None, :], 0.0) + np.maximum(p[:, None, :] - self.box_hi[None], 0.0)
-        lower = np.sqrt((gap * gap).sum(axis=2))
-        # An upper bound per query: the exact distance to the leaf of the smallest lower bound.
-        first = self.leaf_faces[np.argmin(lower, axis=1)]
+        t = self.tree
+        # An upper bound per query: the exact distance to the leaf reached by always taking
+        # the child whose box is nearer.
+        node = np.zeros(n, dtype=np.int64)
+        while True:
+            inner = np.flatnonzero(t["left"][node] >= 0)
+            if not len(inner):
+                break
+            near_l, near_r = t["left"][node[inner]], t["right"][node[inner]]
+            right_nearer = self._gap2(p[inner], near_r) < self._gap2(p[inner], near_l)
+            node[inner] = np.where(right_nearer, near_r, near_l)
+        first = self.leaf_faces[self._leaf_row[node]]
         q_first = np.repeat(np.arange(n), first.shape[1])
-        d_first = self._pair_distances(p[q_first], first.ravel())[0].reshape(n, -1)
-        upper = d_first.min(axis=1)
-        # Every leaf whose box reaches within the bound (a little slack: the bounds are
-        # rounded, and an extra leaf only costs its evaluation).
-        qi, li = np.nonzero(lower <= upper[:, None] * (1 + 1e-9) + 1e-12)
+        upper = self._pair_distances(p[q_first], first.ravel())[0].reshape(n, -1).min(axis=1)
+        # Every leaf whose box is within the bound (the compiled walk's test; a box at the
+        # bound's distance stays in: rounding, and an extra leaf only costs its evaluation).
+        bound = upper * upper * (1 + 1e-9) + 1e-300
+        qi, li = self._leaves_where(lambda q, k: self._gap2(p[q], k) <= bound[q], n)
         size = self.leaf_faces.shape[1]
         q_pair = np.repeat(qi, size)
         f_pair = self.leaf_faces[li].ravel()
         d, c = self._pair_distances(p[q_pair], f_pair)
         order = np.lexsort((f_pair, d, q_pair))
         starts = np.flatnonzero(np.r_[True, q_pair[order][1:] != q_pair[order][:-1]])
-        pick = order[starts]  # one per query (every query has at least its first leaf)
+        pick = order[starts]  # one per query (every query keeps at least its first leaf)
         return d[pick], c[pick], f_pair[pick]
+
+    def _gap2(self, p: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """Squared distances ``(K,)`` from ``p: (K, 3)`` to the boxes of ``node: (K,)``."""
+        gap = np.maximum(self.tree["lo"][node] - p, 0.0) + np.maximum(p - self.tree["hi"][node], 0.0)
+        return np.einsum("ij,ij->i", gap, gap)
+
+    def _leaves_where(self, keep, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The hierarchy walked for ``n`` queries at once, a level at a time: ``(query (K,),
+        leaf row (K,))`` of every leaf reached through nodes where ``keep(query, node)``."""
+        t = self.tree
+        q, node = np.arange(n), np.zeros(n, dtype=np.int64)
+        found_q, found_node = [], []
+        while len(q):
+            ok = keep(q, node)
+            q, node = q[ok], node[ok]
+            leaf = t["left"][node] < 0
+            found_q.append(q[leaf])
+            found_node.append(node[leaf])
+            q_in, n_in = q[~leaf], node[~leaf]
+            q, node = np.r_[q_in, q_in], np.r_[t["left"][n_in], t["right"][n_in]]
+        return np.concatenate(found_q), self._leaf_row[np.concatenate(found_node)]
 
     def _pair_distances(self, p: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = closest_on_triangles(p, self.a[face], self.b[face], self.c[face])
@@ -148,30 +178,32 @@ class SmallMesh:
 
     def _first_hit_chunk(self, o: np.ndarray, d: np.ndarray, t_max: np.ndarray) -> np.ndarray:
         out = np.full(len(o), np.inf)
-        # Slab test: the parameter interval [t_in, t_out] of the ray inside each leaf's box
-        # (a little padding: the bounds are rounded, and an extra leaf only costs its
-        # evaluation).
-        pad = 1e-9 * (1.0 + np.abs(self.box_lo).max() + np.abs(self.box_hi).max())
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
-            t0 = (self.box_lo[None] - pad - o[:, None, :]) * inv[:, None, :]
-            t1 = (self.box_hi[None] + pad - o[:, None, :]) * inv[:, None, :]
-        # A direction component of 0 gives (-inf, inf) inside the slab and nan/inf outside.
-        inside_slab = (o[:, None, :] >= self.box_lo[None] - pad) & (o[:, None, :] <= self.box_hi[None] + pad)
-        flat = (d == 0)[:, None, :]
-        t_lo = np.where(flat, np.where(inside_slab, -np.inf, np.inf), np.minimum(t0, t1))
-        t_hi = np.where(flat, np.where(inside_slab, np.inf, -np.inf), np.maximum(t0, t1))
-        t_in = t_lo.max(axis=2)
-        t_out = t_hi.min(axis=2)
-        qi, li = np.nonzero((t_in <= t_out) & (t_out > 0) & (t_in <= t_max[:, None]))
+        t = self.tree
+        pad = 1e-9 * (1.0 + np.abs(t["lo"]).max() + np.abs(t["hi"]).max())
+
+        def crosses(q: np.ndarray, node: np.ndarray) -> np.ndarray:
+            # Slab test (padded: the bounds are rounded, and an extra leaf only costs its
+            # evaluation): the ray's parameter interval [t_in, t_out] inside the box.
+            lo, hi = t["lo"][node] - pad, t["hi"][node] + pad
+            oq, dq = o[q], d[q]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t0, t1 = (lo - oq) / dq, (hi - oq) / dq
+            # A direction component of 0: no constraint inside the slab, no crossing outside.
+            inside = (oq >= lo) & (oq <= hi)
+            flat = dq == 0
+            t_lo = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(t0, t1)).max(axis=1)
+            t_hi = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(t0, t1)).min(axis=1)
+            return (t_lo <= t_hi) & (t_hi > 0) & (t_lo <= t_max[q])
+
+        qi, li = self._leaves_where(crosses, len(o))
         if len(qi) == 0:
             return out
         size = self.leaf_faces.shape[1]
         q_pair = np.repeat(qi, size)
         f_pair = self.leaf_faces[li].ravel()
-        t = ray_triangle_t(o[q_pair], d[q_pair], self.a[f_pair], self.b[f_pair], self.c[f_pair])
-        t[t > t_max[q_pair]] = np.inf
-        np.minimum.at(out, q_pair, t)
+        hit_t = ray_triangle_t(o[q_pair], d[q_pair], self.a[f_pair], self.b[f_pair], self.c[f_pair])
+        hit_t[hit_t > t_max[q_pair]] = np.inf
+        np.minimum.at(out, q_pair, hit_t)
         return out
 
 

@@ -3,9 +3,11 @@
 One :class:`SurfaceQuery` wraps either a triangle mesh or a point cloud (scipy ``cKDTree``;
 the surface is the points, so distances are to the nearest point). A mesh of up to
 :data:`SMALL_MESH_FACES` triangles is queried by :class:`planner.geometry.small_mesh.SmallMesh`
-(float64, compiled when numba is on: no open3d import, ~1 s of CPU, and no 0.2 ms fixed cost
-per query), a larger one by an open3d ``RaycastingScene``. Every planner and the mission validator use it for clearance, and the camera
-perception model for occlusion.
+(float64: no open3d import, ~1 s of CPU, and no 0.2 ms fixed cost per query) when numba is
+installed (compiled kernels; their numpy reference under ``PLANNER_JIT=0``, the same numbers,
+~50x slower), a larger one -- or any mesh without numba -- by an open3d ``RaycastingScene``.
+Every planner and the mission validator use it for clearance, and the camera perception
+model for occlusion.
 
 Coordinates are shifted by ``origin`` (the centre of the bounding box) before they reach
 open3d, which works in float32, so that structures far from the origin keep millimetre
@@ -17,6 +19,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from planner._jit import numba_installed
 
 __all__ = ["SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
@@ -79,7 +83,7 @@ class SurfaceQuery:
             self.kind = "mesh"
             self._scene = None
             self._small = None
-            if 0 < len(self.faces) <= SMALL_MESH_FACES:
+            if 0 < len(self.faces) <= SMALL_MESH_FACES and numba_installed():
                 # deferred: numpy-only unless the mesh is small enough for it
                 from planner.geometry.small_mesh import SmallMesh
 

@@ -65,7 +65,8 @@ axes in the band (a landmark no pose within it perceives has no safe pose). Like
 limit, the band can stop an ascent: on its edge the perception rate can stay flat where the
 free gradient would still have raised it (seed 7.10 holds as "non-decreasing", not strictly).
 
-Landmarks beyond the perception support are culled per agent with a cKDTree query,
+Landmarks beyond the perception support are culled per agent with a ball query
+(:class:`planner.geometry.neighbours.PointIndex`: numpy for small sets, a KD-tree for large),
 refreshed when the agent has moved more than ``cull_margin``; pairs the agent believes
 finished or cannot see (occluding models: line of sight cast for front-facing candidates
 every ``occlusion_refresh`` s and held in between) are dropped before the perception is
