@@ -65,3 +65,36 @@ def _blend_axes(a: np.ndarray, b: np.ndarray, f: np.ndarray | float) -> np.ndarr
     fb = np.linalg.norm(fallback, axis=-1, keepdims=True)
     direction = np.where(h > 1e-9, horizontal / np.maximum(h, 1e-12), fallback / np.maximum(fb, 1e-12))
     return np.concatenate([direction * np.sqrt(np.clip(1.0 - z * z, 0.0, None)), z], axis=-1)
+
+
+def held_pitch(pitch: np.ndarray, photo: np.ndarray, tolerance: float) -> np.ndarray:
+    """``(W,)`` gimbal pitch commanded along a route of planned pitches ``pitch: (W,)`` (rad)
+    with photos at ``photo: (W,) bool``: the fewest pitch changes that keep every photo within
+    ``tolerance`` of its planned pitch. Greedy runs of consecutive photos whose planned pitches
+    span at most ``2 tolerance`` (the fewest such runs: a run is only closed by a photo that
+    cannot join it), each commanded at the middle of its span; waypoints between photos keep
+    the run they are in (the pitch changes on the leg to the run's first photo), those before
+    the first photo take the first run's. Without photos, or with ``tolerance = 0``, the
+    planned pitches."""
+    pitch = np.asarray(pitch, dtype=np.float64)
+    shots = np.flatnonzero(np.asarray(photo, dtype=bool))
+    if tolerance <= 0 or not len(shots):
+        return pitch.copy()
+    out = np.empty_like(pitch)
+    start, lo, hi = 0, pitch[shots[0]], pitch[shots[0]]
+    for k in shots[1:]:
+        if max(hi, pitch[k]) - min(lo, pitch[k]) <= 2 * tolerance:
+            lo, hi = min(lo, pitch[k]), max(hi, pitch[k])
+            continue
+        out[start:k] = 0.5 * (lo + hi)
+        start, lo, hi = int(k), pitch[k], pitch[k]
+    out[start:] = 0.5 * (lo + hi)
+    return out
+
+
+def with_pitch(n: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """Unit axes with the headings of ``n: (W, 3)`` (:func:`camera_heading`) and gimbal pitches
+    ``pitch: (W,)`` (rad)."""
+    yaw = camera_heading(n)
+    c = np.cos(pitch)
+    return np.column_stack([c * np.cos(yaw), c * np.sin(yaw), np.sin(pitch)])

@@ -167,6 +167,16 @@ class MissionConfig:
     GSD at distance ``d`` is ``d`` times it); default: from the scenario's ``perception``
     camera (``hfov_deg``, ``image_width_px``; the camera defaults when its model is not
     ``camera``)."""
+    gimbal_pitch_tolerance: float = param(default=math.radians(3.0), unit="rad", ge=0, le=0.2)
+    """Largest difference (rad) between a photo's commanded gimbal pitch and its planned one: the
+    gimbal is held at one pitch (the middle of the photos' planned pitches) until a photo's
+    planned pitch leaves that band, so a MAVLink mission needs a gimbal item only where the
+    pitch really changes (0: every planned pitch commanded)."""
+    speed_step: float = param(default=0.25, unit="m/s", ge=0, le=10)
+    """Leg speeds are rounded down to multiples of this step (m/s) where that makes a leg no
+    faster than planned (photo blur speeds are upper bounds), so that consecutive legs share a
+    speed and a MAVLink mission needs a speed change only where the speed really changes (0:
+    every leg at its own speed; legs slower than one step keep their own)."""
     acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
     gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
@@ -217,6 +227,8 @@ class MissionConfig:
             "clearance_tolerance",
             "separation_tolerance",
             "speed_min",
+            "speed_step",
+            "gimbal_pitch_tolerance",
             "direction_smoothing",
             "sortie_turnaround",
             "photo_min_interval",

@@ -175,6 +175,8 @@ def _split_route_at(r: _Route, cut: float) -> int:
     r.source = np.insert(r.source, k + 1, -1)
     r.sim = np.insert(r.sim, k + 1, cut)
     r.distance = np.insert(r.distance, k + 1, np.nan)
+    if r.planned_pitch is not None:
+        r.planned_pitch = np.insert(r.planned_pitch, k + 1, np.nan)  # not a photo
     return k + 1
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.mission.angles import _blend_axes, _unit
+from planner.mission.angles import _blend_axes, _unit, gimbal_pitch, held_pitch, with_pitch
 from planner.mission.blur import blur_pixels, blur_speed_limit, turn_rates
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
@@ -236,6 +236,7 @@ def _parametrise_sortie(
             j_max=cfg.j_max,
             v_cap=v_cap,
             leg_cap=leg_cap,
+            speed_step=cfg.speed_step,
         )
 
     t, v_j, speed, hold = timed(stop, hold, v_cap)
@@ -318,6 +319,11 @@ def _routes(
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
         source = flags["source"] - 1  # -1 for inserted points
+        # The gimbal is held within gimbal_pitch_tolerance of the photos' planned pitches: from
+        # here on the commanded axes are the mission's (timing, blur, validation, every writer).
+        planned_pitch = gimbal_pitch(in_)
+        if cfg.gimbal_pitch_tolerance > 0:
+            in_ = with_pitch(in_, held_pitch(planned_pitch, flags["photo"], cfg.gimbal_pitch_tolerance))
         known = np.flatnonzero(source >= 0)
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
@@ -326,7 +332,17 @@ def _routes(
         if surface is not None and flags["photo"].any():
             distance[flags["photo"]] = surface.distance(ip[flags["photo"]])
         routes.append(
-            _Route(uav=uav, p=ip, n=in_, photo=flags["photo"], source=source, sim=sim, home=home, distance=distance)
+            _Route(
+                uav=uav,
+                p=ip,
+                n=in_,
+                photo=flags["photo"],
+                source=source,
+                sim=sim,
+                home=home,
+                distance=distance,
+                planned_pitch=planned_pitch,
+            )
         )
     homes = separated_homes(
         np.array([r.home for r in routes]),
@@ -356,6 +372,9 @@ class _Route:
     distance: np.ndarray
     """``(K,)`` distance (m) from each photo waypoint to the nearest structure point (NaN
     elsewhere, or without a structure)."""
+    planned_pitch: np.ndarray | None = None
+    """``(K,)`` gimbal pitch (rad) the plan's camera axis had at each waypoint before the gimbal
+    was held (:func:`planner.mission.angles.held_pitch`); None: ``n`` is the plan's."""
 
     def __len__(self) -> int:
         return len(self.p)
@@ -380,6 +399,8 @@ class _Piece:
     sim: np.ndarray
     distance: np.ndarray | None = None
     """``(W,)`` distance (m) from each photo waypoint to the structure (NaN elsewhere)."""
+    planned_pitch: np.ndarray | None = None
+    """``(W,)`` planned gimbal pitch (rad) of the inspection waypoints (NaN elsewhere)."""
     sync_stop: np.ndarray | None = None
     """``(W,) bool``: waypoints the synchronisation needs a wait before (a stop there)."""
     count: int = 0
@@ -449,6 +470,7 @@ def _piece(
         source=pad(r.source[entry : exit_ + 1], -1).astype(int),
         sim=pad(r.sim[entry : exit_ + 1], np.nan),
         distance=distance,
+        planned_pitch=None if r.planned_pitch is None else pad(r.planned_pitch[entry : exit_ + 1], np.nan),
         straight_go=straight_go,
         straight_return=straight_return,
     )
@@ -573,6 +595,14 @@ def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
         home=r.home,
         ground_z=r.home[2],
         a_max=cfg.a_max,
-        extra={"source_sample": cat("source"), "sim_time": cat("sim")},
+        extra={
+            "source_sample": cat("source"),
+            "sim_time": cat("sim"),
+            **(
+                {"planned_pitch": cat("planned_pitch")}
+                if all(pc.planned_pitch is not None for _, pc in sorties)
+                else {}
+            ),
+        },
         j_max=cfg.j_max,
     )

@@ -4,6 +4,7 @@ legs, :mod:`planner.mission.profile`)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -13,6 +14,38 @@ from planner.mission.profile import cruise_for_time, fastest_cruise, leg_time, r
 
 
 def time_parametrise(
+    p: np.ndarray,
+    n: np.ndarray,
+    *,
+    speed_step: float = 0.0,
+    leg_cap: np.ndarray | None = None,
+    speed_min: float = 0.0,
+    **limits: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_time_parametrise` (arguments and returns there) with, for ``speed_step > 0``,
+    every leg's cruise rounded down to a multiple of ``speed_step`` (legs slower than one step,
+    or than ``speed_min``, keep theirs): consecutive legs then share a speed, which an autopilot
+    is given once (one MAVLink ``DO_CHANGE_SPEED``). Rounded down, a leg is never faster than
+    the limits allow; the lower cruise is a cap on the leg and the mission is timed again with
+    it (lower junction speeds can lower a short leg's peak again: a few rounds)."""
+    args: dict[str, Any] = dict(limits, speed_min=speed_min)
+    out = _time_parametrise(p, n, leg_cap=leg_cap, **args)
+    if speed_step <= 0 or len(out[2]) < 2:
+        return out
+    cap = np.full(len(out[2]), np.inf) if leg_cap is None else np.asarray(leg_cap, dtype=np.float64).copy()
+    for _ in range(6):
+        speed = out[2]
+        level = np.floor(speed / speed_step + 1e-6) * speed_step
+        off = (speed - level > 1e-6) & (level >= max(speed_min, speed_step) - 1e-9)
+        off[0] = False
+        if not off.any():
+            break
+        cap[off] = np.minimum(cap[off], level[off])
+        out = _time_parametrise(p, n, leg_cap=cap, **args)
+    return out
+
+
+def _time_parametrise(
     p: np.ndarray,
     n: np.ndarray,
     *,

@@ -56,7 +56,8 @@ def validate_missions(
     altitude_max] above home), ``geofence`` (legs inside the polygon and under the ceiling),
     ``leg_length``, ``speed`` (commanded speeds of moving legs within [speed_min,
     speed_max]), ``blur`` (a photo passed in flight blurs at most ``max_blur_px``,
-    :mod:`planner.mission.blur`), ``gimbal`` (pitch within the gimbal range), ``battery`` (sortie times),
+    :mod:`planner.mission.blur`), ``gimbal`` (pitch within the gimbal range, and a photo's
+    commanded pitch within ``gimbal_pitch_tolerance`` of the planned one), ``battery`` (sortie times),
     ``clearance`` (the minimum distance from ``surface`` along every airborne leg, checked
     conservatively on samples ``clearance_step`` apart; the vertical take-off and landing
     legs only must not cross the surface), ``separation`` (between every pair of UAVs on a
@@ -145,6 +146,22 @@ def validate_missions(
                     "gimbal",
                     f"pitch {math.degrees(pitch[k]):.1f} deg is outside the {limits.name} range "
                     f"[{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg",
+                )
+        planned = m.extra.get("planned_pitch")
+        if planned is not None and len(planned) == len(m):
+            # The gimbal is held (mission.gimbal_pitch_tolerance): each photo's commanded pitch
+            # (the mission's axis, what every writer emits) within the tolerance of the plan's.
+            off = np.abs(pitch - np.asarray(planned, dtype=np.float64))
+            bad = np.flatnonzero(m.photo & np.isfinite(off) & (off > cfg.gimbal_pitch_tolerance + 1e-6))
+            if len(bad):
+                k = bad[0]
+                _fail(
+                    m,
+                    k,
+                    "gimbal",
+                    f"the photo's commanded pitch {math.degrees(pitch[k]):.2f} deg is "
+                    f"{math.degrees(off[k]):.2f} deg from the planned {math.degrees(planned[k]):.2f} deg, more than "
+                    f"gimbal_pitch_tolerance = {math.degrees(cfg.gimbal_pitch_tolerance):.2f} deg",
                 )
         times = m.sortie_times()
         for s, ts in enumerate(times):
