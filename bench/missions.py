@@ -1,7 +1,10 @@
 """Flight-ready missions on hard structures (issue 16): plan, export in every format, report.
 
 Run: ``python -m bench.missions [--quick] [--structures a,b,...] [--no-point-clouds | --point-clouds-only]
-[--turbine-landmarks N] [--plans DIR]``
+[--turbine-landmarks N] [--plans DIR] [--mission JSON]``
+
+``--mission JSON`` overrides mission settings for every export (e.g.
+``'{"gimbal_pitch_tolerance": 0, "speed_step": 0}'``: every planned pitch and speed commanded).
 
 ``--plans DIR`` keeps each structure's files and plan in ``DIR`` and reuses a plan found there
 (its planning CPU is then not measured): export timings can be repeated without planning again.
@@ -18,7 +21,8 @@ exporter's own rules) and its missions are summarised (:mod:`planner.export.summ
 Prints per structure: camera coverage (same model for all), whether the plan completed, the
 simulated mission time of the plan and the flown makespan of the exported missions (the first
 format's, then every format's: the item caps cut MAVLink and Litchi missions into more
-sorties), sorties per format, photos passed in flight (not stopped at) per format, peak acceleration and jerk of the planner's samples (finite differences) and of
+sorties), sorties per format, photos passed in flight (not stopped at) per format, mission items per
+format (all sorties / the largest sortie), peak acceleration and jerk of the planner's samples (finite differences) and of
 the time-parametrised missions, min AGL / clearance / separation of the missions, and the
 planner's safety flags. CPU time (``time.process_time``) and the load average are printed
 with every row: the machine is shared, wall times under load mean little.
@@ -90,7 +94,7 @@ def write_structure(name: str, folder: Path, point_cloud: bool) -> Path:
     return path
 
 
-def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: int) -> dict:
+def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: int, mission: dict | None = None) -> dict:
     size = float(np.max(np.ptp(STRUCTURES[name][0]().bounds, axis=0)))  # of the structure, not the scan's site
     clearance, standoff = (5.0, 10.0) if size > 50 else (2.0, 6.0)
     cpu0 = time.process_time()
@@ -132,7 +136,7 @@ def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: in
     for fmt, fw in EXPORT_TARGETS:
         key = _target_name(fmt, fw)
         try:
-            _, missions, cfg, surface = load_plan_dir(folder / "plan", fmt=fmt, firmware=fw)
+            _, missions, cfg, surface = load_plan_dir(folder / "plan", fmt=fmt, firmware=fw, mission=mission)
             geo = None if fmt in ("csv", "json") else GeoReference(*HOME)
             render_missions(missions, fmt, geo=geo, config=cfg, surface=surface, firmware=fw)
         except (MissionError, ScenarioError) as exc:
@@ -152,11 +156,13 @@ def bench_structure(name: str, folder: Path, *, point_cloud: bool, landmarks: in
         row["min_clearance"] = min(r["min_clearance_m"] for r in sorties if r["min_clearance_m"] is not None)
         seps = [r["min_separation_m"] for r in sorties if r["min_separation_m"] is not None]
         row["min_separation"] = min(seps) if seps else None
-        assert max(
+        counts = [
             format_module(fmt).item_count(m.sortie_mission(s), firmware=fw, config=cfg)
             for m in missions
             for s in range(m.n_sorties)
-        ) <= (format_module(fmt).limits(fw).max_items or 1e9)
+        ]
+        assert max(counts) <= (format_module(fmt).limits(fw).max_items or 1e9)
+        row.setdefault("items", {})[key] = (sum(counts), max(counts))
     row["export_cpu_s"] = time.process_time() - cpu0
     return row
 
@@ -169,6 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--point-clouds-only", action="store_true", help="only the scans of the structures named")
     ap.add_argument("--turbine-landmarks", type=int, default=STRUCTURES["turbine"][1])
     ap.add_argument("--plans", type=Path, default=None, help="keep (and reuse) the structures' plans here")
+    ap.add_argument("--mission", type=json.loads, default=None, help="mission settings (JSON object) for every export")
     args = ap.parse_args(argv)
     names = [n for n in args.structures.split(",") if n]
     jobs = []
@@ -187,7 +194,7 @@ def main(argv=None) -> int:
             folder = (args.plans or Path(tmp)) / (name + ("_cloud" if cloud else ""))
             folder.mkdir(parents=True, exist_ok=True)
             try:
-                row = bench_structure(name, folder, point_cloud=cloud, landmarks=count)
+                row = bench_structure(name, folder, point_cloud=cloud, landmarks=count, mission=args.mission)
             except (ScenarioError, ValueError) as exc:  # InputError is a ValueError: a refused scan, reported
                 print(f"{name}{' (point cloud)' if cloud else ''}: not planned: {exc}", flush=True)
                 continue
@@ -204,6 +211,8 @@ def main(argv=None) -> int:
             print(f"  makespan per format (s): {spans}")
             passed = ", ".join(f"{k} {a}/{b}" for k, (a, b) in row.get("photos_passed", {}).items())
             print(f"  photos passed in flight / photos: {passed}")
+            items = ", ".join(f"{k} {a}/{b}" for k, (a, b) in row.get("items", {}).items())
+            print(f"  items all sorties / largest sortie: {items}")
             for key, err in row["errors"].items():
                 print(f"  {key}: refused: {err}")
             print(
