@@ -70,31 +70,41 @@ def _blend_axes(a: np.ndarray, b: np.ndarray, f: np.ndarray | float) -> np.ndarr
 def held_pitch(pitch: np.ndarray, photo: np.ndarray, tolerance: float) -> np.ndarray:
     """``(W,)`` gimbal pitch commanded along a route of planned pitches ``pitch: (W,)`` (rad)
     with photos at ``photo: (W,) bool``: the fewest pitch changes that keep every photo within
-    ``tolerance`` of its planned pitch. Greedy runs of consecutive photos whose planned pitches
-    span at most ``2 tolerance`` (the fewest such runs: a run is only closed by a photo that
-    cannot join it), each commanded at the middle of its span; waypoints between photos keep
-    the run they are in (the pitch changes on the leg to the run's first photo), those before
-    the first photo take the first run's. Without photos, or with ``tolerance = 0``, the
-    planned pitches."""
-    pitch = np.asarray(pitch, dtype=np.float64)
+    ``tolerance`` of its planned pitch (:func:`_held`)."""
+    return _held(pitch, photo, tolerance, circular=False)
+
+
+def held_heading(yaw: np.ndarray, photo: np.ndarray, tolerance: float) -> np.ndarray:
+    """As :func:`held_pitch` for the headings ``yaw: (W,)`` (rad, compared modulo 2 pi)."""
+    return _held(yaw, photo, tolerance, circular=True)
+
+
+def _held(values: np.ndarray, photo: np.ndarray, tolerance: float, *, circular: bool) -> np.ndarray:
+    """Greedy runs of consecutive photos whose planned ``values`` span at most ``2 tolerance``
+    (the fewest such runs: a run is only closed by a photo that cannot join it), each commanded
+    at the middle of its span; waypoints between photos keep the run they are in (the value
+    changes on the leg to the next run's first photo), those before the first photo take the
+    first run's. ``circular``: angles, spans measured from the run's first photo modulo 2 pi.
+    Without photos, or with ``tolerance = 0``, the planned values."""
+    values = np.asarray(values, dtype=np.float64)
     shots = np.flatnonzero(np.asarray(photo, dtype=bool))
     if tolerance <= 0 or not len(shots):
-        return pitch.copy()
-    out = np.empty_like(pitch)
-    start, lo, hi = 0, pitch[shots[0]], pitch[shots[0]]
+        return values.copy()
+    out = np.empty_like(values)
+    start, ref = 0, values[shots[0]]
+    lo = hi = 0.0
     for k in shots[1:]:
-        if max(hi, pitch[k]) - min(lo, pitch[k]) <= 2 * tolerance:
-            lo, hi = min(lo, pitch[k]), max(hi, pitch[k])
+        d = float(_wrap(values[k] - ref)) if circular else float(values[k] - ref)
+        if max(hi, d) - min(lo, d) <= 2 * tolerance:
+            lo, hi = min(lo, d), max(hi, d)
             continue
-        out[start:k] = 0.5 * (lo + hi)
-        start, lo, hi = int(k), pitch[k], pitch[k]
-    out[start:] = 0.5 * (lo + hi)
-    return out
+        out[start:k] = ref + 0.5 * (lo + hi)
+        start, ref, lo, hi = int(k), values[k], 0.0, 0.0
+    out[start:] = ref + 0.5 * (lo + hi)
+    return _wrap(out) if circular else out
 
 
-def with_pitch(n: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """Unit axes with the headings of ``n: (W, 3)`` (:func:`camera_heading`) and gimbal pitches
-    ``pitch: (W,)`` (rad)."""
-    yaw = camera_heading(n)
+def axes_from_angles(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """``(W, 3)`` unit axes of ENU headings ``yaw: (W,)`` and gimbal pitches ``pitch: (W,)`` (rad)."""
     c = np.cos(pitch)
     return np.column_stack([c * np.cos(yaw), c * np.sin(yaw), np.sin(pitch)])

@@ -27,7 +27,7 @@ class MissionError(InputError):
 
     ``uav`` and ``waypoint`` (index into the mission's waypoint arrays) name where, ``rule``
     names which rule (``clearance``, ``separation``, ``altitude``, ``geofence``,
-    ``leg_length``, ``speed``, ``gimbal``, ``battery``, ``waypoint_count``, ``blur``).
+    ``leg_length``, ``speed``, ``gimbal``, ``heading``, ``battery``, ``waypoint_count``, ``blur``).
     """
 
     def __init__(self, uav: int | None, waypoint: int | None, rule: str, detail: str):
@@ -172,11 +172,18 @@ class MissionConfig:
     gimbal is held at one pitch (the middle of the photos' planned pitches) until a photo's
     planned pitch leaves that band, so a MAVLink mission needs a gimbal item only where the
     pitch really changes (0: every planned pitch commanded)."""
+    heading_tolerance: float = param(default=math.radians(3.0), unit="rad", ge=0, le=0.2)
+    """Largest difference (rad) between a photo's commanded heading (the vehicle's yaw: the
+    gimbal moves in pitch only) and its planned one, held as ``gimbal_pitch_tolerance`` holds
+    the pitch: an ArduPilot mission needs a ``CONDITION_YAW`` only where the heading really
+    changes (0: every planned heading commanded). With both tolerances a photo's camera axis is
+    within about their root sum square of the planned one."""
     speed_step: float = param(default=0.25, unit="m/s", ge=0, le=10)
-    """Leg speeds are rounded down to multiples of this step (m/s) where that makes a leg no
-    faster than planned (photo blur speeds are upper bounds), so that consecutive legs share a
-    speed and a MAVLink mission needs a speed change only where the speed really changes (0:
-    every leg at its own speed; legs slower than one step keep their own)."""
+    """Largest slowdown (m/s) of a leg flown at the speed of its neighbours rather than at its own
+    (runs of consecutive legs whose speeds span at most this are flown at the run's slowest,
+    :func:`planner.mission.timing.held_speeds`): a MAVLink mission then needs a speed change
+    only where the speed really changes; legs are only ever slowed, so none is faster than
+    planned and no photo passes above its blur speed (0: every leg at its own speed)."""
     acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
     gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
@@ -229,6 +236,7 @@ class MissionConfig:
             "speed_min",
             "speed_step",
             "gimbal_pitch_tolerance",
+            "heading_tolerance",
             "direction_smoothing",
             "sortie_turnaround",
             "photo_min_interval",

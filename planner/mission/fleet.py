@@ -177,6 +177,8 @@ def _split_route_at(r: _Route, cut: float) -> int:
     r.distance = np.insert(r.distance, k + 1, np.nan)
     if r.planned_pitch is not None:
         r.planned_pitch = np.insert(r.planned_pitch, k + 1, np.nan)  # not a photo
+    if r.planned_heading is not None:
+        r.planned_heading = np.insert(r.planned_heading, k + 1, np.nan)
     return k + 1
 
 

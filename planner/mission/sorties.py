@@ -10,7 +10,15 @@ from typing import Any
 
 import numpy as np
 
-from planner.mission.angles import _blend_axes, _unit, gimbal_pitch, held_pitch, with_pitch
+from planner.mission.angles import (
+    _blend_axes,
+    _unit,
+    axes_from_angles,
+    camera_heading,
+    gimbal_pitch,
+    held_heading,
+    held_pitch,
+)
 from planner.mission.blur import blur_pixels, blur_speed_limit, turn_rates
 from planner.mission.config import HOME, INSPECT, LAND, MissionError, RETURN, ResolvedMissionConfig, TAKEOFF, TRANSIT
 from planner.mission.model import Mission
@@ -319,11 +327,15 @@ def _routes(
         is_photo = np.isin(idx, photos)
         ip, in_, flags = _subdivide(sp[idx], sn[idx], {"photo": is_photo, "source": idx + 1}, cfg.max_leg_length)
         source = flags["source"] - 1  # -1 for inserted points
-        # The gimbal is held within gimbal_pitch_tolerance of the photos' planned pitches: from
-        # here on the commanded axes are the mission's (timing, blur, validation, every writer).
-        planned_pitch = gimbal_pitch(in_)
-        if cfg.gimbal_pitch_tolerance > 0:
-            in_ = with_pitch(in_, held_pitch(planned_pitch, flags["photo"], cfg.gimbal_pitch_tolerance))
+        # The gimbal and the heading are held within gimbal_pitch_tolerance / heading_tolerance of
+        # the photos' planned ones: from here on the commanded axes are the mission's (timing,
+        # blur, validation, every writer).
+        planned_pitch, planned_heading = gimbal_pitch(in_), camera_heading(in_)
+        if cfg.gimbal_pitch_tolerance > 0 or cfg.heading_tolerance > 0:
+            in_ = axes_from_angles(
+                held_heading(planned_heading, flags["photo"], cfg.heading_tolerance),
+                held_pitch(planned_pitch, flags["photo"], cfg.gimbal_pitch_tolerance),
+            )
         known = np.flatnonzero(source >= 0)
         sim = np.interp(np.arange(len(source)), known, np.asarray(traj.t, dtype=np.float64)[source[known]])
         home = np.array([sp[0, 0], sp[0, 1], ground_z])
@@ -342,6 +354,7 @@ def _routes(
                 home=home,
                 distance=distance,
                 planned_pitch=planned_pitch,
+                planned_heading=planned_heading,
             )
         )
     homes = separated_homes(
@@ -375,6 +388,8 @@ class _Route:
     planned_pitch: np.ndarray | None = None
     """``(K,)`` gimbal pitch (rad) the plan's camera axis had at each waypoint before the gimbal
     was held (:func:`planner.mission.angles.held_pitch`); None: ``n`` is the plan's."""
+    planned_heading: np.ndarray | None = None
+    """``(K,)`` ENU heading (rad) of the plan's camera axis (:func:`held_heading`)."""
 
     def __len__(self) -> int:
         return len(self.p)
@@ -401,6 +416,8 @@ class _Piece:
     """``(W,)`` distance (m) from each photo waypoint to the structure (NaN elsewhere)."""
     planned_pitch: np.ndarray | None = None
     """``(W,)`` planned gimbal pitch (rad) of the inspection waypoints (NaN elsewhere)."""
+    planned_heading: np.ndarray | None = None
+    """``(W,)`` planned ENU heading (rad) of the inspection waypoints (NaN elsewhere)."""
     sync_stop: np.ndarray | None = None
     """``(W,) bool``: waypoints the synchronisation needs a wait before (a stop there)."""
     count: int = 0
@@ -471,6 +488,7 @@ def _piece(
         sim=pad(r.sim[entry : exit_ + 1], np.nan),
         distance=distance,
         planned_pitch=None if r.planned_pitch is None else pad(r.planned_pitch[entry : exit_ + 1], np.nan),
+        planned_heading=None if r.planned_heading is None else pad(r.planned_heading[entry : exit_ + 1], np.nan),
         straight_go=straight_go,
         straight_return=straight_return,
     )
@@ -598,11 +616,11 @@ def _assemble(r: _Route, sorties: list[tuple[float, _Piece]], cfg) -> "Mission":
         extra={
             "source_sample": cat("source"),
             "sim_time": cat("sim"),
-            **(
-                {"planned_pitch": cat("planned_pitch")}
-                if all(pc.planned_pitch is not None for _, pc in sorties)
-                else {}
-            ),
+            **{
+                name: cat(name)
+                for name in ("planned_pitch", "planned_heading")
+                if all(getattr(pc, name) is not None for _, pc in sorties)
+            },
         },
         j_max=cfg.j_max,
     )

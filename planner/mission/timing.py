@@ -23,25 +23,44 @@ def time_parametrise(
     **limits: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_time_parametrise` (arguments and returns there) with, for ``speed_step > 0``,
-    every leg's cruise rounded down to a multiple of ``speed_step`` (legs slower than one step,
-    or than ``speed_min``, keep theirs): consecutive legs then share a speed, which an autopilot
-    is given once (one MAVLink ``DO_CHANGE_SPEED``). Rounded down, a leg is never faster than
-    the limits allow; the lower cruise is a cap on the leg and the mission is timed again with
-    it (lower junction speeds can lower a short leg's peak again: a few rounds)."""
+    legs in runs of cruises within ``speed_step`` of each other flown at the run's slowest
+    (:func:`held_speeds`): consecutive legs then share a speed, which an autopilot is given
+    once (one MAVLink ``DO_CHANGE_SPEED``). Only ever slower: the held speed is a cap on the leg
+    and the sortie is timed again with it (lower junction speeds can lower a short leg's peak
+    again, which the next round holds: a few rounds)."""
     args: dict[str, Any] = dict(limits, speed_min=speed_min)
     out = _time_parametrise(p, n, leg_cap=leg_cap, **args)
-    if speed_step <= 0 or len(out[2]) < 2:
+    if speed_step <= 0 or len(out[2]) < 3:
         return out
     cap = np.full(len(out[2]), np.inf) if leg_cap is None else np.asarray(leg_cap, dtype=np.float64).copy()
     for _ in range(6):
         speed = out[2]
-        level = np.floor(speed / speed_step + 1e-6) * speed_step
-        off = (speed - level > 1e-6) & (level >= max(speed_min, speed_step) - 1e-9)
-        off[0] = False
+        held = held_speeds(speed, speed_step)
+        off = speed - held > 1e-6
         if not off.any():
             break
-        cap[off] = np.minimum(cap[off], level[off])
+        cap[off] = np.minimum(cap[off], held[off])
         out = _time_parametrise(p, n, leg_cap=cap, **args)
+    return out
+
+
+def held_speeds(speed: np.ndarray, step: float) -> np.ndarray:
+    """``(W,)`` commanded leg speeds for planned cruises ``speed: (W,)`` (``[0]`` unused): greedy
+    runs of consecutive legs whose cruises span at most ``step`` (the fewest such runs: a run is
+    only closed by a leg that cannot join it), each leg of a run commanded at the run's slowest
+    cruise. Never above the planned cruise, at most ``step`` below it."""
+    out = np.asarray(speed, dtype=np.float64).copy()
+    if len(out) < 2:
+        return out
+    start, lo, hi = 1, out[1], out[1]
+    for k in range(2, len(out)):
+        v = out[k]
+        if max(hi, v) - min(lo, v) <= step:
+            lo, hi = min(lo, v), max(hi, v)
+            continue
+        out[start:k] = lo
+        start, lo, hi = k, v, v
+    out[start:] = lo
     return out
 
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.mission.angles import _wrap
 from planner.mission.blur import blur_pixels, turn_rates
 from planner.mission.config import FormatLimits, HOME, LAND, MissionError, ResolvedMissionConfig, TAKEOFF, _EPS_LEG
 from planner.mission.memo import BoundedMemo, array_key
@@ -57,7 +58,8 @@ def validate_missions(
     ``leg_length``, ``speed`` (commanded speeds of moving legs within [speed_min,
     speed_max]), ``blur`` (a photo passed in flight blurs at most ``max_blur_px``,
     :mod:`planner.mission.blur`), ``gimbal`` (pitch within the gimbal range, and a photo's
-    commanded pitch within ``gimbal_pitch_tolerance`` of the planned one), ``battery`` (sortie times),
+    commanded pitch within ``gimbal_pitch_tolerance`` of the planned one), ``heading`` (a
+    photo's commanded heading within ``heading_tolerance`` of the planned one), ``battery`` (sortie times),
     ``clearance`` (the minimum distance from ``surface`` along every airborne leg, checked
     conservatively on samples ``clearance_step`` apart; the vertical take-off and landing
     legs only must not cross the surface), ``separation`` (between every pair of UAVs on a
@@ -162,6 +164,21 @@ def validate_missions(
                     f"the photo's commanded pitch {math.degrees(pitch[k]):.2f} deg is "
                     f"{math.degrees(off[k]):.2f} deg from the planned {math.degrees(planned[k]):.2f} deg, more than "
                     f"gimbal_pitch_tolerance = {math.degrees(cfg.gimbal_pitch_tolerance):.2f} deg",
+                )
+        planned = m.extra.get("planned_heading")
+        if planned is not None and len(planned) == len(m):
+            # A heading is defined where the axis is not vertical (else it is carried over).
+            off = np.abs(_wrap(m.heading - np.asarray(planned, dtype=np.float64)))
+            defined = np.hypot(m.n[:, 0], m.n[:, 1]) > 1e-3
+            bad = np.flatnonzero(m.photo & defined & np.isfinite(off) & (off > cfg.heading_tolerance + 1e-6))
+            if len(bad):
+                k = bad[0]
+                _fail(
+                    m,
+                    k,
+                    "heading",
+                    f"the photo's commanded heading is {math.degrees(off[k]):.2f} deg from the planned one, more "
+                    f"than heading_tolerance = {math.degrees(cfg.heading_tolerance):.2f} deg",
                 )
         times = m.sortie_times()
         for s, ts in enumerate(times):

@@ -13,28 +13,35 @@ import pytest
 from planner.export import GeoReference, file_names, load_plan_dir, render_missions
 from planner.export import _mavlink as mav
 from planner.mission import HOME
-from planner.scenario import read_result
-from tests.planner.export.synthetic import circling_trajectory, write_plan_dir
+from planner.mission import compass_heading_deg
+from planner.scenario import MODE_NAMES, AgentTrajectory, read_result
+from tests.planner.export.synthetic import write_plan_dir
 
 HOME_LLA = (59.3293, 18.0686, 25.0)
 NO_SMOOTHING = {"direction_smoothing": 0.0}  # the planned axis is then the plan's sample itself
-OLD = {**NO_SMOOTHING, "gimbal_pitch_tolerance": 0.0, "speed_step": 0.0}
+OLD = {**NO_SMOOTHING, "gimbal_pitch_tolerance": 0.0, "heading_tolerance": 0.0, "speed_step": 0.0}
 
 
-def _wiggling_pitch_trajectory():
-    """Two turns round the box, the camera on its axis, its pitch drifting from -5 to -35 deg
-    with a +-2 deg wiggle: many small pitch changes, a few large ones."""
-    tr = circling_trajectory(turns=2.0, climb=1.0)
-    s = np.linspace(0.0, 1.0, len(tr.t))
+def _wiggling_trajectory():
+    """Passes along one face of the box and back, 6 m off, the camera on the face: its pitch
+    drifting from -5 to -35 deg with a +-2 deg wiggle and its heading wiggling +-2 deg (many
+    small changes, a few large ones)."""
+    t = np.arange(0.0, 2 * 20.0 / 1.5 + 1e-9, 0.2)
+    s = t / t[-1]
+    x = np.where(s < 0.5, -10.0 + 40.0 * s, 30.0 - 40.0 * s)
+    p = np.column_stack([x, np.full_like(x, -6.0), 3.0 + s])
     pitch = np.radians(-5.0 - 30.0 * s + 2.0 * np.sin(40 * np.pi * s))
-    horizontal = tr.n[:, :2] / np.linalg.norm(tr.n[:, :2], axis=1, keepdims=True)
-    tr.n = np.column_stack([horizontal * np.cos(pitch)[:, None], np.sin(pitch)])
-    return tr
+    yaw = np.radians(90.0 + 2.0 * np.sin(34 * np.pi * s))
+    n = np.column_stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
+    mode = np.full(len(t), MODE_NAMES.index("gradient"))
+    mode[-3:] = MODE_NAMES.index("done")
+    contributing = mode == MODE_NAMES.index("gradient")
+    return AgentTrajectory(t=t, p=p, n=n, mode=mode, contributing=contributing)
 
 
 @pytest.fixture(scope="module")
 def plan_dir(tmp_path_factory):
-    return write_plan_dir(tmp_path_factory.mktemp("wiggle"), [_wiggling_pitch_trajectory()])
+    return write_plan_dir(tmp_path_factory.mktemp("wiggle"), [_wiggling_trajectory()])
 
 
 def _files(plan_dir, firmware, mission):
@@ -56,20 +63,23 @@ def _read(tmp_path, name, content):
 
 
 def _flown(msgs, firmware):
-    """Per NAV_WAYPOINT of the file: (commanded speed, commanded pitch deg, photo taken there),
-    following the items in order as an autopilot does."""
+    """Per NAV_WAYPOINT of the file: [commanded speed, pitch (deg), compass heading (deg), photo
+    taken there], following the items in order as an autopilot does (PX4: the waypoint's yaw,
+    ArduPilot: the last CONDITION_YAW)."""
     gimbal = mav.DO_GIMBAL_MANAGER_PITCHYAW if firmware == "px4" else mav.DO_MOUNT_CONTROL
-    speed = pitch = None
+    speed = pitch = heading = None
     out = []
     for m in msgs[1:]:
         if m.command == mav.DO_CHANGE_SPEED:
             speed = m.param2
         elif m.command == gimbal:
             pitch = m.param1
+        elif m.command == mav.CONDITION_YAW:
+            heading = m.param1
         elif m.command == mav.NAV_WAYPOINT:
-            out.append([speed, pitch, False])
+            out.append([speed, pitch, m.param4 if firmware == "px4" else heading, False])
         elif m.command == mav.IMAGE_START_CAPTURE:
-            out[-1][2] = True
+            out[-1][3] = True
     return out
 
 
@@ -84,62 +94,70 @@ def test_fewer_gimbal_and_speed_items_on_many_small_pitch_changes(plan_dir, tmp_
             commands.count(mav.DO_GIMBAL_MANAGER_PITCHYAW) + commands.count(mav.DO_MOUNT_CONTROL),
             commands.count(mav.DO_CHANGE_SPEED),
             commands.count(mav.IMAGE_START_CAPTURE),
+            commands.count(mav.CONDITION_YAW),
         )
         # The sortie split counts exactly what the writer emits (pymavlink also reads home).
         for name, sortie in sorties.items():
             stored = len(_read(tmp_path, label + "count" + name, files[name])) - (firmware == "px4")
             assert mav.item_count(sortie, firmware=firmware, config=config) == stored
-    (old_total, old_gimbal, old_speed, old_photos), (new_total, new_gimbal, new_speed, new_photos) = (
+    (old_total, old_gimbal, old_speed, old_photos, old_yaw), (new_total, new_gimbal, new_speed, new_photos, new_yaw) = (
         counts["old"],
         counts["new"],
     )
-    assert new_photos == old_photos > 40
-    assert old_gimbal > 40 and new_gimbal <= old_gimbal / 4  # a 6 deg band holds many photos
+    assert new_photos == old_photos > 30
+    assert old_gimbal > 30 and new_gimbal <= old_gimbal / 3  # a 6 deg band holds many photos
     assert new_speed < old_speed
     assert new_total < old_total - old_gimbal / 2
+    if firmware == "ardupilot":
+        assert old_yaw > 30 and new_yaw <= old_yaw / 4
+    else:
+        assert old_yaw == new_yaw == 0  # PX4 carries the yaw in the waypoint itself
 
 
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
-def test_every_photo_is_taken_within_the_pitch_tolerance_of_the_planned_axis(plan_dir, tmp_path, firmware):
+def test_every_photo_is_taken_within_the_tolerances_of_the_planned_axis(plan_dir, tmp_path, firmware):
     missions, config, files, sorties = _files(plan_dir, firmware, NO_SMOOTHING)
     _, (traj,) = read_result(plan_dir)
-    planned_deg = np.degrees(np.arcsin(np.clip(traj.n[:, 2], -1, 1)))
-    tol = math.degrees(config.gimbal_pitch_tolerance)
-    assert tol == pytest.approx(3.0)
-    off = []
+    planned_pitch = np.degrees(np.arcsin(np.clip(traj.n[:, 2], -1, 1)))
+    planned_heading = compass_heading_deg(np.arctan2(traj.n[:, 1], traj.n[:, 0]))
+    assert math.degrees(config.gimbal_pitch_tolerance) == pytest.approx(3.0)
+    assert math.degrees(config.heading_tolerance) == pytest.approx(3.0)
+    pitch_off, heading_off = [], []
     for name, content in files.items():
         flown = _flown(_read(tmp_path, name, content), firmware)
         sortie = sorties[name]
-        wp = np.flatnonzero(~np.isin(sortie.kind, (HOME,)))[1:-1]  # the NAV_WAYPOINTs
+        wp = np.flatnonzero(sortie.kind != HOME)[1:-1]  # the NAV_WAYPOINTs
         assert len(flown) == len(wp)
         source = sortie.extra["source_sample"][wp]
-        for (_, pitch, photo), src in zip(flown, source):
+        for (_, pitch, heading, photo), src in zip(flown, source):
             if photo:
-                assert src >= 0 and pitch is not None
-                off.append(abs(pitch - planned_deg[src]))
-    assert len(off) == int(sum(m.photo.sum() for m in missions))
-    assert max(off) <= tol + 1e-4
-    assert max(off) > 0.5  # the gimbal really is held (not every pitch commanded)
+                assert src >= 0 and pitch is not None and heading is not None
+                pitch_off.append(abs(pitch - planned_pitch[src]))
+                heading_off.append(abs((heading - planned_heading[src] + 180) % 360 - 180))
+    assert len(pitch_off) == int(sum(m.photo.sum() for m in missions))
+    assert max(pitch_off) <= 3.0 + 1e-4 and max(heading_off) <= 3.0 + 1e-4
+    assert max(pitch_off) > 0.5 and max(heading_off) > 0.5  # really held (not every value commanded)
 
 
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
 def test_no_leg_is_commanded_faster_than_planned(plan_dir, tmp_path, firmware):
     missions, config, files, sorties = _files(plan_dir, firmware, NO_SMOOTHING)
-    _, unrounded, _, _ = load_plan_dir(plan_dir, fmt="waypoints", firmware=firmware, mission=OLD)
+    # The same mission with every leg at its own speed (gimbal and heading held the same way).
+    unheld = {**NO_SMOOTHING, "speed_step": 0.0}
+    _, unrounded, _, _ = load_plan_dir(plan_dir, fmt="waypoints", firmware=firmware, mission=unheld)
     assert len(unrounded) == len(missions) == 1 and unrounded[0].n_sorties == missions[0].n_sorties
-    levels = 0
     for s, (name, content) in enumerate(files.items()):
         flown = _flown(_read(tmp_path, name, content), firmware)
         sortie = sorties[name]
         wp = np.flatnonzero(sortie.kind != HOME)[1:-1]
-        commanded = np.array([v for v, _, _ in flown])
+        commanded = np.array([row[0] for row in flown])
         # No faster than the mission's own timing (what separation and blur were checked on) ...
         assert np.all(commanded <= np.maximum(sortie.speed[wp], 0.1) + 1e-6)
         assert np.all(commanded <= config.v_max + 1e-9)
-        # ... nor than the same legs timed without rounding (same waypoints: one UAV, same sorties).
+        # ... nor than the same legs each at its own speed (same waypoints: one UAV, same sorties).
         other = unrounded[0].sortie_mission(s)
         assert len(other) == len(sortie)
         assert np.all(commanded <= np.maximum(other.speed[wp], 0.1) + 1e-6)
-        levels += int(np.sum(np.abs(commanded / 0.25 - np.round(commanded / 0.25)) < 1e-6))
+        # ... and at most speed_step slower than that.
+        assert np.all(commanded >= np.maximum(other.speed[wp], 0.1) - config.speed_step - 1e-6)
         assert sortie.photo.any()
-    assert levels > 0.8 * sum(int(np.sum(m.kind != HOME)) - 2 for m in missions)
