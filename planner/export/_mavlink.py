@@ -4,8 +4,9 @@ Item order for waypoint ``k`` (commands placed before a NAV item run when the pr
 NAV item is reached, i.e. during the leg, so the camera is ready on arrival):
 
 1. ``DO_CHANGE_SPEED`` (178) when the leg's cruise speed changes;
-2. ArduPilot only: ``CONDITION_YAW`` (115) to the camera heading (ArduCopter ignores the
-   yaw of NAV_WAYPOINT; set ``WP_YAW_BEHAVIOR = 0`` so that it keeps the commanded yaw);
+2. ArduPilot only: ``CONDITION_YAW`` (115) to the camera heading when it changes (ArduCopter
+   ignores the yaw of NAV_WAYPOINT; set ``WP_YAW_BEHAVIOR = 0`` so that it keeps the commanded
+   yaw);
 3. gimbal pitch when it changes: ``DO_GIMBAL_MANAGER_PITCHYAW`` (1000) for PX4 (gimbal
    protocol v2, ``MNT_MODE_IN`` set accordingly), ``DO_MOUNT_CONTROL`` (205, MAVLink
    targeting) for ArduPilot;
@@ -20,6 +21,13 @@ NAV item is reached, i.e. during the leg, so the camera is ready on arrival):
    within the photo's blur speed (:mod:`planner.mission.blur`): wherever on that leg the camera
    fires, the speed is within the bound (a trigger latency of ``tau`` s adds at most
    ``a_max tau`` once the next leg's speed change has run).
+
+Speeds, headings and pitches change rarely by construction: the mission holds the gimbal
+pitch and the heading within ``gimbal_pitch_tolerance`` / ``heading_tolerance`` of the photos'
+planned ones and flies runs of legs within ``speed_step`` of each other at the run's slowest
+(:func:`planner.mission.angles.held_pitch`, :func:`planner.mission.timing.held_speeds`), so the
+items here follow the mission's axes and speeds exactly and are emitted only where those move
+(:func:`item_count`, which the sortie split uses, counts these very items).
 
 ``DO_CHANGE_SPEED`` param 1 speed type 1 (ground speed), param 2 the speed (m/s), param 3
 throttle -1 (no change): the cruise of the legs that follow, until the next change.
