@@ -24,7 +24,7 @@ def time_parametrise(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_time_parametrise` (arguments and returns there) with, for ``speed_step > 0``,
     legs in runs of cruises within ``speed_step`` of each other flown at the run's slowest
-    (:func:`held_speeds`): consecutive legs then share a speed, which an autopilot is given
+    (:func:`held_speeds`; legs slower than ``speed_min`` keep theirs): consecutive legs then share a speed, which an autopilot is given
     once (one MAVLink ``DO_CHANGE_SPEED``). Only ever slower: the held speed is a cap on the leg
     and the sortie is timed again with it (lower junction speeds can lower a short leg's peak
     again, which the next round holds: a few rounds)."""
@@ -35,7 +35,7 @@ def time_parametrise(
     cap = np.full(len(out[2]), np.inf) if leg_cap is None else np.asarray(leg_cap, dtype=np.float64).copy()
     for _ in range(6):
         speed = out[2]
-        held = held_speeds(speed, speed_step)
+        held = held_speeds(speed, speed_step, floor=speed_min)
         off = speed - held > 1e-6
         if not off.any():
             break
@@ -44,23 +44,27 @@ def time_parametrise(
     return out
 
 
-def held_speeds(speed: np.ndarray, step: float) -> np.ndarray:
+def held_speeds(speed: np.ndarray, step: float, floor: float = 0.0) -> np.ndarray:
     """``(W,)`` commanded leg speeds for planned cruises ``speed: (W,)`` (``[0]`` unused): greedy
     runs of consecutive legs whose cruises span at most ``step`` (the fewest such runs: a run is
     only closed by a leg that cannot join it), each leg of a run commanded at the run's slowest
-    cruise. Never above the planned cruise, at most ``step`` below it."""
+    cruise. Never above the planned cruise, at most ``step`` below it. Legs slower than
+    ``floor`` (rotations on the spot, crawls at the slowest commandable speed) keep their own
+    and do not close a run: a run is never slowed to their speed."""
     out = np.asarray(speed, dtype=np.float64).copy()
-    if len(out) < 2:
+    legs = [k for k in range(1, len(out)) if out[k] >= floor]
+    if not legs:
         return out
-    start, lo, hi = 1, out[1], out[1]
-    for k in range(2, len(out)):
+    run, lo, hi = [legs[0]], out[legs[0]], out[legs[0]]
+    for k in legs[1:]:
         v = out[k]
         if max(hi, v) - min(lo, v) <= step:
+            run.append(k)
             lo, hi = min(lo, v), max(hi, v)
             continue
-        out[start:k] = lo
-        start, lo, hi = k, v, v
-    out[start:] = lo
+        out[run] = lo
+        run, lo, hi = [k], v, v
+    out[run] = lo
     return out
 
 

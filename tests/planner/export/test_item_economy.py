@@ -161,3 +161,24 @@ def test_no_leg_is_commanded_faster_than_planned(plan_dir, tmp_path, firmware):
         # ... and at most speed_step slower than that.
         assert np.all(commanded >= np.maximum(other.speed[wp], 0.1) - config.speed_step - 1e-6)
         assert sortie.photo.any()
+
+
+def test_held_speeds_runs_never_faster_and_never_below_a_slow_leg_s_floor():
+    from planner.mission.timing import held_speeds
+
+    speed = np.array([0.0, 1.2, 1.0, 1.25, 0.02, 1.1, 2.0, 2.1, 0.5])
+    held = held_speeds(speed, 0.25, floor=0.05)
+    np.testing.assert_allclose(held, [0.0, 1.0, 1.0, 1.0, 0.02, 1.0, 2.0, 2.0, 0.5])
+    assert np.all(held <= speed) and np.all(speed - held <= 0.25 + 1e-12)
+    np.testing.assert_array_equal(held_speeds(speed, 0.0), speed)
+
+
+def test_held_heading_bands_wrap_round_north():
+    from planner.mission.angles import held_heading
+
+    yaw = np.radians([179.0, -179.0, 178.5, -178.0, 170.0])  # across +-180 deg
+    photo = np.ones(5, dtype=bool)
+    held = np.degrees(held_heading(yaw, photo, np.radians(3.0)))
+    assert np.allclose(np.abs(held[:4]), 180.0, atol=1.0) and len(set(np.round(held[:4], 9))) == 1
+    off = (held - np.degrees(yaw) + 180) % 360 - 180
+    assert np.all(np.abs(off) <= 3.0 + 1e-9) and held[4] == pytest.approx(170.0)
