@@ -179,6 +179,16 @@ def mission_items(
     return items
 
 
+HELD = ("gimbal_pitch_tolerance", "speed_step", "heading_tolerance")
+"""Mission settings that hold a value within a tolerance to save items (see the module doc)."""
+
+
+def held_settings(firmware: str) -> tuple[str, ...]:
+    """Which of :data:`HELD` save items for ``firmware``: the pitch and the speed for both, the
+    heading for ArduPilot only (PX4 carries the yaw in the waypoint itself, no item to save)."""
+    return HELD if check_firmware(firmware) == "ardupilot" else HELD[:2]
+
+
 def limits(firmware: str) -> FormatLimits:
     """The firmware's mission limits (:data:`FIRMWARE_LIMITS`)."""
     return FIRMWARE_LIMITS[check_firmware(firmware)]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 
 from planner.export import _mavlink
-from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
+from planner.export._mavlink import held_settings, item_count, limits  # noqa: F401 (format interface)
 from planner.mission import Mission, ResolvedMissionConfig
 
 EXTENSION = "waypoints"

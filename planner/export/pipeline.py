@@ -20,7 +20,7 @@ from planner.mission import validate_missions
 from planner.scenario import read_result
 from planner.geometry.structure import load_structure
 from planner.mission import build_missions, mission_config_for
-from planner.export._mavlink import check_firmware
+from planner.export._mavlink import HELD, check_firmware
 from planner.export.summary import _target_name, mission_summary
 
 __all__ = [
@@ -170,6 +170,17 @@ def load_plan_dir(
         recentre=bool(ref.get("recentre", False)),
     )
     config = mission_config_for(summary.get("scenario"), mission)
+    if fmt is not None:
+        # Holding the pitch, heading or speed within a tolerance only pays where the format spends
+        # an item on each change (MAVLink); elsewhere the planned values are written as they are,
+        # unless the settings were given explicitly.
+        saving = getattr(format_module(fmt), "held_settings", lambda fw: ())(firmware)
+        given = set(mission) if isinstance(mission, dict) else set()
+        free = [name for name in HELD if name not in saving and name not in given]
+        if free:
+            config = dataclasses.replace(config)
+            for name in free:
+                setattr(config, name, 0.0)
     if fmt is not None and hasattr(format_module(fmt), "check_config"):
         format_module(fmt).check_config(config)  # e.g. the DJI aircraft/payload, before the long build
     cap = {}

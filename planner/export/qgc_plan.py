@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from planner.export import _mavlink
-from planner.export._mavlink import item_count, limits  # noqa: F401 (format interface)
+from planner.export._mavlink import held_settings, item_count, limits  # noqa: F401 (format interface)
 from planner.mission import Mission, ResolvedMissionConfig
 
 EXTENSION = "plan"

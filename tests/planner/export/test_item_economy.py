@@ -121,7 +121,9 @@ def test_every_photo_is_taken_within_the_tolerances_of_the_planned_axis(plan_dir
     planned_pitch = np.degrees(np.arcsin(np.clip(traj.n[:, 2], -1, 1)))
     planned_heading = compass_heading_deg(np.arctan2(traj.n[:, 1], traj.n[:, 0]))
     assert math.degrees(config.gimbal_pitch_tolerance) == pytest.approx(3.0)
-    assert math.degrees(config.heading_tolerance) == pytest.approx(3.0)
+    # PX4 carries the yaw in each waypoint (no item to save): its heading is not held.
+    heading_tol = 3.0 if firmware == "ardupilot" else 0.0
+    assert math.degrees(config.heading_tolerance) == pytest.approx(heading_tol)
     pitch_off, heading_off = [], []
     for name, content in files.items():
         flown = _flown(_read(tmp_path, name, content), firmware)
@@ -135,8 +137,9 @@ def test_every_photo_is_taken_within_the_tolerances_of_the_planned_axis(plan_dir
                 pitch_off.append(abs(pitch - planned_pitch[src]))
                 heading_off.append(abs((heading - planned_heading[src] + 180) % 360 - 180))
     assert len(pitch_off) == int(sum(m.photo.sum() for m in missions))
-    assert max(pitch_off) <= 3.0 + 1e-4 and max(heading_off) <= 3.0 + 1e-4
-    assert max(pitch_off) > 0.5 and max(heading_off) > 0.5  # really held (not every value commanded)
+    assert max(pitch_off) <= 3.0 + 1e-4 and max(heading_off) <= heading_tol + 1e-4
+    assert max(pitch_off) > 0.5  # really held (not every value commanded)
+    assert max(heading_off) > 0.5 or firmware == "px4"
 
 
 @pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
@@ -182,3 +185,17 @@ def test_held_heading_bands_wrap_round_north():
     assert np.allclose(np.abs(held[:4]), 180.0, atol=1.0) and len(set(np.round(held[:4], 9))) == 1
     off = (held - np.degrees(yaw) + 180) % 360 - 180
     assert np.all(np.abs(off) <= 3.0 + 1e-9) and held[4] == pytest.approx(170.0)
+
+
+def test_formats_without_an_item_per_change_fly_the_planned_values(plan_dir):
+    """KMZ and the local formats write every waypoint's speed and axis anyway: nothing is held."""
+    _, (traj,) = read_result(plan_dir)
+    for fmt in ("kmz", "json"):
+        _, missions, config, _ = load_plan_dir(plan_dir, fmt=fmt, mission=NO_SMOOTHING)
+        assert config.gimbal_pitch_tolerance == config.heading_tolerance == config.speed_step == 0.0
+        m = missions[0]
+        src = m.extra["source_sample"]
+        photo = m.photo & (src >= 0)
+        np.testing.assert_allclose(m.n[photo], traj.n[src[photo]], atol=1e-9)
+    _, _, explicit, _ = load_plan_dir(plan_dir, fmt="kmz", mission={"speed_step": 0.5})
+    assert explicit.speed_step == 0.5  # asked for: kept
