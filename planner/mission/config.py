@@ -171,19 +171,22 @@ class MissionConfig:
     """Largest difference (rad) between a photo's commanded gimbal pitch and its planned one: the
     gimbal is held at one pitch (the middle of the photos' planned pitches) until a photo's
     planned pitch leaves that band, so a MAVLink mission needs a gimbal item only where the
-    pitch really changes (0: every planned pitch commanded)."""
+    pitch really changes (0: every planned pitch commanded). Exports to formats that write every
+    waypoint's pitch anyway (KMZ, Litchi, CSV/JSON) leave it at 0 unless it is given."""
     heading_tolerance: float = param(default=math.radians(3.0), unit="rad", ge=0, le=0.2)
     """Largest difference (rad) between a photo's commanded heading (the vehicle's yaw: the
     gimbal moves in pitch only) and its planned one, held as ``gimbal_pitch_tolerance`` holds
     the pitch: an ArduPilot mission needs a ``CONDITION_YAW`` only where the heading really
     changes (0: every planned heading commanded). With both tolerances a photo's camera axis is
-    within about their root sum square of the planned one."""
+    within about their root sum square of the planned one. Used for ArduPilot exports only
+    (elsewhere the heading costs no item) unless it is given."""
     speed_step: float = param(default=0.25, unit="m/s", ge=0, le=10)
     """Largest slowdown (m/s) of a leg flown at the speed of its neighbours rather than at its own
     (runs of consecutive legs whose speeds span at most this are flown at the run's slowest,
     :func:`planner.mission.timing.held_speeds`): a MAVLink mission then needs a speed change
     only where the speed really changes; legs are only ever slowed, so none is faster than
-    planned and no photo passes above its blur speed (0: every leg at its own speed)."""
+    planned and no photo passes above its blur speed (0: every leg at its own speed). Used for
+    the MAVLink exports only (elsewhere a speed costs no item) unless it is given."""
     acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
     gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
