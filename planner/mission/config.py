@@ -27,7 +27,7 @@ class MissionError(InputError):
 
     ``uav`` and ``waypoint`` (index into the mission's waypoint arrays) name where, ``rule``
     names which rule (``clearance``, ``separation``, ``altitude``, ``geofence``,
-    ``leg_length``, ``speed``, ``gimbal``, ``battery``, ``waypoint_count``, ``blur``).
+    ``leg_length``, ``speed``, ``gimbal``, ``heading``, ``battery``, ``waypoint_count``, ``blur``).
     """
 
     def __init__(self, uav: int | None, waypoint: int | None, rule: str, detail: str):
@@ -167,6 +167,26 @@ class MissionConfig:
     GSD at distance ``d`` is ``d`` times it); default: from the scenario's ``perception``
     camera (``hfov_deg``, ``image_width_px``; the camera defaults when its model is not
     ``camera``)."""
+    gimbal_pitch_tolerance: float = param(default=math.radians(3.0), unit="rad", ge=0, le=0.2)
+    """Largest difference (rad) between a photo's commanded gimbal pitch and its planned one: the
+    gimbal is held at one pitch (the middle of the photos' planned pitches) until a photo's
+    planned pitch leaves that band, so a MAVLink mission needs a gimbal item only where the
+    pitch really changes (0: every planned pitch commanded). Exports to formats that write every
+    waypoint's pitch anyway (KMZ, Litchi, CSV/JSON) leave it at 0 unless it is given."""
+    heading_tolerance: float = param(default=math.radians(3.0), unit="rad", ge=0, le=0.2)
+    """Largest difference (rad) between a photo's commanded heading (the vehicle's yaw: the
+    gimbal moves in pitch only) and its planned one, held as ``gimbal_pitch_tolerance`` holds
+    the pitch: an ArduPilot mission needs a ``CONDITION_YAW`` only where the heading really
+    changes (0: every planned heading commanded). With both tolerances a photo's camera axis is
+    within about their root sum square of the planned one. Used for ArduPilot exports only
+    (elsewhere the heading costs no item) unless it is given."""
+    speed_step: float = param(default=0.25, unit="m/s", ge=0, le=10)
+    """Largest slowdown (m/s) of a leg flown at the speed of its neighbours rather than at its own
+    (runs of consecutive legs whose speeds span at most this are flown at the run's slowest,
+    :func:`planner.mission.timing.held_speeds`): a MAVLink mission then needs a speed change
+    only where the speed really changes; legs are only ever slowed, so none is faster than
+    planned and no photo passes above its blur speed (0: every leg at its own speed). Used for
+    the MAVLink exports only (elsewhere a speed costs no item) unless it is given."""
     acceptance_radius: float = param(default=0.5, unit="m", gt=0, le=100)
     """Waypoint acceptance radius (m) written to MAVLink missions."""
     gimbal_pitch_min: float | None = param(default=None, unit="rad", ge=-1.5708, le=1.5708)
@@ -217,6 +237,9 @@ class MissionConfig:
             "clearance_tolerance",
             "separation_tolerance",
             "speed_min",
+            "speed_step",
+            "gimbal_pitch_tolerance",
+            "heading_tolerance",
             "direction_smoothing",
             "sortie_turnaround",
             "photo_min_interval",
