@@ -251,6 +251,16 @@ def bench_viewer_capacity(
             other.follow(first.state.plan_id)
         while min(s.state.events_seen for s in sessions) < 5 and time.monotonic() < deadline:
             time.sleep(0.1)
+        # Warm-up: software WebGL compiles every shader program and builds the environment's
+        # maps in the first tens of seconds after the plan's objects appear; measure the steady
+        # state, once every tab has drawn 20 more frames (at most 240 s).
+        start = [t.counts()["frames"] for t in tabs]
+        warm_deadline = time.monotonic() + 240
+        while time.monotonic() < warm_deadline:
+            if all(t.counts()["frames"] - f0 >= 20 for t, f0 in zip(tabs, start)):
+                break
+            time.sleep(0.5)
+        warm_s = 240 - (warm_deadline - time.monotonic())
         ev0 = [s.state.events_seen for s in sessions]
         tab_cpu0 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         c0, t0, cpu0 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
@@ -261,7 +271,8 @@ def bench_viewer_capacity(
         dt = t1 - t0
         print(
             f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
-            f"{browsers} browsers open{' with ' + ' '.join(browser_args) if browser_args else ''} ({load()})"
+            f"{browsers} browsers open{' with ' + ' '.join(browser_args) if browser_args else ''}, "
+            f"measured after a {warm_s:.0f} s warm-up ({load()})"
         )
         print(
             f"  viewer process CPU                : {cpu1 - cpu0:.1f} s in {dt:.1f} s = {(cpu1 - cpu0) / dt:.2f} core"

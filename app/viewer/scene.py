@@ -97,6 +97,12 @@ class SceneView:
         self.extent = 10.0
         self.cloud_pos = np.zeros(3, np.float32)
         self.scene.set_up_direction("+z")
+        # Plain lighting: no image-based lighting and no shadow maps. With software WebGL
+        # (a browser without a GPU, as in bench/viewer.py) the environment map's reflections
+        # on the structure and the shadow passes cost ~350 of the ~600 ms CPU per drawn frame
+        # (1 frame/s); an inspection view gains nothing from them.
+        self.scene.configure_environment_map(hdri=None)
+        self.scene.configure_default_lights(enabled=True, cast_shadow=False)
 
     # ------------------------------------------------------------------ structure
 
@@ -122,6 +128,8 @@ class SceneView:
                         color=STRUCTURE_RGB,
                         side="double",
                         flat_shading=False,
+                        cast_shadow=False,
+                        receive_shadow=False,
                     )
                 else:
                     self.nodes["structure"] = scene.add_point_cloud(
@@ -141,11 +149,18 @@ class SceneView:
                     cell_size=nice(size / 40),
                     section_size=nice(size / 8),
                     position=(0.0, 0.0, float(-origin[2]) - 1e-3),
+                    shadow_opacity=0.0,
                 )
                 cloud_pos = np.array([0.0, 0.0, hi[2] - origin[2] + self.extent * 0.15])
                 self.cloud_pos = cloud_pos.astype(np.float32)
                 scene.add_icosphere(
-                    "/cloud/node", radius=self.extent * 0.02, color=CLOUD_RGB, position=tuple(cloud_pos), opacity=0.8
+                    "/cloud/node",
+                    radius=self.extent * 0.02,
+                    color=CLOUD_RGB,
+                    position=tuple(cloud_pos),
+                    opacity=0.8,
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 scene.add_label("/cloud/label", "cloud", position=tuple(cloud_pos), anchor="bottom-center")
                 # viser's browser client builds a new point material for every colour update
@@ -251,6 +266,8 @@ class SceneView:
                     color=tuple(int(c) for c in pal[i]),
                     thickness=size * 0.05,
                     variant="filled",
+                    cast_shadow=False,
+                    receive_shadow=False,
                     wxyz=wxyz[i],
                     position=p[i],
                 )
