@@ -1,5 +1,9 @@
 """One UAV's inspection route and its sorties: route building (photos, thinning, subdivision),
-one sortie's waypoints and timing, the longest sortie that fits the battery and the item cap."""
+one sortie's waypoints and timing, the longest sortie that fits the battery and the item cap.
+
+One module because the sortie split and a sortie's timing work in a loop: each candidate cut is
+timed (photo blur caps, held pitch, heading and speed) and its items counted before the next
+cut is tried; apart, the two halves would pass each other their whole intermediate state."""
 
 from __future__ import annotations
 
