@@ -43,6 +43,8 @@ from tests.browser.chromium import CHROMIUM_ARGS, unboosted_chromium
 ROOT = Path(__file__).resolve().parents[1]
 TAB_VIEWPORT = (800, 500)
 """Size of each bench tab (px)."""
+_WARMUP_MAX_S = 240.0
+"""Longest wait for the tabs to reach their steady frame rate, s."""
 
 
 def load() -> str:
@@ -231,7 +233,7 @@ def bench_viewer_capacity(
 ) -> None:
     from app.viewer.app import InspectionViewer
 
-    steps = int(seconds * event_hz) + 400
+    steps = int((seconds + _WARMUP_MAX_S) * event_hz) + 400  # the plan outlasts the warm-up
     stub = StubApiProcess(1.0 / event_hz, steps)
     viewer = InspectionViewer(stub.url, port=0, render_hz=render_hz).start()
     tabs = []
@@ -253,14 +255,14 @@ def bench_viewer_capacity(
             time.sleep(0.1)
         # Warm-up: software WebGL compiles every shader program and builds the environment's
         # maps in the first tens of seconds after the plan's objects appear; measure the steady
-        # state, once every tab has drawn 20 more frames (at most 240 s).
+        # state, once every tab has drawn 20 more frames (at most _WARMUP_MAX_S).
         start = [t.counts()["frames"] for t in tabs]
-        warm_deadline = time.monotonic() + 240
+        warm_deadline = time.monotonic() + _WARMUP_MAX_S
         while time.monotonic() < warm_deadline:
             if all(t.counts()["frames"] - f0 >= 20 for t, f0 in zip(tabs, start)):
                 break
             time.sleep(0.5)
-        warm_s = 240 - (warm_deadline - time.monotonic())
+        warm_s = _WARMUP_MAX_S - (warm_deadline - time.monotonic())
         ev0 = [s.state.events_seen for s in sessions]
         tab_cpu0 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         c0, t0, cpu0 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
