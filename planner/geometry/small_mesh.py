@@ -55,6 +55,14 @@ class SmallMesh:
         self._leaf_row = np.full(len(self.tree["left"]), -1, dtype=np.int64)
         self._leaf_row[leaf] = np.arange(len(leaf))
         self._kernels = (closest_kernel.get(), first_hit_kernel.get()) if closest_kernel.enabled else None
+        t = self.tree
+        # The triangles and the hierarchy, in the order both kernels take them.
+        self._kernel_mesh = (
+            self.a,
+            self.b,
+            self.c,
+            *(t[k] for k in ("lo", "hi", "left", "right", "start", "count", "perm")),
+        )
 
     # ------------------------------------------------------------------ distances
 
@@ -66,23 +74,7 @@ class SmallMesh:
         point = np.empty((len(p), 3))
         face = np.empty(len(p), dtype=np.int64)
         if self._kernels is not None:
-            t = self.tree
-            self._kernels[0](
-                p,
-                self.a,
-                self.b,
-                self.c,
-                t["lo"],
-                t["hi"],
-                t["left"],
-                t["right"],
-                t["start"],
-                t["count"],
-                t["perm"],
-                dist,
-                point,
-                face,
-            )
+            self._kernels[0](p, *self._kernel_mesh, dist, point, face)
             return dist, point, face
         for s in range(0, len(p), _CHUNK):
             sl = slice(s, s + _CHUNK)
@@ -153,23 +145,7 @@ class SmallMesh:
         t_max = np.ascontiguousarray(np.broadcast_to(np.asarray(t_max, dtype=np.float64), (len(o),)))
         out = np.full(len(o), np.inf)
         if self._kernels is not None:
-            t = self.tree
-            self._kernels[1](
-                o,
-                d,
-                t_max,
-                self.a,
-                self.b,
-                self.c,
-                t["lo"],
-                t["hi"],
-                t["left"],
-                t["right"],
-                t["start"],
-                t["count"],
-                t["perm"],
-                out,
-            )
+            self._kernels[1](o, d, t_max, *self._kernel_mesh, out)
             return out
         for s in range(0, len(o), _CHUNK):
             sl = slice(s, s + _CHUNK)
