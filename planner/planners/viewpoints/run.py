@@ -324,7 +324,16 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
 
     # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
     # until every airborne stretch fits (a few rounds).
+    flown: dict[tuple, tuple] = {}
+
     def fly(sorties: list[list[list[int]]]):
+        # Remembered: the orientation search has already flown the choice it keeps.
+        key = tuple(tuple(map(tuple, u)) for u in sorties)
+        if key not in flown:
+            flown[key] = _fly(sorties)
+        return flown[key]
+
+    def _fly(sorties: list[list[list[int]]]):
         schedules = [stops_from_sorties(i, sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
         trajectories, waits = deconflict(
             schedules,
