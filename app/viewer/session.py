@@ -76,6 +76,9 @@ class Session(PanelLayout):
         """Bumped whenever a plan is opened; a preview that started before it is dropped."""
         self.follow_stop = threading.Event()
         self.preview_wanted = threading.Event()
+        self.preview_number = 0
+        """Bumped for each preview started; only the latest may draw or write the status
+        (an older one finishing later would show the form's previous values)."""
         self.submitting = False
         self.lock = threading.RLock()
         self.closed = False
@@ -114,11 +117,11 @@ class Session(PanelLayout):
             self.token_txt.remove()
             self._token_btn = None
         self._build_gui()
-        self.ready = True
         self.refresh_structures()
         self.refresh_plans()
         self.seen_plans = set(self.plans.values())
         self.status_md.content = "Choose a structure and a planner, then **Run plan**."
+        self.ready = True  # after the lists: a ready form has a structure chosen
         self.preview_wanted.set()
 
     def close(self) -> None:
@@ -233,15 +236,25 @@ class Session(PanelLayout):
 
     def preview(self, generation: int | None = None) -> None:
         """Show the chosen structure (and its landmarks and starts) before any plan runs;
-        dropped when a plan was opened since the request (``generation``)."""
+        dropped when a plan was opened since the request (``generation``) or a newer
+        preview started."""
         generation = self.generation if generation is None else generation
-        if self.structure_id() is None or self.busy() or generation != self.generation:
+        with self.lock:
+            self.preview_number += 1
+            number = self.preview_number
+
+        def stale() -> bool:
+            return (
+                self.preview_wanted.is_set()
+                or number != self.preview_number
+                or generation != self.generation
+                or self.busy()
+            )
+
+        if self.structure_id() is None or stale():
             return
         self.status_md.content = "Loading structure ..."
         scenario = self.scenario_from_gui()
-
-        def stale() -> bool:
-            return self.preview_wanted.is_set() or generation != self.generation or self.busy()
 
         prob = self.problem(scenario["structure"], None)
         self._show_warnings(prob)
@@ -252,7 +265,8 @@ class Session(PanelLayout):
         try:
             prob = self.problem(scenario["structure"], self.api.preview(scenario))
         except ApiError as exc:
-            self.status_md.content = f"**Preview:** {exc}"
+            if not stale():
+                self.status_md.content = f"**Preview:** {exc}"
             return
         with self.lock:
             if stale():
@@ -260,9 +274,9 @@ class Session(PanelLayout):
             self.state = PlanState(origin=self.view.origin.copy(), trail_step=self.view.extent / 200)
             self.state.set_landmarks(prob.q)
             self.view.show_problem(prob, reset_camera=False)
-        self.status_md.content = (
-            f"**{len(prob.q)}** landmarks on the structure, {len(prob.starts)} UAV start(s). Press **Run plan**."
-        )
+            self.status_md.content = (
+                f"**{len(prob.q)}** landmarks on the structure, {len(prob.starts)} UAV start(s). Press **Run plan**."
+            )
 
     def _show_warnings(self, prob: SceneProblem) -> None:
         lo, hi = prob.bounds

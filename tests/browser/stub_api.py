@@ -67,9 +67,12 @@ def synthetic_events(n_agents: int, n_landmarks: int, steps: int = 60):
         yield ev
 
 
-def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int | None = None):
+def create_stub_app(
+    *, event_dt: float = 0.05, steps: int = 60, drop_every: int | None = None, preview_s_per_landmark: float = 0.0
+):
     """``drop_every``: close each event stream after that many events (tests resumption
-    with Last-Event-ID)."""
+    with Last-Event-ID). ``preview_s_per_landmark``: a preview's delay grows with its
+    landmark count, as the real API's does (tests previews finishing out of order)."""
     from fastapi import FastAPI, Header, HTTPException
     from fastapi.responses import Response, StreamingResponse
 
@@ -120,6 +123,8 @@ def create_stub_app(*, event_dt: float = 0.05, steps: int = 60, drop_every: int 
 
     @app.post("/api/scenarios/preview")
     def preview(body: dict):
+        M = int((body.get("landmarks") or {}).get("count") or 600)
+        time.sleep(preview_s_per_landmark * M)
         return landmark_set(body)
 
     @app.get("/api/structures/{sid}/geometry")

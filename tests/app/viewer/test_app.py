@@ -392,6 +392,31 @@ def test_two_browsers_have_independent_sessions(stub_api):
         viewer.stop()
 
 
+def test_an_older_slower_preview_never_overwrites_the_newer_one():
+    """Two edits in a row: the first preview (many landmarks, slow) finishes after the second
+    (few, fast); the scene and status line keep the second (the form's values)."""
+    from app.viewer.app import InspectionViewer
+    from tests.browser.stub_api import ServerThread, create_stub_app
+
+    api = ServerThread(create_stub_app(preview_s_per_landmark=1e-3))
+    viewer = InspectionViewer(api.url, port=0, render_hz=30).start()
+    browser = None
+    try:
+        browser, s = _open_session(viewer)
+        _wait(lambda: s.state.q is not None, 20, "the first preview")
+        s.n_landmarks.value = 3000  # a 3 s preview
+        _wait(lambda: s.status_md.content.startswith("Loading"), 10, "the slow preview to start")
+        s.n_landmarks.value = 40
+        _wait(lambda: "**40** landmarks" in s.status_md.content, 10, "the fast preview")
+        time.sleep(4.0)  # the slow one has answered by now
+        assert "**40** landmarks" in s.status_md.content and len(s.state.q) == 40
+    finally:
+        if browser is not None:
+            browser.close()
+        viewer.stop()
+        api.stop()
+
+
 def test_a_failed_follow_leaves_the_controls_usable(stub_api):
     from app.viewer.app import InspectionViewer
 
