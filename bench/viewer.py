@@ -1,6 +1,6 @@
 """Update rate of the live viewer at 20,000 landmarks, and what it costs the planner.
 
-Run: ``.venv/bin/python -m bench.viewer [--landmarks 20000] [--seconds 10] [--skip-planner]``
+Run: ``.venv/bin/python -m bench.viewer [--landmarks 20000] [--seconds 10] [--skip-planner] [--ceiling] [--browser-nice N]``
 
 Two measurements, each with a real headless Chromium (Debian's ``/usr/bin/chromium``)
 connected to the viewer, counting inside the page what reaches it and what it draws
@@ -16,6 +16,11 @@ connected to the viewer, counting inside the page what reaches it and what it dr
    (what the engineer sees change), WebGL program links/s; and the viewer process's CPU
    time. ``--browser-args`` adds Chromium flags (software WebGL composites each frame with
    SwiftShader too; ``--disable-gpu-compositing`` moves that to Chromium's CPU compositor).
+   ``--ceiling`` first runs the same tabs on a bare viser page with nothing but the
+   landmarks (colours replaced ``render_hz`` times a second): what this machine's software
+   WebGL can draw at all. ``--browser-nice 10`` starts the browsers at nice +10, so that
+   they yield the CPU to the viewer as browsers on the engineers' own machines do (here all
+   share 2 cores: the browsers' software WebGL takes what the viewer does not).
 2. **Planner slow-down.** The real app (uvicorn subprocess, one worker) runs the same
    inspection plan on ``bridge_pier`` with ``--landmarks`` landmarks for a fixed simulated
    time, once with nobody watching and once followed by a viewer with a browser tab
@@ -38,7 +43,9 @@ import sys
 import time
 from pathlib import Path
 
-from tests.browser.chromium import CHROMIUM_ARGS, unboosted_chromium
+import numpy as np
+
+from tests.browser.chromium import BROWSER_NICE, CHROMIUM_ARGS, unboosted_chromium
 
 ROOT = Path(__file__).resolve().parents[1]
 TAB_VIEWPORT = (800, 500)
@@ -62,7 +69,7 @@ class BrowserTab:
 
     FIELDS = ("messages", "bytes", "big", "frames", "shown", "links")
 
-    def __init__(self, url: str, colour_bytes: int, browser_args: tuple[str, ...] = ()):
+    def __init__(self, url: str, colour_bytes: int, browser_args: tuple[str, ...] = (), nice: int = BROWSER_NICE):
         import json
         import subprocess
         import tempfile
@@ -71,7 +78,7 @@ class BrowserTab:
         fd, self.path = tempfile.mkstemp(suffix=".json", prefix="bench-tab-")
         os.close(fd)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "bench.viewer", "--tab", url, str(colour_bytes), self.path, *browser_args]
+            [sys.executable, "-m", "bench.viewer", "--tab", url, str(colour_bytes), self.path, str(nice), *browser_args]
         )
         deadline = time.monotonic() + 60
         while self.counts()["messages"] == 0 and time.monotonic() < deadline:
@@ -95,7 +102,7 @@ class BrowserTab:
         Path(self.path).unlink(missing_ok=True)
 
 
-def run_tab(url: str, colour_bytes: int, out: str, browser_args: list[str]) -> None:
+def run_tab(url: str, colour_bytes: int, out: str, nice: int, browser_args: list[str]) -> None:
     """Child process: open ``url`` in Chromium and keep writing the page's counters to ``out``."""
     import json
     import signal
@@ -109,7 +116,7 @@ def run_tab(url: str, colour_bytes: int, out: str, browser_args: list[str]) -> N
     with sync_playwright() as pw:
         # Without the thread boost root Chromium gives itself (tests/browser/chromium.py):
         # at nice -8 its display threads starved the measured viewer process.
-        browser = pw.chromium.launch(executable_path=unboosted_chromium(), args=CHROMIUM_ARGS + browser_args)
+        browser = pw.chromium.launch(executable_path=unboosted_chromium(nice), args=CHROMIUM_ARGS + browser_args)
         # A small tab: software WebGL's cost grows with the pixels drawn.
         page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
         page.add_init_script(page_counters_script(colour_bytes))
@@ -230,6 +237,7 @@ def bench_viewer_capacity(
     render_hz: float,
     browsers: int = 2,
     browser_args: tuple[str, ...] = (),
+    nice: int = BROWSER_NICE,
 ) -> None:
     from app.viewer.app import InspectionViewer
 
@@ -239,7 +247,8 @@ def bench_viewer_capacity(
     tabs = []
     try:
         tabs = [
-            BrowserTab(viewer.url, colour_bytes=3 * n_landmarks, browser_args=browser_args) for _ in range(browsers)
+            BrowserTab(viewer.url, colour_bytes=3 * n_landmarks, browser_args=browser_args, nice=nice)
+            for _ in range(browsers)
         ]
         sessions = _sessions(viewer, browsers)
         first = sessions[0]
@@ -253,46 +262,125 @@ def bench_viewer_capacity(
             other.follow(first.state.plan_id)
         while min(s.state.events_seen for s in sessions) < 5 and time.monotonic() < deadline:
             time.sleep(0.1)
-        # Warm-up: software WebGL compiles every shader program and builds the environment's
-        # maps in the first tens of seconds after the plan's objects appear; measure the steady
-        # state, once every tab has drawn 20 more frames (at most _WARMUP_MAX_S).
-        start = [t.counts()["frames"] for t in tabs]
-        warm_deadline = time.monotonic() + _WARMUP_MAX_S
-        while time.monotonic() < warm_deadline:
-            if all(t.counts()["frames"] - f0 >= 20 for t, f0 in zip(tabs, start)):
-                break
-            time.sleep(0.5)
-        warm_s = _WARMUP_MAX_S - (warm_deadline - time.monotonic())
+        warm_s = _warm_up(tabs)
         ev0 = [s.state.events_seen for s in sessions]
+        sent0 = [s.view.colour_updates for s in sessions]
         tab_cpu0 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         c0, t0, cpu0 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
         time.sleep(seconds)
         ev1 = [s.state.events_seen for s in sessions]
+        sent1 = [s.view.colour_updates for s in sessions]
         c1, t1, cpu1 = [t.counts() for t in tabs], time.monotonic(), time.process_time()
         tab_cpu1 = sum(subtree_cpu(t.proc.pid) for t in tabs)
         dt = t1 - t0
         print(
             f"[capacity] {n_landmarks} landmarks, 4 UAVs, stub events at {event_hz:g} Hz, render_hz {render_hz:g}, "
-            f"{browsers} browsers open{' with ' + ' '.join(browser_args) if browser_args else ''}, "
-            f"measured after a {warm_s:.0f} s warm-up ({load()})"
+            f"{_browsers_text(browsers, browser_args, nice)}, measured after a {warm_s:.0f} s warm-up ({load()})"
         )
         print(
             f"  viewer process CPU                : {cpu1 - cpu0:.1f} s in {dt:.1f} s = {(cpu1 - cpu0) / dt:.2f} core"
             f" (browsers' processes: {tab_cpu1 - tab_cpu0:.1f} s)"
         )
         for k in range(browsers):
-            rate = {f: (c1[k][f] - c0[k][f]) / dt for f in BrowserTab.FIELDS}
             print(
-                f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, message batches {rate['messages']:5.1f} /s "
-                f"({rate['bytes'] / 1e6:.2f} MB/s of arrays), landmark-colour updates received {rate['big']:5.1f} /s "
-                f"(batches >= {3 * n_landmarks // 1000} kB), frames drawn {rate['frames']:5.1f} /s, "
-                f"of which after a colour update {rate['shown']:5.1f} /s, WebGL program links {rate['links']:.2f} /s"
+                f"  browser {k}: events folded {(ev1[k] - ev0[k]) / dt:5.1f} /s, landmark-colour updates sent "
+                f"{(sent1[k] - sent0[k]) / dt:5.1f} /s, " + _tab_rates(c0[k], c1[k], dt, n_landmarks)
             )
     finally:
         for tab in tabs:
             tab.close()
         viewer.stop()
         stub.stop()
+
+
+def _warm_up(tabs: list[BrowserTab]) -> float:
+    """Wait until every tab has drawn 20 more frames (at most ``_WARMUP_MAX_S``); the wait, s.
+    Software WebGL compiles every shader program (and builds any environment maps) in the
+    first tens of seconds after the scene's objects appear: the steady state is measured."""
+    start = [t.counts()["frames"] for t in tabs]
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < _WARMUP_MAX_S:
+        if all(t.counts()["frames"] - f0 >= 20 for t, f0 in zip(tabs, start)):
+            break
+        time.sleep(0.5)
+    return time.monotonic() - t0
+
+
+def _tab_rates(c0: dict, c1: dict, dt: float, n_landmarks: int) -> str:
+    """What one tab's page counted between two readings, per second."""
+    rate = {f: (c1[f] - c0[f]) / dt for f in BrowserTab.FIELDS}
+    return (
+        f"message batches {rate['messages']:5.1f} /s ({rate['bytes'] / 1e6:.2f} MB/s of arrays), "
+        f"landmark-colour updates received {rate['big']:5.1f} /s (batches >= {3 * n_landmarks // 1000} kB), "
+        f"frames drawn {rate['frames']:5.1f} /s, of which after a colour update {rate['shown']:5.1f} /s, "
+        f"WebGL program links {rate['links']:.2f} /s"
+    )
+
+
+def _browsers_text(browsers: int, browser_args: tuple[str, ...], nice: int) -> str:
+    extra = f" with {' '.join(browser_args)}" if browser_args else ""
+    return f"{browsers} browsers open{extra} at nice {nice:+d}"
+
+
+def bench_ceiling(
+    n_landmarks: int,
+    seconds: float,
+    render_hz: float,
+    browsers: int = 2,
+    browser_args: tuple[str, ...] = (),
+    nice: int = BROWSER_NICE,
+) -> None:
+    """The machine's ceiling for any viser viewer: a bare viser page with nothing but
+    ``n_landmarks`` coloured points (the viewer's lighting, point style and program keeper),
+    whose colours a thread replaces ``render_hz`` times a second; the same tabs and page
+    counters as the capacity run. What this page draws bounds what the inspection viewer,
+    which draws a structure, UAVs, labels and a control panel as well, can draw here."""
+    import threading
+
+    import viser
+
+    server = viser.ViserServer(port=0, verbose=False)
+    server.scene.configure_environment_map(hdri=None)
+    server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+    style = dict(precision="float32", point_shape="circle", point_shading="flat")
+    rng = np.random.default_rng(0)
+    points = (rng.normal(size=(n_landmarks, 3)) * 5).astype(np.float32)
+    keeper = np.zeros((2, 3), np.float32)
+    server.scene.add_point_cloud("/keeper", keeper, np.zeros((2, 3), np.uint8), point_size=1e-4, **style)
+    cloud = server.scene.add_point_cloud(
+        "/landmarks", points, np.zeros((n_landmarks, 3), np.uint8), point_size=0.05, **style
+    )
+    stop = threading.Event()
+    sent = [0]
+
+    def recolour() -> None:
+        while not stop.wait(1.0 / render_hz):
+            cloud.colors = rng.integers(0, 255, size=(n_landmarks, 3), dtype=np.uint8)
+            sent[0] += 1
+
+    threading.Thread(target=recolour, daemon=True).start()
+    url = f"http://127.0.0.1:{server.get_port()}"
+    tabs = []
+    try:
+        tabs = [
+            BrowserTab(url, colour_bytes=3 * n_landmarks, browser_args=browser_args, nice=nice) for _ in range(browsers)
+        ]
+        warm_s = _warm_up(tabs)
+        c0, t0, s0 = [t.counts() for t in tabs], time.monotonic(), sent[0]
+        time.sleep(seconds)
+        c1, dt = [t.counts() for t in tabs], time.monotonic() - t0
+        print(
+            f"[ceiling] bare viser page, {n_landmarks} coloured points and nothing else, colours replaced "
+            f"{(sent[0] - s0) / dt:.1f} /s, {_browsers_text(browsers, browser_args, nice)}, measured after a "
+            f"{warm_s:.0f} s warm-up ({load()})"
+        )
+        for k in range(browsers):
+            print(f"  browser {k}: " + _tab_rates(c0[k], c1[k], dt, n_landmarks))
+    finally:
+        stop.set()
+        for tab in tabs:
+            tab.close()
+        server.stop()
 
 
 def _db_usage(data_dir: Path, plan_id: str) -> dict:
@@ -513,7 +601,7 @@ def _planner_modes(n_landmarks: int, t_max: float, work: Path, *, api_intervals=
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--tab"]:
-        return run_tab(argv[1], int(argv[2]), argv[3], argv[4:])
+        return run_tab(argv[1], int(argv[2]), argv[3], int(argv[4]), argv[5:])
     if argv[:1] == ["--stub"]:
         return run_stub(int(argv[1]), float(argv[2]), int(argv[3]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -528,6 +616,18 @@ def main(argv=None) -> None:
         "--browser-args",
         default="",
         help="extra Chromium flags for the capacity run's tabs, e.g. --disable-gpu-compositing",
+    )
+    ap.add_argument(
+        "--browser-nice",
+        type=int,
+        default=BROWSER_NICE,
+        help="niceness of the capacity run's browsers (e.g. 10: browsers that yield the CPU to the viewer, "
+        "as on the engineers' own machines)",
+    )
+    ap.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="also measure a bare viser page with only the landmarks (what this machine can draw at all)",
     )
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-planner", action="store_true")
@@ -546,8 +646,17 @@ def main(argv=None) -> None:
     print(f"bench/viewer.py ({load()}, {os.cpu_count()} CPUs)")
     if not args.skip_capacity:
         bench_update_cost(args.landmarks)
+        browser_args = tuple(args.browser_args.split())
+        if args.ceiling:
+            bench_ceiling(args.landmarks, args.seconds, args.render_hz, args.browsers, browser_args, args.browser_nice)
         bench_viewer_capacity(
-            args.landmarks, args.seconds, args.event_hz, args.render_hz, args.browsers, tuple(args.browser_args.split())
+            args.landmarks,
+            args.seconds,
+            args.event_hz,
+            args.render_hz,
+            args.browsers,
+            browser_args,
+            args.browser_nice,
         )
     if not args.skip_planner:
         import shutil

@@ -3,6 +3,7 @@ error (cloud estimate and truth), per-UAV coverage, and the cloud-access raster.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -10,7 +11,52 @@ import numpy as np
 
 from app.viewer.state import PlanState, agent_palette
 
-__all__ = ["PlotHandles", "series_figure", "per_uav_series", "raster_figure", "update_plots", "report_html"]
+__all__ = [
+    "FigureJson",
+    "PlotHandles",
+    "series_figure",
+    "per_uav_series",
+    "raster_figure",
+    "update_plots",
+    "report_html",
+]
+
+
+class FigureJson:
+    """A plotly figure as the plain ``{"data": [...], "layout": {...}}`` that plotly.js
+    draws, for viser's plotly handle (which only calls ``to_json()``). Built from dicts and
+    lists instead of ``plotly.graph_objects``: validating a graph-objects figure cost
+    ~270 ms per update of the three plots (1 Hz per browser, on the render thread, which
+    then missed its ticks: bench/viewer.py); these take well under a millisecond."""
+
+    def __init__(self, spec: dict):
+        self.spec = spec
+
+    def to_json(self) -> str:
+        return json.dumps(self.spec, allow_nan=False, separators=(",", ":"))
+
+
+def _rgb(color) -> str:
+    return "rgb(%d, %d, %d)" % tuple(int(c) for c in color)
+
+
+def _values(y: np.ndarray, digits: int) -> list:
+    """``y: (T,) float`` as JSON numbers, None (a gap in the line) where not finite."""
+    y = np.round(np.asarray(y, dtype=np.float64), digits)
+    out: list = y.tolist()
+    for k in np.flatnonzero(~np.isfinite(y)):
+        out[k] = None
+    return out
+
+
+def _layout(title: str, margin_left: int, **extra) -> dict:
+    return {
+        "margin": {"l": margin_left, "r": 10, "t": 30, "b": 35},
+        "plot_bgcolor": "white",
+        "title": {"text": title, "font": {"size": 13}, "x": 0.5},
+        "xaxis": {"title": {"text": "t (s)"}, "gridcolor": "#ddd"},
+        **extra,
+    }
 
 
 @dataclass
@@ -41,43 +87,29 @@ def series_figure(
     dashed: frozenset | set = frozenset(),
     step: bool = False,
     max_points: int = 400,
-):
+) -> FigureJson:
     """A small plotly line chart of ``ys[k]: (T,)`` over ``t: (T,)`` (thinned to
-    ``max_points`` samples; NaN samples are gaps)."""
-    import plotly.graph_objects as go
-
+    ``max_points`` samples; NaN samples are gaps); a ``y`` of another length is left out."""
     t = np.asarray(t, dtype=np.float64)
     keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_points)).astype(int)) if len(t) else np.zeros(0, int)
-    fig = go.Figure()
+    x = _values(t[keep], 3)
+    data = []
     for k, (y, name) in enumerate(zip(ys, names)):
         y = np.asarray(y, dtype=np.float64)
         if len(y) != len(t):
             continue
-        fig.add_trace(
-            go.Scatter(
-                x=np.round(t[keep], 3).tolist(),
-                y=[None if not np.isfinite(v) else round(float(v), 4) for v in y[keep]],
-                mode="lines",
-                name=name,
-                line=dict(
-                    color=f"rgb{tuple(colors[k % len(colors)])}",
-                    width=2,
-                    dash="dash" if k in dashed else None,
-                    shape="hv" if step else "linear",
-                ),
-            )
-        )
-    fig.update_layout(
-        margin=dict(l=45, r=10, t=30, b=35),
-        plot_bgcolor="white",
-        title=dict(text=title, font=dict(size=13), x=0.5),
-        xaxis_title="t (s)",
-        legend=dict(orientation="h", y=-0.3, font=dict(size=10)),
+        line: dict = {"color": _rgb(colors[k % len(colors)]), "width": 2, "shape": "hv" if step else "linear"}
+        if k in dashed:
+            line["dash"] = "dash"
+        data.append({"type": "scatter", "x": x, "y": _values(y[keep], 4), "mode": "lines", "name": name, "line": line})
+    layout = _layout(
+        title,
+        45,
+        legend={"orientation": "h", "y": -0.3, "font": {"size": 10}},
         showlegend=len(ys) > 1,
+        yaxis={"gridcolor": "#ddd", "rangemode": "tozero"},
     )
-    fig.update_xaxes(gridcolor="#ddd")
-    fig.update_yaxes(gridcolor="#ddd", rangemode="tozero")
-    return fig
+    return FigureJson({"data": data, "layout": layout})
 
 
 def per_uav_series(
@@ -103,34 +135,29 @@ def per_uav_series(
     return "Cloud accesses per UAV (cumulative)", t, ys
 
 
-def raster_figure(accesses: list, n_agents: int):
-    import plotly.graph_objects as go
-
+def raster_figure(accesses: list, n_agents: int) -> FigureJson:
+    """Each UAV's cloud accesses ``(t, agent, ...)`` as ticks on its row."""
     pal = agent_palette(max(n_agents, 1))
-    fig = go.Figure()
+    data = []
     for i in range(n_agents):
-        ts = [a[0] for a in accesses if a[1] == i]
-        fig.add_trace(
-            go.Scatter(
-                x=ts,
-                y=[i] * len(ts),
-                mode="markers",
-                name=f"UAV {i}",
-                marker=dict(
-                    symbol="line-ns-open", size=14, line=dict(width=2), color=f"rgb{tuple(int(c) for c in pal[i])}"
-                ),
-            )
+        ts = [float(a[0]) for a in accesses if a[1] == i]
+        data.append(
+            {
+                "type": "scatter",
+                "x": _values(np.asarray(ts), 3),
+                "y": [i] * len(ts),
+                "mode": "markers",
+                "name": f"UAV {i}",
+                "marker": {"symbol": "line-ns-open", "size": 14, "line": {"width": 2}, "color": _rgb(pal[i])},
+            }
         )
-    fig.update_layout(
-        margin=dict(l=40, r=10, t=30, b=35),
+    layout = _layout(
+        "Cloud accesses",
+        40,
         showlegend=False,
-        title=dict(text="Cloud accesses", font=dict(size=13), x=0.5),
-        xaxis_title="t (s)",
-        yaxis=dict(title="UAV", dtick=1, range=[-0.6, max(n_agents, 1) - 0.4]),
-        plot_bgcolor="white",
+        yaxis={"title": {"text": "UAV"}, "dtick": 1, "range": [-0.6, max(n_agents, 1) - 0.4]},
     )
-    fig.update_xaxes(gridcolor="#ddd")
-    return fig
+    return FigureJson({"data": data, "layout": layout})
 
 
 def update_plots(handles: "PlotHandles", st: PlanState) -> None:

@@ -92,6 +92,8 @@ class SceneView:
         self.toggles = Toggles()
         self.nodes: dict = {}
         self.sent: dict = {}
+        self.colour_updates = 0
+        """Landmark-colour updates sent to this browser (benches compare it with what arrives)."""
         self.problem: SceneProblem | None = None
         self.origin = np.zeros(3)
         self.extent = 10.0
@@ -348,6 +350,7 @@ class SceneView:
                 if colors is not None and not np.array_equal(colors, sent.get("colors")):
                     self.nodes["landmarks"].colors = colors
                     sent["colors"] = colors
+                    self.colour_updates += 1
                     changed = True
                 sent["cov_key"] = (v["coverage"], key_t)
             if st.n_agents and sent.get("agents_key") != (v["agents"], key_t):

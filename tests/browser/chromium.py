@@ -48,11 +48,11 @@ exec /usr/bin/nice -n {nice} {chromium} "$@"
 """
 
 
-def unboosted_chromium() -> str:
-    """Path of an executable that starts :data:`CHROMIUM` at nice + :data:`BROWSER_NICE`
-    without CAP_SYS_NICE (Playwright's ``executable_path``)."""
-    path = Path(tempfile.gettempdir()) / f"chromium-nice{BROWSER_NICE}-{os.getuid()}.sh"
-    text = _WRAPPER.format(nice=BROWSER_NICE, chromium=CHROMIUM)
+def unboosted_chromium(nice: int = BROWSER_NICE) -> str:
+    """Path of an executable that starts :data:`CHROMIUM` at nice + ``nice`` without
+    CAP_SYS_NICE (Playwright's ``executable_path``)."""
+    path = Path(tempfile.gettempdir()) / f"chromium-nice{nice}-{os.getuid()}.sh"
+    text = _WRAPPER.format(nice=nice, chromium=CHROMIUM)
     if not path.exists() or path.read_text() != text:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(text)

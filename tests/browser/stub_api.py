@@ -16,6 +16,8 @@ import uuid
 
 import numpy as np
 
+from app.wire import COVERAGE_KEY, encode_coverage
+
 STRUCTURE_ID = "stub_cylinder"
 
 
@@ -62,7 +64,8 @@ def synthetic_events(n_agents: int, n_landmarks: int, steps: int = 60):
             "cloud_accesses": (
                 [{"t": t, "agent": i, "reason": "trigger"} for i in range(n_agents)] if k % 10 == 5 else []
             ),
-            "landmark_coverage": cov.tolist(),
+            # The compact snapshot the real API's event stream carries (app.jobs.progress).
+            COVERAGE_KEY: encode_coverage(cov),
         }
         yield ev
 
