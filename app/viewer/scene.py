@@ -105,6 +105,13 @@ class SceneView:
         # (1 frame/s); an inspection view gains nothing from them.
         self.scene.configure_environment_map(hdri=None)
         self.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # Without the environment map the sides the default lights miss were near black; a
+        # sky/ground light (no shadows, a few operations per pixel) lights every side. Its
+        # +y axis (three.js' sky direction) is turned to the scene's +z.
+        half = np.sqrt(0.5)
+        self.scene.add_light_hemisphere(
+            "/sky_light", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.2, wxyz=(half, half, 0, 0)
+        )
 
     # ------------------------------------------------------------------ structure
 
