@@ -10,6 +10,12 @@ chain with a continuous along-track acceleration and a jerk within ``j`` everywh
 A leg from ``v0`` to ``v1`` with cruise ``vc`` is: speed change ``v0 -> vc``, cruise,
 speed change ``vc -> v1``. Arrays broadcast; the scalar :func:`reachable_speed_scalar`
 serves the sequential junction-speed passes of :func:`planner.mission.timing.time_parametrise`.
+
+An export times each sortie tens of times (synchronisation, de-confliction, item caps), so
+the junction passes and :func:`fastest_cruise`'s bisection were most of its CPU (the
+turbine's PX4 export: 30 of 53 s under cProfile). Both have compiled scalar kernels
+(:mod:`planner._jit`); the numpy code stays the reference under ``PLANNER_JIT=0``
+(``tests/planner/mission/test_jerk_profile.py`` checks they agree).
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from planner._jit import compiled
 
 __all__ = [
     "phase_time",
@@ -28,6 +36,7 @@ __all__ = [
     "cruise_for_time",
     "leg_position",
     "leg_time_scalar",
+    "junction_passes",
 ]
 
 _BISECTIONS = 48
@@ -131,11 +140,74 @@ def leg_time_scalar(L: float, v0: float, v1: float, vc: float, a: float, j: floa
     return t1 + t3 + max(L - d, 0.0) / max(vc, 1e-12)
 
 
+_phase_time_kernel = compiled(_phase_time_scalar)
+_reachable_speed_kernel = compiled(reachable_speed_scalar)
+
+
+@compiled
+def _fastest_cruise_kernel(L, v0, v1, v_max, a, j, out):  # pragma: no cover - compiled
+    """:func:`_fastest_cruise_numpy` leg by leg, the same arithmetic in floats, into ``out``."""
+    for k in range(len(L)):
+        lo = max(v0[k], v1[k])
+        hi = max(v_max[k], lo)
+        t0, t1 = _phase_time_kernel(hi - v0[k], a, j), _phase_time_kernel(v1[k] - hi, a, j)
+        if 0.5 * (v0[k] + hi) * t0 + 0.5 * (hi + v1[k]) * t1 <= L[k]:
+            out[k] = max(v_max[k], max(v0[k], v1[k]))
+            continue
+        for _ in range(_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            t0, t1 = _phase_time_kernel(mid - v0[k], a, j), _phase_time_kernel(v1[k] - mid, a, j)
+            if 0.5 * (v0[k] + mid) * t0 + 0.5 * (mid + v1[k]) * t1 <= L[k]:
+                lo = mid
+            else:
+                hi = mid
+        out[k] = lo
+
+
+@compiled
+def _junction_passes_kernel(v_j, L, a, j):  # pragma: no cover - compiled
+    """:func:`junction_passes` in place, compiled."""
+    for k in range(1, len(v_j)):
+        v_j[k] = min(v_j[k], _reachable_speed_kernel(v_j[k - 1], L[k - 1], a, j))
+    for k in range(len(v_j) - 2, -1, -1):
+        v_j[k] = min(v_j[k], _reachable_speed_kernel(v_j[k + 1], L[k], a, j))
+
+
+def junction_passes(v_j: np.ndarray, L: np.ndarray, a: float, j: float) -> None:
+    """Lower the junction speeds ``v_j: (W,)`` in place so that each is reachable from its
+    neighbours over the legs ``L: (W - 1,)`` within ``a`` and ``j``: a forward pass
+    (accelerating) then a backward one (braking)."""
+    if _junction_passes_kernel.enabled:
+        _junction_passes_kernel.get()(v_j, np.ascontiguousarray(L, dtype=np.float64), float(a), float(j))
+        return
+    for k in range(1, len(v_j)):
+        v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k - 1], L[k - 1], a, j))
+    for k in range(len(v_j) - 2, -1, -1):
+        v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k + 1], L[k], a, j))
+
+
 def fastest_cruise(L, v0, v1, v_max, a: float, j: float) -> np.ndarray:
     """Highest cruise ``<= v_max`` (a number or one per leg; at least ``max(v0, v1)``) whose two
     speed changes fit in ``L``; ``v1`` must be reachable from ``v0`` within ``L`` (the junction
-    passes ensure it)."""
+    passes ensure it). A bisection on each leg (compiled when numba is available)."""
     L, v0, v1, v_max = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (L, v0, v1, v_max)))
+    if not _fastest_cruise_kernel.enabled:
+        return _fastest_cruise_numpy(L, v0, v1, v_max, a, j)
+    out = np.empty(L.shape)
+    _fastest_cruise_kernel.get()(
+        np.ascontiguousarray(L).ravel(),
+        np.ascontiguousarray(v0).ravel(),
+        np.ascontiguousarray(v1).ravel(),
+        np.ascontiguousarray(v_max).ravel(),
+        float(a),
+        float(j),
+        out.reshape(-1),
+    )
+    return out
+
+
+def _fastest_cruise_numpy(L, v0, v1, v_max, a: float, j: float) -> np.ndarray:
+    """:func:`fastest_cruise` in numpy (the reference of the compiled kernel)."""
     lo = np.maximum(v0, v1)
     hi = np.maximum(v_max, lo)
     fits = phase_distance(v0, hi, a, j) + phase_distance(hi, v1, a, j) <= L

@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from planner._jit import compiled
 from planner.mission.angles import _angle_between, _unit, _wrap, camera_heading
 from planner.mission.config import _EPS_LEG
-from planner.mission.profile import cruise_for_time, fastest_cruise, leg_time, reachable_speed_scalar
+from planner.mission.profile import cruise_for_time, fastest_cruise, junction_passes, leg_time
 
 
 def time_parametrise(
@@ -52,6 +53,9 @@ def held_speeds(speed: np.ndarray, step: float, floor: float = 0.0) -> np.ndarra
     ``floor`` (rotations on the spot, crawls at the slowest commandable speed) keep their own
     and do not close a run: a run is never slowed to their speed."""
     out = np.asarray(speed, dtype=np.float64).copy()
+    if _held_speeds_kernel.enabled:
+        _held_speeds_kernel.get()(out, float(step), float(floor))
+        return out
     legs = [k for k in range(1, len(out)) if out[k] >= floor]
     if not legs:
         return out
@@ -66,6 +70,32 @@ def held_speeds(speed: np.ndarray, step: float, floor: float = 0.0) -> np.ndarra
         run, lo, hi = [k], v, v
     out[run] = lo
     return out
+
+
+@compiled
+def _held_speeds_kernel(out, step, floor):  # pragma: no cover - compiled
+    """:func:`held_speeds` in place on ``out``, compiled: a run is the legs (at least
+    ``floor``) from ``first`` to the current one; closing it sets those legs to its slowest."""
+    first, lo, hi = -1, 0.0, 0.0
+    for k in range(1, len(out)):
+        v = out[k]
+        if v < floor:
+            continue
+        if first >= 0 and max(hi, v) - min(lo, v) <= step:
+            lo, hi = min(lo, v), max(hi, v)
+            continue
+        if first >= 0:
+            _close_run(out, first, k, lo, floor)
+        first, lo, hi = k, v, v
+    if first >= 0:
+        _close_run(out, first, len(out), lo, floor)
+
+
+@compiled
+def _close_run(out, first, end, lo, floor):  # pragma: no cover - compiled
+    for i in range(first, end):
+        if out[i] >= floor:
+            out[i] = lo
 
 
 def _time_parametrise(
@@ -145,10 +175,7 @@ def _time_parametrise(
         v_j[stop] = 0.0
         v_j[:-1][limited] = 0.0
         v_j[1:][limited] = 0.0
-        for k in range(1, W):  # forward pass
-            v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k - 1], L[k - 1], a_max, j_max))
-        for k in range(W - 2, -1, -1):  # backward pass
-            v_j[k] = min(v_j[k], reachable_speed_scalar(v_j[k + 1], L[k], a_max, j_max))
+        junction_passes(v_j, L, a_max, j_max)
         v0, v1 = v_j[:-1], v_j[1:]
         vc = fastest_cruise(L, v0, v1, leg_v_max, a_max, j_max)
         t_leg = leg_time(L, v0, v1, vc, a_max, j_max)
@@ -173,7 +200,10 @@ def _time_parametrise(
             vc[crawl], T[crawl] = peak, t_fly
     speed = np.concatenate([[0.0], vc])
     depart = np.concatenate([[0.0], T])
+    # t[k] = t[k - 1] + hold[k - 1] + depart[k], in that order: one running sum over the
+    # interleaved holds and legs (np.cumsum adds sequentially).
+    steps = np.empty(2 * (W - 1))
+    steps[0::2], steps[1::2] = hold[:-1], depart[1:]
     t = np.zeros(W)
-    for k in range(1, W):
-        t[k] = t[k - 1] + hold[k - 1] + depart[k]
+    t[1:] = np.cumsum(steps)[1::2]
     return t, v_j, speed, hold

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.mission.profile import cruise_for_time, fastest_cruise, leg_position, leg_time, reachable_speed_scalar
-from planner.mission.timing import time_parametrise
+from planner.mission.timing import held_speeds, time_parametrise
 from tests.support.jerk import ruckig_leg_bound, ruckig_time
 
 pytest.importorskip("ruckig")
@@ -72,3 +72,35 @@ def test_time_parametrised_path_is_flown_within_a_max_and_j_max():
         assert v[0] == pytest.approx(v_j[k - 1], abs=0.02) and v[-1] == pytest.approx(v_j[k], abs=0.02)
         assert v.max() <= V_MAX + 1e-6 and np.abs(a).max() <= A_MAX * 1.01
         assert np.abs(jerk).max() <= J_MAX * 1.05 or math.isclose(T, 0.0)
+
+
+@pytest.mark.parametrize("j_max", [J_MAX, math.inf])
+def test_compiled_and_numpy_timing_agree(monkeypatch, j_max):
+    """The compiled junction passes and cruise bisection give the numpy reference's numbers."""
+    from planner._jit import numba_installed
+
+    if not numba_installed():
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(11)
+    p = np.cumsum(rng.normal(size=(300, 3)) * rng.choice([0.05, 1.0, 8.0], size=(300, 1)), axis=0)
+    n = rng.normal(size=(300, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    limits = dict(v_max=V_MAX, a_max=A_MAX, yaw_rate_max=1.0, omega_max=1.5, j_max=j_max, speed_min=0.05)
+    stop = rng.random(300) < 0.2
+    L, v0 = rng.uniform(0.01, 20.0, 500), rng.uniform(0.0, V_MAX, 500)
+    v1 = np.minimum(rng.uniform(0.0, V_MAX, 500), [reachable_speed_scalar(a, b, A_MAX, j_max) for a, b in zip(v0, L)])
+    rng_speeds = rng.choice([0.1, 1.0, 2.0, 3.0], 400) + rng.uniform(0.0, 0.2, 400)
+    out = {}
+    for value in ("0", "1"):
+        monkeypatch.setenv("PLANNER_JIT", value)
+        out[value] = (
+            time_parametrise(p, n, stop=stop, speed_step=0.25, corner_radius=1.0, **limits),
+            fastest_cruise(L, v0, v1, V_MAX, A_MAX, j_max),
+            held_speeds(np.concatenate([[0.0], rng_speeds]), 0.25, floor=0.3),
+        )
+    (numpy_timing, numpy_cruise, numpy_held), (jit_timing, jit_cruise, jit_held) = out["0"], out["1"]
+    np.testing.assert_array_equal(jit_held, numpy_held)
+    assert (numpy_held[1:] < rng_speeds).any()  # runs were held
+    np.testing.assert_allclose(jit_cruise, numpy_cruise, rtol=1e-12, atol=1e-12)
+    for jit_array, numpy_array in zip(jit_timing, numpy_timing):
+        np.testing.assert_allclose(jit_array, numpy_array, rtol=1e-12, atol=1e-12)
