@@ -110,7 +110,11 @@ class SceneView:
         # +y axis (three.js' sky direction) is turned to the scene's +z.
         half = np.sqrt(0.5)
         self.scene.add_light_hemisphere(
-            "/sky_light", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.2, wxyz=(half, half, 0, 0)
+            "/sky_light",
+            sky_color=(255, 255, 255),
+            ground_color=(110, 110, 120),
+            intensity=1.2,
+            wxyz=(half, half, 0, 0),
         )
 
     # ------------------------------------------------------------------ structure
