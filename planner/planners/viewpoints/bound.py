@@ -23,7 +23,9 @@ same speed and acceleration limits). It is the larger of
 (coverage counted only while hovering at candidate viewpoints): every cover costs at least
 the set-cover LP value, where each viewpoint costs its dwell plus the shortest
 rest-to-rest hop that can reach it (from its nearest other candidate or home); spread over
-``N`` UAVs, and never below the reach bound.
+``N`` UAVs, plus the shortest rest-to-rest flight home from any useful candidate (every
+UAV that works ends its mission with one, which no viewpoint's cost contains), and never
+below the reach bound (computed in :mod:`planner.planners.viewpoints.run`).
 """
 
 from __future__ import annotations

@@ -307,7 +307,16 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     bounds = makespan_lower_bound(q[reachable], homes, model, C_star, v_max=vehicle.v_max, a_max=vehicle.a_max)
     # Without the LP, the greedy's guarantee still bounds the optimal cover from below.
     cover_bound = lp if lp is not None else greedy.cost / max(cover["log_guarantee"], 1.0)
-    stop_bound = max(bounds["reach_bound_s"], cover_bound / N)
+    # Every UAV that works flies home at the end, from rest at its last viewpoint: a return
+    # the cover's costs (hover plus the hop *into* each viewpoint) do not contain. The
+    # busiest UAV's share is then at least cover/N plus the shortest such return.
+    useful_poses = np.unique(useful % V) if V else np.zeros(0, int)
+    home_return = (
+        float(np.min(rest_to_rest_time(cKDTree(cands.p[useful_poses]).query(homes)[0], vehicle.v_max, vehicle.a_max)))
+        if len(useful_poses)
+        else 0.0
+    )
+    stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
     routing = solve_min_makespan(
         graph.time,
         service,
