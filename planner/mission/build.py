@@ -67,6 +67,15 @@ def build_missions(
     missions = _fleet_missions(
         _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
     )
+    if cfg.min_separation and strict.sync_window > 0 and _first_encounter(missions, strict) is not None:
+        # UAVs let run ahead of each other met where the de-confliction could not part them:
+        # the whole fleet on the plan's clock instead.
+        strict = dataclasses.replace(cfg, separation_tolerance=0.0, sync_window=0.0)
+        strict.separation_tolerance = -cfg.separation_tolerance
+        ctx["cfg"] = strict
+        missions = _fleet_missions(
+            _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
+        )
     if cfg.min_separation and _first_encounter(missions, strict) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.

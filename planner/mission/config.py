@@ -135,8 +135,16 @@ class MissionConfig:
     synchronise: bool = True
     """Fly the fleet on the plan's clock: sorties of all UAVs end at the same simulated time
     and start together, and within a sortie UAVs ahead of the schedule hover until the
-    slowest catches up. The re-timed missions then keep the separations the planner
-    ensured in simulation; without it each UAV runs at its own pace."""
+    slowest catches up (up to ``sync_window`` where their plans keep apart). The re-timed
+    missions then keep the separations the planner ensured in simulation; without it each
+    UAV runs at its own pace."""
+    sync_window: float = param(default=5.0, unit="s", ge=0, le=86_400)
+    """With ``synchronise``: how far (s of the plan's clock) a UAV may run ahead of the
+    others while its plan keeps away from theirs. Where two UAVs' plans come within twice
+    ``min_separation`` (+ 2 m) of each other within this window, they keep the plan's order
+    exactly; 0 keeps the whole fleet on the plan's clock. The UAVs then do not all hover
+    while one stops for its photos elsewhere; an export whose fleet the de-confliction cannot
+    separate this way is synchronised exactly."""
     sortie_turnaround: float = param(default=300.0, unit="s", ge=0, le=86_400)
     """Time (s) on the ground between two sorties of one UAV (battery swap)."""
     photo_spacing: float = param(default=1.0, unit="m", gt=0, le=1000)

@@ -220,6 +220,17 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
     )
     last = [0] * len(out)  # index up to which arrive[i] is final
     clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
+    window = float(cfg.sync_window)
+    if window > 0:
+        # A waypoint of simulated time s waits for every waypoint of time <= s - window (no
+        # UAV runs further ahead than that) and, of the UAVs its plan passes near within
+        # that window, for their waypoints of time <= s: two UAVs can then only meet where
+        # their plans come near within the window, and there they keep the plan's order.
+        near = _near_in_plan(out, window, 2.0 * cfg.min_separation + 2.0)
+        latest = np.full(len(out), -np.inf)  # each UAV's latest arrival so far
+        timed_sim: list[float] = []
+        timed_arrival: list[float] = []
+        folded, lagged = 0, -np.inf
     # Every sortie starts where the plan had the UAVs at one time (the cut): all reach their
     # first inspection waypoint together, the early ones waiting on the ground rather than
     # hovering at their entry in the way of the others coming in.
@@ -228,12 +239,20 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
     together = len({round(float(pc.sim[k]), 6) for pc, k in zip(out, firsts)}) == 1
     if together:
         clock = max(float(arrive[i][k]) + lead[i] for i, k in enumerate(firsts))
-    for _, i, k in events:
+    for sim, i, k in events:
         t = arrive[i]
         for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
             t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
         earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
-        due = clock - lead[i] if together and last[i] == 0 else clock
+        if together and last[i] == 0:
+            due = clock - lead[i]
+        elif window > 0:
+            while folded < len(timed_sim) and timed_sim[folded] <= sim - window + 1e-9:
+                lagged = max(lagged, timed_arrival[folded])
+                folded += 1
+            due = max(clock if together else -np.inf, lagged, float(np.max(latest[near[i][k]], initial=-np.inf)))
+        else:
+            due = clock
         if earliest < due:
             if last[i] == 0:  # the first inspection waypoint: wait on the ground, not in transit
                 extra[i][0] += due - earliest
@@ -242,7 +261,12 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
             elif not _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg):
                 need[i][k - 1] = True
         t[k] = max(earliest, due)
-        clock = max(clock, t[k])
+        if window > 0:
+            timed_sim.append(sim)
+            timed_arrival.append(float(t[k]))
+            latest[i] = max(latest[i], t[k])
+        else:
+            clock = max(clock, t[k])
         last[i] = k
     result = []
     for i, pc in enumerate(out):
@@ -251,6 +275,25 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
         t[1:] = np.cumsum(hold[:-1] + legs[i])
         result.append(dataclasses.replace(pc, t=t, hold=hold, sync_hold=extra[i]))
     return result, need
+
+
+def _near_in_plan(pieces: list[_Piece], window: float, radius: float) -> list[np.ndarray]:
+    """Per piece ``i``, ``(W_i, N) bool``: whether inspection waypoint ``k`` of ``i`` is within
+    ``radius`` of an inspection waypoint of piece ``j`` planned within ``window`` s of it
+    (False for ``j = i`` and for waypoints without a simulated time)."""
+    from scipy.spatial import cKDTree  # noqa: PLC0415 - only with a sync window
+
+    inspect = [np.flatnonzero(np.isfinite(pc.sim)) for pc in pieces]
+    trees = [cKDTree(pc.p[ks]) if len(ks) else None for pc, ks in zip(pieces, inspect)]
+    out = [np.zeros((len(pc.p), len(pieces)), dtype=bool) for pc in pieces]
+    for i, (pc, ks) in enumerate(zip(pieces, inspect)):
+        for j, other in enumerate(pieces):
+            if j == i or trees[j] is None or not len(ks):
+                continue
+            for row, hits in zip(ks, trees[j].query_ball_point(pc.p[ks], radius)):
+                if hits and np.any(np.abs(other.sim[inspect[j][hits]] - pc.sim[row]) <= window):
+                    out[i][row, j] = True
+    return out
 
 
 _FLOWN_TIMINGS = BoundedMemo(256)

@@ -293,23 +293,46 @@ def _wobbly(phase, z):
     return AgentTrajectory(t=tr.t, p=tr.p, n=n, mode=tr.mode, contributing=tr.contributing)
 
 
+def _keeps_plan_order(missions, lag: float = 0.0) -> bool:
+    """Nobody reaches a point of the plan's schedule (simulated time s) before every other UAV
+    has reached every point of its own that comes at s - lag or earlier in the plan."""
+    for a, b in ((0, 1), (1, 0)):
+        ma, mb = missions[a], missions[b]
+        ia, ib = (np.flatnonzero(np.isfinite(m.extra["sim_time"])) for m in (ma, mb))
+        sa, sb = ma.extra["sim_time"][ia], mb.extra["sim_time"][ib]
+        before = np.searchsorted(sb, sa - lag - 1e-9, side="right") - 1
+        ok = before >= 0
+        if not np.all(ma.t[ia][ok] >= mb.t[ib][before[ok]] - 1e-9):
+            return False
+    return True
+
+
 def test_fleet_is_synchronised_on_the_plan_clock(surface):
     trajs = [circling_trajectory(phase=0.0, z=3.0), _wobbly(np.pi, 5.0)]
     free, _ = _build(trajs, surface, synchronise=False)
     assert free[1].duration > free[0].duration + 5  # the nodding UAV is much slower on its own
-    synced, cfg = _build(trajs, surface)
+    synced, cfg = _build(trajs, surface, sync_window=0.0)
     validate_missions(synced, surface, cfg)
-    for a, b in ((0, 1), (1, 0)):
-        ma, mb = synced[a], synced[b]
-        ia, ib = (np.flatnonzero(np.isfinite(m.extra["sim_time"])) for m in (ma, mb))
-        sa, sb = ma.extra["sim_time"][ia], mb.extra["sim_time"][ib]
-        # Nobody reaches a point of the plan's schedule before the other has reached every
-        # point of its own that comes earlier in the plan.
-        before = np.searchsorted(sb, sa - 1e-9, side="right") - 1
-        ok = before >= 0
-        assert np.all(ma.t[ia][ok] >= mb.t[ib][before[ok]] - 1e-9)
+    assert _keeps_plan_order(synced)
     assert abs(synced[0].duration - synced[1].duration) < 3
     assert synced[0].duration > free[0].duration + 5  # the fast one waited
+
+
+def test_sync_window_lets_uavs_apart_run_ahead_and_keeps_uavs_near_in_order(surface):
+    # On opposite sides of the box (12 m apart, beyond 2 min_separation + 2 m): the fast UAV
+    # may run ahead by up to the window, no further, and so finishes sooner.
+    apart = [circling_trajectory(phase=0.0, z=3.0), _wobbly(np.pi, 5.0)]
+    exact, _ = _build(apart, surface, sync_window=0.0)
+    windowed, cfg = _build(apart, surface, sync_window=5.0)
+    validate_missions(windowed, surface, cfg)
+    assert _keeps_plan_order(windowed, lag=5.0)
+    assert not _keeps_plan_order(windowed)  # it did run ahead
+    assert windowed[0].duration < exact[0].duration - 3
+    # 4 m apart on the same circle (within 2 min_separation + 2 m): the plan's order exactly.
+    near = [circling_trajectory(phase=0.0, z=3.0), _wobbly(2 * math.asin(1 / 3), 3.0)]
+    windowed, cfg = _build(near, surface, sync_window=5.0)
+    validate_missions(windowed, surface, cfg)
+    assert _keeps_plan_order(windowed)
 
 
 def test_fleet_sorties_start_together(surface):
