@@ -288,9 +288,10 @@ def _near_in_plan(pieces: list[_Piece], window: float, radius: float) -> list[np
     out = [np.zeros((len(pc.p), len(pieces)), dtype=bool) for pc in pieces]
     for i, (pc, ks) in enumerate(zip(pieces, inspect)):
         for j, other in enumerate(pieces):
-            if j == i or trees[j] is None or not len(ks):
+            tree = trees[j]
+            if j == i or tree is None or not len(ks):
                 continue
-            for row, hits in zip(ks, trees[j].query_ball_point(pc.p[ks], radius)):
+            for row, hits in zip(ks, tree.query_ball_point(pc.p[ks], radius)):
                 if hits and np.any(np.abs(other.sim[inspect[j][hits]] - pc.sim[row]) <= window):
                     out[i][row, j] = True
     return out
