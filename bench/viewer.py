@@ -339,10 +339,11 @@ def bench_ceiling(
 
     import viser
 
+    from app.viewer.scene import LANDMARK_POINTS, plain_lighting
+
     server = viser.ViserServer(port=0, verbose=False)
-    server.scene.configure_environment_map(hdri=None)
-    server.scene.configure_default_lights(enabled=True, cast_shadow=False)
-    style = dict(precision="float32", point_shape="circle", point_shading="flat")
+    plain_lighting(server.scene)
+    style = LANDMARK_POINTS
     rng = np.random.default_rng(0)
     points = (rng.normal(size=(n_landmarks, 3)) * 5).astype(np.float32)
     keeper = np.zeros((2, 3), np.float32)

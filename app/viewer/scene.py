@@ -17,10 +17,29 @@ import numpy as np
 from app.viewer.panel import nice
 from app.viewer.state import PlanState, agent_palette, camera_wxyz, polyline_segments
 
-__all__ = ["SceneProblem", "SceneView", "Toggles"]
+__all__ = ["LANDMARK_POINTS", "SceneProblem", "SceneView", "Toggles", "plain_lighting"]
 
 STRUCTURE_RGB = (178, 184, 192)
 CLOUD_RGB = (90, 170, 255)
+LANDMARK_POINTS = dict(precision="float32", point_shape="circle", point_shading="flat")
+"""How landmark points are drawn; the program keeper must draw the same (same shader)."""
+
+
+def plain_lighting(scene) -> None:
+    """The viewer's lights on a viser ``scene``.
+
+    No image-based lighting and no shadow maps: with software WebGL (a browser without a
+    GPU, as in bench/viewer.py) the environment map's reflections on the structure and the
+    shadow passes cost ~350 of the ~600 ms CPU per drawn frame (1 frame/s); an inspection
+    view gains nothing from them. Without the environment map the sides the default lights
+    miss were near black: a sky/ground light (no shadows, a few operations per pixel) lights
+    every side; its +y axis (three.js' sky direction) is turned to the scene's +z."""
+    scene.configure_environment_map(hdri=None)
+    scene.configure_default_lights(enabled=True, cast_shadow=False)
+    half = np.sqrt(0.5)
+    scene.add_light_hemisphere(
+        "/sky_light", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.2, wxyz=(half, half, 0, 0)
+    )
 
 
 @dataclass
@@ -99,23 +118,7 @@ class SceneView:
         self.extent = 10.0
         self.cloud_pos = np.zeros(3, np.float32)
         self.scene.set_up_direction("+z")
-        # Plain lighting: no image-based lighting and no shadow maps. With software WebGL
-        # (a browser without a GPU, as in bench/viewer.py) the environment map's reflections
-        # on the structure and the shadow passes cost ~350 of the ~600 ms CPU per drawn frame
-        # (1 frame/s); an inspection view gains nothing from them.
-        self.scene.configure_environment_map(hdri=None)
-        self.scene.configure_default_lights(enabled=True, cast_shadow=False)
-        # Without the environment map the sides the default lights miss were near black; a
-        # sky/ground light (no shadows, a few operations per pixel) lights every side. Its
-        # +y axis (three.js' sky direction) is turned to the scene's +z.
-        half = np.sqrt(0.5)
-        self.scene.add_light_hemisphere(
-            "/sky_light",
-            sky_color=(255, 255, 255),
-            ground_color=(110, 110, 120),
-            intensity=1.2,
-            wxyz=(half, half, 0, 0),
-        )
+        plain_lighting(self.scene)
 
     # ------------------------------------------------------------------ structure
 
@@ -189,9 +192,7 @@ class SceneView:
                     np.stack([centre, centre]),
                     np.array([STRUCTURE_RGB, STRUCTURE_RGB], np.uint8),
                     point_size=self.extent * 1e-4,
-                    precision="float32",
-                    point_shape="circle",
-                    point_shading="flat",
+                    **LANDMARK_POINTS,
                 )
             self.clear_plan()
             if prob.starts is not None and len(prob.starts):
@@ -349,9 +350,7 @@ class SceneView:
                     st.q,
                     colors,
                     point_size=landmark_point_size(st.q, self.extent) * self.toggles.landmark_scale,
-                    precision="float32",
-                    point_shape="circle",
-                    point_shading="flat",
+                    **LANDMARK_POINTS,
                 )
                 node.visible = self.toggles.landmarks
                 sent.update(landmarks=v["landmarks"], colors=colors, landmark_scale=self.toggles.landmark_scale)

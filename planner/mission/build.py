@@ -58,33 +58,30 @@ def build_missions(
     # separations: a plan that did not is refused, not re-scheduled into another plan.
     plan_gap = min_separation(trajectories) if cfg.min_separation else None
     take_turns = plan_gap is None or plan_gap >= cfg.min_separation - cfg.separation_tolerance
+
     # The fleet is re-timed to keep min_separation plus the validator's separation_tolerance:
     # the tolerance is for what the exporter cannot move (a plan that came that close) and for
     # another motion model between the grid's samples, not a margin to use up.
-    strict = dataclasses.replace(cfg, separation_tolerance=0.0)
-    strict.separation_tolerance = -cfg.separation_tolerance  # a margin (past the schema's >= 0 check)
-    ctx["cfg"] = strict
-    missions = _fleet_missions(
-        _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
-    )
+    def strict_for(sync_window: float):
+        strict = dataclasses.replace(cfg, separation_tolerance=0.0, sync_window=sync_window)
+        strict.separation_tolerance = -cfg.separation_tolerance  # a margin (past the schema's >= 0 check)
+        return strict
+
+    def fleet(strict, near_uavs: bool = False) -> list:
+        routes = _routes(trajectories, cfg, surface, ground_z, near_uavs=near_uavs)
+        return _fleet_missions(routes, take_turns=take_turns, max_hold=max_hold, **{**ctx, "cfg": strict})
+
+    strict = strict_for(cfg.sync_window)
+    missions = fleet(strict)
     if cfg.min_separation and strict.sync_window > 0 and _first_encounter(missions, strict) is not None:
         # UAVs let run ahead of each other met where the de-confliction could not part them:
         # the whole fleet on the plan's clock instead.
-        strict = dataclasses.replace(cfg, separation_tolerance=0.0, sync_window=0.0)
-        strict.separation_tolerance = -cfg.separation_tolerance
-        ctx["cfg"] = strict
-        missions = _fleet_missions(
-            _routes(trajectories, cfg, surface, ground_z), take_turns=take_turns, max_hold=max_hold, **ctx
-        )
+        strict = strict_for(0.0)
+        missions = fleet(strict)
     if cfg.min_separation and _first_encounter(missions, strict) is not None:
         # Thinning moved two UAVs closer than the plan had them: thin tighter where they are
         # near each other (costs waypoints and stops, so only when needed) and try again.
-        tight = _fleet_missions(
-            _routes(trajectories, cfg, surface, ground_z, near_uavs=True),
-            take_turns=take_turns,
-            max_hold=max_hold,
-            **ctx,
-        )
+        tight = fleet(strict, near_uavs=True)
         if _first_encounter(tight, strict) is None:
             return tight
         if _first_encounter(missions, cfg) is not None and _first_encounter(tight, cfg) is None:

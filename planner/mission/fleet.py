@@ -219,18 +219,16 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
         (float(pc.sim[k]), i, int(k)) for i, pc in enumerate(out) for k in np.flatnonzero(np.isfinite(pc.sim))
     )
     last = [0] * len(out)  # index up to which arrive[i] is final
-    clock = -np.inf  # latest arrival so far at any waypoint of smaller simulated time
+    clock = -np.inf  # the fleet's start (below): every first inspection waypoint at once
+    # A waypoint of simulated time s waits for every waypoint of time <= s - window (no UAV
+    # runs further ahead than that; with no window, the plan's clock exactly) and, of the
+    # UAVs its plan passes near within the window, for their waypoints of time <= s: two UAVs
+    # can then only meet where their plans come near, and there they keep the plan's order.
     window = float(cfg.sync_window)
-    if window > 0:
-        # A waypoint of simulated time s waits for every waypoint of time <= s - window (no
-        # UAV runs further ahead than that) and, of the UAVs its plan passes near within
-        # that window, for their waypoints of time <= s: two UAVs can then only meet where
-        # their plans come near within the window, and there they keep the plan's order.
-        near = _near_in_plan(out, window, 2.0 * cfg.min_separation + 2.0)
-        latest = np.full(len(out), -np.inf)  # each UAV's latest arrival so far
-        timed_sim: list[float] = []
-        timed_arrival: list[float] = []
-        folded, lagged = 0, -np.inf
+    near = _near_in_plan(out, window, 2.0 * cfg.min_separation + 2.0) if window > 0 else None
+    latest = np.full(len(out), -np.inf)  # each UAV's latest arrival so far
+    timed: list[tuple[float, float]] = []  # (simulated time, arrival) in the order timed
+    folded, lagged = 0, -np.inf  # timed[:folded] is due, its latest arrival ``lagged``
     # Every sortie starts where the plan had the UAVs at one time (the cut): all reach their
     # first inspection waypoint together, the early ones waiting on the ground rather than
     # hovering at their entry in the way of the others coming in.
@@ -244,15 +242,14 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
         for j in range(last[i] + 1, k):  # non-inspection waypoints before (take-off, transit)
             t[j] = t[j - 1] + holds[i][j - 1] + extra[i][j - 1] + legs[i][j - 1]
         earliest = t[k - 1] + holds[i][k - 1] + extra[i][k - 1] + legs[i][k - 1]
+        while folded < len(timed) and timed[folded][0] <= sim - window + 1e-9:
+            lagged = max(lagged, timed[folded][1])
+            folded += 1
+        due = max(clock, lagged)
         if together and last[i] == 0:
-            due = clock - lead[i]
-        elif window > 0:
-            while folded < len(timed_sim) and timed_sim[folded] <= sim - window + 1e-9:
-                lagged = max(lagged, timed_arrival[folded])
-                folded += 1
-            due = max(clock if together else -np.inf, lagged, float(np.max(latest[near[i][k]], initial=-np.inf)))
-        else:
-            due = clock
+            due -= lead[i]
+        elif near is not None:
+            due = max(due, float(np.max(latest[near[i][k]], initial=-np.inf)))
         if earliest < due:
             if last[i] == 0:  # the first inspection waypoint: wait on the ground, not in transit
                 extra[i][0] += due - earliest
@@ -261,12 +258,8 @@ def _sweep(pieces: list[_Piece], cfg, stop_all: bool) -> tuple[list[_Piece], lis
             elif not _stretch_leg(out[i], k, due - earliest, legs[i], extra[i], cfg):
                 need[i][k - 1] = True
         t[k] = max(earliest, due)
-        if window > 0:
-            timed_sim.append(sim)
-            timed_arrival.append(float(t[k]))
-            latest[i] = max(latest[i], t[k])
-        else:
-            clock = max(clock, t[k])
+        timed.append((sim, float(t[k])))
+        latest[i] = max(latest[i], t[k])
         last[i] = k
     result = []
     for i, pc in enumerate(out):

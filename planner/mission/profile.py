@@ -145,19 +145,23 @@ _reachable_speed_kernel = compiled(reachable_speed_scalar)
 
 
 @compiled
+def _changes_distance_kernel(v0, vc, v1, a, j):  # pragma: no cover - compiled
+    """Distance of the speed changes ``v0 -> vc -> v1`` (:func:`phase_distance`, in floats)."""
+    return 0.5 * (v0 + vc) * _phase_time_kernel(vc - v0, a, j) + 0.5 * (vc + v1) * _phase_time_kernel(v1 - vc, a, j)
+
+
+@compiled
 def _fastest_cruise_kernel(L, v0, v1, v_max, a, j, out):  # pragma: no cover - compiled
     """:func:`_fastest_cruise_numpy` leg by leg, the same arithmetic in floats, into ``out``."""
     for k in range(len(L)):
         lo = max(v0[k], v1[k])
         hi = max(v_max[k], lo)
-        t0, t1 = _phase_time_kernel(hi - v0[k], a, j), _phase_time_kernel(v1[k] - hi, a, j)
-        if 0.5 * (v0[k] + hi) * t0 + 0.5 * (hi + v1[k]) * t1 <= L[k]:
-            out[k] = max(v_max[k], max(v0[k], v1[k]))
+        if _changes_distance_kernel(v0[k], hi, v1[k], a, j) <= L[k]:
+            out[k] = hi
             continue
         for _ in range(_BISECTIONS):
             mid = 0.5 * (lo + hi)
-            t0, t1 = _phase_time_kernel(mid - v0[k], a, j), _phase_time_kernel(v1[k] - mid, a, j)
-            if 0.5 * (v0[k] + mid) * t0 + 0.5 * (mid + v1[k]) * t1 <= L[k]:
+            if _changes_distance_kernel(v0[k], mid, v1[k], a, j) <= L[k]:
                 lo = mid
             else:
                 hi = mid

@@ -70,6 +70,10 @@ def synthetic_events(n_agents: int, n_landmarks: int, steps: int = 60):
         yield ev
 
 
+def _landmark_count(scenario: dict) -> int:
+    return int((scenario.get("landmarks") or {}).get("count") or 600)
+
+
 def create_stub_app(
     *, event_dt: float = 0.05, steps: int = 60, drop_every: int | None = None, preview_s_per_landmark: float = 0.0
 ):
@@ -87,7 +91,7 @@ def create_stub_app(
         job = jobs[job_id]
         sc = job["scenario"]
         n = int((sc.get("agents") or {}).get("count") or 3)
-        M = int((sc.get("landmarks") or {}).get("count") or 600)
+        M = _landmark_count(sc)
         job["state"] = "running"
         for ev in synthetic_events(n, M, steps):
             if job["cancel"]:
@@ -120,13 +124,13 @@ def create_stub_app(
         from app.wire import LandmarkSet
 
         n = int((sc.get("agents") or {}).get("count") or 3)
-        M = int((sc.get("landmarks") or {}).get("count") or 600)
+        M = _landmark_count(sc)
         _, _, q, m, starts = cylinder_problem(M, n)
         return LandmarkSet.from_arrays(q, m, starts).model_dump()
 
     @app.post("/api/scenarios/preview")
     def preview(body: dict):
-        M = int((body.get("landmarks") or {}).get("count") or 600)
+        M = _landmark_count(body)
         time.sleep(preview_s_per_landmark * M)
         return landmark_set(body)
 
