@@ -444,6 +444,9 @@ class Session(PanelLayout):
             summary = f": coverage {100 * float(result.get('coverage_fraction') or 0):.1f} %" + (
                 f", complete at t = {tc:.1f} s" if tc is not None else ""
             )
+        # The controls first (the render tick would only catch up on its next run): a status
+        # line that says "finished" comes with Run enabled again.
+        self._update_controls(state)
         # Said at once: the mission review below waits for the exports (child processes).
         self.status_md.content = f"Plan `{plan_id[:8]}` {msg}{summary}."
         self._update_map_link()
