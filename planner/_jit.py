@@ -23,31 +23,140 @@ call imports numba (~0.3 s) and compiles it, cached on disk next to the module
 (``__pycache__``), so later processes only load it. ``kernel.enabled`` tells whether
 calling it is worth it, and ``kernel.get()`` returns the compiled dispatcher itself for
 hot loops.
+
+Ahead of time: ``make setup`` runs :mod:`scripts.build_kernels`, which runs representative
+plans and exports, records every signature the kernels were called with and compiles them
+into one extension module (``planner/_aot_kernels*.so``, numba's ``pycc``) with a manifest
+(``planner/_aot_kernels.json``) naming the exports and a digest of the kernel modules'
+sources. A process then loads the kernels with that module (under a millisecond) instead of
+importing numba and its compiler (~1 s of CPU per process: the whole cost of a one-shot
+``plan`` of the thesis scenarios). A call whose argument types match none of a kernel's
+exported signatures (an array of another dtype or layout, a read-only array) goes to the
+numba dispatcher as before, so results never depend on which one ran (the same compiler and
+IR; ``tests/planner/test_jit.py`` checks both on the same inputs). A manifest whose digest
+differs from the sources (a kernel edited since the build) is ignored, as numba ignores a
+stale cache; ``PLANNER_AOT=0`` ignores the module too.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib
 import importlib.util
+import json
 import os
 import types
 import warnings
-from typing import Callable
+from pathlib import Path
+from typing import Any, Callable
 
-__all__ = ["compiled", "jit_enabled", "numba_installed"]
+import numpy as np
+
+__all__ = ["compiled", "jit_enabled", "kernels_available", "aot_kernels", "sources_digest"]
+
+AOT_MODULE = "planner._aot_kernels"
+"""The ahead-of-time compiled kernels' extension module (built by ``scripts/build_kernels.py``)."""
+AOT_MANIFEST = Path(__file__).with_name("_aot_kernels.json")
+"""Its manifest: ``{"sources": digest, "files": [...], "kernels": {key: [[export, spec], ...]}}``."""
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _switch_off(name: str) -> bool:
+    return os.environ.get(name, "1").strip().lower() in ("0", "false", "no", "off")
 
 
 def jit_enabled() -> bool:
-    """numba is installed and ``PLANNER_JIT`` is not ``0``."""
-    if os.environ.get("PLANNER_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+    """Compiled kernels are available (:func:`kernels_available`) and ``PLANNER_JIT`` is not
+    ``0``."""
+    if _switch_off("PLANNER_JIT"):
         return False
-    return _numba_installed()
+    return kernels_available()
 
 
-def numba_installed() -> bool:
-    """numba imports, whatever ``PLANNER_JIT`` says (a choice that must not depend on the
-    switch, e.g. a backend whose numpy and compiled paths give the same numbers)."""
-    return _numba_installed()
+def kernels_available() -> bool:
+    """The ahead-of-time kernels load or numba imports, whatever ``PLANNER_JIT`` says (a
+    choice that must not depend on the switch, e.g. a backend whose numpy and compiled paths
+    give the same numbers)."""
+    return aot_kernels() is not None or _numba_installed()
+
+
+def sources_digest(files: list[str]) -> str:
+    """sha256 over the kernel modules' sources, ``files`` relative to the repository root."""
+    h = hashlib.sha256()
+    for name in files:
+        h.update(name.encode())
+        h.update((PACKAGE_ROOT / name).read_bytes())
+    return h.hexdigest()
+
+
+def aot_kernels() -> tuple[Any, dict] | None:
+    """``(module, {kernel key: [(export name, argument specs), ...]})`` of the ahead-of-time
+    kernels when they are built for these sources and ``PLANNER_AOT`` is not ``0``, else None."""
+    if _switch_off("PLANNER_AOT"):
+        return None
+    return _load_aot()
+
+
+@functools.cache
+def _load_aot() -> tuple[Any, dict] | None:
+    try:
+        manifest = json.loads(AOT_MANIFEST.read_text())
+        if manifest["sources"] != sources_digest(manifest["files"]):
+            return None
+        module = importlib.import_module(AOT_MODULE)
+    except (OSError, ValueError, KeyError, ImportError):
+        return None
+    return module, manifest["kernels"]
+
+
+def _checker(spec: list) -> Callable[[Any], bool]:
+    """A test that a value has the numba type ``spec`` describes (``scripts/build_kernels.py``
+    writes them): arrays by dtype, dimensions, layout and writability, scalars by kind."""
+    kind = spec[0]
+    if kind == "array":
+        _, dtype_name, ndim, layout, readonly = spec
+        dtype, writeable = np.dtype(dtype_name), not readonly
+        contiguous = {"C": "c_contiguous", "F": "f_contiguous"}.get(layout)
+
+        def array(value: Any) -> bool:
+            if type(value) is not np.ndarray or value.ndim != ndim or value.dtype != dtype:
+                return False
+            flags = value.flags
+            return flags.writeable == writeable and (contiguous is None or getattr(flags, contiguous))
+
+        return array
+    if kind == "float":
+        return lambda value: isinstance(value, float)
+    if kind == "int":
+        return lambda value: isinstance(value, (int, np.int64)) and not isinstance(value, bool)
+    if kind == "bool":
+        return lambda value: isinstance(value, (bool, np.bool_))
+    if kind == "tuple":
+        items = [_checker(item) for item in spec[1]]
+        return lambda value: (
+            isinstance(value, tuple) and len(value) == len(items) and all(c(v) for c, v in zip(items, value))
+        )
+    return lambda value: False
+
+
+class _AheadOfTime:
+    """Calls a kernel's exported function whose signature the arguments match, else the
+    numba dispatcher (built on first need)."""
+
+    def __init__(self, kernel: compiled, exports: list[tuple[Callable, list]]):
+        self._kernel = kernel
+        self._exports = [(function, [_checker(spec) for spec in specs]) for function, specs in exports]
+
+    def __call__(self, *args):
+        for function, checks in self._exports:
+            if len(checks) == len(args):
+                for check, arg in zip(checks, args):
+                    if not check(arg):
+                        break
+                else:
+                    return function(*args)
+        return self._kernel.dispatcher()(*args)
 
 
 @functools.cache
@@ -69,11 +178,18 @@ def _numba_installed() -> bool:
 class compiled:  # noqa: N801 (used as a decorator)
     """A scalar kernel compiled by numba on first call (see the module docstring)."""
 
+    registry: list[compiled] = []
+    """Every kernel defined (read by ``scripts/build_kernels.py``)."""
+
     def __init__(self, function: Callable):
         self.function = function
         self.__doc__ = function.__doc__
         self.__name__ = function.__name__
+        self.key = f"{function.__module__}.{function.__qualname__}"
+        """The kernel's name in the ahead-of-time manifest."""
         self._compiled: Callable | None = None
+        self._dispatcher: Callable | None = None
+        compiled.registry.append(self)
 
     @property
     def enabled(self) -> bool:
@@ -81,15 +197,29 @@ class compiled:  # noqa: N801 (used as a decorator)
         return jit_enabled()
 
     def get(self) -> Callable:
-        """The numba dispatcher (imports numba the first time; compiles at its first call).
-        Hot loops keep it and call it directly, without this wrapper's overhead."""
+        """The compiled kernel: its ahead-of-time exports when built, else the numba
+        dispatcher (imports numba the first time; compiles at its first call). Hot loops
+        keep it and call it directly, without this wrapper's overhead."""
         if self._compiled is None:
+            aot = aot_kernels()
+            if aot is not None:
+                # A kernel the build never saw called has no exports: numba only if it is called.
+                module, kernels = aot
+                exports = [(getattr(module, name), specs) for name, specs in kernels.get(self.key, ())]
+                self._compiled = _AheadOfTime(self, exports)
+            else:
+                self._compiled = self.dispatcher()
+        return self._compiled
+
+    def dispatcher(self) -> Callable:
+        """The numba dispatcher itself (imports numba the first time)."""
+        if self._dispatcher is None:
             import numba
 
             # Strict IEEE arithmetic (no fastmath): the same numbers as the numpy path up to
             # summation order.
-            self._compiled = numba.njit(cache=True, nogil=True)(self._with_compiled_callees())
-        return self._compiled
+            self._dispatcher = numba.njit(cache=True, nogil=True)(self._with_compiled_callees())
+        return self._dispatcher
 
     def _with_compiled_callees(self) -> Callable:
         """``function`` with the other kernels it calls (module globals that are
@@ -97,7 +227,7 @@ class compiled:  # noqa: N801 (used as a decorator)
         ``function`` itself (interpreted) goes through their wrappers as before."""
         fn = self.function
         callees = {
-            name: value.get()
+            name: value.dispatcher()
             for name, value in fn.__globals__.items()
             if isinstance(value, compiled) and value is not self and name in fn.__code__.co_names
         }

@@ -36,3 +36,6 @@ if [ ! -f "$stamp" ]; then
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
+# The planners' compiled kernels, ahead of time (planner/_jit.py): a process then loads them
+# without importing numba's compiler (~1 s of CPU each). Rebuilt only when a kernel changed.
+.venv/bin/python -m scripts.build_kernels

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from planner._jit import numba_installed
+from planner._jit import kernels_available
 
 __all__ = ["SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
@@ -83,7 +83,7 @@ class SurfaceQuery:
             self.kind = "mesh"
             self._scene = None
             self._small = None
-            if 0 < len(self.faces) <= SMALL_MESH_FACES and numba_installed():
+            if 0 < len(self.faces) <= SMALL_MESH_FACES and kernels_available():
                 # deferred: numpy-only unless the mesh is small enough for it
                 from planner.geometry.small_mesh import SmallMesh
 

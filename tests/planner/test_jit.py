@@ -3,6 +3,7 @@ what the same scalar code computes when interpreted."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -48,7 +49,8 @@ def test_a_numba_that_does_not_import_falls_back_to_numpy(tmp_path):
         assert not sums.compiled
         print(sums(np.zeros((2, 3)), np.eye(3)[:2], np.array([0, 1, 1]))[:, 7].tolist())
     """)
-    env = {"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin"}
+    # PLANNER_AOT=0: the ahead-of-time kernels would need no numba at all
+    env = {"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin", "PLANNER_AOT": "0"}
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[1.0, 2.0]"
@@ -373,3 +375,129 @@ def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     # Out of the band at its edge: no turn left (the gradient was all pitch); into it: kept.
     assert np.linalg.norm(compiled_[1][[0, 2]], axis=1).max() < 1e-12
     assert compiled_[1][1, 2] > 0.1 and compiled_[1][3, 2] < -0.1
+
+
+# ------------------------------------------------------------------ ahead-of-time kernels
+
+
+def _aot_or_skip():
+    from planner._jit import aot_kernels
+
+    aot = aot_kernels()
+    if aot is None:
+        pytest.skip("no ahead-of-time kernels built (python -m scripts.build_kernels)")
+    return aot
+
+
+@pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
+def test_setup_built_the_ahead_of_time_kernels_for_these_sources():
+    """``make setup`` builds them (scripts/build_kernels.py); a kernel edited since, or a
+    failed build, shows here rather than as a silently slower start-up."""
+    from planner import _jit
+
+    _jit._load_aot.cache_clear()
+    aot = _jit.aot_kernels()
+    assert aot is not None, "run `python -m scripts.build_kernels` (make setup does)"
+    from planner.mission import timing
+    from planner.planners.inspection import kernels
+
+    # the kernels of the plan and export paths are in it
+    assert {timing._held_speeds_kernel.key, kernels.line_search_kernel.key} <= set(aot[1])
+
+
+def test_ahead_of_time_exports_compute_what_the_dispatcher_computes():
+    from planner.mission import profile, timing
+    from planner.planners.coverage import objective
+
+    _aot_or_skip()
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(40, 3)), rng.normal(size=(30, 3))
+    kernel = objective._pair_distances_kernel
+    aot = kernel.get()
+    assert aot._exports, "the build exported this kernel"
+    assert aot(a, b) == kernel.dispatcher()(a, b)
+    L, v0, v1 = rng.uniform(0.1, 20, 200), rng.uniform(0, 3, 200), rng.uniform(0, 3, 200)
+    vmax = np.full(200, 3.0)
+    out_aot, out_jit = np.zeros(200), np.zeros(200)
+    profile._fastest_cruise_kernel.get()._exports[0][0](L, v0, v1, vmax, 2.0, 8.0, out_aot)
+    profile._fastest_cruise_kernel.dispatcher()(L, v0, v1, vmax, 2.0, 8.0, out_jit)
+    assert np.array_equal(out_aot, out_jit) and out_aot.any()
+    speeds = rng.uniform(0, 3, 300)
+    held_aot, held_jit = speeds.copy(), speeds.copy()
+    timing._held_speeds_kernel.get()._exports[0][0](held_aot, 0.5, 0.2)
+    timing._held_speeds_kernel.dispatcher()(held_jit, 0.5, 0.2)
+    assert np.array_equal(held_aot, held_jit) and not np.array_equal(held_aot, speeds)
+
+
+def test_arguments_no_export_matches_go_to_the_dispatcher_and_writes_land():
+    """An export's signature says C-contiguous, writable float64: a strided view, a read-only
+    array or integers must not be converted (a copy would lose the kernel's writes) but run
+    by numba's dispatcher."""
+    from planner.mission import timing
+
+    _aot_or_skip()
+    kernel = timing._held_speeds_kernel.get()
+    speeds = np.random.default_rng(2).uniform(0, 3, 301)
+    expected = speeds[::2].copy()
+    kernel(expected, 0.5, 0.2)
+    buffer = speeds.copy()
+    view = buffer[::2]
+    assert not view.flags.c_contiguous
+    kernel(view, 0.5, 0.2)  # goes to the dispatcher
+    assert np.array_equal(view, expected)
+    assert np.array_equal(buffer[1::2], speeds[1::2])
+    assert timing._held_speeds_kernel._dispatcher is not None
+    frozen = speeds.copy()
+    frozen.flags.writeable = False
+    checks = kernel._exports[0][1]
+    assert not checks[0](frozen) and not checks[0](speeds.astype(np.float32)) and checks[0](speeds)
+    assert not checks[1](1) and checks[1](1.0) and checks[1](np.float64(1.0))
+
+
+def test_a_stale_manifest_is_ignored(tmp_path, monkeypatch):
+    import json
+
+    from planner import _jit
+
+    aot = _aot_or_skip()
+    manifest = json.loads(_jit.AOT_MANIFEST.read_text())
+    manifest["sources"] = "0" * 64  # as after an edit of a kernel module
+    stale = tmp_path / "manifest.json"
+    stale.write_text(json.dumps(manifest))
+    monkeypatch.setattr(_jit, "AOT_MANIFEST", stale)
+    _jit._load_aot.cache_clear()
+    try:
+        assert _jit.aot_kernels() is None
+    finally:
+        monkeypatch.undo()
+        _jit._load_aot.cache_clear()
+    assert _jit.aot_kernels() is not None and aot[1]
+    monkeypatch.setenv("PLANNER_AOT", "0")
+    assert _jit.aot_kernels() is None
+
+
+def test_a_thesis_plan_process_loads_no_numba_and_plans_what_numba_plans(tmp_path):
+    """With the ahead-of-time kernels a one-shot plan of the thesis scenario never imports
+    numba, and its trajectories are those of the numba dispatchers (PLANNER_AOT=0)."""
+    _aot_or_skip()
+    script = textwrap.dedent("""
+        import sys, json
+        import numpy as np
+        from planner.plan import run_plan
+        from planner.scenario import load_scenario
+        r = run_plan(load_scenario(sys.argv[1]))
+        p = np.concatenate([t.p for t in r.trajectories])
+        print(json.dumps({"numba": "numba" in sys.modules, "p": p.tolist(), "t": r.t_complete}))
+    """)
+    scenario = str(REPO / "assets" / "scenarios" / "thesis_ch7_sinusoid.json")
+    runs = {}
+    for aot in ("1", "0"):
+        env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "PLANNER_AOT": aot, "OMP_NUM_THREADS": "1"}
+        out = subprocess.run(
+            [sys.executable, "-c", script, scenario], capture_output=True, text=True, env=env, timeout=300
+        )
+        assert out.returncode == 0, out.stderr
+        runs[aot] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert runs["1"]["numba"] is False and runs["0"]["numba"] is True
+    assert runs["1"]["t"] == runs["0"]["t"]
+    assert np.allclose(runs["1"]["p"], runs["0"]["p"], rtol=0, atol=1e-9)

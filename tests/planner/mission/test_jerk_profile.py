@@ -77,10 +77,10 @@ def test_time_parametrised_path_is_flown_within_a_max_and_j_max():
 @pytest.mark.parametrize("j_max", [J_MAX, math.inf])
 def test_compiled_and_numpy_timing_agree(monkeypatch, j_max):
     """The compiled junction passes and cruise bisection give the numpy reference's numbers."""
-    from planner._jit import numba_installed
+    from planner._jit import kernels_available
 
-    if not numba_installed():
-        pytest.skip("numba is not installed")
+    if not kernels_available():
+        pytest.skip("no compiled kernels (numba missing, none built)")
     rng = np.random.default_rng(11)
     p = np.cumsum(rng.normal(size=(300, 3)) * rng.choice([0.05, 1.0, 8.0], size=(300, 1)), axis=0)
     n = rng.normal(size=(300, 3))
