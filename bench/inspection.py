@@ -143,9 +143,8 @@ def bench_thesis_variants() -> None:
     print("  thesis §7.6: about 65 s, fewer than 15 accesses per agent; vehicle a_max 2 m/s2")
 
 
-def bench_process(name: str = "thesis_ch7_sinusoid.json", target: float = 0.4, repeats: int = 3) -> None:
-    """CPU time of a whole ``python -m planner.cli plan`` process on a scenario (imports
-    included), best of ``repeats``."""
+def _process_cpu(name: str, repeats: int, env: dict[str, str]) -> float:
+    """Best CPU time of ``repeats`` whole ``python -m planner.cli plan`` processes."""
     import resource
     import subprocess
     import tempfile
@@ -159,16 +158,38 @@ def bench_process(name: str = "thesis_ch7_sinusoid.json", target: float = 0.4, r
                 check=True,
                 cwd=ROOT,
                 stdout=subprocess.DEVNULL,
+                env={**os.environ, **env},
             )
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
         best = min(best, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    return best
+
+
+def bench_process(name: str = "thesis_ch7_sinusoid.json", target: float = 0.4, repeats: int = 3) -> None:
+    """CPU time of a whole ``python -m planner.cli plan`` process on a scenario (imports
+    included), best of ``repeats``: with the ahead-of-time kernels (the target's figure) and,
+    side by side, with numba's dispatchers and on-disk cache (``PLANNER_AOT=0``, as before
+    them) and with the numpy path (``PLANNER_JIT=0``)."""
+    from planner._jit import aot_kernels
+
+    best = _process_cpu(name, repeats, {})
+    numba = _process_cpu(name, repeats, {"PLANNER_AOT": "0"})
+    numpy_path = _process_cpu(name, repeats, {"PLANNER_JIT": "0"})
+    built = "built" if aot_kernels() is not None else "NOT built (python -m scripts.build_kernels)"
     print(
-        f"[process] python -m planner.cli plan {name}: CPU {best:.2f} s best of {repeats} (target <= {target:g} s); "
-        f"{load()}",
+        f"[process] python -m planner.cli plan {name}: CPU {best:.2f} s best of {repeats} (target <= {target:g} s; "
+        f"ahead-of-time kernels {built}); numba's cache (PLANNER_AOT=0) {numba:.2f} s, numpy path (PLANNER_JIT=0) "
+        f"{numpy_path:.2f} s; {load()}",
         flush=True,
     )
     record(f"plan process {name}, CPU s", "s", best, target)
 
+
+_ONE_KERNEL_CALL = (
+    "import numpy as np, planner.plan, planner.planners.inspection, planner.metrics\n"
+    "from planner.geometry.small_mesh import SmallMesh\n"
+    "SmallMesh(np.eye(3), np.array([[0, 1, 2]])).closest(np.zeros((1, 3)))"
+)
 
 _STARTUP_STEPS = (
     ("python (no imports)", "pass"),
@@ -178,14 +199,15 @@ _STARTUP_STEPS = (
         "every module of the inspection plan path",
         "import planner.cli, planner.plan, planner.planners.inspection, planner.metrics, planner.geometry.small_mesh",
     ),
-    ("  + numba", "import planner.plan, planner.planners.inspection, planner.metrics, numba"),
     (
-        "  + numba's compiler target and one cached kernel",
-        "import numpy as np, planner.plan, planner.planners.inspection, planner.metrics\n"
-        "from planner.geometry.small_mesh import SmallMesh\n"
-        "SmallMesh(np.eye(3), np.array([[0, 1, 2]])).closest(np.zeros((1, 3)))",
+        "  + one kernel call, ahead-of-time module (make setup)",
+        _ONE_KERNEL_CALL,
     ),
+    ("  + numba", "import planner.plan, planner.planners.inspection, planner.metrics, numba"),
+    ("  + numba's compiler target and one cached kernel", "#PLANNER_AOT=0\n" + _ONE_KERNEL_CALL),
 )
+"""(label, code) of the start-up probes; code starting ``#PLANNER_AOT=0`` runs with the
+ahead-of-time kernels ignored (numba's dispatcher and on-disk cache, as before them)."""
 
 
 def bench_startup(repeats: int = 3) -> None:
@@ -198,11 +220,12 @@ def bench_startup(repeats: int = 3) -> None:
     print(f"[start-up] CPU of a fresh python process (best of {repeats}); {load()}")
     for name, code in _STARTUP_STEPS:
         best = np.inf
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        if code.startswith("#PLANNER_AOT=0"):
+            env["PLANNER_AOT"] = "0"
         for _ in range(repeats):
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            subprocess.run(
-                [sys.executable, "-c", code], check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}
-            )
+            subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, env=env)
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
             best = min(best, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
         print(f"  {name:<52} {best:6.2f} s", flush=True)

@@ -4,6 +4,7 @@ what the same scalar code computes when interpreted."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -389,7 +390,7 @@ def _aot_or_skip():
     return aot
 
 
-@pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
+@pytest.mark.skipif(not jit_enabled() or shutil.which("cc") is None, reason="numba or a C compiler missing")
 def test_setup_built_the_ahead_of_time_kernels_for_these_sources():
     """``make setup`` builds them (scripts/build_kernels.py); a kernel edited since, or a
     failed build, shows here rather than as a silently slower start-up."""
@@ -411,11 +412,13 @@ def test_ahead_of_time_exports_compute_what_the_dispatcher_computes():
 
     _aot_or_skip()
     rng = np.random.default_rng(5)
-    a, b = rng.normal(size=(40, 3)), rng.normal(size=(30, 3))
-    kernel = objective._pair_distances_kernel
+    points = rng.normal(size=(40, 3))
+    kernel = objective._pair_distances_kernel  # (points (N, 3), out (N, N)) -> min distance
     aot = kernel.get()
     assert aot._exports, "the build exported this kernel"
-    assert aot(a, b) == kernel.dispatcher()(a, b)
+    d_aot, d_jit = np.empty((40, 40)), np.empty((40, 40))
+    assert aot(points, d_aot) == kernel.dispatcher()(points, d_jit) > 0
+    assert np.array_equal(d_aot, d_jit)
     L, v0, v1 = rng.uniform(0.1, 20, 200), rng.uniform(0, 3, 200), rng.uniform(0, 3, 200)
     vmax = np.full(200, 3.0)
     out_aot, out_jit = np.zeros(200), np.zeros(200)
