@@ -326,9 +326,10 @@ def run_agent(
     # Warm start: every agent plans the same global viewpoint plan (fixed seeds, routing bounded
     # by iterations) before its first message and flies its own route's landmarks first; a
     # lost agent's goals stay open in the repository for the others.
-    goals = None
+    goals = goal_poses = None
     if config.warm_start:
-        goals = [goals_for_problem(problem, C_star=config.C_star)[agent]]
+        warm = goals_for_problem(problem, C_star=config.C_star)
+        goals, goal_poses = [warm.goals[agent]], (warm.pose_p, warm.pose_n)
     buffer: dict[str, list] = {"t": [], "p": [], "n": [], "mode": []}
     team_ref: list = []
     pid = os.getpid()
@@ -399,6 +400,7 @@ def run_agent(
         floor=floor,
         track_truth=False,
         goals=goals,
+        goal_poses=goal_poses,
     )
     team_ref.append(team)
     status("running")

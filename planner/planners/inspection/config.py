@@ -55,9 +55,10 @@ class InspectionConfig:
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
     so the mission ends instead of circling until ``t_max``."""
     warm_start: bool = False
-    """Take the global viewpoint plan's order (planner ``viewpoints``) as each agent's
-    pose-mode goals; the cloud scheme is kept (a lost agent's goals stay open in the
-    repository and the nearest-unfinished rule gives them to the others)."""
+    """Fly the global viewpoint plan (planner ``viewpoints``): each agent goes from the start
+    to its route's viewpoints in order, holding each until the landmarks it sees there are
+    done; the cloud scheme is kept (a lost agent's goals stay open in the repository and the
+    nearest-unfinished rule gives them to the others, at their own best poses)."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)

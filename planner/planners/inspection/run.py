@@ -80,6 +80,7 @@ def simulate(
     progress: Callable[[dict], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     goals=None,
+    goal_poses=None,
 ) -> InspectionRun:
     """Run the chapter 7 controllers of ``N`` agents until every agent is done (and home)
     or ``config.t_max``.
@@ -103,6 +104,7 @@ def simulate(
         floor=floor,
         roadmap=roadmap,
         goals=goals,
+        goal_poses=goal_poses,
     )
     dt = config.dt
     n_max = int(math.ceil(config.t_max / dt))
@@ -254,12 +256,13 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     q, m = problem.q, problem.m
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
-    goals = None
+    goals = goal_poses = None
     if config.warm_start:
         # deferred: the viewpoint planner (its routing, its config) loads only for a warm start
         from planner.planners.viewpoints.warmstart import goals_for_problem
 
-        goals = goals_for_problem(problem, C_star=config.C_star)
+        warm = goals_for_problem(problem, C_star=config.C_star)
+        goals, goal_poses = warm.goals, (warm.pose_p, warm.pose_n)
     run = simulate(
         q,
         m,
@@ -274,6 +277,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         progress=progress,
         should_stop=should_stop,
         goals=goals,
+        goal_poses=goal_poses,
     )
     return run_to_result(run, surface=problem.surface, wall_time=time.perf_counter() - t0)
 

@@ -72,6 +72,7 @@ class TeamState:
     contributed_total: np.ndarray
     target: np.ndarray
     _goal_next: np.ndarray
+    goal_poses: tuple[np.ndarray, np.ndarray] | None
     rotating: np.ndarray
     rot_axis: np.ndarray
     routes: list[np.ndarray | None]

@@ -54,12 +54,17 @@ class SwitchingMixin(TeamState):
             if mode == DONE or self.homing[i]:
                 continue
             if mode == GRADIENT:
-                if rate[i] < cfg.epsilon and self.n_unfinished[i] > 0:
+                # Warm-started, an agent with viewpoints of the plan left flies to the next
+                # one from the start, not after a gradient climb.
+                if (rate[i] < cfg.epsilon or self._plan_goals_left(i)) and self.n_unfinished[i] > 0:
                     self._enter_pose(i)
             else:  # POSE or TRANSIT towards a landmark
                 j = self.target[i]
-                if self.e_hat[i, j] <= 0 or rate[i] >= cfg.epsilon_prime:
+                held = self.goal_poses is not None and np.isfinite(self.goal_poses[0][j, 0])
+                if self.e_hat[i, j] <= 0 or (rate[i] >= cfg.epsilon_prime and not held):
                     self._leave_pose(i)
+                    if held and self.n_unfinished[i] > 0:
+                        self._enter_pose(i)  # the next viewpoint of the plan at once
                     continue
                 if self.mode[i] == POSE and self._dwelling(i, rate[i]):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
@@ -67,13 +72,26 @@ class SwitchingMixin(TeamState):
                     self.pose_since[i] += cfg.dt
                 if self.t - self.pose_since[i] > cfg.pose_timeout:
                     self.excluded[i].add(int(j))
-                    if not self._contested(i, int(j)):
+                    if not self._contested(i, int(j)) or self._plan_found_no_view(int(j)):
                         self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._enter_pose(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _plan_found_no_view(self, j: int) -> bool:
+        """Warm start: no safe viewpoint candidate of the global plan sees landmark ``j`` (it
+        had every landmark's view cone at the standoff; the pose search of this planner may
+        still find one, e.g. an ellipsoid's view from off the standoff). One failed pose makes
+        it unreachable, counted even when several agents try it at once: a warm team uses up
+        its lists at about the same time and would otherwise chase such landmarks together
+        until t_max, every attempt "contested" (open tower: 1,800 s instead of ~200 s)."""
+        return self.goal_poses is not None and not np.isfinite(self.goal_poses[0][j, 0])
+
+    def _plan_goals_left(self, i: int) -> bool:
+        """Warm start: agent ``i``'s list of the viewpoint plan's goals is not used up."""
+        return self.goals is not None and i < len(self.goals) and self._goal_next[i] < len(self.goals[i])
 
     def _contested(self, i: int, j: int) -> bool:
         """Another agent flies to or holds a pose of landmark ``j`` too. Late in a mission the
@@ -97,7 +115,8 @@ class SwitchingMixin(TeamState):
         return bool(np.linalg.norm(self.p[i] - self.goal_p[i]) <= max(0.5, 2 * self.vehicle.v_max * self.config.dt))
 
     def _count_pose_failure(self, j: int) -> None:
-        self.pose_failures[j] += 1
+        # A landmark no viewpoint of the warm start's plan sees gets one attempt.
+        self.pose_failures[j] += self.config.max_pose_attempts if self._plan_found_no_view(j) else 1
         if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
             self.star_value[j] = 0.0  # from now on: no reachable pose (see _enter_pose)
             self.warnings.append(
@@ -130,6 +149,13 @@ class SwitchingMixin(TeamState):
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
                 open_[ex] = False
+        if self.goal_poses is not None:
+            # Warm start: a landmark the plan found no view of, another agent already on it,
+            # is left to that agent (one attempt decides it) while something else is open.
+            taken = self.target[(np.arange(self.N) != i) & (self.target >= 0)]
+            taken = taken[~np.isfinite(self.goal_poses[0][taken, 0])]
+            if len(taken) and open_.sum() > open_[taken].sum():
+                open_[taken] = False
         k = min(64, self.M)
         _, idx = self._star_tree.query(self.p[i], k=k)
         near = np.atleast_1d(idx)
@@ -177,6 +203,10 @@ class SwitchingMixin(TeamState):
         self.target[i] = j
         self.pose_since[i] = self.t
         self.goal_p[i], self.goal_n[i] = self.p_star[j], self.n_star[j]
+        if self.goal_poses is not None and np.isfinite(self.goal_poses[0][j, 0]):
+            # Warm start: the viewpoint that sees j and its neighbours in one stop (safe and in
+            # the gimbal band by construction of the candidates).
+            self.goal_p[i], self.goal_n[i] = self.goal_poses[0][j], self.goal_poses[1][j]
         self._retarget_t[i] = -np.inf
         if not self._avoid_occupied_goal(i):
             self._aim(i)

@@ -55,8 +55,12 @@ class InspectionTeam(MotionMixin):
         roadmap=None,
         track_truth: bool = True,
         goals=None,
+        goal_poses=None,
     ):
         self.goals = goals  # per agent, ordered landmark goals of the pose mode (warm start)
+        self.goal_poses = goal_poses
+        """Warm start: ``((M, 3), (M, 3))`` the pose of the viewpoint that sees each landmark
+        (NaN: none), flown to instead of the landmark's own best pose."""
         self.q = np.ascontiguousarray(q, dtype=np.float64)
         self.m = np.ascontiguousarray(m, dtype=np.float64)
         self.model = model

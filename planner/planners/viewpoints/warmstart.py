@@ -3,17 +3,22 @@
 The inspection planner's pose mode picks one unfinished landmark as its next target (the
 seed leaves the choice free). Warm-started, agent ``i`` takes the first landmark of its own
 ordered goal list that it still believes unfinished: the landmarks of its viewpoints, in the
-order the global plan flies them. The cloud scheme is unchanged: when the list is used up
-(or an agent is lost, leaving its landmarks unfinished in the repository) the planner's own
-rule -- the nearest unfinished landmark -- takes over, so the other agents pick up what is
-left.
+order the global plan flies them, and flies to the pose of the viewpoint that sees it
+(rather than the landmark's own best pose): one stop there perceives every landmark of the
+viewpoint at once, as the global plan counted on. The cloud scheme is unchanged: when the
+list is used up (or an agent is lost, leaving its landmarks unfinished in the repository)
+the planner's own rule -- the nearest unfinished landmark, at its own best pose -- takes
+over, so the other agents pick up what is left.
 
 :func:`goals_from_plan` builds the lists from a :class:`planner.planners.viewpoints.run.ViewpointPlan`
 (each reachable landmark goes to the selected viewpoint that perceives it best, landmarks
-of one viewpoint best-seen first); :func:`goals_for_problem` plans the viewpoints first.
+of one viewpoint best-seen first), :func:`viewpoint_poses` the poses;
+:func:`goals_for_problem` plans the viewpoints first and returns both.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from planner.perception import make_perception
@@ -21,12 +26,23 @@ from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.run import plan_viewpoints
 from planner.scenario import config_from_dict
 
-__all__ = ["goals_from_plan", "goals_for_problem"]
+__all__ = ["WarmStart", "goals_from_plan", "goals_for_problem", "viewpoint_poses"]
 
 
-def goals_from_plan(vp) -> list[np.ndarray]:
-    """Per agent, ``(K_i,) int`` landmark indices in flight order (see the module docstring)."""
-    N = len(vp.routing.routes)
+class WarmStart(NamedTuple):
+    """What the inspection planner takes from a viewpoint plan."""
+
+    goals: list[np.ndarray]
+    """Per agent, ``(K_i,) int`` landmark indices in flight order."""
+    pose_p: np.ndarray
+    """``(M, 3)`` position of the selected viewpoint that sees each landmark best (NaN: none)."""
+    pose_n: np.ndarray
+    """``(M, 3)`` its camera axis (NaN: none)."""
+
+
+def _best_selected_pose(vp) -> tuple[np.ndarray, np.ndarray]:
+    """``(M,) int`` the selected pose (index into ``vp.chosen``) that perceives each landmark
+    best (-1: none, or the landmark is unreachable) and ``(M,)`` that perception."""
     per = vp.candidates.per[vp.chosen].tocsc()  # (S, M) over the selected poses
     M = per.shape[1]
     best_pose = np.full(M, -1)
@@ -43,6 +59,25 @@ def goals_from_plan(vp) -> list[np.ndarray]:
                 k = int(np.argmax(col.data))
                 best_pose[j], best_value[j] = col.indices[k], col.data[k]
     best_pose[~vp.reachable] = -1  # left to the planner's own rule
+    return best_pose, best_value
+
+
+def viewpoint_poses(vp) -> tuple[np.ndarray, np.ndarray]:
+    """``(M, 3)`` positions and ``(M, 3)`` camera axes of the selected viewpoint that sees
+    each landmark best (NaN rows: none)."""
+    best_pose, _ = _best_selected_pose(vp)
+    M = len(best_pose)
+    pose_p, pose_n = np.full((M, 3), np.nan), np.full((M, 3), np.nan)
+    has = best_pose >= 0
+    chosen = np.asarray(vp.chosen)[best_pose[has]]
+    pose_p[has], pose_n[has] = vp.candidates.p[chosen], vp.candidates.n[chosen]
+    return pose_p, pose_n
+
+
+def goals_from_plan(vp) -> list[np.ndarray]:
+    """Per agent, ``(K_i,) int`` landmark indices in flight order (see the module docstring)."""
+    N = len(vp.routing.routes)
+    best_pose, best_value = _best_selected_pose(vp)
     goals = []
     for route in vp.routing.routes:
         order = []
@@ -54,9 +89,9 @@ def goals_from_plan(vp) -> list[np.ndarray]:
     return goals
 
 
-def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> list[np.ndarray]:
+def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> WarmStart:
     """Plan the viewpoints of ``problem`` (its scenario's ``viewpoints`` section, or
-    ``section``) and return the per-agent goal lists."""
+    ``section``) and return the per-agent goal lists and the landmarks' viewpoint poses."""
 
     scenario = problem.scenario
     config = config_from_dict(
@@ -65,4 +100,5 @@ def goals_for_problem(problem, *, C_star: float | None = None, section: dict | N
     if C_star is None:
         C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
-    return goals_from_plan(plan_viewpoints(problem, config, model, C_star))
+    vp = plan_viewpoints(problem, config, model, C_star)
+    return WarmStart(goals_from_plan(vp), *viewpoint_poses(vp))

@@ -7,7 +7,10 @@ import dataclasses
 import numpy as np
 
 from planner.plan import planner_module
-from planner.planners.viewpoints.warmstart import goals_from_plan
+from planner.planners.inspection import InspectionConfig, InspectionTeam
+from planner.planners.inspection.config import GRADIENT, POSE, TRANSIT
+from planner.planners.viewpoints.warmstart import goals_for_problem, goals_from_plan
+from planner.scenario import config_from_dict
 from planner.planners.viewpoints import plan_viewpoints
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.perception import make_perception
@@ -40,3 +43,49 @@ def test_warm_started_inspection_completes_within_1_3_of_the_viewpoint_plan(tmp_
         assert result.completed, name
         spans[name] = max(a["flight_time_s"] for a in result.agents)
     assert spans["inspection"] <= 1.3 * spans["viewpoints"]
+
+
+def test_warm_started_agents_fly_the_plans_viewpoints_from_the_start(tmp_path):
+    """Each landmark's warm-start pose is a selected viewpoint that perceives it (checked with
+    the perception model itself); the agents take their plan's first goal at once and fly to
+    that viewpoint's pose, not to the landmark's own best pose as unwarmed agents do."""
+    problem = make_problem(tmp_path, random_blocks(3), agents=3, landmarks=150, planner="inspection")
+    model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
+    warm = goals_for_problem(problem, C_star=1.0, section={"routing_time_s": 60.0, "routing_iterations": 300})
+    has = np.isfinite(warm.pose_p[:, 0])
+    assert has.sum() >= 0.9 * len(has)
+    seen = np.diag(model.value(warm.pose_p[has], warm.pose_n[has], problem.q[has], problem.m[has]))
+    assert np.all(seen > 0)
+    config = config_from_dict(InspectionConfig, {"C_star": 1.0, "warm_start": True}, "inspection")
+    team = InspectionTeam(
+        problem.q,
+        problem.m,
+        model,
+        config,
+        problem.scenario.vehicle,
+        starts=problem.starts,
+        dirs=problem.start_directions,
+        surface=problem.surface,
+        goals=warm.goals,
+        goal_poses=(warm.pose_p, warm.pose_n),
+    )
+    team.step()
+    for i, goals in enumerate(warm.goals):
+        first = int(goals[0])
+        assert team.mode[i] in (POSE, TRANSIT) and team.target[i] == first
+        assert np.allclose(team.goal_p[i], warm.pose_p[first]) and np.allclose(team.goal_n[i], warm.pose_n[first])
+    unwarmed = InspectionTeam(
+        problem.q,
+        problem.m,
+        model,
+        config,
+        problem.scenario.vehicle,
+        starts=problem.starts,
+        dirs=problem.start_directions,
+        surface=problem.surface,
+    )
+    unwarmed.step()  # the thesis' rule: the nearest open landmark, at its own best pose
+    firsts = [int(g[0]) for g in warm.goals]
+    assert unwarmed.target.tolist() != firsts
+    posed = np.flatnonzero(unwarmed.mode != GRADIENT)
+    assert np.allclose(unwarmed.goal_p[posed], unwarmed.p_star[unwarmed.target[posed]])
