@@ -57,33 +57,20 @@ def test_warm_started_agents_fly_the_plans_viewpoints_from_the_start(tmp_path):
     seen = np.diag(model.value(warm.pose_p[has], warm.pose_n[has], problem.q[has], problem.m[has]))
     assert np.all(seen > 0)
     config = config_from_dict(InspectionConfig, {"C_star": 1.0, "warm_start": True}, "inspection")
-    team = InspectionTeam(
-        problem.q,
-        problem.m,
-        model,
-        config,
-        problem.scenario.vehicle,
-        starts=problem.starts,
-        dirs=problem.start_directions,
-        surface=problem.surface,
-        goals=warm.goals,
-        goal_poses=(warm.pose_p, warm.pose_n),
-    )
-    team.step()
+
+    def team(**warm_start):
+        return InspectionTeam(
+            problem.q, problem.m, model, config, problem.scenario.vehicle, starts=problem.starts,
+            dirs=problem.start_directions, surface=problem.surface, **warm_start,
+        )  # fmt: skip
+
+    warmed = team(goals=warm.goals, goal_poses=(warm.pose_p, warm.pose_n))
+    warmed.step()
     for i, goals in enumerate(warm.goals):
         first = int(goals[0])
-        assert team.mode[i] in (POSE, TRANSIT) and team.target[i] == first
-        assert np.allclose(team.goal_p[i], warm.pose_p[first]) and np.allclose(team.goal_n[i], warm.pose_n[first])
-    unwarmed = InspectionTeam(
-        problem.q,
-        problem.m,
-        model,
-        config,
-        problem.scenario.vehicle,
-        starts=problem.starts,
-        dirs=problem.start_directions,
-        surface=problem.surface,
-    )
+        assert warmed.mode[i] in (POSE, TRANSIT) and warmed.target[i] == first
+        assert np.allclose(warmed.goal_p[i], warm.pose_p[first]) and np.allclose(warmed.goal_n[i], warm.pose_n[first])
+    unwarmed = team()
     unwarmed.step()  # the thesis' rule: the nearest open landmark, at its own best pose
     firsts = [int(g[0]) for g in warm.goals]
     assert unwarmed.target.tolist() != firsts
