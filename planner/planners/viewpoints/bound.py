@@ -20,21 +20,57 @@ same speed and acceleration limits). It is the larger of
   ``N T k_max >= M C*``.
 
 ``stop_and_shoot_bound_s`` -- valid for the problem the ``viewpoints`` planner solves
-(coverage counted only while hovering at candidate viewpoints): every cover costs at least
-the set-cover LP value, where each viewpoint costs its dwell plus the shortest
-rest-to-rest hop that can reach it (from its nearest other candidate or home); spread over
-``N`` UAVs, plus the shortest rest-to-rest flight home from any useful candidate (every
-UAV that works ends its mission with one, which no viewpoint's cost contains), and never
-below the reach bound (computed in :mod:`planner.planners.viewpoints.run`).
+(coverage counted only while hovering at candidate viewpoints, one option's hover bringing
+what it sees to C*; every leg from rest to rest, at least the rest-to-rest time of the
+straight distance and at least the camera's turn at ``omega_max``). The largest of the
+reach bound and two LP bounds (combined in :mod:`planner.planners.viewpoints.run`):
+
+- *cover*: every cover costs at least the set-cover LP value, where each viewpoint costs
+  its dwell plus the shortest rest-to-rest hop that can reach it (from its nearest other
+  candidate or home); spread over ``N`` UAVs, plus the shortest rest-to-rest flight home
+  from any useful candidate (every UAV that works ends its mission with one, which no
+  viewpoint's cost contains);
+- *tour and cover* (:func:`tour_cover_bound`): one LP holds the cover and the tours'
+  degrees. Take any plan, ``n`` of its UAVs working. Map it to 0/1 values: ``x`` its
+  options (of two levels at one pose only the longest hover, which sees all the shorter one
+  sees: at most one option per pose, ``X_v = sum_l x_vl <= 1``), ``f_uv = 1`` for each leg
+  ``u -> v`` between poses where ``u`` is among the ``k`` nearest poses of ``v`` or ``v``
+  among those of ``u``, ``h_v`` / ``g_v`` for a leg from / to a home, ``s_in_v`` /
+  ``s_out_v`` for the head / tail of any other leg between poses. Each stop is entered and
+  left once: in- and out-degree of ``v`` equal ``X_v``. No route goes ``u -> v -> u``
+  (each pose is one stop): ``f_uv + f_vu <= X_u, X_v``. Each working UAV takes off and lands
+  at least once: ``sum h >= n``, ``sum g >= n``. The plan's hover and flight add up to at
+  least ``hover x + t f + t_home (h + g) + far (s_in + s_out)`` with ``t_uv`` the lower bound
+  of the leg's time above, ``t_home`` that from the nearest home (the climb included), and
+  ``far_v`` half the rest-to-rest time to the (k+1)-th nearest pose: a leg with neither end
+  among the other's ``k`` nearest is at least as long as both ends' (k+1)-th nearest, so its
+  two halves cover it. So the team's total time is at least the LP optimum ``W(n)``; the
+  busiest of the ``n`` working UAVs at least ``W(n) / n``; ``n`` is unknown, so the
+  bound is ``min_n W(n) / n``. ``W(n)`` is certified from the LP's duals (weak duality,
+  every column bounded), whatever the solver's tolerances or time limit. Waits for
+  separation, battery turnarounds and roadmap detours only lengthen the plan.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
 
-__all__ = ["free_end_time", "reach_bound", "work_bound", "most_within", "makespan_lower_bound", "perceivable_diameter"]
+__all__ = [
+    "free_end_time",
+    "reach_bound",
+    "work_bound",
+    "most_within",
+    "makespan_lower_bound",
+    "perceivable_diameter",
+    "tour_cover_bound",
+    "TourCoverBound",
+]
 
 
 def free_end_time(length, v_max: float, a_max: float) -> np.ndarray:
@@ -88,3 +124,228 @@ def makespan_lower_bound(q: np.ndarray, homes: np.ndarray, model, C_star: float,
     reach = reach_bound(q, homes, float(model.sensing_radius), C_star, v_max=v_max, a_max=a_max)
     work = work_bound(q, perceivable_diameter(model), C_star, len(homes))
     return {"lower_bound_s": max(reach, work), "reach_bound_s": reach, "work_bound_s": work}
+
+
+@dataclass
+class TourCoverBound:
+    """What :func:`tour_cover_bound` found."""
+
+    value_s: float
+    """``min_n W(n) / n``: a lower bound on the stop-and-shoot makespan, s."""
+    work_s: list[float]
+    """``W(n)`` for ``n = 1..N`` working UAVs: certified lower bounds on the team's total
+    hover plus flight, s."""
+    hover_s: float
+    """Hover in the last solve's LP solution (with ``fixed``: the fixed options' hover), s."""
+    exact: bool
+    """Every solve ended optimal (else ``work_s`` holds weaker dual bounds, still valid)."""
+    columns: int
+    wall_time_s: float
+
+
+def tour_cover_bound(
+    A,
+    hover: np.ndarray,
+    need: np.ndarray,
+    points: np.ndarray,
+    dirs: np.ndarray,
+    homes: np.ndarray,
+    *,
+    v_max: float,
+    a_max: float,
+    omega_max: float,
+    neighbours: int = 8,
+    rows: np.ndarray | None = None,
+    fixed: np.ndarray | None = None,
+    time_limit_s: float | None = None,
+) -> TourCoverBound:
+    """The set cover and the tours' degrees in one LP (see the module docstring).
+
+    ``A: (L V, M)`` the options (row ``l V + v``: pose ``v`` hovering ``hover[l V + v]`` s)
+    against the landmarks, ``need: (M,)``; poses at ``points: (V, 3)`` looking along
+    ``dirs: (V, 3)``; UAVs take off from ``homes: (N, 3)``. ``neighbours``: the nearest
+    poses each pose gets edges to (the rest is the far slack). ``rows``: the landmark rows to
+    hold (default: every row with ``need > 0``; fewer rows, a weaker bound). ``fixed``:
+    option indices fixed chosen (at one pose, the longest hover), all others fixed out; then
+    ``W(n) - hover_s`` bounds the flight of any ``n`` tours through those poses, the cover
+    rows being the caller's to meet (an infeasible LP gives no bound: -inf)."""
+    import highspy  # optional solver dependency, as in setcover
+
+    from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
+
+    t0 = time.perf_counter()
+    A = sparse.csr_matrix(A, dtype=np.float64)
+    hover = np.asarray(hover, dtype=np.float64)
+    need = np.asarray(need, dtype=np.int64)
+    V = len(points)
+    N = len(homes)
+    L = A.shape[0] // max(V, 1)
+    if A.shape[0] != L * V or hover.shape != (A.shape[0],) or need.shape != (A.shape[1],) or N == 0:
+        raise ValueError("tour bound: A must be (L V, M), hover (L V,), need (M,), homes (N >= 1, 3)")
+    rows = np.flatnonzero(need > 0) if rows is None else np.asarray(rows, dtype=np.int64)
+    rows = rows[need[rows] > 0]
+    if len(rows) == 0:
+        return TourCoverBound(0.0, [0.0] * N, 0.0, True, 0, time.perf_counter() - t0)
+    # Poses with an option that sees something: a plan stops nowhere else.
+    seen = np.diff(A.indptr) > 0
+    if fixed is not None:
+        # Of two levels of one pose only the longest hover (one stop, which sees all the
+        # shorter one sees).
+        fixed = np.asarray(fixed, dtype=np.int64)
+        fixed = fixed[np.lexsort((-hover[fixed], fixed % V))]
+        fixed = fixed[np.concatenate([[True], np.diff(fixed % V) != 0])] if len(fixed) else fixed
+        seen = np.zeros(A.shape[0], dtype=bool)
+        seen[fixed] = True
+    poses = np.flatnonzero(seen.reshape(L, V).any(axis=0))
+    P = len(poses)
+    opt = (np.arange(L)[:, None] * V + poses[None, :]).ravel()  # column l P + p
+    opt_pose = np.tile(np.arange(P), L)
+    x_hi = np.ones(L * P)
+    x_lo = np.zeros(L * P)
+    if fixed is not None:
+        x_lo = x_hi = seen[opt].astype(np.float64)
+
+    def flight(length):
+        return rest_to_rest_time(length, v_max, a_max)
+
+    # Edges to the k nearest poses, both ways. A leg between two poses neither of which is
+    # among the other's k nearest is at least as long as both ends' (k+1)-th nearest: half
+    # of that on each end (the far slack).
+    k = min(int(neighbours), P - 1)
+    xyz, axes = points[poses], dirs[poses]
+    far, far_hi = np.zeros(P), np.zeros(P)
+    pairs = np.zeros((0, 2), dtype=np.int64)
+    if P > 1:
+        count = min(k + 2, P)
+        dist, idx = cKDTree(xyz).query(xyz, k=count)
+        # Self last (a pose at the same point as another may come before itself).
+        order = np.argsort(idx == np.arange(P)[:, None], axis=1, kind="stable")
+        dist, idx = np.take_along_axis(dist, order, axis=1), np.take_along_axis(idx, order, axis=1)
+        if k > 0:
+            pairs = np.unique(
+                np.sort(np.column_stack([np.repeat(np.arange(P), k), idx[:, :k].ravel()]), axis=1), axis=0
+            )
+        if k < P - 1:
+            far, far_hi = 0.5 * flight(dist[:, k]), np.ones(P)
+    a, b = pairs[:, 0], pairs[:, 1]
+    hop = np.maximum(flight(np.linalg.norm(xyz[a] - xyz[b], axis=1)), pair_turn_angles(axes[a], axes[b]) / omega_max)
+    E = len(pairs)
+    tail, head = np.concatenate([a, b]), np.concatenate([b, a])
+    home_hop = flight(np.linalg.norm(xyz[:, None, :] - homes[None, :, :], axis=2).min(axis=1))
+    # Columns: options | edges (a->b, then b->a) | home->v | v->home | far in | far out.
+    o_e, o_h = L * P, L * P + 2 * E
+    o_g, o_si, o_so = o_h + P, o_h + 2 * P, o_h + 3 * P
+    n_col = o_h + 4 * P
+    cost = np.concatenate([hover[opt], hop, hop, home_hop, home_hop, far, far])
+    col_lo = np.concatenate([x_lo, np.zeros(n_col - L * P)])
+    col_hi = np.concatenate([x_hi, np.ones(2 * E + 2 * P), far_hi, far_hi])
+    ar_P = np.arange(P)
+    ar_E = np.arange(E)
+    blocks, lo, hi = [], [], []
+    # Cover: sum of the options seeing j >= need_j.
+    cov = sparse.csr_matrix(A[opt][:, rows].T)
+    blocks.append(sparse.hstack([cov, sparse.csr_matrix((len(rows), n_col - L * P))]).tocsr())
+    lo.append(need[rows].astype(np.float64))
+    hi.append(np.full(len(rows), np.inf))
+
+    def rows_of(r, c, v, n):
+        return sparse.csr_matrix((v, (r, c)), shape=(n, n_col))
+
+    minus_x = (opt_pose, np.arange(L * P), -np.ones(L * P))
+    # In-degree and out-degree of each pose equal its choice X_v = sum of its options.
+    for ends, home_col, far_col in ((head, o_h, o_si), (tail, o_g, o_so)):
+        r = np.concatenate([ends, ar_P, ar_P, minus_x[0]])
+        c = np.concatenate([o_e + np.arange(2 * E), home_col + ar_P, far_col + ar_P, minus_x[1]])
+        v = np.concatenate([np.ones(2 * E + 2 * P), minus_x[2]])
+        blocks.append(rows_of(r, c, v, P))
+        lo.append(np.zeros(P))
+        hi.append(np.zeros(P))
+    # One stop per pose (its longest hover sees what its shorter ones see).
+    blocks.append(rows_of(opt_pose, np.arange(L * P), np.ones(L * P), P))
+    lo.append(np.full(P, -np.inf))
+    hi.append(np.ones(P))
+    # No tour goes a -> b -> a: f_ab + f_ba <= X_a and <= X_b.
+    for side in (a, b):
+        r = np.concatenate([ar_E, ar_E] + [ar_E] * L)
+        c = np.concatenate([o_e + ar_E, o_e + E + ar_E] + [level * P + side for level in range(L)])
+        v = np.concatenate([np.ones(2 * E), -np.ones(L * E)])
+        blocks.append(rows_of(r, c, v, E))
+        lo.append(np.full(E, -np.inf))
+        hi.append(np.zeros(E))
+    # n working UAVs: n take-offs and n landings (updated per n below).
+    home_rows = np.zeros((2, n_col))
+    home_rows[0, o_h : o_h + P] = 1.0
+    home_rows[1, o_g : o_g + P] = 1.0
+    blocks.append(sparse.csr_matrix(home_rows))
+    lo.append(np.ones(2))
+    hi.append(np.full(2, np.inf))
+    M = sparse.vstack(blocks).tocsc()
+    row_lo, row_hi = np.concatenate(lo), np.concatenate(hi)
+    n_row = M.shape[0]
+
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n_col, n_row
+    lp.col_cost_ = cost
+    lp.col_lower_, lp.col_upper_ = col_lo, col_hi
+    lp.row_lower_ = np.where(np.isfinite(row_lo), row_lo, -inf)
+    lp.row_upper_ = np.where(np.isfinite(row_hi), row_hi, inf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = M.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = M.indices.astype(np.int32)
+    lp.a_matrix_.value_ = M.data
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n_col, n_row
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    h.setOptionValue("solver", "simplex")
+    h.passModel(lp)
+    MT = M.T.tocsr()
+    work: list[float] = []
+    exact, x = True, np.zeros(n_col)
+    for n in range(1, N + 1):
+        row_lo[-2:] = n
+        for r in (n_row - 2, n_row - 1):
+            h.changeRowBounds(r, float(n), inf)
+        if time_limit_s is not None:
+            left = time_limit_s - (time.perf_counter() - t0)
+            if left <= 0:
+                exact = False
+                work.append(work[-1] if work else 0.0)  # W(n) never falls as n grows
+                continue
+            h.setOptionValue("time_limit", float(left))
+        h.run()
+        exact &= h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        solution = h.getSolution()
+        y = np.asarray(solution.row_dual, dtype=np.float64)
+        if len(y) != n_row or not np.isfinite(y).all():
+            exact = False
+            work.append(work[-1] if work else 0.0)
+            continue
+        x = np.asarray(solution.col_value, dtype=np.float64)
+        bound = _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y)
+        work.append(max(bound, work[-1] if work else 0.0))
+    value = min(w / n for n, w in enumerate(work, start=1))
+    return TourCoverBound(
+        value_s=float(max(value, 0.0)),
+        work_s=[float(w) for w in work],
+        hover_s=float(cost[: L * P] @ np.clip(x[: L * P], 0.0, 1.0)),
+        exact=bool(exact),
+        columns=int(n_col),
+        wall_time_s=time.perf_counter() - t0,
+    )
+
+
+def _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y) -> float:
+    """``min over lo <= x <= hi of c x - y (M x) + (y+ row_lo - y- row_hi)``, the rows' duals
+    ``y`` first projected on their signs (a ``>=`` row's dual >= 0, a ``<=`` row's <= 0): a
+    lower bound on the LP whatever the duals and the solver's tolerances (weak duality;
+    every column is bounded, so the minimum is finite)."""
+    y = np.where(np.isfinite(row_hi), y, np.maximum(y, 0.0))
+    y = np.where(np.isfinite(row_lo), y, np.minimum(y, 0.0))
+    reduced = cost - MT @ y
+    rows_part = np.where(
+        y > 0, y * np.where(np.isfinite(row_lo), row_lo, 0.0), y * np.where(np.isfinite(row_hi), row_hi, 0.0)
+    )
+    cols_part = np.where(reduced >= 0, reduced * col_lo, reduced * col_hi)
+    return float(rows_part.sum() + cols_part.sum())

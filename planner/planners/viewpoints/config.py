@@ -58,6 +58,13 @@ class ViewpointsConfig:
     """Wall-clock limit of the set-cover LP (row generation), s (0.1..3600); past it the last
     round's dual bound is kept (weaker, still valid), and when not even the first round
     solved, the greedy's guarantee (greedy cost / H(d)) bounds the cover instead."""
+    tour_bound_neighbours: int = param(default=8, ge=0, le=64)
+    """Nearest poses each candidate pose gets travel edges to in the tour-and-cover LP of the
+    stop-and-shoot lower bound (0..64; 0: no such LP, the cover LP's bound alone). More
+    neighbours, a tighter bound and a larger LP."""
+    tour_bound_time_s: float = param(default=10.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock limit of the tour-and-cover LP, s (0.1..3600); past it the dual bounds
+    found so far are kept (weaker, still valid)."""
     routing_time_s: float = param(default=6.0, unit="s", ge=0.1, le=3600)
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""

@@ -40,6 +40,7 @@ from planner.geometry.roadmap import Roadmap
 
 __all__ = [
     "rest_to_rest_time",
+    "pair_turn_angles",
     "TravelGraph",
     "travel_graph",
     "solve_min_makespan",
@@ -66,17 +67,24 @@ def rest_to_rest_time(length, v_max: float, a_max: float) -> np.ndarray:
     return np.where(L >= v_max**2 / a_max, L / v_max + v_max / a_max, 2.0 * np.sqrt(np.maximum(L, 0.0) / a_max))
 
 
+def _heading_pitch(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and pitch of unit axes ``n: (K, 3)`` (a vertical axis gets heading 0)."""
+    horizontal = np.hypot(n[:, 0], n[:, 1]) > 1e-9
+    return np.where(horizontal, np.arctan2(n[:, 1], n[:, 0]), 0.0), np.arcsin(np.clip(n[:, 2], -1.0, 1.0))
+
+
 def _turn_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(A, B)`` angle swept by turning axis ``a[i]`` into ``b[j]`` with heading and pitch
     interpolated separately (as the schedules fly it): at most ``hypot(d heading, d pitch)``."""
-
-    def hp(n):
-        horizontal = np.hypot(n[:, 0], n[:, 1]) > 1e-9
-        return (np.where(horizontal, np.arctan2(n[:, 1], n[:, 0]), 0.0), np.arcsin(np.clip(n[:, 2], -1.0, 1.0)))
-
-    (ha, pa), (hb, pb) = hp(a), hp(b)
+    (ha, pa), (hb, pb) = _heading_pitch(a), _heading_pitch(b)
     dh = np.abs((hb[None, :] - ha[:, None] + np.pi) % (2 * np.pi) - np.pi)
     return np.hypot(dh, pb[None, :] - pa[:, None])
+
+
+def pair_turn_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(K,)`` the turn of :func:`_turn_angles` from ``a[k]`` to ``b[k]`` (both ``(K, 3)``)."""
+    (ha, pa), (hb, pb) = _heading_pitch(a), _heading_pitch(b)
+    return np.hypot(np.abs((hb - ha + np.pi) % (2 * np.pi) - np.pi), pb - pa)
 
 
 @dataclass

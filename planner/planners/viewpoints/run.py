@@ -12,7 +12,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
-from planner.planners.viewpoints.bound import makespan_lower_bound
+from planner.planners.viewpoints.bound import makespan_lower_bound, tour_cover_bound
 from planner.geometry.roadmap import Roadmap
 from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
@@ -27,6 +27,7 @@ from planner.planners.viewpoints.routing import (
 )
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
 from planner.planners.viewpoints.setcover import (
+    LPRelaxation,
     cover_counts,
     exact_cover,
     greedy_cover,
@@ -215,6 +216,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     cover["log_guarantee"] = harmonic(int(cover["max_set_size"]))
     chosen = prune_cover(A, cost, need, greedy.selected)
     lp = None
+    relaxation: LPRelaxation | None = None
     try:
         relaxation = lp_relaxation(
             A[useful], cost[useful], need, time_limit_s=config.lp_time_limit_s, stall=_LP_STALL, seed=config.seed
@@ -236,7 +238,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     if (need > 0).any() and config.exact_max_candidates > 0:
         if len(useful) <= config.exact_max_candidates:
             scope, options = "all", useful
-        elif lp is not None:
+        elif relaxation is not None:
             scope, options = "lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)
     if options is not None and len(options) <= config.exact_max_candidates:
         try:
@@ -317,6 +319,32 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         else 0.0
     )
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
+    if config.tour_bound_neighbours > 0 and (need > 0).any():
+        # The cover and the tours' degrees in one LP, on the landmark rows the cover LP held
+        # (all of them on small instances; fewer rows, still a relaxation).
+        tour = tour_cover_bound(
+            A,
+            hover,
+            need,
+            cands.p,
+            cands.n,
+            homes,
+            v_max=vehicle.v_max,
+            a_max=vehicle.a_max,
+            omega_max=vehicle.omega_max,
+            neighbours=config.tour_bound_neighbours,
+            rows=relaxation.active if relaxation is not None else None,
+            time_limit_s=config.tour_bound_time_s,
+        )
+        cover.update(
+            tour_bound_s=tour.value_s,
+            tour_bound_work_s=tour.work_s,
+            tour_bound_exact=tour.exact,
+            tour_bound_columns=tour.columns,
+            tour_bound_wall_time_s=tour.wall_time_s,
+        )
+        stop_bound = max(stop_bound, tour.value_s)
+        timing["tour_bound_s"] = tour.wall_time_s
     routing = solve_min_makespan(
         graph.time,
         service,
@@ -328,7 +356,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         lower=stop_bound,
         iterations=config.routing_iterations,
     )
-    timing["routing_s"] = time.perf_counter() - t3
+    timing["routing_s"] = time.perf_counter() - t3 - timing.get("tour_bound_s", 0.0)
     t4 = time.perf_counter()
 
     # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import heapq
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -158,6 +158,9 @@ class LPRelaxation:
     rows: int
     """Landmark rows in the last round's LP."""
     rounds: int
+    active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Indices of those landmark rows (every cover meets them: a relaxation holding only
+    them is still a relaxation)."""
 
 
 _FIRST_ROWS = 2000
@@ -260,7 +263,7 @@ def lp_relaxation(
         worst = np.sort(missed[np.argsort(-shortfall[missed], kind="stable")][: max(500, len(missed) // 2)])
         active[worst] = True
         add(worst)
-    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds)
+    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds, np.flatnonzero(active))
 
 
 def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:

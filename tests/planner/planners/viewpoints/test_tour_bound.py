@@ -1,0 +1,173 @@
+"""The tour-and-cover LP bound (:func:`planner.planners.viewpoints.bound.tour_cover_bound`):
+below the brute-force optimum of tiny stop-and-shoot instances, and its travel part below
+the flight of the planner's own routes."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from planner.perception import make_perception
+from planner.planners.viewpoints.bound import tour_cover_bound
+from planner.planners.viewpoints.config import ViewpointsConfig
+from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
+from planner.planners.viewpoints.run import plan_viewpoints
+from planner.scenario import config_from_dict
+
+from .conftest import make_problem, random_blocks
+
+V_MAX, A_MAX, OMEGA = 3.0, 2.0, 0.8
+
+
+def _tiny(seed: int):
+    """5 poses x 2 levels seeing 7 landmarks, 2 homes; the low level (longer hover) sees a
+    superset of the high one, as for real perception."""
+    rng = np.random.default_rng(seed)
+    V, M = 5, 7
+    points = rng.uniform(-6.0, 6.0, (V, 3))
+    dirs = rng.normal(size=(V, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    high = rng.random((V, M)) < 0.3
+    low = high | (rng.random((V, M)) < 0.3)
+    for j in np.flatnonzero(~low.any(axis=0)):
+        low[rng.integers(V), j] = True
+    A = sparse.csr_matrix(np.vstack([low, high]))
+    hover = np.concatenate([np.full(V, 3.0), np.full(V, 1.5)])
+    homes = np.array([[-8.0, 0.0, 0.0], [8.0, 1.0, 0.0]])
+    return A, hover, np.ones(M, dtype=np.int64), points, dirs, homes
+
+
+def _brute_force_makespan(A, hover, need, points, dirs, homes) -> float:
+    """Every choice of (no stop | level) per pose that covers, every split into the UAVs'
+    ordered routes, with leg times at the bound's own lower bounds."""
+    V, N = len(points), len(homes)
+    dense = A.toarray()
+
+    def leg(u, v):
+        d = float(np.linalg.norm(points[u] - points[v]))
+        turn = float(pair_turn_angles(dirs[u][None], dirs[v][None])[0]) / OMEGA
+        return max(float(rest_to_rest_time(d, V_MAX, A_MAX)), turn)
+
+    def home_leg(i, v):
+        return float(rest_to_rest_time(np.linalg.norm(homes[i] - points[v]), V_MAX, A_MAX))
+
+    def route_time(i, route):
+        if not route:
+            return 0.0
+        t = home_leg(i, route[0]) + home_leg(i, route[-1])
+        return t + sum(leg(u, v) for u, v in zip(route[:-1], route[1:]))
+
+    best = np.inf
+    for choice in itertools.product((None, *range(A.shape[0] // V)), repeat=V):
+        stops = [v for v in range(V) if choice[v] is not None]
+        rows = [choice[v] * V + v for v in stops]
+        if not rows or (dense[rows].sum(axis=0) < need).any():
+            continue
+        work = {v: hover[choice[v] * V + v] for v in stops}
+        for owner in itertools.product(range(N), repeat=len(stops)):
+            mine = [[v for v, o in zip(stops, owner) if o == i] for i in range(N)]
+            span = 0.0
+            for i in range(N):
+                shortest = min(route_time(i, list(r)) for r in itertools.permutations(mine[i])) if mine[i] else 0.0
+                span = max(span, shortest + sum(work[v] for v in mine[i]))
+                if span >= best:
+                    break
+            best = min(best, span)
+    return best
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_tour_bound_is_below_the_brute_force_optimum(seed):
+    A, hover, need, points, dirs, homes = _tiny(seed)
+    optimum = _brute_force_makespan(A, hover, need, points, dirs, homes)
+    for k in (1, 2, 4):
+        bound = tour_cover_bound(
+            A, hover, need, points, dirs, homes, v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=k
+        )
+        assert bound.exact
+        assert 0 < bound.value_s <= optimum + 1e-6, (k, bound.value_s, optimum)
+        # W(n) / n is the busiest of n UAVs' share at best: the minimum over n is reported.
+        assert bound.value_s == pytest.approx(min(w / n for n, w in enumerate(bound.work_s, start=1)))
+
+
+def test_tour_bound_counts_the_legs_home_of_a_lone_pose():
+    # One pose 10 m from the only home, seen at one level: the mission is out, hover, back.
+    A = sparse.csr_matrix(np.ones((1, 3), dtype=bool))
+    homes = np.zeros((1, 3))
+    points = np.array([[10.0, 0.0, 0.0]])
+    bound = tour_cover_bound(
+        A,
+        np.array([2.0]),
+        np.ones(3, np.int64),
+        points,
+        np.array([[1.0, 0, 0]]),
+        homes,
+        v_max=V_MAX,
+        a_max=A_MAX,
+        omega_max=OMEGA,
+    )
+    assert bound.value_s == pytest.approx(2.0 + 2 * float(rest_to_rest_time(10.0, V_MAX, A_MAX)))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_tour_bound_travel_is_below_the_flight_of_the_plans_routes(tmp_path, seed):
+    problem = make_problem(tmp_path, random_blocks(seed), agents=2, landmarks=70, seed=seed)
+    config = config_from_dict(ViewpointsConfig, problem.scenario.section("viewpoints"), "viewpoints")
+    model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
+    vp = plan_viewpoints(problem, config, model, 1.0)
+    vehicle = problem.scenario.vehicle
+    T = vp.graph.time
+    N = len(problem.starts)
+    flight = 0.0
+    for i, sorties in enumerate(vp.routing.sorties):
+        for s in sorties:
+            stops = [i, *s, i]
+            flight += float(sum(T[a, b] for a, b in zip(stops[:-1], stops[1:])))
+    working = sum(1 for r in vp.routing.routes if r)
+    fixed = tour_cover_bound(
+        vp.A,
+        np.repeat([h for _, h in vp.levels], len(vp.candidates.p)),
+        vp.need,
+        vp.candidates.p,
+        vp.candidates.n,
+        problem.starts,
+        v_max=vehicle.v_max,
+        a_max=vehicle.a_max,
+        omega_max=vehicle.omega_max,
+        neighbours=config.tour_bound_neighbours,
+        fixed=vp.options,
+    )
+    assert fixed.hover_s == pytest.approx(float(vp.dwell.sum()))
+    travel_bound = fixed.work_s[working - 1] - fixed.hover_s
+    assert 0 < travel_bound <= flight + 1e-6
+    # The plan's bound: the tour LP's value is part of it, and below the flown makespan.
+    makespan = max(float(tr.t[-1]) for tr in vp.trajectories)
+    assert vp.cover["tour_bound_s"] <= vp.stop_and_shoot_bound_s <= makespan
+    assert N == len(vp.routing.routes)
+
+
+def test_tour_bound_charges_far_legs_half_the_next_nearest_at_each_end():
+    # Pairs of poses 0.5 m apart, 20 m from each other, the home between them; each pose sees
+    # a landmark of its own; k = 1. The best tour: home -> A -> B -> C -> D -> home. The LP's
+    # best: A entered from home, A -> B, B back home (one take-off, one landing), C -> D
+    # with C's entry and D's exit far legs at half their 2nd nearest (B, 19.5 m; B, 20 m).
+    points = np.array([[0.0, 0, 0], [0.5, 0, 0], [20.0, 0, 0], [20.5, 0, 0]])
+    dirs = np.tile([0.0, 0.0, -1.0], (4, 1))
+    homes = np.array([[10.0, 0, 0]])
+    A = sparse.csr_matrix(np.eye(4, dtype=bool))
+    hover = np.full(4, 1.0)
+    need = np.ones(4, np.int64)
+    bound = tour_cover_bound(
+        A, hover, need, points, dirs, homes, v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=1
+    )
+    optimum = _brute_force_makespan(A, hover, need, points, dirs, homes)
+
+    def t(d):
+        return float(rest_to_rest_time(d, V_MAX, A_MAX))
+
+    assert optimum == pytest.approx(4.0 + t(10.0) + 2 * t(0.5) + t(19.5) + t(10.5))
+    assert bound.value_s == pytest.approx(4.0 + t(10.0) + 2 * t(0.5) + t(9.5) + 0.5 * t(19.5) + 0.5 * t(20.0))
+    assert bound.value_s < optimum
