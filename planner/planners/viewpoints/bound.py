@@ -59,6 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 __all__ = [
@@ -140,6 +141,8 @@ class TourCoverBound:
     exact: bool
     """Every solve ended optimal (else ``work_s`` holds weaker dual bounds, still valid)."""
     columns: int
+    cuts: int
+    """Connectivity cuts added (``cut_rounds``)."""
     wall_time_s: float
 
 
@@ -157,6 +160,7 @@ def tour_cover_bound(
     neighbours: int = 8,
     rows: np.ndarray | None = None,
     fixed: np.ndarray | None = None,
+    cut_rounds: int = 0,
     time_limit_s: float | None = None,
 ) -> TourCoverBound:
     """The set cover and the tours' degrees in one LP (see the module docstring).
@@ -168,7 +172,12 @@ def tour_cover_bound(
     hold (default: every row with ``need > 0``; fewer rows, a weaker bound). ``fixed``:
     option indices fixed chosen (at one pose, the longest hover), all others fixed out; then
     ``W(n) - hover_s`` bounds the flight of any ``n`` tours through those poses, the cover
-    rows being the caller's to meet (an infeasible LP gives no bound: -inf)."""
+    rows being the caller's to meet (an infeasible LP gives no bound: -inf). ``cut_rounds``:
+    rounds of connectivity cuts per solve -- a connected component ``S`` of the LP's edges,
+    no home in it, must be left at least as much as its most chosen pose ``w`` is chosen:
+    ``f(S -> out) + g(S) + s_out(S) >= X_w`` (a route through ``w`` leaves ``S`` by a
+    modelled edge, a landing or a far leg). Off by default: on the statue +0.5 % of bound
+    for twice the CPU."""
     import highspy  # optional solver dependency, as in setcover
 
     from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
@@ -185,7 +194,7 @@ def tour_cover_bound(
     rows = np.flatnonzero(need > 0) if rows is None else np.asarray(rows, dtype=np.int64)
     rows = rows[need[rows] > 0]
     if len(rows) == 0:
-        return TourCoverBound(0.0, [0.0] * N, 0.0, True, 0, time.perf_counter() - t0)
+        return TourCoverBound(0.0, [0.0] * N, 0.0, True, 0, 0, time.perf_counter() - t0)
     # Poses with an option that sees something: a plan stops nowhere else.
     seen = np.diff(A.indptr) > 0
     if fixed is not None:
@@ -298,31 +307,90 @@ def tour_cover_bound(
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
+    # Dual simplex: on the statue 9 s CPU against 21 s for IPM and minutes for primal.
     h.setOptionValue("solver", "simplex")
     h.passModel(lp)
-    MT = M.T.tocsr()
+    home_idx = (n_row - 2, n_row - 1)
+    cuts: list[sparse.csr_matrix] = []
+
+    def separate(x: np.ndarray) -> sparse.csr_matrix | None:
+        """Rows ``out(S) >= X_w`` for the connected components ``S`` of the LP's edges
+        that the solution leaves too little (``w`` the most chosen pose of ``S``)."""
+        flow = x[o_e : o_e + E] + x[o_e + E : o_e + 2 * E]
+        X = x[: L * P].reshape(L, P).sum(axis=0)
+        on = flow > 1e-6
+        _, comp = connected_components(
+            sparse.coo_matrix((np.ones(on.sum()), (a[on], b[on])), shape=(P, P)), directed=False
+        )
+        leaving = np.bincount(comp, weights=x[o_g : o_g + P] + x[o_so : o_so + P], minlength=comp.max() + 1)
+        cross = comp[tail] != comp[head]
+        np.add.at(leaving, comp[tail[cross]], x[o_e : o_e + 2 * E][cross])
+        top = np.full(len(leaving), -1)
+        best = np.full(len(leaving), -np.inf)
+        np.maximum.at(best, comp, X)
+        top[comp[X >= best[comp]]] = np.flatnonzero(X >= best[comp])
+        sizes = np.bincount(comp)
+        bad = np.flatnonzero((best - leaving > 1e-4) & (sizes > 1))
+        if len(bad) == 0:
+            return None
+        row_of = np.full(len(leaving), -1)
+        row_of[bad] = np.arange(len(bad))
+        edge = np.flatnonzero(cross & (row_of[comp[tail]] >= 0))
+        member = np.flatnonzero(row_of[comp] >= 0)
+        w = top[bad]
+        r = np.concatenate(
+            [row_of[comp[tail[edge]]], row_of[comp[member]], row_of[comp[member]]] + [np.arange(len(bad))] * L
+        )
+        c = np.concatenate([o_e + edge, o_g + member, o_so + member] + [level * P + w for level in range(L)])
+        v = np.concatenate([np.ones(len(edge) + 2 * len(member)), -np.ones(L * len(bad))])
+        return rows_of(r, c, v, len(bad))
+
     work: list[float] = []
     exact, x = True, np.zeros(n_col)
     for n in range(1, N + 1):
-        row_lo[-2:] = n
-        for r in (n_row - 2, n_row - 1):
+        row_lo[home_idx[0] : home_idx[1] + 1] = n
+        for r in home_idx:
             h.changeRowBounds(r, float(n), inf)
-        if time_limit_s is not None:
-            left = time_limit_s - (time.perf_counter() - t0)
-            if left <= 0:
-                exact = False
-                work.append(work[-1] if work else 0.0)  # W(n) never falls as n grows
-                continue
-            h.setOptionValue("time_limit", float(left))
-        h.run()
-        exact &= h.getModelStatus() == highspy.HighsModelStatus.kOptimal
-        solution = h.getSolution()
-        y = np.asarray(solution.row_dual, dtype=np.float64)
-        if len(y) != n_row or not np.isfinite(y).all():
-            exact = False
-            work.append(work[-1] if work else 0.0)
+        y, settled = None, False
+        for round_ in range(max(int(cut_rounds), 0) + 1):
+            if time_limit_s is not None:
+                left = time_limit_s - (time.perf_counter() - t0)
+                if left <= 0:
+                    break
+                h.setOptionValue("time_limit", float(left))
+            h.run()
+            solution = h.getSolution()
+            duals = np.asarray(solution.row_dual, dtype=np.float64)
+            if len(duals) != len(row_lo) or not np.isfinite(duals).all():
+                break
+            y, x = duals, np.asarray(solution.col_value, dtype=np.float64)
+            settled = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+            if not settled or round_ == cut_rounds:
+                break
+            more = separate(x)
+            if more is None:
+                break
+            # Cuts hold whatever n: they stay for the next solves.
+            settled = False
+            cuts.append(more)
+            row_lo = np.concatenate([row_lo, np.zeros(more.shape[0])])
+            row_hi = np.concatenate([row_hi, np.full(more.shape[0], np.inf)])
+            h.addRows(
+                more.shape[0],
+                np.zeros(more.shape[0]),
+                np.full(more.shape[0], inf),
+                more.nnz,
+                more.indptr[:-1].astype(np.int32),
+                more.indices.astype(np.int32),
+                more.data,
+            )
+        exact &= settled
+        if y is None:
+            work.append(work[-1] if work else 0.0)  # W(n) never falls as n grows
             continue
-        x = np.asarray(solution.col_value, dtype=np.float64)
+        # Duals of rows added after the last solve are 0: still a bound (weak duality).
+        y = np.concatenate([y, np.zeros(len(row_lo) - len(y))])
+        MT = sparse.vstack([M, *cuts]).T.tocsr()
         bound = _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y)
         work.append(max(bound, work[-1] if work else 0.0))
     value = min(w / n for n, w in enumerate(work, start=1))
@@ -332,6 +400,7 @@ def tour_cover_bound(
         hover_s=float(cost[: L * P] @ np.clip(x[: L * P], 0.0, 1.0)),
         exact=bool(exact),
         columns=int(n_col),
+        cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
     )
 

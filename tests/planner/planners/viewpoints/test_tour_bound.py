@@ -83,12 +83,22 @@ def _brute_force_makespan(A, hover, need, points, dirs, homes) -> float:
 def test_tour_bound_is_below_the_brute_force_optimum(seed):
     A, hover, need, points, dirs, homes = _tiny(seed)
     optimum = _brute_force_makespan(A, hover, need, points, dirs, homes)
-    for k in (1, 2, 4):
+    for k, cuts in ((1, 0), (2, 0), (4, 0), (2, 10), (4, 10)):
         bound = tour_cover_bound(
-            A, hover, need, points, dirs, homes, v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=k
+            A,
+            hover,
+            need,
+            points,
+            dirs,
+            homes,
+            v_max=V_MAX,
+            a_max=A_MAX,
+            omega_max=OMEGA,
+            neighbours=k,
+            cut_rounds=cuts,
         )
         assert bound.exact
-        assert 0 < bound.value_s <= optimum + 1e-6, (k, bound.value_s, optimum)
+        assert 0 < bound.value_s <= optimum + 1e-6, (k, cuts, bound.value_s, optimum)
         # W(n) / n is the busiest of n UAVs' share at best: the minimum over n is reported.
         assert bound.value_s == pytest.approx(min(w / n for n, w in enumerate(bound.work_s, start=1)))
 
