@@ -118,16 +118,19 @@ def run_case(name: str, doc: dict, planners: tuple[str, ...]) -> list[dict]:
     if comparison["skipped"]:
         print("skipped:", comparison["skipped"])
     print(
-        "| planner | coverage | makespan (s) | lower bound (s) | gap | stop-and-shoot bound (s) | path (m) | "
-        "photos | compute (s) |"
+        "| planner | coverage | makespan (s) | lower bound (s) | gap | stop-and-shoot bound (s) | "
+        "makespan / stop-and-shoot | path (m) | photos | compute (s) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         gap = r.get("optimality_gap")
+        stop = (r.get("lower_bounds") or {}).get("stop_and_shoot_bound_s")
+        ratio = f"{r['mission_time_s'] / stop:.2f}x" if stop else "—"
         print(
             f"| {r['planner']} | {100 * r['coverage_fraction']:.1f} % | {r['mission_time_s']:.0f} | "
             f"{r['lower_bound_s']:.0f} | {'—' if gap is None else f'+{100 * gap:.0f} %'} | "
-            f"{(r.get('lower_bounds') or {}).get('stop_and_shoot_bound_s', float('nan')):.0f} | "
+            f"{'—' if stop is None else f'{stop:.0f}'} | "
+            f"{ratio} | "
             f"{r['total_path_length_m']:.0f} | "
             f"{r['photos']} | {r['compute_time_s']:.1f} |"
         )
