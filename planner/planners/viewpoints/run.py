@@ -319,7 +319,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         else 0.0
     )
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
-    if config.tour_bound_neighbours > 0 and (need > 0).any():
+    if config.tour_bound_neighbours > 0 and (need > 0).any() and A.nnz <= config.tour_bound_max_nonzeros:
         # The cover and the tours' degrees in one LP, on the landmark rows the cover LP held
         # (all of them on small instances; fewer rows, still a relaxation).
         tour = tour_cover_bound(
