@@ -62,6 +62,9 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
+from planner.planners.viewpoints.setcover import run_within
+
 __all__ = [
     "free_end_time",
     "reach_bound",
@@ -179,8 +182,6 @@ def tour_cover_bound(
     modelled edge, a landing or a far leg). Off by default: on the statue +0.5 % of bound
     for twice the CPU."""
     import highspy  # optional solver dependency, as in setcover
-
-    from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
 
     t0 = time.perf_counter()
     A = sparse.csr_matrix(A, dtype=np.float64)
@@ -353,12 +354,8 @@ def tour_cover_bound(
             h.changeRowBounds(r, float(n), inf)
         y, settled = None, False
         for round_ in range(max(int(cut_rounds), 0) + 1):
-            if time_limit_s is not None:
-                left = time_limit_s - (time.perf_counter() - t0)
-                if left <= 0:
-                    break
-                h.setOptionValue("time_limit", float(left))
-            h.run()
+            if not run_within(h, t0, time_limit_s):
+                break
             solution = h.getSolution()
             duals = np.asarray(solution.row_dual, dtype=np.float64)
             if len(duals) != len(row_lo) or not np.isfinite(duals).all():

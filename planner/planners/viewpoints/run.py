@@ -1,4 +1,10 @@
-"""The ``viewpoints`` planner end to end: candidates -> cover -> routes -> trajectories."""
+"""The ``viewpoints`` planner end to end: candidates -> cover -> routes -> trajectories.
+
+One module because it only wires the stages, whose work lives in their own modules
+(candidates, setcover, bound, routing, schedule): the bounds, the routing's starting value
+and the result all read the same intermediate results (the cover LP and its rows, the
+travel graph), which one function passes along instead of a dozen small ones re-reading them.
+"""
 
 from __future__ import annotations
 

@@ -175,6 +175,18 @@ def _dual_bound(L: sparse.csr_matrix, cost: np.ndarray, need: np.ndarray, y: np.
     return float(need @ y - excess.sum())
 
 
+def run_within(h, t0: float, time_limit_s: float | None) -> bool:
+    """Run HiGHS model ``h`` with what is left of ``time_limit_s`` since ``t0``
+    (``time.perf_counter()``); False (not run) when nothing is left."""
+    if time_limit_s is not None:
+        left = time_limit_s - (time.perf_counter() - t0)
+        if left <= 0:
+            return False
+        h.setOptionValue("time_limit", float(left))
+    h.run()
+    return True
+
+
 def lp_relaxation(
     A,
     cost,
@@ -235,12 +247,8 @@ def lp_relaxation(
     add(first)
     best, x, exact, rounds = -np.inf, np.zeros(V), False, 0
     while True:
-        if time_limit_s is not None:
-            left = time_limit_s - (time.perf_counter() - t0)
-            if left <= 0:
-                break
-            h.setOptionValue("time_limit", float(left))
-        h.run()
+        if not run_within(h, t0, time_limit_s):
+            break
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             if rounds == 0:
                 raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(h.getModelStatus())}")
