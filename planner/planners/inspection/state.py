@@ -73,6 +73,7 @@ class TeamState:
     target: np.ndarray
     _goal_next: np.ndarray
     goal_poses: tuple[np.ndarray, np.ndarray] | None
+    plan_view: np.ndarray | None
     rotating: np.ndarray
     rot_axis: np.ndarray
     routes: list[np.ndarray | None]

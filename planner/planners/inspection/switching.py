@@ -60,7 +60,7 @@ class SwitchingMixin(TeamState):
                     self._enter_pose(i)
             else:  # POSE or TRANSIT towards a landmark
                 j = self.target[i]
-                held = self.goal_poses is not None and np.isfinite(self.goal_poses[0][j, 0])
+                held = self._plan_sees(j)
                 if self.e_hat[i, j] <= 0 or (rate[i] >= cfg.epsilon_prime and not held):
                     self._leave_pose(i)
                     if held and self.n_unfinished[i] > 0:
@@ -87,7 +87,11 @@ class SwitchingMixin(TeamState):
         it unreachable, counted even when several agents try it at once: a warm team uses up
         its lists at about the same time and would otherwise chase such landmarks together
         until t_max, every attempt "contested" (open tower: 1,800 s instead of ~200 s)."""
-        return self.goal_poses is not None and not np.isfinite(self.goal_poses[0][j, 0])
+        return self.plan_view is not None and not self.plan_view[j]
+
+    def _plan_sees(self, j: int) -> bool:
+        """Warm start: landmark ``j`` has a viewpoint of the plan (flown to and held)."""
+        return self.plan_view is not None and bool(self.plan_view[j])
 
     def _plan_goals_left(self, i: int) -> bool:
         """Warm start: agent ``i``'s list of the viewpoint plan's goals is not used up."""
@@ -149,11 +153,11 @@ class SwitchingMixin(TeamState):
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
                 open_[ex] = False
-        if self.goal_poses is not None:
+        if self.plan_view is not None:
             # Warm start: a landmark the plan found no view of, another agent already on it,
             # is left to that agent (one attempt decides it) while something else is open.
             taken = self.target[(np.arange(self.N) != i) & (self.target >= 0)]
-            taken = taken[~np.isfinite(self.goal_poses[0][taken, 0])]
+            taken = taken[~self.plan_view[taken]]
             if len(taken) and open_.sum() > open_[taken].sum():
                 open_[taken] = False
         k = min(64, self.M)
@@ -203,7 +207,7 @@ class SwitchingMixin(TeamState):
         self.target[i] = j
         self.pose_since[i] = self.t
         self.goal_p[i], self.goal_n[i] = self.p_star[j], self.n_star[j]
-        if self.goal_poses is not None and np.isfinite(self.goal_poses[0][j, 0]):
+        if self.goal_poses is not None and self._plan_sees(j):
             # Warm start: the viewpoint that sees j and its neighbours in one stop (safe and in
             # the gimbal band by construction of the candidates).
             self.goal_p[i], self.goal_n[i] = self.goal_poses[0][j], self.goal_poses[1][j]

@@ -61,6 +61,8 @@ class InspectionTeam(MotionMixin):
         self.goal_poses = goal_poses
         """Warm start: ``((M, 3), (M, 3))`` the pose of the viewpoint that sees each landmark
         (NaN: none), flown to instead of the landmark's own best pose."""
+        self.plan_view = None if goal_poses is None else np.isfinite(np.asarray(goal_poses[0])[:, 0])
+        """Warm start: ``(M,)`` bool, the landmark has a viewpoint of the plan (None: no warm start)."""
         self.q = np.ascontiguousarray(q, dtype=np.float64)
         self.m = np.ascontiguousarray(m, dtype=np.float64)
         self.model = model
