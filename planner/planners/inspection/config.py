@@ -163,8 +163,9 @@ class AccessEvent:
     t: float
     agent: int
     reason: str
-    """"threshold" (C_i >= varsigma'(M_i + 1)), "done" (estimated error reached 0) or
-    "unreachable" (only landmarks no safe pose perceives seem left: a last sync)."""
+    """"threshold" (C_i >= varsigma'(M_i + 1)), "done" (estimated error reached 0),
+    "unreachable" (only landmarks no safe pose perceives seem left: a last sync) or "next
+    target" (warm start: past its list of the plan, before it flies to another landmark)."""
     uploaded: float
     """Sum of the uploaded contributions."""
     remaining: float

@@ -80,6 +80,8 @@ class TeamState:
     route_k: np.ndarray
     homing: np.ndarray
     stuck: np.ndarray
+    sync_request: np.ndarray
+    fresh_estimates: np.ndarray
     gave_up: np.ndarray
     pose_since: np.ndarray
     excluded: list[set[int]]

@@ -42,6 +42,12 @@ DWELL_RATE_FRACTION = 0.1
 there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
 
 
+RESYNC_S = 5.0
+"""Warm start: how often an agent past its list of the plan asks the cloud whether the target
+it flies to or holds is still open, s (the others finish what is left as it flies: statue,
+a UAV flew 20 s to a landmark finished meanwhile)."""
+
+
 class SwitchingMixin(TeamState):
     """Switching, target choice and target poses of :class:`InspectionTeam` (state lives there)."""
 
@@ -57,14 +63,16 @@ class SwitchingMixin(TeamState):
                 # Warm-started, an agent with viewpoints of the plan left flies to the next
                 # one from the start, not after a gradient climb.
                 if (rate[i] < cfg.epsilon or self._plan_goals_left(i)) and self.n_unfinished[i] > 0:
-                    self._enter_pose(i)
+                    self._next_target(i)
             else:  # POSE or TRANSIT towards a landmark
                 j = self.target[i]
                 held = self._plan_sees(j)
+                if self.goals is not None and not self._plan_goals_left(i) and self._since_access(i) >= RESYNC_S:
+                    self.sync_request[i] = True  # past its list: is the target still open?
                 if self.e_hat[i, j] <= 0 or (rate[i] >= cfg.epsilon_prime and not held):
                     self._leave_pose(i)
                     if held and self.n_unfinished[i] > 0:
-                        self._enter_pose(i)  # the next viewpoint of the plan at once
+                        self._next_target(i)  # the next viewpoint of the plan at once
                     continue
                 if self.mode[i] == POSE and self._dwelling(i, rate[i]):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
@@ -76,9 +84,25 @@ class SwitchingMixin(TeamState):
                         self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
-                        self._enter_pose(i)
+                        self._next_target(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _next_target(self, i: int) -> None:
+        """Agent ``i`` takes its next target (:meth:`_enter_pose`). Warm-started and past its
+        list of the plan, it first asks the cloud (at the end of this step; the choice comes
+        the step after) unless it has not chosen since its last access: a team whose lists
+        run out at about the same time otherwise flies to landmarks the others finished
+        meanwhile, on estimates as old as its last threshold access (statue: one UAV spent
+        23 s on a landmark seen 1.4x C* already)."""
+        if self.goals is not None and not self._plan_goals_left(i) and not self.fresh_estimates[i]:
+            self.sync_request[i] = True
+            return
+        self._enter_pose(i)
+
+    def _since_access(self, i: int) -> float:
+        times = self.access_times[i]
+        return self.t - (times[-1] if times else 0.0)
 
     def _plan_found_no_view(self, j: int) -> bool:
         """Warm start: no safe viewpoint candidate of the global plan sees landmark ``j`` (it
@@ -154,12 +178,23 @@ class SwitchingMixin(TeamState):
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
                 open_[ex] = False
         if self.plan_view is not None:
-            # Warm start: a landmark the plan found no view of, another agent already on it,
-            # is left to that agent (one attempt decides it) while something else is open.
+            # Warm start, past its list: a landmark another agent flies to or holds is left
+            # to it (for one the plan found no view of, one attempt decides it) while
+            # something else reachable is open -- not for a landmark no safe pose sees
+            # (statue: two UAVs waited out a 60 s pose timeout each at such landmarks, a
+            # third held off for 20 s by the UAV finishing its target).
             taken = self.target[(np.arange(self.N) != i) & (self.target >= 0)]
-            taken = taken[~self.plan_view[taken]]
             if len(taken) and open_.sum() > open_[taken].sum():
-                open_[taken] = False
+                free = open_.copy()
+                free[taken] = False
+                j = self._nearest_reachable(i, free)
+                if self.star_value[j] > 0:
+                    return j
+        return self._nearest_reachable(i, open_)
+
+    def _nearest_reachable(self, i: int, open_: np.ndarray) -> int:
+        """The landmark of ``open_: (M,) bool`` with the target pose nearest agent ``i``
+        among those a safe pose perceives; one of the others only if there is none."""
         k = min(64, self.M)
         _, idx = self._star_tree.query(self.p[i], k=k)
         near = np.atleast_1d(idx)
@@ -200,6 +235,7 @@ class SwitchingMixin(TeamState):
 
     def _enter_pose(self, i: int) -> None:
         j = self._choose_target(i)
+        self.fresh_estimates[i] = False
         if self.star_value[j] <= 0:
             # Everything it still thinks open is out of reach: sync with the cloud at the
             # end of this step, then go home if that is still so.
@@ -289,7 +325,10 @@ class SwitchingMixin(TeamState):
         value = np.where(
             clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0), np.repeat(m, len(cand), 0)), 0.0
         )
-        if value.max() <= 0:
+        if value.max() <= 0 or value.max() < DWELL_RATE_FRACTION * float(self.star_value[j]):
+            # A view at which it would not even count as dwelling is no way round: waiting
+            # for the UAV on the goal to leave is faster (statue: 0.015 for a target planned
+            # at 0.32, held 30 s).
             return False
         # Among the good views (within 10 % of the best), the nearest.
         good = np.flatnonzero(value >= 0.9 * value.max())

@@ -117,6 +117,10 @@ class InspectionTeam(MotionMixin):
         self.route_k = np.zeros(N, dtype=np.int64)
         self.homing = np.zeros(N, dtype=bool)
         self.stuck = np.zeros(N, dtype=bool)  # only landmarks no safe pose perceives are left
+        # Warm start: an agent past its list of the plan asks the cloud before each target
+        # (sync_request) unless nothing changed since its last access (fresh_estimates).
+        self.sync_request = np.zeros(N, dtype=bool)
+        self.fresh_estimates = np.zeros(N, dtype=bool)
         self.gave_up = np.zeros(N, dtype=bool)
         self.pose_since = np.zeros(N)
         self.excluded: list[set[int]] = [set() for _ in range(N)]
@@ -420,9 +424,18 @@ class InspectionTeam(MotionMixin):
         events = []
         trig_done = self.n_unfinished == 0
         trig_threshold = self.C >= self.varsigma_prime * (self.n_unfinished + 1)
-        candidates = np.flatnonzero((trig_done | trig_threshold | self.stuck) & ~self.homing & (self.mode != DONE))
+        asked = self.stuck | self.sync_request
+        candidates = np.flatnonzero((trig_done | trig_threshold | asked) & ~self.homing & (self.mode != DONE))
         for i in candidates.tolist():  # serialised, in agent order
-            reason = "done" if trig_done[i] else "threshold" if trig_threshold[i] else "unreachable"
+            reason = (
+                "done"
+                if trig_done[i]
+                else "threshold"
+                if trig_threshold[i]
+                else "unreachable"
+                if self.stuck[i]
+                else "next target"
+            )
             uploaded = float(self.contrib[i].sum())
             est = self.repository.access(self.agent_ids[i], self.contrib[i], self.t)
             self.e_hat[i] = est
@@ -451,6 +464,8 @@ class InspectionTeam(MotionMixin):
             elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
                 self._leave_pose(i)
             self.stuck[i] = False
+            self.sync_request[i] = False
+            self.fresh_estimates[i] = True
         return events
 
     def no_safe_pose(self) -> np.ndarray:

@@ -26,7 +26,7 @@ from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.run import plan_viewpoints
 from planner.scenario import config_from_dict
 
-__all__ = ["WarmStart", "goals_from_plan", "goals_for_problem", "viewpoint_poses"]
+__all__ = ["WarmStart", "goals_from_plan", "goals_for_problem", "insert_unplanned", "viewpoint_poses"]
 
 
 class WarmStart(NamedTuple):
@@ -89,6 +89,48 @@ def goals_from_plan(vp) -> list[np.ndarray]:
     return goals
 
 
+def insert_unplanned(
+    goals: list[np.ndarray], pose_p: np.ndarray, approach: np.ndarray, starts: np.ndarray
+) -> list[np.ndarray]:
+    """Per agent, ``goals[i]`` with every landmark that has no viewpoint of the plan
+    (``pose_p: (M, 3)`` NaN rows) inserted where its ``approach: (M, 3)`` point (the
+    landmark's own best pose) adds the least straight-line detour to any agent's flight
+    ``starts[i]: (N, 3)`` -> its goals' viewpoints -> home (the start). The plan's cover
+    left them out (no candidate at the standoff sees them), but the inspection planner's
+    own pose search often finds a view; flown on the way they cost a short stop, left to
+    the end the whole team chases them (statue: 10-40 s after the last list). Landmarks no
+    safe pose sees are skipped when their turn comes (their pose search fails)."""
+    unplanned = np.flatnonzero(~np.isfinite(pose_p[:, 0]))
+    if not len(unplanned) or not len(goals):
+        return goals
+    x = approach[unplanned]  # (U, 3)
+    best = np.full(len(unplanned), np.inf)
+    where = np.zeros((len(unplanned), 3))  # (agent, segment, position along it)
+    for i, g in enumerate(goals):
+        pts = np.vstack([starts[i][None], pose_p[g], starts[i][None]])  # (K + 2, 3)
+        a, b = pts[:-1], pts[1:]  # segment k runs from point k to point k + 1
+        ab = np.linalg.norm(b - a, axis=1)
+        detour = (
+            np.linalg.norm(x[:, None] - a[None], axis=2) + np.linalg.norm(x[:, None] - b[None], axis=2) - ab[None]
+        )  # (U, K + 1)
+        k = np.argmin(detour, axis=1)
+        d = detour[np.arange(len(x)), k]
+        better = d < best
+        along = np.einsum("uj,uj->u", x - a[k], b[k] - a[k]) / np.maximum(ab[k] ** 2, 1e-12)
+        best[better] = d[better]
+        where[better] = np.column_stack([np.full(len(x), i), k, along])[better]
+    out = []
+    for i, g in enumerate(goals):
+        mine = np.flatnonzero(where[:, 0] == i)
+        # Segment k ends at goal k: an insert there comes before goal k (after goal k - 1).
+        keys = np.concatenate(
+            [np.arange(len(g), dtype=np.float64), where[mine, 1] - 1 + 0.5 + 0.49 * np.clip(where[mine, 2], 0, 1)]
+        )
+        items = np.concatenate([g, unplanned[mine]]).astype(np.int64)
+        out.append(items[np.argsort(keys, kind="stable")])
+    return out
+
+
 def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> WarmStart:
     """Plan the viewpoints of ``problem`` (its scenario's ``viewpoints`` section, or
     ``section``) and return the per-agent goal lists and the landmarks' viewpoint poses."""
@@ -101,4 +143,7 @@ def goals_for_problem(problem, *, C_star: float | None = None, section: dict | N
         C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     vp = plan_viewpoints(problem, config, model, C_star)
-    return WarmStart(goals_from_plan(vp), *viewpoint_poses(vp))
+    pose_p, pose_n = viewpoint_poses(vp)
+    approach = np.asarray(model.optimal_pose(problem.q, problem.m)[0], dtype=np.float64)
+    goals = insert_unplanned(goals_from_plan(vp), pose_p, approach, np.asarray(problem.starts, dtype=np.float64))
+    return WarmStart(goals, pose_p, pose_n)

@@ -10,7 +10,7 @@ import pytest
 from planner.plan import planner_module
 from planner.planners.inspection import InspectionConfig, InspectionTeam
 from planner.planners.inspection.config import GRADIENT, POSE, TRANSIT
-from planner.planners.viewpoints.warmstart import goals_for_problem, goals_from_plan
+from planner.planners.viewpoints.warmstart import goals_for_problem, goals_from_plan, insert_unplanned
 from planner.scenario import config_from_dict
 from planner.planners.viewpoints import plan_viewpoints
 from planner.planners.viewpoints.config import ViewpointsConfig
@@ -30,14 +30,49 @@ def test_goals_follow_the_routes_and_cover_the_reachable_landmarks(tmp_path):
     assert set(flat.tolist()) == set(np.flatnonzero(vp.reachable).tolist())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 17 target unmet here: 108.5 s against 1.3 x 79.6 s (1.36x) since the tour-and-cover "
-    "bound became routing's starting value (other routes of the same 79.6 s makespan; 95.4 s, 1.20x, "
-    "before): the warm start's flight is sensitive to the routes (slower pose approaches and "
-    "roadmap transits than the viewpoint trajectories). Deterministic (routing bounded by iterations).",
-)
+def _flight_length(start: np.ndarray, points: np.ndarray) -> float:
+    way = np.vstack([start[None], points, start[None]])
+    return float(np.linalg.norm(np.diff(way, axis=0), axis=1).sum())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_landmarks_without_a_viewpoint_go_where_they_lengthen_a_flight_least(seed):
+    """Each landmark the plan has no viewpoint of lands in exactly one list, the plan's order
+    kept, at the place of least added length over every agent and every place (brute force
+    on the straight-line flights start -> poses -> home, one landmark at a time)."""
+    rng = np.random.default_rng(seed)
+    M, N = 40, 3
+    pose_p = rng.uniform(-20, 20, (M, 3))
+    unplanned = rng.choice(M, 6, replace=False)
+    approach = pose_p + rng.normal(0, 3, (M, 3))
+    pose_p[unplanned] = np.nan
+    planned = rng.permutation(np.setdiff1d(np.arange(M), unplanned))
+    goals = np.array_split(planned, N)
+    starts = rng.uniform(-25, 25, (N, 3))
+    out = insert_unplanned(goals, pose_p, approach, starts)
+    flat = np.concatenate(out)
+    assert sorted(flat.tolist()) == list(range(M))  # every landmark once
+    for i in range(N):
+        kept = out[i][np.isin(out[i], goals[i])]
+        assert np.array_equal(kept, goals[i])  # the plan's order
+    for j in unplanned:
+        owner = next(i for i in range(N) if j in out[i])
+        best = np.inf
+        for i in range(N):
+            poses = pose_p[goals[i]]
+            for k in range(len(poses) + 1):
+                way = np.vstack([poses[:k], approach[j][None], poses[k:]])
+                best = min(best, _flight_length(starts[i], way) - _flight_length(starts[i], poses))
+        mine = out[owner][np.isin(out[owner], np.append(goals[owner], j))]  # j alone among the plan's
+        pts = np.where(np.isfinite(pose_p[mine][:, :1]), pose_p[mine], approach[mine])
+        added = _flight_length(starts[owner], pts) - _flight_length(starts[owner], pose_p[goals[owner]])
+        assert added == pytest.approx(best, abs=1e-9)
+
+
 def test_warm_started_inspection_completes_within_1_3_of_the_viewpoint_plan(tmp_path):
+    """Issue 17's target on random blocks (routing bounded by iterations: deterministic).
+    Without the sync before each target past the list, the landmarks of no viewpoint
+    inserted into the lists and the resync while flying: 108.5 s against 1.3 x 79.6 s."""
     problem = make_problem(tmp_path, random_blocks(2), agents=3, landmarks=150)
     spans = {}
     for name, warm in (("inspection", True), ("viewpoints", None)):
