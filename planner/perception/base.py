@@ -40,3 +40,8 @@ class PerceptionModel(Protocol):
     def value(self, p: np.ndarray, n: np.ndarray, q: np.ndarray, m: np.ndarray) -> np.ndarray:
         """Perception only, ``(N, K)``; cheaper than :meth:`evaluate`."""
         ...
+
+    def optimal_pose(self, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``p, n: (M, 3)`` the pose that perceives each landmark ``q, m: (M, 3)`` best,
+        obstacles and limits ignored (the inspection planner's pose-mode start)."""
+        ...
