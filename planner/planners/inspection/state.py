@@ -72,6 +72,7 @@ class TeamState:
     contributed_total: np.ndarray
     target: np.ndarray
     _goal_next: np.ndarray
+    from_list: np.ndarray
     goal_poses: tuple[np.ndarray, np.ndarray] | None
     plan_view: np.ndarray | None
     rotating: np.ndarray
@@ -81,9 +82,9 @@ class TeamState:
     homing: np.ndarray
     stuck: np.ndarray
     sync_request: np.ndarray
-    fresh_estimates: np.ndarray
     gave_up: np.ndarray
     pose_since: np.ndarray
+    pose_limit: np.ndarray
     excluded: list[set[int]]
     done_t: np.ndarray
     landed_t: np.ndarray

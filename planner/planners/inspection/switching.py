@@ -42,6 +42,10 @@ DWELL_RATE_FRACTION = 0.1
 there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
 
 
+NO_VIEW_DWELL_S = 10.0
+"""Warm start: time beyond twice the straight flight a pose attempt at a landmark no viewpoint
+of the plan sees is given, s (see :meth:`SwitchingMixin._enter_pose`)."""
+
 RESYNC_S = 5.0
 """Warm start: how often an agent past its list of the plan asks the cloud whether the target
 it flies to or holds is still open, s (the others finish what is left as it flies: statue,
@@ -66,8 +70,11 @@ class SwitchingMixin(TeamState):
                     self._next_target(i)
             else:  # POSE or TRANSIT towards a landmark
                 j = self.target[i]
-                held = self._plan_sees(j)
-                if self.goals is not None and not self._plan_goals_left(i) and self._since_access(i) >= RESYNC_S:
+                # Warm start: a landmark's viewpoint of the plan, and any goal of its list, is
+                # held until done (or timed out); the ε' rule would swap a landmark of the list
+                # without a viewpoint for the gradient flow, the list hand it back the step after.
+                held = self._plan_sees(j) or bool(self.from_list[i])
+                if self.goals is not None and self._since_access(i) >= RESYNC_S and not self._plan_goals_left(i):
                     self.sync_request[i] = True  # past its list: is the target still open?
                 if self.e_hat[i, j] <= 0 or (rate[i] >= cfg.epsilon_prime and not held):
                     self._leave_pose(i)
@@ -78,7 +85,7 @@ class SwitchingMixin(TeamState):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
                     # however poor its best view (turbine: perception 0.02 needs > 60 s).
                     self.pose_since[i] += cfg.dt
-                if self.t - self.pose_since[i] > cfg.pose_timeout:
+                if self.t - self.pose_since[i] > self.pose_limit[i]:
                     self.excluded[i].add(int(j))
                     if not self._contested(i, int(j)) or self._plan_found_no_view(int(j)):
                         self._count_pose_failure(int(j))
@@ -91,11 +98,11 @@ class SwitchingMixin(TeamState):
     def _next_target(self, i: int) -> None:
         """Agent ``i`` takes its next target (:meth:`_enter_pose`). Warm-started and past its
         list of the plan, it first asks the cloud (at the end of this step; the choice comes
-        the step after) unless it has not chosen since its last access: a team whose lists
+        the step after) unless it has just done so: a team whose lists
         run out at about the same time otherwise flies to landmarks the others finished
         meanwhile, on estimates as old as its last threshold access (statue: one UAV spent
         23 s on a landmark seen 1.4x C* already)."""
-        if self.goals is not None and not self._plan_goals_left(i) and not self.fresh_estimates[i]:
+        if self.goals is not None and self._since_access(i) > 0.5 * self.config.dt and not self._plan_goals_left(i):
             self.sync_request[i] = True
             return
         self._enter_pose(i)
@@ -119,7 +126,22 @@ class SwitchingMixin(TeamState):
 
     def _plan_goals_left(self, i: int) -> bool:
         """Warm start: agent ``i``'s list of the viewpoint plan's goals is not used up."""
-        return self.goals is not None and i < len(self.goals) and self._goal_next[i] < len(self.goals[i])
+        return self._next_plan_goal(i) >= 0
+
+    def _next_plan_goal(self, i: int) -> int:
+        """Warm start: the first goal of agent ``i``'s own list it still believes open, not
+        excluded and seen from a safe pose (the list is advanced past the others); -1: none."""
+        if self.goals is None or i >= len(self.goals):
+            return -1
+        goals = self.goals[i]
+        while self._goal_next[i] < len(goals):
+            j = int(goals[self._goal_next[i]])
+            if self.e_hat[i, j] > 0 and j not in self.excluded[i]:
+                self.refine_targets([j])
+                if self.star_value[j] > 0:
+                    return j
+            self._goal_next[i] += 1
+        return -1
 
     def _contested(self, i: int, j: int) -> bool:
         """Another agent flies to or holds a pose of landmark ``j`` too. Late in a mission the
@@ -144,13 +166,17 @@ class SwitchingMixin(TeamState):
 
     def _count_pose_failure(self, j: int) -> None:
         # A landmark no viewpoint of the warm start's plan sees gets one attempt.
-        self.pose_failures[j] += self.config.max_pose_attempts if self._plan_found_no_view(j) else 1
+        no_view = self._plan_found_no_view(j)
+        self.pose_failures[j] += self.config.max_pose_attempts if no_view else 1
         if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
             self.star_value[j] = 0.0  # from now on: no reachable pose (see _enter_pose)
+            tried = (
+                "in one attempt (no viewpoint of the warm start's plan sees it)"
+                if no_view
+                else f"in {self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s"
+            )
             self.warnings.append(
-                f"t={self.t:.1f}: landmark {j}: its target pose was not reached in "
-                f"{self.pose_failures[j]} attempts of {self.config.pose_timeout:g} s; "
-                "treated as unreachable"
+                f"t={self.t:.1f}: landmark {j}: its target pose was not reached {tried}; treated as unreachable"
             )
 
     def _leave_pose(self, i: int) -> None:
@@ -162,17 +188,11 @@ class SwitchingMixin(TeamState):
     def _choose_target(self, i: int) -> int:
         """Nearest target pose among the landmarks agent ``i`` thinks unfinished; landmarks
         no safe pose perceives are chosen only when nothing else is left."""
+        j = self._next_plan_goal(i)
+        self.from_list[i] = j >= 0
+        if j >= 0:
+            return j
         open_ = self.e_hat[i] > 0
-        if self.goals is not None and i < len(self.goals):
-            # Warm start: the first goal of its own list still open and seen from a safe pose.
-            goals = self.goals[i]
-            while self._goal_next[i] < len(goals):
-                j = int(goals[self._goal_next[i]])
-                if open_[j] and j not in self.excluded[i]:
-                    self.refine_targets([j])
-                    if self.star_value[j] > 0:
-                        return j
-                self._goal_next[i] += 1
         if self.excluded[i]:
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
@@ -235,13 +255,19 @@ class SwitchingMixin(TeamState):
 
     def _enter_pose(self, i: int) -> None:
         j = self._choose_target(i)
-        self.fresh_estimates[i] = False
         if self.star_value[j] <= 0:
             # Everything it still thinks open is out of reach: sync with the cloud at the
             # end of this step, then go home if that is still so.
             self.stuck[i] = True
         self.target[i] = j
         self.pose_since[i] = self.t
+        self.pose_limit[i] = self.config.pose_timeout
+        if self._plan_found_no_view(j):
+            # No candidate of the plan sees it: the attempt gets what a straight flight there
+            # and a short dwell would need (open tower: ~20 such landmarks inside the open
+            # top, a full 60 s timeout each).
+            flight = 2.0 * float(np.linalg.norm(self.p_star[j] - self.p[i])) / self.vehicle.v_max
+            self.pose_limit[i] = min(self.config.pose_timeout, flight + NO_VIEW_DWELL_S)
         self.goal_p[i], self.goal_n[i] = self.p_star[j], self.n_star[j]
         if self.goal_poses is not None and self._plan_sees(j):
             # Warm start: the viewpoint that sees j and its neighbours in one stop (safe and in

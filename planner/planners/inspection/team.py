@@ -111,18 +111,18 @@ class InspectionTeam(MotionMixin):
         self.contributed_total = np.zeros(N)  # sum over time of rate_i dt
         self.target = np.full(N, -1, dtype=np.int64)
         self._goal_next = np.zeros(N, dtype=np.int64)
+        self.from_list = np.zeros(N, dtype=bool)  # warm start: the target is a goal of its list
         self.rotating = np.zeros(N, dtype=bool)
         self.rot_axis = np.zeros((N, 3))
         self.routes: list[np.ndarray | None] = [None] * N
         self.route_k = np.zeros(N, dtype=np.int64)
         self.homing = np.zeros(N, dtype=bool)
         self.stuck = np.zeros(N, dtype=bool)  # only landmarks no safe pose perceives are left
-        # Warm start: an agent past its list of the plan asks the cloud before each target
-        # (sync_request) unless nothing changed since its last access (fresh_estimates).
+        # Warm start: an agent past its list of the plan asks the cloud before each target.
         self.sync_request = np.zeros(N, dtype=bool)
-        self.fresh_estimates = np.zeros(N, dtype=bool)
         self.gave_up = np.zeros(N, dtype=bool)
         self.pose_since = np.zeros(N)
+        self.pose_limit = np.full(N, float(config.pose_timeout))  # of the current attempt, s
         self.excluded: list[set[int]] = [set() for _ in range(N)]
         self.done_t = np.full(N, np.nan)  # when the agent knew the inspection was done
         self.landed_t = np.full(N, np.nan)  # when it reached home
@@ -465,7 +465,6 @@ class InspectionTeam(MotionMixin):
                 self._leave_pose(i)
             self.stuck[i] = False
             self.sync_request[i] = False
-            self.fresh_estimates[i] = True
         return events
 
     def no_safe_pose(self) -> np.ndarray:
