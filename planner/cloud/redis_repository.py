@@ -400,6 +400,16 @@ class RedisRepository:
     def set_meta(self, **fields) -> None:
         self._redis.hset(self._key("meta"), mapping={k: str(v) for k, v in fields.items()})
 
+    def share(self, name: str, payload: bytes) -> bytes:
+        """The mission's value of ``name``: ``payload`` if nobody set it yet, else what was set
+        first (one SET NX, then GET), so that every agent works from the same value whatever
+        each one computed (the warm start's viewpoint plan: its time limits make plans that
+        agents compute at once under different loads differ)."""
+        key = self._key(f"shared:{name}")
+        self._redis.set(key, payload, nx=True)
+        value = self._redis.get(key)
+        return payload if value is None else bytes(value)
+
     def set_status(self, agent_id: int, status: dict) -> None:
         """Record an agent's status (mode, finished, pid, ...) in the mission's status hash."""
         self._redis.hset(self._key("status"), str(int(agent_id)), json.dumps(status))

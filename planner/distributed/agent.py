@@ -54,12 +54,13 @@ import numpy as np
 from planner.cloud.repository import CloudError
 from planner.distributed.link import AgentLink
 from planner.planners.inspection import DEFAULT_PERCEPTION, InspectionConfig
+from planner.planners.inspection.config import warm_started
 from planner.perception import make_perception
 from planner.plan import build_problem
 from planner.scenario import ScenarioError, config_from_dict, load_scenario
 from planner.plan import resolve_structure_path
 from planner.planners.inspection import DONE, InspectionTeam
-from planner.planners.viewpoints.warmstart import goals_for_problem
+from planner.planners.viewpoints.warmstart import WarmStart, goals_for_problem
 from planner.scenario import MODE_NAMES
 
 __all__ = [
@@ -323,12 +324,18 @@ def run_agent(
         raise CloudError(f"agent: index {agent} out of range 0..{N - 1} (the scenario has {N} agents)")
     t_max = options.t_max if options.t_max is not None else config.t_max
     dt = config.dt
-    # Warm start: every agent plans the same global viewpoint plan (fixed seeds, routing bounded
-    # by iterations) before its first message and flies its own route's landmarks first; a
-    # lost agent's goals stay open in the repository for the others.
+    # Warm start: every agent plans the global viewpoint plan before its first message, the
+    # mission keeps the first one written, and each flies its own route's landmarks of it
+    # first; a lost agent's goals stay open in the repository for the others.
     goals = goal_poses = None
-    if config.warm_start:
+    if warm_started(config, model, problem.surface):
         warm = goals_for_problem(problem, C_star=config.C_star)
+        share = getattr(repository, "share", None)
+        if share is not None:
+            # The first plan written to the mission is everybody's: each agent plans with
+            # wall-clock limits (routing, LPs) under its own load, and two different plans
+            # would leave landmarks in nobody's list and others in two.
+            warm = WarmStart.from_bytes(share("warm_start", warm.to_bytes()))
         goals, goal_poses = [warm.goals[agent]], (warm.pose_p, warm.pose_n)
     buffer: dict[str, list] = {"t": [], "p": [], "n": [], "mode": []}
     team_ref: list = []

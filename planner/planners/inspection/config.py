@@ -54,11 +54,17 @@ class InspectionConfig:
     gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
     so the mission ends instead of circling until ``t_max``."""
-    warm_start: bool = False
+    warm_start: Literal["auto", "on", "off"] | bool = "off"
     """Fly the global viewpoint plan (planner ``viewpoints``): each agent goes from the start
     to its route's viewpoints in order, holding each until the landmarks it sees there are
     done; the cloud scheme is kept (a lost agent's goals stay open in the repository and the
-    nearest-unfinished rule gives them to the others, at their own best poses)."""
+    nearest-unfinished rule gives them to the others, at their own best poses). "auto": on
+    for a structure seen with the camera model, where it shortened every mission measured
+    (0.5-0.9x the thesis rule's makespan), off for the thesis' analytic perception models
+    (their scenarios reproduced as printed); "on"/true, "off"/false. Off by default: with
+    "auto" as the default the suite found three cases the warm start does not handle yet
+    (a plan from a noisy scan, a viewpoint the roadmap cannot reach from the homes, the
+    turbine's roadmap gaps)."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)
@@ -154,6 +160,14 @@ class InspectionConfig:
         check(self.max_pose_attempts >= 1, f"max_pose_attempts: must be >= 1, got {self.max_pose_attempts}")
         if self.roadmap_spacing is not None:
             check(self.roadmap_spacing > 0, f"roadmap_spacing: must be > 0, got {self.roadmap_spacing}")
+
+
+def warm_started(config: InspectionConfig, model, surface) -> bool:
+    """Whether ``config.warm_start`` flies the viewpoint plan for this perception ``model``
+    and structure ``surface`` (see the field's help)."""
+    if config.warm_start == "auto":
+        return surface is not None and getattr(model, "name", None) == "camera"
+    return config.warm_start in ("on", True)
 
 
 @dataclass(frozen=True)

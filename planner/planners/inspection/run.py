@@ -12,7 +12,7 @@ import numpy as np
 
 from planner.metrics import trajectory_clearance
 from planner.cloud.repository import CloudRepository, InMemoryRepository
-from planner.planners.inspection.config import DEFAULT_PERCEPTION, AccessEvent, InspectionConfig
+from planner.planners.inspection.config import DEFAULT_PERCEPTION, AccessEvent, InspectionConfig, warm_started
 from planner.planners.inspection.kinematics import _norm
 from planner.planners.inspection.team import InspectionTeam
 from planner.scenario import MODE_NAMES, AgentTrajectory, PlanResult, VehicleLimits, config_from_dict
@@ -257,7 +257,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
     goals = goal_poses = None
-    if config.warm_start:
+    if warm_started(config, model, problem.surface):
         # deferred: the viewpoint planner (its routing, its config) loads only for a warm start
         from planner.planners.viewpoints.warmstart import goals_for_problem
 

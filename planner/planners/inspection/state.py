@@ -68,6 +68,7 @@ class TeamState:
     C: np.ndarray
     n_unfinished: np.ndarray
     rate: np.ndarray
+    target_rate: np.ndarray
     contributing: np.ndarray
     contributed_total: np.ndarray
     target: np.ndarray

@@ -42,6 +42,11 @@ DWELL_RATE_FRACTION = 0.1
 there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
 
 
+NO_VIEW_MIN_PERCEPTION = 0.1
+"""Warm start: least perception at its own best pose for which a landmark no viewpoint of the
+plan sees counts as reachable (below it, C* takes over 10 C* s of hover; the plan's lowest
+perception level is 0.3)."""
+
 NO_VIEW_DWELL_S = 10.0
 """Warm start: time beyond twice the straight flight a pose attempt at a landmark no viewpoint
 of the plan sees is given, s (see :meth:`SwitchingMixin._enter_pose`)."""
@@ -81,7 +86,7 @@ class SwitchingMixin(TeamState):
                     if held and self.n_unfinished[i] > 0:
                         self._next_target(i)  # the next viewpoint of the plan at once
                     continue
-                if self.mode[i] == POSE and self._dwelling(i, rate[i]):
+                if self.mode[i] == POSE and self._dwelling(i):
                     # Dwelling at the goal pose, perceiving: the target is being finished,
                     # however poor its best view (turbine: perception 0.02 needs > 60 s).
                     self.pose_since[i] += cfg.dt
@@ -151,12 +156,15 @@ class SwitchingMixin(TeamState):
         others = np.flatnonzero((self.target == j) & np.isin(self.mode, (POSE, TRANSIT)))
         return bool(np.any(others != i))
 
-    def _dwelling(self, i: int, rate: float) -> bool:
-        """Agent ``i`` is at its goal pose and perceives at a useful rate: at least
-        ``DWELL_RATE_FRACTION`` of what the pose was chosen for (its ``star_value``). A trace
-        of perception (the camera not yet turned, a neighbour in the way: turbine, 3e-6 where
-        0.03 was planned) would otherwise hold the agent there until t_max, timeout
-        suspended, never going home."""
+    def _dwelling(self, i: int) -> bool:
+        """Agent ``i`` is at its goal pose and perceives its target at a useful rate: at least
+        ``DWELL_RATE_FRACTION`` of what the target's pose was chosen for (its ``star_value``).
+        A trace of perception (the camera not yet turned, a neighbour in the way: turbine,
+        3e-6 where 0.03 was planned) would otherwise hold the agent there until t_max,
+        timeout suspended, never going home; so would the perception of other landmarks
+        (a warm-started agent holding a poor view of its target while it saw its neighbours
+        well: a plan from a scan flew until t_max, 12 % covered)."""
+        rate = float(self.target_rate[i])
         planned = float(self.star_value[self.target[i]])
         return rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0) and self._at_goal(i)
 
@@ -245,6 +253,10 @@ class SwitchingMixin(TeamState):
         if not len(idx):
             return
         p, n, value = self._target_poses(idx)
+        if self.plan_view is not None:
+            # Warm start: a landmark no viewpoint of the plan sees, with only a poor view of
+            # its own (e.g. 0.002 on a scanned panel's edge: a 600 s hover), is out of reach.
+            value = np.where(~self.plan_view[idx] & (value < NO_VIEW_MIN_PERCEPTION), 0.0, value)
         self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
         bad = idx[value <= 0]
         if len(bad):

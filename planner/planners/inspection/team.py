@@ -103,6 +103,7 @@ class InspectionTeam(MotionMixin):
         self.C = np.zeros(N)
         self.n_unfinished = np.full(N, M, dtype=np.int64)  # M_i
         self.rate = np.zeros(N)
+        self.target_rate = np.zeros(N)
         self.velocity = np.zeros((N, 3))
         """``(N, 3)`` velocity flown in the last step (displacement / dt), m/s."""
         self.acceleration = np.zeros((N, 3))
@@ -237,6 +238,9 @@ class InspectionTeam(MotionMixin):
         if not self._count_all:
             C_rate = rate
         self.rate = rate
+        # Each agent's perception rate of its own target (pose mode's dwelling test).
+        on_target = self.target[a] == lm
+        self.target_rate = np.bincount(a[on_target], per[on_target], minlength=N)
         self.contributing = rate > 0
         self._switch(rate)
         self.step_mode = self.mode.copy()

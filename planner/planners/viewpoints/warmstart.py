@@ -18,6 +18,7 @@ of one viewpoint best-seen first), :func:`viewpoint_poses` the poses;
 
 from __future__ import annotations
 
+import io
 from typing import NamedTuple
 
 import numpy as np
@@ -38,6 +39,21 @@ class WarmStart(NamedTuple):
     """``(M, 3)`` position of the selected viewpoint that sees each landmark best (NaN: none)."""
     pose_n: np.ndarray
     """``(M, 3)`` its camera axis (NaN: none)."""
+
+    def to_bytes(self) -> bytes:
+        """The warm start as one ``.npz`` blob (exact: float64 and int64 arrays)."""
+        out = io.BytesIO()
+        sizes = np.array([len(g) for g in self.goals], dtype=np.int64)
+        flat = np.concatenate(self.goals).astype(np.int64) if self.goals else np.zeros(0, dtype=np.int64)
+        np.savez(out, sizes=sizes, goals=flat, pose_p=self.pose_p, pose_n=self.pose_n)
+        return out.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> WarmStart:
+        """The warm start :meth:`to_bytes` wrote."""
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            goals = np.split(z["goals"], np.cumsum(z["sizes"])[:-1]) if len(z["sizes"]) else []
+            return cls([np.asarray(g, dtype=np.int64) for g in goals], z["pose_p"], z["pose_n"])
 
 
 def _best_selected_pose(vp) -> tuple[np.ndarray, np.ndarray]:

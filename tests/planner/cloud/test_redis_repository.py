@@ -93,3 +93,14 @@ def test_poses_and_statuses_round_trip(redis_url):
     assert [e[1]["t"] for e in later] == [1.5, 2.0]
     repo.set_status(2, {"mode": "done", "finished": True})
     assert repo.statuses() == {2: {"mode": "done", "finished": True}}
+
+
+def test_a_shared_value_is_the_first_one_written_and_goes_with_the_mission(redis_url):
+    """Two agents share what each computed: both get the first; deleting the mission removes it."""
+    mission = _mission()
+    first, second = RedisRepository.create(redis_url, mission, np.ones(4)), RedisRepository(redis_url, mission)
+    assert first.share("plan", b"\x00one") == b"\x00one"
+    assert second.share("plan", b"two") == b"\x00one"
+    assert second.share("other", b"two") == b"two"  # names are separate
+    first.delete()
+    assert RedisRepository(redis_url, mission).share("plan", b"three") == b"three"

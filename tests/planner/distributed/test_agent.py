@@ -1,5 +1,6 @@
 """The agent runtime and the observer, in this process, against a real redis-server."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -12,6 +13,7 @@ import pytest
 from planner.distributed.agent import AgentOptions, landmark_fingerprint, open_mission, run_agent
 from planner.cloud.repository import CloudError, InMemoryRepository
 from planner.planners.inspection import InspectionTeam
+from planner.planners.viewpoints.warmstart import WarmStart, goals_for_problem
 from planner.distributed.observer import MissionObserver
 from tests.planner.distributed.agent_fixtures import loaded, scenario_path  # noqa: F401 (fixtures)
 
@@ -209,3 +211,16 @@ def test_only_airborne_agents_are_avoided(redis_url, loaded):
         repo.set_status(agent, {"state": state, "wall": now - age, "p": [float(agent), 0.0, 0.0]})
     assert sorted(_others(repo.statuses(), 0, 5.0)[:, 0]) == [1.0, 4.0]
     assert sorted(_others(repo.statuses(), 1, 0.1)[:, 0]) == [0.0, 4.0]
+
+
+def test_a_warm_started_agent_flies_the_plan_the_mission_holds(redis_url, loaded):
+    """The mission keeps the first viewpoint plan written to it: an agent whose own plan
+    differs (here: the lists cut to two landmarks beforehand) flies the mission's."""
+    problem, config, model, floor = loaded
+    config = dataclasses.replace(config, warm_start="on")
+    repo = _open(redis_url, loaded)
+    own = goals_for_problem(problem, C_star=config.C_star)
+    repo.share("warm_start", WarmStart([g[:2] for g in own.goals], own.pose_p, own.pose_n).to_bytes())
+    report = run_agent(problem, config, model, repo, 2, AgentOptions(speedup=math.inf), floor=floor)
+    assert len(own.goals[2]) > 2
+    assert report.warm_start_goals == 2 and report.state == "done"

@@ -10,7 +10,7 @@ import pytest
 from planner.plan import planner_module
 from planner.planners.inspection import InspectionConfig, InspectionTeam
 from planner.planners.inspection.config import GRADIENT, POSE, TRANSIT
-from planner.planners.viewpoints.warmstart import goals_for_problem, goals_from_plan, insert_unplanned
+from planner.planners.viewpoints.warmstart import WarmStart, goals_for_problem, goals_from_plan, insert_unplanned
 from planner.scenario import config_from_dict
 from planner.planners.viewpoints import plan_viewpoints
 from planner.planners.viewpoints.config import ViewpointsConfig
@@ -151,3 +151,15 @@ def test_past_its_list_an_agent_asks_the_cloud_before_each_target(tmp_path):
             choices += 1
     assert choices >= 3
     assert team.all_landed and not team.gave_up.any()
+
+
+def test_a_warm_start_survives_its_bytes_exactly():
+    rng = np.random.default_rng(3)
+    pose_p, pose_n = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    pose_p[2] = np.nan
+    warm = WarmStart([np.array([4, 0, 6]), np.zeros(0, dtype=np.int64), np.array([1, 3, 5])], pose_p, pose_n)
+    back = WarmStart.from_bytes(warm.to_bytes())
+    assert [g.tolist() for g in back.goals] == [[4, 0, 6], [], [1, 3, 5]]
+    assert all(g.dtype == np.int64 for g in back.goals)
+    np.testing.assert_array_equal(back.pose_p, pose_p)  # NaN rows included
+    np.testing.assert_array_equal(back.pose_n, pose_n)
