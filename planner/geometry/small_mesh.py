@@ -399,35 +399,44 @@ def box_gap2_kernel(px, py, pz, lo, hi, k):  # pragma: no cover - compiled
 
 
 @compiled
+def closest_point_kernel(px, py, pz, a, b, c, lo, hi, left, right, start, count, perm, stack):  # pragma: no cover
+    """``(distance, face, x, y, z)``: the closest point of the mesh to ``(px, py, pz)`` (one
+    query of :func:`closest_kernel`; ``stack`` a work array of ``_STACK`` int64)."""
+    best, best_f = math.inf, -1
+    bx, by, bz = 0.0, 0.0, 0.0
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        k = stack[top]
+        if box_gap2_kernel(px, py, pz, lo, hi, k) > best * best * (1 + 1e-9) + 1e-300:
+            continue
+        if left[k] < 0:
+            for j in range(start[k], start[k] + count[k]):
+                f = perm[j]
+                x, y, z = triangle_closest_kernel(px, py, pz, a, b, c, f)
+                d = math.sqrt((px - x) * (px - x) + (py - y) * (py - y) + (pz - z) * (pz - z))
+                if d < best or (d == best and f < best_f):
+                    best, best_f, bx, by, bz = d, f, x, y, z
+            continue
+        near, far = left[k], right[k]
+        if box_gap2_kernel(px, py, pz, lo, hi, far) < box_gap2_kernel(px, py, pz, lo, hi, near):
+            near, far = far, near
+        stack[top] = far
+        stack[top + 1] = near
+        top += 2
+    return best, best_f, bx, by, bz
+
+
+@compiled
 def closest_kernel(p, a, b, c, lo, hi, left, right, start, count, perm, out_d, out_c, out_f):  # pragma: no cover
     """:meth:`SmallMesh.closest` of every row of ``p: (N, 3)`` into ``out_d (N,)``,
     ``out_c (N, 3)``, ``out_f (N,)``."""
     stack = np.empty(_STACK, np.int64)
     for i in range(p.shape[0]):
-        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
-        best, best_f = math.inf, -1
-        bx, by, bz = 0.0, 0.0, 0.0
-        stack[0] = 0
-        top = 1
-        while top > 0:
-            top -= 1
-            k = stack[top]
-            if box_gap2_kernel(px, py, pz, lo, hi, k) > best * best * (1 + 1e-9) + 1e-300:
-                continue
-            if left[k] < 0:
-                for j in range(start[k], start[k] + count[k]):
-                    f = perm[j]
-                    x, y, z = triangle_closest_kernel(px, py, pz, a, b, c, f)
-                    d = math.sqrt((px - x) * (px - x) + (py - y) * (py - y) + (pz - z) * (pz - z))
-                    if d < best or (d == best and f < best_f):
-                        best, best_f, bx, by, bz = d, f, x, y, z
-                continue
-            near, far = left[k], right[k]
-            if box_gap2_kernel(px, py, pz, lo, hi, far) < box_gap2_kernel(px, py, pz, lo, hi, near):
-                near, far = far, near
-            stack[top] = far
-            stack[top + 1] = near
-            top += 2
+        best, best_f, bx, by, bz = closest_point_kernel(
+            p[i, 0], p[i, 1], p[i, 2], a, b, c, lo, hi, left, right, start, count, perm, stack
+        )
         out_d[i], out_f[i] = best, best_f
         out_c[i, 0], out_c[i, 1], out_c[i, 2] = bx, by, bz
 

@@ -14,6 +14,7 @@ import numpy as np
 from planner.planners.inspection.switching import SwitchingMixin
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
+from planner.planners.inspection.move_kernel import ACCELERATION_EXCESS, MOVE_PARAMS, move_kernel
 from planner.planners.inspection.kinematics import (
     _any_orthogonal,
     _band_tangent,
@@ -58,7 +59,7 @@ def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
 _ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
 
 
-_ACCELERATION_EXCESS = (1.0, 1.01, 1.025, 1.05, 1.1, 1.25, 1.5)
+_ACCELERATION_EXCESS = tuple(ACCELERATION_EXCESS.tolist())
 """Multiples of a_max tried, in order, when the step within a_max is not safe."""
 
 
@@ -166,6 +167,10 @@ class MotionMixin(SwitchingMixin):
 
     def _move(self, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
         cfg, veh = self.config, self.vehicle
+        move = self._move_args()
+        if move is not None:
+            self._move_compiled(move, v, ndot, others)
+            return
         v = v + self._barriers(others, v)
         v = _saturate(v, veh.v_max)
         v[self.mode == DONE] = 0.0
@@ -186,9 +191,91 @@ class MotionMixin(SwitchingMixin):
         velocity = (self.p - p_old) / cfg.dt
         self.acceleration = (velocity - self.velocity) / cfg.dt
         self.velocity = velocity
-        # Returning agents land when close to home.
+        self._land()
+
+    def _move_args(self) -> tuple | None:
+        """``(kernel, mesh, prm)`` of :func:`move_kernel` for this team, built once; None when
+        the numpy :meth:`_move` runs: ``PLANNER_JIT=0``, a one-agent team (an agent process
+        of a distributed run: importing numba would pause a process that must heartbeat
+        from its first step), or a structure whose closest points are not in compiled code
+        (open3d's scene, a point cloud)."""
+        if hasattr(self, "_move_cache"):
+            cached: tuple | None = self._move_cache
+            return cached
+        move: tuple | None = None
+        surface = self.surface
+        small = None if surface is None else getattr(surface, "_small", None)
+        if move_kernel.enabled and self.N > 1 and (surface is None or small is not None):
+            if surface is not None and small is not None:
+                mesh = (*small._kernel_mesh, small.normals, np.asarray(surface.origin, dtype=np.float64))
+            else:
+                z3, zi = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
+                mesh = (z3, z3, z3, z3, z3, zi, zi, zi, zi, zi, z3, np.zeros(3))
+            cfg, veh = self.config, self.vehicle
+            dt = cfg.dt
+            jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
+            acc_mode = 0.0 if not cfg.limit_acceleration else (1.0 if jerk_max <= 0 else 2.0)
+            values = {
+                "dt": dt,
+                "v_max": veh.v_max,
+                "a_max": veh.a_max,
+                "acc_mode": acc_mode,
+                "tau": max(dt, 2.0 * veh.a_max / jerk_max) if acc_mode == 2.0 else dt,
+                "jerk_dt": jerk_max * dt if acc_mode == 2.0 else 0.0,
+                "d_safe": self.d_safe,
+                "sep_safe": self.sep_safe,
+                "barrier_width": cfg.barrier_width,
+                "barrier_gain": cfg.barrier_gain,
+                "radial": float(cfg.safety_filter == "barrier"),
+                "velocity_filter": float(cfg.safety_filter == "velocity"),
+                "kappa": self._approach_rate(),
+                "has_floor": float(self.floor is not None),
+                "floor": 0.0 if self.floor is None else float(self.floor),
+                "has_surface": float(self.surface is not None),
+                "has_band": float(self.band is not None),
+                "band_lo": -1.0 if self.band is None else self.band[0],
+                "band_hi": 1.0 if self.band is None else self.band[1],
+                "turn_limit": veh.omega_max * dt,
+            }
+            move = (move_kernel.get(), mesh, np.array([float(values[k]) for k in MOVE_PARAMS]))
+        self._move_cache = move
+        return move
+
+    def _move_compiled(self, move: tuple, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+        """:meth:`_move` in one compiled call (:func:`move_kernel`; the numpy method is its
+        reference), then the landing test."""
+        kernel, mesh, prm = move
+        others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
+        p, n = np.empty_like(self.p), np.empty_like(self.n)
+        velocity, acceleration = np.empty_like(self.velocity), np.empty_like(self.acceleration)
+        kernel(
+            self.p,
+            self.n,
+            np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(ndot, dtype=np.float64),
+            np.ascontiguousarray(others_).reshape(-1, 3),
+            self.mode,
+            self._heading,
+            self._d_lb,
+            self.velocity,
+            self.acceleration,
+            mesh,
+            prm,
+            p,
+            n,
+            velocity,
+            acceleration,
+        )
+        self.p, self.n, self.velocity, self.acceleration = p, n, velocity, acceleration
+        self._land()
+
+    def _land(self) -> None:
+        """Returning agents land when close to home."""
+        cfg = self.config
+        if not self.homing.any():
+            return
         for i in np.flatnonzero(self.homing & (self.mode != DONE)):
-            if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, veh.v_max * cfg.dt):
+            if np.linalg.norm(self.p[i] - self.homes[i]) <= max(cfg.home_tolerance, self.vehicle.v_max * cfg.dt):
                 self.mode[i] = DONE
                 self.landed_t[i] = self.t + cfg.dt
 

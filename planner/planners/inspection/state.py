@@ -99,6 +99,8 @@ class TeamState:
     _roadmap: Roadmap | None
     _d_lb: np.ndarray
     _heading: np.ndarray
+    _move_cache: tuple | None
+    """``(kernel, mesh, prm)`` of the compiled motion step (None: the numpy one); set at the first step."""
     goal_p: np.ndarray
     goal_n: np.ndarray
     _retarget_t: np.ndarray
