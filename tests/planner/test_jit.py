@@ -342,6 +342,43 @@ def test_inspection_front_kernel_equals_numpy():
 
 
 @needs_numba
+@pytest.mark.parametrize("truth", [True, False])
+def test_inspection_coverage_kernel_equals_numpy(truth):
+    """The compiled coverage update of a step gives the estimates, contributions and truth
+    of team ``step``'s numpy expressions bit for bit (the truth summed over agents in pair
+    order) and counts the landmarks each agent now believes finished."""
+    from planner.planners.inspection.kernels import coverage_kernel
+
+    rng = np.random.default_rng(4)
+    N, M, dt = 5, 60, 0.2
+    lists = [np.sort(rng.choice(M, rng.integers(5, 40), replace=False)) for _ in range(N)]
+    a = np.repeat(np.arange(N), [len(x) for x in lists])
+    lm = np.concatenate(lists)
+    per = np.where(rng.random(len(a)) < 0.2, 0.0, rng.random(len(a)))
+    e_hat = np.where(rng.random((N, M)) < 0.3, rng.random((N, M)) * 0.15, rng.random((N, M)))
+    e_hat[rng.random((N, M)) < 0.1] = 0.0
+    contrib, gamma = rng.random((N, M)), rng.random(M) * 3
+    # numpy: team.step
+    w = per * dt
+    old = e_hat[a, lm]
+    new = np.maximum(old - w, 0.0)
+    crossed = (old > 0) & (new <= 0)
+    e_ref, c_ref, g_ref = e_hat.copy(), contrib.copy(), gamma + np.bincount(lm, w, minlength=M)
+    e_ref[a, lm] = new
+    c_ref[a, lm] += w
+    assert 0 < crossed.sum() < len(a)
+    for kernel in (coverage_kernel, coverage_kernel.function):
+        e, c, g, counts = e_hat.copy(), contrib.copy(), gamma.copy() if truth else np.zeros(0), np.zeros(N, np.int64)
+        total = kernel(a, lm, per, dt, e, c, g, np.zeros(M), counts)
+        np.testing.assert_array_equal(e, e_ref)
+        np.testing.assert_array_equal(c, c_ref)
+        if truth:
+            np.testing.assert_array_equal(g, g_ref)
+        np.testing.assert_array_equal(counts, np.bincount(a[crossed], minlength=N))
+        assert total == crossed.sum()
+
+
+@needs_numba
 def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
     of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with

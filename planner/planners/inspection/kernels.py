@@ -14,7 +14,8 @@ versions are dominated by the per-call overhead of small arrays.
   (``MotionMixin._ascent_line_search``), stopping at the first candidate that passes;
 - :func:`turn_kernel`: the camera-axis step (kinematics ``_rotate`` and ``_clip_pitch``,
   motion ``_limit_turn`` in closed form);
-- :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh.
+- :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh;
+- :func:`coverage_kernel`: the coverage update of a step (estimates, contributions, truth).
 
 Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
 :func:`saturate3`) are kernels too, so the kernels that call them compile them in.
@@ -407,3 +408,38 @@ def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_ba
                 wx, wy, wz = wx - c * ux, wy - c * uy, wz - c * uz
         ndot[i, 0], ndot[i, 1], ndot[i, 2] = wx, wy, wz
     return v, ndot
+
+
+# ------------------------------------------------------------------------------ coverage
+
+
+@compiled
+def coverage_kernel(a, lm, per, dt, e_hat, contrib, gamma, scratch, crossed):
+    """The coverage update of one step over the pairs ``a, lm (P,)`` with perception
+    ``per (P,)`` (team ``step``'s numpy expressions, its reference): each agent's estimate
+    ``e_hat (N, M)`` falls by ``per dt`` (not below 0), its contribution ``contrib (N, M)``
+    grows by it, and the truth ``gamma (M,)`` (empty: not tracked) by the sum over agents
+    in pair order (``scratch (M,)`` a work array). ``crossed (N,)`` (zeroed by the caller)
+    counts the landmarks each agent now believes finished; returns their total."""
+    total = 0
+    track = gamma.shape[0] > 0
+    for k in range(a.shape[0]):
+        i, j = a[k], lm[k]
+        w = per[k] * dt
+        old = e_hat[i, j]
+        new = max(old - w, 0.0)
+        e_hat[i, j] = new
+        if old > 0 and new <= 0:
+            crossed[i] += 1
+            total += 1
+        contrib[i, j] += w
+        if track:
+            scratch[j] = 0.0
+    if track:
+        for k in range(a.shape[0]):
+            scratch[lm[k]] += per[k] * dt
+        for k in range(a.shape[0]):
+            j = lm[k]
+            gamma[j] += scratch[j]  # the landmark's sum once; its later pairs add 0.0
+            scratch[j] = 0.0
+    return total

@@ -100,6 +100,8 @@ class TeamState:
     _d_lb: np.ndarray
     _heading: np.ndarray
     _move_cache: tuple | None
+    _line_search_limits: tuple[np.ndarray, np.ndarray] | None
+    """The line search kernel's ``(lim, band)`` arrays (None: not built yet)."""
     """``(kernel, mesh, prm)`` of the compiled motion step (None: the numpy one); set at the first step."""
     goal_p: np.ndarray
     goal_n: np.ndarray

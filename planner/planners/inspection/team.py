@@ -10,6 +10,7 @@ from planner.geometry.neighbours import PointIndex
 from planner.planners.inspection.config import _DONE_RTOL, DONE, GRADIENT, POSE, TRANSIT, AccessEvent, InspectionConfig
 from planner.planners.inspection.kernels import (
     PAIR_CAMERA,
+    coverage_kernel,
     front_kernel,
     gradient_controls_kernel,
     line_search_kernel,
@@ -155,6 +156,9 @@ class InspectionTeam(MotionMixin):
             else None
         )
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
+        self._coverage_kernel = coverage_kernel.get() if coverage_kernel.enabled and N > 1 else None
+        self._scratch = np.zeros(M)  # the coverage kernel's work array
+        self._no_truth = np.zeros(0)  # its truth when not tracked
 
         # Target poses of the pose mode: the model's optimal poses, made safe and visible
         # lazily (refine_targets) when a landmark is first considered as a target.
@@ -241,27 +245,44 @@ class InspectionTeam(MotionMixin):
             v, ndot = self._ascent_line_search(a, lm, rate, gp, gn, v, ndot)
 
         # Coverage over [t, t + dt] at the pose of time t (explicit Euler, as the controls).
-        w = per * dt
-        old = self.e_hat[a, lm]
-        new = np.maximum(old - w, 0.0)
-        self.e_hat[a, lm] = new
-        self.C += C_rate * dt
-        self.contributed_total += rate * dt
-        crossed = (old > 0) & (new <= 0)
-        if crossed.any():
-            self.n_unfinished -= np.bincount(a[crossed], minlength=N)
-            if not self._count_all:
-                self._drop_finished(np.unique(a[crossed]))
-        if self._count_all:
-            a, lm, w = a_all, lm_all, w_all  # contributions (7.15) and the truth: every landmark seen
-        self.contrib[a, lm] += w
-        if self.gamma is not None and len(lm):
-            self.gamma += np.bincount(lm, w, minlength=self.M)
+        if self._coverage_kernel is not None and not self._count_all:
+            self._cover_compiled(a, lm, per, rate)
+        else:
+            w = per * dt
+            old = self.e_hat[a, lm]
+            new = np.maximum(old - w, 0.0)
+            self.e_hat[a, lm] = new
+            self.C += C_rate * dt
+            self.contributed_total += rate * dt
+            crossed = (old > 0) & (new <= 0)
+            if crossed.any():
+                self.n_unfinished -= np.bincount(a[crossed], minlength=N)
+                if not self._count_all:
+                    self._drop_finished(np.unique(a[crossed]))
+            if self._count_all:
+                a, lm, w = a_all, lm_all, w_all  # contributions (7.15) and the truth: every landmark seen
+            self.contrib[a, lm] += w
+            if self.gamma is not None and len(lm):
+                self.gamma += np.bincount(lm, w, minlength=self.M)
 
         self._move(v, ndot, others)
         self.t += dt
         self._watch_progress()
         return self._accesses()
+
+    def _cover_compiled(self, a: np.ndarray, lm: np.ndarray, per: np.ndarray, rate: np.ndarray) -> None:
+        """The coverage update of :meth:`step` (``trigger_sum="unfinished"``) in one compiled
+        call (kernels.coverage_kernel; the numpy expressions of :meth:`step` are its reference)."""
+        dt = self.config.dt
+        self.C += rate * dt
+        self.contributed_total += rate * dt
+        if not len(a):
+            return
+        crossed = np.zeros(self.N, dtype=np.int64)
+        gamma = self.gamma if self.gamma is not None else self._no_truth
+        if self._coverage_kernel(a, lm, per, dt, self.e_hat, self.contrib, gamma, self._scratch, crossed):
+            self.n_unfinished -= crossed
+            self._drop_finished(np.flatnonzero(crossed))
 
     # ------------------------------------------------------------------ culling + perception
 
