@@ -379,7 +379,8 @@ class MotionMixin(SwitchingMixin):
         """:meth:`_ascent_line_search` in one compiled call (kernels.line_search_kernel; the
         numpy method is its reference): the same candidates, thresholds and choice, each
         agent's candidates evaluated in order until one passes."""
-        if getattr(self, "_line_search_limits", None) is None:  # built once: constant for the team
+        limits = getattr(self, "_line_search_limits", None)
+        if limits is None:  # built once: constant for the team
             cfg, veh = self.config, self.vehicle
             dt = cfg.dt
             jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
@@ -390,8 +391,8 @@ class MotionMixin(SwitchingMixin):
             else:
                 lim = (2.0, dt, max(dt, 2.0 * veh.a_max / jerk_max), veh.a_max, jerk_max * dt, veh.v_max)
             band = (1.0, *self.band) if self.band is not None else (0.0, -1.0, 1.0)
-            self._line_search_limits = (np.array(lim), np.array(band))
-        lim_array, band_array = self._line_search_limits
+            limits = self._line_search_limits = (np.array(lim), np.array(band))
+        lim_array, band_array = limits
         kind, prm = self._pair_model
         out = (v.copy(), ndot.copy())
         self._pair_kernels[1](
