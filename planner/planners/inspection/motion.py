@@ -14,7 +14,15 @@ import numpy as np
 from planner.planners.inspection.switching import SwitchingMixin
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
-from planner.planners.inspection.move_kernel import ACCELERATION_EXCESS, MOVE_PARAMS, move_kernel
+from planner.planners.inspection.move_kernel import (
+    ACCELERATION_EXCESS,
+    MOVE_PARAMS,
+    command_kernel,
+    move_kernel,
+    project_fix_kernel,
+    project_floor_kernel,
+    slide_step_kernel,
+)
 from planner.planners.inspection.kinematics import (
     _any_orthogonal,
     _band_tangent,
@@ -60,6 +68,7 @@ _ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
 
 
 _ACCELERATION_EXCESS = tuple(ACCELERATION_EXCESS.tolist())
+_KAPPA = MOVE_PARAMS.index("kappa")
 """Multiples of a_max tried, in order, when the step within a_max is not safe."""
 
 
@@ -169,7 +178,10 @@ class MotionMixin(SwitchingMixin):
         cfg, veh = self.config, self.vehicle
         move = self._move_args()
         if move is not None:
-            self._move_compiled(move, v, ndot, others)
+            if move[0]:
+                self._move_compiled(move, v, ndot, others)
+            else:
+                self._move_phases(move, v, ndot, others)
             return
         v = v + self._barriers(others, v)
         v = _saturate(v, veh.v_max)
@@ -194,21 +206,25 @@ class MotionMixin(SwitchingMixin):
         self._land()
 
     def _move_args(self) -> tuple | None:
-        """``(kernel, mesh, prm)`` of :func:`move_kernel` for this team, built once; None when
-        the numpy :meth:`_move` runs: ``PLANNER_JIT=0``, a one-agent team (an agent process
-        of a distributed run: importing numba would pause a process that must heartbeat
-        from its first step), or a structure whose closest points are not in compiled code
-        (open3d's scene, a point cloud)."""
+        """``(whole, mesh, prm)`` of the compiled motion step for this team, built once:
+        ``whole`` when the structure's closest points are in compiled code too (no
+        structure, or a small mesh: :func:`move_kernel` does the whole step), else the phase
+        kernels with the closest points queried in between (:meth:`_move_phases`; open3d's
+        scene, a point cloud; the velocity filter only). None when the numpy :meth:`_move`
+        runs: ``PLANNER_JIT=0``, a one-agent team (an agent process of a distributed run:
+        importing numba would pause a process that must heartbeat from its first step), or
+        the radial barrier on such a structure."""
         if hasattr(self, "_move_cache"):
             cached: tuple | None = self._move_cache
             return cached
         move: tuple | None = None
         surface = self.surface
         small = None if surface is None else getattr(surface, "_small", None)
-        if move_kernel.enabled and self.N > 1 and (surface is None or small is not None):
+        whole = surface is None or small is not None
+        if move_kernel.enabled and self.N > 1 and (whole or self.config.safety_filter == "velocity"):
             if surface is not None and small is not None:
                 mesh = (*small._kernel_mesh, small.normals, np.asarray(surface.origin, dtype=np.float64))
-            else:
+            else:  # no structure, or one queried outside the kernels: an empty mesh of the same types
                 z3, zi = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
                 mesh = (z3, z3, z3, z3, z3, zi, zi, zi, zi, zi, z3, np.zeros(3))
             cfg, veh = self.config, self.vehicle
@@ -237,18 +253,19 @@ class MotionMixin(SwitchingMixin):
                 "band_hi": 1.0 if self.band is None else self.band[1],
                 "turn_limit": veh.omega_max * dt,
             }
-            move = (move_kernel.get(), mesh, np.array([float(values[k]) for k in MOVE_PARAMS]))
+            kernels = (move_kernel, command_kernel, slide_step_kernel, project_floor_kernel, project_fix_kernel)
+            move = (whole, mesh, np.array([float(values[k]) for k in MOVE_PARAMS]), *(k.get() for k in kernels))
         self._move_cache = move
         return move
 
     def _move_compiled(self, move: tuple, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
         """:meth:`_move` in one compiled call (:func:`move_kernel`; the numpy method is its
         reference), then the landing test."""
-        kernel, mesh, prm = move
+        _, mesh, prm, move_kernel_, *_ = move
         others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
         p, n = np.empty_like(self.p), np.empty_like(self.n)
         velocity, acceleration = np.empty_like(self.velocity), np.empty_like(self.acceleration)
-        kernel(
+        move_kernel_(
             self.p,
             self.n,
             np.ascontiguousarray(v, dtype=np.float64),
@@ -267,6 +284,72 @@ class MotionMixin(SwitchingMixin):
             acceleration,
         )
         self.p, self.n, self.velocity, self.acceleration = p, n, velocity, acceleration
+        self._land()
+
+    def _move_phases(self, move: tuple, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+        """:meth:`_move` for a structure queried outside the kernels (the numpy method is its
+        reference): the phase kernels :func:`move_kernel` calls, with the closest points
+        between them from ``surface.closest`` in the numpy method's batches, then the
+        numpy displacement and acceleration keepers (rarely at work: they query the
+        structure themselves)."""
+        _, mesh, prm, _, command_kernel_, slide_step_kernel_, project_floor_kernel_, project_fix_kernel_ = move
+        surface = self.surface
+        assert surface is not None  # whole-step kernels otherwise
+        others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
+        N = self.N
+        command = command_kernel_(
+            self.p,
+            np.ascontiguousarray(v, dtype=np.float64),
+            others_,
+            self.mode,
+            self._heading,
+            self._d_lb,
+            self.velocity,
+            self.acceleration,
+            mesh,
+            prm,
+            np.empty((N, 3)),
+        )
+        kappa = prm[_KAPPA]
+        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
+        near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
+        if len(near):
+            # One query for both points, as the numpy method makes it.
+            d, c, _ = surface.closest(np.vstack([self.p[near], self.p[near] + command[near] / kappa]))
+            near_d[near], near_c[near], ahead_c[near] = d[: len(near)], c[: len(near)], c[len(near) :]
+        p_old = self.p
+        p, n = np.empty_like(p_old), np.empty_like(self.n)
+        slide_step_kernel_(
+            p_old,
+            self.n,
+            command,
+            np.ascontiguousarray(ndot, dtype=np.float64),
+            self._d_lb,
+            near_d,
+            near_c,
+            ahead_c,
+            prm,
+            p,
+            n,
+        )
+        self.p, self.n = p, n
+        check, moved = np.empty(N, dtype=np.int64), np.empty((N, 3))
+        for _ in range(3):
+            changed, count = project_floor_kernel_(p, self._d_lb, prm, check)
+            if count:
+                d, c, normal = surface.closest(p[check[:count]])
+                d, c, normal = (np.ascontiguousarray(x, dtype=np.float64) for x in (d, c, normal))
+            else:
+                d, c, normal = near_d, near_c, ahead_c  # not read
+            fixed = project_fix_kernel_(p, others_, self.mode, check, count, d, c, normal, self._d_lb, prm, moved)
+            if not (changed or fixed):
+                break
+        self._limit_displacement(p_old)
+        if self.config.limit_acceleration:
+            self._keep_acceleration(p_old, others)
+        velocity = (self.p - p_old) / self.config.dt
+        self.acceleration = (velocity - self.velocity) / self.config.dt
+        self.velocity = velocity
         self._land()
 
     def _land(self) -> None:

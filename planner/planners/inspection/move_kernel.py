@@ -171,24 +171,19 @@ def detour_kernel(i, p, pts, speed, dist, heading, vx, vy, vz, sep_safe):
 
 
 @compiled
-def move_kernel(
-    p, n, v, ndot, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, out_p, out_n, out_vel, out_acc
-):
-    """One motion step of every agent (motion ``_move`` without the landing test, its numpy
-    reference): ``p, n (N, 3)`` the poses, ``v, ndot (N, 3)`` the commands, ``others (K, 3)``
-    UAVs outside the team, ``mode (N,)``, ``heading (N, 3)`` the points goal-directed agents
-    fly to (NaN: none), ``d_lb (N,)`` the surface distance bounds (updated in place),
-    ``velocity, acceleration (N, 3)`` of the last step, ``mesh`` the structure
-    (:func:`surface_point_kernel`), ``prm`` the :data:`MOVE_PARAMS`. Writes the new poses,
-    velocities and accelerations into ``out_p, out_n, out_vel, out_acc``."""
+def command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, out_v):
+    """``out_v (N, 3)``: the commands ``v (N, 3)`` with the barriers and detours, the speed
+    and acceleration limits, the separation filter and the floor's part of the slide
+    (motion ``_barriers``, ``_saturate``, ``_limit_acceleration``, ``_separation_filter``,
+    ``_slide``); the radial barrier's closest points (``safety_filter="barrier"``) come
+    from ``mesh`` (:func:`surface_point_kernel`). Arguments as :func:`move_kernel`'s."""
     N, K = p.shape[0], others.shape[0]
     dt, v_max, a_max, acc_mode, tau, jerk_dt = prm[0], prm[1], prm[2], int(prm[3]), prm[4], prm[5]
     d_safe, sep_safe, width, gain = prm[6], prm[7], prm[8], prm[9]
     radial, velocity_filter, kappa = prm[10] > 0.0, prm[11] > 0.0, prm[12]
     has_floor, floor, has_surface = prm[13] > 0.0, prm[14], prm[15] > 0.0
-    has_band, lo, hi, turn_limit = prm[16] > 0.0, prm[17], prm[18], prm[19]
-    stack = np.empty(_STACK, np.int64)
     T = N + K
+    stack = np.empty(_STACK, np.int64)
     pts = np.empty((T, 3))
     for i in range(N):
         pts[i, 0], pts[i, 1], pts[i, 2] = p[i, 0], p[i, 1], p[i, 2]
@@ -245,24 +240,41 @@ def move_kernel(
         v1[i, 0], v1[i, 1], v1[i, 2] = vx, vy, vz
 
     # The separation filter (motion _separation_filter).
-    v2 = v1
     if velocity_filter and sep_safe > 0 and T >= 2:
         share = np.ones((N, T))
         for i in range(N):
             for j in range(N):
                 share[i, j] = 1.0 if mode[j] == DONE else 0.5
-        v2 = separation_kernel(p, pts, v1, share, sep_safe, 0.5 * kappa, v_max, np.empty((N, 3)))
+        separation_kernel(p, pts, v1, share, sep_safe, 0.5 * kappa, v_max, out_v)
+    else:
+        out_v[:, :] = v1
+    # The floor's part of the slide (motion _slide): the descent slows with the height left.
+    if has_floor:
+        for i in range(N):
+            out_v[i, 2] = max(out_v[i, 2], -(kappa * max(p[i, 2] - floor, 0.0)))
+    return out_v
 
-    # The slide along the safety shell and the floor (motion _slide), the steps.
+
+@compiled
+def slide_step_kernel(p, n, v, ndot, d_lb, near_d, near_c, ahead_c, prm, out_p, out_n):
+    """``out_p, out_n (N, 3)``: the commands ``v (N, 3)`` of :func:`command_kernel` slid along
+    the safety shell (motion ``_slide``) and flown for a step, the axes ``n`` turned by
+    ``ndot`` (motion ``_turn``). For the agents near the shell (``d_lb < d_safe + v_max /
+    kappa``) ``near_d (N,), near_c (N, 3)`` hold the closest surface point and distance of
+    ``p`` and ``ahead_c (N, 3)`` that of ``p + v / kappa`` (their other rows are not read)."""
+    N = p.shape[0]
+    dt, v_max = prm[0], prm[1]
+    d_safe = prm[6]
+    kappa = prm[12]
+    has_surface = prm[15] > 0.0
+    has_band, lo, hi, turn_limit = prm[16] > 0.0, prm[17], prm[18], prm[19]
     for i in range(N):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
-        vx, vy, vz = v2[i, 0], v2[i, 1], v2[i, 2]
-        if has_floor:
-            vz = max(vz, -(kappa * max(pz - floor, 0.0)))
+        vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
         if has_surface and d_lb[i] < d_safe + v_max / kappa:
             ax, ay, az = px + vx / kappa, py + vy / kappa, pz + vz / kappa
-            d, cx, cy, cz, _, _, _ = surface_point_kernel(px, py, pz, mesh, stack)
-            _, qx, qy, qz, _, _, _ = surface_point_kernel(ax, ay, az, mesh, stack)
+            d, cx, cy, cz = near_d[i], near_c[i, 0], near_c[i, 1], near_c[i, 2]
+            qx, qy, qz = ahead_c[i, 0], ahead_c[i, 1], ahead_c[i, 2]
             d_lb[i] = d
             m = max(d, 1e-12)
             ux, uy, uz = (px - cx) / m, (py - cy) / m, (pz - cz) / m
@@ -286,79 +298,115 @@ def move_kernel(
             n[i, 0], n[i, 1], n[i, 2], ndot[i, 0], ndot[i, 1], ndot[i, 2], dt, has_band, lo, hi, True, turn_limit
         )
 
-    # The safety projection (motion _project, _separate).
-    moved = np.empty((N, 3))
-    for _ in range(3):
-        changed = False
-        if has_floor:
-            for i in range(N):
-                if out_p[i, 2] < floor:
-                    out_p[i, 2] = floor
-                    changed = True
-        if has_surface:
-            for i in range(N):
-                if not d_lb[i] < d_safe:
-                    continue
-                px, py, pz = out_p[i, 0], out_p[i, 1], out_p[i, 2]
-                d, cx, cy, cz, nx, ny, nz = surface_point_kernel(px, py, pz, mesh, stack)
-                d_lb[i] = d
-                if d < d_safe:
-                    ux, uy, uz = px - cx, py - cy, pz - cz
-                    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
-                    if nu > 1e-9:
-                        m = max(nu, 1e-12)
-                        ux, uy, uz = ux / m, uy / m, uz / m
-                    else:
-                        ux, uy, uz = nx, ny, nz
-                    s = d_safe * (1 + 1e-6)
-                    out_p[i, 0], out_p[i, 1], out_p[i, 2] = cx + ux * s, cy + uy * s, cz + uz * s
-                    d_lb[i] = -math.inf
-                    changed = True
-        if sep_safe > 0 and T > 1:
-            overlap = False
-            for i in range(N):
-                mx, my, mz = 0.0, 0.0, 0.0
-                for j in range(T):
-                    if j == i:
-                        continue
-                    if j < N:
-                        qx, qy, qz = out_p[j, 0], out_p[j, 1], out_p[j, 2]
-                    else:
-                        qx, qy, qz = others[j - N, 0], others[j - N, 1], others[j - N, 2]
-                    dx, dy, dz = out_p[i, 0] - qx, out_p[i, 1] - qy, out_p[i, 2] - qz
-                    dd = math.sqrt(dx * dx + dy * dy + dz * dz)
-                    if not dd < sep_safe:
-                        continue
-                    overlap = True
-                    if j >= N:
-                        sh = 1.0
-                    elif mode[i] == DONE and mode[j] == DONE:
-                        sh = 0.5
-                    elif mode[j] == DONE:
-                        sh = 1.0
-                    elif mode[i] == DONE:
-                        sh = 0.0
-                    else:
-                        sh = 0.5
-                    w = (sep_safe * (1 + 1e-6) - dd) * sh
-                    if dd < 1e-9:
-                        mx += w
-                    else:
-                        m = max(dd, 1e-9)
-                        mx += w * (dx / m)
-                        my += w * (dy / m)
-                        mz += w * (dz / m)
-                moved[i, 0], moved[i, 1], moved[i, 2] = mx, my, mz
-            if overlap:
-                for i in range(N):
-                    out_p[i, 0] += moved[i, 0]
-                    out_p[i, 1] += moved[i, 1]
-                    out_p[i, 2] += moved[i, 2]
-                    d_lb[i] -= math.sqrt(moved[i, 0] ** 2 + moved[i, 1] ** 2 + moved[i, 2] ** 2)
-                changed = True
-        if not changed:
-            break
+    return out_p
 
+
+@compiled
+def project_floor_kernel(p, d_lb, prm, check):
+    """The first part of one pass of the safety projection (motion ``_project``): positions
+    ``p (N, 3)`` below the floor onto it. Returns ``(changed, count)``: ``check[:count]`` the
+    agents whose surface distance bound is below the safety distance (to query)."""
+    N = p.shape[0]
+    d_safe, has_floor, floor, has_surface = prm[6], prm[13] > 0.0, prm[14], prm[15] > 0.0
+    changed = False
+    if has_floor:
+        for i in range(N):
+            if p[i, 2] < floor:
+                p[i, 2] = floor
+                changed = True
+    count = 0
+    if has_surface:
+        for i in range(N):
+            if d_lb[i] < d_safe:
+                check[count] = i
+                count += 1
+    return changed, count
+
+
+@compiled
+def project_fix_kernel(p, others, mode, check, count, check_d, check_c, check_normal, d_lb, prm, moved):
+    """The rest of one pass of the safety projection (motion ``_project``, ``_separate``):
+    the agents ``check[:count]``, whose closest surface points and face normals are
+    ``check_d[k], check_c[k], check_normal[k]``, pushed out to the safety distance, then
+    pairs closer than the safety separation moved apart (``moved (N, 3)`` a work array).
+    Returns whether a position changed."""
+    N, K = p.shape[0], others.shape[0]
+    T = N + K
+    d_safe, sep_safe = prm[6], prm[7]
+    changed = False
+    for k in range(count):
+        i = check[k]
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        d, cx, cy, cz = check_d[k], check_c[k, 0], check_c[k, 1], check_c[k, 2]
+        nx, ny, nz = check_normal[k, 0], check_normal[k, 1], check_normal[k, 2]
+        d_lb[i] = d
+        if d < d_safe:
+            ux, uy, uz = px - cx, py - cy, pz - cz
+            nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if nu > 1e-9:
+                m = max(nu, 1e-12)
+                ux, uy, uz = ux / m, uy / m, uz / m
+            else:
+                ux, uy, uz = nx, ny, nz
+            s = d_safe * (1 + 1e-6)
+            p[i, 0], p[i, 1], p[i, 2] = cx + ux * s, cy + uy * s, cz + uz * s
+            d_lb[i] = -math.inf
+            changed = True
+    if sep_safe > 0 and T > 1:
+        overlap = False
+        for i in range(N):
+            mx, my, mz = 0.0, 0.0, 0.0
+            for j in range(T):
+                if j == i:
+                    continue
+                if j < N:
+                    qx, qy, qz = p[j, 0], p[j, 1], p[j, 2]
+                else:
+                    qx, qy, qz = others[j - N, 0], others[j - N, 1], others[j - N, 2]
+                dx, dy, dz = p[i, 0] - qx, p[i, 1] - qy, p[i, 2] - qz
+                dd = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if not dd < sep_safe:
+                    continue
+                overlap = True
+                if j >= N:
+                    sh = 1.0
+                elif mode[i] == DONE and mode[j] == DONE:
+                    sh = 0.5
+                elif mode[j] == DONE:
+                    sh = 1.0
+                elif mode[i] == DONE:
+                    sh = 0.0
+                else:
+                    sh = 0.5
+                w = (sep_safe * (1 + 1e-6) - dd) * sh
+                if dd < 1e-9:
+                    mx += w
+                else:
+                    m = max(dd, 1e-9)
+                    mx += w * (dx / m)
+                    my += w * (dy / m)
+                    mz += w * (dz / m)
+            moved[i, 0], moved[i, 1], moved[i, 2] = mx, my, mz
+        if overlap:
+            for i in range(N):
+                p[i, 0] += moved[i, 0]
+                p[i, 1] += moved[i, 1]
+                p[i, 2] += moved[i, 2]
+                d_lb[i] -= math.sqrt(moved[i, 0] ** 2 + moved[i, 1] ** 2 + moved[i, 2] ** 2)
+            changed = True
+    return changed
+
+
+@compiled
+def finish_kernel(p, out_p, others, mode, d_lb, velocity, mesh, prm, out_vel, out_acc):
+    """The keepers after the projection, for a structure in ``mesh`` (motion
+    ``_limit_displacement``, ``_keep_acceleration``) on the new positions ``out_p (N, 3)``
+    from ``p (N, 3)``, then the flown velocities and accelerations ``out_vel, out_acc``."""
+    N, K = p.shape[0], others.shape[0]
+    dt, v_max, a_max, acc_mode = prm[0], prm[1], prm[2], int(prm[3])
+    sep_safe = prm[7]
+    T = N + K
+    stack = np.empty(_STACK, np.int64)
     # The speed limit after the projection (motion _limit_displacement).
     lim = v_max * dt
     for i in range(N):
@@ -441,4 +489,49 @@ def move_kernel(
         for c in range(3):
             out_vel[i, c] = (out_p[i, c] - p[i, c]) / dt
             out_acc[i, c] = (out_vel[i, c] - velocity[i, c]) / dt
+    return out_p
+
+
+@compiled
+def move_kernel(
+    p, n, v, ndot, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, out_p, out_n, out_vel, out_acc
+):
+    """One motion step of every agent (motion ``_move`` without the landing test, its numpy
+    reference): ``p, n (N, 3)`` the poses, ``v, ndot (N, 3)`` the commands, ``others (K, 3)``
+    UAVs outside the team, ``mode (N,)``, ``heading (N, 3)`` the points goal-directed agents
+    fly to (NaN: none), ``d_lb (N,)`` the surface distance bounds (updated in place),
+    ``velocity, acceleration (N, 3)`` of the last step, ``mesh`` the structure
+    (:func:`surface_point_kernel`), ``prm`` the :data:`MOVE_PARAMS`. Writes the new poses,
+    velocities and accelerations into ``out_p, out_n, out_vel, out_acc``. The phase kernels
+    it calls are the ones a team whose structure is not in ``mesh`` calls with the closest
+    points queried in between (motion ``_move_phases``)."""
+    N = p.shape[0]
+    d_safe, v_max, kappa, has_surface = prm[6], prm[1], prm[12], prm[15] > 0.0
+    stack = np.empty(_STACK, np.int64)
+    command = command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, np.empty((N, 3)))
+    near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
+    if has_surface:
+        for i in range(N):
+            if d_lb[i] < d_safe + v_max / kappa:
+                d, cx, cy, cz, _, _, _ = surface_point_kernel(p[i, 0], p[i, 1], p[i, 2], mesh, stack)
+                near_d[i], near_c[i, 0], near_c[i, 1], near_c[i, 2] = d, cx, cy, cz
+                ax = p[i, 0] + command[i, 0] / kappa
+                ay = p[i, 1] + command[i, 1] / kappa
+                az = p[i, 2] + command[i, 2] / kappa
+                _, cx, cy, cz, _, _, _ = surface_point_kernel(ax, ay, az, mesh, stack)
+                ahead_c[i, 0], ahead_c[i, 1], ahead_c[i, 2] = cx, cy, cz
+    slide_step_kernel(p, n, command, ndot, d_lb, near_d, near_c, ahead_c, prm, out_p, out_n)
+    check = np.empty(N, np.int64)
+    check_d, check_c, check_normal, moved = np.empty(N), np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3))
+    for _ in range(3):
+        changed, count = project_floor_kernel(out_p, d_lb, prm, check)
+        for k in range(count):
+            i = check[k]
+            d, cx, cy, cz, nx, ny, nz = surface_point_kernel(out_p[i, 0], out_p[i, 1], out_p[i, 2], mesh, stack)
+            check_d[k], check_c[k, 0], check_c[k, 1], check_c[k, 2] = d, cx, cy, cz
+            check_normal[k, 0], check_normal[k, 1], check_normal[k, 2] = nx, ny, nz
+        fixed = project_fix_kernel(out_p, others, mode, check, count, check_d, check_c, check_normal, d_lb, prm, moved)
+        if not (changed or fixed):
+            break
+    finish_kernel(p, out_p, others, mode, d_lb, velocity, mesh, prm, out_vel, out_acc)
     return out_p

@@ -71,8 +71,9 @@ def _equality_case(case: str):
             scenario.vehicle,
         )
         kw = dict(starts=problem.starts, dirs=problem.start_directions, surface=problem.surface, floor=0.0)
-        # The turbine's 11,916 faces are open3d's scene: its motion step stays numpy.
-        return args, kw, (120 if case == "turbine" else 150), None, case != "turbine"
+        # The turbine's 11,916 faces are open3d's scene: the motion step's phase kernels
+        # with its closest points queried in between.
+        return args, kw, (120 if case == "turbine" else 150), None, True
     if case == "box":
         # A small mesh (compiled closest points), the floor, agents that start looking away
         # (pose mode, transits around the box) and fly home: every safety step works.
@@ -161,11 +162,12 @@ class _BothMoves(InspectionTeam):
 
 
 @pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
-@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "box", "blocking"])
+@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "turbine", "box", "blocking"])
 def test_compiled_motion_step_equals_the_numpy_one(case, monkeypatch):
-    """From the same state, the compiled motion step (move_kernel) and the numpy ``_move``
-    give the same positions, axes and velocities to 1e-12 at every step of each case, and
-    the same surface bounds and modes."""
+    """From the same state, the compiled motion step (move_kernel, or its phase kernels
+    around open3d's closest points on the turbine) and the numpy ``_move`` give the same
+    positions, axes and velocities to 1e-12 at every step of each case, and the same
+    surface bounds and modes."""
     monkeypatch.setenv("PLANNER_JIT", "1")
     args, kw, steps, others, _ = _equality_case(case)
     team = _BothMoves(*args, **kw)
