@@ -379,6 +379,46 @@ def test_inspection_coverage_kernel_equals_numpy(truth):
 
 
 @needs_numba
+def test_inspection_watch_kernel_equals_the_numpy_method(monkeypatch):
+    """The compiled progress watch restarts the same watches and finds the same stalled
+    agents as the numpy ``_watch_progress`` (each then re-plans in both)."""
+    from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+    from planner.planners.inspection import DONE, POSE, InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    def watched_team(jit: str):
+        monkeypatch.setenv("PLANNER_JIT", jit)
+        rng = np.random.default_rng(8)
+        q = rng.uniform(-5, 5, (30, 3))
+        m = rng.normal(size=(30, 3))
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        cfg = InspectionConfig(C_star=3.0, dt=0.1, varsigma_prime=1.0, stall_timeout=2.0)
+        veh = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
+        N = 8
+        model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.0))
+        team = InspectionTeam(q, m, model, cfg, veh, starts=rng.uniform(-6, 6, (N, 3)), dirs=np.ones((N, 3)))
+        team.mode[:] = POSE
+        team.mode[1] = DONE
+        team.target[:] = np.arange(N)
+        team.t = 10.0
+        team._heading = team.p + rng.normal(size=(N, 3)) * 3
+        team._heading[2] = np.nan  # flies to no point
+        team._heading[3] = team.p[3] + 0.1  # at its goal
+        team._watch_goal = team._heading.copy()
+        team._watch_goal[4] += 1.0  # another point than last step
+        team._watch_best = np.linalg.norm(team._heading - team.p, axis=1) + np.array([0, 0, 0, 0, 0, 1.0, 0.1, 0])
+        team._watch_since = np.array([9.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 8.0 + 1e-6])  # 7: watched just under 2 s
+        team._watch_progress()
+        return team
+
+    team, reference = watched_team("1"), watched_team("0")
+    assert team._watch_kernel is not None and reference._watch_kernel is None
+    for name in ("_watch_goal", "_watch_best", "_watch_since", "replans"):
+        np.testing.assert_array_equal(getattr(team, name), getattr(reference, name))
+    assert team.replans.tolist() == [0, 0, 0, 0, 0, 0, 1, 0]  # 5 got 1 m closer than its best: restarted
+
+
+@needs_numba
 def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
     of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with

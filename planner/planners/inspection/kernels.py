@@ -15,7 +15,8 @@ versions are dominated by the per-call overhead of small arrays.
 - :func:`turn_kernel`: the camera-axis step (kinematics ``_rotate`` and ``_clip_pitch``,
   motion ``_limit_turn`` in closed form);
 - :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh;
-- :func:`coverage_kernel`: the coverage update of a step (estimates, contributions, truth).
+- :func:`coverage_kernel`: the coverage update of a step (estimates, contributions, truth);
+- :func:`watch_kernel`: the progress watch of goal-directed agents.
 
 Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
 :func:`saturate3`) are kernels too, so the kernels that call them compile them in.
@@ -32,6 +33,7 @@ import math
 import numpy as np
 
 from planner._jit import compiled
+from planner.planners.inspection.config import DONE
 from planner.perception.pairs import PAIR_CAMERA, PAIR_ELLIPSOID, pair_model_params, pair_value
 
 __all__ = [
@@ -383,6 +385,22 @@ def front_kernel(px, py, pz, q, m, cand, reach, out):
 
 
 @compiled
+def band_tangent3(nx, ny, nz, wx, wy, wz, lo, hi):
+    """kinematics ``_band_tangent`` of one turn rate ``w`` at the axis ``n``."""
+    ux, uy, uz = -nz * nx, -nz * ny, 1.0 - nz * nz
+    un = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if un > 1e-9:
+        inv = 1.0 / max(un, 1e-12)
+        ux, uy, uz = ux * inv, uy * inv, uz * inv
+    else:
+        ux, uy, uz = 0.0, 0.0, 0.0
+    c = wx * ux + wy * uy + wz * uz
+    if (nz >= hi - 1e-6 and c > 0) or (nz <= lo + 1e-6 and c < 0):
+        return wx - c * ux, wy - c * uy, wz - c * uz
+    return wx, wy, wz
+
+
+@compiled
 def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_band, lo, hi, v, ndot):
     """``v, ndot (N, 3)``: the gradient-mode commands of every agent (motion ``_controls``
     with every agent in gradient mode, its numpy reference): ``v = sat(gain_p gp, v_max)``,
@@ -396,16 +414,34 @@ def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_ba
             gain_n * (gn[i, 0] - dot * nx), gain_n * (gn[i, 1] - dot * ny), gain_n * (gn[i, 2] - dot * nz), omega_max
         )
         if has_band:
-            ux, uy, uz = -nz * nx, -nz * ny, 1.0 - nz * nz
-            un = math.sqrt(ux * ux + uy * uy + uz * uz)
-            if un > 1e-9:
-                inv = 1.0 / max(un, 1e-12)
-                ux, uy, uz = ux * inv, uy * inv, uz * inv
-            else:
-                ux, uy, uz = 0.0, 0.0, 0.0
-            c = wx * ux + wy * uy + wz * uz
-            if (nz >= hi - 1e-6 and c > 0) or (nz <= lo + 1e-6 and c < 0):
-                wx, wy, wz = wx - c * ux, wy - c * uy, wz - c * uz
+            wx, wy, wz = band_tangent3(nx, ny, nz, wx, wy, wz, lo, hi)
+        ndot[i, 0], ndot[i, 1], ndot[i, 2] = wx, wy, wz
+    return v, ndot
+
+
+@compiled
+def limit_controls_kernel(n, gp, gn, grad, gain_p, gain_n, v_max, omega_max, has_band, lo, hi, v, ndot):
+    """The end of motion ``_controls`` when some agents are not in gradient mode (its
+    numpy reference): the gradient-mode rows (``grad (N,)`` bool) of ``v, ndot (N, 3)`` as in
+    :func:`gradient_controls_kernel`, the others' (set by the pose and transit
+    controllers) saturated at ``v_max`` and ``omega_max``; then every turn rate without its
+    outward pitch part on the band's edge."""
+    for i in range(n.shape[0]):
+        nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
+        if grad[i]:
+            v[i, 0], v[i, 1], v[i, 2] = saturate3(gain_p * gp[i, 0], gain_p * gp[i, 1], gain_p * gp[i, 2], v_max)
+            dot = nx * gn[i, 0] + ny * gn[i, 1] + nz * gn[i, 2]
+            wx, wy, wz = saturate3(
+                gain_n * (gn[i, 0] - dot * nx),
+                gain_n * (gn[i, 1] - dot * ny),
+                gain_n * (gn[i, 2] - dot * nz),
+                omega_max,
+            )
+        else:
+            v[i, 0], v[i, 1], v[i, 2] = saturate3(v[i, 0], v[i, 1], v[i, 2], v_max)
+            wx, wy, wz = saturate3(ndot[i, 0], ndot[i, 1], ndot[i, 2], omega_max)
+        if has_band:
+            wx, wy, wz = band_tangent3(nx, ny, nz, wx, wy, wz, lo, hi)
         ndot[i, 0], ndot[i, 1], ndot[i, 2] = wx, wy, wz
     return v, ndot
 
@@ -443,3 +479,34 @@ def coverage_kernel(a, lm, per, dt, e_hat, contrib, gamma, scratch, crossed):
             gamma[j] += scratch[j]  # the landmark's sum once; its later pairs add 0.0
             scratch[j] = 0.0
     return total
+
+
+# ------------------------------------------------------------------------------ progress watch
+
+
+@compiled
+def watch_kernel(heading, p, mode, watch_goal, watch_best, watch_since, t, near, timeout, stalled):
+    """The progress watch of goal-directed agents (motion ``_watch_progress``, its numpy
+    reference) without its re-planning: per agent flying to ``heading[i]`` (NaN: none) and
+    farther than ``near`` from it, the watch restarts (``watch_goal, watch_best,
+    watch_since`` updated in place) when the point changed or the agent got 0.25 m closer
+    than its best; ``stalled (N,)`` (False on entry) marks those watched for ``timeout`` s
+    or more. Returns their count."""
+    count = 0
+    for i in range(p.shape[0]):
+        active = math.isfinite(heading[i, 0]) and mode[i] != DONE
+        d = math.inf
+        if active:
+            dx, dy, dz = heading[i, 0] - p[i, 0], heading[i, 1] - p[i, 1], heading[i, 2] - p[i, 2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            active = d > near
+        same = heading[i, 0] == watch_goal[i, 0] and heading[i, 1] == watch_goal[i, 1]
+        same = same and heading[i, 2] == watch_goal[i, 2]
+        if not active or not same or d < watch_best[i] - 0.25:
+            watch_goal[i, 0], watch_goal[i, 1], watch_goal[i, 2] = heading[i, 0], heading[i, 1], heading[i, 2]
+            watch_best[i] = d
+            watch_since[i] = t
+        if active and t - watch_since[i] >= timeout - 1e-9:
+            stalled[i] = True
+            count += 1
+    return count

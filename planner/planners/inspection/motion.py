@@ -90,7 +90,8 @@ class MotionMixin(SwitchingMixin):
             return self._controls_kernel(
                 self.n, gp, gn, cfg.gain_p, cfg.gain_n, veh.v_max, veh.omega_max, self.band is not None, lo, hi, v, ndot
             )
-        if grad.any():
+        limits = self._limit_controls_kernel
+        if grad.any() and limits is None:
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
         for i in np.flatnonzero(~grad).tolist():
@@ -131,6 +132,12 @@ class MotionMixin(SwitchingMixin):
                     ndot[i] = veh.omega_max * np.cross(self.rot_axis[i], self.n[i])
                 else:
                     ndot[i] = _tangent(self.n[i][None], n_goal[None])[0]
+        if limits is not None:  # the gradient rows, the limits and the band in one call
+            lo, hi = self.band if self.band is not None else (-1.0, 1.0)
+            gain_p, gain_n = cfg.gain_p, cfg.gain_n
+            return limits(
+                self.n, gp, gn, grad, gain_p, gain_n, veh.v_max, veh.omega_max, self.band is not None, lo, hi, v, ndot
+            )
         moving = self.mode != GRADIENT
         v[moving] = _saturate(v[moving], veh.v_max)
         ndot[moving] = _saturate(ndot[moving], veh.omega_max)
@@ -144,6 +151,23 @@ class MotionMixin(SwitchingMixin):
         it flies to (waypoint or goal) within ``stall_timeout``: whatever holds it (a UAV
         that does not give way, a route leg the safety shell cuts off), a fresh route from
         where it is, or another view of its target, gets it going again."""
+        if self._watch_kernel is not None:
+            stalled = np.zeros(self.N, dtype=bool)
+            near = max(0.5, 2 * self.vehicle.v_max * self.config.dt)
+            if self._watch_kernel(
+                self._heading,
+                self.p,
+                self.mode,
+                self._watch_goal,
+                self._watch_best,
+                self._watch_since,
+                self.t,
+                near,
+                self.config.stall_timeout,
+                stalled,
+            ):
+                self._replan_stalled(np.flatnonzero(stalled))
+            return
         heading = self._heading
         active = np.isfinite(heading[:, 0]) & (self.mode != DONE)
         if not active.any():  # nobody flies to a point (the gradient flow): every watch resets
@@ -160,7 +184,11 @@ class MotionMixin(SwitchingMixin):
         self._watch_goal[reset] = heading[reset]
         self._watch_best[reset] = d[reset]
         self._watch_since[reset] = self.t
-        for i in np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)).tolist():
+        self._replan_stalled(np.flatnonzero(active & (self.t - self._watch_since >= self.config.stall_timeout - 1e-9)))
+
+    def _replan_stalled(self, stalled: np.ndarray) -> None:
+        """The re-planning of :meth:`_watch_progress` for the agents ``stalled``."""
+        for i in stalled.tolist():
             # Counted, not a warning: among busy neighbours it is part of normal flight.
             self.replans[i] += 1
             if self.homing[i]:
@@ -292,11 +320,12 @@ class MotionMixin(SwitchingMixin):
         between them from ``surface.closest`` in the numpy method's batches, then the
         numpy displacement and acceleration keepers (rarely at work: they query the
         structure themselves)."""
-        _, mesh, prm, _, command_kernel_, slide_step_kernel_, project_floor_kernel_, project_fix_kernel_ = move
+        _, _, prm, _, command_kernel_, slide_step_kernel_, project_floor_kernel_, project_fix_kernel_ = move
         surface = self.surface
         assert surface is not None  # whole-step kernels otherwise
         others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
         N = self.N
+        near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
         command = command_kernel_(
             self.p,
             np.ascontiguousarray(v, dtype=np.float64),
@@ -306,13 +335,13 @@ class MotionMixin(SwitchingMixin):
             self._d_lb,
             self.velocity,
             self.acceleration,
-            mesh,
+            near_d,  # not read: no radial barrier here
+            near_c,
             prm,
             np.empty((N, 3)),
         )
         kappa = prm[_KAPPA]
         near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
-        near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
         if len(near):
             # One query for both points, as the numpy method makes it.
             d, c, _ = surface.closest(np.vstack([self.p[near], self.p[near] + command[near] / kappa]))

@@ -171,19 +171,20 @@ def detour_kernel(i, p, pts, speed, dist, heading, vx, vy, vz, sep_safe):
 
 
 @compiled
-def command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, out_v):
+def command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, near_d, near_c, prm, out_v):
     """``out_v (N, 3)``: the commands ``v (N, 3)`` with the barriers and detours, the speed
     and acceleration limits, the separation filter and the floor's part of the slide
     (motion ``_barriers``, ``_saturate``, ``_limit_acceleration``, ``_separation_filter``,
-    ``_slide``); the radial barrier's closest points (``safety_filter="barrier"``) come
-    from ``mesh`` (:func:`surface_point_kernel`). Arguments as :func:`move_kernel`'s."""
+    ``_slide``). With the radial barrier (``safety_filter="barrier"``) ``near_d (N,), near_c
+    (N, 3)`` hold the closest surface point of ``p`` of the gradient-mode agents within the
+    barrier's band (``d_lb < d_safe + barrier_width``; other rows not read). Arguments as
+    :func:`move_kernel`'s."""
     N, K = p.shape[0], others.shape[0]
     dt, v_max, a_max, acc_mode, tau, jerk_dt = prm[0], prm[1], prm[2], int(prm[3]), prm[4], prm[5]
     d_safe, sep_safe, width, gain = prm[6], prm[7], prm[8], prm[9]
     radial, velocity_filter, kappa = prm[10] > 0.0, prm[11] > 0.0, prm[12]
     has_floor, floor, has_surface = prm[13] > 0.0, prm[14], prm[15] > 0.0
     T = N + K
-    stack = np.empty(_STACK, np.int64)
     pts = np.empty((T, 3))
     for i in range(N):
         pts[i, 0], pts[i, 1], pts[i, 2] = p[i, 0], p[i, 1], p[i, 2]
@@ -202,7 +203,7 @@ def command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, me
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         sx, sy, sz = 0.0, 0.0, 0.0
         if radial and has_surface and width > 0 and d_lb[i] < d_safe + width and mode[i] == GRADIENT:
-            d, cx, cy, cz, _, _, _ = surface_point_kernel(px, py, pz, mesh, stack)
+            d, cx, cy, cz = near_d[i], near_c[i, 0], near_c[i, 1], near_c[i, 2]
             d_lb[i] = d
             s = barrier_speed_kernel(d - d_safe, width, gain, v_max)
             m = max(d, 1e-12)
@@ -508,8 +509,15 @@ def move_kernel(
     N = p.shape[0]
     d_safe, v_max, kappa, has_surface = prm[6], prm[1], prm[12], prm[15] > 0.0
     stack = np.empty(_STACK, np.int64)
-    command = command_kernel(p, v, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, np.empty((N, 3)))
     near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
+    if prm[10] > 0.0 and has_surface and prm[8] > 0:  # the radial barrier's closest points
+        for i in range(N):
+            if d_lb[i] < d_safe + prm[8] and mode[i] == GRADIENT:
+                d, cx, cy, cz, _, _, _ = surface_point_kernel(p[i, 0], p[i, 1], p[i, 2], mesh, stack)
+                near_d[i], near_c[i, 0], near_c[i, 1], near_c[i, 2] = d, cx, cy, cz
+    command = command_kernel(
+        p, v, others, mode, heading, d_lb, velocity, acceleration, near_d, near_c, prm, np.empty((N, 3))
+    )
     if has_surface:
         for i in range(N):
             if d_lb[i] < d_safe + v_max / kappa:

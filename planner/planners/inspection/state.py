@@ -117,6 +117,8 @@ class TeamState:
     _turn_kernel: Any
     _front_kernel: Any
     _coverage_kernel: Any
+    _watch_kernel: Any
+    _limit_controls_kernel: Any
     _controls_kernel: Any
     """Compiled :func:`~planner.planners.inspection.kernels.turn_kernel`, or None (numpy path)."""
     """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""

@@ -15,6 +15,8 @@ from planner.planners.inspection.kernels import (
     gradient_controls_kernel,
     line_search_kernel,
     turn_kernel,
+    watch_kernel,
+    limit_controls_kernel,
     pair_evaluate_kernel,
     pair_model_params,
 )
@@ -157,6 +159,8 @@ class InspectionTeam(MotionMixin):
         )
         self._visible_cand: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * N
         self._coverage_kernel = coverage_kernel.get() if coverage_kernel.enabled and N > 1 else None
+        self._watch_kernel = watch_kernel.get() if watch_kernel.enabled and N > 1 else None
+        self._limit_controls_kernel = limit_controls_kernel.get() if limit_controls_kernel.enabled and N > 1 else None
         self._scratch = np.zeros(M)  # the coverage kernel's work array
         self._no_truth = np.zeros(0)  # its truth when not tracked
 
