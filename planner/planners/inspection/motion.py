@@ -18,6 +18,7 @@ from planner.planners.inspection.move_kernel import (
     ACCELERATION_EXCESS,
     MOVE_PARAMS,
     command_kernel,
+    keepers_idle_kernel,
     move_kernel,
     project_fix_kernel,
     project_floor_kernel,
@@ -281,7 +282,14 @@ class MotionMixin(SwitchingMixin):
                 "band_hi": 1.0 if self.band is None else self.band[1],
                 "turn_limit": veh.omega_max * dt,
             }
-            kernels = (move_kernel, command_kernel, slide_step_kernel, project_floor_kernel, project_fix_kernel)
+            kernels = (
+                move_kernel,
+                command_kernel,
+                slide_step_kernel,
+                project_floor_kernel,
+                project_fix_kernel,
+                keepers_idle_kernel,
+            )
             move = (whole, mesh, np.array([float(values[k]) for k in MOVE_PARAMS]), *(k.get() for k in kernels))
         self._move_cache = move
         return move
@@ -318,9 +326,19 @@ class MotionMixin(SwitchingMixin):
         """:meth:`_move` for a structure queried outside the kernels (the numpy method is its
         reference): the phase kernels :func:`move_kernel` calls, with the closest points
         between them from ``surface.closest`` in the numpy method's batches, then the
-        numpy displacement and acceleration keepers (rarely at work: they query the
-        structure themselves)."""
-        _, _, prm, _, command_kernel_, slide_step_kernel_, project_floor_kernel_, project_fix_kernel_ = move
+        numpy displacement and acceleration keepers when they have work (rarely: they query
+        the structure themselves)."""
+        (
+            _,
+            _,
+            prm,
+            _,
+            command_kernel_,
+            slide_step_kernel_,
+            project_floor_kernel_,
+            project_fix_kernel_,
+            keepers_idle_kernel_,
+        ) = move
         surface = self.surface
         assert surface is not None  # whole-step kernels otherwise
         others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
@@ -373,12 +391,16 @@ class MotionMixin(SwitchingMixin):
             fixed = project_fix_kernel_(p, others_, self.mode, check, count, d, c, normal, self._d_lb, prm, moved)
             if not (changed or fixed):
                 break
-        self._limit_displacement(p_old)
-        if self.config.limit_acceleration:
-            self._keep_acceleration(p_old, others)
-        velocity = (self.p - p_old) / self.config.dt
-        self.acceleration = (velocity - self.velocity) / self.config.dt
-        self.velocity = velocity
+        velocity, acceleration = np.empty((N, 3)), np.empty((N, 3))
+        if keepers_idle_kernel_(p_old, self.p, self.mode, self.velocity, prm, velocity, acceleration):
+            self.velocity, self.acceleration = velocity, acceleration
+        else:
+            self._limit_displacement(p_old)
+            if self.config.limit_acceleration:
+                self._keep_acceleration(p_old, others)
+            velocity = (self.p - p_old) / self.config.dt
+            self.acceleration = (velocity - self.velocity) / self.config.dt
+            self.velocity = velocity
         self._land()
 
     def _land(self) -> None:

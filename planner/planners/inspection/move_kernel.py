@@ -494,6 +494,31 @@ def finish_kernel(p, out_p, others, mode, d_lb, velocity, mesh, prm, out_vel, ou
 
 
 @compiled
+def keepers_idle_kernel(p, out_p, mode, velocity, prm, out_vel, out_acc):
+    """Whether the keepers of :func:`finish_kernel` leave the new positions ``out_p (N, 3)``
+    as they are (no step from ``p`` longer than ``v_max dt``, no velocity change above
+    ``a_max dt`` with the acceleration limit); then ``out_vel, out_acc`` hold the flown
+    velocities and accelerations (a team querying its structure outside the kernels runs
+    the numpy keepers only when this is False)."""
+    N = p.shape[0]
+    dt, v_max, a_max, acc_mode = prm[0], prm[1], prm[2], int(prm[3])
+    lim, limit = v_max * dt, a_max * dt
+    idle = True
+    for i in range(N):
+        dx, dy, dz = out_p[i, 0] - p[i, 0], out_p[i, 1] - p[i, 1], out_p[i, 2] - p[i, 2]
+        if math.sqrt(dx * dx + dy * dy + dz * dz) > lim:
+            idle = False
+        for c in range(3):
+            out_vel[i, c] = (out_p[i, c] - p[i, c]) / dt
+            out_acc[i, c] = (out_vel[i, c] - velocity[i, c]) / dt
+        if acc_mode > 0 and mode[i] != DONE:
+            cx, cy, cz = out_vel[i, 0] - velocity[i, 0], out_vel[i, 1] - velocity[i, 1], out_vel[i, 2] - velocity[i, 2]
+            if math.sqrt(cx * cx + cy * cy + cz * cz) > limit * (1 + 1e-6):
+                idle = False
+    return idle
+
+
+@compiled
 def move_kernel(
     p, n, v, ndot, others, mode, heading, d_lb, velocity, acceleration, mesh, prm, out_p, out_n, out_vel, out_acc
 ):
