@@ -140,22 +140,58 @@ def _checker(spec: list) -> Callable[[Any], bool]:
     return lambda value: False
 
 
+def _test_expression(spec: list, name: str, constants: dict[str, Any]) -> str:
+    """The Python expression of :func:`_checker`'s test of ``spec`` on the variable ``name``
+    (constants it needs are added to ``constants``)."""
+    kind = spec[0]
+    if kind == "array":
+        _, dtype_name, ndim, layout, readonly = spec
+        dtype = f"_dtype{len(constants)}"
+        constants[dtype] = np.dtype(dtype_name)
+        test = (
+            f"type({name}) is _ndarray and {name}.ndim == {ndim} and {name}.dtype == {dtype} "
+            f"and {name}.flags.writeable is {not readonly}"
+        )
+        contiguous = {"C": "c_contiguous", "F": "f_contiguous"}.get(layout)
+        return f"({test} and {name}.flags.{contiguous})" if contiguous else f"({test})"
+    if kind == "float":
+        return f"isinstance({name}, float)"
+    if kind == "int":
+        return f"(isinstance({name}, (int, _int64)) and not isinstance({name}, bool))"
+    if kind == "bool":
+        return f"isinstance({name}, (bool, _bool))"
+    if kind == "tuple":
+        items = [_test_expression(item, f"{name}[{k}]", constants) for k, item in enumerate(spec[1])]
+        return f"(isinstance({name}, tuple) and len({name}) == {len(items)}" + "".join(f" and {t}" for t in items) + ")"
+    return "False"
+
+
+def _signature_test(specs: list) -> Callable[..., bool]:
+    """One function testing a whole argument list against ``specs`` (what :func:`_checker`
+    tests per argument), generated as a single expression: a loop of per-argument checks
+    cost ~0.5 us per argument, about 20 ms of a thesis plan's 90 ms with the inspection
+    planner's eight kernel calls a step."""
+    constants: dict[str, Any] = {"_ndarray": np.ndarray, "_int64": np.int64, "_bool": np.bool_}
+    names = [f"a{k}" for k in range(len(specs))]
+    body = " and ".join(_test_expression(spec, name, constants) for spec, name in zip(specs, names)) or "True"
+    source = f"def test({', '.join(names)}):\n    return {body}\n"
+    namespace = dict(constants)
+    exec(compile(source, "<planner._jit signature test>", "exec"), namespace)  # noqa: S102 -- our own specs
+    return namespace["test"]
+
+
 class _AheadOfTime:
     """Calls a kernel's exported function whose signature the arguments match, else the
     numba dispatcher (built on first need)."""
 
     def __init__(self, kernel: compiled, exports: list[tuple[Callable, list]]):
         self._kernel = kernel
-        self._exports = [(function, [_checker(spec) for spec in specs]) for function, specs in exports]
+        self._exports = [(function, len(specs), _signature_test(specs)) for function, specs in exports]
 
     def __call__(self, *args):
-        for function, checks in self._exports:
-            if len(checks) == len(args):
-                for check, arg in zip(checks, args):
-                    if not check(arg):
-                        break
-                else:
-                    return function(*args)
+        for function, count, test in self._exports:
+            if count == len(args) and test(*args):
+                return function(*args)
         return self._kernel.dispatcher()(*args)
 
 

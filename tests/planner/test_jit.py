@@ -445,10 +445,14 @@ def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     gn[:4] = [[0, 0, -1.0], [0, 0, 1.0], [0, 0, 1.0], [0, 0, -1.0]]  # out of and into the band at its edges
     compiled_ = team._controls(gp, gn)
     kernel, team._controls_kernel = team._controls_kernel, None
+    mixed = team._controls(gp, gn)  # the mixed-mode kernel (limit_controls_kernel) on gradient rows
+    limits, team._limit_controls_kernel = team._limit_controls_kernel, None
+    assert limits is not None
     numpy_ = team._controls(gp, gn)
-    team._controls_kernel = kernel
-    for x, y in zip(compiled_, numpy_):
+    team._controls_kernel, team._limit_controls_kernel = kernel, limits
+    for x, y, z in zip(compiled_, numpy_, mixed):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z, y, rtol=0, atol=1e-12)
     assert np.linalg.norm(numpy_[0], axis=1).max() == pytest.approx(1.0)  # saturated at v_max
     # Out of the band at its edge: no turn left (the gradient was all pitch); into it: kept.
     assert np.linalg.norm(compiled_[1][[0, 2]], axis=1).max() < 1e-12
@@ -456,6 +460,44 @@ def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
 
 
 # ------------------------------------------------------------------ ahead-of-time kernels
+
+
+def test_ahead_of_time_signature_tests_agree_with_the_per_argument_checks():
+    """The generated whole-signature test of an export (planner._jit._signature_test)
+    accepts exactly the argument lists every per-argument check (``_checker``) accepts."""
+    from planner._jit import _checker, _signature_test
+
+    specs = [
+        ["array", "float64", 2, "C", False],
+        ["array", "int64", 1, "A", True],
+        ["float"],
+        ["int"],
+        ["bool"],
+        ["tuple", [["array", "float64", 1, "C", False], ["float"]]],
+    ]
+    frozen = np.zeros(3, dtype=np.int64)
+    frozen.flags.writeable = False
+    good = [np.zeros((2, 3)), frozen, 1.5, 3, True, (np.zeros(2), 2.0)]
+    variants = [
+        [np.zeros((2, 3), dtype=np.float32)],  # dtype
+        [np.zeros((3, 2)).T],  # layout
+        [np.zeros(3)],  # dimensions
+        [None, np.zeros(3, dtype=np.int64)],  # writable where read-only is exported
+        [None, None, 1],  # int for float
+        [None, None, None, True],  # bool for int
+        [None, None, None, np.int64(4)],
+        [None, None, None, None, np.bool_(False)],
+        [None, None, None, None, None, (np.zeros(2), 2.0, 1.0)],  # tuple length
+        [None, None, None, None, None, [np.zeros(2), 2.0]],  # list for tuple
+        [None, None, None, None, None, (np.zeros(4)[::2], 2.0)],  # strided item
+    ]
+    test = _signature_test(specs)
+    checks = [_checker(spec) for spec in specs]
+    assert test(*good) and all(c(a) for c, a in zip(checks, good))
+    for variant in variants:
+        args = [v if v is not None else g for v, g in zip(variant + [None] * len(good), good)]
+        assert test(*args) == all(c(a) for c, a in zip(checks, args)), variant
+    assert sum(not test(*[v if v is not None else g for v, g in zip(x + [None] * 6, good)]) for x in variants) >= 9
 
 
 def _aot_or_skip():
@@ -529,9 +571,9 @@ def test_arguments_no_export_matches_go_to_the_dispatcher_and_writes_land():
     assert timing._held_speeds_kernel._dispatcher is not None
     frozen = speeds.copy()
     frozen.flags.writeable = False
-    checks = kernel._exports[0][1]
-    assert not checks[0](frozen) and not checks[0](speeds.astype(np.float32)) and checks[0](speeds)
-    assert not checks[1](1) and checks[1](1.0) and checks[1](np.float64(1.0))
+    test = kernel._exports[0][2]  # the export's signature test: (speeds, float, float)
+    assert not test(frozen, 0.5, 0.2) and not test(speeds.astype(np.float32), 0.5, 0.2) and test(speeds, 0.5, 0.2)
+    assert not test(speeds, 1, 0.2) and test(speeds, 1.0, 0.2) and test(speeds, np.float64(1.0), 0.2)
 
 
 def test_a_stale_manifest_is_ignored(tmp_path, monkeypatch):
