@@ -148,12 +148,14 @@ def _test_expression(spec: list, name: str, constants: dict[str, Any]) -> str:
         _, dtype_name, ndim, layout, readonly = spec
         dtype = f"_dtype{len(constants)}"
         constants[dtype] = np.dtype(dtype_name)
+        flags = f"_flags{len(constants)}"  # read once: each .flags builds an object
         test = (
-            f"type({name}) is _ndarray and {name}.ndim == {ndim} and {name}.dtype == {dtype} "
-            f"and {name}.flags.writeable is {not readonly}"
+            f"type({name}) is _ndarray and {name}.ndim == {ndim} "
+            f"and ({name}.dtype is {dtype} or {name}.dtype == {dtype}) "
+            f"and ({flags} := {name}.flags).writeable is {not readonly}"
         )
         contiguous = {"C": "c_contiguous", "F": "f_contiguous"}.get(layout)
-        return f"({test} and {name}.flags.{contiguous})" if contiguous else f"({test})"
+        return f"({test} and {flags}.{contiguous})" if contiguous else f"({test})"
     if kind == "float":
         return f"isinstance({name}, float)"
     if kind == "int":
