@@ -170,9 +170,9 @@ def _test_expression(spec: list, name: str, constants: dict[str, Any]) -> str:
 
 def _signature_test(specs: list) -> Callable[..., bool]:
     """One function testing a whole argument list against ``specs`` (what :func:`_checker`
-    tests per argument), generated as a single expression: a loop of per-argument checks
-    cost ~0.5 us per argument, about 20 ms of a thesis plan's 90 ms with the inspection
-    planner's eight kernel calls a step."""
+    tests per argument), generated as a single expression: measured on move_kernel's 16
+    arguments (a tuple of 12 arrays among them), 5.3 us a call against 11 us for a loop of
+    the per-argument checks; the inspection planner makes eight such calls a step."""
     constants: dict[str, Any] = {"_ndarray": np.ndarray, "_int64": np.int64, "_bool": np.bool_}
     names = [f"a{k}" for k in range(len(specs))]
     body = " and ".join(_test_expression(spec, name, constants) for spec, name in zip(specs, names)) or "True"
