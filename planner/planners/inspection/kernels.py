@@ -420,12 +420,34 @@ def gradient_controls_kernel(n, gp, gn, gain_p, gain_n, v_max, omega_max, has_ba
 
 
 @compiled
-def limit_controls_kernel(n, gp, gn, grad, gain_p, gain_n, v_max, omega_max, has_band, lo, hi, v, ndot):
+def limit_controls_kernel(
+    n,
+    gp,
+    gn,
+    grad,
+    held,
+    p,
+    goal_p,
+    goal_n,
+    pose_gain,
+    gain_p,
+    gain_n,
+    v_max,
+    omega_max,
+    has_band,
+    lo,
+    hi,
+    v,
+    ndot,
+    heading,
+):
     """The end of motion ``_controls`` when some agents are not in gradient mode (its
-    numpy reference): the gradient-mode rows (``grad (N,)`` bool) of ``v, ndot (N, 3)`` as in
-    :func:`gradient_controls_kernel`, the others' (set by the pose and transit
-    controllers) saturated at ``v_max`` and ``omega_max``; then every turn rate without its
-    outward pitch part on the band's edge."""
+    numpy reference): the gradient-mode rows (``grad (N,)`` bool) of ``v, ndot (N, 3)`` as
+    in :func:`gradient_controls_kernel`; the pose controller of the agents ``held (N,)``
+    (pose mode without a route, not rotating, not homing: ``v = pose_gain (goal_p - p)``,
+    ``ndot = (I - n n^T) goal_n``, flying to ``heading = goal_p``); the others' (set by the
+    transit and homing controllers) saturated at ``v_max`` and ``omega_max``; then every
+    turn rate without its outward pitch part on the band's edge."""
     for i in range(n.shape[0]):
         nx, ny, nz = n[i, 0], n[i, 1], n[i, 2]
         if grad[i]:
@@ -438,6 +460,17 @@ def limit_controls_kernel(n, gp, gn, grad, gain_p, gain_n, v_max, omega_max, has
                 omega_max,
             )
         else:
+            if held[i]:
+                gx, gy, gz = goal_p[i, 0], goal_p[i, 1], goal_p[i, 2]
+                v[i, 0], v[i, 1], v[i, 2] = (
+                    pose_gain * (gx - p[i, 0]),
+                    pose_gain * (gy - p[i, 1]),
+                    pose_gain * (gz - p[i, 2]),
+                )
+                heading[i, 0], heading[i, 1], heading[i, 2] = gx, gy, gz
+                ux, uy, uz = goal_n[i, 0], goal_n[i, 1], goal_n[i, 2]
+                dot = nx * ux + ny * uy + nz * uz
+                ndot[i, 0], ndot[i, 1], ndot[i, 2] = ux - dot * nx, uy - dot * ny, uz - dot * nz
             v[i, 0], v[i, 1], v[i, 2] = saturate3(v[i, 0], v[i, 1], v[i, 2], v_max)
             wx, wy, wz = saturate3(ndot[i, 0], ndot[i, 1], ndot[i, 2], omega_max)
         if has_band:

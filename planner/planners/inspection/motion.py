@@ -95,7 +95,12 @@ class MotionMixin(SwitchingMixin):
         if grad.any() and limits is None:
             v[grad] = _saturate(cfg.gain_p * gp[grad], veh.v_max)
             ndot[grad] = _saturate(cfg.gain_n * _tangent(self.n[grad], gn[grad]), veh.omega_max)
-        for i in np.flatnonzero(~grad).tolist():
+        held = np.zeros(N, dtype=bool)
+        if limits is not None:
+            # Pose mode at its goal pose's approach (no route, not rotating): the kernel's.
+            held = (self.mode == POSE) & ~self.homing & ~self.rotating
+            held &= np.fromiter((r is None for r in self.routes), dtype=bool, count=N)
+        for i in np.flatnonzero(~grad & ~held).tolist():
             if self.mode[i] == DONE:
                 continue
             if self.homing[i]:
@@ -137,7 +142,25 @@ class MotionMixin(SwitchingMixin):
             lo, hi = self.band if self.band is not None else (-1.0, 1.0)
             gain_p, gain_n = cfg.gain_p, cfg.gain_n
             return limits(
-                self.n, gp, gn, grad, gain_p, gain_n, veh.v_max, veh.omega_max, self.band is not None, lo, hi, v, ndot
+                self.n,
+                gp,
+                gn,
+                grad,
+                held,
+                self.p,
+                self.goal_p,
+                self.goal_n,
+                cfg.pose_gain,
+                gain_p,
+                gain_n,
+                veh.v_max,
+                veh.omega_max,
+                self.band is not None,
+                lo,
+                hi,
+                v,
+                ndot,
+                self._heading,
             )
         moving = self.mode != GRADIENT
         v[moving] = _saturate(v[moving], veh.v_max)
