@@ -419,6 +419,37 @@ def test_inspection_watch_kernel_equals_the_numpy_method(monkeypatch):
 
 
 @needs_numba
+def test_inspection_refresh_kernel_equals_numpy():
+    """The compiled choice of the agents whose view lists a step refreshes is the numpy
+    expressions' of team ``_refresh_views`` (moved agents, then stale line-of-sight caches
+    with the moved ones' reset), in agent order."""
+    from planner.planners.inspection import DONE
+    from planner.planners.inspection.kernels import refresh_kernel
+
+    rng = np.random.default_rng(6)
+    N = 40
+    p = rng.normal(size=(N, 3))
+    cand_ref = p + rng.normal(size=(N, 3)) * 0.6
+    cand_ref[:3] = np.inf  # never built
+    mode = np.where(rng.random(N) < 0.2, DONE, 0).astype(np.int64)
+    homing = rng.random(N) < 0.2
+    vis_t = rng.uniform(8.0, 10.0, N)
+    t, margin, period = 10.0, 0.5, 1.0
+    active = (mode != DONE) & ~homing
+    moved = np.sqrt(np.einsum("ij,ij->i", p - cand_ref, p - cand_ref)) > margin
+    need = np.flatnonzero(active & moved)
+    reset = vis_t.copy()
+    reset[need] = -np.inf
+    stale = np.flatnonzero(active & (t - reset >= period - 1e-9))
+    assert 0 < len(need) < len(stale) < N
+    for kernel in (refresh_kernel, refresh_kernel.function):
+        out_need, out_stale = np.empty(N, np.int64), np.empty(N, np.int64)
+        n_need, n_stale = kernel(p, cand_ref, mode, homing, margin, t, vis_t, period, out_need, out_stale)
+        np.testing.assert_array_equal(out_need[:n_need], need)
+        np.testing.assert_array_equal(out_stale[:n_stale], stale)
+
+
+@needs_numba
 def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
     of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with

@@ -16,7 +16,8 @@ versions are dominated by the per-call overhead of small arrays.
   motion ``_limit_turn`` in closed form);
 - :func:`front_kernel`: the front-of-tangent-plane filter of the line-of-sight refresh;
 - :func:`coverage_kernel`: the coverage update of a step (estimates, contributions, truth);
-- :func:`watch_kernel`: the progress watch of goal-directed agents.
+- :func:`watch_kernel`: the progress watch of goal-directed agents;
+- :func:`refresh_kernel`: which agents' view lists a step refreshes.
 
 Scalar helpers (:func:`pair_value`, :func:`turn_axis`, :func:`fly_command`,
 :func:`saturate3`) are kernels too, so the kernels that call them compile them in.
@@ -543,3 +544,26 @@ def watch_kernel(heading, p, mode, watch_goal, watch_best, watch_since, t, near,
             stalled[i] = True
             count += 1
     return count
+
+
+@compiled
+def refresh_kernel(p, cand_ref, mode, homing, margin, t, vis_t, period, need, stale):
+    """Which agents the view bookkeeping refreshes (team ``_refresh_views``' numpy
+    expressions, its reference): ``need[:n_need]`` the active agents (not done, not homing)
+    that moved more than ``margin`` since their candidate lists were built at ``cand_ref``;
+    ``stale[:n_stale]`` the active ones whose line-of-sight cache (built at ``vis_t``) is
+    ``period`` old, those of ``need`` included (their cache is reset). Returns ``(n_need,
+    n_stale)``."""
+    n_need, n_stale = 0, 0
+    for i in range(p.shape[0]):
+        if mode[i] == DONE or homing[i]:
+            continue
+        dx, dy, dz = p[i, 0] - cand_ref[i, 0], p[i, 1] - cand_ref[i, 1], p[i, 2] - cand_ref[i, 2]
+        moved = math.sqrt(dx * dx + dy * dy + dz * dz) > margin
+        if moved:
+            need[n_need] = i
+            n_need += 1
+        if moved or t - vis_t[i] >= period - 1e-9:
+            stale[n_stale] = i
+            n_stale += 1
+    return n_need, n_stale

@@ -119,6 +119,7 @@ class TeamState:
     _coverage_kernel: Any
     _watch_kernel: Any
     _limit_controls_kernel: Any
+    _refresh_kernel: Any
     _controls_kernel: Any
     """Compiled :func:`~planner.planners.inspection.kernels.turn_kernel`, or None (numpy path)."""
     """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""

@@ -17,12 +17,17 @@ from planner.planners.inspection.kernels import (
     turn_kernel,
     watch_kernel,
     limit_controls_kernel,
+    refresh_kernel,
     pair_evaluate_kernel,
     pair_model_params,
 )
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.scenario import VehicleLimits
+
+
+_NO_PAIRS = np.zeros(0, dtype=np.int64)
+_NO_PAIRS.flags.writeable = False  # shared by every agent without pairs
 
 
 class InspectionTeam(MotionMixin):
@@ -161,6 +166,8 @@ class InspectionTeam(MotionMixin):
         self._coverage_kernel = coverage_kernel.get() if coverage_kernel.enabled and N > 1 else None
         self._watch_kernel = watch_kernel.get() if watch_kernel.enabled and N > 1 else None
         self._limit_controls_kernel = limit_controls_kernel.get() if limit_controls_kernel.enabled and N > 1 else None
+        self._refresh_kernel = refresh_kernel.get() if refresh_kernel.enabled and N > 1 else None
+        self._last_pairs: tuple | None = None  # (pair lists, sizes, agents, landmarks) of the last _evaluate
         self._scratch = np.zeros(M)  # the coverage kernel's work array
         self._no_truth = np.zeros(0)  # its truth when not tracked
 
@@ -291,10 +298,27 @@ class InspectionTeam(MotionMixin):
     # ------------------------------------------------------------------ culling + perception
 
     def _refresh_views(self) -> None:
-        active = self.mode != DONE
-        active &= ~self.homing
-        moved = _norm(self.p - self._cand_ref) > self.config.cull_margin
-        need = np.flatnonzero(active & moved)
+        stale = None
+        if self._refresh_kernel is not None:
+            need, stale = np.empty(self.N, dtype=np.int64), np.empty(self.N, dtype=np.int64)
+            n_need, n_stale = self._refresh_kernel(
+                self.p,
+                self._cand_ref,
+                self.mode,
+                self.homing,
+                float(self.config.cull_margin),
+                float(self.t),
+                self._vis_t,
+                float(self._vis_period),
+                need,
+                stale,
+            )
+            need, stale = need[:n_need], stale[:n_stale]
+        else:
+            active = self.mode != DONE
+            active &= ~self.homing
+            moved = _norm(self.p - self._cand_ref) > self.config.cull_margin
+            need = np.flatnonzero(active & moved)
         if len(need):
             lists = self._tree.query_ball_point(self.p[need], r=self._view_radius)
             for i, idx in zip(need, lists):
@@ -303,7 +327,10 @@ class InspectionTeam(MotionMixin):
             self._cand_ref[need] = self.p[need]
             self._vis_t[need] = -np.inf
         if self._occludes:
-            stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
+            if stale is None:
+                stale = np.flatnonzero(active & (self.t - self._vis_t >= self._vis_period - 1e-9))
+            if not len(stale):
+                return
             reach = self.vehicle.v_max * self._vis_period
             cands = []
             for i in stale:
@@ -360,9 +387,8 @@ class InspectionTeam(MotionMixin):
         """Per agent, the landmarks to evaluate: in range, visible, believed unfinished (the
         lists are kept so by :meth:`_drop_finished`; with ``trigger_sum="all"`` they hold
         every landmark in range)."""
-        empty = np.zeros(0, dtype=np.int64)
         lists = self._visible_cand if self._occludes else self._cand
-        return [empty if self.mode[i] == DONE or self.homing[i] else lists[i] for i in range(self.N)]
+        return [_NO_PAIRS if self.mode[i] == DONE or self.homing[i] else lists[i] for i in range(self.N)]
 
     def _pair_rates(
         self, row: np.ndarray, lm: np.ndarray, p: np.ndarray, n: np.ndarray, K: int, n_blocks: int = 1
@@ -401,14 +427,19 @@ class InspectionTeam(MotionMixin):
         """Perception of every (agent, landmark) pair that matters, flattened:
         ``agent (P,), landmark (P,), per (P,), dper_dp (P, 3), dper_dn (P, 3)``."""
         pairs = self._pairs()
-        sizes = np.array([len(x) for x in pairs])
-        P = int(sizes.sum())
         self._pair_sums = None
+        last = self._last_pairs
+        if last is not None and all(x is y for x, y in zip(pairs, last[0])):
+            sizes, a, lm = last[1:]  # the same lists as last step (kept, never written): their flattening
+        else:
+            sizes = np.array([len(x) for x in pairs])
+            a = np.repeat(np.arange(self.N), sizes)
+            lm = np.concatenate(pairs)
+            self._last_pairs = (pairs, sizes, a, lm)
+        P = len(a)
         if P == 0:
             z = np.zeros(0)
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), z, np.zeros((0, 3)), np.zeros((0, 3))
-        a = np.repeat(np.arange(self.N), sizes)
-        lm = np.concatenate(pairs)
         if self._pair_kernels is not None:
             kind, prm = self._pair_model
             per, dp, dn = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
