@@ -172,14 +172,25 @@ def _signature_test(specs: list) -> Callable[..., bool]:
     """One function testing a whole argument list against ``specs`` (what :func:`_checker`
     tests per argument), generated as a single expression: measured on move_kernel's 16
     arguments (a tuple of 12 arrays among them), 5.3 us a call against 11 us for a loop of
-    the per-argument checks; the inspection planner makes eight such calls a step."""
+    the per-argument checks; the inspection planner makes eight such calls a step. Arrays
+    and tuples that are the objects of the last match skip their test (``seen``)."""
     constants: dict[str, Any] = {"_ndarray": np.ndarray, "_int64": np.int64, "_bool": np.bool_}
     names = [f"a{k}" for k in range(len(specs))]
-    body = " and ".join(_test_expression(spec, name, constants) for spec, name in zip(specs, names)) or "True"
+    tests = []
+    for k, (spec, name) in enumerate(zip(specs, names)):
+        test = _test_expression(spec, name, constants)
+        # An array or tuple that passed last time passes again (its type, dimensions and
+        # layout cannot change; its writability could, by an explicit flags assignment,
+        # which no kernel caller makes): most arguments are the same objects every step.
+        tests.append(f"({name} is _seen[{k}] or {test})" if spec[0] in ("array", "tuple") else test)
+    body = " and ".join(tests) or "True"
     source = f"def test({', '.join(names)}):\n    return {body}\n"
-    namespace = dict(constants)
+    seen: list[Any] = [None] * len(specs)
+    namespace = {**constants, "_seen": seen}
     exec(compile(source, "<planner._jit signature test>", "exec"), namespace)  # noqa: S102 -- our own specs
-    return namespace["test"]
+    test_function = namespace["test"]
+    test_function.seen = seen  # set by the caller after a match (see _AheadOfTime.__call__)
+    return test_function
 
 
 class _AheadOfTime:
@@ -193,6 +204,7 @@ class _AheadOfTime:
     def __call__(self, *args):
         for function, count, test in self._exports:
             if count == len(args) and test(*args):
+                test.seen[:] = args  # the objects that passed (held until the next call)
                 return function(*args)
         return self._kernel.dispatcher()(*args)
 

@@ -525,9 +525,12 @@ def test_ahead_of_time_signature_tests_agree_with_the_per_argument_checks():
     test = _signature_test(specs)
     checks = [_checker(spec) for spec in specs]
     assert test(*good) and all(c(a) for c, a in zip(checks, good))
-    for variant in variants:
-        args = [v if v is not None else g for v, g in zip(variant + [None] * len(good), good)]
-        assert test(*args) == all(c(a) for c, a in zip(checks, args)), variant
+    for seen in (False, True):  # True: after a match, as _AheadOfTime records it
+        if seen:
+            test.seen[:] = good
+        for variant in variants:
+            args = [v if v is not None else g for v, g in zip(variant + [None] * len(good), good)]
+            assert test(*args) == all(c(a) for c, a in zip(checks, args)), variant
     assert sum(not test(*[v if v is not None else g for v, g in zip(x + [None] * 6, good)]) for x in variants) >= 9
 
 
