@@ -7,11 +7,16 @@ and acceleration limits, the separation filter, the slide along the safety shell
 position and axis steps, the safety projection, the displacement and acceleration keepers,
 in the same order and with the same arithmetic, for every agent in one call. It needs the
 structure's closest points in compiled code, so it runs for teams without a structure or
-with a small mesh (:class:`planner.geometry.small_mesh.SmallMesh`, the thesis scenarios);
-other surfaces (open3d's scene, point clouds) keep the numpy method.
+with a small mesh (:class:`planner.geometry.small_mesh.SmallMesh`, the thesis scenarios).
+For other surfaces (open3d's scene of the turbine, point clouds) the team calls the phase
+kernels it is made of (:func:`command_kernel`, :func:`slide_step_kernel`,
+:func:`project_floor_kernel`, :func:`project_fix_kernel`, :func:`keepers_idle_kernel`)
+with the structure's closest points queried in between (motion ``_move_phases``; the
+velocity filter only: the radial barrier there keeps the numpy method).
 
 Why (cProfile of the thesis §7.6 scenario, 319 steps): the numpy ``_move`` was more than
-half of a step's ~0.55 ms, ~150 numpy calls on (4, 3) arrays a step.
+half of a step's ~0.55 ms, ~150 numpy calls on (4, 3) arrays a step; on the turbine (5,000
+landmarks x 6 UAVs) 14.7 s of a 30.7 s profiled run.
 """
 
 from __future__ import annotations
