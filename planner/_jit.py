@@ -13,8 +13,9 @@ every agent, :mod:`planner.planners.inspection.kernels`) is one such kernel too:
 against 180 us for its numpy version at 4 agents (the thesis scenario), same trajectories
 to 1e-9 m (``tests/planner/planners/test_inspection_reference.py``).
 
-The inspection planner's pair, line-search, axis and view kernels are too
-(:mod:`planner.planners.inspection.kernels`). A kernel may call another one (a module
+The inspection planner's pair, line-search, axis, view, coverage and watch kernels are too
+(:mod:`planner.planners.inspection.kernels`), and its whole motion step
+(:mod:`planner.planners.inspection.move_kernel`). A kernel may call another one (a module
 global that is ``compiled``): numba compiles the callee in, and the interpreted function
 calls the callee's wrapper, so the numpy reference of a kernel stays its own Python.
 
@@ -140,22 +141,72 @@ def _checker(spec: list) -> Callable[[Any], bool]:
     return lambda value: False
 
 
+def _test_expression(spec: list, name: str, constants: dict[str, Any]) -> str:
+    """The Python expression of :func:`_checker`'s test of ``spec`` on the variable ``name``
+    (constants it needs are added to ``constants``)."""
+    kind = spec[0]
+    if kind == "array":
+        _, dtype_name, ndim, layout, readonly = spec
+        dtype = f"_dtype{len(constants)}"
+        constants[dtype] = np.dtype(dtype_name)
+        flags = f"_flags{len(constants)}"  # read once: each .flags builds an object
+        test = (
+            f"type({name}) is _ndarray and {name}.ndim == {ndim} "
+            f"and ({name}.dtype is {dtype} or {name}.dtype == {dtype}) "
+            f"and ({flags} := {name}.flags).writeable is {not readonly}"
+        )
+        contiguous = {"C": "c_contiguous", "F": "f_contiguous"}.get(layout)
+        return f"({test} and {flags}.{contiguous})" if contiguous else f"({test})"
+    if kind == "float":
+        return f"isinstance({name}, float)"
+    if kind == "int":
+        return f"(isinstance({name}, (int, _int64)) and not isinstance({name}, bool))"
+    if kind == "bool":
+        return f"isinstance({name}, (bool, _bool))"
+    if kind == "tuple":
+        items = [_test_expression(item, f"{name}[{k}]", constants) for k, item in enumerate(spec[1])]
+        return f"(isinstance({name}, tuple) and len({name}) == {len(items)}" + "".join(f" and {t}" for t in items) + ")"
+    return "False"
+
+
+def _signature_test(specs: list) -> Callable[..., bool]:
+    """One function testing a whole argument list against ``specs`` (what :func:`_checker`
+    tests per argument), generated as a single expression: measured on move_kernel's 16
+    arguments (a tuple of 12 arrays among them), 5.3 us a call against 11 us for a loop of
+    the per-argument checks; the inspection planner makes eight such calls a step. Arrays
+    and tuples that are the objects of the last match skip their test (``seen``)."""
+    constants: dict[str, Any] = {"_ndarray": np.ndarray, "_int64": np.int64, "_bool": np.bool_}
+    names = [f"a{k}" for k in range(len(specs))]
+    tests = []
+    for k, (spec, name) in enumerate(zip(specs, names)):
+        test = _test_expression(spec, name, constants)
+        # An array or tuple that passed last time passes again (its type, dimensions and
+        # layout cannot change; its writability could, by an explicit flags assignment,
+        # which no kernel caller makes): most arguments are the same objects every step.
+        tests.append(f"({name} is _seen[{k}] or {test})" if spec[0] in ("array", "tuple") else test)
+    body = " and ".join(tests) or "True"
+    source = f"def test({', '.join(names)}):\n    return {body}\n"
+    seen: list[Any] = [None] * len(specs)
+    namespace = {**constants, "_seen": seen}
+    exec(compile(source, "<planner._jit signature test>", "exec"), namespace)  # noqa: S102 -- our own specs
+    test_function = namespace["test"]
+    test_function.seen = seen  # set by the caller after a match (see _AheadOfTime.__call__)
+    return test_function
+
+
 class _AheadOfTime:
     """Calls a kernel's exported function whose signature the arguments match, else the
     numba dispatcher (built on first need)."""
 
     def __init__(self, kernel: compiled, exports: list[tuple[Callable, list]]):
         self._kernel = kernel
-        self._exports = [(function, [_checker(spec) for spec in specs]) for function, specs in exports]
+        self._exports = [(function, len(specs), _signature_test(specs)) for function, specs in exports]
 
     def __call__(self, *args):
-        for function, checks in self._exports:
-            if len(checks) == len(args):
-                for check, arg in zip(checks, args):
-                    if not check(arg):
-                        break
-                else:
-                    return function(*args)
+        for function, count, test in self._exports:
+            if count == len(args) and test(*args):
+                test.seen[:] = args  # the objects that passed (held until the next call)
+                return function(*args)
         return self._kernel.dispatcher()(*args)
 
 

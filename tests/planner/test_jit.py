@@ -342,6 +342,114 @@ def test_inspection_front_kernel_equals_numpy():
 
 
 @needs_numba
+@pytest.mark.parametrize("truth", [True, False])
+def test_inspection_coverage_kernel_equals_numpy(truth):
+    """The compiled coverage update of a step gives the estimates, contributions and truth
+    of team ``step``'s numpy expressions bit for bit (the truth summed over agents in pair
+    order) and counts the landmarks each agent now believes finished."""
+    from planner.planners.inspection.kernels import coverage_kernel
+
+    rng = np.random.default_rng(4)
+    N, M, dt = 5, 60, 0.2
+    lists = [np.sort(rng.choice(M, rng.integers(5, 40), replace=False)) for _ in range(N)]
+    a = np.repeat(np.arange(N), [len(x) for x in lists])
+    lm = np.concatenate(lists)
+    per = np.where(rng.random(len(a)) < 0.2, 0.0, rng.random(len(a)))
+    e_hat = np.where(rng.random((N, M)) < 0.3, rng.random((N, M)) * 0.15, rng.random((N, M)))
+    e_hat[rng.random((N, M)) < 0.1] = 0.0
+    contrib, gamma = rng.random((N, M)), rng.random(M) * 3
+    # numpy: team.step
+    w = per * dt
+    old = e_hat[a, lm]
+    new = np.maximum(old - w, 0.0)
+    crossed = (old > 0) & (new <= 0)
+    e_ref, c_ref, g_ref = e_hat.copy(), contrib.copy(), gamma + np.bincount(lm, w, minlength=M)
+    e_ref[a, lm] = new
+    c_ref[a, lm] += w
+    assert 0 < crossed.sum() < len(a)
+    for kernel in (coverage_kernel, coverage_kernel.function):
+        e, c, g, counts = e_hat.copy(), contrib.copy(), gamma.copy() if truth else np.zeros(0), np.zeros(N, np.int64)
+        total = kernel(a, lm, per, dt, e, c, g, np.zeros(M), counts)
+        np.testing.assert_array_equal(e, e_ref)
+        np.testing.assert_array_equal(c, c_ref)
+        if truth:
+            np.testing.assert_array_equal(g, g_ref)
+        np.testing.assert_array_equal(counts, np.bincount(a[crossed], minlength=N))
+        assert total == crossed.sum()
+
+
+@needs_numba
+def test_inspection_watch_kernel_equals_the_numpy_method(monkeypatch):
+    """The compiled progress watch restarts the same watches and finds the same stalled
+    agents as the numpy ``_watch_progress`` (each then re-plans in both)."""
+    from planner.perception.ellipsoid import Ellipsoid, EllipsoidConfig
+    from planner.planners.inspection import DONE, POSE, InspectionConfig, InspectionTeam
+    from planner.scenario import VehicleLimits
+
+    def watched_team(jit: str):
+        monkeypatch.setenv("PLANNER_JIT", jit)
+        rng = np.random.default_rng(8)
+        q = rng.uniform(-5, 5, (30, 3))
+        m = rng.normal(size=(30, 3))
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        cfg = InspectionConfig(C_star=3.0, dt=0.1, varsigma_prime=1.0, stall_timeout=2.0)
+        veh = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.5)
+        N = 8
+        model = Ellipsoid(EllipsoidConfig(r=1.0, R=2.0))
+        team = InspectionTeam(q, m, model, cfg, veh, starts=rng.uniform(-6, 6, (N, 3)), dirs=np.ones((N, 3)))
+        team.mode[:] = POSE
+        team.mode[1] = DONE
+        team.target[:] = np.arange(N)
+        team.t = 10.0
+        team._heading = team.p + rng.normal(size=(N, 3)) * 3
+        team._heading[2] = np.nan  # flies to no point
+        team._heading[3] = team.p[3] + 0.1  # at its goal
+        team._watch_goal = team._heading.copy()
+        team._watch_goal[4] += 1.0  # another point than last step
+        team._watch_best = np.linalg.norm(team._heading - team.p, axis=1) + np.array([0, 0, 0, 0, 0, 1.0, 0.1, 0])
+        team._watch_since = np.array([9.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 8.0 + 1e-6])  # 7: watched just under 2 s
+        team._watch_progress()
+        return team
+
+    team, reference = watched_team("1"), watched_team("0")
+    assert team._watch_kernel is not None and reference._watch_kernel is None
+    for name in ("_watch_goal", "_watch_best", "_watch_since", "replans"):
+        np.testing.assert_array_equal(getattr(team, name), getattr(reference, name))
+    assert team.replans.tolist() == [0, 0, 0, 0, 0, 0, 1, 0]  # 5 got 1 m closer than its best: restarted
+
+
+@needs_numba
+def test_inspection_refresh_kernel_equals_numpy():
+    """The compiled choice of the agents whose view lists a step refreshes is the numpy
+    expressions' of team ``_refresh_views`` (moved agents, then stale line-of-sight caches
+    with the moved ones' reset), in agent order."""
+    from planner.planners.inspection import DONE
+    from planner.planners.inspection.kernels import refresh_kernel
+
+    rng = np.random.default_rng(6)
+    N = 40
+    p = rng.normal(size=(N, 3))
+    cand_ref = p + rng.normal(size=(N, 3)) * 0.6
+    cand_ref[:3] = np.inf  # never built
+    mode = np.where(rng.random(N) < 0.2, DONE, 0).astype(np.int64)
+    homing = rng.random(N) < 0.2
+    vis_t = rng.uniform(8.0, 10.0, N)
+    t, margin, period = 10.0, 0.5, 1.0
+    active = (mode != DONE) & ~homing
+    moved = np.sqrt(np.einsum("ij,ij->i", p - cand_ref, p - cand_ref)) > margin
+    need = np.flatnonzero(active & moved)
+    reset = vis_t.copy()
+    reset[need] = -np.inf
+    stale = np.flatnonzero(active & (t - reset >= period - 1e-9))
+    assert 0 < len(need) < len(stale) < N
+    for kernel in (refresh_kernel, refresh_kernel.function):
+        out_need, out_stale = np.empty(N, np.int64), np.empty(N, np.int64)
+        n_need, n_stale = kernel(p, cand_ref, mode, homing, margin, t, vis_t, period, out_need, out_stale)
+        np.testing.assert_array_equal(out_need[:n_need], need)
+        np.testing.assert_array_equal(out_stale[:n_stale], stale)
+
+
+@needs_numba
 def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     """The compiled gradient-mode commands (saturated ascent, tangent turn rate, no pitch out
     of the band at its edge) equal the numpy path of MotionMixin._controls to 1e-12, with
@@ -368,10 +476,14 @@ def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
     gn[:4] = [[0, 0, -1.0], [0, 0, 1.0], [0, 0, 1.0], [0, 0, -1.0]]  # out of and into the band at its edges
     compiled_ = team._controls(gp, gn)
     kernel, team._controls_kernel = team._controls_kernel, None
+    mixed = team._controls(gp, gn)  # the mixed-mode kernel (limit_controls_kernel) on gradient rows
+    limits, team._limit_controls_kernel = team._limit_controls_kernel, None
+    assert limits is not None
     numpy_ = team._controls(gp, gn)
-    team._controls_kernel = kernel
-    for x, y in zip(compiled_, numpy_):
+    team._controls_kernel, team._limit_controls_kernel = kernel, limits
+    for x, y, z in zip(compiled_, numpy_, mixed):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z, y, rtol=0, atol=1e-12)
     assert np.linalg.norm(numpy_[0], axis=1).max() == pytest.approx(1.0)  # saturated at v_max
     # Out of the band at its edge: no turn left (the gradient was all pitch); into it: kept.
     assert np.linalg.norm(compiled_[1][[0, 2]], axis=1).max() < 1e-12
@@ -379,6 +491,47 @@ def test_inspection_gradient_controls_kernel_equals_numpy(monkeypatch):
 
 
 # ------------------------------------------------------------------ ahead-of-time kernels
+
+
+def test_ahead_of_time_signature_tests_agree_with_the_per_argument_checks():
+    """The generated whole-signature test of an export (planner._jit._signature_test)
+    accepts exactly the argument lists every per-argument check (``_checker``) accepts."""
+    from planner._jit import _checker, _signature_test
+
+    specs = [
+        ["array", "float64", 2, "C", False],
+        ["array", "int64", 1, "A", True],
+        ["float"],
+        ["int"],
+        ["bool"],
+        ["tuple", [["array", "float64", 1, "C", False], ["float"]]],
+    ]
+    frozen = np.zeros(3, dtype=np.int64)
+    frozen.flags.writeable = False
+    good = [np.zeros((2, 3)), frozen, 1.5, 3, True, (np.zeros(2), 2.0)]
+    variants = [
+        [np.zeros((2, 3), dtype=np.float32)],  # dtype
+        [np.zeros((3, 2)).T],  # layout
+        [np.zeros(3)],  # dimensions
+        [None, np.zeros(3, dtype=np.int64)],  # writable where read-only is exported
+        [None, None, 1],  # int for float
+        [None, None, None, True],  # bool for int
+        [None, None, None, np.int64(4)],
+        [None, None, None, None, np.bool_(False)],
+        [None, None, None, None, None, (np.zeros(2), 2.0, 1.0)],  # tuple length
+        [None, None, None, None, None, [np.zeros(2), 2.0]],  # list for tuple
+        [None, None, None, None, None, (np.zeros(4)[::2], 2.0)],  # strided item
+    ]
+    test = _signature_test(specs)
+    checks = [_checker(spec) for spec in specs]
+    assert test(*good) and all(c(a) for c, a in zip(checks, good))
+    for seen in (False, True):  # True: after a match, as _AheadOfTime records it
+        if seen:
+            test.seen[:] = good
+        for variant in variants:
+            args = [v if v is not None else g for v, g in zip(variant + [None] * len(good), good)]
+            assert test(*args) == all(c(a) for c, a in zip(checks, args)), variant
+    assert sum(not test(*[v if v is not None else g for v, g in zip(x + [None] * 6, good)]) for x in variants) >= 9
 
 
 def _aot_or_skip():
@@ -452,9 +605,9 @@ def test_arguments_no_export_matches_go_to_the_dispatcher_and_writes_land():
     assert timing._held_speeds_kernel._dispatcher is not None
     frozen = speeds.copy()
     frozen.flags.writeable = False
-    checks = kernel._exports[0][1]
-    assert not checks[0](frozen) and not checks[0](speeds.astype(np.float32)) and checks[0](speeds)
-    assert not checks[1](1) and checks[1](1.0) and checks[1](np.float64(1.0))
+    test = kernel._exports[0][2]  # the export's signature test: (speeds, float, float)
+    assert not test(frozen, 0.5, 0.2) and not test(speeds.astype(np.float32), 0.5, 0.2) and test(speeds, 0.5, 0.2)
+    assert not test(speeds, 1, 0.2) and test(speeds, 1.0, 0.2) and test(speeds, np.float64(1.0), 0.2)
 
 
 def test_a_stale_manifest_is_ignored(tmp_path, monkeypatch):

@@ -103,6 +103,10 @@ class TeamState:
     _roadmap: Roadmap | None
     _d_lb: np.ndarray
     _heading: np.ndarray
+    _move_cache: tuple | None
+    _line_search_limits: tuple[np.ndarray, np.ndarray] | None
+    """The line search kernel's ``(lim, band)`` arrays (None: not built yet)."""
+    """``(kernel, mesh, prm)`` of the compiled motion step (None: the numpy one); set at the first step."""
     goal_p: np.ndarray
     goal_n: np.ndarray
     _retarget_t: np.ndarray
@@ -116,6 +120,10 @@ class TeamState:
     _pair_kernels: Any
     _turn_kernel: Any
     _front_kernel: Any
+    _coverage_kernel: Any
+    _watch_kernel: Any
+    _limit_controls_kernel: Any
+    _refresh_kernel: Any
     _controls_kernel: Any
     """Compiled :func:`~planner.planners.inspection.kernels.turn_kernel`, or None (numpy path)."""
     """``(evaluate, line search)`` compiled dispatchers, or None (numpy path)."""
