@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -147,6 +147,8 @@ class TourCoverBound:
     cuts: int
     """Connectivity cuts added (``cut_rounds``)."""
     wall_time_s: float
+    option_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """``(L V,)`` the options' values in the last solve's LP solution (0 where none solved)."""
 
 
 def tour_cover_bound(
@@ -165,6 +167,7 @@ def tour_cover_bound(
     fixed: np.ndarray | None = None,
     cut_rounds: int = 0,
     time_limit_s: float | None = None,
+    solver: str = "simplex",
 ) -> TourCoverBound:
     """The set cover and the tours' degrees in one LP (see the module docstring).
 
@@ -180,7 +183,11 @@ def tour_cover_bound(
     no home in it, must be left at least as much as its most chosen pose ``w`` is chosen:
     ``f(S -> out) + g(S) + s_out(S) >= X_w`` (a route through ``w`` leaves ``S`` by a
     modelled edge, a landing or a far leg). Off by default: on the statue +0.5 % of bound
-    for twice the CPU."""
+    for twice the CPU. ``solver``: ``"simplex"`` (HiGHS' dual simplex, warm-started between
+    solves) or ``"ipm"`` (interior point without crossover: its duals are as good for the
+    certified bound, and on large dense instances it is several times faster -- the quick
+    wind turbine's 128k nonzeros: 11.6 s CPU against 39 s -- but slower on small ones: the
+    open tower 11.5 s against 2.2 s)."""
     import highspy  # optional solver dependency, as in setcover
 
     t0 = time.perf_counter()
@@ -192,6 +199,8 @@ def tour_cover_bound(
     L = A.shape[0] // max(V, 1)
     if A.shape[0] != L * V or hover.shape != (A.shape[0],) or need.shape != (A.shape[1],) or N == 0:
         raise ValueError("tour bound: A must be (L V, M), hover (L V,), need (M,), homes (N >= 1, 3)")
+    if solver not in ("simplex", "ipm"):
+        raise ValueError(f"tour bound: solver must be 'simplex' or 'ipm', not {solver!r}")
     rows = np.flatnonzero(need > 0) if rows is None else np.asarray(rows, dtype=np.int64)
     rows = rows[need[rows] > 0]
     if len(rows) == 0:
@@ -308,8 +317,11 @@ def tour_cover_bound(
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
-    # Dual simplex: on the statue 9 s CPU against 21 s for IPM and minutes for primal.
-    h.setOptionValue("solver", "simplex")
+    # Dual simplex: on the statue 9 s CPU against 21 s for IPM with crossover and minutes
+    # for primal simplex.
+    h.setOptionValue("solver", solver)
+    if solver == "ipm":
+        h.setOptionValue("run_crossover", "off")
     h.passModel(lp)
     home_idx = (n_row - 2, n_row - 1)
     cuts: list[sparse.csr_matrix] = []
@@ -346,10 +358,19 @@ def tour_cover_bound(
         v = np.concatenate([np.ones(len(edge) + 2 * len(member)), -np.ones(L * len(bad))])
         return rows_of(r, c, v, len(bad))
 
-    work: list[float] = []
+    # W(n) for n = 1..N from as few solves as possible: the duals of the solve at any n'
+    # bound W(n) for every n (the Lagrangian with the take-off and landing rows at n, weak
+    # duality), and W never falls as n grows (a plan of n + 1 take-offs has n). Solve n = N
+    # first (on the turbine W grows ~21 s per UAV, so its duals alone settle the minimum),
+    # then the n of the lowest W(n) / n while that n is not yet solved.
+    work = np.zeros(N)
+    solved: set[int] = set()
     exact, x = True, np.zeros(n_col)
-    for n in range(1, N + 1):
-        row_lo[home_idx[0] : home_idx[1] + 1] = n
+
+    def solve_at(n: int) -> np.ndarray | None:
+        """Solve with ``n`` take-offs and landings (and ``cut_rounds`` of cuts); the last
+        duals (None when none came)."""
+        nonlocal row_lo, row_hi, x, exact
         for r in home_idx:
             h.changeRowBounds(r, float(n), inf)
         y, settled = None, False
@@ -383,14 +404,29 @@ def tour_cover_bound(
             )
         exact &= settled
         if y is None:
-            work.append(work[-1] if work else 0.0)  # W(n) never falls as n grows
-            continue
+            return None
         # Duals of rows added after the last solve are 0: still a bound (weak duality).
-        y = np.concatenate([y, np.zeros(len(row_lo) - len(y))])
+        return np.concatenate([y, np.zeros(len(row_lo) - len(y))])
+
+    n = N
+    while True:
+        solved.add(n)
+        y = solve_at(n)
+        if y is None:
+            break
         MT = sparse.vstack([M, *cuts]).T.tocsr()
-        bound = _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y)
-        work.append(max(bound, work[-1] if work else 0.0))
-    value = min(w / n for n, w in enumerate(work, start=1))
+        for m in range(1, N + 1):
+            row_lo[home_idx[0] : home_idx[1] + 1] = m
+            work[m - 1] = max(work[m - 1], _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y))
+        work = np.maximum.accumulate(work)
+        n = int(np.argmin(work / np.arange(1, N + 1))) + 1
+        if n in solved:
+            break
+    # The minimum sits at an n not solved to optimality when a solve was cut short.
+    exact &= n in solved
+    value = float(np.min(work / np.arange(1, N + 1)))
+    option_x = np.zeros(A.shape[0])
+    option_x[opt] = np.clip(x[: L * P], 0.0, 1.0)
     return TourCoverBound(
         value_s=float(max(value, 0.0)),
         work_s=[float(w) for w in work],
@@ -399,6 +435,7 @@ def tour_cover_bound(
         columns=int(n_col),
         cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
+        option_x=option_x,
     )
 
 

@@ -62,15 +62,16 @@ class ViewpointsConfig:
     """Nearest poses each candidate pose gets travel edges to in the tour-and-cover LP of the
     stop-and-shoot lower bound (0..64; 0: no such LP, the cover LP's bound alone). More
     neighbours, a tighter bound and a larger LP."""
-    tour_bound_time_s: float = param(default=10.0, unit="s", ge=0.1, le=3600)
+    tour_bound_time_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the tour-and-cover LP, s (0.1..3600); past it the dual bounds
     found so far are kept (weaker, still valid), and a first solve cut short leaves the
     cover LP's bound alone."""
-    tour_bound_max_nonzeros: int = param(default=100_000, ge=0, le=100_000_000)
+    tour_bound_max_nonzeros: int = param(default=300_000, ge=0, le=100_000_000)
     """Largest option x landmark perception matrix (its nonzeros, 0..1e8) for which the
-    tour-and-cover LP is solved; above it the cover LP's bound alone (the LP's first solve
-    grows fast: ~0.2-6 s CPU at 16k-54k nonzeros -- panel field, bridge pier, statue, open
-    tower -- but ~45 s for the quick wind turbine's 128k)."""
+    tour-and-cover LP is solved; above it the cover LP's bound alone (the LP grows fast:
+    ~0.2-5 s CPU at 16k-54k nonzeros -- panel field, bridge pier, statue, open tower -- and
+    ~12 s by interior point for the quick wind turbine's 128k; the 20k-landmark turbine has
+    2.4M)."""
     routing_time_s: float = param(default=6.0, unit="s", ge=0.1, le=3600)
     """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
     (0.1..3600)."""

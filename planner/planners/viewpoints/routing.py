@@ -27,6 +27,7 @@ there. Routes are scored by their makespan with sorties.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 from dataclasses import dataclass, field
@@ -48,6 +49,9 @@ __all__ = [
     "mission_time",
     "RoutingResult",
     "RoutingError",
+    "balance_routes",
+    "improve_route",
+    "route_time",
 ]
 
 # Time unit of the integer VRP matrices, s.
@@ -303,6 +307,8 @@ class RoutingResult:
     makespan: float
     solves: int
     wall_time_s: float
+    solver_makespan: float = math.nan
+    """Makespan of the VRP solver's routes before :func:`balance_routes`, s."""
 
 
 def solve_min_makespan(
@@ -388,9 +394,180 @@ def solve_min_makespan(
             hi = min(hi, span)
         else:
             lo = T
+    # PyVRP minimises total time under a shift; the longest route is then polished directly.
+    solved = best[0]
+    polished = balance_routes(best[1], travel, service)
+    sorties, times = score(polished)
+    if float(times.max()) < best[0] - 1e-9:
+        best = (float(times.max()), polished, sorties, times)
     return RoutingResult(
-        routes=best[1], sorties=best[2], times=best[3], makespan=best[0], solves=solves, wall_time_s=_now() - t0
+        routes=best[1],
+        sorties=best[2],
+        times=best[3],
+        makespan=best[0],
+        solves=solves,
+        wall_time_s=_now() - t0,
+        solver_makespan=solved,
     )
+
+
+def route_time(route: list[int], home: int, travel: np.ndarray, service: np.ndarray) -> float:
+    """Home-to-home time of one route flown as a single sortie, s."""
+    seq = [home, *route, home]
+    return float(travel[seq[:-1], seq[1:]].sum() + service[route].sum())
+
+
+def _two_opt(seq: list[int], travel: np.ndarray) -> list[int]:
+    """Best-improvement 2-opt of a closed sequence ``seq`` (first and last stop fixed) on a
+    symmetric ``travel``: reverse ``seq[i+1..j]`` while that shortens it."""
+    s = np.asarray(seq)
+    while len(s) >= 4:
+        a, b = s[:-1], s[1:]
+        # delta[i, j]: edges (a_i, b_i), (a_j, b_j) replaced by (a_i, a_j), (b_i, b_j).
+        delta = (
+            travel[a[:, None], a[None, :]]
+            + travel[b[:, None], b[None, :]]
+            - travel[a, b][:, None]
+            - travel[a, b][None, :]
+        )
+        delta[np.tril_indices(len(a), k=1)] = 0.0
+        i, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
+        if delta[i, j] >= -1e-9:
+            break
+        s = np.concatenate([s[: i + 1], s[i + 1 : j + 1][::-1], s[j + 1 :]])
+    return s.tolist()
+
+
+def _or_opt(seq: list[int], travel: np.ndarray, longest: int = 3) -> list[int]:
+    """Best-improvement or-opt of a closed sequence: move a run of 1..``longest``
+    consecutive stops (either way round) to another place while that shortens it."""
+    s = np.asarray(seq)
+    while True:
+        n = len(s)
+        best_delta, best_seq = -1e-9, None
+        for L in range(1, min(longest, n - 2) + 1):
+            for i in range(1, n - L):
+                seg = s[i : i + L]
+                prev, nxt = s[i - 1], s[i + L]
+                gain = travel[prev, seg[0]] + travel[seg[-1], nxt] - travel[prev, nxt]
+                rest = np.concatenate([s[:i], s[i + L :]])
+                a, b = rest[:-1], rest[1:]
+                base = travel[a, b]
+                fwd = travel[a, seg[0]] + travel[seg[-1], b] - base
+                fwd[i - 1] = np.inf  # back where it was
+                bwd = travel[a, seg[-1]] + travel[seg[0], b] - base
+                for cost, moved in ((fwd, seg), (bwd, seg[::-1])):
+                    k = int(np.argmin(cost))
+                    if cost[k] - gain < best_delta:
+                        best_delta = float(cost[k] - gain)
+                        best_seq = np.concatenate([rest[: k + 1], moved, rest[k + 1 :]])
+        if best_seq is None:
+            break
+        s = best_seq
+    return s.tolist()
+
+
+def improve_route(route: list[int], home: int, travel: np.ndarray) -> list[int]:
+    """``route`` reordered by 2-opt and or-opt until neither shortens it (travel must be
+    symmetric for 2-opt's reversals; otherwise or-opt alone)."""
+    if len(route) < 2:
+        return list(route)
+    seq = [home, *route, home]
+    symmetric = bool(np.allclose(travel, travel.T))
+    while True:
+        before = float(travel[seq[:-1], seq[1:]].sum())
+        if symmetric:
+            seq = _two_opt(seq, travel)
+        seq = _or_opt(seq, travel)
+        if float(travel[seq[:-1], seq[1:]].sum()) >= before - 1e-9:
+            break
+    return seq[1:-1]
+
+
+def balance_routes(
+    routes: list[list[int]], travel: np.ndarray, service: np.ndarray, *, max_moves: int = 10_000
+) -> list[list[int]]:
+    """Local search on the makespan of ``routes`` (route ``i`` from and to home ``i``, each
+    flown as one sortie): each route polished by 2-opt / or-opt, then, while it lowers the
+    longest route without making another as long, a stop of the longest route moved to its
+    cheapest place in another route or swapped with a stop of another route. Every accepted
+    move lowers the longest route's time or, at equal makespan, the number of routes at it,
+    so the search ends."""
+    routes = [improve_route(r, i, travel) for i, r in enumerate(routes)]
+    N = len(routes)
+    times = np.array([route_time(r, i, travel, service) for i, r in enumerate(routes)])
+    for _ in range(max_moves):
+        k = int(np.argmax(times))
+        span = times[k]
+        rk = routes[k]
+        if not rk:
+            break
+        seq_k = np.array([k, *rk, k])
+        u = seq_k[1:-1]
+        pu, nu = seq_k[:-2], seq_k[2:]
+        removal = travel[pu, u] + travel[u, nu] - travel[pu, nu] + service[u]  # time saved
+        best = None  # (new max of the two routes, sum, move)
+        for j in range(N):
+            if j == k:
+                continue
+            seq_j = np.array([j, *routes[j], j])
+            a, b = seq_j[:-1], seq_j[1:]
+            # Relocate u (row) between a[e] and b[e] (column).
+            insert = travel[u[:, None], a[None, :]] + travel[u[:, None], b[None, :]] - travel[a, b][None, :]
+            insert += service[u][:, None]
+            new_k = span - removal[:, None]
+            new_j = times[j] + insert
+            worse = np.maximum(new_k, new_j)
+            i_best, e_best = np.unravel_index(int(np.argmin(worse)), worse.shape)
+            cand = (
+                float(worse[i_best, e_best]),
+                float(new_k[i_best, 0] + new_j[i_best, e_best]),
+                ("move", j, i_best, e_best),
+            )
+            if best is None or cand[:2] < best[:2]:
+                best = cand
+            if len(routes[j]):
+                v = seq_j[1:-1]
+                pv, nv = seq_j[:-2], seq_j[2:]
+                # Swap u (row) with v (column): each takes the other's place.
+                dk = (
+                    travel[pu[:, None], v[None, :]]
+                    + travel[v[None, :], nu[:, None]]
+                    - (travel[pu, u] + travel[u, nu])[:, None]
+                )
+                dk += service[v][None, :] - service[u][:, None]
+                dj = (
+                    travel[pv[None, :], u[:, None]]
+                    + travel[u[:, None], nv[None, :]]
+                    - (travel[pv, v] + travel[v, nv])[None, :]
+                )
+                dj += service[u][:, None] - service[v][None, :]
+                worse = np.maximum(span + dk, times[j] + dj)
+                i_best, e_best = np.unravel_index(int(np.argmin(worse)), worse.shape)
+                cand = (
+                    float(worse[i_best, e_best]),
+                    float(span + dk[i_best, e_best] + times[j] + dj[i_best, e_best]),
+                    ("swap", j, i_best, e_best),
+                )
+                if cand[:2] < best[:2]:
+                    best = cand
+        if best is None or best[0] >= span - 1e-6:
+            break
+        kind, j, i_best, e_best = best[2]
+        stop = rk[i_best]
+        new_k_route = rk[:i_best] + rk[i_best + 1 :]
+        if kind == "move":
+            new_j_route = routes[j][:e_best] + [stop] + routes[j][e_best:]
+        else:
+            new_j_route = list(routes[j])
+            other = new_j_route[e_best]
+            new_j_route[e_best] = stop
+            new_k_route.insert(i_best, other)
+        routes[k] = improve_route(new_k_route, k, travel)
+        routes[j] = improve_route(new_j_route, j, travel)
+        times[k] = route_time(routes[k], k, travel, service)
+        times[j] = route_time(routes[j], j, travel, service)
+    return routes
 
 
 def _now() -> float:

@@ -62,6 +62,10 @@ _PITCH_MARGIN_DEG = 1.0
 
 _SUPPORT_X = 0.01
 """Options the LP gives more than this share go into the ILP of large instances."""
+_TOUR_SIMPLEX_NONZEROS = 100_000
+"""The tour-and-cover LP by dual simplex up to this many perception nonzeros, by interior
+point above (CPU s, simplex / interior point: open tower 54k 2.2 / 11.5, statue 29k 5.0 / 4.0,
+quick wind turbine 128k 39 / 11.6)."""
 _LP_STALL = 1e-3
 """Row generation stops once a round raises the LP bound by less than this fraction (the
 turbine at 20k landmarks: 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less)."""
@@ -341,6 +345,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             neighbours=config.tour_bound_neighbours,
             rows=relaxation.active if relaxation is not None else None,
             time_limit_s=config.tour_bound_time_s,
+            solver="simplex" if A.nnz <= _TOUR_SIMPLEX_NONZEROS else "ipm",
         )
         cover.update(
             tour_bound_s=tour.value_s,

@@ -83,7 +83,14 @@ def _brute_force_makespan(A, hover, need, points, dirs, homes) -> float:
 def test_tour_bound_is_below_the_brute_force_optimum(seed):
     A, hover, need, points, dirs, homes = _tiny(seed)
     optimum = _brute_force_makespan(A, hover, need, points, dirs, homes)
-    for k, cuts in ((1, 0), (2, 0), (4, 0), (2, 10), (4, 10)):
+    for k, cuts, solver in (
+        (1, 0, "simplex"),
+        (2, 0, "simplex"),
+        (4, 0, "simplex"),
+        (4, 0, "ipm"),
+        (2, 10, "simplex"),
+        (4, 10, "simplex"),
+    ):
         bound = tour_cover_bound(
             A,
             hover,
@@ -96,9 +103,12 @@ def test_tour_bound_is_below_the_brute_force_optimum(seed):
             omega_max=OMEGA,
             neighbours=k,
             cut_rounds=cuts,
+            solver=solver,
         )
         assert bound.exact
-        assert 0 < bound.value_s <= optimum + 1e-6, (k, cuts, bound.value_s, optimum)
+        assert 0 < bound.value_s <= optimum + 1e-6, (k, cuts, solver, bound.value_s, optimum)
+        # W(n) never falls as n grows, though only some n are solved (the others from duals).
+        assert np.all(np.diff(bound.work_s) >= 0)
         # W(n) / n is the busiest of n UAVs' share at best: the minimum over n is reported.
         assert bound.value_s == pytest.approx(min(w / n for n, w in enumerate(bound.work_s, start=1)))
 
@@ -181,3 +191,14 @@ def test_tour_bound_charges_far_legs_half_the_next_nearest_at_each_end():
     assert optimum == pytest.approx(4.0 + t(10.0) + 2 * t(0.5) + t(19.5) + t(10.5))
     assert bound.value_s == pytest.approx(4.0 + t(10.0) + 2 * t(0.5) + t(9.5) + 0.5 * t(19.5) + 0.5 * t(20.0))
     assert bound.value_s < optimum
+
+
+def test_interior_point_and_simplex_give_the_same_bound_and_a_bad_solver_is_refused():
+    A, hover, need, points, dirs, homes = _tiny(5)
+    kw = dict(v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=3)
+    simplex = tour_cover_bound(A, hover, need, points, dirs, homes, **kw)
+    ipm = tour_cover_bound(A, hover, need, points, dirs, homes, solver="ipm", **kw)
+    assert ipm.exact and simplex.exact
+    assert ipm.value_s == pytest.approx(simplex.value_s, rel=1e-6)
+    with pytest.raises(ValueError, match="solver"):
+        tour_cover_bound(A, hover, need, points, dirs, homes, solver="barrier", **kw)
