@@ -62,13 +62,16 @@ _PITCH_MARGIN_DEG = 1.0
 
 _SUPPORT_X = 0.01
 """Options the LP gives more than this share go into the ILP of large instances."""
+_CORE_X = 0.1
+"""Options the LP gives more than this share go into the first, smaller ILP."""
 _TOUR_SIMPLEX_NONZEROS = 100_000
 """The tour-and-cover LP by dual simplex up to this many perception nonzeros, by interior
 point above (CPU s, simplex / interior point: open tower 54k 2.2 / 11.5, statue 29k 5.0 / 4.0,
 quick wind turbine 128k 39 / 11.6)."""
-_LP_STALL = 1e-3
+_LP_STALL = 5e-3
 """Row generation stops once a round raises the LP bound by less than this fraction (the
-turbine at 20k landmarks: 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less)."""
+turbine at 20k landmarks: 761.45 s after 5 rounds against 762.0 s after 6 at 1e-3, 0.8 s CPU
+less; 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less, when measured first)."""
 
 
 def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
@@ -242,39 +245,49 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             chosen = rounded
     # The exact ILP over every option on small instances; on large ones over the options the
     # LP uses and the best cover so far (its incumbent): the LP's support holds nearly every
-    # option of a good cover, and that ILP has a few hundred columns (turbine, 20k landmarks:
-    # ~790 options, cover cost 1097 s greedy -> 849 s LP rounding -> 823 s ILP in 5 s).
-    options = None
+    # option of a good cover, and that ILP has a few hundred columns. First, with half the
+    # time, over the options the LP gives more than _CORE_X (a smaller ILP finds good covers
+    # sooner: turbine at 20k landmarks, cover cost 849 s LP rounding -> 823 s in 5 s over
+    # the 793 options above _SUPPORT_X, but 792 s over the 403 above _CORE_X then those).
+    scopes: list[tuple[str, np.ndarray]] = []
     if (need > 0).any() and config.exact_max_candidates > 0:
+        if relaxation is not None:
+            scopes.append(("lp_core", np.union1d(useful[relaxation.x > _CORE_X], chosen)))
         if len(useful) <= config.exact_max_candidates:
-            scope, options = "all", useful
+            scopes.append(("all", useful))
         elif relaxation is not None:
-            scope, options = "lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)
-    if options is not None and len(options) <= config.exact_max_candidates:
+            scopes.append(("lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)))
+    scopes = [(name, opts) for name, opts in scopes if len(opts) <= config.exact_max_candidates]
+    t_ilp = time.perf_counter()
+    for k, (scope, options) in enumerate(scopes):
+        # chosen is among the options of every scope (each holds the best cover so far).
+        options = np.union1d(options, chosen)
+        share = 0.5 if k < len(scopes) - 1 else 1.0
+        left = share * config.ilp_time_limit_s - (time.perf_counter() - t_ilp)
         try:
             exact = exact_cover(
                 A[options],
                 cost[options],
                 need,
-                time_limit_s=config.ilp_time_limit_s,
-                start=np.searchsorted(options, chosen),  # chosen is among the options (both scopes)
+                time_limit_s=max(left, 0.1),
+                start=np.searchsorted(options, chosen),
             )
         except RuntimeError as exc:
             cover["ilp_error"] = str(exc)
-        else:
-            cover.update(
-                {
-                    "ilp_scope": scope,
-                    "ilp_options": int(len(options)),
-                    "ilp_cost_s": exact.cost,
-                    "ilp_count": int(len(exact.selected)),
-                    "ilp_optimal": exact.optimal,
-                    "ilp_bound_s": exact.bound,
-                    "ilp_wall_time_s": exact.wall_time_s,
-                }
-            )
-            if exact.cost < cost[chosen].sum():
-                chosen = options[exact.selected]
+            continue
+        cover.update(
+            {
+                "ilp_scope": scope,
+                "ilp_options": int(len(options)),
+                "ilp_cost_s": min(exact.cost, float(cost[chosen].sum())),
+                "ilp_count": int(len(exact.selected)),
+                "ilp_optimal": exact.optimal,
+                "ilp_bound_s": exact.bound,
+                "ilp_wall_time_s": time.perf_counter() - t_ilp,
+            }
+        )
+        if exact.cost < cost[chosen].sum():
+            chosen = options[exact.selected]
     chosen = prune_cover(A, cost, need, chosen)
     cover["selected_cost_s"] = float(cost[chosen].sum())
     # Two levels of one pose: one stop hovering the longer time sees what both see.

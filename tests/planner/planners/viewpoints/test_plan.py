@@ -236,3 +236,16 @@ def test_flipping_routes_shortens_a_crowded_fleet_and_keeps_separation(tmp_path)
     for i in range(len(pos)):
         for j in range(i + 1, len(pos)):
             assert np.linalg.norm(pos[i] - pos[j], axis=1).min() >= 1.0 - 0.05
+
+
+def test_the_ilp_ends_over_every_option_and_its_cover_is_the_cheapest(blocks_plan):
+    # The small first ILP (the LP's core options) only seeds the one over every option.
+    _, result = blocks_plan
+    cover = result.extra["viewpoints"]["cover"]
+    assert cover["ilp_scope"] == "all" and cover["ilp_optimal"]
+    assert cover["selected_cost_s"] == pytest.approx(cover["ilp_cost_s"])
+    assert (
+        cover["lp_bound_s"] - 1e-6
+        <= cover["selected_cost_s"]
+        <= min(cover["greedy_cost_s"], cover["lp_rounding_cost_s"])
+    )
