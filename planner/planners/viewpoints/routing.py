@@ -58,6 +58,8 @@ __all__ = [
 _TICK = 0.01
 # Penalty per unit of time beyond the shift duration, relative to one unit of flight time.
 _OVERTIME_COST = 200
+# VRP solves of the makespan search (the budget split evenly between them).
+_MAKESPAN_SOLVES = 6
 
 
 class RoutingError(ValueError):
@@ -375,7 +377,7 @@ def solve_min_makespan(
     # Start: a shift at the average work (a lower-ish guess); then bisection on the shift.
     work = float(service[N:].sum() + np.sort(travel[N:, N:] + np.eye(P - N) * 1e18, axis=1)[:, 0].sum())
     guess = max(lower, work / N)
-    n_solves = 6
+    n_solves = _MAKESPAN_SOLVES
     per = budget_s / n_solves
     best_sol, routes = solve(int(guess / _TICK), per)
     sorties, times = score(routes)
@@ -484,87 +486,90 @@ def improve_route(route: list[int], home: int, travel: np.ndarray) -> list[int]:
     return seq[1:-1]
 
 
+def _exchanges(k: int, j: int, routes, times, travel, service):
+    """New times of routes ``k`` and ``j`` after each move of a stop of route ``k`` into
+    route ``j`` (``relocate[i, e]``: stop ``i`` inserted before the ``e``-th leg of ``j``)
+    and each swap of a stop of ``k`` with one of ``j`` (``swap[i, e]``: with stop ``e``), as
+    ``(new_k, new_j)`` array pairs."""
+    seq_k = np.array([k, *routes[k], k])
+    u, pu, nu = seq_k[1:-1], seq_k[:-2], seq_k[2:]
+    removal = travel[pu, u] + travel[u, nu] - travel[pu, nu] + service[u]
+    seq_j = np.array([j, *routes[j], j])
+    a, b = seq_j[:-1], seq_j[1:]
+    insert = travel[u[:, None], a[None, :]] + travel[u[:, None], b[None, :]] - travel[a, b][None, :]
+    relocate = (
+        np.broadcast_to((times[k] - removal)[:, None], insert.shape),
+        times[j] + insert + service[u][:, None],
+    )
+    v, pv, nv = seq_j[1:-1], seq_j[:-2], seq_j[2:]
+    dk = travel[pu[:, None], v[None, :]] + travel[v[None, :], nu[:, None]] - (travel[pu, u] + travel[u, nu])[:, None]
+    dj = travel[pv[None, :], u[:, None]] + travel[u[:, None], nv[None, :]] - (travel[pv, v] + travel[v, nv])[None, :]
+    gain = service[v][None, :] - service[u][:, None]
+    swap = (times[k] + dk + gain, times[j] + dj - gain)
+    return relocate, swap
+
+
 def balance_routes(
     routes: list[list[int]], travel: np.ndarray, service: np.ndarray, *, max_moves: int = 10_000
 ) -> list[list[int]]:
     """Local search on the makespan of ``routes`` (route ``i`` from and to home ``i``, each
-    flown as one sortie): each route polished by 2-opt / or-opt, then, while it lowers the
-    longest route without making another as long, a stop of the longest route moved to its
-    cheapest place in another route or swapped with a stop of another route. Every accepted
-    move lowers the longest route's time or, at equal makespan, the number of routes at it,
-    so the search ends."""
+    flown as one sortie), every route kept polished by 2-opt / or-opt. Moves: a stop moved
+    to its cheapest place in another route, or swapped with a stop of another route. While
+    one lowers the longest route without making the other as long, the best such is made;
+    when none does, the move between any two routes that most shortens their sum while
+    neither becomes longer than the longest (slack for the next round). Each move lowers
+    the makespan, or the number of routes at it, or (at the same longest routes) the total
+    time, so the search ends."""
     routes = [improve_route(r, i, travel) for i, r in enumerate(routes)]
     N = len(routes)
     times = np.array([route_time(r, i, travel, service) for i, r in enumerate(routes)])
+
+    def best_of(k: int, j: int, score):
+        """The move of a stop of ``k`` with ``j`` minimising ``score(new_k, new_j)``."""
+        best = None
+        for kind, (new_k, new_j) in zip(("move", "swap"), _exchanges(k, j, routes, times, travel, service)):
+            if new_k.size == 0:
+                continue
+            value = score(new_k, new_j)
+            i, e = np.unravel_index(int(np.argmin(value)), value.shape)
+            if best is None or value[i, e] < best[0]:
+                best = (float(value[i, e]), float(new_k[i, e]), float(new_j[i, e]), (kind, k, j, int(i), int(e)))
+        return best
+
     for _ in range(max_moves):
         k = int(np.argmax(times))
-        span = times[k]
-        rk = routes[k]
-        if not rk:
+        span = float(times[k])
+        move = None
+        if routes[k]:
+            # Lower the longest route; ties by the pair's sum.
+            for j in range(N):
+                if j != k:
+                    cand = best_of(k, j, lambda nk, nj: np.maximum(nk, nj) + 1e-6 * (nk + nj))
+                    if cand is not None and max(cand[1], cand[2]) < span - 1e-6 and (move is None or cand[0] < move[0]):
+                        move = cand
+        if move is None:
+            # Shorten some pair's sum, neither route becoming the longest.
+            for k2 in range(N):
+                for j in range(N):
+                    if j == k2 or not routes[k2]:
+                        continue
+                    before = times[k2] + times[j]
+                    cand = best_of(
+                        k2, j, lambda nk, nj: np.where(np.maximum(nk, nj) < span - 1e-6, nk + nj - before, np.inf)
+                    )
+                    if cand is not None and cand[0] < -1e-6 and (move is None or cand[0] < move[0]):
+                        move = cand
+        if move is None:
             break
-        seq_k = np.array([k, *rk, k])
-        u = seq_k[1:-1]
-        pu, nu = seq_k[:-2], seq_k[2:]
-        removal = travel[pu, u] + travel[u, nu] - travel[pu, nu] + service[u]  # time saved
-        best = None  # (new max of the two routes, sum, move)
-        for j in range(N):
-            if j == k:
-                continue
-            seq_j = np.array([j, *routes[j], j])
-            a, b = seq_j[:-1], seq_j[1:]
-            # Relocate u (row) between a[e] and b[e] (column).
-            insert = travel[u[:, None], a[None, :]] + travel[u[:, None], b[None, :]] - travel[a, b][None, :]
-            insert += service[u][:, None]
-            new_k = span - removal[:, None]
-            new_j = times[j] + insert
-            worse = np.maximum(new_k, new_j)
-            i_best, e_best = np.unravel_index(int(np.argmin(worse)), worse.shape)
-            cand = (
-                float(worse[i_best, e_best]),
-                float(new_k[i_best, 0] + new_j[i_best, e_best]),
-                ("move", j, i_best, e_best),
-            )
-            if best is None or cand[:2] < best[:2]:
-                best = cand
-            if len(routes[j]):
-                v = seq_j[1:-1]
-                pv, nv = seq_j[:-2], seq_j[2:]
-                # Swap u (row) with v (column): each takes the other's place.
-                dk = (
-                    travel[pu[:, None], v[None, :]]
-                    + travel[v[None, :], nu[:, None]]
-                    - (travel[pu, u] + travel[u, nu])[:, None]
-                )
-                dk += service[v][None, :] - service[u][:, None]
-                dj = (
-                    travel[pv[None, :], u[:, None]]
-                    + travel[u[:, None], nv[None, :]]
-                    - (travel[pv, v] + travel[v, nv])[None, :]
-                )
-                dj += service[u][:, None] - service[v][None, :]
-                worse = np.maximum(span + dk, times[j] + dj)
-                i_best, e_best = np.unravel_index(int(np.argmin(worse)), worse.shape)
-                cand = (
-                    float(worse[i_best, e_best]),
-                    float(span + dk[i_best, e_best] + times[j] + dj[i_best, e_best]),
-                    ("swap", j, i_best, e_best),
-                )
-                if cand[:2] < best[:2]:
-                    best = cand
-        if best is None or best[0] >= span - 1e-6:
-            break
-        kind, j, i_best, e_best = best[2]
-        stop = rk[i_best]
-        new_k_route = rk[:i_best] + rk[i_best + 1 :]
+        kind, k, j, i, e = move[3]
+        rk, rj = list(routes[k]), list(routes[j])
+        stop = rk.pop(i)
         if kind == "move":
-            new_j_route = routes[j][:e_best] + [stop] + routes[j][e_best:]
+            rj.insert(e, stop)
         else:
-            new_j_route = list(routes[j])
-            other = new_j_route[e_best]
-            new_j_route[e_best] = stop
-            new_k_route.insert(i_best, other)
-        routes[k] = improve_route(new_k_route, k, travel)
-        routes[j] = improve_route(new_j_route, j, travel)
+            rk.insert(i, rj[e])
+            rj[e] = stop
+        routes[k], routes[j] = improve_route(rk, k, travel), improve_route(rj, j, travel)
         times[k] = route_time(routes[k], k, travel, service)
         times[j] = route_time(routes[j], j, travel, service)
     return routes
