@@ -311,6 +311,8 @@ class RoutingResult:
     wall_time_s: float
     solver_makespan: float = math.nan
     """Makespan of the VRP solver's routes before :func:`balance_routes`, s."""
+    solver_routes: list[list[int]] | None = None
+    """Those routes when the polish changed them (else None)."""
 
 
 def solve_min_makespan(
@@ -397,7 +399,7 @@ def solve_min_makespan(
         else:
             lo = T
     # PyVRP minimises total time under a shift; the longest route is then polished directly.
-    solved = best[0]
+    solved, solver_routes = best[0], best[1]
     polished = balance_routes(best[1], travel, service)
     sorties, times = score(polished)
     if float(times.max()) < best[0] - 1e-9:
@@ -410,6 +412,7 @@ def solve_min_makespan(
         solves=solves,
         wall_time_s=_now() - t0,
         solver_makespan=solved,
+        solver_routes=None if best[1] is solver_routes else solver_routes,
     )
 
 

@@ -26,6 +26,7 @@ from planner.planners.viewpoints.routing import (
     RoutingError,
     RoutingResult,
     TravelGraph,
+    mission_time,
     rest_to_rest_time,
     solve_min_makespan,
     split_sorties,
@@ -407,6 +408,29 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         return schedules, trajectories, waits
 
     orientation = orient_routes(routing, fly, config.orientation_trials)
+    if routing.solver_routes is not None and routing.solver_makespan < orientation["after_s"] - 1e-6:
+        # The polish shortened the planned makespan but its routes meet more (separation
+        # waits): the solver's own routes may still fly shorter (thesis sinusoid: polished
+        # 44.9 s planned, 49.1 s flown; the solver's 45.4 s planned, 46.5 s flown).
+        sorties = [
+            split_sorties(r, i, graph.time, service, config.max_sortie_time_s)
+            for i, r in enumerate(routing.solver_routes)
+        ]
+        unpolished = RoutingResult(
+            routes=routing.solver_routes,
+            sorties=sorties,
+            times=np.array(
+                [mission_time(s, i, graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
+            ),
+            makespan=routing.solver_makespan,
+            solves=routing.solves,
+            wall_time_s=routing.wall_time_s,
+            solver_makespan=routing.solver_makespan,
+        )
+        other = orient_routes(unpolished, fly, config.orientation_trials)
+        orientation["unpolished_after_s"] = other["after_s"]
+        if other["after_s"] < orientation["after_s"] - 1e-6:
+            routing, orientation = unpolished, {**other, "unpolished": True}
     battery = config.max_sortie_time_s
     for _ in range(4):
         schedules, trajectories, waits = fly(routing.sorties)
