@@ -427,7 +427,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             wall_time_s=routing.wall_time_s,
             solver_makespan=routing.solver_makespan,
         )
-        other = orient_routes(unpolished, fly, config.orientation_trials)
+        # Within the orientation search's own budget of de-confliction runs (one at least).
+        other = orient_routes(unpolished, fly, max(config.orientation_trials - orientation["runs"], 1))
         orientation["unpolished_after_s"] = other["after_s"]
         if other["after_s"] < orientation["after_s"] - 1e-6:
             routing, orientation = unpolished, {**other, "unpolished": True}
