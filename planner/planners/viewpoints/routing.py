@@ -17,7 +17,11 @@ start/end depots (every UAV its own home) and per-vehicle shift durations with p
 overtime, and is a small, well-kept wheel (numpy only). PyVRP minimises a sum of costs, not
 the makespan; the makespan is searched for by bisection on a common shift duration ``T``:
 each solve minimises total flight time plus a heavy penalty on time beyond ``T``, and the
-smallest ``T`` the solver meets is kept (warm-started from the previous best).
+smallest ``T`` the solver meets is kept (warm-started from the previous best). Below the
+smallest feasible ``T`` the linear overtime penalty only counts total overtime, which it may
+put on one UAV (the quick wind turbine: one route 89 s, five ~205 s); so the best routes are
+then polished for the makespan itself (:func:`balance_routes`: 2-opt / or-opt per route,
+stops moved or swapped off the longest route, sum-shortening moves that keep slack).
 
 **Battery.** A route longer than ``max_sortie_time_s`` is cut into sorties: before each
 viewpoint the UAV checks that it can still fly there, hover, and fly home within the
