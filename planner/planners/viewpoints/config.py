@@ -52,8 +52,9 @@ class ViewpointsConfig:
     there are at most this many (0..1e6; 0: never); larger instances solve it over the options
     the LP relaxation uses, started from the best of the greedy and LP-rounded covers."""
     ilp_time_limit_s: float = param(default=3.0, unit="s", ge=0.1, le=3600)
-    """Wall-clock limit of the exact ILP, s (0.1..3600); on time-out the best cover found
-    and the dual bound are reported."""
+    """Wall-clock limit of the exact ILP, s (0.1..3600), both its stages (the first, over the
+    options the LP relaxation uses most, gets half); on time-out the best cover found and the
+    dual bound are reported."""
     lp_time_limit_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
     """Wall-clock limit of the set-cover LP (row generation), s (0.1..3600); past it the last
     round's dual bound is kept (weaker, still valid), and when not even the first round
