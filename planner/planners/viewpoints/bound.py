@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
@@ -147,8 +147,6 @@ class TourCoverBound:
     cuts: int
     """Connectivity cuts added (``cut_rounds``)."""
     wall_time_s: float
-    option_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    """``(L V,)`` the options' values in the last solve's LP solution (0 where none solved)."""
 
 
 def tour_cover_bound(
@@ -425,8 +423,6 @@ def tour_cover_bound(
     # The minimum sits at an n not solved to optimality when a solve was cut short.
     exact &= n in solved
     value = float(np.min(work / np.arange(1, N + 1)))
-    option_x = np.zeros(A.shape[0])
-    option_x[opt] = np.clip(x[: L * P], 0.0, 1.0)
     return TourCoverBound(
         value_s=float(max(value, 0.0)),
         work_s=[float(w) for w in work],
@@ -435,7 +431,6 @@ def tour_cover_bound(
         columns=int(n_col),
         cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
-        option_x=option_x,
     )
 
 
