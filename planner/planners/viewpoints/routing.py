@@ -17,7 +17,11 @@ start/end depots (every UAV its own home) and per-vehicle shift durations with p
 overtime, and is a small, well-kept wheel (numpy only). PyVRP minimises a sum of costs, not
 the makespan; the makespan is searched for by bisection on a common shift duration ``T``:
 each solve minimises total flight time plus a heavy penalty on time beyond ``T``, and the
-smallest ``T`` the solver meets is kept (warm-started from the previous best).
+smallest ``T`` the solver meets is kept (warm-started from the previous best). Below the
+smallest feasible ``T`` the linear overtime penalty only counts total overtime, which it may
+put on one UAV (the quick wind turbine: one route 89 s, five ~205 s); so the best routes are
+then polished for the makespan itself (:func:`balance_routes`: 2-opt / or-opt per route,
+stops moved or swapped off the longest route, sum-shortening moves that keep slack).
 
 **Battery.** A route longer than ``max_sortie_time_s`` is cut into sorties: before each
 viewpoint the UAV checks that it can still fly there, hover, and fly home within the
@@ -27,6 +31,7 @@ there. Routes are scored by their makespan with sorties.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 from dataclasses import dataclass, field
@@ -48,12 +53,17 @@ __all__ = [
     "mission_time",
     "RoutingResult",
     "RoutingError",
+    "balance_routes",
+    "improve_route",
+    "route_time",
 ]
 
 # Time unit of the integer VRP matrices, s.
 _TICK = 0.01
 # Penalty per unit of time beyond the shift duration, relative to one unit of flight time.
 _OVERTIME_COST = 200
+# VRP solves of the makespan search (the budget split evenly between them).
+_MAKESPAN_SOLVES = 6
 
 
 class RoutingError(ValueError):
@@ -303,6 +313,10 @@ class RoutingResult:
     makespan: float
     solves: int
     wall_time_s: float
+    solver_makespan: float = math.nan
+    """Makespan of the VRP solver's routes before :func:`balance_routes`, s."""
+    solver_routes: list[list[int]] | None = None
+    """Those routes when the polish changed them (else None)."""
 
 
 def solve_min_makespan(
@@ -369,7 +383,7 @@ def solve_min_makespan(
     # Start: a shift at the average work (a lower-ish guess); then bisection on the shift.
     work = float(service[N:].sum() + np.sort(travel[N:, N:] + np.eye(P - N) * 1e18, axis=1)[:, 0].sum())
     guess = max(lower, work / N)
-    n_solves = 6
+    n_solves = _MAKESPAN_SOLVES
     per = budget_s / n_solves
     best_sol, routes = solve(int(guess / _TICK), per)
     sorties, times = score(routes)
@@ -388,9 +402,184 @@ def solve_min_makespan(
             hi = min(hi, span)
         else:
             lo = T
+    # PyVRP minimises total time under a shift; the longest route is then polished directly.
+    solved, solver_routes = best[0], best[1]
+    polished = balance_routes(best[1], travel, service)
+    sorties, times = score(polished)
+    if float(times.max()) < best[0] - 1e-9:
+        best = (float(times.max()), polished, sorties, times)
     return RoutingResult(
-        routes=best[1], sorties=best[2], times=best[3], makespan=best[0], solves=solves, wall_time_s=_now() - t0
+        routes=best[1],
+        sorties=best[2],
+        times=best[3],
+        makespan=best[0],
+        solves=solves,
+        wall_time_s=_now() - t0,
+        solver_makespan=solved,
+        solver_routes=None if best[1] is solver_routes else solver_routes,
     )
+
+
+def route_time(route: list[int], home: int, travel: np.ndarray, service: np.ndarray) -> float:
+    """Home-to-home time of one route flown as a single sortie, s."""
+    seq = [home, *route, home]
+    return float(travel[seq[:-1], seq[1:]].sum() + service[route].sum())
+
+
+def _two_opt(seq: list[int], travel: np.ndarray) -> list[int]:
+    """Best-improvement 2-opt of a closed sequence ``seq`` (first and last stop fixed) on a
+    symmetric ``travel``: reverse ``seq[i+1..j]`` while that shortens it."""
+    s = np.asarray(seq)
+    while len(s) >= 4:
+        a, b = s[:-1], s[1:]
+        # delta[i, j]: edges (a_i, b_i), (a_j, b_j) replaced by (a_i, a_j), (b_i, b_j).
+        delta = (
+            travel[a[:, None], a[None, :]]
+            + travel[b[:, None], b[None, :]]
+            - travel[a, b][:, None]
+            - travel[a, b][None, :]
+        )
+        delta[np.tril_indices(len(a), k=1)] = 0.0
+        i, j = np.unravel_index(int(np.argmin(delta)), delta.shape)
+        if delta[i, j] >= -1e-9:
+            break
+        s = np.concatenate([s[: i + 1], s[i + 1 : j + 1][::-1], s[j + 1 :]])
+    return s.tolist()
+
+
+def _or_opt(seq: list[int], travel: np.ndarray, longest: int = 3) -> list[int]:
+    """Best-improvement or-opt of a closed sequence: move a run of 1..``longest``
+    consecutive stops (either way round) to another place while that shortens it."""
+    s = np.asarray(seq)
+    while True:
+        n = len(s)
+        best_delta, best_seq = -1e-9, None
+        for L in range(1, min(longest, n - 2) + 1):
+            for i in range(1, n - L):
+                seg = s[i : i + L]
+                prev, nxt = s[i - 1], s[i + L]
+                gain = travel[prev, seg[0]] + travel[seg[-1], nxt] - travel[prev, nxt]
+                rest = np.concatenate([s[:i], s[i + L :]])
+                a, b = rest[:-1], rest[1:]
+                base = travel[a, b]
+                fwd = travel[a, seg[0]] + travel[seg[-1], b] - base
+                fwd[i - 1] = np.inf  # back where it was
+                bwd = travel[a, seg[-1]] + travel[seg[0], b] - base
+                for cost, moved in ((fwd, seg), (bwd, seg[::-1])):
+                    k = int(np.argmin(cost))
+                    if cost[k] - gain < best_delta:
+                        best_delta = float(cost[k] - gain)
+                        best_seq = np.concatenate([rest[: k + 1], moved, rest[k + 1 :]])
+        if best_seq is None:
+            break
+        s = best_seq
+    return s.tolist()
+
+
+def improve_route(route: list[int], home: int, travel: np.ndarray) -> list[int]:
+    """``route`` reordered by 2-opt and or-opt until neither shortens it (travel must be
+    symmetric for 2-opt's reversals; otherwise or-opt alone)."""
+    if len(route) < 2:
+        return list(route)
+    seq = [home, *route, home]
+    symmetric = bool(np.allclose(travel, travel.T))
+    while True:
+        before = float(travel[seq[:-1], seq[1:]].sum())
+        if symmetric:
+            seq = _two_opt(seq, travel)
+        seq = _or_opt(seq, travel)
+        if float(travel[seq[:-1], seq[1:]].sum()) >= before - 1e-9:
+            break
+    return seq[1:-1]
+
+
+def _exchanges(k: int, j: int, routes, times, travel, service):
+    """New times of routes ``k`` and ``j`` after each move of a stop of route ``k`` into
+    route ``j`` (``relocate[i, e]``: stop ``i`` inserted before the ``e``-th leg of ``j``)
+    and each swap of a stop of ``k`` with one of ``j`` (``swap[i, e]``: with stop ``e``), as
+    ``(new_k, new_j)`` array pairs."""
+    seq_k = np.array([k, *routes[k], k])
+    u, pu, nu = seq_k[1:-1], seq_k[:-2], seq_k[2:]
+    removal = travel[pu, u] + travel[u, nu] - travel[pu, nu] + service[u]
+    seq_j = np.array([j, *routes[j], j])
+    a, b = seq_j[:-1], seq_j[1:]
+    insert = travel[u[:, None], a[None, :]] + travel[u[:, None], b[None, :]] - travel[a, b][None, :]
+    relocate = (
+        np.broadcast_to((times[k] - removal)[:, None], insert.shape),
+        times[j] + insert + service[u][:, None],
+    )
+    v, pv, nv = seq_j[1:-1], seq_j[:-2], seq_j[2:]
+    dk = travel[pu[:, None], v[None, :]] + travel[v[None, :], nu[:, None]] - (travel[pu, u] + travel[u, nu])[:, None]
+    dj = travel[pv[None, :], u[:, None]] + travel[u[:, None], nv[None, :]] - (travel[pv, v] + travel[v, nv])[None, :]
+    gain = service[v][None, :] - service[u][:, None]
+    swap = (times[k] + dk + gain, times[j] + dj - gain)
+    return relocate, swap
+
+
+def balance_routes(
+    routes: list[list[int]], travel: np.ndarray, service: np.ndarray, *, max_moves: int = 10_000
+) -> list[list[int]]:
+    """Local search on the makespan of ``routes`` (route ``i`` from and to home ``i``, each
+    flown as one sortie), every route kept polished by 2-opt / or-opt. Moves: a stop moved
+    to its cheapest place in another route, or swapped with a stop of another route. While
+    one lowers the longest route without making the other as long, the best such is made;
+    when none does, the move between any two routes that most shortens their sum while
+    neither becomes longer than the longest (slack for the next round). Each move lowers
+    the makespan, or the number of routes at it, or (at the same longest routes) the total
+    time, so the search ends."""
+    routes = [improve_route(r, i, travel) for i, r in enumerate(routes)]
+    N = len(routes)
+    times = np.array([route_time(r, i, travel, service) for i, r in enumerate(routes)])
+
+    def best_of(k: int, j: int, score):
+        """The move of a stop of ``k`` with ``j`` minimising ``score(new_k, new_j)``."""
+        best = None
+        for kind, (new_k, new_j) in zip(("move", "swap"), _exchanges(k, j, routes, times, travel, service)):
+            if new_k.size == 0:
+                continue
+            value = score(new_k, new_j)
+            i, e = np.unravel_index(int(np.argmin(value)), value.shape)
+            if best is None or value[i, e] < best[0]:
+                best = (float(value[i, e]), float(new_k[i, e]), float(new_j[i, e]), (kind, k, j, int(i), int(e)))
+        return best
+
+    for _ in range(max_moves):
+        k = int(np.argmax(times))
+        span = float(times[k])
+        move = None
+        if routes[k]:
+            # Lower the longest route; ties by the pair's sum.
+            for j in range(N):
+                if j != k:
+                    cand = best_of(k, j, lambda nk, nj: np.maximum(nk, nj) + 1e-6 * (nk + nj))
+                    if cand is not None and max(cand[1], cand[2]) < span - 1e-6 and (move is None or cand[0] < move[0]):
+                        move = cand
+        if move is None:
+            # Shorten some pair's sum, neither route becoming the longest.
+            for k2 in range(N):
+                for j in range(N):
+                    if j == k2 or not routes[k2]:
+                        continue
+                    before = times[k2] + times[j]
+                    cand = best_of(
+                        k2, j, lambda nk, nj: np.where(np.maximum(nk, nj) < span - 1e-6, nk + nj - before, np.inf)
+                    )
+                    if cand is not None and cand[0] < -1e-6 and (move is None or cand[0] < move[0]):
+                        move = cand
+        if move is None:
+            break
+        kind, k, j, i, e = move[3]
+        rk, rj = list(routes[k]), list(routes[j])
+        stop = rk.pop(i)
+        if kind == "move":
+            rj.insert(e, stop)
+        else:
+            rk.insert(i, rj[e])
+            rj[e] = stop
+        routes[k], routes[j] = improve_route(rk, k, travel), improve_route(rj, j, travel)
+        times[k] = route_time(routes[k], k, travel, service)
+        times[j] = route_time(routes[j], j, travel, service)
+    return routes
 
 
 def _now() -> float:

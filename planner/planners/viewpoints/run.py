@@ -26,6 +26,7 @@ from planner.planners.viewpoints.routing import (
     RoutingError,
     RoutingResult,
     TravelGraph,
+    mission_time,
     rest_to_rest_time,
     solve_min_makespan,
     split_sorties,
@@ -62,9 +63,16 @@ _PITCH_MARGIN_DEG = 1.0
 
 _SUPPORT_X = 0.01
 """Options the LP gives more than this share go into the ILP of large instances."""
-_LP_STALL = 1e-3
+_CORE_X = 0.1
+"""Options the LP gives more than this share go into the first, smaller ILP."""
+_TOUR_SIMPLEX_NONZEROS = 100_000
+"""The tour-and-cover LP by dual simplex up to this many perception nonzeros, by interior
+point above (CPU s, simplex / interior point: open tower 54k 2.2 / 11.5, statue 29k 5.0 / 4.0,
+quick wind turbine 128k 39 / 11.6)."""
+_LP_STALL = 5e-3
 """Row generation stops once a round raises the LP bound by less than this fraction (the
-turbine at 20k landmarks: 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less)."""
+turbine at 20k landmarks: 761.45 s after 5 rounds against 762.0 s after 6 at 1e-3, 0.8 s CPU
+less; 759.1 after 5 rounds against 762.1 at the end, 3 s CPU less, when measured first)."""
 
 
 def safe_set_for(problem, config: ViewpointsConfig) -> SafeSet:
@@ -238,39 +246,49 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             chosen = rounded
     # The exact ILP over every option on small instances; on large ones over the options the
     # LP uses and the best cover so far (its incumbent): the LP's support holds nearly every
-    # option of a good cover, and that ILP has a few hundred columns (turbine, 20k landmarks:
-    # ~790 options, cover cost 1097 s greedy -> 849 s LP rounding -> 823 s ILP in 5 s).
-    options = None
+    # option of a good cover, and that ILP has a few hundred columns. First, with half the
+    # time, over the options the LP gives more than _CORE_X (a smaller ILP finds good covers
+    # sooner: turbine at 20k landmarks, cover cost 849 s LP rounding -> 823 s in 5 s over
+    # the 793 options above _SUPPORT_X, but 792 s over the 403 above _CORE_X then those).
+    scopes: list[tuple[str, np.ndarray]] = []
     if (need > 0).any() and config.exact_max_candidates > 0:
+        if relaxation is not None:
+            scopes.append(("lp_core", np.union1d(useful[relaxation.x > _CORE_X], chosen)))
         if len(useful) <= config.exact_max_candidates:
-            scope, options = "all", useful
+            scopes.append(("all", useful))
         elif relaxation is not None:
-            scope, options = "lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)
-    if options is not None and len(options) <= config.exact_max_candidates:
+            scopes.append(("lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)))
+    scopes = [(name, opts) for name, opts in scopes if len(opts) <= config.exact_max_candidates]
+    t_ilp = time.perf_counter()
+    for k, (scope, options) in enumerate(scopes):
+        # chosen is among the options of every scope (each holds the best cover so far).
+        options = np.union1d(options, chosen)
+        share = 0.5 if k < len(scopes) - 1 else 1.0
+        left = share * config.ilp_time_limit_s - (time.perf_counter() - t_ilp)
         try:
             exact = exact_cover(
                 A[options],
                 cost[options],
                 need,
-                time_limit_s=config.ilp_time_limit_s,
-                start=np.searchsorted(options, chosen),  # chosen is among the options (both scopes)
+                time_limit_s=max(left, 0.1),
+                start=np.searchsorted(options, chosen),
             )
         except RuntimeError as exc:
             cover["ilp_error"] = str(exc)
-        else:
-            cover.update(
-                {
-                    "ilp_scope": scope,
-                    "ilp_options": int(len(options)),
-                    "ilp_cost_s": exact.cost,
-                    "ilp_count": int(len(exact.selected)),
-                    "ilp_optimal": exact.optimal,
-                    "ilp_bound_s": exact.bound,
-                    "ilp_wall_time_s": exact.wall_time_s,
-                }
-            )
-            if exact.cost < cost[chosen].sum():
-                chosen = options[exact.selected]
+            continue
+        cover.update(
+            {
+                "ilp_scope": scope,
+                "ilp_options": int(len(options)),
+                "ilp_cost_s": min(exact.cost, float(cost[chosen].sum())),
+                "ilp_count": int(len(exact.selected)),
+                "ilp_optimal": exact.optimal,
+                "ilp_bound_s": exact.bound,
+                "ilp_wall_time_s": time.perf_counter() - t_ilp,
+            }
+        )
+        if exact.cost < cost[chosen].sum():
+            chosen = options[exact.selected]
     chosen = prune_cover(A, cost, need, chosen)
     cover["selected_cost_s"] = float(cost[chosen].sum())
     # Two levels of one pose: one stop hovering the longer time sees what both see.
@@ -341,6 +359,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             neighbours=config.tour_bound_neighbours,
             rows=relaxation.active if relaxation is not None else None,
             time_limit_s=config.tour_bound_time_s,
+            solver="simplex" if A.nnz <= _TOUR_SIMPLEX_NONZEROS else "ipm",
         )
         cover.update(
             tour_bound_s=tour.value_s,
@@ -389,6 +408,30 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         return schedules, trajectories, waits
 
     orientation = orient_routes(routing, fly, config.orientation_trials)
+    if routing.solver_routes is not None and routing.solver_makespan < orientation["after_s"] - 1e-6:
+        # The polish shortened the planned makespan but its routes meet more (separation
+        # waits): the solver's own routes may still fly shorter (thesis sinusoid: polished
+        # 44.9 s planned, 49.1 s flown; the solver's 45.4 s planned, 46.5 s flown).
+        sorties = [
+            split_sorties(r, i, graph.time, service, config.max_sortie_time_s)
+            for i, r in enumerate(routing.solver_routes)
+        ]
+        unpolished = RoutingResult(
+            routes=routing.solver_routes,
+            sorties=sorties,
+            times=np.array(
+                [mission_time(s, i, graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
+            ),
+            makespan=routing.solver_makespan,
+            solves=routing.solves,
+            wall_time_s=routing.wall_time_s,
+            solver_makespan=routing.solver_makespan,
+        )
+        # Within the orientation search's own budget of de-confliction runs (one at least).
+        other = orient_routes(unpolished, fly, max(config.orientation_trials - orientation["runs"], 1))
+        orientation["unpolished_after_s"] = other["after_s"]
+        if other["after_s"] < orientation["after_s"] - 1e-6:
+            routing, orientation = unpolished, {**other, "unpolished": True}
     battery = config.max_sortie_time_s
     for _ in range(4):
         schedules, trajectories, waits = fly(routing.sorties)
