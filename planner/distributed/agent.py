@@ -60,6 +60,7 @@ from planner.plan import build_problem
 from planner.scenario import ScenarioError, config_from_dict, load_scenario
 from planner.plan import resolve_structure_path
 from planner.planners.inspection import DONE, InspectionTeam
+from planner.planners.viewpoints.routing import RoutingError
 from planner.planners.viewpoints.warmstart import WarmStart, goals_for_problem
 from planner.scenario import MODE_NAMES
 
@@ -328,8 +329,13 @@ def run_agent(
     # mission keeps the first one written, and each flies its own route's landmarks of it
     # first; a lost agent's goals stay open in the repository for the others.
     goals = goal_poses = None
-    if warm_started(config, model, problem.surface):
-        warm = goals_for_problem(problem, C_star=config.C_star)
+    try:
+        warm = (
+            goals_for_problem(problem, C_star=config.C_star) if warm_started(config, model, problem.surface) else None
+        )
+    except RoutingError:  # no routes: this agent flies the thesis' own rule
+        warm = None
+    if warm is not None:
         share = getattr(repository, "share", None)
         if share is not None:
             # The first plan written to the mission is everybody's: each agent plans with

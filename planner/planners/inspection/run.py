@@ -257,12 +257,17 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
     goals = goal_poses = None
+    warm_warning = None
     if warm_started(config, model, problem.surface):
         # deferred: the viewpoint planner (its routing, its config) loads only for a warm start
+        from planner.planners.viewpoints.routing import RoutingError
         from planner.planners.viewpoints.warmstart import goals_for_problem
 
-        warm = goals_for_problem(problem, C_star=config.C_star)
-        goals, goal_poses = warm.goals, (warm.pose_p, warm.pose_n)
+        try:
+            warm = goals_for_problem(problem, C_star=config.C_star)
+            goals, goal_poses = warm.goals, (warm.pose_p, warm.pose_n)
+        except RoutingError as exc:  # the thesis' own rule needs no routes
+            warm_warning = f"t=0.0: warm start skipped, the viewpoint plan failed: {exc}"
     run = simulate(
         q,
         m,
@@ -279,6 +284,8 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         goals=goals,
         goal_poses=goal_poses,
     )
+    if warm_warning is not None:
+        run.extra["warnings"] = [warm_warning, *run.extra.get("warnings", [])]
     return run_to_result(run, surface=problem.surface, wall_time=time.perf_counter() - t0)
 
 

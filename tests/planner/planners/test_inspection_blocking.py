@@ -179,3 +179,13 @@ def test_target_poses_never_reached_end_the_mission_instead_of_circling(tmp_path
     team = run_plan(_caged_scenario(tmp_path, [[0, 0, 3], [15, 6, 1]], max_pose_attempts=2))
     assert team.completed and team.coverage_fraction == 1.0
     assert team.extra["unreachable_landmarks"] == []
+
+
+def test_a_warm_start_whose_viewpoint_plan_cannot_route_flies_the_thesis_rule(tmp_path):
+    """The caged UAV's viewpoint plan has no path from its home: the warm start is skipped
+    with a warning and the plan ends as the thesis rule's does (not an error)."""
+    from planner.plan import run_plan
+
+    caged = run_plan(_caged_scenario(tmp_path, [[0, 0, 3]], max_pose_attempts=2, warm_start="on"))
+    assert caged.extra["warnings"][0].startswith("t=0.0: warm start skipped, the viewpoint plan failed: ")
+    assert not caged.completed and caged.agents[0]["gave_up"]
