@@ -54,17 +54,15 @@ class InspectionConfig:
     gets there, e.g. deep in a gap the roadmap cannot enter), the landmark counts as having
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
     so the mission ends instead of circling until ``t_max``."""
-    warm_start: Literal["auto", "on", "off"] | bool = "off"
+    warm_start: Literal["auto", "on", "off"] | bool = "auto"
     """Fly the global viewpoint plan (planner ``viewpoints``): each agent goes from the start
     to its route's viewpoints in order, holding each until the landmarks it sees there are
     done; the cloud scheme is kept (a lost agent's goals stay open in the repository and the
     nearest-unfinished rule gives them to the others, at their own best poses). "auto": on
     for a structure seen with the camera model, where it shortened every mission measured
-    (0.5-0.9x the thesis rule's makespan), off for the thesis' analytic perception models
-    (their scenarios reproduced as printed); "on"/true, "off"/false. Off by default: with
-    "auto" as the default the suite found three cases the warm start does not handle yet
-    (a plan from a noisy scan, a viewpoint the roadmap cannot reach from the homes, the
-    turbine's roadmap gaps)."""
+    (0.25-0.9x the thesis rule's makespan), off for the thesis' analytic perception models
+    (their scenarios reproduced as printed); "on"/true, "off"/false. A viewpoint plan that
+    cannot be routed leaves the thesis rule to fly, with a warning."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)

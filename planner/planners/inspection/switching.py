@@ -42,10 +42,10 @@ DWELL_RATE_FRACTION = 0.1
 there suspends the pose timeout (see :meth:`SwitchingMixin._dwelling`)."""
 
 
-NO_VIEW_MIN_PERCEPTION = 0.1
+NO_VIEW_MIN_PERCEPTION = 0.01
 """Warm start: least perception at its own best pose for which a landmark no viewpoint of the
-plan sees counts as reachable (below it, C* takes over 10 C* s of hover; the plan's lowest
-perception level is 0.3)."""
+plan sees counts as reachable (below it, C* takes over 100 C* s of hover: a scanned panel's
+edge seen at 0.002-0.005; the turbine's hardest landmarks, 0.02-0.03, stay reachable)."""
 
 NO_VIEW_DWELL_S = 10.0
 """Warm start: time beyond twice the straight flight a pose attempt at a landmark no viewpoint
@@ -255,7 +255,7 @@ class SwitchingMixin(TeamState):
         p, n, value = self._target_poses(idx)
         if self.plan_view is not None:
             # Warm start: a landmark no viewpoint of the plan sees, with only a poor view of
-            # its own (e.g. 0.002 on a scanned panel's edge: a 600 s hover), is out of reach.
+            # its own (e.g. 0.002 on a scanned panel's edge: a 500 s hover), is out of reach.
             value = np.where(~self.plan_view[idx] & (value < NO_VIEW_MIN_PERCEPTION), 0.0, value)
         self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
         bad = idx[value <= 0]
