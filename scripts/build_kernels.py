@@ -86,6 +86,9 @@ def _workloads(folder: Path) -> None:
     turbine = scenario("wind_turbine_inspection.json")
     turbine["landmarks"]["count"] = 600
     turbine.setdefault("inspection", {})["t_max"] = 20.0
+    # The thesis rule's gradient flow (a warm start flies pose mode from the start, and its
+    # viewpoint plan is the workload below).
+    turbine["inspection"]["warm_start"] = "off"
     plan(turbine, "turbine")
     viewpoints = copy.deepcopy(scenario("thesis_ch7_sinusoid.json"))
     viewpoints["planner"] = "viewpoints"

@@ -85,6 +85,18 @@ def surface_point_kernel(px, py, pz, mesh, stack):
 
 
 @compiled
+def away_kernel(px, py, pz, cx, cy, cz, nx, ny, nz):
+    """Unit vector from the closest point ``c`` to ``p``; the face normal ``n`` where they
+    coincide (the direction the safety push moves a point along)."""
+    ux, uy, uz = px - cx, py - cy, pz - cz
+    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if nu > 1e-9:
+        m = max(nu, 1e-12)
+        return ux / m, uy / m, uz / m
+    return nx, ny, nz
+
+
+@compiled
 def clear_kernel(x, y, z, prm, mesh, stack):
     """motion ``_clear_of_structure`` of one point: above the floor and clear of the surface."""
     if prm[13] > 0.0 and not z >= prm[14] - 1e-12:
@@ -109,13 +121,7 @@ def safe_point_kernel(x, y, z, prm, mesh, stack):
         d, cx, cy, cz, nx, ny, nz = surface_point_kernel(x, y, z, mesh, stack)
         if not d < d_safe:
             break
-        ux, uy, uz = x - cx, y - cy, z - cz
-        nu = math.sqrt(ux * ux + uy * uy + uz * uz)
-        if nu > 1e-9:
-            m = max(nu, 1e-12)
-            ux, uy, uz = ux / m, uy / m, uz / m
-        else:
-            ux, uy, uz = nx, ny, nz
+        ux, uy, uz = away_kernel(x, y, z, cx, cy, cz, nx, ny, nz)
         if has_floor and cz + uz * d_safe < floor:
             sx, sy = ux, uy
             if math.sqrt(sx * sx + sy * sy) < 1e-6:
@@ -347,13 +353,7 @@ def project_fix_kernel(p, others, mode, check, count, check_d, check_c, check_no
         nx, ny, nz = check_normal[k, 0], check_normal[k, 1], check_normal[k, 2]
         d_lb[i] = d
         if d < d_safe:
-            ux, uy, uz = px - cx, py - cy, pz - cz
-            nu = math.sqrt(ux * ux + uy * uy + uz * uz)
-            if nu > 1e-9:
-                m = max(nu, 1e-12)
-                ux, uy, uz = ux / m, uy / m, uz / m
-            else:
-                ux, uy, uz = nx, ny, nz
+            ux, uy, uz = away_kernel(px, py, pz, cx, cy, cz, nx, ny, nz)
             s = d_safe * (1 + 1e-6)
             p[i, 0], p[i, 1], p[i, 2] = cx + ux * s, cy + uy * s, cz + uz * s
             d_lb[i] = -math.inf
