@@ -270,6 +270,8 @@ def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.
     data = copy.deepcopy(data)
     data["landmarks"]["count"] = count
     data["agents"]["count"] = agents
+    # The thesis controllers' own speed: no viewpoint plan first (bench.warmstart has that).
+    data.setdefault("inspection", {})["warm_start"] = "off"
     scenario = load_scenario(data, base_dir=str(SCENARIOS))
     t0, c0 = time.perf_counter(), time.process_time()
     result = run_plan(scenario)

@@ -157,14 +157,17 @@ class SwitchingMixin(TeamState):
         return bool(np.any(others != i))
 
     def _dwelling(self, i: int) -> bool:
-        """Agent ``i`` is at its goal pose and perceives its target at a useful rate: at least
+        """Agent ``i`` is at its goal pose and perceives at a useful rate -- its target itself
+        when warm-started, anything open under the thesis rule: at least
         ``DWELL_RATE_FRACTION`` of what the target's pose was chosen for (its ``star_value``).
         A trace of perception (the camera not yet turned, a neighbour in the way: turbine,
         3e-6 where 0.03 was planned) would otherwise hold the agent there until t_max,
         timeout suspended, never going home; so would the perception of other landmarks
         (a warm-started agent holding a poor view of its target while it saw its neighbours
         well: a plan from a scan flew until t_max, 12 % covered)."""
-        rate = float(self.target_rate[i])
+        # The thesis rule keeps the agent's whole rate (its dwelling perceives the others
+        # too: the turbine at 20k landmarks completes in 297 s with it, 461 s without).
+        rate = float(self.target_rate[i] if self.goals is not None else self.rate[i])
         planned = float(self.star_value[self.target[i]])
         return rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0) and self._at_goal(i)
 
@@ -363,10 +366,11 @@ class SwitchingMixin(TeamState):
         value = np.where(
             clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0), np.repeat(m, len(cand), 0)), 0.0
         )
-        if value.max() <= 0 or value.max() < DWELL_RATE_FRACTION * float(self.star_value[j]):
-            # A view at which it would not even count as dwelling is no way round: waiting
-            # for the UAV on the goal to leave is faster (statue: 0.015 for a target planned
-            # at 0.32, held 30 s).
+        poor = self.goals is not None and value.max() < DWELL_RATE_FRACTION * float(self.star_value[j])
+        if value.max() <= 0 or poor:
+            # Warm start: a view at which it would not even count as dwelling is no way
+            # round; waiting for the UAV on the goal to leave is faster (statue: 0.015 for a
+            # target planned at 0.32, held 30 s).
             return False
         # Among the good views (within 10 % of the best), the nearest.
         good = np.flatnonzero(value >= 0.9 * value.max())
