@@ -14,16 +14,8 @@ import numpy as np
 from planner.planners.inspection.switching import SwitchingMixin
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
-from planner.planners.inspection.move_kernel import (
-    ACCELERATION_EXCESS,
-    MOVE_PARAMS,
-    command_kernel,
-    keepers_idle_kernel,
-    move_kernel,
-    project_fix_kernel,
-    project_floor_kernel,
-    slide_step_kernel,
-)
+from planner.planners.inspection.compiled_move import CompiledMove
+from planner.planners.inspection.move_kernel import ACCELERATION_EXCESS
 from planner.planners.inspection.kinematics import (
     _any_orthogonal,
     _band_tangent,
@@ -69,7 +61,6 @@ _ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
 
 
 _ACCELERATION_EXCESS = tuple(ACCELERATION_EXCESS.tolist())
-_KAPPA = MOVE_PARAMS.index("kappa")
 """Multiples of a_max tried, in order, when the step within a_max is not safe."""
 
 
@@ -230,10 +221,8 @@ class MotionMixin(SwitchingMixin):
         cfg, veh = self.config, self.vehicle
         move = self._move_args()
         if move is not None:
-            if move[0]:
-                self._move_compiled(move, v, ndot, others)
-            else:
-                self._move_phases(move, v, ndot, others)
+            move.step(self, v, ndot, others)
+            self._land()
             return
         v = v + self._barriers(others, v)
         v = _saturate(v, veh.v_max)
@@ -257,174 +246,12 @@ class MotionMixin(SwitchingMixin):
         self.velocity = velocity
         self._land()
 
-    def _move_args(self) -> tuple | None:
-        """``(whole, mesh, prm)`` of the compiled motion step for this team, built once:
-        ``whole`` when the structure's closest points are in compiled code too (no
-        structure, or a small mesh: :func:`move_kernel` does the whole step), else the phase
-        kernels with the closest points queried in between (:meth:`_move_phases`; open3d's
-        scene, a point cloud; the velocity filter only). None when the numpy :meth:`_move`
-        runs: ``PLANNER_JIT=0``, a one-agent team (an agent process of a distributed run:
-        importing numba would pause a process that must heartbeat from its first step), or
-        the radial barrier on such a structure."""
-        if hasattr(self, "_move_cache"):
-            cached: tuple | None = self._move_cache
-            return cached
-        move: tuple | None = None
-        surface = self.surface
-        small = None if surface is None else getattr(surface, "_small", None)
-        whole = surface is None or small is not None
-        if move_kernel.enabled and self.N > 1 and (whole or self.config.safety_filter == "velocity"):
-            if surface is not None and small is not None:
-                mesh = (*small._kernel_mesh, small.normals, np.asarray(surface.origin, dtype=np.float64))
-            else:  # no structure, or one queried outside the kernels: an empty mesh of the same types
-                z3, zi = np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
-                mesh = (z3, z3, z3, z3, z3, zi, zi, zi, zi, zi, z3, np.zeros(3))
-            cfg, veh = self.config, self.vehicle
-            dt = cfg.dt
-            jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
-            acc_mode = 0.0 if not cfg.limit_acceleration else (1.0 if jerk_max <= 0 else 2.0)
-            values = {
-                "dt": dt,
-                "v_max": veh.v_max,
-                "a_max": veh.a_max,
-                "acc_mode": acc_mode,
-                "tau": max(dt, 2.0 * veh.a_max / jerk_max) if acc_mode == 2.0 else dt,
-                "jerk_dt": jerk_max * dt if acc_mode == 2.0 else 0.0,
-                "d_safe": self.d_safe,
-                "sep_safe": self.sep_safe,
-                "barrier_width": cfg.barrier_width,
-                "barrier_gain": cfg.barrier_gain,
-                "radial": float(cfg.safety_filter == "barrier"),
-                "velocity_filter": float(cfg.safety_filter == "velocity"),
-                "kappa": self._approach_rate(),
-                "has_floor": float(self.floor is not None),
-                "floor": 0.0 if self.floor is None else float(self.floor),
-                "has_surface": float(self.surface is not None),
-                "has_band": float(self.band is not None),
-                "band_lo": -1.0 if self.band is None else self.band[0],
-                "band_hi": 1.0 if self.band is None else self.band[1],
-                "turn_limit": veh.omega_max * dt,
-            }
-            kernels = (
-                move_kernel,
-                command_kernel,
-                slide_step_kernel,
-                project_floor_kernel,
-                project_fix_kernel,
-                keepers_idle_kernel,
-            )
-            move = (whole, mesh, np.array([float(values[k]) for k in MOVE_PARAMS]), *(k.get() for k in kernels))
-        self._move_cache = move
-        return move
-
-    def _move_compiled(self, move: tuple, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
-        """:meth:`_move` in one compiled call (:func:`move_kernel`; the numpy method is its
-        reference), then the landing test."""
-        _, mesh, prm, move_kernel_, *_ = move
-        others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
-        p, n = np.empty_like(self.p), np.empty_like(self.n)
-        velocity, acceleration = np.empty_like(self.velocity), np.empty_like(self.acceleration)
-        move_kernel_(
-            self.p,
-            self.n,
-            np.ascontiguousarray(v, dtype=np.float64),
-            np.ascontiguousarray(ndot, dtype=np.float64),
-            np.ascontiguousarray(others_).reshape(-1, 3),
-            self.mode,
-            self._heading,
-            self._d_lb,
-            self.velocity,
-            self.acceleration,
-            mesh,
-            prm,
-            p,
-            n,
-            velocity,
-            acceleration,
-        )
-        self.p, self.n, self.velocity, self.acceleration = p, n, velocity, acceleration
-        self._land()
-
-    def _move_phases(self, move: tuple, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
-        """:meth:`_move` for a structure queried outside the kernels (the numpy method is its
-        reference): the phase kernels :func:`move_kernel` calls, with the closest points
-        between them from ``surface.closest`` in the numpy method's batches, then the
-        numpy displacement and acceleration keepers when they have work (rarely: they query
-        the structure themselves)."""
-        (
-            _,
-            _,
-            prm,
-            _,
-            command_kernel_,
-            slide_step_kernel_,
-            project_floor_kernel_,
-            project_fix_kernel_,
-            keepers_idle_kernel_,
-        ) = move
-        surface = self.surface
-        assert surface is not None  # whole-step kernels otherwise
-        others_ = np.zeros((0, 3)) if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
-        N = self.N
-        near_d, near_c, ahead_c = np.empty(N), np.empty((N, 3)), np.empty((N, 3))
-        command = command_kernel_(
-            self.p,
-            np.ascontiguousarray(v, dtype=np.float64),
-            others_,
-            self.mode,
-            self._heading,
-            self._d_lb,
-            self.velocity,
-            self.acceleration,
-            near_d,  # not read: no radial barrier here
-            near_c,
-            prm,
-            np.empty((N, 3)),
-        )
-        kappa = prm[_KAPPA]
-        near = np.flatnonzero(self._d_lb < self.d_safe + self.vehicle.v_max / kappa)
-        if len(near):
-            # One query for both points, as the numpy method makes it.
-            d, c, _ = surface.closest(np.vstack([self.p[near], self.p[near] + command[near] / kappa]))
-            near_d[near], near_c[near], ahead_c[near] = d[: len(near)], c[: len(near)], c[len(near) :]
-        p_old = self.p
-        p, n = np.empty_like(p_old), np.empty_like(self.n)
-        slide_step_kernel_(
-            p_old,
-            self.n,
-            command,
-            np.ascontiguousarray(ndot, dtype=np.float64),
-            self._d_lb,
-            near_d,
-            near_c,
-            ahead_c,
-            prm,
-            p,
-            n,
-        )
-        self.p, self.n = p, n
-        check, moved = np.empty(N, dtype=np.int64), np.empty((N, 3))
-        for _ in range(3):
-            changed, count = project_floor_kernel_(p, self._d_lb, prm, check)
-            if count:
-                d, c, normal = surface.closest(p[check[:count]])
-                d, c, normal = (np.ascontiguousarray(x, dtype=np.float64) for x in (d, c, normal))
-            else:
-                d, c, normal = near_d, near_c, ahead_c  # not read
-            fixed = project_fix_kernel_(p, others_, self.mode, check, count, d, c, normal, self._d_lb, prm, moved)
-            if not (changed or fixed):
-                break
-        velocity, acceleration = np.empty((N, 3)), np.empty((N, 3))
-        if keepers_idle_kernel_(p_old, self.p, self.mode, self.velocity, prm, velocity, acceleration):
-            self.velocity, self.acceleration = velocity, acceleration
-        else:
-            self._limit_displacement(p_old)
-            if self.config.limit_acceleration:
-                self._keep_acceleration(p_old, others)
-            velocity = (self.p - p_old) / self.config.dt
-            self.acceleration = (velocity - self.velocity) / self.config.dt
-            self.velocity = velocity
-        self._land()
+    def _move_args(self) -> CompiledMove | None:
+        """The team's compiled motion step (:class:`CompiledMove`), built at the first call;
+        None when the numpy :meth:`_move` runs."""
+        if not hasattr(self, "_move_cache"):
+            self._move_cache = CompiledMove.for_team(self)
+        return self._move_cache
 
     def _land(self) -> None:
         """Returning agents land when close to home."""

@@ -11,7 +11,7 @@ with a small mesh (:class:`planner.geometry.small_mesh.SmallMesh`, the thesis sc
 For other surfaces (open3d's scene of the turbine, point clouds) the team calls the phase
 kernels it is made of (:func:`command_kernel`, :func:`slide_step_kernel`,
 :func:`project_floor_kernel`, :func:`project_fix_kernel`, :func:`keepers_idle_kernel`)
-with the structure's closest points queried in between (motion ``_move_phases``; the
+with the structure's closest points queried in between (:class:`~planner.planners.inspection.compiled_move.CompiledMove`; the
 velocity filter only: the radial barrier there keeps the numpy method).
 
 Why (cProfile of the thesis §7.6 scenario, 319 steps): the numpy ``_move`` was more than
@@ -535,7 +535,7 @@ def move_kernel(
     (:func:`surface_point_kernel`), ``prm`` the :data:`MOVE_PARAMS`. Writes the new poses,
     velocities and accelerations into ``out_p, out_n, out_vel, out_acc``. The phase kernels
     it calls are the ones a team whose structure is not in ``mesh`` calls with the closest
-    points queried in between (motion ``_move_phases``)."""
+    points queried in between (``CompiledMove``'s phases)."""
     N = p.shape[0]
     d_safe, v_max, kappa, has_surface = prm[6], prm[1], prm[12], prm[15] > 0.0
     stack = np.empty(_STACK, np.int64)
