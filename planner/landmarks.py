@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from planner._jit import compiled
 from planner.errors import InputError
 
 from planner.geometry.pointcloud.normals import visibility_sign
@@ -387,6 +388,11 @@ def _breadth_first_tree(
     indptr = np.r_[0, np.cumsum(np.bincount(src, minlength=n))]
     pred = np.full(n, -9999, dtype=np.int64)
     pred_val = np.zeros(n)
+    if _breadth_first_kernel.enabled:
+        # A mesh strip's tree is hundreds of levels deep: a numpy pass per level is most of
+        # the thesis sinusoid's landmark sampling.
+        _breadth_first_kernel(indptr.astype(np.int64), dst.astype(np.int64), value, root, pred, pred_val)
+        return pred, pred_val
     seen = np.zeros(n, dtype=bool)
     seen[root] = True
     frontier = np.array([root])
@@ -402,6 +408,31 @@ def _breadth_first_tree(
         seen[found] = True
         frontier = found
     return pred, pred_val
+
+
+@compiled
+def _breadth_first_kernel(indptr, dst, value, root, pred, pred_val):  # pragma: no cover - compiled
+    """:func:`_breadth_first_tree`'s walk on the CSR graph ``indptr (n + 1,)``, ``dst (E,)``,
+    ``value (E,)``: a first-in first-out queue visits the nodes in the numpy loop's order
+    (level by level, in discovery order), so each node gets the same predecessor. Writes
+    ``pred, pred_val (n,)``."""
+    n = len(indptr) - 1
+    seen = np.zeros(n, np.bool_)
+    queue = np.empty(n, np.int64)
+    seen[root] = True
+    queue[0] = root
+    head, tail = 0, 1
+    while head < tail:
+        u = queue[head]
+        head += 1
+        for e in range(indptr[u], indptr[u + 1]):
+            w = dst[e]
+            if not seen[w]:
+                seen[w] = True
+                pred[w] = u
+                pred_val[w] = value[e]
+                queue[tail] = w
+                tail += 1
 
 
 def _open_component_sign(structure, ff, cross, comp, open_mask) -> np.ndarray:

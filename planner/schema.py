@@ -27,15 +27,19 @@ stay integers, arrays become tuples where a tuple is declared.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import functools
+import inspect
 import json
 import math
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Any, TypeVar, dataclass_transform
 
 from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic.fields import FieldInfo
 from pydantic import dataclasses as pydantic_dataclasses
 
 from planner.errors import ScenarioError
@@ -58,6 +62,9 @@ __all__ = [
 ]
 
 SECTION_CONFIG = ConfigDict(extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False, strict=True)
+_DOCUMENTED_CONFIG = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+""":data:`SECTION_CONFIG` for a class whose attribute docstrings :func:`section` has put in
+its fields already."""
 
 T = TypeVar("T")
 
@@ -106,7 +113,8 @@ def section(cls: type[T]) -> type[T]:
     """Declare a configuration section (a strict pydantic dataclass, unknown fields forbidden,
     attribute docstrings as field descriptions). Building one in code with a bad value raises
     :class:`ScenarioError` naming the field, as parsing a scenario does."""
-    out = pydantic_dataclasses.dataclass(config=SECTION_CONFIG)(cls)
+    documented = _describe_fields(cls)
+    out = pydantic_dataclasses.dataclass(config=_DOCUMENTED_CONFIG if documented else SECTION_CONFIG)(cls)
     validated_init = out.__init__
 
     @functools.wraps(validated_init)
@@ -118,6 +126,67 @@ def section(cls: type[T]) -> type[T]:
 
     out.__init__ = __init__  # type: ignore[method-assign]
     return out  # type: ignore[return-value]
+
+
+@lru_cache(maxsize=None)
+def _class_docstrings(filename: str) -> dict[str, dict[str, str] | None]:
+    """Attribute docstrings of every class in a source file, by class name (None: two classes
+    of that name). The rule is pydantic's ``use_attribute_docstrings``: a string statement
+    right after an annotated assignment in the class body documents that attribute."""
+    with open(filename, encoding="utf-8") as f:
+        tree = ast.parse(f.read(), filename)
+    out: dict[str, dict[str, str] | None] = {}
+    # Classes at module level and nested in classes (not in functions: those fall back).
+    classes = [node for node in tree.body if isinstance(node, ast.ClassDef)]
+    for node in classes:
+        classes.extend(inner for inner in node.body if isinstance(inner, ast.ClassDef))
+        docs: dict[str, str] = {}
+        for before, statement in zip(node.body, node.body[1:]):
+            if (
+                isinstance(before, ast.AnnAssign)
+                and isinstance(before.target, ast.Name)
+                and isinstance(statement, ast.Expr)
+                and isinstance(statement.value, ast.Constant)
+                and isinstance(statement.value.value, str)
+            ):
+                docs[before.target.id] = inspect.cleandoc(statement.value.value)
+        out[node.name] = None if node.name in out else docs
+    return out
+
+
+def _describe_fields(cls: type) -> bool:
+    """Put ``cls``'s attribute docstrings into its fields' descriptions, as pydantic's
+    ``use_attribute_docstrings`` does, from one parse of its source file (pydantic looks for
+    the class's source through the import's stack frames: ~20 ms a section, most of a
+    ``plan`` process's start-up). False when that cannot be done here (no source file, a
+    class name used twice in it or a class in a function, a documented field without a ``param``/plain default):
+    pydantic then extracts them itself."""
+    if "<locals>" in cls.__qualname__:  # defined in a function: not among the parsed classes
+        return False
+    module = sys.modules.get(cls.__module__)
+    filename = getattr(module, "__file__", None)
+    if not filename or not filename.endswith(".py"):
+        return False
+    try:
+        docs = _class_docstrings(filename).get(cls.__name__)
+    except (OSError, SyntaxError):
+        return False
+    if docs is None:
+        return False
+    own = vars(cls)
+    if any(
+        not isinstance(own.get(name), FieldInfo) and (name not in own or isinstance(own[name], dataclasses.Field))
+        for name in docs
+    ):
+        return False
+    for name, doc in docs.items():
+        value = own[name]
+        if isinstance(value, FieldInfo):
+            if value.description is None:  # a new FieldInfo: pydantic rebuilds fields from the set attributes
+                setattr(cls, name, FieldInfo.merge_field_infos(value, description=doc))
+        else:
+            setattr(cls, name, Field(value, description=doc))
+    return True
 
 
 Coordinate = Annotated[float, Field(ge=-1e5, le=1e5)]

@@ -464,8 +464,11 @@ def _winding_cases():
     }
 
 
+@pytest.mark.parametrize("jit", ["1", "0"])
 @pytest.mark.parametrize("case", list(_winding_cases()))
-def test_numpy_winding_is_the_scipy_one(case):
+def test_numpy_winding_is_the_scipy_one(case, jit, monkeypatch):
+    """Both walks of the spanning forest (compiled and numpy) give scipy's."""
+    monkeypatch.setenv("PLANNER_JIT", jit)
     f = _winding_cases()[case]
     flip, comp, closed = _consistent_winding(f)
     ref_flip, ref_comp, ref_closed = _scipy_winding(f)
@@ -474,7 +477,9 @@ def test_numpy_winding_is_the_scipy_one(case):
     assert np.array_equal(flip, ref_flip)  # the same spanning forest, even where no winding agrees
 
 
-def test_components_and_breadth_first_tree_match_scipy_on_random_graphs():
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_components_and_breadth_first_tree_match_scipy_on_random_graphs(jit, monkeypatch):
+    monkeypatch.setenv("PLANNER_JIT", jit)
     rng = np.random.default_rng(1)
     for n in (1, 5, 60, 400):
         a, b = rng.integers(0, n, (2, n))
