@@ -27,12 +27,16 @@ if [ ! -x .venv/bin/python ]; then
     echo "setup: creating .venv"
     "$PYTHON" -m venv .venv
 fi
-# Reinstall only when pyproject.toml changed since the last successful install.
-stamp=.venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)
+# Reinstall only when pyproject.toml or this script changed since the last successful install.
+stamp=.venv/.installed-$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
 if [ ! -f "$stamp" ]; then
     echo "setup: installing Python packages"
     .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -e ".[web,distributed,dev]"
+    # compat: the project folder on sys.path by a .pth line; the default editable finder is
+    # imported by every Python process of the venv at start-up (~15 ms of CPU each). The
+    # mode is transitional in setuptools: where it is gone, the default install.
+    .venv/bin/python -m pip install -q -e ".[web,distributed,dev]" --config-settings editable_mode=compat 2>/dev/null ||
+        .venv/bin/python -m pip install -q -e ".[web,distributed,dev]"
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
