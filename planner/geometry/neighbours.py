@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from planner._jit import compiled
+
 __all__ = ["SMALL_POINTS", "PointIndex", "pairs_within"]
 
 SMALL_POINTS = 2048
@@ -67,6 +69,12 @@ class PointIndex:
         x = np.asarray(x, dtype=np.float64)
         single = x.ndim == 1
         xs = x.reshape(-1, self.data.shape[1])
+        if k == 1 and _nearest_kernel.enabled and len(xs) * len(self.data) > 4096:
+            # A path against the landmarks (thousands x hundreds): the kernel keeps no
+            # distance matrix, ~15x the numpy blocks.
+            dist1, idx1 = np.empty(len(xs)), np.empty(len(xs), dtype=np.int64)
+            _nearest_kernel(np.ascontiguousarray(xs), self.data, dist1, idx1)
+            return (dist1[0], idx1[0]) if single else (dist1, idx1)
         dist = np.empty((len(xs), k))
         idx = np.empty((len(xs), k), dtype=np.int64)
         rows = max(1, _BLOCK // max(1, len(self.data)))
@@ -103,6 +111,22 @@ def pairs_within(points: np.ndarray, r: float) -> np.ndarray:
         keep = i < j
         found.append(np.column_stack([i[keep], j[keep]]))
     return np.concatenate(found).astype(np.int64) if found else np.zeros((0, 2), dtype=np.int64)
+
+
+@compiled
+def _nearest_kernel(x, y, dist, idx):  # pragma: no cover - compiled
+    """Nearest row of ``y (P, d)`` to each row of ``x (Q, d)``: writes ``dist (Q,)`` and
+    ``idx (Q,)`` (the first of equally near ones, as ``argmin``)."""
+    for i in range(x.shape[0]):
+        best, at = np.inf, 0
+        for j in range(y.shape[0]):
+            d2 = 0.0
+            for c in range(x.shape[1]):
+                diff = x[i, c] - y[j, c]
+                d2 += diff * diff
+            if d2 < best:
+                best, at = d2, j
+        dist[i], idx[i] = np.sqrt(best), at
 
 
 def _squared_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:

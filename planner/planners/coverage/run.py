@@ -9,7 +9,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from planner._jit import compiled
 from planner.geometry.neighbours import PointIndex
 from planner.scenario import (
     ScenarioError,
@@ -24,6 +23,12 @@ from planner.planners.coverage.objective import (
     _pair_distances,
     _rownorm,
     handover,
+)
+from planner.planners.coverage.step_kernels import (
+    PlainSteps,
+    _advance_kernel,
+    _controls_kernel,
+    _gradients_within_kernel,
 )
 from planner.planners.coverage.voronoi import VoronoiResiduals, _residuals, count_misassigned
 
@@ -149,26 +154,6 @@ class _Controls:
         return vn[:, 0], vn[:, 1], norm
 
 
-@compiled
-def _controls_kernel(grad, perceived, gains, normalise, limits, step_room, cap, vn, rates):
-    """Scalar version of :meth:`_Controls.__call__` (compiled by numba): ``vn (N, 2, 3)``
-    and ``rates (N, 2)`` from ``grad (N, 2, 3)``. ``step_room`` is inf without barriers,
-    where ``min(v_max, inf)`` leaves the speed limit as it is."""
-    for i in range(grad.shape[0]):
-        divisor = max(perceived[i], 1) if normalise else 1
-        for part in range(2):
-            gain = gains[part] / divisor
-            gx, gy, gz = grad[i, part, 0], grad[i, part, 1], grad[i, part, 2]
-            norm = math.sqrt(gx * gx + gy * gy + gz * gz) * gain
-            limit = limits[i, part]
-            if part == 0:
-                limit = min(limit, step_room[i] * cap)
-            scale = min(limit / max(norm, 1e-300), 1.0)
-            rates[i, part] = norm * scale
-            factor = scale * gain
-            vn[i, part, 0], vn[i, part, 1], vn[i, part, 2] = gx * factor, gy * factor, gz * factor
-
-
 class _Seek:
     """Controls of idle agents (``CoverageConfig.seek_when_idle``): towards a view pose of
     their nearest owned landmark, camera turning towards it at ``omega_max``."""
@@ -229,23 +214,6 @@ def _advance(
     return p + v * dt, _rotate(n, ndot, dt, rates[:, 1])
 
 
-@compiled
-def _advance_kernel(p, n, v, ndot, rates, dt, p_new, n_new):
-    """Scalar version of :func:`_advance` (compiled by numba)."""
-    for i in range(p.shape[0]):
-        rate = rates[i, 1]
-        theta = rate * dt
-        sin = math.sin(theta) / max(rate, 1e-300)
-        cos = math.cos(theta)
-        ox = n[i, 0] * cos + ndot[i, 0] * sin
-        oy = n[i, 1] * cos + ndot[i, 1] * sin
-        oz = n[i, 2] * cos + ndot[i, 2] * sin
-        size = math.sqrt(ox * ox + oy * oy + oz * oz)
-        n_new[i, 0], n_new[i, 1], n_new[i, 2] = ox / size, oy / size, oz / size
-        for c in range(3):
-            p_new[i, c] = p[i, c] + v[i, c] * dt
-
-
 def _gradients_within(asc: Ascent, tol: np.ndarray, *, kernel: Callable | None = None) -> bool:
     """Both gradients of every agent, per perceived landmark, within ``tol = [position,
     orientation]`` (def. 6.1 a-b; ``kernel``: the compiled :func:`_gradients_within_kernel`)."""
@@ -253,18 +221,6 @@ def _gradients_within(asc: Ascent, tol: np.ndarray, *, kernel: Callable | None =
         return kernel(asc.grad, asc.perceived, tol[0], tol[1])
     per_landmark = np.sqrt((asc.grad * asc.grad).sum(axis=2)) / np.maximum(asc.perceived, 1)[:, None]
     return bool((per_landmark <= tol).all())
-
-
-@compiled
-def _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
-    """Compiled :func:`_gradients_within`."""
-    for i in range(grad.shape[0]):
-        divisor = max(perceived[i], 1)
-        for part in range(2):
-            gx, gy, gz = grad[i, part, 0], grad[i, part, 1], grad[i, part, 2]
-            if math.sqrt(gx * gx + gy * gy + gz * gz) / divisor > (tol_position if part == 0 else tol_orientation):
-                return False
-    return True
 
 
 def _directions(rotations_or_dirs, n_agents: int) -> np.ndarray:
@@ -441,7 +397,31 @@ def simulate(
     eps_rates = np.array([config.eps_v, config.eps_omega])
     # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
     first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
+    plain = PlainSteps.for_run(objective, plain_controls, floor, seek is not None)
+    eps_comm = (config.eps_t, config.eps_v, config.eps_omega)
+    # The loop must see these steps itself: progress reports and stop requests.
+    visit_every = progress_every if progress is not None or should_stop is not None else 0
     while True:
+        if plain is not None:
+            # The steps where only the flow happens, in one compiled call; this step (the
+            # first that is not plain) continues below.
+            k_plain, p_plain, n_plain, min_sep, records = plain.run(
+                p, n, asc, k, n_steps, record_every, visit_every, dt, first_comm, last_comm, eps_comm,
+                tol_grads, step_before, step_after, min_sep,
+            )  # fmt: skip
+            for rt, rg, rgi, rp, rn in records:  # instants whose gradients were not within tol
+                rec_t.append(float(rt))
+                rec_gamma.append(float(rg))
+                rec_gi.append(rgi)
+                rec_cov.append(float(rgi.sum()))  # no barrier: Gamma_i is the footprint sum
+                rec_p.append(rp)
+                rec_n.append(rn)
+            if records:
+                handed_over, converged_at = False, None
+            if k_plain != k:
+                k, t, p, n = k_plain, k_plain * dt, p_plain, n_plain
+                bars = objective.barriers(p)
+                asc = objective.ascent(p, n, owner, bars)
         v, ndot, rates = controls(asc, bars)
         step_before[k] = asc.gamma
         # Communication instants (6.23-6.24), serialised in agent order within a step.

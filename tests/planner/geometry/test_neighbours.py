@@ -27,8 +27,10 @@ def test_ball_lists_are_the_kd_trees(n):
     assert sum(len(o) for o in ours) > 0 or n == 1
 
 
+@pytest.mark.parametrize("jit", ["1", "0"])  # k = 1 on 60 x 500: the compiled search, or numpy's blocks
 @pytest.mark.parametrize("k", [1, 5])
-def test_nearest_are_the_kd_trees(k):
+def test_nearest_are_the_kd_trees(k, jit, monkeypatch):
+    monkeypatch.setenv("PLANNER_JIT", jit)
     pts = _cloud(500, seed=3)
     x = _cloud(60, seed=4)
     d, i = PointIndex(pts).query(x, k=k)

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from planner._jit import jit_enabled
+from planner.planners.coverage import step_kernels
 from planner.planners.coverage import (
     CoverageConfig,
     CoverageObjective,
@@ -464,6 +466,80 @@ def test_compiled_kernels_give_the_numpy_run(case, monkeypatch):
     np.testing.assert_allclose(compiled_run.n, numpy_run.n, rtol=0, atol=1e-8)
     if case == "planar":
         assert len(numpy_run.handovers) > 0  # the comparison covers handovers
+
+
+@pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
+@pytest.mark.parametrize("case", ["thesis", "records", "floor"])
+def test_plain_steps_in_one_call_give_the_loops_run_to_the_bit(case, monkeypatch):
+    """The steps where only the flow happens run in one compiled call
+    (step_kernels.PlainSteps); the run is the loop's bit for bit: records, per-step Gamma,
+    communications, partition, separation. "thesis" is section 6.9's scenario (6,000
+    steps), "records" the small planar set-up recording every 0.1 s with a progress
+    listener and a stop request, "floor" agents flying down onto a floor they may not
+    cross."""
+    monkeypatch.setenv("PLANNER_JIT", "1")
+    q, m = _grid(10, side=6.0)
+    vehicle = VehicleLimits(v_max=2.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
+
+    def run(plain: bool):
+        calls = []
+        real = step_kernels.PlainSteps.run
+
+        def counted(self, *args):
+            calls.append(1)
+            return real(self, *args)
+
+        with monkeypatch.context() as patch:
+            patch.setattr(step_kernels.PlainSteps, "run", counted)
+            if not plain:
+                patch.setattr(step_kernels.PlainSteps, "for_run", classmethod(lambda cls, *a: None))
+            if case == "thesis":
+                result = run_plan(load_scenario(SCENARIOS / "thesis_ch6_planar.json"))
+                return result, bool(calls)
+            if case == "records":
+                q8, m8 = _grid()
+                starts = np.array([[0.0, 0.3, 0.0], [0.0, 0.1, 0.0], [0.0, -0.1, 0.0]])
+                config = CoverageConfig(
+                    t_final=20.0, dt=0.02, initial_assignment="single", eps_t=0.5, surface_barrier=False,
+                    agent_barrier=False, landmark_barrier=False, record_every_s=0.1, progress_every_s=0.5,
+                    gain_position=3.0, gain_orientation=3.0,
+                )  # fmt: skip
+                events: list = []
+                out = simulate(
+                    q8, m8, starts, np.tile([1.0, 0.0, 0.0], (3, 1)), Footprint6(D=0.5, gamma=0.0), config,
+                    vehicle=vehicle, progress=events.append, should_stop=lambda: False,
+                )  # fmt: skip
+                out.progress_t = [e["t"] for e in events]
+                return out, bool(calls)
+            starts = np.array([[0.0, 0.5, 1.0], [0.0, -0.5, 1.0], [0.5, 0.0, 1.2]])
+            dirs = np.tile([0.0, 0.0, -1.0], (3, 1))
+            config = CoverageConfig(
+                t_final=15.0, dt=0.02, initial_assignment="single", eps_t=0.5, surface_barrier=False,
+                agent_barrier=False, landmark_barrier=False, record_every_s=0.1,
+            )  # fmt: skip
+            out = simulate(q, m, starts, dirs, Footprint6(D=0.5, gamma=0.0), config, vehicle=vehicle, floor=0.9)
+            return out, bool(calls)
+
+    (plain, used), (loop, unused) = run(True), run(False)
+    assert used and not unused
+    if case == "thesis":
+        assert len(plain.trajectories) == len(loop.trajectories) == 4
+        for a, b in zip(plain.trajectories, loop.trajectories):
+            assert np.array_equal(a.p, b.p) and np.array_equal(a.n, b.n) and np.array_equal(a.t, b.t)
+        assert plain.extra["handovers"] == loop.extra["handovers"] and len(plain.extra["handovers"]) > 0
+        assert plain.t_complete == loop.t_complete
+        return
+    for name in ("t", "gamma", "gamma_per_agent", "gamma_coverage", "p", "n", "owner"):
+        assert np.array_equal(getattr(plain, name), getattr(loop, name)), name
+    assert np.array_equal(plain.step_gamma_before, loop.step_gamma_before)
+    assert np.array_equal(plain.step_gamma_after, loop.step_gamma_after)
+    assert plain.communications == loop.communications and plain.handovers == loop.handovers
+    assert plain.min_separation == loop.min_separation and plain.t_converged == loop.t_converged
+    assert len(plain.communications) > 0
+    if case == "records":
+        assert plain.progress_t == loop.progress_t and len(plain.progress_t) == 42  # every 0.5 s, and the end
+    if case == "floor":
+        assert plain.p[:, :, 2].min() >= 0.9 - 1e-12 and plain.p[0, :, 2].min() > 0.95  # it flew down to it
 
 
 def test_seed_barrier_kink_gives_a_bounded_integration_error():
