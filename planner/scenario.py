@@ -463,7 +463,9 @@ def write_result(result: PlanResult, out_dir: str | os.PathLike) -> Path:
         arrays = {"t": traj.t, "p": traj.p, "n": traj.n, "mode": traj.mode}
         if traj.contributing is not None:
             arrays["contributing"] = traj.contributing
-        _atomic_write(out / f"agent_{i}.npz", lambda fh, a=arrays: np.savez_compressed(fh, **a))
+        # Uncompressed: float trajectories shrink ~2x at 15x the CPU (14 of the 6.9 thesis
+        # plan's ~70 ms of writing); the CSV beside it is the portable copy anyway.
+        _atomic_write(out / f"agent_{i}.npz", lambda fh, a=arrays: np.savez(fh, **a))
         _atomic_write(out / f"agent_{i}.csv", lambda fh, tr=traj: fh.write(_trajectory_csv(tr).encode()))
     if result.landmarks is not None:
         q, m = (np.asarray(a, dtype=np.float64) for a in result.landmarks)

@@ -331,9 +331,16 @@ def _is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
     """
     if len(faces) == 0:
         return False
-    _, merged = np.unique(np.round(vertices, 9), axis=0, return_inverse=True)
-    f = merged.reshape(-1)[faces]
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    _, counts = np.unique(edges, axis=0, return_counts=True)
+    # Equal positions get one label: rows sorted lexicographically, a new label where a
+    # row differs from the one before (np.unique(axis=0) does the same, ~10x slower).
+    rounded = np.round(vertices, 9)
+    order = np.lexsort(rounded.T[::-1])
+    new = np.r_[True, np.any(rounded[order[1:]] != rounded[order[:-1]], axis=1)]
+    merged = np.empty(len(vertices), dtype=np.int64)
+    merged[order] = np.cumsum(new) - 1
+    f = merged[faces]
+    lo = np.minimum(f, np.roll(f, -1, axis=1)).ravel()  # edges (0 1), (1 2), (2 0)
+    hi = np.maximum(f, np.roll(f, -1, axis=1)).ravel()
+    keep = lo != hi
+    _, counts = np.unique(lo[keep] * (int(merged.max()) + 1) + hi[keep], return_counts=True)
     return bool(len(counts)) and bool(np.all(counts == 2))

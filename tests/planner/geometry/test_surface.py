@@ -1,10 +1,14 @@
 """Surface queries: distances, inside tests, segment clearance and visibility."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
 
-from planner.geometry.surface import SurfaceQuery
+from planner.geometry.surface import SurfaceQuery, _is_closed
+
+ASSETS = Path(__file__).resolve().parents[3] / "assets"
 
 
 @pytest.fixture(scope="module")
@@ -19,6 +23,29 @@ def test_distance_to_a_cube_matches_the_analytic_value(cube):
     outside = np.abs(p).max(axis=1) > 1
     expected = np.linalg.norm(np.maximum(np.abs(p[outside]) - 1, 0), axis=1)
     np.testing.assert_allclose(cube.distance(p[outside]), expected, atol=1e-5)
+
+
+def test_closedness_is_trimeshs_watertight_test():
+    """Every edge in exactly two faces after merging equal positions: trimesh's
+    ``is_watertight`` (its own vertex merge) on closed, holed, soup, doubled, degenerate and
+    open meshes."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    v, f = sphere.vertices, sphere.faces
+    soup = v[f].reshape(-1, 3)
+    sinusoid = trimesh.load(ASSETS / "thesis_sinusoid.ply")
+    cases = {
+        "sphere": (v, f),
+        "holed": (v, f[:-1]),
+        "soup": (soup, np.arange(len(soup)).reshape(-1, 3)),
+        "box": (trimesh.creation.box().vertices, trimesh.creation.box().faces),
+        "two coincident spheres": (np.vstack([v, v]), np.vstack([f, f + len(v)])),
+        "a face repeated": (v, np.vstack([f, f[:1]])),
+        "open strip": (sinusoid.vertices, sinusoid.faces),
+    }
+    for name, (vertices, faces) in cases.items():
+        expected = trimesh.Trimesh(vertices, faces, process=True).is_watertight
+        assert _is_closed(np.asarray(vertices, dtype=np.float64), np.asarray(faces)) == expected, name
+    assert sum(trimesh.Trimesh(*c, process=True).is_watertight for c in cases.values()) == 3
 
 
 def test_inside_on_closed_meshes_and_never_on_open_ones(cube):
