@@ -42,6 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from planner.arrays import unique_values
+
 from planner.geometry.exchange import READERS, RAISES_AS_INVALID
 from planner.geometry.exchange.common import (
     RawGeometry,
@@ -129,7 +131,7 @@ class Structure:
         c = self.coordinates
         if self.kind == "mesh":
             faces = self.mesh_arrays()[1]
-            c = c[np.unique(faces)] if len(faces) else c
+            c = c[unique_values(faces)] if len(faces) else c
         return np.stack([c.min(axis=0), c.max(axis=0)])
 
     @property
@@ -288,7 +290,7 @@ def _finish(raw: RawGeometry, *, scale: float, up_axis: str, recentre: bool, lim
         check_face_indices(f, len(v), one_based=raw.one_based)
         f = f.astype(np.int64)
         v = _convert(v, scale=scale, up_axis=up_axis)
-        check_box(v[np.unique(f)], limits)
+        check_box(v[unique_values(f)], limits)
         areas = _triangle_areas(v, f)
         extent = float(np.ptp(v, axis=0).max())
         degenerate = ~(areas > (1e-10 * extent) ** 2)

@@ -1,5 +1,6 @@
 """The ``inspection-planner`` console script: ``info`` and ``landmarks`` (run as a real
-subprocess), and bad input -> non-zero exit with exactly one line on stderr."""
+subprocess), bad input -> non-zero exit with exactly one line on stderr, and what a thesis
+``plan`` process imports."""
 
 from __future__ import annotations
 
@@ -14,9 +15,11 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from planner import _jit
 from planner.assets import find_structure
 from planner.landmarks import load_landmarks
 
+REPO = Path(__file__).resolve().parents[2]
 EXE = Path(sys.executable).with_name("inspection-planner")
 
 
@@ -146,3 +149,27 @@ def test_closed_pipe_stops_quietly():
     )
     assert proc.stdout.strip() == "141"
     assert proc.stderr == ""
+
+
+@pytest.mark.parametrize("scenario", ["thesis_ch7_sinusoid", "thesis_ch6_planar"])
+def test_a_thesis_plan_process_imports_only_what_it_uses(scenario, tmp_path):
+    """``inspection-planner plan`` of a thesis scenario pays only for its own work: none of
+    the heavy optional stacks (mesh and point-cloud libraries, plotting, the web app, scipy,
+    numba's compiler where the kernels were built ahead of time) and not numpy.ma."""
+    script = (
+        "import sys, json; from app.cli import main; code = main(sys.argv[1:]); "
+        "print(json.dumps(sorted(sys.modules))); sys.exit(code)"
+    )
+    path = REPO / "assets" / "scenarios" / f"{scenario}.json"
+    env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", script, "plan", str(path), "--out", str(tmp_path / "plan")],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    loaded = set(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert "planner.plan" in loaded and "numpy" in loaded  # the list is the process's
+    heavy = {"open3d", "trimesh", "matplotlib", "fastapi", "scipy", "numpy.ma", "redis", "pyvrp", "highspy"}
+    if _jit.aot_kernels() is not None:
+        heavy.add("numba")
+    assert not heavy & {name.split(".")[0] if name != "numpy.ma" else name for name in loaded}
