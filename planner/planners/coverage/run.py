@@ -405,11 +405,12 @@ def simulate(
         if plain is not None:
             # The steps where only the flow happens, in one compiled call; this step (the
             # first that is not plain) continues below.
-            k_plain, p_plain, n_plain, min_sep, records = plain.run(
-                p, n, asc, k, n_steps, record_every, visit_every, dt, first_comm, last_comm, eps_comm,
-                tol_grads, step_before, step_after, min_sep,
+            converged = converged_at is not None and not handed_over and not config.stop_when_converged
+            k_plain, p_plain, n_plain, min_sep, records, converged = plain.run(
+                p, n, asc, k, n_steps, record_every, visit_every, progress_every, converged, dt, first_comm,
+                last_comm, eps_comm, tol_grads, step_before, step_after, min_sep,
             )  # fmt: skip
-            for rt, rg, rgi, rp, rn in records:  # instants whose gradients were not within tol
+            for rt, rg, rgi, rp, rn in records:  # instants with no convergence test to make
                 rec_t.append(float(rt))
                 rec_gamma.append(float(rg))
                 rec_gi.append(rgi)
@@ -417,7 +418,8 @@ def simulate(
                 rec_p.append(rp)
                 rec_n.append(rn)
             if records:
-                handed_over, converged_at = False, None
+                handed_over = False
+                converged_at = converged_at if converged else None
             if k_plain != k:
                 k, t, p, n = k_plain, k_plain * dt, p_plain, n_plain
                 bars = objective.barriers(p)

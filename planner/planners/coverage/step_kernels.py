@@ -80,7 +80,7 @@ def _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
 
 @compiled
 def plain_steps_kernel(
-    p, n, sums, counts, k, k_stop, record_every, visit_every, seek, dt, first_comm, last_comm, eps_t,
+    p, n, sums, counts, k, k_stop, record_every, visit_every, check_every, seek, dt, first_comm, last_comm, eps_t,
     eps_v, eps_omega, tol_position, tol_orientation, gains, normalise, limits, cap, has_floor, floor, q, m,
     order, starts, D, alpha, beta, gamma, step_before, step_after, min_sep, rec_t, rec_gamma, rec_gi, rec_p,
     rec_n, recorded,
@@ -89,11 +89,15 @@ def plain_steps_kernel(
     ``p, n (N, 3)`` the poses and ``sums (N, 8)`` the owners' footprint sums at them
     (updated in place), ``counts (N,)`` the owned landmark counts, ``step_before,
     step_after`` the loop's per-step Gamma records (written), ``min_sep (1,)`` the smallest
-    UAV distance so far (updated). A record instant (``k % record_every == 0``) whose
-    gradients are not within ``tol_position, tol_orientation`` (def. 6.1: no convergence
-    test to make) is recorded into ``rec_t (R,)``, ``rec_gamma (R,)``, ``rec_gi (R, N)``,
-    ``rec_p, rec_n (R, N, 3)`` from ``recorded[0]`` on (updated). Stops before step
-    ``k_stop``, a record instant whose gradients are within them, a visit of the loop
+    UAV distance so far (updated). A record instant (``k % record_every == 0``) is recorded
+    into ``rec_t (R,)``, ``rec_gamma (R,)``, ``rec_gi (R, N)``, ``rec_p, rec_n (R, N, 3)``
+    from ``recorded[0]`` on (updated) when the loop would make no convergence test there:
+    its gradients not within ``tol_position, tol_orientation`` (def. 6.1 a-b; the run is
+    then not converged: ``recorded[1]`` set to 1), or the run converged at an earlier
+    instant (``recorded[1]`` 0 on entry: the loop's ``converged_at`` set, no handover
+    since, the run not to stop at convergence) and ``k`` no partition check instant (``k %
+    check_every``). Stops before step ``k_stop``, a record instant needing the test, a
+    visit of the loop
     (``k % visit_every == 0``: progress, the stop request; 0: none), an idle agent
     (``seek``) and an agent ready to communicate (6.23-6.24). Returns the first step not
     run."""
@@ -121,7 +125,10 @@ def plain_steps_kernel(
                 break
         tick = k % record_every == 0
         if tick and _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
-            break  # the convergence test (def. 6.1 c) is the loop's
+            if recorded[1] != 0 or k % check_every == 0:
+                break  # the convergence test (def. 6.1 c) is the loop's
+        elif tick:
+            recorded[1] = 1  # not converged here: the loop's converged_at becomes None
         total = 0.0
         for i in range(N):
             total += sums[i, 0]
@@ -184,6 +191,8 @@ class PlainSteps:
         k_stop: int,
         record_every: int,
         visit_every: int,
+        check_every: int,
+        converged: bool,
         dt: float,
         first_comm: float,
         last_comm: np.ndarray,
@@ -192,12 +201,14 @@ class PlainSteps:
         step_before: np.ndarray,
         step_after: np.ndarray,
         min_sep: float,
-    ) -> tuple[int, np.ndarray, np.ndarray, float, list[tuple]]:
+    ) -> tuple[int, np.ndarray, np.ndarray, float, list[tuple], bool]:
         """The plain steps from step ``k`` at poses ``p, n (N, 3)`` with ``asc`` their ascent
         (``eps``: the communication's ``eps_t, eps_v, eps_omega``; ``tol``: the gradient
-        tolerances). Returns the first step not run, the poses then (new arrays), the
-        smallest UAV distance so far and the records made, ``(t, Gamma, Gamma_i (N,), p (N,
-        3), n (N, 3))`` each."""
+        tolerances; ``check_every``: the partition test's instants; ``converged``: the run
+        converged at an earlier record instant, no handover since, and goes on after
+        convergence). Returns the first step not run, the poses then (new arrays), the
+        smallest UAV distance so far, the records made, ``(t, Gamma, Gamma_i (N,), p (N,
+        3), n (N, 3))`` each, and whether the run is still converged."""
         sums = self._sums
         q, m, order, starts = sums._q_rows, sums._m_rows, sums._order, sums._starts
         N = len(p)
@@ -209,11 +220,12 @@ class PlainSteps:
         smallest = np.array([min_sep])
         size = (k_stop - k) // record_every + 1
         rec_t, rec_gamma, rec_gi = np.empty(size), np.empty(size), np.empty((size, N))
-        rec_p, rec_n, recorded = np.empty((size, N, 3)), np.empty((size, N, 3)), np.zeros(1, dtype=np.int64)
+        rec_p, rec_n = np.empty((size, N, 3)), np.empty((size, N, 3))
+        recorded = np.array([0, 0 if converged else 1], dtype=np.int64)
         k = self._kernel(
-            p, n, out_sums, asc.counts, k, k_stop, record_every, visit_every, self._seek, dt, first_comm,
+            p, n, out_sums, asc.counts, k, k_stop, record_every, visit_every, check_every, self._seek, dt, first_comm,
             last_comm, *eps, float(tol[0]), float(tol[1]), *self._controls, *self._floor, q, m, order, starts,
             *sums._params, step_before, step_after, smallest, rec_t, rec_gamma, rec_gi, rec_p, rec_n, recorded,
         )  # fmt: skip
         records = [(rec_t[r], rec_gamma[r], rec_gi[r], rec_p[r], rec_n[r]) for r in range(int(recorded[0]))]
-        return k, p, n, float(smallest[0]), records
+        return k, p, n, float(smallest[0]), records, bool(converged and recorded[1] == 0)
