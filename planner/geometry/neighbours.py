@@ -102,6 +102,11 @@ def pairs_within(points: np.ndarray, r: float) -> np.ndarray:
         from scipy.spatial import cKDTree
 
         return cKDTree(points).query_pairs(r, output_type="ndarray").astype(np.int64)
+    if _pairs_within_kernel.enabled and len(points) > 64 and points.shape[1] == 3:
+        count = _pairs_within_kernel(points, r * r, np.zeros((0, 2), dtype=np.int64))
+        out = np.empty((count, 2), dtype=np.int64)
+        _pairs_within_kernel(points, r * r, out)
+        return out
     found = []
     rows = max(1, _BLOCK // max(1, len(points)))
     for s in range(0, len(points), rows):
@@ -127,6 +132,24 @@ def _nearest_kernel(x, y, dist, idx):  # pragma: no cover - compiled
             if d2 < best:
                 best, at = d2, j
         dist[i], idx[i] = np.sqrt(best), at
+
+
+@compiled
+def _pairs_within_kernel(points, r2, out):  # pragma: no cover - compiled
+    """The pairs ``i < j`` of ``points (P, 3)`` at squared distance ``<= r2``, sorted by
+    ``i`` then ``j``, written into ``out (K, 2)`` when it has room for them all; returns
+    ``K`` (a first call with an empty ``out`` counts them)."""
+    k = 0
+    fill = out.shape[0] > 0
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        for j in range(i + 1, points.shape[0]):
+            dx, dy, dz = points[j, 0] - x, points[j, 1] - y, points[j, 2] - z
+            if dx * dx + dy * dy + dz * dz <= r2:
+                if fill:
+                    out[k, 0], out[k, 1] = i, j
+                k += 1
+    return k
 
 
 def _squared_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:

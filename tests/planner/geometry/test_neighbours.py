@@ -43,11 +43,14 @@ def test_nearest_are_the_kd_trees(k, jit, monkeypatch):
     assert np.array_equal(i1, i_ref[0])
 
 
-def test_pairs_are_the_kd_trees_in_both_regimes(monkeypatch):
+@pytest.mark.parametrize("jit", ["1", "0"])  # the compiled scan or numpy's blocks
+def test_pairs_are_the_kd_trees_in_both_regimes(jit, monkeypatch):
+    monkeypatch.setenv("PLANNER_JIT", jit)
     pts = _cloud(800, seed=5)
     ref = {tuple(p) for p in cKDTree(pts).query_pairs(1.0, output_type="ndarray").tolist()}
     ours = pairs_within(pts, 1.0)
     assert ours.dtype == np.int64 and np.all(ours[:, 0] < ours[:, 1])
+    assert np.array_equal(ours, np.array(sorted(ref)))  # sorted by i, then j
     assert {tuple(p) for p in ours.tolist()} == ref and len(ref) > 100
     monkeypatch.setattr(neighbours, "SMALL_POINTS", 100)  # the KD-tree path of the same call
     assert {tuple(p) for p in pairs_within(pts, 1.0).tolist()} == ref
