@@ -22,7 +22,11 @@ same speed and acceleration limits). It is the larger of
 ``stop_and_shoot_bound_s`` -- valid for the problem the ``viewpoints`` planner solves
 (coverage counted only while hovering at candidate viewpoints, one option's hover bringing
 what it sees to C*; every leg from rest to rest, at least the rest-to-rest time of the
-straight distance and at least the camera's turn at ``omega_max``). The largest of the
+straight distance and at least the camera's turn at ``omega_max``). With
+``viewpoints.summed_views`` (the default) a landmark's views add up instead (perception x
+hover summed over the stops, views below the lowest level not counted, each stop hovering
+at most the longest level's time): the cover part is then :func:`summed_hover_bound` and
+the tour LP takes ``summed`` (see :func:`tour_cover_bound`). The largest of the
 reach bound and two LP bounds (combined in :mod:`planner.planners.viewpoints.run`):
 
 - *cover*: every cover costs at least the set-cover LP value, where each viewpoint costs
@@ -74,6 +78,7 @@ __all__ = [
     "perceivable_diameter",
     "tour_cover_bound",
     "TourCoverBound",
+    "summed_hover_bound",
 ]
 
 
@@ -166,6 +171,8 @@ def tour_cover_bound(
     cut_rounds: int = 0,
     time_limit_s: float | None = None,
     solver: str = "simplex",
+    summed: sparse.csr_matrix | None = None,
+    max_hover: float = 0.0,
 ) -> TourCoverBound:
     """The set cover and the tours' degrees in one LP (see the module docstring).
 
@@ -185,7 +192,17 @@ def tour_cover_bound(
     solves) or ``"ipm"`` (interior point without crossover: its duals are as good for the
     certified bound, and on large dense instances it is several times faster -- the quick
     wind turbine's 128k nonzeros: 11.6 s CPU against 39 s -- but slower on small ones: the
-    open tower 11.5 s against 2.2 s)."""
+    open tower 11.5 s against 2.2 s).
+
+    ``summed: (V, M)``: the problem where views *add up* (the planner's
+    :func:`planner.planners.viewpoints.setcover.shortest_dwells`): ``summed[v, j]`` is the
+    share of C* landmark ``j`` gets per second of hover at pose ``v`` (perception / C*), and
+    a pose hovers at most ``max_hover`` s. Then ``A`` (``L = 1``) holds the visits,
+    ``A[v, j] = min(1, summed[v, j] max_hover)``, at hover cost 0, and P more columns hold
+    the hovers ``d_v`` (cost 1, ``d_v <= max_hover X_v``) with the rows
+    ``sum_v summed[v, j] d_v >= 1``. Any plan maps to it: ``X_v = 1`` at its stops, ``d_v``
+    their hovers (``sum_v min(1, summed d_v) >= min(1, sum_v summed d_v) = 1``, so the
+    visit rows hold too)."""
     import highspy  # optional solver dependency, as in setcover
 
     t0 = time.perf_counter()
@@ -197,6 +214,8 @@ def tour_cover_bound(
     L = A.shape[0] // max(V, 1)
     if A.shape[0] != L * V or hover.shape != (A.shape[0],) or need.shape != (A.shape[1],) or N == 0:
         raise ValueError("tour bound: A must be (L V, M), hover (L V,), need (M,), homes (N >= 1, 3)")
+    if summed is not None and (fixed is not None or L != 1 or summed.shape != A.shape or max_hover <= 0):
+        raise ValueError("tour bound: summed views need A (V, M) of visits, max_hover > 0 and no fixed options")
     if solver not in ("simplex", "ipm"):
         raise ValueError(f"tour bound: solver must be 'simplex' or 'ipm', not {solver!r}")
     rows = np.flatnonzero(need > 0) if rows is None else np.asarray(rows, dtype=np.int64)
@@ -252,10 +271,12 @@ def tour_cover_bound(
     # Columns: options | edges (a->b, then b->a) | home->v | v->home | far in | far out.
     o_e, o_h = L * P, L * P + 2 * E
     o_g, o_si, o_so = o_h + P, o_h + 2 * P, o_h + 3 * P
-    n_col = o_h + 4 * P
-    cost = np.concatenate([hover[opt], hop, hop, home_hop, home_hop, far, far])
+    o_d = o_h + 4 * P  # hovers of the summed views (none otherwise)
+    D = P if summed is not None else 0
+    n_col = o_d + D
+    cost = np.concatenate([hover[opt], hop, hop, home_hop, home_hop, far, far, np.ones(D)])
     col_lo = np.concatenate([x_lo, np.zeros(n_col - L * P)])
-    col_hi = np.concatenate([x_hi, np.ones(2 * E + 2 * P), far_hi, far_hi])
+    col_hi = np.concatenate([x_hi, np.ones(2 * E + 2 * P), far_hi, far_hi, np.full(D, float(max_hover))])
     ar_P = np.arange(P)
     ar_E = np.arange(E)
     blocks, lo, hi = [], [], []
@@ -289,6 +310,22 @@ def tour_cover_bound(
         blocks.append(rows_of(r, c, v, E))
         lo.append(np.full(E, -np.inf))
         hi.append(np.zeros(E))
+    if summed is not None:
+        # Summed views: sum_v summed[v, j] d_v >= 1, and d_v <= max_hover X_v.
+        rate = sparse.csr_matrix(sparse.csr_matrix(summed, dtype=np.float64)[poses][:, rows].T)
+        blocks.append(sparse.hstack([sparse.csr_matrix((len(rows), o_d)), rate]).tocsr())
+        lo.append(np.ones(len(rows)))
+        hi.append(np.full(len(rows), np.inf))
+        blocks.append(
+            rows_of(
+                np.concatenate([ar_P, ar_P]),
+                np.concatenate([o_d + ar_P, ar_P]),
+                np.concatenate([np.ones(P), np.full(P, -float(max_hover))]),
+                P,
+            )
+        )
+        lo.append(np.full(P, -np.inf))
+        hi.append(np.zeros(P))
     # n working UAVs: n take-offs and n landings (updated per n below).
     home_rows = np.zeros((2, n_col))
     home_rows[0, o_h : o_h + P] = 1.0
@@ -426,7 +463,7 @@ def tour_cover_bound(
     return TourCoverBound(
         value_s=float(max(value, 0.0)),
         work_s=[float(w) for w in work],
-        hover_s=float(cost[: L * P] @ np.clip(x[: L * P], 0.0, 1.0)),
+        hover_s=float(cost[: L * P] @ np.clip(x[: L * P], 0.0, 1.0) + np.clip(x[o_d:], 0.0, None).sum()),
         exact=bool(exact),
         columns=int(n_col),
         cuts=int(sum(c.shape[0] for c in cuts)),
@@ -447,3 +484,31 @@ def _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y) -> float:
     )
     cols_part = np.where(reduced >= 0, reduced * col_lo, reduced * col_hi)
     return float(rows_part.sum() + cols_part.sum())
+
+
+def summed_hover_bound(per: sparse.csr_matrix, rows: np.ndarray, C_star: float, max_hover: float, prices) -> float:
+    """A lower bound on the least total hover bringing the landmarks ``rows`` to ``C_star``
+    with views that add up (``per: (V, M)`` perception per second of hover, each pose at
+    most ``max_hover`` s): weak duality of ``min sum d, per_R^T d >= C*, 0 <= d <= max_hover``
+    with the row prices ``beta y`` for each ``y`` of ``prices`` (``(R,)`` arrays >= 0) and
+    the best scale ``beta`` (the dual function is concave in ``beta``, greatest at a
+    breakpoint ``1 / (per_R y)_v``). Valid whatever the prices; good ones are the cover LP's
+    duals."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if len(rows) == 0:
+        return 0.0
+    P = sparse.csr_matrix(per, dtype=np.float64)[:, rows]
+    best = 0.0
+    for y in prices:
+        y = np.maximum(np.asarray(y, dtype=np.float64), 0.0)
+        s = np.sort(np.asarray(P @ y).ravel())[::-1]
+        s = s[s > 0]
+        if len(s) == 0 or y.sum() <= 0:
+            continue
+        # beta = 1 / s_k: C* beta sum(y) - max_hover sum_{i < k} (beta s_i - 1).
+        beta = 1.0 / s
+        above = np.concatenate([[0.0], np.cumsum(s)[:-1]])
+        count = np.arange(len(s))
+        value = beta * C_star * y.sum() - max_hover * (beta * above - count)
+        best = max(best, float(value.max()))
+    return best

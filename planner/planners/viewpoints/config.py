@@ -39,6 +39,13 @@ class ViewpointsConfig:
     """Selected viewpoints that must see every reachable landmark (1..5); 2 or more for
     photogrammetry. The hover is divided by it, so C* is still met; with overlap > 1 only
     the middle perception level is offered (the views must be distinct poses)."""
+    summed_views: bool = True
+    """Share the hover between the chosen viewpoints so that each landmark's views *add up*
+    to C* (coverage is cumulative: two views at 0.5 complete a landmark in 1 s each), the
+    least total hover by an LP; off: every chosen option hovers its own level's time, each
+    alone bringing what it sees to C*. Only views at the lowest perception level or better
+    count; ignored with ``dwell_s`` or ``overlap`` > 1. The stop-and-shoot bound is that of
+    the problem flown."""
     tilts_deg: tuple[TiltDeg, ...] = param(default=(0.0, 25.0, 50.0), unit="deg")
     """Angles between a candidate's viewing ray and the landmark normal, degrees (0..85).
     Landmarks no candidate sees get a second round with wider tilts (65, 80 deg)."""

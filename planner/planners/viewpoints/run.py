@@ -18,7 +18,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
-from planner.planners.viewpoints.bound import makespan_lower_bound, tour_cover_bound
+from planner.planners.viewpoints.bound import makespan_lower_bound, summed_hover_bound, tour_cover_bound
 from planner.geometry.roadmap import Roadmap
 from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
@@ -41,6 +41,7 @@ from planner.planners.viewpoints.setcover import (
     harmonic,
     lp_relaxation,
     lp_rounding,
+    shortest_dwells,
 )
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
@@ -298,6 +299,24 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     dwell = np.zeros(V)
     np.maximum.at(dwell, pose_of, hover_of)
     dwell = dwell[poses]
+    # Views add up: the chosen poses' hovers re-shared so that each landmark's views
+    # together reach C* (a landmark two poses see at 0.5 needs 1 s at each, not 2 s at one).
+    # Not with a fixed dwell_s or with overlap (distinct views each worth C* / overlap).
+    # Only views at the lowest level or better count (as in the cover): weaker ones would
+    # make the summed problem's LPs (:func:`shortest_dwells`, the bounds) many times larger.
+    summed = config.summed_views and config.dwell_s is None and config.overlap == 1
+    max_hover = max(h for _, h in levels)
+    counted = cands.per.copy()
+    counted.data[counted.data < lowest] = 0.0
+    counted.eliminate_zeros()
+    if summed and len(poses):
+        shared = shortest_dwells(counted[poses], np.flatnonzero(need > 0), C_star, max_hover)
+        if shared is not None and shared.sum() < dwell.sum():
+            cover["hover_per_option_s"] = float(dwell.sum())
+            keep = shared > 0
+            poses, dwell = poses[keep], shared[keep]
+            chosen = chosen[np.isin(chosen % max(V, 1), poses)]
+    cover["hover_s"] = float(dwell.sum())
     cover["selected_count"] = int(len(poses))
     timing["cover_s"] = time.perf_counter() - t1
 
@@ -342,13 +361,27 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         if len(useful_poses)
         else 0.0
     )
+    if summed:
+        # Views that add up need less hover than the cover's costs count: the bound of that
+        # problem's hover alone, priced by the cover LP's duals (and uniformly).
+        rows = np.flatnonzero(need > 0)
+        prices = [np.ones(len(rows))] + ([relaxation.duals[rows]] if relaxation is not None else [])
+        cover_bound = summed_hover_bound(counted, rows, C_star, max_hover, prices)
+        cover["summed_hover_bound_s"] = cover_bound
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
     if config.tour_bound_neighbours > 0 and (need > 0).any() and A.nnz <= config.tour_bound_max_nonzeros:
         # The cover and the tours' degrees in one LP, on the landmark rows the cover LP held
         # (all of them on small instances; fewer rows, still a relaxation).
+        if summed:
+            rate = sparse.csr_matrix(counted, dtype=np.float64) / C_star
+            visits = rate.copy()
+            visits.data = np.minimum(1.0, visits.data * max_hover)
+            tour_options, tour_hover = visits.tocsr(), np.zeros(V)
+        else:
+            rate, tour_options, tour_hover = None, A, hover
         tour = tour_cover_bound(
-            A,
-            hover,
+            tour_options,
+            tour_hover,
             need,
             cands.p,
             cands.n,
@@ -360,6 +393,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             rows=relaxation.active if relaxation is not None else None,
             time_limit_s=config.tour_bound_time_s,
             solver="simplex" if A.nnz <= _TOUR_SIMPLEX_NONZEROS else "ipm",
+            summed=rate,
+            max_hover=max_hover,
         )
         cover.update(
             tour_bound_s=tour.value_s,

@@ -12,7 +12,11 @@ reachable landmark at least ``need`` times.
   the optimum (or the incumbent and the dual bound on time-out);
 - :func:`lp_relaxation` / :func:`lp_bound` -- the LP relaxation with HiGHS by warm-started
   row generation: a certified lower bound on every cover's cost, and a fractional solution
-  that :func:`lp_rounding` turns into a cover and whose support bounds the ILP on large instances.
+  that :func:`lp_rounding` turns into a cover and whose support bounds the ILP on large instances;
+- :func:`shortest_dwells` -- once the poses are chosen, the least total hover that brings
+  every landmark to C* with the poses' views *added up* (coverage is cumulative: two views
+  of a landmark each at half of C* complete it, which the cover's one-option-per-landmark
+  costing does not count).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ __all__ = [
     "lp_rounding",
     "harmonic",
     "cover_counts",
+    "shortest_dwells",
 ]
 
 
@@ -161,6 +166,8 @@ class LPRelaxation:
     active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """Indices of those landmark rows (every cover meets them: a relaxation holding only
     them is still a relaxation)."""
+    duals: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """``(M,)`` the row duals of the round with the best bound (0 on rows not held)."""
 
 
 _FIRST_ROWS = 2000
@@ -246,6 +253,7 @@ def lp_relaxation(
     active[first] = True
     add(first)
     best, x, exact, rounds = -np.inf, np.zeros(V), False, 0
+    duals = np.zeros(A.shape[1])
     while True:
         if not run_within(h, t0, time_limit_s):
             break
@@ -258,7 +266,10 @@ def lp_relaxation(
         x = np.clip(np.asarray(solution.col_value), 0.0, 1.0)
         y = np.zeros(A.shape[1])
         y[np.concatenate(added)] = np.maximum(np.asarray(solution.row_dual), 0.0)
-        previous, best = best, max(best, _dual_bound(L, cost, need, y))
+        bound = _dual_bound(L, cost, need, y)
+        if bound > best:
+            duals = y
+        previous, best = best, max(best, bound)
         shortfall = need - L @ x
         missed = np.flatnonzero((shortfall > 1e-7) & ~active)
         if len(missed) == 0:
@@ -271,7 +282,7 @@ def lp_relaxation(
         worst = np.sort(missed[np.argsort(-shortfall[missed], kind="stable")][: max(500, len(missed) // 2)])
         active[worst] = True
         add(worst)
-    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds, np.flatnonzero(active))
+    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds, np.flatnonzero(active), duals)
 
 
 def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:
@@ -332,3 +343,57 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0, start: np.ndarray 
     return CoverResult(
         selected=sel, cost=float(cost[sel].sum()), bound=bound, optimal=optimal, wall_time_s=time.perf_counter() - t0
     )
+
+
+def shortest_dwells(
+    per: sparse.csr_matrix, rows: np.ndarray, C_star: float, max_hover: float, *, margin: float = 1e-3
+) -> np.ndarray | None:
+    """``(K,)`` hover per pose minimising their sum with ``per: (K, M)`` (perception of each
+    landmark from each pose) adding up to ``C* (1 + margin)`` on every landmark of ``rows``,
+    each hover in ``[0, max_hover]`` (an LP, HiGHS' dual simplex). The margin keeps a
+    landmark completed exactly at the LP's optimum completed under the solver's tolerances and
+    an independent re-evaluation of the perception. None when the LP does not solve or its
+    answer misses a row (the caller keeps the hovers it had)."""
+    import highspy  # optional solver dependency, as in the rest of this module
+
+    per = sparse.csr_matrix(per, dtype=np.float64)
+    rows = np.asarray(rows, dtype=np.int64)
+    K = per.shape[0]
+    if K == 0 or len(rows) == 0:
+        return np.zeros(K)
+    L = sparse.csr_matrix(per[:, rows].T)  # (R, K): landmark rows
+    target = C_star * (1.0 + margin)
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    h.setOptionValue("solver", "simplex")
+    h.addCols(
+        K,
+        np.ones(K),
+        np.zeros(K),
+        np.full(K, float(max_hover)),
+        0,
+        np.zeros(0, np.int32),
+        np.zeros(0, np.int32),
+        np.zeros(0),
+    )
+    h.addRows(
+        len(rows),
+        np.full(len(rows), target),
+        np.full(len(rows), highspy.kHighsInf),
+        L.nnz,
+        L.indptr[:-1].astype(np.int32),
+        L.indices.astype(np.int32),
+        L.data,
+    )
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    d = np.clip(np.asarray(h.getSolution().col_value, dtype=np.float64), 0.0, float(max_hover))
+    # Hovers the solver left at a few microseconds are no stop worth flying to: dropped,
+    # and kept only if the rows still hold without them.
+    trimmed = np.where(d > 1e-6 * max_hover, d, 0.0)
+    for candidate in (trimmed, d):
+        if (L @ candidate >= C_star).all():
+            return candidate
+    return None

@@ -18,6 +18,7 @@ of one viewpoint best-seen first), :func:`viewpoint_poses` the poses;
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from typing import NamedTuple
 
@@ -157,6 +158,9 @@ def goals_for_problem(problem, *, C_star: float | None = None, section: dict | N
     )
     if C_star is None:
         C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
+    # The inspection planner brings each target landmark to C* from its one viewpoint: the
+    # routes of the per-option hovers are the ones it flies (not those of shared hovers).
+    config = dataclasses.replace(config, summed_views=False)
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     vp = plan_viewpoints(problem, config, model, C_star)
     pose_p, pose_n = viewpoint_poses(vp)

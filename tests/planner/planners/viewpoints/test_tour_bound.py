@@ -147,9 +147,10 @@ def test_tour_bound_travel_is_below_the_flight_of_the_plans_routes(tmp_path, see
             stops = [i, *s, i]
             flight += float(sum(T[a, b] for a, b in zip(stops[:-1], stops[1:])))
     working = sum(1 for r in vp.routing.routes if r)
+    hover = np.repeat([h for _, h in vp.levels], len(vp.candidates.p))
     fixed = tour_cover_bound(
         vp.A,
-        np.repeat([h for _, h in vp.levels], len(vp.candidates.p)),
+        hover,
         vp.need,
         vp.candidates.p,
         vp.candidates.n,
@@ -160,7 +161,13 @@ def test_tour_bound_travel_is_below_the_flight_of_the_plans_routes(tmp_path, see
         neighbours=config.tour_bound_neighbours,
         fixed=vp.options,
     )
-    assert fixed.hover_s == pytest.approx(float(vp.dwell.sum()))
+    # The fixed options' hover is the cover's (each option alone at C*, the longest per
+    # pose); the plan's views add up, so it hovers no longer than that at the same poses.
+    per_pose = np.zeros(len(vp.candidates.p))
+    np.maximum.at(per_pose, vp.options % len(vp.candidates.p), hover[vp.options])
+    assert sorted(np.unique(vp.options % len(vp.candidates.p))) == sorted(vp.chosen)
+    assert fixed.hover_s == pytest.approx(float(per_pose.sum()))
+    assert float(vp.dwell.sum()) < fixed.hover_s
     travel_bound = fixed.work_s[working - 1] - fixed.hover_s
     assert 0 < travel_bound <= flight + 1e-6
     # The plan's bound: the tour LP's value is part of it, and below the flown makespan.
@@ -202,3 +209,127 @@ def test_interior_point_and_simplex_give_the_same_bound_and_a_bad_solver_is_refu
     assert ipm.value_s == pytest.approx(simplex.value_s, rel=1e-6)
     with pytest.raises(ValueError, match="solver"):
         tour_cover_bound(A, hover, need, points, dirs, homes, solver="barrier", **kw)
+
+
+def _tiny_summed(seed: int):
+    """5 poses seeing 6 landmarks at perceptions 0.3..1 (each landmark seen by two poses at
+    least), views that add up, at most ``max_hover`` s per pose; C* = 1."""
+    rng = np.random.default_rng(seed)
+    V, M = 5, 6
+    points = rng.uniform(-6.0, 6.0, (V, 3))
+    dirs = rng.normal(size=(V, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    seen = rng.random((V, M)) < 0.45
+    for j in range(M):
+        while seen[:, j].sum() < 2:
+            seen[rng.integers(V), j] = True
+    per = np.where(seen, rng.uniform(0.3, 1.0, (V, M)), 0.0)
+    homes = np.array([[-8.0, 0.0, 0.0], [8.0, 1.0, 0.0]])
+    return per, points, dirs, homes, 1.0 / 0.3
+
+
+def _brute_force_summed_makespan(per, points, dirs, homes, max_hover) -> float:
+    """Every set of stops, every split into the UAVs' ordered routes, and for each the
+    hovers of least makespan (an LP: min T, each UAV's flight + hovers <= T, the views of
+    every landmark adding up to 1), legs at the bound's own lower bounds."""
+    from scipy.optimize import linprog
+
+    V, N = len(points), len(homes)
+
+    def leg(u, v):
+        d = float(np.linalg.norm(points[u] - points[v]))
+        turn = float(pair_turn_angles(dirs[u][None], dirs[v][None])[0]) / OMEGA
+        return max(float(rest_to_rest_time(d, V_MAX, A_MAX)), turn)
+
+    def home_leg(i, v):
+        return float(rest_to_rest_time(np.linalg.norm(homes[i] - points[v]), V_MAX, A_MAX))
+
+    def flight(i, route):
+        if not route:
+            return 0.0
+        return home_leg(i, route[0]) + home_leg(i, route[-1]) + sum(leg(u, v) for u, v in zip(route[:-1], route[1:]))
+
+    best = np.inf
+    for mask in itertools.product((False, True), repeat=V):
+        stops = [v for v in range(V) if mask[v]]
+        if not stops or (per[stops].sum(axis=0) * max_hover < 1.0).any():
+            continue
+        for owner in itertools.product(range(N), repeat=len(stops)):
+            mine = [[v for v, o in zip(stops, owner) if o == i] for i in range(N)]
+            fly = [
+                min(flight(i, list(r)) for r in itertools.permutations(mine[i])) if mine[i] else 0.0 for i in range(N)
+            ]
+            if max(fly) >= best:
+                continue
+            # Variables: the stops' hovers, then T.
+            S = len(stops)
+            a_ub = [np.concatenate([-per[stops, j], [0.0]]) for j in range(per.shape[1])]
+            b_ub = [-1.0] * per.shape[1]
+            for i in range(N):
+                a_ub.append(np.concatenate([[1.0 if owner[k] == i else 0.0 for k in range(S)], [-1.0]]))
+                b_ub.append(-fly[i])
+            res = linprog(
+                np.concatenate([np.zeros(S), [1.0]]),
+                A_ub=np.array(a_ub),
+                b_ub=np.array(b_ub),
+                bounds=[(0.0, max_hover)] * S + [(0.0, None)],
+                method="highs",
+            )
+            if res.status == 0:
+                best = min(best, float(res.fun))
+    return best
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_summed_views_tour_bound_is_below_the_brute_force_optimum(seed):
+    per, points, dirs, homes, max_hover = _tiny_summed(seed)
+    optimum = _brute_force_summed_makespan(per, points, dirs, homes, max_hover)
+    assert np.isfinite(optimum)
+    visits = np.minimum(1.0, per * max_hover)
+    for k in (1, 2, 4):
+        bound = tour_cover_bound(
+            sparse.csr_matrix(visits),
+            np.zeros(len(points)),
+            np.ones(per.shape[1], dtype=np.int64),
+            points,
+            dirs,
+            homes,
+            v_max=V_MAX,
+            a_max=A_MAX,
+            omega_max=OMEGA,
+            neighbours=k,
+            summed=sparse.csr_matrix(per),
+            max_hover=max_hover,
+        )
+        assert bound.exact
+        assert 0 < bound.value_s <= optimum + 1e-6, (k, bound.value_s, optimum)
+    # Summed views without a hover limit have no bound: refused.
+    with pytest.raises(ValueError, match="summed"):
+        tour_cover_bound(
+            sparse.csr_matrix(visits), np.zeros(len(points)), np.ones(per.shape[1], dtype=np.int64),
+            points, dirs, homes, v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA,
+            summed=sparse.csr_matrix(per), max_hover=0.0,
+        )  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_summed_hover_bound_is_below_the_least_hover_for_any_prices(seed):
+    from scipy.optimize import linprog
+
+    from planner.planners.viewpoints.bound import summed_hover_bound
+    from planner.planners.viewpoints.setcover import shortest_dwells
+
+    rng = np.random.default_rng(seed)
+    V, M = 12, 20
+    per = np.where(rng.random((V, M)) < 0.35, rng.uniform(0.3, 1.0, (V, M)), 0.0)
+    per[rng.integers(V, size=M), np.arange(M)] = rng.uniform(0.3, 1.0, M)
+    rows = np.arange(M)
+    least = linprog(np.ones(V), A_ub=-per.T, b_ub=-np.ones(M), bounds=[(0.0, 1 / 0.3)] * V, method="highs").fun
+    prices = [rng.random(M) for _ in range(5)] + [np.ones(M)]
+    bound = summed_hover_bound(sparse.csr_matrix(per), rows, 1.0, 1 / 0.3, prices)
+    assert 0 < bound <= least + 1e-9
+    # The planner's shared hovers: feasible (every landmark's views add up to C*), and
+    # within the margin of the least.
+    d = shortest_dwells(sparse.csr_matrix(per), rows, 1.0, 1 / 0.3)
+    assert d is not None and (per.T @ d >= 1.0).all() and (d <= 1 / 0.3 + 1e-12).all()
+    assert d.sum() <= least * (1 + 1e-3) + 1e-9
