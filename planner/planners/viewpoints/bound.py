@@ -57,7 +57,6 @@ reach bound and two LP bounds (combined in :mod:`planner.planners.viewpoints.run
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -153,9 +152,6 @@ class TourCoverBound:
     cuts: int
     """Connectivity cuts added (``cut_rounds``)."""
     wall_time_s: float
-    visits: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    """``(V,)`` each pose's visit ``X_v`` in the last solve's LP solution (a guide, not a
-    bound: the poses a good plan may stop at)."""
 
 
 def tour_cover_bound(
@@ -464,8 +460,6 @@ def tour_cover_bound(
     # The minimum sits at an n not solved to optimality when a solve was cut short.
     exact &= n in solved
     value = float(np.min(work / np.arange(1, N + 1)))
-    visits = np.zeros(V)
-    visits[poses] = np.clip(x[: L * P], 0.0, 1.0).reshape(L, P).sum(axis=0)
     return TourCoverBound(
         value_s=float(max(value, 0.0)),
         work_s=[float(w) for w in work],
@@ -474,7 +468,6 @@ def tour_cover_bound(
         columns=int(n_col),
         cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
-        visits=visits,
     )
 
 

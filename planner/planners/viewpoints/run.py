@@ -42,7 +42,6 @@ from planner.planners.viewpoints.setcover import (
     lp_relaxation,
     lp_rounding,
     shortest_dwells,
-    summed_cover,
 )
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
@@ -310,7 +309,46 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     counted = cands.per.copy()
     counted.data[counted.data < lowest] = 0.0
     counted.eliminate_zeros()
-    tour = None
+    if summed and len(poses):
+        shared = shortest_dwells(counted[poses], np.flatnonzero(need > 0), C_star, max_hover)
+        if shared is not None and shared.sum() < dwell.sum():
+            cover["hover_per_option_s"] = float(dwell.sum())
+            keep = shared > 0
+            poses, dwell = poses[keep], shared[keep]
+            chosen = chosen[np.isin(chosen % max(V, 1), poses)]
+    cover["hover_s"] = float(dwell.sum())
+    cover["selected_count"] = int(len(poses))
+    timing["cover_s"] = time.perf_counter() - t1
+
+    # Routes on clear travel times; stops 0..N-1 are the homes.
+    t2 = time.perf_counter()
+    # Paths keep half the margin less than the viewpoints, so that a viewpoint right at its
+    # clearance still connects (the segment check is conservative by half a step).
+    roadmap = Roadmap.build(
+        problem.surface,
+        clearance=vehicle.min_clearance + 0.5 * config.clearance_margin_m,
+        spacing=config.roadmap_spacing_m,
+        floor=safe.floor - 1e-6,
+    )
+    points = np.vstack([homes, cands.p[poses]])
+    dirs = np.vstack([problem.start_directions, cands.n[poses]])
+    standoff, d_max, _ = camera_geometry(model)
+    graph = travel_graph(
+        points,
+        dirs,
+        roadmap,
+        v_max=vehicle.v_max,
+        a_max=vehicle.a_max,
+        omega_max=vehicle.omega_max,
+        ground=homes,
+        direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing),
+    )
+    unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
+    if len(unconnected):
+        raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
+    timing["travel_s"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    service = np.concatenate([np.zeros(N), dwell])
     bounds = makespan_lower_bound(q[reachable], homes, model, C_star, v_max=vehicle.v_max, a_max=vehicle.a_max)
     # Without the LP, the greedy's guarantee still bounds the optimal cover from below.
     cover_bound = lp if lp is not None else greedy.cost / max(cover["log_guarantee"], 1.0)
@@ -367,72 +405,6 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         )
         stop_bound = max(stop_bound, tour.value_s)
         timing["tour_bound_s"] = tour.wall_time_s
-    if summed and len(poses):
-        rows_needed = np.flatnonzero(need > 0)
-        shared = shortest_dwells(counted[poses], rows_needed, C_star, max_hover)
-        if shared is not None and shared.sum() < dwell.sum():
-            cover["hover_per_option_s"] = float(dwell.sum())
-            keep = shared > 0
-            poses, dwell = poses[keep], shared[keep]
-        if tour is not None and len(tour.visits):
-            # Stops for views that add up: a MIP over the poses the tour LP visits and the
-            # cover's, each stop charged its shortest hop in (the cover's poses were chosen
-            # for hovers that each complete their landmarks alone).
-            support = np.union1d(np.flatnonzero(tour.visits > _SUPPORT_X), poses)
-            start = np.zeros(len(support))
-            start[np.searchsorted(support, poses)] = dwell
-            better = summed_cover(
-                counted[support],
-                rows_needed,
-                C_star,
-                max_hover,
-                hop[support],
-                start=start,
-                time_limit_s=config.ilp_time_limit_s,
-            )
-            cover["summed_support"] = int(len(support))
-            if better is not None:
-                cover["summed_cover_count"] = int((better > 0).sum())
-                keep = better > 0
-                poses, dwell = support[keep], better[keep]
-        # The cover's option of each stop: the level whose hover is the shortest at least
-        # its shared hover.
-        level_hover = np.array([h for _, h in levels])
-        fits = np.where(level_hover[None, :] >= dwell[:, None] - 1e-9, level_hover[None, :], np.inf)
-        chosen = np.sort(np.argmin(fits, axis=1) * V + poses)
-    cover["hover_s"] = float(dwell.sum())
-    cover["selected_count"] = int(len(poses))
-    timing["cover_s"] = time.perf_counter() - t1 - timing.get("tour_bound_s", 0.0)
-
-    # Routes on clear travel times; stops 0..N-1 are the homes.
-    t2 = time.perf_counter()
-    # Paths keep half the margin less than the viewpoints, so that a viewpoint right at its
-    # clearance still connects (the segment check is conservative by half a step).
-    roadmap = Roadmap.build(
-        problem.surface,
-        clearance=vehicle.min_clearance + 0.5 * config.clearance_margin_m,
-        spacing=config.roadmap_spacing_m,
-        floor=safe.floor - 1e-6,
-    )
-    points = np.vstack([homes, cands.p[poses]])
-    dirs = np.vstack([problem.start_directions, cands.n[poses]])
-    standoff, d_max, _ = camera_geometry(model)
-    graph = travel_graph(
-        points,
-        dirs,
-        roadmap,
-        v_max=vehicle.v_max,
-        a_max=vehicle.a_max,
-        omega_max=vehicle.omega_max,
-        ground=homes,
-        direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing),
-    )
-    unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
-    if len(unconnected):
-        raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
-    timing["travel_s"] = time.perf_counter() - t2
-    t3 = time.perf_counter()
-    service = np.concatenate([np.zeros(N), dwell])
     routing = solve_min_makespan(
         graph.time,
         service,
@@ -444,7 +416,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         lower=stop_bound,
         iterations=config.routing_iterations,
     )
-    timing["routing_s"] = time.perf_counter() - t3
+    timing["routing_s"] = time.perf_counter() - t3 - timing.get("tour_bound_s", 0.0)
     t4 = time.perf_counter()
 
     # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot

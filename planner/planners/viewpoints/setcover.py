@@ -39,7 +39,6 @@ __all__ = [
     "harmonic",
     "cover_counts",
     "shortest_dwells",
-    "summed_cover",
 ]
 
 
@@ -398,85 +397,3 @@ def shortest_dwells(
         if (L @ candidate >= C_star).all():
             return candidate
     return None
-
-
-def summed_cover(
-    per: sparse.csr_matrix,
-    rows: np.ndarray,
-    C_star: float,
-    max_hover: float,
-    visit_cost: np.ndarray,
-    *,
-    start: np.ndarray,
-    time_limit_s: float,
-    margin: float = 1e-3,
-) -> np.ndarray | None:
-    """``(K,)`` hovers of the stops of least ``sum visit_cost[v] [d_v > 0] + sum d_v`` over
-    the poses of ``per: (K, M)`` with the views adding up to ``C* (1 + margin)`` on every
-    landmark of ``rows`` (a MIP, HiGHS: a 0/1 stop and a hover ``<= max_hover x stop`` per
-    pose), started from ``start`` (``(K,)`` hovers of a plan that meets the rows) within
-    ``time_limit_s``. The best found is then re-shared by :func:`shortest_dwells` over its
-    stops; None when nothing better than ``start`` came out."""
-    import highspy  # optional solver dependency, as in the rest of this module
-
-    per = sparse.csr_matrix(per, dtype=np.float64)
-    rows = np.asarray(rows, dtype=np.int64)
-    K = per.shape[0]
-    if K == 0 or len(rows) == 0:
-        return None
-    target = C_star * (1.0 + margin)
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("threads", 1)
-    h.setOptionValue("time_limit", float(max(time_limit_s, 0.05)))
-    h.setOptionValue("mip_rel_gap", 1e-4)
-    # Columns: stops y (0/1, cost visit_cost), then hovers d (cost 1).
-    cost = np.concatenate([np.asarray(visit_cost, dtype=np.float64), np.ones(K)])
-    upper = np.concatenate([np.ones(K), np.full(K, float(max_hover))])
-    h.addCols(2 * K, cost, np.zeros(2 * K), upper, 0, np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0))
-    h.changeColsIntegrality(K, np.arange(K, dtype=np.int32), np.full(K, highspy.HighsVarType.kInteger))
-    L = sparse.csr_matrix(per[:, rows].T)
-    h.addRows(
-        len(rows),
-        np.full(len(rows), target),
-        np.full(len(rows), highspy.kHighsInf),
-        L.nnz,
-        L.indptr[:-1].astype(np.int32),
-        (L.indices + K).astype(np.int32),
-        L.data,
-    )
-    # d_v - max_hover y_v <= 0 (columns y_v, then d_v).
-    link = sparse.csr_matrix(
-        (np.concatenate([np.full(K, -float(max_hover)), np.ones(K)]), (np.tile(np.arange(K), 2), np.arange(2 * K))),
-        shape=(K, 2 * K),
-    )
-    h.addRows(
-        K,
-        np.full(K, -highspy.kHighsInf),
-        np.zeros(K),
-        link.nnz,
-        link.indptr[:-1].astype(np.int32),
-        link.indices.astype(np.int32),
-        link.data,
-    )
-    start = np.asarray(start, dtype=np.float64)
-    incumbent = highspy.HighsSolution()
-    incumbent.col_value = np.concatenate([(start > 0).astype(np.float64), start]).tolist()
-    incumbent.value_valid = True
-    h.setSolution(incumbent)
-    h.run()
-    x = np.asarray(h.getSolution().col_value, dtype=np.float64)
-    if len(x) != 2 * K or not np.isfinite(x).all():
-        return None
-    stops = np.flatnonzero(x[:K] > 0.5)
-    if len(stops) == 0:
-        return None
-    shared = shortest_dwells(per[stops], rows, C_star, max_hover, margin=margin)
-    if shared is None:
-        return None
-    out = np.zeros(K)
-    out[stops] = shared
-    value = float(visit_cost[out > 0].sum() + out.sum())
-    if value >= float(visit_cost[start > 0].sum() + start.sum()) - 1e-9:
-        return None
-    return out

@@ -202,9 +202,7 @@ def test_plan_exports_through_the_mission_pipeline(tmp_path):
 def test_flipping_routes_shortens_a_crowded_fleet_and_keeps_separation(tmp_path):
     """Four UAVs on the thesis sinusoid (2 m standoff, 1 m separation): flown as solved they
     keep meeting and wait; flying some routes the other way round ends the mission sooner,
-    visits the same viewpoints and still keeps the separation (checked on the trajectories).
-    Each option hovers its own time (summed_views off): the instance as built for this, whose
-    solved routes meet."""
+    visits the same viewpoints and still keeps the separation (checked on the trajectories)."""
     from tests.support.live_server import ROOT
 
     mesh = trimesh.load(ROOT / "assets" / "thesis_sinusoid.ply", process=False)
@@ -218,10 +216,7 @@ def test_flipping_routes_shortens_a_crowded_fleet_and_keeps_separation(tmp_path)
     results = {}
     for trials in (0, 24):
         problem = make_problem(
-            tmp_path / str(trials),
-            mesh,
-            section={"orientation_trials": trials, "routing_iterations": 300, "summed_views": False},
-            **kwargs,
+            tmp_path / str(trials), mesh, section={"orientation_trials": trials, "routing_iterations": 300}, **kwargs
         )
         results[trials] = plan(problem)
     solved, flipped = results[0], results[24]

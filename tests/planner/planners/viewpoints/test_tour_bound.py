@@ -15,7 +15,6 @@ from planner.planners.viewpoints.bound import tour_cover_bound
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.routing import pair_turn_angles, rest_to_rest_time
 from planner.planners.viewpoints.run import plan_viewpoints
-from planner.planners.viewpoints.setcover import cover_counts
 from planner.scenario import config_from_dict
 
 from .conftest import make_problem, random_blocks
@@ -149,14 +148,10 @@ def test_tour_bound_travel_is_below_the_flight_of_the_plans_routes(tmp_path, see
             flight += float(sum(T[a, b] for a, b in zip(stops[:-1], stops[1:])))
     working = sum(1 for r in vp.routing.routes if r)
     hover = np.repeat([h for _, h in vp.levels], len(vp.candidates.p))
-    # The plan's views add up: its options alone complete only some landmarks, whose rows
-    # are kept (the bound is on the travel through the fixed poses).
-    alone = np.minimum(vp.need, cover_counts(vp.A, vp.options))
-    assert alone.sum() >= 0.5 * (vp.need > 0).sum()
     fixed = tour_cover_bound(
         vp.A,
         hover,
-        alone,
+        vp.need,
         vp.candidates.p,
         vp.candidates.n,
         problem.starts,
@@ -172,7 +167,7 @@ def test_tour_bound_travel_is_below_the_flight_of_the_plans_routes(tmp_path, see
     np.maximum.at(per_pose, vp.options % len(vp.candidates.p), hover[vp.options])
     assert sorted(np.unique(vp.options % len(vp.candidates.p))) == sorted(vp.chosen)
     assert fixed.hover_s == pytest.approx(float(per_pose.sum()))
-    assert float(vp.dwell.sum()) <= fixed.hover_s + 1e-9
+    assert float(vp.dwell.sum()) < fixed.hover_s
     travel_bound = fixed.work_s[working - 1] - fixed.hover_s
     assert 0 < travel_bound <= flight + 1e-6
     # The plan's bound: the tour LP's value is part of it, and below the flown makespan.
