@@ -1,7 +1,7 @@
 """Figures of the global viewpoint planner against the other planners.
 
 Run: ``.venv/bin/python -m bench.viewpoints [--quick] [--with-inspection] [--skip-scale]
-[--structures a,b,...]``
+[--structures a,b,...] [--per-option-hovers]``
 
 Prints, per structure and planner (every plan scored by :func:`planner.compare.compare_planners`
 with the same camera model, occlusion included): coverage (landmarks at C*), makespan (the
@@ -15,7 +15,11 @@ sinusoid seen with a real camera, each with 4-6 UAVs. ``--with-inspection`` adds
 chapter 7 planner (minutes per structure).
 
 The machine is shared: every line prints the CPU time of the run next to its wall time, and
-``os.getloadavg()`` is printed per structure; wall times under load are inflated.
+``os.getloadavg()`` is printed per structure; wall times under load are inflated (and the
+VRP's wall-clock budget then buys fewer iterations).
+
+``--per-option-hovers`` flies every chosen option's own hover (``viewpoints.summed_views``
+off, as before views were added up); the stop-and-shoot bound is then that problem's.
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ def _hard(name: str, folder: Path) -> str:
     return str(hard_structures.write(hard_structures.BUILDERS[name](), folder, name))
 
 
-def cases(folder: Path, quick: bool) -> dict[str, dict]:
+def cases(folder: Path, quick: bool, summed_views: bool = True) -> dict[str, dict]:
     """Scenario documents per structure (same team, vehicle and camera conventions)."""
     scale = 0.4 if quick else 1.0
     vehicle = {
@@ -100,6 +104,8 @@ def cases(folder: Path, quick: bool) -> dict[str, dict]:
     out["thesis_sinusoid_camera"] = sinus
     for doc in out.values():
         doc["planner"] = "viewpoints"
+        if not summed_views:
+            doc.setdefault("viewpoints", {})["summed_views"] = False
     return out
 
 
@@ -137,7 +143,7 @@ def run_case(name: str, doc: dict, planners: tuple[str, ...]) -> list[dict]:
     return rows
 
 
-def scale_case() -> None:
+def scale_case(summed_views: bool = True) -> None:
     """20k landmarks x 6 UAVs on the turbine: compute time of the viewpoint planner."""
     from planner.plan import run_plan
 
@@ -145,6 +151,8 @@ def scale_case() -> None:
     doc["structure"] = {"path": str(ROOT / "assets" / "wind_turbine.ply")}
     doc["planner"] = "viewpoints"
     doc["landmarks"]["count"] = 20_000
+    if not summed_views:
+        doc.setdefault("viewpoints", {})["summed_views"] = False
     scenario = load_scenario(doc)
     t_cpu, t_wall = time.process_time(), time.perf_counter()
     result = run_plan(scenario)
@@ -158,6 +166,7 @@ def scale_case() -> None:
         f"coverage {100 * result.coverage_fraction:.1f} %, completed {result.completed}, "
         f"{vp['n_candidates']} candidates, {vp['n_selected']} viewpoints, makespan "
         f"{result.extra['mission_time_s']:.0f} s, lower bound {result.extra['lower_bound_s']:.0f} s, "
+        f"stop-and-shoot bound {result.extra['lower_bounds']['stop_and_shoot_bound_s']:.0f} s, "
         f"unreachable {len(result.extra['unreachable_landmarks'])}"
     )
 
@@ -168,15 +177,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--with-inspection", action="store_true", help="also run the chapter 7 planner")
     parser.add_argument("--skip-scale", action="store_true", help="skip the 20k x 6 compute case")
     parser.add_argument("--structures", default="", help="comma-separated subset of the structures")
+    parser.add_argument(
+        "--per-option-hovers", action="store_true", help="each option hovers its own time (summed_views off)"
+    )
     args = parser.parse_args(argv)
     planners = ("orbit", "viewpoints") + (("inspection",) if args.with_inspection else ())
     with tempfile.TemporaryDirectory() as tmp:
-        all_cases = cases(Path(tmp), args.quick)
+        all_cases = cases(Path(tmp), args.quick, summed_views=not args.per_option_hovers)
         chosen = [s for s in args.structures.split(",") if s] or list(all_cases)
         for name in chosen:
             run_case(name, all_cases[name], planners)
     if not args.skip_scale:
-        scale_case()
+        scale_case(summed_views=not args.per_option_hovers)
 
 
 if __name__ == "__main__":
