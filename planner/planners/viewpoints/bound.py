@@ -79,6 +79,7 @@ __all__ = [
     "tour_cover_bound",
     "TourCoverBound",
     "summed_hover_bound",
+    "summed_stop_bound",
 ]
 
 
@@ -511,4 +512,52 @@ def summed_hover_bound(per: sparse.csr_matrix, rows: np.ndarray, C_star: float, 
         count = np.arange(len(s))
         value = beta * C_star * y.sum() - max_hover * (beta * above - count)
         best = max(best, float(value.max()))
+    return best
+
+
+def summed_stop_bound(
+    per: sparse.csr_matrix,
+    rows: np.ndarray,
+    C_star: float,
+    max_hover: float,
+    hop: np.ndarray,
+    hover_prices,
+    visit_prices,
+    *,
+    scales: int = 40,
+) -> float:
+    """A lower bound on the least ``sum_v hop[v] X_v + sum_v d_v`` over plans whose views
+    add up (``per: (V, M)`` perception per second of hover, hovers ``d_v <= max_hover X_v``,
+    ``X_v`` 1 at a stop, ``hop[v]`` the shortest leg into pose ``v``): Lagrangian duality of
+    the rows ``sum_v per_vj d_v >= C*`` (prices ``beta y``) and the visit rows
+    ``sum_v min(1, per_vj max_hover / C*) X_v >= 1`` (prices ``alpha z``; every plan meets
+    them, see :func:`tour_cover_bound`) with ``d <= max_hover X`` kept: per pose the inner
+    minimum is ``min(0, hop_v - (A z)_v - max_hover ((per y)_v - 1)+)``. Valid for any
+    prices and scales; ``y`` from ``hover_prices``, ``z`` from ``visit_prices`` (``(R,)``
+    arrays), ``alpha`` and ``beta`` on small grids."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if len(rows) == 0:
+        return 0.0
+    P = sparse.csr_matrix(per, dtype=np.float64)[:, rows]
+    A = P.copy()
+    A.data = np.minimum(1.0, A.data * max_hover / C_star)
+    hop = np.asarray(hop, dtype=np.float64)
+    best = 0.0
+    for y in hover_prices:
+        y = np.maximum(np.asarray(y, dtype=np.float64), 0.0)
+        r = np.asarray(P @ y).ravel()
+        if r.max(initial=0.0) <= 0:
+            continue
+        # beta from 0 (no hover priced) up to where the best-earning pose earns 1 per second
+        # at the least-earning pose's break-even.
+        positive = r[r > 0]
+        betas = np.concatenate([[0.0], np.geomspace(1.0 / positive.max(), 1.0 / positive.min(), scales)])
+        for z in visit_prices:
+            z = np.maximum(np.asarray(z, dtype=np.float64), 0.0)
+            az = np.asarray(A @ z).ravel()
+            for alpha in np.linspace(0.0, 1.0, 11):
+                for beta in betas:
+                    inner = np.minimum(0.0, hop - alpha * az - max_hover * np.maximum(beta * r - 1.0, 0.0))
+                    value = beta * C_star * y.sum() + alpha * z.sum() + inner.sum()
+                    best = max(best, float(value))
     return best

@@ -18,7 +18,12 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
-from planner.planners.viewpoints.bound import makespan_lower_bound, summed_hover_bound, tour_cover_bound
+from planner.planners.viewpoints.bound import (
+    makespan_lower_bound,
+    summed_hover_bound,
+    summed_stop_bound,
+    tour_cover_bound,
+)
 from planner.geometry.roadmap import Roadmap
 from planner.planners.viewpoints.candidates import CandidateSet, SafeSet, generate_candidates
 from planner.planners.viewpoints.config import ViewpointsConfig
@@ -365,8 +370,22 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         # Views that add up need less hover than the cover's costs count: the bound of that
         # problem's hover alone, priced by the cover LP's duals (and uniformly).
         rows = np.flatnonzero(need > 0)
-        prices = [np.ones(len(rows))] + ([relaxation.duals[rows]] if relaxation is not None else [])
+        # Also each landmark at the rate of the pose that sees the most (1 / the largest
+        # summed perception of a pose seeing it): no pose then earns more than 1 per second.
+        sub = sparse.csc_matrix(counted[:, rows])
+        rate_sum = np.asarray(sub.sum(axis=1)).ravel()
+        marked = sub.copy()
+        marked.data = rate_sum[marked.indices]
+        busiest = np.asarray(marked.max(axis=0).todense()).ravel()
+        prices = [np.ones(len(rows)), np.where(busiest > 0, 1.0 / np.maximum(busiest, 1e-12), 0.0)]
+        prices += [relaxation.duals[rows]] if relaxation is not None else []
         cover_bound = summed_hover_bound(counted, rows, C_star, max_hover, prices)
+        if relaxation is not None:
+            # With the shortest hop into every stop, the cover LP's duals pricing the visits.
+            cover_bound = max(
+                cover_bound,
+                summed_stop_bound(counted, rows, C_star, max_hover, hop, prices, [relaxation.duals[rows]]),
+            )
         cover["summed_hover_bound_s"] = cover_bound
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
     if config.tour_bound_neighbours > 0 and (need > 0).any() and A.nnz <= config.tour_bound_max_nonzeros:

@@ -333,3 +333,29 @@ def test_summed_hover_bound_is_below_the_least_hover_for_any_prices(seed):
     d = shortest_dwells(sparse.csr_matrix(per), rows, 1.0, 1 / 0.3)
     assert d is not None and (per.T @ d >= 1.0).all() and (d <= 1 / 0.3 + 1e-12).all()
     assert d.sum() <= least * (1 + 1e-3) + 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_summed_stop_bound_is_below_every_set_of_stops(seed):
+    """Hovers plus the shortest hop into every stop: below the best over every set of stops
+    (each with its least hovers, an LP), whatever the prices."""
+    from scipy.optimize import linprog
+
+    from planner.planners.viewpoints.bound import summed_stop_bound
+
+    rng = np.random.default_rng(seed)
+    V, M, max_hover = 8, 12, 1 / 0.3
+    per = np.where(rng.random((V, M)) < 0.4, rng.uniform(0.3, 1.0, (V, M)), 0.0)
+    per[rng.integers(V, size=M), np.arange(M)] = rng.uniform(0.3, 1.0, M)
+    hop = rng.uniform(0.5, 4.0, V)
+    best = np.inf
+    for mask in itertools.product((False, True), repeat=V):
+        stops = np.flatnonzero(mask)
+        if not len(stops) or (per[stops].sum(axis=0) * max_hover < 1.0).any():
+            continue
+        res = linprog(np.ones(len(stops)), A_ub=-per[stops].T, b_ub=-np.ones(M), bounds=[(0, max_hover)] * len(stops))
+        if res.status == 0:
+            best = min(best, float(res.fun + hop[stops].sum()))
+    prices = [np.ones(M), rng.random(M)]
+    bound = summed_stop_bound(sparse.csr_matrix(per), np.arange(M), 1.0, max_hover, hop, prices, [rng.random(M) * 3])
+    assert 0 < bound <= best + 1e-9
