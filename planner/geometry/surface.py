@@ -277,6 +277,21 @@ class SurfaceQuery:
             return out
         return self._points_first_hit(a[ok], b[ok], length[ok], out, ok)
 
+    @property
+    def casts_with_open3d(self) -> bool:
+        """The rays of :meth:`first_hit_fraction` go to an open3d scene (a mesh larger than
+        :data:`SMALL_MESH_FACES`, or any mesh without numba): see :meth:`hit_distances`."""
+        return self._small is None and self._scene is not None
+
+    def hit_distances(self, rays: np.ndarray) -> np.ndarray:
+        """``(S,) float32`` distance to the first hit (``inf``: none) of ``rays: (S, 6)
+        float32`` (start in the frame shifted by ``origin``, unit direction): the open3d call
+        :meth:`first_hit_fraction` makes, for callers that build the rays themselves (the
+        inspection team's line-of-sight refresh). Needs :attr:`casts_with_open3d`."""
+        if not self.casts_with_open3d or self._scene is None:
+            raise ValueError("hit_distances needs the open3d scene of a large mesh")
+        return self._scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy()
+
     def _points_first_hit(self, a, b, length, out, ok):
         # March along each ray with the KD-tree: a ray is blocked where it passes within
         # point_radius of a point. Steps of point_radius keep this exact enough.

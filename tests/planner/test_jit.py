@@ -342,6 +342,59 @@ def test_inspection_front_kernel_equals_numpy():
 
 
 @needs_numba
+def test_inspection_ball_kernel_lists_what_the_point_index_lists():
+    """The compiled view-list scan gives the landmarks the KD-tree's ball query gives (its
+    multi-point lists are sorted, as the scan's), with and without the unfinished filter."""
+    from planner.geometry.neighbours import SMALL_POINTS, PointIndex
+    from planner.planners.inspection.view_kernels import ball_kernel
+
+    rng = np.random.default_rng(12)
+    q = rng.uniform(-30.0, 30.0, size=(SMALL_POINTS + 3000, 3))  # the KD-tree's size
+    e_row = np.where(rng.uniform(size=len(q)) < 0.3, 0.0, 1.0)
+    x = rng.uniform(-20.0, 20.0, size=(5, 3))
+    out = np.empty(len(q), dtype=np.int64)
+    for row, expected in zip(x, PointIndex(q).query_ball_point(x, r=12.0)):
+        for open_only in (True, False):
+            want = expected[e_row[expected] > 0] if open_only else expected
+            assert 0 < len(want) < len(q)
+            for kernel in (ball_kernel, ball_kernel.function):
+                count = kernel(q, *row.tolist(), 12.0 * 12.0, e_row, open_only, out)
+                np.testing.assert_array_equal(out[:count], want)
+
+
+@needs_numba
+def test_inspection_sight_kernels_see_what_the_surface_sees():
+    """The rays the compiled line-of-sight refresh builds, cast by open3d, give the answers of
+    ``SurfaceQuery.visible`` on the wind turbine (open3d's scene), pair for pair."""
+    from planner.geometry.structure import load_structure
+    from planner.planners.inspection.view_kernels import sight_rays_kernel, sight_visible_kernel
+
+    surface = load_structure(REPO / "assets" / "wind_turbine.ply").surface_query()
+    assert surface.casts_with_open3d
+    rng = np.random.default_rng(13)
+    q = surface.vertices[rng.choice(len(surface.vertices), 2000)]
+    p = q[:4] + rng.normal(scale=15.0, size=(4, 3))
+    agents = np.array([0, 2, 3])
+    cands = [rng.choice(len(q), 600, replace=False) for _ in agents]
+    cands[1][0] = 2  # agent 2 stands on landmark 2 (a zero-length ray: visible)
+    p[2] = q[2]
+    sizes = np.array([len(c) for c in cands])
+    flat = np.concatenate(cands)
+    expected = surface.visible(p[np.repeat(agents, sizes)], q[flat], target_margin=0.05)
+    assert 0.05 < expected.mean() < 0.95
+    for rays_kernel, visible_kernel in (
+        (sight_rays_kernel, sight_visible_kernel),
+        (sight_rays_kernel.function, sight_visible_kernel.function),
+    ):
+        rays, length, ok = np.empty((len(flat), 6), dtype=np.float32), np.empty(len(flat)), np.empty(len(flat), bool)
+        count = rays_kernel(p, agents, sizes, q, flat, np.asarray(surface.origin, dtype=np.float64), rays, length, ok)
+        assert count == ok.sum() < len(flat)  # the zero-length ray is cast by none
+        vis = np.empty(len(flat), dtype=bool)
+        visible_kernel(surface.hit_distances(rays[:count]), length, ok, 0.05, vis)
+        np.testing.assert_array_equal(vis, expected)
+
+
+@needs_numba
 @pytest.mark.parametrize("truth", [True, False])
 def test_inspection_coverage_kernel_equals_numpy(truth):
     """The compiled coverage update of a step gives the estimates, contributions and truth

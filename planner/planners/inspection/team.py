@@ -23,6 +23,7 @@ from planner.planners.inspection.kernels import (
 )
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
+from planner.planners.inspection.view_kernels import ball_kernel, sight_rays_kernel, sight_visible_kernel
 from planner.scenario import VehicleLimits
 
 
@@ -172,6 +173,22 @@ class InspectionTeam(MotionMixin):
         self._watch_kernel = watch_kernel.get() if watch_kernel.enabled and N > 1 else None
         self._limit_controls_kernel = limit_controls_kernel.get() if limit_controls_kernel.enabled and N > 1 else None
         self._refresh_kernel = refresh_kernel.get() if refresh_kernel.enabled and N > 1 else None
+        # The view lists by a compiled scan of the landmarks (the same sorted lists as the
+        # KD-tree's multi-point queries), and the camera's line-of-sight rays built and
+        # read in compiled code when they go to open3d (view_kernels).
+        self._ball_kernel = ball_kernel.get() if ball_kernel.enabled and N > 1 else None
+        self._ball_out = np.empty(M if self._ball_kernel is not None else 0, dtype=np.int64)  # its output
+        camera_scene = (
+            self._occludes
+            and self._pair_model is not None
+            and self._pair_model[0] == PAIR_CAMERA
+            and bool(getattr(getattr(model, "surface", None), "casts_with_open3d", False))
+        )
+        self._sight_kernels = (
+            (sight_rays_kernel.get(), sight_visible_kernel.get())
+            if camera_scene and sight_rays_kernel.enabled and N > 1
+            else None
+        )
         self._last_pairs: tuple | None = None  # (pair lists, sizes, agents, landmarks) of the last _evaluate
         self._scratch = np.zeros(M)  # the coverage kernel's work array
         self._no_truth = np.zeros(0)  # its truth when not tracked
@@ -327,11 +344,19 @@ class InspectionTeam(MotionMixin):
             active &= ~self.homing
             moved = _norm(self.p - self._cand_ref) > self.config.cull_margin
             need = np.flatnonzero(active & moved)
-        if len(need):
+        if len(need) and self._ball_kernel is not None:
+            r2, out = self._view_radius * self._view_radius, self._ball_out
+            for agent in need.tolist():
+                count = self._ball_kernel(
+                    self.q, *self.p[agent].tolist(), r2, self.e_hat[agent], not self._count_all, out
+                )
+                self._cand[agent] = out[:count].copy()
+        elif len(need):
             lists = self._tree.query_ball_point(self.p[need], r=self._view_radius)
             for i, idx in zip(need, lists):
                 idx = np.asarray(idx, dtype=np.int64)
                 self._cand[i] = idx if self._count_all else idx[self.e_hat[i, idx] > 0]
+        if len(need):
             self._cand_ref[need] = self.p[need]
             self._vis_t[need] = -np.inf
         if self._occludes:
@@ -371,11 +396,34 @@ class InspectionTeam(MotionMixin):
         sizes = [len(c) for c in cands]
         if not sum(sizes):
             return [np.zeros(0, dtype=bool) for _ in cands]
+        if self._sight_kernels is not None:
+            return self._lines_of_sight_compiled(agents, cands, sizes)
         owner = np.repeat(np.asarray(agents, dtype=np.int64), sizes)
         vis = self.model.surface.visible(
             self.p[owner], self.q[np.concatenate(cands)], target_margin=self.model.config.occlusion_margin_m
         )
         vis = np.asarray(vis, dtype=bool)
+        return np.split(vis, np.cumsum(sizes)[:-1])
+
+    def _lines_of_sight_compiled(
+        self, agents: np.ndarray, cands: list[np.ndarray], sizes: list[int]
+    ) -> list[np.ndarray]:
+        """:meth:`_lines_of_sight` of the camera on an open3d scene: the rays built and their
+        hits read by view_kernels (the float32 rays ``SurfaceQuery.visible`` casts, the same
+        answers), one ``cast_rays`` call."""
+        surface = self.model.surface
+        assert self._sight_kernels is not None  # called only with them
+        rays_kernel, visible_kernel = self._sight_kernels
+        total = sum(sizes)
+        flat = np.concatenate(cands)
+        rays = np.empty((total, 6), dtype=np.float32)
+        length, ok = np.empty(total), np.empty(total, dtype=np.bool_)
+        agents = np.ascontiguousarray(agents, dtype=np.int64)
+        origin = np.ascontiguousarray(surface.origin, dtype=np.float64)
+        count = rays_kernel(self.p, agents, np.array(sizes, dtype=np.int64), self.q, flat, origin, rays, length, ok)
+        t_hit = np.ascontiguousarray(surface.hit_distances(rays[:count]), dtype=np.float32)
+        vis = np.empty(total, dtype=np.bool_)
+        visible_kernel(t_hit, length, ok, float(self.model.config.occlusion_margin_m), vis)
         return np.split(vis, np.cumsum(sizes)[:-1])
 
     def _drop_finished(self, agents: np.ndarray) -> None:
