@@ -340,12 +340,20 @@ class SwitchingMixin(TeamState):
         them). Returns whether it changed."""
         if self.sep_safe <= 0 or self.t - self._retarget_t[i] < 2.0:
             return False
-        obstacles = self._obstacles(i)
-        if not len(obstacles):
-            return False
+        if self.N == 1 and self._others is None:
+            return False  # no other UAV
         reach = self.sep_safe + 0.5 * self.config.barrier_width
         stalled = stalled and self.routes[i] is None  # a route is not the straight way
-        occupied = _norm(obstacles - self.goal_p[i]).min() < reach
+        # The distances of the other UAVs to the goal without gathering them first (called
+        # every step of every goal-directed agent; the same row norms as of the gathered set).
+        to_goal = _norm(self.p - self.goal_p[i])
+        to_goal[i] = np.inf
+        occupied = bool(to_goal.min() < reach)
+        if self._others is not None:
+            occupied |= bool(_norm(self._others - self.goal_p[i]).min() < reach)
+        if not (occupied or stalled):
+            return False
+        obstacles = self._obstacles(i)
         if stalled:
             occupied |= bool(_way_distance(self.p[i], self.goal_p[i][None], obstacles)[0] < reach)
         if not occupied:
@@ -517,11 +525,19 @@ class SwitchingMixin(TeamState):
             pts[:, 2] = np.maximum(pts[:, 2], self.floor)
         if self.surface is None:
             return pts
+        # Only the points the last pass moved are queried again: the others keep their
+        # closest points (the same query gives the same answer) and stay clear.
+        d, c, normal = np.zeros(len(pts)), np.zeros((len(pts), 3)), np.zeros((len(pts), 3))
+        ask = np.ones(len(pts), dtype=bool)
         for _ in range(4):
-            d, c, normal = self.surface.closest(pts)
-            bad = d < self.d_safe
+            if ask.all():
+                d, c, normal = self.surface.closest(pts)
+            else:
+                d[ask], c[ask], normal[ask] = self.surface.closest(pts[ask])
+            bad = ask & (d < self.d_safe)
             if not bad.any():
                 break
+            ask = bad
             u = pts[bad] - c[bad]
             nu = _norm(u)
             u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
