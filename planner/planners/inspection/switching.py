@@ -525,11 +525,19 @@ class SwitchingMixin(TeamState):
             pts[:, 2] = np.maximum(pts[:, 2], self.floor)
         if self.surface is None:
             return pts
+        # Only the points the last pass moved are queried again: the others keep their
+        # closest points (the same query gives the same answer) and stay clear.
+        d, c, normal = np.zeros(len(pts)), np.zeros((len(pts), 3)), np.zeros((len(pts), 3))
+        ask = np.ones(len(pts), dtype=bool)
         for _ in range(4):
-            d, c, normal = self.surface.closest(pts)
-            bad = d < self.d_safe
+            if ask.all():
+                d, c, normal = self.surface.closest(pts)
+            else:
+                d[ask], c[ask], normal[ask] = self.surface.closest(pts[ask])
+            bad = ask & (d < self.d_safe)
             if not bad.any():
                 break
+            ask = bad
             u = pts[bad] - c[bad]
             nu = _norm(u)
             u = np.where(nu[:, None] > 1e-9, u / np.maximum(nu, 1e-12)[:, None], normal[bad])
