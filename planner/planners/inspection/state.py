@@ -110,6 +110,9 @@ class TeamState:
     """The line search kernel's ``(lim, band)`` arrays (None: not built yet)."""
     goal_p: np.ndarray
     goal_n: np.ndarray
+    _ring_views: dict[int, list]
+    """Per landmark, the other views :meth:`SwitchingMixin._avoid_occupied_goal` considers:
+    ``[positions (K, 3), axes (K, 3), in the pitch band (K,), perception (K,) or None]``."""
     _retarget_t: np.ndarray
     _others: np.ndarray | None
     _watch_goal: np.ndarray

@@ -361,19 +361,28 @@ class SwitchingMixin(TeamState):
         self._retarget_t[i] = self.t
         j = int(self.target[i])
         q, m = self.q[j : j + 1], self.m[j : j + 1]
-        u, w = _ring_frame(m)
-        dirs = [m] + [_tilted(m, u, w, tilt, _AZIMUTHS)[0] for tilt in _TILTS]
-        cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
-        cand_n = _unit(q - cand)
+        # The views of a landmark (safe points, axes, their perception) depend on nothing
+        # but the landmark: computed once, at its first occupied goal (the UAVs waiting at
+        # one ask again every 2 s; turbine 20k x 6: 1,300 asks about a few dozen landmarks).
+        views = self._ring_views.get(j)
+        if views is None:
+            u, w = _ring_frame(m)
+            dirs = [m] + [_tilted(m, u, w, tilt, _AZIMUTHS)[0] for tilt in _TILTS]
+            cand = self._safe_points(q + self._standoff[j] * np.vstack(dirs))
+            cand_n = _unit(q - cand)
+            views = self._ring_views[j] = [cand, cand_n, _in_band(cand_n, self.band), None]
+        cand, cand_n, in_band, view_value = views
         clear = np.min(np.linalg.norm(cand[:, None, :] - obstacles[None, :, :], axis=2), axis=1) >= reach
         if stalled:
             clear &= _way_distance(self.p[i], cand, obstacles) >= self.sep_safe
-        clear &= _in_band(cand_n, self.band)
+        clear &= in_band
         if not clear.any():
             return False
-        value = np.where(
-            clear, self._pair_value(cand, cand_n, np.repeat(q, len(cand), 0), np.repeat(m, len(cand), 0)), 0.0
-        )
+        if view_value is None:
+            view_value = views[3] = self._pair_value(
+                cand, cand_n, np.repeat(q, len(cand), 0), np.repeat(m, len(cand), 0)
+            )
+        value = np.where(clear, view_value, 0.0)
         poor = self.goals is not None and value.max() < DWELL_RATE_FRACTION * float(self.star_value[j])
         if value.max() <= 0 or poor:
             # Warm start: a view at which it would not even count as dwelling is no way

@@ -210,6 +210,7 @@ class InspectionTeam(MotionMixin):
         self.goal_p = np.full((N, 3), np.nan)
         self.goal_n = np.full((N, 3), np.nan)
         self._retarget_t = np.full(N, -np.inf)
+        self._ring_views = {}  # the other views of a landmark whose goal is occupied (switching)
         self._others: np.ndarray | None = None  # the other UAVs of the current step
         # Progress watch of goal-directed agents: heading, best distance to it, since when.
         self._watch_goal = np.full((N, 3), np.nan)
