@@ -218,10 +218,10 @@ class SurfaceQuery:
         for open3d's float32 rounding)."""
         coarse = (local_k % _COARSE == 0) | (local_k == n_sub)
         if coarse.all():
-            return self.distance(pts)
+            return self._distinct_distances(pts)
         d = np.full(len(pts), np.inf)
         ci = np.flatnonzero(coarse)
-        d[ci] = self.distance(pts[ci])
+        d[ci] = self._distinct_distances(pts[ci])
         upper = np.full(int(seg_id[-1]) + 1, np.inf)
         np.minimum.at(upper, seg_id[ci], d[ci])
         # Consecutive coarse samples of one segment bound a stretch.
@@ -238,6 +238,19 @@ class SurfaceQuery:
             if len(inner):
                 d[inner] = self.distance(pts[inner])
         return d
+
+    def _distinct_distances(self, pts: np.ndarray) -> np.ndarray:
+        """:meth:`distance` of ``pts: (P, 3)``, each run of equal consecutive points queried
+        once: a polyline's segments end where the next one starts (``a + (b - a)`` is ``b``
+        exactly for nearby points), so its samples come in pairs (the clearance of a
+        trajectory: half the queries). A query's answer does not depend on the others of
+        its batch, so the distances are those of querying every point."""
+        if len(pts) > 1:
+            repeat = (pts[1:] == pts[:-1]).all(axis=1)
+            if repeat.any():
+                first = np.flatnonzero(np.concatenate([[True], ~repeat]))
+                return np.repeat(self.distance(pts[first]), np.diff(np.append(first, len(pts))))
+        return self.distance(pts)
 
     # ------------------------------------------------------------------ rays
 

@@ -90,6 +90,24 @@ def test_segment_clearance_equals_querying_every_sample(cube, kind):
         )
 
 
+@pytest.mark.parametrize("kind", ["mesh", "points"])
+def test_polyline_clearance_equals_querying_every_sample(cube, kind):
+    """The segments of a polyline (a trajectory: each ends where the next starts, so their
+    samples repeat) give the result of querying every sample, repeats included."""
+    rng = np.random.default_rng(4)
+    surface = (
+        cube
+        if kind == "mesh"
+        else SurfaceQuery.from_points(trimesh.creation.box(extents=(2.0, 2.0, 2.0)).sample(3000, seed=0))
+    )
+    p = np.array([3.0, -2.0, 0.5]) + np.cumsum(rng.normal(scale=0.12, size=(400, 3)), axis=0)
+    for step in (0.05, 0.25):
+        np.testing.assert_array_equal(
+            surface.segment_min_distance(p[:-1], p[1:], step=step),
+            _every_sample_min_distance(surface, p[:-1], p[1:], step),
+        )
+
+
 def test_visibility_is_blocked_by_the_body(cube):
     origins = np.array([[-3.0, 0, 0], [-3.0, 0, 0], [0, 0, 3.0]])
     targets = np.array([[3.0, 0, 0], [-1.0, 0, 0], [0, 0, 1.0]])  # far face, near face, top face
