@@ -292,9 +292,13 @@ class SurfaceQuery:
 
     @property
     def casts_with_open3d(self) -> bool:
-        """The rays of :meth:`first_hit_fraction` go to an open3d scene (a mesh larger than
-        :data:`SMALL_MESH_FACES`, or any mesh without numba): see :meth:`hit_distances`."""
-        return self._small is None and self._scene is not None
+        """:meth:`visible` is this class's and casts the rays of :meth:`first_hit_fraction` on
+        an open3d scene (a mesh larger than :data:`SMALL_MESH_FACES`, or any mesh without
+        numba): see :meth:`hit_distances`. Not for a subclass with its own ``visible`` or
+        ``first_hit_fraction`` (a scan's reconstructed surface blocks rays its own way)."""
+        cls = type(self)
+        own = cls.visible is SurfaceQuery.visible and cls.first_hit_fraction is SurfaceQuery.first_hit_fraction
+        return own and self._small is None and self._scene is not None
 
     def hit_distances(self, rays: np.ndarray) -> np.ndarray:
         """``(S,) float32`` distance to the first hit (``inf``: none) of ``rays: (S, 6)

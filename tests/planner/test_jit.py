@@ -392,6 +392,10 @@ def test_inspection_sight_kernels_see_what_the_surface_sees():
         vis = np.empty(len(flat), dtype=bool)
         visible_kernel(surface.hit_distances(rays[:count]), length, ok, 0.05, vis)
         np.testing.assert_array_equal(vis, expected)
+    # A surface that blocks rays its own way (a scan's reconstruction) keeps its visible().
+    from planner.geometry.pointcloud.reconstruct import CloudSurfaceQuery
+
+    assert not object.__new__(CloudSurfaceQuery).casts_with_open3d  # decided by the class alone
 
 
 @needs_numba
