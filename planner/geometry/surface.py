@@ -218,10 +218,10 @@ class SurfaceQuery:
         for open3d's float32 rounding)."""
         coarse = (local_k % _COARSE == 0) | (local_k == n_sub)
         if coarse.all():
-            return self.distance(pts)
+            return self._distinct_distances(pts)
         d = np.full(len(pts), np.inf)
         ci = np.flatnonzero(coarse)
-        d[ci] = self.distance(pts[ci])
+        d[ci] = self._distinct_distances(pts[ci])
         upper = np.full(int(seg_id[-1]) + 1, np.inf)
         np.minimum.at(upper, seg_id[ci], d[ci])
         # Consecutive coarse samples of one segment bound a stretch.
@@ -238,6 +238,19 @@ class SurfaceQuery:
             if len(inner):
                 d[inner] = self.distance(pts[inner])
         return d
+
+    def _distinct_distances(self, pts: np.ndarray) -> np.ndarray:
+        """:meth:`distance` of ``pts: (P, 3)``, each run of equal consecutive points queried
+        once: a polyline's segments end where the next one starts (``a + (b - a)`` is ``b``
+        exactly for nearby points), so its samples come in pairs (the clearance of a
+        trajectory: half the queries). A query's answer does not depend on the others of
+        its batch, so the distances are those of querying every point."""
+        if len(pts) > 1:
+            repeat = (pts[1:] == pts[:-1]).all(axis=1)
+            if repeat.any():
+                first = np.flatnonzero(np.concatenate([[True], ~repeat]))
+                return np.repeat(self.distance(pts[first]), np.diff(np.append(first, len(pts))))
+        return self.distance(pts)
 
     # ------------------------------------------------------------------ rays
 
@@ -276,6 +289,25 @@ class SurfaceQuery:
             out[ok] = frac
             return out
         return self._points_first_hit(a[ok], b[ok], length[ok], out, ok)
+
+    @property
+    def casts_with_open3d(self) -> bool:
+        """:meth:`visible` is this class's and casts the rays of :meth:`first_hit_fraction` on
+        an open3d scene (a mesh larger than :data:`SMALL_MESH_FACES`, or any mesh without
+        numba): see :meth:`hit_distances`. Not for a subclass with its own ``visible`` or
+        ``first_hit_fraction`` (a scan's reconstructed surface blocks rays its own way)."""
+        cls = type(self)
+        own = cls.visible is SurfaceQuery.visible and cls.first_hit_fraction is SurfaceQuery.first_hit_fraction
+        return own and self._small is None and self._scene is not None
+
+    def hit_distances(self, rays: np.ndarray) -> np.ndarray:
+        """``(S,) float32`` distance to the first hit (``inf``: none) of ``rays: (S, 6)
+        float32`` (start in the frame shifted by ``origin``, unit direction): the open3d call
+        :meth:`first_hit_fraction` makes, for callers that build the rays themselves (the
+        inspection team's line-of-sight refresh). Needs :attr:`casts_with_open3d`."""
+        if not self.casts_with_open3d or self._scene is None:
+            raise ValueError("hit_distances needs the open3d scene of a large mesh")
+        return self._scene.cast_rays(o3d_tensor(rays))["t_hit"].numpy()
 
     def _points_first_hit(self, a, b, length, out, ok):
         # March along each ray with the KD-tree: a ray is blocked where it passes within
