@@ -123,7 +123,11 @@ def build(force: bool = False) -> int:
                 return 0
     _jit.AOT_MANIFEST.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as cache:
+        # An empty numba cache: every kernel compiled here, the ones only other kernels call
+        # too (loaded from a warm cache, those never get a signature: the build exported 26
+        # signatures with the cache warm against 52 from a fresh clone).
+        os.environ["NUMBA_CACHE_DIR"] = cache
         _workloads(Path(tmp))
     t1 = time.perf_counter()
     with warnings.catch_warnings():

@@ -92,7 +92,9 @@ class SwitchingMixin(TeamState):
                     self.pose_since[i] += cfg.dt
                 if self.t - self.pose_since[i] > self.pose_limit[i]:
                     self.excluded[i].add(int(j))
-                    if not self._contested(i, int(j)) or self._plan_found_no_view(int(j)):
+                    if not self._contested(i, int(j)) or (
+                        self._plan_found_no_view(int(j)) and not self._held_by_another(i, int(j))
+                    ):
                         self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
@@ -156,9 +158,16 @@ class SwitchingMixin(TeamState):
         others = np.flatnonzero((self.target == j) & np.isin(self.mode, (POSE, TRANSIT)))
         return bool(np.any(others != i))
 
+    def _held_by_another(self, i: int, j: int) -> bool:
+        """Another agent is at its goal pose for landmark ``j``: the landmark is reachable and
+        being worked on (turbine: a no-view landmark declared unreachable on one UAV's
+        timeout while another held its pose left the plan incomplete, 0.9998 covered)."""
+        others = np.flatnonzero((self.target == j) & (self.mode == POSE))
+        return any(k != i and self._at_goal(int(k)) for k in others)
+
     def _dwelling(self, i: int) -> bool:
-        """Agent ``i`` is at its goal pose and perceives at a useful rate -- its target itself
-        when warm-started, anything open under the thesis rule: at least
+        """Agent ``i`` perceives at a useful rate -- its target itself when warm-started
+        (wherever it is), at its goal pose anything open under the thesis rule: at least
         ``DWELL_RATE_FRACTION`` of what the target's pose was chosen for (its ``star_value``).
         A trace of perception (the camera not yet turned, a neighbour in the way: turbine,
         3e-6 where 0.03 was planned) would otherwise hold the agent there until t_max,
@@ -169,7 +178,11 @@ class SwitchingMixin(TeamState):
         # too: the turbine at 20k landmarks completes in 297 s with it, 461 s without).
         rate = float(self.target_rate[i] if self.goals is not None else self.rate[i])
         planned = float(self.star_value[self.target[i]])
-        return rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0) and self._at_goal(i)
+        useful = rate > 0 and rate >= DWELL_RATE_FRACTION * (planned if planned > 0 else 0.0)
+        # Warm-started, perceiving the target itself that well finishes it wherever the agent
+        # holds (turbine: 3.5 m short of a pose another UAV crowded, at 6x the planned rate,
+        # 92 % done -- the timeout declared it unreachable and the plan ended 0.9998 covered).
+        return useful and (self.goals is not None or self._at_goal(i))
 
     def _at_goal(self, i: int) -> bool:
         """Agent ``i`` is at its goal position (within what one step at v_max covers)."""

@@ -86,8 +86,17 @@ def test_thesis_ch7_sinusoid_reproduces_the_seed_numbers(tmp_path, capsys):
     )
 
 
-def test_wind_turbine_inspection_completes_within_the_limits():
-    scenario = load_scenario(SCENARIOS / "wind_turbine_inspection.json")
+def test_wind_turbine_inspection_completes_within_the_limits(tmp_path):
+    """The turbine scenario (warm-started: "auto") completes within the vehicle limits. Its
+    viewpoint routing bounded by iterations, not wall time, so the routes are the same under
+    any load: with these routes a landmark perceived at 6x its planned rate 3.5 m short of
+    its crowded pose was once declared unreachable on a timeout (0.9998 covered)."""
+    doc = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
+    doc["structure"]["path"] = str((SCENARIOS / doc["structure"]["path"]).resolve())
+    doc["viewpoints"] = {"routing_time_s": 3600.0, "routing_iterations": 1000}
+    path = tmp_path / "turbine.json"
+    path.write_text(json.dumps(doc))
+    scenario = load_scenario(path)
     assert scenario.perception["model"] == "camera" and scenario.perception["occlusion"] is True
     assert scenario.agents.count == 6
     result = run_plan(scenario)
