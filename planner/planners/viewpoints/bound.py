@@ -80,6 +80,7 @@ __all__ = [
     "TourCoverBound",
     "summed_hover_bound",
     "summed_stop_bound",
+    "hover_caps",
 ]
 
 
@@ -153,6 +154,8 @@ class TourCoverBound:
     cuts: int
     """Connectivity cuts added (``cut_rounds``)."""
     wall_time_s: float
+    stops: float = 0.0
+    """Stops in the last solve's LP solution (``sum_v X_v``, fractional)."""
 
 
 def tour_cover_bound(
@@ -170,10 +173,11 @@ def tour_cover_bound(
     rows: np.ndarray | None = None,
     fixed: np.ndarray | None = None,
     cut_rounds: int = 0,
+    landmark_cuts: int = 0,
     time_limit_s: float | None = None,
     solver: str = "simplex",
     summed: sparse.csr_matrix | None = None,
-    max_hover: float = 0.0,
+    max_hover: float | np.ndarray = 0.0,
 ) -> TourCoverBound:
     """The set cover and the tours' degrees in one LP (see the module docstring).
 
@@ -189,7 +193,12 @@ def tour_cover_bound(
     no home in it, must be left at least as much as its most chosen pose ``w`` is chosen:
     ``f(S -> out) + g(S) + s_out(S) >= X_w`` (a route through ``w`` leaves ``S`` by a
     modelled edge, a landing or a far leg). Off by default: on the statue +0.5 % of bound
-    for twice the CPU. ``solver``: ``"simplex"`` (HiGHS' dual simplex, warm-started between
+    for twice the CPU. ``landmark_cuts``: per round (of ``cut_rounds``) at most that many
+    landmark cuts -- ``S_j`` the poses that see landmark ``j`` (no home among them): every
+    plan stops in ``S_j`` and its route, from a home and back, leaves ``S_j`` at least once,
+    so ``f(S_j -> out) + g(S_j) + s_out(S_j) >= 1`` (the LP otherwise spreads its stops
+    over close poses that see the same landmarks and circulates among them on short
+    edges); the most violated first. ``solver``: ``"simplex"`` (HiGHS' dual simplex, warm-started between
     solves) or ``"ipm"`` (interior point without crossover: its duals are as good for the
     certified bound, and on large dense instances it is several times faster -- the quick
     wind turbine's 128k nonzeros: 11.6 s CPU against 39 s -- but slower on small ones: the
@@ -198,7 +207,8 @@ def tour_cover_bound(
     ``summed: (V, M)``: the problem where views *add up* (the planner's
     :func:`planner.planners.viewpoints.setcover.shortest_dwells`): ``summed[v, j]`` is the
     share of C* landmark ``j`` gets per second of hover at pose ``v`` (perception / C*), and
-    a pose hovers at most ``max_hover`` s. Then ``A`` (``L = 1``) holds the visits,
+    a pose hovers at most ``max_hover`` s (one figure, or one per pose: see
+    :func:`hover_caps`). Then ``A`` (``L = 1``) holds the visits,
     ``A[v, j] = min(1, summed[v, j] max_hover)``, at hover cost 0, and P more columns hold
     the hovers ``d_v`` (cost 1, ``d_v <= max_hover X_v``) with the rows
     ``sum_v summed[v, j] d_v >= 1``. Any plan maps to it: ``X_v = 1`` at its stops, ``d_v``
@@ -215,8 +225,18 @@ def tour_cover_bound(
     L = A.shape[0] // max(V, 1)
     if A.shape[0] != L * V or hover.shape != (A.shape[0],) or need.shape != (A.shape[1],) or N == 0:
         raise ValueError("tour bound: A must be (L V, M), hover (L V,), need (M,), homes (N >= 1, 3)")
-    if summed is not None and (fixed is not None or L != 1 or summed.shape != A.shape or max_hover <= 0):
-        raise ValueError("tour bound: summed views need A (V, M) of visits, max_hover > 0 and no fixed options")
+    cap = np.broadcast_to(np.asarray(max_hover, dtype=np.float64), (V,)) if np.ndim(max_hover) else None
+    if summed is not None and (
+        fixed is not None
+        or L != 1
+        or summed.shape != A.shape
+        or (cap is None and float(max_hover) <= 0)
+        or (cap is not None and not (cap > 0).all())
+    ):
+        raise ValueError(
+            "tour bound: summed views need A (V, M) of visits, max_hover > 0 (a figure or one per pose) "
+            "and no fixed options"
+        )
     if solver not in ("simplex", "ipm"):
         raise ValueError(f"tour bound: solver must be 'simplex' or 'ipm', not {solver!r}")
     rows = np.flatnonzero(need > 0) if rows is None else np.asarray(rows, dtype=np.int64)
@@ -274,10 +294,11 @@ def tour_cover_bound(
     o_g, o_si, o_so = o_h + P, o_h + 2 * P, o_h + 3 * P
     o_d = o_h + 4 * P  # hovers of the summed views (none otherwise)
     D = P if summed is not None else 0
+    hover_cap = np.full(D, float(max_hover)) if cap is None else np.asarray(cap[poses], dtype=np.float64)[:D]
     n_col = o_d + D
     cost = np.concatenate([hover[opt], hop, hop, home_hop, home_hop, far, far, np.ones(D)])
     col_lo = np.concatenate([x_lo, np.zeros(n_col - L * P)])
-    col_hi = np.concatenate([x_hi, np.ones(2 * E + 2 * P), far_hi, far_hi, np.full(D, float(max_hover))])
+    col_hi = np.concatenate([x_hi, np.ones(2 * E + 2 * P), far_hi, far_hi, hover_cap])
     ar_P = np.arange(P)
     ar_E = np.arange(E)
     blocks, lo, hi = [], [], []
@@ -321,7 +342,7 @@ def tour_cover_bound(
             rows_of(
                 np.concatenate([ar_P, ar_P]),
                 np.concatenate([o_d + ar_P, ar_P]),
-                np.concatenate([np.ones(P), np.full(P, -float(max_hover))]),
+                np.concatenate([np.ones(P), -hover_cap]),
                 P,
             )
         )
@@ -394,6 +415,31 @@ def tour_cover_bound(
         v = np.concatenate([np.ones(len(edge) + 2 * len(member)), -np.ones(L * len(bad))])
         return rows_of(r, c, v, len(bad))
 
+    # Landmark cuts: S_j the poses seeing landmark j (the cover rows' support).
+    sees = sparse.csr_matrix((A[opt][:, rows] != 0).astype(np.float64))  # (L P, R)
+    sees = sparse.csr_matrix(sparse.csr_matrix((np.ones(L * P), (opt_pose, np.arange(L * P))), shape=(P, L * P)) @ sees)
+    sees.data[:] = 1.0
+    sees_tail = sees[tail]
+    exits_j = sees_tail - sees_tail.multiply(sees[head])  # (2E, R): edge e leaves S_j
+    exits_j.eliminate_zeros()
+    exits_j = sparse.csc_matrix(exits_j)
+    sees_c = sparse.csc_matrix(sees)
+
+    def separate_landmarks(x: np.ndarray) -> sparse.csr_matrix | None:
+        """Rows ``out(S_j) >= 1`` for the landmarks whose poses the solution leaves too little."""
+        if landmark_cuts <= 0:
+            return None
+        leaving = exits_j.T @ x[o_e : o_e + 2 * E] + sees_c.T @ (x[o_g : o_g + P] + x[o_so : o_so + P])
+        bad = np.flatnonzero(leaving < 1.0 - 1e-4)
+        if len(bad) == 0:
+            return None
+        bad = bad[np.argsort(leaving[bad], kind="stable")][: int(landmark_cuts)]
+        ex = exits_j[:, bad].tocoo()
+        me = sees_c[:, bad].tocoo()
+        r = np.concatenate([ex.col, me.col, me.col])
+        c = np.concatenate([o_e + ex.row, o_g + me.row, o_so + me.row])
+        return rows_of(r, c, np.ones(len(r)), len(bad))
+
     # W(n) for n = 1..N from as few solves as possible: the duals of the solve at any n'
     # bound W(n) for every n (the Lagrangian with the take-off and landing rows at n, weak
     # duality), and W never falls as n grows (a plan of n + 1 take-offs has n). Solve n = N
@@ -421,17 +467,21 @@ def tour_cover_bound(
             settled = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
             if not settled or round_ == cut_rounds:
                 break
-            more = separate(x)
-            if more is None:
+            # Both kinds are >= rows: the connectivity cuts' right-hand side 0, the landmark
+            # cuts' 1.
+            found = [(m, rhs) for m, rhs in ((separate(x), 0.0), (separate_landmarks(x), 1.0)) if m is not None]
+            if not found:
                 break
+            more = sparse.vstack([m for m, _ in found]).tocsr()
+            more_lo = np.concatenate([np.full(m.shape[0], rhs) for m, rhs in found])
             # Cuts hold whatever n: they stay for the next solves.
             settled = False
             cuts.append(more)
-            row_lo = np.concatenate([row_lo, np.zeros(more.shape[0])])
+            row_lo = np.concatenate([row_lo, more_lo])
             row_hi = np.concatenate([row_hi, np.full(more.shape[0], np.inf)])
             h.addRows(
                 more.shape[0],
-                np.zeros(more.shape[0]),
+                more_lo,
                 np.full(more.shape[0], inf),
                 more.nnz,
                 more.indptr[:-1].astype(np.int32),
@@ -469,6 +519,7 @@ def tour_cover_bound(
         columns=int(n_col),
         cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
+        stops=float(np.clip(x[: L * P], 0.0, 1.0).sum()),
     )
 
 
@@ -487,30 +538,36 @@ def _lagrangian_bound(MT, cost, row_lo, row_hi, col_lo, col_hi, y) -> float:
     return float(rows_part.sum() + cols_part.sum())
 
 
-def summed_hover_bound(per: sparse.csr_matrix, rows: np.ndarray, C_star: float, max_hover: float, prices) -> float:
+def summed_hover_bound(
+    per: sparse.csr_matrix, rows: np.ndarray, C_star: float, max_hover: float | np.ndarray, prices
+) -> float:
     """A lower bound on the least total hover bringing the landmarks ``rows`` to ``C_star``
     with views that add up (``per: (V, M)`` perception per second of hover, each pose at
     most ``max_hover`` s): weak duality of ``min sum d, per_R^T d >= C*, 0 <= d <= max_hover``
     with the row prices ``beta y`` for each ``y`` of ``prices`` (``(R,)`` arrays >= 0) and
     the best scale ``beta`` (the dual function is concave in ``beta``, greatest at a
     breakpoint ``1 / (per_R y)_v``). Valid whatever the prices; good ones are the cover LP's
-    duals."""
+    duals. ``max_hover`` one figure or one per pose (:func:`hover_caps`)."""
     rows = np.asarray(rows, dtype=np.int64)
     if len(rows) == 0:
         return 0.0
     P = sparse.csr_matrix(per, dtype=np.float64)[:, rows]
+    caps = np.broadcast_to(np.asarray(max_hover, dtype=np.float64), (P.shape[0],))
     best = 0.0
     for y in prices:
         y = np.maximum(np.asarray(y, dtype=np.float64), 0.0)
-        s = np.sort(np.asarray(P @ y).ravel())[::-1]
+        earn = np.asarray(P @ y).ravel()
+        order = np.argsort(-earn, kind="stable")
+        s, cap = earn[order], caps[order]
+        cap = cap[s > 0]
         s = s[s > 0]
         if len(s) == 0 or y.sum() <= 0:
             continue
-        # beta = 1 / s_k: C* beta sum(y) - max_hover sum_{i < k} (beta s_i - 1).
+        # beta = 1 / s_k: C* beta sum(y) - sum_{i < k} cap_i (beta s_i - 1).
         beta = 1.0 / s
-        above = np.concatenate([[0.0], np.cumsum(s)[:-1]])
-        count = np.arange(len(s))
-        value = beta * C_star * y.sum() - max_hover * (beta * above - count)
+        above = np.concatenate([[0.0], np.cumsum(cap * s)[:-1]])
+        count = np.concatenate([[0.0], np.cumsum(cap)[:-1]])
+        value = beta * C_star * y.sum() - (beta * above - count)
         best = max(best, float(value.max()))
     return best
 
@@ -519,7 +576,7 @@ def summed_stop_bound(
     per: sparse.csr_matrix,
     rows: np.ndarray,
     C_star: float,
-    max_hover: float,
+    max_hover: float | np.ndarray,
     hop: np.ndarray,
     hover_prices,
     visit_prices,
@@ -534,13 +591,15 @@ def summed_stop_bound(
     them, see :func:`tour_cover_bound`) with ``d <= max_hover X`` kept: per pose the inner
     minimum is ``min(0, hop_v - (A z)_v - max_hover ((per y)_v - 1)+)``. Valid for any
     prices and scales; ``y`` from ``hover_prices``, ``z`` from ``visit_prices`` (``(R,)``
-    arrays), ``alpha`` and ``beta`` on small grids."""
+    arrays), ``alpha`` and ``beta`` on small grids. ``max_hover`` one figure or one per pose
+    (:func:`hover_caps`)."""
     rows = np.asarray(rows, dtype=np.int64)
     if len(rows) == 0:
         return 0.0
     P = sparse.csr_matrix(per, dtype=np.float64)[:, rows]
+    caps = np.broadcast_to(np.asarray(max_hover, dtype=np.float64), (P.shape[0],))
     A = P.copy()
-    A.data = np.minimum(1.0, A.data * max_hover / C_star)
+    A.data = np.minimum(1.0, A.data * np.repeat(caps, np.diff(A.indptr)) / C_star)
     hop = np.asarray(hop, dtype=np.float64)
     best = 0.0
     for y in hover_prices:
@@ -557,7 +616,28 @@ def summed_stop_bound(
             az = np.asarray(A @ z).ravel()
             for alpha in np.linspace(0.0, 1.0, 11):
                 for beta in betas:
-                    inner = np.minimum(0.0, hop - alpha * az - max_hover * np.maximum(beta * r - 1.0, 0.0))
+                    inner = np.minimum(0.0, hop - alpha * az - caps * np.maximum(beta * r - 1.0, 0.0))
                     value = beta * C_star * y.sum() + alpha * z.sum() + inner.sum()
                     best = max(best, float(value))
     return best
+
+
+def hover_caps(rate: sparse.csr_matrix, max_hover: float) -> np.ndarray:
+    """Per pose, the longest hover any plan needs there: ``min(max_hover, 1 / min_j
+    rate[v, j])`` over the landmarks ``j`` pose ``v`` sees (``rate: (V, M)``, share of C*
+    per second of hover); ``max_hover`` where it sees none. Valid as the hover bound of a
+    pose in the summed-views LPs: hovering ``d_v`` longer than that brings every landmark
+    the pose sees to C* from that pose alone already, so the plan with ``d_v`` cut to the
+    cap meets every row and hovers less (an LP over the cut plans is still below every
+    plan)."""
+    R = sparse.csr_matrix(rate, dtype=np.float64)
+    caps = np.full(R.shape[0], float(max_hover))
+    has = np.diff(R.indptr) > 0
+    if R.nnz:
+        positive = R.data > 0
+        if not positive.all():
+            R = R.copy()
+            R.data[~positive] = np.inf  # a zero entry sees nothing
+        lowest = np.minimum.reduceat(R.data, R.indptr[:-1][has])
+        caps[has] = np.minimum(caps[has], 1.0 / lowest)
+    return caps

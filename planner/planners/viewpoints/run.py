@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from planner.metrics import cumulated_coverage
 from planner.planners.viewpoints.bound import (
+    hover_caps,
     makespan_lower_bound,
     summed_hover_bound,
     summed_stop_bound,
@@ -75,6 +76,10 @@ _TOUR_SIMPLEX_NONZEROS = 100_000
 """The tour-and-cover LP by dual simplex up to this many perception nonzeros, by interior
 point above (CPU s, simplex / interior point: open tower 54k 2.2 / 11.5, statue 29k 5.0 / 4.0,
 quick wind turbine 128k 39 / 11.6)."""
+_TOUR_CUT_ROUNDS, _TOUR_LANDMARK_CUTS = 2, 200
+"""Rounds of cuts of the tour-and-cover LP (on the dual simplex path, which re-solves warm)
+and landmark cuts per round: open tower (quick bench) 85.0 -> 89.6 s of bound for 8 -> 18 s
+CPU, statue 53.5 -> 54.7 s (three rounds of 300: 55.5 s)."""
 _LP_STALL = 5e-3
 """Row generation stops once a round raises the LP bound by less than this fraction (the
 turbine at 20k landmarks: 761.45 s after 5 rounds against 762.0 s after 6 at 1e-3, 0.8 s CPU
@@ -379,12 +384,14 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         busiest = np.asarray(marked.max(axis=0).todense()).ravel()
         prices = [np.ones(len(rows)), np.where(busiest > 0, 1.0 / np.maximum(busiest, 1e-12), 0.0)]
         prices += [relaxation.duals[rows]] if relaxation is not None else []
-        cover_bound = summed_hover_bound(counted, rows, C_star, max_hover, prices)
+        # Each pose hovers at most what brings its weakest landmark to C* (hover_caps).
+        caps = hover_caps(counted / C_star, max_hover)
+        cover_bound = summed_hover_bound(counted, rows, C_star, caps, prices)
         if relaxation is not None:
             # With the shortest hop into every stop, the cover LP's duals pricing the visits.
             cover_bound = max(
                 cover_bound,
-                summed_stop_bound(counted, rows, C_star, max_hover, hop, prices, [relaxation.duals[rows]]),
+                summed_stop_bound(counted, rows, C_star, caps, hop, prices, [relaxation.duals[rows]]),
             )
         cover["summed_hover_bound_s"] = cover_bound
     stop_bound = max(bounds["reach_bound_s"], cover_bound / N + home_return)
@@ -393,11 +400,14 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         # (all of them on small instances; fewer rows, still a relaxation).
         if summed:
             rate = sparse.csr_matrix(counted, dtype=np.float64) / C_star
+            # Each pose hovers at most what brings its weakest landmark to C*.
+            tour_max_hover: float | np.ndarray = hover_caps(rate, max_hover)
             visits = rate.copy()
-            visits.data = np.minimum(1.0, visits.data * max_hover)
+            visits.data = np.minimum(1.0, visits.data * np.repeat(tour_max_hover, np.diff(visits.indptr)))
             tour_options, tour_hover = visits.tocsr(), np.zeros(V)
         else:
-            rate, tour_options, tour_hover = None, A, hover
+            rate, tour_options, tour_hover, tour_max_hover = None, A, hover, max_hover
+        simplex = A.nnz <= _TOUR_SIMPLEX_NONZEROS
         tour = tour_cover_bound(
             tour_options,
             tour_hover,
@@ -411,9 +421,11 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             neighbours=config.tour_bound_neighbours,
             rows=relaxation.active if relaxation is not None else None,
             time_limit_s=config.tour_bound_time_s,
-            solver="simplex" if A.nnz <= _TOUR_SIMPLEX_NONZEROS else "ipm",
+            solver="simplex" if simplex else "ipm",
+            cut_rounds=_TOUR_CUT_ROUNDS if simplex else 0,
+            landmark_cuts=_TOUR_LANDMARK_CUTS,
             summed=rate,
-            max_hover=max_hover,
+            max_hover=tour_max_hover,
         )
         cover.update(
             tour_bound_s=tour.value_s,
@@ -421,6 +433,9 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             tour_bound_exact=tour.exact,
             tour_bound_columns=tour.columns,
             tour_bound_wall_time_s=tour.wall_time_s,
+            tour_bound_hover_s=tour.hover_s,
+            tour_bound_stops=tour.stops,
+            tour_bound_cuts=tour.cuts,
         )
         stop_bound = max(stop_bound, tour.value_s)
         timing["tour_bound_s"] = tour.wall_time_s

@@ -316,7 +316,7 @@ def test_summed_views_tour_bound_is_below_the_brute_force_optimum(seed):
 def test_summed_hover_bound_is_below_the_least_hover_for_any_prices(seed):
     from scipy.optimize import linprog
 
-    from planner.planners.viewpoints.bound import summed_hover_bound
+    from planner.planners.viewpoints.bound import hover_caps, summed_hover_bound
     from planner.planners.viewpoints.setcover import shortest_dwells
 
     rng = np.random.default_rng(seed)
@@ -328,6 +328,11 @@ def test_summed_hover_bound_is_below_the_least_hover_for_any_prices(seed):
     prices = [rng.random(M) for _ in range(5)] + [np.ones(M)]
     bound = summed_hover_bound(sparse.csr_matrix(per), rows, 1.0, 1 / 0.3, prices)
     assert 0 < bound <= least + 1e-9
+    # Each pose capped at what brings its weakest landmark to C*: tighter, still below.
+    caps = hover_caps(sparse.csr_matrix(per), 1 / 0.3)
+    assert (caps < 1 / 0.3 - 1e-9).any()
+    capped = summed_hover_bound(sparse.csr_matrix(per), rows, 1.0, caps, prices)
+    assert bound - 1e-9 <= capped <= least + 1e-9
     # The planner's shared hovers: feasible (every landmark's views add up to C*), and
     # within the margin of the least.
     d = shortest_dwells(sparse.csr_matrix(per), rows, 1.0, 1 / 0.3)
@@ -341,7 +346,7 @@ def test_summed_stop_bound_is_below_every_set_of_stops(seed):
     (each with its least hovers, an LP), whatever the prices."""
     from scipy.optimize import linprog
 
-    from planner.planners.viewpoints.bound import summed_stop_bound
+    from planner.planners.viewpoints.bound import hover_caps, summed_stop_bound
 
     rng = np.random.default_rng(seed)
     V, M, max_hover = 8, 12, 1 / 0.3
@@ -357,5 +362,71 @@ def test_summed_stop_bound_is_below_every_set_of_stops(seed):
         if res.status == 0:
             best = min(best, float(res.fun + hop[stops].sum()))
     prices = [np.ones(M), rng.random(M)]
-    bound = summed_stop_bound(sparse.csr_matrix(per), np.arange(M), 1.0, max_hover, hop, prices, [rng.random(M) * 3])
+    visit_prices = [rng.random(M) * 3]
+    bound = summed_stop_bound(sparse.csr_matrix(per), np.arange(M), 1.0, max_hover, hop, prices, visit_prices)
     assert 0 < bound <= best + 1e-9
+    # With per-pose hover caps: tighter, still below.
+    caps = hover_caps(sparse.csr_matrix(per), max_hover)
+    capped = summed_stop_bound(sparse.csr_matrix(per), np.arange(M), 1.0, caps, hop, prices, visit_prices)
+    assert bound - 1e-9 <= capped <= best + 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_capped_hovers_and_landmark_cuts_keep_the_summed_bound_below_the_brute_force_optimum(seed):
+    """Per-pose hover caps (:func:`hover_caps`) and landmark cuts (every plan leaves the
+    poses that see a landmark at least once) only tighten the LP: the bound rises or stays,
+    and stays below the brute-force optimum."""
+    from planner.planners.viewpoints.bound import hover_caps
+
+    per, points, dirs, homes, max_hover = _tiny_summed(seed)
+    optimum = _brute_force_summed_makespan(per, points, dirs, homes, max_hover)
+    caps = hover_caps(sparse.csr_matrix(per), max_hover)
+    # A pose's cap brings its weakest landmark to C* from there alone.
+    weakest = np.where(per > 0, per, np.inf).min(axis=1)
+    assert np.allclose(caps, np.minimum(max_hover, 1.0 / weakest))
+    need = np.ones(per.shape[1], dtype=np.int64)
+    for k in (1, 2, 4):
+        common = dict(v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=k, summed=sparse.csr_matrix(per))
+        plain = tour_cover_bound(
+            sparse.csr_matrix(np.minimum(1.0, per * max_hover)), np.zeros(len(points)), need, points, dirs, homes,
+            max_hover=max_hover, **common,
+        )  # fmt: skip
+        tight = tour_cover_bound(
+            sparse.csr_matrix(np.minimum(1.0, per * caps[:, None])), np.zeros(len(points)), need, points, dirs, homes,
+            max_hover=caps, cut_rounds=4, landmark_cuts=10, **common,
+        )  # fmt: skip
+        assert plain.exact and tight.exact
+        assert plain.value_s - 1e-6 <= tight.value_s <= optimum + 1e-6, (k, plain.value_s, tight.value_s, optimum)
+    # A pose cap of zero would forbid its views: refused.
+    with pytest.raises(ValueError, match="summed"):
+        tour_cover_bound(
+            sparse.csr_matrix(per), np.zeros(len(points)), need, points, dirs, homes,
+            max_hover=np.zeros(len(points)), **common,
+        )  # fmt: skip
+
+
+def test_landmark_cuts_stop_the_lp_circling_among_close_poses_far_from_home():
+    """Two clusters of three close poses, each cluster alone seeing its landmarks, one far
+    from the only home: without cuts the LP covers the far cluster by a third of a stop at
+    each pose and a cycle among them, never flying there; a landmark cut makes it leave
+    (hence reach) the far cluster once. The bound rises and stays below the brute force."""
+    ring = np.array([[0.0, 0.0, 0.0], [0.6, 0.0, 0.0], [0.3, 0.5, 0.0]])
+    points = np.vstack([ring + [-3.0, 0.0, 0.0], ring + [9.0, 0.0, 0.0]])
+    dirs = np.tile([1.0, 0.0, 0.0], (6, 1))
+    per = np.zeros((6, 4))
+    per[:3, :2] = 0.5
+    per[3:, 2:] = 0.5
+    homes = np.array([[-8.0, 0.0, 0.0]])
+    max_hover = 2.0
+    optimum = _brute_force_summed_makespan(per, points, dirs, homes, max_hover)
+    need = np.ones(4, dtype=np.int64)
+    common = dict(v_max=V_MAX, a_max=A_MAX, omega_max=OMEGA, neighbours=2, summed=sparse.csr_matrix(per))
+    visits = sparse.csr_matrix(np.minimum(1.0, per * max_hover))
+    plain = tour_cover_bound(visits, np.zeros(6), need, points, dirs, homes, max_hover=max_hover, **common)
+    cut = tour_cover_bound(
+        visits, np.zeros(6), need, points, dirs, homes, max_hover=max_hover, cut_rounds=3, landmark_cuts=4, **common
+    )
+    assert cut.exact and cut.cuts > 0
+    # The far cluster is 17 m from home: there and back at least twice its free-flight time.
+    far_trip = 2.0 * float(rest_to_rest_time(np.linalg.norm(points[3] - homes[0]), V_MAX, A_MAX))
+    assert plain.value_s < far_trip <= cut.value_s <= optimum + 1e-6, (plain.value_s, cut.value_s, optimum)
