@@ -467,6 +467,10 @@ def tour_cover_bound(
             settled = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
             if not settled or round_ == cut_rounds:
                 break
+            if time_limit_s is not None and time.perf_counter() - t0 > 0.5 * time_limit_s:
+                # Past half the budget: keep this solve's duals rather than risk the cut
+                # solve running out (its duals would be lost).
+                break
             # Both kinds are >= rows: the connectivity cuts' right-hand side 0, the landmark
             # cuts' 1.
             found = [(m, rhs) for m, rhs in ((separate(x), 0.0), (separate_landmarks(x), 1.0)) if m is not None]
