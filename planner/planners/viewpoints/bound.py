@@ -383,9 +383,11 @@ def tour_cover_bound(
     home_idx = (n_row - 2, n_row - 1)
     cuts: list[sparse.csr_matrix] = []
 
-    def separate(x: np.ndarray) -> sparse.csr_matrix | None:
+    def separate(x: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray] | None:
         """Rows ``out(S) >= X_w`` for the connected components ``S`` of the LP's edges
-        that the solution leaves too little (``w`` the most chosen pose of ``S``)."""
+        that the solution leaves too little (``w`` the most chosen pose of ``S``), and
+        ``out(S) >= 1`` where ``S`` holds every pose that sees some landmark (with
+        ``landmark_cuts``): the rows and their right-hand sides."""
         flow = x[o_e : o_e + E] + x[o_e + E : o_e + 2 * E]
         X = x[: L * P].reshape(L, P).sum(axis=0)
         on = flow > 1e-6
@@ -400,20 +402,29 @@ def tour_cover_bound(
         np.maximum.at(best, comp, X)
         top[comp[X >= best[comp]]] = np.flatnonzero(X >= best[comp])
         sizes = np.bincount(comp)
-        bad = np.flatnonzero((best - leaving > 1e-4) & (sizes > 1))
+        # Components holding all the poses that see some landmark: every plan leaves them.
+        whole = np.zeros(len(leaving), dtype=bool)
+        if landmark_cuts > 0 and sees_c.nnz:
+            filled = np.flatnonzero(np.diff(sees_c.indptr) > 0)
+            of = comp[sees_c.indices]
+            starts = sees_c.indptr[:-1][filled]
+            lowest, highest = np.minimum.reduceat(of, starts), np.maximum.reduceat(of, starts)
+            whole[lowest[lowest == highest]] = True
+        target = np.where(whole, np.maximum(best, 1.0), best)
+        bad = np.flatnonzero((target - leaving > 1e-4) & (sizes > 1))
         if len(bad) == 0:
             return None
         row_of = np.full(len(leaving), -1)
         row_of[bad] = np.arange(len(bad))
         edge = np.flatnonzero(cross & (row_of[comp[tail]] >= 0))
         member = np.flatnonzero(row_of[comp] >= 0)
-        w = top[bad]
-        r = np.concatenate(
-            [row_of[comp[tail[edge]]], row_of[comp[member]], row_of[comp[member]]] + [np.arange(len(bad))] * L
-        )
+        # The X_w term only where no landmark's poses all lie in S (else the right side 1).
+        by_x = np.flatnonzero(~whole[bad])
+        w = top[bad[by_x]]
+        r = np.concatenate([row_of[comp[tail[edge]]], row_of[comp[member]], row_of[comp[member]]] + [by_x] * L)
         c = np.concatenate([o_e + edge, o_g + member, o_so + member] + [level * P + w for level in range(L)])
-        v = np.concatenate([np.ones(len(edge) + 2 * len(member)), -np.ones(L * len(bad))])
-        return rows_of(r, c, v, len(bad))
+        v = np.concatenate([np.ones(len(edge) + 2 * len(member)), -np.ones(L * len(by_x))])
+        return rows_of(r, c, v, len(bad)), whole[bad].astype(np.float64)
 
     # Landmark cuts: S_j the poses seeing landmark j (the cover rows' support).
     sees = sparse.csr_matrix((A[opt][:, rows] != 0).astype(np.float64))  # (L P, R)
@@ -471,13 +482,18 @@ def tour_cover_bound(
                 # Past half the budget: keep this solve's duals rather than risk the cut
                 # solve running out (its duals would be lost).
                 break
-            # Both kinds are >= rows: the connectivity cuts' right-hand side 0, the landmark
-            # cuts' 1.
-            found = [(m, rhs) for m, rhs in ((separate(x), 0.0), (separate_landmarks(x), 1.0)) if m is not None]
+            # Both kinds are >= rows: the connectivity cuts' right-hand side 0 (or 1), the
+            # landmark cuts' 1.
+            found: list[tuple[sparse.csr_matrix, np.ndarray]] = []
+            connectivity, landmark = separate(x), separate_landmarks(x)
+            if connectivity is not None:
+                found.append(connectivity)
+            if landmark is not None:
+                found.append((landmark, np.ones(landmark.shape[0])))
             if not found:
                 break
             more = sparse.vstack([m for m, _ in found]).tocsr()
-            more_lo = np.concatenate([np.full(m.shape[0], rhs) for m, rhs in found])
+            more_lo = np.concatenate([rhs for _, rhs in found])
             # Cuts hold whatever n: they stay for the next solves.
             settled = False
             cuts.append(more)
