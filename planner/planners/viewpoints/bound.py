@@ -53,6 +53,17 @@ reach bound and two LP bounds (combined in :mod:`planner.planners.viewpoints.run
   bound is ``min_n W(n) / n``. ``W(n)`` is certified from the LP's duals (weak duality,
   every column bounded), whatever the solver's tolerances or time limit. Waits for
   separation, battery turnarounds and roadmap detours only lengthen the plan.
+
+Two tightenings keep every plan feasible (or map it to a feasible one no longer): a pose's
+hover is capped at what brings its weakest landmark to C* from there alone
+(:func:`hover_caps`: a longer hover there sees nothing more to C*), and cuts that every
+route meets -- it leaves each set of poses holding all the poses that see some landmark at
+least once (landmark cuts, :func:`tour_cover_bound`). Without them the LP spreads its stops
+in shares over close poses and circles among them on legs of ~1.4 s, where the plans' legs
+take 2.6--3.4 s: the travel, not the hover, is most of the gap between plan and bound.
+
+One module because the bounds share their pieces (the rest-to-rest hop, the far slack, the
+Lagrangian certificate) and their validity argument, which reads best in one place.
 """
 
 from __future__ import annotations
