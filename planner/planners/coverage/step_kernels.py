@@ -14,7 +14,7 @@ the loop does those steps as before and the trajectories are the same to the bit
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,7 +24,6 @@ from planner.planners.coverage.objective import _pair_distances_kernel
 
 if TYPE_CHECKING:
     from planner.planners.coverage.objective import Ascent, CoverageObjective
-    from planner.planners.coverage.run import _Controls
 
 __all__ = ["PlainSteps", "plain_steps_kernel"]
 
@@ -154,12 +153,22 @@ def plain_steps_kernel(
     return k
 
 
+class Controls(Protocol):
+    """What the plain steps read of the run's controls (``run._Controls``)."""
+
+    gains: np.ndarray
+    normalise: bool
+    limits: np.ndarray
+    cap: float
+    compiled: bool
+
+
 class PlainSteps:
     """:func:`plain_steps_kernel` for one run, or None from :meth:`for_run` when the run's
     steps are never plain: no compiled kernels, a model without compiled owner sums, a
     barrier, or a model that occludes (its visibility refreshes between steps)."""
 
-    def __init__(self, objective: CoverageObjective, controls: _Controls, floor: float | None, seek: bool):
+    def __init__(self, objective: CoverageObjective, controls: Controls, floor: float | None, seek: bool):
         sums = objective._owner_sums
         assert sums is not None
         self._sums: Any = sums
@@ -171,7 +180,7 @@ class PlainSteps:
 
     @classmethod
     def for_run(
-        cls, objective: CoverageObjective, controls: _Controls, floor: float | None, seek: bool
+        cls, objective: CoverageObjective, controls: Controls, floor: float | None, seek: bool
     ) -> PlainSteps | None:
         sums = objective._owner_sums
         if not (plain_steps_kernel.enabled and controls.compiled and getattr(sums, "compiled", False)):

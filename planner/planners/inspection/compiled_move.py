@@ -29,7 +29,7 @@ from planner.planners.inspection.move_kernel import (
 )
 
 if TYPE_CHECKING:
-    from planner.planners.inspection.motion import MotionMixin
+    from planner.planners.inspection.state import TeamState
 
 __all__ = ["CompiledMove"]
 
@@ -57,8 +57,9 @@ class CompiledMove:
     """move, command, slide-step, floor projection, projection fix and keepers kernels."""
 
     @classmethod
-    def for_team(cls, team: MotionMixin) -> CompiledMove | None:
-        """The compiled step for ``team``, or None when the numpy ``_move`` runs:
+    def for_team(cls, team: TeamState, kappa: float) -> CompiledMove | None:
+        """The compiled step for ``team`` (``kappa``: its approach rate to the safety
+        shell, motion ``_approach_rate``), or None when the numpy ``_move`` runs:
         ``PLANNER_JIT=0``, a one-agent team (an agent process of a distributed run:
         importing numba would pause a process that must heartbeat from its first step), or
         the radial barrier on a structure queried outside the kernels."""
@@ -89,7 +90,7 @@ class CompiledMove:
             "barrier_gain": cfg.barrier_gain,
             "radial": float(cfg.safety_filter == "barrier"),
             "velocity_filter": float(cfg.safety_filter == "velocity"),
-            "kappa": team._approach_rate(),
+            "kappa": kappa,
             "has_floor": float(team.floor is not None),
             "floor": 0.0 if team.floor is None else float(team.floor),
             "has_surface": float(team.surface is not None),
@@ -109,15 +110,24 @@ class CompiledMove:
         prm = np.array([float(values[k]) for k in MOVE_PARAMS])
         return cls(whole, mesh, prm, tuple(k.get() for k in kernels))
 
-    def step(self, team: MotionMixin, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+    def step(
+        self,
+        team: TeamState,
+        v: np.ndarray,
+        ndot: np.ndarray,
+        others: np.ndarray | None,
+        keepers: Callable[[np.ndarray, np.ndarray | None], None],
+    ) -> None:
         """One motion step of every agent of ``team`` (``v, ndot (N, 3)`` the commands),
-        without the landing test."""
+        without the landing test; ``keepers(p_old, others)``: the numpy displacement and
+        acceleration keepers with the velocity update (motion ``_keepers``), for the steps
+        where the phase kernels leave them work."""
         if self.whole:
             self._whole(team, v, ndot, others)
         else:
-            self._phases(team, v, ndot, others)
+            self._phases(team, v, ndot, others, keepers)
 
-    def _whole(self, team: MotionMixin, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+    def _whole(self, team: TeamState, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
         p, n = np.empty_like(team.p), np.empty_like(team.n)
         velocity, acceleration = np.empty_like(team.velocity), np.empty_like(team.acceleration)
         self.kernels[0](
@@ -140,7 +150,14 @@ class CompiledMove:
         )
         team.p, team.n, team.velocity, team.acceleration = p, n, velocity, acceleration
 
-    def _phases(self, team: MotionMixin, v: np.ndarray, ndot: np.ndarray, others: np.ndarray | None) -> None:
+    def _phases(
+        self,
+        team: TeamState,
+        v: np.ndarray,
+        ndot: np.ndarray,
+        others: np.ndarray | None,
+        keepers: Callable[[np.ndarray, np.ndarray | None], None],
+    ) -> None:
         """The phase kernels with the closest points between them, then the numpy
         displacement and acceleration keepers when they have work (rarely: they query the
         structure themselves)."""
@@ -203,9 +220,4 @@ class CompiledMove:
         if keepers_idle_kernel_(p_old, team.p, team.mode, team.velocity, prm, velocity, acceleration):
             team.velocity, team.acceleration = velocity, acceleration
         else:
-            team._limit_displacement(p_old)
-            if team.config.limit_acceleration:
-                team._keep_acceleration(p_old, others)
-            velocity = (team.p - p_old) / team.config.dt
-            team.acceleration = (velocity - team.velocity) / team.config.dt
-            team.velocity = velocity
+            keepers(p_old, others)

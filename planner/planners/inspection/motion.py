@@ -221,7 +221,7 @@ class MotionMixin(SwitchingMixin):
         cfg, veh = self.config, self.vehicle
         move = self._move_args()
         if move is not None:
-            move.step(self, v, ndot, others)
+            move.step(self, v, ndot, others, self._keepers)
             self._land()
             return
         v = v + self._barriers(others, v)
@@ -238,19 +238,24 @@ class MotionMixin(SwitchingMixin):
         self._d_lb -= _norm(step)
         self.n = self._turn(self.n, ndot, cfg.dt)
         self._project(np.ones(self.N, dtype=bool), others)
-        self._limit_displacement(p_old)
-        if cfg.limit_acceleration:
-            self._keep_acceleration(p_old, others)
-        velocity = (self.p - p_old) / cfg.dt
-        self.acceleration = (velocity - self.velocity) / cfg.dt
-        self.velocity = velocity
+        self._keepers(p_old, others)
         self._land()
+
+    def _keepers(self, p_old: np.ndarray, others: np.ndarray | None) -> None:
+        """The displacement and acceleration keepers of a step from ``p_old (N, 3)``, then
+        the velocities and accelerations it flew."""
+        self._limit_displacement(p_old)
+        if self.config.limit_acceleration:
+            self._keep_acceleration(p_old, others)
+        velocity = (self.p - p_old) / self.config.dt
+        self.acceleration = (velocity - self.velocity) / self.config.dt
+        self.velocity = velocity
 
     def _move_args(self) -> CompiledMove | None:
         """The team's compiled motion step (:class:`CompiledMove`), built at the first call;
         None when the numpy :meth:`_move` runs."""
         if not hasattr(self, "_move_cache"):
-            self._move_cache = CompiledMove.for_team(self)
+            self._move_cache = CompiledMove.for_team(self, self._approach_rate())
         return self._move_cache
 
     def _land(self) -> None:

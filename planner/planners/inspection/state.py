@@ -17,7 +17,6 @@ if TYPE_CHECKING:  # annotations only: the types the team is built with
     from planner.geometry.neighbours import PointIndex
     from planner.geometry.roadmap import Roadmap
     from planner.geometry.surface import SurfaceQuery
-    from planner.planners.inspection.compiled_move import CompiledMove
     from planner.planners.inspection.config import InspectionConfig
     from planner.scenario import VehicleLimits
 
@@ -104,8 +103,9 @@ class TeamState:
     _roadmap: Roadmap | None
     _d_lb: np.ndarray
     _heading: np.ndarray
-    _move_cache: CompiledMove | None
-    """The compiled motion step (None: the numpy one); set at the first step."""
+    _move_cache: Any
+    """The compiled motion step (``compiled_move.CompiledMove``; None: the numpy one), set at
+    the first step (typed loosely: that module types the team as this class)."""
     _line_search_limits: tuple[np.ndarray, np.ndarray] | None
     """The line search kernel's ``(lim, band)`` arrays (None: not built yet)."""
     goal_p: np.ndarray

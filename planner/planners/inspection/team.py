@@ -1,5 +1,9 @@
 """The steppable team of chapter 7 agents: state, one step (perception, coverage update), view
-bookkeeping and cloud accesses (seed 7.19)."""
+bookkeeping and cloud accesses (seed 7.19).
+
+One module because a step is one sequence over shared caches: the view lists feed the pairs,
+the pairs the coverage update and the estimates, the estimates the accesses, and each access
+edits the lists the next step reads."""
 
 from __future__ import annotations
 
