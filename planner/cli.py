@@ -27,10 +27,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
-from planner.errors import InputError
+# One BLAS thread unless the user asks for more, set before numpy loads: OpenBLAS's pool of
+# worker threads cost ~0.15 s of CPU at numpy's import on this 2-core machine (a third of a
+# thesis plan process), and the planners' matrices are small or run one process per UAV or
+# job (turbine 20k x 6: 7.4 s CPU either way).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from planner.errors import InputError  # noqa: E402 (after the BLAS setting)
 
 __all__ = ["main", "build_parser", "UserError"]
 
