@@ -92,9 +92,7 @@ class SwitchingMixin(TeamState):
                     self.pose_since[i] += cfg.dt
                 if self.t - self.pose_since[i] > self.pose_limit[i]:
                     self.excluded[i].add(int(j))
-                    if not self._contested(i, int(j)) or (
-                        self._plan_found_no_view(int(j)) and not self._held_by_another(i, int(j))
-                    ):
+                    if not self._contested(i, int(j)) or self._plan_found_no_view(int(j)):
                         self._count_pose_failure(int(j))
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
@@ -157,13 +155,6 @@ class SwitchingMixin(TeamState):
         its pose); their timeouts say the spot is crowded, not that the pose is unreachable."""
         others = np.flatnonzero((self.target == j) & np.isin(self.mode, (POSE, TRANSIT)))
         return bool(np.any(others != i))
-
-    def _held_by_another(self, i: int, j: int) -> bool:
-        """Another agent is at its goal pose for landmark ``j``: the landmark is reachable and
-        being worked on (turbine: a no-view landmark declared unreachable on one UAV's
-        timeout while another held its pose left the plan incomplete, 0.9998 covered)."""
-        others = np.flatnonzero((self.target == j) & (self.mode == POSE))
-        return any(k != i and self._at_goal(int(k)) for k in others)
 
     def _dwelling(self, i: int) -> bool:
         """Agent ``i`` perceives at a useful rate -- its target itself when warm-started
