@@ -397,7 +397,7 @@ def simulate(
     eps_rates = np.array([config.eps_v, config.eps_omega])
     # Nobody may initiate before the earliest last initiation + eps_t: a scalar test first.
     first_comm = config.eps_t - 1e-9 if n_agents > 1 else math.inf
-    plain = PlainSteps.for_run(objective, plain_controls, floor, seek is not None)
+    plain = PlainSteps.for_run(objective, plain_controls, floor)
     eps_comm = (config.eps_t, config.eps_v, config.eps_omega)
     # The loop must see these steps itself: progress reports and stop requests.
     visit_every = progress_every if progress is not None or should_stop is not None else 0

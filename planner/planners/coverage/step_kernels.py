@@ -6,8 +6,8 @@ thesis' section 6.9 runs 6,000). Most steps only fly: controls, the Euler step, 
 distances and the owners' footprint sums -- four compiled calls and ~60 Python-level ones.
 :func:`plain_steps_kernel` runs those steps back to back, with the same kernels in the same
 order, and hands the loop back at the first step where anything else may happen (a record
-or progress instant, an agent ready to communicate, an idle agent to steer, the end), so
-the loop does those steps as before and the trajectories are the same to the bit
+instant that needs the convergence test, a progress instant, an agent ready to communicate,
+the end), so the loop does those steps as before and the trajectories are the same to the bit
 (``tests/planner/planners/test_coverage.py``).
 """
 
@@ -30,9 +30,9 @@ __all__ = ["PlainSteps", "plain_steps_kernel"]
 
 @compiled
 def _controls_kernel(grad, perceived, gains, normalise, limits, step_room, cap, vn, rates):
-    """Scalar version of :meth:`planner.planners.coverage.run._Controls.__call__` (compiled by numba): ``vn (N, 2, 3)``
-    and ``rates (N, 2)`` from ``grad (N, 2, 3)``. ``step_room`` is inf without barriers,
-    where ``min(v_max, inf)`` leaves the speed limit as it is."""
+    """Scalar version of :meth:`planner.planners.coverage.run._Controls.__call__` (compiled
+    by numba): ``vn (N, 2, 3)`` and ``rates (N, 2)`` from ``grad (N, 2, 3)``. ``step_room``
+    is inf without barriers, where ``min(v_max, inf)`` leaves the speed limit as it is."""
     for i in range(grad.shape[0]):
         divisor = max(perceived[i], 1) if normalise else 1
         for part in range(2):
@@ -79,14 +79,14 @@ def _gradients_within_kernel(grad, perceived, tol_position, tol_orientation):
 
 @compiled
 def plain_steps_kernel(
-    p, n, sums, counts, k, k_stop, record_every, visit_every, check_every, seek, dt, first_comm, last_comm, eps_t,
+    p, n, sums, k, k_stop, record_every, visit_every, check_every, dt, first_comm, last_comm, eps_t,
     eps_v, eps_omega, tol_position, tol_orientation, gains, normalise, limits, cap, has_floor, floor, q, m,
     order, starts, D, alpha, beta, gamma, step_before, step_after, min_sep, rec_t, rec_gamma, rec_gi, rec_p,
     rec_n, recorded,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Steps ``k, k + 1, ...`` of the flow while they are plain (see the module docstring):
     ``p, n (N, 3)`` the poses and ``sums (N, 8)`` the owners' footprint sums at them
-    (updated in place), ``counts (N,)`` the owned landmark counts, ``step_before,
+    (updated in place), ``step_before,
     step_after`` the loop's per-step Gamma records (written), ``min_sep (1,)`` the smallest
     UAV distance so far (updated). A record instant (``k % record_every == 0``) is recorded
     into ``rec_t (R,)``, ``rec_gamma (R,)``, ``rec_gi (R, N)``, ``rec_p, rec_n (R, N, 3)``
@@ -96,24 +96,18 @@ def plain_steps_kernel(
     instant (``recorded[1]`` 0 on entry: the loop's ``converged_at`` set, no handover
     since, the run not to stop at convergence) and ``k`` no partition check instant (``k %
     check_every``). Stops before step ``k_stop``, a record instant needing the test, a
-    visit of the loop
-    (``k % visit_every == 0``: progress, the stop request; 0: none), an idle agent
-    (``seek``) and an agent ready to communicate (6.23-6.24). Returns the first step not
-    run."""
+    visit of the loop (``k % visit_every == 0``: progress, the stop request; 0: none) and
+    an agent ready to communicate (6.23-6.24). Returns the first step not run."""
     N = p.shape[0]
     step_room = np.full(N, np.inf)
     grad, perceived = np.empty((N, 2, 3)), np.empty(N, np.int64)
     vn, rates = np.empty((N, 2, 3)), np.empty((N, 2))
     p_new, n_new, pair = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, N))
     while k < k_stop and (visit_every == 0 or k % visit_every != 0):
-        idle = False
         for i in range(N):
             for c in range(3):
                 grad[i, 0, c], grad[i, 1, c] = sums[i, 1 + c], sums[i, 4 + c]
             perceived[i] = np.int64(sums[i, 7])
-            idle |= perceived[i] == 0 and counts[i] > 0
-        if seek and idle:
-            break
         _controls_kernel(grad, perceived, gains, normalise, limits, step_room, cap, vn, rates)
         t = k * dt
         if t - first_comm > 0:
@@ -166,22 +160,20 @@ class Controls(Protocol):
 class PlainSteps:
     """:func:`plain_steps_kernel` for one run, or None from :meth:`for_run` when the run's
     steps are never plain: no compiled kernels, a model without compiled owner sums, a
-    barrier, or a model that occludes (its visibility refreshes between steps)."""
+    barrier, or a model that occludes (its visibility refreshes between steps). A model
+    with compiled owner sums has an unbounded range, so no agent is ever idle (steered by
+    ``run._Seek``) in these runs."""
 
-    def __init__(self, objective: CoverageObjective, controls: Controls, floor: float | None, seek: bool):
+    def __init__(self, objective: CoverageObjective, controls: Controls, floor: float | None):
         sums = objective._owner_sums
         assert sums is not None
         self._sums: Any = sums
-        self._objective = objective
         self._kernel = plain_steps_kernel.get()
         self._controls = (controls.gains, bool(controls.normalise), np.ascontiguousarray(controls.limits), controls.cap)
         self._floor = (floor is not None, 0.0 if floor is None else float(floor))
-        self._seek = seek
 
     @classmethod
-    def for_run(
-        cls, objective: CoverageObjective, controls: Controls, floor: float | None, seek: bool
-    ) -> PlainSteps | None:
+    def for_run(cls, objective: CoverageObjective, controls: Controls, floor: float | None) -> PlainSteps | None:
         sums = objective._owner_sums
         if not (plain_steps_kernel.enabled and controls.compiled and getattr(sums, "compiled", False)):
             return None
@@ -189,7 +181,7 @@ class PlainSteps:
             return None
         if objective.occludes or objective.culled:
             return None
-        return cls(objective, controls, floor, seek)
+        return cls(objective, controls, floor)
 
     def run(
         self,
@@ -232,7 +224,7 @@ class PlainSteps:
         rec_p, rec_n = np.empty((size, N, 3)), np.empty((size, N, 3))
         recorded = np.array([0, 0 if converged else 1], dtype=np.int64)
         k = self._kernel(
-            p, n, out_sums, asc.counts, k, k_stop, record_every, visit_every, check_every, self._seek, dt, first_comm,
+            p, n, out_sums, k, k_stop, record_every, visit_every, check_every, dt, first_comm,
             last_comm, *eps, float(tol[0]), float(tol[1]), *self._controls, *self._floor, q, m, order, starts,
             *sums._params, step_before, step_after, smallest, rec_t, rec_gamma, rec_gi, rec_p, rec_n, recorded,
         )  # fmt: skip

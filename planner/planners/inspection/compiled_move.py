@@ -35,6 +35,10 @@ __all__ = ["CompiledMove"]
 
 _KAPPA = MOVE_PARAMS.index("kappa")
 
+Keepers = Callable[[np.ndarray, np.ndarray | None], None]
+"""``keepers(p_old, others)``: the numpy displacement and acceleration keepers with the
+velocity update (motion ``_keepers``)."""
+
 
 def _others_array(others: np.ndarray | None) -> np.ndarray:
     """``(K, 3)`` float UAVs outside the team (``(0, 3)``: none), as the kernels take them."""
@@ -116,12 +120,11 @@ class CompiledMove:
         v: np.ndarray,
         ndot: np.ndarray,
         others: np.ndarray | None,
-        keepers: Callable[[np.ndarray, np.ndarray | None], None],
+        keepers: Keepers,
     ) -> None:
         """One motion step of every agent of ``team`` (``v, ndot (N, 3)`` the commands),
-        without the landing test; ``keepers(p_old, others)``: the numpy displacement and
-        acceleration keepers with the velocity update (motion ``_keepers``), for the steps
-        where the phase kernels leave them work."""
+        without the landing test; ``keepers`` for the steps where the phase kernels leave
+        them work."""
         if self.whole:
             self._whole(team, v, ndot, others)
         else:
@@ -156,7 +159,7 @@ class CompiledMove:
         v: np.ndarray,
         ndot: np.ndarray,
         others: np.ndarray | None,
-        keepers: Callable[[np.ndarray, np.ndarray | None], None],
+        keepers: Keepers,
     ) -> None:
         """The phase kernels with the closest points between them, then the numpy
         displacement and acceleration keepers when they have work (rarely: they query the
