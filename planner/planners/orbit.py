@@ -35,6 +35,7 @@ from planner.schema import param, section
 from planner.metrics import cumulated_coverage, min_separation
 from planner.scenario import AgentTrajectory, MODE_NAMES, PlanResult, ScenarioError, check, config_from_dict
 from planner.perception import make_perception
+from planner.planners.timed_path import timed_polyline
 
 __all__ = ["OrbitConfig", "OrbitGeometry", "orbit_geometry", "orbit_trajectories", "plan"]
 
@@ -154,9 +155,25 @@ def orbit_geometry(
 
 
 def _ring_samples(geom: OrbitGeometry, s0: float, s1: float, spacing: float) -> np.ndarray:
-    """(S, 2) points along the ring from arc length s0 to s1 (s1 may exceed the length: wraps)."""
+    """(S, 2) points along the ring from arc length s0 to s1 (s1 may exceed the length: wraps),
+    every ``spacing`` and at each of the ring's own vertices (a sample beside a vertex would
+    cut its corner into two kinks a few millimetres apart, which only a crawl turns within
+    the acceleration limit)."""
     n = max(2, int(math.ceil((s1 - s0) / spacing)) + 1)
-    s = np.linspace(s0, s1, n) % geom.ring.length
+    length = geom.ring.length
+    corners = np.concatenate(
+        [[0.0], np.cumsum(np.linalg.norm(np.diff(shapely.get_coordinates(geom.ring), axis=0), axis=1))]
+    )
+    corners = np.concatenate(
+        [corners + k * length for k in range(int(math.floor(s0 / length)), int(math.ceil(s1 / length)) + 1)]
+    )
+    corners = corners[(corners > s0) & (corners < s1)]
+    s = np.linspace(s0, s1, n)
+    if len(corners):
+        # A sample a hair beside a corner would leave a segment too short to round it.
+        gap = np.abs(s[:, None] - corners[None, :]).min(axis=1)
+        s = s[(gap > 0.25 * spacing) | (np.arange(n) == 0) | (np.arange(n) == n - 1)]
+    s = np.unique(np.concatenate([s, corners])) % length
     pts = shapely.line_interpolate_point(geom.ring, s)
     return shapely.get_coordinates(pts)
 
@@ -173,28 +190,16 @@ def _facing_directions(geom: OrbitGeometry, xy: np.ndarray, pitch: float) -> np.
     return np.column_stack([math.cos(pitch) * d, np.full(len(d), math.sin(pitch))])
 
 
-def _polyline_samples(waypoints: np.ndarray, speed: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Constant-speed samples along a polyline: returns (t (T,), p (T, 3)) with t from 0."""
-    seg = np.diff(waypoints, axis=0)
-    length = np.linalg.norm(seg, axis=1)
-    s_nodes = np.concatenate([[0.0], np.cumsum(length)])
-    total = s_nodes[-1]
-    n = max(2, int(math.ceil(total / (speed * dt))) + 1)
-    s = np.linspace(0.0, total, n)
-    # Keep every polyline vertex as a sample so corners are not cut.
-    s = np.unique(np.concatenate([s, s_nodes]))
-    p = np.column_stack([np.interp(s, s_nodes, waypoints[:, k]) for k in range(3)])
-    return s / speed, p
-
-
 def orbit_trajectories(
-    geom: OrbitGeometry, homes: np.ndarray, config: OrbitConfig, *, speed: float
+    geom: OrbitGeometry, homes: np.ndarray, config: OrbitConfig, *, speed: float, a_max: float
 ) -> tuple[list[AgentTrajectory], list[int]]:
     """Trajectories of all UAVs and their photo counts.
 
     Each UAV climbs vertically from its home to its first layer, flies horizontally to the
     ring, flies its layers (or arcs) bottom-up with vertical steps between them, flies back
-    above its home and descends.
+    above its home and descends: at ``speed`` where the path allows, within ``a_max``
+    (:func:`planner.planners.timed_path.timed_polyline`: corners rounded by at most 2 cm,
+    the climbs and steps begun and ended at rest).
     """
     n_agents = len(homes)
     L = len(geom.altitudes)
@@ -263,11 +268,11 @@ def orbit_trajectories(
         # one so that a layer's first point keeps the scan mode.
         keep = np.concatenate([np.linalg.norm(np.diff(waypoints, axis=0), axis=1) > 1e-9, [True]])
         waypoints, mode_wp, photo_wp = waypoints[keep], mode_wp[keep], photo_wp[keep]
-        t, p = _polyline_samples(waypoints, speed, config.sample_dt_s)
+        path = timed_polyline(waypoints, v_max=speed, a_max=a_max, dt=config.sample_dt_s)
+        t, p = path.t, path.p
         # Map samples back to the waypoint they sit on or follow (for mode and photos).
-        s_nodes = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))])
-        wp_index = np.clip(np.searchsorted(s_nodes, t * speed + 1e-9) - 1, 0, len(waypoints) - 1)
-        on_node = np.isclose(t * speed, s_nodes[wp_index], atol=1e-6)
+        wp_index = np.clip(np.searchsorted(path.t_vertex, t, side="right") - 1, 0, len(waypoints) - 1)
+        on_node = np.isclose(t, path.t_vertex[wp_index], rtol=0.0, atol=1e-9)
         # A sample between two waypoints is scanning only if both ends are, on one layer
         # (climbs between layers are transit).
         next_index = np.minimum(wp_index + 1, len(waypoints) - 1)
@@ -315,7 +320,9 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
         else dataclasses.replace(config, min_altitude_m=float(scenario.vehicle.min_agl))
     )
     geom = orbit_geometry(pts, layout, standoff=standoff, hfov_deg=hfov, vfov_deg=vfov, base_z=ground)
-    trajectories, photos = orbit_trajectories(geom, problem.starts, config, speed=scenario.vehicle.v_max)
+    trajectories, photos = orbit_trajectories(
+        geom, problem.starts, config, speed=scenario.vehicle.v_max, a_max=scenario.vehicle.a_max
+    )
     cancelled = should_stop is not None and should_stop()
     C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)

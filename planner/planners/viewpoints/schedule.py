@@ -2,7 +2,8 @@
 
 Each UAV's sorties become a list of stops (home, viewpoints, home, ...). A leg between two
 stops follows the clear polyline of :class:`planner.planners.viewpoints.routing.TravelGraph`
-with a rest-to-rest trapezoidal speed profile along its arc length, the camera's heading and
+from rest to rest within ``v_max`` and ``a_max``, its corners rounded by at most 2 cm
+(:func:`planner.planners.timed_path.timed_polyline`), the camera's heading and
 pitch turned at constant rates from one stop's view to the next (the pitch stays inside the
 gimbal band; the leg lasts at least as long as that turn). At a viewpoint the UAV hovers for the dwell with its camera contributing (mode
 ``pose``); between sorties it waits at home (mode ``hold``).
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.planners.viewpoints.routing import rest_to_rest_time
+from planner.planners.timed_path import timed_polyline
 from planner.scenario import MODE_NAMES, AgentTrajectory
 
 __all__ = ["Stop", "build_trajectory", "deconflict", "stops_from_sorties"]
@@ -74,23 +75,6 @@ def heading_pitch(n: np.ndarray) -> tuple[float, float]:
     return heading, pitch
 
 
-def _profile(length: float, duration: float, v_max: float, a_max: float, t: np.ndarray) -> np.ndarray:
-    """Arc length at times ``t`` in [0, duration] of a rest-to-rest move of ``length``
-    stretched to ``duration`` (the cruise speed lowered so the move lasts exactly that)."""
-    if length <= 1e-12:
-        return np.zeros_like(t)
-    # Cruise speed vc with acceleration a_max: duration = length / vc + vc / a_max.
-    disc = (a_max * duration) ** 2 - 4 * a_max * length
-    vc = min(v_max, 0.5 * (a_max * duration - np.sqrt(max(disc, 0.0))))
-    ta = vc / a_max
-    s = np.where(
-        t < ta,
-        0.5 * a_max * t**2,
-        np.where(t > duration - ta, length - 0.5 * a_max * (duration - t) ** 2, 0.5 * a_max * ta**2 + vc * (t - ta)),
-    )
-    return np.clip(s, 0.0, length)
-
-
 def build_trajectory(
     stops: list[Stop], graph, *, v_max: float, a_max: float, dt: float
 ) -> tuple[AgentTrajectory, np.ndarray]:
@@ -121,23 +105,13 @@ def build_trajectory(
         if k > 0:
             prev = stops[k - 1]
             poly = graph.path(prev.point, stop.point)
-            seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-            s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
-            length = float(s_nodes[-1])
-            # The planned time, unless the flown path came out longer than the estimate.
-            duration = max(float(graph.time[prev.point, stop.point]), float(rest_to_rest_time(length, v_max, a_max)))
+            # The planned time, unless flying the path within a_max takes longer (its corners).
+            leg = timed_polyline(
+                poly, v_max=v_max, a_max=a_max, dt=dt, duration=float(graph.time[prev.point, stop.point])
+            )
+            duration = leg.duration
             if duration > 0:
-                n_steps = max(1, int(np.ceil(duration / dt)))
-                tau = np.linspace(0.0, duration, n_steps + 1)[1:]
-                s = _profile(length, duration, v_max, a_max, tau)
-                # Keep the polyline's corners as samples so no leg cuts one.
-                if len(poly) > 2 and length > 0:
-                    corner_tau = np.interp(s_nodes[1:-1], s, tau)
-                    tau = np.concatenate([tau, corner_tau])
-                    s = np.concatenate([s, s_nodes[1:-1]])
-                    order = np.argsort(tau, kind="stable")
-                    tau, s = tau[order], np.maximum.accumulate(s[order])
-                p = np.column_stack([np.interp(s, s_nodes, poly[:, j]) for j in range(3)])
+                tau, p = leg.t[1:], leg.p[1:]
                 n = _turn(dirs[prev.point], dirs[stop.point], tau / duration)
                 T.append(t + tau)
                 Pp.append(p)

@@ -8,6 +8,7 @@ import shapely
 import trimesh
 
 from planner.geometry.surface import SurfaceQuery
+from planner.metrics import path_dynamics
 from planner.planners.orbit import OrbitConfig, min_separation, orbit_geometry, orbit_trajectories
 from planner.scenario import ScenarioError, config_from_dict
 
@@ -55,7 +56,7 @@ def test_ring_is_at_the_standoff_and_camera_faces_the_structure(mesh_factory):
     config = OrbitConfig()
     geom = orbit_geometry(mesh.vertices, config, standoff=standoff, hfov_deg=HFOV, vfov_deg=VFOV)
     homes = np.array([[30.0, 0.0, 0.0], [-30.0, 0.0, 0.0]])
-    trajs, _ = orbit_trajectories(geom, homes, config, speed=3.0)
+    trajs, _ = orbit_trajectories(geom, homes, config, speed=3.0, a_max=2.0)
     surface = SurfaceQuery.from_mesh(mesh.vertices, mesh.faces)
     for tr in trajs:
         scan = tr.mode == 0
@@ -88,7 +89,7 @@ def test_photo_spacing_matches_side_footprint():
     geom = orbit_geometry(mesh.vertices, config, standoff=standoff, hfov_deg=HFOV, vfov_deg=VFOV)
     H = 2 * standoff * math.tan(math.radians(HFOV) / 2)
     assert geom.photo_spacing == pytest.approx(H * 0.4)
-    trajs, photos = orbit_trajectories(geom, np.array([[25.0, 0.0, 0.0]]), config, speed=2.0)
+    trajs, photos = orbit_trajectories(geom, np.array([[25.0, 0.0, 0.0]]), config, speed=2.0, a_max=2.0)
     tr = trajs[0]
     z0 = geom.altitudes[0]
     layer = tr.contributing & np.isclose(tr.p[:, 2], z0)
@@ -109,8 +110,14 @@ def test_work_is_split_over_uavs(split):
     config = OrbitConfig(split=split)
     geom = orbit_geometry(mesh.vertices, config, standoff=6.0, hfov_deg=HFOV, vfov_deg=VFOV)
     homes = np.array([[30.0, 0, 0], [0, 30.0, 0], [-30.0, 0, 0]])
-    trajs, photos = orbit_trajectories(geom, homes, config, speed=3.0)
-    flown = [set(np.round(tr.p[tr.mode == 0, 2], 6)) for tr in trajs]
+    trajs, photos = orbit_trajectories(geom, homes, config, speed=3.0, a_max=2.0)
+    # Scanning samples lie on a layer (up to the 2 cm of a rounded corner where a layer ends).
+    flown = []
+    for tr in trajs:
+        z = tr.p[tr.mode == 0, 2]
+        nearest = np.abs(z[:, None] - geom.altitudes[None, :]).argmin(axis=1)
+        assert np.all(np.abs(z - geom.altitudes[nearest]) <= 0.021)
+        flown.append(set(np.round(geom.altitudes[nearest], 6)))
     if split == "layers":
         # Each layer flown by exactly one UAV.
         all_layers = [z for f in flown for z in f]
@@ -125,6 +132,25 @@ def test_work_is_split_over_uavs(split):
         np.testing.assert_allclose(tr.p[-1], home)
         np.testing.assert_allclose(tr.p[0], home)
     assert min_separation(trajs) > 0
+
+
+@pytest.mark.parametrize("split", ["layers", "arcs"])
+def test_orbits_are_flown_within_the_vehicle_limits(split):
+    # Constant speed through the climbs and steps turned the velocity at once: 71-104 m/s^2
+    # measured on a lattice tower at 3 m/s, where the vehicle allows 2.
+    mesh = _cylinder()
+    config = OrbitConfig(split=split)
+    geom = orbit_geometry(mesh.vertices, config, standoff=6.0, hfov_deg=HFOV, vfov_deg=VFOV)
+    homes = np.array([[30.0, 0, 0], [0, 30.0, 0]])
+    trajs, _ = orbit_trajectories(geom, homes, config, speed=3.0, a_max=2.0)
+    for tr in trajs:
+        speed, accel, _ = path_dynamics(tr.t, tr.p)
+        assert speed <= 3.0 + 1e-9
+        assert accel <= 2.0 + 1e-9
+        # The ring itself at full speed: v^2 / r = 1 m/s^2 on its 9 m radius.
+        scan = tr.mode == 0
+        ring_speed = np.linalg.norm(np.diff(tr.p, axis=0), axis=1) / np.diff(tr.t)
+        assert np.median(ring_speed[scan[1:] & scan[:-1]]) == pytest.approx(3.0, rel=1e-3)  # chords of arcs
 
 
 def test_bad_config_names_the_field():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from planner.metrics import path_dynamics
 from planner.planners.viewpoints import plan
 from planner.scenario import ScenarioError
 
@@ -90,6 +91,9 @@ def test_routes_keep_clearance_floor_gimbal_separation_and_start_end_home(blocks
         assert pitch.min() >= vehicle.gimbal_pitch_min_deg and pitch.max() <= vehicle.gimbal_pitch_max_deg
         speed = seg / np.maximum(np.diff(tr.t), 1e-12)
         assert speed.max() <= vehicle.v_max * (1 + 1e-6)
+        # Within a_max, roadmap corners included (finite differences of the samples).
+        _, accel, _ = path_dynamics(tr.t, tr.p)
+        assert accel <= vehicle.a_max * (1 + 1e-6)
     grid = np.arange(0.0, result.extra["mission_time_s"], 0.05)
     pos = np.stack(
         [np.column_stack([np.interp(grid, tr.t, tr.p[:, k]) for k in range(3)]) for tr in result.trajectories]
