@@ -37,11 +37,12 @@ from planner.scenario import AgentTrajectory, MODE_NAMES, PlanResult, ScenarioEr
 from planner.perception import make_perception
 from planner.planners.timed_path import timed_polyline
 
-__all__ = ["OrbitConfig", "OrbitGeometry", "orbit_geometry", "orbit_trajectories", "plan"]
+__all__ = ["OrbitConfig", "OrbitGeometry", "orbit_geometry", "orbit_trajectories", "plan", "staggered_takeoffs"]
 
 _TRANSIT = MODE_NAMES.index("transit")
 _GRADIENT = MODE_NAMES.index("gradient")  # "flying the scan" is shown like an active mode
 _DONE = MODE_NAMES.index("done")
+_HOLD = MODE_NAMES.index("hold")
 
 
 @section
@@ -289,6 +290,62 @@ def orbit_trajectories(
     return trajectories, photos
 
 
+def _delayed(tr: AgentTrajectory, delay: float) -> AgentTrajectory:
+    """``tr`` taking off ``delay`` s later, held on the ground at its home until then."""
+    if delay <= 0:
+        return tr
+    contributing = tr.contributing if tr.contributing is not None else np.zeros(len(tr.t), dtype=bool)
+    return AgentTrajectory(
+        t=np.concatenate([[0.0], tr.t + delay]),
+        p=np.vstack([tr.p[:1], tr.p]),
+        n=np.vstack([tr.n[:1], tr.n]),
+        mode=np.concatenate([[_HOLD], tr.mode]),
+        contributing=np.concatenate([[False], contributing]),
+    )
+
+
+def _closest_approach(a: AgentTrajectory, others: list[AgentTrajectory], dt: float) -> float:
+    """Smallest distance between ``a`` and any of ``others`` (each stays at its last sample
+    after landing), on a grid of ``dt`` s."""
+    if not others:
+        return math.inf
+    grid = np.arange(0.0, max(float(tr.t[-1]) for tr in [a, *others]) + dt, dt)
+    here = np.column_stack([np.interp(grid, a.t, a.p[:, k]) for k in range(3)])
+    return min(
+        float(np.linalg.norm(here - np.column_stack([np.interp(grid, o.t, o.p[:, k]) for k in range(3)]), axis=1).min())
+        for o in others
+    )
+
+
+def staggered_takeoffs(
+    trajectories: list[AgentTrajectory], separation: float, *, step: float = 1.0, dt: float = 0.05
+) -> tuple[list[AgentTrajectory], list[float]]:
+    """The trajectories with take-offs delayed so that every two UAVs keep ``separation``
+    (UAV 0 first, each next one the shortest whole number of ``step`` s after which it keeps
+    it from those already placed): a ground station's layers are flown at once, and
+    neighbouring layers of two UAVs (1.8 m apart on a plant at a 6 m standoff) or a climb
+    through another's layer pass within a few decimetres. Returns the trajectories and the
+    delays, s. Gives up at the point where every placed UAV has landed (homes closer than
+    ``separation``: nothing helps), keeping the delay that came closest."""
+    placed: list[AgentTrajectory] = []
+    delays = []
+    for tr in trajectories:
+        give_up = max((float(p.t[-1]) for p in placed), default=0.0) + step
+        best_delay, best = 0.0, -math.inf
+        delay = 0.0
+        while True:
+            candidate = _delayed(tr, delay)
+            gap = _closest_approach(candidate, placed, dt)
+            if gap > best:
+                best_delay, best = delay, gap
+            if gap >= separation or delay >= give_up:
+                break
+            delay += step
+        placed.append(_delayed(tr, best_delay))
+        delays.append(best_delay)
+    return placed, delays
+
+
 def _camera_defaults(scenario, model) -> tuple[float | None, float | None, float | None]:
     cfg = getattr(model, "config", None)
     standoff = getattr(model, "standoff", None) or getattr(cfg, "standoff_m", None)
@@ -323,6 +380,14 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     trajectories, photos = orbit_trajectories(
         geom, problem.starts, config, speed=scenario.vehicle.v_max, a_max=scenario.vehicle.a_max
     )
+    trajectories, delays = staggered_takeoffs(trajectories, scenario.vehicle.min_separation)
+    warnings = []
+    kept = min_separation(trajectories)
+    if kept is not None and kept < scenario.vehicle.min_separation:
+        warnings.append(
+            f"two UAVs come {kept:.2f} m close (vehicle.min_separation {scenario.vehicle.min_separation:g} m) at every "
+            "take-off delay: a home lies under another UAV's ring or transit; move the homes off the ring"
+        )
     cancelled = should_stop is not None and should_stop()
     C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
     coverage = cumulated_coverage(trajectories, problem.q, problem.m, model)
@@ -367,11 +432,13 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
                 "hfov_deg": hfov,
                 "vfov_deg": vfov,
                 "C_star": C_star,
+                "takeoff_delays_s": delays,
             },
             "landmark_coverage": coverage.tolist(),
             "mission_time_s": t_complete,
             "layers_flown_fraction": 0.0 if cancelled else 1.0,
             "photos": int(sum(photos)),
+            "warnings": warnings,
         },
     )
 

@@ -9,8 +9,8 @@ import trimesh
 
 from planner.geometry.surface import SurfaceQuery
 from planner.metrics import path_dynamics
-from planner.planners.orbit import OrbitConfig, min_separation, orbit_geometry, orbit_trajectories
-from planner.scenario import ScenarioError, config_from_dict
+from planner.planners.orbit import OrbitConfig, min_separation, orbit_geometry, orbit_trajectories, staggered_takeoffs
+from planner.scenario import MODE_NAMES, AgentTrajectory, ScenarioError, config_from_dict
 
 HFOV, VFOV = 70.0, 50.0
 
@@ -158,3 +158,32 @@ def test_bad_config_names_the_field():
         config_from_dict(OrbitConfig, {"front_overlap": 1.0}, "orbit")
     with pytest.raises(ScenarioError, match="orbit.split"):
         config_from_dict(OrbitConfig, {"split": "spiral"}, "orbit")
+
+
+def _straight_flight(a, b, speed=2.0, dt=0.5):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    duration = float(np.linalg.norm(b - a)) / speed
+    t = np.arange(0.0, duration + 1e-9, dt)
+    p = a + (t / duration)[:, None] * (b - a)
+    return AgentTrajectory(t=t, p=p, n=np.tile([1.0, 0, 0], (len(t), 1)), mode=np.zeros(len(t), dtype=int))
+
+
+def test_take_offs_are_staggered_until_every_two_uavs_keep_their_separation():
+    # Two UAVs whose paths cross at the same instant, a third far away.
+    trajs = [
+        _straight_flight([-20, 0, 5], [20, 0, 5]),
+        _straight_flight([0, -20, 5], [0, 20, 5]),
+        _straight_flight([100, 0, 5], [140, 0, 5]),
+    ]
+    assert min_separation(trajs, dt=0.05) < 1.0
+    staggered, delays = staggered_takeoffs(trajs, 5.0)
+    assert delays[0] == 0.0 and delays[2] == 0.0 and delays[1] > 0
+    # The smallest whole second that clears: at right angles, 2 m/s each, a delay d passes
+    # sqrt(2) d apart (the closest approach of (2t, 0) and (0, 2(t - d)) about the crossing).
+    assert delays[1] == math.ceil(5.0 / math.sqrt(2.0))
+    assert min_separation(staggered, dt=0.01) >= 5.0 - 0.02
+    # Held on the ground at home until the take-off, then the same flight.
+    late = staggered[1]
+    assert late.t[0] == 0.0 and late.mode[0] == MODE_NAMES.index("hold")
+    np.testing.assert_allclose(late.p[0], trajs[1].p[0])
+    np.testing.assert_allclose(late.t[1:], trajs[1].t + delays[1])
