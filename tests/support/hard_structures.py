@@ -10,7 +10,12 @@ as binary PLY for scenario files. The shapes cover what real sites throw at the 
 - ``panel_field``: a field of thin **disjoint single-sided** solar panels, all facing up (tilted),
   raised on nothing (open surfaces; no inside);
 - ``bridge``: a deck on two piers, whose deck underside needs an upward-looking camera;
-- ``turbine``: the shipped ~99 m wind turbine (``assets/wind_turbine.ply``).
+- ``turbine``: the shipped ~99 m wind turbine (``assets/wind_turbine.ply``);
+- ``lattice_tower``: the shipped 34 m lattice tower (``assets/lattice_tower.ply``), a 6 m wide
+  truss of thin members the UAVs cannot enter;
+- ``plant``: a small process plant -- a tank **open below z = 0** (sunk 1 m), three **thin
+  disjoint pipes** of a rack at 6 m, a U-shaped building whose courtyard is a **recess**, and a
+  slab on four posts (an **overhang** with a shadowed underside).
 """
 
 from __future__ import annotations
@@ -106,12 +111,49 @@ def turbine() -> trimesh.Trimesh:
     return trimesh.load(ASSETS / "wind_turbine.ply", process=False)
 
 
+def lattice_tower() -> trimesh.Trimesh:
+    """The shipped lattice tower (34 m, 6.3 m wide)."""
+    return trimesh.load(ASSETS / "lattice_tower.ply", process=False)
+
+
+def plant() -> trimesh.Trimesh:
+    """A tank, a pipe rack, a U-shaped building and a slab on posts (about 30 x 29 x 10 m)."""
+    parts = []
+    tank = trimesh.creation.cylinder(radius=4.0, height=10.0, sections=48)
+    tank.apply_translation([0.0, 0.0, 4.0])  # from z = -1 to 9
+    parts.append(tank)
+    for k in range(3):
+        pipe = trimesh.creation.cylinder(radius=0.3, height=20.0, sections=16)
+        pipe.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        pipe.apply_translation([14.0, -2.0 + 2.0 * k, 6.0])
+        parts.append(pipe)
+    for extents, centre in (
+        ((12.0, 1.0, 6.0), (0.0, -14.0, 3.0)),
+        ((12.0, 1.0, 6.0), (0.0, -24.0, 3.0)),
+        ((1.0, 10.0, 6.0), (-5.5, -19.0, 3.0)),
+    ):
+        wall = trimesh.creation.box(extents=extents)
+        wall.apply_translation(centre)
+        parts.append(wall)
+    slab = trimesh.creation.box(extents=(6.0, 6.0, 0.5))
+    slab.apply_translation([14.0, -18.0, 5.0])
+    parts.append(slab)
+    for dx in (-2.5, 2.5):
+        for dy in (-2.5, 2.5):
+            post = trimesh.creation.box(extents=(0.4, 0.4, 4.75))
+            post.apply_translation([14.0 + dx, -18.0 + dy, 2.375])
+            parts.append(post)
+    return trimesh.util.concatenate(parts)
+
+
 BUILDERS = {
     "open_tower": open_tower,
     "statue": statue,
     "panel_field": panel_field,
     "bridge": bridge,
     "turbine": turbine,
+    "lattice_tower": lattice_tower,
+    "plant": plant,
 }
 
 
