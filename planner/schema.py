@@ -33,6 +33,7 @@ import functools
 import inspect
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
 from functools import lru_cache
@@ -131,8 +132,39 @@ def section(cls: type[T]) -> type[T]:
 @lru_cache(maxsize=None)
 def _class_docstrings(filename: str) -> dict[str, dict[str, str] | None]:
     """Attribute docstrings of every class in a source file, by class name (None: two classes
-    of that name). The rule is pydantic's ``use_attribute_docstrings``: a string statement
-    right after an annotated assignment in the class body documents that attribute."""
+    of that name), kept beside the file's bytecode like it (``__pycache__/<name>.docs.json``,
+    valid for the source's size and modification time): parsing the sections' sources was
+    ~17 ms of every process's start-up."""
+    import importlib.util  # deferred: only here
+
+    stat = os.stat(filename)
+    stamp = [stat.st_size, stat.st_mtime_ns]
+    cache = importlib.util.cache_from_source(filename).rsplit(".", 2)[0] + ".docs.json"
+    try:
+        with open(cache, encoding="utf-8") as f:
+            kept = json.load(f)
+        if kept.get("source") == stamp:
+            return kept["classes"]
+    except (OSError, ValueError, AttributeError):
+        pass
+    out = _parse_class_docstrings(filename)
+    if sys.dont_write_bytecode:  # PYTHONDONTWRITEBYTECODE: no caches beside the sources
+        return out
+    try:
+        os.makedirs(os.path.dirname(cache), exist_ok=True)
+        temporary = f"{cache}.{os.getpid()}.tmp"
+        with open(temporary, "w", encoding="utf-8") as f:
+            json.dump({"source": stamp, "classes": out}, f)
+        os.replace(temporary, cache)  # atomic: a reader sees the old cache or the new one
+    except OSError:
+        pass  # a read-only install parses every time
+    return out
+
+
+def _parse_class_docstrings(filename: str) -> dict[str, dict[str, str] | None]:
+    """:func:`_class_docstrings` from the source. The rule is pydantic's
+    ``use_attribute_docstrings``: a string statement right after an annotated assignment in
+    the class body documents that attribute."""
     with open(filename, encoding="utf-8") as f:
         tree = ast.parse(f.read(), filename)
     out: dict[str, dict[str, str] | None] = {}

@@ -43,3 +43,7 @@ fi
 # The planners' compiled kernels, ahead of time (planner/_jit.py): a process then loads them
 # without importing numba's compiler (~1 s of CPU each). Rebuilt only when a kernel changed.
 .venv/bin/python -m scripts.build_kernels
+# Bytecode and the sections' attribute docstrings (planner/schema.py) cached once, so that no
+# process compiles or parses them again, even with PYTHONDONTWRITEBYTECODE set.
+PYTHONDONTWRITEBYTECODE= .venv/bin/python -m compileall -q planner app 2>/dev/null || true
+PYTHONDONTWRITEBYTECODE= .venv/bin/python -c "from planner.sections import all_sections; all_sections()"

@@ -109,3 +109,34 @@ def test_markdown_table_lists_every_field_once_with_unit_and_range():
     assert len(rows) == sum(len(field_specs(cls)) for cls in SECTIONS.values())
     v_max = next(r for r in rows if r.startswith("| `vehicle.v_max`"))
     assert "| m/s | (0, 30] | `3.0` |" in v_max
+
+
+def test_attribute_docstrings_are_kept_beside_the_bytecode_and_reparsed_when_the_source_changes(tmp_path, monkeypatch):
+    import sys
+
+    from planner import schema
+
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+    source = tmp_path / "sections_demo.py"
+    source.write_text(
+        'class A:\n    x: int = 1\n    """The x."""\n\n\nclass A2:\n    y: float = 2.0\n    """The y."""\n'
+    )
+    first = schema._class_docstrings.__wrapped__(str(source))
+    assert first == {"A": {"x": "The x."}, "A2": {"y": "The y."}}
+    caches = list((tmp_path / "__pycache__").glob("sections_demo*.docs.json"))
+    assert len(caches) == 1
+    # Read back from the cache: the same, even when the cached copy says something else...
+    caches[0].write_text(caches[0].read_text().replace("The x.", "cached x."))
+    assert schema._class_docstrings.__wrapped__(str(source))["A"] == {"x": "cached x."}
+    # ...until the source changes (its size or modification time).
+    source.write_text('class A:\n    x: int = 1\n    """The new x, longer."""\n')
+    assert schema._class_docstrings.__wrapped__(str(source)) == {"A": {"x": "The new x, longer."}}
+    # A corrupt cache is parsed over.
+    caches[0].write_text("{not json")
+    assert schema._class_docstrings.__wrapped__(str(source)) == {"A": {"x": "The new x, longer."}}
+    # PYTHONDONTWRITEBYTECODE: parsed, nothing written.
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    other = tmp_path / "other_sections.py"
+    other.write_text('class B:\n    z: int = 0\n    """The z."""\n')
+    assert schema._class_docstrings.__wrapped__(str(other)) == {"B": {"z": "The z."}}
+    assert not list((tmp_path / "__pycache__").glob("other_sections*"))
