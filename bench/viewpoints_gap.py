@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--structures", default="", help="comma-separated subset of the structures")
     args = parser.parse_args(argv)
+    limits = []
     print(
         "| structure | coverage | makespan (s) | team sum / N (s) | bound (s) | plan hover / LP hover (s) | "
         "plan flight / LP travel (s) | plan stops / LP stops | CPU (s) | load |"
@@ -59,6 +60,19 @@ def main(argv: list[str] | None = None) -> None:
                 f"{hover:.0f} / {lp_hover:.0f} | {team - hover:.0f} / {work[n_star - 1] - lp_hover:.0f} | "
                 f"{vp['n_selected']} / {cover.get('tour_bound_stops', float('nan')):.0f} | {cpu:.0f} | {load()} |"
             )
+            timing = vp["timing"]
+            limits.append(
+                f"| {name} | {vp['routing_iterations']} ({vp['routing_time_stopped']} by the clock), "
+                f"{timing['routing_s']:.1f} s | {cover.get('lp_stopped_by', '—')}, {cover.get('lp_rounds', 0)} rounds | "
+                f"{', '.join(cover.get('ilp_status', [])) or '—'}, {cover.get('ilp_wall_time_s', 0.0):.1f} s | "
+                f"{'clock' if cover.get('tour_bound_time_limited') else 'done'}, "
+                f"{cover.get('tour_bound_iterations', 0)} iterations, {timing.get('tour_bound_s', 0.0):.1f} s |"
+            )
+    # What ended each solver stage: only a stage ended by the clock makes the plan or the bound
+    # depend on the machine's speed and load.
+    print("\n| structure | VRP iterations per solve, routing wall | cover LP | ILP | tour-and-cover LP |")
+    print("|---|---|---|---|---|")
+    print("\n".join(limits))
 
 
 if __name__ == "__main__":

@@ -167,6 +167,11 @@ class TourCoverBound:
     wall_time_s: float
     stops: float = 0.0
     """Stops in the last solve's LP solution (``sum_v X_v``, fractional)."""
+    time_limited: bool = False
+    """The wall-clock cap cut a solve or a round of cuts short (only then does the value
+    depend on the machine's speed and load)."""
+    iterations: int = 0
+    """Simplex (or interior-point) iterations of all solves."""
 
 
 def tour_cover_bound(
@@ -186,6 +191,7 @@ def tour_cover_bound(
     cut_rounds: int = 0,
     landmark_cuts: int = 0,
     time_limit_s: float | None = None,
+    max_iterations: int | None = None,
     solver: str = "simplex",
     summed: sparse.csr_matrix | None = None,
     max_hover: float | np.ndarray = 0.0,
@@ -209,7 +215,9 @@ def tour_cover_bound(
     plan stops in ``S_j`` and its route, from a home and back, leaves ``S_j`` at least once,
     so ``f(S_j -> out) + g(S_j) + s_out(S_j) >= 1`` (the LP otherwise spreads its stops
     over close poses that see the same landmarks and circulates among them on short
-    edges); the most violated first. ``solver``: ``"simplex"`` (HiGHS' dual simplex, warm-started between
+    edges); the most violated first. ``max_iterations``: simplex (or interior-point)
+    iterations over all solves and rounds (deterministic, unlike ``time_limit_s``); a solve it
+    ends keeps its duals, whose Lagrangian is still a bound. ``solver``: ``"simplex"`` (HiGHS' dual simplex, warm-started between
     solves) or ``"ipm"`` (interior point without crossover: its duals are as good for the
     certified bound, and on large dense instances it is several times faster -- the quick
     wind turbine's 128k nonzeros: 11.6 s CPU against 39 s -- but slower on small ones: the
@@ -385,6 +393,7 @@ def tour_cover_bound(
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
+    h.setOptionValue("random_seed", 0)  # HiGHS' default, fixed: the same bound on every run
     # Dual simplex: on the statue 9 s CPU against 21 s for IPM with crossover and minutes
     # for primal simplex.
     h.setOptionValue("solver", solver)
@@ -470,17 +479,29 @@ def tour_cover_bound(
     work = np.zeros(N)
     solved: set[int] = set()
     exact, x = True, np.zeros(n_col)
+    time_limited, iterations = False, 0
 
     def solve_at(n: int) -> np.ndarray | None:
         """Solve with ``n`` take-offs and landings (and ``cut_rounds`` of cuts); the last
         duals (None when none came)."""
-        nonlocal row_lo, row_hi, x, exact
+        nonlocal row_lo, row_hi, x, exact, time_limited, iterations
         for r in home_idx:
             h.changeRowBounds(r, float(n), inf)
         y, settled = None, False
         for round_ in range(max(int(cut_rounds), 0) + 1):
+            left = None if max_iterations is None else int(max_iterations) - iterations
+            if left is not None:
+                if left <= 0:
+                    break
+                # HiGHS counts a run's iterations afresh; the basis carries over (warm start).
+                h.setOptionValue("simplex_iteration_limit", left)
+                h.setOptionValue("ipm_iteration_limit", left)
             if not run_within(h, t0, time_limit_s):
+                time_limited = True
                 break
+            info = h.getInfo()
+            iterations += max(int(info.simplex_iteration_count), 0) + max(int(info.ipm_iteration_count), 0)
+            time_limited |= h.getModelStatus() == highspy.HighsModelStatus.kTimeLimit
             solution = h.getSolution()
             duals = np.asarray(solution.row_dual, dtype=np.float64)
             if len(duals) != len(row_lo) or not np.isfinite(duals).all():
@@ -488,10 +509,6 @@ def tour_cover_bound(
             y, x = duals, np.asarray(solution.col_value, dtype=np.float64)
             settled = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
             if not settled or round_ == cut_rounds:
-                break
-            if time_limit_s is not None and time.perf_counter() - t0 > 0.5 * time_limit_s:
-                # Past half the budget: keep this solve's duals rather than risk the cut
-                # solve running out (its duals would be lost).
                 break
             # Both kinds are >= rows: the connectivity cuts' right-hand side 0 (or 1), the
             # landmark cuts' 1.
@@ -551,6 +568,8 @@ def tour_cover_bound(
         cuts=int(sum(c.shape[0] for c in cuts)),
         wall_time_s=time.perf_counter() - t0,
         stops=float(np.clip(x[: L * P], 0.0, 1.0).sum()),
+        time_limited=time_limited,
+        iterations=iterations,
     )
 
 

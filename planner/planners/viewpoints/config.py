@@ -54,38 +54,64 @@ class ViewpointsConfig:
     cluster_m: float | None = param(default=None, unit="m", ge=0.1, le=1000)
     """Size of the landmark cells whose mean pose seeds the multi-landmark candidates, m
     (0.1..1000). Default: the radius of the camera's footprint at the standoff."""
-    exact_max_candidates: int = param(default=5000, ge=0, le=1_000_000)
+    exact_max_candidates: int = param(default=2000, ge=0, le=1_000_000)
     """Solve the exact set-cover ILP (HiGHS) over every candidate (pose, level) option when
     there are at most this many (0..1e6; 0: never); larger instances solve it over the options
-    the LP relaxation uses, started from the best of the greedy and LP-rounded covers."""
-    ilp_time_limit_s: float = param(default=3.0, unit="s", ge=0.1, le=3600)
-    """Wall-clock limit of the exact ILP, s (0.1..3600), both its stages (the first, over the
-    options the LP relaxation uses most, gets half); on time-out the best cover found and the
-    dual bound are reported."""
-    lp_time_limit_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
-    """Wall-clock limit of the set-cover LP (row generation), s (0.1..3600); past it the last
-    round's dual bound is kept (weaker, still valid), and when not even the first round
-    solved, the greedy's guarantee (greedy cost / H(d)) bounds the cover instead."""
+    the LP relaxation uses, started from the best of the greedy and LP-rounded covers. (The
+    ILP's root node has no deterministic work limit: over the statue's 4.5k options it takes
+    ~12 s CPU, over the ~200 the LP uses a fraction of a second, for a cover 2 % dearer.)"""
+    ilp_max_nodes: int = param(default=200, ge=1, le=10_000_000)
+    """Branch-and-bound nodes of each stage of the exact ILP (1..1e7); past them the best
+    cover found and the dual bound are reported. A deterministic limit: the same instance
+    gives the same cover on any machine, under any load."""
+    ilp_time_limit_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock safety cap of each stage of the exact ILP, s (0.1..3600); the node limit
+    ends the bench's instances long before it on a quiet or moderately loaded 2-core machine.
+    A stage it cuts short keeps the best cover found (``cover.ilp_status`` in result.json
+    then says ``Time limit reached``, and the cover depends on the machine's speed)."""
+    lp_time_limit_s: float = param(default=60.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock safety cap of the set-cover LP (row generation, which otherwise stops
+    deterministically: whole LP or stalled), s (0.1..3600); past it the last round's dual
+    bound is kept (weaker, still valid; ``cover.lp_stopped_by`` says ``time``), and when not
+    even the first round solved, the greedy's guarantee (greedy cost / H(d)) bounds the cover
+    instead."""
     tour_bound_neighbours: int = param(default=8, ge=0, le=64)
     """Nearest poses each candidate pose gets travel edges to in the tour-and-cover LP of the
     stop-and-shoot lower bound (0..64; 0: no such LP, the cover LP's bound alone). More
     neighbours, a tighter bound and a larger LP."""
-    tour_bound_time_s: float = param(default=30.0, unit="s", ge=0.1, le=3600)
-    """Wall-clock limit of the tour-and-cover LP, s (0.1..3600); past it the dual bounds
-    found so far are kept (weaker, still valid), and a first solve cut short leaves the
-    cover LP's bound alone."""
+    tour_bound_iterations: int = param(default=100_000, ge=0, le=100_000_000)
+    """Simplex (or interior-point) iterations of the tour-and-cover LP over all its solves
+    and cut rounds (0..1e8); past them the dual bounds found so far are kept (weaker, still
+    valid). A deterministic limit: the bound is the same on any machine, under any load."""
+    tour_bound_time_s: float = param(default=120.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock safety cap of the tour-and-cover LP, s (0.1..3600); the iteration limit
+    ends it first on a quiet or moderately loaded 2-core machine. Past it the dual bounds
+    found so far are kept (weaker, still valid; ``cover.tour_bound_time_limited`` in
+    result.json), and a first solve cut short leaves the cover LP's bound alone."""
     tour_bound_max_nonzeros: int = param(default=300_000, ge=0, le=100_000_000)
     """Largest option x landmark perception matrix (its nonzeros, 0..1e8) for which the
     tour-and-cover LP is solved; above it the cover LP's bound alone (the LP grows fast:
     ~0.2-5 s CPU at 16k-54k nonzeros -- panel field, bridge pier, statue, open tower -- and
     ~12 s by interior point for the quick wind turbine's 128k; the 20k-landmark turbine has
     2.4M)."""
-    routing_time_s: float = param(default=6.0, unit="s", ge=0.1, le=3600)
-    """Total wall-clock budget of the VRP solver (PyVRP) over its makespan search, s
-    (0.1..3600)."""
-    routing_iterations: int = param(default=4000, ge=10, le=10_000_000)
-    """Iterations of each VRP solve in the makespan search (10..1e7); with the time budget,
-    whichever ends first (iterations make small instances reproducible)."""
+    routing_iterations: int = param(default=500, ge=10, le=10_000_000)
+    """Iterations of each VRP solve (PyVRP) of the makespan search (10..1e7; below 100
+    viewpoints up to 4 times as many, in proportion: an iteration costs about in proportion
+    to the stops). What ends a solve, so that the same scenario gives the same routes on
+    any machine, under any load (~0.7 s per solve at 150 viewpoints on this 2-core machine,
+    quiet)."""
+    routing_time_s: float = param(default=60.0, unit="s", ge=0.1, le=3600)
+    """Wall-clock safety cap of the VRP solver over its makespan search, s (0.1..3600; each
+    of its solves gets an even share). The iterations end the bench's instances well before
+    it on a quiet or moderately loaded machine; a solve it cuts short makes the routes
+    depend on the machine's speed (``viewpoints.routing_time_stopped`` in result.json counts
+    such solves)."""
+    refine_stops: bool = True
+    """After routing, drop, replace or merge viewpoints while the team's time shrinks: a stop
+    goes when the others make up for its views by hovering longer by less than the detour
+    saved, or gives way to a candidate nearer its route that sees what only it saw (views
+    that add up only: with ``summed_views``, no ``dwell_s``, overlap 1); every reachable
+    landmark still reaches C*. Kept when the re-balanced routes plan a shorter makespan."""
     orientation_trials: int = param(default=24, ge=0, le=10_000)
     """Route directions tried against separation waits (0..10000; 0: fly the routes as
     solved). Each UAV's route can be flown either way round at the same length; when the

@@ -10,7 +10,9 @@ the trapezoidal profile ``L / v_max + v_max / a_max`` (triangular ``2 sqrt(L / a
 when too short to reach ``v_max``), and never less than the camera's turn between the two
 view directions at ``omega_max`` (heading and pitch turned together, ``hypot`` of the two).
 
-**Solver: PyVRP** (hybrid genetic search, state of the art on CVRP benchmarks), chosen over
+**Solver: PyVRP** (a metaheuristic -- hybrid genetic search, iterated local search since
+0.12 -- at the state of the art on CVRP benchmarks; each solve ends after a fixed number of
+iterations, so the routes do not depend on the machine's speed), chosen over
 OR-Tools because it takes the travel-time matrix as a numpy array (OR-Tools calls a Python
 callback per arc or needs nested lists, slow for thousands of stops), has per-vehicle
 start/end depots (every UAV its own home) and per-vehicle shift durations with penalised
@@ -56,6 +58,7 @@ __all__ = [
     "balance_routes",
     "improve_route",
     "route_time",
+    "iterations_for",
 ]
 
 # Time unit of the integer VRP matrices, s.
@@ -317,6 +320,11 @@ class RoutingResult:
     """Makespan of the VRP solver's routes before :func:`balance_routes`, s."""
     solver_routes: list[list[int]] | None = None
     """Those routes when the polish changed them (else None)."""
+    iterations: list[int] = field(default_factory=list)
+    """Iterations each VRP solve ran."""
+    time_stopped: int = 0
+    """VRP solves that the wall-clock cap ended before their iterations (their routes then
+    depend on the machine's speed and load)."""
 
 
 def solve_min_makespan(
@@ -340,6 +348,8 @@ def solve_min_makespan(
     t0 = _now()
     P = len(travel)
     N = n_homes
+    ran: list[int] = []
+    per_solve = iterations_for(iterations, P - N)
     if P == N:
         return RoutingResult([[] for _ in range(N)], [[] for _ in range(N)], np.zeros(N), 0.0, 0, 0.0)
     if not np.isfinite(travel).all():
@@ -366,8 +376,9 @@ def solve_min_makespan(
         ]
         matrices: list[Any] = [ticks]  # pyvrp's stubs want a narrower array type
         data = ProblemData(locations, clients, depots, vts, matrices, matrices)
-        stop = MultipleCriteria([MaxIterations(iterations), MaxRuntime(max(budget, 0.05))])
+        stop = MultipleCriteria([MaxIterations(per_solve), MaxRuntime(max(budget, 0.05))])
         res = pyvrp.solve(data, stop, seed=seed, display=False, collect_stats=False, initial_solution=initial)
+        ran.append(int(res.num_iterations))
         best = res.best
         routes: list[list[int]] = [[] for _ in range(N)]
         for r in best.routes():
@@ -417,7 +428,22 @@ def solve_min_makespan(
         wall_time_s=_now() - t0,
         solver_makespan=solved,
         solver_routes=None if best[1] is solver_routes else solver_routes,
+        iterations=ran,
+        time_stopped=sum(k < per_solve for k in ran),
     )
+
+
+_SMALL_VRP = 100
+"""Viewpoints below which a VRP solve gets more iterations (an iteration costs about in
+proportion to the stops, so up to ``_SMALL_FACTOR`` times as many at about the same time)."""
+_SMALL_FACTOR = 4
+
+
+def iterations_for(iterations: int, stops: int) -> int:
+    """Iterations of each VRP solve over ``stops`` viewpoints: ``iterations``, times
+    ``_SMALL_VRP / stops`` (at most ``_SMALL_FACTOR``) below ``_SMALL_VRP`` stops. A function
+    of the instance alone, so the routes stay reproducible."""
+    return int(iterations * min(_SMALL_FACTOR, max(1.0, _SMALL_VRP / max(stops, 1))))
 
 
 def route_time(route: list[int], home: int, travel: np.ndarray, service: np.ndarray) -> float:

@@ -32,12 +32,15 @@ from planner.planners.viewpoints.routing import (
     RoutingError,
     RoutingResult,
     TravelGraph,
+    balance_routes,
     mission_time,
+    pair_turn_angles,
     rest_to_rest_time,
     solve_min_makespan,
     split_sorties,
     travel_graph,
 )
+from planner.planners.viewpoints.pruning import refine_stops
 from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
 from planner.planners.viewpoints.setcover import (
     LPRelaxation,
@@ -250,7 +253,13 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         cover["lp_error"] = str(exc)
     else:
         lp = relaxation.value
-        cover.update(lp_bound_s=lp, lp_exact=relaxation.exact, lp_rows=relaxation.rows, lp_rounds=relaxation.rounds)
+        cover.update(
+            lp_bound_s=lp,
+            lp_exact=relaxation.exact,
+            lp_rows=relaxation.rows,
+            lp_rounds=relaxation.rounds,
+            lp_stopped_by=relaxation.stopped_by,
+        )
         rounded = prune_cover(A, cost, need, useful[lp_rounding(A[useful], cost[useful], need, relaxation.x)])
         cover["lp_rounding_cost_s"] = float(cost[rounded].sum())
         if cost[rounded].sum() < cost[chosen].sum():
@@ -261,6 +270,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     # time, over the options the LP gives more than _CORE_X (a smaller ILP finds good covers
     # sooner: turbine at 20k landmarks, cover cost 849 s LP rounding -> 823 s in 5 s over
     # the 793 options above _SUPPORT_X, but 792 s over the 403 above _CORE_X then those).
+    # Each stage ends at ilp_max_nodes (deterministic), its wall-clock cap being a safety net.
     scopes: list[tuple[str, np.ndarray]] = []
     if (need > 0).any() and config.exact_max_candidates > 0:
         if relaxation is not None:
@@ -271,17 +281,16 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             scopes.append(("lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)))
     scopes = [(name, opts) for name, opts in scopes if len(opts) <= config.exact_max_candidates]
     t_ilp = time.perf_counter()
-    for k, (scope, options) in enumerate(scopes):
+    for scope, options in scopes:
         # chosen is among the options of every scope (each holds the best cover so far).
         options = np.union1d(options, chosen)
-        share = 0.5 if k < len(scopes) - 1 else 1.0
-        left = share * config.ilp_time_limit_s - (time.perf_counter() - t_ilp)
         try:
             exact = exact_cover(
                 A[options],
                 cost[options],
                 need,
-                time_limit_s=max(left, 0.1),
+                time_limit_s=config.ilp_time_limit_s,
+                max_nodes=config.ilp_max_nodes,
                 start=np.searchsorted(options, chosen),
             )
         except RuntimeError as exc:
@@ -296,6 +305,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
                 "ilp_optimal": exact.optimal,
                 "ilp_bound_s": exact.bound,
                 "ilp_wall_time_s": time.perf_counter() - t_ilp,
+                "ilp_status": [*cover.get("ilp_status", []), exact.status],
+                "ilp_nodes": [*cover.get("ilp_nodes", []), exact.nodes],
             }
         )
         if exact.cost < cost[chosen].sum():
@@ -340,19 +351,22 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         spacing=config.roadmap_spacing_m,
         floor=safe.floor - 1e-6,
     )
-    points = np.vstack([homes, cands.p[poses]])
-    dirs = np.vstack([problem.start_directions, cands.n[poses]])
     standoff, d_max, _ = camera_geometry(model)
-    graph = travel_graph(
-        points,
-        dirs,
-        roadmap,
-        v_max=vehicle.v_max,
-        a_max=vehicle.a_max,
-        omega_max=vehicle.omega_max,
-        ground=homes,
-        direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing),
-    )
+
+    def graph_of(poses: np.ndarray) -> TravelGraph:
+        return travel_graph(
+            np.vstack([homes, cands.p[poses]]),
+            np.vstack([problem.start_directions, cands.n[poses]]),
+            roadmap,
+            v_max=vehicle.v_max,
+            a_max=vehicle.a_max,
+            omega_max=vehicle.omega_max,
+            ground=homes,
+            direct_radius=max(3.0 * d_max, 4.0 * roadmap.spacing),
+        )
+
+    graph = graph_of(poses)
+    points = graph.points
     unconnected = np.flatnonzero(~np.isfinite(graph.time[:N]).all(axis=0))
     if len(unconnected):
         raise RoutingError(f"viewpoint at {np.round(points[unconnected[0]], 2).tolist()}: no clear path from the homes")
@@ -421,6 +435,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             neighbours=config.tour_bound_neighbours,
             rows=relaxation.active if relaxation is not None else None,
             time_limit_s=config.tour_bound_time_s,
+            max_iterations=config.tour_bound_iterations,
             solver="simplex" if simplex else "ipm",
             cut_rounds=_TOUR_CUT_ROUNDS if simplex else 0,
             landmark_cuts=_TOUR_LANDMARK_CUTS,
@@ -436,6 +451,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             tour_bound_hover_s=tour.hover_s,
             tour_bound_stops=tour.stops,
             tour_bound_cuts=tour.cuts,
+            tour_bound_time_limited=tour.time_limited,
+            tour_bound_iterations=tour.iterations,
         )
         stop_bound = max(stop_bound, tour.value_s)
         timing["tour_bound_s"] = tour.wall_time_s
@@ -450,72 +467,102 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         lower=stop_bound,
         iterations=config.routing_iterations,
     )
+    refined = None
+    if summed and config.refine_stops and len(poses):
+        refined = _refined(
+            routing, graph, graph_of, poses, counted, need, C_star, max_hover, cands, roadmap, vehicle, config, cover
+        )
     timing["routing_s"] = time.perf_counter() - t3 - timing.get("tour_bound_s", 0.0)
     t4 = time.perf_counter()
 
-    # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
-    # until every airborne stretch fits (a few rounds).
-    flown: dict[tuple, tuple] = {}
+    def fly_all(routing: RoutingResult, graph: TravelGraph, service: np.ndarray):
+        """The routes oriented against separation waits and flown: ``(routing, orientation,
+        schedules, trajectories, waits)``."""
+        # Separation waits lengthen sorties: cut them for a battery lowered by the overshoot
+        # until every airborne stretch fits (a few rounds).
+        flown: dict[tuple, tuple] = {}
 
-    def fly(sorties: list[list[list[int]]]):
-        # Remembered: the orientation search has already flown the choice it keeps.
-        key = tuple(tuple(map(tuple, u)) for u in sorties)
-        if key not in flown:
-            flown[key] = _fly(sorties)
-        return flown[key]
+        def fly(sorties: list[list[list[int]]]):
+            # Remembered: the orientation search has already flown the choice it keeps.
+            key = tuple(tuple(map(tuple, u)) for u in sorties)
+            if key not in flown:
+                flown[key] = _fly(sorties)
+            return flown[key]
 
-    def _fly(sorties: list[list[list[int]]]):
-        schedules = [stops_from_sorties(i, sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
-        trajectories, waits = deconflict(
-            schedules,
-            graph,
-            v_max=vehicle.v_max,
-            a_max=vehicle.a_max,
-            dt=config.sample_dt_s,
-            min_separation=vehicle.min_separation,
-        )
-        return schedules, trajectories, waits
+        def _fly(sorties: list[list[list[int]]]):
+            schedules = [stops_from_sorties(i, sorties[i], service, config.sortie_turnaround_s) for i in range(N)]
+            trajectories, waits = deconflict(
+                schedules,
+                graph,
+                v_max=vehicle.v_max,
+                a_max=vehicle.a_max,
+                dt=config.sample_dt_s,
+                min_separation=vehicle.min_separation,
+            )
+            return schedules, trajectories, waits
 
-    orientation = orient_routes(routing, fly, config.orientation_trials)
-    if routing.solver_routes is not None and routing.solver_makespan < orientation["after_s"] - 1e-6:
-        # The polish shortened the planned makespan but its routes meet more (separation
-        # waits): the solver's own routes may still fly shorter (thesis sinusoid: polished
-        # 44.9 s planned, 49.1 s flown; the solver's 45.4 s planned, 46.5 s flown).
-        sorties = [
-            split_sorties(r, i, graph.time, service, config.max_sortie_time_s)
-            for i, r in enumerate(routing.solver_routes)
-        ]
-        unpolished = RoutingResult(
-            routes=routing.solver_routes,
-            sorties=sorties,
-            times=np.array(
-                [mission_time(s, i, graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
-            ),
-            makespan=routing.solver_makespan,
-            solves=routing.solves,
-            wall_time_s=routing.wall_time_s,
-            solver_makespan=routing.solver_makespan,
-        )
-        # Within the orientation search's own budget of de-confliction runs (one at least).
-        other = orient_routes(unpolished, fly, max(config.orientation_trials - orientation["runs"], 1))
-        orientation["unpolished_after_s"] = other["after_s"]
-        if other["after_s"] < orientation["after_s"] - 1e-6:
-            routing, orientation = unpolished, {**other, "unpolished": True}
-    battery = config.max_sortie_time_s
-    for _ in range(4):
-        schedules, trajectories, waits = fly(routing.sorties)
-        over = (
-            max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories))
-            - config.max_sortie_time_s
-        )
-        if over <= 1e-6:
-            break
-        battery -= over + 1.0
-        routing.sorties = [split_sorties(r, i, graph.time, service, battery) for i, r in enumerate(routing.routes)]
-    else:
-        raise RoutingError(
-            f"separation waits make a sortie {over:.0f} s longer than the battery ({config.max_sortie_time_s:.0f} s)"
-        )
+        orientation = orient_routes(routing, fly, config.orientation_trials)
+        if routing.solver_routes is not None and routing.solver_makespan < orientation["after_s"] - 1e-6:
+            # The polish shortened the planned makespan but its routes meet more (separation
+            # waits): the solver's own routes may still fly shorter (thesis sinusoid: polished
+            # 44.9 s planned, 49.1 s flown; the solver's 45.4 s planned, 46.5 s flown).
+            sorties = [
+                split_sorties(r, i, graph.time, service, config.max_sortie_time_s)
+                for i, r in enumerate(routing.solver_routes)
+            ]
+            unpolished = RoutingResult(
+                routes=routing.solver_routes,
+                sorties=sorties,
+                times=np.array(
+                    [mission_time(s, i, graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
+                ),
+                makespan=routing.solver_makespan,
+                solves=routing.solves,
+                wall_time_s=routing.wall_time_s,
+                solver_makespan=routing.solver_makespan,
+            )
+            # Within the orientation search's own budget of de-confliction runs (one at least).
+            other = orient_routes(unpolished, fly, max(config.orientation_trials - orientation["runs"], 1))
+            orientation["unpolished_after_s"] = other["after_s"]
+            if other["after_s"] < orientation["after_s"] - 1e-6:
+                routing, orientation = unpolished, {**other, "unpolished": True}
+        battery = config.max_sortie_time_s
+        for _ in range(4):
+            schedules, trajectories, waits = fly(routing.sorties)
+            over = (
+                max(max(sortie_times(tr, homes[i]), default=0.0) for i, tr in enumerate(trajectories))
+                - config.max_sortie_time_s
+            )
+            if over <= 1e-6:
+                break
+            battery -= over + 1.0
+            routing.sorties = [split_sorties(r, i, graph.time, service, battery) for i, r in enumerate(routing.routes)]
+        else:
+            raise RoutingError(
+                f"separation waits make a sortie {over:.0f} s longer than the battery ({config.max_sortie_time_s:.0f} s)"
+            )
+
+        return routing, orientation, schedules, trajectories, waits
+
+    routing, orientation, schedules, trajectories, waits = fly_all(routing, graph, service)
+    if refined is not None:
+        # Kept when it flies the shorter mission (separation waits included).
+        r_routing, r_poses, r_dwell, r_graph = refined
+        r_service = np.concatenate([np.zeros(N), r_dwell])
+        flown_r = fly_all(r_routing, r_graph, r_service)
+        before = max(float(tr.t[-1]) for tr in trajectories)
+        after = max(float(tr.t[-1]) for tr in flown_r[3])
+        cover.update(unrefined_makespan_s=before, refined_makespan_s=after)
+        if after < before - 1e-6:
+            routing, orientation, schedules, trajectories, waits = flown_r
+            poses, dwell, graph, service = r_poses, r_dwell, r_graph, r_service
+            # Options of the poses kept; a pose the refinement brought in counts as its
+            # longest hover (the level that alone sees most).
+            kept = chosen[np.isin(chosen % max(V, 1), poses)]
+            longest = int(np.argmax([h for _, h in levels]))
+            chosen = np.sort(np.concatenate([kept, longest * V + np.setdiff1d(poses, kept % max(V, 1))]))
+            cover["hover_s"] = float(dwell.sum())
+            cover["selected_count"] = int(len(poses))
     timing["trajectories_s"] = time.perf_counter() - t4
     return ViewpointPlan(
         candidates=cands,
@@ -540,6 +587,80 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         safe=safe,
         roadmap=roadmap,
     )
+
+
+def _refined(routing, graph, graph_of, poses, counted, need, C_star, max_hover, cands, roadmap, vehicle, config, cover):
+    """:func:`refine_stops` on the routes, then the travel graph of the stops kept and the
+    routes re-balanced on it: ``(routing, poses, dwell, graph)``, or None when the
+    refinement made no move or failed."""
+    N = len(graph.ground)
+    stop_of = {int(c): N + k for k, c in enumerate(poses)}
+    lift = graph.points[:N]
+    climb = rest_to_rest_time(lift[:, 2] - graph.ground[:, 2], vehicle.v_max, vehicle.a_max)
+    home_dirs = graph.dirs[:N]
+    cache: dict[tuple[int, int], float] = {}
+
+    def where(node: int) -> tuple[np.ndarray, np.ndarray]:
+        return (lift[-1 - node], home_dirs[-1 - node]) if node < 0 else (cands.p[node], cands.n[node])
+
+    def leg_time(a: int, b: int) -> float:
+        if a == b:
+            return 0.0
+        sa = -1 - a if a < 0 else stop_of.get(a)
+        sb = -1 - b if b < 0 else stop_of.get(b)
+        if sa is not None and sb is not None:
+            return float(graph.time[sa, sb])
+        key = (min(a, b), max(a, b))
+        if key not in cache:
+            (pa, na), (pb, nb) = where(a), where(b)
+            clear = not roadmap.surface.segments_cross(pa[None], pb[None])[0] and bool(
+                roadmap.segments_clear(pa[None], pb[None])[0]
+            )
+            t = max(
+                float(rest_to_rest_time(np.linalg.norm(pa - pb), vehicle.v_max, vehicle.a_max)),
+                float(pair_turn_angles(na[None], nb[None])[0]) / vehicle.omega_max,
+            )
+            t += sum(float(climb[-1 - n]) for n in (a, b) if n < 0)
+            cache[key] = t if clear else np.inf
+        return cache[key]
+
+    routes = [[int(poses[v - N]) for v in r] for r in routing.routes]
+    refined = refine_stops(
+        routes,
+        leg_time,
+        counted,
+        np.flatnonzero(need > 0),
+        C_star,
+        max_hover,
+        positions=cands.p,
+        homes=lift,
+    )
+    if refined is None or not sum(refined.moves.values()):
+        return None
+    cover.update(refined_moves=refined.moves, refined_gain_s=refined.gain_s, refine_solves=refined.solves)
+    new_poses, new_dwell = refined.poses, refined.dwell
+    new_graph = graph_of(new_poses)
+    index = {int(c): N + k for k, c in enumerate(new_poses)}
+    service = np.concatenate([np.zeros(N), new_dwell])
+    routes = balance_routes([[index[c] for c in r] for r in refined.routes], new_graph.time, service)
+    sorties = [split_sorties(r, i, new_graph.time, service, config.max_sortie_time_s) for i, r in enumerate(routes)]
+    times = np.array(
+        [mission_time(s, i, new_graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
+    )
+    cover["refined_planned_makespan_s"] = float(times.max())
+    cover["unrefined_planned_makespan_s"] = float(routing.makespan)
+    refined_routing = RoutingResult(
+        routes=routes,
+        sorties=sorties,
+        times=times,
+        makespan=float(times.max()),
+        solves=routing.solves,
+        wall_time_s=routing.wall_time_s,
+        solver_makespan=routing.solver_makespan,
+        iterations=routing.iterations,
+        time_stopped=routing.time_stopped,
+    )
+    return refined_routing, new_poses, new_dwell, new_graph
 
 
 def reversed_route(sorties: list[list[int]]) -> list[list[int]]:
@@ -704,6 +825,8 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
             "n_selected": int(len(chosen)),
             "cover": vp.cover,
             "routing_solves": vp.routing.solves,
+            "routing_iterations": vp.routing.iterations,
+            "routing_time_stopped": vp.routing.time_stopped,
             "planned_makespan_s": vp.routing.makespan,
             "separation_waits": vp.waits,
             "route_orientation": vp.orientation,

@@ -55,6 +55,10 @@ class CoverResult:
     optimal: bool
     """The cover is proven optimal."""
     wall_time_s: float
+    status: str = ""
+    """How the solver ended (HiGHS' model status), e.g. ``Optimal``, ``Time limit reached``."""
+    nodes: int = 0
+    """Branch-and-bound nodes the ILP explored."""
 
 
 def harmonic(d: int) -> float:
@@ -145,6 +149,7 @@ def _highs_model(A, cost, need, integer: bool):
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
+    h.setOptionValue("random_seed", 0)  # HiGHS' default, fixed: the MIP's search is seeded
     h.passModel(lp)
     return h
 
@@ -168,6 +173,10 @@ class LPRelaxation:
     them is still a relaxation)."""
     duals: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """``(M,)`` the row duals of the round with the best bound (0 on rows not held)."""
+    stopped_by: str = "optimal"
+    """What ended row generation: ``"optimal"`` (the whole LP), ``"stall"``, ``"rounds"``,
+    ``"iterations"`` (a round's simplex iteration limit) or ``"time"`` (the wall-clock cap: only
+    then does the value depend on the machine's speed and load)."""
 
 
 _FIRST_ROWS = 2000
@@ -254,12 +263,14 @@ def lp_relaxation(
     add(first)
     best, x, exact, rounds = -np.inf, np.zeros(V), False, 0
     duals = np.zeros(A.shape[1])
+    stopped_by = "time"
     while True:
         if not run_within(h, t0, time_limit_s):
             break
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             if rounds == 0:
                 raise RuntimeError(f"set cover LP: HiGHS ended with {h.modelStatusToString(h.getModelStatus())}")
+            stopped_by = "time" if h.getModelStatus() == highspy.HighsModelStatus.kTimeLimit else "iterations"
             break
         rounds += 1
         solution = h.getSolution()
@@ -273,16 +284,20 @@ def lp_relaxation(
         shortfall = need - L @ x
         missed = np.flatnonzero((shortfall > 1e-7) & ~active)
         if len(missed) == 0:
-            exact = True
+            exact, stopped_by = True, "optimal"
             break
         if max_rounds is not None and rounds >= max_rounds:
+            stopped_by = "rounds"
             break
         if stall > 0 and best - previous < stall * best:
+            stopped_by = "stall"
             break
         worst = np.sort(missed[np.argsort(-shortfall[missed], kind="stable")][: max(500, len(missed) // 2)])
         active[worst] = True
         add(worst)
-    return LPRelaxation(max(best, 0.0), x, exact, int(active.sum()), rounds, np.flatnonzero(active), duals)
+    return LPRelaxation(
+        max(best, 0.0), x, exact, int(active.sum()), rounds, np.flatnonzero(active), duals, stopped_by=stopped_by
+    )
 
 
 def lp_bound(A, cost, need, *, time_limit_s: float | None = None) -> float:
@@ -308,10 +323,19 @@ def lp_rounding(A, cost, need, x: np.ndarray) -> np.ndarray:
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
-def exact_cover(A, cost, need, *, time_limit_s: float = 10.0, start: np.ndarray | None = None) -> CoverResult:
-    """0/1 ILP optimum with HiGHS within ``time_limit_s`` (else the incumbent, flagged not
-    optimal, with HiGHS' dual bound). ``start``, a cover, is handed to HiGHS as its first
-    incumbent, so the answer is never worse than it."""
+def exact_cover(
+    A,
+    cost,
+    need,
+    *,
+    time_limit_s: float = 10.0,
+    max_nodes: int | None = None,
+    start: np.ndarray | None = None,
+) -> CoverResult:
+    """0/1 ILP optimum with HiGHS within ``max_nodes`` branch-and-bound nodes and
+    ``time_limit_s`` (else the incumbent, flagged not optimal, with HiGHS' dual bound; the
+    node limit is deterministic, the time limit is not). ``start``, a cover, is handed to
+    HiGHS as its first incumbent, so the answer is never worse than it."""
     import highspy
 
     t0 = time.perf_counter()
@@ -320,6 +344,8 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0, start: np.ndarray 
         return CoverResult(np.zeros(0, dtype=np.int64), 0.0, 0.0, True, 0.0)
     h = _highs_model(A, cost, need, integer=True)
     h.setOptionValue("time_limit", float(time_limit_s))
+    if max_nodes is not None:
+        h.setOptionValue("mip_max_nodes", int(max_nodes))
     if start is not None:
         incumbent = highspy.HighsSolution()
         values = np.zeros(A.shape[0])
@@ -341,7 +367,13 @@ def exact_cover(A, cost, need, *, time_limit_s: float = 10.0, start: np.ndarray 
     optimal = status == highspy.HighsModelStatus.kOptimal
     bound = float(cost[sel].sum()) if optimal else float(info.mip_dual_bound)
     return CoverResult(
-        selected=sel, cost=float(cost[sel].sum()), bound=bound, optimal=optimal, wall_time_s=time.perf_counter() - t0
+        selected=sel,
+        cost=float(cost[sel].sum()),
+        bound=bound,
+        optimal=optimal,
+        wall_time_s=time.perf_counter() - t0,
+        status=h.modelStatusToString(status),
+        nodes=int(info.mip_node_count),
     )
 
 

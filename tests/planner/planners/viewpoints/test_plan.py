@@ -216,7 +216,12 @@ def test_flipping_routes_shortens_a_crowded_fleet_and_keeps_separation(tmp_path)
     results = {}
     for trials in (0, 24):
         problem = make_problem(
-            tmp_path / str(trials), mesh, section={"orientation_trials": trials, "routing_iterations": 300}, **kwargs
+            tmp_path / str(trials),
+            mesh,
+            # The refinement is kept by the mission it flies, orientation included: off, so
+            # both runs orient the same routes.
+            section={"orientation_trials": trials, "routing_iterations": 300, "refine_stops": False},
+            **kwargs,
         )
         results[trials] = plan(problem)
     solved, flipped = results[0], results[24]
