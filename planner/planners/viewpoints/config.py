@@ -60,7 +60,7 @@ class ViewpointsConfig:
     the LP relaxation uses, started from the best of the greedy and LP-rounded covers. (The
     ILP's root node has no deterministic work limit: over the statue's 4.5k options it takes
     ~12 s CPU, over the ~200 the LP uses a fraction of a second, for a cover 2 % dearer.)"""
-    ilp_max_nodes: int = param(default=200, ge=1, le=10_000_000)
+    ilp_max_nodes: int = param(default=20, ge=1, le=10_000_000)
     """Branch-and-bound nodes of each stage of the exact ILP (1..1e7); past them the best
     cover found and the dual bound are reported. A deterministic limit: the same instance
     gives the same cover on any machine, under any load."""

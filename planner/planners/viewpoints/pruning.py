@@ -28,6 +28,8 @@ from typing import Callable
 import numpy as np
 from scipy import sparse
 
+from planner.planners.viewpoints.setcover import shortest_dwells
+
 __all__ = ["RefinedStops", "refine_stops"]
 
 
@@ -58,10 +60,11 @@ def refine_stops(
     *,
     positions: np.ndarray,
     homes: np.ndarray,
-    candidates_per_move: int = 3,
+    candidates_per_move: int = 2,
     margin: float = 1e-3,
     min_gain_s: float = 0.05,
     max_passes: int = 3,
+    max_solves: int = 200,
 ) -> RefinedStops | None:
     """Refine ``routes`` (per UAV, candidate pose indices in flight order) as the module
     docstring says.
@@ -71,54 +74,28 @@ def refine_stops(
     M)`` perception of each landmark from every candidate pose (views below the lowest level
     removed); ``positions: (V, 3)`` the poses, ``homes: (N, 3)`` the points the routes start
     from (to rank replacements by their straight detour). Tries at most
-    ``candidates_per_move`` new poses per move, ``max_passes`` sweeps over the stops. None
-    when the first LP does not solve."""
-    import highspy  # optional solver dependency, as in setcover
+    ``candidates_per_move`` new poses per move, ``max_passes`` sweeps over the stops (largest
+    detour first), at most ``max_solves`` LPs in all (a deterministic budget). None when the
+    first LP does not solve."""
 
     per = sparse.csr_matrix(per, dtype=np.float64)
     rows = np.asarray(rows, dtype=np.int64)
-    V, M = per.shape
+    V = per.shape[0]
     R = len(rows)
-    rowpos = np.full(M, -1, dtype=np.int64)
-    rowpos[rows] = np.arange(R)
     sub = sparse.csr_matrix(per[:, rows])  # (V, R)
     sub_c = sparse.csc_matrix(sub)
     target = C_star * (1.0 + margin)
     routes = [[int(v) for v in r] for r in routes]
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("threads", 1)
-    h.setOptionValue("solver", "simplex")
-    h.setOptionValue("random_seed", 0)
-    h.addRows(
-        R,
-        np.full(R, target),
-        np.full(R, highspy.kHighsInf),
-        0,
-        np.zeros(0, np.int32),
-        np.zeros(0, np.int32),
-        np.zeros(0),
-    )
-    col_of: dict[int, int] = {}
-
-    def column(c: int) -> int:
-        if c not in col_of:
-            lo, hi = sub.indptr[c], sub.indptr[c + 1]
-            h.addCol(1.0, 0.0, 0.0, hi - lo, sub.indices[lo:hi].astype(np.int32), sub.data[lo:hi])
-            col_of[c] = len(col_of)
-        return col_of[c]
-
-    def set_open(c: int, is_open: bool) -> None:
-        h.changeColBounds(column(c), 0.0, float(max_hover) if is_open else 0.0)
-
-    stops = sorted({v for r in routes for v in r})
-    for c in stops:
-        set_open(c, True)
-    h.run()
+    stops = np.asarray(sorted({v for r in routes for v in r}), dtype=np.int64)
+    first = shortest_dwells(sub[stops], np.arange(R), C_star, max_hover, margin=margin)
     solves = 1
-    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+    if first is None:
         return None
-    hover = float(h.getInfo().objective_function_value)
+    d = np.zeros(V)
+    d[stops] = first
+    is_open = np.zeros(V, dtype=bool)
+    is_open[stops] = True
+    contrib = np.asarray(sub.T @ d).ravel()  # (R,) coverage of each row from the hovers
     seen_by = np.asarray((sub[stops] > 0).sum(axis=0)).ravel()  # stops seeing each row
     moves = {"drop": 0, "replace": 0, "merge": 0}
     gain_total = 0.0
@@ -127,22 +104,33 @@ def refine_stops(
     def xyz(node: int) -> np.ndarray:
         return home_xyz[-1 - node] if node < 0 else positions[node]
 
-    def trial(close: list[int], add: int | None) -> float:
-        """Least hover with ``close`` shut and ``add`` open (inf: infeasible); restored after."""
+    def rows_of(vs) -> np.ndarray:
+        return np.unique(np.concatenate([sub.indices[sub.indptr[v] : sub.indptr[v + 1]] for v in vs]))
+
+    def trial(close: list[int], add: int | None) -> tuple[float, np.ndarray, np.ndarray]:
+        """The least hover change with ``close`` shut and ``add`` open, re-sharing only the
+        hovers of the open stops that see what they see (the others kept: a restriction of
+        the whole LP, so its answer is feasible there and its change no better than the
+        whole LP's): ``(change, stops re-shared, their hovers)``; change inf when infeasible."""
         nonlocal solves
-        for c in close:
-            set_open(c, False)
+        touched = close + ([add] if add is not None else [])
+        near = np.unique(sub_c[:, rows_of(touched)].indices)
+        free = near[is_open[near] & ~np.isin(near, close)]
         if add is not None:
-            set_open(add, True)
-        h.run()
+            free = np.union1d(free, [add])
+        if len(free) == 0:
+            return np.inf, free, np.zeros(0)
+        hit = rows_of(list(free) + close)
+        block = sub[free][:, hit]  # (F, H)
+        # What the hovers kept bring to those rows.
+        rest = (
+            contrib[hit] - np.asarray(block.T @ d[free]).ravel() - np.asarray(sub[close][:, hit].T @ d[close]).ravel()
+        )
+        shares = _least_hover(block, target - rest, max_hover)
         solves += 1
-        ok = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
-        value = float(h.getInfo().objective_function_value) if ok else np.inf
-        if add is not None:
-            set_open(add, False)
-        for c in close:
-            set_open(c, True)
-        return value
+        if shares is None:
+            return np.inf, free, np.zeros(0)
+        return float(shares.sum() - d[free].sum() - d[close].sum()), free, shares
 
     def private(vs: list[int]) -> np.ndarray:
         """Rows that only the stops ``vs`` see."""
@@ -167,72 +155,87 @@ def refine_stops(
         detour = np.linalg.norm(positions[pool] - a, axis=1) + np.linalg.norm(positions[pool] - b, axis=1)
         return [int(c) for c in pool[np.argsort(detour, kind="stable")[: int(candidates_per_move)]]]
 
+    def position(v: int) -> tuple[int, int]:
+        for i, r in enumerate(routes):
+            if v in r:
+                return i, r.index(v)
+        return -1, -1
+
+    def detour_of(v: int) -> float:
+        i, k = position(v)
+        seq = [-1 - i, *routes[i], -1 - i]
+        return leg_time(seq[k], v) + leg_time(v, seq[k + 2]) - leg_time(seq[k], seq[k + 2])
+
     for _ in range(int(max_passes)):
         improved = False
-        for i in range(len(routes)):
-            k = 0
-            while k < len(routes[i]):
-                route = routes[i]
-                seq = [-1 - i, *route, -1 - i]
-                u, v, w = seq[k], seq[k + 1], seq[k + 2]
-                x = seq[k + 3] if k + 3 < len(seq) else None
-                taken = {s for r in routes for s in r}
-                best: tuple[float, str, int | None, float] | None = None
-                old = leg_time(u, v) + leg_time(v, w)
-                # Drop v.
-                value = trial([v], None)
-                delta = value - hover + leg_time(u, w) - old
+        # Largest detours first: with a budget of LP solves, the stops most worth moving.
+        order = sorted((v for r in routes for v in r), key=lambda v: (-detour_of(v), v))
+        for v0 in order:
+            if solves >= max_solves:
+                break
+            i, k = position(v0)
+            if i < 0:
+                continue  # merged away
+            route = routes[i]
+            seq = [-1 - i, *route, -1 - i]
+            u, v, w = seq[k], seq[k + 1], seq[k + 2]
+            x = seq[k + 3] if k + 3 < len(seq) else None
+            taken = {s for r in routes for s in r}
+            best: tuple[float, str, int | None, list[int], np.ndarray, np.ndarray] | None = None
+            old = leg_time(u, v) + leg_time(v, w)
+            # Drop v (only when no landmark is left to it alone).
+            if len(private([v])) == 0:
+                change, free, shares = trial([v], None)
+                delta = change + leg_time(u, w) - old
                 if delta < -min_gain_s:
-                    best = (delta, "drop", None, value)
-                # Replace v by a new pose c.
-                for c in replacements([v], u, w, taken):
-                    t_new = leg_time(u, c) + leg_time(c, w)
-                    if not np.isfinite(t_new) or t_new - old >= -min_gain_s + (best[0] if best else 0.0):
-                        continue
-                    value = trial([v], c)
-                    delta = value - hover + t_new - old
-                    if delta < -min_gain_s and (best is None or delta < best[0]):
-                        best = (delta, "replace", c, value)
-                # Merge v and w (both poses) into one new pose c.
-                if x is not None and w >= 0:
-                    old2 = old + leg_time(w, x)
-                    for c in replacements([v, w], u, x, taken):
-                        t_new = leg_time(u, c) + leg_time(c, x)
-                        if not np.isfinite(t_new):
-                            continue
-                        value = trial([v, w], c)
-                        delta = value - hover + t_new - old2
-                        if delta < -min_gain_s and (best is None or delta < best[0]):
-                            best = (delta, "merge", c, value)
-                if best is None:
-                    k += 1
+                    best = (delta, "drop", None, [v], free, shares)
+            # Replace v by a new pose c.
+            for c in replacements([v], u, w, taken):
+                t_new = leg_time(u, c) + leg_time(c, w)
+                if not np.isfinite(t_new) or t_new - old >= -min_gain_s + (best[0] if best else 0.0):
                     continue
-                delta, kind, new_pose, value = best
-                closed = [v] if kind != "merge" else [v, w]
-                for s in closed:
-                    set_open(s, False)
-                    seen_by[sub.indices[sub.indptr[s] : sub.indptr[s + 1]]] -= 1
-                replaced = [] if new_pose is None else [new_pose]
-                if new_pose is not None:
-                    set_open(new_pose, True)
-                    seen_by[sub.indices[sub.indptr[new_pose] : sub.indptr[new_pose + 1]]] += 1
-                routes[i] = route[:k] + replaced + route[k + len(closed) :]
-                hover = value
-                gain_total -= delta
-                moves[kind] += 1
-                improved = True
-                if kind == "drop":
-                    continue  # the stop now at k is a new one
-                k += 1
-        if not improved:
+                change, free, shares = trial([v], c)
+                delta = change + t_new - old
+                if delta < -min_gain_s and (best is None or delta < best[0]):
+                    best = (delta, "replace", c, [v], free, shares)
+            # Merge v and w (both poses) into one new pose c.
+            if x is not None and w >= 0:
+                old2 = old + leg_time(w, x)
+                for c in replacements([v, w], u, x, taken):
+                    t_new = leg_time(u, c) + leg_time(c, x)
+                    if not np.isfinite(t_new) or t_new - old2 >= -min_gain_s + (best[0] if best else 0.0):
+                        continue
+                    change, free, shares = trial([v, w], c)
+                    delta = change + t_new - old2
+                    if delta < -min_gain_s and (best is None or delta < best[0]):
+                        best = (delta, "merge", c, [v, w], free, shares)
+            if best is None:
+                continue
+            delta, kind, new_pose, closed, free, shares = best
+            moved = np.union1d(free, closed).astype(np.int64)
+            contrib -= np.asarray(sub[moved].T @ d[moved]).ravel()
+            for c in closed:
+                is_open[c] = False
+                seen_by[sub.indices[sub.indptr[c] : sub.indptr[c + 1]]] -= 1
+                d[c] = 0.0
+            if new_pose is not None:
+                is_open[new_pose] = True
+                seen_by[sub.indices[sub.indptr[new_pose] : sub.indptr[new_pose + 1]]] += 1
+            d[free] = shares
+            contrib += np.asarray(sub[moved].T @ d[moved]).ravel()
+            routes[i] = route[:k] + ([] if new_pose is None else [new_pose]) + route[k + len(closed) :]
+            gain_total -= delta
+            moves[kind] += 1
+            improved = True
+        if not improved or solves >= max_solves:
             break
-    h.run()
-    solves += 1
-    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-        return None
-    x_all = np.asarray(h.getSolution().col_value, dtype=np.float64)
     kept = np.asarray(sorted({v for r in routes for v in r}), dtype=np.int64)
-    dwell = np.clip(np.array([x_all[col_of[c]] for c in kept]), 0.0, float(max_hover))
+    dwell = np.clip(d[kept], 0.0, float(max_hover))
+    # The whole LP over the stops kept: the local re-shares may leave some hover to gain.
+    whole = shortest_dwells(sub[kept], np.arange(R), C_star, max_hover, margin=margin) if sum(moves.values()) else None
+    solves += whole is not None
+    if whole is not None and whole.sum() < dwell.sum():
+        dwell = whole
     check = sparse.csr_matrix(sub[kept].T)  # (R, K)
     # Hovers the solver left at a few microseconds: no stop worth flying to (as in
     # shortest_dwells), dropped where the rows still hold without them.
@@ -247,3 +250,20 @@ def refine_stops(
     return RefinedStops(
         routes=routes, poses=kept[live], dwell=dwell[live], moves=moves, gain_s=gain_total, solves=solves
     )
+
+
+def _least_hover(block: sparse.csr_matrix, need: np.ndarray, max_hover: float) -> np.ndarray | None:
+    """``(F,)`` least total hover ``d`` in ``[0, max_hover]`` with ``block.T @ d >= need``
+    (``block: (F, H)``), by HiGHS' dual simplex; None when infeasible."""
+    from scipy.optimize import linprog  # HiGHS through scipy: small LPs, little set-up
+
+    active = need > 0
+    F = block.shape[0]
+    if not active.any():
+        return np.zeros(F)
+    A = sparse.csr_matrix(block[:, np.flatnonzero(active)].T)  # (H', F)
+    res = linprog(np.ones(F), A_ub=-A, b_ub=-need[active], bounds=(0.0, float(max_hover)), method="highs-ds")
+    if res.status != 0:
+        return None
+    d = np.clip(res.x, 0.0, float(max_hover))
+    return d if (A @ d >= need[active] - 1e-9 * max(1.0, float(need.max()))).all() else None

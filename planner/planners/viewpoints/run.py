@@ -71,8 +71,6 @@ __all__ = [
 # the inspection planner does (missions interpolate axes between waypoints).
 _PITCH_MARGIN_DEG = 1.0
 
-_SUPPORT_X = 0.01
-"""Options the LP gives more than this share go into the ILP of large instances."""
 _CORE_X = 0.1
 """Options the LP gives more than this share go into the first, smaller ILP."""
 _TOUR_SIMPLEX_NONZEROS = 100_000
@@ -265,11 +263,11 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
         if cost[rounded].sum() < cost[chosen].sum():
             chosen = rounded
     # The exact ILP over every option on small instances; on large ones over the options the
-    # LP uses and the best cover so far (its incumbent): the LP's support holds nearly every
-    # option of a good cover, and that ILP has a few hundred columns. First, with half the
-    # time, over the options the LP gives more than _CORE_X (a smaller ILP finds good covers
-    # sooner: turbine at 20k landmarks, cover cost 849 s LP rounding -> 823 s in 5 s over
-    # the 793 options above _SUPPORT_X, but 792 s over the 403 above _CORE_X then those).
+    # LP gives more than _CORE_X and the best cover so far (its incumbent): the LP's support
+    # holds nearly every option of a good cover, and that ILP has a few hundred columns.
+    # (Turbine at 20k landmarks: cover cost 869 s LP rounding -> 789.5 s, optimal over the
+    # 391 options above _CORE_X in 2 s; over the 812 above 0.01 the root node alone
+    # takes over 30 s, and HiGHS has no deterministic limit on it, so that stage is gone.)
     # Each stage ends at ilp_max_nodes (deterministic), its wall-clock cap being a safety net.
     scopes: list[tuple[str, np.ndarray]] = []
     if (need > 0).any() and config.exact_max_candidates > 0:
@@ -277,8 +275,6 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
             scopes.append(("lp_core", np.union1d(useful[relaxation.x > _CORE_X], chosen)))
         if len(useful) <= config.exact_max_candidates:
             scopes.append(("all", useful))
-        elif relaxation is not None:
-            scopes.append(("lp_support", np.union1d(useful[relaxation.x > _SUPPORT_X], chosen)))
     scopes = [(name, opts) for name, opts in scopes if len(opts) <= config.exact_max_candidates]
     t_ilp = time.perf_counter()
     for scope, options in scopes:
@@ -307,6 +303,8 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
                 "ilp_wall_time_s": time.perf_counter() - t_ilp,
                 "ilp_status": [*cover.get("ilp_status", []), exact.status],
                 "ilp_nodes": [*cover.get("ilp_nodes", []), exact.nodes],
+                "ilp_stage_s": [*cover.get("ilp_stage_s", []), exact.wall_time_s],
+                "ilp_stage_options": [*cover.get("ilp_stage_options", []), int(len(options))],
             }
         )
         if exact.cost < cost[chosen].sum():
@@ -544,16 +542,25 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
 
         return routing, orientation, schedules, trajectories, waits
 
-    routing, orientation, schedules, trajectories, waits = fly_all(routing, graph, service)
-    if refined is not None:
-        # Kept when it flies the shorter mission (separation waits included).
+    if refined is None:
+        routing, orientation, schedules, trajectories, waits = fly_all(routing, graph, service)
+    else:
+        # The refined routes flown first; the unrefined ones too when they plan shorter than
+        # the refined ones fly (separation waits included: the thesis sinusoid's refinement
+        # planned 41.2 s against 41.4 s but flew 51.4 s); the shorter mission is kept.
         r_routing, r_poses, r_dwell, r_graph = refined
         r_service = np.concatenate([np.zeros(N), r_dwell])
         flown_r = fly_all(r_routing, r_graph, r_service)
-        before = max(float(tr.t[-1]) for tr in trajectories)
         after = max(float(tr.t[-1]) for tr in flown_r[3])
-        cover.update(unrefined_makespan_s=before, refined_makespan_s=after)
-        if after < before - 1e-6:
+        before = math.inf
+        if routing.makespan < after - 1e-6:
+            flown_u = fly_all(routing, graph, service)
+            before = max(float(tr.t[-1]) for tr in flown_u[3])
+            cover["unrefined_makespan_s"] = before
+        cover["refined_makespan_s"] = after
+        if after >= before - 1e-6:
+            routing, orientation, schedules, trajectories, waits = flown_u
+        else:
             routing, orientation, schedules, trajectories, waits = flown_r
             poses, dwell, graph, service = r_poses, r_dwell, r_graph, r_service
             # Options of the poses kept; a pose the refinement brought in counts as its
