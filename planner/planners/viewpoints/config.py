@@ -94,7 +94,7 @@ class ViewpointsConfig:
     ~0.2-5 s CPU at 16k-54k nonzeros -- panel field, bridge pier, statue, open tower -- and
     ~12 s by interior point for the quick wind turbine's 128k; the 20k-landmark turbine has
     2.4M)."""
-    routing_iterations: int = param(default=500, ge=10, le=10_000_000)
+    routing_iterations: int = param(default=400, ge=10, le=10_000_000)
     """Iterations of each VRP solve (PyVRP) of the makespan search (10..1e7; below 100
     viewpoints up to 4 times as many, in proportion: an iteration costs about in proportion
     to the stops). What ends a solve, so that the same scenario gives the same routes on

@@ -14,7 +14,7 @@ from planner.planners.viewpoints import plan
 from .conftest import make_problem, two_blocks
 
 # The defaults of the solver limits (conftest's instances raise the wall-clock caps).
-_DEFAULT_LIMITS = {"routing_time_s": 60.0, "routing_iterations": 500, "ilp_time_limit_s": 30.0}
+_DEFAULT_LIMITS = {"routing_time_s": 60.0, "routing_iterations": 400, "ilp_time_limit_s": 30.0}
 
 
 def _fingerprint(result) -> dict:
