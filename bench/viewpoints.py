@@ -15,8 +15,8 @@ sinusoid seen with a real camera, each with 4-6 UAVs. ``--with-inspection`` adds
 chapter 7 planner (minutes per structure).
 
 The machine is shared: every line prints the CPU time of the run next to its wall time, and
-``os.getloadavg()`` is printed per structure; wall times under load are inflated (and the
-VRP's wall-clock budget then buys fewer iterations).
+``os.getloadavg()`` is printed per structure; wall times under load are inflated, the plans
+and bounds are not (every solver stage ends on a deterministic limit).
 
 ``--per-option-hovers`` flies every chosen option's own hover (``viewpoints.summed_views``
 off, as before views were added up); the stop-and-shoot bound is then that problem's.
