@@ -64,7 +64,7 @@ def refine_stops(
     margin: float = 1e-3,
     min_gain_s: float = 0.05,
     max_passes: int = 3,
-    max_solves: int = 200,
+    max_solves: int = 150,
 ) -> RefinedStops | None:
     """Refine ``routes`` (per UAV, candidate pose indices in flight order) as the module
     docstring says.
