@@ -6,6 +6,11 @@ the surface is the points, so distances are to the nearest point). A mesh of up 
 (float64: no open3d import, ~1 s of CPU, and no 0.2 ms fixed cost per query) when numba is
 installed (compiled kernels; their numpy reference under ``PLANNER_JIT=0``, the same numbers,
 ~50x slower), a larger one -- or any mesh without numba -- by an open3d ``RaycastingScene``.
+The closest points of a larger mesh of up to :data:`CLOSEST_MESH_FACES` triangles come from a
+:class:`~planner.geometry.small_mesh.SmallMesh` too (its rays stay on open3d, whose threaded
+Embree casts the thousands of line-of-sight rays of a refresh faster than the compiled walk):
+a planner step asks for the closest points of a few agents at a time, where open3d's fixed
+cost per call (~0.14 ms, the turbine) is ~50 queries of the compiled walk.
 Every planner and the mission validator use it for clearance, and the camera perception
 model for occlusion.
 
@@ -22,11 +27,17 @@ import numpy as np
 
 from planner._jit import kernels_available
 
-__all__ = ["SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
+__all__ = ["CLOSEST_MESH_FACES", "SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
 SMALL_MESH_FACES = 8192
 """Meshes with at most this many triangles use :class:`planner.geometry.small_mesh.SmallMesh`
-(the thesis sinusoid has 5,120; the wind turbine asset, 11,916, stays on open3d)."""
+(the thesis sinusoid has 5,120; the wind turbine asset, 11,916, casts its rays on open3d)."""
+
+CLOSEST_MESH_FACES = 1_000_000
+"""Meshes with more triangles than :data:`SMALL_MESH_FACES` and at most this many get their
+closest points from a :class:`planner.geometry.small_mesh.SmallMesh` (when numba is installed)
+and their rays from open3d; larger ones everything from open3d (the hierarchy and its triangle
+copies take ~150 bytes a face)."""
 
 _COARSE = 8
 """segment_min_distance queries every ``_COARSE``-th sample first."""
@@ -83,13 +94,22 @@ class SurfaceQuery:
             self.kind = "mesh"
             self._scene = None
             self._small = None
-            if 0 < len(self.faces) <= SMALL_MESH_FACES and kernels_available():
+            self._closest_mesh = None
+            """The :class:`~planner.geometry.small_mesh.SmallMesh` that answers :meth:`closest`
+            (``_small`` itself for a small mesh; None: open3d's scene does)."""
+            n_faces = len(self.faces)
+            if 0 < n_faces <= SMALL_MESH_FACES and kernels_available():
                 # deferred: numpy-only unless the mesh is small enough for it
                 from planner.geometry.small_mesh import SmallMesh
 
-                self._small = SmallMesh(vertices - self.origin, self.faces)
+                self._small = self._closest_mesh = SmallMesh(vertices - self.origin, self.faces)
             else:
                 self._scene = raycasting_scene(vertices, self.faces, self.origin)
+                if 0 < n_faces <= CLOSEST_MESH_FACES and kernels_available():
+                    # deferred: as above (numba's kernels only when they are available)
+                    from planner.geometry.small_mesh import SmallMesh
+
+                    self._closest_mesh = SmallMesh(vertices - self.origin, self.faces)
             self._tree = None
             self.closed = _is_closed(vertices, self.faces)
         elif points is not None:
@@ -103,6 +123,7 @@ class SurfaceQuery:
             self._tree = cKDTree(points - self.origin)
             self._scene = None
             self._small = None
+            self._closest_mesh = None
             self.closed = False
             # A point cloud has no surface between its points; treat each point as a ball of
             # this radius for ray blocking (about the sampling spacing).
@@ -134,9 +155,9 @@ class SurfaceQuery:
         if len(p) == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         local = p - self.origin
-        if self._small is not None:
-            dist, c, face = self._small.closest(local)
-            return dist, c + self.origin, self._small.normals[face]
+        if self._closest_mesh is not None:
+            dist, c, face = self._closest_mesh.closest(local)
+            return dist, c + self.origin, self._closest_mesh.normals[face]
         if self._scene is not None:
             ans = self._scene.compute_closest_points(o3d_tensor(local.astype(np.float32)))
             c = ans["points"].numpy().astype(np.float64)

@@ -4,11 +4,12 @@ calls into :mod:`planner.planners.inspection.move_kernel` at every step.
 The numpy ``MotionMixin._move`` is the reference (the ``PLANNER_JIT=0`` path, tested equal
 in ``tests/planner/planners/test_inspection_reference.py``). Two ways to call the kernels:
 
-- **whole**: no structure, or a small mesh whose closest points are in compiled code too;
-  :func:`move_kernel` does the whole step in one call.
-- **phases**: a structure queried outside the kernels (open3d's scene of the turbine, a
-  point cloud; the velocity filter only): the phase kernels :func:`move_kernel` is made of,
-  with ``surface.closest`` between them in the numpy method's batches.
+- **whole**: no structure, or a mesh whose closest points are in compiled code too (a small
+  mesh, or the closest-point hierarchy of a larger one such as the turbine's:
+  ``SurfaceQuery._closest_mesh``); :func:`move_kernel` does the whole step in one call.
+- **phases**: a structure queried outside the kernels (a point cloud, a mesh without its
+  closest-point hierarchy; the velocity filter only): the phase kernels :func:`move_kernel` is
+  made of, with ``surface.closest`` between them in the numpy method's batches.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from planner.geometry.surface import SurfaceQuery
 from planner.planners.inspection.move_kernel import (
     MOVE_PARAMS,
     command_kernel,
@@ -68,7 +70,15 @@ class CompiledMove:
         importing numba would pause a process that must heartbeat from its first step), or
         the radial barrier on a structure queried outside the kernels."""
         surface = team.surface
-        small = None if surface is None else getattr(surface, "_small", None)
+        # The mesh whose closest points the surface answers in compiled code (a small mesh, or
+        # the closest-point hierarchy of a larger one whose rays go to open3d). A surface with
+        # distances of its own (a point cloud's, its raw points too) keeps the phases unless
+        # its mesh is small, as before the hierarchy of larger meshes.
+        small = None
+        if surface is not None:
+            kind = type(surface)
+            own = kind.distance is SurfaceQuery.distance and kind.closest is SurfaceQuery.closest
+            small = getattr(surface, "_closest_mesh" if own else "_small", None)
         whole = surface is None or small is not None
         if not (move_kernel.enabled and team.N > 1 and (whole or team.config.safety_filter == "velocity")):
             return None

@@ -304,6 +304,48 @@ def fly_command(vx, vy, vz, velx, vely, velz, accx, accy, accz, acc_mode, dt, ta
 
 
 @compiled
+def camera_reach_kernel(prm, px, py, pz, nx, ny, nz, q, m, lm, lo, hi, reach, cos_turn, sel):
+    """``sel[:count]`` (returned count): the landmarks ``lm[lo:hi]`` (in order) the camera
+    (``prm`` of :func:`pair_model_params`) may perceive from some pose within ``reach`` m of
+    ``p`` with an axis within the angle ``acos(cos_turn)`` of ``n``; the others have
+    perception exactly 0 at every such pose. A candidate landmark at distance ``rho`` from
+    ``p`` is seen from ``p'`` (``|p' - p| <= reach``) at most ``asin(reach / (rho_min -
+    reach))`` off its direction from ``p`` (``rho_min``: the camera's least distance), so
+    the field-of-view and incidence cones widen by that angle (and the turn), and the
+    distance range by ``reach``; with a margin for rounding."""
+    count = 0
+    d_min, d_max = math.sqrt(prm[0]), math.sqrt(prm[1])
+    if not reach < 0.5 * d_min:  # too close to bound the directions: every landmark
+        for k in range(lo, hi):
+            sel[count] = lm[k]
+            count += 1
+        return count
+    slack = 1e-6
+    shift = math.asin(reach / (d_min - reach)) + slack
+    turn = math.acos(min(max(cos_turn, -1.0), 1.0)) + slack
+    half_fov = math.acos(min(max(math.sqrt(prm[2]), 0.0), 1.0))
+    max_inc = math.acos(min(max(math.sqrt(prm[3]), 0.0), 1.0))
+    cos_axis = math.cos(min(half_fov + shift + turn, math.pi))
+    cos_inc = math.cos(min(max_inc + shift, math.pi))
+    r_lo, r_hi = d_min - reach - 1e-9, d_max + reach + 1e-9
+    r_lo2, r_hi2 = r_lo * r_lo if r_lo > 0 else 0.0, r_hi * r_hi
+    for k in range(lo, hi):
+        j = lm[k]
+        wx, wy, wz = q[j, 0] - px, q[j, 1] - py, q[j, 2] - pz
+        rho2 = wx * wx + wy * wy + wz * wz
+        if not (rho2 > r_lo2 and rho2 < r_hi2):
+            continue
+        rho = math.sqrt(rho2)
+        if not wx * nx + wy * ny + wz * nz > rho * cos_axis:
+            continue
+        if not -(wx * m[j, 0] + wy * m[j, 1] + wz * m[j, 2]) > rho * cos_inc:
+            continue
+        sel[count] = j
+        count += 1
+    return count
+
+
+@compiled
 def line_search_kernel(
     kind, prm, p, n, q, m, lm, starts, grad, v, ndot, rate, gp, gn, velocity, acceleration, fractions, lim, band, out
 ):
@@ -313,18 +355,26 @@ def line_search_kernel(
     ``fractions`` whose end pose passes Armijo's test on the agent's landmarks
     ``lm[starts[i]:starts[i + 1]]``, else the one of highest rate; ``out = (v, ndot)`` get
     the chosen steps. ``lim = (acc_mode, dt, tau, a_max, jerk_max dt, v_max)``, ``band =
-    (has_band, lo, hi)``. Candidates after the first that passes are not evaluated."""
+    (has_band, lo, hi)``. Candidates after the first that passes are not evaluated.
+
+    The camera's candidates are summed over only the landmarks it may perceive from some
+    candidate pose (:func:`camera_reach_kernel`, with the farthest candidate position and
+    the widest candidate turn of the agent): the others add exactly 0, so the rates are
+    those of the whole list, bit for bit (turbine 20k x 6: ~4,000 landmarks an agent in
+    range and sight, a few hundred in reach of the camera's cones)."""
     v_out, ndot_out = out
     acc_mode, dt, tau, a_max, jerk_dt, v_max = int(lim[0]), lim[1], lim[2], lim[3], lim[4], lim[5]
     has_band, lo, hi = band[0] > 0.0, band[1], band[2]
     K = fractions.shape[0]
+    cand_v, cand_w, cand_o = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3))
+    sel = np.empty(lm.shape[0], np.int64)
     for g in range(grad.shape[0]):
         i = grad[g]
         r0 = rate[i]
         tol = 1e-12 * abs(r0)
         px, py, pz, nx, ny, nz = p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2]
-        # Position steps at the current axis.
-        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        # The candidates: velocities flown (position steps) and axes (axis steps).
+        reach, cos_turn = 0.0, 1.0
         for c in range(K):
             f = fractions[c]
             vx, vy, vz = fly_command(
@@ -333,11 +383,31 @@ def line_search_kernel(
                 acceleration[i, 0], acceleration[i, 1], acceleration[i, 2],
                 acc_mode, dt, tau, a_max, jerk_dt, v_max,
             )  # fmt: skip
+            cand_v[c, 0], cand_v[c, 1], cand_v[c, 2] = vx, vy, vz
+            reach = max(reach, math.sqrt(vx * vx + vy * vy + vz * vz) * dt)
+            wx, wy, wz = f * ndot[i, 0], f * ndot[i, 1], f * ndot[i, 2]
+            cand_w[c, 0], cand_w[c, 1], cand_w[c, 2] = wx, wy, wz
+            ox, oy, oz = turn_axis(nx, ny, nz, wx, wy, wz, dt, has_band, lo, hi, False, -1.0)
+            cand_o[c, 0], cand_o[c, 1], cand_o[c, 2] = ox, oy, oz
+            cos_turn = min(cos_turn, nx * ox + ny * oy + nz * oz)
+        if kind == PAIR_CAMERA:
+            count = camera_reach_kernel(
+                prm, px, py, pz, nx, ny, nz, q, m, lm, starts[i], starts[i + 1], reach, cos_turn, sel
+            )
+        else:
+            count = 0
+            for k in range(starts[i], starts[i + 1]):
+                sel[count] = lm[k]
+                count += 1
+        # Position steps at the current axis.
+        best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+        for c in range(K):
+            vx, vy, vz = cand_v[c, 0], cand_v[c, 1], cand_v[c, 2]
             cx, cy, cz = px + vx * dt, py + vy * dt, pz + vz * dt
             thr = r0 + 0.5 * dt * (vx * gp[i, 0] + vy * gp[i, 1] + vz * gp[i, 2]) - tol
             r = 0.0
-            for k in range(starts[i], starts[i + 1]):
-                j = lm[k]
+            for k in range(count):
+                j = sel[k]
                 r += pair_value(kind, prm, cx, cy, cz, nx, ny, nz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
             if r >= thr:
                 bx, by, bz = vx, vy, vz
@@ -348,13 +418,12 @@ def line_search_kernel(
         # Axis steps at the current position.
         best_rate, bx, by, bz = -1.0, 0.0, 0.0, 0.0
         for c in range(K):
-            f = fractions[c]
-            wx, wy, wz = f * ndot[i, 0], f * ndot[i, 1], f * ndot[i, 2]
-            ox, oy, oz = turn_axis(nx, ny, nz, wx, wy, wz, dt, has_band, lo, hi, False, -1.0)
+            wx, wy, wz = cand_w[c, 0], cand_w[c, 1], cand_w[c, 2]
+            ox, oy, oz = cand_o[c, 0], cand_o[c, 1], cand_o[c, 2]
             thr = r0 + 0.5 * dt * (wx * gn[i, 0] + wy * gn[i, 1] + wz * gn[i, 2]) - tol
             r = 0.0
-            for k in range(starts[i], starts[i + 1]):
-                j = lm[k]
+            for k in range(count):
+                j = sel[k]
                 r += pair_value(kind, prm, px, py, pz, ox, oy, oz, q[j, 0], q[j, 1], q[j, 2], m[j, 0], m[j, 1], m[j, 2])
             if r >= thr:
                 bx, by, bz = wx, wy, wz

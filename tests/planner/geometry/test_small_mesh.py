@@ -177,3 +177,84 @@ def test_hierarchy_partitions_the_faces_into_nested_boxes():
     for child in (t["left"][inner], t["right"][inner]):  # children inside their parent
         assert np.all(t["lo"][child] >= t["lo"][inner]) and np.all(t["hi"][child] <= t["hi"][inner])
     assert len(np.unique(np.r_[t["left"][inner], t["right"][inner]])) == 2 * len(inner) == len(t["lo"]) - 1
+
+
+def _hard_mesh(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """More faces than SMALL_MESH_FACES (so the large-mesh path) and hard on a hierarchy:
+    a fine grid folded over itself 1 mm apart, 60 m slivers across it, degenerate faces
+    (a point, collinear corners), repeated faces and isolated triangles far out."""
+    rng = np.random.default_rng(seed)
+    k = 50
+    x, y = np.meshgrid(np.linspace(0, 10, k), np.linspace(0, 10, k))
+    grid = np.column_stack([x.ravel(), y.ravel(), 0.2 * np.sin(x.ravel())])
+    quads = [(r * k + c, r * k + c + 1, (r + 1) * k + c) for r in range(k - 1) for c in range(k - 1)]
+    quads += [(r * k + c + 1, (r + 1) * k + c + 1, (r + 1) * k + c) for r in range(k - 1) for c in range(k - 1)]
+    f_grid = np.array(quads)
+    v = [grid, grid + [0.0, 0.0, 1e-3]]  # the fold: the same sheet 1 mm above
+    f = [f_grid, f_grid + len(grid)]
+    base = 2 * len(grid)
+    slivers = []
+    for s in range(40):
+        a = rng.uniform(-2, 12, 3)
+        slivers += [a, a + rng.normal(0, 30, 3), a + rng.normal(0, 0.01, 3)]
+    v.append(np.array(slivers))
+    f.append(base + np.arange(120).reshape(40, 3))
+    base += 120
+    odd = np.array(
+        [[3.0, 3.0, 0.5], [3.0, 3.0, 0.5], [3.0, 3.0, 0.5], [0.0, 0.0, 2.0], [1.0, 1.0, 2.0], [2.0, 2.0, 2.0]]
+    )
+    far = rng.uniform(50, 60, (30, 3))
+    v += [odd, far]
+    f += [base + np.array([[0, 1, 2], [3, 4, 5], [3, 4, 5]]), base + 6 + np.arange(30).reshape(10, 3)]
+    f_all = np.concatenate(f + [f_grid[:50]])  # and 50 faces twice
+    return np.concatenate(v), f_all
+
+
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_large_meshes_get_exact_closest_points_from_the_hierarchy_and_rays_from_open3d(jit, monkeypatch):
+    """A mesh above SMALL_MESH_FACES: closest points are the exact minimum over every triangle
+    (compiled walk, or its numpy reference under PLANNER_JIT=0: the same to 1e-12), its rays
+    open3d's; away from the origin, where open3d's float32 alone would be off by ~1e-5."""
+    monkeypatch.setenv("PLANNER_JIT", jit)
+    v, f = _hard_mesh(seed=7)
+    assert len(f) > SMALL_MESH_FACES
+    shift = np.array([3000.0, -2000.0, 50.0])
+    surface = SurfaceQuery.from_mesh(v + shift, f)
+    assert surface._small is None and surface._scene is not None and surface._closest_mesh is not None
+    assert surface.casts_with_open3d
+    rng = np.random.default_rng(8)
+    p = rng.uniform(v.min(axis=0) - 3.0, v.max(axis=0) + 3.0, (150, 3))
+    p[:40] = v[rng.choice(len(v), 40)] + rng.normal(0, 1e-3, (40, 3))  # on and next to the sheets
+    d, c, normal = surface.closest(p + shift)
+    np.testing.assert_allclose(d, _brute_closest(p, v, f), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(p + shift - c, axis=1), d, atol=1e-9)
+    # The normal is the unit normal of a face at that distance.
+    assert np.all(np.abs(np.linalg.norm(normal, axis=1) - 1.0) < 1e-9)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PLANNER_JIT", "0" if jit == "1" else "1")
+        other = SurfaceQuery.from_mesh(v + shift, f).closest(p + shift)
+    for x, y in zip((d, c, normal), other):  # both paths: the same triangles, to rounding
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+
+
+def test_turbine_closest_points_match_trimesh_and_open3d():
+    """The turbine (11,916 faces, open3d's rays): closest points from the hierarchy equal
+    trimesh's exact ones, and open3d's to its float32 rounding -- up to ~0.12 mm next to the
+    tower's 62.5 m slivers (0.3 m wide), where float32 products of their edges lose that much;
+    elsewhere a few micrometres."""
+    import trimesh
+
+    s = load_structure(ASSETS / "wind_turbine.ply")
+    surface = s.surface_query()
+    assert surface._closest_mesh is not None and surface.casts_with_open3d
+    rng = np.random.default_rng(9)
+    lo, hi = s.vertices.min(axis=0) - 12.0, s.vertices.max(axis=0) + 12.0
+    p = rng.uniform(lo, hi, (300, 3))
+    d, c, _ = surface.closest(p)
+    mesh = trimesh.Trimesh(s.vertices, s.faces, process=False)
+    c_tm, d_tm, _ = trimesh.proximity.closest_point(mesh, p)
+    np.testing.assert_allclose(d, d_tm, rtol=0, atol=1e-9)
+    ans = surface._scene.compute_closest_points(o3d_tensor((p - surface.origin).astype(np.float32)))
+    d_o3d = np.linalg.norm(p - surface.origin - ans["points"].numpy().astype(np.float64), axis=1)
+    np.testing.assert_allclose(d, d_o3d, rtol=0, atol=5e-4)
+    assert np.median(np.abs(d - d_o3d)) < 1e-5

@@ -52,8 +52,8 @@ def _equality_case(case: str):
     """``(team args, team keywords, steps, others, whether the compiled motion step runs)``
     of one case of :func:`test_compiled_and_numpy_paths_fly_the_same_trajectories`."""
     scenarios = Path(__file__).resolve().parents[3] / "assets" / "scenarios"
-    if case in ("thesis", "thesis_barrier", "turbine"):
-        if case == "turbine":
+    if case in ("thesis", "thesis_barrier", "turbine", "turbine_open3d"):
+        if case.startswith("turbine"):
             data = json.loads((scenarios / "wind_turbine_inspection.json").read_text())
             data["landmarks"]["count"] = 1500
         else:
@@ -71,9 +71,14 @@ def _equality_case(case: str):
             scenario.vehicle,
         )
         kw = dict(starts=problem.starts, dirs=problem.start_directions, surface=problem.surface, floor=0.0)
-        # The turbine's 11,916 faces are open3d's scene: the motion step's phase kernels
-        # with its closest points queried in between.
-        return args, kw, (120 if case == "turbine" else 150), None, True
+        if case == "turbine_open3d":
+            # The turbine's closest points from open3d's scene (its rays come from there in
+            # both cases): the motion step's phase kernels with the closest points queried
+            # in between, as for any surface queried outside the kernels (a point cloud).
+            problem.surface._closest_mesh = None
+        # "turbine": its 11,916 faces cast rays on open3d and get their closest points from
+        # the compiled hierarchy: the whole motion step in one kernel.
+        return args, kw, (120 if case.startswith("turbine") else 150), None, True
     if case == "box":
         # A small mesh (compiled closest points), the floor, agents that start looking away
         # (pose mode, transits around the box) and fly home: every safety step works.
@@ -96,7 +101,7 @@ def _equality_case(case: str):
 
 
 @pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
-@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "turbine", "box", "blocking"])
+@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "turbine", "turbine_open3d", "box", "blocking"])
 def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
     """The compiled kernels (planner._jit: the whole motion step, separation filter,
     perception pairs, line search) and their numpy references give the same positions
@@ -125,8 +130,10 @@ def test_compiled_and_numpy_paths_fly_the_same_trajectories(case, monkeypatch):
         tracks[jit], axes[jit] = np.asarray(track), np.asarray(axis)
         if case == "box":
             assert {GRADIENT, POSE, TRANSIT} <= modes and team.all_landed  # every mode flew, all landed home
-    if case == "turbine":
+    if case.startswith("turbine"):
         assert {GRADIENT, POSE} <= modes  # both the line search and the pose controller flew
+        whole = team._move_args() is not None and team._move_args().whole
+        assert whole == (jit == "1" and case == "turbine")
     assert tracks["1"].shape == tracks["0"].shape
     # The radial barrier's push grows like 1/e^3 at the shell: rounding differences of one
     # step (<= 1e-15 m, test_compiled_motion_step_equals_the_numpy_one) grow to ~1e-5 m
@@ -162,10 +169,10 @@ class _BothMoves(InspectionTeam):
 
 
 @pytest.mark.skipif(not jit_enabled(), reason="numba not installed")
-@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "turbine", "box", "blocking"])
+@pytest.mark.parametrize("case", ["thesis", "thesis_barrier", "turbine", "turbine_open3d", "box", "blocking"])
 def test_compiled_motion_step_equals_the_numpy_one(case, monkeypatch):
     """From the same state, the compiled motion step (move_kernel, or its phase kernels
-    around open3d's closest points on the turbine) and the numpy ``_move`` give the same
+    around open3d's closest points on the turbine_open3d case) and the numpy ``_move`` give the same
     positions, axes and velocities to 1e-12 at every step of each case, and the same
     surface bounds and modes."""
     monkeypatch.setenv("PLANNER_JIT", "1")
