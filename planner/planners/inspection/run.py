@@ -130,7 +130,7 @@ def simulate(
         hist["t"].append(team.t)
         hist["E_true"].append(team.true_error())
         hist["E_cloud"].append(e_cloud)
-        hist["coverage_fraction"].append(float(team.finished().mean()))
+        hist["coverage_fraction"].append(team.finished_count() / team.M)  # finished().mean()
         hist["E_agents"].append(team.estimated_errors.tolist())
         hist["coverage_per_agent"].append(team.contributed_total.tolist())
 
@@ -140,7 +140,7 @@ def simulate(
             return
         payload = {
             "t": team.t,
-            "coverage_fraction": float(team.finished().mean()),
+            "coverage_fraction": team.finished_count() / team.M,
             "E_true": team.true_error(),
             "E_cloud": float(team.repository.estimates().sum()),
             "agents": _agents_payload(team),
@@ -168,7 +168,7 @@ def simulate(
         rates.append(team.rate.copy())
         events.extend(new)
         pending.extend(new)
-        if t_true_complete is None and team.finished().all():
+        if t_true_complete is None and team.finished_count() == team.M:
             t_true_complete = team.t
         # Complete when the cloud lists nothing a UAV can still perceive: landmarks no safe
         # pose perceives are reported as unreachable, not waited for until t_max.

@@ -144,6 +144,7 @@ class InspectionTeam(MotionMixin):
         self.warnings: list[str] = []
         # True coverage (an observer of the simulation; agents never read it).
         self.gamma = np.zeros(M) if track_truth else None
+        self._open_truth: np.ndarray | None = None  # landmarks not finished at the last finished_count()
 
         # Landmark culling and visibility caches.
         self._tree = PointIndex(self.q)
@@ -238,6 +239,20 @@ class InspectionTeam(MotionMixin):
     def finished(self) -> np.ndarray:
         """``(M,) bool``: landmarks whose true coverage reached C*."""
         return np.asarray(self._truth() >= self.config.C_star * (1 - _DONE_RTOL))
+
+    def finished_count(self) -> int:
+        """How many landmarks :meth:`finished` marks, without its ``(M,)`` pass: the truth
+        only grows, so a landmark once finished stays so and only those not finished at the
+        last count are tested again (run ``simulate`` asks every step and every history
+        sample; at 20k landmarks a whole pass was ~15 us, the open ones are ~1 % of them after
+        half the mission)."""
+        truth = self._truth()
+        open_ = self._open_truth
+        if open_ is None:
+            open_ = np.arange(self.M)
+        open_ = open_[truth[open_] < self.config.C_star * (1 - _DONE_RTOL)]
+        self._open_truth = open_
+        return self.M - len(open_)
 
     def _truth(self) -> np.ndarray:
         if self.gamma is None:
