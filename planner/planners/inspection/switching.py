@@ -47,6 +47,16 @@ NO_VIEW_MIN_PERCEPTION = 0.01
 plan sees counts as reachable (below it, C* takes over 100 C* s of hover: a scanned panel's
 edge seen at 0.002-0.005; the turbine's hardest landmarks, 0.02-0.03, stay reachable)."""
 
+MIN_TARGET_PERCEPTION = NO_VIEW_MIN_PERCEPTION
+"""Thesis rule (no warm start): least perception at a landmark's best safe pose for which it
+counts as reachable. Below it the dwelling rule (:meth:`SwitchingMixin._dwelling`) suspends
+the pose timeout for any trace of perception, so one agent hovered there until ``t_max``
+(turbine 10k x 6, landmark seed 1: a pose perceiving its target at 3.4e-4, C* = 2 needing
+~5,900 s; that agent never accessed the cloud again and the run hit t_max). Turbine 5k, 10k,
+20k x 6, landmark seeds 0-3: mission times 245-338 s with it, 276-801 s without; coverage
+0.9997-1.0000 against 0.9998-1.0000 (the landmarks it leaves would each need > 200 s of
+hover from their best pose)."""
+
 NO_VIEW_DWELL_S = 10.0
 """Warm start: time beyond twice the straight flight a pose attempt at a landmark no viewpoint
 of the plan sees is given, s (see :meth:`SwitchingMixin._enter_pose`)."""
@@ -264,6 +274,9 @@ class SwitchingMixin(TeamState):
             # Warm start: a landmark no viewpoint of the plan sees, with only a poor view of
             # its own (e.g. 0.002 on a scanned panel's edge: a 500 s hover), is out of reach.
             value = np.where(~self.plan_view[idx] & (value < NO_VIEW_MIN_PERCEPTION), 0.0, value)
+        else:
+            # Thesis rule: so is any landmark seen that poorly from its best pose.
+            value = np.where(value < MIN_TARGET_PERCEPTION, 0.0, value)
         self.p_star[idx], self.n_star[idx], self.star_value[idx] = p, n, value
         bad = idx[value <= 0]
         if len(bad):
