@@ -2,7 +2,7 @@
 issue 21.
 
 Run: ``.venv/bin/python -m bench.inspection [--quick] [--skip-turbine] [--skip-scaling] [--big]
-[--startup-only]``
+[--turbine-seeds] [--startup-only]``
 
 Prints
 
@@ -15,7 +15,9 @@ Prints
    chapter 6 thesis scenario (``thesis_ch6_planar.json``, target <= 0.5 s), and where a
    process's start-up goes (fresh processes importing more and more of the plan path);
 2. the wind turbine scenario at 20,000 landmarks x 6 UAVs run to completion (target
-   <= 2 s CPU); with ``--big`` also 100,000 x 16 (target <= 40 s);
+   <= 2 s CPU); with ``--big`` also 100,000 x 16 (target <= 40 s); with ``--turbine-seeds``
+   5k, 10k and 20k landmarks for landmark seeds 0-3 (the mission time's spread, which any
+   comparison of two versions' t_complete has to beat);
 3. a scaling table: M = 1k, 10k, 100k landmarks on the turbine x N = 1, 4, 16 UAVs, camera
    with occlusion, agents placed at the standoff around the tower and blades; each cell
    runs a FIXED number of steps (``--steps``, default 25) after a warm-up step, so every
@@ -265,11 +267,13 @@ def bench_thesis(repeats: int = 3) -> None:
 # ------------------------------------------------------------------------------ 2. turbine
 
 
-def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.0) -> None:
+def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.0, seed: int | None = None) -> None:
     data = json.loads((SCENARIOS / "wind_turbine_inspection.json").read_text())
     data = copy.deepcopy(data)
     data["landmarks"]["count"] = count
     data["agents"]["count"] = agents
+    if seed is not None:
+        data["landmarks"]["seed"] = seed
     # The thesis controllers' own speed: no viewpoint plan first (bench.warmstart has that).
     data.setdefault("inspection", {})["warm_start"] = "off"
     scenario = load_scenario(data, base_dir=str(SCENARIOS))
@@ -277,8 +281,9 @@ def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.
     result = run_plan(scenario)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     clear = min(a["min_clearance_m"] for a in result.agents)
+    seed_label = "" if seed is None else f", landmark seed {seed}"
     print(
-        f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs] wall {wall:.1f} s, "
+        f"[wind turbine {result.n_landmarks} landmarks x {len(result.agents)} UAVs{seed_label}] wall {wall:.1f} s, "
         f"CPU {cpu:.1f} s "
         f"(target <= {target} s); completed {result.completed}, coverage {result.coverage_fraction:.4f}, "
         f"t_complete {result.t_complete and round(result.t_complete, 1)} s simulated, "
@@ -288,6 +293,18 @@ def bench_turbine(count: int = 20000, agents: int = 6, target: float | None = 2.
     )
     if target is not None:
         record(f"turbine {count} x {agents} to completion, CPU s", "s", cpu, target)
+
+
+def bench_turbine_seeds(sizes=(5000, 10000, 20000), seeds=(0, 1, 2, 3), agents: int = 6) -> None:
+    """The turbine to completion for several landmark sets: its mission time spreads far more
+    with the landmark seed (and with rounding: float32 against float64 closest points, or
+    open3d's origin moved by 0.4 mm) than with any change of arithmetic, so one seed's
+    t_complete says little about a change (turbine 20k x 6, open3d closest points, seeds 0-3:
+    297-605 s; the same seed 0 with the float32 origin moved by 0.37-4.1 mm: 419-517 s)."""
+    print(f"[wind turbine seeds] {len(sizes)} sizes x {len(seeds)} landmark seeds x {agents} UAVs; {load()}")
+    for count in sizes:
+        for seed in seeds:
+            bench_turbine(count, agents, target=None, seed=seed)
 
 
 # ------------------------------------------------------------------------------ 3. scaling
@@ -396,6 +413,11 @@ def main() -> int:
     ap.add_argument("--big", action="store_true", help="also the turbine at 100,000 landmarks x 16 UAVs")
     ap.add_argument("--steps", type=int, default=25, help="steps per scaling cell")
     ap.add_argument(
+        "--turbine-seeds",
+        action="store_true",
+        help="also the turbine at 5k, 10k, 20k landmarks x 6 UAVs for landmark seeds 0-3 (mission-time spread)",
+    )
+    ap.add_argument(
         "--startup-only",
         action="store_true",
         help="only the start-up figures: thesis planning, the whole plan processes and their breakdown",
@@ -419,6 +441,8 @@ def main() -> int:
             bench_turbine(20000, 6, 2.0)
         if args.big:
             bench_turbine(100000, 16, 40.0)
+        if args.turbine_seeds:
+            bench_turbine_seeds()
     if not args.skip_scaling:
         if args.quick:
             bench_scaling(sizes=(1000, 10000), teams=(1, 4), steps=5)
