@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from planner._jit import compiled
+from planner._jit import compiled, kernels_available
 
 __all__ = ["LEAF_SIZE", "SmallMesh", "closest_on_triangles", "ray_triangle_t"]
 
@@ -35,7 +35,9 @@ class SmallMesh:
     """Exact closest points and first ray hits on ``vertices: (V, 3) float``, ``faces: (F, 3)
     int`` (F >= 1), in the frame of the vertices."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, compiled: bool | None = None):
+        """``compiled``: query with the compiled kernels (True: whenever they are available,
+        whatever ``PLANNER_JIT`` says; None: as ``PLANNER_JIT`` says; False: the numpy path)."""
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
@@ -54,7 +56,8 @@ class SmallMesh:
         self.leaf_faces = self.tree["perm"][self.tree["start"][leaf, None] + slot]
         self._leaf_row = np.full(len(self.tree["left"]), -1, dtype=np.int64)
         self._leaf_row[leaf] = np.arange(len(leaf))
-        self._kernels = (closest_kernel.get(), first_hit_kernel.get()) if closest_kernel.enabled else None
+        use = closest_kernel.enabled if compiled is None else (compiled and kernels_available())
+        self._kernels = (closest_kernel.get(), first_hit_kernel.get()) if use else None
         t = self.tree
         # The triangles and the hierarchy, in the order both kernels take them.
         self._kernel_mesh = (

@@ -109,7 +109,10 @@ class SurfaceQuery:
                     # deferred: as above (numba's kernels only when they are available)
                     from planner.geometry.small_mesh import SmallMesh
 
-                    self._closest_mesh = SmallMesh(vertices - self.origin, self.faces)
+                    # Compiled whatever PLANNER_JIT says: the numpy walk takes ~0.7 ms a
+                    # point on the turbine, and open3d instead would give the numpy path of
+                    # the planners other (float32) numbers than the compiled one.
+                    self._closest_mesh = SmallMesh(vertices - self.origin, self.faces, compiled=True)
             self._tree = None
             self.closed = _is_closed(vertices, self.faces)
         elif points is not None:

@@ -213,8 +213,10 @@ def _hard_mesh(seed: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("jit", ["1", "0"])
 def test_large_meshes_get_exact_closest_points_from_the_hierarchy_and_rays_from_open3d(jit, monkeypatch):
     """A mesh above SMALL_MESH_FACES: closest points are the exact minimum over every triangle
-    (compiled walk, or its numpy reference under PLANNER_JIT=0: the same to 1e-12), its rays
-    open3d's; away from the origin, where open3d's float32 alone would be off by ~1e-5."""
+    from the compiled walk, under PLANNER_JIT=0 too (the numpy walk takes ~0.7 ms a point
+    there; open3d would give that path float32 numbers), its rays open3d's; away from the
+    origin, where open3d's float32 alone would be off by ~1e-5. The numpy walk itself on the
+    same mesh: the same numbers to 1e-12."""
     monkeypatch.setenv("PLANNER_JIT", jit)
     v, f = _hard_mesh(seed=7)
     assert len(f) > SMALL_MESH_FACES
@@ -222,6 +224,7 @@ def test_large_meshes_get_exact_closest_points_from_the_hierarchy_and_rays_from_
     surface = SurfaceQuery.from_mesh(v + shift, f)
     assert surface._small is None and surface._scene is not None and surface._closest_mesh is not None
     assert surface.casts_with_open3d
+    assert surface._closest_mesh._kernels is not None  # compiled, whatever PLANNER_JIT says
     rng = np.random.default_rng(8)
     p = rng.uniform(v.min(axis=0) - 3.0, v.max(axis=0) + 3.0, (150, 3))
     p[:40] = v[rng.choice(len(v), 40)] + rng.normal(0, 1e-3, (40, 3))  # on and next to the sheets
@@ -230,11 +233,12 @@ def test_large_meshes_get_exact_closest_points_from_the_hierarchy_and_rays_from_
     np.testing.assert_allclose(np.linalg.norm(p + shift - c, axis=1), d, atol=1e-9)
     # The normal is the unit normal of a face at that distance.
     assert np.all(np.abs(np.linalg.norm(normal, axis=1) - 1.0) < 1e-9)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("PLANNER_JIT", "0" if jit == "1" else "1")
-        other = SurfaceQuery.from_mesh(v + shift, f).closest(p + shift)
-    for x, y in zip((d, c, normal), other):  # both paths: the same triangles, to rounding
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    numpy_walk = SmallMesh(v + shift - surface.origin, f, compiled=False)  # the surface's frame
+    assert numpy_walk._kernels is None
+    d_np, c_np, face_np = numpy_walk.closest(p + shift - surface.origin)
+    np.testing.assert_allclose(d_np, d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c_np + surface.origin, c, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(numpy_walk.normals[face_np], normal, rtol=0, atol=1e-12)
 
 
 def test_turbine_closest_points_match_trimesh_and_open3d():
