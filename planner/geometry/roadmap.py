@@ -99,7 +99,12 @@ class Roadmap:
         pairs = cKDTree(nodes).query_pairs(r=spacing * 1.75, output_type="ndarray")
         if len(pairs):
             a, b = nodes[pairs[:, 0]], nodes[pairs[:, 1]]
-            ok = surface.segment_min_distance(a, b, step=max(spacing / 4, 1e-3)) >= clearance
+            # The nodes' distances decide most edges without sampling (segments_keep: the
+            # answers of segment_min_distance >= clearance).
+            d_node = d[band]
+            ok = surface.segments_keep(
+                a, b, clearance, step=max(spacing / 4, 1e-3), d_a=d_node[pairs[:, 0]], d_b=d_node[pairs[:, 1]]
+            )
             pairs = pairs[ok]
         lengths = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
         return cls(
@@ -123,7 +128,7 @@ class Roadmap:
         b = np.atleast_2d(np.asarray(b, dtype=np.float64))
         a, b = np.broadcast_arrays(a, b)
         step = self._check_step() / (4.0 if fine else 1.0)
-        ok = self.surface.segment_min_distance(a, b, step=step) >= self.clearance - 1e-9
+        ok = self.surface.segments_keep(a, b, self.clearance - 1e-9, step=step)
         if self.floor is not None:
             ok &= (a[:, 2] >= self.floor - 1e-9) & (b[:, 2] >= self.floor - 1e-9)
         return ok

@@ -230,6 +230,40 @@ class SurfaceQuery:
             out[near[self.segments_cross(a[near], b[near])]] = 0.0
         return np.maximum(out, 0.0)
 
+    def segments_keep(
+        self,
+        a: np.ndarray,
+        b: np.ndarray,
+        clearance: float,
+        *,
+        step: float = 0.25,
+        d_a: np.ndarray | None = None,
+        d_b: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``(S,) bool``: ``segment_min_distance(a, b, step=step) >= clearance``, the same
+        answers, deciding from the ends alone every segment whose ends are too far from the
+        surface for the distance to fall to ``clearance`` in between: the distance is
+        1-Lipschitz, so it is at least ``(d_a + d_b - length) / 2`` along the segment, a bound
+        the sampled result never falls below (each pair term is at least it). A margin keeps
+        clear of rounding and of the reach where the sampled check casts rays (a crossing
+        segment there returns 0). ``d_a, d_b (S,)``: the ends' distances when known
+        (:meth:`distance` otherwise)."""
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        if len(a) == 0:
+            return np.zeros(0, dtype=bool)
+        if d_a is None or d_b is None:
+            d = self.distance(np.vstack([a, b]))
+            d_a, d_b = d[: len(a)], d[len(a) :]
+        reach = _CROSS_CHECK_BELOW + (self.point_radius if self.kind == "points" else 0.0)
+        bound = 0.5 * (np.asarray(d_a) + np.asarray(d_b) - np.linalg.norm(b - a, axis=1))
+        sure = bound >= max(float(clearance), reach) + _LIPSCHITZ_SLACK
+        out = sure.copy()
+        rest = np.flatnonzero(~sure)
+        if len(rest):
+            out[rest] = self.segment_min_distance(a[rest], b[rest], step=step) >= clearance
+        return out
+
     def _sample_distances(
         self, pts: np.ndarray, seg_id: np.ndarray, local_k: np.ndarray, n_sub: np.ndarray, h: np.ndarray
     ) -> np.ndarray:

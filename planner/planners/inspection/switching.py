@@ -435,8 +435,10 @@ class SwitchingMixin(TeamState):
 
     def _segment_clear(self, a: np.ndarray, b: np.ndarray) -> bool:
         assert self.surface is not None  # called only with a surface
-        d = self.surface.segment_min_distance(a[None], b[None], step=max(self.buffer, 0.05))[0]
-        return bool(d >= self.vehicle.min_clearance)
+        # segment_min_distance >= min_clearance, decided from the ends when they are far enough.
+        return bool(
+            self.surface.segments_keep(a[None], b[None], self.vehicle.min_clearance, step=max(self.buffer, 0.05))[0]
+        )
 
     def roadmap(self):
         """The transit roadmap around the structure (built on first use)."""

@@ -158,3 +158,25 @@ def test_point_cloud_queries():
     side = np.cross(u, [0.0, 0.0, 1.0])
     side /= np.linalg.norm(side, axis=1, keepdims=True)
     assert cloud.visible(-3 * u + 1.5 * side, 3 * u + 1.5 * side).all()
+
+
+@pytest.mark.parametrize("kind", ["mesh", "points"])
+def test_segments_keep_answers_as_the_sampled_minimum(cube, kind):
+    """segments_keep(a, b, c) is segment_min_distance(a, b) >= c for every segment, also the
+    ones it decides from their ends' distances (most of those far from the body)."""
+    surface = cube if kind == "mesh" else SurfaceQuery.from_points(cube.vertices)
+    rng = np.random.default_rng(12)
+    a = rng.uniform(-4.0, 5.0, (400, 3))
+    b = a + rng.normal(0, 1.5, (400, 3))
+    b[:50] = a[:50] + rng.normal(0, 0.05, (50, 3))  # short ones too
+    for clearance in (1e-3, 0.3, 1.0, 2.5):  # (>= 0 holds for every segment)
+        full = surface.segment_min_distance(a, b, step=0.1) >= clearance
+        keep = surface.segments_keep(a, b, clearance, step=0.1)
+        assert np.array_equal(keep, full)
+        assert 0 < full.sum() < len(a)
+    d = surface.distance(np.vstack([a, b]))
+    known = surface.segments_keep(a, b, 1.0, step=0.1, d_a=d[:400], d_b=d[400:])
+    assert np.array_equal(known, surface.segment_min_distance(a, b, step=0.1) >= 1.0)
+    # The shortcut decided some: their ends bound the distance above the clearance.
+    bound = 0.5 * (d[:400] + d[400:] - np.linalg.norm(b - a, axis=1))
+    assert (bound > 1.1).sum() > 50
