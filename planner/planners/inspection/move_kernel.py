@@ -7,9 +7,9 @@ and acceleration limits, the separation filter, the slide along the safety shell
 position and axis steps, the safety projection, the displacement and acceleration keepers,
 in the same order and with the same arithmetic, for every agent in one call. It needs the
 structure's closest points in compiled code, so it runs for teams without a structure or
-with a small mesh (:class:`planner.geometry.small_mesh.SmallMesh`, the thesis scenarios).
-For other surfaces (open3d's scene of the turbine, point clouds) the team calls the phase
-kernels it is made of (:func:`command_kernel`, :func:`slide_step_kernel`,
+with a mesh whose closest points come from a :class:`planner.geometry.small_mesh.SmallMesh`
+(the thesis scenarios; the turbine, whose rays go to open3d). For other surfaces (point
+clouds, a mesh without numba's hierarchy) the team calls the phase kernels it is made of (:func:`command_kernel`, :func:`slide_step_kernel`,
 :func:`project_floor_kernel`, :func:`project_fix_kernel`, :func:`keepers_idle_kernel`)
 with the structure's closest points queried in between (:class:`~planner.planners.inspection.compiled_move.CompiledMove`; the
 velocity filter only: the radial barrier there keeps the numpy method).
