@@ -124,8 +124,9 @@ def test_warm_started_agents_fly_the_plans_viewpoints_from_the_start(tmp_path):
 def test_past_its_list_an_agent_asks_the_cloud_before_each_target(tmp_path):
     """Lists cut to three landmarks each, so most of the mission is the end game: every
     target an agent takes past its list comes after an access made since its previous
-    choice, and is open in the repository at that moment (not finished by the others
-    meanwhile); the team still completes."""
+    choice, and was open in the repository when the step of that access began (the choice
+    comes the step after the access: an upload later in the access's own step, by an agent
+    served after it, is the one staleness the protocol allows); the team still completes."""
     problem = make_problem(tmp_path, random_blocks(3), agents=3, landmarks=150, planner="inspection")
     model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
     warm = goals_for_problem(problem, C_star=1.0, section={"routing_time_s": 60.0, "routing_iterations": 300})
@@ -137,16 +138,18 @@ def test_past_its_list_an_agent_asks_the_cloud_before_each_target(tmp_path):
     )  # fmt: skip
     last_choice = np.full(team.N, -np.inf)
     choices = 0
+    open_at = {}  # step start time -> repository's open landmarks then
     while not team.all_landed and team.t < 600:
         before = team.target.copy()
-        open_before = team.repository.estimates() > 0
+        open_at[round(team.t, 6)] = team.repository.estimates() > 0
         team.step()
         for i in np.flatnonzero((team.target != before) & (team.target >= 0)):
             if team._goal_next[i] < 3:  # still on its list
                 continue
             accessed = [t for t in team.access_times[i] if t > last_choice[i]]
             assert accessed, f"agent {i} chose landmark {team.target[i]} at t={team.t:.1f} without asking"
-            assert open_before[team.target[i]], f"landmark {team.target[i]} was finished already"
+            asked_in = round(accessed[-1] - config.dt, 6)  # the step that ended with the access
+            assert open_at[asked_in][team.target[i]], f"landmark {team.target[i]} was finished already"
             last_choice[i] = team.t
             choices += 1
     assert choices >= 3
