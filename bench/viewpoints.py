@@ -10,7 +10,7 @@ planner's own stop-and-shoot bound, total path length, photos and compute time; 
 scale case, 20,000 landmarks x 6 UAVs on the wind turbine (target <= 30 s of compute).
 
 Structures: the demo wind turbine, the bridge pier, the hard test shapes of
-``tests/support/hard_structures.py`` (open tower, statue, panel field) and the thesis
+``tests/support/hard_structures.py`` (open tower, statue, panel field, lattice tower, plant) and the thesis
 sinusoid seen with a real camera, each with 4-6 UAVs. ``--with-inspection`` adds the
 chapter 7 planner (minutes per structure).
 
@@ -89,6 +89,17 @@ def cases(folder: Path, quick: bool, summed_views: bool = True) -> dict[str, dic
             "agents": {"count": n},
             "landmarks": {"count": int(lm * scale), "seed": 0},
             "vehicle": dict(vehicle),
+            "perception": {**CAMERA, "standoff_m": standoff},
+            "inspection": {"C_star": 1.0, "t_max": 1800.0},
+        }
+    # Two the planners were not tuned on: a truss the UAVs cannot enter, and a plant of
+    # thin pipes, a recess and an overhang (tests/support/hard_structures.py).
+    for name, n, lm, standoff, clearance in (("lattice_tower", 4, 3000, 8.0, 3.0), ("plant", 5, 3000, 6.0, 2.5)):
+        out[name] = {
+            "structure": {"path": _hard(name, folder)},
+            "agents": {"count": n},
+            "landmarks": {"count": int(lm * scale), "seed": 0},
+            "vehicle": {**vehicle, "min_clearance": clearance},
             "perception": {**CAMERA, "standoff_m": standoff},
             "inspection": {"C_star": 1.0, "t_max": 1800.0},
         }

@@ -4,6 +4,10 @@ Each is the scalar version of a numpy method that stays the reference
 (``tests/planner/test_jit.py`` holds them equal): at the thesis sizes (4 agents) the numpy
 versions are dominated by the per-call overhead of small arrays.
 
+It is one module because the kernels call each other's scalar pieces (``turn_axis``,
+``saturate3``, ``band_tangent3``, ``camera_reach_kernel`` inside the line search) and a
+compiled kernel can only inline compiled functions it imports at definition.
+
 - :func:`separation_kernel`: the cyclic projection of
   :meth:`planner.planners.inspection.motion.MotionMixin._separation_filter` (agents are
   independent: each one's velocity is projected on its own neighbours' half-spaces);

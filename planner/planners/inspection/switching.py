@@ -103,7 +103,7 @@ class SwitchingMixin(TeamState):
                 if self.t - self.pose_since[i] > self.pose_limit[i]:
                     self.excluded[i].add(int(j))
                     if not self._contested(i, int(j)) or self._plan_found_no_view(int(j)):
-                        self._count_pose_failure(int(j))
+                        self._count_pose_failure(int(j), reached=self.mode[i] == POSE)
                     self._leave_pose(i)
                     if rate[i] < cfg.epsilon:
                         self._next_target(i)
@@ -189,10 +189,12 @@ class SwitchingMixin(TeamState):
         """Agent ``i`` is at its goal position (within what one step at v_max covers)."""
         return bool(np.linalg.norm(self.p[i] - self.goal_p[i]) <= max(0.5, 2 * self.vehicle.v_max * self.config.dt))
 
-    def _count_pose_failure(self, j: int) -> None:
-        # A landmark no viewpoint of the warm start's plan sees gets one attempt.
+    def _count_pose_failure(self, j: int, reached: bool = True) -> None:
+        # A landmark no viewpoint of the warm start's plan sees gets one attempt at its pose;
+        # one timed out still in transit counts as an ordinary failure (its time is for a
+        # straight flight: turbine, 8 m of a 16 m flight done, the landmark left uncovered).
         no_view = self._plan_found_no_view(j)
-        self.pose_failures[j] += self.config.max_pose_attempts if no_view else 1
+        self.pose_failures[j] += self.config.max_pose_attempts if no_view and reached else 1
         if self.pose_failures[j] >= self.config.max_pose_attempts and self.star_value[j] > 0:
             self.star_value[j] = 0.0  # from now on: no reachable pose (see _enter_pose)
             tried = (

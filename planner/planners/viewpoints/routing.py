@@ -1,6 +1,9 @@
 """Multi-UAV routing through the selected viewpoints: collision-free travel times, a
 min-makespan VRP, battery sorties.
 
+It is one module because the travel graph's times, the VRP's integer matrices and the
+sortie cuts are one chain: each reads the previous one's arrays and units.
+
 **Travel times.** Between two stops (homes and viewpoints) the UAV flies the straight
 segment when it keeps the clearance (and the floor), else the shortest path on the
 free-space roadmap (:class:`planner.geometry.roadmap.Roadmap`, Dijkstra from every stop on
