@@ -41,7 +41,7 @@ from planner.planners.viewpoints.routing import (
     travel_graph,
 )
 from planner.planners.viewpoints.pruning import refine_stops
-from planner.planners.viewpoints.schedule import deconflict, stops_from_sorties
+from planner.planners.viewpoints.schedule import deconflict, orient_routes, stops_from_sorties
 from planner.planners.viewpoints.setcover import (
     LPRelaxation,
     cover_counts,
@@ -668,52 +668,6 @@ def _refined(routing, graph, graph_of, poses, counted, need, C_star, max_hover, 
         time_stopped=routing.time_stopped,
     )
     return refined_routing, new_poses, new_dwell, new_graph
-
-
-def reversed_route(sorties: list[list[int]]) -> list[list[int]]:
-    """The same sorties flown the other way round (last sortie first, each reversed)."""
-    return [list(reversed(s)) for s in reversed(sorties)]
-
-
-def orient_routes(routing: RoutingResult, fly, trials: int) -> dict[str, Any]:
-    """Flip routes (:func:`reversed_route`) against separation waits, in place.
-
-    ``fly(sorties) -> (schedules, trajectories, waits)`` de-conflicts one choice. Travel
-    times are symmetric, so a reversed route has the same length and battery use; what
-    changes is where the UAVs meet. Descent: try flipping each UAV's route on top of the best
-    choice so far, keep the best flip of a round while it shortens the fleet's end, stop
-    after ``trials`` runs of ``fly`` or when no flip helps. Skipped when the routes as solved
-    need no wait. Returns what it did (for result.json)."""
-
-    def span(sorties) -> tuple[float, int]:
-        _, trajectories, waits = fly(sorties)
-        return max(float(tr.t[-1]) for tr in trajectories), waits
-
-    best, waits = span(routing.sorties)
-    done: dict[str, Any] = {"runs": 1, "flipped": [], "before_s": best, "after_s": best}
-    if trials <= 0 or waits == 0 or len(routing.sorties) < 2:
-        return done
-    current = [list(map(list, s)) for s in routing.sorties]
-    flipped: set[int] = set()
-    while done["runs"] < trials:
-        round_best = None
-        for i in range(len(current)):
-            if done["runs"] >= trials:
-                break
-            trial = list(current)
-            trial[i] = reversed_route(current[i])
-            s = span(trial)[0]
-            done["runs"] += 1
-            if s < best - 1e-6 and (round_best is None or s < round_best[0]):
-                round_best = (s, i, trial)
-        if round_best is None:
-            break
-        best, i, current = round_best
-        flipped ^= {i}
-    routing.sorties = current
-    routing.routes = [[v for s in sorties for v in s] for sorties in current]
-    done.update(after_s=best, flipped=sorted(flipped))
-    return done
 
 
 def sortie_times(tr, home: np.ndarray) -> list[float]:

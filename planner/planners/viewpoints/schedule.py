@@ -13,20 +13,23 @@ every other UAV in turn, checked against the ones already fixed on a common cloc
 longer at the stop it last left (a hover at a safe pose or at home) wherever it would come
 closer than ``min_separation``. Waiting only shifts a UAV's remaining schedule, so every
 other rule (clearance, gimbal) still holds; a sortie is checked against the battery after
-the waits (:mod:`.run`).
+the waits (:mod:`.run`). :func:`orient_routes` flies some routes the other way round where
+that shortens the waits.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from planner.planners.timed_path import timed_polyline
+from planner.planners.viewpoints.routing import RoutingResult
 from planner.scenario import MODE_NAMES, AgentTrajectory
 
-__all__ = ["Stop", "build_trajectory", "deconflict", "stops_from_sorties"]
+__all__ = ["Stop", "build_trajectory", "deconflict", "orient_routes", "reversed_route", "stops_from_sorties"]
 
 _POSE, _TRANSIT, _HOLD, _DONE = (MODE_NAMES.index(k) for k in ("pose", "transit", "hold", "done"))
 
@@ -229,3 +232,49 @@ def _wait_stop(stops: list[Stop], starts: np.ndarray, t_hit: float) -> int | Non
     if t_hit > leaves:
         return k
     return k - 1 if k >= 1 else None
+
+
+def reversed_route(sorties: list[list[int]]) -> list[list[int]]:
+    """The same sorties flown the other way round (last sortie first, each reversed)."""
+    return [list(reversed(s)) for s in reversed(sorties)]
+
+
+def orient_routes(routing: RoutingResult, fly, trials: int) -> dict[str, Any]:
+    """Flip routes (:func:`reversed_route`) against separation waits, in place.
+
+    ``fly(sorties) -> (schedules, trajectories, waits)`` de-conflicts one choice. Travel
+    times are symmetric, so a reversed route has the same length and battery use; what
+    changes is where the UAVs meet. Descent: try flipping each UAV's route on top of the best
+    choice so far, keep the best flip of a round while it shortens the fleet's end, stop
+    after ``trials`` runs of ``fly`` or when no flip helps. Skipped when the routes as solved
+    need no wait. Returns what it did (for result.json)."""
+
+    def span(sorties) -> tuple[float, int]:
+        _, trajectories, waits = fly(sorties)
+        return max(float(tr.t[-1]) for tr in trajectories), waits
+
+    best, waits = span(routing.sorties)
+    done: dict[str, Any] = {"runs": 1, "flipped": [], "before_s": best, "after_s": best}
+    if trials <= 0 or waits == 0 or len(routing.sorties) < 2:
+        return done
+    current = [list(map(list, s)) for s in routing.sorties]
+    flipped: set[int] = set()
+    while done["runs"] < trials:
+        round_best = None
+        for i in range(len(current)):
+            if done["runs"] >= trials:
+                break
+            trial = list(current)
+            trial[i] = reversed_route(current[i])
+            s = span(trial)[0]
+            done["runs"] += 1
+            if s < best - 1e-6 and (round_best is None or s < round_best[0]):
+                round_best = (s, i, trial)
+        if round_best is None:
+            break
+        best, i, current = round_best
+        flipped ^= {i}
+    routing.sorties = current
+    routing.routes = [[v for s in sorties for v in s] for sorties in current]
+    done.update(after_s=best, flipped=sorted(flipped))
+    return done
