@@ -304,19 +304,6 @@ def _delayed(tr: AgentTrajectory, delay: float) -> AgentTrajectory:
     )
 
 
-def _closest_approach(a: AgentTrajectory, others: list[AgentTrajectory], dt: float) -> float:
-    """Smallest distance between ``a`` and any of ``others`` (each stays at its last sample
-    after landing), on a grid of ``dt`` s."""
-    if not others:
-        return math.inf
-    grid = np.arange(0.0, max(float(tr.t[-1]) for tr in [a, *others]) + dt, dt)
-    here = np.column_stack([np.interp(grid, a.t, a.p[:, k]) for k in range(3)])
-    return min(
-        float(np.linalg.norm(here - np.column_stack([np.interp(grid, o.t, o.p[:, k]) for k in range(3)]), axis=1).min())
-        for o in others
-    )
-
-
 def staggered_takeoffs(
     trajectories: list[AgentTrajectory], separation: float, *, step: float = 1.0, dt: float = 0.05
 ) -> tuple[list[AgentTrajectory], list[float]]:
@@ -335,7 +322,8 @@ def staggered_takeoffs(
         delay = 0.0
         while True:
             candidate = _delayed(tr, delay)
-            gap = _closest_approach(candidate, placed, dt)
+            gaps = [min_separation([candidate, other], dt=dt) for other in placed]
+            gap = min((g for g in gaps if g is not None), default=math.inf)
             if gap > best:
                 best_delay, best = delay, gap
             if gap >= separation or delay >= give_up:
