@@ -54,13 +54,26 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["compiled", "jit_enabled", "kernels_available", "aot_kernels", "sources_digest"]
+__all__ = ["compiled", "jit_enabled", "kernels_available", "aot_kernels", "sources_digest", "kernel_operands"]
 
 AOT_MODULE = "planner._aot_kernels"
 """The ahead-of-time compiled kernels' extension module (built by ``scripts/build_kernels.py``)."""
 AOT_MANIFEST = Path(__file__).with_name("_aot_kernels.json")
 """Its manifest: ``{"sources": digest, "files": [...], "kernels": {key: [[export, spec], ...]}}``."""
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def kernel_operands(*arrays: Any) -> list[np.ndarray]:
+    """``arrays`` as float64 arrays of their one broadcast shape, each writeable and
+    C-contiguous as the ahead-of-time signatures take them. Unlike ``np.broadcast_arrays``
+    (stride-0 views whose writeable flag numpy deprecates, and that no exported signature
+    matches), an array that has to grow is copied; one already of the shape is passed as is."""
+    out = [np.asarray(x, dtype=np.float64) for x in arrays]
+    shape = np.broadcast_shapes(*(x.shape for x in out))
+    return [
+        x if x.shape == shape and x.flags.c_contiguous and x.flags.writeable else np.array(np.broadcast_to(x, shape))
+        for x in out
+    ]
 
 
 def _switch_off(name: str) -> bool:

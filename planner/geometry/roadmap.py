@@ -22,6 +22,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
+from planner._jit import kernel_operands
 from planner.errors import InputError
 from planner.geometry.surface import SurfaceQuery
 
@@ -126,7 +127,7 @@ class Roadmap:
         for end points that sit just outside the clearance, e.g. in a narrow gap)."""
         a = np.atleast_2d(np.asarray(a, dtype=np.float64))
         b = np.atleast_2d(np.asarray(b, dtype=np.float64))
-        a, b = np.broadcast_arrays(a, b)
+        a, b = kernel_operands(a, b)
         step = self._check_step() / (4.0 if fine else 1.0)
         ok = self.surface.segments_keep(a, b, self.clearance - 1e-9, step=step)
         if self.floor is not None:

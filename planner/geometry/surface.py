@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from planner._jit import kernels_available
+from planner._jit import kernel_operands, kernels_available
 
 __all__ = ["CLOSEST_MESH_FACES", "SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
 
@@ -325,7 +325,7 @@ class SurfaceQuery:
         """
         a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-        a, b = np.broadcast_arrays(a, b)
+        a, b = kernel_operands(a, b)
         d = b - a
         length = np.linalg.norm(d, axis=1)
         out = np.full(len(a), np.inf)
@@ -392,7 +392,7 @@ class SurfaceQuery:
         """
         origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
-        origins, targets = np.broadcast_arrays(origins, targets)
+        origins, targets = kernel_operands(origins, targets)
         length = np.linalg.norm(targets - origins, axis=1)
         frac = self.first_hit_fraction(origins, targets)
         margin = target_margin if self.kind == "mesh" else max(target_margin, 1.5 * self.point_radius)

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from planner._jit import compiled
+from planner._jit import compiled, kernel_operands
 
 __all__ = [
     "phase_time",
@@ -194,15 +194,15 @@ def fastest_cruise(L, v0, v1, v_max, a: float, j: float) -> np.ndarray:
     """Highest cruise ``<= v_max`` (a number or one per leg; at least ``max(v0, v1)``) whose two
     speed changes fit in ``L``; ``v1`` must be reachable from ``v0`` within ``L`` (the junction
     passes ensure it). A bisection on each leg (compiled when numba is available)."""
-    L, v0, v1, v_max = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (L, v0, v1, v_max)))
+    L, v0, v1, v_max = kernel_operands(L, v0, v1, v_max)
     if not _fastest_cruise_kernel.enabled:
         return _fastest_cruise_numpy(L, v0, v1, v_max, a, j)
     out = np.empty(L.shape)
     _fastest_cruise_kernel.get()(
-        np.ascontiguousarray(L).ravel(),
-        np.ascontiguousarray(v0).ravel(),
-        np.ascontiguousarray(v1).ravel(),
-        np.ascontiguousarray(v_max).ravel(),
+        L.reshape(-1),
+        v0.reshape(-1),
+        v1.reshape(-1),
+        v_max.reshape(-1),
         float(a),
         float(j),
         out.reshape(-1),
