@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import time
 import zipfile
 
@@ -293,11 +294,12 @@ def stub_api():
     server.stop()
 
 
-def _wait(predicate, timeout: float, what: str) -> None:
+def _wait(predicate, timeout: float, what: str, detail=None) -> None:
+    """Poll ``predicate`` until ``timeout``; ``detail()`` says, on a time-out, where things stood."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
+            raise AssertionError(f"timed out waiting for {what}" + (f"; {detail()}" if detail else ""))
         time.sleep(0.05)
 
 
@@ -575,7 +577,18 @@ def test_session_on_the_real_api_uploads_plans_reviews_and_downloads(live_server
         sc = s.scenario_from_gui()
         assert sc["structure"] == {"id": sid} and sc["perception"] == {"model": "ellipsoid"}
         s.run_from_gui()
-        _wait(lambda: s.state.finished and s.state.missions is not None and s.reviews, 120, "the plan to finish")
+        # A multi-process pipeline (worker plan, then six export children two at a time): ~30 s
+        # under a load of 3; the time-out says which stage it stood in (once seen in a full run).
+        _wait(
+            lambda: s.state.finished and s.state.missions is not None and s.reviews,
+            240,
+            "the plan to finish",
+            lambda: (
+                f"status {s.state.status!r}, finished {s.state.finished}, missions {s.state.missions is not None}, "
+                f"reviews {len(s.reviews or [])}, exports: {s.exports_md.content[:300]!r}; load {os.getloadavg()}; "
+                f"server log: {server.log()[-1500:]}"
+            ),
+        )
         st = s.state
         assert st.status == "succeeded", server.log()
         assert st.n_agents == 2 and len(st.q) == 20 and st.coverage_fraction == 1.0
