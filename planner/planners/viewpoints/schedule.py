@@ -159,7 +159,8 @@ def deconflict(
     """Trajectories of all UAVs with waits added so that no two come closer than
     ``min_separation``: prioritised, the first UAV of an order never delayed; each next
     UAV waits (at the stop it last left, or before the stop where it would hover in the way)
-    until it keeps clear of every UAV already fixed. A wait only shifts the rest of that
+    until it keeps clear of every UAV already fixed, as short a wait as does
+    (:func:`_shortest_wait`). A wait only shifts the rest of that
     UAV's schedule, so each conflict is resolved once. Three orders are tried (longest
     mission first, shortest first, by id) and the one with the earliest fleet end kept;
     ``schedules`` get its waits. Returns the trajectories and the number of waits added (at
@@ -214,11 +215,54 @@ def _prioritised(schedules, built, order, graph, *, v_max, a_max, dt, min_separa
             k = _wait_stop(schedules[who], starts, float(grid[g]))
             if k is None:
                 break  # still on the ground at home: nothing a wait can fix
-            schedules[who][k].wait += step + lasting
+            leaves = float(starts[k] + schedules[who][k].wait + schedules[who][k].dwell)
+            schedules[who][k].wait += _shortest_wait(
+                traj, fixed, leaves, float(grid[g]) + lasting, step + lasting, min_separation, check_dt
+            )
             built[who] = build_trajectory(schedules[who], graph, v_max=v_max, a_max=a_max, dt=dt)
             waits += 1
         fixed.append(built[who][0])
     return [b[0] for b in built], waits
+
+
+def _shortest_wait(
+    traj: AgentTrajectory,
+    fixed: list[AgentTrajectory],
+    leaves: float,
+    clear_until: float,
+    longest: float,
+    min_separation: float,
+    check_dt: float,
+    halvings: int = 5,
+) -> float:
+    """The shortest wait, to ``longest / 2**halvings`` by bisection, that a UAV flying
+    ``traj`` adds at the stop it leaves at ``leaves`` (s) so that it keeps clear of the
+    ``fixed`` UAVs until what it flew until ``clear_until`` (s) has been flown: the whole
+    conflict it met, and everything before it. ``longest`` (the conflict's length plus a
+    margin) if no shorter one does (nor that one: the caller's next round sees to the
+    rest). A wait is a hover where the UAV stands, so the trajectory with a wait ``w`` is
+    ``traj`` held still from ``leaves`` for ``w`` s and then shifted by ``w``: it is checked
+    without rebuilding the trajectory (the full wait took up to 12 s more than needed on the
+    wind turbine)."""
+    grid = np.arange(0.0, clear_until + longest + check_dt, check_dt)
+    others = _positions(fixed, grid)
+
+    def keeps_clear(wait: float) -> bool:
+        window = grid <= clear_until + wait
+        shifted = np.where(grid <= leaves, grid, np.maximum(grid - wait, leaves))[window]
+        mine = np.column_stack([np.interp(shifted, traj.t, traj.p[:, k]) for k in range(3)])
+        return not (np.linalg.norm(others[:, window] - mine[None], axis=2) < min_separation - 1e-6).any()
+
+    lo, hi = 0.0, longest
+    if not keeps_clear(hi):
+        return longest
+    for _ in range(halvings):
+        mid = 0.5 * (lo + hi)
+        if keeps_clear(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def _wait_stop(stops: list[Stop], starts: np.ndarray, t_hit: float) -> int | None:
