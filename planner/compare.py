@@ -42,6 +42,8 @@ METRICS = (
     ("compute_time_s", "compute time (s)"),
     ("lower_bound_s", "makespan lower bound (s)"),
     ("optimality_gap", "gap to the bound"),
+    ("own_bound_s", "bound of its own problem (s)"),
+    ("own_gap", "gap to its own bound"),
     ("safe", "safety"),
 )
 
@@ -142,6 +144,12 @@ def compare_planners(
         if name == "viewpoints":
             bound = result.extra.get("lower_bound_s")
             rows[-1]["lower_bounds"] = result.extra.get("lower_bounds")
+            # The bound of the problem the planner solves (stop and shoot at its candidate
+            # poses): far tighter than the any-planner bound, which is mostly the reach of
+            # the farthest landmark; the gap to it is how far this plan is from its optimum.
+            own = (result.extra.get("lower_bounds") or {}).get("stop_and_shoot_bound_s")
+            rows[-1]["own_bound_s"] = own
+            rows[-1]["own_gap"] = rows[-1]["mission_time_s"] / own - 1.0 if own and rows[-1]["completed"] else None
         if progress is not None:
             progress({"planner": name, "done": len(rows), "of": len(planners)})
     # One makespan lower bound for the problem (any planner, every reachable landmark at
@@ -192,7 +200,7 @@ def _fmt(value, key) -> str:
         return f"{100 * value:.1f} %"
     if key == "photos":
         return str(int(value))
-    if key == "optimality_gap":
+    if key in ("optimality_gap", "own_gap"):
         return f"+{100 * value:.0f} %" if value >= 0 else f"{100 * value:.0f} %"
     if key == "safe":
         return "ok" if value else "**FAIL**"

@@ -158,9 +158,17 @@ def test_compare_reports_the_bound_and_the_gap_per_planner(tmp_path):
     assert rows["viewpoints"]["coverage_fraction"] > rows["orbit"]["coverage_fraction"]
     assert rows["viewpoints"]["optimality_gap"] == pytest.approx(rows["viewpoints"]["mission_time_s"] / bound - 1)
     assert rows["viewpoints"]["mission_time_s"] >= bound
+    # Its own problem's bound (stop and shoot) is tighter, and the only one it has.
+    own = rows["viewpoints"]["own_bound_s"]
+    assert own == rows["viewpoints"]["lower_bounds"]["stop_and_shoot_bound_s"]
+    assert bound <= own <= rows["viewpoints"]["mission_time_s"]
+    assert rows["viewpoints"]["own_gap"] == pytest.approx(rows["viewpoints"]["mission_time_s"] / own - 1)
+    assert rows["orbit"].get("own_bound_s") is None and rows["orbit"].get("own_gap") is None
     write_report(comparison, tmp_path / "cmp")
     report = (tmp_path / "cmp" / "report.md").read_text()
     assert "makespan lower bound (s)" in report and "gap to the bound" in report
+    assert "gap to its own bound" in report
+    assert f"+{100 * rows['viewpoints']['own_gap']:.0f} %" in report
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert all("lower_bound_s" in r and "optimality_gap" in r for r in saved["planners"])
 
