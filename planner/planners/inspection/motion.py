@@ -56,8 +56,8 @@ def _limit_turn(n: np.ndarray, out: np.ndarray, limit: float) -> np.ndarray:
     return res
 
 
-# Step fractions the gradient flow's line search tries, longest first.
-_ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
+ASCENT_FRACTIONS = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.0])
+"""Step fractions the gradient flow's line search tries, longest first."""
 
 
 _ACCELERATION_EXCESS = tuple(ACCELERATION_EXCESS.tolist())
@@ -298,7 +298,7 @@ class MotionMixin(SwitchingMixin):
         ndot: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Step control of the gradient flow: the longest fraction of the ascent step
-        ``(v, ndot)`` among ``_ASCENT_FRACTIONS`` whose end pose raises the agent's rate by at
+        ``(v, ndot)`` among ``ASCENT_FRACTIONS`` whose end pose raises the agent's rate by at
         least half the first-order prediction (Armijo's condition with c = 1/2, which on a
         quadratic never steps past the maximum), else the candidate with the highest rate.
 
@@ -315,7 +315,7 @@ class MotionMixin(SwitchingMixin):
         dt = self.config.dt
         if self._pair_kernels is not None:
             return self._ascent_line_search_compiled(grad, a, lm, rate, gp, gn, v, ndot)
-        fractions = _ASCENT_FRACTIONS
+        fractions = ASCENT_FRACTIONS
         K = len(fractions)
         G = len(grad)
         row = np.full(self.N, -1)
@@ -368,20 +368,7 @@ class MotionMixin(SwitchingMixin):
         """:meth:`_ascent_line_search` in one compiled call (kernels.line_search_kernel; the
         numpy method is its reference): the same candidates, thresholds and choice, each
         agent's candidates evaluated in order until one passes."""
-        limits = getattr(self, "_line_search_limits", None)
-        if limits is None:  # built once: constant for the team
-            cfg, veh = self.config, self.vehicle
-            dt = cfg.dt
-            jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
-            if not cfg.limit_acceleration:
-                lim = (0.0, dt, dt, veh.a_max, 0.0, veh.v_max)
-            elif jerk_max <= 0:
-                lim = (1.0, dt, dt, veh.a_max, 0.0, veh.v_max)
-            else:
-                lim = (2.0, dt, max(dt, 2.0 * veh.a_max / jerk_max), veh.a_max, jerk_max * dt, veh.v_max)
-            band = (1.0, *self.band) if self.band is not None else (0.0, -1.0, 1.0)
-            limits = self._line_search_limits = (np.array(lim), np.array(band))
-        lim_array, band_array = limits
+        lim_array, band_array = self._line_search_arrays()
         kind, prm = self._pair_model
         out = (v.copy(), ndot.copy())
         self._pair_kernels[1](
@@ -401,12 +388,30 @@ class MotionMixin(SwitchingMixin):
             gn,
             self.velocity,
             self.acceleration,
-            _ASCENT_FRACTIONS,
+            ASCENT_FRACTIONS,
             lim_array,
             band_array,
             out,
         )
         return out
+
+    def _line_search_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lim, band)`` of kernels.line_search_kernel: ``(acc_mode, dt, tau, a_max,
+        jerk_max dt, v_max)`` and ``(has_band, lo, hi)``, built once (constant for the team)."""
+        limits = getattr(self, "_line_search_limits", None)
+        if limits is None:
+            cfg, veh = self.config, self.vehicle
+            dt = cfg.dt
+            jerk_max = veh.j_max if cfg.jerk_max is None else cfg.jerk_max
+            if not cfg.limit_acceleration:
+                lim = (0.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+            elif jerk_max <= 0:
+                lim = (1.0, dt, dt, veh.a_max, 0.0, veh.v_max)
+            else:
+                lim = (2.0, dt, max(dt, 2.0 * veh.a_max / jerk_max), veh.a_max, jerk_max * dt, veh.v_max)
+            band = (1.0, *self.band) if self.band is not None else (0.0, -1.0, 1.0)
+            limits = self._line_search_limits = (np.array(lim), np.array(band))
+        return limits
 
     def _turn(self, n: np.ndarray, ndot: np.ndarray, dt: float) -> np.ndarray:
         """Rotate the axes ``n: (N, 3)`` by ``ndot`` for ``dt``, then back into the gimbal's

@@ -25,6 +25,7 @@ from planner.planners.inspection.kernels import (
     pair_evaluate_kernel,
     pair_model_params,
 )
+from planner.planners.inspection.fused_step import FusedStep
 from planner.planners.inspection.kinematics import _clip_pitch, _norm, _pitch_band
 from planner.planners.inspection.motion import MotionMixin
 from planner.planners.inspection.view_kernels import ball_kernel, sight_rays_kernel, sight_visible_kernel
@@ -49,6 +50,10 @@ class InspectionTeam(MotionMixin):
     deployment: call :meth:`step` with ``others`` (positions of the other UAVs, as known)
     to keep separation from them.
     """
+
+    fused = True
+    """Make the ordinary steps with :class:`FusedStep` when it applies (set False on a team
+    before its first step for the methods alone: the reference it is tested against)."""
 
     def __init__(
         self,
@@ -194,7 +199,7 @@ class InspectionTeam(MotionMixin):
             if camera_scene and sight_rays_kernel.enabled and N > 1
             else None
         )
-        self._last_pairs: tuple | None = None  # (pair lists, sizes, agents, landmarks) of the last _evaluate
+        self._last_pairs: tuple | None = None  # (pair lists, sizes, agents, landmarks) of the last _flat_pairs
         self._scratch = np.zeros(M)  # the coverage kernel's work array
         self._no_truth = np.zeros(0)  # its truth when not tracked
 
@@ -272,7 +277,18 @@ class InspectionTeam(MotionMixin):
         dt = cfg.dt
         self._others = None if others is None or len(others) == 0 else np.asarray(others, dtype=np.float64)
         self._refresh_views()
-        a, lm, per, dp, dn = self._evaluate()
+        fused = self._fused_step()
+        if fused is not None:
+            # The ordinary step in one compiled call; on a discrete event (a mode switch, an
+            # agent outside the gradient flow) it stops after the pairs' evaluation and the
+            # methods below go on from there.
+            _, _, a, lm = self._flat_pairs()
+            made = fused.step(self, a, lm, self._others)
+            if isinstance(made, list):
+                return made
+            a, lm, per, dp, dn = made
+        else:
+            a, lm, per, dp, dn = self._evaluate()
         N = self.N
         if self._count_all:
             # (7.20a) as printed: C_i sums the perception of every landmark in view; the
@@ -499,19 +515,32 @@ class InspectionTeam(MotionMixin):
             )
         return out.reshape(-1)
 
+    def _fused_step(self) -> FusedStep | None:
+        """The team's compiled ordinary step (:class:`FusedStep`), built at the first call;
+        None when every step is made by the methods of :meth:`step` (``fused = False``
+        before the first step chooses that too)."""
+        if not hasattr(self, "_fused_cache"):
+            self._fused_cache = FusedStep.for_team(self) if self.fused else None
+        return self._fused_cache
+
+    def _flat_pairs(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+        """``(lists, sizes (N,), agent (P,), landmark (P,))``: :meth:`_pairs` and their
+        flattening in agent order (the last one's when the lists are the same objects)."""
+        pairs = self._pairs()
+        last = self._last_pairs
+        if last is not None and all(x is y for x, y in zip(pairs, last[0])):
+            return last  # the same lists as last step (kept, never written): their flattening
+        sizes = np.array([len(x) for x in pairs])
+        a = np.repeat(np.arange(self.N), sizes)
+        lm = np.concatenate(pairs)
+        self._last_pairs = (pairs, sizes, a, lm)
+        return self._last_pairs
+
     def _evaluate(self):
         """Perception of every (agent, landmark) pair that matters, flattened:
         ``agent (P,), landmark (P,), per (P,), dper_dp (P, 3), dper_dn (P, 3)``."""
-        pairs = self._pairs()
+        pairs, sizes, a, lm = self._flat_pairs()
         self._pair_sums = None
-        last = self._last_pairs
-        if last is not None and all(x is y for x, y in zip(pairs, last[0])):
-            sizes, a, lm = last[1:]  # the same lists as last step (kept, never written): their flattening
-        else:
-            sizes = np.array([len(x) for x in pairs])
-            a = np.repeat(np.arange(self.N), sizes)
-            lm = np.concatenate(pairs)
-            self._last_pairs = (pairs, sizes, a, lm)
         P = len(a)
         if P == 0:
             z = np.zeros(0)
