@@ -243,6 +243,10 @@ class FusedStep:
     """``(fractions, lim, band)`` of the line search."""
     mesh: tuple
     move_prm: np.ndarray
+    scratch: dict
+    """Work arrays kept between steps (the same objects each call: the ahead-of-time
+    wrapper's argument test skips them): the pairs' ``per, dp, dn`` (by count), the sums,
+    ``crossed``, ``stalled``, no other UAVs."""
 
     @classmethod
     def for_team(cls, team: InspectionTeam) -> FusedStep | None:
@@ -278,7 +282,15 @@ class FusedStep:
         }
         cprm = np.array([float(values[k]) for k in STEP_PARAMS])
         lim, band = team._line_search_arrays()
-        return cls(gradient_step_kernel.get(), cprm, (ASCENT_FRACTIONS, lim, band), move.mesh, move.prm)
+        N = team.N
+        scratch = {
+            "sums": (np.empty(N), np.empty((N, 3)), np.empty((N, 3))),
+            "crossed": np.empty(N, dtype=np.int64),
+            "stalled": np.empty(N, dtype=np.bool_),
+            "no_others": np.zeros((0, 3)),
+            "pairs": (np.empty(0), np.empty((0, 3)), np.empty((0, 3))),
+        }
+        return cls(gradient_step_kernel.get(), cprm, (ASCENT_FRACTIONS, lim, band), move.mesh, move.prm, scratch)
 
     def step(self, team: InspectionTeam, a: np.ndarray, lm: np.ndarray, others: np.ndarray | None):
         """One step of ``team`` (after its view refresh) on the pairs ``a, lm (P,)``: the
@@ -286,14 +298,20 @@ class FusedStep:
         ``(a, lm, per, dp, dn)`` the team's ``step`` goes on from (``team._pair_sums`` set)."""
         N, P = team.N, len(a)
         kind, prm = team._pair_model
-        per, dp, dn = np.empty(P), np.empty((P, 3)), np.empty((P, 3))
-        sums = (np.empty(N), np.empty((N, 3)), np.empty((N, 3)))
+        scratch = self.scratch
+        if len(scratch["pairs"][0]) != P:  # read within the step only: kept while P is
+            scratch["pairs"] = (np.empty(P), np.empty((P, 3)), np.empty((P, 3)))
+        per, dp, dn = scratch["pairs"]
+        sums, crossed, stalled = scratch["sums"], scratch["crossed"], scratch["stalled"]
+        # Kept by the team after the step: new arrays.
         target_rate, contributing = np.empty(N), np.empty(N, dtype=np.bool_)
-        crossed, stalled = np.empty(N, dtype=np.int64), np.empty(N, dtype=np.bool_)
         out_p, out_n, out_vel, out_acc = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3))
         fractions, lim, band = self.line_search
         gamma = team.gamma if team.gamma is not None else team._no_truth
-        others_ = np.zeros((0, 3)) if others is None else np.ascontiguousarray(others, dtype=np.float64).reshape(-1, 3)
+        if others is None:
+            others_ = scratch["no_others"]
+        else:
+            others_ = np.ascontiguousarray(others, dtype=np.float64).reshape(-1, 3)
         flags = self.kernel(
             kind,
             prm,
@@ -343,10 +361,11 @@ class FusedStep:
             out_vel,
             out_acc,
         )
-        team._pair_sums = sums
+        rate = sums[0].copy()  # the team keeps it (team.rate)
+        team._pair_sums = (rate, sums[1], sums[2])
         if flags == EVENT:
             return a, lm, per, dp, dn
-        team.rate, team.target_rate, team.contributing = sums[0], target_rate, contributing
+        team.rate, team.target_rate, team.contributing = rate, target_rate, contributing
         team.step_mode = team.mode.copy()
         team.p, team.n, team.velocity, team.acceleration = out_p, out_n, out_vel, out_acc
         team.t += team.config.dt

@@ -7,6 +7,8 @@ edits the lists the next step reads."""
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 from planner.cloud.repository import CloudRepository, InMemoryRepository
@@ -228,6 +230,9 @@ class InspectionTeam(MotionMixin):
         self._watch_since = np.zeros(N)
         self.replans = np.zeros(N, dtype=np.int64)
         """Times each agent re-planned because it made no progress."""
+        self.fused_steps = 0
+        """Steps made by the compiled ordinary step (:class:`FusedStep`), the others by the
+        methods of :meth:`step`."""
         self._project(np.ones(N, dtype=bool))
 
     # ------------------------------------------------------------------ public state
@@ -266,7 +271,7 @@ class InspectionTeam(MotionMixin):
 
     @property
     def all_landed(self) -> bool:
-        return bool(np.all(self.mode == DONE))
+        return int(self.mode.min()) == DONE == int(self.mode.max())  # (run asks every step)
 
     # ------------------------------------------------------------------ one step
 
@@ -285,6 +290,7 @@ class InspectionTeam(MotionMixin):
             _, _, a, lm = self._flat_pairs()
             made = fused.step(self, a, lm, self._others)
             if isinstance(made, list):
+                self.fused_steps += 1
                 return made
             a, lm, per, dp, dn = made
         else:
@@ -528,7 +534,7 @@ class InspectionTeam(MotionMixin):
         flattening in agent order (the last one's when the lists are the same objects)."""
         pairs = self._pairs()
         last = self._last_pairs
-        if last is not None and all(x is y for x, y in zip(pairs, last[0])):
+        if last is not None and all(map(operator.is_, pairs, last[0])):
             return last  # the same lists as last step (kept, never written): their flattening
         sizes = np.array([len(x) for x in pairs])
         a = np.repeat(np.arange(self.N), sizes)
