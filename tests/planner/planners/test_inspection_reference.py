@@ -148,6 +148,10 @@ class _BothMoves(InspectionTeam):
     """A team that flies the compiled motion step and, at every step, also runs the numpy
     one from the same state, recording the largest difference of the results."""
 
+    # Every step through _move: the fused step calls move_kernel itself (its steps equal the
+    # methods' bit for bit: tests/planner/planners/test_inspection_fused.py).
+    fused = False
+
     def _move(self, v, ndot, others):
         names = ("p", "n", "velocity", "acceleration", "_d_lb", "mode", "landed_t")
         before = {k: getattr(self, k).copy() for k in names}
