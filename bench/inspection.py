@@ -241,11 +241,28 @@ def bench_thesis(repeats: int = 3) -> None:
     scenario = load_scenario(SCENARIOS / "thesis_ch7_sinusoid.json")
     problem = build_problem(scenario)
     plan(problem)  # warm-up: kernels loaded (or compiled) once
-    best_plan = np.inf
-    for _ in range(repeats):
+    # The fused ordinary step (fused_step) against the team's methods alone (the event path
+    # every step: what a step cost before it), alternated in one run under the same load.
+    best_by_path = {True: np.inf, False: np.inf}
+    for _ in range(max(repeats, 5)):
+        for fused in (True, False):
+            InspectionTeam.fused = fused
+            c0 = time.process_time()
+            plan(problem)
+            best_by_path[fused] = min(best_by_path[fused], time.process_time() - c0)
+    InspectionTeam.fused = True
+    best_plan, best_methods = best_by_path[True], best_by_path[False]
+    # The share of the result's clearance metric (every trajectory's distance from the
+    # structure, planner.metrics: closest-point queries along the samples).
+    from planner.metrics import trajectory_clearance
+
+    planned = plan(problem)
+    best_clearance = np.inf
+    for _ in range(max(repeats, 5)):
         c0 = time.process_time()
-        plan(problem)
-        best_plan = min(best_plan, time.process_time() - c0)
+        for trajectory in planned.trajectories:
+            trajectory_clearance(problem.surface, trajectory.p)
+        best_clearance = min(best_clearance, time.process_time() - c0)
     best, best_cpu, result = np.inf, np.inf, None
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -256,7 +273,9 @@ def bench_thesis(repeats: int = 3) -> None:
     steps = len(result.trajectories[0].t) - 1
     print(
         f"[thesis_ch7_sinusoid] planning (simulation of the built problem) CPU {best_plan:.3f} s "
-        f"({1e3 * best_plan / steps:.3f} ms/step over {steps} steps; target <= 0.03 s); run_plan wall {best:.3f} s, "
+        f"({1e3 * best_plan / steps:.3f} ms/step over {steps} steps; target <= 0.03 s; the team's methods alone "
+        f"{best_methods:.3f} s, best of {max(repeats, 5)} alternated; of it the result's clearance metric "
+        f"{best_clearance:.3f} s); run_plan wall {best:.3f} s, "
         f"CPU {best_cpu:.3f} s (best of {repeats}); t_complete {result.t_complete:.1f} s simulated, accesses {acc}, "
         f"coverage {result.coverage_fraction:.3f}; {load()}",
         flush=True,
@@ -381,24 +400,29 @@ def bench_speedup(cells=((100, 4), (1000, 4), (10000, 4), (10000, 16)), steps: i
         r, R = (2.0, 10.0) if M <= 100 else (1.0, 3.0)
         cfg = InspectionConfig(C_star=100.0, dt=0.2, varsigma_prime=4.0, **ref_mod.SEED_DYNAMICS)
         veh = VehicleLimits(v_max=1.0, omega_max=1.0, min_clearance=0.0, min_separation=0.0)
-        team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
-        team.step()  # warm-up, untimed (loads the compiled kernels for this cell's array types)
-        c0 = time.process_time()
-        for _ in range(steps):
-            team.step()
-        fast = (time.process_time() - c0) / steps
-        ref = ref_mod.ReferenceInspection(q, m, starts, dirs, r=r, R=R, config=cfg, v_max=1.0, omega_max=1.0)
-        ref.step()  # the same warm-up step: both then run the same steps
-        c0 = time.process_time()
-        for _ in range(steps):
-            ref.step()
-        slow = (time.process_time() - c0) / steps
+        # Best of 3 fresh runs of both at the small sizes (a few ms in all: one run is at the
+        # mercy of the other processes); one run each at 10k (seconds for the reference).
+        repeats = 3 if M <= 1000 else 1
+        fast = slow = np.inf
+        for _ in range(repeats):
+            team = InspectionTeam(q, m, Ellipsoid(EllipsoidConfig(r=r, R=R)), cfg, veh, starts=starts, dirs=dirs)
+            team.step()  # warm-up, untimed (loads the compiled kernels for this cell's array types)
+            c0 = time.process_time()
+            for _ in range(steps):
+                team.step()
+            fast = min(fast, (time.process_time() - c0) / steps)
+            ref = ref_mod.ReferenceInspection(q, m, starts, dirs, r=r, R=R, config=cfg, v_max=1.0, omega_max=1.0)
+            ref.step()  # the same warm-up step: both then run the same steps
+            c0 = time.process_time()
+            for _ in range(steps):
+                ref.step()
+            slow = min(slow, (time.process_time() - c0) / steps)
         drift = float(np.abs(team.p - np.asarray(ref.p)).max())
         target = {100: 50.0, 10000: 200.0}.get(M)
         print(
             f"  M={M:>6} N={n_agents:>2}: vectorised {1e3 * fast:8.3f} ms/step CPU, loop reference {1e3 * slow:9.1f} "
             f"ms/step, speed-up {slow / fast:6.1f}x (target {'>= %gx' % target if target else 'none'}); same "
-            f"trajectories to {drift:.0e} m; {load()}",
+            f"trajectories to {drift:.0e} m; fused steps {team.fused_steps}/{steps + 1}; best of {repeats}; {load()}",
             flush=True,
         )
         if target is not None and n_agents == 4:
