@@ -14,8 +14,9 @@ against 180 us for its numpy version at 4 agents (the thesis scenario), same tra
 to 1e-9 m (``tests/planner/planners/test_inspection_reference.py``).
 
 The inspection planner's pair, line-search, axis, view, coverage and watch kernels are too
-(:mod:`planner.planners.inspection.kernels`), and its whole motion step
-(:mod:`planner.planners.inspection.move_kernel`). A kernel may call another one (a module
+(:mod:`planner.planners.inspection.kernels`), its whole motion step
+(:mod:`planner.planners.inspection.move_kernel`), and its whole ordinary step, those kernels
+called in one (:mod:`planner.planners.inspection.fused_step`). A kernel may call another one (a module
 global that is ``compiled``): numba compiles the callee in, and the interpreted function
 calls the callee's wrapper, so the numpy reference of a kernel stays its own Python.
 
