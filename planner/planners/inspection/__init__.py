@@ -76,7 +76,11 @@ With numba (:mod:`planner._jit`) teams of two or more agents run the hot loops a
 compiled kernels (:mod:`planner.planners.inspection.kernels`: the perception pairs of
 the camera and ellipsoid models, the line search, the camera-axis step, the separation
 filter, the view filter); ``PLANNER_JIT=0`` runs their numpy references, the same
-trajectories to 1e-9 m (tests/planner/planners/test_inspection_reference.py).
+trajectories to 1e-9 m (tests/planner/planners/test_inspection_reference.py). A step where
+every agent flies the gradient flow (or has landed) and none switches mode is one compiled
+call of those kernels (:mod:`planner.planners.inspection.fused_step`), which hands back to
+the team's methods on the discrete events (mode switches, finished landmarks, stalls, cloud
+accesses); the same trajectories bit for bit (tests/planner/planners/test_inspection_fused.py).
 
 Entry points: :func:`plan` (a :class:`planner.plan.PlanningProblem` to a
 :class:`planner.scenario.PlanResult`), :func:`simulate` (arrays in, :class:`InspectionRun`

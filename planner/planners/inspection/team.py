@@ -185,6 +185,8 @@ class InspectionTeam(MotionMixin):
         self._watch_kernel = watch_kernel.get() if watch_kernel.enabled and N > 1 else None
         self._limit_controls_kernel = limit_controls_kernel.get() if limit_controls_kernel.enabled and N > 1 else None
         self._refresh_kernel = refresh_kernel.get() if refresh_kernel.enabled and N > 1 else None
+        self._refresh_out = (np.empty(N, dtype=np.int64), np.empty(N, dtype=np.int64))  # its outputs
+        self._refresh_margin, self._refresh_period = float(config.cull_margin), float(self._vis_period)
         # The view lists by a compiled scan of the landmarks (the same sorted lists as the
         # KD-tree's multi-point queries), and the camera's line-of-sight rays built and
         # read in compiled code when they go to open3d (view_kernels).
@@ -367,20 +369,22 @@ class InspectionTeam(MotionMixin):
     def _refresh_views(self) -> None:
         stale = None
         if self._refresh_kernel is not None:
-            need, stale = np.empty(self.N, dtype=np.int64), np.empty(self.N, dtype=np.int64)
+            need, stale = self._refresh_out  # work arrays: read before the next call
             n_need, n_stale = self._refresh_kernel(
                 self.p,
                 self._cand_ref,
                 self.mode,
                 self.homing,
-                float(self.config.cull_margin),
+                self._refresh_margin,
                 float(self.t),
                 self._vis_t,
-                float(self._vis_period),
+                self._refresh_period,
                 need,
                 stale,
             )
-            need, stale = need[:n_need], stale[:n_stale]
+            if not n_need and not (self._occludes and n_stale):  # most steps: nothing to refresh
+                return
+            need, stale = need[:n_need].copy(), stale[:n_stale].copy()
         else:
             active = self.mode != DONE
             active &= ~self.homing
