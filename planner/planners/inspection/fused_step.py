@@ -137,9 +137,10 @@ def gradient_step_kernel(
     line search's (motion ``_ascent_line_search_compiled``); ``mesh, move_prm, others`` the
     motion step's (``CompiledMove``); then the team's state, updated in place as its
     methods do (``e_hat, contrib, gamma, C, contributed, n_unfinished, d_lb`` and the
-    watch), except the new poses, velocities and accelerations, written to ``out_p, out_n,
-    out_vel, out_acc``, and the step's ``target_rate``, ``contributing``, ``crossed``,
-    ``stalled``. Returns the flags :data:`DROPPED`, :data:`STALLED`, :data:`ACCESS`."""
+    watch); the new poses, velocities and accelerations are made in the work arrays ``out_p,
+    out_n, out_vel, out_acc`` and copied into ``p, n, velocity, acceleration`` at the end;
+    the step's ``target_rate``, ``contributing``, ``crossed``, ``stalled`` are written.
+    Returns the flags :data:`DROPPED`, :data:`STALLED`, :data:`ACCESS`."""
     N = p.shape[0]
     rate, gp, gn = sums
     for i in range(N):
@@ -228,6 +229,12 @@ def gradient_step_kernel(
             continue
         if n_unfinished[i] == 0 or C[i] >= varsigma_prime * (n_unfinished[i] + 1) or stuck[i] or sync_request[i]:
             flags |= ACCESS
+    # The new state into the team's arrays (the same objects step after step: the caller's
+    # argument test skips them; the numpy path edits them in place too).
+    for i in range(N):
+        for c in range(3):
+            p[i, c], n[i, c] = out_p[i, c], out_n[i, c]
+            velocity[i, c], acceleration[i, c] = out_vel[i, c], out_acc[i, c]
     return flags
 
 
@@ -246,7 +253,7 @@ class FusedStep:
     scratch: dict
     """Work arrays kept between steps (the same objects each call: the ahead-of-time
     wrapper's argument test skips them): the pairs' ``per, dp, dn`` (by count), the sums,
-    ``crossed``, ``stalled``, no other UAVs."""
+    ``crossed``, ``stalled``, no other UAVs, the motion step's outputs."""
 
     @classmethod
     def for_team(cls, team: InspectionTeam) -> FusedStep | None:
@@ -288,6 +295,7 @@ class FusedStep:
             "crossed": np.empty(N, dtype=np.int64),
             "stalled": np.empty(N, dtype=np.bool_),
             "no_others": np.zeros((0, 3)),
+            "motion": tuple(np.empty((N, 3)) for _ in range(4)),
             "pairs": (np.empty(0), np.empty((0, 3)), np.empty((0, 3))),
         }
         return cls(gradient_step_kernel.get(), cprm, (ASCENT_FRACTIONS, lim, band), move.mesh, move.prm, scratch)
@@ -303,9 +311,9 @@ class FusedStep:
             scratch["pairs"] = (np.empty(P), np.empty((P, 3)), np.empty((P, 3)))
         per, dp, dn = scratch["pairs"]
         sums, crossed, stalled = scratch["sums"], scratch["crossed"], scratch["stalled"]
+        out_p, out_n, out_vel, out_acc = scratch["motion"]  # copied into the team's arrays
         # Kept by the team after the step: new arrays.
         target_rate, contributing = np.empty(N), np.empty(N, dtype=np.bool_)
-        out_p, out_n, out_vel, out_acc = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3))
         fractions, lim, band = self.line_search
         gamma = team.gamma if team.gamma is not None else team._no_truth
         if others is None:
@@ -367,7 +375,6 @@ class FusedStep:
             return a, lm, per, dp, dn
         team.rate, team.target_rate, team.contributing = rate, target_rate, contributing
         team.step_mode = team.mode.copy()
-        team.p, team.n, team.velocity, team.acceleration = out_p, out_n, out_vel, out_acc
         team.t += team.config.dt
         if flags & DROPPED:
             team._drop_finished(np.flatnonzero(crossed))
