@@ -364,14 +364,16 @@ def ellipsoid_line_search(
     more than ``n`` does (``|m| = 1``), so one with ``-(n . m) + |o - n| < 0`` (with a margin
     for rounding) adds 0 at every candidate. Skipping them (and computing ``max(-(n . m),
     0)`` once per landmark) leaves every partial sum the same, bit for bit. The landmarks
-    kept are copied to contiguous arrays and the model's formula is written out here (no
-    model branch, no indirection per term): thesis §7.6 (where almost no landmark faces
-    away), 25.5 -> 17.5 us per call, min CPU over the 319 calls of a plan, the same choices."""
+    kept are copied to contiguous arrays (for the axis candidates ``q - p``, the difference
+    each of their terms starts with) and the model's formula is written out here (no model
+    branch, no indirection per term): thesis §7.6 (where almost no landmark faces away; the
+    position step passes at its first candidate, the axis step tries 5.4 of the 6 on
+    average), 24 -> 15 us per call, min CPU over the 319 calls of a plan, the same choices."""
     r, R, c = prm[0], prm[1], prm[2]
     count, count_axis = 0, 0
     span = hi - lo
     qs, incs = np.empty((span, 3)), np.empty(span)
-    qa, ma = np.empty((span, 3)), np.empty((span, 3))
+    wa, ma = np.empty((span, 3)), np.empty((span, 3))  # q - p (the same bits as in the sums) and m
     turn = math.sqrt(max(2.0 - 2.0 * cos_turn, 0.0)) + 1e-9
     for k in range(lo, hi):
         j = lm[k]
@@ -382,7 +384,7 @@ def ellipsoid_line_search(
             incs[count] = inc
             count += 1
         if facing + turn > 0.0:
-            qa[count_axis, 0], qa[count_axis, 1], qa[count_axis, 2] = q[j, 0], q[j, 1], q[j, 2]
+            wa[count_axis, 0], wa[count_axis, 1], wa[count_axis, 2] = q[j, 0] - px, q[j, 1] - py, q[j, 2] - pz
             ma[count_axis, 0], ma[count_axis, 1], ma[count_axis, 2] = m[j, 0], m[j, 1], m[j, 2]
             count_axis += 1
     K = cand_v.shape[0]
@@ -412,7 +414,7 @@ def ellipsoid_line_search(
         thr = r0 + 0.5 * dt * (wx * gn[0] + wy * gn[1] + wz * gn[2]) - tol
         total = 0.0
         for k in range(count_axis):
-            dx, dy, dz = qa[k, 0] - px - r * ox, qa[k, 1] - py - r * oy, qa[k, 2] - pz - r * oz
+            dx, dy, dz = wa[k, 0] - r * ox, wa[k, 1] - r * oy, wa[k, 2] - r * oz
             s = min(dx * ox + dy * oy + dz * oz, 0.0)
             f = max(1.0 - (dx * dx + dy * dy + dz * dz) / (R * R) - c * (s * s), 0.0)
             total += f * max(-(ox * ma[k, 0] + oy * ma[k, 1] + oz * ma[k, 2]), 0.0)
