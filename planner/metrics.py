@@ -123,6 +123,10 @@ def _resample(t, p, n, max_step):
     return t_new, p_new, n_new
 
 
+_STRETCH = 16
+"""Segments per stretch of :func:`min_clearance`'s culling."""
+
+
 def min_clearance(p: np.ndarray, surface, step: float = 0.1) -> float | None:
     """Smallest distance (m) from the structure of the polyline through ``p: (T, 3)`` (every
     segment sampled ``step`` apart, conservative), None without a surface or samples."""
@@ -135,7 +139,26 @@ def min_clearance(p: np.ndarray, surface, step: float = 0.1) -> float | None:
     a, b = p[:-1][moved], p[1:][moved]
     if len(a) == 0:
         return float(surface.distance(p[:1]).min())
-    return float(surface.segment_min_distance(a, b, step=step).min())
+    if len(a) <= 2 * _STRETCH:
+        return float(surface.segment_min_distance(a, b, step=step).min())
+    # Stretches of _STRETCH segments: the distance is 1-Lipschitz, so a stretch of length L
+    # between ends at distances d0, d1 comes no closer than (d0 + d1 - L) / 2, and every value
+    # segment_min_distance gives for its segments is at least that. Stretches are evaluated
+    # in order of that bound until the next one cannot go below the smallest value found: the
+    # same minimum as evaluating every segment, from a fraction of the closest-point queries
+    # (a hovering or slow UAV's samples are dense: ~1 query a sample before).
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(b - a, axis=1))])
+    ends = np.unique(np.concatenate([np.arange(0, len(a), _STRETCH), [len(a)]]))
+    corners = np.vstack([a, b[-1:]])[ends]
+    d_ends = surface.distance(corners)
+    bound = 0.5 * (d_ends[:-1] + d_ends[1:] - np.diff(length[ends]))
+    best = np.inf
+    for k in np.argsort(bound, kind="stable"):
+        if bound[k] >= best:
+            break
+        lo, hi = ends[k], ends[k + 1]
+        best = min(best, float(surface.segment_min_distance(a[lo:hi], b[lo:hi], step=step).min()))
+    return best
 
 
 def min_separation(trajectories, dt: float = 0.1) -> float | None:

@@ -133,3 +133,37 @@ def test_hover_runs_merged_give_the_per_sample_sum():
     expected = sum(wk * np.clip(model.value(pk[None], heading[None], q, m)[0], 0, None) for pk, wk in zip(p, w))
     assert expected.max() > 0
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_min_clearance_culls_stretches_without_changing_the_minimum(seed):
+    """Long random flights round an L-shaped block (hovers, a pass through a wall, flights
+    far off): the culled minimum is the one of evaluating every segment, and it brackets the
+    distance of densely resampled points computed independently with trimesh."""
+    import trimesh
+
+    from planner.geometry.surface import SurfaceQuery
+    from planner.metrics import min_clearance
+
+    mesh = trimesh.util.concatenate(
+        [trimesh.creation.box(extents=(6.0, 2.0, 4.0)), trimesh.creation.box(extents=(2.0, 6.0, 4.0))]
+    )
+    mesh.apply_translation((0.0, 0.0, 2.0))
+    surface = SurfaceQuery.from_mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(scale=0.3, size=(900, 3))
+    steps[rng.random(900) < 0.3] = 0.0  # hovers: repeated samples
+    p = np.array([8.0, 8.0, 3.0]) + np.cumsum(steps, axis=0)
+    if seed == 2:  # straight through the block's wall and out again
+        p = np.vstack([p, np.linspace([8.0, 0.0, 2.0], [-8.0, 0.0, 2.0], 60)])
+    moved = np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-12
+    every = float(surface.segment_min_distance(p[:-1][moved], p[1:][moved], step=0.1).min())
+    culled = min_clearance(p, surface, step=0.1)
+    assert culled == pytest.approx(every, abs=1e-6)
+    s = np.linspace(0.0, 1.0, 41)[:, None, None]
+    dense = (p[:-1][None] + s * (p[1:] - p[:-1])[None]).reshape(-1, 3)
+    true = float(np.abs(trimesh.proximity.signed_distance(mesh, dense)).min())
+    if seed == 2:
+        assert culled == 0.0  # the wall is crossed
+    else:
+        assert true - 0.06 <= culled <= true + 1e-6
