@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from planner.geometry.neighbours import PointIndex
+from planner.geometry.surface import LIPSCHITZ_SLACK
 from planner.perception import make_perception
 
 __all__ = [
@@ -152,9 +153,12 @@ def min_clearance(p: np.ndarray, surface, step: float = 0.1) -> float | None:
     corners = np.vstack([a, b[-1:]])[ends]
     d_ends = surface.distance(corners)
     bound = 0.5 * (d_ends[:-1] + d_ends[1:] - np.diff(length[ends]))
+    # A segment bounded below the ray-check reach may be answered 0 (it may cross a point
+    # cloud between its points): such stretches are always evaluated. The slack covers the
+    # float32 rounding of the distances, as in SurfaceQuery.segments_keep.
     best = np.inf
     for k in np.argsort(bound, kind="stable"):
-        if bound[k] >= best:
+        if bound[k] - LIPSCHITZ_SLACK >= max(best, surface.ray_check_below):
             break
         lo, hi = ends[k], ends[k + 1]
         best = min(best, float(surface.segment_min_distance(a[lo:hi], b[lo:hi], step=step).min()))

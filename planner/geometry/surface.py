@@ -27,7 +27,14 @@ import numpy as np
 
 from planner._jit import kernel_operands, kernels_available
 
-__all__ = ["CLOSEST_MESH_FACES", "SMALL_MESH_FACES", "SurfaceQuery", "o3d_tensor", "raycasting_scene"]
+__all__ = [
+    "CLOSEST_MESH_FACES",
+    "LIPSCHITZ_SLACK",
+    "SMALL_MESH_FACES",
+    "SurfaceQuery",
+    "o3d_tensor",
+    "raycasting_scene",
+]
 
 SMALL_MESH_FACES = 8192
 """Meshes with at most this many triangles use :class:`planner.geometry.small_mesh.SmallMesh`
@@ -44,7 +51,7 @@ _COARSE = 8
 _CROSS_CHECK_BELOW = 1e-2
 """m: segment_min_distance casts the ray of a segment only when its bound is below this (a
 segment that crosses the surface has a bound <= 0 up to float32 rounding, ~1e-6 m)."""
-_LIPSCHITZ_SLACK = 1e-4
+LIPSCHITZ_SLACK = 1e-4
 """m: a stretch is queried unless its Lipschitz bound beats the segment's best by this much
 (open3d computes in float32: its distances are 1-Lipschitz only to ~1e-6 m)."""
 
@@ -175,6 +182,13 @@ class SurfaceQuery:
         normal[~np.isfinite(normal)] = 0.0
         return dist, c + self.origin, normal
 
+    @property
+    def ray_check_below(self) -> float:
+        """A segment whose Lipschitz bound on its distance is below this (m) may cross the
+        surface (a point cloud has gaps up to ``point_radius`` wide): only such segments cast
+        a ray in :meth:`segment_min_distance`, and may then be answered 0."""
+        return _CROSS_CHECK_BELOW + (self.point_radius if self.kind == "points" else 0.0)
+
     def distance(self, p: np.ndarray) -> np.ndarray:
         """Unsigned distance ``(N,)`` from ``p: (N, 3)`` to the surface."""
         return self.closest(p)[0]
@@ -224,7 +238,7 @@ class SurfaceQuery:
         # <= 0 (up to the distances' float32 rounding): only segments whose bound is about
         # that small can cross, and only they need a ray. A point cloud blocks rays within
         # point_radius of its points: there the bound is below that radius.
-        reach = _CROSS_CHECK_BELOW + (self.point_radius if self.kind == "points" else 0.0)
+        reach = self.ray_check_below
         near = np.flatnonzero(out < reach)
         if len(near):
             out[near[self.segments_cross(a[near], b[near])]] = 0.0
@@ -255,9 +269,9 @@ class SurfaceQuery:
         if d_a is None or d_b is None:
             d = self.distance(np.vstack([a, b]))
             d_a, d_b = d[: len(a)], d[len(a) :]
-        reach = _CROSS_CHECK_BELOW + (self.point_radius if self.kind == "points" else 0.0)
+        reach = self.ray_check_below
         bound = 0.5 * (np.asarray(d_a) + np.asarray(d_b) - np.linalg.norm(b - a, axis=1))
-        sure = bound >= max(float(clearance), reach) + _LIPSCHITZ_SLACK
+        sure = bound >= max(float(clearance), reach) + LIPSCHITZ_SLACK
         out = sure.copy()
         rest = np.flatnonzero(~sure)
         if len(rest):
@@ -286,7 +300,7 @@ class SurfaceQuery:
         same = seg_id[ci[1:]] == seg_id[ci[:-1]]
         span = (local_k[ci[1:]] - local_k[ci[:-1]]) * h[ci[1:]]
         bound = 0.5 * (d[ci[1:]] + d[ci[:-1]] - span) - 0.5 * h[ci[1:]]
-        refine = same & (bound < upper[seg_id[ci[1:]]] + _LIPSCHITZ_SLACK)
+        refine = same & (bound < upper[seg_id[ci[1:]]] + LIPSCHITZ_SLACK)
         if refine.any():
             lo, hi = ci[:-1][refine], ci[1:][refine]
             counts = hi - lo - 1
