@@ -328,10 +328,12 @@ def run_agent(
     # Warm start: every agent plans the global viewpoint plan before its first message, the
     # mission keeps the first one written, and each flies its own route's landmarks of it
     # first; a lost agent's goals stay open in the repository for the others.
-    goals = goal_poses = None
+    goals = goal_poses = tracks = None
     try:
         warm = (
-            goals_for_problem(problem, C_star=config.C_star) if warm_started(config, model, problem.surface) else None
+            goals_for_problem(problem, C_star=config.C_star, follow=config.warm_start_follow)
+            if warm_started(config, model, problem.surface)
+            else None
         )
     except RoutingError:  # no routes: this agent flies the thesis' own rule
         warm = None
@@ -343,6 +345,7 @@ def run_agent(
             # would leave landmarks in nobody's list and others in two.
             warm = WarmStart.from_bytes(share("warm_start", warm.to_bytes()))
         goals, goal_poses = [warm.goals[agent]], (warm.pose_p, warm.pose_n)
+        tracks = None if warm.tracks is None else [warm.tracks[agent]]
     buffer: dict[str, list] = {"t": [], "p": [], "n": [], "mode": []}
     team_ref: list = []
     pid = os.getpid()
@@ -414,6 +417,7 @@ def run_agent(
         track_truth=False,
         goals=goals,
         goal_poses=goal_poses,
+        tracks=tracks,
     )
     team_ref.append(team)
     status("running")

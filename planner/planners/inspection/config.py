@@ -63,6 +63,14 @@ class InspectionConfig:
     (0.25-0.9x the thesis rule's makespan), off for the thesis' analytic perception models
     (their scenarios reproduced as printed); "on"/true, "off"/false. A viewpoint plan that
     cannot be routed leaves the thesis rule to fly, with a warning."""
+    warm_start_follow: bool = True
+    """Warm-started, fly the viewpoint plan's own schedule first: its timed legs (the
+    roadmap's clear paths, within v_max and a_max) and a hold of the planned time at each
+    stop, leaving early when the stop's landmarks are already done and perceiving on (up to
+    twice the hold) what the stop was the plan's last view of while the cloud still lists it;
+    then the thesis rule finishes what is left. The plan shares hovers between the stops that
+    see a landmark. False: each agent takes its viewpoints (of a plan with one hover per
+    viewpoint) as pose goals and holds each until its target landmark is done."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
     home_tolerance: float = param(default=0.5, unit="m", gt=0, le=100)

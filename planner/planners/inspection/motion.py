@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from planner.planners.inspection.switching import SwitchingMixin
+from planner.planners.inspection.follow import FollowMixin
 from planner.planners.inspection.config import DONE, GRADIENT, POSE
 from planner.planners.inspection.kernels import separation_kernel, separation_numpy
 from planner.planners.inspection.compiled_move import CompiledMove
@@ -64,7 +64,7 @@ _ACCELERATION_EXCESS = tuple(ACCELERATION_EXCESS.tolist())
 """Multiples of a_max tried, in order, when the step within a_max is not safe."""
 
 
-class MotionMixin(SwitchingMixin):
+class MotionMixin(FollowMixin):
     """Controls, motion and safety of :class:`InspectionTeam` (state lives there)."""
 
     # ------------------------------------------------------------------ continuous controls
@@ -93,6 +93,8 @@ class MotionMixin(SwitchingMixin):
             held &= np.fromiter((r is None for r in self.routes), dtype=bool, count=N)
         for i in np.flatnonzero(~grad & ~held).tolist():
             if self.mode[i] == DONE:
+                continue
+            if self._follow_controls(i, v, ndot):  # warm start: a leg of the plan (follow.py)
                 continue
             if self.homing[i]:
                 goal, n_goal = self.homes[i], None
@@ -208,6 +210,9 @@ class MotionMixin(SwitchingMixin):
             self.replans[i] += 1
             if self.homing[i]:
                 self._set_route(i, self.homes[i], force=True)
+            elif self._follows(i):
+                # Warm start, holding a stop of the plan (follow.py): a route to its viewpoint.
+                self._aim(i, force_route=True)
             else:
                 self._retarget_t[i] = -np.inf
                 if not self._avoid_occupied_goal(i, stalled=True):

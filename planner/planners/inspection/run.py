@@ -81,6 +81,7 @@ def simulate(
     should_stop: Callable[[], bool] | None = None,
     goals=None,
     goal_poses=None,
+    tracks=None,
 ) -> InspectionRun:
     """Run the chapter 7 controllers of ``N`` agents until every agent is done (and home)
     or ``config.t_max``.
@@ -105,6 +106,7 @@ def simulate(
         roadmap=roadmap,
         goals=goals,
         goal_poses=goal_poses,
+        tracks=tracks,
     )
     dt = config.dt
     n_max = int(math.ceil(config.t_max / dt))
@@ -256,7 +258,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
     q, m = problem.q, problem.m
     if repository is None:
         repository = InMemoryRepository(np.full(len(q), config.C_star))
-    goals = goal_poses = None
+    goals = goal_poses = tracks = None
     warm_warning = None
     if warm_started(config, model, problem.surface):
         # deferred: the viewpoint planner (its routing, its config) loads only for a warm start
@@ -264,8 +266,8 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         from planner.planners.viewpoints.warmstart import goals_for_problem
 
         try:
-            warm = goals_for_problem(problem, C_star=config.C_star)
-            goals, goal_poses = warm.goals, (warm.pose_p, warm.pose_n)
+            warm = goals_for_problem(problem, C_star=config.C_star, follow=config.warm_start_follow)
+            goals, goal_poses, tracks = warm.goals, (warm.pose_p, warm.pose_n), warm.tracks
         except RoutingError as exc:  # the thesis' own rule needs no routes
             warm_warning = f"t=0.0: warm start skipped, the viewpoint plan failed: {exc}"
     run = simulate(
@@ -283,6 +285,7 @@ def plan(problem, *, progress=None, should_stop=None, repository: CloudRepositor
         should_stop=should_stop,
         goals=goals,
         goal_poses=goal_poses,
+        tracks=tracks,
     )
     if warm_warning is not None:
         run.extra["warnings"] = [warm_warning, *run.extra.get("warnings", [])]

@@ -78,6 +78,9 @@ class SwitchingMixin(TeamState):
             mode = self.mode[i]
             if mode == DONE or self.homing[i]:
                 continue
+            if self._follow_switch(i):  # warm start: flying the plan's schedule
+                continue
+            mode = self.mode[i]
             if mode == GRADIENT:
                 # Warm-started, an agent with viewpoints of the plan left flies to the next
                 # one from the start, not after a gradient climb.
@@ -109,6 +112,11 @@ class SwitchingMixin(TeamState):
                         self._next_target(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _follow_switch(self, i: int) -> bool:
+        """Warm start: the plan-following rules of agent ``i`` (``follow.FollowMixin``);
+        False: the chapter 7 rules act this step."""
+        return False
 
     def _next_target(self, i: int) -> None:
         """Agent ``i`` takes its next target (:meth:`_enter_pose`). Warm-started and past its
@@ -429,6 +437,14 @@ class SwitchingMixin(TeamState):
             path = self.roadmap().path(self.p[i], goal)
         except ValueError as exc:  # RoadmapError: fly direct, the projection keeps it safe
             self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: {exc}")
+            j = int(self.target[i])
+            if not self.homing[i] and j >= 0 and self._plan_found_no_view(j):
+                # Warm start: no candidate of the plan sees it and the roadmap cannot reach
+                # its own pose either; the straight way is blocked: that is its one attempt
+                # (open tower: poses above the open top's axis, climbed at for 60 s each).
+                self.excluded[i].add(j)
+                self._count_pose_failure(j, reached=True)
+                self._leave_pose(i)
             return
         if len(path) > 2:
             self.routes[i] = path[1:]

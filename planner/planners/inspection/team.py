@@ -69,6 +69,7 @@ class InspectionTeam(MotionMixin):
         track_truth: bool = True,
         goals=None,
         goal_poses=None,
+        tracks=None,
     ):
         self.goals = goals  # per agent, ordered landmark goals of the pose mode (warm start)
         self.goal_poses = goal_poses
@@ -126,6 +127,7 @@ class InspectionTeam(MotionMixin):
         self.target = np.full(N, -1, dtype=np.int64)
         self._goal_next = np.zeros(N, dtype=np.int64)
         self.from_list = np.zeros(N, dtype=bool)  # warm start: the target is a goal of its list
+        self._init_follow(tracks)  # warm start: per agent, its track of the plan (follow.py)
         self.rotating = np.zeros(N, dtype=bool)
         self.rot_axis = np.zeros((N, 3))
         self.routes: list[np.ndarray | None] = [None] * N
@@ -589,7 +591,7 @@ class InspectionTeam(MotionMixin):
                     "left have no safe pose that perceives them; giving up, flying home"
                 )
                 self._finish(i, complete=False)
-            elif self.mode[i] in (POSE, TRANSIT) and self.e_hat[i, self.target[i]] <= 0:
+            elif self.mode[i] in (POSE, TRANSIT) and not self._follows(i) and self.e_hat[i, self.target[i]] <= 0:
                 self._leave_pose(i)
             self.stuck[i] = False
             self.sync_request[i] = False

@@ -10,6 +10,16 @@ list is used up (or an agent is lost, leaving its landmarks unfinished in the re
 the planner's own rule -- the nearest unfinished landmark, at its own best pose -- takes
 over, so the other agents pick up what is left.
 
+Following the plan (``inspection.warm_start_follow``, the default), each agent also gets its
+:class:`PlanTrack`: the viewpoint plan's own timed trajectory (its legs are the roadmap's
+clear polylines, flown within v_max and a_max, the separation waits included) and, per stop,
+the planned hold, the landmarks it sees there, those this stop is the plan's last view of
+(``own``: views add up, so the others are finished by a later stop) and whether the cloud
+should hear of it when it leaves (``handoff``: a later stop of another UAV finishes one of its
+landmarks). The inspection planner flies those legs, holds each stop for its planned time and
+keeps perceiving only what the stop was the last view of and its estimates still list
+(:mod:`planner.planners.inspection.follow`).
+
 :func:`goals_from_plan` builds the lists from a :class:`planner.planners.viewpoints.run.ViewpointPlan`
 (each reachable landmark goes to the selected viewpoint that perceives it best, landmarks
 of one viewpoint best-seen first), :func:`viewpoint_poses` the poses;
@@ -20,15 +30,102 @@ from __future__ import annotations
 
 import dataclasses
 import io
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from planner.perception import make_perception
 from planner.planners.viewpoints.config import ViewpointsConfig
 from planner.planners.viewpoints.run import plan_viewpoints
+from planner.planners.viewpoints.schedule import build_trajectory
 from planner.scenario import config_from_dict
 
-__all__ = ["WarmStart", "goals_from_plan", "goals_for_problem", "insert_unplanned", "viewpoint_poses"]
+__all__ = [
+    "PlanTrack",
+    "WarmStart",
+    "goals_from_plan",
+    "goals_for_problem",
+    "insert_unplanned",
+    "plan_tracks",
+    "viewpoint_poses",
+]
+
+
+def _split(flat: np.ndarray, sizes: np.ndarray) -> list[np.ndarray]:
+    return [np.asarray(g, dtype=np.int64) for g in np.split(flat, np.cumsum(sizes)[:-1])] if len(sizes) else []
+
+
+def _flat(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    sizes = np.array([len(g) for g in lists], dtype=np.int64)
+    flat = np.concatenate(lists).astype(np.int64) if lists else np.zeros(0, dtype=np.int64)
+    return flat, sizes
+
+
+class PlanTrack(NamedTuple):
+    """One UAV's schedule of the viewpoint plan, as the inspection planner follows it.
+
+    Stops ``0..S-1``: stop 0 is the take-off at home, stop ``S-1`` the landing; the ones
+    between are viewpoints (or a battery turnaround at home, with no landmarks)."""
+
+    t: np.ndarray
+    """``(T,)`` plan time of the trajectory samples, s."""
+    p: np.ndarray
+    """``(T, 3)`` positions."""
+    n: np.ndarray
+    """``(T, 3)`` camera axes."""
+    arrive: np.ndarray
+    """``(S,)`` plan time at which the UAV reaches each stop, s."""
+    leave: np.ndarray
+    """``(S,)`` plan time at which it leaves it (separation wait and dwell done), s."""
+    stop_p: np.ndarray
+    """``(S, 3)`` where it holds at each stop."""
+    stop_n: np.ndarray
+    """``(S, 3)`` its camera axis there."""
+    landmarks: list[np.ndarray]
+    """Per stop, ``(K_s,) int`` the landmarks the plan's views there count for."""
+    own: list[np.ndarray]
+    """Per stop, ``(O_s,) int`` those of them this stop is the plan's last view of."""
+    handoff: np.ndarray
+    """``(S,)`` bool: a later stop of another UAV is the last view of one of its landmarks."""
+
+    def arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        """The track as named arrays (``prefix`` + field), for :meth:`WarmStart.to_bytes`."""
+        lm, lm_sizes = _flat(self.landmarks)
+        own, own_sizes = _flat(self.own)
+        fields = {
+            "t": self.t,
+            "p": self.p,
+            "n": self.n,
+            "arrive": self.arrive,
+            "leave": self.leave,
+            "stop_p": self.stop_p,
+            "stop_n": self.stop_n,
+            "landmarks": lm,
+            "landmark_sizes": lm_sizes,
+            "own": own,
+            "own_sizes": own_sizes,
+            "handoff": self.handoff,
+        }
+        return {prefix + k: np.asarray(v) for k, v in fields.items()}
+
+    @classmethod
+    def from_arrays(cls, z, prefix: str) -> PlanTrack:
+        """The track :meth:`arrays` wrote (``z``: a mapping of arrays)."""
+
+        def get(k):
+            return np.asarray(z[prefix + k])
+
+        return cls(
+            get("t"),
+            get("p"),
+            get("n"),
+            get("arrive"),
+            get("leave"),
+            get("stop_p"),
+            get("stop_n"),
+            _split(get("landmarks"), get("landmark_sizes")),
+            _split(get("own"), get("own_sizes")),
+            get("handoff").astype(bool),
+        )
 
 
 class WarmStart(NamedTuple):
@@ -40,21 +137,32 @@ class WarmStart(NamedTuple):
     """``(M, 3)`` position of the selected viewpoint that sees each landmark best (NaN: none)."""
     pose_n: np.ndarray
     """``(M, 3)`` its camera axis (NaN: none)."""
+    tracks: list[PlanTrack] | None = None
+    """Per agent, the plan's schedule to follow (None: the goal lists alone)."""
 
     def to_bytes(self) -> bytes:
         """The warm start as one ``.npz`` blob (exact: float64 and int64 arrays)."""
         out = io.BytesIO()
-        sizes = np.array([len(g) for g in self.goals], dtype=np.int64)
-        flat = np.concatenate(self.goals).astype(np.int64) if self.goals else np.zeros(0, dtype=np.int64)
-        np.savez(out, sizes=sizes, goals=flat, pose_p=self.pose_p, pose_n=self.pose_n)
+        flat, sizes = _flat(self.goals)
+        arrays: dict[str, Any] = {
+            "sizes": sizes,
+            "goals": flat,
+            "pose_p": self.pose_p,
+            "pose_n": self.pose_n,
+            "n_tracks": np.array(-1 if self.tracks is None else len(self.tracks), dtype=np.int64),
+        }
+        for i, track in enumerate(self.tracks or []):
+            arrays.update(track.arrays(f"track{i}_"))
+        np.savez(out, **arrays)
         return out.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> WarmStart:
         """The warm start :meth:`to_bytes` wrote."""
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            goals = np.split(z["goals"], np.cumsum(z["sizes"])[:-1]) if len(z["sizes"]) else []
-            return cls([np.asarray(g, dtype=np.int64) for g in goals], z["pose_p"], z["pose_n"])
+            n_tracks = int(z["n_tracks"]) if "n_tracks" in z.files else -1
+            tracks = None if n_tracks < 0 else [PlanTrack.from_arrays(z, f"track{i}_") for i in range(n_tracks)]
+            return cls(_split(z["goals"], z["sizes"]), z["pose_p"], z["pose_n"], tracks)
 
 
 def _best_selected_pose(vp) -> tuple[np.ndarray, np.ndarray]:
@@ -148,9 +256,66 @@ def insert_unplanned(
     return out
 
 
-def goals_for_problem(problem, *, C_star: float | None = None, section: dict | None = None) -> WarmStart:
+def plan_tracks(vp, *, v_max: float, a_max: float, dt: float) -> list[PlanTrack]:
+    """Per UAV, the :class:`PlanTrack` of the viewpoint plan ``vp`` (its deconflicted schedules,
+    flown as :func:`planner.planners.viewpoints.schedule.build_trajectory` flies them with the
+    vehicle's ``v_max``, ``a_max`` and the plan's sample step ``dt``)."""
+    N = len(vp.schedules)
+    graph = vp.graph
+    lowest = min(level for level, _ in vp.levels)
+    per = vp.candidates.per[vp.chosen].tocsr()  # (S, M) over the selected poses
+    built = [build_trajectory(stops, graph, v_max=v_max, a_max=a_max, dt=dt) for stops in vp.schedules]
+    seen: list[list[np.ndarray]] = []
+    leave: list[np.ndarray] = []
+    for stops, (_, starts) in zip(vp.schedules, built):
+        lists = []
+        for stop in stops:
+            if stop.kind != "view" or stop.point < N:
+                lists.append(np.zeros(0, dtype=np.int64))
+                continue
+            row = per[stop.point - N]
+            lists.append(np.sort(row.indices[row.data >= lowest]).astype(np.int64))
+        seen.append(lists)
+        leave.append(np.array([s0 + stop.wait + stop.dwell for s0, stop in zip(starts, stops)]))
+    # The last view of each landmark (latest leave over every UAV's stops): its owner.
+    M = per.shape[1]
+    last_t = np.full(M, -np.inf)
+    owner = np.full((M, 2), -1, dtype=np.int64)  # (UAV, stop)
+    for i in range(N):
+        for k, lm in enumerate(seen[i]):
+            later = lm[leave[i][k] >= last_t[lm]]
+            last_t[later] = leave[i][k]
+            owner[later] = (i, k)
+    tracks = []
+    for i, (traj, starts) in enumerate(built):
+        own = [lm[(owner[lm, 0] == i) & (owner[lm, 1] == k)] for k, lm in enumerate(seen[i])]
+        handoff = np.array([bool(np.any(owner[lm, 0] != i)) for lm in seen[i]], dtype=bool)
+        stop_p = np.array([graph.position(stop.point) for stop in vp.schedules[i]])
+        stop_n = np.array([graph.dirs[stop.point] for stop in vp.schedules[i]])
+        tracks.append(
+            PlanTrack(
+                np.asarray(traj.t, dtype=np.float64),
+                np.asarray(traj.p, dtype=np.float64),
+                np.asarray(traj.n, dtype=np.float64),
+                np.asarray(starts, dtype=np.float64),
+                leave[i],
+                stop_p,
+                stop_n,
+                seen[i],
+                own,
+                handoff,
+            )
+        )
+    return tracks
+
+
+def goals_for_problem(
+    problem, *, C_star: float | None = None, section: dict | None = None, follow: bool = False
+) -> WarmStart:
     """Plan the viewpoints of ``problem`` (its scenario's ``viewpoints`` section, or
-    ``section``) and return the per-agent goal lists and the landmarks' viewpoint poses."""
+    ``section``) and return the per-agent goal lists and the landmarks' viewpoint poses;
+    ``follow``: also the plan's tracks (:class:`PlanTrack`), of the plan the viewpoint planner
+    itself flies."""
 
     scenario = problem.scenario
     config = config_from_dict(
@@ -158,12 +323,17 @@ def goals_for_problem(problem, *, C_star: float | None = None, section: dict | N
     )
     if C_star is None:
         C_star = config.C_star or float(scenario.section("inspection").get("C_star", 2.0))
-    # The inspection planner brings each target landmark to C* from its one viewpoint: the
-    # routes of the per-option hovers are the ones it flies (not those of shared hovers).
-    config = dataclasses.replace(config, summed_views=False)
+    if not follow:
+        # Held until done, each target landmark is brought to C* from its one viewpoint: the
+        # routes of the per-option hovers are the ones flown (not those of shared hovers).
+        config = dataclasses.replace(config, summed_views=False)
     model = make_perception(scenario.perception, surface=problem.surface, default_model="camera")
     vp = plan_viewpoints(problem, config, model, C_star)
     pose_p, pose_n = viewpoint_poses(vp)
     approach = np.asarray(model.optimal_pose(problem.q, problem.m)[0], dtype=np.float64)
     goals = insert_unplanned(goals_from_plan(vp), pose_p, approach, np.asarray(problem.starts, dtype=np.float64))
-    return WarmStart(goals, pose_p, pose_n)
+    tracks = None
+    if follow:
+        vehicle = scenario.vehicle
+        tracks = plan_tracks(vp, v_max=vehicle.v_max, a_max=vehicle.a_max, dt=config.sample_dt_s)
+    return WarmStart(goals, pose_p, pose_n, tracks)

@@ -166,3 +166,159 @@ def test_a_warm_start_survives_its_bytes_exactly():
     assert all(g.dtype == np.int64 for g in back.goals)
     np.testing.assert_array_equal(back.pose_p, pose_p)  # NaN rows included
     np.testing.assert_array_equal(back.pose_n, pose_n)
+
+
+# ---------------------------------------------------------------------- following the plan
+
+
+def _followed(tmp_path, blocks=3, c_star=1.0):
+    """A problem, its warm start with tracks (plan at C* = 1) and a team following them at
+    ``c_star``."""
+    problem = make_problem(tmp_path, random_blocks(blocks), agents=3, landmarks=150, planner="inspection")
+    model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
+    warm = goals_for_problem(
+        problem, C_star=1.0, section={"routing_time_s": 60.0, "routing_iterations": 300}, follow=True
+    )
+    config = config_from_dict(InspectionConfig, {"C_star": c_star, "warm_start": True}, "inspection")
+
+    def team():
+        return InspectionTeam(
+            problem.q, problem.m, model, config, problem.scenario.vehicle, starts=problem.starts,
+            dirs=problem.start_directions, surface=problem.surface,
+            goals=warm.goals, goal_poses=(warm.pose_p, warm.pose_n), tracks=warm.tracks,
+        )  # fmt: skip
+
+    return problem, warm, team
+
+
+def test_each_landmark_a_track_sees_is_owned_by_its_last_view(tmp_path):
+    """Brute force over every UAV's stops: a landmark seen at some stop is in the ``own`` list
+    of exactly one, the stop that leaves last among those seeing it; ``handoff`` marks the
+    stops with a landmark owned by another UAV; a track holds still at each stop's pose from
+    its arrival to its departure, and takes off from and lands at the UAV's start."""
+    problem, warm, _ = _followed(tmp_path)
+    tracks = warm.tracks
+    assert tracks is not None and len(tracks) == 3
+    views = {}  # landmark -> [(leave, uav, stop)]
+    for i, tr in enumerate(tracks):
+        assert len(tr.landmarks) == len(tr.own) == len(tr.arrive) == len(tr.leave) == len(tr.handoff)
+        assert np.allclose(tr.stop_p[0], problem.starts[i]) and np.allclose(tr.stop_p[-1], problem.starts[i])
+        for k, lm in enumerate(tr.landmarks):
+            assert set(tr.own[k].tolist()) <= set(lm.tolist())
+            for j in lm.tolist():
+                views.setdefault(j, []).append((tr.leave[k], i, k))
+            inside = (tr.t >= tr.arrive[k] + 1e-9) & (tr.t <= tr.leave[k] - 1e-9)
+            assert np.allclose(tr.p[inside], tr.stop_p[k], atol=1e-6)
+    assert len(views) >= 0.9 * len(problem.q)
+    owners = {}
+    for i, tr in enumerate(tracks):
+        for k, own in enumerate(tr.own):
+            for j in own.tolist():
+                assert j not in owners, f"landmark {j} owned twice"
+                owners[j] = (i, k)
+    for j, seen in views.items():
+        latest = max(leave for leave, _, _ in seen)
+        i, k = owners[j]
+        assert tracks[i].leave[k] == latest
+    for i, tr in enumerate(tracks):
+        for k, lm in enumerate(tr.landmarks):
+            assert bool(tr.handoff[k]) == any(owners[j][0] != i for j in lm.tolist())
+
+
+def test_following_agents_fly_the_plans_first_leg_to_its_first_stop(tmp_path):
+    """Each agent tracks its plan's timed trajectory from the start (within 1.5 m on the way:
+    the plan's legs change acceleration at once, the team's jerk limit lags them by ~1 m while
+    speeding up) and is at its first viewpoint when the plan arrives there."""
+    _, warm, make = _followed(tmp_path)
+    team = make()
+    worst = np.zeros(team.N)
+    arrived = np.full(team.N, np.nan)
+    while team.t < max(tr.arrive[1] for tr in warm.tracks) + 1.0:
+        team.step()
+        for i, tr in enumerate(warm.tracks):
+            if team.t <= tr.arrive[1] and team.follow_k[i] == 1:
+                ref, _ = team._reference(i, team.t)
+                worst[i] = max(worst[i], float(np.linalg.norm(team.p[i] - ref)))
+            if np.isnan(arrived[i]) and team.t >= tr.arrive[1]:
+                arrived[i] = float(np.linalg.norm(team.p[i] - tr.stop_p[1]))
+    assert np.all(worst < 1.5), worst
+    assert np.all(arrived < 0.5), arrived
+
+
+def _first_stop(team, warm, i: int, stop: int) -> float:
+    """Steps ``team`` until agent ``i`` holds stop ``stop`` of its track; returns the time."""
+    while not (team.follow_phase[i] == 2 and team.follow_k[i] == stop):
+        assert team.t < warm.tracks[i].arrive[stop] + 30.0, "the agent never reached the stop"
+        team.step()
+    return team.t
+
+
+def test_a_following_agent_leaves_a_stop_at_once_when_the_cloud_has_its_landmarks_done(tmp_path):
+    """Another team finishes agent 0's first stop's landmarks in the repository; told at one
+    access on the way, the agent leaves that stop in the step after it arrives, where it
+    otherwise holds for the planned time."""
+    _, warm, make = _followed(tmp_path)
+    track = warm.tracks[0]
+    lm = track.landmarks[1]
+    assert len(lm)
+    hold = track.leave[1] - track.arrive[1]
+    assert hold > 0.5
+
+    plain = make()
+    arrived = _first_stop(plain, warm, 0, 1)
+    while plain.follow_k[0] == 1:
+        plain.step()
+    assert plain.t - arrived >= hold - 1e-6
+
+    team = make()
+    done = np.zeros(team.M)
+    done[lm] = 2.0 * team.config.C_star
+    team.repository.access(99, done, 0.0)  # the other team's upload
+    team.step()
+    team.sync_request[0] = True  # agent 0 accesses the cloud at the end of this step
+    team.step()
+    assert np.all(team.e_hat[0, lm] <= 0)
+    arrived = _first_stop(team, warm, 0, 1)
+    team.step()
+    assert team.follow_k[0] == 2 and team.follow_phase[0] == 1  # on its way to the next stop
+    assert team.t - arrived <= team.config.dt + 1e-9
+
+
+def test_a_following_agent_keeps_perceiving_what_its_stop_was_the_last_view_of(tmp_path):
+    """At three times the plan's C*, the planned hold leaves the stop's own landmarks open:
+    the agent accesses the cloud at the end of the hold, then perceives one of them past the
+    planned time, at most the hold again (2 s at least), and flies on; the team completes."""
+    _, warm, make = _followed(tmp_path, c_star=3.0)
+    team = make()
+    i = 0
+    track = warm.tracks[i]
+    stop = next(k for k in range(1, len(track.arrive) - 1) if len(track.own[k]))
+    hold = track.leave[stop] - track.arrive[stop]
+    arrived = _first_stop(team, warm, i, stop)
+    accesses = len(team.access_times[i])
+    extended = False
+    while team.follow_k[i] == stop and team.follow_phase[i] == 2:
+        team.step()
+        if team.t - arrived > hold + 2 * team.config.dt and team.follow_k[i] == stop:
+            extended = True
+            assert team.target[i] in track.own[stop].tolist()
+            assert team.e_hat[i, team.target[i]] > 0
+    left = team.t
+    assert extended
+    assert any(arrived + hold - 1e-6 <= t <= left for t in team.access_times[i][accesses:])
+    assert left - arrived <= hold + max(2.0, hold) + 4 * team.config.dt
+    while not team.all_landed and team.t < 900:
+        team.step()
+    assert team.all_landed and team.finished().all()
+
+
+def test_a_warm_start_with_tracks_survives_its_bytes_exactly(tmp_path):
+    _, warm, _ = _followed(tmp_path)
+    back = WarmStart.from_bytes(warm.to_bytes())
+    assert back.tracks is not None and len(back.tracks) == len(warm.tracks)
+    for a, b in zip(warm.tracks, back.tracks):
+        for field in ("t", "p", "n", "arrive", "leave", "stop_p", "stop_n", "handoff"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+        for field in ("landmarks", "own"):
+            assert [x.tolist() for x in getattr(a, field)] == [x.tolist() for x in getattr(b, field)]
+    assert WarmStart.from_bytes(WarmStart(warm.goals, warm.pose_p, warm.pose_n).to_bytes()).tracks is None
