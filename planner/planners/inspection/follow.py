@@ -21,6 +21,11 @@ a_max. Followed, an agent's mission is the plan's where the plan holds:
 - after its last viewpoint the agent is past its list: the thesis rule (nearest unfinished
   landmark, after a sync) finishes what the cloud still lists -- what a lost or delayed UAV
   left, or what a stop could not finish -- and the agent goes home when the cloud says done.
+  A landmark whose last view in the plan is another UAV's is left to it until the plan's
+  time for it has passed (plus ``FOLLOW_DUE_GRACE_S``): when only such landmarks are open,
+  the agent heads home and asks the cloud every ``RESYNC_S``, taking what a lost or delayed
+  UAV has left once it is due (agents finishing early otherwise flew to landmarks the
+  others' next stops were about to finish: panel field, 41 -> 44 s).
 """
 
 from __future__ import annotations
@@ -29,10 +34,16 @@ import numpy as np
 
 from planner.planners.inspection.config import GRADIENT, POSE, TRANSIT
 from planner.planners.inspection.kinematics import _tangent
-from planner.planners.inspection.switching import SwitchingMixin
+from planner.planners.inspection.switching import RESYNC_S, SwitchingMixin
 
-OFF, LEG, STOP = 0, 1, 2
-"""Follow phases: not following (thesis rule), flying a leg of the plan, holding a stop."""
+OFF, LEG, STOP, WAIT = 0, 1, 2, 3
+"""Follow phases: not following (thesis rule), flying a leg of the plan, holding a stop,
+past the list waiting for the others' schedules (heading home)."""
+
+FOLLOW_DUE_GRACE_S = 10.0
+"""How long past the plan's time for a landmark (its last view's end) an agent past its list
+leaves it to the UAV whose schedule finishes it, s (the followers run up to ~20 s ahead of
+the plan on the open tower; a UAV lost or later than this has its landmarks taken)."""
 
 FOLLOW_EXTRA_FRACTION = 1.0
 """Longest extension of a stop's hold, as a fraction of the planned hold, while the agent still
@@ -60,6 +71,8 @@ class FollowMixin(SwitchingMixin):
     """``(N,) bool`` the end-of-hold access of the current stop was asked for."""
     _extra_since: np.ndarray
     """``(N,)`` when the extension of the current hold began (NaN: none yet), s."""
+    _due: np.ndarray | None
+    """``(M,)`` the plan's time for each landmark (PlanTrack.due; None: no plan followed)."""
 
     def _init_follow(self, tracks) -> None:
         N = self.N
@@ -70,6 +83,7 @@ class FollowMixin(SwitchingMixin):
         self._stop_since = np.zeros(N)
         self._stop_synced = np.zeros(N, dtype=bool)
         self._extra_since = np.full(N, np.nan)
+        self._due = None
         if self.tracks is None:
             return
         if len(self.tracks) != N:
@@ -78,6 +92,8 @@ class FollowMixin(SwitchingMixin):
             if track is not None and len(track.arrive) > 2:  # some stop between take-off and landing
                 self.follow_phase[i] = LEG
                 self.follow_k[i] = 1
+            if track is not None and self._due is None:
+                self._due = np.asarray(track.due, dtype=np.float64)
 
     def _follows(self, i: int) -> bool:
         """Agent ``i`` flies or holds a stop of its plan track."""
@@ -102,6 +118,14 @@ class FollowMixin(SwitchingMixin):
         when the agent does not follow (any more): the chapter 7 rules then act."""
         if not self._follows(i):
             return False
+        if self.follow_phase[i] == WAIT:
+            if self._since_access(i) >= RESYNC_S:
+                self.sync_request[i] = True
+            elif not self._wait_for_plan(i, start=False):
+                self.follow_phase[i] = OFF  # something is due: the thesis rule takes it
+                self.mode[i] = GRADIENT
+                return False
+            return True
         track = self._track(i)
         k = int(self.follow_k[i])
         if self.follow_phase[i] == LEG:
@@ -164,6 +188,38 @@ class FollowMixin(SwitchingMixin):
         self.follow_k[i] = k + 1
         self.follow_phase[i] = LEG
         self.mode[i] = TRANSIT
+        return True
+
+    # ------------------------------------------------------------------ past the list
+
+    def _pending(self) -> np.ndarray | None:
+        """``(M,) bool`` landmarks another UAV's schedule has yet to finish (within the grace)."""
+        if self._due is None:
+            return None
+        return self._due + FOLLOW_DUE_GRACE_S > self.t
+
+    def _left_to_plan(self, i: int, open_: np.ndarray) -> np.ndarray:
+        pending = self._pending()
+        if pending is None or not (open_ & ~pending).any():
+            return open_
+        return open_ & ~pending
+
+    def _wait_for_plan(self, i: int, start: bool = True) -> bool:
+        """Whether agent ``i`` (past its list) has nothing to take but landmarks the others'
+        schedules have yet to finish; ``start``: it then begins to wait (heads home)."""
+        pending = self._pending()
+        if pending is None or self.homing[i]:
+            return False
+        open_ = self.e_hat[i] > 0
+        # Landmarks found to have no reachable pose are no work (NaN: not looked at yet).
+        free = open_ & ~pending & ~(self.star_value <= 0)
+        if free.any() or not (open_ & pending).any():
+            return False
+        if start and self.follow_phase[i] != WAIT:
+            self.follow_phase[i] = WAIT
+            self.target[i] = -1
+            self.goal_p[i], self.goal_n[i] = self.homes[i], self.n[i].copy()
+            self._aim(i)
         return True
 
     # ------------------------------------------------------------------ controls

@@ -118,6 +118,16 @@ class SwitchingMixin(TeamState):
         False: the chapter 7 rules act this step."""
         return False
 
+    def _wait_for_plan(self, i: int) -> bool:
+        """Warm start, following the plan (``follow.FollowMixin``): agent ``i``, past its
+        list, waits for the others' schedules; False: it takes a target."""
+        return False
+
+    def _left_to_plan(self, i: int, open_: np.ndarray) -> np.ndarray:
+        """Warm start, following the plan: ``open_: (M,) bool`` without the landmarks another
+        UAV's schedule has yet to finish (``follow.FollowMixin``)."""
+        return open_
+
     def _next_target(self, i: int) -> None:
         """Agent ``i`` takes its next target (:meth:`_enter_pose`). Warm-started and past its
         list of the plan, it first asks the cloud (at the end of this step; the choice comes
@@ -227,7 +237,7 @@ class SwitchingMixin(TeamState):
         self.from_list[i] = j >= 0
         if j >= 0:
             return j
-        open_ = self.e_hat[i] > 0
+        open_ = self._left_to_plan(i, self.e_hat[i] > 0)
         if self.excluded[i]:
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
@@ -296,6 +306,8 @@ class SwitchingMixin(TeamState):
             )
 
     def _enter_pose(self, i: int) -> None:
+        if self._wait_for_plan(i):
+            return
         j = self._choose_target(i)
         if self.star_value[j] <= 0:
             # Everything it still thinks open is out of reach: sync with the cloud at the

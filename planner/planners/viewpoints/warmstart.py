@@ -86,6 +86,10 @@ class PlanTrack(NamedTuple):
     """Per stop, ``(O_s,) int`` those of them this stop is the plan's last view of."""
     handoff: np.ndarray
     """``(S,)`` bool: a later stop of another UAV is the last view of one of its landmarks."""
+    due: np.ndarray
+    """``(M,)`` plan time at which the plan's last view of each landmark ends, any UAV's, s
+    (-inf: no stop of the plan counts a view of it). The same in every UAV's track: past its
+    own list an agent leaves a landmark to its plan's owner until then."""
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:
         """The track as named arrays (``prefix`` + field), for :meth:`WarmStart.to_bytes`."""
@@ -104,6 +108,7 @@ class PlanTrack(NamedTuple):
             "own": own,
             "own_sizes": own_sizes,
             "handoff": self.handoff,
+            "due": self.due,
         }
         return {prefix + k: np.asarray(v) for k, v in fields.items()}
 
@@ -125,6 +130,7 @@ class PlanTrack(NamedTuple):
             _split(get("landmarks"), get("landmark_sizes")),
             _split(get("own"), get("own_sizes")),
             get("handoff").astype(bool),
+            get("due"),
         )
 
 
@@ -286,6 +292,7 @@ def plan_tracks(vp, *, v_max: float, a_max: float, dt: float) -> list[PlanTrack]
             later = lm[leave[i][k] >= last_t[lm]]
             last_t[later] = leave[i][k]
             owner[later] = (i, k)
+    due = np.where(np.isfinite(last_t), last_t, -np.inf)
     tracks = []
     for i, (traj, starts) in enumerate(built):
         own = [lm[(owner[lm, 0] == i) & (owner[lm, 1] == k)] for k, lm in enumerate(seen[i])]
@@ -304,6 +311,7 @@ def plan_tracks(vp, *, v_max: float, a_max: float, dt: float) -> list[PlanTrack]
                 seen[i],
                 own,
                 handoff,
+                due,
             )
         )
     return tracks

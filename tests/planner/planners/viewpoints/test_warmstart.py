@@ -322,3 +322,35 @@ def test_a_warm_start_with_tracks_survives_its_bytes_exactly(tmp_path):
         for field in ("landmarks", "own"):
             assert [x.tolist() for x in getattr(a, field)] == [x.tolist() for x in getattr(b, field)]
     assert WarmStart.from_bytes(WarmStart(warm.goals, warm.pose_p, warm.pose_n).to_bytes()).tracks is None
+
+
+def test_a_uav_lost_at_take_off_leaves_its_landmarks_to_the_others_once_they_are_due(tmp_path):
+    """UAVs 1 and 2 of a three-UAV plan fly without UAV 0 (lost at take-off): past their lists
+    they take none of the landmarks UAV 0's schedule was the last view of before the plan's
+    time for it (plus the grace), then take them and complete the inspection."""
+    from planner.planners.inspection.follow import FOLLOW_DUE_GRACE_S
+
+    problem, warm, _ = _followed(tmp_path)
+    model = make_perception(problem.scenario.perception, surface=problem.surface, default_model="camera")
+    config = config_from_dict(InspectionConfig, {"C_star": 1.0, "warm_start": True}, "inspection")
+    team = InspectionTeam(
+        problem.q, problem.m, model, config, problem.scenario.vehicle, starts=problem.starts[1:],
+        dirs=problem.start_directions[1:], surface=problem.surface,
+        goals=warm.goals[1:], goal_poses=(warm.pose_p, warm.pose_n), tracks=warm.tracks[1:],
+    )  # fmt: skip
+    lost = np.unique(np.concatenate(warm.tracks[0].own))
+    due = warm.tracks[1].due
+    assert len(lost) and np.all(np.isfinite(due[lost]))
+    taken = set()
+    while not team.all_landed and team.t < 900:
+        before = team.target.copy()
+        team.step()
+        for i in np.flatnonzero((team.target != before) & (team.target >= 0)):
+            j = int(team.target[i])
+            if j in lost:
+                assert team.t >= due[j] + FOLLOW_DUE_GRACE_S - 1e-9, f"landmark {j} taken at {team.t:.1f} s"
+                taken.add(j)
+    assert taken
+    assert team.all_landed
+    assert team.finished()[lost].mean() >= 0.95
+    assert (team.finished() | team.no_safe_pose()).all()
