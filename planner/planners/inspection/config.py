@@ -55,10 +55,11 @@ class InspectionConfig:
     no reachable pose: it is listed in ``unreachable_landmarks`` and agents stop trying it,
     so the mission ends instead of circling until ``t_max``."""
     warm_start: Literal["auto", "on", "off"] | bool = "auto"
-    """Fly the global viewpoint plan (planner ``viewpoints``): each agent goes from the start
-    to its route's viewpoints in order, holding each until the landmarks it sees there are
-    done; the cloud scheme is kept (a lost agent's goals stay open in the repository and the
-    nearest-unfinished rule gives them to the others, at their own best poses). "auto": on
+    """Fly the global viewpoint plan (planner ``viewpoints``) first: each agent flies its UAV's
+    schedule of the plan (``warm_start_follow``; else it takes its route's viewpoints in order
+    as goals, holding each until the landmarks it sees there are done); the cloud scheme is
+    kept (a lost agent's landmarks stay open in the repository and, once the plan's time for
+    them has passed, the nearest-unfinished rule gives them to the others). "auto": on
     for a structure seen with the camera model, where it shortened every mission measured
     (0.25-0.9x the thesis rule's makespan), off for the thesis' analytic perception models
     (their scenarios reproduced as printed); "on"/true, "off"/false. A viewpoint plan that
@@ -68,8 +69,9 @@ class InspectionConfig:
     roadmap's clear paths, within v_max and a_max) and a hold of the planned time at each
     stop, leaving early when the stop's landmarks are already done and perceiving on (up to
     twice the hold) what the stop was the plan's last view of while the cloud still lists it;
-    then the thesis rule finishes what is left. The plan shares hovers between the stops that
-    see a landmark. False: each agent takes its viewpoints (of a plan with one hover per
+    then the thesis rule finishes what is left, leaving to each UAV what its schedule has yet
+    to finish until the plan's time for it (+10 s). The plan shares hovers between the stops
+    that see a landmark. False: each agent takes its viewpoints (of a plan with one hover per
     viewpoint) as pose goals and holds each until its target landmark is done."""
     return_home: bool = True
     """Finished agents fly back to their start and hold there."""
