@@ -7,8 +7,11 @@ Prints, per structure (the cases of :mod:`bench.viewpoints`, 40 % of their landm
 camera and occlusion: the ``viewpoints`` plan, the ``inspection`` planner as the thesis has it
 (``inspection.warm_start`` false) and warm-started (true: each UAV takes the viewpoint plan's
 order as its pose goals, the cloud scheme kept); coverage, makespan (slowest UAV home), the
-warm start's makespan over the viewpoint plan's (issue 17's target: <= 1.3), path length and
-compute time (CPU and wall, with the load average: the machine may be shared).
+warm start's makespan over the viewpoint plan's (issue 17's target: <= 1.3), path length,
+compute time (CPU and wall, with the load average: the machine may be shared) and the safety
+limits the scorer checks on every sample (clearance, separation, altitude, speed,
+acceleration: "ok", else the rules violated; turn rate and gimbal band are asserted by the
+warm-start tests).
 """
 
 from __future__ import annotations
@@ -47,16 +50,23 @@ def run(name: str, doc: dict) -> None:
             rows[key] = row
         print(f"  {label}: {wall:.0f} s wall, {cpu:.0f} s CPU; {load()}", flush=True)
     print(f"\n## {name}: {comparison['n_landmarks']} landmarks, {comparison['n_agents']} UAVs, C* = {c_star:g}")
-    print("| planner | coverage | makespan (s) | / viewpoints | path (m) | compute (s) |")
-    print("|---|---|---|---|---|---|")
+    print("| planner | coverage | makespan (s) | / viewpoints | path (m) | compute (s) | safety |")
+    print("|---|---|---|---|---|---|---|")
     reference = rows["viewpoints"]["mission_time_s"]
     for key in ("viewpoints", "inspection", "inspection (warm start)"):
         r = rows[key]
         print(
             f"| {key} | {100 * r['coverage_fraction']:.1f} % | {r['mission_time_s']:.0f} | "
-            f"{r['mission_time_s'] / reference:.2f} | {r['total_path_length_m']:.0f} | {r['compute_time_s']:.1f} |",
+            f"{r['mission_time_s'] / reference:.2f} | {r['total_path_length_m']:.0f} | {r['compute_time_s']:.1f} | "
+            f"{_safety(r)} |",
             flush=True,
         )
+
+
+def _safety(row: dict) -> str:
+    """ "ok", or the safety rules the scorer found violated on the samples."""
+    rules = sorted({v["rule"] for v in row.get("violations") or []})
+    return "ok" if not rules else ", ".join(rules)
 
 
 def main(argv: list[str] | None = None) -> None:

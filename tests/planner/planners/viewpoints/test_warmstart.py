@@ -354,3 +354,31 @@ def test_a_uav_lost_at_take_off_leaves_its_landmarks_to_the_others_once_they_are
     assert team.all_landed
     assert team.finished()[lost].mean() >= 0.95
     assert (team.finished() | team.no_safe_pose()).all()
+
+
+def test_a_followed_plan_keeps_every_limit_on_every_sample(tmp_path):
+    """The whole warm-started mission, following the plan: every step keeps the clearance, the
+    separation, v_max, a_max (the displacement keepers' tolerance), the turn rate and the
+    gimbal band."""
+    problem, _, make = _followed(tmp_path)
+    team = make()
+    veh, dt = problem.scenario.vehicle, team.config.dt
+    lo, hi = np.sin(np.radians([veh.gimbal_pitch_min_deg, veh.gimbal_pitch_max_deg]))
+    ps, ns = [team.p.copy()], [team.n.copy()]
+    while not team.all_landed and team.t < 900:
+        team.step()
+        ps.append(team.p.copy())
+        ns.append(team.n.copy())
+    assert team.all_landed
+    p, n = np.array(ps), np.array(ns)  # (T, N, 3)
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=2) / dt
+    assert speed.max() <= veh.v_max * (1 + 1e-6)
+    accel = np.linalg.norm(np.diff(p, n=2, axis=0), axis=2) / dt**2
+    assert accel.max() <= veh.a_max * 1.05
+    turn = np.arccos(np.clip(np.einsum("tik,tik->ti", n[1:], n[:-1]), -1, 1)) / dt
+    assert turn.max() <= veh.omega_max * (1 + 1e-6)
+    assert n[..., 2].min() >= lo - 1e-9 and n[..., 2].max() <= hi + 1e-9
+    d, _, _ = problem.surface.closest(p.reshape(-1, 3))
+    assert d.min() >= veh.min_clearance - 1e-6
+    gaps = [np.linalg.norm(p[:, a] - p[:, b], axis=1).min() for a in range(team.N) for b in range(a)]
+    assert min(gaps) >= veh.min_separation - 1e-6
