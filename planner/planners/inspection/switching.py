@@ -1,5 +1,10 @@
 """Mode switching and goal poses of the chapter 7 controllers (seed 7.11, 7.12): when an agent
-leaves the gradient flow, which landmark it flies to, the safe target poses and routes."""
+leaves the gradient flow, which landmark it flies to, the safe target poses and routes.
+
+One module because the switching rules, the target choice and the target poses read and
+write the same per-landmark state (the refined poses and their perception, the failed
+attempts, the exclusions): a timeout here marks a landmark unreachable that the choice there
+skips and the pose search never refines again."""
 
 from __future__ import annotations
 
