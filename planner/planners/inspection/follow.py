@@ -73,6 +73,8 @@ class FollowMixin(SwitchingMixin):
     """``(N,)`` when the extension of the current hold began (NaN: none yet), s."""
     _due: np.ndarray | None
     """``(M,)`` the plan's time for each landmark (PlanTrack.due; None: no plan followed)."""
+    _mine: np.ndarray
+    """``(N, M) bool`` the landmarks each agent's own track is the plan's last view of."""
 
     def _init_follow(self, tracks) -> None:
         N = self.N
@@ -84,6 +86,7 @@ class FollowMixin(SwitchingMixin):
         self._stop_synced = np.zeros(N, dtype=bool)
         self._extra_since = np.full(N, np.nan)
         self._due = None
+        self._mine = np.zeros((N, 0), dtype=bool)
         if self.tracks is None:
             return
         if len(self.tracks) != N:
@@ -94,6 +97,10 @@ class FollowMixin(SwitchingMixin):
                 self.follow_k[i] = 1
             if track is not None and self._due is None:
                 self._due = np.asarray(track.due, dtype=np.float64)
+        self._mine = np.zeros((N, self.M), dtype=bool)
+        for i, track in enumerate(self.tracks):
+            if track is not None and len(track.own):
+                self._mine[i, np.concatenate(track.own).astype(np.int64)] = True
 
     def _follows(self, i: int) -> bool:
         """Agent ``i`` flies or holds a stop of its plan track."""
@@ -192,14 +199,15 @@ class FollowMixin(SwitchingMixin):
 
     # ------------------------------------------------------------------ past the list
 
-    def _pending(self) -> np.ndarray | None:
-        """``(M,) bool`` landmarks another UAV's schedule has yet to finish (within the grace)."""
+    def _pending(self, i: int) -> np.ndarray | None:
+        """``(M,) bool`` landmarks another UAV's schedule than agent ``i``'s has yet to finish
+        (within the grace); its own, left open by its stops, are its to take now."""
         if self._due is None:
             return None
-        return self._due + FOLLOW_DUE_GRACE_S > self.t
+        return (self._due + FOLLOW_DUE_GRACE_S > self.t) & ~self._mine[i]
 
     def _left_to_plan(self, i: int, open_: np.ndarray) -> np.ndarray:
-        pending = self._pending()
+        pending = self._pending(i)
         if pending is None or not (open_ & ~pending).any():
             return open_
         return open_ & ~pending
@@ -207,7 +215,7 @@ class FollowMixin(SwitchingMixin):
     def _wait_for_plan(self, i: int, start: bool = True) -> bool:
         """Whether agent ``i`` (past its list) has nothing to take but landmarks the others'
         schedules have yet to finish; ``start``: it then begins to wait (heads home)."""
-        pending = self._pending()
+        pending = self._pending(i)
         if pending is None or self.homing[i]:
             return False
         open_ = self.e_hat[i] > 0

@@ -382,3 +382,23 @@ def test_a_followed_plan_keeps_every_limit_on_every_sample(tmp_path):
     assert d.min() >= veh.min_clearance - 1e-6
     gaps = [np.linalg.norm(p[:, a] - p[:, b], axis=1).min() for a in range(team.N) for b in range(a)]
     assert min(gaps) >= veh.min_separation - 1e-6
+
+
+def test_past_its_list_an_agent_leaves_to_the_others_only_what_their_schedules_have_yet_to_do(tmp_path):
+    """At the start every landmark is open: what another UAV's stops are the plan's last view
+    of is left to it (until the plan's time for it, plus the grace); what the agent's own
+    stops are, and what no stop sees, stays the agent's to take."""
+    from planner.planners.inspection.follow import FOLLOW_DUE_GRACE_S
+
+    _, warm, make = _followed(tmp_path)
+    team = make()
+    everything = np.ones(team.M, dtype=bool)
+    owner = np.full(team.M, -1)
+    for i, tr in enumerate(warm.tracks):
+        for own in tr.own:
+            owner[own] = i
+    for i in range(team.N):
+        left = team._left_to_plan(i, everything)
+        assert np.array_equal(left, (owner == i) | (owner < 0))
+    team.t = float(warm.tracks[0].due.max()) + FOLLOW_DUE_GRACE_S + 1.0  # every schedule overdue
+    assert team._left_to_plan(1, everything).all()
