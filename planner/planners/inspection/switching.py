@@ -1,5 +1,10 @@
 """Mode switching and goal poses of the chapter 7 controllers (seed 7.11, 7.12): when an agent
-leaves the gradient flow, which landmark it flies to, the safe target poses and routes."""
+leaves the gradient flow, which landmark it flies to, the safe target poses and routes.
+
+One module because the switching rules, the target choice and the target poses read and
+write the same per-landmark state (the refined poses and their perception, the failed
+attempts, the exclusions): a timeout here marks a landmark unreachable that the choice there
+skips and the pose search never refines again."""
 
 from __future__ import annotations
 
@@ -78,6 +83,9 @@ class SwitchingMixin(TeamState):
             mode = self.mode[i]
             if mode == DONE or self.homing[i]:
                 continue
+            if self._follow_switch(i):  # warm start: flying the plan's schedule
+                continue
+            mode = self.mode[i]
             if mode == GRADIENT:
                 # Warm-started, an agent with viewpoints of the plan left flies to the next
                 # one from the start, not after a gradient climb.
@@ -109,6 +117,21 @@ class SwitchingMixin(TeamState):
                         self._next_target(i)
                 else:
                     self._avoid_occupied_goal(i)
+
+    def _follow_switch(self, i: int) -> bool:
+        """Warm start: the plan-following rules of agent ``i`` (``follow.FollowMixin``);
+        False: the chapter 7 rules act this step."""
+        return False
+
+    def _wait_for_plan(self, i: int) -> bool:
+        """Warm start, following the plan (``follow.FollowMixin``): agent ``i``, past its
+        list, waits for the others' schedules; False: it takes a target."""
+        return False
+
+    def _left_to_plan(self, i: int, open_: np.ndarray) -> np.ndarray:
+        """Warm start, following the plan: ``open_: (M,) bool`` without the landmarks another
+        UAV's schedule has yet to finish (``follow.FollowMixin``)."""
+        return open_
 
     def _next_target(self, i: int) -> None:
         """Agent ``i`` takes its next target (:meth:`_enter_pose`). Warm-started and past its
@@ -219,7 +242,7 @@ class SwitchingMixin(TeamState):
         self.from_list[i] = j >= 0
         if j >= 0:
             return j
-        open_ = self.e_hat[i] > 0
+        open_ = self._left_to_plan(i, self.e_hat[i] > 0)
         if self.excluded[i]:
             ex = np.fromiter(self.excluded[i], dtype=np.int64)
             if open_.sum() > open_[ex].sum():  # skip them while something else is open
@@ -288,6 +311,8 @@ class SwitchingMixin(TeamState):
             )
 
     def _enter_pose(self, i: int) -> None:
+        if self._wait_for_plan(i):
+            return
         j = self._choose_target(i)
         if self.star_value[j] <= 0:
             # Everything it still thinks open is out of reach: sync with the cloud at the
@@ -429,6 +454,14 @@ class SwitchingMixin(TeamState):
             path = self.roadmap().path(self.p[i], goal)
         except ValueError as exc:  # RoadmapError: fly direct, the projection keeps it safe
             self.warnings.append(f"t={self.t:.1f} agent {self.agent_ids[i]}: {exc}")
+            j = int(self.target[i])
+            if not self.homing[i] and j >= 0 and self._plan_found_no_view(j):
+                # Warm start: no candidate of the plan sees it and the roadmap cannot reach
+                # its own pose either; the straight way is blocked: that is its one attempt
+                # (open tower: poses above the open top's axis, climbed at for 60 s each).
+                self.excluded[i].add(j)
+                self._count_pose_failure(j, reached=True)
+                self._leave_pose(i)
             return
         if len(path) > 2:
             self.routes[i] = path[1:]
