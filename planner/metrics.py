@@ -149,7 +149,7 @@ def min_clearance(p: np.ndarray, surface, step: float = 0.1) -> float | None:
     # same minimum as evaluating every segment, from a fraction of the closest-point queries
     # (a hovering or slow UAV's samples are dense: ~1 query a sample before).
     length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(b - a, axis=1))])
-    ends = np.unique(np.concatenate([np.arange(0, len(a), _STRETCH), [len(a)]]))
+    ends = np.append(np.arange(0, len(a), _STRETCH), len(a))  # increasing (np.unique would import numpy.ma)
     corners = np.vstack([a, b[-1:]])[ends]
     d_ends = surface.distance(corners)
     bound = 0.5 * (d_ends[:-1] + d_ends[1:] - np.diff(length[ends]))

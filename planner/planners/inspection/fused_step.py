@@ -28,7 +28,7 @@ reference and stays the ``PLANNER_JIT=0`` path.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -45,8 +45,9 @@ from planner.planners.inspection.kernels import (
 from planner.planners.inspection.move_kernel import move_kernel
 from planner.planners.inspection.motion import ASCENT_FRACTIONS
 
-if TYPE_CHECKING:
-    from planner.planners.inspection.team import InspectionTeam
+Team = Any
+"""An :class:`planner.planners.inspection.team.InspectionTeam` (not imported: the team
+imports this module, and the package's modules form no import cycle)."""
 
 __all__ = ["FusedStep", "gradient_step_kernel", "EVENT", "DROPPED", "STALLED", "ACCESS"]
 
@@ -256,7 +257,7 @@ class FusedStep:
     ``crossed``, ``stalled``, no other UAVs, the motion step's outputs."""
 
     @classmethod
-    def for_team(cls, team: InspectionTeam) -> FusedStep | None:
+    def for_team(cls, team: Team) -> FusedStep | None:
         """The fused step of ``team``, or None when its steps are the team's methods only:
         ``PLANNER_JIT=0`` or a one-agent team (no compiled pair kernels), a perception model
         without them, ``trigger_sum="all"``, a warm start (its goal lists switch modes in
@@ -300,7 +301,7 @@ class FusedStep:
         }
         return cls(gradient_step_kernel.get(), cprm, (ASCENT_FRACTIONS, lim, band), move.mesh, move.prm, scratch)
 
-    def step(self, team: InspectionTeam, a: np.ndarray, lm: np.ndarray, others: np.ndarray | None):
+    def step(self, team: Team, a: np.ndarray, lm: np.ndarray, others: np.ndarray | None):
         """One step of ``team`` (after its view refresh) on the pairs ``a, lm (P,)``: the
         step's cloud accesses (a list) when the kernel made it, else the evaluated pairs
         ``(a, lm, per, dp, dn)`` the team's ``step`` goes on from (``team._pair_sums`` set)."""

@@ -419,8 +419,10 @@ def test_split_sorties_fit_every_cap_and_stay_safe(planned, tmp_path):
     caps = {("plan", "px4"): 500, ("plan", "ardupilot"): 700, ("litchi", "px4"): 99}
     # Of the UAVs' own flying time: synchronised, a fleet that passes its photos in flight runs
     # ahead of the plan's clock and slows down to it, and a shorter sortie needs less of that.
+    # 70 % of the longest flight: the warm-started panel field flies 30-36 s, and a sortie to
+    # its farthest stop and back needs 20 s (a fixed 40 s floor no longer split it).
     _, whole, _, _ = load_plan_dir(planned["dir"], fmt="json", mission={"synchronise": False})
-    battery = round(max(40.0, 0.55 * max(m.flight_time for m in whole)))
+    battery = round(max(15.0, 0.7 * max(m.flight_time for m in whole)))
     for (fmt, fw), cap in caps.items():
         _, missions, cfg, _ = load_plan_dir(
             planned["dir"], fmt=fmt, firmware=fw, mission={"max_sortie_time": battery, "sortie_turnaround": 30.0}
