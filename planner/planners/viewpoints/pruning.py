@@ -16,8 +16,9 @@ are always the least total hover of the stops kept (the LP of
 :func:`planner.planners.viewpoints.setcover.shortest_dwells`, re-solved warm by HiGHS' dual
 simplex as columns are fixed to 0 or added), so every landmark of ``rows`` stays at
 ``C* (1 + margin)`` from the hovers alone. Legs to new poses are straight and checked clear
-by the caller's ``clear``; the caller rebuilds the travel graph and re-balances the routes.
-Deterministic (no time limits).
+by the caller's ``clear``. :func:`refined_routing` runs it on a routed plan and rebuilds
+what follows from the stops kept (their travel graph, the routes re-balanced on it, the
+sorties). Deterministic (no time limits).
 """
 
 from __future__ import annotations
@@ -28,9 +29,17 @@ from typing import Callable
 import numpy as np
 from scipy import sparse
 
+from planner.planners.viewpoints.routing import (
+    RoutingResult,
+    balance_routes,
+    mission_time,
+    pair_turn_angles,
+    rest_to_rest_time,
+    split_sorties,
+)
 from planner.planners.viewpoints.setcover import shortest_dwells
 
-__all__ = ["RefinedStops", "refine_stops"]
+__all__ = ["RefinedStops", "refine_stops", "refined_routing"]
 
 
 @dataclass
@@ -267,3 +276,79 @@ def _least_hover(block: sparse.csr_matrix, need: np.ndarray, max_hover: float) -
         return None
     d = np.clip(res.x, 0.0, float(max_hover))
     return d if (A @ d >= need[active] - 1e-9 * max(1.0, float(need.max()))).all() else None
+
+
+def refined_routing(
+    routing, graph, graph_of, poses, counted, need, C_star, max_hover, cands, roadmap, vehicle, config, cover
+):
+    """:func:`refine_stops` on the routes, then the travel graph of the stops kept and the
+    routes re-balanced on it: ``(routing, poses, dwell, graph)``, or None when the
+    refinement made no move or failed."""
+    N = len(graph.ground)
+    stop_of = {int(c): N + k for k, c in enumerate(poses)}
+    lift = graph.points[:N]
+    climb = rest_to_rest_time(lift[:, 2] - graph.ground[:, 2], vehicle.v_max, vehicle.a_max)
+    home_dirs = graph.dirs[:N]
+    cache: dict[tuple[int, int], float] = {}
+
+    def where(node: int) -> tuple[np.ndarray, np.ndarray]:
+        return (lift[-1 - node], home_dirs[-1 - node]) if node < 0 else (cands.p[node], cands.n[node])
+
+    def leg_time(a: int, b: int) -> float:
+        if a == b:
+            return 0.0
+        sa = -1 - a if a < 0 else stop_of.get(a)
+        sb = -1 - b if b < 0 else stop_of.get(b)
+        if sa is not None and sb is not None:
+            return float(graph.time[sa, sb])
+        key = (min(a, b), max(a, b))
+        if key not in cache:
+            (pa, na), (pb, nb) = where(a), where(b)
+            clear = not roadmap.surface.segments_cross(pa[None], pb[None])[0] and bool(
+                roadmap.segments_clear(pa[None], pb[None])[0]
+            )
+            t = max(
+                float(rest_to_rest_time(np.linalg.norm(pa - pb), vehicle.v_max, vehicle.a_max)),
+                float(pair_turn_angles(na[None], nb[None])[0]) / vehicle.omega_max,
+            )
+            t += sum(float(climb[-1 - n]) for n in (a, b) if n < 0)
+            cache[key] = t if clear else np.inf
+        return cache[key]
+
+    routes = [[int(poses[v - N]) for v in r] for r in routing.routes]
+    refined = refine_stops(
+        routes,
+        leg_time,
+        counted,
+        np.flatnonzero(need > 0),
+        C_star,
+        max_hover,
+        positions=cands.p,
+        homes=lift,
+    )
+    if refined is None or not sum(refined.moves.values()):
+        return None
+    cover.update(refined_moves=refined.moves, refined_gain_s=refined.gain_s, refine_solves=refined.solves)
+    new_poses, new_dwell = refined.poses, refined.dwell
+    new_graph = graph_of(new_poses)
+    index = {int(c): N + k for k, c in enumerate(new_poses)}
+    service = np.concatenate([np.zeros(N), new_dwell])
+    routes = balance_routes([[index[c] for c in r] for r in refined.routes], new_graph.time, service)
+    sorties = [split_sorties(r, i, new_graph.time, service, config.max_sortie_time_s) for i, r in enumerate(routes)]
+    times = np.array(
+        [mission_time(s, i, new_graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
+    )
+    cover["refined_planned_makespan_s"] = float(times.max())
+    cover["unrefined_planned_makespan_s"] = float(routing.makespan)
+    refined_routing = RoutingResult(
+        routes=routes,
+        sorties=sorties,
+        times=times,
+        makespan=float(times.max()),
+        solves=routing.solves,
+        wall_time_s=routing.wall_time_s,
+        solver_makespan=routing.solver_makespan,
+        iterations=routing.iterations,
+        time_stopped=routing.time_stopped,
+    )
+    return refined_routing, new_poses, new_dwell, new_graph

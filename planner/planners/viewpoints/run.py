@@ -32,15 +32,13 @@ from planner.planners.viewpoints.routing import (
     RoutingError,
     RoutingResult,
     TravelGraph,
-    balance_routes,
     mission_time,
-    pair_turn_angles,
     rest_to_rest_time,
     solve_min_makespan,
     split_sorties,
     travel_graph,
 )
-from planner.planners.viewpoints.pruning import refine_stops
+from planner.planners.viewpoints.pruning import refined_routing
 from planner.planners.viewpoints.schedule import deconflict, orient_routes, stops_from_sorties
 from planner.planners.viewpoints.setcover import (
     LPRelaxation,
@@ -55,7 +53,7 @@ from planner.planners.viewpoints.setcover import (
 from planner.metrics import trajectory_clearance
 from planner.scenario import PlanResult, ScenarioError, config_from_dict
 from planner.perception import make_perception
-from planner.metrics import min_separation
+from planner.metrics import min_separation, path_dynamics
 
 __all__ = [
     "plan",
@@ -467,7 +465,7 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     )
     refined = None
     if summed and config.refine_stops and len(poses):
-        refined = _refined(
+        refined = refined_routing(
             routing, graph, graph_of, poses, counted, need, C_star, max_hover, cands, roadmap, vehicle, config, cover
         )
     timing["routing_s"] = time.perf_counter() - t3 - timing.get("tour_bound_s", 0.0)
@@ -596,80 +594,6 @@ def plan_viewpoints(problem, config: ViewpointsConfig, model, C_star: float, *, 
     )
 
 
-def _refined(routing, graph, graph_of, poses, counted, need, C_star, max_hover, cands, roadmap, vehicle, config, cover):
-    """:func:`refine_stops` on the routes, then the travel graph of the stops kept and the
-    routes re-balanced on it: ``(routing, poses, dwell, graph)``, or None when the
-    refinement made no move or failed."""
-    N = len(graph.ground)
-    stop_of = {int(c): N + k for k, c in enumerate(poses)}
-    lift = graph.points[:N]
-    climb = rest_to_rest_time(lift[:, 2] - graph.ground[:, 2], vehicle.v_max, vehicle.a_max)
-    home_dirs = graph.dirs[:N]
-    cache: dict[tuple[int, int], float] = {}
-
-    def where(node: int) -> tuple[np.ndarray, np.ndarray]:
-        return (lift[-1 - node], home_dirs[-1 - node]) if node < 0 else (cands.p[node], cands.n[node])
-
-    def leg_time(a: int, b: int) -> float:
-        if a == b:
-            return 0.0
-        sa = -1 - a if a < 0 else stop_of.get(a)
-        sb = -1 - b if b < 0 else stop_of.get(b)
-        if sa is not None and sb is not None:
-            return float(graph.time[sa, sb])
-        key = (min(a, b), max(a, b))
-        if key not in cache:
-            (pa, na), (pb, nb) = where(a), where(b)
-            clear = not roadmap.surface.segments_cross(pa[None], pb[None])[0] and bool(
-                roadmap.segments_clear(pa[None], pb[None])[0]
-            )
-            t = max(
-                float(rest_to_rest_time(np.linalg.norm(pa - pb), vehicle.v_max, vehicle.a_max)),
-                float(pair_turn_angles(na[None], nb[None])[0]) / vehicle.omega_max,
-            )
-            t += sum(float(climb[-1 - n]) for n in (a, b) if n < 0)
-            cache[key] = t if clear else np.inf
-        return cache[key]
-
-    routes = [[int(poses[v - N]) for v in r] for r in routing.routes]
-    refined = refine_stops(
-        routes,
-        leg_time,
-        counted,
-        np.flatnonzero(need > 0),
-        C_star,
-        max_hover,
-        positions=cands.p,
-        homes=lift,
-    )
-    if refined is None or not sum(refined.moves.values()):
-        return None
-    cover.update(refined_moves=refined.moves, refined_gain_s=refined.gain_s, refine_solves=refined.solves)
-    new_poses, new_dwell = refined.poses, refined.dwell
-    new_graph = graph_of(new_poses)
-    index = {int(c): N + k for k, c in enumerate(new_poses)}
-    service = np.concatenate([np.zeros(N), new_dwell])
-    routes = balance_routes([[index[c] for c in r] for r in refined.routes], new_graph.time, service)
-    sorties = [split_sorties(r, i, new_graph.time, service, config.max_sortie_time_s) for i, r in enumerate(routes)]
-    times = np.array(
-        [mission_time(s, i, new_graph.time, service, config.sortie_turnaround_s) for i, s in enumerate(sorties)]
-    )
-    cover["refined_planned_makespan_s"] = float(times.max())
-    cover["unrefined_planned_makespan_s"] = float(routing.makespan)
-    refined_routing = RoutingResult(
-        routes=routes,
-        sorties=sorties,
-        times=times,
-        makespan=float(times.max()),
-        solves=routing.solves,
-        wall_time_s=routing.wall_time_s,
-        solver_makespan=routing.solver_makespan,
-        iterations=routing.iterations,
-        time_stopped=routing.time_stopped,
-    )
-    return refined_routing, new_poses, new_dwell, new_graph
-
-
 def sortie_times(tr, home: np.ndarray) -> list[float]:
     """Airborne stretches of a trajectory between two stays at ``home``, s."""
     at_home = np.linalg.norm(tr.p - home, axis=1) < 1e-6
@@ -680,23 +604,6 @@ def sortie_times(tr, home: np.ndarray) -> list[float]:
 
 class _Stopped(Exception):
     pass
-
-
-def _peaks(tr) -> tuple[float, float]:
-    """Peak acceleration and jerk of the samples (finite differences), m/s^2 and m/s^3."""
-    t, p = tr.t, tr.p
-    if len(t) < 4:
-        return 0.0, 0.0
-    keep = np.concatenate([[True], np.diff(t) > 1e-9])
-    t, p = t[keep], p[keep]
-    if len(t) < 4:
-        return 0.0, 0.0
-    v = np.diff(p, axis=0) / np.diff(t)[:, None]
-    tv = 0.5 * (t[1:] + t[:-1])
-    a = np.diff(v, axis=0) / np.diff(tv)[:, None]
-    ta = 0.5 * (tv[1:] + tv[:-1])
-    j = np.diff(a, axis=0) / np.diff(ta)[:, None]
-    return float(np.linalg.norm(a, axis=1).max()), float(np.linalg.norm(j, axis=1).max())
 
 
 def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
@@ -736,7 +643,7 @@ def plan(problem, *, progress=None, should_stop=None) -> PlanResult:
     agents = []
     for i, tr in enumerate(trajectories):
         clear = trajectory_clearance(problem.surface, tr.p)
-        acc, jerk = _peaks(tr)
+        _, acc, jerk = path_dynamics(tr.t, tr.p)
         agents.append(
             {
                 "id": i,
